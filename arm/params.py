@@ -1,0 +1,168 @@
+"""Arm parameters: one constant-curvature segment, SI units, validated on construction."""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass, fields
+from typing import Any
+
+from arm.errors import InvalidParameterError
+
+# The paper's prototype (Table "Parameters of the aerial continuum robot").
+PAPER_LENGTH_M = 0.222
+PAPER_PITCH_RADIUS_M = 0.012
+PAPER_BACKBONE_MODULUS_PA = 82e9
+PAPER_BACKBONE_INERTIA_M4 = 0.2485e-12
+PAPER_TENDON_MODULUS_PA = 2.34e9
+PAPER_TENDON_AREA_M2 = 0.2642e-6
+
+
+@dataclass(frozen=True, slots=True)
+class ArmParams:
+    """One segment of the arm. Defaults are the paper's prototype.
+
+    Attributes (SI units):
+        length_m: backbone length L (m).
+        pitch_radius_m: radius r of the circle the tendons are routed on (m).
+        backbone_modulus_pa: Young's modulus E_p of the NiTi backbone (Pa).
+        backbone_inertia_m4: second moment of area I_p of the backbone (m⁴).
+        tendon_modulus_pa: Young's modulus E_T of a tendon (Pa).
+        tendon_area_m2: cross-section A of a tendon (m²).
+        theta_max_rad: largest bending angle the arm is allowed to reach (rad).
+        n_tendons: tendons, equally spaced (β = 2π/n); tendon i (0-based) at angle i·β from x_b.
+        tendon_length_m: free tendon length that stretches under tension (m); ``None`` = L.
+        tendon_phase_rad: angle of tendon 0 from x_b (rad); 0 for the paper's single segment.
+    """
+
+    length_m: float = PAPER_LENGTH_M
+    pitch_radius_m: float = PAPER_PITCH_RADIUS_M
+    backbone_modulus_pa: float = PAPER_BACKBONE_MODULUS_PA
+    backbone_inertia_m4: float = PAPER_BACKBONE_INERTIA_M4
+    tendon_modulus_pa: float = PAPER_TENDON_MODULUS_PA
+    tendon_area_m2: float = PAPER_TENDON_AREA_M2
+    theta_max_rad: float = math.radians(90.0)
+    n_tendons: int = 4
+    tendon_length_m: float | None = None
+    tendon_phase_rad: float = 0.0
+
+    def __post_init__(self) -> None:
+        positive = (
+            "length_m",
+            "pitch_radius_m",
+            "backbone_modulus_pa",
+            "backbone_inertia_m4",
+            "tendon_modulus_pa",
+            "tendon_area_m2",
+            "theta_max_rad",
+        )
+        for name in positive:
+            value = getattr(self, name)
+            _check_real(name, value)
+            if not value > 0.0:
+                raise InvalidParameterError(
+                    f"arm parameter {name} must be positive, got {value!r}"
+                )
+        if self.theta_max_rad > math.pi:
+            raise InvalidParameterError(
+                f"arm parameter theta_max_rad must be at most π (180°), got {self.theta_max_rad!r}"
+            )
+        if isinstance(self.n_tendons, bool) or not isinstance(self.n_tendons, int):
+            raise InvalidParameterError(
+                f"arm parameter n_tendons must be an integer, got {self.n_tendons!r}"
+            )
+        if self.n_tendons < 3:
+            raise InvalidParameterError(
+                f"arm parameter n_tendons must be at least 3 to bend in every plane, "
+                f"got {self.n_tendons}"
+            )
+        if self.tendon_length_m is not None:
+            _check_real("tendon_length_m", self.tendon_length_m)
+            if not self.tendon_length_m > 0.0:
+                raise InvalidParameterError(
+                    f"arm parameter tendon_length_m must be positive, got {self.tendon_length_m!r}"
+                )
+        _check_real("tendon_phase_rad", self.tendon_phase_rad)
+
+    # Derived quantities -------------------------------------------------------------------
+    @property
+    def bending_stiffness_nm_per_rad(self) -> float:
+        """E_p·I_p / L: the backbone's bending stiffness in configuration space (N·m/rad)."""
+        return self.backbone_modulus_pa * self.backbone_inertia_m4 / self.length_m
+
+    @property
+    def tendon_stiffness_n_per_m(self) -> float:
+        """E_T·A / L_t: axial stiffness of one tendon (N/m); ≈2785 N/m for the paper's arm."""
+        free = self.length_m if self.tendon_length_m is None else self.tendon_length_m
+        return self.tendon_modulus_pa * self.tendon_area_m2 / free
+
+    @property
+    def tendon_spacing_rad(self) -> float:
+        """β = 2π / n_tendons (rad)."""
+        return 2.0 * math.pi / self.n_tendons
+
+    @property
+    def theta_max_deg(self) -> float:
+        return math.degrees(self.theta_max_rad)
+
+    # Construction from the [arm] TOML section --------------------------------------------
+    @classmethod
+    def from_mapping(cls, section: Mapping[str, Any], *, where: str = "arm") -> ArmParams:
+        """Build from a TOML-style mapping using the user-facing key names.
+
+        Keys: ``length_m``, ``pitch_radius_m``, ``backbone_modulus_pa``, ``backbone_inertia_m4``,
+        ``tendon_modulus_pa``, ``tendon_area_m2``, ``theta_max_deg``, ``n_tendons``,
+        ``tendon_length_m``, ``tendon_phase_deg``. Missing keys take the paper's values; an
+        unknown key or a bad value raises :class:`InvalidParameterError` naming ``where.key``.
+        """
+        known = {f.name for f in fields(cls)} - {"theta_max_rad", "tendon_phase_rad"}
+        known |= {"theta_max_deg", "tendon_phase_deg"}
+        kwargs: dict[str, Any] = {}
+        for key, value in section.items():
+            if key not in known:
+                raise InvalidParameterError(
+                    f"unknown key {where}.{key}; expected one of {', '.join(sorted(known))}"
+                )
+            if key == "n_tendons":
+                if isinstance(value, bool) or not isinstance(value, int):
+                    raise InvalidParameterError(
+                        f"{where}.n_tendons must be an integer, got {value!r}"
+                    )
+                kwargs[key] = value
+                continue
+            if isinstance(value, bool) or not isinstance(value, int | float):
+                raise InvalidParameterError(f"{where}.{key} must be a number, got {value!r}")
+            if key == "theta_max_deg":
+                kwargs["theta_max_rad"] = math.radians(value)
+            elif key == "tendon_phase_deg":
+                kwargs["tendon_phase_rad"] = math.radians(value)
+            else:
+                kwargs[key] = float(value)
+        try:
+            return cls(**kwargs)
+        except InvalidParameterError as exc:
+            raise InvalidParameterError(f"in [{where}]: {exc}") from None
+
+    def to_mapping(self) -> dict[str, Any]:
+        """The inverse of :meth:`from_mapping` (user-facing key names and units)."""
+        out: dict[str, Any] = {
+            "length_m": self.length_m,
+            "pitch_radius_m": self.pitch_radius_m,
+            "backbone_modulus_pa": self.backbone_modulus_pa,
+            "backbone_inertia_m4": self.backbone_inertia_m4,
+            "tendon_modulus_pa": self.tendon_modulus_pa,
+            "tendon_area_m2": self.tendon_area_m2,
+            "theta_max_deg": self.theta_max_deg,
+            "n_tendons": self.n_tendons,
+            "tendon_phase_deg": math.degrees(self.tendon_phase_rad),
+        }
+        if self.tendon_length_m is not None:
+            out["tendon_length_m"] = self.tendon_length_m
+        return out
+
+
+def _check_real(name: str, value: object) -> None:
+    if isinstance(value, bool) or not isinstance(value, int | float):
+        raise InvalidParameterError(f"arm parameter {name} must be a number, got {value!r}")
+    if not math.isfinite(value):
+        raise InvalidParameterError(f"arm parameter {name} must be finite, got {value!r}")

@@ -1,0 +1,1 @@
+"""Tip IMU input, frames, and contact-force estimation."""

@@ -1,0 +1,1 @@
+"""The payload service: config, loops, perching, failsafes, logging, CLI and demo."""
