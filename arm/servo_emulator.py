@@ -507,7 +507,8 @@ class ServoEmulator:
                 for servo in chosen:
                     error, data = self._single(servo, inst, params, t_rx)
                     level = servo.table[ct.STATUS_RETURN_LEVEL.address]
-                    answer = not broadcast and (level == 2 or (level == 1 and inst == proto.INST_READ))
+                    answer = not broadcast and (
+                        level == 2 or (level == 1 and inst == proto.INST_READ))
                     if answer:
                         replies.append((servo, self._status(servo, error, data)))
             instr_wire_s = (len(packet.params) + 10) * 10.0 / line_baud
