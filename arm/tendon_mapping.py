@@ -1,0 +1,337 @@
+"""Tendon displacement (m) ↔ servo ticks, Present Load ↔ tendon tension (N), the pretension
+calibration and its persistence.
+
+Conventions: tendon displacement ``q`` is positive when the tendon is pulled in (shortened), as
+in :func:`arm.kinematics.tendon_displacements`. ``directions[i] = +1`` when increasing ticks
+winds tendon ``i`` in, ``-1`` otherwise. ``zero_offsets_ticks[i]`` is the tick reading at which
+tendon ``i`` is *just taut* (zero tension) with the arm straight; the actuator displacement
+``q_act = direction·(ticks − zero)·2π·r/4096``. With pull-only tendons of axial stiffness
+``k = E_T·A/L``, the tension is ``k·max(0, q_act − q(ψ))``; so to hold ψ with tensions τ the
+drive commands ``q_act = q(ψ) + τ/k`` (:func:`actuator_displacements`, the stretch
+compensation). Present Load sign follows the motor torque: a tendon under tension ``T`` loads
+its servo with ``direction·T·r`` (fraction of stall torque).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import math
+import os
+import tempfile
+import time
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from arm.dynamixel import control_table as ct
+from arm.errors import InvalidParameterError
+from arm.params import ArmParams
+
+CALIBRATION_FORMAT = "continuum-payload/tendon-calibration/1"
+
+
+class CalibrationError(RuntimeError):
+    """The pretension calibration could not complete, or a calibration file is invalid."""
+
+
+@dataclass(frozen=True, slots=True)
+class TendonMapping:
+    """Geometry of the drive: servo i (``ids[i]``) winds tendon i of the arm."""
+
+    ids: tuple[int, ...] = (1, 2, 3, 4)
+    pulley_radius_m: float = 0.01
+    directions: tuple[int, ...] = (1, 1, 1, 1)
+    zero_offsets_ticks: tuple[float, ...] = (2048.0, 2048.0, 2048.0, 2048.0)
+    stall_torque_nm: float = ct.STALL_TORQUE_NM
+    no_load_speed_rad_s: float = ct.NO_LOAD_SPEED_RPM * 2.0 * math.pi / 60.0
+
+    def __post_init__(self) -> None:
+        n = len(self.ids)
+        if n == 0:
+            raise InvalidParameterError("servos.ids must not be empty")
+        if len(self.directions) != n or len(self.zero_offsets_ticks) != n:
+            raise InvalidParameterError(
+                f"servos.directions and zero offsets need one entry per servo id ({n}), got "
+                f"{len(self.directions)} and {len(self.zero_offsets_ticks)}")
+        for d in self.directions:
+            if d not in (1, -1):
+                raise InvalidParameterError(
+                    f"servos.directions entries must be +1 or -1, got {d!r}")
+        for name in ("pulley_radius_m", "stall_torque_nm", "no_load_speed_rad_s"):
+            value = getattr(self, name)
+            if not (isinstance(value, int | float) and math.isfinite(value) and value > 0):
+                raise InvalidParameterError(
+                    f"servos.{name} must be a positive number, got {value!r}")
+        if not all(math.isfinite(z) for z in self.zero_offsets_ticks):
+            raise InvalidParameterError("zero offsets must be finite tick counts")
+
+    @property
+    def n(self) -> int:
+        return len(self.ids)
+
+    @property
+    def metres_per_tick(self) -> float:
+        return ct.RAD_PER_TICK * self.pulley_radius_m
+
+    @property
+    def max_tendon_speed_m_s(self) -> float:
+        """Tendon speed at the servos' no-load speed (m/s)."""
+        return self.no_load_speed_rad_s * self.pulley_radius_m
+
+    def _dirs(self) -> NDArray[np.float64]:
+        return np.asarray(self.directions, dtype=float)
+
+    def displacements_m(self, ticks: Mapping[int, float] | ArrayLike) -> NDArray[np.float64]:
+        """Actuator tendon displacements (m, shape (n,)) from tick positions (by id or array)."""
+        t = self._by_id(ticks)
+        return self._dirs() * (t - np.asarray(self.zero_offsets_ticks)) * self.metres_per_tick
+
+    def ticks(self, displacements_m: ArrayLike) -> dict[int, int]:
+        """Goal ticks (rounded) per id for actuator displacements (m, shape (n,))."""
+        q = np.asarray(displacements_m, dtype=float)
+        if q.shape != (self.n,) or not np.all(np.isfinite(q)):
+            raise InvalidParameterError(f"tendon displacements must be {self.n} finite numbers, "
+                                        f"got {q!r}")
+        t = np.asarray(self.zero_offsets_ticks) + self._dirs() * q / self.metres_per_tick
+        return {servo_id: round(float(v)) for servo_id, v in zip(self.ids, t, strict=True)}
+
+    def tensions_n(self, load_fraction: Mapping[int, float] | ArrayLike) -> NDArray[np.float64]:
+        """Tendon tensions (N, signed: < 0 means the load pushes the other way, i.e. slack plus
+        friction/noise) from Present Load fractions."""
+        load = self._by_id(load_fraction)
+        return self._dirs() * load * self.stall_torque_nm / self.pulley_radius_m
+
+    def load_fractions(self, tensions_n: ArrayLike) -> NDArray[np.float64]:
+        """Inverse of :meth:`tensions_n` (what a servo holding ``tensions_n`` reports)."""
+        tension = np.asarray(tensions_n, dtype=float)
+        return self._dirs() * tension * self.pulley_radius_m / self.stall_torque_nm
+
+    def _by_id(self, values: Mapping[int, float] | ArrayLike) -> NDArray[np.float64]:
+        if isinstance(values, Mapping):
+            missing = [i for i in self.ids if i not in values]
+            if missing:
+                raise InvalidParameterError(f"no value for servo id(s) {missing}")
+            return np.array([float(values[i]) for i in self.ids])
+        arr = np.asarray(values, dtype=float)
+        if arr.shape != (self.n,):
+            raise InvalidParameterError(f"expected {self.n} values, got shape {arr.shape}")
+        return arr
+
+    def with_zero_offsets(self, zero_offsets_ticks: Sequence[float]) -> TendonMapping:
+        return TendonMapping(self.ids, self.pulley_radius_m, self.directions,
+                             tuple(float(z) for z in zero_offsets_ticks), self.stall_torque_nm,
+                             self.no_load_speed_rad_s)
+
+    @classmethod
+    def from_mapping(cls, section: Mapping[str, Any], *, where: str = "servos") -> TendonMapping:
+        """From the ``[servos]`` TOML section: ``ids``, ``pulley_radius_m``, ``directions``,
+        ``zero_offsets_ticks`` (other keys of the section are ignored here)."""
+        ids = tuple(section.get("ids", (1, 2, 3, 4)))
+        n = len(ids)
+        try:
+            return cls(
+                ids=ids,
+                pulley_radius_m=float(section.get("pulley_radius_m", 0.01)),
+                directions=tuple(int(d) for d in section.get("directions", (1,) * n)),
+                zero_offsets_ticks=tuple(float(z) for z in
+                                         section.get("zero_offsets_ticks", (2048.0,) * n)),
+            )
+        except (TypeError, ValueError) as exc:
+            raise InvalidParameterError(f"in [{where}]: {exc}") from None
+
+
+def tendon_stretch_m(tensions_n: ArrayLike, params: ArmParams) -> NDArray[np.float64]:
+    """Elastic stretch of each tendon under tension: T / (E_T·A/L_t) (m)."""
+    return np.maximum(np.asarray(tensions_n, dtype=float), 0.0) / params.tendon_stiffness_n_per_m
+
+
+def actuator_displacements(psi: ArrayLike, params: ArmParams, *, pretension_n: float = 0.0,
+                           compensate_stretch: bool = True,
+                           tip_force_base: ArrayLike | None = None) -> NDArray[np.float64]:
+    """Actuator displacements (m, (..., n)) that hold configuration ``psi``.
+
+    ``q_act = q(ψ) + τ/k`` with τ from :func:`arm.statics.holding_tensions` (≥ the pretension)
+    when ``compensate_stretch``; else the pure kinematic ``q(ψ)`` plus the pretension stretch.
+    """
+    from arm.kinematics import tendon_displacements
+    from arm.statics import holding_tensions
+
+    q = np.asarray(tendon_displacements(psi, params), dtype=float)
+    if compensate_stretch:
+        wrench = None
+        if tip_force_base is not None:
+            wrench = np.concatenate([np.asarray(tip_force_base, dtype=float), np.zeros(3)])
+        tau = holding_tensions(psi, params, wrench=wrench, pretension_n=pretension_n)
+    else:
+        tau = np.full(q.shape, float(pretension_n))
+    return q + tendon_stretch_m(tau, params)
+
+
+# --- calibration --------------------------------------------------------------------------
+@dataclass(frozen=True, slots=True)
+class CalibrationResult:
+    zero_offsets_ticks: tuple[float, ...]
+    taut_ticks: tuple[int, ...]
+    pretension_ticks: tuple[int, ...]
+    pretension_n: float
+    measured_tensions_n: tuple[float, ...]
+
+
+def calibrate_pretension(bus: Any, mapping: TendonMapping, params: ArmParams, *,
+                         pretension_n: float = 1.0, detect_tension_n: float | None = None,
+                         step_ticks: int = 2, settle_s: float = 0.01, timeout_s: float = 30.0,
+                         max_travel_ticks: int = 4096,
+                         clock: Callable[[], float] = time.monotonic,
+                         sleep: Callable[[float], None] = time.sleep) -> CalibrationResult:
+    """Wind every tendon in (all together, so the arm stays straight) until its Present Load
+    rises above ``detect_tension_n``, then back each off until it holds ``pretension_n``.
+
+    ``bus`` is a started :class:`arm.servo_bus.ServoBus` with torque on. The returned zero
+    offsets are the just-taut points (pretension point minus the pretension stretch T/k), ready
+    for :meth:`TendonMapping.with_zero_offsets`. Raises :class:`CalibrationError` naming the
+    servo when a tendon never tightens within ``max_travel_ticks`` or the time runs out.
+    """
+    if not (math.isfinite(pretension_n) and pretension_n > 0):
+        raise CalibrationError(f"pretension must be a positive force in N, got {pretension_n}")
+    detect = 2.0 * pretension_n if detect_tension_n is None else detect_tension_n
+    if detect <= pretension_n:
+        raise CalibrationError("detect_tension_n must exceed pretension_n")
+    n = mapping.n
+    dirs = mapping.directions
+    deadline = clock() + timeout_s
+    reading = bus.read()
+    start = [_position(reading, i) for i in mapping.ids]
+    goal = list(start)
+    taut: list[int | None] = [None] * n
+
+    def tensions() -> tuple[list[float], list[int]]:
+        r = bus.read()
+        pos = [_position(r, i) for i in mapping.ids]
+        loads = {i: r.servos[i].load_fraction for i in mapping.ids}
+        return list(mapping.tensions_n(loads)), pos
+
+    while any(t is None for t in taut):
+        if clock() > deadline:
+            raise CalibrationError(f"pretension calibration timed out after {timeout_s:g} s; "
+                                   f"servos still winding: "
+                                   f"{[mapping.ids[k] for k in range(n) if taut[k] is None]}")
+        for k in range(n):
+            if taut[k] is None:
+                goal[k] += dirs[k] * step_ticks
+                if abs(goal[k] - start[k]) > max_travel_ticks:
+                    raise CalibrationError(
+                        f"servo {mapping.ids[k]}: tendon {k} never tightened within "
+                        f"{max_travel_ticks} ticks of winding; check the tendon is attached and "
+                        f"servos.directions[{k}]")
+        bus.write_goal_positions(dict(zip(mapping.ids, goal, strict=True)))
+        sleep(settle_s)
+        tension, pos = tensions()
+        for k in range(n):
+            if taut[k] is None and tension[k] >= detect:
+                taut[k] = pos[k]
+                goal[k] = pos[k]
+    # back off each tendon until it holds the pretension
+    done = [False] * n
+    while not all(done):
+        if clock() > deadline:
+            raise CalibrationError(f"pretension calibration timed out after {timeout_s:g} s "
+                                   f"while backing off")
+        tension, pos = tensions()
+        for k in range(n):
+            if not done[k]:
+                if tension[k] <= pretension_n:
+                    done[k] = True
+                    goal[k] = pos[k]
+                else:
+                    goal[k] -= dirs[k]
+        bus.write_goal_positions(dict(zip(mapping.ids, goal, strict=True)))
+        sleep(settle_s)
+    tension, pos = tensions()
+    stretch_ticks = pretension_n / params.tendon_stiffness_n_per_m / mapping.metres_per_tick
+    zeros = tuple(float(goal[k] - dirs[k] * stretch_ticks) for k in range(n))
+    return CalibrationResult(zeros, tuple(int(t) for t in taut if t is not None),
+                             tuple(goal), pretension_n, tuple(float(t) for t in tension))
+
+
+def _position(reading: Any, servo_id: int) -> int:
+    servo = reading.servos.get(servo_id)
+    if servo is None:
+        raise CalibrationError(f"servo {servo_id} did not answer during calibration")
+    return int(servo.position_ticks)
+
+
+# --- persistence --------------------------------------------------------------------------
+def save_calibration(path: str | os.PathLike[str], mapping: TendonMapping,
+                     result: CalibrationResult | None = None) -> None:
+    """Write the mapping's calibration atomically: temp file in the same directory, fsync,
+    rename over ``path``, fsync the directory. A crash leaves the old file or the new one."""
+    target = Path(path)
+    target.parent.mkdir(parents=True, exist_ok=True)
+    doc: dict[str, Any] = {
+        "format": CALIBRATION_FORMAT,
+        "ids": list(mapping.ids),
+        "pulley_radius_m": mapping.pulley_radius_m,
+        "directions": list(mapping.directions),
+        "zero_offsets_ticks": list(mapping.zero_offsets_ticks),
+        "saved_unix_s": time.time(),
+    }
+    if result is not None:
+        doc["pretension_n"] = result.pretension_n
+        doc["pretension_ticks"] = list(result.pretension_ticks)
+        doc["taut_ticks"] = list(result.taut_ticks)
+    fd, tmp = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".tmp", dir=target.parent)
+    try:
+        with os.fdopen(fd, "w", encoding="utf-8") as fh:
+            json.dump(doc, fh, indent=2)
+            fh.write("\n")
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, target)
+    except BaseException:
+        with contextlib.suppress(OSError):
+            os.unlink(tmp)
+        raise
+    dir_fd = os.open(target.parent, os.O_RDONLY)
+    try:
+        os.fsync(dir_fd)
+    finally:
+        os.close(dir_fd)
+
+
+def load_calibration(path: str | os.PathLike[str], mapping: TendonMapping) -> TendonMapping:
+    """``mapping`` with the zero offsets from a file written by :func:`save_calibration`.
+    The file must be for the same ids, pulley radius and directions."""
+    try:
+        doc = json.loads(Path(path).read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise CalibrationError(f"no tendon calibration at {path}; run the pretension "
+                               f"calibration first") from None
+    except (OSError, json.JSONDecodeError) as exc:
+        raise CalibrationError(f"cannot read tendon calibration {path}: {exc}") from None
+    if not isinstance(doc, dict) or doc.get("format") != CALIBRATION_FORMAT:
+        raise CalibrationError(f"{path} is not a tendon calibration file ({CALIBRATION_FORMAT})")
+    if list(doc.get("ids", [])) != list(mapping.ids):
+        raise CalibrationError(f"{path} is for servo ids {doc.get('ids')}, configured "
+                               f"{list(mapping.ids)}; recalibrate")
+    if list(doc.get("directions", [])) != list(mapping.directions) or \
+            not math.isclose(float(doc.get("pulley_radius_m", -1)), mapping.pulley_radius_m):
+        raise CalibrationError(f"{path} was made with other directions or pulley radius; "
+                               f"recalibrate")
+    zeros = doc.get("zero_offsets_ticks")
+    if not isinstance(zeros, list) or len(zeros) != mapping.n or \
+            not all(isinstance(z, int | float) and math.isfinite(z) for z in zeros):
+        raise CalibrationError(f"{path}: zero_offsets_ticks must be {mapping.n} finite numbers")
+    return mapping.with_zero_offsets(zeros)
+
+
+class _suppress_os:
+    def __enter__(self) -> None:
+        return None
+
+    def __exit__(self, exc_type: type[BaseException] | None, *rest: object) -> bool:
+        return exc_type is not None and issubclass(exc_type, OSError)
