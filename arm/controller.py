@@ -1,0 +1,573 @@
+"""The arm controller: configuration-space motions through the model to tendon goals.
+
+:class:`ArmController` runs at a fixed rate (default 100 Hz), either in its own thread
+(:meth:`ArmController.start` / :meth:`ArmController.stop`) or driven by the app calling
+:meth:`ArmController.tick` itself. Command methods are thread-safe, validate their input and
+raise (with no motion) on NaN, θ < 0, θ > θ_max or unreachable tip positions.
+
+Motions are minimum-jerk in the regular coordinates ``w = (u, v) = (θ cos δ, θ sin δ)``: the
+path is a straight segment in ``w`` (so θ never exceeds the larger endpoint θ and the path is
+smooth through the straight pose), the tendon displacements are linear in ``w``, and the move
+time is stretched so that the fastest tendon stays within ``speed_fraction`` of the servos'
+no-load speed. Each tick the goal ticks are additionally rate-limited, so no command path can
+ask a servo for more than that speed.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import enum
+import math
+import threading
+import time
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field, replace
+from typing import Any
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from arm.errors import ArmError, InvalidConfigurationError, OutOfWorkspaceError
+from arm.params import ArmParams
+from arm.servo_bus import BusReading, FaultKind, ServoBus, ServoBusError, ServoFault, ServoHealth
+from arm.tendon_mapping import TendonMapping, actuator_displacements
+
+MIN_JERK_PEAK_RATE = 1.875  # max of ds/dτ for s = 10τ³ − 15τ⁴ + 6τ⁵
+
+
+class DriveFaultError(ArmError, RuntimeError):
+    """A command cannot run because the drive is in fault (a servo lost or in hardware error)."""
+
+
+def minimum_jerk(tau: float) -> float:
+    """s(τ) = 10τ³ − 15τ⁴ + 6τ⁵ for τ clamped to [0, 1]."""
+    t = min(max(tau, 0.0), 1.0)
+    return t * t * t * (10.0 + t * (-15.0 + 6.0 * t))
+
+
+def psi_to_w(psi: ArrayLike) -> NDArray[np.float64]:
+    p = np.asarray(psi, dtype=float)
+    return np.stack([p[..., 0] * np.cos(p[..., 1]), p[..., 0] * np.sin(p[..., 1])], axis=-1)
+
+
+def w_to_psi(w: ArrayLike, delta_if_straight: float = 0.0) -> NDArray[np.float64]:
+    x = np.asarray(w, dtype=float)
+    theta = float(np.hypot(x[0], x[1]))
+    delta = float(np.arctan2(x[1], x[0])) if theta > 1e-12 else delta_if_straight
+    return np.array([theta, delta])
+
+
+def validate_configuration(theta_rad: float, delta_rad: float, params: ArmParams) -> None:
+    """Raise if (θ, δ) is not a finite configuration inside the workspace."""
+    for name, value in (("theta", theta_rad), ("delta", delta_rad)):
+        if isinstance(value, bool) or not isinstance(value, int | float | np.floating):
+            raise InvalidConfigurationError(f"{name} must be a number (rad), got {value!r}")
+        if not math.isfinite(value):
+            raise InvalidConfigurationError(f"{name} must be finite, got {value!r}")
+    if theta_rad < 0.0:
+        raise InvalidConfigurationError(
+            f"theta must be ≥ 0 (bend the other way with delta + 180°), got "
+            f"{math.degrees(theta_rad):.2f}°")
+    if theta_rad > params.theta_max_rad + 1e-12:
+        raise OutOfWorkspaceError(
+            f"theta {math.degrees(theta_rad):.2f}° exceeds theta_max "
+            f"{params.theta_max_deg:.2f}°")
+
+
+def validate_duration(duration_s: float) -> float:
+    if isinstance(duration_s, bool) or not isinstance(duration_s, int | float | np.floating) \
+            or not math.isfinite(duration_s) or duration_s < 0.0:
+        raise InvalidConfigurationError(f"move time must be a finite number ≥ 0 s, "
+                                        f"got {duration_s!r}")
+    return float(duration_s)
+
+
+class Mode(enum.Enum):
+    STOPPED = "stopped"  # not started
+    HOLD = "hold"
+    MOVING = "moving"
+    LIMP = "limp"  # torque off
+
+
+class MotionState(enum.Enum):
+    ACTIVE = "active"
+    DONE = "done"
+    CANCELLED = "cancelled"  # hold() or a newer command
+    FAILED = "failed"  # a drive fault stopped it
+
+
+@dataclass(frozen=True, slots=True)
+class MotionStatus:
+    motion_id: int
+    kind: str  # "configuration" | "tip_position" | "stow"
+    target_psi: tuple[float, float]
+    duration_s: float  # after rate limiting (≥ the requested time)
+    requested_duration_s: float
+    started_s: float
+    progress: float  # 0..1
+    state: MotionState
+    message: str = ""
+
+    @property
+    def finished(self) -> bool:
+        return self.state is not MotionState.ACTIVE
+
+
+@dataclass(frozen=True, slots=True)
+class ControllerSnapshot:
+    """An immutable view of the controller after a tick (SI units, psi = (θ, δ) rad)."""
+
+    time_s: float
+    mode: Mode
+    commanded_psi: tuple[float, float]
+    measured_psi: tuple[float, float] | None
+    measured_residual_m: float | None
+    commanded_tendon_displacements_m: tuple[float, ...]
+    tendon_displacements_m: tuple[float, ...] | None  # measured actuator displacements
+    tensions_n: tuple[float, ...] | None  # from Present Load
+    servo_health: Mapping[int, ServoHealth]
+    motion: MotionStatus | None
+    deadline_misses: int
+    ticks: int
+    last_tick_s: float
+    faults: tuple[ServoFault, ...]  # recent faults, newest last
+
+    @property
+    def motion_active(self) -> bool:
+        return self.motion is not None and self.motion.state is MotionState.ACTIVE
+
+    @property
+    def motion_progress(self) -> float:
+        return 1.0 if self.motion is None else self.motion.progress
+
+
+@dataclass(slots=True)
+class _Motion:
+    status: MotionStatus
+    w0: NDArray[np.float64]
+    w1: NDArray[np.float64]
+    delta_end: float
+
+
+@dataclass(slots=True)
+class _Settings:
+    pretension_n: float
+    compensate_stretch: bool
+    speed_fraction: float
+    stow_duration_s: float
+    recent_faults: int = 32
+    extra: dict[str, Any] = field(default_factory=dict)
+
+
+class ArmController:
+    """Drives the arm through a started-or-startable :class:`ServoBus`.
+
+    Args:
+        bus: the servo bus (started by :meth:`start`/:meth:`open` if not yet started).
+        mapping: tendon ↔ tick mapping (calibrated zero offsets).
+        params: arm model parameters.
+        rate_hz: control rate.
+        pretension_n: minimum tendon tension the holding tensions keep.
+        compensate_stretch: command q(ψ) + τ/k (True) or q(ψ) + pretension/k.
+        speed_fraction: fraction of the no-load tendon speed motions may use.
+        clock: time source (monotonic seconds).
+    """
+
+    def __init__(self, bus: ServoBus, mapping: TendonMapping, params: ArmParams | None = None, *,
+                 rate_hz: float = 100.0, pretension_n: float = 1.0,
+                 compensate_stretch: bool = True, speed_fraction: float = 0.8,
+                 stow_duration_s: float = 2.0,
+                 clock: Callable[[], float] = time.monotonic) -> None:
+        if not (math.isfinite(rate_hz) and 1.0 <= rate_hz <= 1000.0):
+            raise ValueError(f"servos.control_rate_hz must be within 1..1000, got {rate_hz}")
+        if not 0.0 < speed_fraction <= 1.0:
+            raise ValueError(f"speed_fraction must be in (0, 1], got {speed_fraction}")
+        if list(bus.ids) != list(mapping.ids):
+            raise ValueError(f"bus ids {list(bus.ids)} differ from mapping ids {list(mapping.ids)}")
+        self.bus = bus
+        self.mapping = mapping
+        self.params = params or ArmParams()
+        if self.params.n_tendons != mapping.n:
+            raise ValueError(f"arm has {self.params.n_tendons} tendons but {mapping.n} servos")
+        self.period_s = 1.0 / rate_hz
+        self.clock = clock
+        self._settings = _Settings(pretension_n, compensate_stretch, speed_fraction,
+                                   stow_duration_s)
+        self._lock = threading.RLock()
+        self._tick_lock = threading.Lock()
+        self._mode = Mode.STOPPED
+        self._commanded_psi = np.zeros(2)
+        self._goal_ticks: dict[int, int] | None = None
+        self._hold_ticks: dict[int, int] | None = None  # hold these exact ticks (start, limp→hold)
+        self._motion: _Motion | None = None
+        self._last_motion: MotionStatus | None = None
+        self._next_motion_id = 1
+        self._faults: list[ServoFault] = []
+        self._fault_listeners: list[Callable[[ServoFault], None]] = []
+        self._motion_listeners: list[Callable[[MotionStatus], None]] = []
+        self._snapshot: ControllerSnapshot | None = None
+        self._deadline_misses = 0
+        self._ticks = 0
+        self._last_reading: BusReading | None = None
+        self._thread: threading.Thread | None = None
+        self._stop_event = threading.Event()
+        self._faulted_ids: set[int] = set()
+        bus.add_fault_listener(self._on_bus_fault)
+
+    # -- lifecycle --------------------------------------------------------------------------
+    def open(self) -> None:
+        """Start the bus if needed and hold the servos where they are."""
+        with self._lock:
+            if self._mode is not Mode.STOPPED:
+                return
+            if not getattr(self.bus, "started", False):
+                self.bus.start()
+            reading = self.bus.read()
+            ticks = {i: s.position_ticks for i, s in reading.servos.items()}
+            self._hold_ticks = dict(ticks)
+            self._goal_ticks = dict(ticks)
+            self._mode = Mode.HOLD
+            psi = self._measure(reading)[0]
+            self._commanded_psi = np.array(psi) if psi is not None else np.zeros(2)
+            self._update_snapshot(self.clock(), reading, 0.0)
+
+    def start(self) -> None:
+        """Open and run :meth:`tick` at the control rate in a thread."""
+        self.open()
+        if self._thread is not None:
+            return
+        self._stop_event.clear()
+        self._thread = threading.Thread(target=self._run, name="arm-controller", daemon=True)
+        self._thread.start()
+
+    def stop(self) -> None:
+        """Stop the control thread (servos keep their last goal)."""
+        self._stop_event.set()
+        if self._thread is not None:
+            self._thread.join(timeout=2.0)
+            self._thread = None
+
+    def shutdown(self, stow_first: bool = True, timeout_s: float = 5.0) -> None:
+        """Safe stop: optionally stow (waiting up to ``timeout_s``), torque off, close the bus."""
+        try:
+            if stow_first and self._mode in (Mode.HOLD, Mode.MOVING):
+                with contextlib.suppress(ArmError, ServoBusError):
+                    motion = self.stow()
+                    self.wait_motion(motion.motion_id, timeout_s)
+        finally:
+            self.stop()
+            with contextlib.suppress(Exception):
+                self.limp()
+            self.bus.close()
+
+    def _run(self) -> None:
+        next_t = self.clock()
+        while not self._stop_event.is_set():
+            now = self.clock()
+            if now - next_t > self.period_s:
+                missed = int((now - next_t) / self.period_s)
+                self._deadline_misses += missed
+                next_t += missed * self.period_s
+            try:
+                self.tick(now)
+            except Exception as exc:  # keep the loop alive; report as a fault
+                self._record_fault(ServoFault(-1, FaultKind.PACKET_ERROR,
+                                              f"controller tick failed: {exc}", now))
+            next_t += self.period_s
+            delay = next_t - self.clock()
+            if delay > 0:
+                self._stop_event.wait(delay)
+
+    # -- listeners --------------------------------------------------------------------------
+    def add_fault_listener(self, callback: Callable[[ServoFault], None]) -> None:
+        """``callback(fault)`` for every servo fault event (called from the tick's thread)."""
+        self._fault_listeners.append(callback)
+
+    def add_motion_listener(self, callback: Callable[[MotionStatus], None]) -> None:
+        """``callback(status)`` when a motion finishes (DONE, CANCELLED or FAILED)."""
+        self._motion_listeners.append(callback)
+
+    def _on_bus_fault(self, fault: ServoFault) -> None:
+        self._record_fault(fault)
+
+    def _record_fault(self, fault: ServoFault) -> None:
+        with self._lock:
+            self._faults.append(fault)
+            del self._faults[: -self._settings.recent_faults]
+            if fault.kind in (FaultKind.HARDWARE_ERROR, FaultKind.LOST):
+                self._faulted_ids.add(fault.servo_id)
+                self._fail_motion(f"stopped: {fault.message}")
+            elif fault.kind is FaultKind.RECOVERED:
+                self._faulted_ids.discard(fault.servo_id)
+        for callback in list(self._fault_listeners):
+            with contextlib.suppress(Exception):
+                callback(fault)
+
+    # -- commands ---------------------------------------------------------------------------
+    def set_configuration(self, theta_rad: float, delta_rad: float,
+                          duration_s: float = 0.0, *, kind: str = "configuration") -> MotionStatus:
+        """Move to (θ, δ) in at least ``duration_s`` (stretched to respect tendon speed)."""
+        validate_configuration(theta_rad, delta_rad, self.params)
+        duration = validate_duration(duration_s)
+        target = np.array([float(theta_rad), float(delta_rad)])
+        with self._lock:
+            self._require_drive_ok()
+            now = self.clock()
+            if self._mode is Mode.LIMP:
+                self._enable_torque()
+            start_psi = self._current_command(now)
+            self._cancel_motion("superseded by a new command")
+            w0, w1 = psi_to_w(start_psi), psi_to_w(target)
+            min_duration = self._min_duration(start_psi, target)
+            status = MotionStatus(self._next_motion_id, kind,
+                                  (float(target[0]), float(target[1])),
+                                  max(duration, min_duration), duration, now, 0.0,
+                                  MotionState.ACTIVE)
+            self._next_motion_id += 1
+            self._motion = _Motion(status, w0, w1, float(target[1]))
+            self._hold_ticks = None
+            self._mode = Mode.MOVING
+            self._last_motion = status
+            return status
+
+    def set_tip_position(self, p_base_m: ArrayLike, duration_s: float = 0.0) -> MotionStatus:
+        """Move the tip to ``p_base_m`` (m, base frame) via the configuration that reaches it."""
+        from arm.kinematics import configuration_from_tip_position
+
+        p = np.asarray(p_base_m, dtype=float)
+        if p.shape != (3,) or not np.all(np.isfinite(p)):
+            raise InvalidConfigurationError(f"tip position must be 3 finite numbers (m), got "
+                                            f"{p_base_m!r}")
+        validate_duration(duration_s)
+        psi = np.asarray(configuration_from_tip_position(p, self.params), dtype=float)
+        return self.set_configuration(float(psi[0]), float(psi[1]), duration_s,
+                                      kind="tip_position")
+
+    def hold(self) -> MotionStatus | None:
+        """Stop where the arm is now (cancels a running motion); from limp: torque on, hold the
+        present pulley positions. Returns the cancelled motion, if any."""
+        with self._lock:
+            now = self.clock()
+            if self._mode is Mode.STOPPED:
+                raise DriveFaultError("controller not started: call open() or start() first")
+            if self._mode is Mode.LIMP:
+                self._enable_torque()
+                return None
+            self._commanded_psi = self._current_command(now)
+            cancelled = self._cancel_motion("cancelled by hold")
+            self._mode = Mode.HOLD
+            return cancelled
+
+    def stow(self, duration_s: float | None = None) -> MotionStatus:
+        """Straighten the arm (θ = 0), from any state (a limp arm is re-enabled first)."""
+        duration = self._settings.stow_duration_s if duration_s is None else duration_s
+        with self._lock:
+            delta = float(self._commanded_psi[1])
+        return self.set_configuration(0.0, delta, duration, kind="stow")
+
+    def limp(self) -> list[ServoFault]:
+        """Torque off every servo (the arm goes slack). Works from any state."""
+        with self._lock:
+            self._cancel_motion("cancelled: limp")
+            faults = self.bus.set_torque(False)
+            self._mode = Mode.LIMP if self._mode is not Mode.STOPPED else Mode.STOPPED
+            self._hold_ticks = None
+            return faults
+
+    def reboot_servo(self, servo_id: int) -> None:
+        """REBOOT one servo (clears its hardware error) and hold the arm where it is."""
+        with self._lock:
+            was_limp = self._mode is Mode.LIMP
+            self._cancel_motion("cancelled: servo reboot")
+            self.bus.reboot(servo_id, torque_on=not was_limp)
+            self._faulted_ids.discard(servo_id)
+            if not was_limp:
+                reading = self.bus.read()
+                self._hold_ticks = {i: s.position_ticks for i, s in reading.servos.items()}
+                self._goal_ticks = dict(self._hold_ticks)
+                psi = self._measure(reading)[0]
+                if psi is not None:
+                    self._commanded_psi = np.array(psi)
+                self._mode = Mode.HOLD
+
+    def wait_motion(self, motion_id: int, timeout_s: float) -> MotionStatus:
+        """Block until motion ``motion_id`` finishes (thread mode) or ``timeout_s`` passes."""
+        deadline = time.monotonic() + timeout_s
+        while True:
+            with self._lock:
+                status = self._last_motion
+            if status is not None and status.motion_id >= motion_id and (
+                    status.motion_id > motion_id or status.finished):
+                return status
+            if time.monotonic() > deadline:
+                raise TimeoutError(f"motion {motion_id} still running after {timeout_s:g} s")
+            time.sleep(self.period_s / 2)
+
+    def snapshot(self) -> ControllerSnapshot:
+        with self._lock:
+            if self._snapshot is None:
+                raise DriveFaultError("controller not started: call open() or start() first")
+            return self._snapshot
+
+    # -- internals --------------------------------------------------------------------------
+    def _require_drive_ok(self) -> None:
+        if self._mode is Mode.STOPPED:
+            raise DriveFaultError("controller not started: call open() or start() first")
+        if self._faulted_ids:
+            health = self.bus.health()
+            details = []
+            for servo_id in sorted(self._faulted_ids):
+                h = health.get(servo_id)
+                if h is not None and h.hardware_error:
+                    details.append(f"servo {servo_id}: {', '.join(h.hardware_error_names)}")
+                else:
+                    details.append(f"servo {servo_id}: not answering")
+            raise DriveFaultError("drive in fault (" + "; ".join(details) +
+                                  "); reboot the servo or fix the bus, then retry")
+
+    def _enable_torque(self) -> None:
+        faults = self.bus.set_torque(True)
+        if faults:
+            raise DriveFaultError("cannot enable torque: " + "; ".join(f.message for f in faults))
+        reading = self.bus.read()
+        self._hold_ticks = {i: s.position_ticks for i, s in reading.servos.items()}
+        self._goal_ticks = dict(self._hold_ticks)
+        psi = self._measure(reading)[0]
+        if psi is not None:
+            self._commanded_psi = np.array(psi)
+        self._mode = Mode.HOLD
+
+    def _current_command(self, now: float) -> NDArray[np.float64]:
+        if self._motion is not None:
+            return self._sample(self._motion, now)[0]
+        return self._commanded_psi.copy()
+
+    def _min_duration(self, psi0: NDArray[np.float64], psi1: NDArray[np.float64]) -> float:
+        q0 = self._actuator(psi0)
+        q1 = self._actuator(psi1)
+        v_max = self.mapping.max_tendon_speed_m_s * self._settings.speed_fraction
+        return float(np.max(np.abs(q1 - q0))) * MIN_JERK_PEAK_RATE / v_max
+
+    def _actuator(self, psi: NDArray[np.float64]) -> NDArray[np.float64]:
+        return np.asarray(actuator_displacements(
+            psi, self.params, pretension_n=self._settings.pretension_n,
+            compensate_stretch=self._settings.compensate_stretch), dtype=float)
+
+    def _sample(self, motion: _Motion, now: float) -> tuple[NDArray[np.float64], float]:
+        status = motion.status
+        tau = 1.0 if status.duration_s <= 0 else (now - status.started_s) / status.duration_s
+        tau = min(max(tau, 0.0), 1.0)
+        w = motion.w0 + (motion.w1 - motion.w0) * minimum_jerk(tau)
+        return w_to_psi(w, motion.delta_end), tau
+
+    def _cancel_motion(self, message: str) -> MotionStatus | None:
+        return self._finish_motion(MotionState.CANCELLED, message)
+
+    def _fail_motion(self, message: str) -> MotionStatus | None:
+        if self._motion is not None:
+            self._commanded_psi = self._current_command(self.clock())
+            self._mode = Mode.HOLD
+        return self._finish_motion(MotionState.FAILED, message)
+
+    def _finish_motion(self, state: MotionState, message: str) -> MotionStatus | None:
+        motion = self._motion
+        if motion is None:
+            return None
+        now = self.clock()
+        if state is not MotionState.DONE:
+            self._commanded_psi = self._sample(motion, now)[0]
+        progress = 1.0 if state is MotionState.DONE else self._sample(motion, now)[1]
+        status = replace(motion.status, state=state, progress=progress, message=message)
+        self._motion = None
+        self._last_motion = status
+        if self._mode is Mode.MOVING:
+            self._mode = Mode.HOLD
+        for callback in list(self._motion_listeners):
+            with contextlib.suppress(Exception):
+                callback(status)
+        return status
+
+    def _measure(self, reading: BusReading) -> tuple[tuple[float, float] | None, float | None,
+                                                      NDArray[np.float64] | None,
+                                                      NDArray[np.float64] | None]:
+        from arm.kinematics import configuration_from_tendons
+
+        if set(reading.servos) != set(self.mapping.ids):
+            return None, None, None, None
+        q_act = self.mapping.displacements_m({i: s.position_ticks
+                                              for i, s in reading.servos.items()})
+        tensions = self.mapping.tensions_n({i: s.load_fraction for i, s in reading.servos.items()})
+        q_geom = q_act - np.maximum(tensions, 0.0) / self.params.tendon_stiffness_n_per_m
+        try:
+            psi, residual = configuration_from_tendons(q_geom, self.params)
+        except ArmError:
+            return None, None, q_act, tensions
+        psi = np.asarray(psi, dtype=float)
+        return ((float(psi[0]), float(psi[1])), float(np.max(np.abs(residual))), q_act,
+                tensions)
+
+    def tick(self, now: float | None = None) -> ControllerSnapshot:
+        """One control step: read the servos, advance the motion, write goals, publish."""
+        with self._tick_lock:
+            t0 = time.perf_counter()
+            now = self.clock() if now is None else now
+            if self._mode is Mode.STOPPED:
+                raise DriveFaultError("controller not started: call open() or start() first")
+            reading = self.bus.read(now)  # faults arrive via the listener
+            with self._lock:
+                finished = False
+                if self._motion is not None:
+                    psi, tau = self._sample(self._motion, now)
+                    self._motion.status = replace(self._motion.status, progress=tau)
+                    self._last_motion = self._motion.status
+                    self._commanded_psi = psi
+                    finished = tau >= 1.0
+                goals = self._goal_for_tick()
+            if goals is not None:
+                try:
+                    self.bus.write_goal_positions(goals)
+                except ServoBusError as exc:
+                    self._record_fault(ServoFault(-1, FaultKind.NO_REPLY, str(exc), now))
+            with self._lock:
+                if finished and self._motion is not None:
+                    self._finish_motion(MotionState.DONE, "done")
+                self._ticks += 1
+                elapsed = time.perf_counter() - t0
+                if elapsed > self.period_s and self._thread is None:
+                    self._deadline_misses += 1
+                self._update_snapshot(now, reading, elapsed)
+                assert self._snapshot is not None
+                return self._snapshot
+
+    def _goal_for_tick(self) -> dict[int, int] | None:
+        if self._mode is Mode.LIMP:
+            return None
+        if self._hold_ticks is not None:
+            desired = dict(self._hold_ticks)
+        else:
+            desired = self.mapping.ticks(self._actuator(self._commanded_psi))
+        previous = self._goal_ticks or desired
+        max_step = (self.mapping.no_load_speed_rad_s / (2 * math.pi) * 4096.0
+                    * self.period_s * 1.05)
+        goals = {}
+        for servo_id, goal in desired.items():
+            prev = previous.get(servo_id, goal)
+            step = max(-max_step, min(max_step, goal - prev))
+            goals[servo_id] = round(prev + step)
+        self._goal_ticks = goals
+        return goals
+
+    def _update_snapshot(self, now: float, reading: BusReading, elapsed: float) -> None:
+        psi_m, residual, q_act, tensions = self._measure(reading)
+        commanded_q = tuple(float(x) for x in self._actuator(self._commanded_psi))
+        motion = self._motion.status if self._motion is not None else self._last_motion
+        self._snapshot = ControllerSnapshot(
+            time_s=now, mode=self._mode,
+            commanded_psi=(float(self._commanded_psi[0]), float(self._commanded_psi[1])),
+            measured_psi=psi_m, measured_residual_m=residual,
+            commanded_tendon_displacements_m=commanded_q,
+            tendon_displacements_m=None if q_act is None else tuple(float(x) for x in q_act),
+            tensions_n=None if tensions is None else tuple(float(x) for x in tensions),
+            servo_health=self.bus.health(), motion=motion,
+            deadline_misses=self._deadline_misses, ticks=self._ticks, last_tick_s=elapsed,
+            faults=tuple(self._faults))
