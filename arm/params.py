@@ -60,9 +60,7 @@ class ArmParams:
             value = getattr(self, name)
             _check_real(name, value)
             if not value > 0.0:
-                raise InvalidParameterError(
-                    f"arm parameter {name} must be positive, got {value!r}"
-                )
+                raise InvalidParameterError(f"arm parameter {name} must be positive, got {value!r}")
         if self.theta_max_rad > math.pi:
             raise InvalidParameterError(
                 f"arm parameter theta_max_rad must be at most π (180°), got {self.theta_max_rad!r}"

@@ -13,9 +13,7 @@ import sys
 from collections.abc import Sequence
 
 # Modules providing subcommands, in the order `--help` lists them.
-COMMAND_MODULES: tuple[str, ...] = (
-    "payload_app.cmd_model",
-)
+COMMAND_MODULES: tuple[str, ...] = ("payload_app.cmd_model",)
 
 
 def build_parser() -> argparse.ArgumentParser:
