@@ -505,7 +505,10 @@ class ServoEmulator:
                 chosen = list(by_id.values()) if broadcast else \
                     [by_id[target]] if target in by_id else []
                 for servo in chosen:
+                    alert_before = servo.hardware_error  # REBOOT answers before rebooting
                     error, data = self._single(servo, inst, params, t_rx)
+                    if inst in (proto.INST_REBOOT, proto.INST_FACTORY_RESET) and alert_before:
+                        error |= proto.ERROR_ALERT
                     level = servo.table[ct.STATUS_RETURN_LEVEL.address]
                     answer = not broadcast and (
                         level == 2 or (level == 1 and inst == proto.INST_READ))
