@@ -1,0 +1,244 @@
+"""DynamixelBus on the real SDK over the emulator's pty: start-up, cyclic I/O, faults."""
+
+from __future__ import annotations
+
+import threading
+import time
+
+import pytest
+from servo_rig import IDS, make_config, wait_until
+
+from arm.dynamixel import control_table as ct
+from arm.servo_bus import (
+    BusConfig,
+    DynamixelBus,
+    FaultKind,
+    ServoFault,
+    ServoHardwareError,
+    ServoModelError,
+    ServoNotFoundError,
+    ServoPortError,
+    open_servo_bus,
+)
+from arm.servo_emulator import ServoEmulator
+
+
+def test_start_configures_every_servo_then_enables_torque(
+        emulator: ServoEmulator, bus: DynamixelBus) -> None:
+    for servo_id in IDS:
+        assert emulator.register(servo_id, ct.OPERATING_MODE) == ct.OPERATING_MODE_EXTENDED_POSITION
+        assert emulator.register(servo_id, ct.RETURN_DELAY_TIME) == 0
+        assert emulator.register(servo_id, ct.SHUTDOWN) == ct.SHUTDOWN_DEFAULT
+        assert emulator.register(servo_id, ct.TORQUE_ENABLE) == 1
+
+
+def test_profile_is_written_after_the_operating_mode(emulator: ServoEmulator) -> None:
+    config = make_config(emulator.port_path, profile_velocity_rad_s=3.0,
+                         profile_acceleration_rad_s2=20.0)
+    with DynamixelBus(config):
+        # a mode change resets the profile, so these survive only if written afterwards
+        assert emulator.register(1, ct.PROFILE_VELOCITY) == round(3.0 * 60 / 6.283185 / 0.229)
+        assert emulator.register(1, ct.PROFILE_ACCELERATION) > 0
+
+
+def test_a_missing_servo_is_a_start_up_error_naming_its_id(emulator: ServoEmulator) -> None:
+    bus = DynamixelBus(make_config(emulator.port_path, ids=(1, 2, 7)))
+    with pytest.raises(ServoNotFoundError, match=r"servo id\(s\) 7 did not answer") as info:
+        bus.start()
+    assert info.value.missing_ids == (7,)
+    assert emulator.torque_enabled()[1] is False
+
+
+def test_a_wrong_model_number_is_a_start_up_error() -> None:
+    emu = ServoEmulator([1], model_number=1020)
+    emu.start()
+    try:
+        with pytest.raises(ServoModelError, match="servo 1 is model 1020, expected 1060"):
+            DynamixelBus(make_config(emu.port_path, ids=(1,))).start()
+    finally:
+        emu.stop()
+
+
+def test_a_servo_in_error_at_start_is_rebooted_and_reported(emulator: ServoEmulator) -> None:
+    emulator.inject_hardware_error(3, ct.HW_ERROR_OVERLOAD)
+    bus = DynamixelBus(make_config(emulator.port_path))
+    seen: list[ServoFault] = []
+    bus.add_fault_listener(seen.append)
+    with bus:
+        assert [f.servo_id for f in seen if f.kind is FaultKind.HARDWARE_ERROR] == [3]
+        assert emulator.register(3, ct.HARDWARE_ERROR_STATUS) == 0
+        assert emulator.torque_enabled()[3] is True
+
+
+def test_a_servo_in_error_at_start_can_be_refused(emulator: ServoEmulator) -> None:
+    emulator.inject_hardware_error(2, ct.HW_ERROR_OVERHEATING)
+    bus = DynamixelBus(make_config(emulator.port_path, reboot_on_start_error=False))
+    with pytest.raises(ServoHardwareError, match="servo 2 is in hardware error"):
+        bus.start()
+
+
+def test_an_unopenable_port_is_a_port_error() -> None:
+    with pytest.raises(ServoPortError, match="/nonexistent/tty"):
+        DynamixelBus(BusConfig(port="/nonexistent/tty")).start()
+
+
+def test_a_baud_rate_the_sdk_cannot_set_is_rejected_in_the_config() -> None:
+    with pytest.raises(ValueError, match=r"servos\.baud 1234"):
+        BusConfig(port="x", baud=1234)
+
+
+def test_a_move_reads_back_position_and_load(emulator: ServoEmulator, bus: DynamixelBus) -> None:
+    bus.write_goal_positions({1: 2548, 2: 1548, 3: 2048, 4: 6144})
+    emulator.set_load_fraction(2, -0.25)
+    assert wait_until(lambda: bus.read().servos[4].position_ticks == 6144, 3.0)
+    reading = bus.read()
+    assert {i: s.position_ticks for i, s in reading.servos.items()} == {
+        1: 2548, 2: 1548, 3: 2048, 4: 6144}
+    assert reading.servos[2].load_fraction == pytest.approx(-0.25)
+    assert reading.faults == ()
+
+
+def test_velocity_is_reported_while_moving(emulator: ServoEmulator, bus: DynamixelBus) -> None:
+    bus.write_goal_positions({1: 2048 + 4096})
+    time.sleep(0.2)
+    velocity = bus.read().servos[1].velocity_rad_s
+    assert 4.0 < velocity < 6.5  # ≈ no-load speed, 57 rpm = 6 rad/s
+
+
+def test_slow_read_reports_voltage_and_temperature(emulator: ServoEmulator) -> None:
+    emulator.set_input_voltage(1, 11.8)
+    emulator.set_temperature(1, 41.0)
+    with DynamixelBus(make_config(emulator.port_path, slow_read_period_s=0.0)) as bus:
+        bus.read()
+        health = bus.health()[1]
+        assert health.input_voltage_v == pytest.approx(11.8)
+        assert health.temperature_c == 41.0
+
+
+def test_a_silent_servo_is_reported_then_dropped_and_the_others_still_read(
+        emulator: ServoEmulator, bus: DynamixelBus) -> None:
+    emulator.inject_no_reply(2)
+    kinds = []
+    for _ in range(3):
+        reading = bus.read()
+        assert set(reading.servos) == {1, 3, 4}
+        kinds.extend(f.kind for f in reading.faults if f.servo_id == 2)
+    assert kinds == [FaultKind.NO_REPLY] * 3 + [FaultKind.LOST]
+    assert bus.health()[2].responding is False
+    started = time.perf_counter()
+    assert set(bus.read().servos) == {1, 3, 4}
+    assert time.perf_counter() - started < 0.004  # a lost servo no longer costs a timeout
+
+
+def test_a_silent_servo_that_answers_again_is_recovered(
+        emulator: ServoEmulator) -> None:
+    with DynamixelBus(make_config(emulator.port_path, reping_period_s=0.05)) as bus:
+        emulator.inject_no_reply(1)
+        for _ in range(3):
+            bus.read()
+        emulator.inject_no_reply(1, False)
+        time.sleep(0.06)
+        reading = bus.read()
+        assert [f.kind for f in reading.faults] == [FaultKind.RECOVERED]
+        assert set(bus.read().servos) == set(IDS)
+
+
+def test_a_corrupted_status_packet_is_a_corrupt_packet_fault(
+        emulator: ServoEmulator, bus: DynamixelBus) -> None:
+    emulator.inject_corrupt_crc(4)
+    reading = bus.read()
+    assert [(f.servo_id, f.kind) for f in reading.faults] == [(4, FaultKind.CORRUPT_PACKET)]
+    assert set(reading.servos) == {1, 2, 3}
+
+
+def test_overload_is_a_hardware_error_event_with_torque_off(
+        emulator: ServoEmulator, bus: DynamixelBus) -> None:
+    emulator.inject_hardware_error(3, ct.HW_ERROR_OVERLOAD)
+    reading = bus.read()
+    (fault,) = reading.faults
+    assert fault.servo_id == 3 and fault.kind is FaultKind.HARDWARE_ERROR
+    assert "overload" in fault.message and "torque is off" in fault.message
+    assert bus.health()[3].torque_on is False and emulator.torque_enabled()[3] is False
+    assert bus.read().faults == ()  # reported once, on the change
+
+
+def test_overheating_shuts_the_servo_down(emulator: ServoEmulator, bus: DynamixelBus) -> None:
+    emulator.set_temperature(2, 80.0)
+    assert wait_until(lambda: any(f.kind is FaultKind.HARDWARE_ERROR and "overheating" in
+                                  f.message for f in bus.read().faults), 1.0)
+    assert emulator.torque_enabled()[2] is False
+
+
+def test_a_voltage_drop_is_reported_but_keeps_torque(emulator: ServoEmulator,
+                                                     bus: DynamixelBus) -> None:
+    emulator.set_input_voltage(1, 5.0)
+    assert wait_until(lambda: any("input voltage error" in f.message
+                                  for f in bus.read().faults), 1.0)
+    assert emulator.torque_enabled()[1] is True  # not in the default Shutdown bits
+    assert bus.health()[1].hardware_error_names == ("input voltage error",)
+
+
+def test_reboot_clears_the_error_and_keeps_the_multi_turn_position(
+        emulator: ServoEmulator, bus: DynamixelBus) -> None:
+    bus.write_goal_positions({4: 2048 + 2 * 4096 + 10})
+    assert wait_until(lambda: bus.read().servos[4].position_ticks == 2048 + 2 * 4096 + 10, 4.0)
+    emulator.inject_hardware_error(4, ct.HW_ERROR_OVERLOAD)
+    bus.read()
+    bus.reboot(4, torque_on=True)
+    reading = bus.read()
+    assert reading.servos[4].hardware_error == 0
+    assert reading.servos[4].position_ticks == 2048 + 2 * 4096 + 10
+    assert emulator.torque_enabled()[4] is True
+    assert emulator.register(4, ct.OPERATING_MODE) == ct.OPERATING_MODE_EXTENDED_POSITION
+    bus.write_goal_positions({4: 2048 + 2 * 4096 + 110})
+    assert wait_until(lambda: bus.read().servos[4].position_ticks == 2048 + 2 * 4096 + 110, 1.0)
+
+
+def test_close_turns_torque_off(emulator: ServoEmulator, bus: DynamixelBus) -> None:
+    bus.close()
+    assert not any(emulator.torque_enabled().values())
+    bus.close()  # idempotent
+
+
+def test_the_port_handler_waits_instead_of_spinning(emulator: ServoEmulator) -> None:
+    config = make_config(emulator.port_path, latency_timer_ms=25.0)
+    with DynamixelBus(config) as bus:
+        emulator.inject_no_reply(1)
+        cpu0, wall0 = time.thread_time(), time.perf_counter()
+        bus.read()  # waits ≈ 52 ms for servo 1
+        cpu, wall = time.thread_time() - cpu0, time.perf_counter() - wall0
+    assert wall > 0.04
+    assert cpu < 0.5 * wall
+
+
+def test_commands_from_another_thread_are_serialised(emulator: ServoEmulator,
+                                                     bus: DynamixelBus) -> None:
+    errors: list[BaseException] = []
+
+    def reader() -> None:
+        try:
+            for _ in range(50):
+                assert set(bus.read().servos) == set(IDS)
+        except BaseException as exc:
+            errors.append(exc)
+
+    thread = threading.Thread(target=reader)
+    thread.start()
+    for _ in range(20):
+        bus.set_torque(True, [1])
+    thread.join(5.0)
+    assert errors == []
+
+
+def test_the_factory_opens_an_emulated_bus() -> None:
+    opened = open_servo_bus("emulated", ids=(1, 2), latency_timer_ms=2.0)
+    try:
+        opened.bus.start()
+        assert set(opened.bus.read().servos) == {1, 2}
+    finally:
+        opened.close()
+
+
+def test_the_factory_rejects_an_unknown_driver() -> None:
+    with pytest.raises(ValueError, match=r'servos\.driver must be "dynamixel" or "emulated"'):
+        open_servo_bus("can")
