@@ -212,6 +212,7 @@ class ArmController:
         self._thread: threading.Thread | None = None
         self._stop_event = threading.Event()
         self._faulted_ids: set[int] = set()
+        self._last_goal_s: float | None = None
         bus.add_fault_listener(self._on_bus_fault)
 
     # -- lifecycle --------------------------------------------------------------------------
@@ -443,10 +444,19 @@ class ArmController:
         return self._commanded_psi.copy()
 
     def _min_duration(self, psi0: NDArray[np.float64], psi1: NDArray[np.float64]) -> float:
-        q0 = self._actuator(psi0)
-        q1 = self._actuator(psi1)
+        """Shortest minimum-jerk time keeping every tendon within the speed limit.
+
+        The commanded q_act(s) is not linear along the path (holding tensions switch between
+        tendons), so the bound uses the largest |dq_act/ds| sampled along the path:
+        |q̇| ≤ max|dq/ds| · 1.875 / T."""
+        s = np.linspace(0.0, 1.0, 65)
+        w0, w1 = psi_to_w(psi0), psi_to_w(psi1)
+        w = w0[None, :] + (w1 - w0)[None, :] * s[:, None]
+        psi = np.stack([np.hypot(w[:, 0], w[:, 1]), np.arctan2(w[:, 1], w[:, 0])], axis=-1)
+        q = self._actuator(psi)
+        slope = np.max(np.abs(np.diff(q, axis=0))) / (s[1] - s[0])
         v_max = self.mapping.max_tendon_speed_m_s * self._settings.speed_fraction
-        return float(np.max(np.abs(q1 - q0))) * MIN_JERK_PEAK_RATE / v_max
+        return float(slope) * MIN_JERK_PEAK_RATE / v_max
 
     def _actuator(self, psi: NDArray[np.float64]) -> NDArray[np.float64]:
         return np.asarray(actuator_displacements(
@@ -522,7 +532,7 @@ class ArmController:
                     self._last_motion = self._motion.status
                     self._commanded_psi = psi
                     finished = tau >= 1.0
-                goals = self._goal_for_tick()
+                goals = self._goal_for_tick(now)
             if goals is not None:
                 try:
                     self.bus.write_goal_positions(goals)
@@ -539,21 +549,25 @@ class ArmController:
                 assert self._snapshot is not None
                 return self._snapshot
 
-    def _goal_for_tick(self) -> dict[int, int] | None:
+    def _goal_for_tick(self, now: float) -> dict[int, int] | None:
         if self._mode is Mode.LIMP:
+            self._last_goal_s = None
             return None
         if self._hold_ticks is not None:
             desired = dict(self._hold_ticks)
         else:
             desired = self.mapping.ticks(self._actuator(self._commanded_psi))
         previous = self._goal_ticks or desired
-        max_step = (self.mapping.no_load_speed_rad_s / (2 * math.pi) * 4096.0
-                    * self.period_s * 1.05)
+        # never ask a servo for more than its no-load speed over the time since the last tick
+        dt = self.period_s if self._last_goal_s is None else \
+            min(max(now - self._last_goal_s, 0.0), 5.0 * self.period_s)
+        self._last_goal_s = now
+        max_step = self.mapping.no_load_speed_rad_s / (2 * math.pi) * 4096.0 * dt
         goals = {}
         for servo_id, goal in desired.items():
             prev = previous.get(servo_id, goal)
             step = max(-max_step, min(max_step, goal - prev))
-            goals[servo_id] = round(prev + step)
+            goals[servo_id] = prev + int(step)  # truncate: rounding could exceed the limit
         self._goal_ticks = goals
         return goals
 

@@ -1,0 +1,360 @@
+"""ArmController over the real SDK, the emulator and the arm plant."""
+
+from __future__ import annotations
+
+import itertools
+import math
+import time
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from arm import ArmParams
+from arm.controller import (
+    MIN_JERK_PEAK_RATE,
+    ArmController,
+    DriveFaultError,
+    Mode,
+    MotionState,
+    MotionStatus,
+    minimum_jerk,
+    psi_to_w,
+    w_to_psi,
+)
+from arm.dynamixel import control_table as ct
+from arm.errors import InvalidConfigurationError, OutOfWorkspaceError, UnreachableError
+from arm.kinematics import tip_position, tip_rotation
+from arm.plant import ArmPlant
+from arm.servo_bus import DynamixelBus, ServoFault
+from arm.servo_emulator import ServoEmulator
+from arm.tendon_mapping import TendonMapping
+
+Rig = tuple[ServoEmulator, DynamixelBus, ArmPlant]
+
+
+def run(controller: ArmController, seconds: float) -> None:
+    """Tick at the control rate from the test's thread for ``seconds``."""
+    end = time.monotonic() + seconds
+    next_t = time.monotonic()
+    while time.monotonic() < end:
+        controller.tick()
+        next_t += controller.period_s
+        time.sleep(max(0.0, next_t - time.monotonic()))
+
+
+def run_until_done(controller: ArmController, motion: MotionStatus,
+                   timeout_s: float = 5.0) -> MotionStatus:
+    end = time.monotonic() + timeout_s
+    while time.monotonic() < end:
+        snap = controller.tick()
+        if snap.motion is not None and snap.motion.motion_id == motion.motion_id and \
+                snap.motion.finished:
+            return snap.motion
+        time.sleep(controller.period_s)
+    raise AssertionError(f"motion {motion.motion_id} did not finish in {timeout_s} s")
+
+
+@pytest.fixture
+def controller(plant_rig: Rig, mapping: TendonMapping, params: ArmParams) -> ArmController:
+    _emu, bus, _plant = plant_rig
+    c = ArmController(bus, mapping, params, pretension_n=1.0)
+    c.open()
+    return c
+
+
+# -- pure trajectory pieces ------------------------------------------------------------------
+def test_minimum_jerk_starts_and_ends_at_rest() -> None:
+    assert minimum_jerk(0.0) == 0.0 and minimum_jerk(1.0) == 1.0
+    h = 1e-6
+    assert (minimum_jerk(h) - minimum_jerk(0.0)) / h == pytest.approx(0.0, abs=1e-5)
+    assert (minimum_jerk(1.0) - minimum_jerk(1.0 - h)) / h == pytest.approx(0.0, abs=1e-5)
+
+
+def test_minimum_jerk_peak_rate_is_at_mid_move() -> None:
+    h = 1e-6
+    rates = [(minimum_jerk(t + h) - minimum_jerk(t)) / h for t in np.linspace(0, 1 - h, 2001)]
+    assert max(rates) == pytest.approx(MIN_JERK_PEAK_RATE, rel=1e-4)
+
+
+@settings(max_examples=100, deadline=None)
+@given(st.floats(0, math.pi / 2), st.floats(-math.pi, math.pi))
+def test_w_coordinates_round_trip(theta: float, delta: float) -> None:
+    psi = w_to_psi(psi_to_w(np.array([theta, delta])), delta)
+    assert psi[0] == pytest.approx(theta, abs=1e-12)
+    if theta > 1e-9:
+        assert math.cos(psi[1] - delta) == pytest.approx(1.0, abs=1e-9)
+
+
+# -- motions ---------------------------------------------------------------------------------
+def test_a_move_reaches_the_configuration_measured_from_encoders(
+        controller: ArmController, plant_rig: Rig) -> None:
+    motion = controller.set_configuration(math.radians(30), math.radians(45), 0.4)
+    final = run_until_done(controller, motion)
+    run(controller, 0.1)
+    assert final.state is MotionState.DONE and final.progress == 1.0
+    snap = controller.snapshot()
+    assert snap.measured_psi is not None
+    assert math.degrees(snap.measured_psi[0]) == pytest.approx(30.0, abs=0.5)
+    assert math.degrees(snap.measured_psi[1]) == pytest.approx(45.0, abs=1.0)
+    actual = plant_rig[2].configuration()
+    assert math.degrees(actual[0]) == pytest.approx(30.0, abs=0.5)
+
+
+def test_tension_estimates_follow_present_load(controller: ArmController,
+                                               plant_rig: Rig) -> None:
+    run_until_done(controller, controller.set_configuration(math.radians(45), 0.0, 0.3))
+    run(controller, 0.1)
+    estimated = np.array(controller.snapshot().tensions_n)
+    assert estimated == pytest.approx(plant_rig[2].tensions_n(), abs=0.2)
+    assert estimated[0] > 3.0  # the tendon on the inside of the bend holds the arm
+
+
+def test_progress_is_observable_and_rises_to_one(controller: ArmController) -> None:
+    motion = controller.set_configuration(math.radians(20), 0.0, 0.3)
+    progress = []
+    while True:
+        snap = controller.tick()
+        assert snap.motion is not None
+        progress.append(snap.motion_progress)
+        if snap.motion.finished:
+            break
+        time.sleep(controller.period_s)
+    assert progress == sorted(progress) and progress[-1] == 1.0
+    assert 0.0 < progress[len(progress) // 2] < 1.0
+    assert snap.motion.motion_id == motion.motion_id and not snap.motion_active
+
+
+def test_a_too_fast_request_is_stretched_to_the_tendon_speed_limit(
+        controller: ArmController, mapping: TendonMapping) -> None:
+    motion = controller.set_configuration(math.radians(80), 0.0, 0.0)
+    q_max = max(abs(x) for x in controller._actuator(np.array([math.radians(80), 0.0]))
+                - np.array(controller._actuator(np.zeros(2))))
+    assert motion.requested_duration_s == 0.0
+    assert motion.duration_s >= q_max * MIN_JERK_PEAK_RATE / (0.8 * mapping.max_tendon_speed_m_s)
+
+
+def test_a_slow_enough_request_keeps_its_duration(controller: ArmController) -> None:
+    motion = controller.set_configuration(math.radians(10), 0.0, 3.0)
+    assert motion.duration_s == 3.0
+
+
+def test_goal_ticks_never_exceed_the_speed_limit(plant_rig: Rig, mapping: TendonMapping,
+                                                  params: ArmParams) -> None:
+    fake_now = [time.monotonic()]
+    c = ArmController(plant_rig[1], mapping, params, clock=lambda: fake_now[0])
+    c.open()
+    goals: list[dict[int, int]] = []
+    original = c.bus.write_goal_positions
+
+    def record(g: dict[int, int]) -> None:
+        goals.append(dict(g))
+        original(g)
+
+    c.bus.write_goal_positions = record  # type: ignore[method-assign]
+    for target in ((math.radians(60), 2.0), (math.radians(60), -1.0)):
+        motion = c.set_configuration(*target, 0.0)
+        while not c.tick(fake_now[0]).motion.finished:  # type: ignore[union-attr]
+            fake_now[0] += c.period_s  # exactly one period per tick
+            time.sleep(c.period_s / 4)
+        assert motion.duration_s > 0.2
+    speed_limit_ticks = 0.8 * mapping.no_load_speed_rad_s / (2 * math.pi) * 4096 * c.period_s
+    steps = [abs(b[i] - a[i]) for a, b in itertools.pairwise(goals) for i in a]
+    assert max(steps) <= speed_limit_ticks + 1  # +1: rounding to whole ticks
+    assert max(steps) > 0.5 * speed_limit_ticks  # the move did use the allowed speed
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.floats(0, math.pi / 2), st.floats(-4, 4), st.floats(0, math.pi / 2), st.floats(-4, 4),
+       st.floats(0, 1))
+def test_planned_paths_stay_inside_theta_max(theta0: float, delta0: float, theta1: float,
+                                             delta1: float, tau: float) -> None:
+    w0, w1 = psi_to_w(np.array([theta0, delta0])), psi_to_w(np.array([theta1, delta1]))
+    psi = w_to_psi(w0 + (w1 - w0) * minimum_jerk(tau))
+    assert psi[0] <= max(theta0, theta1) + 1e-12 <= ArmParams().theta_max_rad + 1e-12
+
+
+def test_set_tip_position_puts_the_tip_there(controller: ArmController, plant_rig: Rig,
+                                             params: ArmParams) -> None:
+    target = np.asarray(tip_position(np.array([math.radians(35), math.radians(-60)]), params))
+    run_until_done(controller, controller.set_tip_position(target, 0.3))
+    run(controller, 0.1)
+    assert np.linalg.norm(plant_rig[2].tip_position_base_m() - target) < 0.003
+
+
+@pytest.mark.parametrize(("theta", "delta", "duration", "error"), [
+    (math.nan, 0.0, 1.0, InvalidConfigurationError),
+    (0.3, math.inf, 1.0, InvalidConfigurationError),
+    (0.3, 0.0, math.nan, InvalidConfigurationError),
+    (0.3, 0.0, -1.0, InvalidConfigurationError),
+    (-0.1, 0.0, 1.0, InvalidConfigurationError),
+    (math.radians(95), 0.0, 1.0, OutOfWorkspaceError),
+])
+def test_bad_requests_are_rejected_without_motion(controller: ArmController, theta: float,
+                                                  delta: float, duration: float,
+                                                  error: type[Exception]) -> None:
+    before = controller.tick()
+    with pytest.raises(error):
+        controller.set_configuration(theta, delta, duration)
+    after = controller.tick()
+    assert after.mode is Mode.HOLD and after.motion is None
+    assert after.commanded_psi == before.commanded_psi
+
+
+def test_an_unreachable_tip_position_is_rejected_without_motion(
+        controller: ArmController) -> None:
+    with pytest.raises(UnreachableError):
+        controller.set_tip_position([0.0, 0.0, 0.5], 1.0)
+    with pytest.raises(InvalidConfigurationError):
+        controller.set_tip_position([0.0, math.nan, 0.2], 1.0)
+    assert controller.tick().motion is None
+
+
+def test_hold_stops_a_motion_where_it_is(controller: ArmController) -> None:
+    motion = controller.set_configuration(math.radians(60), 0.0, 1.0)
+    run(controller, 0.4)
+    cancelled = controller.hold()
+    assert cancelled is not None and cancelled.motion_id == motion.motion_id
+    assert cancelled.state is MotionState.CANCELLED and 0.0 < cancelled.progress < 1.0
+    held = controller.tick().commanded_psi
+    run(controller, 0.2)
+    snap = controller.snapshot()
+    assert snap.mode is Mode.HOLD and snap.commanded_psi == held
+    assert 5.0 < math.degrees(held[0]) < 55.0
+
+
+def test_a_new_command_supersedes_the_running_one(controller: ArmController) -> None:
+    first = controller.set_configuration(math.radians(60), 0.0, 1.0)
+    finished: list[MotionStatus] = []
+    controller.add_motion_listener(finished.append)
+    run(controller, 0.2)
+    second = controller.set_configuration(math.radians(10), 1.0, 0.3)
+    assert [(m.motion_id, m.state) for m in finished] == [(first.motion_id,
+                                                            MotionState.CANCELLED)]
+    assert run_until_done(controller, second).state is MotionState.DONE
+
+
+@pytest.mark.parametrize("state", ["hold", "moving", "limp"])
+def test_stow_straightens_the_arm_from_any_state(controller: ArmController, plant_rig: Rig,
+                                                 state: str) -> None:
+    run_until_done(controller, controller.set_configuration(math.radians(40), 0.5, 0.3))
+    if state == "moving":
+        controller.set_configuration(math.radians(70), -0.5, 1.0)
+        run(controller, 0.2)
+    elif state == "limp":
+        controller.limp()
+        run(controller, 0.1)
+    motion = controller.stow(0.3)
+    assert run_until_done(controller, motion).state is MotionState.DONE
+    run(controller, 0.1)
+    assert math.degrees(plant_rig[2].configuration()[0]) < 1.5
+    assert all(plant_rig[0].torque_enabled().values())
+
+
+@pytest.mark.parametrize("state", ["hold", "moving", "limp"])
+def test_limp_turns_every_servo_off_from_any_state(controller: ArmController, plant_rig: Rig,
+                                                   state: str) -> None:
+    if state != "hold":
+        controller.set_configuration(math.radians(40), 0.0, 1.0)
+        run(controller, 0.2)
+    if state == "limp":
+        controller.limp()
+    controller.limp()
+    snap = controller.tick()
+    assert snap.mode is Mode.LIMP and not snap.motion_active
+    assert not any(plant_rig[0].torque_enabled().values())
+
+
+def test_hold_after_limp_re_enables_torque_where_the_arm_is(controller: ArmController,
+                                                            plant_rig: Rig) -> None:
+    controller.limp()
+    controller.hold()
+    assert controller.tick().mode is Mode.HOLD
+    assert all(plant_rig[0].torque_enabled().values())
+
+
+# -- faults ----------------------------------------------------------------------------------
+def test_a_hardware_error_stops_the_motion_and_blocks_commands_until_reboot(
+        controller: ArmController, plant_rig: Rig) -> None:
+    faults: list[ServoFault] = []
+    controller.add_fault_listener(faults.append)
+    motion = controller.set_configuration(math.radians(50), 0.0, 1.0)
+    run(controller, 0.2)
+    plant_rig[0].inject_hardware_error(2, ct.HW_ERROR_OVERLOAD)
+    run(controller, 0.05)
+    snap = controller.snapshot()
+    assert snap.motion is not None and snap.motion.motion_id == motion.motion_id
+    assert snap.motion.state is MotionState.FAILED and "overload" in snap.motion.message
+    assert any(f.servo_id == 2 and "overload" in f.message for f in faults)
+    assert snap.servo_health[2].hardware_error == ct.HW_ERROR_OVERLOAD
+    with pytest.raises(DriveFaultError, match="servo 2: overload"):
+        controller.set_configuration(0.2, 0.0, 1.0)
+    controller.reboot_servo(2)
+    assert run_until_done(controller, controller.set_configuration(0.2, 0.0, 0.3)).state \
+        is MotionState.DONE
+
+
+def test_a_servo_that_stops_answering_fails_the_motion(controller: ArmController,
+                                                       plant_rig: Rig) -> None:
+    controller.set_configuration(math.radians(50), 0.0, 1.0)
+    run(controller, 0.1)
+    plant_rig[0].inject_no_reply(3)
+    run(controller, 0.2)
+    snap = controller.snapshot()
+    assert snap.motion is not None and snap.motion.state is MotionState.FAILED
+    assert snap.servo_health[3].responding is False
+    with pytest.raises(DriveFaultError, match="servo 3: not answering"):
+        controller.set_configuration(0.2, 0.0, 1.0)
+
+
+def test_commands_before_open_are_refused(plant_rig: Rig, mapping: TendonMapping) -> None:
+    c = ArmController(plant_rig[1], mapping)
+    with pytest.raises(DriveFaultError, match="not started"):
+        c.set_configuration(0.1, 0.0, 1.0)
+
+
+# -- thread mode -----------------------------------------------------------------------------
+def test_thread_mode_runs_the_motion_and_reports_no_deadline_misses(
+        controller: ArmController) -> None:
+    controller.start()
+    try:
+        motion = controller.set_configuration(math.radians(25), 1.0, 0.3)
+        final = controller.wait_motion(motion.motion_id, 5.0)
+        snap = controller.snapshot()
+    finally:
+        controller.stop()
+    assert final.state is MotionState.DONE
+    assert snap.ticks >= 25
+    assert snap.deadline_misses <= 3  # 2 shared cores: tolerate scheduling hiccups
+
+
+def test_shutdown_stows_then_turns_torque_off(controller: ArmController, plant_rig: Rig) -> None:
+    controller.start()
+    controller.wait_motion(controller.set_configuration(math.radians(30), 0.0, 0.2).motion_id,
+                           5.0)
+    controller.shutdown(stow_first=True, timeout_s=5.0)
+    assert not any(plant_rig[0].torque_enabled().values())
+    assert math.degrees(plant_rig[2].configuration()[0]) < 2.0
+
+
+# -- plant consistency -----------------------------------------------------------------------
+def test_plant_orientation_matches_its_configuration(controller: ArmController,
+                                                     plant_rig: Rig, params: ArmParams) -> None:
+    run_until_done(controller, controller.set_configuration(math.radians(30), 0.3, 0.3))
+    plant = plant_rig[2]
+    assert plant.R_base_tip() == pytest.approx(
+        np.asarray(tip_rotation(plant.configuration(), params)))
+
+
+def test_a_tip_force_deflects_the_arm_and_changes_the_loads(controller: ArmController,
+                                                            plant_rig: Rig) -> None:
+    run_until_done(controller, controller.set_configuration(math.radians(30), 0.0, 0.3))
+    run(controller, 0.1)
+    plant = plant_rig[2]
+    theta_before = plant.configuration()[0]
+    tension_before = controller.snapshot().tensions_n
+    plant.set_tip_force([0.5, 0.0, 0.0])  # pushes the tip further into the bend (+x)
+    run(controller, 0.1)
+    assert plant.configuration()[0] > theta_before + math.radians(0.5)
+    assert controller.snapshot().tensions_n != tension_before
