@@ -18,8 +18,15 @@ from collections.abc import Mapping
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from arm.errors import InvalidConfigurationError
-from arm.kinematics import tendon_displacements, tip_position, tip_rotation
+from arm.errors import ArmError, InvalidConfigurationError
+from arm.kinematics import (
+    jacobian_delta_over_theta,
+    jacobian_x,
+    tendon_angles,
+    tendon_displacements,
+    tip_position,
+    tip_rotation,
+)
 from arm.params import ArmParams
 from arm.servo_emulator import LoadFeedback
 from arm.statics import equilibrium_configuration, tendon_tensions
@@ -48,6 +55,7 @@ class ArmPlant:
         self._force_base_n = np.zeros(3)
         self._last_key: tuple[float, ...] | None = None
         self.updates = 0
+        self.solver_failures = 0
 
     # -- inputs -----------------------------------------------------------------------------
     def set_tip_force(self, force_base_n: ArrayLike) -> None:
@@ -78,8 +86,7 @@ class ArmPlant:
                     self._tensions), strict=True)))
             psi0 = self._psi.copy()
         q_eff = np.where(on, q_act, -1.0)  # limp tendons carry nothing
-        psi = np.asarray(equilibrium_configuration(
-            q_eff, self.params, tip_force_base=force, psi0=psi0), dtype=float)
+        psi = self._solve(q_eff, force, psi0)
         tensions = np.asarray(tendon_tensions(psi, q_eff, self.params), dtype=float)
         q_geom = np.asarray(tendon_displacements(psi, self.params), dtype=float)
         backdrive: dict[int, float] = {}
@@ -96,6 +103,58 @@ class ArmPlant:
             self.updates += 1
         loads = self.mapping.load_fractions(tensions)
         return LoadFeedback(dict(zip(ids, (float(x) for x in loads), strict=True)), backdrive)
+
+    def _solve(self, q_eff: NDArray[np.float64], force: NDArray[np.float64],
+               psi0: NDArray[np.float64]) -> NDArray[np.float64]:
+        """Equilibrium via :func:`arm.statics.equilibrium_configuration`, warm-started by an
+        exact active-set solve of the piecewise-linear tendon statics (the model's damped
+        Newton alone takes up to tens of ms from a cold start; warm, it confirms in one or two
+        residual evaluations, which keeps the emulator's replies on time)."""
+        guess = self._active_set_guess(q_eff, force, psi0)
+        try:
+            return np.asarray(equilibrium_configuration(
+                q_eff, self.params, tip_force_base=force, psi0=guess, tol=1e-10), dtype=float)
+        except ArmError:
+            self.solver_failures += 1
+            return guess
+
+    def _active_set_guess(self, q_eff: NDArray[np.float64], force: NDArray[np.float64],
+                          psi0: NDArray[np.float64]) -> NDArray[np.float64]:
+        """k_b·w − Mᵀ·k·max(0, q − M·w) = J_wᵀ·F in w = (θ cos δ, θ sin δ): linear on each set
+        of taut tendons; the force term is refreshed a few times (fixed point)."""
+        p = self.params
+        phi = tendon_angles(p)
+        m = p.pitch_radius_m * np.stack([np.cos(phi), -np.sin(phi)], axis=-1)
+        k, k_b = p.tendon_stiffness_n_per_m, p.bending_stiffness_nm_per_rad
+        w = np.array([psi0[0] * np.cos(psi0[1]), psi0[0] * np.sin(psi0[1])])
+        has_force = bool(np.any(force))
+        for _ in range(6 if has_force else 1):
+            g = self._generalized_force(w, force) if has_force else np.zeros(2)
+            taut = (q_eff - m @ w) > 0.0
+            for _ in range(8):
+                ma = m[taut]
+                a = k_b * np.eye(2) + k * ma.T @ ma
+                w_new = np.linalg.solve(a, k * ma.T @ q_eff[taut] + g)
+                new_taut = (q_eff - m @ w_new) > 0.0
+                if np.array_equal(new_taut, taut):
+                    break
+                taut = new_taut
+            done = float(np.linalg.norm(w_new - w)) < 1e-10
+            w = w_new
+            if done:
+                break
+        theta = float(np.hypot(w[0], w[1]))
+        return np.array([theta, float(np.arctan2(w[1], w[0])) if theta > 0 else 0.0])
+
+    def _generalized_force(self, w: NDArray[np.float64],
+                           force: NDArray[np.float64]) -> NDArray[np.float64]:
+        theta = float(np.hypot(w[0], w[1]))
+        delta = float(np.arctan2(w[1], w[0])) if theta > 0 else 0.0
+        jx = np.asarray(jacobian_x([theta, delta], self.params))
+        jd = np.asarray(jacobian_delta_over_theta([theta, delta], self.params))
+        c, s = np.cos(delta), np.sin(delta)
+        j_w = np.stack([jx[:, 0] * c - jd * s, jx[:, 0] * s + jd * c], axis=-1)  # (6, 2)
+        return j_w[:3].T @ force
 
     # -- outputs for the IMU emulator and tests ---------------------------------------------
     def configuration(self) -> NDArray[np.float64]:

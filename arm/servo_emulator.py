@@ -426,22 +426,26 @@ class ServoEmulator:
         try:
             while not self._stop.is_set():
                 ready, _, _ = select.select([master], [], [], self.physics_period_s)
+                if ready:
+                    # answer first: the physics step (and plant) can wait a millisecond
+                    try:
+                        chunk = os.read(master, 4096)
+                    except OSError:
+                        chunk = b""  # slave not open (EIO): nothing to read
+                        time.sleep(self.physics_period_s)
+                    if chunk:
+                        t_rx = time.monotonic()
+                        line_baud = self._line_baud()
+                        with self.lock:
+                            self._physics(t_rx - last, t_rx, with_plant=False)
+                        last = t_rx
+                        for packet in self._stream.feed(chunk):
+                            self._handle(packet, t_rx, line_baud)
+                        continue
                 now = time.monotonic()
                 with self.lock:
                     self._physics(now - last, now)
                 last = now
-                if not ready:
-                    continue
-                try:
-                    chunk = os.read(master, 4096)
-                except OSError:
-                    # slave not open (EIO) — nothing to read; wait a little
-                    time.sleep(self.physics_period_s)
-                    continue
-                t_rx = time.monotonic()
-                line_baud = self._line_baud()
-                for packet in self._stream.feed(chunk):
-                    self._handle(packet, t_rx, line_baud)
         except BaseException as exc:  # pragma: no cover - surfaced via .error
             self.error = exc
 
@@ -452,11 +456,14 @@ class ServoEmulator:
             return self.baud
         return _TERMIOS_BAUD.get(attrs[5], self.baud)
 
-    def _physics(self, dt_s: float, now_s: float) -> None:
+    def _physics(self, dt_s: float, now_s: float, with_plant: bool = True) -> None:
+        """Advance the motors; the plant runs only between requests, so that its solve never
+        delays a reply."""
         dt_s = min(max(dt_s, 0.0), 0.05)
         for servo in self.servos.values():
             servo.step(dt_s)
-        if self.plant is not None and now_s - self._last_plant_s >= self.plant_period_s:
+        if with_plant and self.plant is not None and \
+                now_s - self._last_plant_s >= self.plant_period_s:
             self._last_plant_s = now_s
             feedback = self.plant.update(
                 now_s, {i: s.position_ticks for i, s in self.servos.items()},

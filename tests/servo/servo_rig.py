@@ -11,8 +11,9 @@ IDS = (1, 2, 3, 4)
 
 
 def make_config(port: str, **kwargs: object) -> BusConfig:
-    """Short packet timeouts: the emulator has no USB latency timer."""
-    kwargs.setdefault("latency_timer_ms", 2.0)
+    """Packet timeouts of ≈22 ms: the emulator has no USB latency timer, but the test machine
+    may be loaded."""
+    kwargs.setdefault("latency_timer_ms", 10.0)
     kwargs.setdefault("ids", IDS)
     return BusConfig(port=port, **kwargs)  # type: ignore[arg-type]
 

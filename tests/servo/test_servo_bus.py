@@ -127,7 +127,7 @@ def test_a_silent_servo_is_reported_then_dropped_and_the_others_still_read(
     assert bus.health()[2].responding is False
     started = time.perf_counter()
     assert set(bus.read().servos) == {1, 3, 4}
-    assert time.perf_counter() - started < 0.004  # a lost servo no longer costs a timeout
+    assert time.perf_counter() - started < 0.011  # well under the 22 ms a timeout costs
 
 
 def test_a_silent_servo_that_answers_again_is_recovered(

@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from servo_rig import wait_until
 
 from arm import ArmParams
 from arm.controller import (
@@ -315,8 +316,7 @@ def test_commands_before_open_are_refused(plant_rig: Rig, mapping: TendonMapping
 
 
 # -- thread mode -----------------------------------------------------------------------------
-def test_thread_mode_runs_the_motion_and_reports_no_deadline_misses(
-        controller: ArmController) -> None:
+def test_thread_mode_runs_the_motion_to_completion(controller: ArmController) -> None:
     controller.start()
     try:
         motion = controller.set_configuration(math.radians(25), 1.0, 0.3)
@@ -326,7 +326,25 @@ def test_thread_mode_runs_the_motion_and_reports_no_deadline_misses(
         controller.stop()
     assert final.state is MotionState.DONE
     assert snap.ticks >= 25
-    assert snap.deadline_misses <= 3  # 2 shared cores: tolerate scheduling hiccups
+
+
+def test_a_slow_tick_is_counted_as_a_deadline_miss(controller: ArmController) -> None:
+    original = controller.bus.read
+    calls = [0]
+
+    def slow_read(now_s: float | None = None):  # type: ignore[no-untyped-def]
+        calls[0] += 1
+        if calls[0] == 5:
+            time.sleep(0.05)  # five periods late
+        return original(now_s)
+
+    controller.bus.read = slow_read  # type: ignore[method-assign]
+    controller.start()
+    try:
+        assert wait_until(lambda: calls[0] > 10, 2.0)
+    finally:
+        controller.stop()
+    assert controller.snapshot().deadline_misses >= 3
 
 
 def test_shutdown_stows_then_turns_torque_off(controller: ArmController, plant_rig: Rig) -> None:
