@@ -195,6 +195,7 @@ class ServoBus(ABC):
     serialise calls with a lock so a reboot request from another thread is safe."""
 
     ids: tuple[int, ...]
+    started: bool = False
 
     @abstractmethod
     def start(self) -> None:
@@ -762,3 +763,66 @@ def open_servo_bus(driver: str, config: BusConfig | None = None, *,
             config = replace(config, port=path)
         return OpenedBus(DynamixelBus(config), emulator)
     raise ValueError(f"servos.driver must be \"dynamixel\" or \"emulated\", got {driver!r}")
+
+
+# Keys of the [servos] TOML section this module and arm.tendon_mapping / arm.controller read.
+SERVOS_SECTION_KEYS = {
+    "driver": "\"dynamixel\" (real port) or \"emulated\" (pty emulator + arm plant)",
+    "port": "serial device of the bus adapter, e.g. /dev/ttyUSB0 (dynamixel driver only)",
+    "baud": "bit/s, one of the SDK's rates; the servos' Baud Rate register must match",
+    "ids": "servo ids, tendon 0 first",
+    "pulley_radius_m": "tendon pulley radius (m)",
+    "directions": "+1/-1 per servo: +1 when increasing ticks winds the tendon in",
+    "zero_offsets_ticks": "just-taut tick per servo (normally from the calibration file)",
+    "calibration_file": "where the pretension calibration is stored (JSON)",
+    "pretension_n": "minimum tendon tension held (N)",
+    "control_rate_hz": "controller rate (Hz)",
+    "speed_fraction": "fraction of the no-load tendon speed motions may use",
+    "profile_velocity_rad_s": "servo-side velocity limit (0 = none; the controller shapes)",
+    "profile_acceleration_rad_s2": "servo-side acceleration limit (0 = none)",
+    "return_delay_us": "Return Delay Time written at start-up (µs)",
+    "latency_timer_ms": "USB adapter latency allowed for in packet timeouts (ms)",
+    "slow_read_period_s": "period of the voltage/temperature read (s)",
+}
+
+
+def bus_config_from_mapping(section: Mapping[str, Any], *, port_override: str | None = None,
+                            where: str = "servos") -> tuple[str, BusConfig]:
+    """``(driver, BusConfig)`` from the ``[servos]`` section; unknown keys and bad values raise
+    ``ValueError`` naming ``servos.<key>``. For ``driver = "emulated"`` the port is filled in
+    by :func:`open_servo_bus`."""
+    unknown = sorted(set(section) - set(SERVOS_SECTION_KEYS))
+    if unknown:
+        raise ValueError(f"unknown key {where}.{unknown[0]}; expected one of "
+                         f"{', '.join(sorted(SERVOS_SECTION_KEYS))}")
+    driver = section.get("driver", "emulated")
+    if driver not in ("dynamixel", "emulated"):
+        raise ValueError(f"{where}.driver must be \"dynamixel\" or \"emulated\", got {driver!r}")
+    port = port_override or section.get("port", "")
+    if driver == "dynamixel" and not port:
+        raise ValueError(f"{where}.port is required with driver = \"dynamixel\" "
+                         f"(e.g. \"/dev/ttyUSB0\")")
+    kwargs: dict[str, Any] = {}
+    for key in ("baud", "return_delay_us"):
+        if key in section:
+            value = section[key]
+            if isinstance(value, bool) or not isinstance(value, int):
+                raise ValueError(f"{where}.{key} must be an integer, got {value!r}")
+            kwargs[key] = value
+    for key in ("profile_velocity_rad_s", "profile_acceleration_rad_s2", "latency_timer_ms",
+                "slow_read_period_s"):
+        if key in section:
+            value = section[key]
+            if isinstance(value, bool) or not isinstance(value, int | float) or \
+                    not math.isfinite(value) or value < 0:
+                raise ValueError(f"{where}.{key} must be a number ≥ 0, got {value!r}")
+            kwargs[key] = float(value)
+    if "ids" in section:
+        ids = section["ids"]
+        if not isinstance(ids, list | tuple):
+            raise ValueError(f"{where}.ids must be a list of servo ids, got {ids!r}")
+        kwargs["ids"] = tuple(ids)
+    try:
+        return driver, BusConfig(port=port or "(emulated)", **kwargs)
+    except ValueError as exc:
+        raise ValueError(f"in [{where}]: {exc}") from None

@@ -258,6 +258,17 @@ def calibrate_pretension(bus: Any, mapping: TendonMapping, params: ArmParams, *,
                              tuple(goal), pretension_n, tuple(float(t) for t in tension))
 
 
+def calibrate_and_save(bus: Any, mapping: TendonMapping, params: ArmParams,
+                       path: str | os.PathLike[str], *, pretension_n: float = 1.0,
+                       **kwargs: Any) -> TendonMapping:
+    """Run :func:`calibrate_pretension`, persist it atomically to ``path``, return the
+    calibrated mapping (the servos are left holding the pretension)."""
+    result = calibrate_pretension(bus, mapping, params, pretension_n=pretension_n, **kwargs)
+    calibrated = mapping.with_zero_offsets(result.zero_offsets_ticks)
+    save_calibration(path, calibrated, result)
+    return calibrated
+
+
 def _position(reading: Any, servo_id: int) -> int:
     servo = reading.servos.get(servo_id)
     if servo is None:

@@ -18,6 +18,7 @@ from arm.servo_bus import (
     ServoModelError,
     ServoNotFoundError,
     ServoPortError,
+    bus_config_from_mapping,
     open_servo_bus,
 )
 from arm.servo_emulator import ServoEmulator
@@ -242,3 +243,24 @@ def test_the_factory_opens_an_emulated_bus() -> None:
 def test_the_factory_rejects_an_unknown_driver() -> None:
     with pytest.raises(ValueError, match=r'servos\.driver must be "dynamixel" or "emulated"'):
         open_servo_bus("can")
+
+
+def test_the_servos_section_gives_a_bus_config() -> None:
+    driver, config = bus_config_from_mapping(
+        {"driver": "dynamixel", "port": "/dev/ttyUSB0", "baud": 4_000_000, "ids": [11, 12, 13, 14],
+         "pulley_radius_m": 0.01})
+    assert driver == "dynamixel"
+    assert (config.port, config.baud, config.ids) == ("/dev/ttyUSB0", 4_000_000, (11, 12, 13, 14))
+
+
+@pytest.mark.parametrize(("section", "message"), [
+    ({"driver": "dynamixel"}, r"servos\.port is required"),
+    ({"bauds": 1}, r"unknown key servos\.bauds"),
+    ({"baud": 1234}, r"servos\.baud 1234"),
+    ({"baud": "fast"}, r"servos\.baud must be an integer"),
+    ({"ids": [1, 1]}, r"duplicates"),
+    ({"latency_timer_ms": -1}, r"servos\.latency_timer_ms must be a number"),
+])
+def test_a_bad_servos_section_names_the_key(section: dict[str, object], message: str) -> None:
+    with pytest.raises(ValueError, match=message):
+        bus_config_from_mapping(section)

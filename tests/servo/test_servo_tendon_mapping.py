@@ -23,6 +23,7 @@ from arm.tendon_mapping import (
     CalibrationError,
     TendonMapping,
     actuator_displacements,
+    calibrate_and_save,
     calibrate_pretension,
     load_calibration,
     save_calibration,
@@ -86,7 +87,8 @@ def test_without_compensation_only_the_pretension_stretch_is_added(params: ArmPa
         np.full(4, 2.0 / params.tendon_stiffness_n_per_m))
 
 
-def test_pretension_calibration_finds_the_just_taut_points(params: ArmParams) -> None:
+def test_pretension_calibration_finds_the_just_taut_points_and_persists_them(
+        params: ArmParams, tmp_path: os.PathLike[str]) -> None:
     true = TendonMapping(ids=IDS, directions=(1, -1, 1, -1),
                          zero_offsets_ticks=(2100.0, 1990.0, 2080.0, 2000.0))
     plant = ArmPlant(params, true)
@@ -97,9 +99,12 @@ def test_pretension_calibration_finds_the_just_taut_points(params: ArmParams) ->
     try:
         with DynamixelBus(make_config(emu.port_path)) as bus:
             guess = TendonMapping(ids=IDS, directions=true.directions)
-            result = calibrate_pretension(bus, guess, params, pretension_n=1.0, timeout_s=10.0)
-            assert np.max(np.abs(np.array(result.zero_offsets_ticks)
+            path = os.path.join(tmp_path, "tendons.json")
+            calibrated = calibrate_and_save(bus, guess, params, path, pretension_n=1.0,
+                                            timeout_s=10.0)
+            assert np.max(np.abs(np.array(calibrated.zero_offsets_ticks)
                                  - np.array(true.zero_offsets_ticks))) < 6.0
+            assert load_calibration(path, guess) == calibrated
             assert min(plant.tensions_n()) > 0.5
             assert np.degrees(plant.configuration()[0]) < 1.0
     finally:
