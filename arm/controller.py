@@ -213,6 +213,7 @@ class ArmController:
         self._stop_event = threading.Event()
         self._faulted_ids: set[int] = set()
         self._last_goal_s: float | None = None
+        self._needs_enable: set[int] = set()  # recovered servos to re-enable on a tick
         bus.add_fault_listener(self._on_bus_fault)
 
     # -- lifecycle --------------------------------------------------------------------------
@@ -300,6 +301,7 @@ class ArmController:
                 self._fail_motion(f"stopped: {fault.message}")
             elif fault.kind is FaultKind.RECOVERED:
                 self._faulted_ids.discard(fault.servo_id)
+                self._needs_enable.add(fault.servo_id)
         for callback in list(self._fault_listeners):
             with contextlib.suppress(Exception):
                 callback(fault)
@@ -524,6 +526,7 @@ class ArmController:
             if self._mode is Mode.STOPPED:
                 raise DriveFaultError("controller not started: call open() or start() first")
             reading = self.bus.read(now)  # faults arrive via the listener
+            self._re_enable_recovered(reading)
             with self._lock:
                 finished = False
                 if self._motion is not None:
@@ -548,6 +551,28 @@ class ArmController:
                 self._update_snapshot(now, reading, elapsed)
                 assert self._snapshot is not None
                 return self._snapshot
+
+    def _re_enable_recovered(self, reading: BusReading) -> None:
+        """A servo that answers again comes back with torque off: unless the arm is limp,
+        torque it on where it is and let the rate limiter bring it back to the command."""
+        with self._lock:
+            ids = sorted(self._needs_enable)
+            self._needs_enable.clear()
+            if not ids or self._mode in (Mode.LIMP, Mode.STOPPED):
+                return
+            health = self.bus.health()
+            ids = [i for i in ids if health[i].ok and not health[i].torque_on]
+            if not ids:
+                return
+            for fault in self.bus.set_torque(True, ids):
+                self._record_fault(fault)
+            fresh = self.bus.read()
+            if self._goal_ticks is not None:
+                for servo_id in ids:
+                    if servo_id in fresh.servos:
+                        self._goal_ticks[servo_id] = fresh.servos[servo_id].position_ticks
+            if self._hold_ticks is not None:
+                self._hold_ticks = None  # hold the commanded configuration instead
 
     def _goal_for_tick(self, now: float) -> dict[int, int] | None:
         if self._mode is Mode.LIMP:

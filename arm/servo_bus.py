@@ -600,14 +600,20 @@ class DynamixelBus(ServoBus):
             _model, result, _ = self._ph.ping(port, servo_id)
             if result != sdk.COMM_SUCCESS:
                 continue
-            data, res, _ = self._ph.readTxRx(port, servo_id, ct.PRESENT_POSITION.address, 4)
-            if res != sdk.COMM_SUCCESS:
+            try:
+                # it may have browned out (RAM reset): configure it again, torque off
+                self._configure(servo_id)
+                raw = self._read(servo_id, ct.PRESENT_POSITION)
+                bits = self._read(servo_id, ct.HARDWARE_ERROR_STATUS)
+            except ServoBusError:
                 continue
-            self._fix_turns(servo_id, ct.PRESENT_POSITION.decode(bytes(data)))
+            self._fix_turns(servo_id, raw)
             state.lost = False
             state.consecutive_failures = 0
+            state.hardware_error = bits
             faults.append(ServoFault(servo_id, FaultKind.RECOVERED,
-                                     f"servo {servo_id} answers again", now))
+                                     f"servo {servo_id} answers again; reconfigured, torque off",
+                                     now, bits))
 
     def _read_slow(self, now: float, faults: list[ServoFault]) -> None:
         active = [i for i in self.ids if not self._state[i].lost]

@@ -123,8 +123,10 @@ class EmulatedServo:
 
     def _ram_defaults(self) -> None:
         for item in ct.ITEMS:
-            if item.address >= ct.EEPROM_END and item.address < 168 and item.writable:
+            if item.address >= ct.EEPROM_END and item.writable:
                 self._put(item, item.default)
+        for slot in range(ct.INDIRECT_SLOTS):  # the indirect map is RAM too
+            self.table[168 + 2 * slot: 170 + 2 * slot] = (224 + slot).to_bytes(2, "little")
 
     def _resolve(self, address: int) -> int:
         """Indirect Data n reads/writes the address held in Indirect Address n."""
@@ -407,6 +409,12 @@ class ServoEmulator:
             servo.injected_hw_error |= bits
             servo._update_hardware_error()
             servo._update_present()
+
+    def power_cycle(self, servo_id: int) -> None:
+        """The servo browns out and restarts: RAM defaults (torque off), error cleared,
+        multi-turn count lost, deaf while booting."""
+        with self.lock:
+            self.servos[servo_id].reboot(time.monotonic())
 
     def set_input_voltage(self, servo_id: int, volts: float) -> None:
         """Supply voltage seen by the servo (a drop below 6.0 V sets the voltage error)."""

@@ -376,3 +376,20 @@ def test_a_tip_force_deflects_the_arm_and_changes_the_loads(controller: ArmContr
     run(controller, 0.1)
     assert plant.configuration()[0] > theta_before + math.radians(0.5)
     assert controller.snapshot().tensions_n != tension_before
+
+
+def test_a_servo_that_browns_out_and_returns_is_re_enabled_and_rejoins(
+        controller: ArmController, plant_rig: Rig) -> None:
+    emu, _bus, plant = plant_rig
+    run_until_done(controller, controller.set_configuration(math.radians(30), 0.0, 0.3))
+    emu.inject_no_reply(1)
+    run(controller, 0.1)
+    assert controller.snapshot().servo_health[1].responding is False
+    emu.power_cycle(1)  # torque off, RAM reset, multi-turn count lost
+    emu.inject_no_reply(1, False)
+    run(controller, 0.8)  # re-ping period 0.5 s
+    snap = controller.snapshot()
+    assert snap.servo_health[1].ok and emu.torque_enabled()[1]
+    assert math.degrees(plant.configuration()[0]) == pytest.approx(30.0, abs=1.0)
+    assert run_until_done(controller, controller.set_configuration(0.1, 0.0, 0.3)).state \
+        is MotionState.DONE
