@@ -41,6 +41,7 @@ COMM_RESULT_NAMES = {
     sdk.COMM_RX_CORRUPT: "corrupted status packet (bad CRC or truncated)",
     sdk.COMM_NOT_AVAILABLE: "not available in this protocol",
 }
+EMULATED_LATENCY_TIMER_MS = 40.0  # packet timeout ≈ 82 ms for the in-process emulator
 SDK_BAUD_RATES = (9600, 19200, 38400, 57600, 115200, 230400, 460800, 500000, 576000, 921600,
                   1000000, 1152000, 2000000, 2500000, 3000000, 3500000, 4000000)
 
@@ -169,6 +170,7 @@ class BusConfig:
     reping_period_s: float = 0.5
     reboot_on_start_error: bool = True
     busy_poll: bool = False  # True = the SDK's own busy-polling receive (for benchmarks)
+    retries: int = 3  # attempts for start-up/explicit reads and writes (not the cyclic ones)
 
     def __post_init__(self) -> None:
         if not self.ids:
@@ -185,6 +187,9 @@ class BusConfig:
         if self.operating_mode not in (ct.OPERATING_MODE_POSITION,
                                        ct.OPERATING_MODE_EXTENDED_POSITION):
             raise ValueError("servos operating mode must be 3 (position) or 4 (extended position)")
+        if isinstance(self.retries, bool) or not isinstance(self.retries, int) or \
+                self.retries < 1:
+            raise ValueError(f"retries must be an integer ≥ 1, got {self.retries!r}")
         if not 0 <= self.return_delay_us <= 508:
             raise ValueError(f"return delay must be 0..508 µs, got {self.return_delay_us}")
 
@@ -283,6 +288,9 @@ class SelectPortHandler(sdk.PortHandler):  # type: ignore[misc]
         return data
 
 
+_RETRYABLE = (sdk.COMM_RX_TIMEOUT, sdk.COMM_RX_CORRUPT)
+
+
 def _describe(result: int) -> str:
     return COMM_RESULT_NAMES.get(result, f"SDK result {result}")
 
@@ -335,16 +343,24 @@ class DynamixelBus(ServoBus):
                                    f"{proto.describe_error_byte(error)}")
 
     def _write(self, servo_id: int, item: ct.Item, value: int) -> None:
+        """Checked write; retried on a lost or corrupted status (register writes are
+        idempotent), never on an error the servo reports."""
         port = self._require_port()
         raw = int(value) & ((1 << (8 * item.size)) - 1)
         fn = {1: self._ph.write1ByteTxRx, 2: self._ph.write2ByteTxRx,
               4: self._ph.write4ByteTxRx}[item.size]
-        result, error = fn(port, servo_id, item.address, raw)
+        for _ in range(self.config.retries):
+            result, error = fn(port, servo_id, item.address, raw)
+            if result not in _RETRYABLE:
+                break
         self._check(servo_id, f"write {item.name} = {value}", result, error)
 
     def _read(self, servo_id: int, item: ct.Item) -> int:
         port = self._require_port()
-        data, result, error = self._ph.readTxRx(port, servo_id, item.address, item.size)
+        for _ in range(self.config.retries):
+            data, result, error = self._ph.readTxRx(port, servo_id, item.address, item.size)
+            if result not in _RETRYABLE:
+                break
         self._check(servo_id, f"read {item.name}", result, error)
         return item.decode(bytes(data))
 
@@ -396,7 +412,10 @@ class DynamixelBus(ServoBus):
         missing: list[int] = []
         found: list[int] = []
         for servo_id in self.ids:
-            model, result, _ = self._ph.ping(port, servo_id)
+            for _ in range(self.config.retries):
+                model, result, _ = self._ph.ping(port, servo_id)
+                if result not in _RETRYABLE:
+                    break
             if result != sdk.COMM_SUCCESS:
                 missing.append(servo_id)
                 continue
@@ -762,6 +781,8 @@ def open_servo_bus(driver: str, config: BusConfig | None = None, *,
         use_baud = config.baud if config is not None else baud
         emulator, path = start_emulated_bus(use_ids, use_baud, plant)
         if config is None:
+            # the emulator shares this process's GIL with the app: allow it scheduling slack
+            config_kwargs.setdefault("latency_timer_ms", EMULATED_LATENCY_TIMER_MS)
             config = BusConfig(port=path, ids=use_ids, baud=use_baud, **config_kwargs)
         else:
             from dataclasses import replace

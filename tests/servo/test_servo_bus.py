@@ -128,7 +128,7 @@ def test_a_silent_servo_is_reported_then_dropped_and_the_others_still_read(
     assert bus.health()[2].responding is False
     started = time.perf_counter()
     assert set(bus.read().servos) == {1, 3, 4}
-    assert time.perf_counter() - started < 0.011  # well under the 22 ms a timeout costs
+    assert time.perf_counter() - started < 0.040  # well under the 82 ms a timeout costs
 
 
 def test_a_silent_servo_that_answers_again_is_recovered(
@@ -202,11 +202,10 @@ def test_close_turns_torque_off(emulator: ServoEmulator, bus: DynamixelBus) -> N
 
 
 def test_the_port_handler_waits_instead_of_spinning(emulator: ServoEmulator) -> None:
-    config = make_config(emulator.port_path, latency_timer_ms=25.0)
-    with DynamixelBus(config) as bus:
+    with DynamixelBus(make_config(emulator.port_path)) as bus:
         emulator.inject_no_reply(1)
         cpu0, wall0 = time.thread_time(), time.perf_counter()
-        bus.read()  # waits ≈ 52 ms for servo 1
+        bus.read()  # waits ≈ 82 ms for servo 1
         cpu, wall = time.thread_time() - cpu0, time.perf_counter() - wall0
     assert wall > 0.04
     assert cpu < 0.5 * wall
@@ -232,7 +231,7 @@ def test_commands_from_another_thread_are_serialised(emulator: ServoEmulator,
 
 
 def test_the_factory_opens_an_emulated_bus() -> None:
-    opened = open_servo_bus("emulated", ids=(1, 2), latency_timer_ms=2.0)
+    opened = open_servo_bus("emulated", ids=(1, 2))
     try:
         opened.bus.start()
         assert set(opened.bus.read().servos) == {1, 2}

@@ -6,7 +6,7 @@ import time
 
 import dynamixel_sdk as sdk
 import pytest
-from servo_rig import IDS, wait_until
+from servo_rig import IDS, TEST_LATENCY_MS, wait_until
 
 from arm.dynamixel import control_table as ct
 from arm.dynamixel import protocol as proto
@@ -16,7 +16,7 @@ from arm.servo_emulator import ServoEmulator, start_emulated_bus
 
 @pytest.fixture
 def port(emulator: ServoEmulator):  # type: ignore[no-untyped-def]
-    handler = SelectPortHandler(emulator.port_path, latency_timer_ms=2.0)
+    handler = SelectPortHandler(emulator.port_path, latency_timer_ms=TEST_LATENCY_MS)
     handler.baudrate = 1_000_000
     assert handler.openPort()
     yield handler
@@ -82,7 +82,7 @@ def test_stuffed_status_parameters_reach_the_sdk_intact() -> None:
     # Present Position -131073 = FF FF FD FF little-endian: the status packet must be stuffed
     emu = ServoEmulator([1], 1_000_000, initial_positions_ticks={1: -131073})
     emu.start()
-    port = SelectPortHandler(emu.port_path, latency_timer_ms=2.0)
+    port = SelectPortHandler(emu.port_path, latency_timer_ms=TEST_LATENCY_MS)
     try:
         assert port.openPort()
         ph = sdk.PacketHandler(2.0)
@@ -186,7 +186,7 @@ def test_crc_corruption_injection_is_seen_as_corrupt_by_the_sdk(port, ph, emulat
 
 
 def test_a_servo_at_another_baud_rate_does_not_hear(emulator) -> None:  # type: ignore[no-untyped-def]
-    handler = SelectPortHandler(emulator.port_path, latency_timer_ms=2.0)
+    handler = SelectPortHandler(emulator.port_path, latency_timer_ms=TEST_LATENCY_MS)
     handler.baudrate = 57600
     assert handler.openPort()
     try:
@@ -197,7 +197,7 @@ def test_a_servo_at_another_baud_rate_does_not_hear(emulator) -> None:  # type: 
 
 def test_replies_take_at_least_the_wire_time_at_the_baud_rate() -> None:
     emu, path = start_emulated_bus([1], 57600, return_delay_us=0)
-    handler = SelectPortHandler(path, latency_timer_ms=2.0)
+    handler = SelectPortHandler(path, latency_timer_ms=TEST_LATENCY_MS)
     handler.baudrate = 57600
     try:
         assert handler.openPort()
