@@ -844,6 +844,8 @@ def bus_config_from_mapping(section: Mapping[str, Any], *, port_override: str | 
                     not math.isfinite(value) or value < 0:
                 raise ValueError(f"{where}.{key} must be a number ≥ 0, got {value!r}")
             kwargs[key] = float(value)
+    if driver == "emulated":
+        kwargs.setdefault("latency_timer_ms", EMULATED_LATENCY_TIMER_MS)
     if "ids" in section:
         ids = section["ids"]
         if not isinstance(ids, list | tuple):

@@ -263,3 +263,8 @@ def test_the_servos_section_gives_a_bus_config() -> None:
 def test_a_bad_servos_section_names_the_key(section: dict[str, object], message: str) -> None:
     with pytest.raises(ValueError, match=message):
         bus_config_from_mapping(section)
+
+
+def test_the_emulated_driver_allows_scheduling_slack_in_its_timeouts() -> None:
+    _driver, config = bus_config_from_mapping({"driver": "emulated"})
+    assert config.latency_timer_ms == 40.0
