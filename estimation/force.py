@@ -358,3 +358,21 @@ def estimate_force_paper_scalar(R: ArrayLike, theta_ref: float, delta_ref: float
         fx -= sd * cdel
         fy += cd * cdel
     return fx, fy, fz
+
+
+def jacobian_v_uv_scalar(u: float, v: float, length_m: float) -> tuple[float, ...]:
+    """Scalar :func:`jacobian_v_uv`: ``(J00, J01, J11, J20, J21)`` (J10 = J01), m/rad."""
+    t = math.hypot(u, v)
+    if t < _SERIES_THETA:
+        t2 = t * t
+        a = 0.5 - t2 / 24.0 + t2 * t2 / 720.0 - t2 * t2 * t2 / 40320.0
+        a1 = -1.0 / 12.0 + t2 / 180.0 - t2 * t2 / 6720.0 + t2 * t2 * t2 / 453600.0
+        b1 = -1.0 / 3.0 + t2 / 30.0 - t2 * t2 / 840.0 + t2 * t2 * t2 / 45360.0
+    else:
+        h = math.sin(0.5 * t)
+        s = math.sin(t)
+        a = 2.0 * h * h / (t * t)
+        a1 = (t * s - 4.0 * h * h) / (t * t * t * t)
+        b1 = (t * math.cos(t) - s) / (t * t * t)
+    L = length_m
+    return (L * (a + u * u * a1), L * u * v * a1, L * (a + v * v * a1), L * u * b1, L * v * b1)

@@ -1,0 +1,532 @@
+"""One interface for every tip-force estimator: a sample in, a force estimate out.
+
+``ForceEstimator.create(name, params, **options)`` builds ``"paper"``, ``"directional"`` or
+``"observer"``. Each takes :class:`ForceSample` objects (tip orientation, base attitude,
+reference configuration, optional tendon tensions, actuator commands and direction prior) in
+:meth:`ForceEstimator.update` and returns a :class:`ForceEstimate` (force in the arm base
+frame, N; its 3×3 covariance, N²; a validity flag and the reason when invalid).
+
+Tare (:meth:`ForceEstimator.tare`, arm unloaded): the IMU's mounting/absolute-orientation error
+is modelled as a constant rotation on the tip side, ``R_meas = R_true·B``; tare estimates ``B``
+from the commanded configuration and removes it from every later sample (plus, when the
+samples carry tensions, the Present-Load offsets). The BNO08x's ≈2° static error is mostly such
+a bias; what remains is noise and heading drift.
+
+Frames: ``R_world_tip`` is the tip (IMU, after its mounting rotation) in the world frame the
+autopilot's attitude uses (NED for both PX4 and ArduPilot: z down); ``R_world_base`` is the arm
+base's attitude (autopilot attitude times the fixed airframe-to-arm-base rotation). Then
+``R_base_tip = R_world_baseᵀ·R_world_tip``.
+"""
+
+from __future__ import annotations
+
+import math
+from abc import ABC, abstractmethod
+from collections import deque
+from collections.abc import Iterable, Mapping
+from dataclasses import dataclass, field
+from typing import Any, ClassVar
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from arm import ArmParams
+from estimation.force import (
+    cc_constants,
+    estimate_force_paper_scalar,
+    generalized_force_uv,
+    holding_tensions_uv,
+    jacobian_v_psi,
+    jacobian_v_uv,
+    tendon_displacements_uv,
+    tendon_tensions_uv,
+    tip_rotation_uv,
+)
+from estimation.force_errors import InvalidSampleError, UnknownEstimatorError
+from estimation.projection import uv_from_orientation
+
+__all__ = [
+    "GRAVITY_M_S2",
+    "GRAVITY_WORLD_NED",
+    "DirectionalEstimator",
+    "ForceEstimate",
+    "ForceEstimator",
+    "ForceSample",
+    "PaperEstimator",
+]
+
+GRAVITY_M_S2 = 9.80665
+#: Direction of gravity in the NED world frame (z down).
+GRAVITY_WORLD_NED = np.array([0.0, 0.0, 1.0])
+_EYE3 = np.eye(3)
+_EYE3.setflags(write=False)
+
+
+def _vec(x: ArrayLike | None, n: int, name: str) -> NDArray[np.float64] | None:
+    if x is None:
+        return None
+    a = np.asarray(x, dtype=float)
+    if a.shape != (n,):
+        raise InvalidSampleError(f"{name} must have shape ({n},), got {a.shape}")
+    if not np.isfinite(a).all():
+        raise InvalidSampleError(f"{name} contains NaN or inf: {a}")
+    return a
+
+
+def _rot(x: ArrayLike, name: str) -> NDArray[np.float64]:
+    R = np.asarray(x, dtype=float)
+    if R.shape != (3, 3):
+        raise InvalidSampleError(f"{name} must be a 3x3 rotation matrix, got shape {R.shape}")
+    if not np.isfinite(R).all():
+        raise InvalidSampleError(f"{name} contains NaN or inf")
+    err = np.abs(R.T @ R - _EYE3).max()
+    if err > 1e-3 or np.linalg.det(R) < 0.0:
+        raise InvalidSampleError(
+            f"{name} is not a rotation matrix (|RᵀR − I| = {err:.2g}); normalise the quaternion"
+        )
+    return R
+
+
+def _unit(x: ArrayLike, name: str) -> NDArray[np.float64]:
+    v = _vec(x, 3, name)
+    assert v is not None
+    n = float(np.linalg.norm(v))
+    if n < 1e-9:
+        raise InvalidSampleError(f"{name} must be a non-zero direction, got {v}")
+    return v / n
+
+
+@dataclass(frozen=True, slots=True)
+class ForceSample:
+    """One estimator input.
+
+    Attributes:
+        t_s: sample time (s, monotonic).
+        R_world_tip: tip orientation in the world frame (3×3).
+        psi_ref: reference (commanded, unloaded) configuration ``[theta_rad, delta_rad]``.
+        R_world_base: arm-base attitude in the world frame (3×3); identity = a fixed rig.
+        tensions_n: measured tendon tensions (N, from servo Present Load), shape (n,), or None.
+        q_actuator_m: commanded tendon displacements (m), shape (n,), or None (then the
+            estimator rebuilds them from ``psi_ref`` with its configured pretension).
+        direction_base: unit direction prior of the tip force in the base frame, or None.
+        direction_world: the same in the world frame (e.g. gravity ``(0, 0, 1)`` NED).
+    """
+
+    t_s: float
+    R_world_tip: NDArray[np.float64]
+    psi_ref: NDArray[np.float64]
+    R_world_base: NDArray[np.float64] = field(default_factory=lambda: np.eye(3))
+    tensions_n: NDArray[np.float64] | None = None
+    q_actuator_m: NDArray[np.float64] | None = None
+    direction_base: NDArray[np.float64] | None = None
+    direction_world: NDArray[np.float64] | None = None
+
+    @classmethod
+    def make(cls, t_s: float, R_world_tip: ArrayLike, psi_ref: ArrayLike, *,
+             R_world_base: ArrayLike | None = None, tensions_n: ArrayLike | None = None,
+             q_actuator_m: ArrayLike | None = None, direction_base: ArrayLike | None = None,
+             direction_world: ArrayLike | None = None) -> ForceSample:
+        """Validated construction (shapes, finiteness, rotations, unit directions)."""
+        if not math.isfinite(float(t_s)):
+            raise InvalidSampleError(f"t_s must be finite, got {t_s}")
+        psi = _vec(psi_ref, 2, "psi_ref")
+        assert psi is not None
+        if psi[0] < 0.0:
+            raise InvalidSampleError(f"psi_ref theta must be ≥ 0, got {psi[0]}")
+        tens = None if tensions_n is None else np.asarray(tensions_n, dtype=float)
+        if tens is not None and (tens.ndim != 1 or not np.isfinite(tens).all()):
+            raise InvalidSampleError(f"tensions_n must be a finite 1-D array, got {tens}")
+        qa = None if q_actuator_m is None else np.asarray(q_actuator_m, dtype=float)
+        if qa is not None and (qa.ndim != 1 or not np.isfinite(qa).all()):
+            raise InvalidSampleError(f"q_actuator_m must be a finite 1-D array, got {qa}")
+        return cls(
+            t_s=float(t_s),
+            R_world_tip=_rot(R_world_tip, "R_world_tip"),
+            psi_ref=psi,
+            R_world_base=np.eye(3) if R_world_base is None else _rot(R_world_base,
+                                                                      "R_world_base"),
+            tensions_n=tens,
+            q_actuator_m=qa,
+            direction_base=None if direction_base is None else _unit(direction_base,
+                                                                     "direction_base"),
+            direction_world=None if direction_world is None else _unit(direction_world,
+                                                                       "direction_world"),
+        )
+
+    @property
+    def R_base_tip(self) -> NDArray[np.float64]:
+        return self.R_world_base.T @ self.R_world_tip
+
+    def prior_direction_base(self) -> NDArray[np.float64] | None:
+        """The direction prior in the base frame (base prior wins over a world prior)."""
+        if self.direction_base is not None:
+            return self.direction_base
+        if self.direction_world is not None:
+            return self.R_world_base.T @ self.direction_world
+        return None
+
+
+@dataclass(frozen=True, slots=True)
+class ForceEstimate:
+    """One estimator output (force the environment applies to the tip, base frame).
+
+    Attributes:
+        t_s: time of the sample this estimate is for (s).
+        force_base_n: (3,) N.
+        covariance_n2: (3, 3) N²; large (≥ the estimator's ``unseen_sigma_n``²) along any
+            direction the measurement cannot see.
+        valid: False when the estimate must not be used (``reason`` says why).
+        psi_measured: the measured configuration ``[theta_rad, delta_rad]``.
+        load_mass_kg: with a gravity prior, the carried/hanging mass (kg), else None.
+        reason: empty when valid.
+    """
+
+    t_s: float
+    force_base_n: NDArray[np.float64]
+    covariance_n2: NDArray[np.float64]
+    valid: bool
+    psi_measured: NDArray[np.float64]
+    load_mass_kg: float | None = None
+    reason: str = ""
+
+    @property
+    def magnitude_n(self) -> float:
+        return float(np.linalg.norm(self.force_base_n))
+
+    def sigma_n(self) -> NDArray[np.float64]:
+        """Per-axis standard deviations (N)."""
+        return np.sqrt(np.maximum(np.diag(self.covariance_n2), 0.0))
+
+
+def _rotvec_of(R: NDArray[np.float64]) -> NDArray[np.float64]:
+    c = min(1.0, max(-1.0, (np.trace(R) - 1.0) / 2.0))
+    ang = math.acos(c)
+    axis = np.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]])
+    s = math.sin(ang)
+    if s < 1e-9:
+        return 0.5 * axis
+    return axis * (ang / (2.0 * s))
+
+
+def _rot_of(rv: NDArray[np.float64]) -> NDArray[np.float64]:
+    ang = float(np.linalg.norm(rv))
+    if ang < 1e-12:
+        return np.eye(3)
+    k = rv / ang
+    K = np.array([[0.0, -k[2], k[1]], [k[2], 0.0, -k[0]], [-k[1], k[0], 0.0]])
+    return np.eye(3) + math.sin(ang) * K + (1.0 - math.cos(ang)) * (K @ K)
+
+
+class ForceEstimator(ABC):
+    """Base class and factory of the tip-force estimators.
+
+    Options common to every estimator (keyword arguments of :meth:`create`):
+        imu_sigma_deg: per-axis noise of one tip-orientation sample after tare (deg).
+        imu_bias_sigma_deg: residual orientation bias after tare (heading drift, tare error).
+        unseen_sigma_n: standard deviation reported along force directions the estimator
+            cannot observe (N).
+        pretension_n: pretension the controller holds in every tendon (to rebuild actuator
+            commands from ``psi_ref`` when a sample carries none).
+    """
+
+    name: ClassVar[str] = ""
+    _registry: ClassVar[dict[str, type[ForceEstimator]]] = {}
+
+    def __init_subclass__(cls, **kwargs: Any) -> None:
+        super().__init_subclass__(**kwargs)
+        if cls.name:
+            ForceEstimator._registry[cls.name] = cls
+
+    def __init__(self, params: ArmParams, *, imu_sigma_deg: float = 0.1,
+                 unseen_sigma_n: float = 2.0, pretension_n: float = 0.0,
+                 imu_bias_sigma_deg: float = 0.1) -> None:
+        for key, value in (("imu_sigma_deg", imu_sigma_deg), ("unseen_sigma_n", unseen_sigma_n),
+                           ("imu_bias_sigma_deg", imu_bias_sigma_deg),
+                           ("pretension_n", pretension_n)):
+            if not (math.isfinite(value) and value >= 0.0):
+                raise InvalidSampleError(f"estimator option {key} must be finite and ≥ 0, "
+                                         f"got {value}")
+        self.params = params
+        self.imu_sigma_rad = math.radians(imu_sigma_deg)
+        self.imu_bias_sigma_rad = math.radians(imu_bias_sigma_deg)
+        self.unseen_sigma_n = float(unseen_sigma_n)
+        self.pretension_n = float(pretension_n)
+        self._R_bias_inv = np.eye(3)  # Bᵀ, right-multiplied onto measurements
+        self._tension_offset_n: NDArray[np.float64] | None = None
+
+    @classmethod
+    def create(cls, name: str, params: ArmParams, **options: Any) -> ForceEstimator:
+        """Build an estimator by name: ``"paper"``, ``"directional"`` or ``"observer"``."""
+        import estimation.observer  # noqa: F401  (registers "observer")
+
+        try:
+            kind = cls._registry[name]
+        except KeyError:
+            raise UnknownEstimatorError(
+                f"unknown estimator {name!r}; choose one of {', '.join(sorted(cls._registry))}"
+            ) from None
+        try:
+            return kind(params, **options)
+        except TypeError as exc:
+            raise InvalidSampleError(f"bad option for estimator {name!r}: {exc}") from None
+
+    @classmethod
+    def names(cls) -> tuple[str, ...]:
+        import estimation.observer  # noqa: F401
+
+        return tuple(sorted(cls._registry))
+
+    # -- shared helpers ---------------------------------------------------------------------
+    def corrected_R_base_tip(self, sample: ForceSample) -> NDArray[np.float64]:
+        """The sample's ``R_base_tip`` with the tare's bias removed."""
+        return sample.R_world_base.T @ sample.R_world_tip @ self._R_bias_inv
+
+    def corrected_tensions(self, sample: ForceSample) -> NDArray[np.float64] | None:
+        if sample.tensions_n is None:
+            return None
+        if sample.tensions_n.shape != (self.params.n_tendons,):
+            raise InvalidSampleError(f"tensions_n must have {self.params.n_tendons} entries, "
+                                     f"got {sample.tensions_n.shape[0]}")
+        if self._tension_offset_n is None:
+            return sample.tensions_n
+        return sample.tensions_n - self._tension_offset_n
+
+    def actuator_commands(self, sample: ForceSample) -> NDArray[np.float64]:
+        """Commanded tendon displacements (m): the sample's, or rebuilt from ``psi_ref``."""
+        if sample.q_actuator_m is not None:
+            if sample.q_actuator_m.shape != (self.params.n_tendons,):
+                raise InvalidSampleError(f"q_actuator_m must have {self.params.n_tendons} "
+                                         f"entries, got {sample.q_actuator_m.shape[0]}")
+            return sample.q_actuator_m
+        w_ref = _w_of_psi(sample.psi_ref)
+        tau = holding_tensions_uv(w_ref, self.params, self.pretension_n)
+        return (tendon_displacements_uv(w_ref, self.params)
+                + tau / self.params.tendon_stiffness_n_per_m)
+
+    def tare(self, samples: Iterable[ForceSample]) -> None:
+        """Zero the estimator with the arm unloaded at the samples' ``psi_ref``.
+
+        Estimates the constant tip-side orientation bias ``B = R_trueᵀ·R_meas`` (mean rotation
+        vector over the samples) and, when tensions are present, the Present-Load offsets.
+        Raises :class:`InvalidSampleError` if given no samples."""
+        rvs = []
+        offs = []
+        for s in samples:
+            R_true = tip_rotation_uv(_w_of_psi(s.psi_ref))
+            R_meas = s.R_world_base.T @ s.R_world_tip
+            rvs.append(_rotvec_of(R_true.T @ R_meas))
+            if s.tensions_n is not None:
+                w_ref = _w_of_psi(s.psi_ref)
+                model = tendon_tensions_uv(w_ref, self.actuator_commands(s), self.params)
+                offs.append(s.tensions_n - model)
+        if not rvs:
+            raise InvalidSampleError("tare needs at least one sample of the unloaded arm")
+        self._R_bias_inv = _rot_of(np.mean(rvs, axis=0)).T
+        self._tension_offset_n = np.mean(offs, axis=0) if offs else None
+        self.reset()
+
+    def clear_tare(self) -> None:
+        self._R_bias_inv = np.eye(3)
+        self._tension_offset_n = None
+        self.reset()
+
+    def reset(self) -> None:  # noqa: B027  (optional hook: stateless estimators keep none)
+        """Forget filter state (not the tare)."""
+
+    @abstractmethod
+    def update(self, sample: ForceSample) -> ForceEstimate:
+        """Process one sample and return the current estimate."""
+
+    def run(self, samples: Iterable[ForceSample]) -> list[ForceEstimate]:
+        return [self.update(s) for s in samples]
+
+
+def _w_of_psi(psi: NDArray[np.float64]) -> NDArray[np.float64]:
+    return np.array([psi[0] * math.cos(psi[1]), psi[0] * math.sin(psi[1])])
+
+
+def _null_projector(J: NDArray[np.float64], rcond: float = 1e-9) -> NDArray[np.float64]:
+    """Projector onto the null space of the (3×m) matrix's transpose: directions a force can
+    take without changing the generalised force Jᵀ F."""
+    U, s, _ = np.linalg.svd(J, full_matrices=True)
+    rank = int(np.sum(s > rcond * max(float(s[0]), 1e-300)))
+    Un = U[:, rank:]
+    return Un @ Un.T
+
+
+class PaperEstimator(ForceEstimator):
+    """The paper's method (see :mod:`estimation.force`): ``F = (J_vᵀ)⁺ K_ψ (ψ̄ − ψ_ref)``.
+
+    Options: ``average_n`` (default 3, as the paper: mean of the last n estimates) plus the
+    common ones. The covariance propagates the IMU noise through the estimate and adds
+    ``unseen_sigma_n``² along the directions (J_vᵀ)⁺ never reports (its null space: the
+    in-plane direction perpendicular to J_vθ, and the axial one at θ = 0).
+    """
+
+    name = "paper"
+
+    def __init__(self, params: ArmParams, *, average_n: int = 3, **common: Any) -> None:
+        super().__init__(params, **common)
+        if isinstance(average_n, bool) or not isinstance(average_n, int) or average_n < 1:
+            raise InvalidSampleError(f"average_n must be an integer ≥ 1, got {average_n!r}")
+        self.average_n = average_n
+        self._recent: deque[tuple[float, float, float]] = deque(maxlen=average_n)
+        self._cov_key: tuple[float, float] | None = None
+        self._cov = np.zeros((3, 3))
+
+    def reset(self) -> None:
+        self._recent.clear()
+
+    def _covariance(self, theta_ref: float, delta_ref: float) -> NDArray[np.float64]:
+        key = (theta_ref, delta_ref)
+        if key == self._cov_key:
+            return self._cov
+        cst = cc_constants(self.params)
+        psi = np.array([theta_ref, delta_ref])
+        J = jacobian_v_psi(psi, self.params)
+        K = np.diag([cst.paper_k_theta, cst.paper_k_delta_per_theta2 * theta_ref**2])
+        G = np.linalg.pinv(J.T, rcond=1e-12) @ K  # F = G Δψ
+        s = self.imu_sigma_rad
+        # Δθ̄ noise σ; Δδ̄ noise σ/sin θ (capped at π).
+        sd = min(math.pi, s / max(math.sin(theta_ref), 1e-12))
+        b = self.imu_bias_sigma_rad
+        sb = min(math.pi, b / max(math.sin(theta_ref), 1e-12))
+        cov = (G @ np.diag([s * s, sd * sd]) @ G.T) / self.average_n
+        cov = cov + G @ np.diag([b * b, sb * sb]) @ G.T
+        cov = cov + self.unseen_sigma_n**2 * _null_projector(J)
+        self._cov_key = key
+        self._cov = cov
+        return cov
+
+    def update(self, sample: ForceSample) -> ForceEstimate:
+        R = self.corrected_R_base_tip(sample)
+        th, de = float(sample.psi_ref[0]), float(sample.psi_ref[1])
+        f = estimate_force_paper_scalar(R, th, de, self.params)
+        self._recent.append(f)
+        m = len(self._recent)
+        F = np.array([sum(x[i] for x in self._recent) / m for i in range(3)])
+        theta_bar = math.atan2(math.hypot(R[0, 2], R[1, 2]), R[2, 2])
+        psi_bar = np.array([theta_bar, math.atan2(R[1, 2], R[0, 2])])
+        valid = bool(np.isfinite(F).all())
+        return ForceEstimate(sample.t_s, F, self._covariance(th, de), valid, psi_bar,
+                             reason="" if valid else "non-finite estimate")
+
+
+class DirectionalEstimator(ForceEstimator):
+    """Full tip force when its direction is known: ``F = f·d``.
+
+    The CC statics give the generalised force that holds the arm at the measured
+    configuration w̄ against the backbone and the pull-only tendons held at the commanded
+    displacements, ``F* = ∇E(w̄) − J_qᵀ τ(w̄)`` (no linearisation: slack tendons, the active
+    term and large deflections are all in it); the tip force ``f·d`` produces
+    ``J_v(w̄)ᵀ d·f``, so ``f = aᵀF*/|a|²`` with ``a = J_v(w̄)ᵀ d``.
+
+    The direction comes from the sample (``direction_base`` / ``direction_world``) or from the
+    ``prior`` option: ``"gravity"`` (a carried or hanging load: then ``load_mass_kg`` is
+    reported), ``("base", [x, y, z])`` or ``("world", [x, y, z])`` (a user direction, e.g. a
+    perch surface's normal). Without a direction the estimate is invalid. It is also invalid
+    when the direction is one the tip rotation cannot see (|a| tiny, e.g. an axial force at
+    θ = 0). Options: ``average_n`` (default 1), ``model_rel_sigma`` (relative model error of
+    the CC statics, default 0.03) and the common ones.
+    """
+
+    name = "directional"
+
+    def __init__(self, params: ArmParams, *, prior: Any = None, average_n: int = 1,
+                 model_rel_sigma: float = 0.03, **common: Any) -> None:
+        super().__init__(params, **common)
+        self._prior_base: NDArray[np.float64] | None = None
+        self._prior_world: NDArray[np.float64] | None = None
+        self._gravity = False
+        if prior is None or prior == "none":
+            pass
+        elif prior == "gravity":
+            self._prior_world = GRAVITY_WORLD_NED.copy()
+            self._gravity = True
+        elif (isinstance(prior, tuple | list) and len(prior) == 2
+              and prior[0] in ("base", "world")):
+            v = _unit(prior[1], f"prior direction ({prior[0]})")
+            if prior[0] == "base":
+                self._prior_base = v
+            else:
+                self._prior_world = v
+        else:
+            raise InvalidSampleError(
+                f"prior must be None, 'gravity', ('base', [x, y, z]) or ('world', [x, y, z]); "
+                f"got {prior!r}"
+            )
+        if isinstance(average_n, bool) or not isinstance(average_n, int) or average_n < 1:
+            raise InvalidSampleError(f"average_n must be an integer ≥ 1, got {average_n!r}")
+        if not (math.isfinite(model_rel_sigma) and model_rel_sigma >= 0.0):
+            raise InvalidSampleError(f"model_rel_sigma must be ≥ 0, got {model_rel_sigma}")
+        self.average_n = average_n
+        self.model_rel_sigma = float(model_rel_sigma)
+        self._recent: deque[float] = deque(maxlen=average_n)
+
+    def reset(self) -> None:
+        self._recent.clear()
+
+    def _direction(self, sample: ForceSample) -> tuple[NDArray[np.float64] | None, bool]:
+        d = sample.prior_direction_base()
+        if d is not None:
+            return d, False
+        if self._prior_base is not None:
+            return self._prior_base, False
+        if self._prior_world is not None:
+            return sample.R_world_base.T @ self._prior_world, self._gravity
+        return None, False
+
+    def _magnitude(self, w: NDArray[np.float64], q_a: NDArray[np.float64],
+                   d: NDArray[np.float64]) -> tuple[float, float]:
+        tau = tendon_tensions_uv(w, q_a, self.params)
+        g = generalized_force_uv(w, tau, self.params)
+        a = jacobian_v_uv(w, self.params).T @ d
+        aa = float(a @ a)
+        return float(a @ g) / aa if aa > 0.0 else math.nan, aa
+
+    def update(self, sample: ForceSample) -> ForceEstimate:
+        R = self.corrected_R_base_tip(sample)
+        w = uv_from_orientation(R)
+        psi_bar = np.array([math.hypot(w[0], w[1]), math.atan2(w[1], w[0])])
+        d, gravity = self._direction(sample)
+        big = self.unseen_sigma_n**2 * np.eye(3)
+        if d is None:
+            return ForceEstimate(sample.t_s, np.zeros(3), big, False, psi_bar,
+                                 reason="no direction prior: give one (gravity, base, world)")
+        q_a = self.actuator_commands(sample)
+        f, aa = self._magnitude(w, q_a, d)
+        cst = cc_constants(self.params)
+        # |a| is a lever arm (m); below 1 % of L the direction is not seen.
+        if not (aa > (0.01 * cst.length_m) ** 2 and math.isfinite(f)):
+            return ForceEstimate(sample.t_s, np.zeros(3), big, False, psi_bar,
+                                 reason="the prior direction is (almost) invisible to the tip "
+                                        "rotation at this configuration")
+        self._recent.append(f)
+        f_mean = sum(self._recent) / len(self._recent)
+        # Noise propagation: ∂f/∂w by central differences, IMU σ per axis.
+        h = 1e-6
+        grad = np.array([(self._magnitude(w + h * e, q_a, d)[0]
+                          - self._magnitude(w - h * e, q_a, d)[0]) / (2 * h)
+                         for e in np.eye(2)])
+        var_f = float(grad @ grad) * (self.imu_sigma_rad**2 / len(self._recent)
+                                      + self.imu_bias_sigma_rad**2)
+        var_f += (self.model_rel_sigma * f_mean) ** 2
+        cov = var_f * np.outer(d, d)
+        mass = f_mean / GRAVITY_M_S2 if gravity else None
+        return ForceEstimate(sample.t_s, f_mean * d, cov, True, psi_bar, load_mass_kg=mass)
+
+
+def options_from_mapping(section: Mapping[str, Any]) -> dict[str, Any]:
+    """Estimator options from an ``[estimator]`` TOML-style mapping (keys other than ``kind``
+    and the contact ones pass through; ``prior_base``/``prior_world`` = [x, y, z])."""
+    out: dict[str, Any] = {}
+    for key, value in section.items():
+        if key in ("kind",) or key.startswith("contact_"):
+            continue
+        if key == "prior_base":
+            out["prior"] = ("base", value)
+        elif key == "prior_world":
+            out["prior"] = ("world", value)
+        else:
+            out[key] = value
+    return out
