@@ -24,6 +24,9 @@ Gauss–Markov process with stationary standard deviation ``unseen_sigma_n`` and
 random walk ``force_rate_sigma_n_s`` (≈0.1 s response at 100 Hz). Hence the
 covariance is honest: along a force direction no measurement sees (the in-plane direction
 perpendicular to J_v, the axial one at θ = 0) it stays at ``unseen_sigma_n``², never NaN.
+Without a direction prior that component is a Schmidt "consider" state: the update does not
+move it (only the CC model's second-order terms would couple it to the data), so the estimate
+is the minimum-norm force there, like the paper's, but with an honest covariance.
 """
 
 from __future__ import annotations
@@ -236,6 +239,15 @@ class ObserverEstimator(ForceEstimator):
             Kg = np.linalg.solve(S, PHt.T).T
         except np.linalg.LinAlgError:
             return self._invalid(sample, "singular innovation covariance")
+        if d is None:
+            # Schmidt ("consider") update for the force direction the CC statics cannot see,
+            # n ⟂ range(J_v): only the model's second-order terms couple it to the data, and
+            # they are not trusted, so it is not updated (estimate stays, variance stays).
+            n = np.cross((j00, j01, j20), (j01, j11, j21))
+            nn = float(n @ n)
+            if nn > 0.0:
+                n /= math.sqrt(nn)
+                Kg[2:, :] -= np.outer(n, n @ Kg[2:, :])
         x += Kg @ np.asarray(innov)
         IKH = np.eye(5) - Kg @ H
         P[:] = IKH @ P @ IKH.T + (Kg * rdiag) @ Kg.T
