@@ -1,0 +1,108 @@
+"""Contact detection on the force estimate: hysteresis plus debounce.
+
+Contact turns on when the force magnitude (or its component along a given direction) stays
+at or above ``on_threshold_n`` for ``debounce_on_s``; it turns off when it stays below
+``off_threshold_n`` (< on) for ``debounce_off_s``. Invalid estimates do not advance either
+timer (on doubt, the state holds; the caller decides what a long run of invalid estimates
+means, see :attr:`ContactDetector.invalid_for_s`).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import ArrayLike
+
+from estimation.estimators import ForceEstimate
+from estimation.force_errors import InvalidSampleError
+
+__all__ = ["ContactDetector", "ContactEvent"]
+
+
+@dataclass(frozen=True, slots=True)
+class ContactEvent:
+    t_s: float
+    in_contact: bool
+    force_n: float
+
+
+class ContactDetector:
+    """Hysteresis + debounce contact detector.
+
+    Args:
+        on_threshold_n: force at or above which contact may start (N).
+        off_threshold_n: force below which contact may end (N); must be < on_threshold_n.
+        debounce_on_s / debounce_off_s: how long the condition must hold (s).
+        direction_base: if given, use the force component along this base-frame direction
+            (e.g. a perch surface's normal) instead of the magnitude.
+    """
+
+    def __init__(self, on_threshold_n: float = 0.3, off_threshold_n: float = 0.15, *,
+                 debounce_on_s: float = 0.05, debounce_off_s: float = 0.1,
+                 direction_base: ArrayLike | None = None) -> None:
+        for key, value in (("on_threshold_n", on_threshold_n),
+                           ("off_threshold_n", off_threshold_n),
+                           ("debounce_on_s", debounce_on_s), ("debounce_off_s", debounce_off_s)):
+            if not (math.isfinite(value) and value >= 0.0):
+                raise InvalidSampleError(f"contact option {key} must be finite and ≥ 0, "
+                                         f"got {value}")
+        if not off_threshold_n < on_threshold_n:
+            raise InvalidSampleError(
+                f"contact off_threshold_n ({off_threshold_n}) must be below on_threshold_n "
+                f"({on_threshold_n}) for hysteresis"
+            )
+        self.on_threshold_n = float(on_threshold_n)
+        self.off_threshold_n = float(off_threshold_n)
+        self.debounce_on_s = float(debounce_on_s)
+        self.debounce_off_s = float(debounce_off_s)
+        self._dir = None
+        if direction_base is not None:
+            d = np.asarray(direction_base, dtype=float)
+            n = float(np.linalg.norm(d))
+            if d.shape != (3,) or not math.isfinite(n) or n < 1e-9:
+                raise InvalidSampleError(f"contact direction_base must be a non-zero 3-vector, "
+                                         f"got {direction_base!r}")
+            self._dir = d / n
+        self.in_contact = False
+        self._since: float | None = None
+        self._last_valid_t: float | None = None
+        self._last_t: float | None = None
+
+    def reset(self) -> None:
+        self.in_contact = False
+        self._since = None
+
+    @property
+    def invalid_for_s(self) -> float:
+        """Time since the last valid estimate (s); inf before any."""
+        if self._last_valid_t is None or self._last_t is None:
+            return math.inf
+        return self._last_t - self._last_valid_t
+
+    def measure(self, estimate: ForceEstimate) -> float:
+        F = estimate.force_base_n
+        return float(F @ self._dir) if self._dir is not None else float(np.linalg.norm(F))
+
+    def update(self, estimate: ForceEstimate) -> ContactEvent | None:
+        """Feed one estimate; returns an event when the contact state changes."""
+        t = estimate.t_s
+        self._last_t = t
+        if not estimate.valid:
+            self._since = None
+            return None
+        self._last_valid_t = t
+        f = self.measure(estimate)
+        crossing = (f < self.off_threshold_n) if self.in_contact else (f >= self.on_threshold_n)
+        if not crossing:
+            self._since = None
+            return None
+        if self._since is None:
+            self._since = t
+        hold = self.debounce_off_s if self.in_contact else self.debounce_on_s
+        if t - self._since >= hold:
+            self.in_contact = not self.in_contact
+            self._since = None
+            return ContactEvent(t, self.in_contact, f)
+        return None
