@@ -40,6 +40,39 @@ def _tendon_angle_list(params: ArmParams) -> tuple[float, ...]:
     return tuple(params.tendon_phase_rad + beta * i for i in range(params.n_tendons))
 
 
+@functools.lru_cache(maxsize=64)
+def _tendon_angle_trig(params: ArmParams) -> tuple[tuple[float, float], ...]:
+    """(cos φ_i, sin φ_i), with round-off below 1e-15 snapped to 0 so that antagonistic
+    tendons cancel exactly (cos(π/2) is 6e-17 in floating point)."""
+
+    def snap(x: float) -> float:
+        return 0.0 if abs(x) < 1e-15 else x
+
+    return tuple((snap(math.cos(phi)), snap(math.sin(phi))) for phi in _tendon_angle_list(params))
+
+
+def tendon_trig(delta: Any, params: ArmParams = DEFAULT_PARAMS) -> tuple[np.ndarray, np.ndarray]:
+    """cos(δ + φ_i) and sin(δ + φ_i), each shape ``(..., n)``, by angle addition."""
+    pairs = np.array(_tendon_angle_trig(params))
+    c = np.cos(np.asarray(delta, dtype=float))[..., None]
+    s = np.sin(np.asarray(delta, dtype=float))[..., None]
+    return c * pairs[:, 0] - s * pairs[:, 1], s * pairs[:, 0] + c * pairs[:, 1]
+
+
+def _tendon_trig(delta: float, params: ArmParams) -> tuple[list[float], list[float]]:
+    """cos(δ + φ_i) and sin(δ + φ_i) for every tendon, as floats (by angle addition)."""
+    c, s = math.cos(delta), math.sin(delta)
+    pairs = _tendon_angle_trig(params)
+    return [c * cp - s * sp for cp, sp in pairs], [s * cp + c * sp for cp, sp in pairs]
+
+
+def _jq_entries(theta: float, cos_i: list[float], sin_i: list[float], r: float) -> list[float]:
+    rows: list[float] = []
+    for ci, si in zip(cos_i, sin_i, strict=True):
+        rows += (r * ci, -r * theta * si)
+    return rows
+
+
 def _transform_entries(c: Any, s: Any, sin_t: Any, cos_t: Any, v: Any, la: Any, lb: Any) -> tuple:
     """Row-major entries of T_b_g from cos δ, sin δ, sin θ, cos θ, 1 − cos θ, L·a(θ), L·b(θ)."""
     vsc = v * s * c
@@ -102,10 +135,8 @@ def backbone_points(psi: Any, params: ArmParams = DEFAULT_PARAMS, n_points: int 
 def tendon_displacements(psi: Any, params: ArmParams = DEFAULT_PARAMS) -> np.ndarray:
     """Tendon displacements ``q_i = r·θ·cos(δ + φ_i)`` (m, > 0 pulled in), shape ``(..., n)``."""
     theta, delta, _ = split_psi(psi)
-    phi = tendon_angles(params)
-    theta = np.asarray(theta, dtype=float)[..., None]
-    delta = np.asarray(delta, dtype=float)[..., None]
-    return params.pitch_radius_m * theta * np.cos(delta + phi)
+    cos_i, _ = tendon_trig(delta, params)
+    return params.pitch_radius_m * np.asarray(theta, dtype=float)[..., None] * cos_i
 
 
 def configuration_from_tendons(
@@ -175,39 +206,6 @@ def check_workspace(psi: Any, params: ArmParams = DEFAULT_PARAMS) -> None:
         )
 
 
-@functools.lru_cache(maxsize=64)
-def _tendon_angle_trig(params: ArmParams) -> tuple[tuple[float, float], ...]:
-    """(cos φ_i, sin φ_i), with round-off below 1e-15 snapped to 0 so that antagonistic
-    tendons cancel exactly (cos(π/2) is 6e-17 in floating point)."""
-
-    def snap(x: float) -> float:
-        return 0.0 if abs(x) < 1e-15 else x
-
-    return tuple((snap(math.cos(phi)), snap(math.sin(phi))) for phi in _tendon_angle_list(params))
-
-
-def tendon_trig(delta: Any, params: ArmParams = DEFAULT_PARAMS) -> tuple[np.ndarray, np.ndarray]:
-    """cos(δ + φ_i) and sin(δ + φ_i), each shape ``(..., n)``, by angle addition."""
-    pairs = np.array(_tendon_angle_trig(params))
-    c = np.cos(np.asarray(delta, dtype=float))[..., None]
-    s = np.sin(np.asarray(delta, dtype=float))[..., None]
-    return c * pairs[:, 0] - s * pairs[:, 1], s * pairs[:, 0] + c * pairs[:, 1]
-
-
-def _tendon_trig(delta: float, params: ArmParams) -> tuple[list[float], list[float]]:
-    """cos(δ + φ_i) and sin(δ + φ_i) for every tendon, as floats (by angle addition)."""
-    c, s = math.cos(delta), math.sin(delta)
-    pairs = _tendon_angle_trig(params)
-    return [c * cp - s * sp for cp, sp in pairs], [s * cp + c * sp for cp, sp in pairs]
-
-
-def _jq_entries(theta: float, cos_i: list[float], sin_i: list[float], r: float) -> list[float]:
-    rows: list[float] = []
-    for ci, si in zip(cos_i, sin_i, strict=True):
-        rows += (r * ci, -r * theta * si)
-    return rows
-
-
 def jacobian_q(psi: Any, params: ArmParams = DEFAULT_PARAMS) -> np.ndarray:
     """``J_qψ = ∂q/∂ψ`` (m/rad), shape ``(..., n, 2)``: rows ``[r cos(δ+φ_i), −r θ sin(δ+φ_i)]``."""
     theta, delta, scalar = split_psi(psi)
@@ -215,9 +213,8 @@ def jacobian_q(psi: Any, params: ArmParams = DEFAULT_PARAMS) -> np.ndarray:
     if scalar:
         cos_i, sin_i = _tendon_trig(delta, params)
         return np.array(_jq_entries(theta, cos_i, sin_i, r)).reshape(params.n_tendons, 2)
-    phi = tendon_angles(params)
-    ang = np.asarray(delta)[..., None] + phi
-    return np.stack([r * np.cos(ang), -r * np.asarray(theta)[..., None] * np.sin(ang)], axis=-1)
+    cos_i, sin_i = tendon_trig(delta, params)
+    return np.stack([r * cos_i, -r * np.asarray(theta)[..., None] * sin_i], axis=-1)
 
 
 def jacobian_v(psi: Any, params: ArmParams = DEFAULT_PARAMS) -> np.ndarray:

@@ -1,1 +1,4 @@
-"""The arm as a MAVLink component (pymavlink): link, heartbeat, telemetry, commands, params, signing."""
+"""The arm as a MAVLink component on pymavlink.
+
+Link, heartbeat, telemetry, commands, parameters and signing.
+"""
