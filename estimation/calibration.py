@@ -1,0 +1,348 @@
+"""The constant frame offsets between the tip IMU, the arm and the autopilot, and their estimate.
+
+A :class:`FrameCalibration` holds
+
+- ``R_ned_imuworld``: the IMU's own world frame in NED (heading offset; ENU-like for the
+  rotation vector, arbitrary heading for the game rotation vector and RVC);
+- ``R_imu_tip``: the end disk in IMU axes (mounting of the sensor on the disk);
+- ``R_body_base``: the arm base in the vehicle body (FRD) frame (default identity: base z =
+  body down, base x = forward).
+
+:func:`estimate_calibration` recovers ``R_ned_imuworld`` (and optionally ``R_imu_tip``) by least
+squares from a few arm poses at rest with known ``R_base_tip`` (e.g. commanded ψ after settling),
+each with the IMU reading and the autopilot attitude at that moment::
+
+    R_ned_body_k · R_body_base · R_base_tip_k  =  R_ned_imuworld · R_imuworld_imu_k · R_imu_tip
+
+It reports a residual (RMS angle over poses, rad). Calibrations persist as JSON written
+atomically (temp file, fsync, rename) and reload with validation.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import datetime as _dt
+import json
+import math
+import os
+import tempfile
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import ArrayLike
+from scipy.optimize import least_squares
+from scipy.spatial.transform import Rotation
+
+from estimation.frames import (
+    FloatArray,
+    FrameError,
+    bending_rotation,
+    mean_rotation,
+    quat_normalize,
+    quat_wxyz_to_matrix,
+    rotation_angle_rad,
+    validate_rotation_matrix,
+)
+
+FORMAT_NAME = "continuum-payload/imu-frame-calibration"
+FORMAT_VERSION = 1
+
+
+class CalibrationError(ValueError):
+    """Calibration input or file unusable; the message says what to change."""
+
+
+def _ypr_deg_to_matrix(ypr_deg: Sequence[float]) -> FloatArray:
+    yaw, pitch, roll = (math.radians(float(a)) for a in ypr_deg)
+    return Rotation.from_euler("ZYX", [yaw, pitch, roll]).as_matrix()
+
+
+@dataclass(frozen=True, eq=False)
+class FrameCalibration:
+    """Constant rotations used by :func:`estimation.frames.tip_orientation_in_base`."""
+
+    R_ned_imuworld: FloatArray = field(default_factory=lambda: np.eye(3))
+    R_imu_tip: FloatArray = field(default_factory=lambda: np.eye(3))
+    R_body_base: FloatArray = field(default_factory=lambda: np.eye(3))
+    residual_rad: float | None = None
+    n_poses: int = 0
+    note: str = ""
+
+    def __post_init__(self) -> None:
+        for name in ("R_ned_imuworld", "R_imu_tip", "R_body_base"):
+            try:
+                m = validate_rotation_matrix(getattr(self, name), name, tol=1e-5)
+            except FrameError as exc:
+                raise CalibrationError(str(exc)) from None
+            object.__setattr__(self, name, m)
+
+    @classmethod
+    def from_ypr_deg(
+        cls,
+        *,
+        imuworld_in_ned_ypr_deg: Sequence[float] = (0.0, 0.0, 0.0),
+        imu_in_tip_ypr_deg: Sequence[float] = (0.0, 0.0, 0.0),
+        base_in_body_ypr_deg: Sequence[float] = (0.0, 0.0, 0.0),
+        note: str = "from config",
+    ) -> FrameCalibration:
+        """From Z-Y'-X'' yaw/pitch/roll degrees: ``R_ned_imuworld``, ``R_tip_imu`` (the IMU's
+        orientation on the disk; stored transposed as ``R_imu_tip``), ``R_body_base``."""
+        return cls(
+            R_ned_imuworld=_ypr_deg_to_matrix(imuworld_in_ned_ypr_deg),
+            R_imu_tip=_ypr_deg_to_matrix(imu_in_tip_ypr_deg).T,
+            R_body_base=_ypr_deg_to_matrix(base_in_body_ypr_deg),
+            note=note,
+        )
+
+    @classmethod
+    def from_imu_config(cls, cfg: Any) -> FrameCalibration:
+        """From an :class:`estimation.imu.sources.ImuConfig`: its ``calibration_file`` if set
+        (must exist), else its ``*_ypr_deg`` mounting keys."""
+        if getattr(cfg, "calibration_file", ""):
+            return load_calibration(cfg.calibration_file)
+        return cls.from_ypr_deg(
+            imuworld_in_ned_ypr_deg=cfg.imuworld_in_ned_ypr_deg,
+            imu_in_tip_ypr_deg=cfg.imu_in_tip_ypr_deg,
+            base_in_body_ypr_deg=cfg.base_in_body_ypr_deg,
+        )
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "format": FORMAT_NAME,
+            "version": FORMAT_VERSION,
+            "created_utc": _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"),
+            "R_ned_imuworld": self.R_ned_imuworld.tolist(),
+            "R_imu_tip": self.R_imu_tip.tolist(),
+            "R_body_base": self.R_body_base.tolist(),
+            "residual_rad": self.residual_rad,
+            "residual_deg": None if self.residual_rad is None else math.degrees(self.residual_rad),
+            "n_poses": self.n_poses,
+            "note": self.note,
+        }
+
+    @classmethod
+    def from_dict(cls, d: Mapping[str, Any], origin: str = "calibration") -> FrameCalibration:
+        if d.get("format") != FORMAT_NAME:
+            raise CalibrationError(
+                f"{origin}: not an IMU frame calibration (format must be {FORMAT_NAME!r})"
+            )
+        if d.get("version") != FORMAT_VERSION:
+            raise CalibrationError(
+                f"{origin}: unsupported version {d.get('version')!r}; expected {FORMAT_VERSION}"
+            )
+        mats = {}
+        for key in ("R_ned_imuworld", "R_imu_tip", "R_body_base"):
+            if key not in d:
+                raise CalibrationError(f"{origin}: missing key {key!r}")
+            try:
+                mats[key] = np.asarray(d[key], dtype=float)
+            except (TypeError, ValueError):
+                raise CalibrationError(f"{origin}: {key} must be a 3x3 list of numbers") from None
+        res = d.get("residual_rad")
+        return cls(
+            **mats,
+            residual_rad=None if res is None else float(res),
+            n_poses=int(d.get("n_poses", 0)),
+            note=str(d.get("note", "")),
+        )
+
+    def save(self, path: str | os.PathLike[str]) -> None:
+        save_calibration(self, path)
+
+
+def save_calibration(cal: FrameCalibration, path: str | os.PathLike[str]) -> None:
+    """Write JSON atomically: temp file in the same directory, fsync, rename, fsync the dir."""
+    p = Path(path)
+    p.parent.mkdir(parents=True, exist_ok=True)
+    text = json.dumps(cal.to_dict(), indent=2) + "\n"
+    fd, tmp = tempfile.mkstemp(prefix=f".{p.name}.", suffix=".tmp", dir=p.parent)
+    try:
+        with os.fdopen(fd, "w", encoding="utf-8") as fh:
+            fh.write(text)
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, p)
+    except BaseException:
+        with contextlib.suppress(OSError):
+            os.unlink(tmp)
+        raise
+    with contextlib.suppress(OSError):
+        dfd = os.open(p.parent, os.O_RDONLY)
+        try:
+            os.fsync(dfd)
+        finally:
+            os.close(dfd)
+
+
+def load_calibration(path: str | os.PathLike[str]) -> FrameCalibration:
+    """Read a calibration JSON; :class:`CalibrationError` if missing or malformed."""
+    p = Path(path)
+    try:
+        text = p.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise CalibrationError(
+            f"calibration file not found: {p} (run the IMU calibration first)"
+        ) from None
+    try:
+        d = json.loads(text)
+    except json.JSONDecodeError as exc:
+        raise CalibrationError(f"{p}: not valid JSON ({exc})") from None
+    if not isinstance(d, dict):
+        raise CalibrationError(f"{p}: top level must be a JSON object")
+    return FrameCalibration.from_dict(d, origin=str(p))
+
+
+# --------------------------------------------------------------------------------------------
+# Estimation
+
+
+@dataclass(frozen=True, eq=False)
+class CalibrationPose:
+    """One arm pose at rest: the known ``R_base_tip``, the (averaged) IMU quaternion
+    ``q_imuworld_imu`` (w, x, y, z) and the autopilot attitude ``q_ned_body`` (w, x, y, z)."""
+
+    R_base_tip: FloatArray
+    q_imuworld_imu_wxyz: FloatArray
+    q_ned_body_wxyz: FloatArray = field(default_factory=lambda: np.array([1.0, 0.0, 0.0, 0.0]))
+
+    @classmethod
+    def from_psi(
+        cls,
+        theta_rad: float,
+        delta_rad: float,
+        q_imuworld_imu_wxyz: ArrayLike,
+        q_ned_body_wxyz: ArrayLike = (1.0, 0.0, 0.0, 0.0),
+    ) -> CalibrationPose:
+        """A pose given by the arm configuration ψ = (θ, δ) (constant-curvature tip rotation)."""
+        return cls(
+            bending_rotation(theta_rad, delta_rad),
+            quat_normalize(q_imuworld_imu_wxyz),
+            quat_normalize(q_ned_body_wxyz),
+        )
+
+
+def average_quaternions_wxyz(quats_wxyz: ArrayLike) -> FloatArray:
+    """Mean of a set of nearby quaternions (w, x, y, z) (Markley's eigenvector method);
+    use it to average the IMU readings over the rest period of one pose."""
+    q = quat_normalize(np.atleast_2d(np.asarray(quats_wxyz, dtype=float)))
+    w, v = np.linalg.eigh(q.T @ q)
+    mean = v[:, int(np.argmax(w))]
+    return -mean if mean[0] < 0 else mean
+
+
+@dataclass(frozen=True, eq=False)
+class CalibrationResult:
+    calibration: FrameCalibration
+    residuals_rad: FloatArray  # per pose, geodesic angle between predicted and measured
+    residual_rms_rad: float
+
+
+def _rotvec(R: ArrayLike) -> FloatArray:
+    return Rotation.from_matrix(np.asarray(R)).as_rotvec()
+
+
+def estimate_calibration(
+    poses: Sequence[CalibrationPose],
+    *,
+    estimate_imu_tip: bool = False,
+    R_imu_tip: ArrayLike | None = None,
+    R_body_base: ArrayLike | None = None,
+    note: str = "",
+) -> CalibrationResult:
+    """Least-squares ``R_ned_imuworld`` (and ``R_imu_tip`` if ``estimate_imu_tip``).
+
+    With ``R_imu_tip`` known, the answer is the chordal mean over poses of
+    ``C_k R_imu_tipᵀ M_kᵀ`` (``C_k = R_ned_body_k R_body_base R_base_tip_k``,
+    ``M_k = R_imuworld_imu_k``), which needs one pose (more average the noise). Estimating both
+    uses the relative rotations between poses, ``C_i C_jᵀ = A (M_i M_jᵀ) Aᵀ``, whose axes give
+    ``A = R_ned_imuworld`` by vector alignment (needs ≥ 3 poses spanning ≥ 2 rotation axes),
+    then ``R_imu_tip`` by a mean, then a joint nonlinear least-squares refinement.
+    """
+    if len(poses) == 0:
+        raise CalibrationError("calibration needs at least one pose")
+    B0 = validate_rotation_matrix(np.eye(3) if R_imu_tip is None else R_imu_tip, "R_imu_tip", 1e-5)
+    Rbb = validate_rotation_matrix(
+        np.eye(3) if R_body_base is None else R_body_base, "R_body_base", 1e-5
+    )
+    C = np.stack(
+        [
+            quat_wxyz_to_matrix(p.q_ned_body_wxyz) @ Rbb @ np.asarray(p.R_base_tip, float)
+            for p in poses
+        ]
+    )
+    M = np.stack([quat_wxyz_to_matrix(p.q_imuworld_imu_wxyz) for p in poses])
+
+    if not estimate_imu_tip:
+        A = mean_rotation(C @ B0.T @ np.swapaxes(M, -1, -2))
+        B = B0
+    else:
+        if len(poses) < 3:
+            raise CalibrationError(
+                "estimating R_imu_tip as well needs at least 3 poses with different θ/δ"
+            )
+        a_vecs, b_vecs = [], []
+        for i in range(len(poses)):
+            for j in range(i + 1, len(poses)):
+                a_vecs.append(_rotvec(C[i] @ C[j].T))
+                b_vecs.append(_rotvec(M[i] @ M[j].T))
+        a_arr, b_arr = np.array(a_vecs), np.array(b_vecs)
+        sv = np.linalg.svd(b_arr, compute_uv=False)
+        if sv.size < 2 or sv[1] < 0.05 * max(sv[0], 1e-12) or sv[0] < 1e-3:
+            raise CalibrationError(
+                "poses rotate about fewer than 2 distinct axes; add poses with different "
+                "bending planes δ (or vehicle attitudes) to estimate R_imu_tip"
+            )
+        rot, _rssd = Rotation.align_vectors(a_arr, b_arr)
+        A = rot.as_matrix()
+        B = mean_rotation(np.swapaxes(A @ M, -1, -2) @ C)
+
+        def resid(x: FloatArray) -> FloatArray:
+            Ax = Rotation.from_rotvec(x[:3]).as_matrix()
+            Bx = Rotation.from_rotvec(x[3:]).as_matrix()
+            err = np.swapaxes(Ax @ M @ Bx, -1, -2) @ C
+            return Rotation.from_matrix(err).as_rotvec().ravel()
+
+        x0 = np.concatenate([_rotvec(A), _rotvec(B)])
+        sol = least_squares(resid, x0, method="lm" if 3 * len(poses) >= 6 else "trf")
+        A = Rotation.from_rotvec(sol.x[:3]).as_matrix()
+        B = Rotation.from_rotvec(sol.x[3:]).as_matrix()
+
+    predicted = A @ M @ B
+    residuals = np.array([rotation_angle_rad(predicted[k].T @ C[k]) for k in range(len(poses))])
+    rms = float(np.sqrt(np.mean(residuals**2)))
+    cal = FrameCalibration(
+        R_ned_imuworld=A,
+        R_imu_tip=B,
+        R_body_base=Rbb,
+        residual_rad=rms,
+        n_poses=len(poses),
+        note=note
+        or (
+            "R_ned_imuworld and R_imu_tip estimated"
+            if estimate_imu_tip
+            else "R_ned_imuworld estimated"
+        ),
+    )
+    return CalibrationResult(cal, residuals, rms)
+
+
+def heading_offset_deg(cal: FrameCalibration) -> float:
+    """Yaw (deg) of ``R_ned_imuworld`` (Z-Y'-X''): the IMU-world heading offset vs north."""
+    yaw, _p, _r = Rotation.from_matrix(cal.R_ned_imuworld).as_euler("ZYX")
+    return math.degrees(yaw)
+
+
+__all__ = [
+    "CalibrationError",
+    "CalibrationPose",
+    "CalibrationResult",
+    "FrameCalibration",
+    "average_quaternions_wxyz",
+    "estimate_calibration",
+    "heading_offset_deg",
+    "load_calibration",
+    "save_calibration",
+]

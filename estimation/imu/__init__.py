@@ -1,0 +1,45 @@
+"""Tip IMU input: BNO08x parsers (UART-RVC, SH-2 over UART), sources, emulators, replay.
+
+Typical use (the app)::
+
+    from estimation.imu import ImuConfig, create_imu_source
+    source = create_imu_source(config["imu"], trajectory=plant.imu_orientation)
+    for sample in source.read(timeout_s=0.1): ...
+"""
+
+from estimation.imu.errors import ImuConfigError, ImuError, ImuFrameError, ImuReplayError
+from estimation.imu.sample import ImuSample
+from estimation.imu.sources import (
+    DRIVERS,
+    EmulatedImuSource,
+    ImuConfig,
+    ImuCsvRecorder,
+    ImuSource,
+    ReplayImuSource,
+    RvcSerialSource,
+    ShtpSerialSource,
+    SourceStatus,
+    create_imu_source,
+    read_samples_csv,
+    write_samples_csv,
+)
+
+__all__ = [
+    "DRIVERS",
+    "EmulatedImuSource",
+    "ImuConfig",
+    "ImuConfigError",
+    "ImuCsvRecorder",
+    "ImuError",
+    "ImuFrameError",
+    "ImuReplayError",
+    "ImuSample",
+    "ImuSource",
+    "ReplayImuSource",
+    "RvcSerialSource",
+    "ShtpSerialSource",
+    "SourceStatus",
+    "create_imu_source",
+    "read_samples_csv",
+    "write_samples_csv",
+]

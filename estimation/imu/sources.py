@@ -1,0 +1,727 @@
+"""IMU sources behind one interface, chosen by the ``[imu]`` config's ``driver``.
+
+- ``"bno08x-rvc"`` -> :class:`RvcSerialSource` (pyserial, 115200 8N1, UART-RVC frames);
+- ``"bno08x-shtp"`` -> :class:`ShtpSerialSource` (pyserial, 3 Mbit/s, SH-2 rotation vector or
+  game rotation vector, configured with Set Feature; host bytes ≥ 100 µs apart);
+- ``"emulated"`` -> :class:`EmulatedImuSource` (an emulator on a pty read through the real
+  serial source, or ``emulated_protocol = "direct"`` for in-process samples);
+- ``"replay"`` -> :class:`ReplayImuSource` (a CSV recorded with :class:`ImuCsvRecorder`).
+
+Every source has ``read(timeout_s) -> list[ImuSample]`` (waits at most ``timeout_s``; returns
+what arrived, possibly nothing), ``status()``, ``drain_events()`` and ``close()``. Serial
+sources never raise when the port vanishes: they report it (``events``, ``status().connected``)
+and reopen it with exponential back-off.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import csv
+import math
+import os
+import time
+from abc import ABC, abstractmethod
+from collections.abc import Callable, Iterable, Mapping
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any, Protocol
+
+import numpy as np
+import serial
+
+from estimation.imu import shtp_parser as sh
+from estimation.imu.emulator import (
+    FaultModel,
+    NoiseModel,
+    RvcEmulator,
+    ShtpEmulator,
+    Trajectory,
+    _PtyEmulator,
+    constant_trajectory,
+)
+from estimation.imu.errors import ImuConfigError, ImuReplayError
+from estimation.imu.rvc_parser import RvcParser
+from estimation.imu.sample import CSV_COLUMNS, ImuSample, sample_from_row, sample_to_row
+from estimation.imu.shtp_parser import ShtpParser
+
+DRIVERS = ("bno08x-rvc", "bno08x-shtp", "emulated", "replay")
+SHTP_REPORTS = {
+    "rotation-vector": sh.REPORT_ROTATION_VECTOR,
+    "game-rotation-vector": sh.REPORT_GAME_ROTATION_VECTOR,
+}
+HOST_BYTE_GAP_S = 100e-6
+
+
+@dataclass(frozen=True)
+class SourceStatus:
+    """A snapshot of a source's health."""
+
+    driver: str
+    connected: bool
+    reconnects: int
+    last_error: str | None
+    samples: int
+    counters: dict[str, int] = field(default_factory=dict)
+
+
+class ImuSource(ABC):
+    """The interface the app reads the tip IMU through."""
+
+    driver: str = "imu"
+
+    def __init__(self) -> None:
+        self._events: list[str] = []
+        self.samples_read = 0
+
+    @abstractmethod
+    def read(self, timeout_s: float = 0.1) -> list[ImuSample]:
+        """Samples that arrived, waiting up to ``timeout_s`` for the first; may be empty."""
+
+    @abstractmethod
+    def status(self) -> SourceStatus: ...
+
+    def close(self) -> None:  # noqa: B027 - optional hook; sources without resources keep it
+        """Release the port/files; idempotent."""
+
+    def drain_events(self) -> list[str]:
+        """Human-readable events since the last call (port lost, reopened, sensor reset…)."""
+        ev, self._events = self._events, []
+        return ev
+
+    def _event(self, text: str) -> None:
+        self._events.append(text)
+        if len(self._events) > 1000:
+            del self._events[:-1000]
+
+    def __enter__(self) -> ImuSource:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+# --------------------------------------------------------------------------------------------
+# Serial transport
+
+
+class SerialPort(Protocol):
+    """The subset of ``serial.Serial`` the sources use (so tests can inject a fake)."""
+
+    timeout: float | None
+    in_waiting: int
+
+    def read(self, size: int = 1) -> bytes: ...
+    def write(self, data: bytes) -> int | None: ...
+    def flush(self) -> None: ...
+    def close(self) -> None: ...
+
+
+SerialFactory = Callable[[str, int], SerialPort]
+
+
+def open_serial(port: str, baud: int) -> SerialPort:
+    """Open a real port with pyserial: 8N1, no flow control, non-blocking until a read."""
+    return serial.Serial(  # type: ignore[return-value]
+        port=port,
+        baudrate=baud,
+        bytesize=serial.EIGHTBITS,
+        parity=serial.PARITY_NONE,
+        stopbits=serial.STOPBITS_ONE,
+        timeout=0,
+        exclusive=True,
+    )
+
+
+def write_spaced(
+    port: SerialPort,
+    data: bytes,
+    min_gap_s: float = HOST_BYTE_GAP_S,
+    clock: Callable[[], float] = time.perf_counter,
+) -> None:
+    """Write ``data`` one byte at a time, each byte ≥ ``min_gap_s`` after the previous one.
+
+    The BNO08x UART-SHTP datasheet requires host bytes separated by at least 100 µs. Each byte
+    is flushed (drained onto the wire) before the gap is timed.
+    """
+    last = -math.inf
+    for b in data:
+        while clock() - last < min_gap_s:
+            remaining = min_gap_s - (clock() - last)
+            if remaining > 200e-6:
+                time.sleep(remaining - 100e-6)
+        port.write(bytes((b,)))
+        port.flush()
+        last = clock()
+
+
+class _SerialImuSource(ImuSource):
+    """Open/read/reconnect logic shared by the BNO08x serial sources."""
+
+    def __init__(
+        self,
+        port: str,
+        baud: int,
+        parser: RvcParser | ShtpParser,
+        *,
+        serial_factory: SerialFactory = open_serial,
+        backoff_initial_s: float = 0.05,
+        backoff_max_s: float = 2.0,
+    ) -> None:
+        super().__init__()
+        if not port:
+            raise ImuConfigError(f"[imu] port is required for driver '{self.driver}'")
+        self.port = port
+        self.baud = int(baud)
+        self.parser = parser
+        self._factory = serial_factory
+        self.backoff_initial_s = backoff_initial_s
+        self.backoff_max_s = backoff_max_s
+        self._backoff = backoff_initial_s
+        self._serial: SerialPort | None = None
+        self._next_attempt = 0.0
+        self.reconnects = 0
+        self.open_failures = 0
+        self.last_error: str | None = None
+        self._ever_connected = False
+        self._closed = False
+
+    @property
+    def connected(self) -> bool:
+        return self._serial is not None
+
+    def _try_open(self) -> bool:
+        now = time.monotonic()
+        if now < self._next_attempt or self._closed:
+            return False
+        try:
+            self._serial = self._factory(self.port, self.baud)
+        except (serial.SerialException, OSError, ValueError) as exc:
+            self.open_failures += 1
+            self.last_error = f"cannot open {self.port}: {exc}"
+            if self.open_failures == 1 or self.open_failures % 20 == 0:
+                self._event(f"IMU port {self.port} unavailable ({exc}); retrying")
+            self._next_attempt = now + self._backoff
+            self._backoff = min(self.backoff_max_s, self._backoff * 2.0)
+            return False
+        if self._ever_connected:
+            self.reconnects += 1
+            self._event(f"IMU port {self.port} reopened (reconnect #{self.reconnects})")
+        else:
+            self._event(f"IMU port {self.port} opened at {self.baud} Bd")
+        self._ever_connected = True
+        self._backoff = self.backoff_initial_s
+        self.open_failures = 0
+        self.parser.reset_sequence()
+        try:
+            self._on_open(self._serial)
+        except (serial.SerialException, OSError) as exc:
+            self._lost(exc)
+            return False
+        return True
+
+    def _lost(self, exc: BaseException) -> None:
+        self.last_error = f"lost {self.port}: {exc}"
+        self._event(f"IMU port {self.port} lost ({exc}); reopening with back-off")
+        if self._serial is not None:
+            with contextlib.suppress(Exception):
+                self._serial.close()
+        self._serial = None
+        self._next_attempt = time.monotonic() + self._backoff
+        self._backoff = min(self.backoff_max_s, self._backoff * 2.0)
+
+    def _on_open(self, port: SerialPort) -> None:
+        """Hook: configure the sensor right after the port opened."""
+
+    def _after_read(self, port: SerialPort) -> None:
+        """Hook: periodic protocol housekeeping (e.g. re-sending a configuration)."""
+
+    def read(self, timeout_s: float = 0.1) -> list[ImuSample]:
+        deadline = time.monotonic() + max(0.0, timeout_s)
+        while True:
+            if self._serial is None and not self._try_open():
+                wait = min(deadline, self._next_attempt) - time.monotonic()
+                if time.monotonic() >= deadline:
+                    return []
+                time.sleep(max(0.0, min(wait, 0.05)))
+                continue
+            ser = self._serial
+            assert ser is not None
+            remaining = deadline - time.monotonic()
+            try:
+                ser.timeout = max(0.0, min(remaining, 0.1))
+                data = ser.read(1)
+                if data:
+                    waiting = ser.in_waiting
+                    if waiting:
+                        data += ser.read(waiting)
+                t_arrival = time.monotonic()
+                samples = self.parser.feed(data, t_arrival) if data else []
+                self._after_read(ser)
+            except (serial.SerialException, OSError) as exc:
+                self._lost(exc)
+                samples = []
+            if samples:
+                self.samples_read += len(samples)
+                return samples
+            if time.monotonic() >= deadline:
+                return []
+
+    def status(self) -> SourceStatus:
+        return SourceStatus(
+            driver=self.driver,
+            connected=self.connected,
+            reconnects=self.reconnects,
+            last_error=self.last_error,
+            samples=self.samples_read,
+            counters=self.parser.counters(),
+        )
+
+    def close(self) -> None:
+        self._closed = True
+        if self._serial is not None:
+            with contextlib.suppress(Exception):
+                self._serial.close()
+        self._serial = None
+
+
+class RvcSerialSource(_SerialImuSource):
+    """A BNO08x in UART-RVC mode on a serial port (115200 8N1, 100 Hz; receive only)."""
+
+    driver = "bno08x-rvc"
+
+    def __init__(self, port: str, baud: int = 115200, **kwargs: Any) -> None:
+        super().__init__(port, baud, RvcParser(), **kwargs)
+
+
+class ShtpSerialSource(_SerialImuSource):
+    """A BNO08x in UART-SHTP mode (3 Mbit/s): enables a rotation report and reads it.
+
+    After opening the port, and again whenever the sensor reports a reset, it sends Set Feature
+    for ``report`` at ``rate_hz`` (≤ 400) and waits for the Get Feature Response; without one
+    within ``configure_timeout_s`` it sends the command again. ``configured`` tells whether the
+    sensor confirmed; ``confirmed_interval_us`` is the interval it reported.
+    """
+
+    driver = "bno08x-shtp"
+
+    def __init__(
+        self,
+        port: str,
+        baud: int = 3_000_000,
+        *,
+        report: str = "game-rotation-vector",
+        rate_hz: float = 100.0,
+        configure_timeout_s: float = 0.5,
+        host_byte_gap_s: float = HOST_BYTE_GAP_S,
+        **kwargs: Any,
+    ) -> None:
+        if report not in SHTP_REPORTS:
+            raise ImuConfigError(
+                f"[imu] report must be one of {sorted(SHTP_REPORTS)}, got {report!r}"
+            )
+        if not (math.isfinite(rate_hz) and 0 < rate_hz <= 400):
+            raise ImuConfigError(
+                f"[imu] rate_hz must be in (0, 400] for bno08x-shtp, got {rate_hz}"
+            )
+        super().__init__(port, baud, ShtpParser(), **kwargs)
+        self.report = report
+        self.report_id = SHTP_REPORTS[report]
+        self.rate_hz = float(rate_hz)
+        self.report_interval_us = round(1e6 / rate_hz)
+        self.configure_timeout_s = configure_timeout_s
+        self.host_byte_gap_s = host_byte_gap_s
+        self._seq_ch2 = 0
+        self._sent_at: float | None = None
+        self._resets_seen = 0
+        self.configured = False
+        self.confirmed_interval_us: int | None = None
+        self.configure_attempts = 0
+
+    def _send_set_feature(self, port: SerialPort) -> None:
+        frame = sh.set_feature_packet(self._seq_ch2, self.report_id, self.report_interval_us)
+        self._seq_ch2 = (self._seq_ch2 + 1) & 0xFF
+        write_spaced(port, frame, self.host_byte_gap_s)
+        self._sent_at = time.monotonic()
+        self.configure_attempts += 1
+
+    def _on_open(self, port: SerialPort) -> None:
+        self.configured = False
+        self._resets_seen = self.parser.events.resets  # type: ignore[union-attr]
+        self._send_set_feature(port)
+
+    def _after_read(self, port: SerialPort) -> None:
+        events = self.parser.events  # type: ignore[union-attr]
+        for resp in events.feature_responses:
+            if resp.report_id == self.report_id:
+                self.confirmed_interval_us = resp.report_interval_us
+                self.configured = resp.report_interval_us > 0
+                self._event(
+                    f"BNO08x confirmed report 0x{resp.report_id:02X} every "
+                    f"{resp.report_interval_us} us"
+                )
+        events.feature_responses.clear()
+        if events.resets != self._resets_seen:
+            self._resets_seen = events.resets
+            self.configured = False
+            self._event("BNO08x reset reported; re-sending the report configuration")
+            self._send_set_feature(port)
+            return
+        if (
+            not self.configured
+            and self._sent_at is not None
+            and time.monotonic() - self._sent_at > self.configure_timeout_s
+        ):
+            self._send_set_feature(port)
+
+
+# --------------------------------------------------------------------------------------------
+# Emulated source
+
+
+class EmulatedImuSource(ImuSource):
+    """Simulated tip IMU driven by ``trajectory`` (``t_s -> q_imuworld_imu`` wxyz).
+
+    ``protocol = "rvc"`` or ``"shtp"``: starts the matching pty emulator and reads it with the
+    real serial source and parser (the whole byte path runs). ``"direct"``: produces samples
+    in-process at ``rate_hz`` from the trajectory (with the same noise model), no pty.
+    """
+
+    driver = "emulated"
+
+    def __init__(
+        self,
+        trajectory: Trajectory | None = None,
+        *,
+        protocol: str = "rvc",
+        rate_hz: float = 100.0,
+        report: str = "game-rotation-vector",
+        noise: NoiseModel | None = None,
+        faults: FaultModel | None = None,
+        seed: int | None = 0,
+    ) -> None:
+        super().__init__()
+        self.trajectory = trajectory or constant_trajectory()
+        self.protocol = protocol
+        self.emulator: _PtyEmulator | None = None
+        self.inner: ImuSource | None = None
+        if protocol == "rvc":
+            self.emulator = RvcEmulator(
+                self.trajectory, rate_hz=rate_hz, noise=noise, faults=faults, seed=seed
+            ).start()
+            self.inner = RvcSerialSource(self.emulator.port)
+        elif protocol == "shtp":
+            self.emulator = ShtpEmulator(
+                self.trajectory, noise=noise, faults=faults, seed=seed
+            ).start()
+            self.inner = ShtpSerialSource(self.emulator.port, report=report, rate_hz=rate_hz)
+        elif protocol == "direct":
+            self._direct = RvcEmulator(self.trajectory, noise=noise, seed=seed)  # noise model only
+            self._period = 1.0 / rate_hz
+            self._t0 = time.monotonic()
+            self._next_t = self._t0
+            self._seq = 0
+        else:
+            raise ImuConfigError(
+                f"[imu] emulated_protocol must be 'rvc', 'shtp' or 'direct', got {protocol!r}"
+            )
+
+    def read(self, timeout_s: float = 0.1) -> list[ImuSample]:
+        if self.inner is not None:
+            samples = self.inner.read(timeout_s)
+            for ev in self.inner.drain_events():
+                self._event(ev)
+            self.samples_read += len(samples)
+            return samples
+        deadline = time.monotonic() + max(0.0, timeout_s)
+        now = time.monotonic()
+        if now < self._next_t:
+            if self._next_t > deadline:
+                time.sleep(max(0.0, deadline - now))
+                return []
+            time.sleep(self._next_t - now)
+        out: list[ImuSample] = []
+        now = time.monotonic()
+        while self._next_t <= now and len(out) < 1000:
+            q = self._direct.measured_orientation(self._next_t - self._t0)
+            out.append(
+                ImuSample(
+                    t_host_s=self._next_t,
+                    q_imuworld_imu_wxyz=(float(q[0]), float(q[1]), float(q[2]), float(q[3])),
+                    source=self.driver,
+                    sequence=self._seq,
+                )
+            )
+            self._seq = (self._seq + 1) & 0xFF
+            self._next_t += self._period
+        self.samples_read += len(out)
+        return out
+
+    def status(self) -> SourceStatus:
+        if self.inner is not None:
+            st = self.inner.status()
+            return SourceStatus(
+                self.driver,
+                st.connected,
+                st.reconnects,
+                st.last_error,
+                self.samples_read,
+                st.counters,
+            )
+        return SourceStatus(self.driver, True, 0, None, self.samples_read, {})
+
+    def close(self) -> None:
+        if self.inner is not None:
+            self.inner.close()
+        if self.emulator is not None:
+            self.emulator.stop()
+            self.emulator = None
+
+
+# --------------------------------------------------------------------------------------------
+# Recording and replay
+
+
+class ImuCsvRecorder:
+    """Append samples to a CSV (header first), flushed per call, for later replay."""
+
+    def __init__(self, path: str | os.PathLike[str]) -> None:
+        self.path = Path(path)
+        new = not self.path.exists() or self.path.stat().st_size == 0
+        self._fh = self.path.open("a", newline="", encoding="utf-8")
+        self._writer = csv.writer(self._fh)
+        if new:
+            self._writer.writerow(CSV_COLUMNS)
+            self._fh.flush()
+
+    def write(self, samples: Iterable[ImuSample]) -> None:
+        for s in samples:
+            self._writer.writerow(sample_to_row(s))
+        self._fh.flush()
+
+    def close(self) -> None:
+        self._fh.close()
+
+    def __enter__(self) -> ImuCsvRecorder:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+def write_samples_csv(path: str | os.PathLike[str], samples: Iterable[ImuSample]) -> None:
+    """Write samples to a new CSV (overwriting)."""
+    with Path(path).open("w", newline="", encoding="utf-8") as fh:
+        w = csv.writer(fh)
+        w.writerow(CSV_COLUMNS)
+        for s in samples:
+            w.writerow(sample_to_row(s))
+
+
+def read_samples_csv(path: str | os.PathLike[str]) -> list[ImuSample]:
+    """All samples of a recorded CSV; raises :class:`ImuReplayError` naming line and column."""
+    p = Path(path)
+    if not p.is_file():
+        raise ImuReplayError(f"IMU replay file not found: {p}")
+    with p.open(newline="", encoding="utf-8") as fh:
+        reader = csv.DictReader(fh)
+        missing = {"t_host_s", "qw", "qx", "qy", "qz"} - set(reader.fieldnames or [])
+        if missing:
+            raise ImuReplayError(f"IMU replay file {p} lacks columns {sorted(missing)}")
+        return [sample_from_row(row, line=i + 2) for i, row in enumerate(reader)]
+
+
+class ReplayImuSource(ImuSource):
+    """Replays a recorded CSV. ``speed = 0``: as fast as read() is called (``batch`` samples
+    per call); ``speed > 0``: paced at that multiple of real time. Samples keep their recorded
+    ``t_host_s`` (so a recorded attitude log aligns). ``finished`` once all were returned."""
+
+    driver = "replay"
+
+    def __init__(
+        self, path: str | os.PathLike[str], *, speed: float = 0.0, batch: int = 100
+    ) -> None:
+        super().__init__()
+        if not (math.isfinite(speed) and speed >= 0):
+            raise ImuConfigError(f"[imu] replay_speed must be ≥ 0, got {speed}")
+        self.path = Path(path)
+        self._samples = read_samples_csv(self.path)
+        self.speed = float(speed)
+        self.batch = max(1, int(batch))
+        self._i = 0
+        self._wall0: float | None = None
+
+    @property
+    def finished(self) -> bool:
+        return self._i >= len(self._samples)
+
+    def read(self, timeout_s: float = 0.1) -> list[ImuSample]:
+        if self.finished:
+            time.sleep(min(timeout_s, 0.01))
+            return []
+        if self.speed == 0.0:
+            out = self._samples[self._i : self._i + self.batch]
+            self._i += len(out)
+            self.samples_read += len(out)
+            return out
+        if self._wall0 is None:
+            self._wall0 = time.monotonic()
+        t_rec0 = self._samples[0].t_host_s
+        deadline = time.monotonic() + max(0.0, timeout_s)
+        nxt = self._samples[self._i]
+        due = self._wall0 + (nxt.t_host_s - t_rec0) / self.speed
+        if due > time.monotonic():
+            time.sleep(max(0.0, min(due, deadline) - time.monotonic()))
+        now_rec = t_rec0 + (time.monotonic() - self._wall0) * self.speed
+        out = []
+        while not self.finished and self._samples[self._i].t_host_s <= now_rec:
+            out.append(self._samples[self._i])
+            self._i += 1
+        self.samples_read += len(out)
+        return out
+
+    def status(self) -> SourceStatus:
+        return SourceStatus(
+            self.driver,
+            not self.finished,
+            0,
+            None,
+            self.samples_read,
+            {"remaining": len(self._samples) - self._i},
+        )
+
+
+# --------------------------------------------------------------------------------------------
+# Config and factory
+
+
+@dataclass(frozen=True)
+class ImuConfig:
+    """The effective ``[imu]`` settings (defaults filled in)."""
+
+    driver: str = "emulated"
+    port: str = ""
+    baud: int = 0  # 0 = the driver's default (115200 RVC, 3000000 SHTP)
+    report: str = "game-rotation-vector"
+    rate_hz: float = 100.0
+    emulated_protocol: str = "rvc"
+    replay_file: str = ""
+    replay_speed: float = 1.0
+    reconnect_backoff_max_s: float = 2.0
+    noise_deg: float = 0.0
+    calibration_file: str = ""
+    imu_in_tip_ypr_deg: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    base_in_body_ypr_deg: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    imuworld_in_ned_ypr_deg: tuple[float, float, float] = (0.0, 0.0, 0.0)
+
+    @property
+    def effective_baud(self) -> int:
+        if self.baud:
+            return self.baud
+        return 3_000_000 if self.driver == "bno08x-shtp" else 115200
+
+    def as_dict(self) -> dict[str, Any]:
+        d = asdict(self)
+        d["baud"] = self.effective_baud
+        return d
+
+    @classmethod
+    def from_mapping(cls, raw: Mapping[str, Any]) -> ImuConfig:
+        """Validate a ``[imu]`` table; :class:`ImuConfigError` names the key and the fix."""
+        known = {f for f in cls.__dataclass_fields__}
+        unknown = sorted(set(raw) - known)
+        if unknown:
+            raise ImuConfigError(f"[imu] unknown key(s) {unknown}; known keys: {sorted(known)}")
+        d = dict(raw)
+        driver = d.get("driver", cls.driver)
+        if driver not in DRIVERS:
+            raise ImuConfigError(f"[imu] driver must be one of {list(DRIVERS)}, got {driver!r}")
+        if driver in ("bno08x-rvc", "bno08x-shtp") and not d.get("port"):
+            raise ImuConfigError(
+                f"[imu] port is required for driver {driver!r} (e.g. /dev/ttyUSB0)"
+            )
+        if driver == "replay" and not d.get("replay_file"):
+            raise ImuConfigError("[imu] replay_file is required for driver 'replay'")
+        report = d.get("report", cls.report)
+        if report not in SHTP_REPORTS:
+            raise ImuConfigError(
+                f"[imu] report must be one of {sorted(SHTP_REPORTS)}, got {report!r}"
+            )
+        proto = d.get("emulated_protocol", cls.emulated_protocol)
+        if proto not in ("rvc", "shtp", "direct"):
+            raise ImuConfigError(
+                f"[imu] emulated_protocol must be 'rvc', 'shtp' or 'direct', got {proto!r}"
+            )
+
+        def num(key: str, lo: float, hi: float) -> float:
+            v = d.get(key, getattr(cls, key))
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not (lo <= v <= hi):
+                raise ImuConfigError(f"[imu] {key} must be a number in [{lo}, {hi}], got {v!r}")
+            return float(v)
+
+        rate_max = 400.0 if driver == "bno08x-shtp" or proto == "shtp" else 1000.0
+        if driver == "bno08x-rvc":
+            rate_max = 100.0
+        rate = num("rate_hz", 1e-3, rate_max)
+        baud = int(num("baud", 0, 12_000_000))
+
+        def triple(key: str) -> tuple[float, float, float]:
+            v = d.get(key, getattr(cls, key))
+            try:
+                t = tuple(float(x) for x in v)
+            except (TypeError, ValueError):
+                raise ImuConfigError(
+                    f"[imu] {key} must be 3 numbers [yaw, pitch, roll] in degrees"
+                ) from None
+            if len(t) != 3 or not all(math.isfinite(x) for x in t):
+                raise ImuConfigError(f"[imu] {key} must be 3 numbers [yaw, pitch, roll] in degrees")
+            return t  # type: ignore[return-value]
+
+        return cls(
+            driver=driver,
+            port=str(d.get("port", "")),
+            baud=baud,
+            report=report,
+            rate_hz=rate,
+            emulated_protocol=proto,
+            replay_file=str(d.get("replay_file", "")),
+            replay_speed=num("replay_speed", 0.0, 1e6),
+            reconnect_backoff_max_s=num("reconnect_backoff_max_s", 0.01, 60.0),
+            noise_deg=num("noise_deg", 0.0, 90.0),
+            calibration_file=str(d.get("calibration_file", "")),
+            imu_in_tip_ypr_deg=triple("imu_in_tip_ypr_deg"),
+            base_in_body_ypr_deg=triple("base_in_body_ypr_deg"),
+            imuworld_in_ned_ypr_deg=triple("imuworld_in_ned_ypr_deg"),
+        )
+
+
+def create_imu_source(
+    config: Mapping[str, Any] | ImuConfig,
+    *,
+    trajectory: Trajectory | None = None,
+    faults: FaultModel | None = None,
+) -> ImuSource:
+    """Build the source the ``[imu]`` config asks for (``trajectory`` drives "emulated")."""
+    cfg = config if isinstance(config, ImuConfig) else ImuConfig.from_mapping(config)
+    if cfg.driver == "bno08x-rvc":
+        return RvcSerialSource(
+            cfg.port, cfg.effective_baud, backoff_max_s=cfg.reconnect_backoff_max_s
+        )
+    if cfg.driver == "bno08x-shtp":
+        return ShtpSerialSource(
+            cfg.port,
+            cfg.effective_baud,
+            report=cfg.report,
+            rate_hz=cfg.rate_hz,
+            backoff_max_s=cfg.reconnect_backoff_max_s,
+        )
+    if cfg.driver == "emulated":
+        noise = NoiseModel(orientation_sigma_rad=float(np.radians(cfg.noise_deg)))
+        return EmulatedImuSource(
+            trajectory,
+            protocol=cfg.emulated_protocol,
+            rate_hz=cfg.rate_hz,
+            report=cfg.report,
+            noise=noise,
+            faults=faults,
+        )
+    return ReplayImuSource(cfg.replay_file, speed=cfg.replay_speed)
