@@ -1,0 +1,184 @@
+"""SH-2 over UART: framing, escapes, report layouts, feature responses, boot messages, gaps."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from estimation.imu import shtp_parser as sh
+from estimation.imu.shtp_parser import ShtpParser, UartFrameDecoder
+
+# A rotation vector (0x05) input report as the sensor sends it, built by hand from the SH-2
+# layout: SHTP header (length 23 LE, channel 3, seq 0x10), base timestamp FB + u32 0,
+# report 05, seq 0x21, status 0x03 (high accuracy, delay hi bits 0), delay 0,
+# i = 0, j = 0, k = 0x2D41, real = 0x2D41 (Q14: 11585/16384 = 0.70709...), accuracy 0x0324 Q12.
+RV_PACKET = bytes.fromhex(
+    "17 00 03 10  FB 00 00 00 00  05 21 03 00  00 00  00 00  41 2D  41 2D  24 03"
+)
+RV_UART = b"\x7e\x01" + RV_PACKET + b"\x7e"  # no byte needs escaping here
+
+# A game rotation vector (0x08, 12 bytes, no accuracy field): 180° about x (i = 1.0 → 0x4000).
+GRV_PACKET = bytes.fromhex("15 00 03 11  FB 00 00 00 00  08 05 02 00  00 40  00 00  00 00  00 00")
+
+
+def test_rotation_vector_report_decodes_quaternion_order_ijkr_and_accuracy() -> None:
+    (s,) = ShtpParser().feed(RV_UART, t_host_s=2.0)
+    c = 11585 / 16384
+    norm = math.sqrt(2) * c
+    assert s.q_imuworld_imu_wxyz == pytest.approx((c / norm, 0.0, 0.0, c / norm))
+    assert s.accuracy_status == 3
+    assert s.accuracy_rad == pytest.approx(0x0324 / 4096)
+    assert s.report_id == sh.REPORT_ROTATION_VECTOR
+    assert s.sequence == 0x21
+    assert s.latency_s == 0.0
+    assert s.t_host_s == 2.0 and s.source == "bno08x-shtp"
+
+
+def test_game_rotation_vector_report_has_no_accuracy_estimate() -> None:
+    (s,) = ShtpParser().feed(b"\x7e\x01" + GRV_PACKET + b"\x7e")
+    assert s.q_imuworld_imu_wxyz == pytest.approx((0.0, 1.0, 0.0, 0.0))
+    assert s.accuracy_rad is None
+    assert s.accuracy_status == 2
+    assert s.report_id == sh.REPORT_GAME_ROTATION_VECTOR
+
+
+def test_status_high_bits_and_delay_byte_form_the_14_bit_delay() -> None:
+    rec = bytearray(RV_PACKET)
+    rec[9 + 2] = 0x0B  # accuracy 3, delay bits 13:8 = 0b000010
+    rec[9 + 3] = 0x05  # delay bits 7:0
+    rec[5:9] = (10).to_bytes(4, "little")  # base timestamp delta 10 × 100 µs
+    (s,) = ShtpParser().feed(sh.encode_uart_frame(bytes(rec)))
+    assert s.accuracy_status == 3
+    assert s.latency_s == pytest.approx((10 + (2 << 8 | 5)) * 100e-6)
+
+
+def test_flag_and_escape_bytes_inside_a_packet_are_escaped_and_restored() -> None:
+    packet = bytearray(RV_PACKET)
+    packet[3] = 0x7E  # SHTP sequence number equal to the flag
+    packet[10] = 0x7D  # report sequence equal to the escape byte
+    uart = sh.encode_uart_frame(bytes(packet))
+    assert b"\x7d\x5e" in uart and b"\x7d\x5d" in uart
+    assert uart.count(b"\x7e") == 2
+    (s,) = ShtpParser().feed(uart)
+    assert s.sequence == 0x7D
+
+
+def test_set_feature_command_layout_matches_sh2() -> None:
+    cargo = sh.set_feature_command(sh.REPORT_ROTATION_VECTOR, 10_000)
+    assert cargo == bytes.fromhex("FD 05 00 00 00 10 27 00 00 00 00 00 00 00 00 00 00")
+    uart = sh.set_feature_packet(7, sh.REPORT_ROTATION_VECTOR, 10_000)
+    assert uart[:2] == b"\x7e\x01" and uart[-1] == 0x7E
+    assert uart[2:6] == bytes([21, 0, sh.CHANNEL_CONTROL, 7])
+    assert sh.parse_host_command(cargo) == (sh.REPORT_ROTATION_VECTOR, 10_000)
+
+
+def test_get_feature_response_on_control_channel_is_reported_as_an_event() -> None:
+    cargo = sh.get_feature_response(sh.REPORT_GAME_ROTATION_VECTOR, 2500)
+    p = ShtpParser()
+    assert p.feed(sh.shtp_message(sh.CHANNEL_CONTROL, 0, cargo), t_host_s=3.0) == []
+    (resp,) = p.events.feature_responses
+    assert (resp.report_id, resp.report_interval_us, resp.t_host_s) == (0x08, 2500, 3.0)
+
+
+def test_boot_messages_reset_advertisement_and_unsolicited_initialize_are_counted() -> None:
+    p = ShtpParser()
+    stream = (
+        sh.shtp_message(sh.CHANNEL_COMMAND, 0, bytes([0x00, 1, 4, 0, 0, 0, 0]))
+        + sh.shtp_message(sh.CHANNEL_EXECUTABLE, 0, bytes([sh.EXECUTABLE_RESET_COMPLETE]))
+        + sh.shtp_message(sh.CHANNEL_CONTROL, 0, bytes([0xF1, 0, 0x84]) + bytes(13))
+    )
+    assert p.feed(stream) == []
+    assert (p.events.advertisements, p.events.resets, p.events.initialize_responses) == (1, 1, 1)
+
+
+def test_report_sequence_gap_counts_dropped_reports() -> None:
+    p = ShtpParser()
+    frames = [
+        sh.shtp_message(
+            3, ch_seq, sh.base_timestamp_record() + sh.rotation_report(8, seq, (1, 0, 0, 0))
+        )
+        for ch_seq, seq in ((0, 10), (1, 11), (4, 14))
+    ]
+    samples = p.feed(b"".join(frames))
+    assert [s.dropped_before for s in samples] == [0, 0, 2]
+    assert p.dropped_reports == 2
+    assert p.packet_sequence_gaps == 2
+
+
+def test_truncated_frame_is_a_length_error_and_the_next_frame_survives() -> None:
+    p = ShtpParser()
+    samples = p.feed(RV_UART[:12] + RV_UART)
+    assert len(samples) == 1
+    assert p.length_errors == 1
+
+
+def test_escape_right_before_a_flag_is_a_framing_error() -> None:
+    d = UartFrameDecoder()
+    assert d.feed(b"\x7e\x01\x02\x7d\x7e") == []
+    assert d.framing_errors == 1
+
+
+def test_unknown_report_in_cargo_is_counted_not_fatal() -> None:
+    p = ShtpParser()
+    cargo = sh.base_timestamp_record() + bytes([0x60, 0, 0, 0])
+    assert p.feed(sh.shtp_message(3, 0, cargo)) == []
+    assert p.unknown_reports == 1
+
+
+def test_batched_reports_in_one_cargo_all_decode() -> None:
+    cargo = sh.base_timestamp_record() + b"".join(
+        sh.rotation_report(5, i, (1.0, 0.0, 0.0, 0.0), accuracy_rad=0.1) for i in range(3)
+    )
+    samples = ShtpParser().feed(sh.shtp_message(3, 0, cargo))
+    assert [s.sequence for s in samples] == [0, 1, 2]
+    assert all(s.accuracy_rad == pytest.approx(0.1, abs=1e-3) for s in samples)
+
+
+quat = st.tuples(*[st.floats(-1, 1, allow_nan=False) for _ in range(4)]).filter(
+    lambda q: sum(c * c for c in q) > 0.25
+)
+item = st.one_of(
+    st.tuples(st.just("report"), quat),
+    st.tuples(st.just("garbage"), st.binary(min_size=1, max_size=30)),
+    st.tuples(st.just("truncated"), st.integers(1, 20)),
+)
+
+
+@settings(max_examples=120, deadline=None, derandomize=True)
+@given(st.lists(item, min_size=1, max_size=20), st.integers(1, 50))
+def test_garbage_and_truncated_frames_interleaved_lose_no_report(
+    items: list[tuple], read_size: int
+) -> None:
+    stream = bytearray()
+    expected = []
+    seq = 0
+    for it in items:
+        if it[0] == "report":
+            n = math.sqrt(sum(c * c for c in it[1]))
+            q = tuple(c / n for c in it[1])
+            rec = sh.rotation_report(5, seq, q)  # type: ignore[arg-type]
+            stream += sh.shtp_message(3, seq, sh.base_timestamp_record() + rec)
+            expected.append((seq, q))
+            seq += 1
+        elif it[0] == "garbage":
+            stream += it[1]
+        else:
+            stream += sh.shtp_message(
+                3, 200, sh.base_timestamp_record() + sh.rotation_report(5, 200, (1, 0, 0, 0))
+            )[: it[1]]
+    # A stream ends at a flag in practice (next message); close a trailing partial frame.
+    stream += b"\x7e"
+    p = ShtpParser()
+    got = []
+    for i in range(0, len(stream), read_size):
+        got.extend(p.feed(bytes(stream[i : i + read_size])))
+    got_real = [s for s in got if s.sequence != 200]
+    assert [s.sequence for s in got_real] == [e[0] for e in expected]
+    for s, (_seq, q) in zip(got_real, expected, strict=True):
+        sign = (
+            1.0 if sum(a * b for a, b in zip(s.q_imuworld_imu_wxyz, q, strict=True)) > 0 else -1.0
+        )
+        assert all(abs(a - sign * b) < 2e-4 for a, b in zip(s.q_imuworld_imu_wxyz, q, strict=True))
