@@ -1,0 +1,105 @@
+"""Our MAVLink dialect (``xml/continuum.xml``, includes common.xml) as a pymavlink module.
+
+The generated module is committed under ``mavlink_bridge/generated/continuum.py`` (excluded from
+ruff). If it is missing (e.g. someone deleted it), :func:`load` regenerates it with mavgen into a
+cache directory and imports it from there, so a fresh clone always works. Regenerate the
+committed file after editing the XML with ``python -m mavlink_bridge.dialect``.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import importlib
+import importlib.util
+import os
+import shutil
+import sys
+import tempfile
+from pathlib import Path
+from types import ModuleType
+
+import pymavlink
+
+XML_PATH = Path(__file__).with_name("xml") / "continuum.xml"
+GENERATED_DIR = Path(__file__).with_name("generated")
+MODULE_NAME = "continuum"
+
+_loaded: ModuleType | None = None
+
+
+def _pymavlink_definitions_dir() -> Path:
+    return Path(pymavlink.__file__).parent / "dialects" / "v20"
+
+
+def generate(output_py: Path) -> Path:
+    """Run mavgen (MAVLink 2, Python 3) on our XML, writing ``output_py``; return its path.
+
+    The included XML files (common.xml → standard.xml → minimal.xml) are taken from the
+    installed pymavlink, so the dialect always matches the library that parses it.
+    """
+    from pymavlink.generator import mavgen
+
+    output_py.parent.mkdir(parents=True, exist_ok=True)
+    with tempfile.TemporaryDirectory(prefix="continuum-dialect-") as tmp:
+        tmp_dir = Path(tmp)
+        for name in ("common.xml", "standard.xml", "minimal.xml"):
+            shutil.copy(_pymavlink_definitions_dir() / name, tmp_dir / name)
+        xml = tmp_dir / "continuum.xml"
+        shutil.copy(XML_PATH, xml)
+        opts = mavgen.Opts(
+            str(tmp_dir / MODULE_NAME), wire_protocol="2.0", language="Python3", validate=True
+        )
+        if not mavgen.mavgen(opts, [str(xml)]):
+            raise RuntimeError(f"mavgen failed on {XML_PATH}")
+        generated = tmp_dir / f"{MODULE_NAME}.py"
+        text = generated.read_text(encoding="utf-8")
+        digest = xml_digest()
+        output_py.write_text(f"# generated from continuum.xml sha256={digest}\n{text}", "utf-8")
+    return output_py
+
+
+def xml_digest() -> str:
+    return hashlib.sha256(XML_PATH.read_bytes()).hexdigest()
+
+
+def _cache_dir() -> Path:
+    base = os.environ.get("XDG_CACHE_HOME") or str(Path.home() / ".cache")
+    return Path(base) / "continuum-payload" / f"dialect-{xml_digest()[:16]}"
+
+
+def _import_file(path: Path) -> ModuleType:
+    spec = importlib.util.spec_from_file_location("mavlink_bridge_continuum_cached", path)
+    if spec is None or spec.loader is None:
+        raise ImportError(f"cannot import generated dialect {path}")
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = module
+    spec.loader.exec_module(module)
+    return module
+
+
+def load() -> ModuleType:
+    """The dialect module (a pymavlink MAVLink 2 module: ``MAVLink``, message classes, enums)."""
+    global _loaded
+    if _loaded is not None:
+        return _loaded
+    try:
+        _loaded = importlib.import_module(f"mavlink_bridge.generated.{MODULE_NAME}")
+    except ImportError:
+        cached = _cache_dir() / f"{MODULE_NAME}.py"
+        if not cached.exists():
+            generate(cached)
+        _loaded = _import_file(cached)
+    return _loaded
+
+
+def main() -> None:
+    path = generate(GENERATED_DIR / f"{MODULE_NAME}.py")
+    (GENERATED_DIR / "__init__.py").write_text(
+        '"""mavgen output for xml/continuum.xml; regenerate: python -m mavlink_bridge.dialect"""\n',
+        "utf-8",
+    )
+    print(f"wrote {path}")
+
+
+if __name__ == "__main__":
+    main()

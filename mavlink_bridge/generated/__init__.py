@@ -1,0 +1,1 @@
+"""mavgen output for xml/continuum.xml (do not edit; python -m mavlink_bridge.dialect)."""
