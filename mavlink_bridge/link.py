@@ -1,0 +1,298 @@
+"""The one module that touches pymavlink's transports (``mavutil``).
+
+:class:`MavLink` opens a serial device, ``udpin:``, ``udpout:`` or ``tcp:`` connection with
+mavutil and uses it only as a byte pipe: it owns one :class:`MAVLink` parser/encoder of our
+dialect (so the sequence number and signing state survive reconnects), counts traffic, records
+an optional tlog, and reconnects a lost serial/TCP link with exponential back-off. Not
+thread-safe: one I/O thread owns it (pymavlink has no locking).
+
+tlog format (as MAVProxy writes): for every packet in or out, an 8-byte big-endian
+microsecond UNIX timestamp followed by the raw packet.
+"""
+
+from __future__ import annotations
+
+import os
+import struct
+import time
+from collections.abc import Callable
+from pathlib import Path
+from types import ModuleType
+from typing import Any, BinaryIO
+
+os.environ.setdefault("MAVLINK20", "1")  # before mavutil is imported anywhere through us
+
+from pymavlink import mavutil
+
+from mavlink_bridge import dialect
+from mavlink_bridge.api import LinkCounters
+
+READ_CHUNK = 4096
+
+
+class LinkError(RuntimeError):
+    """The connection cannot be opened or was lost."""
+
+
+class LinkUrlError(LinkError, ValueError):
+    """A connection string we do not understand."""
+
+
+def split_url(url: str, baud: int) -> tuple[str, int]:
+    """Normalise a connection string: ``udpin:H:P``, ``udpout:H:P``, ``tcp:H:P``,
+    ``/dev/ttyX`` or ``/dev/ttyX,BAUD``. Returns (mavutil device, baud)."""
+    url = url.strip()
+    if not url:
+        raise LinkUrlError("mavlink.connection is empty; use e.g. udpin:0.0.0.0:14550")
+    for prefix in ("udpin:", "udpout:", "tcp:", "udp:"):
+        if url.startswith(prefix):
+            rest = url[len(prefix):]
+            host, sep, port = rest.rpartition(":")
+            if not sep or not host or not port.isdigit() or not 0 < int(port) < 65536:
+                raise LinkUrlError(f"connection {url!r}: expected {prefix}HOST:PORT")
+            return url, baud
+    if url.startswith(("tcpin:", "udpbcast:", "mcast:")):
+        raise LinkUrlError(f"connection {url!r}: use udpin:, udpout:, tcp: or a serial device")
+    device, sep, baud_text = url.partition(",")
+    if sep:
+        if not baud_text.strip().isdigit():
+            raise LinkUrlError(f"connection {url!r}: baud after ',' must be an integer")
+        baud = int(baud_text)
+    if baud <= 0:
+        raise LinkUrlError(f"connection {url!r}: baud must be positive")
+    return device, baud
+
+
+class TlogWriter:
+    """Appends MAVProxy-style tlog records; flushes each record (a crash loses at most one)."""
+
+    def __init__(self, path: Path) -> None:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        self._file: BinaryIO = open(path, "ab")
+
+    def write(self, packet: bytes, t_unix_s: float | None = None) -> None:
+        usec = int((time.time() if t_unix_s is None else t_unix_s) * 1e6)
+        self._file.write(struct.pack(">Q", usec) + bytes(packet))
+        self._file.flush()
+
+    def close(self) -> None:
+        self._file.close()
+
+
+class _LinkDown(Exception):
+    pass
+
+
+def _raise_link_down(*_args: Any) -> None:
+    raise _LinkDown()
+
+
+class MavLink:
+    """A MAVLink 2 endpoint over one mavutil transport."""
+
+    def __init__(
+        self,
+        url: str,
+        *,
+        baud: int = 57600,
+        source_system: int = 1,
+        source_component: int = 191,
+        tlog_path: Path | None = None,
+        reconnect_min_s: float = 0.25,
+        reconnect_max_s: float = 8.0,
+        clock: Callable[[], float] = time.monotonic,
+    ) -> None:
+        self.device, self.baud = split_url(url, baud)
+        self.url = url
+        self.module: ModuleType = dialect.load()
+        self.mav = self.module.MAVLink(
+            self, srcSystem=source_system, srcComponent=source_component, use_native=False
+        )
+        self.mav.robust_parsing = True
+        self.counters = LinkCounters()
+        self._clock = clock
+        self._conn: Any = None
+        self._tlog = TlogWriter(tlog_path) if tlog_path is not None else None
+        self._reconnect_min_s = reconnect_min_s
+        self._reconnect_max_s = reconnect_max_s
+        self._backoff_s = reconnect_min_s
+        self._next_attempt = 0.0
+        self.last_error: str = ""
+        self._ever_connected = False
+
+    # --- connection -----------------------------------------------------------------------
+    @property
+    def connected(self) -> bool:
+        return self._conn is not None
+
+    @property
+    def reconnecting(self) -> bool:
+        """True for a link type that can be lost (serial/TCP) and is currently down."""
+        return self._conn is None
+
+    def open(self) -> bool:
+        """Try to open now; on failure schedule the next attempt (back-off). Returns success."""
+        try:
+            conn = mavutil.mavlink_connection(
+                self.device,
+                baud=self.baud,
+                source_system=self.mav.srcSystem,
+                source_component=self.mav.srcComponent,
+                autoreconnect=False,
+                retries=0,
+                robust_parsing=True,
+            )
+        except Exception as exc:  # serial.SerialException, OSError, socket.error ...
+            self.last_error = f"cannot open {self.url}: {exc}"
+            self._schedule_retry()
+            return False
+        # mavtcp swallows EOF/reset when autoreconnect is off: make them visible to us.
+        if hasattr(conn, "handle_eof"):
+            conn.handle_eof = _raise_link_down
+            conn.handle_disconnect = _raise_link_down
+        conn.first_byte = False  # never let mavutil swap in its own parser
+        self._conn = conn
+        if self._ever_connected:
+            self.counters.reconnects += 1
+        self._ever_connected = True
+        self._backoff_s = self._reconnect_min_s
+        self.last_error = ""
+        return True
+
+    def _schedule_retry(self) -> None:
+        self._next_attempt = self._clock() + self._backoff_s
+        self._backoff_s = min(self._backoff_s * 2.0, self._reconnect_max_s)
+
+    def maintain(self) -> bool:
+        """Reopen a lost link when its back-off has elapsed. Returns True if connected."""
+        if self._conn is None and self._clock() >= self._next_attempt:
+            self.open()
+        return self._conn is not None
+
+    def _drop(self, why: str) -> None:
+        self.last_error = f"link {self.url} lost: {why}"
+        conn, self._conn = self._conn, None
+        try:
+            if conn is not None:
+                conn.close()
+        except Exception:
+            pass
+        self.mav.buf = bytearray()
+        self.mav.buf_index = 0
+        self._schedule_retry()
+
+    def close(self) -> None:
+        if self._conn is not None:
+            try:
+                self._conn.close()
+            except Exception:
+                pass
+            self._conn = None
+        if self._tlog is not None:
+            self._tlog.close()
+            self._tlog = None
+
+    def fileno(self) -> int | None:
+        """File descriptor to select() on, or None while disconnected."""
+        if self._conn is None:
+            return None
+        fd = getattr(self._conn, "fd", None)
+        return fd if isinstance(fd, int) and fd >= 0 else None
+
+    def set_source_system(self, system_id: int) -> None:
+        self.mav.srcSystem = system_id
+        if self._conn is not None:
+            self._conn.source_system = system_id
+
+    # --- receive --------------------------------------------------------------------------
+    def receive(self, max_reads: int = 64) -> list[Any]:
+        """Every message that has arrived (non-blocking); BAD_DATA is counted, not returned."""
+        out: list[Any] = []
+        if self._conn is None:
+            return out
+        for _ in range(max_reads):
+            try:
+                data = self._conn.recv(READ_CHUNK)
+            except _LinkDown:
+                self._drop("peer closed the connection")
+                break
+            except Exception as exc:  # OSError, serial.SerialException
+                self._drop(str(exc) or type(exc).__name__)
+                break
+            if not data:
+                break
+            self.counters.bytes_in += len(data)
+            self._parse(bytes(data), out)
+        return out
+
+    def feed(self, data: bytes) -> list[Any]:
+        """Parse bytes as if received (used by tests and replay)."""
+        out: list[Any] = []
+        self._parse(data, out)
+        return out
+
+    def _parse(self, data: bytes, out: list[Any]) -> None:
+        try:
+            msgs = self.mav.parse_buffer(data) or []
+        except Exception:
+            # pymavlink raised on garbage: forget the buffer, count, carry on
+            self.mav.buf = bytearray()
+            self.mav.buf_index = 0
+            self.mav.expected_length = 8
+            self.counters.parse_errors += 1
+            return
+        for msg in msgs:
+            if msg.get_type() == "BAD_DATA":
+                self.counters.parse_errors += 1
+                if "signature" in str(getattr(msg, "reason", "")):
+                    self.counters.rejected_signature += 1
+                continue
+            self._count_in(msg)
+            out.append(msg)
+
+    def _count_in(self, msg: Any) -> None:
+        c = self.counters
+        c.messages_in += 1
+        key = (msg.get_srcSystem(), msg.get_srcComponent())
+        seq = msg.get_seq()
+        last = c.last_seq.get(key)
+        if last is not None:
+            gap = (seq - last - 1) % 256
+            if gap < 128:  # larger "gaps" are reordering/restarts, not losses
+                c.drops += gap
+        c.last_seq[key] = seq
+        if self._tlog is not None:
+            self._tlog.write(msg.get_msgbuf())
+
+    # --- send -----------------------------------------------------------------------------
+    def send(self, msg: Any) -> bool:
+        """Encode (sign if configured) and send; False if the link is down."""
+        if self._conn is None:
+            return False
+        self._sent_ok = True
+        self.mav.send(msg)  # calls self.write(buf)
+        return self._sent_ok
+
+    def write(self, buf: bytes) -> None:
+        """Called by the MAVLink encoder with a packed packet."""
+        if self._conn is None:
+            self._sent_ok = False
+            return
+        try:
+            self._conn.write(buf)
+        except _LinkDown:
+            self._drop("peer closed the connection")
+            self._sent_ok = False
+            return
+        except Exception as exc:
+            self._drop(str(exc) or type(exc).__name__)
+            self._sent_ok = False
+            return
+        if getattr(self._conn, "portdead", False):
+            self._drop("serial device is gone")
+            self._sent_ok = False
+            return
+        self.counters.messages_out += 1
+        self.counters.bytes_out += len(buf)
+        if self._tlog is not None:
+            self._tlog.write(buf)
