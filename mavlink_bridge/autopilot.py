@@ -1,0 +1,128 @@
+"""Inputs from the autopilot: stream requests (SET_MESSAGE_INTERVAL with ACK and retries),
+HEARTBEAT → armed/mode, ATTITUDE_QUATERNION → attitude samples, MISSION_CURRENT, and when to
+re-download the mission. Pure protocol state; messages go out through ``send``."""
+
+from __future__ import annotations
+
+from collections import deque
+from collections.abc import Callable
+from dataclasses import dataclass
+from types import ModuleType
+from typing import Any
+
+from pymavlink import mavutil
+
+from mavlink_bridge.api import AttitudeSample, AutopilotState, MissionCurrent
+
+MSG_ID_ATTITUDE_QUATERNION = 31
+MSG_ID_MISSION_CURRENT = 42
+MAV_CMD_SET_MESSAGE_INTERVAL = 511
+MAV_CMD_REQUEST_MESSAGE = 512
+MAV_MODE_FLAG_SAFETY_ARMED = 128
+
+
+def autopilot_state(msg: Any) -> AutopilotState:
+    try:
+        mode = str(mavutil.mode_string_v10(msg))
+    except Exception:
+        mode = f"Mode({msg.custom_mode})"
+    return AutopilotState(
+        armed=bool(msg.base_mode & MAV_MODE_FLAG_SAFETY_ARMED), mode=mode,
+        custom_mode=int(msg.custom_mode), base_mode=int(msg.base_mode),
+        system_status=int(msg.system_status), autopilot=int(msg.autopilot),
+        vehicle_type=int(msg.type),
+    )
+
+
+def attitude_sample(msg: Any, t_monotonic_s: float) -> AttitudeSample:
+    return AttitudeSample(
+        t_monotonic_s=t_monotonic_s,
+        q_wxyz=(float(msg.q1), float(msg.q2), float(msg.q3), float(msg.q4)),
+        rates_body_rad_s=(float(msg.rollspeed), float(msg.pitchspeed), float(msg.yawspeed)),
+        time_boot_ms=int(msg.time_boot_ms),
+    )
+
+
+def mission_current(msg: Any) -> MissionCurrent:
+    return MissionCurrent(
+        seq=int(msg.seq), total=int(getattr(msg, "total", 0) or 0),
+        mission_state=int(getattr(msg, "mission_state", 0) or 0),
+        mission_id=int(getattr(msg, "mission_id", 0) or 0),
+    )
+
+
+@dataclass(slots=True)
+class _Request:
+    command: int
+    params: tuple[float, ...]
+    confirmation: int = 0
+    deadline_s: float = 0.0
+
+
+class StreamRequester:
+    """Sends one COMMAND_LONG at a time to the autopilot and waits for its ACK (retries with
+    ``confirmation`` incremented)."""
+
+    def __init__(self, m: ModuleType, send: Callable[[Any], None], *, timeout_s: float = 1.0,
+                 retries: int = 3) -> None:
+        self._m = m
+        self._send = send
+        self.timeout_s = timeout_s
+        self.retries = retries
+        self._queue: deque[_Request] = deque()
+        self._current: _Request | None = None
+        self._target = (1, 1)
+        self.acked: list[tuple[int, int]] = []  # (command, result) answered by the autopilot
+        self.gave_up: list[int] = []
+
+    def request_streams(self, target: tuple[int, int], attitude_rate_hz: float,
+                        now_s: float) -> None:
+        """ATTITUDE_QUATERNION at ``attitude_rate_hz``, MISSION_CURRENT at 1 Hz, and one
+        MISSION_CURRENT right away."""
+        self._target = target
+        self._queue.clear()
+        self._current = None
+        interval_us = 1e6 / attitude_rate_hz
+        self._queue.extend([
+            _Request(MAV_CMD_SET_MESSAGE_INTERVAL, (MSG_ID_ATTITUDE_QUATERNION, interval_us)),
+            _Request(MAV_CMD_SET_MESSAGE_INTERVAL, (MSG_ID_MISSION_CURRENT, 1e6)),
+            _Request(MAV_CMD_REQUEST_MESSAGE, (MSG_ID_MISSION_CURRENT,)),
+        ])
+        self._next(now_s)
+
+    def _next(self, now_s: float) -> None:
+        self._current = self._queue.popleft() if self._queue else None
+        if self._current is not None:
+            self._transmit(now_s)
+
+    def _transmit(self, now_s: float) -> None:
+        req = self._current
+        assert req is not None
+        p = [*req.params, *[0.0] * (7 - len(req.params))]
+        self._send(self._m.MAVLink_command_long_message(
+            self._target[0], self._target[1], req.command, req.confirmation, *p))
+        req.deadline_s = now_s + self.timeout_s
+
+    def on_ack(self, msg: Any, now_s: float) -> bool:
+        """True if this COMMAND_ACK answered our request."""
+        req = self._current
+        if req is None or msg.command != req.command or (
+            msg.get_srcSystem(), msg.get_srcComponent()) != self._target:
+            return False
+        if msg.result == 5:  # IN_PROGRESS: keep waiting
+            req.deadline_s = now_s + self.timeout_s
+            return True
+        self.acked.append((req.command, int(msg.result)))
+        self._next(now_s)
+        return True
+
+    def tick(self, now_s: float) -> None:
+        req = self._current
+        if req is None or now_s < req.deadline_s:
+            return
+        if req.confirmation >= self.retries:
+            self.gave_up.append(req.command)
+            self._next(now_s)
+            return
+        req.confirmation += 1
+        self._transmit(now_s)

@@ -1,0 +1,86 @@
+"""Who is on the link: the autopilot and GCSs, from their heartbeats, and link-lost detection.
+
+Pure state; time is passed in. A link is "restored" (up) on the first heartbeat and after
+every loss; "lost" after ``timeout_s`` without a heartbeat (never before the first one).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+from mavlink_bridge.api import PeerKind
+
+MAV_TYPE_GCS = 6
+MAV_AUTOPILOT_INVALID = 8
+NON_VEHICLE_TYPES = frozenset({
+    MAV_TYPE_GCS, 18, 26, 27, 30, 31, 32, 33, 34, 35, 36, 37, 38, 39, 40, 41, 42, 43, 44,
+    45, 46,  # onboard controller, gimbal, ADSB, camera, charging station, ... (MAV_TYPE)
+})
+
+
+@dataclass(slots=True)
+class Peer:
+    system_id: int
+    component_id: int
+    mav_type: int
+    autopilot: int
+    base_mode: int
+    custom_mode: int
+    system_status: int
+    last_heartbeat_s: float
+
+
+def is_autopilot_heartbeat(msg: Any) -> bool:
+    return msg.autopilot != MAV_AUTOPILOT_INVALID and msg.type not in NON_VEHICLE_TYPES
+
+
+class PeerTracker:
+    def __init__(self, timeout_s: float = 3.0, autopilot_system_id: int | None = None) -> None:
+        self.timeout_s = timeout_s
+        self.autopilot_system_id = autopilot_system_id
+        self.autopilot: Peer | None = None
+        self.gcs: dict[tuple[int, int], Peer] = {}
+        self._up: dict[PeerKind, bool] = {PeerKind.AUTOPILOT: False, PeerKind.GCS: False}
+        self.last_heartbeat: dict[tuple[int, int], float] = {}
+
+    def is_up(self, kind: PeerKind) -> bool:
+        return self._up[kind]
+
+    def on_heartbeat(self, msg: Any, now_s: float) -> list[tuple[str, PeerKind]]:
+        """Record a HEARTBEAT; returns [("restored", kind)] when a link comes up."""
+        key = (msg.get_srcSystem(), msg.get_srcComponent())
+        self.last_heartbeat[key] = now_s
+        peer = Peer(key[0], key[1], msg.type, msg.autopilot, msg.base_mode, msg.custom_mode,
+                    msg.system_status, now_s)
+        kind: PeerKind | None = None
+        if msg.type == MAV_TYPE_GCS:
+            self.gcs[key] = peer
+            kind = PeerKind.GCS
+        elif is_autopilot_heartbeat(msg):
+            ours = self.autopilot
+            wanted = self.autopilot_system_id
+            if (ours is None and (wanted is None or wanted == key[0])) or (
+                ours is not None and (ours.system_id, ours.component_id) == key
+            ):
+                self.autopilot = peer
+                kind = PeerKind.AUTOPILOT
+        if kind is not None and not self._up[kind]:
+            self._up[kind] = True
+            return [("restored", kind)]
+        return []
+
+    def check(self, now_s: float) -> list[tuple[str, PeerKind]]:
+        """[("lost", kind)] for links whose heartbeats stopped."""
+        events: list[tuple[str, PeerKind]] = []
+        if self._up[PeerKind.AUTOPILOT] and self.autopilot is not None and (
+            now_s - self.autopilot.last_heartbeat_s > self.timeout_s
+        ):
+            self._up[PeerKind.AUTOPILOT] = False
+            events.append(("lost", PeerKind.AUTOPILOT))
+        if self._up[PeerKind.GCS]:
+            newest = max((p.last_heartbeat_s for p in self.gcs.values()), default=-1e18)
+            if now_s - newest > self.timeout_s:
+                self._up[PeerKind.GCS] = False
+                events.append(("lost", PeerKind.GCS))
+        return events
