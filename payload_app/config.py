@@ -1,0 +1,484 @@
+"""The service's TOML config: one schema, validated up front.
+
+Every section is a frozen dataclass whose fields are the user-facing keys, each with a
+default and its unit in its name. :func:`load_config` parses a file, :func:`parse_config` a
+mapping; both raise :class:`ConfigError` naming the offending key (``section.key``) and what is
+wrong with it, so the CLI can exit with code 2 and a message the user can act on.
+
+The ``[arm]`` section is parsed by :meth:`arm.ArmParams.from_mapping` (the model owns its keys).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import tomllib
+import types
+import typing
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Literal
+
+from arm import ArmParams
+from arm.errors import InvalidParameterError
+
+SafeAction = Literal["hold", "stow", "limp"]
+
+
+class ConfigError(ValueError):
+    """The config is unreadable, has an unknown key, a wrong type or an out-of-range value.
+
+    ``key`` is the dotted key (``"servos.baud"``) or the section name; the message says what
+    to fix.
+    """
+
+    def __init__(self, key: str, message: str) -> None:
+        super().__init__(f"{key}: {message}")
+        self.key = key
+
+
+def _rng(lo: float | None = None, hi: float | None = None, *, lo_open: bool = False) -> Any:
+    """Field metadata for a numeric range (inclusive unless ``lo_open``)."""
+    return {"lo": lo, "hi": hi, "lo_open": lo_open}
+
+
+def _f(default: Any, lo: float | None = None, hi: float | None = None, *,
+       lo_open: bool = False, **extra: Any) -> Any:
+    return field(default=default, metadata={**_rng(lo, hi, lo_open=lo_open), **extra})
+
+
+# ------------------------------------------------------------------------------------------
+# Sections
+# ------------------------------------------------------------------------------------------
+@dataclass(frozen=True, slots=True)
+class ServosConfig:
+    """``[servos]``: the tendon drive (4 Dynamixel XL430 on one bus, or the emulator)."""
+
+    driver: Literal["dynamixel", "emulated"] = "emulated"
+    port: str = ""  # serial device of the U2D2 (driver = "dynamixel"); ignored when emulated
+    baud: int = _f(57600, 9600, 4_500_000)
+    ids: tuple[int, ...] = _f((1, 2, 3, 4), 0, 252)
+    pulley_radius_m: float = _f(0.01, 0.0, 0.1, lo_open=True)
+    directions: tuple[int, ...] = (1, 1, 1, 1)  # +1/-1 per servo: sign of "tendon pulled in"
+    control_rate_hz: float = _f(50.0, 1.0, 500.0)
+    pretension_n: float = _f(0.5, 0.0, 20.0)
+    max_tension_n: float = _f(15.0, 0.0, 100.0, lo_open=True)
+    stow_theta_deg: float = _f(0.0, 0.0, 180.0)
+    move_time_default_s: float = _f(2.0, 0.0, 120.0, lo_open=True)
+
+
+@dataclass(frozen=True, slots=True)
+class ImuConfig:
+    """``[imu]``: the tip IMU. Mounting = R_tip_imu as roll/pitch/yaw (Z-Y'-X'', deg)."""
+
+    driver: Literal["bno08x-rvc", "bno08x-shtp", "emulated", "replay"] = "emulated"
+    port: str = ""
+    baud: int = _f(115200, 9600, 4_000_000)
+    rate_hz: float = _f(100.0, 1.0, 1000.0)
+    replay_file: str = ""  # CSV sample log (driver = "replay")
+    mount_roll_deg: float = _f(0.0, -180.0, 180.0)
+    mount_pitch_deg: float = _f(0.0, -90.0, 90.0)
+    mount_yaw_deg: float = _f(0.0, -180.0, 180.0)
+
+
+@dataclass(frozen=True, slots=True)
+class EstimatorConfig:
+    """``[estimator]``: tip-force estimation and contact detection."""
+
+    kind: Literal["paper", "directional", "observer"] = "observer"
+    average_samples: int = _f(3, 1, 1000)
+    lowpass_cutoff_hz: float = _f(5.0, 0.0, 500.0, lo_open=True)
+    contact_threshold_n: float = _f(0.3, 0.0, 50.0, lo_open=True)
+    contact_debounce_s: float = _f(0.15, 0.0, 10.0)
+    release_threshold_n: float = _f(0.15, 0.0, 50.0)
+    valid_timeout_s: float = _f(1.0, 0.01, 60.0)
+
+
+@dataclass(frozen=True, slots=True)
+class MavlinkConfig:
+    """``[mavlink]``: the link to the autopilot and our component's identity and telemetry."""
+
+    connection: str = "udpout:127.0.0.1:14550"
+    system_id: int | Literal["auto"] = field(default="auto", metadata=_rng(1, 255))
+    component_id: int = _f(191, 1, 255)
+    signing_key_file: str = ""  # 32-byte key, or 64 hex chars; empty = signing off
+    allowed_commanders: tuple[str, ...] = ()  # "sysid:compid" ("255:*" allowed); empty = any
+    heartbeat_rate_hz: float = _f(1.0, 0.1, 10.0)
+    force_rate_hz: float = _f(10.0, 0.0, 1000.0)  # DEBUG_VECT ARM_FORCE
+    state_rate_hz: float = _f(2.0, 0.0, 100.0)  # NAMED_VALUE_FLOAT ARM_*
+    attitude_rate_hz: float = _f(50.0, 1.0, 400.0)  # ATTITUDE_QUATERNION we request
+    autopilot_timeout_s: float = _f(3.0, 0.5, 60.0)
+    mission_refresh_s: float = _f(30.0, 0.0, 3600.0)  # 0 = only on change
+
+
+@dataclass(frozen=True, slots=True)
+class PerchConfig:
+    """``[perch]``: the perching sequence (see :mod:`payload_app.perch`)."""
+
+    approach_theta_deg: float = _f(45.0, 0.0, 180.0)
+    approach_delta_deg: float = _f(0.0, -360.0, 360.0)
+    wrap_theta_deg: float = _f(80.0, 0.0, 180.0)  # bend to after contact (grip the bar)
+    move_time_s: float = _f(2.0, 0.0, 120.0, lo_open=True)
+    deploy_timeout_s: float = _f(10.0, 0.1, 600.0)
+    approach_timeout_s: float = _f(60.0, 0.1, 3600.0)
+    contact_timeout_s: float = _f(10.0, 0.1, 600.0)
+    perched_timeout_s: float = _f(0.0, 0.0, 86400.0)  # 0 = until released
+    release_timeout_s: float = _f(10.0, 0.1, 600.0)
+    stow_timeout_s: float = _f(10.0, 0.1, 600.0)
+    abort_action: SafeAction = "stow"
+
+
+@dataclass(frozen=True, slots=True)
+class FailsafeConfig:
+    """``[failsafe]``: causes, their thresholds and the safe action taken for each."""
+
+    heartbeat_lost_action: SafeAction = "hold"
+    imu_stale_s: float = _f(0.5, 0.01, 60.0)
+    imu_stale_action: SafeAction = "hold"
+    servo_fault_action: SafeAction = "limp"
+    estimator_invalid_action: SafeAction = "hold"
+    force_limit_n: float = _f(3.0, 0.0, 100.0, lo_open=True)
+    force_limit_action: SafeAction = "limp"
+    recovery_s: float = _f(2.0, 0.0, 600.0)  # cause absent this long -> failsafe cleared
+    shutdown_action: Literal["stow", "limp"] = "stow"
+
+
+@dataclass(frozen=True, slots=True)
+class LogConfig:
+    """``[log]``: tlog of all MAVLink and the compact CSV sample log, rotated and bounded."""
+
+    directory: str = "logs"
+    tlog: bool = True
+    samples_csv: bool = True
+    max_file_mb: float = _f(50.0, 0.01, 100_000.0)
+    max_total_mb: float = _f(500.0, 0.01, 1_000_000.0)
+    sample_rate_hz: float = _f(0.0, 0.0, 1000.0)  # 0 = every IMU sample
+
+
+@dataclass(frozen=True, slots=True)
+class Config:
+    """The whole service config. ``source`` is the file it came from (None = defaults)."""
+
+    arm: ArmParams = field(default_factory=ArmParams)
+    servos: ServosConfig = field(default_factory=ServosConfig)
+    imu: ImuConfig = field(default_factory=ImuConfig)
+    estimator: EstimatorConfig = field(default_factory=EstimatorConfig)
+    mavlink: MavlinkConfig = field(default_factory=MavlinkConfig)
+    perch: PerchConfig = field(default_factory=PerchConfig)
+    failsafe: FailsafeConfig = field(default_factory=FailsafeConfig)
+    log: LogConfig = field(default_factory=LogConfig)
+    source: str | None = None
+
+
+SECTIONS: dict[str, type] = {
+    "servos": ServosConfig,
+    "imu": ImuConfig,
+    "estimator": EstimatorConfig,
+    "mavlink": MavlinkConfig,
+    "perch": PerchConfig,
+    "failsafe": FailsafeConfig,
+    "log": LogConfig,
+}
+ALL_SECTIONS = ("arm", *SECTIONS)
+
+
+# ------------------------------------------------------------------------------------------
+# Parsing
+# ------------------------------------------------------------------------------------------
+def load_config(path: str | Path) -> Config:
+    """Read and validate a TOML config file. Raises :class:`ConfigError`."""
+    p = Path(path)
+    try:
+        raw = p.read_bytes()
+    except OSError as exc:
+        raise ConfigError(str(p), f"cannot read the config file ({exc.strerror})") from None
+    try:
+        data = tomllib.loads(raw.decode("utf-8"))
+    except UnicodeDecodeError:
+        raise ConfigError(str(p), "the config file is not UTF-8 text") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(str(p), f"not valid TOML: {exc}") from None
+    return parse_config(data, source=str(p), base_dir=p.parent)
+
+
+def parse_config(
+    data: Mapping[str, Any], *, source: str | None = None, base_dir: Path | None = None
+) -> Config:
+    """Validate a mapping shaped like the TOML file. Raises :class:`ConfigError`.
+
+    Relative paths (``log.directory``, ``imu.replay_file``, ``mavlink.signing_key_file``) are
+    resolved against ``base_dir`` (the config file's directory) when given.
+    """
+    for name, value in data.items():
+        if name not in ALL_SECTIONS:
+            raise ConfigError(
+                name, f"unknown section [{name}]; expected one of {', '.join(ALL_SECTIONS)}"
+            )
+        if not isinstance(value, Mapping):
+            raise ConfigError(name, f"must be a table [{name}], got {_kind(value)}")
+    try:
+        arm = ArmParams.from_mapping(data.get("arm", {}), where="arm")
+    except InvalidParameterError as exc:
+        raise ConfigError(_arm_key(str(exc)), str(exc)) from None
+    sections = {
+        name: _parse_section(name, cls, data.get(name, {})) for name, cls in SECTIONS.items()
+    }
+    if base_dir is not None:
+        sections["log"] = dataclasses.replace(
+            sections["log"], directory=_resolve(base_dir, sections["log"].directory)
+        )
+        sections["imu"] = dataclasses.replace(
+            sections["imu"], replay_file=_resolve(base_dir, sections["imu"].replay_file)
+        )
+        sections["mavlink"] = dataclasses.replace(
+            sections["mavlink"],
+            signing_key_file=_resolve(base_dir, sections["mavlink"].signing_key_file),
+        )
+    cfg = Config(arm=arm, source=source, **sections)
+    _check_cross(cfg)
+    return cfg
+
+
+def _resolve(base: Path, value: str) -> str:
+    if not value:
+        return value
+    p = Path(value).expanduser()
+    return str(p if p.is_absolute() else (base / p))
+
+
+def _arm_key(message: str) -> str:
+    for token in message.replace("[", " ").replace("]", " ").replace(":", " ").split():
+        if token.startswith("arm.") and len(token) > 4:
+            return token.rstrip(";,")
+    for name in ArmParams.__dataclass_fields__:
+        if name in message:
+            key = {"theta_max_rad": "theta_max_deg", "tendon_phase_rad": "tendon_phase_deg"}
+            return "arm." + key.get(name, name)
+    return "arm"
+
+
+def _kind(value: object) -> str:
+    if isinstance(value, bool):
+        return f"a boolean ({str(value).lower()})"
+    if isinstance(value, int):
+        return f"an integer ({value})"
+    if isinstance(value, float):
+        return f"a number ({value})"
+    if isinstance(value, str):
+        return f"a string ({value!r})"
+    if isinstance(value, list):
+        return "an array"
+    if isinstance(value, Mapping):
+        return "a table"
+    return type(value).__name__
+
+
+def _parse_section(name: str, cls: type, section: Mapping[str, Any]) -> Any:
+    hints = typing.get_type_hints(cls)
+    fields_by_name = {f.name: f for f in dataclasses.fields(cls)}
+    kwargs: dict[str, Any] = {}
+    for key, value in section.items():
+        where = f"{name}.{key}"
+        if key not in fields_by_name:
+            close = [k for k in fields_by_name if k.split("_")[0] == key.split("_")[0]]
+            hint = f" (did you mean {', '.join(close)}?)" if close else ""
+            raise ConfigError(
+                where,
+                f"unknown key{hint}; [{name}] accepts {', '.join(sorted(fields_by_name))}",
+            )
+        f = fields_by_name[key]
+        kwargs[key] = _coerce(where, hints[key], value, f.metadata)
+    return cls(**kwargs)
+
+
+def _coerce(where: str, tp: Any, value: Any, meta: Mapping[str, Any]) -> Any:
+    origin = typing.get_origin(tp)
+    if origin is Literal:
+        choices = typing.get_args(tp)
+        if value not in choices or isinstance(value, bool):
+            raise ConfigError(
+                where, f"must be one of {', '.join(repr(c) for c in choices)}, got {_kind(value)}"
+            )
+        return value
+    if origin in (typing.Union, types.UnionType):
+        errors: list[str] = []
+        for alt in typing.get_args(tp):
+            try:
+                return _coerce(where, alt, value, meta)
+            except ConfigError as exc:
+                errors.append(str(exc).split(": ", 1)[1])
+        raise ConfigError(where, " or ".join(errors))
+    if origin is tuple:
+        (item_tp, _ellipsis) = typing.get_args(tp)
+        if not isinstance(value, list):
+            raise ConfigError(where, f"must be an array, got {_kind(value)}")
+        out = []
+        for i, item in enumerate(value):
+            out.append(_coerce(f"{where}[{i}]", item_tp, item, meta))
+        return tuple(out)
+    if tp is bool:
+        if not isinstance(value, bool):
+            raise ConfigError(where, f"must be true or false, got {_kind(value)}")
+        return value
+    if tp is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise ConfigError(where, f"must be an integer, got {_kind(value)}")
+        _check_range(where, value, meta)
+        return value
+    if tp is float:
+        if isinstance(value, bool) or not isinstance(value, int | float):
+            raise ConfigError(where, f"must be a number, got {_kind(value)}")
+        if not math.isfinite(value):
+            raise ConfigError(where, f"must be finite, got {value}")
+        _check_range(where, float(value), meta)
+        return float(value)
+    if tp is str:
+        if not isinstance(value, str):
+            raise ConfigError(where, f"must be a string, got {_kind(value)}")
+        return value
+    raise ConfigError(where, f"has an unsupported type {tp!r}")  # schema bug, not user input
+
+
+def _check_range(where: str, value: float, meta: Mapping[str, Any]) -> None:
+    lo, hi, lo_open = meta.get("lo"), meta.get("hi"), meta.get("lo_open", False)
+    if lo is not None and (value <= lo if lo_open else value < lo):
+        bound = f"greater than {lo:g}" if lo_open else f"at least {lo:g}"
+        raise ConfigError(where, f"must be {bound}, got {value:g}")
+    if hi is not None and value > hi:
+        raise ConfigError(where, f"must be at most {hi:g}, got {value:g}")
+
+
+def _check_cross(cfg: Config) -> None:
+    n = cfg.arm.n_tendons
+    s = cfg.servos
+    if len(s.ids) != n:
+        raise ConfigError(
+            "servos.ids", f"needs one servo id per tendon: {n} (arm.n_tendons), got {len(s.ids)}"
+        )
+    if len(set(s.ids)) != len(s.ids):
+        raise ConfigError("servos.ids", f"ids must be distinct, got {list(s.ids)}")
+    if len(s.directions) != n:
+        raise ConfigError(
+            "servos.directions", f"needs one direction per tendon: {n}, got {len(s.directions)}"
+        )
+    for i, d in enumerate(s.directions):
+        if d not in (1, -1):
+            raise ConfigError(f"servos.directions[{i}]", f"must be 1 or -1, got {d}")
+    if s.driver == "dynamixel" and not s.port:
+        raise ConfigError("servos.port", 'is required with driver = "dynamixel" (e.g. '
+                          '"/dev/ttyUSB0" or "/dev/serial/by-id/usb-FTDI_...")')
+    if s.stow_theta_deg > cfg.arm.theta_max_deg:
+        raise ConfigError("servos.stow_theta_deg",
+                          f"must not exceed arm.theta_max_deg ({cfg.arm.theta_max_deg:g})")
+    if s.pretension_n >= s.max_tension_n:
+        raise ConfigError("servos.pretension_n",
+                          f"must be below servos.max_tension_n ({s.max_tension_n:g} N)")
+    imu = cfg.imu
+    if imu.driver in ("bno08x-rvc", "bno08x-shtp") and not imu.port:
+        raise ConfigError("imu.port", f'is required with driver = "{imu.driver}" '
+                          '(e.g. "/dev/ttyAMA1" or "/dev/serial0")')
+    if imu.driver == "replay":
+        if not imu.replay_file:
+            raise ConfigError("imu.replay_file", 'is required with driver = "replay"')
+        if not Path(imu.replay_file).is_file():
+            raise ConfigError("imu.replay_file", f"no such file: {imu.replay_file}")
+    p = cfg.perch
+    for key in ("approach_theta_deg", "wrap_theta_deg"):
+        if getattr(p, key) > cfg.arm.theta_max_deg:
+            raise ConfigError(f"perch.{key}",
+                              f"must not exceed arm.theta_max_deg ({cfg.arm.theta_max_deg:g})")
+    e = cfg.estimator
+    if e.release_threshold_n >= e.contact_threshold_n:
+        raise ConfigError(
+            "estimator.release_threshold_n",
+            f"must be below estimator.contact_threshold_n ({e.contact_threshold_n:g} N)")
+    if cfg.failsafe.force_limit_n <= e.contact_threshold_n:
+        raise ConfigError(
+            "failsafe.force_limit_n",
+            f"must be above estimator.contact_threshold_n ({e.contact_threshold_n:g} N)")
+    m = cfg.mavlink
+    if not m.connection.strip():
+        raise ConfigError("mavlink.connection", "must not be empty (e.g. "
+                          '"/dev/ttyAMA0,921600" or "udpout:127.0.0.1:14550")')
+    for i, c in enumerate(m.allowed_commanders):
+        parse_commander(f"mavlink.allowed_commanders[{i}]", c)
+    if m.signing_key_file:
+        kp = Path(m.signing_key_file)
+        if not kp.is_file():
+            raise ConfigError("mavlink.signing_key_file", f"no such file: {kp}")
+        try:
+            read_signing_key(kp)
+        except ValueError as exc:
+            raise ConfigError("mavlink.signing_key_file", str(exc)) from None
+
+
+def parse_commander(where: str, text: str) -> tuple[int, int | None]:
+    """``"255:190"`` → (255, 190); ``"255:*"`` → (255, None)."""
+    parts = text.split(":")
+    try:
+        if len(parts) != 2:
+            raise ValueError
+        sysid = int(parts[0])
+        compid = None if parts[1] == "*" else int(parts[1])
+    except ValueError:
+        raise ConfigError(where, f'must look like "sysid:compid" or "sysid:*", got {text!r}') \
+            from None
+    if not 1 <= sysid <= 255 or (compid is not None and not 0 <= compid <= 255):
+        raise ConfigError(where, f"ids must be in 1..255 (component 0..255), got {text!r}")
+    return sysid, compid
+
+
+def read_signing_key(path: Path) -> bytes:
+    """A MAVLink 2 signing key file: 32 raw bytes, or 64 hex characters (whitespace ignored)."""
+    raw = path.read_bytes()
+    text = raw.decode("ascii", errors="replace").strip()
+    if len(text) == 64:
+        try:
+            return bytes.fromhex(text)
+        except ValueError:
+            pass
+    if len(raw) == 32:
+        return raw
+    raise ValueError(
+        f"a signing key must be 32 raw bytes or 64 hex characters; {path} has {len(raw)} bytes"
+    )
+
+
+# ------------------------------------------------------------------------------------------
+# Rendering (check-config)
+# ------------------------------------------------------------------------------------------
+def effective_mapping(cfg: Config) -> dict[str, dict[str, Any]]:
+    """The effective values, section by section, with user-facing key names."""
+    out: dict[str, dict[str, Any]] = {"arm": cfg.arm.to_mapping()}
+    for name in SECTIONS:
+        sec = getattr(cfg, name)
+        out[name] = {f.name: getattr(sec, f.name) for f in dataclasses.fields(sec)}
+    return out
+
+
+def to_toml(mapping: Mapping[str, Mapping[str, Any]]) -> str:
+    """Render a two-level mapping as TOML (values: str, bool, int, float, tuples of these)."""
+    lines: list[str] = []
+    for section, values in mapping.items():
+        if lines:
+            lines.append("")
+        lines.append(f"[{section}]")
+        for key, value in values.items():
+            lines.append(f"{key} = {_toml_value(value)}")
+    return "\n".join(lines) + "\n"
+
+
+def _toml_value(value: Any) -> str:
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, int):
+        return str(value)
+    if isinstance(value, float):
+        return repr(value)
+    if isinstance(value, str):
+        escaped = value.replace("\\", "\\\\").replace('"', '\\"')
+        return f'"{escaped}"'
+    if isinstance(value, tuple | list):
+        return "[" + ", ".join(_toml_value(v) for v in value) + "]"
+    raise TypeError(f"cannot render {value!r} as TOML")
