@@ -1,0 +1,118 @@
+"""Scripted vehicle motion for the mocked autopilot: pure functions of time.
+
+The vehicle's attitude is ``R_ned_body`` (body FRD → local NED), reported as the MAVLink
+ATTITUDE_QUATERNION quaternion in (w, x, y, z) order. Hover wobble is a sum of a few
+incommensurate sinusoids per axis (what a tuned multicopter in light wind looks like: ≈1–2°
+roll/pitch at 0.3–2 Hz, slow yaw wander), so the signal is smooth, deterministic and repeatable.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+# (amplitude fraction, frequency Hz, phase rad) per term; amplitudes sum to 1.
+_WOBBLE_TERMS: tuple[tuple[tuple[float, float, float], ...], ...] = (
+    ((0.55, 0.37, 0.3), (0.30, 1.13, 1.9), (0.15, 2.71, 4.2)),  # roll
+    ((0.50, 0.29, 2.2), (0.35, 0.97, 0.7), (0.15, 2.33, 5.1)),  # pitch
+    ((0.80, 0.05, 0.0), (0.20, 0.41, 3.3)),  # yaw
+)
+
+
+@dataclass(frozen=True, slots=True)
+class VehicleState:
+    """The vehicle at one instant (SI units)."""
+
+    time_s: float
+    q_ned_body_wxyz: NDArray[np.float64]  # (4,), scalar first
+    rates_body_rad_s: NDArray[np.float64]  # (3,) roll, pitch, yaw rate (body frame)
+    position_ned_m: NDArray[np.float64]  # (3,) relative to home
+    velocity_ned_m_s: NDArray[np.float64]  # (3,)
+
+    @property
+    def roll_pitch_yaw_rad(self) -> tuple[float, float, float]:
+        return euler_zyx_from_quaternion_wxyz(self.q_ned_body_wxyz)
+
+
+@dataclass(frozen=True, slots=True)
+class HoverMotion:
+    """Hover at a fixed point with wobble; optionally fly a straight leg towards a perch bar.
+
+    Attributes:
+        wobble_deg: peak roll/pitch wobble (deg); yaw wanders by ``yaw_wander_deg``.
+        hover_ned_m: hover position (m, NED from home; z negative = up).
+        heading_deg: mean heading (deg).
+        approach: if set, ``(t_start_s, t_end_s, (dn, de, dd))``: between the two times the
+            vehicle moves by that displacement (m) with a smooth (cosine) velocity profile and
+            pitches forward proportionally to its acceleration.
+    """
+
+    wobble_deg: float = 1.5
+    yaw_wander_deg: float = 3.0
+    hover_ned_m: tuple[float, float, float] = (0.0, 0.0, -5.0)
+    heading_deg: float = 0.0
+    approach: tuple[float, float, tuple[float, float, float]] | None = None
+
+    def state(self, t_s: float) -> VehicleState:
+        """The vehicle state at time ``t_s`` (s since the scenario started)."""
+        amp = (math.radians(self.wobble_deg), math.radians(self.wobble_deg),
+               math.radians(self.yaw_wander_deg))
+        angles = [0.0, 0.0, math.radians(self.heading_deg)]
+        rates = [0.0, 0.0, 0.0]
+        for axis, terms in enumerate(_WOBBLE_TERMS):
+            for frac, f_hz, phase in terms:
+                w = 2.0 * math.pi * f_hz
+                angles[axis] += amp[axis] * frac * math.sin(w * t_s + phase)
+                rates[axis] += amp[axis] * frac * w * math.cos(w * t_s + phase)
+        pos = np.array(self.hover_ned_m, dtype=float)
+        vel = np.zeros(3)
+        if self.approach is not None:
+            t0, t1, disp = self.approach
+            d = np.asarray(disp, dtype=float)
+            if t_s >= t1:
+                pos = pos + d
+            elif t_s > t0:
+                span = t1 - t0
+                u = (t_s - t0) / span
+                s = 0.5 - 0.5 * math.cos(math.pi * u)  # smooth 0→1
+                ds = 0.5 * math.pi * math.sin(math.pi * u) / span
+                dds = 0.5 * math.pi**2 * math.cos(math.pi * u) / span**2
+                pos = pos + s * d
+                vel = ds * d
+                # Accelerating forward (north at heading 0) needs nose-down pitch.
+                yaw = math.radians(self.heading_deg)
+                a_fwd = dds * (d[0] * math.cos(yaw) + d[1] * math.sin(yaw))
+                angles[1] += -math.atan2(a_fwd, 9.80665)
+        q = quaternion_wxyz_from_euler_zyx(angles[0], angles[1], angles[2])
+        return VehicleState(
+            time_s=t_s,
+            q_ned_body_wxyz=q,
+            rates_body_rad_s=np.array(rates),
+            position_ned_m=pos,
+            velocity_ned_m_s=vel,
+        )
+
+
+def quaternion_wxyz_from_euler_zyx(roll: float, pitch: float, yaw: float) -> NDArray[np.float64]:
+    """Aerospace Z-Y'-X'' (yaw, then pitch, then roll) angles → unit quaternion (w, x, y, z)."""
+    cr, sr = math.cos(roll / 2), math.sin(roll / 2)
+    cp, sp = math.cos(pitch / 2), math.sin(pitch / 2)
+    cy, sy = math.cos(yaw / 2), math.sin(yaw / 2)
+    return np.array([
+        cr * cp * cy + sr * sp * sy,
+        sr * cp * cy - cr * sp * sy,
+        cr * sp * cy + sr * cp * sy,
+        cr * cp * sy - sr * sp * cy,
+    ])
+
+
+def euler_zyx_from_quaternion_wxyz(q: NDArray[np.float64]) -> tuple[float, float, float]:
+    """Unit quaternion (w, x, y, z) → (roll, pitch, yaw) rad, Z-Y'-X''."""
+    w, x, y, z = (float(v) for v in q)
+    roll = math.atan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y))
+    pitch = math.asin(max(-1.0, min(1.0, 2 * (w * y - z * x))))
+    yaw = math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
+    return roll, pitch, yaw

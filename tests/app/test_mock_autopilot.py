@@ -1,0 +1,252 @@
+"""The mocked autopilot behaves like ArduPilot towards a companion, over real UDP/TCP sockets."""
+
+from __future__ import annotations
+
+import socket
+import time
+from collections.abc import Iterator
+from typing import Any
+
+import pytest
+from app_mav_peers import collect, peer, recv_until
+from pymavlink.dialects.v20 import ardupilotmega as mav
+
+from payload_app.mock_autopilot import MissionItem, MockAutopilot
+
+GCS = (255, 190)
+COMP = (1, 191)
+
+
+@pytest.fixture
+def ap() -> Iterator[MockAutopilot]:
+    with MockAutopilot(gcs=("udpin:127.0.0.1:0",), nav_leg_s=0.3) as a:
+        yield a
+
+
+def companion(ap: MockAutopilot) -> Any:
+    c = peer(ap.companion_url, *COMP)
+    c.mav.heartbeat_send(mav.MAV_TYPE_ONBOARD_CONTROLLER, mav.MAV_AUTOPILOT_INVALID, 0, 0, 4)
+    return c
+
+
+def gcs(ap: MockAutopilot) -> Any:
+    g = peer(f"udpout:127.0.0.1:{ap.link_port('gcs')}", *GCS)
+    g.mav.heartbeat_send(mav.MAV_TYPE_GCS, mav.MAV_AUTOPILOT_INVALID, 0, 0, 4)
+    return g
+
+
+def heard(ap: MockAutopilot, ids: tuple[int, int]) -> None:
+    deadline = time.monotonic() + 2.0
+    while not ap.heard(*ids):
+        assert time.monotonic() < deadline, f"autopilot never heard {ids}"
+        time.sleep(0.01)
+
+
+def test_it_sends_an_ardupilot_quadrotor_heartbeat_at_1_hz(ap: MockAutopilot) -> None:
+    c = companion(ap)
+    beats = collect(c, 2.2, "HEARTBEAT")
+    assert 2 <= len(beats) <= 3
+    assert beats[0].type == mav.MAV_TYPE_QUADROTOR
+    assert beats[0].autopilot == mav.MAV_AUTOPILOT_ARDUPILOTMEGA
+
+
+def test_no_attitude_is_streamed_until_requested(ap: MockAutopilot) -> None:
+    c = companion(ap)
+    assert recv_until(c, "ATTITUDE_QUATERNION", 0.5) is None
+
+
+def test_set_message_interval_starts_the_attitude_stream_at_that_rate(ap: MockAutopilot) -> None:
+    c = companion(ap)
+    c.mav.command_long_send(1, 1, mav.MAV_CMD_SET_MESSAGE_INTERVAL, 0,
+                            mav.MAVLINK_MSG_ID_ATTITUDE_QUATERNION, 20_000, 0, 0, 0, 0, 0)
+    ack = recv_until(c, "COMMAND_ACK", 2.0)
+    assert ack.result == mav.MAV_RESULT_ACCEPTED
+    recv_until(c, "ATTITUDE_QUATERNION", 1.0)
+    n = len(collect(c, 1.0, "ATTITUDE_QUATERNION"))
+    assert 40 <= n <= 60
+
+
+def test_streamed_attitude_is_a_unit_quaternion_with_hover_wobble(ap: MockAutopilot) -> None:
+    c = companion(ap)
+    c.mav.command_long_send(1, 1, mav.MAV_CMD_SET_MESSAGE_INTERVAL, 0,
+                            mav.MAVLINK_MSG_ID_ATTITUDE_QUATERNION, 20_000, 0, 0, 0, 0, 0)
+    qs = collect(c, 1.5, "ATTITUDE_QUATERNION")
+    norms = [abs(q.q1**2 + q.q2**2 + q.q3**2 + q.q4**2 - 1.0) for q in qs]
+    assert max(norms) < 1e-5
+    xs = [q.q2 for q in qs]
+    assert max(xs) - min(xs) > 1e-3  # it moves
+
+
+def test_companion_heartbeats_are_forwarded_to_the_gcs(ap: MockAutopilot) -> None:
+    g = gcs(ap)
+    heard(ap, GCS)
+    companion(ap)
+    hb = recv_until(g, "HEARTBEAT", 2.0, lambda m: m.get_srcComponent() == 191)
+    assert hb is not None and hb.type == mav.MAV_TYPE_ONBOARD_CONTROLLER
+
+
+def test_broadcasts_reach_the_gcs_only_after_it_has_been_heard(ap: MockAutopilot) -> None:
+    c = companion(ap)
+    heard(ap, COMP)
+    g = peer(f"udpout:127.0.0.1:{ap.link_port('gcs')}", *GCS)
+    c.mav.named_value_float_send(0, b"ARM_FMAG", 0.5)
+    time.sleep(0.2)
+    g.mav.heartbeat_send(mav.MAV_TYPE_GCS, mav.MAV_AUTOPILOT_INVALID, 0, 0, 4)
+    heard(ap, GCS)
+    assert recv_until(g, "NAMED_VALUE_FLOAT", 0.3) is None
+    c.mav.named_value_float_send(0, b"ARM_FMAG", 0.7)
+    nvf = recv_until(g, "NAMED_VALUE_FLOAT", 2.0)
+    assert nvf is not None and nvf.value == pytest.approx(0.7)
+
+
+def test_a_command_for_the_companion_is_forwarded_and_not_answered(ap: MockAutopilot) -> None:
+    c = companion(ap)
+    g = gcs(ap)
+    heard(ap, COMP)
+    heard(ap, GCS)
+    g.mav.command_long_send(1, 191, 31010, 0, 30, 0, 2, 0, 0, 0, 0)
+    cmd = recv_until(c, "COMMAND_LONG", 2.0)
+    assert cmd is not None and cmd.command == 31010 and cmd.param1 == 30
+    assert recv_until(g, "COMMAND_ACK", 0.5) is None
+
+
+def test_a_command_for_component_0_is_forwarded_and_acked_unsupported(ap: MockAutopilot) -> None:
+    c = companion(ap)
+    g = gcs(ap)
+    heard(ap, COMP)
+    heard(ap, GCS)
+    g.mav.command_long_send(1, 0, 31010, 0, 30, 0, 2, 0, 0, 0, 0)
+    assert recv_until(c, "COMMAND_LONG", 2.0) is not None
+    ack = recv_until(g, "COMMAND_ACK", 2.0)
+    assert ack.result == mav.MAV_RESULT_UNSUPPORTED and ack.get_srcComponent() == 1
+
+
+def test_a_command_for_an_unheard_component_is_handled_by_the_autopilot(
+    ap: MockAutopilot,
+) -> None:
+    g = gcs(ap)
+    heard(ap, GCS)
+    g.mav.command_long_send(1, 191, 31010, 0, 30, 0, 2, 0, 0, 0, 0)
+    ack = recv_until(g, "COMMAND_ACK", 2.0)
+    assert ack.result == mav.MAV_RESULT_UNSUPPORTED
+
+
+def test_the_companions_ack_reaches_the_gcs(ap: MockAutopilot) -> None:
+    c = companion(ap)
+    g = gcs(ap)
+    heard(ap, COMP)
+    heard(ap, GCS)
+    c.mav.command_ack_send(31010, mav.MAV_RESULT_ACCEPTED, 100, 0, *GCS)
+    ack = recv_until(g, "COMMAND_ACK", 2.0)
+    assert ack.command == 31010 and ack.get_srcComponent() == 191
+
+
+def upload(g: Any, items: list[MissionItem]) -> Any:
+    """Upload with the GCS's mission protocol; returns the final MISSION_ACK."""
+    full = [MissionItem(command=mav.MAV_CMD_NAV_WAYPOINT), *items]
+    g.mav.mission_count_send(1, 1, len(full), 0)
+    while True:
+        m = recv_until(g, ["MISSION_REQUEST_INT", "MISSION_REQUEST", "MISSION_ACK"], 3.0)
+        assert m is not None, "upload stalled"
+        if m.get_type() == "MISSION_ACK":
+            return m
+        it = full[m.seq]
+        g.mav.mission_item_int_send(1, 1, m.seq, it.frame, it.command, 0, 1, it.param1,
+                                    it.param2, it.param3, it.param4, it.x, it.y, it.z, 0)
+
+
+def download(c: Any) -> list[Any]:
+    c.mav.mission_request_list_send(1, 1, 0)
+    count = recv_until(c, "MISSION_COUNT", 2.0)
+    items = []
+    for seq in range(count.count):
+        c.mav.mission_request_int_send(1, 1, seq, 0)
+        items.append(recv_until(c, "MISSION_ITEM_INT", 2.0, lambda m, s=seq: m.seq == s))
+    c.mav.mission_ack_send(1, 1, 0, 0)
+    return items
+
+
+def test_uploading_a_user_command_is_rejected_unsupported(ap: MockAutopilot) -> None:
+    g = gcs(ap)
+    ack = upload(g, [MissionItem(command=mav.MAV_CMD_NAV_TAKEOFF, z=5),
+                     MissionItem(command=31012, param1=1)])
+    assert ack.type == mav.MAV_MISSION_UNSUPPORTED
+    assert len(ap.mission) == 1
+
+
+def test_an_uploaded_mission_downloads_identically_to_the_companion(ap: MockAutopilot) -> None:
+    g = gcs(ap)
+    items = [MissionItem(command=mav.MAV_CMD_NAV_TAKEOFF, z=5),
+             MissionItem(command=mav.MAV_CMD_DO_SEND_SCRIPT_MESSAGE, param1=31012, param2=1),
+             MissionItem(command=mav.MAV_CMD_DO_GRIPPER, param1=1, param2=1)]
+    assert upload(g, items).type == mav.MAV_MISSION_ACCEPTED
+    got = download(companion(ap))
+    assert [m.command for m in got[1:]] == [i.command for i in items]
+    assert got[2].param1 == 31012 and got[3].param2 == 1
+
+
+def test_mission_execution_announces_items_and_shows_only_nav_items(ap: MockAutopilot) -> None:
+    ap.load_mission([
+        MissionItem(command=mav.MAV_CMD_NAV_TAKEOFF, z=5),
+        MissionItem(command=mav.MAV_CMD_DO_GRIPPER, param2=1),
+        MissionItem(command=mav.MAV_CMD_NAV_WAYPOINT),
+        MissionItem(command=mav.MAV_CMD_NAV_LAND),
+    ])
+    c = companion(ap)
+    c.mav.command_long_send(1, 1, mav.MAV_CMD_SET_MESSAGE_INTERVAL, 0,
+                            mav.MAVLINK_MSG_ID_MISSION_CURRENT, 50_000, 0, 0, 0, 0, 0)
+    recv_until(c, "COMMAND_ACK", 1.0)
+    c.mav.command_long_send(1, 1, mav.MAV_CMD_MISSION_START, 0, 0, 0, 0, 0, 0, 0, 0)
+    msgs = collect(c, 1.6, ["MISSION_CURRENT", "STATUSTEXT", "MISSION_ITEM_REACHED"])
+    texts = [m.text for m in msgs if m.get_type() == "STATUSTEXT"]
+    assert texts[:4] == ["Mission: 1 Takeoff", "Mission: 2 Gripper", "Mission: 3 WP",
+                         "Mission: 4 Land"]
+    seqs = {m.seq for m in msgs if m.get_type() == "MISSION_CURRENT"}
+    assert 2 not in seqs and {1, 3, 4} <= seqs
+    reached = [m.seq for m in msgs if m.get_type() == "MISSION_ITEM_REACHED"]
+    assert reached[:3] == [1, 3, 4]
+
+
+def test_nav_script_time_holds_the_mission_for_its_timeout(ap: MockAutopilot) -> None:
+    ap.load_mission([MissionItem(command=mav.MAV_CMD_NAV_SCRIPT_TIME, param1=31012, param2=1.0),
+                     MissionItem(command=mav.MAV_CMD_NAV_WAYPOINT)])
+    c = companion(ap)
+    ap.start_mission()
+    t0 = time.monotonic()
+    reached = recv_until(c, "MISSION_ITEM_REACHED", 3.0, lambda m: m.seq == 1)
+    assert reached is not None and time.monotonic() - t0 >= 0.9
+
+
+def test_a_cut_link_carries_nothing_until_restored(ap: MockAutopilot) -> None:
+    c = companion(ap)
+    recv_until(c, "HEARTBEAT", 2.0)
+    ap.cut_link("companion")
+    assert recv_until(c, "HEARTBEAT", 1.3) is None
+    ap.restore_link("companion")
+    assert recv_until(c, "HEARTBEAT", 1.5) is not None
+
+
+def test_paused_heartbeats_stop_only_the_autopilots_own(ap: MockAutopilot) -> None:
+    c = companion(ap)
+    ap.pause_heartbeats()
+    time.sleep(0.05)
+    assert recv_until(c, "HEARTBEAT", 1.3, lambda m: m.get_srcComponent() == 1) is None
+    ap.resume_heartbeats()
+    assert recv_until(c, "HEARTBEAT", 1.0, lambda m: m.get_srcComponent() == 1) is not None
+
+
+def test_garbage_bytes_do_not_stop_it(ap: MockAutopilot) -> None:
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    s.sendto(b"\xfd\xff\x00\x00garbage" * 50, ("127.0.0.1", ap.companion_port))
+    s.close()
+    c = companion(ap)
+    assert recv_until(c, "HEARTBEAT", 2.0) is not None
+
+
+def test_a_tcp_companion_link_works_like_ardupilots_serial_ports() -> None:
+    with MockAutopilot(companion="tcpin:127.0.0.1:0", gcs=()) as a:
+        assert a.companion_url.startswith("tcp:127.0.0.1:")
+        c = companion(a)
+        c.mav.command_long_send(1, 1, mav.MAV_CMD_REQUEST_MESSAGE, 0,
+                                mav.MAVLINK_MSG_ID_ATTITUDE_QUATERNION, 0, 0, 0, 0, 0, 0)
+        assert recv_until(c, "ATTITUDE_QUATERNION", 2.0) is not None

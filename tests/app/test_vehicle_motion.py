@@ -1,0 +1,48 @@
+"""Scripted vehicle motion: smooth, bounded hover wobble and a smooth approach leg."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from payload_app.vehicle_motion import (
+    HoverMotion,
+    euler_zyx_from_quaternion_wxyz,
+    quaternion_wxyz_from_euler_zyx,
+)
+
+
+@given(st.floats(-3.0, 3.0), st.floats(-1.5, 1.5), st.floats(-3.1, 3.1))
+@settings(max_examples=100, deadline=None)
+def test_euler_quaternion_round_trip(roll: float, pitch: float, yaw: float) -> None:
+    q = quaternion_wxyz_from_euler_zyx(roll, pitch, yaw)
+    assert np.linalg.norm(q) == pytest.approx(1.0)
+    assert euler_zyx_from_quaternion_wxyz(q) == pytest.approx((roll, pitch, yaw), abs=1e-6)
+
+
+def test_hover_wobble_stays_within_its_amplitude() -> None:
+    m = HoverMotion(wobble_deg=2.0)
+    rp = np.array([m.state(t).roll_pitch_yaw_rad[:2] for t in np.arange(0, 60, 0.05)])
+    assert np.abs(rp).max() <= math.radians(2.0) + 1e-9
+    assert np.abs(rp).max() > math.radians(1.0)
+
+
+def test_reported_rates_match_the_attitude_derivative() -> None:
+    m = HoverMotion(wobble_deg=2.0, yaw_wander_deg=0.0)
+    t, h = 3.3, 1e-5
+    r0 = np.array(m.state(t - h).roll_pitch_yaw_rad)
+    r1 = np.array(m.state(t + h).roll_pitch_yaw_rad)
+    # Small angles: body rates ≈ Euler-angle rates.
+    assert m.state(t).rates_body_rad_s[:2] == pytest.approx((r1 - r0)[:2] / (2 * h), abs=2e-3)
+
+
+def test_the_approach_leg_moves_smoothly_by_its_displacement() -> None:
+    m = HoverMotion(approach=(1.0, 5.0, (2.0, 0.0, 0.0)))
+    assert m.state(0.5).position_ned_m[0] == pytest.approx(0.0)
+    assert m.state(3.0).position_ned_m[0] == pytest.approx(1.0)
+    assert m.state(6.0).position_ned_m[0] == pytest.approx(2.0)
+    assert m.state(1.0).velocity_ned_m_s[0] == pytest.approx(0.0, abs=1e-9)
