@@ -37,6 +37,7 @@ from typing import Any
 
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
+from payload_app.mission_follow import is_nav_command as _is_nav
 from payload_app.sim_links import PacketLink, TcpListenLink, open_link
 from payload_app.vehicle_motion import HoverMotion
 
@@ -82,7 +83,7 @@ HOME_ALT_MM = 584000
 def is_nav_command(command: int) -> bool:
     """NAV commands are the ones MISSION_CURRENT shows (ids up to NAV_LAST, and NAV_SCRIPT_TIME,
     NAV_ATTITUDE_TIME in ArduPilot's extension range)."""
-    return command <= mav.MAV_CMD_NAV_LAST or command in (42702, 42703)
+    return _is_nav(command)
 
 
 def item_name(command: int) -> str:

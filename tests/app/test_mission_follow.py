@@ -1,0 +1,150 @@
+"""Mission following: mapping mission items to our commands and triggering them on time."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+
+from payload_app.mission_follow import (
+    CMD_ARM_PERCH,
+    CMD_ARM_SET_CONFIGURATION,
+    CMD_ARM_TARE,
+    MissionEntry,
+    MissionFollower,
+    PayloadCommand,
+    due_commands,
+    payload_command_for_item,
+)
+
+WP, TAKEOFF, SCRIPT_TIME, GRIPPER, SCRIPT_MSG, SET_SERVO, ACTUATOR = 16, 22, 42702, 211, 217, \
+    183, 187
+ACTIVE, NOT_STARTED = 3, 2
+
+
+def item(seq: int, cmd: int, *p: float) -> MissionEntry:
+    p4 = (*p, 0.0, 0.0, 0.0, 0.0)[:4]
+    return MissionEntry(seq, cmd, *p4)
+
+
+def cmd_for(it: MissionEntry) -> PayloadCommand | None:
+    return payload_command_for_item(it, theta_max_deg=90.0, release_time_s=4.0)
+
+
+def test_send_script_message_carries_one_of_our_commands_and_its_params() -> None:
+    c = cmd_for(item(3, SCRIPT_MSG, 31010, 30.0, 90.0, 2.0))
+    assert c is not None and c.command == CMD_ARM_SET_CONFIGURATION
+    assert c.params[:3] == (30.0, 90.0, 2.0) and c.seq == 3
+
+
+def test_send_script_message_for_someone_else_is_ignored() -> None:
+    assert cmd_for(item(3, SCRIPT_MSG, 12345, 1.0)) is None
+
+
+def test_nav_script_time_perches_and_releases_before_the_timeout_ends() -> None:
+    c = cmd_for(item(2, SCRIPT_TIME, 31012, 20.0, 0.4, 50.0))
+    assert c is not None and c.command == CMD_ARM_PERCH
+    assert c.params[:3] == (1.0, 0.4, 50.0)
+    assert c.hold_s == pytest.approx(16.0)
+
+
+def test_gripper_grab_and_release_map_to_perch_start_and_release() -> None:
+    assert cmd_for(item(1, GRIPPER, 1, 1)).params[0] == 1.0
+    assert cmd_for(item(1, GRIPPER, 1, 0)).params[0] == 2.0
+
+
+def test_px4_set_actuator_scales_to_degrees_and_keeps_nan_unchanged() -> None:
+    c = cmd_for(item(1, ACTUATOR, 0.5, math.nan))
+    assert c is not None and c.command == CMD_ARM_SET_CONFIGURATION
+    assert c.params[0] == pytest.approx(45.0) and math.isnan(c.params[1])
+
+
+def test_other_items_are_not_for_the_payload() -> None:
+    assert cmd_for(item(1, SET_SERVO, 9, 1500)) is None
+    assert cmd_for(item(1, WP)) is None
+
+
+MISSION = [
+    item(0, WP),
+    item(1, TAKEOFF, 0, 0, 0, 0),
+    item(2, SCRIPT_MSG, 31013),
+    item(3, SET_SERVO, 9, 1500),
+    item(4, GRIPPER, 1, 1),
+    item(5, WP),
+    item(6, SCRIPT_TIME, 31012, 10.0, 0.3),
+    item(7, GRIPPER, 1, 0),
+    item(8, WP),
+]
+
+
+def test_the_do_items_after_a_nav_item_are_due_when_it_starts_in_order() -> None:
+    due = due_commands(MISSION, 1, theta_max_deg=90.0)
+    assert [c.command for c in due] == [CMD_ARM_TARE, CMD_ARM_PERCH]
+    assert [c.seq for c in due] == [2, 4]
+
+
+def test_a_payload_nav_item_is_due_itself_then_its_do_items() -> None:
+    due = due_commands(MISSION, 6, theta_max_deg=90.0)
+    assert [c.seq for c in due] == [6, 7]
+
+
+def follower() -> MissionFollower:
+    f = MissionFollower(theta_max_deg=90.0, refresh_s=0.0)
+    f.on_mission_current(0, len(MISSION), NOT_STARTED, 0.0)
+    f.set_mission(MISSION, 0.5)
+    return f
+
+
+def test_nothing_is_due_before_the_mission_is_downloaded() -> None:
+    f = MissionFollower(theta_max_deg=90.0)
+    assert f.needs_download(0.0)
+    assert f.on_mission_current(1, 9, ACTIVE, 0.0) == []
+
+
+def test_items_fire_once_as_mission_current_moves() -> None:
+    f = follower()
+    assert [c.seq for c in f.on_mission_current(1, 9, ACTIVE, 1.0)] == [2, 4]
+    assert f.on_mission_current(1, 9, ACTIVE, 1.1) == []
+    assert f.on_mission_current(5, 9, ACTIVE, 5.0) == []
+    assert [c.seq for c in f.on_mission_current(6, 9, ACTIVE, 8.0)] == [6, 7]
+
+
+def test_a_mission_already_running_when_we_join_does_not_fire_the_current_item() -> None:
+    f = MissionFollower(theta_max_deg=90.0)
+    f.on_mission_current(1, 9, ACTIVE, 0.0)
+    f.set_mission(MISSION, 0.5)
+    assert f.on_mission_current(1, 9, ACTIVE, 1.0) == []
+    assert [c.seq for c in f.on_mission_current(6, 9, ACTIVE, 5.0)] == [6, 7]
+
+
+def test_a_start_during_the_download_is_not_lost() -> None:
+    f = MissionFollower(theta_max_deg=90.0)
+    f.on_mission_current(0, 9, NOT_STARTED, 0.0)
+    f.on_mission_current(1, 9, ACTIVE, 0.2)  # still downloading
+    f.set_mission(MISSION, 0.5)
+    assert [c.seq for c in f.on_mission_current(1, 9, ACTIVE, 0.6)] == [2, 4]
+
+
+def test_a_changed_mission_count_asks_for_a_new_download_and_fires_its_items() -> None:
+    f = follower()
+    f.on_mission_current(1, 9, ACTIVE, 1.0)
+    assert f.on_mission_current(1, 3, ACTIVE, 2.0) == []
+    assert f.needs_download(2.0)
+    new = [item(0, WP), item(1, WP), item(2, GRIPPER, 1, 1)]
+    f.set_mission(new, 2.5)
+    assert [c.seq for c in f.on_mission_current(1, 3, ACTIVE, 3.0)] == [2]
+
+
+def test_the_mission_is_refreshed_periodically() -> None:
+    f = MissionFollower(theta_max_deg=90.0, refresh_s=30.0)
+    f.set_mission(MISSION, 0.0)
+    assert not f.needs_download(29.0)
+    assert f.needs_download(30.0)
+
+
+def test_a_command_long_repeating_a_mission_action_is_a_duplicate() -> None:
+    f = follower()
+    (_tare, perch) = f.on_mission_current(1, 9, ACTIVE, 1.0)
+    again = PayloadCommand(perch.command, perch.params, "COMMAND_LONG")
+    assert f.is_duplicate(again, 1.5)
+    assert not f.is_duplicate(again, 4.0)
