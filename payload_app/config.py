@@ -139,6 +139,7 @@ class FailsafeConfig:
     servo_fault_action: SafeAction = "limp"
     estimator_invalid_action: SafeAction = "hold"
     force_limit_n: float = _f(3.0, 0.0, 100.0, lo_open=True)
+    force_limit_debounce_s: float = _f(0.1, 0.0, 10.0)
     force_limit_action: SafeAction = "limp"
     recovery_s: float = _f(2.0, 0.0, 600.0)  # cause absent this long -> failsafe cleared
     shutdown_action: Literal["stow", "limp"] = "stow"

@@ -1,0 +1,99 @@
+"""The failsafe manager: each cause raises its configured action and clears by itself."""
+
+from __future__ import annotations
+
+import pytest
+
+from payload_app.failsafe import (
+    MAV_STATE_ACTIVE,
+    MAV_STATE_CRITICAL,
+    MAV_STATE_EMERGENCY,
+    Cause,
+    FailsafeCleared,
+    FailsafeManager,
+    FailsafeRaised,
+    FailsafeSettings,
+    HealthInputs,
+)
+
+S = FailsafeSettings(recovery_s=1.0)
+
+
+def healthy(t: float, **kw: object) -> HealthInputs:
+    base = dict(now_s=t, autopilot_age_s=0.1, imu_age_s=0.01, estimate_invalid_s=0.0,
+                force_n=0.2, servo_fault=None)
+    base.update(kw)
+    return HealthInputs(**base)  # type: ignore[arg-type]
+
+
+def test_healthy_inputs_raise_nothing_and_report_active() -> None:
+    m = FailsafeManager(S)
+    assert m.update(healthy(0.0)) == []
+    assert m.action is None and m.system_status == MAV_STATE_ACTIVE
+
+
+@pytest.mark.parametrize(("cause", "bad", "action"), [
+    (Cause.HEARTBEAT_LOST, {"autopilot_age_s": 3.5}, "hold"),
+    (Cause.IMU_STALE, {"imu_age_s": 0.6}, "hold"),
+    (Cause.SERVO_FAULT, {"servo_fault": "servo 2: overload"}, "limp"),
+    (Cause.ESTIMATOR_INVALID, {"estimate_invalid_s": 1.5}, "hold"),
+])
+def test_each_cause_raises_its_configured_action(cause: Cause, bad: dict, action: str) -> None:
+    m = FailsafeManager(S)
+    (ev,) = m.update(healthy(0.0, **bad))
+    assert isinstance(ev, FailsafeRaised) and ev.cause is cause and ev.action == action
+    assert m.action == action and m.system_status == MAV_STATE_EMERGENCY
+    assert len(ev.text) <= 50
+
+
+def test_a_failsafe_clears_after_the_cause_is_gone_for_the_recovery_time() -> None:
+    m = FailsafeManager(S)
+    m.update(healthy(0.0, imu_age_s=1.0))
+    assert m.update(healthy(0.5)) == []
+    assert m.system_status == MAV_STATE_EMERGENCY
+    (ev,) = m.update(healthy(1.6))
+    assert isinstance(ev, FailsafeCleared) and ev.cause is Cause.IMU_STALE
+    assert m.action is None and m.system_status == MAV_STATE_ACTIVE
+
+
+def test_a_cause_coming_back_restarts_the_recovery_time() -> None:
+    m = FailsafeManager(S)
+    m.update(healthy(0.0, imu_age_s=1.0))
+    m.update(healthy(0.5))
+    m.update(healthy(0.9, imu_age_s=1.0))
+    assert m.update(healthy(1.6)) == []
+    assert Cause.IMU_STALE in m.active
+
+
+def test_the_force_limit_needs_the_debounce_time() -> None:
+    m = FailsafeManager(S)
+    assert m.update(healthy(0.0, force_n=5.0)) == []
+    assert m.system_status == MAV_STATE_CRITICAL
+    (ev,) = m.update(healthy(0.11, force_n=5.0))
+    assert ev.cause is Cause.FORCE_LIMIT and ev.action == "limp"
+
+
+def test_the_force_limit_clears_only_well_below_the_limit() -> None:
+    m = FailsafeManager(S)
+    m.update(healthy(0.0, force_n=5.0))
+    m.update(healthy(0.2, force_n=5.0))
+    m.update(healthy(0.3, force_n=2.7))  # 90 % of the limit: still present
+    assert m.update(healthy(1.5, force_n=2.7)) == []
+    m.update(healthy(1.6, force_n=1.0))
+    (ev,) = m.update(healthy(2.7, force_n=1.0))
+    assert isinstance(ev, FailsafeCleared)
+
+
+def test_the_most_drastic_action_wins() -> None:
+    m = FailsafeManager(S)
+    m.update(healthy(0.0, imu_age_s=1.0, servo_fault="servo 1: no reply"))
+    assert m.action == "limp"
+
+
+def test_actions_come_from_the_config() -> None:
+    from payload_app.config import parse_config
+
+    cfg = parse_config({"failsafe": {"imu_stale_action": "stow"}})
+    m = FailsafeManager(FailsafeSettings.from_config(cfg))
+    m.update(healthy(0.0, imu_age_s=10.0))
+    assert m.action == "stow"
