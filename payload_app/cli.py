@@ -13,7 +13,10 @@ import sys
 from collections.abc import Sequence
 
 # Modules providing subcommands, in the order `--help` lists them.
-COMMAND_MODULES: tuple[str, ...] = ("payload_app.cmd_model",)
+COMMAND_MODULES: tuple[str, ...] = (
+    "payload_app.cmd_model",
+    "payload_app.cmd_check_config",
+)
 
 
 def build_parser() -> argparse.ArgumentParser:
