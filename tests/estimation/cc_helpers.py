@@ -1,0 +1,37 @@
+"""Test helper: CC-model deformations (pull-only statics solved exactly) to feed estimators."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from scipy.optimize import fsolve
+
+from arm import ArmParams
+from estimation.force import (
+    generalized_force_uv,
+    holding_tensions_uv,
+    jacobian_v_uv,
+    tendon_displacements_uv,
+    tendon_tensions_uv,
+)
+
+
+def actuator_commands(psi_ref, params: ArmParams, pretension_n: float) -> np.ndarray:
+    w = np.array([psi_ref[0] * math.cos(psi_ref[1]), psi_ref[0] * math.sin(psi_ref[1])])
+    tau = holding_tensions_uv(w, params, pretension_n)
+    return tendon_displacements_uv(w, params) + tau / params.tendon_stiffness_n_per_m
+
+
+def cc_equilibrium(psi_ref, F, params: ArmParams, pretension_n: float = 5.0):
+    """(w, tensions) of the CC arm held at psi_ref's actuator commands under tip force F."""
+    q_a = actuator_commands(psi_ref, params, pretension_n)
+    w0 = np.array([psi_ref[0] * math.cos(psi_ref[1]), psi_ref[0] * math.sin(psi_ref[1])])
+
+    def res(w):
+        tau = tendon_tensions_uv(w, q_a, params)
+        return generalized_force_uv(w, tau, params) - jacobian_v_uv(w, params).T @ F
+
+    w = fsolve(res, w0, xtol=1e-13)
+    assert np.abs(res(w)).max() < 1e-10
+    return w, tendon_tensions_uv(w, q_a, params), q_a
