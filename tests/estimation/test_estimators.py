@@ -9,7 +9,6 @@ from estimation.contact import ContactDetector
 from estimation.force import jacobian_v_psi, jacobian_v_uv, tip_rotation_uv
 from estimation.force_errors import InvalidSampleError, UnknownEstimatorError
 from estimation.twin import rot_y, rot_z
-
 from tests.estimation.cc_helpers import cc_equilibrium
 
 P = ArmParams()
@@ -87,7 +86,7 @@ def test_observer_without_prior_recovers_the_seen_part_and_admits_the_unseen_one
 
 def test_observer_uses_tensions_alone_when_the_imu_is_frozen_wrong():
     # IMU says "unloaded", tensions say "loaded": with tiny tension noise the filter follows them.
-    w, tau, q_a = cc_equilibrium(PSI, F_TEST, P, PRE)
+    _w, tau, q_a = cc_equilibrium(PSI, F_TEST, P, PRE)
     R_unloaded = tip_rotation_uv([PSI[0] * math.cos(PSI[1]), PSI[0] * math.sin(PSI[1])])
     est_t = ForceEstimator.create("observer", P, imu_sigma_deg=50.0, tension_sigma_n=0.01)
     samples = [ForceSample.make(0.01 * i, R_unloaded, PSI, tensions_n=tau, q_actuator_m=q_a)
