@@ -253,6 +253,8 @@ class ForceEstimator(ABC):
         self.pretension_n = float(pretension_n)
         self._R_bias_inv = np.eye(3)  # Bᵀ, right-multiplied onto measurements
         self._tension_offset_n: NDArray[np.float64] | None = None
+        self._qa_key: tuple[float, float] | None = None
+        self._qa = np.zeros(params.n_tendons)
 
     @classmethod
     def create(cls, name: str, params: ArmParams, **options: Any) -> ForceEstimator:
@@ -298,10 +300,14 @@ class ForceEstimator(ABC):
                 raise InvalidSampleError(f"q_actuator_m must have {self.params.n_tendons} "
                                          f"entries, got {sample.q_actuator_m.shape[0]}")
             return sample.q_actuator_m
-        w_ref = _w_of_psi(sample.psi_ref)
-        tau = holding_tensions_uv(w_ref, self.params, self.pretension_n)
-        return (tendon_displacements_uv(w_ref, self.params)
-                + tau / self.params.tendon_stiffness_n_per_m)
+        key = (float(sample.psi_ref[0]), float(sample.psi_ref[1]))
+        if key != self._qa_key:
+            w_ref = _w_of_psi(sample.psi_ref)
+            tau = holding_tensions_uv(w_ref, self.params, self.pretension_n)
+            self._qa = (tendon_displacements_uv(w_ref, self.params)
+                        + tau / self.params.tendon_stiffness_n_per_m)
+            self._qa_key = key
+        return self._qa
 
     def tare(self, samples: Iterable[ForceSample]) -> None:
         """Zero the estimator with the arm unloaded at the samples' ``psi_ref``.

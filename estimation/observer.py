@@ -52,6 +52,10 @@ from estimation.projection import uv_from_orientation_scalar
 
 __all__ = ["ObserverEstimator"]
 
+_EYE5 = np.eye(5)
+_DIAG5 = np.diag_indices(5)
+_ZERO5 = (0.0, 0.0, 0.0, 0.0, 0.0)
+
 
 class ObserverEstimator(ForceEstimator):
     """EKF force observer (see the module docstring). Options (all SI, with defaults):
@@ -112,7 +116,7 @@ class ObserverEstimator(ForceEstimator):
         self._x = np.zeros(5)
         self._P = np.zeros((5, 5))
         self._t_prev: float | None = None
-        self._w_ref_prev = np.zeros(2)
+        self._w_ref_prev = (0.0, 0.0)
 
     def reset(self) -> None:
         self._t_prev = None
@@ -141,96 +145,105 @@ class ObserverEstimator(ForceEstimator):
         EI_L = cst.bending_nm_per_rad
         th_ref = float(sample.psi_ref[0])
         de_ref = float(sample.psi_ref[1])
-        w_ref = np.array([th_ref * math.cos(de_ref), th_ref * math.sin(de_ref)])
+        wr_u = th_ref * math.cos(de_ref)
+        wr_v = th_ref * math.sin(de_ref)
         sF2 = self.unseen_sigma_n**2
         x = self._x
         P = self._P
         if self._t_prev is None:
-            x[:2] = w_ref
-            x[2:] = 0.0
+            x[:] = (wr_u, wr_v, 0.0, 0.0, 0.0)
             P[:] = 0.0
             P[0, 0] = P[1, 1] = 0.05**2
             P[2, 2] = P[3, 3] = P[4, 4] = sF2
         else:
             dt = min(max(sample.t_s - self._t_prev, 0.0), 1.0)
             a = math.exp(-0.5 * dt * self.force_rate_sigma**2 / sF2)
-            x[:2] += w_ref - self._w_ref_prev
+            x[0] += wr_u - self._w_ref_prev[0]
+            x[1] += wr_v - self._w_ref_prev[1]
             x[2:] *= a
             P[2:, :] *= a
             P[:, 2:] *= a
             qw = self.config_rate_sigma**2 * dt
-            P[0, 0] += qw
-            P[1, 1] += qw
             qf = sF2 * (1.0 - a * a)
-            P[2, 2] += qf
-            P[3, 3] += qf
-            P[4, 4] += qf
+            P[_DIAG5] += (qw, qw, qf, qf, qf)
         self._t_prev = sample.t_s
-        self._w_ref_prev = w_ref
+        self._w_ref_prev = (wr_u, wr_v)
 
         R = self.corrected_R_base_tip(sample)
         ub, vb = uv_from_orientation_scalar(R)
-        u, v = float(x[0]), float(x[1])
-        F = x[2:]
-        q_a = self.actuator_commands(sample)
-        q = r * (self._ca * u + self._sa * v)
-        slack = q_a - q
-        taut = slack > 0.0
-        tau = k * np.where(taut, slack, 0.0)
+        u, v, F0, F1, F2 = x.tolist()
+        q_a = self.actuator_commands(sample).tolist()
+        ca = cst.cos_alpha
+        sa = cst.sin_alpha
+        n = p.n_tendons
+        tau = [0.0] * n
+        taut = [False] * n
+        sum_tc = sum_ts = kcc = kcs = kss = 0.0
+        for i in range(n):
+            slack = q_a[i] - r * (ca[i] * u + sa[i] * v)
+            if slack > 0.0:
+                taut[i] = True
+                t_i = k * slack
+                tau[i] = t_i
+                sum_tc += t_i * ca[i]
+                sum_ts += t_i * sa[i]
+                kcc += ca[i] * ca[i]
+                kcs += ca[i] * sa[i]
+                kss += sa[i] * sa[i]
         j00, j01, j11, j20, j21 = jacobian_v_uv_scalar(u, v, L)
-        JvT_F0 = j00 * F[0] + j01 * F[1] + j20 * F[2]
-        JvT_F1 = j01 * F[0] + j11 * F[1] + j21 * F[2]
-        g0 = EI_L * u - r * float(tau @ self._ca) - JvT_F0
-        g1 = EI_L * v - r * float(tau @ self._sa) - JvT_F1
+        JvT_F0 = j00 * F0 + j01 * F1 + j20 * F2
+        JvT_F1 = j01 * F0 + j11 * F1 + j21 * F2
+        g0 = EI_L * u - r * sum_tc - JvT_F0
+        g1 = EI_L * v - r * sum_ts - JvT_F1
         # ∂g/∂w: backbone + taut tendons − load geometric term (central differences of J_vᵀF).
         h = 1e-6
         jp = jacobian_v_uv_scalar(u + h, v, L)
         jm = jacobian_v_uv_scalar(u - h, v, L)
-        dgu0 = ((jp[0] - jm[0]) * F[0] + (jp[1] - jm[1]) * F[1] + (jp[3] - jm[3]) * F[2]) / (2 * h)
-        dgu1 = ((jp[1] - jm[1]) * F[0] + (jp[2] - jm[2]) * F[1] + (jp[4] - jm[4]) * F[2]) / (2 * h)
+        dgu0 = ((jp[0] - jm[0]) * F0 + (jp[1] - jm[1]) * F1 + (jp[3] - jm[3]) * F2) / (2 * h)
+        dgu1 = ((jp[1] - jm[1]) * F0 + (jp[2] - jm[2]) * F1 + (jp[4] - jm[4]) * F2) / (2 * h)
         jp = jacobian_v_uv_scalar(u, v + h, L)
         jm = jacobian_v_uv_scalar(u, v - h, L)
-        dgv0 = ((jp[0] - jm[0]) * F[0] + (jp[1] - jm[1]) * F[1] + (jp[3] - jm[3]) * F[2]) / (2 * h)
-        dgv1 = ((jp[1] - jm[1]) * F[0] + (jp[2] - jm[2]) * F[1] + (jp[4] - jm[4]) * F[2]) / (2 * h)
-        ct = self._ca[taut]
-        st = self._sa[taut]
+        dgv0 = ((jp[0] - jm[0]) * F0 + (jp[1] - jm[1]) * F1 + (jp[3] - jm[3]) * F2) / (2 * h)
+        dgv1 = ((jp[1] - jm[1]) * F0 + (jp[2] - jm[2]) * F1 + (jp[4] - jm[4]) * F2) / (2 * h)
         kr2 = k * r * r
-        Kuu = EI_L + kr2 * float(ct @ ct) - dgu0
-        Kuv = kr2 * float(ct @ st) - dgv0
-        Kvu = kr2 * float(ct @ st) - dgu1
-        Kvv = EI_L + kr2 * float(st @ st) - dgv1
+        Kuu = EI_L + kr2 * kcc - dgu0
+        Kuv = kr2 * kcs - dgv0
+        Kvu = kr2 * kcs - dgu1
+        Kvv = EI_L + kr2 * kss - dgv1
 
-        rows: list[list[float]] = [
-            [1.0, 0.0, 0.0, 0.0, 0.0],
-            [0.0, 1.0, 0.0, 0.0, 0.0],
-            [Kuu, Kuv, -j00, -j01, -j20],
-            [Kvu, Kvv, -j01, -j11, -j21],
+        rows: list[tuple[float, ...]] = [
+            (1.0, 0.0, 0.0, 0.0, 0.0),
+            (0.0, 1.0, 0.0, 0.0, 0.0),
+            (Kuu, Kuv, -j00, -j01, -j20),
+            (Kvu, Kvv, -j01, -j11, -j21),
         ]
         innov: list[float] = [ub - u, vb - v, -g0, -g1]
         s_imu2 = self.imu_sigma_rad**2
-        s_mod = self.model_abs_sigma_nm
-        rdiag: list[float] = [s_imu2, s_imu2, s_mod * s_mod, s_mod * s_mod]
+        s_mod2 = self.model_abs_sigma_nm**2
+        rdiag: list[float] = [s_imu2, s_imu2, s_mod2, s_mod2]
         tens = self.corrected_tensions(sample) if self.use_tensions else None
         if tens is not None:
             s_t2 = self.tension_sigma_n**2
-            for i in range(p.n_tendons):
-                if taut[i]:
-                    rows.append([-k * r * self._ca[i], -k * r * self._sa[i], 0.0, 0.0, 0.0])
-                else:
-                    rows.append([0.0, 0.0, 0.0, 0.0, 0.0])
-                innov.append(float(tens[i] - tau[i]))
+            kr = k * r
+            tl = tens.tolist()
+            for i in range(n):
+                rows.append((-kr * ca[i], -kr * sa[i], 0.0, 0.0, 0.0) if taut[i] else _ZERO5)
+                innov.append(tl[i] - tau[i])
                 rdiag.append(s_t2)
         d, gravity = self._direction(sample)
         if d is not None:
-            # Orthonormal basis of the plane perpendicular to d.
-            e = np.array([1.0, 0.0, 0.0]) if abs(d[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
-            b1 = np.cross(d, e)
-            b1 /= np.linalg.norm(b1)
-            b2 = np.cross(d, b1)
+            d0, d1, d2 = d.tolist()
+            # Orthonormal basis (b1, b2) of the plane perpendicular to d.
+            e0, e1, e2 = (1.0, 0.0, 0.0) if abs(d0) < 0.9 else (0.0, 1.0, 0.0)
+            b1 = (d1 * e2 - d2 * e1, d2 * e0 - d0 * e2, d0 * e1 - d1 * e0)
+            nb = math.sqrt(b1[0] ** 2 + b1[1] ** 2 + b1[2] ** 2)
+            b1 = (b1[0] / nb, b1[1] / nb, b1[2] / nb)
+            b2 = (d1 * b1[2] - d2 * b1[1], d2 * b1[0] - d0 * b1[2], d0 * b1[1] - d1 * b1[0])
+            sp2 = self.prior_sigma_n**2
             for b in (b1, b2):
-                rows.append([0.0, 0.0, float(b[0]), float(b[1]), float(b[2])])
-                innov.append(-float(b @ F))
-                rdiag.append(self.prior_sigma_n**2)
+                rows.append((0.0, 0.0, b[0], b[1], b[2]))
+                innov.append(-(b[0] * F0 + b[1] * F1 + b[2] * F2))
+                rdiag.append(sp2)
         H = np.array(rows)
         PHt = P @ H.T
         S = H @ PHt
@@ -243,33 +256,35 @@ class ObserverEstimator(ForceEstimator):
             # Schmidt ("consider") update for the force direction the CC statics cannot see,
             # n ⟂ range(J_v): only the model's second-order terms couple it to the data, and
             # they are not trusted, so it is not updated (estimate stays, variance stays).
-            n = np.cross((j00, j01, j20), (j01, j11, j21))
-            nn = float(n @ n)
+            n0 = j01 * j21 - j20 * j11
+            n1 = j20 * j01 - j00 * j21
+            n2 = j00 * j11 - j01 * j01
+            nn = n0 * n0 + n1 * n1 + n2 * n2
             if nn > 0.0:
-                n /= math.sqrt(nn)
-                Kg[2:, :] -= np.outer(n, n @ Kg[2:, :])
-        x += Kg @ np.asarray(innov)
-        IKH = np.eye(5) - Kg @ H
+                nv = np.array([n0, n1, n2]) / math.sqrt(nn)
+                Kg[2:, :] -= np.outer(nv, nv @ Kg[2:, :])
+        x += Kg @ np.array(innov)
+        IKH = _EYE5 - Kg @ H
         P[:] = IKH @ P @ IKH.T + (Kg * rdiag) @ Kg.T
         P[:] = 0.5 * (P + P.T)
-        if not (np.isfinite(x).all() and np.isfinite(P).all()):
+        if not (math.isfinite(float(x.sum())) and math.isfinite(float(P.sum()))):
             self._t_prev = None
             return self._invalid(sample, "filter diverged; re-initialised")
-        theta_bar = math.hypot(ub, vb)
-        psi_bar = np.array([theta_bar, math.atan2(vb, ub)])
+        psi_bar = np.array([math.hypot(ub, vb), math.atan2(vb, ub)])
         force = x[2:].copy()
         mass = float(force @ d) / GRAVITY_M_S2 if (gravity and d is not None) else None
         # Systematic errors the filter's white-noise model averages away are added to the
         # reported covariance: the CC model's relative error on the seen force, and the
         # residual orientation bias after tare (heading drift, tare error) mapped through
-        # F = J_v(J_vᵀJ_v)⁻¹K_w Δw.
-        J = np.array([[j00, j01], [j01, j11], [j20, j21]])
-        JtJ = J.T @ J
-        det = JtJ[0, 0] * JtJ[1, 1] - JtJ[0, 1] * JtJ[1, 0]
+        # F = (J_vᵀ)⁺ K_w Δw with (J_vᵀ)⁺ = J_v (J_vᵀJ_v)⁻¹.
+        a00 = j00 * j00 + j01 * j01 + j20 * j20
+        a01 = j00 * j01 + j01 * j11 + j20 * j21
+        a11 = j01 * j01 + j11 * j11 + j21 * j21
+        det = a00 * a11 - a01 * a01
         cov = P[2:, 2:].copy()
         if det > 1e-18:
-            JtJ_inv = np.array([[JtJ[1, 1], -JtJ[0, 1]], [-JtJ[1, 0], JtJ[0, 0]]]) / det
-            pinvT = J @ JtJ_inv  # (J_vᵀ)⁺
+            J = np.array([[j00, j01], [j01, j11], [j20, j21]])
+            pinvT = J @ (np.array([[a11, -a01], [-a01, a00]]) / det)
             f_seen = pinvT @ (J.T @ force)
             G = pinvT @ np.array([[Kuu, Kuv], [Kvu, Kvv]])
             cov += (self.model_rel_sigma**2) * np.outer(f_seen, f_seen)
