@@ -34,16 +34,15 @@ from arm import ArmParams
 from estimation.force import (
     cc_constants,
     estimate_force_paper_scalar,
-    generalized_force_uv,
     holding_tensions_uv,
     jacobian_v_psi,
-    jacobian_v_uv,
+    jacobian_v_uv_scalar,
     tendon_displacements_uv,
     tendon_tensions_uv,
     tip_rotation_uv,
 )
 from estimation.force_errors import InvalidSampleError, UnknownEstimatorError
-from estimation.projection import uv_from_orientation
+from estimation.projection import uv_from_orientation_scalar
 
 __all__ = [
     "GRAVITY_M_S2",
@@ -482,25 +481,39 @@ class DirectionalEstimator(ForceEstimator):
             return sample.R_world_base.T @ self._prior_world, self._gravity
         return None, False
 
-    def _magnitude(self, w: NDArray[np.float64], q_a: NDArray[np.float64],
-                   d: NDArray[np.float64]) -> tuple[float, float]:
-        tau = tendon_tensions_uv(w, q_a, self.params)
-        g = generalized_force_uv(w, tau, self.params)
-        a = jacobian_v_uv(w, self.params).T @ d
-        aa = float(a @ a)
-        return float(a @ g) / aa if aa > 0.0 else math.nan, aa
+    def _magnitude(self, u: float, v: float, q_a: list[float],
+                   d: tuple[float, float, float]) -> tuple[float, float]:
+        """(f, |a|²): least-squares magnitude along d at configuration (u, v)."""
+        cst = cc_constants(self.params)
+        r = cst.pitch_radius_m
+        k = cst.tendon_n_per_m
+        sum_tc = sum_ts = 0.0
+        for qa_i, c, s in zip(q_a, cst.cos_alpha, cst.sin_alpha, strict=True):
+            slack = qa_i - r * (c * u + s * v)
+            if slack > 0.0:
+                sum_tc += k * slack * c
+                sum_ts += k * slack * s
+        g0 = cst.bending_nm_per_rad * u - r * sum_tc
+        g1 = cst.bending_nm_per_rad * v - r * sum_ts
+        j00, j01, j11, j20, j21 = jacobian_v_uv_scalar(u, v, cst.length_m)
+        a0 = j00 * d[0] + j01 * d[1] + j20 * d[2]
+        a1 = j01 * d[0] + j11 * d[1] + j21 * d[2]
+        aa = a0 * a0 + a1 * a1
+        return ((a0 * g0 + a1 * g1) / aa if aa > 0.0 else math.nan), aa
 
     def update(self, sample: ForceSample) -> ForceEstimate:
         R = self.corrected_R_base_tip(sample)
-        w = uv_from_orientation(R)
+        w = uv_from_orientation_scalar(R)
         psi_bar = np.array([math.hypot(w[0], w[1]), math.atan2(w[1], w[0])])
         d, gravity = self._direction(sample)
         big = self.unseen_sigma_n**2 * np.eye(3)
         if d is None:
             return ForceEstimate(sample.t_s, np.zeros(3), big, False, psi_bar,
                                  reason="no direction prior: give one (gravity, base, world)")
-        q_a = self.actuator_commands(sample)
-        f, aa = self._magnitude(w, q_a, d)
+        q_a = self.actuator_commands(sample).tolist()
+        u, v = float(w[0]), float(w[1])
+        dt = (float(d[0]), float(d[1]), float(d[2]))
+        f, aa = self._magnitude(u, v, q_a, dt)
         cst = cc_constants(self.params)
         # |a| is a lever arm (m); below 1 % of L the direction is not seen.
         if not (aa > (0.01 * cst.length_m) ** 2 and math.isfinite(f)):
@@ -511,10 +524,11 @@ class DirectionalEstimator(ForceEstimator):
         f_mean = sum(self._recent) / len(self._recent)
         # Noise propagation: ∂f/∂w by central differences, IMU σ per axis.
         h = 1e-6
-        grad = np.array([(self._magnitude(w + h * e, q_a, d)[0]
-                          - self._magnitude(w - h * e, q_a, d)[0]) / (2 * h)
-                         for e in np.eye(2)])
-        var_f = float(grad @ grad) * (self.imu_sigma_rad**2 / len(self._recent)
+        gu = (self._magnitude(u + h, v, q_a, dt)[0] - self._magnitude(u - h, v, q_a, dt)[0]) / (
+            2 * h)
+        gv = (self._magnitude(u, v + h, q_a, dt)[0] - self._magnitude(u, v - h, q_a, dt)[0]) / (
+            2 * h)
+        var_f = (gu * gu + gv * gv) * (self.imu_sigma_rad**2 / len(self._recent)
                                       + self.imu_bias_sigma_rad**2)
         var_f += (self.model_rel_sigma * f_mean) ** 2
         cov = var_f * np.outer(d, d)

@@ -214,6 +214,34 @@ def read_log_arrays(source: str | os.PathLike[str] | IO[str]) -> LogArrays:
         raise LogFormatError("the log needs the tip orientation: q_world_imu_w/x/y/z or "
                              "r_base_tip_11..r_base_tip_33")
     idx = {h: i for i, h in enumerate(header)}
+    A = _fast_numeric(text, len(header))
+    if A is None:
+        A = _slow_numeric(reader, header)
+    return _arrays_from_table(A, header, idx, has_R)
+
+
+def _fast_numeric(text: str, n_cols: int) -> NDArray[np.float64] | None:
+    """C-speed parse (numpy.loadtxt) of a well-formed log; None to fall back to the slow,
+    precise parser (which names the bad line and column)."""
+    body = text.split("\n", 1)[1] if "\n" in text else ""
+    body = body.replace("\r", "")
+    if ",," in body or ",\n" in body or "\n," in body or body.startswith(","):
+        # Empty cells = missing values; str.replace is C-speed (twice: ",,," overlaps).
+        body = "\n" + body
+        body = body.replace(",,", ",nan,").replace(",,", ",nan,")
+        body = body.replace(",\n", ",nan\n").replace("\n,", "\nnan,")
+        if body.endswith(","):
+            body += "nan"
+    try:
+        A = np.loadtxt(io.StringIO(body), delimiter=",", ndmin=2, dtype=float)
+    except ValueError:
+        return None
+    if A.shape[0] == 0 or A.shape[1] != n_cols:
+        return None
+    return A
+
+
+def _slow_numeric(reader: Iterator[list[str]], header: list[str]) -> NDArray[np.float64]:
     data = []
     for lineno, row in enumerate(reader, start=2):
         if not row or all(not c.strip() for c in row):
@@ -235,7 +263,12 @@ def read_log_arrays(source: str | os.PathLike[str] | IO[str]) -> LogArrays:
         data.append(vals)
     if not data:
         raise LogFormatError("the log has a header but no samples")
-    A = np.array(data)
+    return np.array(data)
+
+
+def _arrays_from_table(A: NDArray[np.float64], header: list[str], idx: dict[str, int],
+                       has_R: bool) -> LogArrays:
+    quat_cols = ["q_world_imu_w", "q_world_imu_x", "q_world_imu_y", "q_world_imu_z"]
 
     def col(name: str) -> NDArray[np.float64]:
         return A[:, idx[name]]
