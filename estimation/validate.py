@@ -125,6 +125,7 @@ class RowResult:
     sigma_n: NDArray[np.float64]  # (3,) reported per-axis σ
     covariance_n2: NDArray[np.float64]
     valid: bool
+    psi_measured: NDArray[np.float64]  # the estimator's measured (loaded) configuration
 
     @property
     def error_n(self) -> NDArray[np.float64]:
@@ -132,8 +133,9 @@ class RowResult:
         return self.applied_n - self.estimated_n
 
     def seen_error_n(self, params: ArmParams) -> float:
-        """Norm of the error projected on range(J_v) at the commanded configuration."""
-        J = jacobian_v_psi(np.radians([self.theta_deg, self.delta_deg]), params)
+        """Norm of the error projected on range(J_v) at the measured (loaded) configuration:
+        the force directions the tip rotation there responds to."""
+        J = jacobian_v_psi(self.psi_measured, params)
         Q, _ = np.linalg.qr(J)
         e = self.error_n
         return float(np.linalg.norm(Q @ (Q.T @ e)))
@@ -254,7 +256,8 @@ def run_validation(params: ArmParams | None = None, *, pretension_n: float = 5.0
                 e = last[i]
                 rows[spec.label].append(RowResult(case, theta_deg, delta_deg, F,
                                                   e.force_base_n, e.sigma_n(),
-                                                  e.covariance_n2, e.valid))
+                                                  e.covariance_n2, e.valid,
+                                                  e.psi_measured))
     # Reorder rows to PAPER_TABLE order (cases were visited in that order already).
     return ValidationResult(params, pretension_n, imu, tension, seed, rows)
 
@@ -290,8 +293,9 @@ def render_report(result: ValidationResult, *, png_name: str | None,
     w("- Errors are applied − estimated (N, base frame). *Component*: mean and population sd "
       "of the pooled |x|, |z| errors of the 10 rows per loading direction (how the paper "
       "computes its 0.039/0.072 N). *Norm*: the 3-D vector-norm error (y included). *Seen*: "
-      "norm of the error projected on range(J_v) — what one orientation measurement can "
-      "observe. *2σ cover*: fraction of rows with every axis' error within the reported 2σ.\n\n")
+      "norm of the error projected on range(J_v) at the measured configuration — what one "
+      "orientation measurement can observe. *2σ cover*: fraction of rows with every axis' "
+      "error within the reported 2σ.\n\n")
     if png_name:
         w(f"![force estimation]({png_name})\n\n")
     w("## Summary\n\n")
@@ -322,6 +326,7 @@ def render_report(result: ValidationResult, *, png_name: str | None,
                   f"{_f(a[0] - e[0])} | {_f(a[2] - e[2])} | {_f(2 * s[0])} | {_f(2 * s[2])} |"
                   f"{'' if r.valid else ' invalid'}\n")
             w("\n")
+    w(_explanation(result, extra))
     for ex in extra:
         w(f"## Sensitivity: pretension {ex.pretension_n:g} N\n\n")
         w("| estimator | case | component mean ± sd (N) | norm mean ± sd (N) |\n"
@@ -333,6 +338,67 @@ def render_report(result: ValidationResult, *, png_name: str | None,
                   f"{_f(m['component_sd_n'])} | {_f(m['norm_mean_n'])} ± "
                   f"{_f(m['norm_sd_n'])} |\n")
         w("\n")
+    return out.getvalue()
+
+
+def _explanation(result: ValidationResult, extra: Sequence[ValidationResult]) -> str:
+    """Why the paper's method errs as it does, with numbers from this run."""
+    p = result.params
+    out = io.StringIO()
+    w = out.write
+    w("## Why the paper's method errs, and why the others do not\n\n")
+    w("Per configuration: the direction of J_vθ (the only in-plane force direction one tip "
+      "angle responds to) and of the applied loads in the x–z plane (angle from +x_b "
+      "towards +z_b), and the mean load component perpendicular to J_vθ, which no "
+      "orientation-only estimator can see:\n\n")
+    w("| case | θ | J_vθ direction | applied direction | mean unseen component (N) | "
+      "paper: mean error along J_vθ (N) |\n|---|---|---|---|---|---|\n")
+    paper_label = next(iter(result.rows))
+    for case, th, de in dict.fromkeys((r[0], float(r[1]), float(r[2])) for r in PAPER_TABLE):
+        J = jacobian_v_psi(np.radians([th, de]), p)[:, 0]
+        jt = J / np.linalg.norm(J)
+        jt = jt if jt[0] >= 0 else -jt
+        rows = [r for r in result.rows[paper_label]
+                if (r.case, r.theta_deg, r.delta_deg) == (case, th, de)]
+        app = np.array([r.applied_n for r in rows])
+        ang_app = np.degrees(np.arctan2(app[:, 2], app[:, 0])).mean()
+        unseen = np.abs(app[:, 0] * jt[2] - app[:, 2] * jt[0]).mean()
+        along = np.mean([abs(float(r.error_n @ jt)) for r in rows])
+        w(f"| {case} | {th:g}° | {math.degrees(math.atan2(jt[2], jt[0])):+.1f}° | "
+          f"{ang_app:+.1f}° | {unseen:.3f} | {along:.3f} |\n")
+    k_paper = p.bending_stiffness_nm_per_rad + 0.5 * p.n_tendons * p.tendon_stiffness_n_per_m \
+        * p.pitch_radius_m**2
+    k_one = p.bending_stiffness_nm_per_rad + p.tendon_stiffness_n_per_m * p.pitch_radius_m**2
+    w("\n")
+    w("- **Observability, not the active term.** Inward loads happen to point almost along "
+      "J_vθ, so the paper's projection (J_vᵀ)⁺ loses little; outward loads point 20–30° away "
+      "from it, and the perpendicular part is reported as zero — the paper's outward "
+      "estimates are rotated towards J_vθ (too much +z), exactly the pattern of its own "
+      "table. Along J_vθ the paper's method is accurate (last column). The active-stiffness "
+      "term the paper blames changes only K_δδ (β = π/2 makes q linear in θ), so it cannot "
+      "cause in-plane errors.\n")
+    w(f"- **Sign of the tendon term.** With the printed minus, K_θθ = "
+      f"{(p.bending_stiffness_nm_per_rad - (k_paper - p.bending_stiffness_nm_per_rad)) * 1e3:.0f}"
+      f" N·mm/rad (negative: an unstable arm); with the corrected plus it is "
+      f"{k_paper * 1e3:.0f} N·mm/rad, which the twin confirms while both in-plane tendons are "
+      f"taut.\n")
+    w(f"- **Pull-only tendons.** The paper's K_q holds all four tendons. If the slack-side "
+      f"tendon goes slack (no pretension), only one in-plane tendon resists: "
+      f"K_θθ ≈ {k_one * 1e3:.0f} N·mm/rad, so the paper's K_ψ overstates the stiffness and "
+      f"its outward forces come out ≈{k_paper / k_one:.1f}× too large")
+    if extra:
+        m = extra[0].metrics(paper_label, "outward")
+        w(f" (sensitivity run below: outward component error {m['component_mean_n']:.3f} N)")
+    w(". The paper's real outward errors are far smaller than that, which is why the twin "
+      f"holds {result.pretension_n:g} N pretension by default (both in-plane tendons stay "
+      "taut over 20–100 g).\n")
+    w("- **What removes the error.** With the direction known (the paper measured it with an "
+      "EM tracker), the one measured component fixes the whole force: `directional` and "
+      "`observer` evaluate the nonlinear CC statics (pull-only tensions, large deflection) "
+      "at the measured configuration. What remains is the CC model's error against the rod "
+      "(the tip-angle relation is within ≈3 % of the rod even at 1 N) and the IMU noise. "
+      "Without a prior, `observer` reports the seen part accurately and a 2σ of several "
+      "newtons along the unseen direction, so its coverage stays honest.\n\n")
     return out.getvalue()
 
 
