@@ -36,9 +36,11 @@ def baseline_paper(R: np.ndarray, psi_ref: np.ndarray) -> np.ndarray:
     H = np.diag([P.bending_stiffness_nm_per_rad, 0.0])
     K = H + Jq.T @ (k * np.eye(P.n_tendons)) @ Jq
     Fs = K @ d_psi
+    A = (th * np.sin(th) + np.cos(th) - 1) / th**2
+    C = (1 - np.cos(th)) / th
     Jv = L * np.array([
-        [np.cos(de) * (th * np.sin(th) + np.cos(th) - 1) / th**2, -np.sin(de) * (1 - np.cos(th)) / th],
-        [np.sin(de) * (th * np.sin(th) + np.cos(th) - 1) / th**2, np.cos(de) * (1 - np.cos(th)) / th],
+        [np.cos(de) * A, -np.sin(de) * C],
+        [np.sin(de) * A, np.cos(de) * C],
         [(th * np.cos(th) - np.sin(th)) / th**2, 0.0],
     ])
     return np.linalg.pinv(Jv.T) @ Fs

@@ -10,7 +10,9 @@ means, see :attr:`ContactDetector.invalid_for_s`).
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike
@@ -18,7 +20,7 @@ from numpy.typing import ArrayLike
 from estimation.estimators import ForceEstimate
 from estimation.force_errors import InvalidSampleError
 
-__all__ = ["ContactDetector", "ContactEvent"]
+__all__ = ["ContactDetector", "ContactEvent", "contact_detector_from_config"]
 
 
 @dataclass(frozen=True, slots=True)
@@ -106,3 +108,33 @@ class ContactDetector:
             self._since = None
             return ContactEvent(t, self.in_contact, f)
         return None
+
+
+_CONTACT_KEYS = {
+    "contact_on_threshold_n": "on_threshold_n",
+    "contact_off_threshold_n": "off_threshold_n",
+    "contact_debounce_on_s": "debounce_on_s",
+    "contact_debounce_off_s": "debounce_off_s",
+    "contact_direction_base": "direction_base",
+}
+
+
+def contact_detector_from_config(section: Mapping[str, Any], *,
+                                 where: str = "estimator") -> ContactDetector:
+    """Build the detector from the ``contact_*`` keys of an ``[estimator]`` section
+    (defaults: on 0.3 N, off 0.15 N, debounce 0.05 s on / 0.1 s off, magnitude)."""
+    kwargs: dict[str, Any] = {}
+    for key, value in section.items():
+        if not key.startswith("contact_"):
+            continue
+        if key not in _CONTACT_KEYS:
+            raise InvalidSampleError(f"unknown key {where}.{key}; expected one of "
+                                     f"{', '.join(sorted(_CONTACT_KEYS))}")
+        if key != "contact_direction_base" and (isinstance(value, bool)
+                                                 or not isinstance(value, int | float)):
+            raise InvalidSampleError(f"{where}.{key} must be a number, got {value!r}")
+        kwargs[_CONTACT_KEYS[key]] = value
+    try:
+        return ContactDetector(**kwargs)
+    except InvalidSampleError as exc:
+        raise InvalidSampleError(f"in [{where}]: {exc}") from None

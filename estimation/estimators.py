@@ -20,6 +20,7 @@ base's attitude (autopilot attitude times the fixed airframe-to-arm-base rotatio
 
 from __future__ import annotations
 
+import inspect
 import math
 from abc import ABC, abstractmethod
 from collections import deque
@@ -52,6 +53,7 @@ __all__ = [
     "ForceEstimator",
     "ForceSample",
     "PaperEstimator",
+    "estimator_from_config",
 ]
 
 GRAVITY_M_S2 = 9.80665
@@ -536,17 +538,49 @@ class DirectionalEstimator(ForceEstimator):
         return ForceEstimate(sample.t_s, f_mean * d, cov, True, psi_bar, load_mass_kg=mass)
 
 
-def options_from_mapping(section: Mapping[str, Any]) -> dict[str, Any]:
-    """Estimator options from an ``[estimator]`` TOML-style mapping (keys other than ``kind``
-    and the contact ones pass through; ``prior_base``/``prior_world`` = [x, y, z])."""
-    out: dict[str, Any] = {}
-    for key, value in section.items():
-        if key in ("kind",) or key.startswith("contact_"):
+def _option_names(kind: type[ForceEstimator]) -> set[str]:
+    names: set[str] = set()
+    for cls in kind.__mro__:
+        init = cls.__dict__.get("__init__")
+        if init is None or cls is object:
             continue
-        if key == "prior_base":
-            out["prior"] = ("base", value)
-        elif key == "prior_world":
-            out["prior"] = ("world", value)
-        else:
-            out[key] = value
-    return out
+        params = inspect.signature(init).parameters
+        names |= {n for n, p in params.items()
+                  if p.kind is inspect.Parameter.KEYWORD_ONLY}
+    return names
+
+
+def estimator_from_config(section: Mapping[str, Any], params: ArmParams,
+                          *, where: str = "estimator") -> ForceEstimator:
+    """Build the estimator of an ``[estimator]`` TOML section.
+
+    ``kind`` = "paper" | "directional" | "observer" (default "observer"); ``prior`` =
+    "none" | "gravity"; ``prior_base`` / ``prior_world`` = [x, y, z] (a user direction);
+    every other key is an option of that estimator (see its class), except ``contact_*``
+    keys, which belong to :func:`estimation.contact.contact_detector_from_config`. A bad key
+    or value raises :class:`InvalidSampleError` naming ``where.key``."""
+    kind_name = section.get("kind", "observer")
+    if not isinstance(kind_name, str) or kind_name not in ForceEstimator.names():
+        raise UnknownEstimatorError(
+            f"{where}.kind must be one of {', '.join(ForceEstimator.names())}, got {kind_name!r}"
+        )
+    kind = ForceEstimator._registry[kind_name]
+    allowed = _option_names(kind)
+    options: dict[str, Any] = {}
+    for key, value in section.items():
+        if key == "kind" or key.startswith("contact_"):
+            continue
+        if key in ("prior_base", "prior_world"):
+            if "prior" not in allowed:
+                raise InvalidSampleError(f"{where}.{key}: the {kind_name!r} estimator takes "
+                                         f"no direction prior")
+            options["prior"] = (key[6:], value)
+            continue
+        if key not in allowed:
+            raise InvalidSampleError(f"unknown key {where}.{key} for kind = {kind_name!r}; "
+                                     f"expected one of {', '.join(sorted(allowed))}")
+        options[key] = value
+    try:
+        return kind(params, **options)
+    except (InvalidSampleError, TypeError, ValueError) as exc:
+        raise InvalidSampleError(f"in [{where}]: {exc}") from None

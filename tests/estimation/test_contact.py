@@ -58,3 +58,13 @@ def test_direction_mode_uses_the_component_along_the_normal():
 def test_thresholds_without_hysteresis_are_rejected():
     with pytest.raises(InvalidSampleError, match="hysteresis"):
         ContactDetector(0.2, 0.2)
+
+
+def test_detector_is_built_from_the_contact_keys_of_the_config():
+    from estimation.contact import contact_detector_from_config
+
+    det = contact_detector_from_config({"kind": "paper", "contact_on_threshold_n": 0.8,
+                                        "contact_off_threshold_n": 0.4})
+    assert (det.on_threshold_n, det.off_threshold_n) == (0.8, 0.4)
+    with pytest.raises(InvalidSampleError, match=r"estimator\.contact_on_n"):
+        contact_detector_from_config({"contact_on_n": 1.0})

@@ -153,3 +153,23 @@ def test_malformed_samples_raise_specific_errors():
         ForceSample.make(0.0, np.eye(3), [0.1])
     with pytest.raises(InvalidSampleError, match="direction"):
         ForceSample.make(0.0, np.eye(3), [0.1, 0.0], direction_base=[0, 0, 0])
+
+
+def test_estimator_is_built_from_the_config_section():
+    from estimation.estimators import estimator_from_config
+
+    est = estimator_from_config({"kind": "directional", "prior_base": [1, 0, 0],
+                                 "average_n": 2, "contact_on_threshold_n": 0.5}, P)
+    assert est.name == "directional" and est.average_n == 2
+
+
+@pytest.mark.parametrize("section, match", [
+    ({"kind": "nope"}, r"estimator\.kind"),
+    ({"kind": "paper", "prior": "gravity"}, r"estimator\.prior"),
+    ({"kind": "observer", "tension_sigma_n": -1.0}, "tension_sigma_n"),
+])
+def test_bad_estimator_config_names_the_key(section, match):
+    from estimation.estimators import estimator_from_config
+
+    with pytest.raises(ValueError, match=match):
+        estimator_from_config(section, P)
