@@ -5,7 +5,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from scipy.optimize import fsolve
+from scipy.optimize import root
 
 from arm import ArmParams
 from estimation.force import (
@@ -32,6 +32,7 @@ def cc_equilibrium(psi_ref, F, params: ArmParams, pretension_n: float = 5.0):
         tau = tendon_tensions_uv(w, q_a, params)
         return generalized_force_uv(w, tau, params) - jacobian_v_uv(w, params).T @ F
 
-    w = fsolve(res, w0, xtol=1e-13)
+    sol = root(res, w0, method="lm", tol=1e-15)
+    w = sol.x
     assert np.abs(res(w)).max() < 1e-10
     return w, tendon_tensions_uv(w, q_a, params), q_a

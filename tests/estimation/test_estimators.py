@@ -1,7 +1,10 @@
+import itertools
 import math
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from arm import ArmParams
 from estimation import ForceEstimator, ForceSample
@@ -173,3 +176,30 @@ def test_bad_estimator_config_names_the_key(section, match):
 
     with pytest.raises(ValueError, match=match):
         estimator_from_config(section, P)
+
+
+def test_observer_axial_uncertainty_grows_as_the_arm_straightens():
+    sig_z = []
+    for theta in (0.6, 0.2, 0.05, 0.0):
+        psi = np.array([theta, 0.0])
+        R = tip_rotation_uv([theta, 0.0])
+        est = ForceEstimator.create("observer", P)
+        out = est.run([ForceSample.make(0.01 * i, R, psi) for i in range(30)])[-1]
+        sig_z.append(out.sigma_n()[2])
+    assert all(a < b for a, b in itertools.pairwise(sig_z))
+    assert sig_z[-1] > 1.0
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.lists(st.tuples(st.floats(-np.pi, np.pi), st.floats(-np.pi, np.pi),
+                          st.floats(-np.pi, np.pi)), min_size=1, max_size=8),
+       st.floats(0.0, 1.5), st.floats(-np.pi, np.pi), st.booleans())
+def test_observer_output_is_finite_for_any_orientation_sequence(rvs, theta, delta, tensions):
+    est = ForceEstimator.create("observer", P)
+    for i, (a, b, c) in enumerate(rvs):
+        R = rot_z(a) @ rot_y(b) @ rot_z(c)
+        out = est.update(ForceSample.make(0.01 * i, R, [theta, delta],
+                                          tensions_n=[5.0, 0.0, 30.0, 2.0] if tensions
+                                          else None))
+        assert np.isfinite(out.force_base_n).all()
+        assert np.isfinite(out.covariance_n2).all()
