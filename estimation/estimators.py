@@ -116,7 +116,7 @@ class ForceSample:
     t_s: float
     R_world_tip: NDArray[np.float64]
     psi_ref: NDArray[np.float64]
-    R_world_base: NDArray[np.float64] = field(default_factory=lambda: np.eye(3))
+    R_world_base: NDArray[np.float64] = field(default_factory=lambda: _EYE3)
     tensions_n: NDArray[np.float64] | None = None
     q_actuator_m: NDArray[np.float64] | None = None
     direction_base: NDArray[np.float64] | None = None
@@ -144,8 +144,8 @@ class ForceSample:
             t_s=float(t_s),
             R_world_tip=_rot(R_world_tip, "R_world_tip"),
             psi_ref=psi,
-            R_world_base=np.eye(3) if R_world_base is None else _rot(R_world_base,
-                                                                      "R_world_base"),
+            R_world_base=_EYE3 if R_world_base is None else _rot(R_world_base,
+                                                                  "R_world_base"),
             tensions_n=tens,
             q_actuator_m=qa,
             direction_base=None if direction_base is None else _unit(direction_base,
@@ -252,7 +252,7 @@ class ForceEstimator(ABC):
         self.imu_bias_sigma_rad = math.radians(imu_bias_sigma_deg)
         self.unseen_sigma_n = float(unseen_sigma_n)
         self.pretension_n = float(pretension_n)
-        self._R_bias_inv = np.eye(3)  # Bᵀ, right-multiplied onto measurements
+        self._R_bias_inv: NDArray[np.float64] | None = None  # Bᵀ, right-multiplied
         self._tension_offset_n: NDArray[np.float64] | None = None
         self._qa_key: tuple[float, float] | None = None
         self._qa = np.zeros(params.n_tendons)
@@ -282,7 +282,9 @@ class ForceEstimator(ABC):
     # -- shared helpers ---------------------------------------------------------------------
     def corrected_R_base_tip(self, sample: ForceSample) -> NDArray[np.float64]:
         """The sample's ``R_base_tip`` with the tare's bias removed."""
-        return sample.R_world_base.T @ sample.R_world_tip @ self._R_bias_inv
+        R = (sample.R_world_tip if sample.R_world_base is _EYE3
+             else sample.R_world_base.T @ sample.R_world_tip)
+        return R if self._R_bias_inv is None else R @ self._R_bias_inv
 
     def corrected_tensions(self, sample: ForceSample) -> NDArray[np.float64] | None:
         if sample.tensions_n is None:
@@ -333,7 +335,7 @@ class ForceEstimator(ABC):
         self.reset()
 
     def clear_tare(self) -> None:
-        self._R_bias_inv = np.eye(3)
+        self._R_bias_inv = None
         self._tension_offset_n = None
         self.reset()
 
@@ -406,15 +408,26 @@ class PaperEstimator(ForceEstimator):
         return cov
 
     def update(self, sample: ForceSample) -> ForceEstimate:
-        R = self.corrected_R_base_tip(sample)
-        th, de = float(sample.psi_ref[0]), float(sample.psi_ref[1])
-        f = estimate_force_paper_scalar(R, th, de, self.params)
-        self._recent.append(f)
-        m = len(self._recent)
-        F = np.array([sum(x[i] for x in self._recent) / m for i in range(3)])
-        theta_bar = math.atan2(math.hypot(R[0, 2], R[1, 2]), R[2, 2])
-        psi_bar = np.array([theta_bar, math.atan2(R[1, 2], R[0, 2])])
-        valid = bool(np.isfinite(F).all())
+        Rl = self.corrected_R_base_tip(sample).tolist()
+        th = float(sample.psi_ref[0])
+        de = float(sample.psi_ref[1])
+        f = estimate_force_paper_scalar(Rl, th, de, self.params)
+        recent = self._recent
+        recent.append(f)
+        m = len(recent)
+        if m > 1:
+            sx = sy = sz = 0.0
+            for fx, fy, fz in recent:
+                sx += fx
+                sy += fy
+                sz += fz
+            F = np.array((sx / m, sy / m, sz / m))
+        else:
+            F = np.array(f)
+        r13 = Rl[0][2]
+        r23 = Rl[1][2]
+        psi_bar = np.array([math.atan2(math.hypot(r13, r23), Rl[2][2]), math.atan2(r23, r13)])
+        valid = math.isfinite(f[0] + f[1] + f[2])
         return ForceEstimate(sample.t_s, F, self._covariance(th, de), valid, psi_bar,
                              reason="" if valid else "non-finite estimate")
 
