@@ -1,4 +1,4 @@
-"""Per-sample cost of the estimators, beside a straightforward numpy transcription of the
+"""Per-sample cost (CPU time) of the estimators, beside a straightforward numpy transcription of the
 paper's equations (np.linalg.pinv per sample) measured in the same run. Prints JSON."""
 
 from __future__ import annotations
@@ -46,13 +46,15 @@ def baseline_paper(R: np.ndarray, psi_ref: np.ndarray) -> np.ndarray:
     return np.linalg.pinv(Jv.T) @ Fs
 
 
-def per_sample_us(fn, items, repeat: int = 3) -> float:
+def per_sample_us(fn, items, repeat: int = 5) -> float:
+    """Best of ``repeat`` runs, CPU time of this process (time.process_time), so other jobs
+    on a shared machine inflate it less than wall time would."""
     best = math.inf
     for _ in range(repeat):
-        t0 = time.perf_counter()
+        t0 = time.process_time()
         for it in items:
             fn(it)
-        best = min(best, (time.perf_counter() - t0) / len(items))
+        best = min(best, (time.process_time() - t0) / len(items))
     return best * 1e6
 
 
@@ -89,17 +91,19 @@ def main() -> None:
     nb = 1_000_000
     idx = rng.integers(0, n, nb)
     Rb, pb = R[idx], psi_ref[idx]
-    t0 = time.perf_counter()
+    t0 = time.process_time()
     estimate_force_paper(Rb, pb, P)
-    out["batch_paper_samples_per_s"] = nb / (time.perf_counter() - t0)
+    out["batch_paper_samples_per_s"] = nb / (time.process_time() - t0)
     buf = io.StringIO()
+    n_log = 20 * n
     with SampleLogWriter(buf) as wr:
-        for s in samples[:n]:
-            wr.write(s)
-    t0 = time.perf_counter()
-    arr = read_log_arrays(io.StringIO(buf.getvalue()))
+        for i in range(n_log):
+            wr.write(samples[i % n])
+    text = buf.getvalue()
+    t0 = time.process_time()
+    arr = read_log_arrays(io.StringIO(text))
     replay_paper_batch(arr, P)
-    out["csv_parse_and_batch_replay_samples_per_s"] = n / (time.perf_counter() - t0)
+    out["csv_parse_and_batch_replay_samples_per_s"] = n_log / (time.process_time() - t0)
     out["samples"] = n
     print(json.dumps({k: (round(v, 3) if isinstance(v, float) else v)
                       for k, v in out.items()}, indent=2))

@@ -211,25 +211,42 @@ class ObserverEstimator(ForceEstimator):
         Kvu = kr2 * kcs - dgu1
         Kvv = EI_L + kr2 * kss - dgv1
 
+        # IMU and tensions both measure w only: fuse them first into one 2-D measurement of
+        # the configuration (information form; exact for the linearised rows), so the
+        # stacked update stays ≤ 6 rows.
+        s_imu2 = self.imu_sigma_rad**2
+        i00 = i11 = 1.0 / s_imu2
+        i01 = 0.0
+        b0 = (ub - u) / s_imu2
+        b1_ = (vb - v) / s_imu2
+        tens = self.corrected_tensions(sample) if self.use_tensions else None
+        if tens is not None:
+            inv_t2 = 1.0 / self.tension_sigma_n**2
+            kr = k * r
+            tl = tens.tolist()
+            for i in range(n):
+                if taut[i]:
+                    h0 = -kr * ca[i]
+                    h1 = -kr * sa[i]
+                    e = (tl[i] - tau[i]) * inv_t2
+                    i00 += h0 * h0 * inv_t2
+                    i01 += h0 * h1 * inv_t2
+                    i11 += h1 * h1 * inv_t2
+                    b0 += h0 * e
+                    b1_ += h1 * e
+        det_i = i00 * i11 - i01 * i01
+        c00 = i11 / det_i
+        c01 = -i01 / det_i
+        c11 = i00 / det_i
+        s_mod2 = self.model_abs_sigma_nm**2
         rows: list[tuple[float, ...]] = [
             (1.0, 0.0, 0.0, 0.0, 0.0),
             (0.0, 1.0, 0.0, 0.0, 0.0),
             (Kuu, Kuv, -j00, -j01, -j20),
             (Kvu, Kvv, -j01, -j11, -j21),
         ]
-        innov: list[float] = [ub - u, vb - v, -g0, -g1]
-        s_imu2 = self.imu_sigma_rad**2
-        s_mod2 = self.model_abs_sigma_nm**2
-        rdiag: list[float] = [s_imu2, s_imu2, s_mod2, s_mod2]
-        tens = self.corrected_tensions(sample) if self.use_tensions else None
-        if tens is not None:
-            s_t2 = self.tension_sigma_n**2
-            kr = k * r
-            tl = tens.tolist()
-            for i in range(n):
-                rows.append((-kr * ca[i], -kr * sa[i], 0.0, 0.0, 0.0) if taut[i] else _ZERO5)
-                innov.append(tl[i] - tau[i])
-                rdiag.append(s_t2)
+        innov: list[float] = [c00 * b0 + c01 * b1_, c01 * b0 + c11 * b1_, -g0, -g1]
+        rdiag: list[float] = [0.0, 0.0, s_mod2, s_mod2]
         d, gravity = self._direction(sample)
         if d is not None:
             d0, d1, d2 = d.tolist()
@@ -245,9 +262,12 @@ class ObserverEstimator(ForceEstimator):
                 innov.append(-(b[0] * F0 + b[1] * F1 + b[2] * F2))
                 rdiag.append(sp2)
         H = np.array(rows)
+        Rm = np.diag(rdiag)
+        Rm[0, 0] = c00
+        Rm[0, 1] = Rm[1, 0] = c01
+        Rm[1, 1] = c11
         PHt = P @ H.T
-        S = H @ PHt
-        S[np.diag_indices_from(S)] += rdiag
+        S = H @ PHt + Rm
         try:
             Kg = np.linalg.solve(S, PHt.T).T
         except np.linalg.LinAlgError:
@@ -265,7 +285,7 @@ class ObserverEstimator(ForceEstimator):
                 Kg[2:, :] -= np.outer(nv, nv @ Kg[2:, :])
         x += Kg @ np.array(innov)
         IKH = _EYE5 - Kg @ H
-        P[:] = IKH @ P @ IKH.T + (Kg * rdiag) @ Kg.T
+        P[:] = IKH @ P @ IKH.T + Kg @ Rm @ Kg.T
         P[:] = 0.5 * (P + P.T)
         if not (math.isfinite(float(x.sum())) and math.isfinite(float(P.sum()))):
             self._t_prev = None
@@ -283,12 +303,21 @@ class ObserverEstimator(ForceEstimator):
         det = a00 * a11 - a01 * a01
         cov = P[2:, 2:].copy()
         if det > 1e-18:
-            J = np.array([[j00, j01], [j01, j11], [j20, j21]])
-            pinvT = J @ (np.array([[a11, -a01], [-a01, a00]]) / det)
-            f_seen = pinvT @ (J.T @ force)
-            G = pinvT @ np.array([[Kuu, Kuv], [Kvu, Kvv]])
-            cov += (self.model_rel_sigma**2) * np.outer(f_seen, f_seen)
-            cov += self.imu_bias_sigma_rad**2 * (G @ G.T)
+            # (J_vᵀ)⁺ = J (JᵀJ)⁻¹, rows p_i = (J_i0, J_i1)·inv — scalar math (3×2).
+            m00, m01, m11 = a11 / det, -a01 / det, a00 / det
+            Jr = ((j00, j01), (j01, j11), (j20, j21))
+            pinvT = [(r0 * m00 + r1 * m01, r0 * m01 + r1 * m11) for r0, r1 in Jr]
+            fx, fy, fz = force.tolist()
+            g0 = j00 * fx + j01 * fy + j20 * fz  # J_vᵀ F
+            g1 = j01 * fx + j11 * fy + j21 * fz
+            f_seen = [p0 * g0 + p1 * g1 for p0, p1 in pinvT]
+            G = [(p0 * Kuu + p1 * Kvu, p0 * Kuv + p1 * Kvv) for p0, p1 in pinvT]
+            rel2 = self.model_rel_sigma**2
+            bias2 = self.imu_bias_sigma_rad**2
+            add = [[rel2 * f_seen[i] * f_seen[j]
+                    + bias2 * (G[i][0] * G[j][0] + G[i][1] * G[j][1]) for j in range(3)]
+                   for i in range(3)]
+            cov += np.array(add)
         return ForceEstimate(sample.t_s, force, cov, True, psi_bar, load_mass_kg=mass)
 
     def _invalid(self, sample: ForceSample, why: str) -> ForceEstimate:
