@@ -14,10 +14,10 @@ Columns (unit; required?):
   the quaternion columns are not needed and the base attitude only rebuilds R_world_tip).
 - ``theta_ref_rad``, ``delta_ref_rad`` (rad; yes): reference (commanded, unloaded) configuration.
 - ``tension_0_n`` … ``tension_{n-1}_n`` (N; no): measured tendon tensions (servo Present
-  Load); empty = not measured.
+  Load); empty or ``nan`` = not measured (the writer writes ``nan``: it parses faster).
 - ``q_act_0_m`` … ``q_act_{n-1}_m`` (m; no): commanded tendon displacements (+ = pulled in).
 - ``dir_base_x``, ``dir_base_y``, ``dir_base_z`` (no): direction prior of the tip force in the
-  base frame; empty = none.
+  base frame; empty or ``nan`` = none.
 
 (*) one of the two orientation forms. The app's logger writes exactly this with
 :class:`SampleLogWriter` (which always writes the quaternion form).
@@ -146,11 +146,11 @@ class SampleLogWriter:
         row += [_fmt(v) for v in quat_wxyz_from_R(sample.R_world_base)]
         row += [_fmt(sample.psi_ref[0]), _fmt(sample.psi_ref[1])]
         row += ([_fmt(v) for v in sample.tensions_n] if sample.tensions_n is not None
-                else [""] * n)
+                else ["nan"] * n)
         row += ([_fmt(v) for v in sample.q_actuator_m] if sample.q_actuator_m is not None
-                else [""] * n)
+                else ["nan"] * n)
         row += ([_fmt(v) for v in sample.direction_base] if sample.direction_base is not None
-                else [""] * 3)
+                else ["nan"] * 3)
         self._w.writerow(row)
 
     def flush(self) -> None:

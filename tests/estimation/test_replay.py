@@ -133,3 +133,13 @@ def test_estimate_command_reports_bad_usage_with_exit_code_2(tmp_path, capsys):
     bad.write_text("t_s\n1\n")
     assert cli.main(["estimate", str(bad)]) == 2
     assert cli.main(["estimate", str(bad), "--estimator", "nope"]) == 2
+
+
+def test_empty_cells_mean_not_measured_in_hand_written_logs():
+    text = ("t_s,q_world_imu_w,q_world_imu_x,q_world_imu_y,q_world_imu_z,theta_ref_rad,"
+            "delta_ref_rad,tension_0_n,tension_1_n,tension_2_n,tension_3_n\n"
+            "0.0,1,0,0,0,0.1,0,,,,\n"
+            "0.01,1,0,0,0,0.1,0,5,5,5,5\n")
+    samples = read_sample_log(io.StringIO(text))
+    assert samples[0].tensions_n is None
+    assert samples[1].tensions_n == pytest.approx([5, 5, 5, 5])
