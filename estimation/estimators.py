@@ -107,8 +107,9 @@ class ForceSample:
         psi_ref: reference (commanded, unloaded) configuration ``[theta_rad, delta_rad]``.
         R_world_base: arm-base attitude in the world frame (3×3); identity = a fixed rig.
         tensions_n: measured tendon tensions (N, from servo Present Load), shape (n,), or None.
-        q_actuator_m: commanded tendon displacements (m), shape (n,), or None (then the
-            estimator rebuilds them from ``psi_ref`` with its configured pretension).
+        q_actuator_m: tendon displacements the servos hold (m), shape (n,): the encoder
+            readings (pulley angle × radius) when available, else the commands; or None (then
+            the estimator rebuilds them from ``psi_ref`` with its configured pretension).
         direction_base: unit direction prior of the tip force in the base frame, or None.
         direction_world: the same in the world frame (e.g. gravity ``(0, 0, 1)`` NED).
     """

@@ -81,3 +81,12 @@ def test_cc_formulas_match_the_arm_model():
     assert jacobian_v_psi(psi, P) == pytest.approx(kin.jacobian_v(psi, P), abs=1e-10)
     assert tip_rotation_uv(uv_from_psi(psi)) == pytest.approx(kin.tip_rotation(psi, P),
                                                               abs=1e-12)
+
+
+def test_one_reference_broadcasts_over_a_batch_of_orientations():
+    psi_ref = np.array([0.5, 0.2])
+    R = tip_rotation_uv(uv_from_psi(psi_ref) + np.array([[0.01, 0.0], [0.0, 0.01], [0, 0]]))
+    F = estimate_force_paper(R, psi_ref, P)
+    assert F.shape == (3, 3)
+    assert F[1] == pytest.approx(estimate_force_paper(R[1], psi_ref, P))
+    assert F[2] == pytest.approx(np.zeros(3), abs=1e-12)

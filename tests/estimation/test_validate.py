@@ -45,3 +45,18 @@ def test_validate_command_writes_the_report(tmp_path):
     assert cli.main(["validate", "--out", str(out), "--no-sensitivity"]) == 0
     text = out.read_text()
     assert "| observer (no prior) | outward |" in text
+
+
+def test_without_matplotlib_the_report_is_written_and_the_figure_skipped(tmp_path, monkeypatch,
+                                                                         capsys):
+    import sys
+
+    from estimation.validate import run_validation as real_run
+
+    monkeypatch.setitem(sys.modules, "matplotlib", None)  # import fails like when missing
+    monkeypatch.setattr("estimation.validate.run_validation",
+                        lambda **kw: real_run(row_s=0.2, tare_s=0.2, **kw))  # quicker run
+    out = tmp_path / "r.md"
+    assert cli.main(["validate", "--out", str(out), "--no-sensitivity"]) == 0
+    assert "matplotlib is not installed" in capsys.readouterr().err
+    assert out.exists() and not (tmp_path / "r.png").exists()
