@@ -155,6 +155,14 @@ class ForceSample:
                                                                        "direction_world"),
         )
 
+    @classmethod
+    def from_base(cls, t_s: float, R_base_tip: ArrayLike, psi_ref: ArrayLike,
+                  **kwargs: Any) -> ForceSample:
+        """A validated sample from a tip orientation already in the base frame (e.g. from
+        :func:`estimation.frames.tip_orientation_in_base`); the base attitude is then
+        identity, so ``direction_world`` priors are not meaningful — give ``direction_base``."""
+        return cls.make(t_s, R_base_tip, psi_ref, **kwargs)
+
     @property
     def R_base_tip(self) -> NDArray[np.float64]:
         return self.R_world_base.T @ self.R_world_tip

@@ -203,3 +203,11 @@ def test_observer_output_is_finite_for_any_orientation_sequence(rvs, theta, delt
                                           else None))
         assert np.isfinite(out.force_base_n).all()
         assert np.isfinite(out.covariance_n2).all()
+
+
+def test_sample_from_a_base_frame_orientation_equals_the_world_form():
+    R_wb = rot_z(0.7) @ rot_y(0.2)
+    R_bt = tip_rotation_uv([0.3, 0.1])
+    a = ForceSample.make(0.0, R_wb @ R_bt, PSI, R_world_base=R_wb)
+    b = ForceSample.from_base(0.0, R_bt, PSI)
+    assert a.R_base_tip == pytest.approx(b.R_base_tip, abs=1e-12)
