@@ -47,3 +47,30 @@ def test_loaded_rod_is_not_a_circular_arc():
     curvature = np.gradient(np.arctan2(np.gradient(sol.points_base_m[:, 0]),
                                        np.gradient(sol.points_base_m[:, 2])), sol.s_m)
     assert np.ptp(curvature[5:-5]) > 0.1 * abs(np.mean(curvature))
+
+
+def _cc_vs_rod(params, pretension_n, F):
+    from tests.estimation.cc_helpers import cc_equilibrium
+
+    psi = (math.radians(30), 0.0)
+    twin = RodTwin(params, pretension_n=pretension_n)
+    s0, s1 = twin.solve(psi), twin.solve(psi, F)
+    w, _, _ = cc_equilibrium(psi, np.asarray(F, dtype=float), params, pretension_n)
+    w0 = np.array([psi[0], 0.0])
+    angle_ratio = (w[0] - w0[0]) / (s1.tip_angle_rad - s0.tip_angle_rad)
+    pos_ratio = (np.linalg.norm(tip_position_uv(w, params) - tip_position_uv(w0, params))
+                 / np.linalg.norm(s1.tip_position_base_m - s0.tip_position_base_m))
+    return angle_ratio, pos_ratio
+
+
+def test_cc_tip_angle_change_is_within_a_few_percent_of_the_rod_but_position_is_not():
+    angle_ratio, pos_ratio = _cc_vs_rod(P, 5.0, (0.5, 0.0, -0.2))
+    assert angle_ratio == pytest.approx(1.0, abs=0.03)
+    assert pos_ratio < 0.3  # taut tendons: CC underestimates the tip displacement ≈4×
+
+
+def test_bare_backbone_cc_underestimates_tip_displacement_by_about_a_quarter():
+    bare = ArmParams(tendon_modulus_pa=1e3)  # tendons that carry (almost) nothing
+    angle_ratio, pos_ratio = _cc_vs_rod(bare, 0.0, (0.02, 0.0, 0.0))
+    assert angle_ratio == pytest.approx(1.0, abs=0.01)
+    assert pos_ratio == pytest.approx(0.75, abs=0.05)
