@@ -414,7 +414,8 @@ def tip_orientation_in_base(
 ) -> TipOrientation:
     """The one call per IMU sample: tip orientation in the arm base frame.
 
-    ``attitude`` is an :class:`AttitudeBuffer` (queried at ``sample.t_host_s``) or a fixed
+    ``attitude`` is an :class:`AttitudeBuffer` (queried at ``sample.t_host_s`` minus the
+    sample's ``latency_s`` when the sensor reports one) or a fixed
     ``q_ned_body`` (w, x, y, z) for a base that does not move (bench use). ``calibration``
     supplies ``R_ned_imuworld``, ``R_imu_tip`` and ``R_body_base``.
 
@@ -428,7 +429,8 @@ def tip_orientation_in_base(
     except FrameError as exc:
         return TipOrientation(np.eye(3), False, f"imu sample unusable: {exc}")
     if isinstance(attitude, AttitudeBuffer):
-        aq = attitude.query(sample.t_host_s)
+        # The sensor took the sample latency_s (SH-2 timestamp delta) before the bytes arrived.
+        aq = attitude.query(sample.t_host_s - (sample.latency_s or 0.0))
         q_body = aq.q_ned_body_wxyz
         valid, reason = aq.valid, aq.reason
     else:

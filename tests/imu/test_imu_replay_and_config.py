@@ -1,0 +1,152 @@
+"""Recording/replay of samples, the [imu] config and the driver factory."""
+
+from __future__ import annotations
+
+import time
+
+import pytest
+
+from estimation.calibration import FrameCalibration
+from estimation.imu.emulator import constant_trajectory
+from estimation.imu.errors import ImuConfigError, ImuReplayError
+from estimation.imu.sample import ImuSample
+from estimation.imu.sources import (
+    EmulatedImuSource,
+    ImuConfig,
+    ImuCsvRecorder,
+    ReplayImuSource,
+    RvcSerialSource,
+    ShtpSerialSource,
+    create_imu_source,
+    read_samples_csv,
+    write_samples_csv,
+)
+
+
+def samples(n: int, dt: float = 0.01) -> list[ImuSample]:
+    return [
+        ImuSample(
+            t_host_s=100.0 + i * dt,
+            q_imuworld_imu_wxyz=(1.0, 0.0, 0.0, 0.0) if i % 2 else (0.0, 1.0, 0.0, 0.0),
+            source="bno08x-shtp",
+            sequence=i,
+            accuracy_status=3,
+            accuracy_rad=0.01 * i,
+            latency_s=0.0002,
+            report_id=5,
+            accel_imu_mps2=(0.1, -0.2, 9.8) if i == 0 else None,
+        )
+        for i in range(n)
+    ]
+
+
+def test_recorded_samples_replay_identically(tmp_path) -> None:
+    path = tmp_path / "imu.csv"
+    with ImuCsvRecorder(path) as rec:
+        rec.write(samples(3))
+        rec.write(samples(5)[3:])
+    assert read_samples_csv(path) == samples(5)
+
+
+def test_replay_as_fast_as_possible_returns_batches_then_finishes(tmp_path) -> None:
+    path = tmp_path / "imu.csv"
+    write_samples_csv(path, samples(250))
+    src = ReplayImuSource(path, speed=0.0, batch=100)
+    sizes = []
+    while not src.finished:
+        sizes.append(len(src.read()))
+    assert sizes == [100, 100, 50]
+    assert src.read(timeout_s=0.0) == []
+
+
+def test_replay_at_real_time_is_paced_by_the_recorded_times(tmp_path) -> None:
+    path = tmp_path / "imu.csv"
+    write_samples_csv(path, samples(21, dt=0.01))  # 0.2 s of data
+    src = ReplayImuSource(path, speed=1.0)
+    t0 = time.monotonic()
+    got = []
+    while not src.finished and time.monotonic() - t0 < 2.0:
+        got.extend(src.read(timeout_s=0.05))
+    elapsed = time.monotonic() - t0
+    assert len(got) == 21
+    assert 0.15 <= elapsed < 1.0
+
+
+def test_replay_file_with_a_bad_number_names_line_and_column(tmp_path) -> None:
+    path = tmp_path / "imu.csv"
+    write_samples_csv(path, samples(2))
+    lines = path.read_text().splitlines()
+    lines[2] = lines[2].replace("100.01", "abc", 1)
+    path.write_text("\n".join(lines) + "\n")
+    with pytest.raises(ImuReplayError, match="line 3: column 't_host_s'"):
+        read_samples_csv(path)
+
+
+def test_replay_file_without_quaternion_columns_is_rejected(tmp_path) -> None:
+    path = tmp_path / "imu.csv"
+    path.write_text("t_host_s,qw\n1.0,1.0\n")
+    with pytest.raises(ImuReplayError, match="lacks columns"):
+        read_samples_csv(path)
+
+
+def test_config_defaults_are_the_emulated_rvc_path() -> None:
+    cfg = ImuConfig.from_mapping({})
+    assert cfg.driver == "emulated" and cfg.emulated_protocol == "rvc"
+    assert cfg.as_dict()["baud"] == 115200
+
+
+def test_config_shtp_defaults_to_3_mbaud() -> None:
+    cfg = ImuConfig.from_mapping({"driver": "bno08x-shtp", "port": "/dev/ttyUSB0"})
+    assert cfg.effective_baud == 3_000_000
+
+
+@pytest.mark.parametrize(
+    ("raw", "message"),
+    [
+        ({"driver": "bno055"}, "driver must be one of"),
+        ({"driver": "bno08x-rvc"}, "port is required"),
+        ({"driver": "replay"}, "replay_file is required"),
+        ({"report": "euler"}, "report must be one of"),
+        (
+            {"driver": "bno08x-shtp", "port": "/dev/x", "rate_hz": 1000},
+            r"rate_hz must be a number in \[0.001, 400",
+        ),
+        ({"imu_in_tip_ypr_deg": [1, 2]}, "imu_in_tip_ypr_deg must be 3 numbers"),
+        ({"prot": "/dev/x"}, r"unknown key\(s\) \['prot'\]"),
+    ],
+)
+def test_bad_config_names_the_key(raw: dict, message: str) -> None:
+    with pytest.raises(ImuConfigError, match=message):
+        ImuConfig.from_mapping(raw)
+
+
+def test_factory_builds_each_driver(tmp_path) -> None:
+    assert isinstance(
+        create_imu_source({"driver": "bno08x-rvc", "port": "/dev/null-imu"}), RvcSerialSource
+    )
+    shtp = create_imu_source({"driver": "bno08x-shtp", "port": "/dev/null-imu", "rate_hz": 400})
+    assert isinstance(shtp, ShtpSerialSource) and shtp.report_interval_us == 2500
+    path = tmp_path / "imu.csv"
+    write_samples_csv(path, samples(2))
+    assert isinstance(
+        create_imu_source({"driver": "replay", "replay_file": str(path)}), ReplayImuSource
+    )
+    emu = create_imu_source(
+        {"driver": "emulated", "emulated_protocol": "direct"}, trajectory=constant_trajectory()
+    )
+    assert isinstance(emu, EmulatedImuSource)
+    emu.close()
+
+
+def test_missing_serial_port_is_retried_not_raised() -> None:
+    src = RvcSerialSource("/nonexistent/ttyIMU", backoff_initial_s=0.01, backoff_max_s=0.02)
+    assert src.read(timeout_s=0.1) == []
+    st = src.status()
+    assert not st.connected and "cannot open /nonexistent/ttyIMU" in (st.last_error or "")
+    assert any("unavailable" in e for e in src.drain_events())
+
+
+def test_calibration_from_config_uses_the_mounting_angles() -> None:
+    cfg = ImuConfig.from_mapping({"base_in_body_ypr_deg": [90, 0, 0]})
+    cal = FrameCalibration.from_imu_config(cfg)
+    assert cal.R_body_base[1, 0] == pytest.approx(1.0)
