@@ -457,6 +457,26 @@ def tip_orientation_in_base(
     return TipOrientation(R_base_tip, valid, reason)
 
 
+def imu_orientation_for_pose(
+    R_ned_body: ArrayLike,
+    R_base_tip: ArrayLike,
+    calibration: FrameCalibration,
+) -> FloatArray:
+    """What the tip IMU reads, ``q_imuworld_imu`` (w, x, y, z, w ≥ 0), for a body attitude and an
+    arm pose: the inverse of :func:`tip_orientation_in_base` (for plants and emulators).
+
+    ``R_imuworld_imu = R_ned_imuworldᵀ · R_ned_body · R_body_base · R_base_tip · R_imu_tipᵀ``.
+    """
+    R = (
+        calibration.R_ned_imuworld.T
+        @ np.asarray(R_ned_body, float)
+        @ calibration.R_body_base
+        @ np.asarray(R_base_tip, float)
+        @ calibration.R_imu_tip.T
+    )
+    return matrix_to_quat_wxyz(R)
+
+
 def mean_rotation(rotations: Sequence[ArrayLike] | FloatArray) -> FloatArray:
     """Chordal L2 mean on SO(3): the rotation nearest (Frobenius) to the arithmetic mean."""
     Rs = np.asarray(rotations, dtype=float)

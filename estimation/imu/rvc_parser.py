@@ -153,6 +153,11 @@ class RvcParser:
         self._last_index = None
         self._buf.clear()
 
+    @property
+    def pending_bytes(self) -> int:
+        """Bytes held back waiting for the rest of a possible frame."""
+        return len(self._buf)
+
     def counters(self) -> dict[str, int]:
         return {
             "frames_ok": self.frames_ok,

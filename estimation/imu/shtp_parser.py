@@ -66,6 +66,8 @@ Q14 = 1.0 / (1 << 14)
 Q12 = 1.0 / (1 << 12)
 TIME_UNIT_S = 100e-6
 MAX_SHTP_PACKET = 1024  # larger than any BNO08x packet (advertisement ≈ 300 bytes)
+NORM_TOLERANCE = 0.02  # Q14 rounding leaves | |q| - 1 | < 2e-4 on a healthy report
+MAX_LATENCY_S = 0.5  # a larger base-timestamp delta + delay is corrupt (no batching is used)
 
 #: Lengths of the channel-3/4 records (SH-2 Reference Manual, section 6.5), so unknown-to-us
 #: reports inside one cargo can be skipped rather than ending the cargo.
@@ -314,6 +316,8 @@ class ShtpParser:
     ``length_errors`` (header length disagrees with the frame, or a truncated record);
     ``unknown_reports`` records we cannot size (rest of that cargo skipped);
     ``dropped_reports`` lost reports according to each report id's sequence number;
+    ``bad_timestamps`` reports whose latency exceeds ``MAX_LATENCY_S`` (latency set to None);
+    ``bad_norm_reports`` rotation records whose quaternion norm is not ≈ 1 (corrupt, dropped);
     ``packet_sequence_gaps`` lost packets according to each channel's SHTP sequence number;
     ``bsq_frames`` buffer-status frames (protocol 0x00), ignored.
     Non-sample messages (feature responses, resets, advertisements) go to :attr:`events`.
@@ -335,6 +339,8 @@ class ShtpParser:
         self.packet_sequence_gaps = 0
         self.bsq_frames = 0
         self.reports_ok = 0
+        self.bad_norm_reports = 0
+        self.bad_timestamps = 0
 
     @property
     def framing_errors(self) -> int:
@@ -352,6 +358,8 @@ class ShtpParser:
             "length_errors": self.length_errors,
             "unknown_reports": self.unknown_reports,
             "dropped_reports": self.dropped_reports,
+            "bad_norm_reports": self.bad_norm_reports,
+            "bad_timestamps": self.bad_timestamps,
             "packet_sequence_gaps": self.packet_sequence_gaps,
             "bytes_discarded": self.bytes_discarded,
         }
@@ -448,10 +456,16 @@ class ShtpParser:
                 self.dropped_reports += dropped
             self._report_seq[rid] = seq
             norm = math.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3])
-            if norm < 0.5:  # Q14 rounding leaves |q| ≈ 1; far off means a corrupt record
-                self.length_errors += 1
+            if abs(norm - 1.0) > NORM_TOLERANCE:
+                # UART-SHTP has no checksum: a unit quaternion far from norm 1 is a corrupt
+                # record (a flipped high byte); a flipped low byte (< 0.016) can pass.
+                self.bad_norm_reports += 1
                 continue
             self.reports_ok += 1
+            latency_s: float | None = (base_delta + delay) * TIME_UNIT_S
+            if latency_s > MAX_LATENCY_S:  # type: ignore[operator]
+                self.bad_timestamps += 1
+                latency_s = None
             out.append(
                 ImuSample(
                     t_host_s=t_host_s,
@@ -461,7 +475,7 @@ class ShtpParser:
                     dropped_before=dropped,
                     accuracy_status=status,
                     accuracy_rad=acc,
-                    latency_s=(base_delta + delay) * TIME_UNIT_S,
+                    latency_s=latency_s,
                     report_id=rid,
                 )
             )

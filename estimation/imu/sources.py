@@ -62,6 +62,7 @@ class SourceStatus:
     last_error: str | None
     samples: int
     counters: dict[str, int] = field(default_factory=dict)
+    last_sample_age_s: float | None = None  # None before the first sample; watch it for silence
 
 
 class ImuSource(ABC):
@@ -72,6 +73,17 @@ class ImuSource(ABC):
     def __init__(self) -> None:
         self._events: list[str] = []
         self.samples_read = 0
+        self.last_sample_t_s: float | None = None  # host monotonic time of the newest sample
+
+    def _age(self) -> float | None:
+        t = self.last_sample_t_s
+        return None if t is None else time.monotonic() - t
+
+    def _count(self, samples: list[ImuSample]) -> list[ImuSample]:
+        if samples:
+            self.samples_read += len(samples)
+            self.last_sample_t_s = time.monotonic()
+        return samples
 
     @abstractmethod
     def read(self, timeout_s: float = 0.1) -> list[ImuSample]:
@@ -261,8 +273,7 @@ class _SerialImuSource(ImuSource):
                 self._lost(exc)
                 samples = []
             if samples:
-                self.samples_read += len(samples)
-                return samples
+                return self._count(samples)
             if time.monotonic() >= deadline:
                 return []
 
@@ -274,6 +285,7 @@ class _SerialImuSource(ImuSource):
             last_error=self.last_error,
             samples=self.samples_read,
             counters=self.parser.counters(),
+            last_sample_age_s=self._age(),
         )
 
     def close(self) -> None:
@@ -430,8 +442,7 @@ class EmulatedImuSource(ImuSource):
             samples = self.inner.read(timeout_s)
             for ev in self.inner.drain_events():
                 self._event(ev)
-            self.samples_read += len(samples)
-            return samples
+            return self._count(samples)
         deadline = time.monotonic() + max(0.0, timeout_s)
         now = time.monotonic()
         if now < self._next_t:
@@ -453,8 +464,7 @@ class EmulatedImuSource(ImuSource):
             )
             self._seq = (self._seq + 1) & 0xFF
             self._next_t += self._period
-        self.samples_read += len(out)
-        return out
+        return self._count(out)
 
     def status(self) -> SourceStatus:
         if self.inner is not None:
@@ -561,8 +571,7 @@ class ReplayImuSource(ImuSource):
         if self.speed == 0.0:
             out = self._samples[self._i : self._i + self.batch]
             self._i += len(out)
-            self.samples_read += len(out)
-            return out
+            return self._count(out)
         if self._wall0 is None:
             self._wall0 = time.monotonic()
         t_rec0 = self._samples[0].t_host_s
@@ -576,8 +585,7 @@ class ReplayImuSource(ImuSource):
         while not self.finished and self._samples[self._i].t_host_s <= now_rec:
             out.append(self._samples[self._i])
             self._i += 1
-        self.samples_read += len(out)
-        return out
+        return self._count(out)
 
     def status(self) -> SourceStatus:
         return SourceStatus(
@@ -587,6 +595,7 @@ class ReplayImuSource(ImuSource):
             None,
             self.samples_read,
             {"remaining": len(self._samples) - self._i},
+            self._age(),
         )
 
 

@@ -239,3 +239,16 @@ def test_unreliable_sh2_accuracy_status_makes_the_sample_invalid() -> None:
         _sample(np.array([1.0, 0, 0, 0]), status=0), [1, 0, 0, 0], FrameCalibration()
     )
     assert not out.valid and "accuracy status 0" in out.reason
+
+
+def test_imu_orientation_for_pose_is_the_inverse_of_tip_orientation_in_base() -> None:
+    from estimation.frames import imu_orientation_for_pose
+
+    cal = FrameCalibration(
+        R_ned_imuworld=rot_z(1.0) @ R_NED_ENU, R_imu_tip=rot_x(0.1), R_body_base=rot_z(0.4)
+    )
+    R_ned_body = rot_y(0.2) @ rot_x(-0.1)
+    R_base_tip = bending_rotation(0.7, -2.0)
+    q_imu = imu_orientation_for_pose(R_ned_body, R_base_tip, cal)
+    out = tip_orientation_in_base(_sample(q_imu), matrix_to_quat_wxyz(R_ned_body), cal)
+    np.testing.assert_allclose(out.R_base_tip, R_base_tip, atol=1e-12)

@@ -176,3 +176,22 @@ def test_emulated_source_follows_the_trajectory_in_every_protocol(protocol: str)
     assert len(samples) >= 10
     assert all(angle_to(s.q_imuworld_imu_wxyz, Q_TILT) < math.radians(0.05) for s in samples)
     assert status.connected and status.samples >= 10
+
+
+def test_shtp_source_survives_corrupted_bytes_and_rejects_broken_reports() -> None:
+    faults = FaultModel(corrupt_byte_fraction=0.003)
+    with ShtpEmulator(constant_trajectory(Q_TILT), faults=faults, seed=3) as emu:
+        src = ShtpSerialSource(emu.port, report="rotation-vector", rate_hz=400)
+        try:
+            samples = read_for(src, 4.0, want=400)
+        finally:
+            src.close()
+    p = src.parser
+    assert len(samples) >= 300
+    errors = p.length_errors + p.framing_errors + p.bad_norm_reports + p.unknown_reports
+    assert errors > 0
+    # UART-SHTP has no checksum: a flipped bit that keeps |q| within 2 % of 1 passes, so a
+    # few samples may be off; the bulk is exact.
+    angles = np.array([angle_to(s.q_imuworld_imu_wxyz, Q_TILT) for s in samples])
+    assert np.median(angles) < math.radians(0.02)
+    assert np.mean(angles > math.radians(0.5)) < 0.05

@@ -162,4 +162,23 @@ def test_garbage_and_truncated_frames_interleaved_lose_no_valid_frame(
         np.testing.assert_allclose(
             quat_wxyz_to_matrix(sample.q_imuworld_imu_wxyz), R_expected, atol=1e-9
         )
+    # counters: every frame decoded, no index gap, every other byte accounted as discarded
+    # (or still held back as a possible frame start at the end of the stream)
     assert parser.frames_ok == len(expected)
+    assert parser.dropped_frames == 0 and parser.duplicate_frames == 0
+    assert parser.bytes_discarded + parser.pending_bytes == len(stream) - 19 * len(expected)
+
+
+@settings(max_examples=60, deadline=None, derandomize=True)
+@given(st.lists(st.tuples(angles, st.integers(2, 18)), min_size=1, max_size=10))
+def test_each_truncated_frame_before_a_valid_one_is_counted_as_an_error(
+    cuts: list[tuple[tuple[int, int, int], int]],
+) -> None:
+    stream = bytearray()
+    for i, ((y, p, r), cut) in enumerate(cuts):
+        stream += encode_rvc_frame(0x55, y / 100, p / 100, r / 100)[:cut]
+        stream += encode_rvc_frame(i, 0.0, 0.0, 0.0, (0, 0, 1000))
+    parser = RvcParser()
+    got = parser.feed(bytes(stream))
+    assert [s.sequence for s in got] == list(range(len(cuts)))
+    assert parser.checksum_errors + parser.framing_errors >= len(cuts)

@@ -182,3 +182,18 @@ def test_garbage_and_truncated_frames_interleaved_lose_no_report(
             1.0 if sum(a * b for a, b in zip(s.q_imuworld_imu_wxyz, q, strict=True)) > 0 else -1.0
         )
         assert all(abs(a - sign * b) < 2e-4 for a, b in zip(s.q_imuworld_imu_wxyz, q, strict=True))
+
+
+def test_report_with_a_non_unit_quaternion_is_rejected_as_corrupt() -> None:
+    rec = bytearray(sh.rotation_report(5, 0, (1.0, 0.0, 0.0, 0.0)))
+    rec[5] ^= 0x10  # high byte of i: |q| far from 1
+    p = ShtpParser()
+    assert p.feed(sh.shtp_message(3, 0, sh.base_timestamp_record() + bytes(rec))) == []
+    assert p.bad_norm_reports == 1
+
+
+def test_implausible_base_timestamp_drops_the_latency_not_the_sample() -> None:
+    cargo = sh.base_timestamp_record(0x00FF0000) + sh.rotation_report(5, 0, (1.0, 0.0, 0.0, 0.0))
+    p = ShtpParser()
+    (s,) = p.feed(sh.shtp_message(3, 0, cargo))
+    assert s.latency_s is None and p.bad_timestamps == 1
