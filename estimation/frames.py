@@ -405,6 +405,60 @@ def compose_R_base_tip(
     return np.swapaxes(R_ned_base, -1, -2) @ R_ned_tip
 
 
+class TipAndBase(NamedTuple):
+    """``R_ned_tip`` and ``R_ned_base`` (3, 3) for estimators that want the world frame too
+    (gravity priors), with the same validity as :func:`tip_orientation_in_base`."""
+
+    R_ned_tip: FloatArray
+    R_ned_base: FloatArray
+    valid: bool
+    reason: str
+
+
+def tip_and_base_in_ned(
+    sample: ImuSample,
+    attitude: AttitudeBuffer | ArrayLike,
+    calibration: FrameCalibration,
+    *,
+    min_accuracy_status: int = 1,
+) -> TipAndBase:
+    """Tip and arm-base orientations in NED for one IMU sample (see
+    :func:`tip_orientation_in_base`, which is ``R_ned_baseᵀ · R_ned_tip`` of this).
+
+    ``R_ned_tip = R_ned_imuworld · R_imuworld_imu · R_imu_tip``,
+    ``R_ned_base = R_ned_body(t) · R_body_base``.
+    """
+    eye = np.eye(3)
+    try:
+        R_imuworld_imu = quat_wxyz_to_matrix(sample.q_imuworld_imu_wxyz)
+    except FrameError as exc:
+        return TipAndBase(eye, eye, False, f"imu sample unusable: {exc}")
+    R_ned_tip = calibration.R_ned_imuworld @ R_imuworld_imu @ calibration.R_imu_tip
+    if isinstance(attitude, AttitudeBuffer):
+        # The sensor took the sample latency_s (SH-2 timestamp delta) before the bytes arrived.
+        aq = attitude.query(sample.t_host_s - (sample.latency_s or 0.0))
+        q_body = aq.q_ned_body_wxyz
+        valid, reason = aq.valid, aq.reason
+    else:
+        try:
+            q_body = quat_normalize(attitude)
+        except FrameError as exc:
+            return TipAndBase(R_ned_tip, eye, False, f"attitude unusable: {exc}")
+        valid, reason = True, "ok (fixed attitude)"
+    if q_body is None:
+        return TipAndBase(R_ned_tip, calibration.R_body_base.copy(), False, reason)
+    R_ned_base = quat_wxyz_to_matrix(q_body) @ calibration.R_body_base
+    status = sample.accuracy_status
+    if status is not None and status < min_accuracy_status:
+        return TipAndBase(
+            R_ned_tip,
+            R_ned_base,
+            False,
+            f"imu accuracy status {status} below {min_accuracy_status}",
+        )
+    return TipAndBase(R_ned_tip, R_ned_base, valid, reason)
+
+
 def tip_orientation_in_base(
     sample: ImuSample,
     attitude: AttitudeBuffer | ArrayLike,
@@ -415,46 +469,18 @@ def tip_orientation_in_base(
     """The one call per IMU sample: tip orientation in the arm base frame.
 
     ``attitude`` is an :class:`AttitudeBuffer` (queried at ``sample.t_host_s`` minus the
-    sample's ``latency_s`` when the sensor reports one) or a fixed
-    ``q_ned_body`` (w, x, y, z) for a base that does not move (bench use). ``calibration``
-    supplies ``R_ned_imuworld``, ``R_imu_tip`` and ``R_body_base``.
+    sample's ``latency_s`` when the sensor reports one) or a fixed ``q_ned_body``
+    (w, x, y, z) for a base that does not move (bench use). ``calibration`` supplies
+    ``R_ned_imuworld``, ``R_imu_tip`` and ``R_body_base``.
 
     Returns ``(R_base_tip, valid, reason)``. When not valid, ``R_base_tip`` is the best-effort
-    value (identity if nothing is known) and must not be used for control or force estimates.
-    Invalid when the attitude is missing/stale/gappy, or the sample's SH-2 accuracy status is
-    below ``min_accuracy_status`` (0 unreliable … 3 high; RVC samples have no status).
+    value (attitude taken as level if unknown) and must not be used for control or force
+    estimates. Invalid when the attitude is missing/stale/gappy, the IMU quaternion is
+    unusable, or the sample's SH-2 accuracy status is below ``min_accuracy_status``
+    (0 unreliable … 3 high; RVC samples have no status).
     """
-    try:
-        R_imuworld_imu = quat_wxyz_to_matrix(sample.q_imuworld_imu_wxyz)
-    except FrameError as exc:
-        return TipOrientation(np.eye(3), False, f"imu sample unusable: {exc}")
-    if isinstance(attitude, AttitudeBuffer):
-        # The sensor took the sample latency_s (SH-2 timestamp delta) before the bytes arrived.
-        aq = attitude.query(sample.t_host_s - (sample.latency_s or 0.0))
-        q_body = aq.q_ned_body_wxyz
-        valid, reason = aq.valid, aq.reason
-    else:
-        try:
-            q_body = quat_normalize(attitude)
-        except FrameError as exc:
-            return TipOrientation(np.eye(3), False, f"attitude unusable: {exc}")
-        valid, reason = True, "ok (fixed attitude)"
-    R_ned_body = np.eye(3) if q_body is None else quat_wxyz_to_matrix(q_body)
-    R_base_tip = compose_R_base_tip(
-        R_ned_body,
-        R_imuworld_imu,
-        R_ned_imuworld=calibration.R_ned_imuworld,
-        R_imu_tip=calibration.R_imu_tip,
-        R_body_base=calibration.R_body_base,
-    )
-    if q_body is None:
-        return TipOrientation(R_base_tip, False, reason)
-    status = sample.accuracy_status
-    if status is not None and status < min_accuracy_status:
-        return TipOrientation(
-            R_base_tip, False, f"imu accuracy status {status} below {min_accuracy_status}"
-        )
-    return TipOrientation(R_base_tip, valid, reason)
+    tb = tip_and_base_in_ned(sample, attitude, calibration, min_accuracy_status=min_accuracy_status)
+    return TipOrientation(tb.R_ned_base.T @ tb.R_ned_tip, tb.valid, tb.reason)
 
 
 def imu_orientation_for_pose(

@@ -22,7 +22,7 @@ import os
 import time
 from abc import ABC, abstractmethod
 from collections.abc import Callable, Iterable, Mapping
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, is_dataclass
 from pathlib import Path
 from typing import Any, Protocol
 
@@ -603,6 +603,9 @@ class ReplayImuSource(ImuSource):
 # Config and factory
 
 
+_MOUNT_KEYS = ("mount_yaw_deg", "mount_pitch_deg", "mount_roll_deg")  # yaw, pitch, roll order
+
+
 @dataclass(frozen=True)
 class ImuConfig:
     """The effective ``[imu]`` settings (defaults filled in)."""
@@ -634,13 +637,26 @@ class ImuConfig:
         return d
 
     @classmethod
-    def from_mapping(cls, raw: Mapping[str, Any]) -> ImuConfig:
-        """Validate a ``[imu]`` table; :class:`ImuConfigError` names the key and the fix."""
-        known = {f for f in cls.__dataclass_fields__}
+    def from_mapping(cls, raw: Mapping[str, Any], *, strict: bool = True) -> ImuConfig:
+        """Validate a ``[imu]`` table; :class:`ImuConfigError` names the key and the fix.
+
+        Also accepts the app config's mounting keys ``mount_roll_deg``, ``mount_pitch_deg``,
+        ``mount_yaw_deg`` (the IMU in the tip frame, Z-Y'-X'') for ``imu_in_tip_ypr_deg``.
+        ``strict = False`` ignores unknown keys (when the caller validated them already).
+        """
+        known = set(cls.__dataclass_fields__) | set(_MOUNT_KEYS)
         unknown = sorted(set(raw) - known)
-        if unknown:
+        if unknown and strict:
             raise ImuConfigError(f"[imu] unknown key(s) {unknown}; known keys: {sorted(known)}")
-        d = dict(raw)
+        d = {k: v for k, v in raw.items() if k in known}
+        mount = {k: d.pop(k) for k in _MOUNT_KEYS if k in d}
+        if mount:
+            if "imu_in_tip_ypr_deg" in d:
+                raise ImuConfigError(
+                    "[imu] give the mounting either as imu_in_tip_ypr_deg or as "
+                    "mount_roll_deg/mount_pitch_deg/mount_yaw_deg, not both"
+                )
+            d["imu_in_tip_ypr_deg"] = tuple(mount.get(k, 0.0) for k in _MOUNT_KEYS)
         driver = d.get("driver", cls.driver)
         if driver not in DRIVERS:
             raise ImuConfigError(f"[imu] driver must be one of {list(DRIVERS)}, got {driver!r}")
@@ -703,14 +719,27 @@ class ImuConfig:
         )
 
 
+def imu_config_from(config: Mapping[str, Any] | ImuConfig | Any) -> ImuConfig:
+    """An :class:`ImuConfig` from a ``[imu]`` mapping (strict), an ImuConfig, or another
+    dataclass with the same keys (e.g. the app's parsed config section; unknown fields
+    ignored)."""
+    if isinstance(config, ImuConfig):
+        return config
+    if isinstance(config, Mapping):
+        return ImuConfig.from_mapping(config)
+    if is_dataclass(config) and not isinstance(config, type):
+        return ImuConfig.from_mapping(asdict(config), strict=False)
+    raise ImuConfigError(f"[imu] config must be a table, got {type(config).__name__}")
+
+
 def create_imu_source(
-    config: Mapping[str, Any] | ImuConfig,
+    config: Mapping[str, Any] | ImuConfig | Any,
     *,
     trajectory: Trajectory | None = None,
     faults: FaultModel | None = None,
 ) -> ImuSource:
     """Build the source the ``[imu]`` config asks for (``trajectory`` drives "emulated")."""
-    cfg = config if isinstance(config, ImuConfig) else ImuConfig.from_mapping(config)
+    cfg = imu_config_from(config)
     if cfg.driver == "bno08x-rvc":
         return RvcSerialSource(
             cfg.port, cfg.effective_baud, backoff_max_s=cfg.reconnect_backoff_max_s

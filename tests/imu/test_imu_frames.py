@@ -252,3 +252,15 @@ def test_imu_orientation_for_pose_is_the_inverse_of_tip_orientation_in_base() ->
     q_imu = imu_orientation_for_pose(R_ned_body, R_base_tip, cal)
     out = tip_orientation_in_base(_sample(q_imu), matrix_to_quat_wxyz(R_ned_body), cal)
     np.testing.assert_allclose(out.R_base_tip, R_base_tip, atol=1e-12)
+
+
+def test_tip_and_base_in_ned_give_the_world_frame_rotations() -> None:
+    from estimation.frames import tip_and_base_in_ned
+
+    cal = FrameCalibration(R_ned_imuworld=rot_z(0.5), R_body_base=rot_z(0.25))
+    q_body = matrix_to_quat_wxyz(rot_x(0.2))
+    q_imu = matrix_to_quat_wxyz(rot_y(0.3))
+    out = tip_and_base_in_ned(_sample(q_imu), q_body, cal)
+    assert out.valid
+    np.testing.assert_allclose(out.R_ned_tip, rot_z(0.5) @ rot_y(0.3), atol=1e-12)
+    np.testing.assert_allclose(out.R_ned_base, rot_x(0.2) @ rot_z(0.25), atol=1e-12)

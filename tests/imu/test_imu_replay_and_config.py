@@ -150,3 +150,34 @@ def test_calibration_from_config_uses_the_mounting_angles() -> None:
     cfg = ImuConfig.from_mapping({"base_in_body_ypr_deg": [90, 0, 0]})
     cal = FrameCalibration.from_imu_config(cfg)
     assert cal.R_body_base[1, 0] == pytest.approx(1.0)
+
+
+def test_app_style_mount_keys_set_the_imu_in_tip_rotation() -> None:
+    cfg = ImuConfig.from_mapping({"mount_yaw_deg": 90.0, "mount_roll_deg": 5.0})
+    assert cfg.imu_in_tip_ypr_deg == (90.0, 0.0, 5.0)
+
+
+def test_factory_accepts_another_dataclass_with_the_same_keys() -> None:
+    from dataclasses import dataclass
+
+    from estimation.imu.sources import imu_config_from
+
+    @dataclass(frozen=True)
+    class AppImu:
+        driver: str = "bno08x-shtp"
+        port: str = "/dev/ttyAMA1"
+        baud: int = 3_000_000
+        rate_hz: float = 200.0
+        replay_file: str = ""
+        mount_yaw_deg: float = 0.0
+        mount_pitch_deg: float = 0.0
+        mount_roll_deg: float = 0.0
+        some_app_only_key: int = 1
+
+    cfg = imu_config_from(AppImu())
+    assert (cfg.driver, cfg.port, cfg.effective_baud, cfg.rate_hz) == (
+        "bno08x-shtp",
+        "/dev/ttyAMA1",
+        3_000_000,
+        200.0,
+    )
