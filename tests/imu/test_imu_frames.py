@@ -264,3 +264,13 @@ def test_tip_and_base_in_ned_give_the_world_frame_rotations() -> None:
     assert out.valid
     np.testing.assert_allclose(out.R_ned_tip, rot_z(0.5) @ rot_y(0.3), atol=1e-12)
     np.testing.assert_allclose(out.R_ned_base, rot_x(0.2) @ rot_z(0.25), atol=1e-12)
+
+
+def test_bending_rotation_matches_the_arm_model() -> None:
+    from arm import ArmParams
+    from arm.kinematics import tip_rotation
+
+    for th, de in ((0.0, 0.0), (0.6, 1.1), (1.2, -2.5)):
+        np.testing.assert_allclose(
+            bending_rotation(th, de), tip_rotation(np.array([th, de]), ArmParams()), atol=1e-12
+        )
