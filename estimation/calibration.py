@@ -26,10 +26,11 @@ import json
 import math
 import os
 import tempfile
-from collections.abc import Mapping, Sequence
+import time
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from numpy.typing import ArrayLike
@@ -37,6 +38,7 @@ from scipy.optimize import least_squares
 from scipy.spatial.transform import Rotation
 
 from estimation.frames import (
+    AttitudeBuffer,
     FloatArray,
     FrameError,
     bending_rotation,
@@ -46,6 +48,10 @@ from estimation.frames import (
     rotation_angle_rad,
     validate_rotation_matrix,
 )
+
+if TYPE_CHECKING:  # pragma: no cover - typing only
+    from estimation.imu.sample import ImuSample
+    from estimation.imu.sources import ImuSource
 
 FORMAT_NAME = "continuum-payload/imu-frame-calibration"
 FORMAT_VERSION = 1
@@ -233,6 +239,90 @@ def average_quaternions_wxyz(quats_wxyz: ArrayLike) -> FloatArray:
     return -mean if mean[0] < 0 else mean
 
 
+def _rms_angle_from(mean_wxyz: FloatArray, quats_wxyz: FloatArray) -> float:
+    """RMS geodesic angle (rad) of the quaternions from their mean."""
+    dots = np.abs(quat_normalize(quats_wxyz) @ mean_wxyz)
+    angles = 2.0 * np.arccos(np.clip(dots, -1.0, 1.0))
+    return float(np.sqrt(np.mean(angles**2)))
+
+
+def pose_from_rest_samples(
+    samples: Sequence[ImuSample],
+    attitude: AttitudeBuffer | ArrayLike,
+    theta_rad: float,
+    delta_rad: float,
+    *,
+    max_spread_rad: float = math.radians(1.0),
+    min_samples: int = 5,
+) -> CalibrationPose:
+    """One :class:`CalibrationPose` from IMU samples taken while the arm rested at (θ, δ).
+
+    IMU quaternions are averaged; ``attitude`` (an :class:`AttitudeBuffer`, queried at each
+    sample's time, or a fixed ``q_ned_body`` wxyz) likewise. Raises :class:`CalibrationError`
+    with too few samples, a missing attitude, or when the readings' RMS angle from their mean
+    exceeds ``max_spread_rad`` (the arm or the vehicle was moving).
+    """
+    if len(samples) < min_samples:
+        raise CalibrationError(
+            f"pose θ={math.degrees(theta_rad):.1f}° δ={math.degrees(delta_rad):.1f}°: "
+            f"{len(samples)} IMU samples, need ≥ {min_samples} (average longer; is the IMU on?)"
+        )
+    q_imu_all = np.array([s.q_imuworld_imu_wxyz for s in samples], dtype=float)
+    q_imu = average_quaternions_wxyz(q_imu_all)
+    spread = _rms_angle_from(q_imu, q_imu_all)
+    if spread > max_spread_rad:
+        raise CalibrationError(
+            f"pose θ={math.degrees(theta_rad):.1f}°: IMU readings RMS spread "
+            f"{math.degrees(spread):.2f}° > {math.degrees(max_spread_rad):.2f}°; "
+            "the arm or vehicle moved (settle longer)"
+        )
+    if isinstance(attitude, AttitudeBuffer):
+        qs = []
+        for s in samples:
+            res = attitude.query(s.t_host_s - (s.latency_s or 0.0))
+            if not res.valid or res.q_ned_body_wxyz is None:
+                raise CalibrationError(f"pose θ={math.degrees(theta_rad):.1f}°: {res.reason}")
+            qs.append(res.q_ned_body_wxyz)
+        q_att_all = np.array(qs)
+        q_att = average_quaternions_wxyz(q_att_all)
+        if _rms_angle_from(q_att, q_att_all) > max_spread_rad:
+            raise CalibrationError(
+                f"pose θ={math.degrees(theta_rad):.1f}°: vehicle attitude changed during the pose"
+            )
+    else:
+        q_att = quat_normalize(attitude)
+    return CalibrationPose.from_psi(theta_rad, delta_rad, q_imu, q_att)
+
+
+def collect_calibration_poses(
+    source: ImuSource,
+    attitude: AttitudeBuffer | ArrayLike,
+    move_arm: Callable[[float, float], None],
+    poses_psi_rad: Sequence[tuple[float, float]],
+    *,
+    settle_s: float = 1.5,
+    average_s: float = 1.0,
+    max_spread_rad: float = math.radians(1.0),
+) -> list[CalibrationPose]:
+    """The calibration routine's data collection: for each (θ, δ), ``move_arm(θ, δ)`` (which
+    returns when the move is commanded or done), discard samples for ``settle_s``, then
+    average ``average_s`` of samples into a pose."""
+    poses = []
+    for theta, delta in poses_psi_rad:
+        move_arm(theta, delta)
+        t_end = time.monotonic() + settle_s
+        while time.monotonic() < t_end:
+            source.read(timeout_s=min(0.05, max(0.0, t_end - time.monotonic())))
+        collected: list[ImuSample] = []
+        t_end = time.monotonic() + average_s
+        while time.monotonic() < t_end:
+            collected.extend(source.read(timeout_s=min(0.05, max(0.0, t_end - time.monotonic()))))
+        poses.append(
+            pose_from_rest_samples(collected, attitude, theta, delta, max_spread_rad=max_spread_rad)
+        )
+    return poses
+
+
 @dataclass(frozen=True, eq=False)
 class CalibrationResult:
     calibration: FrameCalibration
@@ -341,8 +431,10 @@ __all__ = [
     "CalibrationResult",
     "FrameCalibration",
     "average_quaternions_wxyz",
+    "collect_calibration_poses",
     "estimate_calibration",
     "heading_offset_deg",
     "load_calibration",
+    "pose_from_rest_samples",
     "save_calibration",
 ]

@@ -159,3 +159,45 @@ def test_average_quaternion_ignores_sign_flips() -> None:
     q = matrix_to_quat_wxyz(rot_z(0.3))
     mean = average_quaternions_wxyz([q, -q, q])
     np.testing.assert_allclose(quat_wxyz_to_matrix(mean), rot_z(0.3), atol=1e-12)
+
+
+def test_calibration_routine_on_the_emulated_imu_recovers_the_offset() -> None:
+    from estimation.calibration import collect_calibration_poses
+    from estimation.frames import imu_orientation_for_pose
+    from estimation.imu.emulator import NoiseModel
+    from estimation.imu.sources import EmulatedImuSource
+
+    truth = FrameCalibration(R_ned_imuworld=R_NED_IMUWORLD_TRUE, R_imu_tip=R_IMU_TIP_TRUE)
+    R_ned_body = rot_z(math.radians(30.0)) @ rot_x(math.radians(3.0))  # hovering, yawed
+    pose = {"psi": (0.0, 0.0)}
+
+    def trajectory(_t: float) -> np.ndarray:
+        return imu_orientation_for_pose(R_ned_body, bending_rotation(*pose["psi"]), truth)
+
+    def move_arm(theta: float, delta: float) -> None:
+        pose["psi"] = (theta, delta)
+
+    src = EmulatedImuSource(
+        trajectory, protocol="direct", rate_hz=200, noise=NoiseModel(math.radians(0.3))
+    )
+    psis = [(math.radians(t), math.radians(d)) for t, d in POSES_PSI_DEG[:5]]
+    poses = collect_calibration_poses(
+        src, matrix_to_quat_wxyz(R_ned_body), move_arm, psis, settle_s=0.02, average_s=0.15
+    )
+    res = estimate_calibration(poses, R_imu_tip=R_IMU_TIP_TRUE)
+    assert rotation_angle_rad(
+        res.calibration.R_ned_imuworld.T @ R_NED_IMUWORLD_TRUE
+    ) < math.radians(0.2)
+    assert res.residual_rms_rad < math.radians(0.3)
+
+
+def test_pose_with_a_moving_arm_is_refused() -> None:
+    from estimation.calibration import pose_from_rest_samples
+    from estimation.imu.sample import ImuSample
+
+    samples = [
+        ImuSample(0.01 * i, tuple(matrix_to_quat_wxyz(rot_x(math.radians(1.0 * i)))), "emulated")
+        for i in range(10)
+    ]
+    with pytest.raises(CalibrationError, match="moved"):
+        pose_from_rest_samples(samples, (1.0, 0.0, 0.0, 0.0), 0.5, 0.0)
