@@ -301,8 +301,10 @@ class RvcSerialSource(_SerialImuSource):
 
     driver = "bno08x-rvc"
 
-    def __init__(self, port: str, baud: int = 115200, **kwargs: Any) -> None:
-        super().__init__(port, baud, RvcParser(), **kwargs)
+    def __init__(
+        self, port: str, baud: int = 115200, *, allow_motion_bytes: bool = False, **kwargs: Any
+    ) -> None:
+        super().__init__(port, baud, RvcParser(allow_motion_bytes=allow_motion_bytes), **kwargs)
 
 
 class ShtpSerialSource(_SerialImuSource):
@@ -620,6 +622,7 @@ class ImuConfig:
     replay_speed: float = 1.0
     reconnect_backoff_max_s: float = 2.0
     noise_deg: float = 0.0
+    allow_motion_bytes: bool = False  # BNO086 in RVC mode sends motion intent/request bytes
     calibration_file: str = ""
     imu_in_tip_ypr_deg: tuple[float, float, float] = (0.0, 0.0, 0.0)
     base_in_body_ypr_deg: tuple[float, float, float] = (0.0, 0.0, 0.0)
@@ -683,6 +686,12 @@ class ImuConfig:
                 raise ImuConfigError(f"[imu] {key} must be a number in [{lo}, {hi}], got {v!r}")
             return float(v)
 
+        def flag(key: str) -> bool:
+            v = d.get(key, getattr(cls, key))
+            if not isinstance(v, bool):
+                raise ImuConfigError(f"[imu] {key} must be true or false, got {v!r}")
+            return v
+
         rate_max = 400.0 if driver == "bno08x-shtp" or proto == "shtp" else 1000.0
         if driver == "bno08x-rvc":
             rate_max = 100.0
@@ -712,6 +721,7 @@ class ImuConfig:
             replay_speed=num("replay_speed", 0.0, 1e6),
             reconnect_backoff_max_s=num("reconnect_backoff_max_s", 0.01, 60.0),
             noise_deg=num("noise_deg", 0.0, 90.0),
+            allow_motion_bytes=flag("allow_motion_bytes"),
             calibration_file=str(d.get("calibration_file", "")),
             imu_in_tip_ypr_deg=triple("imu_in_tip_ypr_deg"),
             base_in_body_ypr_deg=triple("base_in_body_ypr_deg"),
@@ -742,7 +752,10 @@ def create_imu_source(
     cfg = imu_config_from(config)
     if cfg.driver == "bno08x-rvc":
         return RvcSerialSource(
-            cfg.port, cfg.effective_baud, backoff_max_s=cfg.reconnect_backoff_max_s
+            cfg.port,
+            cfg.effective_baud,
+            allow_motion_bytes=cfg.allow_motion_bytes,
+            backoff_max_s=cfg.reconnect_backoff_max_s,
         )
     if cfg.driver == "bno08x-shtp":
         return ShtpSerialSource(

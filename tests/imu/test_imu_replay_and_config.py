@@ -113,6 +113,7 @@ def test_config_shtp_defaults_to_3_mbaud() -> None:
         ),
         ({"imu_in_tip_ypr_deg": [1, 2]}, "imu_in_tip_ypr_deg must be 3 numbers"),
         ({"prot": "/dev/x"}, r"unknown key\(s\) \['prot'\]"),
+        ({"allow_motion_bytes": "yes"}, "allow_motion_bytes must be true or false"),
     ],
 )
 def test_bad_config_names_the_key(raw: dict, message: str) -> None:
