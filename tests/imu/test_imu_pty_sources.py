@@ -195,3 +195,69 @@ def test_shtp_source_survives_corrupted_bytes_and_rejects_broken_reports() -> No
     angles = np.array([angle_to(s.q_imuworld_imu_wxyz, Q_TILT) for s in samples])
     assert np.median(angles) < math.radians(0.02)
     assert np.mean(angles > math.radians(0.5)) < 0.05
+
+
+def test_shtp_emulator_clamps_the_interval_and_answers_feature_and_product_id_requests() -> None:
+    import serial
+
+    from estimation.imu.shtp_parser import ShtpParser
+
+    with ShtpEmulator(constant_trajectory()) as emu:
+        port = serial.Serial(emu.port, 3_000_000, timeout=0.05)
+        try:
+            host = sh.set_feature_packet(0, sh.REPORT_GAME_ROTATION_VECTOR, 1000)  # 1 kHz asked
+            host += sh.shtp_message(sh.CHANNEL_CONTROL, 1, bytes([sh.GET_FEATURE_REQUEST, 0x08]))
+            host += sh.shtp_message(sh.CHANNEL_CONTROL, 2, bytes([sh.PRODUCT_ID_REQUEST, 0]))
+            write_spaced(port, host)
+            parser = ShtpParser()
+            samples: list[ImuSample] = []
+            end = time.monotonic() + 2.0
+            while time.monotonic() < end and (len(samples) < 20 or not parser.events.product_ids):
+                samples += parser.feed(port.read(4096))
+        finally:
+            port.close()
+    responses = [(r.report_id, r.report_interval_us) for r in parser.events.feature_responses]
+    assert responses[:2] == [(0x08, 2500), (0x08, 2500)]  # 400 Hz is the sensor's limit
+    assert parser.events.product_ids and parser.events.product_ids[0][0] == sh.PRODUCT_ID_RESPONSE
+    assert len(samples) >= 20 and emu.report_interval_us == 2500
+
+
+def test_moving_base_through_the_byte_path_gives_the_arm_pose() -> None:
+    """Drone wobbles; the emulated IMU (RVC over a pty) sees the world-frame tip; the
+    attitude buffer aligned in time recovers R_base_tip to within a fraction of a degree."""
+    from estimation.calibration import FrameCalibration
+    from estimation.frames import (
+        AttitudeBuffer,
+        bending_rotation,
+        imu_orientation_for_pose,
+        matrix_to_quat_wxyz,
+        rot_x,
+        rot_y,
+        rot_z,
+        tip_orientation_in_base,
+    )
+
+    cal = FrameCalibration(R_ned_imuworld=rot_z(0.8), R_imu_tip=rot_z(math.pi / 2))
+    R_base_tip_true = bending_rotation(math.radians(35), math.radians(60))
+
+    def R_ned_body(t: float) -> np.ndarray:
+        return rot_z(0.2 * t) @ rot_y(0.08 * math.sin(2.0 * t)) @ rot_x(0.1 * math.sin(3.0 * t))
+
+    emu = RvcEmulator(lambda t: imu_orientation_for_pose(R_ned_body(t), R_base_tip_true, cal))
+    with emu:
+        src = RvcSerialSource(emu.port)
+        buf = AttitudeBuffer()
+        errors = []
+        try:
+            end = time.monotonic() + 1.5
+            while time.monotonic() < end:
+                now = time.monotonic()
+                buf.push(now, matrix_to_quat_wxyz(R_ned_body(now - emu._t0)))  # 'autopilot'
+                for s in src.read(timeout_s=0.01):
+                    R, valid, reason = tip_orientation_in_base(s, buf, cal)
+                    assert valid, reason
+                    errors.append(rotation_angle_rad(R.T @ R_base_tip_true))
+        finally:
+            src.close()
+    assert len(errors) >= 50
+    assert np.median(errors) < math.radians(0.2)
