@@ -260,4 +260,5 @@ def test_moving_base_through_the_byte_path_gives_the_arm_pose() -> None:
         finally:
             src.close()
     assert len(errors) >= 50
-    assert np.median(errors) < math.radians(0.2)
+    # a wrong composition is off by degrees; host read delay under load costs ~0.02°/ms
+    assert np.median(errors) < math.radians(0.5)
