@@ -20,8 +20,10 @@ import numpy as np
 
 from estimation.frames import quat_wxyz_to_ypr_zyx
 from estimation.imu import shtp_parser as sh
+from estimation.imu.emulator import RvcEmulator, ShtpEmulator, constant_trajectory
 from estimation.imu.rvc_parser import RvcParser, encode_rvc_frame
 from estimation.imu.shtp_parser import ShtpParser
+from estimation.imu.sources import ImuSource, RvcSerialSource, ShtpSerialSource
 
 
 def _quats(n: int, seed: int = 0) -> np.ndarray:
@@ -70,13 +72,43 @@ def measure(parser_factory, stream: bytes, expected: int, repeats: int = 3) -> d
     }
 
 
+def reader_cost(make_source, emulator, duration_s: float) -> dict:
+    """CPU time of the reading thread only (``time.thread_time``) over wall time, reading a
+    live emulator through pty + pyserial + parser, and the samples per second received."""
+    with emulator:
+        src: ImuSource = make_source(emulator.port)
+        try:
+            end = time.monotonic() + 0.5
+            while time.monotonic() < end:  # open, configure, warm up
+                src.read(timeout_s=0.05)
+            n = 0
+            cpu0, t0 = time.thread_time(), time.monotonic()
+            while time.monotonic() - t0 < duration_s:
+                n += len(src.read(timeout_s=0.05))
+            cpu, wall = time.thread_time() - cpu0, time.monotonic() - t0
+        finally:
+            src.close()
+    return {
+        "samples_per_s": round(n / wall, 1),
+        "reader_cpu_percent_of_one_core": round(100.0 * cpu / wall, 2),
+    }
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--frames", type=int, default=50_000)
+    ap.add_argument("--live-seconds", type=float, default=3.0)
     args = ap.parse_args()
     n = args.frames
     rvc = measure(RvcParser, rvc_stream(n), n)
     shtp = measure(ShtpParser, shtp_stream(n), n)
+    traj = constant_trajectory((0.9, 0.1, 0.3, 0.2))
+    live_rvc = reader_cost(RvcSerialSource, RvcEmulator(traj), args.live_seconds)
+    live_shtp = reader_cost(
+        lambda port: ShtpSerialSource(port, report="rotation-vector", rate_hz=400),
+        ShtpEmulator(traj),
+        args.live_seconds,
+    )
     print(
         json.dumps(
             {
@@ -85,6 +117,8 @@ def main() -> None:
                 "machine": platform.machine(),
                 "rvc": {**rvc, "target_frames_per_s": 20_000, "sensor_rate_hz": 100},
                 "shtp_rotation_vector": {**shtp, "sensor_rate_max_hz": 400},
+                "live_rvc_100hz_pty": live_rvc,
+                "live_shtp_400hz_pty": live_shtp,
             },
             indent=2,
         )
