@@ -454,6 +454,10 @@ class EmulatedImuSource(ImuSource):
             time.sleep(self._next_t - now)
         out: list[ImuSample] = []
         now = time.monotonic()
+        if now - self._next_t > 1.0:  # not read for a long time: skip ahead like a full FIFO
+            skipped = int((now - self._next_t) / self._period)
+            self._next_t += skipped * self._period
+            self._seq = (self._seq + skipped) & 0xFF
         while self._next_t <= now and len(out) < 1000:
             q = self._direct.measured_orientation(self._next_t - self._t0)
             out.append(
@@ -697,6 +701,12 @@ class ImuConfig:
             rate_max = 100.0
         rate = num("rate_hz", 1e-3, rate_max)
         baud = int(num("baud", 0, 12_000_000))
+        fixed_baud = {"bno08x-rvc": 115200, "bno08x-shtp": 3_000_000}.get(driver)
+        if fixed_baud is not None and baud not in (0, fixed_baud):
+            raise ImuConfigError(
+                f"[imu] baud for driver {driver!r} is fixed at {fixed_baud} by the BNO08x "
+                f"(datasheet 1.2.3/1.2.5), got {baud}; set baud = {fixed_baud} or leave it out"
+            )
 
         def triple(key: str) -> tuple[float, float, float]:
             v = d.get(key, getattr(cls, key))
@@ -738,7 +748,10 @@ def imu_config_from(config: Mapping[str, Any] | ImuConfig | Any) -> ImuConfig:
     if isinstance(config, Mapping):
         return ImuConfig.from_mapping(config)
     if is_dataclass(config) and not isinstance(config, type):
-        return ImuConfig.from_mapping(asdict(config), strict=False)
+        raw = asdict(config)
+        if raw.get("driver") == "bno08x-shtp" and raw.get("baud") == 115200:
+            raw["baud"] = 0  # the app's generic default (an RVC rate): use the SHTP rate
+        return ImuConfig.from_mapping(raw, strict=False)
     raise ImuConfigError(f"[imu] config must be a table, got {type(config).__name__}")
 
 

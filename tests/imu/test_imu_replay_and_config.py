@@ -114,6 +114,8 @@ def test_config_shtp_defaults_to_3_mbaud() -> None:
         ({"imu_in_tip_ypr_deg": [1, 2]}, "imu_in_tip_ypr_deg must be 3 numbers"),
         ({"prot": "/dev/x"}, r"unknown key\(s\) \['prot'\]"),
         ({"allow_motion_bytes": "yes"}, "allow_motion_bytes must be true or false"),
+        ({"driver": "bno08x-shtp", "port": "/dev/x", "baud": 115200}, "fixed at 3000000"),
+        ({"driver": "bno08x-rvc", "port": "/dev/x", "baud": 9600}, "fixed at 115200"),
     ],
 )
 def test_bad_config_names_the_key(raw: dict, message: str) -> None:
@@ -167,7 +169,7 @@ def test_factory_accepts_another_dataclass_with_the_same_keys() -> None:
     class AppImu:
         driver: str = "bno08x-shtp"
         port: str = "/dev/ttyAMA1"
-        baud: int = 3_000_000
+        baud: int = 115200  # the app's generic default
         rate_hz: float = 200.0
         replay_file: str = ""
         mount_yaw_deg: float = 0.0
