@@ -16,6 +16,8 @@ from collections.abc import Sequence
 COMMAND_MODULES: tuple[str, ...] = (
     "payload_app.cmd_model",
     "payload_app.cmd_check_config",
+    "payload_app.cmd_estimate",
+    "payload_app.cmd_validate",
 )
 
 
