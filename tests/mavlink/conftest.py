@@ -1,0 +1,43 @@
+from __future__ import annotations
+
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from mavlink_bridge.bridge import BridgeConfig, MavlinkBridge
+from mavlink_bridge.params import ParamStore
+
+from .fakes import FakeHandler
+from .peer import PeerEnd
+
+
+@pytest.fixture
+def handler() -> FakeHandler:
+    return FakeHandler()
+
+
+@pytest.fixture
+def gcs() -> Iterator[PeerEnd]:
+    peer = PeerEnd("udpin:127.0.0.1:0", system_id=255, component_id=190)
+    yield peer
+    peer.close()
+
+
+def make_bridge(peer: PeerEnd, handler: FakeHandler, tmp_path: Path, **config: Any
+                ) -> MavlinkBridge:
+    params = config.pop("params", None) or ParamStore(path=tmp_path / "params.json")
+    cfg = BridgeConfig(connection=f"udpout:127.0.0.1:{peer.port}",
+                       system_id=config.pop("system_id", 1), **config)
+    return MavlinkBridge(cfg, handler, params)
+
+
+@pytest.fixture
+def bridge(gcs: PeerEnd, handler: FakeHandler, tmp_path: Path) -> Iterator[MavlinkBridge]:
+    b = make_bridge(gcs, handler, tmp_path)
+    b.start()
+    gcs.wait_type("HEARTBEAT")  # the bridge is up and the peer knows its address
+    gcs.heartbeat()
+    yield b
+    b.stop()

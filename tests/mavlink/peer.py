@@ -1,0 +1,93 @@
+"""A pymavlink peer (GCS, autopilot or attacker) for loopback tests, on our dialect."""
+
+from __future__ import annotations
+
+import os
+import time
+from collections.abc import Callable
+from typing import Any
+
+os.environ.setdefault("MAVLINK20", "1")
+
+from pymavlink import mavutil
+
+from mavlink_bridge import dialect
+
+m = dialect.load()
+
+
+class PeerEnd:
+    def __init__(self, url: str, system_id: int = 255, component_id: int = 190,
+                 key: bytes | None = None) -> None:
+        self.conn = mavutil.mavlink_connection(url, source_system=system_id,
+                                               source_component=component_id)
+        self.conn.first_byte = False
+        self.conn.mav = m.MAVLink(self.conn, srcSystem=system_id, srcComponent=component_id,
+                                  use_native=False)
+        self.conn.mav.robust_parsing = True
+        self.mav = self.conn.mav
+        self.received: list[Any] = []
+        if key is not None:
+            self.sign_with(key)
+
+    def sign_with(self, key: bytes, timestamp: int | None = None, link_id: int = 0) -> None:
+        sig = self.mav.signing
+        sig.secret_key = key
+        sig.sign_outgoing = True
+        sig.link_id = link_id
+        sig.allow_unsigned_callback = lambda _mav, _id: True
+        sig.timestamp = timestamp if timestamp is not None else int(
+            (time.time() - 1420070400) * 100_000)
+
+    @property
+    def port(self) -> int:
+        return int(self.conn.port.getsockname()[1])
+
+    def send(self, msg: Any) -> None:
+        self.mav.send(msg)
+
+    def poll(self) -> list[Any]:
+        out = []
+        while True:
+            msg = self.conn.recv_msg()
+            if msg is None:
+                break
+            if msg.get_type() != "BAD_DATA":
+                out.append(msg)
+        self.received.extend(out)
+        return out
+
+    def wait_for(self, pred: Callable[[Any], bool], timeout_s: float = 3.0) -> Any:
+        end = time.monotonic() + timeout_s
+        while time.monotonic() < end:
+            for msg in self.poll():
+                if pred(msg):
+                    return msg
+            time.sleep(0.002)
+        raise AssertionError("timed out waiting for a message")
+
+    def wait_type(self, kind: str, timeout_s: float = 3.0,
+                  pred: Callable[[Any], bool] | None = None) -> Any:
+        return self.wait_for(
+            lambda msg: msg.get_type() == kind and (pred is None or pred(msg)), timeout_s)
+
+    def collect(self, duration_s: float, kinds: set[str] | None = None) -> list[Any]:
+        end = time.monotonic() + duration_s
+        out: list[Any] = []
+        while time.monotonic() < end:
+            out.extend(msg for msg in self.poll() if kinds is None or msg.get_type() in kinds)
+            time.sleep(0.002)
+        return out
+
+    def heartbeat(self, mav_type: int = 6, autopilot: int = 8, base_mode: int = 0,
+                  custom_mode: int = 0) -> None:
+        self.send(m.MAVLink_heartbeat_message(mav_type, autopilot, base_mode, custom_mode, 4, 3))
+
+    def command_long(self, command: int, *params: float, target: tuple[int, int] = (1, 191),
+                     confirmation: int = 0) -> None:
+        p = [*params, *[0.0] * (7 - len(params))]
+        self.send(m.MAVLink_command_long_message(target[0], target[1], command, confirmation,
+                                                 *p))
+
+    def close(self) -> None:
+        self.conn.close()
