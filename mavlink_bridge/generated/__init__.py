@@ -1,1 +1,1 @@
-"""mavgen output for xml/continuum.xml (do not edit; python -m mavlink_bridge.dialect)."""
+"""mavgen output for xml/continuum.xml; regenerate: python -m mavlink_bridge.dialect"""

@@ -77,6 +77,12 @@
     </enum>
   </enums>
   <messages>
+    <message id="80" name="COMMAND_CANCEL">
+      <description>Cancel a long running command (the upstream MAVLink definition, id 80, which the common.xml bundled with pymavlink lacks). The target ends the command with COMMAND_ACK MAV_RESULT_CANCELLED; the cancel itself is not ACKed.</description>
+      <field type="uint8_t" name="target_system">System executing long running command. Should not be broadcast (0).</field>
+      <field type="uint8_t" name="target_component">Component executing long running command.</field>
+      <field type="uint16_t" name="command" enum="MAV_CMD">Command ID (of command to cancel).</field>
+    </message>
     <message id="31010" name="ARM_STATUS">
       <description>Full state of the continuum arm payload.</description>
       <field type="uint64_t" name="time_usec" units="us">Timestamp (time since payload boot).</field>

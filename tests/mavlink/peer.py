@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import os
 import time
+from collections import deque
 from collections.abc import Callable
 from typing import Any
 
@@ -27,6 +28,7 @@ class PeerEnd:
         self.conn.mav.robust_parsing = True
         self.mav = self.conn.mav
         self.received: list[Any] = []
+        self._pending: deque[Any] = deque()
         if key is not None:
             self.sign_with(key)
 
@@ -47,21 +49,27 @@ class PeerEnd:
         self.mav.send(msg)
 
     def poll(self) -> list[Any]:
-        out = []
+        """Messages not yet consumed (oldest first); consumes them."""
         while True:
             msg = self.conn.recv_msg()
             if msg is None:
                 break
             if msg.get_type() != "BAD_DATA":
-                out.append(msg)
-        self.received.extend(out)
+                self.received.append(msg)
+                self._pending.append(msg)
+        out = list(self._pending)
+        self._pending.clear()
         return out
 
     def wait_for(self, pred: Callable[[Any], bool], timeout_s: float = 3.0) -> Any:
+        """The next message matching ``pred``; earlier non-matching ones are consumed, later
+        ones stay pending."""
         end = time.monotonic() + timeout_s
         while time.monotonic() < end:
-            for msg in self.poll():
+            batch = self.poll()
+            for i, msg in enumerate(batch):
                 if pred(msg):
+                    self._pending.extendleft(reversed(batch[i + 1:]))
                     return msg
             time.sleep(0.002)
         raise AssertionError("timed out waiting for a message")

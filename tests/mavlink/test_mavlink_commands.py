@@ -1,0 +1,272 @@
+"""The command protocol over real UDP loopback, pymavlink as the commander."""
+
+from __future__ import annotations
+
+import math
+import time
+
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from mavlink_bridge.api import (
+    CommandOutcome,
+    CommandResult,
+    DenyReason,
+    DriveMode,
+    ModeRequest,
+    PerchAction,
+    PerchRequest,
+    SetConfigurationRequest,
+    SetTipPositionRequest,
+    TareRequest,
+)
+from mavlink_bridge.commands import CommandIn, CommandLimits, Denial, parse_request
+
+from .peer import m
+
+LIMITS = CommandLimits(theta_max_deg=90.0, move_time_max_s=30.0, arm_length_m=0.222)
+
+
+def cmd(command: int, *params: float) -> CommandIn:
+    p = (*params, *[0.0] * (7 - len(params)))
+    return CommandIn((255, 190), (1, 191), command, p)  # type: ignore[arg-type]
+
+
+def acks(gcs, command: int, duration_s: float = 0.3):
+    return [a for a in gcs.collect(duration_s, {"COMMAND_ACK"}) if a.command == command]
+
+
+# --- parsing (pure) -----------------------------------------------------------------------
+@settings(max_examples=60, deadline=None)
+@given(theta=st.floats(allow_nan=True, allow_infinity=True, width=32))
+def test_set_configuration_accepts_exactly_theta_in_zero_to_theta_max(theta: float) -> None:
+    result = parse_request(cmd(31010, theta, 10.0, 2.0), LIMITS)
+    if math.isfinite(theta) and 0.0 <= theta <= 90.0:
+        assert result == SetConfigurationRequest(theta, 10.0, 2.0)
+    else:
+        assert isinstance(result, Denial)
+        assert result.reason in (DenyReason.THETA_RANGE, DenyReason.NOT_A_NUMBER)
+
+
+@settings(max_examples=40, deadline=None)
+@given(t=st.floats(allow_nan=True, allow_infinity=True, width=32))
+def test_move_time_must_be_positive_and_bounded(t: float) -> None:
+    result = parse_request(cmd(31010, 10.0, 0.0, t), LIMITS)
+    assert isinstance(result, SetConfigurationRequest) == (math.isfinite(t) and 0 < t <= 30)
+
+
+def test_delta_is_wrapped_to_plus_minus_180() -> None:
+    result = parse_request(cmd(31010, 10.0, 270.0, 1.0), LIMITS)
+    assert isinstance(result, SetConfigurationRequest) and result.delta_deg == -90.0
+
+
+def test_tip_position_beyond_arm_length_is_denied_as_out_of_workspace() -> None:
+    result = parse_request(cmd(31011, 0.0, 0.0, 230.0, 1.0), LIMITS)
+    assert isinstance(result, Denial) and result.reason is DenyReason.WORKSPACE
+    ok = parse_request(cmd(31011, 50.0, 0.0, 200.0, 1.0), LIMITS)
+    assert isinstance(ok, SetTipPositionRequest) and ok.p_base_m == (0.05, 0.0, 0.2)
+
+
+def test_perch_actions_and_their_checks() -> None:
+    assert parse_request(cmd(31012, 0), LIMITS) == PerchRequest(PerchAction.ABORT)
+    assert parse_request(cmd(31012, 2, math.nan), LIMITS) == PerchRequest(PerchAction.RELEASE)
+    assert parse_request(cmd(31012, 1, 1.5, 30, 90), LIMITS) == PerchRequest(
+        PerchAction.START, 1.5, 30.0, 90.0)
+    for bad, reason in [((3,), DenyReason.BAD_ENUM), ((1.5,), DenyReason.BAD_ENUM),
+                        ((1, 0.0, 30, 0), DenyReason.THRESHOLD_RANGE),
+                        ((1, 1.0, 120, 0), DenyReason.THETA_RANGE),
+                        ((1, math.nan, 30, 0), DenyReason.NOT_A_NUMBER)]:
+        result = parse_request(cmd(31012, *bad), LIMITS)
+        assert isinstance(result, Denial) and result.reason is reason, bad
+
+
+def test_mode_tare_and_gripper_requests() -> None:
+    assert parse_request(cmd(31014, 2), LIMITS) == ModeRequest(DriveMode.STOW)
+    assert isinstance(parse_request(cmd(31014, 7), LIMITS), Denial)
+    assert parse_request(cmd(31013), LIMITS) == TareRequest()
+    assert parse_request(cmd(211, 1, 1), LIMITS) == PerchRequest(PerchAction.START,
+                                                                 via_gripper=True)
+    assert parse_request(cmd(211, 1, 0), LIMITS) == PerchRequest(PerchAction.RELEASE,
+                                                                 via_gripper=True)
+
+
+# --- protocol over UDP ----------------------------------------------------------------------
+def test_every_command_is_acked_exactly_once_to_its_sender(bridge, gcs, handler) -> None:
+    sent = [(31010, (30, 45, 2)), (31011, (0, 0, 200, 1)), (31012, (0,)), (31013, ()),
+            (31014, (1,)), (211, (1, 1)), (512, (31010,)), (511, (250, 200000))]
+    for command, params in sent:
+        gcs.command_long(command, *params)
+    got = gcs.collect(0.5, {"COMMAND_ACK"})
+    assert sorted(a.command for a in got) == sorted(c for c, _ in sent)
+    assert all(a.result == CommandResult.ACCEPTED for a in got)
+    assert all((a.target_system, a.target_component) == (255, 190) for a in got)
+    assert len(handler.commands) == 6
+
+
+def test_command_int_is_handled_like_command_long(bridge, gcs, handler) -> None:
+    gcs.send(m.MAVLink_command_int_message(1, 191, 0, 31010, 0, 0, 20, -30, 1.5, 0, 0, 0, 0))
+    ack = gcs.wait_type("COMMAND_ACK")
+    assert ack.result == CommandResult.ACCEPTED
+    assert handler.commands == [SetConfigurationRequest(20.0, -30.0, 1.5)]
+
+
+def test_retransmitted_command_is_reacked_not_executed_twice(bridge, gcs, handler) -> None:
+    gcs.command_long(31013, confirmation=0)
+    gcs.command_long(31013, confirmation=1)
+    gcs.command_long(31013, confirmation=2)
+    got = acks(gcs, 31013, 0.5)
+    assert len(got) == 3 and all(a.result == CommandResult.ACCEPTED for a in got)
+    assert handler.commands == [TareRequest()]
+    assert bridge.status().commands["duplicates"] == 2
+
+
+def test_same_command_with_confirmation_zero_is_a_new_attempt(bridge, gcs, handler) -> None:
+    gcs.command_long(31013)
+    gcs.wait_type("COMMAND_ACK")
+    gcs.command_long(31013)
+    gcs.wait_type("COMMAND_ACK")
+    assert handler.commands == [TareRequest(), TareRequest()]
+
+
+def test_nan_parameter_is_denied_with_reason_and_no_motion(bridge, gcs, handler) -> None:
+    gcs.command_long(31010, math.nan, 0, 2)
+    ack = gcs.wait_type("COMMAND_ACK")
+    assert ack.result == CommandResult.DENIED
+    assert ack.result_param2 == DenyReason.NOT_A_NUMBER
+    assert handler.commands == []
+
+
+def test_out_of_range_theta_is_denied_and_explained(bridge, gcs, handler) -> None:
+    gcs.command_long(31010, 120, 0, 2)
+    ack = gcs.wait_type("COMMAND_ACK")
+    assert (ack.result, ack.result_param2) == (CommandResult.DENIED, DenyReason.THETA_RANGE)
+    text = gcs.wait_type("STATUSTEXT")
+    assert "theta" in text.text and handler.commands == []
+
+
+def test_long_action_reports_in_progress_then_final(bridge, gcs, handler) -> None:
+    handler.outcome = CommandOutcome.in_progress(0)
+    gcs.command_long(31010, 30, 0, 2)
+    first = gcs.wait_type("COMMAND_ACK")
+    assert (first.result, first.progress) == (CommandResult.IN_PROGRESS, 0)
+    action = handler.actions[0]
+    action.progress(50)
+    mid = gcs.wait_type("COMMAND_ACK")
+    assert (mid.result, mid.progress) == (CommandResult.IN_PROGRESS, 50)
+    action.finish(CommandResult.ACCEPTED)
+    final = gcs.wait_type("COMMAND_ACK")
+    assert (final.result, final.progress) == (CommandResult.ACCEPTED, 100)
+    action.progress(70)  # after the end: ignored
+    assert acks(gcs, 31010, 0.2) == []
+
+
+def test_retransmission_during_a_long_action_gets_its_progress(bridge, gcs, handler) -> None:
+    handler.outcome = CommandOutcome.in_progress(0)
+    gcs.command_long(31010, 30, 0, 2)
+    gcs.wait_type("COMMAND_ACK")
+    handler.actions[0].progress(40)
+    gcs.wait_type("COMMAND_ACK")
+    gcs.command_long(31010, 30, 0, 2, confirmation=1)
+    again = gcs.wait_type("COMMAND_ACK")
+    assert (again.result, again.progress) == (CommandResult.IN_PROGRESS, 40)
+    assert len(handler.commands) == 1
+
+
+def test_cancel_stops_a_running_action_with_final_cancelled(bridge, gcs, handler) -> None:
+    handler.outcome = CommandOutcome.in_progress(0)
+    gcs.command_long(31012, 1, 1.0, 30, 0)
+    gcs.wait_type("COMMAND_ACK")
+    gcs.send(m.MAVLink_command_cancel_message(1, 191, 31012))
+    final = gcs.wait_type("COMMAND_ACK")
+    assert (final.command, final.result) == (31012, CommandResult.CANCELLED)
+    assert handler.cancelled == [handler.actions[0]]
+    handler.actions[0].finish(CommandResult.ACCEPTED)  # too late: ignored
+    assert acks(gcs, 31012, 0.2) == []
+
+
+def test_cancel_refused_by_the_app_leaves_the_action_running(bridge, gcs, handler) -> None:
+    handler.outcome = CommandOutcome.in_progress(0)
+    handler.cancel_result = False
+    gcs.command_long(31010, 10, 0, 5)
+    gcs.wait_type("COMMAND_ACK")
+    gcs.send(m.MAVLink_command_cancel_message(1, 191, 31010))
+    assert acks(gcs, 31010, 0.3) == []
+    assert not handler.actions[0].finished
+
+
+def test_app_exception_becomes_failed_ack(bridge, gcs, handler) -> None:
+    def boom(request, action):
+        raise RuntimeError("servo bus down")
+    handler.on_command = boom  # type: ignore[method-assign]
+    gcs.command_long(31013)
+    ack = gcs.wait_type("COMMAND_ACK")
+    assert (ack.result, ack.result_param2) == (CommandResult.FAILED, DenyReason.INTERNAL)
+
+
+def test_unknown_command_to_our_component_is_unsupported(bridge, gcs) -> None:
+    gcs.command_long(400, 1)  # MAV_CMD_COMPONENT_ARM_DISARM
+    ack = gcs.wait_type("COMMAND_ACK")
+    assert (ack.command, ack.result) == (400, CommandResult.UNSUPPORTED)
+
+
+def test_broadcast_handles_our_commands_and_ignores_others(bridge, gcs, handler) -> None:
+    gcs.command_long(400, 1, target=(1, 0))
+    gcs.command_long(211, 1, 1, target=(1, 0))
+    gcs.command_long(31013, target=(0, 0))
+    got = gcs.collect(0.4, {"COMMAND_ACK"})
+    assert [a.command for a in got] == [31013]
+    assert handler.commands == [TareRequest()]
+
+
+def test_commands_for_other_components_or_systems_are_ignored(bridge, gcs, handler) -> None:
+    gcs.command_long(31013, target=(1, 1))
+    gcs.command_long(31013, target=(2, 191))
+    assert gcs.collect(0.3, {"COMMAND_ACK"}) == []
+    assert handler.commands == []
+
+
+def as_sender(gcs, system_id: int):
+    """The same socket, another commander (MAVLink routes by ids, not by address)."""
+    gcs.mav.srcSystem = system_id
+    return gcs
+
+
+def test_second_commander_is_rejected_while_first_holds_the_lock(bridge, gcs, handler) -> None:
+    gcs.command_long(31013)
+    assert gcs.wait_type("COMMAND_ACK").result == CommandResult.ACCEPTED
+    as_sender(gcs, 254).command_long(31013)
+    ack = gcs.wait_type("COMMAND_ACK")
+    assert (ack.result, ack.result_param2, ack.target_system) == (
+        CommandResult.TEMPORARILY_REJECTED, DenyReason.LOCKED, 254)
+    assert len(handler.commands) == 1
+
+
+def test_explicit_release_lets_another_commander_take_control(bridge, gcs, handler) -> None:
+    gcs.command_long(31015, 1)
+    assert gcs.wait_type("COMMAND_ACK").result == CommandResult.ACCEPTED
+    assert bridge.status().lock_holder == (255, 190)
+    gcs.command_long(31015, 0)
+    assert gcs.wait_type("COMMAND_ACK").result == CommandResult.ACCEPTED
+    as_sender(gcs, 254).command_long(31013)
+    assert gcs.wait_type("COMMAND_ACK").result == CommandResult.ACCEPTED
+    time.sleep(0.1)
+    assert bridge.status().lock_holder == (254, 190)
+
+
+def test_lock_is_released_when_its_holder_goes_silent(gcs, handler, tmp_path) -> None:
+    from mavlink_bridge.params import ParamStore
+
+    from .conftest import make_bridge
+    params = ParamStore(config_values={"mavlink.link_timeout_s": 0.5})
+    b = make_bridge(gcs, handler, tmp_path, params=params)
+    b.start()
+    try:
+        gcs.wait_type("HEARTBEAT")
+        gcs.command_long(31013)
+        gcs.wait_type("COMMAND_ACK")
+        time.sleep(0.8)  # the holder (255) says nothing for longer than LINK_TIMEOUT
+        gcs.wait_type("STATUSTEXT", pred=lambda t: "control released" in t.text)
+        as_sender(gcs, 254).command_long(31013)
+        assert gcs.wait_type("COMMAND_ACK").result == CommandResult.ACCEPTED
+    finally:
+        b.stop()
