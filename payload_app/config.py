@@ -64,22 +64,32 @@ class ServosConfig:
     control_rate_hz: float = _f(50.0, 1.0, 500.0)
     pretension_n: float = _f(0.5, 0.0, 20.0)
     max_tension_n: float = _f(15.0, 0.0, 100.0, lo_open=True)
-    stow_theta_deg: float = _f(0.0, 0.0, 180.0)
     move_time_default_s: float = _f(2.0, 0.0, 120.0, lo_open=True)
 
 
 @dataclass(frozen=True, slots=True)
 class ImuConfig:
-    """``[imu]``: the tip IMU. Mounting = R_tip_imu as roll/pitch/yaw (Z-Y'-X'', deg)."""
+    """``[imu]``: the tip IMU (keys as :class:`estimation.imu.ImuConfig` takes them).
+
+    Mounting rotations are yaw/pitch/roll (Z-Y'-X'', deg): ``imu_in_tip_ypr_deg`` the IMU on
+    the end disk, ``base_in_body_ypr_deg`` the arm base on the airframe (FRD),
+    ``imuworld_in_ned_ypr_deg`` the sensor's world frame in NED (heading offset).
+    """
 
     driver: Literal["bno08x-rvc", "bno08x-shtp", "emulated", "replay"] = "emulated"
     port: str = ""
-    baud: int = _f(115200, 9600, 4_000_000)
+    baud: int = _f(0, 0, 12_000_000)  # 0 = the driver's default (115200 RVC, 3000000 SH-2)
+    report: Literal["game-rotation-vector", "rotation-vector"] = "game-rotation-vector"
     rate_hz: float = _f(100.0, 1.0, 1000.0)
+    emulated_protocol: Literal["rvc", "shtp", "direct"] = "rvc"
     replay_file: str = ""  # CSV sample log (driver = "replay")
-    mount_roll_deg: float = _f(0.0, -180.0, 180.0)
-    mount_pitch_deg: float = _f(0.0, -90.0, 90.0)
-    mount_yaw_deg: float = _f(0.0, -180.0, 180.0)
+    replay_speed: float = _f(1.0, 0.0, 1e6)
+    reconnect_backoff_max_s: float = _f(2.0, 0.01, 60.0)
+    noise_deg: float = _f(0.0, 0.0, 90.0)  # emulated sensor's white orientation noise
+    calibration_file: str = ""  # frame calibration (JSON); overrides the *_ypr_deg keys
+    imu_in_tip_ypr_deg: tuple[float, ...] = _f((0.0, 0.0, 0.0), -360.0, 360.0)
+    base_in_body_ypr_deg: tuple[float, ...] = _f((0.0, 0.0, 0.0), -360.0, 360.0)
+    imuworld_in_ned_ypr_deg: tuple[float, ...] = _f((0.0, 0.0, 0.0), -360.0, 360.0)
 
 
 @dataclass(frozen=True, slots=True)
@@ -87,12 +97,16 @@ class EstimatorConfig:
     """``[estimator]``: tip-force estimation and contact detection."""
 
     kind: Literal["paper", "directional", "observer"] = "observer"
-    average_samples: int = _f(3, 1, 1000)
-    lowpass_cutoff_hz: float = _f(5.0, 0.0, 500.0, lo_open=True)
-    contact_threshold_n: float = _f(0.3, 0.0, 50.0, lo_open=True)
+    average_samples: int = _f(3, 1, 1000)  # paper/directional: readings averaged
+    imu_sigma_deg: float = _f(0.1, 0.0, 10.0)
+    unseen_sigma_n: float = _f(2.0, 0.0, 100.0)
+    prior: Literal["none", "gravity"] = "none"  # directional/observer force-direction prior
+    filter_cutoff_hz: float = _f(10.0, 0.1, 100.0)  # low-pass on the reported force
+    contact_threshold_n: float = _f(0.3, 0.0, 50.0, lo_open=True)  # ARM_CONT flag
     contact_debounce_s: float = _f(0.15, 0.0, 10.0)
     release_threshold_n: float = _f(0.15, 0.0, 50.0)
     valid_timeout_s: float = _f(1.0, 0.01, 60.0)
+    tare_samples: int = _f(50, 1, 10000)
 
 
 @dataclass(frozen=True, slots=True)
@@ -100,15 +114,21 @@ class MavlinkConfig:
     """``[mavlink]``: the link to the autopilot and our component's identity and telemetry."""
 
     connection: str = "udpout:127.0.0.1:14550"
+    baud: int = _f(921600, 1200, 12_000_000)  # serial connections without ",baud"
     system_id: int | Literal["auto"] = field(default="auto", metadata=_rng(1, 255))
     component_id: int = _f(191, 1, 255)
     signing_key_file: str = ""  # 32-byte key, or 64 hex chars; empty = signing off
-    allowed_commanders: tuple[str, ...] = ()  # "sysid:compid" ("255:*" allowed); empty = any
+    allowed_commanders: tuple[str, ...] = ()  # "sysid" or "sysid:compid"; empty = any
+    param_file: str = "params.json"  # parameters a GCS set, persisted; "" = not persisted
     heartbeat_rate_hz: float = _f(1.0, 0.1, 10.0)
-    force_rate_hz: float = _f(10.0, 0.0, 1000.0)  # DEBUG_VECT ARM_FORCE
-    state_rate_hz: float = _f(2.0, 0.0, 100.0)  # NAMED_VALUE_FLOAT ARM_*
-    attitude_rate_hz: float = _f(50.0, 1.0, 400.0)  # ATTITUDE_QUATERNION we request
-    autopilot_timeout_s: float = _f(3.0, 0.5, 60.0)
+    force_rate_hz: float = _f(10.0, 0.0, 200.0)  # DEBUG_VECT ARM_FORCE
+    angles_rate_hz: float = _f(2.0, 0.0, 50.0)  # NAMED_VALUE_FLOAT ARM_THETA/DELTA/FMAG
+    state_rate_hz: float = _f(1.0, 0.0, 50.0)  # NAMED_VALUE_FLOAT ARM_CONT/ARM_STATE
+    status_rate_hz: float = _f(1.0, 0.0, 50.0)  # ARM_STATUS (dialect)
+    force_on_sample: bool = False  # also send ARM_FORCE on every estimate (lowest latency)
+    attitude_rate_hz: float = _f(50.0, 1.0, 200.0)  # ATTITUDE_QUATERNION we request
+    link_timeout_s: float = _f(3.0, 0.5, 60.0)  # autopilot/GCS heartbeat silence = lost
+    max_move_time_s: float = _f(30.0, 0.1, 120.0)
     mission_refresh_s: float = _f(30.0, 0.0, 3600.0)  # 0 = only on change
 
 
@@ -116,12 +136,13 @@ class MavlinkConfig:
 class PerchConfig:
     """``[perch]``: the perching sequence (see :mod:`payload_app.perch`)."""
 
-    approach_theta_deg: float = _f(45.0, 0.0, 180.0)
-    approach_delta_deg: float = _f(0.0, -360.0, 360.0)
-    wrap_theta_deg: float = _f(80.0, 0.0, 180.0)  # bend to after contact (grip the bar)
+    approach_theta_deg: float = _f(30.0, 0.0, 180.0)
+    approach_delta_deg: float = _f(0.0, -180.0, 180.0)
+    grip_theta_deg: float = _f(80.0, 0.0, 180.0)  # bend to after contact (grip the bar)
+    contact_threshold_n: float = _f(0.5, 0.05, 20.0)  # default of ARM_PERCH / DO_GRIPPER
     move_time_s: float = _f(2.0, 0.0, 120.0, lo_open=True)
     deploy_timeout_s: float = _f(10.0, 0.1, 600.0)
-    approach_timeout_s: float = _f(60.0, 0.1, 3600.0)
+    timeout_s: float = _f(60.0, 1.0, 600.0)  # approach without contact gives up
     contact_timeout_s: float = _f(10.0, 0.1, 600.0)
     perched_timeout_s: float = _f(0.0, 0.0, 86400.0)  # 0 = until released
     release_timeout_s: float = _f(10.0, 0.1, 600.0)
@@ -143,6 +164,7 @@ class FailsafeConfig:
     force_limit_action: SafeAction = "limp"
     recovery_s: float = _f(2.0, 0.0, 600.0)  # cause absent this long -> failsafe cleared
     shutdown_action: Literal["stow", "limp"] = "stow"
+    shutdown_timeout_s: float = _f(5.0, 0.0, 60.0)
 
 
 @dataclass(frozen=True, slots=True)
@@ -154,7 +176,28 @@ class LogConfig:
     samples_csv: bool = True
     max_file_mb: float = _f(50.0, 0.01, 100_000.0)
     max_total_mb: float = _f(500.0, 0.01, 1_000_000.0)
-    sample_rate_hz: float = _f(0.0, 0.0, 1000.0)  # 0 = every IMU sample
+    flush_interval_s: float = _f(1.0, 0.05, 60.0)
+
+
+@dataclass(frozen=True, slots=True)
+class SimConfig:
+    """``[sim]``: the emulated world used with emulated servos/IMU (demo, tests, bench).
+
+    A horizontal bar (axis along base y) at ``bar_x_m``/``bar_z_m`` in the arm base frame when
+    the vehicle is at its hover point; when a perch reaches APPROACH the vehicle flies
+    ``approach_distance_m`` forward (base x) in ``approach_time_s``; on RELEASE it backs off.
+    The bar is a linear spring of ``bar_stiffness_n_per_m`` on penetration.
+    """
+
+    bar: bool = True
+    bar_x_m: float = _f(0.25, -2.0, 2.0)
+    bar_z_m: float = _f(0.10, -2.0, 2.0)
+    bar_radius_m: float = _f(0.015, 0.001, 0.5)
+    bar_stiffness_n_per_m: float = _f(40.0, 0.1, 1e5)
+    approach_distance_m: float = _f(0.12, 0.0, 5.0)
+    approach_time_s: float = _f(3.0, 0.1, 120.0)
+    wobble_deg: float = _f(1.0, 0.0, 20.0)
+    report_true_force: bool = True  # NAMED_VALUE_FLOAT SIM_FTRU (the plant's true force)
 
 
 @dataclass(frozen=True, slots=True)
@@ -169,6 +212,7 @@ class Config:
     perch: PerchConfig = field(default_factory=PerchConfig)
     failsafe: FailsafeConfig = field(default_factory=FailsafeConfig)
     log: LogConfig = field(default_factory=LogConfig)
+    sim: SimConfig = field(default_factory=SimConfig)
     source: str | None = None
 
 
@@ -180,6 +224,7 @@ SECTIONS: dict[str, type] = {
     "perch": PerchConfig,
     "failsafe": FailsafeConfig,
     "log": LogConfig,
+    "sim": SimConfig,
 }
 ALL_SECTIONS = ("arm", *SECTIONS)
 
@@ -230,11 +275,13 @@ def parse_config(
             sections["log"], directory=_resolve(base_dir, sections["log"].directory)
         )
         sections["imu"] = dataclasses.replace(
-            sections["imu"], replay_file=_resolve(base_dir, sections["imu"].replay_file)
+            sections["imu"], replay_file=_resolve(base_dir, sections["imu"].replay_file),
+            calibration_file=_resolve(base_dir, sections["imu"].calibration_file),
         )
         sections["mavlink"] = dataclasses.replace(
             sections["mavlink"],
             signing_key_file=_resolve(base_dir, sections["mavlink"].signing_key_file),
+            param_file=_resolve(base_dir, sections["mavlink"].param_file),
         )
     cfg = Config(arm=arm, source=source, **sections)
     _check_cross(cfg)
@@ -369,9 +416,6 @@ def _check_cross(cfg: Config) -> None:
     if s.driver == "dynamixel" and not s.port:
         raise ConfigError("servos.port", 'is required with driver = "dynamixel" (e.g. '
                           '"/dev/ttyUSB0" or "/dev/serial/by-id/usb-FTDI_...")')
-    if s.stow_theta_deg > cfg.arm.theta_max_deg:
-        raise ConfigError("servos.stow_theta_deg",
-                          f"must not exceed arm.theta_max_deg ({cfg.arm.theta_max_deg:g})")
     if s.pretension_n >= s.max_tension_n:
         raise ConfigError("servos.pretension_n",
                           f"must be below servos.max_tension_n ({s.max_tension_n:g} N)")
@@ -385,7 +429,7 @@ def _check_cross(cfg: Config) -> None:
         if not Path(imu.replay_file).is_file():
             raise ConfigError("imu.replay_file", f"no such file: {imu.replay_file}")
     p = cfg.perch
-    for key in ("approach_theta_deg", "wrap_theta_deg"):
+    for key in ("approach_theta_deg", "grip_theta_deg"):
         if getattr(p, key) > cfg.arm.theta_max_deg:
             raise ConfigError(f"perch.{key}",
                               f"must not exceed arm.theta_max_deg ({cfg.arm.theta_max_deg:g})")
@@ -394,10 +438,23 @@ def _check_cross(cfg: Config) -> None:
         raise ConfigError(
             "estimator.release_threshold_n",
             f"must be below estimator.contact_threshold_n ({e.contact_threshold_n:g} N)")
-    if cfg.failsafe.force_limit_n <= e.contact_threshold_n:
+    if cfg.failsafe.force_limit_n <= p.contact_threshold_n:
         raise ConfigError(
             "failsafe.force_limit_n",
-            f"must be above estimator.contact_threshold_n ({e.contact_threshold_n:g} N)")
+            f"must be above perch.contact_threshold_n ({p.contact_threshold_n:g} N)")
+    if e.release_threshold_n >= p.contact_threshold_n:
+        raise ConfigError(
+            "estimator.release_threshold_n",
+            f"must be below perch.contact_threshold_n ({p.contact_threshold_n:g} N)")
+    for key in ("imu_in_tip_ypr_deg", "base_in_body_ypr_deg", "imuworld_in_ned_ypr_deg"):
+        if len(getattr(imu, key)) != 3:
+            raise ConfigError(f"imu.{key}", "must be 3 numbers [yaw, pitch, roll] in degrees")
+    if imu.calibration_file and not Path(imu.calibration_file).is_file():
+        raise ConfigError("imu.calibration_file", f"no such file: {imu.calibration_file}")
+    if imu.driver == "bno08x-rvc" and imu.rate_hz > 100.0:
+        raise ConfigError("imu.rate_hz", "UART-RVC streams at 100 Hz; use at most 100")
+    if imu.driver == "bno08x-shtp" and imu.rate_hz > 400.0:
+        raise ConfigError("imu.rate_hz", "SH-2 reports at most 400 Hz")
     m = cfg.mavlink
     if not m.connection.strip():
         raise ConfigError("mavlink.connection", "must not be empty (e.g. "
@@ -415,15 +472,15 @@ def _check_cross(cfg: Config) -> None:
 
 
 def parse_commander(where: str, text: str) -> tuple[int, int | None]:
-    """``"255:190"`` → (255, 190); ``"255:*"`` → (255, None)."""
+    """``"255:190"`` → (255, 190); ``"255"`` or ``"255:*"`` → (255, None)."""
     parts = text.split(":")
     try:
-        if len(parts) != 2:
+        if len(parts) > 2:
             raise ValueError
         sysid = int(parts[0])
-        compid = None if parts[1] == "*" else int(parts[1])
+        compid = None if len(parts) == 1 or parts[1] == "*" else int(parts[1])
     except ValueError:
-        raise ConfigError(where, f'must look like "sysid:compid" or "sysid:*", got {text!r}') \
+        raise ConfigError(where, f'must look like "sysid:compid" or "sysid", got {text!r}') \
             from None
     if not 1 <= sysid <= 255 or (compid is not None and not 0 <= compid <= 255):
         raise ConfigError(where, f"ids must be in 1..255 (component 0..255), got {text!r}")

@@ -2,7 +2,7 @@
 
 Causes and when they are present:
 
-- ``heartbeat_lost``: no autopilot HEARTBEAT for ``mavlink.autopilot_timeout_s``;
+- ``heartbeat_lost``: no autopilot HEARTBEAT for ``mavlink.link_timeout_s``;
 - ``imu_stale``: no IMU sample for ``failsafe.imu_stale_s``;
 - ``servo_fault``: the servo bus reports a fault (hardware error, no reply, overload);
 - ``estimator_invalid``: the force estimate has been invalid for ``estimator.valid_timeout_s``;
@@ -61,7 +61,7 @@ class FailsafeSettings:
     def from_config(cls, cfg: object) -> FailsafeSettings:
         f = cfg.failsafe  # type: ignore[attr-defined]
         return cls(
-            heartbeat_timeout_s=cfg.mavlink.autopilot_timeout_s,  # type: ignore[attr-defined]
+            heartbeat_timeout_s=cfg.mavlink.link_timeout_s,  # type: ignore[attr-defined]
             imu_stale_s=f.imu_stale_s,
             estimator_invalid_s=cfg.estimator.valid_timeout_s,  # type: ignore[attr-defined]
             force_limit_n=f.force_limit_n,

@@ -75,14 +75,13 @@ class PerchSettings:
         return cls(
             approach_theta_rad=math.radians(p.approach_theta_deg),
             approach_delta_rad=math.radians(p.approach_delta_deg),
-            wrap_theta_rad=math.radians(p.wrap_theta_deg),
-            stow_theta_rad=math.radians(cfg.servos.stow_theta_deg),  # type: ignore[attr-defined]
-            contact_threshold_n=e.contact_threshold_n,
+            wrap_theta_rad=math.radians(p.grip_theta_deg),
+            contact_threshold_n=p.contact_threshold_n,
             contact_debounce_s=e.contact_debounce_s,
             release_threshold_n=e.release_threshold_n,
             move_time_s=p.move_time_s,
             deploy_timeout_s=p.deploy_timeout_s,
-            approach_timeout_s=p.approach_timeout_s,
+            approach_timeout_s=p.timeout_s,
             contact_timeout_s=p.contact_timeout_s,
             perched_timeout_s=p.perched_timeout_s,
             release_timeout_s=p.release_timeout_s,

@@ -128,8 +128,8 @@ def test_an_unknown_arm_key_is_named() -> None:
 
 def test_perch_angles_beyond_theta_max_are_refused() -> None:
     with pytest.raises(ConfigError) as e:
-        parse_config({"arm": {"theta_max_deg": 60.0}, "perch": {"wrap_theta_deg": 80.0}})
-    assert e.value.key == "perch.wrap_theta_deg"
+        parse_config({"arm": {"theta_max_deg": 60.0}, "perch": {"grip_theta_deg": 80.0}})
+    assert e.value.key == "perch.grip_theta_deg"
 
 
 def test_a_malformed_commander_is_named() -> None:

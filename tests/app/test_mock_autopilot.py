@@ -229,7 +229,7 @@ def test_a_cut_link_carries_nothing_until_restored(ap: MockAutopilot) -> None:
 def test_paused_heartbeats_stop_only_the_autopilots_own(ap: MockAutopilot) -> None:
     c = companion(ap)
     ap.pause_heartbeats()
-    time.sleep(0.05)
+    collect(c, 0.1)  # whatever was already on its way
     assert recv_until(c, "HEARTBEAT", 1.3, lambda m: m.get_srcComponent() == 1) is None
     ap.resume_heartbeats()
     assert recv_until(c, "HEARTBEAT", 1.0, lambda m: m.get_srcComponent() == 1) is not None

@@ -225,8 +225,7 @@ def test_a_failsafe_abort_leaves_the_arm_to_the_failsafe() -> None:
 def test_settings_come_from_the_config() -> None:
     from payload_app.config import parse_config
 
-    cfg = parse_config({"perch": {"approach_theta_deg": 30.0},
-                        "estimator": {"contact_threshold_n": 0.5}})
+    cfg = parse_config({"perch": {"approach_theta_deg": 30.0, "contact_threshold_n": 0.6}})
     s = PerchSettings.from_config(cfg)
     assert s.approach_theta_rad == pytest.approx(math.radians(30.0))
-    assert s.contact_threshold_n == 0.5
+    assert s.contact_threshold_n == 0.6
