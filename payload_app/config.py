@@ -183,18 +183,17 @@ class LogConfig:
 class SimConfig:
     """``[sim]``: the emulated world used with emulated servos/IMU (demo, tests, bench).
 
-    A horizontal bar (axis along base y) at ``bar_x_m``/``bar_z_m`` in the arm base frame when
-    the vehicle is at its hover point; when a perch reaches APPROACH the vehicle flies
-    ``approach_distance_m`` forward (base x) in ``approach_time_s``; on RELEASE it backs off.
-    The bar is a linear spring of ``bar_stiffness_n_per_m`` on penetration.
+    The perch is a vertical bar ahead of the arm, modelled as a plane ``x = bar_x_m`` in the
+    arm base frame (with the vehicle at its hover point) pushing back along −x with a linear
+    spring of ``bar_stiffness_n_per_m`` on penetration. When a perch reaches APPROACH the
+    vehicle flies ``approach_distance_m`` forward (base x) in ``approach_time_s``; on RELEASE
+    or ABORT it backs off again.
     """
 
     bar: bool = True
-    bar_x_m: float = _f(0.25, -2.0, 2.0)
-    bar_z_m: float = _f(0.10, -2.0, 2.0)
-    bar_radius_m: float = _f(0.015, 0.001, 0.5)
-    bar_stiffness_n_per_m: float = _f(40.0, 0.1, 1e5)
-    approach_distance_m: float = _f(0.12, 0.0, 5.0)
+    bar_x_m: float = _f(0.22, -2.0, 2.0)
+    bar_stiffness_n_per_m: float = _f(60.0, 0.1, 1e5)
+    approach_distance_m: float = _f(0.179, 0.0, 5.0)
     approach_time_s: float = _f(3.0, 0.1, 120.0)
     wobble_deg: float = _f(1.0, 0.0, 20.0)
     report_true_force: bool = True  # NAMED_VALUE_FLOAT SIM_FTRU (the plant's true force)

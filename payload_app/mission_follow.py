@@ -78,8 +78,8 @@ class PayloadCommand:
     hold_s: float | None = None
 
     def same_action(self, other: PayloadCommand) -> bool:
-        def eq(a: float, b: float) -> bool:
-            return (math.isnan(a) and math.isnan(b)) or abs(a - b) < 1e-3
+        def eq(a: float, b: float) -> bool:  # NaN = "not given": matches anything
+            return math.isnan(a) or math.isnan(b) or abs(a - b) < 1e-3
         return self.command == other.command and all(
             eq(a, b) for a, b in zip(self.params, other.params, strict=True))
 

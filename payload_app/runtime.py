@@ -1,0 +1,1246 @@
+"""The payload service: owns the parts, runs the loops, implements the MAVLink handler.
+
+Parts and their owners (one owner per piece of state):
+
+- servo bus + :class:`arm.controller.ArmController` — the controller's own thread at
+  ``servos.control_rate_hz``; everyone else only calls its thread-safe command methods;
+- IMU source, estimator, low-pass, contact flag, sample log — the **IMU loop** thread (one
+  estimate per IMU sample); it publishes the latest estimate under ``_est_lock``;
+- perch state machine, failsafe manager, mission follower, running command actions — the
+  **supervisor loop** at the control rate; command handlers (bridge thread) touch them only
+  under ``_lock``;
+- the MAVLink link, heartbeat (1 Hz), telemetry streams, params — the
+  :class:`mavlink_bridge.MavlinkBridge` I/O thread; ``telemetry_snapshot()`` reads published
+  values only;
+- the emulated world (servo emulator with the plant, IMU emulator, bar) when the drivers are
+  ``emulated``.
+
+Start-up order: logs → servos (bus configured, controller holding, arm stowed at rest) → IMU →
+estimator → MAVLink (heartbeats from now on, health BOOT; commands are TEMPORARILY_REJECTED
+until ready) → loops → tare of the unloaded arm → ready (ACTIVE). Shut-down (:meth:`stop`,
+called on SIGINT/SIGTERM by ``run``): stop accepting commands, abort a perch, finish or cancel
+the motion, stow or limp per ``failsafe.shutdown_action``, torque off, stop the loops, close the
+link and flush the logs.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import csv
+import dataclasses
+import io
+import logging
+import math
+import threading
+import time
+from collections import deque
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from arm.controller import ArmController, ControllerSnapshot, DriveFaultError, MotionState
+from arm.errors import ArmError, OutOfWorkspaceError, UnreachableError
+from arm.servo_bus import ServoBusError, open_servo_bus
+from arm.tendon_mapping import TendonMapping
+from estimation.calibration import FrameCalibration
+from estimation.estimators import ForceEstimate, ForceEstimator, ForceSample
+from estimation.force_errors import InvalidSampleError
+from estimation.frames import AttitudeBuffer, quat_wxyz_to_matrix, tip_orientation_in_base
+from estimation.imu import ImuConfig as ImuSourceConfig
+from estimation.imu import ImuSource, create_imu_source
+from mavlink_bridge.api import (
+    ActionReporter,
+    AttitudeSample,
+    CommandOutcome,
+    CommandRequest,
+    CommandResult,
+    DenyReason,
+    DriveMode,
+    Health,
+    Mission,
+    MissionCurrent,
+    ModeRequest,
+    PayloadHandlerBase,
+    PeerKind,
+    PerchAction,
+    PerchRequest,
+    SetConfigurationRequest,
+    SetTipPositionRequest,
+    TareRequest,
+    TelemetryState,
+)
+from mavlink_bridge.bridge import BridgeConfig, MavlinkBridge, Severity
+from mavlink_bridge.params import ParamStore
+from mavlink_bridge.security import Commander
+from payload_app.config import Config
+from payload_app.failsafe import (
+    MAV_STATE_CRITICAL,
+    MAV_STATE_EMERGENCY,
+    FailsafeCleared,
+    FailsafeManager,
+    FailsafeRaised,
+    FailsafeSettings,
+    HealthInputs,
+)
+from payload_app.log_files import RotatingLog, TlogWriter
+from payload_app.loop_stats import LoopStats
+from payload_app.mission_follow import (
+    CMD_ARM_MODE,
+    CMD_ARM_PERCH,
+    CMD_ARM_SET_CONFIGURATION,
+    CMD_ARM_SET_TIP_POSITION,
+    CMD_ARM_TARE,
+    MissionEntry,
+    MissionFollower,
+    PayloadCommand,
+)
+from payload_app.perch import PROGRESS as PERCH_PROGRESS
+from payload_app.perch import (
+    AbortPerch,
+    Hold,
+    Limp,
+    MoveTo,
+    Observation,
+    PerchMachine,
+    PerchOutput,
+    PerchRejected,
+    PerchSettings,
+    PerchState,
+    ReleasePerch,
+    StartPerch,
+    StateChanged,
+    StatusText,
+    Stow,
+)
+
+log = logging.getLogger("payload_app")
+
+
+class StartupError(RuntimeError):
+    """A part failed to start; the message says which and why."""
+
+
+# ------------------------------------------------------------------------------------------
+# Small pure helpers
+# ------------------------------------------------------------------------------------------
+class LowPass3:
+    """First-order low-pass on a 3-vector with a cut-off in Hz (time-step aware)."""
+
+    def __init__(self, cutoff_hz: float) -> None:
+        self.cutoff_hz = cutoff_hz
+        self._y: NDArray[np.float64] | None = None
+        self._t: float | None = None
+
+    def reset(self) -> None:
+        self._y = self._t = None
+
+    def __call__(self, t_s: float, x: NDArray[np.float64]) -> NDArray[np.float64]:
+        if self._y is None or self._t is None or t_s <= self._t:
+            self._y, self._t = np.array(x, dtype=float), t_s
+            return self._y.copy()
+        a = 1.0 - math.exp(-2.0 * math.pi * self.cutoff_hz * (t_s - self._t))
+        self._y = self._y + a * (np.asarray(x, dtype=float) - self._y)
+        self._t = t_s
+        return self._y.copy()
+
+
+class ContactFlag:
+    """Hysteresis + debounce on a force magnitude (the ARM_CONT flag)."""
+
+    def __init__(self, on_n: float, off_n: float, debounce_s: float) -> None:
+        self.on_n, self.off_n, self.debounce_s = on_n, off_n, debounce_s
+        self.contact = False
+        self._since: float | None = None
+
+    def update(self, t_s: float, force_n: float, valid: bool) -> bool:
+        if not valid or not math.isfinite(force_n):
+            self._since = None
+            return self.contact
+        want = force_n < self.off_n if self.contact else force_n >= self.on_n
+        if not want:
+            self._since = None
+            return self.contact
+        if self._since is None:
+            self._since = t_s
+        if t_s - self._since >= self.debounce_s:
+            self.contact = not self.contact
+            self._since = None
+        return self.contact
+
+
+def config_values_for_params(cfg: Config) -> dict[str, Any]:
+    """Our config, keyed as :data:`mavlink_bridge.params.PARAM_TABLE` names its config keys."""
+    return {
+        "arm.theta_max_deg": cfg.arm.theta_max_deg,
+        "mavlink.max_move_time_s": cfg.mavlink.max_move_time_s,
+        "estimator.kind": cfg.estimator.kind,
+        "estimator.contact_threshold_n": cfg.estimator.contact_threshold_n,
+        "estimator.filter_cutoff_hz": cfg.estimator.filter_cutoff_hz,
+        "perch.timeout_s": cfg.perch.timeout_s,
+        "perch.contact_threshold_n": cfg.perch.contact_threshold_n,
+        "perch.approach_theta_deg": cfg.perch.approach_theta_deg,
+        "perch.approach_delta_deg": cfg.perch.approach_delta_deg,
+        "perch.grip_theta_deg": cfg.perch.grip_theta_deg,
+        "mavlink.telemetry.force_hz": cfg.mavlink.force_rate_hz,
+        "mavlink.telemetry.angles_hz": cfg.mavlink.angles_rate_hz,
+        "mavlink.telemetry.state_hz": cfg.mavlink.state_rate_hz,
+        "mavlink.telemetry.status_hz": cfg.mavlink.status_rate_hz,
+        "mavlink.link_timeout_s": cfg.mavlink.link_timeout_s,
+        "mavlink.attitude_rate_hz": cfg.mavlink.attitude_rate_hz,
+    }
+
+
+def bridge_config(cfg: Config, connection: str | None = None) -> BridgeConfig:
+    m = cfg.mavlink
+    return BridgeConfig(
+        connection=connection or m.connection,
+        baud=m.baud,
+        system_id=None if m.system_id == "auto" else int(m.system_id),
+        component_id=m.component_id,
+        signing_key_file=Path(m.signing_key_file) if m.signing_key_file else None,
+        allowed_commanders=tuple(Commander.parse(c.replace(":*", "")) for c in
+                                 m.allowed_commanders),
+        heartbeat_hz=m.heartbeat_rate_hz,
+        download_mission=True,
+    )
+
+
+def estimator_options(cfg: Config) -> dict[str, Any]:
+    e = cfg.estimator
+    opts: dict[str, Any] = {"imu_sigma_deg": e.imu_sigma_deg, "unseen_sigma_n": e.unseen_sigma_n,
+                            "pretension_n": cfg.servos.pretension_n}
+    if e.kind in ("paper", "directional"):
+        opts["average_n"] = e.average_samples
+    if e.kind in ("directional", "observer") and e.prior != "none":
+        opts["prior"] = e.prior
+    return opts
+
+
+# ------------------------------------------------------------------------------------------
+# Running command actions
+# ------------------------------------------------------------------------------------------
+@dataclass
+class _MotionAction:
+    reporter: ActionReporter | None
+    motion_id: int
+    last_pct: int = -1
+
+
+@dataclass
+class _PerchAction:
+    reporter: ActionReporter | None
+    kind: str  # "start" or "release"
+    last_pct: int = -1
+
+
+class _NullReporter:
+    """For commands a mission item started: nobody to ACK."""
+
+    command_id = 0
+    sender = (0, 0)
+    finished = False
+
+    def progress(self, progress_pct: int) -> None:
+        return None
+
+    def finish(self, result: CommandResult, reason: DenyReason = DenyReason.NONE,
+               message: str = "") -> None:
+        return None
+
+
+@dataclass(frozen=True, slots=True)
+class EstimateState:
+    t_s: float
+    force_base_n: tuple[float, float, float]
+    fmag_n: float
+    valid: bool
+    reason: str
+    psi_measured: tuple[float, float]
+    contact: bool
+
+
+@dataclass(frozen=True, slots=True)
+class ServiceStatus:
+    """A snapshot for the live view and the demo's summary."""
+
+    t_s: float
+    ready: bool
+    health: Health
+    perch_state: PerchState
+    commanded_psi_deg: tuple[float, float]
+    measured_psi_deg: tuple[float, float] | None
+    force_base_n: tuple[float, float, float]
+    fmag_n: float
+    estimate_valid: bool
+    contact: bool
+    failsafe: str
+    autopilot_up: bool
+    gcs_up: bool
+    link: dict[str, int]
+    imu_samples: int
+    deadline_misses: dict[str, int]
+    true_force_n: float | None
+    last_text: str
+
+
+class PayloadService(PayloadHandlerBase):
+    """The whole service (see the module docstring).
+
+    Args:
+        cfg: the validated config.
+        connection: overrides ``mavlink.connection`` (the demo's mocked autopilot).
+        attitude_for_sim: in emulation, where the IMU emulator gets the vehicle attitude;
+            default: the latest attitude received from the autopilot.
+    """
+
+    def __init__(self, cfg: Config, *, connection: str | None = None,
+                 attitude_for_sim: Callable[[], NDArray[np.float64] | None] | None = None,
+                 clock: Callable[[], float] = time.monotonic) -> None:
+        self.cfg = cfg
+        self._connection = connection
+        self._clock = clock
+        self._t0 = clock()
+        self._lock = threading.RLock()
+        self._est_lock = threading.Lock()
+        self._stop = threading.Event()
+        self._ready = False
+        self._stopping = False
+        self.calibration = FrameCalibration.from_ypr_deg(
+            imuworld_in_ned_ypr_deg=cfg.imu.imuworld_in_ned_ypr_deg,
+            imu_in_tip_ypr_deg=cfg.imu.imu_in_tip_ypr_deg,
+            base_in_body_ypr_deg=cfg.imu.base_in_body_ypr_deg,
+        ) if not cfg.imu.calibration_file else FrameCalibration.from_imu_config(
+            ImuSourceConfig.from_mapping(self._imu_mapping()))
+        self.attitude = AttitudeBuffer(max_extrapolation_s=0.1, max_gap_s=0.5)
+        self._latest_attitude: NDArray[np.float64] | None = None
+        self._attitude_for_sim = attitude_for_sim
+        self.perch = PerchMachine(PerchSettings.from_config(cfg))
+        self.failsafe = FailsafeManager(FailsafeSettings.from_config(cfg))
+        self.follower = MissionFollower(
+            theta_max_deg=cfg.arm.theta_max_deg,
+            release_time_s=2.0 * cfg.perch.move_time_s + 1.0,
+            refresh_s=cfg.mavlink.mission_refresh_s)
+        self.lowpass = LowPass3(cfg.estimator.filter_cutoff_hz)
+        self.contact = ContactFlag(cfg.estimator.contact_threshold_n,
+                                   cfg.estimator.release_threshold_n,
+                                   cfg.estimator.contact_debounce_s)
+        self.mapping = TendonMapping(ids=tuple(cfg.servos.ids),
+                                     pulley_radius_m=cfg.servos.pulley_radius_m,
+                                     directions=tuple(cfg.servos.directions))
+        self.sim: Any = None
+        self.servo_emulator: Any = None
+        self.controller: ArmController | None = None
+        self._opened_bus: Any = None
+        self.imu: ImuSource | None = None
+        self.estimator: ForceEstimator | None = None
+        self.bridge: MavlinkBridge | None = None
+        self._tlog: TlogWriter | None = None
+        self._samples_log: RotatingLog | None = None
+        self._threads: list[threading.Thread] = []
+        self._estimate = EstimateState(0.0, (0.0, 0.0, 0.0), 0.0, False, "starting",
+                                       (0.0, 0.0), False)
+        self._last_valid_s: float | None = None
+        self._last_imu_s: float | None = None
+        self._tare_samples: deque[ForceSample] = deque(maxlen=cfg.estimator.tare_samples)
+        self._tared = False
+        self._tare_pending: ActionReporter | None = None
+        self._motion_action: _MotionAction | None = None
+        self._perch_action: _PerchAction | None = None
+        self._perch_motion_id: int | None = None
+        self._perch_motion_done = True
+        self._autopilot_up = False
+        self._autopilot_last_up_s: float | None = None
+        self._failsafe_action: str | None = None
+        self._servo_fault: str | None = None
+        self.imu_samples = 0
+        self.estimates = 0
+        self.messages_text: deque[str] = deque(maxlen=50)
+        self.contact_events: list[tuple[float, float]] = []  # (t since start, force)
+        self.peak_force_n = 0.0
+        self.perch_log: list[tuple[float, str, str]] = []  # (t, old, new)
+        period = 1.0 / cfg.servos.control_rate_hz
+        self.supervisor_stats = LoopStats("supervisor", period)
+        self.imu_stats = LoopStats("imu", 1.0 / cfg.imu.rate_hz)
+        self.on_perch_state: list[Callable[[PerchState], None]] = []
+        self.latency_probe: Callable[[float], None] | None = None  # bench: IMU sample t_host_s
+
+    # ------------------------------------------------------------------ config adapters
+    def _imu_mapping(self) -> dict[str, Any]:
+        i = self.cfg.imu
+        d = {f.name: getattr(i, f.name) for f in dataclasses.fields(i)}
+        for k in ("imu_in_tip_ypr_deg", "base_in_body_ypr_deg", "imuworld_in_ned_ypr_deg"):
+            d[k] = list(d[k])
+        return d
+
+    def now(self) -> float:
+        return self._clock() - self._t0
+
+    # ------------------------------------------------------------------ start-up
+    def start(self) -> None:
+        """Bring the parts up in order; raises :class:`StartupError` naming the part."""
+        try:
+            self._start_logs()
+            self._start_servos()
+            self._start_imu()
+            self._start_estimator()
+            self._start_mavlink()
+            self._start_loops()
+        except StartupError:
+            self.stop()
+            raise
+        except Exception as exc:
+            self.stop()
+            raise StartupError(f"start-up failed: {exc}") from exc
+
+    def _start_logs(self) -> None:
+        lc = self.cfg.log
+        mb = 1024 * 1024
+        try:
+            if lc.tlog:
+                self._tlog = TlogWriter(RotatingLog(
+                    lc.directory, "mavlink", "tlog", max_file_bytes=int(lc.max_file_mb * mb),
+                    max_total_bytes=int(lc.max_total_mb * mb)))
+            if lc.samples_csv:
+                self._samples_log = RotatingLog(
+                    lc.directory, "samples", "csv", max_file_bytes=int(lc.max_file_mb * mb),
+                    max_total_bytes=int(lc.max_total_mb * mb),
+                    header=_csv_line(sample_log_columns(self.cfg.arm.n_tendons)))
+        except OSError as exc:
+            raise StartupError(f"logs: cannot write to {lc.directory}: {exc.strerror}") from None
+
+    def _start_servos(self) -> None:
+        s = self.cfg.servos
+        plant = None
+        if s.driver == "emulated":
+            from payload_app.sim_world import SimWorld
+
+            self.sim = SimWorld(self.cfg.arm, self.mapping, self.cfg.sim, self.calibration,
+                                attitude=self._attitude_for_sim or self.latest_attitude)
+            plant = self.sim.plant
+        try:
+            self._opened_bus = open_servo_bus(s.driver, ids=tuple(s.ids), baud=(
+                1_000_000 if s.driver == "emulated" else s.baud), port=s.port, plant=plant)
+            self.servo_emulator = self._opened_bus.emulator
+            self.controller = ArmController(
+                self._opened_bus.bus, self.mapping, self.cfg.arm,
+                rate_hz=s.control_rate_hz, pretension_n=s.pretension_n,
+                stow_duration_s=s.move_time_default_s)
+            self.controller.start()
+        except (ServoBusError, ArmError, OSError, ValueError) as exc:
+            raise StartupError(f"servos: {exc}") from None
+        if self.sim is not None:
+            self.sim.start()
+        snap = self.controller.snapshot()
+        measured = snap.measured_psi
+        if measured is None or measured[0] > math.radians(1.0):
+            try:
+                motion = self.controller.stow(self.cfg.servos.move_time_default_s)
+                self.controller.wait_motion(motion.motion_id, 30.0)
+            except (ArmError, ServoBusError, TimeoutError) as exc:
+                raise StartupError(f"servos: cannot bring the arm to rest: {exc}") from None
+
+    def _start_imu(self) -> None:
+        trajectory = self.sim.imu_orientation if self.sim is not None else None
+        try:
+            self.imu = create_imu_source(ImuSourceConfig.from_mapping(self._imu_mapping()),
+                                         trajectory=trajectory)
+        except Exception as exc:
+            raise StartupError(f"imu: {exc}") from None
+
+    def _start_estimator(self) -> None:
+        try:
+            self.estimator = ForceEstimator.create(self.cfg.estimator.kind, self.cfg.arm,
+                                                   **estimator_options(self.cfg))
+        except Exception as exc:
+            raise StartupError(f"estimator: {exc}") from None
+
+    def _start_mavlink(self) -> None:
+        m = self.cfg.mavlink
+        try:
+            store = ParamStore(path=Path(m.param_file) if m.param_file else None,
+                               config_values=config_values_for_params(self.cfg))
+            for w in store.warnings:
+                log.warning("%s", w)
+            self.bridge = MavlinkBridge(bridge_config(self.cfg, self._connection), self, store,
+                                        arm=self.cfg.arm)
+        except Exception as exc:
+            raise StartupError(f"mavlink: {exc}") from None
+        if self._tlog is not None:
+            # The link writes every packet in and out to its tlog writer; ours rotates and
+            # bounds the disk use (same write(packet, t_unix_s=None)/close() interface).
+            self.bridge.link._tlog = self._tlog  # type: ignore[assignment]
+        try:
+            self.bridge.start()
+        except Exception as exc:
+            raise StartupError(f"mavlink: cannot open {m.connection}: {exc}") from None
+
+    def _start_loops(self) -> None:
+        for name, target in (("imu-loop", self._imu_loop), ("supervisor", self._supervisor_loop)):
+            t = threading.Thread(target=target, name=name, daemon=True)
+            t.start()
+            self._threads.append(t)
+
+    # ------------------------------------------------------------------ shut-down
+    def stop(self) -> None:
+        """Safe stop (idempotent): see the module docstring."""
+        with self._lock:
+            if self._stopping:
+                return
+            self._stopping = True
+            self._ready = False
+            with contextlib.suppress(Exception):
+                if self.perch.busy:
+                    self._apply_perch(self.perch.handle(AbortPerch("shutdown", action="none"),
+                                                        self.now()))
+            for act in (self._motion_action, self._perch_action):
+                if act is not None and act.reporter is not None:
+                    act.reporter.finish(CommandResult.CANCELLED, message="shutting down")
+        self._stop.set()
+        for t in self._threads:
+            t.join(timeout=3.0)
+        if self.controller is not None:
+            stow = self.cfg.failsafe.shutdown_action == "stow"
+            with contextlib.suppress(Exception):
+                self.controller.shutdown(stow_first=stow,
+                                         timeout_s=self.cfg.failsafe.shutdown_timeout_s)
+        if self._opened_bus is not None and self._opened_bus.emulator is not None:
+            with contextlib.suppress(Exception):
+                self._opened_bus.emulator.stop()
+        if self.sim is not None:
+            self.sim.stop()
+        if self.imu is not None:
+            with contextlib.suppress(Exception):
+                self.imu.close()
+        if self.bridge is not None:
+            with contextlib.suppress(Exception):
+                self.bridge.send_statustext("payload shutting down", Severity.NOTICE)
+                time.sleep(0.05)
+            with contextlib.suppress(Exception):
+                self.bridge.stop()
+        for f in (self._samples_log, self._tlog):
+            if f is not None:
+                with contextlib.suppress(Exception):
+                    f.close()
+
+    # ------------------------------------------------------------------ IMU loop
+    def _imu_loop(self) -> None:
+        assert self.imu is not None and self.estimator is not None
+        flush_every = self.cfg.log.flush_interval_s
+        next_flush = self._clock() + flush_every
+        expected = self.imu_stats.period_s
+        last_t: float | None = None
+        while not self._stop.is_set():
+            try:
+                samples = self.imu.read(timeout_s=0.05)
+            except Exception as exc:  # a source must not kill the loop
+                log.warning("imu read failed: %s", exc)
+                time.sleep(0.05)
+                continue
+            for ev in self.imu.drain_events():
+                self._text(f"IMU: {ev}"[:50], Severity.WARNING)
+            for sample in samples:
+                started = self._clock()
+                self._process_sample(sample)
+                done = self._clock()
+                sched = sample.t_host_s if last_t is None else max(sample.t_host_s,
+                                                                   last_t + expected)
+                self.imu_stats.record(min(sched, started), started, done)
+                last_t = sample.t_host_s
+            now = self._clock()
+            if now >= next_flush:
+                next_flush = now + flush_every
+                for f in (self._samples_log, self._tlog):
+                    if f is not None:
+                        with contextlib.suppress(Exception):
+                            f.flush()
+
+    def _process_sample(self, sample: Any) -> None:
+        assert self.estimator is not None and self.controller is not None
+        self.imu_samples += 1
+        self._last_imu_s = sample.t_host_s
+        tip = tip_orientation_in_base(sample, self.attitude, self.calibration)
+        try:
+            snap = self.controller.snapshot()
+        except DriveFaultError:
+            return
+        aq = self.attitude.query(sample.t_host_s)
+        R_ned_base = (quat_wxyz_to_matrix(aq.q_ned_body_wxyz) @ self.calibration.R_body_base
+                      if aq.q_ned_body_wxyz is not None else np.eye(3))
+        est: ForceEstimate | None = None
+        reason = tip.reason
+        fs: ForceSample | None = None
+        if tip.valid:
+            try:
+                fs = ForceSample.make(
+                    sample.t_host_s, R_ned_base @ tip.R_base_tip, snap.commanded_psi,
+                    R_world_base=R_ned_base,
+                    tensions_n=snap.tensions_n,
+                    q_actuator_m=snap.commanded_tendon_displacements_m)
+                est = self.estimator.update(fs)
+            except (InvalidSampleError, ValueError, FloatingPointError) as exc:
+                reason = f"estimator: {exc}"
+                est = None
+        if est is not None and not est.valid:
+            reason = est.reason
+        if est is not None and est.valid:
+            f = self.lowpass(sample.t_host_s, est.force_base_n)
+        else:
+            f = np.array(self._estimate.force_base_n)
+        fmag = float(np.linalg.norm(f))
+        ok = est is not None and est.valid
+        contact = self.contact.update(sample.t_host_s, fmag, ok)
+        psi_m = (tuple(float(v) for v in est.psi_measured) if est is not None
+                 else self._estimate.psi_measured)
+        state = EstimateState(sample.t_host_s, (float(f[0]), float(f[1]), float(f[2])), fmag,
+                              ok, "" if ok else reason, psi_m, contact)  # type: ignore[arg-type]
+        with self._est_lock:
+            self._estimate = state
+            if ok:
+                self._last_valid_s = sample.t_host_s
+        self.estimates += 1
+        if fs is not None and not snap.motion_active and self.perch.state is PerchState.IDLE:
+            self._tare_samples.append(fs)
+        if fs is not None and self._samples_log is not None:
+            with contextlib.suppress(Exception):
+                self._samples_log.write(_csv_line(sample_log_row(
+                    fs, state, self.perch.state, self.cfg.arm.n_tendons)))
+        if self.bridge is not None and self.cfg.mavlink.force_on_sample and self._ready:
+            self.bridge.send_force_now(self.telemetry_snapshot())
+        if self.latency_probe is not None:
+            self.latency_probe(sample.t_host_s)
+
+    # ------------------------------------------------------------------ supervisor loop
+    def _supervisor_loop(self) -> None:
+        period = self.supervisor_stats.period_s
+        next_t = self._clock()
+        while not self._stop.is_set():
+            started = self._clock()
+            try:
+                self._supervise()
+            except Exception:
+                log.exception("supervisor tick failed")
+            done = self._clock()
+            self.supervisor_stats.record(next_t, started, done)
+            next_t += period
+            if done - next_t > period:
+                next_t = done  # far behind: resynchronise rather than burst
+            delay = next_t - self._clock()
+            if delay > 0:
+                self._stop.wait(delay)
+
+    def _supervise(self) -> None:
+        assert self.controller is not None
+        now_abs = self._clock()
+        now = now_abs - self._t0
+        snap = self.controller.snapshot()
+        with self._est_lock:
+            est = self._estimate
+            last_valid = self._last_valid_s
+        with self._lock:
+            if not self._tared:
+                self._try_initial_tare()
+            if self._tare_pending is not None:
+                self._finish_tare()
+            self._update_failsafes(now_abs, now, snap, est, last_valid)
+            motion_done = self._perch_motion_finished(snap)
+            if est.fmag_n > self.peak_force_n and self.perch.state in (
+                    PerchState.CONTACT, PerchState.PERCHED):
+                self.peak_force_n = est.fmag_n
+            outputs = self.perch.update(now, Observation(est.fmag_n, est.valid, motion_done))
+            self._apply_perch(outputs)
+            self._report_motion_action(snap)
+            self._report_perch_action()
+
+    # ------------------------------------------------------------------ tare
+    def _try_initial_tare(self) -> None:
+        if len(self._tare_samples) >= self._tare_samples.maxlen:  # type: ignore[operator]
+            assert self.estimator is not None
+            try:
+                self.estimator.tare(list(self._tare_samples))
+            except InvalidSampleError:
+                return
+            self._tared = True
+            self.lowpass.reset()
+            self._ready = True
+            self._text("Arm ready: tared, holding", Severity.INFO)
+
+    def _finish_tare(self) -> None:
+        assert self.estimator is not None and self._tare_pending is not None
+        if len(self._tare_samples) < max(3, (self._tare_samples.maxlen or 3) // 2):
+            return
+        try:
+            self.estimator.tare(list(self._tare_samples))
+            self.lowpass.reset()
+            self._tare_pending.finish(CommandResult.ACCEPTED)
+            self._text("Force estimate tared", Severity.INFO)
+        except InvalidSampleError as exc:
+            self._tare_pending.finish(CommandResult.FAILED, DenyReason.INTERNAL, str(exc))
+        self._tare_pending = None
+
+    # ------------------------------------------------------------------ failsafes
+    def _update_failsafes(self, now_abs: float, now: float, snap: ControllerSnapshot,
+                          est: EstimateState, last_valid: float | None) -> None:
+        up = self.bridge.status().autopilot_up if self.bridge is not None else False
+        timeout = self.failsafe.settings.heartbeat_timeout_s
+        if up:
+            self._autopilot_last_up_s = now_abs
+            ap_age = 0.0
+        elif self._autopilot_last_up_s is None:
+            ap_age = now_abs - self._t0  # never heard since start
+        else:
+            # the bridge declares the link lost after LINK_TIMEOUT of silence already
+            ap_age = now_abs - self._autopilot_last_up_s + timeout
+        self._autopilot_up = up
+        imu_age = now_abs - self._last_imu_s if self._last_imu_s is not None else now
+        est_invalid = 0.0 if est.valid else (
+            now_abs - last_valid if last_valid is not None else now)
+        if not self._tared:
+            est_invalid = 0.0  # still starting; not a fault yet
+        fault = None
+        for h in snap.servo_health.values():
+            if not h.ok:
+                what = ", ".join(h.hardware_error_names) if h.hardware_error else "not answering"
+                fault = f"servo {h.servo_id}: {what}"
+                break
+        self._servo_fault = fault
+        events = self.failsafe.update(HealthInputs(now, ap_age, imu_age, est_invalid,
+                                                   est.fmag_n if est.valid else 0.0, fault))
+        for ev in events:
+            if isinstance(ev, FailsafeRaised):
+                self._text(ev.text, Severity.CRITICAL)
+            elif isinstance(ev, FailsafeCleared):
+                self._text(ev.text, Severity.NOTICE)
+        action = self.failsafe.action
+        if action != self._failsafe_action:
+            self._apply_failsafe_action(action, now)
+            self._failsafe_action = action
+
+    def _apply_failsafe_action(self, action: str | None, now: float) -> None:
+        assert self.controller is not None
+        previous = self._failsafe_action
+        try:
+            if action is None:
+                # recovered: a frozen perch resumes; a limp/stowed arm holds where it is
+                if self.perch.frozen:
+                    self.perch.thaw(now)
+                if previous in ("limp", "stow"):
+                    self.controller.hold()
+                return
+            self._cancel_motion_action("failsafe")
+            if action == "hold":
+                self.perch.freeze(now)
+                self.controller.hold()
+                return
+            if self.perch.busy:
+                self._apply_perch(self.perch.handle(AbortPerch(f"failsafe {action}",
+                                                               action="none"), now))
+            if action == "stow":
+                self.controller.stow()
+            else:
+                self.controller.limp()
+        except (ArmError, ServoBusError) as exc:
+            self._text(f"Failsafe action {action} failed: {exc}"[:50], Severity.ERROR)
+            with contextlib.suppress(Exception):
+                self.controller.limp()
+
+    # ------------------------------------------------------------------ perch plumbing
+    def _perch_motion_finished(self, snap: ControllerSnapshot) -> bool:
+        if self._perch_motion_id is None:
+            return self._perch_motion_done
+        m = snap.motion
+        if m is not None and m.motion_id == self._perch_motion_id:
+            if m.finished:
+                self._perch_motion_done = m.state is MotionState.DONE
+                self._perch_motion_id = None
+                return self._perch_motion_done
+            return False
+        if m is not None and m.motion_id > self._perch_motion_id:
+            self._perch_motion_id = None
+            self._perch_motion_done = False
+        return False
+
+    def _apply_perch(self, outputs: list[PerchOutput]) -> None:
+        assert self.controller is not None
+        for out in outputs:
+            try:
+                if isinstance(out, MoveTo):
+                    st = self.controller.set_configuration(out.theta_rad, out.delta_rad,
+                                                           out.duration_s)
+                    self._perch_motion_id, self._perch_motion_done = st.motion_id, False
+                elif isinstance(out, Stow):
+                    st = self.controller.stow(out.duration_s)
+                    self._perch_motion_id, self._perch_motion_done = st.motion_id, False
+                elif isinstance(out, Hold):
+                    self.controller.hold()
+                    self._perch_motion_id, self._perch_motion_done = None, True
+                elif isinstance(out, Limp):
+                    self.controller.limp()
+                    self._perch_motion_id, self._perch_motion_done = None, True
+                elif isinstance(out, StatusText):
+                    self._text(out.text, out.severity)
+                elif isinstance(out, StateChanged):
+                    self.perch_log.append((self.now(), out.old.name, out.new.name))
+                    if out.new is PerchState.CONTACT and self.perch.contact_force_n is not None:
+                        self.contact_events.append((self.now(), self.perch.contact_force_n))
+                    if self.sim is not None:
+                        self.sim.on_perch_state(out.new.name)
+                    for cb in list(self.on_perch_state):
+                        with contextlib.suppress(Exception):
+                            cb(out.new)
+            except (ArmError, ServoBusError) as exc:
+                self._text(f"Perch: arm command failed: {exc}"[:50], Severity.ERROR)
+                self._perch_motion_id, self._perch_motion_done = None, False
+
+    def _report_perch_action(self) -> None:
+        act = self._perch_action
+        if act is None or act.reporter is None:
+            return
+        st = self.perch.state
+        pct = PERCH_PROGRESS.get(st, act.last_pct)
+        if act.kind == "start":
+            if st is PerchState.PERCHED:
+                act.reporter.finish(CommandResult.ACCEPTED)
+                self._perch_action = None
+                return
+            if st in (PerchState.ABORT, PerchState.IDLE, PerchState.RELEASE, PerchState.STOW):
+                act.reporter.finish(CommandResult.FAILED, DenyReason.NONE,
+                                    f"perch ended in {st.name}")
+                self._perch_action = None
+                return
+        elif st is PerchState.IDLE:
+            act.reporter.finish(CommandResult.ACCEPTED)
+            self._perch_action = None
+            return
+        elif st is PerchState.ABORT:
+            act.reporter.finish(CommandResult.FAILED, DenyReason.NONE, "release aborted")
+            self._perch_action = None
+            return
+        if pct != act.last_pct and pct < 100:
+            act.last_pct = pct
+            act.reporter.progress(pct)
+
+    def _report_motion_action(self, snap: ControllerSnapshot) -> None:
+        act = self._motion_action
+        if act is None:
+            return
+        m = snap.motion
+        if m is None or m.motion_id < act.motion_id:
+            return
+        if m.motion_id > act.motion_id:
+            if act.reporter is not None:
+                act.reporter.finish(CommandResult.CANCELLED, message="superseded")
+            self._motion_action = None
+            return
+        if m.finished:
+            if act.reporter is not None:
+                result = {MotionState.DONE: CommandResult.ACCEPTED,
+                          MotionState.CANCELLED: CommandResult.CANCELLED}.get(
+                              m.state, CommandResult.FAILED)
+                act.reporter.finish(result, message=m.message)
+            self._motion_action = None
+            return
+        pct = int(m.progress * 100)
+        if act.reporter is not None and pct // 10 != act.last_pct // 10 and pct < 100:
+            act.last_pct = pct
+            act.reporter.progress(pct)
+
+    def _cancel_motion_action(self, why: str) -> None:
+        act = self._motion_action
+        if act is not None:
+            if act.reporter is not None:
+                act.reporter.finish(CommandResult.CANCELLED, message=why)
+            self._motion_action = None
+
+    # ------------------------------------------------------------------ messages
+    def _text(self, text: str, severity: int = Severity.INFO) -> None:
+        self.messages_text.append(text)
+        log.info("%s", text)
+        if self.bridge is not None:
+            self.bridge.send_statustext(text, int(severity))
+
+    # ------------------------------------------------------------------ PayloadHandler
+    def on_command(self, request: CommandRequest, action: ActionReporter) -> CommandOutcome:
+        cmd = _as_payload_command(request)
+        with self._lock:
+            if cmd is not None and self.follower.is_duplicate(cmd, self.now()):
+                return CommandOutcome.accepted()  # PX4 re-sent a mission item we already ran
+            return self._execute(request, action)
+
+    def _execute(self, request: CommandRequest, action: ActionReporter | None
+                 ) -> CommandOutcome:
+        assert self.controller is not None
+        if not self._ready:
+            return CommandOutcome.rejected(DenyReason.NOT_READY,
+                                           "starting up" if not self._stopping else "stopping")
+        now = self.now()
+        in_failsafe = self.failsafe.action is not None
+        if isinstance(request, ModeRequest):
+            return self._mode(request, action, now)
+        if in_failsafe and not (isinstance(request, PerchRequest)
+                                and request.action is PerchAction.ABORT):
+            return CommandOutcome.denied(DenyReason.FAILSAFE,
+                                         f"failsafe active: {self.failsafe.describe()}")
+        if isinstance(request, SetConfigurationRequest | SetTipPositionRequest):
+            if self.perch.busy:
+                return CommandOutcome.denied(DenyReason.BUSY,
+                                             f"perching ({self.perch.state.name})")
+            try:
+                if isinstance(request, SetConfigurationRequest):
+                    cur = self.controller.snapshot().commanded_psi
+                    th = request.theta_deg
+                    dl = request.delta_deg
+                    theta = math.radians(th) if math.isfinite(th) else cur[0]
+                    delta = math.radians(dl) if math.isfinite(dl) else cur[1]
+                    t = request.move_time_s if math.isfinite(request.move_time_s) else \
+                        self.cfg.servos.move_time_default_s
+                    st = self.controller.set_configuration(theta, delta, t)
+                else:
+                    st = self.controller.set_tip_position(request.p_base_m, request.move_time_s)
+            except UnreachableError as exc:
+                return CommandOutcome.denied(DenyReason.UNREACHABLE, str(exc))
+            except OutOfWorkspaceError as exc:
+                return CommandOutcome.denied(DenyReason.THETA_RANGE, str(exc))
+            except DriveFaultError as exc:
+                return CommandOutcome.denied(DenyReason.FAULT, str(exc))
+            except ArmError as exc:
+                return CommandOutcome.denied(DenyReason.WORKSPACE, str(exc))
+            self._cancel_motion_action("superseded")
+            self._motion_action = _MotionAction(action, st.motion_id)
+            return CommandOutcome.in_progress(0)
+        if isinstance(request, PerchRequest):
+            return self._perch_command(request, action, now)
+        if isinstance(request, TareRequest):
+            if self.perch.busy:
+                return CommandOutcome.denied(DenyReason.WRONG_STATE, "perching: not unloaded")
+            self._tare_samples.clear()
+            self._tare_pending = action if action is not None else _NullReporter()
+            return CommandOutcome.in_progress(0)
+        return CommandOutcome(CommandResult.UNSUPPORTED)
+
+    def _perch_command(self, request: PerchRequest, action: ActionReporter | None,
+                       now: float, hold_s: float | None = None) -> CommandOutcome:
+        if request.action is PerchAction.ABORT:
+            try:
+                self._apply_perch(self.perch.handle(AbortPerch("abort command"), now))
+            except PerchRejected as exc:
+                return CommandOutcome.denied(DenyReason.WRONG_STATE, str(exc))
+            if self._perch_action is not None and self._perch_action.reporter is not None:
+                self._perch_action.reporter.finish(CommandResult.CANCELLED, message="aborted")
+            self._perch_action = None
+            return CommandOutcome.accepted()
+        try:
+            if request.action is PerchAction.START:
+                if self._motion_action is not None:
+                    self._cancel_motion_action("perch started")
+                ev = StartPerch(
+                    contact_threshold_n=request.contact_threshold_n,
+                    approach_theta_rad=_rad_or_none(request.approach_theta_deg),
+                    approach_delta_rad=_rad_or_none(request.approach_delta_deg),
+                    hold_s=hold_s,
+                    source="gripper" if request.via_gripper else "command")
+                outputs = self.perch.handle(ev, now)
+                kind = "start"
+            else:
+                outputs = self.perch.handle(ReleasePerch(), now)
+                kind = "release"
+        except PerchRejected as exc:
+            return CommandOutcome.denied(DenyReason.WRONG_STATE, str(exc))
+        self._apply_perch(outputs)
+        if self._perch_action is not None and self._perch_action.reporter is not None:
+            self._perch_action.reporter.finish(CommandResult.CANCELLED, message="superseded")
+        self._perch_action = _PerchAction(action, kind)
+        return CommandOutcome.in_progress(PERCH_PROGRESS.get(self.perch.state, 0))
+
+    def _mode(self, request: ModeRequest, action: ActionReporter | None, now: float
+              ) -> CommandOutcome:
+        assert self.controller is not None
+        if self.perch.busy and request.mode is not DriveMode.HOLD:
+            self._apply_perch(self.perch.handle(AbortPerch("mode command", action="none"), now))
+        try:
+            if request.mode is DriveMode.LIMP:
+                self._cancel_motion_action("limp")
+                self.controller.limp()
+                return CommandOutcome.accepted()
+            if request.mode is DriveMode.HOLD:
+                self._cancel_motion_action("hold")
+                if self.perch.busy:
+                    self.perch.freeze(now)
+                self.controller.hold()
+                return CommandOutcome.accepted()
+            st = self.controller.stow()
+        except DriveFaultError as exc:
+            return CommandOutcome.denied(DenyReason.FAULT, str(exc))
+        except (ArmError, ServoBusError) as exc:
+            return CommandOutcome.failed(DenyReason.INTERNAL, str(exc))
+        self._cancel_motion_action("stow")
+        self._motion_action = _MotionAction(action, st.motion_id)
+        return CommandOutcome.in_progress(0)
+
+    def on_cancel(self, action: ActionReporter) -> bool:
+        assert self.controller is not None
+        with self._lock:
+            if self._motion_action is not None and self._motion_action.reporter is action:
+                self.controller.hold()
+                self._motion_action = None
+                return True
+            if self._perch_action is not None and self._perch_action.reporter is action:
+                with contextlib.suppress(PerchRejected):
+                    self._apply_perch(self.perch.handle(AbortPerch("cancelled"), self.now()))
+                self._perch_action = None
+                return True
+            if self._tare_pending is action:
+                self._tare_pending = None
+                return True
+        return False
+
+    def telemetry_snapshot(self) -> TelemetryState:
+        with self._est_lock:
+            est = self._estimate
+        psi = est.psi_measured
+        snap_psi: tuple[float, float] | None = None
+        if self.controller is not None:
+            with contextlib.suppress(DriveFaultError):
+                snap_psi = self.controller.snapshot().measured_psi
+        if snap_psi is None:
+            snap_psi = psi
+        return TelemetryState(
+            force_base_n=est.force_base_n,
+            theta_deg=math.degrees(psi[0]),
+            delta_deg=math.degrees(psi[1]),
+            fmag_n=est.fmag_n,
+            contact=est.contact,
+            perch_state=int(self.perch.state),
+            health=self.health,
+        )
+
+    @property
+    def health(self) -> Health:
+        if not self._ready:
+            return Health.BOOT
+        status = self.failsafe.system_status
+        if status == MAV_STATE_EMERGENCY:
+            return Health.EMERGENCY
+        if status == MAV_STATE_CRITICAL:
+            return Health.CRITICAL
+        return Health.ACTIVE
+
+    def on_param_changed(self, name: str, value: float) -> bool:
+        with self._lock:
+            s = self.perch.settings
+            if name == "ARM_THETA_MAX":
+                return value <= self.cfg.arm.theta_max_deg + 1e-9
+            if name == "EST_KIND":
+                if self.perch.busy:
+                    return False
+                kind = ("paper", "directional", "observer")[int(value)]
+                cfg = dataclasses.replace(self.cfg, estimator=dataclasses.replace(
+                    self.cfg.estimator, kind=kind))
+                try:
+                    est = ForceEstimator.create(kind, self.cfg.arm, **estimator_options(cfg))
+                    if self._tare_samples:
+                        est.tare(list(self._tare_samples))
+                except Exception:
+                    return False
+                self.estimator = est
+                self.lowpass.reset()
+            elif name == "EST_CONT_THR":
+                if value <= self.contact.off_n:
+                    return False
+                self.contact.on_n = value
+            elif name == "EST_FILT_HZ":
+                self.lowpass.cutoff_hz = value
+            elif name == "PERCH_TIMEOUT":
+                self.perch.settings = dataclasses.replace(s, approach_timeout_s=value)
+            elif name == "PERCH_CONT_THR":
+                if value >= self.failsafe.settings.force_limit_n:
+                    return False
+                self.perch.settings = dataclasses.replace(s, contact_threshold_n=value)
+            elif name in ("PERCH_APPR_TH", "PERCH_GRIP_TH"):
+                if value > self.cfg.arm.theta_max_deg:
+                    return False
+                key = "approach_theta_rad" if name == "PERCH_APPR_TH" else "wrap_theta_rad"
+                self.perch.settings = dataclasses.replace(s, **{key: math.radians(value)})
+            elif name == "PERCH_APPR_DL":
+                self.perch.settings = dataclasses.replace(s, approach_delta_rad=math.radians(
+                    value))
+            elif name == "LINK_TIMEOUT":
+                self.failsafe.settings = dataclasses.replace(self.failsafe.settings,
+                                                             heartbeat_timeout_s=value)
+        return True
+
+    def on_link_lost(self, peer: PeerKind) -> None:
+        if peer is PeerKind.AUTOPILOT:
+            self.follower.invalidate()
+
+    def on_attitude(self, sample: AttitudeSample) -> None:
+        q = np.asarray(sample.q_wxyz, dtype=float)
+        if self.attitude.push(sample.t_monotonic_s, q):
+            self._latest_attitude = q
+
+    def latest_attitude(self) -> NDArray[np.float64] | None:
+        return self._latest_attitude
+
+    def on_mission(self, mission: Mission) -> None:
+        entries = [MissionEntry(i.seq, i.command, i.param1, i.param2, i.param3, i.param4)
+                   for i in mission.items]
+        with self._lock:
+            self.follower.set_mission(entries, self.now())
+        self._text(f"Mission: {len(entries)} items downloaded", Severity.INFO)
+
+    def on_mission_current(self, current: MissionCurrent) -> None:
+        with self._lock:
+            total = current.total
+            if self.follower.mission is not None and total == len(self.follower.mission) - 1:
+                total += 1  # ArduPilot's total excludes home
+            due = self.follower.on_mission_current(current.seq, total,
+                                                   current.mission_state, self.now())
+            for cmd in due:
+                self._run_mission_command(cmd)
+
+    def _run_mission_command(self, cmd: PayloadCommand) -> None:
+        request = _request_from_payload_command(cmd)
+        if request is None:
+            return
+        self._text(f"Mission item {cmd.seq}: {_command_name(cmd.command)}"[:50], Severity.INFO)
+        if isinstance(request, PerchRequest):
+            out = self._perch_command(request, None, self.now(), hold_s=cmd.hold_s)
+        else:
+            out = self._execute(request, None)
+        if out.result not in (CommandResult.ACCEPTED, CommandResult.IN_PROGRESS):
+            self._text(f"Mission item {cmd.seq} refused: {out.message}"[:50], Severity.WARNING)
+
+    # ------------------------------------------------------------------ status for the view
+    def status(self) -> ServiceStatus:
+        with self._est_lock:
+            est = self._estimate
+        cmd_deg: tuple[float, float] = (0.0, 0.0)
+        meas_deg: tuple[float, float] | None = None
+        ctrl_misses = 0
+        if self.controller is not None:
+            with contextlib.suppress(DriveFaultError):
+                snap = self.controller.snapshot()
+                cmd_deg = (math.degrees(snap.commanded_psi[0]),
+                           math.degrees(snap.commanded_psi[1]))
+                if snap.measured_psi is not None:
+                    meas_deg = (math.degrees(snap.measured_psi[0]),
+                                math.degrees(snap.measured_psi[1]))
+                ctrl_misses = snap.deadline_misses
+        bs = self.bridge.status() if self.bridge is not None else None
+        return ServiceStatus(
+            t_s=self.now(), ready=self._ready, health=self.health,
+            perch_state=self.perch.state, commanded_psi_deg=cmd_deg, measured_psi_deg=meas_deg,
+            force_base_n=est.force_base_n, fmag_n=est.fmag_n, estimate_valid=est.valid,
+            contact=est.contact, failsafe=self.failsafe.describe(),
+            autopilot_up=bs.autopilot_up if bs else False, gcs_up=bs.gcs_up if bs else False,
+            link=bs.counters if bs else {}, imu_samples=self.imu_samples,
+            deadline_misses={"controller": ctrl_misses,
+                             "supervisor": self.supervisor_stats.deadline_misses,
+                             "imu": self.imu_stats.deadline_misses},
+            true_force_n=self.sim.true_force_n if self.sim is not None else None,
+            last_text=self.messages_text[-1] if self.messages_text else "",
+        )
+
+    @property
+    def ready(self) -> bool:
+        return self._ready
+
+
+# ------------------------------------------------------------------------------------------
+# Sample log (the estim part's log format, plus the app's columns at the end)
+# ------------------------------------------------------------------------------------------
+APP_COLUMNS = ("fx_n", "fy_n", "fz_n", "fmag_n", "valid", "contact", "perch_state",
+               "theta_meas_rad", "delta_meas_rad")
+
+
+def sample_log_columns(n_tendons: int) -> list[str]:
+    cols = ["t_s", "q_world_imu_w", "q_world_imu_x", "q_world_imu_y", "q_world_imu_z",
+            "q_world_base_w", "q_world_base_x", "q_world_base_y", "q_world_base_z",
+            "theta_ref_rad", "delta_ref_rad"]
+    cols += [f"tension_{i}_n" for i in range(n_tendons)]
+    cols += [f"q_act_{i}_m" for i in range(n_tendons)]
+    cols += ["dir_base_x", "dir_base_y", "dir_base_z"]
+    return cols + list(APP_COLUMNS)
+
+
+def sample_log_row(fs: ForceSample, est: EstimateState, perch_state: PerchState,
+                   n: int) -> list[str]:
+    from estimation.frames import matrix_to_quat_wxyz
+
+    row = [_g(fs.t_s)]
+    row += [_g(v) for v in matrix_to_quat_wxyz(fs.R_world_tip)]
+    row += [_g(v) for v in matrix_to_quat_wxyz(fs.R_world_base)]
+    row += [_g(fs.psi_ref[0]), _g(fs.psi_ref[1])]
+    row += [_g(v) for v in fs.tensions_n] if fs.tensions_n is not None else [""] * n
+    row += [_g(v) for v in fs.q_actuator_m] if fs.q_actuator_m is not None else [""] * n
+    row += [""] * 3
+    row += [_g(v) for v in est.force_base_n] + [_g(est.fmag_n), str(int(est.valid)),
+                                                str(int(est.contact)), str(int(perch_state)),
+                                                _g(est.psi_measured[0]),
+                                                _g(est.psi_measured[1])]
+    return row
+
+
+def _g(v: float) -> str:
+    return f"{float(v):.9g}"
+
+
+def _csv_line(fields: list[str]) -> bytes:
+    buf = io.StringIO()
+    csv.writer(buf, lineterminator="\n").writerow(fields)
+    return buf.getvalue().encode()
+
+
+# ------------------------------------------------------------------------------------------
+# Mission commands ↔ requests
+# ------------------------------------------------------------------------------------------
+def _rad_or_none(deg: float | None) -> float | None:
+    return None if deg is None or not math.isfinite(deg) else math.radians(deg)
+
+
+def _none_if_nan(v: float) -> float | None:
+    return None if not math.isfinite(v) else v
+
+
+def _request_from_payload_command(cmd: PayloadCommand) -> CommandRequest | None:
+    p1, p2, p3, _p4 = cmd.params
+    nan = float("nan")
+    if cmd.command == CMD_ARM_SET_CONFIGURATION:
+        return SetConfigurationRequest(p1 if math.isfinite(p1) else nan,
+                                       p2 if math.isfinite(p2) else nan,
+                                       p3 if math.isfinite(p3) and p3 > 0 else nan)
+    if cmd.command == CMD_ARM_SET_TIP_POSITION:
+        if not all(math.isfinite(v) for v in (p1, p2, p3)):
+            return None
+        return SetTipPositionRequest(p1, p2, p3, _p4 if math.isfinite(_p4) and _p4 > 0 else 2.0)
+    if cmd.command == CMD_ARM_PERCH:
+        if not math.isfinite(p1) or int(p1) not in (0, 1, 2):
+            return None
+        return PerchRequest(PerchAction(int(p1)), _none_if_nan(p2) if p2 and p2 > 0 else None,
+                            _none_if_nan(p3) if p3 else None, _none_if_nan(_p4))
+    if cmd.command == CMD_ARM_TARE:
+        return TareRequest()
+    if cmd.command == CMD_ARM_MODE:
+        if not math.isfinite(p1) or int(p1) not in (0, 1, 2):
+            return None
+        return ModeRequest(DriveMode(int(p1)))
+    return None
+
+
+def _as_payload_command(request: CommandRequest) -> PayloadCommand | None:
+    nan = float("nan")
+    if isinstance(request, PerchRequest):
+        return PayloadCommand(CMD_ARM_PERCH, (float(request.action), nan, nan, nan), "command")
+    if isinstance(request, SetConfigurationRequest):
+        return PayloadCommand(CMD_ARM_SET_CONFIGURATION,
+                              (request.theta_deg, request.delta_deg, nan, nan), "command")
+    return None
+
+
+def _command_name(command: int) -> str:
+    return {CMD_ARM_SET_CONFIGURATION: "set configuration", CMD_ARM_SET_TIP_POSITION: "tip",
+            CMD_ARM_PERCH: "perch", CMD_ARM_TARE: "tare", CMD_ARM_MODE: "mode"}.get(
+                command, str(command))

@@ -1,0 +1,171 @@
+"""The emulated world behind emulated servos and IMU: the arm plant, a perch bar, the vehicle.
+
+- The plant (:class:`arm.plant.ArmPlant`) sits behind the servo emulator: pulley positions in,
+  arm configuration and Present Load out.
+- The IMU emulator's trajectory is :meth:`SimWorld.imu_orientation`: the plant's actual tip
+  rotation composed with the vehicle attitude (the latest the app received from the autopilot,
+  or a scripted one) and the mounting rotations —
+  ``R_imuworld_imu = R_ned_imuworldᵀ · R_ned_body · R_body_base · R_base_tip · R_imu_tipᵀ``.
+- A vertical bar ahead of the arm (a plane ``x = const`` in the base frame, a linear spring on
+  penetration) pushes the tip back; the vehicle's forward approach/back-off moves the bar in
+  the base frame. The force is
+  relaxed towards its spring value every step (a stable explicit coupling with the quasi-static
+  plant) and applied with :meth:`ArmPlant.set_tip_force`.
+
+The bar reacts to the perch sequence (:meth:`on_perch_state`): the vehicle flies the approach
+leg when the arm is deployed (APPROACH) and backs off when it releases — the demo's and the
+end-to-end tests' scenario, independent of wall-clock timing.
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+import time
+from collections.abc import Callable
+
+import numpy as np
+from numpy.typing import NDArray
+
+from arm.kinematics import tip_position
+from arm.params import ArmParams
+from arm.plant import ArmPlant
+from arm.tendon_mapping import TendonMapping
+from estimation.calibration import FrameCalibration
+from estimation.frames import matrix_to_quat_wxyz, quat_wxyz_to_matrix
+from payload_app.config import SimConfig
+
+AttitudeProvider = Callable[[], NDArray[np.float64] | None]  # q_ned_body (w, x, y, z)
+
+RELAX_PER_STEP = 0.25
+
+
+class SimWorld:
+    def __init__(
+        self,
+        arm: ArmParams,
+        mapping: TendonMapping,
+        sim: SimConfig,
+        calibration: FrameCalibration | None = None,
+        attitude: AttitudeProvider | None = None,
+        *,
+        step_hz: float = 200.0,
+        clock: Callable[[], float] = time.monotonic,
+    ) -> None:
+        self.arm = arm
+        self.sim = sim
+        self.plant = ArmPlant(arm, mapping)
+        self.calibration = calibration or FrameCalibration()
+        self.attitude = attitude
+        self._clock = clock
+        self._period = 1.0 / step_hz
+        self._lock = threading.Lock()
+        self._leg: tuple[float, float, float, float] | None = None  # t0, t1, x0, x1
+        self._offset_x_m = 0.0  # vehicle displacement forward since hover (m)
+        self._force_base_n = np.zeros(3)
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        self.steps = 0
+
+    # ------------------------------------------------------------------ the IMU's view
+    def imu_orientation(self, _t_emulator_s: float = 0.0) -> NDArray[np.float64]:
+        """``q_imuworld_imu`` (w, x, y, z) now: the IMU emulator's trajectory."""
+        R_base_tip = self.plant.R_base_tip()
+        q_body = self.attitude() if self.attitude is not None else None
+        R_ned_body = np.eye(3) if q_body is None else quat_wxyz_to_matrix(q_body)
+        c = self.calibration
+        R_ned_imu = R_ned_body @ c.R_body_base @ R_base_tip @ c.R_imu_tip.T
+        return matrix_to_quat_wxyz(c.R_ned_imuworld.T @ R_ned_imu)
+
+    # ------------------------------------------------------------------ the scenario
+    def on_perch_state(self, state_name: str) -> None:
+        """The vehicle approaches the bar once deployed and backs off on release."""
+        if not self.sim.bar:
+            return
+        if state_name == "APPROACH":
+            self.fly_to(self.sim.approach_distance_m)
+        elif state_name in ("RELEASE", "ABORT"):
+            self.fly_to(0.0)
+
+    def fly_to(self, offset_x_m: float, duration_s: float | None = None) -> None:
+        """Move the vehicle forward (base x) to ``offset_x_m`` from hover, smoothly."""
+        now = self._clock()
+        with self._lock:
+            x0 = self._offset_at(now)
+            self._leg = (now, now + (duration_s or self.sim.approach_time_s), x0, offset_x_m)
+
+    def _offset_at(self, now: float) -> float:
+        if self._leg is None:
+            return self._offset_x_m
+        t0, t1, x0, x1 = self._leg
+        if now >= t1:
+            self._offset_x_m = x1
+            self._leg = None
+            return x1
+        u = (now - t0) / (t1 - t0)
+        return x0 + (x1 - x0) * (0.5 - 0.5 * math.cos(math.pi * u))
+
+    @property
+    def vehicle_offset_m(self) -> float:
+        with self._lock:
+            return self._offset_at(self._clock())
+
+    @property
+    def true_force_base_n(self) -> NDArray[np.float64]:
+        with self._lock:
+            return self._force_base_n.copy()
+
+    @property
+    def true_force_n(self) -> float:
+        return float(np.linalg.norm(self.true_force_base_n))
+
+    # ------------------------------------------------------------------ contact physics
+    def contact_force(self, p_tip_base_m: NDArray[np.float64], offset_x_m: float
+                      ) -> NDArray[np.float64]:
+        """Spring force of the bar on a tip at ``p_tip_base_m`` (pure; N, base frame)."""
+        s = self.sim
+        if not s.bar:
+            return np.zeros(3)
+        pen = float(p_tip_base_m[0]) - (s.bar_x_m - offset_x_m)
+        if pen <= 0.0:
+            return np.zeros(3)
+        return np.array([-s.bar_stiffness_n_per_m * pen, 0.0, 0.0])
+
+    def step(self) -> None:
+        now = self._clock()
+        with self._lock:
+            offset = self._offset_at(now)
+            current = self._force_base_n.copy()
+        p_tip = np.asarray(tip_position(self.plant.configuration(), self.arm), dtype=float)
+        target = self.contact_force(p_tip, offset)
+        new = current + RELAX_PER_STEP * (target - current)
+        if np.linalg.norm(new) < 1e-4 and not target.any():
+            new = np.zeros(3)
+        with self._lock:
+            self._force_base_n = new
+        if not np.allclose(new, current, atol=1e-5):
+            self.plant.set_tip_force(new)
+        self.steps += 1
+
+    def start(self) -> None:
+        if self._thread is None:
+            self._stop.clear()
+            self._thread = threading.Thread(target=self._run, name="sim-world", daemon=True)
+            self._thread.start()
+
+    def stop(self) -> None:
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(timeout=2.0)
+            self._thread = None
+
+    def _run(self) -> None:
+        next_t = self._clock()
+        while not self._stop.is_set():
+            self.step()
+            next_t += self._period
+            delay = next_t - self._clock()
+            if delay < -0.5:
+                next_t = self._clock()
+            elif delay > 0:
+                self._stop.wait(delay)
