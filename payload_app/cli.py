@@ -15,6 +15,8 @@ from collections.abc import Sequence
 # Modules providing subcommands, in the order `--help` lists them.
 COMMAND_MODULES: tuple[str, ...] = (
     "payload_app.cmd_model",
+    "payload_app.cmd_run",
+    "payload_app.cmd_demo",
     "payload_app.cmd_check_config",
 )
 

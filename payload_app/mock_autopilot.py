@@ -431,8 +431,9 @@ class MockAutopilot:
                      mav.MISSION_STATE_ACTIVE if self._mission_running else
                      mav.MISSION_STATE_NO_MISSION if len(self.mission) <= 1 else
                      mav.MISSION_STATE_NOT_STARTED)
+            # total excludes home (item 0), as ArduPilot reports it
             return mav.MAVLink_mission_current_message(
-                self._current, len(self.mission), state, int(self._mode == COPTER_MODE_AUTO))
+                self._current, len(self.mission) - 1, state, int(self._mode == COPTER_MODE_AUTO))
         if msgid == mav.MAVLINK_MSG_ID_GLOBAL_POSITION_INT:
             s = self.motion.state(t)
             n, e, d = s.position_ned_m

@@ -94,8 +94,9 @@ class PerchSettings:
 # ------------------------------------------------------------------ events (inputs)
 @dataclass(frozen=True, slots=True)
 class StartPerch:
-    """Begin perching. ``None`` fields take the settings' values. ``hold_s`` > 0 releases by
-    itself after that long perched (a mission's NAV_SCRIPT_TIME timeout)."""
+    """Begin perching. ``None`` fields take the settings' values. ``hold_s`` > 0: release by
+    itself at the latest that long after the start (a mission's NAV_SCRIPT_TIME timeout minus
+    the release time), instead of ``perched_timeout_s`` counted from PERCHED."""
 
     contact_threshold_n: float | None = None
     approach_theta_rad: float | None = None
@@ -199,6 +200,7 @@ class PerchMachine:
     _theta_rad: float = 0.0
     _delta_rad: float = 0.0
     _hold_s: float = 0.0
+    _release_at_s: float | None = None
     _above_since: float | None = None
     _frozen_since: float | None = None
 
@@ -249,7 +251,8 @@ class PerchMachine:
             raise PerchRejected("approach delta must be finite")
         self._threshold_n = thr
         self._theta_rad, self._delta_rad = theta, delta
-        self._hold_s = ev.hold_s if ev.hold_s and ev.hold_s > 0 else s.perched_timeout_s
+        self._hold_s = s.perched_timeout_s
+        self._release_at_s = now + ev.hold_s if ev.hold_s and ev.hold_s > 0 else None
         self.contact_time_s = self.contact_force_n = None
         self.peak_force_n = 0.0
         self._above_since = None
@@ -299,6 +302,8 @@ class PerchMachine:
         """The failsafe cleared: resume where we were; timers skip the frozen time."""
         if self._frozen_since is not None:
             self.entered_s += now_s - self._frozen_since
+            if self._release_at_s is not None:
+                self._release_at_s += now_s - self._frozen_since
             self._above_since = None
             self._frozen_since = None
 
@@ -349,7 +354,9 @@ class PerchMachine:
             if t_in > s.contact_timeout_s:
                 return self._abort(f"wrap timed out after {s.contact_timeout_s:g} s", now_s, None)
         elif st is PerchState.PERCHED:
-            if self._hold_s > 0 and t_in >= self._hold_s:
+            if self._release_at_s is not None and now_s >= self._release_at_s:
+                return self._release(ReleasePerch(source="mission time over"), now_s)
+            if self._release_at_s is None and self._hold_s > 0 and t_in >= self._hold_s:
                 return self._release(ReleasePerch(source=f"hold time {self._hold_s:g} s over"),
                                      now_s)
         elif st is PerchState.RELEASE:

@@ -357,6 +357,7 @@ class PayloadService(PayloadHandlerBase):
         self._failsafe_action: str | None = None
         self._servo_fault: str | None = None
         self.imu_samples = 0
+        self._next_sim = 0.0
         self.estimates = 0
         self.messages_text: deque[str] = deque(maxlen=50)
         self.contact_events: list[tuple[float, float]] = []  # (t since start, force)
@@ -654,6 +655,18 @@ class PayloadService(PayloadHandlerBase):
             self._apply_perch(outputs)
             self._report_motion_action(snap)
             self._report_perch_action()
+        if self.sim is not None and self.cfg.sim.report_true_force and now_abs >= self._next_sim:
+            self._next_sim = now_abs + 0.1
+            self._send_named_float("SIM_FTRU", self.sim.true_force_n)
+
+    def _send_named_float(self, name: str, value: float) -> None:
+        """An extra NAMED_VALUE_FLOAT from the I/O thread (emulation only: the true force)."""
+        bridge = self.bridge
+        if bridge is None or bridge.system_id is None:
+            return
+        ms = int(self.now() * 1000) & 0xFFFFFFFF
+        msg = bridge.m.MAVLink_named_value_float_message(ms, name.encode(), float(value))
+        bridge.post(lambda: bridge.link.send(msg))
 
     # ------------------------------------------------------------------ tare
     def _try_initial_tare(self) -> None:

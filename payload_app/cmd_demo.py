@@ -1,0 +1,182 @@
+"""`continuum-payload demo`: the whole app on simulated hardware with a mocked autopilot.
+
+Emulated servos (Dynamixel Protocol 2.0 on a pty, the arm plant behind them) and IMU (BNO08x
+UART-RVC on a pty, fed from the plant and the vehicle attitude), the payload service, and a
+mocked ArduPilot on loopback that the service talks to over TCP (like SITL's SERIAL1) and that
+routes a GCS link (default ``udpout:127.0.0.1:14550``: MAVProxy or QGroundControl on this
+machine see and command the arm).
+
+Scenario ``perch``: the vehicle takes off, flies to the bar and runs a NAV_SCRIPT_TIME item for
+the payload (command 31012 = ARM_PERCH): the service follows MISSION_CURRENT, deploys the arm,
+the vehicle approaches the bar, contact is detected, the arm grips (PERCHED), and before the
+item's timeout ends it releases and stows; the vehicle then leaves and lands. Scenario ``idle``
+flies nothing and waits for GCS commands.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import logging
+import signal
+import sys
+import tempfile
+import threading
+import time
+from types import FrameType
+from typing import Any
+
+from payload_app.config import Config, ConfigError, parse_config
+
+# The demo's config (configs/demo.toml is the same, as a file: a test keeps them equal).
+DEMO_CONFIG: dict[str, dict[str, Any]] = {
+    "servos": {"driver": "emulated", "control_rate_hz": 50.0, "pretension_n": 0.5},
+    "imu": {"driver": "emulated", "rate_hz": 100.0, "noise_deg": 0.05},
+    "estimator": {"kind": "observer", "contact_threshold_n": 0.2, "release_threshold_n": 0.1},
+    "mavlink": {"connection": "udpout:127.0.0.1:14560", "system_id": "auto",
+                "component_id": 191, "param_file": "", "force_rate_hz": 10.0,
+                "angles_rate_hz": 4.0, "state_rate_hz": 2.0},
+    "perch": {"approach_theta_deg": 30.0, "approach_delta_deg": 0.0, "grip_theta_deg": 40.0,
+              "contact_threshold_n": 0.25, "move_time_s": 1.5, "timeout_s": 30.0},
+    "failsafe": {"force_limit_n": 3.0, "shutdown_action": "stow"},
+    "log": {"directory": "logs/demo", "max_total_mb": 50.0},
+    "sim": {"bar": True},
+}
+
+MAV_CMD_NAV_TAKEOFF = 22
+MAV_CMD_NAV_WAYPOINT = 16
+MAV_CMD_NAV_LAND = 21
+MAV_CMD_NAV_SCRIPT_TIME = 42702
+PERCH_ITEM_TIMEOUT_S = 16.0
+
+
+def perch_mission(contact_threshold_n: float) -> list[Any]:
+    """Take off, fly to the bar, perch there (NAV_SCRIPT_TIME 31012), leave, land."""
+    from payload_app.mock_autopilot import MissionItem
+
+    return [
+        MissionItem(command=MAV_CMD_NAV_TAKEOFF, z=5.0),
+        MissionItem(command=MAV_CMD_NAV_WAYPOINT, x=-353632000, y=1491652000, z=5.0),
+        MissionItem(command=MAV_CMD_NAV_SCRIPT_TIME, param1=31012,
+                    param2=PERCH_ITEM_TIMEOUT_S, param3=contact_threshold_n),
+        MissionItem(command=MAV_CMD_NAV_WAYPOINT, x=-353633000, y=1491653000, z=5.0),
+        MissionItem(command=MAV_CMD_NAV_LAND),
+    ]
+
+
+def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
+    p = sub.add_parser(
+        "demo",
+        help="the whole app on simulated hardware with a mocked autopilot",
+        description="Run emulated servos and IMU, the arm plant, the payload service and a "
+        "built-in mocked ArduPilot, with a live terminal view. MAVLink is routed to --mavlink "
+        "(default udpout:127.0.0.1:14550) so MAVProxy/QGroundControl can watch and command.",
+    )
+    p.add_argument("--duration", type=float, default=None, metavar="S",
+                   help="end after S seconds (default: 40 for perch, 120 for idle)")
+    p.add_argument("--mavlink", default="udpout:127.0.0.1:14550", metavar="URL",
+                   help="GCS-side link of the mocked autopilot (udpout:/udpin:/tcpin:HOST:PORT)")
+    p.add_argument("--scenario", choices=["perch", "idle"], default="perch")
+    p.add_argument("--plain", action="store_true", help="plain lines even on a terminal")
+    p.add_argument("--log-dir", default=None, metavar="DIR",
+                   help="where the tlog and sample log go (default: a temporary directory)")
+    p.set_defaults(func=run)
+
+
+def demo_config(log_dir: str) -> Config:
+    data = {k: dict(v) for k, v in DEMO_CONFIG.items()}
+    data["log"]["directory"] = log_dir
+    return parse_config(data)
+
+
+def run(args: argparse.Namespace) -> int:
+    logging.basicConfig(level=logging.WARNING, stream=sys.stderr,
+                        format="%(levelname)s %(name)s: %(message)s")
+    from payload_app.live_view import LiveView
+    from payload_app.mock_autopilot import MockAutopilot
+    from payload_app.runtime import PayloadService, StartupError
+    from payload_app.sim_links import LinkUrlError
+    from payload_app.vehicle_motion import HoverMotion
+
+    duration = args.duration if args.duration is not None else (
+        40.0 if args.scenario == "perch" else 120.0)
+    log_dir = args.log_dir or tempfile.mkdtemp(prefix="continuum-demo-")
+    try:
+        cfg = demo_config(log_dir)
+    except ConfigError as exc:
+        print(f"continuum-payload: bad demo config: {exc}", file=sys.stderr)
+        return 2
+    try:
+        autopilot = MockAutopilot(companion="tcpin:127.0.0.1:0", gcs=(args.mavlink,),
+                                  motion=HoverMotion(wobble_deg=cfg.sim.wobble_deg),
+                                  nav_leg_s=3.0)
+    except (LinkUrlError, OSError) as exc:
+        print(f"continuum-payload: --mavlink {args.mavlink}: {exc}", file=sys.stderr)
+        return 2
+    stop = threading.Event()
+
+    def on_signal(_signum: int, _frame: FrameType | None) -> None:
+        stop.set()
+
+    previous = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+    autopilot.start()
+    service = PayloadService(cfg, connection=autopilot.companion_url)
+    mission_started = False
+    try:
+        service.start()
+    except StartupError as exc:
+        autopilot.stop()
+        print(f"continuum-payload: {exc}", file=sys.stderr)
+        return 1
+    view = LiveView(force_plain=args.plain)
+    view.message(f"demo: scenario {args.scenario}, {duration:g} s; GCS link {args.mavlink}; "
+                 f"logs in {log_dir}")
+    t0 = time.monotonic()
+    try:
+        with view:
+            while not stop.is_set() and time.monotonic() - t0 < duration:
+                st = service.status()
+                if args.scenario == "perch" and not mission_started and st.ready:
+                    autopilot.load_mission(perch_mission(cfg.perch.contact_threshold_n))
+                    autopilot.start_mission()
+                    mission_started = True
+                extra = {"vehicle": _vehicle_text(autopilot, service)}
+                view.update(st, extra)
+                stop.wait(0.25)
+    finally:
+        summary = _summary(service, autopilot, time.monotonic() - t0)
+        service.stop()
+        autopilot.stop()
+        for s, h in previous.items():
+            signal.signal(s, h)
+    print(summary)
+    return 0
+
+
+def _vehicle_text(ap: Any, service: Any) -> str:
+    seq = ap.current_seq
+    mode = {3: "AUTO", 4: "GUIDED", 5: "LOITER"}.get(ap.mode, str(ap.mode))
+    off = service.sim.vehicle_offset_m if service.sim is not None else 0.0
+    return f"{mode} item {seq}, {off * 100:.0f} cm towards the bar"
+
+
+def _summary(service: Any, ap: Any, elapsed_s: float) -> str:
+    lines = [f"--- demo summary ({elapsed_s:.1f} s) ---"]
+    if service.contact_events:
+        t, f = service.contact_events[0]
+        lines.append(f"contact detected at t={t:.1f} s, estimated {f:.2f} N")
+    else:
+        lines.append("no contact detected")
+    lines.append(f"peak force (estimated, while in contact): {service.peak_force_n:.2f} N")
+    states = " -> ".join(new for _t, _old, new in service.perch_log) or "none"
+    lines.append(f"perch states: {states}")
+    st = service.status()
+    misses = ", ".join(f"{k} {v}" for k, v in st.deadline_misses.items())
+    lines.append(f"deadline misses: {misses}")
+    lines.append(f"IMU samples: {st.imu_samples}, estimates: {service.estimates}")
+    lines.append(f"MAVLink messages sent by the payload: {st.link.get('messages_out', 0)}, "
+                 f"received: {st.link.get('messages_in', 0)}")
+    with contextlib.suppress(Exception):
+        lines.append(f"mocked autopilot: {ap.messages_sent} messages sent, "
+                     f"{len(ap.received)} received")
+    return "\n".join(lines)

@@ -1,0 +1,60 @@
+"""`continuum-payload run --config FILE`: the service on the companion computer."""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import signal
+import sys
+import threading
+from types import FrameType
+
+from payload_app.config import ConfigError, load_config
+
+
+def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
+    p = sub.add_parser(
+        "run",
+        help="run the payload service (real or emulated hardware, per config)",
+        description="Run the payload service from a TOML config until SIGINT/SIGTERM, then stop "
+        "cleanly: abort a perch, stow or limp per failsafe.shutdown_action, torque off, flush "
+        "the logs, exit 0. Exit 2 on a bad config, 1 if a part fails to start.",
+    )
+    p.add_argument("--config", required=True, metavar="FILE", help="the TOML config file")
+    p.add_argument("--duration", type=float, default=0.0, metavar="S",
+                   help="stop by itself after S seconds (0 = run until signalled)")
+    p.add_argument("--log-level", default="INFO",
+                   choices=["DEBUG", "INFO", "WARNING", "ERROR"], help="console log level")
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    logging.basicConfig(level=args.log_level, stream=sys.stderr,
+                        format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+    try:
+        cfg = load_config(args.config)
+    except ConfigError as exc:
+        print(f"continuum-payload: bad config: {exc}", file=sys.stderr)
+        return 2
+    from payload_app.runtime import PayloadService, StartupError
+
+    stop = threading.Event()
+
+    def on_signal(signum: int, _frame: FrameType | None) -> None:
+        logging.getLogger("payload_app").info("signal %d: stopping", signum)
+        stop.set()
+
+    previous = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+    service = PayloadService(cfg)
+    try:
+        service.start()
+    except StartupError as exc:
+        print(f"continuum-payload: {exc}", file=sys.stderr)
+        return 1
+    try:
+        stop.wait(args.duration if args.duration > 0 else None)
+    finally:
+        service.stop()
+        for s, h in previous.items():
+            signal.signal(s, h)
+    return 0
