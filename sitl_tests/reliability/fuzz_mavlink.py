@@ -31,8 +31,11 @@ from sitl_tests.reliability.peer import FLUSH, RawPeer, encoder, m
 PROBE_IDS = (254, 77)
 GCS_IDS = (255, 190)
 AUTOPILOT_IDS = (1, 1)
-PARAM_NAMES = ("ARM_THETA_MAX", "CMD_MOVE_T_MAX", "EST_KIND", "EST_CONT_THR", "PERCH_TIMEOUT",
-               "TEL_FORCE_HZ", "LINK_TIMEOUT", "ATT_RATE_HZ", "PERCH_APPR_DL")
+#: Parameters the fuzzer sets. ARM_THETA_MAX and CMD_MOVE_T_MAX are left out on purpose: they
+#: move the command limits the oracle checks against (they are fuzzed by PARAM_REQUEST_READ).
+PARAM_NAMES = ("EST_KIND", "EST_CONT_THR", "PERCH_TIMEOUT", "TEL_FORCE_HZ", "LINK_TIMEOUT",
+               "ATT_RATE_HZ", "PERCH_APPR_DL", "PERCH_APPR_TH")
+READ_NAMES = (*PARAM_NAMES, "ARM_THETA_MAX", "CMD_MOVE_T_MAX")
 COMMAND_IDS = (oracle.ARM_SET_CONFIGURATION, oracle.ARM_SET_TIP_POSITION, oracle.ARM_PERCH,
                oracle.ARM_TARE, oracle.ARM_MODE, oracle.ARM_CONTROL, oracle.DO_GRIPPER,
                oracle.SET_MESSAGE_INTERVAL, oracle.REQUEST_MESSAGE)
@@ -103,7 +106,7 @@ def _param_request(rng: random.Random, mav: Any) -> bytes:
     tgt = _target(rng)
     if rng.random() < 0.5:
         return bytes(m.MAVLink_param_request_list_message(*tgt).pack(mav))
-    name = rng.choice((rng.randbytes(16), rng.choice(PARAM_NAMES).encode(), b""))
+    name = rng.choice((rng.randbytes(16), rng.choice(READ_NAMES).encode(), b""))
     return bytes(m.MAVLink_param_request_read_message(
         tgt[0], tgt[1], name, rng.choice((-1, 0, 15, 16, 32767, -32768))).pack(mav))
 
@@ -164,6 +167,7 @@ class MavlinkFuzzResult:
     acks_missing: int = 0
     params_out_of_range: int = 0
     bridge_alive: bool = True
+    motions_executed: int = 0  # valid motion commands the app got (the control group)
     seconds: float = 0.0
     by_kind: Counter[str] = field(default_factory=Counter)
     notes: list[str] = field(default_factory=list)
@@ -252,6 +256,9 @@ def run_mavlink_fuzz(n_inputs: int, seed: int = 1, batch: int = 40,
         calls = handler.calls_by_command()
         res.unintended_motions = sum(max(0, calls[c] - tally.valid[c]) for c in calls)
         res.unintended_motions += handler.out_of_spec()
+        res.notes.extend(f"out of spec: {r!r}" for _c, r, _s in handler.commands
+                         if not oracle.request_in_spec(r))
+        res.motions_executed = sum(calls.values())
         acks: Counter[int] = Counter()
         non_accepted: Counter[int] = Counter()
         for msg in peer.received:
