@@ -13,10 +13,12 @@ reason NOT_AUTHORIZED, nothing more).
 
 from __future__ import annotations
 
+import hashlib
 import os
 import struct
 import tempfile
 import time
+import types
 from collections.abc import Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -138,6 +140,7 @@ class Security:
         sig.link_id = self.link_id
         sig.timestamp = max(now_signing_timestamp(), stored + 1)
         sig.allow_unsigned_callback = _accept_at_parse_level
+        mav.check_signature = types.MethodType(_check_signature_hash_first, mav)
 
     def persist_timestamp(self) -> None:
         if self.key is not None and self.timestamp_path is not None and self._mav is not None:
@@ -154,6 +157,37 @@ class Security:
 
 
 def _accept_at_parse_level(_mav: Any, _msg_id: int) -> bool:
+    return True
+
+
+_SIGN_TIMESTAMP = struct.Struct("<IH")
+_NEW_STREAM_WINDOW = 6000 * 1000  # one minute in 10 µs units, as pymavlink and the spec
+
+
+def _check_signature_hash_first(mav: Any, msgbuf: bytearray, src_system: int,
+                                src_component: int) -> bool:
+    """pymavlink's ``MAVLink.check_signature`` with the hash checked first.
+
+    pymavlink records a packet's timestamp for its (link id, sysid, compid) stream *before* it
+    checks the hash, so one forged packet with a far-future timestamp makes every genuine
+    packet of that stream look like a replay: the real commander is locked out. Here the
+    timestamp is only recorded for a packet whose signature is genuine.
+    """
+    signing = mav.signing
+    digest = hashlib.sha256(signing.secret_key + bytes(msgbuf[:-6])).digest()[:6]
+    if digest != bytes(msgbuf[-6:]):
+        return False
+    tlow, thigh = _SIGN_TIMESTAMP.unpack(bytes(msgbuf[-12:-6]))
+    timestamp = tlow + (thigh << 32)
+    stream_key = (msgbuf[-13], src_system, src_component)
+    last = signing.stream_timestamps.get(stream_key)
+    if last is not None:
+        if timestamp <= last:
+            return False  # a replay
+    elif timestamp + _NEW_STREAM_WINDOW < signing.timestamp:
+        return False  # a new stream more than a minute in the past
+    signing.stream_timestamps[stream_key] = timestamp
+    signing.timestamp = max(signing.timestamp, timestamp)
     return True
 
 
