@@ -18,6 +18,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO
 
+from arm.tendon_mapping import CalibrationError as TendonCalibrationError
 from arm.tendon_mapping import TendonMapping
 from arm.tendon_mapping import load_calibration as load_tendon_calibration
 from estimation.calibration import load_calibration
@@ -28,6 +29,10 @@ REPO = Path(__file__).resolve().parents[2]
 FILE_NAMES = {"params": "params.json", "imu_calibration": "imu_calibration.json",
               "tendon_calibration": "tendon_calibration.json",
               "signing_timestamp": "signing.key.timestamp"}
+
+
+#: What our loaders raise on a bad file (the tendon calibration's error is a RuntimeError).
+LOAD_ERRORS = (ValueError, OSError, json.JSONDecodeError, TendonCalibrationError)
 
 
 @dataclass
@@ -154,7 +159,7 @@ def run_persistence_campaign(trials: int, seed: int = 8, max_delay_s: float = 0.
                 res.by_target[target] = res.by_target.get(target, 0) + 1
                 try:
                     loaded = load_version(target, path)
-                except (ValueError, OSError, json.JSONDecodeError) as exc:
+                except LOAD_ERRORS as exc:
                     res.corruptions += 1
                     res.notes.append(f"trial {i} {target}: {type(exc).__name__}: {exc}")
                     writer(target, path)(last_ack)  # repair and go on

@@ -11,6 +11,7 @@ import pytest
 from sitl_tests.reliability.persist_child import TARGETS, writer
 from sitl_tests.reliability.persistence import (
     FILE_NAMES,
+    LOAD_ERRORS,
     PersistenceResult,
     load_version,
     run_persistence_campaign,
@@ -46,5 +47,5 @@ def test_the_validator_rejects_a_half_written_file(tmp_path: Path, target: str) 
     assert load_version(target, path) == 7
     data = path.read_bytes()
     path.write_bytes(data[: len(data) // 2])
-    with pytest.raises((ValueError, OSError)):
+    with pytest.raises(LOAD_ERRORS):
         load_version(target, path)
