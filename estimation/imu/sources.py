@@ -22,7 +22,7 @@ import os
 import time
 from abc import ABC, abstractmethod
 from collections.abc import Callable, Iterable, Mapping
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, is_dataclass
 from pathlib import Path
 from typing import Any, Protocol
 
@@ -62,6 +62,7 @@ class SourceStatus:
     last_error: str | None
     samples: int
     counters: dict[str, int] = field(default_factory=dict)
+    last_sample_age_s: float | None = None  # None before the first sample; watch it for silence
 
 
 class ImuSource(ABC):
@@ -72,6 +73,17 @@ class ImuSource(ABC):
     def __init__(self) -> None:
         self._events: list[str] = []
         self.samples_read = 0
+        self.last_sample_t_s: float | None = None  # host monotonic time of the newest sample
+
+    def _age(self) -> float | None:
+        t = self.last_sample_t_s
+        return None if t is None else time.monotonic() - t
+
+    def _count(self, samples: list[ImuSample]) -> list[ImuSample]:
+        if samples:
+            self.samples_read += len(samples)
+            self.last_sample_t_s = time.monotonic()
+        return samples
 
     @abstractmethod
     def read(self, timeout_s: float = 0.1) -> list[ImuSample]:
@@ -261,8 +273,7 @@ class _SerialImuSource(ImuSource):
                 self._lost(exc)
                 samples = []
             if samples:
-                self.samples_read += len(samples)
-                return samples
+                return self._count(samples)
             if time.monotonic() >= deadline:
                 return []
 
@@ -274,6 +285,7 @@ class _SerialImuSource(ImuSource):
             last_error=self.last_error,
             samples=self.samples_read,
             counters=self.parser.counters(),
+            last_sample_age_s=self._age(),
         )
 
     def close(self) -> None:
@@ -289,8 +301,10 @@ class RvcSerialSource(_SerialImuSource):
 
     driver = "bno08x-rvc"
 
-    def __init__(self, port: str, baud: int = 115200, **kwargs: Any) -> None:
-        super().__init__(port, baud, RvcParser(), **kwargs)
+    def __init__(
+        self, port: str, baud: int = 115200, *, allow_motion_bytes: bool = False, **kwargs: Any
+    ) -> None:
+        super().__init__(port, baud, RvcParser(allow_motion_bytes=allow_motion_bytes), **kwargs)
 
 
 class ShtpSerialSource(_SerialImuSource):
@@ -430,8 +444,7 @@ class EmulatedImuSource(ImuSource):
             samples = self.inner.read(timeout_s)
             for ev in self.inner.drain_events():
                 self._event(ev)
-            self.samples_read += len(samples)
-            return samples
+            return self._count(samples)
         deadline = time.monotonic() + max(0.0, timeout_s)
         now = time.monotonic()
         if now < self._next_t:
@@ -441,6 +454,10 @@ class EmulatedImuSource(ImuSource):
             time.sleep(self._next_t - now)
         out: list[ImuSample] = []
         now = time.monotonic()
+        if now - self._next_t > 1.0:  # not read for a long time: skip ahead like a full FIFO
+            skipped = int((now - self._next_t) / self._period)
+            self._next_t += skipped * self._period
+            self._seq = (self._seq + skipped) & 0xFF
         while self._next_t <= now and len(out) < 1000:
             q = self._direct.measured_orientation(self._next_t - self._t0)
             out.append(
@@ -453,8 +470,7 @@ class EmulatedImuSource(ImuSource):
             )
             self._seq = (self._seq + 1) & 0xFF
             self._next_t += self._period
-        self.samples_read += len(out)
-        return out
+        return self._count(out)
 
     def status(self) -> SourceStatus:
         if self.inner is not None:
@@ -561,8 +577,7 @@ class ReplayImuSource(ImuSource):
         if self.speed == 0.0:
             out = self._samples[self._i : self._i + self.batch]
             self._i += len(out)
-            self.samples_read += len(out)
-            return out
+            return self._count(out)
         if self._wall0 is None:
             self._wall0 = time.monotonic()
         t_rec0 = self._samples[0].t_host_s
@@ -576,8 +591,7 @@ class ReplayImuSource(ImuSource):
         while not self.finished and self._samples[self._i].t_host_s <= now_rec:
             out.append(self._samples[self._i])
             self._i += 1
-        self.samples_read += len(out)
-        return out
+        return self._count(out)
 
     def status(self) -> SourceStatus:
         return SourceStatus(
@@ -587,11 +601,15 @@ class ReplayImuSource(ImuSource):
             None,
             self.samples_read,
             {"remaining": len(self._samples) - self._i},
+            self._age(),
         )
 
 
 # --------------------------------------------------------------------------------------------
 # Config and factory
+
+
+_MOUNT_KEYS = ("mount_yaw_deg", "mount_pitch_deg", "mount_roll_deg")  # yaw, pitch, roll order
 
 
 @dataclass(frozen=True)
@@ -608,6 +626,7 @@ class ImuConfig:
     replay_speed: float = 1.0
     reconnect_backoff_max_s: float = 2.0
     noise_deg: float = 0.0
+    allow_motion_bytes: bool = False  # BNO086 in RVC mode sends motion intent/request bytes
     calibration_file: str = ""
     imu_in_tip_ypr_deg: tuple[float, float, float] = (0.0, 0.0, 0.0)
     base_in_body_ypr_deg: tuple[float, float, float] = (0.0, 0.0, 0.0)
@@ -625,13 +644,26 @@ class ImuConfig:
         return d
 
     @classmethod
-    def from_mapping(cls, raw: Mapping[str, Any]) -> ImuConfig:
-        """Validate a ``[imu]`` table; :class:`ImuConfigError` names the key and the fix."""
-        known = {f for f in cls.__dataclass_fields__}
+    def from_mapping(cls, raw: Mapping[str, Any], *, strict: bool = True) -> ImuConfig:
+        """Validate a ``[imu]`` table; :class:`ImuConfigError` names the key and the fix.
+
+        Also accepts the app config's mounting keys ``mount_roll_deg``, ``mount_pitch_deg``,
+        ``mount_yaw_deg`` (the IMU in the tip frame, Z-Y'-X'') for ``imu_in_tip_ypr_deg``.
+        ``strict = False`` ignores unknown keys (when the caller validated them already).
+        """
+        known = set(cls.__dataclass_fields__) | set(_MOUNT_KEYS)
         unknown = sorted(set(raw) - known)
-        if unknown:
+        if unknown and strict:
             raise ImuConfigError(f"[imu] unknown key(s) {unknown}; known keys: {sorted(known)}")
-        d = dict(raw)
+        d = {k: v for k, v in raw.items() if k in known}
+        mount = {k: d.pop(k) for k in _MOUNT_KEYS if k in d}
+        if mount:
+            if "imu_in_tip_ypr_deg" in d:
+                raise ImuConfigError(
+                    "[imu] give the mounting either as imu_in_tip_ypr_deg or as "
+                    "mount_roll_deg/mount_pitch_deg/mount_yaw_deg, not both"
+                )
+            d["imu_in_tip_ypr_deg"] = tuple(mount.get(k, 0.0) for k in _MOUNT_KEYS)
         driver = d.get("driver", cls.driver)
         if driver not in DRIVERS:
             raise ImuConfigError(f"[imu] driver must be one of {list(DRIVERS)}, got {driver!r}")
@@ -658,11 +690,23 @@ class ImuConfig:
                 raise ImuConfigError(f"[imu] {key} must be a number in [{lo}, {hi}], got {v!r}")
             return float(v)
 
+        def flag(key: str) -> bool:
+            v = d.get(key, getattr(cls, key))
+            if not isinstance(v, bool):
+                raise ImuConfigError(f"[imu] {key} must be true or false, got {v!r}")
+            return v
+
         rate_max = 400.0 if driver == "bno08x-shtp" or proto == "shtp" else 1000.0
         if driver == "bno08x-rvc":
             rate_max = 100.0
         rate = num("rate_hz", 1e-3, rate_max)
         baud = int(num("baud", 0, 12_000_000))
+        fixed_baud = {"bno08x-rvc": 115200, "bno08x-shtp": 3_000_000}.get(driver)
+        if fixed_baud is not None and baud not in (0, fixed_baud):
+            raise ImuConfigError(
+                f"[imu] baud for driver {driver!r} is fixed at {fixed_baud} by the BNO08x "
+                f"(datasheet 1.2.3/1.2.5), got {baud}; set baud = {fixed_baud} or leave it out"
+            )
 
         def triple(key: str) -> tuple[float, float, float]:
             v = d.get(key, getattr(cls, key))
@@ -687,6 +731,7 @@ class ImuConfig:
             replay_speed=num("replay_speed", 0.0, 1e6),
             reconnect_backoff_max_s=num("reconnect_backoff_max_s", 0.01, 60.0),
             noise_deg=num("noise_deg", 0.0, 90.0),
+            allow_motion_bytes=flag("allow_motion_bytes"),
             calibration_file=str(d.get("calibration_file", "")),
             imu_in_tip_ypr_deg=triple("imu_in_tip_ypr_deg"),
             base_in_body_ypr_deg=triple("base_in_body_ypr_deg"),
@@ -694,17 +739,36 @@ class ImuConfig:
         )
 
 
+def imu_config_from(config: Mapping[str, Any] | ImuConfig | Any) -> ImuConfig:
+    """An :class:`ImuConfig` from a ``[imu]`` mapping (strict), an ImuConfig, or another
+    dataclass with the same keys (e.g. the app's parsed config section; unknown fields
+    ignored)."""
+    if isinstance(config, ImuConfig):
+        return config
+    if isinstance(config, Mapping):
+        return ImuConfig.from_mapping(config)
+    if is_dataclass(config) and not isinstance(config, type):
+        raw = asdict(config)
+        if raw.get("driver") == "bno08x-shtp" and raw.get("baud") == 115200:
+            raw["baud"] = 0  # the app's generic default (an RVC rate): use the SHTP rate
+        return ImuConfig.from_mapping(raw, strict=False)
+    raise ImuConfigError(f"[imu] config must be a table, got {type(config).__name__}")
+
+
 def create_imu_source(
-    config: Mapping[str, Any] | ImuConfig,
+    config: Mapping[str, Any] | ImuConfig | Any,
     *,
     trajectory: Trajectory | None = None,
     faults: FaultModel | None = None,
 ) -> ImuSource:
     """Build the source the ``[imu]`` config asks for (``trajectory`` drives "emulated")."""
-    cfg = config if isinstance(config, ImuConfig) else ImuConfig.from_mapping(config)
+    cfg = imu_config_from(config)
     if cfg.driver == "bno08x-rvc":
         return RvcSerialSource(
-            cfg.port, cfg.effective_baud, backoff_max_s=cfg.reconnect_backoff_max_s
+            cfg.port,
+            cfg.effective_baud,
+            allow_motion_bytes=cfg.allow_motion_bytes,
+            backoff_max_s=cfg.reconnect_backoff_max_s,
         )
     if cfg.driver == "bno08x-shtp":
         return ShtpSerialSource(
