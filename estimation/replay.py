@@ -213,14 +213,29 @@ def read_log_arrays(source: str | os.PathLike[str] | IO[str]) -> LogArrays:
     if not has_R and not all(c in header for c in quat_cols):
         raise LogFormatError("the log needs the tip orientation: q_world_imu_w/x/y/z or "
                              "r_base_tip_11..r_base_tip_33")
-    idx = {h: i for i, h in enumerate(header)}
-    A = _fast_numeric(text, len(header))
+    # Only our columns are parsed; others (the app appends its own, e.g. fx_n, valid) are
+    # ignored, whatever they hold.
+    used = [i for i, h in enumerate(header) if _is_log_column(h)]
+    idx = {header[i]: j for j, i in enumerate(used)}
+    A = _fast_numeric(text, len(header), used)
     if A is None:
-        A = _slow_numeric(reader, header)
+        A = _slow_numeric(reader, header, used)
     return _arrays_from_table(A, header, idx, has_R)
 
 
-def _fast_numeric(text: str, n_cols: int) -> NDArray[np.float64] | None:
+_FIXED_COLUMNS = frozenset(LOG_COLUMNS) | frozenset(_R_COLS)
+
+
+def _is_log_column(name: str) -> bool:
+    if name in _FIXED_COLUMNS:
+        return True
+    for prefix, suffix in (("tension_", "_n"), ("q_act_", "_m")):
+        if name.startswith(prefix) and name.endswith(suffix):
+            return name[len(prefix):-len(suffix)].isdigit()
+    return False
+
+
+def _fast_numeric(text: str, n_cols: int, used: list[int]) -> NDArray[np.float64] | None:
     """C-speed parse (numpy.loadtxt) of a well-formed log; None to fall back to the slow,
     precise parser (which names the bad line and column)."""
     body = text.split("\n", 1)[1] if "\n" in text else ""
@@ -233,15 +248,19 @@ def _fast_numeric(text: str, n_cols: int) -> NDArray[np.float64] | None:
         if body.endswith(","):
             body += "nan"
     try:
-        A = np.loadtxt(io.StringIO(body), delimiter=",", ndmin=2, dtype=float)
-    except ValueError:
+        A = np.loadtxt(io.StringIO(body), delimiter=",", ndmin=2, dtype=float, usecols=used)
+    except (ValueError, IndexError):
         return None
-    if A.shape[0] == 0 or A.shape[1] != n_cols:
+    if A.shape[0] == 0 or A.shape[1] != len(used):
+        return None
+    # loadtxt with usecols tolerates ragged rows; the precise parser does not.
+    if body.count("\n") and (body.count(",") != (n_cols - 1) * A.shape[0]):
         return None
     return A
 
 
-def _slow_numeric(reader: Iterator[list[str]], header: list[str]) -> NDArray[np.float64]:
+def _slow_numeric(reader: Iterator[list[str]], header: list[str],
+                  used: list[int]) -> NDArray[np.float64]:
     data = []
     for lineno, row in enumerate(reader, start=2):
         if not row or all(not c.strip() for c in row):
@@ -250,8 +269,9 @@ def _slow_numeric(reader: Iterator[list[str]], header: list[str]) -> NDArray[np.
             raise LogFormatError(f"line {lineno}: {len(row)} fields, the header has "
                                  f"{len(header)}")
         vals = []
-        for name, cell in zip(header, row, strict=True):
-            c = cell.strip()
+        for i in used:
+            name = header[i]
+            c = row[i].strip()
             if c == "":
                 vals.append(math.nan)
                 continue

@@ -143,3 +143,12 @@ def test_empty_cells_mean_not_measured_in_hand_written_logs():
     samples = read_sample_log(io.StringIO(text))
     assert samples[0].tensions_n is None
     assert samples[1].tensions_n == pytest.approx([5, 5, 5, 5])
+
+
+def test_columns_the_app_appends_are_ignored_even_when_not_numbers():
+    text = ("t_s,q_world_imu_w,q_world_imu_x,q_world_imu_y,q_world_imu_z,theta_ref_rad,"
+            "delta_ref_rad,fx_n,note\n"
+            "0.0,1,0,0,0,0.1,0,0.5,\"tare, then load\"\n"
+            "0.01,1,0,0,0,0.1,0,0.6,ok\n")
+    samples = read_sample_log(io.StringIO(text))
+    assert len(samples) == 2 and samples[1].t_s == pytest.approx(0.01)
