@@ -47,6 +47,7 @@ __all__ = [
     "TensionNoiseModel",
     "ValidationResult",
     "default_specs",
+    "out_of_plane_study",
     "paper_metrics",
     "render_plot",
     "render_report",
@@ -268,7 +269,8 @@ def _f(x: float) -> str:
 
 
 def render_report(result: ValidationResult, *, png_name: str | None,
-                  extra: Sequence[ValidationResult] = ()) -> str:
+                  extra: Sequence[ValidationResult] = (),
+                  out_of_plane: Sequence[tuple[float, float, float]] = ()) -> str:
     out = io.StringIO()
     w = out.write
     w("# Force-estimation validation on the rod twin\n\n")
@@ -327,6 +329,8 @@ def render_report(result: ValidationResult, *, png_name: str | None,
                   f"{'' if r.valid else ' invalid'}\n")
             w("\n")
     w(_explanation(result, extra))
+    if out_of_plane:
+        w(render_out_of_plane(out_of_plane))
     for ex in extra:
         w(f"## Sensitivity: pretension {ex.pretension_n:g} N\n\n")
         w("| estimator | case | component mean ± sd (N) | norm mean ± sd (N) |\n"
@@ -399,6 +403,60 @@ def _explanation(result: ValidationResult, extra: Sequence[ValidationResult]) ->
       "(the tip-angle relation is within ≈3 % of the rod even at 1 N) and the IMU noise. "
       "Without a prior, `observer` reports the seen part accurately and a 2σ of several "
       "newtons along the unseen direction, so its coverage stays honest.\n\n")
+    return out.getvalue()
+
+
+def out_of_plane_study(params: ArmParams | None = None, *, pretension_n: float = 5.0,
+                       force_n: float = 0.3,
+                       thetas_deg: Sequence[float] = (0.0, 10.0, 20.0, 30.0, 45.0),
+                       ) -> list[tuple[float, float, float]]:
+    """On the 3-D rod twin, a tip force ``force_n`` across the bending plane (base y at
+    δ = 0), noise-free: (θ_deg, directional estimate / applied, rod twist at the tip in deg)
+    per θ. Shows where the CC model (no torsion) stops describing the rod."""
+    from estimation.twin import RodTwin3D
+
+    params = params or ArmParams()
+    twin = RodTwin3D(params, pretension_n=pretension_n)
+    out = []
+    F = np.array([0.0, force_n, 0.0])
+    for th in thetas_deg:
+        psi = np.radians([th, 0.0])
+        sol = twin.solve(psi, F)
+        est = ForceEstimator.create("directional", params, pretension_n=pretension_n)
+        e = est.update(ForceSample.make(0.0, sol.R_base_tip, psi,
+                                        q_actuator_m=twin.actuator_commands(psi),
+                                        direction_base=F / force_n))
+        R = sol.R_base_tip
+        # Twist: rotation about the tip axis relative to the CC frame with the same z-axis.
+        th_m = math.atan2(math.hypot(R[0, 2], R[1, 2]), R[2, 2])
+        de_m = math.atan2(R[1, 2], R[0, 2])
+        R_cc = rot_z(de_m) @ _rot_y(th_m) @ rot_z(-de_m)
+        twist = math.degrees(math.atan2((R_cc.T @ R)[1, 0], (R_cc.T @ R)[0, 0]))
+        out.append((float(th), float(e.force_base_n @ F) / force_n**2, twist))
+    return out
+
+
+def _rot_y(a: float) -> NDArray[np.float64]:
+    c, s = math.cos(a), math.sin(a)
+    return np.array([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]])
+
+
+def render_out_of_plane(rows: Sequence[tuple[float, float, float]], force_n: float = 0.3) -> str:
+    out = io.StringIO()
+    w = out.write
+    w("## Beyond the paper: out-of-plane loads (3-D rod twin)\n\n")
+    w(f"A {force_n:g} N tip force across the bending plane (base y, δ = 0), no noise, "
+      "`directional` with the direction known, on `RodTwin3D` (bending about both axes, "
+      "torsion GJ of the NiTi wire plus the tendons' helix stiffness):\n\n")
+    w("| θ | estimate / applied | tip twist (deg) |\n|---|---|---|\n")
+    for th, ratio, twist in rows:
+        w(f"| {th:g}° | {ratio:.2f} | {twist:+.2f} |\n")
+    w("\nThe single backbone is torsionally soft and the CC model has no twist, so at a bent "
+      "pose an out-of-plane force deflects the tip more than CC predicts and every CC-based "
+      "estimate of it comes out too large. In-plane forces (the paper's experiment, and any "
+      "load in the bending plane) are unaffected. For perching with out-of-plane contact, "
+      "approach with the contact normal in the bending plane, or calibrate the δ-direction "
+      "stiffness on the real arm.\n\n")
     return out.getvalue()
 
 

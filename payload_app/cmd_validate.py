@@ -23,13 +23,18 @@ def register(subparsers: Any) -> None:
     p.add_argument("--pretension-n", type=float, default=5.0,
                    help="tendon pretension held by the servos, N (default 5)")
     p.add_argument("--no-sensitivity", action="store_true",
-                   help="skip the zero-pretension sensitivity run")
+                   help="skip the zero-pretension and out-of-plane (3-D twin) studies")
     p.set_defaults(func=main)
 
 
 def main(args: argparse.Namespace) -> int:
     from estimation.twin import TwinSolveError
-    from estimation.validate import render_plot, render_report, run_validation
+    from estimation.validate import (
+        out_of_plane_study,
+        render_plot,
+        render_report,
+        run_validation,
+    )
 
     if not (args.pretension_n >= 0.0):
         print("validate: --pretension-n must be ≥ 0", file=sys.stderr)
@@ -41,6 +46,7 @@ def main(args: argparse.Namespace) -> int:
                                 progress=lambda m: print(m, file=sys.stderr))
         extra = [] if args.no_sensitivity else [
             run_validation(pretension_n=0.0, seed=args.seed)]
+        oop = [] if args.no_sensitivity else out_of_plane_study(pretension_n=args.pretension_n)
     except TwinSolveError as exc:
         print(f"validate: the rod twin failed: {exc}", file=sys.stderr)
         return 1
@@ -51,7 +57,8 @@ def main(args: argparse.Namespace) -> int:
                   "'continuum-payload[plot]'); writing the report without the figure",
                   file=sys.stderr)
         rel = os.path.relpath(png, os.path.dirname(os.path.abspath(out)) or ".")
-        text = render_report(result, png_name=rel if wrote_png else None, extra=extra)
+        text = render_report(result, png_name=rel if wrote_png else None, extra=extra,
+                             out_of_plane=oop)
         with open(out, "w", encoding="utf-8") as f:
             f.write(text)
     except OSError as exc:

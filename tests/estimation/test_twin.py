@@ -74,3 +74,39 @@ def test_bare_backbone_cc_underestimates_tip_displacement_by_about_a_quarter():
     angle_ratio, pos_ratio = _cc_vs_rod(bare, 0.0, (0.02, 0.0, 0.0))
     assert angle_ratio == pytest.approx(1.0, abs=0.01)
     assert pos_ratio == pytest.approx(0.75, abs=0.05)
+
+
+def test_3d_rod_reduces_to_the_planar_rod_for_in_plane_loads():
+    from estimation.twin import RodTwin3D
+
+    psi, F = (0.8, math.pi), (0.4, 0.0, 0.1)
+    a = RodTwin(P, pretension_n=5.0).solve(psi, F)
+    b = RodTwin3D(P, pretension_n=5.0).solve(psi, F)
+    assert b.R_base_tip == pytest.approx(a.R_base_tip, abs=1e-8)
+    assert b.tensions_n == pytest.approx(a.tensions_n, abs=1e-6)
+
+
+def _directional_ratio_on_3d_rod(theta_deg, F):
+    from estimation import ForceEstimator, ForceSample
+    from estimation.twin import RodTwin3D
+
+    twin = RodTwin3D(P, pretension_n=5.0)
+    psi = (math.radians(theta_deg), 0.0)
+    F = np.asarray(F, dtype=float)
+    sol = twin.solve(psi, F)
+    est = ForceEstimator.create("directional", P, pretension_n=5.0)
+    out = est.update(ForceSample.make(0.0, sol.R_base_tip, psi,
+                                      q_actuator_m=twin.actuator_commands(psi),
+                                      direction_base=F / np.linalg.norm(F)))
+    return float(out.force_base_n @ F / (F @ F))
+
+
+def test_out_of_plane_force_on_the_straight_3d_rod_is_estimated_like_an_in_plane_one():
+    assert _directional_ratio_on_3d_rod(0.0, (0.0, 0.3, 0.0)) == pytest.approx(1.0, abs=0.02)
+
+
+def test_bent_rod_twists_under_an_out_of_plane_force_which_cc_cannot_represent():
+    # A known limitation, kept visible: the single NiTi backbone is torsionally soft, the CC
+    # model has no twist, so CC-based estimates of out-of-plane forces at a bent pose are
+    # too large (≈1.9x at θ = 40°). In-plane forces are unaffected (see the validation).
+    assert _directional_ratio_on_3d_rod(40.0, (0.0, 0.3, 0.0)) > 1.5
