@@ -456,13 +456,16 @@ class DirectionalEstimator(ForceEstimator):
     perch surface's normal). Without a direction the estimate is invalid. It is also invalid
     when the direction is one the tip rotation cannot see (|a| tiny, e.g. an axial force at
     θ = 0). Options: ``average_n`` (default 1), ``model_rel_sigma`` (relative model error of
-    the CC statics, default 0.03) and the common ones.
+    the CC statics, default 0.03), ``torsion_rel_per_rad2`` (1.9: the CC model has no twist,
+    so the part of the force acting across the bending plane is overestimated by ≈ 1.9·θ² on
+    the 3-D rod twin — reported in the covariance, not corrected) and the common ones.
     """
 
     name = "directional"
 
     def __init__(self, params: ArmParams, *, prior: Any = None, average_n: int = 1,
-                 model_rel_sigma: float = 0.03, **common: Any) -> None:
+                 model_rel_sigma: float = 0.03, torsion_rel_per_rad2: float = 1.9,
+                 **common: Any) -> None:
         super().__init__(params, **common)
         self._prior_base: NDArray[np.float64] | None = None
         self._prior_world: NDArray[np.float64] | None = None
@@ -488,8 +491,12 @@ class DirectionalEstimator(ForceEstimator):
             raise InvalidSampleError(f"average_n must be an integer ≥ 1, got {average_n!r}")
         if not (math.isfinite(model_rel_sigma) and model_rel_sigma >= 0.0):
             raise InvalidSampleError(f"model_rel_sigma must be ≥ 0, got {model_rel_sigma}")
+        if not (math.isfinite(torsion_rel_per_rad2) and torsion_rel_per_rad2 >= 0.0):
+            raise InvalidSampleError(f"torsion_rel_per_rad2 must be ≥ 0, got "
+                                     f"{torsion_rel_per_rad2}")
         self.average_n = average_n
         self.model_rel_sigma = float(model_rel_sigma)
+        self.torsion_rel_per_rad2 = float(torsion_rel_per_rad2)
         self._recent: deque[float] = deque(maxlen=average_n)
 
     def reset(self) -> None:
@@ -555,6 +562,17 @@ class DirectionalEstimator(ForceEstimator):
         var_f = (gu * gu + gv * gv) * (self.imu_sigma_rad**2 / len(self._recent)
                                       + self.imu_bias_sigma_rad**2)
         var_f += (self.model_rel_sigma * f_mean) ** 2
+        # CC has no twist: the part of f carried by the generalised force across w is
+        # overestimated by ≈ κθ² (3-D rod twin); report it as a relative error of that part.
+        th2 = u * u + v * v
+        if th2 > 0.0 and self.torsion_rel_per_rad2 > 0.0:
+            j00, j01, j11, j20, j21 = jacobian_v_uv_scalar(u, v, cst.length_m)
+            a0 = j00 * d[0] + j01 * d[1] + j20 * d[2]
+            a1 = j01 * d[0] + j11 * d[1] + j21 * d[2]
+            a_d = (-v * a0 + u * a1) / math.sqrt(th2)  # a's component across w
+            frac_d = a_d * a_d / aa  # share of f coming through that component
+            kt = self.torsion_rel_per_rad2 * th2 * frac_d
+            var_f += (kt / (1.0 + kt) * f_mean) ** 2  # relative to the (inflated) estimate
         cov = var_f * np.outer(d, d)
         mass = f_mean / GRAVITY_M_S2 if gravity else None
         return ForceEstimate(sample.t_s, f_mean * d, cov, True, psi_bar, load_mass_kg=mass)

@@ -11,7 +11,10 @@ measurements:
    tendons ``τ_i = k·max(0, q_a,i − q_i(w))`` held at the commanded displacements; its noise
    is ``model_abs_sigma_nm``. The CC model's systematic error (the rod twin puts it at ≤ 3 %
    of the seen force, ``model_rel_sigma``) is a bias, not noise: it is added to the reported
-   covariance instead, together with the residual orientation bias ``imu_bias_sigma_deg``.
+   covariance instead, together with the residual orientation bias ``imu_bias_sigma_deg``
+   and the CC model's missing twist: the force acting across the bending plane is
+   overestimated by ≈ ``torsion_rel_per_rad2``·θ² (1.9/rad² on the 3-D rod twin, see
+   docs/validation.md), added as a relative error on that part.
 3. Tendon tensions (servo Present Load), when the sample carries them: ``τ(w)`` with noise
    ``tension_sigma_n``. They measure the same tip rotation as the IMU (each tendon stretches by
    r·Δφ(L)), but do not depend on the base attitude or the IMU's heading drift.
@@ -63,7 +66,8 @@ class ObserverEstimator(ForceEstimator):
     ``model_abs_sigma_nm`` 2e-4, ``force_rate_sigma_n_s`` 0.02, ``unseen_sigma_n`` 2.0,
     ``config_rate_sigma_rad_s`` 1.0, ``imu_bias_sigma_deg`` 0.1,
     ``prior`` (None, "gravity", ("base"|"world", [x,y,z])),
-    ``prior_sigma_n`` 1e-3, ``use_tensions`` True, ``pretension_n`` 0."""
+    ``prior_sigma_n`` 1e-3, ``use_tensions`` True, ``pretension_n`` 0,
+    ``torsion_rel_per_rad2`` 1.9."""
 
     name = "observer"
 
@@ -71,7 +75,7 @@ class ObserverEstimator(ForceEstimator):
                  model_rel_sigma: float = 0.03, model_abs_sigma_nm: float = 2e-4,
                  force_rate_sigma_n_s: float = 0.02, config_rate_sigma_rad_s: float = 1.0,
                  prior: Any = None, prior_sigma_n: float = 1e-3, use_tensions: bool = True,
-                 **common: Any) -> None:
+                 torsion_rel_per_rad2: float = 1.9, **common: Any) -> None:
         super().__init__(params, **common)
         for key, value in (("tension_sigma_n", tension_sigma_n),
                            ("model_rel_sigma", model_rel_sigma),
@@ -92,6 +96,10 @@ class ObserverEstimator(ForceEstimator):
         self.config_rate_sigma = float(config_rate_sigma_rad_s)
         self.prior_sigma_n = float(prior_sigma_n)
         self.use_tensions = bool(use_tensions)
+        if not (math.isfinite(torsion_rel_per_rad2) and torsion_rel_per_rad2 >= 0.0):
+            raise InvalidSampleError(f"observer option torsion_rel_per_rad2 must be ≥ 0, got "
+                                     f"{torsion_rel_per_rad2}")
+        self.torsion_rel_per_rad2 = float(torsion_rel_per_rad2)
         self._prior_base: NDArray[np.float64] | None = None
         self._prior_world: NDArray[np.float64] | None = None
         self._gravity = False
@@ -314,7 +322,28 @@ class ObserverEstimator(ForceEstimator):
             G = [(p0 * Kuu + p1 * Kvu, p0 * Kuv + p1 * Kvv) for p0, p1 in pinvT]
             rel2 = self.model_rel_sigma**2
             bias2 = self.imu_bias_sigma_rad**2
-            add = [[rel2 * f_seen[i] * f_seen[j]
+            # Twist the CC model lacks: the part of the force acting through the bending-plane
+            # angle (generalised force across w) is overestimated by ≈ κθ² (3-D rod twin).
+            th2 = u * u + v * v
+            f_d = [0.0, 0.0, 0.0]
+            if th2 > 0.0 and self.torsion_rel_per_rad2 > 0.0:
+                kt = self.torsion_rel_per_rad2 * th2
+                kap = kt / (1.0 + kt)  # relative to the (inflated) estimate
+                if d is None:
+                    gd = (-v * g0 + u * g1) / th2  # F* across w, per unit of (−v, u)
+                    f_d = [kap * (p0 * -v + p1 * u) * gd for p0, p1 in pinvT]
+                else:
+                    # With a direction prior the error shows up along d, scaled by the share
+                    # of f that comes through the generalised force across w.
+                    dl = d.tolist()
+                    a0 = j00 * dl[0] + j01 * dl[1] + j20 * dl[2]
+                    a1 = j01 * dl[0] + j11 * dl[1] + j21 * dl[2]
+                    aa = a0 * a0 + a1 * a1
+                    if aa > 0.0:
+                        a_d2 = (-v * a0 + u * a1) ** 2 / th2
+                        f_par = fx * dl[0] + fy * dl[1] + fz * dl[2]
+                        f_d = [kap * a_d2 / aa * f_par * di for di in dl]
+            add = [[rel2 * f_seen[i] * f_seen[j] + f_d[i] * f_d[j]
                     + bias2 * (G[i][0] * G[j][0] + G[i][1] * G[j][1]) for j in range(3)]
                    for i in range(3)]
             cov += np.array(add)

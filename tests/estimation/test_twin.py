@@ -110,3 +110,24 @@ def test_bent_rod_twists_under_an_out_of_plane_force_which_cc_cannot_represent()
     # model has no twist, so CC-based estimates of out-of-plane forces at a bent pose are
     # too large (≈1.9x at θ = 40°). In-plane forces are unaffected (see the validation).
     assert _directional_ratio_on_3d_rod(40.0, (0.0, 0.3, 0.0)) > 1.5
+
+
+@pytest.mark.parametrize("name", ["directional", "observer"])
+@pytest.mark.parametrize("F", [(0.0, 0.3, 0.0), (0.2, 0.35, -0.1)])
+def test_reported_2sigma_covers_the_out_of_plane_error_the_cc_model_makes(name, F):
+    from estimation import ForceEstimator, ForceSample
+    from estimation.twin import RodTwin3D
+
+    twin = RodTwin3D(P, pretension_n=5.0)
+    psi = np.radians([40.0, 0.0])
+    F = np.asarray(F)
+    sol = twin.solve(psi, F)
+    est = ForceEstimator.create(name, P, pretension_n=5.0)
+    out = est.run([ForceSample.make(0.01 * i, sol.R_base_tip, psi,
+                                    q_actuator_m=twin.actuator_commands(psi),
+                                    tensions_n=sol.tensions_n,
+                                    direction_base=F / np.linalg.norm(F))
+                   for i in range(60)])[-1]
+    err = np.abs(out.force_base_n - F)
+    assert np.all(err <= 2.0 * out.sigma_n() + 1e-9)
+    assert np.linalg.norm(err) > 0.1  # the bias is real, not hidden
