@@ -290,6 +290,18 @@ def render_report(result: ValidationResult, *, png_name: str | None,
       f"{imu.rate_hz:g} Hz, heading drift {imu.heading_drift_deg_per_min:g}°/min from the "
       f"tare. Servo Present Load: {ten.white_sigma_n:g} N white, {ten.offset_sigma_n:g} N "
       f"offsets (tared).\n")
+    w("- Why this IMU model: the BNO08x datasheet gives absolute accuracy (rotation vector 2.0° "
+      "static / 3.5° dynamic, game rotation vector 1.5° / 2.5°) and the game vector's heading "
+      "drift (≈0.5°/min), not a noise density. The absolute error is, for a still sensor, "
+      "mostly a slowly varying bias — the tare (like the paper's Δψ = ψ̄ − ψ_ref) removes it; "
+      "the white noise is an assumption (conservative for a static BNO08x at 100 Hz); the "
+      "drift is simulated as it grows after the tare (its tilt part is gravity-referenced "
+      "and does not drift).\n")
+    w("- Estimators: `paper` averages 3 samples (as the paper); `directional` 10; the observer "
+      "filters continuously. All are told the same noise figures the simulation uses "
+      "(imu_sigma_deg 0.1, tension_sigma_n 0.5) and the servo commands; the direction prior, "
+      "when known, is the applied force's direction (the paper measured it with an EM "
+      "tracker).\n")
     w(f"- Per configuration: tare 1 s unloaded, then each load held 2 s; the row's estimate is "
       f"the estimator's output at the last sample. Seed {result.seed}.\n")
     w("- Errors are applied − estimated (N, base frame). *Component*: mean and population sd "
