@@ -1,5 +1,8 @@
-"""Per-sample cost (CPU time) of the estimators, beside a straightforward numpy transcription of the
-paper's equations (np.linalg.pinv per sample) measured in the same run. Prints JSON."""
+"""Per-sample cost (CPU time) of the estimators, beside a straightforward numpy transcription
+of the paper's equations (np.linalg.pinv per sample) measured in the same run. Prints JSON.
+
+Run: ``python benchmarks/bench_estimation.py`` (package installed, or ``PYTHONPATH=.``).
+"""
 
 from __future__ import annotations
 
