@@ -202,6 +202,11 @@ class _PtyEmulator:
                 self._open_pty()
             self._on_boot()
 
+    def reboot(self) -> None:
+        """The sensor resets by itself (brown-out): boot output again, configuration lost."""
+        with self._lock:
+            self._on_boot()
+
     def start(self) -> _PtyEmulator:
         self._open_pty()
         self._t0 = time.monotonic()

@@ -274,3 +274,23 @@ def test_bending_rotation_matches_the_arm_model() -> None:
         np.testing.assert_allclose(
             bending_rotation(th, de), tip_rotation(np.array([th, de]), ArmParams()), atol=1e-12
         )
+
+
+@settings(max_examples=40, deadline=None, derandomize=True)
+@given(st.lists(unit_quats, min_size=2, max_size=8), st.floats(0.0, 1.0))
+def test_attitude_query_hits_pushed_samples_and_stays_between_neighbours(
+    quats: list[np.ndarray], u: float
+) -> None:
+    buf = AttitudeBuffer(max_gap_s=1.0, history_s=100.0)
+    for i, q in enumerate(quats):
+        buf.push(0.1 * i, q)
+    for i, q in enumerate(quats):
+        got = buf.query(0.1 * i).q_ned_body_wxyz
+        assert abs(abs(float(np.dot(got, q))) - 1.0) < 1e-9
+    # between two entries the interpolated rotation lies on the geodesic joining them
+    R0, R1 = quat_wxyz_to_matrix(quats[0]), quat_wxyz_to_matrix(quats[1])
+    Ru = quat_wxyz_to_matrix(buf.query(0.1 * u).q_ned_body_wxyz)
+    total = rotation_angle_rad(R0.T @ R1)
+    assert rotation_angle_rad(R0.T @ Ru) + rotation_angle_rad(Ru.T @ R1) == pytest.approx(
+        total, abs=1e-7
+    )

@@ -101,8 +101,7 @@ def test_shtp_source_reconfigures_after_the_sensor_reboots() -> None:
         src = ShtpSerialSource(emu.port, report="game-rotation-vector", rate_hz=100)
         try:
             assert len(read_for(src, 2.0, want=10)) >= 10
-            with emu._lock:
-                emu._on_boot()  # the sensor resets by itself: boot messages, streaming stops
+            emu.reboot()  # the sensor resets by itself: boot messages, streaming stops
             after = read_for(src, 2.0, want=10)
         finally:
             src.close()
@@ -262,3 +261,41 @@ def test_moving_base_through_the_byte_path_gives_the_arm_pose() -> None:
     assert len(errors) >= 50
     # a wrong composition is off by degrees; host read delay under load costs ~0.02°/ms
     assert np.median(errors) < math.radians(0.5)
+
+
+def test_host_reset_command_reboots_the_shtp_emulator_which_announces_itself() -> None:
+    import serial
+
+    from estimation.imu.shtp_parser import ShtpParser
+
+    with ShtpEmulator(constant_trajectory()) as emu:
+        port = serial.Serial(emu.port, 3_000_000, timeout=0.05)
+        try:
+            write_spaced(
+                port, sh.shtp_message(sh.CHANNEL_EXECUTABLE, 0, bytes([sh.EXECUTABLE_RESET]))
+            )
+            parser = ShtpParser()
+            end = time.monotonic() + 2.0
+            while time.monotonic() < end and parser.events.initialize_responses == 0:
+                parser.feed(port.read(4096))
+        finally:
+            port.close()
+    assert emu.boots == 2
+    ev = parser.events
+    assert (ev.advertisements, ev.resets, ev.initialize_responses) == (1, 1, 1)
+
+
+def test_silent_sensor_keeps_the_port_open_and_the_sample_age_grows() -> None:
+    faults = FaultModel(stop_after_s=0.3)
+    with RvcEmulator(constant_trajectory(), faults=faults) as emu:
+        src = RvcSerialSource(emu.port)
+        try:
+            first = read_for(src, 0.25)
+            read_for(src, 0.6)
+            late = read_for(src, 0.3)
+            status = src.status()
+        finally:
+            src.close()
+    assert first and late == []
+    assert status.connected
+    assert status.last_sample_age_s is not None and status.last_sample_age_s > 0.4

@@ -184,3 +184,13 @@ def test_factory_accepts_another_dataclass_with_the_same_keys() -> None:
         3_000_000,
         200.0,
     )
+
+
+def test_waypoint_trajectory_holds_the_ends_and_rejects_unsorted_times() -> None:
+    from estimation.imu.emulator import waypoint_trajectory
+
+    traj = waypoint_trajectory([1.0, 2.0], [(1, 0, 0, 0), (0, 1, 0, 0)])
+    assert tuple(traj(0.0)) == (1.0, 0.0, 0.0, 0.0)
+    assert tuple(traj(5.0)) == (0.0, 1.0, 0.0, 0.0)
+    with pytest.raises(ValueError, match="strictly increasing"):
+        waypoint_trajectory([2.0, 1.0], [(1, 0, 0, 0), (0, 1, 0, 0)])
