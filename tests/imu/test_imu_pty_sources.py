@@ -112,10 +112,17 @@ def test_shtp_source_reconfigures_after_the_sensor_reboots() -> None:
     assert len(emu.host_commands) >= 2
 
 
-def test_vanished_port_is_reported_and_reopened_when_it_returns() -> None:
+@pytest.mark.parametrize("mode", ["rvc", "shtp"])
+def test_vanished_port_is_reported_and_reopened_when_it_returns(mode: str) -> None:
     faults = FaultModel(vanish_after_s=0.5, return_after_s=1.0)
-    with RvcEmulator(constant_trajectory(Q_TILT), faults=faults) as emu:
-        src = RvcSerialSource(emu.port, backoff_initial_s=0.02, backoff_max_s=0.1)
+    emulator = RvcEmulator if mode == "rvc" else ShtpEmulator
+    with emulator(constant_trajectory(Q_TILT), faults=faults) as emu:
+        backoff = {"backoff_initial_s": 0.02, "backoff_max_s": 0.1}
+        src: RvcSerialSource | ShtpSerialSource = (
+            RvcSerialSource(emu.port, **backoff)
+            if mode == "rvc"
+            else ShtpSerialSource(emu.port, rate_hz=100, **backoff)
+        )
         try:
             before = read_for(src, 0.45)
             gap_seen = False
