@@ -20,6 +20,7 @@ base's attitude (autopilot attitude times the fixed airframe-to-arm-base rotatio
 
 from __future__ import annotations
 
+import inspect
 import math
 from abc import ABC, abstractmethod
 from collections import deque
@@ -34,16 +35,15 @@ from arm import ArmParams
 from estimation.force import (
     cc_constants,
     estimate_force_paper_scalar,
-    generalized_force_uv,
     holding_tensions_uv,
     jacobian_v_psi,
-    jacobian_v_uv,
+    jacobian_v_uv_scalar,
     tendon_displacements_uv,
     tendon_tensions_uv,
     tip_rotation_uv,
 )
 from estimation.force_errors import InvalidSampleError, UnknownEstimatorError
-from estimation.projection import uv_from_orientation
+from estimation.projection import uv_from_orientation_scalar
 
 __all__ = [
     "GRAVITY_M_S2",
@@ -53,6 +53,7 @@ __all__ = [
     "ForceEstimator",
     "ForceSample",
     "PaperEstimator",
+    "estimator_from_config",
 ]
 
 GRAVITY_M_S2 = 9.80665
@@ -115,7 +116,7 @@ class ForceSample:
     t_s: float
     R_world_tip: NDArray[np.float64]
     psi_ref: NDArray[np.float64]
-    R_world_base: NDArray[np.float64] = field(default_factory=lambda: np.eye(3))
+    R_world_base: NDArray[np.float64] = field(default_factory=lambda: _EYE3)
     tensions_n: NDArray[np.float64] | None = None
     q_actuator_m: NDArray[np.float64] | None = None
     direction_base: NDArray[np.float64] | None = None
@@ -143,8 +144,8 @@ class ForceSample:
             t_s=float(t_s),
             R_world_tip=_rot(R_world_tip, "R_world_tip"),
             psi_ref=psi,
-            R_world_base=np.eye(3) if R_world_base is None else _rot(R_world_base,
-                                                                      "R_world_base"),
+            R_world_base=_EYE3 if R_world_base is None else _rot(R_world_base,
+                                                                  "R_world_base"),
             tensions_n=tens,
             q_actuator_m=qa,
             direction_base=None if direction_base is None else _unit(direction_base,
@@ -251,8 +252,10 @@ class ForceEstimator(ABC):
         self.imu_bias_sigma_rad = math.radians(imu_bias_sigma_deg)
         self.unseen_sigma_n = float(unseen_sigma_n)
         self.pretension_n = float(pretension_n)
-        self._R_bias_inv = np.eye(3)  # Bᵀ, right-multiplied onto measurements
+        self._R_bias_inv: NDArray[np.float64] | None = None  # Bᵀ, right-multiplied
         self._tension_offset_n: NDArray[np.float64] | None = None
+        self._qa_key: tuple[float, float] | None = None
+        self._qa = np.zeros(params.n_tendons)
 
     @classmethod
     def create(cls, name: str, params: ArmParams, **options: Any) -> ForceEstimator:
@@ -279,7 +282,9 @@ class ForceEstimator(ABC):
     # -- shared helpers ---------------------------------------------------------------------
     def corrected_R_base_tip(self, sample: ForceSample) -> NDArray[np.float64]:
         """The sample's ``R_base_tip`` with the tare's bias removed."""
-        return sample.R_world_base.T @ sample.R_world_tip @ self._R_bias_inv
+        R = (sample.R_world_tip if sample.R_world_base is _EYE3
+             else sample.R_world_base.T @ sample.R_world_tip)
+        return R if self._R_bias_inv is None else R @ self._R_bias_inv
 
     def corrected_tensions(self, sample: ForceSample) -> NDArray[np.float64] | None:
         if sample.tensions_n is None:
@@ -298,10 +303,14 @@ class ForceEstimator(ABC):
                 raise InvalidSampleError(f"q_actuator_m must have {self.params.n_tendons} "
                                          f"entries, got {sample.q_actuator_m.shape[0]}")
             return sample.q_actuator_m
-        w_ref = _w_of_psi(sample.psi_ref)
-        tau = holding_tensions_uv(w_ref, self.params, self.pretension_n)
-        return (tendon_displacements_uv(w_ref, self.params)
-                + tau / self.params.tendon_stiffness_n_per_m)
+        key = (float(sample.psi_ref[0]), float(sample.psi_ref[1]))
+        if key != self._qa_key:
+            w_ref = _w_of_psi(sample.psi_ref)
+            tau = holding_tensions_uv(w_ref, self.params, self.pretension_n)
+            self._qa = (tendon_displacements_uv(w_ref, self.params)
+                        + tau / self.params.tendon_stiffness_n_per_m)
+            self._qa_key = key
+        return self._qa
 
     def tare(self, samples: Iterable[ForceSample]) -> None:
         """Zero the estimator with the arm unloaded at the samples' ``psi_ref``.
@@ -326,7 +335,7 @@ class ForceEstimator(ABC):
         self.reset()
 
     def clear_tare(self) -> None:
-        self._R_bias_inv = np.eye(3)
+        self._R_bias_inv = None
         self._tension_offset_n = None
         self.reset()
 
@@ -399,15 +408,26 @@ class PaperEstimator(ForceEstimator):
         return cov
 
     def update(self, sample: ForceSample) -> ForceEstimate:
-        R = self.corrected_R_base_tip(sample)
-        th, de = float(sample.psi_ref[0]), float(sample.psi_ref[1])
-        f = estimate_force_paper_scalar(R, th, de, self.params)
-        self._recent.append(f)
-        m = len(self._recent)
-        F = np.array([sum(x[i] for x in self._recent) / m for i in range(3)])
-        theta_bar = math.atan2(math.hypot(R[0, 2], R[1, 2]), R[2, 2])
-        psi_bar = np.array([theta_bar, math.atan2(R[1, 2], R[0, 2])])
-        valid = bool(np.isfinite(F).all())
+        Rl = self.corrected_R_base_tip(sample).tolist()
+        th = float(sample.psi_ref[0])
+        de = float(sample.psi_ref[1])
+        f = estimate_force_paper_scalar(Rl, th, de, self.params)
+        recent = self._recent
+        recent.append(f)
+        m = len(recent)
+        if m > 1:
+            sx = sy = sz = 0.0
+            for fx, fy, fz in recent:
+                sx += fx
+                sy += fy
+                sz += fz
+            F = np.array((sx / m, sy / m, sz / m))
+        else:
+            F = np.array(f)
+        r13 = Rl[0][2]
+        r23 = Rl[1][2]
+        psi_bar = np.array([math.atan2(math.hypot(r13, r23), Rl[2][2]), math.atan2(r23, r13)])
+        valid = math.isfinite(f[0] + f[1] + f[2])
         return ForceEstimate(sample.t_s, F, self._covariance(th, de), valid, psi_bar,
                              reason="" if valid else "non-finite estimate")
 
@@ -476,25 +496,39 @@ class DirectionalEstimator(ForceEstimator):
             return sample.R_world_base.T @ self._prior_world, self._gravity
         return None, False
 
-    def _magnitude(self, w: NDArray[np.float64], q_a: NDArray[np.float64],
-                   d: NDArray[np.float64]) -> tuple[float, float]:
-        tau = tendon_tensions_uv(w, q_a, self.params)
-        g = generalized_force_uv(w, tau, self.params)
-        a = jacobian_v_uv(w, self.params).T @ d
-        aa = float(a @ a)
-        return float(a @ g) / aa if aa > 0.0 else math.nan, aa
+    def _magnitude(self, u: float, v: float, q_a: list[float],
+                   d: tuple[float, float, float]) -> tuple[float, float]:
+        """(f, |a|²): least-squares magnitude along d at configuration (u, v)."""
+        cst = cc_constants(self.params)
+        r = cst.pitch_radius_m
+        k = cst.tendon_n_per_m
+        sum_tc = sum_ts = 0.0
+        for qa_i, c, s in zip(q_a, cst.cos_alpha, cst.sin_alpha, strict=True):
+            slack = qa_i - r * (c * u + s * v)
+            if slack > 0.0:
+                sum_tc += k * slack * c
+                sum_ts += k * slack * s
+        g0 = cst.bending_nm_per_rad * u - r * sum_tc
+        g1 = cst.bending_nm_per_rad * v - r * sum_ts
+        j00, j01, j11, j20, j21 = jacobian_v_uv_scalar(u, v, cst.length_m)
+        a0 = j00 * d[0] + j01 * d[1] + j20 * d[2]
+        a1 = j01 * d[0] + j11 * d[1] + j21 * d[2]
+        aa = a0 * a0 + a1 * a1
+        return ((a0 * g0 + a1 * g1) / aa if aa > 0.0 else math.nan), aa
 
     def update(self, sample: ForceSample) -> ForceEstimate:
         R = self.corrected_R_base_tip(sample)
-        w = uv_from_orientation(R)
+        w = uv_from_orientation_scalar(R)
         psi_bar = np.array([math.hypot(w[0], w[1]), math.atan2(w[1], w[0])])
         d, gravity = self._direction(sample)
         big = self.unseen_sigma_n**2 * np.eye(3)
         if d is None:
             return ForceEstimate(sample.t_s, np.zeros(3), big, False, psi_bar,
                                  reason="no direction prior: give one (gravity, base, world)")
-        q_a = self.actuator_commands(sample)
-        f, aa = self._magnitude(w, q_a, d)
+        q_a = self.actuator_commands(sample).tolist()
+        u, v = float(w[0]), float(w[1])
+        dt = (float(d[0]), float(d[1]), float(d[2]))
+        f, aa = self._magnitude(u, v, q_a, dt)
         cst = cc_constants(self.params)
         # |a| is a lever arm (m); below 1 % of L the direction is not seen.
         if not (aa > (0.01 * cst.length_m) ** 2 and math.isfinite(f)):
@@ -505,10 +539,11 @@ class DirectionalEstimator(ForceEstimator):
         f_mean = sum(self._recent) / len(self._recent)
         # Noise propagation: ∂f/∂w by central differences, IMU σ per axis.
         h = 1e-6
-        grad = np.array([(self._magnitude(w + h * e, q_a, d)[0]
-                          - self._magnitude(w - h * e, q_a, d)[0]) / (2 * h)
-                         for e in np.eye(2)])
-        var_f = float(grad @ grad) * (self.imu_sigma_rad**2 / len(self._recent)
+        gu = (self._magnitude(u + h, v, q_a, dt)[0] - self._magnitude(u - h, v, q_a, dt)[0]) / (
+            2 * h)
+        gv = (self._magnitude(u, v + h, q_a, dt)[0] - self._magnitude(u, v - h, q_a, dt)[0]) / (
+            2 * h)
+        var_f = (gu * gu + gv * gv) * (self.imu_sigma_rad**2 / len(self._recent)
                                       + self.imu_bias_sigma_rad**2)
         var_f += (self.model_rel_sigma * f_mean) ** 2
         cov = var_f * np.outer(d, d)
@@ -516,17 +551,49 @@ class DirectionalEstimator(ForceEstimator):
         return ForceEstimate(sample.t_s, f_mean * d, cov, True, psi_bar, load_mass_kg=mass)
 
 
-def options_from_mapping(section: Mapping[str, Any]) -> dict[str, Any]:
-    """Estimator options from an ``[estimator]`` TOML-style mapping (keys other than ``kind``
-    and the contact ones pass through; ``prior_base``/``prior_world`` = [x, y, z])."""
-    out: dict[str, Any] = {}
-    for key, value in section.items():
-        if key in ("kind",) or key.startswith("contact_"):
+def _option_names(kind: type[ForceEstimator]) -> set[str]:
+    names: set[str] = set()
+    for cls in kind.__mro__:
+        init = cls.__dict__.get("__init__")
+        if init is None or cls is object:
             continue
-        if key == "prior_base":
-            out["prior"] = ("base", value)
-        elif key == "prior_world":
-            out["prior"] = ("world", value)
-        else:
-            out[key] = value
-    return out
+        params = inspect.signature(init).parameters
+        names |= {n for n, p in params.items()
+                  if p.kind is inspect.Parameter.KEYWORD_ONLY}
+    return names
+
+
+def estimator_from_config(section: Mapping[str, Any], params: ArmParams,
+                          *, where: str = "estimator") -> ForceEstimator:
+    """Build the estimator of an ``[estimator]`` TOML section.
+
+    ``kind`` = "paper" | "directional" | "observer" (default "observer"); ``prior`` =
+    "none" | "gravity"; ``prior_base`` / ``prior_world`` = [x, y, z] (a user direction);
+    every other key is an option of that estimator (see its class), except ``contact_*``
+    keys, which belong to :func:`estimation.contact.contact_detector_from_config`. A bad key
+    or value raises :class:`InvalidSampleError` naming ``where.key``."""
+    kind_name = section.get("kind", "observer")
+    if not isinstance(kind_name, str) or kind_name not in ForceEstimator.names():
+        raise UnknownEstimatorError(
+            f"{where}.kind must be one of {', '.join(ForceEstimator.names())}, got {kind_name!r}"
+        )
+    kind = ForceEstimator._registry[kind_name]
+    allowed = _option_names(kind)
+    options: dict[str, Any] = {}
+    for key, value in section.items():
+        if key == "kind" or key.startswith("contact_"):
+            continue
+        if key in ("prior_base", "prior_world"):
+            if "prior" not in allowed:
+                raise InvalidSampleError(f"{where}.{key}: the {kind_name!r} estimator takes "
+                                         f"no direction prior")
+            options["prior"] = (key[6:], value)
+            continue
+        if key not in allowed:
+            raise InvalidSampleError(f"unknown key {where}.{key} for kind = {kind_name!r}; "
+                                     f"expected one of {', '.join(sorted(allowed))}")
+        options[key] = value
+    try:
+        return kind(params, **options)
+    except (InvalidSampleError, TypeError, ValueError) as exc:
+        raise InvalidSampleError(f"in [{where}]: {exc}") from None
