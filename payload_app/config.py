@@ -197,6 +197,13 @@ class SimConfig:
     approach_time_s: float = _f(3.0, 0.1, 120.0)
     wobble_deg: float = _f(1.0, 0.0, 20.0)
     report_true_force: bool = True  # NAMED_VALUE_FLOAT SIM_FTRU (the plant's true force)
+    # Fault injection (s after start; 0 = never): the IMU port vanishes and comes back, a
+    # servo stops answering and answers again.
+    imu_vanish_after_s: float = _f(0.0, 0.0, 86400.0)
+    imu_return_after_s: float = _f(0.0, 0.0, 86400.0)
+    servo_silent_after_s: float = _f(0.0, 0.0, 86400.0)
+    servo_silent_for_s: float = _f(0.0, 0.0, 86400.0)
+    servo_silent_id: int = _f(1, 0, 252)
 
 
 @dataclass(frozen=True, slots=True)

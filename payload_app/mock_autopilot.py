@@ -189,6 +189,7 @@ class MockAutopilot:
         self._thread: threading.Thread | None = None
         self._t0 = time.monotonic()
         self._heartbeats = True
+        self._streams_paused = False
         self._next_heartbeat = 0.0
         self._mode = COPTER_MODE_GUIDED
         self._armed = False
@@ -268,6 +269,15 @@ class MockAutopilot:
         with self._lock:
             self._heartbeats = True
             self._next_heartbeat = 0.0
+
+    def pause_streams(self) -> None:
+        """Stop every requested stream (ATTITUDE_QUATERNION etc.); heartbeats go on."""
+        with self._lock:
+            self._streams_paused = True
+
+    def resume_streams(self) -> None:
+        with self._lock:
+            self._streams_paused = False
 
     def set_motion(self, motion: HoverMotion) -> None:
         with self._lock:
@@ -381,6 +391,8 @@ class MockAutopilot:
         self._mission_tick(t)
         self._upload_tick(t)
         for link in self._links.values():
+            if self._streams_paused:
+                break
             for msgid, slot in link.streams.items():
                 interval, due = slot
                 if t >= due:

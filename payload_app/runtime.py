@@ -434,6 +434,7 @@ class PayloadService(PayloadHandlerBase):
         except (ServoBusError, ArmError, OSError, ValueError) as exc:
             raise StartupError(f"servos: {exc}") from None
         if self.sim is not None:
+            self.sim.schedule_servo_silence(self.servo_emulator)
             self.sim.start()
         snap = self.controller.snapshot()
         measured = snap.measured_psi
@@ -446,9 +447,16 @@ class PayloadService(PayloadHandlerBase):
 
     def _start_imu(self) -> None:
         trajectory = self.sim.imu_orientation if self.sim is not None else None
+        faults = None
+        sim = self.cfg.sim
+        if self.cfg.imu.driver == "emulated" and sim.imu_vanish_after_s > 0:
+            from estimation.imu.emulator import FaultModel
+
+            faults = FaultModel(vanish_after_s=sim.imu_vanish_after_s,
+                                return_after_s=sim.imu_return_after_s or None)
         try:
             self.imu = create_imu_source(ImuSourceConfig.from_mapping(self._imu_mapping()),
-                                         trajectory=trajectory)
+                                         trajectory=trajectory, faults=faults)
         except Exception as exc:
             raise StartupError(f"imu: {exc}") from None
 

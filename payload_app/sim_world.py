@@ -66,6 +66,8 @@ class SimWorld:
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self.steps = 0
+        self._faults: list[tuple[float, bool]] = []
+        self._emulator: object = None
 
     # ------------------------------------------------------------------ the IMU's view
     def imu_orientation(self, _t_emulator_s: float = 0.0) -> NDArray[np.float64]:
@@ -147,6 +149,21 @@ class SimWorld:
             self.plant.set_tip_force(new)
         self.steps += 1
 
+    def schedule_servo_silence(self, emulator: object) -> None:
+        """Per ``[sim] servo_silent_*``: one servo stops answering for a while (a fault)."""
+        s = self.sim
+        if s.servo_silent_after_s <= 0 or emulator is None:
+            return
+        t_on = self._clock() + s.servo_silent_after_s
+        t_off = t_on + s.servo_silent_for_s if s.servo_silent_for_s > 0 else None
+        self._faults = [(t_on, True), *([(t_off, False)] if t_off is not None else [])]
+        self._emulator = emulator
+
+    def _run_faults(self, now: float) -> None:
+        while self._faults and now >= self._faults[0][0]:
+            _, silent = self._faults.pop(0)
+            self._emulator.inject_no_reply(self.sim.servo_silent_id, silent)  # type: ignore[attr-defined]
+
     def start(self) -> None:
         if self._thread is None:
             self._stop.clear()
@@ -163,6 +180,8 @@ class SimWorld:
         next_t = self._clock()
         while not self._stop.is_set():
             self.step()
+            if self._faults:
+                self._run_faults(self._clock())
             next_t += self._period
             delay = next_t - self._clock()
             if delay < -0.5:

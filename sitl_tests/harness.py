@@ -1,0 +1,227 @@
+"""End-to-end harness: the app as a subprocess from a config, a mocked autopilot, a GCS.
+
+Everything is observed from the outside: MAVLink in and out through the mocked autopilot's
+routing (the GCS is a plain pymavlink peer on a UDP link of the autopilot), the process's exit
+code and stderr.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+os.environ.setdefault("MAVLINK20", "1")
+
+from pymavlink import mavutil
+from pymavlink.dialects.v20 import ardupilotmega as mav
+
+from payload_app.mock_autopilot import MockAutopilot
+
+REPO = Path(__file__).resolve().parents[1]
+GCS_IDS = (255, 190)
+APP_IDS = (1, 191)
+
+BASE_CONFIG = """
+[servos]
+driver = "emulated"
+control_rate_hz = 50.0
+
+[imu]
+driver = "emulated"
+rate_hz = 100.0
+noise_deg = 0.05
+
+[estimator]
+kind = "observer"
+contact_threshold_n = 0.2
+release_threshold_n = 0.1
+
+[mavlink]
+connection = "{connection}"
+param_file = ""
+force_rate_hz = 10.0
+angles_rate_hz = 10.0
+state_rate_hz = 10.0
+link_timeout_s = 2.0
+
+[perch]
+approach_theta_deg = 30.0
+grip_theta_deg = 40.0
+contact_threshold_n = 0.25
+move_time_s = 1.0
+timeout_s = 20.0
+
+[failsafe]
+recovery_s = 1.0
+shutdown_timeout_s = 3.0
+
+[log]
+directory = "{log_dir}"
+
+[sim]
+approach_time_s = 2.0
+"""
+
+
+def app_env() -> dict[str, str]:
+    env = dict(os.environ)
+    env["PYTHONPATH"] = str(REPO) + os.pathsep + env.get("PYTHONPATH", "")
+    env["MAVLINK20"] = "1"
+    return env
+
+
+def run_cli(*args: str, timeout_s: float = 30.0) -> subprocess.CompletedProcess[str]:
+    return subprocess.run([sys.executable, "-m", "payload_app", *args], capture_output=True,
+                          text=True, env=app_env(), timeout=timeout_s, cwd=REPO)
+
+
+@dataclass
+class Gcs:
+    """A pymavlink GCS peer that keeps its heartbeat going while it waits."""
+
+    conn: Any
+    seen: list[Any] = field(default_factory=list)
+    _next_hb: float = 0.0
+
+    def pump(self, duration_s: float = 0.05) -> list[Any]:
+        out = []
+        deadline = time.monotonic() + duration_s
+        while True:
+            now = time.monotonic()
+            if now >= self._next_hb:
+                self._next_hb = now + 1.0
+                self.conn.mav.heartbeat_send(mav.MAV_TYPE_GCS, mav.MAV_AUTOPILOT_INVALID, 0, 0, 4)
+            left = deadline - now
+            if left <= 0:
+                break
+            m = self.conn.recv_match(blocking=True, timeout=min(left, 0.05))
+            if m is not None and m.get_type() != "BAD_DATA":
+                out.append(m)
+                self.seen.append(m)
+        return out
+
+    def wait(self, pred: Callable[[Any], bool], timeout_s: float, what: str = "") -> Any:
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            for m in self.pump(0.05):
+                if pred(m):
+                    return m
+        raise AssertionError(f"timed out after {timeout_s:g} s waiting for {what or pred}")
+
+    def from_app(self, m: Any) -> bool:
+        return (m.get_srcSystem(), m.get_srcComponent()) == APP_IDS
+
+    def wait_text(self, needle: str, timeout_s: float) -> Any:
+        return self.wait(lambda m: m.get_type() == "STATUSTEXT" and self.from_app(m)
+                         and needle in m.text, timeout_s, f"STATUSTEXT {needle!r}")
+
+    def wait_value(self, name: str, pred: Callable[[float], bool], timeout_s: float) -> Any:
+        return self.wait(lambda m: m.get_type() == "NAMED_VALUE_FLOAT" and self.from_app(m)
+                         and m.name == name and pred(m.value), timeout_s, f"{name} value")
+
+    def wait_status(self, status: int, timeout_s: float) -> Any:
+        return self.wait(lambda m: m.get_type() == "HEARTBEAT" and self.from_app(m)
+                         and m.system_status == status, timeout_s, f"system_status {status}")
+
+    def latest_value(self, name: str) -> float | None:
+        for m in reversed(self.seen):
+            if m.get_type() == "NAMED_VALUE_FLOAT" and m.name == name and self.from_app(m):
+                return float(m.value)
+        return None
+
+    def command(self, command: int, *params: float) -> None:
+        p = [*params, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0][:7]
+        self.conn.mav.command_long_send(APP_IDS[0], APP_IDS[1], command, 0, *p)
+
+
+@dataclass
+class App:
+    proc: subprocess.Popen[str]
+    autopilot: MockAutopilot
+    gcs: Gcs
+    log_dir: Path
+    config_path: Path
+
+    def terminate(self, sig: int = signal.SIGTERM, timeout_s: float = 20.0) -> tuple[int, str]:
+        self.proc.send_signal(sig)
+        try:
+            _out, err = self.proc.communicate(timeout=timeout_s)
+        except subprocess.TimeoutExpired:
+            self.proc.kill()
+            _out, err = self.proc.communicate()
+            raise AssertionError(f"app did not stop within {timeout_s} s:\n{err[-3000:]}") \
+                from None
+        return self.proc.returncode, err
+
+
+def write_config(tmp: Path, connection: str, extra: str = "") -> Path:
+    log_dir = tmp / "logs"
+    text = BASE_CONFIG.format(connection=connection, log_dir=log_dir) + "\n" + extra
+    path = tmp / "app.toml"
+    path.write_text(_merge(text))
+    return path
+
+
+def _merge(text: str) -> str:
+    """Let ``extra`` override keys of a section given twice (TOML forbids duplicates)."""
+    sections: dict[str, dict[str, str]] = {}
+    order: list[str] = []
+    current = ""
+    for line in text.splitlines():
+        s = line.strip()
+        if not s or s.startswith("#"):
+            continue
+        if s.startswith("["):
+            current = s
+            if current not in sections:
+                sections[current] = {}
+                order.append(current)
+            continue
+        key, _, value = s.partition("=")
+        sections[current][key.strip()] = value.strip()
+    return "\n".join(f"{sec}\n" + "\n".join(f"{k} = {v}" for k, v in sections[sec].items())
+                     + "\n" for sec in order)
+
+
+@contextmanager
+def running_app(tmp: Path, extra_config: str = "", *, ready_timeout_s: float = 20.0,
+                autopilot: MockAutopilot | None = None) -> Iterator[App]:
+    ap = autopilot or MockAutopilot(companion="tcpin:127.0.0.1:0",
+                                    gcs=("udpin:127.0.0.1:0",), nav_leg_s=1.0)
+    if autopilot is None:
+        ap.start()
+    cfg = write_config(tmp, ap.companion_url, extra_config)
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "payload_app", "run", "--config", str(cfg), "--log-level",
+         "WARNING"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=app_env(),
+        cwd=REPO)
+    gcs = Gcs(mavutil.mavlink_connection(f"udpout:127.0.0.1:{ap.link_port('gcs')}",
+                                         source_system=GCS_IDS[0],
+                                         source_component=GCS_IDS[1], dialect="ardupilotmega"))
+    app = App(proc, ap, gcs, tmp / "logs", cfg)
+    try:
+        try:
+            gcs.wait_text("Arm ready", ready_timeout_s)
+        except AssertionError:
+            proc.kill()
+            _o, err = proc.communicate()
+            raise AssertionError(f"app never became ready; stderr:\n{err[-3000:]}") from None
+        yield app
+    finally:
+        if proc.poll() is None:
+            proc.send_signal(signal.SIGTERM)
+            try:
+                proc.communicate(timeout=15)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                proc.communicate()
+        if autopilot is None:
+            ap.stop()

@@ -1,0 +1,105 @@
+"""End to end: perching on command, payload items of a mission, SIGTERM — from outside only."""
+
+from __future__ import annotations
+
+import signal
+from collections.abc import Iterator
+from pathlib import Path
+
+import pytest
+from harness import App, running_app
+from pymavlink import mavutil
+from pymavlink.dialects.v20 import ardupilotmega as mav
+
+from payload_app.mock_autopilot import MissionItem
+
+ARM_PERCH, ARM_SET_CONFIGURATION = 31012, 31010
+PERCHED, IDLE = 4, 0
+FORCE_TOLERANCE = 0.2  # relative, estimated vs the plant's true force
+
+
+@pytest.fixture(scope="module")
+def app(tmp_path_factory: pytest.TempPathFactory) -> Iterator[App]:
+    with running_app(tmp_path_factory.mktemp("perch")) as a:
+        yield a
+
+
+def test_a_perch_command_reaches_perched_with_the_true_contact_force(app: App) -> None:
+    g = app.gcs
+    g.command(ARM_PERCH, 1, 0.25, 30.0, 0.0)
+    ack = g.wait(lambda m: m.get_type() == "COMMAND_ACK" and m.command == ARM_PERCH, 5.0,
+                 "first ACK")
+    assert ack.result == mav.MAV_RESULT_IN_PROGRESS
+    g.wait_text("contact detected", 20.0)
+    final = g.wait(lambda m: m.get_type() == "COMMAND_ACK" and m.command == ARM_PERCH
+                   and m.result != mav.MAV_RESULT_IN_PROGRESS, 10.0, "final ACK")
+    assert final.result == mav.MAV_RESULT_ACCEPTED
+    g.wait_value("ARM_STATE", lambda v: v == PERCHED, 3.0)
+    g.pump(1.0)  # settle, then compare the estimate with the plant's truth
+    estimated = g.latest_value("ARM_FMAG")
+    true = g.latest_value("SIM_FTRU")
+    assert estimated is not None and true is not None and true > 0.3
+    assert abs(estimated - true) <= FORCE_TOLERANCE * true
+    assert g.latest_value("ARM_CONT") == 1.0
+
+
+def test_a_release_command_unwraps_and_stows(app: App) -> None:
+    g = app.gcs
+    g.command(ARM_PERCH, 2)
+    g.wait_value("ARM_STATE", lambda v: v == 5, 3.0)
+    g.wait_value("ARM_STATE", lambda v: v == 6, 10.0)
+    g.wait_value("ARM_STATE", lambda v: v == IDLE, 10.0)
+    g.wait_value("ARM_THETA", lambda v: abs(v) < 1.0, 3.0)
+    g.wait_value("ARM_CONT", lambda v: v == 0.0, 3.0)
+
+
+def test_mission_payload_items_run_in_order_as_the_mission_progresses(app: App) -> None:
+    g = app.gcs
+    items = [
+        MissionItem(command=mav.MAV_CMD_NAV_TAKEOFF, z=5.0),
+        MissionItem(command=mav.MAV_CMD_DO_SEND_SCRIPT_MESSAGE, param1=ARM_SET_CONFIGURATION,
+                    param2=20.0, param3=0.0, param4=1.0),
+        MissionItem(command=mav.MAV_CMD_NAV_WAYPOINT, param1=2.0),
+        MissionItem(command=mav.MAV_CMD_DO_SET_SERVO, param1=9, param2=1500),
+        MissionItem(command=mav.MAV_CMD_DO_SEND_SCRIPT_MESSAGE, param1=ARM_SET_CONFIGURATION,
+                    param2=10.0, param3=90.0, param4=1.0),
+        MissionItem(command=mav.MAV_CMD_NAV_WAYPOINT, param1=2.0),
+    ]
+    upload(g.conn, items)
+    g.wait_text("items downloaded", 10.0)
+    g.conn.mav.command_long_send(1, 1, mav.MAV_CMD_MISSION_START, 0, 0, 0, 0, 0, 0, 0, 0)
+    first = g.wait_text("Mission item 2", 10.0)
+    g.wait_value("ARM_THETA", lambda v: abs(v - 20.0) < 1.0, 5.0)
+    second = g.wait_text("Mission item 5", 10.0)
+    g.wait_value("ARM_THETA", lambda v: abs(v - 10.0) < 1.0, 5.0)
+    g.wait_value("ARM_DELTA", lambda v: abs(v - 90.0) < 2.0, 3.0)
+    assert g.seen.index(first) < g.seen.index(second)
+
+
+def upload(conn: mavutil.mavfile, items: list[MissionItem]) -> None:
+    full = [MissionItem(command=mav.MAV_CMD_NAV_WAYPOINT), *items]
+    conn.mav.mission_count_send(1, 1, len(full), 0)
+    while True:
+        m = conn.recv_match(type=["MISSION_REQUEST_INT", "MISSION_REQUEST", "MISSION_ACK"],
+                            blocking=True, timeout=3.0)
+        assert m is not None, "mission upload stalled"
+        if m.get_type() == "MISSION_ACK":
+            assert m.type == mav.MAV_MISSION_ACCEPTED
+            return
+        it = full[m.seq]
+        conn.mav.mission_item_int_send(1, 1, m.seq, it.frame, it.command, 0, 1, it.param1,
+                                       it.param2, it.param3, it.param4, it.x, it.y, it.z, 0)
+
+
+def test_sigterm_stows_the_arm_flushes_the_logs_and_exits_0(app: App) -> None:
+    code, err = app.terminate(signal.SIGTERM)
+    assert code == 0, err[-2000:]
+    texts = [m.text for m in app.gcs.pump(0.3) + app.gcs.seen
+             if m.get_type() == "STATUSTEXT" and app.gcs.from_app(m)]
+    assert any("shutting down" in t for t in texts)
+    tlogs = sorted(Path(app.log_dir).glob("continuum-mavlink-*.tlog"))
+    assert tlogs and tlogs[-1].stat().st_size > 0
+    reader = mavutil.mavlink_connection(str(tlogs[-1]), dialect="ardupilotmega")
+    assert reader.recv_match(type="HEARTBEAT") is not None
+    csvs = sorted(Path(app.log_dir).glob("continuum-samples-*.csv"))
+    assert csvs and len(csvs[-1].read_text().splitlines()) > 100
