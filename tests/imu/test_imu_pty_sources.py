@@ -101,8 +101,7 @@ def test_shtp_source_reconfigures_after_the_sensor_reboots() -> None:
         src = ShtpSerialSource(emu.port, report="game-rotation-vector", rate_hz=100)
         try:
             assert len(read_for(src, 2.0, want=10)) >= 10
-            with emu._lock:
-                emu._on_boot()  # the sensor resets by itself: boot messages, streaming stops
+            emu.reboot()  # the sensor resets by itself: boot messages, streaming stops
             after = read_for(src, 2.0, want=10)
         finally:
             src.close()
@@ -113,10 +112,17 @@ def test_shtp_source_reconfigures_after_the_sensor_reboots() -> None:
     assert len(emu.host_commands) >= 2
 
 
-def test_vanished_port_is_reported_and_reopened_when_it_returns() -> None:
+@pytest.mark.parametrize("mode", ["rvc", "shtp"])
+def test_vanished_port_is_reported_and_reopened_when_it_returns(mode: str) -> None:
     faults = FaultModel(vanish_after_s=0.5, return_after_s=1.0)
-    with RvcEmulator(constant_trajectory(Q_TILT), faults=faults) as emu:
-        src = RvcSerialSource(emu.port, backoff_initial_s=0.02, backoff_max_s=0.1)
+    emulator = RvcEmulator if mode == "rvc" else ShtpEmulator
+    with emulator(constant_trajectory(Q_TILT), faults=faults) as emu:
+        backoff = {"backoff_initial_s": 0.02, "backoff_max_s": 0.1}
+        src: RvcSerialSource | ShtpSerialSource = (
+            RvcSerialSource(emu.port, **backoff)
+            if mode == "rvc"
+            else ShtpSerialSource(emu.port, rate_hz=100, **backoff)
+        )
         try:
             before = read_for(src, 0.45)
             gap_seen = False
@@ -262,3 +268,41 @@ def test_moving_base_through_the_byte_path_gives_the_arm_pose() -> None:
     assert len(errors) >= 50
     # a wrong composition is off by degrees; host read delay under load costs ~0.02°/ms
     assert np.median(errors) < math.radians(0.5)
+
+
+def test_host_reset_command_reboots_the_shtp_emulator_which_announces_itself() -> None:
+    import serial
+
+    from estimation.imu.shtp_parser import ShtpParser
+
+    with ShtpEmulator(constant_trajectory()) as emu:
+        port = serial.Serial(emu.port, 3_000_000, timeout=0.05)
+        try:
+            write_spaced(
+                port, sh.shtp_message(sh.CHANNEL_EXECUTABLE, 0, bytes([sh.EXECUTABLE_RESET]))
+            )
+            parser = ShtpParser()
+            end = time.monotonic() + 2.0
+            while time.monotonic() < end and parser.events.initialize_responses == 0:
+                parser.feed(port.read(4096))
+        finally:
+            port.close()
+    assert emu.boots == 2
+    ev = parser.events
+    assert (ev.advertisements, ev.resets, ev.initialize_responses) == (1, 1, 1)
+
+
+def test_silent_sensor_keeps_the_port_open_and_the_sample_age_grows() -> None:
+    faults = FaultModel(stop_after_s=0.3)
+    with RvcEmulator(constant_trajectory(), faults=faults) as emu:
+        src = RvcSerialSource(emu.port)
+        try:
+            first = read_for(src, 0.25)
+            read_for(src, 0.6)
+            late = read_for(src, 0.3)
+            status = src.status()
+        finally:
+            src.close()
+    assert first and late == []
+    assert status.connected
+    assert status.last_sample_age_s is not None and status.last_sample_age_s > 0.4
