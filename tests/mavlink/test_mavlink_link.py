@@ -1,0 +1,153 @@
+"""The transport wrapper: URLs, counters, tlog, TCP reconnect, serial on a pty."""
+
+from __future__ import annotations
+
+import os
+import pty
+import select
+import socket
+import time
+import tty
+from pathlib import Path
+
+import pytest
+from pymavlink import mavutil
+
+from mavlink_bridge.link import LinkUrlError, MavLink, split_url
+
+from .peer import m
+
+
+def packet(seq: int, sysid: int = 1, compid: int = 1) -> bytes:
+    mav = m.MAVLink(None, sysid, compid)
+    mav.seq = seq
+    return bytes(m.MAVLink_heartbeat_message(2, 3, 0, 0, 4, 3).pack(mav))
+
+
+@pytest.mark.parametrize("url", ["", "udpin:0.0.0.0", "tcp:host:notaport", "udpout::14550",
+                                 "/dev/ttyS0,fast", "tcpin:0.0.0.0:5760"])
+def test_bad_connection_strings_are_refused_with_the_expected_form(url: str) -> None:
+    with pytest.raises(LinkUrlError, match=r"connection|empty"):
+        split_url(url, 57600)
+
+
+def test_serial_device_with_baud_is_split() -> None:
+    assert split_url("/dev/ttyAMA0,921600", 57600) == ("/dev/ttyAMA0", 921600)
+    assert split_url("/dev/ttyUSB0", 115200) == ("/dev/ttyUSB0", 115200)
+
+
+def test_counts_messages_parse_errors_and_sequence_gaps() -> None:
+    link = MavLink("udpout:127.0.0.1:9")
+    msgs = link.feed(packet(0) + b"\x00garbage\x01" + packet(1) + packet(5))
+    assert [x.get_type() for x in msgs] == ["HEARTBEAT", "HEARTBEAT", "HEARTBEAT"]
+    c = link.counters
+    assert c.messages_in == 3
+    assert c.parse_errors >= 1
+    assert c.drops == 3  # seq 2, 3, 4 lost
+
+
+def test_sequence_wraps_without_counting_drops() -> None:
+    link = MavLink("udpout:127.0.0.1:9")
+    link.feed(packet(254) + packet(255) + packet(0) + packet(1))
+    assert link.counters.drops == 0
+
+
+def test_random_bytes_never_raise() -> None:
+    link = MavLink("udpout:127.0.0.1:9")
+    rng = __import__("random").Random(5)
+    for _ in range(200):
+        link.feed(bytes(rng.randrange(256) for _ in range(rng.randrange(1, 300))))
+    link.feed(packet(0))
+    assert link.counters.parse_errors > 0
+
+
+def test_tlog_records_both_directions_and_opens_in_mavutil(tmp_path: Path) -> None:
+    rx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    rx.bind(("127.0.0.1", 0))
+    tlog = tmp_path / "flight.tlog"
+    link = MavLink(f"udpout:127.0.0.1:{rx.getsockname()[1]}", tlog_path=tlog)
+    assert link.open()
+    link.send(m.MAVLink_named_value_float_message(1, b"ARM_THETA", 12.0))
+    link.feed(packet(0))
+    link.close()
+    rx.close()
+    log = mavutil.mavlink_connection(str(tlog))
+    got = []
+    while (msg := log.recv_match()) is not None:
+        got.append(msg.get_type())
+    assert got == ["NAMED_VALUE_FLOAT", "HEARTBEAT"]
+
+
+def test_lost_tcp_link_reconnects_with_backoff() -> None:
+    server = socket.socket()
+    server.bind(("127.0.0.1", 0))
+    server.listen(2)
+    server.settimeout(3)
+    port = server.getsockname()[1]
+    link = MavLink(f"tcp:127.0.0.1:{port}", reconnect_min_s=0.05)
+    try:
+        assert link.open()
+        first, _ = server.accept()
+        first.sendall(packet(0))
+        deadline = time.monotonic() + 3
+        while not link.receive() and time.monotonic() < deadline:
+            time.sleep(0.01)
+        first.close()  # the autopilot goes away
+        deadline = time.monotonic() + 3
+        while link.connected and time.monotonic() < deadline:
+            link.receive()
+            time.sleep(0.01)
+        assert not link.connected and "lost" in link.last_error
+        while not link.maintain() and time.monotonic() < deadline:
+            time.sleep(0.01)
+        second, _ = server.accept()
+        second.sendall(packet(1))
+        got = []
+        while not got and time.monotonic() < deadline:
+            got = link.receive()
+            time.sleep(0.01)
+        assert [x.get_type() for x in got] == ["HEARTBEAT"]
+        assert link.counters.reconnects == 1
+        second.close()
+    finally:
+        link.close()
+        server.close()
+
+
+def test_tcp_connect_failure_schedules_a_retry_instead_of_blocking() -> None:
+    s = socket.socket()
+    s.bind(("127.0.0.1", 0))
+    port = s.getsockname()[1]
+    s.close()  # nothing listens there
+    link = MavLink(f"tcp:127.0.0.1:{port}", reconnect_min_s=0.2)
+    t0 = time.monotonic()
+    assert not link.open()
+    assert not link.maintain()  # inside the back-off: no new attempt
+    assert time.monotonic() - t0 < 1.0
+    assert "cannot open" in link.last_error
+
+
+def test_serial_link_on_a_pty_receives_and_sends() -> None:
+    master, slave = pty.openpty()
+    tty.setraw(master)
+    link = MavLink(f"{os.ttyname(slave)},115200")
+    try:
+        assert link.open()
+        os.write(master, packet(0))
+        deadline = time.monotonic() + 3
+        got = []
+        while not got and time.monotonic() < deadline:
+            got = link.receive()
+            time.sleep(0.01)
+        assert [x.get_type() for x in got] == ["HEARTBEAT"]
+        link.send(m.MAVLink_named_value_float_message(1, b"ARM_CONT", 1.0))
+        parser = m.MAVLink(None, 255, 190)
+        parsed = None
+        while not parsed and time.monotonic() < deadline:
+            if select.select([master], [], [], 0.1)[0]:
+                parsed = parser.parse_buffer(os.read(master, 64))
+        assert parsed is not None and parsed[0].name == "ARM_CONT"
+    finally:
+        link.close()
+        os.close(master)
+        os.close(slave)
