@@ -1,0 +1,156 @@
+"""Autopilot inputs over UDP loopback: sysid learning, stream requests, attitude, armed/mode,
+MISSION_CURRENT, mission download with retries and re-download."""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Iterator
+from pathlib import Path
+
+import pytest
+
+from mavlink_bridge.api import PeerKind
+from mavlink_bridge.bridge import BridgeConfig, MavlinkBridge
+from mavlink_bridge.params import ParamStore
+
+from .autopilot_peer import MiniAutopilot
+from .fakes import FakeHandler
+from .peer import m
+
+
+def wait(cond, timeout_s: float = 3.0) -> None:
+    end = time.monotonic() + timeout_s
+    while time.monotonic() < end:
+        if cond():
+            return
+        time.sleep(0.01)
+    raise AssertionError("condition not reached")
+
+
+@pytest.fixture
+def autopilot() -> Iterator[MiniAutopilot]:
+    ap = MiniAutopilot(system_id=7).start()
+    yield ap
+    ap.stop()
+
+
+def start_bridge(ap: MiniAutopilot, handler: FakeHandler, tmp_path: Path,
+                 link_timeout_s: float = 3.0, system_id: int | None = None) -> MavlinkBridge:
+    params = ParamStore(path=tmp_path / "p.json",
+                        config_values={"mavlink.link_timeout_s": link_timeout_s,
+                                       "mavlink.attitude_rate_hz": 25.0})
+    b = MavlinkBridge(BridgeConfig(connection=f"udpout:127.0.0.1:{ap.port}",
+                                   system_id=system_id), handler, params)
+    b.start()
+    if system_id is None:
+        # "auto" stays silent until it hears the autopilot; the test autopilot needs to hear
+        # one packet first to learn where we are (a real one would be on a serial line)
+        b.link.mav.srcSystem = 250
+        b.link.send(m.MAVLink_heartbeat_message(18, 8, 0, 0, 1, 3))
+    return b
+
+
+def test_system_id_auto_is_learned_from_the_autopilot_heartbeat(autopilot, handler,
+                                                                tmp_path) -> None:
+    b = start_bridge(autopilot, handler, tmp_path)
+    try:
+        wait(lambda: b.system_id == 7)
+        hb = autopilot.peer.wait_for(
+            lambda x: x.get_type() == "HEARTBEAT" and x.get_srcSystem() == 7)
+        assert (hb.get_srcComponent(), hb.type, hb.autopilot) == (191, 18, 8)
+    finally:
+        b.stop()
+
+
+def test_streams_are_requested_from_the_autopilot(autopilot, handler, tmp_path) -> None:
+    b = start_bridge(autopilot, handler, tmp_path, system_id=7)
+    try:
+        b.link.send(m.MAVLink_heartbeat_message(18, 8, 0, 0, 4, 3))
+        wait(lambda: len(autopilot.commands) >= 3)
+        asked = [(c.command, int(c.param1), c.param2) for c in autopilot.commands[:3]]
+        assert asked == [(511, 31, 40000.0), (511, 42, 1e6), (512, 42, 0.0)]
+        assert all((c.target_system, c.target_component) == (7, 1) for c in autopilot.commands)
+    finally:
+        b.stop()
+
+
+def test_attitude_armed_mode_and_mission_current_reach_the_app(autopilot, handler,
+                                                               tmp_path) -> None:
+    autopilot.armed = True
+    b = start_bridge(autopilot, handler, tmp_path, system_id=7)
+    try:
+        b.link.send(m.MAVLink_heartbeat_message(18, 8, 0, 0, 4, 3))
+        state = handler.wait_event("autopilot")
+        assert state.armed and state.mode == "GUIDED" and state.custom_mode == 4
+        autopilot.send(m.MAVLink_attitude_quaternion_message(1234, 0.5, 0.5, -0.5, 0.5,
+                                                             0.1, 0.2, 0.3))
+        sample = handler.wait_event("attitude")
+        assert sample.q_wxyz == (0.5, 0.5, -0.5, 0.5)
+        assert sample.time_boot_ms == 1234
+        current = handler.wait_event("mission_current")
+        assert (current.seq, current.total) == (0, 2)
+    finally:
+        b.stop()
+
+
+def test_mission_is_downloaded_and_acked(autopilot, handler, tmp_path) -> None:
+    b = start_bridge(autopilot, handler, tmp_path, system_id=7)
+    try:
+        b.link.send(m.MAVLink_heartbeat_message(18, 8, 0, 0, 4, 3))
+        mission = handler.wait_event("mission")
+        assert [(i.seq, i.command, i.param1) for i in mission.items] == [
+            (0, 16, 0.0), (1, 217, 31010.0)]
+        assert mission.items[0].x == 473977000 and mission.items[0].z == 10.0
+        wait(lambda: len(autopilot.mission_acks) == 1)
+        assert autopilot.mission_acks[0].type == 0
+    finally:
+        b.stop()
+
+
+def test_mission_download_retries_lost_requests(autopilot, handler, tmp_path) -> None:
+    autopilot.drop_requests = 2  # the list request and its first retry are lost
+    b = start_bridge(autopilot, handler, tmp_path, system_id=7)
+    b.mission.timeout_s = 0.2
+    try:
+        b.link.send(m.MAVLink_heartbeat_message(18, 8, 0, 0, 4, 3))
+        mission = handler.wait_event("mission", timeout_s=5)
+        assert len(mission.items) == 2
+        kinds = [r.get_type() for r in autopilot.mission_requests]
+        assert kinds[:3] == ["MISSION_REQUEST_LIST"] * 3
+    finally:
+        b.stop()
+
+
+def test_mission_is_downloaded_again_when_its_count_changes(autopilot, handler,
+                                                           tmp_path) -> None:
+    b = start_bridge(autopilot, handler, tmp_path, system_id=7)
+    try:
+        b.link.send(m.MAVLink_heartbeat_message(18, 8, 0, 0, 4, 3))
+        handler.wait_event("mission")
+        autopilot.send_mission_current()
+        autopilot.mission = [(16, 0.0), (16, 0.0), (211, 1.0)]
+        autopilot.send_mission_current()
+        wait(lambda: sum(1 for e, _ in handler.events if e == "mission") == 2)
+        last = [v for e, v in handler.events if e == "mission"][-1]
+        assert [i.command for i in last.items] == [16, 16, 211]
+    finally:
+        b.stop()
+
+
+def test_link_lost_after_timeout_then_restored_with_streams_requested_again(
+        autopilot, handler, tmp_path) -> None:
+    b = start_bridge(autopilot, handler, tmp_path, link_timeout_s=0.5, system_id=7)
+    try:
+        b.link.send(m.MAVLink_heartbeat_message(18, 8, 0, 0, 4, 3))
+        wait(lambda: ("restored", PeerKind.AUTOPILOT) in handler.events)
+        wait(lambda: len(autopilot.commands) >= 3)
+        autopilot.heartbeats = False
+        wait(lambda: ("lost", PeerKind.AUTOPILOT) in handler.events)
+        assert not b.status().autopilot_up
+        requests_before = len(autopilot.commands)
+        autopilot.heartbeats = True
+        wait(lambda: [e for e in handler.events if e[1] == PeerKind.AUTOPILOT].count(
+            ("restored", PeerKind.AUTOPILOT)) == 2)
+        wait(lambda: len(autopilot.commands) >= requests_before + 3)
+    finally:
+        b.stop()
