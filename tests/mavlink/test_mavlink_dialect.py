@@ -1,0 +1,75 @@
+"""Our XML dialect: ids that collide with nothing, names, generated code in sync."""
+
+from __future__ import annotations
+
+import re
+import xml.etree.ElementTree as ET
+from pathlib import Path
+
+import pymavlink
+
+from mavlink_bridge import dialect
+
+DEFS = Path(pymavlink.__file__).parent / "dialects" / "v20"
+
+
+def message_ids(xml: Path, seen: set[Path] | None = None) -> dict[int, str]:
+    """Message ids of a dialect and everything it includes."""
+    seen = seen if seen is not None else set()
+    if xml in seen:
+        return {}
+    seen.add(xml)
+    root = ET.parse(xml).getroot()
+    out: dict[int, str] = {}
+    for inc in root.findall("include"):
+        out.update(message_ids(xml.parent / (inc.text or "").strip(), seen))
+    for msg in root.iter("message"):
+        out[int(msg.get("id", "-1"))] = msg.get("name", "")
+    return out
+
+
+def own_messages() -> dict[int, str]:
+    root = ET.parse(dialect.XML_PATH).getroot()
+    return {int(msg.get("id", "-1")): msg.get("name", "") for msg in root.iter("message")}
+
+
+def test_our_message_ids_collide_with_nothing_in_common_or_ardupilotmega() -> None:
+    ours = own_messages()
+    assert ours == {31010: "ARM_STATUS", 80: "COMMAND_CANCEL"}
+    for base in ("common.xml", "ardupilotmega.xml"):
+        theirs = message_ids(DEFS / base)
+        assert not set(ours) & set(theirs), base
+        assert not set(ours.values()) & set(theirs.values()), base
+
+
+def test_command_ids_are_the_user_commands_of_common() -> None:
+    mod = dialect.load()
+    assert [mod.ARM_CMD_SET_CONFIGURATION, mod.ARM_CMD_SET_TIP_POSITION, mod.ARM_CMD_PERCH,
+            mod.ARM_CMD_TARE, mod.ARM_CMD_MODE] == [
+        mod.MAV_CMD_USER_1, mod.MAV_CMD_USER_2, mod.MAV_CMD_USER_3, mod.MAV_CMD_USER_4,
+        mod.MAV_CMD_USER_5]
+    common_cmds = set(re.findall(r'<entry value="(\d+)" name="MAV_CMD_',
+                                 (DEFS / "common.xml").read_text()))
+    assert str(mod.ARM_CMD_CONTROL) not in common_cmds
+
+
+def test_deny_reasons_match_the_api_enum() -> None:
+    from mavlink_bridge.api import DenyReason
+    mod = dialect.load()
+    for reason in DenyReason:
+        assert getattr(mod, f"ARM_DENY_REASON_{reason.name}") == reason.value
+
+
+def test_committed_generated_module_matches_the_xml(tmp_path: Path) -> None:
+    committed = (dialect.GENERATED_DIR / "continuum.py").read_text()
+    assert committed.startswith(f"# generated from continuum.xml sha256={dialect.xml_digest()}")
+    fresh = dialect.generate(tmp_path / "continuum.py").read_text()
+    strip = re.compile(r"^(# generated from|Generated from:).*$|^\s*\S*/tmp/\S*$", re.M)
+    assert strip.sub("", fresh) == strip.sub("", committed)
+
+
+def test_generated_code_imports_from_a_cache_directory_too(tmp_path: Path) -> None:
+    mod = dialect._import_file(dialect.generate(tmp_path / "continuum.py"))
+    mav = mod.MAVLink(None, 1, 191)
+    packet = mod.MAVLink_arm_status_message(1, [1, 2, 3], 4, 5, 6, 1, 2, 4).pack(mav)
+    assert mav.decode(bytearray(packet)).get_type() == "ARM_STATUS"
