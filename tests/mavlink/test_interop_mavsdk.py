@@ -1,0 +1,79 @@
+"""Interoperability with MAVSDK (native library bundled in the ``mavsdk`` package), as a
+ground station: it finds our component, reads all its parameters, sets one, and sends a
+command that we ACK. Skips only if ``mavsdk`` cannot be imported."""
+
+from __future__ import annotations
+
+import json
+import socket
+import time
+from pathlib import Path
+
+import pytest
+
+from mavlink_bridge.api import SetConfigurationRequest
+from mavlink_bridge.bridge import BridgeConfig, MavlinkBridge
+from mavlink_bridge.params import PARAM_TABLE, ParamStore, ParamType
+
+from .fakes import FakeHandler
+
+mavsdk = pytest.importorskip("mavsdk", reason="the mavsdk package is not installed")
+from mavsdk import ComponentType, Configuration, Mavsdk  # noqa: E402
+from mavsdk.plugins.mavlink_direct import MavlinkDirect, MavlinkMessage  # noqa: E402
+from mavsdk.plugins.param import Param, ParamError, ParamResult, ProtocolVersion  # noqa: E402
+
+
+def free_udp_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+@pytest.fixture
+def mavsdk_and_bridge(tmp_path: Path):
+    port = free_udp_port()
+    sdk = Mavsdk(Configuration.create_with_component_type(ComponentType.GROUND_STATION))
+    sdk.add_any_connection(f"udpin://127.0.0.1:{port}")
+    handler = FakeHandler()
+    bridge = MavlinkBridge(BridgeConfig(connection=f"udpout:127.0.0.1:{port}", system_id=1),
+                           handler, ParamStore(path=tmp_path / "params.json"))
+    bridge.start()
+    system = None
+    end = time.monotonic() + 10
+    while system is None and time.monotonic() < end:
+        system = next((s for s in sdk.get_systems() if 191 in s.component_ids()), None)
+        time.sleep(0.05)
+    assert system is not None, "MAVSDK never saw component 191"
+    yield sdk, system, bridge, handler
+    bridge.stop()
+    sdk.destroy()
+
+
+def test_mavsdk_reads_all_parameters_of_our_component(mavsdk_and_bridge) -> None:
+    _sdk, system, bridge, _handler = mavsdk_and_bridge
+    param = Param(system)
+    try:
+        param.select_component(191, ProtocolVersion.V1)
+    except ParamError as exc:  # upstream returns UNKNOWN although the selection took effect
+        assert exc.result == ParamResult.UNKNOWN
+    everything = param.get_all_params()
+    floats = {p.name: p.value for p in everything.float_params}
+    ints = {p.name: p.value for p in everything.int_params}
+    assert set(floats) | set(ints) == {s.name for s in PARAM_TABLE}
+    assert ints == {s.name: int(s.default) for s in PARAM_TABLE if s.type is ParamType.INT32}
+    assert floats["PERCH_TIMEOUT"] == 60.0
+    param.set_param_float("PERCH_TIMEOUT", 33.0)
+    assert bridge.params.get("PERCH_TIMEOUT") == 33.0
+
+
+def test_mavsdk_sends_a_command_and_gets_our_ack(mavsdk_and_bridge) -> None:
+    _sdk, system, _bridge, handler = mavsdk_and_bridge
+    direct = MavlinkDirect(system)
+    fields = {"target_system": 1, "target_component": 191, "command": 31010,
+              "confirmation": 0, "param1": 30, "param2": 10, "param3": 2, "param4": 0,
+              "param5": 0, "param6": 0, "param7": 0}
+    ack = direct.send_command(MavlinkMessage("COMMAND_LONG", 0, 0, 1, 191, json.dumps(fields)))
+    reply = json.loads(ack.fields_json)
+    assert (ack.system_id, ack.component_id) == (1, 191)
+    assert (reply["command"], reply["result"]) == (31010, 0)
+    assert handler.commands == [SetConfigurationRequest(30.0, 10.0, 2.0)]
