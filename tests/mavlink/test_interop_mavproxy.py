@@ -40,7 +40,8 @@ class MavProxy:
         self.proc = subprocess.Popen(
             [sys.executable, "-m", "MAVProxy.mavproxy", f"--master=udpin:127.0.0.1:{port}",
              "--no-state", "--target-system=1", "--target-component=191",
-             "--source-system=250", "--mav20", "--nowait"],
+             "--source-system=250", "--mav20", "--nowait",
+             "--cmd=set param_ftp false"],
             stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
             text=True, cwd=cwd, env=dict(os.environ, MAVLINK20="1"),
         )
