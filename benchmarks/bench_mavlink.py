@@ -1,0 +1,111 @@
+"""MAVLink bridge figures, printed as JSON.
+
+- encode_send_us: encode + send one DEBUG_VECT through our link (UDP loopback), µs
+- receive_dispatch_us: parse + dispatch one incoming COMMAND_LONG through the bridge
+  (handler, ACK encode + send included), µs
+- command_throughput_per_s: COMMAND_LONGs per second with their COMMAND_ACKs over UDP
+  loopback, pymavlink as the commander, one command in flight at a time and with a window
+- default_telemetry_bytes_per_s: default streams + heartbeat (unsigned and signed) vs the
+  20 % budget of a 57,600-baud radio
+
+Run: python benchmarks/bench_mavlink.py
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from mavlink_bridge.bridge import BridgeConfig, MavlinkBridge
+from mavlink_bridge.params import ParamStore
+from mavlink_bridge.telemetry import Stream, default_byte_rate
+from tests.mavlink.fakes import FakeHandler
+from tests.mavlink.peer import PeerEnd, m
+
+
+def bench_encode_send(n: int = 20000) -> float:
+    peer = PeerEnd("udpin:127.0.0.1:0")
+    cfg = BridgeConfig(connection=f"udpout:127.0.0.1:{peer.port}", system_id=1)
+    bridge = MavlinkBridge(cfg, FakeHandler(), ParamStore())
+    bridge.link.open()
+    t0 = time.perf_counter()
+    for i in range(n):
+        bridge.link.send(m.MAVLink_debug_vect_message(b"ARM_FORCE", i, 1.0, 2.0, 3.0))
+    dt = time.perf_counter() - t0
+    bridge.link.close()
+    peer.close()
+    return dt / n * 1e6
+
+
+def bench_receive_dispatch(n: int = 5000) -> float:
+    peer = PeerEnd("udpin:127.0.0.1:0")
+    cfg = BridgeConfig(connection=f"udpout:127.0.0.1:{peer.port}", system_id=1)
+    bridge = MavlinkBridge(cfg, FakeHandler(), ParamStore())
+    mav = m.MAVLink(None, 255, 190)
+    packets = []
+    for i in range(n):
+        mav.seq = i % 256
+        packets.append(bytes(m.MAVLink_command_long_message(
+            1, 191, 31010, 0, 10.0 + (i % 50), 0, 1, 0, 0, 0, 0).pack(mav)))
+    bridge.link.open()
+    t0 = time.perf_counter()
+    for pkt in packets:
+        for msg in bridge.link.feed(pkt):
+            bridge._dispatch(msg)
+    dt = time.perf_counter() - t0
+    bridge.link.close()
+    peer.close()
+    return dt / n * 1e6
+
+
+def bench_throughput(duration_s: float = 2.0, window: int = 1) -> float:
+    peer = PeerEnd("udpin:127.0.0.1:0")
+    with tempfile.TemporaryDirectory() as tmp:
+        cfg = BridgeConfig(connection=f"udpout:127.0.0.1:{peer.port}", system_id=1)
+        bridge = MavlinkBridge(cfg, FakeHandler(), ParamStore(path=Path(tmp) / "p.json"))
+        bridge.start()
+        peer.wait_type("HEARTBEAT")
+        for s in Stream:  # quiet link: measure commands, not telemetry
+            peer.command_long(511, s.message_id, -1)
+        peer.collect(0.3)
+        acked = 0
+        in_flight = 0
+        t0 = time.perf_counter()
+        end = t0 + duration_s
+        while time.perf_counter() < end:
+            while in_flight < window:
+                peer.command_long(31013)
+                in_flight += 1
+            for msg in peer.poll():
+                if msg.get_type() == "COMMAND_ACK" and msg.command == 31013:
+                    acked += 1
+                    in_flight -= 1
+        dt = time.perf_counter() - t0
+        bridge.stop()
+    peer.close()
+    return acked / dt
+
+
+def main() -> None:
+    defaults = {s: ParamStore().get(s.param_name) for s in Stream}
+    budget = 0.2 * 57600 / 10
+    out = {
+        "encode_send_us": round(bench_encode_send(), 2),
+        "receive_dispatch_us": round(bench_receive_dispatch(), 2),
+        "command_throughput_per_s_window1": round(bench_throughput(window=1), 1),
+        "command_throughput_per_s_window8": round(bench_throughput(window=8), 1),
+        "default_telemetry_bytes_per_s": round(default_byte_rate(m, defaults), 1),
+        "default_telemetry_bytes_per_s_signed": round(default_byte_rate(m, defaults, True), 1),
+        "radio_budget_bytes_per_s": budget,
+        "default_rates_hz": {s.name: defaults[s] for s in Stream},
+    }
+    print(json.dumps(out, indent=2))
+
+
+if __name__ == "__main__":
+    main()
