@@ -287,6 +287,11 @@ class MavlinkBridge:
                 self._send(encode_force(self.m, snapshot, self._time_usec()))
         self.post(send)
 
+    def send_message(self, msg: Any) -> None:
+        """Send any message of our dialect from the I/O thread (dropped while the system id is
+        still being learned)."""
+        self.post(lambda: self._send(msg))
+
     def status(self) -> BridgeStatus:
         """Snapshot refreshed by the I/O thread on every loop."""
         with self._status_lock:
