@@ -154,3 +154,48 @@ def test_link_lost_after_timeout_then_restored_with_streams_requested_again(
         wait(lambda: len(autopilot.commands) >= requests_before + 3)
     finally:
         b.stop()
+
+
+def test_mission_is_downloaded_again_after_an_upload_is_acked(autopilot, handler,
+                                                              tmp_path) -> None:
+    b = start_bridge(autopilot, handler, tmp_path, system_id=7)
+    try:
+        b.link.send(m.MAVLink_heartbeat_message(18, 8, 0, 0, 4, 3))
+        handler.wait_event("mission")
+        autopilot.mission = [(16, 0.0), (217, 31012.0), (217, 31014.0)]
+        # the autopilot accepts a GCS's upload: MISSION_ACK to the GCS (255:190)
+        autopilot.send(m.MAVLink_mission_ack_message(255, 190, 0, 0))
+        wait(lambda: sum(1 for e, _ in handler.events if e == "mission") == 2)
+        last = [v for e, v in handler.events if e == "mission"][-1]
+        assert [i.param1 for i in last.items] == [0.0, 31012.0, 31014.0]
+    finally:
+        b.stop()
+
+
+def test_system_id_auto_stays_silent_until_the_autopilot_is_heard(handler, tmp_path) -> None:
+    from .peer import PeerEnd
+    listener = PeerEnd("udpin:127.0.0.1:0")
+    b = MavlinkBridge(BridgeConfig(connection=f"udpout:127.0.0.1:{listener.port}"), handler,
+                      ParamStore())
+    b.start()
+    try:
+        assert listener.collect(1.2) == []
+        assert b.status().counters["messages_out"] == 0
+    finally:
+        b.stop()
+        listener.close()
+
+
+def test_a_failing_app_event_handler_does_not_stop_the_bridge(autopilot, handler,
+                                                              tmp_path) -> None:
+    def boom(sample):
+        raise RuntimeError("estimator crashed")
+    handler.on_attitude = boom  # type: ignore[method-assign]
+    b = start_bridge(autopilot, handler, tmp_path, system_id=7)
+    try:
+        b.link.send(m.MAVLink_heartbeat_message(18, 8, 0, 0, 4, 3))
+        autopilot.send(m.MAVLink_attitude_quaternion_message(1, 1, 0, 0, 0, 0, 0, 0))
+        handler.wait_event("mission")  # later traffic is still handled
+        assert b._thread is not None and b._thread.is_alive()
+    finally:
+        b.stop()

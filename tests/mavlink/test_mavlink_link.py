@@ -151,3 +151,26 @@ def test_serial_link_on_a_pty_receives_and_sends() -> None:
         link.close()
         os.close(master)
         os.close(slave)
+
+
+def test_vanished_serial_device_is_detected_and_retried_with_backoff() -> None:
+    master, slave = pty.openpty()
+    tty.setraw(master)
+    path = os.ttyname(slave)
+    link = MavLink(f"{path},115200", reconnect_min_s=0.05, reconnect_max_s=0.2)
+    try:
+        assert link.open()
+        os.close(slave)
+        os.close(master)  # the USB adapter is unplugged
+        deadline = time.monotonic() + 3
+        while link.connected and time.monotonic() < deadline:
+            link.receive()
+            link.send(m.MAVLink_named_value_float_message(1, b"ARM_CONT", 1.0))
+            time.sleep(0.01)
+        assert not link.connected and "lost" in link.last_error
+        assert link.send(m.MAVLink_named_value_float_message(1, b"ARM_CONT", 1.0)) is False
+        time.sleep(0.1)
+        link.maintain()  # the retry fails (the device is gone) and backs off again
+        assert not link.connected
+    finally:
+        link.close()
