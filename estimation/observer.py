@@ -1,0 +1,325 @@
+"""``observer``: an extended Kalman filter over the configuration and the tip force.
+
+State ``x = [u, v, F_x, F_y, F_z]``: the configuration in the coordinates
+``(u, v) = θ(cos δ, sin δ)`` (rad; regular at the straight pose, where δ is undefined) and the
+tip force in the base frame (N). Each sample is one predict + one update with the stacked
+measurements:
+
+1. IMU: ``w̄ = (u, v)`` projected from the tare-corrected ``R_base_tip``; noise
+   ``imu_sigma_deg`` per axis.
+2. CC statics as a pseudo-measurement ``0 = ∇E(w) − J_qᵀ τ(w) − J_v(w)ᵀ F`` with pull-only
+   tendons ``τ_i = k·max(0, q_a,i − q_i(w))`` held at the commanded displacements; its noise
+   is ``model_abs_sigma_nm``. The CC model's systematic error (the rod twin puts it at ≤ 3 %
+   of the seen force, ``model_rel_sigma``) is a bias, not noise: it is added to the reported
+   covariance instead, together with the residual orientation bias ``imu_bias_sigma_deg``.
+3. Tendon tensions (servo Present Load), when the sample carries them: ``τ(w)`` with noise
+   ``tension_sigma_n``. They measure the same tip rotation as the IMU (each tendon stretches by
+   r·Δφ(L)), but do not depend on the base attitude or the IMU's heading drift.
+4. A direction prior, when given: the force components perpendicular to ``d`` are zero
+   (noise ``prior_sigma_n``).
+
+Process model: w follows the commanded configuration (feed-forward of ψ_ref changes) plus a
+random walk (``config_rate_sigma_rad_s``, loose: the load moves it); F is a first-order
+Gauss–Markov process with stationary standard deviation ``unseen_sigma_n`` and short-term
+random walk ``force_rate_sigma_n_s`` (≈0.1 s response at 100 Hz). Hence the
+covariance is honest: along a force direction no measurement sees (the in-plane direction
+perpendicular to J_v, the axial one at θ = 0) it stays at ``unseen_sigma_n``², never NaN.
+Without a direction prior that component is a Schmidt "consider" state: the update does not
+move it (only the CC model's second-order terms would couple it to the data), so the estimate
+is the minimum-norm force there, like the paper's, but with an honest covariance.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from arm import ArmParams
+from estimation.estimators import (
+    GRAVITY_M_S2,
+    GRAVITY_WORLD_NED,
+    ForceEstimate,
+    ForceEstimator,
+    ForceSample,
+    _unit,
+)
+from estimation.force import cc_constants, jacobian_v_uv_scalar
+from estimation.force_errors import InvalidSampleError
+from estimation.projection import uv_from_orientation_scalar
+
+__all__ = ["ObserverEstimator"]
+
+_EYE5 = np.eye(5)
+_DIAG5 = np.diag_indices(5)
+_ZERO5 = (0.0, 0.0, 0.0, 0.0, 0.0)
+
+
+class ObserverEstimator(ForceEstimator):
+    """EKF force observer (see the module docstring). Options (all SI, with defaults):
+    ``imu_sigma_deg`` 0.1, ``tension_sigma_n`` 0.5, ``model_rel_sigma`` 0.03,
+    ``model_abs_sigma_nm`` 2e-4, ``force_rate_sigma_n_s`` 0.02, ``unseen_sigma_n`` 2.0,
+    ``config_rate_sigma_rad_s`` 1.0, ``imu_bias_sigma_deg`` 0.1,
+    ``prior`` (None, "gravity", ("base"|"world", [x,y,z])),
+    ``prior_sigma_n`` 1e-3, ``use_tensions`` True, ``pretension_n`` 0."""
+
+    name = "observer"
+
+    def __init__(self, params: ArmParams, *, tension_sigma_n: float = 0.5,
+                 model_rel_sigma: float = 0.03, model_abs_sigma_nm: float = 2e-4,
+                 force_rate_sigma_n_s: float = 0.02, config_rate_sigma_rad_s: float = 1.0,
+                 prior: Any = None, prior_sigma_n: float = 1e-3, use_tensions: bool = True,
+                 **common: Any) -> None:
+        super().__init__(params, **common)
+        for key, value in (("tension_sigma_n", tension_sigma_n),
+                           ("model_rel_sigma", model_rel_sigma),
+                           ("model_abs_sigma_nm", model_abs_sigma_nm),
+                           ("config_rate_sigma_rad_s", config_rate_sigma_rad_s)):
+            if not (math.isfinite(value) and value > 0.0):
+                raise InvalidSampleError(f"observer option {key} must be positive, got {value}")
+        for key, value in (("force_rate_sigma_n_s", force_rate_sigma_n_s),
+                           ("prior_sigma_n", prior_sigma_n), ("unseen_sigma_n",
+                                                              self.unseen_sigma_n)):
+            if not (math.isfinite(value) and value >= 0.0):
+                raise InvalidSampleError(f"observer option {key} must be finite and ≥ 0, "
+                                         f"got {value}")
+        self.tension_sigma_n = float(tension_sigma_n)
+        self.model_rel_sigma = float(model_rel_sigma)
+        self.model_abs_sigma_nm = float(model_abs_sigma_nm)
+        self.force_rate_sigma = float(force_rate_sigma_n_s)
+        self.config_rate_sigma = float(config_rate_sigma_rad_s)
+        self.prior_sigma_n = float(prior_sigma_n)
+        self.use_tensions = bool(use_tensions)
+        self._prior_base: NDArray[np.float64] | None = None
+        self._prior_world: NDArray[np.float64] | None = None
+        self._gravity = False
+        if prior is None or prior == "none":
+            pass
+        elif prior == "gravity":
+            self._prior_world = GRAVITY_WORLD_NED.copy()
+            self._gravity = True
+        elif (isinstance(prior, tuple | list) and len(prior) == 2
+              and prior[0] in ("base", "world")):
+            v = _unit(prior[1], f"prior direction ({prior[0]})")
+            if prior[0] == "base":
+                self._prior_base = v
+            else:
+                self._prior_world = v
+        else:
+            raise InvalidSampleError(f"prior must be None, 'gravity', ('base', [x, y, z]) or "
+                                     f"('world', [x, y, z]); got {prior!r}")
+        cst = cc_constants(params)
+        self._ca = np.asarray(cst.cos_alpha)
+        self._sa = np.asarray(cst.sin_alpha)
+        self._x = np.zeros(5)
+        self._P = np.zeros((5, 5))
+        self._t_prev: float | None = None
+        self._w_ref_prev = (0.0, 0.0)
+
+    def reset(self) -> None:
+        self._t_prev = None
+
+    @property
+    def state(self) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """(x, P): the filter state [u, v, Fx, Fy, Fz] and its covariance (copies)."""
+        return self._x.copy(), self._P.copy()
+
+    def _direction(self, sample: ForceSample) -> tuple[NDArray[np.float64] | None, bool]:
+        d = sample.prior_direction_base()
+        if d is not None:
+            return d, False
+        if self._prior_base is not None:
+            return self._prior_base, False
+        if self._prior_world is not None:
+            return sample.R_world_base.T @ self._prior_world, self._gravity
+        return None, False
+
+    def update(self, sample: ForceSample) -> ForceEstimate:
+        p = self.params
+        cst = cc_constants(p)
+        L = cst.length_m
+        r = cst.pitch_radius_m
+        k = cst.tendon_n_per_m
+        EI_L = cst.bending_nm_per_rad
+        th_ref = float(sample.psi_ref[0])
+        de_ref = float(sample.psi_ref[1])
+        wr_u = th_ref * math.cos(de_ref)
+        wr_v = th_ref * math.sin(de_ref)
+        sF2 = self.unseen_sigma_n**2
+        x = self._x
+        P = self._P
+        if self._t_prev is None:
+            x[:] = (wr_u, wr_v, 0.0, 0.0, 0.0)
+            P[:] = 0.0
+            P[0, 0] = P[1, 1] = 0.05**2
+            P[2, 2] = P[3, 3] = P[4, 4] = sF2
+        else:
+            dt = min(max(sample.t_s - self._t_prev, 0.0), 1.0)
+            a = math.exp(-0.5 * dt * self.force_rate_sigma**2 / sF2)
+            x[0] += wr_u - self._w_ref_prev[0]
+            x[1] += wr_v - self._w_ref_prev[1]
+            x[2:] *= a
+            P[2:, :] *= a
+            P[:, 2:] *= a
+            qw = self.config_rate_sigma**2 * dt
+            qf = sF2 * (1.0 - a * a)
+            P[_DIAG5] += (qw, qw, qf, qf, qf)
+        self._t_prev = sample.t_s
+        self._w_ref_prev = (wr_u, wr_v)
+
+        R = self.corrected_R_base_tip(sample)
+        ub, vb = uv_from_orientation_scalar(R)
+        u, v, F0, F1, F2 = x.tolist()
+        q_a = self.actuator_commands(sample).tolist()
+        ca = cst.cos_alpha
+        sa = cst.sin_alpha
+        n = p.n_tendons
+        tau = [0.0] * n
+        taut = [False] * n
+        sum_tc = sum_ts = kcc = kcs = kss = 0.0
+        for i in range(n):
+            slack = q_a[i] - r * (ca[i] * u + sa[i] * v)
+            if slack > 0.0:
+                taut[i] = True
+                t_i = k * slack
+                tau[i] = t_i
+                sum_tc += t_i * ca[i]
+                sum_ts += t_i * sa[i]
+                kcc += ca[i] * ca[i]
+                kcs += ca[i] * sa[i]
+                kss += sa[i] * sa[i]
+        j00, j01, j11, j20, j21 = jacobian_v_uv_scalar(u, v, L)
+        JvT_F0 = j00 * F0 + j01 * F1 + j20 * F2
+        JvT_F1 = j01 * F0 + j11 * F1 + j21 * F2
+        g0 = EI_L * u - r * sum_tc - JvT_F0
+        g1 = EI_L * v - r * sum_ts - JvT_F1
+        # ∂g/∂w: backbone + taut tendons − load geometric term (central differences of J_vᵀF).
+        h = 1e-6
+        jp = jacobian_v_uv_scalar(u + h, v, L)
+        jm = jacobian_v_uv_scalar(u - h, v, L)
+        dgu0 = ((jp[0] - jm[0]) * F0 + (jp[1] - jm[1]) * F1 + (jp[3] - jm[3]) * F2) / (2 * h)
+        dgu1 = ((jp[1] - jm[1]) * F0 + (jp[2] - jm[2]) * F1 + (jp[4] - jm[4]) * F2) / (2 * h)
+        jp = jacobian_v_uv_scalar(u, v + h, L)
+        jm = jacobian_v_uv_scalar(u, v - h, L)
+        dgv0 = ((jp[0] - jm[0]) * F0 + (jp[1] - jm[1]) * F1 + (jp[3] - jm[3]) * F2) / (2 * h)
+        dgv1 = ((jp[1] - jm[1]) * F0 + (jp[2] - jm[2]) * F1 + (jp[4] - jm[4]) * F2) / (2 * h)
+        kr2 = k * r * r
+        Kuu = EI_L + kr2 * kcc - dgu0
+        Kuv = kr2 * kcs - dgv0
+        Kvu = kr2 * kcs - dgu1
+        Kvv = EI_L + kr2 * kss - dgv1
+
+        # IMU and tensions both measure w only: fuse them first into one 2-D measurement of
+        # the configuration (information form; exact for the linearised rows), so the
+        # stacked update stays ≤ 6 rows.
+        s_imu2 = self.imu_sigma_rad**2
+        i00 = i11 = 1.0 / s_imu2
+        i01 = 0.0
+        b0 = (ub - u) / s_imu2
+        b1_ = (vb - v) / s_imu2
+        tens = self.corrected_tensions(sample) if self.use_tensions else None
+        if tens is not None:
+            inv_t2 = 1.0 / self.tension_sigma_n**2
+            kr = k * r
+            tl = tens.tolist()
+            for i in range(n):
+                if taut[i]:
+                    h0 = -kr * ca[i]
+                    h1 = -kr * sa[i]
+                    e = (tl[i] - tau[i]) * inv_t2
+                    i00 += h0 * h0 * inv_t2
+                    i01 += h0 * h1 * inv_t2
+                    i11 += h1 * h1 * inv_t2
+                    b0 += h0 * e
+                    b1_ += h1 * e
+        det_i = i00 * i11 - i01 * i01
+        c00 = i11 / det_i
+        c01 = -i01 / det_i
+        c11 = i00 / det_i
+        s_mod2 = self.model_abs_sigma_nm**2
+        rows: list[tuple[float, ...]] = [
+            (1.0, 0.0, 0.0, 0.0, 0.0),
+            (0.0, 1.0, 0.0, 0.0, 0.0),
+            (Kuu, Kuv, -j00, -j01, -j20),
+            (Kvu, Kvv, -j01, -j11, -j21),
+        ]
+        innov: list[float] = [c00 * b0 + c01 * b1_, c01 * b0 + c11 * b1_, -g0, -g1]
+        rdiag: list[float] = [0.0, 0.0, s_mod2, s_mod2]
+        d, gravity = self._direction(sample)
+        if d is not None:
+            d0, d1, d2 = d.tolist()
+            # Orthonormal basis (b1, b2) of the plane perpendicular to d.
+            e0, e1, e2 = (1.0, 0.0, 0.0) if abs(d0) < 0.9 else (0.0, 1.0, 0.0)
+            b1 = (d1 * e2 - d2 * e1, d2 * e0 - d0 * e2, d0 * e1 - d1 * e0)
+            nb = math.sqrt(b1[0] ** 2 + b1[1] ** 2 + b1[2] ** 2)
+            b1 = (b1[0] / nb, b1[1] / nb, b1[2] / nb)
+            b2 = (d1 * b1[2] - d2 * b1[1], d2 * b1[0] - d0 * b1[2], d0 * b1[1] - d1 * b1[0])
+            sp2 = self.prior_sigma_n**2
+            for b in (b1, b2):
+                rows.append((0.0, 0.0, b[0], b[1], b[2]))
+                innov.append(-(b[0] * F0 + b[1] * F1 + b[2] * F2))
+                rdiag.append(sp2)
+        H = np.array(rows)
+        Rm = np.diag(rdiag)
+        Rm[0, 0] = c00
+        Rm[0, 1] = Rm[1, 0] = c01
+        Rm[1, 1] = c11
+        PHt = P @ H.T
+        S = H @ PHt + Rm
+        try:
+            Kg = np.linalg.solve(S, PHt.T).T
+        except np.linalg.LinAlgError:
+            return self._invalid(sample, "singular innovation covariance")
+        if d is None:
+            # Schmidt ("consider") update for the force direction the CC statics cannot see,
+            # n ⟂ range(J_v): only the model's second-order terms couple it to the data, and
+            # they are not trusted, so it is not updated (estimate stays, variance stays).
+            n0 = j01 * j21 - j20 * j11
+            n1 = j20 * j01 - j00 * j21
+            n2 = j00 * j11 - j01 * j01
+            nn = n0 * n0 + n1 * n1 + n2 * n2
+            if nn > 0.0:
+                nv = np.array([n0, n1, n2]) / math.sqrt(nn)
+                Kg[2:, :] -= np.outer(nv, nv @ Kg[2:, :])
+        x += Kg @ np.array(innov)
+        IKH = _EYE5 - Kg @ H
+        P[:] = IKH @ P @ IKH.T + Kg @ Rm @ Kg.T
+        P[:] = 0.5 * (P + P.T)
+        if not (math.isfinite(float(x.sum())) and math.isfinite(float(P.sum()))):
+            self._t_prev = None
+            return self._invalid(sample, "filter diverged; re-initialised")
+        psi_bar = np.array([math.hypot(ub, vb), math.atan2(vb, ub)])
+        force = x[2:].copy()
+        mass = float(force @ d) / GRAVITY_M_S2 if (gravity and d is not None) else None
+        # Systematic errors the filter's white-noise model averages away are added to the
+        # reported covariance: the CC model's relative error on the seen force, and the
+        # residual orientation bias after tare (heading drift, tare error) mapped through
+        # F = (J_vᵀ)⁺ K_w Δw with (J_vᵀ)⁺ = J_v (J_vᵀJ_v)⁻¹.
+        a00 = j00 * j00 + j01 * j01 + j20 * j20
+        a01 = j00 * j01 + j01 * j11 + j20 * j21
+        a11 = j01 * j01 + j11 * j11 + j21 * j21
+        det = a00 * a11 - a01 * a01
+        cov = P[2:, 2:].copy()
+        if det > 1e-18:
+            # (J_vᵀ)⁺ = J (JᵀJ)⁻¹, rows p_i = (J_i0, J_i1)·inv — scalar math (3×2).
+            m00, m01, m11 = a11 / det, -a01 / det, a00 / det
+            Jr = ((j00, j01), (j01, j11), (j20, j21))
+            pinvT = [(r0 * m00 + r1 * m01, r0 * m01 + r1 * m11) for r0, r1 in Jr]
+            fx, fy, fz = force.tolist()
+            g0 = j00 * fx + j01 * fy + j20 * fz  # J_vᵀ F
+            g1 = j01 * fx + j11 * fy + j21 * fz
+            f_seen = [p0 * g0 + p1 * g1 for p0, p1 in pinvT]
+            G = [(p0 * Kuu + p1 * Kvu, p0 * Kuv + p1 * Kvv) for p0, p1 in pinvT]
+            rel2 = self.model_rel_sigma**2
+            bias2 = self.imu_bias_sigma_rad**2
+            add = [[rel2 * f_seen[i] * f_seen[j]
+                    + bias2 * (G[i][0] * G[j][0] + G[i][1] * G[j][1]) for j in range(3)]
+                   for i in range(3)]
+            cov += np.array(add)
+        return ForceEstimate(sample.t_s, force, cov, True, psi_bar, load_mass_kg=mass)
+
+    def _invalid(self, sample: ForceSample, why: str) -> ForceEstimate:
+        return ForceEstimate(sample.t_s, np.zeros(3), self.unseen_sigma_n**2 * np.eye(3), False,
+                             np.zeros(2), reason=why)
