@@ -416,6 +416,9 @@ class MavlinkBridge:
         if lost is not None:
             self._queue_text(f"control released: {lost[0]}:{lost[1]} silent", Severity.NOTICE)
         self.mission.tick(now)
+        if self.mission.last_error and not self.mission.busy:
+            self._queue_text(self.mission.last_error, Severity.WARNING)
+            self.mission.last_error = ""
         self.requester.tick(now)
         if now >= self._next_heartbeat:
             self._next_heartbeat = max(self._next_heartbeat + 1.0 / self.config.heartbeat_hz,
