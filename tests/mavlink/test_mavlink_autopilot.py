@@ -199,3 +199,19 @@ def test_a_failing_app_event_handler_does_not_stop_the_bridge(autopilot, handler
         assert b._thread is not None and b._thread.is_alive()
     finally:
         b.stop()
+
+
+def test_a_mission_download_that_times_out_is_reported_and_retried(autopilot, handler,
+                                                                  tmp_path) -> None:
+    autopilot.drop_requests = 10**6  # the autopilot never answers mission requests
+    b = start_bridge(autopilot, handler, tmp_path, system_id=7)
+    b.mission.timeout_s, b.mission.retries, b.mission.retry_after_failure_s = 0.1, 2, 0.3
+    try:
+        b.link.send(m.MAVLink_heartbeat_message(18, 8, 0, 0, 4, 3))
+        wait(lambda: b.mission.failures >= 1)
+        wait(lambda: len(autopilot.mission_requests) >= 4)  # tried again after a pause
+        text = autopilot.peer.wait_type("STATUSTEXT", pred=lambda t: "mission" in t.text)
+        assert "timed out" in text.text
+        assert not any(e == "mission" for e, _ in handler.events)
+    finally:
+        b.stop()

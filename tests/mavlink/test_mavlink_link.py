@@ -174,3 +174,38 @@ def test_vanished_serial_device_is_detected_and_retried_with_backoff() -> None:
         assert not link.connected
     finally:
         link.close()
+
+
+def test_serial_link_comes_back_when_the_device_reappears(tmp_path: Path) -> None:
+    device = tmp_path / "ttyARM"  # a stable name (like /dev/serial/by-id/...) to a pty
+    master, slave = pty.openpty()
+    device.symlink_to(os.ttyname(slave))
+    link = MavLink(f"{device},115200", reconnect_min_s=0.05, reconnect_max_s=0.1)
+    new_master = new_slave = -1
+    try:
+        assert link.open()
+        os.close(slave)
+        os.close(master)  # unplugged
+        deadline = time.monotonic() + 3
+        while link.connected and time.monotonic() < deadline:
+            link.receive()
+            time.sleep(0.01)
+        assert not link.connected
+        new_master, new_slave = pty.openpty()  # plugged in again
+        tty.setraw(new_master)
+        device.unlink()
+        device.symlink_to(os.ttyname(new_slave))
+        while not link.maintain() and time.monotonic() < deadline:
+            time.sleep(0.01)
+        assert link.connected and link.counters.reconnects == 1
+        os.write(new_master, packet(3))
+        got = []
+        while not got and time.monotonic() < deadline:
+            got = link.receive()
+            time.sleep(0.01)
+        assert [x.get_type() for x in got] == ["HEARTBEAT"]
+    finally:
+        link.close()
+        for fd in (new_master, new_slave):
+            if fd >= 0:
+                os.close(fd)
