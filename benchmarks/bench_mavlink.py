@@ -5,6 +5,8 @@
   (handler, ACK encode + send included), µs
 - command_throughput_per_s: COMMAND_LONGs per second with their COMMAND_ACKs over UDP
   loopback, pymavlink as the commander, one command in flight at a time and with a window
+- send_force_now_latency: app call → DEBUG_VECT parsed by the receiver (p50, p99 µs)
+- idle_cpu_percent_default_telemetry: process CPU while the bridge streams the defaults
 - default_telemetry_bytes_per_s: default streams + heartbeat (unsigned and signed) vs the
   20 % budget of a 57,600-baud radio
 
@@ -91,6 +93,58 @@ def bench_throughput(duration_s: float = 2.0, window: int = 1) -> float:
     return acked / dt
 
 
+def bench_force_now_latency(n: int = 300) -> dict[str, float]:
+    """send_force_now() call → DEBUG_VECT parsed on a plain UDP socket woken by select (µs)."""
+    import select
+    import socket
+    from dataclasses import replace
+
+    rx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    rx.bind(("127.0.0.1", 0))
+    parser = m.MAVLink(None, 255, 190)
+    handler = FakeHandler()
+    cfg = BridgeConfig(connection=f"udpout:127.0.0.1:{rx.getsockname()[1]}", system_id=1)
+    params = ParamStore(config_values={f"mavlink.{k}_rate_hz": 0.0
+                                       for k in ("force", "angles", "state", "status")})
+    bridge = MavlinkBridge(cfg, handler, params)  # streams off: only pushed DEBUG_VECTs
+    bridge.start()
+    lat: list[float] = []
+    for i in range(n):
+        state = replace(handler.state, force_base_n=(float(i), 0.0, 0.0))
+        t0 = time.perf_counter()
+        bridge.send_force_now(state)
+        done = False
+        while not done and time.perf_counter() - t0 < 1.0:
+            if select.select([rx], [], [], 0.1)[0]:
+                for msg in parser.parse_buffer(rx.recv(4096)) or []:
+                    done = done or (msg.get_type() == "DEBUG_VECT" and msg.x == float(i))
+        lat.append((time.perf_counter() - t0) * 1e6)
+    bridge.stop()
+    rx.close()
+    lat.sort()
+    return {"p50_us": round(lat[len(lat) // 2], 1), "p99_us": round(lat[int(len(lat) * 0.99)], 1)}
+
+
+def bench_idle_cpu(duration_s: float = 3.0) -> float:
+    """CPU share of the bridge (I/O thread) streaming the default telemetry, in %."""
+    import resource
+
+    peer = PeerEnd("udpin:127.0.0.1:0")
+    cfg = BridgeConfig(connection=f"udpout:127.0.0.1:{peer.port}", system_id=1)
+    bridge = MavlinkBridge(cfg, FakeHandler(), ParamStore())
+    bridge.start()
+    time.sleep(0.5)
+    r0 = resource.getrusage(resource.RUSAGE_SELF)
+    t0 = time.perf_counter()
+    time.sleep(duration_s)
+    r1 = resource.getrusage(resource.RUSAGE_SELF)
+    dt = time.perf_counter() - t0
+    bridge.stop()
+    peer.close()
+    cpu = (r1.ru_utime - r0.ru_utime) + (r1.ru_stime - r0.ru_stime)
+    return 100.0 * cpu / dt
+
+
 def main() -> None:
     defaults = {s: ParamStore().get(s.param_name) for s in Stream}
     budget = 0.2 * 57600 / 10
@@ -99,6 +153,8 @@ def main() -> None:
         "receive_dispatch_us": round(bench_receive_dispatch(), 2),
         "command_throughput_per_s_window1": round(bench_throughput(window=1), 1),
         "command_throughput_per_s_window8": round(bench_throughput(window=8), 1),
+        "send_force_now_latency": bench_force_now_latency(),
+        "idle_cpu_percent_default_telemetry": round(bench_idle_cpu(), 2),
         "default_telemetry_bytes_per_s": round(default_byte_rate(m, defaults), 1),
         "default_telemetry_bytes_per_s_signed": round(default_byte_rate(m, defaults, True), 1),
         "radio_budget_bytes_per_s": budget,
