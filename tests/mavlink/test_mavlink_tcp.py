@@ -1,0 +1,44 @@
+"""The whole bridge over TCP (as to ArduPilot SITL's SERIAL1 at tcp:127.0.0.1:5762): commands,
+and recovery after the peer drops the connection."""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+from mavlink_bridge.api import CommandResult, TareRequest
+from mavlink_bridge.bridge import BridgeConfig, MavlinkBridge
+from mavlink_bridge.params import ParamStore
+
+from .fakes import FakeHandler
+from .peer import PeerEnd
+
+
+def test_bridge_over_tcp_answers_commands_and_survives_a_dropped_connection(
+        tmp_path: Path) -> None:
+    server = PeerEnd("tcpin:127.0.0.1:0", system_id=255, component_id=190)
+    port = server.conn.listen.getsockname()[1]
+    handler = FakeHandler()
+    bridge = MavlinkBridge(BridgeConfig(connection=f"tcp:127.0.0.1:{port}", system_id=1),
+                           handler, ParamStore(path=tmp_path / "p.json"))
+    bridge.start()
+    try:
+        server.wait_type("HEARTBEAT")
+        server.command_long(31013)
+        assert server.wait_type("COMMAND_ACK").result == CommandResult.ACCEPTED
+        # the autopilot side drops the TCP connection
+        server.conn.port.close()
+        server.conn.port = None
+        server.conn.fd = server.conn.listen.fileno()
+        end = time.monotonic() + 5
+        while bridge.status().counters["reconnects"] < 1 and time.monotonic() < end:
+            server.poll()  # accepts the bridge's new connection
+            time.sleep(0.02)
+        assert bridge.status().counters["reconnects"] == 1
+        server.wait_type("HEARTBEAT")
+        server.command_long(31013)
+        assert server.wait_type("COMMAND_ACK").result == CommandResult.ACCEPTED
+        assert handler.commands == [TareRequest(), TareRequest()]
+    finally:
+        bridge.stop()
+        server.close()
