@@ -287,6 +287,11 @@ class MavlinkBridge:
                 self._send(encode_force(self.m, snapshot, self._time_usec()))
         self.post(send)
 
+    def send_message(self, msg: Any) -> None:
+        """Send any message of our dialect from the I/O thread (dropped while the system id is
+        still being learned)."""
+        self.post(lambda: self._send(msg))
+
     def status(self) -> BridgeStatus:
         """Snapshot refreshed by the I/O thread on every loop."""
         with self._status_lock:
@@ -411,6 +416,9 @@ class MavlinkBridge:
         if lost is not None:
             self._queue_text(f"control released: {lost[0]}:{lost[1]} silent", Severity.NOTICE)
         self.mission.tick(now)
+        if self.mission.last_error and not self.mission.busy:
+            self._queue_text(self.mission.last_error, Severity.WARNING)
+            self.mission.last_error = ""
         self.requester.tick(now)
         if now >= self._next_heartbeat:
             self._next_heartbeat = max(self._next_heartbeat + 1.0 / self.config.heartbeat_hz,
