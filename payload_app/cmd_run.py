@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import faulthandler
 import logging
 import signal
 import sys
@@ -39,6 +40,7 @@ def run(args: argparse.Namespace) -> int:
     from payload_app.runtime import PayloadService, StartupError
 
     stop = threading.Event()
+    faulthandler.register(signal.SIGUSR1, all_threads=True)  # `kill -USR1` dumps the stacks
 
     def on_signal(signum: int, _frame: FrameType | None) -> None:
         logging.getLogger("payload_app").info("signal %d: stopping", signum)

@@ -76,6 +76,7 @@ from mavlink_bridge.api import (
 from mavlink_bridge.bridge import BridgeConfig, MavlinkBridge, Severity
 from mavlink_bridge.params import ParamStore
 from mavlink_bridge.security import Commander
+from payload_app.bus_guard import DeferredFaultBus
 from payload_app.config import Config
 from payload_app.failsafe import (
     MAV_STATE_CRITICAL,
@@ -427,7 +428,7 @@ class PayloadService(PayloadHandlerBase):
                 1_000_000 if s.driver == "emulated" else s.baud), port=s.port, plant=plant)
             self.servo_emulator = self._opened_bus.emulator
             self.controller = ArmController(
-                self._opened_bus.bus, self.mapping, self.cfg.arm,
+                DeferredFaultBus(self._opened_bus.bus), self.mapping, self.cfg.arm,  # type: ignore[arg-type]
                 rate_hz=s.control_rate_hz, pretension_n=s.pretension_n,
                 stow_duration_s=s.move_time_default_s)
             self.controller.start()
