@@ -42,7 +42,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from arm.controller import ArmController, ControllerSnapshot, DriveFaultError, MotionState
+from arm.controller import ArmController, ControllerSnapshot, DriveFaultError, Mode, MotionState
 from arm.errors import ArmError, OutOfWorkspaceError, UnreachableError
 from arm.servo_bus import ServoBusError, open_servo_bus
 from arm.tendon_mapping import TendonMapping
@@ -583,7 +583,11 @@ class PayloadService(PayloadHandlerBase):
         est: ForceEstimate | None = None
         reason = tip.reason
         fs: ForceSample | None = None
-        if tip.valid:
+        limp = snap.mode is Mode.LIMP
+        if limp:
+            reason = "limp: no reference configuration"
+            self.lowpass.reset()
+        if tip.valid and not limp:
             try:
                 fs = ForceSample.make(
                     sample.t_host_s, R_ned_base @ tip.R_base_tip, snap.commanded_psi,
@@ -598,6 +602,8 @@ class PayloadService(PayloadHandlerBase):
             reason = est.reason
         if est is not None and est.valid:
             f = self.lowpass(sample.t_host_s, est.force_base_n)
+        elif limp:
+            f = np.zeros(3)
         else:
             f = np.array(self._estimate.force_base_n)
         fmag = float(np.linalg.norm(f))
@@ -720,8 +726,9 @@ class PayloadService(PayloadHandlerBase):
         imu_age = now_abs - self._last_imu_s if self._last_imu_s is not None else now
         est_invalid = 0.0 if est.valid else (
             now_abs - last_valid if last_valid is not None else now)
-        if not self._tared:
-            est_invalid = 0.0  # still starting; not a fault yet
+        limp = snap.mode is Mode.LIMP
+        if not self._tared or limp:
+            est_invalid = 0.0  # starting, or limp (no force to estimate): not a fault
         fault = None
         for h in snap.servo_health.values():
             if not h.ok:
@@ -729,8 +736,9 @@ class PayloadService(PayloadHandlerBase):
                 fault = f"servo {h.servo_id}: {what}"
                 break
         self._servo_fault = fault
-        events = self.failsafe.update(HealthInputs(now, ap_age, imu_age, est_invalid,
-                                                   est.fmag_n if est.valid else 0.0, fault))
+        force = est.fmag_n if est.valid and not limp else 0.0
+        events = self.failsafe.update(HealthInputs(now, ap_age, imu_age, est_invalid, force,
+                                                   fault))
         for ev in events:
             if isinstance(ev, FailsafeRaised):
                 self._text(ev.text, Severity.CRITICAL)
@@ -750,7 +758,11 @@ class PayloadService(PayloadHandlerBase):
                 if self.perch.frozen:
                     self.perch.thaw(now)
                 if previous in ("limp", "stow"):
-                    self.controller.hold()
+                    # from a known pose again: torque on, straighten, estimator restarted
+                    if self.estimator is not None:
+                        self.estimator.reset()
+                    self.lowpass.reset()
+                    self.controller.stow()
                 return
             self._cancel_motion_action("failsafe")
             if action == "hold":

@@ -114,7 +114,9 @@ class Gcs:
             for m in self.pump(0.05):
                 if pred(m):
                     return m
-        raise AssertionError(f"timed out after {timeout_s:g} s waiting for {what or pred}")
+        texts = [m.text for m in self.seen if m.get_type() == "STATUSTEXT"][-15:]
+        raise AssertionError(f"timed out after {timeout_s:g} s waiting for {what or pred}; "
+                             f"last texts: {texts}")
 
     def from_app(self, m: Any) -> bool:
         return (m.get_srcSystem(), m.get_srcComponent()) == APP_IDS
