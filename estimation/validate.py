@@ -47,6 +47,7 @@ __all__ = [
     "TensionNoiseModel",
     "ValidationResult",
     "default_specs",
+    "out_of_plane_study",
     "paper_metrics",
     "render_plot",
     "render_report",
@@ -125,6 +126,7 @@ class RowResult:
     sigma_n: NDArray[np.float64]  # (3,) reported per-axis σ
     covariance_n2: NDArray[np.float64]
     valid: bool
+    psi_measured: NDArray[np.float64]  # the estimator's measured (loaded) configuration
 
     @property
     def error_n(self) -> NDArray[np.float64]:
@@ -132,8 +134,9 @@ class RowResult:
         return self.applied_n - self.estimated_n
 
     def seen_error_n(self, params: ArmParams) -> float:
-        """Norm of the error projected on range(J_v) at the commanded configuration."""
-        J = jacobian_v_psi(np.radians([self.theta_deg, self.delta_deg]), params)
+        """Norm of the error projected on range(J_v) at the measured (loaded) configuration:
+        the force directions the tip rotation there responds to."""
+        J = jacobian_v_psi(self.psi_measured, params)
         Q, _ = np.linalg.qr(J)
         e = self.error_n
         return float(np.linalg.norm(Q @ (Q.T @ e)))
@@ -254,7 +257,8 @@ def run_validation(params: ArmParams | None = None, *, pretension_n: float = 5.0
                 e = last[i]
                 rows[spec.label].append(RowResult(case, theta_deg, delta_deg, F,
                                                   e.force_base_n, e.sigma_n(),
-                                                  e.covariance_n2, e.valid))
+                                                  e.covariance_n2, e.valid,
+                                                  e.psi_measured))
     # Reorder rows to PAPER_TABLE order (cases were visited in that order already).
     return ValidationResult(params, pretension_n, imu, tension, seed, rows)
 
@@ -265,7 +269,8 @@ def _f(x: float) -> str:
 
 
 def render_report(result: ValidationResult, *, png_name: str | None,
-                  extra: Sequence[ValidationResult] = ()) -> str:
+                  extra: Sequence[ValidationResult] = (),
+                  out_of_plane: Sequence[tuple[float, float, float]] = ()) -> str:
     out = io.StringIO()
     w = out.write
     w("# Force-estimation validation on the rod twin\n\n")
@@ -285,13 +290,26 @@ def render_report(result: ValidationResult, *, png_name: str | None,
       f"{imu.rate_hz:g} Hz, heading drift {imu.heading_drift_deg_per_min:g}°/min from the "
       f"tare. Servo Present Load: {ten.white_sigma_n:g} N white, {ten.offset_sigma_n:g} N "
       f"offsets (tared).\n")
+    w("- Why this IMU model: the BNO08x datasheet gives absolute accuracy (rotation vector 2.0° "
+      "static / 3.5° dynamic, game rotation vector 1.5° / 2.5°) and the game vector's heading "
+      "drift (≈0.5°/min), not a noise density. The absolute error is, for a still sensor, "
+      "mostly a slowly varying bias — the tare (like the paper's Δψ = ψ̄ − ψ_ref) removes it; "
+      "the white noise is an assumption (conservative for a static BNO08x at 100 Hz); the "
+      "drift is simulated as it grows after the tare (its tilt part is gravity-referenced "
+      "and does not drift).\n")
+    w("- Estimators: `paper` averages 3 samples (as the paper); `directional` 10; the observer "
+      "filters continuously. All are told the same noise figures the simulation uses "
+      "(imu_sigma_deg 0.1, tension_sigma_n 0.5) and the servo commands; the direction prior, "
+      "when known, is the applied force's direction (the paper measured it with an EM "
+      "tracker).\n")
     w(f"- Per configuration: tare 1 s unloaded, then each load held 2 s; the row's estimate is "
       f"the estimator's output at the last sample. Seed {result.seed}.\n")
     w("- Errors are applied − estimated (N, base frame). *Component*: mean and population sd "
       "of the pooled |x|, |z| errors of the 10 rows per loading direction (how the paper "
       "computes its 0.039/0.072 N). *Norm*: the 3-D vector-norm error (y included). *Seen*: "
-      "norm of the error projected on range(J_v) — what one orientation measurement can "
-      "observe. *2σ cover*: fraction of rows with every axis' error within the reported 2σ.\n\n")
+      "norm of the error projected on range(J_v) at the measured configuration — what one "
+      "orientation measurement can observe. *2σ cover*: fraction of rows with every axis' "
+      "error within the reported 2σ.\n\n")
     if png_name:
         w(f"![force estimation]({png_name})\n\n")
     w("## Summary\n\n")
@@ -322,6 +340,9 @@ def render_report(result: ValidationResult, *, png_name: str | None,
                   f"{_f(a[0] - e[0])} | {_f(a[2] - e[2])} | {_f(2 * s[0])} | {_f(2 * s[2])} |"
                   f"{'' if r.valid else ' invalid'}\n")
             w("\n")
+    w(_explanation(result, extra))
+    if out_of_plane:
+        w(render_out_of_plane(out_of_plane))
     for ex in extra:
         w(f"## Sensitivity: pretension {ex.pretension_n:g} N\n\n")
         w("| estimator | case | component mean ± sd (N) | norm mean ± sd (N) |\n"
@@ -333,6 +354,121 @@ def render_report(result: ValidationResult, *, png_name: str | None,
                   f"{_f(m['component_sd_n'])} | {_f(m['norm_mean_n'])} ± "
                   f"{_f(m['norm_sd_n'])} |\n")
         w("\n")
+    return out.getvalue()
+
+
+def _explanation(result: ValidationResult, extra: Sequence[ValidationResult]) -> str:
+    """Why the paper's method errs as it does, with numbers from this run."""
+    p = result.params
+    out = io.StringIO()
+    w = out.write
+    w("## Why the paper's method errs, and why the others do not\n\n")
+    w("Per configuration: the direction of J_vθ (the only in-plane force direction one tip "
+      "angle responds to) and of the applied loads in the x–z plane (angle from +x_b "
+      "towards +z_b), and the mean load component perpendicular to J_vθ, which no "
+      "orientation-only estimator can see:\n\n")
+    w("| case | θ | J_vθ direction | applied direction | mean unseen component (N) | "
+      "paper: mean error along J_vθ (N) |\n|---|---|---|---|---|---|\n")
+    paper_label = next(iter(result.rows))
+    for case, th, de in dict.fromkeys((r[0], float(r[1]), float(r[2])) for r in PAPER_TABLE):
+        J = jacobian_v_psi(np.radians([th, de]), p)[:, 0]
+        jt = J / np.linalg.norm(J)
+        jt = jt if jt[0] >= 0 else -jt
+        rows = [r for r in result.rows[paper_label]
+                if (r.case, r.theta_deg, r.delta_deg) == (case, th, de)]
+        app = np.array([r.applied_n for r in rows])
+        ang_app = np.degrees(np.arctan2(app[:, 2], app[:, 0])).mean()
+        unseen = np.abs(app[:, 0] * jt[2] - app[:, 2] * jt[0]).mean()
+        along = np.mean([abs(float(r.error_n @ jt)) for r in rows])
+        w(f"| {case} | {th:g}° | {math.degrees(math.atan2(jt[2], jt[0])):+.1f}° | "
+          f"{ang_app:+.1f}° | {unseen:.3f} | {along:.3f} |\n")
+    k_paper = p.bending_stiffness_nm_per_rad + 0.5 * p.n_tendons * p.tendon_stiffness_n_per_m \
+        * p.pitch_radius_m**2
+    k_one = p.bending_stiffness_nm_per_rad + p.tendon_stiffness_n_per_m * p.pitch_radius_m**2
+    w("\n")
+    w("- **Observability, not the active term.** Inward loads happen to point almost along "
+      "J_vθ, so the paper's projection (J_vᵀ)⁺ loses little; outward loads point 20–30° away "
+      "from it, and the perpendicular part is reported as zero — the paper's outward "
+      "estimates are rotated towards J_vθ (too much +z), exactly the pattern of its own "
+      "table. Along J_vθ the paper's method is accurate (last column). The active-stiffness "
+      "term the paper blames changes only K_δδ (β = π/2 makes q linear in θ), so it cannot "
+      "cause in-plane errors.\n")
+    w(f"- **Sign of the tendon term.** With the printed minus, K_θθ = "
+      f"{(p.bending_stiffness_nm_per_rad - (k_paper - p.bending_stiffness_nm_per_rad)) * 1e3:.0f}"
+      f" N·mm/rad (negative: an unstable arm); with the corrected plus it is "
+      f"{k_paper * 1e3:.0f} N·mm/rad, which the twin confirms while both in-plane tendons are "
+      f"taut.\n")
+    w(f"- **Pull-only tendons.** The paper's K_q holds all four tendons. If the slack-side "
+      f"tendon goes slack (no pretension), only one in-plane tendon resists: "
+      f"K_θθ ≈ {k_one * 1e3:.0f} N·mm/rad, so the paper's K_ψ overstates the stiffness and "
+      f"its outward forces come out ≈{k_paper / k_one:.1f}× too large")
+    if extra:
+        m = extra[0].metrics(paper_label, "outward")
+        w(f" (sensitivity run below: outward component error {m['component_mean_n']:.3f} N)")
+    w(". The paper's real outward errors are far smaller than that, which is why the twin "
+      f"holds {result.pretension_n:g} N pretension by default (both in-plane tendons stay "
+      "taut over 20–100 g).\n")
+    w("- **What removes the error.** With the direction known (the paper measured it with an "
+      "EM tracker), the one measured component fixes the whole force: `directional` and "
+      "`observer` evaluate the nonlinear CC statics (pull-only tensions, large deflection) "
+      "at the measured configuration. What remains is the CC model's error against the rod "
+      "(the tip-angle relation is within ≈3 % of the rod even at 1 N) and the IMU noise. "
+      "Without a prior, `observer` reports the seen part accurately and a 2σ of several "
+      "newtons along the unseen direction, so its coverage stays honest.\n\n")
+    return out.getvalue()
+
+
+def out_of_plane_study(params: ArmParams | None = None, *, pretension_n: float = 5.0,
+                       force_n: float = 0.3,
+                       thetas_deg: Sequence[float] = (0.0, 10.0, 20.0, 30.0, 45.0),
+                       ) -> list[tuple[float, float, float]]:
+    """On the 3-D rod twin, a tip force ``force_n`` across the bending plane (base y at
+    δ = 0), noise-free: (θ_deg, directional estimate / applied, rod twist at the tip in deg)
+    per θ. Shows where the CC model (no torsion) stops describing the rod."""
+    from estimation.twin import RodTwin3D
+
+    params = params or ArmParams()
+    twin = RodTwin3D(params, pretension_n=pretension_n)
+    out = []
+    F = np.array([0.0, force_n, 0.0])
+    for th in thetas_deg:
+        psi = np.radians([th, 0.0])
+        sol = twin.solve(psi, F)
+        est = ForceEstimator.create("directional", params, pretension_n=pretension_n)
+        e = est.update(ForceSample.make(0.0, sol.R_base_tip, psi,
+                                        q_actuator_m=twin.actuator_commands(psi),
+                                        direction_base=F / force_n))
+        R = sol.R_base_tip
+        # Twist: rotation about the tip axis relative to the CC frame with the same z-axis.
+        th_m = math.atan2(math.hypot(R[0, 2], R[1, 2]), R[2, 2])
+        de_m = math.atan2(R[1, 2], R[0, 2])
+        R_cc = rot_z(de_m) @ _rot_y(th_m) @ rot_z(-de_m)
+        twist = math.degrees(math.atan2((R_cc.T @ R)[1, 0], (R_cc.T @ R)[0, 0]))
+        out.append((float(th), float(e.force_base_n @ F) / force_n**2, twist))
+    return out
+
+
+def _rot_y(a: float) -> NDArray[np.float64]:
+    c, s = math.cos(a), math.sin(a)
+    return np.array([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]])
+
+
+def render_out_of_plane(rows: Sequence[tuple[float, float, float]], force_n: float = 0.3) -> str:
+    out = io.StringIO()
+    w = out.write
+    w("## Beyond the paper: out-of-plane loads (3-D rod twin)\n\n")
+    w(f"A {force_n:g} N tip force across the bending plane (base y, δ = 0), no noise, "
+      "`directional` with the direction known, on `RodTwin3D` (bending about both axes, "
+      "torsion GJ of the NiTi wire plus the tendons' helix stiffness):\n\n")
+    w("| θ | estimate / applied | tip twist (deg) |\n|---|---|---|\n")
+    for th, ratio, twist in rows:
+        w(f"| {th:g}° | {ratio:.2f} | {twist:+.2f} |\n")
+    w("\nThe single backbone is torsionally soft and the CC model has no twist, so at a bent "
+      "pose an out-of-plane force deflects the tip more than CC predicts and every CC-based "
+      "estimate of it comes out too large. In-plane forces (the paper's experiment, and any "
+      "load in the bending plane) are unaffected. For perching with out-of-plane contact, "
+      "approach with the contact normal in the bending plane, or calibrate the δ-direction "
+      "stiffness on the real arm.\n\n")
     return out.getvalue()
 
 

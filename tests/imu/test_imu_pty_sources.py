@@ -101,8 +101,7 @@ def test_shtp_source_reconfigures_after_the_sensor_reboots() -> None:
         src = ShtpSerialSource(emu.port, report="game-rotation-vector", rate_hz=100)
         try:
             assert len(read_for(src, 2.0, want=10)) >= 10
-            with emu._lock:
-                emu._on_boot()  # the sensor resets by itself: boot messages, streaming stops
+            emu.reboot()  # the sensor resets by itself: boot messages, streaming stops
             after = read_for(src, 2.0, want=10)
         finally:
             src.close()
@@ -113,10 +112,17 @@ def test_shtp_source_reconfigures_after_the_sensor_reboots() -> None:
     assert len(emu.host_commands) >= 2
 
 
-def test_vanished_port_is_reported_and_reopened_when_it_returns() -> None:
+@pytest.mark.parametrize("mode", ["rvc", "shtp"])
+def test_vanished_port_is_reported_and_reopened_when_it_returns(mode: str) -> None:
     faults = FaultModel(vanish_after_s=0.5, return_after_s=1.0)
-    with RvcEmulator(constant_trajectory(Q_TILT), faults=faults) as emu:
-        src = RvcSerialSource(emu.port, backoff_initial_s=0.02, backoff_max_s=0.1)
+    emulator = RvcEmulator if mode == "rvc" else ShtpEmulator
+    with emulator(constant_trajectory(Q_TILT), faults=faults) as emu:
+        backoff = {"backoff_initial_s": 0.02, "backoff_max_s": 0.1}
+        src: RvcSerialSource | ShtpSerialSource = (
+            RvcSerialSource(emu.port, **backoff)
+            if mode == "rvc"
+            else ShtpSerialSource(emu.port, rate_hz=100, **backoff)
+        )
         try:
             before = read_for(src, 0.45)
             gap_seen = False
@@ -176,3 +182,127 @@ def test_emulated_source_follows_the_trajectory_in_every_protocol(protocol: str)
     assert len(samples) >= 10
     assert all(angle_to(s.q_imuworld_imu_wxyz, Q_TILT) < math.radians(0.05) for s in samples)
     assert status.connected and status.samples >= 10
+
+
+def test_shtp_source_survives_corrupted_bytes_and_rejects_broken_reports() -> None:
+    faults = FaultModel(corrupt_byte_fraction=0.003)
+    with ShtpEmulator(constant_trajectory(Q_TILT), faults=faults, seed=3) as emu:
+        src = ShtpSerialSource(emu.port, report="rotation-vector", rate_hz=400)
+        try:
+            samples = read_for(src, 4.0, want=400)
+        finally:
+            src.close()
+    p = src.parser
+    assert len(samples) >= 300
+    errors = p.length_errors + p.framing_errors + p.bad_norm_reports + p.unknown_reports
+    assert errors > 0
+    # UART-SHTP has no checksum: a flipped bit that keeps |q| within 2 % of 1 passes, so a
+    # few samples may be off; the bulk is exact.
+    angles = np.array([angle_to(s.q_imuworld_imu_wxyz, Q_TILT) for s in samples])
+    assert np.median(angles) < math.radians(0.02)
+    assert np.mean(angles > math.radians(0.5)) < 0.05
+
+
+def test_shtp_emulator_clamps_the_interval_and_answers_feature_and_product_id_requests() -> None:
+    import serial
+
+    from estimation.imu.shtp_parser import ShtpParser
+
+    with ShtpEmulator(constant_trajectory()) as emu:
+        port = serial.Serial(emu.port, 3_000_000, timeout=0.05)
+        try:
+            host = sh.set_feature_packet(0, sh.REPORT_GAME_ROTATION_VECTOR, 1000)  # 1 kHz asked
+            host += sh.shtp_message(sh.CHANNEL_CONTROL, 1, bytes([sh.GET_FEATURE_REQUEST, 0x08]))
+            host += sh.shtp_message(sh.CHANNEL_CONTROL, 2, bytes([sh.PRODUCT_ID_REQUEST, 0]))
+            write_spaced(port, host)
+            parser = ShtpParser()
+            samples: list[ImuSample] = []
+            end = time.monotonic() + 2.0
+            while time.monotonic() < end and (len(samples) < 20 or not parser.events.product_ids):
+                samples += parser.feed(port.read(4096))
+        finally:
+            port.close()
+    responses = [(r.report_id, r.report_interval_us) for r in parser.events.feature_responses]
+    assert responses[:2] == [(0x08, 2500), (0x08, 2500)]  # 400 Hz is the sensor's limit
+    assert parser.events.product_ids and parser.events.product_ids[0][0] == sh.PRODUCT_ID_RESPONSE
+    assert len(samples) >= 20 and emu.report_interval_us == 2500
+
+
+def test_moving_base_through_the_byte_path_gives_the_arm_pose() -> None:
+    """Drone wobbles; the emulated IMU (RVC over a pty) sees the world-frame tip; the
+    attitude buffer aligned in time recovers R_base_tip to within a fraction of a degree."""
+    from estimation.calibration import FrameCalibration
+    from estimation.frames import (
+        AttitudeBuffer,
+        bending_rotation,
+        imu_orientation_for_pose,
+        matrix_to_quat_wxyz,
+        rot_x,
+        rot_y,
+        rot_z,
+        tip_orientation_in_base,
+    )
+
+    cal = FrameCalibration(R_ned_imuworld=rot_z(0.8), R_imu_tip=rot_z(math.pi / 2))
+    R_base_tip_true = bending_rotation(math.radians(35), math.radians(60))
+
+    def R_ned_body(t: float) -> np.ndarray:
+        return rot_z(0.2 * t) @ rot_y(0.08 * math.sin(2.0 * t)) @ rot_x(0.1 * math.sin(3.0 * t))
+
+    emu = RvcEmulator(lambda t: imu_orientation_for_pose(R_ned_body(t), R_base_tip_true, cal))
+    with emu:
+        src = RvcSerialSource(emu.port)
+        buf = AttitudeBuffer()
+        errors = []
+        try:
+            end = time.monotonic() + 1.5
+            while time.monotonic() < end:
+                now = time.monotonic()
+                buf.push(now, matrix_to_quat_wxyz(R_ned_body(now - emu._t0)))  # 'autopilot'
+                for s in src.read(timeout_s=0.01):
+                    R, valid, reason = tip_orientation_in_base(s, buf, cal)
+                    assert valid, reason
+                    errors.append(rotation_angle_rad(R.T @ R_base_tip_true))
+        finally:
+            src.close()
+    assert len(errors) >= 50
+    # a wrong composition is off by degrees; host read delay under load costs ~0.02°/ms
+    assert np.median(errors) < math.radians(0.5)
+
+
+def test_host_reset_command_reboots_the_shtp_emulator_which_announces_itself() -> None:
+    import serial
+
+    from estimation.imu.shtp_parser import ShtpParser
+
+    with ShtpEmulator(constant_trajectory()) as emu:
+        port = serial.Serial(emu.port, 3_000_000, timeout=0.05)
+        try:
+            write_spaced(
+                port, sh.shtp_message(sh.CHANNEL_EXECUTABLE, 0, bytes([sh.EXECUTABLE_RESET]))
+            )
+            parser = ShtpParser()
+            end = time.monotonic() + 2.0
+            while time.monotonic() < end and parser.events.initialize_responses == 0:
+                parser.feed(port.read(4096))
+        finally:
+            port.close()
+    assert emu.boots == 2
+    ev = parser.events
+    assert (ev.advertisements, ev.resets, ev.initialize_responses) == (1, 1, 1)
+
+
+def test_silent_sensor_keeps_the_port_open_and_the_sample_age_grows() -> None:
+    faults = FaultModel(stop_after_s=0.3)
+    with RvcEmulator(constant_trajectory(), faults=faults) as emu:
+        src = RvcSerialSource(emu.port)
+        try:
+            first = read_for(src, 0.25)
+            read_for(src, 0.6)
+            late = read_for(src, 0.3)
+            status = src.status()
+        finally:
+            src.close()
+    assert first and late == []
+    assert status.connected
+    assert status.last_sample_age_s is not None and status.last_sample_age_s > 0.4
