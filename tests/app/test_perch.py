@@ -133,16 +133,25 @@ def test_release_unwraps_then_stows_once_unloaded() -> None:
     assert m.state is PerchState.IDLE
 
 
-def test_a_hold_time_releases_by_itself() -> None:
+def test_a_mission_hold_time_releases_by_itself_counted_from_the_start() -> None:
     m = PerchMachine(S)
-    m.handle(StartPerch(hold_s=3.0), 0.0)
+    m.handle(StartPerch(hold_s=5.0), 0.0)
     m.update(1.0, Observation(0.0, motion_done=True))
     t, _ = run(m, 1.0, 1.2, 0.5)
     m.update(t, Observation(0.5, motion_done=True))
     assert m.state is PerchState.PERCHED
-    m.update(t + 2.9, Observation(0.5))
+    m.update(4.9, Observation(0.5))
     assert m.state is PerchState.PERCHED
-    m.update(t + 3.01, Observation(0.5))
+    m.update(5.01, Observation(0.5))
+    assert m.state is PerchState.RELEASE
+
+
+def test_the_configured_perched_timeout_counts_from_perched() -> None:
+    m = PerchMachine(PerchSettings(perched_timeout_s=2.0, contact_debounce_s=0.0))
+    t = perched(m)
+    m.update(t + 1.9, Observation(0.5))
+    assert m.state is PerchState.PERCHED
+    m.update(t + 2.01, Observation(0.5))
     assert m.state is PerchState.RELEASE
 
 
