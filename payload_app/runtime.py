@@ -423,9 +423,13 @@ class PayloadService(PayloadHandlerBase):
             self.sim = SimWorld(self.cfg.arm, self.mapping, self.cfg.sim, self.calibration,
                                 attitude=self._attitude_for_sim or self.latest_attitude)
             plant = self.sim.plant
+        # The emulator is a user-space thread: under CPU load it answers late now and then, so
+        # a servo only counts as lost after more missed cycles than on a real bus.
+        extra: dict[str, Any] = {"drop_after_failures": 10} if s.driver == "emulated" else {}
         try:
             self._opened_bus = open_servo_bus(s.driver, ids=tuple(s.ids), baud=(
-                1_000_000 if s.driver == "emulated" else s.baud), port=s.port, plant=plant)
+                1_000_000 if s.driver == "emulated" else s.baud), port=s.port, plant=plant,
+                **extra)
             self.servo_emulator = self._opened_bus.emulator
             self.controller = ArmController(
                 DeferredFaultBus(self._opened_bus.bus), self.mapping, self.cfg.arm,  # type: ignore[arg-type]

@@ -10,8 +10,9 @@ from __future__ import annotations
 from collections.abc import Iterator
 
 import pytest
-from harness import App, running_app
 from pymavlink.dialects.v20 import ardupilotmega as mav
+
+from sitl_tests.harness import App, running_app
 
 FAULTS = """
 [sim]

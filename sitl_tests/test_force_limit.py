@@ -3,8 +3,9 @@
 from __future__ import annotations
 
 import pytest
-from harness import running_app
 from pymavlink.dialects.v20 import ardupilotmega as mav
+
+from sitl_tests.harness import running_app
 
 
 def test_a_force_over_the_hard_limit_goes_limp_and_recovers(

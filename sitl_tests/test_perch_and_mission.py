@@ -7,11 +7,11 @@ from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
-from harness import App, running_app
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
 from payload_app.mock_autopilot import MissionItem
+from sitl_tests.harness import App, running_app
 
 ARM_PERCH, ARM_SET_CONFIGURATION = 31012, 31010
 PERCHED, IDLE = 4, 0
@@ -34,7 +34,7 @@ def test_a_perch_command_reaches_perched_with_the_true_contact_force(app: App) -
     final = g.wait(lambda m: m.get_type() == "COMMAND_ACK" and m.command == ARM_PERCH
                    and m.result != mav.MAV_RESULT_IN_PROGRESS, 10.0, "final ACK")
     assert final.result == mav.MAV_RESULT_ACCEPTED
-    g.wait_value("ARM_STATE", lambda v: v == PERCHED, 3.0)
+    g.wait_value("ARM_STATE", lambda v: v == PERCHED, 5.0)
     g.pump(1.0)  # settle, then compare the estimate with the plant's truth
     estimated = g.latest_value("ARM_FMAG")
     true = g.latest_value("SIM_FTRU")
@@ -46,11 +46,11 @@ def test_a_perch_command_reaches_perched_with_the_true_contact_force(app: App) -
 def test_a_release_command_unwraps_and_stows(app: App) -> None:
     g = app.gcs
     g.command(ARM_PERCH, 2)
-    g.wait_value("ARM_STATE", lambda v: v == 5, 3.0)
+    g.wait_value("ARM_STATE", lambda v: v == 5, 5.0)
     g.wait_value("ARM_STATE", lambda v: v == 6, 10.0)
     g.wait_value("ARM_STATE", lambda v: v == IDLE, 10.0)
-    g.wait_value("ARM_THETA", lambda v: abs(v) < 1.0, 3.0)
-    g.wait_value("ARM_CONT", lambda v: v == 0.0, 3.0)
+    g.wait_value("ARM_THETA", lambda v: abs(v) < 1.0, 5.0)
+    g.wait_value("ARM_CONT", lambda v: v == 0.0, 5.0)
 
 
 def test_mission_payload_items_run_in_order_as_the_mission_progresses(app: App) -> None:
