@@ -1,0 +1,81 @@
+"""Small pure pieces of the runtime: the force low-pass, the contact flag, config adapters."""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from mavlink_bridge.params import PARAM_TABLE, ParamStore
+from payload_app.cmd_demo import DEMO_CONFIG
+from payload_app.config import parse_config
+from payload_app.loop_stats import LoopStats
+from payload_app.runtime import (
+    ContactFlag,
+    LowPass3,
+    bridge_config,
+    config_values_for_params,
+    sample_log_columns,
+)
+
+CONFIGS = Path(__file__).resolve().parents[2] / "configs"
+
+
+def test_the_low_pass_follows_a_step_with_its_time_constant() -> None:
+    lp = LowPass3(cutoff_hz=1.0)
+    lp(0.0, np.zeros(3))
+    tau = 1.0 / (2 * math.pi)
+    y = lp(tau, np.array([1.0, 0.0, 0.0]))
+    assert y[0] == pytest.approx(1 - math.exp(-1), rel=1e-9)
+
+
+def test_the_contact_flag_needs_the_debounce_and_has_hysteresis() -> None:
+    c = ContactFlag(on_n=0.3, off_n=0.15, debounce_s=0.1)
+    assert not c.update(0.0, 0.5, True)
+    assert c.update(0.11, 0.5, True)
+    assert c.update(0.2, 0.2, True)  # between thresholds: stays in contact
+    c.update(0.3, 0.1, True)
+    assert not c.update(0.41, 0.1, True)
+
+
+def test_an_invalid_estimate_does_not_change_the_contact_flag() -> None:
+    c = ContactFlag(on_n=0.3, off_n=0.15, debounce_s=0.0)
+    assert not c.update(0.0, 5.0, False)
+
+
+def test_every_parameter_gets_its_value_from_our_config() -> None:
+    values = config_values_for_params(parse_config({}))
+    assert {s.config_key for s in PARAM_TABLE} <= set(values)
+    store = ParamStore(config_values=values)
+    assert store.get("PERCH_GRIP_TH") == 80.0
+
+
+def test_auto_system_id_and_commanders_reach_the_bridge_config() -> None:
+    cfg = parse_config({"mavlink": {"allowed_commanders": ["255:190", "250"]}})
+    b = bridge_config(cfg, "tcp:127.0.0.1:5762")
+    assert b.system_id is None and b.connection == "tcp:127.0.0.1:5762"
+    assert [(c.system_id, c.component_id) for c in b.allowed_commanders] == [(255, 190),
+                                                                           (250, 0)]
+
+
+def test_the_sample_log_starts_with_the_estimators_log_columns() -> None:
+    cols = sample_log_columns(4)
+    assert cols[:3] == ["t_s", "q_world_imu_w", "q_world_imu_x"]
+    assert "theta_ref_rad" in cols and "tension_3_n" in cols and cols[-1] == "delta_meas_rad"
+
+
+def test_the_demo_config_file_matches_the_builtin_demo() -> None:
+    from_file = tomllib.loads((CONFIGS / "demo.toml").read_text())
+    assert from_file == DEMO_CONFIG
+
+
+def test_a_late_or_long_iteration_is_a_deadline_miss() -> None:
+    s = LoopStats("x", 0.01)
+    s.record(0.0, 0.001, 0.002)
+    s.record(0.01, 0.018, 0.0225)
+    r = s.report()
+    assert r.iterations == 2 and r.deadline_misses == 1
+    assert r.jitter_max_ms == pytest.approx(8.0)
