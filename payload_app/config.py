@@ -63,7 +63,6 @@ class ServosConfig:
     directions: tuple[int, ...] = (1, 1, 1, 1)  # +1/-1 per servo: sign of "tendon pulled in"
     control_rate_hz: float = _f(50.0, 1.0, 500.0)
     pretension_n: float = _f(0.5, 0.0, 20.0)
-    max_tension_n: float = _f(15.0, 0.0, 100.0, lo_open=True)
     move_time_default_s: float = _f(2.0, 0.0, 120.0, lo_open=True)
 
 
@@ -422,9 +421,6 @@ def _check_cross(cfg: Config) -> None:
     if s.driver == "dynamixel" and not s.port:
         raise ConfigError("servos.port", 'is required with driver = "dynamixel" (e.g. '
                           '"/dev/ttyUSB0" or "/dev/serial/by-id/usb-FTDI_...")')
-    if s.pretension_n >= s.max_tension_n:
-        raise ConfigError("servos.pretension_n",
-                          f"must be below servos.max_tension_n ({s.max_tension_n:g} N)")
     imu = cfg.imu
     if imu.driver in ("bno08x-rvc", "bno08x-shtp") and not imu.port:
         raise ConfigError("imu.port", f'is required with driver = "{imu.driver}" '
