@@ -71,7 +71,14 @@ def run_one(rig: Rig, name: str, cause: str, action: str, inject: Callable[[], N
     time.sleep(0.1)
     if action == "hold" and goals != {i: rig.emulator.register(i, ct.GOAL_POSITION)
                                       for i in rig.emulator.servos}:
-        rec.notes.append("goal positions still changing while holding")
+        drift = 0
+        for _ in range(50):
+            now_goals = {i: rig.emulator.register(i, ct.GOAL_POSITION) for i in goals}
+            drift = max(drift, *(abs(now_goals[i] - goals[i]) for i in goals))
+            time.sleep(0.01)
+        mm = drift * rig.mapping.metres_per_tick * 1000.0
+        rec.notes.append(f"goal positions still changing while holding: a tendon goal moved "
+                         f"{drift} ticks ({mm:.1f} mm) more after the hold")
         rec.to_safe_s = None
     time.sleep(0.05)
     t_remove = time.monotonic()

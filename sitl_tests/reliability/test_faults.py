@@ -1,0 +1,74 @@
+"""Faults injected on the running parts (component-level rig): each reaches its safe action,
+recovers without a restart, and leaves its raise and clear in the log and on the link."""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+
+import pytest
+
+from sitl_tests.reliability import faults
+from sitl_tests.reliability.rig import FaultRecord
+
+STALL = "clock jump: process frozen 1.5 s (monotonic jumps)"
+
+
+@pytest.fixture(scope="module")
+def records() -> Iterator[dict[str, FaultRecord]]:
+    yield {r.name: r for r in faults.run_fault_campaign()}
+
+
+FAULTS = [
+    "IMU port vanishes and returns",
+    "servo 2 no reply (unplugged)",
+    "servo 3 CRC errors",
+    "servo 1 overload (shutdown)",
+    "servo 4 overheating (shutdown)",
+    "autopilot link: UDP silence",
+    "autopilot link: TCP reset, down 2 s",
+    "GCS heartbeat loss while in control",
+]
+HOLD_AFTER_STALL = pytest.mark.xfail(
+    strict=True,
+    reason="ArmController.hold() holds the motion's sample at 'now'; after a process stall that "
+           "point is ahead of the rate-limited goals, so the arm keeps slewing after the hold "
+           "(see docs/notes-rel.md)")
+
+
+@pytest.mark.parametrize("name", [*FAULTS, pytest.param(STALL, marks=HOLD_AFTER_STALL)])
+def test_fault_reaches_its_safe_state(records: dict[str, FaultRecord], name: str) -> None:
+    r = records[name]
+    assert r.raised, r.notes
+    assert r.to_safe_s is not None, r.notes
+
+
+@pytest.mark.parametrize("name", [*FAULTS, STALL])
+def test_fault_recovers_without_restart(records: dict[str, FaultRecord], name: str) -> None:
+    r = records[name]
+    assert r.recovered, r.notes
+
+
+@pytest.mark.parametrize("name", [*FAULTS, STALL])
+def test_fault_is_in_the_event_log_and_on_the_link(records: dict[str, FaultRecord],
+                                                    name: str) -> None:
+    assert records[name].logged, records[name].notes
+
+
+def test_a_single_tcp_reset_reconnects_without_a_failsafe(
+        records: dict[str, FaultRecord]) -> None:
+    r = records["autopilot link: one TCP reset"]
+    assert r.recovered and not r.raised, r.notes
+
+
+def test_a_wall_clock_jump_changes_nothing(records: dict[str, FaultRecord]) -> None:
+    r = records["clock jump: wall clock ±1 h"]
+    assert not r.raised and r.recovered, r.notes
+
+
+def test_imu_corruption_yields_no_bad_sample_and_no_failsafe() -> None:
+    for rec in faults.run_imu_corruption((0.01, 0.10), seconds=1.5):
+        assert rec.bytes_corrupted > 0
+        assert rec.bad_samples == 0
+        assert rec.samples_per_s > 5.0, rec  # frames between the corrupted ones still arrive
+        assert rec.failsafes == [], rec
+        assert rec.controller_ok
