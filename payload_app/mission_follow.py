@@ -164,6 +164,7 @@ class MissionFollower:
     _last: tuple[int, bool] | None = None
     _want_download: bool = True
     _recent: list[tuple[float, PayloadCommand]] = field(default_factory=list)
+    _block: set[int] = field(default_factory=set)  # seqs run since the last NAV item began
 
     def set_mission(self, items: Iterable[MissionEntry], now_s: float) -> None:
         self.mission = sorted(items, key=lambda i: i.seq)
@@ -203,6 +204,14 @@ class MissionFollower:
             return []
         due = due_commands(self.mission, seq, theta_max_deg=self.theta_max_deg,
                            release_time_s=self.release_time_s)
+        current = next((it for it in self.mission if it.seq == seq), None)
+        if current is not None and not is_nav_command(current.command):
+            # PX4 / MAVSDK step MISSION_CURRENT onto DO items too: those were due (and run)
+            # when their NAV item started, so do not run them a second time.
+            due = [c for c in due if c.seq not in self._block]
+            self._block.update(c.seq for c in due)
+        else:
+            self._block = {c.seq for c in due}
         for cmd in due:
             self._recent.append((now_s, cmd))
         return due

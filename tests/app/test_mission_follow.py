@@ -109,6 +109,12 @@ def test_items_fire_once_as_mission_current_moves() -> None:
     assert [c.seq for c in f.on_mission_current(6, 9, ACTIVE, 8.0)] == [6, 7]
 
 
+def test_do_items_fire_once_when_mission_current_also_steps_onto_them() -> None:
+    f = follower()  # PX4 / MAVSDK mission_raw_server: every item becomes current in turn
+    fired = [c.seq for seq in range(1, 9) for c in f.on_mission_current(seq, 9, ACTIVE, seq)]
+    assert fired == [2, 4, 6, 7]
+
+
 def test_a_mission_already_running_when_we_join_does_not_fire_the_current_item() -> None:
     f = MissionFollower(theta_max_deg=90.0)
     f.on_mission_current(1, 9, ACTIVE, 0.0)
