@@ -295,6 +295,11 @@ class MavsdkAutopilot:
         with self._lock:
             self._state.auto_run = True
 
+    def hold(self) -> None:
+        """Stop walking the mission (the current item stays current)."""
+        with self._lock:
+            self._state.auto_run = False
+
     def status_text(self, text: str) -> None:
         self._plugins["telemetry"].publish_status_text(StatusText(StatusTextType.INFO, text[:50]))
 

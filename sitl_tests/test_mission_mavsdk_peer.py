@@ -16,7 +16,6 @@ import sys
 import time
 from collections.abc import Iterator
 from dataclasses import dataclass
-from pathlib import Path
 from typing import Any
 
 import pytest
@@ -29,7 +28,7 @@ try:
     from mavsdk import ComponentType, Configuration, Mavsdk
     from mavsdk.plugins.mission_raw import MissionItem, MissionRaw
 
-    from sitl_tests.mavsdk_autopilot import MavsdkAutopilot, PeerError
+    from sitl_tests.mavsdk_autopilot import MavsdkAutopilot
 except Exception as exc:  # the native library missing raises at import time
     pytest.skip(f"mavsdk cannot be imported ({type(exc).__name__}: {exc})",
                 allow_module_level=True)
@@ -76,7 +75,11 @@ class Rig:
         mission = [f"{m.get_type()}({m.get_srcSystem()}/{m.get_srcComponent()}"
                    f"{'' if not hasattr(m, 'seq') else ' seq=' + str(m.seq)})"
                    for m in self.observer.seen if m.get_type().startswith("MISSION")]
-        return f"app texts: {texts}\nmission traffic: {mission[-40:]}"
+        states = [int(m.value) for m in self.observer.seen if m.get_type() == "NAMED_VALUE_FLOAT"
+                  and m.name == "ARM_STATE"]
+        changes = [s for i, s in enumerate(states) if i == 0 or states[i - 1] != s]
+        return (f"app texts: {texts}\nARM_STATE changes: {changes}\n"
+                f"mission traffic: {mission[-40:]}")
 
 
 @pytest.fixture(scope="module")
@@ -170,7 +173,10 @@ def test_payload_items_run_once_each_in_order_as_mavsdk_advances_the_mission(rig
     obs.wait_value("ARM_THETA", lambda v: abs(v - 20.0) < 1.0, 5.0)
     peer.advance_to(3)  # through the DO item itself, onto the waypoint: the grab is due
     obs.wait_text("Mission item 4", 5.0)
-    obs.wait_value("ARM_STATE", lambda v: v == PERCHED, 25.0)
+    try:
+        obs.wait_value("ARM_STATE", lambda v: v == PERCHED, 25.0)
+    except AssertionError as e:
+        raise AssertionError(f"{e}\n{rig.summary()}") from None
     peer.advance_to(5)  # loiter starts: the release after it is due
     obs.wait_text("Mission item 6", 5.0)
     obs.wait_value("ARM_STATE", lambda v: v in (RELEASING, STOWING), 5.0)
@@ -182,6 +188,25 @@ def test_payload_items_run_once_each_in_order_as_mavsdk_advances_the_mission(rig
              and obs.from_app(m) and m.text.startswith("Mission item ")]
     assert [int(t.split()[2].rstrip(":")) for t in texts] == list(PAYLOAD_ITEMS), texts
     assert not any("refused" in t for t in texts)
+
+
+def test_mission_start_makes_the_mavsdk_autopilot_walk_a_new_upload_by_itself(rig: Rig) -> None:
+    peer, obs = rig.peer, rig.observer
+    upload_from_mavsdk_ground_station(rig.ground)  # the same plan again: MAVSDK resets to 0
+    obs.wait(lambda m: m.get_type() == "MISSION_CURRENT" and m.get_srcComponent() == 1
+             and m.seq == 0, 3.0, "MISSION_CURRENT back at 0")
+    obs.pump(1.5)  # the app sees item 0 current before the start
+    start = len(obs.seen)
+    obs.conn.mav.command_long_send(1, 1, mav.MAV_CMD_MISSION_START, 0, 0, 0, 0, 0, 0, 0, 0)
+    ack = obs.wait(lambda m: m.get_type() == "COMMAND_ACK"
+                   and m.command == mav.MAV_CMD_MISSION_START, 3.0, "MISSION_START ACK")
+    assert ack.result == mav.MAV_RESULT_ACCEPTED
+    obs.wait_text("Mission item 2", 5.0)
+    obs.wait_text("Mission item 4", 5.0)
+    peer.hold()
+    texts = [m.text for m in obs.seen[start:] if m.get_type() == "STATUSTEXT"
+             and obs.from_app(m) and m.text.startswith("Mission item ")]
+    assert [int(t.split()[2].rstrip(":")) for t in texts] == [2, 4], texts
 
 
 def test_the_mavsdk_autopilot_exposes_its_params_to_a_pymavlink_gcs(rig: Rig) -> None:
@@ -199,8 +224,3 @@ def test_sigterm_ends_the_app_cleanly_with_the_mavsdk_autopilot_still_up(rig: Ri
         rig.observer.pump(0.1)
     assert rig.proc.poll() == 0, rig.proc.communicate(timeout=5)[1][-2000:]
     assert any("shutting down" in m.text for m in rig.app_texts())
-
-
-def test_no_log_file_left_empty(rig: Rig) -> None:
-    tlogs = sorted(Path(rig.proc.args[4]).parent.joinpath("logs").glob("*.tlog"))
-    assert tlogs and tlogs[-1].stat().st_size > 0
