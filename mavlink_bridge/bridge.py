@@ -275,6 +275,13 @@ class MavlinkBridge:
         self._posted.put(fn)
         self._wake()
 
+    def request_mission_download(self) -> None:
+        """Download the autopilot's mission again (nothing if a download is running)."""
+        def start() -> None:
+            if not self.mission.busy:
+                self._start_mission_download(self._clock())
+        self.post(start)
+
     def send_statustext(self, text: str, severity: int = Severity.INFO) -> None:
         """Queue an event text (rate-limited; long texts are chunked)."""
         self.post(lambda: self._queue_text(text, int(severity)))

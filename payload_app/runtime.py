@@ -358,6 +358,7 @@ class PayloadService(PayloadHandlerBase):
         self._servo_fault: str | None = None
         self.imu_samples = 0
         self._next_sim = 0.0
+        self._next_mission_check = 0.0
         self.estimates = 0
         self.messages_text: deque[str] = deque(maxlen=50)
         self.contact_events: list[tuple[float, float]] = []  # (t since start, force)
@@ -663,6 +664,15 @@ class PayloadService(PayloadHandlerBase):
             self._apply_perch(outputs)
             self._report_motion_action(snap)
             self._report_perch_action()
+        if self.bridge is not None and now_abs >= self._next_mission_check:
+            # mavlink.mission_refresh_s: autopilots that do not announce a new upload to us
+            # (MISSION_ACK routed to the uploading GCS only, MISSION_CURRENT without total or
+            # mission_id, e.g. MAVSDK's mission server) are asked again now and then.
+            self._next_mission_check = now_abs + 2.0
+            with self._lock:
+                due = self.follower.mission is not None and self.follower.needs_download(now)
+            if due:
+                self.bridge.request_mission_download()
         if self.sim is not None and self.cfg.sim.report_true_force and now_abs >= self._next_sim:
             self._next_sim = now_abs + 0.1
             self._send_named_float("SIM_FTRU", self.sim.true_force_n)
