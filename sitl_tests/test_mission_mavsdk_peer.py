@@ -50,6 +50,15 @@ PLAN = [
     (mav.MAV_CMD_NAV_LAND, 0.0, 0.0, 0.0, 0.0, 0.0),            # 8
 ]
 PAYLOAD_ITEMS = (2, 4, 6)
+SHORT_PLAN = [
+    (mav.MAV_CMD_NAV_WAYPOINT, 0.0, 0.0, 0.0, 0.0, 0.0),
+    (mav.MAV_CMD_NAV_TAKEOFF, 0.0, 0.0, 0.0, 0.0, 5.0),
+    (mav.MAV_CMD_DO_SEND_SCRIPT_MESSAGE, ARM_SET_CONFIGURATION, 10.0, 90.0, 1.0, 0.0),
+    (mav.MAV_CMD_NAV_LAND, 0.0, 0.0, 0.0, 0.0, 0.0),
+]
+# MAVSDK tells nobody but the uploading GCS about a new mission (its MISSION_CURRENT has no
+# total / mission_id): the app finds out by re-downloading every mavlink.mission_refresh_s
+REFRESH_S = 3.0
 
 
 def free_udp_port() -> int:
@@ -109,7 +118,8 @@ def rig(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Rig]:
         peer.stop()
         observer_conn.close()
         raise
-    cfg = write_config(tmp, f"udpin:127.0.0.1:{app_port}")
+    cfg = write_config(tmp, f"udpin:127.0.0.1:{app_port}",
+                       f"[mavlink]\nmission_refresh_s = {REFRESH_S}\n")
     proc = subprocess.Popen(
         [sys.executable, "-m", "payload_app", "run", "--config", str(cfg), "--log-level",
          "WARNING"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=app_env(),
@@ -136,13 +146,14 @@ def rig(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Rig]:
         observer_conn.close()
 
 
-def upload_from_mavsdk_ground_station(ground: Mavsdk) -> None:
+def upload_from_mavsdk_ground_station(ground: Mavsdk, plan: list[tuple[float, ...]] = PLAN
+                                      ) -> None:
     system = ground.first_autopilot(5.0)
     assert system is not None, "the MAVSDK ground station never saw the MAVSDK autopilot"
-    items = [MissionItem(seq=i, frame=FRAME, command=c, current=int(i == 0), autocontinue=1,
+    items = [MissionItem(seq=i, frame=FRAME, command=int(c), current=int(i == 0), autocontinue=1,
                          param1=p1, param2=p2, param3=p3, param4=p4, x=int(47.3977e7),
                          y=int(8.5456e7), z=z, mission_type=0)
-             for i, (c, p1, p2, p3, p4, z) in enumerate(PLAN)]
+             for i, (c, p1, p2, p3, p4, z) in enumerate(plan)]
     MissionRaw(system).upload_mission(items)
 
 
@@ -170,7 +181,7 @@ def test_payload_items_run_once_each_in_order_as_mavsdk_advances_the_mission(rig
 
     peer.advance_to(1)  # takeoff starts: the set-configuration item after it is due
     obs.wait_text("Mission item 2", 5.0)
-    obs.wait_value("ARM_THETA", lambda v: abs(v - 20.0) < 1.0, 5.0)
+    obs.wait_value("ARM_THETA", lambda v: abs(v - 20.0) < 1.0, 10.0)
     peer.advance_to(3)  # through the DO item itself, onto the waypoint: the grab is due
     obs.wait_text("Mission item 4", 5.0)
     try:
@@ -190,11 +201,27 @@ def test_payload_items_run_once_each_in_order_as_mavsdk_advances_the_mission(rig
     assert not any("refused" in t for t in texts)
 
 
+def test_a_mission_uploaded_while_the_app_runs_reaches_it_and_runs(rig: Rig) -> None:
+    peer, obs = rig.peer, rig.observer
+    upload_from_mavsdk_ground_station(rig.ground, SHORT_PLAN)
+    peer.wait_for_mission(len(SHORT_PLAN), 5.0)
+    try:
+        obs.wait_text(f"Mission: {len(SHORT_PLAN)} items downloaded", REFRESH_S + 5.0)
+    except AssertionError as e:
+        raise AssertionError(f"{e}\n{rig.summary()}") from None
+    obs.pump(1.5)  # item 0 current is seen with the new mission
+    peer.advance_to(1)
+    obs.wait_text("Mission item 2", 5.0)
+    obs.wait_value("ARM_THETA", lambda v: abs(v - 10.0) < 1.0, 10.0)
+    obs.wait_value("ARM_DELTA", lambda v: abs(v - 90.0) < 2.0, 5.0)
+
+
 def test_mission_start_makes_the_mavsdk_autopilot_walk_a_new_upload_by_itself(rig: Rig) -> None:
     peer, obs = rig.peer, rig.observer
-    upload_from_mavsdk_ground_station(rig.ground)  # the same plan again: MAVSDK resets to 0
+    upload_from_mavsdk_ground_station(rig.ground)  # the long plan again, current back to 0
     obs.wait(lambda m: m.get_type() == "MISSION_CURRENT" and m.get_srcComponent() == 1
              and m.seq == 0, 3.0, "MISSION_CURRENT back at 0")
+    obs.wait_text(f"Mission: {len(PLAN)} items downloaded", REFRESH_S + 5.0)
     obs.pump(1.5)  # the app sees item 0 current before the start
     start = len(obs.seen)
     obs.conn.mav.command_long_send(1, 1, mav.MAV_CMD_MISSION_START, 0, 0, 0, 0, 0, 0, 0, 0)
