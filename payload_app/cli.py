@@ -13,7 +13,14 @@ import sys
 from collections.abc import Sequence
 
 # Modules providing subcommands, in the order `--help` lists them.
-COMMAND_MODULES: tuple[str, ...] = ("payload_app.cmd_model",)
+COMMAND_MODULES: tuple[str, ...] = (
+    "payload_app.cmd_model",
+    "payload_app.cmd_run",
+    "payload_app.cmd_demo",
+    "payload_app.cmd_check_config",
+    "payload_app.cmd_estimate",
+    "payload_app.cmd_validate",
+)
 
 
 def build_parser() -> argparse.ArgumentParser:
