@@ -17,12 +17,13 @@ from __future__ import annotations
 
 import contextlib
 import enum
+import functools
 import math
 import threading
 import time
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field, replace
-from typing import Any
+from typing import Any, TypeVar
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -33,6 +34,23 @@ from arm.servo_bus import BusReading, FaultKind, ServoBus, ServoBusError, ServoF
 from arm.tendon_mapping import TendonMapping, actuator_displacements
 
 MIN_JERK_PEAK_RATE = 1.875  # max of ds/dτ for s = 10τ³ − 15τ⁴ + 6τ⁵
+
+
+_F = TypeVar("_F", bound=Callable[..., Any])
+
+
+def _delivers_events(method: _F) -> _F:
+    """Run the listeners for the events a public method produced once it has returned, with
+    no controller lock held: a listener may take the app's locks or call back into us."""
+
+    @functools.wraps(method)
+    def wrapper(self: ArmController, *args: Any, **kwargs: Any) -> Any:
+        try:
+            return method(self, *args, **kwargs)
+        finally:
+            self._deliver_events()
+
+    return wrapper  # type: ignore[return-value]
 
 
 class DriveFaultError(ArmError, RuntimeError):
@@ -214,9 +232,13 @@ class ArmController:
         self._faulted_ids: set[int] = set()
         self._last_goal_s: float | None = None
         self._needs_enable: set[int] = set()  # recovered servos to re-enable on a tick
+        # listener events, delivered after the lock is released (see _deliver_events)
+        self._pending_faults: list[ServoFault] = []
+        self._pending_motions: list[MotionStatus] = []
         bus.add_fault_listener(self._on_bus_fault)
 
     # -- lifecycle --------------------------------------------------------------------------
+    @_delivers_events
     def open(self) -> None:
         """Start the bus if needed and hold the servos where they are."""
         with self._lock:
@@ -282,15 +304,30 @@ class ArmController:
 
     # -- listeners --------------------------------------------------------------------------
     def add_fault_listener(self, callback: Callable[[ServoFault], None]) -> None:
-        """``callback(fault)`` for every servo fault event (called from the tick's thread)."""
+        """``callback(fault)`` for every servo fault event, called from the thread of the tick
+        or command that saw it, after it returns, with no controller or bus lock held."""
         self._fault_listeners.append(callback)
 
     def add_motion_listener(self, callback: Callable[[MotionStatus], None]) -> None:
-        """``callback(status)`` when a motion finishes (DONE, CANCELLED or FAILED)."""
+        """``callback(status)`` when a motion finishes (DONE, CANCELLED or FAILED); same
+        delivery rules as :meth:`add_fault_listener`."""
         self._motion_listeners.append(callback)
 
     def _on_bus_fault(self, fault: ServoFault) -> None:
         self._record_fault(fault)
+
+    def _deliver_events(self) -> None:
+        with self._lock:
+            faults, self._pending_faults = self._pending_faults, []
+            motions, self._pending_motions = self._pending_motions, []
+        for fault in faults:
+            for fault_cb in list(self._fault_listeners):
+                with contextlib.suppress(Exception):
+                    fault_cb(fault)
+        for status in motions:
+            for motion_cb in list(self._motion_listeners):
+                with contextlib.suppress(Exception):
+                    motion_cb(status)
 
     def _record_fault(self, fault: ServoFault) -> None:
         with self._lock:
@@ -302,11 +339,10 @@ class ArmController:
             elif fault.kind is FaultKind.RECOVERED:
                 self._faulted_ids.discard(fault.servo_id)
                 self._needs_enable.add(fault.servo_id)
-        for callback in list(self._fault_listeners):
-            with contextlib.suppress(Exception):
-                callback(fault)
+            self._pending_faults.append(fault)
 
     # -- commands ---------------------------------------------------------------------------
+    @_delivers_events
     def set_configuration(self, theta_rad: float, delta_rad: float,
                           duration_s: float = 0.0, *, kind: str = "configuration") -> MotionStatus:
         """Move to (θ, δ) in at least ``duration_s`` (stretched to respect tendon speed)."""
@@ -333,6 +369,7 @@ class ArmController:
             self._last_motion = status
             return status
 
+    @_delivers_events
     def set_tip_position(self, p_base_m: ArrayLike, duration_s: float = 0.0) -> MotionStatus:
         """Move the tip to ``p_base_m`` (m, base frame) via the configuration that reaches it."""
         from arm.kinematics import configuration_from_tip_position
@@ -346,6 +383,7 @@ class ArmController:
         return self.set_configuration(float(psi[0]), float(psi[1]), duration_s,
                                       kind="tip_position")
 
+    @_delivers_events
     def hold(self) -> MotionStatus | None:
         """Stop where the arm is now (cancels a running motion); from limp: torque on, hold the
         present pulley positions. Returns the cancelled motion, if any."""
@@ -368,6 +406,7 @@ class ArmController:
             delta = float(self._commanded_psi[1])
         return self.set_configuration(0.0, delta, duration, kind="stow")
 
+    @_delivers_events
     def limp(self) -> list[ServoFault]:
         """Torque off every servo (the arm goes slack). Works from any state."""
         with self._lock:
@@ -377,6 +416,7 @@ class ArmController:
             self._hold_ticks = None
             return faults
 
+    @_delivers_events
     def reboot_servo(self, servo_id: int) -> None:
         """REBOOT one servo (clears its hardware error) and hold the arm where it is."""
         with self._lock:
@@ -494,9 +534,7 @@ class ArmController:
         self._last_motion = status
         if self._mode is Mode.MOVING:
             self._mode = Mode.HOLD
-        for callback in list(self._motion_listeners):
-            with contextlib.suppress(Exception):
-                callback(status)
+        self._pending_motions.append(status)
         return status
 
     def _measure(self, reading: BusReading) -> tuple[tuple[float, float] | None, float | None,
@@ -518,6 +556,7 @@ class ArmController:
         return ((float(psi[0]), float(psi[1])), float(np.max(np.abs(residual))), q_act,
                 tensions)
 
+    @_delivers_events
     def tick(self, now: float | None = None) -> ControllerSnapshot:
         """One control step: read the servos, advance the motion, write goals, publish."""
         with self._tick_lock:

@@ -231,6 +231,8 @@ class ServoBus(ABC):
         """Torque off (best effort) and close the port. Idempotent."""
 
     def add_fault_listener(self, callback: Callable[[ServoFault], None]) -> None:
+        """``callback(fault)`` for every fault event. Implementations call listeners with no
+        bus lock held (a listener may take its own locks and call back into the bus)."""
         self._listeners().append(callback)
 
     def _listeners(self) -> list[Callable[[ServoFault], None]]:
@@ -330,7 +332,20 @@ class DynamixelBus(ServoBus):
         self._sync_read: Any = None
         self._slow_read: Any = None
         self._last_slow_s = -math.inf
+        self._pending_faults: list[ServoFault] = []
         self.started = False
+
+    # -- fault delivery: queued under the lock, delivered after it is released ----------------
+    def _emit(self, fault: ServoFault) -> None:
+        self._pending_faults.append(fault)
+
+    def _deliver_faults(self) -> None:
+        """Call the listeners outside the bus lock: a listener that takes the controller's lock
+        must not wait on us while a controller command holds its lock and waits for ours."""
+        with self._lock:
+            pending, self._pending_faults = self._pending_faults, []
+        for fault in pending:
+            super()._emit(fault)
 
     # -- low-level checked operations -------------------------------------------------------
     def _check(self, servo_id: int, what: str, result: int, error: int) -> None:
@@ -393,19 +408,22 @@ class DynamixelBus(ServoBus):
         self._port = port
 
     def start(self) -> None:
-        with self._lock:
-            self.open()
-            try:
-                self._discover()
-                for servo_id in self.ids:
-                    self._configure(servo_id)
-                self._setup_groups()
-                for servo_id in self.ids:
-                    self._prime_and_enable(servo_id)
-            except BaseException:
-                self.close()
-                raise
-            self.started = True
+        try:
+            with self._lock:
+                self.open()
+                try:
+                    self._discover()
+                    for servo_id in self.ids:
+                        self._configure(servo_id)
+                    self._setup_groups()
+                    for servo_id in self.ids:
+                        self._prime_and_enable(servo_id)
+                except BaseException:
+                    self.close()
+                    raise
+                self.started = True
+        finally:
+            self._deliver_faults()
 
     def _discover(self) -> None:
         port = self._require_port()
@@ -516,6 +534,12 @@ class DynamixelBus(ServoBus):
                                            f"{_describe(result)}", result)
 
     def read(self, now_s: float | None = None) -> BusReading:
+        try:
+            return self._read_cycle(now_s)
+        finally:
+            self._deliver_faults()
+
+    def _read_cycle(self, now_s: float | None) -> BusReading:
         with self._lock:
             now = time.monotonic() if now_s is None else now_s
             faults: list[ServoFault] = []
@@ -664,8 +688,9 @@ class DynamixelBus(ServoBus):
                     faults.append(ServoFault(servo_id, FaultKind.PACKET_ERROR
                                              if isinstance(exc, ServoPacketError)
                                              else FaultKind.NO_REPLY, str(exc), time.monotonic()))
-        for fault in faults:
-            self._emit(fault)
+            for fault in faults:
+                self._emit(fault)
+        self._deliver_faults()
         return faults
 
     def _reboot_and_wait(self, servo_id: int, timeout_s: float = 2.0) -> None:
@@ -685,6 +710,12 @@ class DynamixelBus(ServoBus):
     def reboot(self, servo_id: int, torque_on: bool = False) -> None:
         if servo_id not in self._state:
             raise ValueError(f"servo id {servo_id} is not on this bus {self.ids}")
+        try:
+            self._reboot_locked(servo_id, torque_on)
+        finally:
+            self._deliver_faults()
+
+    def _reboot_locked(self, servo_id: int, torque_on: bool) -> None:
         with self._lock:
             self._reboot_and_wait(servo_id)
             state = self._state[servo_id]

@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+import contextlib
 import itertools
 import math
+import threading
 import time
 
 import numpy as np
@@ -393,3 +395,57 @@ def test_a_servo_that_browns_out_and_returns_is_re_enabled_and_rejoins(
     assert math.degrees(plant.configuration()[0]) == pytest.approx(30.0, abs=1.0)
     assert run_until_done(controller, controller.set_configuration(0.1, 0.0, 0.3)).state \
         is MotionState.DONE
+
+
+def test_commands_racing_a_failing_bus_do_not_deadlock(controller: ArmController,
+                                                       plant_rig: Rig) -> None:
+    plant_rig[0].inject_no_reply(2)
+    stop = threading.Event()
+
+    def ticker() -> None:
+        while not stop.is_set():
+            controller.tick()
+
+    thread = threading.Thread(target=ticker, daemon=True)
+    thread.start()
+    commander_done = threading.Event()
+
+    def commander() -> None:
+        for _ in range(3):
+            controller.limp()
+            with contextlib.suppress(DriveFaultError):  # servo 2 cannot be enabled
+                controller.hold()
+        commander_done.set()
+
+    threading.Thread(target=commander, daemon=True).start()
+    finished = commander_done.wait(15.0)
+    stop.set()
+    thread.join(5.0)
+    assert finished and not thread.is_alive()
+
+
+def test_listeners_may_take_app_locks_while_the_app_commands(controller: ArmController) -> None:
+    app_lock = threading.Lock()
+    seen: list[MotionStatus] = []
+
+    def on_motion(status: MotionStatus) -> None:
+        with app_lock:  # e.g. the MAVLink layer updating its command table
+            seen.append(status)
+
+    controller.add_motion_listener(on_motion)
+    controller.start()
+    done = threading.Event()
+
+    def app() -> None:
+        for k in range(6):
+            with app_lock:
+                controller.set_configuration(math.radians(5 + 2 * k), 0.0, 0.05)
+            time.sleep(0.06)
+        done.set()
+
+    threading.Thread(target=app, daemon=True).start()
+    try:
+        assert done.wait(10.0)
+    finally:
+        controller.stop()
+    assert len(seen) >= 5
