@@ -91,11 +91,14 @@ def test_mavproxy_sees_heartbeat_and_force_and_sets_a_parameter(tmp_path: Path) 
         mavproxy.command("status DEBUG_VECT")
         line = mavproxy.wait_for("DEBUG_VECT {")
         assert "ARM_FORCE" in line and "x : 1.0" in line
-        mavproxy.wait_for("Received 16 parameters", timeout_s=40)
-        mavproxy.command("param set PERCH_TIMEOUT 44")
-        end = time.monotonic() + 10
+        # MAVProxy knows a parameter only after its fetch ("Unable to find parameter" until
+        # then): retry the set until it lands
+        end = time.monotonic() + 40
         while bridge.params.get("PERCH_TIMEOUT") != 44.0 and time.monotonic() < end:
-            time.sleep(0.05)
+            mavproxy.command("param set PERCH_TIMEOUT 44")
+            step = time.monotonic() + 2
+            while bridge.params.get("PERCH_TIMEOUT") != 44.0 and time.monotonic() < step:
+                time.sleep(0.05)
         assert bridge.params.get("PERCH_TIMEOUT") == 44.0
         assert ParamStore(path=tmp_path / "params.json").get("PERCH_TIMEOUT") == 44.0
         assert handler.params == [("PERCH_TIMEOUT", 44.0)]
