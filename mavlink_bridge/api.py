@@ -14,7 +14,6 @@ Units: SI inside, degrees/mm only in fields whose names say so (``theta_deg``, `
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
 from dataclasses import dataclass, field
 from enum import IntEnum
 from typing import Protocol, runtime_checkable
@@ -378,6 +377,3 @@ def wrap_deg(angle_deg: float) -> float:
         wrapped -= 360.0
     return wrapped
 
-
-def finite(values: Sequence[float]) -> bool:
-    return all(math.isfinite(v) for v in values)

@@ -366,14 +366,15 @@ class CommandProcessor:
         self._ack(cmd, result, rec.progress, rec.reason)
 
     def handle_cancel(self, msg: Any, now_s: float) -> None:
-        """COMMAND_CANCEL: stop a running action with that command id (no ACK for the cancel
-        itself; the action ends with ACK CANCELLED)."""
+        """COMMAND_CANCEL: stop a running action with that command id, started by the same
+        commander (no ACK for the cancel itself; the action ends with ACK CANCELLED)."""
         target = (msg.target_system, msg.target_component)
         if not self.addressed_to_us(target, msg.command) or not self._authorized(msg):
             return
+        sender = (msg.get_srcSystem(), msg.get_srcComponent())
         for rec in list(self._recent.values()):
             action = rec.action
-            if (action is None or rec.cmd.command != msg.command
+            if (action is None or rec.cmd.command != msg.command or action.sender != sender
                     or rec.result is not CommandResult.IN_PROGRESS or action.finished):
                 continue
             try:

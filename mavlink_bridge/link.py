@@ -119,16 +119,12 @@ class MavLink:
         self._next_attempt = 0.0
         self.last_error: str = ""
         self._ever_connected = False
+        self._sent_ok = False
 
     # --- connection -----------------------------------------------------------------------
     @property
     def connected(self) -> bool:
         return self._conn is not None
-
-    @property
-    def reconnecting(self) -> bool:
-        """True for a link type that can be lost (serial/TCP) and is currently down."""
-        return self._conn is None
 
     def open(self) -> bool:
         """Try to open now; on failure schedule the next attempt (back-off). Returns success."""

@@ -270,3 +270,12 @@ def test_lock_is_released_when_its_holder_goes_silent(gcs, handler, tmp_path) ->
         assert gcs.wait_type("COMMAND_ACK").result == CommandResult.ACCEPTED
     finally:
         b.stop()
+
+
+def test_cancel_from_another_commander_does_not_stop_the_action(bridge, gcs, handler) -> None:
+    handler.outcome = CommandOutcome.in_progress(0)
+    gcs.command_long(31010, 10, 0, 5)
+    gcs.wait_type("COMMAND_ACK")
+    as_sender(gcs, 254).send(m.MAVLink_command_cancel_message(1, 191, 31010))
+    assert acks(gcs, 31010, 0.3) == []
+    assert handler.cancelled == [] and not handler.actions[0].finished
