@@ -90,8 +90,13 @@ class CommandIn:
         sender = (msg.get_srcSystem(), msg.get_srcComponent())
         target = (msg.target_system, msg.target_component)
         if msg.get_type() == "COMMAND_INT":
-            params = (msg.param1, msg.param2, msg.param3, msg.param4,
-                      float(msg.x), float(msg.y), msg.z)
+            if msg.command == CMD_ARM_SET_TIP_POSITION:
+                # positional: the tip position travels in x, y (int32 mm) and z (float mm),
+                # as MAVLink puts positions in COMMAND_INT; p4 is still the move time
+                params = (float(msg.x), float(msg.y), msg.z, msg.param4, 0.0, 0.0, 0.0)
+            else:
+                params = (msg.param1, msg.param2, msg.param3, msg.param4,
+                          float(msg.x), float(msg.y), msg.z)
             return cls(sender, target, msg.command, params, 0, True)
         params = (msg.param1, msg.param2, msg.param3, msg.param4,
                   msg.param5, msg.param6, msg.param7)

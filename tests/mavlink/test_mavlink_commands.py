@@ -110,6 +110,13 @@ def test_command_int_is_handled_like_command_long(bridge, gcs, handler) -> None:
     assert handler.commands == [SetConfigurationRequest(20.0, -30.0, 1.5)]
 
 
+def test_command_int_tip_position_travels_in_x_y_z(bridge, gcs, handler) -> None:
+    gcs.send(m.MAVLink_command_int_message(1, 191, 0, 31011, 0, 0, 0, 0, 0, 2.5, 40, -30,
+                                           180.0))
+    assert gcs.wait_type("COMMAND_ACK").result == CommandResult.ACCEPTED
+    assert handler.commands == [SetTipPositionRequest(40.0, -30.0, 180.0, 2.5)]
+
+
 def test_retransmitted_command_is_reacked_not_executed_twice(bridge, gcs, handler) -> None:
     gcs.command_long(31013, confirmation=0)
     gcs.command_long(31013, confirmation=1)
