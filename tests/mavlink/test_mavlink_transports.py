@@ -1,5 +1,5 @@
-"""The whole bridge over TCP (as to ArduPilot SITL's SERIAL1 at tcp:127.0.0.1:5762): commands,
-and recovery after the peer drops the connection."""
+"""The whole bridge over TCP (as to ArduPilot SITL's SERIAL1, tcp:127.0.0.1:5762), including
+recovery after the peer drops the connection, and listening on udpin: for a GCS."""
 
 from __future__ import annotations
 
@@ -42,3 +42,23 @@ def test_bridge_over_tcp_answers_commands_and_survives_a_dropped_connection(
     finally:
         bridge.stop()
         server.close()
+
+
+def test_bridge_listening_on_udpin_answers_the_gcs_that_spoke(tmp_path: Path) -> None:
+    import socket
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    handler = FakeHandler()
+    bridge = MavlinkBridge(BridgeConfig(connection=f"udpin:127.0.0.1:{port}", system_id=1),
+                           handler, ParamStore(path=tmp_path / "p.json"))
+    bridge.start()
+    gcs = PeerEnd(f"udpout:127.0.0.1:{port}")
+    try:
+        gcs.heartbeat()
+        gcs.command_long(31013)
+        assert gcs.wait_type("COMMAND_ACK").result == CommandResult.ACCEPTED
+        assert gcs.wait_type("DEBUG_VECT").name == "ARM_FORCE"
+    finally:
+        bridge.stop()
+        gcs.close()
