@@ -8,9 +8,11 @@ committed file after editing the XML with ``python -m mavlink_bridge.dialect``.
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import importlib
 import importlib.util
+import io
 import os
 import shutil
 import sys
@@ -87,7 +89,13 @@ def load() -> ModuleType:
     except ImportError:
         cached = _cache_dir() / f"{MODULE_NAME}.py"
         if not cached.exists():
-            generate(cached)
+            chatter = io.StringIO()  # mavgen prints progress; show it only if it fails
+            try:
+                with contextlib.redirect_stdout(chatter):
+                    generate(cached)
+            except Exception:
+                sys.stderr.write(chatter.getvalue())
+                raise
         _loaded = _import_file(cached)
     return _loaded
 
