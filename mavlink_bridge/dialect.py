@@ -56,7 +56,9 @@ def generate(output_py: Path) -> Path:
         generated = tmp_dir / f"{MODULE_NAME}.py"
         text = generated.read_text(encoding="utf-8")
         digest = xml_digest()
-        output_py.write_text(f"# generated from continuum.xml sha256={digest}\n{text}", "utf-8")
+        partial = output_py.with_name(f".{output_py.name}.{os.getpid()}.tmp")
+        partial.write_text(f"# generated from continuum.xml sha256={digest}\n{text}", "utf-8")
+        os.replace(partial, output_py)  # atomic: a concurrent importer never sees half a file
     return output_py
 
 
