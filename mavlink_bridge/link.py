@@ -12,8 +12,11 @@ microsecond UNIX timestamp followed by the raw packet.
 
 from __future__ import annotations
 
+import contextlib
 import os
+import queue
 import struct
+import threading
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -120,28 +123,41 @@ class MavLink:
         self.last_error: str = ""
         self._ever_connected = False
         self._sent_ok = False
+        self._closed = False
+        self._opener: threading.Thread | None = None
+        self._opened: queue.SimpleQueue[tuple[bool, Any]] = queue.SimpleQueue()
 
     # --- connection -----------------------------------------------------------------------
     @property
     def connected(self) -> bool:
         return self._conn is not None
 
+    def _connect(self) -> Any:
+        return mavutil.mavlink_connection(
+            self.device,
+            baud=self.baud,
+            source_system=self.mav.srcSystem,
+            source_component=self.mav.srcComponent,
+            autoreconnect=False,
+            retries=0,
+            robust_parsing=True,
+        )
+
     def open(self) -> bool:
-        """Try to open now; on failure schedule the next attempt (back-off). Returns success."""
+        """Try to open now (blocking); on failure schedule the next attempt (back-off)."""
         try:
-            conn = mavutil.mavlink_connection(
-                self.device,
-                baud=self.baud,
-                source_system=self.mav.srcSystem,
-                source_component=self.mav.srcComponent,
-                autoreconnect=False,
-                retries=0,
-                robust_parsing=True,
-            )
+            conn = self._connect()
         except Exception as exc:  # serial.SerialException, OSError, socket.error ...
-            self.last_error = f"cannot open {self.url}: {exc}"
-            self._schedule_retry()
+            self._failed(exc)
             return False
+        self._adopt(conn)
+        return True
+
+    def _failed(self, exc: BaseException) -> None:
+        self.last_error = f"cannot open {self.url}: {exc}"
+        self._schedule_retry()
+
+    def _adopt(self, conn: Any) -> None:
         # mavtcp swallows EOF/reset when autoreconnect is off: make them visible to us.
         if hasattr(conn, "handle_eof"):
             conn.handle_eof = _raise_link_down
@@ -153,17 +169,44 @@ class MavLink:
         self._ever_connected = True
         self._backoff_s = self._reconnect_min_s
         self.last_error = ""
-        return True
 
     def _schedule_retry(self) -> None:
         self._next_attempt = self._clock() + self._backoff_s
         self._backoff_s = min(self._backoff_s * 2.0, self._reconnect_max_s)
 
     def maintain(self) -> bool:
-        """Reopen a lost link when its back-off has elapsed. Returns True if connected."""
-        if self._conn is None and self._clock() >= self._next_attempt:
-            self.open()
+        """Reopen a lost link once its back-off has elapsed, without blocking the caller: the
+        attempt (a TCP connect to an unreachable host can take minutes) runs on a short-lived
+        helper thread and is picked up by a later call. Returns True if connected."""
+        if self._conn is not None:
+            return True
+        try:
+            ok, value = self._opened.get_nowait()
+        except queue.Empty:
+            pass
+        else:
+            self._opener = None
+            if ok:
+                self._adopt(value)
+            else:
+                self._failed(value)
+        if self._conn is None and self._opener is None and self._clock() >= self._next_attempt:
+            self._opener = threading.Thread(target=self._open_worker, name="mavlink-reopen",
+                                            daemon=True)
+            self._opener.start()
         return self._conn is not None
+
+    def _open_worker(self) -> None:
+        try:
+            conn = self._connect()
+        except Exception as exc:
+            self._opened.put((False, exc))
+            return
+        if self._closed:
+            with contextlib.suppress(Exception):
+                conn.close()
+            return
+        self._opened.put((True, conn))
 
     def _drop(self, why: str) -> None:
         self.last_error = f"link {self.url} lost: {why}"
@@ -178,6 +221,15 @@ class MavLink:
         self._schedule_retry()
 
     def close(self) -> None:
+        self._closed = True
+        while True:  # a reopen that finished but was never picked up
+            try:
+                ok, value = self._opened.get_nowait()
+            except queue.Empty:
+                break
+            if ok:
+                with contextlib.suppress(Exception):
+                    value.close()
         if self._conn is not None:
             try:
                 self._conn.close()

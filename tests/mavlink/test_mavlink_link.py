@@ -6,6 +6,7 @@ import os
 import pty
 import select
 import socket
+import threading
 import time
 import tty
 from pathlib import Path
@@ -209,3 +210,24 @@ def test_serial_link_comes_back_when_the_device_reappears(tmp_path: Path) -> Non
         for fd in (new_master, new_slave):
             if fd >= 0:
                 os.close(fd)
+
+
+def test_reconnect_attempts_do_not_block_the_caller(monkeypatch) -> None:
+    link = MavLink("tcp:127.0.0.1:9", reconnect_min_s=0.0)
+    released = threading.Event()
+
+    def slow_connect():  # like a TCP connect to a host that does not answer
+        released.wait(5)
+        raise OSError("timed out")
+    monkeypatch.setattr(link, "_connect", slow_connect)
+    t0 = time.monotonic()
+    assert link.maintain() is False
+    assert link.maintain() is False  # the attempt is still running: no second one
+    assert time.monotonic() - t0 < 0.5
+    released.set()
+    deadline = time.monotonic() + 3
+    while "timed out" not in link.last_error and time.monotonic() < deadline:
+        link.maintain()
+        time.sleep(0.01)
+    assert "cannot open" in link.last_error
+    link.close()
