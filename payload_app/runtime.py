@@ -42,7 +42,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from arm.controller import ArmController, ControllerSnapshot, DriveFaultError, MotionState
+from arm.controller import ArmController, ControllerSnapshot, DriveFaultError, Mode, MotionState
 from arm.errors import ArmError, OutOfWorkspaceError, UnreachableError
 from arm.servo_bus import ServoBusError, open_servo_bus
 from arm.tendon_mapping import TendonMapping
@@ -76,6 +76,7 @@ from mavlink_bridge.api import (
 from mavlink_bridge.bridge import BridgeConfig, MavlinkBridge, Severity
 from mavlink_bridge.params import ParamStore
 from mavlink_bridge.security import Commander
+from payload_app.bus_guard import DeferredFaultBus
 from payload_app.config import Config
 from payload_app.failsafe import (
     MAV_STATE_CRITICAL,
@@ -358,6 +359,7 @@ class PayloadService(PayloadHandlerBase):
         self._servo_fault: str | None = None
         self.imu_samples = 0
         self._next_sim = 0.0
+        self._next_mission_check = 0.0
         self.estimates = 0
         self.messages_text: deque[str] = deque(maxlen=50)
         self.contact_events: list[tuple[float, float]] = []  # (t since start, force)
@@ -422,12 +424,16 @@ class PayloadService(PayloadHandlerBase):
             self.sim = SimWorld(self.cfg.arm, self.mapping, self.cfg.sim, self.calibration,
                                 attitude=self._attitude_for_sim or self.latest_attitude)
             plant = self.sim.plant
+        # The emulator is a user-space thread: under CPU load it answers late now and then, so
+        # a servo only counts as lost after more missed cycles than on a real bus.
+        extra: dict[str, Any] = {"drop_after_failures": 10} if s.driver == "emulated" else {}
         try:
             self._opened_bus = open_servo_bus(s.driver, ids=tuple(s.ids), baud=(
-                1_000_000 if s.driver == "emulated" else s.baud), port=s.port, plant=plant)
+                1_000_000 if s.driver == "emulated" else s.baud), port=s.port, plant=plant,
+                **extra)
             self.servo_emulator = self._opened_bus.emulator
             self.controller = ArmController(
-                self._opened_bus.bus, self.mapping, self.cfg.arm,
+                DeferredFaultBus(self._opened_bus.bus), self.mapping, self.cfg.arm,  # type: ignore[arg-type]
                 rate_hz=s.control_rate_hz, pretension_n=s.pretension_n,
                 stow_duration_s=s.move_time_default_s)
             self.controller.start()
@@ -582,7 +588,11 @@ class PayloadService(PayloadHandlerBase):
         est: ForceEstimate | None = None
         reason = tip.reason
         fs: ForceSample | None = None
-        if tip.valid:
+        limp = snap.mode is Mode.LIMP
+        if limp:
+            reason = "limp: no reference configuration"
+            self.lowpass.reset()
+        if tip.valid and not limp:
             try:
                 fs = ForceSample.make(
                     sample.t_host_s, R_ned_base @ tip.R_base_tip, snap.commanded_psi,
@@ -597,6 +607,8 @@ class PayloadService(PayloadHandlerBase):
             reason = est.reason
         if est is not None and est.valid:
             f = self.lowpass(sample.t_host_s, est.force_base_n)
+        elif limp:
+            f = np.zeros(3)
         else:
             f = np.array(self._estimate.force_base_n)
         fmag = float(np.linalg.norm(f))
@@ -663,6 +675,15 @@ class PayloadService(PayloadHandlerBase):
             self._apply_perch(outputs)
             self._report_motion_action(snap)
             self._report_perch_action()
+        if self.bridge is not None and now_abs >= self._next_mission_check:
+            # mavlink.mission_refresh_s: autopilots that do not announce a new upload to us
+            # (MISSION_ACK routed to the uploading GCS only, MISSION_CURRENT without total or
+            # mission_id, e.g. MAVSDK's mission server) are asked again now and then.
+            self._next_mission_check = now_abs + 2.0
+            with self._lock:
+                due = self.follower.mission is not None and self.follower.needs_download(now)
+            if due:
+                self.bridge.request_mission_download()
         if self.sim is not None and self.cfg.sim.report_true_force and now_abs >= self._next_sim:
             self._next_sim = now_abs + 0.1
             self._send_named_float("SIM_FTRU", self.sim.true_force_n)
@@ -719,8 +740,9 @@ class PayloadService(PayloadHandlerBase):
         imu_age = now_abs - self._last_imu_s if self._last_imu_s is not None else now
         est_invalid = 0.0 if est.valid else (
             now_abs - last_valid if last_valid is not None else now)
-        if not self._tared:
-            est_invalid = 0.0  # still starting; not a fault yet
+        limp = snap.mode is Mode.LIMP
+        if not self._tared or limp:
+            est_invalid = 0.0  # starting, or limp (no force to estimate): not a fault
         fault = None
         for h in snap.servo_health.values():
             if not h.ok:
@@ -728,8 +750,9 @@ class PayloadService(PayloadHandlerBase):
                 fault = f"servo {h.servo_id}: {what}"
                 break
         self._servo_fault = fault
-        events = self.failsafe.update(HealthInputs(now, ap_age, imu_age, est_invalid,
-                                                   est.fmag_n if est.valid else 0.0, fault))
+        force = est.fmag_n if est.valid and not limp else 0.0
+        events = self.failsafe.update(HealthInputs(now, ap_age, imu_age, est_invalid, force,
+                                                   fault))
         for ev in events:
             if isinstance(ev, FailsafeRaised):
                 self._text(ev.text, Severity.CRITICAL)
@@ -749,7 +772,11 @@ class PayloadService(PayloadHandlerBase):
                 if self.perch.frozen:
                     self.perch.thaw(now)
                 if previous in ("limp", "stow"):
-                    self.controller.hold()
+                    # from a known pose again: torque on, straighten, estimator restarted
+                    if self.estimator is not None:
+                        self.estimator.reset()
+                    self.lowpass.reset()
+                    self.controller.stow()
                 return
             self._cancel_motion_action("failsafe")
             if action == "hold":
