@@ -55,7 +55,7 @@ from mavlink_bridge.commands import (
     CommandProcessor,
     Denial,
 )
-from mavlink_bridge.link import MavLink
+from mavlink_bridge.link import MavLink, TlogSink
 from mavlink_bridge.mission import MissionDownloader
 from mavlink_bridge.param_protocol import ParamServer
 from mavlink_bridge.params import ParamStore
@@ -105,6 +105,7 @@ class BridgeConfig:
     connection: str = "udpout:127.0.0.1:14550"
     baud: int = 57600
     system_id: int | None = None  # None = "auto": the autopilot's, learned from its heartbeat
+    fallback_system_id: int = 1  # "auto" only: HEARTBEATs carry this id until then
     component_id: int = 191
     signing_key_file: Path | None = None
     signing_timestamp_file: Path | None = None  # default: <key file>.timestamp
@@ -116,7 +117,8 @@ class BridgeConfig:
 
     @classmethod
     def from_mapping(cls, section: Mapping[str, Any], where: str = "mavlink") -> BridgeConfig:
-        """Keys: connection, baud, system_id (int or "auto"), component_id, signing_key_file,
+        """Keys: connection, baud, system_id (int or "auto"), fallback_system_id, component_id,
+        signing_key_file,
         signing_timestamp_file, allowed_commanders (["255", "255:190"]), tlog_file,
         heartbeat_hz, statustext_rate_per_s, download_mission. Other keys (telemetry rates,
         link_timeout_s, ...) belong to the parameter table and are ignored here."""
@@ -130,10 +132,10 @@ class BridgeConfig:
             if key == "connection":
                 need(isinstance(value, str) and bool(value.strip()), key, "expected a URL")
                 kwargs[key] = value
-            elif key in ("baud", "component_id"):
+            elif key in ("baud", "component_id", "fallback_system_id"):
                 need(isinstance(value, int) and not isinstance(value, bool) and value > 0,
                      key, "expected a positive integer")
-                if key == "component_id":
+                if key != "baud":
                     need(1 <= value <= 255, key, "expected 1..255")
                 kwargs[key] = value
             elif key == "system_id":
@@ -188,6 +190,7 @@ class MavlinkBridge:
         params: ParamStore | None = None,
         *,
         arm: ArmParams | None = None,
+        tlog: TlogSink | None = None,
         clock: Callable[[], float] = time.monotonic,
     ) -> None:
         self.config = config
@@ -198,8 +201,10 @@ class MavlinkBridge:
         self._t0 = clock()
         self._system_id: int | None = config.system_id
         self.link = MavLink(
-            config.connection, baud=config.baud, source_system=config.system_id or 1,
-            source_component=config.component_id, tlog_path=config.tlog_file, clock=clock,
+            config.connection, baud=config.baud,
+            source_system=config.system_id or config.fallback_system_id,
+            source_component=config.component_id, tlog_path=config.tlog_file, tlog=tlog,
+            clock=clock,
         )
         self.m = self.link.module
         key = load_key(config.signing_key_file) if config.signing_key_file else None
@@ -387,8 +392,10 @@ class MavlinkBridge:
                 self.config.component_id)
 
     def _send(self, msg: Any) -> None:
-        if self._system_id is None:
-            return  # system id "auto" not learned yet: stay silent rather than lie
+        if self._system_id is None and msg.id != MSG_ID_HEARTBEAT:
+            # system id "auto" not learned yet: only heartbeats (with the fallback id), so an
+            # autopilot on UDP learns where we are; nothing else until we know our id
+            return
         self.link.send(msg)
 
     def _send_ack(self, target: tuple[int, int], command: int, result: CommandResult,

@@ -21,7 +21,7 @@ import time
 from collections.abc import Callable
 from pathlib import Path
 from types import ModuleType
-from typing import Any, BinaryIO
+from typing import Any, BinaryIO, Protocol
 
 os.environ.setdefault("MAVLINK20", "1")  # before mavutil is imported anywhere through us
 
@@ -66,6 +66,14 @@ def split_url(url: str, baud: int) -> tuple[str, int]:
     return device, baud
 
 
+class TlogSink(Protocol):
+    """Where tlog records go: :class:`TlogWriter`, or the app's own (rotating) writer."""
+
+    def write(self, packet: bytes, t_unix_s: float | None = None) -> None: ...
+
+    def close(self) -> None: ...
+
+
 class TlogWriter:
     """Appends MAVProxy-style tlog records; flushes each record (a crash loses at most one)."""
 
@@ -101,6 +109,7 @@ class MavLink:
         source_system: int = 1,
         source_component: int = 191,
         tlog_path: Path | None = None,
+        tlog: TlogSink | None = None,
         reconnect_min_s: float = 0.25,
         reconnect_max_s: float = 8.0,
         clock: Callable[[], float] = time.monotonic,
@@ -115,7 +124,11 @@ class MavLink:
         self.counters = LinkCounters()
         self._clock = clock
         self._conn: Any = None
-        self._tlog = TlogWriter(tlog_path) if tlog_path is not None else None
+        if tlog is not None and tlog_path is not None:
+            raise ValueError("give either tlog_path or a tlog writer, not both")
+        self._tlog: TlogSink | None = (
+            tlog if tlog is not None else TlogWriter(tlog_path) if tlog_path is not None else None
+        )
         self._reconnect_min_s = reconnect_min_s
         self._reconnect_max_s = reconnect_max_s
         self._backoff_s = reconnect_min_s

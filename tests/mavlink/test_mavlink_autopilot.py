@@ -42,11 +42,6 @@ def start_bridge(ap: MiniAutopilot, handler: FakeHandler, tmp_path: Path,
     b = MavlinkBridge(BridgeConfig(connection=f"udpout:127.0.0.1:{ap.port}",
                                    system_id=system_id), handler, params)
     b.start()
-    if system_id is None:
-        # "auto" stays silent until it hears the autopilot; the test autopilot needs to hear
-        # one packet first to learn where we are (a real one would be on a serial line)
-        b.link.mav.srcSystem = 250
-        b.link.send(m.MAVLink_heartbeat_message(18, 8, 0, 0, 1, 3))
     return b
 
 
@@ -172,15 +167,17 @@ def test_mission_is_downloaded_again_after_an_upload_is_acked(autopilot, handler
         b.stop()
 
 
-def test_system_id_auto_stays_silent_until_the_autopilot_is_heard(handler, tmp_path) -> None:
+def test_system_id_auto_sends_only_fallback_heartbeats_until_the_autopilot_is_heard(
+        handler, tmp_path) -> None:
     from .peer import PeerEnd
     listener = PeerEnd("udpin:127.0.0.1:0")
-    b = MavlinkBridge(BridgeConfig(connection=f"udpout:127.0.0.1:{listener.port}"), handler,
-                      ParamStore())
+    b = MavlinkBridge(BridgeConfig(connection=f"udpout:127.0.0.1:{listener.port}",
+                                   fallback_system_id=42), handler, ParamStore())
     b.start()
     try:
-        assert listener.collect(1.2) == []
-        assert b.status().counters["messages_out"] == 0
+        got = listener.collect(1.3)
+        assert got and {x.get_type() for x in got} == {"HEARTBEAT"}
+        assert {(x.get_srcSystem(), x.get_srcComponent()) for x in got} == {(42, 191)}
     finally:
         b.stop()
         listener.close()

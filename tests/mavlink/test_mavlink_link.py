@@ -231,3 +231,27 @@ def test_reconnect_attempts_do_not_block_the_caller(monkeypatch) -> None:
         time.sleep(0.01)
     assert "cannot open" in link.last_error
     link.close()
+
+
+def test_an_app_tlog_writer_receives_every_packet_in_and_out() -> None:
+    class Sink:
+        def __init__(self) -> None:
+            self.packets: list[bytes] = []
+            self.closed = False
+
+        def write(self, packet: bytes, t_unix_s: float | None = None) -> None:
+            self.packets.append(bytes(packet))
+
+        def close(self) -> None:
+            self.closed = True
+    sink = Sink()
+    rx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    rx.bind(("127.0.0.1", 0))
+    link = MavLink(f"udpout:127.0.0.1:{rx.getsockname()[1]}", tlog=sink)
+    assert link.open()
+    link.send(m.MAVLink_named_value_float_message(1, b"ARM_THETA", 12.0))
+    link.feed(packet(0))
+    link.close()
+    rx.close()
+    assert [p[7] for p in sink.packets] == [251, 0]  # MAVLink 2 msgid low byte
+    assert sink.closed
