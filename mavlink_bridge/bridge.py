@@ -560,8 +560,10 @@ class MavlinkBridge:
 
     # --- bridge-owned commands and params -------------------------------------------------
     def _limits(self) -> CommandLimits:
+        # ARM_THETA_MAX may lower the arm model's θ_max at run time, never raise it: the
+        # model the app runs was built with arm.theta_max_deg at start-up
         return CommandLimits(
-            theta_max_deg=self.params.get("ARM_THETA_MAX"),
+            theta_max_deg=min(self.params.get("ARM_THETA_MAX"), self.arm.theta_max_deg),
             move_time_max_s=self.params.get("CMD_MOVE_T_MAX"),
             arm_length_m=self.arm.length_m,
         )

@@ -151,6 +151,19 @@ def test_out_of_range_theta_is_denied_and_explained(bridge, gcs, handler) -> Non
     assert "theta" in text.text and handler.commands == []
 
 
+def test_theta_limit_follows_arm_theta_max_but_never_exceeds_the_arm_model(
+        bridge, gcs, handler) -> None:
+    gcs.send(m.MAVLink_param_set_message(1, 191, b"ARM_THETA_MAX", 60.0, 9))
+    gcs.wait_type("PARAM_VALUE")
+    gcs.command_long(31010, 70, 0, 2)
+    assert gcs.wait_type("COMMAND_ACK").result_param2 == DenyReason.THETA_RANGE
+    gcs.send(m.MAVLink_param_set_message(1, 191, b"ARM_THETA_MAX", 120.0, 9))
+    gcs.wait_type("PARAM_VALUE")
+    gcs.command_long(31010, 100, 0, 2)  # the arm model (ArmParams) says 90°
+    assert gcs.wait_type("COMMAND_ACK").result_param2 == DenyReason.THETA_RANGE
+    assert handler.commands == []
+
+
 def test_long_action_reports_in_progress_then_final(bridge, gcs, handler) -> None:
     handler.outcome = CommandOutcome.in_progress(0)
     gcs.command_long(31010, 30, 0, 2)
