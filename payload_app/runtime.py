@@ -49,7 +49,7 @@ from arm.tendon_mapping import TendonMapping
 from estimation.calibration import FrameCalibration
 from estimation.estimators import ForceEstimate, ForceEstimator, ForceSample
 from estimation.force_errors import InvalidSampleError
-from estimation.frames import AttitudeBuffer, quat_wxyz_to_matrix, tip_orientation_in_base
+from estimation.frames import AttitudeBuffer, tip_and_base_in_ned
 from estimation.imu import ImuConfig as ImuSourceConfig
 from estimation.imu import ImuSource, create_imu_source
 from mavlink_bridge.api import (
@@ -423,9 +423,10 @@ class PayloadService(PayloadHandlerBase):
             self.sim = SimWorld(self.cfg.arm, self.mapping, self.cfg.sim, self.calibration,
                                 attitude=self._attitude_for_sim or self.latest_attitude)
             plant = self.sim.plant
-        # The emulator is a user-space thread: under CPU load it answers late now and then, so
-        # a servo only counts as lost after more missed cycles than on a real bus.
-        extra: dict[str, Any] = {"drop_after_failures": 10} if s.driver == "emulated" else {}
+        # The emulator is a user-space thread: on a loaded machine it answers late now and
+        # then, so an emulated servo only counts as lost after about a second of missed cycles.
+        extra: dict[str, Any] = ({"drop_after_failures": max(10, round(s.control_rate_hz))}
+                                 if s.driver == "emulated" else {})
         try:
             self._opened_bus = open_servo_bus(s.driver, ids=tuple(s.ids), baud=(
                 1_000_000 if s.driver == "emulated" else s.baud), port=s.port, plant=plant,
@@ -576,14 +577,11 @@ class PayloadService(PayloadHandlerBase):
         assert self.estimator is not None and self.controller is not None
         self.imu_samples += 1
         self._last_imu_s = sample.t_host_s
-        tip = tip_orientation_in_base(sample, self.attitude, self.calibration)
+        tip = tip_and_base_in_ned(sample, self.attitude, self.calibration)
         try:
             snap = self.controller.snapshot()
         except DriveFaultError:
             return
-        aq = self.attitude.query(sample.t_host_s)
-        R_ned_base = (quat_wxyz_to_matrix(aq.q_ned_body_wxyz) @ self.calibration.R_body_base
-                      if aq.q_ned_body_wxyz is not None else np.eye(3))
         est: ForceEstimate | None = None
         reason = tip.reason
         fs: ForceSample | None = None
@@ -594,8 +592,8 @@ class PayloadService(PayloadHandlerBase):
         if tip.valid and not limp:
             try:
                 fs = ForceSample.make(
-                    sample.t_host_s, R_ned_base @ tip.R_base_tip, snap.commanded_psi,
-                    R_world_base=R_ned_base,
+                    sample.t_host_s, tip.R_ned_tip, snap.commanded_psi,
+                    R_world_base=tip.R_ned_base,
                     tensions_n=snap.tensions_n,
                     q_actuator_m=snap.commanded_tendon_displacements_m)
                 est = self.estimator.update(fs)

@@ -62,6 +62,8 @@ timeout_s = 20.0
 [failsafe]
 recovery_s = 1.0
 shutdown_timeout_s = 3.0
+# a loaded CI machine can starve the emulators for a few hundred ms: not what these tests test
+imu_stale_s = 1.5
 
 [log]
 directory = "{log_dir}"

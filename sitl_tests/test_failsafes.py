@@ -19,7 +19,7 @@ FAULTS = """
 imu_vanish_after_s = 5.0
 imu_return_after_s = 7.0
 servo_silent_after_s = 12.0
-servo_silent_for_s = 2.0
+servo_silent_for_s = 3.0
 servo_silent_id = 2
 """
 
