@@ -427,18 +427,31 @@ class PayloadService(PayloadHandlerBase):
         # then, so an emulated servo only counts as lost after about a second of missed cycles.
         extra: dict[str, Any] = ({"drop_after_failures": max(10, round(s.control_rate_hz))}
                                  if s.driver == "emulated" else {})
-        try:
-            self._opened_bus = open_servo_bus(s.driver, ids=tuple(s.ids), baud=(
-                1_000_000 if s.driver == "emulated" else s.baud), port=s.port, plant=plant,
-                **extra)
-            self.servo_emulator = self._opened_bus.emulator
-            self.controller = ArmController(
-                DeferredFaultBus(self._opened_bus.bus), self.mapping, self.cfg.arm,  # type: ignore[arg-type]
-                rate_hz=s.control_rate_hz, pretension_n=s.pretension_n,
-                stow_duration_s=s.move_time_default_s)
-            self.controller.start()
-        except (ServoBusError, ArmError, OSError, ValueError) as exc:
-            raise StartupError(f"servos: {exc}") from None
+        # Servos that are still powering up (or an emulator thread not yet scheduled) may miss
+        # the first PINGs: try the whole bus bring-up a few times before giving up.
+        attempts = 3
+        for attempt in range(1, attempts + 1):
+            try:
+                self._opened_bus = open_servo_bus(s.driver, ids=tuple(s.ids), baud=(
+                    1_000_000 if s.driver == "emulated" else s.baud), port=s.port, plant=plant,
+                    **extra)
+                self.servo_emulator = self._opened_bus.emulator
+                self.controller = ArmController(
+                    DeferredFaultBus(self._opened_bus.bus), self.mapping,  # type: ignore[arg-type]
+                    self.cfg.arm, rate_hz=s.control_rate_hz, pretension_n=s.pretension_n,
+                    stow_duration_s=s.move_time_default_s)
+                self.controller.start()
+                break
+            except (ServoBusError, ArmError, OSError, ValueError) as exc:
+                self.controller = None
+                if self._opened_bus is not None:
+                    with contextlib.suppress(Exception):
+                        self._opened_bus.close()
+                    self._opened_bus = None
+                if attempt == attempts or isinstance(exc, ValueError):
+                    raise StartupError(f"servos: {exc}") from None
+                log.warning("servos: %s; retrying (%d/%d)", exc, attempt, attempts)
+                time.sleep(0.5)
         if self.sim is not None:
             self.sim.schedule_servo_silence(self.servo_emulator)
             self.sim.start()

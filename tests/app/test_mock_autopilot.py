@@ -250,3 +250,15 @@ def test_a_tcp_companion_link_works_like_ardupilots_serial_ports() -> None:
         c.mav.command_long_send(1, 1, mav.MAV_CMD_REQUEST_MESSAGE, 0,
                                 mav.MAVLINK_MSG_ID_ATTITUDE_QUATERNION, 0, 0, 0, 0, 0, 0)
         assert recv_until(c, "ATTITUDE_QUATERNION", 2.0) is not None
+
+
+def test_paused_streams_stop_the_attitude_until_resumed(ap: MockAutopilot) -> None:
+    c = companion(ap)
+    c.mav.command_long_send(1, 1, mav.MAV_CMD_SET_MESSAGE_INTERVAL, 0,
+                            mav.MAVLINK_MSG_ID_ATTITUDE_QUATERNION, 20_000, 0, 0, 0, 0, 0)
+    assert recv_until(c, "ATTITUDE_QUATERNION", 1.0) is not None
+    ap.pause_streams()
+    collect(c, 0.1)
+    assert recv_until(c, "ATTITUDE_QUATERNION", 0.5) is None
+    ap.resume_streams()
+    assert recv_until(c, "ATTITUDE_QUATERNION", 1.0) is not None
