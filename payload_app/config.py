@@ -101,7 +101,7 @@ class EstimatorConfig:
     unseen_sigma_n: float = _f(2.0, 0.0, 100.0)
     prior: Literal["none", "gravity"] = "none"  # directional/observer force-direction prior
     filter_cutoff_hz: float = _f(10.0, 0.1, 100.0)  # low-pass on the reported force
-    contact_threshold_n: float = _f(0.3, 0.0, 50.0, lo_open=True)  # ARM_CONT flag
+    contact_threshold_n: float = _f(0.3, 0.01, 20.0)  # ARM_CONT flag (param EST_CONT_THR)
     contact_debounce_s: float = _f(0.15, 0.0, 10.0)
     release_threshold_n: float = _f(0.15, 0.0, 50.0)
     valid_timeout_s: float = _f(1.0, 0.01, 60.0)

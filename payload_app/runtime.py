@@ -77,7 +77,7 @@ from mavlink_bridge.bridge import BridgeConfig, MavlinkBridge, Severity
 from mavlink_bridge.params import ParamStore
 from mavlink_bridge.security import Commander
 from payload_app.bus_guard import DeferredFaultBus
-from payload_app.config import Config
+from payload_app.config import Config, effective_mapping
 from payload_app.failsafe import (
     MAV_STATE_CRITICAL,
     MAV_STATE_EMERGENCY,
@@ -174,25 +174,13 @@ class ContactFlag:
 
 
 def config_values_for_params(cfg: Config) -> dict[str, Any]:
-    """Our config, keyed as :data:`mavlink_bridge.params.PARAM_TABLE` names its config keys."""
-    return {
-        "arm.theta_max_deg": cfg.arm.theta_max_deg,
-        "mavlink.max_move_time_s": cfg.mavlink.max_move_time_s,
-        "estimator.kind": cfg.estimator.kind,
-        "estimator.contact_threshold_n": cfg.estimator.contact_threshold_n,
-        "estimator.filter_cutoff_hz": cfg.estimator.filter_cutoff_hz,
-        "perch.timeout_s": cfg.perch.timeout_s,
-        "perch.contact_threshold_n": cfg.perch.contact_threshold_n,
-        "perch.approach_theta_deg": cfg.perch.approach_theta_deg,
-        "perch.approach_delta_deg": cfg.perch.approach_delta_deg,
-        "perch.grip_theta_deg": cfg.perch.grip_theta_deg,
-        "mavlink.telemetry.force_hz": cfg.mavlink.force_rate_hz,
-        "mavlink.telemetry.angles_hz": cfg.mavlink.angles_rate_hz,
-        "mavlink.telemetry.state_hz": cfg.mavlink.state_rate_hz,
-        "mavlink.telemetry.status_hz": cfg.mavlink.status_rate_hz,
-        "mavlink.link_timeout_s": cfg.mavlink.link_timeout_s,
-        "mavlink.attitude_rate_hz": cfg.mavlink.attitude_rate_hz,
-    }
+    """Our effective config as ``{"section.key": value}``, the form
+    :class:`mavlink_bridge.params.ParamStore` takes (each parameter names its config key)."""
+    out: dict[str, Any] = {}
+    for section, values in effective_mapping(cfg).items():
+        for key, value in values.items():
+            out[f"{section}.{key}"] = value
+    return out
 
 
 def bridge_config(cfg: Config, connection: str | None = None) -> BridgeConfig:

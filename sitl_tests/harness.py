@@ -123,7 +123,16 @@ class Gcs:
     def from_app(self, m: Any) -> bool:
         return (m.get_srcSystem(), m.get_srcComponent()) == APP_IDS
 
-    def wait_text(self, needle: str, timeout_s: float) -> Any:
+    def mark(self) -> int:
+        """A position in :attr:`seen`, for :meth:`wait_text` ``since``."""
+        return len(self.seen)
+
+    def wait_text(self, needle: str, timeout_s: float, since: int | None = None) -> Any:
+        """The app's STATUSTEXT containing ``needle``: already seen after ``since``, or new."""
+        if since is not None:
+            for m in self.seen[since:]:
+                if m.get_type() == "STATUSTEXT" and self.from_app(m) and needle in m.text:
+                    return m
         return self.wait(lambda m: m.get_type() == "STATUSTEXT" and self.from_app(m)
                          and needle in m.text, timeout_s, f"STATUSTEXT {needle!r}")
 

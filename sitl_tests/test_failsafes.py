@@ -32,10 +32,11 @@ def app(tmp_path_factory: pytest.TempPathFactory) -> Iterator[App]:
 
 def raised_then_cleared(app: App, cause: str, action: str, timeout_s: float) -> None:
     g = app.gcs
+    start = g.mark()
     raised = g.wait_text(f"Failsafe {cause}", timeout_s)
     assert f": {action}" in raised.text
     g.wait_status(mav.MAV_STATE_EMERGENCY, 3.0)
-    g.wait_text(f"Failsafe {cause} cleared", 15.0)
+    g.wait_text(f"Failsafe {cause} cleared", 15.0, since=start)
     g.wait_status(mav.MAV_STATE_ACTIVE, 5.0)
 
 
@@ -48,21 +49,23 @@ def test_a_silent_servo_makes_the_arm_limp_until_it_answers_again(app: App) -> N
 
 
 def test_a_lost_autopilot_heartbeat_holds_until_it_returns(app: App) -> None:
+    start = app.gcs.mark()
     app.autopilot.pause_heartbeats()
     try:
         app.gcs.wait_text("Failsafe heartbeat_lost", 10.0)
     finally:
         app.autopilot.resume_heartbeats()
-    app.gcs.wait_text("Failsafe heartbeat_lost cleared", 10.0)
+    app.gcs.wait_text("Failsafe heartbeat_lost cleared", 10.0, since=start)
     app.gcs.wait_status(mav.MAV_STATE_ACTIVE, 5.0)
 
 
 def test_an_invalid_estimate_holds_until_the_attitude_is_back(app: App) -> None:
+    start = app.gcs.mark()
     app.autopilot.pause_streams()
     try:
         raised = app.gcs.wait_text("Failsafe estimator_invalid", 10.0)
         assert ": hold" in raised.text
     finally:
         app.autopilot.resume_streams()
-    app.gcs.wait_text("Failsafe estimator_invalid cleared", 10.0)
+    app.gcs.wait_text("Failsafe estimator_invalid cleared", 10.0, since=start)
     app.gcs.wait_status(mav.MAV_STATE_ACTIVE, 5.0)

@@ -67,13 +67,19 @@ def test_mission_payload_items_run_in_order_as_the_mission_progresses(app: App) 
     ]
     upload(g.conn, items)
     g.wait_text("items downloaded", 10.0)
+    start = g.mark()
     g.conn.mav.command_long_send(1, 1, mav.MAV_CMD_MISSION_START, 0, 0, 0, 0, 0, 0, 0, 0)
-    first = g.wait_text("Mission item 2", 10.0)
-    g.wait_value("ARM_THETA", lambda v: abs(v - 20.0) < 1.0, 5.0)
-    second = g.wait_text("Mission item 5", 10.0)
+    g.wait(lambda m: m.get_type() == "NAMED_VALUE_FLOAT" and g.from_app(m)
+           and m.name == "ARM_DELTA" and abs(m.value - 90.0) < 2.0, 25.0, "δ of item 5")
     g.wait_value("ARM_THETA", lambda v: abs(v - 10.0) < 1.0, 5.0)
-    g.wait_value("ARM_DELTA", lambda v: abs(v - 90.0) < 2.0, 3.0)
-    assert g.seen.index(first) < g.seen.index(second)
+    thetas = [m.value for m in g.seen[start:] if m.get_type() == "NAMED_VALUE_FLOAT"
+              and g.from_app(m) and m.name == "ARM_THETA"]
+    first_20 = next(i for i, v in enumerate(thetas) if abs(v - 20.0) < 1.0)
+    assert any(abs(v - 10.0) < 1.0 for v in thetas[first_20:])
+    texts = [m.text for m in g.seen[start:] if m.get_type() == "STATUSTEXT" and g.from_app(m)]
+    i2 = next(i for i, t in enumerate(texts) if t.startswith("Mission item 2"))
+    i5 = next(i for i, t in enumerate(texts) if t.startswith("Mission item 5"))
+    assert i2 < i5
 
 
 def upload(conn: mavutil.mavfile, items: list[MissionItem]) -> None:
