@@ -622,14 +622,14 @@ class PayloadService(PayloadHandlerBase):
             if ok:
                 self._last_valid_s = sample.t_host_s
         self.estimates += 1
+        if self.bridge is not None and self.cfg.mavlink.force_on_sample and self._ready:
+            self.bridge.send_force_now(self.telemetry_snapshot())  # first: lowest latency
         if fs is not None and not snap.motion_active and self.perch.state is PerchState.IDLE:
             self._tare_samples.append(fs)
         if fs is not None and self._samples_log is not None:
             with contextlib.suppress(Exception):
                 self._samples_log.write(_csv_line(sample_log_row(
                     fs, state, self.perch.state, self.cfg.arm.n_tendons)))
-        if self.bridge is not None and self.cfg.mavlink.force_on_sample and self._ready:
-            self.bridge.send_force_now(self.telemetry_snapshot())
         if self.latency_probe is not None:
             self.latency_probe(sample.t_host_s)
 

@@ -1,0 +1,30 @@
+"""End to end: `continuum-payload demo` flies its perch mission and prints the summary."""
+
+from __future__ import annotations
+
+import socket
+
+from sitl_tests.harness import run_cli
+
+
+def free_udp_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def test_the_demo_perches_through_its_mission_and_summarises() -> None:
+    port = free_udp_port()
+    r = run_cli("demo", "--duration", "30", "--plain", "--mavlink", f"udpout:127.0.0.1:{port}",
+                timeout_s=90.0)
+    assert r.returncode == 0, r.stderr[-2000:]
+    out = r.stdout
+    assert "contact detected at t=" in out
+    assert "perch states: DEPLOY -> APPROACH -> CONTACT -> PERCHED -> RELEASE -> STOW -> IDLE" \
+        in out
+    assert "deadline misses:" in out and "MAVLink messages sent by the payload:" in out
+
+
+def test_a_bad_gcs_url_exits_2() -> None:
+    r = run_cli("demo", "--duration", "1", "--mavlink", "serial:/dev/nope")
+    assert r.returncode == 2 and "--mavlink" in r.stderr
