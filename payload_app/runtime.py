@@ -49,7 +49,7 @@ from arm.tendon_mapping import TendonMapping
 from estimation.calibration import FrameCalibration
 from estimation.estimators import ForceEstimate, ForceEstimator, ForceSample
 from estimation.force_errors import InvalidSampleError
-from estimation.frames import AttitudeBuffer, quat_wxyz_to_matrix, tip_orientation_in_base
+from estimation.frames import AttitudeBuffer, tip_and_base_in_ned
 from estimation.imu import ImuConfig as ImuSourceConfig
 from estimation.imu import ImuSource, create_imu_source
 from mavlink_bridge.api import (
@@ -77,7 +77,7 @@ from mavlink_bridge.bridge import BridgeConfig, MavlinkBridge, Severity
 from mavlink_bridge.params import ParamStore
 from mavlink_bridge.security import Commander
 from payload_app.bus_guard import DeferredFaultBus
-from payload_app.config import Config
+from payload_app.config import Config, effective_mapping
 from payload_app.failsafe import (
     MAV_STATE_CRITICAL,
     MAV_STATE_EMERGENCY,
@@ -174,25 +174,13 @@ class ContactFlag:
 
 
 def config_values_for_params(cfg: Config) -> dict[str, Any]:
-    """Our config, keyed as :data:`mavlink_bridge.params.PARAM_TABLE` names its config keys."""
-    return {
-        "arm.theta_max_deg": cfg.arm.theta_max_deg,
-        "mavlink.max_move_time_s": cfg.mavlink.max_move_time_s,
-        "estimator.kind": cfg.estimator.kind,
-        "estimator.contact_threshold_n": cfg.estimator.contact_threshold_n,
-        "estimator.filter_cutoff_hz": cfg.estimator.filter_cutoff_hz,
-        "perch.timeout_s": cfg.perch.timeout_s,
-        "perch.contact_threshold_n": cfg.perch.contact_threshold_n,
-        "perch.approach_theta_deg": cfg.perch.approach_theta_deg,
-        "perch.approach_delta_deg": cfg.perch.approach_delta_deg,
-        "perch.grip_theta_deg": cfg.perch.grip_theta_deg,
-        "mavlink.telemetry.force_hz": cfg.mavlink.force_rate_hz,
-        "mavlink.telemetry.angles_hz": cfg.mavlink.angles_rate_hz,
-        "mavlink.telemetry.state_hz": cfg.mavlink.state_rate_hz,
-        "mavlink.telemetry.status_hz": cfg.mavlink.status_rate_hz,
-        "mavlink.link_timeout_s": cfg.mavlink.link_timeout_s,
-        "mavlink.attitude_rate_hz": cfg.mavlink.attitude_rate_hz,
-    }
+    """Our effective config as ``{"section.key": value}``, the form
+    :class:`mavlink_bridge.params.ParamStore` takes (each parameter names its config key)."""
+    out: dict[str, Any] = {}
+    for section, values in effective_mapping(cfg).items():
+        for key, value in values.items():
+            out[f"{section}.{key}"] = value
+    return out
 
 
 def bridge_config(cfg: Config, connection: str | None = None) -> BridgeConfig:
@@ -424,21 +412,35 @@ class PayloadService(PayloadHandlerBase):
             self.sim = SimWorld(self.cfg.arm, self.mapping, self.cfg.sim, self.calibration,
                                 attitude=self._attitude_for_sim or self.latest_attitude)
             plant = self.sim.plant
-        # The emulator is a user-space thread: under CPU load it answers late now and then, so
-        # a servo only counts as lost after more missed cycles than on a real bus.
-        extra: dict[str, Any] = {"drop_after_failures": 10} if s.driver == "emulated" else {}
-        try:
-            self._opened_bus = open_servo_bus(s.driver, ids=tuple(s.ids), baud=(
-                1_000_000 if s.driver == "emulated" else s.baud), port=s.port, plant=plant,
-                **extra)
-            self.servo_emulator = self._opened_bus.emulator
-            self.controller = ArmController(
-                DeferredFaultBus(self._opened_bus.bus), self.mapping, self.cfg.arm,  # type: ignore[arg-type]
-                rate_hz=s.control_rate_hz, pretension_n=s.pretension_n,
-                stow_duration_s=s.move_time_default_s)
-            self.controller.start()
-        except (ServoBusError, ArmError, OSError, ValueError) as exc:
-            raise StartupError(f"servos: {exc}") from None
+        # The emulator is a user-space thread: on a loaded machine it answers late now and
+        # then, so an emulated servo only counts as lost after about a second of missed cycles.
+        extra: dict[str, Any] = ({"drop_after_failures": max(10, round(s.control_rate_hz))}
+                                 if s.driver == "emulated" else {})
+        # Servos that are still powering up (or an emulator thread not yet scheduled) may miss
+        # the first PINGs: try the whole bus bring-up a few times before giving up.
+        attempts = 3
+        for attempt in range(1, attempts + 1):
+            try:
+                self._opened_bus = open_servo_bus(s.driver, ids=tuple(s.ids), baud=(
+                    1_000_000 if s.driver == "emulated" else s.baud), port=s.port, plant=plant,
+                    **extra)
+                self.servo_emulator = self._opened_bus.emulator
+                self.controller = ArmController(
+                    DeferredFaultBus(self._opened_bus.bus), self.mapping,  # type: ignore[arg-type]
+                    self.cfg.arm, rate_hz=s.control_rate_hz, pretension_n=s.pretension_n,
+                    stow_duration_s=s.move_time_default_s)
+                self.controller.start()
+                break
+            except (ServoBusError, ArmError, OSError, ValueError) as exc:
+                self.controller = None
+                if self._opened_bus is not None:
+                    with contextlib.suppress(Exception):
+                        self._opened_bus.close()
+                    self._opened_bus = None
+                if attempt == attempts or isinstance(exc, ValueError):
+                    raise StartupError(f"servos: {exc}") from None
+                log.warning("servos: %s; retrying (%d/%d)", exc, attempt, attempts)
+                time.sleep(0.5)
         if self.sim is not None:
             self.sim.schedule_servo_silence(self.servo_emulator)
             self.sim.start()
@@ -577,14 +579,11 @@ class PayloadService(PayloadHandlerBase):
         assert self.estimator is not None and self.controller is not None
         self.imu_samples += 1
         self._last_imu_s = sample.t_host_s
-        tip = tip_orientation_in_base(sample, self.attitude, self.calibration)
+        tip = tip_and_base_in_ned(sample, self.attitude, self.calibration)
         try:
             snap = self.controller.snapshot()
         except DriveFaultError:
             return
-        aq = self.attitude.query(sample.t_host_s)
-        R_ned_base = (quat_wxyz_to_matrix(aq.q_ned_body_wxyz) @ self.calibration.R_body_base
-                      if aq.q_ned_body_wxyz is not None else np.eye(3))
         est: ForceEstimate | None = None
         reason = tip.reason
         fs: ForceSample | None = None
@@ -595,8 +594,8 @@ class PayloadService(PayloadHandlerBase):
         if tip.valid and not limp:
             try:
                 fs = ForceSample.make(
-                    sample.t_host_s, R_ned_base @ tip.R_base_tip, snap.commanded_psi,
-                    R_world_base=R_ned_base,
+                    sample.t_host_s, tip.R_ned_tip, snap.commanded_psi,
+                    R_world_base=tip.R_ned_base,
                     tensions_n=snap.tensions_n,
                     q_actuator_m=snap.commanded_tendon_displacements_m)
                 est = self.estimator.update(fs)
@@ -623,14 +622,14 @@ class PayloadService(PayloadHandlerBase):
             if ok:
                 self._last_valid_s = sample.t_host_s
         self.estimates += 1
+        if self.bridge is not None and self.cfg.mavlink.force_on_sample and self._ready:
+            self.bridge.send_force_now(self.telemetry_snapshot())  # first: lowest latency
         if fs is not None and not snap.motion_active and self.perch.state is PerchState.IDLE:
             self._tare_samples.append(fs)
         if fs is not None and self._samples_log is not None:
             with contextlib.suppress(Exception):
                 self._samples_log.write(_csv_line(sample_log_row(
                     fs, state, self.perch.state, self.cfg.arm.n_tendons)))
-        if self.bridge is not None and self.cfg.mavlink.force_on_sample and self._ready:
-            self.bridge.send_force_now(self.telemetry_snapshot())
         if self.latency_probe is not None:
             self.latency_probe(sample.t_host_s)
 
