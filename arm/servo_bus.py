@@ -525,9 +525,11 @@ class DynamixelBus(ServoBus):
             if now - self._last_slow_s >= self.config.slow_read_period_s:
                 self._last_slow_s = now
                 self._read_slow(now, faults)
-            for fault in faults:
-                self._emit(fault)
-            return BusReading(now, readings, tuple(faults))
+        # Listeners run outside the bus lock: the controller's listener takes the controller
+        # lock, and the controller calls the bus (limp, hold) while holding that lock.
+        for fault in faults:
+            self._emit(fault)
+        return BusReading(now, readings, tuple(faults))
 
     def _first_short(self, active: list[int]) -> int:
         for servo_id in active:
