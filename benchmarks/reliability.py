@@ -24,6 +24,7 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
 from sitl_tests.reliability import (  # noqa: E402
+    app_faults,
     attacks,
     faults,
     fuzz_mavlink,
@@ -35,10 +36,10 @@ from sitl_tests.reliability import (  # noqa: E402
 SIZES = {
     "report": {"mavlink": 20_000, "stream": 20_000, "sdk_ticks": 400, "config": 3_000,
                "persistence": 500, "load_s": 10.0, "attack_rounds": 50, "fault_runs": 1,
-               "corruption_s": 3.0},
+               "corruption_s": 3.0, "app_kills": 5},
     "long": {"mavlink": 60_000, "stream": 60_000, "sdk_ticks": 2_000, "config": 10_000,
              "persistence": 2_000, "load_s": 30.0, "attack_rounds": 200, "fault_runs": 3,
-             "corruption_s": 10.0},
+             "corruption_s": 10.0, "app_kills": 20},
 }
 
 
@@ -80,6 +81,10 @@ def run(form: str) -> dict[str, Any]:
     out["faults"] = [asdict(r) for r in records]
     corr = faults.run_imu_corruption((0.01, 0.02, 0.05, 0.10), seconds=size["corruption_s"])
     out["imu_corruption"] = [asdict(c) for c in corr]
+    print("[reliability] faults on the app process", file=sys.stderr)
+    app_records, kill = app_faults.run_app_campaign(full=True, kill_trials=size["app_kills"])
+    out["app_faults"] = [asdict(x) for x in app_records]
+    out["app_kill9"] = asdict(kill)
     print("[reliability] load", file=sys.stderr)
     ld = load.run_load(duration_s=size["load_s"])
     out["load"] = asdict(ld)
@@ -139,8 +144,12 @@ def render(r: dict[str, Any], command: str) -> str:
         f"{_ms(max(to_safe) if to_safe else None)} ms | ≤ 100 ms |",
         f"| faults whose safe state was not confirmed | {len(safe_missing)} "
         f"{'(' + '; '.join(sorted(set(safe_missing))) + ')' if safe_missing else ''} | 0 |",
-        f"| faults recovered without restart | {sum(1 for x in recs if x['recovered'])}/"
-        f"{len(recs)} | all |",
+        f"| faults recovered without restart (rig; app process) | "
+        f"{sum(1 for x in recs if x['recovered'])}/{len(recs)}; "
+        f"{sum(1 for x in r['app_faults'] if x['recovered'])}/{len(r['app_faults'])} | all |",
+        f"| app-process faults whose safe state was not seen | "
+        f"{'; '.join(x['name'] for x in r['app_faults'] if not x['safe_seen']) or 'none'} | "
+        f"none |",
         f"| load: {ld['commands_per_s']:,.0f} COMMAND_LONG/s for {ld['duration_s']:.0f} s + "
         f"param storm — held | {'yes' if held else 'no'} (deadline misses "
         f"{ld['deadline_miss_fraction'] * 100:.2f} %, unanswered {ld['unanswered']}) | "
@@ -197,6 +206,33 @@ def render(r: dict[str, Any], command: str) -> str:
                      f"{_ms(x['detect_s'])} | {_ms(x['to_safe_s'])} | {_ms(x['recovery_s'])} | "
                      f"{'yes' if x['recovered'] else 'NO'} | {'yes' if x['logged'] else 'NO'} | "
                      f"{'; '.join(x['notes'])} |")
+    lines += [
+        "",
+        "The same kinds of fault on the real app process (`continuum-payload run` against the "
+        "mocked autopilot, through `sitl_tests/harness.py`), observed from outside only: "
+        "*detect* = fault → the app's `Failsafe …` STATUSTEXT at the GCS (the harness config: "
+        "link timeout 2 s, autopilot timeout 3 s); *safe seen* = EMERGENCY heartbeat and "
+        "ARM_THETA no longer changing (hold) / EMERGENCY (limp); *recovery* = fault removed → "
+        "`… cleared`; *recovered* = a GCS command moves the arm again. For the link cut, what "
+        "the app said while cut is read back from its own tlog.",
+        "",
+        "| fault (app process) | cause | safe action | detect ms | safe seen | recovery ms | "
+        "recovered | logged | notes |",
+        "| --- | --- | --- | --- | --- | --- | --- | --- | --- |",
+    ]
+    for x in r["app_faults"]:
+        lines.append(f"| {x['name']} | {x['cause']} | {x['expected_action']} | "
+                     f"{_ms(x['detect_s'])} | {'yes' if x['safe_seen'] else 'NO'} | "
+                     f"{_ms(x['recovery_s'])} | {'yes' if x['recovered'] else 'NO'} | "
+                     f"{'yes' if x['logged'] else 'NO'} | {'; '.join(x['notes'])} |")
+    k = r["app_kill9"]
+    lines += [
+        "",
+        f"kill -9 of the app while a GCS sets EST_CONT_THR as fast as it can, then a restart on "
+        f"the same parameter file: {k['trials']} trials, {k['corruptions']} corrupt or "
+        f"never-set values, restarted app reports a value that was set: "
+        f"{'yes' if k['restarts_ok'] else 'NO'}.",
+    ]
     lines += [
         "",
         "IMU bytes corrupted on the wire (RVC at 100 Hz; a frame is 19 bytes, so a fraction p "
