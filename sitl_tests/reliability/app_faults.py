@@ -66,13 +66,23 @@ def _theta_series(app: App, seconds: float) -> list[float]:
     return out
 
 
-def _moves_again(app: App, theta_deg: float) -> bool:
-    app.gcs.command(ARM_SET_CONFIGURATION, theta_deg, 0.0, 0.5)
-    try:
-        app.gcs.wait_value("ARM_THETA", lambda v: abs(v - theta_deg) < 3.0, 6.0)
-        return True
-    except AssertionError:
-        return False
+def _moves_again(app: App, theta_deg: float, notes: list[str] | None = None) -> bool:
+    """A GCS command moves the arm to ``theta_deg`` (retried like a GCS retries: 3 tries)."""
+    acks: list[str] = []
+    for _ in range(3):
+        app.gcs.command(ARM_SET_CONFIGURATION, theta_deg, 0.0, 0.5)
+        try:
+            ack = app.gcs.wait(lambda m: m.get_type() == "COMMAND_ACK" and app.gcs.from_app(m)
+                               and m.command == ARM_SET_CONFIGURATION, 3.0, "ACK")
+            acks.append(f"{ack.result}/{ack.result_param2}")
+            app.gcs.wait_value("ARM_THETA", lambda v: abs(v - theta_deg) < 3.0, 5.0)
+            return True
+        except AssertionError:
+            continue
+    if notes is not None:
+        notes.append(f"no motion to {theta_deg:g} deg after recovery (ACKs {acks}, ARM_THETA "
+                     f"{app.gcs.latest_value('ARM_THETA')})")
+    return False
 
 
 def _start_long_motion(app: App, theta_deg: float = 60.0, move_s: float = 8.0) -> str:
@@ -117,7 +127,7 @@ def _link_fault(app: App, name: str, cause: str, inject: Callable[[], None],
     cleared = _text_after(app, f"Failsafe {cause} cleared", 15.0)
     if cleared is not None:
         rec.recovery_s = time.monotonic() - t1
-        rec.recovered = _moves_again(app, 10.0)
+        rec.recovered = _moves_again(app, 10.0, rec.notes)
     else:
         rec.notes.append("never cleared")
     rec.logged = rec.raised and cleared is not None
@@ -151,7 +161,7 @@ def run_link_faults(tmp: Path, full: bool = True) -> list[AppFaultRecord]:
         try:
             app.gcs.wait(lambda m: m.get_type() == "HEARTBEAT" and app.gcs.from_app(m), 5.0)
             rec.recovery_s = time.monotonic() - t0
-            rec.recovered = _moves_again(app, 20.0)
+            rec.recovered = _moves_again(app, 20.0, rec.notes)
         except AssertionError:
             rec.notes.append("no heartbeat from the app after the reset")
         time.sleep(AUTOPILOT_TIMEOUT_S)
@@ -185,7 +195,7 @@ def run_link_faults(tmp: Path, full: bool = True) -> list[AppFaultRecord]:
             cut.safe_seen = theta is not None and theta < 55.0  # stopped before the target
             if not cut.safe_seen:
                 cut.notes.append(f"the arm reached {theta} deg: the motion was not held")
-            cut.recovered = _moves_again(app, 10.0)
+            cut.recovered = _moves_again(app, 10.0, cut.notes)
         else:
             cut.notes.append("no 'Failsafe heartbeat_lost cleared' after the restore")
         records.append(cut)
@@ -223,7 +233,7 @@ def _gcs_loss(app: App) -> AppFaultRecord:
                          f"{time.monotonic() - t0:.1f} s")
     app.gcs._next_hb = 0.0
     time.sleep(1.5)
-    rec.recovered = _moves_again(app, 15.0)
+    rec.recovered = _moves_again(app, 15.0, rec.notes)
     rec.logged = rec.raised
     return rec
 
@@ -239,7 +249,7 @@ def _freeze(app: App) -> AppFaultRecord:
     rec.raised = detect is not None
     rec.detect_s = time.monotonic() - t0 if detect is not None else None
     cleared = _text_after(app, "Failsafe imu_stale cleared", 10.0) if rec.raised else None
-    rec.recovered = app.proc.poll() is None and _moves_again(app, 5.0)
+    rec.recovered = app.proc.poll() is None and _moves_again(app, 5.0, rec.notes)
     rec.safe_seen = rec.recovered
     rec.logged = (not rec.raised) or cleared is not None
     if not rec.raised:
@@ -305,9 +315,11 @@ def run_sim_faults(tmp: Path) -> list[AppFaultRecord]:
     records: list[AppFaultRecord] = []
     (tmp / "b").mkdir(parents=True, exist_ok=True)
     with running_app(tmp / "b", SIM_FAULTS) as app:
-        for name, cause, action, timeout in (
-                ("IMU port vanishes 6 s → returns 9 s (app process)", "imu_stale", "hold", 12.0),
-                ("servo 2 silent 14 s → 17 s (app process)", "servo_fault", "limp", 12.0)):
+        for name, cause, action, timeout, theta in (
+                ("IMU port vanishes 6 s → returns 9 s (app process)", "imu_stale", "hold", 12.0,
+                 12.0),
+                ("servo 2 silent 14 s → 17 s (app process)", "servo_fault", "limp", 12.0,
+                 24.0)):
             rec = AppFaultRecord(name, cause, action)
             detect = _text_after(app, f"Failsafe {cause}", timeout)
             rec.raised = detect is not None
@@ -320,7 +332,7 @@ def run_sim_faults(tmp: Path) -> list[AppFaultRecord]:
             t1 = time.monotonic()
             cleared = _text_after(app, f"Failsafe {cause} cleared", 12.0)
             rec.recovery_s = time.monotonic() - t1 if cleared is not None else None
-            rec.recovered = cleared is not None and _moves_again(app, 12.0)
+            rec.recovered = cleared is not None and _moves_again(app, theta, rec.notes)
             rec.logged = rec.raised and cleared is not None
             records.append(rec)
         rc, err = app.terminate()

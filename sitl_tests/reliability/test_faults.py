@@ -3,10 +3,17 @@ recovers without a restart, and leaves its raise and clear in the log and on the
 
 from __future__ import annotations
 
+import math
+import time
 from collections.abc import Iterator
 
 import pytest
 
+from arm.controller import ArmController
+from arm.dynamixel import control_table as ct
+from arm.servo_bus import BusConfig, DynamixelBus
+from arm.servo_emulator import ServoEmulator
+from arm.tendon_mapping import TendonMapping
 from sitl_tests.reliability import faults
 from sitl_tests.reliability.rig import FaultRecord
 
@@ -35,7 +42,7 @@ HOLD_AFTER_STALL = pytest.mark.xfail(
            "(see docs/notes-rel.md)")
 
 
-@pytest.mark.parametrize("name", [*FAULTS, pytest.param(STALL, marks=HOLD_AFTER_STALL)])
+@pytest.mark.parametrize("name", FAULTS)
 def test_fault_reaches_its_safe_state(records: dict[str, FaultRecord], name: str) -> None:
     r = records[name]
     assert r.raised, r.notes
@@ -52,6 +59,41 @@ def test_fault_recovers_without_restart(records: dict[str, FaultRecord], name: s
 def test_fault_is_in_the_event_log_and_on_the_link(records: dict[str, FaultRecord],
                                                     name: str) -> None:
     assert records[name].logged, records[name].notes
+
+
+def test_a_process_stall_raises_the_imu_failsafe(records: dict[str, FaultRecord]) -> None:
+    assert records[STALL].raised, records[STALL].notes  # its hold is checked exactly below
+
+
+@HOLD_AFTER_STALL
+def test_after_a_stall_hold_keeps_the_goals_where_they_were() -> None:
+    """Deterministic form of the stall: the controller on its own clock, a 1.5 s jump during a
+    motion, the failsafe's hold() before the next tick; then the goals must stay put."""
+    ids = (1, 2, 3, 4)
+    emu = ServoEmulator(ids, 1_000_000)
+    bus = DynamixelBus(BusConfig(port=emu.start(), ids=ids, latency_timer_ms=8.0))
+    t = [0.0]
+    ctrl = ArmController(bus, TendonMapping(ids=ids), rate_hz=100.0, clock=lambda: t[0])
+    try:
+        ctrl.open()
+        ctrl.set_configuration(math.radians(40.0), 0.0, 3.0)
+        for _ in range(20):
+            t[0] += 0.01
+            ctrl.tick(t[0])
+        t[0] += 1.5  # the process was frozen
+        ctrl.hold()  # the failsafe acts before the controller's next tick
+        time.sleep(0.02)
+        at_hold = {i: emu.register(i, ct.GOAL_POSITION) for i in ids}
+        for _ in range(30):
+            t[0] += 0.01
+            ctrl.tick(t[0])
+        time.sleep(0.02)
+        after = {i: emu.register(i, ct.GOAL_POSITION) for i in ids}
+        drift = max(abs(after[i] - at_hold[i]) for i in ids)
+        assert drift <= 1, f"goals moved {drift} ticks after hold()"
+    finally:
+        bus.close()
+        emu.stop()
 
 
 def test_a_single_tcp_reset_reconnects_without_a_failsafe(

@@ -1,1 +1,0 @@
-"""Tests that need more than a unit: the reliability campaign and the ArduPilot SITL tests."""
