@@ -46,6 +46,21 @@ class AppFaultRecord:
     notes: list[str] = field(default_factory=list)
 
 
+def _emergency_seen(app: App, since_index: int, timeout_s: float = 3.0) -> bool:
+    """An EMERGENCY heartbeat from the app among the messages since ``since_index`` (they may
+    have arrived before the STATUSTEXT that was waited for), or within ``timeout_s``."""
+    def hit(m: Any) -> bool:
+        return m.get_type() == "HEARTBEAT" and app.gcs.from_app(m) \
+            and m.system_status == MAV_STATE_EMERGENCY
+    if any(hit(m) for m in app.gcs.seen[since_index:]):
+        return True
+    try:
+        app.gcs.wait(hit, timeout_s, "EMERGENCY heartbeat")
+        return True
+    except AssertionError:
+        return False
+
+
 def _text_after(app: App, needle: str, timeout_s: float) -> float | None:
     t0 = time.monotonic()
     try:
@@ -108,6 +123,7 @@ def _link_fault(app: App, name: str, cause: str, inject: Callable[[], None],
     if why := _start_long_motion(app):
         rec.notes.append(why)
     t0 = time.monotonic()
+    first = len(app.gcs.seen)
     inject()
     detect = _text_after(app, f"Failsafe {cause}", text_timeout_s)
     if detect is None:
@@ -115,12 +131,11 @@ def _link_fault(app: App, name: str, cause: str, inject: Callable[[], None],
     else:
         rec.raised = True
         rec.detect_s = time.monotonic() - t0
-        try:
-            app.gcs.wait_status(MAV_STATE_EMERGENCY, 3.0)
+        if _emergency_seen(app, first):
             rec.safe_seen = _stopped(_theta_series(app, 1.0))
             if not rec.safe_seen:
                 rec.notes.append("ARM_THETA still changing after the failsafe")
-        except AssertionError:
+        else:
             rec.notes.append("no EMERGENCY heartbeat")
     t1 = time.monotonic()
     remove()
@@ -321,13 +336,12 @@ def run_sim_faults(tmp: Path) -> list[AppFaultRecord]:
                 ("servo 2 silent 14 s → 17 s (app process)", "servo_fault", "limp", 12.0,
                  24.0)):
             rec = AppFaultRecord(name, cause, action)
+            first = len(app.gcs.seen)
             detect = _text_after(app, f"Failsafe {cause}", timeout)
             rec.raised = detect is not None
             if rec.raised:
-                try:
-                    app.gcs.wait_status(MAV_STATE_EMERGENCY, 3.0)
-                    rec.safe_seen = True
-                except AssertionError:
+                rec.safe_seen = _emergency_seen(app, first)
+                if not rec.safe_seen:
                     rec.notes.append("no EMERGENCY heartbeat")
             t1 = time.monotonic()
             cleared = _text_after(app, f"Failsafe {cause} cleared", 12.0)
