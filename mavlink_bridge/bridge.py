@@ -275,6 +275,13 @@ class MavlinkBridge:
         self._posted.put(fn)
         self._wake()
 
+    def request_mission_download(self) -> None:
+        """Download the autopilot's mission again (nothing if a download is running)."""
+        def start() -> None:
+            if not self.mission.busy:
+                self._start_mission_download(self._clock())
+        self.post(start)
+
     def send_statustext(self, text: str, severity: int = Severity.INFO) -> None:
         """Queue an event text (rate-limited; long texts are chunked)."""
         self.post(lambda: self._queue_text(text, int(severity)))
@@ -286,6 +293,11 @@ class MavlinkBridge:
             if snapshot is not None:
                 self._send(encode_force(self.m, snapshot, self._time_usec()))
         self.post(send)
+
+    def send_message(self, msg: Any) -> None:
+        """Send any message of our dialect from the I/O thread (dropped while the system id is
+        still being learned)."""
+        self.post(lambda: self._send(msg))
 
     def status(self) -> BridgeStatus:
         """Snapshot refreshed by the I/O thread on every loop."""
@@ -411,6 +423,9 @@ class MavlinkBridge:
         if lost is not None:
             self._queue_text(f"control released: {lost[0]}:{lost[1]} silent", Severity.NOTICE)
         self.mission.tick(now)
+        if self.mission.last_error and not self.mission.busy:
+            self._queue_text(self.mission.last_error, Severity.WARNING)
+            self.mission.last_error = ""
         self.requester.tick(now)
         if now >= self._next_heartbeat:
             self._next_heartbeat = max(self._next_heartbeat + 1.0 / self.config.heartbeat_hz,

@@ -47,3 +47,87 @@ def test_loaded_rod_is_not_a_circular_arc():
     curvature = np.gradient(np.arctan2(np.gradient(sol.points_base_m[:, 0]),
                                        np.gradient(sol.points_base_m[:, 2])), sol.s_m)
     assert np.ptp(curvature[5:-5]) > 0.1 * abs(np.mean(curvature))
+
+
+def _cc_vs_rod(params, pretension_n, F):
+    from tests.estimation.cc_helpers import cc_equilibrium
+
+    psi = (math.radians(30), 0.0)
+    twin = RodTwin(params, pretension_n=pretension_n)
+    s0, s1 = twin.solve(psi), twin.solve(psi, F)
+    w, _, _ = cc_equilibrium(psi, np.asarray(F, dtype=float), params, pretension_n)
+    w0 = np.array([psi[0], 0.0])
+    angle_ratio = (w[0] - w0[0]) / (s1.tip_angle_rad - s0.tip_angle_rad)
+    pos_ratio = (np.linalg.norm(tip_position_uv(w, params) - tip_position_uv(w0, params))
+                 / np.linalg.norm(s1.tip_position_base_m - s0.tip_position_base_m))
+    return angle_ratio, pos_ratio
+
+
+def test_cc_tip_angle_change_is_within_a_few_percent_of_the_rod_but_position_is_not():
+    angle_ratio, pos_ratio = _cc_vs_rod(P, 5.0, (0.5, 0.0, -0.2))
+    assert angle_ratio == pytest.approx(1.0, abs=0.03)
+    assert pos_ratio < 0.3  # taut tendons: CC underestimates the tip displacement ≈4×
+
+
+def test_bare_backbone_cc_underestimates_tip_displacement_by_about_a_quarter():
+    bare = ArmParams(tendon_modulus_pa=1e3)  # tendons that carry (almost) nothing
+    angle_ratio, pos_ratio = _cc_vs_rod(bare, 0.0, (0.02, 0.0, 0.0))
+    assert angle_ratio == pytest.approx(1.0, abs=0.01)
+    assert pos_ratio == pytest.approx(0.75, abs=0.05)
+
+
+def test_3d_rod_reduces_to_the_planar_rod_for_in_plane_loads():
+    from estimation.twin import RodTwin3D
+
+    psi, F = (0.8, math.pi), (0.4, 0.0, 0.1)
+    a = RodTwin(P, pretension_n=5.0).solve(psi, F)
+    b = RodTwin3D(P, pretension_n=5.0).solve(psi, F)
+    assert b.R_base_tip == pytest.approx(a.R_base_tip, abs=1e-8)
+    assert b.tensions_n == pytest.approx(a.tensions_n, abs=1e-6)
+
+
+def _directional_ratio_on_3d_rod(theta_deg, F):
+    from estimation import ForceEstimator, ForceSample
+    from estimation.twin import RodTwin3D
+
+    twin = RodTwin3D(P, pretension_n=5.0)
+    psi = (math.radians(theta_deg), 0.0)
+    F = np.asarray(F, dtype=float)
+    sol = twin.solve(psi, F)
+    est = ForceEstimator.create("directional", P, pretension_n=5.0)
+    out = est.update(ForceSample.make(0.0, sol.R_base_tip, psi,
+                                      q_actuator_m=twin.actuator_commands(psi),
+                                      direction_base=F / np.linalg.norm(F)))
+    return float(out.force_base_n @ F / (F @ F))
+
+
+def test_out_of_plane_force_on_the_straight_3d_rod_is_estimated_like_an_in_plane_one():
+    assert _directional_ratio_on_3d_rod(0.0, (0.0, 0.3, 0.0)) == pytest.approx(1.0, abs=0.02)
+
+
+def test_bent_rod_twists_under_an_out_of_plane_force_which_cc_cannot_represent():
+    # A known limitation, kept visible: the single NiTi backbone is torsionally soft, the CC
+    # model has no twist, so CC-based estimates of out-of-plane forces at a bent pose are
+    # too large (≈1.9x at θ = 40°). In-plane forces are unaffected (see the validation).
+    assert _directional_ratio_on_3d_rod(40.0, (0.0, 0.3, 0.0)) > 1.5
+
+
+@pytest.mark.parametrize("name", ["directional", "observer"])
+@pytest.mark.parametrize("F", [(0.0, 0.3, 0.0), (0.2, 0.35, -0.1)])
+def test_reported_2sigma_covers_the_out_of_plane_error_the_cc_model_makes(name, F):
+    from estimation import ForceEstimator, ForceSample
+    from estimation.twin import RodTwin3D
+
+    twin = RodTwin3D(P, pretension_n=5.0)
+    psi = np.radians([40.0, 0.0])
+    F = np.asarray(F)
+    sol = twin.solve(psi, F)
+    est = ForceEstimator.create(name, P, pretension_n=5.0)
+    out = est.run([ForceSample.make(0.01 * i, sol.R_base_tip, psi,
+                                    q_actuator_m=twin.actuator_commands(psi),
+                                    tensions_n=sol.tensions_n,
+                                    direction_base=F / np.linalg.norm(F))
+                   for i in range(60)])[-1]
+    err = np.abs(out.force_base_n - F)
+    assert np.all(err <= 2.0 * out.sigma_n() + 1e-9)
+    assert np.linalg.norm(err) > 0.1  # the bias is real, not hidden
