@@ -12,10 +12,10 @@ the MAVLink work of an autopilot component (system 1, component 1):
 - parameters (``ParamServer``: PARAM_REQUEST_LIST / READ / SET);
 - position, home and Euler attitude (``TelemetryServer``: GLOBAL_POSITION_INT, HOME_POSITION,
   ATTITUDE), STATUSTEXT; armed state (``ActionServer``);
-- what the plugins lack, through MAVSDK's ``MavlinkDirectServer``: SET_MESSAGE_INTERVAL is
-  answered (COMMAND_ACK) and honoured for ATTITUDE_QUATERNION (``q`` in w, x, y, z order)
-  and MISSION_CURRENT (repeats in MAVSDK's own encoding: ``total``, ``mission_state``,
-  ``mission_id`` all 0);
+- what the plugins lack, through MAVSDK's ``MavlinkDirectServer``: SET_MESSAGE_INTERVAL (which
+  MAVSDK's TelemetryServer ACKs but does not act on) is honoured for ATTITUDE_QUATERNION (``q``
+  in w, x, y, z order) and MISSION_CURRENT (repeats in MAVSDK's own encoding: ``total``,
+  ``mission_state``, ``mission_id`` all 0);
   MAV_CMD_MISSION_START starts an automatic walk through the mission.
 
 Every link is added with forwarding on, so what the app (companion link) sends reaches the GCS
@@ -335,9 +335,10 @@ class MavsdkAutopilot:
     # --- the vehicle thread ---------------------------------------------------------------
     def _run(self) -> None:
         next_position = 0.0
-        next_attitude = 0.0
-        next_mission_current = 0.0
+        next_stream: dict[int, float] = {}
         next_step: float | None = None
+        publish = {MSG_ID_ATTITUDE_QUATERNION: self._publish_attitude,
+                   MSG_ID_MISSION_CURRENT: self._publish_mission_current}
         while not self._stop.is_set():
             now = time.monotonic()
             while True:
@@ -348,16 +349,16 @@ class MavsdkAutopilot:
             if now >= next_position:
                 next_position = now + self.position_period_s
                 self._publish_position()
-            interval = self.requested_intervals_s.get(MSG_ID_ATTITUDE_QUATERNION)
-            if interval is not None and now >= next_attitude:
-                next_attitude = now + interval
-                self._publish_attitude()
-            interval = self.requested_intervals_s.get(MSG_ID_MISSION_CURRENT)
-            if interval is not None and now >= next_mission_current:
-                next_mission_current = now + interval
-                self._publish_mission_current()
+            wake = [next_position, now + 0.02]
+            for msg_id, interval in self.requested_intervals_s.items():
+                if now >= next_stream.get(msg_id, 0.0):
+                    next_stream[msg_id] = now + interval
+                    publish[msg_id]()
+                wake.append(next_stream[msg_id])
             next_step = self._auto_step(now, next_step)
-            self._stop.wait(0.005)
+            if next_step is not None:
+                wake.append(next_step)
+            self._stop.wait(max(0.001, min(wake) - time.monotonic()))
 
     def _auto_step(self, now: float, next_step: float | None) -> float | None:
         with self._lock:
@@ -388,11 +389,12 @@ class MavsdkAutopilot:
         command = int(fields.get("command", 0))
         with self._lock:
             self._state.commands_seen.append((command, msg.system_id, msg.component_id))
-        result = MAV_RESULT_UNSUPPORTED
         if command == MAV_CMD_SET_MESSAGE_INTERVAL:
-            result = self._set_interval(int(fields.get("param1", 0)),
-                                        float(fields.get("param2", 0.0)))
-        elif command == MAV_CMD_MISSION_START:
+            # MAVSDK's TelemetryServer already answers it (ACCEPTED): only honour it here
+            self._set_interval(int(fields.get("param1", 0)), float(fields.get("param2", 0.0)))
+            return
+        result = MAV_RESULT_UNSUPPORTED
+        if command == MAV_CMD_MISSION_START:
             if self.current_seq is None:
                 result = MAV_RESULT_DENIED
             else:
@@ -403,15 +405,16 @@ class MavsdkAutopilot:
                                    "target_component": msg.component_id},
                    target=(msg.system_id, msg.component_id))
 
-    def _set_interval(self, msg_id: int, interval_us: float) -> int:
+    def _set_interval(self, msg_id: int, interval_us: float) -> None:
+        """MAV_CMD_SET_MESSAGE_INTERVAL semantics: −1 off, 0 default (10 Hz here), > 0 µs."""
         if msg_id not in STREAMABLE:
-            return MAV_RESULT_UNSUPPORTED  # the plugins stream the rest their own way
+            return  # the plugins publish the rest their own way
         with self._lock:
             if interval_us < 0:
                 self._state.intervals_s.pop(msg_id, None)
             else:
-                self._state.intervals_s[msg_id] = interval_us / 1e6 if interval_us > 0 else 0.1
-        return MAV_RESULT_ACCEPTED
+                self._state.intervals_s[msg_id] = max(interval_us / 1e6, 0.005) \
+                    if interval_us > 0 else 0.1
 
     def _send(self, name: str, fields: Mapping[str, Any],
               target: tuple[int, int] = (0, 0)) -> None:
