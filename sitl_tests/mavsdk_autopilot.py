@@ -141,7 +141,9 @@ class MavsdkAutopilot:
 
     ``companion``: MAVSDK URL of the link to the payload app; ``gcs``: further links (GCSs,
     observers). :meth:`start` connects and starts the vehicle thread; :meth:`stop` tears it all
-    down (also as a context manager).
+    down (also as a context manager). ``streams``: the message ids whose SET_MESSAGE_INTERVAL
+    requests are honoured (ATTITUDE_QUATERNION, MISSION_CURRENT); ``frozenset()`` gives the
+    behaviour of a bare MAVSDK autopilot, which ACKs such requests but streams nothing.
     """
 
     def __init__(
@@ -154,6 +156,7 @@ class MavsdkAutopilot:
         position_rate_hz: float = 2.0,
         nav_leg_s: float = 1.0,
         do_item_s: float = 0.2,
+        streams: frozenset[int] = STREAMABLE,
     ) -> None:
         self.companion_url = companion
         self.gcs_urls = tuple(gcs)
@@ -162,6 +165,7 @@ class MavsdkAutopilot:
         self.position_period_s = 1.0 / position_rate_hz
         self.nav_leg_s = nav_leg_s
         self.do_item_s = do_item_s
+        self.streams = streams & STREAMABLE
         self._lock = threading.Condition()
         self._state = _State()
         self._work: queue.Queue[MavlinkMessage] = queue.Queue()
@@ -407,8 +411,8 @@ class MavsdkAutopilot:
 
     def _set_interval(self, msg_id: int, interval_us: float) -> None:
         """MAV_CMD_SET_MESSAGE_INTERVAL semantics: −1 off, 0 default (10 Hz here), > 0 µs."""
-        if msg_id not in STREAMABLE:
-            return  # the plugins publish the rest their own way
+        if msg_id not in self.streams:
+            return  # the plugins publish the rest their own way (or, like bare MAVSDK, not)
         with self._lock:
             if interval_us < 0:
                 self._state.intervals_s.pop(msg_id, None)
