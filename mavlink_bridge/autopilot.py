@@ -4,6 +4,7 @@ re-download the mission. Pure protocol state; messages go out through ``send``."
 
 from __future__ import annotations
 
+import math
 from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -38,6 +39,22 @@ def attitude_sample(msg: Any, t_monotonic_s: float) -> AttitudeSample:
     return AttitudeSample(
         t_monotonic_s=t_monotonic_s,
         q_wxyz=(float(msg.q1), float(msg.q2), float(msg.q3), float(msg.q4)),
+        rates_body_rad_s=(float(msg.rollspeed), float(msg.pitchspeed), float(msg.yawspeed)),
+        time_boot_ms=int(msg.time_boot_ms),
+    )
+
+
+def attitude_sample_from_euler(msg: Any, t_monotonic_s: float) -> AttitudeSample:
+    """ATTITUDE (roll, pitch, yaw in rad; ZYX order; body FRD → local NED) as the same sample,
+    its quaternion in (w, x, y, z) order. For autopilots that stream no ATTITUDE_QUATERNION
+    (e.g. one built on MAVSDK's TelemetryServer)."""
+    cr, sr = math.cos(msg.roll / 2), math.sin(msg.roll / 2)
+    cp, sp = math.cos(msg.pitch / 2), math.sin(msg.pitch / 2)
+    cy, sy = math.cos(msg.yaw / 2), math.sin(msg.yaw / 2)
+    q_wxyz = (cr * cp * cy + sr * sp * sy, sr * cp * cy - cr * sp * sy,
+              cr * sp * cy + sr * cp * sy, cr * cp * sy - sr * sp * cy)
+    return AttitudeSample(
+        t_monotonic_s=t_monotonic_s, q_wxyz=q_wxyz,
         rates_body_rad_s=(float(msg.rollspeed), float(msg.pitchspeed), float(msg.yawspeed)),
         time_boot_ms=int(msg.time_boot_ms),
     )

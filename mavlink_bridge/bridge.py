@@ -43,6 +43,7 @@ from mavlink_bridge.api import (
 from mavlink_bridge.autopilot import (
     StreamRequester,
     attitude_sample,
+    attitude_sample_from_euler,
     autopilot_state,
     mission_current,
 )
@@ -79,6 +80,7 @@ log = logging.getLogger("mavlink_bridge")
 MSG_ID_MESSAGE_INTERVAL = 244
 TIMESTAMP_PERSIST_PERIOD_S = 10.0
 MAX_TICK_S = 0.05
+ATTITUDE_EULER_FALLBACK_S = 1.0  # use ATTITUDE once no ATTITUDE_QUATERNION came for this long
 
 
 class Severity(IntEnum):
@@ -231,6 +233,7 @@ class MavlinkBridge:
         self.requester = StreamRequester(self.m, self._send)
         self._autopilot_state: AutopilotState | None = None
         self._mission_current: MissionCurrent | None = None
+        self._last_quaternion_s = -math.inf
         self._mission_len: int | None = None
         self._next_heartbeat = 0.0
         self._next_ts_persist = 0.0
@@ -472,7 +475,13 @@ class MavlinkBridge:
         elif not self._from_autopilot(msg):
             return
         elif kind == "ATTITUDE_QUATERNION":
+            self._last_quaternion_s = now
             self._call(self.handler.on_attitude, attitude_sample(msg, now))
+        elif kind == "ATTITUDE":
+            # Euler angles only if no quaternions come (MAVSDK-based autopilots send ATTITUDE
+            # and ignore the ATTITUDE_QUATERNION stream request)
+            if now - self._last_quaternion_s > ATTITUDE_EULER_FALLBACK_S:
+                self._call(self.handler.on_attitude, attitude_sample_from_euler(msg, now))
         elif kind == "COMMAND_ACK":
             if msg.target_system in (0, self._system_id) and msg.target_component in (
                     0, self.config.component_id):
