@@ -10,8 +10,9 @@ the MAVLink work of an autopilot component (system 1, component 1):
   :meth:`MavsdkAutopilot.complete_current_item` advances it. MAVSDK steps through *every* item
   (DO items become "current" too, as on PX4), unlike ArduPilot which shows NAV items only;
 - parameters (``ParamServer``: PARAM_REQUEST_LIST / READ / SET);
-- position, home and Euler attitude (``TelemetryServer``: GLOBAL_POSITION_INT, HOME_POSITION,
-  ATTITUDE), STATUSTEXT; armed state (``ActionServer``);
+- position and home at ``position_rate_hz``, Euler attitude at ``euler_rate_hz``
+  (``TelemetryServer``: GLOBAL_POSITION_INT, HOME_POSITION, ATTITUDE), STATUSTEXT; armed
+  state (``ActionServer``);
 - what the plugins lack, through MAVSDK's ``MavlinkDirectServer``: SET_MESSAGE_INTERVAL (which
   MAVSDK's TelemetryServer ACKs but does not act on) is honoured for ATTITUDE_QUATERNION (``q``
   in w, x, y, z order) and MISSION_CURRENT (repeats in MAVSDK's own encoding: ``total``,
@@ -154,6 +155,7 @@ class MavsdkAutopilot:
         params: Mapping[str, float | int] | None = None,
         hover: Hover | None = None,
         position_rate_hz: float = 2.0,
+        euler_rate_hz: float = 20.0,
         nav_leg_s: float = 1.0,
         do_item_s: float = 0.2,
         streams: frozenset[int] = STREAMABLE,
@@ -163,6 +165,7 @@ class MavsdkAutopilot:
         self.params = dict(DEFAULT_PARAMS if params is None else params)
         self.hover = hover or Hover()
         self.position_period_s = 1.0 / position_rate_hz
+        self.euler_period_s = 1.0 / euler_rate_hz
         self.nav_leg_s = nav_leg_s
         self.do_item_s = do_item_s
         self.streams = streams & STREAMABLE
@@ -338,7 +341,7 @@ class MavsdkAutopilot:
 
     # --- the vehicle thread ---------------------------------------------------------------
     def _run(self) -> None:
-        next_position = 0.0
+        next_position = next_euler = 0.0
         next_stream: dict[int, float] = {}
         next_step: float | None = None
         publish = {MSG_ID_ATTITUDE_QUATERNION: self._publish_attitude,
@@ -353,7 +356,10 @@ class MavsdkAutopilot:
             if now >= next_position:
                 next_position = now + self.position_period_s
                 self._publish_position()
-            wake = [next_position, now + 0.02]
+            if now >= next_euler:
+                next_euler = now + self.euler_period_s
+                self._publish_euler()
+            wake = [next_position, next_euler, now + 0.02]
             for msg_id, interval in self.requested_intervals_s.items():
                 if now >= next_stream.get(msg_id, 0.0):
                     next_stream[msg_id] = now + interval
@@ -461,6 +467,16 @@ class MavsdkAutopilot:
                 VelocityNed(0.0, 0.0, 0.0), Heading(math.degrees(h.yaw_rad) % 360.0))
             tel.publish_home(Position(h.latitude_deg, h.longitude_deg,
                                       h.absolute_altitude_m - h.relative_altitude_m, 0.0))
+        except Exception:  # MAVSDK refusing one publish must not end the vehicle thread
+            return
+
+    def _publish_euler(self) -> None:
+        """ATTITUDE through TelemetryServer (all a bare MAVSDK autopilot sends of attitude)."""
+        h = self.hover
+        tel = self._plugins.get("telemetry")
+        if tel is None:
+            return
+        try:
             tel.publish_attitude(
                 EulerAngle(math.degrees(h.roll_rad), math.degrees(h.pitch_rad),
                            math.degrees(h.yaw_rad), self._time_boot_ms() * 1000),

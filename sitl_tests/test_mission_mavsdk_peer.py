@@ -15,7 +15,9 @@ import subprocess
 import sys
 import time
 from collections.abc import Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 import pytest
@@ -28,7 +30,7 @@ try:
     from mavsdk import ComponentType, Configuration, Mavsdk
     from mavsdk.plugins.mission_raw import MissionItem, MissionRaw
 
-    from sitl_tests.mavsdk_autopilot import MavsdkAutopilot
+    from sitl_tests.mavsdk_autopilot import STREAMABLE, MavsdkAutopilot
 except Exception as exc:  # the native library missing raises at import time
     pytest.skip(f"mavsdk cannot be imported ({type(exc).__name__}: {exc})",
                 allow_module_level=True)
@@ -91,9 +93,10 @@ class Rig:
                 f"mission traffic: {mission[-40:]}")
 
 
-@pytest.fixture(scope="module")
-def rig(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Rig]:
-    tmp = tmp_path_factory.mktemp("mavsdk_peer")
+@contextmanager
+def running_rig(tmp: Path, streams: frozenset[int] = STREAMABLE) -> Iterator[Rig]:
+    """The MAVSDK autopilot with the mission on it, a MAVSDK ground station, the observer, and
+    the app started from a config pointed at the autopilot (ready: "Arm ready" seen)."""
     observer_conn = mavutil.mavlink_connection(
         "udpin:127.0.0.1:0", source_system=GCS_IDS[0], source_component=GCS_IDS[1],
         dialect="ardupilotmega")
@@ -101,7 +104,7 @@ def rig(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Rig]:
     app_port, ground_port = free_udp_port(), free_udp_port()
     peer = MavsdkAutopilot(f"udpout://127.0.0.1:{app_port}",
                            [f"udpin://127.0.0.1:{ground_port}",
-                            f"udpout://127.0.0.1:{observer_port}"])
+                            f"udpout://127.0.0.1:{observer_port}"], streams=streams)
     try:
         peer.start()
     except Exception as exc:  # libcmavsdk failing to start is an environment problem
@@ -146,6 +149,12 @@ def rig(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Rig]:
         observer_conn.close()
 
 
+@pytest.fixture(scope="module")
+def rig(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Rig]:
+    with running_rig(tmp_path_factory.mktemp("mavsdk_peer")) as r:
+        yield r
+
+
 def upload_from_mavsdk_ground_station(ground: Mavsdk, plan: list[tuple[float, ...]] = PLAN
                                       ) -> None:
     system = ground.first_autopilot(5.0)
@@ -155,6 +164,19 @@ def upload_from_mavsdk_ground_station(ground: Mavsdk, plan: list[tuple[float, ..
                          y=int(8.5456e7), z=z, mission_type=0)
              for i, (c, p1, p2, p3, p4, z) in enumerate(plan)]
     MissionRaw(system).upload_mission(items)
+
+
+def test_a_bare_mavsdk_autopilot_streams_no_quaternion_yet_the_app_gets_ready(
+        tmp_path: Path) -> None:
+    # runs first, before the module's rig exists: one app at a time
+    with running_rig(tmp_path, streams=frozenset()) as bare:  # ready = tared, with attitude
+        obs = bare.observer
+        assert mav.MAVLINK_MSG_ID_ATTITUDE_QUATERNION not in bare.peer.requested_intervals_s
+        obs.pump(1.0)
+        kinds = {m.get_type() for m in obs.seen if m.get_srcComponent() == 1}
+        assert "ATTITUDE" in kinds and "ATTITUDE_QUATERNION" not in kinds
+        assert any(f"Mission: {len(PLAN)} items downloaded" in m.text
+                   for m in bare.app_texts())
 
 
 def test_the_app_downloads_the_mission_a_mavsdk_ground_station_uploaded(rig: Rig) -> None:
