@@ -40,8 +40,9 @@ _F = TypeVar("_F", bound=Callable[..., Any])
 
 
 def _delivers_events(method: _F) -> _F:
-    """Run the listeners for the events a public method produced once it has returned, with
-    no controller lock held: a listener may take the app's locks or call back into us."""
+    """Run the listeners for pending events once the method has returned, with no controller
+    lock held. Only :meth:`ArmController.tick` delivers: commands never call a listener in the
+    commanding thread (it may hold the app's own locks)."""
 
     @functools.wraps(method)
     def wrapper(self: ArmController, *args: Any, **kwargs: Any) -> Any:
@@ -238,7 +239,6 @@ class ArmController:
         bus.add_fault_listener(self._on_bus_fault)
 
     # -- lifecycle --------------------------------------------------------------------------
-    @_delivers_events
     def open(self) -> None:
         """Start the bus if needed and hold the servos where they are."""
         with self._lock:
@@ -304,8 +304,9 @@ class ArmController:
 
     # -- listeners --------------------------------------------------------------------------
     def add_fault_listener(self, callback: Callable[[ServoFault], None]) -> None:
-        """``callback(fault)`` for every servo fault event, called from the thread of the tick
-        or command that saw it, after it returns, with no controller or bus lock held."""
+        """``callback(fault)`` for every servo fault event, called at the end of the next
+        :meth:`tick` (the controller thread in thread mode), with no controller or bus lock
+        held; never from inside a command method."""
         self._fault_listeners.append(callback)
 
     def add_motion_listener(self, callback: Callable[[MotionStatus], None]) -> None:
@@ -342,7 +343,6 @@ class ArmController:
             self._pending_faults.append(fault)
 
     # -- commands ---------------------------------------------------------------------------
-    @_delivers_events
     def set_configuration(self, theta_rad: float, delta_rad: float,
                           duration_s: float = 0.0, *, kind: str = "configuration") -> MotionStatus:
         """Move to (θ, δ) in at least ``duration_s`` (stretched to respect tendon speed)."""
@@ -369,7 +369,6 @@ class ArmController:
             self._last_motion = status
             return status
 
-    @_delivers_events
     def set_tip_position(self, p_base_m: ArrayLike, duration_s: float = 0.0) -> MotionStatus:
         """Move the tip to ``p_base_m`` (m, base frame) via the configuration that reaches it."""
         from arm.kinematics import configuration_from_tip_position
@@ -383,7 +382,6 @@ class ArmController:
         return self.set_configuration(float(psi[0]), float(psi[1]), duration_s,
                                       kind="tip_position")
 
-    @_delivers_events
     def hold(self) -> MotionStatus | None:
         """Stop where the arm is now (cancels a running motion); from limp: torque on, hold the
         present pulley positions. Returns the cancelled motion, if any."""
@@ -406,7 +404,6 @@ class ArmController:
             delta = float(self._commanded_psi[1])
         return self.set_configuration(0.0, delta, duration, kind="stow")
 
-    @_delivers_events
     def limp(self) -> list[ServoFault]:
         """Torque off every servo (the arm goes slack). Works from any state."""
         with self._lock:
@@ -416,7 +413,6 @@ class ArmController:
             self._hold_ticks = None
             return faults
 
-    @_delivers_events
     def reboot_servo(self, servo_id: int) -> None:
         """REBOOT one servo (clears its hardware error) and hold the arm where it is."""
         with self._lock:

@@ -233,6 +233,8 @@ def test_a_new_command_supersedes_the_running_one(controller: ArmController) -> 
     controller.add_motion_listener(finished.append)
     run(controller, 0.2)
     second = controller.set_configuration(math.radians(10), 1.0, 0.3)
+    assert finished == []  # listeners never run inside the commanding call
+    controller.tick()
     assert [(m.motion_id, m.state) for m in finished] == [(first.motion_id,
                                                             MotionState.CANCELLED)]
     assert run_until_done(controller, second).state is MotionState.DONE
