@@ -540,6 +540,8 @@ class DynamixelBus(ServoBus):
             self._deliver_faults()
 
     def _read_cycle(self, now_s: float | None) -> BusReading:
+        if self._sync_read is None:
+            raise ServoBusError("servo bus is not started: call start() first")
         with self._lock:
             now = time.monotonic() if now_s is None else now_s
             faults: list[ServoFault] = []

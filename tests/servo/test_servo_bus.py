@@ -13,6 +13,7 @@ from arm.servo_bus import (
     BusConfig,
     DynamixelBus,
     FaultKind,
+    ServoBusError,
     ServoFault,
     ServoHardwareError,
     ServoModelError,
@@ -268,3 +269,11 @@ def test_a_bad_servos_section_names_the_key(section: dict[str, object], message:
 def test_the_emulated_driver_allows_scheduling_slack_in_its_timeouts() -> None:
     _driver, config = bus_config_from_mapping({"driver": "emulated"})
     assert config.latency_timer_ms == 40.0
+
+
+def test_cyclic_io_before_start_says_to_start_first(emulator: ServoEmulator) -> None:
+    bus = DynamixelBus(make_config(emulator.port_path))
+    with pytest.raises(ServoBusError, match="start"):
+        bus.read()
+    with pytest.raises(ServoBusError, match="start"):
+        bus.write_goal_positions({1: 2048})
