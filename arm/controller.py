@@ -606,8 +606,8 @@ class ArmController:
                 for servo_id in ids:
                     if servo_id in fresh.servos:
                         self._goal_ticks[servo_id] = fresh.servos[servo_id].position_ticks
-            if self._hold_ticks is not None:
-                self._hold_ticks = None  # hold the commanded configuration instead
+            # A hold keeps its ticks (the bus keeps multi-turn positions continuous across a
+            # reboot): the recovered servo is brought back to them, nothing else moves.
 
     def _goal_for_tick(self, now: float) -> dict[int, int] | None:
         if self._mode is Mode.LIMP:
