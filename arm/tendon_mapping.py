@@ -14,11 +14,9 @@ its servo with ``direction·T·r`` (fraction of stall torque).
 
 from __future__ import annotations
 
-import contextlib
 import json
 import math
 import os
-import tempfile
 import time
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
@@ -28,6 +26,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from arm.atomic_file import atomic_write_text
 from arm.dynamixel import control_table as ct
 from arm.errors import InvalidParameterError
 from arm.params import ArmParams
@@ -295,23 +294,7 @@ def save_calibration(path: str | os.PathLike[str], mapping: TendonMapping,
         doc["pretension_n"] = result.pretension_n
         doc["pretension_ticks"] = list(result.pretension_ticks)
         doc["taut_ticks"] = list(result.taut_ticks)
-    fd, tmp = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".tmp", dir=target.parent)
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as fh:
-            json.dump(doc, fh, indent=2)
-            fh.write("\n")
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, target)
-    except BaseException:
-        with contextlib.suppress(OSError):
-            os.unlink(tmp)
-        raise
-    dir_fd = os.open(target.parent, os.O_RDONLY)
-    try:
-        os.fsync(dir_fd)
-    finally:
-        os.close(dir_fd)
+    atomic_write_text(target, json.dumps(doc, indent=2) + "\n")
 
 
 def load_calibration(path: str | os.PathLike[str], mapping: TendonMapping) -> TendonMapping:

@@ -20,12 +20,10 @@ atomically (temp file, fsync, rename) and reload with validation.
 
 from __future__ import annotations
 
-import contextlib
 import datetime as _dt
 import json
 import math
 import os
-import tempfile
 import time
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
@@ -37,6 +35,7 @@ from numpy.typing import ArrayLike
 from scipy.optimize import least_squares
 from scipy.spatial.transform import Rotation
 
+from arm.atomic_file import atomic_write_text
 from estimation.frames import (
     AttitudeBuffer,
     FloatArray,
@@ -161,26 +160,7 @@ class FrameCalibration:
 
 def save_calibration(cal: FrameCalibration, path: str | os.PathLike[str]) -> None:
     """Write JSON atomically: temp file in the same directory, fsync, rename, fsync the dir."""
-    p = Path(path)
-    p.parent.mkdir(parents=True, exist_ok=True)
-    text = json.dumps(cal.to_dict(), indent=2) + "\n"
-    fd, tmp = tempfile.mkstemp(prefix=f".{p.name}.", suffix=".tmp", dir=p.parent)
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as fh:
-            fh.write(text)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, p)
-    except BaseException:
-        with contextlib.suppress(OSError):
-            os.unlink(tmp)
-        raise
-    with contextlib.suppress(OSError):
-        dfd = os.open(p.parent, os.O_RDONLY)
-        try:
-            os.fsync(dfd)
-        finally:
-            os.close(dfd)
+    atomic_write_text(path, json.dumps(cal.to_dict(), indent=2) + "\n")
 
 
 def load_calibration(path: str | os.PathLike[str]) -> FrameCalibration:

@@ -10,14 +10,14 @@ from __future__ import annotations
 
 import json
 import math
-import os
 import struct
-import tempfile
 from collections.abc import Mapping
 from dataclasses import dataclass
 from enum import IntEnum
 from pathlib import Path
 from typing import Any
+
+from arm.atomic_file import atomic_write_text
 
 PARAM_ID_LEN = 16
 PARAM_FILE_FORMAT = 1
@@ -273,20 +273,5 @@ def read_param_file(path: Path) -> dict[str, float]:
 
 def write_param_file(path: Path, values: Mapping[str, float]) -> None:
     """Atomic replace: temp file in the same directory, fsync, rename, fsync the directory."""
-    path.parent.mkdir(parents=True, exist_ok=True)
     text = json.dumps({"format": PARAM_FILE_FORMAT, "params": dict(values)}, indent=1)
-    fd, tmp_name = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as tmp:
-            tmp.write(text + "\n")
-            tmp.flush()
-            os.fsync(tmp.fileno())
-        os.replace(tmp_name, path)
-    except BaseException:
-        Path(tmp_name).unlink(missing_ok=True)
-        raise
-    dir_fd = os.open(path.parent, os.O_RDONLY)
-    try:
-        os.fsync(dir_fd)
-    finally:
-        os.close(dir_fd)
+    atomic_write_text(path, text + "\n")

@@ -14,15 +14,15 @@ reason NOT_AUTHORIZED, nothing more).
 from __future__ import annotations
 
 import hashlib
-import os
 import struct
-import tempfile
 import time
 import types
 from collections.abc import Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
+
+from arm.atomic_file import atomic_write_bytes
 
 KEY_LEN = 32
 SIGNING_EPOCH_UNIX_S = 1420070400  # 2015-01-01T00:00:00Z
@@ -65,17 +65,7 @@ def read_timestamp(path: Path) -> int:
 
 
 def write_timestamp(path: Path, timestamp: int) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(struct.pack("<Q", timestamp))
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    atomic_write_bytes(path, struct.pack("<Q", timestamp))
 
 
 @dataclass(frozen=True, slots=True)
