@@ -76,11 +76,23 @@ def arc_z(theta: Any, ns: Any) -> Any:
     return sinc(theta, ns)
 
 
+# Taylor coefficients in powers of θ²: a'(θ) = Σ A_PRIME[k] θ^(2k), b'(θ) = θ·Σ B_PRIME[k] θ^(2k).
+A_PRIME = (0.5, -1.0 / 8.0, 1.0 / 144.0, -1.0 / 5760.0, 1.0 / 403200.0)
+B_PRIME = (-1.0 / 3.0, 1.0 / 30.0, -1.0 / 840.0, 1.0 / 45360.0)
+
+
+def _poly(coefficients: tuple[float, ...], x: Any) -> Any:
+    """Σ c_k x^k by Horner's rule."""
+    acc = coefficients[-1]
+    for c in reversed(coefficients[:-1]):
+        acc = c + x * acc
+    return acc
+
+
 def arc_x_prime(theta: Any, ns: Any) -> Any:
     """a'(θ) = (θ sin θ + cos θ − 1)/θ² = ½ − θ²/8 + θ⁴/144 − θ⁶/5760 + θ⁸/403200 − …"""
     small = ns.small(theta, DERIVATIVE_SERIES_BELOW)
-    t2 = theta * theta
-    series = 0.5 + t2 * (-1.0 / 8.0 + t2 * (1.0 / 144.0 + t2 * (-1.0 / 5760.0 + t2 / 403200.0)))
+    series = _poly(A_PRIME, theta * theta)
     t = ns.where(small, 1.0, theta)
     direct = (t * ns.sin(t) - one_minus_cos(t, ns)) / (t * t)
     return ns.where(small, series, direct)
@@ -89,8 +101,7 @@ def arc_x_prime(theta: Any, ns: Any) -> Any:
 def arc_z_prime(theta: Any, ns: Any) -> Any:
     """b'(θ) = (θ cos θ − sin θ)/θ² = −θ/3 + θ³/30 − θ⁵/840 + θ⁷/45360 − …"""
     small = ns.small(theta, DERIVATIVE_SERIES_BELOW)
-    t2 = theta * theta
-    series = theta * (-1.0 / 3.0 + t2 * (1.0 / 30.0 + t2 * (-1.0 / 840.0 + t2 / 45360.0)))
+    series = theta * _poly(B_PRIME, theta * theta)
     t = ns.where(small, 1.0, theta)
     direct = (t * ns.cos(t) - ns.sin(t)) / (t * t)
     return ns.where(small, series, direct)
@@ -100,3 +111,29 @@ def arc_x_over_theta(theta: Any, ns: Any) -> Any:
     """a(θ)/θ = (1 − cos θ)/θ² = ½·sinc²(θ/2)."""
     s = sinc(0.5 * theta, ns)
     return 0.5 * s * s
+
+
+def scalar_terms(theta: float) -> tuple[float, float, float, float, float]:
+    """``(1 − cos θ, a, b, a', b')`` for one float θ ≥ 0 in one pass: the same forms as the
+    functions above, fused for the real-time path (one sin/cos of θ and of θ/2)."""
+    half = 0.5 * theta
+    sin_half = math.sin(half)
+    sin_t = math.sin(theta)
+    v = 2.0 * sin_half * sin_half
+    if theta < SINC_SERIES_BELOW:
+        t2 = theta * theta
+        b = 1.0 - t2 / 6.0 + t2 * t2 / 120.0
+        h2 = half * half
+        sinc_half = 1.0 - h2 / 6.0 + h2 * h2 / 120.0
+    else:
+        b = sin_t / theta
+        sinc_half = sin_half / half
+    if theta < DERIVATIVE_SERIES_BELOW:
+        t2 = theta * theta
+        a_prime = _poly(A_PRIME, t2)
+        b_prime = theta * _poly(B_PRIME, t2)
+    else:
+        t2 = theta * theta
+        a_prime = (theta * sin_t - v) / t2
+        b_prime = (theta * math.cos(theta) - sin_t) / t2
+    return v, sin_half * sinc_half, b, a_prime, b_prime

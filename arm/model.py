@@ -7,6 +7,7 @@ stays a few microseconds. Each array equals the corresponding public function's 
 
 from __future__ import annotations
 
+import math
 from typing import Any, NamedTuple
 
 import numpy as np
@@ -48,20 +49,17 @@ def evaluate(psi: Any, params: ArmParams = DEFAULT_PARAMS) -> ModelTerms:
             jacobian_v(psi, params),
             configuration_stiffness(psi, params),
         )
-    ns = cv.SCALAR
-    c, s = ns.cos(delta), ns.sin(delta)
+    c, s = math.cos(delta), math.sin(delta)
     length = params.length_m
-    la = length * cv.arc_x(theta, ns)
+    v, a, b, a_prime, b_prime = cv.scalar_terms(theta)
+    la = length * a
     cos_i, sin_i = _tendon_trig(delta, params)
     flat = np.array(
         [
             *_transform_entries(
-                c, s, ns.sin(theta), ns.cos(theta), cv.one_minus_cos(theta, ns), la,
-                length * cv.arc_z(theta, ns),
+                c, s, math.sin(theta), math.cos(theta), v, la, length * b,
             ),
-            *_jv_entries(
-                c, s, la, length * cv.arc_x_prime(theta, ns), length * cv.arc_z_prime(theta, ns)
-            ),
+            *_jv_entries(c, s, la, length * a_prime, length * b_prime),
             *_passive_entries(theta, cos_i, sin_i, params),
             *_jq_entries(theta, cos_i, sin_i, params.pitch_radius_m),
         ]

@@ -184,7 +184,7 @@ def test_batch_stiffness_equals_per_sample():
 
 
 def test_evaluate_equals_the_public_functions():
-    for psi in ([0.0, 0.0], [0.3, 2.0], [1.5, -0.7]):
+    for psi in ([0.0, 0.0], [1e-9, 0.4], [5e-4, 1.0], [0.03, -2.0], [0.3, 2.0], [1.5, -0.7]):
         m = evaluate(psi, P)
         np.testing.assert_allclose(m.T_base_tip, kin.tip_transform(psi, P), atol=1e-16)
         np.testing.assert_allclose(m.J_q, kin.jacobian_q(psi, P), atol=1e-16)
