@@ -39,7 +39,8 @@ from payload_app.mock_autopilot import MockAutopilot
 from payload_app.runtime import PayloadService
 
 CLK_TCK = os.sysconf("SC_CLK_TCK")
-APP_THREADS = ("imu-loop", "supervisor", "arm-controller", "mavlink-io", "servo-faults")
+APP_THREADS = ("imu-loop", "supervisor", "arm-controller", "mavlink-io", "servo-faults",
+               "log-writer")
 
 
 def thread_cpu_s() -> dict[str, float]:

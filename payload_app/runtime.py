@@ -31,6 +31,7 @@ import dataclasses
 import io
 import logging
 import math
+import queue
 import threading
 import time
 from collections import deque
@@ -346,6 +347,10 @@ class PayloadService(PayloadHandlerBase):
         self._failsafe_action: str | None = None
         self._servo_fault: str | None = None
         self.imu_samples = 0
+        self._log_queue: queue.Queue[tuple[ForceSample, EstimateState, PerchState] | None] = \
+            queue.Queue(maxsize=4096)
+        self._writer_thread: threading.Thread | None = None
+        self.log_rows_dropped = 0
         self._next_sim = 0.0
         self._next_mission_check = 0.0
         self.estimates = 0
@@ -495,7 +500,22 @@ class PayloadService(PayloadHandlerBase):
         except Exception as exc:
             raise StartupError(f"mavlink: cannot open {m.connection}: {exc}") from None
 
+    def _log_writer(self) -> None:
+        """Formats and writes sample-log rows off the IMU loop (which only enqueues them)."""
+        n = self.cfg.arm.n_tendons
+        while True:
+            item = self._log_queue.get()
+            if item is None:
+                return
+            fs, state, perch_state = item
+            if self._samples_log is not None:
+                with contextlib.suppress(Exception):
+                    self._samples_log.write(_csv_line(sample_log_row(fs, state, perch_state, n)))
+
     def _start_loops(self) -> None:
+        w = threading.Thread(target=self._log_writer, name="log-writer", daemon=True)
+        w.start()
+        self._writer_thread = w
         for name, target in (("imu-loop", self._imu_loop), ("supervisor", self._supervisor_loop)):
             t = threading.Thread(target=target, name=name, daemon=True)
             t.start()
@@ -519,6 +539,10 @@ class PayloadService(PayloadHandlerBase):
         self._stop.set()
         for t in self._threads:
             t.join(timeout=3.0)
+        if self._writer_thread is not None:
+            with contextlib.suppress(Exception):
+                self._log_queue.put(None, timeout=1.0)
+            self._writer_thread.join(timeout=3.0)
         if self.controller is not None:
             stow = self.cfg.failsafe.shutdown_action == "stow"
             with contextlib.suppress(Exception):
@@ -627,9 +651,10 @@ class PayloadService(PayloadHandlerBase):
         if fs is not None and not snap.motion_active and self.perch.state is PerchState.IDLE:
             self._tare_samples.append(fs)
         if fs is not None and self._samples_log is not None:
-            with contextlib.suppress(Exception):
-                self._samples_log.write(_csv_line(sample_log_row(
-                    fs, state, self.perch.state, self.cfg.arm.n_tendons)))
+            try:
+                self._log_queue.put_nowait((fs, state, self.perch.state))
+            except queue.Full:
+                self.log_rows_dropped += 1
         if self.latency_probe is not None:
             self.latency_probe(sample.t_host_s)
 
