@@ -90,8 +90,13 @@ class CommandIn:
         sender = (msg.get_srcSystem(), msg.get_srcComponent())
         target = (msg.target_system, msg.target_component)
         if msg.get_type() == "COMMAND_INT":
-            params = (msg.param1, msg.param2, msg.param3, msg.param4,
-                      float(msg.x), float(msg.y), msg.z)
+            if msg.command == CMD_ARM_SET_TIP_POSITION:
+                # positional: the tip position travels in x, y (int32 mm) and z (float mm),
+                # as MAVLink puts positions in COMMAND_INT; p4 is still the move time
+                params = (float(msg.x), float(msg.y), msg.z, msg.param4, 0.0, 0.0, 0.0)
+            else:
+                params = (msg.param1, msg.param2, msg.param3, msg.param4,
+                          float(msg.x), float(msg.y), msg.z)
             return cls(sender, target, msg.command, params, 0, True)
         params = (msg.param1, msg.param2, msg.param3, msg.param4,
                   msg.param5, msg.param6, msg.param7)
@@ -366,14 +371,15 @@ class CommandProcessor:
         self._ack(cmd, result, rec.progress, rec.reason)
 
     def handle_cancel(self, msg: Any, now_s: float) -> None:
-        """COMMAND_CANCEL: stop a running action with that command id (no ACK for the cancel
-        itself; the action ends with ACK CANCELLED)."""
+        """COMMAND_CANCEL: stop a running action with that command id, started by the same
+        commander (no ACK for the cancel itself; the action ends with ACK CANCELLED)."""
         target = (msg.target_system, msg.target_component)
         if not self.addressed_to_us(target, msg.command) or not self._authorized(msg):
             return
+        sender = (msg.get_srcSystem(), msg.get_srcComponent())
         for rec in list(self._recent.values()):
             action = rec.action
-            if (action is None or rec.cmd.command != msg.command
+            if (action is None or rec.cmd.command != msg.command or action.sender != sender
                     or rec.result is not CommandResult.IN_PROGRESS or action.finished):
                 continue
             try:

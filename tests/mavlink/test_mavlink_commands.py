@@ -110,6 +110,13 @@ def test_command_int_is_handled_like_command_long(bridge, gcs, handler) -> None:
     assert handler.commands == [SetConfigurationRequest(20.0, -30.0, 1.5)]
 
 
+def test_command_int_tip_position_travels_in_x_y_z(bridge, gcs, handler) -> None:
+    gcs.send(m.MAVLink_command_int_message(1, 191, 0, 31011, 0, 0, 0, 0, 0, 2.5, 40, -30,
+                                           180.0))
+    assert gcs.wait_type("COMMAND_ACK").result == CommandResult.ACCEPTED
+    assert handler.commands == [SetTipPositionRequest(40.0, -30.0, 180.0, 2.5)]
+
+
 def test_retransmitted_command_is_reacked_not_executed_twice(bridge, gcs, handler) -> None:
     gcs.command_long(31013, confirmation=0)
     gcs.command_long(31013, confirmation=1)
@@ -142,6 +149,19 @@ def test_out_of_range_theta_is_denied_and_explained(bridge, gcs, handler) -> Non
     assert (ack.result, ack.result_param2) == (CommandResult.DENIED, DenyReason.THETA_RANGE)
     text = gcs.wait_type("STATUSTEXT")
     assert "theta" in text.text and handler.commands == []
+
+
+def test_theta_limit_follows_arm_theta_max_but_never_exceeds_the_arm_model(
+        bridge, gcs, handler) -> None:
+    gcs.send(m.MAVLink_param_set_message(1, 191, b"ARM_THETA_MAX", 60.0, 9))
+    gcs.wait_type("PARAM_VALUE")
+    gcs.command_long(31010, 70, 0, 2)
+    assert gcs.wait_type("COMMAND_ACK").result_param2 == DenyReason.THETA_RANGE
+    gcs.send(m.MAVLink_param_set_message(1, 191, b"ARM_THETA_MAX", 120.0, 9))
+    gcs.wait_type("PARAM_VALUE")
+    gcs.command_long(31010, 100, 0, 2)  # the arm model (ArmParams) says 90°
+    assert gcs.wait_type("COMMAND_ACK").result_param2 == DenyReason.THETA_RANGE
+    assert handler.commands == []
 
 
 def test_long_action_reports_in_progress_then_final(bridge, gcs, handler) -> None:
@@ -270,3 +290,12 @@ def test_lock_is_released_when_its_holder_goes_silent(gcs, handler, tmp_path) ->
         assert gcs.wait_type("COMMAND_ACK").result == CommandResult.ACCEPTED
     finally:
         b.stop()
+
+
+def test_cancel_from_another_commander_does_not_stop_the_action(bridge, gcs, handler) -> None:
+    handler.outcome = CommandOutcome.in_progress(0)
+    gcs.command_long(31010, 10, 0, 5)
+    gcs.wait_type("COMMAND_ACK")
+    as_sender(gcs, 254).send(m.MAVLink_command_cancel_message(1, 191, 31010))
+    assert acks(gcs, 31010, 0.3) == []
+    assert handler.cancelled == [] and not handler.actions[0].finished
