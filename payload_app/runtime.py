@@ -45,7 +45,8 @@ from numpy.typing import NDArray
 
 from arm.controller import ArmController, ControllerSnapshot, DriveFaultError, Mode, MotionState
 from arm.errors import ArmError, OutOfWorkspaceError, UnreachableError
-from arm.servo_bus import ServoBusError, open_servo_bus
+from arm.servo_bus import BusConfig, DynamixelBus, OpenedBus, ServoBusError, open_servo_bus
+from arm.servo_emulator import start_emulated_bus
 from arm.tendon_mapping import TendonMapping
 from estimation.calibration import FrameCalibration
 from estimation.estimators import ForceEstimate, ForceEstimator, ForceSample
@@ -181,6 +182,11 @@ def config_values_for_params(cfg: Config) -> dict[str, Any]:
     for section, values in effective_mapping(cfg).items():
         for key, value in values.items():
             out[f"{section}.{key}"] = value
+    m = cfg.mavlink  # the TEL_* parameters' keys in the bridge's table
+    out["mavlink.telemetry.force_hz"] = m.force_rate_hz
+    out["mavlink.telemetry.angles_hz"] = m.angles_rate_hz
+    out["mavlink.telemetry.state_hz"] = m.state_rate_hz
+    out["mavlink.telemetry.status_hz"] = m.status_rate_hz
     return out
 
 
@@ -417,18 +423,26 @@ class PayloadService(PayloadHandlerBase):
             self.sim = SimWorld(self.cfg.arm, self.mapping, self.cfg.sim, self.calibration,
                                 attitude=self._attitude_for_sim or self.latest_attitude)
             plant = self.sim.plant
-        # The emulator is a user-space thread: on a loaded machine it answers late now and
-        # then, so an emulated servo only counts as lost after about a second of missed cycles.
-        extra: dict[str, Any] = ({"drop_after_failures": max(10, round(s.control_rate_hz))}
+        # The emulator is a user-space thread (and runs the plant's equilibrium solve): on a
+        # loaded machine it answers late now and then, so emulated servos get a longer packet
+        # timeout and only count as lost after about a second of missed cycles.
+        extra: dict[str, Any] = ({"drop_after_failures": max(10, round(s.control_rate_hz)),
+                                  "latency_timer_ms": 50.0}
                                  if s.driver == "emulated" else {})
         # Servos that are still powering up (or an emulator thread not yet scheduled) may miss
         # the first PINGs: try the whole bus bring-up a few times before giving up.
         attempts = 3
         for attempt in range(1, attempts + 1):
             try:
-                self._opened_bus = open_servo_bus(s.driver, ids=tuple(s.ids), baud=(
-                    1_000_000 if s.driver == "emulated" else s.baud), port=s.port, plant=plant,
-                    **extra)
+                if s.driver == "emulated":
+                    # the plant follows the pulleys at the control rate (not every 5 ms)
+                    emulator, path = start_emulated_bus(tuple(s.ids), 1_000_000, plant,
+                                                        plant_period_s=1.0 / s.control_rate_hz)
+                    self._opened_bus = OpenedBus(DynamixelBus(BusConfig(
+                        port=path, ids=tuple(s.ids), baud=1_000_000, **extra)), emulator)
+                else:
+                    self._opened_bus = open_servo_bus(s.driver, ids=tuple(s.ids), baud=s.baud,
+                                                      port=s.port)
                 self.servo_emulator = self._opened_bus.emulator
                 self.controller = ArmController(
                     DeferredFaultBus(self._opened_bus.bus), self.mapping,  # type: ignore[arg-type]
@@ -487,14 +501,11 @@ class PayloadService(PayloadHandlerBase):
                                config_values=config_values_for_params(self.cfg))
             for w in store.warnings:
                 log.warning("%s", w)
+            # every packet in and out goes to our tlog writer (rotating, disk-bounded)
             self.bridge = MavlinkBridge(bridge_config(self.cfg, self._connection), self, store,
-                                        arm=self.cfg.arm)
+                                        arm=self.cfg.arm, tlog=self._tlog)
         except Exception as exc:
             raise StartupError(f"mavlink: {exc}") from None
-        if self._tlog is not None:
-            # The link writes every packet in and out to its tlog writer; ours rotates and
-            # bounds the disk use (same write(packet, t_unix_s=None)/close() interface).
-            self.bridge.link._tlog = self._tlog  # type: ignore[assignment]
         try:
             self.bridge.start()
         except Exception as exc:

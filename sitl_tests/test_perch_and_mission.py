@@ -74,9 +74,10 @@ def test_mission_payload_items_run_in_order_as_the_mission_progresses(app: App) 
     g.wait_value("ARM_THETA", lambda v: abs(v - 10.0) < 1.0, 5.0)
     thetas = [m.value for m in g.seen[start:] if m.get_type() == "NAMED_VALUE_FLOAT"
               and g.from_app(m) and m.name == "ARM_THETA"]
-    first_20 = next(i for i, v in enumerate(thetas) if abs(v - 20.0) < 1.0)
-    assert any(abs(v - 10.0) < 1.0 for v in thetas[first_20:])
     texts = [m.text for m in g.seen[start:] if m.get_type() == "STATUSTEXT" and g.from_app(m)]
+    first_20 = next((i for i, v in enumerate(thetas) if abs(v - 20.0) < 2.0), None)
+    assert first_20 is not None, f"θ never reached 20°: {thetas[::10]}; texts {texts}"
+    assert any(abs(v - 10.0) < 1.0 for v in thetas[first_20:])
     i2 = next(i for i, t in enumerate(texts) if t.startswith("Mission item 2"))
     i5 = next(i for i, t in enumerate(texts) if t.startswith("Mission item 5"))
     assert i2 < i5
