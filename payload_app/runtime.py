@@ -628,17 +628,23 @@ class PayloadService(PayloadHandlerBase):
             self.lowpass.reset()
         if tip.valid and not limp:
             try:
-                fs = ForceSample.make(
-                    sample.t_host_s, tip.R_ned_tip, snap.commanded_psi,
+                # Built directly (not ForceSample.make): every input here comes from our own
+                # rotations and the controller, already finite and of the right shapes; the
+                # validation costs as much as the paper estimator itself.
+                fs = ForceSample(
+                    t_s=float(sample.t_host_s), R_world_tip=tip.R_ned_tip,
+                    psi_ref=np.asarray(snap.commanded_psi, dtype=float),
                     R_world_base=tip.R_ned_base,
-                    tensions_n=snap.tensions_n,
-                    q_actuator_m=snap.commanded_tendon_displacements_m)
+                    tensions_n=_finite_or_none(snap.tensions_n),
+                    q_actuator_m=np.asarray(snap.commanded_tendon_displacements_m, dtype=float))
                 est = self.estimator.update(fs)
             except (InvalidSampleError, ValueError, FloatingPointError) as exc:
                 reason = f"estimator: {exc}"
                 est = None
         if est is not None and not est.valid:
             reason = est.reason
+        if est is not None and est.valid and not np.all(np.isfinite(est.force_base_n)):
+            est, reason = None, "estimator: non-finite force"
         if est is not None and est.valid:
             f = self.lowpass(sample.t_host_s, est.force_base_n)
         elif limp:
@@ -1280,6 +1286,13 @@ def _csv_line(fields: list[str]) -> bytes:
 # ------------------------------------------------------------------------------------------
 # Mission commands ↔ requests
 # ------------------------------------------------------------------------------------------
+def _finite_or_none(values: Any) -> NDArray[np.float64] | None:
+    if values is None:
+        return None
+    arr = np.asarray(values, dtype=float)
+    return arr if np.isfinite(arr).all() else None
+
+
 def _rad_or_none(deg: float | None) -> float | None:
     return None if deg is None or not math.isfinite(deg) else math.radians(deg)
 
