@@ -10,14 +10,14 @@ from __future__ import annotations
 
 import json
 import math
-import os
 import struct
-import tempfile
 from collections.abc import Mapping
 from dataclasses import dataclass
 from enum import IntEnum
 from pathlib import Path
 from typing import Any
+
+from arm.atomic_file import atomic_write_text
 
 PARAM_ID_LEN = 16
 PARAM_FILE_FORMAT = 1
@@ -127,13 +127,13 @@ PARAM_TABLE: tuple[ParamSpec, ...] = (
        "Default approach bending-plane angle of a perch."),
     _p("PERCH_GRIP_TH", "perch.grip_theta_deg", "deg", 0.0, 180.0, 80.0,
        "Bending angle the arm wraps to once in contact."),
-    _p("TEL_FORCE_HZ", "mavlink.telemetry.force_hz", "Hz", 0.0, 200.0, 10.0,
+    _p("TEL_FORCE_HZ", "mavlink.force_rate_hz", "Hz", 0.0, 200.0, 10.0,
        "DEBUG_VECT ARM_FORCE rate (0 = off)."),
-    _p("TEL_ANGLE_HZ", "mavlink.telemetry.angles_hz", "Hz", 0.0, 50.0, 2.0,
+    _p("TEL_ANGLE_HZ", "mavlink.angles_rate_hz", "Hz", 0.0, 50.0, 2.0,
        "NAMED_VALUE_FLOAT ARM_THETA, ARM_DELTA, ARM_FMAG rate."),
-    _p("TEL_STATE_HZ", "mavlink.telemetry.state_hz", "Hz", 0.0, 50.0, 1.0,
+    _p("TEL_STATE_HZ", "mavlink.state_rate_hz", "Hz", 0.0, 50.0, 1.0,
        "NAMED_VALUE_FLOAT ARM_CONT, ARM_STATE rate."),
-    _p("TEL_STATUS_HZ", "mavlink.telemetry.status_hz", "Hz", 0.0, 50.0, 1.0,
+    _p("TEL_STATUS_HZ", "mavlink.status_rate_hz", "Hz", 0.0, 50.0, 1.0,
        "ARM_STATUS (dialect message 31010) rate."),
     _p("LINK_TIMEOUT", "mavlink.link_timeout_s", "s", 0.5, 60.0, 3.0,
        "Heartbeat silence after which a link (autopilot, GCS, commander) is lost."),
@@ -273,20 +273,5 @@ def read_param_file(path: Path) -> dict[str, float]:
 
 def write_param_file(path: Path, values: Mapping[str, float]) -> None:
     """Atomic replace: temp file in the same directory, fsync, rename, fsync the directory."""
-    path.parent.mkdir(parents=True, exist_ok=True)
     text = json.dumps({"format": PARAM_FILE_FORMAT, "params": dict(values)}, indent=1)
-    fd, tmp_name = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as tmp:
-            tmp.write(text + "\n")
-            tmp.flush()
-            os.fsync(tmp.fileno())
-        os.replace(tmp_name, path)
-    except BaseException:
-        Path(tmp_name).unlink(missing_ok=True)
-        raise
-    dir_fd = os.open(path.parent, os.O_RDONLY)
-    try:
-        os.fsync(dir_fd)
-    finally:
-        os.close(dir_fd)
+    atomic_write_text(path, text + "\n")
