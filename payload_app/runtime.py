@@ -358,6 +358,7 @@ class PayloadService(PayloadHandlerBase):
         self._writer_thread: threading.Thread | None = None
         self.log_rows_dropped = 0
         self._next_sim = 0.0
+        self._imu_gap_s = 0.0
         self._next_mission_check = 0.0
         self.estimates = 0
         self.messages_text: deque[str] = deque(maxlen=50)
@@ -613,6 +614,10 @@ class PayloadService(PayloadHandlerBase):
     def _process_sample(self, sample: Any) -> None:
         assert self.estimator is not None and self.controller is not None
         self.imu_samples += 1
+        if self._last_imu_s is not None:
+            # a gap between samples is staleness even if samples flow again by the time the
+            # supervisor looks (a stalled process, a sensor that hiccupped)
+            self._imu_gap_s = max(self._imu_gap_s, sample.t_host_s - self._last_imu_s)
         self._last_imu_s = sample.t_host_s
         tip = tip_and_base_in_ned(sample, self.attitude, self.calibration)
         try:
@@ -779,6 +784,8 @@ class PayloadService(PayloadHandlerBase):
             ap_age = now_abs - self._autopilot_last_up_s + timeout
         self._autopilot_up = up
         imu_age = now_abs - self._last_imu_s if self._last_imu_s is not None else now
+        imu_age = max(imu_age, self._imu_gap_s)
+        self._imu_gap_s = 0.0
         est_invalid = 0.0 if est.valid else (
             now_abs - last_valid if last_valid is not None else now)
         limp = snap.mode is Mode.LIMP
