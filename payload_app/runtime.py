@@ -31,6 +31,7 @@ import dataclasses
 import io
 import logging
 import math
+import queue
 import threading
 import time
 from collections import deque
@@ -44,7 +45,8 @@ from numpy.typing import NDArray
 
 from arm.controller import ArmController, ControllerSnapshot, DriveFaultError, Mode, MotionState
 from arm.errors import ArmError, OutOfWorkspaceError, UnreachableError
-from arm.servo_bus import ServoBusError, open_servo_bus
+from arm.servo_bus import BusConfig, DynamixelBus, OpenedBus, ServoBusError, open_servo_bus
+from arm.servo_emulator import start_emulated_bus
 from arm.tendon_mapping import TendonMapping
 from estimation.calibration import FrameCalibration
 from estimation.estimators import ForceEstimate, ForceEstimator, ForceSample
@@ -180,6 +182,11 @@ def config_values_for_params(cfg: Config) -> dict[str, Any]:
     for section, values in effective_mapping(cfg).items():
         for key, value in values.items():
             out[f"{section}.{key}"] = value
+    m = cfg.mavlink  # the TEL_* parameters' keys in the bridge's table
+    out["mavlink.telemetry.force_hz"] = m.force_rate_hz
+    out["mavlink.telemetry.angles_hz"] = m.angles_rate_hz
+    out["mavlink.telemetry.state_hz"] = m.state_rate_hz
+    out["mavlink.telemetry.status_hz"] = m.status_rate_hz
     return out
 
 
@@ -346,7 +353,12 @@ class PayloadService(PayloadHandlerBase):
         self._failsafe_action: str | None = None
         self._servo_fault: str | None = None
         self.imu_samples = 0
+        self._log_queue: queue.Queue[tuple[ForceSample, EstimateState, PerchState] | None] = \
+            queue.Queue(maxsize=4096)
+        self._writer_thread: threading.Thread | None = None
+        self.log_rows_dropped = 0
         self._next_sim = 0.0
+        self._imu_gap_s = 0.0
         self._next_mission_check = 0.0
         self.estimates = 0
         self.messages_text: deque[str] = deque(maxlen=50)
@@ -412,18 +424,26 @@ class PayloadService(PayloadHandlerBase):
             self.sim = SimWorld(self.cfg.arm, self.mapping, self.cfg.sim, self.calibration,
                                 attitude=self._attitude_for_sim or self.latest_attitude)
             plant = self.sim.plant
-        # The emulator is a user-space thread: on a loaded machine it answers late now and
-        # then, so an emulated servo only counts as lost after about a second of missed cycles.
-        extra: dict[str, Any] = ({"drop_after_failures": max(10, round(s.control_rate_hz))}
+        # The emulator is a user-space thread (and runs the plant's equilibrium solve): on a
+        # loaded machine it answers late now and then, so emulated servos get a longer packet
+        # timeout and only count as lost after about a second of missed cycles.
+        extra: dict[str, Any] = ({"drop_after_failures": max(10, round(s.control_rate_hz)),
+                                  "latency_timer_ms": 50.0}
                                  if s.driver == "emulated" else {})
         # Servos that are still powering up (or an emulator thread not yet scheduled) may miss
         # the first PINGs: try the whole bus bring-up a few times before giving up.
         attempts = 3
         for attempt in range(1, attempts + 1):
             try:
-                self._opened_bus = open_servo_bus(s.driver, ids=tuple(s.ids), baud=(
-                    1_000_000 if s.driver == "emulated" else s.baud), port=s.port, plant=plant,
-                    **extra)
+                if s.driver == "emulated":
+                    # the plant follows the pulleys at the control rate (not every 5 ms)
+                    emulator, path = start_emulated_bus(tuple(s.ids), 1_000_000, plant,
+                                                        plant_period_s=1.0 / s.control_rate_hz)
+                    self._opened_bus = OpenedBus(DynamixelBus(BusConfig(
+                        port=path, ids=tuple(s.ids), baud=1_000_000, **extra)), emulator)
+                else:
+                    self._opened_bus = open_servo_bus(s.driver, ids=tuple(s.ids), baud=s.baud,
+                                                      port=s.port)
                 self.servo_emulator = self._opened_bus.emulator
                 self.controller = ArmController(
                     DeferredFaultBus(self._opened_bus.bus), self.mapping,  # type: ignore[arg-type]
@@ -482,20 +502,32 @@ class PayloadService(PayloadHandlerBase):
                                config_values=config_values_for_params(self.cfg))
             for w in store.warnings:
                 log.warning("%s", w)
+            # every packet in and out goes to our tlog writer (rotating, disk-bounded)
             self.bridge = MavlinkBridge(bridge_config(self.cfg, self._connection), self, store,
-                                        arm=self.cfg.arm)
+                                        arm=self.cfg.arm, tlog=self._tlog)
         except Exception as exc:
             raise StartupError(f"mavlink: {exc}") from None
-        if self._tlog is not None:
-            # The link writes every packet in and out to its tlog writer; ours rotates and
-            # bounds the disk use (same write(packet, t_unix_s=None)/close() interface).
-            self.bridge.link._tlog = self._tlog  # type: ignore[assignment]
         try:
             self.bridge.start()
         except Exception as exc:
             raise StartupError(f"mavlink: cannot open {m.connection}: {exc}") from None
 
+    def _log_writer(self) -> None:
+        """Formats and writes sample-log rows off the IMU loop (which only enqueues them)."""
+        n = self.cfg.arm.n_tendons
+        while True:
+            item = self._log_queue.get()
+            if item is None:
+                return
+            fs, state, perch_state = item
+            if self._samples_log is not None:
+                with contextlib.suppress(Exception):
+                    self._samples_log.write(_csv_line(sample_log_row(fs, state, perch_state, n)))
+
     def _start_loops(self) -> None:
+        w = threading.Thread(target=self._log_writer, name="log-writer", daemon=True)
+        w.start()
+        self._writer_thread = w
         for name, target in (("imu-loop", self._imu_loop), ("supervisor", self._supervisor_loop)):
             t = threading.Thread(target=target, name=name, daemon=True)
             t.start()
@@ -519,6 +551,10 @@ class PayloadService(PayloadHandlerBase):
         self._stop.set()
         for t in self._threads:
             t.join(timeout=3.0)
+        if self._writer_thread is not None:
+            with contextlib.suppress(Exception):
+                self._log_queue.put(None, timeout=1.0)
+            self._writer_thread.join(timeout=3.0)
         if self.controller is not None:
             stow = self.cfg.failsafe.shutdown_action == "stow"
             with contextlib.suppress(Exception):
@@ -578,6 +614,10 @@ class PayloadService(PayloadHandlerBase):
     def _process_sample(self, sample: Any) -> None:
         assert self.estimator is not None and self.controller is not None
         self.imu_samples += 1
+        if self._last_imu_s is not None:
+            # a gap between samples is staleness even if samples flow again by the time the
+            # supervisor looks (a stalled process, a sensor that hiccupped)
+            self._imu_gap_s = max(self._imu_gap_s, sample.t_host_s - self._last_imu_s)
         self._last_imu_s = sample.t_host_s
         tip = tip_and_base_in_ned(sample, self.attitude, self.calibration)
         try:
@@ -593,17 +633,23 @@ class PayloadService(PayloadHandlerBase):
             self.lowpass.reset()
         if tip.valid and not limp:
             try:
-                fs = ForceSample.make(
-                    sample.t_host_s, tip.R_ned_tip, snap.commanded_psi,
+                # Built directly (not ForceSample.make): every input here comes from our own
+                # rotations and the controller, already finite and of the right shapes; the
+                # validation costs as much as the paper estimator itself.
+                fs = ForceSample(
+                    t_s=float(sample.t_host_s), R_world_tip=tip.R_ned_tip,
+                    psi_ref=np.asarray(snap.commanded_psi, dtype=float),
                     R_world_base=tip.R_ned_base,
-                    tensions_n=snap.tensions_n,
-                    q_actuator_m=snap.commanded_tendon_displacements_m)
+                    tensions_n=_finite_or_none(snap.tensions_n),
+                    q_actuator_m=np.asarray(snap.commanded_tendon_displacements_m, dtype=float))
                 est = self.estimator.update(fs)
             except (InvalidSampleError, ValueError, FloatingPointError) as exc:
                 reason = f"estimator: {exc}"
                 est = None
         if est is not None and not est.valid:
             reason = est.reason
+        if est is not None and est.valid and not np.all(np.isfinite(est.force_base_n)):
+            est, reason = None, "estimator: non-finite force"
         if est is not None and est.valid:
             f = self.lowpass(sample.t_host_s, est.force_base_n)
         elif limp:
@@ -627,9 +673,10 @@ class PayloadService(PayloadHandlerBase):
         if fs is not None and not snap.motion_active and self.perch.state is PerchState.IDLE:
             self._tare_samples.append(fs)
         if fs is not None and self._samples_log is not None:
-            with contextlib.suppress(Exception):
-                self._samples_log.write(_csv_line(sample_log_row(
-                    fs, state, self.perch.state, self.cfg.arm.n_tendons)))
+            try:
+                self._log_queue.put_nowait((fs, state, self.perch.state))
+            except queue.Full:
+                self.log_rows_dropped += 1
         if self.latency_probe is not None:
             self.latency_probe(sample.t_host_s)
 
@@ -737,6 +784,8 @@ class PayloadService(PayloadHandlerBase):
             ap_age = now_abs - self._autopilot_last_up_s + timeout
         self._autopilot_up = up
         imu_age = now_abs - self._last_imu_s if self._last_imu_s is not None else now
+        imu_age = max(imu_age, self._imu_gap_s)
+        self._imu_gap_s = 0.0
         est_invalid = 0.0 if est.valid else (
             now_abs - last_valid if last_valid is not None else now)
         limp = snap.mode is Mode.LIMP
@@ -1244,6 +1293,13 @@ def _csv_line(fields: list[str]) -> bytes:
 # ------------------------------------------------------------------------------------------
 # Mission commands ↔ requests
 # ------------------------------------------------------------------------------------------
+def _finite_or_none(values: Any) -> NDArray[np.float64] | None:
+    if values is None:
+        return None
+    arr = np.asarray(values, dtype=float)
+    return arr if np.isfinite(arr).all() else None
+
+
 def _rad_or_none(deg: float | None) -> float | None:
     return None if deg is None or not math.isfinite(deg) else math.radians(deg)
 
