@@ -1171,6 +1171,22 @@ class PayloadService(PayloadHandlerBase):
     def on_link_lost(self, peer: PeerKind) -> None:
         if peer is PeerKind.AUTOPILOT:
             self.follower.invalidate()
+        elif peer is PeerKind.GCS:
+            self._hold_commanded_motion("GCS link lost")
+
+    def _hold_commanded_motion(self, why: str) -> None:
+        """The commander of a running motion is gone: stop where the arm is (a motion a GCS
+        commanded is not carried on unsupervised; mission motions have no reporter and go on)."""
+        with self._lock:
+            act = self._motion_action
+            if act is None or act.reporter is None or self.controller is None:
+                return
+            try:
+                self.controller.hold()
+            except DriveFaultError as exc:
+                log.warning("%s: could not hold: %s", why, exc)
+            self._cancel_motion_action(why)
+        self._text(f"{why}: holding the arm", Severity.WARNING)
 
     def on_attitude(self, sample: AttitudeSample) -> None:
         q = np.asarray(sample.q_wxyz, dtype=float)

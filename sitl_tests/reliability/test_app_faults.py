@@ -22,12 +22,7 @@ FAULTS = ["autopilot heartbeats stop (app process)",
           "IMU port vanishes 6 s → returns 9 s (app process)",
           "servo 2 silent 14 s → 17 s (app process)"]
 GCS_LOSS = "GCS heartbeat loss while in control (app process)"
-NO_GCS_FAILSAFE = pytest.mark.xfail(
-    strict=True, reason="the app has no safe action for the loss of the commanding GCS: a "
-                        "motion it commanded runs to its end (see docs/notes-rel.md)")
-
-
-@pytest.mark.parametrize("name", [*FAULTS, pytest.param(GCS_LOSS, marks=NO_GCS_FAILSAFE)])
+@pytest.mark.parametrize("name", [*FAULTS, GCS_LOSS])
 def test_app_fault_reaches_its_safe_state(campaign: tuple, name: str) -> None:
     r = campaign[0][name]
     assert r.raised and r.safe_seen, r.notes
