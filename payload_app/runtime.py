@@ -78,7 +78,6 @@ from mavlink_bridge.api import (
 from mavlink_bridge.bridge import BridgeConfig, MavlinkBridge, Severity
 from mavlink_bridge.params import ParamStore
 from mavlink_bridge.security import Commander
-from payload_app.bus_guard import DeferredFaultBus
 from payload_app.config import Config, effective_mapping
 from payload_app.failsafe import (
     MAV_STATE_CRITICAL,
@@ -446,7 +445,7 @@ class PayloadService(PayloadHandlerBase):
                                                       port=s.port)
                 self.servo_emulator = self._opened_bus.emulator
                 self.controller = ArmController(
-                    DeferredFaultBus(self._opened_bus.bus), self.mapping,  # type: ignore[arg-type]
+                    self._opened_bus.bus, self.mapping,
                     self.cfg.arm, rate_hz=s.control_rate_hz, pretension_n=s.pretension_n,
                     stow_duration_s=s.move_time_default_s)
                 self.controller.start()
