@@ -89,13 +89,18 @@ class ContactDetector:
 
     def update(self, estimate: ForceEstimate) -> ContactEvent | None:
         """Feed one estimate; returns an event when the contact state changes."""
-        t = estimate.t_s
-        self._last_t = t
         if not estimate.valid:
+            return self.update_value(estimate.t_s, math.nan, valid=False)
+        return self.update_value(estimate.t_s, self.measure(estimate))
+
+    def update_value(self, t: float, f: float, valid: bool = True) -> ContactEvent | None:
+        """Feed one already-measured force ``f`` (N; e.g. a filtered magnitude) at time ``t``
+        (s); an invalid or non-finite value changes nothing. Returns an event on a change."""
+        self._last_t = t
+        if not valid or not math.isfinite(f):
             self._since = None
             return None
         self._last_valid_t = t
-        f = self.measure(estimate)
         crossing = (f < self.off_threshold_n) if self.in_contact else (f >= self.on_threshold_n)
         if not crossing:
             self._since = None

@@ -49,6 +49,7 @@ from arm.servo_bus import BusConfig, DynamixelBus, OpenedBus, ServoBusError, ope
 from arm.servo_emulator import start_emulated_bus
 from arm.tendon_mapping import TendonMapping
 from estimation.calibration import FrameCalibration
+from estimation.contact import ContactDetector
 from estimation.estimators import ForceEstimate, ForceEstimator, ForceSample
 from estimation.force_errors import InvalidSampleError
 from estimation.frames import AttitudeBuffer, tip_and_base_in_ned
@@ -148,30 +149,6 @@ class LowPass3:
         self._y = self._y + a * (np.asarray(x, dtype=float) - self._y)
         self._t = t_s
         return self._y.copy()
-
-
-class ContactFlag:
-    """Hysteresis + debounce on a force magnitude (the ARM_CONT flag)."""
-
-    def __init__(self, on_n: float, off_n: float, debounce_s: float) -> None:
-        self.on_n, self.off_n, self.debounce_s = on_n, off_n, debounce_s
-        self.contact = False
-        self._since: float | None = None
-
-    def update(self, t_s: float, force_n: float, valid: bool) -> bool:
-        if not valid or not math.isfinite(force_n):
-            self._since = None
-            return self.contact
-        want = force_n < self.off_n if self.contact else force_n >= self.on_n
-        if not want:
-            self._since = None
-            return self.contact
-        if self._since is None:
-            self._since = t_s
-        if t_s - self._since >= self.debounce_s:
-            self.contact = not self.contact
-            self._since = None
-        return self.contact
 
 
 def config_values_for_params(cfg: Config) -> dict[str, Any]:
@@ -320,9 +297,10 @@ class PayloadService(PayloadHandlerBase):
             release_time_s=2.0 * cfg.perch.move_time_s + 1.0,
             refresh_s=cfg.mavlink.mission_refresh_s)
         self.lowpass = LowPass3(cfg.estimator.filter_cutoff_hz)
-        self.contact = ContactFlag(cfg.estimator.contact_threshold_n,
-                                   cfg.estimator.release_threshold_n,
-                                   cfg.estimator.contact_debounce_s)
+        self.contact = ContactDetector(cfg.estimator.contact_threshold_n,
+                                       cfg.estimator.release_threshold_n,
+                                       debounce_on_s=cfg.estimator.contact_debounce_s,
+                                       debounce_off_s=cfg.estimator.contact_debounce_s)
         self.mapping = TendonMapping(ids=tuple(cfg.servos.ids),
                                      pulley_radius_m=cfg.servos.pulley_radius_m,
                                      directions=tuple(cfg.servos.directions))
@@ -657,7 +635,8 @@ class PayloadService(PayloadHandlerBase):
             f = np.array(self._estimate.force_base_n)
         fmag = float(np.linalg.norm(f))
         ok = est is not None and est.valid
-        contact = self.contact.update(sample.t_host_s, fmag, ok)
+        self.contact.update_value(sample.t_host_s, fmag, ok)
+        contact = self.contact.in_contact
         psi_m = (tuple(float(v) for v in est.psi_measured) if est is not None
                  else self._estimate.psi_measured)
         state = EstimateState(sample.t_host_s, (float(f[0]), float(f[1]), float(f[2])), fmag,
@@ -1143,9 +1122,9 @@ class PayloadService(PayloadHandlerBase):
                 self.estimator = est
                 self.lowpass.reset()
             elif name == "EST_CONT_THR":
-                if value <= self.contact.off_n:
+                if value <= self.contact.off_threshold_n:
                     return False
-                self.contact.on_n = value
+                self.contact.on_threshold_n = value
             elif name == "EST_FILT_HZ":
                 self.lowpass.cutoff_hz = value
             elif name == "PERCH_TIMEOUT":

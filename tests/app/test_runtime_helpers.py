@@ -9,12 +9,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from estimation.contact import ContactDetector
 from mavlink_bridge.params import PARAM_TABLE, ParamStore
 from payload_app.cmd_demo import DEMO_CONFIG
 from payload_app.config import parse_config
 from payload_app.loop_stats import LoopStats
 from payload_app.runtime import (
-    ContactFlag,
     LowPass3,
     bridge_config,
     config_values_for_params,
@@ -33,17 +33,21 @@ def test_the_low_pass_follows_a_step_with_its_time_constant() -> None:
 
 
 def test_the_contact_flag_needs_the_debounce_and_has_hysteresis() -> None:
-    c = ContactFlag(on_n=0.3, off_n=0.15, debounce_s=0.1)
-    assert not c.update(0.0, 0.5, True)
-    assert c.update(0.11, 0.5, True)
-    assert c.update(0.2, 0.2, True)  # between thresholds: stays in contact
-    c.update(0.3, 0.1, True)
-    assert not c.update(0.41, 0.1, True)
+    c = ContactDetector(0.3, 0.15, debounce_on_s=0.1, debounce_off_s=0.1)
+    assert c.update_value(0.0, 0.5) is None and not c.in_contact
+    assert c.update_value(0.11, 0.5) is not None and c.in_contact
+    c.update_value(0.2, 0.2)  # between thresholds: stays in contact
+    assert c.in_contact
+    c.update_value(0.3, 0.1)
+    c.update_value(0.41, 0.1)
+    assert not c.in_contact
 
 
 def test_an_invalid_estimate_does_not_change_the_contact_flag() -> None:
-    c = ContactFlag(on_n=0.3, off_n=0.15, debounce_s=0.0)
-    assert not c.update(0.0, 5.0, False)
+    c = ContactDetector(0.3, 0.15, debounce_on_s=0.0, debounce_off_s=0.0)
+    c.update_value(0.0, 5.0, valid=False)
+    c.update_value(0.1, float("nan"))
+    assert not c.in_contact
 
 
 def test_every_parameter_gets_its_value_from_our_config() -> None:
