@@ -126,6 +126,19 @@ def _fmt(x: float) -> str:
     return repr(float(x))
 
 
+def sample_log_fields(sample: ForceSample, n_tendons: int = 4) -> list[str]:
+    """One sample as the text fields of a log row, in :func:`log_columns` order ("nan" for a
+    missing value). Writers that add their own columns append them after these."""
+    row = [_fmt(sample.t_s)]
+    row += [_fmt(v) for v in quat_wxyz_from_R(sample.R_world_tip)]
+    row += [_fmt(v) for v in quat_wxyz_from_R(sample.R_world_base)]
+    row += [_fmt(sample.psi_ref[0]), _fmt(sample.psi_ref[1])]
+    for values, n in ((sample.tensions_n, n_tendons), (sample.q_actuator_m, n_tendons),
+                      (sample.direction_base, 3)):
+        row += [_fmt(v) for v in values] if values is not None else ["nan"] * n
+    return row
+
+
 class SampleLogWriter:
     """Writes :class:`ForceSample` rows in THE log format (quaternion form, wxyz).
 
@@ -140,18 +153,7 @@ class SampleLogWriter:
         self._w.writerow(log_columns(n_tendons))
 
     def write(self, sample: ForceSample) -> None:
-        n = self.n_tendons
-        row = [_fmt(sample.t_s)]
-        row += [_fmt(v) for v in quat_wxyz_from_R(sample.R_world_tip)]
-        row += [_fmt(v) for v in quat_wxyz_from_R(sample.R_world_base)]
-        row += [_fmt(sample.psi_ref[0]), _fmt(sample.psi_ref[1])]
-        row += ([_fmt(v) for v in sample.tensions_n] if sample.tensions_n is not None
-                else ["nan"] * n)
-        row += ([_fmt(v) for v in sample.q_actuator_m] if sample.q_actuator_m is not None
-                else ["nan"] * n)
-        row += ([_fmt(v) for v in sample.direction_base] if sample.direction_base is not None
-                else ["nan"] * 3)
-        self._w.writerow(row)
+        self._w.writerow(sample_log_fields(sample, self.n_tendons))
 
     def flush(self) -> None:
         self._f.flush()

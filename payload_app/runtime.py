@@ -55,6 +55,7 @@ from estimation.force_errors import InvalidSampleError
 from estimation.frames import AttitudeBuffer, tip_and_base_in_ned
 from estimation.imu import ImuConfig as ImuSourceConfig
 from estimation.imu import ImuSource, create_imu_source
+from estimation.replay import log_columns, sample_log_fields
 from mavlink_bridge.api import (
     ActionReporter,
     AttitudeSample,
@@ -1247,26 +1248,13 @@ APP_COLUMNS = ("fx_n", "fy_n", "fz_n", "fmag_n", "valid", "contact", "perch_stat
 
 
 def sample_log_columns(n_tendons: int) -> list[str]:
-    cols = ["t_s", "q_world_imu_w", "q_world_imu_x", "q_world_imu_y", "q_world_imu_z",
-            "q_world_base_w", "q_world_base_x", "q_world_base_y", "q_world_base_z",
-            "theta_ref_rad", "delta_ref_rad"]
-    cols += [f"tension_{i}_n" for i in range(n_tendons)]
-    cols += [f"q_act_{i}_m" for i in range(n_tendons)]
-    cols += ["dir_base_x", "dir_base_y", "dir_base_z"]
-    return cols + list(APP_COLUMNS)
+    """The estimator log's columns (what ``continuum-payload estimate`` replays), then ours."""
+    return log_columns(n_tendons) + list(APP_COLUMNS)
 
 
 def sample_log_row(fs: ForceSample, est: EstimateState, perch_state: PerchState,
                    n: int) -> list[str]:
-    from estimation.frames import matrix_to_quat_wxyz
-
-    row = [_g(fs.t_s)]
-    row += [_g(v) for v in matrix_to_quat_wxyz(fs.R_world_tip)]
-    row += [_g(v) for v in matrix_to_quat_wxyz(fs.R_world_base)]
-    row += [_g(fs.psi_ref[0]), _g(fs.psi_ref[1])]
-    row += [_g(v) for v in fs.tensions_n] if fs.tensions_n is not None else [""] * n
-    row += [_g(v) for v in fs.q_actuator_m] if fs.q_actuator_m is not None else [""] * n
-    row += [""] * 3
+    row = sample_log_fields(fs, n)
     row += [_g(v) for v in est.force_base_n] + [_g(est.fmag_n), str(int(est.valid)),
                                                 str(int(est.contact)), str(int(perch_state)),
                                                 _g(est.psi_measured[0]),
