@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import signal
 from collections.abc import Iterator
 from pathlib import Path
@@ -110,3 +111,34 @@ def test_sigterm_stows_the_arm_flushes_the_logs_and_exits_0(app: App) -> None:
     assert reader.recv_match(type="HEARTBEAT") is not None
     csvs = sorted(Path(app.log_dir).glob("continuum-samples-*.csv"))
     assert csvs and len(csvs[-1].read_text().splitlines()) > 100
+
+
+def test_the_sample_log_replays_through_the_estimate_command(app: App, tmp_path: Path) -> None:
+    """The service's CSV sample log is the estimator log format: `continuum-payload estimate`
+    replays it and sees the contact the service saw on line."""
+    import csv
+    import subprocess
+    import sys
+
+    if app.proc.poll() is None:
+        app.terminate(signal.SIGTERM)
+    logs = sorted(Path(app.log_dir).glob("continuum-samples-*.csv"))
+    assert logs
+    out = tmp_path / "forces.csv"
+    run = subprocess.run(
+        [sys.executable, "-m", "payload_app", "estimate", str(logs[0]), "--estimator", "paper",
+         "--tare-s", "1", "--out", str(out)],
+        capture_output=True, text=True, timeout=120,
+    )
+    assert run.returncode == 0, run.stderr[-2000:]
+    with logs[0].open() as f:
+        online = list(csv.DictReader(f))
+    with out.open() as f:
+        replayed = list(csv.DictReader(f))
+    assert len(replayed) == len(online)
+    in_contact = [i for i, row in enumerate(online) if row["contact"] == "1"]
+    assert in_contact, "the service logged no contact"
+    fmag = [math.hypot(float(r["force_x_n"]), float(r["force_y_n"]), float(r["force_z_n"]))
+            for r in (replayed[i] for i in in_contact) if r["valid"] in ("1", "True", "true")]
+    online_peak = max(float(online[i]["fmag_n"]) for i in in_contact)
+    assert fmag and max(fmag) == pytest.approx(online_peak, rel=0.5)
