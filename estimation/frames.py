@@ -157,6 +157,10 @@ def quat_conjugate_wxyz(q_wxyz: ArrayLike) -> FloatArray:
 
 def quat_wxyz_to_matrix(q_wxyz: ArrayLike) -> FloatArray:
     """Rotation matrix (..., 3, 3) of a (normalised here) quaternion (w, x, y, z)."""
+    if (isinstance(q_wxyz, np.ndarray) and q_wxyz.shape == (4,)) or (
+        isinstance(q_wxyz, tuple | list) and len(q_wxyz) == 4
+    ):
+        return _quat_to_matrix_one(q_wxyz)
     q = quat_normalize(q_wxyz)
     w, x, y, z = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
     return np.stack(
@@ -166,6 +170,27 @@ def quat_wxyz_to_matrix(q_wxyz: ArrayLike) -> FloatArray:
             np.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], -1),
         ],
         axis=-2,
+    )
+
+
+def _quat_to_matrix_one(q_wxyz: ArrayLike) -> FloatArray:
+    """The per-sample path of :func:`quat_wxyz_to_matrix`: plain floats, one array."""
+    try:
+        w, x, y, z = (float(v) for v in q_wxyz)  # type: ignore[union-attr]
+    except (TypeError, ValueError):
+        raise FrameError(f"quaternion must hold 4 numbers, got {q_wxyz!r}") from None
+    n = math.sqrt(w * w + x * x + y * y + z * z)
+    if not math.isfinite(n):
+        raise FrameError(f"quaternion has non-finite components: {q_wxyz!r}")
+    if n < 1e-9:
+        raise FrameError("quaternion has zero norm; cannot be a rotation")
+    w, x, y, z = w / n, x / n, y / n, z / n
+    return np.array(
+        [
+            [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+            [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+            [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
+        ]
     )
 
 

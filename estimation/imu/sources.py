@@ -260,7 +260,11 @@ class _SerialImuSource(ImuSource):
             assert ser is not None
             remaining = deadline - time.monotonic()
             try:
-                ser.timeout = max(0.0, min(remaining, 0.1))
+                # pyserial reconfigures the port (tcsetattr) on every timeout change: only
+                # touch it when the wait has to shrink or grow markedly.
+                wanted = max(0.0, min(remaining, 0.1))
+                if ser.timeout is None or abs(ser.timeout - wanted) > 0.02:
+                    ser.timeout = wanted
                 data = ser.read(1)
                 if data:
                     waiting = ser.in_waiting
