@@ -47,11 +47,13 @@ def run(args: argparse.Namespace) -> int:
         stop.set()
 
     previous = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
-    service = PayloadService(cfg)
     try:
+        service = PayloadService(cfg)
         service.start()
     except StartupError as exc:
         print(f"continuum-payload: {exc}", file=sys.stderr)
+        for s, h in previous.items():
+            signal.signal(s, h)
         return 1
     try:
         stop.wait(args.duration if args.duration > 0 else None)

@@ -64,6 +64,9 @@ class ServosConfig:
     control_rate_hz: float = _f(50.0, 1.0, 500.0)
     pretension_n: float = _f(0.5, 0.0, 20.0)
     move_time_default_s: float = _f(2.0, 0.0, 120.0, lo_open=True)
+    # tendon zero offsets written by `continuum-payload calibrate-tendons`; required with the
+    # dynamixel driver (the just-taut pulley positions differ on every assembled arm)
+    calibration_file: str = ""
 
 
 @dataclass(frozen=True, slots=True)
@@ -276,6 +279,10 @@ def parse_config(
         name: _parse_section(name, cls, data.get(name, {})) for name, cls in SECTIONS.items()
     }
     if base_dir is not None:
+        sections["servos"] = dataclasses.replace(
+            sections["servos"],
+            calibration_file=_resolve(base_dir, sections["servos"].calibration_file),
+        )
         sections["log"] = dataclasses.replace(
             sections["log"], directory=_resolve(base_dir, sections["log"].directory)
         )

@@ -47,7 +47,7 @@ from arm.controller import ArmController, ControllerSnapshot, DriveFaultError, M
 from arm.errors import ArmError, OutOfWorkspaceError, UnreachableError
 from arm.servo_bus import BusConfig, DynamixelBus, OpenedBus, ServoBusError, open_servo_bus
 from arm.servo_emulator import start_emulated_bus
-from arm.tendon_mapping import TendonMapping
+from arm.tendon_mapping import CalibrationError, TendonMapping, load_calibration
 from estimation.calibration import FrameCalibration
 from estimation.contact import ContactDetector
 from estimation.estimators import ForceEstimate, ForceEstimator, ForceSample
@@ -150,6 +150,28 @@ class LowPass3:
         self._y = self._y + a * (np.asarray(x, dtype=float) - self._y)
         self._t = t_s
         return self._y.copy()
+
+
+def tendon_mapping_from_config(cfg: Config, *, calibrated: bool = True) -> TendonMapping:
+    """The servo ↔ tendon mapping of ``[servos]``, with the zero offsets of
+    ``servos.calibration_file`` when ``calibrated``. Real servos need that file: their
+    just-taut pulley positions are a property of the assembled arm. Raises
+    :class:`StartupError` naming the key when it is missing or unusable."""
+    s = cfg.servos
+    mapping = TendonMapping(ids=tuple(s.ids), pulley_radius_m=s.pulley_radius_m,
+                            directions=tuple(s.directions))
+    if not calibrated:
+        return mapping
+    if not s.calibration_file:
+        if s.driver == "dynamixel":
+            raise StartupError(
+                "servos: servos.calibration_file is not set: the tendon zero offsets of this "
+                "arm are unknown; run `continuum-payload calibrate-tendons --config FILE`")
+        return mapping
+    try:
+        return load_calibration(s.calibration_file, mapping)
+    except CalibrationError as exc:
+        raise StartupError(f"servos: servos.calibration_file: {exc}") from None
 
 
 def config_values_for_params(cfg: Config) -> dict[str, Any]:
@@ -302,9 +324,7 @@ class PayloadService(PayloadHandlerBase):
                                        cfg.estimator.release_threshold_n,
                                        debounce_on_s=cfg.estimator.contact_debounce_s,
                                        debounce_off_s=cfg.estimator.contact_debounce_s)
-        self.mapping = TendonMapping(ids=tuple(cfg.servos.ids),
-                                     pulley_radius_m=cfg.servos.pulley_radius_m,
-                                     directions=tuple(cfg.servos.directions))
+        self.mapping = tendon_mapping_from_config(cfg)
         self.sim: Any = None
         self.servo_emulator: Any = None
         self.controller: ArmController | None = None
