@@ -92,6 +92,7 @@ class ImuConfig:
     imu_in_tip_ypr_deg: tuple[float, ...] = _f((0.0, 0.0, 0.0), -360.0, 360.0)
     base_in_body_ypr_deg: tuple[float, ...] = _f((0.0, 0.0, 0.0), -360.0, 360.0)
     imuworld_in_ned_ypr_deg: tuple[float, ...] = _f((0.0, 0.0, 0.0), -360.0, 360.0)
+    allow_motion_bytes: bool = False  # a BNO086 in RVC mode sends motion intent/request bytes
 
 
 @dataclass(frozen=True, slots=True)
