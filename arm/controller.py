@@ -392,8 +392,14 @@ class ArmController:
             if self._mode is Mode.LIMP:
                 self._enable_torque()
                 return None
+            moving = self._mode is Mode.MOVING
             self._commanded_psi = self._current_command(now)
             cancelled = self._cancel_motion("cancelled by hold")
+            if moving and self._goal_ticks is not None:
+                # Stop at the goals last sent, not at the trajectory's sample for `now`: after a
+                # stall the rate-limited goals lag the trajectory, and holding its sample would
+                # keep the arm slewing after the hold.
+                self._hold_ticks = dict(self._goal_ticks)
             self._mode = Mode.HOLD
             return cancelled
 

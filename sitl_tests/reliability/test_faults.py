@@ -35,13 +35,6 @@ FAULTS = [
     "autopilot link: TCP reset, down 2 s",
     "GCS heartbeat loss while in control",
 ]
-HOLD_AFTER_STALL = pytest.mark.xfail(
-    strict=True,
-    reason="ArmController.hold() holds the motion's sample at 'now'; after a process stall that "
-           "point is ahead of the rate-limited goals, so the arm keeps slewing after the hold "
-           "(see docs/notes-rel.md)")
-
-
 @pytest.mark.parametrize("name", FAULTS)
 def test_fault_reaches_its_safe_state(records: dict[str, FaultRecord], name: str) -> None:
     r = records[name]
@@ -65,7 +58,6 @@ def test_a_process_stall_raises_the_imu_failsafe(records: dict[str, FaultRecord]
     assert records[STALL].raised, records[STALL].notes  # its hold is checked exactly below
 
 
-@HOLD_AFTER_STALL
 def test_after_a_stall_hold_keeps_the_goals_where_they_were() -> None:
     """Deterministic form of the stall: the controller on its own clock, a 1.5 s jump during a
     motion, the failsafe's hold() before the next tick; then the goals must stay put."""
