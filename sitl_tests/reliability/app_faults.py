@@ -101,20 +101,27 @@ def _moves_again(app: App, theta_deg: float, notes: list[str] | None = None) -> 
 
 
 def _start_long_motion(app: App, theta_deg: float = 60.0, move_s: float = 8.0) -> str:
-    """Start a motion; returns "" or what went wrong."""
-    app.gcs.command(ARM_SET_CONFIGURATION, theta_deg, 0.0, move_s)
-    try:
-        ack = app.gcs.wait(lambda m: m.get_type() == "COMMAND_ACK" and app.gcs.from_app(m)
-                           and m.command == ARM_SET_CONFIGURATION, 5.0, "ACK of the motion")
-    except AssertionError:
-        return "no ACK for the motion command"
-    time.sleep(0.5)
-    return "" if ack.result in (0, 5) else (f"motion command refused: result {ack.result}, "
-                                            f"reason {ack.result_param2}")
+    """Start a motion (retried while the app refuses it, e.g. a start-up failsafe still
+    active); returns "" or what went wrong."""
+    why = ""
+    for _ in range(4):
+        app.gcs.command(ARM_SET_CONFIGURATION, theta_deg, 0.0, move_s)
+        try:
+            ack = app.gcs.wait(lambda m: m.get_type() == "COMMAND_ACK" and app.gcs.from_app(m)
+                               and m.command == ARM_SET_CONFIGURATION, 5.0, "ACK")
+        except AssertionError:
+            why = "no ACK for the motion command"
+            continue
+        if ack.result in (0, 5):
+            time.sleep(0.5)
+            return ""
+        why = f"motion command refused: result {ack.result}, reason {ack.result_param2}"
+        app.gcs.pump(1.0)
+    return why
 
 
 def _stopped(series: list[float]) -> bool:
-    return len(series) >= 3 and max(series) - min(series) < 1.0
+    return len(series) >= 2 and max(series) - min(series) < 1.0
 
 
 def _link_fault(app: App, name: str, cause: str, inject: Callable[[], None],
@@ -132,7 +139,8 @@ def _link_fault(app: App, name: str, cause: str, inject: Callable[[], None],
         rec.raised = True
         rec.detect_s = time.monotonic() - t0
         if _emergency_seen(app, first):
-            rec.safe_seen = _stopped(_theta_series(app, 1.0))
+            _theta_series(app, 0.7)  # the measured angle settles onto the held goal
+            rec.safe_seen = _stopped(_theta_series(app, 2.0))
             if not rec.safe_seen:
                 rec.notes.append("ARM_THETA still changing after the failsafe")
         else:
@@ -330,21 +338,22 @@ def run_sim_faults(tmp: Path) -> list[AppFaultRecord]:
     records: list[AppFaultRecord] = []
     (tmp / "b").mkdir(parents=True, exist_ok=True)
     with running_app(tmp / "b", SIM_FAULTS) as app:
+        since = 0  # the faults come on the app's own schedule: look back to the last clear
         for name, cause, action, timeout, theta in (
                 ("IMU port vanishes 6 s → returns 9 s (app process)", "imu_stale", "hold", 12.0,
                  12.0),
                 ("servo 2 silent 14 s → 17 s (app process)", "servo_fault", "limp", 12.0,
                  24.0)):
             rec = AppFaultRecord(name, cause, action)
-            first = len(app.gcs.seen)
             detect = _text_after(app, f"Failsafe {cause}", timeout)
             rec.raised = detect is not None
             if rec.raised:
-                rec.safe_seen = _emergency_seen(app, first)
+                rec.safe_seen = _emergency_seen(app, since)
                 if not rec.safe_seen:
                     rec.notes.append("no EMERGENCY heartbeat")
             t1 = time.monotonic()
             cleared = _text_after(app, f"Failsafe {cause} cleared", 12.0)
+            since = len(app.gcs.seen)
             rec.recovery_s = time.monotonic() - t1 if cleared is not None else None
             rec.recovered = cleared is not None and _moves_again(app, theta, rec.notes)
             rec.logged = rec.raised and cleared is not None

@@ -11,6 +11,7 @@ stands in for the app: every call it gets is an arm motion. A reference parser (
 
 from __future__ import annotations
 
+import logging
 import math
 import random
 import struct
@@ -189,7 +190,6 @@ def run_mavlink_fuzz(n_inputs: int, seed: int = 1, batch: int = 40,
         reference = MavLink("udpin:127.0.0.1:9")  # never opened: a parser fed by hand
         tally = oracle.CommandTally()
         errors: list[str] = []
-        import logging
 
         class _Count(logging.Handler):
             def emit(self, record: logging.LogRecord) -> None:

@@ -169,7 +169,7 @@ def run_dynamixel_sdk_fuzz(n_ticks: int, seed: int = 5) -> ParserFuzzResult:
     ids = (1, 2, 3, 4)
     emu = ServoEmulator(ids, 1_000_000)
     port = emu.start()
-    bus = DynamixelBus(BusConfig(port=port, ids=ids, latency_timer_ms=1.0,
+    bus = DynamixelBus(BusConfig(port=port, ids=ids, latency_timer_ms=4.0,
                                  reping_period_s=0.05))
     mapping = TendonMapping(ids=ids)
     ctrl = ArmController(bus, mapping, rate_hz=100.0)

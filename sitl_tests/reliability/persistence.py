@@ -130,15 +130,23 @@ def run_persistence_campaign(trials: int, seed: int = 8, max_delay_s: float = 0.
                 path = base / FILE_NAMES[target]
                 start = version[target]
                 zygote.send(f"trial {target} {path} {start}")
-                line = zygote.out.readline().split()
-                if len(line) != 2 or line[0] != "pid":
-                    res.notes.append(f"zygote said {line!r}")
+                last_ack = start
+                pid = 0
+                while not pid:  # the child may ack a write before the zygote names its pid
+                    line = zygote.out.readline().split()
+                    if len(line) == 2 and line[0] == "ack":
+                        last_ack = int(line[1])
+                        res.writes_completed += 1
+                    elif len(line) == 2 and line[0] == "pid":
+                        pid = int(line[1])
+                    else:
+                        res.notes.append(f"zygote said {line!r}")
+                        break
+                if not pid:
                     break
-                pid = int(line[1])
                 time.sleep(rng.uniform(0.0, max_delay_s))
                 os.kill(pid, signal.SIGKILL)
                 zygote.send(f"reap {pid}")
-                last_ack = start
                 while True:
                     words = zygote.out.readline().split()
                     if not words:
