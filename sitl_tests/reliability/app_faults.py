@@ -191,9 +191,9 @@ def run_link_faults(tmp: Path, full: bool = True) -> list[AppFaultRecord]:
         app.gcs.pump(0.5)
         seen = [m for m in app.gcs.seen[first:] if m.get_type() == "STATUSTEXT"
                 and "Failsafe" in m.text and app.gcs.from_app(m)]
-        rec.raised = bool(seen)
+        rec.raised = any("heartbeat_lost" in m.text for m in seen)
         if seen:
-            rec.notes.append("failsafe after one reset: " + "; ".join(m.text for m in seen))
+            rec.notes.append("failsafe texts after the reset: " + "; ".join(m.text for m in seen))
         rec.logged = True
         rec.safe_seen = True
         records.append(rec)

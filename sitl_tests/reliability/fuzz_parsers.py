@@ -204,7 +204,18 @@ def run_dynamixel_sdk_fuzz(n_ticks: int, seed: int = 5) -> ParserFuzzResult:
         hostile["on"] = False
         time.sleep(0.05)
         after = {i: emu.register(i, _goal_item()) for i in ids}
-        res.bad_outputs = sum(1 for i in ids if abs(after[i] - before[i]) > 1)
+        # Allowed goals: the ticks held since start-up, or — once a lost servo has recovered
+        # and the controller re-enabled it (it then holds the commanded configuration) — the
+        # ticks of the commanded configuration with the controller's pretension (1 N).
+        from arm.params import ArmParams
+        from arm.tendon_mapping import actuator_displacements
+
+        snap = ctrl.snapshot()
+        commanded = mapping.ticks(actuator_displacements(
+            snap.commanded_psi, ArmParams(), pretension_n=1.0, compensate_stretch=True))
+        res.bad_outputs = sum(1 for i in ids if min(abs(after[i] - before[i]),
+                                                    abs(after[i] - commanded[i])) > 1)
+        res.extra["goal_ticks_commanded"] = commanded
         res.extra["goal_ticks_before"] = before
         res.extra["goal_ticks_after"] = after
         res.extra["fault_events_seen"] = faults

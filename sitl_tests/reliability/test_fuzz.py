@@ -17,8 +17,8 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from arm.dynamixel import protocol as proto
-from estimation.imu.rvc_parser import RvcParser
-from estimation.imu.shtp_parser import ShtpParser
+from estimation.imu.rvc_parser import RvcParser, encode_rvc_frame
+from estimation.imu.shtp_parser import ShtpParser, rotation_report, shtp_message
 from mavlink_bridge.bridge import BridgeConfig, MavlinkBridge
 from mavlink_bridge.params import ParamStore
 from payload_app.config import Config, ConfigError, parse_config
@@ -63,9 +63,23 @@ def test_mutated_config_files_give_config_errors_only(tmp_path: Path) -> None:
     assert r.bad_outputs == 0
 
 
-# --- hypothesis: the parsers on arbitrary bytes ---------------------------------------------
+# --- hypothesis: the parsers on arbitrary bytes mixed with valid frames ---------------------
+def _with_frames(frames: st.SearchStrategy[bytes]) -> st.SearchStrategy[list[bytes]]:
+    return st.lists(st.one_of(st.binary(max_size=120), frames), max_size=10)
+
+
+rvc_frames = st.builds(encode_rvc_frame, st.integers(0, 255), st.floats(-180, 180),
+                       st.floats(-90, 90), st.floats(-180, 180))
+shtp_frames = st.builds(
+    lambda seq, w, x, y, z: shtp_message(3, seq, rotation_report(
+        8, seq, (w, x, y, z) if abs(w) + abs(x) + abs(y) + abs(z) > 0.1 else (1, 0, 0, 0))),
+    st.integers(0, 255), *[st.floats(-1, 1)] * 4)
+status_packets = st.builds(proto.encode_status, st.integers(0, 252), st.integers(0, 255),
+                           st.binary(max_size=20))
+
+
 @FUZZ
-@given(chunks=st.lists(st.binary(max_size=200), max_size=8))
+@given(chunks=_with_frames(rvc_frames))
 def test_rvc_parser_yields_only_unit_quaternions(chunks: list[bytes]) -> None:
     parser = RvcParser()
     for chunk in chunks:
@@ -74,7 +88,7 @@ def test_rvc_parser_yields_only_unit_quaternions(chunks: list[bytes]) -> None:
 
 
 @FUZZ
-@given(chunks=st.lists(st.binary(max_size=200), max_size=8))
+@given(chunks=_with_frames(shtp_frames))
 def test_shtp_parser_yields_only_unit_quaternions(chunks: list[bytes]) -> None:
     parser = ShtpParser()
     for chunk in chunks:
@@ -83,12 +97,15 @@ def test_shtp_parser_yields_only_unit_quaternions(chunks: list[bytes]) -> None:
 
 
 @FUZZ
-@given(chunks=st.lists(st.binary(max_size=200), max_size=8))
-def test_dynamixel_stream_yields_only_crc_valid_packets(chunks: list[bytes]) -> None:
+@given(chunks=_with_frames(status_packets))
+def test_dynamixel_stream_yields_only_whole_valid_packets(chunks: list[bytes]) -> None:
     stream = proto.PacketStream()
     for chunk in chunks:
         for packet in stream.feed(chunk):
-            assert packet.servo_id <= 0xFE
+            raw = (proto.encode_status(packet.servo_id, packet.error, packet.data)
+                   if packet.is_status else
+                   proto.encode_packet(packet.servo_id, packet.instruction, packet.params))
+            assert proto.decode_packet(raw) == packet  # what came out is a well-formed packet
 
 
 toml_scalars = st.one_of(
