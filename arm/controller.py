@@ -17,12 +17,13 @@ from __future__ import annotations
 
 import contextlib
 import enum
+import functools
 import math
 import threading
 import time
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field, replace
-from typing import Any
+from typing import Any, TypeVar
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -33,6 +34,24 @@ from arm.servo_bus import BusReading, FaultKind, ServoBus, ServoBusError, ServoF
 from arm.tendon_mapping import TendonMapping, actuator_displacements
 
 MIN_JERK_PEAK_RATE = 1.875  # max of ds/dτ for s = 10τ³ − 15τ⁴ + 6τ⁵
+
+
+_F = TypeVar("_F", bound=Callable[..., Any])
+
+
+def _delivers_events(method: _F) -> _F:
+    """Run the listeners for pending events once the method has returned, with no controller
+    lock held. Only :meth:`ArmController.tick` delivers: commands never call a listener in the
+    commanding thread (it may hold the app's own locks)."""
+
+    @functools.wraps(method)
+    def wrapper(self: ArmController, *args: Any, **kwargs: Any) -> Any:
+        try:
+            return method(self, *args, **kwargs)
+        finally:
+            self._deliver_events()
+
+    return wrapper  # type: ignore[return-value]
 
 
 class DriveFaultError(ArmError, RuntimeError):
@@ -214,6 +233,9 @@ class ArmController:
         self._faulted_ids: set[int] = set()
         self._last_goal_s: float | None = None
         self._needs_enable: set[int] = set()  # recovered servos to re-enable on a tick
+        # listener events, delivered after the lock is released (see _deliver_events)
+        self._pending_faults: list[ServoFault] = []
+        self._pending_motions: list[MotionStatus] = []
         bus.add_fault_listener(self._on_bus_fault)
 
     # -- lifecycle --------------------------------------------------------------------------
@@ -282,15 +304,31 @@ class ArmController:
 
     # -- listeners --------------------------------------------------------------------------
     def add_fault_listener(self, callback: Callable[[ServoFault], None]) -> None:
-        """``callback(fault)`` for every servo fault event (called from the tick's thread)."""
+        """``callback(fault)`` for every servo fault event, called at the end of the next
+        :meth:`tick` (the controller thread in thread mode), with no controller or bus lock
+        held; never from inside a command method."""
         self._fault_listeners.append(callback)
 
     def add_motion_listener(self, callback: Callable[[MotionStatus], None]) -> None:
-        """``callback(status)`` when a motion finishes (DONE, CANCELLED or FAILED)."""
+        """``callback(status)`` when a motion finishes (DONE, CANCELLED or FAILED); same
+        delivery rules as :meth:`add_fault_listener`."""
         self._motion_listeners.append(callback)
 
     def _on_bus_fault(self, fault: ServoFault) -> None:
         self._record_fault(fault)
+
+    def _deliver_events(self) -> None:
+        with self._lock:
+            faults, self._pending_faults = self._pending_faults, []
+            motions, self._pending_motions = self._pending_motions, []
+        for fault in faults:
+            for fault_cb in list(self._fault_listeners):
+                with contextlib.suppress(Exception):
+                    fault_cb(fault)
+        for status in motions:
+            for motion_cb in list(self._motion_listeners):
+                with contextlib.suppress(Exception):
+                    motion_cb(status)
 
     def _record_fault(self, fault: ServoFault) -> None:
         with self._lock:
@@ -302,9 +340,7 @@ class ArmController:
             elif fault.kind is FaultKind.RECOVERED:
                 self._faulted_ids.discard(fault.servo_id)
                 self._needs_enable.add(fault.servo_id)
-        for callback in list(self._fault_listeners):
-            with contextlib.suppress(Exception):
-                callback(fault)
+            self._pending_faults.append(fault)
 
     # -- commands ---------------------------------------------------------------------------
     def set_configuration(self, theta_rad: float, delta_rad: float,
@@ -494,9 +530,7 @@ class ArmController:
         self._last_motion = status
         if self._mode is Mode.MOVING:
             self._mode = Mode.HOLD
-        for callback in list(self._motion_listeners):
-            with contextlib.suppress(Exception):
-                callback(status)
+        self._pending_motions.append(status)
         return status
 
     def _measure(self, reading: BusReading) -> tuple[tuple[float, float] | None, float | None,
@@ -518,6 +552,7 @@ class ArmController:
         return ((float(psi[0]), float(psi[1])), float(np.max(np.abs(residual))), q_act,
                 tensions)
 
+    @_delivers_events
     def tick(self, now: float | None = None) -> ControllerSnapshot:
         """One control step: read the servos, advance the motion, write goals, publish."""
         with self._tick_lock:
@@ -571,8 +606,8 @@ class ArmController:
                 for servo_id in ids:
                     if servo_id in fresh.servos:
                         self._goal_ticks[servo_id] = fresh.servos[servo_id].position_ticks
-            if self._hold_ticks is not None:
-                self._hold_ticks = None  # hold the commanded configuration instead
+            # A hold keeps its ticks (the bus keeps multi-turn positions continuous across a
+            # reboot): the recovered servo is brought back to them, nothing else moves.
 
     def _goal_for_tick(self, now: float) -> dict[int, int] | None:
         if self._mode is Mode.LIMP:

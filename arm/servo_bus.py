@@ -41,6 +41,7 @@ COMM_RESULT_NAMES = {
     sdk.COMM_RX_CORRUPT: "corrupted status packet (bad CRC or truncated)",
     sdk.COMM_NOT_AVAILABLE: "not available in this protocol",
 }
+EMULATED_LATENCY_TIMER_MS = 40.0  # packet timeout ≈ 82 ms for the in-process emulator
 SDK_BAUD_RATES = (9600, 19200, 38400, 57600, 115200, 230400, 460800, 500000, 576000, 921600,
                   1000000, 1152000, 2000000, 2500000, 3000000, 3500000, 4000000)
 
@@ -169,6 +170,7 @@ class BusConfig:
     reping_period_s: float = 0.5
     reboot_on_start_error: bool = True
     busy_poll: bool = False  # True = the SDK's own busy-polling receive (for benchmarks)
+    retries: int = 3  # attempts for start-up/explicit reads and writes (not the cyclic ones)
 
     def __post_init__(self) -> None:
         if not self.ids:
@@ -185,6 +187,9 @@ class BusConfig:
         if self.operating_mode not in (ct.OPERATING_MODE_POSITION,
                                        ct.OPERATING_MODE_EXTENDED_POSITION):
             raise ValueError("servos operating mode must be 3 (position) or 4 (extended position)")
+        if isinstance(self.retries, bool) or not isinstance(self.retries, int) or \
+                self.retries < 1:
+            raise ValueError(f"retries must be an integer ≥ 1, got {self.retries!r}")
         if not 0 <= self.return_delay_us <= 508:
             raise ValueError(f"return delay must be 0..508 µs, got {self.return_delay_us}")
 
@@ -226,6 +231,8 @@ class ServoBus(ABC):
         """Torque off (best effort) and close the port. Idempotent."""
 
     def add_fault_listener(self, callback: Callable[[ServoFault], None]) -> None:
+        """``callback(fault)`` for every fault event. Implementations call listeners with no
+        bus lock held (a listener may take its own locks and call back into the bus)."""
         self._listeners().append(callback)
 
     def _listeners(self) -> list[Callable[[ServoFault], None]]:
@@ -283,6 +290,9 @@ class SelectPortHandler(sdk.PortHandler):  # type: ignore[misc]
         return data
 
 
+_RETRYABLE = (sdk.COMM_RX_TIMEOUT, sdk.COMM_RX_CORRUPT)
+
+
 def _describe(result: int) -> str:
     return COMM_RESULT_NAMES.get(result, f"SDK result {result}")
 
@@ -322,7 +332,20 @@ class DynamixelBus(ServoBus):
         self._sync_read: Any = None
         self._slow_read: Any = None
         self._last_slow_s = -math.inf
+        self._pending_faults: list[ServoFault] = []
         self.started = False
+
+    # -- fault delivery: queued under the lock, delivered after it is released ----------------
+    def _emit(self, fault: ServoFault) -> None:
+        self._pending_faults.append(fault)
+
+    def _deliver_faults(self) -> None:
+        """Call the listeners outside the bus lock: a listener that takes the controller's lock
+        must not wait on us while a controller command holds its lock and waits for ours."""
+        with self._lock:
+            pending, self._pending_faults = self._pending_faults, []
+        for fault in pending:
+            super()._emit(fault)
 
     # -- low-level checked operations -------------------------------------------------------
     def _check(self, servo_id: int, what: str, result: int, error: int) -> None:
@@ -335,16 +358,24 @@ class DynamixelBus(ServoBus):
                                    f"{proto.describe_error_byte(error)}")
 
     def _write(self, servo_id: int, item: ct.Item, value: int) -> None:
+        """Checked write; retried on a lost or corrupted status (register writes are
+        idempotent), never on an error the servo reports."""
         port = self._require_port()
         raw = int(value) & ((1 << (8 * item.size)) - 1)
         fn = {1: self._ph.write1ByteTxRx, 2: self._ph.write2ByteTxRx,
               4: self._ph.write4ByteTxRx}[item.size]
-        result, error = fn(port, servo_id, item.address, raw)
+        for _ in range(self.config.retries):
+            result, error = fn(port, servo_id, item.address, raw)
+            if result not in _RETRYABLE:
+                break
         self._check(servo_id, f"write {item.name} = {value}", result, error)
 
     def _read(self, servo_id: int, item: ct.Item) -> int:
         port = self._require_port()
-        data, result, error = self._ph.readTxRx(port, servo_id, item.address, item.size)
+        for _ in range(self.config.retries):
+            data, result, error = self._ph.readTxRx(port, servo_id, item.address, item.size)
+            if result not in _RETRYABLE:
+                break
         self._check(servo_id, f"read {item.name}", result, error)
         return item.decode(bytes(data))
 
@@ -377,26 +408,32 @@ class DynamixelBus(ServoBus):
         self._port = port
 
     def start(self) -> None:
-        with self._lock:
-            self.open()
-            try:
-                self._discover()
-                for servo_id in self.ids:
-                    self._configure(servo_id)
-                self._setup_groups()
-                for servo_id in self.ids:
-                    self._prime_and_enable(servo_id)
-            except BaseException:
-                self.close()
-                raise
-            self.started = True
+        try:
+            with self._lock:
+                self.open()
+                try:
+                    self._discover()
+                    for servo_id in self.ids:
+                        self._configure(servo_id)
+                    self._setup_groups()
+                    for servo_id in self.ids:
+                        self._prime_and_enable(servo_id)
+                except BaseException:
+                    self.close()
+                    raise
+                self.started = True
+        finally:
+            self._deliver_faults()
 
     def _discover(self) -> None:
         port = self._require_port()
         missing: list[int] = []
         found: list[int] = []
         for servo_id in self.ids:
-            model, result, _ = self._ph.ping(port, servo_id)
+            for _ in range(self.config.retries):
+                model, result, _ = self._ph.ping(port, servo_id)
+                if result not in _RETRYABLE:
+                    break
             if result != sdk.COMM_SUCCESS:
                 missing.append(servo_id)
                 continue
@@ -497,6 +534,14 @@ class DynamixelBus(ServoBus):
                                            f"{_describe(result)}", result)
 
     def read(self, now_s: float | None = None) -> BusReading:
+        try:
+            return self._read_cycle(now_s)
+        finally:
+            self._deliver_faults()
+
+    def _read_cycle(self, now_s: float | None) -> BusReading:
+        if self._sync_read is None:
+            raise ServoBusError("servo bus is not started: call start() first")
         with self._lock:
             now = time.monotonic() if now_s is None else now_s
             faults: list[ServoFault] = []
@@ -647,8 +692,9 @@ class DynamixelBus(ServoBus):
                     faults.append(ServoFault(servo_id, FaultKind.PACKET_ERROR
                                              if isinstance(exc, ServoPacketError)
                                              else FaultKind.NO_REPLY, str(exc), time.monotonic()))
-        for fault in faults:
-            self._emit(fault)
+            for fault in faults:
+                self._emit(fault)
+        self._deliver_faults()
         return faults
 
     def _reboot_and_wait(self, servo_id: int, timeout_s: float = 2.0) -> None:
@@ -668,6 +714,12 @@ class DynamixelBus(ServoBus):
     def reboot(self, servo_id: int, torque_on: bool = False) -> None:
         if servo_id not in self._state:
             raise ValueError(f"servo id {servo_id} is not on this bus {self.ids}")
+        try:
+            self._reboot_locked(servo_id, torque_on)
+        finally:
+            self._deliver_faults()
+
+    def _reboot_locked(self, servo_id: int, torque_on: bool) -> None:
         with self._lock:
             self._reboot_and_wait(servo_id)
             state = self._state[servo_id]
@@ -764,6 +816,8 @@ def open_servo_bus(driver: str, config: BusConfig | None = None, *,
         use_baud = config.baud if config is not None else baud
         emulator, path = start_emulated_bus(use_ids, use_baud, plant)
         if config is None:
+            # the emulator shares this process's GIL with the app: allow it scheduling slack
+            config_kwargs.setdefault("latency_timer_ms", EMULATED_LATENCY_TIMER_MS)
             config = BusConfig(port=path, ids=use_ids, baud=use_baud, **config_kwargs)
         else:
             from dataclasses import replace
@@ -825,6 +879,8 @@ def bus_config_from_mapping(section: Mapping[str, Any], *, port_override: str | 
                     not math.isfinite(value) or value < 0:
                 raise ValueError(f"{where}.{key} must be a number ≥ 0, got {value!r}")
             kwargs[key] = float(value)
+    if driver == "emulated":
+        kwargs.setdefault("latency_timer_ms", EMULATED_LATENCY_TIMER_MS)
     if "ids" in section:
         ids = section["ids"]
         if not isinstance(ids, list | tuple):

@@ -8,9 +8,11 @@ committed file after editing the XML with ``python -m mavlink_bridge.dialect``.
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import importlib
 import importlib.util
+import io
 import os
 import shutil
 import sys
@@ -54,7 +56,9 @@ def generate(output_py: Path) -> Path:
         generated = tmp_dir / f"{MODULE_NAME}.py"
         text = generated.read_text(encoding="utf-8")
         digest = xml_digest()
-        output_py.write_text(f"# generated from continuum.xml sha256={digest}\n{text}", "utf-8")
+        partial = output_py.with_name(f".{output_py.name}.{os.getpid()}.tmp")
+        partial.write_text(f"# generated from continuum.xml sha256={digest}\n{text}", "utf-8")
+        os.replace(partial, output_py)  # atomic: a concurrent importer never sees half a file
     return output_py
 
 
@@ -87,7 +91,13 @@ def load() -> ModuleType:
     except ImportError:
         cached = _cache_dir() / f"{MODULE_NAME}.py"
         if not cached.exists():
-            generate(cached)
+            chatter = io.StringIO()  # mavgen prints progress; show it only if it fails
+            try:
+                with contextlib.redirect_stdout(chatter):
+                    generate(cached)
+            except Exception:
+                sys.stderr.write(chatter.getvalue())
+                raise
         _loaded = _import_file(cached)
     return _loaded
 
