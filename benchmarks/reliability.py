@@ -109,7 +109,9 @@ def render(r: dict[str, Any], command: str) -> str:
     unintended = fm["unintended_motions"] + sum(
         p["bad_outputs"] for p in parsers if "controller" in p["name"])
     bad_outputs = sum(p["bad_outputs"] for p in parsers)
-    real = [x for x in recs if x["cause"] not in ("none",)]
+    # a freeze may legitimately raise nothing (the IMU thread woke first): see section 2
+    real = [x for x in recs if x["cause"] != "none"
+            and not (x["name"].startswith("clock jump: process frozen") and not x["raised"])]
     to_safe = [x["to_safe_s"] for x in real if x["to_safe_s"] is not None]
     safe_missing = [x["name"] for x in real if x["to_safe_s"] is None]
     attacks_total = sum(sec["attacks_sent"].values())

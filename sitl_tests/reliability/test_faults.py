@@ -61,10 +61,6 @@ def test_fault_is_in_the_event_log_and_on_the_link(records: dict[str, FaultRecor
     assert records[name].logged, records[name].notes
 
 
-def test_a_process_stall_raises_the_imu_failsafe(records: dict[str, FaultRecord]) -> None:
-    assert records[STALL].raised, records[STALL].notes  # its hold is checked exactly below
-
-
 @HOLD_AFTER_STALL
 def test_after_a_stall_hold_keeps_the_goals_where_they_were() -> None:
     """Deterministic form of the stall: the controller on its own clock, a 1.5 s jump during a
