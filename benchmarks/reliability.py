@@ -306,6 +306,16 @@ def render(r: dict[str, Any], command: str) -> str:
         "the bridge sent, the tlog, reprs of the bridge status/security/config, the error of a "
         "malformed key file; raw, hex, base64).",
         "",
+        "## Known issues (strict xfails in the suite; details in docs/notes-rel.md)",
+        "",
+        "- `ArmController.hold()` after a process stall keeps slewing towards the motion's "
+        "sample at *now* (deterministic test: 417 ticks ≈ 6.4 mm of tendon after a 1.5 s "
+        "stall); on the threaded rig it shows only when the supervisor acts before the "
+        "controller's next tick, so the table above may not catch it.",
+        "- The app has no safe action when the commanding GCS is lost: its motion runs to the "
+        "end (row *GCS heartbeat loss while in control (app process)*). The rig's handler "
+        "holds, ~10 ms after the loss is detected.",
+        "",
         "## 6. ArduPilot SITL",
         "",
         "`sitl_tests/test_ardupilot_sitl.py` runs the app against ArduCopter SITL when "
