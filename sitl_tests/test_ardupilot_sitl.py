@@ -215,7 +215,7 @@ def test_attitude_quaternion_is_requested_and_consumed(setup: Setup) -> None:
                  10.0, "ATTITUDE_QUATERNION at the GCS")
     yaw_vehicle = math.atan2(2 * (att.q1 * att.q4 + att.q2 * att.q3),
                              1 - 2 * (att.q3 ** 2 + att.q4 ** 2))
-    time.sleep(2.0)  # the app's logs flush
+    g.pump(2.0)  # the app's logs flush (the GCS keeps its heartbeat going meanwhile)
     tlogs = sorted(setup.log_dir.glob("*mavlink*.tlog"))
     assert tlogs, f"no tlog in {setup.log_dir}"
     seen = 0
@@ -236,6 +236,15 @@ def test_attitude_quaternion_is_requested_and_consumed(setup: Setup) -> None:
     yaw_base = math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
     err = math.remainder(yaw_base - yaw_vehicle, 2 * math.pi)
     assert abs(err) < math.radians(10), "the app's base attitude follows the vehicle's yaw"
+
+
+def _text_since(g: Gcs, first: int, needle: str, timeout_s: float) -> None:
+    """A STATUSTEXT from the app containing ``needle`` received since message ``first`` (it
+    may already have arrived while something else was being waited for)."""
+    if any(m.get_type() == "STATUSTEXT" and _from(m, APP) and needle in m.text
+           for m in g.seen[first:]):
+        return
+    g.wait_text(needle, timeout_s)
 
 
 def _upload_mission(g: Gcs, items: list[tuple[int, float, float, float, float]]) -> int:
@@ -271,19 +280,23 @@ def test_a_mission_with_payload_items_is_followed(setup: Setup) -> None:
         (mav.MAV_CMD_DO_GRIPPER, 1.0, 1.0, 0.0, 0.0),  # 4: grab = perch start
         (MAV_CMD_NAV_SCRIPT_TIME, ARM_PERCH, 5.0, 0.3, 0.0),  # 5: perch, hold the mission 5 s
     ]
+    first = len(g.seen)
     assert _upload_mission(g, items) == mav.MAV_MISSION_ACCEPTED
-    g.wait_text("Mission: 6 items downloaded", 20.0)
+    _text_since(g, first, "Mission: 6 items downloaded", 20.0)
 
     def set_current(seq: int) -> None:  # MISSION_SET_CURRENT: handled by ArduPilot 4.x
         g.conn.mav.mission_set_current_send(*AUTOPILOT, seq)
 
+    first = len(g.seen)
     set_current(1)
-    g.wait_text("Mission item 2", 15.0)
+    _text_since(g, first, "Mission item 2", 15.0)
     g.wait_value("ARM_THETA", lambda v: abs(v - 25.0) < 3.0, 15.0)
+    first = len(g.seen)
     set_current(3)
-    g.wait_text("Mission item 4", 15.0)
+    _text_since(g, first, "Mission item 4", 15.0)
     g.wait_value("ARM_STATE", lambda v: v != 0.0, 15.0)
     g.command(ARM_PERCH, 0.0)  # abort between the items
+    first = len(g.seen)
     set_current(5)
-    g.wait_text("Mission item 5", 15.0)
+    _text_since(g, first, "Mission item 5", 15.0)
     assert setup.app.poll() is None, "the app is still running"
