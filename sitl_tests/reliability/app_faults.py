@@ -61,7 +61,13 @@ def _emergency_seen(app: App, since_index: int, timeout_s: float = 3.0) -> bool:
         return False
 
 
-def _text_after(app: App, needle: str, timeout_s: float) -> float | None:
+def _text_after(app: App, needle: str, timeout_s: float, since: int | None = None
+                ) -> float | None:
+    """Seconds until a STATUSTEXT from the app containing ``needle`` (None on timeout). With
+    ``since``, one already received since message ``since`` counts (at 0 s)."""
+    if since is not None and any(m.get_type() == "STATUSTEXT" and app.gcs.from_app(m)
+                                 and needle in m.text for m in app.gcs.seen[since:]):
+        return 0.0
     t0 = time.monotonic()
     try:
         app.gcs.wait_text(needle, timeout_s)
@@ -132,7 +138,7 @@ def _link_fault(app: App, name: str, cause: str, inject: Callable[[], None],
     t0 = time.monotonic()
     first = len(app.gcs.seen)
     inject()
-    detect = _text_after(app, f"Failsafe {cause}", text_timeout_s)
+    detect = _text_after(app, f"Failsafe {cause}:", text_timeout_s, first)
     if detect is None:
         rec.notes.append(f"no 'Failsafe {cause}' STATUSTEXT")
     else:
@@ -147,7 +153,7 @@ def _link_fault(app: App, name: str, cause: str, inject: Callable[[], None],
             rec.notes.append("no EMERGENCY heartbeat")
     t1 = time.monotonic()
     remove()
-    cleared = _text_after(app, f"Failsafe {cause} cleared", 15.0)
+    cleared = _text_after(app, f"Failsafe {cause} cleared", 15.0, first)
     if cleared is not None:
         rec.recovery_s = time.monotonic() - t1
         rec.recovered = _moves_again(app, 10.0, rec.notes)
@@ -207,11 +213,12 @@ def run_link_faults(tmp: Path, full: bool = True) -> list[AppFaultRecord]:
         cut = AppFaultRecord("companion link cut 7 s (app process)", "heartbeat_lost", "hold")
         if why := _start_long_motion(app, 60.0, 8.0):
             cut.notes.append(why)
+        cut_first = len(app.gcs.seen)
         ap.cut_link("companion")
         time.sleep(7.0)
         t1 = time.monotonic()
         ap.restore_link("companion")
-        cleared = _text_after(app, "Failsafe heartbeat_lost cleared", 15.0)
+        cleared = _text_after(app, "Failsafe heartbeat_lost cleared", 15.0, cut_first)
         if cleared is not None:
             cut.recovery_s = time.monotonic() - t1
             theta = app.gcs.latest_value("ARM_THETA")
@@ -265,13 +272,15 @@ def _freeze(app: App) -> AppFaultRecord:
     rec = AppFaultRecord("process frozen 2 s: SIGSTOP/SIGCONT (monotonic jump)", "imu_stale",
                          "hold or resume")
     t0 = time.monotonic()
+    first = len(app.gcs.seen)
     app.proc.send_signal(signal.SIGSTOP)
     time.sleep(2.0)
     app.proc.send_signal(signal.SIGCONT)
-    detect = _text_after(app, "Failsafe imu_stale", 5.0)
+    detect = _text_after(app, "Failsafe imu_stale:", 5.0, first)
     rec.raised = detect is not None
     rec.detect_s = time.monotonic() - t0 if detect is not None else None
-    cleared = _text_after(app, "Failsafe imu_stale cleared", 10.0) if rec.raised else None
+    cleared = (_text_after(app, "Failsafe imu_stale cleared", 10.0, first) if rec.raised
+               else None)
     rec.recovered = app.proc.poll() is None and _moves_again(app, 5.0, rec.notes)
     rec.safe_seen = rec.recovered
     rec.logged = (not rec.raised) or cleared is not None
@@ -345,14 +354,14 @@ def run_sim_faults(tmp: Path) -> list[AppFaultRecord]:
                 ("servo 2 silent 14 s → 17 s (app process)", "servo_fault", "limp", 12.0,
                  24.0)):
             rec = AppFaultRecord(name, cause, action)
-            detect = _text_after(app, f"Failsafe {cause}", timeout)
+            detect = _text_after(app, f"Failsafe {cause}:", timeout, since)
             rec.raised = detect is not None
             if rec.raised:
                 rec.safe_seen = _emergency_seen(app, since)
                 if not rec.safe_seen:
                     rec.notes.append("no EMERGENCY heartbeat")
             t1 = time.monotonic()
-            cleared = _text_after(app, f"Failsafe {cause} cleared", 12.0)
+            cleared = _text_after(app, f"Failsafe {cause} cleared", 12.0, since)
             since = len(app.gcs.seen)
             rec.recovery_s = time.monotonic() - t1 if cleared is not None else None
             rec.recovered = cleared is not None and _moves_again(app, theta, rec.notes)
