@@ -109,7 +109,9 @@ def render(r: dict[str, Any], command: str) -> str:
     unintended = fm["unintended_motions"] + sum(
         p["bad_outputs"] for p in parsers if "controller" in p["name"])
     bad_outputs = sum(p["bad_outputs"] for p in parsers)
-    real = [x for x in recs if x["cause"] not in ("none",)]
+    # a freeze may legitimately raise nothing (the IMU thread woke first): see section 2
+    real = [x for x in recs if x["cause"] != "none"
+            and not (x["name"].startswith("clock jump: process frozen") and not x["raised"])]
     to_safe = [x["to_safe_s"] for x in real if x["to_safe_s"] is not None]
     safe_missing = [x["name"] for x in real if x["to_safe_s"] is None]
     attacks_total = sum(sec["attacks_sent"].values())
@@ -303,6 +305,16 @@ def render(r: dict[str, Any], command: str) -> str:
         f"{len(sec['key_leaks'])} (searched: every log record at DEBUG, STATUSTEXT, all bytes "
         "the bridge sent, the tlog, reprs of the bridge status/security/config, the error of a "
         "malformed key file; raw, hex, base64).",
+        "",
+        "## Known issues (strict xfails in the suite; details in docs/notes-rel.md)",
+        "",
+        "- `ArmController.hold()` after a process stall keeps slewing towards the motion's "
+        "sample at *now* (deterministic test: 417 ticks ≈ 6.4 mm of tendon after a 1.5 s "
+        "stall); on the threaded rig it shows only when the supervisor acts before the "
+        "controller's next tick, so the table above may not catch it.",
+        "- The app has no safe action when the commanding GCS is lost: its motion runs to the "
+        "end (row *GCS heartbeat loss while in control (app process)*). The rig's handler "
+        "holds, ~10 ms after the loss is detected.",
         "",
         "## 6. ArduPilot SITL",
         "",

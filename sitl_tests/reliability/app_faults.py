@@ -61,7 +61,13 @@ def _emergency_seen(app: App, since_index: int, timeout_s: float = 3.0) -> bool:
         return False
 
 
-def _text_after(app: App, needle: str, timeout_s: float) -> float | None:
+def _text_after(app: App, needle: str, timeout_s: float, since: int | None = None
+                ) -> float | None:
+    """Seconds until a STATUSTEXT from the app containing ``needle`` (None on timeout). With
+    ``since``, one already received since message ``since`` counts (at 0 s)."""
+    if since is not None and any(m.get_type() == "STATUSTEXT" and app.gcs.from_app(m)
+                                 and needle in m.text for m in app.gcs.seen[since:]):
+        return 0.0
     t0 = time.monotonic()
     try:
         app.gcs.wait_text(needle, timeout_s)
@@ -101,20 +107,27 @@ def _moves_again(app: App, theta_deg: float, notes: list[str] | None = None) -> 
 
 
 def _start_long_motion(app: App, theta_deg: float = 60.0, move_s: float = 8.0) -> str:
-    """Start a motion; returns "" or what went wrong."""
-    app.gcs.command(ARM_SET_CONFIGURATION, theta_deg, 0.0, move_s)
-    try:
-        ack = app.gcs.wait(lambda m: m.get_type() == "COMMAND_ACK" and app.gcs.from_app(m)
-                           and m.command == ARM_SET_CONFIGURATION, 5.0, "ACK of the motion")
-    except AssertionError:
-        return "no ACK for the motion command"
-    time.sleep(0.5)
-    return "" if ack.result in (0, 5) else (f"motion command refused: result {ack.result}, "
-                                            f"reason {ack.result_param2}")
+    """Start a motion (retried while the app refuses it, e.g. a start-up failsafe still
+    active); returns "" or what went wrong."""
+    why = ""
+    for _ in range(4):
+        app.gcs.command(ARM_SET_CONFIGURATION, theta_deg, 0.0, move_s)
+        try:
+            ack = app.gcs.wait(lambda m: m.get_type() == "COMMAND_ACK" and app.gcs.from_app(m)
+                               and m.command == ARM_SET_CONFIGURATION, 5.0, "ACK")
+        except AssertionError:
+            why = "no ACK for the motion command"
+            continue
+        if ack.result in (0, 5):
+            time.sleep(0.5)
+            return ""
+        why = f"motion command refused: result {ack.result}, reason {ack.result_param2}"
+        app.gcs.pump(1.0)
+    return why
 
 
 def _stopped(series: list[float]) -> bool:
-    return len(series) >= 3 and max(series) - min(series) < 1.0
+    return len(series) >= 2 and max(series) - min(series) < 1.0
 
 
 def _link_fault(app: App, name: str, cause: str, inject: Callable[[], None],
@@ -125,21 +138,22 @@ def _link_fault(app: App, name: str, cause: str, inject: Callable[[], None],
     t0 = time.monotonic()
     first = len(app.gcs.seen)
     inject()
-    detect = _text_after(app, f"Failsafe {cause}", text_timeout_s)
+    detect = _text_after(app, f"Failsafe {cause}:", text_timeout_s, first)
     if detect is None:
         rec.notes.append(f"no 'Failsafe {cause}' STATUSTEXT")
     else:
         rec.raised = True
         rec.detect_s = time.monotonic() - t0
         if _emergency_seen(app, first):
-            rec.safe_seen = _stopped(_theta_series(app, 1.0))
+            _theta_series(app, 0.7)  # the measured angle settles onto the held goal
+            rec.safe_seen = _stopped(_theta_series(app, 2.0))
             if not rec.safe_seen:
                 rec.notes.append("ARM_THETA still changing after the failsafe")
         else:
             rec.notes.append("no EMERGENCY heartbeat")
     t1 = time.monotonic()
     remove()
-    cleared = _text_after(app, f"Failsafe {cause} cleared", 15.0)
+    cleared = _text_after(app, f"Failsafe {cause} cleared", 15.0, first)
     if cleared is not None:
         rec.recovery_s = time.monotonic() - t1
         rec.recovered = _moves_again(app, 10.0, rec.notes)
@@ -183,9 +197,9 @@ def run_link_faults(tmp: Path, full: bool = True) -> list[AppFaultRecord]:
         app.gcs.pump(0.5)
         seen = [m for m in app.gcs.seen[first:] if m.get_type() == "STATUSTEXT"
                 and "Failsafe" in m.text and app.gcs.from_app(m)]
-        rec.raised = bool(seen)
+        rec.raised = any("heartbeat_lost" in m.text for m in seen)
         if seen:
-            rec.notes.append("failsafe after one reset: " + "; ".join(m.text for m in seen))
+            rec.notes.append("failsafe texts after the reset: " + "; ".join(m.text for m in seen))
         rec.logged = True
         rec.safe_seen = True
         records.append(rec)
@@ -199,11 +213,12 @@ def run_link_faults(tmp: Path, full: bool = True) -> list[AppFaultRecord]:
         cut = AppFaultRecord("companion link cut 7 s (app process)", "heartbeat_lost", "hold")
         if why := _start_long_motion(app, 60.0, 8.0):
             cut.notes.append(why)
+        cut_first = len(app.gcs.seen)
         ap.cut_link("companion")
         time.sleep(7.0)
         t1 = time.monotonic()
         ap.restore_link("companion")
-        cleared = _text_after(app, "Failsafe heartbeat_lost cleared", 15.0)
+        cleared = _text_after(app, "Failsafe heartbeat_lost cleared", 15.0, cut_first)
         if cleared is not None:
             cut.recovery_s = time.monotonic() - t1
             theta = app.gcs.latest_value("ARM_THETA")
@@ -257,13 +272,15 @@ def _freeze(app: App) -> AppFaultRecord:
     rec = AppFaultRecord("process frozen 2 s: SIGSTOP/SIGCONT (monotonic jump)", "imu_stale",
                          "hold or resume")
     t0 = time.monotonic()
+    first = len(app.gcs.seen)
     app.proc.send_signal(signal.SIGSTOP)
     time.sleep(2.0)
     app.proc.send_signal(signal.SIGCONT)
-    detect = _text_after(app, "Failsafe imu_stale", 5.0)
+    detect = _text_after(app, "Failsafe imu_stale:", 5.0, first)
     rec.raised = detect is not None
     rec.detect_s = time.monotonic() - t0 if detect is not None else None
-    cleared = _text_after(app, "Failsafe imu_stale cleared", 10.0) if rec.raised else None
+    cleared = (_text_after(app, "Failsafe imu_stale cleared", 10.0, first) if rec.raised
+               else None)
     rec.recovered = app.proc.poll() is None and _moves_again(app, 5.0, rec.notes)
     rec.safe_seen = rec.recovered
     rec.logged = (not rec.raised) or cleared is not None
@@ -330,21 +347,22 @@ def run_sim_faults(tmp: Path) -> list[AppFaultRecord]:
     records: list[AppFaultRecord] = []
     (tmp / "b").mkdir(parents=True, exist_ok=True)
     with running_app(tmp / "b", SIM_FAULTS) as app:
+        since = 0  # the faults come on the app's own schedule: look back to the last clear
         for name, cause, action, timeout, theta in (
                 ("IMU port vanishes 6 s → returns 9 s (app process)", "imu_stale", "hold", 12.0,
                  12.0),
                 ("servo 2 silent 14 s → 17 s (app process)", "servo_fault", "limp", 12.0,
                  24.0)):
             rec = AppFaultRecord(name, cause, action)
-            first = len(app.gcs.seen)
-            detect = _text_after(app, f"Failsafe {cause}", timeout)
+            detect = _text_after(app, f"Failsafe {cause}:", timeout, since)
             rec.raised = detect is not None
             if rec.raised:
-                rec.safe_seen = _emergency_seen(app, first)
+                rec.safe_seen = _emergency_seen(app, since)
                 if not rec.safe_seen:
                     rec.notes.append("no EMERGENCY heartbeat")
             t1 = time.monotonic()
-            cleared = _text_after(app, f"Failsafe {cause} cleared", 12.0)
+            cleared = _text_after(app, f"Failsafe {cause} cleared", 12.0, since)
+            since = len(app.gcs.seen)
             rec.recovery_s = time.monotonic() - t1 if cleared is not None else None
             rec.recovered = cleared is not None and _moves_again(app, theta, rec.notes)
             rec.logged = rec.raised and cleared is not None
