@@ -306,15 +306,19 @@ def render(r: dict[str, Any], command: str) -> str:
         "the bridge sent, the tlog, reprs of the bridge status/security/config, the error of a "
         "malformed key file; raw, hex, base64).",
         "",
-        "## Known issues (strict xfails in the suite; details in docs/notes-rel.md)",
+        "## Issues found by the campaign (fixed; regression tests in the suite)",
         "",
-        "- `ArmController.hold()` after a process stall keeps slewing towards the motion's "
-        "sample at *now* (deterministic test: 417 ticks ≈ 6.4 mm of tendon after a 1.5 s "
-        "stall); on the threaded rig it shows only when the supervisor acts before the "
-        "controller's next tick, so the table above may not catch it.",
-        "- The app has no safe action when the commanding GCS is lost: its motion runs to the "
-        "end (row *GCS heartbeat loss while in control (app process)*). The rig's handler "
-        "holds, ~10 ms after the loss is detected.",
+        "- A forged signed packet with a far-future timestamp locked the real commander out "
+        "(the stream timestamp was recorded before the signature was checked).",
+        "- A servo going silent during a failsafe limp deadlocked the service (fault listeners "
+        "ran under the bus lock).",
+        "- `ArmController.hold()` after a process stall kept slewing towards the motion's "
+        "sample at *now*; it now holds the goals last sent "
+        "(`test_after_a_stall_hold_keeps_the_goals_where_they_were`).",
+        "- The app had no safe action when the commanding GCS was lost; it now holds the arm "
+        "and ends the command CANCELLED (row *GCS heartbeat loss while in control*).",
+        "- A servo recovering while the arm held moved every tendon by the pretension offset "
+        "(found by the SDK status-packet fuzzing).",
         "",
         "## 6. ArduPilot SITL",
         "",
