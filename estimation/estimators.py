@@ -441,6 +441,25 @@ class PaperEstimator(ForceEstimator):
                              reason="" if valid else "non-finite estimate")
 
 
+def parse_direction_prior(
+    prior: Any,
+) -> tuple[NDArray[np.float64] | None, NDArray[np.float64] | None, bool]:
+    """``(direction_base, direction_world, is_gravity)`` of a force-direction prior: ``None``
+    or ``"none"``, ``"gravity"`` (a carried or hanging load), ``("base", [x, y, z])`` or
+    ``("world", [x, y, z])`` (unit vectors returned)."""
+    if prior is None or prior == "none":
+        return None, None, False
+    if prior == "gravity":
+        return None, GRAVITY_WORLD_NED.copy(), True
+    if isinstance(prior, tuple | list) and len(prior) == 2 and prior[0] in ("base", "world"):
+        v = _unit(prior[1], f"prior direction ({prior[0]})")
+        return (v, None, False) if prior[0] == "base" else (None, v, False)
+    raise InvalidSampleError(
+        f"prior must be None, 'gravity', ('base', [x, y, z]) or ('world', [x, y, z]); "
+        f"got {prior!r}"
+    )
+
+
 class DirectionalEstimator(ForceEstimator):
     """Full tip force when its direction is known: ``F = f·d``.
 
@@ -467,26 +486,7 @@ class DirectionalEstimator(ForceEstimator):
                  model_rel_sigma: float = 0.03, torsion_rel_per_rad2: float = 1.9,
                  **common: Any) -> None:
         super().__init__(params, **common)
-        self._prior_base: NDArray[np.float64] | None = None
-        self._prior_world: NDArray[np.float64] | None = None
-        self._gravity = False
-        if prior is None or prior == "none":
-            pass
-        elif prior == "gravity":
-            self._prior_world = GRAVITY_WORLD_NED.copy()
-            self._gravity = True
-        elif (isinstance(prior, tuple | list) and len(prior) == 2
-              and prior[0] in ("base", "world")):
-            v = _unit(prior[1], f"prior direction ({prior[0]})")
-            if prior[0] == "base":
-                self._prior_base = v
-            else:
-                self._prior_world = v
-        else:
-            raise InvalidSampleError(
-                f"prior must be None, 'gravity', ('base', [x, y, z]) or ('world', [x, y, z]); "
-                f"got {prior!r}"
-            )
+        self._prior_base, self._prior_world, self._gravity = parse_direction_prior(prior)
         if isinstance(average_n, bool) or not isinstance(average_n, int) or average_n < 1:
             raise InvalidSampleError(f"average_n must be an integer ≥ 1, got {average_n!r}")
         if not (math.isfinite(model_rel_sigma) and model_rel_sigma >= 0.0):

@@ -43,11 +43,10 @@ from numpy.typing import NDArray
 from arm import ArmParams
 from estimation.estimators import (
     GRAVITY_M_S2,
-    GRAVITY_WORLD_NED,
     ForceEstimate,
     ForceEstimator,
     ForceSample,
-    _unit,
+    parse_direction_prior,
 )
 from estimation.force import cc_constants, jacobian_v_uv_scalar
 from estimation.force_errors import InvalidSampleError
@@ -100,24 +99,7 @@ class ObserverEstimator(ForceEstimator):
             raise InvalidSampleError(f"observer option torsion_rel_per_rad2 must be ≥ 0, got "
                                      f"{torsion_rel_per_rad2}")
         self.torsion_rel_per_rad2 = float(torsion_rel_per_rad2)
-        self._prior_base: NDArray[np.float64] | None = None
-        self._prior_world: NDArray[np.float64] | None = None
-        self._gravity = False
-        if prior is None or prior == "none":
-            pass
-        elif prior == "gravity":
-            self._prior_world = GRAVITY_WORLD_NED.copy()
-            self._gravity = True
-        elif (isinstance(prior, tuple | list) and len(prior) == 2
-              and prior[0] in ("base", "world")):
-            v = _unit(prior[1], f"prior direction ({prior[0]})")
-            if prior[0] == "base":
-                self._prior_base = v
-            else:
-                self._prior_world = v
-        else:
-            raise InvalidSampleError(f"prior must be None, 'gravity', ('base', [x, y, z]) or "
-                                     f"('world', [x, y, z]); got {prior!r}")
+        self._prior_base, self._prior_world, self._gravity = parse_direction_prior(prior)
         cst = cc_constants(params)
         self._ca = np.asarray(cst.cos_alpha)
         self._sa = np.asarray(cst.sin_alpha)

@@ -54,6 +54,7 @@ from arm import ArmParams
 from estimation.estimators import ForceEstimate, ForceEstimator, ForceSample
 from estimation.force import estimate_force_paper, tip_rotation_uv
 from estimation.force_errors import LogFormatError
+from estimation.frames import matrix_to_quat_wxyz as quat_wxyz_from_R
 
 __all__ = [
     "LOG_COLUMNS",
@@ -100,26 +101,6 @@ def R_from_quat_wxyz(q: NDArray[np.float64]) -> NDArray[np.float64]:
     R[..., 2, 1] = 2 * (y * z + w * x)
     R[..., 2, 2] = 1 - 2 * (x * x + y * y)
     return R
-
-
-def quat_wxyz_from_R(R: NDArray[np.float64]) -> NDArray[np.float64]:
-    """Quaternion (4,) **w, x, y, z** with w ≥ 0 from a 3×3 rotation (Shepperd's method)."""
-    R = np.asarray(R, dtype=float)
-    tr = R[0, 0] + R[1, 1] + R[2, 2]
-    if tr > 0:
-        s = 2.0 * math.sqrt(1.0 + tr)
-        q = [0.25 * s, (R[2, 1] - R[1, 2]) / s, (R[0, 2] - R[2, 0]) / s, (R[1, 0] - R[0, 1]) / s]
-    elif R[0, 0] > R[1, 1] and R[0, 0] > R[2, 2]:
-        s = 2.0 * math.sqrt(1.0 + R[0, 0] - R[1, 1] - R[2, 2])
-        q = [(R[2, 1] - R[1, 2]) / s, 0.25 * s, (R[0, 1] + R[1, 0]) / s, (R[0, 2] + R[2, 0]) / s]
-    elif R[1, 1] > R[2, 2]:
-        s = 2.0 * math.sqrt(1.0 + R[1, 1] - R[0, 0] - R[2, 2])
-        q = [(R[0, 2] - R[2, 0]) / s, (R[0, 1] + R[1, 0]) / s, 0.25 * s, (R[1, 2] + R[2, 1]) / s]
-    else:
-        s = 2.0 * math.sqrt(1.0 + R[2, 2] - R[0, 0] - R[1, 1])
-        q = [(R[1, 0] - R[0, 1]) / s, (R[0, 2] + R[2, 0]) / s, (R[1, 2] + R[2, 1]) / s, 0.25 * s]
-    qa = np.array(q)
-    return -qa if qa[0] < 0 else qa
 
 
 def _fmt(x: float) -> str:

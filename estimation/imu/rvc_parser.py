@@ -117,6 +117,21 @@ def ypr_centideg_to_quat_wxyz(
     )
 
 
+def _frame_problem(buf: bytearray, start: int, strict: bool) -> str | None:
+    """Why the 19 bytes at ``start`` (header already found) are not a frame: ``"checksum"``,
+    ``"framing"`` (reserved bytes or angles out of range), or ``None`` when they are one."""
+    if sum(buf[start + 2 : start + 18]) & 0xFF != buf[start + 18]:
+        return "checksum"
+    _index, yaw, pitch, roll, _ax, _ay, _az = _BODY.unpack_from(buf, start + 2)
+    if (
+        buf[start + 17] != 0
+        or (strict and (buf[start + 15] != 0 or buf[start + 16] != 0))
+        or not (-18000 <= yaw <= 18000 and -9000 <= pitch <= 9000 and -18000 <= roll <= 18000)
+    ):
+        return "framing"
+    return None
+
+
 class RvcParser:
     """Incremental UART-RVC parser: ``feed(bytes) -> list[ImuSample]``.
 
@@ -203,23 +218,26 @@ class RvcParser:
                 pos = start
                 break
             end = start + FRAME_LEN
-            if sum(buf[start + 2 : start + 18]) & 0xFF != buf[start + 18]:
-                self.checksum_errors += 1
+            problem = _frame_problem(buf, start, strict)
+            inner = buf.find(HEADER, start + 1, start + FRAME_LEN + 1) if problem is None else -1
+            if inner > 0:
+                # A header inside an accepted candidate: it may be a cut frame whose tail is the
+                # next frame's start (its checksum then passes 1 time in 256). A whole valid
+                # frame at the inner header wins; until its bytes are in, wait for them.
+                if inner + FRAME_LEN > n:
+                    pos = start
+                    break
+                if _frame_problem(buf, inner, strict) is None:
+                    problem = "framing"
+            if problem is not None:
+                if problem == "checksum":
+                    self.checksum_errors += 1
+                else:
+                    self.framing_errors += 1
                 self._discard(buf[start : start + 1])
                 pos = start + 1
                 continue
             index, yaw, pitch, roll, ax, ay, az = unpack(buf, start + 2)
-            if (
-                buf[start + 17] != 0
-                or (strict and (buf[start + 15] != 0 or buf[start + 16] != 0))
-                or not (
-                    -18000 <= yaw <= 18000 and -9000 <= pitch <= 9000 and -18000 <= roll <= 18000
-                )
-            ):
-                self.framing_errors += 1
-                self._discard(buf[start : start + 1])
-                pos = start + 1
-                continue
             dropped = 0
             last = self._last_index
             if last is not None:

@@ -182,3 +182,18 @@ def test_each_truncated_frame_before_a_valid_one_is_counted_as_an_error(
     got = parser.feed(bytes(stream))
     assert [s.sequence for s in got] == list(range(len(cuts)))
     assert parser.checksum_errors + parser.framing_errors >= len(cuts)
+
+
+@pytest.mark.parametrize("cut", [9, 12, 16, 18])
+def test_a_cut_frame_whose_checksum_happens_to_pass_does_not_hide_the_next_frame(cut) -> None:
+    """A frame cut short and completed by the next frame's first bytes can pass the checksum
+    by chance (1 in 256); the whole frame inside it must still win."""
+    import random
+
+    rng = random.Random(cut)
+    for _ in range(2000):
+        y, p, r = rng.randint(-18000, 17999), rng.randint(-9000, 9000), rng.randint(-18000, 17999)
+        stream = encode_rvc_frame(0x55, y / 100, p / 100, r / 100)[:cut]
+        stream += encode_rvc_frame(7, 0.0, 0.0, 0.0, (0, 0, 1000))
+        got = RvcParser().feed(stream)
+        assert [s.sequence for s in got] == [7], (y, p, r)
