@@ -11,10 +11,16 @@ from rich.table import Table
 
 from payload_app.runtime import ServiceStatus
 
+STRAIGHT_DEG = 0.5  # below this bend the bending plane δ means nothing: shown as "--"
+
+
+def _delta_text(psi_deg: tuple[float, float], width: int) -> str:
+    return f"{psi_deg[1]:{width}.1f}" if psi_deg[0] >= STRAIGHT_DEG else "--".rjust(width)
+
 
 def status_line(st: ServiceStatus, extra: str = "") -> str:
     """One plain line (for logs and non-TTY output)."""
-    meas = (f"{st.measured_psi_deg[0]:5.1f}/{st.measured_psi_deg[1]:6.1f}"
+    meas = (f"{st.measured_psi_deg[0]:5.1f}/{_delta_text(st.measured_psi_deg, 6)}"
             if st.measured_psi_deg else "  n/a")
     true = f" true {st.true_force_n:.2f} N" if st.true_force_n is not None else ""
     return (f"t={st.t_s:6.1f}s {st.health.name:<9} perch={st.perch_state.name:<8} "
@@ -37,7 +43,7 @@ def status_table(st: ServiceStatus, extra: dict[str, str] | None = None) -> Tabl
               f"{st.commanded_psi_deg[0]:.1f}° / {st.commanded_psi_deg[1]:.1f}°")
     if st.measured_psi_deg is not None:
         t.add_row("configuration θ/δ (servos)",
-                  f"{st.measured_psi_deg[0]:.1f}° / {st.measured_psi_deg[1]:.1f}°")
+                  f"{st.measured_psi_deg[0]:.1f}° / {_delta_text(st.measured_psi_deg, 0)}°")
     fx, fy, fz = st.force_base_n
     t.add_row("tip force (base frame)",
               f"[{fx:+.2f}, {fy:+.2f}, {fz:+.2f}] N  |F| = {st.fmag_n:.2f} N"
