@@ -43,16 +43,13 @@ class PacketLink(ABC):
     def close(self) -> None: ...
 
 
-class UdpListenLink(PacketLink):
-    """Bound UDP socket; replies go to every peer that has sent us a datagram."""
+class _UdpLink(PacketLink):
+    """A non-blocking UDP socket: reads every waiting datagram; subclasses say where to send."""
 
-    def __init__(self, name: str, host: str, port: int) -> None:
+    def __init__(self, name: str, sock: socket.socket) -> None:
         super().__init__(name)
-        self._sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self._sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
-        self._sock.bind((host, port))
+        self._sock = sock
         self._sock.setblocking(False)
-        self._peers: list[tuple[str, int]] = []
 
     @property
     def local_port(self) -> int:
@@ -60,6 +57,9 @@ class UdpListenLink(PacketLink):
 
     def sockets(self) -> list[socket.socket]:
         return [self._sock]
+
+    def _heard(self, addr: tuple[str, int]) -> None:
+        """A datagram came from ``addr``."""
 
     def poll(self) -> list[bytes]:
         out: list[bytes] = []
@@ -69,12 +69,29 @@ class UdpListenLink(PacketLink):
             except (BlockingIOError, InterruptedError):
                 break
             except OSError:
-                continue  # ICMP errors from a vanished peer: keep the link
-            if addr not in self._peers:
-                self._peers.append(addr)
+                continue  # ICMP errors (a vanished peer, nobody listening yet): keep the link
+            self._heard(addr)
             self.bytes_in += len(data)
             out.append(data)
         return out
+
+    def close(self) -> None:
+        self._sock.close()
+
+
+class UdpListenLink(_UdpLink):
+    """Bound UDP socket; replies go to every peer that has sent us a datagram."""
+
+    def __init__(self, name: str, host: str, port: int) -> None:
+        sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        sock.bind((host, port))
+        super().__init__(name, sock)
+        self._peers: list[tuple[str, int]] = []
+
+    def _heard(self, addr: tuple[str, int]) -> None:
+        if addr not in self._peers:
+            self._peers.append(addr)
 
     def send(self, data: bytes) -> None:
         for addr in list(self._peers):
@@ -82,39 +99,15 @@ class UdpListenLink(PacketLink):
                 self._sock.sendto(data, addr)
                 self.bytes_out += len(data)
 
-    def close(self) -> None:
-        self._sock.close()
 
-
-class UdpOutLink(PacketLink):
+class UdpOutLink(_UdpLink):
     """UDP socket sending to a fixed address (like a GCS link to 14550), receiving replies."""
 
     def __init__(self, name: str, host: str, port: int) -> None:
-        super().__init__(name)
+        sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        sock.bind(("127.0.0.1" if host.startswith("127.") else "0.0.0.0", 0))
+        super().__init__(name, sock)
         self._addr = (host, port)
-        self._sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self._sock.bind(("127.0.0.1" if host.startswith("127.") else "0.0.0.0", 0))
-        self._sock.setblocking(False)
-
-    @property
-    def local_port(self) -> int:
-        return int(self._sock.getsockname()[1])
-
-    def sockets(self) -> list[socket.socket]:
-        return [self._sock]
-
-    def poll(self) -> list[bytes]:
-        out: list[bytes] = []
-        for _ in range(256):
-            try:
-                data, _addr = self._sock.recvfrom(65535)
-            except (BlockingIOError, InterruptedError):
-                break
-            except OSError:
-                continue  # ECONNREFUSED: nobody listening yet
-            self.bytes_in += len(data)
-            out.append(data)
-        return out
 
     def send(self, data: bytes) -> None:
         try:
@@ -122,9 +115,6 @@ class UdpOutLink(PacketLink):
             self.bytes_out += len(data)
         except OSError:
             pass  # nobody listening (ICMP refused) or buffer full: datagrams may be lost
-
-    def close(self) -> None:
-        self._sock.close()
 
 
 class TcpListenLink(PacketLink):
