@@ -205,6 +205,28 @@ def _merge(text: str) -> str:
 
 
 @contextmanager
+def supervised_app(proc: subprocess.Popen[str], wait_ready: Callable[[], Any]) -> Iterator[None]:
+    """Wait until the app process is ready (``wait_ready`` raises AssertionError if not: the
+    app is killed and its stderr reported), and SIGTERM it (kill after 15 s) at the end."""
+    try:
+        try:
+            wait_ready()
+        except AssertionError:
+            proc.kill()
+            _o, err = proc.communicate()
+            raise AssertionError(f"app never became ready; stderr:\n{err[-3000:]}") from None
+        yield
+    finally:
+        if proc.poll() is None:
+            proc.send_signal(signal.SIGTERM)
+            try:
+                proc.communicate(timeout=15)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                proc.communicate()
+
+
+@contextmanager
 def running_app(tmp: Path, extra_config: str = "", *, ready_timeout_s: float = 20.0,
                 autopilot: MockAutopilot | None = None) -> Iterator[App]:
     ap = autopilot or MockAutopilot(companion="tcpin:127.0.0.1:0",
@@ -221,20 +243,8 @@ def running_app(tmp: Path, extra_config: str = "", *, ready_timeout_s: float = 2
                                          source_component=GCS_IDS[1], dialect="ardupilotmega"))
     app = App(proc, ap, gcs, tmp / "logs", cfg)
     try:
-        try:
-            gcs.wait_text("Arm ready", ready_timeout_s)
-        except AssertionError:
-            proc.kill()
-            _o, err = proc.communicate()
-            raise AssertionError(f"app never became ready; stderr:\n{err[-3000:]}") from None
-        yield app
+        with supervised_app(proc, lambda: gcs.wait_text("Arm ready", ready_timeout_s)):
+            yield app
     finally:
-        if proc.poll() is None:
-            proc.send_signal(signal.SIGTERM)
-            try:
-                proc.communicate(timeout=15)
-            except subprocess.TimeoutExpired:
-                proc.kill()
-                proc.communicate()
         if autopilot is None:
             ap.stop()

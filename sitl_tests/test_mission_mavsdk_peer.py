@@ -24,7 +24,7 @@ import pytest
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
-from sitl_tests.harness import GCS_IDS, REPO, Gcs, app_env, write_config
+from sitl_tests.harness import GCS_IDS, REPO, Gcs, app_env, supervised_app, write_config
 
 try:
     from mavsdk import ComponentType, Configuration, Mavsdk
@@ -129,21 +129,9 @@ def running_rig(tmp: Path, streams: frozenset[int] = STREAMABLE) -> Iterator[Rig
         cwd=REPO)
     rig = Rig(peer, ground, Gcs(observer_conn), proc)
     try:
-        try:
-            rig.observer.wait_text("Arm ready", 20.0)
-        except AssertionError:
-            proc.kill()
-            _out, err = proc.communicate()
-            raise AssertionError(f"app never became ready; stderr:\n{err[-3000:]}") from None
-        yield rig
+        with supervised_app(proc, lambda: rig.observer.wait_text("Arm ready", 20.0)):
+            yield rig
     finally:
-        if proc.poll() is None:
-            proc.send_signal(signal.SIGTERM)
-            try:
-                proc.communicate(timeout=15)
-            except subprocess.TimeoutExpired:
-                proc.kill()
-                proc.communicate()
         ground.destroy()
         peer.stop()
         observer_conn.close()
