@@ -441,19 +441,38 @@ class PaperEstimator(ForceEstimator):
                              reason="" if valid else "non-finite estimate")
 
 
-def parse_direction_prior(
-    prior: Any,
-) -> tuple[NDArray[np.float64] | None, NDArray[np.float64] | None, bool]:
-    """``(direction_base, direction_world, is_gravity)`` of a force-direction prior: ``None``
-    or ``"none"``, ``"gravity"`` (a carried or hanging load), ``("base", [x, y, z])`` or
-    ``("world", [x, y, z])`` (unit vectors returned)."""
+@dataclass(frozen=True)
+class DirectionPrior:
+    """What is known of a tip force's direction, fixed in the base or in the world frame;
+    ``gravity`` marks a carried or hanging load (its mass is then reportable)."""
+
+    base: NDArray[np.float64] | None = None
+    world: NDArray[np.float64] | None = None
+    gravity: bool = False
+
+    def direction_base(self, sample: ForceSample) -> tuple[NDArray[np.float64] | None, bool]:
+        """The unit direction in the base frame for ``sample`` (a per-sample direction wins)
+        and whether it is gravity; ``(None, False)`` when nothing is known."""
+        d = sample.prior_direction_base()
+        if d is not None:
+            return d, False
+        if self.base is not None:
+            return self.base, False
+        if self.world is not None:
+            return sample.R_world_base.T @ self.world, self.gravity
+        return None, False
+
+
+def parse_direction_prior(prior: Any) -> DirectionPrior:
+    """A :class:`DirectionPrior` from ``None`` or ``"none"``, ``"gravity"``,
+    ``("base", [x, y, z])`` or ``("world", [x, y, z])``."""
     if prior is None or prior == "none":
-        return None, None, False
+        return DirectionPrior()
     if prior == "gravity":
-        return None, GRAVITY_WORLD_NED.copy(), True
+        return DirectionPrior(world=GRAVITY_WORLD_NED.copy(), gravity=True)
     if isinstance(prior, tuple | list) and len(prior) == 2 and prior[0] in ("base", "world"):
         v = _unit(prior[1], f"prior direction ({prior[0]})")
-        return (v, None, False) if prior[0] == "base" else (None, v, False)
+        return DirectionPrior(base=v) if prior[0] == "base" else DirectionPrior(world=v)
     raise InvalidSampleError(
         f"prior must be None, 'gravity', ('base', [x, y, z]) or ('world', [x, y, z]); "
         f"got {prior!r}"
@@ -486,7 +505,7 @@ class DirectionalEstimator(ForceEstimator):
                  model_rel_sigma: float = 0.03, torsion_rel_per_rad2: float = 1.9,
                  **common: Any) -> None:
         super().__init__(params, **common)
-        self._prior_base, self._prior_world, self._gravity = parse_direction_prior(prior)
+        self._prior = parse_direction_prior(prior)
         if isinstance(average_n, bool) or not isinstance(average_n, int) or average_n < 1:
             raise InvalidSampleError(f"average_n must be an integer ≥ 1, got {average_n!r}")
         if not (math.isfinite(model_rel_sigma) and model_rel_sigma >= 0.0):
@@ -501,16 +520,6 @@ class DirectionalEstimator(ForceEstimator):
 
     def reset(self) -> None:
         self._recent.clear()
-
-    def _direction(self, sample: ForceSample) -> tuple[NDArray[np.float64] | None, bool]:
-        d = sample.prior_direction_base()
-        if d is not None:
-            return d, False
-        if self._prior_base is not None:
-            return self._prior_base, False
-        if self._prior_world is not None:
-            return sample.R_world_base.T @ self._prior_world, self._gravity
-        return None, False
 
     def _magnitude(self, u: float, v: float, q_a: list[float],
                    d: tuple[float, float, float]) -> tuple[float, float]:
@@ -536,7 +545,7 @@ class DirectionalEstimator(ForceEstimator):
         R = self.corrected_R_base_tip(sample)
         w = uv_from_orientation_scalar(R)
         psi_bar = np.array([math.hypot(w[0], w[1]), math.atan2(w[1], w[0])])
-        d, gravity = self._direction(sample)
+        d, gravity = self._prior.direction_base(sample)
         big = self.unseen_sigma_n**2 * np.eye(3)
         if d is None:
             return ForceEstimate(sample.t_s, np.zeros(3), big, False, psi_bar,

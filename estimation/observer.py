@@ -99,7 +99,7 @@ class ObserverEstimator(ForceEstimator):
             raise InvalidSampleError(f"observer option torsion_rel_per_rad2 must be ≥ 0, got "
                                      f"{torsion_rel_per_rad2}")
         self.torsion_rel_per_rad2 = float(torsion_rel_per_rad2)
-        self._prior_base, self._prior_world, self._gravity = parse_direction_prior(prior)
+        self._prior = parse_direction_prior(prior)
         cst = cc_constants(params)
         self._ca = np.asarray(cst.cos_alpha)
         self._sa = np.asarray(cst.sin_alpha)
@@ -115,16 +115,6 @@ class ObserverEstimator(ForceEstimator):
     def state(self) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         """(x, P): the filter state [u, v, Fx, Fy, Fz] and its covariance (copies)."""
         return self._x.copy(), self._P.copy()
-
-    def _direction(self, sample: ForceSample) -> tuple[NDArray[np.float64] | None, bool]:
-        d = sample.prior_direction_base()
-        if d is not None:
-            return d, False
-        if self._prior_base is not None:
-            return self._prior_base, False
-        if self._prior_world is not None:
-            return sample.R_world_base.T @ self._prior_world, self._gravity
-        return None, False
 
     def update(self, sample: ForceSample) -> ForceEstimate:
         p = self.params
@@ -237,7 +227,7 @@ class ObserverEstimator(ForceEstimator):
         ]
         innov: list[float] = [c00 * b0 + c01 * b1_, c01 * b0 + c11 * b1_, -g0, -g1]
         rdiag: list[float] = [0.0, 0.0, s_mod2, s_mod2]
-        d, gravity = self._direction(sample)
+        d, gravity = self._prior.direction_base(sample)
         if d is not None:
             d0, d1, d2 = d.tolist()
             # Orthonormal basis (b1, b2) of the plane perpendicular to d.
