@@ -571,10 +571,8 @@ class DynamixelBus(ServoBus):
             if now - self._last_slow_s >= self.config.slow_read_period_s:
                 self._last_slow_s = now
                 self._read_slow(now, faults)
-        # Listeners run outside the bus lock: the controller's listener takes the controller
-        # lock, and the controller calls the bus (limp, hold) while holding that lock.
         for fault in faults:
-            self._emit(fault)
+            self._emit(fault)  # queued: read() delivers them once the lock is released
         return BusReading(now, readings, tuple(faults))
 
     def _first_short(self, active: list[int]) -> int:
