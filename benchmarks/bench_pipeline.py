@@ -1,19 +1,27 @@
 """Pipeline benchmark: IMU frame → force estimate → DEBUG_VECT on UDP; CPU; deadline misses.
 
-Runs the service in-process on emulated hardware behind the mocked autopilot (the app talks TCP
-to it like SITL's SERIAL1; the autopilot routes to a GCS on UDP loopback) and prints JSON:
+The app runs as it does on a companion computer: ``continuum-payload run --config FILE`` in its
+own process, with its real drivers (Dynamixel Protocol 2.0 through ``dynamixel-sdk``, BNO08x
+UART-RVC through ``pyserial``) on pseudo-terminals. This process is the rig
+(:class:`payload_app.sim_rig.EmulatedRig`): emulated servos with the arm plant, the RVC
+emulator, the perch bar, and the mocked ArduPilot (the app's TCP link like SITL's SERIAL1; the
+"GCS" here listens on one of its UDP links). Prints JSON:
 
-- ``latency``: telemetry at the IMU rate (``force_on_sample``, DEBUG_VECT ARM_FORCE per IMU
-  sample): time from the emulator writing an RVC frame's last byte into the pty to the
-  matching DEBUG_VECT arriving at the GCS's UDP socket, p50/p99/max (ms). Frames, samples and
-  DEBUG_VECTs are matched in order (one DEBUG_VECT per sample; unmatched ones are dropped).
-- ``nominal``: the configured rates (ARM_FORCE at 10 Hz, IMU 100 Hz, control 50 Hz): CPU use
-  of the app's threads (IMU loop, supervisor, controller + servo bus, MAVLink I/O) in % of one
-  core, from ``/proc/self/task/<tid>/stat``, separately from the emulation's threads (servo
-  and IMU emulators, plant, bar, mocked autopilot); deadline misses and jitter per loop.
+- ``latency``: telemetry at the IMU rate (``mavlink.force_on_sample``: one DEBUG_VECT ARM_FORCE
+  per IMU sample). From the rig writing an RVC frame's last byte into the pty to the DEBUG_VECT
+  with that sample's estimate arriving at the GCS's UDP socket (through the autopilot's
+  routing, as a GCS sees it): p50/p99/max in ms. ARM_FORCE's ``time_usec`` is the IMU sample's
+  host time (CLOCK_MONOTONIC, shared by both processes), so each DEBUG_VECT is matched to the
+  last frame written before its sample was taken, and the two stages are reported apart:
+  ``frame_to_sample`` (pty → the app's reader) and ``sample_to_gcs`` (estimate, telemetry,
+  autopilot routing, UDP).
+- ``nominal``: the configured rates (ARM_FORCE at 10 Hz, IMU 100 Hz, control 50 Hz).
+- Both: the app process's CPU use in % of one core (user + system from ``/proc/<pid>/stat``,
+  over the measured window only; start-up excluded), its peak RSS, and the loop accounting
+  (iterations, deadline misses, jitter) the app logs on a clean stop.
 
-Usage: ``PYTHONPATH=. python benchmarks/bench_pipeline.py [--duration S]`` (default 15 s per
-scenario). Numbers depend on the machine and on its load; no pass/fail here.
+Usage: ``python benchmarks/bench_pipeline.py [--duration S]`` (default 15 s per scenario).
+Numbers depend on the machine and on its load; no pass/fail here.
 """
 
 from __future__ import annotations
@@ -22,10 +30,13 @@ import argparse
 import bisect
 import json
 import os
+import signal
+import subprocess
 import sys
 import tempfile
 import threading
 import time
+from pathlib import Path
 from typing import Any
 
 os.environ.setdefault("MAVLINK20", "1")
@@ -34,142 +45,149 @@ import numpy as np
 from pymavlink import mavutil
 
 from payload_app.cmd_demo import DEMO_CONFIG
-from payload_app.config import parse_config
-from payload_app.mock_autopilot import MockAutopilot
-from payload_app.runtime import PayloadService
+from payload_app.sim_rig import EmulatedRig
 
+REPO = Path(__file__).resolve().parents[1]
 CLK_TCK = os.sysconf("SC_CLK_TCK")
-APP_THREADS = ("imu-loop", "supervisor", "arm-controller", "mavlink-io", "servo-faults",
-               "log-writer")
+SETTLE_S = 2.0  # after "Arm ready": let start-up work (tare, first mission check) finish
 
 
-def thread_cpu_s() -> dict[str, float]:
-    """CPU seconds per Python thread name (user + system), from /proc."""
-    by_tid = {t.native_id: t.name for t in threading.enumerate() if t.native_id is not None}
-    out: dict[str, float] = {}
-    for tid, name in by_tid.items():
-        try:
-            with open(f"/proc/self/task/{tid}/stat") as f:
-                fields = f.read().rsplit(")", 1)[1].split()
-        except OSError:
-            continue
-        cpu = (int(fields[11]) + int(fields[12])) / CLK_TCK
-        out[name] = out.get(name, 0.0) + cpu
-    return out
+def process_cpu_s(pid: int) -> float:
+    with open(f"/proc/{pid}/stat") as f:
+        fields = f.read().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / CLK_TCK
 
 
-def config(telemetry_at_imu_rate: bool, log_dir: str) -> Any:
+def peak_rss_mb(pid: int) -> float:
+    with open(f"/proc/{pid}/status") as f:
+        for line in f:
+            if line.startswith("VmHWM:"):
+                return int(line.split()[1]) / 1024.0
+    return float("nan")
+
+
+def app_config(telemetry_at_imu_rate: bool) -> dict[str, dict[str, Any]]:
     data = {k: dict(v) for k, v in DEMO_CONFIG.items()}
-    data["log"]["directory"] = log_dir
+    data["sim"] = {"bar": False}  # hover in free air: no scenario, the app just runs
     if telemetry_at_imu_rate:
         data["mavlink"]["force_on_sample"] = True
         data["mavlink"]["force_rate_hz"] = 0.0
-    return parse_config(data)
+    return data
+
+
+class Gcs:
+    """A GCS on the mocked autopilot's UDP link: heartbeats at 1 Hz, records ARM_FORCE."""
+
+    def __init__(self, port: int) -> None:
+        self.conn = mavutil.mavlink_connection(f"udpout:127.0.0.1:{port}", source_system=255,
+                                               source_component=190, dialect="ardupilotmega")
+        self.forces: list[tuple[float, float]] = []  # (received at, sample time), monotonic s
+        self.texts: list[str] = []
+        self.recording = False
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="bench-gcs", daemon=True)
+        self._thread.start()
+
+    def _run(self) -> None:
+        next_hb = 0.0
+        while not self._stop.is_set():
+            now = time.monotonic()
+            if now >= next_hb:
+                next_hb = now + 1.0
+                self.conn.mav.heartbeat_send(6, 8, 0, 0, 4)
+            m = self.conn.recv_match(type=["DEBUG_VECT", "STATUSTEXT"], blocking=True,
+                                     timeout=0.05)
+            if m is None or m.get_srcComponent() != 191:
+                continue
+            if m.get_type() == "STATUSTEXT":
+                self.texts.append(m.text)
+            elif self.recording:
+                self.forces.append((time.monotonic(), m.time_usec * 1e-6))
+
+    def wait_text(self, text: str, timeout_s: float) -> bool:
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            if any(text in t for t in self.texts):
+                return True
+            time.sleep(0.05)
+        return False
+
+    def close(self) -> None:
+        self._stop.set()
+        self._thread.join(timeout=2.0)
+        self.conn.close()
 
 
 def run(duration_s: float, telemetry_at_imu_rate: bool) -> dict[str, Any]:
+    frames: list[float] = []
     log_dir = tempfile.mkdtemp(prefix="bench-pipeline-")
-    cfg = config(telemetry_at_imu_rate, log_dir)
-    recv_times: list[float] = []
-    stop = threading.Event()
-    with MockAutopilot(companion="tcpin:127.0.0.1:0", gcs=("udpin:127.0.0.1:0",)) as ap:
-        gcs = mavutil.mavlink_connection(f"udpout:127.0.0.1:{ap.link_port('gcs')}",
-                                         source_system=255, source_component=190,
-                                         dialect="ardupilotmega")
-
-        def listen() -> None:
-            next_hb = 0.0
-            while not stop.is_set():
-                now = time.monotonic()
-                if now >= next_hb:
-                    next_hb = now + 1.0
-                    gcs.mav.heartbeat_send(6, 8, 0, 0, 4)
-                m = gcs.recv_match(type="DEBUG_VECT", blocking=True, timeout=0.05)
-                if m is not None and m.get_srcComponent() == 191:
-                    recv_times.append(time.monotonic())
-
-        listener = threading.Thread(target=listen, name="bench-gcs", daemon=True)
-        listener.start()
-        service = PayloadService(cfg, connection=ap.companion_url)
-        service.start()
-        deadline = time.monotonic() + 20.0
-        while not service.ready and time.monotonic() < deadline:
-            time.sleep(0.05)
-        frame_times: list[float] = []
-        emulator = getattr(service.imu, "emulator", None)
-        if emulator is not None:
-            original = emulator._write
-
-            def timed_write(data: bytes, _orig: Any = original) -> None:
-                _orig(data)
-                if len(data) == 19:  # an RVC frame (not the boot banner)
-                    frame_times.append(time.monotonic())
-
-            emulator._write = timed_write
-        sample_times: list[float] = []
-        service.latency_probe = sample_times.append
-        recv_times.clear()
-        cpu0, wall0 = thread_cpu_s(), time.monotonic()
-        sup0 = service.supervisor_stats.deadline_misses
-        imu0 = service.imu_stats.deadline_misses
-        ctrl0 = service.controller.snapshot().deadline_misses if service.controller else 0
-        time.sleep(duration_s)
-        cpu1, wall1 = thread_cpu_s(), time.monotonic()
-        status = service.status()
-        ctrl1 = service.controller.snapshot().deadline_misses if service.controller else 0
-        result: dict[str, Any] = {
-            "duration_s": round(wall1 - wall0, 2),
-            "imu_samples": len(sample_times),
-            "deadline_misses": {
-                "controller": ctrl1 - ctrl0,
-                "supervisor": service.supervisor_stats.deadline_misses - sup0,
-                "imu": service.imu_stats.deadline_misses - imu0,
-            },
-            "loops": [service.supervisor_stats.report().as_dict(),
-                      service.imu_stats.report().as_dict()],
-            "link": status.link,
-        }
-        service.latency_probe = None
-        stop.set()
-        listener.join(timeout=2.0)
-        service.stop()
+    with EmulatedRig(app_config(telemetry_at_imu_rate), frame_hook=frames.append) as rig:
+        assert rig.autopilot is not None
+        gcs = Gcs(rig.autopilot.link_port("gcs"))
+        config_path = rig.write_app_config(log_dir)
+        env = dict(os.environ, MAVLINK20="1")
+        env["PYTHONPATH"] = os.pathsep.join([str(REPO), env.get("PYTHONPATH", "")])
+        proc = subprocess.Popen(
+            [sys.executable, "-m", "payload_app", "run", "--config", str(config_path),
+             "--log-level", "INFO"], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
+            text=True, env=env, cwd=REPO)
+        try:
+            if not gcs.wait_text("Arm ready", 30.0):
+                proc.kill()
+                raise RuntimeError(f"the app never became ready: {proc.communicate()[1][-2000:]}")
+            time.sleep(SETTLE_S)
+            gcs.recording = True
+            cpu0, wall0 = process_cpu_s(proc.pid), time.monotonic()
+            time.sleep(duration_s)
+            cpu1, wall1 = process_cpu_s(proc.pid), time.monotonic()
+            gcs.recording = False
+            rss = peak_rss_mb(proc.pid)
+        finally:
+            proc.send_signal(signal.SIGTERM)
+            try:
+                _out, err = proc.communicate(timeout=20)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                _out, err = proc.communicate()
+            gcs.close()
+    summary = next((json.loads(line.split("run summary: ", 1)[1])
+                    for line in err.splitlines() if "run summary: " in line), None)
     wall = wall1 - wall0
-    cpu = {k: cpu1.get(k, 0.0) - cpu0.get(k, 0.0) for k in cpu1}
-    app = {k: round(100.0 * v / wall, 2) for k, v in cpu.items() if k in APP_THREADS}
-    emu = {k: round(100.0 * v / wall, 2) for k, v in cpu.items()
-           if k not in APP_THREADS and not k.startswith("bench") and k != "MainThread"}
-    result["cpu_percent_of_one_core"] = {"app_total": round(sum(app.values()), 2),
-                                         "app_threads": app,
-                                         "emulation_total": round(sum(emu.values()), 2),
-                                         "emulation_threads": emu}
+    result: dict[str, Any] = {
+        "duration_s": round(wall, 2),
+        "app_exit_code": proc.returncode,
+        "cpu_percent_of_one_core": round(100.0 * (cpu1 - cpu0) / wall, 2),
+        "peak_rss_mb": round(rss, 1),
+        "frames_written": len(frames),
+        "app_run_summary": summary,
+    }
     if telemetry_at_imu_rate:
-        result["latency_ms"] = latency(frame_times, sample_times, recv_times)
+        result["latency_ms"] = latency(frames, gcs.forces)
+    else:
+        result["arm_force_received"] = len(gcs.forces)
     return result
 
 
-def latency(frames: list[float], samples: list[float], recvs: list[float]) -> dict[str, Any]:
-    """Frame write → DEBUG_VECT receipt, matched in order (see the module docstring)."""
-    lat = []
-    j = 0
-    for t_sample in samples:
+def latency(frames: list[float], forces: list[tuple[float, float]]) -> dict[str, Any]:
+    """Frame write → DEBUG_VECT receipt (see the module docstring), with the two stages."""
+    total, read, send = [], [], []
+    for t_recv, t_sample in forces:
         k = bisect.bisect_right(frames, t_sample) - 1
         if k < 0:
             continue
-        t_frame = frames[k]
-        while j < len(recvs) and recvs[j] < t_sample:
-            j += 1
-        if j >= len(recvs):
-            break
-        d = recvs[j] - t_frame
-        j += 1
-        if 0.0 <= d < 0.2:
-            lat.append(d)
-    if not lat:
+        total.append(t_recv - frames[k])
+        read.append(t_sample - frames[k])
+        send.append(t_recv - t_sample)
+    if not total:
         return {"matched": 0}
-    a = np.array(lat) * 1e3
-    return {"matched": len(lat), "p50": round(float(np.percentile(a, 50)), 3),
-            "p99": round(float(np.percentile(a, 99)), 3), "max": round(float(a.max()), 3),
-            "target_p99": 5.0}
+
+    def pct(values: list[float]) -> dict[str, float]:
+        a = np.array(values) * 1e3
+        return {"p50": round(float(np.percentile(a, 50)), 3),
+                "p99": round(float(np.percentile(a, 99)), 3), "max": round(float(a.max()), 3)}
+
+    return {"matched": len(total), **pct(total), "target_p99": 5.0,
+            "frame_to_sample": pct(read), "sample_to_gcs": pct(send)}
 
 
 def main() -> int:

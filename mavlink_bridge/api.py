@@ -202,7 +202,11 @@ class ActionReporter(Protocol):
 # --- telemetry ------------------------------------------------------------------------------
 @dataclass(frozen=True, slots=True)
 class TelemetryState:
-    """What the bridge streams. ``force_base_n`` is (Fx, Fy, Fz) in the arm base frame, N."""
+    """What the bridge streams. ``force_base_n`` is (Fx, Fy, Fz) in the arm base frame, N.
+    ``sample_time_s``: the IMU sample the estimate comes from, ``time.monotonic()`` seconds
+    (time since the companion computer booted, the bridge's time base): DEBUG_VECT ARM_FORCE
+    and ARM_STATUS carry it as ``time_usec``, so they line up with the sample log's
+    ``t_host_s``. ``None``: no sample yet (the send time is used)."""
 
     force_base_n: tuple[float, float, float] = (0.0, 0.0, 0.0)
     theta_deg: float = 0.0
@@ -211,6 +215,7 @@ class TelemetryState:
     contact: bool = False
     perch_state: int = 0
     health: Health = Health.ACTIVE
+    sample_time_s: float | None = None
 
 
 # --- events from the autopilot / links ------------------------------------------------------

@@ -200,7 +200,6 @@ class MavlinkBridge:
         self.params = params if params is not None else ParamStore()
         self.arm = arm if arm is not None else ArmParams()
         self._clock = clock
-        self._t0 = clock()
         self._system_id: int | None = config.system_id
         self.link = MavLink(
             config.connection, baud=config.baud,
@@ -409,11 +408,14 @@ class MavlinkBridge:
     def _queue_text(self, text: str, severity: int) -> None:
         self.statustext.push(text, severity)
 
+    # Our time base is the bridge's clock, time.monotonic() by default: on Linux the time since
+    # the companion computer booted, as MAVLink's time_boot_ms means it, and the time base of
+    # the IMU samples (so ARM_FORCE's time_usec is comparable with the sample log).
     def _time_usec(self) -> int:
-        return int((self._clock() - self._t0) * 1e6)
+        return int(self._clock() * 1e6)
 
     def _time_boot_ms(self) -> int:
-        return int((self._clock() - self._t0) * 1e3) & 0xFFFFFFFF
+        return int(self._clock() * 1e3) & 0xFFFFFFFF
 
     def _snapshot(self) -> TelemetryState | None:
         try:

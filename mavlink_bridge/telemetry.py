@@ -73,7 +73,7 @@ def encode_stream(
     fx, fy, fz = (_f(v) for v in state.force_base_n)
     return [
         m.MAVLink_arm_status_message(
-            time_usec,
+            _estimate_time_usec(state, time_usec),
             [fx, fy, fz],
             _f(state.theta_deg),
             _f(state.delta_deg),
@@ -87,7 +87,16 @@ def encode_stream(
 
 def encode_force(m: ModuleType, state: TelemetryState, time_usec: int) -> Any:
     fx, fy, fz = (_f(v) for v in state.force_base_n)
-    return m.MAVLink_debug_vect_message(b"ARM_FORCE", time_usec, fx, fy, fz)
+    return m.MAVLink_debug_vect_message(b"ARM_FORCE", _estimate_time_usec(state, time_usec),
+                                        fx, fy, fz)
+
+
+def _estimate_time_usec(state: TelemetryState, now_usec: int) -> int:
+    """The estimate's own time (its IMU sample's), else ``now_usec``."""
+    t = state.sample_time_s
+    if t is None or not math.isfinite(t) or t < 0.0:
+        return now_usec
+    return int(t * 1e6)
 
 
 def encode_heartbeat(m: ModuleType, system_status: int) -> Any:

@@ -29,6 +29,7 @@ import contextlib
 import csv
 import dataclasses
 import io
+import json
 import logging
 import math
 import queue
@@ -553,6 +554,8 @@ class PayloadService(PayloadHandlerBase):
             with contextlib.suppress(Exception):
                 self._log_queue.put(None, timeout=1.0)
             self._writer_thread.join(timeout=3.0)
+        with contextlib.suppress(Exception):
+            log.info("run summary: %s", json.dumps(self.run_summary(), separators=(",", ":")))
         if self.controller is not None:
             stow = self.cfg.failsafe.shutdown_action == "stow"
             with contextlib.suppress(Exception):
@@ -1110,6 +1113,7 @@ class PayloadService(PayloadHandlerBase):
             contact=est.contact,
             perch_state=int(self.perch.state),
             health=self.health,
+            sample_time_s=est.t_s if est.t_s > 0.0 else None,
         )
 
     @property
@@ -1254,6 +1258,23 @@ class PayloadService(PayloadHandlerBase):
             true_force_n=self.sim.true_force_n if self.sim is not None else None,
             last_text=self.messages_text[-1] if self.messages_text else "",
         )
+
+    def run_summary(self) -> dict[str, Any]:
+        """Loop accounting since start (logged at INFO as ``run summary: {json}`` on stop):
+        per loop its iterations, deadline misses and start jitter; IMU samples and estimates;
+        sample-log rows dropped; link counters."""
+        loops: dict[str, Any] = {}
+        if self.controller is not None:
+            with contextlib.suppress(DriveFaultError):
+                snap = self.controller.snapshot()
+                loops["controller"] = {"iterations": snap.ticks,
+                                       "deadline_misses": snap.deadline_misses}
+        for stats in (self.supervisor_stats, self.imu_stats):
+            loops[stats.name] = stats.report().as_dict()
+        bs = self.bridge.status() if self.bridge is not None else None
+        return {"t_s": round(self.now(), 3), "loops": loops, "imu_samples": self.imu_samples,
+                "estimates": self.estimates, "log_rows_dropped": self.log_rows_dropped,
+                "link": bs.counters if bs is not None else {}}
 
     @property
     def ready(self) -> bool:
