@@ -225,6 +225,7 @@ class ArmController:
         self._fault_listeners: list[Callable[[ServoFault], None]] = []
         self._motion_listeners: list[Callable[[MotionStatus], None]] = []
         self._snapshot: ControllerSnapshot | None = None
+        self._actuator_memo: tuple[Any, NDArray[np.float64]] = (None, np.zeros(0))
         self._deadline_misses = 0
         self._ticks = 0
         self._last_reading: BusReading | None = None
@@ -503,9 +504,24 @@ class ArmController:
         return float(slope) * MIN_JERK_PEAK_RATE / v_max
 
     def _actuator(self, psi: NDArray[np.float64]) -> NDArray[np.float64]:
-        return np.asarray(actuator_displacements(
-            psi, self.params, pretension_n=self._settings.pretension_n,
-            compensate_stretch=self._settings.compensate_stretch), dtype=float)
+        """Actuator displacements for ``psi`` (a batch of configurations, or one). One
+        configuration is remembered: a hold asks for the same one every tick, and a tick asks
+        twice (the goal and the snapshot)."""
+        settings = self._settings
+        key = None
+        if np.shape(psi) == (2,):
+            key = (float(psi[0]), float(psi[1]), settings.pretension_n,
+                   settings.compensate_stretch)
+            memo_key, memo_q = self._actuator_memo  # one tuple: read and replaced atomically
+            if key == memo_key:
+                return memo_q
+        q = np.asarray(actuator_displacements(
+            psi, self.params, pretension_n=settings.pretension_n,
+            compensate_stretch=settings.compensate_stretch), dtype=float)
+        if key is not None:
+            q.flags.writeable = False
+            self._actuator_memo = (key, q)
+        return q
 
     def _sample(self, motion: _Motion, now: float) -> tuple[NDArray[np.float64], float]:
         status = motion.status

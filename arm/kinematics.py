@@ -149,7 +149,9 @@ def configuration_from_tendons(
     ``residual_m`` is the RMS of what the fit cannot explain (a common-mode offset, stretch,
     slack): a consistency figure. At θ = 0 the returned δ is 0.
     """
-    arr, _ = as_vectors(q, params.n_tendons, "q (tendon displacements)", "m")
+    arr, single = as_vectors(q, params.n_tendons, "q (tendon displacements)", "m")
+    if single:
+        return _configuration_from_tendons_one(arr.tolist(), params)
     phi = tendon_angles(params)
     # Columns of M are orthogonal with norm² n/2 (equally spaced angles): pinv = 2/(n r) Mᵀ.
     m = np.stack([np.cos(phi), -np.sin(phi)], axis=-1)  # (n, 2)
@@ -159,6 +161,21 @@ def configuration_from_tendons(
     theta = np.hypot(uv[..., 0], uv[..., 1])
     delta = np.arctan2(uv[..., 1], uv[..., 0])
     return np.stack([theta, delta], axis=-1), residual
+
+
+def _configuration_from_tendons_one(
+    q: list[float], params: ArmParams
+) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`configuration_from_tendons` for one vector, in floats (the controller's per-tick
+    path; the same formulas, tested against the batch path)."""
+    pairs = _tendon_angle_trig(params)
+    r = params.pitch_radius_m
+    k = 2.0 / (params.n_tendons * r)
+    u = k * math.fsum(qi * cp for qi, (cp, _sp) in zip(q, pairs, strict=True))
+    v = -k * math.fsum(qi * sp for qi, (_cp, sp) in zip(q, pairs, strict=True))
+    sq = math.fsum((qi - r * (u * cp - v * sp)) ** 2 for qi, (cp, sp) in zip(q, pairs, strict=True))
+    return (np.array([math.hypot(u, v), math.atan2(v, u)]),
+            np.array(math.sqrt(sq / params.n_tendons)))
 
 
 def configuration_from_tip_position(

@@ -17,6 +17,7 @@ from __future__ import annotations
 import contextlib
 import enum
 import math
+import os
 import select
 import threading
 import time
@@ -26,6 +27,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import dynamixel_sdk as sdk
+import serial
 
 from arm.dynamixel import control_table as ct
 from arm.dynamixel import protocol as proto
@@ -279,15 +281,48 @@ class SelectPortHandler(sdk.PortHandler):  # type: ignore[misc]
                                + self.latency_timer_ms * 2.0 + 2.0)
 
     def readPort(self, length: int) -> bytes:
-        data: bytes = self.ser.read(length)
-        if data or self.busy_poll:
-            return data
-        remaining_ms = self.packet_timeout - self.getTimeSinceStart()
-        if remaining_ms > 0:
-            with contextlib.suppress(OSError, ValueError):
-                select.select([self.ser.fileno()], [], [], min(remaining_ms, 100.0) / 1000.0)
-            data = self.ser.read(length)
-        return data
+        """Up to ``length`` bytes: all of them, or what arrived by the packet deadline.
+
+        The SDK asks for exactly what the packet still lacks (the 11-byte minimum status
+        packet, then its remainder), so waiting here for all of it never reads into the next
+        packet, and the SDK's loop runs about twice per status packet instead of once per
+        chunk. Reads go straight to pyserial's file descriptor (opened non-blocking): per
+        call, pyserial's ``read`` costs a select with its abort pipe and timeout bookkeeping,
+        which at 4 status packets per tick was most of the bus's CPU time.
+        """
+        if self.busy_poll:
+            return bytes(self.ser.read(length))
+        fd = self.ser.fileno()
+        chunks: list[bytes] = []
+        got = 0
+        readable = False
+        while True:
+            try:
+                data = os.read(fd, length - got)
+            except BlockingIOError:
+                data = b""
+            except OSError as exc:
+                raise serial.SerialException(f"read failed: {exc}") from exc
+            if data:
+                chunks.append(data)
+                got += len(data)
+                if got >= length:
+                    break
+                readable = False
+                continue
+            if readable:  # what pyserial reports for an unplugged adapter
+                raise serial.SerialException(
+                    "device reports readiness to read but returned no data (device "
+                    "disconnected or multiple access on port?)")
+            remaining_ms = self.packet_timeout - self.getTimeSinceStart()
+            if remaining_ms <= 0:
+                break
+            try:
+                ready, _, _ = select.select([fd], [], [], min(remaining_ms, 100.0) / 1000.0)
+            except (OSError, ValueError):
+                break
+            readable = bool(ready)
+        return b"".join(chunks)
 
 
 _RETRYABLE = (sdk.COMM_RX_TIMEOUT, sdk.COMM_RX_CORRUPT)

@@ -85,6 +85,10 @@ def holding_tensions(
         raise InvalidConfigurationError(
             f"pretension_n must be a finite tension >= 0 N, got {pretension_n!r}"
         )
+    if wrench is None:
+        theta, delta_one, scalar = split_psi(psi)
+        if scalar:
+            return np.array(_holding_tensions_one(theta, delta_one, params, pretension_n))
     b, delta = _required_tendon_force(psi, params, wrench)
     n = params.n_tendons
     beta = params.tendon_spacing_rad
@@ -105,6 +109,27 @@ def holding_tensions(
     idx = np.arange(n)
     tau = tau + np.maximum(x_i, 0.0)[..., None] * (idx == i[..., None])
     tau = tau + np.maximum(x_j, 0.0)[..., None] * (idx == j[..., None])
+    return tau
+
+
+def _holding_tensions_one(theta: float, delta: float, params: ArmParams,
+                          pretension_n: float) -> list[float]:
+    """:func:`holding_tensions` without a wrench for one configuration, in floats (the
+    controller's per-tick path; the same steps, tested against the batch path)."""
+    n = params.n_tendons
+    beta = params.tendon_spacing_rad
+    b0 = params.bending_stiffness_nm_per_rad * theta / params.pitch_radius_m
+    alpha0 = -(delta + params.tendon_phase_rad)
+    m = (alpha0 - math.atan2(0.0, b0)) % (2.0 * math.pi)
+    i = min(math.floor(m / beta), n - 1)
+    j = (i + 1) % n
+    a_i = alpha0 - i * beta
+    a_j = alpha0 - j * beta
+    ci, si, cj, sj = math.cos(a_i), math.sin(a_i), math.cos(a_j), math.sin(a_j)
+    det = ci * sj - si * cj
+    tau = [float(pretension_n)] * n
+    tau[i] += max(b0 * sj / det, 0.0)
+    tau[j] += max(-si * b0 / det, 0.0)
     return tau
 
 

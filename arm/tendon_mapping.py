@@ -157,9 +157,22 @@ def actuator_displacements(psi: ArrayLike, params: ArmParams, *, pretension_n: f
     ``q_act = q(ψ) + τ/k`` with τ from :func:`arm.statics.holding_tensions` (≥ the pretension)
     when ``compensate_stretch``; else the pure kinematic ``q(ψ)`` plus the pretension stretch.
     """
-    from arm.kinematics import tendon_displacements
-    from arm.statics import holding_tensions
+    from arm._arrays import split_psi
+    from arm.kinematics import _tendon_trig, tendon_displacements
+    from arm.statics import _holding_tensions_one, holding_tensions
 
+    if tip_force_base is None:
+        theta, delta, scalar = split_psi(psi)
+        if scalar:  # the controller's per-tick path: floats, the same formulas
+            if not (math.isfinite(pretension_n) and pretension_n >= 0.0):
+                holding_tensions(psi, params, pretension_n=pretension_n)  # raises, with why
+            cos_i, _ = _tendon_trig(delta, params)
+            tau_one = (_holding_tensions_one(theta, delta, params, pretension_n)
+                       if compensate_stretch else [float(pretension_n)] * params.n_tendons)
+            k = params.tendon_stiffness_n_per_m
+            r_theta = params.pitch_radius_m * theta
+            return np.array([r_theta * c + max(t, 0.0) / k
+                             for c, t in zip(cos_i, tau_one, strict=True)])
     q = np.asarray(tendon_displacements(psi, params), dtype=float)
     if compensate_stretch:
         wrench = None

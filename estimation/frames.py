@@ -104,6 +104,15 @@ def _as_quat(q: ArrayLike, name: str = "quaternion") -> FloatArray:
 
 def quat_normalize(q_wxyz: ArrayLike) -> FloatArray:
     """Unit quaternion (w, x, y, z); raises :class:`FrameError` on a (near) zero quaternion."""
+    if (isinstance(q_wxyz, tuple | list) and len(q_wxyz) == 4) or (
+            isinstance(q_wxyz, np.ndarray) and q_wxyz.shape == (4,)):
+        c = [float(v) for v in q_wxyz]  # one quaternion (attitude at 50 Hz): floats
+        if not all(math.isfinite(v) for v in c):
+            raise FrameError(f"quaternion has non-finite components: {np.array(c)}")
+        n1 = math.sqrt(c[0] * c[0] + c[1] * c[1] + c[2] * c[2] + c[3] * c[3])
+        if n1 < 1e-9:
+            raise FrameError("quaternion has zero norm; cannot be a rotation")
+        return np.array([c[0] / n1, c[1] / n1, c[2] / n1, c[3] / n1])
     q = _as_quat(q_wxyz)
     n = np.linalg.norm(q, axis=-1, keepdims=True)
     if np.any(n < 1e-9):
@@ -199,22 +208,24 @@ def matrix_to_quat_wxyz(R: ArrayLike) -> FloatArray:
     m = np.asarray(R, dtype=float)
     if m.shape != (3, 3):
         raise FrameError(f"rotation matrix must be 3x3, got shape {m.shape}")
-    tr = m[0, 0] + m[1, 1] + m[2, 2]
+    (m00, m01, m02), (m10, m11, m12), (m20, m21, m22) = m.tolist()  # floats: ~4x faster
+    tr = m00 + m11 + m22
     if tr > 0.0:
         s = 2.0 * math.sqrt(tr + 1.0)
-        q = [0.25 * s, (m[2, 1] - m[1, 2]) / s, (m[0, 2] - m[2, 0]) / s, (m[1, 0] - m[0, 1]) / s]
-    elif m[0, 0] > m[1, 1] and m[0, 0] > m[2, 2]:
-        s = 2.0 * math.sqrt(1.0 + m[0, 0] - m[1, 1] - m[2, 2])
-        q = [(m[2, 1] - m[1, 2]) / s, 0.25 * s, (m[0, 1] + m[1, 0]) / s, (m[0, 2] + m[2, 0]) / s]
-    elif m[1, 1] > m[2, 2]:
-        s = 2.0 * math.sqrt(1.0 + m[1, 1] - m[0, 0] - m[2, 2])
-        q = [(m[0, 2] - m[2, 0]) / s, (m[0, 1] + m[1, 0]) / s, 0.25 * s, (m[1, 2] + m[2, 1]) / s]
+        q = (0.25 * s, (m21 - m12) / s, (m02 - m20) / s, (m10 - m01) / s)
+    elif m00 > m11 and m00 > m22:
+        s = 2.0 * math.sqrt(1.0 + m00 - m11 - m22)
+        q = ((m21 - m12) / s, 0.25 * s, (m01 + m10) / s, (m02 + m20) / s)
+    elif m11 > m22:
+        s = 2.0 * math.sqrt(1.0 + m11 - m00 - m22)
+        q = ((m02 - m20) / s, (m01 + m10) / s, 0.25 * s, (m12 + m21) / s)
     else:
-        s = 2.0 * math.sqrt(1.0 + m[2, 2] - m[0, 0] - m[1, 1])
-        q = [(m[1, 0] - m[0, 1]) / s, (m[0, 2] + m[2, 0]) / s, (m[1, 2] + m[2, 1]) / s, 0.25 * s]
-    out = np.array(q)
-    out /= np.linalg.norm(out)
-    return -out if out[0] < 0 else out
+        s = 2.0 * math.sqrt(1.0 + m22 - m00 - m11)
+        q = ((m10 - m01) / s, (m02 + m20) / s, (m12 + m21) / s, 0.25 * s)
+    norm = math.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3])
+    if q[0] < 0.0:
+        norm = -norm
+    return np.array([q[0] / norm, q[1] / norm, q[2] / norm, q[3] / norm])
 
 
 def ypr_zyx_to_quat_wxyz(yaw_rad: float, pitch_rad: float, roll_rad: float) -> FloatArray:
@@ -440,6 +451,10 @@ class TipAndBase(NamedTuple):
     reason: str
 
 
+_EYE3_RO = np.eye(3)
+_EYE3_RO.flags.writeable = False
+
+
 def tip_and_base_in_ned(
     sample: ImuSample,
     attitude: AttitudeBuffer | ArrayLike,
@@ -453,7 +468,7 @@ def tip_and_base_in_ned(
     ``R_ned_tip = R_ned_imuworld · R_imuworld_imu · R_imu_tip``,
     ``R_ned_base = R_ned_body(t) · R_body_base``.
     """
-    eye = np.eye(3)
+    eye = _EYE3_RO  # only in invalid results (read-only: callers must not write into them)
     try:
         R_imuworld_imu = quat_wxyz_to_matrix(sample.q_imuworld_imu_wxyz)
     except FrameError as exc:

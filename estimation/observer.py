@@ -39,6 +39,7 @@ from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
+from scipy.linalg.lapack import dgesv as _dgesv
 
 from arm import ArmParams
 from estimation.estimators import (
@@ -248,10 +249,12 @@ class ObserverEstimator(ForceEstimator):
         Rm[1, 1] = c11
         PHt = P @ H.T
         S = H @ PHt + Rm
-        try:
-            Kg = np.linalg.solve(S, PHt.T).T
-        except np.linalg.LinAlgError:
+        # LAPACK's LU solve directly: np.linalg.solve's checks and dispatch cost 3x the solve
+        # of a 4x4 (6x6 with a prior) system. info > 0: S is singular.
+        _lu, _piv, Kt, info = _dgesv(S, PHt.T)
+        if info != 0:
             return self._invalid(sample, "singular innovation covariance")
+        Kg = Kt.T
         if d is None:
             # Schmidt ("consider") update for the force direction the CC statics cannot see,
             # n ⟂ range(J_v): only the model's second-order terms couple it to the data, and

@@ -26,13 +26,10 @@ link and flush the logs.
 from __future__ import annotations
 
 import contextlib
-import csv
 import dataclasses
-import io
 import json
 import logging
 import math
-import queue
 import threading
 import time
 from collections import deque
@@ -125,6 +122,10 @@ from payload_app.perch import (
 log = logging.getLogger("payload_app")
 
 
+LOG_BATCH_S = 0.1  # the sample-log writer wakes this often and writes what has come
+LOG_ROWS_MAX = 4096  # rows waiting for the writer beyond this are dropped (and counted)
+
+
 class StartupError(RuntimeError):
     """A part failed to start; the message says which and why."""
 
@@ -137,20 +138,22 @@ class LowPass3:
 
     def __init__(self, cutoff_hz: float) -> None:
         self.cutoff_hz = cutoff_hz
-        self._y: NDArray[np.float64] | None = None
+        self._y: tuple[float, float, float] | None = None
         self._t: float | None = None
 
     def reset(self) -> None:
         self._y = self._t = None
 
-    def __call__(self, t_s: float, x: NDArray[np.float64]) -> NDArray[np.float64]:
+    def __call__(self, t_s: float, x: Any) -> tuple[float, float, float]:
+        x0, x1, x2 = (float(v) for v in x)
         if self._y is None or self._t is None or t_s <= self._t:
-            self._y, self._t = np.array(x, dtype=float), t_s
-            return self._y.copy()
+            self._y, self._t = (x0, x1, x2), t_s
+            return self._y
         a = 1.0 - math.exp(-2.0 * math.pi * self.cutoff_hz * (t_s - self._t))
-        self._y = self._y + a * (np.asarray(x, dtype=float) - self._y)
+        y0, y1, y2 = self._y
+        self._y = (y0 + a * (x0 - y0), y1 + a * (x1 - y1), y2 + a * (x2 - y2))
         self._t = t_s
-        return self._y.copy()
+        return self._y
 
 
 def tendon_mapping_from_config(cfg: Config, *, calibrated: bool = True) -> TendonMapping:
@@ -352,8 +355,10 @@ class PayloadService(PayloadHandlerBase):
         self._failsafe_action: str | None = None
         self._servo_fault: str | None = None
         self.imu_samples = 0
-        self._log_queue: queue.Queue[tuple[ForceSample, EstimateState, PerchState] | None] = \
-            queue.Queue(maxsize=4096)
+        # Sample-log rows, appended by the IMU loop and written in batches by the log writer
+        # (deque appends are atomic; a per-row queue hand-off woke the writer 100 times/s).
+        self._log_rows: deque[tuple[ForceSample, EstimateState, PerchState]] = deque()
+        self._log_wake = threading.Event()
         self._writer_thread: threading.Thread | None = None
         self.log_rows_dropped = 0
         self._next_sim = 0.0
@@ -512,16 +517,20 @@ class PayloadService(PayloadHandlerBase):
             raise StartupError(f"mavlink: cannot open {m.connection}: {exc}") from None
 
     def _log_writer(self) -> None:
-        """Formats and writes sample-log rows off the IMU loop (which only enqueues them)."""
+        """Formats and writes sample-log rows off the IMU loop (which only appends them), in
+        batches every LOG_BATCH_S; after stop, writes what is left and returns."""
         n = self.cfg.arm.n_tendons
+        rows = self._log_rows
         while True:
-            item = self._log_queue.get()
-            if item is None:
+            stopping = self._log_wake.wait(LOG_BATCH_S)
+            while rows:
+                fs, state, perch_state = rows.popleft()
+                if self._samples_log is not None:
+                    with contextlib.suppress(Exception):
+                        self._samples_log.write(
+                            _csv_line(sample_log_row(fs, state, perch_state, n)))
+            if stopping:
                 return
-            fs, state, perch_state = item
-            if self._samples_log is not None:
-                with contextlib.suppress(Exception):
-                    self._samples_log.write(_csv_line(sample_log_row(fs, state, perch_state, n)))
 
     def _start_loops(self) -> None:
         w = threading.Thread(target=self._log_writer, name="log-writer", daemon=True)
@@ -551,8 +560,7 @@ class PayloadService(PayloadHandlerBase):
         for t in self._threads:
             t.join(timeout=3.0)
         if self._writer_thread is not None:
-            with contextlib.suppress(Exception):
-                self._log_queue.put(None, timeout=1.0)
+            self._log_wake.set()
             self._writer_thread.join(timeout=3.0)
         with contextlib.suppress(Exception):
             log.info("run summary: %s", json.dumps(self.run_summary(), separators=(",", ":")))
@@ -649,21 +657,22 @@ class PayloadService(PayloadHandlerBase):
                 est = None
         if est is not None and not est.valid:
             reason = est.reason
-        if est is not None and est.valid and not np.all(np.isfinite(est.force_base_n)):
-            est, reason = None, "estimator: non-finite force"
-        if est is not None and est.valid:
-            f = self.lowpass(sample.t_host_s, est.force_base_n)
+        force = est.force_base_n.tolist() if est is not None and est.valid else None
+        if force is not None and not all(math.isfinite(c) for c in force):
+            est, force, reason = None, None, "estimator: non-finite force"
+        if force is not None:
+            f = self.lowpass(sample.t_host_s, force)
         elif limp:
-            f = np.zeros(3)
+            f = (0.0, 0.0, 0.0)
         else:
-            f = np.array(self._estimate.force_base_n)
-        fmag = float(np.linalg.norm(f))
+            f = self._estimate.force_base_n
+        fmag = math.sqrt(f[0] * f[0] + f[1] * f[1] + f[2] * f[2])
         ok = est is not None and est.valid
         self.contact.update_value(sample.t_host_s, fmag, ok)
         contact = self.contact.in_contact
         psi_m = (tuple(float(v) for v in est.psi_measured) if est is not None
                  else self._estimate.psi_measured)
-        state = EstimateState(sample.t_host_s, (float(f[0]), float(f[1]), float(f[2])), fmag,
+        state = EstimateState(sample.t_host_s, f, fmag,
                               ok, "" if ok else reason, psi_m, contact)  # type: ignore[arg-type]
         with self._est_lock:
             self._estimate = state
@@ -675,9 +684,9 @@ class PayloadService(PayloadHandlerBase):
         if fs is not None and not snap.motion_active and self.perch.state is PerchState.IDLE:
             self._tare_samples.append(fs)
         if fs is not None and self._samples_log is not None:
-            try:
-                self._log_queue.put_nowait((fs, state, self.perch.state))
-            except queue.Full:
+            if len(self._log_rows) < LOG_ROWS_MAX:
+                self._log_rows.append((fs, state, self.perch.state))
+            else:  # the writer is stuck (a full or slow disk): count, never block the loop
                 self.log_rows_dropped += 1
         if self.latency_probe is not None:
             self.latency_probe(sample.t_host_s)
@@ -1308,9 +1317,9 @@ def _g(v: float) -> str:
 
 
 def _csv_line(fields: list[str]) -> bytes:
-    buf = io.StringIO()
-    csv.writer(buf, lineterminator="\n").writerow(fields)
-    return buf.getvalue().encode()
+    """One CSV line. Every field here is a number, a column name or "nan": none needs quoting
+    (tests/app check the column names, where a future one could)."""
+    return (",".join(fields) + "\n").encode()
 
 
 # ------------------------------------------------------------------------------------------

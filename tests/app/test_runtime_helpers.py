@@ -69,6 +69,8 @@ def test_the_sample_log_starts_with_the_estimators_log_columns() -> None:
     cols = sample_log_columns(4)
     assert cols[:3] == ["t_s", "q_world_imu_w", "q_world_imu_x"]
     assert "theta_ref_rad" in cols and "tension_3_n" in cols and cols[-1] == "delta_meas_rad"
+    # rows are joined with "," unquoted: no name (and no number) may need CSV quoting
+    assert all(not set(c) & set(',"\n\r') for c in cols)
 
 
 def test_the_demo_config_file_matches_the_builtin_demo() -> None:
