@@ -102,11 +102,18 @@ def _as_quat(q: ArrayLike, name: str = "quaternion") -> FloatArray:
     return arr
 
 
+def _one_quaternion(q: object) -> bool:
+    """``q`` is a single quaternion (4 numbers), not a batch: the per-sample float paths."""
+    if isinstance(q, np.ndarray):
+        return q.shape == (4,)
+    return (isinstance(q, tuple | list) and len(q) == 4
+            and not isinstance(q[0], Sequence | np.ndarray))
+
+
 def quat_normalize(q_wxyz: ArrayLike) -> FloatArray:
     """Unit quaternion (w, x, y, z); raises :class:`FrameError` on a (near) zero quaternion."""
-    if (isinstance(q_wxyz, tuple | list) and len(q_wxyz) == 4) or (
-            isinstance(q_wxyz, np.ndarray) and q_wxyz.shape == (4,)):
-        c = [float(v) for v in q_wxyz]  # one quaternion (attitude at 50 Hz): floats
+    if _one_quaternion(q_wxyz):
+        c = [float(v) for v in q_wxyz]  # type: ignore[union-attr]  # one quaternion (attitude at 50 Hz): floats
         if not all(math.isfinite(v) for v in c):
             raise FrameError(f"quaternion has non-finite components: {np.array(c)}")
         n1 = math.sqrt(c[0] * c[0] + c[1] * c[1] + c[2] * c[2] + c[3] * c[3])
@@ -166,9 +173,7 @@ def quat_conjugate_wxyz(q_wxyz: ArrayLike) -> FloatArray:
 
 def quat_wxyz_to_matrix(q_wxyz: ArrayLike) -> FloatArray:
     """Rotation matrix (..., 3, 3) of a (normalised here) quaternion (w, x, y, z)."""
-    if (isinstance(q_wxyz, np.ndarray) and q_wxyz.shape == (4,)) or (
-        isinstance(q_wxyz, tuple | list) and len(q_wxyz) == 4
-    ):
+    if _one_quaternion(q_wxyz):
         return _quat_to_matrix_one(q_wxyz)
     q = quat_normalize(q_wxyz)
     w, x, y, z = q[..., 0], q[..., 1], q[..., 2], q[..., 3]

@@ -20,6 +20,7 @@ from estimation.frames import (
     matrix_to_quat_wxyz,
     quat_ijkr_to_wxyz,
     quat_multiply_wxyz,
+    quat_normalize,
     quat_wxyz_to_matrix,
     quat_wxyz_to_xyzw,
     quat_wxyz_to_ypr_zyx,
@@ -294,3 +295,21 @@ def test_attitude_query_hits_pushed_samples_and_stays_between_neighbours(
     assert rotation_angle_rad(R0.T @ Ru) + rotation_angle_rad(Ru.T @ R1) == pytest.approx(
         total, abs=1e-7
     )
+
+
+def test_single_quaternion_float_paths_agree_with_the_batch_paths() -> None:
+    rng = np.random.default_rng(3)
+    qs = rng.normal(size=(4, 4))  # exactly 4 quaternions: a batch, not one quaternion
+    batch_n = quat_normalize(qs.tolist())
+    batch_R = quat_wxyz_to_matrix(qs.tolist())
+    assert batch_n.shape == (4, 4) and batch_R.shape == (4, 3, 3)
+    for q, n_b, R_b in zip(qs, batch_n, batch_R, strict=True):
+        np.testing.assert_allclose(quat_normalize(q), n_b, atol=1e-15)
+        np.testing.assert_allclose(quat_normalize(tuple(q)), n_b, atol=1e-15)
+        np.testing.assert_allclose(quat_wxyz_to_matrix(q), R_b, atol=1e-15)
+        back = matrix_to_quat_wxyz(R_b)
+        np.testing.assert_allclose(back, n_b if n_b[0] >= 0 else -n_b, atol=1e-12)
+    with pytest.raises(FrameError, match="non-finite"):
+        quat_normalize((1.0, math.nan, 0.0, 0.0))
+    with pytest.raises(FrameError, match="zero norm"):
+        quat_normalize(np.zeros(4))
