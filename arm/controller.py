@@ -404,6 +404,25 @@ class ArmController:
             self._mode = Mode.HOLD
             return cancelled
 
+    def reference(self) -> tuple[Mode, tuple[float, float]]:
+        """The mode and commanded (θ, δ) now (live, not the last tick's snapshot)."""
+        with self._lock:
+            psi = self._current_command(self.clock())
+            return self._mode, (float(psi[0]), float(psi[1]))
+
+    def track(self, theta_rad: float, delta_rad: float) -> None:
+        """Hold (θ, δ) as the new reference at once, without a planned motion: for references
+        that move in small steps every tick (the compliant approach). The per-tick goal rate
+        limit still applies. Only while holding: raises :class:`ArmError` during a motion or
+        when limp (a motion or a torque-on decides those), and on a bad configuration."""
+        validate_configuration(theta_rad, delta_rad, self.params)
+        with self._lock:
+            self._require_drive_ok()
+            if self._mode is not Mode.HOLD:
+                raise ArmError(f"track() needs the arm holding, it is {self._mode.name}")
+            self._commanded_psi = np.array([float(theta_rad), float(delta_rad)])
+            self._hold_ticks = None
+
     def stow(self, duration_s: float | None = None) -> MotionStatus:
         """Straighten the arm (θ = 0), from any state (a limp arm is re-enabled first)."""
         duration = self._settings.stow_duration_s if duration_s is None else duration_s

@@ -146,6 +146,10 @@ class PerchConfig:
     move_time_s: float = _f(2.0, 0.0, 120.0, lo_open=True)
     deploy_timeout_s: float = _f(10.0, 0.1, 600.0)
     timeout_s: float = _f(60.0, 1.0, 600.0)  # approach without contact gives up
+    # compliant APPROACH (payload_app.compliance): the reference yields along the arm's own
+    # deflection, making it (1 + this) times as compliant; 0 = a stiff hold
+    approach_compliance: float = _f(1.0, 0.0, 5.0)
+    approach_max_yield_deg: float = _f(10.0, 0.0, 45.0)  # how far the reference may yield
     contact_timeout_s: float = _f(10.0, 0.1, 600.0)
     perched_timeout_s: float = _f(0.0, 0.0, 86400.0)  # 0 = until released
     release_timeout_s: float = _f(10.0, 0.1, 600.0)

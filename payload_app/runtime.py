@@ -78,6 +78,7 @@ from mavlink_bridge.api import (
 from mavlink_bridge.bridge import BridgeConfig, MavlinkBridge, Severity
 from mavlink_bridge.params import ParamStore
 from mavlink_bridge.security import Commander
+from payload_app.compliance import ApproachCompliance, psi_to_uv, uv_to_psi
 from payload_app.config import Config, effective_mapping
 from payload_app.failsafe import (
     MAV_STATE_CRITICAL,
@@ -318,6 +319,11 @@ class PayloadService(PayloadHandlerBase):
         self._latest_attitude: NDArray[np.float64] | None = None
         self._attitude_for_sim = attitude_for_sim
         self.perch = PerchMachine(PerchSettings.from_config(cfg))
+        self.compliance = ApproachCompliance(
+            gain=cfg.perch.approach_compliance,
+            max_yield_rad=math.radians(cfg.perch.approach_max_yield_deg))
+        # while the compliant approach runs: (w_approach, the reference we last set)
+        self._compliant: tuple[tuple[float, float], tuple[float, float]] | None = None
         self.failsafe = FailsafeManager(FailsafeSettings.from_config(cfg))
         self.follower = MissionFollower(
             theta_max_deg=cfg.arm.theta_max_deg,
@@ -730,6 +736,8 @@ class PayloadService(PayloadHandlerBase):
                 self.peak_force_n = est.fmag_n
             outputs = self.perch.update(now, Observation(est.fmag_n, est.valid, motion_done))
             self._apply_perch(outputs)
+            if self._compliant is not None and not outputs:
+                self._comply(est)
             self._report_motion_action(snap)
             self._report_perch_action()
         if self.bridge is not None and now_abs >= self._next_mission_check:
@@ -870,9 +878,37 @@ class PayloadService(PayloadHandlerBase):
             self._perch_motion_done = False
         return False
 
+    def _comply(self, est: EstimateState) -> None:
+        """One step of the compliant approach (:mod:`payload_app.compliance`): move the held
+        reference along the arm's measured deflection. Stops for good when anything else
+        commanded the arm (a GCS command, a failsafe action, a new perch step), and skips a
+        tick while the perch is frozen by a failsafe or the estimate is invalid."""
+        assert self._compliant is not None and self.controller is not None
+        w_approach, w_last = self._compliant
+        mode, psi_ref = self.controller.reference()
+        w_ref = psi_to_uv(*psi_ref)
+        if (self.perch.state is not PerchState.APPROACH or mode is not Mode.HOLD
+                or math.dist(w_ref, w_last) > 1e-9):
+            self._compliant = None
+            return
+        if self.perch.frozen or self._failsafe_action is not None or not est.valid:
+            return
+        w_new = self.compliance.step(w_approach, w_ref, psi_to_uv(*est.psi_measured))
+        theta, delta = uv_to_psi(*w_new)
+        theta = min(theta, self.cfg.arm.theta_max_deg * math.pi / 180.0)
+        try:
+            self.controller.track(theta, delta)
+        except (ArmError, ServoBusError) as exc:
+            self._compliant = None
+            self._text(f"Perch: compliance off: {exc}"[:50], Severity.WARNING)
+            return
+        self._compliant = (w_approach, psi_to_uv(theta, delta))
+
     def _apply_perch(self, outputs: list[PerchOutput]) -> None:
         assert self.controller is not None
         for out in outputs:
+            if isinstance(out, MoveTo | Stow | Hold | Limp):
+                self._compliant = None
             try:
                 if isinstance(out, MoveTo):
                     st = self.controller.set_configuration(out.theta_rad, out.delta_rad,
@@ -884,6 +920,9 @@ class PayloadService(PayloadHandlerBase):
                 elif isinstance(out, Hold):
                     self.controller.hold()
                     self._perch_motion_id, self._perch_motion_done = None, True
+                    if out.compliant and self.compliance.active:
+                        held = psi_to_uv(*self.controller.reference()[1])
+                        self._compliant = (held, held)
                 elif isinstance(out, Limp):
                     self.controller.limp()
                     self._perch_motion_id, self._perch_motion_done = None, True

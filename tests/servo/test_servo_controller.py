@@ -27,7 +27,7 @@ from arm.controller import (
     w_to_psi,
 )
 from arm.dynamixel import control_table as ct
-from arm.errors import InvalidConfigurationError, OutOfWorkspaceError, UnreachableError
+from arm.errors import ArmError, InvalidConfigurationError, OutOfWorkspaceError, UnreachableError
 from arm.kinematics import tip_position, tip_rotation
 from arm.plant import ArmPlant
 from arm.servo_bus import DynamixelBus, ServoFault
@@ -225,6 +225,28 @@ def test_hold_stops_a_motion_where_it_is(controller: ArmController) -> None:
     snap = controller.snapshot()
     assert snap.mode is Mode.HOLD and snap.commanded_psi == held
     assert 5.0 < math.degrees(held[0]) < 55.0
+
+
+def test_track_moves_the_held_reference_in_small_steps_and_only_while_holding(
+        controller: ArmController, plant_rig: Rig) -> None:
+    motion = controller.set_configuration(math.radians(30), 0.0, 0.4)
+    with pytest.raises(ArmError, match="holding"):
+        controller.track(math.radians(29), 0.0)  # a planned motion owns the arm
+    run_until_done(controller, motion)
+    for step in range(1, 11):  # 0.3° per tick, as the compliant approach does
+        controller.track(math.radians(30 - 0.3 * step), 0.0)
+        controller.tick()
+    mode, psi = controller.reference()
+    assert mode is Mode.HOLD and math.degrees(psi[0]) == pytest.approx(27.0)
+    run(controller, 0.3)
+    assert math.degrees(plant_rig[2].configuration()[0]) == pytest.approx(27.0, abs=0.5)
+    with pytest.raises(InvalidConfigurationError):
+        controller.track(math.nan, 0.0)
+    with pytest.raises(OutOfWorkspaceError):
+        controller.track(math.radians(170), 0.0)
+    controller.limp()
+    with pytest.raises(ArmError, match="LIMP"):
+        controller.track(math.radians(27), 0.0)
 
 
 def test_a_new_command_supersedes_the_running_one(controller: ArmController) -> None:
