@@ -7,6 +7,7 @@ Units are the device's own; conversions to SI live in :mod:`arm.tendon_mapping`.
 from __future__ import annotations
 
 import math
+import struct
 from dataclasses import dataclass
 
 XL430_W250_MODEL_NUMBER = 1060
@@ -163,11 +164,18 @@ def fast_block_indirect_addresses() -> list[int]:
     return out
 
 
+def _struct_code(item: Item) -> str:
+    return {1: "b", 2: "h", 4: "i"}[item.size] if item.signed else \
+        {1: "B", 2: "H", 4: "I"}[item.size]
+
+
+# One struct for the whole block (read every control tick for every servo).
+_FAST_BLOCK_STRUCT = struct.Struct("<" + "".join(_struct_code(i) for i in FAST_BLOCK))
+
+
 def decode_fast_block(data: bytes | bytearray) -> tuple[int, int, int, int]:
     """(hardware_error_status, present_load, present_velocity, present_position) from the block."""
-    values = []
-    offset = 0
-    for item in FAST_BLOCK:
-        values.append(item.decode(data[offset: offset + item.size]))
-        offset += item.size
-    return values[0], values[1], values[2], values[3]
+    if len(data) != FAST_BLOCK_SIZE:
+        raise ValueError(f"the fast block is {FAST_BLOCK_SIZE} bytes, got {len(data)}")
+    bits, load, velocity, position = _FAST_BLOCK_STRUCT.unpack(bytes(data))
+    return bits, load, velocity, position

@@ -19,6 +19,7 @@ import contextlib
 import csv
 import math
 import os
+import select
 import time
 from abc import ABC, abstractmethod
 from collections.abc import Callable, Iterable, Mapping
@@ -120,8 +121,8 @@ class SerialPort(Protocol):
     """The subset of ``serial.Serial`` the sources use (so tests can inject a fake)."""
 
     timeout: float | None
-    in_waiting: int
 
+    def fileno(self) -> int: ...
     def read(self, size: int = 1) -> bytes: ...
     def write(self, data: bytes) -> int | None: ...
     def flush(self) -> None: ...
@@ -166,6 +167,9 @@ def write_spaced(
         last = clock()
 
 
+READ_CHUNK = 4096  # bytes per read: more than a burst of frames the OS buffers between reads
+
+
 class _SerialImuSource(ImuSource):
     """Open/read/reconnect logic shared by the BNO08x serial sources."""
 
@@ -207,6 +211,7 @@ class _SerialImuSource(ImuSource):
             return False
         try:
             self._serial = self._factory(self.port, self.baud)
+            self._serial.timeout = 0  # reads never block: read() waits in select
         except (serial.SerialException, OSError, ValueError) as exc:
             self.open_failures += 1
             self.last_error = f"cannot open {self.port}: {exc}"
@@ -260,20 +265,15 @@ class _SerialImuSource(ImuSource):
             assert ser is not None
             remaining = deadline - time.monotonic()
             try:
-                # pyserial reconfigures the port (tcsetattr) on every timeout change: only
-                # touch it when the wait has to shrink or grow markedly.
-                wanted = max(0.0, min(remaining, 0.1))
-                if ser.timeout is None or abs(ser.timeout - wanted) > 0.02:
-                    ser.timeout = wanted
-                data = ser.read(1)
-                if data:
-                    waiting = ser.in_waiting
-                    if waiting:
-                        data += ser.read(waiting)
+                # Wait here, read with pyserial in its non-blocking mode (timeout 0, set at
+                # open): one select and one read of everything that arrived, per frame, where
+                # read(1) + in_waiting + read(n) cost two reads, an ioctl and a second select.
+                ready, _, _ = select.select([ser.fileno()], [], [], max(0.0, min(remaining, 0.1)))
+                data = ser.read(READ_CHUNK) if ready else b""
                 t_arrival = time.monotonic()
                 samples = self.parser.feed(data, t_arrival) if data else []
                 self._after_read(ser)
-            except (serial.SerialException, OSError) as exc:
+            except (serial.SerialException, OSError, ValueError) as exc:
                 self._lost(exc)
                 samples = []
             if samples:

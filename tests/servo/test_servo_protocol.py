@@ -7,6 +7,7 @@ from dynamixel_sdk import PacketHandler
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from arm.dynamixel import control_table as ct
 from arm.dynamixel import protocol as proto
 
 PING_1 = bytes.fromhex("FF FF FD 00 01 03 00 01 19 4E")
@@ -139,3 +140,15 @@ def test_encode_then_stream_decode_round_trips(servo_id: int, inst: int, params:
         assert packets == []
     else:
         assert packets == [proto.Packet(servo_id, inst, params)]
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.binary(min_size=ct.FAST_BLOCK_SIZE, max_size=ct.FAST_BLOCK_SIZE))
+def test_the_fast_block_decodes_as_its_items_do(data: bytes) -> None:
+    expected, offset = [], 0
+    for item in ct.FAST_BLOCK:
+        expected.append(item.decode(data[offset:offset + item.size]))
+        offset += item.size
+    assert ct.decode_fast_block(data) == tuple(expected)
+    with pytest.raises(ValueError, match="fast block"):
+        ct.decode_fast_block(data[:-1])
