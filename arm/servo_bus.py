@@ -138,6 +138,7 @@ class ServoHealth:
     input_voltage_v: float
     temperature_c: float
     consecutive_failures: int
+    lost: bool = False  # dropped from the cyclic read after drop_after_failures; re-pinged
 
     @property
     def ok(self) -> bool:
@@ -776,7 +777,8 @@ class DynamixelBus(ServoBus):
             return {
                 i: ServoHealth(i, not s.lost and s.consecutive_failures == 0, s.torque_on,
                                s.hardware_error, tuple(ct.hardware_error_names(s.hardware_error)),
-                               s.input_voltage_v, s.temperature_c, s.consecutive_failures)
+                               s.input_voltage_v, s.temperature_c, s.consecutive_failures,
+                               s.lost)
                 for i, s in self._state.items()}
 
     def close(self) -> None:

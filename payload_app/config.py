@@ -165,6 +165,9 @@ class FailsafeConfig:
     imu_stale_s: float = _f(0.5, 0.01, 60.0)
     imu_stale_action: SafeAction = "hold"
     servo_fault_action: SafeAction = "limp"
+    # consecutive missed replies of one servo that make a servo fault (the servo keeps its
+    # last goal meanwhile); a hardware error, or a servo dropped from the bus, counts at once
+    servo_fault_after_failures: int = _f(3, 1, 1000)
     estimator_invalid_action: SafeAction = "hold"
     force_limit_n: float = _f(3.0, 0.0, 100.0, lo_open=True)
     force_limit_debounce_s: float = _f(0.1, 0.0, 10.0)

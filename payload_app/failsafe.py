@@ -4,7 +4,9 @@ Causes and when they are present:
 
 - ``heartbeat_lost``: no autopilot HEARTBEAT for ``mavlink.link_timeout_s``;
 - ``imu_stale``: no IMU sample for ``failsafe.imu_stale_s``;
-- ``servo_fault``: the servo bus reports a fault (hardware error, no reply, overload);
+- ``servo_fault``: a servo reports a hardware error (overload, overheating, voltage, ...),
+  was dropped from the bus, or missed ``failsafe.servo_fault_after_failures`` replies in a row
+  (:func:`servo_fault`);
 - ``estimator_invalid``: the force estimate has been invalid for ``estimator.valid_timeout_s``;
 - ``force_limit``: the estimated force is at or over ``failsafe.force_limit_n`` for
   ``force_limit_debounce_s``; it counts as absent again below 80 % of the limit.
@@ -19,9 +21,12 @@ not yet raised or a cleared cause is still in its recovery time, ACTIVE otherwis
 from __future__ import annotations
 
 import math
+from collections.abc import Iterable
 from dataclasses import dataclass, field
 from enum import StrEnum
 from typing import Literal
+
+from arm.servo_bus import ServoHealth
 
 SafeAction = Literal["hold", "stow", "limp"]
 
@@ -115,6 +120,20 @@ class FailsafeCleared:
 
 
 FailsafeEvent = FailsafeRaised | FailsafeCleared
+
+
+def servo_fault(health: Iterable[ServoHealth], after_failures: int = 3) -> str | None:
+    """What is wrong with the servos, for :attr:`HealthInputs.servo_fault`, or None.
+
+    A hardware error, or a servo the bus dropped (lost), is a fault at once. Missed replies
+    are one only after ``after_failures`` in a row: a servo whose status packet was lost
+    keeps holding its last goal, and one CRC error on a long cable must not limp the arm."""
+    for h in health:
+        if h.hardware_error:
+            return f"servo {h.servo_id}: {', '.join(h.hardware_error_names)}"
+        if h.lost or h.consecutive_failures >= after_failures:
+            return f"servo {h.servo_id}: not answering"
+    return None
 
 
 @dataclass

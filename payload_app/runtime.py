@@ -88,6 +88,7 @@ from payload_app.failsafe import (
     FailsafeRaised,
     FailsafeSettings,
     HealthInputs,
+    servo_fault,
 )
 from payload_app.log_files import RotatingLog, TlogWriter
 from payload_app.loop_stats import LoopStats
@@ -810,12 +811,8 @@ class PayloadService(PayloadHandlerBase):
         limp = snap.mode is Mode.LIMP
         if not self._tared or limp:
             est_invalid = 0.0  # starting, or limp (no force to estimate): not a fault
-        fault = None
-        for h in snap.servo_health.values():
-            if not h.ok:
-                what = ", ".join(h.hardware_error_names) if h.hardware_error else "not answering"
-                fault = f"servo {h.servo_id}: {what}"
-                break
+        fault = servo_fault(snap.servo_health.values(),
+                            self.cfg.failsafe.servo_fault_after_failures)
         self._servo_fault = fault
         force = est.fmag_n if est.valid and not limp else 0.0
         events = self.failsafe.update(HealthInputs(now, ap_age, imu_age, est_invalid, force,

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import pytest
 
+from arm.servo_bus import ServoHealth
 from payload_app.failsafe import (
     MAV_STATE_ACTIVE,
     MAV_STATE_CRITICAL,
@@ -14,6 +15,7 @@ from payload_app.failsafe import (
     FailsafeRaised,
     FailsafeSettings,
     HealthInputs,
+    servo_fault,
 )
 
 S = FailsafeSettings(recovery_s=1.0)
@@ -97,3 +99,21 @@ def test_actions_come_from_the_config() -> None:
     m = FailsafeManager(FailsafeSettings.from_config(cfg))
     m.update(healthy(0.0, imu_age_s=10.0))
     assert m.action == "stow"
+
+
+def _health(servo_id: int, *, failures: int = 0, lost: bool = False,
+            error: int = 0) -> ServoHealth:
+    names = ("overload",) if error else ()
+    return ServoHealth(servo_id, failures == 0 and not lost, True, error, names, 12.0, 35.0,
+                       failures, lost)
+
+
+def test_a_missed_reply_is_not_a_servo_fault_until_it_repeats() -> None:
+    ok = [_health(i) for i in (1, 2, 3, 4)]
+    assert servo_fault(ok) is None
+    once = [*ok[:2], _health(3, failures=1), ok[3]]
+    assert servo_fault(once, after_failures=3) is None
+    assert servo_fault(once, after_failures=1) == "servo 3: not answering"
+    assert servo_fault([_health(3, failures=3)], after_failures=3) == "servo 3: not answering"
+    assert servo_fault([_health(2, lost=True)]) == "servo 2: not answering"
+    assert servo_fault([_health(1, error=0x20)]) == "servo 1: overload"
