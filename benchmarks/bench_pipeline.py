@@ -20,8 +20,10 @@ emulator, the perch bar, and the mocked ArduPilot (the app's TCP link like SITL'
   over the measured window only; start-up excluded), its peak RSS, and the loop accounting
   (iterations, deadline misses, jitter) the app logs on a clean stop.
 
-Usage: ``python benchmarks/bench_pipeline.py [--duration S]`` (default 15 s per scenario).
-Numbers depend on the machine and on its load; no pass/fail here.
+Usage: ``python benchmarks/bench_pipeline.py [--duration S] [--repeat N]`` (default 15 s per
+scenario, each scenario run 3 times). ``summary`` gives the median and the range over the runs:
+on a shared virtual machine the same code measures ±15 % apart from one minute to the next, so
+one run says little. Numbers depend on the machine and its load; no pass/fail here.
 """
 
 from __future__ import annotations
@@ -190,17 +192,46 @@ def latency(frames: list[float], forces: list[tuple[float, float]]) -> dict[str,
             "frame_to_sample": pct(read), "sample_to_gcs": pct(send)}
 
 
+def summary(latency_runs: list[dict[str, Any]], nominal_runs: list[dict[str, Any]]
+            ) -> dict[str, Any]:
+    """Median and range over the runs of the figures the targets are about."""
+    def stat(values: list[float]) -> dict[str, float]:
+        return {"median": round(float(np.median(values)), 3), "min": round(min(values), 3),
+                "max": round(max(values), 3)}
+
+    def misses(r: dict[str, Any]) -> dict[str, Any]:
+        loops = (r.get("app_run_summary") or {}).get("loops", {})
+        return {k: v.get("deadline_misses_since_ready") for k, v in loops.items()}
+
+    return {
+        "runs": len(nominal_runs),
+        "latency_p50_ms": stat([r["latency_ms"]["p50"] for r in latency_runs]),
+        "latency_p99_ms": stat([r["latency_ms"]["p99"] for r in latency_runs]),
+        "latency_target_p99_ms": 5.0,
+        "cpu_percent_nominal": stat([r["cpu_percent_of_one_core"] for r in nominal_runs]),
+        "cpu_percent_telemetry_at_imu_rate": stat(
+            [r["cpu_percent_of_one_core"] for r in latency_runs]),
+        "cpu_target_percent": 10.0,
+        "deadline_misses_since_ready_nominal": [misses(r) for r in nominal_runs],
+    }
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--duration", type=float, default=15.0, help="seconds per scenario")
+    ap.add_argument("--duration", type=float, default=15.0, help="seconds per scenario run")
+    ap.add_argument("--repeat", type=int, default=3, help="runs of each scenario")
     args = ap.parse_args()
+    latency_runs, nominal_runs = [], []
+    for _ in range(max(1, args.repeat)):  # interleaved: slow spells of the host hit both
+        latency_runs.append(run(args.duration, telemetry_at_imu_rate=True))
+        nominal_runs.append(run(args.duration, telemetry_at_imu_rate=False))
     out = {
         "benchmark": "pipeline",
-        "latency": run(args.duration, telemetry_at_imu_rate=True),
-        "nominal": run(args.duration, telemetry_at_imu_rate=False),
+        "summary": summary(latency_runs, nominal_runs),
+        "latency": latency_runs,
+        "nominal": nominal_runs,
         "cpu_count": os.cpu_count(),
         "load_average": os.getloadavg(),
-        "cpu_target_percent": 10.0,
     }
     json.dump(out, sys.stdout, indent=1)
     print()

@@ -80,6 +80,7 @@ log = logging.getLogger("mavlink_bridge")
 MSG_ID_MESSAGE_INTERVAL = 244
 TIMESTAMP_PERSIST_PERIOD_S = 10.0
 MAX_TICK_S = 0.05
+TIMERS_PERIOD_S = 0.02  # timers run at least this often, and at every deadline
 ATTITUDE_EULER_FALLBACK_S = 1.0  # use ATTITUDE once no ATTITUDE_QUATERNION came for this long
 
 
@@ -240,6 +241,7 @@ class MavlinkBridge:
         self._last_quaternion_s = -math.inf
         self._mission_len: int | None = None
         self._next_heartbeat = 0.0
+        self._timers_next = 0.0
         self._next_ts_persist = 0.0
         self._posted: queue.SimpleQueue[Callable[[], None]] = queue.SimpleQueue()
         self._wake_r, self._wake_w = socket.socketpair()
@@ -355,7 +357,14 @@ class MavlinkBridge:
             except Exception:
                 log.exception("error handling %s", msg.get_type())
         self._run_posted()
-        self._timers(self._clock())
+        # Timers (heartbeat, streams, texts, peer/lock/mission/request timeouts) run when a
+        # deadline is due, or every TIMERS_PERIOD_S: not on each of the ~60 datagrams a
+        # second the autopilot sends (attitude at 50 Hz). The status snapshot follows every
+        # step, so what status() says agrees with every ACK already sent.
+        now = self._clock()
+        if now >= self._timers_next or now >= self._next_deadline():
+            self._timers_next = now + TIMERS_PERIOD_S
+            self._timers(now)
         with self._status_lock:
             self._status = self._make_status()
 

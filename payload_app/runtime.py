@@ -362,6 +362,7 @@ class PayloadService(PayloadHandlerBase):
         self._failsafe_action: str | None = None
         self._servo_fault: str | None = None
         self.imu_samples = 0
+        self._misses_at_ready: dict[str, int] | None = None
         # Sample-log rows, appended by the IMU loop and written in batches by the log writer
         # (deque appends are atomic; a per-row queue hand-off woke the writer 100 times/s).
         self._log_rows: deque[tuple[ForceSample, EstimateState, PerchState]] = deque()
@@ -773,6 +774,7 @@ class PayloadService(PayloadHandlerBase):
                 return
             self._tared = True
             self.lowpass.reset()
+            self._misses_at_ready = self._deadline_misses()
             self._ready = True
             self._text("Arm ready: tared, holding", Severity.INFO)
 
@@ -1304,9 +1306,18 @@ class PayloadService(PayloadHandlerBase):
             last_text=self.messages_text[-1] if self.messages_text else "",
         )
 
+    def _deadline_misses(self) -> dict[str, int]:
+        out = {"supervisor": self.supervisor_stats.deadline_misses,
+               "imu": self.imu_stats.deadline_misses}
+        if self.controller is not None:
+            with contextlib.suppress(DriveFaultError):
+                out["controller"] = self.controller.snapshot().deadline_misses
+        return out
+
     def run_summary(self) -> dict[str, Any]:
         """Loop accounting since start (logged at INFO as ``run summary: {json}`` on stop):
-        per loop its iterations, deadline misses and start jitter; IMU samples and estimates;
+        per loop its iterations, deadline misses (in all, and since "Arm ready": start-up
+        moves and the bus bring-up excluded) and start jitter; IMU samples and estimates;
         sample-log rows dropped; link counters."""
         loops: dict[str, Any] = {}
         if self.controller is not None:
@@ -1316,6 +1327,11 @@ class PayloadService(PayloadHandlerBase):
                                        "deadline_misses": snap.deadline_misses}
         for stats in (self.supervisor_stats, self.imu_stats):
             loops[stats.name] = stats.report().as_dict()
+        if self._misses_at_ready is not None:
+            now = self._deadline_misses()
+            for name, loop in loops.items():
+                if name in now and name in self._misses_at_ready:
+                    loop["deadline_misses_since_ready"] = now[name] - self._misses_at_ready[name]
         bs = self.bridge.status() if self.bridge is not None else None
         return {"t_s": round(self.now(), 3), "loops": loops, "imu_samples": self.imu_samples,
                 "estimates": self.estimates, "log_rows_dropped": self.log_rows_dropped,
