@@ -153,12 +153,20 @@ class MissionFollower:
     Nothing is triggered for the NAV item already running when we first see the mission
     active (joining mid-item: we do not know how long ago its items were due); items become
     due when MISSION_CURRENT moves to a new NAV item or the mission becomes active.
+
+    Autopilots that stream MISSION_CURRENT (ArduPilot, PX4: we ask for 1 Hz) show it within a
+    second or two of the download. One that sends it only when the item changes (MAVSDK's
+    mission server) shows nothing until the mission moves: if ``quiet_after_download_s``
+    passed after the download with no MISSION_CURRENT at all, the first one is such a change,
+    and its items are due (else the first item of a mission started after we came up would be
+    skipped as "joined mid-item").
     """
 
     theta_max_deg: float
     release_time_s: float = 0.0
     refresh_s: float = 30.0
     dedupe_window_s: float = 2.0
+    quiet_after_download_s: float = 2.5  # > 2 periods of a 1 Hz MISSION_CURRENT stream
     mission: list[MissionEntry] | None = None
     downloaded_at_s: float | None = None
     _last: tuple[int, bool] | None = None
@@ -200,6 +208,9 @@ class MissionFollower:
             return []
         previous = self._last
         self._last = (seq, active)
+        if previous is None and self.downloaded_at_s is not None and \
+                now_s - self.downloaded_at_s >= self.quiet_after_download_s:
+            previous = (-1, False)  # silent until now: this message is a change
         if previous is None or not active or previous == (seq, True):
             return []
         due = due_commands(self.mission, seq, theta_max_deg=self.theta_max_deg,

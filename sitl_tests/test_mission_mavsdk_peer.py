@@ -154,7 +154,7 @@ def upload_from_mavsdk_ground_station(ground: Mavsdk, plan: list[tuple[float, ..
     MissionRaw(system).upload_mission(items)
 
 
-def test_a_bare_mavsdk_autopilot_streams_no_quaternion_yet_the_app_gets_ready(
+def test_a_bare_mavsdk_autopilot_streams_nothing_yet_the_app_gets_ready_and_follows(
         tmp_path: Path) -> None:
     # runs first, before the module's rig exists: one app at a time
     with running_rig(tmp_path, streams=frozenset()) as bare:  # ready = tared, with attitude
@@ -165,6 +165,16 @@ def test_a_bare_mavsdk_autopilot_streams_no_quaternion_yet_the_app_gets_ready(
         assert "ATTITUDE" in kinds and "ATTITUDE_QUATERNION" not in kinds
         assert any(f"Mission: {len(PLAN)} items downloaded" in m.text
                    for m in bare.app_texts())
+        # It sends MISSION_CURRENT only when the item changes, so the app has seen none: the
+        # first change must still run the payload item after takeoff (not be taken for
+        # "joined mid-item").
+        assert mav.MAVLINK_MSG_ID_MISSION_CURRENT not in bare.peer.streams
+        obs.pump(2.0)  # > mission quiet time after the download
+        bare.peer.advance_to(1)
+        try:
+            obs.wait_text("Mission item 2", 5.0)
+        except AssertionError as e:
+            raise AssertionError(f"{e}\n{bare.summary()}") from None
 
 
 def test_the_app_downloads_the_mission_a_mavsdk_ground_station_uploaded(rig: Rig) -> None:

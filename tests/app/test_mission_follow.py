@@ -123,6 +123,18 @@ def test_a_mission_already_running_when_we_join_does_not_fire_the_current_item()
     assert [c.seq for c in f.on_mission_current(6, 9, ACTIVE, 5.0)] == [6, 7]
 
 
+def test_an_autopilot_that_reports_only_changes_still_gets_its_first_item_run() -> None:
+    # MAVSDK's mission server: no MISSION_CURRENT until the mission moves
+    f = MissionFollower(theta_max_deg=90.0, refresh_s=0.0)
+    f.set_mission(MISSION, 0.5)
+    assert [c.seq for c in f.on_mission_current(1, 9, ACTIVE, 10.0)] == [2, 4]
+    assert [c.seq for c in f.on_mission_current(6, 9, ACTIVE, 14.0)] == [6, 7]
+    # a stream that is merely slow to show up right after the download is a join
+    g = MissionFollower(theta_max_deg=90.0, refresh_s=0.0)
+    g.set_mission(MISSION, 0.5)
+    assert g.on_mission_current(1, 9, ACTIVE, 1.2) == []
+
+
 def test_a_start_during_the_download_is_not_lost() -> None:
     f = MissionFollower(theta_max_deg=90.0)
     f.on_mission_current(0, 9, NOT_STARTED, 0.0)
