@@ -101,6 +101,25 @@ def test_send_force_now_goes_out_even_with_the_stream_off(bridge, gcs, handler) 
     assert (got.x, got.y, got.z) == (0.5, 0.25, -1.0)
 
 
+def test_force_and_status_carry_their_imu_sample_time_in_the_monotonic_clock() -> None:
+    from mavlink_bridge.api import TelemetryState
+    from mavlink_bridge.telemetry import encode_force, encode_stream
+
+    state = TelemetryState(force_base_n=(0.1, 0.0, 0.0), sample_time_s=1234.5678)
+    assert encode_force(m, state, 99).time_usec == 1_234_567_800
+    (status,) = encode_stream(m, Stream.STATUS, state, 5, 99)
+    assert status.time_usec == 1_234_567_800
+    assert encode_force(m, TelemetryState(), 99).time_usec == 99  # no sample yet: now
+    assert encode_force(m, replace(state, sample_time_s=float("nan")), 7).time_usec == 7
+
+
+def test_bridge_timestamps_are_the_monotonic_clock(bridge, gcs) -> None:
+    import time
+
+    got = gcs.wait_type("NAMED_VALUE_FLOAT")
+    assert abs(got.time_boot_ms - (int(time.monotonic() * 1e3) & 0xFFFFFFFF)) < 2000
+
+
 def test_statustext_from_the_app_reaches_the_gcs(bridge, gcs) -> None:
     bridge.send_statustext("perch: contact", severity=5)
     text = gcs.wait_type("STATUSTEXT", pred=lambda t: t.text.startswith("perch"))
