@@ -293,6 +293,8 @@ class SelectPortHandler(sdk.PortHandler):  # type: ignore[misc]
         """
         if self.busy_poll:
             return bytes(self.ser.read(length))
+        if length <= 0:  # the SDK computes it from a packet's length field: hostile ones too
+            return b""
         fd = self.ser.fileno()
         chunks: list[bytes] = []
         got = 0

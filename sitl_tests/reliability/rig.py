@@ -52,6 +52,7 @@ from payload_app.failsafe import (
     FailsafeManager,
     FailsafeRaised,
     FailsafeSettings,
+    servo_fault,
 )
 from sitl_tests.reliability.peer import encoder, m
 
@@ -379,11 +380,7 @@ class Rig:
             snap = self.controller.snapshot()
         except DriveFaultError as exc:
             return str(exc)
-        bad = [f"servo {i}: " + (", ".join(h.hardware_error_names) if h.hardware_error
-                                 else "not answering")
-               for i, h in snap.servo_health.items()
-               if h.hardware_error or h.consecutive_failures >= self.bus.config.drop_after_failures]
-        return "; ".join(bad) or None
+        return servo_fault(snap.servo_health.values(), self.bus.config.drop_after_failures)
 
     def autopilot_age_s(self, now: float) -> float:
         ap = self.bridge.peers.autopilot

@@ -195,6 +195,16 @@ def test_a_servo_at_another_baud_rate_does_not_hear(emulator) -> None:  # type: 
         handler.closePort()
 
 
+def test_read_port_returns_what_came_and_nothing_for_a_non_positive_length(
+        port, ph, emulator) -> None:  # type: ignore[no-untyped-def]
+    # the SDK asks for wait_length - rx_length, which a hostile length field makes <= 0
+    assert port.readPort(0) == b"" and port.readPort(-7) == b""
+    port.setPacketTimeout(50)
+    assert port.readPort(11) == b""  # nothing sent: the packet deadline passes
+    model, result, _err = ph.ping(port, 1)
+    assert result == sdk.COMM_SUCCESS and model == ct.XL430_W250_MODEL_NUMBER
+
+
 def test_replies_take_at_least_the_wire_time_at_the_baud_rate() -> None:
     emu, path = start_emulated_bus([1], 57600, return_delay_us=0)
     handler = SelectPortHandler(path, latency_timer_ms=TEST_LATENCY_MS)
