@@ -255,9 +255,9 @@ class SelectPortHandler(sdk.PortHandler):  # type: ignore[misc]
 
     The SDK opens pyserial with ``timeout=0`` and its ``rxPacket`` loops on ``readPort`` until
     the packet timeout: a busy poll that burns a whole core while waiting. Here ``readPort``
-    blocks in ``select`` until bytes arrive or the packet deadline passes, so the SDK's loop
-    runs once per chunk received. Baud rates the SDK cannot set raise :class:`ServoPortError`
-    (the SDK just returns ``False``). On a pty the standard termios rates work (the kernel
+    blocks in ``select`` until the bytes asked for have arrived or the packet deadline passes,
+    so the SDK's loop runs about twice per status packet. Baud rates the SDK cannot set
+    raise :class:`ServoPortError` (the SDK just returns ``False``). On a pty the standard termios rates work (the kernel
     ignores the speed), so no custom-baud ioctl is needed.
     """
 
@@ -289,7 +289,7 @@ class SelectPortHandler(sdk.PortHandler):  # type: ignore[misc]
         packet, and the SDK's loop runs about twice per status packet instead of once per
         chunk. Reads go straight to pyserial's file descriptor (opened non-blocking): per
         call, pyserial's ``read`` costs a select with its abort pipe and timeout bookkeeping,
-        which at 4 status packets per tick was most of the bus's CPU time.
+        about a quarter of the bus's CPU time at 4 status packets per tick.
         """
         if self.busy_poll:
             return bytes(self.ser.read(length))

@@ -112,8 +112,8 @@ def _one_quaternion(q: object) -> bool:
 
 def quat_normalize(q_wxyz: ArrayLike) -> FloatArray:
     """Unit quaternion (w, x, y, z); raises :class:`FrameError` on a (near) zero quaternion."""
-    if _one_quaternion(q_wxyz):
-        c = [float(v) for v in q_wxyz]  # type: ignore[union-attr]  # one quaternion (attitude at 50 Hz): floats
+    if _one_quaternion(q_wxyz):  # one quaternion (the attitude, 50 times a second): floats
+        c = [float(v) for v in q_wxyz]  # type: ignore[union-attr]
         if not all(math.isfinite(v) for v in c):
             raise FrameError(f"quaternion has non-finite components: {np.array(c)}")
         n1 = math.sqrt(c[0] * c[0] + c[1] * c[1] + c[2] * c[2] + c[3] * c[3])
