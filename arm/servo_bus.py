@@ -257,8 +257,8 @@ class SelectPortHandler(sdk.PortHandler):  # type: ignore[misc]
     the packet timeout: a busy poll that burns a whole core while waiting. Here ``readPort``
     blocks in ``select`` until the bytes asked for have arrived or the packet deadline passes,
     so the SDK's loop runs about twice per status packet. Baud rates the SDK cannot set
-    raise :class:`ServoPortError` (the SDK just returns ``False``). On a pty the standard termios rates work (the kernel
-    ignores the speed), so no custom-baud ioctl is needed.
+    raise :class:`ServoPortError` (the SDK just returns ``False``). On a pty the standard
+    termios rates work (the kernel ignores the speed), so no custom-baud ioctl is needed.
     """
 
     def __init__(self, port_name: str, latency_timer_ms: float = 16.0,
