@@ -11,6 +11,10 @@ smooth through the straight pose), the tendon displacements are linear in ``w``,
 time is stretched so that the fastest tendon stays within ``speed_fraction`` of the servos'
 no-load speed. Each tick the goal ticks are additionally rate-limited, so no command path can
 ask a servo for more than that speed.
+
+While holding, :meth:`ArmController.track` replaces the held configuration directly, without a
+planned motion, for a reference that moves in small steps every tick (the service's compliant
+perch approach); the per-tick rate limit applies to it as well.
 """
 
 from __future__ import annotations
