@@ -6,8 +6,9 @@ moves the arm's *reference* along its own elastic deflection, so the tip gives w
 softer arm and a touch does not become a shove before CONTACT is declared.
 
 In the regular coordinates ``w = (u, v) = (θ cos δ, θ sin δ)`` (rad; smooth through the straight
-pose) let ``w_approach`` be the configuration the arm was deployed to, ``w_ref`` the reference
-it holds now, and ``w_meas`` the configuration the IMU measures (the estimator's tared
+pose; :func:`arm.controller.psi_to_w` and :func:`arm.controller.w_to_psi` convert) let
+``w_approach`` be the configuration the arm was deployed to, ``w_ref`` the reference it holds
+now, and ``w_meas`` the configuration the IMU measures (the estimator's tared
 ``psi_measured``). ``e = w_meas − w_ref`` is the elastic deflection under the tip load. The law
 
     w_target = w_approach + gain · e,   |w_target − w_approach| ≤ max_yield
@@ -29,16 +30,6 @@ from dataclasses import dataclass
 
 MAX_GAIN = 5.0  # [perch] approach_compliance upper bound (relax·(1+gain) ≤ 1.2 at relax 0.2)
 DEFAULT_RELAX = 0.2  # per control tick: ≈ 0.1 s time constant at 50 Hz
-
-
-def psi_to_uv(theta_rad: float, delta_rad: float) -> tuple[float, float]:
-    return theta_rad * math.cos(delta_rad), theta_rad * math.sin(delta_rad)
-
-
-def uv_to_psi(u: float, v: float) -> tuple[float, float]:
-    """(θ, δ) of ``(u, v)``; δ = 0 at the straight pose."""
-    theta = math.hypot(u, v)
-    return theta, (math.atan2(v, u) if theta > 0.0 else 0.0)
 
 
 @dataclass(frozen=True, slots=True)

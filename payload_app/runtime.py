@@ -41,7 +41,15 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from arm.controller import ArmController, ControllerSnapshot, DriveFaultError, Mode, MotionState
+from arm.controller import (
+    ArmController,
+    ControllerSnapshot,
+    DriveFaultError,
+    Mode,
+    MotionState,
+    psi_to_w,
+    w_to_psi,
+)
 from arm.errors import ArmError, OutOfWorkspaceError, UnreachableError
 from arm.servo_bus import BusConfig, DynamixelBus, OpenedBus, ServoBusError, open_servo_bus
 from arm.servo_emulator import start_emulated_bus
@@ -78,7 +86,7 @@ from mavlink_bridge.api import (
 from mavlink_bridge.bridge import BridgeConfig, MavlinkBridge, Severity
 from mavlink_bridge.params import ParamStore
 from mavlink_bridge.security import Commander
-from payload_app.compliance import ApproachCompliance, psi_to_uv, uv_to_psi
+from payload_app.compliance import ApproachCompliance
 from payload_app.config import Config, effective_mapping
 from payload_app.failsafe import (
     MAV_STATE_CRITICAL,
@@ -885,15 +893,15 @@ class PayloadService(PayloadHandlerBase):
         assert self._compliant is not None and self.controller is not None
         w_approach, w_last = self._compliant
         mode, psi_ref = self.controller.reference()
-        w_ref = psi_to_uv(*psi_ref)
+        w_ref = _w(psi_ref)
         if (self.perch.state is not PerchState.APPROACH or mode is not Mode.HOLD
                 or math.dist(w_ref, w_last) > 1e-9):
             self._compliant = None
             return
         if self.perch.frozen or self._failsafe_action is not None or not est.valid:
             return
-        w_new = self.compliance.step(w_approach, w_ref, psi_to_uv(*est.psi_measured))
-        theta, delta = uv_to_psi(*w_new)
+        w_new = self.compliance.step(w_approach, w_ref, _w(est.psi_measured))
+        theta, delta = w_to_psi(w_new, delta_if_straight=psi_ref[1]).tolist()
         theta = min(theta, self.cfg.arm.theta_max_deg * math.pi / 180.0)
         try:
             self.controller.track(theta, delta)
@@ -901,7 +909,7 @@ class PayloadService(PayloadHandlerBase):
             self._compliant = None
             self._text(f"Perch: compliance off: {exc}"[:50], Severity.WARNING)
             return
-        self._compliant = (w_approach, psi_to_uv(theta, delta))
+        self._compliant = (w_approach, _w((theta, delta)))
 
     def _apply_perch(self, outputs: list[PerchOutput]) -> None:
         assert self.controller is not None
@@ -920,7 +928,7 @@ class PayloadService(PayloadHandlerBase):
                     self.controller.hold()
                     self._perch_motion_id, self._perch_motion_done = None, True
                     if out.compliant and self.compliance.active:
-                        held = psi_to_uv(*self.controller.reference()[1])
+                        held = _w(self.controller.reference()[1])
                         self._compliant = (held, held)
                 elif isinstance(out, Limp):
                     self.controller.limp()
@@ -1362,6 +1370,12 @@ def sample_log_row(fs: ForceSample, est: EstimateState, perch_state: PerchState,
                                                 _g(est.psi_measured[0]),
                                                 _g(est.psi_measured[1])]
     return row
+
+
+def _w(psi: Any) -> tuple[float, float]:
+    """(u, v) = (θ cos δ, θ sin δ) of a configuration, as floats."""
+    u, v = psi_to_w(psi).tolist()
+    return u, v
 
 
 def _g(v: float) -> str:

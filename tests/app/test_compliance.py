@@ -8,7 +8,13 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from payload_app.compliance import MAX_GAIN, ApproachCompliance, psi_to_uv, uv_to_psi
+from arm.controller import psi_to_w, w_to_psi
+from payload_app.compliance import MAX_GAIN, ApproachCompliance
+
+
+def psi_to_uv(theta: float, delta: float) -> tuple[float, float]:
+    u, v = psi_to_w([theta, delta]).tolist()
+    return u, v
 
 
 def settle(law: ApproachCompliance, w_a: tuple[float, float], contact: tuple[float, float],
@@ -72,7 +78,7 @@ def test_bad_settings_are_refused_with_the_reason() -> None:
     assert not ApproachCompliance(gain=0.0).active
 
 
-def test_uv_round_trip_and_the_straight_pose() -> None:
-    assert uv_to_psi(0.0, 0.0) == (0.0, 0.0)
-    th, de = uv_to_psi(*psi_to_uv(0.7, -2.0))
+def test_the_straight_pose_keeps_the_previous_bending_plane() -> None:
+    assert w_to_psi((0.0, 0.0), delta_if_straight=1.2).tolist() == [0.0, 1.2]
+    th, de = w_to_psi(psi_to_uv(0.7, -2.0)).tolist()
     assert (th, de) == pytest.approx((0.7, -2.0))
