@@ -171,7 +171,11 @@ def _summary(service: Any, ap: Any, elapsed_s: float) -> str:
     states = " -> ".join(new for _t, _old, new in service.perch_log) or "none"
     lines.append(f"perch states: {states}")
     st = service.status()
-    misses = ", ".join(f"{k} {v}" for k, v in st.deadline_misses.items())
+    loops = service.run_summary()["loops"]
+    misses = ", ".join(
+        f"{k} {v}" + (f" ({loops[k]['deadline_misses_since_ready']} since ready)"
+                      if "deadline_misses_since_ready" in loops.get(k, {}) else "")
+        for k, v in st.deadline_misses.items())
     lines.append(f"deadline misses: {misses}")
     lines.append(f"IMU samples: {st.imu_samples}, estimates: {service.estimates}")
     lines.append(f"MAVLink messages sent by the payload: {st.link.get('messages_out', 0)}, "
