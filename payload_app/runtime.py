@@ -166,6 +166,26 @@ class LowPass3:
         return self._y
 
 
+def imu_mapping(cfg: Config) -> dict[str, Any]:
+    """``[imu]`` as the mapping :class:`estimation.imu.ImuConfig` reads."""
+    i = cfg.imu
+    d = {f.name: getattr(i, f.name) for f in dataclasses.fields(i)}
+    for k in ("imu_in_tip_ypr_deg", "base_in_body_ypr_deg", "imuworld_in_ned_ypr_deg"):
+        d[k] = list(d[k])
+    return d
+
+
+def frame_calibration_from_config(cfg: Config) -> FrameCalibration:
+    """The IMU mounting and world rotations: ``imu.calibration_file`` if set, else the
+    ``*_ypr_deg`` keys of ``[imu]``."""
+    if cfg.imu.calibration_file:
+        return FrameCalibration.from_imu_config(ImuSourceConfig.from_mapping(imu_mapping(cfg)))
+    return FrameCalibration.from_ypr_deg(
+        imuworld_in_ned_ypr_deg=cfg.imu.imuworld_in_ned_ypr_deg,
+        imu_in_tip_ypr_deg=cfg.imu.imu_in_tip_ypr_deg,
+        base_in_body_ypr_deg=cfg.imu.base_in_body_ypr_deg)
+
+
 def tendon_mapping_from_config(cfg: Config, *, calibrated: bool = True) -> TendonMapping:
     """The servo ↔ tendon mapping of ``[servos]``, with the zero offsets of
     ``servos.calibration_file`` when ``calibrated``. Real servos need that file: their
@@ -318,12 +338,7 @@ class PayloadService(PayloadHandlerBase):
         self._stop = threading.Event()
         self._ready = False
         self._stopping = False
-        self.calibration = FrameCalibration.from_ypr_deg(
-            imuworld_in_ned_ypr_deg=cfg.imu.imuworld_in_ned_ypr_deg,
-            imu_in_tip_ypr_deg=cfg.imu.imu_in_tip_ypr_deg,
-            base_in_body_ypr_deg=cfg.imu.base_in_body_ypr_deg,
-        ) if not cfg.imu.calibration_file else FrameCalibration.from_imu_config(
-            ImuSourceConfig.from_mapping(self._imu_mapping()))
+        self.calibration = frame_calibration_from_config(cfg)
         self.attitude = AttitudeBuffer(max_extrapolation_s=0.1, max_gap_s=0.5)
         self._latest_attitude: NDArray[np.float64] | None = None
         self._attitude_for_sim = attitude_for_sim
@@ -393,11 +408,7 @@ class PayloadService(PayloadHandlerBase):
 
     # ------------------------------------------------------------------ config adapters
     def _imu_mapping(self) -> dict[str, Any]:
-        i = self.cfg.imu
-        d = {f.name: getattr(i, f.name) for f in dataclasses.fields(i)}
-        for k in ("imu_in_tip_ypr_deg", "base_in_body_ypr_deg", "imuworld_in_ned_ypr_deg"):
-            d[k] = list(d[k])
-        return d
+        return imu_mapping(self.cfg)
 
     def now(self) -> float:
         return self._clock() - self._t0

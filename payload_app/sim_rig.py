@@ -30,11 +30,10 @@ from numpy.typing import NDArray
 
 from arm.servo_emulator import ServoEmulator, start_emulated_bus
 from arm.tendon_mapping import save_calibration
-from estimation.calibration import FrameCalibration
 from estimation.imu.emulator import NoiseModel, RvcEmulator
 from payload_app.config import Config, parse_config, to_toml
 from payload_app.mock_autopilot import MockAutopilot
-from payload_app.runtime import tendon_mapping_from_config
+from payload_app.runtime import frame_calibration_from_config, tendon_mapping_from_config
 from payload_app.sim_world import SimWorld
 from payload_app.vehicle_motion import HoverMotion
 
@@ -78,11 +77,7 @@ class EmulatedRig:
                                        motion=HoverMotion(wobble_deg=cfg.sim.wobble_deg))
         self.autopilot.start()
         mapping = tendon_mapping_from_config(cfg, calibrated=False)
-        calibration = FrameCalibration.from_ypr_deg(
-            imuworld_in_ned_ypr_deg=cfg.imu.imuworld_in_ned_ypr_deg,
-            imu_in_tip_ypr_deg=cfg.imu.imu_in_tip_ypr_deg,
-            base_in_body_ypr_deg=cfg.imu.base_in_body_ypr_deg)
-        self.world = SimWorld(cfg.arm, mapping, cfg.sim, calibration,
+        self.world = SimWorld(cfg.arm, mapping, cfg.sim, frame_calibration_from_config(cfg),
                               attitude=self.vehicle_attitude)
         self.servos, self.servo_port = start_emulated_bus(
             tuple(cfg.servos.ids), SERVO_BAUD, self.world.plant,
