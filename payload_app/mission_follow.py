@@ -159,7 +159,10 @@ class MissionFollower:
     mission server) shows nothing until the mission moves: if ``quiet_after_download_s``
     passed after the download with no MISSION_CURRENT at all, the first one is such a change,
     and its items are due (else the first item of a mission started after we came up would be
-    skipped as "joined mid-item").
+    skipped as "joined mid-item"). The quiet time counts from the first download of the
+    mission as it stands: a periodic refresh that brings the same items back does not restart
+    it (with ``refresh_s`` = 3 s it would otherwise be open only 0.5 s in every 3 s, and the
+    first change would be missed at random).
     """
 
     theta_max_deg: float
@@ -169,13 +172,17 @@ class MissionFollower:
     quiet_after_download_s: float = 2.5  # > 2 periods of a 1 Hz MISSION_CURRENT stream
     mission: list[MissionEntry] | None = None
     downloaded_at_s: float | None = None
+    first_downloaded_at_s: float | None = None  # of the mission as it stands (refreshes kept)
     _last: tuple[int, bool] | None = None
     _want_download: bool = True
     _recent: list[tuple[float, PayloadCommand]] = field(default_factory=list)
     _block: set[int] = field(default_factory=set)  # seqs run since the last NAV item began
 
     def set_mission(self, items: Iterable[MissionEntry], now_s: float) -> None:
-        self.mission = sorted(items, key=lambda i: i.seq)
+        mission = sorted(items, key=lambda i: i.seq)
+        if mission != self.mission or self.first_downloaded_at_s is None:
+            self.first_downloaded_at_s = now_s
+        self.mission = mission
         self.downloaded_at_s = now_s
         self._want_download = False
 
@@ -208,8 +215,8 @@ class MissionFollower:
             return []
         previous = self._last
         self._last = (seq, active)
-        if previous is None and self.downloaded_at_s is not None and \
-                now_s - self.downloaded_at_s >= self.quiet_after_download_s:
+        if previous is None and self.first_downloaded_at_s is not None and \
+                now_s - self.first_downloaded_at_s >= self.quiet_after_download_s:
             previous = (-1, False)  # silent until now: this message is a change
         if previous is None or not active or previous == (seq, True):
             return []

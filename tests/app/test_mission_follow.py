@@ -135,6 +135,21 @@ def test_an_autopilot_that_reports_only_changes_still_gets_its_first_item_run() 
     assert g.on_mission_current(1, 9, ACTIVE, 1.2) == []
 
 
+def test_a_refresh_of_the_same_mission_does_not_restart_the_quiet_time() -> None:
+    # MAVSDK's mission server again, re-downloaded every 3 s: the first change came 0.3 s
+    # after a refresh and was taken for "joined mid-item" (the flaky bare-MAVSDK e2e test)
+    f = MissionFollower(theta_max_deg=90.0, refresh_s=3.0)
+    f.set_mission(MISSION, 0.5)
+    f.set_mission(list(MISSION), 3.5)
+    f.set_mission(list(MISSION), 6.5)
+    assert [c.seq for c in f.on_mission_current(1, 9, ACTIVE, 6.8)] == [2, 4]
+    # a different mission is new: its quiet time starts again
+    g = MissionFollower(theta_max_deg=90.0, refresh_s=3.0)
+    g.set_mission(MISSION, 0.5)
+    g.set_mission(MISSION[:5], 6.5)
+    assert g.on_mission_current(1, 5, ACTIVE, 6.8) == []
+
+
 def test_a_start_during_the_download_is_not_lost() -> None:
     f = MissionFollower(theta_max_deg=90.0)
     f.on_mission_current(0, 9, NOT_STARTED, 0.0)
