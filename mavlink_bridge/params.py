@@ -232,11 +232,14 @@ class ParamStore:
         return self._values[self.spec(name).name]
 
     def set(self, name: str, value: float) -> float:
-        """Check, store and persist; returns the stored value. Raises ParamError."""
+        """Check, persist, then store; returns the stored value. Raises ParamError (and OSError
+        if the file cannot be written, in which case the value is unchanged)."""
         spec = self.spec(name)
         checked = spec.check(value)
-        self._values[name] = checked
-        self.save()
+        values = {**self._values, name: checked}
+        if self._path is not None:  # on disk first: a value anyone can read is a saved one
+            write_param_file(self._path, values)
+        self._values = values
         return checked
 
     def values(self) -> dict[str, float]:

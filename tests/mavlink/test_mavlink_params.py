@@ -107,6 +107,35 @@ def test_atomic_write_keeps_old_file_when_the_write_fails(tmp_path: Path, monkey
 
 
 # --- PARAM protocol over UDP --------------------------------------------------------------
+def test_a_value_is_readable_only_once_it_is_on_disk(tmp_path: Path, monkeypatch) -> None:
+    # MAVProxy interop read PERCH_TIMEOUT = 44 from the store, then 60 from the file: the
+    # store published the value before the (slow, fsynced) write had renamed the file
+    path = tmp_path / "params.json"
+    store = ParamStore(path=path)
+    seen_during_write: list[float] = []
+    import mavlink_bridge.params as params_module
+    real = params_module.write_param_file
+
+    def slow_write(p: Path, values) -> None:
+        seen_during_write.append(store.get("PERCH_TIMEOUT"))
+        real(p, values)
+    monkeypatch.setattr(params_module, "write_param_file", slow_write)
+    store.set("PERCH_TIMEOUT", 44.0)
+    assert seen_during_write == [60.0]
+    assert ParamStore(path=path).get("PERCH_TIMEOUT") == store.get("PERCH_TIMEOUT") == 44.0
+
+
+def test_a_set_whose_write_fails_keeps_the_old_value(tmp_path: Path, monkeypatch) -> None:
+    store = ParamStore(path=tmp_path / "params.json")
+
+    def fail(*_a, **_k):
+        raise OSError(28, "No space left on device")
+    monkeypatch.setattr("arm.atomic_file.os.fsync", fail)
+    with pytest.raises(OSError):
+        store.set("PERCH_TIMEOUT", 44.0)
+    assert store.get("PERCH_TIMEOUT") == 60.0
+
+
 def test_request_list_sends_every_parameter_with_count_and_index(bridge, gcs) -> None:
     gcs.send(m.MAVLink_param_request_list_message(1, 191))
     got = gcs.collect(0.5, {"PARAM_VALUE"})
