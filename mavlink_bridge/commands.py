@@ -264,8 +264,9 @@ class _Record:
 
 @dataclass(slots=True)
 class CommandStats:
-    received: int = 0
-    acks_sent: int = 0
+    received: int = 0  # addressed to us
+    answered: int = 0  # of those, given their first COMMAND_ACK (every one, by design)
+    acks_sent: int = 0  # every ACK, IN_PROGRESS and final results included
     duplicates: int = 0
     executed: int = 0
     denied: int = 0
@@ -407,8 +408,10 @@ class CommandProcessor:
             self._on_message(f"{name} {denial.result.name.lower()}: {denial.message}", 4)
         self._ack(cmd, denial.result, 0, int(denial.reason))
 
-    def _ack(self, cmd: CommandIn, result: CommandResult, progress: int, reason: int) -> None:
+    def _ack(self, cmd: CommandIn, result: CommandResult, progress: int, reason: int,
+             first: bool = True) -> None:
         self.stats.acks_sent += 1
+        self.stats.answered += first
         self._send_ack(cmd.sender, cmd.command, result, progress, reason)
 
     def _record_of(self, action: Action) -> _Record | None:
@@ -421,7 +424,7 @@ class CommandProcessor:
             return
         rec.progress = pct
         action.last_progress = pct
-        self._ack(rec.cmd, CommandResult.IN_PROGRESS, pct, 0)
+        self._ack(rec.cmd, CommandResult.IN_PROGRESS, pct, 0, first=False)
 
     def _finish(self, action: Action, result: CommandResult, reason: int, message: str) -> None:
         rec = self._record_of(action)
@@ -435,7 +438,7 @@ class CommandProcessor:
             name = COMMAND_NAMES.get(rec.cmd.command, str(rec.cmd.command))
             self._on_message(f"{name}: {message}",
                              6 if result is CommandResult.ACCEPTED else 4)
-        self._ack(rec.cmd, result, rec.progress, reason)
+        self._ack(rec.cmd, result, rec.progress, reason, first=False)
 
     def _prune(self, now_s: float) -> None:
         stale = [

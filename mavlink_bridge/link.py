@@ -13,8 +13,10 @@ microsecond UNIX timestamp followed by the raw packet.
 from __future__ import annotations
 
 import contextlib
+import logging
 import os
 import queue
+import socket
 import struct
 import threading
 import time
@@ -29,8 +31,15 @@ from pymavlink import mavutil
 
 from mavlink_bridge import dialect
 from mavlink_bridge.api import LinkCounters
+from mavlink_bridge.socket_buffers import (
+    RCVBUF_BYTES,
+    raise_receive_buffer,
+    rmem_max_bytes,
+    udp_kernel_drops,
+)
 
 READ_CHUNK = 4096
+log = logging.getLogger(__name__)
 
 
 class LinkError(RuntimeError):
@@ -139,6 +148,11 @@ class MavLink:
         self._closed = False
         self._opener: threading.Thread | None = None
         self._opened: queue.SimpleQueue[tuple[bool, Any]] = queue.SimpleQueue()
+        self.rcvbuf_bytes = 0  # the kernel receive buffer of the current socket (0: none)
+        self._kernel_drops_before = 0  # of sockets closed since start
+        self._kernel_drops_now = 0  # of the current socket, as last read
+        self._kernel_drops_read_s = -1e9
+        self._rcvbuf_warned = False
 
     # --- connection -----------------------------------------------------------------------
     @property
@@ -176,12 +190,39 @@ class MavLink:
             conn.handle_eof = _raise_link_down
             conn.handle_disconnect = _raise_link_down
         conn.first_byte = False  # never let mavutil swap in its own parser
+        self._size_buffers(conn)
         self._conn = conn
         if self._ever_connected:
             self.counters.reconnects += 1
         self._ever_connected = True
         self._backoff_s = self._reconnect_min_s
         self.last_error = ""
+
+    def _socket(self, conn: Any = None) -> socket.socket | None:
+        sock = getattr(self._conn if conn is None else conn, "port", None)
+        return sock if isinstance(sock, socket.socket) else None
+
+    def _size_buffers(self, conn: Any) -> None:
+        sock = self._socket(conn)
+        if sock is None:
+            return
+        self.rcvbuf_bytes = raise_receive_buffer(sock)
+        if self.rcvbuf_bytes < RCVBUF_BYTES and not self._rcvbuf_warned:
+            self._rcvbuf_warned = True
+            log.info("%s: the kernel granted a %d-byte receive buffer (asked %d; "
+                     "net.core.rmem_max = %s): bursts may be dropped, see the README",
+                     self.url, self.rcvbuf_bytes, RCVBUF_BYTES, rmem_max_bytes())
+
+    def kernel_drops(self, max_age_s: float = 1.0) -> int:
+        """Datagrams the kernel dropped on our UDP sockets since start (receive buffer full;
+        0 on TCP, serial and where the OS does not say). Read from /proc at most every
+        ``max_age_s`` (the bridge asks on every loop)."""
+        now_s = self._clock()
+        if now_s - self._kernel_drops_read_s >= max_age_s:
+            self._kernel_drops_read_s = now_s
+            sock = self._socket()
+            self._kernel_drops_now = (udp_kernel_drops(sock) or 0) if sock is not None else 0
+        return self._kernel_drops_before + self._kernel_drops_now
 
     def _schedule_retry(self) -> None:
         self._next_attempt = self._clock() + self._backoff_s
@@ -223,6 +264,8 @@ class MavLink:
 
     def _drop(self, why: str) -> None:
         self.last_error = f"link {self.url} lost: {why}"
+        self._kernel_drops_before = self.kernel_drops(max_age_s=0.0)
+        self._kernel_drops_now = 0
         conn, self._conn = self._conn, None
         try:
             if conn is not None:

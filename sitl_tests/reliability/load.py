@@ -1,10 +1,13 @@
 """Load campaign: a COMMAND_LONG flood (mixed valid and invalid) and a parameter-request storm
 through the autopilot link while the arm moves, on the component-level rig.
 
-Figures: commands sent and answered (every one addressed to us must get its COMMAND_ACK),
-control-loop deadline misses (the controller's own counter) during the flood, telemetry that
-kept flowing (HEARTBEAT, DEBUG_VECT gaps at the autopilot), PARAM_VALUEs answered, failsafes
-raised by the load (none wanted).
+Figures: commands sent, received by the app and answered (every one it received must get its
+COMMAND_ACK), datagrams the kernel dropped on either socket (a full receive buffer on a busy
+machine: counted apart, never blamed on the app), control-loop deadline misses (the
+controller's own counter) during the flood, telemetry that kept flowing (HEARTBEAT, DEBUG_VECT
+gaps at the autopilot), PARAM_VALUEs answered, failsafes raised by the load (none wanted).
+The rate reached is a figure for ``benchmarks/reliability.py``: the sender is Python too, and
+on a busy machine it cannot keep 1,000/s.
 """
 
 from __future__ import annotations
@@ -16,6 +19,7 @@ import time
 from collections import Counter
 from dataclasses import dataclass, field
 
+from mavlink_bridge.socket_buffers import udp_kernel_drops
 from sitl_tests.reliability.peer import m
 from sitl_tests.reliability.rig import GCS, Rig, RigOptions
 
@@ -33,6 +37,11 @@ class LoadResult:
     valid_unanswered: int = 0
     param_requests: int = 0
     param_values: int = 0
+    param_names: int = 0  # PARAM_VALUEs one PARAM_REQUEST_LIST brings
+    app_received: int = 0  # COMMAND_LONGs addressed to us that the app read
+    app_answered: int = 0  # of those, the ones it sent a COMMAND_ACK for
+    app_kernel_drops: int = 0  # datagrams the kernel dropped before the app could read them
+    peer_kernel_drops: int = 0  # the same at the autopilot's socket (ACKs, telemetry)
     control_ticks: int = 0
     deadline_misses: int = 0
     deadline_miss_fraction: float = 0.0
@@ -59,6 +68,10 @@ def run_load(duration_s: float = 10.0, rate_hz: float = 1000.0, param_list_hz: f
         ap = rig.autopilot
         snap0 = rig.controller.snapshot()
         executed0 = rig.commands_executed
+        stats = rig.bridge.commands.stats
+        received0, answered0 = stats.received, stats.answered
+        app_drops0 = rig.bridge.link.kernel_drops(max_age_s=0.0)
+        peer_drops0 = udp_kernel_drops(ap.sock) or 0
         sent: Counter[int] = Counter()
         valid: Counter[int] = Counter()
         slot_s = 0.005
@@ -120,6 +133,11 @@ def run_load(duration_s: float = 10.0, rate_hz: float = 1000.0, param_list_hz: f
         # missing for its kind
         res.valid_unanswered = sum(min(valid[c], max(0, sent[c] - acks[c])) for c in valid)
         res.param_values = len(ap.messages("PARAM_VALUE", t0))
+        res.param_names = len(names)
+        res.app_received = stats.received - received0
+        res.app_answered = stats.answered - answered0
+        res.app_kernel_drops = rig.bridge.link.kernel_drops(max_age_s=0.0) - app_drops0
+        res.peer_kernel_drops = (udp_kernel_drops(ap.sock) or 0) - peer_drops0
         res.control_ticks = snap1.ticks - snap0.ticks
         res.deadline_misses = snap1.deadline_misses - snap0.deadline_misses
         res.deadline_miss_fraction = res.deadline_misses / max(1, res.control_ticks

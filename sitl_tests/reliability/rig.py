@@ -46,6 +46,7 @@ from mavlink_bridge.api import (
 )
 from mavlink_bridge.bridge import BridgeConfig, MavlinkBridge
 from mavlink_bridge.params import ParamStore
+from mavlink_bridge.socket_buffers import raise_receive_buffer
 from payload_app.failsafe import (
     Cause,
     FailsafeCleared,
@@ -84,6 +85,7 @@ class FakeAutopilot:
         self._conn: socket.socket | None = None
         if transport == "udp":
             self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+            raise_receive_buffer(self.sock)  # as the app does: ACK bursts fit
             self.sock.bind(("127.0.0.1", 0))
         elif transport == "tcp":
             self.sock = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
