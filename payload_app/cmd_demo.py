@@ -18,6 +18,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import logging
+import os
 import signal
 import sys
 import tempfile
@@ -101,9 +102,15 @@ def run(args: argparse.Namespace) -> int:
     duration = args.duration if args.duration is not None else (
         40.0 if args.scenario == "perch" else 120.0)
     log_dir = args.log_dir or tempfile.mkdtemp(prefix="continuum-demo-")
+
+    def forget_log_dir() -> None:  # a demo that never ran leaves no empty folder of ours
+        if args.log_dir is None:
+            with contextlib.suppress(OSError):
+                os.rmdir(log_dir)
     try:
         cfg = demo_config(log_dir)
     except ConfigError as exc:
+        forget_log_dir()
         print(f"continuum-payload: bad demo config: {exc}", file=sys.stderr)
         return 2
     try:
@@ -111,6 +118,7 @@ def run(args: argparse.Namespace) -> int:
                                   motion=HoverMotion(wobble_deg=cfg.sim.wobble_deg),
                                   nav_leg_s=3.0)
     except (LinkUrlError, OSError) as exc:
+        forget_log_dir()
         print(f"continuum-payload: --mavlink {args.mavlink}: {exc}", file=sys.stderr)
         return 2
     stop = threading.Event()
@@ -126,6 +134,7 @@ def run(args: argparse.Namespace) -> int:
         service.start()
     except StartupError as exc:
         autopilot.stop()
+        forget_log_dir()
         print(f"continuum-payload: {exc}", file=sys.stderr)
         return 1
     view = LiveView(force_plain=args.plain)

@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import socket
+import tempfile
+from pathlib import Path
 
 from sitl_tests.harness import run_cli
 
@@ -13,11 +15,12 @@ def free_udp_port() -> int:
         return int(s.getsockname()[1])
 
 
-def test_the_demo_perches_through_its_mission_and_summarises() -> None:
+def test_the_demo_perches_through_its_mission_and_summarises(tmp_path: Path) -> None:
     port = free_udp_port()
     r = run_cli("demo", "--duration", "30", "--plain", "--mavlink", f"udpout:127.0.0.1:{port}",
-                timeout_s=90.0)
+                "--log-dir", str(tmp_path), timeout_s=90.0)
     assert r.returncode == 0, r.stderr[-2000:]
+    assert any(tmp_path.glob("*.tlog")), sorted(p.name for p in tmp_path.iterdir())
     out = r.stdout
     assert "contact detected at t=" in out
     assert "perch states: DEPLOY -> APPROACH -> CONTACT -> PERCHED -> RELEASE -> STOW -> IDLE" \
@@ -25,6 +28,8 @@ def test_the_demo_perches_through_its_mission_and_summarises() -> None:
     assert "deadline misses:" in out and "MAVLink messages sent by the payload:" in out
 
 
-def test_a_bad_gcs_url_exits_2() -> None:
+def test_a_bad_gcs_url_exits_2_and_leaves_no_folder() -> None:
+    before = set(Path(tempfile.gettempdir()).glob("continuum-demo-*"))
     r = run_cli("demo", "--duration", "1", "--mavlink", "serial:/dev/nope")
     assert r.returncode == 2 and "--mavlink" in r.stderr
+    assert set(Path(tempfile.gettempdir()).glob("continuum-demo-*")) == before

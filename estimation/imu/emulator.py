@@ -25,10 +25,12 @@ import contextlib
 import math
 import os
 import select
+import shutil
 import tempfile
 import threading
 import time
 import tty
+import weakref
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
@@ -144,9 +146,13 @@ class _PtyEmulator:
         self.faults = faults or FaultModel()
         self._rng = np.random.default_rng(seed)
         self._tmpdir: str | None = None
+        self._remove_tmpdir: weakref.finalize | None = None
         if link_path is None:
             self._tmpdir = tempfile.mkdtemp(prefix="bno08x-emu-")
             link_path = os.path.join(self._tmpdir, "tty")
+            # an emulator never started or never stopped leaves no folder behind either:
+            # removed at stop(), when collected, or at interpreter exit, whichever comes first
+            self._remove_tmpdir = weakref.finalize(self, shutil.rmtree, self._tmpdir, True)
         self.link_path = link_path
         self._master: int | None = None
         self._slave: int | None = None
@@ -208,6 +214,10 @@ class _PtyEmulator:
             self._on_boot()
 
     def start(self) -> _PtyEmulator:
+        if self._remove_tmpdir is not None and not self._remove_tmpdir.alive:
+            assert self._tmpdir is not None  # started again after stop(): a folder again
+            os.makedirs(self._tmpdir, exist_ok=True)
+            self._remove_tmpdir = weakref.finalize(self, shutil.rmtree, self._tmpdir, True)
         self._open_pty()
         self._t0 = time.monotonic()
         self._on_boot()
@@ -223,9 +233,8 @@ class _PtyEmulator:
             self._thread = None
         with self._lock:
             self._close_pty()
-        if self._tmpdir is not None:
-            with contextlib.suppress(OSError):
-                os.rmdir(self._tmpdir)
+        if self._remove_tmpdir is not None:
+            self._remove_tmpdir()
 
     def __enter__(self) -> _PtyEmulator:
         return self.start()

@@ -306,3 +306,25 @@ def test_silent_sensor_keeps_the_port_open_and_the_sample_age_grows() -> None:
     assert first and late == []
     assert status.connected
     assert status.last_sample_age_s is not None and status.last_sample_age_s > 0.4
+
+
+def test_an_emulator_leaves_no_folder_behind_started_or_not() -> None:
+    import gc
+    import os
+
+    from estimation.imu.emulator import RvcEmulator, constant_trajectory
+
+    never_started = RvcEmulator(constant_trajectory(), rate_hz=100.0)
+    folder_a = os.path.dirname(never_started.port)
+    assert os.path.isdir(folder_a)
+    del never_started
+    gc.collect()
+    assert not os.path.exists(folder_a)
+    emu = RvcEmulator(constant_trajectory(), rate_hz=100.0).start()
+    folder_b = os.path.dirname(emu.port)
+    emu.stop()
+    assert not os.path.exists(folder_b)
+    emu.start()  # started again after a stop: works, and cleans up again
+    assert os.path.islink(emu.port)
+    emu.stop()
+    assert not os.path.exists(folder_b)

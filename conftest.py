@@ -1,0 +1,41 @@
+"""Suite-wide: every temporary file the tests make, in this process and in the apps, demos and
+emulators they start, goes into one private folder (``TMPDIR``), and the session ends by
+checking that nothing was left in it: a test that leaves a folder behind (a demo log, an
+emulator's pty link) fails the run with the names. pytest's own ``tmp_path`` folders live
+elsewhere (``--basetemp``) and are pytest's to rotate."""
+
+from __future__ import annotations
+
+import os
+import shutil
+import tempfile
+from pathlib import Path
+
+import pytest
+
+_PRIVATE_TMP: Path | None = None
+
+
+def pytest_configure(config: pytest.Config) -> None:
+    global _PRIVATE_TMP
+    if hasattr(config, "workerinput"):  # an xdist worker: the controller's folder is shared
+        return
+    # pytest's tmp_path folders stay where they were (kept for a look after a failure)
+    os.environ.setdefault("PYTEST_DEBUG_TEMPROOT", tempfile.gettempdir())
+    _PRIVATE_TMP = Path(tempfile.mkdtemp(prefix="continuum-tests-"))
+    os.environ["TMPDIR"] = str(_PRIVATE_TMP)  # subprocesses the tests start
+    tempfile.tempdir = str(_PRIVATE_TMP)  # this process (gettempdir() caches the first answer)
+
+
+def pytest_sessionfinish(session: pytest.Session, exitstatus: int) -> None:
+    if _PRIVATE_TMP is None:
+        return
+    left = sorted(p.name for p in _PRIVATE_TMP.iterdir())
+    shutil.rmtree(_PRIVATE_TMP, ignore_errors=True)
+    if left:
+        reporter = session.config.pluginmanager.get_plugin("terminalreporter")
+        text = f"tests left {len(left)} temporary entries behind: {', '.join(left[:20])}"
+        if reporter is not None:
+            reporter.write_line(f"ERROR: {text}", red=True)
+        if session.exitstatus == 0:
+            session.exitstatus = pytest.ExitCode.TESTS_FAILED
