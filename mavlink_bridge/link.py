@@ -15,6 +15,7 @@ from __future__ import annotations
 import contextlib
 import os
 import queue
+import re
 import struct
 import threading
 import time
@@ -43,7 +44,13 @@ class LinkUrlError(LinkError, ValueError):
 
 def split_url(url: str, baud: int) -> tuple[str, int]:
     """Normalise a connection string: ``udpin:H:P``, ``udpout:H:P``, ``tcp:H:P``,
-    ``/dev/ttyX`` or ``/dev/ttyX,BAUD``. Returns (mavutil device, baud)."""
+    ``/dev/ttyX`` or ``/dev/ttyX,BAUD``. Returns (mavutil device, baud).
+
+    This is the one check of a connection string, used by the config schema (so
+    ``check-config`` refuses what ``run`` would refuse) and by :class:`MavLink`. It parses
+    only: whether a serial device exists *now* is asked by :func:`serial_device_missing`
+    (a USB device may appear later). Raises :class:`LinkUrlError` saying what to write.
+    """
     url = url.strip()
     if not url:
         raise LinkUrlError("mavlink.connection is empty; use e.g. udpin:0.0.0.0:14550")
@@ -51,12 +58,19 @@ def split_url(url: str, baud: int) -> tuple[str, int]:
         if url.startswith(prefix):
             rest = url[len(prefix):]
             host, sep, port = rest.rpartition(":")
-            if not sep or not host or not port.isdigit() or not 0 < int(port) < 65536:
-                raise LinkUrlError(f"connection {url!r}: expected {prefix}HOST:PORT")
+            if (not sep or not host or ":" in host or "/" in rest or not port.isdigit()
+                    or not 0 < int(port) < 65536):
+                raise LinkUrlError(f"connection {url!r}: expected {prefix}HOST:PORT with a port "
+                                   f"1-65535, e.g. {prefix}127.0.0.1:14550")
             return url, baud
     if url.startswith(("tcpin:", "udpbcast:", "mcast:")):
         raise LinkUrlError(f"connection {url!r}: use udpin:, udpout:, tcp: or a serial device")
     device, sep, baud_text = url.partition(",")
+    device = device.strip()
+    if not _SERIAL_DEVICE.match(device):
+        raise LinkUrlError(
+            f"connection {url!r}: not a link we know; use udpin:HOST:PORT, udpout:HOST:PORT, "
+            "tcp:HOST:PORT or a serial device path with an optional baud (/dev/ttyAMA0,921600)")
     if sep:
         if not baud_text.strip().isdigit():
             raise LinkUrlError(f"connection {url!r}: baud after ',' must be an integer")
@@ -64,6 +78,17 @@ def split_url(url: str, baud: int) -> tuple[str, int]:
     if baud <= 0:
         raise LinkUrlError(f"connection {url!r}: baud must be positive")
     return device, baud
+
+
+# An absolute device path (no scheme, no whitespace) or a Windows COM port.
+_SERIAL_DEVICE = re.compile(r"^(/[^\s:,]+|COM[0-9]+)$")
+
+
+def serial_device_missing(device: str) -> bool:
+    """True if ``device`` (from :func:`split_url`) is a serial device path that does not exist
+    now. Not an error by itself: a USB autopilot or a udev link can appear after start-up,
+    and the link keeps reopening it with back-off."""
+    return device.startswith("/") and not os.path.exists(device)
 
 
 class TlogSink(Protocol):
@@ -144,6 +169,11 @@ class MavLink:
     @property
     def connected(self) -> bool:
         return self._conn is not None
+
+    @property
+    def ever_connected(self) -> bool:
+        """True once the transport has opened (whether or not anybody answered)."""
+        return self._ever_connected
 
     def _connect(self) -> Any:
         return mavutil.mavlink_connection(

@@ -2,15 +2,23 @@
 
 Each subcommand lives in its own module exposing ``register(subparsers)``, which adds a
 parser whose ``func`` default is called with the parsed arguments and returns the exit code
-(0 ok, 1 runtime failure, 2 bad usage or config).
+(one of the ``EXIT_*`` codes below).
 """
 
 from __future__ import annotations
 
 import argparse
 import importlib
+import os
 import sys
 from collections.abc import Sequence
+
+# Exit codes (README "Command line"; INTERFACES.md: 0 ok, 2 bad usage or config, 1 runtime
+# failure; 3 is ours, for `run --duration` and `demo`).
+EXIT_OK = 0
+EXIT_FAILURE = 1  # a part failed (the message says which)
+EXIT_USAGE = 2  # bad usage, config or input file (the message says what to fix)
+EXIT_NO_AUTOPILOT = 3  # `run --duration S` ended without ever hearing an autopilot
 
 # Modules providing subcommands, in the order `--help` lists them.
 COMMAND_MODULES: tuple[str, ...] = (
@@ -28,7 +36,12 @@ def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="continuum-payload",
         description="A cable-driven continuum arm as a MAVLink payload.",
+        epilog="Exit codes: 0 ok; 1 a part failed (the message says which); 2 bad usage, "
+        "config or input file (the message says what to fix); 3 `run --duration` ended "
+        "without any autopilot heard.",
     )
+    parser.add_argument("--version", action="version",
+                        version=f"%(prog)s {_version()}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     sub.required = True
     for name in COMMAND_MODULES:
@@ -36,10 +49,27 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _version() -> str:
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return version("continuum-payload")
+    except PackageNotFoundError:
+        return "unknown (not installed)"
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
-    code = args.func(args)
+    try:
+        code = args.func(args)
+        sys.stdout.flush()
+    except BrokenPipeError:
+        # the reader went away (`model ... | head`): stop quietly, the way the Python docs
+        # advise (point stdout at devnull so the interpreter's final flush cannot fail again)
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+        return EXIT_FAILURE
     return int(code or 0)
 
 

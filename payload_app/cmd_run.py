@@ -5,25 +5,29 @@ from __future__ import annotations
 import argparse
 import faulthandler
 import logging
+import math
 import signal
 import sys
 import threading
 from types import FrameType
 
-from payload_app.config import ConfigError, load_config
+from payload_app.cli import EXIT_FAILURE, EXIT_NO_AUTOPILOT, EXIT_OK, EXIT_USAGE
+from payload_app.config import ConfigError, config_warnings, effective_mapping, load_config
 
 
 def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     p = sub.add_parser(
         "run",
         help="run the payload service (real or emulated hardware, per config)",
-        description="Run the payload service from a TOML config until SIGINT/SIGTERM, then stop "
-        "cleanly: abort a perch, stow or limp per failsafe.shutdown_action, torque off, flush "
-        "the logs, exit 0. Exit 2 on a bad config, 1 if a part fails to start.",
+        description="Run the payload service from a TOML config until SIGINT/SIGTERM (or for "
+        "--duration S), then stop cleanly: abort a perch, stow or limp per "
+        "failsafe.shutdown_action, torque off, flush the logs, exit 0. Exit 2 on a bad config, "
+        "1 if a part fails to start, 3 if --duration S ends without any autopilot heard.",
     )
     p.add_argument("--config", required=True, metavar="FILE", help="the TOML config file")
     p.add_argument("--duration", type=float, default=0.0, metavar="S",
-                   help="stop by itself after S seconds (0 = run until signalled)")
+                   help="stop by itself after S seconds; exit 3 if no autopilot was heard "
+                   "in that time (default 0 = run until SIGINT/SIGTERM)")
     p.add_argument("--log-level", default="INFO",
                    choices=["DEBUG", "INFO", "WARNING", "ERROR"], help="console log level")
     p.set_defaults(func=run)
@@ -32,11 +36,19 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
 def run(args: argparse.Namespace) -> int:
     logging.basicConfig(level=args.log_level, stream=sys.stderr,
                         format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+    if not (math.isfinite(args.duration) and args.duration >= 0):
+        print("continuum-payload: --duration must be a time >= 0 s (0 = until signalled), "
+              f"got {args.duration:g}", file=sys.stderr)
+        return EXIT_USAGE
     try:
         cfg = load_config(args.config)
     except ConfigError as exc:
         print(f"continuum-payload: bad config: {exc}", file=sys.stderr)
-        return 2
+        return EXIT_USAGE
+    log = logging.getLogger("payload_app")
+    log.debug("config %s loaded: %s", cfg.source, effective_mapping(cfg))
+    for warning in config_warnings(cfg):
+        log.warning("%s", warning)
     from payload_app.runtime import PayloadService, StartupError
 
     stop = threading.Event()
@@ -54,11 +66,18 @@ def run(args: argparse.Namespace) -> int:
         print(f"continuum-payload: {exc}", file=sys.stderr)
         for s, h in previous.items():
             signal.signal(s, h)
-        return 1
+        return EXIT_FAILURE
     try:
-        stop.wait(args.duration if args.duration > 0 else None)
+        signalled = stop.wait(args.duration if args.duration > 0 else None)
     finally:
         service.stop()
         for s, h in previous.items():
             signal.signal(s, h)
-    return 0
+    if not signalled and not service.autopilot_ever_heard:
+        link = service.link_summary()
+        why = (f"the link never opened ({link['last_error']})" if not link["ever_opened"]
+               else "the link opened, but no autopilot heartbeat arrived")
+        print(f"continuum-payload: mavlink: no autopilot heard on {link['url']} in "
+              f"{args.duration:g} s: {why}", file=sys.stderr)
+        return EXIT_NO_AUTOPILOT
+    return EXIT_OK

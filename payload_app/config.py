@@ -22,6 +22,7 @@ from typing import Any, Literal
 
 from arm import ArmParams
 from arm.errors import InvalidParameterError
+from mavlink_bridge.link import LinkUrlError, serial_device_missing, split_url
 
 SafeAction = Literal["hold", "stow", "limp"]
 
@@ -436,6 +437,12 @@ def _check_cross(cfg: Config) -> None:
     if s.driver == "dynamixel" and not s.port:
         raise ConfigError("servos.port", 'is required with driver = "dynamixel" (e.g. '
                           '"/dev/ttyUSB0" or "/dev/serial/by-id/usb-FTDI_...")')
+    if s.driver == "dynamixel" and not s.calibration_file:
+        raise ConfigError(
+            "servos.calibration_file",
+            'is required with driver = "dynamixel": the tendon zero offsets of this arm; set '
+            'it (e.g. "tendons.json") and run `continuum-payload calibrate-tendons --config '
+            'FILE` once to write it')
     imu = cfg.imu
     if imu.driver in ("bno08x-rvc", "bno08x-shtp") and not imu.port:
         raise ConfigError("imu.port", f'is required with driver = "{imu.driver}" '
@@ -476,6 +483,10 @@ def _check_cross(cfg: Config) -> None:
     if not m.connection.strip():
         raise ConfigError("mavlink.connection", "must not be empty (e.g. "
                           '"/dev/ttyAMA0,921600" or "udpout:127.0.0.1:14550")')
+    try:
+        split_url(m.connection, m.baud)  # the link's own parser: run refuses exactly this
+    except LinkUrlError as exc:
+        raise ConfigError("mavlink.connection", str(exc)) from None
     for i, c in enumerate(m.allowed_commanders):
         parse_commander(f"mavlink.allowed_commanders[{i}]", c)
     if m.signing_key_file:
@@ -486,6 +497,19 @@ def _check_cross(cfg: Config) -> None:
             read_signing_key(kp)
         except ValueError as exc:
             raise ConfigError("mavlink.signing_key_file", str(exc)) from None
+
+
+def config_warnings(cfg: Config) -> list[str]:
+    """What is valid but will not work as things stand now (said by ``check-config`` and
+    logged by ``run``): a serial device for the autopilot link that does not exist yet. Not
+    refused, since a USB autopilot or a udev name can appear after the service starts; the
+    link keeps trying to open it."""
+    out: list[str] = []
+    device, _ = split_url(cfg.mavlink.connection, cfg.mavlink.baud)
+    if serial_device_missing(device):
+        out.append(f"mavlink.connection: serial device {device} does not exist (now); the "
+                   "service will keep trying to open it, check the wiring or the device name")
+    return out
 
 
 def parse_commander(where: str, text: str) -> tuple[int, int | None]:

@@ -382,6 +382,9 @@ class PayloadService(PayloadHandlerBase):
         self._perch_motion_done = True
         self._autopilot_up = False
         self._autopilot_last_up_s: float | None = None
+        self._link_error_logged = ""  # last link error said in the log (said once each)
+        self._link_was_connected: bool | None = None
+        self._no_autopilot_warned = False
         self._failsafe_action: str | None = None
         self._servo_fault: str | None = None
         self.imu_samples = 0
@@ -542,6 +545,7 @@ class PayloadService(PayloadHandlerBase):
             self.bridge.start()
         except Exception as exc:
             raise StartupError(f"mavlink: cannot open {m.connection}: {exc}") from None
+        self._watch_link(self._clock())
 
     def _log_writer(self) -> None:
         """Formats and writes sample-log rows off the IMU loop (which only appends them), in
@@ -737,9 +741,48 @@ class PayloadService(PayloadHandlerBase):
             if delay > 0:
                 self._stop.wait(delay)
 
+    @property
+    def autopilot_ever_heard(self) -> bool:
+        """True once an autopilot's heartbeat has been heard since start."""
+        return self._autopilot_last_up_s is not None
+
+    def _watch_link(self, now_abs: float) -> None:
+        """Say plainly in the log when the autopilot link cannot open, opens, is lost, or
+        opens yet no autopilot is heard within ``mavlink.link_timeout_s`` (each said once)."""
+        if self.bridge is None:
+            return
+        st = self.bridge.status()
+        url = self.cfg.mavlink.connection
+        if st.connected != self._link_was_connected:
+            if st.connected:
+                log.info("mavlink: link %s open", url)
+                self._link_error_logged = ""
+            self._link_was_connected = st.connected
+        if not st.connected and st.last_error and st.last_error != self._link_error_logged:
+            log.warning("mavlink: %s; retrying with back-off (up to 8 s)", st.last_error)
+            self._link_error_logged = st.last_error
+        if (not self._no_autopilot_warned and not self.autopilot_ever_heard
+                and not st.autopilot_up
+                and now_abs - self._t0 > self.cfg.mavlink.link_timeout_s):
+            self._no_autopilot_warned = True
+            state = "open" if st.connected else "not open"
+            log.warning("mavlink: no autopilot heard on %s in %.0f s (link %s); check "
+                        "mavlink.connection, the wiring and the autopilot's SERIALn_PROTOCOL",
+                        url, now_abs - self._t0, state)
+
+    def link_summary(self) -> dict[str, Any]:
+        """The autopilot link for the run summary: URL, open now / ever, autopilot heard."""
+        bs = self.bridge.status() if self.bridge is not None else None
+        return {"url": self.cfg.mavlink.connection,
+                "connected": bool(bs and bs.connected),
+                "ever_opened": bool(self.bridge is not None and self.bridge.link.ever_connected),
+                "autopilot_heard": self.autopilot_ever_heard,
+                "last_error": bs.last_error if bs is not None else ""}
+
     def _supervise(self) -> None:
         assert self.controller is not None
         now_abs = self._clock()
+        self._watch_link(now_abs)
         now = now_abs - self._t0
         snap = self.controller.snapshot()
         with self._est_lock:
@@ -1354,7 +1397,8 @@ class PayloadService(PayloadHandlerBase):
         bs = self.bridge.status() if self.bridge is not None else None
         return {"t_s": round(self.now(), 3), "loops": loops, "imu_samples": self.imu_samples,
                 "estimates": self.estimates, "log_rows_dropped": self.log_rows_dropped,
-                "link": bs.counters if bs is not None else {}}
+                "link": bs.counters if bs is not None else {},
+                "link_state": self.link_summary()}
 
     @property
     def ready(self) -> bool:

@@ -7,7 +7,7 @@ from pathlib import Path
 import pytest
 
 from payload_app.cli import main
-from payload_app.config import load_config, parse_config
+from payload_app.config import ConfigError, load_config, parse_config
 from payload_app.runtime import StartupError, tendon_mapping_from_config
 
 
@@ -32,10 +32,9 @@ def test_calibration_needs_a_file_to_write(tmp_path, capsys) -> None:
     assert "servos.calibration_file" in capsys.readouterr().err
 
 
-def test_real_servos_without_a_tendon_calibration_do_not_start() -> None:
-    cfg = parse_config({"servos": {"driver": "dynamixel", "port": "/dev/ttyUSB0"}})
-    with pytest.raises(StartupError, match=r"servos\.calibration_file.*calibrate-tendons"):
-        tendon_mapping_from_config(cfg)
+def test_real_servos_without_a_tendon_calibration_are_a_config_error() -> None:
+    with pytest.raises(ConfigError, match=r"servos\.calibration_file.*calibrate-tendons"):
+        parse_config({"servos": {"driver": "dynamixel", "port": "/dev/ttyUSB0"}})
 
 
 def test_an_unreadable_tendon_calibration_is_named(tmp_path) -> None:

@@ -26,7 +26,9 @@ def packet(seq: int, sysid: int = 1, compid: int = 1) -> bytes:
 
 
 @pytest.mark.parametrize("url", ["", "udpin:0.0.0.0", "tcp:host:notaport", "udpout::14550",
-                                 "/dev/ttyS0,fast", "tcpin:0.0.0.0:5760"])
+                                 "/dev/ttyS0,fast", "tcpin:0.0.0.0:5760", "udpout:127.0.0.1",
+                                 "bogus:://", "tcp:127.0.0.1:0", "udpin:0.0.0.0:70000",
+                                 "ttyUSB0", "udpout:127.0.0.1:14550/x"])
 def test_bad_connection_strings_are_refused_with_the_expected_form(url: str) -> None:
     with pytest.raises(LinkUrlError, match=r"connection|empty"):
         split_url(url, 57600)
