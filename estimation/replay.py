@@ -43,6 +43,7 @@ import csv
 import io
 import math
 import os
+import warnings
 from collections.abc import Iterable, Iterator, Sequence
 from dataclasses import dataclass
 from typing import IO, Any
@@ -177,11 +178,25 @@ class LogArrays:
 
 def read_log_arrays(source: str | os.PathLike[str] | IO[str]) -> LogArrays:
     """Parse a CSV sample log. Raises :class:`LogFormatError` naming the row and column."""
-    if hasattr(source, "read"):
-        text = source.read()  # type: ignore[union-attr]
-    else:
-        with open(source, encoding="utf-8", newline="") as f:
-            text = f.read()
+    try:
+        if hasattr(source, "read"):
+            text = source.read()  # type: ignore[union-attr]
+        else:
+            with open(source, encoding="utf-8", newline="") as f:
+                text = f.read()
+    except UnicodeDecodeError as exc:
+        raise LogFormatError(f"not a CSV sample log: byte {exc.start} is not UTF-8 text (a "
+                             "binary file? a tlog must end in .tlog)") from None
+    if "\x00" in text:
+        raise LogFormatError("not a CSV sample log: it holds NUL bytes (a binary file? a tlog "
+                             "must end in .tlog)")
+    try:
+        return _read_log_text(text)
+    except csv.Error as exc:
+        raise LogFormatError(f"not a well-formed CSV: {exc}") from None
+
+
+def _read_log_text(text: str) -> LogArrays:
     reader = csv.reader(io.StringIO(text))
     try:
         header = [h.strip() for h in next(reader)]
@@ -223,6 +238,8 @@ def _fast_numeric(text: str, n_cols: int, used: list[int]) -> NDArray[np.float64
     precise parser (which names the bad line and column)."""
     body = text.split("\n", 1)[1] if "\n" in text else ""
     body = body.replace("\r", "")
+    if not body.strip():
+        return None  # header only: the precise parser says so (loadtxt would only warn)
     if ",," in body or ",\n" in body or "\n," in body or body.startswith(","):
         # Empty cells = missing values; str.replace is C-speed (twice: ",,," overlaps).
         body = "\n" + body
@@ -231,8 +248,11 @@ def _fast_numeric(text: str, n_cols: int, used: list[int]) -> NDArray[np.float64
         if body.endswith(","):
             body += "nan"
     try:
-        A = np.loadtxt(io.StringIO(body), delimiter=",", ndmin=2, dtype=float, usecols=used)
-    except (ValueError, IndexError):
+        with warnings.catch_warnings():
+            warnings.simplefilter("error")  # e.g. "input contained no data": not for users
+            A = np.loadtxt(io.StringIO(body), delimiter=",", ndmin=2, dtype=float,
+                           usecols=used)
+    except (ValueError, IndexError, UserWarning):
         return None
     if A.shape[0] == 0 or A.shape[1] != len(used):
         return None
@@ -355,47 +375,65 @@ def read_tlog(path: str | os.PathLike[str]) -> list[TlogRecord]:
     from pymavlink import mavutil
 
     try:
-        conn = mavutil.mavlink_connection(str(path), dialect="common")
+        # a tlog whatever the file's name: mavlink_connection would read *.bin as DataFlash
+        mavutil.set_dialect("common")
+        conn = mavutil.mavlogfile(str(path), robust_parsing=True)
     except OSError as exc:
-        raise LogFormatError(f"cannot open tlog {path}: {exc}") from None
+        raise LogFormatError(f"cannot open the tlog: {exc.strerror or exc}") from None
+    try:
+        return _read_tlog_records(conn)
+    except LogFormatError:
+        raise
+    except Exception as exc:  # pymavlink fails in its own ways on bytes that are not a tlog
+        raise LogFormatError(f"not a readable tlog ({type(exc).__name__} in pymavlink at byte "
+                             f"{_tlog_offset(conn)}); is it a MAVLink telemetry log?") from None
+    finally:
+        conn.close()
+
+
+def _tlog_offset(conn: Any) -> str:
+    try:
+        return str(conn.f.tell())
+    except Exception:
+        return "?"
+
+
+def _read_tlog_records(conn: Any) -> list[TlogRecord]:
     cur: dict[str, Any] = {}
     out: list[TlogRecord] = []
     tens: dict[int, float] = {}
     theta = delta = None
-    try:
-        while True:
-            msg = conn.recv_match(blocking=False)
-            if msg is None:
-                break
-            kind = msg.get_type()
-            if kind == "ATTITUDE_QUATERNION":
-                cur["q"] = (msg.q1, msg.q2, msg.q3, msg.q4)
-            elif kind == "DEBUG_VECT" and msg.name.rstrip("\x00") == "ARM_FORCE":
-                cur["force"] = (msg.x, msg.y, msg.z)
-            elif kind == "NAMED_VALUE_FLOAT":
-                name = msg.name.rstrip("\x00")
-                if name == "ARM_THETA":
-                    theta = msg.value
-                elif name == "ARM_DELTA":
-                    delta = msg.value
-                elif name == "ARM_TREF":
-                    cur["tref"] = msg.value
-                elif name == "ARM_DREF":
-                    cur["dref"] = msg.value
-                elif name.startswith("ARM_TEN") and name[7:].isdigit():
-                    tens[int(name[7:])] = msg.value
-                if theta is not None and delta is not None:
-                    ts = getattr(msg, "_timestamp", 0.0)
-                    tn = tuple(tens[i] for i in sorted(tens)) if tens else None
-                    out.append(TlogRecord(float(ts), float(theta), float(delta),
-                                          cur.get("tref"), cur.get("dref"), tn, cur.get("q"),
-                                          cur.get("force")))
-                    theta = delta = None
-    finally:
-        conn.close()
+    while True:
+        msg = conn.recv_match(blocking=False)
+        if msg is None:
+            break
+        kind = msg.get_type()
+        if kind == "ATTITUDE_QUATERNION":
+            cur["q"] = (msg.q1, msg.q2, msg.q3, msg.q4)
+        elif kind == "DEBUG_VECT" and msg.name.rstrip("\x00") == "ARM_FORCE":
+            cur["force"] = (msg.x, msg.y, msg.z)
+        elif kind == "NAMED_VALUE_FLOAT":
+            name = msg.name.rstrip("\x00")
+            if name == "ARM_THETA":
+                theta = msg.value
+            elif name == "ARM_DELTA":
+                delta = msg.value
+            elif name == "ARM_TREF":
+                cur["tref"] = msg.value
+            elif name == "ARM_DREF":
+                cur["dref"] = msg.value
+            elif name.startswith("ARM_TEN") and name[7:].isdigit():
+                tens[int(name[7:])] = msg.value
+            if theta is not None and delta is not None:
+                ts = getattr(msg, "_timestamp", 0.0)
+                tn = tuple(tens[i] for i in sorted(tens)) if tens else None
+                out.append(TlogRecord(float(ts), float(theta), float(delta),
+                                      cur.get("tref"), cur.get("dref"), tn, cur.get("q"),
+                                      cur.get("force")))
+                theta = delta = None
     if not out:
-        raise LogFormatError(f"{path}: no NAMED_VALUE_FLOAT ARM_THETA/ARM_DELTA pairs found; "
-                             f"is this a tlog of continuum-payload telemetry?")
+        raise LogFormatError("no NAMED_VALUE_FLOAT ARM_THETA/ARM_DELTA pairs found; is this a "
+                             "tlog of continuum-payload telemetry?")
     return out
 
 

@@ -4,6 +4,7 @@
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 from typing import Any
 
@@ -17,7 +18,8 @@ def register(subparsers: Any) -> None:
     )
     p.add_argument("log", help="CSV sample log or pymavlink .tlog")
     p.add_argument("--estimator", default="paper",
-                   help="paper | directional | observer (default paper)")
+                   help="paper | directional (needs --prior or dir_base_* columns) | observer "
+                   "(default paper)")
     p.add_argument("--out", default="-", help="output CSV (default: standard output)")
     p.add_argument("--tare-s", type=float, default=0.0,
                    help="tare on the first S seconds of the log (arm unloaded); default 0")
@@ -43,10 +45,21 @@ def _parse_prior(text: str | None) -> Any:
     return (frame, vec)
 
 
+def _unusable_log(path: str) -> str:
+    """Why ``path`` cannot be a log file at all ("" if it may be one)."""
+    if not os.path.exists(path):
+        return "no such log file"
+    if os.path.isdir(path):
+        return "is a folder; give a log file (a CSV sample log or a .tlog) in it"
+    if not os.access(path, os.R_OK):
+        return "cannot be read (permission denied)"
+    return ""
+
+
 def main(args: argparse.Namespace) -> int:
     from arm import ArmParams
     from estimation import ForceEstimator
-    from estimation.force_errors import EstimationError, LogFormatError
+    from estimation.force_errors import EstimationError
     from estimation.replay import (
         is_tlog,
         read_sample_log,
@@ -70,21 +83,34 @@ def main(args: argparse.Namespace) -> int:
     except (ValueError, EstimationError) as exc:
         print(f"estimate: {exc}", file=sys.stderr)
         return 2
+    bad = _unusable_log(args.log)
+    if bad:
+        print(f"estimate: {args.log}: {bad}", file=sys.stderr)
+        return 2
     try:
         if is_tlog(args.log):
             samples = samples_from_tlog(read_tlog(args.log), tare_s=max(args.tare_s, 1.0))
         else:
             samples = read_sample_log(args.log)
-    except FileNotFoundError:
-        print(f"estimate: no such log file: {args.log}", file=sys.stderr)
+    except (OSError, EstimationError, ValueError) as exc:
+        # every way a log can be bad: one message naming the file once, exit 2
+        why = exc.strerror if isinstance(exc, OSError) and exc.strerror else str(exc)
+        print(f"estimate: {args.log}: {why}", file=sys.stderr)
         return 2
-    except LogFormatError as exc:
-        print(f"estimate: {args.log}: {exc}", file=sys.stderr)
+    if (args.estimator == "directional" and prior is None
+            and not any(s.direction_base is not None or s.direction_world is not None
+                        for s in samples)):
+        print("estimate: the directional estimator needs the force's direction, and none was "
+              "given: add --prior gravity (a hanging load), --prior base:X,Y,Z or "
+              "--prior world:X,Y,Z (e.g. a surface normal), or dir_base_x/_y/_z columns in the "
+              "log; or use --estimator observer, which reports what it can see without one",
+              file=sys.stderr)
         return 2
-    except (OSError, EstimationError) as exc:
-        print(f"estimate: cannot read {args.log}: {exc}", file=sys.stderr)
-        return 1
-    estimates = replay(samples, est, tare_s=args.tare_s)
+    try:
+        estimates = replay(samples, est, tare_s=args.tare_s)
+    except (EstimationError, ValueError) as exc:
+        print(f"estimate: {args.log}: cannot replay: {exc}", file=sys.stderr)
+        return 2
     try:
         if args.out == "-":
             n = write_estimates_csv(sys.stdout, estimates)
