@@ -13,12 +13,24 @@ import math
 import sys
 from typing import Any
 
+# --help shows plain text, not the module docstring's RST markup.
+HELP_TEXT = """\
+Find each tendon's just-taut pulley position (once per assembled arm).
+
+Run it after assembling the arm, and after re-tensioning a tendon, with the arm straight,
+unloaded and its tendons slack. The servos wind all four tendons in together (the arm stays
+straight) until each servo's Present Load rises, then back off to the pretension. The zero
+offsets are written atomically to servos.calibration_file, which `run` then loads.
+
+Exit 0 when written; 2 on a bad config (servos.calibration_file must name the file to write);
+1 if the servos or the calibration fail."""
+
 
 def register(sub: Any) -> None:
     p = sub.add_parser(
         "calibrate-tendons",
         help="pretension calibration of the tendons; writes servos.calibration_file",
-        description=__doc__,
+        description=HELP_TEXT,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     p.add_argument("--config", required=True, metavar="FILE", help="TOML config ([servos])")

@@ -18,6 +18,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import logging
+import math
 import signal
 import sys
 import tempfile
@@ -73,10 +74,14 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
         "(default udpout:127.0.0.1:14550) so MAVProxy/QGroundControl can watch and command.",
     )
     p.add_argument("--duration", type=float, default=None, metavar="S",
-                   help="end after S seconds (default: 40 for perch, 120 for idle)")
+                   help="end after S seconds (default: 40 for perch, 120 for idle; 0 = run "
+                   "until Ctrl-C, as for `run`)")
     p.add_argument("--mavlink", default="udpout:127.0.0.1:14550", metavar="URL",
                    help="GCS-side link of the mocked autopilot (udpout:/udpin:/tcpin:HOST:PORT)")
-    p.add_argument("--scenario", choices=["perch", "idle"], default="perch")
+    p.add_argument("--scenario", choices=["perch", "idle"], default="perch",
+                   help="perch (default): the mocked autopilot flies a mission whose payload "
+                   "item perches on the simulated bar (deploy, contact, grip, release, stow); "
+                   "idle: it flies nothing and the arm waits for GCS commands")
     p.add_argument("--plain", action="store_true", help="plain lines even on a terminal")
     p.add_argument("--log-dir", default=None, metavar="DIR",
                    help="where the tlog and sample log go (default: a temporary directory)")
@@ -100,6 +105,12 @@ def run(args: argparse.Namespace) -> int:
 
     duration = args.duration if args.duration is not None else (
         40.0 if args.scenario == "perch" else 120.0)
+    if not (math.isfinite(duration) and duration >= 0):
+        print(f"continuum-payload: --duration must be a time >= 0 s (0 = until Ctrl-C), got "
+              f"{duration:g}", file=sys.stderr)
+        return 2
+    if duration == 0:
+        duration = math.inf  # 0 = until signalled, the same meaning as `run --duration 0`
     log_dir = args.log_dir or tempfile.mkdtemp(prefix="continuum-demo-")
     try:
         cfg = demo_config(log_dir)
@@ -129,7 +140,8 @@ def run(args: argparse.Namespace) -> int:
         print(f"continuum-payload: {exc}", file=sys.stderr)
         return 1
     view = LiveView(force_plain=args.plain)
-    view.message(f"demo: scenario {args.scenario}, {duration:g} s; GCS link {args.mavlink}; "
+    length = "until Ctrl-C" if math.isinf(duration) else f"{duration:g} s"
+    view.message(f"demo: scenario {args.scenario}, {length}; GCS link {args.mavlink}; "
                  f"logs in {log_dir}")
     t0 = time.monotonic()
     try:

@@ -50,6 +50,14 @@ def main(args: argparse.Namespace) -> int:
         params = _load_params(args.config)
         if not (math.isfinite(args.theta_deg) and math.isfinite(args.delta_deg)):
             raise ArmError("--theta-deg and --delta-deg must be finite numbers")
+        # checked here, in the flags' units: the model itself speaks radians
+        theta_max_deg = math.degrees(params.theta_max_rad)
+        if args.theta_deg < 0:
+            raise ArmError(f"--theta-deg must be >= 0 deg (bend towards --delta-deg "
+                           f"{args.delta_deg + 180:g} instead), got {args.theta_deg:g}")
+        if args.theta_deg > theta_max_deg + 1e-9:
+            raise ArmError(f"--theta-deg must be at most arm.theta_max_deg = "
+                           f"{theta_max_deg:g} deg, got {args.theta_deg:g}")
         if not (math.isfinite(args.pretension_n) and args.pretension_n >= 0):
             raise ArmError("--pretension-n must be a finite tension >= 0 N")
         summary = model_summary(

@@ -16,7 +16,8 @@ def register(subparsers: Any) -> None:
         description="Re-create the paper's force-estimation experiment on a Kirchhoff-rod "
                     "twin and report every estimator's errors.",
     )
-    p.add_argument("--out", default="validation.md", help="report file (Markdown)")
+    p.add_argument("--out", default="validation.md",
+                   help="report file (Markdown; default validation.md in the current folder)")
     p.add_argument("--png", default=None,
                    help="figure file (default: the report's name with .png)")
     p.add_argument("--seed", type=int, default=1, help="noise seed (default 1)")

@@ -420,12 +420,12 @@ class PayloadService(PayloadHandlerBase):
     def start(self) -> None:
         """Bring the parts up in order; raises :class:`StartupError` naming the part."""
         try:
-            self._start_logs()
-            self._start_servos()
-            self._start_imu()
-            self._start_estimator()
-            self._start_mavlink()
-            self._start_loops()
+            for name, step in (("logs", self._start_logs), ("servos", self._start_servos),
+                               ("imu", self._start_imu), ("estimator", self._start_estimator),
+                               ("mavlink", self._start_mavlink), ("loops", self._start_loops)):
+                log.debug("start-up: %s ...", name)
+                step()
+                log.debug("start-up: %s up after %.3f s", name, self._clock() - self._t0)
         except StartupError:
             self.stop()
             raise

@@ -1,0 +1,93 @@
+"""What a user expects of any command line: --version, help that says what options do,
+messages in the flags' units, a quiet end when the reader goes away, a log level that works,
+and one meaning of `--duration 0`. Real subprocesses of `python -m payload_app`."""
+
+from __future__ import annotations
+
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[2]
+CLI = [sys.executable, "-m", "payload_app"]
+
+
+def cli(*args: str, timeout: float = 60.0) -> subprocess.CompletedProcess[str]:
+    return subprocess.run([*CLI, *args], cwd=REPO, capture_output=True, text=True,
+                          timeout=timeout)
+
+
+def test_version_prints_the_package_version() -> None:
+    done = cli("--version")
+    assert done.returncode == 0
+    assert done.stdout.startswith("continuum-payload ")
+
+
+def test_model_refuses_a_negative_theta_in_degrees_not_radians() -> None:
+    done = cli("model", "--theta-deg", "-5")
+    assert done.returncode == 2
+    assert "--theta-deg must be >= 0 deg" in done.stderr and "got -5" in done.stderr
+    assert "rad" not in done.stderr
+
+
+def test_model_refuses_a_theta_beyond_the_arm_limit_in_degrees() -> None:
+    done = cli("model", "--theta-deg", "500")
+    assert done.returncode == 2
+    assert "at most arm.theta_max_deg = 90 deg, got 500" in done.stderr
+
+
+def test_a_reader_that_goes_away_ends_the_command_without_a_traceback() -> None:
+    proc = subprocess.Popen([*CLI, "model", "--theta-deg", "30", "--json"], cwd=REPO,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    assert proc.stdout is not None and proc.stderr is not None
+    proc.stdout.read(10)
+    proc.stdout.close()  # like `| head -c 10`
+    err = proc.stderr.read().decode()
+    proc.wait(timeout=30)
+    assert "Traceback" not in err and "BrokenPipeError" not in err
+    assert err == ""
+
+
+def test_help_texts_say_what_the_options_do() -> None:
+    demo = " ".join(cli("demo", "--help").stdout.split())
+    assert "{perch,idle}" in demo and "flies nothing" in demo and "perches" in demo
+    validate = " ".join(cli("validate", "--help").stdout.split())
+    assert "default validation.md" in validate
+    calibrate = cli("calibrate-tendons", "--help").stdout
+    assert "``" not in calibrate and ":class:" not in calibrate
+    assert "servos.calibration_file" in calibrate
+
+
+def test_log_level_debug_shows_more_than_info(tmp_path: Path) -> None:
+    cfg = tmp_path / "c.toml"
+    cfg.write_text(f'[mavlink]\nconnection = "udpout:127.0.0.1:9"\nparam_file = ""\n'
+                   f'[log]\ndirectory = "{tmp_path}"\n')
+    debug = cli("run", "--config", str(cfg), "--duration", "0.5", "--log-level", "DEBUG")
+    info = cli("run", "--config", str(cfg), "--duration", "0.5", "--log-level", "INFO")
+    assert " DEBUG payload_app: start-up: servos up after" in debug.stderr
+    assert " DEBUG " not in info.stderr
+
+
+def test_demo_refuses_a_negative_duration() -> None:
+    done = cli("demo", "--duration", "-1")
+    assert done.returncode == 2
+    assert "--duration must be a time >= 0 s" in done.stderr
+
+
+def test_demo_duration_0_runs_until_signalled_like_run(tmp_path: Path) -> None:
+    proc = subprocess.Popen([*CLI, "demo", "--duration", "0", "--plain", "--scenario", "idle",
+                             "--mavlink", "udpout:127.0.0.1:9", "--log-dir", str(tmp_path)],
+                            cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        time.sleep(6.0)
+        assert proc.poll() is None, "demo --duration 0 ended by itself"
+        proc.send_signal(signal.SIGINT)
+        out, err = proc.communicate(timeout=30)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    assert proc.returncode == 0, err
+    assert "until Ctrl-C" in out and "--- demo summary" in out
