@@ -33,3 +33,34 @@ def test_every_subcommand_is_in_the_readme() -> None:
 def test_every_mavlink_parameter_is_in_the_readme() -> None:
     for spec in PARAM_TABLE:
         assert f"`{spec.name}`" in README, spec.name
+
+
+def _toml_snippets(text: str) -> list[str]:
+    """Every fenced ```toml block of the README."""
+    return re.findall(r"```toml\n(.*?)```", text, flags=re.S)
+
+
+def test_every_toml_snippet_in_the_readme_is_accepted_by_the_config_parser() -> None:
+    import tomllib
+
+    from payload_app.config import ConfigError, parse_config
+
+    snippets = _toml_snippets(README)
+    assert snippets, "the README shows no TOML snippet any more: drop or adapt this test"
+    for snippet in snippets:
+        data = tomllib.loads(snippet)
+        try:
+            parse_config(data)
+        except ConfigError as exc:
+            # a snippet may leave out keys its cross-checks need (e.g. a port); an unknown key
+            # or a wrong type is what this test is about
+            assert "unknown" not in str(exc) and "must be" not in str(exc), (snippet, exc)
+
+
+def test_keys_the_readme_calls_section_keys_are_config_keys() -> None:
+    """Prose like "`[estimator]` keys: `kind` (...), ..." names only keys the parser takes."""
+    for section, cls in SECTIONS.items():
+        names = {f.name for f in dataclasses.fields(cls)}
+        for m in re.finditer(rf"`\[{section}\]` keys\b(.*?)\n\n", README, flags=re.S):
+            listed = set(re.findall(r"`([a-z_][a-z0-9_]*)` \(", m.group(1)))
+            assert listed <= names, f"[{section}] keys the parser refuses: {listed - names}"
