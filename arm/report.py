@@ -117,6 +117,27 @@ def loading_stiffness_curve(
     )
 
 
+def curve_shape(theta_deg: np.ndarray, k_n_per_m: np.ndarray) -> str:
+    """How a stiffness curve goes with θ, in words: "rises with θ" only if it never falls
+    (by more than 0.5 %); else where it peaks and where it is lowest after the peak. With
+    pretension the antagonist tendon goes slack as the arm bends, which makes such a peak."""
+    k = np.asarray(k_n_per_m, dtype=float)
+    if np.all(np.diff(k) >= -0.005 * np.abs(k[:-1])):
+        return "rises with θ"
+    i = int(np.argmax(k))
+    if i == len(k) - 1:  # falls first, then rises to its highest at θ_max
+        j = int(np.argmin(k))
+        text = f"dips to {k[j]:.1f} N/m at θ ≈ {theta_deg[j]:.0f}°, then rises"
+    else:
+        j = i + int(np.argmin(k[i:]))
+        text = f"peaks at θ ≈ {theta_deg[i]:.0f}° ({k[i]:.1f} N/m)"
+        if j > i:
+            text += f", lowest at θ ≈ {theta_deg[j]:.0f}° ({k[j]:.1f} N/m)"
+            if j < len(k) - 1:
+                text += ", then rises"
+    return "not monotonic: " + text
+
+
 def plot_stiffness(curves: list[StiffnessCurve], path: str) -> None:
     """Draw the curves to a PNG (needs matplotlib: ``pip install 'continuum-payload[plot]'``)."""
     import matplotlib
@@ -127,8 +148,10 @@ def plot_stiffness(curves: list[StiffnessCurve], path: str) -> None:
     fig, ax = plt.subplots(figsize=(7, 4.5))
     for curve in curves:
         label = f"pretension {curve.pretension_n:g} N"
-        ax.plot(curve.theta_deg, curve.inward_n_per_m, "-", label=f"inward, {label}")
-        ax.plot(curve.theta_deg, curve.outward_n_per_m, "--", label=f"outward, {label}")
+        for k, style, side in ((curve.inward_n_per_m, "-", "inward"),
+                               (curve.outward_n_per_m, "--", "outward")):
+            ax.plot(curve.theta_deg, k, style,
+                    label=f"{side}, {label}: {curve_shape(curve.theta_deg, k)}")
     ax.set_xlabel("bending angle θ (deg)")
     ax.set_ylabel(f"secant tip stiffness at {curves[0].load_n:g} N (N/m)")
     ax.set_title("Task-space stiffness in the bending plane (constant-curvature model)")

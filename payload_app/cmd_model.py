@@ -44,7 +44,13 @@ def _load_params(path: str | None) -> ArmParams:
 
 
 def main(args: argparse.Namespace) -> int:
-    from arm.report import format_summary, loading_stiffness_curve, model_summary, plot_stiffness
+    from arm.report import (
+        curve_shape,
+        format_summary,
+        loading_stiffness_curve,
+        model_summary,
+        plot_stiffness,
+    )
 
     try:
         params = _load_params(args.config)
@@ -80,17 +86,17 @@ def main(args: argparse.Namespace) -> int:
         if args.pretension_n == 0.0:
             curves.append(loading_stiffness_curve(params, pretension_n=1.0))
         plot_stiffness(curves, args.plot)
-        rises = all(
-            c.inward_n_per_m[-1] > c.inward_n_per_m[0]
-            and c.outward_n_per_m[-1] > c.outward_n_per_m[0]
-            for c in curves[:1]
-        )
+        c0 = curves[0]
+        shape = {"inward": curve_shape(c0.theta_deg, c0.inward_n_per_m),
+                 "outward": curve_shape(c0.theta_deg, c0.outward_n_per_m)}
+        rises = all(v == "rises with θ" for v in shape.values())
         summary["stiffness_plot"] = {
             "file": args.plot,
             "theta_deg": curves[0].theta_deg.tolist(),
             "inward_n_per_m": curves[0].inward_n_per_m.tolist(),
             "outward_n_per_m": curves[0].outward_n_per_m.tolist(),
             "rises_with_theta": rises,
+            "shape": shape,
         }
     if args.json:
         print(json.dumps(summary, indent=2))
@@ -101,7 +107,7 @@ def main(args: argparse.Namespace) -> int:
             print(
                 f"stiffness plot written to {args.plot}: inward {c['inward_n_per_m'][0]:.1f} → "
                 f"{c['inward_n_per_m'][-1]:.1f} N/m, outward {c['outward_n_per_m'][0]:.1f} → "
-                f"{c['outward_n_per_m'][-1]:.1f} N/m from θ = 0 to θ_max "
-                f"({'rises' if c['rises_with_theta'] else 'does not rise'} with θ)"
+                f"{c['outward_n_per_m'][-1]:.1f} N/m from θ = 0 to θ_max; inward "
+                f"{c['shape']['inward']}, outward {c['shape']['outward']}"
             )
     return 0
