@@ -64,3 +64,13 @@ def test_keys_the_readme_calls_section_keys_are_config_keys() -> None:
         for m in re.finditer(rf"`\[{section}\]` keys\b(.*?)\n\n", README, flags=re.S):
             listed = set(re.findall(r"`([a-z_][a-z0-9_]*)` \(", m.group(1)))
             assert listed <= names, f"[{section}] keys the parser refuses: {listed - names}"
+
+
+def test_ci_runs_exactly_the_readme_test_command() -> None:
+    block = README[README.index("**Run the tests**"):]
+    readme_cmd = next(line.strip() for line in block.splitlines()
+                      if line.startswith("    ") and "pytest" in line)
+    ci = (Path(__file__).resolve().parents[2] / ".ci" / "run").read_text(encoding="utf-8")
+    ci_cmd = next(line.strip() for line in ci.splitlines()
+                  if "pytest" in line and not line.lstrip().startswith("#"))
+    assert ci_cmd.replace("python -m ", "") == readme_cmd

@@ -1,6 +1,6 @@
 """Interoperability with MAVProxy (an independent GCS): it sees our heartbeat and DEBUG_VECT
-and sets one of our parameters. Skips only if MAVProxy cannot be imported
-(``pip install -e .[interop]``)."""
+and sets one of our parameters. Skips only if MAVProxy cannot be imported (the README's test
+command installs it: ``pip install --no-deps "mavproxy>=1.8.70"``)."""
 
 from __future__ import annotations
 
@@ -23,7 +23,7 @@ from .fakes import FakeHandler
 
 pytestmark = pytest.mark.skipif(
     importlib.util.find_spec("MAVProxy") is None,
-    reason="MAVProxy is not installed (pip install -e '.[interop]')",
+    reason='MAVProxy is not installed (pip install --no-deps "mavproxy>=1.8.70")',
 )
 
 
