@@ -163,6 +163,8 @@ class FailsafeConfig:
 
     heartbeat_lost_action: SafeAction = "hold"
     imu_stale_s: float = _f(0.5, 0.01, 60.0)
+    # before the IMU's first sample: how long after the IMU loop starts before imu_stale
+    imu_startup_grace_s: float = _f(3.0, 0.0, 600.0)
     imu_stale_action: SafeAction = "hold"
     servo_fault_action: SafeAction = "limp"
     # consecutive missed replies of one servo that make a servo fault (the servo keeps its

@@ -3,7 +3,9 @@
 Causes and when they are present:
 
 - ``heartbeat_lost``: no autopilot HEARTBEAT for ``mavlink.link_timeout_s``;
-- ``imu_stale``: no IMU sample for ``failsafe.imu_stale_s``;
+- ``imu_stale``: no IMU sample for ``failsafe.imu_stale_s`` once samples have arrived; before
+  the first sample (the sensor and its link still starting) only after
+  ``failsafe.imu_startup_grace_s`` since the IMU loop started (see :class:`HealthInputs`);
 - ``servo_fault``: a servo reports a hardware error (overload, overheating, voltage, ...),
   was dropped from the bus, or missed ``failsafe.servo_fault_after_failures`` replies in a row
   (:func:`servo_fault`);
@@ -50,6 +52,7 @@ class Cause(StrEnum):
 class FailsafeSettings:
     heartbeat_timeout_s: float = 3.0
     imu_stale_s: float = 0.5
+    imu_startup_grace_s: float = 3.0
     estimator_invalid_s: float = 1.0
     force_limit_n: float = 3.0
     force_limit_debounce_s: float = 0.1
@@ -68,6 +71,7 @@ class FailsafeSettings:
         return cls(
             heartbeat_timeout_s=cfg.mavlink.link_timeout_s,  # type: ignore[attr-defined]
             imu_stale_s=f.imu_stale_s,
+            imu_startup_grace_s=f.imu_startup_grace_s,
             estimator_invalid_s=cfg.estimator.valid_timeout_s,  # type: ignore[attr-defined]
             force_limit_n=f.force_limit_n,
             force_limit_debounce_s=f.force_limit_debounce_s,
@@ -87,7 +91,9 @@ class HealthInputs:
     """One look at the system's health.
 
     Ages are seconds since the last autopilot heartbeat / IMU sample / valid force estimate
-    (the runtime passes the time since start-up if there has never been one).
+    (the runtime passes the time since start-up if there has never been one). For the IMU,
+    ``imu_seen`` False means no sample has arrived yet and ``imu_age_s`` is then the time
+    since the IMU loop started: that is start-up, not staleness, until the start-up grace.
     """
 
     now_s: float
@@ -96,6 +102,7 @@ class HealthInputs:
     estimate_invalid_s: float
     force_n: float
     servo_fault: str | None = None
+    imu_seen: bool = True
 
 
 @dataclass(frozen=True, slots=True)
@@ -149,8 +156,11 @@ class FailsafeManager:
         present: dict[Cause, str] = {}
         if h.autopilot_age_s >= s.heartbeat_timeout_s:
             present[Cause.HEARTBEAT_LOST] = f"no autopilot heartbeat {h.autopilot_age_s:.1f} s"
-        if h.imu_age_s >= s.imu_stale_s:
-            present[Cause.IMU_STALE] = f"no IMU sample {h.imu_age_s:.2f} s"
+        if h.imu_seen:
+            if h.imu_age_s >= s.imu_stale_s:
+                present[Cause.IMU_STALE] = f"no IMU sample {h.imu_age_s:.2f} s"
+        elif h.imu_age_s >= max(s.imu_stale_s, s.imu_startup_grace_s):
+            present[Cause.IMU_STALE] = f"no IMU sample yet {h.imu_age_s:.1f} s"
         if h.servo_fault:
             present[Cause.SERVO_FAULT] = h.servo_fault
         if h.estimate_invalid_s >= s.estimator_invalid_s:

@@ -373,6 +373,9 @@ class PayloadService(PayloadHandlerBase):
                                        (0.0, 0.0), False)
         self._last_valid_s: float | None = None
         self._last_imu_s: float | None = None
+        # when the IMU loop started reading: the IMU's start-up grace counts from here (the
+        # bring-up before it, servos and link, can take a second on a loaded machine)
+        self._imu_started_s: float | None = None
         self._tare_samples: deque[ForceSample] = deque(maxlen=cfg.estimator.tare_samples)
         self._tared = False
         self._tare_pending: ActionReporter | None = None
@@ -563,6 +566,7 @@ class PayloadService(PayloadHandlerBase):
         w = threading.Thread(target=self._log_writer, name="log-writer", daemon=True)
         w.start()
         self._writer_thread = w
+        self._imu_started_s = self._clock()
         for name, target in (("imu-loop", self._imu_loop), ("supervisor", self._supervisor_loop)):
             t = threading.Thread(target=target, name=name, daemon=True)
             t.start()
@@ -824,8 +828,12 @@ class PayloadService(PayloadHandlerBase):
             # the bridge declares the link lost after LINK_TIMEOUT of silence already
             ap_age = now_abs - self._autopilot_last_up_s + timeout
         self._autopilot_up = up
-        imu_age = now_abs - self._last_imu_s if self._last_imu_s is not None else now
-        imu_age = max(imu_age, self._imu_gap_s)
+        imu_seen = self._last_imu_s is not None
+        if self._last_imu_s is not None:
+            imu_age = max(now_abs - self._last_imu_s, self._imu_gap_s)
+        else:  # starting: the failsafe manager allows failsafe.imu_startup_grace_s
+            imu_age = now_abs - (self._imu_started_s if self._imu_started_s is not None
+                                 else self._t0)
         self._imu_gap_s = 0.0
         est_invalid = 0.0 if est.valid else (
             now_abs - last_valid if last_valid is not None else now)
@@ -837,7 +845,7 @@ class PayloadService(PayloadHandlerBase):
         self._servo_fault = fault
         force = est.fmag_n if est.valid and not limp else 0.0
         events = self.failsafe.update(HealthInputs(now, ap_age, imu_age, est_invalid, force,
-                                                   fault))
+                                                   fault, imu_seen=imu_seen))
         for ev in events:
             if isinstance(ev, FailsafeRaised):
                 self._text(ev.text, Severity.CRITICAL)
@@ -1184,11 +1192,14 @@ class PayloadService(PayloadHandlerBase):
 
     @property
     def health(self) -> Health:
-        if not self._ready:
-            return Health.BOOT
+        """BOOT while starting (before the tare: no IMU sample yet, or too few), EMERGENCY
+        whenever a failsafe is active (also while starting: an IMU that never sends, no
+        autopilot), else CRITICAL while a cause is present but not yet raised, ACTIVE."""
         status = self.failsafe.system_status
         if status == MAV_STATE_EMERGENCY:
             return Health.EMERGENCY
+        if not self._ready:
+            return Health.BOOT
         if status == MAV_STATE_CRITICAL:
             return Health.CRITICAL
         return Health.ACTIVE

@@ -101,6 +101,40 @@ def test_actions_come_from_the_config() -> None:
     assert m.action == "stow"
 
 
+def test_no_imu_sample_yet_is_starting_not_stale_until_the_startup_grace() -> None:
+    # the issue-15 false alarm: the bring-up before the IMU loop took 0.9-1.3 s, which the
+    # old logic counted as IMU staleness (0.5 s) at the supervisor's first look
+    m = FailsafeManager(FailsafeSettings(imu_stale_s=0.5, imu_startup_grace_s=3.0))
+    for t in (0.0, 0.6, 1.3, 2.9):
+        assert m.update(healthy(t, imu_age_s=t, imu_seen=False)) == [], t
+        assert m.system_status == MAV_STATE_ACTIVE and m.action is None
+    (ev,) = m.update(healthy(3.0, imu_age_s=3.0, imu_seen=False))
+    assert isinstance(ev, FailsafeRaised) and ev.cause is Cause.IMU_STALE
+    assert ev.action == "hold" and ev.text.endswith("no IMU sample yet 3.0 s")
+    assert m.system_status == MAV_STATE_EMERGENCY
+
+
+def test_once_samples_have_arrived_the_stale_time_applies_again() -> None:
+    m = FailsafeManager(FailsafeSettings(imu_stale_s=0.5, imu_startup_grace_s=3.0))
+    assert m.update(healthy(1.0, imu_age_s=0.01)) == []
+    (ev,) = m.update(healthy(1.6, imu_age_s=0.6))
+    assert ev.cause is Cause.IMU_STALE and "yet" not in ev.text
+
+
+def test_a_grace_shorter_than_the_stale_time_still_waits_the_stale_time() -> None:
+    m = FailsafeManager(FailsafeSettings(imu_stale_s=0.5, imu_startup_grace_s=0.0))
+    assert m.update(healthy(0.4, imu_age_s=0.4, imu_seen=False)) == []
+    (ev,) = m.update(healthy(0.5, imu_age_s=0.5, imu_seen=False))
+    assert ev.cause is Cause.IMU_STALE
+
+
+def test_the_startup_grace_comes_from_the_config() -> None:
+    from payload_app.config import parse_config
+
+    cfg = parse_config({"failsafe": {"imu_startup_grace_s": 7.5}})
+    assert FailsafeSettings.from_config(cfg).imu_startup_grace_s == 7.5
+
+
 def _health(servo_id: int, *, failures: int = 0, lost: bool = False,
             error: int = 0) -> ServoHealth:
     names = ("overload",) if error else ()
