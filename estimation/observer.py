@@ -255,10 +255,12 @@ class ObserverEstimator(ForceEstimator):
         if info != 0:
             return self._invalid(sample, "singular innovation covariance")
         Kg = Kt.T
+        unseen: NDArray[np.float64] | None = None
         if d is None:
             # Schmidt ("consider") update for the force direction the CC statics cannot see,
             # n ⟂ range(J_v): only the model's second-order terms couple it to the data, and
-            # they are not trusted, so it is not updated (estimate stays, variance stays).
+            # they are not trusted, so it is not updated (its variance stays; its estimate is
+            # held at the minimum-norm 0 below).
             n0 = j01 * j21 - j20 * j11
             n1 = j20 * j01 - j00 * j21
             n2 = j00 * j11 - j01 * j01
@@ -266,7 +268,14 @@ class ObserverEstimator(ForceEstimator):
             if nn > 0.0:
                 nv = np.array([n0, n1, n2]) / math.sqrt(nn)
                 Kg[2:, :] -= np.outer(nv, nv @ Kg[2:, :])
+                unseen = nv
         x += Kg @ np.array(innov)
+        if unseen is not None:
+            # ... and its estimate is the minimum-norm one, 0 along n: the consider update
+            # keeps n fixed only at this pose; as the pose moves n turns, and updates made
+            # along the then-seen directions leaked into it (0.077 N axial after a perch and
+            # stow, issue 15), which no later measurement could remove.
+            x[2:] -= unseen * float(unseen @ x[2:])
         IKH = _EYE5 - Kg @ H
         P[:] = IKH @ P @ IKH.T + Kg @ Rm @ Kg.T
         P[:] = 0.5 * (P + P.T)
