@@ -171,6 +171,11 @@ def _summary(service: Any, ap: Any, elapsed_s: float) -> str:
     states = " -> ".join(new for _t, _old, new in service.perch_log) or "none"
     lines.append(f"perch states: {states}")
     st = service.status()
+    if service.perch_log and service.perch_log[-1][2] == "IDLE" and any(
+            old == "STOW" for _t, old, _new in service.perch_log):
+        # the residual of the estimate once the arm is stowed and unloaded again
+        true = f"{st.true_force_n:.2f} N" if st.true_force_n is not None else "unknown"
+        lines.append(f"force after stow: {st.fmag_n:.2f} N (true {true})")
     loops = service.run_summary()["loops"]
     misses = ", ".join(
         f"{k} {v}" + (f" ({loops[k]['deadline_misses_since_ready']} since ready)"

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import re
 import socket
 
 from sitl_tests.harness import run_cli
@@ -23,6 +24,13 @@ def test_the_demo_perches_through_its_mission_and_summarises() -> None:
     assert "perch states: DEPLOY -> APPROACH -> CONTACT -> PERCHED -> RELEASE -> STOW -> IDLE" \
         in out
     assert "deadline misses:" in out and "MAVLink messages sent by the payload:" in out
+    # After release and stow the estimate returns to zero with the true force (issue 15: it
+    # stayed at 0.077 N, the observer's unobservable axial component). Bound 0.03 N: the
+    # unloaded arm's estimate holds 0.001-0.01 N (0.05° IMU noise through the 10 Hz low-pass),
+    # well under the contact release threshold (0.1 N) and the old residual.
+    m = re.search(r"force after stow: (\d+\.\d+) N \(true (\d+\.\d+) N\)", out)
+    assert m, out
+    assert float(m.group(2)) == 0.0 and float(m.group(1)) < 0.03, m.group(0)
 
 
 def test_a_bad_gcs_url_exits_2() -> None:
