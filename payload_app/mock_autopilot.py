@@ -80,6 +80,27 @@ HOME_LON_E7 = 1491652300
 HOME_ALT_MM = 584000
 
 
+# ArduCopter's flight mode numbers (custom_mode), from the dialect; others are refused.
+COPTER_MODES = frozenset(k for k, e in mav.enums["COPTER_MODE"].items()
+                         if not e.name.endswith("ENUM_END"))
+
+
+def _c_uint32(v: float) -> int:
+    """A float command param as ArduPilot's ``(uint32_t)param`` yields it on x86 SITL: NaN
+    and inf come out as 0 (observed on SITL: SET_MESSAGE_INTERVAL and REQUEST_MESSAGE with
+    param1 NaN are ACCEPTED, for HEARTBEAT); a value out of range is an id nobody knows (-1)."""
+    if not math.isfinite(v):
+        return 0
+    return int(v) if 0 <= v < 2.0**32 else -1
+
+
+def _c_int32(v: float) -> int:
+    """``(int32_t)param`` on x86: NaN, inf and out-of-range values give INT32_MIN."""
+    if not math.isfinite(v) or not -2.0**31 <= v < 2.0**31:
+        return -(2**31)
+    return int(v)
+
+
 def is_nav_command(command: int) -> bool:
     """NAV commands are the ones MISSION_CURRENT shows (ids up to NAV_LAST, and NAV_SCRIPT_TIME,
     NAV_ATTITUDE_TIME in ArduPilot's extension range)."""
@@ -584,28 +605,33 @@ class MockAutopilot:
             if 0 < m.seq < len(self.mission):
                 self._begin_item(m.seq, self.now())
         elif mtype == "SET_MODE":
-            self._set_mode(int(m.custom_mode))
+            if int(m.custom_mode) in COPTER_MODES:
+                self._set_mode(int(m.custom_mode))
 
     def _handle_command(self, link: _Link, src: tuple[int, int], m: Any) -> None:
+        """Answer a command as ArduCopter does, whatever its params hold (NaN, inf, huge):
+        every attempt gets exactly one COMMAND_ACK and nothing here raises."""
         cmd = m.command
         ok, bad = mav.MAV_RESULT_ACCEPTED, mav.MAV_RESULT_DENIED
         if cmd == mav.MAV_CMD_SET_MESSAGE_INTERVAL:
-            msgid, interval_us = int(m.param1), m.param2
-            if msgid not in STREAMABLE:
-                self._ack(link, src, cmd, mav.MAV_RESULT_UNSUPPORTED)
+            msgid = _c_uint32(m.param1)
+            if msgid == mav.MAVLINK_MSG_ID_HEARTBEAT:
+                self._ack(link, src, cmd, ok)  # heartbeats go out at 1 Hz regardless
                 return
-            if interval_us == 0:
-                interval = -1.0  # default rate: none for our streams, like SITL's 0 SRx_ rates
-            elif interval_us < 0:
-                interval = -1.0
-            else:
-                interval = interval_us / 1e6
+            if msgid not in STREAMABLE:
+                self._ack(link, src, cmd, bad)  # ArduPilot: DENIED for an unknown id
+                return
+            interval_us = _c_int32(m.param2)
+            # 0 = default rate: none for our streams, like SITL's 0 SRx_ rates; < 0 = off
+            interval = interval_us / 1e6 if interval_us > 0 else -1.0
             self._set_stream(link, msgid, interval)
             self._ack(link, src, cmd, ok)
         elif cmd == mav.MAV_CMD_REQUEST_MESSAGE:
-            msg = self._make_stream_msg(int(m.param1), self.now())
+            msgid = _c_uint32(m.param1)
+            msg = (self._heartbeat_msg() if msgid == mav.MAVLINK_MSG_ID_HEARTBEAT
+                   else self._make_stream_msg(msgid, self.now()))
             if msg is None:
-                self._ack(link, src, cmd, mav.MAV_RESULT_UNSUPPORTED)
+                self._ack(link, src, cmd, mav.MAV_RESULT_FAILED)  # ArduPilot: FAILED
                 return
             self._ack(link, src, cmd, ok)
             self._send_link(link, msg)
@@ -616,10 +642,22 @@ class MockAutopilot:
             self._ack(link, src, cmd, ok)
             self._start_mission_locked()
         elif cmd == mav.MAV_CMD_DO_SET_MODE:
+            # ArduPilot's _set_mode_common: only custom modes (else DENIED, NaN included);
+            # a mode it does not have is FAILED
+            if not _c_uint32(m.param1) & mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
+                self._ack(link, src, cmd, bad)
+                return
+            mode = _c_uint32(m.param2)
+            if mode not in COPTER_MODES:
+                self._ack(link, src, cmd, mav.MAV_RESULT_FAILED)
+                return
             self._ack(link, src, cmd, ok)
-            self._set_mode(int(m.param2))
+            self._set_mode(mode)
         elif cmd == mav.MAV_CMD_COMPONENT_ARM_DISARM:
-            self._armed = m.param1 >= 0.5
+            if m.param1 not in (0.0, 1.0):
+                self._ack(link, src, cmd, mav.MAV_RESULT_UNSUPPORTED)  # ArduPilot: so for NaN
+                return
+            self._armed = m.param1 == 1.0
             self._ack(link, src, cmd, ok)
         else:
             self._ack(link, src, cmd, mav.MAV_RESULT_UNSUPPORTED)
@@ -663,6 +701,14 @@ class MockAutopilot:
             return
         if m.seq != up.next_seq:
             return  # a duplicate; the timer re-requests the one we need
+        if m.get_type() == "MISSION_ITEM":  # float lat/lon: ArduPilot's range check
+            for value, error in ((m.x, mav.MAV_MISSION_INVALID_PARAM5_X),
+                                 (m.y, mav.MAV_MISSION_INVALID_PARAM6_Y)):
+                if not (math.isfinite(value) and abs(value * 1e7) < 2.0**31):
+                    self._upload = None
+                    self._send_link(link, mav.MAVLink_mission_ack_message(
+                        src[0], src[1], error, 0))
+                    return
         if m.command in REJECTED_MISSION_COMMANDS:
             self._upload = None
             self._send_link(link, mav.MAVLink_mission_ack_message(

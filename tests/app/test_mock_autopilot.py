@@ -262,3 +262,51 @@ def test_paused_streams_stop_the_attitude_until_resumed(ap: MockAutopilot) -> No
     assert recv_until(c, "ATTITUDE_QUATERNION", 0.5) is None
     ap.resume_streams()
     assert recv_until(c, "ATTITUDE_QUATERNION", 1.0) is not None
+
+
+NAN = float("nan")
+
+
+@pytest.mark.parametrize(("command", "p1", "p2", "result"), [
+    # as observed on ArduCopter SITL: (uint32_t)NaN is 0 there, i.e. HEARTBEAT, a known id
+    (mav.MAV_CMD_SET_MESSAGE_INTERVAL, NAN, 100_000, mav.MAV_RESULT_ACCEPTED),
+    (mav.MAV_CMD_SET_MESSAGE_INTERVAL, float("inf"), 100_000, mav.MAV_RESULT_ACCEPTED),
+    (mav.MAV_CMD_SET_MESSAGE_INTERVAL, -1.0, 100_000, mav.MAV_RESULT_DENIED),
+    (mav.MAV_CMD_SET_MESSAGE_INTERVAL, 1e10, 100_000, mav.MAV_RESULT_DENIED),
+    (mav.MAV_CMD_SET_MESSAGE_INTERVAL, 99999.0, 100_000, mav.MAV_RESULT_DENIED),
+    (mav.MAV_CMD_SET_MESSAGE_INTERVAL, mav.MAVLINK_MSG_ID_ATTITUDE, NAN, mav.MAV_RESULT_ACCEPTED),
+    (mav.MAV_CMD_REQUEST_MESSAGE, NAN, 0, mav.MAV_RESULT_ACCEPTED),
+    (mav.MAV_CMD_REQUEST_MESSAGE, -1.0, 0, mav.MAV_RESULT_FAILED),
+    (mav.MAV_CMD_REQUEST_MESSAGE, 1e10, 0, mav.MAV_RESULT_FAILED),
+    (mav.MAV_CMD_DO_SET_MODE, NAN, NAN, mav.MAV_RESULT_DENIED),
+    (mav.MAV_CMD_DO_SET_MODE, 1, 1e10, mav.MAV_RESULT_FAILED),
+    (mav.MAV_CMD_DO_SET_MODE, 1, 8, mav.MAV_RESULT_FAILED),
+    (mav.MAV_CMD_COMPONENT_ARM_DISARM, NAN, 0, mav.MAV_RESULT_UNSUPPORTED),
+])
+@pytest.mark.parametrize("target_comp", [0, 1])
+def test_a_hostile_command_gets_ardupilots_answer_and_the_autopilot_lives_on(
+    ap: MockAutopilot, command: int, p1: float, p2: float, result: int, target_comp: int,
+) -> None:
+    g = gcs(ap)
+    heard(ap, GCS)
+    g.mav.command_long_send(1, target_comp, command, 0, p1, p2, 0, 0, 0, 0, 0)
+    ack = recv_until(g, "COMMAND_ACK", 2.0)
+    assert ack is not None and (ack.command, ack.result) == (command, result)
+    assert ap._thread is not None and ap._thread.is_alive()
+    g.mav.command_long_send(1, 1, mav.MAV_CMD_REQUEST_MESSAGE, 0,
+                            mav.MAVLINK_MSG_ID_SYS_STATUS, 0, 0, 0, 0, 0, 0)
+    ack = recv_until(g, "COMMAND_ACK", 2.0)
+    assert ack is not None and ack.result == mav.MAV_RESULT_ACCEPTED
+
+
+def test_a_legacy_mission_item_with_a_nan_latitude_is_refused(ap: MockAutopilot) -> None:
+    g = gcs(ap)
+    heard(ap, GCS)
+    g.mav.mission_count_send(1, 1, 2, mav.MAV_MISSION_TYPE_MISSION)
+    req = recv_until(g, "MISSION_REQUEST_INT", 2.0)
+    assert req is not None and req.seq == 0
+    g.mav.mission_item_send(1, 1, 0, mav.MAV_FRAME_GLOBAL, mav.MAV_CMD_NAV_WAYPOINT, 0, 1,
+                            0, 0, 0, 0, NAN, 149.0, 10.0, mav.MAV_MISSION_TYPE_MISSION)
+    ack = recv_until(g, "MISSION_ACK", 2.0)
+    assert ack is not None and ack.type == mav.MAV_MISSION_INVALID_PARAM5_X
+    assert ap._thread is not None and ap._thread.is_alive()
