@@ -291,6 +291,10 @@ class ArmController:
 
     def _run(self) -> None:
         next_t = self.clock()
+        failures = 0
+        # about a second of ticks that all raise ends the thread (its owner's thread rule
+        # then acts); isolated failures are reported as faults and the loop goes on
+        max_failures = max(3, round(1.0 / self.period_s))
         while not self._stop_event.is_set():
             now = self.clock()
             if now - next_t > self.period_s:
@@ -299,7 +303,11 @@ class ArmController:
                 next_t += missed * self.period_s
             try:
                 self.tick(now)
-            except Exception as exc:  # keep the loop alive; report as a fault
+                failures = 0
+            except Exception as exc:
+                failures += 1
+                if failures >= max_failures:
+                    raise
                 self._record_fault(ServoFault(-1, FaultKind.PACKET_ERROR,
                                               f"controller tick failed: {exc}", now))
             next_t += self.period_s

@@ -454,8 +454,9 @@ class ServoEmulator:
                 with self.lock:
                     self._physics(now - last, now)
                 last = now
-        except BaseException as exc:  # pragma: no cover - surfaced via .error
+        except BaseException as exc:
             self.error = exc
+            raise  # not a silent zombie: the process's thread hook hears of it
 
     def _line_baud(self) -> int:
         try:

@@ -97,6 +97,9 @@ class Severity(IntEnum):
     DEBUG = 7
 
 
+MAX_FAILED_STEPS = 50  # I/O steps in a row that raise before the I/O thread gives up
+
+
 class BridgeConfigError(ValueError):
     """A bad ``[mavlink]`` config value; the message names the key."""
 
@@ -260,6 +263,15 @@ class MavlinkBridge:
         self._thread = threading.Thread(target=self._run, name="mavlink-io", daemon=True)
         self._thread.start()
 
+    def restart_io_thread(self) -> None:
+        """Start the I/O thread again after it died (all its state lives in the bridge);
+        nothing if it is running or the bridge is stopping."""
+        if self._stop.is_set() or (self._thread is not None and self._thread.is_alive()
+                                   and self._thread is not threading.current_thread()):
+            return
+        self._thread = threading.Thread(target=self._run, name="mavlink-io", daemon=True)
+        self._thread.start()
+
     def stop(self, timeout_s: float = 2.0) -> None:
         self._stop.set()
         self._wake()
@@ -325,10 +337,17 @@ class MavlinkBridge:
             self._wake_w.send(b"\x00")
 
     def _run(self) -> None:
+        failures = 0
         while not self._stop.is_set():
             try:
                 self.step(MAX_TICK_S)
-            except Exception:  # never let the I/O thread die
+                failures = 0
+            except Exception:
+                # one bad step is logged and the loop goes on; a step that keeps failing
+                # ends the thread, for its owner's thread rule (the service restarts it)
+                failures += 1
+                if failures >= MAX_FAILED_STEPS:
+                    raise
                 log.exception("mavlink bridge loop error")
                 time.sleep(0.01)
         with contextlib.suppress(Exception):

@@ -11,6 +11,10 @@ the payload (command 31012 = ARM_PERCH): the service follows MISSION_CURRENT, de
 the vehicle approaches the bar, contact is detected, the arm grips (PERCHED), and before the
 item's timeout ends it releases and stows; the vehicle then leaves and lands. Scenario ``idle``
 flies nothing and waits for GCS commands.
+
+Threads: the demo follows the service's thread rule (:mod:`payload_app.thread_guard`). A thread
+of the simulated world that dies (mocked autopilot, servo or IMU emulator, sim world) is not
+restarted: the demo says so, stops and exits 70.
 """
 
 from __future__ import annotations
@@ -96,6 +100,7 @@ def run(args: argparse.Namespace) -> int:
     from payload_app.mock_autopilot import MockAutopilot
     from payload_app.runtime import PayloadService, StartupError
     from payload_app.sim_links import LinkUrlError
+    from payload_app.thread_guard import EXIT_THREAD_DIED, ThreadGuard
     from payload_app.vehicle_motion import HoverMotion
 
     duration = args.duration if args.duration is not None else (
@@ -119,13 +124,15 @@ def run(args: argparse.Namespace) -> int:
         stop.set()
 
     previous = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+    guard = ThreadGuard(on_fatal=lambda _fault: stop.set()).install()
     autopilot.start()
-    service = PayloadService(cfg, connection=autopilot.companion_url)
+    service = PayloadService(cfg, connection=autopilot.companion_url, guard=guard)
     mission_started = False
     try:
         service.start()
     except StartupError as exc:
         autopilot.stop()
+        guard.uninstall()
         print(f"continuum-payload: {exc}", file=sys.stderr)
         return 1
     view = LiveView(force_plain=args.plain)
@@ -149,7 +156,12 @@ def run(args: argparse.Namespace) -> int:
         autopilot.stop()
         for s, h in previous.items():
             signal.signal(s, h)
+        guard.uninstall()
     print(summary)
+    if guard.fatal_fault is not None:
+        print(f"continuum-payload: demo ended early: thread {guard.fatal_fault.text}",
+              file=sys.stderr)
+        return EXIT_THREAD_DIED
     return 0
 
 

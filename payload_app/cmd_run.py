@@ -38,8 +38,11 @@ def run(args: argparse.Namespace) -> int:
         print(f"continuum-payload: bad config: {exc}", file=sys.stderr)
         return 2
     from payload_app.runtime import PayloadService, StartupError
+    from payload_app.thread_guard import EXIT_THREAD_DIED, ThreadGuard
 
     stop = threading.Event()
+    # a thread that dies and is not restarted ends the run (safe stop, exit 70)
+    guard = ThreadGuard(on_fatal=lambda _fault: stop.set()).install()
     faulthandler.register(signal.SIGUSR1, all_threads=True)  # `kill -USR1` dumps the stacks
 
     def on_signal(signum: int, _frame: FrameType | None) -> None:
@@ -48,12 +51,13 @@ def run(args: argparse.Namespace) -> int:
 
     previous = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
     try:
-        service = PayloadService(cfg)
+        service = PayloadService(cfg, guard=guard)
         service.start()
     except StartupError as exc:
         print(f"continuum-payload: {exc}", file=sys.stderr)
         for s, h in previous.items():
             signal.signal(s, h)
+        guard.uninstall()
         return 1
     try:
         stop.wait(args.duration if args.duration > 0 else None)
@@ -61,4 +65,9 @@ def run(args: argparse.Namespace) -> int:
         service.stop()
         for s, h in previous.items():
             signal.signal(s, h)
+        guard.uninstall()
+    if guard.fatal_fault is not None:
+        print(f"continuum-payload: thread {guard.fatal_fault.text}; stopped safely, exiting "
+              f"{EXIT_THREAD_DIED}", file=sys.stderr)
+        return EXIT_THREAD_DIED
     return 0

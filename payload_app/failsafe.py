@@ -9,7 +9,11 @@ Causes and when they are present:
   (:func:`servo_fault`);
 - ``estimator_invalid``: the force estimate has been invalid for ``estimator.valid_timeout_s``;
 - ``force_limit``: the estimated force is at or over ``failsafe.force_limit_n`` for
-  ``force_limit_debounce_s``; it counts as absent again below 80 % of the limit.
+  ``force_limit_debounce_s``; it counts as absent again below 80 % of the limit;
+- ``internal_fault``: a thread of the service died of an uncaught exception
+  (:mod:`payload_app.thread_guard`); raised at once by :meth:`FailsafeManager.raise_fault`, its
+  action is always hold; it clears ``recovery_s`` after the last such death (the part was
+  restarted) — or the process ends, per the thread rule.
 
 A present cause raises its failsafe (with its configured action: hold, stow or limp); a
 failsafe clears once its cause has been absent for ``failsafe.recovery_s`` — no restart needed.
@@ -44,6 +48,7 @@ class Cause(StrEnum):
     SERVO_FAULT = "servo_fault"
     ESTIMATOR_INVALID = "estimator_invalid"
     FORCE_LIMIT = "force_limit"
+    INTERNAL_FAULT = "internal_fault"
 
 
 @dataclass(frozen=True, slots=True)
@@ -60,6 +65,7 @@ class FailsafeSettings:
         Cause.SERVO_FAULT: "limp",
         Cause.ESTIMATOR_INVALID: "hold",
         Cause.FORCE_LIMIT: "limp",
+        Cause.INTERNAL_FAULT: "hold",
     })
 
     @classmethod
@@ -78,6 +84,7 @@ class FailsafeSettings:
                 Cause.SERVO_FAULT: f.servo_fault_action,
                 Cause.ESTIMATOR_INVALID: f.estimator_invalid_action,
                 Cause.FORCE_LIMIT: f.force_limit_action,
+                Cause.INTERNAL_FAULT: "hold",
             },
         )
 
@@ -181,6 +188,17 @@ class FailsafeManager:
                         del self._absent_since[cause]
                         events.append(FailsafeCleared(cause, "cause cleared"))
         return events
+
+    def raise_fault(self, cause: Cause, detail: str, now_s: float) -> FailsafeRaised | None:
+        """Raise ``cause`` now, for an event rather than a condition (a thread that died): it
+        is active at once, and clears once ``recovery_s`` has passed without another such
+        event. Returns the event if the failsafe was not already active."""
+        self._absent_since[cause] = now_s
+        if cause in self.active:
+            return None
+        action = self.settings.actions.get(cause, "hold")
+        self.active[cause] = action
+        return FailsafeRaised(cause, action, detail)
 
     @property
     def action(self) -> SafeAction | None:

@@ -15,6 +15,12 @@ Parts and their owners (one owner per piece of state):
 - the emulated world (servo emulator with the plant, IMU emulator, bar) when the drivers are
   ``emulated``.
 
+Threads that die (:mod:`payload_app.thread_guard`): an uncaught exception in any thread is
+logged with its traceback and raises the ``internal_fault`` failsafe (hold, STATUSTEXT). The
+IMU loop, the supervisor, the log writer and the MAVLink I/O thread are then restarted (at most
+3 times a minute each); the arm controller, the emulators, the sim world and any other thread
+end the process (``run`` exits 70 after the safe stop; systemd restarts it).
+
 Start-up order: logs → servos (bus configured, controller holding, arm stowed at rest) → IMU →
 estimator → MAVLink (heartbeats from now on, health BOOT; commands are TEMPORARILY_REJECTED
 until ready) → loops → tare of the unloaded arm → ready (ACTIVE). Shut-down (:meth:`stop`,
@@ -98,6 +104,7 @@ from payload_app.failsafe import (
     HealthInputs,
     servo_fault,
 )
+from payload_app.failsafe import Cause as FailsafeCause
 from payload_app.log_files import RotatingLog, TlogWriter
 from payload_app.loop_stats import LoopStats
 from payload_app.mission_follow import (
@@ -128,6 +135,7 @@ from payload_app.perch import (
     StatusText,
     Stow,
 )
+from payload_app.thread_guard import ThreadFault, ThreadGuard
 
 log = logging.getLogger("payload_app")
 
@@ -324,12 +332,21 @@ class PayloadService(PayloadHandlerBase):
         connection: overrides ``mavlink.connection`` (the demo's mocked autopilot).
         attitude_for_sim: in emulation, where the IMU emulator gets the vehicle attitude;
             default: the latest attitude received from the autopilot.
+        guard: the process's :class:`ThreadGuard` (``run`` and ``demo`` pass theirs and end
+            the process when it turns fatal); default: one of its own, installed from
+            :meth:`start` to :meth:`stop` unless another is installed already.
     """
+
+    RESTARTED_THREADS = ("log-writer", "imu-loop", "supervisor", "mavlink-io")
 
     def __init__(self, cfg: Config, *, connection: str | None = None,
                  attitude_for_sim: Callable[[], NDArray[np.float64] | None] | None = None,
-                 clock: Callable[[], float] = time.monotonic) -> None:
+                 clock: Callable[[], float] = time.monotonic,
+                 guard: ThreadGuard | None = None) -> None:
         self.cfg = cfg
+        self._own_guard = guard is None
+        self.guard = guard if guard is not None else ThreadGuard()
+        self._installed_guard = False
         self._connection = connection
         self._clock = clock
         self._t0 = clock()
@@ -416,6 +433,10 @@ class PayloadService(PayloadHandlerBase):
     # ------------------------------------------------------------------ start-up
     def start(self) -> None:
         """Bring the parts up in order; raises :class:`StartupError` naming the part."""
+        if not self.guard.installed and self._own_guard:
+            self._installed_guard = True
+            self.guard.install()
+        self.guard.add_listener(self._on_thread_fault)
         try:
             self._start_logs()
             self._start_servos()
@@ -542,6 +563,7 @@ class PayloadService(PayloadHandlerBase):
             self.bridge.start()
         except Exception as exc:
             raise StartupError(f"mavlink: cannot open {m.connection}: {exc}") from None
+        self.guard.restartable("mavlink-io", self.bridge.restart_io_thread)
 
     def _log_writer(self) -> None:
         """Formats and writes sample-log rows off the IMU loop (which only appends them), in
@@ -560,13 +582,30 @@ class PayloadService(PayloadHandlerBase):
                 return
 
     def _start_loops(self) -> None:
-        w = threading.Thread(target=self._log_writer, name="log-writer", daemon=True)
-        w.start()
-        self._writer_thread = w
+        # started through the guard: restarted when they die (see the module docstring)
+        self._writer_thread = self.guard.start("log-writer", self._log_writer,
+                                               on_start=self._track_writer)
         for name, target in (("imu-loop", self._imu_loop), ("supervisor", self._supervisor_loop)):
-            t = threading.Thread(target=target, name=name, daemon=True)
-            t.start()
-            self._threads.append(t)
+            self.guard.start(name, target, on_start=self._threads.append)
+
+    def _track_writer(self, t: threading.Thread) -> None:
+        self._writer_thread = t
+
+    def _on_thread_fault(self, fault: ThreadFault) -> None:
+        """The thread rule's failsafe: ``internal_fault`` (hold) with STATUSTEXTs."""
+        now = self.now()
+        then = "restarted" if fault.restarted else "stopping"
+        with self._lock:
+            self._text(f"{fault.thread} died, {then}: {fault.error}"[:50], Severity.CRITICAL)
+            ev = self.failsafe.raise_fault(FailsafeCause.INTERNAL_FAULT, fault.text, now)
+            if ev is not None:
+                self._text(ev.text, Severity.CRITICAL)
+            action = self.failsafe.action
+            if action != self._failsafe_action and self.controller is not None:
+                try:
+                    self._apply_failsafe_action(action, now)
+                finally:
+                    self._failsafe_action = action
 
     # ------------------------------------------------------------------ shut-down
     def stop(self) -> None:
@@ -583,8 +622,10 @@ class PayloadService(PayloadHandlerBase):
             for act in (self._motion_action, self._perch_action):
                 if act is not None and act.reporter is not None:
                     act.reporter.finish(CommandResult.CANCELLED, message="shutting down")
+        for name in self.RESTARTED_THREADS:
+            self.guard.forget(name)  # a loop that dies while stopping stays dead
         self._stop.set()
-        for t in self._threads:
+        for t in list(self._threads):
             t.join(timeout=3.0)
         if self._writer_thread is not None:
             self._log_wake.set()
@@ -614,6 +655,9 @@ class PayloadService(PayloadHandlerBase):
             if f is not None:
                 with contextlib.suppress(Exception):
                     f.close()
+        self.guard.remove_listener(self._on_thread_fault)
+        if self._installed_guard:
+            self.guard.uninstall()
 
     # ------------------------------------------------------------------ IMU loop
     def _imu_loop(self) -> None:
@@ -724,10 +768,7 @@ class PayloadService(PayloadHandlerBase):
         next_t = self._clock()
         while not self._stop.is_set():
             started = self._clock()
-            try:
-                self._supervise()
-            except Exception:
-                log.exception("supervisor tick failed")
+            self._supervise()  # raising ends the thread: the thread guard restarts it
             done = self._clock()
             self.supervisor_stats.record(next_t, started, done)
             next_t += period
