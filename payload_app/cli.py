@@ -14,11 +14,13 @@ import sys
 from collections.abc import Sequence
 
 # Exit codes (README "Command line"; INTERFACES.md: 0 ok, 2 bad usage or config, 1 runtime
-# failure; 3 is ours, for `run --duration` and `demo`).
+# failure; 3 and 70 are ours).
 EXIT_OK = 0
 EXIT_FAILURE = 1  # a part failed (the message says which)
 EXIT_USAGE = 2  # bad usage, config or input file (the message says what to fix)
 EXIT_NO_AUTOPILOT = 3  # `run --duration S` ended without ever hearing an autopilot
+EXIT_THREAD_DIED = 70  # sysexits.h EX_SOFTWARE: a thread died and was not restarted (the rule
+# of payload_app.thread_guard); the arm was stopped safely and systemd's Restart= brings it back
 
 # Modules providing subcommands, in the order `--help` lists them.
 COMMAND_MODULES: tuple[str, ...] = (

@@ -11,7 +11,13 @@ import sys
 import threading
 from types import FrameType
 
-from payload_app.cli import EXIT_FAILURE, EXIT_NO_AUTOPILOT, EXIT_OK, EXIT_USAGE
+from payload_app.cli import (
+    EXIT_FAILURE,
+    EXIT_NO_AUTOPILOT,
+    EXIT_OK,
+    EXIT_THREAD_DIED,
+    EXIT_USAGE,
+)
 from payload_app.config import ConfigError, config_warnings, effective_mapping, load_config
 
 
@@ -50,8 +56,11 @@ def run(args: argparse.Namespace) -> int:
     for warning in config_warnings(cfg):
         log.warning("%s", warning)
     from payload_app.runtime import PayloadService, StartupError
+    from payload_app.thread_guard import ThreadGuard
 
     stop = threading.Event()
+    # a thread that dies and is not restarted ends the run (safe stop, exit 70)
+    guard = ThreadGuard(on_fatal=lambda _fault: stop.set()).install()
     faulthandler.register(signal.SIGUSR1, all_threads=True)  # `kill -USR1` dumps the stacks
 
     def on_signal(signum: int, _frame: FrameType | None) -> None:
@@ -60,12 +69,13 @@ def run(args: argparse.Namespace) -> int:
 
     previous = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
     try:
-        service = PayloadService(cfg)
+        service = PayloadService(cfg, guard=guard)
         service.start()
     except StartupError as exc:
         print(f"continuum-payload: {exc}", file=sys.stderr)
         for s, h in previous.items():
             signal.signal(s, h)
+        guard.uninstall()
         return EXIT_FAILURE
     try:
         signalled = stop.wait(args.duration if args.duration > 0 else None)
@@ -73,6 +83,11 @@ def run(args: argparse.Namespace) -> int:
         service.stop()
         for s, h in previous.items():
             signal.signal(s, h)
+        guard.uninstall()
+    if guard.fatal_fault is not None:
+        print(f"continuum-payload: thread {guard.fatal_fault.text}; stopped safely, exiting "
+              f"{EXIT_THREAD_DIED}", file=sys.stderr)
+        return EXIT_THREAD_DIED
     if not signalled and not service.autopilot_ever_heard:
         link = service.link_summary()
         why = (f"the link never opened ({link['last_error']})" if not link["ever_opened"]
