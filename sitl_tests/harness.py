@@ -73,8 +73,14 @@ approach_time_s = 2.0
 """
 
 
-def app_env() -> dict[str, str]:
+def app_env(tmp: Path | None = None) -> dict[str, str]:
+    """The environment an app or demo subprocess runs in. With ``tmp`` (a test's own folder)
+    its temporary files (the emulators' pty folders) go under ``tmp/tmp``, so an app the test
+    kills with SIGKILL, which cannot clean up, leaves nothing outside the test's folder."""
     env = dict(os.environ)
+    if tmp is not None:
+        (tmp / "tmp").mkdir(parents=True, exist_ok=True)
+        env["TMPDIR"] = str(tmp / "tmp")
     env["PYTHONPATH"] = str(REPO) + os.pathsep + env.get("PYTHONPATH", "")
     env["MAVLINK20"] = "1"
     return env
@@ -236,8 +242,8 @@ def running_app(tmp: Path, extra_config: str = "", *, ready_timeout_s: float = 2
     cfg = write_config(tmp, ap.companion_url, extra_config)
     proc = subprocess.Popen(
         [sys.executable, "-m", "payload_app", "run", "--config", str(cfg), "--log-level",
-         "WARNING"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=app_env(),
-        cwd=REPO)
+         "WARNING"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+        env=app_env(tmp), cwd=REPO)
     gcs = Gcs(mavutil.mavlink_connection(f"udpout:127.0.0.1:{ap.link_port('gcs')}",
                                          source_system=GCS_IDS[0],
                                          source_component=GCS_IDS[1], dialect="ardupilotmega"))

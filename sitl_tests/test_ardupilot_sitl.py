@@ -157,7 +157,7 @@ def setup(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Setup]:
         cfg.write_text(BASE_CONFIG.format(connection=f"tcp:127.0.0.1:{sitl.companion_port}",
                                           log_dir=log_dir))
         app = subprocess.Popen([sys.executable, "-m", "payload_app", "run", "--config",
-                                str(cfg), "--log-level", "INFO"], cwd=REPO, env=app_env(),
+                                str(cfg), "--log-level", "INFO"], cwd=REPO, env=app_env(work),
                                stdout=subprocess.DEVNULL,
                                stderr=(work / "app.err").open("w"), text=True)
         gcs.wait_text("Arm ready", 60.0)

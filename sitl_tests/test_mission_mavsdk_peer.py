@@ -125,8 +125,8 @@ def running_rig(tmp: Path, streams: frozenset[int] = STREAMABLE) -> Iterator[Rig
                        f"[mavlink]\nmission_refresh_s = {REFRESH_S}\n")
     proc = subprocess.Popen(
         [sys.executable, "-m", "payload_app", "run", "--config", str(cfg), "--log-level",
-         "WARNING"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=app_env(),
-        cwd=REPO)
+         "WARNING"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+        env=app_env(tmp), cwd=REPO)
     rig = Rig(peer, ground, Gcs(observer_conn), proc)
     try:
         with supervised_app(proc, lambda: rig.observer.wait_text("Arm ready", 20.0)):

@@ -62,7 +62,7 @@ def test_an_imu_that_never_sends_raises_imu_stale_after_the_startup_grace(
         proc = subprocess.Popen(
             [sys.executable, "-m", "payload_app", "run", "--config", str(cfg), "--log-level",
              "WARNING"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-            env=app_env(), cwd=REPO)
+            env=app_env(tmp_path), cwd=REPO)
         t_start = time.monotonic()
         raised = gcs.wait_text("Failsafe imu_stale", 20.0)
         assert time.monotonic() - t_start >= grace_s
