@@ -177,3 +177,40 @@ def test_the_demo_ends_non_zero_and_says_so_when_its_autopilot_thread_dies(
     assert "demo ended early: thread mock-autopilot died: RuntimeError" in proc.stderr
     assert "Traceback" in proc.stderr and "injected autopilot fault" in proc.stderr
     assert "--- demo summary" in proc.stdout
+
+
+RUN_WITH_A_DYING_CONTROLLER = textwrap.dedent("""
+    import sys, time
+    from arm import controller
+    from payload_app.cli import main
+
+    real = controller.ArmController.tick
+    t0 = time.monotonic()
+
+    def tick(self, now=None):
+        if time.monotonic() - t0 > 6.0:
+            raise RuntimeError("injected controller fault")
+        return real(self, now)
+
+    controller.ArmController.tick = tick
+    sys.exit(main(["run", "--config", sys.argv[1], "--duration", "40"]))
+""")
+
+
+def test_run_stops_safely_and_exits_70_when_its_controller_thread_dies(tmp_path: Path) -> None:
+    from sitl_tests.harness import write_config
+
+    ap = MockAutopilot(companion="tcpin:127.0.0.1:0", gcs=("udpin:127.0.0.1:0",))
+    ap.start()
+    try:
+        cfg = write_config(tmp_path, ap.companion_url)
+        env = {**os.environ, "PYTHONPATH": str(REPO), "TMPDIR": str(tmp_path)}
+        started = time.monotonic()
+        proc = subprocess.run([sys.executable, "-c", RUN_WITH_A_DYING_CONTROLLER, str(cfg)],
+                              cwd=REPO, env=env, capture_output=True, text=True, timeout=90)
+    finally:
+        ap.stop()
+    assert proc.returncode == EXIT_THREAD_DIED, proc.stderr[-2000:]
+    assert time.monotonic() - started < 35.0  # it did not run on for its 40 s
+    assert "thread arm-controller died: RuntimeError: injected controller fault" in proc.stderr
+    assert "Traceback" in proc.stderr
