@@ -45,6 +45,17 @@ def settled(app: App, name: str, since: int) -> float:
     return sum(tail) / len(tail)
 
 
+def _changes(app: App, name: str) -> list[float]:
+    values = [round(m.value, 2) for m in app.gcs.seen if m.get_type() == "NAMED_VALUE_FLOAT"
+              and app.gcs.from_app(m) and m.name == name]
+    return [v for i, v in enumerate(values) if i == 0 or values[i - 1] != v]
+
+
+def _texts(app: App) -> list[str]:
+    return [m.text for m in app.gcs.seen if m.get_type() == "STATUSTEXT"
+            and app.gcs.from_app(m)][-12:]
+
+
 def test_the_compliant_approach_gives_way_and_pushes_less(tmp_path: Path) -> None:
     for sub in ("stiff", "soft"):
         (tmp_path / sub).mkdir()
@@ -61,7 +72,9 @@ def test_the_compliant_approach_gives_way_and_pushes_less(tmp_path: Path) -> Non
             for i, a in enumerate(apps):
                 if a.gcs.latest_value("ARM_STATE") == APPROACH:
                     reached.add(i)
-        assert reached == {0, 1}, "both apps must reach APPROACH"
+        assert reached == {0, 1}, "both apps must reach APPROACH; " + "; ".join(
+            f"{name}: states {_changes(a, 'ARM_STATE')}, texts {_texts(a)}"
+            for name, a in zip(("stiff", "soft"), apps, strict=True))
         marks = [a.gcs.mark() for a in apps]
         pump_all(apps, 5.0)  # the 2 s approach leg, then settling against the bar
         assert all(a.gcs.latest_value("ARM_STATE") == APPROACH for a in apps)

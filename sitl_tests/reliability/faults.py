@@ -98,7 +98,11 @@ def run_one(rig: Rig, name: str, cause: str, action: str, inject: Callable[[], N
                      and rig.controller.snapshot().motion_active, 3.0)
     rec.recovered = moved is not None
     if not rec.recovered:
-        rec.notes.append("a new command did not move the arm after recovery")
+        acks = [(msg.command, msg.result) for _t, msg in rig.autopilot.messages("COMMAND_ACK",
+                                                                              t_remove)]
+        rec.notes.append(f"a new command did not move the arm after recovery (ACKs {acks}; "
+                         f"failsafe: {rig.failsafe.describe()}; events: "
+                         f"{[(e.kind, e.text) for e in rig.events_since(t_inject)][-8:]})")
     time.sleep(0.3)  # let the STATUSTEXT queue drain
     in_log = bool([e for e in rig.events_since(t_inject, "raised") if e.text == cause]) and \
         bool([e for e in rig.events_since(t_inject, "cleared") if e.text == cause])
