@@ -47,10 +47,12 @@ __all__ = [
     "jacobian_v_psi",
     "jacobian_v_uv",
     "paper_stiffness",
+    "tendon_alphas",
     "tendon_displacements_uv",
     "tendon_tensions_uv",
     "tip_position_uv",
     "tip_rotation_uv",
+    "unloaded_configuration_uv",
     "wrap_angle",
 ]
 
@@ -67,16 +69,26 @@ class CCConstants:
     bending_nm_per_rad: float  # E_p I_p / L
     tendon_n_per_m: float  # k = E_T A / L_t
     n_tendons: int
-    cos_alpha: tuple[float, ...]  # tendon i at angle α_i from x_b
+    cos_alpha: tuple[float, ...]  # tendon i at angle α_i from x_b (see tendon_alphas)
     sin_alpha: tuple[float, ...]
     paper_k_theta: float  # E_pI_p/L + n/2 k r²
     paper_k_delta_per_theta2: float  # n/2 k r²
 
 
+def tendon_alphas(params: ArmParams) -> tuple[float, ...]:
+    """Angle α_i (rad) of tendon i from x_b, in the arm package's convention
+    ``q_i = r·θ·cos(δ + φ_i)`` with ``φ_i = phase + i·β`` (:func:`arm.kinematics.tendon_angles`,
+    the paper's): ``q_i = r·θ·cos(δ − α_i)``, so ``α_i = −φ_i``. The controller, the plant and
+    the servos number the tendons this way; an estimator that placed tendon i at +φ_i would
+    swap tendons 1 and 3 and read the holding tensions as a force whenever δ ≠ 0°, 180°."""
+    return tuple(-(params.tendon_phase_rad + i * params.tendon_spacing_rad)
+                 for i in range(params.n_tendons))
+
+
 @functools.lru_cache(maxsize=64)
 def cc_constants(params: ArmParams) -> CCConstants:
     n = params.n_tendons
-    alphas = [params.tendon_phase_rad + i * params.tendon_spacing_rad for i in range(n)]
+    alphas = tendon_alphas(params)
     k = params.tendon_stiffness_n_per_m
     r = params.pitch_radius_m
     return CCConstants(
@@ -251,7 +263,8 @@ def holding_tensions_uv(w: ArrayLike, params: ArmParams,
     ang = np.arctan2(g[..., 1], g[..., 0])
     beta = 2.0 * math.pi / n
     phase = math.atan2(sa[0], ca[0])
-    j = np.floor(np.mod(ang - phase, 2.0 * math.pi) / beta).astype(int) % n
+    turn = 1.0 if ca[0] * sa[1] - sa[0] * ca[1] > 0.0 else -1.0  # tendon 1 is at phase ± β
+    j = np.floor(np.mod(turn * (ang - phase), 2.0 * math.pi) / beta).astype(int) % n
     j2 = (j + 1) % n
     det = ca[j] * sa[j2] - sa[j] * ca[j2]
     t1 = (g[..., 0] * sa[j2] - g[..., 1] * ca[j2]) / det
@@ -260,6 +273,53 @@ def holding_tensions_uv(w: ArrayLike, params: ArmParams,
     np.put_along_axis(tau, j[..., None], np.maximum(t1, 0.0)[..., None], axis=-1)
     np.put_along_axis(tau, j2[..., None], np.maximum(t2, 0.0)[..., None], axis=-1)
     return tau + pretension_n
+
+
+def unloaded_configuration_uv(q_actuator_m: ArrayLike, params: ArmParams) -> tuple[float, float]:
+    """The configuration ``w = (u, v)`` (rad) the unloaded arm takes with its tendons held at
+    ``q_actuator_m`` (m): the root of ``k_b·w = r·Σ a_i·k·max(0, q_a,i − r·a_iᵀw)`` with
+    ``a_i = (cos α_i, sin α_i)`` (pull-only tendons, CC statics), by an exact active-set
+    solve (the system is linear on each set of taut tendons). This is the reference an
+    estimator compares the IMU with: what the servos *hold*, not what they were told, so a
+    lagging, stalled or saturated servo is not read as a force. Regular at θ = 0."""
+    cst = cc_constants(params)
+    q = [float(x) for x in np.asarray(q_actuator_m, dtype=float).ravel()]
+    if len(q) != cst.n_tendons:
+        raise InvalidSampleError(f"q_actuator_m must have {cst.n_tendons} entries, got "
+                                 f"{len(q)}")
+    r = cst.pitch_radius_m
+    k = cst.tendon_n_per_m
+    kb = cst.bending_nm_per_rad
+    ca = cst.cos_alpha
+    sa = cst.sin_alpha
+    n = cst.n_tendons
+    # start from the least-squares fit (every tendon taut)
+    u = 2.0 / (n * r) * sum(qi * c for qi, c in zip(q, ca, strict=True))
+    v = 2.0 / (n * r) * sum(qi * s_ for qi, s_ in zip(q, sa, strict=True))
+    taut = [True] * n
+    for _ in range(2 * n + 2):
+        a00 = a01 = a11 = b0 = b1 = 0.0
+        for i in range(n):
+            if taut[i]:
+                a00 += ca[i] * ca[i]
+                a01 += ca[i] * sa[i]
+                a11 += sa[i] * sa[i]
+                b0 += q[i] * ca[i]
+                b1 += q[i] * sa[i]
+        kr2 = k * r * r
+        m00 = kb + kr2 * a00
+        m01 = kr2 * a01
+        m11 = kb + kr2 * a11
+        det = m00 * m11 - m01 * m01
+        c0 = k * r * b0
+        c1 = k * r * b1
+        u = (m11 * c0 - m01 * c1) / det
+        v = (m00 * c1 - m01 * c0) / det
+        new = [q[i] - r * (ca[i] * u + sa[i] * v) > 0.0 for i in range(n)]
+        if new == taut:
+            break
+        taut = new
+    return u, v
 
 
 # -- the paper's estimator -----------------------------------------------------------------------

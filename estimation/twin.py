@@ -34,7 +34,12 @@ from numpy.typing import ArrayLike, NDArray
 from scipy.integrate import solve_bvp
 
 from arm import ArmParams
-from estimation.force import holding_tensions_uv, tendon_displacements_uv, tip_rotation_uv
+from estimation.force import (
+    holding_tensions_uv,
+    tendon_alphas,
+    tendon_displacements_uv,
+    tip_rotation_uv,
+)
 from estimation.force_errors import EstimationError, InvalidSampleError
 
 __all__ = ["RodSolution", "RodTwin", "RodTwin3D", "TwinSolveError", "rot_y", "rot_z"]
@@ -124,8 +129,7 @@ class RodTwin:
         fx, fz = float(F_plane[0]), float(F_plane[2])
         q_a = (self.actuator_commands(psi) if q_actuator_m is None
                else np.asarray(q_actuator_m, dtype=float))
-        n = p.n_tendons
-        alphas = np.array([p.tendon_phase_rad + i * p.tendon_spacing_rad for i in range(n)])
+        alphas = np.array(tendon_alphas(p))
         d = p.pitch_radius_m * np.cos(alphas - delta)
         k = p.tendon_stiffness_n_per_m
         EI = p.backbone_modulus_pa * p.backbone_inertia_m4
@@ -213,8 +217,7 @@ class RodTwin3D:
             raise InvalidSampleError(f"tip force must be a finite (3,) vector in N, got {F}")
         q_a = (self.actuator_commands(psi) if q_actuator_m is None
                else np.asarray(q_actuator_m, dtype=float))
-        n = p.n_tendons
-        alphas = np.array([p.tendon_phase_rad + i * p.tendon_spacing_rad for i in range(n)])
+        alphas = np.array(tendon_alphas(p))
         rx = p.pitch_radius_m * np.cos(alphas)
         ry = p.pitch_radius_m * np.sin(alphas)
         r2 = rx * rx + ry * ry
