@@ -63,6 +63,7 @@ from arm.tendon_mapping import CalibrationError, TendonMapping, load_calibration
 from estimation.calibration import FrameCalibration
 from estimation.contact import ContactDetector
 from estimation.estimators import ForceEstimate, ForceEstimator, ForceSample
+from estimation.force import unloaded_configuration_uv
 from estimation.force_errors import InvalidSampleError
 from estimation.frames import AttitudeBuffer, tip_and_base_in_ned
 from estimation.imu import ImuConfig as ImuSourceConfig
@@ -394,6 +395,8 @@ class PayloadService(PayloadHandlerBase):
         # bring-up before it, servos and link, can take a second on a loaded machine)
         self._imu_started_s: float | None = None
         self._tare_samples: deque[ForceSample] = deque(maxlen=cfg.estimator.tare_samples)
+        self._held_memo: tuple[tuple[float, ...], NDArray[np.float64],
+                               NDArray[np.float64]] | None = None
         self._tared = False
         self._tare_pending: ActionReporter | None = None
         self._motion_action: _MotionAction | None = None
@@ -699,6 +702,27 @@ class PayloadService(PayloadHandlerBase):
                         with contextlib.suppress(Exception):
                             f.flush()
 
+    def _held_reference(self, snap: ControllerSnapshot
+                        ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """The estimator's reference: the tendon displacements the servos *hold* (Present
+        Position) and the unloaded configuration they imply, not the commands: during a move
+        the servos lag the goal by up to 12°, which read as a deflection, and so as a force
+        (issue 12). The commands stand in only while no complete servo reading exists."""
+        q = snap.tendon_displacements_m
+        if q is None or not all(math.isfinite(x) for x in q):
+            return (np.asarray(snap.commanded_psi, dtype=float),
+                    np.asarray(snap.commanded_tendon_displacements_m, dtype=float))
+        key = tuple(q)
+        memo = self._held_memo
+        if memo is not None and memo[0] == key:
+            return memo[1], memo[2]
+        u, v = unloaded_configuration_uv(key, self.cfg.arm)
+        theta = math.hypot(u, v)
+        psi = np.array([theta, math.atan2(v, u) if theta > 0.0 else 0.0])
+        q_arr = np.asarray(key, dtype=float)
+        self._held_memo = (key, psi, q_arr)
+        return psi, q_arr
+
     def _process_sample(self, sample: Any) -> None:
         assert self.estimator is not None and self.controller is not None
         self.imu_samples += 1
@@ -724,12 +748,11 @@ class PayloadService(PayloadHandlerBase):
                 # Built directly (not ForceSample.make): every input here comes from our own
                 # rotations and the controller, already finite and of the right shapes; the
                 # validation costs as much as the paper estimator itself.
+                psi_ref, q_held = self._held_reference(snap)
                 fs = ForceSample(
                     t_s=float(sample.t_host_s), R_world_tip=tip.R_ned_tip,
-                    psi_ref=np.asarray(snap.commanded_psi, dtype=float),
-                    R_world_base=tip.R_ned_base,
-                    tensions_n=_finite_or_none(snap.tensions_n),
-                    q_actuator_m=np.asarray(snap.commanded_tendon_displacements_m, dtype=float))
+                    psi_ref=psi_ref, R_world_base=tip.R_ned_base,
+                    tensions_n=_finite_or_none(snap.tensions_n), q_actuator_m=q_held)
                 est = self.estimator.update(fs)
             except (InvalidSampleError, ValueError, FloatingPointError) as exc:
                 reason = f"estimator: {exc}"

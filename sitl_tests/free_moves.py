@@ -1,0 +1,92 @@
+"""Random free moves at the arm's top speed, flown through a running app (the e2e harness).
+
+Shared by ``sitl_tests/test_free_moves.py`` (asserts: no false contact, no force-limit
+failsafe, a small ARM_FMAG while the true force is 0) and ``benchmarks/bench_free_moves.py``
+(prints the figures as JSON). Each move is an ARM_SET_CONFIGURATION with a move time shorter
+than the servos can follow, so the controller stretches it to its top-speed minimum duration
+(``servos.speed_fraction`` of the XL430's no-load speed) and the servos lag the goal as much as
+they ever do.
+"""
+
+from __future__ import annotations
+
+import math
+import random
+from dataclasses import asdict, dataclass, field
+from typing import Any
+
+from pymavlink.dialects.v20 import ardupilotmega as mav
+
+from sitl_tests.harness import App
+
+ARM_SET_CONFIGURATION = 31010
+#: Free-move telemetry: the force at 50 Hz (DEBUG_VECT ARM_FORCE), the rest at 20 Hz.
+FREE_MOVE_CONFIG = """
+[mavlink]
+force_rate_hz = 50.0
+angles_rate_hz = 20.0
+state_rate_hz = 20.0
+
+[sim]
+bar = false
+"""
+
+
+@dataclass
+class FreeMoveFigures:
+    moves: int = 0
+    moves_done: int = 0
+    fmag_max_n: float = 0.0  # the largest |ARM_FORCE| (N) while the true force was 0
+    fmag_p99_n: float = 0.0
+    true_force_max_n: float = 0.0  # SIM_FTRU's largest value (N)
+    contacts: int = 0  # samples of ARM_CONT = 1
+    failsafes: list[str] = field(default_factory=list)
+    results: dict[str, int] = field(default_factory=dict)  # final COMMAND_ACK results
+
+    def as_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+
+def fly_free_moves(app: App, n_moves: int, *, seed: int = 12, theta_max_deg: float = 40.0,
+                   move_time_s: float = 0.05, settle_s: float = 0.3,
+                   move_timeout_s: float = 5.0) -> FreeMoveFigures:
+    """Fly ``n_moves`` random configurations (θ ≤ ``theta_max_deg``, any δ) at top speed."""
+    rng = random.Random(seed)
+    gcs = app.gcs
+    fig = FreeMoveFigures(moves=n_moves)
+    start = gcs.mark()
+    for _ in range(n_moves):
+        theta = rng.uniform(0.0, theta_max_deg)
+        delta = rng.uniform(-180.0, 180.0)
+        mark = gcs.mark()
+        gcs.command(ARM_SET_CONFIGURATION, theta, delta, move_time_s)
+        ack = gcs.wait(lambda m: m.get_type() == "COMMAND_ACK" and gcs.from_app(m)
+                       and m.command == ARM_SET_CONFIGURATION
+                       and m.result != mav.MAV_RESULT_IN_PROGRESS, move_timeout_s,
+                       "final COMMAND_ACK of ARM_SET_CONFIGURATION")
+        name = mav.enums["MAV_RESULT"][ack.result].name
+        fig.results[name] = fig.results.get(name, 0) + 1
+        if ack.result == mav.MAV_RESULT_ACCEPTED:
+            fig.moves_done += 1
+        gcs.pump(settle_s)
+        del mark
+    fmags: list[float] = []
+    for m in gcs.seen[start:]:
+        if not gcs.from_app(m):
+            continue
+        kind = m.get_type()
+        if kind == "DEBUG_VECT" and m.name == "ARM_FORCE":
+            fmags.append(math.sqrt(m.x * m.x + m.y * m.y + m.z * m.z))
+        elif kind == "NAMED_VALUE_FLOAT" and m.name == "ARM_FMAG":
+            fmags.append(float(m.value))
+        elif kind == "NAMED_VALUE_FLOAT" and m.name == "SIM_FTRU":
+            fig.true_force_max_n = max(fig.true_force_max_n, float(m.value))
+        elif kind == "NAMED_VALUE_FLOAT" and m.name == "ARM_CONT" and m.value > 0.5:
+            fig.contacts += 1
+        elif kind == "STATUSTEXT" and "Failsafe" in m.text:
+            fig.failsafes.append(m.text)
+    if fmags:
+        fmags.sort()
+        fig.fmag_max_n = fmags[-1]
+        fig.fmag_p99_n = fmags[min(len(fmags) - 1, int(0.99 * len(fmags)))]
+    return fig
