@@ -1,0 +1,34 @@
+"""End to end: random free moves at the arm's top speed raise no false contact (issue 12).
+
+The app runs against the mocked autopilot with emulated servos, IMU and arm plant, without the
+perch bar, so the true force (SIM_FTRU) is 0 throughout. Each move asks for less time than the
+servos need, so the controller flies it at its top speed and the servos lag the goal as much
+as they ever do. Before the estimators took the held tendon displacements as their reference
+(and numbered the tendons as the controller does), the first such move read 1–3.5 N and limped
+the arm. The figures (ARM_FMAG max, p99) are printed by ``benchmarks/bench_free_moves.py``;
+the bounds here are the contact threshold's, with margin, not a timing claim.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from sitl_tests.free_moves import FREE_MOVE_CONFIG, fly_free_moves
+from sitl_tests.harness import running_app
+
+N_MOVES = 24  # ≈ 25 s of flying
+
+
+def test_random_free_moves_at_top_speed_raise_no_contact_and_no_failsafe(
+        tmp_path: Path) -> None:
+    with running_app(tmp_path, FREE_MOVE_CONFIG) as app:
+        fig = fly_free_moves(app, N_MOVES, seed=2024)
+    assert fig.moves_done == N_MOVES, fig.results
+    assert fig.true_force_max_n == 0.0
+    assert fig.contacts == 0, fig.as_dict()
+    assert fig.failsafes == [], fig.failsafes
+    # Not yet the issue's ≤ 0.1 N: the estimate still shows 0.2–0.4 N peaks at top speed (the
+    # 50 Hz servo reading against the 100 Hz IMU; see docs/notes-estim.md, issue 12). Bound it
+    # where it stands so a regression shows, far under the 3 N force limit.
+    assert fig.fmag_p99_n <= 0.3, fig.as_dict()
+    assert fig.fmag_max_n <= 0.5, fig.as_dict()
