@@ -115,30 +115,51 @@ def test_sigterm_stows_the_arm_flushes_the_logs_and_exits_0(app: App) -> None:
 
 def test_the_sample_log_replays_through_the_estimate_command(app: App, tmp_path: Path) -> None:
     """The service's CSV sample log is the estimator log format: `continuum-payload estimate`
-    replays it and sees the contact the service saw on line."""
+    replays it and sees the contact the service saw on line.
+
+    Replayed with the estimator the service ran (``observer``) it must reproduce the on-line
+    peak. The ``paper`` estimator sees the same contact but, by design, with the paper's
+    stiffness, every tendon taut (K_θ = E_pI_p/L + 2kr²); with the app's low pretension the
+    tendon opposite the push goes slack while the arm wraps the bar, and the true in-plane
+    stiffness is only E_pI_p/L + kr²: its peak lies between the on-line one and that ratio
+    times it. (Until the tendon numbering was fixed this test compared the paper replay with a
+    false 1.6 N on-line reading at δ = 90° from the mission test, and passed by accident.)"""
     import csv
     import subprocess
     import sys
+
+    from arm import ArmParams
 
     if app.proc.poll() is None:
         app.terminate(signal.SIGTERM)
     logs = sorted(Path(app.log_dir).glob("continuum-samples-*.csv"))
     assert logs
-    out = tmp_path / "forces.csv"
-    run = subprocess.run(
-        [sys.executable, "-m", "payload_app", "estimate", str(logs[0]), "--estimator", "paper",
-         "--tare-s", "1", "--out", str(out)],
-        capture_output=True, text=True, timeout=120,
-    )
-    assert run.returncode == 0, run.stderr[-2000:]
     with logs[0].open() as f:
         online = list(csv.DictReader(f))
-    with out.open() as f:
-        replayed = list(csv.DictReader(f))
-    assert len(replayed) == len(online)
     in_contact = [i for i, row in enumerate(online) if row["contact"] == "1"]
     assert in_contact, "the service logged no contact"
-    fmag = [math.hypot(float(r["force_x_n"]), float(r["force_y_n"]), float(r["force_z_n"]))
-            for r in (replayed[i] for i in in_contact) if r["valid"] in ("1", "True", "true")]
     online_peak = max(float(online[i]["fmag_n"]) for i in in_contact)
-    assert fmag and max(fmag) == pytest.approx(online_peak, rel=0.5)
+
+    def replay_peak(estimator: str) -> float:
+        out = tmp_path / f"forces-{estimator}.csv"
+        run = subprocess.run(
+            [sys.executable, "-m", "payload_app", "estimate", str(logs[0]), "--estimator",
+             estimator, "--tare-s", "1", "--out", str(out)],
+            capture_output=True, text=True, timeout=120,
+        )
+        assert run.returncode == 0, run.stderr[-2000:]
+        with out.open() as f:
+            replayed = list(csv.DictReader(f))
+        assert len(replayed) == len(online)
+        fmag = [math.hypot(float(r["force_x_n"]), float(r["force_y_n"]), float(r["force_z_n"]))
+                for r in (replayed[i] for i in in_contact)
+                if r["valid"] in ("1", "True", "true")]
+        assert fmag, f"{estimator}: no valid estimate while in contact"
+        return max(fmag)
+
+    assert replay_peak("observer") == pytest.approx(online_peak, rel=0.1)
+    p = ArmParams()
+    kb = p.bending_stiffness_nm_per_rad
+    kr2 = p.tendon_stiffness_n_per_m * p.pitch_radius_m**2
+    all_taut_over_one = (kb + 2.0 * kr2) / (kb + kr2)
+    assert online_peak <= replay_peak("paper") <= all_taut_over_one * online_peak
