@@ -33,6 +33,12 @@ class ArmParams:
         n_tendons: tendons, equally spaced (β = 2π/n); tendon i (0-based) at angle i·β from x_b.
         tendon_length_m: free tendon length that stretches under tension (m); ``None`` = L.
         tendon_phase_rad: angle of tendon 0 from x_b (rad); 0 for the paper's single segment.
+        tip_mass_kg: mass carried at the tip (end disk, IMU, gripper) (kg). Its weight and
+            inertial load, m·(g − a) in the base frame, act on the tip like an external force;
+            the estimators remove it. Default 0 (no self-load: the paper's model, today's
+            behaviour); set it for a real arm (the prototype's end disk + BNO08x ≈ 0.01–0.04 kg).
+        backbone_mass_kg: mass spread evenly along the backbone (NiTi wire + spacer disks) (kg),
+            default 0 (the 1.5 mm × 222 mm NiTi wire alone is ≈ 2.5 g).
     """
 
     length_m: float = PAPER_LENGTH_M
@@ -45,6 +51,8 @@ class ArmParams:
     n_tendons: int = 4
     tendon_length_m: float | None = None
     tendon_phase_rad: float = 0.0
+    tip_mass_kg: float = 0.0
+    backbone_mass_kg: float = 0.0
 
     def __post_init__(self) -> None:
         positive = (
@@ -81,6 +89,11 @@ class ArmParams:
                     f"arm parameter tendon_length_m must be positive, got {self.tendon_length_m!r}"
                 )
         _check_real("tendon_phase_rad", self.tendon_phase_rad)
+        for name in ("tip_mass_kg", "backbone_mass_kg"):
+            value = getattr(self, name)
+            _check_real(name, value)
+            if not value >= 0.0:
+                raise InvalidParameterError(f"arm parameter {name} must be ≥ 0, got {value!r}")
 
     # Derived quantities -------------------------------------------------------------------
     @property
@@ -110,8 +123,9 @@ class ArmParams:
 
         Keys: ``length_m``, ``pitch_radius_m``, ``backbone_modulus_pa``, ``backbone_inertia_m4``,
         ``tendon_modulus_pa``, ``tendon_area_m2``, ``theta_max_deg``, ``n_tendons``,
-        ``tendon_length_m``, ``tendon_phase_deg``. Missing keys take the paper's values; an
-        unknown key or a bad value raises :class:`InvalidParameterError` naming ``where.key``.
+        ``tendon_length_m``, ``tendon_phase_deg``, ``tip_mass_kg``, ``backbone_mass_kg``.
+        Missing keys take the paper's values (masses 0); an unknown key or a bad value raises
+        :class:`InvalidParameterError` naming ``where.key``.
         """
         known = {f.name for f in fields(cls)} - {"theta_max_rad", "tendon_phase_rad"}
         known |= {"theta_max_deg", "tendon_phase_deg"}
@@ -153,6 +167,8 @@ class ArmParams:
             "theta_max_deg": self.theta_max_deg,
             "n_tendons": self.n_tendons,
             "tendon_phase_deg": math.degrees(self.tendon_phase_rad),
+            "tip_mass_kg": self.tip_mass_kg,
+            "backbone_mass_kg": self.backbone_mass_kg,
         }
         if self.tendon_length_m is not None:
             out["tendon_length_m"] = self.tendon_length_m

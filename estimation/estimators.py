@@ -44,6 +44,14 @@ from estimation.force import (
 )
 from estimation.force_errors import InvalidSampleError, UnknownEstimatorError
 from estimation.projection import uv_from_orientation_scalar
+from estimation.selfload import (
+    GRAVITY_M_S2,
+    has_self_load,
+    loaded_configuration_uv,
+    self_load_generalized_uv,
+    self_load_lateral_mass_kg,
+    specific_load_base,
+)
 
 __all__ = [
     "GRAVITY_M_S2",
@@ -56,7 +64,6 @@ __all__ = [
     "estimator_from_config",
 ]
 
-GRAVITY_M_S2 = 9.80665
 #: Direction of gravity in the NED world frame (z down).
 GRAVITY_WORLD_NED = np.array([0.0, 0.0, 1.0])
 _EYE3 = np.eye(3)
@@ -112,6 +119,10 @@ class ForceSample:
             the estimator rebuilds them from ``psi_ref`` with its configured pretension).
         direction_base: unit direction prior of the tip force in the base frame, or None.
         direction_world: the same in the world frame (e.g. gravity ``(0, 0, 1)`` NED).
+        accel_world_mps2: the base's linear acceleration in the world (NED) frame without
+            gravity (m/s²), or None when unknown or stale: then an arm with mass
+            (``tip_mass_kg``/``backbone_mass_kg``) is estimated with a = 0 and its covariance
+            grows by (m_t + m_b/3)²·``missing_accel_sigma_mps2``² per axis.
     """
 
     t_s: float
@@ -122,12 +133,14 @@ class ForceSample:
     q_actuator_m: NDArray[np.float64] | None = None
     direction_base: NDArray[np.float64] | None = None
     direction_world: NDArray[np.float64] | None = None
+    accel_world_mps2: NDArray[np.float64] | None = None
 
     @classmethod
     def make(cls, t_s: float, R_world_tip: ArrayLike, psi_ref: ArrayLike, *,
              R_world_base: ArrayLike | None = None, tensions_n: ArrayLike | None = None,
              q_actuator_m: ArrayLike | None = None, direction_base: ArrayLike | None = None,
-             direction_world: ArrayLike | None = None) -> ForceSample:
+             direction_world: ArrayLike | None = None,
+             accel_world_mps2: ArrayLike | None = None) -> ForceSample:
         """Validated construction (shapes, finiteness, rotations, unit directions)."""
         if not math.isfinite(float(t_s)):
             raise InvalidSampleError(f"t_s must be finite, got {t_s}")
@@ -153,6 +166,7 @@ class ForceSample:
                                                                      "direction_base"),
             direction_world=None if direction_world is None else _unit(direction_world,
                                                                        "direction_world"),
+            accel_world_mps2=_vec(accel_world_mps2, 3, "accel_world_mps2"),
         )
 
     @classmethod
@@ -237,6 +251,14 @@ class ForceEstimator(ABC):
             cannot observe (N).
         pretension_n: pretension the controller holds in every tendon (to rebuild actuator
             commands from ``psi_ref`` when a sample carries none).
+        missing_accel_sigma_mps2: the base acceleration assumed (1σ per axis, m/s²) when a
+            sample carries none, for an arm with mass (default 3: the flight envelope's
+            ±3 m/s²); it widens the covariance, it does not bias the estimate.
+
+    Self-load (:mod:`estimation.selfload`): with ``params.tip_mass_kg`` or
+    ``params.backbone_mass_kg`` > 0, every estimator removes the arm's own weight and inertial
+    load m·(g − a) in the base frame at the measured configuration, and the tare solves the
+    loaded equilibrium at the tare's attitude.
     """
 
     name: ClassVar[str] = ""
@@ -249,10 +271,11 @@ class ForceEstimator(ABC):
 
     def __init__(self, params: ArmParams, *, imu_sigma_deg: float = 0.1,
                  unseen_sigma_n: float = 2.0, pretension_n: float = 0.0,
-                 imu_bias_sigma_deg: float = 0.1) -> None:
+                 imu_bias_sigma_deg: float = 0.1, missing_accel_sigma_mps2: float = 3.0) -> None:
         for key, value in (("imu_sigma_deg", imu_sigma_deg), ("unseen_sigma_n", unseen_sigma_n),
                            ("imu_bias_sigma_deg", imu_bias_sigma_deg),
-                           ("pretension_n", pretension_n)):
+                           ("pretension_n", pretension_n),
+                           ("missing_accel_sigma_mps2", missing_accel_sigma_mps2)):
             if not (math.isfinite(value) and value >= 0.0):
                 raise InvalidSampleError(f"estimator option {key} must be finite and ≥ 0, "
                                          f"got {value}")
@@ -261,6 +284,8 @@ class ForceEstimator(ABC):
         self.imu_bias_sigma_rad = math.radians(imu_bias_sigma_deg)
         self.unseen_sigma_n = float(unseen_sigma_n)
         self.pretension_n = float(pretension_n)
+        self.missing_accel_sigma_mps2 = float(missing_accel_sigma_mps2)
+        self.self_load = has_self_load(params)
         self._R_bias_inv: NDArray[np.float64] | None = None  # Bᵀ, right-multiplied
         self._tension_offset_n: NDArray[np.float64] | None = None
         self._qa_key: tuple[float, float] | None = None
@@ -305,6 +330,20 @@ class ForceEstimator(ABC):
             return sample.tensions_n
         return sample.tensions_n - self._tension_offset_n
 
+    def specific_load(self, sample: ForceSample) -> tuple[float, float, float] | None:
+        """The self-load's specific force in the base frame (m/s²), None for a massless
+        arm."""
+        if not self.self_load:
+            return None
+        return specific_load_base(sample.R_world_base, sample.accel_world_mps2)
+
+    def self_load_covariance(self, sample: ForceSample) -> float:
+        """Variance (N², per axis) the unknown base acceleration adds (0 when known)."""
+        if not self.self_load or sample.accel_world_mps2 is not None:
+            return 0.0
+        m = self_load_lateral_mass_kg(self.params)
+        return (m * self.missing_accel_sigma_mps2) ** 2
+
     def actuator_commands(self, sample: ForceSample) -> NDArray[np.float64]:
         """Commanded tendon displacements (m): the sample's, or rebuilt from ``psi_ref``."""
         if sample.q_actuator_m is not None:
@@ -326,16 +365,22 @@ class ForceEstimator(ABC):
 
         Estimates the constant tip-side orientation bias ``B = R_trueᵀ·R_meas`` (mean rotation
         vector over the samples) and, when tensions are present, the Present-Load offsets.
-        Raises :class:`InvalidSampleError` if given no samples."""
+        For an arm with mass the true configuration is the loaded equilibrium under its own
+        weight at each sample's attitude (and acceleration), so the tare holds at any other
+        attitude. Raises :class:`InvalidSampleError` if given no samples."""
         rvs = []
         offs = []
         for s in samples:
-            R_true = tip_rotation_uv(_w_of_psi(s.psi_ref))
+            w_true = _w_of_psi(s.psi_ref)
+            f_b = self.specific_load(s)
+            if f_b is not None:
+                w_true = np.array(loaded_configuration_uv(self.actuator_commands(s),
+                                                          self.params, f_b))
+            R_true = tip_rotation_uv(w_true)
             R_meas = s.R_world_base.T @ s.R_world_tip
             rvs.append(_rotvec_of(R_true.T @ R_meas))
             if s.tensions_n is not None:
-                w_ref = _w_of_psi(s.psi_ref)
-                model = tendon_tensions_uv(w_ref, self.actuator_commands(s), self.params)
+                model = tendon_tensions_uv(w_true, self.actuator_commands(s), self.params)
                 offs.append(s.tensions_n - model)
         if not rvs:
             raise InvalidSampleError("tare needs at least one sample of the unloaded arm")
@@ -420,7 +465,17 @@ class PaperEstimator(ForceEstimator):
         Rl = self.corrected_R_base_tip(sample).tolist()
         th = float(sample.psi_ref[0])
         de = float(sample.psi_ref[1])
-        f = estimate_force_paper_scalar(Rl, th, de, self.params)
+        f_b = self.specific_load(sample)
+        if f_b is None:
+            f = estimate_force_paper_scalar(Rl, th, de, self.params)
+        else:
+            # self-load at the measured configuration, in ψ = (θ, δ) at the paper's ψ_ref
+            ub, vb = uv_from_orientation_scalar(Rl)
+            qu, qv = self_load_generalized_uv(ub, vb, f_b, self.params)
+            c, s_ = math.cos(de), math.sin(de)
+            f = estimate_force_paper_scalar(Rl, th, de, self.params,
+                                            self_theta=c * qu + s_ * qv,
+                                            self_delta=th * (c * qv - s_ * qu))
         recent = self._recent
         recent.append(f)
         m = len(recent)
@@ -437,7 +492,11 @@ class PaperEstimator(ForceEstimator):
         r23 = Rl[1][2]
         psi_bar = np.array([math.atan2(math.hypot(r13, r23), Rl[2][2]), math.atan2(r23, r13)])
         valid = math.isfinite(f[0] + f[1] + f[2])
-        return ForceEstimate(sample.t_s, F, self._covariance(th, de), valid, psi_bar,
+        cov = self._covariance(th, de)
+        extra = self.self_load_covariance(sample)
+        if extra > 0.0:
+            cov = cov + extra * _EYE3
+        return ForceEstimate(sample.t_s, F, cov, valid, psi_bar,
                              reason="" if valid else "non-finite estimate")
 
 
@@ -522,8 +581,10 @@ class DirectionalEstimator(ForceEstimator):
         self._recent.clear()
 
     def _magnitude(self, u: float, v: float, q_a: list[float],
-                   d: tuple[float, float, float]) -> tuple[float, float]:
-        """(f, |a|²): least-squares magnitude along d at configuration (u, v)."""
+                   d: tuple[float, float, float],
+                   f_b: tuple[float, float, float] | None = None) -> tuple[float, float]:
+        """(f, |a|²): least-squares magnitude along d at configuration (u, v), the self-load
+        (specific load ``f_b``) removed."""
         cst = cc_constants(self.params)
         r = cst.pitch_radius_m
         k = cst.tendon_n_per_m
@@ -535,6 +596,10 @@ class DirectionalEstimator(ForceEstimator):
                 sum_ts += k * slack * s
         g0 = cst.bending_nm_per_rad * u - r * sum_tc
         g1 = cst.bending_nm_per_rad * v - r * sum_ts
+        if f_b is not None:
+            qs0, qs1 = self_load_generalized_uv(u, v, f_b, self.params)
+            g0 -= qs0
+            g1 -= qs1
         j00, j01, j11, j20, j21 = jacobian_v_uv_scalar(u, v, cst.length_m)
         a0 = j00 * d[0] + j01 * d[1] + j20 * d[2]
         a1 = j01 * d[0] + j11 * d[1] + j21 * d[2]
@@ -553,7 +618,8 @@ class DirectionalEstimator(ForceEstimator):
         q_a = self.actuator_commands(sample).tolist()
         u, v = float(w[0]), float(w[1])
         dt = (float(d[0]), float(d[1]), float(d[2]))
-        f, aa = self._magnitude(u, v, q_a, dt)
+        f_b = self.specific_load(sample)
+        f, aa = self._magnitude(u, v, q_a, dt, f_b)
         cst = cc_constants(self.params)
         # |a| is a lever arm (m); below 1 % of L the direction is not seen.
         if not (aa > (0.01 * cst.length_m) ** 2 and math.isfinite(f)):
@@ -564,10 +630,10 @@ class DirectionalEstimator(ForceEstimator):
         f_mean = sum(self._recent) / len(self._recent)
         # Noise propagation: ∂f/∂w by central differences, IMU σ per axis.
         h = 1e-6
-        gu = (self._magnitude(u + h, v, q_a, dt)[0] - self._magnitude(u - h, v, q_a, dt)[0]) / (
-            2 * h)
-        gv = (self._magnitude(u, v + h, q_a, dt)[0] - self._magnitude(u, v - h, q_a, dt)[0]) / (
-            2 * h)
+        gu = (self._magnitude(u + h, v, q_a, dt, f_b)[0]
+              - self._magnitude(u - h, v, q_a, dt, f_b)[0]) / (2 * h)
+        gv = (self._magnitude(u, v + h, q_a, dt, f_b)[0]
+              - self._magnitude(u, v - h, q_a, dt, f_b)[0]) / (2 * h)
         var_f = (gu * gu + gv * gv) * (self.imu_sigma_rad**2 / len(self._recent)
                                       + self.imu_bias_sigma_rad**2)
         var_f += (self.model_rel_sigma * f_mean) ** 2
@@ -582,6 +648,7 @@ class DirectionalEstimator(ForceEstimator):
             frac_d = a_d * a_d / aa  # share of f coming through that component
             kt = self.torsion_rel_per_rad2 * th2 * frac_d
             var_f += (kt / (1.0 + kt) * f_mean) ** 2  # relative to the (inflated) estimate
+        var_f += self.self_load_covariance(sample)
         cov = var_f * np.outer(d, d)
         mass = f_mean / GRAVITY_M_S2 if gravity else None
         return ForceEstimate(sample.t_s, f_mean * d, cov, True, psi_bar, load_mass_kg=mass)

@@ -391,8 +391,11 @@ def estimate_force_paper(R_base_tip: ArrayLike, psi_ref: ArrayLike,
 
 
 def estimate_force_paper_scalar(R: ArrayLike, theta_ref: float, delta_ref: float,
-                                params: ArmParams) -> tuple[float, float, float]:
-    """Scalar fast path of :func:`estimate_force_paper` for one 3×3 ``R`` (no validation)."""
+                                params: ArmParams, *, self_theta: float = 0.0,
+                                self_delta: float = 0.0) -> tuple[float, float, float]:
+    """Scalar fast path of :func:`estimate_force_paper` for one 3×3 ``R`` (no validation).
+    ``self_theta``, ``self_delta``: generalised self-load (N·m/rad, in ψ) removed from
+    F* = K_ψ·Δψ before the pseudo-inverse (:mod:`estimation.selfload`)."""
     cst = cc_constants(params)
     row0 = R[0]  # type: ignore[index]
     row1 = R[1]  # type: ignore[index]
@@ -409,12 +412,13 @@ def estimate_force_paper_scalar(R: ArrayLike, theta_ref: float, delta_ref: float
     cd = math.cos(delta_ref)
     sd = math.sin(delta_ref)
     # F = J_vθ F*_θ/|J_vθ|² + J_vδ F*_δ/|J_vδ|² ; J_vθ = L[cd A, sd A, B], J_vδ = L C[−sd, cd, 0]
-    ct = cst.paper_k_theta * d_theta / (L * (A * A + B * B))
+    ct = (cst.paper_k_theta * d_theta - self_theta) / (L * (A * A + B * B))
     fx = cd * A * ct
     fy = sd * A * ct
     fz = B * ct
     if C * C > (_PINV_RATIO * _PINV_RATIO) * (A * A + B * B):
-        cdel = cst.paper_k_delta_per_theta2 * theta_ref * theta_ref * d_delta / (L * C)
+        cdel = (cst.paper_k_delta_per_theta2 * theta_ref * theta_ref * d_delta
+                - self_delta) / (L * C)
         fx -= sd * cdel
         fy += cd * cdel
     return fx, fy, fz

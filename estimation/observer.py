@@ -52,11 +52,13 @@ from estimation.estimators import (
 from estimation.force import cc_constants, jacobian_v_uv_scalar
 from estimation.force_errors import InvalidSampleError
 from estimation.projection import uv_from_orientation_scalar
+from estimation.selfload import self_load_generalized_uv
 
 __all__ = ["ObserverEstimator"]
 
 _EYE5 = np.eye(5)
 _DIAG5 = np.diag_indices(5)
+_DIAG3 = np.diag_indices(3)
 _ZERO5 = (0.0, 0.0, 0.0, 0.0, 0.0)
 
 
@@ -176,16 +178,29 @@ class ObserverEstimator(ForceEstimator):
         JvT_F1 = j01 * F0 + j11 * F1 + j21 * F2
         g0 = EI_L * u - r * sum_tc - JvT_F0
         g1 = EI_L * v - r * sum_ts - JvT_F1
+        f_b = self.specific_load(sample)
+        if f_b is not None:
+            # the arm's own mass (estimation.selfload): its generalised force is exact here;
+            # in the linearisation below the tip mass is exact and the backbone is lumped at
+            # the tip as m_b/4 (its ∂Q/∂w weight ∫σ³dσ), a few % of a term that is itself
+            # ≈ 5 % of the stiffness: it changes the filter's path, not its fixed point.
+            qs0, qs1 = self_load_generalized_uv(u, v, f_b, p)
+            g0 -= qs0
+            g1 -= qs1
+            md = p.tip_mass_kg + 0.25 * p.backbone_mass_kg
+            G0, G1, G2 = F0 + md * f_b[0], F1 + md * f_b[1], F2 + md * f_b[2]
+        else:
+            G0, G1, G2 = F0, F1, F2
         # ∂g/∂w: backbone + taut tendons − load geometric term (central differences of J_vᵀF).
         h = 1e-6
         jp = jacobian_v_uv_scalar(u + h, v, L)
         jm = jacobian_v_uv_scalar(u - h, v, L)
-        dgu0 = ((jp[0] - jm[0]) * F0 + (jp[1] - jm[1]) * F1 + (jp[3] - jm[3]) * F2) / (2 * h)
-        dgu1 = ((jp[1] - jm[1]) * F0 + (jp[2] - jm[2]) * F1 + (jp[4] - jm[4]) * F2) / (2 * h)
+        dgu0 = ((jp[0] - jm[0]) * G0 + (jp[1] - jm[1]) * G1 + (jp[3] - jm[3]) * G2) / (2 * h)
+        dgu1 = ((jp[1] - jm[1]) * G0 + (jp[2] - jm[2]) * G1 + (jp[4] - jm[4]) * G2) / (2 * h)
         jp = jacobian_v_uv_scalar(u, v + h, L)
         jm = jacobian_v_uv_scalar(u, v - h, L)
-        dgv0 = ((jp[0] - jm[0]) * F0 + (jp[1] - jm[1]) * F1 + (jp[3] - jm[3]) * F2) / (2 * h)
-        dgv1 = ((jp[1] - jm[1]) * F0 + (jp[2] - jm[2]) * F1 + (jp[4] - jm[4]) * F2) / (2 * h)
+        dgv0 = ((jp[0] - jm[0]) * G0 + (jp[1] - jm[1]) * G1 + (jp[3] - jm[3]) * G2) / (2 * h)
+        dgv1 = ((jp[1] - jm[1]) * G0 + (jp[2] - jm[2]) * G1 + (jp[4] - jm[4]) * G2) / (2 * h)
         kr2 = k * r * r
         Kuu = EI_L + kr2 * kcc - dgu0
         Kuv = kr2 * kcs - dgv0
@@ -331,6 +346,9 @@ class ObserverEstimator(ForceEstimator):
                     + bias2 * (G[i][0] * G[j][0] + G[i][1] * G[j][1]) for j in range(3)]
                    for i in range(3)]
             cov += np.array(add)
+        extra = self.self_load_covariance(sample)
+        if extra > 0.0:
+            cov[_DIAG3] += extra
         return ForceEstimate(sample.t_s, force, cov, True, psi_bar, load_mass_kg=mass)
 
     def _invalid(self, sample: ForceSample, why: str) -> ForceEstimate:
