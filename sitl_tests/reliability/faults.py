@@ -146,9 +146,10 @@ def _stall(seconds: float) -> None:
         sys.setswitchinterval(old)
 
 
-def run_fault_campaign(include_tcp: bool = True) -> list[FaultRecord]:
+def run_fault_campaign(include_tcp: bool = True, imu_stale_s: float = RigOptions.imu_stale_s
+                       ) -> list[FaultRecord]:
     records: list[FaultRecord] = []
-    with Rig(RigOptions(transport="udp")) as rig:
+    with Rig(RigOptions(transport="udp", imu_stale_s=imu_stale_s)) as rig:
         rig.wait_ready(8.0)
         imu = rig.imu_emulator
         assert imu is not None
@@ -169,7 +170,7 @@ def run_fault_campaign(include_tcp: bool = True) -> list[FaultRecord]:
         records.append(_stall_fault(rig))
         records.append(_wall_clock_jump(rig))
     if include_tcp:
-        with Rig(RigOptions(transport="tcp")) as rig:
+        with Rig(RigOptions(transport="tcp", imu_stale_s=imu_stale_s)) as rig:
             rig.wait_ready(8.0)
             records.append(_tcp_reset_once(rig))
             ap = rig.autopilot
@@ -301,9 +302,10 @@ class CorruptionRecord:
 
 
 def run_imu_corruption(fractions: tuple[float, ...] = (0.01, 0.05, 0.10),
-                       seconds: float = 3.0) -> list[CorruptionRecord]:
+                       seconds: float = 3.0, imu_stale_s: float = RigOptions.imu_stale_s
+                       ) -> list[CorruptionRecord]:
     out: list[CorruptionRecord] = []
-    with Rig(RigOptions(transport="udp")) as rig:
+    with Rig(RigOptions(transport="udp", imu_stale_s=imu_stale_s)) as rig:
         rig.wait_ready(8.0)
         imu = rig.imu_emulator
         assert imu is not None

@@ -59,10 +59,11 @@ def _max_gap(times: list[float], start: float, end: float) -> float:
 
 
 def run_load(duration_s: float = 10.0, rate_hz: float = 1000.0, param_list_hz: float = 10.0,
-             param_read_hz: float = 200.0, seed: int = 9) -> LoadResult:
+             param_read_hz: float = 200.0, seed: int = 9,
+             imu_stale_s: float = RigOptions.imu_stale_s) -> LoadResult:
     rng = random.Random(seed)
     res = LoadResult()
-    with Rig(RigOptions(transport="udp")) as rig:
+    with Rig(RigOptions(transport="udp", imu_stale_s=imu_stale_s)) as rig:
         if not rig.wait_ready(8.0):
             res.notes.append(f"rig not ready: {rig.failsafe.describe()}")
         ap = rig.autopilot

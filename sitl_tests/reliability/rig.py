@@ -264,6 +264,15 @@ class Event:
     text: str
 
 
+#: ``imu_stale_s`` for the campaigns' *tests*. The rig runs the emulators, the bridge, the
+#: controller, the supervisor and the test's own sender in one process and one GIL; on a busy
+#: 2-core machine (a CPU hog per core) the IMU emulator's thread can be starved past the
+#: product's 0.5 s, and imu_stale then rises in a test about something else (a wall-clock jump,
+#: a UDP silence's recovery). The real app is its own process; the e2e harness uses the same
+#: 1.5 s for the same reason. The benchmark keeps the product default.
+TEST_IMU_STALE_S = 1.5
+
+
 @dataclass
 class RigOptions:
     transport: str = "udp"

@@ -15,14 +15,14 @@ from arm.servo_bus import BusConfig, DynamixelBus
 from arm.servo_emulator import ServoEmulator
 from arm.tendon_mapping import TendonMapping
 from sitl_tests.reliability import faults
-from sitl_tests.reliability.rig import FaultRecord
+from sitl_tests.reliability.rig import TEST_IMU_STALE_S, FaultRecord
 
 STALL = "clock jump: process frozen 1.5 s (monotonic jumps)"
 
 
 @pytest.fixture(scope="module")
 def records() -> Iterator[dict[str, FaultRecord]]:
-    yield {r.name: r for r in faults.run_fault_campaign()}
+    yield {r.name: r for r in faults.run_fault_campaign(imu_stale_s=TEST_IMU_STALE_S)}
 
 
 FAULTS = [
@@ -96,7 +96,8 @@ def test_a_wall_clock_jump_changes_nothing(records: dict[str, FaultRecord]) -> N
 
 
 def test_imu_corruption_yields_no_bad_sample_and_no_failsafe() -> None:
-    for rec in faults.run_imu_corruption((0.01, 0.10), seconds=1.5):
+    for rec in faults.run_imu_corruption((0.01, 0.10), seconds=1.5,
+                                         imu_stale_s=TEST_IMU_STALE_S):
         assert rec.bytes_corrupted > 0
         assert rec.bad_samples == 0
         assert rec.samples_per_s > 5.0, rec  # frames between the corrupted ones still arrive

@@ -10,11 +10,12 @@ from collections.abc import Iterator
 import pytest
 
 from sitl_tests.reliability.load import LoadResult, run_load
+from sitl_tests.reliability.rig import TEST_IMU_STALE_S
 
 
 @pytest.fixture(scope="module")
 def load() -> Iterator[LoadResult]:
-    yield run_load(duration_s=4.0)
+    yield run_load(duration_s=4.0, imu_stale_s=TEST_IMU_STALE_S)
 
 
 def test_every_command_the_app_received_gets_its_ack(load: LoadResult) -> None:
