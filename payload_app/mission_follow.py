@@ -5,16 +5,22 @@ Autopilots reject our USER commands in missions and never forward DO items to a 
 ``k`` starts, the payload items between ``k`` and the next NAV item are due (ArduPilot runs
 those DO items as ``k`` starts), and ``k`` itself if it is one of ours (NAV_SCRIPT_TIME).
 
-Mapping (:func:`payload_command_for_item`), every result expressed as one of our commands
-31010–31014 (ARM_SET_CONFIGURATION, ARM_SET_TIP_POSITION, ARM_PERCH, ARM_TARE, ARM_MODE):
+What is read is what the autopilot *stored* (a download), so every field we use is designed for
+ArduPilot's storage widths (AP_Mission's packed items):
 
-- DO_SEND_SCRIPT_MESSAGE (217), ArduPilot: p1 = 31010..31014, p2..p4 = its p1..p3 → that
-  command.
-- NAV_SCRIPT_TIME (42702), ArduPilot: p1 = 31012, p2 timeout s, p3 contact threshold N,
-  p4 approach θ deg → perch start, released by itself at timeout − release time.
-- NAV_SCRIPT_TIME (42702), ArduPilot: p1 = 31010, p2 timeout s, p3 θ deg, p4 δ deg → set
-  configuration (the mission waits the timeout).
-- DO_GRIPPER (211), both: p2 = 1 grab / 0 release → perch start / release.
+- DO_SEND_SCRIPT_MESSAGE (217), ArduPilot: p1 (stored uint16) = one of our command ids
+  31010..31014, p2..p4 (stored float) = that command's p1..p3 → that command.
+- NAV_SCRIPT_TIME (42702), ArduPilot: ``command`` (stored **uint8**) = an action code, the low
+  byte of our command id (:data:`NAV_SCRIPT_TIME_ACTIONS`: 34 set configuration, 36 perch,
+  37 tare, 38 mode); ``timeout_s`` (uint8, ≤ 255 s); arg1/arg2 (float16) the action's
+  arguments. A full-width autopilot may also send the command id itself (31012): accepted, and
+  ArduPilot turns an uploaded 31012 into its low byte 36 anyway.
+
+  - 36 perch: timeout = perch time s, arg1 contact threshold N (0 = configured), arg2 approach
+    θ deg (0 = configured) → perch start, released by itself at timeout − release time.
+  - 34 set configuration: arg1 θ deg, arg2 δ deg (the mission waits the timeout).
+  - 37 tare; 38 mode: arg1 = 0 limp, 1 hold, 2 stow.
+- DO_GRIPPER (211), both: p2 (uint8) = 1 grab / 0 release → perch start / release.
 - DO_SET_ACTUATOR (187), PX4: p1 = θ/θ_max, p2 = δ/180° (NaN = unchanged) → set configuration.
 
 This module is pure: it takes items and MISSION_CURRENT values, returns commands.
@@ -26,23 +32,66 @@ import math
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
 
-CMD_ARM_SET_CONFIGURATION = 31010
-CMD_ARM_SET_TIP_POSITION = 31011
-CMD_ARM_PERCH = 31012
-CMD_ARM_TARE = 31013
-CMD_ARM_MODE = 31014
-OUR_COMMANDS = frozenset(range(31010, 31015))
+from pymavlink.dialects.v20 import ardupilotmega as _mav
+
+from mavlink_bridge.commands import (
+    CMD_ARM_MODE,
+    CMD_ARM_PERCH,
+    CMD_ARM_SET_CONFIGURATION,
+    CMD_ARM_SET_TIP_POSITION,
+    CMD_ARM_TARE,
+)
+
+__all__ = [
+    "CMD_ARM_MODE", "CMD_ARM_PERCH", "CMD_ARM_SET_CONFIGURATION", "CMD_ARM_SET_TIP_POSITION",
+    "CMD_ARM_TARE", "NAV_SCRIPT_TIME_ACTIONS", "NAV_SCRIPT_TIME_MAX_TIMEOUT_S", "OUR_COMMANDS",
+    "MissionEntry", "MissionFollower", "PayloadCommand", "due_commands", "is_nav_command",
+    "nav_script_time_code", "payload_command_for_item",
+]
+
+OUR_COMMANDS = frozenset({CMD_ARM_SET_CONFIGURATION, CMD_ARM_SET_TIP_POSITION, CMD_ARM_PERCH,
+                          CMD_ARM_TARE, CMD_ARM_MODE})
 
 MAV_CMD_NAV_LAST = 95
-MAV_CMD_NAV_SCRIPT_TIME = 42702
-MAV_CMD_NAV_ATTITUDE_TIME = 42703
-MAV_CMD_DO_SET_ACTUATOR = 187
-MAV_CMD_DO_GRIPPER = 211
-MAV_CMD_DO_SEND_SCRIPT_MESSAGE = 217
+MAV_CMD_NAV_SCRIPT_TIME = _mav.MAV_CMD_NAV_SCRIPT_TIME
+MAV_CMD_NAV_ATTITUDE_TIME = _mav.MAV_CMD_NAV_ATTITUDE_TIME
+MAV_CMD_DO_SET_ACTUATOR = _mav.MAV_CMD_DO_SET_ACTUATOR
+MAV_CMD_DO_GRIPPER = _mav.MAV_CMD_DO_GRIPPER
+MAV_CMD_DO_SEND_SCRIPT_MESSAGE = _mav.MAV_CMD_DO_SEND_SCRIPT_MESSAGE
 
 MISSION_STATE_ACTIVE = 3
 
 PERCH_ABORT, PERCH_START, PERCH_RELEASE = 0.0, 1.0, 2.0
+
+#: ArduPilot stores NAV_SCRIPT_TIME's timeout as uint8: a longer one wraps (300 s → 44 s).
+NAV_SCRIPT_TIME_MAX_TIMEOUT_S = 255
+
+
+def nav_script_time_code(command: int) -> int:
+    """The NAV_SCRIPT_TIME action code of one of our commands: its low byte (ArduPilot stores
+    the field as uint8, so an uploaded 31012 comes back as 36 = 31012 & 0xFF)."""
+    return command & 0xFF
+
+
+#: NAV_SCRIPT_TIME ``command`` (uint8) → our command it stands for.
+NAV_SCRIPT_TIME_ACTIONS: dict[int, int] = {
+    nav_script_time_code(c): c
+    for c in (CMD_ARM_SET_CONFIGURATION, CMD_ARM_PERCH, CMD_ARM_TARE, CMD_ARM_MODE)
+}
+assert len(NAV_SCRIPT_TIME_ACTIONS) == 4 and max(NAV_SCRIPT_TIME_ACTIONS) < 256
+
+
+def _script_time_action(p1: float) -> int | None:
+    """Our command for a NAV_SCRIPT_TIME ``command`` field: the action code as stored by
+    ArduPilot, or (an autopilot that keeps the full width) the command id itself."""
+    if not math.isfinite(p1) or p1 != int(p1):
+        return None
+    code = int(p1)
+    if code in NAV_SCRIPT_TIME_ACTIONS:
+        return NAV_SCRIPT_TIME_ACTIONS[code]
+    if code in NAV_SCRIPT_TIME_ACTIONS.values():
+        return code
+    return None
 
 
 def is_nav_command(command: int) -> bool:
@@ -101,15 +150,22 @@ def payload_command_for_item(
             and item.param1 == int(item.param1):
         return PayloadCommand(int(item.param1), (item.param2, item.param3, item.param4, NAN),
                               src, item.seq)
-    if c == MAV_CMD_NAV_SCRIPT_TIME and item.param1 == CMD_ARM_PERCH:
-        hold = max(0.1, item.param2 - release_time_s) if item.param2 > 0 else None
-        thr = item.param3 if item.param3 > 0 else NAN
-        theta = item.param4 if item.param4 > 0 else NAN
-        return PayloadCommand(CMD_ARM_PERCH, (PERCH_START, thr, theta, NAN), src, item.seq,
-                              hold_s=hold)
-    if c == MAV_CMD_NAV_SCRIPT_TIME and item.param1 == CMD_ARM_SET_CONFIGURATION:
-        return PayloadCommand(CMD_ARM_SET_CONFIGURATION, (item.param3, item.param4, NAN, NAN),
-                              src, item.seq)
+    if c == MAV_CMD_NAV_SCRIPT_TIME:
+        action = _script_time_action(item.param1)
+        if action == CMD_ARM_PERCH:
+            hold = max(0.1, item.param2 - release_time_s) if item.param2 > 0 else None
+            thr = item.param3 if item.param3 > 0 else NAN
+            theta = item.param4 if item.param4 > 0 else NAN
+            return PayloadCommand(CMD_ARM_PERCH, (PERCH_START, thr, theta, NAN), src, item.seq,
+                                  hold_s=hold)
+        if action == CMD_ARM_SET_CONFIGURATION:
+            return PayloadCommand(CMD_ARM_SET_CONFIGURATION,
+                                  (item.param3, item.param4, NAN, NAN), src, item.seq)
+        if action == CMD_ARM_TARE:
+            return PayloadCommand(CMD_ARM_TARE, (NAN, NAN, NAN, NAN), src, item.seq)
+        if action == CMD_ARM_MODE:
+            return PayloadCommand(CMD_ARM_MODE, (item.param3, NAN, NAN, NAN), src, item.seq)
+        return None
     if c == MAV_CMD_DO_GRIPPER:
         action = PERCH_START if item.param2 >= 0.5 else PERCH_RELEASE
         return PayloadCommand(CMD_ARM_PERCH, (action, NAN, NAN, NAN), src, item.seq)

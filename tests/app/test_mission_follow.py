@@ -7,13 +7,16 @@ import math
 import pytest
 
 from payload_app.mission_follow import (
+    CMD_ARM_MODE,
     CMD_ARM_PERCH,
     CMD_ARM_SET_CONFIGURATION,
     CMD_ARM_TARE,
+    NAV_SCRIPT_TIME_ACTIONS,
     MissionEntry,
     MissionFollower,
     PayloadCommand,
     due_commands,
+    nav_script_time_code,
     payload_command_for_item,
 )
 
@@ -42,10 +45,46 @@ def test_send_script_message_for_someone_else_is_ignored() -> None:
 
 
 def test_nav_script_time_perches_and_releases_before_the_timeout_ends() -> None:
-    c = cmd_for(item(2, SCRIPT_TIME, 31012, 20.0, 0.4, 50.0))
+    c = cmd_for(item(2, SCRIPT_TIME, 36, 20.0, 0.4, 50.0))  # 36: ARM_PERCH's low byte
     assert c is not None and c.command == CMD_ARM_PERCH
     assert c.params[:3] == (1.0, 0.4, 50.0)
     assert c.hold_s == pytest.approx(16.0)
+
+
+def test_nav_script_time_action_codes_are_the_low_bytes_of_our_command_ids() -> None:
+    # ArduPilot stores NAV_SCRIPT_TIME's command as uint8: the code must be < 256, and a
+    # GCS that still sends the full id (31012) gets the same action after ArduPilot's storage
+    assert NAV_SCRIPT_TIME_ACTIONS == {c & 0xFF: c for c in (CMD_ARM_SET_CONFIGURATION,
+                                                             CMD_ARM_PERCH, CMD_ARM_TARE,
+                                                             CMD_ARM_MODE)}
+    assert all(code < 256 for code in NAV_SCRIPT_TIME_ACTIONS)
+    assert nav_script_time_code(CMD_ARM_PERCH) == 36
+    assert nav_script_time_code(CMD_ARM_SET_CONFIGURATION) == 34
+
+
+def test_nav_script_time_set_configuration_tare_and_mode() -> None:
+    c = cmd_for(item(2, SCRIPT_TIME, 34, 10.0, 30.0, 45.0))
+    assert c is not None and c.command == CMD_ARM_SET_CONFIGURATION
+    assert c.params[:2] == (30.0, 45.0) and math.isnan(c.params[2])
+    c = cmd_for(item(2, SCRIPT_TIME, 37, 5.0))
+    assert c is not None and c.command == CMD_ARM_TARE
+    c = cmd_for(item(2, SCRIPT_TIME, 38, 5.0, 2.0))
+    assert c is not None and c.command == CMD_ARM_MODE and c.params[0] == 2.0
+
+
+def test_nav_script_time_keeps_accepting_full_width_command_ids() -> None:
+    # an autopilot that stores the full width (e.g. MAVSDK's mission server) returns 31012
+    full, low = cmd_for(item(2, SCRIPT_TIME, 31012, 20.0, 0.4)), cmd_for(
+        item(2, SCRIPT_TIME, 36, 20.0, 0.4))
+    assert full is not None and low is not None and full.same_action(low)
+    assert cmd_for(item(2, SCRIPT_TIME, 31010, 5.0, 30.0, 0.0)).command == \
+        CMD_ARM_SET_CONFIGURATION
+
+
+@pytest.mark.parametrize("code", [0, 1, 35, 39, 255, 31011, 31015, 36.5, math.nan])
+def test_other_nav_script_time_codes_are_not_ours(code: float) -> None:
+    # 35 (ARM_SET_TIP_POSITION) needs three coordinates: DO_SEND_SCRIPT_MESSAGE only
+    assert cmd_for(item(2, SCRIPT_TIME, code, 10.0, 1.0, 1.0)) is None
 
 
 def test_gripper_grab_and_release_map_to_perch_start_and_release() -> None:
@@ -71,7 +110,7 @@ MISSION = [
     item(3, SET_SERVO, 9, 1500),
     item(4, GRIPPER, 1, 1),
     item(5, WP),
-    item(6, SCRIPT_TIME, 31012, 10.0, 0.3),
+    item(6, SCRIPT_TIME, 36, 10.0, 0.3),
     item(7, GRIPPER, 1, 0),
     item(8, WP),
 ]
