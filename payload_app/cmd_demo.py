@@ -54,7 +54,7 @@ PERCH_ITEM_TIMEOUT_S = 16.0
 def perch_mission(contact_threshold_n: float) -> list[Any]:
     """Take off, fly to the bar, perch there (NAV_SCRIPT_TIME action 36), leave, land."""
     from payload_app.mission_follow import CMD_ARM_PERCH, nav_script_time_code
-    from payload_app.mock_autopilot import MissionItem
+    from payload_app.mission_plans import MissionItem
 
     return [
         MissionItem(command=MAV_CMD_NAV_TAKEOFF, z=5.0),

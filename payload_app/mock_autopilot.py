@@ -37,7 +37,9 @@ from typing import Any
 
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
+from payload_app.ardupilot_storage import store
 from payload_app.mission_follow import is_nav_command as _is_nav
+from payload_app.mission_plans import MissionItem
 from payload_app.sim_links import PacketLink, TcpListenLink, open_link
 from payload_app.vehicle_motion import HoverMotion
 
@@ -45,8 +47,8 @@ COPTER_MODE_AUTO = 3
 COPTER_MODE_GUIDED = 4
 COPTER_MODE_LOITER = 5
 
-# Commands ArduPilot refuses in a mission upload.
-REJECTED_MISSION_COMMANDS = frozenset(range(31000, 31015))
+__all__ = ["MissionItem", "MockAutopilot", "Received", "home_item", "is_nav_command",
+           "item_name", "wait_until"]
 
 STREAMABLE = {
     mav.MAVLINK_MSG_ID_ATTITUDE_QUATERNION,
@@ -88,31 +90,6 @@ def is_nav_command(command: int) -> bool:
 
 def item_name(command: int) -> str:
     return _ITEM_NAMES.get(command, f"Cmd{command}")
-
-
-@dataclass(frozen=True, slots=True)
-class MissionItem:
-    """A mission item as MISSION_ITEM_INT carries it (x, y lat/lon ·1e7 for global frames)."""
-
-    command: int
-    param1: float = 0.0
-    param2: float = 0.0
-    param3: float = 0.0
-    param4: float = 0.0
-    x: int = 0
-    y: int = 0
-    z: float = 0.0
-    frame: int = mav.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT
-    autocontinue: int = 1
-
-    @classmethod
-    def from_message(cls, m: Any) -> MissionItem:
-        x, y = m.x, m.y
-        if m.get_type() == "MISSION_ITEM":  # float lat/lon
-            x, y = round(m.x * 1e7), round(m.y * 1e7)
-        return cls(command=m.command, param1=m.param1, param2=m.param2, param3=m.param3,
-                   param4=m.param4, x=int(x), y=int(y), z=float(m.z), frame=m.frame,
-                   autocontinue=m.autocontinue)
 
 
 def home_item() -> MissionItem:
@@ -198,6 +175,7 @@ class MockAutopilot:
         self._mission_running = False
         self._mission_complete = False
         self._current = 0
+        self._set_current_pending = False
         self._nav_end_s = 0.0
         self._timeline: list[tuple[float, Callable[[MockAutopilot], None]]] = []
         self.received: deque[Received] = deque(maxlen=record)
@@ -284,16 +262,26 @@ class MockAutopilot:
             self.motion = motion
 
     def load_mission(self, items: Iterable[MissionItem]) -> None:
-        """Replace the mission directly (as if a GCS uploaded it); item 0 = home is added."""
+        """Replace the mission directly (as if a GCS uploaded it: each item goes through
+        ArduPilot's storage, :func:`~payload_app.ardupilot_storage.store`); item 0 = home is
+        added. An item ArduPilot would refuse raises ValueError."""
+        stored: list[MissionItem] = []
+        for i, it in enumerate(items, start=1):
+            st = store(it)
+            if isinstance(st, int):
+                raise ValueError(f"mission item {i} (command {it.command}) refused by "
+                                 f"ArduPilot's storage: MAV_MISSION_RESULT {st}")
+            stored.append(st)
         with self._lock:
-            self.mission = [home_item(), *items]
+            self.mission = [home_item(), *stored]
             self._mission_running = False
             self._mission_complete = False
             self._current = 0
 
     def start_mission(self) -> None:
-        """Switch to AUTO and start the mission at item 1."""
+        """Arm, switch to AUTO and start the mission at item 1."""
         with self._lock:
+            self._armed = True
             self._start_mission_locked()
 
     def statustext(self, text: str, severity: int = mav.MAV_SEVERITY_INFO) -> None:
@@ -439,6 +427,13 @@ class MockAutopilot:
             return mav.MAVLink_attitude_quaternion_message(
                 boot_ms, w, x, yq, z, *(float(v) for v in s.rates_body_rad_s), [0.0] * 4)
         if msgid == mav.MAVLINK_MSG_ID_MISSION_CURRENT:
+            if self._set_current_pending and not self._mission_running:
+                self._set_current_pending = False
+            elif not self._mission_running and 0 < self._current < len(self.mission) and \
+                    not is_nav_command(self.mission[self._current].command):
+                self._current = next((i for i in range(self._current, len(self.mission))
+                                      if is_nav_command(self.mission[i].command)),
+                                     self._current)
             state = (mav.MISSION_STATE_COMPLETE if self._mission_complete else
                      mav.MISSION_STATE_ACTIVE if self._mission_running else
                      mav.MISSION_STATE_NO_MISSION if len(self.mission) <= 1 else
@@ -572,6 +567,9 @@ class MockAutopilot:
                 self._send_link(link, mav.MAVLink_mission_ack_message(
                     src[0], src[1], mav.MAV_MISSION_ACCEPTED, 0))
                 return
+            # ArduPilot truncates its mission to the new count at once and then writes the
+            # items as they arrive: a refused item leaves the old one at that seq
+            del self.mission[max(1, m.count):]
             self._upload = _Upload(link.name, src, m.count, [], 0, time.monotonic())
             self._request_next(link)
         elif mtype in ("MISSION_ITEM_INT", "MISSION_ITEM"):
@@ -581,8 +579,15 @@ class MockAutopilot:
             self._send_link(link, mav.MAVLink_mission_ack_message(
                 src[0], src[1], mav.MAV_MISSION_ACCEPTED, 0))
         elif mtype == "MISSION_SET_CURRENT":
-            if 0 < m.seq < len(self.mission):
-                self._begin_item(m.seq, self.now())
+            if not 0 < m.seq < len(self.mission):
+                return
+            if self._mission_running:
+                self._jump_to(m.seq, self.now())
+            else:
+                # ArduPilot only moves where the mission will start: it stays NOT_STARTED
+                # (MISSION_CURRENT shows the item, a DO item then the NAV item after it)
+                self._current = m.seq
+                self._set_current_pending = True
         elif mtype == "SET_MODE":
             self._set_mode(int(m.custom_mode))
 
@@ -619,15 +624,19 @@ class MockAutopilot:
             self._ack(link, src, cmd, ok)
             self._set_mode(int(m.param2))
         elif cmd == mav.MAV_CMD_COMPONENT_ARM_DISARM:
-            self._armed = m.param1 >= 0.5
+            was_armed, self._armed = self._armed, m.param1 >= 0.5
             self._ack(link, src, cmd, ok)
+            if self._armed and not was_armed and self._mode == COPTER_MODE_AUTO \
+                    and len(self.mission) > 1:  # armed in AUTO (AUTO_OPTIONS 7): it starts
+                self._start_mission_locked()
         else:
             self._ack(link, src, cmd, mav.MAV_RESULT_UNSUPPORTED)
 
     def _set_mode(self, mode: int) -> None:
         previous = self._mode
         self._mode = mode
-        if mode == COPTER_MODE_AUTO and previous != COPTER_MODE_AUTO and len(self.mission) > 1:
+        if mode == COPTER_MODE_AUTO and previous != COPTER_MODE_AUTO and len(self.mission) > 1 \
+                and self._armed:  # disarmed, ArduCopter's mission stays NOT_STARTED in AUTO
             self._start_mission_locked()
         elif mode != COPTER_MODE_AUTO:
             self._mission_running = False
@@ -644,7 +653,9 @@ class MockAutopilot:
         cls = mav.MAVLink_mission_item_message if legacy else mav.MAVLink_mission_item_int_message
         x: float = it.x / 1e7 if legacy else it.x
         y: float = it.y / 1e7 if legacy else it.y
-        return cls(dst[0], dst[1], seq, it.frame, it.command, int(seq == self._current),
+        # ArduPilot marks no item "current" in a download (seen disarmed, NOT_STARTED)
+        current = int(seq == self._current and self._mission_running)
+        return cls(dst[0], dst[1], seq, it.frame, it.command, current,
                    it.autocontinue, it.param1, it.param2, it.param3, it.param4, x, y, it.z,
                    mav.MAV_MISSION_TYPE_MISSION)
 
@@ -663,26 +674,28 @@ class MockAutopilot:
             return
         if m.seq != up.next_seq:
             return  # a duplicate; the timer re-requests the one we need
-        if m.command in REJECTED_MISSION_COMMANDS:
+        stored = store(MissionItem.from_message(m))
+        if isinstance(stored, int):  # refused, as ArduPilot refuses it (e.g. USER commands)
             self._upload = None
-            self._send_link(link, mav.MAVLink_mission_ack_message(
-                src[0], src[1], mav.MAV_MISSION_UNSUPPORTED, 0))
-            self._send_statustext(f"Mission upload: command {m.command} not supported",
-                                  mav.MAV_SEVERITY_WARNING)
+            self._send_link(link, mav.MAVLink_mission_ack_message(src[0], src[1], stored, 0))
             return
-        up.items.append(MissionItem.from_message(m))
+        if m.seq > 0:  # item 0 is home: ArduPilot keeps its own
+            if m.seq < len(self.mission):
+                self.mission[m.seq] = stored
+            else:
+                self.mission.append(stored)
         up.next_seq += 1
         up.retries = 0
         if up.next_seq < up.count:
             self._request_next(link)
             return
         self._upload = None
-        self.mission = [home_item(), *up.items[1:]]
         self._mission_running = False
         self._mission_complete = False
         self._current = 0
         self._send_link(link, mav.MAVLink_mission_ack_message(
             src[0], src[1], mav.MAV_MISSION_ACCEPTED, 0))
+        self._send_statustext("Flight plan received")
 
     def _upload_tick(self, _t: float) -> None:
         up = self._upload
@@ -720,6 +733,20 @@ class MockAutopilot:
         if it.command == mav.MAV_CMD_NAV_WAYPOINT:
             return self.nav_leg_s + max(0.0, it.param1)
         return self.nav_leg_s
+
+    def _jump_to(self, seq: int, t: float) -> None:
+        """A running mission set to ``seq``: a DO item runs with the DO items after it, then
+        the next NAV item starts."""
+        if is_nav_command(self.mission[seq].command):
+            self._begin_item(seq, t)
+            return
+        nxt = next((i for i in range(seq, len(self.mission))
+                    if is_nav_command(self.mission[i].command)), None)
+        self._run_do_items(seq, until=nxt)
+        if nxt is None:
+            self._finish_mission()
+        else:
+            self._begin_item(nxt, t)
 
     def _begin_item(self, seq: int, t: float) -> None:
         self._mission_running = True

@@ -171,7 +171,21 @@ def test_uploading_a_user_command_is_rejected_unsupported(ap: MockAutopilot) -> 
     ack = upload(g, [MissionItem(command=mav.MAV_CMD_NAV_TAKEOFF, z=5),
                      MissionItem(command=31012, param1=1)])
     assert ack.type == mav.MAV_MISSION_UNSUPPORTED
-    assert len(ap.mission) == 1
+    # as ArduPilot: the items written before the refused one stay (checked against SITL in
+    # sitl_tests/test_mission_storage_sitl.py)
+    assert [i.command for i in ap.mission[1:]] == [mav.MAV_CMD_NAV_TAKEOFF]
+
+
+def test_an_uploaded_mission_comes_back_as_ardupilot_stores_it(ap: MockAutopilot) -> None:
+    g = gcs(ap)
+    items = [MissionItem(command=mav.MAV_CMD_NAV_SCRIPT_TIME, param1=31012, param2=300,
+                         param3=0.3, param4=30.07),
+             MissionItem(command=mav.MAV_CMD_DO_GRIPPER, param1=1, param2=1, param3=5)]
+    assert upload(g, items).type == mav.MAV_MISSION_ACCEPTED
+    got = download(companion(ap))
+    assert (got[1].param1, got[1].param2) == (36.0, 44.0)  # uint8 command and timeout
+    assert (got[1].param3, got[1].param4) == (0.300048828125, 30.0625)  # float16
+    assert (got[2].param3, got[2].frame) == (0.0, mav.MAV_FRAME_GLOBAL)
 
 
 def test_an_uploaded_mission_downloads_identically_to_the_companion(ap: MockAutopilot) -> None:

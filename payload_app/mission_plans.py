@@ -1,0 +1,220 @@
+"""Mission plan files users load into their GCS, and what the payload makes of them.
+
+Two formats, both as the ground stations write them:
+
+- QGroundControl ``.plan`` (JSON; ``mission.items`` of ``SimpleItem``; ``params`` are p1..p7
+  with ``null`` for NaN; the home position is ``plannedHomePosition``, not an item);
+- Mission Planner ``.waypoints`` (``QGC WPL 110``: one tab-separated line per item, ``seq
+  current frame command p1 p2 p3 p4 lat lon alt autocontinue``; line 0 is home).
+
+:func:`load_plan` returns the items as a GCS uploads them (MISSION_ITEM_INT: lat/lon · 1e7 in
+x/y for global frames; seq 0 = home), :func:`payload_actions` the payload commands the app
+reads from them (:mod:`payload_app.mission_follow`'s mapping), and :func:`check_plan` what would
+not survive ArduPilot's storage (:mod:`payload_app.ardupilot_storage`) or changes meaning there.
+The example plans shipped in ``configs/missions/`` are loaded by the tests and by the demo.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from pymavlink.dialects.v20 import ardupilotmega as mav
+
+from payload_app.mission_follow import (
+    NAV_SCRIPT_TIME_MAX_TIMEOUT_S,
+    MissionEntry,
+    PayloadCommand,
+    payload_command_for_item,
+)
+
+__all__ = ["MissionItem", "PlanError", "check_plan", "load_plan", "parse_qgc_plan",
+           "parse_waypoints", "payload_actions"]
+
+#: Frames whose x/y are latitude/longitude (sent · 1e7 in MISSION_ITEM_INT).
+GLOBAL_FRAMES = frozenset({
+    mav.MAV_FRAME_GLOBAL, mav.MAV_FRAME_GLOBAL_RELATIVE_ALT, mav.MAV_FRAME_GLOBAL_TERRAIN_ALT,
+    mav.MAV_FRAME_GLOBAL_INT, mav.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
+    mav.MAV_FRAME_GLOBAL_TERRAIN_ALT_INT,
+})
+
+
+class PlanError(ValueError):
+    """A plan file that cannot be read (the message names the file and the item)."""
+
+
+@dataclass(frozen=True, slots=True)
+class MissionItem:
+    """A mission item as MISSION_ITEM_INT carries it (x, y lat/lon ·1e7 for global frames)."""
+
+    command: int
+    param1: float = 0.0
+    param2: float = 0.0
+    param3: float = 0.0
+    param4: float = 0.0
+    x: int = 0
+    y: int = 0
+    z: float = 0.0
+    frame: int = mav.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT
+    autocontinue: int = 1
+
+    @classmethod
+    def from_message(cls, m: Any) -> MissionItem:
+        x, y = m.x, m.y
+        if m.get_type() == "MISSION_ITEM" and m.frame in GLOBAL_FRAMES:  # float lat/lon
+            x, y = round(m.x * 1e7), round(m.y * 1e7)
+        return cls(command=m.command, param1=m.param1, param2=m.param2, param3=m.param3,
+                   param4=m.param4, x=int(x), y=int(y), z=float(m.z), frame=m.frame,
+                   autocontinue=m.autocontinue)
+
+    @classmethod
+    def from_plan_fields(cls, frame: int, command: int, params: Sequence[float],
+                         autocontinue: int = 1) -> MissionItem:
+        """From p1..p7 as plan files hold them (p5/p6 lat/lon in degrees for global frames)."""
+        p = [math.nan if v is None else float(v) for v in params]
+        scale = 1e7 if frame in GLOBAL_FRAMES else 1.0
+        x, y = (0 if not math.isfinite(v) else round(v * scale) for v in (p[4], p[5]))
+        z = p[6] if math.isfinite(p[6]) else 0.0
+        return cls(command=command, param1=p[0], param2=p[1], param3=p[2], param4=p[3],
+                   x=x, y=y, z=z, frame=frame, autocontinue=autocontinue)
+
+
+def _num(v: Any, where: str) -> float:
+    if v is None:
+        return math.nan
+    if isinstance(v, bool) or not isinstance(v, int | float):
+        raise PlanError(f"{where}: {v!r} is not a number")
+    return float(v)
+
+
+def parse_qgc_plan(text: str, name: str = "<plan>") -> list[MissionItem]:
+    """A QGroundControl ``.plan``; item 0 is the planned home position."""
+    try:
+        doc = json.loads(text)
+    except json.JSONDecodeError as e:
+        raise PlanError(f"{name}: not JSON ({e})") from None
+    if not isinstance(doc, dict) or doc.get("fileType") != "Plan":
+        raise PlanError(f"{name}: not a QGroundControl plan (fileType != 'Plan')")
+    mission = doc.get("mission") or {}
+    home = mission.get("plannedHomePosition") or [0.0, 0.0, 0.0]
+    if len(home) != 3:
+        raise PlanError(f"{name}: plannedHomePosition must be [lat, lon, alt]")
+    items = [MissionItem.from_plan_fields(
+        mav.MAV_FRAME_GLOBAL, mav.MAV_CMD_NAV_WAYPOINT,
+        [0, 0, 0, 0, *(_num(v, f"{name}: home") for v in home)])]
+    for i, it in enumerate(mission.get("items") or [], start=1):
+        where = f"{name}: item {i}"
+        if it.get("type") != "SimpleItem":
+            raise PlanError(f"{where}: {it.get('type')!r} items are not supported "
+                            "(only SimpleItem)")
+        params = it.get("params")
+        if not isinstance(params, list) or len(params) != 7:
+            raise PlanError(f"{where}: params must be a list of 7 numbers or null")
+        items.append(MissionItem.from_plan_fields(
+            int(_num(it.get("frame"), where)), int(_num(it.get("command"), where)),
+            [_num(v, where) for v in params], int(bool(it.get("autoContinue", True)))))
+    return items
+
+
+def parse_waypoints(text: str, name: str = "<waypoints>") -> list[MissionItem]:
+    """A Mission Planner ``.waypoints`` (QGC WPL 110); line 0 after the header is home."""
+    lines = [ln for ln in text.splitlines() if ln.strip()]
+    if not lines or not lines[0].startswith("QGC WPL 110"):
+        raise PlanError(f"{name}: the first line must be 'QGC WPL 110'")
+    items: list[MissionItem] = []
+    for n, line in enumerate(lines[1:], start=2):
+        f = line.split("\t")
+        if len(f) != 12:
+            raise PlanError(f"{name}: line {n}: expected 12 tab-separated fields, got {len(f)}")
+        try:
+            seq, frame, command, autocontinue = int(f[0]), int(f[2]), int(f[3]), int(f[11])
+            params = [float(v) for v in f[4:11]]
+        except ValueError as e:
+            raise PlanError(f"{name}: line {n}: {e}") from None
+        if seq != len(items):
+            raise PlanError(f"{name}: line {n}: seq {seq}, expected {len(items)}")
+        items.append(MissionItem.from_plan_fields(frame, command, params, autocontinue))
+    if not items:
+        raise PlanError(f"{name}: no items (not even home)")
+    return items
+
+
+def load_plan(path: str | Path) -> list[MissionItem]:
+    """Read a ``.plan`` or ``.waypoints`` file (by its suffix); seq 0 = home."""
+    p = Path(path)
+    text = p.read_text(encoding="utf-8")
+    if p.suffix == ".plan":
+        return parse_qgc_plan(text, p.name)
+    if p.suffix in (".waypoints", ".txt", ".mission"):
+        return parse_waypoints(text, p.name)
+    raise PlanError(f"{p.name}: unknown plan format (use .plan or .waypoints)")
+
+
+def payload_actions(items: Sequence[MissionItem], *, theta_max_deg: float,
+                    release_time_s: float = 0.0) -> list[PayloadCommand]:
+    """The payload command each item stands for (items not for the payload left out)."""
+    out = []
+    for seq, it in enumerate(items):
+        cmd = payload_command_for_item(
+            MissionEntry(seq, it.command, it.param1, it.param2, it.param3, it.param4),
+            theta_max_deg=theta_max_deg, release_time_s=release_time_s)
+        if cmd is not None:
+            out.append(cmd)
+    return out
+
+
+def check_plan(items: Sequence[MissionItem], *, theta_max_deg: float = 90.0) -> list[str]:
+    """Problems ArduPilot's storage would cause, one line each (empty: the plan is fine).
+
+    An item ArduPilot refuses, a NAV_SCRIPT_TIME timeout over 255 s (it wraps), and a payload
+    item whose action reads differently after storage (e.g. an argument beyond float16).
+    """
+    from payload_app.ardupilot_storage import store  # here: that module imports this one
+
+    problems = []
+    for seq, it in enumerate(items[1:], start=1):
+        stored = store(it)
+        if isinstance(stored, int):
+            problems.append(f"item {seq}: command {it.command} refused by ArduPilot "
+                            f"(MAV_MISSION_RESULT {stored})")
+            continue
+        if it.command == mav.MAV_CMD_NAV_SCRIPT_TIME and \
+                not 0 <= it.param2 <= NAV_SCRIPT_TIME_MAX_TIMEOUT_S:
+            problems.append(f"item {seq}: NAV_SCRIPT_TIME timeout {it.param2:g} s is not "
+                            f"0..{NAV_SCRIPT_TIME_MAX_TIMEOUT_S} s (stored as uint8: "
+                            f"{stored.param2:g} s)")
+        before = payload_actions([MissionItem(0), it], theta_max_deg=theta_max_deg)
+        after = payload_actions([MissionItem(0), stored], theta_max_deg=theta_max_deg)
+        if len(before) != len(after) or not all(
+                _close_action(a, b) for a, b in zip(before, after, strict=True)):
+            problems.append(f"item {seq}: the payload action changes in ArduPilot's storage "
+                            f"({_describe(before)} → {_describe(after)})")
+    return problems
+
+
+def _close_action(a: PayloadCommand, b: PayloadCommand) -> bool:
+    """Same command, same params within float16 precision (NaN = NaN)."""
+    def close(u: float, v: float) -> bool:
+        if math.isnan(u) or math.isnan(v):
+            return math.isnan(u) and math.isnan(v)
+        return math.isclose(u, v, rel_tol=1e-3, abs_tol=1e-3)
+    return a.command == b.command and all(
+        close(u, v) for u, v in zip(a.params, b.params, strict=True)) and (
+        (a.hold_s is None) == (b.hold_s is None)
+        and (a.hold_s is None or b.hold_s is None or close(a.hold_s, b.hold_s)))
+
+
+def _describe(cmds: Sequence[PayloadCommand]) -> str:
+    if not cmds:
+        return "none"
+    return ", ".join(f"{c.command}{tuple(round(p, 3) for p in c.params)}" for c in cmds)
+
+
+def same_actions(a: Sequence[PayloadCommand], b: Sequence[PayloadCommand]) -> bool:
+    """Two action lists equal item by item (seq, command, params within float16 precision)."""
+    return len(a) == len(b) and all(
+        x.seq == y.seq and _close_action(x, y) for x, y in zip(a, b, strict=True))
