@@ -11,147 +11,75 @@ parameter file below is ours. Written against AUTOPILOTS.md:
   MISSION_CURRENT itself (we check its tlog received them); the GCS requests what it watches;
 - USER commands are rejected in missions; DO_SEND_SCRIPT_MESSAGE, NAV_SCRIPT_TIME and
   DO_GRIPPER are accepted, and DO items never reach the companion as COMMAND_LONG: the app
-  follows the mission it downloaded and MISSION_CURRENT (set here with MISSION_SET_CURRENT,
-  which works disarmed);
+  follows the mission it downloaded and MISSION_CURRENT;
+- a mission only becomes ACTIVE in flight: MISSION_SET_CURRENT (and AUTO) while disarmed
+  leave it NOT_STARTED, so the mission test really flies: armed in AUTO (AUTO_OPTIONS 7, no
+  RC), take-off, waypoint, the payload items, land;
 - a command to (1, 191) is forwarded only to the companion, which ACKs it.
 """
 
 from __future__ import annotations
 
 import math
-import os
 import signal
-import socket
 import subprocess
 import sys
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import pytest
 
-SITL_BIN = os.environ.get("ARDUPILOT_SITL_BIN", "")
-if not SITL_BIN:
-    pytest.skip("ARDUPILOT_SITL_BIN is not set: no ArduPilot SITL (ArduCopter) binary to run "
-                "the app against; set it to the path of an arducopter SITL build to run these "
-                "tests", allow_module_level=True)
-if not (Path(SITL_BIN).is_file() and os.access(SITL_BIN, os.X_OK)):
-    pytest.skip(f"ARDUPILOT_SITL_BIN={SITL_BIN!r} is not an executable file",
-                allow_module_level=True)
+from sitl_tests import ardupilot as ap
 
-os.environ.setdefault("MAVLINK20", "1")
-from pymavlink import mavutil  # noqa: E402
+SITL_BIN = ap.sitl_bin_or_skip()
+
 from pymavlink.dialects.v20 import ardupilotmega as mav  # noqa: E402
 
+from payload_app.mission_follow import (  # noqa: E402
+    CMD_ARM_PERCH,
+    CMD_ARM_SET_CONFIGURATION,
+    nav_script_time_code,
+)
+from payload_app.mission_plans import MissionItem  # noqa: E402
 from sitl_tests.harness import BASE_CONFIG, Gcs, app_env  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
 APP = (1, 191)
-AUTOPILOT = (1, 1)
-ARM_SET_CONFIGURATION = 31010
-ARM_PERCH = 31012
-MAV_CMD_DO_SEND_SCRIPT_MESSAGE = 217
-MAV_CMD_NAV_SCRIPT_TIME = 42702
-HOME = (-35.363261, 149.165230, 584.0, 353.0)  # lat, lon, alt m, heading deg
+AUTOPILOT = ap.AUTOPILOT
+ARM_SET_CONFIGURATION = CMD_ARM_SET_CONFIGURATION
+ARM_PERCH = CMD_ARM_PERCH
+HOME = ap.HOME
+COPTER_PARM = Path(SITL_BIN).resolve().parent / "copter.parm"  # ArduPilot's autotest defaults
 
-#: Ours, not ArduPilot's: a quad frame and logging while disarmed (NVAL records).
-SITL_PARAMS = """FRAME_CLASS 1
-FRAME_TYPE 1
-LOG_DISARMED 1
-SERIAL1_PROTOCOL 2
-"""
-
-
-def _free(port: int) -> bool:
-    with socket.socket() as s:
-        try:
-            s.bind(("127.0.0.1", port))
-        except OSError:
-            return False
-    return True
-
-
-def _instance() -> int:
-    for i in range(10):
-        if all(_free(5760 + 10 * i + k) for k in (0, 2, 3)):
-            return i
-    pytest.skip("no free SITL instance ports (5760+10·I .. 5763+10·I, I = 0..9)")
-
-
-@dataclass
-class Sitl:
-    proc: subprocess.Popen[bytes]
-    instance: int
-    workdir: Path
-
-    @property
-    def gcs_port(self) -> int:
-        return 5760 + 10 * self.instance
-
-    @property
-    def companion_port(self) -> int:
-        return 5762 + 10 * self.instance
+#: Ours, on top of ArduPilot's copter.parm where it sits next to the binary: arm and take off
+#: in AUTO without an RC transmitter.
+SITL_PARAMS = ap.SITL_PARAMS + "AUTO_OPTIONS 7\n"
 
 
 @dataclass
 class Setup:
-    sitl: Sitl
+    sitl: ap.Sitl
     gcs: Gcs
     app: subprocess.Popen[str]
     log_dir: Path
 
 
-def _wait(pred: Callable[[], bool], timeout_s: float, what: str) -> None:
-    end = time.monotonic() + timeout_s
-    while time.monotonic() < end:
-        if pred():
-            return
-        time.sleep(0.1)
-    raise AssertionError(f"timed out after {timeout_s:g} s: {what}")
-
-
-def _connect_gcs(sitl: Sitl, timeout_s: float = 30.0) -> Gcs:
-    port = sitl.gcs_port
-    end = time.monotonic() + timeout_s
-    while True:
-        if sitl.proc.poll() is not None:
-            raise AssertionError(f"SITL exited with code {sitl.proc.returncode} before "
-                                 f"listening; see {sitl.workdir / 'sitl.out'}")
-        if _free(port):
-            if time.monotonic() > end:
-                raise AssertionError(f"SITL never listened on {port}")
-            time.sleep(0.2)
-            continue
-        try:
-            conn = mavutil.mavlink_connection(f"tcp:127.0.0.1:{port}", source_system=255,
-                                              source_component=190, dialect="ardupilotmega",
-                                              autoreconnect=True)
-            return Gcs(conn)
-        except OSError:
-            if time.monotonic() > end:
-                raise
-            time.sleep(0.2)
-
-
 @pytest.fixture(scope="module")
 def setup(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Setup]:
     work = tmp_path_factory.mktemp("sitl")
-    inst = _instance()
-    (work / "ours.parm").write_text(SITL_PARAMS)
-    sitl_proc = subprocess.Popen(
-        [SITL_BIN, "--model", "quad", "--speedup", "1", "--instance", str(inst),
-         "--home", ",".join(str(v) for v in HOME), "--defaults", str(work / "ours.parm")],
-        cwd=work, stdout=(work / "sitl.out").open("wb"), stderr=subprocess.STDOUT)
-    sitl = Sitl(sitl_proc, inst, work)
+    defaults = [COPTER_PARM] if COPTER_PARM.is_file() else []
+    sitl = ap.start_sitl(SITL_BIN, work, params=SITL_PARAMS, defaults=defaults)
     app: subprocess.Popen[str] | None = None
     try:
-        gcs = _connect_gcs(sitl)  # first: SITL waits for SERIAL0 before SERIAL1
+        gcs = ap.connect_gcs(sitl)  # first: SITL waits for SERIAL0 before SERIAL1
         gcs.wait(lambda msg: msg.get_type() == "HEARTBEAT"
                  and (msg.get_srcSystem(), msg.get_srcComponent()) == AUTOPILOT, 60.0,
                  "the autopilot's HEARTBEAT on 5760")
-        _wait(lambda: not _free(sitl.companion_port), 30.0, "SERIAL1 (companion) listening")
+        ap.wait_until(lambda: not ap.port_free(sitl.companion_port), 30.0,
+                      "SERIAL1 (companion) listening")
         log_dir = work / "logs"
         cfg = work / "app.toml"
         cfg.write_text(BASE_CONFIG.format(connection=f"tcp:127.0.0.1:{sitl.companion_port}",
@@ -161,10 +89,13 @@ def setup(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Setup]:
                                stdout=subprocess.DEVNULL,
                                stderr=(work / "app.err").open("w"), text=True)
         gcs.wait_text("Arm ready", 60.0)
-        # the GCS watches the vehicle's attitude too (stream rates are 0 until asked)
-        gcs.conn.mav.command_long_send(*AUTOPILOT, mav.MAV_CMD_SET_MESSAGE_INTERVAL, 0,
-                                       mav.MAVLINK_MSG_ID_ATTITUDE_QUATERNION, 100_000,
-                                       0, 0, 0, 0, 0)
+        # the GCS watches the vehicle too (stream rates are 0 until asked)
+        for msgid, interval_us in ((mav.MAVLINK_MSG_ID_ATTITUDE_QUATERNION, 100_000),
+                                   (mav.MAVLINK_MSG_ID_MISSION_CURRENT, 500_000),
+                                   (mav.MAVLINK_MSG_ID_EXTENDED_SYS_STATE, 500_000),
+                                   (mav.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, 500_000)):
+            gcs.conn.mav.command_long_send(*AUTOPILOT, mav.MAV_CMD_SET_MESSAGE_INTERVAL, 0,
+                                           msgid, interval_us, 0, 0, 0, 0, 0)
         yield Setup(sitl, gcs, app, log_dir)
     finally:
         if app is not None and app.poll() is None:
@@ -174,12 +105,7 @@ def setup(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Setup]:
             except subprocess.TimeoutExpired:
                 app.kill()
                 app.wait(5)
-        sitl_proc.terminate()
-        try:
-            sitl_proc.wait(10)
-        except subprocess.TimeoutExpired:
-            sitl_proc.kill()
-            sitl_proc.wait(5)
+        sitl.stop()
 
 
 def _from(msg: Any, ids: tuple[int, int]) -> bool:
@@ -211,11 +137,24 @@ def test_attitude_quaternion_is_requested_and_consumed(setup: Setup) -> None:
     from pymavlink import mavutil as mu
 
     g = setup.gcs
-    att = g.wait(lambda msg: msg.get_type() == "ATTITUDE_QUATERNION" and _from(msg, AUTOPILOT),
-                 10.0, "ATTITUDE_QUATERNION at the GCS")
-    yaw_vehicle = math.atan2(2 * (att.q1 * att.q4 + att.q2 * att.q3),
-                             1 - 2 * (att.q3 ** 2 + att.q4 ** 2))
+
+    def yaw_now() -> float:
+        att = g.wait(lambda msg: msg.get_type() == "ATTITUDE_QUATERNION"
+                     and _from(msg, AUTOPILOT), 10.0, "ATTITUDE_QUATERNION at the GCS")
+        return math.atan2(2 * (att.q1 * att.q4 + att.q2 * att.q3),
+                          1 - 2 * (att.q3 ** 2 + att.q4 ** 2))
+
+    # the estimate settles for a while after start (DCM, then EKF3's yaw alignment): compare
+    # once the vehicle's yaw holds still, so the app's last sample and ours are the same yaw
+    yaw_vehicle = yaw_now()
+    end = time.monotonic() + 45.0
+    while time.monotonic() < end:
+        g.pump(1.0)
+        previous, yaw_vehicle = yaw_vehicle, yaw_now()
+        if abs(math.remainder(yaw_vehicle - previous, 2 * math.pi)) < math.radians(0.5):
+            break
     g.pump(2.0)  # the app's logs flush (the GCS keeps its heartbeat going meanwhile)
+    yaw_vehicle = yaw_now()
     tlogs = sorted(setup.log_dir.glob("*mavlink*.tlog"))
     assert tlogs, f"no tlog in {setup.log_dir}"
     seen = 0
@@ -247,56 +186,97 @@ def _text_since(g: Gcs, first: int, needle: str, timeout_s: float) -> None:
     g.wait_text(needle, timeout_s)
 
 
-def _upload_mission(g: Gcs, items: list[tuple[int, float, float, float, float]]) -> int:
-    """Mission protocol (MISSION_ITEM_INT); returns the MISSION_ACK type."""
-    g.conn.mav.mission_count_send(*AUTOPILOT, len(items) + 1, 0)
-    lat, lon = int(HOME[0] * 1e7), int(HOME[1] * 1e7)
-    all_items = [(16, 0.0, 0.0, 0.0, 0.0), *items]  # 0 = home
-    end = time.monotonic() + 20.0
-    while time.monotonic() < end:
-        for msg in g.pump(0.1):
-            if msg.get_type() in ("MISSION_REQUEST_INT", "MISSION_REQUEST") \
-                    and _from(msg, AUTOPILOT):
-                cmd, p1, p2, p3, p4 = all_items[msg.seq]
-                frame = 0 if msg.seq == 0 else mav.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT
-                g.conn.mav.mission_item_int_send(*AUTOPILOT, msg.seq, frame, cmd, 0, 1, p1, p2,
-                                                 p3, p4, lat, lon, 10.0, 0)
-            elif msg.get_type() == "MISSION_ACK" and _from(msg, AUTOPILOT):
-                return int(msg.type)
-    raise AssertionError("no MISSION_ACK")
-
-
 def test_user_commands_are_rejected_in_missions(setup: Setup) -> None:
-    ack = _upload_mission(setup.gcs, [(ARM_SET_CONFIGURATION, 30.0, 0.0, 1.0, 0.0)])
+    ack = ap.upload(setup.gcs, [MissionItem(mav.MAV_CMD_NAV_WAYPOINT),
+                                MissionItem(ARM_SET_CONFIGURATION, 30.0, 0.0, 1.0)])
     assert ack == mav.MAV_MISSION_UNSUPPORTED
 
 
-def test_a_mission_with_payload_items_is_followed(setup: Setup) -> None:
-    g = setup.gcs
-    items = [
-        (mav.MAV_CMD_NAV_WAYPOINT, 0.0, 0.0, 0.0, 0.0),  # 1
-        (MAV_CMD_DO_SEND_SCRIPT_MESSAGE, ARM_SET_CONFIGURATION, 25.0, 0.0, 1.0),  # 2
-        (mav.MAV_CMD_NAV_WAYPOINT, 0.0, 0.0, 0.0, 0.0),  # 3
-        (mav.MAV_CMD_DO_GRIPPER, 1.0, 1.0, 0.0, 0.0),  # 4: grab = perch start
-        (MAV_CMD_NAV_SCRIPT_TIME, ARM_PERCH, 5.0, 0.3, 0.0),  # 5: perch, hold the mission 5 s
+PERCH_ITEM_S = 20
+CONFIG_ITEM_S = 8
+THETA_DEG = 25.0
+STATE_PERCHED, STATE_RELEASE, STATE_STOW, STATE_IDLE = 4, 5, 6, 0
+
+
+def _flight_plan() -> list[MissionItem]:
+    lat, lon = round(HOME[0] * 1e7), round(HOME[1] * 1e7)
+    rel = mav.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT
+    script = mav.MAV_CMD_NAV_SCRIPT_TIME
+    return [
+        MissionItem(mav.MAV_CMD_NAV_WAYPOINT, x=lat, y=lon, frame=mav.MAV_FRAME_GLOBAL),  # home
+        MissionItem(mav.MAV_CMD_NAV_TAKEOFF, z=5.0, frame=rel),  # 1
+        MissionItem(mav.MAV_CMD_NAV_WAYPOINT, x=lat + 900, y=lon, z=5.0, frame=rel),  # 2: 10 m N
+        MissionItem(script, nav_script_time_code(ARM_SET_CONFIGURATION), CONFIG_ITEM_S,
+                    THETA_DEG, 0.0, frame=mav.MAV_FRAME_MISSION),  # 3: set configuration
+        MissionItem(script, nav_script_time_code(ARM_PERCH), PERCH_ITEM_S, 0.25, 30.0,
+                    frame=mav.MAV_FRAME_MISSION),  # 4: perch
+        MissionItem(mav.MAV_CMD_NAV_LAND, x=lat + 900, y=lon, frame=rel),  # 5
     ]
+
+
+def _arm_in_auto(g: Gcs, timeout_s: float) -> None:
+    """AUTO, then arm (AUTO_OPTIONS 7): retried until the pre-arm checks pass (GPS, EKF)."""
+    end = time.monotonic() + timeout_s
+    while time.monotonic() < end:
+        g.conn.mav.command_long_send(*AUTOPILOT, mav.MAV_CMD_DO_SET_MODE, 0,
+                                     mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, 3, 0, 0, 0, 0, 0)
+        g.conn.mav.command_long_send(*AUTOPILOT, mav.MAV_CMD_COMPONENT_ARM_DISARM, 0,
+                                     1, 0, 0, 0, 0, 0, 0)
+        try:
+            ack = g.wait(lambda m: m.get_type() == "COMMAND_ACK" and _from(m, AUTOPILOT)
+                         and m.command == mav.MAV_CMD_COMPONENT_ARM_DISARM, 3.0, "arm ACK")
+        except AssertionError:
+            continue
+        if ack.result == mav.MAV_RESULT_ACCEPTED:
+            return
+        g.pump(2.0)
+    texts = [m.text for m in g.seen if m.get_type() == "STATUSTEXT"][-10:]
+    raise AssertionError(f"SITL never armed in AUTO within {timeout_s:g} s: {texts}")
+
+
+def _armed(m: Any) -> bool:
+    return bool(m.base_mode & mav.MAV_MODE_FLAG_SAFETY_ARMED)
+
+
+def test_a_mission_with_payload_items_is_flown_in_auto(setup: Setup) -> None:
+    """Take-off, waypoint, NAV_SCRIPT_TIME 34 (θ 25° for 8 s), NAV_SCRIPT_TIME 36 (perch for
+    20 s), land: the arm reaches θ during item 3, perches, releases and stows before item 4's
+    time is up, the vehicle lands and disarms, the payload never raises a failsafe."""
+    g = setup.gcs
     first = len(g.seen)
-    assert _upload_mission(g, items) == mav.MAV_MISSION_ACCEPTED
+    assert ap.upload(g, _flight_plan()) == mav.MAV_MISSION_ACCEPTED
     _text_since(g, first, "Mission: 6 items downloaded", 20.0)
-
-    def set_current(seq: int) -> None:  # MISSION_SET_CURRENT: handled by ArduPilot 4.x
-        g.conn.mav.mission_set_current_send(*AUTOPILOT, seq)
-
-    first = len(g.seen)
-    set_current(1)
-    _text_since(g, first, "Mission item 2", 15.0)
-    g.wait_value("ARM_THETA", lambda v: abs(v - 25.0) < 3.0, 15.0)
-    first = len(g.seen)
-    set_current(3)
-    _text_since(g, first, "Mission item 4", 15.0)
-    g.wait_value("ARM_STATE", lambda v: v != 0.0, 15.0)
-    g.command(ARM_PERCH, 0.0)  # abort between the items
-    first = len(g.seen)
-    set_current(5)
-    _text_since(g, first, "Mission item 5", 15.0)
+    mark = len(g.seen)
+    _arm_in_auto(g, 120.0)
+    _text_since(g, mark, "Mission item 3: set configuration", 90.0)
+    i3 = next(i for i in range(mark, len(g.seen)) if _app_text(g.seen[i], "Mission item 3"))
+    _text_since(g, i3, "Mission item 4: perch", CONFIG_ITEM_S + 15.0)
+    i4 = next(i for i in range(i3, len(g.seen)) if _app_text(g.seen[i], "Mission item 4"))
+    thetas = [m.value for m in g.seen[i3:i4] if _value(m, "ARM_THETA")]
+    assert any(abs(v - THETA_DEG) < 2.0 for v in thetas), f"θ during item 3: {thetas[::5]}"
+    # the perch runs, and the arm is released and stowed before the autopilot leaves item 4
+    left_item_4 = g.wait(lambda m: m.get_type() == "MISSION_CURRENT" and _from(m, AUTOPILOT)
+                         and m.seq >= 5, PERCH_ITEM_S + 15.0, "MISSION_CURRENT past item 4")
+    i5 = next(i for i in range(len(g.seen) - 1, i4, -1) if g.seen[i] is left_item_4)
+    states = [m.value for m in g.seen[i4:i5] if _value(m, "ARM_STATE")]
+    assert STATE_PERCHED in states, f"ARM_STATE during the perch item: {sorted(set(states))}"
+    after = states[states.index(STATE_PERCHED):]
+    assert STATE_RELEASE in after and STATE_STOW in after, after
+    assert after[-1] == STATE_IDLE, f"not stowed before item 4 ended: {after[-5:]}"
+    # the vehicle lands and disarms (ArduCopter disarms by itself on the ground)
+    g.wait(lambda m: m.get_type() == "HEARTBEAT" and _from(m, AUTOPILOT) and not _armed(m),
+           60.0, "the vehicle landed and disarmed")
+    app_texts = [m.text for m in g.seen[mark:] if m.get_type() == "STATUSTEXT"
+                 and _from(m, APP)]
+    assert not [t for t in app_texts if "failsafe" in t.lower()], app_texts
+    assert not [m for m in g.seen[mark:] if m.get_type() == "HEARTBEAT" and _from(m, APP)
+                and m.system_status == mav.MAV_STATE_EMERGENCY]
     assert setup.app.poll() is None, "the app is still running"
+
+
+def _app_text(m: Any, needle: str) -> bool:
+    return m.get_type() == "STATUSTEXT" and _from(m, APP) and needle in m.text
+
+
+def _value(m: Any, name: str) -> bool:
+    return m.get_type() == "NAMED_VALUE_FLOAT" and _from(m, APP) and m.name == name
