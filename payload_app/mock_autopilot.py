@@ -779,7 +779,12 @@ class MockAutopilot:
     def _finish_mission(self) -> None:
         self._mission_running = False
         self._mission_complete = True
-        self._mode = COPTER_MODE_LOITER
+        landed = 0 < self._current < len(self.mission) and \
+            self.mission[self._current].command == mav.MAV_CMD_NAV_LAND
+        if landed:
+            self._armed = False  # ArduCopter disarms by itself once landed
+        else:
+            self._mode = COPTER_MODE_LOITER
         self._send_statustext("Mission complete")
 
 
