@@ -45,7 +45,7 @@ def sitl_bin_or_skip() -> str:
     if not (Path(path).is_file() and os.access(path, os.X_OK)):
         pytest.skip(f"ARDUPILOT_SITL_BIN={path!r} is not an executable file",
                     allow_module_level=True)
-    return path
+    return str(Path(path).resolve())  # SITL runs in its scratch folder: a relative path breaks
 
 
 def port_free(port: int) -> bool:
