@@ -211,7 +211,8 @@ def _close_action(a: PayloadCommand, b: PayloadCommand) -> bool:
 def _describe(cmds: Sequence[PayloadCommand]) -> str:
     if not cmds:
         return "none"
-    return ", ".join(f"{c.command}{tuple(round(p, 3) for p in c.params)}" for c in cmds)
+    return ", ".join(f"{c.command}{tuple(round(p, 3) for p in c.params)}"
+                     + (f" for {c.hold_s:g} s" if c.hold_s is not None else "") for c in cmds)
 
 
 def same_actions(a: Sequence[PayloadCommand], b: Sequence[PayloadCommand]) -> bool:
