@@ -195,6 +195,7 @@ def test_user_commands_are_rejected_in_missions(setup: Setup) -> None:
 PERCH_ITEM_S = 20
 CONFIG_ITEM_S = 8
 THETA_DEG = 25.0
+DO_THETA_DEG = 15.0
 STATE_PERCHED, STATE_RELEASE, STATE_STOW, STATE_IDLE = 4, 5, 6, 0
 
 
@@ -206,11 +207,13 @@ def _flight_plan() -> list[MissionItem]:
         MissionItem(mav.MAV_CMD_NAV_WAYPOINT, x=lat, y=lon, frame=mav.MAV_FRAME_GLOBAL),  # home
         MissionItem(mav.MAV_CMD_NAV_TAKEOFF, z=5.0, frame=rel),  # 1
         MissionItem(mav.MAV_CMD_NAV_WAYPOINT, x=lat + 900, y=lon, z=5.0, frame=rel),  # 2: 10 m N
+        MissionItem(mav.MAV_CMD_DO_SEND_SCRIPT_MESSAGE, ARM_SET_CONFIGURATION, DO_THETA_DEG,
+                    0.0, 1.0, frame=mav.MAV_FRAME_MISSION),  # 3: runs as item 2 starts
         MissionItem(script, nav_script_time_code(ARM_SET_CONFIGURATION), CONFIG_ITEM_S,
-                    THETA_DEG, 0.0, frame=mav.MAV_FRAME_MISSION),  # 3: set configuration
+                    THETA_DEG, 0.0, frame=mav.MAV_FRAME_MISSION),  # 4: set configuration
         MissionItem(script, nav_script_time_code(ARM_PERCH), PERCH_ITEM_S, 0.25, 30.0,
-                    frame=mav.MAV_FRAME_MISSION),  # 4: perch
-        MissionItem(mav.MAV_CMD_NAV_LAND, x=lat + 900, y=lon, frame=rel),  # 5
+                    frame=mav.MAV_FRAME_MISSION),  # 5: perch
+        MissionItem(mav.MAV_CMD_NAV_LAND, x=lat + 900, y=lon, frame=rel),  # 6
     ]
 
 
@@ -239,39 +242,52 @@ def _armed(m: Any) -> bool:
 
 
 def test_a_mission_with_payload_items_is_flown_in_auto(setup: Setup) -> None:
-    """Take-off, waypoint, NAV_SCRIPT_TIME 34 (θ 25° for 8 s), NAV_SCRIPT_TIME 36 (perch for
-    20 s), land: the arm reaches θ during item 3, perches, releases and stows before item 4's
-    time is up, the vehicle lands and disarms, the payload never raises a failsafe."""
+    """Take-off, waypoint with DO_SEND_SCRIPT_MESSAGE 31010 (θ 15°), NAV_SCRIPT_TIME 34 (θ 25°
+    for 8 s), NAV_SCRIPT_TIME 36 (perch for 20 s), land: the DO item runs as the waypoint
+    starts (and never shows in MISSION_CURRENT), the arm reaches θ during item 4, perches,
+    releases and stows before item 5's time is up, the vehicle lands and disarms, and the
+    payload never raises a failsafe."""
     g = setup.gcs
     first = len(g.seen)
     assert ap.upload(g, _flight_plan()) == mav.MAV_MISSION_ACCEPTED
-    _text_since(g, first, "Mission: 6 items downloaded", 20.0)
+    _text_since(g, first, "Mission: 7 items downloaded", 20.0)
     mark = len(g.seen)
     _arm_in_auto(g, 120.0)
     _text_since(g, mark, "Mission item 3: set configuration", 90.0)
-    i3 = next(i for i in range(mark, len(g.seen)) if _app_text(g.seen[i], "Mission item 3"))
-    _text_since(g, i3, "Mission item 4: perch", CONFIG_ITEM_S + 15.0)
-    i4 = next(i for i in range(i3, len(g.seen)) if _app_text(g.seen[i], "Mission item 4"))
+    i3 = _index_of_text(g, mark, "Mission item 3")
+    _text_since(g, i3, "Mission item 4: set configuration", 30.0)
+    i4 = _index_of_text(g, i3, "Mission item 4")
     thetas = [m.value for m in g.seen[i3:i4] if _value(m, "ARM_THETA")]
-    assert any(abs(v - THETA_DEG) < 2.0 for v in thetas), f"θ during item 3: {thetas[::5]}"
-    # the perch runs, and the arm is released and stowed before the autopilot leaves item 4
-    left_item_4 = g.wait(lambda m: m.get_type() == "MISSION_CURRENT" and _from(m, AUTOPILOT)
-                         and m.seq >= 5, PERCH_ITEM_S + 15.0, "MISSION_CURRENT past item 4")
-    i5 = next(i for i in range(len(g.seen) - 1, i4, -1) if g.seen[i] is left_item_4)
-    states = [m.value for m in g.seen[i4:i5] if _value(m, "ARM_STATE")]
+    assert any(abs(v - DO_THETA_DEG) < 2.0 for v in thetas), f"θ after item 3: {thetas[::5]}"
+    _text_since(g, i4, "Mission item 5: perch", CONFIG_ITEM_S + 15.0)
+    i5 = _index_of_text(g, i4, "Mission item 5")
+    thetas = [m.value for m in g.seen[i4:i5] if _value(m, "ARM_THETA")]
+    assert any(abs(v - THETA_DEG) < 2.0 for v in thetas), f"θ during item 4: {thetas[::5]}"
+    # the perch runs, and the arm is released and stowed before the autopilot leaves item 5
+    left = g.wait(lambda m: m.get_type() == "MISSION_CURRENT" and _from(m, AUTOPILOT)
+                  and m.seq >= 6, PERCH_ITEM_S + 15.0, "MISSION_CURRENT past item 5")
+    i6 = next(i for i in range(len(g.seen) - 1, i5, -1) if g.seen[i] is left)
+    states = [m.value for m in g.seen[i5:i6] if _value(m, "ARM_STATE")]
     assert STATE_PERCHED in states, f"ARM_STATE during the perch item: {sorted(set(states))}"
     after = states[states.index(STATE_PERCHED):]
     assert STATE_RELEASE in after and STATE_STOW in after, after
-    assert after[-1] == STATE_IDLE, f"not stowed before item 4 ended: {after[-5:]}"
+    assert after[-1] == STATE_IDLE, f"not stowed before item 5 ended: {after[-5:]}"
     # the vehicle lands and disarms (ArduCopter disarms by itself on the ground)
     g.wait(lambda m: m.get_type() == "HEARTBEAT" and _from(m, AUTOPILOT) and not _armed(m),
            60.0, "the vehicle landed and disarmed")
+    current = {m.seq for m in g.seen[mark:] if m.get_type() == "MISSION_CURRENT"
+               and _from(m, AUTOPILOT)}
+    assert 3 not in current and {2, 4, 5, 6} <= current, f"MISSION_CURRENT showed {current}"
     app_texts = [m.text for m in g.seen[mark:] if m.get_type() == "STATUSTEXT"
                  and _from(m, APP)]
     assert not [t for t in app_texts if "failsafe" in t.lower()], app_texts
     assert not [m for m in g.seen[mark:] if m.get_type() == "HEARTBEAT" and _from(m, APP)
                 and m.system_status == mav.MAV_STATE_EMERGENCY]
     assert setup.app.poll() is None, "the app is still running"
+
+
+def _index_of_text(g: Gcs, start: int, needle: str) -> int:
+    return next(i for i in range(start, len(g.seen)) if _app_text(g.seen[i], needle))
 
 
 def _app_text(m: Any, needle: str) -> bool:
