@@ -20,6 +20,8 @@ MSG_ID_MISSION_CURRENT = 42
 MAV_CMD_SET_MESSAGE_INTERVAL = 511
 MAV_CMD_REQUEST_MESSAGE = 512
 MAV_MODE_FLAG_SAFETY_ARMED = 128
+#: The MISSION_CURRENT interval we ask the autopilot for: a new item is seen up to this late.
+MISSION_CURRENT_INTERVAL_S = 1.0
 
 
 def autopilot_state(msg: Any) -> AutopilotState:
@@ -102,7 +104,8 @@ class StreamRequester:
         interval_us = 1e6 / attitude_rate_hz
         self._queue.extend([
             _Request(MAV_CMD_SET_MESSAGE_INTERVAL, (MSG_ID_ATTITUDE_QUATERNION, interval_us)),
-            _Request(MAV_CMD_SET_MESSAGE_INTERVAL, (MSG_ID_MISSION_CURRENT, 1e6)),
+            _Request(MAV_CMD_SET_MESSAGE_INTERVAL,
+                     (MSG_ID_MISSION_CURRENT, MISSION_CURRENT_INTERVAL_S * 1e6)),
             _Request(MAV_CMD_REQUEST_MESSAGE, (MSG_ID_MISSION_CURRENT,)),
         ])
         self._next(now_s)

@@ -83,6 +83,7 @@ from mavlink_bridge.api import (
     TareRequest,
     TelemetryState,
 )
+from mavlink_bridge.autopilot import MISSION_CURRENT_INTERVAL_S
 from mavlink_bridge.bridge import BridgeConfig, MavlinkBridge, Severity
 from mavlink_bridge.params import ParamStore
 from mavlink_bridge.security import Commander
@@ -351,7 +352,9 @@ class PayloadService(PayloadHandlerBase):
         self.failsafe = FailsafeManager(FailsafeSettings.from_config(cfg))
         self.follower = MissionFollower(
             theta_max_deg=cfg.arm.theta_max_deg,
-            release_time_s=2.0 * cfg.perch.move_time_s + 1.0,
+            # release + stow, and the MISSION_CURRENT period: the item may have started up to
+            # that long before we saw it (the flight test stowed just after the item ended)
+            release_time_s=2.0 * cfg.perch.move_time_s + 1.0 + MISSION_CURRENT_INTERVAL_S,
             refresh_s=cfg.mavlink.mission_refresh_s)
         self.lowpass = LowPass3(cfg.estimator.filter_cutoff_hz)
         self.contact = ContactDetector(cfg.estimator.contact_threshold_n,
