@@ -1,0 +1,366 @@
+"""The app against a real PX4 SITL (SIH simulator) over UDP, checked from a GCS through PX4.
+
+Runs only when ``PX4_SITL_RUN_SIH`` names PX4's ``run-sih`` script (``run-sih WORKDIR MODEL
+INSTANCE`` starts PX4 in WORKDIR and prints its PID); skips otherwise. Nothing of PX4 is in
+this repository. One PX4 and one app serve the whole module (the last test kills PX4 and starts
+it again on the same ports). Written against what this PX4 was seen to do:
+
+- the companion is on PX4's Onboard link (PX4 listens on 14580 + I and sends to 14540 + I), the
+  GCS on the Normal link (18570 + I; PX4 sends to 14550 until someone talks to it). The first
+  sender on a link takes it until PX4 restarts: one client per link; both links start with
+  forwarding on (``mavlink start -f``), so HEARTBEAT, NAMED_VALUE_FLOAT, DEBUG_VECT, STATUSTEXT,
+  COMMAND_ACK and PARAM_VALUE of component 191 reach the GCS, and commands and parameter
+  requests for (1, 191) reach the app;
+- PX4 does not answer a COMMAND_LONG addressed to (1, 191);
+- the Onboard link streams ATTITUDE_QUATERNION (50 Hz) and MISSION_CURRENT (1 Hz) unasked;
+  SET_MESSAGE_INTERVAL changes the attitude rate; for MISSION_CURRENT it is ACKed FAILED;
+- in AUTO.MISSION, MISSION_CURRENT steps onto DO items (not always: two items run in the same
+  cycle show only the last), and a DO item runs only when the NAV item before it is reached;
+  PX4 re-sends DO_GRIPPER / DO_SET_ACTUATOR as COMMAND_LONG to (1, 0) (retried 3 times).
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from collections.abc import Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+RUN_SIH = os.environ.get("PX4_SITL_RUN_SIH", "")
+if not RUN_SIH:
+    pytest.skip("PX4_SITL_RUN_SIH is not set: no PX4 SITL to run the app against; set it to "
+                "the path of PX4's run-sih script (e.g. ../shared/px4/run-sih) to run these "
+                "tests", allow_module_level=True)
+if not (Path(RUN_SIH).is_file() and os.access(RUN_SIH, os.X_OK)):
+    pytest.skip(f"PX4_SITL_RUN_SIH={RUN_SIH!r} is not an executable file",
+                allow_module_level=True)
+
+os.environ.setdefault("MAVLINK20", "1")
+from pymavlink import mavutil  # noqa: E402
+from pymavlink.dialects.v20 import ardupilotmega as mav  # noqa: E402
+
+from sitl_tests.harness import BASE_CONFIG, Gcs, _merge, app_env  # noqa: E402
+
+REPO = Path(__file__).resolve().parents[1]
+APP = (1, 191)
+AUTOPILOT = (1, 1)
+ARM_SET_CONFIGURATION = 31010
+ATT_RATE_HZ = 20.0  # not PX4's 50 Hz default: the rate must be the one the app asks for
+#: (port PX4 listens on, base) of the links PX4 opens for instance I: each + I must be free
+PX4_PORTS = (18570, 14580, 14540, 14280, 13030, 19450)
+APP_EXTRA = f"""
+[mavlink]
+attitude_rate_hz = {ATT_RATE_HZ}
+"""
+MODULE_T0 = time.monotonic()
+
+
+def _udp_free(port: int) -> bool:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        try:
+            s.bind(("0.0.0.0", port))
+        except OSError:
+            return False
+    return True
+
+
+def _instance() -> int:
+    for i in range(10):
+        if all(_udp_free(p + i) for p in PX4_PORTS):
+            return i
+    pytest.skip("no free PX4 instance ports (18570+I, 14580+I, 14540+I, ... for I = 0..9)")
+
+
+@dataclass
+class Px4:
+    workdir: Path
+    instance: int
+    pid: int = 0
+
+    def start(self) -> None:
+        out = subprocess.run([RUN_SIH, str(self.workdir), "sihsim_quadx", str(self.instance)],
+                             capture_output=True, text=True, timeout=20, check=True)
+        self.pid = int(out.stdout.split()[-1])
+
+    def alive(self) -> bool:
+        try:
+            os.kill(self.pid, 0)
+        except ProcessLookupError:
+            return False
+        # a zombie would still answer; run-sih's nohup child is reparented to init
+        stat = Path(f"/proc/{self.pid}/stat")
+        return stat.exists() and stat.read_text().split()[2] != "Z"
+
+    def stop(self, sig: int = signal.SIGTERM) -> None:
+        if not self.pid or not self.alive():
+            return
+        os.kill(self.pid, sig)
+        end = time.monotonic() + 10
+        while time.monotonic() < end and self.alive():
+            time.sleep(0.1)
+        if self.alive():
+            os.kill(self.pid, signal.SIGKILL)
+            end = time.monotonic() + 5
+            while time.monotonic() < end and self.alive():
+                time.sleep(0.1)
+
+
+@dataclass
+class Setup:
+    px4: Px4
+    gcs: Gcs
+    app: subprocess.Popen[str]
+    work: Path
+    log_dir: Path
+    home: tuple[int, int] = (0, 0)
+    notes: dict[str, Any] = field(default_factory=dict)
+
+
+def _from(msg: Any, ids: tuple[int, int]) -> bool:
+    return (msg.get_srcSystem(), msg.get_srcComponent()) == ids
+
+
+def _gcs(instance: int) -> Gcs:
+    # udpout: the GCS talks first (its heartbeat), so PX4's Normal link answers this socket
+    return Gcs(mavutil.mavlink_connection(f"udpout:127.0.0.1:{18570 + instance}",
+                                          source_system=255, source_component=190,
+                                          dialect="ardupilotmega"))
+
+
+@pytest.fixture(scope="module")
+def setup(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Setup]:
+    work = tmp_path_factory.mktemp("px4")
+    px4 = Px4(work / "px4", _instance())
+    app: subprocess.Popen[str] | None = None
+    try:
+        px4.start()
+        gcs = _gcs(px4.instance)
+        gcs.wait(lambda m: m.get_type() == "HEARTBEAT" and _from(m, AUTOPILOT), 30.0,
+                 "PX4's HEARTBEAT on the GCS link")
+        pos = gcs.wait(lambda m: m.get_type() == "GLOBAL_POSITION_INT" and _from(m, AUTOPILOT),
+                       20.0, "PX4's GLOBAL_POSITION_INT")
+        log_dir = work / "logs"
+        cfg = work / "app.toml"
+        # the app listens where PX4's Onboard link sends (14540 + I) and answers its sender
+        conn = f"udpin:127.0.0.1:{14540 + px4.instance}"
+        cfg.write_text(_merge(BASE_CONFIG.format(connection=conn, log_dir=log_dir)
+                              + APP_EXTRA))
+        app = subprocess.Popen([sys.executable, "-m", "payload_app", "run", "--config",
+                                str(cfg), "--log-level", "INFO"], cwd=REPO, env=app_env(work),
+                               stdout=subprocess.DEVNULL,
+                               stderr=(work / "app.err").open("w"), text=True)
+        gcs.wait_text("Arm ready", 60.0)
+        # a slow start-up can outlast LINK_TIMEOUT before PX4 is first heard: that failsafe
+        # clears recovery_s after the first heartbeat
+        gcs.wait_status(mav.MAV_STATE_ACTIVE, 15.0)
+        yield Setup(px4, gcs, app, work, log_dir, home=(pos.lat, pos.lon))
+    finally:
+        if app is not None and app.poll() is None:
+            app.send_signal(signal.SIGTERM)
+            try:
+                app.wait(20)
+            except subprocess.TimeoutExpired:
+                app.kill()
+                app.wait(5)
+        px4.stop()
+        print(f"\ntest_px4_sitl: module wall time {time.monotonic() - MODULE_T0:.1f} s")
+
+
+def test_the_apps_heartbeat_and_telemetry_reach_the_gcs_through_px4(setup: Setup) -> None:
+    g = setup.gcs
+    hb = g.wait(lambda m: m.get_type() == "HEARTBEAT" and _from(m, APP), 10.0,
+                "the app's HEARTBEAT at the GCS")
+    assert hb.type == mav.MAV_TYPE_ONBOARD_CONTROLLER
+    assert hb.system_status == mav.MAV_STATE_ACTIVE
+    g.wait(lambda m: m.get_type() == "NAMED_VALUE_FLOAT" and _from(m, APP)
+           and m.name == "ARM_THETA", 10.0, "NAMED_VALUE_FLOAT ARM_THETA")
+    g.wait(lambda m: m.get_type() == "DEBUG_VECT" and _from(m, APP)
+           and m.name == "ARM_FORCE", 10.0, "DEBUG_VECT ARM_FORCE")
+
+
+def test_a_command_to_191_is_answered_by_the_app_and_not_by_px4(setup: Setup) -> None:
+    g = setup.gcs
+    first = g.mark()
+    g.command(ARM_SET_CONFIGURATION, 20.0, 0.0, 1.0)
+    ack = g.wait(lambda m: m.get_type() == "COMMAND_ACK" and _from(m, APP)
+                 and m.command == ARM_SET_CONFIGURATION, 10.0, "the app's COMMAND_ACK")
+    assert ack.result in (mav.MAV_RESULT_ACCEPTED, mav.MAV_RESULT_IN_PROGRESS)
+    assert (ack.target_system, ack.target_component) == (255, 190)
+    g.wait_value("ARM_THETA", lambda v: abs(v - 20.0) < 3.0, 15.0)
+    g.pump(1.0)
+    px4_acks = [m for m in g.seen[first:] if m.get_type() == "COMMAND_ACK"
+                and not _from(m, APP) and m.command == ARM_SET_CONFIGURATION]
+    assert px4_acks == [], "PX4 answered a command meant for component 191"
+
+
+def test_the_parameter_protocol_works_for_191_through_px4(setup: Setup) -> None:
+    g = setup.gcs
+    g.conn.mav.param_request_read_send(*APP, b"ARM_THETA_MAX", -1)
+    pv = g.wait(lambda m: m.get_type() == "PARAM_VALUE" and _from(m, APP)
+                and m.param_id == "ARM_THETA_MAX", 10.0, "PARAM_VALUE ARM_THETA_MAX")
+    count = int(pv.param_count)
+    assert count >= 10
+    g.conn.mav.param_set_send(*APP, b"PERCH_TIMEOUT", 45.0, mav.MAV_PARAM_TYPE_REAL32)
+    g.wait(lambda m: m.get_type() == "PARAM_VALUE" and _from(m, APP)
+           and m.param_id == "PERCH_TIMEOUT" and abs(m.param_value - 45.0) < 1e-3, 10.0,
+           "PARAM_VALUE PERCH_TIMEOUT = 45 after PARAM_SET")
+    first = g.mark()
+    g.conn.mav.param_request_list_send(*APP)
+    end = time.monotonic() + 15.0
+    names: set[str] = set()
+    while time.monotonic() < end and len(names) < count:
+        g.pump(0.2)
+        names = {m.param_id for m in g.seen[first:] if m.get_type() == "PARAM_VALUE"
+                 and _from(m, APP)}
+    setup.notes["params_first_pass"] = (len(names), count)
+    # PX4's forwarding drops some of a burst of PARAM_VALUEs (13 of 16 seen here): a GCS
+    # (QGC, MAVSDK) asks again for the missing indices, and so does this test
+    for _round in range(3):
+        seen_idx = {m.param_index for m in g.seen[first:] if m.get_type() == "PARAM_VALUE"
+                    and _from(m, APP)}
+        for idx in sorted(set(range(count)) - seen_idx):
+            g.conn.mav.param_request_read_send(*APP, b"", idx)
+            g.pump(0.05)
+        g.pump(1.0)
+    names = {m.param_id for m in g.seen[first:] if m.get_type() == "PARAM_VALUE"
+             and _from(m, APP)}
+    assert len(names) == count, f"PARAM_REQUEST_LIST + reads: {len(names)} of {count}"
+    assert not any(m.get_type() == "PARAM_VALUE" and _from(m, AUTOPILOT)
+                   and m.param_id == "ARM_THETA_MAX" for m in g.seen), "PX4 answered for 191"
+
+
+def _tlog_messages(log_dir: Path, kind: str) -> list[Any]:
+    out = []
+    for path in sorted(log_dir.glob("*mavlink*.tlog")):
+        log = mavutil.mavlink_connection(str(path), dialect="ardupilotmega")
+        while True:
+            msg = log.recv_match(type=kind)
+            if msg is None:
+                break
+            out.append(msg)
+    return out
+
+
+def test_attitude_quaternion_reaches_the_app_at_the_rate_it_asks_for(setup: Setup) -> None:
+    setup.gcs.pump(2.0)  # the app's tlog flushes meanwhile
+    att = [m for m in _tlog_messages(setup.log_dir, "ATTITUDE_QUATERNION")
+           if _from(m, AUTOPILOT)]
+    assert len(att) > 50, "the app's link received ATTITUDE_QUATERNION"
+    last = att[-1]._timestamp
+    window = [m for m in att if last - 5.0 <= m._timestamp <= last]
+    rate = (len(window) - 1) / (window[-1]._timestamp - window[0]._timestamp)
+    setup.notes["attitude_rate_hz"] = rate
+    assert abs(rate - ATT_RATE_HZ) < 0.2 * ATT_RATE_HZ, f"{rate:.1f} Hz, asked {ATT_RATE_HZ}"
+
+
+# ---------------------------------------------------------------------------- the mission
+def _offset(home: tuple[int, int], north_m: float, east_m: float) -> tuple[int, int]:
+    lat, lon = home
+    return (int(lat + north_m / 111_111.0 * 1e7),
+            int(lon + east_m / (111_111.0 * math.cos(math.radians(lat / 1e7))) * 1e7))
+
+
+def upload_mission(g: Gcs, items: list[tuple[Any, ...]], timeout_s: float = 15.0) -> int:
+    """(command, frame, p1..p4, x, y, z) items by the mission protocol; the MISSION_ACK type."""
+    g.conn.mav.mission_count_send(*AUTOPILOT, len(items), 0)
+    end = time.monotonic() + timeout_s
+    while time.monotonic() < end:
+        for m in g.pump(0.05):
+            if m.get_type() in ("MISSION_REQUEST_INT", "MISSION_REQUEST") \
+                    and _from(m, AUTOPILOT):
+                cmd, frame, p1, p2, p3, p4, x, y, z = items[m.seq]
+                g.conn.mav.mission_item_int_send(*AUTOPILOT, m.seq, frame, cmd, 0, 1, p1, p2,
+                                                 p3, p4, x, y, z, 0)
+            elif m.get_type() == "MISSION_ACK" and _from(m, AUTOPILOT):
+                return int(m.type)
+    raise AssertionError("no MISSION_ACK from PX4")
+
+
+def px4_payload_mission(home: tuple[int, int]) -> list[tuple[Any, ...]]:
+    """Take off, set the arm (DO_SET_ACTUATOR), fly, grab (DO_GRIPPER), fly, release, land."""
+    rel = mav.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT
+    nan = float("nan")
+    here, a, b = _offset(home, 0, 0), _offset(home, 12, 0), _offset(home, 12, 12)
+    return [
+        (mav.MAV_CMD_NAV_TAKEOFF, rel, 0, 0, 0, nan, *here, 5.0),  # 0
+        (mav.MAV_CMD_DO_SET_ACTUATOR, 2, 0.3, 0.0, nan, nan, 0, 0, 0.0),  # 1: θ = 0.3 θ_max
+        (mav.MAV_CMD_NAV_WAYPOINT, rel, 0, 0, 0, nan, *a, 5.0),  # 2
+        (mav.MAV_CMD_DO_GRIPPER, 2, 1, 1, 0, 0, 0, 0, 0.0),  # 3: grab = perch start
+        (mav.MAV_CMD_NAV_WAYPOINT, rel, 4, 0, 0, nan, *b, 5.0),  # 4: hold 4 s there
+        (mav.MAV_CMD_DO_GRIPPER, 2, 1, 0, 0, 0, 0, 0, 0.0),  # 5: release
+        (mav.MAV_CMD_NAV_LAND, rel, 0, 0, 0, nan, *b, 0.0),  # 6
+    ]
+
+
+def _latest(g: Gcs, upto: int, kind: str, ids: tuple[int, int]) -> Any:
+    return next((m for m in reversed(g.seen[:upto]) if m.get_type() == kind and _from(m, ids)),
+                None)
+
+
+def test_a_px4_mission_with_payload_items_makes_the_arm_act_in_flight(setup: Setup) -> None:
+    g = setup.gcs
+    t0 = time.monotonic()
+    before = [m.text for m in g.seen if m.get_type() == "STATUSTEXT" and _from(m, APP)]
+    assert sum("Mission: 0 items downloaded" in t for t in before) <= 1, before
+    first = g.mark()
+    assert upload_mission(g, px4_payload_mission(setup.home)) == mav.MAV_MISSION_ACCEPTED
+    g.wait_text("Mission: 7 items downloaded", 10.0, since=first)
+    g.conn.mav.command_long_send(*AUTOPILOT, mav.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0,
+                                 0, 0, 0)
+    g.wait(lambda m: m.get_type() == "COMMAND_ACK" and _from(m, AUTOPILOT)
+           and m.command == mav.MAV_CMD_COMPONENT_ARM_DISARM, 5.0, "PX4 ACKs arming")
+    # AUTO.MISSION: base mode custom, main mode 4 (AUTO), sub mode 4 (MISSION)
+    g.conn.mav.command_long_send(*AUTOPILOT, mav.MAV_CMD_DO_SET_MODE, 0, 1 | 128, 4, 4, 0, 0,
+                                 0, 0)
+    actuator = g.wait_text("Mission item 1: ARM_SET_CONFIGURATION", 40.0, since=first)
+    i_act = g.seen.index(actuator)
+    g.wait_value("ARM_THETA", lambda v: abs(v - 27.0) < 3.0, 10.0)
+    grab = g.wait_text("Mission item 3: ARM_PERCH", 40.0, since=i_act)
+    i_grab = g.seen.index(grab)
+    g.wait_value("ARM_STATE", lambda v: v != 0.0, 10.0)
+    release = g.wait_text("Mission item 5: ARM_PERCH", 40.0, since=i_grab)
+    i_rel = g.seen.index(release)
+    g.wait(lambda m: m.get_type() == "STATUSTEXT" and _from(m, AUTOPILOT)
+           and "landed" in m.text.lower(), 40.0, "PX4: mission finished, landed")
+    setup.notes["mission_s"] = time.monotonic() - t0
+    # each item ran once the NAV item before it was reached (PX4 runs DO items in sequence)
+    for i_text, nav_seq in ((i_act, 0), (i_grab, 2), (i_rel, 4)):
+        reached = [m.seq for m in g.seen[first:i_text] if m.get_type() == "MISSION_ITEM_REACHED"]
+        assert nav_seq in reached, f"item after NAV {nav_seq} ran before it was reached"
+        pos = _latest(g, i_text, "GLOBAL_POSITION_INT", AUTOPILOT)
+        assert pos is not None and pos.relative_alt > 3000, "the vehicle was flying"
+    texts = [m.text for m in g.seen[first:] if m.get_type() == "STATUSTEXT" and _from(m, APP)]
+    for n in (1, 3, 5):
+        assert sum(t.startswith(f"Mission item {n}:") for t in texts) == 1, texts
+    assert setup.app.poll() is None
+
+
+# ---------------------------------------------------------------------------- last: kill PX4
+def test_heartbeat_lost_failsafe_when_px4_dies_and_recovery_when_it_returns(
+        setup: Setup) -> None:
+    err = setup.work / "app.err"
+    setup.px4.stop(signal.SIGKILL)
+    end = time.monotonic() + 15.0
+    while time.monotonic() < end and "Failsafe heartbeat_lost" not in err.read_text():
+        time.sleep(0.2)
+    assert "Failsafe heartbeat_lost" in err.read_text(), err.read_text()[-2000:]
+    setup.px4.start()  # same workdir, instance and ports
+    g = _gcs(setup.px4.instance)  # a new GCS socket: the restarted PX4 takes the first sender
+    setup.gcs.conn.close()
+    setup.gcs = g
+    g.wait(lambda m: m.get_type() == "HEARTBEAT" and _from(m, AUTOPILOT), 30.0,
+           "the restarted PX4's HEARTBEAT")
+    g.wait(lambda m: m.get_type() == "HEARTBEAT" and _from(m, APP), 15.0,
+           "the app's HEARTBEAT through the restarted PX4")
+    g.wait_text("Failsafe heartbeat_lost cleared", 20.0)
+    g.wait_status(mav.MAV_STATE_ACTIVE, 10.0)
+    assert setup.app.poll() is None
