@@ -60,9 +60,17 @@ def attitude_sample_from_euler(msg: Any, t_monotonic_s: float) -> AttitudeSample
     )
 
 
+#: MISSION_CURRENT.total when the vehicle holds no mission (PX4 sends it until an upload)
+TOTAL_NO_MISSION = 0xFFFF
+
+
 def mission_current(msg: Any) -> MissionCurrent:
+    """``total`` UINT16_MAX (no mission) becomes 0 (unknown): read raw, PX4's 65535 differed
+    from every downloaded length and made the bridge download the empty mission every second;
+    the change to a real count after an upload still starts a download."""
+    total = int(getattr(msg, "total", 0) or 0)
     return MissionCurrent(
-        seq=int(msg.seq), total=int(getattr(msg, "total", 0) or 0),
+        seq=int(msg.seq), total=0 if total == TOTAL_NO_MISSION else total,
         mission_state=int(getattr(msg, "mission_state", 0) or 0),
         mission_id=int(getattr(msg, "mission_id", 0) or 0),
     )

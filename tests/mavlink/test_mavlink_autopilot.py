@@ -212,3 +212,26 @@ def test_a_mission_download_that_times_out_is_reported_and_retried(autopilot, ha
         assert not any(e == "mission" for e, _ in handler.events)
     finally:
         b.stop()
+
+
+def test_px4_no_mission_total_does_not_start_a_download_each_time(autopilot, handler,
+                                                                  tmp_path) -> None:
+    """PX4 sends MISSION_CURRENT.total = UINT16_MAX while it holds no mission: one download
+    (0 items), not one per MISSION_CURRENT; the upload's real count starts the next one."""
+    autopilot.mission = []
+    autopilot.total = 0xFFFF
+    b = start_bridge(autopilot, handler, tmp_path, system_id=7)
+    try:
+        b.link.send(m.MAVLink_heartbeat_message(18, 8, 0, 0, 4, 3))
+        handler.wait_event("mission")
+        for _ in range(4):
+            autopilot.send_mission_current()
+            time.sleep(0.1)
+        time.sleep(0.3)
+        assert sum(1 for e, _ in handler.events if e == "mission") == 1
+        autopilot.mission = [(22, 0.0), (211, 1.0)]
+        autopilot.total = None
+        autopilot.send_mission_current()
+        wait(lambda: sum(1 for e, _ in handler.events if e == "mission") == 2)
+    finally:
+        b.stop()
