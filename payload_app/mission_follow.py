@@ -177,6 +177,8 @@ class MissionFollower:
     _want_download: bool = True
     _recent: list[tuple[float, PayloadCommand]] = field(default_factory=list)
     _block: set[int] = field(default_factory=set)  # seqs run since the last NAV item began
+    #: PX4 personality (see the section at the end): DO items are due when reached
+    do_items_when_reached: bool = False
 
     def set_mission(self, items: Iterable[MissionEntry], now_s: float) -> None:
         mission = sorted(items, key=lambda i: i.seq)
@@ -220,6 +222,12 @@ class MissionFollower:
             previous = (-1, False)  # silent until now: this message is a change
         if previous is None or not active or previous == (seq, True):
             return []
+        if self.do_items_when_reached:
+            due = due_commands_reached(self.mission, previous, seq,
+                                       theta_max_deg=self.theta_max_deg,
+                                       release_time_s=self.release_time_s)
+            self._recent.extend((now_s, cmd) for cmd in due)
+            return due
         due = due_commands(self.mission, seq, theta_max_deg=self.theta_max_deg,
                            release_time_s=self.release_time_s)
         current = next((it for it in self.mission if it.seq == seq), None)
@@ -239,3 +247,30 @@ class MissionFollower:
         command the mission triggered within the dedupe window."""
         self._recent = [(t, c) for t, c in self._recent if now_s - t <= self.dedupe_window_s]
         return any(c.same_action(cmd) for _t, c in self._recent)
+
+
+# ---------------------------------------------------------------------------- PX4 personality
+# Seen on PX4 SITL (README, "Missions: payload items"): a DO item runs only once the NAV item
+# before it is reached (ArduPilot runs them as that NAV item starts), MISSION_CURRENT steps
+# onto DO items, but two items run in the same cycle show only the later one (4 → 6 over a
+# DO_GRIPPER at 5). So on PX4 the payload items from just after the previous MISSION_CURRENT
+# up to the new one are due, in order.
+
+
+def due_commands_reached(
+    mission: Sequence[MissionEntry], previous: tuple[int, bool], seq: int, *,
+    theta_max_deg: float, release_time_s: float = 0.0,
+) -> list[PayloadCommand]:
+    """PX4: the payload commands due when MISSION_CURRENT moves from ``previous`` (seq,
+    active) to ``seq``: items after the previous one up to ``seq`` if the mission moved on,
+    else (it just became active, or went back) item ``seq`` alone."""
+    prev_seq, prev_active = previous
+    first = prev_seq + 1 if prev_active and seq > prev_seq else seq
+    out: list[PayloadCommand] = []
+    for item in sorted(mission, key=lambda i: i.seq):
+        if first <= item.seq <= seq:
+            cmd = payload_command_for_item(item, theta_max_deg=theta_max_deg,
+                                           release_time_s=release_time_s)
+            if cmd is not None:
+                out.append(cmd)
+    return out

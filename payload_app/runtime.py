@@ -71,6 +71,7 @@ from estimation.replay import log_columns, sample_log_fields
 from mavlink_bridge.api import (
     ActionReporter,
     AttitudeSample,
+    AutopilotState,
     CommandOutcome,
     CommandRequest,
     CommandResult,
@@ -1359,6 +1360,15 @@ class PayloadService(PayloadHandlerBase):
 
     def latest_attitude(self) -> NDArray[np.float64] | None:
         return self._latest_attitude
+
+    MAV_AUTOPILOT_ARDUPILOTMEGA = 3
+
+    def on_autopilot_state(self, state: AutopilotState) -> None:
+        # ArduPilot runs a NAV item's DO items as it starts; PX4 (and MAVSDK's mission server)
+        # when they are reached, one after the other (mission_follow, PX4 personality)
+        with self._lock:
+            self.follower.do_items_when_reached = (
+                state.autopilot != self.MAV_AUTOPILOT_ARDUPILOTMEGA)
 
     def on_mission(self, mission: Mission) -> None:
         entries = [MissionEntry(i.seq, i.command, i.param1, i.param2, i.param3, i.param4)

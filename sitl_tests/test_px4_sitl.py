@@ -321,21 +321,23 @@ def test_a_px4_mission_with_payload_items_makes_the_arm_act_in_flight(setup: Set
     # AUTO.MISSION: base mode custom, main mode 4 (AUTO), sub mode 4 (MISSION)
     g.conn.mav.command_long_send(*AUTOPILOT, mav.MAV_CMD_DO_SET_MODE, 0, 1 | 128, 4, 4, 0, 0,
                                  0, 0)
-    actuator = g.wait_text("Mission item 1: ARM_SET_CONFIGURATION", 40.0, since=first)
+    actuator = g.wait_text("Mission item 1: set configuration", 40.0, since=first)
     i_act = g.seen.index(actuator)
     g.wait_value("ARM_THETA", lambda v: abs(v - 27.0) < 3.0, 10.0)
-    grab = g.wait_text("Mission item 3: ARM_PERCH", 40.0, since=i_act)
+    grab = g.wait_text("Mission item 3: perch", 40.0, since=i_act)
     i_grab = g.seen.index(grab)
     g.wait_value("ARM_STATE", lambda v: v != 0.0, 10.0)
-    release = g.wait_text("Mission item 5: ARM_PERCH", 40.0, since=i_grab)
+    release = g.wait_text("Mission item 5: perch", 40.0, since=i_grab)
     i_rel = g.seen.index(release)
     g.wait(lambda m: m.get_type() == "STATUSTEXT" and _from(m, AUTOPILOT)
            and "landed" in m.text.lower(), 40.0, "PX4: mission finished, landed")
     setup.notes["mission_s"] = time.monotonic() - t0
-    # each item ran once the NAV item before it was reached (PX4 runs DO items in sequence)
-    for i_text, nav_seq in ((i_act, 0), (i_grab, 2), (i_rel, 4)):
-        reached = [m.seq for m in g.seen[first:i_text] if m.get_type() == "MISSION_ITEM_REACHED"]
-        assert nav_seq in reached, f"item after NAV {nav_seq} ran before it was reached"
+    # each item ran when PX4 reached it, not as the NAV item before it started (ArduPilot's
+    # rule, ~6 s early here): the next MISSION_CURRENT PX4 sent is on that item or beyond it
+    for i_text, item_seq in ((i_act, 1), (i_grab, 3), (i_rel, 5)):
+        after = next(m for m in g.seen[i_text:] if m.get_type() == "MISSION_CURRENT"
+                     and _from(m, AUTOPILOT))
+        assert after.seq >= item_seq, f"item {item_seq} ran while PX4 was on {after.seq}"
         pos = _latest(g, i_text, "GLOBAL_POSITION_INT", AUTOPILOT)
         assert pos is not None and pos.relative_alt > 3000, "the vehicle was flying"
     texts = [m.text for m in g.seen[first:] if m.get_type() == "STATUSTEXT" and _from(m, APP)]
