@@ -1361,14 +1361,14 @@ class PayloadService(PayloadHandlerBase):
     def latest_attitude(self) -> NDArray[np.float64] | None:
         return self._latest_attitude
 
-    MAV_AUTOPILOT_ARDUPILOTMEGA = 3
+    MAV_AUTOPILOT_PX4 = 12
 
     def on_autopilot_state(self, state: AutopilotState) -> None:
-        # ArduPilot runs a NAV item's DO items as it starts; PX4 (and MAVSDK's mission server)
-        # when they are reached, one after the other (mission_follow, PX4 personality)
+        # ArduPilot runs a NAV item's DO items as it starts; PX4 when they are reached, one
+        # after the other (mission_follow, PX4 personality). Others (MAVSDK's generic
+        # autopilot) keep the ArduPilot rule.
         with self._lock:
-            self.follower.do_items_when_reached = (
-                state.autopilot != self.MAV_AUTOPILOT_ARDUPILOTMEGA)
+            self.follower.do_items_when_reached = state.autopilot == self.MAV_AUTOPILOT_PX4
 
     def on_mission(self, mission: Mission) -> None:
         entries = [MissionEntry(i.seq, i.command, i.param1, i.param2, i.param3, i.param4)
