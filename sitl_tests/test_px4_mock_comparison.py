@@ -1,0 +1,110 @@
+"""The same script against the mock's PX4 personality and against PX4 SITL: what the app relies
+on must come out the same (HEARTBEAT autopilot, the Onboard link's default streams, stream
+requests and their ACKs, MISSION_CURRENT with no mission, command forwarding to 191).
+
+Needs ``PX4_SITL_RUN_SIH`` (see test_px4_sitl.py); skips otherwise. ≈ 25 s.
+"""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+from typing import Any
+
+from pymavlink import mavutil
+from pymavlink.dialects.v20 import ardupilotmega as mav
+
+from payload_app.mock_px4 import MockPx4Autopilot
+from sitl_tests.test_px4_sitl import Px4, _instance  # skips the module without PX4
+
+
+def _rate(times: list[float], since: float) -> float:
+    ts = [t for t in times if t >= since]
+    return (len(ts) - 1) / (ts[-1] - ts[0]) if len(ts) > 2 else 0.0
+
+
+def run_script(companion_url: str, gcs_url: str) -> dict[str, Any]:
+    comp = mavutil.mavlink_connection(companion_url, source_system=1, source_component=191,
+                                      dialect="ardupilotmega")
+    gcs = mavutil.mavlink_connection(gcs_url, source_system=255, source_component=190,
+                                     dialect="ardupilotmega")
+    got: dict[str, list[tuple[float, Any]]] = {"comp": [], "gcs": []}
+    next_hb = 0.0
+
+    def pump(duration_s: float) -> None:
+        nonlocal next_hb
+        end = time.monotonic() + duration_s
+        while time.monotonic() < end:
+            now = time.monotonic()
+            if now >= next_hb:
+                next_hb = now + 1.0
+                comp.mav.heartbeat_send(mav.MAV_TYPE_ONBOARD_CONTROLLER,
+                                        mav.MAV_AUTOPILOT_INVALID, 0, 0, 4)
+                gcs.mav.heartbeat_send(mav.MAV_TYPE_GCS, mav.MAV_AUTOPILOT_INVALID, 0, 0, 4)
+            for name, conn in (("comp", comp), ("gcs", gcs)):
+                while (m := conn.recv_match(blocking=False)) is not None:
+                    if m.get_type() != "BAD_DATA":
+                        got[name].append((now, m))
+            time.sleep(0.002)
+
+    def of(name: str, kind: str, since: float = 0.0) -> list[tuple[float, Any]]:
+        return [(t, m) for t, m in got[name] if t >= since and m.get_type() == kind
+                and (m.get_srcSystem(), m.get_srcComponent()) in ((1, 1), (1, 191))]
+
+    try:
+        pump(4.0)
+        t1 = time.monotonic()
+        hb = [m for _t, m in of("comp", "HEARTBEAT") if m.get_srcComponent() == 1]
+        mc = [m for _t, m in of("comp", "MISSION_CURRENT")]
+        out: dict[str, Any] = {
+            "autopilot": hb[-1].autopilot if hb else None,
+            "att_q_unasked_50hz": abs(_rate([t for t, _m in of("comp", "ATTITUDE_QUATERNION")],
+                                            t1 - 2.0) - 50.0) < 10.0,
+            "mission_current_unasked": bool(mc),
+            "mission_current_total_no_mission": mc[-1].total if mc else None,
+        }
+        comp.mav.command_long_send(1, 1, mav.MAV_CMD_SET_MESSAGE_INTERVAL, 0,
+                                   mav.MAVLINK_MSG_ID_ATTITUDE_QUATERNION, 50_000, 0, 0, 0, 0, 0)
+        pump(0.5)
+        comp.mav.command_long_send(1, 1, mav.MAV_CMD_SET_MESSAGE_INTERVAL, 0,
+                                   mav.MAVLINK_MSG_ID_MISSION_CURRENT, 1e6, 0, 0, 0, 0, 0)
+        pump(3.0)
+        acks = [m for _t, m in of("comp", "COMMAND_ACK", t1)
+                if m.command == mav.MAV_CMD_SET_MESSAGE_INTERVAL]
+        out["interval_acks"] = [int(m.result) for m in acks]
+        out["att_q_asked_20hz"] = abs(_rate([t for t, _m in of("comp", "ATTITUDE_QUATERNION")],
+                                            time.monotonic() - 2.0) - 20.0) < 4.0
+        t2 = time.monotonic()
+        gcs.mav.command_long_send(1, 191, 31010, 0, 10.0, 0, 1.0, 0, 0, 0, 0)
+        pump(1.5)
+        out["command_to_191_forwarded"] = any(
+            m.command == 31010 and m.target_component == 191
+            for _t, m in got["comp"][:] if m.get_type() == "COMMAND_LONG" and _t >= t2)
+        out["autopilot_answered_for_191"] = any(
+            m.command == 31010 for _t, m in of("gcs", "COMMAND_ACK", t2)
+            if m.get_srcComponent() == 1)
+        return out
+    finally:
+        comp.close()
+        gcs.close()
+
+
+def test_the_mocks_px4_personality_matches_px4_sitl(tmp_path: Path) -> None:
+    ap = MockPx4Autopilot(companion="udpin:127.0.0.1:0", gcs=("udpin:127.0.0.1:0",))
+    ap.start()
+    try:
+        mock = run_script(f"udpout:127.0.0.1:{ap.companion_port}",
+                          f"udpout:127.0.0.1:{ap.link_port('gcs')}")
+    finally:
+        ap.stop()
+    px4 = Px4(tmp_path / "px4", _instance())
+    try:
+        px4.start()
+        time.sleep(3.0)  # PX4's first HEARTBEAT comes at about 1.5 s
+        real = run_script(f"udpout:127.0.0.1:{14580 + px4.instance}",
+                          f"udpout:127.0.0.1:{18570 + px4.instance}")
+    finally:
+        px4.stop()
+    print(f"\nmock: {mock}\nPX4:  {real}")
+    assert real["autopilot"] == mav.MAV_AUTOPILOT_PX4, real
+    assert mock == real
