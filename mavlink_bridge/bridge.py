@@ -601,6 +601,10 @@ class MavlinkBridge:
             self._start_mission_download(now)
 
     # --- bridge-owned commands and params -------------------------------------------------
+    def command_limits(self) -> CommandLimits:
+        """The ranges a command is checked against now (they follow the parameters)."""
+        return self._limits()
+
     def _limits(self) -> CommandLimits:
         # ARM_THETA_MAX may lower the arm model's θ_max at run time, never raise it: the
         # model the app runs was built with arm.theta_max_deg at start-up

@@ -69,6 +69,15 @@ COMMAND_NAMES = {
     MAV_CMD_REQUEST_MESSAGE: "REQUEST_MESSAGE",
 }
 
+# What a STATUSTEXT calls a command it runs for a mission item ("Mission item 4: perch").
+COMMAND_SHORT_NAMES = {
+    CMD_ARM_SET_CONFIGURATION: "set configuration",
+    CMD_ARM_SET_TIP_POSITION: "tip",
+    CMD_ARM_PERCH: "perch",
+    CMD_ARM_TARE: "tare",
+    CMD_ARM_MODE: "mode",
+}
+
 DUPLICATE_WINDOW_S = 10.0
 MAX_CONTACT_THRESHOLD_N = 50.0
 

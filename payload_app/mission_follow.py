@@ -125,6 +125,9 @@ class PayloadCommand:
     source: str
     seq: int | None = None
     hold_s: float | None = None
+    #: which params may be NaN for "not given" (the current value or the configured default);
+    #: a NaN anywhere else came from the item itself and is refused like a COMMAND_LONG's
+    defaultable: tuple[bool, bool, bool, bool] = (True, True, True, True)
 
     def same_action(self, other: PayloadCommand) -> bool:
         def eq(a: float, b: float) -> bool:  # NaN = "not given": matches anything
@@ -149,7 +152,7 @@ def payload_command_for_item(
     if c == MAV_CMD_DO_SEND_SCRIPT_MESSAGE and int(item.param1) in OUR_COMMANDS \
             and item.param1 == int(item.param1):
         return PayloadCommand(int(item.param1), (item.param2, item.param3, item.param4, NAN),
-                              src, item.seq)
+                              src, item.seq, defaultable=(False, False, False, True))
     if c == MAV_CMD_NAV_SCRIPT_TIME:
         action = _script_time_action(item.param1)
         if action == CMD_ARM_PERCH:

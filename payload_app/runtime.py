@@ -93,6 +93,14 @@ from mavlink_bridge.api import (
 )
 from mavlink_bridge.autopilot import MISSION_CURRENT_INTERVAL_S
 from mavlink_bridge.bridge import BridgeConfig, MavlinkBridge, Severity
+from mavlink_bridge.commands import (
+    COMMAND_NAMES,
+    COMMAND_SHORT_NAMES,
+    CommandIn,
+    CommandLimits,
+    Denial,
+    parse_request,
+)
 from mavlink_bridge.params import ParamStore
 from mavlink_bridge.security import Commander
 from payload_app.compliance import ApproachCompliance
@@ -111,11 +119,9 @@ from payload_app.failsafe import Cause as FailsafeCause
 from payload_app.log_files import RotatingLog, TlogWriter
 from payload_app.loop_stats import LoopStats
 from payload_app.mission_follow import (
-    CMD_ARM_MODE,
     CMD_ARM_PERCH,
     CMD_ARM_SET_CONFIGURATION,
     CMD_ARM_SET_TIP_POSITION,
-    CMD_ARM_TARE,
     MissionEntry,
     MissionFollower,
     PayloadCommand,
@@ -1413,11 +1419,65 @@ class PayloadService(PayloadHandlerBase):
             for cmd in due:
                 self._run_mission_command(cmd)
 
+    def _mission_request(self, cmd: PayloadCommand) -> CommandRequest | Denial:
+        """A mission item's command, through the bridge's own codec (``parse_request``): the
+        finiteness and range checks of a COMMAND_LONG, whatever the source. NaN in a mission
+        field means "not given" (DO_SET_ACTUATOR's unchanged δ, a perch item without a
+        threshold, no move time): it stands for the current configuration or the configured
+        default. Every other value is checked as it came (θ = 500°, a negative move time, an
+        infinity: refused)."""
+        p1, p2, p3, p4 = cmd.params
+        nan = math.isnan
+        if any(nan(v) and not ok for v, ok in zip(cmd.params, cmd.defaultable, strict=True)):
+            return Denial(DenyReason.NOT_A_NUMBER,
+                          f"{COMMAND_NAMES.get(cmd.command, cmd.command)}: params must be "
+                          "finite")
+        params = [p1, p2, p3, p4]
+        perch_defaults: list[bool] = []
+        if cmd.command == CMD_ARM_SET_CONFIGURATION:
+            assert self.controller is not None
+            theta_rad, delta_rad = self.controller.snapshot().commanded_psi
+            params[0] = math.degrees(theta_rad) if nan(p1) else p1
+            params[1] = math.degrees(delta_rad) if nan(p2) else p2
+            params[2] = self.cfg.servos.move_time_default_s if nan(p3) else p3
+        elif cmd.command == CMD_ARM_SET_TIP_POSITION:
+            params[3] = self.cfg.servos.move_time_default_s if nan(p4) else p4
+        elif cmd.command == CMD_ARM_PERCH:
+            st = self.perch.settings
+            defaults = (self.cfg.perch.contact_threshold_n, math.degrees(st.approach_theta_rad),
+                        math.degrees(st.approach_delta_rad))
+            perch_defaults = [nan(v) for v in (p2, p3, p4)]
+            for i, (given, default) in enumerate(zip((p2, p3, p4), defaults, strict=True)):
+                params[i + 1] = default if nan(given) else given
+        parsed = parse_request(CommandIn(sender=(0, 0), target=(0, 0), command=cmd.command,
+                                         params=(*params, 0.0, 0.0, 0.0)),
+                               self._command_limits())
+        if isinstance(parsed, PerchRequest) and parsed.action is PerchAction.START:
+            # what was not given stays "the configured default" (a parameter set later wins)
+            given = (parsed.contact_threshold_n, parsed.approach_theta_deg,
+                     parsed.approach_delta_deg)
+            thr, th, dl = (None if d else v for d, v in zip(perch_defaults, given, strict=True))
+            parsed = PerchRequest(PerchAction.START, thr, th, dl)
+        return parsed
+
+    def _command_limits(self) -> CommandLimits:
+        """The limits COMMAND_LONGs are checked against (the bridge's, which follow its
+        parameters), or the configured ones before the bridge is up."""
+        if self.bridge is not None:
+            return self.bridge.command_limits()
+        return CommandLimits(theta_max_deg=self.cfg.arm.theta_max_deg,
+                             move_time_max_s=self.cfg.mavlink.max_move_time_s,
+                             arm_length_m=self.cfg.arm.length_m)
+
     def _run_mission_command(self, cmd: PayloadCommand) -> None:
-        request = _request_from_payload_command(cmd)
-        if request is None:
+        request = self._mission_request(cmd)
+        name = COMMAND_SHORT_NAMES.get(cmd.command, str(cmd.command))
+        if isinstance(request, Denial):
+            log.warning("mission item %s (%s) refused: %s", cmd.seq, name, request.message)
+            self._text(f"Mission item {cmd.seq} refused: {request.message}"[:50],
+                       Severity.WARNING)
             return
-        self._text(f"Mission item {cmd.seq}: {_command_name(cmd.command)}"[:50], Severity.INFO)
+        self._text(f"Mission item {cmd.seq}: {name}"[:50], Severity.INFO)
         if isinstance(request, PerchRequest):
             out = self._perch_command(request, None, self.now(), hold_s=cmd.hold_s)
         else:
@@ -1549,31 +1609,6 @@ def _none_if_nan(v: float) -> float | None:
     return None if not math.isfinite(v) else v
 
 
-def _request_from_payload_command(cmd: PayloadCommand) -> CommandRequest | None:
-    p1, p2, p3, _p4 = cmd.params
-    nan = float("nan")
-    if cmd.command == CMD_ARM_SET_CONFIGURATION:
-        return SetConfigurationRequest(p1 if math.isfinite(p1) else nan,
-                                       p2 if math.isfinite(p2) else nan,
-                                       p3 if math.isfinite(p3) and p3 > 0 else nan)
-    if cmd.command == CMD_ARM_SET_TIP_POSITION:
-        if not all(math.isfinite(v) for v in (p1, p2, p3)):
-            return None
-        return SetTipPositionRequest(p1, p2, p3, _p4 if math.isfinite(_p4) and _p4 > 0 else 2.0)
-    if cmd.command == CMD_ARM_PERCH:
-        if not math.isfinite(p1) or int(p1) not in (0, 1, 2):
-            return None
-        return PerchRequest(PerchAction(int(p1)), _none_if_nan(p2) if p2 and p2 > 0 else None,
-                            _none_if_nan(p3) if p3 else None, _none_if_nan(_p4))
-    if cmd.command == CMD_ARM_TARE:
-        return TareRequest()
-    if cmd.command == CMD_ARM_MODE:
-        if not math.isfinite(p1) or int(p1) not in (0, 1, 2):
-            return None
-        return ModeRequest(DriveMode(int(p1)))
-    return None
-
-
 def _as_payload_command(request: CommandRequest) -> PayloadCommand | None:
     nan = float("nan")
     if isinstance(request, PerchRequest):
@@ -1582,9 +1617,3 @@ def _as_payload_command(request: CommandRequest) -> PayloadCommand | None:
         return PayloadCommand(CMD_ARM_SET_CONFIGURATION,
                               (request.theta_deg, request.delta_deg, nan, nan), "command")
     return None
-
-
-def _command_name(command: int) -> str:
-    return {CMD_ARM_SET_CONFIGURATION: "set configuration", CMD_ARM_SET_TIP_POSITION: "tip",
-            CMD_ARM_PERCH: "perch", CMD_ARM_TARE: "tare", CMD_ARM_MODE: "mode"}.get(
-                command, str(command))

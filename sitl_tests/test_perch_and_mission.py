@@ -84,6 +84,41 @@ def test_mission_payload_items_run_in_order_as_the_mission_progresses(app: App) 
     assert i2 < i5
 
 
+def test_mission_items_out_of_range_are_refused_and_move_nothing(app: App) -> None:
+    # one codec for every way into the arm: a mission item gets a COMMAND_LONG's checks
+    g = app.gcs
+    items = [
+        MissionItem(command=mav.MAV_CMD_NAV_TAKEOFF, z=5.0),
+        MissionItem(command=mav.MAV_CMD_DO_SEND_SCRIPT_MESSAGE, param1=ARM_SET_CONFIGURATION,
+                    param2=500.0, param3=0.0, param4=1.0),  # 2: θ 500°
+        MissionItem(command=mav.MAV_CMD_NAV_WAYPOINT, param1=2.0),
+        MissionItem(command=mav.MAV_CMD_DO_SEND_SCRIPT_MESSAGE, param1=ARM_SET_CONFIGURATION,
+                    param2=15.0, param3=0.0, param4=-1.0),  # 4: a negative move time
+        MissionItem(command=mav.MAV_CMD_NAV_WAYPOINT, param1=2.0),
+        MissionItem(command=mav.MAV_CMD_DO_SEND_SCRIPT_MESSAGE, param1=ARM_SET_CONFIGURATION,
+                    param2=12.0, param3=45.0, param4=1.0),  # 6: fine
+        MissionItem(command=mav.MAV_CMD_NAV_WAYPOINT, param1=2.0),
+    ]
+    upload(g.conn, items)
+    g.wait_text(f"Mission: {len(items) + 1} items downloaded", 10.0)
+    g.pump(1.0)
+    theta0 = g.latest_value("ARM_THETA")
+    assert theta0 is not None
+    start = g.mark()
+    g.conn.mav.command_long_send(1, 1, mav.MAV_CMD_MISSION_START, 0, 0, 0, 0, 0, 0, 0, 0)
+    g.wait_text("Mission item 2 refused", 15.0, since=start)
+    g.wait_text("Mission item 4 refused", 15.0, since=start)
+    ran = g.wait_text("Mission item 6: set configuration", 15.0, since=start)
+    before = g.seen[start:g.seen.index(ran)]
+    thetas = [m.value for m in before if m.get_type() == "NAMED_VALUE_FLOAT" and g.from_app(m)
+              and m.name == "ARM_THETA"]
+    assert thetas and all(abs(v - theta0) < 1.0 for v in thetas), (theta0, thetas[::5])
+    g.wait_value("ARM_THETA", lambda v: abs(v - 12.0) < 1.0, 10.0)
+    texts = [m.text for m in g.seen[start:] if m.get_type() == "STATUSTEXT" and g.from_app(m)]
+    assert any("theta 500 deg outside" in t for t in texts), texts
+    assert any("move time -1 s outside" in t for t in texts), texts
+
+
 def upload(conn: mavutil.mavfile, items: list[MissionItem]) -> None:
     full = [MissionItem(command=mav.MAV_CMD_NAV_WAYPOINT), *items]
     conn.mav.mission_count_send(1, 1, len(full), 0)
