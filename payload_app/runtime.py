@@ -404,6 +404,9 @@ class PayloadService(PayloadHandlerBase):
         # when the IMU loop started reading: the IMU's start-up grace counts from here (the
         # bring-up before it, servos and link, can take a second on a loaded machine)
         self._imu_started_s: float | None = None
+        # when the MAVLink link started: an autopilot not heard yet is start-up until
+        # LINK_TIMEOUT after it (bringing up servos and IMU first can take seconds)
+        self._link_started_s: float | None = None
         self._tare_samples: deque[ForceSample] = deque(maxlen=cfg.estimator.tare_samples)
         self._held_memo: tuple[tuple[float, ...], NDArray[np.float64],
                                NDArray[np.float64]] | None = None
@@ -582,6 +585,7 @@ class PayloadService(PayloadHandlerBase):
             self.bridge.start()
         except Exception as exc:
             raise StartupError(f"mavlink: cannot open {m.connection}: {exc}") from None
+        self._link_started_s = self._clock()
         self._watch_link(self._clock())
         self.guard.restartable("mavlink-io", self.bridge.restart_io_thread)
 
@@ -841,12 +845,13 @@ class PayloadService(PayloadHandlerBase):
             self._link_error_logged = st.last_error
         if (not self._no_autopilot_warned and not self.autopilot_ever_heard
                 and not st.autopilot_up
-                and now_abs - self._t0 > self.cfg.mavlink.link_timeout_s):
+                and self._link_started_s is not None
+                and now_abs - self._link_started_s > self.cfg.mavlink.link_timeout_s):
             self._no_autopilot_warned = True
             state = "open" if st.connected else "not open"
             log.warning("mavlink: no autopilot heard on %s in %.0f s (link %s); check "
                         "mavlink.connection, the wiring and the autopilot's SERIALn_PROTOCOL",
-                        url, now_abs - self._t0, state)
+                        url, now_abs - self._link_started_s, state)
 
     def link_summary(self) -> dict[str, Any]:
         """The autopilot link for the run summary: URL, open now / ever, autopilot heard."""
@@ -872,6 +877,7 @@ class PayloadService(PayloadHandlerBase):
             if self._tare_pending is not None:
                 self._finish_tare()
             self._update_failsafes(now_abs, now, snap, est, last_valid)
+            self._announce_ready()
             motion_done = self._perch_motion_finished(snap)
             if est.fmag_n > self.peak_force_n and self.perch.state in (
                     PerchState.CONTACT, PerchState.PERCHED):
@@ -914,6 +920,11 @@ class PayloadService(PayloadHandlerBase):
                 return
             self._tared = True
             self.lowpass.reset()
+
+    def _announce_ready(self) -> None:
+        """Ready = tared with no failsafe active: what a commander is told it may command
+        now (a command in a failsafe is DENIED)."""
+        if self._tared and not self._ready and self.failsafe.action is None:
             self._misses_at_ready = self._deadline_misses()
             self._ready = True
             self._text("Arm ready: tared, holding", Severity.INFO)
@@ -939,8 +950,8 @@ class PayloadService(PayloadHandlerBase):
         if up:
             self._autopilot_last_up_s = now_abs
             ap_age = 0.0
-        elif self._autopilot_last_up_s is None:
-            ap_age = now_abs - self._t0  # never heard since start
+        elif self._autopilot_last_up_s is None:  # never heard: start-up, then lost
+            ap_age = 0.0 if self._link_started_s is None else now_abs - self._link_started_s
         else:
             # the bridge declares the link lost after LINK_TIMEOUT of silence already
             ap_age = now_abs - self._autopilot_last_up_s + timeout

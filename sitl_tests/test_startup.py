@@ -1,5 +1,6 @@
 """End to end: a start is "starting" (BOOT), not a failsafe; a truly silent IMU still raises
-``imu_stale``, after ``failsafe.imu_startup_grace_s`` (issue 15, section 3).
+``imu_stale``, after ``failsafe.imu_startup_grace_s`` (issue 15, section 3); "Arm ready" comes
+with no failsafe active.
 
 Both run ``continuum-payload run`` against the mocked autopilot and watch from a GCS.
 """
@@ -38,6 +39,10 @@ def test_a_normal_start_is_boot_then_active_with_no_imu_stale(tmp_path: Path) ->
         g.pump(2.5)
         texts = app_texts(g, g.seen)
         assert not [t for t in texts if "imu_stale" in t], texts
+        # nor heartbeat_lost: an autopilot not heard yet is start-up until LINK_TIMEOUT after
+        # the link opened (it used to count from the service's creation: servo and IMU
+        # bring-up first, seconds on a busy machine), and "Arm ready" waits for no failsafe
+        assert not [t for t in texts if t.startswith("Failsafe")], texts
         before, after = app_heartbeats(g, g.seen[:ready_at]), app_heartbeats(g, g.seen[ready_at:])
         assert set(before) <= {mav.MAV_STATE_BOOT}, before
         assert after and mav.MAV_STATE_EMERGENCY not in after, after
