@@ -43,6 +43,21 @@ class MiniAutopilot:
         with self._lock:
             self.peer.send(msg)
 
+    def wait_received(self, pred: Any, timeout_s: float = 3.0) -> Any:
+        """The first message this autopilot received that matches ``pred``. Only its own
+        thread reads the socket (two readers would take each other's messages: the flaky
+        heartbeat test); tests look at what it recorded."""
+        end = time.monotonic() + timeout_s
+        seen = 0
+        while time.monotonic() < end:
+            batch = self.peer.received[seen:]
+            for msg in batch:
+                if pred(msg):
+                    return msg
+            seen += len(batch)
+            time.sleep(0.005)
+        raise AssertionError(f"the autopilot received nothing matching in {timeout_s:g} s")
+
     def _run(self) -> None:
         next_hb = 0.0
         while not self._stop.is_set():

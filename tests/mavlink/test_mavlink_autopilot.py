@@ -50,7 +50,7 @@ def test_system_id_auto_is_learned_from_the_autopilot_heartbeat(autopilot, handl
     b = start_bridge(autopilot, handler, tmp_path)
     try:
         wait(lambda: b.system_id == 7)
-        hb = autopilot.peer.wait_for(
+        hb = autopilot.wait_received(
             lambda x: x.get_type() == "HEARTBEAT" and x.get_srcSystem() == 7)
         assert (hb.get_srcComponent(), hb.type, hb.autopilot) == (191, 18, 8)
     finally:
@@ -207,7 +207,8 @@ def test_a_mission_download_that_times_out_is_reported_and_retried(autopilot, ha
         b.link.send(m.MAVLink_heartbeat_message(18, 8, 0, 0, 4, 3))
         wait(lambda: b.mission.failures >= 1)
         wait(lambda: len(autopilot.mission_requests) >= 4)  # tried again after a pause
-        text = autopilot.peer.wait_type("STATUSTEXT", pred=lambda t: "mission" in t.text)
+        text = autopilot.wait_received(lambda t: t.get_type() == "STATUSTEXT"
+                                       and "mission" in t.text)
         assert "timed out" in text.text
         assert not any(e == "mission" for e, _ in handler.events)
     finally:
