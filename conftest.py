@@ -39,3 +39,22 @@ def pytest_sessionfinish(session: pytest.Session, exitstatus: int) -> None:
             reporter.write_line(f"ERROR: {text}", red=True)
         if session.exitstatus == 0:
             session.exitstatus = pytest.ExitCode.TESTS_FAILED
+
+
+# --- parallel runs (pytest-xdist, `-n 2 --dist loadgroup` in pyproject) ----------------------
+# Each module runs whole on one worker (its module-scoped apps and autopilots are started
+# once), and the modules that start the same autopilot share one group: two ArduPilot or two
+# PX4 SITLs picking their first free instance at the same moment would both take instance 0.
+SHARED_GROUPS = {
+    "sitl_tests/test_ardupilot_sitl.py": "ardupilot-sitl",
+    "sitl_tests/test_mission_storage_sitl.py": "ardupilot-sitl",
+    "sitl_tests/test_px4_sitl.py": "px4-sitl",
+    "sitl_tests/test_px4_mock_comparison.py": "px4-sitl",
+}
+
+
+def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+    root = Path(str(config.rootpath))
+    for item in items:
+        module = Path(str(item.path)).resolve().relative_to(root).as_posix()
+        item.add_marker(pytest.mark.xdist_group(SHARED_GROUPS.get(module, module)))
