@@ -1616,10 +1616,6 @@ def _rad_or_none(deg: float | None) -> float | None:
     return None if deg is None or not math.isfinite(deg) else math.radians(deg)
 
 
-def _none_if_nan(v: float) -> float | None:
-    return None if not math.isfinite(v) else v
-
-
 def _as_payload_command(request: CommandRequest) -> PayloadCommand | None:
     nan = float("nan")
     if isinstance(request, PerchRequest):
