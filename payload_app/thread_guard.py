@@ -149,9 +149,9 @@ class ThreadGuard:
         error = f"{type(exc).__name__}: {exc}" if exc is not None else "unknown error"
         text = "".join(traceback.format_exception(type(exc), exc, tb)) if exc else ""
         fault = ThreadFault(name, error, text, restart)
-        self.faults.append(fault)
         verdict = "restarting it" if restart else "ending the process"
         log.critical("thread %s died (%s): %s\n%s", name, verdict, error, text.rstrip())
+        self.faults.append(fault)  # after the log: whoever sees the fault can read the log
         for cb in list(self._listeners):
             try:
                 cb(fault)

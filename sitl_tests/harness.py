@@ -62,8 +62,10 @@ timeout_s = 20.0
 [failsafe]
 recovery_s = 1.0
 shutdown_timeout_s = 3.0
-# a loaded CI machine can starve the emulators for a few hundred ms: not what these tests test
-imu_stale_s = 1.5
+# a loaded CI machine starves the emulators: 1.52 s seen in the ArduPilot SITL flight with a
+# CPU hog per core and two test workers (SITL, two apps). Not what these tests test; the IMU
+# failsafe tests give their own shorter value or a longer outage
+imu_stale_s = 3.0
 
 [log]
 directory = "{log_dir}"

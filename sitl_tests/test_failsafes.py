@@ -17,8 +17,8 @@ from sitl_tests.harness import App, running_app
 FAULTS = """
 [sim]
 imu_vanish_after_s = 5.0
-imu_return_after_s = 7.0
-servo_silent_after_s = 12.0
+imu_return_after_s = 10.0
+servo_silent_after_s = 14.0
 servo_silent_for_s = 3.0
 servo_silent_id = 2
 """
