@@ -151,7 +151,6 @@ class ThreadGuard:
         fault = ThreadFault(name, error, text, restart)
         verdict = "restarting it" if restart else "ending the process"
         log.critical("thread %s died (%s): %s\n%s", name, verdict, error, text.rstrip())
-        self.faults.append(fault)  # after the log: whoever sees the fault can read the log
         for cb in list(self._listeners):
             try:
                 cb(fault)
@@ -160,12 +159,16 @@ class ThreadGuard:
         if restart:
             try:
                 self._restarters[name]()
+                self.faults.append(fault)
                 return fault
             except Exception:
                 log.exception("restarting thread %s failed", name)
                 fault = dataclasses.replace(fault, restarted=False)
         self.fatal_fault = self.fatal_fault or fault
         self.fatal.set()
+        # recorded last: whoever sees a fault in ``faults`` sees it handled (logged, the
+        # listeners' failsafe raised, restarted or fatal)
+        self.faults.append(fault)
         if self._on_fatal is not None:
             self._on_fatal(fault)
         return fault

@@ -119,7 +119,23 @@ def run_load(duration_s: float = 10.0, rate_hz: float = 1000.0, param_list_hz: f
                 time.sleep(delay)
         t_end = time.monotonic()
         snap1 = rig.controller.snapshot()
-        time.sleep(1.5)  # answers in flight
+        # the backlog drains: every command sent is read by the app (or counted dropped by the
+        # kernel) and answered, and the answers stop arriving. On a busy machine this takes
+        # seconds (a fixed 1.5 s left 204 of 3,995 commands unread in the socket, not lost)
+        total_sent = sum(sent.values())
+
+        def drained() -> bool:
+            got = stats.received - received0
+            drops = rig.bridge.link.kernel_drops(max_age_s=0.0) - app_drops0
+            return got + drops >= total_sent and stats.answered == stats.received
+
+        rig.wait(drained, 30.0, 0.05)
+        settled_at, last = time.monotonic(), -1
+        while time.monotonic() - settled_at < 1.0 and time.monotonic() - t_end < 45.0:
+            now_count = len(ap.messages("COMMAND_ACK", t0)) + len(ap.messages("PARAM_VALUE", t0))
+            if now_count != last:
+                settled_at, last = time.monotonic(), now_count
+            time.sleep(0.1)
         res.duration_s = t_end - t0
         res.commands_sent = sum(sent.values())
         res.commands_per_s = res.commands_sent / res.duration_s
