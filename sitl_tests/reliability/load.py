@@ -60,10 +60,13 @@ def _max_gap(times: list[float], start: float, end: float) -> float:
 
 def run_load(duration_s: float = 10.0, rate_hz: float = 1000.0, param_list_hz: float = 10.0,
              param_read_hz: float = 200.0, seed: int = 9,
-             imu_stale_s: float = RigOptions.imu_stale_s) -> LoadResult:
+             imu_stale_s: float = RigOptions.imu_stale_s,
+             servo_drop_after_failures: int = RigOptions.servo_drop_after_failures
+             ) -> LoadResult:
     rng = random.Random(seed)
     res = LoadResult()
-    with Rig(RigOptions(transport="udp", imu_stale_s=imu_stale_s)) as rig:
+    with Rig(RigOptions(transport="udp", imu_stale_s=imu_stale_s,
+                        servo_drop_after_failures=servo_drop_after_failures)) as rig:
         if not rig.wait_ready(8.0):
             res.notes.append(f"rig not ready: {rig.failsafe.describe()}")
         ap = rig.autopilot

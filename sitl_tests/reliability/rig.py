@@ -271,6 +271,9 @@ class Event:
 #: a UDP silence's recovery). The real app is its own process; the e2e harness uses the same
 #: 1.5 s for the same reason. The benchmark keeps the product default.
 TEST_IMU_STALE_S = 1.5
+#: The same for the servo emulator's thread under the load test's flood: 3 missed replies in a
+#: row (30 ms) were missed under a CPU hog, and servo_fault rose in a test about the flood.
+TEST_SERVO_DROP_AFTER_FAILURES = 10
 
 
 @dataclass
@@ -279,6 +282,7 @@ class RigOptions:
     link_timeout_s: float = 1.0
     imu_stale_s: float = 0.5
     recovery_s: float = 0.5
+    servo_drop_after_failures: int = 3  # the product's; see TEST_SERVO_DROP_AFTER_FAILURES
     control_rate_hz: float = 100.0
     supervisor_hz: float = 100.0
     imu: bool = True
@@ -296,7 +300,8 @@ class Rig:
         self.emulator = ServoEmulator(IDS, 1_000_000, self.plant)
         port = self.emulator.start()
         self.bus = DynamixelBus(BusConfig(port=port, ids=IDS, latency_timer_ms=8.0,
-                                          reping_period_s=0.1))
+                                          reping_period_s=0.1,
+                                          drop_after_failures=o.servo_drop_after_failures))
         self.mapping = TendonMapping(ids=IDS)
         self.controller = ArmController(self.bus, self.mapping, rate_hz=o.control_rate_hz)
         self.failsafe = FailsafeManager(FailsafeSettings(

@@ -10,12 +10,13 @@ from collections.abc import Iterator
 import pytest
 
 from sitl_tests.reliability.load import LoadResult, run_load
-from sitl_tests.reliability.rig import TEST_IMU_STALE_S
+from sitl_tests.reliability.rig import TEST_IMU_STALE_S, TEST_SERVO_DROP_AFTER_FAILURES
 
 
 @pytest.fixture(scope="module")
 def load() -> Iterator[LoadResult]:
-    yield run_load(duration_s=4.0, imu_stale_s=TEST_IMU_STALE_S)
+    yield run_load(duration_s=4.0, imu_stale_s=TEST_IMU_STALE_S,
+                   servo_drop_after_failures=TEST_SERVO_DROP_AFTER_FAILURES)
 
 
 def test_every_command_the_app_received_gets_its_ack(load: LoadResult) -> None:

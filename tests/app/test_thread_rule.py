@@ -76,7 +76,8 @@ def assert_rule(w: World, name: str, caplog: pytest.LogCaptureFixture, *, restar
     assert "RuntimeError: injected fault" in fault.error
     assert any(r.levelno == logging.CRITICAL and name in r.getMessage()
                and "Traceback" in r.getMessage() for r in caplog.records)
-    assert Cause.INTERNAL_FAULT in w.service.failsafe.active
+    # raised (a restarted part's failsafe may already have cleared on a busy machine)
+    assert any(t.startswith("Failsafe internal_fault: hold") for t in w.service.messages_text)
     assert f"{name} died" in " ".join(w.service.messages_text)
     if restarted:
         assert fault.restarted and not w.guard.fatal.is_set()
