@@ -66,6 +66,8 @@ shutdown_timeout_s = 3.0
 # CPU hog per core and two test workers (SITL, two apps). Not what these tests test; the IMU
 # failsafe tests give their own shorter value or a longer outage
 imu_stale_s = 3.0
+# the same for the emulated servos' replies (the product's 3 in a row is 60 ms at 50 Hz)
+servo_fault_after_failures = 10
 
 [log]
 directory = "{log_dir}"
@@ -73,6 +75,13 @@ directory = "{log_dir}"
 [sim]
 approach_time_s = 2.0
 """
+
+
+#: How long the mocked autopilot flies each NAV item in these tests. Over two periods of the
+#: 1 Hz MISSION_CURRENT the app asks for: a 1 s take-off under a CPU hog went by between two
+#: MISSION_CURRENTs, and the DO item after it never ran (the app saw 0 -> 3). Real legs are
+#: longer; the README says a NAV item shorter than that period can be missed.
+NAV_LEG_S = 2.5
 
 
 def app_env(tmp: Path | None = None) -> dict[str, str]:
@@ -238,7 +247,7 @@ def supervised_app(proc: subprocess.Popen[str], wait_ready: Callable[[], Any]) -
 def running_app(tmp: Path, extra_config: str = "", *, ready_timeout_s: float = 20.0,
                 autopilot: MockAutopilot | None = None) -> Iterator[App]:
     ap = autopilot or MockAutopilot(companion="tcpin:127.0.0.1:0",
-                                    gcs=("udpin:127.0.0.1:0",), nav_leg_s=1.0)
+                                    gcs=("udpin:127.0.0.1:0",), nav_leg_s=NAV_LEG_S)
     if autopilot is None:
         ap.start()
     cfg = write_config(tmp, ap.companion_url, extra_config)
