@@ -41,6 +41,9 @@ noise_deg = 0.05
 
 [estimator]
 kind = "observer"
+# an attitude stream starved past the product's 1 s under a CPU hog (the SITL flight raised
+# estimator_invalid): not what these tests test
+valid_timeout_s = 3.0
 contact_threshold_n = 0.2
 release_threshold_n = 0.1
 

@@ -169,8 +169,9 @@ def run_dynamixel_sdk_fuzz(n_ticks: int, seed: int = 5) -> ParserFuzzResult:
     ids = (1, 2, 3, 4)
     emu = ServoEmulator(ids, 1_000_000)
     port = emu.start()
-    bus = DynamixelBus(BusConfig(port=port, ids=ids, latency_timer_ms=4.0,
-                                 reping_period_s=0.05))
+    # the product's USB latency allowance (16 ms): with 4 ms the bus bring-up timed out
+    # under a CPU hog, before any hostile packet was sent
+    bus = DynamixelBus(BusConfig(port=port, ids=ids, reping_period_s=0.05))
     mapping = TendonMapping(ids=ids)
     ctrl = ArmController(bus, mapping, rate_hz=100.0)
     hostile = {"on": False}
