@@ -593,6 +593,11 @@ class DynamixelBus(ServoBus):
                     if servo_id == failed_id:
                         break
                     data = bytes(self._sync_read.data_dict[servo_id])
+                    if len(data) != ct.FAST_BLOCK_SIZE:
+                        # a status packet that passed its CRC with the wrong length (the SDK
+                        # reported success): a corrupt reply, not a reading (the fuzz found it)
+                        self._comm_failure(servo_id, sdk.COMM_RX_CORRUPT, now, faults)
+                        continue
                     readings[servo_id] = self._decode(servo_id, data, now, faults)
                 if failed_id is not None:
                     self._comm_failure(failed_id, result, now, faults)
