@@ -123,15 +123,13 @@ def _i16(v: float) -> float:
     return float(truncate_int(v, 16, signed=True))
 
 
-def store(item: MissionItem, *, is_plane: bool = False) -> MissionItem | int:
+def store(item: MissionItem) -> MissionItem | int:
     """What an ArduCopter download returns for ``item`` uploaded as MISSION_ITEM_INT, or the
     MAV_MISSION_RESULT it is refused with (an int).
 
-    ``item.x``/``item.y`` are MISSION_ITEM_INT's (lat/lon · 1e7 for location commands). Plane
-    packs NAV_WAYPOINT differently: not modelled (``is_plane`` must be False).
+    ``item.x``/``item.y`` are MISSION_ITEM_INT's (lat/lon · 1e7 for location commands).
+    ArduCopter's packing only (ArduPlane packs NAV_WAYPOINT differently).
     """
-    if is_plane:
-        raise NotImplementedError("only ArduCopter's packing is modelled")
     c = item.command
     p = (item.param1, item.param2, item.param3, item.param4)
     bad = _check_params(c, p)

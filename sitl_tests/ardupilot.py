@@ -48,10 +48,11 @@ def sitl_bin_or_skip() -> str:
     return str(Path(path).resolve())  # SITL runs in its scratch folder: a relative path breaks
 
 
-def port_free(port: int) -> bool:
-    with socket.socket() as s:
+def port_free(port: int, kind: int = socket.SOCK_STREAM, host: str = "127.0.0.1") -> bool:
+    """True if ``port`` (TCP, or UDP with ``kind=socket.SOCK_DGRAM``) can be bound on ``host``."""
+    with socket.socket(socket.AF_INET, kind) as s:
         try:
-            s.bind(("127.0.0.1", port))
+            s.bind((host, port))
         except OSError:
             return False
     return True

@@ -48,6 +48,7 @@ os.environ.setdefault("MAVLINK20", "1")
 from pymavlink import mavutil  # noqa: E402
 from pymavlink.dialects.v20 import ardupilotmega as mav  # noqa: E402
 
+from sitl_tests.ardupilot import port_free  # noqa: E402
 from sitl_tests.harness import BASE_CONFIG, Gcs, _merge, app_env  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
@@ -64,18 +65,9 @@ attitude_rate_hz = {ATT_RATE_HZ}
 MODULE_T0 = time.monotonic()
 
 
-def _udp_free(port: int) -> bool:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        try:
-            s.bind(("0.0.0.0", port))
-        except OSError:
-            return False
-    return True
-
-
 def _instance() -> int:
     for i in range(10):
-        if all(_udp_free(p + i) for p in PX4_PORTS):
+        if all(port_free(p + i, socket.SOCK_DGRAM, "0.0.0.0") for p in PX4_PORTS):
             return i
     pytest.skip("no free PX4 instance ports (18570+I, 14580+I, 14540+I, ... for I = 0..9)")
 
