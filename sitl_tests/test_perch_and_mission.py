@@ -70,18 +70,20 @@ def test_mission_payload_items_run_in_order_as_the_mission_progresses(app: App) 
     g.wait_text("items downloaded", 10.0)
     start = g.mark()
     g.conn.mav.command_long_send(1, 1, mav.MAV_CMD_MISSION_START, 0, 0, 0, 0, 0, 0, 0, 0)
+    # item 5's text first: at the straight pose the stowed arm's δ is undefined and may read
+    # 90° by chance, and θ passes 10° on its way to item 2's 20° (a CI run waited on both and
+    # checked before item 2 had finished)
+    item5 = g.wait_text("Mission item 5", 25.0, since=start)
     g.wait(lambda m: m.get_type() == "NAMED_VALUE_FLOAT" and g.from_app(m)
-           and m.name == "ARM_DELTA" and abs(m.value - 90.0) < 2.0, 25.0, "δ of item 5")
-    g.wait_value("ARM_THETA", lambda v: abs(v - 10.0) < 1.0, 5.0)
-    thetas = [m.value for m in g.seen[start:] if m.get_type() == "NAMED_VALUE_FLOAT"
+           and m.name == "ARM_THETA" and abs(m.value - 10.0) < 1.0, 5.0, "θ of item 5")
+    g.wait_value("ARM_DELTA", lambda v: abs(v - 90.0) < 2.0, 5.0)
+    i5 = g.seen.index(item5)
+    before = [m for m in g.seen[start:i5] if m.get_type() == "NAMED_VALUE_FLOAT"
               and g.from_app(m) and m.name == "ARM_THETA"]
-    texts = [m.text for m in g.seen[start:] if m.get_type() == "STATUSTEXT" and g.from_app(m)]
-    first_20 = next((i for i, v in enumerate(thetas) if abs(v - 20.0) < 2.0), None)
-    assert first_20 is not None, f"θ never reached 20°: {thetas[::10]}; texts {texts}"
-    assert any(abs(v - 10.0) < 1.0 for v in thetas[first_20:])
-    i2 = next(i for i, t in enumerate(texts) if t.startswith("Mission item 2"))
-    i5 = next(i for i, t in enumerate(texts) if t.startswith("Mission item 5"))
-    assert i2 < i5
+    texts = [m.text for m in g.seen[start:i5] if m.get_type() == "STATUSTEXT" and g.from_app(m)]
+    assert any(t.startswith("Mission item 2") for t in texts), texts
+    assert any(abs(m.value - 20.0) < 2.0 for m in before), \
+        f"θ never reached item 2's 20° before item 5: {[m.value for m in before][::10]}"
 
 
 def test_mission_items_out_of_range_are_refused_and_move_nothing(app: App) -> None:
