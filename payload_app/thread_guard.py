@@ -157,12 +157,14 @@ class ThreadGuard:
             except Exception:
                 log.exception("thread fault listener failed")
         if restart:
+            # recorded before the restart: the new thread may die (and be recorded) at once
+            self.faults.append(fault)
             try:
                 self._restarters[name]()
-                self.faults.append(fault)
                 return fault
             except Exception:
                 log.exception("restarting thread %s failed", name)
+                self.faults.remove(fault)
                 fault = dataclasses.replace(fault, restarted=False)
         self.fatal_fault = self.fatal_fault or fault
         self.fatal.set()

@@ -121,9 +121,14 @@ def test_a_loop_that_keeps_dying_ends_the_process_after_its_restart_budget(
 ) -> None:
     caplog.set_level(logging.CRITICAL, logger="payload_app.threads")
     monkeypatch.setattr(world.service, "_supervise", fail_times(-1))
-    assert wait_until(world.guard.fatal.is_set, 5.0)
-    deaths = [f for f in world.guard.faults if f.thread == "supervisor"]
-    assert len(deaths) == world.guard.max_restarts + 1 and not deaths[-1].restarted
+    budget = world.guard.max_restarts
+
+    def deaths() -> list[Any]:
+        return [f for f in world.guard.faults if f.thread == "supervisor"]
+
+    # the fatal death is recorded just after ``fatal`` is set
+    assert wait_until(lambda: world.guard.fatal.is_set() and len(deaths()) > budget, 5.0)
+    assert [f.restarted for f in deaths()] == [True] * budget + [False]
 
 
 FATAL: dict[str, Callable[[World, pytest.MonkeyPatch], None]] = {

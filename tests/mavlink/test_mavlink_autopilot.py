@@ -18,7 +18,7 @@ from .fakes import FakeHandler
 from .peer import m
 
 
-def wait(cond, timeout_s: float = 3.0) -> None:
+def wait(cond, timeout_s: float = 10.0) -> None:
     end = time.monotonic() + timeout_s
     while time.monotonic() < end:
         if cond():
@@ -137,15 +137,21 @@ def test_link_lost_after_timeout_then_restored_with_streams_requested_again(
     b = start_bridge(autopilot, handler, tmp_path, link_timeout_s=0.5, system_id=7)
     try:
         b.link.send(m.MAVLink_heartbeat_message(18, 8, 0, 0, 4, 3))
-        wait(lambda: ("restored", PeerKind.AUTOPILOT) in handler.events)
+        def count(event: str) -> int:
+            return handler.events.count((event, PeerKind.AUTOPILOT))
+
+        wait(lambda: count("restored") >= 1)
         wait(lambda: len(autopilot.commands) >= 3)
+        # counted from here: a starved test machine can lose (and restore) the 0.5 s link
+        # before the heartbeats stop, and a "lost" already seen would pass the wait below
+        lost = count("lost")
         autopilot.heartbeats = False
-        wait(lambda: ("lost", PeerKind.AUTOPILOT) in handler.events)
-        assert not b.status().autopilot_up
+        wait(lambda: count("lost") > lost)
+        wait(lambda: not b.status().autopilot_up)
         requests_before = len(autopilot.commands)
+        restored = count("restored")
         autopilot.heartbeats = True
-        wait(lambda: [e for e in handler.events if e[1] == PeerKind.AUTOPILOT].count(
-            ("restored", PeerKind.AUTOPILOT)) == 2)
+        wait(lambda: count("restored") > restored)
         wait(lambda: len(autopilot.commands) >= requests_before + 3)
     finally:
         b.stop()
