@@ -161,6 +161,11 @@ class MockAutopilot:
         nav_leg_s: time a NAV item takes in addition to its own delay/hold time.
     """
 
+    #: seq of the first uploaded item: ArduPilot keeps its home position as item 0
+    FIRST_ITEM = 1
+    #: custom_mode of the mode that flies the mission
+    AUTO_MODE = COPTER_MODE_AUTO
+
     def __init__(
         self,
         companion: str = "udpin:127.0.0.1:0",
@@ -191,7 +196,7 @@ class MockAutopilot:
         self._next_heartbeat = 0.0
         self._mode = COPTER_MODE_GUIDED
         self._armed = False
-        self.mission: list[MissionItem] = [home_item()]
+        self.mission: list[MissionItem] = self._empty_mission()
         self._upload: _Upload | None = None
         self._mission_running = False
         self._mission_complete = False
@@ -282,19 +287,39 @@ class MockAutopilot:
         with self._lock:
             self.motion = motion
 
+    # ------------------------------------------------------------------ the autopilot's storage
+    def _empty_mission(self) -> list[MissionItem]:
+        """What the vehicle holds with no mission: ArduPilot its home item."""
+        return [home_item()]
+
+    def _store(self, item: MissionItem) -> MissionItem | int:
+        """An uploaded item as the autopilot stores it, or the MAV_MISSION_RESULT refusing it
+        (ArduPilot: :func:`~payload_app.ardupilot_storage.store`)."""
+        return store(item)
+
+    def _in_auto(self) -> bool:
+        return self._mode == self.AUTO_MODE
+
+    def _has_mission(self) -> bool:
+        return len(self.mission) > self.FIRST_ITEM
+
+    def _mission_total(self) -> int:
+        """MISSION_CURRENT.total: ArduPilot's excludes home (item 0)."""
+        return len(self.mission) - self.FIRST_ITEM
+
     def load_mission(self, items: Iterable[MissionItem]) -> None:
-        """Replace the mission directly (as if a GCS uploaded it: each item goes through
-        ArduPilot's storage, :func:`~payload_app.ardupilot_storage.store`); item 0 = home is
-        added. An item ArduPilot would refuse raises ValueError."""
+        """Replace the mission directly (as if a GCS uploaded it: each item goes through the
+        autopilot's storage, :meth:`_store`; ArduPilot's home item 0 is added). An item the
+        autopilot would refuse raises ValueError."""
         stored: list[MissionItem] = []
-        for i, it in enumerate(items, start=1):
-            st = store(it)
+        for i, it in enumerate(items, start=self.FIRST_ITEM):
+            st = self._store(it)
             if isinstance(st, int):
                 raise ValueError(f"mission item {i} (command {it.command}) refused by "
-                                 f"ArduPilot's storage: MAV_MISSION_RESULT {st}")
+                                 f"the autopilot's storage: MAV_MISSION_RESULT {st}")
             stored.append(st)
         with self._lock:
-            self.mission = [home_item(), *stored]
+            self.mission = [*self._empty_mission(), *stored]
             self._mission_running = False
             self._mission_complete = False
             self._current = 0
@@ -450,18 +475,18 @@ class MockAutopilot:
         if msgid == mav.MAVLINK_MSG_ID_MISSION_CURRENT:
             if self._set_current_pending and not self._mission_running:
                 self._set_current_pending = False
-            elif not self._mission_running and 0 < self._current < len(self.mission) and \
+            elif not self._mission_running and \
+                    self.FIRST_ITEM <= self._current < len(self.mission) and \
                     not is_nav_command(self.mission[self._current].command):
                 self._current = next((i for i in range(self._current, len(self.mission))
                                       if is_nav_command(self.mission[i].command)),
                                      self._current)
             state = (mav.MISSION_STATE_COMPLETE if self._mission_complete else
                      mav.MISSION_STATE_ACTIVE if self._mission_running else
-                     mav.MISSION_STATE_NO_MISSION if len(self.mission) <= 1 else
+                     mav.MISSION_STATE_NO_MISSION if not self._has_mission() else
                      mav.MISSION_STATE_NOT_STARTED)
-            # total excludes home (item 0), as ArduPilot reports it
             return mav.MAVLink_mission_current_message(
-                self._current, len(self.mission) - 1, state, int(self._mode == COPTER_MODE_AUTO))
+                self._current, self._mission_total(), state, int(self._in_auto()))
         if msgid == mav.MAVLINK_MSG_ID_GLOBAL_POSITION_INT:
             s = self.motion.state(t)
             n, e, d = s.position_ned_m
@@ -590,7 +615,7 @@ class MockAutopilot:
                 return
             # ArduPilot truncates its mission to the new count at once and then writes the
             # items as they arrive: a refused item leaves the old one at that seq
-            del self.mission[max(1, m.count):]
+            del self.mission[max(self.FIRST_ITEM, m.count):]
             self._upload = _Upload(link.name, src, m.count, [], 0, time.monotonic())
             self._request_next(link)
         elif mtype in ("MISSION_ITEM_INT", "MISSION_ITEM"):
@@ -600,7 +625,7 @@ class MockAutopilot:
             self._send_link(link, mav.MAVLink_mission_ack_message(
                 src[0], src[1], mav.MAV_MISSION_ACCEPTED, 0))
         elif mtype == "MISSION_SET_CURRENT":
-            if not 0 < m.seq < len(self.mission):
+            if not self.FIRST_ITEM <= m.seq < len(self.mission):
                 return
             if self._mission_running:
                 self._jump_to(m.seq, self.now())
@@ -641,7 +666,7 @@ class MockAutopilot:
             self._ack(link, src, cmd, ok)
             self._send_link(link, msg)
         elif cmd == mav.MAV_CMD_MISSION_START:
-            if len(self.mission) <= 1:
+            if not self._has_mission():
                 self._ack(link, src, cmd, bad)
                 return
             self._ack(link, src, cmd, ok)
@@ -664,8 +689,8 @@ class MockAutopilot:
                 return
             was_armed, self._armed = self._armed, m.param1 == 1.0
             self._ack(link, src, cmd, ok)
-            if self._armed and not was_armed and self._mode == COPTER_MODE_AUTO \
-                    and len(self.mission) > 1:  # armed in AUTO (AUTO_OPTIONS 7): it starts
+            if self._armed and not was_armed and self._in_auto() \
+                    and self._has_mission():  # armed in AUTO (AUTO_OPTIONS 7): it starts
                 self._start_mission_locked()
         else:
             self._ack(link, src, cmd, mav.MAV_RESULT_UNSUPPORTED)
@@ -673,10 +698,10 @@ class MockAutopilot:
     def _set_mode(self, mode: int) -> None:
         previous = self._mode
         self._mode = mode
-        if mode == COPTER_MODE_AUTO and previous != COPTER_MODE_AUTO and len(self.mission) > 1 \
+        if mode == self.AUTO_MODE and previous != self.AUTO_MODE and self._has_mission() \
                 and self._armed:  # disarmed, ArduCopter's mission stays NOT_STARTED in AUTO
             self._start_mission_locked()
-        elif mode != COPTER_MODE_AUTO:
+        elif mode != self.AUTO_MODE:
             self._mission_running = False
 
     def _set_stream(self, link: _Link, msgid: int, interval_s: float) -> None:
@@ -720,12 +745,12 @@ class MockAutopilot:
                     self._send_link(link, mav.MAVLink_mission_ack_message(
                         src[0], src[1], error, 0))
                     return
-        stored = store(MissionItem.from_message(m))
+        stored = self._store(MissionItem.from_message(m))
         if isinstance(stored, int):  # refused, as ArduPilot refuses it (e.g. USER commands)
             self._upload = None
             self._send_link(link, mav.MAVLink_mission_ack_message(src[0], src[1], stored, 0))
             return
-        if m.seq > 0:  # item 0 is home: ArduPilot keeps its own
+        if m.seq >= self.FIRST_ITEM:  # item 0 is home: ArduPilot keeps its own
             if m.seq < len(self.mission):
                 self.mission[m.seq] = stored
             else:
@@ -755,18 +780,18 @@ class MockAutopilot:
 
     # ------------------------------------------------------------------ mission execution
     def _start_mission_locked(self) -> None:
-        if len(self.mission) <= 1:
+        if not self._has_mission():
             return
-        self._mode = COPTER_MODE_AUTO
+        self._mode = self.AUTO_MODE
         self._mission_running = True
         self._mission_complete = False
-        first = next((i for i in range(1, len(self.mission))
+        first = next((i for i in range(self.FIRST_ITEM, len(self.mission))
                       if is_nav_command(self.mission[i].command)), None)
         if first is None:
-            self._run_do_items(1)
+            self._run_do_items(self.FIRST_ITEM)
             self._finish_mission()
             return
-        self._run_do_items(1, until=first)
+        self._run_do_items(self.FIRST_ITEM, until=first)
         self._begin_item(first, self.now())
 
     def _nav_duration_s(self, it: MissionItem) -> float:
@@ -810,7 +835,7 @@ class MockAutopilot:
             self._send_statustext(f"Mission: {j} {item_name(self.mission[j].command)}")
 
     def _mission_tick(self, t: float) -> None:
-        if not self._mission_running or self._mode != COPTER_MODE_AUTO:
+        if not self._mission_running or not self._in_auto():
             return
         if t < self._nav_end_s:
             return
@@ -825,7 +850,7 @@ class MockAutopilot:
     def _finish_mission(self) -> None:
         self._mission_running = False
         self._mission_complete = True
-        landed = 0 < self._current < len(self.mission) and \
+        landed = self.FIRST_ITEM <= self._current < len(self.mission) and \
             self.mission[self._current].command == mav.MAV_CMD_NAV_LAND
         if landed:
             self._armed = False  # ArduCopter disarms by itself once landed
