@@ -112,6 +112,8 @@ class Gcs:
     conn: Any
     seen: list[Any] = field(default_factory=list)
     _next_hb: float = 0.0
+    #: the app's (system, component): its system id is the autopilot's (PX4 instance I: I + 1)
+    app_ids: tuple[int, int] = APP_IDS
 
     def pump(self, duration_s: float = 0.05) -> list[Any]:
         out = []
@@ -141,7 +143,7 @@ class Gcs:
                              f"last texts: {texts}")
 
     def from_app(self, m: Any) -> bool:
-        return (m.get_srcSystem(), m.get_srcComponent()) == APP_IDS
+        return (m.get_srcSystem(), m.get_srcComponent()) == self.app_ids
 
     def mark(self) -> int:
         """A position in :attr:`seen`, for :meth:`wait_text` ``since``."""
@@ -172,7 +174,7 @@ class Gcs:
 
     def command(self, command: int, *params: float) -> None:
         p = [*params, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0][:7]
-        self.conn.mav.command_long_send(APP_IDS[0], APP_IDS[1], command, 0, *p)
+        self.conn.mav.command_long_send(self.app_ids[0], self.app_ids[1], command, 0, *p)
 
 
 @dataclass

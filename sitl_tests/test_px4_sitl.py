@@ -52,8 +52,26 @@ from sitl_tests.ardupilot import port_free  # noqa: E402
 from sitl_tests.harness import BASE_CONFIG, Gcs, _merge, app_env  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
-APP = (1, 191)
-AUTOPILOT = (1, 1)
+
+
+@dataclass
+class Ids:
+    """(system, component) of PX4 and of the app. PX4 instance I is system I + 1 (its rcS sets
+    MAV_SYS_ID), and the app takes the autopilot's system id: with instance 0 taken (another
+    PX4 on the other test worker) every message for system 1 went unanswered."""
+
+    system: int = 1
+
+    @property
+    def ap(self) -> tuple[int, int]:
+        return (self.system, 1)
+
+    @property
+    def app(self) -> tuple[int, int]:
+        return (self.system, 191)
+
+
+IDS = Ids()
 ARM_SET_CONFIGURATION = 31010
 ATT_RATE_HZ = 20.0  # not PX4's 50 Hz default: the rate must be the one the app asks for
 #: (port PX4 listens on, base) of the links PX4 opens for instance I: each + I must be free
@@ -121,24 +139,31 @@ def _from(msg: Any, ids: tuple[int, int]) -> bool:
     return (msg.get_srcSystem(), msg.get_srcComponent()) == ids
 
 
+def px4_system_id(instance: int) -> int:
+    """PX4 SITL instance I is MAVLink system I + 1 (its rcS: ``MAV_SYS_ID $((px4_instance+1))``)."""
+    return instance + 1
+
+
 def _gcs(instance: int) -> Gcs:
     # udpout: the GCS talks first (its heartbeat), so PX4's Normal link answers this socket
     return Gcs(mavutil.mavlink_connection(f"udpout:127.0.0.1:{18570 + instance}",
                                           source_system=255, source_component=190,
-                                          dialect="ardupilotmega"))
+                                          dialect="ardupilotmega"),
+               app_ids=(px4_system_id(instance), 191))
 
 
 @pytest.fixture(scope="module")
 def setup(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Setup]:
     work = tmp_path_factory.mktemp("px4")
     px4 = Px4(work / "px4", _instance())
+    IDS.system = px4_system_id(px4.instance)
     app: subprocess.Popen[str] | None = None
     try:
         px4.start()
         gcs = _gcs(px4.instance)
-        gcs.wait(lambda m: m.get_type() == "HEARTBEAT" and _from(m, AUTOPILOT), 30.0,
+        gcs.wait(lambda m: m.get_type() == "HEARTBEAT" and _from(m, IDS.ap), 30.0,
                  "PX4's HEARTBEAT on the GCS link")
-        pos = gcs.wait(lambda m: m.get_type() == "GLOBAL_POSITION_INT" and _from(m, AUTOPILOT),
+        pos = gcs.wait(lambda m: m.get_type() == "GLOBAL_POSITION_INT" and _from(m, IDS.ap),
                        20.0, "PX4's GLOBAL_POSITION_INT")
         log_dir = work / "logs"
         cfg = work / "app.toml"
@@ -169,13 +194,13 @@ def setup(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Setup]:
 
 def test_the_apps_heartbeat_and_telemetry_reach_the_gcs_through_px4(setup: Setup) -> None:
     g = setup.gcs
-    hb = g.wait(lambda m: m.get_type() == "HEARTBEAT" and _from(m, APP), 10.0,
+    hb = g.wait(lambda m: m.get_type() == "HEARTBEAT" and _from(m, IDS.app), 10.0,
                 "the app's HEARTBEAT at the GCS")
     assert hb.type == mav.MAV_TYPE_ONBOARD_CONTROLLER
     assert hb.system_status == mav.MAV_STATE_ACTIVE
-    g.wait(lambda m: m.get_type() == "NAMED_VALUE_FLOAT" and _from(m, APP)
+    g.wait(lambda m: m.get_type() == "NAMED_VALUE_FLOAT" and _from(m, IDS.app)
            and m.name == "ARM_THETA", 10.0, "NAMED_VALUE_FLOAT ARM_THETA")
-    g.wait(lambda m: m.get_type() == "DEBUG_VECT" and _from(m, APP)
+    g.wait(lambda m: m.get_type() == "DEBUG_VECT" and _from(m, IDS.app)
            and m.name == "ARM_FORCE", 10.0, "DEBUG_VECT ARM_FORCE")
 
 
@@ -183,50 +208,50 @@ def test_a_command_to_191_is_answered_by_the_app_and_not_by_px4(setup: Setup) ->
     g = setup.gcs
     first = g.mark()
     g.command(ARM_SET_CONFIGURATION, 20.0, 0.0, 1.0)
-    ack = g.wait(lambda m: m.get_type() == "COMMAND_ACK" and _from(m, APP)
+    ack = g.wait(lambda m: m.get_type() == "COMMAND_ACK" and _from(m, IDS.app)
                  and m.command == ARM_SET_CONFIGURATION, 10.0, "the app's COMMAND_ACK")
     assert ack.result in (mav.MAV_RESULT_ACCEPTED, mav.MAV_RESULT_IN_PROGRESS)
     assert (ack.target_system, ack.target_component) == (255, 190)
     g.wait_value("ARM_THETA", lambda v: abs(v - 20.0) < 3.0, 15.0)
     g.pump(1.0)
     px4_acks = [m for m in g.seen[first:] if m.get_type() == "COMMAND_ACK"
-                and not _from(m, APP) and m.command == ARM_SET_CONFIGURATION]
+                and not _from(m, IDS.app) and m.command == ARM_SET_CONFIGURATION]
     assert px4_acks == [], "PX4 answered a command meant for component 191"
 
 
 def test_the_parameter_protocol_works_for_191_through_px4(setup: Setup) -> None:
     g = setup.gcs
-    g.conn.mav.param_request_read_send(*APP, b"ARM_THETA_MAX", -1)
-    pv = g.wait(lambda m: m.get_type() == "PARAM_VALUE" and _from(m, APP)
+    g.conn.mav.param_request_read_send(*IDS.app, b"ARM_THETA_MAX", -1)
+    pv = g.wait(lambda m: m.get_type() == "PARAM_VALUE" and _from(m, IDS.app)
                 and m.param_id == "ARM_THETA_MAX", 10.0, "PARAM_VALUE ARM_THETA_MAX")
     count = int(pv.param_count)
     assert count >= 10
-    g.conn.mav.param_set_send(*APP, b"PERCH_TIMEOUT", 45.0, mav.MAV_PARAM_TYPE_REAL32)
-    g.wait(lambda m: m.get_type() == "PARAM_VALUE" and _from(m, APP)
+    g.conn.mav.param_set_send(*IDS.app, b"PERCH_TIMEOUT", 45.0, mav.MAV_PARAM_TYPE_REAL32)
+    g.wait(lambda m: m.get_type() == "PARAM_VALUE" and _from(m, IDS.app)
            and m.param_id == "PERCH_TIMEOUT" and abs(m.param_value - 45.0) < 1e-3, 10.0,
            "PARAM_VALUE PERCH_TIMEOUT = 45 after PARAM_SET")
     first = g.mark()
-    g.conn.mav.param_request_list_send(*APP)
+    g.conn.mav.param_request_list_send(*IDS.app)
     end = time.monotonic() + 15.0
     names: set[str] = set()
     while time.monotonic() < end and len(names) < count:
         g.pump(0.2)
         names = {m.param_id for m in g.seen[first:] if m.get_type() == "PARAM_VALUE"
-                 and _from(m, APP)}
+                 and _from(m, IDS.app)}
     setup.notes["params_first_pass"] = (len(names), count)
     # PX4's forwarding drops some of a burst of PARAM_VALUEs (13 of 16 seen here): a GCS
     # (QGC, MAVSDK) asks again for the missing indices, and so does this test
     for _round in range(3):
         seen_idx = {m.param_index for m in g.seen[first:] if m.get_type() == "PARAM_VALUE"
-                    and _from(m, APP)}
+                    and _from(m, IDS.app)}
         for idx in sorted(set(range(count)) - seen_idx):
-            g.conn.mav.param_request_read_send(*APP, b"", idx)
+            g.conn.mav.param_request_read_send(*IDS.app, b"", idx)
             g.pump(0.05)
         g.pump(1.0)
     names = {m.param_id for m in g.seen[first:] if m.get_type() == "PARAM_VALUE"
-             and _from(m, APP)}
+             and _from(m, IDS.app)}
     assert len(names) == count, f"PARAM_REQUEST_LIST + reads: {len(names)} of {count}"
-    assert not any(m.get_type() == "PARAM_VALUE" and _from(m, AUTOPILOT)
+    assert not any(m.get_type() == "PARAM_VALUE" and _from(m, IDS.ap)
                    and m.param_id == "ARM_THETA_MAX" for m in g.seen), "PX4 answered for 191"
 
 
@@ -245,7 +270,7 @@ def _tlog_messages(log_dir: Path, kind: str) -> list[Any]:
 def test_attitude_quaternion_reaches_the_app_at_the_rate_it_asks_for(setup: Setup) -> None:
     setup.gcs.pump(2.0)  # the app's tlog flushes meanwhile
     att = [m for m in _tlog_messages(setup.log_dir, "ATTITUDE_QUATERNION")
-           if _from(m, AUTOPILOT)]
+           if _from(m, IDS.ap)]
     assert len(att) > 50, "the app's link received ATTITUDE_QUATERNION"
     last = att[-1]._timestamp
     window = [m for m in att if last - 5.0 <= m._timestamp <= last]
@@ -266,16 +291,16 @@ def _offset(home: tuple[int, int], north_m: float, east_m: float) -> tuple[int, 
 
 def upload_mission(g: Gcs, items: list[tuple[Any, ...]], timeout_s: float = 15.0) -> int:
     """(command, frame, p1..p4, x, y, z) items by the mission protocol; the MISSION_ACK type."""
-    g.conn.mav.mission_count_send(*AUTOPILOT, len(items), 0)
+    g.conn.mav.mission_count_send(*IDS.ap, len(items), 0)
     end = time.monotonic() + timeout_s
     while time.monotonic() < end:
         for m in g.pump(0.05):
             if m.get_type() in ("MISSION_REQUEST_INT", "MISSION_REQUEST") \
-                    and _from(m, AUTOPILOT):
+                    and _from(m, IDS.ap):
                 cmd, frame, p1, p2, p3, p4, x, y, z = items[m.seq]
-                g.conn.mav.mission_item_int_send(*AUTOPILOT, m.seq, frame, cmd, 0, 1, p1, p2,
+                g.conn.mav.mission_item_int_send(*IDS.ap, m.seq, frame, cmd, 0, 1, p1, p2,
                                                  p3, p4, x, y, z, 0)
-            elif m.get_type() == "MISSION_ACK" and _from(m, AUTOPILOT):
+            elif m.get_type() == "MISSION_ACK" and _from(m, IDS.ap):
                 return int(m.type)
     raise AssertionError("no MISSION_ACK from PX4")
 
@@ -296,6 +321,26 @@ def px4_payload_mission(home: tuple[int, int]) -> list[tuple[Any, ...]]:
     ]
 
 
+def arm_px4(g: Gcs, timeout_s: float = 60.0) -> None:
+    """Arm PX4, again until it accepts: it denies arming until its pre-flight checks pass
+    (estimator and GPS settled), which on a busy machine takes longer than the first HEARTBEAT
+    and position suggest; a denied arm left the whole mission unflown."""
+    end = time.monotonic() + timeout_s
+    result = None
+    while time.monotonic() < end:
+        g.conn.mav.command_long_send(*IDS.ap, mav.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0,
+                                     0, 0, 0, 0)
+        ack = g.wait(lambda m: m.get_type() == "COMMAND_ACK" and _from(m, IDS.ap)
+                     and m.command == mav.MAV_CMD_COMPONENT_ARM_DISARM, 5.0, "PX4 ACKs arming")
+        result = int(ack.result)
+        if result == mav.MAV_RESULT_ACCEPTED:
+            return
+        g.pump(1.0)
+    texts = [m.text for m in g.seen if m.get_type() == "STATUSTEXT" and _from(m, IDS.ap)]
+    raise AssertionError(f"PX4 did not arm in {timeout_s:g} s (last result {result}); "
+                         f"its texts: {texts[-8:]}")
+
+
 def _latest(g: Gcs, upto: int, kind: str, ids: tuple[int, int]) -> Any:
     return next((m for m in reversed(g.seen[:upto]) if m.get_type() == kind and _from(m, ids)),
                 None)
@@ -304,18 +349,18 @@ def _latest(g: Gcs, upto: int, kind: str, ids: tuple[int, int]) -> Any:
 def test_a_px4_mission_with_payload_items_makes_the_arm_act_in_flight(setup: Setup) -> None:
     g = setup.gcs
     t0 = time.monotonic()
-    before = [m.text for m in g.seen if m.get_type() == "STATUSTEXT" and _from(m, APP)]
+    before = [m.text for m in g.seen if m.get_type() == "STATUSTEXT" and _from(m, IDS.app)]
     assert sum("Mission: 0 items downloaded" in t for t in before) <= 1, before
     first = g.mark()
     assert upload_mission(g, px4_payload_mission(setup.home)) == mav.MAV_MISSION_ACCEPTED
     g.wait_text("Mission: 7 items downloaded", 10.0, since=first)
-    g.conn.mav.command_long_send(*AUTOPILOT, mav.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0,
-                                 0, 0, 0)
-    g.wait(lambda m: m.get_type() == "COMMAND_ACK" and _from(m, AUTOPILOT)
-           and m.command == mav.MAV_CMD_COMPONENT_ARM_DISARM, 5.0, "PX4 ACKs arming")
+    arm_px4(g)
     # AUTO.MISSION: base mode custom, main mode 4 (AUTO), sub mode 4 (MISSION)
-    g.conn.mav.command_long_send(*AUTOPILOT, mav.MAV_CMD_DO_SET_MODE, 0, 1 | 128, 4, 4, 0, 0,
+    g.conn.mav.command_long_send(*IDS.ap, mav.MAV_CMD_DO_SET_MODE, 0, 1 | 128, 4, 4, 0, 0,
                                  0, 0)
+    mode_ack = g.wait(lambda m: m.get_type() == "COMMAND_ACK" and _from(m, IDS.ap)
+                      and m.command == mav.MAV_CMD_DO_SET_MODE, 5.0, "PX4 ACKs AUTO.MISSION")
+    assert mode_ack.result == mav.MAV_RESULT_ACCEPTED, f"AUTO.MISSION refused: {mode_ack}"
     actuator = g.wait_text("Mission item 1: set configuration", 40.0, since=first)
     i_act = g.seen.index(actuator)
     g.wait_value("ARM_THETA", lambda v: abs(v - 27.0) < 3.0, 10.0)
@@ -324,18 +369,19 @@ def test_a_px4_mission_with_payload_items_makes_the_arm_act_in_flight(setup: Set
     g.wait_value("ARM_STATE", lambda v: v != 0.0, 10.0)
     release = g.wait_text("Mission item 5: perch", 40.0, since=i_grab)
     i_rel = g.seen.index(release)
-    g.wait(lambda m: m.get_type() == "STATUSTEXT" and _from(m, AUTOPILOT)
+    g.wait(lambda m: m.get_type() == "STATUSTEXT" and _from(m, IDS.ap)
            and "landed" in m.text.lower(), 40.0, "PX4: mission finished, landed")
     setup.notes["mission_s"] = time.monotonic() - t0
     # each item ran when PX4 reached it, not as the NAV item before it started (ArduPilot's
     # rule, ~6 s early here): the next MISSION_CURRENT PX4 sent is on that item or beyond it
     for i_text, item_seq in ((i_act, 1), (i_grab, 3), (i_rel, 5)):
         after = next(m for m in g.seen[i_text:] if m.get_type() == "MISSION_CURRENT"
-                     and _from(m, AUTOPILOT))
+                     and _from(m, IDS.ap))
         assert after.seq >= item_seq, f"item {item_seq} ran while PX4 was on {after.seq}"
-        pos = _latest(g, i_text, "GLOBAL_POSITION_INT", AUTOPILOT)
+        pos = _latest(g, i_text, "GLOBAL_POSITION_INT", IDS.ap)
         assert pos is not None and pos.relative_alt > 3000, "the vehicle was flying"
-    texts = [m.text for m in g.seen[first:] if m.get_type() == "STATUSTEXT" and _from(m, APP)]
+    texts = [m.text for m in g.seen[first:] if m.get_type() == "STATUSTEXT"
+             and _from(m, IDS.app)]
     for n in (1, 3, 5):
         assert sum(t.startswith(f"Mission item {n}:") for t in texts) == 1, texts
     assert setup.app.poll() is None
@@ -354,9 +400,9 @@ def test_heartbeat_lost_failsafe_when_px4_dies_and_recovery_when_it_returns(
     g = _gcs(setup.px4.instance)  # a new GCS socket: the restarted PX4 takes the first sender
     setup.gcs.conn.close()
     setup.gcs = g
-    g.wait(lambda m: m.get_type() == "HEARTBEAT" and _from(m, AUTOPILOT), 30.0,
+    g.wait(lambda m: m.get_type() == "HEARTBEAT" and _from(m, IDS.ap), 30.0,
            "the restarted PX4's HEARTBEAT")
-    g.wait(lambda m: m.get_type() == "HEARTBEAT" and _from(m, APP), 15.0,
+    g.wait(lambda m: m.get_type() == "HEARTBEAT" and _from(m, IDS.app), 15.0,
            "the app's HEARTBEAT through the restarted PX4")
     g.wait_text("Failsafe heartbeat_lost cleared", 20.0)
     g.wait_status(mav.MAV_STATE_ACTIVE, 10.0)

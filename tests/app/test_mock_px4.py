@@ -1,0 +1,160 @@
+"""The mocked autopilot's PX4 personality stores and flies missions as PX4 SITL was seen to
+(payload_app/mock_px4.py; sitl_tests/test_px4_mock_comparison.py holds it against the real
+PX4), over real UDP sockets."""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Iterator
+from typing import Any
+
+import pytest
+from app_mav_peers import peer, recv_until
+from pymavlink.dialects.v20 import ardupilotmega as mav
+
+from payload_app.mock_px4 import PX4_AUTO_LOITER, PX4_AUTO_MISSION, MockPx4Autopilot
+
+GCS = (255, 190)
+COMP = (1, 191)
+NAN = float("nan")
+REL = mav.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT
+#: (command, frame, p1..p4, x, y, z): the PX4 SITL test's mission
+MISSION = [
+    (mav.MAV_CMD_NAV_TAKEOFF, REL, 0, 0, 0, NAN, 473977423, 85455956, 5.0),
+    (mav.MAV_CMD_DO_SET_ACTUATOR, 2, 0.3, 0.0, NAN, NAN, 0, 0, 0.0),
+    (mav.MAV_CMD_NAV_WAYPOINT, REL, 0, 0, 0, NAN, 473978503, 85455956, 5.0),
+    (mav.MAV_CMD_DO_GRIPPER, 2, 1, 1, 0, 0, 0, 0, 0.0),
+    (mav.MAV_CMD_NAV_WAYPOINT, REL, 0, 0, 0, NAN, 473978503, 85457551, 5.0),
+    (mav.MAV_CMD_DO_GRIPPER, 2, 1, 0, 0, 0, 0, 0, 0.0),
+    (mav.MAV_CMD_NAV_LAND, REL, 0, 0, 0, NAN, 473978503, 85457551, 0.0),
+]
+
+
+@pytest.fixture
+def ap() -> Iterator[MockPx4Autopilot]:
+    with MockPx4Autopilot(gcs=("udpin:127.0.0.1:0",), nav_leg_s=1.2) as a:
+        yield a
+
+
+def _peer(url: str, ids: tuple[int, int], kind: int) -> Any:
+    p = peer(url, *ids)
+    p.mav.heartbeat_send(kind, mav.MAV_AUTOPILOT_INVALID, 0, 0, 4)
+    return p
+
+
+def from_px4(m: Any) -> bool:
+    return (m.get_srcSystem(), m.get_srcComponent()) == (1, 1)
+
+
+def gcs(ap: MockPx4Autopilot) -> Any:
+    return _peer(f"udpout:127.0.0.1:{ap.link_port('gcs')}", GCS, mav.MAV_TYPE_GCS)
+
+
+def companion(ap: MockPx4Autopilot) -> Any:
+    return _peer(ap.companion_url, COMP, mav.MAV_TYPE_ONBOARD_CONTROLLER)
+
+
+def upload(g: Any, items: list[tuple[Any, ...]]) -> int:
+    g.mav.mission_count_send(1, 1, len(items), 0)
+    deadline = time.monotonic() + 10.0
+    while time.monotonic() < deadline:
+        m = g.recv_match(type=["MISSION_REQUEST_INT", "MISSION_ACK"], blocking=True,
+                         timeout=0.2)
+        if m is None:
+            continue
+        if m.get_type() == "MISSION_ACK":
+            return int(m.type)
+        cmd, frame, p1, p2, p3, p4, x, y, z = items[m.seq]
+        g.mav.mission_item_int_send(1, 1, m.seq, frame, cmd, 0, 1, p1, p2, p3, p4, x, y, z, 0)
+    raise AssertionError("no MISSION_ACK")
+
+
+def download(c: Any) -> list[Any]:
+    c.mav.mission_request_list_send(1, 1, 0)
+    count = recv_until(c, "MISSION_COUNT", 5.0)
+    assert count is not None
+    items = []
+    for seq in range(count.count):
+        c.mav.mission_request_int_send(1, 1, seq, 0)
+        it = recv_until(c, "MISSION_ITEM_INT", 5.0, lambda m, s=seq: m.seq == s)
+        assert it is not None, f"item {seq} not sent"
+        items.append(it)
+    return items
+
+
+@pytest.mark.parametrize("command", [31010, mav.MAV_CMD_NAV_SCRIPT_TIME,
+                                     mav.MAV_CMD_DO_SEND_SCRIPT_MESSAGE,
+                                     mav.MAV_CMD_DO_SET_SERVO])
+def test_items_px4_refuses_are_refused_unsupported(ap: MockPx4Autopilot, command: int) -> None:
+    assert upload(gcs(ap), [(command, 2, 31010, 12, 0.3, 30, 0, 0, 0.0)]) == \
+        mav.MAV_MISSION_UNSUPPORTED
+
+
+def test_a_mission_is_stored_without_a_home_item_and_comes_back_as_sent(
+        ap: MockPx4Autopilot) -> None:
+    c = companion(ap)
+    first = recv_until(c, "MISSION_CURRENT", 3.0)
+    assert first is not None and first.total == 0xFFFF  # none stored
+    assert first.mission_state == mav.MISSION_STATE_NO_MISSION
+    assert upload(gcs(ap), MISSION) == mav.MAV_MISSION_ACCEPTED
+    items = download(c)
+    assert [m.command for m in items] == [it[0] for it in MISSION]
+    assert items[1].param1 == pytest.approx(0.3) and math.isnan(items[1].param3)
+    assert (items[2].x, items[2].y) == (473978503, 85455956)
+    mc = recv_until(c, "MISSION_CURRENT", 3.0, lambda m: m.total == len(MISSION))
+    assert mc is not None and mc.mission_state == mav.MISSION_STATE_NOT_STARTED
+
+
+def test_a_flown_mission_runs_do_items_when_reached_and_resends_them_to_component_0(
+        ap: MockPx4Autopilot) -> None:
+    g, c = gcs(ap), companion(ap)
+    assert upload(g, MISSION) == mav.MAV_MISSION_ACCEPTED
+    hb = recv_until(c, "HEARTBEAT", 3.0, from_px4)
+    assert hb.autopilot == mav.MAV_AUTOPILOT_PX4 and hb.custom_mode == PX4_AUTO_LOITER
+    g.mav.command_long_send(1, 1, mav.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0, 0)
+    g.mav.command_long_send(1, 1, mav.MAV_CMD_DO_SET_MODE, 0, 1 | 128, 4, 4, 0, 0, 0, 0)
+    seen: list[Any] = []
+    deadline = time.monotonic() + 30.0
+    while time.monotonic() < deadline:
+        m = c.recv_match(blocking=True, timeout=0.2)
+        if m is None or m.get_type() == "BAD_DATA":
+            continue
+        seen.append(m)
+        if m.get_type() == "MISSION_CURRENT" and m.mission_state == mav.MISSION_STATE_COMPLETE:
+            break
+    else:
+        raise AssertionError("the mission never completed")
+    kinds = {m.get_type() for m in seen}
+    assert "MISSION_CURRENT" in kinds
+    currents = [m.seq for m in seen if m.get_type() == "MISSION_CURRENT"]
+    assert set(currents) <= {0, 2, 4, 6}, currents  # a DO item is never current
+    reached = [m.seq for m in seen if m.get_type() == "MISSION_ITEM_REACHED"]
+    firsts = [s for i, s in enumerate(reached) if s not in reached[:i]]
+    assert firsts == list(range(len(MISSION)))
+    resent = [(m.command, m.param2, m.confirmation, (m.target_system, m.target_component))
+              for m in seen if m.get_type() == "COMMAND_LONG"]
+    actuator = [r for r in resent if r[0] == mav.MAV_CMD_DO_SET_ACTUATOR]
+    assert [r[2] for r in actuator] == [0, 1, 2, 3] and {r[3] for r in actuator} == {(1, 0)}
+    grab = [r[2] for r in resent if r[0] == mav.MAV_CMD_DO_GRIPPER and r[1] == 1]
+    release = [r[2] for r in resent if r[0] == mav.MAV_CMD_DO_GRIPPER and r[1] == 0]
+    assert grab == [0, 1, 2, 3] and release[:1] == [0]  # the release's retries outlast it
+    beats = [m for m in seen if m.get_type() == "HEARTBEAT" and m.get_srcComponent() == 1]
+    assert any(b.custom_mode == PX4_AUTO_MISSION and b.base_mode & 128 for b in beats)
+    texts = [m.text for m in seen if m.get_type() == "STATUSTEXT"]
+    assert "Mission finished, landed" in texts and "Disarmed by landing" in texts
+    hb = recv_until(c, "HEARTBEAT", 3.0, from_px4)
+    assert not hb.base_mode & mav.MAV_MODE_FLAG_SAFETY_ARMED
+    assert hb.custom_mode == PX4_AUTO_MISSION
+
+
+def test_an_ack_stops_the_resends(ap: MockPx4Autopilot) -> None:
+    g, c = gcs(ap), companion(ap)
+    assert upload(g, [MISSION[0], MISSION[3], MISSION[2]]) == mav.MAV_MISSION_ACCEPTED
+    g.mav.command_long_send(1, 1, mav.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0, 0)
+    g.mav.command_long_send(1, 1, mav.MAV_CMD_DO_SET_MODE, 0, 1 | 128, 4, 4, 0, 0, 0, 0)
+    first = recv_until(c, "COMMAND_LONG", 10.0, lambda m: m.command == mav.MAV_CMD_DO_GRIPPER)
+    assert first is not None and first.confirmation == 0
+    c.mav.command_ack_send(mav.MAV_CMD_DO_GRIPPER, mav.MAV_RESULT_ACCEPTED, 0, 0, 1, 1)
+    again = recv_until(c, "COMMAND_LONG", 2.0, lambda m: m.command == mav.MAV_CMD_DO_GRIPPER)
+    assert again is None
