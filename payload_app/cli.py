@@ -21,6 +21,7 @@ EXIT_USAGE = 2  # bad usage, config or input file (the message says what to fix)
 EXIT_NO_AUTOPILOT = 3  # `run --duration S` ended without ever hearing an autopilot
 EXIT_THREAD_DIED = 70  # sysexits.h EX_SOFTWARE: a thread died and was not restarted (the rule
 # of payload_app.thread_guard); the arm was stopped safely and systemd's Restart= brings it back
+EXIT_INTERRUPTED = 130  # 128 + SIGINT: Ctrl-C before the command was running
 
 # Modules providing subcommands, in the order `--help` lists them.
 COMMAND_MODULES: tuple[str, ...] = (
@@ -41,7 +42,7 @@ def build_parser() -> argparse.ArgumentParser:
         description="A cable-driven continuum arm as a MAVLink payload.",
         epilog="Exit codes: 0 ok; 1 a part failed (the message says which); 2 bad usage, "
         "config or input file (the message says what to fix); 3 `run --duration` ended "
-        "without any autopilot heard.",
+        "without any autopilot heard; 130 interrupted before the command was running.",
     )
     parser.add_argument("--version", action="version",
                         version=f"%(prog)s {_version()}")
@@ -62,11 +63,15 @@ def _version() -> str:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    parser = build_parser()
-    args = parser.parse_args(argv)
     try:
+        args = build_parser().parse_args(argv)
         code = args.func(args)
         sys.stdout.flush()
+    except KeyboardInterrupt:
+        # Ctrl-C before a command was up to handle it (e.g. while importing on a busy
+        # machine): a message, not a traceback; `run` and `demo` stop cleanly once running
+        print("continuum-payload: interrupted", file=sys.stderr)
+        return EXIT_INTERRUPTED
     except BrokenPipeError:
         # the reader went away (`model ... | head`): stop quietly, the way the Python docs
         # advise (point stdout at devnull so the interpreter's final flush cannot fail again)

@@ -4,11 +4,16 @@ and one meaning of `--duration 0`. Real subprocesses of `python -m payload_app`.
 
 from __future__ import annotations
 
+import os
+import queue
 import signal
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
+
+import pytest
 
 REPO = Path(__file__).resolve().parents[2]
 CLI = [sys.executable, "-m", "payload_app"]
@@ -77,17 +82,50 @@ def test_demo_refuses_a_negative_duration() -> None:
 
 
 def test_demo_duration_0_runs_until_signalled_like_run(tmp_path: Path) -> None:
+    env = {**os.environ, "PYTHONUNBUFFERED": "1"}
     proc = subprocess.Popen([*CLI, "demo", "--duration", "0", "--plain", "--scenario", "idle",
                              "--mavlink", "udpout:127.0.0.1:9", "--log-dir", str(tmp_path)],
-                            cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+                            cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            env=env)
+    lines: queue.Queue[str] = queue.Queue()
+    first: list[str] = []
+    reader = threading.Thread(target=lambda: [lines.put(line) for line in proc.stdout],
+                              daemon=True)
+    reader.start()
     try:
-        time.sleep(6.0)
+        # up and running first (a busy machine took > 6 s to import, and the SIGINT then hit
+        # the imports), then running for a while by itself
+        deadline = time.monotonic() + 60.0
+        while not any("until Ctrl-C" in line for line in first):
+            assert time.monotonic() < deadline and proc.poll() is None, (first, proc.poll())
+            try:
+                first.append(lines.get(timeout=0.5))
+            except queue.Empty:
+                pass
+        time.sleep(3.0)
         assert proc.poll() is None, "demo --duration 0 ended by itself"
         proc.send_signal(signal.SIGINT)
-        out, err = proc.communicate(timeout=30)
+        proc.wait(timeout=30)
+        reader.join(10)
+        err = proc.stderr.read()
     finally:
         if proc.poll() is None:
             proc.kill()
             proc.wait()
+    out = "".join(first) + "".join(lines.get() for _ in range(lines.qsize()))
     assert proc.returncode == 0, err
     assert "until Ctrl-C" in out and "--- demo summary" in out
+
+
+def test_ctrl_c_before_a_command_is_running_exits_130_without_a_traceback(
+        monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]) -> None:
+    import payload_app.cmd_model as cmd_model
+    from payload_app.cli import EXIT_INTERRUPTED, main
+
+    def interrupted(_args: object) -> int:
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(cmd_model, "main", interrupted)
+    assert main(["model", "--theta-deg", "10"]) == EXIT_INTERRUPTED == 130
+    err = capsys.readouterr().err
+    assert err == "continuum-payload: interrupted\n"
