@@ -32,10 +32,16 @@ from typing import Any, TypeVar
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from arm.errors import ArmError, InvalidConfigurationError, OutOfWorkspaceError
+from arm.errors import (
+    ArmError,
+    InvalidConfigurationError,
+    MotionTimeoutError,
+    OutOfWorkspaceError,
+)
 from arm.params import ArmParams
 from arm.servo_bus import BusReading, FaultKind, ServoBus, ServoBusError, ServoFault, ServoHealth
 from arm.tendon_mapping import TendonMapping, actuator_displacements
+from continuum_payload.errors import PayloadOperationError
 
 MIN_JERK_PEAK_RATE = 1.875  # max of ds/dτ for s = 10τ³ − 15τ⁴ + 6τ⁵
 
@@ -58,7 +64,7 @@ def _delivers_events(method: _F) -> _F:
     return wrapper  # type: ignore[return-value]
 
 
-class DriveFaultError(ArmError, RuntimeError):
+class DriveFaultError(ArmError, PayloadOperationError, RuntimeError):
     """A command cannot run because the drive is in fault (a servo lost or in hardware error)."""
 
 
@@ -477,7 +483,8 @@ class ArmController:
                     status.motion_id > motion_id or status.finished):
                 return status
             if time.monotonic() > deadline:
-                raise TimeoutError(f"motion {motion_id} still running after {timeout_s:g} s")
+                raise MotionTimeoutError(
+                    f"motion {motion_id} still running after {timeout_s:g} s")
             time.sleep(self.period_s / 2)
 
     def snapshot(self) -> ControllerSnapshot:

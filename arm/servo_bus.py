@@ -31,6 +31,7 @@ import serial
 
 from arm.dynamixel import control_table as ct
 from arm.dynamixel import protocol as proto
+from continuum_payload.errors import ContinuumPayloadError, PayloadInitError, PayloadOperationError
 
 COMM_RESULT_NAMES = {
     sdk.COMM_SUCCESS: "success",
@@ -49,15 +50,19 @@ SDK_BAUD_RATES = (9600, 19200, 38400, 57600, 115200, 230400, 460800, 500000, 576
 
 
 # --- exceptions -----------------------------------------------------------------------------
-class ServoBusError(Exception):
+class ServoBusError(ContinuumPayloadError):
     """Base class of servo bus errors."""
 
 
-class ServoPortError(ServoBusError):
+class ServoConfigError(ServoBusError, PayloadInitError, ValueError):
+    """A bus setting (``[servos]`` key, driver, profile) is invalid; the message names it."""
+
+
+class ServoPortError(ServoBusError, PayloadInitError):
     """The serial port cannot be opened or set to the requested baud rate."""
 
 
-class ServoCommError(ServoBusError):
+class ServoCommError(ServoBusError, PayloadOperationError):
     """A servo did not answer, or answered with a corrupted packet."""
 
     def __init__(self, servo_id: int | None, message: str, comm_result: int | None = None):
@@ -74,11 +79,11 @@ class ServoNotFoundError(ServoCommError):
         self.missing_ids = tuple(missing)
 
 
-class ServoModelError(ServoBusError):
+class ServoModelError(ServoBusError, PayloadInitError):
     """A servo reports a model number other than the expected one."""
 
 
-class ServoPacketError(ServoBusError):
+class ServoPacketError(ServoBusError, PayloadOperationError):
     """A servo answered with an error in its status packet (access, range, limit...)."""
 
     def __init__(self, servo_id: int, error: int, message: str) -> None:
@@ -87,7 +92,7 @@ class ServoPacketError(ServoBusError):
         self.error = error
 
 
-class ServoHardwareError(ServoBusError):
+class ServoHardwareError(ServoBusError, PayloadOperationError):
     """A servo is in hardware error (overload, overheating, voltage...)."""
 
     def __init__(self, servo_id: int, bits: int, message: str) -> None:
@@ -177,24 +182,25 @@ class BusConfig:
 
     def __post_init__(self) -> None:
         if not self.ids:
-            raise ValueError("servos.ids must list at least one servo id")
+            raise ServoConfigError("servos.ids must list at least one servo id")
         for servo_id in self.ids:
             if isinstance(servo_id, bool) or not isinstance(servo_id, int) or \
                     not 0 <= servo_id <= proto.MAX_ID:
-                raise ValueError(f"servos.ids: {servo_id!r} is not a servo id (0..252)")
+                raise ServoConfigError(f"servos.ids: {servo_id!r} is not a servo id (0..252)")
         if len(set(self.ids)) != len(self.ids):
-            raise ValueError(f"servos.ids has duplicates: {list(self.ids)}")
+            raise ServoConfigError(f"servos.ids has duplicates: {list(self.ids)}")
         if self.baud not in SDK_BAUD_RATES:
-            raise ValueError(f"servos.baud {self.baud} is not a rate the Dynamixel SDK can set; "
-                             f"use one of {', '.join(map(str, SDK_BAUD_RATES))}")
+            raise ServoConfigError(f"servos.baud {self.baud} is not a rate the Dynamixel SDK "
+                                   f"can set; use one of {', '.join(map(str, SDK_BAUD_RATES))}")
         if self.operating_mode not in (ct.OPERATING_MODE_POSITION,
                                        ct.OPERATING_MODE_EXTENDED_POSITION):
-            raise ValueError("servos operating mode must be 3 (position) or 4 (extended position)")
+            raise ServoConfigError(
+                "servos operating mode must be 3 (position) or 4 (extended position)")
         if isinstance(self.retries, bool) or not isinstance(self.retries, int) or \
                 self.retries < 1:
-            raise ValueError(f"retries must be an integer ≥ 1, got {self.retries!r}")
+            raise ServoConfigError(f"retries must be an integer ≥ 1, got {self.retries!r}")
         if not 0 <= self.return_delay_us <= 508:
-            raise ValueError(f"return delay must be 0..508 µs, got {self.return_delay_us}")
+            raise ServoConfigError(f"return delay must be 0..508 µs, got {self.return_delay_us}")
 
 
 # --- the interface ----------------------------------------------------------------------------
@@ -813,14 +819,14 @@ class DynamixelBus(ServoBus):
 
 def _rad_s_to_profile_velocity(rad_s: float) -> int:
     if not math.isfinite(rad_s) or rad_s < 0:
-        raise ValueError(f"profile velocity must be ≥ 0 rad/s, got {rad_s}")
+        raise ServoConfigError(f"profile velocity must be ≥ 0 rad/s, got {rad_s}")
     rpm = rad_s * 60.0 / (2.0 * math.pi)
     return round(rpm / ct.PROFILE_VELOCITY_RPM_PER_UNIT)
 
 
 def _rad_s2_to_profile_accel(rad_s2: float) -> int:
     if not math.isfinite(rad_s2) or rad_s2 < 0:
-        raise ValueError(f"profile acceleration must be ≥ 0 rad/s², got {rad_s2}")
+        raise ServoConfigError(f"profile acceleration must be ≥ 0 rad/s², got {rad_s2}")
     rev_min2 = rad_s2 / (2.0 * math.pi) * 3600.0
     return round(rev_min2 / ct.PROFILE_ACCELERATION_RPM2_PER_UNIT)
 
@@ -848,7 +854,7 @@ def open_servo_bus(driver: str, config: BusConfig | None = None, *,
     if driver == "dynamixel":
         if config is None:
             if not port:
-                raise ValueError("servos.port is required for driver = \"dynamixel\"")
+                raise ServoConfigError("servos.port is required for driver = \"dynamixel\"")
             config = BusConfig(port=port, ids=tuple(ids), baud=baud, **config_kwargs)
         return OpenedBus(DynamixelBus(config))
     if driver == "emulated":

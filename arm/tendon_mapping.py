@@ -28,14 +28,20 @@ from numpy.typing import ArrayLike, NDArray
 
 from arm.atomic_file import atomic_write_text
 from arm.dynamixel import control_table as ct
-from arm.errors import InvalidParameterError
+from arm.errors import ArmError, InvalidParameterError
 from arm.params import ArmParams
+from continuum_payload.errors import PayloadInitError, PayloadOperationError
 
 CALIBRATION_FORMAT = "continuum-payload/tendon-calibration/1"
 
 
-class CalibrationError(RuntimeError):
-    """The pretension calibration could not complete, or a calibration file is invalid."""
+class TendonCalibrationError(ArmError, PayloadOperationError, RuntimeError):
+    """The pretension calibration could not complete (a tendon never tightened, a servo did
+    not answer, the time ran out)."""
+
+
+class TendonCalibrationFileError(ArmError, PayloadInitError, RuntimeError):
+    """A tendon calibration file is missing, unreadable, or made for another arm."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -205,14 +211,15 @@ def calibrate_pretension(bus: Any, mapping: TendonMapping, params: ArmParams, *,
 
     ``bus`` is a started :class:`arm.servo_bus.ServoBus` with torque on. The returned zero
     offsets are the just-taut points (pretension point minus the pretension stretch T/k), ready
-    for :meth:`TendonMapping.with_zero_offsets`. Raises :class:`CalibrationError` naming the
-    servo when a tendon never tightens within ``max_travel_ticks`` or the time runs out.
+    for :meth:`TendonMapping.with_zero_offsets`. Raises :class:`TendonCalibrationError` naming
+    the servo when a tendon never tightens within ``max_travel_ticks`` or the time runs out.
     """
     if not (math.isfinite(pretension_n) and pretension_n > 0):
-        raise CalibrationError(f"pretension must be a positive force in N, got {pretension_n}")
+        raise InvalidParameterError(
+            f"pretension must be a positive force in N, got {pretension_n}")
     detect = 2.0 * pretension_n if detect_tension_n is None else detect_tension_n
     if detect <= pretension_n:
-        raise CalibrationError("detect_tension_n must exceed pretension_n")
+        raise InvalidParameterError("detect_tension_n must exceed pretension_n")
     n = mapping.n
     dirs = mapping.directions
     deadline = clock() + timeout_s
@@ -229,14 +236,14 @@ def calibrate_pretension(bus: Any, mapping: TendonMapping, params: ArmParams, *,
 
     while any(t is None for t in taut):
         if clock() > deadline:
-            raise CalibrationError(f"pretension calibration timed out after {timeout_s:g} s; "
-                                   f"servos still winding: "
-                                   f"{[mapping.ids[k] for k in range(n) if taut[k] is None]}")
+            raise TendonCalibrationError(
+                f"pretension calibration timed out after {timeout_s:g} s; servos still winding: "
+                f"{[mapping.ids[k] for k in range(n) if taut[k] is None]}")
         for k in range(n):
             if taut[k] is None:
                 goal[k] += dirs[k] * step_ticks
                 if abs(goal[k] - start[k]) > max_travel_ticks:
-                    raise CalibrationError(
+                    raise TendonCalibrationError(
                         f"servo {mapping.ids[k]}: tendon {k} never tightened within "
                         f"{max_travel_ticks} ticks of winding; check the tendon is attached and "
                         f"servos.directions[{k}]")
@@ -251,8 +258,8 @@ def calibrate_pretension(bus: Any, mapping: TendonMapping, params: ArmParams, *,
     done = [False] * n
     while not all(done):
         if clock() > deadline:
-            raise CalibrationError(f"pretension calibration timed out after {timeout_s:g} s "
-                                   f"while backing off")
+            raise TendonCalibrationError(
+                f"pretension calibration timed out after {timeout_s:g} s while backing off")
         tension, pos = tensions()
         for k in range(n):
             if not done[k]:
@@ -284,7 +291,7 @@ def calibrate_and_save(bus: Any, mapping: TendonMapping, params: ArmParams,
 def _position(reading: Any, servo_id: int) -> int:
     servo = reading.servos.get(servo_id)
     if servo is None:
-        raise CalibrationError(f"servo {servo_id} did not answer during calibration")
+        raise TendonCalibrationError(f"servo {servo_id} did not answer during calibration")
     return int(servo.position_ticks)
 
 
@@ -316,23 +323,26 @@ def load_calibration(path: str | os.PathLike[str], mapping: TendonMapping) -> Te
     try:
         doc = json.loads(Path(path).read_text(encoding="utf-8"))
     except FileNotFoundError:
-        raise CalibrationError(f"no tendon calibration at {path}; run the pretension "
-                               f"calibration first") from None
+        raise TendonCalibrationFileError(
+            f"no tendon calibration at {path}; run the pretension calibration first") from None
     except (OSError, json.JSONDecodeError) as exc:
-        raise CalibrationError(f"cannot read tendon calibration {path}: {exc}") from None
+        raise TendonCalibrationFileError(f"cannot read tendon calibration {path}: {exc}") from None
     if not isinstance(doc, dict) or doc.get("format") != CALIBRATION_FORMAT:
-        raise CalibrationError(f"{path} is not a tendon calibration file ({CALIBRATION_FORMAT})")
+        raise TendonCalibrationFileError(
+            f"{path} is not a tendon calibration file ({CALIBRATION_FORMAT})")
     if list(doc.get("ids", [])) != list(mapping.ids):
-        raise CalibrationError(f"{path} is for servo ids {doc.get('ids')}, configured "
-                               f"{list(mapping.ids)}; recalibrate")
+        raise TendonCalibrationFileError(
+            f"{path} is for servo ids {doc.get('ids')}, configured {list(mapping.ids)}; "
+            f"recalibrate")
     if list(doc.get("directions", [])) != list(mapping.directions) or \
             not math.isclose(float(doc.get("pulley_radius_m", -1)), mapping.pulley_radius_m):
-        raise CalibrationError(f"{path} was made with other directions or pulley radius; "
-                               f"recalibrate")
+        raise TendonCalibrationFileError(
+            f"{path} was made with other directions or pulley radius; recalibrate")
     zeros = doc.get("zero_offsets_ticks")
     if not isinstance(zeros, list) or len(zeros) != mapping.n or \
             not all(isinstance(z, int | float) and math.isfinite(z) for z in zeros):
-        raise CalibrationError(f"{path}: zero_offsets_ticks must be {mapping.n} finite numbers")
+        raise TendonCalibrationFileError(
+            f"{path}: zero_offsets_ticks must be {mapping.n} finite numbers")
     return mapping.with_zero_offsets(zeros)
 
 

@@ -36,6 +36,8 @@ from scipy.optimize import least_squares
 from scipy.spatial.transform import Rotation
 
 from arm.atomic_file import atomic_write_text
+from continuum_payload.errors import PayloadInitError
+from estimation.force_errors import EstimationError
 from estimation.frames import (
     AttitudeBuffer,
     FloatArray,
@@ -56,8 +58,10 @@ FORMAT_NAME = "continuum-payload/imu-frame-calibration"
 FORMAT_VERSION = 1
 
 
-class CalibrationError(ValueError):
-    """Calibration input or file unusable; the message says what to change."""
+class FrameCalibrationError(EstimationError, PayloadInitError, ValueError):
+    """The IMU frame calibration cannot be made (too few or degenerate poses, a pose that
+    moved) or a calibration file is missing or malformed; the message says what to change.
+    Fitting the same poses again fails the same way, hence an init error."""
 
 
 def _ypr_deg_to_matrix(ypr_deg: Sequence[float]) -> FloatArray:
@@ -81,7 +85,7 @@ class FrameCalibration:
             try:
                 m = validate_rotation_matrix(getattr(self, name), name, tol=1e-5)
             except FrameError as exc:
-                raise CalibrationError(str(exc)) from None
+                raise FrameCalibrationError(str(exc)) from None
             object.__setattr__(self, name, m)
 
     @classmethod
@@ -131,21 +135,22 @@ class FrameCalibration:
     @classmethod
     def from_dict(cls, d: Mapping[str, Any], origin: str = "calibration") -> FrameCalibration:
         if d.get("format") != FORMAT_NAME:
-            raise CalibrationError(
+            raise FrameCalibrationError(
                 f"{origin}: not an IMU frame calibration (format must be {FORMAT_NAME!r})"
             )
         if d.get("version") != FORMAT_VERSION:
-            raise CalibrationError(
+            raise FrameCalibrationError(
                 f"{origin}: unsupported version {d.get('version')!r}; expected {FORMAT_VERSION}"
             )
         mats = {}
         for key in ("R_ned_imuworld", "R_imu_tip", "R_body_base"):
             if key not in d:
-                raise CalibrationError(f"{origin}: missing key {key!r}")
+                raise FrameCalibrationError(f"{origin}: missing key {key!r}")
             try:
                 mats[key] = np.asarray(d[key], dtype=float)
             except (TypeError, ValueError):
-                raise CalibrationError(f"{origin}: {key} must be a 3x3 list of numbers") from None
+                raise FrameCalibrationError(
+                    f"{origin}: {key} must be a 3x3 list of numbers") from None
         res = d.get("residual_rad")
         return cls(
             **mats,
@@ -164,20 +169,20 @@ def save_calibration(cal: FrameCalibration, path: str | os.PathLike[str]) -> Non
 
 
 def load_calibration(path: str | os.PathLike[str]) -> FrameCalibration:
-    """Read a calibration JSON; :class:`CalibrationError` if missing or malformed."""
+    """Read a calibration JSON; :class:`FrameCalibrationError` if missing or malformed."""
     p = Path(path)
     try:
         text = p.read_text(encoding="utf-8")
     except FileNotFoundError:
-        raise CalibrationError(
+        raise FrameCalibrationError(
             f"calibration file not found: {p} (run the IMU calibration first)"
         ) from None
     try:
         d = json.loads(text)
     except json.JSONDecodeError as exc:
-        raise CalibrationError(f"{p}: not valid JSON ({exc})") from None
+        raise FrameCalibrationError(f"{p}: not valid JSON ({exc})") from None
     if not isinstance(d, dict):
-        raise CalibrationError(f"{p}: top level must be a JSON object")
+        raise FrameCalibrationError(f"{p}: top level must be a JSON object")
     return FrameCalibration.from_dict(d, origin=str(p))
 
 
@@ -238,12 +243,12 @@ def pose_from_rest_samples(
     """One :class:`CalibrationPose` from IMU samples taken while the arm rested at (θ, δ).
 
     IMU quaternions are averaged; ``attitude`` (an :class:`AttitudeBuffer`, queried at each
-    sample's time, or a fixed ``q_ned_body`` wxyz) likewise. Raises :class:`CalibrationError`
+    sample's time, or a fixed ``q_ned_body`` wxyz) likewise. Raises :class:`FrameCalibrationError`
     with too few samples, a missing attitude, or when the readings' RMS angle from their mean
     exceeds ``max_spread_rad`` (the arm or the vehicle was moving).
     """
     if len(samples) < min_samples:
-        raise CalibrationError(
+        raise FrameCalibrationError(
             f"pose θ={math.degrees(theta_rad):.1f}° δ={math.degrees(delta_rad):.1f}°: "
             f"{len(samples)} IMU samples, need ≥ {min_samples} (average longer; is the IMU on?)"
         )
@@ -251,7 +256,7 @@ def pose_from_rest_samples(
     q_imu = average_quaternions_wxyz(q_imu_all)
     spread = _rms_angle_from(q_imu, q_imu_all)
     if spread > max_spread_rad:
-        raise CalibrationError(
+        raise FrameCalibrationError(
             f"pose θ={math.degrees(theta_rad):.1f}°: IMU readings RMS spread "
             f"{math.degrees(spread):.2f}° > {math.degrees(max_spread_rad):.2f}°; "
             "the arm or vehicle moved (settle longer)"
@@ -261,12 +266,12 @@ def pose_from_rest_samples(
         for s in samples:
             res = attitude.query(s.t_host_s - (s.latency_s or 0.0))
             if not res.valid or res.q_ned_body_wxyz is None:
-                raise CalibrationError(f"pose θ={math.degrees(theta_rad):.1f}°: {res.reason}")
+                raise FrameCalibrationError(f"pose θ={math.degrees(theta_rad):.1f}°: {res.reason}")
             qs.append(res.q_ned_body_wxyz)
         q_att_all = np.array(qs)
         q_att = average_quaternions_wxyz(q_att_all)
         if _rms_angle_from(q_att, q_att_all) > max_spread_rad:
-            raise CalibrationError(
+            raise FrameCalibrationError(
                 f"pose θ={math.degrees(theta_rad):.1f}°: vehicle attitude changed during the pose"
             )
     else:
@@ -332,7 +337,7 @@ def estimate_calibration(
     then ``R_imu_tip`` by a mean, then a joint nonlinear least-squares refinement.
     """
     if len(poses) == 0:
-        raise CalibrationError("calibration needs at least one pose")
+        raise FrameCalibrationError("calibration needs at least one pose")
     B0 = validate_rotation_matrix(np.eye(3) if R_imu_tip is None else R_imu_tip, "R_imu_tip", 1e-5)
     Rbb = validate_rotation_matrix(
         np.eye(3) if R_body_base is None else R_body_base, "R_body_base", 1e-5
@@ -350,7 +355,7 @@ def estimate_calibration(
         B = B0
     else:
         if len(poses) < 3:
-            raise CalibrationError(
+            raise FrameCalibrationError(
                 "estimating R_imu_tip as well needs at least 3 poses with different θ/δ"
             )
         a_vecs, b_vecs = [], []
@@ -361,7 +366,7 @@ def estimate_calibration(
         a_arr, b_arr = np.array(a_vecs), np.array(b_vecs)
         sv = np.linalg.svd(b_arr, compute_uv=False)
         if sv.size < 2 or sv[1] < 0.05 * max(sv[0], 1e-12) or sv[0] < 1e-3:
-            raise CalibrationError(
+            raise FrameCalibrationError(
                 "poses rotate about fewer than 2 distinct axes; add poses with different "
                 "bending planes δ (or vehicle attitudes) to estimate R_imu_tip"
             )
@@ -406,10 +411,10 @@ def heading_offset_deg(cal: FrameCalibration) -> float:
 
 
 __all__ = [
-    "CalibrationError",
     "CalibrationPose",
     "CalibrationResult",
     "FrameCalibration",
+    "FrameCalibrationError",
     "average_quaternions_wxyz",
     "collect_calibration_poses",
     "estimate_calibration",

@@ -38,6 +38,9 @@ from typing import TYPE_CHECKING, NamedTuple
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from continuum_payload.errors import PayloadOperationError
+from estimation.force_errors import EstimationError
+
 if TYPE_CHECKING:  # pragma: no cover - typing only
     from estimation.calibration import FrameCalibration
     from estimation.imu.sample import ImuSample
@@ -54,7 +57,7 @@ _IDENTITY3: FloatArray = np.eye(3)
 R_NED_ENU: FloatArray = np.array([[0.0, 1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, -1.0]])
 
 
-class FrameError(ValueError):
+class FrameError(EstimationError, PayloadOperationError, ValueError):
     """A rotation or quaternion input is not usable (wrong shape, zero norm, not a rotation)."""
 
 

@@ -34,6 +34,7 @@ from numpy.typing import ArrayLike, NDArray
 from scipy.integrate import solve_bvp
 
 from arm import ArmParams
+from continuum_payload.errors import PayloadOperationError
 from estimation.force import (
     holding_tensions_uv,
     tendon_alphas,
@@ -45,7 +46,7 @@ from estimation.force_errors import EstimationError, InvalidSampleError
 __all__ = ["RodSolution", "RodTwin", "RodTwin3D", "TwinSolveError", "rot_y", "rot_z"]
 
 
-class TwinSolveError(EstimationError):
+class TwinSolveError(EstimationError, PayloadOperationError):
     """The rod boundary-value problem did not converge (load too large for the arm?)."""
 
 

@@ -4,7 +4,7 @@ parameters, signing policy, the control lock and the autopilot inputs.
 Usage (from the app)::
 
     store = ParamStore(path=Path("/var/lib/continuum/params.json"), config_values=flat_config)
-    bridge = MavlinkBridge(BridgeConfig.from_mapping(cfg["mavlink"]), handler, store,
+    bridge = MavlinkBridge(BridgeConfig(connection="/dev/ttyAMA0,921600"), handler, store,
                            arm=ArmParams.from_mapping(cfg["arm"]))
     bridge.start()
     ...
@@ -100,13 +100,11 @@ class Severity(IntEnum):
 MAX_FAILED_STEPS = 50  # I/O steps in a row that raise before the I/O thread gives up
 
 
-class BridgeConfigError(ValueError):
-    """A bad ``[mavlink]`` config value; the message names the key."""
-
-
 @dataclass(frozen=True, slots=True)
 class BridgeConfig:
-    """The ``[mavlink]`` section. Telemetry rates and timeouts are parameters (ParamStore)."""
+    """What the bridge takes of the app's ``[mavlink]`` section (the app's config schema
+    validates it; ``payload_app.runtime.bridge_config`` builds this). Telemetry rates and
+    timeouts are parameters (ParamStore)."""
 
     connection: str = "udpout:127.0.0.1:14550"
     baud: int = 57600
@@ -120,56 +118,6 @@ class BridgeConfig:
     heartbeat_hz: float = 1.0
     statustext_rate_per_s: float = 2.0
     download_mission: bool = True
-
-    @classmethod
-    def from_mapping(cls, section: Mapping[str, Any], where: str = "mavlink") -> BridgeConfig:
-        """Keys: connection, baud, system_id (int or "auto"), fallback_system_id, component_id,
-        signing_key_file,
-        signing_timestamp_file, allowed_commanders (["255", "255:190"]), tlog_file,
-        heartbeat_hz, statustext_rate_per_s, download_mission. Other keys (telemetry rates,
-        link_timeout_s, ...) belong to the parameter table and are ignored here."""
-        kwargs: dict[str, Any] = {}
-
-        def need(cond: bool, key: str, what: str) -> None:
-            if not cond:
-                raise BridgeConfigError(f"{where}.{key}: {what}, got {section[key]!r}")
-
-        for key, value in section.items():
-            if key == "connection":
-                need(isinstance(value, str) and bool(value.strip()), key, "expected a URL")
-                kwargs[key] = value
-            elif key in ("baud", "component_id", "fallback_system_id"):
-                need(isinstance(value, int) and not isinstance(value, bool) and value > 0,
-                     key, "expected a positive integer")
-                if key != "baud":
-                    need(1 <= value <= 255, key, "expected 1..255")
-                kwargs[key] = value
-            elif key == "system_id":
-                if value == "auto":
-                    kwargs[key] = None
-                else:
-                    need(isinstance(value, int) and not isinstance(value, bool)
-                         and 1 <= value <= 255, key, 'expected 1..255 or "auto"')
-                    kwargs[key] = value
-            elif key in ("signing_key_file", "signing_timestamp_file", "tlog_file"):
-                if value in ("", None):
-                    continue
-                need(isinstance(value, str), key, "expected a path")
-                kwargs[key] = Path(value)
-            elif key == "allowed_commanders":
-                need(isinstance(value, list), key, 'expected a list like ["255", "255:190"]')
-                try:
-                    kwargs[key] = tuple(Commander.parse(v) for v in value)
-                except ValueError as exc:
-                    raise BridgeConfigError(str(exc)) from None
-            elif key in ("heartbeat_hz", "statustext_rate_per_s"):
-                need(isinstance(value, int | float) and not isinstance(value, bool)
-                     and math.isfinite(value) and value > 0, key, "expected a positive number")
-                kwargs[key] = float(value)
-            elif key == "download_mission":
-                need(isinstance(value, bool), key, "expected true or false")
-                kwargs[key] = value
-        return cls(**kwargs)
 
 
 @dataclass(frozen=True, slots=True)

@@ -30,6 +30,7 @@ os.environ.setdefault("MAVLINK20", "1")  # before mavutil is imported anywhere t
 
 from pymavlink import mavutil
 
+from continuum_payload.errors import ContinuumPayloadError, PayloadInitError
 from mavlink_bridge import dialect
 from mavlink_bridge.api import LinkCounters
 from mavlink_bridge.socket_buffers import (
@@ -43,12 +44,12 @@ READ_CHUNK = 4096
 log = logging.getLogger(__name__)
 
 
-class LinkError(RuntimeError):
-    """The connection cannot be opened or was lost."""
+class LinkError(ContinuumPayloadError, RuntimeError):
+    """Base class of the MAVLink link's errors."""
 
 
-class LinkUrlError(LinkError, ValueError):
-    """A connection string we do not understand."""
+class LinkUrlError(LinkError, PayloadInitError, ValueError):
+    """A connection string (link URL) we do not understand; the message shows the form."""
 
 
 def split_url(url: str, baud: int) -> tuple[str, int]:

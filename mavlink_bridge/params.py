@@ -18,6 +18,7 @@ from pathlib import Path
 from typing import Any
 
 from arm.atomic_file import atomic_write_text
+from continuum_payload.errors import ContinuumPayloadError, PayloadInitError, PayloadOperationError
 
 PARAM_ID_LEN = 16
 PARAM_FILE_FORMAT = 1
@@ -30,22 +31,22 @@ class ParamType(IntEnum):
     REAL32 = 9
 
 
-class ParamError(ValueError):
+class ParamError(ContinuumPayloadError, ValueError):
     """Base class of parameter errors."""
 
 
-class UnknownParamError(ParamError, KeyError):
+class UnknownParamError(ParamError, PayloadOperationError, KeyError):
     """No parameter of that name (or index) in the table."""
 
     def __str__(self) -> str:  # KeyError quotes its message otherwise
         return str(self.args[0]) if self.args else ""
 
 
-class ParamRangeError(ParamError):
+class ParamRangeError(ParamError, PayloadOperationError):
     """A value that is NaN, not integral for an integer parameter, or outside its range."""
 
 
-class ParamFileError(ParamError):
+class ParamFileError(ParamError, PayloadInitError):
     """The persisted parameter file cannot be read (it is then ignored)."""
 
 

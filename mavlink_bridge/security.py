@@ -23,12 +23,13 @@ from pathlib import Path
 from typing import Any
 
 from arm.atomic_file import atomic_write_bytes
+from continuum_payload.errors import PayloadInitError
 
 KEY_LEN = 32
 SIGNING_EPOCH_UNIX_S = 1420070400  # 2015-01-01T00:00:00Z
 
 
-class SigningKeyError(ValueError):
+class SigningKeyError(PayloadInitError, ValueError):
     """The signing key file is missing, unreadable or not 32 bytes / 64 hex characters."""
 
 

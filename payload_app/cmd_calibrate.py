@@ -47,10 +47,10 @@ def register(sub: Any) -> None:
 def main(args: argparse.Namespace) -> int:
     from arm.errors import ArmError
     from arm.plant import ArmPlant
-    from arm.servo_bus import BusConfig, ServoBusError, open_servo_bus
-    from arm.tendon_mapping import CalibrationError, calibrate_and_save
+    from arm.servo_bus import ServoBusError, open_servo_bus
+    from arm.tendon_mapping import TendonCalibrationError, calibrate_and_save
     from payload_app.config import ConfigError, load_config
-    from payload_app.runtime import tendon_mapping_from_config
+    from payload_app.runtime import servo_bus_config, tendon_mapping_from_config
 
     try:
         cfg = load_config(args.config)
@@ -72,8 +72,7 @@ def main(args: argparse.Namespace) -> int:
         if s.driver == "emulated":
             opened = open_servo_bus("emulated", ids=mapping.ids, plant=ArmPlant(cfg.arm, mapping))
         else:
-            opened = open_servo_bus("dynamixel", BusConfig(port=s.port, ids=mapping.ids,
-                                                           baud=s.baud))
+            opened = open_servo_bus("dynamixel", servo_bus_config(s))
     except (ServoBusError, ArmError, OSError, ValueError) as exc:
         print(f"continuum-payload: servos: {exc}", file=sys.stderr)
         return 1
@@ -81,7 +80,7 @@ def main(args: argparse.Namespace) -> int:
         opened.bus.start()
         calibrated = calibrate_and_save(opened.bus, mapping, cfg.arm, s.calibration_file,
                                         pretension_n=pretension, timeout_s=args.timeout_s)
-    except (CalibrationError, ServoBusError, OSError) as exc:
+    except (TendonCalibrationError, ServoBusError, OSError) as exc:
         print(f"continuum-payload: calibration failed: {exc}", file=sys.stderr)
         return 1
     finally:

@@ -103,11 +103,11 @@ def demo_config(log_dir: str) -> Config:
 def run(args: argparse.Namespace) -> int:
     logging.basicConfig(level=logging.WARNING, stream=sys.stderr,
                         format="%(levelname)s %(name)s: %(message)s")
+    from mavlink_bridge.link import LinkUrlError
     from payload_app.cli import EXIT_THREAD_DIED
     from payload_app.live_view import LiveView
     from payload_app.mock_autopilot import MockAutopilot
     from payload_app.runtime import PayloadService, StartupError
-    from payload_app.sim_links import LinkUrlError
     from payload_app.thread_guard import ThreadGuard
     from payload_app.vehicle_motion import HoverMotion
 

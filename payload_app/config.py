@@ -22,12 +22,13 @@ from typing import Any, Literal
 
 from arm import ArmParams
 from arm.errors import InvalidParameterError
+from continuum_payload.errors import PayloadInitError
 from mavlink_bridge.link import LinkUrlError, serial_device_missing, split_url
 
 SafeAction = Literal["hold", "stow", "limp"]
 
 
-class ConfigError(ValueError):
+class ConfigError(PayloadInitError, ValueError):
     """The config is unreadable, has an unknown key, a wrong type or an out-of-range value.
 
     ``key`` is the dotted key (``"servos.baud"``) or the section name; the message says what

@@ -25,6 +25,7 @@ from typing import Any
 
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
+from continuum_payload.errors import PayloadInitError
 from payload_app.mission_follow import (
     NAV_SCRIPT_TIME_MAX_TIMEOUT_S,
     MissionEntry,
@@ -43,7 +44,7 @@ GLOBAL_FRAMES = frozenset({
 })
 
 
-class PlanError(ValueError):
+class PlanError(PayloadInitError, ValueError):
     """A plan file that cannot be read (the message names the file and the item)."""
 
 

@@ -21,6 +21,8 @@ from dataclasses import dataclass, field
 from enum import IntEnum
 from typing import Literal
 
+from continuum_payload.errors import PayloadOperationError
+
 SafeAction = Literal["hold", "stow", "limp"]
 
 SEVERITY_CRITICAL = 2
@@ -41,7 +43,7 @@ class PerchState(IntEnum):
     ABORT = 7
 
 
-class PerchRejected(ValueError):
+class PerchRejected(PayloadOperationError, ValueError):
     """An event that is not allowed in the current state (the command is DENIED)."""
 
 

@@ -42,7 +42,7 @@ from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeVar
 
 import numpy as np
 from numpy.typing import NDArray
@@ -57,9 +57,10 @@ from arm.controller import (
     w_to_psi,
 )
 from arm.errors import ArmError, OutOfWorkspaceError, UnreachableError
-from arm.servo_bus import BusConfig, DynamixelBus, OpenedBus, ServoBusError, open_servo_bus
+from arm.servo_bus import BusConfig, DynamixelBus, OpenedBus, ServoBusError
 from arm.servo_emulator import start_emulated_bus
-from arm.tendon_mapping import CalibrationError, TendonMapping, load_calibration
+from arm.tendon_mapping import TendonCalibrationFileError, TendonMapping, load_calibration
+from continuum_payload.errors import ContinuumPayloadError, PayloadInitError, best_effort
 from estimation.calibration import FrameCalibration
 from estimation.contact import ContactDetector
 from estimation.estimators import ForceEstimate, ForceEstimator, ForceSample
@@ -104,7 +105,7 @@ from mavlink_bridge.commands import (
 from mavlink_bridge.params import ParamStore
 from mavlink_bridge.security import Commander
 from payload_app.compliance import ApproachCompliance
-from payload_app.config import Config, effective_mapping
+from payload_app.config import Config, ServosConfig, effective_mapping
 from payload_app.failsafe import (
     MAV_STATE_CRITICAL,
     MAV_STATE_EMERGENCY,
@@ -149,11 +150,13 @@ from payload_app.thread_guard import ThreadFault, ThreadGuard
 log = logging.getLogger("payload_app")
 
 
+T = TypeVar("T")
+
 LOG_BATCH_S = 0.1  # the sample-log writer wakes this often and writes what has come
 LOG_ROWS_MAX = 4096  # rows waiting for the writer beyond this are dropped (and counted)
 
 
-class StartupError(RuntimeError):
+class StartupError(PayloadInitError, RuntimeError):
     """A part failed to start; the message says which and why."""
 
 
@@ -221,7 +224,7 @@ def tendon_mapping_from_config(cfg: Config, *, calibrated: bool = True) -> Tendo
         return mapping
     try:
         return load_calibration(s.calibration_file, mapping)
-    except CalibrationError as exc:
+    except TendonCalibrationFileError as exc:
         raise StartupError(f"servos: servos.calibration_file: {exc}") from None
 
 
@@ -238,6 +241,46 @@ def config_values_for_params(cfg: Config) -> dict[str, Any]:
     out["mavlink.telemetry.state_hz"] = m.state_rate_hz
     out["mavlink.telemetry.status_hz"] = m.status_rate_hz
     return out
+
+
+EMULATED_BUS_BAUD = 1_000_000
+
+
+def servo_bus_config(s: ServosConfig, *, port: str | None = None) -> BusConfig:
+    """The servo bus settings of ``[servos]``, as the service opens the bus: the dynamixel
+    driver on ``servos.port`` at ``servos.baud``; the emulated one on the emulator's pty
+    ``port`` at 1 Mbit/s. The emulator is a user-space thread of this process (and runs the
+    plant's equilibrium solve): on a loaded machine it answers late now and then, so emulated
+    servos get a longer packet timeout and only count as lost after about a second of missed
+    cycles. Raises :class:`arm.servo_bus.ServoConfigError` for a setting the bus refuses."""
+    if s.driver == "emulated":
+        return BusConfig(port=port or "(emulated)", ids=tuple(s.ids), baud=EMULATED_BUS_BAUD,
+                         drop_after_failures=max(10, round(s.control_rate_hz)),
+                         latency_timer_ms=50.0)
+    return BusConfig(port=port or s.port, ids=tuple(s.ids), baud=s.baud)
+
+
+def retry_startup(part: str, step: Callable[[], T], *, attempts: int = 3,
+                  retry_delay_s: float = 0.5, undo: Callable[[], object] | None = None) -> T:
+    """Run the start-up ``step`` of ``part``, and again (up to ``attempts`` times in all) when
+    it fails in a way a second try may not: servos still powering up, or an emulator thread
+    not yet scheduled, miss the first PINGs. Before each retry ``undo`` cleans up what the
+    failed attempt left. An init error (:class:`PayloadInitError`: a bad setting, a missing
+    port, the wrong servo model) is not retried: the same step fails the same way. Operation
+    errors (a servo that did not answer, a request outside the workspace) and OS errors are.
+    Raises :class:`StartupError` ``"<part>: <error>"``."""
+    attempt = 1
+    while True:
+        try:
+            return step()
+        except (ContinuumPayloadError, OSError, ValueError) as exc:
+            if undo is not None:
+                best_effort(log, f"{part}: clean-up after a failed attempt", undo)
+            if attempt >= attempts or isinstance(exc, PayloadInitError):
+                raise StartupError(f"{part}: {exc}") from None
+            log.warning("%s: %s; retrying (%d/%d)", part, exc, attempt, attempts)
+            attempt += 1
+            time.sleep(retry_delay_s)
 
 
 def bridge_config(cfg: Config, connection: str | None = None) -> BridgeConfig:
@@ -498,43 +541,30 @@ class PayloadService(PayloadHandlerBase):
             self.sim = SimWorld(self.cfg.arm, self.mapping, self.cfg.sim, self.calibration,
                                 attitude=self._attitude_for_sim or self.latest_attitude)
             plant = self.sim.plant
-        # The emulator is a user-space thread (and runs the plant's equilibrium solve): on a
-        # loaded machine it answers late now and then, so emulated servos get a longer packet
-        # timeout and only count as lost after about a second of missed cycles.
-        extra: dict[str, Any] = ({"drop_after_failures": max(10, round(s.control_rate_hz)),
-                                  "latency_timer_ms": 50.0}
-                                 if s.driver == "emulated" else {})
-        # Servos that are still powering up (or an emulator thread not yet scheduled) may miss
-        # the first PINGs: try the whole bus bring-up a few times before giving up.
-        attempts = 3
-        for attempt in range(1, attempts + 1):
-            try:
-                if s.driver == "emulated":
-                    # the plant follows the pulleys at the control rate (not every 5 ms)
-                    emulator, path = start_emulated_bus(tuple(s.ids), 1_000_000, plant,
-                                                        plant_period_s=1.0 / s.control_rate_hz)
-                    self._opened_bus = OpenedBus(DynamixelBus(BusConfig(
-                        port=path, ids=tuple(s.ids), baud=1_000_000, **extra)), emulator)
-                else:
-                    self._opened_bus = open_servo_bus(s.driver, ids=tuple(s.ids), baud=s.baud,
-                                                      port=s.port)
-                self.servo_emulator = self._opened_bus.emulator
-                self.controller = ArmController(
-                    self._opened_bus.bus, self.mapping,
-                    self.cfg.arm, rate_hz=s.control_rate_hz, pretension_n=s.pretension_n,
-                    stow_duration_s=s.move_time_default_s)
-                self.controller.start()
-                break
-            except (ServoBusError, ArmError, OSError, ValueError) as exc:
-                self.controller = None
-                if self._opened_bus is not None:
-                    with contextlib.suppress(Exception):
-                        self._opened_bus.close()
-                    self._opened_bus = None
-                if attempt == attempts or isinstance(exc, ValueError):
-                    raise StartupError(f"servos: {exc}") from None
-                log.warning("servos: %s; retrying (%d/%d)", exc, attempt, attempts)
-                time.sleep(0.5)
+
+        def bring_up() -> None:  # the whole bus bring-up, tried again by retry_startup
+            if s.driver == "emulated":
+                # the plant follows the pulleys at the control rate (not every 5 ms)
+                emulator, path = start_emulated_bus(tuple(s.ids), EMULATED_BUS_BAUD, plant,
+                                                    plant_period_s=1.0 / s.control_rate_hz)
+                self._opened_bus = OpenedBus(DynamixelBus(servo_bus_config(s, port=path)),
+                                             emulator)
+            else:
+                self._opened_bus = OpenedBus(DynamixelBus(servo_bus_config(s)))
+            self.servo_emulator = self._opened_bus.emulator
+            self.controller = ArmController(
+                self._opened_bus.bus, self.mapping,
+                self.cfg.arm, rate_hz=s.control_rate_hz, pretension_n=s.pretension_n,
+                stow_duration_s=s.move_time_default_s)
+            self.controller.start()
+
+        def undo() -> None:
+            self.controller = None
+            opened, self._opened_bus = self._opened_bus, None
+            if opened is not None:
+                opened.close()
+
+        retry_startup("servos", bring_up, undo=undo)
         if self.sim is not None:
             self.sim.schedule_servo_silence(self.servo_emulator)
             self.sim.start()

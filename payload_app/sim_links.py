@@ -12,9 +12,7 @@ import errno
 import socket
 from abc import ABC, abstractmethod
 
-
-class LinkUrlError(ValueError):
-    """A link URL is not ``udpin:``/``udpout:``/``tcpin:`` HOST:PORT."""
+from mavlink_bridge.link import LinkUrlError
 
 
 class PacketLink(ABC):

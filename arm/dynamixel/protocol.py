@@ -16,6 +16,8 @@ from __future__ import annotations
 from collections.abc import Iterable
 from dataclasses import dataclass, field
 
+from continuum_payload.errors import PayloadOperationError
+
 HEADER = b"\xff\xff\xfd\x00"
 BROADCAST_ID = 0xFE
 MAX_ID = 252
@@ -64,7 +66,7 @@ ERROR_NAMES = {
 }
 
 
-class ProtocolError(ValueError):
+class ProtocolError(PayloadOperationError, ValueError):
     """A packet (or bytes claimed to be one) that is not valid Protocol 2.0."""
 
 

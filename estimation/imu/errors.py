@@ -1,19 +1,26 @@
-"""Exceptions of the IMU input layer (all carry a message saying what to fix)."""
+"""Exceptions of the IMU input layer (all carry a message saying what to fix; categories as
+in :mod:`continuum_payload.errors`)."""
 
 from __future__ import annotations
 
+from continuum_payload.errors import (
+    ContinuumPayloadError,
+    PayloadInitError,
+    PayloadOperationError,
+)
 
-class ImuError(Exception):
+
+class ImuError(ContinuumPayloadError):
     """Base class of IMU input errors."""
 
 
-class ImuConfigError(ImuError, ValueError):
+class ImuConfigError(ImuError, PayloadInitError, ValueError):
     """The ``[imu]`` config is wrong; the message names the key and the accepted values."""
 
 
-class ImuFrameError(ImuError, ValueError):
+class ImuFrameError(ImuError, PayloadOperationError, ValueError):
     """A byte frame cannot be decoded (bad length, checksum, framing or field range)."""
 
 
-class ImuReplayError(ImuError, ValueError):
+class ImuReplayError(ImuError, PayloadInitError, ValueError):
     """A recorded IMU CSV cannot be read (missing column, bad number, wrong header)."""

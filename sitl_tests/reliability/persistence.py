@@ -18,8 +18,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO
 
-from arm.tendon_mapping import CalibrationError as TendonCalibrationError
-from arm.tendon_mapping import TendonMapping
+from arm.tendon_mapping import TendonCalibrationFileError, TendonMapping
 from arm.tendon_mapping import load_calibration as load_tendon_calibration
 from estimation.calibration import load_calibration
 from mavlink_bridge.params import PARAM_TABLE, ParamStore, read_param_file
@@ -32,7 +31,7 @@ FILE_NAMES = {"params": "params.json", "imu_calibration": "imu_calibration.json"
 
 
 #: What our loaders raise on a bad file (the tendon calibration's error is a RuntimeError).
-LOAD_ERRORS = (ValueError, OSError, json.JSONDecodeError, TendonCalibrationError)
+LOAD_ERRORS = (ValueError, OSError, json.JSONDecodeError, TendonCalibrationFileError)
 
 
 @dataclass

@@ -10,9 +10,9 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from estimation.calibration import (
-    CalibrationError,
     CalibrationPose,
     FrameCalibration,
+    FrameCalibrationError,
     average_quaternions_wxyz,
     estimate_calibration,
     heading_offset_deg,
@@ -92,18 +92,18 @@ def test_poses_about_one_axis_cannot_give_the_mounting() -> None:
         poses.append(
             CalibrationPose.from_psi(math.radians(th), 0.0, matrix_to_quat_wxyz(R_imuworld_imu))
         )
-    with pytest.raises(CalibrationError, match="distinct axes"):
+    with pytest.raises(FrameCalibrationError, match="distinct axes"):
         estimate_calibration(poses, estimate_imu_tip=True)
 
 
 def test_estimating_the_mounting_needs_three_poses() -> None:
     rng = np.random.default_rng(4)
-    with pytest.raises(CalibrationError, match="at least 3 poses"):
+    with pytest.raises(FrameCalibrationError, match="at least 3 poses"):
         estimate_calibration(make_poses(0.0, rng)[:2], estimate_imu_tip=True)
 
 
 def test_no_pose_is_an_error() -> None:
-    with pytest.raises(CalibrationError, match="at least one pose"):
+    with pytest.raises(FrameCalibrationError, match="at least one pose"):
         estimate_calibration([])
 
 
@@ -134,7 +134,7 @@ def test_saving_over_an_existing_file_replaces_it_whole(tmp_path) -> None:
 
 
 def test_missing_file_error_says_to_run_calibration(tmp_path) -> None:
-    with pytest.raises(CalibrationError, match="not found"):
+    with pytest.raises(FrameCalibrationError, match="not found"):
         load_calibration(tmp_path / "nope.json")
 
 
@@ -143,7 +143,7 @@ def test_file_with_a_non_rotation_is_rejected(tmp_path) -> None:
     d = FrameCalibration().to_dict()
     d["R_imu_tip"] = [[2, 0, 0], [0, 1, 0], [0, 0, 1]]
     path.write_text(json.dumps(d))
-    with pytest.raises(CalibrationError, match="R_imu_tip is not a proper rotation"):
+    with pytest.raises(FrameCalibrationError, match="R_imu_tip is not a proper rotation"):
         load_calibration(path)
 
 
@@ -199,5 +199,5 @@ def test_pose_with_a_moving_arm_is_refused() -> None:
         ImuSample(0.01 * i, tuple(matrix_to_quat_wxyz(rot_x(math.radians(1.0 * i)))), "emulated")
         for i in range(10)
     ]
-    with pytest.raises(CalibrationError, match="moved"):
+    with pytest.raises(FrameCalibrationError, match="moved"):
         pose_from_rest_samples(samples, (1.0, 0.0, 0.0, 0.0), 0.5, 0.0)

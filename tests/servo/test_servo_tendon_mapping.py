@@ -20,7 +20,8 @@ from arm.servo_bus import DynamixelBus
 from arm.servo_emulator import ServoEmulator
 from arm.statics import tendon_tensions
 from arm.tendon_mapping import (
-    CalibrationError,
+    TendonCalibrationError,
+    TendonCalibrationFileError,
     TendonMapping,
     actuator_displacements,
     calibrate_and_save,
@@ -115,7 +116,7 @@ def test_calibration_names_a_tendon_that_never_tightens(params: ArmParams,
                                                         emulator: ServoEmulator,
                                                         bus: DynamixelBus) -> None:
     guess = TendonMapping(ids=IDS)
-    with pytest.raises(CalibrationError, match="servo 1: tendon 0 never tightened"):
+    with pytest.raises(TendonCalibrationError, match="servo 1: tendon 0 never tightened"):
         calibrate_pretension(bus, guess, params, max_travel_ticks=20, settle_s=0.0)
 
 
@@ -142,16 +143,16 @@ def test_a_calibration_for_other_servos_is_refused(tmp_path: os.PathLike[str],
     path = os.path.join(tmp_path, "tendons.json")
     save_calibration(path, mapping)
     other = TendonMapping(ids=(5, 6, 7, 8), directions=mapping.directions)
-    with pytest.raises(CalibrationError, match=r"servo ids \[1, 2, 3, 4\]"):
+    with pytest.raises(TendonCalibrationFileError, match=r"servo ids \[1, 2, 3, 4\]"):
         load_calibration(path, other)
 
 
 def test_a_missing_or_corrupt_calibration_says_what_to_do(tmp_path: os.PathLike[str],
                                                           mapping: TendonMapping) -> None:
     path = os.path.join(tmp_path, "tendons.json")
-    with pytest.raises(CalibrationError, match="run the pretension calibration"):
+    with pytest.raises(TendonCalibrationFileError, match="run the pretension calibration"):
         load_calibration(path, mapping)
     with open(path, "w") as fh:
         json.dump({"format": "something else"}, fh)
-    with pytest.raises(CalibrationError, match="not a tendon calibration file"):
+    with pytest.raises(TendonCalibrationFileError, match="not a tendon calibration file"):
         load_calibration(path, mapping)

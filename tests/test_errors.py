@@ -1,0 +1,95 @@
+"""The product's one exception tree (continuum_payload.errors) and its best-effort helpers."""
+
+from __future__ import annotations
+
+import importlib
+import logging
+import pkgutil
+
+import pytest
+
+from arm.errors import ArmError
+from arm.servo_bus import ServoBusError
+from continuum_payload.errors import (
+    ContinuumPayloadError,
+    FailureTally,
+    PayloadInitError,
+    PayloadOperationError,
+    PayloadTimeoutError,
+    best_effort,
+)
+from estimation.force_errors import EstimationError
+from estimation.imu.errors import ImuError
+from mavlink_bridge.link import LinkError
+from mavlink_bridge.params import ParamError
+
+PACKAGES = ("arm", "estimation", "mavlink_bridge", "payload_app")
+CATEGORIES = (PayloadInitError, PayloadOperationError, PayloadTimeoutError)
+PACKAGE_BASES = {ArmError, ServoBusError, EstimationError, ImuError, LinkError, ParamError}
+
+
+def product_exceptions() -> list[type[BaseException]]:
+    found: list[type[BaseException]] = []
+    for package in PACKAGES:
+        root = importlib.import_module(package)
+        for info in pkgutil.walk_packages(root.__path__, f"{package}."):
+            if ".generated" in info.name or info.name.endswith("__main__"):
+                continue
+            module = importlib.import_module(info.name)
+            found += [obj for obj in vars(module).values()
+                      if isinstance(obj, type) and issubclass(obj, BaseException)
+                      and obj.__module__ == info.name and not obj.__name__.startswith("_")]
+    return found
+
+
+def test_every_exception_of_the_product_is_in_the_tree_in_exactly_one_category() -> None:
+    classes = product_exceptions()
+    assert len(classes) > 30
+    outside = [c.__qualname__ for c in classes if not issubclass(c, ContinuumPayloadError)]
+    assert not outside
+    for c in set(classes) - PACKAGE_BASES:
+        assert sum(issubclass(c, k) for k in CATEGORIES) == 1, c.__qualname__
+
+
+def test_one_name_has_one_meaning() -> None:
+    names = [c.__name__ for c in product_exceptions()]
+    assert sorted({n for n in names if names.count(n) > 1}) == []
+
+
+def test_a_timeout_is_also_the_builtin_timeout_error() -> None:
+    assert issubclass(PayloadTimeoutError, TimeoutError)
+
+
+def test_best_effort_logs_the_failed_step_with_its_traceback_and_goes_on(
+        caplog: pytest.LogCaptureFixture) -> None:
+    log = logging.getLogger("test.best_effort")
+
+    def torque_off() -> None:
+        raise ServoBusError("servo 2 did not answer")
+
+    with caplog.at_level(logging.WARNING, logger="test.best_effort"):
+        assert best_effort(log, "torque off", torque_off) is False
+        assert best_effort(log, "stow", lambda: None) is True
+    [record] = caplog.records
+    assert record.getMessage() == "torque off failed: ServoBusError: servo 2 did not answer"
+    assert record.levelno == logging.WARNING and record.exc_info is not None
+
+
+def test_a_failure_tally_logs_the_first_of_a_run_and_counts_the_rest(
+        caplog: pytest.LogCaptureFixture) -> None:
+    tally = FailureTally(logging.getLogger("test.tally"), "log write")
+    disk = {"full": True}
+
+    def write(_row: str) -> None:
+        if disk["full"]:
+            raise OSError(28, "No space left on device")
+
+    with caplog.at_level(logging.WARNING, logger="test.tally"):
+        assert [tally.call(write, "row") for _ in range(100)] == [False] * 100
+        disk["full"] = False
+        assert tally.call(write, "row") is True
+    assert tally.failures == 100
+    first, back = caplog.records
+    assert first.levelno == logging.ERROR and first.exc_info is not None
+    assert first.getMessage().startswith("log write failed: OSError: [Errno 28]")
+    assert back.getMessage() == "log write works again after 100 failures"
