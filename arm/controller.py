@@ -22,6 +22,7 @@ from __future__ import annotations
 import contextlib
 import enum
 import functools
+import logging
 import math
 import threading
 import time
@@ -41,7 +42,9 @@ from arm.errors import (
 from arm.params import ArmParams
 from arm.servo_bus import BusReading, FaultKind, ServoBus, ServoBusError, ServoFault, ServoHealth
 from arm.tendon_mapping import TendonMapping, actuator_displacements
-from continuum_payload.errors import PayloadOperationError
+from continuum_payload.errors import PayloadOperationError, best_effort
+
+log = logging.getLogger(__name__)
 
 MIN_JERK_PEAK_RATE = 1.875  # max of ds/dτ for s = 10τ³ − 15τ⁴ + 6τ⁵
 
@@ -283,17 +286,24 @@ class ArmController:
             self._thread = None
 
     def shutdown(self, stow_first: bool = True, timeout_s: float = 5.0) -> None:
-        """Safe stop: optionally stow (waiting up to ``timeout_s``), torque off, close the bus."""
+        """Safe stop: optionally stow (waiting up to ``timeout_s``), torque off, close the bus.
+        A step that fails is logged, naming it, and the next step still runs."""
         try:
             if stow_first and self._mode in (Mode.HOLD, Mode.MOVING):
-                with contextlib.suppress(ArmError, ServoBusError):
-                    motion = self.stow()
-                    self.wait_motion(motion.motion_id, timeout_s)
+                best_effort(log, "stow on shutdown", self._stow_and_wait, timeout_s)
         finally:
             self.stop()
-            with contextlib.suppress(Exception):
-                self.limp()
+            best_effort(log, "torque off on shutdown", self._torque_off_on_shutdown)
             self.bus.close()
+
+    def _stow_and_wait(self, timeout_s: float) -> None:
+        motion = self.stow()
+        self.wait_motion(motion.motion_id, timeout_s)
+
+    def _torque_off_on_shutdown(self) -> None:
+        for fault in self.limp():
+            log.warning("torque off on shutdown: servo %d did not confirm: %s",
+                        fault.servo_id, fault.message)
 
     def _run(self) -> None:
         next_t = self.clock()

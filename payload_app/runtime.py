@@ -60,7 +60,12 @@ from arm.errors import ArmError, OutOfWorkspaceError, UnreachableError
 from arm.servo_bus import BusConfig, DynamixelBus, OpenedBus, ServoBusError
 from arm.servo_emulator import start_emulated_bus
 from arm.tendon_mapping import TendonCalibrationFileError, TendonMapping, load_calibration
-from continuum_payload.errors import ContinuumPayloadError, PayloadInitError, best_effort
+from continuum_payload.errors import (
+    ContinuumPayloadError,
+    FailureTally,
+    PayloadInitError,
+    best_effort,
+)
 from estimation.calibration import FrameCalibration
 from estimation.contact import ContactDetector
 from estimation.estimators import ForceEstimate, ForceEstimator, ForceSample
@@ -474,6 +479,10 @@ class PayloadService(PayloadHandlerBase):
         self._log_wake = threading.Event()
         self._writer_thread: threading.Thread | None = None
         self.log_rows_dropped = 0
+        # sample-log writes (log-writer thread) and log flushes (IMU loop) that failed: the
+        # first of a run is logged, the rest counted (run summary: log_write_errors)
+        self._log_writes = FailureTally(log, "sample log write")
+        self._log_flushes = FailureTally(log, "log flush")
         self._next_sim = 0.0
         self._imu_gap_s = 0.0
         self._next_mission_check = 0.0
@@ -629,9 +638,8 @@ class PayloadService(PayloadHandlerBase):
             while rows:
                 fs, state, perch_state = rows.popleft()
                 if self._samples_log is not None:
-                    with contextlib.suppress(Exception):
-                        self._samples_log.write(
-                            _csv_line(sample_log_row(fs, state, perch_state, n)))
+                    self._log_writes.call(self._samples_log.write,
+                                          _csv_line(sample_log_row(fs, state, perch_state, n)))
             if stopping:
                 return
 
@@ -664,16 +672,14 @@ class PayloadService(PayloadHandlerBase):
 
     # ------------------------------------------------------------------ shut-down
     def stop(self) -> None:
-        """Safe stop (idempotent): see the module docstring."""
+        """Safe stop (idempotent): see the module docstring. Every step runs even if one
+        before it failed; a step that fails is logged at WARNING with its traceback."""
         with self._lock:
             if self._stopping:
                 return
             self._stopping = True
             self._ready = False
-            with contextlib.suppress(Exception):
-                if self.perch.busy:
-                    self._apply_perch(self.perch.handle(AbortPerch("shutdown", action="none"),
-                                                        self.now()))
+            best_effort(log, "abort the perch on stop", self._abort_perch_on_stop)
             for act in (self._motion_action, self._perch_action):
                 if act is not None and act.reporter is not None:
                     act.reporter.finish(CommandResult.CANCELLED, message="shutting down")
@@ -685,34 +691,36 @@ class PayloadService(PayloadHandlerBase):
         if self._writer_thread is not None:
             self._log_wake.set()
             self._writer_thread.join(timeout=3.0)
-        with contextlib.suppress(Exception):
-            log.info("run summary: %s", json.dumps(self.run_summary(), separators=(",", ":")))
+        best_effort(log, "run summary on stop", self._log_run_summary)
         if self.controller is not None:
-            stow = self.cfg.failsafe.shutdown_action == "stow"
-            with contextlib.suppress(Exception):
-                self.controller.shutdown(stow_first=stow,
-                                         timeout_s=self.cfg.failsafe.shutdown_timeout_s)
+            best_effort(log, "arm shutdown on stop", self.controller.shutdown,
+                        stow_first=self.cfg.failsafe.shutdown_action == "stow",
+                        timeout_s=self.cfg.failsafe.shutdown_timeout_s)
         if self._opened_bus is not None and self._opened_bus.emulator is not None:
-            with contextlib.suppress(Exception):
-                self._opened_bus.emulator.stop()
+            best_effort(log, "servo emulator stop", self._opened_bus.emulator.stop)
         if self.sim is not None:
             self.sim.stop()
         if self.imu is not None:
-            with contextlib.suppress(Exception):
-                self.imu.close()
+            best_effort(log, "IMU close on stop", self.imu.close)
         if self.bridge is not None:
-            with contextlib.suppress(Exception):
-                self.bridge.send_statustext("payload shutting down", Severity.NOTICE)
+            if best_effort(log, "shutdown STATUSTEXT", self.bridge.send_statustext,
+                           "payload shutting down", Severity.NOTICE):
                 time.sleep(0.05)
-            with contextlib.suppress(Exception):
-                self.bridge.stop()
-        for f in (self._samples_log, self._tlog):
+            best_effort(log, "MAVLink bridge stop", self.bridge.stop)
+        for what, f in (("sample log", self._samples_log), ("tlog", self._tlog)):
             if f is not None:
-                with contextlib.suppress(Exception):
-                    f.close()
+                best_effort(log, f"{what} close on stop", f.close)
         self.guard.remove_listener(self._on_thread_fault)
         if self._installed_guard:
             self.guard.uninstall()
+
+    def _abort_perch_on_stop(self) -> None:
+        if self.perch.busy:
+            self._apply_perch(self.perch.handle(AbortPerch("shutdown", action="none"),
+                                                self.now()))
+
+    def _log_run_summary(self) -> None:
+        log.info("run summary: %s", json.dumps(self.run_summary(), separators=(",", ":")))
 
     # ------------------------------------------------------------------ IMU loop
     def _imu_loop(self) -> None:
@@ -743,8 +751,7 @@ class PayloadService(PayloadHandlerBase):
                 next_flush = now + flush_every
                 for f in (self._samples_log, self._tlog):
                     if f is not None:
-                        with contextlib.suppress(Exception):
-                            f.flush()
+                        self._log_flushes.call(f.flush)
 
     def _held_reference(self, snap: ControllerSnapshot
                         ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
@@ -1043,8 +1050,8 @@ class PayloadService(PayloadHandlerBase):
                 self.controller.limp()
         except (ArmError, ServoBusError) as exc:
             self._text(f"Failsafe action {action} failed: {exc}"[:50], Severity.ERROR)
-            with contextlib.suppress(Exception):
-                self.controller.limp()
+            best_effort(log, f"limp after the failed failsafe action {action}",
+                        self.controller.limp)
 
     # ------------------------------------------------------------------ perch plumbing
     def _perch_motion_finished(self, snap: ControllerSnapshot) -> bool:
@@ -1119,8 +1126,7 @@ class PayloadService(PayloadHandlerBase):
                     if self.sim is not None:
                         self.sim.on_perch_state(out.new.name)
                     for cb in list(self.on_perch_state):
-                        with contextlib.suppress(Exception):
-                            cb(out.new)
+                        best_effort(log, "a perch state listener", cb, out.new)
             except (ArmError, ServoBusError) as exc:
                 self._text(f"Perch: arm command failed: {exc}"[:50], Severity.ERROR)
                 self._perch_motion_id, self._perch_motion_done = None, False
@@ -1569,7 +1575,7 @@ class PayloadService(PayloadHandlerBase):
         """Loop accounting since start (logged at INFO as ``run summary: {json}`` on stop):
         per loop its iterations, deadline misses (in all, and since "Arm ready": start-up
         moves and the bus bring-up excluded) and start jitter; IMU samples and estimates;
-        sample-log rows dropped; link counters."""
+        sample-log rows dropped and log writes/flushes that failed; link counters."""
         loops: dict[str, Any] = {}
         if self.controller is not None:
             with contextlib.suppress(DriveFaultError):
@@ -1586,6 +1592,7 @@ class PayloadService(PayloadHandlerBase):
         bs = self.bridge.status() if self.bridge is not None else None
         return {"t_s": round(self.now(), 3), "loops": loops, "imu_samples": self.imu_samples,
                 "estimates": self.estimates, "log_rows_dropped": self.log_rows_dropped,
+                "log_write_errors": self._log_writes.failures + self._log_flushes.failures,
                 "link": bs.counters if bs is not None else {},
                 "link_state": self.link_summary()}
 

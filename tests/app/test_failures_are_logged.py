@@ -1,0 +1,78 @@
+"""A failure the service goes on after is never silent (issue 18 §4): a safe-stop step that
+fails is logged naming the step, and the next steps still run; a sample-log write that fails
+is logged once for a run of failures, and the rest are counted. The service runs the demo's
+emulated config against the mocked autopilot, in process; faults are injected into the
+service's own parts."""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Iterator
+from pathlib import Path
+
+import pytest
+
+from arm.servo_bus import ServoCommError
+from payload_app.cmd_demo import demo_config
+from payload_app.mock_autopilot import MockAutopilot, wait_until
+from payload_app.runtime import PayloadService
+from payload_app.thread_guard import ThreadGuard
+
+
+@pytest.fixture
+def service(tmp_path: Path) -> Iterator[PayloadService]:
+    """A ready service; the test stops it (stop() is idempotent: stopped again at the end)."""
+    ap = MockAutopilot(companion="tcpin:127.0.0.1:0", gcs=(), nav_leg_s=0.5).start()
+    try:
+        with ThreadGuard() as guard:
+            svc = PayloadService(demo_config(str(tmp_path)), connection=ap.companion_url,
+                                 guard=guard)
+            try:
+                svc.start()
+                assert wait_until(lambda: svc.ready, 20.0), "service never got ready"
+                yield svc
+            finally:
+                svc.stop()
+    finally:
+        ap.stop()
+
+
+def servo_silent(what: str) -> object:
+    def fail(*_args: object, **_kwargs: object) -> object:
+        raise ServoCommError(2, f"servo 2: {what} failed: no status packet (injected)")
+    return fail
+
+
+def warnings_of(caplog: pytest.LogCaptureFixture) -> list[logging.LogRecord]:
+    return [r for r in caplog.records if r.levelno >= logging.WARNING]
+
+
+def test_a_stop_whose_stow_and_torque_off_fail_logs_each_step_and_still_closes_the_bus(
+        service: PayloadService, monkeypatch: pytest.MonkeyPatch,
+        caplog: pytest.LogCaptureFixture) -> None:
+    assert service.cfg.failsafe.shutdown_action == "stow"
+    controller, opened = service.controller, service._opened_bus
+    assert controller is not None and opened is not None
+    monkeypatch.setattr(controller, "stow", servo_silent("stow"))
+    monkeypatch.setattr(controller, "limp", servo_silent("torque off"))
+    caplog.set_level(logging.WARNING)
+    service.stop()
+    lines = {r.getMessage(): r for r in warnings_of(caplog)}
+    stow = next(r for m, r in lines.items() if m.startswith("stow on shutdown failed"))
+    torque = next(r for m, r in lines.items() if m.startswith("torque off on shutdown failed"))
+    assert "ServoCommError: servo 2: stow failed" in stow.getMessage()
+    assert "ServoCommError: servo 2: torque off failed" in torque.getMessage()
+    assert stow.exc_info is not None and torque.exc_info is not None  # with the traceback
+    assert not opened.bus.started  # the steps after them ran
+
+
+def test_failing_sample_log_writes_are_logged_once_and_counted(
+        service: PayloadService, caplog: pytest.LogCaptureFixture) -> None:
+    caplog.set_level(logging.WARNING)
+    assert service._samples_log is not None
+    service._samples_log.close()  # every write from now on raises (as on a lost disk)
+    assert wait_until(lambda: service.run_summary()["log_write_errors"] >= 20, 10.0)
+    failed = [r for r in warnings_of(caplog) if "sample log write failed" in r.getMessage()]
+    assert len(failed) == 1, [r.getMessage() for r in failed]
+    assert failed[0].levelno == logging.ERROR and failed[0].exc_info is not None
+    assert "log samples is closed" in failed[0].getMessage()
