@@ -344,11 +344,3 @@ def load_calibration(path: str | os.PathLike[str], mapping: TendonMapping) -> Te
         raise TendonCalibrationFileError(
             f"{path}: zero_offsets_ticks must be {mapping.n} finite numbers")
     return mapping.with_zero_offsets(zeros)
-
-
-class _suppress_os:
-    def __enter__(self) -> None:
-        return None
-
-    def __exit__(self, exc_type: type[BaseException] | None, *rest: object) -> bool:
-        return exc_type is not None and issubclass(exc_type, OSError)

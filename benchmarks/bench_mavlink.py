@@ -104,7 +104,7 @@ def bench_force_now_latency(n: int = 300) -> dict[str, float]:
     parser = m.MAVLink(None, 255, 190)
     handler = FakeHandler()
     cfg = BridgeConfig(connection=f"udpout:127.0.0.1:{rx.getsockname()[1]}", system_id=1)
-    params = ParamStore(config_values={f"mavlink.telemetry.{k}_hz": 0.0
+    params = ParamStore(config_values={f"mavlink.{k}_rate_hz": 0.0
                                        for k in ("force", "angles", "state", "status")})
     bridge = MavlinkBridge(cfg, handler, params)  # streams off: only pushed DEBUG_VECTs
     bridge.start()

@@ -159,9 +159,6 @@ class FrameCalibration:
             note=str(d.get("note", "")),
         )
 
-    def save(self, path: str | os.PathLike[str]) -> None:
-        save_calibration(self, path)
-
 
 def save_calibration(cal: FrameCalibration, path: str | os.PathLike[str]) -> None:
     """Write JSON atomically: temp file in the same directory, fsync, rename, fsync the dir."""

@@ -388,11 +388,6 @@ class ForceEstimator(ABC):
         self._tension_offset_n = np.mean(offs, axis=0) if offs else None
         self.reset()
 
-    def clear_tare(self) -> None:
-        self._R_bias_inv = None
-        self._tension_offset_n = None
-        self.reset()
-
     def reset(self) -> None:  # noqa: B027  (optional hook: stateless estimators keep none)
         """Forget filter state (not the tare)."""
 

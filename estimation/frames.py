@@ -147,11 +147,6 @@ def quat_ijkr_to_wxyz(q_ijkr: ArrayLike) -> FloatArray:
     return quat_xyzw_to_wxyz(q_ijkr)
 
 
-def quat_wxyz_to_ijkr(q_wxyz: ArrayLike) -> FloatArray:
-    """Scalar-first (w, x, y, z) -> BNO08x SH-2 order (i, j, k, real)."""
-    return quat_wxyz_to_xyzw(q_wxyz)
-
-
 def quat_multiply_wxyz(a_wxyz: ArrayLike, b_wxyz: ArrayLike) -> FloatArray:
     """Hamilton product ``a ⊗ b`` (w, x, y, z): the rotation ``R(a) @ R(b)``."""
     a, b = _as_quat(a_wxyz), _as_quat(b_wxyz)
@@ -166,12 +161,6 @@ def quat_multiply_wxyz(a_wxyz: ArrayLike, b_wxyz: ArrayLike) -> FloatArray:
         ],
         axis=-1,
     )
-
-
-def quat_conjugate_wxyz(q_wxyz: ArrayLike) -> FloatArray:
-    """Conjugate (the inverse rotation for a unit quaternion), (w, x, y, z)."""
-    q = _as_quat(q_wxyz)
-    return q * np.array([1.0, -1.0, -1.0, -1.0])
 
 
 def quat_wxyz_to_matrix(q_wxyz: ArrayLike) -> FloatArray:
@@ -381,10 +370,6 @@ class AttitudeBuffer:
                 del self._times[:k]
                 del self._entries[:k]
         return True
-
-    def latest_time_s(self) -> float | None:
-        with self._lock:
-            return self._times[-1] if self._times else None
 
     def query(self, t_s: float) -> AttitudeQuery:
         """Attitude ``q_ned_body`` (w, x, y, z) at host time ``t_s``, with validity and reason."""

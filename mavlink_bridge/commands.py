@@ -322,10 +322,6 @@ class CommandProcessor:
             return True
         return target[1] == 0 and command in DIALECT_COMMANDS
 
-    def running_actions(self) -> list[Action]:
-        return [r.action for r in self._recent.values()
-                if r.action is not None and r.result is CommandResult.IN_PROGRESS]
-
     # entry points ---------------------------------------------------------------------------
     def handle_command(self, msg: Any, now_s: float) -> None:
         cmd = CommandIn.from_message(msg)

@@ -24,7 +24,7 @@ import time
 from collections.abc import Callable
 from pathlib import Path
 from types import ModuleType
-from typing import Any, BinaryIO, Protocol
+from typing import Any, Protocol
 
 os.environ.setdefault("MAVLINK20", "1")  # before mavutil is imported anywhere through us
 
@@ -102,27 +102,48 @@ def serial_device_missing(device: str) -> bool:
 
 
 class TlogSink(Protocol):
-    """Where tlog records go: :class:`TlogWriter`, or the app's own (rotating) writer."""
+    """Where tlog records go (a :class:`TlogWriter`)."""
 
     def write(self, packet: bytes, t_unix_s: float | None = None) -> None: ...
 
     def close(self) -> None: ...
 
 
-class TlogWriter:
-    """Appends MAVProxy-style tlog records; flushes each record (a crash loses at most one)."""
+class ByteSink(Protocol):
+    """What a :class:`TlogWriter` writes to: a file, or the app's size-rotated log
+    (:class:`payload_app.log_files.RotatingLog`)."""
 
-    def __init__(self, path: Path) -> None:
+    def write(self, data: bytes, /) -> object: ...
+
+    def flush(self) -> None: ...
+
+    def close(self) -> None: ...
+
+
+class TlogWriter:
+    """Writes the tlog format (see the module docstring), the one MAVExplorer, Mission Planner
+    and pymavlink read, to ``out``: a file (:meth:`to_file`) or the app's rotating log."""
+
+    def __init__(self, out: ByteSink, clock: Callable[[], float] = time.time) -> None:
+        self.out = out
+        self._clock = clock
+
+    @classmethod
+    def to_file(cls, path: Path) -> TlogWriter:
+        """Append to ``path``, unbuffered: each record reaches the OS as it is written (a crash
+        loses at most the one being written)."""
         path.parent.mkdir(parents=True, exist_ok=True)
-        self._file: BinaryIO = open(path, "ab")
+        return cls(open(path, "ab", buffering=0))  # owned; closed in close()
 
     def write(self, packet: bytes, t_unix_s: float | None = None) -> None:
-        usec = int((time.time() if t_unix_s is None else t_unix_s) * 1e6)
-        self._file.write(struct.pack(">Q", usec) + bytes(packet))
-        self._file.flush()
+        t = self._clock() if t_unix_s is None else t_unix_s
+        self.out.write(struct.pack(">Q", int(t * 1e6)) + bytes(packet))
+
+    def flush(self) -> None:
+        self.out.flush()
 
     def close(self) -> None:
-        self._file.close()
+        self.out.close()
 
 
 class _LinkDown(Exception):
@@ -162,7 +183,8 @@ class MavLink:
         if tlog is not None and tlog_path is not None:
             raise ValueError("give either tlog_path or a tlog writer, not both")
         self._tlog: TlogSink | None = (
-            tlog if tlog is not None else TlogWriter(tlog_path) if tlog_path is not None else None
+            tlog if tlog is not None
+            else TlogWriter.to_file(tlog_path) if tlog_path is not None else None
         )
         self._reconnect_min_s = reconnect_min_s
         self._reconnect_max_s = reconnect_max_s

@@ -250,10 +250,6 @@ class ParamStore:
         """{config key: value in config terms} for every parameter."""
         return {s.config_key: s.to_config(self._values[s.name]) for s in self._table}
 
-    def save(self) -> None:
-        if self._path is not None:
-            write_param_file(self._path, self._values)
-
 
 def read_param_file(path: Path) -> dict[str, float]:
     try:

@@ -1,12 +1,11 @@
-"""Log files: size-rotated, with a bound on the disk they use, and the tlog format.
+"""Log files: size-rotated, with a bound on the disk they use.
 
 - :class:`RotatingLog` writes bytes to ``<dir>/<prefix>-<UTC time>-<n>.<suffix>``, starting a
   new file when the current one would exceed ``max_file_bytes`` (each new file starts with the
   ``header``, e.g. the CSV column line), and after each rotation deletes the oldest files of
   the log directory's managed kinds until their total is within ``max_total_bytes``.
-- :class:`TlogWriter` writes the MAVLink telemetry-log format MAVExplorer, Mission Planner and
-  pymavlink read: per message an 8-byte big-endian timestamp (µs since the Unix epoch) followed
-  by the raw MAVLink packet.
+- the MAVLink tlog goes to a :class:`RotatingLog` through :class:`mavlink_bridge.link.TlogWriter`
+  (the one writer of that format).
 
 :func:`files_to_delete` is the pure decision (which files go), kept apart from the I/O.
 """
@@ -15,7 +14,6 @@ from __future__ import annotations
 
 import contextlib
 import os
-import struct
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
@@ -141,23 +139,3 @@ class RotatingLog:
             self._file = None
             if self.path is not None:
                 RotatingLog._open_paths.discard(self.path)
-
-
-class TlogWriter:
-    """MAVLink telemetry log (``.tlog``) on a :class:`RotatingLog`."""
-
-    def __init__(self, log: RotatingLog, clock: Callable[[], float] = time.time) -> None:
-        self.log = log
-        self._clock = clock
-        self.messages = 0
-
-    def write(self, packet: bytes, t_unix_s: float | None = None) -> None:
-        t = self._clock() if t_unix_s is None else t_unix_s
-        self.log.write(struct.pack(">Q", int(t * 1e6)) + packet)
-        self.messages += 1
-
-    def flush(self) -> None:
-        self.log.flush()
-
-    def close(self) -> None:
-        self.log.close()

@@ -18,7 +18,7 @@ It behaves as ``AUTOPILOTS.md`` describes ArduCopter towards a companion compone
   starts, MISSION_ITEM_REACHED per NAV item;
 - ATTITUDE_QUATERNION (w, x, y, z) from a scripted :class:`~payload_app.vehicle_motion.HoverMotion`.
 
-The scenario API (``cut_link``, ``pause_heartbeats``, ``start_mission``, ``schedule``, …) lets
+The scenario API (``cut_link``, ``pause_heartbeats``, ``start_mission``, …) lets
 tests and the demo script failures. Everything runs in one background thread; the public
 methods are thread-safe.
 """
@@ -198,7 +198,6 @@ class MockAutopilot:
         self._current = 0
         self._set_current_pending = False
         self._nav_end_s = 0.0
-        self._timeline: list[tuple[float, Callable[[MockAutopilot], None]]] = []
         self.received: deque[Received] = deque(maxlen=record)
         self._received_total = 0
         self._cond = threading.Condition(self._lock)
@@ -278,10 +277,6 @@ class MockAutopilot:
         with self._lock:
             self._streams_paused = False
 
-    def set_motion(self, motion: HoverMotion) -> None:
-        with self._lock:
-            self.motion = motion
-
     def load_mission(self, items: Iterable[MissionItem]) -> None:
         """Replace the mission directly (as if a GCS uploaded it: each item goes through
         ArduPilot's storage, :func:`~payload_app.ardupilot_storage.store`); item 0 = home is
@@ -308,17 +303,6 @@ class MockAutopilot:
     def statustext(self, text: str, severity: int = mav.MAV_SEVERITY_INFO) -> None:
         with self._lock:
             self._send_statustext(text, severity)
-
-    def schedule(self, at_s: float, action: Callable[[MockAutopilot], None]) -> None:
-        """Run ``action(self)`` at scenario time ``at_s`` (in the autopilot thread)."""
-        with self._lock:
-            self._timeline.append((at_s, action))
-            self._timeline.sort(key=lambda e: e[0])
-
-    def send_to(self, link: str, msg: Any) -> None:
-        """Send one of our own messages on one link."""
-        with self._lock:
-            self._send_link(self._links[link], msg)
 
     @property
     def current_seq(self) -> int:
@@ -391,9 +375,6 @@ class MockAutopilot:
             self._handle(link, m)
 
     def _periodic(self, t: float) -> None:
-        while self._timeline and self._timeline[0][0] <= t:
-            _, action = self._timeline.pop(0)
-            action(self)
         if self._heartbeats and t >= self._next_heartbeat:
             self._next_heartbeat = t + 1.0
             self._broadcast(self._heartbeat_msg())

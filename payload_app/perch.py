@@ -218,9 +218,6 @@ class PerchMachine:
     def frozen(self) -> bool:
         return self._frozen_since is not None
 
-    def time_in_state(self, now_s: float) -> float:
-        return now_s - self.entered_s
-
     # ---------------------------------------------------------------- events
     def handle(self, event: PerchEvent, now_s: float) -> list[PerchOutput]:
         """Apply an event. Raises :class:`PerchRejected` if it is not allowed now."""

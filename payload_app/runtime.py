@@ -107,6 +107,7 @@ from mavlink_bridge.commands import (
     Denial,
     parse_request,
 )
+from mavlink_bridge.link import TlogWriter
 from mavlink_bridge.params import ParamStore
 from mavlink_bridge.security import Commander
 from payload_app.compliance import ApproachCompliance
@@ -122,7 +123,7 @@ from payload_app.failsafe import (
     servo_fault,
 )
 from payload_app.failsafe import Cause as FailsafeCause
-from payload_app.log_files import RotatingLog, TlogWriter
+from payload_app.log_files import RotatingLog
 from payload_app.loop_stats import LoopStats
 from payload_app.mission_follow import (
     CMD_ARM_PERCH,
@@ -240,11 +241,6 @@ def config_values_for_params(cfg: Config) -> dict[str, Any]:
     for section, values in effective_mapping(cfg).items():
         for key, value in values.items():
             out[f"{section}.{key}"] = value
-    m = cfg.mavlink  # the TEL_* parameters' keys in the bridge's table
-    out["mavlink.telemetry.force_hz"] = m.force_rate_hz
-    out["mavlink.telemetry.angles_hz"] = m.angles_rate_hz
-    out["mavlink.telemetry.state_hz"] = m.state_rate_hz
-    out["mavlink.telemetry.status_hz"] = m.status_rate_hz
     return out
 
 

@@ -176,10 +176,6 @@ class TcpListenLink(PacketLink):
             self._clients.remove(c)
         c.close()
 
-    @property
-    def client_count(self) -> int:
-        return len(self._clients)
-
     def close(self) -> None:
         for c in self._clients:
             c.close()

@@ -10,10 +10,10 @@ os.environ.setdefault("MAVLINK20", "1")
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
+from mavlink_bridge.link import TlogWriter
 from payload_app.log_files import (
     LogFileInfo,
     RotatingLog,
-    TlogWriter,
     files_to_delete,
     managed_files,
 )
@@ -61,14 +61,15 @@ def test_other_files_in_the_directory_are_left_alone(tmp_path: Path) -> None:
 
 def test_a_tlog_reads_back_in_pymavlink_with_its_timestamps(tmp_path: Path) -> None:
     enc = mav.MAVLink(None, srcSystem=1, srcComponent=191)
-    tlog = TlogWriter(RotatingLog(tmp_path, "mavlink", "tlog", max_file_bytes=1 << 20,
-                                  max_total_bytes=1 << 22))
+    rotating = RotatingLog(tmp_path, "mavlink", "tlog", max_file_bytes=1 << 20,
+                           max_total_bytes=1 << 22)
+    tlog = TlogWriter(rotating)
     for i in range(5):
         pkt = mav.MAVLink_named_value_float_message(i, b"ARM_FMAG", 0.1 * i).pack(enc)
         tlog.write(pkt, t_unix_s=1_700_000_000.0 + i)
     tlog.close()
-    assert tlog.log.path is not None
-    reader = mavutil.mavlink_connection(str(tlog.log.path), dialect="ardupilotmega")
+    assert rotating.path is not None
+    reader = mavutil.mavlink_connection(str(rotating.path), dialect="ardupilotmega")
     msgs = []
     while (m := reader.recv_match(type="NAMED_VALUE_FLOAT")) is not None:
         msgs.append(m)

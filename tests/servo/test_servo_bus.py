@@ -14,15 +14,18 @@ from arm.servo_bus import (
     DynamixelBus,
     FaultKind,
     ServoBusError,
+    ServoConfigError,
     ServoFault,
     ServoHardwareError,
     ServoModelError,
     ServoNotFoundError,
     ServoPortError,
-    bus_config_from_mapping,
     open_servo_bus,
 )
 from arm.servo_emulator import ServoEmulator
+from continuum_payload.errors import PayloadInitError
+from payload_app.config import ConfigError, parse_config
+from payload_app.runtime import servo_bus_config
 
 
 def test_start_configures_every_servo_then_enables_torque(
@@ -245,30 +248,44 @@ def test_the_factory_rejects_an_unknown_driver() -> None:
         open_servo_bus("can")
 
 
-def test_the_servos_section_gives_a_bus_config() -> None:
-    driver, config = bus_config_from_mapping(
-        {"driver": "dynamixel", "port": "/dev/ttyUSB0", "baud": 4_000_000, "ids": [11, 12, 13, 14],
-         "pulley_radius_m": 0.01})
-    assert driver == "dynamixel"
+def test_the_servos_section_gives_the_bus_config_the_service_opens() -> None:
+    cfg = parse_config({"servos": {
+        "driver": "dynamixel", "port": "/dev/ttyUSB0", "baud": 4_000_000, "ids": [11, 12, 13, 14],
+        "pulley_radius_m": 0.01, "calibration_file": "tendons.json"}})
+    config = servo_bus_config(cfg.servos)
     assert (config.port, config.baud, config.ids) == ("/dev/ttyUSB0", 4_000_000, (11, 12, 13, 14))
 
 
-@pytest.mark.parametrize(("section", "message"), [
-    ({"driver": "dynamixel"}, r"servos\.port is required"),
-    ({"bauds": 1}, r"unknown key servos\.bauds"),
-    ({"baud": 1234}, r"servos\.baud 1234"),
-    ({"baud": "fast"}, r"servos\.baud must be an integer"),
-    ({"ids": [1, 1]}, r"duplicates"),
-    ({"latency_timer_ms": -1}, r"servos\.latency_timer_ms must be a number"),
+@pytest.mark.parametrize(("section", "key"), [
+    ({"driver": "dynamixel", "calibration_file": "t.json"}, "servos.port"),
+    ({"bauds": 1}, "servos.bauds"),
+    ({"baud": 1234}, "servos.baud"),
+    ({"baud": "fast"}, "servos.baud"),
+    ({"ids": [1, 1, 2, 3]}, "servos.ids"),
+    ({"latency_timer_ms": 50}, "servos.latency_timer_ms"),  # not a key of the app's schema
 ])
-def test_a_bad_servos_section_names_the_key(section: dict[str, object], message: str) -> None:
-    with pytest.raises(ValueError, match=message):
-        bus_config_from_mapping(section)
+def test_a_bad_servos_section_names_the_key(section: dict[str, object], key: str) -> None:
+    with pytest.raises(ConfigError) as err:
+        parse_config({"servos": section})
+    assert err.value.key == key
+
+
+def test_a_baud_the_sdk_cannot_set_is_an_init_error_naming_the_key() -> None:
+    cfg = parse_config({"servos": {"driver": "dynamixel", "port": "/dev/ttyUSB0",
+                                   "calibration_file": "t.json",
+                                   "baud": 57601}})  # in the schema's range, not an SDK rate
+    with pytest.raises(ServoConfigError, match=r"servos\.baud 57601") as err:
+        servo_bus_config(cfg.servos)
+    assert isinstance(err.value, PayloadInitError)
 
 
 def test_the_emulated_driver_allows_scheduling_slack_in_its_timeouts() -> None:
-    _driver, config = bus_config_from_mapping({"driver": "emulated"})
-    assert config.latency_timer_ms == 40.0
+    config = servo_bus_config(parse_config({"servos": {"driver": "emulated"}}).servos,
+                              port="/dev/pts/99")
+    default = BusConfig(port="/dev/pts/99")
+    assert config.port == "/dev/pts/99"
+    assert config.latency_timer_ms > default.latency_timer_ms
+    assert config.drop_after_failures > default.drop_after_failures
 
 
 def test_cyclic_io_before_start_says_to_start_first(emulator: ServoEmulator) -> None:
