@@ -1,0 +1,9 @@
+"""Names the dead-code check (tests/test_dead_code.py) must not report although no code of
+ours calls them: each is called by a library we hand it to. vulture reads this file as if it
+were code using the names; it is never imported."""
+
+from arm.servo_bus import SelectPortHandler
+
+# DynamixelSDK's packet handler calls these on the port handler we give it (our overrides
+# replace its busy-polling receive with select()).
+CALLED_BY_THE_SDK = (SelectPortHandler.setPacketTimeout, SelectPortHandler.readPort)
