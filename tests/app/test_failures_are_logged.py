@@ -75,4 +75,5 @@ def test_failing_sample_log_writes_are_logged_once_and_counted(
     failed = [r for r in warnings_of(caplog) if "sample log write failed" in r.getMessage()]
     assert len(failed) == 1, [r.getMessage() for r in failed]
     assert failed[0].levelno == logging.ERROR and failed[0].exc_info is not None
-    assert "log samples is closed" in failed[0].getMessage()
+    assert "closed" in failed[0].getMessage()  # "log samples is closed" (or, racing the
+    # writer thread, the file object's "I/O operation on closed file")
