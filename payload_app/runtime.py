@@ -42,7 +42,7 @@ from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeVar
 
 import numpy as np
 from numpy.typing import NDArray
@@ -57,9 +57,15 @@ from arm.controller import (
     w_to_psi,
 )
 from arm.errors import ArmError, OutOfWorkspaceError, UnreachableError
-from arm.servo_bus import BusConfig, DynamixelBus, OpenedBus, ServoBusError, open_servo_bus
+from arm.servo_bus import BusConfig, DynamixelBus, OpenedBus, ServoBusError
 from arm.servo_emulator import start_emulated_bus
-from arm.tendon_mapping import CalibrationError, TendonMapping, load_calibration
+from arm.tendon_mapping import TendonCalibrationFileError, TendonMapping, load_calibration
+from continuum_payload.errors import (
+    ContinuumPayloadError,
+    FailureTally,
+    PayloadInitError,
+    best_effort,
+)
 from estimation.calibration import FrameCalibration
 from estimation.contact import ContactDetector
 from estimation.estimators import ForceEstimate, ForceEstimator, ForceSample
@@ -101,10 +107,11 @@ from mavlink_bridge.commands import (
     Denial,
     parse_request,
 )
+from mavlink_bridge.link import TlogWriter
 from mavlink_bridge.params import ParamStore
 from mavlink_bridge.security import Commander
 from payload_app.compliance import ApproachCompliance
-from payload_app.config import Config, effective_mapping
+from payload_app.config import Config, ServosConfig, effective_mapping
 from payload_app.failsafe import (
     MAV_STATE_CRITICAL,
     MAV_STATE_EMERGENCY,
@@ -116,7 +123,7 @@ from payload_app.failsafe import (
     servo_fault,
 )
 from payload_app.failsafe import Cause as FailsafeCause
-from payload_app.log_files import RotatingLog, TlogWriter
+from payload_app.log_files import RotatingLog
 from payload_app.loop_stats import LoopStats
 from payload_app.mission_follow import (
     CMD_ARM_PERCH,
@@ -149,11 +156,13 @@ from payload_app.thread_guard import ThreadFault, ThreadGuard
 log = logging.getLogger("payload_app")
 
 
+T = TypeVar("T")
+
 LOG_BATCH_S = 0.1  # the sample-log writer wakes this often and writes what has come
 LOG_ROWS_MAX = 4096  # rows waiting for the writer beyond this are dropped (and counted)
 
 
-class StartupError(RuntimeError):
+class StartupError(PayloadInitError, RuntimeError):
     """A part failed to start; the message says which and why."""
 
 
@@ -221,7 +230,7 @@ def tendon_mapping_from_config(cfg: Config, *, calibrated: bool = True) -> Tendo
         return mapping
     try:
         return load_calibration(s.calibration_file, mapping)
-    except CalibrationError as exc:
+    except TendonCalibrationFileError as exc:
         raise StartupError(f"servos: servos.calibration_file: {exc}") from None
 
 
@@ -232,12 +241,47 @@ def config_values_for_params(cfg: Config) -> dict[str, Any]:
     for section, values in effective_mapping(cfg).items():
         for key, value in values.items():
             out[f"{section}.{key}"] = value
-    m = cfg.mavlink  # the TEL_* parameters' keys in the bridge's table
-    out["mavlink.telemetry.force_hz"] = m.force_rate_hz
-    out["mavlink.telemetry.angles_hz"] = m.angles_rate_hz
-    out["mavlink.telemetry.state_hz"] = m.state_rate_hz
-    out["mavlink.telemetry.status_hz"] = m.status_rate_hz
     return out
+
+
+EMULATED_BUS_BAUD = 1_000_000
+
+
+def servo_bus_config(s: ServosConfig, *, port: str | None = None) -> BusConfig:
+    """The servo bus settings of ``[servos]``, as the service opens the bus: the dynamixel
+    driver on ``servos.port`` at ``servos.baud``; the emulated one on the emulator's pty
+    ``port`` at 1 Mbit/s. The emulator is a user-space thread of this process (and runs the
+    plant's equilibrium solve): on a loaded machine it answers late now and then, so emulated
+    servos get a longer packet timeout and only count as lost after about a second of missed
+    cycles. Raises :class:`arm.servo_bus.ServoConfigError` for a setting the bus refuses."""
+    if s.driver == "emulated":
+        return BusConfig(port=port or "(emulated)", ids=tuple(s.ids), baud=EMULATED_BUS_BAUD,
+                         drop_after_failures=max(10, round(s.control_rate_hz)),
+                         latency_timer_ms=50.0)
+    return BusConfig(port=port or s.port, ids=tuple(s.ids), baud=s.baud)
+
+
+def retry_startup(part: str, step: Callable[[], T], *, attempts: int = 3,
+                  retry_delay_s: float = 0.5, undo: Callable[[], object] | None = None) -> T:
+    """Run the start-up ``step`` of ``part``, and again (up to ``attempts`` times in all) when
+    it fails in a way a second try may not: servos still powering up, or an emulator thread
+    not yet scheduled, miss the first PINGs. Before each retry ``undo`` cleans up what the
+    failed attempt left. An init error (:class:`PayloadInitError`: a bad setting, a missing
+    port, the wrong servo model) is not retried: the same step fails the same way. Operation
+    errors (a servo that did not answer, a request outside the workspace) and OS errors are.
+    Raises :class:`StartupError` ``"<part>: <error>"``."""
+    attempt = 1
+    while True:
+        try:
+            return step()
+        except (ContinuumPayloadError, OSError, ValueError) as exc:
+            if undo is not None:
+                best_effort(log, f"{part}: clean-up after a failed attempt", undo)
+            if attempt >= attempts or isinstance(exc, PayloadInitError):
+                raise StartupError(f"{part}: {exc}") from None
+            log.warning("%s: %s; retrying (%d/%d)", part, exc, attempt, attempts)
+            attempt += 1
+            time.sleep(retry_delay_s)
 
 
 def bridge_config(cfg: Config, connection: str | None = None) -> BridgeConfig:
@@ -431,6 +475,10 @@ class PayloadService(PayloadHandlerBase):
         self._log_wake = threading.Event()
         self._writer_thread: threading.Thread | None = None
         self.log_rows_dropped = 0
+        # sample-log writes (log-writer thread) and log flushes (IMU loop) that failed: the
+        # first of a run is logged, the rest counted (run summary: log_write_errors)
+        self._log_writes = FailureTally(log, "sample log write")
+        self._log_flushes = FailureTally(log, "log flush")
         self._next_sim = 0.0
         self._imu_gap_s = 0.0
         self._next_mission_check = 0.0
@@ -498,43 +546,30 @@ class PayloadService(PayloadHandlerBase):
             self.sim = SimWorld(self.cfg.arm, self.mapping, self.cfg.sim, self.calibration,
                                 attitude=self._attitude_for_sim or self.latest_attitude)
             plant = self.sim.plant
-        # The emulator is a user-space thread (and runs the plant's equilibrium solve): on a
-        # loaded machine it answers late now and then, so emulated servos get a longer packet
-        # timeout and only count as lost after about a second of missed cycles.
-        extra: dict[str, Any] = ({"drop_after_failures": max(10, round(s.control_rate_hz)),
-                                  "latency_timer_ms": 50.0}
-                                 if s.driver == "emulated" else {})
-        # Servos that are still powering up (or an emulator thread not yet scheduled) may miss
-        # the first PINGs: try the whole bus bring-up a few times before giving up.
-        attempts = 3
-        for attempt in range(1, attempts + 1):
-            try:
-                if s.driver == "emulated":
-                    # the plant follows the pulleys at the control rate (not every 5 ms)
-                    emulator, path = start_emulated_bus(tuple(s.ids), 1_000_000, plant,
-                                                        plant_period_s=1.0 / s.control_rate_hz)
-                    self._opened_bus = OpenedBus(DynamixelBus(BusConfig(
-                        port=path, ids=tuple(s.ids), baud=1_000_000, **extra)), emulator)
-                else:
-                    self._opened_bus = open_servo_bus(s.driver, ids=tuple(s.ids), baud=s.baud,
-                                                      port=s.port)
-                self.servo_emulator = self._opened_bus.emulator
-                self.controller = ArmController(
-                    self._opened_bus.bus, self.mapping,
-                    self.cfg.arm, rate_hz=s.control_rate_hz, pretension_n=s.pretension_n,
-                    stow_duration_s=s.move_time_default_s)
-                self.controller.start()
-                break
-            except (ServoBusError, ArmError, OSError, ValueError) as exc:
-                self.controller = None
-                if self._opened_bus is not None:
-                    with contextlib.suppress(Exception):
-                        self._opened_bus.close()
-                    self._opened_bus = None
-                if attempt == attempts or isinstance(exc, ValueError):
-                    raise StartupError(f"servos: {exc}") from None
-                log.warning("servos: %s; retrying (%d/%d)", exc, attempt, attempts)
-                time.sleep(0.5)
+
+        def bring_up() -> None:  # the whole bus bring-up, tried again by retry_startup
+            if s.driver == "emulated":
+                # the plant follows the pulleys at the control rate (not every 5 ms)
+                emulator, path = start_emulated_bus(tuple(s.ids), EMULATED_BUS_BAUD, plant,
+                                                    plant_period_s=1.0 / s.control_rate_hz)
+                self._opened_bus = OpenedBus(DynamixelBus(servo_bus_config(s, port=path)),
+                                             emulator)
+            else:
+                self._opened_bus = OpenedBus(DynamixelBus(servo_bus_config(s)))
+            self.servo_emulator = self._opened_bus.emulator
+            self.controller = ArmController(
+                self._opened_bus.bus, self.mapping,
+                self.cfg.arm, rate_hz=s.control_rate_hz, pretension_n=s.pretension_n,
+                stow_duration_s=s.move_time_default_s)
+            self.controller.start()
+
+        def undo() -> None:
+            self.controller = None
+            opened, self._opened_bus = self._opened_bus, None
+            if opened is not None:
+                opened.close()
+
+        retry_startup("servos", bring_up, undo=undo)
         if self.sim is not None:
             self.sim.schedule_servo_silence(self.servo_emulator)
             self.sim.start()
@@ -599,9 +634,8 @@ class PayloadService(PayloadHandlerBase):
             while rows:
                 fs, state, perch_state = rows.popleft()
                 if self._samples_log is not None:
-                    with contextlib.suppress(Exception):
-                        self._samples_log.write(
-                            _csv_line(sample_log_row(fs, state, perch_state, n)))
+                    self._log_writes.call(self._samples_log.write,
+                                          _csv_line(sample_log_row(fs, state, perch_state, n)))
             if stopping:
                 return
 
@@ -634,16 +668,14 @@ class PayloadService(PayloadHandlerBase):
 
     # ------------------------------------------------------------------ shut-down
     def stop(self) -> None:
-        """Safe stop (idempotent): see the module docstring."""
+        """Safe stop (idempotent): see the module docstring. Every step runs even if one
+        before it failed; a step that fails is logged at WARNING with its traceback."""
         with self._lock:
             if self._stopping:
                 return
             self._stopping = True
             self._ready = False
-            with contextlib.suppress(Exception):
-                if self.perch.busy:
-                    self._apply_perch(self.perch.handle(AbortPerch("shutdown", action="none"),
-                                                        self.now()))
+            best_effort(log, "abort the perch on stop", self._abort_perch_on_stop)
             for act in (self._motion_action, self._perch_action):
                 if act is not None and act.reporter is not None:
                     act.reporter.finish(CommandResult.CANCELLED, message="shutting down")
@@ -655,34 +687,36 @@ class PayloadService(PayloadHandlerBase):
         if self._writer_thread is not None:
             self._log_wake.set()
             self._writer_thread.join(timeout=3.0)
-        with contextlib.suppress(Exception):
-            log.info("run summary: %s", json.dumps(self.run_summary(), separators=(",", ":")))
+        best_effort(log, "run summary on stop", self._log_run_summary)
         if self.controller is not None:
-            stow = self.cfg.failsafe.shutdown_action == "stow"
-            with contextlib.suppress(Exception):
-                self.controller.shutdown(stow_first=stow,
-                                         timeout_s=self.cfg.failsafe.shutdown_timeout_s)
+            best_effort(log, "arm shutdown on stop", self.controller.shutdown,
+                        stow_first=self.cfg.failsafe.shutdown_action == "stow",
+                        timeout_s=self.cfg.failsafe.shutdown_timeout_s)
         if self._opened_bus is not None and self._opened_bus.emulator is not None:
-            with contextlib.suppress(Exception):
-                self._opened_bus.emulator.stop()
+            best_effort(log, "servo emulator stop", self._opened_bus.emulator.stop)
         if self.sim is not None:
             self.sim.stop()
         if self.imu is not None:
-            with contextlib.suppress(Exception):
-                self.imu.close()
+            best_effort(log, "IMU close on stop", self.imu.close)
         if self.bridge is not None:
-            with contextlib.suppress(Exception):
-                self.bridge.send_statustext("payload shutting down", Severity.NOTICE)
+            if best_effort(log, "shutdown STATUSTEXT", self.bridge.send_statustext,
+                           "payload shutting down", Severity.NOTICE):
                 time.sleep(0.05)
-            with contextlib.suppress(Exception):
-                self.bridge.stop()
-        for f in (self._samples_log, self._tlog):
+            best_effort(log, "MAVLink bridge stop", self.bridge.stop)
+        for what, f in (("sample log", self._samples_log), ("tlog", self._tlog)):
             if f is not None:
-                with contextlib.suppress(Exception):
-                    f.close()
+                best_effort(log, f"{what} close on stop", f.close)
         self.guard.remove_listener(self._on_thread_fault)
         if self._installed_guard:
             self.guard.uninstall()
+
+    def _abort_perch_on_stop(self) -> None:
+        if self.perch.busy:
+            self._apply_perch(self.perch.handle(AbortPerch("shutdown", action="none"),
+                                                self.now()))
+
+    def _log_run_summary(self) -> None:
+        log.info("run summary: %s", json.dumps(self.run_summary(), separators=(",", ":")))
 
     # ------------------------------------------------------------------ IMU loop
     def _imu_loop(self) -> None:
@@ -713,8 +747,7 @@ class PayloadService(PayloadHandlerBase):
                 next_flush = now + flush_every
                 for f in (self._samples_log, self._tlog):
                     if f is not None:
-                        with contextlib.suppress(Exception):
-                            f.flush()
+                        self._log_flushes.call(f.flush)
 
     def _held_reference(self, snap: ControllerSnapshot
                         ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
@@ -1013,8 +1046,8 @@ class PayloadService(PayloadHandlerBase):
                 self.controller.limp()
         except (ArmError, ServoBusError) as exc:
             self._text(f"Failsafe action {action} failed: {exc}"[:50], Severity.ERROR)
-            with contextlib.suppress(Exception):
-                self.controller.limp()
+            best_effort(log, f"limp after the failed failsafe action {action}",
+                        self.controller.limp)
 
     # ------------------------------------------------------------------ perch plumbing
     def _perch_motion_finished(self, snap: ControllerSnapshot) -> bool:
@@ -1089,8 +1122,7 @@ class PayloadService(PayloadHandlerBase):
                     if self.sim is not None:
                         self.sim.on_perch_state(out.new.name)
                     for cb in list(self.on_perch_state):
-                        with contextlib.suppress(Exception):
-                            cb(out.new)
+                        best_effort(log, "a perch state listener", cb, out.new)
             except (ArmError, ServoBusError) as exc:
                 self._text(f"Perch: arm command failed: {exc}"[:50], Severity.ERROR)
                 self._perch_motion_id, self._perch_motion_done = None, False
@@ -1539,7 +1571,7 @@ class PayloadService(PayloadHandlerBase):
         """Loop accounting since start (logged at INFO as ``run summary: {json}`` on stop):
         per loop its iterations, deadline misses (in all, and since "Arm ready": start-up
         moves and the bus bring-up excluded) and start jitter; IMU samples and estimates;
-        sample-log rows dropped; link counters."""
+        sample-log rows dropped and log writes/flushes that failed; link counters."""
         loops: dict[str, Any] = {}
         if self.controller is not None:
             with contextlib.suppress(DriveFaultError):
@@ -1556,6 +1588,7 @@ class PayloadService(PayloadHandlerBase):
         bs = self.bridge.status() if self.bridge is not None else None
         return {"t_s": round(self.now(), 3), "loops": loops, "imu_samples": self.imu_samples,
                 "estimates": self.estimates, "log_rows_dropped": self.log_rows_dropped,
+                "log_write_errors": self._log_writes.failures + self._log_flushes.failures,
                 "link": bs.counters if bs is not None else {},
                 "link_state": self.link_summary()}
 

@@ -12,9 +12,7 @@ import errno
 import socket
 from abc import ABC, abstractmethod
 
-
-class LinkUrlError(ValueError):
-    """A link URL is not ``udpin:``/``udpout:``/``tcpin:`` HOST:PORT."""
+from mavlink_bridge.link import LinkUrlError
 
 
 class PacketLink(ABC):
@@ -177,10 +175,6 @@ class TcpListenLink(PacketLink):
         with contextlib.suppress(ValueError):
             self._clients.remove(c)
         c.close()
-
-    @property
-    def client_count(self) -> int:
-        return len(self._clients)
 
     def close(self) -> None:
         for c in self._clients:
