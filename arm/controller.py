@@ -498,10 +498,13 @@ class ArmController:
             time.sleep(self.period_s / 2)
 
     def snapshot(self) -> ControllerSnapshot:
-        with self._lock:
-            if self._snapshot is None:
-                raise DriveFaultError("controller not started: call open() or start() first")
-            return self._snapshot
+        """The last tick's published state (immutable). Never waits for the controller's lock,
+        so readers (two loops at 100 Hz) do not stall while a command does serial I/O (a
+        servo reboot, torque off)."""
+        snap = self._snapshot  # replaced whole under the lock, read as one reference
+        if snap is None:
+            raise DriveFaultError("controller not started: call open() or start() first")
+        return snap
 
     # -- internals --------------------------------------------------------------------------
     def _require_drive_ok(self) -> None:

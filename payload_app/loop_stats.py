@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import queue
 import threading
 from collections import deque
 from dataclasses import dataclass
@@ -74,3 +75,32 @@ def _pct(values: list[float], p: float) -> float:
         return 0.0
     k = min(len(values) - 1, max(0, math.ceil(p / 100.0 * len(values)) - 1))
     return values[k]
+
+
+class GapLog:
+    """Gaps between samples, written by one loop and taken by another without a lost update.
+
+    The producer calls :meth:`note` (any thread, any number of threads); the consumer calls
+    :meth:`take_max`, which drains everything noted so far and returns its maximum (0.0 if
+    nothing). A queue, not a shared float: with ``gap = max(gap, x)`` in one thread and
+    ``gap = 0`` in another, a gap noted between the consumer's read and its reset is lost, and
+    a stalled sensor could hide from the staleness failsafe.
+    """
+
+    def __init__(self) -> None:
+        self._gaps: queue.SimpleQueue[float] = queue.SimpleQueue()
+
+    def note(self, gap_s: float) -> None:
+        self._gaps.put(gap_s)
+
+    def drain(self) -> list[float]:
+        """Every gap noted since the last drain, oldest first."""
+        out: list[float] = []
+        while True:
+            try:
+                out.append(self._gaps.get_nowait())
+            except queue.Empty:
+                return out
+
+    def take_max(self) -> float:
+        return max(self.drain(), default=0.0)

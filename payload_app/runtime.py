@@ -12,6 +12,10 @@ Parts and their owners (one owner per piece of state):
 - the MAVLink link, heartbeat (1 Hz), telemetry streams, params — the
   :class:`mavlink_bridge.MavlinkBridge` I/O thread; ``telemetry_snapshot()`` reads published
   values only;
+- between them only published values: the controller's immutable snapshot (read without its
+  lock), the latest estimate (``_est_lock``), the perch state the supervisor publishes
+  (``_perch_state``), and the IMU gaps the IMU loop notes for the supervisor (a
+  :class:`~payload_app.loop_stats.GapLog`, which loses no update);
 - the emulated world (servo emulator with the plant, IMU emulator, bar) when the drivers are
   ``emulated``.
 
@@ -124,7 +128,7 @@ from payload_app.failsafe import (
 )
 from payload_app.failsafe import Cause as FailsafeCause
 from payload_app.log_files import RotatingLog
-from payload_app.loop_stats import LoopStats
+from payload_app.loop_stats import GapLog, LoopStats
 from payload_app.mission_follow import (
     CMD_ARM_PERCH,
     CMD_ARM_SET_CONFIGURATION,
@@ -413,6 +417,8 @@ class PayloadService(PayloadHandlerBase):
         self._latest_attitude: NDArray[np.float64] | None = None
         self._attitude_for_sim = attitude_for_sim
         self.perch = PerchMachine(PerchSettings.from_config(cfg))
+        #: the perch state as the supervisor (its owner) last published it, for other threads
+        self._perch_state: PerchState = self.perch.state
         self.compliance = ApproachCompliance(
             gain=cfg.perch.approach_compliance,
             max_yield_rad=math.radians(cfg.perch.approach_max_yield_deg))
@@ -480,7 +486,7 @@ class PayloadService(PayloadHandlerBase):
         self._log_writes = FailureTally(log, "sample log write")
         self._log_flushes = FailureTally(log, "log flush")
         self._next_sim = 0.0
-        self._imu_gap_s = 0.0
+        self._imu_gaps = GapLog()  # IMU loop notes, supervisor takes
         self._next_mission_check = 0.0
         self.estimates = 0
         self.messages_text: deque[str] = deque(maxlen=50)
@@ -776,7 +782,7 @@ class PayloadService(PayloadHandlerBase):
         if self._last_imu_s is not None:
             # a gap between samples is staleness even if samples flow again by the time the
             # supervisor looks (a stalled process, a sensor that hiccupped)
-            self._imu_gap_s = max(self._imu_gap_s, sample.t_host_s - self._last_imu_s)
+            self._imu_gaps.note(sample.t_host_s - self._last_imu_s)
         self._last_imu_s = sample.t_host_s
         tip = tip_and_base_in_ned(sample, self.attitude, self.calibration)
         try:
@@ -830,11 +836,12 @@ class PayloadService(PayloadHandlerBase):
         self.estimates += 1
         if self.bridge is not None and self.cfg.mavlink.force_on_sample and self._ready:
             self.bridge.send_force_now(self.telemetry_snapshot())  # first: lowest latency
-        if fs is not None and not snap.motion_active and self.perch.state is PerchState.IDLE:
+        perch_state = self._perch_state
+        if fs is not None and not snap.motion_active and perch_state is PerchState.IDLE:
             self._tare_samples.append(fs)
         if fs is not None and self._samples_log is not None:
             if len(self._log_rows) < LOG_ROWS_MAX:
-                self._log_rows.append((fs, state, self.perch.state))
+                self._log_rows.append((fs, state, perch_state))
             else:  # the writer is stuck (a full or slow disk): count, never block the loop
                 self.log_rows_dropped += 1
         if self.latency_probe is not None:
@@ -921,6 +928,7 @@ class PayloadService(PayloadHandlerBase):
                 self._comply(est)
             self._report_motion_action(snap)
             self._report_perch_action()
+            self._perch_state = self.perch.state  # published for the IMU loop
         if self.bridge is not None and now_abs >= self._next_mission_check:
             # mavlink.mission_refresh_s: autopilots that do not announce a new upload to us
             # (MISSION_ACK routed to the uploading GCS only, MISSION_CURRENT without total or
@@ -990,12 +998,12 @@ class PayloadService(PayloadHandlerBase):
             ap_age = now_abs - self._autopilot_last_up_s + timeout
         self._autopilot_up = up
         imu_seen = self._last_imu_s is not None
+        imu_gap = self._imu_gaps.take_max()
         if self._last_imu_s is not None:
-            imu_age = max(now_abs - self._last_imu_s, self._imu_gap_s)
+            imu_age = max(now_abs - self._last_imu_s, imu_gap)
         else:  # starting: the failsafe manager allows failsafe.imu_startup_grace_s
             imu_age = now_abs - (self._imu_started_s if self._imu_started_s is not None
                                  else self._t0)
-        self._imu_gap_s = 0.0
         est_invalid = 0.0 if est.valid else (
             now_abs - last_valid if last_valid is not None else now)
         limp = snap.mode is Mode.LIMP
@@ -1116,6 +1124,7 @@ class PayloadService(PayloadHandlerBase):
                 elif isinstance(out, StatusText):
                     self._text(out.text, out.severity)
                 elif isinstance(out, StateChanged):
+                    self._perch_state = out.new
                     self.perch_log.append((self.now(), out.old.name, out.new.name))
                     if out.new is PerchState.CONTACT and self.perch.contact_force_n is not None:
                         self.contact_events.append((self.now(), self.perch.contact_force_n))
@@ -1345,7 +1354,7 @@ class PayloadService(PayloadHandlerBase):
             delta_deg=math.degrees(psi[1]),
             fmag_n=est.fmag_n,
             contact=est.contact,
-            perch_state=int(self.perch.state),
+            perch_state=int(self._perch_state),
             health=self.health,
             sample_time_s=est.t_s if est.t_s > 0.0 else None,
         )
@@ -1547,7 +1556,7 @@ class PayloadService(PayloadHandlerBase):
         bs = self.bridge.status() if self.bridge is not None else None
         return ServiceStatus(
             t_s=self.now(), ready=self._ready, health=self.health,
-            perch_state=self.perch.state, commanded_psi_deg=cmd_deg, measured_psi_deg=meas_deg,
+            perch_state=self._perch_state, commanded_psi_deg=cmd_deg, measured_psi_deg=meas_deg,
             force_base_n=est.force_base_n, fmag_n=est.fmag_n, estimate_valid=est.valid,
             contact=est.contact, failsafe=self.failsafe.describe(),
             autopilot_up=bs.autopilot_up if bs else False, gcs_up=bs.gcs_up if bs else False,

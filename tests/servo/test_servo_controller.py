@@ -473,3 +473,19 @@ def test_listeners_may_take_app_locks_while_the_app_commands(controller: ArmCont
     finally:
         controller.stop()
     assert len(seen) >= 5
+
+
+def test_snapshot_never_waits_for_a_command_holding_the_lock(controller: ArmController) -> None:
+    # the contract (payload_app.runtime): readers take immutable snapshots. A command doing
+    # serial I/O under the controller's lock (a servo reboot, torque off) must not stall the
+    # two 100 Hz loops that read the snapshot.
+    controller.tick()
+    got: list[object] = []
+    with controller._lock:  # a command in the middle of its serial I/O
+        reader = threading.Thread(target=lambda: got.append(controller.snapshot()))
+        reader.start()
+        reader.join(10.0)
+        blocked = reader.is_alive()
+    reader.join(10.0)
+    assert not blocked, "snapshot() waited for the controller's lock"
+    assert got and got[0] is controller.snapshot()
