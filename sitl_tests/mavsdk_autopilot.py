@@ -8,7 +8,9 @@ the MAVLink work of an autopilot component (system 1, component 1):
 - the mission protocol (``MissionRawServer``): a GCS uploads a mission, anyone downloads it
   (MISSION_REQUEST_LIST / MISSION_REQUEST_INT), MISSION_CURRENT and MISSION_ITEM_REACHED as
   :meth:`MavsdkAutopilot.complete_current_item` advances it. MAVSDK steps through *every* item
-  (DO items become "current" too, as on PX4), unlike ArduPilot which shows NAV items only;
+  and each DO item stays "current" until advanced, unlike ArduPilot, which shows NAV items
+  only, and unlike PX4, whose DO items are current for the ~20 ms they take, so its 1 Hz
+  MISSION_CURRENT practically never shows one (recorded on PX4 SITL; payload_app/mock_px4.py);
 - parameters (``ParamServer``: PARAM_REQUEST_LIST / READ / SET);
 - position and home at ``position_rate_hz``, Euler attitude at ``euler_rate_hz``
   (``TelemetryServer``: GLOBAL_POSITION_INT, HOME_POSITION, ATTITUDE), STATUSTEXT; armed
