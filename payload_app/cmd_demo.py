@@ -88,6 +88,11 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
                    help="perch (default): the mocked autopilot flies a mission whose payload "
                    "item perches on the simulated bar (deploy, contact, grip, release, stow); "
                    "idle: it flies nothing and the arm waits for GCS commands")
+    p.add_argument("--sitl", default=None, metavar="PATH",
+                   help="fly the perch scenario with a real ArduCopter SITL binary at PATH "
+                   "instead of the mocked autopilot: the demo starts and stops it in a "
+                   "temporary folder and ends once the vehicle has landed (default duration "
+                   "240 s); your GCS can connect to SITL's SERIAL2, tcp:127.0.0.1:5763")
     p.add_argument("--plain", action="store_true", help="plain lines even on a terminal")
     p.add_argument("--log-dir", default=None, metavar="DIR",
                    help="where the tlog and sample log go (default: a temporary directory)")
@@ -131,6 +136,17 @@ def run(args: argparse.Namespace) -> int:
         forget_log_dir()
         print(f"continuum-payload: bad demo config: {exc}", file=sys.stderr)
         return 2
+    if args.sitl is not None:
+        if args.scenario != "perch":
+            forget_log_dir()
+            print("continuum-payload: --sitl flies the perch scenario only", file=sys.stderr)
+            return 2
+        from payload_app.demo_sitl import run_sitl_demo
+
+        code = run_sitl_demo(args.sitl, cfg, args.duration, log_dir, args.plain)
+        if code == 2:
+            forget_log_dir()
+        return code
     try:
         autopilot = MockAutopilot(companion="tcpin:127.0.0.1:0", gcs=(args.mavlink,),
                                   motion=HoverMotion(wobble_deg=cfg.sim.wobble_deg),

@@ -9,31 +9,31 @@ The binary comes from ``ARDUPILOT_SITL_BIN`` (nothing of ArduPilot is in this re
 from __future__ import annotations
 
 import os
-import socket
-import subprocess
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
 from pathlib import Path
 
 import pytest
 
 os.environ.setdefault("MAVLINK20", "1")
-from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
 from payload_app.mission_plans import MissionItem
+from payload_app.sitl import (  # the product's launcher, which the demo uses too
+    AUTOPILOT,
+    HOME,
+    SITL_PARAMS,
+    Sitl,
+    SitlError,
+    port_free,
+    upload,
+)
+from payload_app.sitl import connect_gcs as _connect_gcs
+from payload_app.sitl import start_sitl as _start_sitl
 from sitl_tests.harness import Gcs
 
-AUTOPILOT = (1, 1)
-HOME = (-35.363261, 149.165230, 584.0, 353.0)  # lat, lon, alt m, heading deg
-
-#: Ours, not ArduPilot's: a quad frame, logging while disarmed, MAVLink 2 on SERIAL1.
-SITL_PARAMS = """FRAME_CLASS 1
-FRAME_TYPE 1
-LOG_DISARMED 1
-SERIAL1_PROTOCOL 2
-"""
+__all__ = ["AUTOPILOT", "HOME", "SITL_PARAMS", "Sitl", "connect_gcs", "download", "port_free",
+           "sitl_bin_or_skip", "start_sitl", "upload", "wait_until"]
 
 
 def sitl_bin_or_skip() -> str:
@@ -48,82 +48,18 @@ def sitl_bin_or_skip() -> str:
     return str(Path(path).resolve())  # SITL runs in its scratch folder: a relative path breaks
 
 
-def port_free(port: int, kind: int = socket.SOCK_STREAM, host: str = "127.0.0.1") -> bool:
-    """True if ``port`` (TCP, or UDP with ``kind=socket.SOCK_DGRAM``) can be bound on ``host``."""
-    with socket.socket(socket.AF_INET, kind) as s:
-        try:
-            s.bind((host, port))
-        except OSError:
-            return False
-    return True
-
-
-def free_instance() -> int:
-    for i in range(10):
-        if all(port_free(5760 + 10 * i + k) for k in (0, 2, 3)):
-            return i
-    pytest.skip("no free SITL instance ports (5760+10·I .. 5763+10·I, I = 0..9)")
-
-
-@dataclass
-class Sitl:
-    proc: subprocess.Popen[bytes]
-    instance: int
-    workdir: Path
-
-    @property
-    def gcs_port(self) -> int:
-        return 5760 + 10 * self.instance
-
-    @property
-    def companion_port(self) -> int:
-        return 5762 + 10 * self.instance
-
-    def stop(self) -> None:
-        if self.proc.poll() is None:
-            self.proc.terminate()
-            try:
-                self.proc.wait(10)
-            except subprocess.TimeoutExpired:
-                self.proc.kill()
-                self.proc.wait(5)
-
-
 def start_sitl(binary: str, workdir: Path, *, params: str = SITL_PARAMS,
                defaults: Sequence[Path] = (), speedup: float = 1.0) -> Sitl:
-    """ArduCopter SITL in ``workdir`` on the first free instance (output in ``sitl.out``)."""
-    inst = free_instance()
-    (workdir / "ours.parm").write_text(params)
-    files = ",".join(str(p) for p in (*defaults, workdir / "ours.parm"))
-    proc = subprocess.Popen(
-        [binary, "--model", "quad", "--speedup", f"{speedup:g}", "--instance", str(inst),
-         "--home", ",".join(str(v) for v in HOME), "--defaults", files],
-        cwd=workdir, stdout=(workdir / "sitl.out").open("wb"), stderr=subprocess.STDOUT)
-    return Sitl(proc, inst, workdir)
+    """ArduCopter SITL in ``workdir`` on the first free instance; skips when none is free."""
+    try:
+        return _start_sitl(binary, workdir, params=params, defaults=defaults, speedup=speedup)
+    except SitlError as exc:
+        pytest.skip(str(exc))
 
 
 def connect_gcs(sitl: Sitl, timeout_s: float = 30.0) -> Gcs:
     """A GCS (255, 190) on SERIAL0; SITL runs nothing (and opens no other port) before it."""
-    port = sitl.gcs_port
-    end = time.monotonic() + timeout_s
-    while True:
-        if sitl.proc.poll() is not None:
-            raise AssertionError(f"SITL exited with code {sitl.proc.returncode} before "
-                                 f"listening; see {sitl.workdir / 'sitl.out'}")
-        if port_free(port):
-            if time.monotonic() > end:
-                raise AssertionError(f"SITL never listened on {port}")
-            time.sleep(0.2)
-            continue
-        try:
-            conn = mavutil.mavlink_connection(f"tcp:127.0.0.1:{port}", source_system=255,
-                                              source_component=190, dialect="ardupilotmega",
-                                              autoreconnect=True)
-            return Gcs(conn)
-        except OSError:
-            if time.monotonic() > end:
-                raise
-            time.sleep(0.2)
+    return Gcs(_connect_gcs(sitl, timeout_s).conn)
 
 
 def wait_until(pred: Callable[[], bool], timeout_s: float, what: str) -> None:
@@ -137,38 +73,6 @@ def wait_until(pred: Callable[[], bool], timeout_s: float, what: str) -> None:
 
 def _from(msg: object, ids: tuple[int, int]) -> bool:
     return (msg.get_srcSystem(), msg.get_srcComponent()) == ids  # type: ignore[attr-defined]
-
-
-def upload(g: Gcs, items: Sequence[MissionItem], *, target: tuple[int, int] = AUTOPILOT,
-           timeout_s: float = 20.0) -> int:
-    """Upload ``items`` (seq 0 = home) with MISSION_ITEM_INT; returns the MISSION_ACK type.
-
-    An autopilot still starting may answer MAV_MISSION_NO_SPACE (SITL does, for its first
-    second or two): that upload is repeated until the timeout.
-    """
-    end = time.monotonic() + timeout_s
-    while True:
-        result = _upload_once(g, items, target, end)
-        if result != mav.MAV_MISSION_NO_SPACE or time.monotonic() > end:
-            return result
-        g.pump(0.5)
-
-
-def _upload_once(g: Gcs, items: Sequence[MissionItem], target: tuple[int, int],
-                 end: float) -> int:
-    g.conn.mav.mission_count_send(*target, len(items), 0)
-    while time.monotonic() < end:
-        for msg in g.pump(0.1):
-            if not _from(msg, target):
-                continue
-            if msg.get_type() in ("MISSION_REQUEST_INT", "MISSION_REQUEST"):
-                it = items[msg.seq]
-                g.conn.mav.mission_item_int_send(
-                    *target, msg.seq, it.frame, it.command, 0, it.autocontinue, it.param1,
-                    it.param2, it.param3, it.param4, it.x, it.y, it.z, 0)
-            elif msg.get_type() == "MISSION_ACK":
-                return int(msg.type)
-    raise AssertionError("no MISSION_ACK")
 
 
 def download(g: Gcs, *, target: tuple[int, int] = AUTOPILOT,

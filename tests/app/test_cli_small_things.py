@@ -129,3 +129,11 @@ def test_ctrl_c_before_a_command_is_running_exits_130_without_a_traceback(
     assert main(["model", "--theta-deg", "10"]) == EXIT_INTERRUPTED == 130
     err = capsys.readouterr().err
     assert err == "continuum-payload: interrupted\n"
+
+
+def test_demo_sitl_with_a_path_that_is_no_binary_says_so_and_exits_2(tmp_path: Path) -> None:
+    done = subprocess.run([*CLI, "demo", "--sitl", str(tmp_path / "nope"), "--plain"],
+                          cwd=REPO, capture_output=True, text=True, timeout=60)
+    assert done.returncode == 2
+    assert "--sitl" in done.stderr and "no such file" in done.stderr
+    assert "Traceback" not in done.stderr

@@ -1,0 +1,38 @@
+"""`continuum-payload demo --sitl PATH`: the perching demo with the real ArduCopter SITL as its
+autopilot, started and stopped by the demo itself (needs ARDUPILOT_SITL_BIN; ≈ 95 s)."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+from sitl_tests import ardupilot as ap
+
+SITL_BIN = ap.sitl_bin_or_skip()
+
+from sitl_tests.harness import REPO, app_env  # noqa: E402
+
+
+def test_the_demo_flies_a_perching_mission_on_sitl_and_ends_by_itself(tmp_path: Path) -> None:
+    env = app_env(tmp_path)
+    done = subprocess.run([sys.executable, "-m", "payload_app", "demo", "--sitl", SITL_BIN,
+                           "--plain", "--log-dir", str(tmp_path / "logs")],
+                          capture_output=True, text=True, env=env, cwd=REPO, timeout=420)
+    out = done.stdout
+    events = [line for line in out.splitlines() if "failsafe=ok" not in line][-40:]
+    assert done.returncode == 0, (done.returncode, done.stderr[-3000:], events)
+    summary = out[out.index("--- demo summary"):]
+    assert "contact detected" in summary, summary
+    states = next(line for line in summary.splitlines() if line.startswith("perch states:"))
+    assert "PERCHED -> RELEASE -> STOW -> IDLE" in states, summary
+    assert "landed" in summary.splitlines()[-1], summary
+    # SITL's scratch folder is gone, and so is SITL (no process runs from that folder)
+    assert not list((tmp_path / "tmp").glob("continuum-sitl-*"))
+    scratch = str(tmp_path / "tmp").encode()
+    for cmdline in Path("/proc").glob("[0-9]*/cmdline"):
+        try:
+            assert scratch not in cmdline.read_bytes(), f"left running: {cmdline.parent.name}"
+        except OSError:
+            continue  # a process that ended meanwhile
+    assert list((tmp_path / "logs").glob("*.tlog"))
