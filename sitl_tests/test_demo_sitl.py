@@ -23,9 +23,9 @@ def test_the_demo_flies_a_perching_mission_on_sitl_and_ends_by_itself(tmp_path: 
     events = [line for line in out.splitlines() if "failsafe=ok" not in line][-40:]
     assert done.returncode == 0, (done.returncode, done.stderr[-3000:], events)
     summary = out[out.index("--- demo summary"):]
-    assert "contact detected" in summary, summary
+    assert "contact detected" in summary, (summary, events)
     states = next(line for line in summary.splitlines() if line.startswith("perch states:"))
-    assert "PERCHED -> RELEASE -> STOW -> IDLE" in states, summary
+    assert "PERCHED -> RELEASE -> STOW -> IDLE" in states, (summary, events)
     assert "landed" in summary.splitlines()[-1], summary
     # SITL's scratch folder is gone, and so is SITL (no process runs from that folder)
     assert not list((tmp_path / "tmp").glob("continuum-sitl-*"))
