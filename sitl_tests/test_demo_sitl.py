@@ -14,6 +14,18 @@ SITL_BIN = ap.sitl_bin_or_skip()
 from sitl_tests.harness import REPO, app_env  # noqa: E402
 
 
+def _payload_texts(log_dir: Path) -> list[str]:
+    """The payload's STATUSTEXTs in its tlog (what it said about the mission), for a failure."""
+    from pymavlink import mavutil
+
+    texts = []
+    for path in sorted(log_dir.glob("*.tlog")):
+        log = mavutil.mavlink_connection(str(path), dialect="ardupilotmega")
+        while (m := log.recv_match(type="STATUSTEXT")) is not None:
+            texts.append(m.text)
+    return texts[-30:]
+
+
 def test_the_demo_flies_a_perching_mission_on_sitl_and_ends_by_itself(tmp_path: Path) -> None:
     env = app_env(tmp_path)
     done = subprocess.run([sys.executable, "-m", "payload_app", "demo", "--sitl", SITL_BIN,
@@ -23,6 +35,7 @@ def test_the_demo_flies_a_perching_mission_on_sitl_and_ends_by_itself(tmp_path: 
     events = [line for line in out.splitlines() if "failsafe=ok" not in line][-40:]
     assert done.returncode == 0, (done.returncode, done.stderr[-3000:], events)
     summary = out[out.index("--- demo summary"):]
+    events += _payload_texts(tmp_path / "logs")
     assert "contact detected" in summary, (summary, events)
     states = next(line for line in summary.splitlines() if line.startswith("perch states:"))
     assert "PERCHED -> RELEASE -> STOW -> IDLE" in states, (summary, events)
