@@ -134,6 +134,10 @@ class _State:
     missions_received: int = 0
     current_seq: int | None = None
     current_changes: int = 0
+    #: an advance asked of MAVSDK and not yet confirmed by its current-item callback: MAVSDK
+    #: announces the new item from its own thread first, and a repeat of the old one sent in
+    #: between made the app see 2, 3, 2 and run item 2 twice (a clean-clone run)
+    advancing: bool = False
     intervals_s: dict[int, float] = field(default_factory=dict)
     commands_seen: list[tuple[int, int, int]] = field(default_factory=list)  # (cmd, sys, comp)
     auto_run: bool = False
@@ -277,7 +281,7 @@ class MavsdkAutopilot:
             last = seq is not None and seq + 1 >= len(self._state.mission)
         if seq is None:
             raise PeerError("no mission: upload one before advancing it")
-        self._plugins["mission"].set_current_item_complete()
+        self._complete_current(last)
         if last:
             return seq
         deadline = time.monotonic() + timeout_s
@@ -323,12 +327,14 @@ class MavsdkAutopilot:
             self._state.mission = items
             self._state.missions_received += 1
             self._state.auto_run = False
+            self._state.advancing = False
             self._lock.notify_all()
 
     def _on_current_item(self, item: Any, _ud: Any) -> None:
         with self._lock:
             self._state.current_seq = int(item.seq)
             self._state.current_changes += 1
+            self._state.advancing = False
             self._lock.notify_all()
 
     def _on_clear_all(self, _value: Any, _ud: Any) -> None:
@@ -386,12 +392,20 @@ class MavsdkAutopilot:
         if now < next_step:
             return next_step
         if seq + 1 >= len(mission):
-            self._plugins["mission"].set_current_item_complete()
+            self._complete_current(last=True)
             with self._lock:
                 self._state.auto_run = False
             return None
-        self._plugins["mission"].set_current_item_complete()
+        self._complete_current(last=False)
         return None  # the dwell of the new item starts on the next tick
+
+    def _complete_current(self, last: bool) -> None:
+        """MAVSDK's set_current_item_complete, with the repeats held until it has moved on
+        (the last item moves nowhere)."""
+        if not last:
+            with self._lock:
+                self._state.advancing = True
+        self._plugins["mission"].set_current_item_complete()
 
     def _handle_command(self, msg: MavlinkMessage) -> None:
         try:
@@ -452,7 +466,8 @@ class MavsdkAutopilot:
         """MISSION_CURRENT repeated in MAVSDK's own encoding (total, mission_state and
         mission_id left 0, as MissionRawServer sends it on every change), so the repeats
         and MAVSDK's messages never disagree."""
-        seq = self.current_seq
+        with self._lock:
+            seq = None if self._state.advancing else self._state.current_seq
         if seq is not None:
             self._send("MISSION_CURRENT", {"seq": seq, "total": 0, "mission_state": 0,
                                            "mission_mode": 0})
