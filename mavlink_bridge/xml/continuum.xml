@@ -75,6 +75,15 @@
       <entry value="17" name="ARM_DENY_REASON_LOADED"><description>Tare refused: the arm is loaded or in contact.</description></entry>
       <entry value="18" name="ARM_DENY_REASON_INTERNAL"><description>The payload failed to execute it (see STATUSTEXT).</description></entry>
     </enum>
+    <enum name="COMP_METADATA_TYPE">
+      <description>Types of component metadata (the upstream MAVLink enum, which the common.xml bundled with pymavlink lacks).</description>
+      <entry value="0" name="COMP_METADATA_TYPE_GENERAL"><description>General information about the component, with the URIs of the other metadata files.</description></entry>
+      <entry value="1" name="COMP_METADATA_TYPE_PARAMETER"><description>Parameter metadata.</description></entry>
+      <entry value="2" name="COMP_METADATA_TYPE_COMMANDS"><description>Meta data that specifies which commands and command parameters the vehicle supports.</description></entry>
+      <entry value="3" name="COMP_METADATA_TYPE_PERIPHERALS"><description>Meta data that specifies external non-MAVLink peripherals.</description></entry>
+      <entry value="4" name="COMP_METADATA_TYPE_EVENTS"><description>Meta data for the events interface.</description></entry>
+      <entry value="5" name="COMP_METADATA_TYPE_ACTUATORS"><description>Meta data for actuator configuration (motors, servos and vehicle geometry) and testing.</description></entry>
+    </enum>
   </enums>
   <messages>
     <message id="80" name="COMMAND_CANCEL">
@@ -82,6 +91,12 @@
       <field type="uint8_t" name="target_system">System executing long running command. Should not be broadcast (0).</field>
       <field type="uint8_t" name="target_component">Component executing long running command.</field>
       <field type="uint16_t" name="command" enum="MAV_CMD">Command ID (of command to cancel).</field>
+    </message>
+    <message id="397" name="COMPONENT_METADATA">
+      <description>Component metadata message, which may be requested using MAV_CMD_REQUEST_MESSAGE (the upstream MAVLink definition, id 397, which the common.xml bundled with pymavlink lacks). It holds the MAVLink FTP URI and CRC32 of the component's general metadata file, which names the other metadata files.</description>
+      <field type="uint32_t" name="time_boot_ms" units="ms">Timestamp (time since system boot).</field>
+      <field type="uint32_t" name="file_crc">CRC32 of the general metadata file.</field>
+      <field type="char[100]" name="uri">MAVLink FTP URI for the general metadata file (COMP_METADATA_TYPE_GENERAL). The string needs to be zero terminated.</field>
     </message>
     <message id="31010" name="ARM_STATUS">
       <description>Full state of the continuum arm payload.</description>

@@ -35,7 +35,7 @@ def own_messages() -> dict[int, str]:
 
 def test_our_message_ids_collide_with_nothing_in_common_or_ardupilotmega() -> None:
     ours = own_messages()
-    assert ours == {31010: "ARM_STATUS", 80: "COMMAND_CANCEL"}
+    assert ours == {31010: "ARM_STATUS", 80: "COMMAND_CANCEL", 397: "COMPONENT_METADATA"}
     for base in ("common.xml", "ardupilotmega.xml"):
         theirs = message_ids(DEFS / base)
         assert not set(ours) & set(theirs), base
