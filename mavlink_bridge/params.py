@@ -51,7 +51,8 @@ class ParamFileError(ParamError):
 
 @dataclass(frozen=True, slots=True)
 class ParamSpec:
-    """One parameter. ``choices`` (for INT32 enums) are the config values of 0, 1, 2, ..."""
+    """One parameter. ``choices`` (for INT32 enums) are the config values of 0, 1, 2, ...;
+    ``decimal_places`` is how a ground station shows a REAL32 (INT32: 0)."""
 
     name: str
     config_key: str
@@ -62,6 +63,7 @@ class ParamSpec:
     default: float
     description: str
     choices: tuple[str, ...] = ()
+    decimal_places: int | None = None
 
     def check(self, value: float) -> float:
         """The value as stored (int-valued floats for INT32), or ParamRangeError."""
@@ -100,45 +102,47 @@ class ParamSpec:
 
 
 def _p(name: str, key: str, unit: str, lo: float, hi: float, default: float, text: str,
-       ptype: ParamType = ParamType.REAL32, choices: tuple[str, ...] = ()) -> ParamSpec:
-    return ParamSpec(name, key, ptype, unit, lo, hi, default, text, choices)
+       ptype: ParamType = ParamType.REAL32, choices: tuple[str, ...] = (),
+       dp: int | None = None) -> ParamSpec:
+    return ParamSpec(name, key, ptype, unit, lo, hi, default, text, choices,
+                     0 if ptype is ParamType.INT32 else dp)
 
 
 #: The fixed parameter table, in PARAM_VALUE index order. Names ≤ 16 characters.
 PARAM_TABLE: tuple[ParamSpec, ...] = (
     _p("ARM_THETA_MAX", "arm.theta_max_deg", "deg", 0.1, 180.0, 90.0,
-       "Largest bending angle commands may ask for."),
+       "Largest bending angle commands may ask for.", dp=1),
     _p("CMD_MOVE_T_MAX", "mavlink.max_move_time_s", "s", 0.1, 120.0, 30.0,
-       "Longest move time a command may ask for."),
+       "Longest move time a command may ask for.", dp=1),
     _p("EST_KIND", "estimator.kind", "", 0, 2, 0,
        "Force estimator: 0 paper, 1 directional, 2 observer.", ParamType.INT32,
        ("paper", "directional", "observer")),
     _p("EST_CONT_THR", "estimator.contact_threshold_n", "N", 0.001, 50.0, 0.3,
-       "Force magnitude above which the estimator reports contact."),
+       "Force magnitude above which the estimator reports contact.", dp=3),
     _p("EST_FILT_HZ", "estimator.filter_cutoff_hz", "Hz", 0.1, 100.0, 10.0,
-       "Low-pass cut-off of the force estimate."),
+       "Low-pass cut-off of the force estimate.", dp=1),
     _p("PERCH_TIMEOUT", "perch.timeout_s", "s", 1.0, 600.0, 60.0,
-       "Perch sequence gives up (and returns to hold) after this time without contact."),
+       "Perch sequence gives up (and returns to hold) after this time without contact.", dp=0),
     _p("PERCH_CONT_THR", "perch.contact_threshold_n", "N", 0.05, 20.0, 0.5,
-       "Default contact threshold of ARM_PERCH / DO_GRIPPER grab."),
+       "Default contact threshold of ARM_PERCH / DO_GRIPPER grab.", dp=2),
     _p("PERCH_APPR_TH", "perch.approach_theta_deg", "deg", 0.0, 180.0, 30.0,
-       "Default approach bending angle of a perch."),
+       "Default approach bending angle of a perch.", dp=1),
     _p("PERCH_APPR_DL", "perch.approach_delta_deg", "deg", -180.0, 180.0, 0.0,
-       "Default approach bending-plane angle of a perch."),
+       "Default approach bending-plane angle of a perch.", dp=1),
     _p("PERCH_GRIP_TH", "perch.grip_theta_deg", "deg", 0.0, 180.0, 80.0,
-       "Bending angle the arm wraps to once in contact."),
+       "Bending angle the arm wraps to once in contact.", dp=1),
     _p("TEL_FORCE_HZ", "mavlink.force_rate_hz", "Hz", 0.0, 200.0, 10.0,
-       "DEBUG_VECT ARM_FORCE rate (0 = off)."),
+       "DEBUG_VECT ARM_FORCE rate (0 = off).", dp=1),
     _p("TEL_ANGLE_HZ", "mavlink.angles_rate_hz", "Hz", 0.0, 50.0, 2.0,
-       "NAMED_VALUE_FLOAT ARM_THETA, ARM_DELTA, ARM_FMAG rate."),
+       "NAMED_VALUE_FLOAT ARM_THETA, ARM_DELTA, ARM_FMAG rate.", dp=1),
     _p("TEL_STATE_HZ", "mavlink.state_rate_hz", "Hz", 0.0, 50.0, 1.0,
-       "NAMED_VALUE_FLOAT ARM_CONT, ARM_STATE rate."),
+       "NAMED_VALUE_FLOAT ARM_CONT, ARM_STATE rate.", dp=1),
     _p("TEL_STATUS_HZ", "mavlink.status_rate_hz", "Hz", 0.0, 50.0, 1.0,
-       "ARM_STATUS (dialect message 31010) rate."),
+       "ARM_STATUS (dialect message 31010) rate.", dp=1),
     _p("LINK_TIMEOUT", "mavlink.link_timeout_s", "s", 0.5, 60.0, 3.0,
-       "Heartbeat silence after which a link (autopilot, GCS, commander) is lost."),
+       "Heartbeat silence after which a link (autopilot, GCS, commander) is lost.", dp=1),
     _p("ATT_RATE_HZ", "mavlink.attitude_rate_hz", "Hz", 1.0, 200.0, 50.0,
-       "ATTITUDE_QUATERNION rate requested from the autopilot."),
+       "ATTITUDE_QUATERNION rate requested from the autopilot.", dp=0),
 )
 
 
@@ -150,6 +154,10 @@ def _check_table(table: tuple[ParamSpec, ...]) -> None:
         if not 0 < len(spec.name) <= PARAM_ID_LEN or not spec.name.isascii():
             raise ValueError(f"parameter name {spec.name!r} must be 1..16 ASCII characters")
         spec.check(spec.default)
+        dp = spec.decimal_places
+        if dp is None or not 0 <= dp <= 7 or any(
+                round(v, dp) != v for v in (spec.minimum, spec.maximum, spec.default)):
+            raise ValueError(f"{spec.name}: decimal places must show its range and default")
 
 
 _check_table(PARAM_TABLE)
