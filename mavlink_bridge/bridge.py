@@ -56,6 +56,10 @@ from mavlink_bridge.commands import (
     CommandProcessor,
     Denial,
 )
+from mavlink_bridge.component_metadata import build_metadata
+from mavlink_bridge.ftp_codec import PAYLOAD_LEN
+from mavlink_bridge.ftp_files import payload_tree
+from mavlink_bridge.ftp_server import FtpServer
 from mavlink_bridge.link import MavLink, TlogSink
 from mavlink_bridge.mission import MissionDownloader
 from mavlink_bridge.param_protocol import ParamServer
@@ -237,6 +241,8 @@ class MavlinkBridge:
             authorized=self.security.authorized, on_changed=self._on_param_changed,
             on_message=self._queue_text,
         )
+        self.metadata = build_metadata(self.params.table, config.component_id)
+        self.ftp = FtpServer(payload_tree(self.params, self.metadata), clock=clock)
         self.mission = MissionDownloader(self.m, self._send)
         self.requester = StreamRequester(self.m, self._send)
         self._autopilot_state: AutopilotState | None = None
@@ -520,6 +526,8 @@ class MavlinkBridge:
             self.commands.handle_cancel(msg, now)
         elif kind in ("PARAM_REQUEST_LIST", "PARAM_REQUEST_READ", "PARAM_SET"):
             self.param_server.handle(msg)
+        elif kind == "FILE_TRANSFER_PROTOCOL":
+            self._on_ftp(msg, sender)
         elif not self._from_autopilot(msg):
             return
         elif kind == "ATTITUDE_QUATERNION":
@@ -547,6 +555,15 @@ class MavlinkBridge:
             if (getattr(msg, "mission_type", 0) == 0 and msg.type == 0
                     and not self._addressed_to_us(msg)):
                 self._start_mission_download(now)
+
+    def _on_ftp(self, msg: Any, sender: tuple[int, int]) -> None:
+        # to our component only (the autopilot answers FTP sent to its own or to component 0)
+        if msg.target_system not in (0, self._system_id) or (
+                msg.target_component != self.config.component_id):
+            return
+        for reply in self.ftp.handle(bytes(msg.payload), sender):
+            self._send(self.m.MAVLink_file_transfer_protocol_message(
+                0, sender[0], sender[1], list(reply.ljust(PAYLOAD_LEN, b"\x00"))))
 
     def _addressed_to_us(self, msg: Any) -> bool:
         return msg.target_system == self._system_id and msg.target_component in (
@@ -660,6 +677,10 @@ class MavlinkBridge:
                 health = snapshot.health if snapshot is not None else Health.CRITICAL
                 return [encode_heartbeat(self.m, int(health))]
             return heartbeat
+        if msg_id == self.m.MAVLINK_MSG_ID_COMPONENT_METADATA:
+            return lambda: [self.m.MAVLink_component_metadata_message(
+                self._time_boot_ms(), self.metadata.general_crc,
+                self.metadata.general_uri.encode("ascii"))]
         if msg_id == MSG_ID_MESSAGE_INTERVAL and math.isfinite(p2):
             asked = int(p2)
             if not streams_for_message(asked):
