@@ -5,7 +5,8 @@
 payload it cannot answer). No transport here: the bridge sends the replies.
 
 - Sessions (OpenFileRO → session id, ReadFile, BurstReadFile, TerminateSession, ResetSessions)
-  belong to the client that opened them. A session holds the file's bytes as they were when it
+  belong to the client that opened them; a new one takes the lowest free id (0 when it is the
+  only one). A session holds the file's bytes as they were when it
   was opened. At most ``max_sessions`` are open; one idle for ``session_timeout_s`` is stale:
   it is closed and any request on it is refused (InvalidSession).
 - ListDirectory, CalcFileCRC32 (MAVLink's CRC32), None (always ACKed).
@@ -87,7 +88,6 @@ class FtpServer:
         self.burst_max_packets = max(1, burst_max_packets)
         self._clock = clock
         self._sessions: dict[int, _Session] = {}
-        self._next_session = 0
         # per client: its last request, when it came, and the replies it got
         self._last: OrderedDict[Client, tuple[bytes, float, list[bytes]]] = OrderedDict()
         self.stats = FtpStats()
@@ -187,10 +187,9 @@ class FtpServer:
         if len(self._sessions) >= self.max_sessions:
             raise FtpFileError(FtpError.NO_SESSIONS_AVAILABLE,
                                f"all {self.max_sessions} sessions in use")
-        sid = self._next_session
-        while sid in self._sessions:  # a free id exists: fewer than max_sessions ≤ 256 used
-            sid = (sid + 1) % 256
-        self._next_session = (sid + 1) % 256  # ids rotate: a late reply never hits a new one
+        # the lowest free id: single-session clients (MAVSDK's) read with session 0 whatever
+        # the ACK said, as PX4 and ArduPilot only ever open session 0
+        sid = next(i for i in range(self.max_sessions) if i not in self._sessions)
         self._sessions[sid] = _Session(client, path, content, now)
         self.stats.sessions_opened += 1
         return FtpPacket(req.seq + 1, sid, FtpOpcode.ACK, req.opcode,

@@ -235,13 +235,13 @@ def test_sessions_run_out_then_come_back_when_one_is_terminated() -> None:
     open_file(srv, b"logs/big.bin")
 
 
-def test_session_ids_rotate_so_a_late_reply_cannot_meet_a_new_session() -> None:
+def test_a_new_session_takes_the_lowest_free_id_so_single_session_clients_work() -> None:
     srv = server()
     first, _ = open_file(srv, b"logs/big.bin")
+    second, _ = open_file(srv, b"logs/big.bin", OTHER)
+    assert (first, second) == (0, 1)
     one(srv, request(FtpOpcode.TERMINATE_SESSION, seq=40, session=first))
-    second = decode_ftp(srv.handle(request(FtpOpcode.OPEN_FILE_RO, seq=41,
-                                           data=b"logs/big.bin"), GCS)[0]).session
-    assert second != first
+    assert open_file(srv, b"@COMP/general.json")[0] == 0
 
 
 def test_a_session_is_its_openers_alone() -> None:

@@ -30,7 +30,10 @@ def free_udp_port() -> int:
 
 
 @pytest.fixture
-def mavsdk_and_bridge(tmp_path: Path):
+def mavsdk_and_bridge(tmp_path: Path, monkeypatch: pytest.MonkeyPatch):
+    # MAVSDK keeps a file cache under $HOME/.cache/mavsdk (component metadata by CRC): the
+    # test's own, so nothing is left behind and every run downloads afresh
+    monkeypatch.setenv("HOME", str(tmp_path))
     port = free_udp_port()
     sdk = Mavsdk(Configuration.create_with_component_type(ComponentType.GROUND_STATION))
     sdk.add_any_connection(f"udpin://127.0.0.1:{port}")
@@ -77,3 +80,28 @@ def test_mavsdk_sends_a_command_and_gets_our_ack(mavsdk_and_bridge) -> None:
     assert (ack.system_id, ack.component_id) == (1, 191)
     assert (reply["command"], reply["result"]) == (31010, 0)
     assert handler.commands == [SetConfigurationRequest(30.0, 10.0, 2.0)]
+
+
+def test_mavsdk_fetches_our_parameter_metadata_over_ftp(mavsdk_and_bridge) -> None:
+    # MAVSDK's own client of the component information service: REQUEST_MESSAGE
+    # COMPONENT_METADATA to 191, the general file over FTP, then the parameter file it names
+    from mavsdk.plugins.component_metadata import (
+        ComponentMetadata,
+        ComponentMetadataError,
+        MetadataType,
+    )
+    _sdk, system, bridge, _handler = mavsdk_and_bridge
+    metadata = ComponentMetadata(system)
+    metadata.request_component(191)
+    doc = None
+    end = time.monotonic() + 30
+    while doc is None and time.monotonic() < end:
+        try:
+            doc = metadata.get_metadata(191, MetadataType.PARAMETER).json_metadata
+        except ComponentMetadataError:
+            time.sleep(0.1)
+    assert doc is not None, "MAVSDK never got component 191's parameter metadata"
+    assert json.loads(doc) == json.loads(bridge.metadata.parameter)
+    assert bridge.ftp.stats.sessions_opened == 2  # downloaded (general, parameter), not cached
+    names = [p["name"] for p in json.loads(doc)["parameters"]]
+    assert names == [s.name for s in PARAM_TABLE]
