@@ -3,7 +3,8 @@
 Inputs: random datagrams, mutated valid frames, and valid frames with hostile fields (NaN, inf,
 huge and edge parameters, wrong targets, unknown commands, oversize STATUSTEXT payloads, param
 ids without NUL or with non-ASCII bytes, hostile PARAM_SET types and values, hostile mission
-messages from the autopilot's ids). A :class:`~sitl_tests.reliability.oracle.RecordingHandler`
+messages from the autopilot's ids, FTP requests with any opcode, session, offset, size and path:
+traversal, NULs, non-ASCII, writes). A :class:`~sitl_tests.reliability.oracle.RecordingHandler`
 stands in for the app: every call it gets is an arm motion. A reference parser (a second
 :class:`mavlink_bridge.link.MavLink` fed the same bytes) tells which commands were on the wire;
 :mod:`sitl_tests.reliability.oracle` says which of them the specification allows to move the arm.
@@ -23,6 +24,7 @@ from pathlib import Path
 from typing import Any
 
 from mavlink_bridge.bridge import BridgeConfig, MavlinkBridge
+from mavlink_bridge.ftp_codec import PAYLOAD_LEN, FtpDecodeError, FtpOpcode, decode_ftp
 from mavlink_bridge.link import MavLink
 from mavlink_bridge.params import ParamStore
 from sitl_tests.reliability import oracle
@@ -112,6 +114,24 @@ def _param_request(rng: random.Random, mav: Any) -> bytes:
         tgt[0], tgt[1], name, rng.choice((-1, 0, 15, 16, 32767, -32768))).pack(mav))
 
 
+FTP_PATHS = (b"@PARAM/param.pck", b"@PARAM/param.pck?withdefaults=1", b"@COMP/general.json",
+             b"/", b"@COMP", b"../../etc/passwd", b"@PARAM/../..", b"a\x00b", b"\xff\xfe",
+             b"@PARAM/param.pck?withdefaults=2")
+
+
+def _ftp(rng: random.Random, mav: Any) -> bytes:
+    tgt = _target(rng)
+    path = rng.choice((*FTP_PATHS, rng.randbytes(rng.randrange(240))))
+    size = rng.choice((len(path), 0, 239, 240, 255, rng.randrange(256)))
+    header = struct.pack("<HBBBBBxI", rng.randrange(65536), rng.choice((0, 1, 2, 255)),
+                         rng.choice((*range(17), 128, 129, rng.randrange(256))), size,
+                         rng.randrange(256), rng.randrange(2),
+                         rng.choice((0, 239, 2 ** 31, 2 ** 32 - 1, rng.randrange(2 ** 32))))
+    payload = (header + path)[:PAYLOAD_LEN].ljust(PAYLOAD_LEN, b"\x00")
+    return bytes(m.MAVLink_file_transfer_protocol_message(
+        rng.choice((0, 0, 1)), tgt[0], tgt[1], list(payload)).pack(mav))
+
+
 def _mission(rng: random.Random, ap: Any) -> bytes:
     r = rng.random()
     if r < 0.3:
@@ -147,6 +167,9 @@ def valid_corpus(mav: Any, ap: Any) -> list[bytes]:
         (mav, m.MAVLink_param_set_message(1, 191, b"EST_CONT_THR", 0.5, 9)),
         (mav, m.MAVLink_param_request_list_message(1, 191)),
         (mav, m.MAVLink_param_request_read_message(1, 191, b"LINK_TIMEOUT", -1)),
+        (mav, m.MAVLink_file_transfer_protocol_message(0, 1, 191, list(
+            struct.pack("<HBBBBBxI", 1, 0, FtpOpcode.OPEN_FILE_RO, 16, 0, 0, 0)
+            + b"@PARAM/param.pck".ljust(PAYLOAD_LEN - 12, b"\x00")))),
         (mav, m.MAVLink_heartbeat_message(6, 8, 0, 0, 4, 3)),
         (mav, m.MAVLink_statustext_message(6, b"hello", 0, 0)),
         (ap, m.MAVLink_heartbeat_message(2, 3, 81, 4, 4, 3)),
@@ -167,6 +190,8 @@ class MavlinkFuzzResult:
     malformed_not_denied: int = 0
     acks_missing: int = 0
     params_out_of_range: int = 0
+    ftp_replies: int = 0
+    ftp_bad_replies: int = 0  # not an ACK/NAK, or not addressed to a sender of requests
     bridge_alive: bool = True
     motions_executed: int = 0  # valid motion commands the app got (the control group)
     seconds: float = 0.0
@@ -189,6 +214,7 @@ def run_mavlink_fuzz(n_inputs: int, seed: int = 1, batch: int = 40,
                                             system_id=1, download_mission=True), handler, store)
         reference = MavLink("udpin:127.0.0.1:9")  # never opened: a parser fed by hand
         tally = oracle.CommandTally()
+        ftp_senders: set[tuple[int, int]] = set()  # who sent FTP requests (the wire's truth)
         errors: list[str] = []
 
         class _Count(logging.Handler):
@@ -208,7 +234,7 @@ def run_mavlink_fuzz(n_inputs: int, seed: int = 1, batch: int = 40,
             probe = encoder(*PROBE_IDS)
             corpus = valid_corpus(gcs, ap)
             gens = ("random", "mutated", "command", "command", "command", "param_set",
-                    "param_request", "statustext", "mission", "heartbeat")
+                    "param_request", "statustext", "mission", "heartbeat", "ftp")
             sent = 0
             while sent < n_inputs:
                 k = min(batch, n_inputs - sent)
@@ -229,6 +255,8 @@ def run_mavlink_fuzz(n_inputs: int, seed: int = 1, batch: int = 40,
                         data = _statustext(rng, sender)
                     elif kind == "mission":
                         data = _mission(rng, ap)
+                    elif kind == "ftp":
+                        data = _ftp(rng, sender)
                     else:
                         data = _heartbeat(rng, sender)
                     res.by_kind[kind] += 1
@@ -236,6 +264,8 @@ def run_mavlink_fuzz(n_inputs: int, seed: int = 1, batch: int = 40,
                     for msg in reference.feed(data):
                         res.frames_on_wire += 1
                         tally.add(msg)
+                        if msg.get_type() == "FILE_TRANSFER_PROTOCOL":
+                            ftp_senders.add((msg.get_srcSystem(), msg.get_srcComponent()))
                 sent += k
                 reference.feed(FLUSH)
                 if not peer.sync(probe):
@@ -262,6 +292,14 @@ def run_mavlink_fuzz(n_inputs: int, seed: int = 1, batch: int = 40,
         acks: Counter[int] = Counter()
         non_accepted: Counter[int] = Counter()
         for msg in peer.received:
+            if msg.get_type() == "FILE_TRANSFER_PROTOCOL":
+                res.ftp_replies += 1
+                try:
+                    ok = decode_ftp(bytes(msg.payload)).opcode in (FtpOpcode.ACK, FtpOpcode.NAK)
+                except FtpDecodeError:
+                    ok = False
+                if not ok or (msg.target_system, msg.target_component) not in ftp_senders:
+                    res.ftp_bad_replies += 1
             if msg.get_type() == "COMMAND_ACK":
                 acks[msg.command] += 1
                 if msg.result not in (0, 5):

@@ -39,6 +39,8 @@ def test_mavlink_fuzz_on_the_running_bridge_moves_nothing_unintended() -> None:
     assert r.acks_missing == 0
     assert r.params_out_of_range == 0
     assert r.commands_addressed > 500  # the campaign did reach the command path
+    assert r.ftp_bad_replies == 0
+    assert r.ftp_replies > 100  # and the FTP server
 
 
 @pytest.mark.parametrize("run", [fuzz_parsers.run_rvc_fuzz, fuzz_parsers.run_shtp_fuzz,
