@@ -242,7 +242,8 @@ class MavlinkBridge:
             on_message=self._queue_text,
         )
         self.metadata = build_metadata(self.params.table, config.component_id)
-        self.ftp = FtpServer(payload_tree(self.params, self.metadata), clock=clock)
+        self.ftp = FtpServer(payload_tree(self.params, self.metadata), clock=clock,
+                             on_refused=lambda text: self._queue_text(text, Severity.WARNING))
         self.mission = MissionDownloader(self.m, self._send)
         self.requester = StreamRequester(self.m, self._send)
         self._autopilot_state: AutopilotState | None = None

@@ -48,6 +48,7 @@ MAX_SESSIONS = 4
 SESSION_TIMEOUT_S = 10.0
 BURST_MAX_PACKETS = 16  # ≈ 4 KB a burst: telemetry still gets through on a slow radio
 MAX_CLIENTS = 16  # repeat-detection memory, least recently heard dropped first
+REFUSAL_TEXT_PERIOD_S = 5.0  # at most one refusal message this often: others are only logged
 
 
 @dataclass(slots=True)
@@ -79,7 +80,11 @@ class FtpServer:
         session_timeout_s: float = SESSION_TIMEOUT_S,
         burst_max_packets: int = BURST_MAX_PACKETS,
         clock: Callable[[], float] = time.monotonic,
+        on_refused: Callable[[str], None] | None = None,
     ) -> None:
+        """``on_refused(text)`` hears of refused paths (the bridge sends a STATUSTEXT), at most
+        once per REFUSAL_TEXT_PERIOD_S so a client looping on a bad path cannot crowd out the
+        payload's own event texts."""
         if not 1 <= max_sessions <= 256:
             raise ValueError("max_sessions must be 1..256")
         self.tree = tree
@@ -87,6 +92,8 @@ class FtpServer:
         self.session_timeout_s = session_timeout_s
         self.burst_max_packets = max(1, burst_max_packets)
         self._clock = clock
+        self._on_refused = on_refused
+        self._last_refusal_text_s = -float("inf")
         self._sessions: dict[int, _Session] = {}
         # per client: its last request, when it came, and the replies it got
         self._last: OrderedDict[Client, tuple[bytes, float, list[bytes]]] = OrderedDict()
@@ -156,6 +163,10 @@ class FtpServer:
             if exc.code is FtpError.FAIL_ERRNO:
                 self.stats.refused_paths += 1
                 log.warning("FTP request from %d:%d refused: %s", *client, exc)
+                if (self._on_refused is not None
+                        and now - self._last_refusal_text_s >= REFUSAL_TEXT_PERIOD_S):
+                    self._last_refusal_text_s = now
+                    self._on_refused(f"FTP from {client[0]}:{client[1]} refused: {exc}")
             return [self._nak(req, exc.code, exc.errno)]
         except Exception:
             log.exception("FTP: making the reply to opcode %d failed", req.opcode)

@@ -4,6 +4,7 @@ parameter list the parameter protocol gives."""
 
 from __future__ import annotations
 
+import errno
 import json
 import struct
 from collections.abc import Iterator
@@ -130,3 +131,14 @@ def test_ftp_for_another_component_is_left_to_it(ftp_bridge: MavlinkBridge,
     assert (reply.target_system, reply.target_component) == (255, 190)
     assert struct.unpack_from("<H", bytes(reply.payload))[0] == 10
     assert ftp_bridge.ftp.stats.requests == 1
+
+
+def test_a_traversal_attempt_is_naked_and_reported(ftp_bridge: MavlinkBridge,
+                                                   gcs: PeerEnd) -> None:
+    gcs.send(m.MAVLink_file_transfer_protocol_message(0, 1, 191, list(encode_ftp(FtpPacket(
+        5, 0, FtpOpcode.OPEN_FILE_RO, data=b"@PARAM/../../etc/passwd")).ljust(251, b"\x00"))))
+    reply = gcs.wait_type("FILE_TRANSFER_PROTOCOL", timeout_s=10)
+    payload = bytes(reply.payload)
+    assert (payload[3], payload[12], payload[13]) == (FtpOpcode.NAK, 2, errno.EACCES)
+    text = gcs.wait_type("STATUSTEXT", timeout_s=10, pred=lambda t: "FTP" in t.text)
+    assert "refused" in text.text and text.severity == 4

@@ -178,6 +178,18 @@ def test_a_path_that_leaves_the_tree_is_refused_with_eacces(path: bytes) -> None
     assert srv.stats.refused_paths == 3
 
 
+def test_refusals_are_reported_at_most_once_per_period() -> None:
+    clock, texts = Clock(), []
+    srv = FtpServer(TREE, clock=clock, on_refused=texts.append)
+    for seq in range(10):
+        one(srv, request(FtpOpcode.OPEN_FILE_RO, seq=2 * seq, data=b"../secret"))
+    assert texts == ["FTP from 255:190 refused: path '../secret' leaves the served tree"]
+    clock.t += 5.0
+    one(srv, request(FtpOpcode.LIST_DIRECTORY, seq=99, data=b"a\\b"), OTHER)
+    assert len(texts) == 2 and "250:1" in texts[1] and "backslash" in texts[1]
+    assert srv.stats.refused_paths == 11
+
+
 @pytest.mark.parametrize("path", [b"log\x00s/big.bin", b"logs\\big.bin", b"logs/\x07",
                                   "logs/bïg".encode()])
 def test_a_malformed_path_is_refused_with_einval(path: bytes) -> None:
