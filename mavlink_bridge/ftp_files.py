@@ -19,6 +19,7 @@ from mavlink_bridge.param_pack import param_pck
 from mavlink_bridge.params import ParamStore
 
 PARAM_PCK_PATH = "@PARAM/param.pck"
+MAX_NAME = 200  # a listing entry ("F" name TAB size NUL) always fits one 239-byte reply
 
 
 class FtpFileError(Exception):
@@ -89,8 +90,12 @@ class VirtualTree:
         self._files: dict[tuple[str, ...], VirtualFile] = {}
         self._dirs: set[tuple[str, ...]] = {()}
         for path, vfile in files.items():
-            parsed = parse_path(path.encode("ascii"))
-            if not parsed.parts or parsed.query:
+            try:
+                parsed = parse_path(path.encode("ascii"))
+            except FtpFileError as exc:
+                raise ValueError(f"bad served path {path!r}: {exc}") from None
+            if (not parsed.parts or parsed.query
+                    or any(len(part) > MAX_NAME for part in parsed.parts)):
                 raise ValueError(f"bad served path {path!r}")
             self._files[parsed.parts] = vfile
             for i in range(len(parsed.parts)):

@@ -162,6 +162,12 @@ def test_list_directory_gives_entries_from_the_offset_then_eof() -> None:
                                      offset=1))) == FtpError.EOF
 
 
+@pytest.mark.parametrize("path", ["", "/", "a?x=1", "../a", "x" * 201])
+def test_a_tree_refuses_a_served_path_it_could_not_serve(path: str) -> None:
+    with pytest.raises(ValueError):
+        VirtualTree({path: VirtualFile(lambda _q: b"")})
+
+
 def test_crc32_of_a_file_is_mavlinks_crc32() -> None:
     reply = one(server(), request(FtpOpcode.CALC_FILE_CRC32, data=b"/logs/big.bin"))
     assert reply.opcode == FtpOpcode.ACK
