@@ -28,6 +28,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 from mavlink_bridge.ftp_codec import (
+    HEADER_LEN,
     MAX_DATA,
     WRITE_OPCODES,
     FtpDecodeError,
@@ -113,7 +114,7 @@ class FtpServer:
             return []  # a reply, not a request (another server's, or our own echoed)
         self.stats.requests += 1
         # the request as it means something: header + its data (the padding is not part of it)
-        key = bytes(request[:12]) + req.data
+        key = bytes(request[:HEADER_LEN]) + req.data
         now = self._clock()
         last = self._last.get(client)
         if (last is not None and last[0] == key and req.opcode != FtpOpcode.RESET_SESSIONS
