@@ -33,10 +33,11 @@ class FtpFileError(Exception):
 
 @dataclass(frozen=True, slots=True)
 class VirtualFile:
-    """``content(query)`` makes the bytes; ``queries`` = {key: allowed values}."""
+    """``content(query)`` makes the bytes; ``queries`` = {key: test of a value}: a query
+    with another key, or a value its test refuses, names no file."""
 
     content: Callable[[Mapping[str, str]], bytes]
-    queries: Mapping[str, frozenset[str]] = field(default_factory=dict)
+    queries: Mapping[str, Callable[[str], bool]] = field(default_factory=dict)
 
 
 @dataclass(frozen=True, slots=True)
@@ -113,7 +114,8 @@ class VirtualTree:
         if vfile is None:
             raise FtpFileError(FtpError.FILE_NOT_FOUND, f"no file {parsed.text!r}")
         for key, value in parsed.query.items():
-            if value not in vfile.queries.get(key, frozenset()):
+            accepts = vfile.queries.get(key)
+            if accepts is None or not accepts(value):
                 raise FtpFileError(FtpError.FILE_NOT_FOUND,
                                    f"{parsed.text} has no variant {key}={value}")
         return parsed.text, vfile.content(parsed.query)
@@ -135,13 +137,22 @@ class VirtualTree:
                 + [DirEntry(name, False, len(f.content({}))) for name, f in files])
 
 
+def _index(value: str) -> bool:
+    return value.isascii() and value.isdigit() and len(value) <= 5
+
+
 def payload_tree(store: ParamStore, metadata: MetadataFiles) -> VirtualTree:
     """What component 191 serves: the packed parameters (values now; ``?withdefaults=1`` adds
-    the table defaults) and the two metadata files."""
+    the table defaults, ``?start=N&count=M`` a slice, as ArduPilot's) and the two metadata
+    files."""
+    def pck(q: Mapping[str, str]) -> bytes:
+        return param_pck(store, with_defaults=q.get("withdefaults") == "1",
+                         start=int(q.get("start", "0")),
+                         count=int(q["count"]) if "count" in q else None)
+
     return VirtualTree({
-        PARAM_PCK_PATH: VirtualFile(
-            lambda q: param_pck(store, with_defaults=q.get("withdefaults") == "1"),
-            {"withdefaults": frozenset({"0", "1"})}),
+        PARAM_PCK_PATH: VirtualFile(pck, {"withdefaults": lambda v: v in ("0", "1"),
+                                          "start": _index, "count": _index}),
         GENERAL_PATH: VirtualFile(lambda _q: metadata.general),
         PARAMETER_PATH: VirtualFile(lambda _q: metadata.parameter),
     })

@@ -60,13 +60,16 @@ def _pack_value(ptype: PckType, value: float) -> bytes:
     return struct.pack(_FORMAT[ptype], value if ptype is PckType.FLOAT else int(value))
 
 
-def encode_param_pck(entries: Iterable[PckEntry], with_defaults: bool) -> bytes:
-    """The packed file of ``entries`` (in that order)."""
+def encode_param_pck(entries: Iterable[PckEntry], with_defaults: bool,
+                     total: int | None = None) -> bytes:
+    """The packed file of ``entries`` (in that order); ``total`` = how many parameters there
+    are in all, when ``entries`` is a slice (default: the entries)."""
     items = list(entries)
-    if len(items) > 0xFFFF:
-        raise ValueError("param.pck holds at most 65535 parameters")
+    total = len(items) if total is None else total
+    if not len(items) <= total <= 0xFFFF:
+        raise ValueError("param.pck holds at most 65535 parameters, and no more than the total")
     magic = PCK_MAGIC_WITH_DEFAULTS if with_defaults else PCK_MAGIC
-    out = bytearray(struct.pack("<HHH", magic, len(items), len(items)))
+    out = bytearray(struct.pack("<HHH", magic, len(items), total))
     previous = ""
     for entry in items:
         name = entry.name.encode("ascii")
@@ -85,9 +88,12 @@ def encode_param_pck(entries: Iterable[PckEntry], with_defaults: bool) -> bytes:
     return bytes(out)
 
 
-def param_pck(store: ParamStore, with_defaults: bool = False) -> bytes:
-    """The store's values now (defaults: the parameter table's)."""
+def param_pck(store: ParamStore, with_defaults: bool = False, start: int = 0,
+              count: int | None = None) -> bytes:
+    """The store's values now (defaults: the parameter table's), from index ``start``, at most
+    ``count`` of them (ArduPilot's ``?start=&count=``; the header's total stays the table's)."""
+    table = store.table[start:] if count is None else store.table[start:start + count]
     return encode_param_pck(
-        (PckEntry(s.name, _PCK_TYPE[s.type], store.get(s.name), s.default) for s in store.table),
-        with_defaults,
+        (PckEntry(s.name, _PCK_TYPE[s.type], store.get(s.name), s.default) for s in table),
+        with_defaults, total=len(store.table),
     )

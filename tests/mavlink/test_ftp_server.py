@@ -21,7 +21,7 @@ from mavlink_bridge.ftp_codec import (
     encode_ftp,
     mavlink_crc32,
 )
-from mavlink_bridge.ftp_files import VirtualFile, VirtualTree
+from mavlink_bridge.ftp_files import FtpFileError, VirtualFile, VirtualTree
 from mavlink_bridge.ftp_server import FtpServer
 
 GCS = (255, 190)
@@ -29,7 +29,7 @@ OTHER = (250, 1)
 BIG = bytes(range(256)) * 8  # 2048 bytes: several packets and bursts
 TREE = VirtualTree({
     "@PARAM/param.pck": VirtualFile(lambda q: b"pck" + q.get("withdefaults", "0").encode(),
-                                    {"withdefaults": frozenset({"0", "1"})}),
+                                    {"withdefaults": lambda v: v in ("0", "1")}),
     "@COMP/general.json": VirtualFile(lambda _q: b'{"version":1}'),
     "logs/big.bin": VirtualFile(lambda _q: BIG),
 })
@@ -352,3 +352,19 @@ def test_any_request_sequence_gets_well_formed_replies_and_bounded_state(
             if reply.opcode == FtpOpcode.NAK:
                 assert reply.data_size in (1, 2) and reply.data[0] in set(FtpError)
         assert srv.open_sessions <= srv.max_sessions
+
+
+def test_the_payload_tree_serves_param_pck_variants_and_refuses_others() -> None:
+    from mavlink_bridge.component_metadata import build_metadata
+    from mavlink_bridge.ftp_files import payload_tree
+    from mavlink_bridge.params import ParamStore
+
+    store = ParamStore()
+    tree = payload_tree(store, build_metadata(store.table, 191))
+    _, part = tree.read(b"@PARAM/param.pck?start=2&count=3&withdefaults=1")
+    assert struct.unpack_from("<HHH", part) == (0x671C, 3, 16)
+    for bad in (b"@PARAM/param.pck?start=-1", b"@PARAM/param.pck?count=x",
+                b"@PARAM/param.pck?withdefaults=2", b"@PARAM/param.pck?mode=all"):
+        with pytest.raises(FtpFileError) as err:
+            tree.read(bad)
+        assert err.value.code is FtpError.FILE_NOT_FOUND

@@ -71,6 +71,17 @@ def test_header_counts_every_parameter() -> None:
     assert struct.unpack_from("<HHH", raw) == (PCK_MAGIC, 16, 16)
 
 
+def test_start_and_count_give_a_slice_with_the_full_total() -> None:
+    store = ParamStore()
+    raw = param_pck(store, start=3, count=4)
+    assert struct.unpack_from("<HHH", raw) == (PCK_MAGIC, 4, 16)
+    # pymavlink's decoder wants every parameter: read the slice by hand via a full header
+    full = struct.pack("<HHH", PCK_MAGIC, 4, 4) + raw[6:]
+    names = [n.decode() for n, _, _ in MAVFTP.ftp_param_decode(full).params]
+    assert names == [s.name for s in store.table[3:7]]
+    assert struct.unpack_from("<HHH", param_pck(store, start=20)) == (PCK_MAGIC, 0, 16)
+
+
 def test_a_name_that_is_a_prefix_of_the_previous_keeps_one_character_of_its_own() -> None:
     entries = [PckEntry("ABCDE", PckType.FLOAT, 1.0, 1.0), PckEntry("ABC", PckType.INT32, 2, 2)]
     data = MAVFTP.ftp_param_decode(encode_param_pck(entries, with_defaults=False))
