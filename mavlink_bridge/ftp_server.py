@@ -4,11 +4,14 @@
 (system, component) that sent it, and returns the reply payloads (one, or a burst; none for a
 payload it cannot answer). No transport here: the bridge sends the replies.
 
-- Sessions (OpenFileRO → session id, ReadFile, BurstReadFile, TerminateSession, ResetSessions)
-  belong to the client that opened them; a new one takes the lowest free id (0 when it is the
-  only one). A session holds the file's bytes as they were when it
-  was opened. At most ``max_sessions`` are open; one idle for ``session_timeout_s`` is stale:
-  it is closed and any request on it is refused (InvalidSession).
+- Sessions (OpenFileRO, ReadFile, BurstReadFile, TerminateSession, ResetSessions): the client
+  picks the session id (the request's ``session``, as ArduPilot's server does: MAVProxy picks
+  a new one per transfer, pymavlink and MAVSDK use 0), so a session is (client, id) and every
+  reply carries the request's id. A session holds the file's bytes as they were when it was
+  opened. At most ``max_sessions`` are open in all; one idle for ``session_timeout_s`` is
+  stale: it is closed and any request on it is refused (InvalidSession). Opening a session
+  that is open fails (Fail) unless it has been idle for ``reopen_idle_s`` (its client lost the
+  ACK and gave up): then it is opened anew.
 - ListDirectory, CalcFileCRC32 (MAVLink's CRC32), None (always ACKed).
 - Refused: requests that write (FileProtected), paths that leave the tree or are malformed
   (FailErrno EACCES / EINVAL), reads longer than 239 bytes and sizes the payload does not hold
@@ -47,6 +50,7 @@ Client = tuple[int, int]
 
 MAX_SESSIONS = 4
 SESSION_TIMEOUT_S = 10.0
+REOPEN_IDLE_S = 3.0
 BURST_MAX_PACKETS = 16  # ≈ 4 KB a burst: telemetry still gets through on a slow radio
 MAX_CLIENTS = 16  # repeat-detection memory, least recently heard dropped first
 REFUSAL_TEXT_PERIOD_S = 5.0  # at most one refusal message this often: others are only logged
@@ -54,7 +58,6 @@ REFUSAL_TEXT_PERIOD_S = 5.0  # at most one refusal message this often: others ar
 
 @dataclass(slots=True)
 class _Session:
-    client: Client
     path: str
     content: bytes
     last_used_s: float
@@ -79,6 +82,7 @@ class FtpServer:
         *,
         max_sessions: int = MAX_SESSIONS,
         session_timeout_s: float = SESSION_TIMEOUT_S,
+        reopen_idle_s: float = REOPEN_IDLE_S,
         burst_max_packets: int = BURST_MAX_PACKETS,
         clock: Callable[[], float] = time.monotonic,
         on_refused: Callable[[str], None] | None = None,
@@ -86,16 +90,17 @@ class FtpServer:
         """``on_refused(text)`` hears of refused paths (the bridge sends a STATUSTEXT), at most
         once per REFUSAL_TEXT_PERIOD_S so a client looping on a bad path cannot crowd out the
         payload's own event texts."""
-        if not 1 <= max_sessions <= 256:
-            raise ValueError("max_sessions must be 1..256")
+        if max_sessions < 1:
+            raise ValueError("max_sessions must be at least 1")
         self.tree = tree
         self.max_sessions = max_sessions
         self.session_timeout_s = session_timeout_s
+        self.reopen_idle_s = reopen_idle_s
         self.burst_max_packets = max(1, burst_max_packets)
         self._clock = clock
         self._on_refused = on_refused
         self._last_refusal_text_s = -float("inf")
-        self._sessions: dict[int, _Session] = {}
+        self._sessions: dict[tuple[Client, int], _Session] = {}
         # per client: its last request, when it came, and the replies it got
         self._last: OrderedDict[Client, tuple[bytes, float, list[bytes]]] = OrderedDict()
         self.stats = FtpStats()
@@ -140,11 +145,11 @@ class FtpServer:
                 return [self._ack(req)]
             if op == FtpOpcode.TERMINATE_SESSION:
                 self._session(req, client, now)
-                del self._sessions[req.session]
+                del self._sessions[(client, req.session)]
                 return [self._ack(req)]
             if op == FtpOpcode.RESET_SESSIONS:
-                for sid in [s for s, v in self._sessions.items() if v.client == client]:
-                    del self._sessions[sid]
+                for key in [k for k in self._sessions if k[0] == client]:
+                    del self._sessions[key]
                 return [self._ack(req)]
             if op == FtpOpcode.LIST_DIRECTORY:
                 return [self._list(req)]
@@ -180,32 +185,34 @@ class FtpServer:
         return req.data
 
     def _expire(self, now: float) -> None:
-        for sid in [s for s, v in self._sessions.items()
+        for key in [k for k, v in self._sessions.items()
                     if now - v.last_used_s > self.session_timeout_s]:
             self.stats.stale_sessions += 1
-            log.info("FTP session %d (%s) closed after %.0f s idle", sid,
-                     self._sessions[sid].path, self.session_timeout_s)
-            del self._sessions[sid]
+            log.info("FTP session %d of %d:%d (%s) closed after %.0f s idle", key[1], *key[0],
+                     self._sessions[key].path, self.session_timeout_s)
+            del self._sessions[key]
 
     def _session(self, req: FtpPacket, client: Client, now: float) -> _Session:
-        session = self._sessions.get(req.session)
-        if session is None or session.client != client:
+        session = self._sessions.get((client, req.session))
+        if session is None:
             raise FtpFileError(FtpError.INVALID_SESSION, f"no open session {req.session}")
         session.last_used_s = now
         return session
 
     def _open(self, req: FtpPacket, client: Client, now: float) -> FtpPacket:
+        key = (client, req.session)
+        current = self._sessions.get(key)
+        if current is not None:
+            if now - current.last_used_s < self.reopen_idle_s:
+                raise FtpFileError(FtpError.FAIL, f"session {req.session} is open")
+            del self._sessions[key]
         path, content = self.tree.read(self._path(req))
         if len(self._sessions) >= self.max_sessions:
             raise FtpFileError(FtpError.NO_SESSIONS_AVAILABLE,
                                f"all {self.max_sessions} sessions in use")
-        # the lowest free id: single-session clients (MAVSDK's) read with session 0 whatever
-        # the ACK said, as PX4 and ArduPilot only ever open session 0
-        sid = next(i for i in range(self.max_sessions) if i not in self._sessions)
-        self._sessions[sid] = _Session(client, path, content, now)
+        self._sessions[key] = _Session(path, content, now)
         self.stats.sessions_opened += 1
-        return FtpPacket(req.seq + 1, sid, FtpOpcode.ACK, req.opcode,
-                         data=struct.pack("<I", len(content)))
+        return self._ack(req, data=struct.pack("<I", len(content)))
 
     def _chunk(self, req: FtpPacket) -> int:
         return req.data_size or MAX_DATA  # size 0 = as much as fits

@@ -65,8 +65,10 @@ def nak_code(reply: FtpPacket) -> int:
     return reply.data[0]
 
 
-def open_file(srv: FtpServer, path: bytes, client: tuple[int, int] = GCS) -> tuple[int, int]:
-    reply = one(srv, request(FtpOpcode.OPEN_FILE_RO, data=path), client)
+def open_file(srv: FtpServer, path: bytes, client: tuple[int, int] = GCS, session: int = 0,
+              seq: int = 7) -> tuple[int, int]:
+    reply = one(srv, request(FtpOpcode.OPEN_FILE_RO, seq=seq, session=session, data=path),
+                client)
     assert reply.opcode == FtpOpcode.ACK, reply
     return reply.session, struct.unpack("<I", reply.data)[0]
 
@@ -146,7 +148,8 @@ def test_query_selects_a_variant_and_an_unknown_one_is_not_found() -> None:
     srv = server()
     sid, _ = open_file(srv, b"@PARAM/param.pck?withdefaults=1")
     assert one(srv, request(FtpOpcode.READ_FILE, seq=9, session=sid)).data == b"pck1"
-    reply = one(srv, request(FtpOpcode.OPEN_FILE_RO, seq=10, data=b"@PARAM/param.pck?x=1"))
+    reply = one(srv, request(FtpOpcode.OPEN_FILE_RO, seq=10, session=1,
+                             data=b"@PARAM/param.pck?x=1"))
     assert nak_code(reply) == FtpError.FILE_NOT_FOUND
 
 
@@ -245,21 +248,36 @@ def test_a_size_the_payload_does_not_hold_is_refused_as_invalid_size() -> None:
 
 def test_sessions_run_out_then_come_back_when_one_is_terminated() -> None:
     srv = server(max_sessions=2)
-    first, _ = open_file(srv, b"logs/big.bin")
-    open_file(srv, b"logs/big.bin", OTHER)
-    reply = one(srv, request(FtpOpcode.OPEN_FILE_RO, seq=30, data=b"logs/big.bin"))
+    open_file(srv, b"logs/big.bin", session=0)
+    open_file(srv, b"logs/big.bin", OTHER, session=0)
+    reply = one(srv, request(FtpOpcode.OPEN_FILE_RO, seq=30, session=1, data=b"logs/big.bin"))
     assert nak_code(reply) == FtpError.NO_SESSIONS_AVAILABLE
-    one(srv, request(FtpOpcode.TERMINATE_SESSION, seq=31, session=first))
-    open_file(srv, b"logs/big.bin")
+    one(srv, request(FtpOpcode.TERMINATE_SESSION, seq=31, session=0))
+    open_file(srv, b"logs/big.bin", session=1, seq=32)
 
 
-def test_a_new_session_takes_the_lowest_free_id_so_single_session_clients_work() -> None:
+def test_the_client_picks_the_session_id_and_every_reply_carries_it() -> None:
     srv = server()
-    first, _ = open_file(srv, b"logs/big.bin")
-    second, _ = open_file(srv, b"logs/big.bin", OTHER)
-    assert (first, second) == (0, 1)
-    one(srv, request(FtpOpcode.TERMINATE_SESSION, seq=40, session=first))
-    assert open_file(srv, b"@COMP/general.json")[0] == 0
+    assert open_file(srv, b"logs/big.bin", session=50)[0] == 50  # MAVProxy's way
+    assert open_file(srv, b"@COMP/general.json", session=51, seq=9)[0] == 51
+    reply = one(srv, request(FtpOpcode.READ_FILE, seq=11, session=51))
+    assert (reply.session, reply.data) == (51, b'{"version":1}')
+    burst = [decode_ftp(r) for r in srv.handle(
+        request(FtpOpcode.BURST_READ_FILE, seq=13, session=50), GCS)]
+    assert {r.session for r in burst} == {50}
+    assert nak_code(one(srv, request(FtpOpcode.READ_FILE, seq=15, session=52))) == \
+        FtpError.INVALID_SESSION
+
+
+def test_opening_an_open_session_fails_until_it_has_been_idle_a_while() -> None:
+    clock = Clock()
+    srv = server(clock)
+    open_file(srv, b"logs/big.bin", session=3)
+    reply = one(srv, request(FtpOpcode.OPEN_FILE_RO, seq=20, session=3, data=b"@COMP/general.json"))
+    assert nak_code(reply) == FtpError.FAIL
+    clock.t += srv.reopen_idle_s
+    assert open_file(srv, b"@COMP/general.json", session=3, seq=22)[1] == len(b'{"version":1}')
+    assert srv.open_sessions == 1
 
 
 def test_a_session_is_its_openers_alone() -> None:
@@ -267,8 +285,10 @@ def test_a_session_is_its_openers_alone() -> None:
     sid, _ = open_file(srv, b"logs/big.bin")
     assert nak_code(one(srv, request(FtpOpcode.READ_FILE, seq=9, session=sid), OTHER)) == \
         FtpError.INVALID_SESSION
+    open_file(srv, b"@COMP/general.json", OTHER, session=sid, seq=10)  # OTHER's own session 0
     one(srv, request(FtpOpcode.RESET_SESSIONS, seq=11), OTHER)  # resets only OTHER's sessions
-    assert one(srv, request(FtpOpcode.READ_FILE, seq=13, session=sid)).opcode == FtpOpcode.ACK
+    reply = one(srv, request(FtpOpcode.READ_FILE, seq=13, session=sid))
+    assert reply.opcode == FtpOpcode.ACK and reply.data == BIG[:MAX_DATA]
     one(srv, request(FtpOpcode.RESET_SESSIONS, seq=15))
     assert srv.open_sessions == 0
 
