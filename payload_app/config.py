@@ -5,16 +5,16 @@ default and its unit in its name. :func:`load_config` parses a file, :func:`pars
 mapping; both raise :class:`ConfigError` naming the offending key (``section.key``) and what is
 wrong with it, so the CLI can exit with code 2 and a message the user can act on.
 
-The ``[arm]`` section is parsed by :meth:`arm.ArmParams.from_mapping` (the model owns its keys).
+The ``[arm]`` section is parsed by :meth:`arm.ArmParams.from_mapping` (the model owns its keys)
+and ``[imu]`` is :class:`estimation.imu.ImuConfig` (the IMU layer owns its keys); the other
+sections are here. All are declared and parsed with :mod:`continuum_payload.schema`, whose
+:class:`ConfigError` this module re-exports.
 """
 
 from __future__ import annotations
 
 import dataclasses
-import math
 import tomllib
-import types
-import typing
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -22,32 +22,13 @@ from typing import Any, Literal
 
 from arm import ArmParams
 from arm.errors import InvalidParameterError
-from continuum_payload.errors import PayloadInitError
+from continuum_payload.schema import ConfigError, kind_of, parse_section
+from continuum_payload.schema import setting as _f
+from continuum_payload.schema import value_range as _rng
+from estimation.imu import ImuConfig
 from mavlink_bridge.link import LinkUrlError, serial_device_missing, split_url
 
 SafeAction = Literal["hold", "stow", "limp"]
-
-
-class ConfigError(PayloadInitError, ValueError):
-    """The config is unreadable, has an unknown key, a wrong type or an out-of-range value.
-
-    ``key`` is the dotted key (``"servos.baud"``) or the section name; the message says what
-    to fix.
-    """
-
-    def __init__(self, key: str, message: str) -> None:
-        super().__init__(f"{key}: {message}")
-        self.key = key
-
-
-def _rng(lo: float | None = None, hi: float | None = None, *, lo_open: bool = False) -> Any:
-    """Field metadata for a numeric range (inclusive unless ``lo_open``)."""
-    return {"lo": lo, "hi": hi, "lo_open": lo_open}
-
-
-def _f(default: Any, lo: float | None = None, hi: float | None = None, *,
-       lo_open: bool = False, **extra: Any) -> Any:
-    return field(default=default, metadata={**_rng(lo, hi, lo_open=lo_open), **extra})
 
 
 # ------------------------------------------------------------------------------------------
@@ -69,32 +50,6 @@ class ServosConfig:
     # tendon zero offsets written by `continuum-payload calibrate-tendons`; required with the
     # dynamixel driver (the just-taut pulley positions differ on every assembled arm)
     calibration_file: str = ""
-
-
-@dataclass(frozen=True, slots=True)
-class ImuConfig:
-    """``[imu]``: the tip IMU (keys as :class:`estimation.imu.ImuConfig` takes them).
-
-    Mounting rotations are yaw/pitch/roll (Z-Y'-X'', deg): ``imu_in_tip_ypr_deg`` the IMU on
-    the end disk, ``base_in_body_ypr_deg`` the arm base on the airframe (FRD),
-    ``imuworld_in_ned_ypr_deg`` the sensor's world frame in NED (heading offset).
-    """
-
-    driver: Literal["bno08x-rvc", "bno08x-shtp", "emulated", "replay"] = "emulated"
-    port: str = ""
-    baud: int = _f(0, 0, 12_000_000)  # 0 = the driver's default (115200 RVC, 3000000 SH-2)
-    report: Literal["game-rotation-vector", "rotation-vector"] = "game-rotation-vector"
-    rate_hz: float = _f(100.0, 1.0, 1000.0)
-    emulated_protocol: Literal["rvc", "shtp", "direct"] = "rvc"
-    replay_file: str = ""  # CSV sample log (driver = "replay")
-    replay_speed: float = _f(1.0, 0.0, 1e6)
-    reconnect_backoff_max_s: float = _f(2.0, 0.01, 60.0)
-    noise_deg: float = _f(0.0, 0.0, 90.0)  # emulated sensor's white orientation noise
-    calibration_file: str = ""  # frame calibration (JSON); overrides the *_ypr_deg keys
-    imu_in_tip_ypr_deg: tuple[float, ...] = _f((0.0, 0.0, 0.0), -360.0, 360.0)
-    base_in_body_ypr_deg: tuple[float, ...] = _f((0.0, 0.0, 0.0), -360.0, 360.0)
-    imuworld_in_ned_ypr_deg: tuple[float, ...] = _f((0.0, 0.0, 0.0), -360.0, 360.0)
-    allow_motion_bytes: bool = False  # a BNO086 in RVC mode sends motion intent/request bytes
 
 
 @dataclass(frozen=True, slots=True)
@@ -282,13 +237,13 @@ def parse_config(
                 name, f"unknown section [{name}]; expected one of {', '.join(ALL_SECTIONS)}"
             )
         if not isinstance(value, Mapping):
-            raise ConfigError(name, f"must be a table [{name}], got {_kind(value)}")
+            raise ConfigError(name, f"must be a table [{name}], got {kind_of(value)}")
     try:
         arm = ArmParams.from_mapping(data.get("arm", {}), where="arm")
     except InvalidParameterError as exc:
         raise ConfigError(_arm_key(str(exc)), str(exc)) from None
     sections = {
-        name: _parse_section(name, cls, data.get(name, {})) for name, cls in SECTIONS.items()
+        name: parse_section(name, cls, data.get(name, {})) for name, cls in SECTIONS.items()
     }
     if base_dir is not None:
         sections["servos"] = dataclasses.replace(
@@ -330,97 +285,6 @@ def _arm_key(message: str) -> str:
     return "arm"
 
 
-def _kind(value: object) -> str:
-    if isinstance(value, bool):
-        return f"a boolean ({str(value).lower()})"
-    if isinstance(value, int):
-        return f"an integer ({value})"
-    if isinstance(value, float):
-        return f"a number ({value})"
-    if isinstance(value, str):
-        return f"a string ({value!r})"
-    if isinstance(value, list):
-        return "an array"
-    if isinstance(value, Mapping):
-        return "a table"
-    return type(value).__name__
-
-
-def _parse_section(name: str, cls: type, section: Mapping[str, Any]) -> Any:
-    hints = typing.get_type_hints(cls)
-    fields_by_name = {f.name: f for f in dataclasses.fields(cls)}
-    kwargs: dict[str, Any] = {}
-    for key, value in section.items():
-        where = f"{name}.{key}"
-        if key not in fields_by_name:
-            close = [k for k in fields_by_name if k.split("_")[0] == key.split("_")[0]]
-            hint = f" (did you mean {', '.join(close)}?)" if close else ""
-            raise ConfigError(
-                where,
-                f"unknown key{hint}; [{name}] accepts {', '.join(sorted(fields_by_name))}",
-            )
-        f = fields_by_name[key]
-        kwargs[key] = _coerce(where, hints[key], value, f.metadata)
-    return cls(**kwargs)
-
-
-def _coerce(where: str, tp: Any, value: Any, meta: Mapping[str, Any]) -> Any:
-    origin = typing.get_origin(tp)
-    if origin is Literal:
-        choices = typing.get_args(tp)
-        if value not in choices or isinstance(value, bool):
-            raise ConfigError(
-                where, f"must be one of {', '.join(repr(c) for c in choices)}, got {_kind(value)}"
-            )
-        return value
-    if origin in (typing.Union, types.UnionType):
-        errors: list[str] = []
-        for alt in typing.get_args(tp):
-            try:
-                return _coerce(where, alt, value, meta)
-            except ConfigError as exc:
-                errors.append(str(exc).split(": ", 1)[1])
-        raise ConfigError(where, " or ".join(errors))
-    if origin is tuple:
-        (item_tp, _ellipsis) = typing.get_args(tp)
-        if not isinstance(value, list):
-            raise ConfigError(where, f"must be an array, got {_kind(value)}")
-        out = []
-        for i, item in enumerate(value):
-            out.append(_coerce(f"{where}[{i}]", item_tp, item, meta))
-        return tuple(out)
-    if tp is bool:
-        if not isinstance(value, bool):
-            raise ConfigError(where, f"must be true or false, got {_kind(value)}")
-        return value
-    if tp is int:
-        if isinstance(value, bool) or not isinstance(value, int):
-            raise ConfigError(where, f"must be an integer, got {_kind(value)}")
-        _check_range(where, value, meta)
-        return value
-    if tp is float:
-        if isinstance(value, bool) or not isinstance(value, int | float):
-            raise ConfigError(where, f"must be a number, got {_kind(value)}")
-        if not math.isfinite(value):
-            raise ConfigError(where, f"must be finite, got {value}")
-        _check_range(where, float(value), meta)
-        return float(value)
-    if tp is str:
-        if not isinstance(value, str):
-            raise ConfigError(where, f"must be a string, got {_kind(value)}")
-        return value
-    raise ConfigError(where, f"has an unsupported type {tp!r}")  # schema bug, not user input
-
-
-def _check_range(where: str, value: float, meta: Mapping[str, Any]) -> None:
-    lo, hi, lo_open = meta.get("lo"), meta.get("hi"), meta.get("lo_open", False)
-    if lo is not None and (value <= lo if lo_open else value < lo):
-        bound = f"greater than {lo:g}" if lo_open else f"at least {lo:g}"
-        raise ConfigError(where, f"must be {bound}, got {value:g}")
-    if hi is not None and value > hi:
-        raise ConfigError(where, f"must be at most {hi:g}, got {value:g}")
-
-
 def _check_cross(cfg: Config) -> None:
     n = cfg.arm.n_tendons
     s = cfg.servos
@@ -447,14 +311,9 @@ def _check_cross(cfg: Config) -> None:
             'it (e.g. "tendons.json") and run `continuum-payload calibrate-tendons --config '
             'FILE` once to write it')
     imu = cfg.imu
-    if imu.driver in ("bno08x-rvc", "bno08x-shtp") and not imu.port:
-        raise ConfigError("imu.port", f'is required with driver = "{imu.driver}" '
-                          '(e.g. "/dev/ttyAMA1" or "/dev/serial0")')
-    if imu.driver == "replay":
-        if not imu.replay_file:
-            raise ConfigError("imu.replay_file", 'is required with driver = "replay"')
-        if not Path(imu.replay_file).is_file():
-            raise ConfigError("imu.replay_file", f"no such file: {imu.replay_file}")
+    imu.check()  # the [imu] section's own cross-checks (driver, port, baud, rate, mounting)
+    if imu.driver == "replay" and not Path(imu.replay_file).is_file():
+        raise ConfigError("imu.replay_file", f"no such file: {imu.replay_file}")
     p = cfg.perch
     for key in ("approach_theta_deg", "grip_theta_deg"):
         if getattr(p, key) > cfg.arm.theta_max_deg:
@@ -473,15 +332,8 @@ def _check_cross(cfg: Config) -> None:
         raise ConfigError(
             "estimator.release_threshold_n",
             f"must be below perch.contact_threshold_n ({p.contact_threshold_n:g} N)")
-    for key in ("imu_in_tip_ypr_deg", "base_in_body_ypr_deg", "imuworld_in_ned_ypr_deg"):
-        if len(getattr(imu, key)) != 3:
-            raise ConfigError(f"imu.{key}", "must be 3 numbers [yaw, pitch, roll] in degrees")
     if imu.calibration_file and not Path(imu.calibration_file).is_file():
         raise ConfigError("imu.calibration_file", f"no such file: {imu.calibration_file}")
-    if imu.driver == "bno08x-rvc" and imu.rate_hz > 100.0:
-        raise ConfigError("imu.rate_hz", "UART-RVC streams at 100 Hz; use at most 100")
-    if imu.driver == "bno08x-shtp" and imu.rate_hz > 400.0:
-        raise ConfigError("imu.rate_hz", "SH-2 reports at most 400 Hz")
     m = cfg.mavlink
     if not m.connection.strip():
         raise ConfigError("mavlink.connection", "must not be empty (e.g. "

@@ -76,7 +76,6 @@ from estimation.estimators import ForceEstimate, ForceEstimator, ForceSample
 from estimation.force import unloaded_configuration_uv
 from estimation.force_errors import InvalidSampleError
 from estimation.frames import AttitudeBuffer, tip_and_base_in_ned
-from estimation.imu import ImuConfig as ImuSourceConfig
 from estimation.imu import ImuSource, create_imu_source
 from estimation.replay import log_columns, sample_log_fields
 from mavlink_bridge.api import (
@@ -196,20 +195,11 @@ class LowPass3:
         return self._y
 
 
-def imu_mapping(cfg: Config) -> dict[str, Any]:
-    """``[imu]`` as the mapping :class:`estimation.imu.ImuConfig` reads."""
-    i = cfg.imu
-    d = {f.name: getattr(i, f.name) for f in dataclasses.fields(i)}
-    for k in ("imu_in_tip_ypr_deg", "base_in_body_ypr_deg", "imuworld_in_ned_ypr_deg"):
-        d[k] = list(d[k])
-    return d
-
-
 def frame_calibration_from_config(cfg: Config) -> FrameCalibration:
     """The IMU mounting and world rotations: ``imu.calibration_file`` if set, else the
     ``*_ypr_deg`` keys of ``[imu]``."""
     if cfg.imu.calibration_file:
-        return FrameCalibration.from_imu_config(ImuSourceConfig.from_mapping(imu_mapping(cfg)))
+        return FrameCalibration.from_imu_config(cfg.imu)
     return FrameCalibration.from_ypr_deg(
         imuworld_in_ned_ypr_deg=cfg.imu.imuworld_in_ned_ypr_deg,
         imu_in_tip_ypr_deg=cfg.imu.imu_in_tip_ypr_deg,
@@ -500,9 +490,6 @@ class PayloadService(PayloadHandlerBase):
         self.latency_probe: Callable[[float], None] | None = None  # bench: IMU sample t_host_s
 
     # ------------------------------------------------------------------ config adapters
-    def _imu_mapping(self) -> dict[str, Any]:
-        return imu_mapping(self.cfg)
-
     def now(self) -> float:
         return self._clock() - self._t0
 
@@ -598,7 +585,7 @@ class PayloadService(PayloadHandlerBase):
             faults = FaultModel(vanish_after_s=sim.imu_vanish_after_s,
                                 return_after_s=sim.imu_return_after_s or None)
         try:
-            self.imu = create_imu_source(ImuSourceConfig.from_mapping(self._imu_mapping()),
+            self.imu = create_imu_source(self.cfg.imu,
                                          trajectory=trajectory, faults=faults)
         except Exception as exc:
             raise StartupError(f"imu: {exc}") from None

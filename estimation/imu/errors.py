@@ -8,14 +8,16 @@ from continuum_payload.errors import (
     PayloadInitError,
     PayloadOperationError,
 )
+from continuum_payload.schema import ConfigError
 
 
 class ImuError(ContinuumPayloadError):
     """Base class of IMU input errors."""
 
 
-class ImuConfigError(ImuError, PayloadInitError, ValueError):
-    """The ``[imu]`` config is wrong; the message names the key and the accepted values."""
+class ImuConfigError(ImuError, ConfigError):
+    """The ``[imu]`` config is wrong: ``key`` is the dotted key (``"imu.rate_hz"``) and the
+    message names it and the accepted values. A :class:`ConfigError`, as the app's own."""
 
 
 class ImuFrameError(ImuError, PayloadOperationError, ValueError):

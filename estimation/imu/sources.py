@@ -23,13 +23,14 @@ import select
 import time
 from abc import ABC, abstractmethod
 from collections.abc import Callable, Iterable, Mapping
-from dataclasses import asdict, dataclass, field, is_dataclass
+from dataclasses import asdict, dataclass, field, fields, is_dataclass
 from pathlib import Path
-from typing import Any, Protocol
+from typing import Any, Literal, Protocol, get_args
 
 import numpy as np
 import serial
 
+from continuum_payload.schema import parse_section, setting
 from estimation.imu import shtp_parser as sh
 from estimation.imu.emulator import (
     FaultModel,
@@ -45,12 +46,12 @@ from estimation.imu.rvc_parser import RvcParser
 from estimation.imu.sample import CSV_COLUMNS, ImuSample, sample_from_row, sample_to_row
 from estimation.imu.shtp_parser import ShtpParser
 
-DRIVERS = ("bno08x-rvc", "bno08x-shtp", "emulated", "replay")
 SHTP_REPORTS = {
     "rotation-vector": sh.REPORT_ROTATION_VECTOR,
     "game-rotation-vector": sh.REPORT_GAME_ROTATION_VECTOR,
 }
 HOST_BYTE_GAP_S = 100e-6
+SHTP_MAX_RATE_HZ = 400.0  # the BNO08x's fastest rotation-vector report (2.5 ms)
 
 
 @dataclass(frozen=True)
@@ -185,7 +186,7 @@ class _SerialImuSource(ImuSource):
     ) -> None:
         super().__init__()
         if not port:
-            raise ImuConfigError(f"[imu] port is required for driver '{self.driver}'")
+            raise ImuConfigError("imu.port", f'is required with driver = "{self.driver}"')
         self.port = port
         self.baud = int(baud)
         self.parser = parser
@@ -335,12 +336,10 @@ class ShtpSerialSource(_SerialImuSource):
     ) -> None:
         if report not in SHTP_REPORTS:
             raise ImuConfigError(
-                f"[imu] report must be one of {sorted(SHTP_REPORTS)}, got {report!r}"
-            )
-        if not (math.isfinite(rate_hz) and 0 < rate_hz <= 400):
+                "imu.report", f"must be one of {sorted(SHTP_REPORTS)}, got {report!r}")
+        if not (math.isfinite(rate_hz) and 0 < rate_hz <= SHTP_MAX_RATE_HZ):
             raise ImuConfigError(
-                f"[imu] rate_hz must be in (0, 400] for bno08x-shtp, got {rate_hz}"
-            )
+                "imu.rate_hz", f"must be in (0, {SHTP_MAX_RATE_HZ:g}] for SH-2, got {rate_hz}")
         super().__init__(port, baud, ShtpParser(), **kwargs)
         self.report = report
         self.report_id = SHTP_REPORTS[report]
@@ -440,8 +439,8 @@ class EmulatedImuSource(ImuSource):
             self._seq = 0
         else:
             raise ImuConfigError(
-                f"[imu] emulated_protocol must be 'rvc', 'shtp' or 'direct', got {protocol!r}"
-            )
+                "imu.emulated_protocol", f"must be one of {get_args(EmulatedProtocol)}, "
+                f"got {protocol!r}")
 
     def read(self, timeout_s: float = 0.1) -> list[ImuSample]:
         if self.inner is not None:
@@ -562,7 +561,7 @@ class ReplayImuSource(ImuSource):
     ) -> None:
         super().__init__()
         if not (math.isfinite(speed) and speed >= 0):
-            raise ImuConfigError(f"[imu] replay_speed must be ≥ 0, got {speed}")
+            raise ImuConfigError("imu.replay_speed", f"must be ≥ 0, got {speed}")
         self.path = Path(path)
         self._samples = read_samples_csv(self.path)
         self.speed = float(speed)
@@ -616,25 +615,40 @@ class ReplayImuSource(ImuSource):
 _MOUNT_KEYS = ("mount_yaw_deg", "mount_pitch_deg", "mount_roll_deg")  # yaw, pitch, roll order
 
 
-@dataclass(frozen=True)
-class ImuConfig:
-    """The effective ``[imu]`` settings (defaults filled in)."""
+Driver = Literal["bno08x-rvc", "bno08x-shtp", "emulated", "replay"]
+Report = Literal["game-rotation-vector", "rotation-vector"]
+EmulatedProtocol = Literal["rvc", "shtp", "direct"]
+DRIVERS: tuple[str, ...] = get_args(Driver)
+#: serial rate of each BNO08x protocol, fixed by the sensor (datasheet 1.2.3 RVC, 1.2.5 SH-2)
+FIXED_BAUD = {"bno08x-rvc": 115200, "bno08x-shtp": 3_000_000}
 
-    driver: str = "emulated"
+
+@dataclass(frozen=True, slots=True)
+class ImuConfig:
+    """``[imu]``: the tip IMU, the one schema of this section (the app's config uses it too).
+
+    Mounting rotations are yaw/pitch/roll (Z-Y'-X'', deg): ``imu_in_tip_ypr_deg`` the IMU on
+    the end disk, ``base_in_body_ypr_deg`` the arm base on the airframe (FRD),
+    ``imuworld_in_ned_ypr_deg`` the sensor's world frame in NED (heading offset). Ranges are
+    field metadata (:func:`continuum_payload.schema.setting`); what depends on the driver is
+    checked by :meth:`check`.
+    """
+
+    driver: Driver = "emulated"
     port: str = ""
-    baud: int = 0  # 0 = the driver's default (115200 RVC, 3000000 SHTP)
-    report: str = "game-rotation-vector"
-    rate_hz: float = 100.0
-    emulated_protocol: str = "rvc"
-    replay_file: str = ""
-    replay_speed: float = 1.0
-    reconnect_backoff_max_s: float = 2.0
-    noise_deg: float = 0.0
-    allow_motion_bytes: bool = False  # BNO086 in RVC mode sends motion intent/request bytes
-    calibration_file: str = ""
-    imu_in_tip_ypr_deg: tuple[float, float, float] = (0.0, 0.0, 0.0)
-    base_in_body_ypr_deg: tuple[float, float, float] = (0.0, 0.0, 0.0)
-    imuworld_in_ned_ypr_deg: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    baud: int = setting(0, 0, 12_000_000)  # 0 = the driver's default (115200 RVC, 3000000 SH-2)
+    report: Report = "game-rotation-vector"
+    rate_hz: float = setting(100.0, 1.0, 1000.0)  # at most 100 RVC, 400 SH-2: see check()
+    emulated_protocol: EmulatedProtocol = "rvc"
+    replay_file: str = ""  # CSV sample log (driver = "replay")
+    replay_speed: float = setting(1.0, 0.0, 1e6)
+    reconnect_backoff_max_s: float = setting(2.0, 0.01, 60.0)
+    noise_deg: float = setting(0.0, 0.0, 90.0)  # emulated sensor's white orientation noise
+    calibration_file: str = ""  # frame calibration (JSON); overrides the *_ypr_deg keys
+    imu_in_tip_ypr_deg: tuple[float, ...] = setting((0.0, 0.0, 0.0), -360.0, 360.0)
+    base_in_body_ypr_deg: tuple[float, ...] = setting((0.0, 0.0, 0.0), -360.0, 360.0)
+    imuworld_in_ned_ypr_deg: tuple[float, ...] = setting((0.0, 0.0, 0.0), -360.0, 360.0)
+    allow_motion_bytes: bool = False  # a BNO086 in RVC mode sends motion intent/request bytes
 
     @property
     def effective_baud(self) -> int:
@@ -647,100 +661,55 @@ class ImuConfig:
         d["baud"] = self.effective_baud
         return d
 
+    def check(self) -> None:
+        """The checks across keys (each key's type and range are the parser's); raises
+        :class:`ImuConfigError` naming the key. Files are not looked at (the app resolves
+        relative paths first)."""
+        d = self.driver
+        if d in FIXED_BAUD and not self.port:
+            raise ImuConfigError("imu.port", f'is required with driver = "{d}" '
+                                 '(e.g. "/dev/ttyAMA1" or "/dev/serial0")')
+        if d == "replay" and not self.replay_file:
+            raise ImuConfigError("imu.replay_file", 'is required with driver = "replay"')
+        fixed = FIXED_BAUD.get(d)
+        if fixed is not None and self.baud not in (0, fixed):
+            raise ImuConfigError(
+                "imu.baud", f'is fixed at {fixed} for driver = "{d}" by the BNO08x (datasheet '
+                f"1.2.3/1.2.5), got {self.baud}; set baud = {fixed} or leave it out")
+        if d == "bno08x-rvc" and self.rate_hz > 100.0:
+            raise ImuConfigError("imu.rate_hz", "UART-RVC streams at 100 Hz; use at most 100")
+        if (d == "bno08x-shtp" or (d == "emulated" and self.emulated_protocol == "shtp")) \
+                and self.rate_hz > SHTP_MAX_RATE_HZ:
+            raise ImuConfigError("imu.rate_hz", f"SH-2 reports at most {SHTP_MAX_RATE_HZ:g} Hz; "
+                                 f"got {self.rate_hz:g}")
+        for key in ("imu_in_tip_ypr_deg", "base_in_body_ypr_deg", "imuworld_in_ned_ypr_deg"):
+            if len(getattr(self, key)) != 3:
+                raise ImuConfigError(f"imu.{key}",
+                                     "must be 3 numbers [yaw, pitch, roll] in degrees")
+
     @classmethod
     def from_mapping(cls, raw: Mapping[str, Any], *, strict: bool = True) -> ImuConfig:
-        """Validate a ``[imu]`` table; :class:`ImuConfigError` names the key and the fix.
+        """Validate a ``[imu]`` table as the app's config does (the same parser);
+        :class:`ImuConfigError` names the key (``imu.rate_hz``) and the fix.
 
-        Also accepts the app config's mounting keys ``mount_roll_deg``, ``mount_pitch_deg``,
+        Also accepts the mounting keys ``mount_roll_deg``, ``mount_pitch_deg``,
         ``mount_yaw_deg`` (the IMU in the tip frame, Z-Y'-X'') for ``imu_in_tip_ypr_deg``.
         ``strict = False`` ignores unknown keys (when the caller validated them already).
         """
-        known = set(cls.__dataclass_fields__) | set(_MOUNT_KEYS)
-        unknown = sorted(set(raw) - known)
-        if unknown and strict:
-            raise ImuConfigError(f"[imu] unknown key(s) {unknown}; known keys: {sorted(known)}")
-        d = {k: v for k, v in raw.items() if k in known}
+        d = dict(raw)
         mount = {k: d.pop(k) for k in _MOUNT_KEYS if k in d}
         if mount:
             if "imu_in_tip_ypr_deg" in d:
                 raise ImuConfigError(
-                    "[imu] give the mounting either as imu_in_tip_ypr_deg or as "
-                    "mount_roll_deg/mount_pitch_deg/mount_yaw_deg, not both"
-                )
-            d["imu_in_tip_ypr_deg"] = tuple(mount.get(k, 0.0) for k in _MOUNT_KEYS)
-        driver = d.get("driver", cls.driver)
-        if driver not in DRIVERS:
-            raise ImuConfigError(f"[imu] driver must be one of {list(DRIVERS)}, got {driver!r}")
-        if driver in ("bno08x-rvc", "bno08x-shtp") and not d.get("port"):
-            raise ImuConfigError(
-                f"[imu] port is required for driver {driver!r} (e.g. /dev/ttyUSB0)"
-            )
-        if driver == "replay" and not d.get("replay_file"):
-            raise ImuConfigError("[imu] replay_file is required for driver 'replay'")
-        report = d.get("report", cls.report)
-        if report not in SHTP_REPORTS:
-            raise ImuConfigError(
-                f"[imu] report must be one of {sorted(SHTP_REPORTS)}, got {report!r}"
-            )
-        proto = d.get("emulated_protocol", cls.emulated_protocol)
-        if proto not in ("rvc", "shtp", "direct"):
-            raise ImuConfigError(
-                f"[imu] emulated_protocol must be 'rvc', 'shtp' or 'direct', got {proto!r}"
-            )
-
-        def num(key: str, lo: float, hi: float) -> float:
-            v = d.get(key, getattr(cls, key))
-            if isinstance(v, bool) or not isinstance(v, (int, float)) or not (lo <= v <= hi):
-                raise ImuConfigError(f"[imu] {key} must be a number in [{lo}, {hi}], got {v!r}")
-            return float(v)
-
-        def flag(key: str) -> bool:
-            v = d.get(key, getattr(cls, key))
-            if not isinstance(v, bool):
-                raise ImuConfigError(f"[imu] {key} must be true or false, got {v!r}")
-            return v
-
-        rate_max = 400.0 if driver == "bno08x-shtp" or proto == "shtp" else 1000.0
-        if driver == "bno08x-rvc":
-            rate_max = 100.0
-        rate = num("rate_hz", 1e-3, rate_max)
-        baud = int(num("baud", 0, 12_000_000))
-        fixed_baud = {"bno08x-rvc": 115200, "bno08x-shtp": 3_000_000}.get(driver)
-        if fixed_baud is not None and baud not in (0, fixed_baud):
-            raise ImuConfigError(
-                f"[imu] baud for driver {driver!r} is fixed at {fixed_baud} by the BNO08x "
-                f"(datasheet 1.2.3/1.2.5), got {baud}; set baud = {fixed_baud} or leave it out"
-            )
-
-        def triple(key: str) -> tuple[float, float, float]:
-            v = d.get(key, getattr(cls, key))
-            try:
-                t = tuple(float(x) for x in v)
-            except (TypeError, ValueError):
-                raise ImuConfigError(
-                    f"[imu] {key} must be 3 numbers [yaw, pitch, roll] in degrees"
-                ) from None
-            if len(t) != 3 or not all(math.isfinite(x) for x in t):
-                raise ImuConfigError(f"[imu] {key} must be 3 numbers [yaw, pitch, roll] in degrees")
-            return t  # type: ignore[return-value]
-
-        return cls(
-            driver=driver,
-            port=str(d.get("port", "")),
-            baud=baud,
-            report=report,
-            rate_hz=rate,
-            emulated_protocol=proto,
-            replay_file=str(d.get("replay_file", "")),
-            replay_speed=num("replay_speed", 0.0, 1e6),
-            reconnect_backoff_max_s=num("reconnect_backoff_max_s", 0.01, 60.0),
-            noise_deg=num("noise_deg", 0.0, 90.0),
-            allow_motion_bytes=flag("allow_motion_bytes"),
-            calibration_file=str(d.get("calibration_file", "")),
-            imu_in_tip_ypr_deg=triple("imu_in_tip_ypr_deg"),
-            base_in_body_ypr_deg=triple("base_in_body_ypr_deg"),
-            imuworld_in_ned_ypr_deg=triple("imuworld_in_ned_ypr_deg"),
-        )
+                    "imu.imu_in_tip_ypr_deg", "give the mounting either as imu_in_tip_ypr_deg "
+                    "or as mount_roll_deg/mount_pitch_deg/mount_yaw_deg, not both")
+            d["imu_in_tip_ypr_deg"] = [mount.get(k, 0.0) for k in _MOUNT_KEYS]
+        if not strict:
+            known = {f.name for f in fields(cls)}
+            d = {k: v for k, v in d.items() if k in known}
+        cfg: ImuConfig = parse_section("imu", cls, d, error=ImuConfigError)
+        cfg.check()
+        return cfg
 
 
 def imu_config_from(config: Mapping[str, Any] | ImuConfig | Any) -> ImuConfig:
@@ -756,7 +725,7 @@ def imu_config_from(config: Mapping[str, Any] | ImuConfig | Any) -> ImuConfig:
         if raw.get("driver") == "bno08x-shtp" and raw.get("baud") == 115200:
             raw["baud"] = 0  # the app's generic default (an RVC rate): use the SHTP rate
         return ImuConfig.from_mapping(raw, strict=False)
-    raise ImuConfigError(f"[imu] config must be a table, got {type(config).__name__}")
+    raise ImuConfigError("imu", f"must be a table, got {type(config).__name__}")
 
 
 def create_imu_source(

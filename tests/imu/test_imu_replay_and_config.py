@@ -103,24 +103,54 @@ def test_config_shtp_defaults_to_3_mbaud() -> None:
 @pytest.mark.parametrize(
     ("raw", "message"),
     [
-        ({"driver": "bno055"}, "driver must be one of"),
-        ({"driver": "bno08x-rvc"}, "port is required"),
-        ({"driver": "replay"}, "replay_file is required"),
-        ({"report": "euler"}, "report must be one of"),
+        ({"driver": "bno055"}, r"imu\.driver: must be one of 'bno08x-rvc'"),
+        ({"driver": "bno08x-rvc"}, r"imu\.port: is required"),
+        ({"driver": "replay"}, r"imu\.replay_file: is required"),
+        ({"report": "euler"}, r"imu\.report: must be one of"),
         (
             {"driver": "bno08x-shtp", "port": "/dev/x", "rate_hz": 1000},
-            r"rate_hz must be a number in \[0.001, 400",
+            r"imu\.rate_hz: SH-2 reports at most 400 Hz",
         ),
-        ({"imu_in_tip_ypr_deg": [1, 2]}, "imu_in_tip_ypr_deg must be 3 numbers"),
-        ({"prot": "/dev/x"}, r"unknown key\(s\) \['prot'\]"),
-        ({"allow_motion_bytes": "yes"}, "allow_motion_bytes must be true or false"),
+        (
+            {"emulated_protocol": "shtp", "rate_hz": 500},
+            r"imu\.rate_hz: SH-2 reports at most 400 Hz",
+        ),
+        ({"driver": "bno08x-rvc", "port": "/dev/x", "rate_hz": 200}, r"imu\.rate_hz: UART-RVC"),
+        ({"rate_hz": 0.5}, r"imu\.rate_hz: must be at least 1, got 0.5"),
+        ({"imu_in_tip_ypr_deg": [1, 2]}, r"imu\.imu_in_tip_ypr_deg: must be 3 numbers"),
+        ({"imu_in_tip_ypr_deg": [1, 2, 400]}, r"imu\.imu_in_tip_ypr_deg\[2\]: must be at most"),
+        ({"prot": "/dev/x"}, r"imu\.prot: unknown key; \[imu\] accepts .*port"),
+        ({"allow_motion_bytes": "yes"}, r"imu\.allow_motion_bytes: must be true or false"),
         ({"driver": "bno08x-shtp", "port": "/dev/x", "baud": 115200}, "fixed at 3000000"),
         ({"driver": "bno08x-rvc", "port": "/dev/x", "baud": 9600}, "fixed at 115200"),
+        ({"mount_yaw_deg": 1.0, "imu_in_tip_ypr_deg": [0, 0, 0]}, "not both"),
     ],
 )
 def test_bad_config_names_the_key(raw: dict, message: str) -> None:
-    with pytest.raises(ImuConfigError, match=message):
+    with pytest.raises(ImuConfigError, match=message) as err:
         ImuConfig.from_mapping(raw)
+    assert err.value.key.startswith("imu.")
+
+
+def test_the_app_config_refuses_what_the_imu_layer_refuses() -> None:
+    """One [imu] schema: the app's parser and ImuConfig.from_mapping give the same error."""
+    from payload_app.config import ConfigError, parse_config
+
+    raw = {"driver": "bno08x-rvc", "port": "/dev/x", "baud": 9600}
+    with pytest.raises(ImuConfigError) as standalone:
+        ImuConfig.from_mapping(raw)
+    with pytest.raises(ConfigError) as app:
+        parse_config({"imu": raw})
+    assert str(app.value) == str(standalone.value) and app.value.key == "imu.baud"
+    assert type(parse_config({}).imu) is ImuConfig
+
+
+def test_report_choices_are_the_reports_the_shtp_source_knows() -> None:
+    from typing import get_args
+
+    from estimation.imu.sources import SHTP_REPORTS, Report
+
+    assert set(get_args(Report)) == set(SHTP_REPORTS)
 
 
 def test_factory_builds_each_driver(tmp_path) -> None:
