@@ -8,6 +8,7 @@ from dataclasses import dataclass, fields
 from typing import Any
 
 from arm.errors import InvalidParameterError
+from continuum_payload.schema import KeyRange
 
 # The paper's prototype (Table "Parameters of the aerial continuum robot").
 PAPER_LENGTH_M = 0.222
@@ -16,6 +17,10 @@ PAPER_BACKBONE_MODULUS_PA = 82e9
 PAPER_BACKBONE_INERTIA_M4 = 0.2485e-12
 PAPER_TENDON_MODULUS_PA = 2.34e9
 PAPER_TENDON_AREA_M2 = 0.2642e-6
+
+#: ranges of ``[arm]`` keys (user-facing names and units) beyond "positive", as enforced on
+#: construction; what mirrors such a key (the MAVLink parameter ARM_THETA_MAX) reads it here
+ARM_KEY_RANGES: dict[str, KeyRange] = {"theta_max_deg": KeyRange(0.0, 180.0, lo_open=True)}
 
 
 @dataclass(frozen=True, slots=True)
@@ -69,9 +74,11 @@ class ArmParams:
             _check_real(name, value)
             if not value > 0.0:
                 raise InvalidParameterError(f"arm parameter {name} must be positive, got {value!r}")
-        if self.theta_max_rad > math.pi:
+        theta_max = ARM_KEY_RANGES["theta_max_deg"]
+        if not theta_max.contains(math.degrees(self.theta_max_rad)):
             raise InvalidParameterError(
-                f"arm parameter theta_max_rad must be at most π (180°), got {self.theta_max_rad!r}"
+                f"arm parameter theta_max_rad must be in {theta_max.text()} degrees "
+                f"(at most π), got {self.theta_max_rad!r}"
             )
         if isinstance(self.n_tendons, bool) or not isinstance(self.n_tendons, int):
             raise InvalidParameterError(

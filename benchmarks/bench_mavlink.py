@@ -26,6 +26,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from mavlink_bridge.bridge import BridgeConfig, MavlinkBridge
 from mavlink_bridge.params import ParamStore
 from mavlink_bridge.telemetry import Stream, default_byte_rate
+from payload_app.config import PARAM_TABLE
 from tests.mavlink.fakes import FakeHandler
 from tests.mavlink.peer import PeerEnd, m
 
@@ -33,7 +34,7 @@ from tests.mavlink.peer import PeerEnd, m
 def bench_encode_send(n: int = 20000) -> float:
     peer = PeerEnd("udpin:127.0.0.1:0")
     cfg = BridgeConfig(connection=f"udpout:127.0.0.1:{peer.port}", system_id=1)
-    bridge = MavlinkBridge(cfg, FakeHandler(), ParamStore())
+    bridge = MavlinkBridge(cfg, FakeHandler(), ParamStore(PARAM_TABLE))
     bridge.link.open()
     t0 = time.perf_counter()
     for i in range(n):
@@ -47,7 +48,7 @@ def bench_encode_send(n: int = 20000) -> float:
 def bench_receive_dispatch(n: int = 5000) -> float:
     peer = PeerEnd("udpin:127.0.0.1:0")
     cfg = BridgeConfig(connection=f"udpout:127.0.0.1:{peer.port}", system_id=1)
-    bridge = MavlinkBridge(cfg, FakeHandler(), ParamStore())
+    bridge = MavlinkBridge(cfg, FakeHandler(), ParamStore(PARAM_TABLE))
     mav = m.MAVLink(None, 255, 190)
     packets = []
     for i in range(n):
@@ -69,7 +70,8 @@ def bench_throughput(duration_s: float = 2.0, window: int = 1) -> float:
     peer = PeerEnd("udpin:127.0.0.1:0")
     with tempfile.TemporaryDirectory() as tmp:
         cfg = BridgeConfig(connection=f"udpout:127.0.0.1:{peer.port}", system_id=1)
-        bridge = MavlinkBridge(cfg, FakeHandler(), ParamStore(path=Path(tmp) / "p.json"))
+        store = ParamStore(PARAM_TABLE, path=Path(tmp) / "p.json")
+        bridge = MavlinkBridge(cfg, FakeHandler(), store)
         bridge.start()
         peer.wait_type("HEARTBEAT")
         for s in Stream:  # quiet link: measure commands, not telemetry
@@ -104,7 +106,7 @@ def bench_force_now_latency(n: int = 300) -> dict[str, float]:
     parser = m.MAVLink(None, 255, 190)
     handler = FakeHandler()
     cfg = BridgeConfig(connection=f"udpout:127.0.0.1:{rx.getsockname()[1]}", system_id=1)
-    params = ParamStore(config_values={f"mavlink.{k}_rate_hz": 0.0
+    params = ParamStore(PARAM_TABLE, config_values={f"mavlink.{k}_rate_hz": 0.0
                                        for k in ("force", "angles", "state", "status")})
     bridge = MavlinkBridge(cfg, handler, params)  # streams off: only pushed DEBUG_VECTs
     bridge.start()
@@ -131,7 +133,7 @@ def bench_idle_cpu(duration_s: float = 3.0) -> float:
 
     peer = PeerEnd("udpin:127.0.0.1:0")
     cfg = BridgeConfig(connection=f"udpout:127.0.0.1:{peer.port}", system_id=1)
-    bridge = MavlinkBridge(cfg, FakeHandler(), ParamStore())
+    bridge = MavlinkBridge(cfg, FakeHandler(), ParamStore(PARAM_TABLE))
     bridge.start()
     time.sleep(0.5)
     r0 = resource.getrusage(resource.RUSAGE_SELF)
@@ -146,7 +148,7 @@ def bench_idle_cpu(duration_s: float = 3.0) -> float:
 
 
 def main() -> None:
-    defaults = {s: ParamStore().get(s.param_name) for s in Stream}
+    defaults = {s: ParamStore(PARAM_TABLE).get(s.param_name) for s in Stream}
     budget = 0.2 * 57600 / 10
     out = {
         "encode_send_us": round(bench_encode_send(), 2),

@@ -4,8 +4,8 @@ metadata; :func:`parse_section` validates a TOML table against such a class.
 
 Every package that owns a config section declares it with :func:`setting` (``[imu]`` is
 :class:`estimation.imu.ImuConfig`, the others are in :mod:`payload_app.config`), and whatever
-mirrors a key (a MAVLink parameter) reads its range with :func:`key_range`, so a default or a
-limit is written once.
+mirrors a key (a MAVLink parameter) reads its range, default and choices with
+:func:`key_schema`, so a default or a limit is written once.
 """
 
 from __future__ import annotations
@@ -43,12 +43,17 @@ class KeyRange:
     lo_open: bool = False
 
     def check(self, where: str, value: float, error: type[ConfigError] = ConfigError) -> None:
+        if self.contains(value):
+            return
+        if self.hi is not None and value > self.hi:
+            raise error(where, f"must be at most {self.hi:g}, got {value:g}")
+        bound = f"greater than {self.lo:g}" if self.lo_open else f"at least {self.lo:g}"
+        raise error(where, f"must be {bound}, got {value:g}")
+
+    def contains(self, value: float) -> bool:
         lo, hi = self.lo, self.hi
-        if lo is not None and (value <= lo if self.lo_open else value < lo):
-            bound = f"greater than {lo:g}" if self.lo_open else f"at least {lo:g}"
-            raise error(where, f"must be {bound}, got {value:g}")
-        if hi is not None and value > hi:
-            raise error(where, f"must be at most {hi:g}, got {value:g}")
+        return ((lo is None or (value > lo if self.lo_open else value >= lo))
+                and (hi is None or value <= hi))
 
     def text(self) -> str:
         """``[0.01, 20]``, ``(0, 120]``, ``≥ 1``: the range as the README writes it."""
@@ -74,6 +79,31 @@ def setting(default: Any, lo: float | None = None, hi: float | None = None, *,
             lo_open: bool = False, **extra: Any) -> Any:
     """A config key with its default and, for a number (or an array of numbers), its range."""
     return field(default=default, metadata={**value_range(lo, hi, lo_open=lo_open), **extra})
+
+
+@dataclass(frozen=True, slots=True)
+class KeySchema:
+    """What the schema says about one key: its range, default and (``Literal``) choices."""
+
+    range: KeyRange
+    default: Any
+    choices: tuple[Any, ...] = ()
+
+
+def key_schema(cls: type, name: str) -> KeySchema:
+    """The schema of key ``name`` of section class ``cls`` (KeyError if it has none)."""
+    for f in dataclasses.fields(cls):
+        if f.name == name:
+            if f.default is not dataclasses.MISSING:
+                default = f.default
+            elif f.default_factory is not dataclasses.MISSING:
+                default = f.default_factory()
+            else:
+                break
+            tp = typing.get_type_hints(cls)[name]
+            choices = typing.get_args(tp) if typing.get_origin(tp) is Literal else ()
+            return KeySchema(f.metadata.get(RANGE_KEY, KeyRange()), default, choices)
+    raise KeyError(f"{cls.__name__} has no key {name!r} with a default")
 
 
 def kind_of(value: object) -> str:

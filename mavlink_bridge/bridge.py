@@ -3,7 +3,8 @@ parameters, signing policy, the control lock and the autopilot inputs.
 
 Usage (from the app)::
 
-    store = ParamStore(path=Path("/var/lib/continuum/params.json"), config_values=flat_config)
+    store = ParamStore(PARAM_TABLE, path=Path("/var/lib/continuum/params.json"),
+                       config_values=flat_config)  # PARAM_TABLE: payload_app.config's
     bridge = MavlinkBridge(BridgeConfig(connection="/dev/ttyAMA0,921600"), handler, store,
                            arm=ArmParams.from_mapping(cfg["arm"]))
     bridge.start()
@@ -141,7 +142,7 @@ class MavlinkBridge:
         self,
         config: BridgeConfig,
         handler: PayloadHandler,
-        params: ParamStore | None = None,
+        params: ParamStore,
         *,
         arm: ArmParams | None = None,
         tlog: TlogSink | None = None,
@@ -149,7 +150,7 @@ class MavlinkBridge:
     ) -> None:
         self.config = config
         self.handler = handler
-        self.params = params if params is not None else ParamStore()
+        self.params = params  # must hold the parameters the bridge reads (LINK_TIMEOUT, TEL_*, ...)
         self.arm = arm if arm is not None else ArmParams()
         self._clock = clock
         self._system_id: int | None = config.system_id

@@ -1,9 +1,14 @@
 """The parameter table of our component and its persistent store.
 
-Each parameter maps to one key of the app's TOML config (``config_key``). Values start from the
-table defaults, are overridden by the app's config, then by the persisted file (what a GCS set
-last). The file is JSON, written atomically (temp file in the same directory, fsync, rename,
-fsync of the directory), so a power loss leaves either the old or the new file, never a mix.
+Each parameter mirrors one key of the app's TOML config (``config_key``), and its range and
+default are that key's (the config schema is the one place they are written): this module
+declares the parameters (:data:`PARAM_DEFS`: name, key, type, unit, meaning) and
+:func:`param_table` completes them from the schema, which the app passes in (the bridge does
+not import the app; :data:`payload_app.config.PARAM_TABLE` is the product's table). Values start
+from the defaults, are overridden by the app's config, then by the persisted file (what a GCS
+set last). The file is JSON, written atomically (temp file in the same directory, fsync,
+rename, fsync of the directory), so a power loss leaves either the old or the new file, never a
+mix.
 """
 
 from __future__ import annotations
@@ -11,7 +16,7 @@ from __future__ import annotations
 import json
 import math
 import struct
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from enum import IntEnum
 from pathlib import Path
@@ -19,6 +24,7 @@ from typing import Any
 
 from arm.atomic_file import atomic_write_text
 from continuum_payload.errors import ContinuumPayloadError, PayloadInitError, PayloadOperationError
+from continuum_payload.schema import KeyRange, KeySchema
 
 PARAM_ID_LEN = 16
 PARAM_FILE_FORMAT = 1
@@ -51,8 +57,22 @@ class ParamFileError(ParamError, PayloadInitError):
 
 
 @dataclass(frozen=True, slots=True)
+class ParamDef:
+    """A parameter as declared: which config key it mirrors and how it travels. ``choices``
+    (for an INT32 enum) are the config values of 0, 1, 2, ... (the wire encoding)."""
+
+    name: str
+    config_key: str
+    type: ParamType
+    unit: str
+    description: str
+    choices: tuple[str, ...] = ()
+
+
+@dataclass(frozen=True, slots=True)
 class ParamSpec:
-    """One parameter. ``choices`` (for INT32 enums) are the config values of 0, 1, 2, ..."""
+    """One parameter with its range and default (see :func:`param_table`). ``minimum_open``:
+    the minimum itself is refused (``(0, 180]``)."""
 
     name: str
     config_key: str
@@ -63,6 +83,11 @@ class ParamSpec:
     default: float
     description: str
     choices: tuple[str, ...] = ()
+    minimum_open: bool = False
+
+    @property
+    def range(self) -> KeyRange:
+        return KeyRange(self.minimum, self.maximum, lo_open=self.minimum_open)
 
     def check(self, value: float) -> float:
         """The value as stored (int-valued floats for INT32), or ParamRangeError."""
@@ -74,10 +99,10 @@ class ParamSpec:
             if value != math.floor(value):
                 raise ParamRangeError(f"{self.name} must be an integer, got {value!r}")
             value = float(int(value))
-        if not self.minimum <= value <= self.maximum:
+        if not self.range.contains(value):
             raise ParamRangeError(
                 f"{self.name} = {value:g} {self.unit} is outside "
-                f"[{self.minimum:g}, {self.maximum:g}] {self.unit}".rstrip()
+                f"{self.range.text()} {self.unit}".rstrip()
             )
         return float(value)
 
@@ -100,47 +125,76 @@ class ParamSpec:
         return self.check(config_value)
 
 
-def _p(name: str, key: str, unit: str, lo: float, hi: float, default: float, text: str,
-       ptype: ParamType = ParamType.REAL32, choices: tuple[str, ...] = ()) -> ParamSpec:
-    return ParamSpec(name, key, ptype, unit, lo, hi, default, text, choices)
+def _p(name: str, key: str, unit: str, text: str, ptype: ParamType = ParamType.REAL32,
+       choices: tuple[str, ...] = ()) -> ParamDef:
+    return ParamDef(name, key, ptype, unit, text, choices)
 
 
-#: The fixed parameter table, in PARAM_VALUE index order. Names ≤ 16 characters.
-PARAM_TABLE: tuple[ParamSpec, ...] = (
-    _p("ARM_THETA_MAX", "arm.theta_max_deg", "deg", 0.1, 180.0, 90.0,
+#: The parameters, in PARAM_VALUE index order (names ≤ 16 characters); ranges and defaults
+#: are the config keys' (:func:`param_table`).
+PARAM_DEFS: tuple[ParamDef, ...] = (
+    _p("ARM_THETA_MAX", "arm.theta_max_deg", "deg",
        "Largest bending angle commands may ask for."),
-    _p("CMD_MOVE_T_MAX", "mavlink.max_move_time_s", "s", 0.1, 120.0, 30.0,
+    _p("CMD_MOVE_T_MAX", "mavlink.max_move_time_s", "s",
        "Longest move time a command may ask for."),
-    _p("EST_KIND", "estimator.kind", "", 0, 2, 0,
+    _p("EST_KIND", "estimator.kind", "",
        "Force estimator: 0 paper, 1 directional, 2 observer.", ParamType.INT32,
        ("paper", "directional", "observer")),
-    _p("EST_CONT_THR", "estimator.contact_threshold_n", "N", 0.001, 50.0, 0.3,
+    _p("EST_CONT_THR", "estimator.contact_threshold_n", "N",
        "Force magnitude above which the estimator reports contact."),
-    _p("EST_FILT_HZ", "estimator.filter_cutoff_hz", "Hz", 0.1, 100.0, 10.0,
+    _p("EST_FILT_HZ", "estimator.filter_cutoff_hz", "Hz",
        "Low-pass cut-off of the force estimate."),
-    _p("PERCH_TIMEOUT", "perch.timeout_s", "s", 1.0, 600.0, 60.0,
+    _p("PERCH_TIMEOUT", "perch.timeout_s", "s",
        "Perch sequence gives up (and returns to hold) after this time without contact."),
-    _p("PERCH_CONT_THR", "perch.contact_threshold_n", "N", 0.05, 20.0, 0.5,
+    _p("PERCH_CONT_THR", "perch.contact_threshold_n", "N",
        "Default contact threshold of ARM_PERCH / DO_GRIPPER grab."),
-    _p("PERCH_APPR_TH", "perch.approach_theta_deg", "deg", 0.0, 180.0, 30.0,
+    _p("PERCH_APPR_TH", "perch.approach_theta_deg", "deg",
        "Default approach bending angle of a perch."),
-    _p("PERCH_APPR_DL", "perch.approach_delta_deg", "deg", -180.0, 180.0, 0.0,
+    _p("PERCH_APPR_DL", "perch.approach_delta_deg", "deg",
        "Default approach bending-plane angle of a perch."),
-    _p("PERCH_GRIP_TH", "perch.grip_theta_deg", "deg", 0.0, 180.0, 80.0,
+    _p("PERCH_GRIP_TH", "perch.grip_theta_deg", "deg",
        "Bending angle the arm wraps to once in contact."),
-    _p("TEL_FORCE_HZ", "mavlink.force_rate_hz", "Hz", 0.0, 200.0, 10.0,
+    _p("TEL_FORCE_HZ", "mavlink.force_rate_hz", "Hz",
        "DEBUG_VECT ARM_FORCE rate (0 = off)."),
-    _p("TEL_ANGLE_HZ", "mavlink.angles_rate_hz", "Hz", 0.0, 50.0, 2.0,
+    _p("TEL_ANGLE_HZ", "mavlink.angles_rate_hz", "Hz",
        "NAMED_VALUE_FLOAT ARM_THETA, ARM_DELTA, ARM_FMAG rate."),
-    _p("TEL_STATE_HZ", "mavlink.state_rate_hz", "Hz", 0.0, 50.0, 1.0,
+    _p("TEL_STATE_HZ", "mavlink.state_rate_hz", "Hz",
        "NAMED_VALUE_FLOAT ARM_CONT, ARM_STATE rate."),
-    _p("TEL_STATUS_HZ", "mavlink.status_rate_hz", "Hz", 0.0, 50.0, 1.0,
+    _p("TEL_STATUS_HZ", "mavlink.status_rate_hz", "Hz",
        "ARM_STATUS (dialect message 31010) rate."),
-    _p("LINK_TIMEOUT", "mavlink.link_timeout_s", "s", 0.5, 60.0, 3.0,
+    _p("LINK_TIMEOUT", "mavlink.link_timeout_s", "s",
        "Heartbeat silence after which a link (autopilot, GCS, commander) is lost."),
-    _p("ATT_RATE_HZ", "mavlink.attitude_rate_hz", "Hz", 1.0, 200.0, 50.0,
+    _p("ATT_RATE_HZ", "mavlink.attitude_rate_hz", "Hz",
        "ATTITUDE_QUATERNION rate requested from the autopilot."),
 )
+
+
+def param_table(schema: Callable[[str], KeySchema],
+                defs: tuple[ParamDef, ...] = PARAM_DEFS) -> tuple[ParamSpec, ...]:
+    """The parameters of ``defs`` with the range and default of the config key each mirrors;
+    ``schema(config_key)`` is what the config schema says of that key. An enum takes the
+    index range of its ``choices`` (which must be the key's choices) and its default's index.
+    Raises ValueError if the schema cannot bound a parameter (a schema bug)."""
+    table = []
+    for d in defs:
+        key = schema(d.config_key)
+        if d.choices:
+            if set(d.choices) != set(key.choices):
+                raise ValueError(f"{d.name}: choices {d.choices} are not the choices "
+                                 f"{key.choices} of {d.config_key}")
+            table.append(ParamSpec(d.name, d.config_key, d.type, d.unit, 0.0,
+                                   float(len(d.choices) - 1), float(d.choices.index(key.default)),
+                                   d.description, d.choices))
+            continue
+        lo, hi = key.range.lo, key.range.hi
+        if lo is None or hi is None:
+            raise ValueError(f"{d.name}: config key {d.config_key} has no range {key.range}")
+        table.append(ParamSpec(d.name, d.config_key, d.type, d.unit, float(lo), float(hi),
+                               float(key.default), d.description,
+                               minimum_open=key.range.lo_open))
+    out = tuple(table)
+    _check_table(out)
+    return out
 
 
 def _check_table(table: tuple[ParamSpec, ...]) -> None:
@@ -151,9 +205,6 @@ def _check_table(table: tuple[ParamSpec, ...]) -> None:
         if not 0 < len(spec.name) <= PARAM_ID_LEN or not spec.name.isascii():
             raise ValueError(f"parameter name {spec.name!r} must be 1..16 ASCII characters")
         spec.check(spec.default)
-
-
-_check_table(PARAM_TABLE)
 
 
 def encode_param_value(spec: ParamSpec, value: float) -> float:
@@ -173,13 +224,14 @@ def decode_param_set(spec: ParamSpec, param_value: float, param_type: int) -> fl
 
 
 class ParamStore:
-    """Current values of :data:`PARAM_TABLE`, persisted to ``path`` (JSON) on every set."""
+    """Current values of the parameters of ``table`` (the product's is
+    :data:`payload_app.config.PARAM_TABLE`), persisted to ``path`` (JSON) on every set."""
 
     def __init__(
         self,
+        table: tuple[ParamSpec, ...],
         path: Path | None = None,
         config_values: Mapping[str, Any] | None = None,
-        table: tuple[ParamSpec, ...] = PARAM_TABLE,
     ) -> None:
         self._table = table
         self._by_name = {s.name: s for s in table}

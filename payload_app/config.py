@@ -22,11 +22,13 @@ from typing import Any, Literal
 
 from arm import ArmParams
 from arm.errors import InvalidParameterError
-from continuum_payload.schema import ConfigError, kind_of, parse_section
+from arm.params import ARM_KEY_RANGES
+from continuum_payload.schema import ConfigError, KeySchema, key_schema, kind_of, parse_section
 from continuum_payload.schema import setting as _f
 from continuum_payload.schema import value_range as _rng
 from estimation.imu import ImuConfig
 from mavlink_bridge.link import LinkUrlError, serial_device_missing, split_url
+from mavlink_bridge.params import ParamSpec, param_table
 
 SafeAction = Literal["hold", "stow", "limp"]
 
@@ -202,6 +204,19 @@ SECTIONS: dict[str, type] = {
     "sim": SimConfig,
 }
 ALL_SECTIONS = ("arm", *SECTIONS)
+
+
+def config_key_schema(key: str) -> KeySchema:
+    """Range, default and choices of the config key ``"section.key"`` (KeyError if the schema
+    does not declare them; of ``[arm]`` only the keys of :data:`arm.params.ARM_KEY_RANGES`)."""
+    section, _, name = key.partition(".")
+    if section == "arm":
+        return KeySchema(ARM_KEY_RANGES[name], ArmParams().to_mapping()[name])
+    return key_schema(SECTIONS[section], name)
+
+
+#: The product's MAVLink parameters: each mirrors a config key and has its range and default.
+PARAM_TABLE: tuple[ParamSpec, ...] = param_table(config_key_schema)
 
 
 # ------------------------------------------------------------------------------------------

@@ -114,7 +114,7 @@ from mavlink_bridge.link import TlogWriter
 from mavlink_bridge.params import ParamStore
 from mavlink_bridge.security import Commander
 from payload_app.compliance import ApproachCompliance
-from payload_app.config import Config, ServosConfig, effective_mapping
+from payload_app.config import PARAM_TABLE, Config, ServosConfig, effective_mapping
 from payload_app.failsafe import (
     MAV_STATE_CRITICAL,
     MAV_STATE_EMERGENCY,
@@ -600,7 +600,7 @@ class PayloadService(PayloadHandlerBase):
     def _start_mavlink(self) -> None:
         m = self.cfg.mavlink
         try:
-            store = ParamStore(path=Path(m.param_file) if m.param_file else None,
+            store = ParamStore(PARAM_TABLE, path=Path(m.param_file) if m.param_file else None,
                                config_values=config_values_for_params(self.cfg))
             for w in store.warnings:
                 log.warning("%s", w)

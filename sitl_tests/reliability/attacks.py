@@ -20,6 +20,7 @@ from typing import Any
 from mavlink_bridge.bridge import BridgeConfig, MavlinkBridge
 from mavlink_bridge.params import ParamStore
 from mavlink_bridge.security import Commander, SigningKeyError, load_key
+from payload_app.config import PARAM_TABLE
 from sitl_tests.reliability import oracle
 from sitl_tests.reliability.peer import RawPeer, encoder, m
 
@@ -83,7 +84,7 @@ def run_security_campaign(rounds: int = 50, seed: int = 7,
         key_file = base / "signing.key"
         key_file.write_text(key.hex() + "\n")
         tlog = base / "bridge.tlog"
-        store = ParamStore(path=base / "params.json")
+        store = ParamStore(PARAM_TABLE, path=base / "params.json")
         handler = oracle.RecordingHandler()
         peer = RawPeer(key=key)
         bridge = MavlinkBridge(BridgeConfig(

@@ -25,6 +25,7 @@ from typing import Any
 from mavlink_bridge.bridge import BridgeConfig, MavlinkBridge
 from mavlink_bridge.link import MavLink
 from mavlink_bridge.params import ParamStore
+from payload_app.config import PARAM_TABLE
 from sitl_tests.reliability import oracle
 from sitl_tests.reliability.mutate import hostile_float, mutate, random_bytes
 from sitl_tests.reliability.peer import FLUSH, RawPeer, encoder, m
@@ -182,7 +183,7 @@ def run_mavlink_fuzz(n_inputs: int, seed: int = 1, batch: int = 40,
     t0 = time.monotonic()
     with tempfile.TemporaryDirectory(prefix="rel-fuzz-") as tmp:
         base = workdir or Path(tmp)
-        store = ParamStore(path=base / "params.json")
+        store = ParamStore(PARAM_TABLE, path=base / "params.json")
         handler = oracle.RecordingHandler()
         peer = RawPeer()
         bridge = MavlinkBridge(BridgeConfig(connection=f"udpout:127.0.0.1:{peer.port}",

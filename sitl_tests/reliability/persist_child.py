@@ -25,6 +25,7 @@ from arm.tendon_mapping import save_calibration as save_tendon_calibration
 from estimation.calibration import FrameCalibration, save_calibration
 from mavlink_bridge.params import ParamStore
 from mavlink_bridge.security import write_timestamp
+from payload_app.config import PARAM_TABLE
 
 PARAM_VERSION_MOD = 599  # PERCH_TIMEOUT holds 1 + version % 599 (its range is 1..600 s)
 TARGETS = ("params", "imu_calibration", "tendon_calibration", "signing_timestamp")
@@ -33,7 +34,7 @@ TARGETS = ("params", "imu_calibration", "tendon_calibration", "signing_timestamp
 def writer(target: str, path: Path) -> Callable[[int], None]:
     """A function writing version ``k`` of ``target`` through the project's own code."""
     if target == "params":
-        store = ParamStore(path=path)
+        store = ParamStore(PARAM_TABLE, path=path)
 
         def write_params(k: int) -> None:
             store.set("PERCH_TIMEOUT", float(1 + k % PARAM_VERSION_MOD))

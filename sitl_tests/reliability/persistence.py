@@ -21,7 +21,8 @@ from typing import IO
 from arm.tendon_mapping import TendonCalibrationFileError, TendonMapping
 from arm.tendon_mapping import load_calibration as load_tendon_calibration
 from estimation.calibration import load_calibration
-from mavlink_bridge.params import PARAM_TABLE, ParamStore, read_param_file
+from mavlink_bridge.params import ParamStore, read_param_file
+from payload_app.config import PARAM_TABLE
 from sitl_tests.reliability.persist_child import PARAM_VERSION_MOD, TARGETS, writer
 
 REPO = Path(__file__).resolve().parents[2]
@@ -50,7 +51,7 @@ def load_version(target: str, path: Path) -> int:
     """The version in the file, read with our loaders; raises if the file is not whole."""
     if target == "params":
         values = read_param_file(path)  # ParamFileError on a half-written file
-        store = ParamStore(path=path)
+        store = ParamStore(PARAM_TABLE, path=path)
         if store.warnings:
             raise ValueError("; ".join(store.warnings))
         for spec in PARAM_TABLE:

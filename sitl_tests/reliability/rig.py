@@ -47,6 +47,7 @@ from mavlink_bridge.api import (
 from mavlink_bridge.bridge import BridgeConfig, MavlinkBridge
 from mavlink_bridge.params import ParamStore
 from mavlink_bridge.socket_buffers import raise_receive_buffer
+from payload_app.config import PARAM_TABLE
 from payload_app.failsafe import (
     Cause,
     FailsafeCleared,
@@ -307,7 +308,7 @@ class Rig:
         self.failsafe = FailsafeManager(FailsafeSettings(
             heartbeat_timeout_s=o.link_timeout_s, imu_stale_s=o.imu_stale_s,
             recovery_s=o.recovery_s))
-        self.store = ParamStore(path=None, config_values={
+        self.store = ParamStore(PARAM_TABLE, path=None, config_values={
             "mavlink.link_timeout_s": o.link_timeout_s})
         self.handler = RigHandler(self)
         self.bridge = MavlinkBridge(BridgeConfig(connection=self.autopilot.bridge_url,

@@ -21,7 +21,7 @@ from estimation.imu.rvc_parser import RvcParser, encode_rvc_frame
 from estimation.imu.shtp_parser import ShtpParser, rotation_report, shtp_message
 from mavlink_bridge.bridge import BridgeConfig, MavlinkBridge
 from mavlink_bridge.params import ParamStore
-from payload_app.config import Config, ConfigError, parse_config
+from payload_app.config import PARAM_TABLE, Config, ConfigError, parse_config
 from sitl_tests.reliability import fuzz_mavlink, fuzz_parsers, oracle
 from sitl_tests.reliability.peer import RawPeer, encoder, m
 
@@ -139,7 +139,7 @@ class _Rig:
     def __init__(self, tmp: Path) -> None:
         self.handler = oracle.RecordingHandler()
         self.peer = RawPeer()
-        self.store = ParamStore(path=tmp / "params.json")
+        self.store = ParamStore(PARAM_TABLE, path=tmp / "params.json")
         self.bridge = MavlinkBridge(BridgeConfig(
             connection=f"udpout:127.0.0.1:{self.peer.port}", system_id=1,
             download_mission=False), self.handler, self.store)

@@ -6,9 +6,8 @@ import dataclasses
 import re
 from pathlib import Path
 
-from mavlink_bridge.params import PARAM_TABLE
 from payload_app.cli import build_parser
-from payload_app.config import SECTIONS
+from payload_app.config import PARAM_TABLE, SECTIONS
 
 README = (Path(__file__).resolve().parents[2] / "README.md").read_text(encoding="utf-8")
 

@@ -10,9 +10,9 @@ import numpy as np
 import pytest
 
 from estimation.contact import ContactDetector
-from mavlink_bridge.params import PARAM_TABLE, ParamStore
+from mavlink_bridge.params import ParamStore
 from payload_app.cmd_demo import DEMO_CONFIG
-from payload_app.config import parse_config
+from payload_app.config import PARAM_TABLE, parse_config
 from payload_app.loop_stats import LoopStats
 from payload_app.runtime import (
     LowPass3,
@@ -53,7 +53,7 @@ def test_an_invalid_estimate_does_not_change_the_contact_flag() -> None:
 def test_every_parameter_gets_its_value_from_our_config() -> None:
     values = config_values_for_params(parse_config({}))
     assert {s.config_key for s in PARAM_TABLE} <= set(values)
-    store = ParamStore(config_values=values)
+    store = ParamStore(PARAM_TABLE, config_values=values)
     assert store.get("PERCH_GRIP_TH") == 80.0
 
 

@@ -8,6 +8,7 @@ import pytest
 
 from mavlink_bridge.bridge import BridgeConfig, MavlinkBridge
 from mavlink_bridge.params import ParamStore
+from payload_app.config import PARAM_TABLE
 
 from .fakes import FakeHandler
 from .peer import PeerEnd
@@ -27,7 +28,7 @@ def gcs() -> Iterator[PeerEnd]:
 
 def make_bridge(peer: PeerEnd, handler: FakeHandler, tmp_path: Path, **config: Any
                 ) -> MavlinkBridge:
-    params = config.pop("params", None) or ParamStore(path=tmp_path / "params.json")
+    params = config.pop("params", None) or ParamStore(PARAM_TABLE, path=tmp_path / "params.json")
     cfg = BridgeConfig(connection=f"udpout:127.0.0.1:{peer.port}",
                        system_id=config.pop("system_id", 1), **config)
     return MavlinkBridge(cfg, handler, params)

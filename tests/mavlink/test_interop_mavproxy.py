@@ -18,6 +18,7 @@ import pytest
 
 from mavlink_bridge.bridge import BridgeConfig, MavlinkBridge
 from mavlink_bridge.params import ParamStore
+from payload_app.config import PARAM_TABLE
 
 from .fakes import FakeHandler
 
@@ -81,7 +82,7 @@ def test_mavproxy_sees_heartbeat_and_force_and_sets_a_parameter(tmp_path: Path) 
     port = free_udp_port()
     handler = FakeHandler()
     bridge = MavlinkBridge(BridgeConfig(connection=f"udpout:127.0.0.1:{port}", system_id=1),
-                           handler, ParamStore(path=tmp_path / "params.json"))
+                           handler, ParamStore(PARAM_TABLE, path=tmp_path / "params.json"))
     bridge.start()
     mavproxy = MavProxy(port, tmp_path)
     try:
@@ -100,7 +101,7 @@ def test_mavproxy_sees_heartbeat_and_force_and_sets_a_parameter(tmp_path: Path) 
             while bridge.params.get("PERCH_TIMEOUT") != 44.0 and time.monotonic() < step:
                 time.sleep(0.05)
         assert bridge.params.get("PERCH_TIMEOUT") == 44.0
-        assert ParamStore(path=tmp_path / "params.json").get("PERCH_TIMEOUT") == 44.0
+        assert ParamStore(PARAM_TABLE, path=tmp_path / "params.json").get("PERCH_TIMEOUT") == 44.0
         assert handler.params == [("PERCH_TIMEOUT", 44.0)]
     finally:
         mavproxy.close()

@@ -13,7 +13,8 @@ import pytest
 
 from mavlink_bridge.api import SetConfigurationRequest
 from mavlink_bridge.bridge import BridgeConfig, MavlinkBridge
-from mavlink_bridge.params import PARAM_TABLE, ParamStore, ParamType
+from mavlink_bridge.params import ParamStore, ParamType
+from payload_app.config import PARAM_TABLE
 
 from .fakes import FakeHandler
 
@@ -36,7 +37,7 @@ def mavsdk_and_bridge(tmp_path: Path):
     sdk.add_any_connection(f"udpin://127.0.0.1:{port}")
     handler = FakeHandler()
     bridge = MavlinkBridge(BridgeConfig(connection=f"udpout:127.0.0.1:{port}", system_id=1),
-                           handler, ParamStore(path=tmp_path / "params.json"))
+                           handler, ParamStore(PARAM_TABLE, path=tmp_path / "params.json"))
     bridge.start()
     system = None
     end = time.monotonic() + 10

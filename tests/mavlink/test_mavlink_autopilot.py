@@ -12,6 +12,7 @@ import pytest
 from mavlink_bridge.api import PeerKind
 from mavlink_bridge.bridge import BridgeConfig, MavlinkBridge
 from mavlink_bridge.params import ParamStore
+from payload_app.config import PARAM_TABLE
 
 from .autopilot_peer import MiniAutopilot
 from .fakes import FakeHandler
@@ -36,7 +37,7 @@ def autopilot() -> Iterator[MiniAutopilot]:
 
 def start_bridge(ap: MiniAutopilot, handler: FakeHandler, tmp_path: Path,
                  link_timeout_s: float = 3.0, system_id: int | None = None) -> MavlinkBridge:
-    params = ParamStore(path=tmp_path / "p.json",
+    params = ParamStore(PARAM_TABLE, path=tmp_path / "p.json",
                         config_values={"mavlink.link_timeout_s": link_timeout_s,
                                        "mavlink.attitude_rate_hz": 25.0})
     b = MavlinkBridge(BridgeConfig(connection=f"udpout:127.0.0.1:{ap.port}",
@@ -178,7 +179,7 @@ def test_system_id_auto_sends_only_fallback_heartbeats_until_the_autopilot_is_he
     from .peer import PeerEnd
     listener = PeerEnd("udpin:127.0.0.1:0")
     b = MavlinkBridge(BridgeConfig(connection=f"udpout:127.0.0.1:{listener.port}",
-                                   fallback_system_id=42), handler, ParamStore())
+                                   fallback_system_id=42), handler, ParamStore(PARAM_TABLE))
     b.start()
     try:
         got = listener.collect(1.3)

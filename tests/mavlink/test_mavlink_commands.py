@@ -275,9 +275,10 @@ def test_explicit_release_lets_another_commander_take_control(bridge, gcs, handl
 
 def test_lock_is_released_when_its_holder_goes_silent(gcs, handler, tmp_path) -> None:
     from mavlink_bridge.params import ParamStore
+    from payload_app.config import PARAM_TABLE
 
     from .conftest import make_bridge
-    params = ParamStore(config_values={"mavlink.link_timeout_s": 0.5})
+    params = ParamStore(PARAM_TABLE, config_values={"mavlink.link_timeout_s": 0.5})
     b = make_bridge(gcs, handler, tmp_path, params=params)
     b.start()
     try:

@@ -12,13 +12,13 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from mavlink_bridge.params import (
-    PARAM_TABLE,
     ParamRangeError,
     ParamStore,
     ParamType,
     UnknownParamError,
     write_param_file,
 )
+from payload_app.config import PARAM_TABLE
 
 from .conftest import make_bridge
 from .peer import m
@@ -39,7 +39,7 @@ def test_table_names_fit_sixteen_characters_and_are_unique() -> None:
 @settings(max_examples=50, deadline=None)
 @given(value=st.floats(allow_nan=True, allow_infinity=True))
 def test_set_accepts_exactly_finite_values_in_range(value: float) -> None:
-    store = ParamStore()
+    store = ParamStore(PARAM_TABLE)
     spec = store.spec("EST_CONT_THR")
     if math.isfinite(value) and spec.minimum <= value <= spec.maximum:
         assert store.set("EST_CONT_THR", value) == value
@@ -50,7 +50,7 @@ def test_set_accepts_exactly_finite_values_in_range(value: float) -> None:
 
 
 def test_integer_parameter_refuses_fractions_and_maps_to_config_choice() -> None:
-    store = ParamStore(config_values={"estimator.kind": "observer"})
+    store = ParamStore(PARAM_TABLE, config_values={"estimator.kind": "observer"})
     assert store.get("EST_KIND") == 2.0
     with pytest.raises(ParamRangeError):
         store.set("EST_KIND", 1.5)
@@ -60,19 +60,19 @@ def test_integer_parameter_refuses_fractions_and_maps_to_config_choice() -> None
 
 def test_unknown_parameter_name_is_a_specific_error() -> None:
     with pytest.raises(UnknownParamError, match="NOPE"):
-        ParamStore().set("NOPE", 1.0)
+        ParamStore(PARAM_TABLE).set("NOPE", 1.0)
 
 
 def test_bad_config_value_names_the_config_key() -> None:
     with pytest.raises(ParamRangeError, match=r"estimator\.contact_threshold_n"):
-        ParamStore(config_values={"estimator.contact_threshold_n": -1.0})
+        ParamStore(PARAM_TABLE, config_values={"estimator.contact_threshold_n": -1.0})
 
 
 def test_persisted_values_override_config_after_reload(tmp_path: Path) -> None:
     path = tmp_path / "params.json"
-    store = ParamStore(path=path, config_values={"perch.timeout_s": 20.0})
+    store = ParamStore(PARAM_TABLE, path=path, config_values={"perch.timeout_s": 20.0})
     store.set("PERCH_TIMEOUT", 42.0)
-    again = ParamStore(path=path, config_values={"perch.timeout_s": 20.0})
+    again = ParamStore(PARAM_TABLE, path=path, config_values={"perch.timeout_s": 20.0})
     assert again.get("PERCH_TIMEOUT") == 42.0
     assert list(tmp_path.iterdir()) == [path]  # no temp file left behind
 
@@ -80,7 +80,7 @@ def test_persisted_values_override_config_after_reload(tmp_path: Path) -> None:
 def test_corrupt_param_file_is_reported_and_config_is_used(tmp_path: Path) -> None:
     path = tmp_path / "params.json"
     path.write_text('{"format": 1, "params": {"PERCH_TIM')  # a torn write
-    store = ParamStore(path=path, config_values={"perch.timeout_s": 20.0})
+    store = ParamStore(PARAM_TABLE, path=path, config_values={"perch.timeout_s": 20.0})
     assert store.get("PERCH_TIMEOUT") == 20.0
     assert any("cannot read parameter file" in w for w in store.warnings)
 
@@ -88,7 +88,7 @@ def test_corrupt_param_file_is_reported_and_config_is_used(tmp_path: Path) -> No
 def test_out_of_range_persisted_value_is_ignored_with_a_warning(tmp_path: Path) -> None:
     path = tmp_path / "params.json"
     write_param_file(path, {"EST_CONT_THR": 1e9, "GONE": 1.0})
-    store = ParamStore(path=path)
+    store = ParamStore(PARAM_TABLE, path=path)
     assert store.get("EST_CONT_THR") == store.spec("EST_CONT_THR").default
     assert len(store.warnings) == 2
 
@@ -111,7 +111,7 @@ def test_a_value_is_readable_only_once_it_is_on_disk(tmp_path: Path, monkeypatch
     # MAVProxy interop read PERCH_TIMEOUT = 44 from the store, then 60 from the file: the
     # store published the value before the (slow, fsynced) write had renamed the file
     path = tmp_path / "params.json"
-    store = ParamStore(path=path)
+    store = ParamStore(PARAM_TABLE, path=path)
     seen_during_write: list[float] = []
     import mavlink_bridge.params as params_module
     real = params_module.write_param_file
@@ -122,11 +122,12 @@ def test_a_value_is_readable_only_once_it_is_on_disk(tmp_path: Path, monkeypatch
     monkeypatch.setattr(params_module, "write_param_file", slow_write)
     store.set("PERCH_TIMEOUT", 44.0)
     assert seen_during_write == [60.0]
-    assert ParamStore(path=path).get("PERCH_TIMEOUT") == store.get("PERCH_TIMEOUT") == 44.0
+    again = ParamStore(PARAM_TABLE, path=path)
+    assert again.get("PERCH_TIMEOUT") == store.get("PERCH_TIMEOUT") == 44.0
 
 
 def test_a_set_whose_write_fails_keeps_the_old_value(tmp_path: Path, monkeypatch) -> None:
-    store = ParamStore(path=tmp_path / "params.json")
+    store = ParamStore(PARAM_TABLE, path=tmp_path / "params.json")
 
     def fail(*_a, **_k):
         raise OSError(28, "No space left on device")
@@ -158,7 +159,7 @@ def test_set_persists_notifies_the_app_and_answers_the_new_value(bridge, gcs, ha
     value = gcs.wait_type("PARAM_VALUE")
     assert (name_of(value), value.param_value) == ("PERCH_TIMEOUT", 12.5)
     assert handler.params == [("PERCH_TIMEOUT", 12.5)]
-    assert ParamStore(path=tmp_path / "params.json").get("PERCH_TIMEOUT") == 12.5
+    assert ParamStore(PARAM_TABLE, path=tmp_path / "params.json").get("PERCH_TIMEOUT") == 12.5
 
 
 def test_rejected_set_answers_the_kept_value(bridge, gcs, handler) -> None:
@@ -199,7 +200,7 @@ def test_set_for_another_component_is_ignored(bridge, gcs) -> None:
 def test_params_reload_into_a_new_bridge(gcs, handler, tmp_path: Path) -> None:
     path = tmp_path / "params.json"
     for value in (7.0, 8.0):
-        b = make_bridge(gcs, handler, tmp_path, params=ParamStore(path=path))
+        b = make_bridge(gcs, handler, tmp_path, params=ParamStore(PARAM_TABLE, path=path))
         b.start()
         try:
             gcs.wait_type("HEARTBEAT")

@@ -13,6 +13,7 @@ from mavlink_bridge.api import CommandResult, DenyReason, TareRequest
 from mavlink_bridge.bridge import BridgeConfig, MavlinkBridge
 from mavlink_bridge.params import ParamStore, ParamType
 from mavlink_bridge.security import Commander, SigningKeyError, load_key, read_timestamp
+from payload_app.config import PARAM_TABLE
 
 from .peer import PeerEnd, m
 
@@ -33,7 +34,7 @@ def signed_bridge(gcs: PeerEnd, handler, tmp_path: Path, key_file: Path
     cfg = BridgeConfig(connection=f"udpout:127.0.0.1:{gcs.port}", system_id=1,
                        signing_key_file=key_file,
                        allowed_commanders=(Commander(255, 190), Commander(1, 1)))
-    b = MavlinkBridge(cfg, handler, ParamStore(path=tmp_path / "params.json"))
+    b = MavlinkBridge(cfg, handler, ParamStore(PARAM_TABLE, path=tmp_path / "params.json"))
     b.start()
     gcs.sign_with(KEY)
     gcs.wait_type("HEARTBEAT")
@@ -126,7 +127,7 @@ def test_signing_timestamp_is_persisted_and_never_goes_back(signed_bridge, gcs, 
     assert stored > 0
     again = MavlinkBridge(
         BridgeConfig(connection=f"udpout:127.0.0.1:{gcs.port}", system_id=1,
-                     signing_key_file=key_file), handler, ParamStore())
+                     signing_key_file=key_file), handler, ParamStore(PARAM_TABLE))
     try:
         assert again.link.mav.signing.timestamp > stored
     finally:
@@ -136,7 +137,7 @@ def test_signing_timestamp_is_persisted_and_never_goes_back(signed_bridge, gcs, 
 def test_key_is_never_printed(key_file: Path, caplog) -> None:
     caplog.set_level(logging.DEBUG)
     cfg = BridgeConfig(connection="udpout:127.0.0.1:9", system_id=1, signing_key_file=key_file)
-    b = MavlinkBridge(cfg, object(), ParamStore())  # type: ignore[arg-type]
+    b = MavlinkBridge(cfg, object(), ParamStore(PARAM_TABLE))  # type: ignore[arg-type]
     try:
         text = repr(b.security) + repr(cfg) + caplog.text
         assert KEY.hex() not in text and str(KEY) not in text

@@ -15,11 +15,12 @@ from mavlink_bridge.telemetry import (
     chunk_statustext,
     default_byte_rate,
 )
+from payload_app.config import PARAM_TABLE
 
 from .conftest import make_bridge
 from .peer import m
 
-DEFAULT_RATES = {s: ParamStore().get(s.param_name) for s in Stream}
+DEFAULT_RATES = {s: ParamStore(PARAM_TABLE).get(s.param_name) for s in Stream}
 RADIO_BUDGET_B_S = 0.2 * 57600 / 10  # 20 % of a 57,600-baud radio (10 bits per byte)
 
 
@@ -135,7 +136,7 @@ def test_long_statustext_arrives_in_chunks_that_reassemble(bridge, gcs) -> None:
 
 
 def test_gcs_link_lost_after_its_heartbeats_stop(gcs, handler, tmp_path) -> None:
-    params = ParamStore(config_values={"mavlink.link_timeout_s": 0.5})
+    params = ParamStore(PARAM_TABLE, config_values={"mavlink.link_timeout_s": 0.5})
     b = make_bridge(gcs, handler, tmp_path, params=params)
     b.start()
     try:

@@ -9,6 +9,7 @@ from pathlib import Path
 from mavlink_bridge.api import CommandResult, TareRequest
 from mavlink_bridge.bridge import BridgeConfig, MavlinkBridge
 from mavlink_bridge.params import ParamStore
+from payload_app.config import PARAM_TABLE
 
 from .fakes import FakeHandler
 from .peer import PeerEnd
@@ -20,7 +21,7 @@ def test_bridge_over_tcp_answers_commands_and_survives_a_dropped_connection(
     port = server.conn.listen.getsockname()[1]
     handler = FakeHandler()
     bridge = MavlinkBridge(BridgeConfig(connection=f"tcp:127.0.0.1:{port}", system_id=1),
-                           handler, ParamStore(path=tmp_path / "p.json"))
+                           handler, ParamStore(PARAM_TABLE, path=tmp_path / "p.json"))
     bridge.start()
     try:
         server.wait_type("HEARTBEAT")
@@ -51,7 +52,7 @@ def test_bridge_listening_on_udpin_answers_the_gcs_that_spoke(tmp_path: Path) ->
         port = s.getsockname()[1]
     handler = FakeHandler()
     bridge = MavlinkBridge(BridgeConfig(connection=f"udpin:127.0.0.1:{port}", system_id=1),
-                           handler, ParamStore(path=tmp_path / "p.json"))
+                           handler, ParamStore(PARAM_TABLE, path=tmp_path / "p.json"))
     bridge.start()
     gcs = PeerEnd(f"udpout:127.0.0.1:{port}")
     try:
