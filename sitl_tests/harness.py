@@ -23,61 +23,41 @@ os.environ.setdefault("MAVLINK20", "1")
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
+from payload_app.cmd_demo import DEMO_CONFIG
+from payload_app.config import to_toml
 from payload_app.mock_autopilot import MockAutopilot
 
 REPO = Path(__file__).resolve().parents[1]
 GCS_IDS = (255, 190)
 APP_IDS = (1, 191)
 
-BASE_CONFIG = """
-[servos]
-driver = "emulated"
-control_rate_hz = 50.0
-
-[imu]
-driver = "emulated"
-rate_hz = 100.0
-noise_deg = 0.05
-
-[estimator]
-kind = "observer"
-# an attitude stream starved past the product's 1 s under a CPU hog (the SITL flight raised
-# estimator_invalid): not what these tests test
-valid_timeout_s = 3.0
-contact_threshold_n = 0.2
-release_threshold_n = 0.1
-
-[mavlink]
-connection = "{connection}"
-param_file = ""
-force_rate_hz = 10.0
-angles_rate_hz = 10.0
-state_rate_hz = 10.0
-link_timeout_s = 2.0
-
-[perch]
-approach_theta_deg = 30.0
-grip_theta_deg = 40.0
-contact_threshold_n = 0.25
-move_time_s = 1.0
-timeout_s = 20.0
-
-[failsafe]
-recovery_s = 1.0
-shutdown_timeout_s = 3.0
-# a loaded CI machine starves the emulators: 1.52 s seen in the ArduPilot SITL flight with a
-# CPU hog per core and two test workers (SITL, two apps). Not what these tests test; the IMU
-# failsafe tests give their own shorter value or a longer outage
-imu_stale_s = 3.0
-# the same for the emulated servos' replies (the product's 3 in a row is 60 ms at 50 Hz)
-servo_fault_after_failures = 10
-
-[log]
-directory = "{log_dir}"
-
-[sim]
-approach_time_s = 2.0
-"""
+#: What the e2e tests change of the demo's config (``DEMO_CONFIG``, = configs/demo.toml): where
+#: the app talks and logs, faster telemetry, shorter moves and timeouts, and the tolerances a
+#: loaded machine needs. ``{connection}`` and ``{log_dir}`` are filled in by ``str.format``.
+E2E_OVERRIDES: dict[str, dict[str, Any]] = {
+    "estimator": {
+        # an attitude stream starved past the product's 1 s under a CPU hog (the SITL flight
+        # raised estimator_invalid): not what these tests test
+        "valid_timeout_s": 3.0,
+    },
+    "mavlink": {"connection": "{connection}", "angles_rate_hz": 10.0, "state_rate_hz": 10.0,
+                "link_timeout_s": 2.0},
+    "perch": {"move_time_s": 1.0, "timeout_s": 20.0},
+    "failsafe": {
+        "recovery_s": 1.0,
+        "shutdown_timeout_s": 3.0,
+        # a loaded CI machine starves the emulators: 1.52 s seen in the ArduPilot SITL flight
+        # with a CPU hog per core and two test workers (SITL, two apps). Not what these tests
+        # test; the IMU failsafe tests give their own shorter value or a longer outage
+        "imu_stale_s": 3.0,
+        # the same for the emulated servos' replies (the product's 3 in a row is 60 ms at 50 Hz)
+        "servo_fault_after_failures": 10,
+    },
+    "log": {"directory": "{log_dir}", "max_total_mb": 500.0},  # the demo keeps 50 MB
+    "sim": {"approach_time_s": 2.0},
+}
+BASE_CONFIG = to_toml({name: {**DEMO_CONFIG.get(name, {}), **E2E_OVERRIDES.get(name, {})}
+                       for name in {**DEMO_CONFIG, **E2E_OVERRIDES}})
 
 
 #: How long the mocked autopilot flies each NAV item in these tests. Over two periods of the
