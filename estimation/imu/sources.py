@@ -654,7 +654,7 @@ class ImuConfig:
     def effective_baud(self) -> int:
         if self.baud:
             return self.baud
-        return 3_000_000 if self.driver == "bno08x-shtp" else 115200
+        return FIXED_BAUD.get(self.driver, FIXED_BAUD["bno08x-rvc"])  # emulated: the RVC rate
 
     def as_dict(self) -> dict[str, Any]:
         d = asdict(self)
@@ -713,9 +713,8 @@ class ImuConfig:
 
 
 def imu_config_from(config: Mapping[str, Any] | ImuConfig | Any) -> ImuConfig:
-    """An :class:`ImuConfig` from a ``[imu]`` mapping (strict), an ImuConfig, or another
-    dataclass with the same keys (e.g. the app's parsed config section; unknown fields
-    ignored)."""
+    """An :class:`ImuConfig` from a ``[imu]`` mapping (strict), an ImuConfig (the app's parsed
+    ``cfg.imu`` is one), or another dataclass with the same keys (unknown fields ignored)."""
     if isinstance(config, ImuConfig):
         return config
     if isinstance(config, Mapping):
