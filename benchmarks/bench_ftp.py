@@ -31,6 +31,7 @@ from mavlink_bridge.bridge import BridgeConfig, MavlinkBridge
 from mavlink_bridge.component_metadata import GENERAL_PATH, PARAMETER_PATH
 from mavlink_bridge.ftp_files import PARAM_PCK_PATH
 from mavlink_bridge.params import ParamStore
+from payload_app.config import PARAM_TABLE
 from tests.mavlink.fakes import FakeHandler
 from tests.mavlink.peer import PeerEnd
 
@@ -38,7 +39,7 @@ from tests.mavlink.peer import PeerEnd
 def bench_client_download(repeats: int = 5) -> dict[str, Any]:
     peer = PeerEnd("udpin:127.0.0.1:0")
     bridge = MavlinkBridge(BridgeConfig(connection=f"udpout:127.0.0.1:{peer.port}",
-                                        system_id=1), FakeHandler(), ParamStore())
+                                        system_id=1), FakeHandler(), ParamStore(PARAM_TABLE))
     bridge.start()
     out: dict[str, Any] = {}  # the bridge's FakeHandler streams the default telemetry
     try:

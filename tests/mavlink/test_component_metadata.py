@@ -19,7 +19,8 @@ from mavlink_bridge.component_metadata import (
     ftp_uri,
 )
 from mavlink_bridge.ftp_codec import mavlink_crc32
-from mavlink_bridge.params import PARAM_TABLE, ParamType
+from mavlink_bridge.params import ParamType
+from payload_app.config import PARAM_TABLE
 
 SCHEMAS = Path(__file__).resolve().parents[1] / "data" / "mavlink_component_metadata"
 

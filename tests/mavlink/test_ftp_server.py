@@ -23,6 +23,7 @@ from mavlink_bridge.ftp_codec import (
 )
 from mavlink_bridge.ftp_files import FtpFileError, VirtualFile, VirtualTree
 from mavlink_bridge.ftp_server import FtpServer
+from payload_app.config import PARAM_TABLE
 
 GCS = (255, 190)
 OTHER = (250, 1)
@@ -379,7 +380,7 @@ def test_the_payload_tree_serves_param_pck_variants_and_refuses_others() -> None
     from mavlink_bridge.ftp_files import payload_tree
     from mavlink_bridge.params import ParamStore
 
-    store = ParamStore()
+    store = ParamStore(PARAM_TABLE)
     tree = payload_tree(store, build_metadata(store.table, 191))
     _, part = tree.read(b"@PARAM/param.pck?start=2&count=3&withdefaults=1")
     assert struct.unpack_from("<HHH", part) == (0x671C, 3, 16)

@@ -23,6 +23,7 @@ from mavlink_bridge.param_pack import (
     param_pck,
 )
 from mavlink_bridge.params import ParamStore
+from payload_app.config import PARAM_TABLE
 
 
 def decoders() -> list[Callable[[bytes], Any]]:
@@ -40,7 +41,7 @@ def as_dict(rows: list[tuple[bytes, float, int]]) -> dict[str, float]:
 @pytest.mark.parametrize("decode", decoders())
 def test_every_parameter_decodes_with_its_live_value(tmp_path: Path,
                                                      decode: Callable[[bytes], Any]) -> None:
-    store = ParamStore(path=tmp_path / "p.json")
+    store = ParamStore(PARAM_TABLE, path=tmp_path / "p.json")
     store.set("PERCH_TIMEOUT", 45.0)
     store.set("EST_KIND", 2)
     data = decode(param_pck(store))
@@ -56,7 +57,7 @@ def test_every_parameter_decodes_with_its_live_value(tmp_path: Path,
 @pytest.mark.parametrize("decode", decoders())
 def test_with_defaults_carries_the_table_default_of_every_parameter(
         tmp_path: Path, decode: Callable[[bytes], Any]) -> None:
-    store = ParamStore(path=tmp_path / "p.json")
+    store = ParamStore(PARAM_TABLE, path=tmp_path / "p.json")
     store.set("LINK_TIMEOUT", 5.0)
     raw = param_pck(store, with_defaults=True)
     assert struct.unpack_from("<H", raw)[0] == PCK_MAGIC_WITH_DEFAULTS
@@ -67,12 +68,12 @@ def test_with_defaults_carries_the_table_default_of_every_parameter(
 
 
 def test_header_counts_every_parameter() -> None:
-    raw = param_pck(ParamStore())
+    raw = param_pck(ParamStore(PARAM_TABLE))
     assert struct.unpack_from("<HHH", raw) == (PCK_MAGIC, 16, 16)
 
 
 def test_start_and_count_give_a_slice_with_the_full_total() -> None:
-    store = ParamStore()
+    store = ParamStore(PARAM_TABLE)
     raw = param_pck(store, start=3, count=4)
     assert struct.unpack_from("<HHH", raw) == (PCK_MAGIC, 4, 16)
     # pymavlink's decoder wants every parameter: read the slice by hand via a full header
