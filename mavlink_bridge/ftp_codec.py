@@ -16,6 +16,8 @@ import zlib
 from dataclasses import dataclass
 from enum import IntEnum
 
+from continuum_payload.errors import PayloadOperationError
+
 HEADER = struct.Struct("<HBBBBBxI")
 HEADER_LEN = HEADER.size  # 12
 PAYLOAD_LEN = 251  # FILE_TRANSFER_PROTOCOL.payload is uint8_t[251]
@@ -70,7 +72,7 @@ class FtpError(IntEnum):
     FILE_NOT_FOUND = 10
 
 
-class FtpDecodeError(ValueError):
+class FtpDecodeError(PayloadOperationError, ValueError):
     """A payload too short to hold the FTP header."""
 
 

@@ -13,6 +13,7 @@ import errno
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 
+from continuum_payload.errors import PayloadOperationError
 from mavlink_bridge.component_metadata import GENERAL_PATH, PARAMETER_PATH, MetadataFiles
 from mavlink_bridge.ftp_codec import FtpError
 from mavlink_bridge.param_pack import param_pck
@@ -22,7 +23,7 @@ PARAM_PCK_PATH = "@PARAM/param.pck"
 MAX_NAME = 200  # a listing entry ("F" name TAB size NUL) always fits one 239-byte reply
 
 
-class FtpFileError(Exception):
+class FtpFileError(PayloadOperationError):
     """A request the tree cannot serve, as the NAK that answers it."""
 
     def __init__(self, code: FtpError, message: str, err: int | None = None) -> None:
