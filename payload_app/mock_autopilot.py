@@ -10,13 +10,17 @@ It behaves as ``AUTOPILOTS.md`` describes ArduCopter towards a companion compone
   is forwarded *and* handled (unknown commands ACK'd UNSUPPORTED); for an unheard component it
   is handled locally;
 - no streams until asked: MAV_CMD_SET_MESSAGE_INTERVAL per link (ATTITUDE_QUATERNION,
-  ATTITUDE, MISSION_CURRENT, GLOBAL_POSITION_INT, LOCAL_POSITION_NED, SYS_STATUS) and
-  MAV_CMD_REQUEST_MESSAGE;
+  ATTITUDE, MISSION_CURRENT, GLOBAL_POSITION_INT, LOCAL_POSITION_NED, SYS_STATUS,
+  HIGHRES_IMU, SCALED_IMU, RAW_IMU) and MAV_CMD_REQUEST_MESSAGE;
 - the mission protocol: uploads (USER commands rejected with MAV_MISSION_UNSUPPORTED), downloads,
   clear, set-current; execution on a timeline (NAV items take ``nav_leg_s`` plus their own
   time), MISSION_CURRENT showing NAV items only, STATUSTEXT "Mission: N Name" per item as it
   starts, MISSION_ITEM_REACHED per NAV item;
-- ATTITUDE_QUATERNION (w, x, y, z) from a scripted :class:`~payload_app.vehicle_motion.HoverMotion`.
+- ATTITUDE_QUATERNION (w, x, y, z) from a scripted :class:`~payload_app.vehicle_motion.HoverMotion`,
+  and the accelerometer as ArduPilot reports it (body FRD specific force, gravity included,
+  ``f = R_ned_bodyᵀ·(a − g·e_z)`` from the motion's acceleration): HIGHRES_IMU in m/s² (float,
+  ``time_usec`` since boot), SCALED_IMU and RAW_IMU in mG (int16, truncated as ArduPilot's
+  ``accel·1000/GRAVITY_MSS`` cast is); gyros from the body rates (rad/s; mrad/s).
 
 The scenario API (``cut_link``, ``pause_heartbeats``, ``start_mission``, ``schedule``, …) lets
 tests and the demo script failures. Everything runs in one background thread; the public
@@ -37,11 +41,14 @@ from typing import Any
 
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
+from estimation.base_accel import specific_force_from_accel_ned
+from estimation.frames import quat_wxyz_to_matrix
+from estimation.selfload import GRAVITY_M_S2
 from payload_app.ardupilot_storage import store
 from payload_app.mission_follow import is_nav_command as _is_nav
 from payload_app.mission_plans import MissionItem
 from payload_app.sim_links import PacketLink, TcpListenLink, open_link
-from payload_app.vehicle_motion import HoverMotion
+from payload_app.vehicle_motion import HoverMotion, VehicleState
 
 COPTER_MODE_AUTO = 3
 COPTER_MODE_GUIDED = 4
@@ -58,7 +65,14 @@ STREAMABLE = {
     mav.MAVLINK_MSG_ID_LOCAL_POSITION_NED,
     mav.MAVLINK_MSG_ID_SYS_STATUS,
     mav.MAVLINK_MSG_ID_HOME_POSITION,
+    mav.MAVLINK_MSG_ID_HIGHRES_IMU,
+    mav.MAVLINK_MSG_ID_SCALED_IMU,
+    mav.MAVLINK_MSG_ID_RAW_IMU,
 }
+
+#: HIGHRES_IMU.fields_updated: x/y/z acceleration and x/y/z gyro (the mock has no compass or
+#: barometer; ArduPilot adds their bits, 0x1c0 and 0x1e00, where it has them)
+HIGHRES_IMU_ACCEL_GYRO_FIELDS = 0x3F
 
 _ITEM_NAMES = {
     mav.MAV_CMD_NAV_WAYPOINT: "WP",
@@ -101,6 +115,29 @@ def _c_int32(v: float) -> int:
     if not math.isfinite(v) or not -2.0**31 <= v < 2.0**31:
         return -(2**31)
     return int(v)
+
+
+def _imu_message(msgid: int, s: VehicleState) -> Any:
+    """HIGHRES_IMU, SCALED_IMU or RAW_IMU of the vehicle state ``s``, as ArduPilot encodes
+    them (``GCS_MAVLINK::send_highres_imu``/``send_scaled_imu``/``send_raw_imu``)."""
+    f = specific_force_from_accel_ned(quat_wxyz_to_matrix(s.q_ned_body_wxyz), s.accel_ned_mps2)
+    g = s.rates_body_rad_s
+    t_us = int(s.time_s * 1e6)
+    if msgid == mav.MAVLINK_MSG_ID_HIGHRES_IMU:
+        return mav.MAVLink_highres_imu_message(
+            t_us, *(float(v) for v in f), *(float(v) for v in g), 0.0, 0.0, 0.0, 0.0, 0.0,
+            0.0, 0.0, HIGHRES_IMU_ACCEL_GYRO_FIELDS, 0)
+    acc_mg = [_int16(v * 1000.0 / GRAVITY_M_S2) for v in f]
+    gyro_mrad = [_int16(v * 1000.0) for v in g]
+    if msgid == mav.MAVLINK_MSG_ID_SCALED_IMU:
+        return mav.MAVLink_scaled_imu_message(int(s.time_s * 1000) & 0xFFFFFFFF, *acc_mg,
+                                              *gyro_mrad, 0, 0, 0, 0)
+    return mav.MAVLink_raw_imu_message(t_us, *acc_mg, *gyro_mrad, 0, 0, 0, 0, 0)
+
+
+def _int16(v: float) -> int:
+    """C's float → int16_t: truncation towards zero (saturated here instead of wrapping)."""
+    return max(-32768, min(32767, int(v)))
 
 
 def is_nav_command(command: int) -> bool:
@@ -478,6 +515,9 @@ class MockAutopilot:
             return mav.MAVLink_local_position_ned_message(
                 boot_ms, *(float(v) for v in s.position_ned_m),
                 *(float(v) for v in s.velocity_ned_m_s))
+        if msgid in (mav.MAVLINK_MSG_ID_HIGHRES_IMU, mav.MAVLINK_MSG_ID_SCALED_IMU,
+                     mav.MAVLINK_MSG_ID_RAW_IMU):
+            return _imu_message(msgid, self.motion.state(t))
         if msgid == mav.MAVLINK_MSG_ID_SYS_STATUS:
             return mav.MAVLink_sys_status_message(0, 0, 0, 200, 12600, -1, 90, 0, 0, 0, 0, 0, 0)
         if msgid == mav.MAVLINK_MSG_ID_HOME_POSITION:
@@ -560,6 +600,7 @@ class MockAutopilot:
                 mav.MAV_DATA_STREAM_POSITION: {mav.MAVLINK_MSG_ID_GLOBAL_POSITION_INT,
                                                mav.MAVLINK_MSG_ID_LOCAL_POSITION_NED},
                 mav.MAV_DATA_STREAM_EXTRA1: {mav.MAVLINK_MSG_ID_ATTITUDE},
+                mav.MAV_DATA_STREAM_RAW_SENSORS: {mav.MAVLINK_MSG_ID_RAW_IMU},
             }
             for msgid in groups.get(m.req_stream_id, set()):
                 self._set_stream(link, msgid, 1.0 / rate if rate > 0 else -1.0)

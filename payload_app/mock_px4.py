@@ -2,8 +2,9 @@
 companion, where it differs from the ArduPilot the mock is built on (README, "Missions:
 payload items", PX4 part).
 
-Covered here: HEARTBEAT autopilot MAV_AUTOPILOT_PX4; ATTITUDE_QUATERNION (50 Hz) and
-MISSION_CURRENT (1 Hz) streamed on the companion link unasked; SET_MESSAGE_INTERVAL for
+Covered here: HEARTBEAT autopilot MAV_AUTOPILOT_PX4; ATTITUDE_QUATERNION (50 Hz), HIGHRES_IMU
+(50 Hz, PX4's Onboard-mode default in ``mavlink_main.cpp``) and MISSION_CURRENT (1 Hz) streamed
+on the companion link unasked; SET_MESSAGE_INTERVAL for
 MISSION_CURRENT ACKed FAILED (the stream goes on); MISSION_CURRENT ``total`` 65535 while no
 mission is stored. Not yet: PX4's mission storage (no home item at seq 0), MISSION_CURRENT on DO
 items, DO items run when reached and re-sent as COMMAND_LONG to (1, 0).
@@ -19,6 +20,7 @@ from payload_app.mock_autopilot import MockAutopilot, _c_uint32
 
 ONBOARD_DEFAULT_STREAMS_S = {
     mav.MAVLINK_MSG_ID_ATTITUDE_QUATERNION: 1 / 50,
+    mav.MAVLINK_MSG_ID_HIGHRES_IMU: 1 / 50,
     mav.MAVLINK_MSG_ID_MISSION_CURRENT: 1.0,
 }
 

@@ -31,6 +31,7 @@ class VehicleState:
     rates_body_rad_s: NDArray[np.float64]  # (3,) roll, pitch, yaw rate (body frame)
     position_ned_m: NDArray[np.float64]  # (3,) relative to home
     velocity_ned_m_s: NDArray[np.float64]  # (3,)
+    accel_ned_mps2: NDArray[np.float64]  # (3,) m/s², NED, without gravity (d²position/dt²)
 
     @property
     def roll_pitch_yaw_rad(self) -> tuple[float, float, float]:
@@ -69,6 +70,7 @@ class HoverMotion:
                 rates[axis] += amp[axis] * frac * w * math.cos(w * t_s + phase)
         pos = np.array(self.hover_ned_m, dtype=float)
         vel = np.zeros(3)
+        acc = np.zeros(3)
         if self.approach is not None:
             t0, t1, disp = self.approach
             d = np.asarray(disp, dtype=float)
@@ -82,6 +84,7 @@ class HoverMotion:
                 dds = 0.5 * math.pi**2 * math.cos(math.pi * u) / span**2
                 pos = pos + s * d
                 vel = ds * d
+                acc = dds * d
                 # Accelerating forward (north at heading 0) needs nose-down pitch.
                 yaw = math.radians(self.heading_deg)
                 a_fwd = dds * (d[0] * math.cos(yaw) + d[1] * math.sin(yaw))
@@ -93,6 +96,7 @@ class HoverMotion:
             rates_body_rad_s=np.array(rates),
             position_ned_m=pos,
             velocity_ned_m_s=vel,
+            accel_ned_mps2=acc,
         )
 
 

@@ -46,3 +46,14 @@ def test_the_approach_leg_moves_smoothly_by_its_displacement() -> None:
     assert m.state(3.0).position_ned_m[0] == pytest.approx(1.0)
     assert m.state(6.0).position_ned_m[0] == pytest.approx(2.0)
     assert m.state(1.0).velocity_ned_m_s[0] == pytest.approx(0.0, abs=1e-9)
+
+
+def test_the_acceleration_is_the_second_derivative_of_the_position() -> None:
+    m = HoverMotion(approach=(1.0, 3.0, (2.0, -1.0, 0.5)))
+    h = 1e-4
+    for t in (0.5, 1.3, 2.0, 2.9, 3.5):
+        p = [m.state(t + k * h).position_ned_m for k in (-1, 0, 1)]
+        fd = (p[0] - 2 * p[1] + p[2]) / h**2
+        np.testing.assert_allclose(m.state(t).accel_ned_mps2, fd, atol=1e-3)
+    assert np.linalg.norm(m.state(1.2).accel_ned_mps2) > 1.0
+    np.testing.assert_array_equal(m.state(0.5).accel_ned_mps2, np.zeros(3))
