@@ -235,6 +235,20 @@ class AttitudeSample:
 
 
 @dataclass(frozen=True, slots=True)
+class AccelerometerSample:
+    """The autopilot's accelerometer (HIGHRES_IMU, or SCALED_IMU where HIGHRES_IMU is not
+    sent): the **specific force** in the vehicle's body frame (FRD, m/s², gravity included: it
+    reads (0, 0, −9.81) at rest and level). ``time_boot_s``: when the autopilot sampled it, on
+    its boot clock (the clock of ATTITUDE_QUATERNION's ``time_boot_ms``); ``source``: the
+    message name."""
+
+    t_monotonic_s: float
+    specific_force_body_mps2: tuple[float, float, float]
+    time_boot_s: float
+    source: str
+
+
+@dataclass(frozen=True, slots=True)
 class AutopilotState:
     armed: bool
     mode: str
@@ -305,6 +319,8 @@ class PayloadHandler(Protocol):
 
     def on_attitude(self, sample: AttitudeSample) -> None: ...
 
+    def on_acceleration(self, sample: AccelerometerSample) -> None: ...
+
     def on_autopilot_state(self, state: AutopilotState) -> None: ...
 
     def on_mission(self, mission: Mission) -> None: ...
@@ -334,6 +350,9 @@ class PayloadHandlerBase:
         return None
 
     def on_attitude(self, sample: AttitudeSample) -> None:
+        return None
+
+    def on_acceleration(self, sample: AccelerometerSample) -> None:
         return None
 
     def on_autopilot_state(self, state: AutopilotState) -> None:

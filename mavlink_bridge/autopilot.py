@@ -1,6 +1,15 @@
 """Inputs from the autopilot: stream requests (SET_MESSAGE_INTERVAL with ACK and retries),
-HEARTBEAT → armed/mode, ATTITUDE_QUATERNION → attitude samples, MISSION_CURRENT, and when to
-re-download the mission. Pure protocol state; messages go out through ``send``."""
+HEARTBEAT → armed/mode, ATTITUDE_QUATERNION → attitude samples, HIGHRES_IMU/SCALED_IMU →
+accelerometer samples, MISSION_CURRENT, and when to re-download the mission. Pure protocol
+state; messages go out through ``send``.
+
+The accelerometer (issue 12, the arm's self-load in a moving base): HIGHRES_IMU (105) is
+requested at the attitude's rate. ArduPilot sends it on boards with more than 1 MB of flash
+(and SITL; ``GCS_MAVLINK::send_highres_imu``: ``xacc..zacc`` = ``AP_InertialSensor::get_accel``,
+m/s², body frame, ``time_usec`` since boot) and DENIES the request where it is compiled out;
+PX4 streams it on its Onboard link by default (50 Hz). When the request is not ACCEPTED, the
+fallback is SCALED_IMU (26; every ArduPilot: the same accelerometer in mG, int16,
+``time_boot_ms``). Both are the specific force, gravity included."""
 
 from __future__ import annotations
 
@@ -13,10 +22,15 @@ from typing import Any
 
 from pymavlink import mavutil
 
-from mavlink_bridge.api import AttitudeSample, AutopilotState, MissionCurrent
+from mavlink_bridge.api import AccelerometerSample, AttitudeSample, AutopilotState, MissionCurrent
 
 MSG_ID_ATTITUDE_QUATERNION = 31
 MSG_ID_MISSION_CURRENT = 42
+MSG_ID_HIGHRES_IMU = 105
+MSG_ID_SCALED_IMU = 26
+#: MAVLink's mG: a thousandth of standard gravity (ArduPilot's GRAVITY_MSS), in m/s²
+MG_TO_MPS2 = 9.80665e-3
+MAV_RESULT_ACCEPTED = 0
 MAV_CMD_SET_MESSAGE_INTERVAL = 511
 MAV_CMD_REQUEST_MESSAGE = 512
 MAV_MODE_FLAG_SAFETY_ARMED = 128
@@ -62,6 +76,21 @@ def attitude_sample_from_euler(msg: Any, t_monotonic_s: float) -> AttitudeSample
     )
 
 
+def accelerometer_sample(msg: Any, t_monotonic_s: float) -> AccelerometerSample | None:
+    """HIGHRES_IMU (m/s², ``time_usec``) or SCALED_IMU (mG, ``time_boot_ms``) as the body-frame
+    specific force in m/s²; None for a reading that is not finite."""
+    if msg.get_type() == "HIGHRES_IMU":
+        f = (float(msg.xacc), float(msg.yacc), float(msg.zacc))
+        boot_s = int(msg.time_usec) * 1e-6
+    else:
+        f = (msg.xacc * MG_TO_MPS2, msg.yacc * MG_TO_MPS2, msg.zacc * MG_TO_MPS2)
+        boot_s = int(msg.time_boot_ms) * 1e-3
+    if not all(math.isfinite(v) for v in f):
+        return None
+    return AccelerometerSample(t_monotonic_s=t_monotonic_s, specific_force_body_mps2=f,
+                               time_boot_s=boot_s, source=str(msg.get_type()))
+
+
 #: MISSION_CURRENT.total when the vehicle holds no mission (PX4 sends it until an upload)
 TOTAL_NO_MISSION = 0xFFFF
 
@@ -103,9 +132,10 @@ class StreamRequester:
         self.gave_up: list[int] = []
 
     def request_streams(self, target: tuple[int, int], attitude_rate_hz: float,
-                        now_s: float) -> None:
+                        now_s: float, *, acceleration: bool = False) -> None:
         """ATTITUDE_QUATERNION at ``attitude_rate_hz``, MISSION_CURRENT at 1 Hz, and one
-        MISSION_CURRENT right away."""
+        MISSION_CURRENT right away; with ``acceleration``, then HIGHRES_IMU at the attitude's
+        rate (SCALED_IMU if that is refused)."""
         self._target = target
         self._queue.clear()
         self._current = None
@@ -116,7 +146,17 @@ class StreamRequester:
                      (MSG_ID_MISSION_CURRENT, MISSION_CURRENT_INTERVAL_S * 1e6)),
             _Request(MAV_CMD_REQUEST_MESSAGE, (MSG_ID_MISSION_CURRENT,)),
         ])
+        if acceleration:
+            self._queue.append(_Request(MAV_CMD_SET_MESSAGE_INTERVAL,
+                                        (MSG_ID_HIGHRES_IMU, interval_us)))
         self._next(now_s)
+
+    def _fall_back(self, req: _Request, accepted: bool) -> None:
+        """HIGHRES_IMU refused (or never answered): ask for SCALED_IMU at the same rate."""
+        if (not accepted and req.command == MAV_CMD_SET_MESSAGE_INTERVAL
+                and req.params[0] == MSG_ID_HIGHRES_IMU):
+            self._queue.appendleft(_Request(MAV_CMD_SET_MESSAGE_INTERVAL,
+                                            (MSG_ID_SCALED_IMU, req.params[1])))
 
     def _next(self, now_s: float) -> None:
         self._current = self._queue.popleft() if self._queue else None
@@ -141,6 +181,7 @@ class StreamRequester:
             req.deadline_s = now_s + self.timeout_s
             return True
         self.acked.append((req.command, int(msg.result)))
+        self._fall_back(req, int(msg.result) == MAV_RESULT_ACCEPTED)
         self._next(now_s)
         return True
 
@@ -150,6 +191,7 @@ class StreamRequester:
             return
         if req.confirmation >= self.retries:
             self.gave_up.append(req.command)
+            self._fall_back(req, False)
             self._next(now_s)
             return
         req.confirmation += 1

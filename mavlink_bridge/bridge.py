@@ -42,6 +42,7 @@ from mavlink_bridge.api import (
 )
 from mavlink_bridge.autopilot import (
     StreamRequester,
+    accelerometer_sample,
     attitude_sample,
     attitude_sample_from_euler,
     autopilot_state,
@@ -82,6 +83,7 @@ TIMESTAMP_PERSIST_PERIOD_S = 10.0
 MAX_TICK_S = 0.05
 TIMERS_PERIOD_S = 0.02  # timers run at least this often, and at every deadline
 ATTITUDE_EULER_FALLBACK_S = 1.0  # use ATTITUDE once no ATTITUDE_QUATERNION came for this long
+SCALED_IMU_FALLBACK_S = 1.0  # use SCALED_IMU once no HIGHRES_IMU came for this long
 
 
 class Severity(IntEnum):
@@ -120,14 +122,18 @@ class BridgeConfig:
     heartbeat_hz: float = 1.0
     statustext_rate_per_s: float = 2.0
     download_mission: bool = True
+    # request the autopilot's accelerometer (HIGHRES_IMU, else SCALED_IMU) at ATT_RATE_HZ; the
+    # app asks for it only for an arm with mass (its self-load needs the base's acceleration)
+    request_acceleration: bool = True
 
     @classmethod
     def from_mapping(cls, section: Mapping[str, Any], where: str = "mavlink") -> BridgeConfig:
         """Keys: connection, baud, system_id (int or "auto"), fallback_system_id, component_id,
         signing_key_file,
         signing_timestamp_file, allowed_commanders (["255", "255:190"]), tlog_file,
-        heartbeat_hz, statustext_rate_per_s, download_mission. Other keys (telemetry rates,
-        link_timeout_s, ...) belong to the parameter table and are ignored here."""
+        heartbeat_hz, statustext_rate_per_s, download_mission, request_acceleration. Other
+        keys (telemetry rates, link_timeout_s, ...) belong to the parameter table and are
+        ignored here."""
         kwargs: dict[str, Any] = {}
 
         def need(cond: bool, key: str, what: str) -> None:
@@ -166,7 +172,7 @@ class BridgeConfig:
                 need(isinstance(value, int | float) and not isinstance(value, bool)
                      and math.isfinite(value) and value > 0, key, "expected a positive number")
                 kwargs[key] = float(value)
-            elif key == "download_mission":
+            elif key in ("download_mission", "request_acceleration"):
                 need(isinstance(value, bool), key, "expected true or false")
                 kwargs[key] = value
         return cls(**kwargs)
@@ -242,6 +248,7 @@ class MavlinkBridge:
         self._autopilot_state: AutopilotState | None = None
         self._mission_current: MissionCurrent | None = None
         self._last_quaternion_s = -math.inf
+        self._last_highres_imu_s = -math.inf
         self._mission_len: int | None = None
         self._next_heartbeat = 0.0
         self._timers_next = 0.0
@@ -530,6 +537,15 @@ class MavlinkBridge:
             # and ignore the ATTITUDE_QUATERNION stream request)
             if now - self._last_quaternion_s > ATTITUDE_EULER_FALLBACK_S:
                 self._call(self.handler.on_attitude, attitude_sample_from_euler(msg, now))
+        elif kind in ("HIGHRES_IMU", "SCALED_IMU"):
+            # SCALED_IMU only if no HIGHRES_IMU comes (ArduPilot boards of ≤ 1 MB flash)
+            if kind == "HIGHRES_IMU":
+                self._last_highres_imu_s = now
+            elif now - self._last_highres_imu_s <= SCALED_IMU_FALLBACK_S:
+                return
+            sample = accelerometer_sample(msg, now)
+            if sample is not None:
+                self._call(self.handler.on_acceleration, sample)
         elif kind == "COMMAND_ACK":
             if msg.target_system in (0, self._system_id) and msg.target_component in (
                     0, self.config.component_id):
@@ -568,7 +584,9 @@ class MavlinkBridge:
                 self._call(self.handler.on_link_restored, kind)
                 if kind is PeerKind.AUTOPILOT and self.peers.autopilot is not None:
                     ap = (self.peers.autopilot.system_id, self.peers.autopilot.component_id)
-                    self.requester.request_streams(ap, self.params.get("ATT_RATE_HZ"), now)
+                    self.requester.request_streams(
+                        ap, self.params.get("ATT_RATE_HZ"), now,
+                        acceleration=self.config.request_acceleration)
                     self._start_mission_download(now)
 
     def _start_mission_download(self, now: float) -> None:

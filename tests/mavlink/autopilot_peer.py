@@ -22,6 +22,7 @@ class MiniAutopilot:
         self.armed = False
         self.seq = 0
         self.total: int | None = None
+        self.refuse_intervals: set[int] = set()  # SET_MESSAGE_INTERVAL ids ACKed DENIED
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, daemon=True)
         self._lock = threading.Lock()
@@ -75,8 +76,9 @@ class MiniAutopilot:
         kind = msg.get_type()
         if kind == "COMMAND_LONG":
             self.commands.append(msg)
-            self.send(m.MAVLink_command_ack_message(msg.command, 0, 0, 0, msg.get_srcSystem(),
-                                                   msg.get_srcComponent()))
+            refused = msg.command == 511 and int(msg.param1) in self.refuse_intervals
+            self.send(m.MAVLink_command_ack_message(msg.command, 2 if refused else 0, 0, 0,
+                                                   msg.get_srcSystem(), msg.get_srcComponent()))
             if msg.command == 512 and int(msg.param1) == 42:
                 self.send_mission_current()
         elif kind == "MISSION_REQUEST_LIST":

@@ -60,6 +60,9 @@ class FakeHandler(PayloadHandlerBase):
     def on_attitude(self, sample: Any) -> None:
         self.events.append(("attitude", sample))
 
+    def on_acceleration(self, sample: Any) -> None:
+        self.events.append(("acceleration", sample))
+
     def on_autopilot_state(self, state: Any) -> None:
         self.events.append(("autopilot", state))
 

@@ -1,5 +1,7 @@
 """Autopilot inputs over UDP loopback: sysid learning, stream requests, attitude, armed/mode,
-MISSION_CURRENT, mission download with retries and re-download."""
+MISSION_CURRENT, mission download with retries and re-download; the accelerometer (issue 12):
+HIGHRES_IMU asked for at the attitude's rate, SCALED_IMU when the autopilot refuses it
+(ArduPilot boards of ≤ 1 MB flash), both decoded to the body-frame specific force in m/s²."""
 
 from __future__ import annotations
 
@@ -35,12 +37,14 @@ def autopilot() -> Iterator[MiniAutopilot]:
 
 
 def start_bridge(ap: MiniAutopilot, handler: FakeHandler, tmp_path: Path,
-                 link_timeout_s: float = 3.0, system_id: int | None = None) -> MavlinkBridge:
+                 link_timeout_s: float = 3.0, system_id: int | None = None,
+                 request_acceleration: bool = True) -> MavlinkBridge:
     params = ParamStore(path=tmp_path / "p.json",
                         config_values={"mavlink.link_timeout_s": link_timeout_s,
                                        "mavlink.attitude_rate_hz": 25.0})
     b = MavlinkBridge(BridgeConfig(connection=f"udpout:127.0.0.1:{ap.port}",
-                                   system_id=system_id), handler, params)
+                                   system_id=system_id,
+                                   request_acceleration=request_acceleration), handler, params)
     b.start()
     return b
 
@@ -234,5 +238,95 @@ def test_px4_no_mission_total_does_not_start_a_download_each_time(autopilot, han
         autopilot.total = None
         autopilot.send_mission_current()
         wait(lambda: sum(1 for e, _ in handler.events if e == "mission") == 2)
+    finally:
+        b.stop()
+
+
+# --- the accelerometer ----------------------------------------------------------------------
+G = 9.80665
+
+
+def start_accel_bridge(ap: MiniAutopilot, handler: FakeHandler, tmp_path: Path, *,
+                       acceleration: bool = True) -> MavlinkBridge:
+    b = start_bridge(ap, handler, tmp_path, system_id=7, request_acceleration=acceleration)
+    b.link.send(m.MAVLink_heartbeat_message(18, 8, 0, 0, 4, 3))
+    return b
+
+
+def intervals(ap: MiniAutopilot) -> list[tuple[int, float]]:
+    return [(int(c.param1), c.param2) for c in ap.commands if c.command == 511]
+
+
+def accelerations(handler: FakeHandler) -> list:
+    return [v for e, v in list(handler.events) if e == "acceleration"]
+
+
+def test_highres_imu_is_asked_for_at_the_attitude_rate(autopilot, handler, tmp_path) -> None:
+    b = start_accel_bridge(autopilot, handler, tmp_path)
+    try:
+        wait(lambda: (105, 40000.0) in intervals(autopilot), 10.0)
+        assert (31, 40000.0) in intervals(autopilot)
+        assert all(i != 26 for i, _ in intervals(autopilot))  # accepted: no fallback
+    finally:
+        b.stop()
+
+
+def test_scaled_imu_is_asked_for_when_highres_imu_is_refused(autopilot, handler,
+                                                            tmp_path) -> None:
+    autopilot.refuse_intervals = {105}
+    b = start_accel_bridge(autopilot, handler, tmp_path)
+    try:
+        wait(lambda: (26, 40000.0) in intervals(autopilot), 10.0)
+        assert [i for i, _ in intervals(autopilot)].index(105) < [
+            i for i, _ in intervals(autopilot)].index(26)
+    finally:
+        b.stop()
+
+
+def test_a_massless_arm_asks_for_no_accelerometer(autopilot, handler, tmp_path) -> None:
+    b = start_accel_bridge(autopilot, handler, tmp_path, acceleration=False)
+    try:
+        wait(lambda: len(autopilot.commands) >= 3, 10.0)
+        time.sleep(0.3)
+        assert {i for i, _ in intervals(autopilot)} == {31, 42}
+    finally:
+        b.stop()
+
+
+def test_highres_imu_reaches_the_app_as_specific_force_in_m_s2(autopilot, handler,
+                                                              tmp_path) -> None:
+    b = start_accel_bridge(autopilot, handler, tmp_path)
+    try:
+        wait(lambda: b.status().autopilot_up, 10.0)
+        autopilot.send(m.MAVLink_highres_imu_message(
+            12_345_678, 0.5, -0.25, -9.7, 0.01, 0.02, 0.03, 0, 0, 0, 0, 0, 0, 0, 0x3F, 0))
+        s = handler.wait_event("acceleration", 10.0)
+        assert s.source == "HIGHRES_IMU"
+        assert s.specific_force_body_mps2 == pytest.approx((0.5, -0.25, -9.7), abs=1e-6)
+        assert s.time_boot_s == pytest.approx(12.345678)
+    finally:
+        b.stop()
+
+
+def test_scaled_imu_in_mg_becomes_m_s2_and_is_ignored_while_highres_imu_comes(
+        autopilot, handler, tmp_path) -> None:
+    b = start_accel_bridge(autopilot, handler, tmp_path)
+    try:
+        wait(lambda: b.status().autopilot_up, 10.0)
+        autopilot.send(m.MAVLink_scaled_imu_message(4321, 100, -50, -1000, 0, 0, 0, 0, 0, 0, 0))
+        wait(lambda: len(accelerations(handler)) == 1, 10.0)
+        s = accelerations(handler)[0]
+        assert s.source == "SCALED_IMU" and s.time_boot_s == pytest.approx(4.321)
+        assert s.specific_force_body_mps2 == pytest.approx((0.1 * G, -0.05 * G, -G))
+        autopilot.send(m.MAVLink_highres_imu_message(
+            5_000_000, 0.0, 0.0, -G, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0x3F, 0))
+        wait(lambda: len(accelerations(handler)) == 2, 10.0)
+        autopilot.send(m.MAVLink_scaled_imu_message(5001, 0, 0, -1000, 0, 0, 0, 0, 0, 0, 0))
+        autopilot.send(m.MAVLink_highres_imu_message(
+            5_020_000, 0.0, 0.0, -G, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0x3F, 0))
+        wait(lambda: len(accelerations(handler)) == 3, 10.0)
+        time.sleep(0.2)
+        assert [s.source for s in accelerations(handler)] == [
+            "SCALED_IMU", "HIGHRES_IMU", "HIGHRES_IMU"]
     finally:
         b.stop()
