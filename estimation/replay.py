@@ -18,6 +18,9 @@ Columns (unit; required?):
 - ``q_act_0_m`` … ``q_act_{n-1}_m`` (m; no): commanded tendon displacements (+ = pulled in).
 - ``dir_base_x``, ``dir_base_y``, ``dir_base_z`` (no): direction prior of the tip force in the
   base frame; empty or ``nan`` = none.
+- ``accel_world_x_mps2``, ``accel_world_y_mps2``, ``accel_world_z_mps2`` (m/s²; no): the
+  base's linear acceleration in NED without gravity (``ForceSample.accel_world_mps2``, from
+  the autopilot's accelerometer); empty or ``nan`` = unknown or stale.
 
 (*) one of the two orientation forms. The app's logger writes exactly this with
 :class:`SampleLogWriter` (which always writes the quaternion form).
@@ -78,7 +81,11 @@ def log_columns(n_tendons: int = 4) -> list[str]:
     cols += [f"tension_{i}_n" for i in range(n_tendons)]
     cols += [f"q_act_{i}_m" for i in range(n_tendons)]
     cols += ["dir_base_x", "dir_base_y", "dir_base_z"]
+    cols += list(_ACCEL_COLS)
     return cols
+
+
+_ACCEL_COLS = ("accel_world_x_mps2", "accel_world_y_mps2", "accel_world_z_mps2")
 
 
 LOG_COLUMNS: tuple[str, ...] = tuple(log_columns(4))
@@ -116,7 +123,7 @@ def sample_log_fields(sample: ForceSample, n_tendons: int = 4) -> list[str]:
     row += [_fmt(v) for v in quat_wxyz_from_R(sample.R_world_base)]
     row += [_fmt(sample.psi_ref[0]), _fmt(sample.psi_ref[1])]
     for values, n in ((sample.tensions_n, n_tendons), (sample.q_actuator_m, n_tendons),
-                      (sample.direction_base, 3)):
+                      (sample.direction_base, 3), (sample.accel_world_mps2, 3)):
         row += [_fmt(v) for v in values] if values is not None else ["nan"] * n
     return row
 
@@ -174,6 +181,7 @@ class LogArrays:
     tensions_n: NDArray[np.float64] | None  # (N, n), NaN = missing
     q_actuator_m: NDArray[np.float64] | None
     direction_base: NDArray[np.float64] | None  # (N, 3), NaN = none
+    accel_world_mps2: NDArray[np.float64] | None = None  # (N, 3), NaN = unknown
 
 
 def read_log_arrays(source: str | os.PathLike[str] | IO[str]) -> LogArrays:
@@ -333,6 +341,8 @@ def _arrays_from_table(A: NDArray[np.float64], header: list[str], idx: dict[str,
         q_actuator_m=np.stack([col(c) for c in qc], axis=-1) if qc else None,
         direction_base=(np.stack([col(c) for c in dcols], axis=-1)
                         if all(c in header for c in dcols) else None),
+        accel_world_mps2=(np.stack([col(c) for c in _ACCEL_COLS], axis=-1)
+                          if all(c in header for c in _ACCEL_COLS) else None),
     )
 
 
@@ -347,9 +357,12 @@ def samples_from_arrays(arr: LogArrays) -> Iterator[ForceSample]:
         d = None
         if arr.direction_base is not None and np.isfinite(arr.direction_base[i]).all():
             d = arr.direction_base[i]
+        a = None
+        if arr.accel_world_mps2 is not None and np.isfinite(arr.accel_world_mps2[i]).all():
+            a = arr.accel_world_mps2[i]
         yield ForceSample.make(arr.t_s[i], arr.R_world_tip[i], arr.psi_ref[i],
                                R_world_base=arr.R_world_base[i], tensions_n=tens,
-                               q_actuator_m=qa, direction_base=d)
+                               q_actuator_m=qa, direction_base=d, accel_world_mps2=a)
 
 
 def read_sample_log(source: str | os.PathLike[str] | IO[str]) -> list[ForceSample]:

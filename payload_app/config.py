@@ -111,6 +111,9 @@ class EstimatorConfig:
     release_threshold_n: float = _f(0.15, 0.0, 50.0)
     valid_timeout_s: float = _f(1.0, 0.01, 60.0)
     tare_samples: int = _f(50, 1, 10000)
+    # the autopilot's acceleration older than this is not used: the estimate's covariance
+    # widens instead (an arm with mass only; see README, Self-load)
+    accel_stale_s: float = _f(0.2, 0.01, 10.0)
 
 
 @dataclass(frozen=True, slots=True)

@@ -315,6 +315,11 @@ class MockAutopilot:
         with self._lock:
             self._streams_paused = False
 
+    def stop_stream(self, msgid: int, link: str = "companion") -> None:
+        """Stop one requested stream (an autopilot that stops sending one message)."""
+        with self._lock:
+            self._links[link].streams.pop(msgid, None)
+
     def set_motion(self, motion: HoverMotion) -> None:
         with self._lock:
             self.motion = motion

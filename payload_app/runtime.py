@@ -60,6 +60,7 @@ from arm.errors import ArmError, OutOfWorkspaceError, UnreachableError
 from arm.servo_bus import BusConfig, DynamixelBus, OpenedBus, ServoBusError, open_servo_bus
 from arm.servo_emulator import start_emulated_bus
 from arm.tendon_mapping import CalibrationError, TendonMapping, load_calibration
+from estimation.base_accel import AutopilotClock, BaseAccelInput
 from estimation.calibration import FrameCalibration
 from estimation.contact import ContactDetector
 from estimation.estimators import ForceEstimate, ForceEstimator, ForceSample
@@ -69,7 +70,9 @@ from estimation.frames import AttitudeBuffer, tip_and_base_in_ned
 from estimation.imu import ImuConfig as ImuSourceConfig
 from estimation.imu import ImuSource, create_imu_source
 from estimation.replay import log_columns, sample_log_fields
+from estimation.selfload import has_self_load
 from mavlink_bridge.api import (
+    AccelerometerSample,
     ActionReporter,
     AttitudeSample,
     AutopilotState,
@@ -252,6 +255,8 @@ def bridge_config(cfg: Config, connection: str | None = None) -> BridgeConfig:
                                  m.allowed_commanders),
         heartbeat_hz=m.heartbeat_rate_hz,
         download_mission=True,
+        # the base's acceleration only matters for an arm with mass (its self-load)
+        request_acceleration=has_self_load(cfg.arm),
     )
 
 
@@ -331,6 +336,9 @@ class ServiceStatus:
     deadline_misses: dict[str, int]
     true_force_n: float | None
     last_text: str
+    # the autopilot's acceleration input: "ok", why it is not used now (stale, none received),
+    # or "not used (massless arm)"
+    accel_input: str = ""
 
 
 class PayloadService(PayloadHandlerBase):
@@ -366,6 +374,15 @@ class PayloadService(PayloadHandlerBase):
         self._stopping = False
         self.calibration = frame_calibration_from_config(cfg)
         self.attitude = AttitudeBuffer(max_extrapolation_s=0.1, max_gap_s=0.5)
+        # the base's acceleration for the arm's self-load (issue 12): HIGHRES_IMU/SCALED_IMU
+        # rotated into NED with the attitude at the autopilot time it was measured
+        self.autopilot_clock = AutopilotClock()
+        self.accel = BaseAccelInput(self.attitude, self.autopilot_clock,
+                                    stale_s=cfg.estimator.accel_stale_s)
+        self._uses_accel = has_self_load(cfg.arm)
+        self._accel_reason = "no acceleration received" if self._uses_accel else \
+            "not used (massless arm)"
+        self._accel_said = ""  # the last acceleration state announced (STATUSTEXT, log)
         self._latest_attitude: NDArray[np.float64] | None = None
         self._attitude_for_sim = attitude_for_sim
         self.perch = PerchMachine(PerchSettings.from_config(cfg))
@@ -746,6 +763,11 @@ class PayloadService(PayloadHandlerBase):
             self._imu_gap_s = max(self._imu_gap_s, sample.t_host_s - self._last_imu_s)
         self._last_imu_s = sample.t_host_s
         tip = tip_and_base_in_ned(sample, self.attitude, self.calibration)
+        accel = None
+        if self._uses_accel:
+            aq = self.accel.query(sample.t_host_s - (sample.latency_s or 0.0))
+            accel = aq.accel_ned_mps2  # None when stale: the covariance widens, no bias
+            self._accel_reason = "ok" if accel is not None else aq.reason
         try:
             snap = self.controller.snapshot()
         except DriveFaultError:
@@ -766,7 +788,8 @@ class PayloadService(PayloadHandlerBase):
                 fs = ForceSample(
                     t_s=float(sample.t_host_s), R_world_tip=tip.R_ned_tip,
                     psi_ref=psi_ref, R_world_base=tip.R_ned_base,
-                    tensions_n=_finite_or_none(snap.tensions_n), q_actuator_m=q_held)
+                    tensions_n=_finite_or_none(snap.tensions_n), q_actuator_m=q_held,
+                    accel_world_mps2=accel)
                 est = self.estimator.update(fs)
             except (InvalidSampleError, ValueError, FloatingPointError) as exc:
                 reason = f"estimator: {exc}"
@@ -877,6 +900,7 @@ class PayloadService(PayloadHandlerBase):
             if self._tare_pending is not None:
                 self._finish_tare()
             self._update_failsafes(now_abs, now, snap, est, last_valid)
+            self._announce_accel()
             self._announce_ready()
             motion_done = self._perch_motion_finished(snap)
             if est.fmag_n > self.peak_force_n and self.perch.state in (
@@ -920,6 +944,27 @@ class PayloadService(PayloadHandlerBase):
                 return
             self._tared = True
             self.lowpass.reset()
+
+    def _announce_accel(self) -> None:
+        """Say when the acceleration input goes stale or comes back (STATUSTEXT and log): the
+        force estimate's covariance is wider meanwhile (``estimation.selfload``)."""
+        if not self._uses_accel or not self._tared:
+            return
+        ok = self._accel_reason == "ok"
+        state = "ok" if ok else "stale"
+        if state == self._accel_said:
+            return
+        first = not self._accel_said
+        self._accel_said = state
+        if first and ok:
+            return  # the normal start: nothing to say
+        if ok:
+            log.info("acceleration input back: self-load estimated with it")
+            self._text("Accel input back", Severity.INFO)
+        else:
+            log.warning("acceleration input unusable (%s): force covariance widened",
+                        self._accel_reason)
+            self._text("Accel input stale: force sigma widened", Severity.WARNING)
 
     def _announce_ready(self) -> None:
         """Ready = tared with no failsafe active: what a commander is told it may command
@@ -1400,6 +1445,12 @@ class PayloadService(PayloadHandlerBase):
         q = np.asarray(sample.q_wxyz, dtype=float)
         if self.attitude.push(sample.t_monotonic_s, q):
             self._latest_attitude = q
+            self.autopilot_clock.observe(sample.time_boot_ms * 1e-3, sample.t_monotonic_s)
+
+    def on_acceleration(self, sample: AccelerometerSample) -> None:
+        if self._uses_accel:
+            self.accel.push(sample.t_monotonic_s, sample.time_boot_s,
+                            sample.specific_force_body_mps2)
 
     def latest_attitude(self) -> NDArray[np.float64] | None:
         return self._latest_attitude
@@ -1525,6 +1576,7 @@ class PayloadService(PayloadHandlerBase):
                              "imu": self.imu_stats.deadline_misses},
             true_force_n=self.sim.true_force_n if self.sim is not None else None,
             last_text=self.messages_text[-1] if self.messages_text else "",
+            accel_input=self._accel_reason,
         )
 
     def _deadline_misses(self) -> dict[str, int]:

@@ -35,7 +35,8 @@ def make_samples(n=20):
         out.append(ForceSample.make(0.01 * i, R_wb @ tip_rotation_uv(w), [0.5, 0.2],
                                     R_world_base=R_wb,
                                     tensions_n=[5.0, 4.0, 3.0, 2.0] if i % 2 else None,
-                                    direction_base=[1.0, 0.0, 0.0] if i == 3 else None))
+                                    direction_base=[1.0, 0.0, 0.0] if i == 3 else None,
+                                    accel_world_mps2=[0.1 * i, -1.0, 0.5] if i % 3 else None))
     return out
 
 
@@ -58,6 +59,10 @@ def test_written_log_reads_back_as_the_same_samples():
         assert b.R_base_tip == pytest.approx(a.R_base_tip, abs=1e-12)
         assert (b.tensions_n is None) == (a.tensions_n is None)
         assert (b.direction_base is None) == (a.direction_base is None)
+        if a.accel_world_mps2 is None:  # unknown or stale stays unknown, never a = 0
+            assert b.accel_world_mps2 is None
+        else:
+            np.testing.assert_array_equal(b.accel_world_mps2, a.accel_world_mps2)
 
 
 def test_batch_paper_replay_equals_per_sample_estimates():

@@ -1,0 +1,91 @@
+"""The service gets the base's acceleration from the autopilot (issue 12): an arm with a tip
+mass, the demo's emulated rig, the mocked autopilot flying a 3 m leg. The acceleration the
+estimator was given is in the sample log; when the autopilot stops sending it, the service
+says so and the samples carry none (the covariance widens), never a stale value."""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from collections.abc import Iterator
+from pathlib import Path
+
+import numpy as np
+import pytest
+from pymavlink.dialects.v20 import ardupilotmega as mav
+
+from estimation.replay import read_log_arrays
+from payload_app.cmd_demo import demo_config
+from payload_app.mock_autopilot import MockAutopilot, wait_until
+from payload_app.runtime import PayloadService
+from payload_app.thread_guard import ThreadGuard
+from payload_app.vehicle_motion import HoverMotion
+
+LEG_S = 2.0
+LEG_M = (3.0, 0.0, 0.0)  # north: up to 3.7 m/s² forward, then as much braking
+
+
+@pytest.fixture
+def flying(tmp_path: Path) -> Iterator[tuple[PayloadService, MockAutopilot, Path]]:
+    cfg = demo_config(str(tmp_path))
+    cfg = dataclasses.replace(cfg, arm=dataclasses.replace(cfg.arm, tip_mass_kg=0.040))
+    with ThreadGuard() as guard:
+        ap = MockAutopilot(companion="tcpin:127.0.0.1:0", gcs=(),
+                           motion=HoverMotion(wobble_deg=1.0)).start()
+        service = PayloadService(cfg, connection=ap.companion_url, guard=guard)
+        try:
+            service.start()
+            assert wait_until(lambda: service.ready, 30.0), "service never got ready"
+            yield service, ap, tmp_path
+        finally:
+            service.stop()
+            ap.stop()
+
+
+def _samples(log_dir: Path) -> tuple[np.ndarray, np.ndarray]:
+    logs = sorted(log_dir.glob("continuum-samples-*.csv"))
+    assert logs, "no sample log"
+    arr = read_log_arrays(logs[-1])
+    assert arr.accel_world_mps2 is not None, "the sample log has no acceleration columns"
+    return arr.t_s, arr.accel_world_mps2
+
+
+def test_the_estimator_gets_the_vehicles_acceleration_during_a_leg(flying) -> None:
+    service, ap, log_dir = flying
+    host_minus_ap = time.monotonic() - ap.now()
+    t0 = ap.now() + 0.5
+    ap.set_motion(HoverMotion(wobble_deg=1.0, approach=(t0, t0 + LEG_S, LEG_M)))
+    assert wait_until(lambda: ap.now() > t0 + LEG_S + 0.5, 20.0)
+    assert service.status().accel_input == "ok"
+    service.stop()  # flushes the sample log
+    t_s, a = _samples(log_dir)
+    during = (t_s - host_minus_ap > t0) & (t_s - host_minus_ap < t0 + LEG_S)
+    got = a[during]
+    got = got[np.isfinite(got).all(axis=1)]
+    assert len(got) >= 50, f"{len(got)} samples with an acceleration during the leg"
+    truth = np.array([ap.motion.state(t - host_minus_ap).accel_ned_mps2
+                      for t in t_s[during][np.isfinite(a[during]).all(axis=1)]])
+    assert np.abs(got[:, 0]).max() > 2.5  # the leg's forward acceleration reached the samples
+    # the same acceleration, within what the stream's timing allows (median: robust to a
+    # late sample on a busy machine)
+    assert float(np.median(np.linalg.norm(got - truth, axis=1))) < 0.3
+
+
+def test_a_stopped_accelerometer_stream_is_announced_and_samples_then_carry_none(
+        flying) -> None:
+    service, ap, log_dir = flying
+    assert wait_until(lambda: service.status().accel_input == "ok", 10.0)
+    since = time.monotonic()
+    ap.stop_stream(mav.MAVLINK_MSG_ID_HIGHRES_IMU)
+    assert wait_until(lambda: "stale" in service.status().accel_input, 10.0)
+    stopped = time.monotonic()
+    said = ap.wait_for(lambda r: r.msg.get_type() == "STATUSTEXT"
+                       and "Accel input stale" in r.msg.text, 10.0, since_s=since)
+    assert said is not None
+    assert service.ready  # a missing acceleration widens the covariance; nothing stops
+    time.sleep(0.5)
+    service.stop()
+    t_s, a = _samples(log_dir)
+    after = t_s > stopped + 0.05
+    assert after.sum() >= 10 and np.isnan(a[after]).all()
+    assert np.isfinite(a[t_s < since]).all(axis=1).sum() >= 10
