@@ -1,6 +1,7 @@
 """The same script against the mock's PX4 personality and against PX4 SITL: what the app relies
-on must come out the same (HEARTBEAT autopilot, the Onboard link's default streams, stream
-requests and their ACKs, MISSION_CURRENT with no mission, command forwarding to 191).
+on must come out the same (HEARTBEAT autopilot, the Onboard link's default streams including
+HIGHRES_IMU, stream requests and their ACKs, MISSION_CURRENT with no mission, command
+forwarding to 191).
 
 Needs ``PX4_SITL_RUN_SIH`` (see test_px4_sitl.py); skips otherwise. ≈ 25 s.
 """
@@ -61,6 +62,12 @@ def run_script(companion_url: str, gcs_url: str) -> dict[str, Any]:
             "att_q_unasked_50hz": abs(_rate([t for t, _m in of("comp", "ATTITUDE_QUATERNION")],
                                             t1 - 2.0) - 50.0) < 10.0,
             "mission_current_unasked": bool(mc),
+            # the accelerometer the app uses for the self-load (issue 12): body FRD specific
+            # force in m/s², z ≈ −g at rest and level
+            "highres_imu_unasked_50hz": abs(_rate([t for t, _m in of("comp", "HIGHRES_IMU")],
+                                                  t1 - 2.0) - 50.0) < 10.0,
+            "highres_imu_z_is_minus_g": bool(of("comp", "HIGHRES_IMU")) and all(
+                -10.4 < m.zacc < -9.2 for _t, m in of("comp", "HIGHRES_IMU", t1 - 2.0)),
             "mission_current_total_no_mission": mc[-1].total if mc else None,
         }
         comp.mav.command_long_send(1, 1, mav.MAV_CMD_SET_MESSAGE_INTERVAL, 0,

@@ -1,0 +1,150 @@
+"""The accelerometer streams the app asks for (issue 12), against the mocked autopilot and
+against ArduCopter SITL, on the companion's link (SERIAL1): nothing before the request; then
+for HIGHRES_IMU (105), SCALED_IMU (26) and RAW_IMU (27) the same ACK, the rate asked on the
+autopilot's own clock, the units (m/s² float; mG int16), the frame (body FRD specific force:
+z ≈ −g at rest and level), the time base (HIGHRES_IMU ``time_usec`` on the clock of
+ATTITUDE_QUATERNION's ``time_boot_ms``), and the stream stopping when asked.
+
+The mock half always runs; the SITL half needs ``ARDUPILOT_SITL_BIN`` (it skips with the
+reason otherwise). ≈ 30 s with SITL.
+"""
+
+from __future__ import annotations
+
+import os
+import statistics
+from collections.abc import Iterator
+from typing import Any
+
+import pytest
+
+os.environ.setdefault("MAVLINK20", "1")
+from pymavlink import mavutil
+from pymavlink.dialects.v20 import ardupilotmega as mav
+
+from payload_app.mock_autopilot import MockAutopilot
+from payload_app.vehicle_motion import HoverMotion
+from sitl_tests import ardupilot as ap
+from sitl_tests.harness import Gcs
+
+COMPANION = (1, 191)
+G = 9.80665
+#: (message id, interval asked (µs)): what the app asks (HIGHRES_IMU at ATT_RATE_HZ) and its
+#: fallback, plus RAW_IMU, which ArduPilot also encodes in mG
+REQUESTS = [(mav.MAVLINK_MSG_ID_HIGHRES_IMU, 40_000), (mav.MAVLINK_MSG_ID_SCALED_IMU, 100_000),
+            (mav.MAVLINK_MSG_ID_RAW_IMU, 100_000)]
+IMU_TYPES = ["HIGHRES_IMU", "SCALED_IMU", "RAW_IMU"]
+
+
+def _from_autopilot(m: Any) -> bool:
+    return (m.get_srcSystem(), m.get_srcComponent()) == ap.AUTOPILOT
+
+
+def _stamp_s(m: Any) -> float:
+    return m.time_usec * 1e-6 if hasattr(m, "time_usec") else m.time_boot_ms * 1e-3
+
+
+def _interval(g: Gcs, msgid: int, interval_us: float) -> int:
+    g.conn.mav.command_long_send(*ap.AUTOPILOT, mav.MAV_CMD_SET_MESSAGE_INTERVAL, 0, msgid,
+                                 interval_us, 0, 0, 0, 0, 0)
+    return int(g.wait(lambda m: m.get_type() == "COMMAND_ACK" and _from_autopilot(m)
+                      and m.command == mav.MAV_CMD_SET_MESSAGE_INTERVAL, 5.0,
+                      "SET_MESSAGE_INTERVAL's ACK").result)
+
+
+def run_script(g: Gcs) -> dict[str, Any]:
+    """What the comparison looks at (plain values, so mock and SITL compare with ==)."""
+    out: dict[str, Any] = {}
+    before = [m for m in g.pump(1.5) if m.get_type() in IMU_TYPES]
+    out["streamed before asked"] = sorted({m.get_type() for m in before})
+    for msgid, interval_us in REQUESTS:
+        name = mav.mavlink_map[msgid].msgname
+        ack = _interval(g, msgid, interval_us)
+        got = [m for m in g.pump(3.0) if m.get_type() == name and _from_autopilot(m)]
+        r: dict[str, Any] = {"ack": ack, "at least 10": len(got) >= 10}
+        if len(got) >= 3:
+            dt = statistics.median(b - a for a, b in zip(map(_stamp_s, got),
+                                                         map(_stamp_s, got[1:]), strict=False))
+            r["rate honoured (±25 %)"] = abs(dt * 1e6 / interval_us - 1.0) <= 0.25
+            z = [m.zacc for m in got]
+            xy = [max(abs(m.xacc), abs(m.yacc)) for m in got]
+            if name == "HIGHRES_IMU":  # float m/s²
+                r["z ≈ −g (m/s²)"] = all(-G - 0.6 < v < -G + 0.6 for v in z)
+                r["x, y small (m/s²)"] = max(xy) < 1.0
+                r["accel and gyro fields updated"] = all(
+                    m.fields_updated & 0x3F == 0x3F for m in got)
+                r["ids"] = sorted({m.id for m in got})
+            else:  # int16 mG
+                r["z ≈ −1000 (mG)"] = all(-1060 < v < -940 for v in z)
+                r["x, y small (mG)"] = max(xy) < 100
+        out[name] = r
+    # the time base: HIGHRES_IMU.time_usec and ATTITUDE_QUATERNION.time_boot_ms, one clock
+    _interval(g, mav.MAVLINK_MSG_ID_ATTITUDE_QUATERNION, 40_000)
+    _interval(g, mav.MAVLINK_MSG_ID_HIGHRES_IMU, 40_000)
+    msgs = g.pump(1.5)
+    imu = [m.time_usec * 1e-3 for m in msgs if m.get_type() == "HIGHRES_IMU"]
+    att = [m.time_boot_ms for m in msgs if m.get_type() == "ATTITUDE_QUATERNION"]
+    out["highres_imu on the attitude's boot clock (±200 ms)"] = bool(imu and att) and abs(
+        imu[-1] - att[-1]) < 200.0
+    for msgid, _ in REQUESTS:
+        out[f"stop {msgid} ack"] = _interval(g, msgid, -1)
+    g.pump(0.5)
+    out["streamed after stopped"] = sorted({m.get_type() for m in g.pump(1.0)
+                                            if m.get_type() in IMU_TYPES})
+    return out
+
+
+def _companion(url: str) -> Gcs:
+    conn = mavutil.mavlink_connection(url, source_system=COMPANION[0],
+                                      source_component=COMPANION[1], dialect="ardupilotmega",
+                                      autoreconnect=True)
+    g = Gcs(conn)
+    g.wait(lambda m: m.get_type() == "HEARTBEAT" and _from_autopilot(m), 60.0,
+           "the autopilot's HEARTBEAT on the companion link")
+    return g
+
+
+@pytest.fixture(scope="module")
+def mock_script() -> Iterator[dict[str, Any]]:
+    # at rest, level: as SITL sits on the ground before take-off
+    with MockAutopilot(companion="tcpin:127.0.0.1:0", gcs=(),
+                       motion=HoverMotion(wobble_deg=0.0, yaw_wander_deg=0.0)) as mock:
+        g = _companion(mock.companion_url)
+        try:
+            yield run_script(g)
+        finally:
+            g.conn.close()
+
+
+@pytest.fixture(scope="module")
+def sitl_script(tmp_path_factory: pytest.TempPathFactory) -> Iterator[dict[str, Any]]:
+    binary = ap.sitl_bin_or_skip()
+    sitl = ap.start_sitl(binary, tmp_path_factory.mktemp("sitl-accel"))
+    try:
+        gcs = ap.connect_gcs(sitl)  # first: SITL opens SERIAL1 only after SERIAL0 has a client
+        gcs.wait(lambda m: m.get_type() == "HEARTBEAT" and _from_autopilot(m), 60.0,
+                 "the autopilot's HEARTBEAT on 5760")
+        g = _companion(f"tcp:127.0.0.1:{sitl.companion_port}")
+        try:
+            yield run_script(g)
+        finally:
+            g.conn.close()
+            gcs.conn.close()
+    finally:
+        sitl.stop()
+
+
+def test_the_mock_streams_the_accelerometer_as_asked(mock_script: dict[str, Any]) -> None:
+    print(f"\nmock: {mock_script}")
+    assert mock_script["streamed before asked"] == []
+    for _msgid, _ in REQUESTS:
+        r = mock_script[mav.mavlink_map[_msgid].msgname]
+        assert r["ack"] == mav.MAV_RESULT_ACCEPTED and all(
+            v for k, v in r.items() if k not in ("ack", "ids")), r
+    assert mock_script["streamed after stopped"] == []
+
+
+def test_the_mock_streams_the_accelerometer_as_ardupilot_sitl_does(
+        mock_script: dict[str, Any], sitl_script: dict[str, Any]) -> None:
+    print(f"\nmock: {mock_script}\nSITL: {sitl_script}")
+    assert mock_script == sitl_script
