@@ -30,6 +30,7 @@ COMMAND_MODULES: tuple[str, ...] = (
     "payload_app.cmd_check_config",
     "payload_app.cmd_check_plan",
     "payload_app.cmd_calibrate",
+    "payload_app.cmd_calibrate_mass",
     "payload_app.cmd_estimate",
     "payload_app.cmd_validate",
 )
