@@ -1591,7 +1591,8 @@ class PayloadService(PayloadHandlerBase):
         """Loop accounting since start (logged at INFO as ``run summary: {json}`` on stop):
         per loop its iterations, deadline misses (in all, and since "Arm ready": start-up
         moves and the bus bring-up excluded) and start jitter; IMU samples and estimates;
-        sample-log rows dropped; link counters."""
+        sample-log rows dropped; link counters; for an arm with mass, the accelerometer
+        samples converted and refused (no attitude at their time)."""
         loops: dict[str, Any] = {}
         if self.controller is not None:
             with contextlib.suppress(DriveFaultError):
@@ -1609,7 +1610,10 @@ class PayloadService(PayloadHandlerBase):
         return {"t_s": round(self.now(), 3), "loops": loops, "imu_samples": self.imu_samples,
                 "estimates": self.estimates, "log_rows_dropped": self.log_rows_dropped,
                 "link": bs.counters if bs is not None else {},
-                "link_state": self.link_summary()}
+                "link_state": self.link_summary(),
+                **({"accel_samples": {"accepted": self.accel.accepted,
+                                      "refused": self.accel.rejected}}
+                   if self._uses_accel else {})}
 
     @property
     def ready(self) -> bool:

@@ -57,6 +57,7 @@ def test_the_estimator_gets_the_vehicles_acceleration_during_a_leg(flying) -> No
     ap.set_motion(HoverMotion(wobble_deg=1.0, approach=(t0, t0 + LEG_S, LEG_M)))
     assert wait_until(lambda: ap.now() > t0 + LEG_S + 0.5, 20.0)
     assert service.status().accel_input == "ok"
+    assert service.run_summary()["accel_samples"]["accepted"] >= 50
     service.stop()  # flushes the sample log
     t_s, a = _samples(log_dir)
     during = (t_s - host_minus_ap > t0) & (t_s - host_minus_ap < t0 + LEG_S)

@@ -85,3 +85,9 @@ def test_a_late_or_long_iteration_is_a_deadline_miss() -> None:
     r = s.report()
     assert r.iterations == 2 and r.deadline_misses == 1
     assert r.jitter_max_ms == pytest.approx(8.0)
+
+
+def test_the_accelerometer_is_requested_only_for_an_arm_with_mass() -> None:
+    assert not bridge_config(parse_config({})).request_acceleration
+    for key in ("tip_mass_kg", "backbone_mass_kg"):
+        assert bridge_config(parse_config({"arm": {key: 0.02}})).request_acceleration
