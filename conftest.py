@@ -48,6 +48,7 @@ def pytest_sessionfinish(session: pytest.Session, exitstatus: int) -> None:
 SHARED_GROUPS = {
     "sitl_tests/test_ardupilot_sitl.py": "ardupilot-sitl",
     "sitl_tests/test_mission_storage_sitl.py": "ardupilot-sitl",
+    "sitl_tests/test_accel_sitl.py": "ardupilot-sitl",
     "sitl_tests/test_px4_sitl.py": "px4-sitl",
     "sitl_tests/test_px4_mock_comparison.py": "px4-sitl",
 }

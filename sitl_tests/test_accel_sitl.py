@@ -5,27 +5,33 @@ autopilot's own clock, the units (m/s² float; mG int16), the frame (body FRD sp
 z ≈ −g at rest and level), the time base (HIGHRES_IMU ``time_usec`` on the clock of
 ATTITUDE_QUATERNION's ``time_boot_ms``), and the stream stopping when asked.
 
-The mock half always runs; the SITL half needs ``ARDUPILOT_SITL_BIN`` (it skips with the
-reason otherwise). ≈ 30 s with SITL.
+Then the app itself (an arm with a tip mass) on SERIAL2 of the same SITL: the acceleration its
+samples carry is ≈ 0 at rest. The mock half always runs; the SITL half needs
+``ARDUPILOT_SITL_BIN`` (it skips with the reason otherwise). ≈ 45 s with SITL.
 """
 
 from __future__ import annotations
 
 import os
 import statistics
+import subprocess
+import sys
 from collections.abc import Iterator
+from pathlib import Path
 from typing import Any
 
+import numpy as np
 import pytest
 
 os.environ.setdefault("MAVLINK20", "1")
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
+from estimation.replay import read_log_arrays
 from payload_app.mock_autopilot import MockAutopilot
 from payload_app.vehicle_motion import HoverMotion
 from sitl_tests import ardupilot as ap
-from sitl_tests.harness import Gcs
+from sitl_tests.harness import REPO, Gcs, app_env, supervised_app, write_config
 
 COMPANION = (1, 191)
 G = 9.80665
@@ -117,21 +123,30 @@ def mock_script() -> Iterator[dict[str, Any]]:
 
 
 @pytest.fixture(scope="module")
-def sitl_script(tmp_path_factory: pytest.TempPathFactory) -> Iterator[dict[str, Any]]:
+def sitl(tmp_path_factory: pytest.TempPathFactory) -> Iterator[tuple[ap.Sitl, Gcs]]:
     binary = ap.sitl_bin_or_skip()
-    sitl = ap.start_sitl(binary, tmp_path_factory.mktemp("sitl-accel"))
+    # SERIAL2 (5763 + 10·I) for the app in the last test, MAVLink 2 like SERIAL1
+    s = ap.start_sitl(binary, tmp_path_factory.mktemp("sitl-accel"),
+                      params=ap.SITL_PARAMS + "SERIAL2_PROTOCOL 2\n")
     try:
-        gcs = ap.connect_gcs(sitl)  # first: SITL opens SERIAL1 only after SERIAL0 has a client
+        gcs = ap.connect_gcs(s)  # first: SITL opens SERIAL1 only after SERIAL0 has a client
         gcs.wait(lambda m: m.get_type() == "HEARTBEAT" and _from_autopilot(m), 60.0,
                  "the autopilot's HEARTBEAT on 5760")
-        g = _companion(f"tcp:127.0.0.1:{sitl.companion_port}")
         try:
-            yield run_script(g)
+            yield s, gcs
         finally:
-            g.conn.close()
             gcs.conn.close()
     finally:
-        sitl.stop()
+        s.stop()
+
+
+@pytest.fixture(scope="module")
+def sitl_script(sitl: tuple[ap.Sitl, Gcs]) -> dict[str, Any]:
+    g = _companion(f"tcp:127.0.0.1:{sitl[0].companion_port}")
+    try:
+        return run_script(g)
+    finally:
+        g.conn.close()
 
 
 def test_the_mock_streams_the_accelerometer_as_asked(mock_script: dict[str, Any]) -> None:
@@ -148,3 +163,30 @@ def test_the_mock_streams_the_accelerometer_as_ardupilot_sitl_does(
         mock_script: dict[str, Any], sitl_script: dict[str, Any]) -> None:
     print(f"\nmock: {mock_script}\nSITL: {sitl_script}")
     assert mock_script == sitl_script
+
+
+def test_the_app_turns_ardupilots_accelerometer_into_the_bases_acceleration(
+        sitl: tuple[ap.Sitl, Gcs], tmp_path: Path) -> None:
+    """The app (emulated rig, a 40 g tip mass) on SERIAL2 of the same SITL, at rest on the
+    ground: its samples carry a ≈ 0 (a wrong sign or frame would read ≈ 2 g)."""
+    s, gcs = sitl
+    port = s.companion_port + 1  # SERIAL2
+    ap.wait_until(lambda: not ap.port_free(port), 30.0, "SERIAL2 listening")
+    cfg = write_config(tmp_path, f"tcp:127.0.0.1:{port}", "[arm]\ntip_mass_kg = 0.04\n")
+    err = (tmp_path / "app.err").open("w")
+    proc = subprocess.Popen([sys.executable, "-m", "payload_app", "run", "--config", str(cfg),
+                             "--log-level", "INFO"], cwd=REPO, env=app_env(tmp_path),
+                            stdout=subprocess.DEVNULL, stderr=err, text=True)
+    with supervised_app(proc, lambda: gcs.wait(
+            lambda m: m.get_type() == "STATUSTEXT" and m.get_srcComponent() == 191
+            and "Arm ready" in m.text, 60.0, "the app's Arm ready")):
+        gcs.pump(3.0)
+    err.close()
+    logs = sorted((tmp_path / "logs").glob("continuum-samples-*.csv"))
+    assert logs, "no sample log"
+    a = read_log_arrays(logs[-1]).accel_world_mps2
+    assert a is not None
+    fresh = a[np.isfinite(a).all(axis=1)]
+    assert len(fresh) >= 100, f"{len(fresh)} of {len(a)} samples had an acceleration"
+    norms = np.linalg.norm(fresh, axis=1)
+    assert float(np.median(norms)) < 0.5, f"median |a| {np.median(norms):.2f} m/s² at rest"
