@@ -21,6 +21,7 @@ It behaves as ``AUTOPILOTS.md`` describes ArduCopter towards a companion compone
   ``f = R_ned_bodyᵀ·(a − g·e_z)`` from the motion's acceleration): HIGHRES_IMU in m/s² (float,
   ``time_usec`` since boot), SCALED_IMU and RAW_IMU in mG (int16, truncated as ArduPilot's
   ``accel·1000/GRAVITY_MSS`` cast is); gyros from the body rates (rad/s; mrad/s).
+  ``highres_imu=False`` is an ArduPilot built without HIGHRES_IMU (≤ 1 MB flash: DENIED).
 
 The scenario API (``cut_link``, ``pause_heartbeats``, ``start_mission``, ``schedule``, …) lets
 tests and the demo script failures. Everything runs in one background thread; the public
@@ -196,6 +197,8 @@ class MockAutopilot:
         system_id: the vehicle's MAVLink system id.
         motion: the scripted vehicle motion (attitude wobble, approach leg).
         nav_leg_s: time a NAV item takes in addition to its own delay/hold time.
+        highres_imu: False = an ArduPilot built without HIGHRES_IMU (boards of ≤ 1 MB flash):
+            SET_MESSAGE_INTERVAL for it is DENIED, REQUEST_MESSAGE FAILED.
     """
 
     #: seq of the first uploaded item: ArduPilot keeps its home position as item 0
@@ -213,7 +216,10 @@ class MockAutopilot:
         motion: HoverMotion | None = None,
         nav_leg_s: float = 3.0,
         record: int = 20000,
+        highres_imu: bool = True,
     ) -> None:
+        self.streamable = frozenset(STREAMABLE) if highres_imu else \
+            frozenset(STREAMABLE - {mav.MAVLINK_MSG_ID_HIGHRES_IMU})
         self.system_id = system_id
         self.component_id = component_id
         self.motion = motion or HoverMotion()
@@ -624,7 +630,7 @@ class MockAutopilot:
         elif mtype == "REQUEST_DATA_STREAM":
             rate = m.req_message_rate if m.start_stop else 0
             groups = {
-                mav.MAV_DATA_STREAM_ALL: STREAMABLE,
+                mav.MAV_DATA_STREAM_ALL: self.streamable,
                 mav.MAV_DATA_STREAM_EXTENDED_STATUS: {mav.MAVLINK_MSG_ID_SYS_STATUS,
                                                       mav.MAVLINK_MSG_ID_MISSION_CURRENT},
                 mav.MAV_DATA_STREAM_POSITION: {mav.MAVLINK_MSG_ID_GLOBAL_POSITION_INT,
@@ -694,7 +700,7 @@ class MockAutopilot:
             if msgid == mav.MAVLINK_MSG_ID_HEARTBEAT:
                 self._ack(link, src, cmd, ok)  # heartbeats go out at 1 Hz regardless
                 return
-            if msgid not in STREAMABLE:
+            if msgid not in self.streamable:
                 self._ack(link, src, cmd, bad)  # ArduPilot: DENIED for an unknown id
                 return
             interval_us = _c_int32(m.param2)
@@ -705,7 +711,8 @@ class MockAutopilot:
         elif cmd == mav.MAV_CMD_REQUEST_MESSAGE:
             msgid = _c_uint32(m.param1)
             msg = (self._heartbeat_msg() if msgid == mav.MAVLINK_MSG_ID_HEARTBEAT
-                   else self._make_stream_msg(msgid, self.now()))
+                   else self._make_stream_msg(msgid, self.now()) if msgid in self.streamable
+                   else None)
             if msg is None:
                 self._ack(link, src, cmd, mav.MAV_RESULT_FAILED)  # ArduPilot: FAILED
                 return

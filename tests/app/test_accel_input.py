@@ -1,6 +1,7 @@
 """The service gets the base's acceleration from the autopilot (issue 12): an arm with a tip
-mass, the demo's emulated rig, the mocked autopilot flying a 3 m leg. The acceleration the
-estimator was given is in the sample log; when the autopilot stops sending it, the service
+mass, the demo's emulated rig, the mocked autopilot flying a 3 m leg, with HIGHRES_IMU or, for
+an ArduPilot built without it, SCALED_IMU. The acceleration the estimator was given is in the
+sample log; when the autopilot stops sending it, the service
 says so and the samples carry none (the covariance widens), never a stale value."""
 
 from __future__ import annotations
@@ -26,12 +27,16 @@ LEG_M = (3.0, 0.0, 0.0)  # north: up to 3.7 m/s² forward, then as much braking
 
 
 @pytest.fixture
-def flying(tmp_path: Path) -> Iterator[tuple[PayloadService, MockAutopilot, Path]]:
+def flying(tmp_path: Path, request: pytest.FixtureRequest
+           ) -> Iterator[tuple[PayloadService, MockAutopilot, Path]]:
+    """The service against the mock; ``indirect`` param False: an ArduPilot without
+    HIGHRES_IMU (boards of ≤ 1 MB flash)."""
     cfg = demo_config(str(tmp_path))
     cfg = dataclasses.replace(cfg, arm=dataclasses.replace(cfg.arm, tip_mass_kg=0.040))
     with ThreadGuard() as guard:
         ap = MockAutopilot(companion="tcpin:127.0.0.1:0", gcs=(),
-                           motion=HoverMotion(wobble_deg=1.0)).start()
+                           motion=HoverMotion(wobble_deg=1.0),
+                           highres_imu=getattr(request, "param", True)).start()
         service = PayloadService(cfg, connection=ap.companion_url, guard=guard)
         try:
             service.start()
@@ -50,6 +55,8 @@ def _samples(log_dir: Path) -> tuple[np.ndarray, np.ndarray]:
     return arr.t_s, arr.accel_world_mps2
 
 
+@pytest.mark.parametrize("flying", [True, False], indirect=True,
+                         ids=["HIGHRES_IMU", "SCALED_IMU fallback"])
 def test_the_estimator_gets_the_vehicles_acceleration_during_a_leg(flying) -> None:
     service, ap, log_dir = flying
     host_minus_ap = time.monotonic() - ap.now()
@@ -58,6 +65,10 @@ def test_the_estimator_gets_the_vehicles_acceleration_during_a_leg(flying) -> No
     assert wait_until(lambda: ap.now() > t0 + LEG_S + 0.5, 20.0)
     assert service.status().accel_input == "ok"
     assert service.run_summary()["accel_samples"]["accepted"] >= 50
+    asked = {int(r.msg.param1) for r in list(ap.received) if r.msg.get_type() == "COMMAND_LONG"
+             and r.msg.command == mav.MAV_CMD_SET_MESSAGE_INTERVAL}
+    fallback = mav.MAVLINK_MSG_ID_HIGHRES_IMU not in ap.streamable
+    assert (mav.MAVLINK_MSG_ID_SCALED_IMU in asked) == fallback
     service.stop()  # flushes the sample log
     t_s, a = _samples(log_dir)
     during = (t_s - host_minus_ap > t0) & (t_s - host_minus_ap < t0 + LEG_S)
@@ -67,8 +78,8 @@ def test_the_estimator_gets_the_vehicles_acceleration_during_a_leg(flying) -> No
     truth = np.array([ap.motion.state(t - host_minus_ap).accel_ned_mps2
                       for t in t_s[during][np.isfinite(a[during]).all(axis=1)]])
     assert np.abs(got[:, 0]).max() > 2.5  # the leg's forward acceleration reached the samples
-    # the same acceleration, within what the stream's timing allows (median: robust to a
-    # late sample on a busy machine)
+    # the same acceleration, within what the stream's timing and SCALED_IMU's whole mG allow
+    # (median: robust to a late sample on a busy machine)
     assert float(np.median(np.linalg.norm(got - truth, axis=1))) < 0.3
 
 

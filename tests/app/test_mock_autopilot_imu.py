@@ -95,3 +95,12 @@ def test_the_px4_personality_streams_highres_imu_unasked_on_the_onboard_link() -
         assert len(msgs) >= 10
         dt_ms = np.median(np.diff([m.time_usec for m in msgs])) / 1000.0
         assert 15.0 <= dt_ms <= 30.0  # PX4's Onboard default: 50 Hz
+
+
+def test_an_ardupilot_without_highres_imu_denies_it_and_streams_scaled_imu() -> None:
+    with MockAutopilot(gcs=(), motion=MOTION, highres_imu=False) as ap:
+        c = companion(ap)
+        assert ask(c, mav.MAVLINK_MSG_ID_HIGHRES_IMU, 40_000) == mav.MAV_RESULT_DENIED
+        assert ask(c, mav.MAVLINK_MSG_ID_SCALED_IMU, 40_000) == mav.MAV_RESULT_ACCEPTED
+        assert recv_until(c, "SCALED_IMU", 2.0) is not None
+        assert not collect(c, 0.5, "HIGHRES_IMU")
