@@ -189,4 +189,6 @@ def test_the_app_turns_ardupilots_accelerometer_into_the_bases_acceleration(
     fresh = a[np.isfinite(a).all(axis=1)]
     assert len(fresh) >= 100, f"{len(fresh)} of {len(a)} samples had an acceleration"
     norms = np.linalg.norm(fresh, axis=1)
+    print(f"\napp on SITL: {len(fresh)} of {len(a)} samples with an acceleration, |a| median "
+          f"{np.median(norms):.3f} m/s², p95 {np.percentile(norms, 95):.3f} m/s²")
     assert float(np.median(norms)) < 0.5, f"median |a| {np.median(norms):.2f} m/s² at rest"
