@@ -75,12 +75,18 @@ def run_script(companion_url: str, gcs_url: str) -> dict[str, Any]:
         pump(0.5)
         comp.mav.command_long_send(1, 1, mav.MAV_CMD_SET_MESSAGE_INTERVAL, 0,
                                    mav.MAVLINK_MSG_ID_MISSION_CURRENT, 1e6, 0, 0, 0, 0, 0)
+        pump(0.5)
+        # what the app asks for an arm with mass: HIGHRES_IMU at ATT_RATE_HZ
+        comp.mav.command_long_send(1, 1, mav.MAV_CMD_SET_MESSAGE_INTERVAL, 0,
+                                   mav.MAVLINK_MSG_ID_HIGHRES_IMU, 50_000, 0, 0, 0, 0, 0)
         pump(3.0)
         acks = [m for _t, m in of("comp", "COMMAND_ACK", t1)
                 if m.command == mav.MAV_CMD_SET_MESSAGE_INTERVAL]
         out["interval_acks"] = [int(m.result) for m in acks]
         out["att_q_asked_20hz"] = abs(_rate([t for t, _m in of("comp", "ATTITUDE_QUATERNION")],
                                             time.monotonic() - 2.0) - 20.0) < 4.0
+        out["highres_imu_asked_20hz"] = abs(_rate([t for t, _m in of("comp", "HIGHRES_IMU")],
+                                                  time.monotonic() - 2.0) - 20.0) < 4.0
         t2 = time.monotonic()
         gcs.mav.command_long_send(1, 191, 31010, 0, 10.0, 0, 1.0, 0, 0, 0, 0)
         pump(1.5)
