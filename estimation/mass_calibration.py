@@ -32,6 +32,7 @@ from numpy.typing import NDArray
 from scipy.spatial.transform import Rotation
 
 from arm import ArmParams
+from continuum_payload.errors import PayloadInitError
 from estimation.estimators import ForceEstimator, ForceSample
 from estimation.force import tip_rotation_uv
 from estimation.force_errors import EstimationError
@@ -45,8 +46,9 @@ MIN_SIGNAL_RAD_PER_10G = math.radians(0.05)
 _H_KG = 1e-3  # finite-difference step in m
 
 
-class MassCalibrationError(EstimationError, ValueError):
-    """The log cannot give the tip mass (too few samples, or no variation of the load)."""
+class MassCalibrationError(EstimationError, PayloadInitError, ValueError):
+    """The log cannot give the tip mass (too few samples, or no variation of the load): an
+    input file to record again."""
 
 
 @dataclass(frozen=True, slots=True)

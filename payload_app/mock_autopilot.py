@@ -23,7 +23,7 @@ It behaves as ``AUTOPILOTS.md`` describes ArduCopter towards a companion compone
   ``accel·1000/GRAVITY_MSS`` cast is); gyros from the body rates (rad/s; mrad/s).
   ``highres_imu=False`` is an ArduPilot built without HIGHRES_IMU (≤ 1 MB flash: DENIED).
 
-The scenario API (``cut_link``, ``pause_heartbeats``, ``start_mission``, ``schedule``, …) lets
+The scenario API (``cut_link``, ``pause_heartbeats``, ``start_mission``, …) lets
 tests and the demo script failures. Everything runs in one background thread; the public
 methods are thread-safe.
 """
@@ -246,7 +246,6 @@ class MockAutopilot:
         self._current = 0
         self._set_current_pending = False
         self._nav_end_s = 0.0
-        self._timeline: list[tuple[float, Callable[[MockAutopilot], None]]] = []
         self.received: deque[Received] = deque(maxlen=record)
         self._received_total = 0
         self._cond = threading.Condition(self._lock)
@@ -382,17 +381,6 @@ class MockAutopilot:
         with self._lock:
             self._send_statustext(text, severity)
 
-    def schedule(self, at_s: float, action: Callable[[MockAutopilot], None]) -> None:
-        """Run ``action(self)`` at scenario time ``at_s`` (in the autopilot thread)."""
-        with self._lock:
-            self._timeline.append((at_s, action))
-            self._timeline.sort(key=lambda e: e[0])
-
-    def send_to(self, link: str, msg: Any) -> None:
-        """Send one of our own messages on one link."""
-        with self._lock:
-            self._send_link(self._links[link], msg)
-
     @property
     def current_seq(self) -> int:
         with self._lock:
@@ -464,9 +452,6 @@ class MockAutopilot:
             self._handle(link, m)
 
     def _periodic(self, t: float) -> None:
-        while self._timeline and self._timeline[0][0] <= t:
-            _, action = self._timeline.pop(0)
-            action(self)
         if self._heartbeats and t >= self._next_heartbeat:
             self._next_heartbeat = t + 1.0
             self._broadcast(self._heartbeat_msg())
