@@ -311,6 +311,10 @@ class CommandProcessor:
         self._bridge_command = bridge_command
         self._on_message = on_message
         self._recent: dict[tuple[tuple[int, int], int], _Record] = {}
+        # Running actions whose record a newer attempt of the same command from the same
+        # sender replaced (an ARM_PERCH abort while ARM_PERCH start runs, a second
+        # ARM_SET_CONFIGURATION): their final ACK is still owed.
+        self._displaced: list[_Record] = []
         self.stats = CommandStats()
 
     # addressing -----------------------------------------------------------------------------
@@ -321,6 +325,16 @@ class CommandProcessor:
         if target[1] == our_comp:
             return True
         return target[1] == 0 and command in DIALECT_COMMANDS
+
+    def _records(self) -> list[_Record]:
+        return [*self._recent.values(), *self._displaced]
+
+    def _store(self, key: tuple[tuple[int, int], int], rec: _Record) -> None:
+        old = self._recent.get(key)
+        if old is not None and old.action is not None and \
+                old.result is CommandResult.IN_PROGRESS:
+            self._displaced.append(old)
+        self._recent[key] = rec
 
     # entry points ---------------------------------------------------------------------------
     def handle_command(self, msg: Any, now_s: float) -> None:
@@ -367,7 +381,7 @@ class CommandProcessor:
         result = CommandResult(outcome.result)
         rec = _Record(cmd, now_s, result, outcome.progress_pct, int(outcome.reason),
                       action if result is CommandResult.IN_PROGRESS else None)
-        self._recent[key] = rec
+        self._store(key, rec)
         if result is not CommandResult.IN_PROGRESS:
             action._finished = True  # a finished command has no reporter any more
         if outcome.message and self._on_message is not None:
@@ -383,7 +397,7 @@ class CommandProcessor:
         if not self.addressed_to_us(target, msg.command) or not self._authorized(msg):
             return
         sender = (msg.get_srcSystem(), msg.get_srcComponent())
-        for rec in list(self._recent.values()):
+        for rec in self._records():
             action = rec.action
             if (action is None or rec.cmd.command != msg.command or action.sender != sender
                     or rec.result is not CommandResult.IN_PROGRESS or action.finished):
@@ -403,11 +417,11 @@ class CommandProcessor:
     def _answer(self, cmd: CommandIn, key: tuple[tuple[int, int], int], now_s: float,
                 denial: Denial | None) -> None:
         if denial is None:
-            self._recent[key] = _Record(cmd, now_s, CommandResult.ACCEPTED)
+            self._store(key, _Record(cmd, now_s, CommandResult.ACCEPTED))
             self._ack(cmd, CommandResult.ACCEPTED, 0, 0)
             return
         self.stats.denied += 1
-        self._recent[key] = _Record(cmd, now_s, denial.result, 0, int(denial.reason))
+        self._store(key, _Record(cmd, now_s, denial.result, 0, int(denial.reason)))
         if denial.message and self._on_message is not None:
             name = COMMAND_NAMES.get(cmd.command, str(cmd.command))
             self._on_message(f"{name} {denial.result.name.lower()}: {denial.message}", 4)
@@ -421,7 +435,9 @@ class CommandProcessor:
 
     def _record_of(self, action: Action) -> _Record | None:
         rec = self._recent.get((action.sender, action.command_id))
-        return rec if rec is not None and rec.action is action else None
+        if rec is not None and rec.action is action:
+            return rec
+        return next((r for r in self._displaced if r.action is action), None)
 
     def _progress(self, action: Action, pct: int) -> None:
         rec = self._record_of(action)
@@ -439,6 +455,7 @@ class CommandProcessor:
         rec.reason = reason
         rec.progress = 100 if result is CommandResult.ACCEPTED else rec.progress
         rec.t_s = self._clock()
+        self._displaced = [r for r in self._displaced if r is not rec]
         if message and self._on_message is not None:
             name = COMMAND_NAMES.get(rec.cmd.command, str(rec.cmd.command))
             self._on_message(f"{name}: {message}",

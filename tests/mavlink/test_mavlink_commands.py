@@ -204,6 +204,27 @@ def test_cancel_stops_a_running_action_with_final_cancelled(bridge, gcs, handler
     assert acks(gcs, 31012, 0.2) == []
 
 
+def test_a_newer_attempt_of_the_same_command_still_gets_the_running_ones_final_ack(
+        bridge, gcs, handler) -> None:
+    # through ArduPilot there is no COMMAND_CANCEL (it drops id 80): a perch is stopped with
+    # ARM_PERCH abort, the same command id. The start's attempt still ends with its final ACK.
+    handler.outcome = CommandOutcome.in_progress(10)
+    gcs.command_long(31012, 1, 1.0, 30, 0)
+    assert gcs.wait_type("COMMAND_ACK").result == CommandResult.IN_PROGRESS
+    start = handler.actions[0]
+    handler.outcome = CommandOutcome.accepted()
+
+    def abort(request, action):  # the app ends the running start, then accepts the abort
+        start.finish(CommandResult.CANCELLED)
+        return CommandOutcome.accepted()
+    handler.on_command = abort  # type: ignore[method-assign]
+    gcs.command_long(31012, 0)
+    got = sorted((a.result, a.progress) for a in acks(gcs, 31012, 0.5))
+    assert got == [(CommandResult.ACCEPTED, 0), (CommandResult.CANCELLED, 10)]
+    start.finish(CommandResult.ACCEPTED)  # already finished: nothing more
+    assert acks(gcs, 31012, 0.2) == []
+
+
 def test_cancel_refused_by_the_app_leaves_the_action_running(bridge, gcs, handler) -> None:
     handler.outcome = CommandOutcome.in_progress(0)
     handler.cancel_result = False
