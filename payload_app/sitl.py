@@ -91,6 +91,7 @@ class Sitl:
     proc: subprocess.Popen[bytes]
     instance: int
     workdir: Path
+    command: tuple[str, ...] = ()
 
     @property
     def gcs_port(self) -> int:
@@ -117,19 +118,35 @@ class Sitl:
                 self.proc.kill()
                 self.proc.wait(5)
 
+    def kill(self) -> None:
+        """SIGKILL: the autopilot dies at once, its TCP connections reset."""
+        if self.proc.poll() is None:
+            self.proc.kill()
+            self.proc.wait(5)
+
+    def restart(self) -> None:
+        """The same command again, in the same folder (its eeprom.bin), on the same ports."""
+        self.stop()
+        self.proc = _popen(self.command, self.workdir, "ab")
+
+
+def _popen(command: Sequence[str], workdir: Path, mode: str) -> subprocess.Popen[bytes]:
+    with (workdir / "sitl.out").open(mode) as out:
+        return subprocess.Popen(list(command), cwd=workdir, stdout=out,
+                                stderr=subprocess.STDOUT)
+
 
 def start_sitl(binary: str, workdir: Path, *, params: str = SITL_PARAMS,
-               defaults: Sequence[Path] = (), speedup: float = 1.0) -> Sitl:
-    """ArduCopter SITL in ``workdir`` on the first free instance (its output in ``sitl.out``)."""
-    inst = free_instance()
+               defaults: Sequence[Path] = (), speedup: float = 1.0,
+               instance: int | None = None) -> Sitl:
+    """ArduCopter SITL in ``workdir`` on ``instance`` or the first free one (its output in
+    ``sitl.out``)."""
+    inst = free_instance() if instance is None else instance
     (workdir / "ours.parm").write_text(params)
     files = ",".join(str(p) for p in (*defaults, workdir / "ours.parm"))
-    with (workdir / "sitl.out").open("wb") as out:
-        proc = subprocess.Popen(
-            [binary, "--model", "quad", "--speedup", f"{speedup:g}", "--instance", str(inst),
-             "--home", ",".join(str(v) for v in HOME), "--defaults", files],
-            cwd=workdir, stdout=out, stderr=subprocess.STDOUT)
-    return Sitl(proc, inst, workdir)
+    command = (binary, "--model", "quad", "--speedup", f"{speedup:g}", "--instance", str(inst),
+               "--home", ",".join(str(v) for v in HOME), "--defaults", files)
+    return Sitl(_popen(command, workdir, "wb"), inst, workdir, command)
 
 
 def copter_defaults(binary: str) -> list[Path]:

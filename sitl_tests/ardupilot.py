@@ -9,8 +9,11 @@ The binary comes from ``ARDUPILOT_SITL_BIN`` (nothing of ArduPilot is in this re
 from __future__ import annotations
 
 import os
+import subprocess
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
+from contextlib import contextmanager
+from dataclasses import dataclass
 from pathlib import Path
 
 import pytest
@@ -27,13 +30,15 @@ from payload_app.sitl import (  # the product's launcher, which the demo uses to
     SitlError,
     port_free,
     upload,
+    wait_companion_port,
 )
 from payload_app.sitl import connect_gcs as _connect_gcs
 from payload_app.sitl import start_sitl as _start_sitl
-from sitl_tests.harness import Gcs
+from sitl_tests.harness import Gcs, start_app, stop_app, write_config
 
-__all__ = ["AUTOPILOT", "HOME", "SITL_PARAMS", "Sitl", "connect_gcs", "download", "port_free",
-           "sitl_bin_or_skip", "start_sitl", "upload", "wait_until"]
+__all__ = ["AUTOPILOT", "HOME", "SITL_PARAMS", "Sitl", "SitlApp", "connect_gcs", "download",
+           "port_free", "sitl_bin_or_skip", "sitl_with_app", "start_sitl", "upload",
+           "wait_heartbeat", "wait_until"]
 
 
 def sitl_bin_or_skip() -> str:
@@ -60,6 +65,52 @@ def start_sitl(binary: str, workdir: Path, *, params: str = SITL_PARAMS,
 def connect_gcs(sitl: Sitl, timeout_s: float = 30.0) -> Gcs:
     """A GCS (255, 190) on SERIAL0; SITL runs nothing (and opens no other port) before it."""
     return Gcs(_connect_gcs(sitl, timeout_s).conn)
+
+
+def wait_heartbeat(g: Gcs, timeout_s: float = 60.0) -> None:
+    g.wait(lambda m: m.get_type() == "HEARTBEAT" and _from(m, AUTOPILOT), timeout_s,
+           "the autopilot's HEARTBEAT on SERIAL0")
+
+
+@dataclass
+class SitlApp:
+    """SITL, a GCS on its SERIAL0 and ``continuum-payload run`` on its SERIAL1."""
+
+    sitl: Sitl
+    gcs: Gcs
+    app: subprocess.Popen[str]
+    work: Path
+
+    @property
+    def log_dir(self) -> Path:
+        return self.work / "logs"
+
+    @property
+    def app_err(self) -> Path:
+        return self.work / "app.err"
+
+
+@contextmanager
+def sitl_with_app(binary: str, work: Path, *, params: str = SITL_PARAMS,
+                  defaults: Sequence[Path] = (), app_config: str = "",
+                  ready_timeout_s: float = 60.0) -> Iterator[SitlApp]:
+    """Start SITL in ``work``, connect the GCS (first: SITL opens SERIAL1 only after a client
+    on SERIAL0), start the app (emulated servos and IMU; ``app_config`` overrides the
+    harness's config) on SERIAL1 and wait for "Arm ready" at the GCS. The app (SIGTERM, kill
+    after 20 s) and SITL are stopped at the end; the app's stderr is ``work/app.err``."""
+    sitl = start_sitl(binary, work, params=params, defaults=defaults)
+    app: subprocess.Popen[str] | None = None
+    try:
+        gcs = connect_gcs(sitl)
+        wait_heartbeat(gcs)
+        wait_companion_port(sitl)
+        cfg = write_config(work, f"tcp:127.0.0.1:{sitl.companion_port}", app_config)
+        app = start_app(cfg, work)
+        gcs.wait_text("Arm ready", ready_timeout_s)
+        yield SitlApp(sitl, gcs, app, work)
+    finally:
+        stop_app(app)
+        sitl.stop()
 
 
 def wait_until(pred: Callable[[], bool], timeout_s: float, what: str) -> None:

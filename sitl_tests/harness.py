@@ -80,6 +80,27 @@ def app_env(tmp: Path | None = None) -> dict[str, str]:
     return env
 
 
+def start_app(config: Path, work: Path, log_level: str = "INFO") -> subprocess.Popen[str]:
+    """``continuum-payload run --config CONFIG`` in the background, its stderr in
+    ``work/app.err`` (the test's folder, kept for a look after a failure)."""
+    return subprocess.Popen([sys.executable, "-m", "payload_app", "run", "--config",
+                             str(config), "--log-level", log_level], cwd=REPO,
+                            env=app_env(work), stdout=subprocess.DEVNULL,
+                            stderr=(work / "app.err").open("w"), text=True)
+
+
+def stop_app(proc: subprocess.Popen[str] | None, timeout_s: float = 20.0) -> None:
+    """SIGTERM, then SIGKILL if it has not ended within ``timeout_s``."""
+    if proc is None or proc.poll() is not None:
+        return
+    proc.send_signal(signal.SIGTERM)
+    try:
+        proc.wait(timeout_s)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        proc.wait(5)
+
+
 def run_cli(*args: str, timeout_s: float = 30.0) -> subprocess.CompletedProcess[str]:
     return subprocess.run([sys.executable, "-m", "payload_app", *args], capture_output=True,
                           text=True, env=app_env(), timeout=timeout_s, cwd=REPO)
@@ -155,6 +176,62 @@ class Gcs:
     def command(self, command: int, *params: float) -> None:
         p = [*params, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0][:7]
         self.conn.mav.command_long_send(self.app_ids[0], self.app_ids[1], command, 0, *p)
+
+
+def tlog_messages(log_dir: Path, kind: str | None = None) -> list[Any]:
+    """The messages (all, or those of type ``kind``) of the app's tlogs in ``log_dir``, in and
+    out, in order. Each has ``_timestamp`` (UNIX s, when the app logged it) and
+    ``get_msgbuf()`` (its bytes as sent or received). Read with pymavlink's ardupilotmega
+    dialect, so our own ARM_STATUS shows as ``UNKNOWN_31010``."""
+    out = []
+    for path in sorted(log_dir.glob("*mavlink*.tlog")):
+        log = mavutil.mavlink_connection(str(path), dialect="ardupilotmega")
+        while True:
+            msg = log.recv_match(type=kind)
+            if msg is None:
+                break
+            if msg.get_type() != "BAD_DATA":
+                out.append(msg)
+        log.close()
+    return out
+
+
+@dataclass(frozen=True)
+class ParamList:
+    """What a GCS got of a component's parameters: ``first_pass`` distinct names after the
+    PARAM_REQUEST_LIST alone, ``values`` (name → PARAM_VALUE) after the re-requests too."""
+
+    count: int
+    first_pass: int
+    values: dict[str, Any]
+
+
+def request_param_list(g: Gcs, target: tuple[int, int], count: int, *,
+                       first_pass_s: float = 15.0, rounds: int = 3) -> ParamList:
+    """PARAM_REQUEST_LIST to ``target`` (``count`` parameters expected), then, as GCSs (QGC,
+    MAVSDK) do when a router thins the burst, PARAM_REQUEST_READ by index for each index not
+    heard yet, ``rounds`` times."""
+    def heard() -> list[Any]:
+        return [m for m in g.seen[first:] if m.get_type() == "PARAM_VALUE"
+                and (m.get_srcSystem(), m.get_srcComponent()) == target]
+
+    first = g.mark()
+    g.conn.mav.param_request_list_send(*target)
+    end = time.monotonic() + first_pass_s
+    names: set[str] = set()
+    while time.monotonic() < end and len(names) < count:
+        g.pump(0.2)
+        names = {m.param_id for m in heard()}
+    first_pass = len(names)
+    for _round in range(rounds):
+        missing = sorted(set(range(count)) - {m.param_index for m in heard()})
+        if not missing:
+            break
+        for idx in missing:
+            g.conn.mav.param_request_read_send(*target, b"", idx)
+            g.pump(0.05)
+        g.pump(1.0)
+    return ParamList(count, first_pass, {m.param_id: m for m in heard()})
 
 
 @dataclass

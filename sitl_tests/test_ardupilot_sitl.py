@@ -21,12 +21,8 @@ parameter file below is ours. Written against AUTOPILOTS.md:
 from __future__ import annotations
 
 import math
-import signal
-import subprocess
-import sys
 import time
 from collections.abc import Iterator
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -44,9 +40,8 @@ from payload_app.mission_follow import (  # noqa: E402
     nav_script_time_code,
 )
 from payload_app.mission_plans import MissionItem  # noqa: E402
-from sitl_tests.harness import BASE_CONFIG, Gcs, app_env  # noqa: E402
+from sitl_tests.harness import Gcs  # noqa: E402
 
-REPO = Path(__file__).resolve().parents[1]
 APP = (1, 191)
 AUTOPILOT = ap.AUTOPILOT
 ARM_SET_CONFIGURATION = CMD_ARM_SET_CONFIGURATION
@@ -59,53 +54,22 @@ COPTER_PARM = Path(SITL_BIN).resolve().parent / "copter.parm"  # ArduPilot's aut
 SITL_PARAMS = ap.SITL_PARAMS + "AUTO_OPTIONS 7\n"
 
 
-@dataclass
-class Setup:
-    sitl: ap.Sitl
-    gcs: Gcs
-    app: subprocess.Popen[str]
-    log_dir: Path
+Setup = ap.SitlApp
 
 
 @pytest.fixture(scope="module")
 def setup(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Setup]:
-    work = tmp_path_factory.mktemp("sitl")
     defaults = [COPTER_PARM] if COPTER_PARM.is_file() else []
-    sitl = ap.start_sitl(SITL_BIN, work, params=SITL_PARAMS, defaults=defaults)
-    app: subprocess.Popen[str] | None = None
-    try:
-        gcs = ap.connect_gcs(sitl)  # first: SITL waits for SERIAL0 before SERIAL1
-        gcs.wait(lambda msg: msg.get_type() == "HEARTBEAT"
-                 and (msg.get_srcSystem(), msg.get_srcComponent()) == AUTOPILOT, 60.0,
-                 "the autopilot's HEARTBEAT on 5760")
-        ap.wait_until(lambda: not ap.port_free(sitl.companion_port), 30.0,
-                      "SERIAL1 (companion) listening")
-        log_dir = work / "logs"
-        cfg = work / "app.toml"
-        cfg.write_text(BASE_CONFIG.format(connection=f"tcp:127.0.0.1:{sitl.companion_port}",
-                                          log_dir=log_dir))
-        app = subprocess.Popen([sys.executable, "-m", "payload_app", "run", "--config",
-                                str(cfg), "--log-level", "INFO"], cwd=REPO, env=app_env(work),
-                               stdout=subprocess.DEVNULL,
-                               stderr=(work / "app.err").open("w"), text=True)
-        gcs.wait_text("Arm ready", 60.0)
+    with ap.sitl_with_app(SITL_BIN, tmp_path_factory.mktemp("sitl"), params=SITL_PARAMS,
+                          defaults=defaults) as s:
         # the GCS watches the vehicle too (stream rates are 0 until asked)
         for msgid, interval_us in ((mav.MAVLINK_MSG_ID_ATTITUDE_QUATERNION, 100_000),
                                    (mav.MAVLINK_MSG_ID_MISSION_CURRENT, 500_000),
                                    (mav.MAVLINK_MSG_ID_EXTENDED_SYS_STATE, 500_000),
                                    (mav.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, 500_000)):
-            gcs.conn.mav.command_long_send(*AUTOPILOT, mav.MAV_CMD_SET_MESSAGE_INTERVAL, 0,
-                                           msgid, interval_us, 0, 0, 0, 0, 0)
-        yield Setup(sitl, gcs, app, log_dir)
-    finally:
-        if app is not None and app.poll() is None:
-            app.send_signal(signal.SIGTERM)
-            try:
-                app.wait(20)
-            except subprocess.TimeoutExpired:
-                app.kill()
-                app.wait(5)
-        sitl.stop()
+            s.gcs.conn.mav.command_long_send(*AUTOPILOT, mav.MAV_CMD_SET_MESSAGE_INTERVAL, 0,
+                                             msgid, interval_us, 0, 0, 0, 0, 0)
+        yield s
 
 
 def _from(msg: Any, ids: tuple[int, int]) -> bool:

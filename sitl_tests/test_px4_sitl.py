@@ -26,7 +26,6 @@ import os
 import signal
 import socket
 import subprocess
-import sys
 import time
 from collections.abc import Iterator
 from dataclasses import dataclass, field
@@ -49,9 +48,14 @@ from pymavlink import mavutil  # noqa: E402
 from pymavlink.dialects.v20 import ardupilotmega as mav  # noqa: E402
 
 from sitl_tests.ardupilot import port_free  # noqa: E402
-from sitl_tests.harness import BASE_CONFIG, Gcs, _merge, app_env  # noqa: E402
-
-REPO = Path(__file__).resolve().parents[1]
+from sitl_tests.harness import (  # noqa: E402
+    Gcs,
+    request_param_list,
+    start_app,
+    stop_app,
+    tlog_messages,
+    write_config,
+)
 
 
 @dataclass
@@ -166,28 +170,16 @@ def setup(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Setup]:
         pos = gcs.wait(lambda m: m.get_type() == "GLOBAL_POSITION_INT" and _from(m, IDS.ap),
                        20.0, "PX4's GLOBAL_POSITION_INT")
         log_dir = work / "logs"
-        cfg = work / "app.toml"
         # the app listens where PX4's Onboard link sends (14540 + I) and answers its sender
-        conn = f"udpin:127.0.0.1:{14540 + px4.instance}"
-        cfg.write_text(_merge(BASE_CONFIG.format(connection=conn, log_dir=log_dir)
-                              + APP_EXTRA))
-        app = subprocess.Popen([sys.executable, "-m", "payload_app", "run", "--config",
-                                str(cfg), "--log-level", "INFO"], cwd=REPO, env=app_env(work),
-                               stdout=subprocess.DEVNULL,
-                               stderr=(work / "app.err").open("w"), text=True)
+        cfg = write_config(work, f"udpin:127.0.0.1:{14540 + px4.instance}", APP_EXTRA)
+        app = start_app(cfg, work)
         gcs.wait_text("Arm ready", 60.0)
         # a slow start-up can outlast LINK_TIMEOUT before PX4 is first heard: that failsafe
         # clears recovery_s after the first heartbeat
         gcs.wait_status(mav.MAV_STATE_ACTIVE, 15.0)
         yield Setup(px4, gcs, app, work, log_dir, home=(pos.lat, pos.lon))
     finally:
-        if app is not None and app.poll() is None:
-            app.send_signal(signal.SIGTERM)
-            try:
-                app.wait(20)
-            except subprocess.TimeoutExpired:
-                app.kill()
-                app.wait(5)
+        stop_app(app)
         px4.stop()
         print(f"\ntest_px4_sitl: module wall time {time.monotonic() - MODULE_T0:.1f} s")
 
@@ -230,46 +222,18 @@ def test_the_parameter_protocol_works_for_191_through_px4(setup: Setup) -> None:
     g.wait(lambda m: m.get_type() == "PARAM_VALUE" and _from(m, IDS.app)
            and m.param_id == "PERCH_TIMEOUT" and abs(m.param_value - 45.0) < 1e-3, 10.0,
            "PARAM_VALUE PERCH_TIMEOUT = 45 after PARAM_SET")
-    first = g.mark()
-    g.conn.mav.param_request_list_send(*IDS.app)
-    end = time.monotonic() + 15.0
-    names: set[str] = set()
-    while time.monotonic() < end and len(names) < count:
-        g.pump(0.2)
-        names = {m.param_id for m in g.seen[first:] if m.get_type() == "PARAM_VALUE"
-                 and _from(m, IDS.app)}
-    setup.notes["params_first_pass"] = (len(names), count)
     # PX4's forwarding drops some of a burst of PARAM_VALUEs (13 of 16 seen here): a GCS
     # (QGC, MAVSDK) asks again for the missing indices, and so does this test
-    for _round in range(3):
-        seen_idx = {m.param_index for m in g.seen[first:] if m.get_type() == "PARAM_VALUE"
-                    and _from(m, IDS.app)}
-        for idx in sorted(set(range(count)) - seen_idx):
-            g.conn.mav.param_request_read_send(*IDS.app, b"", idx)
-            g.pump(0.05)
-        g.pump(1.0)
-    names = {m.param_id for m in g.seen[first:] if m.get_type() == "PARAM_VALUE"
-             and _from(m, IDS.app)}
-    assert len(names) == count, f"PARAM_REQUEST_LIST + reads: {len(names)} of {count}"
+    got = request_param_list(g, IDS.app, count)
+    setup.notes["params_first_pass"] = (got.first_pass, count)
+    assert len(got.values) == count, f"PARAM_REQUEST_LIST + reads: {len(got.values)} of {count}"
     assert not any(m.get_type() == "PARAM_VALUE" and _from(m, IDS.ap)
                    and m.param_id == "ARM_THETA_MAX" for m in g.seen), "PX4 answered for 191"
 
 
-def _tlog_messages(log_dir: Path, kind: str) -> list[Any]:
-    out = []
-    for path in sorted(log_dir.glob("*mavlink*.tlog")):
-        log = mavutil.mavlink_connection(str(path), dialect="ardupilotmega")
-        while True:
-            msg = log.recv_match(type=kind)
-            if msg is None:
-                break
-            out.append(msg)
-    return out
-
-
 def test_attitude_quaternion_reaches_the_app_at_the_rate_it_asks_for(setup: Setup) -> None:
     setup.gcs.pump(2.0)  # the app's tlog flushes meanwhile
-    att = [m for m in _tlog_messages(setup.log_dir, "ATTITUDE_QUATERNION")
+    att = [m for m in tlog_messages(setup.log_dir, "ATTITUDE_QUATERNION")
            if _from(m, IDS.ap)]
     assert len(att) > 50, "the app's link received ATTITUDE_QUATERNION"
     last = att[-1]._timestamp
