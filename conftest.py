@@ -49,6 +49,8 @@ SHARED_GROUPS = {
     "sitl_tests/test_ardupilot_sitl.py": "ardupilot-sitl",
     "sitl_tests/test_mission_storage_sitl.py": "ardupilot-sitl",
     "sitl_tests/test_demo_sitl.py": "ardupilot-sitl",
+    "sitl_tests/test_ardupilot_routing_sitl.py": "ardupilot-sitl",
+    "sitl_tests/test_ardupilot_signing_sitl.py": "ardupilot-sitl",
     "sitl_tests/test_px4_sitl.py": "px4-sitl",
     "sitl_tests/test_px4_mock_comparison.py": "px4-sitl",
 }

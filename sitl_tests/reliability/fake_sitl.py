@@ -1,7 +1,8 @@
 #!/usr/bin/env python3
 """A stand-in for an ArduCopter SITL binary, for checking ``sitl_tests/test_ardupilot_sitl.py``
 itself on a machine without ArduPilot: the project's mocked autopilot on SITL's ports (GCS on
-TCP 5760 + 10·I, companion on 5762 + 10·I). It takes (and ignores) SITL's other options.
+TCP 5760 + 10·I, companion on 5762 + 10·I, a second GCS on 5763 + 10·I). It takes (and ignores)
+SITL's other options.
 
     ARDUPILOT_SITL_BIN=sitl_tests/reliability/fake_sitl.py pytest sitl_tests/test_ardupilot_sitl.py
 
@@ -28,7 +29,8 @@ def main() -> int:
     _args, _rest = ap.parse_known_args()
     base = 5760 + 10 * _args.instance
     mock = MockAutopilot(companion=f"tcpin:127.0.0.1:{base + 2}",
-                         gcs=(f"tcpin:127.0.0.1:{base}",), nav_leg_s=1.0)
+                         gcs=(f"tcpin:127.0.0.1:{base}", f"tcpin:127.0.0.1:{base + 3}"),
+                         nav_leg_s=1.0)
     stop = threading.Event()
     signal.signal(signal.SIGTERM, lambda *_: stop.set())
     signal.signal(signal.SIGINT, lambda *_: stop.set())
