@@ -16,14 +16,20 @@ emulator, the perch bar, and the mocked ArduPilot (the app's TCP link like SITL'
   ``frame_to_sample`` (pty → the app's reader) and ``sample_to_gcs`` (estimate, telemetry,
   autopilot routing, UDP).
 - ``nominal``: the configured rates (ARM_FORCE at 10 Hz, IMU 100 Hz, control 50 Hz).
-- Both: the app process's CPU use in % of one core (user + system from ``/proc/<pid>/stat``,
+- ``ardupilot_routing``: the ``latency`` scenario with a real ArduCopter SITL
+  (``ARDUPILOT_SITL_BIN``) instead of the mocked autopilot: the app on SITL's SERIAL1 (TCP
+  5762 + 10·I), the GCS on SERIAL0 (5760 + 10·I), so the DEBUG_VECT crosses ArduPilot's
+  routing (its main loop, two TCP links). The rig's vehicle attitude is the ATTITUDE_QUATERNION
+  the GCS gets from SITL. Without the variable: ``{"skipped": reason}``. One SITL per run.
+- All: the app process's CPU use in % of one core (user + system from ``/proc/<pid>/stat``,
   over the measured window only; start-up excluded), its peak RSS, and the loop accounting
   (iterations, deadline misses, jitter) the app logs on a clean stop.
 
-Usage: ``python benchmarks/bench_pipeline.py [--duration S] [--repeat N]`` (default 15 s per
-scenario, each scenario run 3 times). ``summary`` gives the median and the range over the runs:
-on a shared virtual machine the same code measures ±15 % apart from one minute to the next, so
-one run says little. Numbers depend on the machine and its load; no pass/fail here.
+Usage: ``python benchmarks/bench_pipeline.py [--duration S] [--repeat N] [--only SCENARIO]``
+(default 15 s per scenario, each scenario run 3 times). ``summary`` gives the median and the
+range over the runs: on a shared virtual machine the same code measures ±15 % apart from one
+minute to the next, so one run says little. Numbers depend on the machine and its load; no
+pass/fail here.
 """
 
 from __future__ import annotations
@@ -46,10 +52,14 @@ os.environ.setdefault("MAVLINK20", "1")
 import numpy as np
 from pymavlink import mavutil
 
-from payload_app.cmd_demo import DEMO_CONFIG
-from payload_app.sim_rig import EmulatedRig
-
 REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
+
+from payload_app.cmd_demo import DEMO_CONFIG  # noqa: E402
+from payload_app.sim_rig import EmulatedRig  # noqa: E402
+from sitl_tests import ardupilot as ap  # noqa: E402
+
+SCENARIOS = ("latency", "nominal", "ardupilot_routing")
 CLK_TCK = os.sysconf("SC_CLK_TCK")
 SETTLE_S = 2.0  # after "Arm ready": let start-up work (tare, first mission check) finish
 
@@ -78,13 +88,16 @@ def app_config(telemetry_at_imu_rate: bool) -> dict[str, dict[str, Any]]:
 
 
 class Gcs:
-    """A GCS on the mocked autopilot's UDP link: heartbeats at 1 Hz, records ARM_FORCE."""
+    """A GCS on a link of the autopilot (``url``): heartbeats at 1 Hz, records ARM_FORCE and
+    the autopilot's latest ATTITUDE_QUATERNION."""
 
-    def __init__(self, port: int) -> None:
-        self.conn = mavutil.mavlink_connection(f"udpout:127.0.0.1:{port}", source_system=255,
-                                               source_component=190, dialect="ardupilotmega")
+    def __init__(self, url: str) -> None:
+        self.conn = mavutil.mavlink_connection(url, source_system=255, source_component=190,
+                                               dialect="ardupilotmega")
         self.forces: list[tuple[float, float]] = []  # (received at, sample time), monotonic s
         self.texts: list[str] = []
+        self.autopilot_heard = threading.Event()
+        self.q_ned_body: np.ndarray | None = None
         self.recording = False
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name="bench-gcs", daemon=True)
@@ -97,9 +110,16 @@ class Gcs:
             if now >= next_hb:
                 next_hb = now + 1.0
                 self.conn.mav.heartbeat_send(6, 8, 0, 0, 4)
-            m = self.conn.recv_match(type=["DEBUG_VECT", "STATUSTEXT"], blocking=True,
-                                     timeout=0.05)
-            if m is None or m.get_srcComponent() != 191:
+            m = self.conn.recv_match(type=["DEBUG_VECT", "STATUSTEXT", "ATTITUDE_QUATERNION",
+                                           "HEARTBEAT"], blocking=True, timeout=0.05)
+            if m is None:
+                continue
+            if m.get_srcComponent() == 1:  # the autopilot
+                self.autopilot_heard.set()
+                if m.get_type() == "ATTITUDE_QUATERNION":
+                    self.q_ned_body = np.array([m.q1, m.q2, m.q3, m.q4])
+                continue
+            if m.get_srcComponent() != 191 or m.get_type() == "HEARTBEAT":
                 continue
             if m.get_type() == "STATUSTEXT":
                 self.texts.append(m.text)
@@ -115,6 +135,8 @@ class Gcs:
         return False
 
     def close(self) -> None:
+        if self._stop.is_set():
+            return
         self._stop.set()
         self._thread.join(timeout=2.0)
         self.conn.close()
@@ -125,37 +147,73 @@ def run(duration_s: float, telemetry_at_imu_rate: bool) -> dict[str, Any]:
     log_dir = tempfile.mkdtemp(prefix="bench-pipeline-")
     with EmulatedRig(app_config(telemetry_at_imu_rate), frame_hook=frames.append) as rig:
         assert rig.autopilot is not None
-        gcs = Gcs(rig.autopilot.link_port("gcs"))
-        config_path = rig.write_app_config(log_dir)
-        env = dict(os.environ, MAVLINK20="1")
-        env["PYTHONPATH"] = os.pathsep.join([str(REPO), env.get("PYTHONPATH", "")])
-        proc = subprocess.Popen(
-            [sys.executable, "-m", "payload_app", "run", "--config", str(config_path),
-             "--log-level", "INFO"], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
-            text=True, env=env, cwd=REPO)
-        try:
-            if not gcs.wait_text("Arm ready", 30.0):
-                proc.kill()
-                raise RuntimeError(f"the app never became ready: {proc.communicate()[1][-2000:]}")
-            time.sleep(SETTLE_S)
-            gcs.recording = True
-            cpu0, wall0 = process_cpu_s(proc.pid), time.monotonic()
-            time.sleep(duration_s)
-            cpu1, wall1 = process_cpu_s(proc.pid), time.monotonic()
-            gcs.recording = False
-            rss = peak_rss_mb(proc.pid)
-        finally:
-            proc.send_signal(signal.SIGTERM)
-            try:
-                _out, err = proc.communicate(timeout=20)
-            except subprocess.TimeoutExpired:
-                proc.kill()
-                _out, err = proc.communicate()
+        gcs = Gcs(f"udpout:127.0.0.1:{rig.autopilot.link_port('gcs')}")
+        result = measure(rig, gcs, log_dir, frames, duration_s)
+    return finish(result, frames, gcs, telemetry_at_imu_rate)
+
+
+def run_ardupilot(duration_s: float, binary: str) -> dict[str, Any]:
+    """The latency scenario through ArduCopter SITL's routing (see the module docstring)."""
+    frames: list[float] = []
+    work = Path(tempfile.mkdtemp(prefix="bench-pipeline-sitl-"))
+    inst = ap.first_free_instance()
+    if inst is None:
+        return {"skipped": "no free SITL instance ports (5760+10·I .. 5763+10·I, I = 0..9)"}
+    sitl = ap.start_sitl(binary, work, instance=inst)
+    gcs: Gcs | None = None
+    try:
+        ap.wait_until(lambda: not ap.port_free(sitl.gcs_port), 30.0, "SITL listening")
+        gcs = Gcs(f"tcp:127.0.0.1:{sitl.gcs_port}")  # first: SERIAL1 opens after it
+        if not gcs.autopilot_heard.wait(60.0):
+            raise RuntimeError(f"no heartbeat from SITL; see {work / 'sitl.out'}")
+        gcs.conn.mav.command_long_send(1, 1, 511, 0, 31, 20_000, 0, 0, 0, 0, 0)  # attitude
+        ap.wait_until(lambda: not ap.port_free(sitl.companion_port), 30.0, "SITL's SERIAL1")
+        g = gcs
+        with EmulatedRig(app_config(True), frame_hook=frames.append,
+                         autopilot_url=f"tcp:127.0.0.1:{sitl.companion_port}",
+                         attitude=lambda: g.q_ned_body) as rig:
+            result = measure(rig, gcs, str(work / "logs"), frames, duration_s)
+    finally:
+        if gcs is not None:
             gcs.close()
+        sitl.stop()
+    result["sitl_instance"] = inst
+    return finish(result, frames, gcs, True)
+
+
+def measure(rig: EmulatedRig, gcs: Gcs, log_dir: str, frames: list[float],
+            duration_s: float) -> dict[str, Any]:
+    """Run the app against ``rig``, record ``duration_s`` after it is ready, stop it."""
+    config_path = rig.write_app_config(log_dir)
+    env = dict(os.environ, MAVLINK20="1")
+    env["PYTHONPATH"] = os.pathsep.join([str(REPO), env.get("PYTHONPATH", "")])
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "payload_app", "run", "--config", str(config_path),
+         "--log-level", "INFO"], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
+        text=True, env=env, cwd=REPO)
+    try:
+        if not gcs.wait_text("Arm ready", 30.0):
+            proc.kill()
+            raise RuntimeError(f"the app never became ready: {proc.communicate()[1][-2000:]}")
+        time.sleep(SETTLE_S)
+        gcs.recording = True
+        cpu0, wall0 = process_cpu_s(proc.pid), time.monotonic()
+        time.sleep(duration_s)
+        cpu1, wall1 = process_cpu_s(proc.pid), time.monotonic()
+        gcs.recording = False
+        rss = peak_rss_mb(proc.pid)
+    finally:
+        proc.send_signal(signal.SIGTERM)
+        try:
+            _out, err = proc.communicate(timeout=20)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            _out, err = proc.communicate()
+        gcs.close()
     summary = next((json.loads(line.split("run summary: ", 1)[1])
                     for line in err.splitlines() if "run summary: " in line), None)
     wall = wall1 - wall0
-    result: dict[str, Any] = {
+    return {
         "duration_s": round(wall, 2),
         "app_exit_code": proc.returncode,
         "cpu_percent_of_one_core": round(100.0 * (cpu1 - cpu0) / wall, 2),
@@ -163,6 +221,10 @@ def run(duration_s: float, telemetry_at_imu_rate: bool) -> dict[str, Any]:
         "frames_written": len(frames),
         "app_run_summary": summary,
     }
+
+
+def finish(result: dict[str, Any], frames: list[float], gcs: Gcs,
+           telemetry_at_imu_rate: bool) -> dict[str, Any]:
     if telemetry_at_imu_rate:
         result["latency_ms"] = latency(frames, gcs.forces)
     else:
@@ -192,19 +254,23 @@ def latency(frames: list[float], forces: list[tuple[float, float]]) -> dict[str,
             "frame_to_sample": pct(read), "sample_to_gcs": pct(send)}
 
 
+def stat(values: list[float]) -> dict[str, float] | None:
+    """Median and range (None without values: the scenario did not run)."""
+    if not values:
+        return None
+    return {"median": round(float(np.median(values)), 3), "min": round(min(values), 3),
+            "max": round(max(values), 3)}
+
+
 def summary(latency_runs: list[dict[str, Any]], nominal_runs: list[dict[str, Any]]
             ) -> dict[str, Any]:
     """Median and range over the runs of the figures the targets are about."""
-    def stat(values: list[float]) -> dict[str, float]:
-        return {"median": round(float(np.median(values)), 3), "min": round(min(values), 3),
-                "max": round(max(values), 3)}
-
     def misses(r: dict[str, Any]) -> dict[str, Any]:
         loops = (r.get("app_run_summary") or {}).get("loops", {})
         return {k: v.get("deadline_misses_since_ready") for k, v in loops.items()}
 
     return {
-        "runs": len(nominal_runs),
+        "runs": max(len(latency_runs), len(nominal_runs)),
         "latency_p50_ms": stat([r["latency_ms"]["p50"] for r in latency_runs]),
         "latency_p99_ms": stat([r["latency_ms"]["p99"] for r in latency_runs]),
         "latency_target_p99_ms": 5.0,
@@ -216,20 +282,51 @@ def summary(latency_runs: list[dict[str, Any]], nominal_runs: list[dict[str, Any
     }
 
 
+def routing_summary(runs: list[dict[str, Any]]) -> dict[str, Any]:
+    """The latency through ArduPilot: median and range of p50/p99 and of their stages."""
+    done = [r for r in runs if "latency_ms" in r and r["latency_ms"].get("matched")]
+    lat = [r["latency_ms"] for r in done]
+    return {
+        "runs": len(done),
+        "skipped_runs": [r["skipped"] for r in runs if "skipped" in r],
+        "latency_p50_ms": stat([x["p50"] for x in lat]),
+        "latency_p99_ms": stat([x["p99"] for x in lat]),
+        "sample_to_gcs_p99_ms": stat([x["sample_to_gcs"]["p99"] for x in lat]),
+        "frame_to_sample_p99_ms": stat([x["frame_to_sample"]["p99"] for x in lat]),
+        "cpu_percent_telemetry_at_imu_rate": stat(
+            [r["cpu_percent_of_one_core"] for r in done]),
+    }
+
+
 def main() -> int:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--duration", type=float, default=15.0, help="seconds per scenario run")
-    ap.add_argument("--repeat", type=int, default=3, help="runs of each scenario")
-    args = ap.parse_args()
-    latency_runs, nominal_runs = [], []
-    for _ in range(max(1, args.repeat)):  # interleaved: slow spells of the host hit both
-        latency_runs.append(run(args.duration, telemetry_at_imu_rate=True))
-        nominal_runs.append(run(args.duration, telemetry_at_imu_rate=False))
-    out = {
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--duration", type=float, default=15.0, help="seconds per scenario run")
+    parser.add_argument("--repeat", type=int, default=3, help="runs of each scenario")
+    parser.add_argument("--only", choices=SCENARIOS, action="append",
+                        help="run only this scenario (repeatable); default all")
+    args = parser.parse_args()
+    chosen = set(args.only or SCENARIOS)
+    binary = os.environ.get("ARDUPILOT_SITL_BIN", "")
+    skip_sitl = ("ARDUPILOT_SITL_BIN is not set: no ArduCopter SITL to route through" if not
+                 binary else f"ARDUPILOT_SITL_BIN={binary!r} is not an executable file"
+                 if not (Path(binary).is_file() and os.access(binary, os.X_OK)) else "")
+    runs: dict[str, list[dict[str, Any]]] = {name: [] for name in SCENARIOS}
+    for _ in range(max(1, args.repeat)):  # interleaved: slow spells of the host hit all
+        if "latency" in chosen:
+            runs["latency"].append(run(args.duration, telemetry_at_imu_rate=True))
+        if "nominal" in chosen:
+            runs["nominal"].append(run(args.duration, telemetry_at_imu_rate=False))
+        if "ardupilot_routing" in chosen and not skip_sitl:
+            runs["ardupilot_routing"].append(
+                run_ardupilot(args.duration, str(Path(binary).resolve())))
+    out: dict[str, Any] = {
         "benchmark": "pipeline",
-        "summary": summary(latency_runs, nominal_runs),
-        "latency": latency_runs,
-        "nominal": nominal_runs,
+        "summary": summary(runs["latency"], runs["nominal"]),
+        "latency": runs["latency"],
+        "nominal": runs["nominal"],
+        "ardupilot_routing": ({"skipped": skip_sitl} if skip_sitl else
+                              {"summary": routing_summary(runs["ardupilot_routing"]),
+                               "runs": runs["ardupilot_routing"]}),
         "cpu_count": os.cpu_count(),
         "load_average": os.getloadavg(),
     }

@@ -10,7 +10,8 @@ serves, from the process that creates it:
   attitude (the mocked autopilot's own scripted motion, so the IMU and the ATTITUDE_QUATERNION
   stream agree as they do on a real vehicle),
 - the perch bar and the mocked ArduPilot (the app's TCP link like SITL's SERIAL1, GCS links on
-  UDP),
+  UDP) — or, with ``autopilot_url``, no mocked autopilot: the app connects to a real one
+  (ArduCopter SITL's SERIAL1), and the vehicle attitude comes from ``attitude``,
 
 and writes the config with which ``continuum-payload run`` uses them through its *real*
 drivers (``servos.driver = "dynamixel"`` with a tendon calibration file, ``imu.driver =
@@ -34,7 +35,7 @@ from estimation.imu.emulator import NoiseModel, RvcEmulator
 from payload_app.config import Config, parse_config, to_toml
 from payload_app.mock_autopilot import MockAutopilot
 from payload_app.runtime import frame_calibration_from_config, tendon_mapping_from_config
-from payload_app.sim_world import SimWorld
+from payload_app.sim_world import AttitudeProvider, SimWorld
 from payload_app.vehicle_motion import HoverMotion
 
 SERVO_BAUD = 1_000_000
@@ -53,15 +54,23 @@ class EmulatedRig:
             start. Taken before, not after, the write: ``os.write`` releases the GIL, and
             getting it back in this busy process can take milliseconds, during which the app
             may already have read the frame.
+        autopilot_url: the app's ``mavlink.connection`` to a real autopilot; then no mocked
+            autopilot is started (``gcs`` is unused).
+        attitude: with ``autopilot_url``, ``q_ned_body`` (w, x, y, z) of the vehicle now, as
+            that autopilot reports it (None: level).
     """
 
     def __init__(self, config: Mapping[str, Mapping[str, Any]], *,
                  gcs: Iterable[str] = ("udpin:127.0.0.1:0",),
-                 frame_hook: Callable[[float], None] | None = None) -> None:
+                 frame_hook: Callable[[float], None] | None = None,
+                 autopilot_url: str | None = None,
+                 attitude: AttitudeProvider | None = None) -> None:
         self.config = {k: dict(v) for k, v in config.items()}
         self.cfg: Config = parse_config(self.config)
         self._gcs = tuple(gcs)
         self.frame_hook = frame_hook
+        self.autopilot_url = autopilot_url
+        self._attitude = attitude
         self.autopilot: MockAutopilot | None = None
         self.world: SimWorld | None = None
         self.servos: ServoEmulator | None = None
@@ -73,9 +82,10 @@ class EmulatedRig:
     # ------------------------------------------------------------------ lifecycle
     def start(self) -> EmulatedRig:
         cfg = self.cfg
-        self.autopilot = MockAutopilot(companion="tcpin:127.0.0.1:0", gcs=self._gcs,
-                                       motion=HoverMotion(wobble_deg=cfg.sim.wobble_deg))
-        self.autopilot.start()
+        if self.autopilot_url is None:
+            self.autopilot = MockAutopilot(companion="tcpin:127.0.0.1:0", gcs=self._gcs,
+                                           motion=HoverMotion(wobble_deg=cfg.sim.wobble_deg))
+            self.autopilot.start()
         mapping = tendon_mapping_from_config(cfg, calibrated=False)
         self.world = SimWorld(cfg.arm, mapping, cfg.sim, frame_calibration_from_config(cfg),
                               attitude=self.vehicle_attitude)
@@ -108,20 +118,24 @@ class EmulatedRig:
 
     # ------------------------------------------------------------------ what the app sees
     def vehicle_attitude(self) -> NDArray[np.float64] | None:
-        """``q_ned_body`` (w, x, y, z) now, from the mocked autopilot's scripted motion."""
+        """``q_ned_body`` (w, x, y, z) now, from the mocked autopilot's scripted motion (or
+        the real autopilot's ``attitude``)."""
         ap = self.autopilot
-        return None if ap is None else ap.motion.state(ap.now()).q_ned_body_wxyz
+        if ap is None:
+            return None if self._attitude is None else self._attitude()
+        return ap.motion.state(ap.now()).q_ned_body_wxyz
 
     def app_config(self, log_dir: str | Path) -> dict[str, dict[str, Any]]:
         """The app's config with its real drivers pointed at this rig (call after start)."""
-        if self.autopilot is None or self.imu is None:
+        if self.imu is None:
             raise RuntimeError("EmulatedRig.app_config() needs a started rig")
         data = {k: dict(v) for k, v in self.config.items()}
         data["servos"].update(driver="dynamixel", port=self.servo_port, baud=SERVO_BAUD,
                               calibration_file=str(self.directory / "tendons.json"))
         data["imu"].update(driver="bno08x-rvc", port=self.imu.port, baud=115200)
         data["imu"].pop("noise_deg", None)
-        data["mavlink"]["connection"] = self.autopilot.companion_url
+        data["mavlink"]["connection"] = (self.autopilot_url if self.autopilot is None
+                                         else self.autopilot.companion_url)
         data["log"]["directory"] = str(log_dir)
         return data
 
