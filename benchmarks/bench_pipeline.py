@@ -38,6 +38,7 @@ import argparse
 import bisect
 import json
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -166,7 +167,9 @@ def run_ardupilot(duration_s: float, binary: str) -> dict[str, Any]:
         gcs = Gcs(f"tcp:127.0.0.1:{sitl.gcs_port}")  # first: SERIAL1 opens after it
         if not gcs.autopilot_heard.wait(60.0):
             raise RuntimeError(f"no heartbeat from SITL; see {work / 'sitl.out'}")
-        gcs.conn.mav.command_long_send(1, 1, 511, 0, 31, 20_000, 0, 0, 0, 0, 0)  # attitude
+        gcs.conn.mav.command_long_send(*ap.AUTOPILOT, mavutil.mavlink.MAV_CMD_SET_MESSAGE_INTERVAL,
+                                       0, mavutil.mavlink.MAVLINK_MSG_ID_ATTITUDE_QUATERNION,
+                                       20_000, 0, 0, 0, 0, 0)  # for the rig's vehicle attitude
         ap.wait_until(lambda: not ap.port_free(sitl.companion_port), 30.0, "SITL's SERIAL1")
         g = gcs
         with EmulatedRig(app_config(True), frame_hook=frames.append,
@@ -177,6 +180,7 @@ def run_ardupilot(duration_s: float, binary: str) -> dict[str, Any]:
         if gcs is not None:
             gcs.close()
         sitl.stop()
+    shutil.rmtree(work, ignore_errors=True)  # kept only after a failure (sitl.out, logs)
     result["sitl_instance"] = inst
     return finish(result, frames, gcs, True)
 

@@ -254,9 +254,11 @@ def test_arm_status_is_sent_but_ardupilot_does_not_forward_it(setup: Setup) -> N
     assert {"HEARTBEAT", "DEBUG_VECT", "NAMED_VALUE_FLOAT"} <= kinds, kinds
     assert not [m for m in g.seen[first:] if m.get_type() == ARM_STATUS], \
         "ARM_STATUS reached the GCS through ArduPilot"
+    g.pump(2.0)  # the app's tlog is flushed (each second) meanwhile
     # (pymavlink's ardupilotmega dialect does not know it: no source ids; only we send it)
-    sent = [m for m in tlog_messages(setup.rig.log_dir, ARM_STATUS) if m._timestamp >= t0]
-    assert len(sent) >= 2, "the app sent ARM_STATUS"
+    logged = [m for m in tlog_messages(setup.rig.log_dir) if m._timestamp >= t0]
+    sent = [m for m in logged if m.get_type() == ARM_STATUS]
+    assert len(sent) >= 2, f"the app sent no ARM_STATUS: {sorted({m.get_type() for m in logged})}"
 
 
 def test_attitude_quaternion_comes_at_the_rate_the_app_asks_for(setup: Setup) -> None:

@@ -34,6 +34,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mav  # noqa: E402
 
 from mavlink_bridge.api import DenyReason  # noqa: E402
 from mavlink_bridge.commands import CMD_ARM_SET_CONFIGURATION  # noqa: E402
+from mavlink_bridge.security import now_signing_timestamp  # noqa: E402
 from sitl_tests.harness import Gcs, tlog_messages  # noqa: E402
 
 APP = (1, 191)
@@ -158,3 +159,34 @@ def test_a_gcs_without_the_key_sees_telemetry_but_is_refused(setup: Setup,
     theta = setup.gcs.latest_value("ARM_THETA")
     assert theta0 is not None and theta is not None and abs(theta - theta0) < 2.0, \
         f"the arm moved for a GCS without the key: θ {theta0} → {theta}"
+
+
+# ---------------------------------------------------------------------------- last: key in SITL
+def test_with_the_key_in_ardupilot_too_the_app_works_and_unsigned_links_are_cut(
+        setup: Setup) -> None:
+    """SETUP_SIGNING gives ArduPilot the same key: it signs its own packets, checks every
+    packet on SERIAL1..n (SERIAL0 takes unsigned ones too: ArduPilot treats it as the secure
+    channel) and drops the bad ones. The app signs with that key, so it goes on working; the
+    GCS without the key on SERIAL2 is cut off at ArduPilot, not by the app."""
+    g = setup.gcs
+    # 10 s in the past: ArduPilot starts its own clock a minute past the key's timestamp, and
+    # refuses a new stream more than a minute behind that
+    g.conn.mav.setup_signing_send(*AUTOPILOT, list(KEY), now_signing_timestamp() - 1_000_000)
+    g.wait(lambda m: m.get_type() == "HEARTBEAT" and _from(m, AUTOPILOT) and m.get_signed(),
+           15.0, "ArduPilot's HEARTBEAT signed with the key")
+    first = g.mark()
+    g.command(CMD_ARM_SET_CONFIGURATION, 12.0, 0.0, 1.0)
+    final = g.wait(lambda m: m.get_type() == "COMMAND_ACK" and _from(m, APP)
+                   and m.command == CMD_ARM_SET_CONFIGURATION
+                   and m.result != mav.MAV_RESULT_IN_PROGRESS, 15.0, "the final ACK")
+    assert final.result == mav.MAV_RESULT_ACCEPTED and final.get_signed()
+    g.pump(2.0)
+    assert setup.rig.app.poll() is None
+    assert not [m for m in g.seen[first:] if m.get_type() == "STATUSTEXT" and _from(m, APP)
+                and "heartbeat_lost" in m.text], "the app stopped hearing ArduPilot"
+    k = setup.keyless
+    mark = k.mark()
+    k.command(CMD_ARM_SET_CONFIGURATION, 5.0, 0.0, 1.0)
+    k.pump(3.0)
+    assert not [m for m in k.seen[mark:] if m.get_type() == "COMMAND_ACK" and _from(m, APP)], \
+        "a command from the GCS without the key reached the app through a keyed ArduPilot"
