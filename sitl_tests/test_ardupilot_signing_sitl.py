@@ -13,7 +13,10 @@ What was found, and is asserted here:
 - a GCS without the key still receives our (signed) telemetry — signing authenticates, it
   does not encrypt —, and its commands are DENIED / NOT_AUTHORIZED by the app, not dropped on
   the way; its PARAM_SET has no effect and no reply; the same for a GCS signing with a wrong
-  key.
+  key;
+- last, given the key by SETUP_SIGNING, ArduPilot signs its own packets and drops badly or
+  un-signed ones on every port but SERIAL0: the app (same key) goes on working, the GCS
+  without the key on SERIAL2 is cut off by ArduPilot.
 """
 
 from __future__ import annotations
