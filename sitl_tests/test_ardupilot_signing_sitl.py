@@ -104,17 +104,21 @@ def test_our_packets_cross_ardupilot_unchanged_and_verify_with_the_key(setup: Se
     assert not changed, f"not byte for byte what the app sent: {changed[:10]}"
 
 
-def test_a_signed_command_through_ardupilot_takes_effect(setup: Setup) -> None:
-    g = setup.gcs
+def _move_accepted_signed(g: Gcs, theta_deg: float) -> None:
+    """ARM_SET_CONFIGURATION from ``g``: every ACK of it signed, the final one ACCEPTED."""
     first = g.mark()
-    g.command(CMD_ARM_SET_CONFIGURATION, 25.0, 0.0, 1.0)
+    g.command(CMD_ARM_SET_CONFIGURATION, theta_deg, 0.0, 1.0)
     final = g.wait(lambda m: m.get_type() == "COMMAND_ACK" and _from(m, APP)
                    and m.command == CMD_ARM_SET_CONFIGURATION
                    and m.result != mav.MAV_RESULT_IN_PROGRESS, 15.0, "the final ACK")
-    assert final.result == mav.MAV_RESULT_ACCEPTED and final.get_signed()
+    assert final.result == mav.MAV_RESULT_ACCEPTED
     assert all(m.get_signed() for m in g.seen[first:] if m.get_type() == "COMMAND_ACK"
                and _from(m, APP))
-    g.wait_value("ARM_THETA", lambda v: abs(v - 25.0) < 3.0, 10.0)
+
+
+def test_a_signed_command_through_ardupilot_takes_effect(setup: Setup) -> None:
+    _move_accepted_signed(setup.gcs, 25.0)
+    setup.gcs.wait_value("ARM_THETA", lambda v: abs(v - 25.0) < 3.0, 10.0)
 
 
 def _param(g: Gcs, name: bytes, timeout_s: float = 10.0) -> float:
@@ -178,11 +182,7 @@ def test_with_the_key_in_ardupilot_too_the_app_works_and_unsigned_links_are_cut(
     g.wait(lambda m: m.get_type() == "HEARTBEAT" and _from(m, AUTOPILOT) and m.get_signed(),
            15.0, "ArduPilot's HEARTBEAT signed with the key")
     first = g.mark()
-    g.command(CMD_ARM_SET_CONFIGURATION, 12.0, 0.0, 1.0)
-    final = g.wait(lambda m: m.get_type() == "COMMAND_ACK" and _from(m, APP)
-                   and m.command == CMD_ARM_SET_CONFIGURATION
-                   and m.result != mav.MAV_RESULT_IN_PROGRESS, 15.0, "the final ACK")
-    assert final.result == mav.MAV_RESULT_ACCEPTED and final.get_signed()
+    _move_accepted_signed(g, 12.0)
     g.pump(2.0)
     assert setup.rig.app.poll() is None
     assert not [m for m in g.seen[first:] if m.get_type() == "STATUSTEXT" and _from(m, APP)
