@@ -56,9 +56,9 @@ from pymavlink import mavutil
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
+from payload_app import sitl as ap  # noqa: E402
 from payload_app.cmd_demo import DEMO_CONFIG  # noqa: E402
 from payload_app.sim_rig import EmulatedRig  # noqa: E402
-from sitl_tests import ardupilot as ap  # noqa: E402
 
 SCENARIOS = ("latency", "nominal", "ardupilot_routing")
 CLK_TCK = os.sysconf("SC_CLK_TCK")
@@ -157,20 +157,24 @@ def run_ardupilot(duration_s: float, binary: str) -> dict[str, Any]:
     """The latency scenario through ArduCopter SITL's routing (see the module docstring)."""
     frames: list[float] = []
     work = Path(tempfile.mkdtemp(prefix="bench-pipeline-sitl-"))
-    inst = ap.first_free_instance()
-    if inst is None:
-        return {"skipped": "no free SITL instance ports (5760+10·I .. 5763+10·I, I = 0..9)"}
-    sitl = ap.start_sitl(binary, work, instance=inst)
+    try:
+        sitl = ap.start_sitl(binary, work)
+    except ap.SitlError as exc:  # no free instance
+        return {"skipped": str(exc)}
     gcs: Gcs | None = None
     try:
-        ap.wait_until(lambda: not ap.port_free(sitl.gcs_port), 30.0, "SITL listening")
+        end = time.monotonic() + 30.0
+        while ap.port_free(sitl.gcs_port):
+            if sitl.proc.poll() is not None or time.monotonic() > end:
+                raise RuntimeError(f"SITL never listened on {sitl.gcs_port}; see {sitl.output}")
+            time.sleep(0.1)
         gcs = Gcs(f"tcp:127.0.0.1:{sitl.gcs_port}")  # first: SERIAL1 opens after it
         if not gcs.autopilot_heard.wait(60.0):
             raise RuntimeError(f"no heartbeat from SITL; see {work / 'sitl.out'}")
         gcs.conn.mav.command_long_send(*ap.AUTOPILOT, mavutil.mavlink.MAV_CMD_SET_MESSAGE_INTERVAL,
                                        0, mavutil.mavlink.MAVLINK_MSG_ID_ATTITUDE_QUATERNION,
                                        20_000, 0, 0, 0, 0, 0)  # for the rig's vehicle attitude
-        ap.wait_until(lambda: not ap.port_free(sitl.companion_port), 30.0, "SITL's SERIAL1")
+        ap.wait_companion_port(sitl)
         g = gcs
         with EmulatedRig(app_config(True), frame_hook=frames.append,
                          autopilot_url=f"tcp:127.0.0.1:{sitl.companion_port}",
@@ -181,7 +185,7 @@ def run_ardupilot(duration_s: float, binary: str) -> dict[str, Any]:
             gcs.close()
         sitl.stop()
     shutil.rmtree(work, ignore_errors=True)  # kept only after a failure (sitl.out, logs)
-    result["sitl_instance"] = inst
+    result["sitl_instance"] = sitl.instance
     return finish(result, frames, gcs, True)
 
 
