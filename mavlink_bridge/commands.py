@@ -215,6 +215,41 @@ def parse_request(cmd: CommandIn, limits: CommandLimits) -> CommandRequest | Den
     return Denial(DenyReason.NONE, f"command {cmd.command} unsupported", CommandResult.UNSUPPORTED)
 
 
+def encode_request(request: CommandRequest) -> tuple[int, tuple[float, ...]]:
+    """The COMMAND_LONG (command id, param1..7) a commander sends for ``request``: the inverse
+    of :func:`parse_request` (a ground station's side of the same codec). Pure; ranges are
+    left to the payload, which knows its limits (its ARM_THETA_MAX may differ)."""
+    nan = math.nan
+    if isinstance(request, SetConfigurationRequest):
+        cmd, p = CMD_ARM_SET_CONFIGURATION, (request.theta_deg, request.delta_deg,
+                                             request.move_time_s, 0.0)
+    elif isinstance(request, SetTipPositionRequest):
+        cmd, p = CMD_ARM_SET_TIP_POSITION, (request.x_mm, request.y_mm, request.z_mm,
+                                            request.move_time_s)
+    elif isinstance(request, PerchRequest):
+        if request.via_gripper:
+            if request.action is PerchAction.ABORT:
+                raise ValueError("DO_GRIPPER has no abort: use ARM_PERCH action 0")
+            grab = 1.0 if request.action is PerchAction.START else 0.0
+            return MAV_CMD_DO_GRIPPER, (0.0, grab, 0.0, 0.0, 0.0, 0.0, 0.0)
+        extra = (request.contact_threshold_n, request.approach_theta_deg,
+                 request.approach_delta_deg)
+        if request.action is PerchAction.START and any(v is None for v in extra):
+            raise ValueError("ARM_PERCH start needs the threshold and the approach θ, δ "
+                             "(the payload's defaults are its PERCH_* parameters)")
+        cmd, p = CMD_ARM_PERCH, (float(request.action),
+                                 *(nan if v is None else float(v) for v in extra))
+        if request.action is not PerchAction.START:
+            p = (p[0], 0.0, 0.0, 0.0)
+    elif isinstance(request, TareRequest):
+        cmd, p = CMD_ARM_TARE, (0.0, 0.0, 0.0, 0.0)
+    elif isinstance(request, ModeRequest):
+        cmd, p = CMD_ARM_MODE, (float(request.mode), 0.0, 0.0, 0.0)
+    else:
+        raise TypeError(f"not a command request: {request!r}")
+    return cmd, (*(float(v) for v in p), 0.0, 0.0, 0.0)
+
+
 # --- protocol state -------------------------------------------------------------------------
 AckSender = Callable[[tuple[int, int], int, CommandResult, int, int], None]
 """send_ack(target (sys, comp), command, result, progress, result_param2)"""

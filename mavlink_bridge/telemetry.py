@@ -18,6 +18,14 @@ MSG_ID_DEBUG_VECT = 250
 MSG_ID_NAMED_VALUE_FLOAT = 251
 MSG_ID_ARM_STATUS = 31010
 
+#: Names of our standard-message telemetry (DEBUG_VECT and NAMED_VALUE_FLOAT, ≤ 10 chars).
+FORCE_VECT_NAME = "ARM_FORCE"  # DEBUG_VECT x, y, z: tip force, arm base frame, N
+NVF_THETA = "ARM_THETA"  # deg, measured
+NVF_DELTA = "ARM_DELTA"  # deg, measured
+NVF_FMAG = "ARM_FMAG"  # N
+NVF_CONTACT = "ARM_CONT"  # 0/1
+NVF_PERCH_STATE = "ARM_STATE"  # perch state number (payload_app.perch.PerchState)
+
 STATUSTEXT_LEN = 50
 MIN_INTERVAL_US = 5_000  # 200 Hz
 MAX_INTERVAL_US = 60_000_000  # 1 per minute
@@ -57,17 +65,19 @@ def encode_stream(
         return [encode_force(m, state, time_usec)]
     if stream is Stream.ANGLES:
         return [
-            m.MAVLink_named_value_float_message(time_boot_ms, b"ARM_THETA", _f(state.theta_deg)),
-            m.MAVLink_named_value_float_message(time_boot_ms, b"ARM_DELTA", _f(state.delta_deg)),
-            m.MAVLink_named_value_float_message(time_boot_ms, b"ARM_FMAG", _f(state.fmag_n)),
+            m.MAVLink_named_value_float_message(time_boot_ms, _name(NVF_THETA),
+                                               _f(state.theta_deg)),
+            m.MAVLink_named_value_float_message(time_boot_ms, _name(NVF_DELTA),
+                                               _f(state.delta_deg)),
+            m.MAVLink_named_value_float_message(time_boot_ms, _name(NVF_FMAG), _f(state.fmag_n)),
         ]
     if stream is Stream.STATE:
         return [
             m.MAVLink_named_value_float_message(
-                time_boot_ms, b"ARM_CONT", 1.0 if state.contact else 0.0
+                time_boot_ms, _name(NVF_CONTACT), 1.0 if state.contact else 0.0
             ),
             m.MAVLink_named_value_float_message(
-                time_boot_ms, b"ARM_STATE", float(state.perch_state)
+                time_boot_ms, _name(NVF_PERCH_STATE), float(state.perch_state)
             ),
         ]
     fx, fy, fz = (_f(v) for v in state.force_base_n)
@@ -87,8 +97,12 @@ def encode_stream(
 
 def encode_force(m: ModuleType, state: TelemetryState, time_usec: int) -> Any:
     fx, fy, fz = (_f(v) for v in state.force_base_n)
-    return m.MAVLink_debug_vect_message(b"ARM_FORCE", _estimate_time_usec(state, time_usec),
-                                        fx, fy, fz)
+    return m.MAVLink_debug_vect_message(_name(FORCE_VECT_NAME),
+                                        _estimate_time_usec(state, time_usec), fx, fy, fz)
+
+
+def _name(name: str) -> bytes:
+    return name.encode("ascii")
 
 
 def _estimate_time_usec(state: TelemetryState, now_usec: int) -> int:

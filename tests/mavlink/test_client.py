@@ -1,0 +1,314 @@
+"""The ground-side client (:class:`mavlink_bridge.client.PayloadClient`) against the payload's
+own bridge over UDP loopback (a fake app behind it), and against a bare pymavlink peer that
+plays a payload which loses ACKs or never answers."""
+
+from __future__ import annotations
+
+import math
+import socket
+import threading
+import time
+from collections.abc import Iterator
+from pathlib import Path
+
+import pytest
+
+from mavlink_bridge.api import (
+    CommandOutcome,
+    CommandResult,
+    DenyReason,
+    Health,
+    PerchAction,
+    PerchRequest,
+    SetConfigurationRequest,
+    SetTipPositionRequest,
+)
+from mavlink_bridge.bridge import BridgeConfig, MavlinkBridge
+from mavlink_bridge.client import (
+    CommandCancelledError,
+    CommandDeniedError,
+    CommandTimeoutError,
+    ParamRejectedError,
+    ParamTimeoutError,
+    PayloadClient,
+    PayloadNotFoundError,
+    describe_request,
+)
+from mavlink_bridge.commands import (
+    CMD_ARM_PERCH,
+    CMD_ARM_SET_CONFIGURATION,
+    CommandIn,
+    CommandLimits,
+    encode_request,
+    parse_request,
+)
+from mavlink_bridge.params import PARAM_TABLE, ParamRangeError, ParamStore
+from payload_app.perch import PerchState
+
+from .fakes import FakeHandler
+from .peer import PeerEnd, m
+
+
+def free_udp_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def start_bridge(handler: FakeHandler, tmp_path: Path, **config: object
+                 ) -> tuple[MavlinkBridge, str]:
+    port = free_udp_port()
+    bridge = MavlinkBridge(BridgeConfig(connection=f"udpout:127.0.0.1:{port}", system_id=1,
+                                        **config),  # type: ignore[arg-type]
+                           handler, ParamStore(path=tmp_path / "params.json"))
+    bridge.start()
+    return bridge, f"udpin:127.0.0.1:{port}"
+
+
+@pytest.fixture
+def handler() -> FakeHandler:
+    return FakeHandler()
+
+
+@pytest.fixture
+def payload(handler: FakeHandler, tmp_path: Path) -> Iterator[tuple[MavlinkBridge, str]]:
+    bridge, url = start_bridge(handler, tmp_path)
+    yield bridge, url
+    bridge.stop()
+
+
+@pytest.fixture
+def client(payload: tuple[MavlinkBridge, str]) -> Iterator[PayloadClient]:
+    c = PayloadClient(payload[1], ack_timeout_s=0.5)
+    c.connect(timeout_s=10.0)
+    yield c
+    c.close()
+
+
+def later(fn, delay_s: float = 0.0) -> threading.Thread:
+    def run() -> None:
+        time.sleep(delay_s)
+        fn()
+    t = threading.Thread(target=run, daemon=True)
+    t.start()
+    return t
+
+
+def wait_action(handler: FakeHandler, n: int = 1, timeout_s: float = 10.0):
+    end = time.monotonic() + timeout_s
+    while time.monotonic() < end:
+        with handler.lock:
+            if len(handler.actions) >= n:
+                return handler.actions[n - 1]
+        time.sleep(0.01)
+    raise AssertionError("the payload never got the command")
+
+
+# --- the codec ---------------------------------------------------------------------------------
+@pytest.mark.parametrize("request_", [
+    SetConfigurationRequest(30.0, -45.0, 2.0),
+    SetTipPositionRequest(10.0, -20.0, 150.0, 3.0),
+    PerchRequest(PerchAction.START, 0.3, 30.0, 10.0),
+    PerchRequest(PerchAction.RELEASE),
+    PerchRequest(PerchAction.ABORT),
+    PerchRequest(PerchAction.RELEASE, via_gripper=True),
+])
+def test_encoding_a_request_is_the_inverse_of_the_payloads_parsing(request_) -> None:
+    command, params = encode_request(request_)
+    cmd = CommandIn((255, 190), (1, 191), command, params)  # type: ignore[arg-type]
+    assert parse_request(cmd, CommandLimits()) == request_
+
+
+def test_a_request_is_described_in_the_users_units() -> None:
+    assert describe_request(SetConfigurationRequest(30.0, 0.0, 2.0)) == \
+        "ARM_SET_CONFIGURATION theta 30 deg, delta 0 deg, move_time 2 s"
+    assert describe_request(PerchRequest(PerchAction.START, 0.3, 30.0, 0.0)) == \
+        "ARM_PERCH start, contact_threshold 0.3 N, approach_theta 30 deg, approach_delta 0 deg"
+
+
+# --- against the payload's bridge ------------------------------------------------------------
+def test_the_client_finds_component_191_and_reads_its_telemetry(client: PayloadClient) -> None:
+    assert client.payload_ids == (1, 191)
+    snap = client.wait_telemetry(5.0, lambda s: math.isfinite(s.theta_deg)
+                                 and math.isfinite(s.force_base_n[0]) and s.contact)
+    assert snap.force_base_n == pytest.approx((1.0, -2.0, 3.0))
+    assert snap.fmag_n == pytest.approx(3.74, abs=1e-5)
+    assert (snap.theta_deg, snap.delta_deg) == pytest.approx((30.0, 45.0))
+    assert snap.perch_state is PerchState.APPROACH
+    assert snap.health is Health.ACTIVE
+    assert snap.as_dict()["perch_state_name"] == "APPROACH"
+
+
+def test_a_long_command_reports_progress_and_returns_on_its_final_ack(
+        client: PayloadClient, handler: FakeHandler) -> None:
+    handler.outcome = CommandOutcome.in_progress(0)
+    seen: list[int] = []
+
+    def drive() -> None:
+        action = wait_action(handler)
+        time.sleep(0.3)
+        action.progress(50)
+        time.sleep(0.3)
+        action.finish(CommandResult.ACCEPTED)
+
+    later(drive)
+    reply = client.set_configuration(30.0, 10.0, 2.0, on_progress=seen.append)
+    assert reply.result is CommandResult.ACCEPTED
+    assert seen[:2] == [0, 50]
+    assert handler.commands == [SetConfigurationRequest(30.0, 10.0, 2.0)]
+
+
+def test_a_denial_says_what_is_wrong_in_degrees(client: PayloadClient,
+                                                handler: FakeHandler) -> None:
+    with pytest.raises(CommandDeniedError) as err:
+        client.set_configuration(120.0, 0.0, 2.0)
+    assert err.value.reason is DenyReason.THETA_RANGE
+    assert "theta 120 deg outside 0..90 deg" in str(err.value)
+    assert handler.commands == []
+
+
+def test_cancel_ends_the_running_action_with_cancelled(client: PayloadClient,
+                                                       handler: FakeHandler) -> None:
+    handler.outcome = CommandOutcome.in_progress(10)
+    later(lambda: (wait_action(handler), client.cancel(CMD_ARM_PERCH)))
+    with pytest.raises(CommandCancelledError):
+        client.perch(0.3, 30.0, 0.0)
+    assert len(handler.cancelled) == 1
+
+
+def test_perch_without_values_uses_the_payloads_perch_parameters(
+        client: PayloadClient, handler: FakeHandler) -> None:
+    client.param_set("PERCH_CONT_THR", 0.8)
+    client.perch()
+    assert handler.commands == [PerchRequest(PerchAction.START, pytest.approx(0.8), 30.0, 0.0)]
+
+
+def test_parameters_are_listed_set_and_checked_against_the_payloads_table(
+        client: PayloadClient, payload: tuple[MavlinkBridge, str],
+        handler: FakeHandler) -> None:
+    bridge = payload[0]
+    values = client.params()
+    assert list(values) == [s.name for s in PARAM_TABLE]
+    assert values["PERCH_TIMEOUT"] == 60.0 and values["EST_KIND"] == 0
+    assert client.param_set("PERCH_TIMEOUT", 45.0) == 45.0
+    assert client.param_set("EST_KIND", 2) == 2.0  # INT32, byte-wise in the float
+    assert bridge.params.get("EST_KIND") == 2.0
+    assert client.param_get("EST_KIND") == 2.0
+    with pytest.raises(ParamRangeError, match="outside"):
+        client.param_set("PERCH_TIMEOUT", 6000.0)
+    handler.refuse_params.add("EST_FILT_HZ")
+    with pytest.raises(ParamRejectedError) as err:
+        client.param_set("EST_FILT_HZ", 20.0)
+    assert err.value.value_in_force == 10.0
+    assert "kept 10 Hz" in str(err.value)
+
+
+def test_with_signing_an_unsigned_client_is_refused_and_a_signed_one_obeyed(
+        handler: FakeHandler, tmp_path: Path) -> None:
+    key = tmp_path / "arm.key"
+    key.write_text("ab" * 32)
+    bridge, url = start_bridge(handler, tmp_path, signing_key_file=key)
+    try:
+        with PayloadClient(url, ack_timeout_s=0.5) as unsigned:
+            unsigned.connect(10.0)
+            with pytest.raises(CommandDeniedError, match="sign with the payload's key") as err:
+                unsigned.set_configuration(10.0, 0.0, 1.0)
+            assert err.value.reason is DenyReason.NOT_AUTHORIZED
+            with pytest.raises(ParamTimeoutError):
+                unsigned.param_set("PERCH_TIMEOUT", 40.0, timeout_s=1.0)
+        with PayloadClient(url, key_file=key, ack_timeout_s=0.5) as signed:
+            signed.connect(10.0)
+            assert signed.set_configuration(10.0, 0.0, 1.0).result is CommandResult.ACCEPTED
+            assert signed.param_set("PERCH_TIMEOUT", 40.0) == 40.0
+    finally:
+        bridge.stop()
+    assert handler.commands == [SetConfigurationRequest(10.0, 0.0, 1.0)]
+
+
+def test_no_payload_on_the_link_is_a_clear_error() -> None:
+    with PayloadClient(f"udpin:127.0.0.1:{free_udp_port()}") as c, \
+            pytest.raises(PayloadNotFoundError, match="no heartbeat of the payload"):
+        c.connect(timeout_s=1.0)
+
+
+# --- against a payload that loses ACKs --------------------------------------------------------
+class BarePayload:
+    """A pymavlink peer with the payload's ids; the test decides what it answers."""
+
+    def __init__(self) -> None:
+        self.peer = PeerEnd("udpin:127.0.0.1:0", system_id=1, component_id=191)
+        self.commands: list[tuple[int, int]] = []  # (command, confirmation)
+        self._stop = threading.Event()
+        self.answer = lambda cmd: []  # COMMAND_LONG -> [(result, progress)] to send
+        self._thread = threading.Thread(target=self._run, daemon=True)
+        self._thread.start()
+
+    @property
+    def url(self) -> str:
+        return f"udpout:127.0.0.1:{self.peer.port}"
+
+    def _run(self) -> None:
+        next_hb = 0.0
+        while not self._stop.is_set():
+            if time.monotonic() >= next_hb:
+                next_hb = time.monotonic() + 0.5
+                try:
+                    self.peer.heartbeat(mav_type=18, autopilot=8)
+                except OSError:
+                    pass  # udpin: nobody to send to until the client is heard
+            for msg in self.peer.poll():
+                if msg.get_type() == "COMMAND_LONG":
+                    self.commands.append((msg.command, msg.confirmation))
+                    for src_comp, result, progress in self.answer(msg):
+                        self.peer.mav.srcComponent = src_comp
+                        self.peer.send(m.MAVLink_command_ack_message(
+                            msg.command, result, progress, 0, 255, 190))
+                        self.peer.mav.srcComponent = 191
+            time.sleep(0.005)
+
+    def close(self) -> None:
+        self._stop.set()
+        self._thread.join(5)
+        self.peer.close()
+
+
+@pytest.fixture
+def bare() -> Iterator[BarePayload]:
+    p = BarePayload()
+    yield p
+    p.close()
+
+
+def test_an_unanswered_command_is_retried_with_confirmation_then_times_out(
+        bare: BarePayload) -> None:
+    with PayloadClient(bare.url, ack_timeout_s=0.3, retries=3) as c:
+        c.connect(10.0)
+        with pytest.raises(CommandTimeoutError, match="no COMMAND_ACK from 1:191 after 4"):
+            c.set_configuration(10.0, 0.0, 1.0)
+    assert bare.commands == [(CMD_ARM_SET_CONFIGURATION, k) for k in range(4)]
+
+
+def test_a_lost_ack_is_recovered_by_the_retransmission(bare: BarePayload) -> None:
+    bare.answer = lambda cmd: [] if cmd.confirmation == 0 else [(191, 0, 100)]
+    with PayloadClient(bare.url, ack_timeout_s=0.3) as c:
+        c.connect(10.0)
+        reply = c.set_configuration(10.0, 0.0, 1.0)
+    assert reply.attempts == 2
+
+
+def test_a_lost_final_ack_is_recovered_by_polling_the_running_action(
+        bare: BarePayload) -> None:
+    # IN_PROGRESS at once; the final ACK is "lost": only a poll (a retransmission) gets it
+    bare.answer = lambda cmd: [(191, 5, 30)] if cmd.confirmation == 0 else [(191, 0, 100)]
+    with PayloadClient(bare.url, ack_timeout_s=0.3, poll_s=0.5) as c:
+        c.connect(10.0)
+        assert c.perch(0.3, 30.0, 0.0, timeout_s=10.0).result is CommandResult.ACCEPTED
+    assert bare.commands[:2] == [(CMD_ARM_PERCH, 0), (CMD_ARM_PERCH, 1)]
+
+
+def test_the_autopilots_own_ack_for_the_same_command_is_not_ours(bare: BarePayload) -> None:
+    # ArduPilot ACKs UNSUPPORTED from (1, 1) what reached it too: the client waits for 191's
+    bare.answer = lambda cmd: [(1, 3, 0), (191, 0, 100)]
+    with PayloadClient(bare.url, ack_timeout_s=0.3) as c:
+        c.connect(10.0)
+        assert c.set_configuration(10.0, 0.0, 1.0).result is CommandResult.ACCEPTED
