@@ -224,6 +224,7 @@ class ArmTelemetry:
     heartbeat_age_s: float
     messages_in: int
     drops: int
+    complete: bool = False  # force, angles, |F|, contact and perch state all heard once
 
     @property
     def perch_state_name(self) -> str:
@@ -249,7 +250,7 @@ class ArmTelemetry:
             "component_id": self.component_id,
             "telemetry_age_s": num(self.telemetry_age_s),
             "heartbeat_age_s": num(self.heartbeat_age_s),
-            "messages_in": self.messages_in, "drops": self.drops,
+            "messages_in": self.messages_in, "drops": self.drops, "complete": self.complete,
         }
 
 
@@ -298,7 +299,7 @@ def _deny_description(m: Any, reason: int) -> str:
     entry = m.enums.get("ARM_DENY_REASON", {}).get(reason)
     if entry is None:
         return f"reason {reason}"
-    return f"{entry.name.removeprefix('ARM_DENY_REASON_')}: {entry.description}".rstrip()
+    return f"{entry.name.removeprefix('ARM_DENY_REASON_')}: {entry.description}".rstrip(". ")
 
 
 # --- protocol state ---------------------------------------------------------------------------
@@ -430,6 +431,7 @@ class PayloadClient:
         self._delta = math.nan
         self._perch: PerchState | int = PerchState.IDLE
         self._updates = 0
+        self._heard: set[str] = set()  # which of _TELEMETRY_PARTS have arrived
         self._exchanges: dict[int, _Exchange] = {}
         self._params: dict[str, tuple[float, int, int, float]] = {}  # value, index, count, t
         self._param_updates = 0
@@ -688,12 +690,11 @@ class PayloadClient:
             reason = DenyReason(ex.reason)
         except ValueError:
             reason = DenyReason.NONE
-        detail = [result.name]
+        message = f"{what}: {result.name}"
         if ex.reason:
-            detail.append(_deny_description(self._m, ex.reason))
-        message = f"{what}: {' - '.join(detail)}"
+            message += f" ({_deny_description(self._m, ex.reason)})"
         if text:
-            message += f"; payload: {text}"
+            message += f'; the payload says "{text}"'
         if reason in _HINTS:
             message += f" ({_HINTS[reason]})"
         return _RESULT_ERRORS.get(result, CommandError)(
@@ -874,7 +875,7 @@ class PayloadClient:
             health=self._health, system_id=self._payload[0] if self._payload else None,
             component_id=comp, telemetry_age_s=now_s - self._telemetry_s,
             heartbeat_age_s=now_s - self._heartbeat_s, messages_in=c.messages_in,
-            drops=c.drops)
+            drops=c.drops, complete=self._heard >= _TELEMETRY_PARTS)
 
     # --- I/O thread -----------------------------------------------------------------------
     def _post(self, msg: Any) -> None:
@@ -929,6 +930,10 @@ class PayloadClient:
                         self._wake_r.recv(4096)
                 for m in self._link.receive():
                     self._on_message(m)
+            with self._cond:  # closing: what was posted last (a cancel) still goes out
+                pending, self._outbox = list(self._outbox), deque()
+            for msg in pending:
+                self._link.send(msg)
         except Exception as exc:  # the I/O thread ends: every waiting call is told why
             with self._cond:
                 self._io_error = f"link {self.url} stopped: {exc}"
@@ -1008,11 +1013,14 @@ class PayloadClient:
             self._theta, self._delta, self._fmag = msg.theta, msg.delta, msg.fmag
             self._contact = bool(msg.contact)
             self._perch = _perch_state(msg.perch_state)
+            self._heard |= _TELEMETRY_PARTS
             return True
         if kind == "DEBUG_VECT" and msg.name == FORCE_VECT_NAME:
             self._force = (msg.x, msg.y, msg.z)
+            self._heard.add(FORCE_VECT_NAME)
             return True
         if kind == "NAMED_VALUE_FLOAT":
+            self._heard.add(msg.name)
             name, v = msg.name, float(msg.value)
             if name == NVF_THETA:
                 self._theta = v
@@ -1028,6 +1036,11 @@ class PayloadClient:
                 return False
             return True
         return False
+
+
+#: What a complete snapshot has heard (ARM_STATUS carries all of it at once).
+_TELEMETRY_PARTS = frozenset({FORCE_VECT_NAME, NVF_THETA, NVF_DELTA, NVF_FMAG, NVF_CONTACT,
+                              NVF_PERCH_STATE})
 
 
 def _with_unit(value: float, unit: str) -> str:
