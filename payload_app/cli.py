@@ -29,6 +29,7 @@ COMMAND_MODULES: tuple[str, ...] = (
     "payload_app.cmd_demo",
     "payload_app.cmd_check_config",
     "payload_app.cmd_check_plan",
+    "payload_app.cmd_plan",
     "payload_app.cmd_calibrate",
     "payload_app.cmd_estimate",
     "payload_app.cmd_validate",

@@ -27,7 +27,7 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     p.set_defaults(func=run)
 
 
-def _fmt(c: PayloadCommand) -> str:
+def format_action(c: PayloadCommand) -> str:
     params = ", ".join("default" if math.isnan(v) else f"{v:g}" for v in c.params)
     hold = f"; item time {c.hold_s:g} s (released and stowed before it ends)" \
         if c.hold_s is not None else ""
@@ -47,7 +47,7 @@ def run(args: argparse.Namespace) -> int:
         if len(stored) == len(items) else []
     print(f"# {args.file}: {len(items) - 1} items; payload actions after ArduPilot's storage:")
     for c in actions:
-        print(_fmt(c))
+        print(format_action(c))
     problems = check_plan(items, theta_max_deg=args.theta_max_deg)
     for line in problems:
         print(f"problem: {line}")

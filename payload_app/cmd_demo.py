@@ -52,20 +52,17 @@ DEMO_CONFIG: dict[str, dict[str, Any]] = {
 MAV_CMD_NAV_TAKEOFF = 22
 MAV_CMD_NAV_WAYPOINT = 16
 MAV_CMD_NAV_LAND = 21
-MAV_CMD_NAV_SCRIPT_TIME = 42702
 PERCH_ITEM_TIMEOUT_S = 16.0
 
 
 def perch_mission(contact_threshold_n: float) -> list[Any]:
     """Take off, fly to the bar, perch there (NAV_SCRIPT_TIME action 36), leave, land."""
-    from payload_app.mission_follow import CMD_ARM_PERCH, nav_script_time_code
-    from payload_app.mission_plans import MissionItem
+    from payload_app.mission_plans import MissionItem, perch_script_time_item
 
     return [
         MissionItem(command=MAV_CMD_NAV_TAKEOFF, z=5.0),
         MissionItem(command=MAV_CMD_NAV_WAYPOINT, x=-353632000, y=1491652000, z=5.0),
-        MissionItem(command=MAV_CMD_NAV_SCRIPT_TIME, param1=nav_script_time_code(CMD_ARM_PERCH),
-                    param2=PERCH_ITEM_TIMEOUT_S, param3=contact_threshold_n),
+        perch_script_time_item(PERCH_ITEM_TIMEOUT_S, contact_threshold_n),
         MissionItem(command=MAV_CMD_NAV_WAYPOINT, x=-353633000, y=1491653000, z=5.0),
         MissionItem(command=MAV_CMD_NAV_LAND),
     ]

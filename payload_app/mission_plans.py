@@ -12,6 +12,10 @@ x/y for global frames; seq 0 = home), :func:`payload_actions` the payload comman
 reads from them (:mod:`payload_app.mission_follow`'s mapping), and :func:`check_plan` what would
 not survive ArduPilot's storage (:mod:`payload_app.ardupilot_storage`) or changes meaning there.
 The example plans shipped in ``configs/missions/`` are loaded by the tests and by the demo.
+
+:func:`perching_mission` builds a perching mission for a bar (ArduPilot: a ``NAV_SCRIPT_TIME``
+perch item; PX4: ``DO_GRIPPER`` grab/release around a waypoint hold), and :func:`to_qgc_plan` /
+:func:`to_waypoints` write items back into the two file formats (what ``parse_*`` reads).
 """
 
 from __future__ import annotations
@@ -26,14 +30,18 @@ from typing import Any
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
 from payload_app.mission_follow import (
+    CMD_ARM_MODE,
+    CMD_ARM_PERCH,
     NAV_SCRIPT_TIME_MAX_TIMEOUT_S,
     MissionEntry,
     PayloadCommand,
+    nav_script_time_code,
     payload_command_for_item,
 )
 
-__all__ = ["MissionItem", "PlanError", "check_plan", "load_plan", "parse_qgc_plan",
-           "parse_waypoints", "payload_actions"]
+__all__ = ["AUTOPILOTS", "MissionItem", "PlanError", "check_plan", "load_plan",
+           "parse_qgc_plan", "parse_waypoints", "payload_actions", "perch_script_time_item",
+           "perching_mission", "to_qgc_plan", "to_waypoints"]
 
 #: Frames whose x/y are latitude/longitude (sent · 1e7 in MISSION_ITEM_INT).
 GLOBAL_FRAMES = frozenset({
@@ -219,3 +227,157 @@ def same_actions(a: Sequence[PayloadCommand], b: Sequence[PayloadCommand]) -> bo
     """Two action lists equal item by item (seq, command, params within float16 precision)."""
     return len(a) == len(b) and all(
         x.seq == y.seq and _close_action(x, y) for x, y in zip(a, b, strict=True))
+
+
+# ------------------------------------------------------------------ writing plans
+AUTOPILOTS = ("ardupilot", "px4")
+#: QGroundControl's firmwareType (MAV_AUTOPILOT) per autopilot.
+_FIRMWARE_TYPE = {"ardupilot": mav.MAV_AUTOPILOT_ARDUPILOTMEGA, "px4": mav.MAV_AUTOPILOT_PX4}
+EARTH_RADIUS_M = 6378137.0  # WGS-84 equatorial; the legs are metres long, a flat earth is fine
+DRIVE_MODE_STOW = 2.0  # ARM_MODE p1 (mavlink_bridge.api.DriveMode.STOW)
+
+
+def offset_deg(lat_deg: float, lon_deg: float, bearing_deg: float,
+               distance_m: float) -> tuple[float, float]:
+    """The point ``distance_m`` from (lat, lon) along ``bearing_deg`` (from north, clockwise),
+    on a locally flat earth."""
+    b = math.radians(bearing_deg)
+    dlat = distance_m * math.cos(b) / EARTH_RADIUS_M
+    dlon = distance_m * math.sin(b) / (EARTH_RADIUS_M * math.cos(math.radians(lat_deg)))
+    return lat_deg + math.degrees(dlat), lon_deg + math.degrees(dlon)
+
+
+def perch_script_time_item(perch_time_s: float, threshold_n: float = 0.0,
+                           approach_theta_deg: float = 0.0) -> MissionItem:
+    """ArduPilot's perch item: NAV_SCRIPT_TIME with the perch action code (stored uint8),
+    timeout = perch time (uint8 s), arg1 threshold N, arg2 approach θ deg (float16; 0 = the
+    payload's configured value). The inverse of :mod:`payload_app.mission_follow`'s reading."""
+    return MissionItem(command=mav.MAV_CMD_NAV_SCRIPT_TIME,
+                       param1=nav_script_time_code(CMD_ARM_PERCH), param2=perch_time_s,
+                       param3=threshold_n, param4=approach_theta_deg,
+                       frame=mav.MAV_FRAME_MISSION)
+
+
+def _nav(command: int, lat_deg: float, lon_deg: float, alt_m: float,
+         hold_s: float = 0.0) -> MissionItem:
+    return MissionItem(command=command, param1=hold_s, x=round(lat_deg * 1e7),
+                       y=round(lon_deg * 1e7), z=alt_m, frame=mav.MAV_FRAME_GLOBAL_RELATIVE_ALT)
+
+
+def perching_mission(*, bar_lat_deg: float, bar_lon_deg: float, bar_alt_m: float,
+                     heading_deg: float, perch_time_s: float, threshold_n: float,
+                     autopilot: str, approach_theta_deg: float = 0.0,
+                     standoff_m: float = 5.0, above_bar_m: float = 0.3,
+                     release_time_s: float = 6.0, home_alt_amsl_m: float = 0.0
+                     ) -> list[MissionItem]:
+    """A perching mission, home first (seq 0 = home at the approach point).
+
+    The vehicle takes off, flies to the approach point ``standoff_m`` before the bar (the bar
+    ahead along ``heading_deg``), on to the perch point ``above_bar_m`` above the bar
+    (``bar_alt_m`` is relative to home), perches for ``perch_time_s``, flies on ``standoff_m``
+    past the bar, stows the arm and lands there.
+
+    - ArduPilot: the perch is ``NAV_SCRIPT_TIME`` action 36 (:func:`perch_script_time_item`),
+      which holds the mission for its timeout; the payload releases and stows before it ends.
+      ``DO_SEND_SCRIPT_MESSAGE`` 31014 p2 = 2 (stow) runs as the departure leg starts.
+    - PX4 (no NAV_SCRIPT_TIME; DO items run once the NAV item before them is reached):
+      ``DO_GRIPPER`` grab after the approach point (the arm deploys on the way in), the
+      perch point held for ``perch_time_s``, ``DO_GRIPPER`` release, the same point held
+      ``release_time_s`` more so the arm is clear before the vehicle leaves. DO_GRIPPER
+      carries no threshold or θ: the payload's PERCH_CONT_THR / PERCH_APPR_TH apply.
+
+    Raises :class:`PlanError` for values the autopilot's storage cannot keep.
+    """
+    if autopilot not in AUTOPILOTS:
+        raise PlanError(f"autopilot {autopilot!r}: use one of {', '.join(AUTOPILOTS)}")
+    for name, value in (("bar latitude", bar_lat_deg), ("bar longitude", bar_lon_deg)):
+        limit = 90.0 if "lat" in name else 180.0
+        if not (math.isfinite(value) and -limit <= value <= limit):
+            raise PlanError(f"{name} {value:g} deg is not within ±{limit:g} deg")
+    for name, value, low in (("bar altitude", bar_alt_m, 0.5), ("standoff", standoff_m, 1.0),
+                             ("height above the bar", above_bar_m, 0.0),
+                             ("threshold", threshold_n, 0.0)):
+        if not (math.isfinite(value) and value >= low):
+            raise PlanError(f"{name} {value:g} must be at least {low:g}")
+    if not math.isfinite(heading_deg):
+        raise PlanError("approach heading must be a number of degrees")
+    if autopilot == "ardupilot" and not (
+            perch_time_s == int(perch_time_s) and 1 <= perch_time_s
+            <= NAV_SCRIPT_TIME_MAX_TIMEOUT_S):
+        raise PlanError(f"perch time {perch_time_s:g} s: ArduPilot keeps NAV_SCRIPT_TIME's "
+                        f"timeout as whole seconds 1..{NAV_SCRIPT_TIME_MAX_TIMEOUT_S} (uint8)")
+    if not (math.isfinite(perch_time_s) and perch_time_s > 0):
+        raise PlanError(f"perch time {perch_time_s:g} s must be positive")
+    alt = bar_alt_m + above_bar_m
+    approach = offset_deg(bar_lat_deg, bar_lon_deg, heading_deg + 180.0, standoff_m)
+    depart = offset_deg(bar_lat_deg, bar_lon_deg, heading_deg, standoff_m)
+    home = MissionItem(command=mav.MAV_CMD_NAV_WAYPOINT, x=round(approach[0] * 1e7),
+                       y=round(approach[1] * 1e7), z=home_alt_amsl_m,
+                       frame=mav.MAV_FRAME_GLOBAL)
+    takeoff = MissionItem(command=mav.MAV_CMD_NAV_TAKEOFF, z=alt,
+                          frame=mav.MAV_FRAME_GLOBAL_RELATIVE_ALT)
+    to_approach = _nav(mav.MAV_CMD_NAV_WAYPOINT, *approach, alt)
+    land = _nav(mav.MAV_CMD_NAV_LAND, *depart, 0.0)
+    if autopilot == "ardupilot":
+        items = [
+            home, takeoff, to_approach,
+            _nav(mav.MAV_CMD_NAV_WAYPOINT, bar_lat_deg, bar_lon_deg, alt),
+            perch_script_time_item(perch_time_s, threshold_n, approach_theta_deg),
+            _nav(mav.MAV_CMD_NAV_WAYPOINT, *depart, alt),
+            MissionItem(command=mav.MAV_CMD_DO_SEND_SCRIPT_MESSAGE, param1=CMD_ARM_MODE,
+                        param2=DRIVE_MODE_STOW, frame=mav.MAV_FRAME_MISSION),
+            land,
+        ]
+        problems = check_plan(items)
+        if problems:
+            raise PlanError("the plan would not survive ArduPilot's storage: "
+                            + "; ".join(problems))
+        return items
+    grab, release = (MissionItem(command=mav.MAV_CMD_DO_GRIPPER, param1=1.0, param2=g,
+                                 frame=mav.MAV_FRAME_MISSION) for g in (1.0, 0.0))
+    return [
+        home, takeoff, to_approach, grab,
+        _nav(mav.MAV_CMD_NAV_WAYPOINT, bar_lat_deg, bar_lon_deg, alt, hold_s=perch_time_s),
+        release,
+        _nav(mav.MAV_CMD_NAV_WAYPOINT, bar_lat_deg, bar_lon_deg, alt, hold_s=release_time_s),
+        _nav(mav.MAV_CMD_NAV_WAYPOINT, *depart, alt),
+        land,
+    ]
+
+
+def _plan_fields(it: MissionItem) -> list[float | None]:
+    """p1..p7 as plan files hold them: lat/lon in degrees for global frames, NaN as null."""
+    scale = 1e-7 if it.frame in GLOBAL_FRAMES else 1.0
+    values = [it.param1, it.param2, it.param3, it.param4, it.x * scale, it.y * scale, it.z]
+    return [None if math.isnan(v) else float(v) for v in values]
+
+
+def to_qgc_plan(items: Sequence[MissionItem], *, autopilot: str) -> str:
+    """A QGroundControl ``.plan`` (item 0 = planned home), as :func:`parse_qgc_plan` reads."""
+    home = _plan_fields(items[0])
+    doc = {
+        "fileType": "Plan", "version": 1, "groundStation": "QGroundControl",
+        "geoFence": {"circles": [], "polygons": [], "version": 2},
+        "rallyPoints": {"points": [], "version": 2},
+        "mission": {
+            "version": 2, "firmwareType": _FIRMWARE_TYPE[autopilot], "vehicleType": 2,
+            "cruiseSpeed": 15, "hoverSpeed": 5, "globalPlanAltitudeMode": 1,
+            "plannedHomePosition": home[4:7],
+            "items": [{"type": "SimpleItem", "autoContinue": bool(it.autocontinue),
+                       "command": it.command, "doJumpId": seq, "frame": it.frame,
+                       "params": _plan_fields(it)}
+                      for seq, it in enumerate(items[1:], start=1)],
+        },
+    }
+    return json.dumps(doc, indent=4) + "\n"
+
+
+def to_waypoints(items: Sequence[MissionItem]) -> str:
+    """A Mission Planner ``.waypoints`` (QGC WPL 110; line 0 = home), as
+    :func:`parse_waypoints` reads."""
+    lines = ["QGC WPL 110"]
+    for seq, it in enumerate(items):
+        fields = ["nan" if v is None else f"{v:.8f}" for v in _plan_fields(it)]
+        lines.append("\t".join([str(seq), "1" if seq == 0 else "0", str(it.frame),
+                                str(it.command), *fields, str(it.autocontinue)]))
+    return "\n".join(lines) + "\n"
