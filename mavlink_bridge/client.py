@@ -289,6 +289,10 @@ class PayloadClient:
         seen_progress = -1
         with self._cond:
             texts_before = self._texts.count
+            older = self._exchanges.get(command)
+            if older is not None:  # e.g. abort() from another thread while perch() waits
+                older.supersede(ex)
+                self._cond.notify_all()
             self._exchanges[command] = ex
             try:
                 while True:

@@ -44,7 +44,7 @@ from mavlink_bridge.telemetry import (
     NVF_PERCH_STATE,
     NVF_THETA,
 )
-from payload_app.perch import PerchState
+from payload_app.perch import SEVERITY_WARNING, PerchState
 
 PAYLOAD_COMPONENT_ID = 191
 MAX_CONFIRMATION = 255  # COMMAND_LONG.confirmation is uint8
@@ -275,6 +275,11 @@ class CommandExchange:
         self.reason = 0
         self.last_ack_s = -math.inf
         self.timed_out = False
+        self.superseded = False
+        #: MAVLink's COMMAND_ACK names only the command: after a newer one of the same id
+        #: from us, the payload's CANCELLED for the older one is indistinguishable from ours.
+        #: One CANCELLED is set aside; a genuine one comes back on the next poll.
+        self.expect_stray_cancel = False
         self._resend_s = now_s
         self._last_poll_s = -math.inf
 
@@ -285,7 +290,14 @@ class CommandExchange:
 
     @property
     def done(self) -> bool:
-        return self.final or self.timed_out
+        return self.final or self.timed_out or self.superseded
+
+    def supersede(self, newer: CommandExchange) -> None:
+        """A newer command of the same id from us replaces this one (it ends as superseded;
+        the newer one sets the payload's CANCELLED of this one aside)."""
+        if not self.done:
+            self.superseded = True
+            newer.expect_stray_cancel = True
 
     @property
     def attempts(self) -> int:
@@ -293,8 +305,11 @@ class CommandExchange:
 
     def on_ack(self, result: int, progress: int, reason: int, now_s: float) -> None:
         """A COMMAND_ACK for this command from the payload, addressed to us."""
-        if self.final:
+        if self.final or self.superseded:
             return  # a late re-ACK of a retransmission changes nothing
+        if result == CommandResult.CANCELLED and self.expect_stray_cancel:
+            self.expect_stray_cancel = False
+            return
         try:
             self.result = CommandResult(result)
         except ValueError:
@@ -347,6 +362,11 @@ def command_error(ex: CommandExchange, what: str, who: str, text: str,
     user's units, ``who`` the payload's ids, ``text`` its STATUSTEXT about the command, ``m``
     the dialect module (for the ARM_DENY_REASON descriptions)."""
     said = f'; the payload says "{text}"' if text else ""
+    if ex.superseded:
+        return CommandCancelledError(
+            f"{what}: superseded by a newer {COMMAND_NAMES.get(ex.command, ex.command)} from "
+            "this ground station", command=ex.command, result=CommandResult.CANCELLED,
+            progress=ex.progress)
     if ex.timed_out and ex.result is None:
         return CommandTimeoutError(
             f"{what}: no COMMAND_ACK from {who} after {ex.attempts} attempts "
@@ -468,10 +488,12 @@ class StatusTexts:
         return list(self.done)[len(self.done) - n:]
 
     def about(self, command: int, since: int) -> str:
-        """The payload's latest text about ``command`` (it starts them with the command's
-        name) after text number ``since``; "" if none."""
+        """The payload's latest warning (or worse) about ``command`` after text number
+        ``since`` ("" if none): it starts them with the command's name. Its INFO texts
+        ("ARM_SET_CONFIGURATION: done") are no explanation of a failure."""
         name = COMMAND_NAMES.get(command, str(command))
-        return next((t for _s, _v, t in reversed(self.since(since)) if t.startswith(name)), "")
+        return next((t for _s, sev, t in reversed(self.since(since))
+                     if sev <= SEVERITY_WARNING and t.startswith(name)), "")
 
 
 def text_of(msg: Any) -> str:

@@ -312,3 +312,28 @@ def test_the_autopilots_own_ack_for_the_same_command_is_not_ours(bare: BarePaylo
     with PayloadClient(bare.url, ack_timeout_s=0.3) as c:
         c.connect(10.0)
         assert c.set_configuration(10.0, 0.0, 1.0).result is CommandResult.ACCEPTED
+
+
+def test_a_newer_command_of_the_same_id_supersedes_the_waiting_one(bare: BarePayload) -> None:
+    # the payload answers the newer move IN_PROGRESS, then CANCELLED for the older one (the
+    # ACK names only the command id), then the newer one's final ACCEPTED
+    bare.answer = lambda cmd: [(191, 5, 0)] if cmd.param1 == 10.0 else \
+        [(191, 5, 0), (191, 6, 0), (191, 0, 100)]
+    with PayloadClient(bare.url, ack_timeout_s=0.3) as c:
+        c.connect(10.0)
+        older: list[BaseException] = []
+
+        def first() -> None:
+            try:
+                c.set_configuration(10.0, 0.0, 5.0)
+            except CommandCancelledError as exc:
+                older.append(exc)
+
+        t = later(first)
+        end = time.monotonic() + 10.0
+        while not bare.commands and time.monotonic() < end:
+            time.sleep(0.01)
+        time.sleep(0.2)  # its IN_PROGRESS is in
+        assert c.set_configuration(20.0, 0.0, 1.0).result is CommandResult.ACCEPTED
+        t.join(10.0)
+    assert older and "superseded by a newer ARM_SET_CONFIGURATION" in str(older[0])
