@@ -63,12 +63,12 @@ from mavlink_bridge.ground_protocol import (
     TelemetryDecoder,
     command_error,
     describe_request,
-    param_name_of,
     param_spec,
+    param_value_of,
     text_of,
 )
 from mavlink_bridge.link import MavLink
-from mavlink_bridge.params import PARAM_TABLE, ParamType, decode_param_set, encode_param_value
+from mavlink_bridge.params import PARAM_TABLE, encode_param_value
 from mavlink_bridge.security import Security, load_key
 
 __all__ = [
@@ -599,14 +599,7 @@ class PayloadClient:
                         msg.target_component in (0, self.source[1]):
                     ex.on_ack(msg.result, msg.progress, msg.result_param2, now)
             elif kind == "PARAM_VALUE":
-                name = param_name_of(msg)
-                try:
-                    spec = param_spec(name)
-                except KeyError:
-                    spec = None
-                value = (decode_param_set(spec, msg.param_value, msg.param_type)
-                         if spec is not None and spec.type is ParamType.INT32
-                         else float(msg.param_value))
+                name, value = param_value_of(msg)
                 self._params[name] = (value, msg.param_index, msg.param_count, now)
             elif kind == "STATUSTEXT":
                 self._texts.add(now, msg.severity, text_of(msg), getattr(msg, "id", 0),

@@ -35,7 +35,13 @@ from mavlink_bridge.api import (
     PerchAction,
 )
 from mavlink_bridge.commands import COMMAND_NAMES, DUPLICATE_WINDOW_S, encode_request
-from mavlink_bridge.params import PARAM_TABLE, ParamSpec, UnknownParamError
+from mavlink_bridge.params import (
+    PARAM_TABLE,
+    ParamSpec,
+    ParamType,
+    UnknownParamError,
+    decode_param_set,
+)
 from mavlink_bridge.telemetry import (
     FORCE_VECT_NAME,
     NVF_CONTACT,
@@ -510,6 +516,16 @@ def param_name_of(msg: Any) -> str:
     if isinstance(raw, bytes | bytearray):
         raw = raw.decode("ascii", errors="replace")
     return str(raw).split("\x00", 1)[0]
+
+
+def param_value_of(msg: Any) -> tuple[str, float]:
+    """A PARAM_VALUE's (name, value): the payload's INT32 parameters travel byte-wise in the
+    float (its own :func:`~mavlink_bridge.params.decode_param_set` rule)."""
+    name = param_name_of(msg)
+    spec = _SPECS.get(name)
+    if spec is not None and spec.type is ParamType.INT32:
+        return name, decode_param_set(spec, msg.param_value, msg.param_type)
+    return name, float(msg.param_value)
 
 
 _SPECS: dict[str, ParamSpec] = {s.name: s for s in PARAM_TABLE}

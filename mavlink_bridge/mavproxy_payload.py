@@ -48,11 +48,11 @@ from mavlink_bridge.ground_protocol import (
     TelemetryDecoder,
     command_error,
     describe_request,
-    param_name_of,
     param_spec,
+    param_value_of,
     text_of,
 )
-from mavlink_bridge.params import PARAM_TABLE, ParamType, decode_param_set, encode_param_value
+from mavlink_bridge.params import PARAM_TABLE, encode_param_value
 
 ACTIONS = ("status", "set", "tip", "perch", "release", "abort", "tare", "mode", "cancel",
            "param")
@@ -273,11 +273,7 @@ class PayloadModule(mp_module.MPModule):
             self.texts.add(now, m.severity, text_of(m), getattr(m, "id", 0),
                            getattr(m, "chunk_seq", 0))
         elif kind == "PARAM_VALUE":
-            name = param_name_of(m)
-            spec = next((s for s in PARAM_TABLE if s.name == name), None)
-            value = (decode_param_set(spec, m.param_value, m.param_type)
-                     if spec is not None and spec.type is ParamType.INT32
-                     else float(m.param_value))
+            name, value = param_value_of(m)
             self.params[name] = (value, now)
         elif self.telemetry.feed(m, now) or kind == "HEARTBEAT":
             self._show_state()
