@@ -79,6 +79,11 @@ class Sitl:
     def companion_port(self) -> int:
         return 5762 + 10 * self.instance
 
+    @property
+    def serial2_port(self) -> int:
+        """SERIAL2 (MAVLink 2 by default): a second GCS link."""
+        return 5763 + 10 * self.instance
+
     def stop(self) -> None:
         if self.proc.poll() is None:
             self.proc.terminate()

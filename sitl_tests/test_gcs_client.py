@@ -114,6 +114,14 @@ def test_gcs_cancel_stops_a_running_perch(app: App, tmp_path: Path) -> None:
     gcs(app, "mode", "stow")
 
 
+def test_gcs_status_live_prints_a_line_a_second_off_a_terminal(app: App) -> None:
+    out = gcs(app, "status", "--duration", "3")
+    assert out.returncode == 0, out.stderr
+    lines = [ln for ln in out.stdout.splitlines() if ln.startswith("1:191 ")]
+    assert 2 <= len(lines) <= 4, out.stdout
+    assert "perch=" in lines[-1] and "|F|" in lines[-1]
+
+
 def test_gcs_params_and_param_set(app: App) -> None:
     out = gcs(app, "params", "--json")
     assert out.returncode == 0, out.stderr

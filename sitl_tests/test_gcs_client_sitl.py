@@ -1,0 +1,66 @@
+"""The ground side against a real ArduPilot SITL (ArduCopter): the app on SERIAL1, the Python
+client and `continuum-payload gcs` on SERIAL2 (a second GCS link), so every command and reply
+goes through ArduPilot's own routing. Runs only when ``ARDUPILOT_SITL_BIN`` names an
+``arducopter`` SITL binary; skips otherwise (the setup is the one of test_ardupilot_sitl)."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+from collections.abc import Iterator
+
+import pytest
+
+from mavlink_bridge.api import CommandResult
+from mavlink_bridge.client import CommandDeniedError, PayloadClient
+from payload_app.perch import PerchState
+from sitl_tests import ardupilot as ap
+from sitl_tests.harness import run_cli
+from sitl_tests.test_ardupilot_sitl import Setup, setup  # noqa: F401 (the SITL + app fixture)
+
+
+def serial2_url(s: Setup) -> str:
+    return f"tcp:127.0.0.1:{s.sitl.serial2_port}"
+
+
+@pytest.fixture(scope="module")
+def client(setup: Setup) -> Iterator[PayloadClient]:  # noqa: F811
+    ap.wait_until(lambda: not ap.port_free(setup.sitl.serial2_port), 30.0,
+                  "SERIAL2 listening")
+    with PayloadClient(serial2_url(setup), source_system=254, source_component=190) as c:
+        c.connect(timeout_s=30.0)
+        yield c
+
+
+def gcs(s: Setup, *args: str, timeout_s: float = 90.0) -> subprocess.CompletedProcess[str]:
+    return run_cli("gcs", *args, "--connect", serial2_url(s), "--plain", "--wait", "30",
+                   timeout_s=timeout_s)
+
+
+def test_the_client_finds_the_payload_through_ardupilot_and_commands_it(
+        client: PayloadClient) -> None:
+    assert client.payload_ids == (1, 191)
+    snap = client.wait_telemetry(15.0, lambda t: t.complete)
+    assert snap.perch_state is PerchState.IDLE
+    assert client.set_configuration(25.0, 0.0, 1.0).result is CommandResult.ACCEPTED
+    client.wait_telemetry(10.0, lambda t: abs(t.theta_deg - 25.0) < 2.0)
+    with pytest.raises(CommandDeniedError, match="theta 170 deg outside"):
+        client.set_configuration(170.0, 0.0, 1.0)
+    assert client.param_set("PERCH_TIMEOUT", 30.0) == 30.0
+    assert client.params()["PERCH_TIMEOUT"] == 30.0
+    client.mode("stow")
+    client.release_control()
+
+
+def test_gcs_commands_reach_the_payload_through_ardupilot(setup: Setup,  # noqa: F811
+                                                          client: PayloadClient) -> None:
+    out = gcs(setup, "status", "--once", "--json")
+    assert out.returncode == 0, out.stderr
+    assert json.loads(out.stdout)["component_id"] == 191
+    out = gcs(setup, "perch", "--threshold-n", "0.25", "--approach-theta-deg", "30")
+    assert out.returncode == 0, out.stderr
+    assert "ARM_PERCH: ACCEPTED" in out.stdout
+    out = gcs(setup, "release")
+    assert out.returncode == 0, out.stderr
+    out = gcs(setup, "set-configuration", "--theta-deg", "170")
+    assert out.returncode == 10 + CommandResult.DENIED, out.stderr
