@@ -69,7 +69,7 @@ from mavlink_bridge.ground_protocol import (
 )
 from mavlink_bridge.link import MavLink
 from mavlink_bridge.params import PARAM_TABLE, encode_param_value
-from mavlink_bridge.security import Security, load_key
+from mavlink_bridge.security import Security, SigningKeyError, load_key
 
 __all__ = [
     "DEFAULT_URL", "ActionTimeoutError", "ArmTelemetry", "CommandCancelledError",
@@ -122,7 +122,12 @@ class PayloadClient:
         self._m = self._link.module
         self._security: Security | None = None
         if key_file is not None:
-            self._security = Security(key=load_key(Path(key_file)))
+            try:
+                key = load_key(Path(key_file))
+            except SigningKeyError as exc:  # its text names the payload's config key
+                raise SigningKeyError(str(exc).replace("mavlink.signing_key_file",
+                                                       "signing key file", 1)) from None
+            self._security = Security(key=key)
             self._security.apply(self._link.mav)
         self.url = url
         self.source = (source_system, source_component)
