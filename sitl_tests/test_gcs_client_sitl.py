@@ -5,6 +5,7 @@ goes through ArduPilot's own routing. Runs only when ``ARDUPILOT_SITL_BIN`` name
 
 from __future__ import annotations
 
+import importlib.util
 import json
 import subprocess
 from collections.abc import Iterator
@@ -15,7 +16,7 @@ from mavlink_bridge.api import CommandResult
 from mavlink_bridge.client import CommandDeniedError, PayloadClient
 from payload_app.perch import PerchState
 from sitl_tests import ardupilot as ap
-from sitl_tests.harness import run_cli
+from sitl_tests.harness import REPO, run_cli
 from sitl_tests.test_ardupilot_sitl import Setup, setup  # noqa: F401 (the SITL + app fixture)
 
 
@@ -23,8 +24,9 @@ def serial2_url(s: Setup) -> str:
     return f"tcp:127.0.0.1:{s.sitl.serial2_port}"
 
 
-@pytest.fixture(scope="module")
+@pytest.fixture
 def client(setup: Setup) -> Iterator[PayloadClient]:  # noqa: F811
+    # SITL's TCP ports take one client at a time: each test connects and leaves
     ap.wait_until(lambda: not ap.port_free(setup.sitl.serial2_port), 30.0,
                   "SERIAL2 listening")
     with PayloadClient(serial2_url(setup), source_system=254, source_component=190) as c:
@@ -52,8 +54,7 @@ def test_the_client_finds_the_payload_through_ardupilot_and_commands_it(
     client.release_control()
 
 
-def test_gcs_commands_reach_the_payload_through_ardupilot(setup: Setup,  # noqa: F811
-                                                          client: PayloadClient) -> None:
+def test_gcs_commands_reach_the_payload_through_ardupilot(setup: Setup) -> None:  # noqa: F811
     out = gcs(setup, "status", "--once", "--json")
     assert out.returncode == 0, out.stderr
     assert json.loads(out.stdout)["component_id"] == 191
@@ -64,3 +65,24 @@ def test_gcs_commands_reach_the_payload_through_ardupilot(setup: Setup,  # noqa:
     assert out.returncode == 0, out.stderr
     out = gcs(setup, "set-configuration", "--theta-deg", "170")
     assert out.returncode == 10 + CommandResult.DENIED, out.stderr
+
+
+@pytest.mark.skipif(importlib.util.find_spec("MAVProxy") is None,
+                    reason='MAVProxy is not installed (pip install --no-deps "mavproxy>=1.8.70")')
+def test_the_mavproxy_module_commands_the_payload_through_ardupilot(
+        setup: Setup) -> None:  # noqa: F811
+    from tests.mavlink.test_interop_mavproxy import MavProxy
+
+    mp = MavProxy(0, REPO, master=serial2_url(setup))
+    try:
+        mp.command("module load mavlink_bridge.mavproxy_payload")
+        mp.wait_for("payload: found the continuum arm at 1:191", 30.0)
+        mp.command("payload set 15 0 1")
+        mp.wait_for("payload: ARM_SET_CONFIGURATION theta 15 deg, delta 0 deg, move_time 1 s:"
+                    " ACCEPTED", 30.0)
+        mp.command("payload param get PERCH_TIMEOUT")
+        mp.wait_for("payload: PERCH_TIMEOUT = ", 15.0)
+        mp.command("payload mode stow")
+        mp.wait_for("payload: ARM_MODE stow: ACCEPTED", 30.0)
+    finally:
+        mp.close()

@@ -36,9 +36,10 @@ def free_udp_port() -> int:
 class MavProxy:
     """MAVProxy as a subprocess, driven through its stdin; its output lines in a queue."""
 
-    def __init__(self, port: int, cwd: Path) -> None:
+    def __init__(self, port: int, cwd: Path, master: str | None = None) -> None:
+        master = master or f"udpin:127.0.0.1:{port}"
         self.proc = subprocess.Popen(
-            [sys.executable, "-m", "MAVProxy.mavproxy", f"--master=udpin:127.0.0.1:{port}",
+            [sys.executable, "-m", "MAVProxy.mavproxy", f"--master={master}",
              "--no-state", "--target-system=1", "--target-component=191",
              "--source-system=250", "--mav20", "--nowait",
              "--cmd=set param_ftp false"],
