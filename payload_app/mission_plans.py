@@ -259,8 +259,8 @@ def perch_script_time_item(perch_time_s: float, threshold_n: float = 0.0,
 
 
 def _nav(command: int, lat_deg: float, lon_deg: float, alt_m: float,
-         hold_s: float = 0.0) -> MissionItem:
-    return MissionItem(command=command, param1=hold_s, x=round(lat_deg * 1e7),
+         hold_s: float = 0.0, yaw_deg: float = 0.0) -> MissionItem:
+    return MissionItem(command=command, param1=hold_s, param4=yaw_deg, x=round(lat_deg * 1e7),
                        y=round(lon_deg * 1e7), z=alt_m, frame=mav.MAV_FRAME_GLOBAL_RELATIVE_ALT)
 
 
@@ -301,24 +301,25 @@ def perching_mission(*, bar_lat_deg: float, bar_lon_deg: float, bar_alt_m: float
             raise PlanError(f"{name} {value:g} must be at least {low:g}")
     if not math.isfinite(heading_deg):
         raise PlanError("approach heading must be a number of degrees")
+    if not (math.isfinite(perch_time_s) and perch_time_s > 0):
+        raise PlanError(f"perch time {perch_time_s:g} s must be positive")
     if autopilot == "ardupilot" and not (
             perch_time_s == int(perch_time_s) and 1 <= perch_time_s
             <= NAV_SCRIPT_TIME_MAX_TIMEOUT_S):
         raise PlanError(f"perch time {perch_time_s:g} s: ArduPilot keeps NAV_SCRIPT_TIME's "
                         f"timeout as whole seconds 1..{NAV_SCRIPT_TIME_MAX_TIMEOUT_S} (uint8)")
-    if not (math.isfinite(perch_time_s) and perch_time_s > 0):
-        raise PlanError(f"perch time {perch_time_s:g} s must be positive")
     alt = bar_alt_m + above_bar_m
     approach = offset_deg(bar_lat_deg, bar_lon_deg, heading_deg + 180.0, standoff_m)
     depart = offset_deg(bar_lat_deg, bar_lon_deg, heading_deg, standoff_m)
     home = MissionItem(command=mav.MAV_CMD_NAV_WAYPOINT, x=round(approach[0] * 1e7),
                        y=round(approach[1] * 1e7), z=home_alt_amsl_m,
                        frame=mav.MAV_FRAME_GLOBAL)
-    takeoff = MissionItem(command=mav.MAV_CMD_NAV_TAKEOFF, z=alt,
-                          frame=mav.MAV_FRAME_GLOBAL_RELATIVE_ALT)
-    to_approach = _nav(mav.MAV_CMD_NAV_WAYPOINT, *approach, alt)
-    land = _nav(mav.MAV_CMD_NAV_LAND, *depart, 0.0)
     if autopilot == "ardupilot":
+        # ArduCopter takes off where it is (lat/lon 0) and keeps no waypoint yaw
+        takeoff = MissionItem(command=mav.MAV_CMD_NAV_TAKEOFF, z=alt,
+                              frame=mav.MAV_FRAME_GLOBAL_RELATIVE_ALT)
+        to_approach = _nav(mav.MAV_CMD_NAV_WAYPOINT, *approach, alt)
+        land = _nav(mav.MAV_CMD_NAV_LAND, *depart, 0.0)
         items = [
             home, takeoff, to_approach,
             _nav(mav.MAV_CMD_NAV_WAYPOINT, bar_lat_deg, bar_lon_deg, alt),
@@ -333,15 +334,21 @@ def perching_mission(*, bar_lat_deg: float, bar_lon_deg: float, bar_alt_m: float
             raise PlanError("the plan would not survive ArduPilot's storage: "
                             + "; ".join(problems))
         return items
+    # PX4: the take-off where the vehicle stands (the planned home), every leg facing the
+    # approach heading (PX4 reads p4 as the yaw: 0 would turn it north)
+    yaw = heading_deg % 360.0
     grab, release = (MissionItem(command=mav.MAV_CMD_DO_GRIPPER, param1=1.0, param2=g,
                                  frame=mav.MAV_FRAME_MISSION) for g in (1.0, 0.0))
     return [
-        home, takeoff, to_approach, grab,
-        _nav(mav.MAV_CMD_NAV_WAYPOINT, bar_lat_deg, bar_lon_deg, alt, hold_s=perch_time_s),
+        home, _nav(mav.MAV_CMD_NAV_TAKEOFF, *approach, alt, yaw_deg=yaw),
+        _nav(mav.MAV_CMD_NAV_WAYPOINT, *approach, alt, yaw_deg=yaw), grab,
+        _nav(mav.MAV_CMD_NAV_WAYPOINT, bar_lat_deg, bar_lon_deg, alt, hold_s=perch_time_s,
+             yaw_deg=yaw),
         release,
-        _nav(mav.MAV_CMD_NAV_WAYPOINT, bar_lat_deg, bar_lon_deg, alt, hold_s=release_time_s),
-        _nav(mav.MAV_CMD_NAV_WAYPOINT, *depart, alt),
-        land,
+        _nav(mav.MAV_CMD_NAV_WAYPOINT, bar_lat_deg, bar_lon_deg, alt, hold_s=release_time_s,
+             yaw_deg=yaw),
+        _nav(mav.MAV_CMD_NAV_WAYPOINT, *depart, alt, yaw_deg=yaw),
+        _nav(mav.MAV_CMD_NAV_LAND, *depart, 0.0, yaw_deg=yaw),
     ]
 
 

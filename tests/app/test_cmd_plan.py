@@ -70,7 +70,7 @@ def test_the_vehicle_comes_in_along_the_heading_and_leaves_past_the_bar(tmp_path
     assert distance_m(bar, (depart.x, depart.y)) == pytest.approx((0.0, 8.0), abs=0.02)
 
 
-@pytest.mark.parametrize("perch_time", ["300", "12.5", "0"])
+@pytest.mark.parametrize("perch_time", ["300", "12.5"])
 def test_an_ardupilot_perch_time_it_cannot_store_is_refused(
         tmp_path: Path, perch_time: str, capsys: pytest.CaptureFixture[str]) -> None:
     code = main(["plan", *BAR, "--heading-deg", "0", "--perch-time-s", perch_time,
@@ -78,3 +78,20 @@ def test_an_ardupilot_perch_time_it_cannot_store_is_refused(
     assert code == 2
     assert "whole seconds 1..255" in capsys.readouterr().err
     assert not list(tmp_path.iterdir())
+
+
+@pytest.mark.parametrize("args", [("--perch-time-s", "0"), ("--perch-time-s", "nan"),
+                                  ("--bar-lat", "91"), ("--standoff-m", "0.5")])
+def test_values_no_mission_can_hold_are_refused_naming_the_value(
+        tmp_path: Path, args: tuple[str, str], capsys: pytest.CaptureFixture[str]) -> None:
+    argv = ["plan", *BAR, "--heading-deg", "0", "--out", str(tmp_path / "x"), *args]
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert any(word in err for word in ("perch time", "latitude", "standoff")), err
+
+
+def test_a_px4_plan_faces_the_approach_heading_on_every_leg(tmp_path: Path) -> None:
+    items = load_plan(write(tmp_path, "px4")[0])
+    legs = [it for it in items[1:] if it.command in (16, 21, 22)]
+    assert {it.param4 for it in legs} == {90.0}
+    assert (legs[0].x, legs[0].y) == (items[0].x, items[0].y)  # take-off at the planned home
