@@ -215,7 +215,7 @@ def _guarded(body: Callable[[argparse.Namespace], int]) -> Callable[[argparse.Na
 
 
 # --- commands ---------------------------------------------------------------------------------
-class _Progress:
+class ProgressView:
     """A progress bar on a terminal (rich), plain lines otherwise."""
 
     def __init__(self, label: str, out: IO[str], plain: bool) -> None:
@@ -247,7 +247,7 @@ def _command(call: Callable[[PayloadClient, argparse.Namespace, Callable[[int], 
     @_guarded
     def run(args: argparse.Namespace) -> int:
         with _client(args) as client:
-            progress = _Progress(args.gcs_command, sys.stdout, args.plain)
+            progress = ProgressView(args.gcs_command, sys.stdout, args.plain)
             try:
                 reply = call(client, args, progress)
             except KeyboardInterrupt:
