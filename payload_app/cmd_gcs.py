@@ -8,6 +8,7 @@ a code that follows the MAV_RESULT of the payload's answer (:func:`exit_code`): 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import math
 import sys
@@ -256,19 +257,29 @@ def _command(call: Callable[[PayloadClient, argparse.Namespace, Callable[[int], 
                 _err("interrupted: COMMAND_CANCEL sent for "
                      + ", ".join(COMMAND_NAMES.get(c, str(c)) for c in ids))
                 return exit_code(CommandResult.CANCELLED)
-            except ActionTimeoutError as exc:
+            except ActionTimeoutError as exc:  # still running: this command still holds it
                 progress.close()
                 _err(str(exc))
                 return exit_code(CommandResult.IN_PROGRESS)
             except CommandError as exc:
                 progress.close()
                 _err(str(exc))
+                if exc.result is not None:
+                    _let_go(client)
                 return exit_code(exc.result)
             progress.close()
+            _let_go(client)
         name = COMMAND_NAMES.get(reply.command, str(reply.command))
         print(f"{name}: {reply.result.name} after {reply.elapsed_s:.1f} s")
         return EXIT_OK
     return run
+
+
+def _let_go(client: PayloadClient) -> None:
+    """Release the arm's control lock that a motion command took: a command-line action holds
+    the arm while it runs, not until LINK_TIMEOUT after this process is gone."""
+    with contextlib.suppress(PayloadClientError):
+        client.release_control(timeout_s=3.0)
 
 
 @_guarded

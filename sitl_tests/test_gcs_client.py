@@ -90,6 +90,14 @@ def test_gcs_exit_codes_follow_the_mav_result(app: App) -> None:
     assert "WRONG_STATE" in out.stderr
 
 
+def test_after_a_gcs_action_another_ground_station_may_command_at_once(
+        app: App, client: PayloadClient) -> None:
+    out = gcs(app, "set-configuration", "--theta-deg", "10", "--move-time-s", "0.5")
+    assert out.returncode == 0, out.stderr
+    # the command line released the control lock its command took (else: LOCKED)
+    assert client.set_configuration(12.0, 0.0, 0.5).result is CommandResult.ACCEPTED
+
+
 def test_gcs_cancel_stops_a_running_perch(app: App, tmp_path: Path) -> None:
     perch = subprocess.Popen(
         [sys.executable, "-m", "payload_app", "gcs", "perch", "--connect", gcs_url(app),
