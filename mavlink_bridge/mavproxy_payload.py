@@ -12,6 +12,7 @@ installed continuum-payload package provides this one). It adds::
     payload mode limp|hold|stow
     payload cancel
     payload param get|set NAME [VALUE]
+    payload control take|release            the arm's control lock (ARM_CONTROL)
 
 with tab completion, progress lines while an action is IN_PROGRESS, the final result, and the
 arm's state in the console's status area (a line whenever the perch state changes). It uses
@@ -40,7 +41,12 @@ from mavlink_bridge.api import (
     SetTipPositionRequest,
     TareRequest,
 )
-from mavlink_bridge.commands import COMMAND_NAMES, MOTION_COMMANDS, encode_request
+from mavlink_bridge.commands import (
+    CMD_ARM_CONTROL,
+    COMMAND_NAMES,
+    MOTION_COMMANDS,
+    encode_request,
+)
 from mavlink_bridge.ground_protocol import (
     PAYLOAD_COMPONENT_ID,
     CommandExchange,
@@ -55,13 +61,14 @@ from mavlink_bridge.ground_protocol import (
 from mavlink_bridge.params import PARAM_TABLE, encode_param_value
 
 ACTIONS = ("status", "set", "tip", "perch", "release", "abort", "tare", "mode", "cancel",
-           "param")
+           "param", "control")
 #: MAVProxy completion rules: ``<a|b>`` are the choices of one word. An action with arguments
 #: to complete has its own rule only (MAVProxy's completer fails on a rule shorter than the
 #: words typed once its first word matches).
 COMPLETIONS = [
-    f"<{'|'.join(a for a in ACTIONS if a not in ('mode', 'param'))}>",
+    f"<{'|'.join(a for a in ACTIONS if a not in ('mode', 'param', 'control'))}>",
     f"mode <{'|'.join(m.name.lower() for m in DriveMode)}>",
+    "control <take|release>",
     f"param <get|set> <{'|'.join(s.name for s in PARAM_TABLE)}>",
 ]
 PERCH_DEFAULTS = ("PERCH_CONT_THR", "PERCH_APPR_TH", "PERCH_APPR_DL")
@@ -74,7 +81,8 @@ USAGE = """usage: payload status
        payload perch [THRESHOLD_N [APPROACH_THETA_DEG [APPROACH_DELTA_DEG]]]
        payload release | abort | tare | cancel
        payload mode limp|hold|stow
-       payload param get NAME | payload param set NAME VALUE"""
+       payload param get NAME | payload param set NAME VALUE
+       payload control take|release"""
 
 
 class _Pending:
@@ -146,6 +154,11 @@ class PayloadModule(mp_module.MPModule):
             self.cancel()
         elif action == "param":
             self._param(rest)
+        elif action == "control":
+            if rest not in (["take"], ["release"]):
+                raise ValueError("control takes take or release")
+            self._send_command(CMD_ARM_CONTROL, (1.0 if rest[0] == "take" else 0.0,),
+                               f"ARM_CONTROL {rest[0]}", 5.0)
         else:
             raise ValueError(f"unknown action {action!r}")
 
@@ -190,17 +203,21 @@ class PayloadModule(mp_module.MPModule):
 
     def start(self, request: CommandRequest) -> None:
         """Send one of the payload's commands; progress and the result are printed."""
-        self._target()
         command, params = encode_request(request)
-        now = time.monotonic()
         timeout_s = getattr(request, "move_time_s", 0.0) + 15.0 if isinstance(
             request, SetConfigurationRequest | SetTipPositionRequest) else 180.0
+        self._send_command(command, params, describe_request(request), timeout_s)
+
+    def _send_command(self, command: int, params: tuple[float, ...], what: str,
+                      timeout_s: float) -> None:
+        self._target()
+        now = time.monotonic()
         ex = CommandExchange(command, params, timeout_s=timeout_s, now_s=now)
         older = self.pending.get(command)
         if older is not None:
             older.ex.supersede(ex)
             print(f"payload: {command_error(older.ex, older.what, '', '', self._m)}")
-        self.pending[command] = _Pending(ex, describe_request(request), self.texts.count)
+        self.pending[command] = _Pending(ex, what, self.texts.count)
         self._step(now)
 
     def cancel(self) -> None:

@@ -93,3 +93,5 @@ def test_payload_param_set_and_mode(mavproxy: MavProxy) -> None:
     mavproxy.wait_for("payload: PERCH_TIMEOUT = 45 s", 10.0)
     mavproxy.command("payload mode stow")
     mavproxy.wait_for("payload: ARM_MODE stow: ACCEPTED", 30.0)
+    mavproxy.command("payload control release")
+    mavproxy.wait_for("payload: ARM_CONTROL release: ACCEPTED", 10.0)

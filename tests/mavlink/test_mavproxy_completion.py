@@ -35,4 +35,5 @@ def test_every_action_completes_after_payload(complete) -> None:
 def test_mode_and_param_complete_their_arguments(complete) -> None:
     assert complete(["mode", ""]) == {"limp", "hold", "stow"}
     assert complete(["param", ""]) == {"get", "set"}
+    assert complete(["control", ""]) == {"take", "release"}
     assert "PERCH_TIMEOUT" in complete(["param", "set", "PER"])
