@@ -14,7 +14,7 @@ from pathlib import Path
 
 import pytest
 
-from mavlink_bridge.api import CommandResult
+from mavlink_bridge.api import CommandResult, Health
 from mavlink_bridge.client import CommandDeniedError, PayloadClient
 from payload_app.perch import PerchState
 from sitl_tests.harness import REPO, App, app_env, run_cli, running_app
@@ -39,6 +39,9 @@ def client(app: App) -> Iterator[PayloadClient]:
     # its own ids: the harness's GCS (255:190) holds no lock, but keep the two apart
     with PayloadClient(gcs_url(app), source_system=254, source_component=190) as c:
         c.connect(timeout_s=15.0)
+        # a loaded machine can starve the mocked autopilot's heartbeat into a short failsafe
+        # (EMERGENCY, commands DENIED): not what these tests test
+        c.wait_telemetry(30.0, lambda t: t.health is Health.ACTIVE)
         yield c
         c.release_control()
 
