@@ -24,6 +24,7 @@ from mavlink_bridge.bridge import BridgeConfig, MavlinkBridge
 from mavlink_bridge.client import PayloadClient
 from mavlink_bridge.commands import CMD_ARM_TARE
 from mavlink_bridge.params import ParamStore
+from payload_app.config import PARAM_TABLE
 from tests.mavlink.fakes import FakeHandler
 
 
@@ -42,7 +43,7 @@ def main() -> None:
     port = free_udp_port()
     handler = FakeHandler()
     bridge = MavlinkBridge(BridgeConfig(connection=f"udpout:127.0.0.1:{port}", system_id=1),
-                           handler, ParamStore())
+                           handler, ParamStore(PARAM_TABLE))
     bridge.start()
     out: dict[str, object] = {}
     try:

@@ -3,8 +3,9 @@ parameters, signing policy, the control lock and the autopilot inputs.
 
 Usage (from the app)::
 
-    store = ParamStore(path=Path("/var/lib/continuum/params.json"), config_values=flat_config)
-    bridge = MavlinkBridge(BridgeConfig.from_mapping(cfg["mavlink"]), handler, store,
+    store = ParamStore(PARAM_TABLE, path=Path("/var/lib/continuum/params.json"),
+                       config_values=flat_config)  # PARAM_TABLE: payload_app.config's
+    bridge = MavlinkBridge(BridgeConfig(connection="/dev/ttyAMA0,921600"), handler, store,
                            arm=ArmParams.from_mapping(cfg["arm"]))
     bridge.start()
     ...
@@ -56,6 +57,10 @@ from mavlink_bridge.commands import (
     CommandProcessor,
     Denial,
 )
+from mavlink_bridge.component_metadata import build_metadata
+from mavlink_bridge.ftp_codec import PAYLOAD_LEN
+from mavlink_bridge.ftp_files import payload_tree
+from mavlink_bridge.ftp_server import FtpServer
 from mavlink_bridge.link import MavLink, TlogSink
 from mavlink_bridge.mission import MissionDownloader
 from mavlink_bridge.param_protocol import ParamServer
@@ -100,13 +105,11 @@ class Severity(IntEnum):
 MAX_FAILED_STEPS = 50  # I/O steps in a row that raise before the I/O thread gives up
 
 
-class BridgeConfigError(ValueError):
-    """A bad ``[mavlink]`` config value; the message names the key."""
-
-
 @dataclass(frozen=True, slots=True)
 class BridgeConfig:
-    """The ``[mavlink]`` section. Telemetry rates and timeouts are parameters (ParamStore)."""
+    """What the bridge takes of the app's ``[mavlink]`` section (the app's config schema
+    validates it; ``payload_app.runtime.bridge_config`` builds this). Telemetry rates and
+    timeouts are parameters (ParamStore)."""
 
     connection: str = "udpout:127.0.0.1:14550"
     baud: int = 57600
@@ -120,56 +123,6 @@ class BridgeConfig:
     heartbeat_hz: float = 1.0
     statustext_rate_per_s: float = 2.0
     download_mission: bool = True
-
-    @classmethod
-    def from_mapping(cls, section: Mapping[str, Any], where: str = "mavlink") -> BridgeConfig:
-        """Keys: connection, baud, system_id (int or "auto"), fallback_system_id, component_id,
-        signing_key_file,
-        signing_timestamp_file, allowed_commanders (["255", "255:190"]), tlog_file,
-        heartbeat_hz, statustext_rate_per_s, download_mission. Other keys (telemetry rates,
-        link_timeout_s, ...) belong to the parameter table and are ignored here."""
-        kwargs: dict[str, Any] = {}
-
-        def need(cond: bool, key: str, what: str) -> None:
-            if not cond:
-                raise BridgeConfigError(f"{where}.{key}: {what}, got {section[key]!r}")
-
-        for key, value in section.items():
-            if key == "connection":
-                need(isinstance(value, str) and bool(value.strip()), key, "expected a URL")
-                kwargs[key] = value
-            elif key in ("baud", "component_id", "fallback_system_id"):
-                need(isinstance(value, int) and not isinstance(value, bool) and value > 0,
-                     key, "expected a positive integer")
-                if key != "baud":
-                    need(1 <= value <= 255, key, "expected 1..255")
-                kwargs[key] = value
-            elif key == "system_id":
-                if value == "auto":
-                    kwargs[key] = None
-                else:
-                    need(isinstance(value, int) and not isinstance(value, bool)
-                         and 1 <= value <= 255, key, 'expected 1..255 or "auto"')
-                    kwargs[key] = value
-            elif key in ("signing_key_file", "signing_timestamp_file", "tlog_file"):
-                if value in ("", None):
-                    continue
-                need(isinstance(value, str), key, "expected a path")
-                kwargs[key] = Path(value)
-            elif key == "allowed_commanders":
-                need(isinstance(value, list), key, 'expected a list like ["255", "255:190"]')
-                try:
-                    kwargs[key] = tuple(Commander.parse(v) for v in value)
-                except ValueError as exc:
-                    raise BridgeConfigError(str(exc)) from None
-            elif key in ("heartbeat_hz", "statustext_rate_per_s"):
-                need(isinstance(value, int | float) and not isinstance(value, bool)
-                     and math.isfinite(value) and value > 0, key, "expected a positive number")
-                kwargs[key] = float(value)
-            elif key == "download_mission":
-                need(isinstance(value, bool), key, "expected true or false")
-                kwargs[key] = value
-        return cls(**kwargs)
 
 
 @dataclass(frozen=True, slots=True)
@@ -193,7 +146,7 @@ class MavlinkBridge:
         self,
         config: BridgeConfig,
         handler: PayloadHandler,
-        params: ParamStore | None = None,
+        params: ParamStore,
         *,
         arm: ArmParams | None = None,
         tlog: TlogSink | None = None,
@@ -201,7 +154,7 @@ class MavlinkBridge:
     ) -> None:
         self.config = config
         self.handler = handler
-        self.params = params if params is not None else ParamStore()
+        self.params = params  # must hold the parameters the bridge reads (LINK_TIMEOUT, TEL_*, ...)
         self.arm = arm if arm is not None else ArmParams()
         self._clock = clock
         self._system_id: int | None = config.system_id
@@ -237,6 +190,9 @@ class MavlinkBridge:
             authorized=self.security.authorized, on_changed=self._on_param_changed,
             on_message=self._queue_text,
         )
+        self.metadata = build_metadata(self.params.table, config.component_id)
+        self.ftp = FtpServer(payload_tree(self.params, self.metadata), clock=clock,
+                             on_refused=lambda text: self._queue_text(text, Severity.WARNING))
         self.mission = MissionDownloader(self.m, self._send)
         self.requester = StreamRequester(self.m, self._send)
         self._autopilot_state: AutopilotState | None = None
@@ -520,6 +476,8 @@ class MavlinkBridge:
             self.commands.handle_cancel(msg, now)
         elif kind in ("PARAM_REQUEST_LIST", "PARAM_REQUEST_READ", "PARAM_SET"):
             self.param_server.handle(msg)
+        elif kind == "FILE_TRANSFER_PROTOCOL":
+            self._on_ftp(msg, sender)
         elif not self._from_autopilot(msg):
             return
         elif kind == "ATTITUDE_QUATERNION":
@@ -547,6 +505,15 @@ class MavlinkBridge:
             if (getattr(msg, "mission_type", 0) == 0 and msg.type == 0
                     and not self._addressed_to_us(msg)):
                 self._start_mission_download(now)
+
+    def _on_ftp(self, msg: Any, sender: tuple[int, int]) -> None:
+        # to our component only (the autopilot answers FTP sent to its own or to component 0)
+        if msg.target_system not in (0, self._system_id) or (
+                msg.target_component != self.config.component_id):
+            return
+        for reply in self.ftp.handle(bytes(msg.payload), sender):
+            self._send(self.m.MAVLink_file_transfer_protocol_message(
+                0, sender[0], sender[1], list(reply.ljust(PAYLOAD_LEN, b"\x00"))))
 
     def _addressed_to_us(self, msg: Any) -> bool:
         return msg.target_system == self._system_id and msg.target_component in (
@@ -660,6 +627,10 @@ class MavlinkBridge:
                 health = snapshot.health if snapshot is not None else Health.CRITICAL
                 return [encode_heartbeat(self.m, int(health))]
             return heartbeat
+        if msg_id == self.m.MAVLINK_MSG_ID_COMPONENT_METADATA:
+            return lambda: [self.m.MAVLink_component_metadata_message(
+                self._time_boot_ms(), self.metadata.general_crc,
+                self.metadata.general_uri.encode("ascii"))]
         if msg_id == MSG_ID_MESSAGE_INTERVAL and math.isfinite(p2):
             asked = int(p2)
             if not streams_for_message(asked):

@@ -68,8 +68,9 @@ from mavlink_bridge.ground_protocol import (
     text_of,
 )
 from mavlink_bridge.link import MavLink
-from mavlink_bridge.params import PARAM_TABLE, encode_param_value
+from mavlink_bridge.params import encode_param_value
 from mavlink_bridge.security import Security, SigningKeyError, load_key
+from payload_app.config import PARAM_TABLE
 
 __all__ = [
     "DEFAULT_URL", "ActionTimeoutError", "ArmTelemetry", "CommandCancelledError",

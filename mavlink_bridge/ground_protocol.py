@@ -36,7 +36,6 @@ from mavlink_bridge.api import (
 )
 from mavlink_bridge.commands import COMMAND_NAMES, DUPLICATE_WINDOW_S, encode_request
 from mavlink_bridge.params import (
-    PARAM_TABLE,
     ParamSpec,
     ParamType,
     UnknownParamError,
@@ -50,6 +49,7 @@ from mavlink_bridge.telemetry import (
     NVF_PERCH_STATE,
     NVF_THETA,
 )
+from payload_app.config import PARAM_TABLE
 from payload_app.perch import SEVERITY_WARNING, PerchState
 
 PAYLOAD_COMPONENT_ID = 191

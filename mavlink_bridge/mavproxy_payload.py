@@ -58,7 +58,8 @@ from mavlink_bridge.ground_protocol import (
     param_value_of,
     text_of,
 )
-from mavlink_bridge.params import PARAM_TABLE, encode_param_value
+from mavlink_bridge.params import encode_param_value
+from payload_app.config import PARAM_TABLE
 
 ACTIONS = ("status", "set", "tip", "perch", "release", "abort", "tare", "mode", "cancel",
            "param", "control")

@@ -32,7 +32,7 @@ from mavlink_bridge.client import (
 )
 from mavlink_bridge.commands import COMMAND_NAMES, MOTION_COMMANDS
 from mavlink_bridge.link import LinkError, LinkUrlError
-from mavlink_bridge.params import PARAM_TABLE
+from payload_app.config import PARAM_TABLE
 
 EXIT_OK = 0
 EXIT_FAILURE = 1  # the link or the payload could not be reached, or did not answer

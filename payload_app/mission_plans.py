@@ -29,6 +29,7 @@ from typing import Any
 
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
+from continuum_payload.errors import PayloadInitError
 from payload_app.mission_follow import (
     CMD_ARM_MODE,
     CMD_ARM_PERCH,
@@ -51,7 +52,7 @@ GLOBAL_FRAMES = frozenset({
 })
 
 
-class PlanError(ValueError):
+class PlanError(PayloadInitError, ValueError):
     """A plan file that cannot be read (the message names the file and the item)."""
 
 

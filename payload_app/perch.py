@@ -21,6 +21,8 @@ from dataclasses import dataclass, field
 from enum import IntEnum
 from typing import Literal
 
+from continuum_payload.errors import PayloadOperationError
+
 SafeAction = Literal["hold", "stow", "limp"]
 
 SEVERITY_CRITICAL = 2
@@ -41,7 +43,7 @@ class PerchState(IntEnum):
     ABORT = 7
 
 
-class PerchRejected(ValueError):
+class PerchRejected(PayloadOperationError, ValueError):
     """An event that is not allowed in the current state (the command is DENIED)."""
 
 
@@ -215,9 +217,6 @@ class PerchMachine:
     @property
     def frozen(self) -> bool:
         return self._frozen_since is not None
-
-    def time_in_state(self, now_s: float) -> float:
-        return now_s - self.entered_s
 
     # ---------------------------------------------------------------- events
     def handle(self, event: PerchEvent, now_s: float) -> list[PerchOutput]:

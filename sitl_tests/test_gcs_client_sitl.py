@@ -21,13 +21,13 @@ from sitl_tests.test_ardupilot_sitl import Setup, setup  # noqa: F401 (the SITL 
 
 
 def serial2_url(s: Setup) -> str:
-    return f"tcp:127.0.0.1:{s.sitl.serial2_port}"
+    return f"tcp:127.0.0.1:{s.sitl.user_gcs_port}"
 
 
 @pytest.fixture
 def client(setup: Setup) -> Iterator[PayloadClient]:  # noqa: F811
     # SITL's TCP ports take one client at a time: each test connects and leaves
-    ap.wait_until(lambda: not ap.port_free(setup.sitl.serial2_port), 30.0,
+    ap.wait_until(lambda: not ap.port_free(setup.sitl.user_gcs_port), 30.0,
                   "SERIAL2 listening")
     with PayloadClient(serial2_url(setup), source_system=254, source_component=190) as c:
         c.connect(timeout_s=30.0)
@@ -71,7 +71,7 @@ def test_gcs_commands_reach_the_payload_through_ardupilot(setup: Setup) -> None:
                     reason='MAVProxy is not installed (pip install --no-deps "mavproxy>=1.8.70")')
 def test_the_mavproxy_module_commands_the_payload_through_ardupilot(
         setup: Setup) -> None:  # noqa: F811
-    from tests.mavlink.test_interop_mavproxy import MavProxy
+    from tests.mavlink.mavproxy import MavProxy
 
     mp = MavProxy(0, REPO, master=serial2_url(setup))
     try:

@@ -20,7 +20,7 @@ pytestmark = pytest.mark.skipif(
     reason='MAVProxy is not installed (pip install --no-deps "mavproxy>=1.8.70")',
 )
 
-from tests.mavlink.test_interop_mavproxy import MavProxy, free_udp_port  # noqa: E402
+from tests.mavlink.mavproxy import MavProxy, free_udp_port  # noqa: E402
 
 
 @pytest.fixture(scope="module")

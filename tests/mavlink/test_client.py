@@ -42,7 +42,8 @@ from mavlink_bridge.commands import (
     encode_request,
     parse_request,
 )
-from mavlink_bridge.params import PARAM_TABLE, ParamRangeError, ParamStore
+from mavlink_bridge.params import ParamRangeError, ParamStore
+from payload_app.config import PARAM_TABLE
 from payload_app.perch import PerchState
 
 from .fakes import FakeHandler
@@ -60,7 +61,7 @@ def start_bridge(handler: FakeHandler, tmp_path: Path, **config: object
     port = free_udp_port()
     bridge = MavlinkBridge(BridgeConfig(connection=f"udpout:127.0.0.1:{port}", system_id=1,
                                         **config),  # type: ignore[arg-type]
-                           handler, ParamStore(path=tmp_path / "params.json"))
+                           handler, ParamStore(PARAM_TABLE, path=tmp_path / "params.json"))
     bridge.start()
     return bridge, f"udpin:127.0.0.1:{port}"
 
@@ -187,20 +188,22 @@ def test_parameters_are_listed_set_and_checked_against_the_payloads_table(
         client: PayloadClient, payload: tuple[MavlinkBridge, str],
         handler: FakeHandler) -> None:
     bridge = payload[0]
+    default = {s.name: s.default for s in PARAM_TABLE}
     values = client.params()
     assert list(values) == [s.name for s in PARAM_TABLE]
-    assert values["PERCH_TIMEOUT"] == 60.0 and values["EST_KIND"] == 0
+    assert values == pytest.approx(default, rel=1e-7)  # float32 on the wire
     assert client.param_set("PERCH_TIMEOUT", 45.0) == 45.0
-    assert client.param_set("EST_KIND", 2) == 2.0  # INT32, byte-wise in the float
-    assert bridge.params.get("EST_KIND") == 2.0
-    assert client.param_get("EST_KIND") == 2.0
+    kind = (default["EST_KIND"] + 1) % 3
+    assert client.param_set("EST_KIND", kind) == kind  # INT32, byte-wise in the float
+    assert bridge.params.get("EST_KIND") == kind
+    assert client.param_get("EST_KIND") == kind
     with pytest.raises(ParamRangeError, match="outside"):
         client.param_set("PERCH_TIMEOUT", 6000.0)
     handler.refuse_params.add("EST_FILT_HZ")
     with pytest.raises(ParamRejectedError) as err:
-        client.param_set("EST_FILT_HZ", 20.0)
-    assert err.value.value_in_force == 10.0
-    assert "kept 10 Hz" in str(err.value)
+        client.param_set("EST_FILT_HZ", default["EST_FILT_HZ"] + 5.0)
+    assert err.value.value_in_force == default["EST_FILT_HZ"]
+    assert f"kept {default['EST_FILT_HZ']:g} Hz" in str(err.value)
 
 
 def test_with_signing_an_unsigned_client_is_refused_and_a_signed_one_obeyed(
