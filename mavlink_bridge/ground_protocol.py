@@ -26,6 +26,7 @@ from collections import deque
 from dataclasses import dataclass
 from typing import Any
 
+from continuum_payload.errors import PayloadOperationError
 from mavlink_bridge.api import (
     CommandRequest,
     CommandResult,
@@ -57,8 +58,9 @@ MAX_CONFIRMATION = 255  # COMMAND_LONG.confirmation is uint8
 
 
 # --- errors -----------------------------------------------------------------------------------
-class PayloadClientError(RuntimeError):
-    """Base class of the client's errors."""
+class PayloadClientError(PayloadOperationError, RuntimeError):
+    """Base class of the ground side's errors: an operation with the payload failed (its
+    timeouts are also builtin :class:`TimeoutError`); the client stays usable."""
 
 
 class PayloadLinkError(PayloadClientError):

@@ -27,8 +27,6 @@ import time
 from collections.abc import Callable
 from typing import Any
 
-from MAVProxy.modules.lib import mp_module
-
 from mavlink_bridge import dialect
 from mavlink_bridge.api import (
     CommandRequest,
@@ -60,6 +58,17 @@ from mavlink_bridge.ground_protocol import (
 )
 from mavlink_bridge.params import encode_param_value
 from payload_app.config import PARAM_TABLE
+
+
+def _mavproxy_module_base() -> type:
+    """MAVProxy's module base class; ``object`` where MAVProxy is not installed (then nothing
+    loads this module but a tool that imports every module of the package)."""
+    try:
+        from MAVProxy.modules.lib import mp_module
+    except ImportError:
+        return object
+    return mp_module.MPModule  # type: ignore[no-any-return]
+
 
 ACTIONS = ("status", "set", "tip", "perch", "release", "abort", "tare", "mode", "cancel",
            "param", "control")
@@ -97,7 +106,7 @@ class _Pending:
         self.done_s: float | None = None
 
 
-class PayloadModule(mp_module.MPModule):
+class PayloadModule(_mavproxy_module_base()):  # type: ignore[misc]
     def __init__(self, mpstate: Any) -> None:
         # multi_vehicle: MAVProxy passes other components' heartbeats only to those
         super().__init__(mpstate, "payload", "continuum arm payload (component 191)",
