@@ -24,4 +24,14 @@ class UnknownEstimatorError(EstimationError, PayloadInitError, ValueError):
 
 
 class LogFormatError(EstimationError, PayloadInitError, ValueError):
-    """A replay log is not in the documented format (missing column, bad number...)."""
+    """A replay log is not in the documented format (missing column, bad number...).
+
+    ``line`` is the 1-based line of a text log where the fault is, ``offset`` the byte of a
+    binary log where reading stopped (None when the fault is not at one place): a reader of a
+    log cut by a crash keeps what comes before it."""
+
+    def __init__(self, message: str, *, line: int | None = None,
+                 offset: int | None = None) -> None:
+        super().__init__(message)
+        self.line = line
+        self.offset = offset

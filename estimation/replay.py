@@ -44,8 +44,8 @@ import io
 import math
 import os
 import warnings
-from collections.abc import Iterable, Iterator, Sequence
-from dataclasses import dataclass
+from collections.abc import Callable, Iterable, Iterator, Sequence
+from dataclasses import dataclass, field
 from typing import IO, Any
 
 import numpy as np
@@ -58,11 +58,15 @@ from estimation.force_errors import LogFormatError
 from estimation.frames import matrix_to_quat_wxyz as quat_wxyz_from_R
 
 __all__ = [
+    "ESTIMATE_COLUMNS",
     "LOG_COLUMNS",
+    "EstimateTable",
     "R_from_quat_wxyz",
     "SampleLogWriter",
+    "TlogReader",
     "TlogRecord",
     "quat_wxyz_from_R",
+    "read_estimates_csv",
     "read_sample_log",
     "read_tlog",
     "replay",
@@ -174,10 +178,16 @@ class LogArrays:
     tensions_n: NDArray[np.float64] | None  # (N, n), NaN = missing
     q_actuator_m: NDArray[np.float64] | None
     direction_base: NDArray[np.float64] | None  # (N, 3), NaN = none
+    # the numeric columns asked for by name (e.g. the app's fx_n, contact), those the log has
+    extra: dict[str, NDArray[np.float64]] = field(default_factory=dict)
 
 
-def read_log_arrays(source: str | os.PathLike[str] | IO[str]) -> LogArrays:
-    """Parse a CSV sample log. Raises :class:`LogFormatError` naming the row and column."""
+def read_log_arrays(source: str | os.PathLike[str] | IO[str],
+                    extra_columns: Sequence[str] = ()) -> LogArrays:
+    """Parse a CSV sample log. Raises :class:`LogFormatError` naming the row and column.
+
+    ``extra_columns``: more numeric columns to parse (empty cells = NaN), returned in
+    :attr:`LogArrays.extra` when the log has them; the estimator's columns are always read."""
     try:
         if hasattr(source, "read"):
             text = source.read()  # type: ignore[union-attr]
@@ -191,12 +201,12 @@ def read_log_arrays(source: str | os.PathLike[str] | IO[str]) -> LogArrays:
         raise LogFormatError("not a CSV sample log: it holds NUL bytes (a binary file? a tlog "
                              "must end in .tlog)")
     try:
-        return _read_log_text(text)
+        return _read_log_text(text, extra_columns)
     except csv.Error as exc:
         raise LogFormatError(f"not a well-formed CSV: {exc}") from None
 
 
-def _read_log_text(text: str) -> LogArrays:
+def _read_log_text(text: str, extra_columns: Sequence[str] = ()) -> LogArrays:
     reader = csv.reader(io.StringIO(text))
     try:
         header = [h.strip() for h in next(reader)]
@@ -213,12 +223,15 @@ def _read_log_text(text: str) -> LogArrays:
                              "r_base_tip_11..r_base_tip_33")
     # Only our columns are parsed; others (the app appends its own, e.g. fx_n, valid) are
     # ignored, whatever they hold.
-    used = [i for i, h in enumerate(header) if _is_log_column(h)]
+    wanted = frozenset(extra_columns)
+    used = [i for i, h in enumerate(header) if _is_log_column(h) or h in wanted]
     idx = {header[i]: j for j, i in enumerate(used)}
     A = _fast_numeric(text, len(header), used)
     if A is None:
         A = _slow_numeric(reader, header, used)
-    return _arrays_from_table(A, header, idx, has_R)
+    arrays = _arrays_from_table(A, header, idx, has_R)
+    arrays.extra.update({name: A[:, idx[name]] for name in extra_columns if name in idx})
+    return arrays
 
 
 _FIXED_COLUMNS = frozenset(LOG_COLUMNS) | frozenset(_R_COLS)
@@ -270,7 +283,7 @@ def _slow_numeric(reader: Iterator[list[str]], header: list[str],
             continue
         if len(row) != len(header):
             raise LogFormatError(f"line {lineno}: {len(row)} fields, the header has "
-                                 f"{len(header)}")
+                                 f"{len(header)}", line=lineno)
         vals = []
         for i in used:
             name = header[i]
@@ -282,7 +295,7 @@ def _slow_numeric(reader: Iterator[list[str]], header: list[str],
                 vals.append(float(c))
             except ValueError:
                 raise LogFormatError(f"line {lineno}, column {name}: {c!r} is not a "
-                                     f"number") from None
+                                     f"number", line=lineno) from None
         data.append(vals)
     if not data:
         raise LogFormatError("the log has a header but no samples")
@@ -299,7 +312,8 @@ def _arrays_from_table(A: NDArray[np.float64], header: list[str], idx: dict[str,
     for req in ("t_s", "theta_ref_rad", "delta_ref_rad"):
         bad = ~np.isfinite(col(req))
         if bad.any():
-            raise LogFormatError(f"line {int(np.argmax(bad)) + 2}: {req} is empty or not finite")
+            line = int(np.argmax(bad)) + 2
+            raise LogFormatError(f"line {line}: {req} is empty or not finite", line=line)
     n = len(A)
     base_cols = ["q_world_base_w", "q_world_base_x", "q_world_base_y", "q_world_base_z"]
     if all(c in header for c in base_cols):
@@ -317,8 +331,9 @@ def _arrays_from_table(A: NDArray[np.float64], header: list[str], idx: dict[str,
         norms = np.linalg.norm(qi, axis=1)
         bad = ~np.isfinite(norms) | (norms < 1e-6)
         if bad.any():
-            raise LogFormatError(f"line {int(np.argmax(bad)) + 2}: the tip quaternion "
-                                 f"q_world_imu_* is empty, not finite or zero")
+            line = int(np.argmax(bad)) + 2
+            raise LogFormatError(f"line {line}: the tip quaternion q_world_imu_* is empty, not "
+                                 "finite or zero", line=line)
         R_wt = R_from_quat_wxyz(qi)
         R_bt = np.swapaxes(R_wb, -1, -2) @ R_wt
     if not np.isfinite(R_bt).all():
@@ -372,23 +387,68 @@ class TlogRecord:
 
 def read_tlog(path: str | os.PathLike[str]) -> list[TlogRecord]:
     """Read a pymavlink telemetry log; one record per ARM_THETA/ARM_DELTA pair."""
-    from pymavlink import mavutil
-
     try:
-        # a tlog whatever the file's name: mavlink_connection would read *.bin as DataFlash
-        mavutil.set_dialect("common")
-        conn = mavutil.mavlogfile(str(path), robust_parsing=True)
-    except OSError as exc:
-        raise LogFormatError(f"cannot open the tlog: {exc.strerror or exc}") from None
-    try:
-        return _read_tlog_records(conn)
+        return _read_tlog_records(TlogReader(path))
     except LogFormatError:
         raise
-    except Exception as exc:  # pymavlink fails in its own ways on bytes that are not a tlog
-        raise LogFormatError(f"not a readable tlog ({type(exc).__name__} in pymavlink at byte "
-                             f"{_tlog_offset(conn)}); is it a MAVLink telemetry log?") from None
-    finally:
-        conn.close()
+    except Exception as exc:  # a message pymavlink decoded into something unexpected
+        raise LogFormatError(f"not a readable tlog ({type(exc).__name__} reading its "
+                             "messages); is it a MAVLink telemetry log?") from None
+
+
+class TlogReader:
+    """THE tlog reader: the pymavlink messages of a telemetry log, in file order, by iterating
+    (``msg._timestamp`` = the record's time, s since the Unix epoch). :func:`read_tlog` and
+    the flight report both read through it.
+
+    ``on_progress(bytes_read)`` is called every few hundred messages. Bytes that pymavlink
+    cannot read end the iteration with :class:`LogFormatError` (its ``offset`` = the byte
+    after the last good message); pymavlink skips garbled bytes (``BAD_DATA`` messages,
+    counted in :attr:`bad_data`) and a cut last record. :attr:`bytes_read` is the byte after
+    the last good message, :attr:`size` the file's size: less than it means a cut tail."""
+
+    def __init__(self, path: str | os.PathLike[str],
+                 on_progress: Callable[[int], None] | None = None) -> None:
+        self.path = path
+        self.on_progress = on_progress
+        self.bytes_read = 0
+        self.bad_data = 0
+        self.messages = 0
+        try:
+            self.size = os.path.getsize(path)
+        except OSError as exc:
+            raise LogFormatError(f"cannot open the tlog: {exc.strerror or exc}") from None
+
+    def __iter__(self) -> Iterator[Any]:
+        from pymavlink import mavutil
+
+        try:
+            # a tlog whatever the file's name: mavlink_connection would read *.bin as DataFlash
+            mavutil.set_dialect("common")
+            conn = mavutil.mavlogfile(str(self.path), robust_parsing=True)
+        except OSError as exc:
+            raise LogFormatError(f"cannot open the tlog: {exc.strerror or exc}") from None
+        try:
+            while True:
+                try:
+                    msg = conn.recv_match(blocking=False)
+                except Exception as exc:  # pymavlink fails in its own ways on bytes not a tlog
+                    raise LogFormatError(
+                        f"not a readable tlog ({type(exc).__name__} in pymavlink at byte "
+                        f"{_tlog_offset(conn)}); is it a MAVLink telemetry log?",
+                        offset=self.bytes_read) from None
+                if msg is None:
+                    return
+                if msg.get_type() == "BAD_DATA":
+                    self.bad_data += 1
+                    continue
+                self.bytes_read = conn.f.tell()
+                self.messages += 1
+                if self.on_progress is not None and self.messages % 500 == 0:
+                    self.on_progress(self.bytes_read)
+                yield msg
+        finally:
+            conn.close()
 
 
 def _tlog_offset(conn: Any) -> str:
@@ -398,15 +458,12 @@ def _tlog_offset(conn: Any) -> str:
         return "?"
 
 
-def _read_tlog_records(conn: Any) -> list[TlogRecord]:
+def _read_tlog_records(messages: Iterable[Any]) -> list[TlogRecord]:
     cur: dict[str, Any] = {}
     out: list[TlogRecord] = []
     tens: dict[int, float] = {}
     theta = delta = None
-    while True:
-        msg = conn.recv_match(blocking=False)
-        if msg is None:
-            break
+    for msg in messages:
         kind = msg.get_type()
         if kind == "ATTITUDE_QUATERNION":
             cur["q"] = (msg.q1, msg.q2, msg.q3, msg.q4)
@@ -481,6 +538,11 @@ def replay_paper_batch(arr: LogArrays, params: ArmParams) -> NDArray[np.float64]
     return estimate_force_paper(arr.R_base_tip, arr.psi_ref, params)
 
 
+ESTIMATE_COLUMNS: tuple[str, ...] = (
+    "t_s", "force_x_n", "force_y_n", "force_z_n", "sigma_x_n", "sigma_y_n", "sigma_z_n",
+    "valid", "theta_deg", "delta_deg", "load_mass_kg", "reason")
+
+
 def write_estimates_csv(target: str | os.PathLike[str] | IO[str],
                         estimates: Iterable[ForceEstimate]) -> int:
     """Write estimates: t_s, force_x/y/z_n, sigma_x/y/z_n, valid, theta_deg, delta_deg,
@@ -490,8 +552,7 @@ def write_estimates_csv(target: str | os.PathLike[str] | IO[str],
                   if own else target)  # type: ignore[assignment]
     try:
         w = csv.writer(f)
-        w.writerow(["t_s", "force_x_n", "force_y_n", "force_z_n", "sigma_x_n", "sigma_y_n",
-                    "sigma_z_n", "valid", "theta_deg", "delta_deg", "load_mass_kg", "reason"])
+        w.writerow(ESTIMATE_COLUMNS)
         n = 0
         for e in estimates:
             s = e.sigma_n()
@@ -505,3 +566,59 @@ def write_estimates_csv(target: str | os.PathLike[str] | IO[str],
     finally:
         if own:
             f.close()
+
+
+@dataclass(frozen=True, slots=True)
+class EstimateTable:
+    """An estimates CSV (what :func:`write_estimates_csv` writes) as arrays."""
+
+    t_s: NDArray[np.float64]
+    force_base_n: NDArray[np.float64]  # (N, 3)
+    sigma_n: NDArray[np.float64]  # (N, 3)
+    valid: NDArray[np.bool_]
+    theta_deg: NDArray[np.float64]
+    delta_deg: NDArray[np.float64]
+
+
+def read_estimates_csv(source: str | os.PathLike[str] | IO[str]) -> EstimateTable:
+    """Parse an estimates CSV of :func:`write_estimates_csv`. Raises :class:`LogFormatError`
+    naming the line and column (``line`` set)."""
+    own = not hasattr(source, "read")
+    f: IO[str] = (open(source, encoding="utf-8", newline="")
+                  if own else source)  # type: ignore[assignment]
+    try:
+        rows = csv.reader(f)
+        header = [h.strip() for h in next(rows, [])]
+        missing = [c for c in ESTIMATE_COLUMNS[:10] if c not in header]
+        if missing:
+            raise LogFormatError(f"not an estimates CSV: no {missing[0]!r} column; expected "
+                                 f"{', '.join(ESTIMATE_COLUMNS)}", line=1)
+        idx = [header.index(c) for c in ESTIMATE_COLUMNS[:10]]
+        data = []
+        for lineno, row in enumerate(rows, start=2):
+            if not row:
+                continue
+            if len(row) != len(header):
+                raise LogFormatError(f"line {lineno}: {len(row)} fields, the header has "
+                                     f"{len(header)}", line=lineno)
+            vals = []
+            for i, name in zip(idx, ESTIMATE_COLUMNS, strict=False):
+                try:
+                    vals.append(float(row[i]))
+                except ValueError:
+                    raise LogFormatError(f"line {lineno}, column {name}: {row[i]!r} is not a "
+                                         "number", line=lineno) from None
+            data.append(vals)
+    except UnicodeDecodeError as exc:
+        raise LogFormatError(f"not an estimates CSV: byte {exc.start} is not UTF-8 "
+                             "text") from None
+    except csv.Error as exc:
+        raise LogFormatError(f"not a well-formed CSV: {exc}") from None
+    finally:
+        if own:
+            f.close()
+    if not data:
+        raise LogFormatError("the estimates CSV has a header but no rows")
+    A = np.array(data)
+    return EstimateTable(t_s=A[:, 0], force_base_n=A[:, 1:4], sigma_n=A[:, 4:7],
+                         valid=A[:, 7] != 0, theta_deg=A[:, 8], delta_deg=A[:, 9])

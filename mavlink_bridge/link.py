@@ -101,6 +101,13 @@ def serial_device_missing(device: str) -> bool:
     return device.startswith("/") and not os.path.exists(device)
 
 
+def seq_gap(last_seq: int, seq: int) -> int:
+    """Messages lost between two of one (system, component) stream: the sequence gap, or 0
+    for a larger "gap" (≥ 128: reordering or a restart, not a loss)."""
+    gap = (seq - last_seq - 1) % 256
+    return gap if gap < 128 else 0
+
+
 class TlogSink(Protocol):
     """Where tlog records go (a :class:`TlogWriter`)."""
 
@@ -414,9 +421,7 @@ class MavLink:
         seq = msg.get_seq()
         last = c.last_seq.get(key)
         if last is not None:
-            gap = (seq - last - 1) % 256
-            if gap < 128:  # larger "gaps" are reordering/restarts, not losses
-                c.drops += gap
+            c.drops += seq_gap(last, seq)
         c.last_seq[key] = seq
         if self._tlog is not None:
             self._tlog.write(msg.get_msgbuf())

@@ -32,6 +32,7 @@ COMMAND_MODULES: tuple[str, ...] = (
     "payload_app.cmd_check_plan",
     "payload_app.cmd_calibrate",
     "payload_app.cmd_estimate",
+    "payload_app.cmd_report",
     "payload_app.cmd_validate",
 )
 

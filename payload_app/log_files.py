@@ -6,6 +6,9 @@
   the log directory's managed kinds until their total is within ``max_total_bytes``.
 - the MAVLink tlog goes to a :class:`RotatingLog` through :class:`mavlink_bridge.link.TlogWriter`
   (the one writer of that format).
+- :class:`RunRecord` is the run's own small JSON file (``<prefix>-run-...json``): written when
+  the logs open (start time, clocks, effective config) and again on a clean stop (the run
+  summary). It marks where a run's files start; a run without its summary did not stop cleanly.
 
 :func:`files_to_delete` is the pure decision (which files go), kept apart from the I/O.
 """
@@ -13,12 +16,13 @@
 from __future__ import annotations
 
 import contextlib
+import json
 import os
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import BinaryIO, ClassVar
+from typing import Any, BinaryIO, ClassVar
 
 LOG_PREFIX = "continuum"
 
@@ -57,6 +61,18 @@ def managed_files(directory: Path) -> list[LogFileInfo]:
     return out
 
 
+def new_log_path(directory: Path, kind: str, suffix: str, t_unix_s: float,
+                 index: int = 0) -> tuple[Path, int]:
+    """The next free ``<prefix>-<kind>-<UTC stamp>-<NNN>.<suffix>`` after ``index``, and its
+    index (the stamp is the time the file opens: rotated files of one run differ in it)."""
+    stamp = time.strftime("%Y%m%dT%H%M%SZ", time.gmtime(t_unix_s))
+    while True:
+        index += 1
+        p = directory / f"{LOG_PREFIX}-{kind}-{stamp}-{index:03d}.{suffix}"
+        if not p.exists():
+            return p, index
+
+
 class RotatingLog:
     """A size-rotated log file of one kind (``kind`` is e.g. ``"mavlink"``, ``"samples"``)."""
 
@@ -90,12 +106,8 @@ class RotatingLog:
 
     def _open_new(self) -> None:
         self.close()
-        stamp = time.strftime("%Y%m%dT%H%M%SZ", time.gmtime(self._clock()))
-        while True:
-            self._index += 1
-            p = self.directory / f"{LOG_PREFIX}-{self.kind}-{stamp}-{self._index:03d}.{self.suffix}"
-            if not p.exists():
-                break
+        p, self._index = new_log_path(self.directory, self.kind, self.suffix, self._clock(),
+                                      self._index)
         self._file = open(p, "wb")  # owned; closed in close()
         self.path = p
         RotatingLog._open_paths.add(p)
@@ -139,3 +151,23 @@ class RotatingLog:
             self._file = None
             if self.path is not None:
                 RotatingLog._open_paths.discard(self.path)
+
+
+class RunRecord:
+    """The run's JSON record in the log directory, replaced whole (write to a temporary file,
+    then rename) on every :meth:`write`, so a reader never sees half of one."""
+
+    def __init__(self, directory: str | Path, clock: Callable[[], float] = time.time) -> None:
+        self.directory = Path(directory)
+        self.directory.mkdir(parents=True, exist_ok=True)
+        self.path, _ = new_log_path(self.directory, "run", "json", clock())
+
+    def write(self, record: dict[str, Any]) -> None:
+        tmp = self.path.with_name(f".{self.path.name}.tmp")
+        with open(tmp, "w", encoding="utf-8") as f:
+            json.dump(record, f, indent=1, default=str)
+            f.write("\n")
+            f.flush()
+            with contextlib.suppress(OSError):
+                os.fsync(f.fileno())
+        os.replace(tmp, self.path)

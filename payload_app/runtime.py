@@ -126,7 +126,7 @@ from payload_app.failsafe import (
     servo_fault,
 )
 from payload_app.failsafe import Cause as FailsafeCause
-from payload_app.log_files import RotatingLog
+from payload_app.log_files import RotatingLog, RunRecord
 from payload_app.loop_stats import GapLog, LoopStats
 from payload_app.mission_follow import (
     CMD_ARM_PERCH,
@@ -345,6 +345,8 @@ class EstimateState:
     reason: str
     psi_measured: tuple[float, float]
     contact: bool
+    # the estimator's 1σ of this sample's estimate (before the low-pass), N; NaN when invalid
+    sigma_n: tuple[float, float, float] = (math.nan, math.nan, math.nan)
 
 
 @dataclass(frozen=True, slots=True)
@@ -436,6 +438,8 @@ class PayloadService(PayloadHandlerBase):
         self.bridge: MavlinkBridge | None = None
         self._tlog: TlogWriter | None = None
         self._samples_log: RotatingLog | None = None
+        self._run_record: RunRecord | None = None
+        self._run_started: dict[str, Any] = {}
         self._threads: list[threading.Thread] = []
         self._estimate = EstimateState(0.0, (0.0, 0.0, 0.0), 0.0, False, "starting",
                                        (0.0, 0.0), False)
@@ -518,6 +522,13 @@ class PayloadService(PayloadHandlerBase):
         lc = self.cfg.log
         mb = 1024 * 1024
         try:
+            if lc.tlog or lc.samples_csv:
+                # first: its name marks where this run's files start (`report` reads it)
+                self._run_record = RunRecord(lc.directory)
+                self._run_started = {"started_unix_s": time.time(),
+                                     "started_monotonic_s": time.monotonic(),
+                                     "config": effective_mapping(self.cfg)}
+                self._run_record.write(self._run_started)
             if lc.tlog:
                 self._tlog = TlogWriter(RotatingLog(
                     lc.directory, "mavlink", "tlog", max_file_bytes=int(lc.max_file_mb * mb),
@@ -709,7 +720,11 @@ class PayloadService(PayloadHandlerBase):
                                                 self.now()))
 
     def _log_run_summary(self) -> None:
-        log.info("run summary: %s", json.dumps(self.run_summary(), separators=(",", ":")))
+        summary = self.run_summary()
+        log.info("run summary: %s", json.dumps(summary, separators=(",", ":")))
+        if self._run_record is not None:
+            self._run_record.write({**self._run_started, "stopped_unix_s": time.time(),
+                                    "summary": summary})
 
     # ------------------------------------------------------------------ IMU loop
     def _imu_loop(self) -> None:
@@ -814,8 +829,10 @@ class PayloadService(PayloadHandlerBase):
         contact = self.contact.in_contact
         psi_m = (tuple(float(v) for v in est.psi_measured) if est is not None
                  else self._estimate.psi_measured)
-        state = EstimateState(sample.t_host_s, f, fmag,
-                              ok, "" if ok else reason, psi_m, contact)  # type: ignore[arg-type]
+        sigma = (tuple(est.sigma_n().tolist()) if est is not None and ok
+                 else (math.nan, math.nan, math.nan))
+        state = EstimateState(sample.t_host_s, f, fmag, ok, "" if ok else reason,
+                              psi_m, contact, sigma)  # type: ignore[arg-type]
         with self._est_lock:
             self._estimate = state
             if ok:
@@ -1596,8 +1613,8 @@ class PayloadService(PayloadHandlerBase):
 # ------------------------------------------------------------------------------------------
 # Sample log (the estim part's log format, plus the app's columns at the end)
 # ------------------------------------------------------------------------------------------
-APP_COLUMNS = ("fx_n", "fy_n", "fz_n", "fmag_n", "valid", "contact", "perch_state",
-               "theta_meas_rad", "delta_meas_rad")
+APP_COLUMNS = ("fx_n", "fy_n", "fz_n", "fmag_n", "sigma_x_n", "sigma_y_n", "sigma_z_n",
+               "valid", "contact", "perch_state", "theta_meas_rad", "delta_meas_rad")
 
 
 def sample_log_columns(n_tendons: int) -> list[str]:
@@ -1608,10 +1625,9 @@ def sample_log_columns(n_tendons: int) -> list[str]:
 def sample_log_row(fs: ForceSample, est: EstimateState, perch_state: PerchState,
                    n: int) -> list[str]:
     row = sample_log_fields(fs, n)
-    row += [_g(v) for v in est.force_base_n] + [_g(est.fmag_n), str(int(est.valid)),
-                                                str(int(est.contact)), str(int(perch_state)),
-                                                _g(est.psi_measured[0]),
-                                                _g(est.psi_measured[1])]
+    row += [_g(v) for v in est.force_base_n] + [_g(est.fmag_n)] + [_g(v) for v in est.sigma_n]
+    row += [str(int(est.valid)), str(int(est.contact)), str(int(perch_state)),
+            _g(est.psi_measured[0]), _g(est.psi_measured[1])]
     return row
 
 

@@ -1,0 +1,527 @@
+"""The flight report: one self-contained HTML page (its figure embedded as a base64 PNG) of a
+:class:`~payload_app.flight_log.FlightLog`.
+
+The page: a summary table (contacts, peak force, perch outcome, failsafes, deadline misses,
+link statistics), which logs were read and where each stopped, one figure whose panels share
+the time axis (a timeline of perch states, mission items, failsafes and STATUSTEXTs; |F| with
+the contact threshold and the contact intervals shaded; the force vector with the estimator's
+2σ band; θ and δ commanded against measured; the vehicle attitude), and the events table.
+
+The numbers (:func:`summary_rows`, :func:`intervals`, ...) are pure functions of the flight;
+matplotlib (the ``[plot]`` extra) is imported only by :func:`render_figure_png`.
+"""
+
+from __future__ import annotations
+
+import base64
+import html
+import io
+import math
+import re
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from payload_app.flight_log import MAV_COMP_ID_AUTOPILOT1, MAV_STATE_EMERGENCY, FlightLog, Track
+from payload_app.perch import PerchState
+
+# failsafe.py's STATUSTEXTs: "Failsafe <cause>: <action>; <detail>", "Failsafe <cause> cleared"
+_FAILSAFE_RE = re.compile(r"^Failsafe (?P<cause>\w+)(?P<cleared> cleared)?")
+_MAX_PLOT_POINTS = 4000
+_DELTA_MIN_THETA_DEG = 2.0  # below it δ is undefined (a straight arm has no bending plane)
+_STATE_COLOURS = {
+    PerchState.IDLE: "#eeeeee", PerchState.DEPLOY: "#9ecae1", PerchState.APPROACH: "#6baed6",
+    PerchState.CONTACT: "#fd8d3c", PerchState.PERCHED: "#31a354", PerchState.RELEASE: "#bcbddc",
+    PerchState.STOW: "#969696", PerchState.ABORT: "#de2d26"}
+
+
+@dataclass(frozen=True, slots=True)
+class Interval:
+    t0_s: float
+    t1_s: float
+    label: str
+
+
+def intervals(track: Track | None, value_of: Any = None) -> list[Interval]:
+    """Runs of equal values of a track as intervals (each ends where the next starts, the last
+    at the track's end); ``value_of(v) -> label or None`` (None: not an interval)."""
+    if track is None or not len(track):
+        return []
+    v = np.asarray(track.v, dtype=float)
+    t = track.t_s
+    change = np.flatnonzero(np.diff(v) != 0) + 1
+    starts = np.concatenate([[0], change])
+    ends = np.concatenate([change, [len(v) - 1]])
+    out = []
+    for a, b in zip(starts, ends, strict=True):
+        label = value_of(v[a]) if value_of is not None else (None if v[a] == 0 else str(v[a]))
+        if label is not None:
+            out.append(Interval(float(t[a]), float(t[b]), label))
+    return out
+
+
+def contact_intervals(flight: FlightLog) -> list[Interval]:
+    return intervals(flight.contact, lambda v: "contact" if v >= 0.5 else None)
+
+
+def perch_intervals(flight: FlightLog) -> list[Interval]:
+    return intervals(flight.perch_state, _state_name)
+
+
+def _state_name(v: float) -> str | None:
+    try:
+        return PerchState(round(v)).name
+    except ValueError:
+        return f"state {v:g}"
+
+
+def mission_intervals(flight: FlightLog) -> list[Interval]:
+    names = _enum_names("MAV_CMD")
+
+    def label(seq: float) -> str:
+        cmd = flight.mission_items.get(int(seq))
+        name = names.get(cmd, str(cmd)) if cmd is not None else "?"
+        return f"{int(seq)} {name.removeprefix('MAV_CMD_')}"
+    return intervals(flight.mission_current, label)
+
+
+def failsafe_intervals(flight: FlightLog, end_s: float) -> list[Interval]:
+    """Failsafes from our STATUSTEXTs (raised → cleared, or the end of the log)."""
+    open_: dict[str, float] = {}
+    out = []
+    for m in flight.texts:
+        if flight.component is not None and m.source != flight.component:
+            continue
+        hit = _FAILSAFE_RE.match(m.text)
+        if hit is None:
+            continue
+        cause = hit["cause"]
+        if hit["cleared"]:
+            if cause in open_:
+                out.append(Interval(open_.pop(cause), m.t_s, cause))
+        else:
+            open_.setdefault(cause, m.t_s)
+    out += [Interval(t0, end_s, f"{cause} (not cleared)") for cause, t0 in open_.items()]
+    return sorted(out, key=lambda i: i.t0_s)
+
+
+def contact_threshold_n(flight: FlightLog, given: float | None) -> tuple[float | None, str]:
+    """The ARM_CONT threshold (estimator.contact_threshold_n = EST_CONT_THR) and its source."""
+    from mavlink_bridge.params import PARAM_TABLE
+
+    if given is not None:
+        return given, "--contact-threshold-n"
+    key = "estimator.contact_threshold_n"
+    if flight.run is not None:
+        section, name = key.split(".")
+        value = flight.run.get("config", {}).get(section, {}).get(name)
+        if isinstance(value, (int, float)):
+            return float(value), "the run record's config"
+    param = next(s.name for s in PARAM_TABLE if s.config_key == key)
+    if param in flight.params:
+        return flight.params[param], f"{param} in the tlog"
+    return None, ""
+
+
+# ------------------------------------------------------------------------------------------
+# Summary
+# ------------------------------------------------------------------------------------------
+def _fmt_t(t: float, t0: float) -> str:
+    return f"{t - t0:.1f} s"
+
+
+def summary_rows(flight: FlightLog, threshold: tuple[float | None, str]) -> list[tuple[str, str]]:
+    t0, t1 = flight.span_s()
+    rows: list[tuple[str, str]] = []
+    start = ""
+    if flight.unix_minus_mono_s is not None and flight.unix_minus_mono_s > 1e8:
+        start = time.strftime("%Y-%m-%d %H:%M:%S UTC",
+                              time.gmtime(t0 + flight.unix_minus_mono_s)) + ", "
+    rows.append(("Flight", f"{start}{t1 - t0:.1f} s of log"))
+    contacts = contact_intervals(flight)
+    if flight.contact is None:
+        rows.append(("Contacts", "not in the logs"))
+    elif not contacts:
+        rows.append(("Contacts", "none"))
+    else:
+        longest = max(c.t1_s - c.t0_s for c in contacts)
+        rows.append(("Contacts", f"{len(contacts)}: first at {_fmt_t(contacts[0].t0_s, t0)}, "
+                                 f"longest {longest:.1f} s"))
+    thr, src = threshold
+    rows.append(("Contact threshold", f"{thr:.3g} N (from {src})" if thr is not None
+                 else "unknown (not in the logs; give --contact-threshold-n)"))
+    rows.append(("Peak force", _peak_text(flight, contacts, t0)))
+    rows.append(("Perch outcome", perch_outcome(flight)))
+    fs = failsafe_intervals(flight, t1)
+    rows.append(("Failsafes", "none" if not fs else "; ".join(
+        f"{i.label} at {_fmt_t(i.t0_s, t0)} for {i.t1_s - i.t0_s:.1f} s" for i in fs)))
+    rows.append(("Deadline misses", deadline_text(flight)))
+    rows.extend(link_rows(flight))
+    return rows
+
+
+def _peak_text(flight: FlightLog, contacts: Sequence[Interval], t0: float) -> str:
+    if flight.fmag is None or not len(flight.fmag):
+        return "no force in the logs"
+    f = np.where(np.isfinite(flight.fmag.v), flight.fmag.v, -np.inf)
+    i = int(np.argmax(f))
+    text = f"{f[i]:.2f} N at {_fmt_t(float(flight.fmag.t_s[i]), t0)}"
+    if contacts:
+        t = flight.fmag.t_s
+        inside = np.zeros(len(t), dtype=bool)
+        for c in contacts:
+            inside |= (t >= c.t0_s) & (t <= c.t1_s)
+        if inside.any():
+            text += f"; {float(np.max(f[inside])):.2f} N while in contact"
+    return text
+
+
+def perch_outcome(flight: FlightLog) -> str:
+    runs = perch_intervals(flight)
+    if flight.perch_state is None:
+        return "not in the logs"
+    path = [r.label for r in runs]
+    if set(path) <= {"IDLE"}:
+        return "no perch"
+    perched = [r for r in runs if r.label == "PERCHED"]
+    parts = []
+    if perched:
+        held = sum(r.t1_s - r.t0_s for r in perched)
+        parts.append(f"perched, held {held:.1f} s")
+        if "RELEASE" in path[path.index("PERCHED"):]:
+            parts.append("released")
+        if "STOW" in path[path.index("PERCHED"):]:
+            parts.append("stowed")
+    else:
+        parts.append("never perched")
+    if "ABORT" in path:
+        parts.append("aborted")
+    parts.append(f"ended in {path[-1]}")
+    seq = " → ".join(p for p in path if p != "IDLE") or "IDLE"
+    return f"{', '.join(parts)} ({seq})"
+
+
+def deadline_text(flight: FlightLog) -> str:
+    summary = (flight.run or {}).get("summary")
+    if not isinstance(summary, dict):
+        why = ("the run record has no summary: the run did not stop cleanly"
+               if flight.run is not None else "no run record given")
+        return f"not recorded ({why})"
+    loops = summary.get("loops", {})
+    parts = []
+    for name, loop in loops.items():
+        if not isinstance(loop, dict):
+            continue
+        text = f"{name} {loop.get('deadline_misses', '?')}"
+        if "deadline_misses_since_ready" in loop:
+            text += f" ({loop['deadline_misses_since_ready']} since ready)"
+        parts.append(text)
+    return ", ".join(parts) or "none recorded"
+
+
+def link_rows(flight: FlightLog) -> list[tuple[str, str]]:
+    rows = []
+    for src, s in sorted(flight.sources.items()):
+        dur = s.last_t_s - s.first_t_s
+        rate = f", {s.messages / dur:.0f}/s" if dur > 0 else ""
+        if src == flight.component:
+            who, lost = "payload (sent)", ""
+        else:
+            who = "autopilot" if src[1] == MAV_COMP_ID_AUTOPILOT1 else "peer"
+            lost = f", {s.lost} lost (sequence gaps)"
+        hb = (f", longest heartbeat gap {s.max_heartbeat_gap_s:.2f} s" if s.heartbeats > 1
+              else "")
+        rows.append((f"Link: {who} {src[0]}/{src[1]}",
+                     f"{s.messages} messages{rate}{lost}{hb}"))
+    link = ((flight.run or {}).get("summary") or {}).get("link")
+    if isinstance(link, dict) and link:
+        keys = ("messages_in", "messages_out", "bytes_in", "bytes_out", "parse_errors",
+                "drops", "reconnects", "rejected_signature", "kernel_drops")
+        rows.append(("Link counters (run summary)",
+                     ", ".join(f"{k} {link[k]}" for k in keys if k in link)))
+    return rows
+
+
+def _enum_names(enum: str) -> dict[int, str]:
+    """Names of a MAVLink enum: ArduPilot's (NAV_SCRIPT_TIME...), then ours and common's."""
+    from pymavlink.dialects.v20 import ardupilotmega
+
+    from mavlink_bridge import dialect
+
+    names = {k: v.name for k, v in ardupilotmega.enums.get(enum, {}).items()}
+    names.update({k: v.name for k, v in dialect.load().enums.get(enum, {}).items()})
+    return names
+
+
+# ------------------------------------------------------------------------------------------
+# Figure
+# ------------------------------------------------------------------------------------------
+def decimate(t: NDArray[np.float64], y: NDArray[np.float64],
+             n_max: int = _MAX_PLOT_POINTS) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """At most about ``n_max`` points of a (N,) or (N, k) series, keeping each bucket's minimum
+    and maximum (peaks survive)."""
+    n = len(t)
+    if n <= n_max:
+        return t, y
+    size = math.ceil(2 * n / n_max)
+    m = n // size
+    idx = np.arange(m * size).reshape(m, size)
+    yy = y if y.ndim == 2 else y[:, None]
+    keep = set()
+    for k in range(yy.shape[1]):
+        block = np.where(np.isfinite(yy[:, k]), yy[:, k], 0.0)[idx]
+        keep.update((idx[np.arange(m), np.argmin(block, axis=1)]).tolist())
+        keep.update((idx[np.arange(m), np.argmax(block, axis=1)]).tolist())
+    keep.update(range(m * size, n))
+    sel = np.array(sorted(keep))
+    return t[sel], y[sel]
+
+
+def render_figure_png(flight: FlightLog, threshold_n: float | None) -> bytes:
+    """The figure as PNG bytes (matplotlib, Agg)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    t0, t1 = flight.span_s()
+    fig, axes = plt.subplots(
+        6, 1, figsize=(12, 15), sharex=True,
+        gridspec_kw={"height_ratios": [1.5, 2.2, 2.2, 1.4, 1.4, 1.6]})
+    try:
+        _timeline(axes[0], flight, t0, t1)
+        _force_magnitude(axes[1], flight, t0, threshold_n)
+        _force_vector(axes[2], flight, t0)
+        _angle(axes[3], flight.theta_ref_deg, flight.theta_deg, t0, "θ (deg)", None)
+        _angle(axes[4], flight.delta_ref_deg, flight.delta_deg, t0, "δ (deg)",
+               (flight.theta_ref_deg, flight.theta_deg))
+        _attitude(axes[5], flight, t0)
+        for c in contact_intervals(flight):
+            for ax in axes[1:3]:
+                ax.axvspan(c.t0_s - t0, c.t1_s - t0, color="#fdae6b", alpha=0.3, lw=0)
+        axes[-1].set_xlabel("time since the log starts (s)")
+        axes[-1].set_xlim(0.0, max(t1 - t0, 1e-3))
+        for ax in axes:
+            ax.grid(True, alpha=0.3)
+        fig.tight_layout()
+        buf = io.BytesIO()
+        fig.savefig(buf, format="png", dpi=100)
+        return buf.getvalue()
+    finally:
+        plt.close(fig)
+
+
+def _no_data(ax: Any, what: str) -> None:
+    ax.text(0.5, 0.5, f"{what}: not in the logs", transform=ax.transAxes, ha="center",
+            va="center", color="#777777")
+
+
+def _timeline(ax: Any, flight: FlightLog, t0: float, t1: float) -> None:
+    rows = [("perch", perch_intervals(flight), None), ("mission", mission_intervals(flight), None),
+            ("failsafe", failsafe_intervals(flight, t1), "#de2d26")]
+    for y, (_name, ivs, colour) in enumerate(reversed(rows), start=1):
+        for iv in ivs:
+            c = colour or _STATE_COLOURS.get(_state_enum(iv.label), "#c6dbef")
+            ax.broken_barh([(iv.t0_s - t0, max(iv.t1_s - iv.t0_s, 1e-3))], (y - 0.4, 0.8),
+                           facecolors=c, edgecolors="white", linewidth=0.5)
+            label = _fitting_label(iv, t1 - t0)
+            if label and iv.label != "IDLE":
+                ax.text((iv.t0_s + iv.t1_s) / 2 - t0, y, label, ha="center", va="center",
+                        fontsize=7, clip_on=True)
+    for m in flight.texts:
+        failsafe = _FAILSAFE_RE.match(m.text) is not None
+        colour = "#de2d26" if failsafe else "#fd8d3c" if m.severity <= 4 else "#555555"
+        ax.plot([m.t_s - t0], [0], marker="v", color=colour, ms=6 if failsafe else 4)
+    ax.set_yticks([0, 1, 2, 3], ["STATUSTEXT", "failsafe", "mission", "perch"])
+    ax.set_ylim(-0.6, 3.6)
+    ax.set_title("Timeline: perch states, mission items, failsafes, STATUSTEXTs (▼; red = "
+                 "failsafe, orange = warning or worse)", fontsize=9, loc="left")
+
+
+def _fitting_label(iv: Interval, span_s: float) -> str:
+    """The band's label, or its first word (a mission item's number), or "" if neither fits
+    (a 7-pt character is about 0.5 % of the axes' width)."""
+    width = (iv.t1_s - iv.t0_s) / max(span_s, 1e-3)
+    for label in (iv.label, iv.label.split(" ")[0]):
+        if (len(label) + 1) * 0.005 <= width:
+            return label
+    return ""
+
+
+def _state_enum(label: str) -> PerchState | None:
+    try:
+        return PerchState[label]
+    except KeyError:
+        return None
+
+
+def _force_magnitude(ax: Any, flight: FlightLog, t0: float, threshold_n: float | None) -> None:
+    if flight.fmag is None:
+        _no_data(ax, "force")
+        return
+    t, y = decimate(flight.fmag.t_s, flight.fmag.v)
+    ax.plot(t - t0, y, color="black", lw=1.2, label="|F| estimated (on-line)")
+    if flight.true_force is not None:
+        ax.plot(flight.true_force.t_s - t0, flight.true_force.v, color="#31a354", lw=1, ls=":",
+                label="|F| true (simulated plant, SIM_FTRU)")
+    if flight.replayed is not None:
+        r = flight.replayed
+        tt, yy = decimate(r.t_s, np.linalg.norm(r.force_base_n, axis=1))
+        ax.plot(tt - t0, yy, color="#756bb1", lw=0.8, label="|F| replayed (estimate CSV)")
+    if threshold_n is not None:
+        ax.axhline(threshold_n, color="#e6550d", ls="--", lw=1,
+                   label=f"contact threshold {threshold_n:.3g} N")
+    ax.plot([], [], color="#fdae6b", alpha=0.5, lw=8, label="in contact (ARM_CONT)")
+    ax.set_ylabel("|F| (N)")
+    ax.legend(loc="upper right", fontsize=8)
+    ax.set_title("Tip force magnitude", fontsize=9, loc="left")
+
+
+def _force_vector(ax: Any, flight: FlightLog, t0: float) -> None:
+    force, sigma, what = flight.force, flight.sigma, "on-line"
+    if (sigma is None or not np.isfinite(sigma.v).any()) and flight.replayed is not None:
+        r = flight.replayed
+        force, sigma, what = Track(r.t_s, r.force_base_n), Track(r.t_s, r.sigma_n), "replayed"
+    if force is None:
+        _no_data(ax, "force vector")
+        return
+    t, F = decimate(force.t_s, force.v)
+    colours = ("#d62728", "#2ca02c", "#1f77b4")
+    finite = F[np.isfinite(F)]
+    span = float(np.max(np.abs(finite))) if finite.size else 1.0
+    for k, (name, c) in enumerate(zip("xyz", colours, strict=True)):
+        ax.plot(t - t0, F[:, k], color=c, lw=1, label=f"F{name}")
+    lim = max(span * 1.3, 0.05)
+    if sigma is not None and np.isfinite(sigma.v).any():
+        ts, S = decimate(sigma.t_s, sigma.v)
+        Fs = np.stack([np.interp(ts, force.t_s, force.v[:, k]) for k in range(3)], axis=1)
+        for k, c in enumerate(colours):
+            seen = np.isfinite(S[:, k]) & (2 * S[:, k] <= lim)
+            ax.fill_between(ts - t0, Fs[:, k] - 2 * S[:, k], Fs[:, k] + 2 * S[:, k], color=c,
+                            alpha=0.2, lw=0, where=seen)
+        ax.plot([], [], color="#888888", alpha=0.4, lw=8, label=f"±2σ ({what} estimator)")
+    ax.set_ylim(-lim, lim)
+    ax.set_ylabel("F (N), arm base frame")
+    ax.legend(loc="upper right", fontsize=8, ncol=4)
+    ax.set_title(f"Tip force vector ({what} estimate), base frame, with the estimator's 2σ "
+                 "band (none where 2σ exceeds the plot: a component the arm cannot sense there)",
+                 fontsize=9, loc="left")
+
+
+def _angle(ax: Any, ref: Track | None, meas: Track | None, t0: float, label: str,
+           thetas: tuple[Track | None, Track | None] | None) -> None:
+    """θ or δ, commanded against measured; for δ (``thetas`` = the θ of each) only where the
+    arm is bent enough to have a bending plane."""
+    if ref is None and meas is None:
+        _no_data(ax, label)
+        return
+    for track, theta, style in ((ref, thetas[0] if thetas else None,
+                                 dict(color="#1f77b4", lw=1.2, ls="--",
+                                      label="commanded (held reference)")),
+                                (meas, thetas[1] if thetas else None,
+                                 dict(color="black", lw=1, label="measured (tip IMU)"))):
+        if track is None:
+            continue
+        y = np.asarray(track.v, dtype=float)
+        if theta is not None:
+            th = np.interp(track.t_s, theta.t_s, theta.v)
+            y = np.where(th >= _DELTA_MIN_THETA_DEG, y, np.nan)
+        t, y = decimate(track.t_s, y)
+        ax.plot(t - t0, y, **style)
+    ax.set_ylabel(label)
+    ax.legend(loc="upper right", fontsize=8)
+    if thetas is not None:
+        ax.set_title(f"δ commanded vs measured (shown where θ ≥ {_DELTA_MIN_THETA_DEG:g}°: "
+                     "a straight arm has no bending plane)", fontsize=9, loc="left")
+    else:
+        ax.set_title("θ commanded vs measured", fontsize=9, loc="left")
+
+
+def _attitude(ax: Any, flight: FlightLog, t0: float) -> None:
+    att = flight.attitude_deg
+    if att is None:
+        _no_data(ax, "attitude")
+        return
+    t, A = decimate(att.t_s, att.v)
+    ax.plot(t - t0, A[:, 0], lw=1, label="roll")
+    ax.plot(t - t0, A[:, 1], lw=1, label="pitch")
+    ax.set_ylabel("roll, pitch (deg)")
+    ax2 = ax.twinx()
+    ax2.plot(t - t0, A[:, 2], lw=0.8, color="#7f7f7f", label="yaw (right axis)")
+    ax2.set_ylabel("yaw (deg)")
+    lines = ax.get_legend_handles_labels()
+    lines2 = ax2.get_legend_handles_labels()
+    ax.legend(lines[0] + lines2[0], lines[1] + lines2[1], loc="upper right", fontsize=8)
+    ax.set_title(f"Attitude: {flight.attitude_source}", fontsize=9, loc="left")
+
+
+# ------------------------------------------------------------------------------------------
+# Page
+# ------------------------------------------------------------------------------------------
+_CSS = """body{font-family:sans-serif;margin:20px;max-width:1240px;color:#222}
+table{border-collapse:collapse;margin:8px 0 18px}td,th{border:1px solid #ccc;padding:3px 8px;
+text-align:left;vertical-align:top;font-size:14px}th{background:#f3f3f3}
+.warn{color:#b30000}img{max-width:100%}h1{font-size:22px}h2{font-size:18px;margin-top:24px}"""
+
+
+def render_html(flight: FlightLog, png: bytes, threshold: tuple[float | None, str],
+                title: str) -> str:
+    e = html.escape
+    t0, _t1 = flight.span_s()
+    out = [f"<!DOCTYPE html><html><head><meta charset='utf-8'><title>{e(title)}</title>"
+           f"<style>{_CSS}</style></head><body>", f"<h1>{e(title)}</h1>"]
+    dirs = sorted({str(n.path.parent) for n in flight.files})
+    out.append(f"<p>Logs in {e(', '.join(dirs))}: " + ", ".join(
+        e(n.path.name) for n in flight.files if not n.skipped) + "</p>")
+    cut = [n for n in flight.files if n.stopped or n.skipped]
+    if cut:
+        out.append("<p class='warn'><b>Incomplete logs:</b> " + "; ".join(
+            e(f"{n.path.name}: {n.skipped or n.stopped}") for n in cut) + "</p>")
+    out.append("<h2>Summary</h2><table>")
+    out += [f"<tr><th>{e(k)}</th><td>{e(v)}</td></tr>" for k, v in summary_rows(flight,
+                                                                                 threshold)]
+    out.append("</table>")
+    b64 = base64.b64encode(png).decode("ascii")
+    out.append(f"<h2>Flight</h2><img alt='flight figure' src='data:image/png;base64,{b64}'>")
+    out.append("<h2>Events</h2><table><tr><th>t (s)</th><th>from</th><th>severity</th>"
+               "<th>text</th></tr>")
+    sev = _enum_names("MAV_SEVERITY")
+    for m in flight.texts:
+        who = "payload" if m.source == flight.component else f"{m.source[0]}/{m.source[1]}"
+        cls = " class='warn'" if m.severity <= 4 else ""
+        out.append(f"<tr{cls}><td>{m.t_s - t0:.2f}</td><td>{e(who)}</td><td>"
+                   f"{e(sev.get(m.severity, str(m.severity)).removeprefix('MAV_SEVERITY_'))}"
+                   f"</td><td>{e(m.text)}</td></tr>")
+    out.append("</table>")
+    if flight.commands:
+        cmd = _enum_names("MAV_CMD")
+        res = _enum_names("MAV_RESULT")
+        out.append("<h2>Commands to the payload</h2><table><tr><th>t (s)</th><th>from</th>"
+                   "<th>command</th><th>params</th><th>answers</th></tr>")
+        for c in flight.commands:
+            acks = [r for t, k, r in flight.acks if k == c.command and 0 <= t - c.t_s < 120]
+            answers = ", ".join(res.get(r, str(r)).removeprefix("MAV_RESULT_") for r in acks[:3])
+            out.append(f"<tr><td>{c.t_s - t0:.2f}</td><td>{c.source[0]}/{c.source[1]}</td>"
+                       f"<td>{e(cmd.get(c.command, str(c.command)))}</td>"
+                       f"<td>{e(', '.join(f'{p:g}' for p in c.params))}</td>"
+                       f"<td>{e(answers)}</td></tr>")
+        out.append("</table>")
+    out.append("<h2>Logs read</h2><table><tr><th>file</th><th>kind</th><th>records</th>"
+               "<th>read to</th></tr>")
+    for n in flight.files:
+        status = (n.skipped and f"skipped: {n.skipped}") or n.stopped or "the end"
+        out.append(f"<tr><td>{e(str(n.path))}</td><td>{e(n.kind)}</td><td>{n.records}</td>"
+                   f"<td>{e(status)}</td></tr>")
+    out.append("</table>")
+    if flight.clock_note:
+        out.append(f"<p>Note: {e(flight.clock_note)}.</p>")
+    health = flight.health
+    if health is not None and (np.asarray(health.v) == MAV_STATE_EMERGENCY).any():
+        out.append("<p class='warn'>The payload reported EMERGENCY (failsafe) in its "
+                   "heartbeat.</p>")
+    out.append("</body></html>\n")
+    return "\n".join(out)
