@@ -135,6 +135,16 @@ class FlightLog:
     sources: dict[tuple[int, int], SourceStats] = field(default_factory=dict)
     bad_data: int = 0
 
+    def run_value(self, *keys: str) -> Any:
+        """A value of the run record (``run_value("config", "mavlink", "component_id")``), or
+        None where the record lacks it or has something else than an object on the way."""
+        value: Any = self.run
+        for key in keys:
+            if not isinstance(value, dict):
+                return None
+            value = value.get(key)
+        return value
+
     def span_s(self) -> tuple[float, float]:
         """(first, last) time of anything on the report clock."""
         ts: list[float] = []
@@ -272,7 +282,9 @@ def read_text_log(raw: bytes, reader: Callable[[io.StringIO], Any]) -> tuple[Any
                 raise
             lines = text.splitlines(keepends=True)
             text = "".join(lines[:exc.line - 1])
-            note = f"stopped at line {exc.line}: {exc}"
+            why = str(exc)
+            note = f"stopped at {why}" if why.startswith("line ") else (
+                f"stopped at line {exc.line}: {why}")
     return reader(io.StringIO(text)), note
 
 
@@ -376,6 +388,7 @@ class _TlogScan:
 def _scan_tlog(path: Path, scan: _TlogScan, on_bytes: Callable[[int], None]) -> FileNote:
     note = FileNote(path, "tlog")
     reader = TlogReader(path, on_progress=on_bytes)
+    known_before = sum(s.messages for s in scan.sources.values())
     try:
         for msg in reader:
             scan.add(msg)
@@ -389,7 +402,7 @@ def _scan_tlog(path: Path, scan: _TlogScan, on_bytes: Callable[[int], None]) -> 
     if reader.bad_data:
         note.stopped = (note.stopped + "; " if note.stopped else "") + (
             f"{reader.bad_data} unreadable stretches skipped")
-    if not reader.messages:
+    if sum(s.messages for s in scan.sources.values()) == known_before:
         note.skipped = "no MAVLink messages in it (is it a MAVLink telemetry log?)"
     on_bytes(reader.size)
     return note
@@ -416,9 +429,9 @@ def load_flight(paths: Sequence[str | Path],
     for p, kind, named in inputs:
         if kind == "run record":
             flight.files.append(_read_run_record(p, flight, named))
-    comp = DEFAULT_COMPONENT_ID
-    if flight.run is not None:
-        comp = int(flight.run.get("config", {}).get("mavlink", {}).get("component_id", comp))
+    comp = flight.run_value("config", "mavlink", "component_id")
+    if not isinstance(comp, int) or not 1 <= comp <= 255:
+        comp = DEFAULT_COMPONENT_ID
     scan = _TlogScan(comp)
     for p, kind, named in inputs:
         if kind == "run record":
@@ -439,7 +452,8 @@ def load_flight(paths: Sequence[str | Path],
     scan.finish()
     if not samples and not scan.sources and not estimates:
         why = "; ".join(f"{n.path}: {n.skipped}" for n in flight.files if n.skipped)
-        raise FlightLogError(why or "nothing to report: no sample log, tlog or estimates given")
+        raise FlightLogError(why or ", ".join(str(p) for p in paths) + ": nothing to report "
+                             "in it (no sample log, tlog or estimates)")
     flight.files.sort(key=lambda n: str(n.path))
     _on_one_clock(flight, samples, scan, estimates)
     flight.clock_note = "; ".join([*notes, flight.clock_note] if flight.clock_note else notes)
@@ -515,10 +529,9 @@ def _on_one_clock(flight: FlightLog, samples: list[LogArrays], scan: _TlogScan,
         ok = F[:, 1] > 0
         if ok.any():
             offset = float(np.min(F[ok, 0] - F[ok, 1]))
-    if offset is None and flight.run is not None:
-        with_clock = flight.run.get("started_unix_s"), flight.run.get("started_monotonic_s")
-        if all(isinstance(v, (int, float)) for v in with_clock):
-            offset = float(with_clock[0]) - float(with_clock[1])  # type: ignore[arg-type]
+    clocks = flight.run_value("started_unix_s"), flight.run_value("started_monotonic_s")
+    if offset is None and all(isinstance(v, (int, float)) and math.isfinite(v) for v in clocks):
+        offset = float(clocks[0]) - float(clocks[1])
     if offset is None:
         first_tlog = min((s.first_t_s for s in scan.sources.values()), default=None)
         if samples and first_tlog is not None:

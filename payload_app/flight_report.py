@@ -116,11 +116,9 @@ def contact_threshold_n(flight: FlightLog, given: float | None) -> tuple[float |
     if given is not None:
         return given, "--contact-threshold-n"
     key = "estimator.contact_threshold_n"
-    if flight.run is not None:
-        section, name = key.split(".")
-        value = flight.run.get("config", {}).get(section, {}).get(name)
-        if isinstance(value, (int, float)):
-            return float(value), "the run record's config"
+    value = flight.run_value("config", *key.split("."))
+    if isinstance(value, (int, float)) and math.isfinite(value):
+        return float(value), "the run record's config"
     param = next(s.name for s in PARAM_TABLE if s.config_key == key)
     if param in flight.params:
         return flight.params[param], f"{param} in the tlog"
@@ -206,14 +204,14 @@ def perch_outcome(flight: FlightLog) -> str:
 
 
 def deadline_text(flight: FlightLog) -> str:
-    summary = (flight.run or {}).get("summary")
+    summary = flight.run_value("summary")
     if not isinstance(summary, dict):
         why = ("the run record has no summary: the run did not stop cleanly"
                if flight.run is not None else "no run record given")
         return f"not recorded ({why})"
-    loops = summary.get("loops", {})
+    loops = flight.run_value("summary", "loops")
     parts = []
-    for name, loop in loops.items():
+    for name, loop in (loops.items() if isinstance(loops, dict) else ()):
         if not isinstance(loop, dict):
             continue
         text = f"{name} {loop.get('deadline_misses', '?')}"
@@ -237,7 +235,7 @@ def link_rows(flight: FlightLog) -> list[tuple[str, str]]:
               else "")
         rows.append((f"Link: {who} {src[0]}/{src[1]}",
                      f"{s.messages} messages{rate}{lost}{hb}"))
-    link = ((flight.run or {}).get("summary") or {}).get("link")
+    link = flight.run_value("summary", "link")
     if isinstance(link, dict) and link:
         keys = ("messages_in", "messages_out", "bytes_in", "bytes_out", "parse_errors",
                 "drops", "reconnects", "rejected_signature", "kernel_drops")
