@@ -23,6 +23,8 @@ from types import ModuleType
 import pymavlink
 
 XML_PATH = Path(__file__).with_name("xml") / "continuum.xml"
+# MAVExplorer graphs of our telemetry (copy into ~/.mavproxy/; README "After the flight")
+MAVEXPLORER_GRAPHS = Path(__file__).with_name("xml") / "mavexplorer-graphs.xml"
 GENERATED_DIR = Path(__file__).with_name("generated")
 MODULE_NAME = "continuum"
 
