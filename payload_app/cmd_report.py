@@ -52,7 +52,7 @@ def main(args: argparse.Namespace) -> int:
     from payload_app.flight_report import contact_threshold_n, render_figure_png, render_html
 
     try:
-        with _Progress(args.progress or sys.stderr.isatty()) as progress:
+        with _Progress(args.progress or sys.stderr.isatty(), forced=args.progress) as progress:
             flight = load_flight(args.logs, progress=progress.update)
     except FlightLogError as exc:
         print(f"report: {exc}", file=sys.stderr)
@@ -76,9 +76,10 @@ def main(args: argparse.Namespace) -> int:
 
 
 class _Progress:
-    """A rich progress bar on stderr (bytes read), or nothing."""
+    """A rich progress bar on stderr (bytes read), or nothing; ``forced``: drawn even when
+    stderr is not a terminal."""
 
-    def __init__(self, shown: bool) -> None:
+    def __init__(self, shown: bool, forced: bool = False) -> None:
         self._bar: Any = None
         self._task: Any = None
         if shown:
@@ -86,7 +87,8 @@ class _Progress:
             from rich.progress import BarColumn, DownloadColumn, Progress, TimeRemainingColumn
 
             self._bar = Progress("reading logs", BarColumn(), DownloadColumn(),
-                                 TimeRemainingColumn(), console=Console(stderr=True),
+                                 TimeRemainingColumn(),
+                                 console=Console(stderr=True, force_terminal=forced or None),
                                  transient=True)
 
     def __enter__(self) -> _Progress:

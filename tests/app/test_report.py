@@ -179,3 +179,16 @@ def test_a_run_record_of_the_wrong_shape_is_read_as_far_as_it_goes(
     code, page, err = report(tmp_path, tmp_path / "logs", capsys=capsys)
     assert code == 0, err
     assert summary(page)["Contacts"].startswith("1: first at 4.2 s")
+
+
+def test_the_progress_bar_shows_when_asked_and_not_on_a_pipe_otherwise(tmp_path: Path) -> None:
+    write_flight(tmp_path / "logs")
+    runs = {}
+    for extra in ((), ("--progress",)):
+        runs[extra] = subprocess.run(
+            [sys.executable, "-m", "payload_app", "report", str(tmp_path / "logs"), "--out",
+             str(tmp_path / "r.html"), *extra], cwd=REPO, capture_output=True, text=True,
+            timeout=120)
+        assert runs[extra].returncode == 0, runs[extra].stderr
+    assert "reading logs" in runs[("--progress",)].stderr
+    assert runs[()].stderr == f"wrote {tmp_path / 'r.html'}\n"
