@@ -466,6 +466,18 @@ text-align:left;vertical-align:top;font-size:14px}th{background:#f3f3f3}
 .warn{color:#b30000}img{max-width:100%}h1{font-size:22px}h2{font-size:18px;margin-top:24px}"""
 
 
+def _until_final(results: list[int]) -> list[int]:
+    """A command's answers up to its final one (IN_PROGRESS ones come before it)."""
+    from mavlink_bridge.api import CommandResult
+
+    out = []
+    for r in results:
+        out.append(r)
+        if r != CommandResult.IN_PROGRESS:
+            break
+    return out
+
+
 def render_html(flight: FlightLog, png: bytes, threshold: tuple[float | None, str],
                 title: str) -> str:
     e = html.escape
@@ -496,13 +508,16 @@ def render_html(flight: FlightLog, png: bytes, threshold: tuple[float | None, st
                    f"</td><td>{e(m.text)}</td></tr>")
     out.append("</table>")
     if flight.commands:
-        cmd = _enum_names("MAV_CMD")
+        from mavlink_bridge.commands import COMMAND_NAMES
+
+        cmd = {**_enum_names("MAV_CMD"), **COMMAND_NAMES}
         res = _enum_names("MAV_RESULT")
         out.append("<h2>Commands to the payload</h2><table><tr><th>t (s)</th><th>from</th>"
                    "<th>command</th><th>params</th><th>answers</th></tr>")
         for c in flight.commands:
             acks = [r for t, k, r in flight.acks if k == c.command and 0 <= t - c.t_s < 120]
-            answers = ", ".join(res.get(r, str(r)).removeprefix("MAV_RESULT_") for r in acks[:3])
+            answers = " → ".join(res.get(r, str(r)).removeprefix("MAV_RESULT_")
+                                 for r in _until_final(acks))
             out.append(f"<tr><td>{c.t_s - t0:.2f}</td><td>{c.source[0]}/{c.source[1]}</td>"
                        f"<td>{e(cmd.get(c.command, str(c.command)))}</td>"
                        f"<td>{e(', '.join(f'{p:g}' for p in c.params))}</td>"

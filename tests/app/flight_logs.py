@@ -14,7 +14,8 @@ import numpy as np
 from estimation import ForceSample
 from estimation.force import tip_rotation_uv
 from mavlink_bridge import dialect
-from mavlink_bridge.api import Health, TelemetryState
+from mavlink_bridge.api import CommandResult, Health, TelemetryState
+from mavlink_bridge.commands import CMD_ARM_PERCH
 from mavlink_bridge.telemetry import Stream, encode_heartbeat, encode_stream
 from payload_app.config import effective_mapping, parse_config
 from payload_app.log_files import RotatingLog, RunRecord, TlogWriter
@@ -98,6 +99,14 @@ def write_flight(directory: Path, *, summary: bool = True) -> dict[str, Path]:
             send(ours, encode_heartbeat(m, status), t)
             send(autopilot, m.MAVLink_heartbeat_message(2, 3, 0, 0, 4, 3), t)
             send(autopilot, m.MAVLink_mission_current_message(1 if t < 1 else 3), t)
+        if i == int(RATE_HZ):  # a GCS starts the perch at 1 s: IN_PROGRESS, then ACCEPTED
+            gcs = m.MAVLink(None, 255, 190)
+            send(gcs, m.MAVLink_command_long_message(1, 191, CMD_ARM_PERCH, 0, 1, 0.4, 30, 0, 0,
+                                                     0, 0), t)
+            send(ours, m.MAVLink_command_ack_message(CMD_ARM_PERCH, CommandResult.IN_PROGRESS,
+                                                      10), t + 0.01)
+        if i == int(5 * RATE_HZ):
+            send(ours, m.MAVLink_command_ack_message(CMD_ARM_PERCH, CommandResult.ACCEPTED, 100), t)
         for t_text, text in texts.items():
             if abs(t - t_text) < 0.5 / RATE_HZ:
                 send(ours, m.MAVLink_statustext_message(6, text.encode()), t)

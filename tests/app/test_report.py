@@ -54,6 +54,8 @@ def test_the_report_of_a_flight_summarises_contacts_force_perch_failsafes_and_lo
     b64 = re.search(r"src='data:image/png;base64,([A-Za-z0-9+/=]+)'", page)
     assert b64 and base64.b64decode(b64.group(1))[:8] == b"\x89PNG\r\n\x1a\n"
     assert "Failsafe imu_stale: hold" in page  # the events table
+    assert re.search(r"<td>255/190</td><td>ARM_PERCH</td><td>1, 0.4, 30, 0</td>"
+                     r"<td>IN_PROGRESS → ACCEPTED</td>", page)
 
 
 def test_a_cut_sample_log_and_a_garbled_tlog_tail_are_read_up_to_their_last_good_record(
