@@ -1,0 +1,53 @@
+"""End to end: the demo's own logs make a flight report that says what happened."""
+
+from __future__ import annotations
+
+import csv
+import html
+import json
+import math
+import re
+from pathlib import Path
+
+from sitl_tests.harness import run_cli
+from sitl_tests.test_demo import free_udp_port
+
+
+def test_the_report_of_a_demo_flight_shows_its_perch(tmp_path: Path) -> None:
+    logs = tmp_path / "logs"
+    demo = run_cli("demo", "--duration", "30", "--plain", "--mavlink",
+                   f"udpout:127.0.0.1:{free_udp_port()}", "--log-dir", str(logs),
+                   timeout_s=90.0)
+    assert demo.returncode == 0, demo.stderr[-2000:]
+    # the app's logs carry what the report needs: a run record with its summary, and the
+    # estimator's 1σ beside each sample
+    (record,) = logs.glob("continuum-run-*.json")
+    data = json.loads(record.read_text())
+    assert "deadline_misses" in data["summary"]["loops"]["imu"]
+    assert data["config"]["estimator"]["kind"] == "observer"
+    (samples,) = logs.glob("continuum-samples-*.csv")
+    with open(samples, newline="") as f:
+        rows = list(csv.DictReader(f))
+    sigma = [float(r["sigma_x_n"]) for r in rows if r["valid"] == "1"]
+    assert sigma and all(math.isfinite(s) and s > 0 for s in sigma)
+
+    page = tmp_path / "report.html"
+    done = run_cli("report", str(logs), "--out", str(page), timeout_s=120.0)
+    assert done.returncode == 0, done.stderr
+    text = page.read_text(encoding="utf-8")
+    summary = {html.unescape(k): html.unescape(v)
+               for k, v in re.findall(r"<tr><th>(.*?)</th><td>(.*?)</td></tr>", text)}
+    assert summary["Contacts"].startswith("1: first at"), summary
+    assert summary["Perch outcome"].startswith("perched, held"), summary
+    assert "released, stowed, ended in IDLE" in summary["Perch outcome"]
+    assert summary["Contact threshold"] == "0.2 N (from the run record's config)"
+    assert summary["Deadline misses"].startswith("controller "), summary
+    assert summary["Failsafes"] == "none"
+    assert "Incomplete logs" not in text
+    # the report's peak is the demo's own summary's (the demo samples it at 50 Hz while the
+    # perch is in CONTACT or PERCHED, the report reads every 100 Hz row while ARM_CONT is 1)
+    demo_peak = re.search(r"peak force \(estimated, while in contact\): (\d+\.\d+) N",
+                          demo.stdout)
+    report_peak = re.search(r"(\d+\.\d+) N while in contact", summary["Peak force"])
+    assert demo_peak and report_peak, (demo.stdout, summary["Peak force"])
+    assert abs(float(demo_peak.group(1)) - float(report_peak.group(1))) <= 0.03
