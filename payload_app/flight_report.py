@@ -155,7 +155,8 @@ def summary_rows(flight: FlightLog, threshold: tuple[float | None, str]) -> list
     rows.append(("Peak force", _peak_text(flight, contacts, t0)))
     rows.append(("Perch outcome", perch_outcome(flight)))
     fs = failsafe_intervals(flight, t1)
-    rows.append(("Failsafes", "none" if not fs else "; ".join(
+    rows.append(("Failsafes", ("none" if flight.sources else "not in the logs (no tlog)")
+                 if not fs else "; ".join(
         f"{i.label} at {_fmt_t(i.t0_s, t0)} for {i.t1_s - i.t0_s:.1f} s" for i in fs)))
     rows.append(("Deadline misses", deadline_text(flight)))
     rows.extend(link_rows(flight))
@@ -321,7 +322,10 @@ def _no_data(ax: Any, what: str) -> None:
 def _timeline(ax: Any, flight: FlightLog, t0: float, t1: float) -> None:
     rows = [("perch", perch_intervals(flight), None), ("mission", mission_intervals(flight), None),
             ("failsafe", failsafe_intervals(flight, t1), "#de2d26")]
-    for y, (_name, ivs, colour) in enumerate(reversed(rows), start=1):
+    tlog = bool(flight.sources)
+    for y, (name, ivs, colour) in enumerate(reversed(rows), start=1):
+        if not ivs:
+            _empty_row(ax, y, "none" if tlog or name == "perch" else "not in the logs (no tlog)")
         for iv in ivs:
             c = colour or _STATE_COLOURS.get(_state_enum(iv.label), "#c6dbef")
             ax.broken_barh([(iv.t0_s - t0, max(iv.t1_s - iv.t0_s, 1e-3))], (y - 0.4, 0.8),
@@ -330,6 +334,8 @@ def _timeline(ax: Any, flight: FlightLog, t0: float, t1: float) -> None:
             if label and iv.label != "IDLE":
                 ax.text((iv.t0_s + iv.t1_s) / 2 - t0, y, label, ha="center", va="center",
                         fontsize=7, clip_on=True)
+    if not flight.texts:
+        _empty_row(ax, 0, "none" if tlog else "not in the logs (no tlog)")
     for m in flight.texts:
         failsafe = _FAILSAFE_RE.match(m.text) is not None
         colour = "#de2d26" if failsafe else "#fd8d3c" if m.severity <= 4 else "#555555"
@@ -338,6 +344,11 @@ def _timeline(ax: Any, flight: FlightLog, t0: float, t1: float) -> None:
     ax.set_ylim(-0.6, 3.6)
     ax.set_title("Timeline: perch states, mission items, failsafes, STATUSTEXTs (▼; red = "
                  "failsafe, orange = warning or worse)", fontsize=9, loc="left")
+
+
+def _empty_row(ax: Any, y: float, text: str) -> None:
+    ax.text(0.005, y, text, transform=ax.get_yaxis_transform(), va="center", fontsize=8,
+            color="#777777")
 
 
 def _fitting_label(iv: Interval, span_s: float) -> str:
@@ -430,6 +441,9 @@ def _angle(ax: Any, ref: Track | None, meas: Track | None, t0: float, label: str
             y = np.where(th >= _DELTA_MIN_THETA_DEG, y, np.nan)
         t, y = decimate(track.t_s, y)
         ax.plot(t - t0, y, **style)
+    if ref is None:
+        ax.plot([], [], color="#1f77b4", ls="--", label="commanded: not in these logs (the "
+                "sample log has it)")
     ax.set_ylabel(label)
     ax.legend(loc="upper right", fontsize=8)
     if thetas is not None:
@@ -484,7 +498,7 @@ def render_html(flight: FlightLog, png: bytes, threshold: tuple[float | None, st
     t0, _t1 = flight.span_s()
     out = [f"<!DOCTYPE html><html><head><meta charset='utf-8'><title>{e(title)}</title>"
            f"<style>{_CSS}</style></head><body>", f"<h1>{e(title)}</h1>"]
-    dirs = sorted({str(n.path.parent) for n in flight.files})
+    dirs = sorted({str(n.path.parent.resolve()) for n in flight.files})
     out.append(f"<p>Logs in {e(', '.join(dirs))}: " + ", ".join(
         e(n.path.name) for n in flight.files if not n.skipped) + "</p>")
     cut = [n for n in flight.files if n.stopped or n.skipped]
@@ -500,6 +514,9 @@ def render_html(flight: FlightLog, png: bytes, threshold: tuple[float | None, st
     out.append("<h2>Events</h2><table><tr><th>t (s)</th><th>from</th><th>severity</th>"
                "<th>text</th></tr>")
     sev = _enum_names("MAV_SEVERITY")
+    if not flight.texts:
+        out.append("<tr><td colspan='4'>" + ("none" if flight.sources else
+                                             "not in the logs (no tlog)") + "</td></tr>")
     for m in flight.texts:
         who = "payload" if m.source == flight.component else f"{m.source[0]}/{m.source[1]}"
         cls = " class='warn'" if m.severity <= 4 else ""
