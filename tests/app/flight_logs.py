@@ -48,17 +48,19 @@ def force_at(t: float) -> float:
     return PEAK_N * min(1.0, (t - a) / 0.5, (b - t) / 0.5 + 0.3)
 
 
-def write_flight(directory: Path, *, summary: bool = True) -> dict[str, Path]:
-    """Write the flight into ``directory``; returns its files by kind."""
+def write_flight(directory: Path, *, summary: bool = True,
+                 max_file_bytes: int = 50 * MB) -> dict[str, Path]:
+    """Write the flight into ``directory``; returns its (last) files by kind. A small
+    ``max_file_bytes`` rotates the logs into parts."""
     cfg = parse_config({})
     record = RunRecord(directory, clock=lambda: T_UNIX0_S)
     started = {"started_unix_s": T_UNIX0_S, "started_monotonic_s": T_MONO0_S,
                "config": effective_mapping(cfg)}
     record.write(started)
-    samples = RotatingLog(directory, "samples", "csv", max_file_bytes=50 * MB,
+    samples = RotatingLog(directory, "samples", "csv", max_file_bytes=max_file_bytes,
                           max_total_bytes=500 * MB, clock=lambda: T_UNIX0_S,
                           header=(",".join(sample_log_columns(4)) + "\n").encode())
-    tlog = TlogWriter(RotatingLog(directory, "mavlink", "tlog", max_file_bytes=50 * MB,
+    tlog = TlogWriter(RotatingLog(directory, "mavlink", "tlog", max_file_bytes=max_file_bytes,
                                   max_total_bytes=500 * MB, clock=lambda: T_UNIX0_S))
     m = dialect.load()
     ours = m.MAVLink(None, 1, 191)

@@ -11,10 +11,12 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from payload_app.cli import main
-from payload_app.flight_log import FlightLogError, load_flight
+from payload_app.flight_log import FlightLogError, Track, load_flight
+from payload_app.flight_report import decimate, intervals, summary_rows
 from tests.app.flight_logs import write_flight
 from tests.app.test_cli_estimate_files import _mutate
 
@@ -96,6 +98,32 @@ def test_a_folder_reports_its_newest_run_only(tmp_path: Path) -> None:
     flight = load_flight([tmp_path])
     assert {n.path.name for n in flight.files} == {p.name for p in newer.values()}
     assert not {n.path.name for n in flight.files} & {p.name for p in old.values()}
+
+
+def test_a_rotated_run_is_read_whole_in_time_order(tmp_path: Path) -> None:
+    write_flight(tmp_path, max_file_bytes=20_000)
+    parts = sorted(tmp_path.glob("continuum-samples-*.csv"))
+    assert len(parts) >= 3 and len(list(tmp_path.glob("continuum-mavlink-*.tlog"))) >= 2
+    flight = load_flight([tmp_path])
+    assert sum(n.records for n in flight.files if n.kind == "sample log") == 500
+    assert flight.force is not None and len(flight.force) == 500
+    assert (np.diff(flight.force.t_s) > 0).all()
+    assert summary_rows(flight, (0.3, "test"))[1] == ("Contacts", "1: first at 4.2 s, "
+                                                                  "longest 2.8 s")
+
+
+def test_decimation_keeps_every_peak_and_bounds_the_points() -> None:
+    t = np.arange(100_000) * 0.01
+    y = np.zeros_like(t)
+    y[[123, 45_678, 99_990]] = [5.0, -3.0, 7.0]
+    td, yd = decimate(t, y, n_max=2000)
+    assert len(td) <= 2100 and (np.diff(td) > 0).all()
+    assert {5.0, -3.0, 7.0} <= set(yd.tolist())
+
+
+def test_intervals_are_the_runs_of_a_track() -> None:
+    tr = Track(np.arange(6.0), np.array([0, 1, 1, 0, 1, 1]))
+    assert [(i.t0_s, i.t1_s) for i in intervals(tr)] == [(1.0, 3.0), (4.0, 5.0)]
 
 
 def test_an_estimates_csv_adds_the_replayed_force_and_its_band(
