@@ -88,6 +88,7 @@ class FileNote:
     records: int = 0
     stopped: str = ""  # "" = read to its end; else where and why it stopped
     skipped: str = ""  # the file gave nothing usable (why)
+    t_end_s: float | None = None  # its last record, on the report clock
 
 
 @dataclass(slots=True)
@@ -311,9 +312,11 @@ class _TlogScan:
     params: dict[str, float] = field(default_factory=dict)
     sources: dict[tuple[int, int], SourceStats] = field(default_factory=dict)
     ours: tuple[int, int] | None = None
+    last_t: float | None = None
 
     def add(self, msg: Any) -> None:
         t = float(getattr(msg, "_timestamp", 0.0))
+        self.last_t = t
         src = (msg.get_srcSystem(), msg.get_srcComponent())
         self._count(src, t, msg)
         kind = msg.get_type()
@@ -389,11 +392,13 @@ def _scan_tlog(path: Path, scan: _TlogScan, on_bytes: Callable[[int], None]) -> 
     note = FileNote(path, "tlog")
     reader = TlogReader(path, on_progress=on_bytes)
     known_before = sum(s.messages for s in scan.sources.values())
+    scan.last_t = None
     try:
         for msg in reader:
             scan.add(msg)
     except LogFormatError as exc:
         note.stopped = f"stopped at byte {exc.offset or 0} of {reader.size}: {exc}"
+    note.t_end_s = scan.last_t  # Unix time here: _on_one_clock moves it to the report clock
     note.records = reader.messages
     if not note.stopped and reader.bytes_read < reader.size and reader.messages:
         note.stopped = (f"stopped at byte {reader.bytes_read} of {reader.size}: the last "
@@ -401,7 +406,8 @@ def _scan_tlog(path: Path, scan: _TlogScan, on_bytes: Callable[[int], None]) -> 
                         "record (cut by a crash or a power loss?)")
     if reader.bad_data:
         note.stopped = (note.stopped + "; " if note.stopped else "") + (
-            f"{reader.bad_data} unreadable stretches skipped")
+            f"{reader.bad_data} unreadable stretch{'es' if reader.bad_data > 1 else ''} "
+            "skipped")
     if sum(s.messages for s in scan.sources.values()) == known_before:
         note.skipped = "no MAVLink messages in it (is it a MAVLink telemetry log?)"
     on_bytes(reader.size)
@@ -499,11 +505,13 @@ def _read_text_file(p: Path, kind: str, samples: list[LogArrays],
             table, note.stopped = read_text_log(raw, read_estimates_csv)
             estimates.append(table)
             note.records = len(table.t_s)
+            note.t_end_s = float(table.t_s[-1])
         else:
             arrays, note.stopped = read_text_log(
                 raw, lambda f: read_log_arrays(f, SAMPLE_EXTRA_COLUMNS))
             samples.append(arrays)
             note.records = len(arrays.t_s)
+            note.t_end_s = float(arrays.t_s[-1])
     except LogFormatError as exc:
         note.skipped = str(exc)
     return note
@@ -543,6 +551,9 @@ def _on_one_clock(flight: FlightLog, samples: list[LogArrays], scan: _TlogScan,
         else:
             offset = 0.0
     flight.unix_minus_mono_s = offset
+    for note in flight.files:
+        if note.kind == "tlog" and note.t_end_s is not None:
+            note.t_end_s -= offset
     flight.component = scan.ours
     # sample log (the app's on-line view, 100 Hz)
     if samples:

@@ -140,6 +140,11 @@ def summary_rows(flight: FlightLog, threshold: tuple[float | None, str]) -> list
         start = time.strftime("%Y-%m-%d %H:%M:%S UTC",
                               time.gmtime(t0 + flight.unix_minus_mono_s)) + ", "
     rows.append(("Flight", f"{start}{t1 - t0:.1f} s of log"))
+    cut = [n for n in flight.files if n.stopped and n.t_end_s is not None]
+    if cut:
+        rows.append(("Logs cut", "; ".join(f"{n.kind} {n.path.name} ends at "
+                                           f"{_fmt_t(n.t_end_s, t0)}"  # type: ignore[arg-type]
+                                           for n in cut) + " (what follows it is not known)"))
     contacts = contact_intervals(flight)
     if flight.contact is None:
         rows.append(("Contacts", "not in the logs"))
@@ -155,9 +160,12 @@ def summary_rows(flight: FlightLog, threshold: tuple[float | None, str]) -> list
     rows.append(("Peak force", _peak_text(flight, contacts, t0)))
     rows.append(("Perch outcome", perch_outcome(flight)))
     fs = failsafe_intervals(flight, t1)
-    rows.append(("Failsafes", ("none" if flight.sources else "not in the logs (no tlog)")
+    tlog_cut = [n for n in cut if n.kind == "tlog"]
+    until = (f" (up to {_fmt_t(tlog_cut[-1].t_end_s, t0)}, where the tlog ends)"  # type: ignore[arg-type]
+             if tlog_cut else "")
+    rows.append(("Failsafes", ("none" + until if flight.sources else "not in the logs (no tlog)")
                  if not fs else "; ".join(
-        f"{i.label} at {_fmt_t(i.t0_s, t0)} for {i.t1_s - i.t0_s:.1f} s" for i in fs)))
+        f"{i.label} at {_fmt_t(i.t0_s, t0)} for {i.t1_s - i.t0_s:.1f} s" for i in fs) + until))
     rows.append(("Deadline misses", deadline_text(flight)))
     rows.extend(link_rows(flight))
     return rows
@@ -235,7 +243,7 @@ def link_rows(flight: FlightLog) -> list[tuple[str, str]]:
         hb = (f", longest heartbeat gap {s.max_heartbeat_gap_s:.2f} s" if s.heartbeats > 1
               else "")
         rows.append((f"Link: {who} {src[0]}/{src[1]}",
-                     f"{s.messages} messages{rate}{lost}{hb}"))
+                     f"{s.messages} message{'s' if s.messages != 1 else ''}{rate}{lost}{hb}"))
     link = flight.run_value("summary", "link")
     if isinstance(link, dict) and link:
         keys = ("messages_in", "messages_out", "bytes_in", "bytes_out", "parse_errors",

@@ -76,6 +76,9 @@ def test_a_cut_sample_log_and_a_garbled_tlog_tail_are_read_up_to_their_last_good
     rows = summary(page)
     assert rows["Deadline misses"].startswith("not recorded (the run record has no summary")
     assert rows["Perch outcome"].startswith("perched")
+    assert re.fullmatch(r"tlog \S+ ends at 9\.9 s; sample log \S+ ends at 10\.0 s \(what "
+                        r"follows it is not known\)", rows["Logs cut"]), rows["Logs cut"]
+    assert rows["Failsafes"].endswith(", where the tlog ends)")
 
 
 def test_a_bad_row_in_the_middle_ends_the_sample_log_there(tmp_path: Path) -> None:
