@@ -173,8 +173,15 @@ def summary_rows(flight: FlightLog, threshold: tuple[float | None, str]) -> list
 
 def _peak_text(flight: FlightLog, contacts: Sequence[Interval], t0: float) -> str:
     if flight.fmag is None or not len(flight.fmag):
-        return "no force in the logs"
+        r = flight.replayed
+        if r is None:
+            return "no force in the logs"
+        f = np.linalg.norm(r.force_base_n, axis=1)
+        i = int(np.argmax(np.where(np.isfinite(f), f, -np.inf)))
+        return f"{f[i]:.2f} N at {_fmt_t(float(r.t_s[i]), t0)} (replayed; no on-line estimate)"
     f = np.where(np.isfinite(flight.fmag.v), flight.fmag.v, -np.inf)
+    if not np.isfinite(f).any():
+        return "no valid force estimate in the logs"
     i = int(np.argmax(f))
     text = f"{f[i]:.2f} N at {_fmt_t(float(flight.fmag.t_s[i]), t0)}"
     if contacts:
@@ -303,9 +310,13 @@ def render_figure_png(flight: FlightLog, threshold_n: float | None) -> bytes:
         _timeline(axes[0], flight, t0, t1)
         _force_magnitude(axes[1], flight, t0, threshold_n)
         _force_vector(axes[2], flight, t0)
-        _angle(axes[3], flight.theta_ref_deg, flight.theta_deg, t0, "θ (deg)", None)
-        _angle(axes[4], flight.delta_ref_deg, flight.delta_deg, t0, "δ (deg)",
-               (flight.theta_ref_deg, flight.theta_deg))
+        theta, delta = flight.theta_deg, flight.delta_deg
+        if theta is None and flight.replayed is not None:  # the replay's measured ones
+            theta = Track(flight.replayed.t_s, flight.replayed.theta_deg)
+            delta = Track(flight.replayed.t_s, flight.replayed.delta_deg)
+        _angle(axes[3], flight.theta_ref_deg, theta, t0, "θ (deg)", None)
+        _angle(axes[4], flight.delta_ref_deg, delta, t0, "δ (deg)",
+               (flight.theta_ref_deg, theta))
         _attitude(axes[5], flight, t0)
         for c in contact_intervals(flight):
             for ax in axes[1:3]:
@@ -333,7 +344,8 @@ def _timeline(ax: Any, flight: FlightLog, t0: float, t1: float) -> None:
     tlog = bool(flight.sources)
     for y, (name, ivs, colour) in enumerate(reversed(rows), start=1):
         if not ivs:
-            _empty_row(ax, y, "none" if tlog or name == "perch" else "not in the logs (no tlog)")
+            known = flight.perch_state is not None if name == "perch" else tlog
+            _empty_row(ax, y, "none" if known else "not in the logs")
         for iv in ivs:
             c = colour or _STATE_COLOURS.get(_state_enum(iv.label), "#c6dbef")
             ax.broken_barh([(iv.t0_s - t0, max(iv.t1_s - iv.t0_s, 1e-3))], (y - 0.4, 0.8),
@@ -343,7 +355,7 @@ def _timeline(ax: Any, flight: FlightLog, t0: float, t1: float) -> None:
                 ax.text((iv.t0_s + iv.t1_s) / 2 - t0, y, label, ha="center", va="center",
                         fontsize=7, clip_on=True)
     if not flight.texts:
-        _empty_row(ax, 0, "none" if tlog else "not in the logs (no tlog)")
+        _empty_row(ax, 0, "none" if tlog else "not in the logs")
     for m in flight.texts:
         failsafe = _FAILSAFE_RE.match(m.text) is not None
         colour = "#de2d26" if failsafe else "#fd8d3c" if m.severity <= 4 else "#555555"
@@ -377,11 +389,12 @@ def _state_enum(label: str) -> PerchState | None:
 
 
 def _force_magnitude(ax: Any, flight: FlightLog, t0: float, threshold_n: float | None) -> None:
-    if flight.fmag is None:
+    if flight.fmag is None and flight.replayed is None:
         _no_data(ax, "force")
         return
-    t, y = decimate(flight.fmag.t_s, flight.fmag.v)
-    ax.plot(t - t0, y, color="black", lw=1.2, label="|F| estimated (on-line)")
+    if flight.fmag is not None:
+        t, y = decimate(flight.fmag.t_s, flight.fmag.v)
+        ax.plot(t - t0, y, color="black", lw=1.2, label="|F| estimated (on-line)")
     if flight.true_force is not None:
         ax.plot(flight.true_force.t_s - t0, flight.true_force.v, color="#31a354", lw=1, ls=":",
                 label="|F| true (simulated plant, SIM_FTRU)")
@@ -392,7 +405,8 @@ def _force_magnitude(ax: Any, flight: FlightLog, t0: float, threshold_n: float |
     if threshold_n is not None:
         ax.axhline(threshold_n, color="#e6550d", ls="--", lw=1,
                    label=f"contact threshold {threshold_n:.3g} N")
-    ax.plot([], [], color="#fdae6b", alpha=0.5, lw=8, label="in contact (ARM_CONT)")
+    if flight.contact is not None:
+        ax.plot([], [], color="#fdae6b", alpha=0.5, lw=8, label="in contact (ARM_CONT)")
     ax.set_ylabel("|F| (N)")
     ax.legend(loc="upper right", fontsize=8)
     ax.set_title("Tip force magnitude", fontsize=9, loc="left")

@@ -225,3 +225,16 @@ def test_the_progress_bar_shows_when_asked_and_not_on_a_pipe_otherwise(tmp_path:
         assert runs[extra].returncode == 0, runs[extra].stderr
     assert "reading logs" in runs[("--progress",)].stderr
     assert runs[()].stderr == f"wrote {tmp_path / 'r.html'}\n"
+
+
+def test_an_estimates_csv_alone_is_a_report_of_the_replay(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    files = write_flight(tmp_path / "logs")
+    est = tmp_path / "paper.csv"
+    assert main(["estimate", str(files["samples"]), "--out", str(est)]) == 0
+    code, page, err = report(tmp_path, est, capsys=capsys)
+    assert code == 0, err
+    rows = summary(page)
+    assert rows["Peak force"].endswith("(replayed; no on-line estimate)")
+    assert rows["Contacts"] == "not in the logs"
+    assert rows["Failsafes"] == "not in the logs (no tlog)"
