@@ -48,10 +48,11 @@ def force_at(t: float) -> float:
     return PEAK_N * min(1.0, (t - a) / 0.5, (b - t) / 0.5 + 0.3)
 
 
-def write_flight(directory: Path, *, summary: bool = True,
-                 max_file_bytes: int = 50 * MB) -> dict[str, Path]:
+def write_flight(directory: Path, *, summary: bool = True, max_file_bytes: int = 50 * MB,
+                 duration_s: float = DURATION_S) -> dict[str, Path]:
     """Write the flight into ``directory``; returns its (last) files by kind. A small
-    ``max_file_bytes`` rotates the logs into parts."""
+    ``max_file_bytes`` rotates the logs into parts; a longer ``duration_s`` idles on after
+    the flight's 10 s (for benchmarks)."""
     cfg = parse_config({})
     record = RunRecord(directory, clock=lambda: T_UNIX0_S)
     started = {"started_unix_s": T_UNIX0_S, "started_monotonic_s": T_MONO0_S,
@@ -76,7 +77,7 @@ def write_flight(directory: Path, *, summary: bool = True,
              4.0: "Perch: APPROACH -> CONTACT: contact 0.40 N",
              8.0: "Failsafe imu_stale: hold; no IMU sample for 0.5 s",
              8.5: "Failsafe imu_stale cleared"}
-    n = int(DURATION_S * RATE_HZ)
+    n = int(duration_s * RATE_HZ)
     for i in range(n):
         t = i / RATE_HZ
         state = perch_state_at(t)
@@ -115,7 +116,7 @@ def write_flight(directory: Path, *, summary: bool = True,
     samples.close()
     tlog.close()
     if summary:
-        record.write({**started, "stopped_unix_s": T_UNIX0_S + DURATION_S, "summary": {
+        record.write({**started, "stopped_unix_s": T_UNIX0_S + duration_s, "summary": {
             "loops": {"imu": {"iterations": n, "deadline_misses": 2,
                               "deadline_misses_since_ready": 1}},
             "link": {"messages_in": 100, "messages_out": 600, "drops": 0}}})
