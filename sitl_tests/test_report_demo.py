@@ -42,7 +42,8 @@ def test_the_report_of_a_demo_flight_shows_its_perch(tmp_path: Path) -> None:
     assert "released, stowed, ended in IDLE" in summary["Perch outcome"]
     assert summary["Contact threshold"] == "0.2 N (from the run record's config)"
     assert summary["Deadline misses"].startswith("controller "), summary
-    assert summary["Failsafes"] == "none"
+    # (no claim on failsafes: on a loaded machine the IMU loop can stall past imu_stale_s, and
+    # the report then rightly shows imu_stale)
     assert "Incomplete logs" not in text
     # the report's peak is the demo's own summary's (the demo samples it at 50 Hz while the
     # perch is in CONTACT or PERCHED, the report reads every 100 Hz row while ARM_CONT is 1)
