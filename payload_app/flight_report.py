@@ -372,11 +372,12 @@ def _empty_row(ax: Any, y: float, text: str) -> None:
 
 
 def _fitting_label(iv: Interval, span_s: float) -> str:
-    """The band's label, or its first word (a mission item's number), or "" if neither fits
-    (a 7-pt character is about 0.5 % of the axes' width)."""
+    """The band's label, or its first word (a mission item's number), or its first three
+    letters (CON for CONTACT), or "" if none fits (a 7-pt capital takes about 0.6 % of the
+    axes' width)."""
     width = (iv.t1_s - iv.t0_s) / max(span_s, 1e-3)
-    for label in (iv.label, iv.label.split(" ")[0]):
-        if (len(label) + 1) * 0.005 <= width:
+    for label in (iv.label, iv.label.split(" ")[0], iv.label[:3]):
+        if (len(label) + 1) * 0.006 <= width:
             return label
     return ""
 
