@@ -29,6 +29,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from continuum_payload.errors import PayloadInitError
 from estimation.force_errors import LogFormatError
 from estimation.replay import (
     EstimateTable,
@@ -50,7 +51,7 @@ MAV_STATE_EMERGENCY = 6
 _NAME_RE = re.compile(rf"^{LOG_PREFIX}-(?P<kind>[a-z]+)-(?P<stamp>\d{{8}}T\d{{6}}Z)-(?P<n>\d+)\.")
 
 
-class FlightLogError(ValueError):
+class FlightLogError(PayloadInitError, ValueError):
     """The inputs hold nothing a report can be made of; the message names the file."""
 
 

@@ -111,7 +111,7 @@ def failsafe_intervals(flight: FlightLog, end_s: float) -> list[Interval]:
 
 def contact_threshold_n(flight: FlightLog, given: float | None) -> tuple[float | None, str]:
     """The ARM_CONT threshold (estimator.contact_threshold_n = EST_CONT_THR) and its source."""
-    from mavlink_bridge.params import PARAM_TABLE
+    from mavlink_bridge.params import PARAM_DEFS
 
     if given is not None:
         return given, "--contact-threshold-n"
@@ -119,7 +119,7 @@ def contact_threshold_n(flight: FlightLog, given: float | None) -> tuple[float |
     value = flight.run_value("config", *key.split("."))
     if isinstance(value, (int, float)) and math.isfinite(value):
         return float(value), "the run record's config"
-    param = next(s.name for s in PARAM_TABLE if s.config_key == key)
+    param = next(d.name for d in PARAM_DEFS if d.config_key == key)
     if param in flight.params:
         return flight.params[param], f"{param} in the tlog"
     return None, ""

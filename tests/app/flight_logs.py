@@ -16,9 +16,10 @@ from estimation.force import tip_rotation_uv
 from mavlink_bridge import dialect
 from mavlink_bridge.api import CommandResult, Health, TelemetryState
 from mavlink_bridge.commands import CMD_ARM_PERCH
+from mavlink_bridge.link import TlogWriter
 from mavlink_bridge.telemetry import Stream, encode_heartbeat, encode_stream
 from payload_app.config import effective_mapping, parse_config
-from payload_app.log_files import RotatingLog, RunRecord, TlogWriter
+from payload_app.log_files import RotatingLog, RunRecord
 from payload_app.perch import PerchState
 from payload_app.runtime import EstimateState, sample_log_columns, sample_log_row
 
@@ -61,8 +62,9 @@ def write_flight(directory: Path, *, summary: bool = True, max_file_bytes: int =
     samples = RotatingLog(directory, "samples", "csv", max_file_bytes=max_file_bytes,
                           max_total_bytes=500 * MB, clock=lambda: T_UNIX0_S,
                           header=(",".join(sample_log_columns(4)) + "\n").encode())
-    tlog = TlogWriter(RotatingLog(directory, "mavlink", "tlog", max_file_bytes=max_file_bytes,
-                                  max_total_bytes=500 * MB, clock=lambda: T_UNIX0_S))
+    tlog_log = RotatingLog(directory, "mavlink", "tlog", max_file_bytes=max_file_bytes,
+                           max_total_bytes=500 * MB, clock=lambda: T_UNIX0_S)
+    tlog = TlogWriter(tlog_log)
     m = dialect.load()
     ours = m.MAVLink(None, 1, 191)
     autopilot = m.MAVLink(None, 1, 1)
@@ -121,4 +123,4 @@ def write_flight(directory: Path, *, summary: bool = True, max_file_bytes: int =
                               "deadline_misses_since_ready": 1}},
             "link": {"messages_in": 100, "messages_out": 600, "drops": 0}}})
     return {"run": record.path, "samples": samples.path,  # type: ignore[dict-item]
-            "tlog": tlog.log.path}  # type: ignore[dict-item]
+            "tlog": tlog_log.path}  # type: ignore[dict-item]
