@@ -34,6 +34,7 @@ COMMAND_MODULES: tuple[str, ...] = (
     "payload_app.cmd_calibrate",
     "payload_app.cmd_calibrate_mass",
     "payload_app.cmd_estimate",
+    "payload_app.cmd_report",
     "payload_app.cmd_validate",
     "payload_app.cmd_gcs",
 )
