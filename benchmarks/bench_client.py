@@ -21,9 +21,9 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from mavlink_bridge.bridge import BridgeConfig, MavlinkBridge
-from mavlink_bridge.client import PayloadClient
 from mavlink_bridge.commands import CMD_ARM_TARE
 from mavlink_bridge.params import ParamStore
+from payload_app.client import PayloadClient
 from payload_app.config import PARAM_TABLE
 from tests.mavlink.fakes import FakeHandler
 

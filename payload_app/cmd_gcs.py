@@ -18,7 +18,9 @@ from contextlib import contextmanager
 from typing import IO, Any
 
 from mavlink_bridge.api import CommandResult, DriveMode
-from mavlink_bridge.client import (
+from mavlink_bridge.commands import COMMAND_NAMES, MOTION_COMMANDS
+from mavlink_bridge.link import LinkError, LinkUrlError
+from payload_app.client import (
     DEFAULT_URL,
     GCS_IDS,
     ActionTimeoutError,
@@ -30,8 +32,6 @@ from mavlink_bridge.client import (
     PayloadClientError,
     param_spec,
 )
-from mavlink_bridge.commands import COMMAND_NAMES, MOTION_COMMANDS
-from mavlink_bridge.link import LinkError, LinkUrlError
 from payload_app.config import PARAM_TABLE
 
 EXIT_OK = 0

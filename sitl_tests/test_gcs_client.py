@@ -15,7 +15,7 @@ from pathlib import Path
 import pytest
 
 from mavlink_bridge.api import CommandResult, Health
-from mavlink_bridge.client import CommandDeniedError, PayloadClient
+from payload_app.client import CommandDeniedError, PayloadClient
 from payload_app.perch import PerchState
 from sitl_tests.harness import REPO, App, app_env, run_cli, running_app
 

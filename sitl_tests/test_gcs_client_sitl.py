@@ -13,7 +13,7 @@ from collections.abc import Iterator
 import pytest
 
 from mavlink_bridge.api import CommandResult
-from mavlink_bridge.client import CommandDeniedError, PayloadClient
+from payload_app.client import CommandDeniedError, PayloadClient
 from payload_app.perch import PerchState
 from sitl_tests import ardupilot as ap
 from sitl_tests.harness import REPO, run_cli
@@ -75,7 +75,7 @@ def test_the_mavproxy_module_commands_the_payload_through_ardupilot(
 
     mp = MavProxy(0, REPO, master=serial2_url(setup))
     try:
-        mp.command("module load mavlink_bridge.mavproxy_payload")
+        mp.command("module load payload_app.mavproxy_payload")
         mp.wait_for("payload: found the continuum arm at 1:191", 30.0)
         mp.command("payload set 15 0 1")
         mp.wait_for("payload: ARM_SET_CONFIGURATION theta 15 deg, delta 0 deg, move_time 1 s:"

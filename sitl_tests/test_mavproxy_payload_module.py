@@ -1,4 +1,4 @@
-"""The MAVProxy module (``module load mavlink_bridge.mavproxy_payload``) with MAVProxy as a
+"""The MAVProxy module (``module load payload_app.mavproxy_payload``) with MAVProxy as a
 subprocess against the demo (the app on emulated hardware behind the mocked autopilot, whose
 GCS link MAVProxy listens on): the arm found, moved, refused, perched and cancelled, a
 parameter set, all with no raw command numbers. Skips only if MAVProxy is not installed."""
@@ -35,8 +35,8 @@ def mavproxy(tmp_path_factory: pytest.TempPathFactory) -> Iterator[MavProxy]:
         cwd=REPO)
     mp = MavProxy(port, REPO)  # MAVProxy runs in the repository: the package is importable
     try:
-        mp.command("module load mavlink_bridge.mavproxy_payload")
-        mp.wait_for("Loaded module mavlink_bridge.mavproxy_payload")
+        mp.command("module load payload_app.mavproxy_payload")
+        mp.wait_for("Loaded module payload_app.mavproxy_payload")
         mp.wait_for("payload: found the continuum arm at 1:191", 40.0)
         end = time.monotonic() + 60.0
         while True:  # the demo's service answers commands once it is ready (ACTIVE)

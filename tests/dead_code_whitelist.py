@@ -3,7 +3,11 @@ ours calls them: each is called by a library we hand it to. vulture reads this f
 were code using the names; it is never imported."""
 
 from arm.servo_bus import SelectPortHandler
+from payload_app.mavproxy_payload import PayloadModule
 
 # DynamixelSDK's packet handler calls these on the port handler we give it (our overrides
 # replace its busy-polling receive with select()).
 CALLED_BY_THE_SDK = (SelectPortHandler.setPacketTimeout, SelectPortHandler.readPort)
+
+# MAVProxy calls these on a loaded module (mp_module.MPModule's hooks).
+CALLED_BY_MAVPROXY = (PayloadModule.idle_task, PayloadModule.mavlink_packet)

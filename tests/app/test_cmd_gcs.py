@@ -9,8 +9,8 @@ import math
 from rich.console import Console
 
 from mavlink_bridge.api import CommandResult, Health
-from mavlink_bridge.ground_protocol import ArmTelemetry
 from payload_app.cmd_gcs import ProgressView, exit_code, status_line, status_table
+from payload_app.ground_protocol import ArmTelemetry
 from payload_app.perch import PerchState
 
 

@@ -1,4 +1,4 @@
-"""The ground-side client (:class:`mavlink_bridge.client.PayloadClient`) against the payload's
+"""The ground-side client (:class:`payload_app.client.PayloadClient`) against the payload's
 own bridge over UDP loopback (a fake app behind it), and against a bare pymavlink peer that
 plays a payload which loses ACKs or never answers."""
 
@@ -24,16 +24,6 @@ from mavlink_bridge.api import (
     SetTipPositionRequest,
 )
 from mavlink_bridge.bridge import BridgeConfig, MavlinkBridge
-from mavlink_bridge.client import (
-    CommandCancelledError,
-    CommandDeniedError,
-    CommandTimeoutError,
-    ParamRejectedError,
-    ParamTimeoutError,
-    PayloadClient,
-    PayloadNotFoundError,
-    describe_request,
-)
 from mavlink_bridge.commands import (
     CMD_ARM_PERCH,
     CMD_ARM_SET_CONFIGURATION,
@@ -43,6 +33,16 @@ from mavlink_bridge.commands import (
     parse_request,
 )
 from mavlink_bridge.params import ParamRangeError, ParamStore
+from payload_app.client import (
+    CommandCancelledError,
+    CommandDeniedError,
+    CommandTimeoutError,
+    ParamRejectedError,
+    ParamTimeoutError,
+    PayloadClient,
+    PayloadNotFoundError,
+    describe_request,
+)
 from payload_app.config import PARAM_TABLE
 from payload_app.perch import PerchState
 
@@ -138,6 +138,24 @@ def test_the_client_finds_component_191_and_reads_its_telemetry(client: PayloadC
     assert snap.perch_state is PerchState.APPROACH
     assert snap.health is Health.ACTIVE
     assert snap.as_dict()["perch_state_name"] == "APPROACH"
+
+
+def test_telemetry_callbacks_get_every_update(client: PayloadClient) -> None:
+    got: list[object] = []
+    seen = threading.Event()
+
+    def listener(snap: object) -> None:
+        got.append(snap)
+        seen.set()
+
+    client.on_telemetry(listener)
+    assert seen.wait(10.0), "no telemetry update reached the callback"
+    assert got[-1].theta_deg == pytest.approx(30.0)  # type: ignore[attr-defined]
+
+
+def test_the_control_lock_is_taken_and_released(client: PayloadClient) -> None:
+    assert client.take_control().result is CommandResult.ACCEPTED
+    assert client.release_control().result is CommandResult.ACCEPTED
 
 
 def test_a_long_command_reports_progress_and_returns_on_its_final_ack(

@@ -7,8 +7,8 @@ from typing import Any
 
 from mavlink_bridge.api import CommandResult, TelemetryState
 from mavlink_bridge.commands import DUPLICATE_WINDOW_S
-from mavlink_bridge.ground_protocol import CommandExchange, StatusTexts, TelemetryDecoder
 from mavlink_bridge.telemetry import Stream, encode_stream
+from payload_app.ground_protocol import CommandExchange, StatusTexts, TelemetryDecoder
 
 from .peer import m
 

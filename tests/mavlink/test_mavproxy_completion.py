@@ -17,7 +17,7 @@ pytestmark = pytest.mark.skipif(
 def complete():
     from MAVProxy.modules.lib import rline
 
-    from mavlink_bridge.mavproxy_payload import COMPLETIONS
+    from payload_app.mavproxy_payload import COMPLETIONS
 
     saved = rline.rline_mpstate
     # the completer reads only the registered completion functions of MAVProxy's state
@@ -27,7 +27,7 @@ def complete():
 
 
 def test_every_action_completes_after_payload(complete) -> None:
-    from mavlink_bridge.mavproxy_payload import ACTIONS
+    from payload_app.mavproxy_payload import ACTIONS
 
     assert complete([""]) == set(ACTIONS)
 

@@ -6,7 +6,7 @@ device), directly or through an autopilot or a router, and speaks the payload's 
 command ids and request types from :mod:`mavlink_bridge.commands` / :mod:`mavlink_bridge.api`,
 the parameter table from :mod:`mavlink_bridge.params`, signing from
 :mod:`mavlink_bridge.security`, and the ground side of the protocols (retries, progress, the
-final result, telemetry decoding) from :mod:`mavlink_bridge.ground_protocol`. Nothing here
+final result, telemetry decoding) from :mod:`payload_app.ground_protocol`. Nothing here
 re-types a number the payload defines.
 
 Threads: one I/O thread owns the link (pymavlink has no locking): it sends our GCS heartbeat
@@ -41,7 +41,11 @@ from mavlink_bridge.api import (
     TareRequest,
 )
 from mavlink_bridge.commands import CMD_ARM_CONTROL, COMMAND_NAMES, MOTION_COMMANDS, encode_request
-from mavlink_bridge.ground_protocol import (
+from mavlink_bridge.link import MavLink
+from mavlink_bridge.params import encode_param_value
+from mavlink_bridge.security import Security, SigningKeyError, load_key
+from payload_app.config import PARAM_TABLE
+from payload_app.ground_protocol import (
     PAYLOAD_COMPONENT_ID,
     ActionTimeoutError,
     ArmTelemetry,
@@ -67,10 +71,6 @@ from mavlink_bridge.ground_protocol import (
     param_value_of,
     text_of,
 )
-from mavlink_bridge.link import MavLink
-from mavlink_bridge.params import encode_param_value
-from mavlink_bridge.security import Security, SigningKeyError, load_key
-from payload_app.config import PARAM_TABLE
 
 __all__ = [
     "DEFAULT_URL", "ActionTimeoutError", "ArmTelemetry", "CommandCancelledError",
@@ -285,7 +285,7 @@ class PayloadClient:
                 on_progress: Callable[[int], None] | None = None,
                 what: str | None = None) -> CommandReply:
         """COMMAND_LONG to the payload with retries, progress and a final result
-        (:class:`~mavlink_bridge.ground_protocol.CommandExchange`). Returns on ACCEPTED;
+        (:class:`~payload_app.ground_protocol.CommandExchange`). Returns on ACCEPTED;
         raises one of the :class:`CommandError` types otherwise."""
         target = self._require_payload()
         what = what or COMMAND_NAMES.get(command, f"command {command}")

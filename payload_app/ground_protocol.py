@@ -1,6 +1,6 @@
 """The ground side of the payload's protocols, with no I/O: what a commander needs to talk to
-component 191, shared by :class:`mavlink_bridge.client.PayloadClient` (its own link and thread)
-and the MAVProxy module :mod:`mavlink_bridge.mavproxy_payload` (MAVProxy's link and loop).
+component 191, shared by :class:`payload_app.client.PayloadClient` (its own link and thread)
+and the MAVProxy module :mod:`payload_app.mavproxy_payload` (MAVProxy's link and loop).
 
 - :class:`CommandExchange`: one COMMAND_LONG seen from the commander: when to (re)send it, its
   ACKs, its final result, and :func:`command_error` for one that did not end ACCEPTED;

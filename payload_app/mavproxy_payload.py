@@ -1,6 +1,6 @@
 """A MAVProxy module for the continuum-arm payload (component 191).
 
-Load it in MAVProxy with ``module load mavlink_bridge.mavproxy_payload`` (MAVProxy tries
+Load it in MAVProxy with ``module load payload_app.mavproxy_payload`` (MAVProxy tries
 ``MAVProxy.modules.mavproxy_<name>`` first, then imports ``<name>`` as a Python module: the
 installed continuum-payload package provides this one). It adds::
 
@@ -18,7 +18,7 @@ with tab completion, progress lines while an action is IN_PROGRESS, the final re
 arm's state in the console's status area (a line whenever the perch state changes). It uses
 MAVProxy's own link and loop; the protocol (retries with ``confirmation``, polling a running
 action, the final result and its explanation, telemetry decoding) is the payload's own ground
-side, :mod:`mavlink_bridge.ground_protocol`, as the Python client uses it.
+side, :mod:`payload_app.ground_protocol`, as the Python client uses it.
 """
 
 from __future__ import annotations
@@ -45,7 +45,9 @@ from mavlink_bridge.commands import (
     MOTION_COMMANDS,
     encode_request,
 )
-from mavlink_bridge.ground_protocol import (
+from mavlink_bridge.params import encode_param_value
+from payload_app.config import PARAM_TABLE
+from payload_app.ground_protocol import (
     PAYLOAD_COMPONENT_ID,
     CommandExchange,
     StatusTexts,
@@ -56,8 +58,6 @@ from mavlink_bridge.ground_protocol import (
     param_value_of,
     text_of,
 )
-from mavlink_bridge.params import encode_param_value
-from payload_app.config import PARAM_TABLE
 
 
 def _mavproxy_module_base() -> type:
