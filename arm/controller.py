@@ -147,6 +147,10 @@ class ControllerSnapshot:
     measured_residual_m: float | None
     commanded_tendon_displacements_m: tuple[float, ...]
     tendon_displacements_m: tuple[float, ...] | None  # measured actuator displacements
+    # the pulleys' expected velocity over the next control period (m/s; ArmController.
+    # _tendon_velocities), None without two recent complete readings: where the pulleys will
+    # be at a later sample time (held_displacements_at)
+    tendon_velocities_m_s: tuple[float, ...] | None
     tensions_n: tuple[float, ...] | None  # from Present Load
     servo_health: Mapping[int, ServoHealth]
     motion: MotionStatus | None
@@ -162,6 +166,31 @@ class ControllerSnapshot:
     @property
     def motion_progress(self) -> float:
         return 1.0 if self.motion is None else self.motion.progress
+
+
+def held_displacements_at(snapshot: ControllerSnapshot, t_s: float, horizon_s: float
+                          ) -> tuple[float, ...] | None:
+    """The tendon displacements the servos hold at time ``t_s`` (m), from the snapshot's
+    reading at ``snapshot.time_s``: extrapolated with the pulleys' velocity over the last
+    control period (``tendon_velocities_m_s``) by at most ``horizon_s`` either way, and, ahead
+    of the reading, never past the commanded displacements (a position servo moves towards
+    its goal, so a move that ends within the horizon does not overshoot). None without a
+    complete reading.
+
+    Why: the servos are read at the control rate, a sensor sampled between two readings sees
+    the arm where the pulleys are *then*; at top speed (θ' ≈ 4 rad/s) a reading 10–20 ms old
+    is 2–5° behind (issue 12)."""
+    q = snapshot.tendon_displacements_m
+    if q is None or not all(math.isfinite(x) for x in q):
+        return None
+    vel = snapshot.tendon_velocities_m_s
+    if vel is None or not any(vel):
+        return q
+    dt = min(max(t_s - snapshot.time_s, -horizon_s), horizon_s)
+    if dt <= 0.0:  # a sample older than the reading: where the pulleys came from
+        return tuple(x + v * dt for x, v in zip(q, vel, strict=True))
+    return tuple(min(max(x + v * dt, min(x, g)), max(x, g)) for x, v, g in zip(
+        q, vel, snapshot.commanded_tendon_displacements_m, strict=True))
 
 
 @dataclass(slots=True)
@@ -233,6 +262,8 @@ class ArmController:
         self._deadline_misses = 0
         self._ticks = 0
         self._last_reading: BusReading | None = None
+        # (time, held q, goal q) of the last complete reading and the goal written after it
+        self._last_q: tuple[float, NDArray[np.float64], NDArray[np.float64]] | None = None
         self._thread: threading.Thread | None = None
         self._stop_event = threading.Event()
         self._faulted_ids: set[int] = set()
@@ -684,8 +715,35 @@ class ArmController:
         self._goal_ticks = goals
         return goals
 
+    def _tendon_velocities(self, now: float, q_act: NDArray[np.float64] | None
+                           ) -> tuple[float, ...] | None:
+        """The pulleys' velocity over the next control period (m/s), from how each servo
+        answered its last goal: it completed a fraction ``β`` of the step from where it was
+        read to the goal it was given (``β = 1`` when the step was under 2 ticks, too small to
+        measure), and is expected to do the same with the step it has now:
+        ``v = β·(goal − held)/period``. Unlike the last period's average velocity, this turns
+        with the goal (the start and end of a move), and it is 0 for a servo that does not
+        move (stalled, saturated): no model of the servo's dynamics, only its last response.
+        None without two consecutive complete readings or in limp."""
+        goals = self._goal_ticks
+        g = (None if goals is None or self._mode is Mode.LIMP or set(goals) != set(self.mapping.ids)
+             else self.mapping.displacements_m(goals))
+        last, self._last_q = self._last_q, (None if q_act is None or g is None
+                                            else (now, q_act, g))
+        if q_act is None or g is None or last is None:
+            return None
+        t0, q0, g0 = last
+        if not 0.0 < now - t0 <= 3.0 * self.period_s:
+            return None
+        step0 = g0 - q0
+        small = np.abs(step0) < 2.0 * self.mapping.metres_per_tick
+        beta = np.where(small, 1.0, np.clip((q_act - q0) / np.where(small, 1.0, step0),
+                                            0.0, 1.0))
+        return tuple(float(x) for x in beta * (g - q_act) / self.period_s)
+
     def _update_snapshot(self, now: float, reading: BusReading, elapsed: float) -> None:
         psi_m, residual, q_act, tensions = self._measure(reading)
+        velocities = self._tendon_velocities(now, q_act)
         commanded_q = tuple(float(x) for x in self._actuator(self._commanded_psi))
         motion = self._motion.status if self._motion is not None else self._last_motion
         self._snapshot = ControllerSnapshot(
@@ -694,6 +752,7 @@ class ArmController:
             measured_psi=psi_m, measured_residual_m=residual,
             commanded_tendon_displacements_m=commanded_q,
             tendon_displacements_m=None if q_act is None else tuple(float(x) for x in q_act),
+            tendon_velocities_m_s=velocities,
             tensions_n=None if tensions is None else tuple(float(x) for x in tensions),
             servo_health=self.bus.health(), motion=motion,
             deadline_misses=self._deadline_misses, ticks=self._ticks, last_tick_s=elapsed,

@@ -4,10 +4,14 @@
 the present pulley positions (ticks) it computes the actuator tendon displacements with the
 *physical* drive geometry, solves the arm's quasi-static equilibrium with pull-only tendons and
 the external tip force (:func:`arm.statics.equilibrium_configuration`), and returns the tendon
-tensions as Present Load. Torque-off pulleys are back-driven by their tendon until it is slack
-(a limp arm springs straight). ``configuration()`` and ``R_base_tip()`` give the arm's actual
-pose, so an IMU emulator fed from ``plant.R_base_tip`` stays consistent with the servos and
-with the force applied.
+tensions as Present Load. An arm with mass (``ArmParams.tip_mass_kg``, ``backbone_mass_kg``)
+also carries its own weight and inertial load in the moving base:
+:meth:`ArmPlant.set_specific_load` sets ``f_b = R_world_baseᵀ·(g·e_z − a_world)``, and the
+equilibrium is then the estimators' own self-loaded statics
+(:func:`estimation.selfload.loaded_configuration_uv`: one model, one place). Torque-off
+pulleys are back-driven by their tendon until it is slack (a limp arm springs straight).
+``configuration()`` and ``R_base_tip()`` give the arm's actual pose, so an IMU emulator fed
+from ``plant.R_base_tip`` stays consistent with the servos and with the force applied.
 """
 
 from __future__ import annotations
@@ -50,9 +54,11 @@ class ArmPlant:
         if self.mapping.n != self.params.n_tendons:
             raise ValueError(f"plant: {self.mapping.n} servos for {self.params.n_tendons} tendons")
         self._lock = threading.Lock()
+        self._massive = self.params.tip_mass_kg > 0.0 or self.params.backbone_mass_kg > 0.0
         self._psi = np.zeros(2)
         self._tensions = np.zeros(self.mapping.n)
         self._force_base_n = np.zeros(3)
+        self._specific_load: tuple[float, float, float] = (0.0, 0.0, 0.0)
         self._last_key: tuple[float, ...] | None = None
         self.updates = 0
         self.solver_failures = 0
@@ -68,6 +74,21 @@ class ArmPlant:
             self._force_base_n = f
             self._last_key = None
 
+    def set_specific_load(self, f_base_mps2: ArrayLike) -> None:
+        """The specific load on the arm's mass in the base frame (m/s²): gravity less the
+        base's acceleration, ``R_world_baseᵀ·(g·e_z − a_world)`` (``estimation.selfload.
+        specific_load_base``). Ignored by a massless arm (the default parameters)."""
+        f = np.asarray(f_base_mps2, dtype=float)
+        if f.shape != (3,) or not np.all(np.isfinite(f)):
+            raise InvalidConfigurationError(f"specific load must be 3 finite numbers (m/s²), "
+                                            f"got {f_base_mps2!r}")
+        with self._lock:
+            self._specific_load = (float(f[0]), float(f[1]), float(f[2]))
+
+    def specific_load_base_mps2(self) -> NDArray[np.float64]:
+        with self._lock:
+            return np.array(self._specific_load)
+
     def tip_force_base_n(self) -> NDArray[np.float64]:
         with self._lock:
             return self._force_base_n.copy()
@@ -78,39 +99,55 @@ class ArmPlant:
         ids = self.mapping.ids
         q_act = self.mapping.displacements_m({i: positions_ticks[i] for i in ids})
         on = np.array([bool(torque_on.get(i, False)) for i in ids])
+        q_eff = np.where(on, q_act, -1.0)  # limp tendons carry nothing
         with self._lock:
             force = self._force_base_n.copy()
-            key = (*np.round(q_act, 9), *on.astype(float), *force)
-            if key == self._last_key:
-                return LoadFeedback(dict(zip(ids, self.mapping.load_fractions(
-                    self._tensions), strict=True)))
-            psi0 = self._psi.copy()
-        q_eff = np.where(on, q_act, -1.0)  # limp tendons carry nothing
-        psi = self._solve(q_eff, force, psi0)
-        tensions = np.asarray(tendon_tensions(psi, q_eff, self.params), dtype=float)
-        q_geom = np.asarray(tendon_displacements(psi, self.params), dtype=float)
+            f_self = self._specific_load if self._massive else (0.0, 0.0, 0.0)
+            key = (*np.round(q_act, 9), *on.astype(float), *force, *np.round(f_self, 4))
+            same = key == self._last_key
+            psi, tensions = self._psi.copy(), self._tensions.copy()
+        if not same:  # the solve is skipped, never the back-drive (several callers share this)
+            psi = self._solve(q_eff, force, psi, f_self)
+            tensions = np.asarray(tendon_tensions(psi, q_eff, self.params), dtype=float)
         backdrive: dict[int, float] = {}
-        for k, servo_id in enumerate(ids):
-            if not on[k] and q_act[k] > q_geom[k]:
-                # the tendon pulls the free pulley until it is just slack
-                backdrive[servo_id] = (self.mapping.zero_offsets_ticks[k]
-                                       + self.mapping.directions[k] * q_geom[k]
-                                       / self.mapping.metres_per_tick)
-        with self._lock:
-            self._psi = psi
-            self._tensions = tensions
-            self._last_key = key
-            self.updates += 1
+        if not on.all():
+            q_geom = np.asarray(tendon_displacements(psi, self.params), dtype=float)
+            for k, servo_id in enumerate(ids):
+                if not on[k] and q_act[k] > q_geom[k]:
+                    # the tendon pulls the free pulley until it is just slack
+                    backdrive[servo_id] = (self.mapping.zero_offsets_ticks[k]
+                                           + self.mapping.directions[k] * q_geom[k]
+                                           / self.mapping.metres_per_tick)
+        if not same:
+            with self._lock:
+                self._psi = psi
+                self._tensions = tensions
+                self._last_key = key
+                self.updates += 1
         loads = self.mapping.load_fractions(tensions)
         return LoadFeedback(dict(zip(ids, (float(x) for x in loads), strict=True)), backdrive)
 
     def _solve(self, q_eff: NDArray[np.float64], force: NDArray[np.float64],
-               psi0: NDArray[np.float64]) -> NDArray[np.float64]:
+               psi0: NDArray[np.float64],
+               f_self: tuple[float, float, float] = (0.0, 0.0, 0.0)) -> NDArray[np.float64]:
         """Equilibrium via :func:`arm.statics.equilibrium_configuration`, warm-started by an
         exact active-set solve of the piecewise-linear tendon statics (the model's damped
         Newton alone takes up to tens of ms from a cold start; warm, it confirms in one or two
-        residual evaluations, which keeps the emulator's replies on time)."""
+        residual evaluations, which keeps the emulator's replies on time). With a self-load,
+        the same pull-only CC statics with the arm's own mass added
+        (:func:`estimation.selfload.loaded_configuration_uv`), from the same warm start."""
         guess = self._active_set_guess(q_eff, force, psi0)
+        if any(f_self):
+            from estimation.selfload import loaded_configuration_uv
+
+            w0 = (float(guess[0] * np.cos(guess[1])), float(guess[0] * np.sin(guess[1])))
+            u, v = loaded_configuration_uv(q_eff, self.params, f_self, w0=w0,
+                                           tip_force_base_n=force)
+            theta = float(np.hypot(u, v))
+            if not np.isfinite(theta):
+                self.solver_failures += 1
+                return guess
+            return np.array([theta, float(np.arctan2(v, u)) if theta > 0 else 0.0])
         try:
             return np.asarray(equilibrium_configuration(
                 q_eff, self.params, tip_force_base=force, psi0=guess, tol=1e-10), dtype=float)

@@ -46,6 +46,10 @@ _TERMIOS_BAUD = {
     if hasattr(termios, f"B{rate}")
 }
 REBOOT_TIME_S = 0.05  # the servo is deaf for this long after REBOOT / FACTORY_RESET
+#: The geared motor's mechanical time constant (not in the datasheet; a typical value for a
+#: cored DC motor of this size): with no Profile Acceleration the output still takes about
+#: this long to reach its no-load speed, so it follows a stepping goal continuously.
+MOTOR_TIME_CONSTANT_S = 0.01
 
 
 @dataclass(frozen=True, slots=True)
@@ -221,27 +225,48 @@ class EmulatedServo:
         self._update_hardware_error()
         if torque and mode in (ct.OPERATING_MODE_POSITION, ct.OPERATING_MODE_EXTENDED_POSITION):
             goal = float(self.get(ct.GOAL_POSITION))
-            v_max = ct.NO_LOAD_SPEED_RPM / 60.0 * ct.TICKS_PER_REV
+            error = goal - self.position_ticks
+            v_motor = self.motor_speed_limit_ticks_s(error)
+            v_max = v_motor
             pv = self.get(ct.PROFILE_VELOCITY)
             if pv:
                 v_max = min(v_max, pv * ct.PROFILE_VELOCITY_RPM_PER_UNIT / 60.0 * ct.TICKS_PER_REV)
             pa = self.get(ct.PROFILE_ACCELERATION)
-            a_max = pa * ct.PROFILE_ACCELERATION_RPM2_PER_UNIT / 3600.0 * ct.TICKS_PER_REV \
-                if pa else math.inf
-            error = goal - self.position_ticks
-            v_stop = math.sqrt(2.0 * a_max * abs(error)) if math.isfinite(a_max) else v_max
+            # the motor itself cannot change speed faster than its mechanical time constant
+            a_max = v_motor / MOTOR_TIME_CONSTANT_S
+            if pa:
+                a_max = min(a_max, pa * ct.PROFILE_ACCELERATION_RPM2_PER_UNIT / 3600.0
+                            * ct.TICKS_PER_REV)
+            v_stop = math.sqrt(2.0 * a_max * abs(error))
             v_target = math.copysign(min(v_max, v_stop, abs(error) / max(dt_s, 1e-6)), error)
             dv = v_target - self.velocity_ticks_s
-            if math.isfinite(a_max):
-                dv = max(-a_max * dt_s, min(a_max * dt_s, dv))
-            self.velocity_ticks_s += dv
-            self.position_ticks += self.velocity_ticks_s * dt_s
+            dv = max(-a_max * dt_s, min(a_max * dt_s, dv))
+            v_new = self.velocity_ticks_s + dv
+            # trapezoidal integration, never past the goal
+            step = 0.5 * (self.velocity_ticks_s + v_new) * dt_s
+            if abs(step) > abs(error) and step * error > 0:
+                step, v_new = error, 0.0
+            self.velocity_ticks_s = v_new
+            self.position_ticks += step
             if abs(goal - self.position_ticks) < 0.5 and abs(self.velocity_ticks_s) < v_max * 0.05:
                 self.position_ticks = goal
                 self.velocity_ticks_s = 0.0
         else:
             self.velocity_ticks_s = 0.0
         self._update_present()
+
+    def motor_speed_limit_ticks_s(self, direction: float) -> float:
+        """The fastest the output turns (ticks/s) in ``direction``'s sign: the no-load speed,
+        proportional to the input voltage (datasheet: 47 / 57 / 61 rpm at 9 / 11.1 / 12 V) and
+        to PWM Limit, less the torque-speed line's drop when turning against the load (a
+        load of the whole stall torque stalls the motor)."""
+        v0 = (ct.NO_LOAD_SPEED_RPM / 60.0 * ct.TICKS_PER_REV
+              * max(self.input_voltage_v, 0.0) / ct.RATED_VOLTAGE_V
+              * self.get(ct.PWM_LIMIT) / ct.PWM_LIMIT.default)
+        against = self.load_fraction * direction > 0.0  # the servo pushes its torque that way
+        if against:
+            v0 *= max(0.0, 1.0 - abs(self.load_fraction))
+        return max(v0, 1.0)
 
     def _update_hardware_error(self) -> None:
         bits = self.injected_hw_error

@@ -53,6 +53,7 @@ from arm.controller import (
     DriveFaultError,
     Mode,
     MotionState,
+    held_displacements_at,
     psi_to_w,
     w_to_psi,
 )
@@ -350,6 +351,7 @@ class PayloadService(PayloadHandlerBase):
 
     def __init__(self, cfg: Config, *, connection: str | None = None,
                  attitude_for_sim: Callable[[], NDArray[np.float64] | None] | None = None,
+                 vehicle_for_sim: Any = None,
                  clock: Callable[[], float] = time.monotonic,
                  guard: ThreadGuard | None = None) -> None:
         self.cfg = cfg
@@ -368,6 +370,8 @@ class PayloadService(PayloadHandlerBase):
         self.attitude = AttitudeBuffer(max_extrapolation_s=0.1, max_gap_s=0.5)
         self._latest_attitude: NDArray[np.float64] | None = None
         self._attitude_for_sim = attitude_for_sim
+        # the emulated world's vehicle (attitude, acceleration): sim_world.VehicleProvider
+        self._vehicle_for_sim = vehicle_for_sim
         self.perch = PerchMachine(PerchSettings.from_config(cfg))
         self.compliance = ApproachCompliance(
             gain=cfg.perch.approach_compliance,
@@ -496,7 +500,8 @@ class PayloadService(PayloadHandlerBase):
             from payload_app.sim_world import SimWorld
 
             self.sim = SimWorld(self.cfg.arm, self.mapping, self.cfg.sim, self.calibration,
-                                attitude=self._attitude_for_sim or self.latest_attitude)
+                                attitude=self._attitude_for_sim or self.latest_attitude,
+                                vehicle=self._vehicle_for_sim)
             plant = self.sim.plant
         # The emulator is a user-space thread (and runs the plant's equilibrium solve): on a
         # loaded machine it answers late now and then, so emulated servos get a longer packet
@@ -536,6 +541,7 @@ class PayloadService(PayloadHandlerBase):
                 log.warning("servos: %s; retrying (%d/%d)", exc, attempt, attempts)
                 time.sleep(0.5)
         if self.sim is not None:
+            self.sim.attach_servos(self.servo_emulator)
             self.sim.schedule_servo_silence(self.servo_emulator)
             self.sim.start()
         snap = self.controller.snapshot()
@@ -716,25 +722,30 @@ class PayloadService(PayloadHandlerBase):
                         with contextlib.suppress(Exception):
                             f.flush()
 
-    def _held_reference(self, snap: ControllerSnapshot
+    def _held_reference(self, snap: ControllerSnapshot, t_s: float
                         ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         """The estimator's reference: the tendon displacements the servos *hold* (Present
         Position) and the unloaded configuration they imply, not the commands: during a move
         the servos lag the goal by up to 12°, which read as a deflection, and so as a force
-        (issue 12). The commands stand in only while no complete servo reading exists."""
-        q = snap.tendon_displacements_m
-        if q is None or not all(math.isfinite(x) for x in q):
+        (issue 12). The commands stand in only while no complete servo reading exists.
+
+        The reading is brought to the IMU sample's time ``t_s``
+        (:func:`arm.controller.held_displacements_at`, by at most two control periods): read
+        at 50 Hz against an IMU at 100 Hz, the reading as it was read lagged the tip the IMU
+        saw by 2–5° at top speed, which read 0.2–0.4 N of phantom force."""
+        horizon = 2.0 / self.cfg.servos.control_rate_hz
+        q = held_displacements_at(snap, t_s, horizon)
+        if q is None:
             return (np.asarray(snap.commanded_psi, dtype=float),
                     np.asarray(snap.commanded_tendon_displacements_m, dtype=float))
-        key = tuple(q)
         memo = self._held_memo
-        if memo is not None and memo[0] == key:
+        if memo is not None and memo[0] == q:
             return memo[1], memo[2]
-        u, v = unloaded_configuration_uv(key, self.cfg.arm)
+        u, v = unloaded_configuration_uv(q, self.cfg.arm)
         theta = math.hypot(u, v)
         psi = np.array([theta, math.atan2(v, u) if theta > 0.0 else 0.0])
-        q_arr = np.asarray(key, dtype=float)
-        self._held_memo = (key, psi, q_arr)
+        q_arr = np.asarray(q, dtype=float)
+        self._held_memo = (q, psi, q_arr)
         return psi, q_arr
 
     def _process_sample(self, sample: Any) -> None:
@@ -762,7 +773,7 @@ class PayloadService(PayloadHandlerBase):
                 # Built directly (not ForceSample.make): every input here comes from our own
                 # rotations and the controller, already finite and of the right shapes; the
                 # validation costs as much as the paper estimator itself.
-                psi_ref, q_held = self._held_reference(snap)
+                psi_ref, q_held = self._held_reference(snap, float(sample.t_host_s))
                 fs = ForceSample(
                     t_s=float(sample.t_host_s), R_world_tip=tip.R_ned_tip,
                     psi_ref=psi_ref, R_world_base=tip.R_ned_base,

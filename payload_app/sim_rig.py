@@ -78,13 +78,14 @@ class EmulatedRig:
         self.autopilot.start()
         mapping = tendon_mapping_from_config(cfg, calibrated=False)
         self.world = SimWorld(cfg.arm, mapping, cfg.sim, frame_calibration_from_config(cfg),
-                              attitude=self.vehicle_attitude)
+                              attitude=self.vehicle_attitude, vehicle=self.vehicle_state)
         self.servos, self.servo_port = start_emulated_bus(
             tuple(cfg.servos.ids), SERVO_BAUD, self.world.plant,
             plant_period_s=1.0 / cfg.servos.control_rate_hz)
         # The just-taut pulley positions of this (emulated) arm, as calibrate-tendons would
         # have measured them: the plant's own zero offsets.
         save_calibration(self.directory / "tendons.json", mapping)
+        self.world.attach_servos(self.servos)
         self.world.start()
         noise = NoiseModel(orientation_sigma_rad=np.radians(cfg.imu.noise_deg))
         self.imu = RvcEmulator(self.world.imu_orientation, rate_hz=cfg.imu.rate_hz, noise=noise,
@@ -111,6 +112,14 @@ class EmulatedRig:
         """``q_ned_body`` (w, x, y, z) now, from the mocked autopilot's scripted motion."""
         ap = self.autopilot
         return None if ap is None else ap.motion.state(ap.now()).q_ned_body_wxyz
+
+    def vehicle_state(self) -> tuple[NDArray[np.float64], NDArray[np.float64] | None] | None:
+        """Attitude and acceleration (NED, without gravity) of the scripted motion now."""
+        ap = self.autopilot
+        if ap is None:
+            return None
+        s = ap.motion.state(ap.now())
+        return s.q_ned_body_wxyz, s.accel_ned_mps2
 
     def app_config(self, log_dir: str | Path) -> dict[str, dict[str, Any]]:
         """The app's config with its real drivers pointed at this rig (call after start)."""

@@ -12,8 +12,16 @@
   relaxed towards its spring value every step (a stable explicit coupling with the quasi-static
   plant) and applied with :meth:`ArmPlant.set_tip_force`.
 
-The bar reacts to the perch sequence (:meth:`on_perch_state`): the vehicle flies the approach
-leg when the arm is deployed (APPROACH) and backs off when it releases — the demo's and the
+- The arm's own mass (``arm.tip_mass_kg``, ``arm.backbone_mass_kg``) carries gravity and the
+  base's acceleration: every step sets the plant's specific load
+  ``f_b = R_ned_baseᵀ·(g·e_z − a_ned)`` from the vehicle (:data:`VehicleProvider`: the mocked
+  autopilot's scripted motion where the world runs beside it, else the attitude the app
+  received with a = 0), so a tilt bends a massive arm as it would bend a real one.
+
+The bar is modelled in the base frame: a tilt of the vehicle changes the load on the arm, not
+the contact geometry. The bar reacts to the perch sequence (:meth:`on_perch_state`): the
+vehicle flies the approach leg when the arm is deployed (APPROACH) and backs off when it
+releases — the demo's and the
 end-to-end tests' scenario, independent of wall-clock timing.
 """
 
@@ -23,6 +31,7 @@ import math
 import threading
 import time
 from collections.abc import Callable
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -33,9 +42,12 @@ from arm.plant import ArmPlant
 from arm.tendon_mapping import TendonMapping
 from estimation.calibration import FrameCalibration
 from estimation.frames import matrix_to_quat_wxyz, quat_wxyz_to_matrix
+from estimation.selfload import has_self_load, specific_load_base
 from payload_app.config import SimConfig
 
 AttitudeProvider = Callable[[], NDArray[np.float64] | None]  # q_ned_body (w, x, y, z)
+#: The vehicle now: ``(q_ned_body (w, x, y, z), accel_ned_mps2 (3,) or None = unknown, 0)``.
+VehicleProvider = Callable[[], tuple[NDArray[np.float64], NDArray[np.float64] | None] | None]
 
 RELAX_PER_STEP = 0.25
 
@@ -49,6 +61,7 @@ class SimWorld:
         calibration: FrameCalibration | None = None,
         attitude: AttitudeProvider | None = None,
         *,
+        vehicle: VehicleProvider | None = None,
         step_hz: float = 200.0,
         clock: Callable[[], float] = time.monotonic,
     ) -> None:
@@ -57,6 +70,7 @@ class SimWorld:
         self.plant = ArmPlant(arm, mapping)
         self.calibration = calibration or FrameCalibration()
         self.attitude = attitude
+        self.vehicle = vehicle
         self._clock = clock
         self._period = 1.0 / step_hz
         self._lock = threading.Lock()
@@ -68,10 +82,26 @@ class SimWorld:
         self.steps = 0
         self._faults: list[tuple[float, bool]] = []
         self._emulator: object = None
+        self._servos: Any = None  # the servo emulator the plant sits behind (attach_servos)
+
+    def attach_servos(self, emulator: Any) -> None:
+        """The emulator whose pulleys drive the plant: the IMU's view then solves the plant at
+        the pulley positions of the moment it samples (see :meth:`imu_orientation`)."""
+        self._servos = emulator
 
     # ------------------------------------------------------------------ the IMU's view
     def imu_orientation(self, _t_emulator_s: float = 0.0) -> NDArray[np.float64]:
-        """``q_imuworld_imu`` (w, x, y, z) now: the IMU emulator's trajectory."""
+        """``q_imuworld_imu`` (w, x, y, z) now: the IMU emulator's trajectory.
+
+        The tip is the plant's equilibrium at the pulley positions *now*: a real arm follows
+        its tendons continuously, while the servo emulator refreshes the plant (for Present
+        Load) only at the control rate. Sampling that staircase left the IMU up to one
+        control period (20 ms, ≈4° at top speed) behind the pulleys, a phantom deflection
+        of the simulation, not of an arm."""
+        servos = self._servos
+        if servos is not None:
+            self.plant.update(self._clock(), servos.present_positions_ticks(),
+                              servos.torque_enabled())
         R_base_tip = self.plant.R_base_tip()
         q_body = self.attitude() if self.attitude is not None else None
         R_ned_body = np.eye(3) if q_body is None else quat_wxyz_to_matrix(q_body)
@@ -133,8 +163,26 @@ class SimWorld:
             return np.zeros(3)
         return np.array([-s.bar_stiffness_n_per_m * pen, 0.0, 0.0])
 
+    def vehicle_now(self) -> tuple[NDArray[np.float64], NDArray[np.float64] | None] | None:
+        """The vehicle's attitude and acceleration now (see :data:`VehicleProvider`)."""
+        if self.vehicle is not None:
+            return self.vehicle()
+        q_body = self.attitude() if self.attitude is not None else None
+        return None if q_body is None else (q_body, None)
+
+    def update_self_load(self) -> None:
+        """The plant's specific load from the vehicle's attitude and acceleration."""
+        if not has_self_load(self.arm):
+            return
+        v = self.vehicle_now()
+        R_ned_body = np.eye(3) if v is None else quat_wxyz_to_matrix(v[0])
+        accel = None if v is None else v[1]
+        R_ned_base = R_ned_body @ self.calibration.R_body_base
+        self.plant.set_specific_load(specific_load_base(R_ned_base, accel))
+
     def step(self) -> None:
         now = self._clock()
+        self.update_self_load()
         with self._lock:
             offset = self._offset_at(now)
             current = self._force_base_n.copy()

@@ -19,7 +19,8 @@ LOAD_PERCENT_PER_UNIT = 0.1  # Present Load, % of stall torque
 VOLTAGE_V_PER_UNIT = 0.1  # Present Input Voltage
 RETURN_DELAY_S_PER_UNIT = 2e-6  # Return Delay Time
 STALL_TORQUE_NM = 1.4  # at 11.1 V (datasheet: 1.4 N·m @ 11.1 V, 1.5 N·m @ 12 V)
-NO_LOAD_SPEED_RPM = 57.0  # at 11.1 V
+NO_LOAD_SPEED_RPM = 57.0  # at 11.1 V (datasheet: 47 rpm @ 9 V, 57 @ 11.1 V, 61 @ 12 V)
+RATED_VOLTAGE_V = 11.1  # the voltage the stall torque and no-load speed above are given at
 EXTENDED_POSITION_LIMIT_TICKS = 1_048_575  # ±256 rev in extended position mode
 
 # Operating Mode (address 11) values on the XL430.

@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from arm import ArmParams
+from arm.plant import ArmPlant
 from arm.tendon_mapping import TendonMapping
 from estimation.frames import quat_wxyz_to_matrix
 from payload_app.config import SimConfig
@@ -61,3 +62,52 @@ def test_the_imu_sees_the_plants_tip_rotation_under_the_vehicle_attitude() -> No
     R = quat_wxyz_to_matrix(w.imu_orientation())
     expected = quat_wxyz_to_matrix(q_body) @ w.plant.R_base_tip()
     assert R == pytest.approx(expected, abs=1e-9)
+
+
+class Pulleys:
+    """Stands in for the servo emulator: its present positions and torque flags."""
+
+    def __init__(self, ticks: dict[int, float]) -> None:
+        self.ticks = ticks
+
+    def present_positions_ticks(self) -> dict[int, float]:
+        return dict(self.ticks)
+
+    def torque_enabled(self) -> dict[int, bool]:
+        return {i: True for i in self.ticks}
+
+
+def test_the_imu_sees_the_arm_where_the_pulleys_are_at_its_sample_time() -> None:
+    from arm.kinematics import tendon_displacements
+
+    w = world(bar=False)
+    m = TendonMapping()
+    q = np.asarray(tendon_displacements([np.radians(30.0), 0.5], ArmParams())) + 3e-4
+    pulleys = Pulleys({i: m.zero_offsets_ticks[k] + m.directions[k] * q[k] / m.metres_per_tick
+                       for k, i in enumerate(m.ids)})
+    w.attach_servos(pulleys)
+    assert not w.plant.configuration().any()  # straight: no refresh by the servo emulator
+    R = quat_wxyz_to_matrix(w.imu_orientation())
+    reference = ArmPlant(ArmParams(), m)
+    reference.update(0.0, pulleys.ticks, pulleys.torque_enabled())
+    assert reference.configuration()[0] > np.radians(20.0)
+    assert R == pytest.approx(reference.R_base_tip(), abs=1e-9)
+
+
+def test_the_plant_carries_its_weight_in_the_vehicles_tilt_and_acceleration() -> None:
+    from estimation.selfload import specific_load_base
+    from payload_app.vehicle_motion import quaternion_wxyz_from_euler_zyx
+
+    w = SimWorld(ArmParams(tip_mass_kg=0.04), TendonMapping(), SimConfig(bar=False),
+                 clock=Clock())
+    q_body = quaternion_wxyz_from_euler_zyx(0.0, np.radians(12.0), 0.0)
+    accel = np.array([1.0, 0.0, -0.5])
+    w.vehicle = lambda: (q_body, accel)
+    w.step()
+    expected = specific_load_base(quat_wxyz_to_matrix(q_body), accel)
+    assert w.plant.specific_load_base_mps2() == pytest.approx(expected)
+    w.vehicle = None  # only the attitude the app received: a = 0
+    w.attitude = lambda: q_body
+    w.step()
+    assert w.plant.specific_load_base_mps2() == pytest.approx(
+        specific_load_base(quat_wxyz_to_matrix(q_body)))

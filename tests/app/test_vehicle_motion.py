@@ -46,3 +46,31 @@ def test_the_approach_leg_moves_smoothly_by_its_displacement() -> None:
     assert m.state(3.0).position_ned_m[0] == pytest.approx(1.0)
     assert m.state(6.0).position_ned_m[0] == pytest.approx(2.0)
     assert m.state(1.0).velocity_ned_m_s[0] == pytest.approx(0.0, abs=1e-9)
+
+
+def test_the_acceleration_is_the_second_derivative_of_the_scripted_position() -> None:
+    m = HoverMotion(wobble_deg=0.0, approach=(1.0, 4.0, (0.3, 0.1, 0.0)))
+    h = 1e-3
+    for t in (1.5, 2.5, 3.7):
+        p = [m.state(t + d).position_ned_m for d in (-h, 0.0, h)]
+        numeric = (p[2] - 2 * p[1] + p[0]) / h**2
+        assert m.state(t).accel_ned_mps2 == pytest.approx(numeric, abs=1e-3)
+    assert not m.state(0.5).accel_ned_mps2.any()
+    assert not m.state(4.5).accel_ned_mps2.any()
+
+
+def test_a_lean_tilts_the_vehicle_without_moving_it() -> None:
+    m = HoverMotion(wobble_deg=0.0, yaw_wander_deg=0.0, leans=((2.0, 2.0, 0.0, 15.0),))
+    assert m.state(3.0).roll_pitch_yaw_rad[1] == pytest.approx(math.radians(15.0))
+    assert m.state(1.9).roll_pitch_yaw_rad[1] == pytest.approx(0.0, abs=1e-12)
+    assert m.state(4.1).roll_pitch_yaw_rad[1] == pytest.approx(0.0, abs=1e-12)
+    assert not m.state(3.0).accel_ned_mps2.any()
+    assert m.state(3.0).position_ned_m == pytest.approx(m.state(1.0).position_ned_m)
+
+
+def test_the_approach_lean_blends_from_start_to_end() -> None:
+    m = HoverMotion(wobble_deg=0.0, yaw_wander_deg=0.0, approach=(1.0, 3.0, (0.0, 0.0, 0.0)),
+                    approach_lean_deg=(0.0, 12.0))
+    assert m.state(0.5).roll_pitch_yaw_rad[1] == pytest.approx(0.0, abs=1e-12)
+    assert m.state(2.0).roll_pitch_yaw_rad[1] == pytest.approx(-math.radians(6.0))
+    assert m.state(3.5).roll_pitch_yaw_rad[1] == pytest.approx(-math.radians(12.0))

@@ -1,0 +1,350 @@
+"""Free moves at top speed on a virtual clock: where the phantom force comes from (issue 12).
+
+The e2e figures (``bench_free_moves.py``) mix every cause with the machine's load. This runs
+the product's own parts on a *virtual* clock, so the figures depend on the physics and the
+timing only: the real :class:`arm.controller.ArmController` (minimum-jerk moves at the
+tendon speed limit, goals rate-limited per tick) driving emulated XL430 motors
+(:class:`arm.servo_emulator.EmulatedServo`: speed limit, motor time constant, profile) on an
+in-memory bus read at the control rate; the arm plant (:class:`arm.plant.ArmPlant`) solved at
+the pulley positions of every IMU sample (100 Hz, random phase against the control ticks,
+0.05° noise); the service's estimator (``observer``), low-pass and contact detector with the
+e2e harness's settings. Random moves (θ ≤ 40°, any δ) at top speed, no contact: the true
+force is 0 throughout.
+
+For each reference it prints the largest and p99 reported |F| (low-passed, what ARM_FMAG
+shows), the raw estimator |F|, the angle between the tip the IMU sees and the held
+configuration, and the contact detections:
+
+- ``as_read``: the held configuration as the servos were last read (before issue 12's fix),
+- ``aligned``: the reading brought to the IMU sample's time
+  (:func:`arm.controller.held_displacements_at`, what the service does now),
+- ``exact``: the pulley positions at the IMU sample's own time (the floor: what perfect
+  timing would leave; IMU noise and the estimator).
+
+It also prints the dynamic terms the quasi-static model leaves out at top speed, from the
+plant's trajectory: the tip's acceleration relative to the base, the D'Alembert force a tip
+mass would feel (``tip_inertia_n_per_kg`` × mass), and the first bending mode's frequency
+with the demo's 40 g tip mass. And the contact latency: a 0.5 N step on the tip at rest,
+from onset to the contact detector's decision (p50 / p95 over random poses and phases).
+
+Usage: ``python benchmarks/bench_free_move_alignment.py [--moves N] [--rate-hz R]``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import random
+import sys
+from collections import deque
+from collections.abc import Iterable, Mapping
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from arm import ArmParams
+from arm.controller import ArmController, ControllerSnapshot, held_displacements_at
+from arm.dynamixel import control_table as ct
+from arm.kinematics import tip_position, tip_rotation
+from arm.plant import ArmPlant
+from arm.servo_bus import BusReading, ServoBus, ServoFault, ServoHealth, ServoReading
+from arm.servo_emulator import EmulatedServo
+from arm.stiffness import configuration_stiffness
+from arm.tendon_mapping import TendonMapping
+from estimation.contact import ContactDetector
+from estimation.estimators import ForceEstimator, ForceSample
+from estimation.force import unloaded_configuration_uv
+from payload_app.config import parse_config
+from payload_app.runtime import LowPass3, estimator_options
+
+PHYSICS_STEP_S = 0.001
+READ_DELAY_S = 0.0005  # the servos latch Present Position this long after the tick starts
+IMU_RATE_HZ = 100.0
+IMU_NOISE_DEG = 0.05
+#: the e2e harness's estimator settings (sitl_tests/harness.py)
+HARNESS = {"estimator": {"kind": "observer", "contact_threshold_n": 0.2,
+                         "release_threshold_n": 0.1}, "servos": {"pretension_n": 1.0}}
+
+
+class VirtualBus(ServoBus):
+    """Emulated XL430 motors behind an in-memory bus, advanced by a virtual clock."""
+
+    def __init__(self, mapping: TendonMapping, plant: ArmPlant) -> None:
+        self.ids = tuple(mapping.ids)
+        self.plant = plant
+        self.t = 0.0
+        self.servos = {i: EmulatedServo(i, 1_000_000, initial_position_ticks=z)
+                       for i, z in zip(self.ids, mapping.zero_offsets_ticks, strict=True)}
+        for s in self.servos.values():
+            s.table[ct.OPERATING_MODE.address] = ct.OPERATING_MODE_EXTENDED_POSITION
+
+    def advance(self, t: float) -> None:
+        while self.t + PHYSICS_STEP_S <= t:
+            for s in self.servos.values():
+                s.step(PHYSICS_STEP_S)
+            self.t += PHYSICS_STEP_S
+
+    def positions(self) -> dict[int, float]:
+        return {i: s.position_ticks for i, s in self.servos.items()}
+
+    def torque(self) -> dict[int, bool]:
+        return {i: bool(s.table[ct.TORQUE_ENABLE.address]) for i, s in self.servos.items()}
+
+    def start(self) -> None:
+        self.started = True
+
+    def write_goal_positions(self, goals_ticks: Mapping[int, int]) -> None:
+        for i, g in goals_ticks.items():
+            self.servos[i]._put(ct.GOAL_POSITION, int(g))
+
+    def read(self, now_s: float | None = None) -> BusReading:
+        now = self.t if now_s is None else now_s
+        self.advance(now + READ_DELAY_S)
+        feedback = self.plant.update(self.t, self.positions(), self.torque())
+        out = {}
+        for i, s in self.servos.items():
+            s.load_fraction = feedback.load_fraction[i]
+            out[i] = ServoReading(i, round(s.position_ticks),
+                                  s.velocity_ticks_s * ct.RAD_PER_TICK, s.load_fraction, 0)
+        return BusReading(now, out)
+
+    def set_torque(self, enabled: bool, ids: Iterable[int] | None = None) -> list[ServoFault]:
+        for i in (self.ids if ids is None else ids):
+            s = self.servos[i]
+            s.table[ct.TORQUE_ENABLE.address] = int(enabled)
+            s._put(ct.GOAL_POSITION, round(s.position_ticks))
+        return []
+
+    def reboot(self, servo_id: int, torque_on: bool = False) -> None:
+        self.servos[servo_id].hardware_error = 0
+        self.set_torque(torque_on, [servo_id])
+
+    def health(self) -> dict[int, ServoHealth]:
+        return {i: ServoHealth(i, True, bool(s.table[ct.TORQUE_ENABLE.address]), 0, (), 11.1,
+                               30.0, 0) for i, s in self.servos.items()}
+
+    def close(self) -> None:
+        self.set_torque(False)
+
+
+def _w(psi: Any) -> tuple[float, float]:
+    return float(psi[0] * math.cos(psi[1])), float(psi[0] * math.sin(psi[1]))
+
+
+def _psi(w: tuple[float, float]) -> list[float]:
+    theta = math.hypot(*w)
+    return [theta, math.atan2(w[1], w[0]) if theta > 0.0 else 0.0]
+
+
+def _noisy(R: Any, rng: np.random.Generator) -> Any:
+    from scipy.spatial.transform import Rotation
+
+    return R @ Rotation.from_rotvec(rng.normal(0.0, math.radians(IMU_NOISE_DEG), 3)).as_matrix()
+
+
+class Channel:
+    """One reference strategy: the service's estimator, low-pass and contact detector."""
+
+    def __init__(self, params: ArmParams, cfg: Any) -> None:
+        e = cfg.estimator
+        self.params = params
+        self.est = ForceEstimator.create(e.kind, params, **estimator_options(cfg))
+        self.lowpass = LowPass3(e.filter_cutoff_hz)
+        self.contact = ContactDetector(e.contact_threshold_n, e.release_threshold_n,
+                                       debounce_on_s=e.contact_debounce_s,
+                                       debounce_off_s=e.contact_debounce_s)
+        self.fmag: list[float] = []
+        self.raw: list[float] = []
+        self.angle_deg: list[float] = []
+        self.contact_samples = 0
+        self.contact_events = 0
+
+    def update(self, t: float, R_base_tip: Any, q: tuple[float, ...],
+               w_true: tuple[float, float]) -> bool:
+        w_ref = unloaded_configuration_uv(q, self.params)
+        self.angle_deg.append(math.degrees(math.hypot(w_true[0] - w_ref[0],
+                                                      w_true[1] - w_ref[1])))
+        fs = ForceSample(t_s=t, R_world_tip=R_base_tip, psi_ref=np.array(_psi(w_ref)),
+                         R_world_base=np.eye(3), tensions_n=None,
+                         q_actuator_m=np.asarray(q, dtype=float))
+        est = self.est.update(fs)
+        f = est.force_base_n if est.valid else np.zeros(3)
+        self.raw.append(float(np.linalg.norm(f)))
+        lp = self.lowpass(t, f)
+        fmag = math.sqrt(sum(x * x for x in lp))
+        self.fmag.append(fmag)
+        was = self.contact.in_contact
+        self.contact.update_value(t, fmag, est.valid)
+        if self.contact.in_contact:
+            self.contact_samples += 1
+            self.contact_events += int(not was)
+        return self.contact.in_contact
+
+    def figures(self, record: bool = True) -> dict[str, float | int]:
+        fm, raw, ang = (np.array(x) for x in (self.fmag, self.raw, self.angle_deg))
+        return {"fmag_max_n": round(float(fm.max()), 4),
+                "fmag_p99_n": round(float(np.percentile(fm, 99)), 4),
+                "raw_max_n": round(float(raw.max()), 4),
+                "raw_p99_n": round(float(np.percentile(raw, 99)), 4),
+                "angle_max_deg": round(float(ang.max()), 3),
+                "angle_p99_deg": round(float(np.percentile(ang, 99)), 3),
+                "contact_samples": self.contact_samples,
+                "false_contacts": self.contact_events}
+
+
+class Rig:
+    """Controller, virtual bus and plant on one virtual clock."""
+
+    def __init__(self, rate_hz: float, cfg: Any, seed: int) -> None:
+        self.params = cfg.arm
+        self.mapping = TendonMapping()
+        self.plant = ArmPlant(self.params, self.mapping)
+        self.bus = VirtualBus(self.mapping, self.plant)
+        self.ctrl = ArmController(self.bus, self.mapping, self.params, rate_hz=rate_hz,
+                                  pretension_n=cfg.servos.pretension_n, clock=lambda: self.t)
+        self.t = 0.0
+        self.period = 1.0 / rate_hz
+        self.rng = random.Random(seed)
+        self.np_rng = np.random.default_rng(seed)
+        self.ctrl.open()
+        self.ctrl.bus.set_torque(True)
+        self.next_tick = 0.0
+        self.next_imu = self.rng.uniform(0.0, self.period)
+        self.snap: ControllerSnapshot = self.ctrl.tick(0.0)
+
+    def run_until(self, t_end: float, on_imu: Any) -> None:
+        while True:
+            t_next = min(self.next_tick, self.next_imu)
+            if t_next > t_end:
+                self.t = t_end
+                return
+            self.t = t_next
+            if t_next == self.next_tick:
+                self.snap = self.ctrl.tick(t_next)
+                self.next_tick += self.period
+            else:
+                self.bus.advance(t_next)
+                self.plant.update(t_next, self.bus.positions(), self.bus.torque())
+                on_imu(t_next)
+                self.next_imu += 1.0 / IMU_RATE_HZ
+
+
+def free_moves(n_moves: int, rate_hz: float, seed: int, theta_max_deg: float
+               ) -> dict[str, Any]:
+    cfg = parse_config(HARNESS)
+    rig = Rig(rate_hz, cfg, seed)
+    channels = {name: Channel(rig.params, cfg) for name in ("as_read", "aligned", "exact")}
+    horizon = 2.0 * rig.period
+    tip_acc: list[float] = []
+    hist: deque[tuple[float, np.ndarray]] = deque(maxlen=3)
+
+    def on_imu(t: float) -> None:
+        psi = rig.plant.configuration()
+        R = _noisy(tip_rotation(psi, rig.params), rig.np_rng)
+        w_true = _w(psi)
+        snap = rig.snap
+        q_read = snap.tendon_displacements_m
+        assert q_read is not None
+        q_aligned = held_displacements_at(snap, t, horizon)
+        assert q_aligned is not None
+        q_exact = tuple(float(x) for x in rig.mapping.displacements_m(rig.bus.positions()))
+        for name, q in (("as_read", q_read), ("aligned", q_aligned), ("exact", q_exact)):
+            channels[name].update(t, R, q, w_true)
+        hist.append((t, np.asarray(tip_position(psi, rig.params), dtype=float)))
+        if len(hist) >= 3:
+            (t0, p0), (_t1, p1), (t2, p2) = hist
+            h = 0.5 * (t2 - t0)
+            tip_acc.append(float(np.linalg.norm(p2 - 2.0 * p1 + p0)) / (h * h))
+
+    rig.run_until(1.0, on_imu)
+    for name in channels:  # start-up transients out of the figures
+        channels[name] = Channel(rig.params, cfg)
+    durations: list[float] = []
+    for _ in range(n_moves):
+        theta = math.radians(rig.rng.uniform(0.0, theta_max_deg))
+        delta = math.radians(rig.rng.uniform(-180.0, 180.0))
+        status = rig.ctrl.set_configuration(theta, delta, 0.05)
+        durations.append(status.duration_s)
+        rig.run_until(rig.t + status.duration_s + 0.3, on_imu)
+    # the first bending mode with the demo's 40 g tip mass, in the bending plane at θ = 30°:
+    # with no tendon taut (a lower bound), one and all four (the pretension keeps 1–2 taut)
+    modes = {}
+    lever = rig.params.length_m / 2.0  # ∂p_tip/∂θ at small θ
+    m_gen = 0.04 * lever**2
+    for name, taut in (("no_tendon_taut", [False] * 4), ("one_taut", [True, False, False, False]),
+                       ("all_taut", [True] * 4)):
+        k = np.asarray(configuration_stiffness([math.radians(30.0), 0.0], rig.params,
+                                               taut=taut))
+        modes[name] = round(math.sqrt(float(k[0, 0]) / m_gen) / (2.0 * math.pi), 2)
+    acc = np.array(tip_acc[2:])
+    return {"moves": n_moves, "control_rate_hz": rate_hz, "imu_rate_hz": IMU_RATE_HZ,
+            "move_time_s_p50": round(float(np.median(durations)), 3),
+            **{name: ch.figures() for name, ch in channels.items()},
+            "tip_accel_max_mps2": round(float(acc.max()), 2),
+            "tip_accel_p99_mps2": round(float(np.percentile(acc, 99)), 2),
+            "tip_inertia_40g_max_n": round(0.04 * float(acc.max()), 3),
+            "first_mode_40g_hz": modes}
+
+
+def contact_latency(n_trials: int, rate_hz: float, seed: int, force_n: float = 0.5
+                    ) -> dict[str, Any]:
+    """A ``force_n`` step on the tip of the arm at rest, onset to detection (aligned)."""
+    cfg = parse_config(HARNESS)
+    latencies: list[float] = []
+    missed = 0
+    for k in range(n_trials):
+        rig = Rig(rate_hz, cfg, seed + k)
+        ch = Channel(rig.params, cfg)
+        theta = math.radians(rig.rng.uniform(10.0, 40.0))
+        delta = math.radians(rig.rng.uniform(-180.0, 180.0))
+        status = rig.ctrl.set_configuration(theta, delta, 0.05)
+        state = {"detected": None}
+        onset = status.duration_s + 1.0 + rig.rng.uniform(0.0, 0.02)
+
+        def on_imu(t: float, ch: Channel = ch, rig: Rig = rig, state: dict = state,
+                   onset: float = onset) -> None:
+            psi = rig.plant.configuration()
+            R = _noisy(tip_rotation(psi, rig.params), rig.np_rng)
+            q = held_displacements_at(rig.snap, t, 2.0 * rig.period)
+            assert q is not None
+            if ch.update(t, R, q, _w(psi)) and t >= onset and state["detected"] is None:
+                state["detected"] = t
+
+        rig.run_until(onset, on_imu)
+        ch.contact.reset()
+        # a push against the bending direction, in the bending plane
+        c, s = math.cos(delta), math.sin(delta)
+        rig.plant.set_tip_force([-force_n * c, -force_n * s, 0.0])
+        rig.run_until(onset + 1.0, on_imu)
+        if state["detected"] is None:
+            missed += 1
+        else:
+            latencies.append(state["detected"] - onset)
+    lat = np.array(latencies) * 1e3
+    return {"contact_force_n": force_n, "trials": n_trials, "missed": missed,
+            "debounce_s": cfg.estimator.contact_debounce_s,
+            "filter_cutoff_hz": cfg.estimator.filter_cutoff_hz,
+            "latency_p50_ms": round(float(np.percentile(lat, 50)), 1) if len(lat) else None,
+            "latency_p95_ms": round(float(np.percentile(lat, 95)), 1) if len(lat) else None}
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--moves", type=int, default=200)
+    ap.add_argument("--rate-hz", type=float, default=50.0, help="control rate (harness: 50)")
+    ap.add_argument("--seed", type=int, default=12)
+    ap.add_argument("--theta-max-deg", type=float, default=40.0)
+    ap.add_argument("--latency-trials", type=int, default=40)
+    args = ap.parse_args()
+    out = {"benchmark": "free_move_alignment", "seed": args.seed,
+           "free_moves": free_moves(args.moves, args.rate_hz, args.seed, args.theta_max_deg),
+           "contact_latency": contact_latency(args.latency_trials, args.rate_hz, args.seed)}
+    print(json.dumps(out, indent=2))
+
+
+if __name__ == "__main__":
+    main()
