@@ -12,6 +12,13 @@ the vehicle approaches the bar, contact is detected, the arm grips (PERCHED), an
 item's timeout ends it releases and stows; the vehicle then leaves and lands. Scenario ``idle``
 flies nothing and waits for GCS commands.
 
+The world has physics a flight brings: the arm carries a 40 g tip mass (``arm.tip_mass_kg``),
+whose weight the plant applies in the tilting base from the mocked autopilot's own scripted
+motion, and the vehicle leans nose-down by :data:`APPROACH_LEAN_DEG` as it flies to the bar
+(leaning into a headwind: the tilt changes the direction of gravity in the arm's base), then
+levels again as it backs off. The estimate removes the self-load from the attitude it
+receives, so the contact is still detected on the bar's force alone.
+
 Threads: the demo follows the service's thread rule (:mod:`payload_app.thread_guard`). A thread
 of the simulated world that dies (mocked autopilot, servo or IMU emulator, sim world) is not
 restarted: the demo says so, stops and exits 70.
@@ -32,10 +39,13 @@ import time
 from types import FrameType
 from typing import Any
 
+import numpy as np
+
 from payload_app.config import Config, ConfigError, parse_config
 
 # The demo's config (configs/demo.toml is the same, as a file: a test keeps them equal).
 DEMO_CONFIG: dict[str, dict[str, Any]] = {
+    "arm": {"tip_mass_kg": 0.04},
     "servos": {"driver": "emulated", "control_rate_hz": 50.0, "pretension_n": 0.5},
     "imu": {"driver": "emulated", "rate_hz": 100.0, "noise_deg": 0.05},
     "estimator": {"kind": "observer", "contact_threshold_n": 0.2, "release_threshold_n": 0.1},
@@ -54,6 +64,42 @@ MAV_CMD_NAV_WAYPOINT = 16
 MAV_CMD_NAV_LAND = 21
 MAV_CMD_NAV_SCRIPT_TIME = 42702
 PERCH_ITEM_TIMEOUT_S = 16.0
+#: how far the vehicle pitches nose-down on its way to the bar (deg)
+APPROACH_LEAN_DEG = 12.0
+
+
+def lean_into_approach(autopilot: Any, cfg: Config) -> Any:
+    """A perch-state listener that flies the mocked autopilot's scripted motion with the
+    emulated world's approach leg (same distance, duration and cosine profile as
+    :meth:`payload_app.sim_world.SimWorld.fly_to`), leaning by :data:`APPROACH_LEAN_DEG` at
+    the bar and levelling again on the way back."""
+    import dataclasses
+
+    base = autopilot.motion
+    yaw = math.radians(base.heading_deg)
+    span = cfg.sim.approach_time_s
+
+    def on_state(state: Any) -> None:
+        name = getattr(state, "name", str(state))
+        if name not in ("APPROACH", "RELEASE", "ABORT"):
+            return
+        t = autopilot.now()
+        now = autopilot.motion.state(t)
+        lean_now = -math.degrees(now.roll_pitch_yaw_rad[1] - base.state(t).roll_pitch_yaw_rad[1])
+        start = np.asarray(now.position_ned_m, dtype=float)
+        if name == "APPROACH":
+            d = cfg.sim.approach_distance_m
+            target = np.asarray(base.hover_ned_m) + np.array([d * math.cos(yaw),
+                                                              d * math.sin(yaw), 0.0])
+            lean = APPROACH_LEAN_DEG
+        else:
+            target, lean = np.asarray(base.hover_ned_m, dtype=float), 0.0
+        autopilot.set_motion(dataclasses.replace(
+            base, hover_ned_m=tuple(float(x) for x in start),
+            approach=(t, t + span, tuple(float(x) for x in target - start)),
+            approach_lean_deg=(lean_now, lean)))
+
+    return on_state
 
 
 def perch_mission(contact_threshold_n: float) -> list[Any]:
@@ -147,7 +193,13 @@ def run(args: argparse.Namespace) -> int:
     previous = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
     guard = ThreadGuard(on_fatal=lambda _fault: stop.set()).install()
     autopilot.start()
-    service = PayloadService(cfg, connection=autopilot.companion_url, guard=guard)
+    def vehicle_now() -> tuple[Any, Any]:
+        state = autopilot.motion.state(autopilot.now())
+        return state.q_ned_body_wxyz, state.accel_ned_mps2
+
+    service = PayloadService(cfg, connection=autopilot.companion_url, guard=guard,
+                             vehicle_for_sim=vehicle_now)
+    service.on_perch_state.append(lean_into_approach(autopilot, cfg))
     mission_started = False
     try:
         service.start()

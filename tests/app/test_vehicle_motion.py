@@ -74,3 +74,38 @@ def test_the_approach_lean_blends_from_start_to_end() -> None:
     assert m.state(0.5).roll_pitch_yaw_rad[1] == pytest.approx(0.0, abs=1e-12)
     assert m.state(2.0).roll_pitch_yaw_rad[1] == pytest.approx(-math.radians(6.0))
     assert m.state(3.5).roll_pitch_yaw_rad[1] == pytest.approx(-math.radians(12.0))
+
+
+class ScriptedAutopilot:
+    """The part of the mocked autopilot the demo's approach listener uses."""
+
+    def __init__(self) -> None:
+        self.motion = HoverMotion(wobble_deg=0.0, yaw_wander_deg=0.0)
+        self.t = 10.0
+
+    def now(self) -> float:
+        return self.t
+
+    def set_motion(self, motion: HoverMotion) -> None:
+        self.motion = motion
+
+
+def test_the_demo_vehicle_leans_into_the_approach_and_levels_on_the_way_back() -> None:
+    from payload_app.cmd_demo import APPROACH_LEAN_DEG, demo_config, lean_into_approach
+
+    cfg = demo_config("/tmp")
+    ap = ScriptedAutopilot()
+    listener = lean_into_approach(ap, cfg)
+    listener(type("S", (), {"name": "APPROACH"})())
+    span = cfg.sim.approach_time_s
+    at_bar = ap.motion.state(10.0 + span + 0.1)
+    assert at_bar.roll_pitch_yaw_rad[1] == pytest.approx(-math.radians(APPROACH_LEAN_DEG))
+    assert at_bar.position_ned_m[0] - ap.motion.hover_ned_m[0] == pytest.approx(
+        cfg.sim.approach_distance_m)
+    ap.t = 20.0
+    listener(type("S", (), {"name": "RELEASE"})())
+    assert ap.motion.state(20.0).roll_pitch_yaw_rad[1] == pytest.approx(
+        -math.radians(APPROACH_LEAN_DEG))  # no jump when it starts back
+    back = ap.motion.state(20.0 + span + 0.1)
+    assert back.roll_pitch_yaw_rad[1] == pytest.approx(0.0, abs=1e-12)
+    assert back.position_ned_m == pytest.approx([0.0, 0.0, -5.0])
