@@ -318,8 +318,14 @@ class _PtyEmulator:
             period = self._period_s()
             next_t += period
             now = time.monotonic()
-            if next_t < now - 10 * period:
-                next_t = now  # fell far behind (suspended); do not burst
+            if next_t < now - period:
+                # This thread was late (a loaded machine): the frames it could not sample on
+                # time are missed, not sent in a burst of one instant's orientation. A sensor
+                # keeps its rate; the host's reader is what falls behind, and it finds the
+                # frames spaced by the period (what RvcParser's back-dating assumes).
+                missed = int((now - next_t) / period)
+                self._missed(missed)
+                next_t += missed * period
             self._wait(max(0.0, next_t - now))
 
     def _wait(self, timeout_s: float) -> None:
@@ -331,6 +337,9 @@ class _PtyEmulator:
             select.select([master], [], [], timeout_s)
 
     # -- hooks for the concrete emulators ----------------------------------------------------
+    def _missed(self, frames: int) -> None:
+        """``frames`` sample times passed while the emulator could not run."""
+
     def _period_s(self) -> float:
         return 1.0 / self.rate_hz
 
@@ -393,6 +402,9 @@ class RvcEmulator(_PtyEmulator):
 
     def _tick(self, t_s: float) -> None:
         self._emit_frame(self.frame_at(t_s))
+
+    def _missed(self, frames: int) -> None:
+        self._index = (self._index + frames) & 0xFF  # the host sees them as dropped frames
 
 
 MIN_REPORT_INTERVAL_US = 2500  # 400 Hz

@@ -21,13 +21,15 @@ from __future__ import annotations
 import math
 import struct
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 from estimation.imu.errors import ImuFrameError
 from estimation.imu.sample import ImuSample
 
 FRAME_LEN = 19
 HEADER = b"\xaa\xaa"
+#: the BNO08x sends UART-RVC frames at a fixed 100 Hz (datasheet, UART-RVC mode)
+RVC_FRAME_PERIOD_S = 0.01
 MG_TO_MPS2 = 9.80665e-3
 CENTIDEG_TO_RAD = math.pi / 18000.0
 _BODY = struct.Struct("<Bhhhhhh")  # index, yaw, pitch, roll, ax, ay, az (offset 2)
@@ -149,8 +151,10 @@ class RvcParser:
 
     source_name = "bno08x-rvc"
 
-    def __init__(self, *, allow_motion_bytes: bool = False, source_name: str | None = None) -> None:
+    def __init__(self, *, allow_motion_bytes: bool = False, source_name: str | None = None,
+                 frame_period_s: float = RVC_FRAME_PERIOD_S) -> None:
         self.allow_motion_bytes = allow_motion_bytes
+        self.frame_period_s = float(frame_period_s)
         if source_name is not None:
             self.source_name = source_name
         self._buf = bytearray()
@@ -193,7 +197,13 @@ class RvcParser:
         self, data: bytes | bytearray | memoryview, t_host_s: float | None = None
     ) -> list[ImuSample]:
         """Consume bytes; return the samples completed by them (stamped ``t_host_s``, default
-        ``time.monotonic()`` now: call this as soon as the bytes are read)."""
+        ``time.monotonic()`` now: call this as soon as the bytes are read).
+
+        The newest frame of the bytes gets ``t_host_s``; an older one that arrived with it
+        (a reader that was late: a loaded machine, a full UART buffer) is back-dated by the
+        frame period for each frame index between them. The sensor sent those frames at its
+        fixed rate: stamped all alike, a stale orientation would look current (at top speed
+        a frame 30 ms old is 7° off the servos read now)."""
         if t_host_s is None:
             t_host_s = time.monotonic()
         buf = self._buf
@@ -262,4 +272,10 @@ class RvcParser:
             pos = end
         if pos:
             del buf[:pos]
+        if len(out) > 1:
+            last = out[-1].sequence
+            # an index gap beyond half a second is a reset (the index restarts at 0), not age
+            out = [replace(x, t_host_s=t_host_s - gap * self.frame_period_s)
+                   if (gap := (last - x.sequence) & 0xFF) * self.frame_period_s <= 0.5 else x
+                   for x in out[:-1]] + out[-1:]
         return out

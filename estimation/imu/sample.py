@@ -13,7 +13,9 @@ from estimation.imu.errors import ImuReplayError
 class ImuSample:
     """One orientation reading of the tip IMU.
 
-    - ``t_host_s``: the host's monotonic clock (``time.monotonic()``) when the bytes arrived.
+    - ``t_host_s``: the host's monotonic clock (``time.monotonic()``) when the bytes arrived
+      (RVC frames that arrived together: the newest one; older ones back-dated by the frame
+      period per index, see :meth:`estimation.imu.rvc_parser.RvcParser.feed`).
     - ``q_imuworld_imu_wxyz``: unit quaternion (w, x, y, z) of ``R_imuworld_imu``, the IMU axes
       in the sensor's own world frame (maps IMU-frame vectors to that world frame).
     - ``source``: the driver name (``"bno08x-rvc"``, ``"bno08x-shtp"``, ``"emulated"``,

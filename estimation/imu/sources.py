@@ -41,7 +41,7 @@ from estimation.imu.emulator import (
     constant_trajectory,
 )
 from estimation.imu.errors import ImuConfigError, ImuReplayError
-from estimation.imu.rvc_parser import RvcParser
+from estimation.imu.rvc_parser import RVC_FRAME_PERIOD_S, RvcParser
 from estimation.imu.sample import CSV_COLUMNS, ImuSample, sample_from_row, sample_to_row
 from estimation.imu.shtp_parser import ShtpParser
 
@@ -306,9 +306,11 @@ class RvcSerialSource(_SerialImuSource):
     driver = "bno08x-rvc"
 
     def __init__(
-        self, port: str, baud: int = 115200, *, allow_motion_bytes: bool = False, **kwargs: Any
+        self, port: str, baud: int = 115200, *, allow_motion_bytes: bool = False,
+        frame_period_s: float = RVC_FRAME_PERIOD_S, **kwargs: Any
     ) -> None:
-        super().__init__(port, baud, RvcParser(allow_motion_bytes=allow_motion_bytes), **kwargs)
+        super().__init__(port, baud, RvcParser(allow_motion_bytes=allow_motion_bytes,
+                                               frame_period_s=frame_period_s), **kwargs)
 
 
 class ShtpSerialSource(_SerialImuSource):
@@ -426,7 +428,7 @@ class EmulatedImuSource(ImuSource):
             self.emulator = RvcEmulator(
                 self.trajectory, rate_hz=rate_hz, noise=noise, faults=faults, seed=seed
             ).start()
-            self.inner = RvcSerialSource(self.emulator.port)
+            self.inner = RvcSerialSource(self.emulator.port, frame_period_s=1.0 / rate_hz)
         elif protocol == "shtp":
             self.emulator = ShtpEmulator(
                 self.trajectory, noise=noise, faults=faults, seed=seed

@@ -197,3 +197,10 @@ def test_a_cut_frame_whose_checksum_happens_to_pass_does_not_hide_the_next_frame
         stream += encode_rvc_frame(7, 0.0, 0.0, 0.0, (0, 0, 1000))
         got = RvcParser().feed(stream)
         assert [s.sequence for s in got] == [7], (y, p, r)
+
+
+def test_frames_that_arrive_together_are_back_dated_by_the_frame_period() -> None:
+    frames = b"".join(encode_rvc_frame(i, 0.0, 0.0, 0.0) for i in (254, 255, 1))  # 0 dropped
+    samples = RvcParser().feed(frames, t_host_s=5.0)
+    assert [s.sequence for s in samples] == [254, 255, 1]
+    assert [s.t_host_s for s in samples] == pytest.approx([4.97, 4.98, 5.0])
