@@ -151,6 +151,7 @@ class ControllerSnapshot:
     # _tendon_velocities), None without two recent complete readings: where the pulleys will
     # be at a later sample time (held_displacements_at)
     tendon_velocities_m_s: tuple[float, ...] | None
+    reading_time_s: float  # when the servos were read (the middle of the read)
     tensions_n: tuple[float, ...] | None  # from Present Load
     servo_health: Mapping[int, ServoHealth]
     motion: MotionStatus | None
@@ -171,8 +172,8 @@ class ControllerSnapshot:
 def held_displacements_at(snapshot: ControllerSnapshot, t_s: float, horizon_s: float
                           ) -> tuple[float, ...] | None:
     """The tendon displacements the servos hold at time ``t_s`` (m), from the snapshot's
-    reading at ``snapshot.time_s``: extrapolated with the pulleys' velocity over the last
-    control period (``tendon_velocities_m_s``) by at most ``horizon_s`` either way, and, ahead
+    reading at ``snapshot.reading_time_s``: extrapolated with the pulleys' expected velocity
+    (``tendon_velocities_m_s``) by at most ``horizon_s`` either way, and, ahead
     of the reading, never past the commanded displacements (a position servo moves towards
     its goal, so a move that ends within the horizon does not overshoot). None without a
     complete reading.
@@ -186,7 +187,7 @@ def held_displacements_at(snapshot: ControllerSnapshot, t_s: float, horizon_s: f
     vel = snapshot.tendon_velocities_m_s
     if vel is None or not any(vel):
         return q
-    dt = min(max(t_s - snapshot.time_s, -horizon_s), horizon_s)
+    dt = min(max(t_s - snapshot.reading_time_s, -horizon_s), horizon_s)
     if dt <= 0.0:  # a sample older than the reading: where the pulleys came from
         return tuple(x + v * dt for x, v in zip(q, vel, strict=True))
     return tuple(min(max(x + v * dt, min(x, g)), max(x, g)) for x, v, g in zip(
@@ -641,10 +642,14 @@ class ArmController:
         """One control step: read the servos, advance the motion, write goals, publish."""
         with self._tick_lock:
             t0 = time.perf_counter()
+            explicit = now is not None
             now = self.clock() if now is None else now
             if self._mode is Mode.STOPPED:
                 raise DriveFaultError("controller not started: call open() or start() first")
             reading = self.bus.read(now)  # faults arrive via the listener
+            # the servos latched Present Position somewhere during the read: its middle (a
+            # loaded machine can make the read itself take milliseconds)
+            read_at = now if explicit else 0.5 * (now + self.clock())
             self._re_enable_recovered(reading)
             with self._lock:
                 finished = False
@@ -667,7 +672,7 @@ class ArmController:
                 elapsed = time.perf_counter() - t0
                 if elapsed > self.period_s and self._thread is None:
                     self._deadline_misses += 1
-                self._update_snapshot(now, reading, elapsed)
+                self._update_snapshot(now, reading, elapsed, read_at)
                 assert self._snapshot is not None
                 return self._snapshot
 
@@ -741,9 +746,11 @@ class ArmController:
                                             0.0, 1.0))
         return tuple(float(x) for x in beta * (g - q_act) / self.period_s)
 
-    def _update_snapshot(self, now: float, reading: BusReading, elapsed: float) -> None:
+    def _update_snapshot(self, now: float, reading: BusReading, elapsed: float,
+                         read_at: float | None = None) -> None:
+        read_at = now if read_at is None else read_at
         psi_m, residual, q_act, tensions = self._measure(reading)
-        velocities = self._tendon_velocities(now, q_act)
+        velocities = self._tendon_velocities(read_at, q_act)
         commanded_q = tuple(float(x) for x in self._actuator(self._commanded_psi))
         motion = self._motion.status if self._motion is not None else self._last_motion
         self._snapshot = ControllerSnapshot(
@@ -752,7 +759,7 @@ class ArmController:
             measured_psi=psi_m, measured_residual_m=residual,
             commanded_tendon_displacements_m=commanded_q,
             tendon_displacements_m=None if q_act is None else tuple(float(x) for x in q_act),
-            tendon_velocities_m_s=velocities,
+            tendon_velocities_m_s=velocities, reading_time_s=read_at,
             tensions_n=None if tensions is None else tuple(float(x) for x in tensions),
             servo_health=self.bus.health(), motion=motion,
             deadline_misses=self._deadline_misses, ticks=self._ticks, last_tick_s=elapsed,

@@ -362,6 +362,7 @@ class ServoEmulator:
         self._thread: threading.Thread | None = None
         self._stop = threading.Event()
         self._last_plant_s = 0.0
+        self._physics_t = time.monotonic()  # the motors' state is at this time
         self.error: BaseException | None = None
 
     # -- lifecycle --------------------------------------------------------------------------
@@ -400,7 +401,9 @@ class ServoEmulator:
 
     # -- state for the plant and tests ------------------------------------------------------
     def present_positions_ticks(self) -> dict[int, float]:
+        """The pulleys' positions now (the motors are advanced to this instant first)."""
         with self.lock:
+            self._advance(time.monotonic())
             return {i: s.position_ticks for i, s in self.servos.items()}
 
     def torque_enabled(self) -> dict[int, bool]:
@@ -455,7 +458,7 @@ class ServoEmulator:
     def _run(self) -> None:
         master = self._master_fd
         assert master is not None
-        last = time.monotonic()
+        self._physics_t = time.monotonic()
         try:
             while not self._stop.is_set():
                 ready, _, _ = select.select([master], [], [], self.physics_period_s)
@@ -470,15 +473,13 @@ class ServoEmulator:
                         t_rx = time.monotonic()
                         line_baud = self._line_baud()
                         with self.lock:
-                            self._physics(t_rx - last, t_rx, with_plant=False)
-                        last = t_rx
+                            self._physics(t_rx, with_plant=False)
                         for packet in self._stream.feed(chunk):
                             self._handle(packet, t_rx, line_baud)
                         continue
                 now = time.monotonic()
                 with self.lock:
-                    self._physics(now - last, now)
-                last = now
+                    self._physics(now)
         except BaseException as exc:
             self.error = exc
             raise  # not a silent zombie: the process's thread hook hears of it
@@ -490,12 +491,24 @@ class ServoEmulator:
             return self.baud
         return _TERMIOS_BAUD.get(attrs[5], self.baud)
 
-    def _physics(self, dt_s: float, now_s: float, with_plant: bool = True) -> None:
+    def _advance(self, now_s: float) -> None:
+        """Advance the motors to ``now_s`` in steps of at most ``physics_period_s``: where
+        they are is a function of time, not of when this thread got the CPU (a late thread
+        used to integrate up to 50 ms in one step). At most 0.5 s are integrated (a process
+        suspended for longer resumes from where it was)."""
+        dt = min(max(now_s - self._physics_t, 0.0), 0.5)
+        self._physics_t = max(self._physics_t, now_s)
+        h = self.physics_period_s
+        while dt > 1e-9:
+            step = min(h, dt)
+            for servo in self.servos.values():
+                servo.step(step)
+            dt -= step
+
+    def _physics(self, now_s: float, with_plant: bool = True) -> None:
         """Advance the motors; the plant runs only between requests, so that its solve never
         delays a reply."""
-        dt_s = min(max(dt_s, 0.0), 0.05)
-        for servo in self.servos.values():
-            servo.step(dt_s)
+        self._advance(now_s)
         if with_plant and self.plant is not None and \
                 now_s - self._last_plant_s >= self.plant_period_s:
             self._last_plant_s = now_s

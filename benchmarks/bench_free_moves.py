@@ -1,12 +1,16 @@
-"""Free moves at top speed: the force the estimate shows while the true force is 0.
+"""Free moves at top speed, e2e: the force the estimate shows while the true force is 0.
 
 Runs the app (``continuum-payload run``) against the mocked autopilot with emulated servos,
 IMU and arm plant (the e2e harness, no perch bar), flies random ARM_SET_CONFIGURATION moves at
 the arm's top speed and prints JSON: the largest and p99 |ARM_FORCE| (DEBUG_VECT at 50 Hz and
-ARM_FMAG), the true force's largest value (SIM_FTRU), ARM_CONT = 1 samples, failsafes raised
-and the final COMMAND_ACK results. No pass/fail here.
+ARM_FMAG), the true force's largest value (SIM_FTRU), ARM_CONT = 1 samples and false contacts
+(ARM_CONT going 0 → 1), failsafes raised and the final COMMAND_ACK results, beside issue 12's
+targets. With ``--tilt-deg`` the vehicle leans in random gusts meanwhile and the arm carries a
+40 g tip mass. No pass/fail here. The same moves on a virtual clock, cause by cause:
+``bench_free_move_alignment.py``.
 
-Usage: ``python benchmarks/bench_free_moves.py [--moves N] [--seed S] [--estimator KIND]``.
+Usage: ``python benchmarks/bench_free_moves.py [--moves N] [--seed S] [--estimator KIND]
+[--tilt-deg D]``.
 """
 
 from __future__ import annotations
@@ -19,22 +23,44 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from sitl_tests.free_moves import FREE_MOVE_CONFIG, fly_free_moves
+from sitl_tests.free_moves import (
+    FREE_MOVE_CONFIG,
+    TIP_MASS_CONFIG,
+    fly_free_moves,
+    tilting_autopilot,
+)
 from sitl_tests.harness import running_app
+
+#: issue 12's targets for these figures
+TARGETS = {"fmag_max_n": 0.1, "false_contacts": 0}
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--moves", type=int, default=30)
+    ap.add_argument("--moves", type=int, default=200)
     ap.add_argument("--seed", type=int, default=12)
     ap.add_argument("--estimator", default="observer", choices=("observer", "paper"))
     ap.add_argument("--theta-max-deg", type=float, default=40.0)
+    ap.add_argument("--tilt-deg", type=float, default=0.0,
+                    help="random leans up to this roll and pitch, with a 40 g tip mass")
     args = ap.parse_args()
     extra = FREE_MOVE_CONFIG + f'\n[estimator]\nkind = "{args.estimator}"\n'
-    with tempfile.TemporaryDirectory() as tmp, running_app(Path(tmp), extra) as app:
-        fig = fly_free_moves(app, args.moves, seed=args.seed, theta_max_deg=args.theta_max_deg)
+    autopilot = None
+    if args.tilt_deg > 0:
+        extra += TIP_MASS_CONFIG
+        autopilot = tilting_autopilot(2.0 * args.moves + 60.0, args.tilt_deg, seed=args.seed)
+    try:
+        with tempfile.TemporaryDirectory() as tmp, \
+                running_app(Path(tmp), extra, autopilot=autopilot) as app:
+            fig = fly_free_moves(app, args.moves, seed=args.seed,
+                                 theta_max_deg=args.theta_max_deg)
+    finally:
+        if autopilot is not None:
+            autopilot.stop()
     out = {"benchmark": "free_moves", "estimator": args.estimator, "seed": args.seed,
-           **fig.as_dict()}
+           "tilt_deg": args.tilt_deg, **fig.as_dict(), "targets": TARGETS,
+           "meets_targets": fig.fmag_max_n <= TARGETS["fmag_max_n"]
+           and fig.false_contacts == TARGETS["false_contacts"]}
     print(json.dumps(out, indent=2))
 
 

@@ -414,6 +414,10 @@ class PayloadService(PayloadHandlerBase):
         self._tare_samples: deque[ForceSample] = deque(maxlen=cfg.estimator.tare_samples)
         self._held_memo: tuple[tuple[float, ...], NDArray[np.float64],
                                NDArray[np.float64]] | None = None
+        # how far a servo reading is brought to an IMU sample's time, at most; a sample
+        # further from every reading is skipped (samples_unpaired)
+        self._pairing_horizon_s = 2.5 / cfg.servos.control_rate_hz
+        self.samples_unpaired = 0
         self._tared = False
         self._tare_pending: ActionReporter | None = None
         self._motion_action: _MotionAction | None = None
@@ -730,11 +734,10 @@ class PayloadService(PayloadHandlerBase):
         (issue 12). The commands stand in only while no complete servo reading exists.
 
         The reading is brought to the IMU sample's time ``t_s``
-        (:func:`arm.controller.held_displacements_at`, by at most two control periods): read
+        (:func:`arm.controller.held_displacements_at`, by at most 2.5 control periods): read
         at 50 Hz against an IMU at 100 Hz, the reading as it was read lagged the tip the IMU
         saw by 2–5° at top speed, which read 0.2–0.4 N of phantom force."""
-        horizon = 2.0 / self.cfg.servos.control_rate_hz
-        q = held_displacements_at(snap, t_s, horizon)
+        q = held_displacements_at(snap, t_s, self._pairing_horizon_s)
         if q is None:
             return (np.asarray(snap.commanded_psi, dtype=float),
                     np.asarray(snap.commanded_tendon_displacements_m, dtype=float))
@@ -768,6 +771,13 @@ class PayloadService(PayloadHandlerBase):
         if limp:
             reason = "limp: no reference configuration"
             self.lowpass.reset()
+        elif (snap.tendon_displacements_m is not None
+              and abs(sample.t_host_s - snap.reading_time_s) > self._pairing_horizon_s):
+            # A sample that cannot be paired with a servo reading of its time (the app fell
+            # behind and reads a backlog of IMU frames, or the control loop was starved):
+            # skipped like a dropped frame, neither an estimate nor a contact decision.
+            self.samples_unpaired += 1
+            return
         if tip.valid and not limp:
             try:
                 # Built directly (not ForceSample.make): every input here comes from our own
@@ -1550,6 +1560,7 @@ class PayloadService(PayloadHandlerBase):
         """Loop accounting since start (logged at INFO as ``run summary: {json}`` on stop):
         per loop its iterations, deadline misses (in all, and since "Arm ready": start-up
         moves and the bus bring-up excluded) and start jitter; IMU samples and estimates;
+        IMU samples skipped as too far from any servo reading (``imu_samples_unpaired``);
         sample-log rows dropped; link counters."""
         loops: dict[str, Any] = {}
         if self.controller is not None:
@@ -1567,6 +1578,7 @@ class PayloadService(PayloadHandlerBase):
         bs = self.bridge.status() if self.bridge is not None else None
         return {"t_s": round(self.now(), 3), "loops": loops, "imu_samples": self.imu_samples,
                 "estimates": self.estimates, "log_rows_dropped": self.log_rows_dropped,
+                "imu_samples_unpaired": self.samples_unpaired,
                 "link": bs.counters if bs is not None else {},
                 "link_state": self.link_summary()}
 

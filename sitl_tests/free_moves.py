@@ -1,11 +1,11 @@
 """Random free moves at the arm's top speed, flown through a running app (the e2e harness).
 
 Shared by ``sitl_tests/test_free_moves.py`` (asserts: no false contact, no force-limit
-failsafe, a small ARM_FMAG while the true force is 0) and ``benchmarks/bench_free_moves.py``
-(prints the figures as JSON). Each move is an ARM_SET_CONFIGURATION with a move time shorter
-than the servos can follow, so the controller stretches it to its top-speed minimum duration
-(``servos.speed_fraction`` of the XL430's no-load speed) and the servos lag the goal as much as
-they ever do.
+failsafe) and ``benchmarks/bench_free_moves.py`` (prints the figures as JSON). Each move is an
+ARM_SET_CONFIGURATION with a move time shorter than the servos can follow, so the controller
+stretches it to its top-speed minimum duration (``servos.speed_fraction`` of the XL430's
+no-load speed) and the servos lag the goal as much as they ever do. The vehicle may tilt
+meanwhile (:func:`tilting_autopilot`), with a tip mass whose weight the estimate must remove.
 """
 
 from __future__ import annotations
@@ -17,7 +17,9 @@ from typing import Any
 
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
-from sitl_tests.harness import App
+from payload_app.mock_autopilot import MockAutopilot
+from payload_app.vehicle_motion import HoverMotion
+from sitl_tests.harness import NAV_LEG_S, App
 
 ARM_SET_CONFIGURATION = 31010
 #: Free-move telemetry: the force at 50 Hz (DEBUG_VECT ARM_FORCE), the rest at 20 Hz.
@@ -30,6 +32,33 @@ state_rate_hz = 20.0
 [sim]
 bar = false
 """
+#: An arm with the demo's 40 g tip mass: its weight changes with every tilt, and the estimate
+#: must remove it (the plant carries it in the attitude the app receives).
+TIP_MASS_CONFIG = """
+[arm]
+tip_mass_kg = 0.04
+"""
+
+
+def tilting_motion(duration_s: float, max_tilt_deg: float, *, seed: int = 12,
+                   every_s: float = 2.5) -> HoverMotion:
+    """Hover wobble plus a random lean (roll and pitch each up to ``max_tilt_deg``, raised
+    cosine over ``every_s``) one after another for ``duration_s``: a vehicle in gusts."""
+    rng = random.Random(seed)
+    leans = tuple((k * every_s, every_s, rng.uniform(-max_tilt_deg, max_tilt_deg),
+                   rng.uniform(-max_tilt_deg, max_tilt_deg))
+                  for k in range(int(duration_s / every_s) + 1))
+    return HoverMotion(wobble_deg=1.0, leans=leans)
+
+
+def tilting_autopilot(duration_s: float, max_tilt_deg: float, *, seed: int = 12
+                      ) -> MockAutopilot:
+    """A started mocked autopilot (as the harness makes it) flying :func:`tilting_motion`."""
+    ap = MockAutopilot(companion="tcpin:127.0.0.1:0", gcs=("udpin:127.0.0.1:0",),
+                       nav_leg_s=NAV_LEG_S,
+                       motion=tilting_motion(duration_s, max_tilt_deg, seed=seed))
+    ap.start()
+    return ap
 
 
 @dataclass
@@ -40,6 +69,7 @@ class FreeMoveFigures:
     fmag_p99_n: float = 0.0
     true_force_max_n: float = 0.0  # SIM_FTRU's largest value (N)
     contacts: int = 0  # samples of ARM_CONT = 1
+    false_contacts: int = 0  # ARM_CONT going 0 → 1 (the true force is 0 throughout)
     failsafes: list[str] = field(default_factory=list)
     results: dict[str, int] = field(default_factory=dict)  # final COMMAND_ACK results
 
@@ -71,6 +101,7 @@ def fly_free_moves(app: App, n_moves: int, *, seed: int = 12, theta_max_deg: flo
         gcs.pump(settle_s)
         del mark
     fmags: list[float] = []
+    was_in_contact = False
     for m in gcs.seen[start:]:
         if not gcs.from_app(m):
             continue
@@ -81,8 +112,11 @@ def fly_free_moves(app: App, n_moves: int, *, seed: int = 12, theta_max_deg: flo
             fmags.append(float(m.value))
         elif kind == "NAMED_VALUE_FLOAT" and m.name == "SIM_FTRU":
             fig.true_force_max_n = max(fig.true_force_max_n, float(m.value))
-        elif kind == "NAMED_VALUE_FLOAT" and m.name == "ARM_CONT" and m.value > 0.5:
-            fig.contacts += 1
+        elif kind == "NAMED_VALUE_FLOAT" and m.name == "ARM_CONT":
+            in_contact = m.value > 0.5
+            fig.contacts += int(in_contact)
+            fig.false_contacts += int(in_contact and not was_in_contact)
+            was_in_contact = in_contact
         elif kind == "STATUSTEXT" and "Failsafe" in m.text:
             fig.failsafes.append(m.text)
     if fmags:

@@ -1,35 +1,67 @@
-"""End to end: random free moves at the arm's top speed raise no failsafe (issue 12).
+"""End to end: free moves at top speed and tilts raise no false contact; a tilted perch still
+detects the bar (issue 12).
 
-The app runs against the mocked autopilot with emulated servos, IMU and arm plant, without the
-perch bar, so the true force (SIM_FTRU) is 0 throughout. Each move asks for less time than the
-servos need, so the controller flies it at its top speed and the servos lag the goal as much
-as they ever do. Before the estimators took the held tendon displacements as their reference
-(and numbered the tendons as the controller does), the first such move read 1–3.5 N and limped
-the arm. The figures (ARM_FMAG max, p99) are printed by ``benchmarks/bench_free_moves.py``;
-the test asserts what holds on any machine: no failsafe in free motion, every move done. (The
-estimate still peaks at 0.2–0.4 N at top speed against the issue's 0.1 N target, more on a
-loaded machine, where it also crosses the contact threshold: contacts and magnitudes are the
-benchmark's figures until that target is met.)
+The app runs against the mocked autopilot with emulated servos, IMU and arm plant. The arm
+carries a 40 g tip mass, which the plant weighs in the attitude the autopilot reports, while the
+vehicle leans in random gusts (roll and pitch up to 15°). Each move asks for less time than the
+servos need, so the controller flies it at its top speed. Without the bar the true force
+(SIM_FTRU) is 0 throughout, so any contact would be false. What is asserted is what the app
+decides, never a time or a force level a starved machine could miss: ARM_CONT stays 0 (the
+estimator's own contact threshold decides) and no failsafe fires, every move completes. The
+magnitudes (ARM_FMAG max, p99) are the figures of ``benchmarks/bench_free_moves.py``.
 """
 
 from __future__ import annotations
 
 from pathlib import Path
 
-from sitl_tests.free_moves import FREE_MOVE_CONFIG, fly_free_moves
+from pymavlink.dialects.v20 import ardupilotmega as mav
+
+from payload_app.vehicle_motion import HoverMotion
+from sitl_tests.free_moves import (
+    FREE_MOVE_CONFIG,
+    TIP_MASS_CONFIG,
+    fly_free_moves,
+    tilting_autopilot,
+)
 from sitl_tests.harness import running_app
 
 N_MOVES = 24  # ≈ 25 s of flying
+ARM_PERCH = 31012
+PERCHED = 4
+FORCE_TOLERANCE = 0.2  # relative, estimated vs the plant's true force (as the perch tests)
 
 
-def test_random_free_moves_at_top_speed_raise_no_failsafe(
-        tmp_path: Path) -> None:
-    with running_app(tmp_path, FREE_MOVE_CONFIG) as app:
-        fig = fly_free_moves(app, N_MOVES, seed=2024)
+def test_random_free_moves_and_tilts_raise_no_false_contact(tmp_path: Path) -> None:
+    ap = tilting_autopilot(600.0, 15.0, seed=2024)
+    try:
+        with running_app(tmp_path, FREE_MOVE_CONFIG + TIP_MASS_CONFIG, autopilot=ap) as app:
+            fig = fly_free_moves(app, N_MOVES, seed=2024)
+    finally:
+        ap.stop()
     assert fig.moves_done == N_MOVES, fig.results
     assert fig.true_force_max_n == 0.0
-    # No contact is a figure, not an assert: 0 on an idle machine, but under a CPU hog per core
-    # the servo reading lags the IMU further and 24 moves gave 20 contact samples (|F| max
-    # 0.58 N against the harness's 0.2 N threshold): issue 12's 0.1 N target is still open.
-    # What must hold anywhere: no force-limit failsafe, nothing limps, every move done.
+    assert fig.contacts == 0, fig.as_dict()
     assert fig.failsafes == [], fig.failsafes
+
+
+def test_a_perch_while_leaning_with_a_tip_mass_detects_the_bar(tmp_path: Path) -> None:
+    ap = tilting_autopilot(0.0, 0.0)
+    try:
+        with running_app(tmp_path, TIP_MASS_CONFIG, autopilot=ap) as app:
+            g = app.gcs
+            # lean nose-down (to 12°, and roll 5°) while the arm deploys, approaches, perches
+            ap.set_motion(HoverMotion(wobble_deg=1.0, leans=((ap.now(), 12.0, 5.0, -12.0),)))
+            g.command(ARM_PERCH, 1, 0.25, 30.0, 0.0)
+            g.wait_text("contact detected", 30.0)
+            final = g.wait(lambda m: m.get_type() == "COMMAND_ACK" and m.command == ARM_PERCH
+                           and m.result != mav.MAV_RESULT_IN_PROGRESS, 15.0, "final ACK")
+            assert final.result == mav.MAV_RESULT_ACCEPTED
+            g.wait_value("ARM_STATE", lambda v: v == PERCHED, 5.0)
+            g.pump(1.0)
+            estimated = g.latest_value("ARM_FMAG")
+            true = g.latest_value("SIM_FTRU")
+            assert estimated is not None and true is not None and true > 0.3
+            assert abs(estimated - true) <= FORCE_TOLERANCE * true
+    finally:
+        ap.stop()
