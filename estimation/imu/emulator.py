@@ -280,9 +280,11 @@ class _PtyEmulator:
         self._write(frame)
         self.frames_sent += 1
 
-    def measured_orientation(self, t_s: float) -> np.ndarray:
-        """Trajectory at ``t_s`` with the noise model applied, (w, x, y, z), w ≥ 0."""
-        q = quat_normalize(self.trajectory(t_s))
+    def measured_orientation(self, t_s: float, true_wxyz: np.ndarray | None = None
+                             ) -> np.ndarray:
+        """Trajectory at ``t_s`` (or ``true_wxyz``) with the noise model applied, (w, x, y,
+        z), w ≥ 0."""
+        q = quat_normalize(self.trajectory(t_s) if true_wxyz is None else true_wxyz)
         bias = np.asarray(self.noise.bias_rotvec_rad, dtype=float)
         if np.any(bias):
             q = quat_multiply_wxyz(q, _rotvec_to_quat_wxyz(bias))
@@ -314,6 +316,7 @@ class _PtyEmulator:
                 self._poll_host()
                 silent = f.stop_after_s is not None and t >= f.stop_after_s
                 if not self.vanished and not silent:
+                    self._scheduled_s = next_t - self._t0  # when this frame is due
                     self._tick(t)
             period = self._period_s()
             next_t += period
@@ -375,15 +378,31 @@ class RvcEmulator(_PtyEmulator):
         )
         self.banner = banner
         self._index = 0
+        self._last_true: tuple[float, np.ndarray] | None = None
 
     def _on_boot(self) -> None:
         self._index = 0
         if self.banner:
             self._write(RVC_BANNER)
 
+    def _on_time_orientation(self, t_s: float) -> np.ndarray:
+        """The true orientation at the time this frame was due (``_scheduled_s``), when the
+        thread runs late (by up to a period): interpolated between the previous frame's
+        sample and now. A sensor samples on its own clock; a late emulator thread must not
+        report a later instant as the due one (the host stamps frames on that grid)."""
+        q_now = quat_normalize(self.trajectory(t_s))
+        due = getattr(self, "_scheduled_s", t_s)
+        prev = self._last_true
+        self._last_true = (t_s, q_now)
+        if prev is None or not prev[0] < due < t_s - 1e-4:
+            return q_now
+        u = (due - prev[0]) / (t_s - prev[0])
+        q0 = prev[1] if float(np.dot(prev[1], q_now)) >= 0.0 else -prev[1]
+        return quat_normalize(q0 + u * (q_now - q0))  # nlerp over ≤ 2 periods
+
     def frame_at(self, t_s: float) -> bytes:
         """The next RVC frame for time ``t_s`` (advances the index)."""
-        q = self.measured_orientation(t_s)
+        q = self.measured_orientation(t_s, self._on_time_orientation(t_s))
         yaw, pitch, roll = quat_wxyz_to_ypr_zyx(q)
         # Specific force at rest: +g along the world's up axis (the BNO08x world is z-up).
         f_imu = quat_wxyz_to_matrix(q).T @ np.array([0.0, 0.0, GRAVITY_MPS2])

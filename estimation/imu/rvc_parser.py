@@ -30,6 +30,8 @@ FRAME_LEN = 19
 HEADER = b"\xaa\xaa"
 #: the BNO08x sends UART-RVC frames at a fixed 100 Hz (datasheet, UART-RVC mode)
 RVC_FRAME_PERIOD_S = 0.01
+#: how fast the frame clock's offset may rise (s/s): a sensor up to 0.5 % slow is followed
+CLOCK_RISE = 0.005
 MG_TO_MPS2 = 9.80665e-3
 CENTIDEG_TO_RAD = math.pi / 18000.0
 _BODY = struct.Struct("<Bhhhhhh")  # index, yaw, pitch, roll, ax, ay, az (offset 2)
@@ -159,6 +161,11 @@ class RvcParser:
             self.source_name = source_name
         self._buf = bytearray()
         self._last_index: int | None = None
+        # the frame clock (see feed): frames counted since it started, its offset, last update
+        self._frame_n = 0
+        self._clock_offset_s: float | None = None
+        self._clock_seen_s = 0.0
+        self._clock_index = 0
         self.frames_ok = 0
         self.checksum_errors = 0
         self.framing_errors = 0
@@ -168,8 +175,9 @@ class RvcParser:
         self.banner_text = ""
 
     def reset_sequence(self) -> None:
-        """Forget the last index (after a reconnect, a gap is not a drop)."""
+        """Forget the last index (after a reconnect, a gap is not a drop) and the frame clock."""
         self._last_index = None
+        self._clock_offset_s = None
         self._buf.clear()
 
     @property
@@ -199,11 +207,15 @@ class RvcParser:
         """Consume bytes; return the samples completed by them (stamped ``t_host_s``, default
         ``time.monotonic()`` now: call this as soon as the bytes are read).
 
-        The newest frame of the bytes gets ``t_host_s``; an older one that arrived with it
-        (a reader that was late: a loaded machine, a full UART buffer) is back-dated by the
-        frame period for each frame index between them. The sensor sent those frames at its
-        fixed rate: stamped all alike, a stale orientation would look current (at top speed
-        a frame 30 ms old is 7° off the servos read now)."""
+        Each sample is stamped with when the sensor *sent* it, on the host's clock: the
+        sensor sends at a fixed rate (``frame_period_s``), so frame ``n`` left at
+        ``n·period + c``, and ``c`` is the earliest any frame arrived relative to that grid
+        (the lowest-latency envelope of ``t_host_s − n·period``; it may rise by
+        ``CLOCK_RISE`` of the elapsed time, for a sensor up to 0.5 % slower than its nominal
+        rate; a slower one is stamped later, never later than it arrived). A reader that is
+        late (a loaded machine, a full UART buffer) no longer makes a stale orientation look
+        current: at top speed a frame 30 ms old is 7° off the servos read now. An index gap
+        over 0.5 s or 1 s without frames restarts the clock (a sensor reset, a reconnect)."""
         if t_host_s is None:
             t_host_s = time.monotonic()
         buf = self._buf
@@ -272,10 +284,33 @@ class RvcParser:
             pos = end
         if pos:
             del buf[:pos]
-        if len(out) > 1:
-            last = out[-1].sequence
-            # an index gap beyond half a second is a reset (the index restarts at 0), not age
-            out = [replace(x, t_host_s=t_host_s - gap * self.frame_period_s)
-                   if (gap := (last - x.sequence) & 0xFF) * self.frame_period_s <= 0.5 else x
-                   for x in out[:-1]] + out[-1:]
+        if out:
+            out = self._clock_stamps(out, t_host_s)
         return out
+
+    def _clock_stamps(self, samples: list[ImuSample], t_host_s: float) -> list[ImuSample]:
+        """Stamp ``samples`` (arrived by ``t_host_s``, newest last) on the frame clock."""
+        period = self.frame_period_s
+        restart = self._clock_offset_s is None or t_host_s - self._clock_seen_s > 1.0
+        n = 0 if restart else self._frame_n
+        prev = None if restart else self._clock_index
+        counts: list[int | None] = []
+        for x in samples:
+            if prev is not None:
+                gap = (x.sequence - prev) & 0xFF
+                if gap == 0 or gap * period > 0.5:  # a reset: frames before it keep arrival
+                    counts = [None] * len(counts)
+                    n, restart = 0, True
+                else:
+                    n += gap
+            counts.append(n)
+            prev = x.sequence
+        lowest = t_host_s - n * period
+        offset = lowest
+        if not restart and self._clock_offset_s is not None:
+            offset = min(self._clock_offset_s + CLOCK_RISE * (t_host_s - self._clock_seen_s),
+                         lowest)
+        self._clock_offset_s, self._clock_seen_s = offset, t_host_s
+        self._frame_n, self._clock_index = n, samples[-1].sequence
+        return [replace(x, t_host_s=t_host_s if c is None else min(t_host_s, offset + c * period))
+                for x, c in zip(samples, counts, strict=True)]

@@ -328,3 +328,17 @@ def test_an_emulator_leaves_no_folder_behind_started_or_not() -> None:
     assert os.path.islink(emu.port)
     emu.stop()
     assert not os.path.exists(folder_b)
+
+
+def test_a_late_rvc_emulator_reports_the_orientation_of_the_instant_the_frame_was_due() -> None:
+    from estimation.imu.rvc_parser import decode_rvc_frame
+
+    def yawing(t: float) -> np.ndarray:  # 10 rad/s about z
+        return np.array([math.cos(5.0 * t), 0.0, 0.0, math.sin(5.0 * t)])
+
+    emu = RvcEmulator(yawing)
+    emu._scheduled_s = 1.0
+    emu.frame_at(1.0)
+    emu._scheduled_s = 1.01  # due at 1.01 s, the thread only ran at 1.02 s
+    yaw_deg = decode_rvc_frame(emu.frame_at(1.02)).yaw_deg
+    assert yaw_deg == pytest.approx(math.degrees(10.0 * 1.01) % 360 - 360, abs=0.05)

@@ -204,3 +204,35 @@ def test_frames_that_arrive_together_are_back_dated_by_the_frame_period() -> Non
     samples = RvcParser().feed(frames, t_host_s=5.0)
     assert [s.sequence for s in samples] == [254, 255, 1]
     assert [s.t_host_s for s in samples] == pytest.approx([4.97, 4.98, 5.0])
+
+
+def feed_one_by_one(parser: RvcParser, arrivals: np.ndarray) -> np.ndarray:
+    """Frames 0, 1, 2, ... each fed when it arrives; the stamps in frame order. (A frame whose
+    index is 0xAA completes only with the next one's bytes: it then arrives with it.)"""
+    got = []
+    for i, t in enumerate(arrivals):
+        got.extend(parser.feed(encode_rvc_frame(i & 0xFF, 0.0, 0.0, 0.0), t_host_s=float(t)))
+    assert len(got) == len(arrivals) - (1 if (len(arrivals) - 1) & 0xFF == 0xAA else 0)
+    return np.array([x.t_host_s for x in got])[: len(arrivals)]
+
+
+def test_a_late_reader_does_not_make_a_stale_frame_look_current() -> None:
+    rng = np.random.default_rng(3)
+    parser = RvcParser()
+    sent = 100.0 + 0.01 * np.arange(300)
+    late = rng.uniform(0.0005, 0.015, 300)  # the host reads each frame 0.5–15 ms late
+    late[::10] = 0.0005  # now and then it reads one at once
+    stamps = feed_one_by_one(parser, sent + late)
+    err = stamps - sent
+    # within the 0.5 ms floor plus the clock's rise (0.5 %) since the last prompt read
+    assert np.all(err < 0.0016) and np.all(err > 0.0)  # the sending time, not the arrival
+    arrived = sent + late
+    arrived[0xAA] = arrived[0xAB]  # frame 0xAA completes with the next frame's bytes
+    assert np.all(stamps <= arrived)  # never later than the bytes arrived
+
+
+def test_the_frame_clock_follows_a_sensor_slower_than_its_nominal_rate() -> None:
+    parser = RvcParser()
+    period = 0.01004  # 0.4 % slow
+    arrivals = np.arange(1000) * period + 0.001
+    assert np.abs(feed_one_by_one(parser, arrivals) - arrivals).max() < 0.0001
