@@ -133,9 +133,18 @@ class ArmPlant:
         """Equilibrium via :func:`arm.statics.equilibrium_configuration`, warm-started by an
         exact active-set solve of the piecewise-linear tendon statics (the model's damped
         Newton alone takes up to tens of ms from a cold start; warm, it confirms in one or two
-        residual evaluations, which keeps the emulator's replies on time). With a self-load,
+        residual evaluations, which keeps the emulator's replies on time). Without any load,
+        the estimators' exact active-set solve (``unloaded_configuration_uv``). With a self-load,
         the same pull-only CC statics with the arm's own mass added
         (:func:`estimation.selfload.loaded_configuration_uv`), from the same warm start."""
+        if not any(f_self) and not force.any():
+            # no load at all: the exact active-set solve of the same statics (18 µs; the
+            # Newton confirmation below costs ~1 ms, at every IMU sample of a move)
+            from estimation.force import unloaded_configuration_uv
+
+            u, v = unloaded_configuration_uv(q_eff, self.params)
+            theta = float(np.hypot(u, v))
+            return np.array([theta, float(np.arctan2(v, u)) if theta > 0 else 0.0])
         guess = self._active_set_guess(q_eff, force, psi0)
         if any(f_self):
             from estimation.selfload import loaded_configuration_uv

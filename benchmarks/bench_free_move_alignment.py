@@ -22,10 +22,11 @@ configuration, and the contact detections:
   timing would leave; IMU noise and the estimator).
 
 It also prints the dynamic terms the quasi-static model leaves out at top speed, from the
-plant's trajectory: the tip's acceleration relative to the base, the D'Alembert force a tip
-mass would feel (``tip_inertia_n_per_kg`` × mass), and the first bending mode's frequency
-with the demo's 40 g tip mass. And the contact latency: a 0.5 N step on the tip at rest,
-from onset to the contact detector's decision (p50 / p95 over random poses and phases).
+plant's trajectory: the tip's acceleration relative to the base, the D'Alembert force a 40 g
+tip mass would feel, and the first bending mode's frequency with that mass. And the contact
+latency: a 0.5 N step on the tip at rest, from onset to the contact detector's decision (p50 /
+p95 over random poses and phases), with the harness's settings (debounce 0.15 s, the
+product's default) and with a 30 ms debounce.
 
 Usage: ``python benchmarks/bench_free_move_alignment.py [--moves N] [--rate-hz R]``.
 """
@@ -290,10 +291,14 @@ def free_moves(n_moves: int, rate_hz: float, seed: int, theta_max_deg: float
             "first_mode_40g_hz": modes}
 
 
-def contact_latency(n_trials: int, rate_hz: float, seed: int, force_n: float = 0.5
-                    ) -> dict[str, Any]:
-    """A ``force_n`` step on the tip of the arm at rest, onset to detection (aligned)."""
-    cfg = parse_config(HARNESS)
+def contact_latency(n_trials: int, rate_hz: float, seed: int, force_n: float = 0.5,
+                    debounce_s: float | None = None) -> dict[str, Any]:
+    """A ``force_n`` step on the tip of the arm at rest, onset to detection (aligned), with
+    the harness's contact settings (or another ``debounce_s``)."""
+    settings = {k: dict(v) for k, v in HARNESS.items()}
+    if debounce_s is not None:
+        settings["estimator"]["contact_debounce_s"] = debounce_s
+    cfg = parse_config(settings)
     latencies: list[float] = []
     missed = 0
     for k in range(n_trials):
@@ -342,7 +347,9 @@ def main() -> None:
     args = ap.parse_args()
     out = {"benchmark": "free_move_alignment", "seed": args.seed,
            "free_moves": free_moves(args.moves, args.rate_hz, args.seed, args.theta_max_deg),
-           "contact_latency": contact_latency(args.latency_trials, args.rate_hz, args.seed)}
+           "contact_latency": contact_latency(args.latency_trials, args.rate_hz, args.seed),
+           "contact_latency_debounce_30ms": contact_latency(args.latency_trials, args.rate_hz,
+                                                            args.seed, debounce_s=0.03)}
     print(json.dumps(out, indent=2))
 
 
