@@ -22,6 +22,7 @@ from __future__ import annotations
 import contextlib
 import enum
 import functools
+import logging
 import math
 import threading
 import time
@@ -32,10 +33,18 @@ from typing import Any, TypeVar
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from arm.errors import ArmError, InvalidConfigurationError, OutOfWorkspaceError
+from arm.errors import (
+    ArmError,
+    InvalidConfigurationError,
+    MotionTimeoutError,
+    OutOfWorkspaceError,
+)
 from arm.params import ArmParams
 from arm.servo_bus import BusReading, FaultKind, ServoBus, ServoBusError, ServoFault, ServoHealth
 from arm.tendon_mapping import TendonMapping, actuator_displacements
+from continuum_payload.errors import PayloadOperationError, best_effort
+
+log = logging.getLogger(__name__)
 
 MIN_JERK_PEAK_RATE = 1.875  # max of ds/dτ for s = 10τ³ − 15τ⁴ + 6τ⁵
 
@@ -58,7 +67,7 @@ def _delivers_events(method: _F) -> _F:
     return wrapper  # type: ignore[return-value]
 
 
-class DriveFaultError(ArmError, RuntimeError):
+class DriveFaultError(ArmError, PayloadOperationError, RuntimeError):
     """A command cannot run because the drive is in fault (a servo lost or in hardware error)."""
 
 
@@ -309,17 +318,24 @@ class ArmController:
             self._thread = None
 
     def shutdown(self, stow_first: bool = True, timeout_s: float = 5.0) -> None:
-        """Safe stop: optionally stow (waiting up to ``timeout_s``), torque off, close the bus."""
+        """Safe stop: optionally stow (waiting up to ``timeout_s``), torque off, close the bus.
+        A step that fails is logged, naming it, and the next step still runs."""
         try:
             if stow_first and self._mode in (Mode.HOLD, Mode.MOVING):
-                with contextlib.suppress(ArmError, ServoBusError):
-                    motion = self.stow()
-                    self.wait_motion(motion.motion_id, timeout_s)
+                best_effort(log, "stow on shutdown", self._stow_and_wait, timeout_s)
         finally:
             self.stop()
-            with contextlib.suppress(Exception):
-                self.limp()
+            best_effort(log, "torque off on shutdown", self._torque_off_on_shutdown)
             self.bus.close()
+
+    def _stow_and_wait(self, timeout_s: float) -> None:
+        motion = self.stow()
+        self.wait_motion(motion.motion_id, timeout_s)
+
+    def _torque_off_on_shutdown(self) -> None:
+        for fault in self.limp():
+            log.warning("torque off on shutdown: servo %d did not confirm: %s",
+                        fault.servo_id, fault.message)
 
     def _run(self) -> None:
         next_t = self.clock()
@@ -509,14 +525,18 @@ class ArmController:
                     status.motion_id > motion_id or status.finished):
                 return status
             if time.monotonic() > deadline:
-                raise TimeoutError(f"motion {motion_id} still running after {timeout_s:g} s")
+                raise MotionTimeoutError(
+                    f"motion {motion_id} still running after {timeout_s:g} s")
             time.sleep(self.period_s / 2)
 
     def snapshot(self) -> ControllerSnapshot:
-        with self._lock:
-            if self._snapshot is None:
-                raise DriveFaultError("controller not started: call open() or start() first")
-            return self._snapshot
+        """The last tick's published state (immutable). Never waits for the controller's lock,
+        so readers (two loops at 100 Hz) do not stall while a command does serial I/O (a
+        servo reboot, torque off)."""
+        snap = self._snapshot  # replaced whole under the lock, read as one reference
+        if snap is None:
+            raise DriveFaultError("controller not started: call open() or start() first")
+        return snap
 
     # -- internals --------------------------------------------------------------------------
     def _require_drive_ok(self) -> None:
