@@ -161,6 +161,7 @@ class ControllerSnapshot:
     # be at a later sample time (held_displacements_at)
     tendon_velocities_m_s: tuple[float, ...] | None
     reading_time_s: float  # when the servos were read (the middle of the read)
+    goal_tendon_displacements_m: tuple[float, ...] | None  # the goals written after it
     tensions_n: tuple[float, ...] | None  # from Present Load
     servo_health: Mapping[int, ServoHealth]
     motion: MotionStatus | None
@@ -182,10 +183,10 @@ def held_displacements_at(snapshot: ControllerSnapshot, t_s: float, horizon_s: f
                           ) -> tuple[float, ...] | None:
     """The tendon displacements the servos hold at time ``t_s`` (m), from the snapshot's
     reading at ``snapshot.reading_time_s``: extrapolated with the pulleys' expected velocity
-    (``tendon_velocities_m_s``) by at most ``horizon_s`` either way, and, ahead
-    of the reading, never past the commanded displacements (a position servo moves towards
-    its goal, so a move that ends within the horizon does not overshoot). None without a
-    complete reading.
+    (``tendon_velocities_m_s``) by at most ``horizon_s`` either way, and, ahead of the
+    reading, never past the goals written after it (a position servo moves towards its goal,
+    so a move that ends within the horizon does not overshoot). None without a complete
+    reading.
 
     Why: the servos are read at the control rate, a sensor sampled between two readings sees
     the arm where the pulleys are *then*; at top speed (θ' ≈ 4 rad/s) a reading 10–20 ms old
@@ -197,10 +198,11 @@ def held_displacements_at(snapshot: ControllerSnapshot, t_s: float, horizon_s: f
     if vel is None or not any(vel):
         return q
     dt = min(max(t_s - snapshot.reading_time_s, -horizon_s), horizon_s)
-    if dt <= 0.0:  # a sample older than the reading: where the pulleys came from
+    goal = snapshot.goal_tendon_displacements_m
+    if dt <= 0.0 or goal is None:  # a sample older than the reading: where they came from
         return tuple(x + v * dt for x, v in zip(q, vel, strict=True))
     return tuple(min(max(x + v * dt, min(x, g)), max(x, g)) for x, v, g in zip(
-        q, vel, snapshot.commanded_tendon_displacements_m, strict=True))
+        q, vel, goal, strict=True))
 
 
 @dataclass(slots=True)
@@ -740,6 +742,13 @@ class ArmController:
         self._goal_ticks = goals
         return goals
 
+    def _goal_displacements(self) -> NDArray[np.float64] | None:
+        """The tendon displacements of the goals last written (m); None in limp."""
+        goals = self._goal_ticks
+        if goals is None or self._mode is Mode.LIMP or set(goals) != set(self.mapping.ids):
+            return None
+        return self.mapping.displacements_m(goals)
+
     def _tendon_velocities(self, now: float, q_act: NDArray[np.float64] | None
                            ) -> tuple[float, ...] | None:
         """The pulleys' velocity over the next control period (m/s), from how each servo
@@ -750,9 +759,7 @@ class ArmController:
         with the goal (the start and end of a move), and it is 0 for a servo that does not
         move (stalled, saturated): no model of the servo's dynamics, only its last response.
         None without two consecutive complete readings or in limp."""
-        goals = self._goal_ticks
-        g = (None if goals is None or self._mode is Mode.LIMP or set(goals) != set(self.mapping.ids)
-             else self.mapping.displacements_m(goals))
+        g = self._goal_displacements()
         last, self._last_q = self._last_q, (None if q_act is None or g is None
                                             else (now, q_act, g))
         if q_act is None or g is None or last is None:
@@ -780,6 +787,8 @@ class ArmController:
             commanded_tendon_displacements_m=commanded_q,
             tendon_displacements_m=None if q_act is None else tuple(float(x) for x in q_act),
             tendon_velocities_m_s=velocities, reading_time_s=read_at,
+            goal_tendon_displacements_m=None if self._last_q is None else tuple(
+                float(x) for x in self._last_q[2]),
             tensions_n=None if tensions is None else tuple(float(x) for x in tensions),
             servo_health=self.bus.health(), motion=motion,
             deadline_misses=self._deadline_misses, ticks=self._ticks, last_tick_s=elapsed,

@@ -122,6 +122,7 @@ def snapshot(q: tuple[float, ...], v: tuple[float, ...] | None, goal: tuple[floa
     return ControllerSnapshot(
         time_s=t, mode=Mode.MOVING, commanded_psi=(0.0, 0.0), measured_psi=(0.0, 0.0),
         measured_residual_m=0.0, commanded_tendon_displacements_m=goal,
+        goal_tendon_displacements_m=goal,
         tendon_displacements_m=q, tendon_velocities_m_s=v, reading_time_s=t, tensions_n=None,
         servo_health={},
         motion=None, deadline_misses=0, ticks=1, last_tick_s=0.0, faults=())
