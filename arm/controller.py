@@ -755,9 +755,10 @@ class ArmController:
         answered its last goal: it completed a fraction ``β`` of the step from where it was
         read to the goal it was given (``β = 1`` when the step was under 2 ticks, too small to
         measure), and is expected to do the same with the step it has now:
-        ``v = β·(goal − held)/period``. Unlike the last period's average velocity, this turns
-        with the goal (the start and end of a move), and it is 0 for a servo that does not
-        move (stalled, saturated): no model of the servo's dynamics, only its last response.
+        ``v = β·(goal − held)/period``, at most the no-load speed. Unlike the last period's
+        average velocity, this turns with the goal (the start and end of a move), and it is 0
+        for a servo that does not move (stalled, saturated): no model of the servo's dynamics,
+        only its last response.
         None without two consecutive complete readings or in limp."""
         g = self._goal_displacements()
         last, self._last_q = self._last_q, (None if q_act is None or g is None
@@ -771,7 +772,10 @@ class ArmController:
         small = np.abs(step0) < 2.0 * self.mapping.metres_per_tick
         beta = np.where(small, 1.0, np.clip((q_act - q0) / np.where(small, 1.0, step0),
                                             0.0, 1.0))
-        return tuple(float(x) for x in beta * (g - q_act) / self.period_s)
+        # never faster than the motor can turn (a late tick leaves a step of several periods)
+        v_max = self.mapping.max_tendon_speed_m_s
+        v = np.clip(beta * (g - q_act) / self.period_s, -v_max, v_max)
+        return tuple(float(x) for x in v)
 
     def _update_snapshot(self, now: float, reading: BusReading, elapsed: float,
                          read_at: float | None = None) -> None:

@@ -56,7 +56,9 @@ DEMO_CONFIG: dict[str, dict[str, Any]] = {
               "contact_threshold_n": 0.25, "move_time_s": 1.5, "timeout_s": 30.0},
     "failsafe": {"force_limit_n": 3.0, "shutdown_action": "stow"},
     "log": {"directory": "logs/demo", "max_total_mb": 50.0},
-    "sim": {"bar": True},
+    # 1 cm further than the default: the 40 g tip mass sags the deployed arm by ≈3°, which
+    # left the tip's final push on the bar (0.21 N) under the perch's 0.25 N threshold
+    "sim": {"bar": True, "approach_distance_m": 0.19},
 }
 
 MAV_CMD_NAV_TAKEOFF = 22
@@ -94,10 +96,10 @@ def lean_into_approach(autopilot: Any, cfg: Config) -> Any:
             lean = APPROACH_LEAN_DEG
         else:
             target, lean = np.asarray(base.hover_ned_m, dtype=float), 0.0
-        autopilot.set_motion(dataclasses.replace(
+        autopilot.motion = dataclasses.replace(
             base, hover_ned_m=tuple(float(x) for x in start),
             approach=(t, t + span, tuple(float(x) for x in target - start)),
-            approach_lean_deg=(lean_now, lean)))
+            approach_lean_deg=(lean_now, lean))  # one reference swap: the mock reads it per message
 
     return on_state
 

@@ -51,7 +51,7 @@ def test_a_perch_while_leaning_with_a_tip_mass_detects_the_bar(tmp_path: Path) -
         with running_app(tmp_path, TIP_MASS_CONFIG, autopilot=ap) as app:
             g = app.gcs
             # lean nose-down (to 12°, and roll 5°) while the arm deploys, approaches, perches
-            ap.set_motion(HoverMotion(wobble_deg=1.0, leans=((ap.now(), 12.0, 5.0, -12.0),)))
+            ap.motion = HoverMotion(wobble_deg=1.0, leans=((ap.now(), 12.0, 5.0, -12.0),))
             g.command(ARM_PERCH, 1, 0.25, 30.0, 0.0)
             g.wait_text("contact detected", 30.0)
             final = g.wait(lambda m: m.get_type() == "COMMAND_ACK" and m.command == ARM_PERCH

@@ -86,9 +86,6 @@ class ScriptedAutopilot:
     def now(self) -> float:
         return self.t
 
-    def set_motion(self, motion: HoverMotion) -> None:
-        self.motion = motion
-
 
 def test_the_demo_vehicle_leans_into_the_approach_and_levels_on_the_way_back() -> None:
     from payload_app.cmd_demo import APPROACH_LEAN_DEG, demo_config, lean_into_approach
