@@ -96,6 +96,16 @@ class ArmPlant:
     # -- the emulator hook ------------------------------------------------------------------
     def update(self, now_s: float, positions_ticks: Mapping[int, float],
                torque_on: Mapping[int, bool]) -> LoadFeedback:
+        return self._refresh(positions_ticks, torque_on)[1]
+
+    def configuration_for(self, positions_ticks: Mapping[int, float],
+                          torque_on: Mapping[int, bool]) -> NDArray[np.float64]:
+        """The configuration (and the plant's state) at these pulley positions: what a sensor
+        sampling the arm at that instant sees, whatever another thread refreshes meanwhile."""
+        return self._refresh(positions_ticks, torque_on)[0]
+
+    def _refresh(self, positions_ticks: Mapping[int, float], torque_on: Mapping[int, bool]
+                 ) -> tuple[NDArray[np.float64], LoadFeedback]:
         ids = self.mapping.ids
         q_act = self.mapping.displacements_m({i: positions_ticks[i] for i in ids})
         on = np.array([bool(torque_on.get(i, False)) for i in ids])
@@ -125,7 +135,8 @@ class ArmPlant:
                 self._last_key = key
                 self.updates += 1
         loads = self.mapping.load_fractions(tensions)
-        return LoadFeedback(dict(zip(ids, (float(x) for x in loads), strict=True)), backdrive)
+        return psi, LoadFeedback(dict(zip(ids, (float(x) for x in loads), strict=True)),
+                                 backdrive)
 
     def _solve(self, q_eff: NDArray[np.float64], force: NDArray[np.float64],
                psi0: NDArray[np.float64],

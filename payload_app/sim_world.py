@@ -36,7 +36,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from arm.kinematics import tip_position
+from arm.kinematics import tip_position, tip_rotation
 from arm.params import ArmParams
 from arm.plant import ArmPlant
 from arm.tendon_mapping import TendonMapping
@@ -100,9 +100,11 @@ class SimWorld:
         of the simulation, not of an arm."""
         servos = self._servos
         if servos is not None:
-            self.plant.update(self._clock(), servos.present_positions_ticks(),
-                              servos.torque_enabled())
-        R_base_tip = self.plant.R_base_tip()
+            psi = self.plant.configuration_for(servos.present_positions_ticks(),
+                                               servos.torque_enabled())
+            R_base_tip = np.asarray(tip_rotation(psi, self.arm), dtype=float)
+        else:
+            R_base_tip = self.plant.R_base_tip()
         q_body = self.attitude() if self.attitude is not None else None
         R_ned_body = np.eye(3) if q_body is None else quat_wxyz_to_matrix(q_body)
         c = self.calibration
