@@ -113,7 +113,8 @@ class ArmPlant:
         with self._lock:
             force = self._force_base_n.copy()
             f_self = self._specific_load if self._massive else (0.0, 0.0, 0.0)
-            key = (*np.round(q_act, 9), *on.astype(float), *force, *np.round(f_self, 4))
+            # the specific load to 0.01 m/s² (0.4 mN on 40 g): a wobble needs no solve per step
+            key = (*np.round(q_act, 9), *on.astype(float), *force, *np.round(f_self, 2))
             same = key == self._last_key
             psi, tensions = self._psi.copy(), self._tensions.copy()
         if not same:  # the solve is skipped, never the back-drive (several callers share this)
