@@ -15,6 +15,9 @@ For each reference it prints the largest and p99 reported |F| (low-passed, what 
 shows), the raw estimator |F|, the angle between the tip the IMU sees and the held
 configuration, and the contact detections:
 
+- ``before``: the simulation and the service before issue 12's timing fix: the IMU saw the
+  plant as the servo emulator last refreshed it (at the control rate), and the estimator the
+  reading as read,
 - ``as_read``: the held configuration as the servos were last read (before issue 12's fix),
 - ``aligned``: the reading brought to the IMU sample's time
   (:func:`arm.controller.held_displacements_at`, what the service does now),
@@ -215,16 +218,25 @@ class Rig:
         self.ctrl.bus.set_torque(True)
         self.next_tick = 0.0
         self.next_imu = self.rng.uniform(0.0, self.period)
+        # the servo emulator's own plant refresh (for Present Load), at the control rate with
+        # its own phase: what the IMU saw before the fix (``psi_refreshed``)
+        self.next_refresh = self.rng.uniform(0.0, self.period)
+        self.psi_refreshed = np.zeros(2)
         self.snap: ControllerSnapshot = self.ctrl.tick(0.0)
 
     def run_until(self, t_end: float, on_imu: Any) -> None:
         while True:
-            t_next = min(self.next_tick, self.next_imu)
+            t_next = min(self.next_tick, self.next_imu, self.next_refresh)
             if t_next > t_end:
                 self.t = t_end
                 return
             self.t = t_next
-            if t_next == self.next_tick:
+            if t_next == self.next_refresh:
+                self.bus.advance(t_next)
+                self.psi_refreshed = self.plant.configuration_for(self.bus.positions(),
+                                                                  self.bus.torque())
+                self.next_refresh += self.period
+            elif t_next == self.next_tick:
                 self.snap = self.ctrl.tick(t_next)
                 self.next_tick += self.period
             else:
@@ -238,7 +250,8 @@ def free_moves(n_moves: int, rate_hz: float, seed: int, theta_max_deg: float
                ) -> dict[str, Any]:
     cfg = parse_config(HARNESS)
     rig = Rig(rate_hz, cfg, seed)
-    channels = {name: Channel(rig.params, cfg) for name in ("as_read", "aligned", "exact")}
+    names = ("before", "as_read", "aligned", "exact")
+    channels = {name: Channel(rig.params, cfg) for name in names}
     horizon = 2.0 * rig.period
     tip_acc: list[float] = []
     hist: deque[tuple[float, np.ndarray]] = deque(maxlen=3)
@@ -255,6 +268,11 @@ def free_moves(n_moves: int, rate_hz: float, seed: int, theta_max_deg: float
         q_exact = tuple(float(x) for x in rig.mapping.displacements_m(rig.bus.positions()))
         for name, q in (("as_read", q_read), ("aligned", q_aligned), ("exact", q_exact)):
             channels[name].update(t, R, q, w_true)
+        # the simulation before issue 12's fix: the IMU saw the plant as the servo emulator
+        # last refreshed it (at the control rate), the estimator the reading as read
+        psi_old = rig.psi_refreshed
+        channels["before"].update(t, _noisy(tip_rotation(psi_old, rig.params), rig.np_rng),
+                                  q_read, _w(psi_old))
         hist.append((t, np.asarray(tip_position(psi, rig.params), dtype=float)))
         if len(hist) >= 3:
             (t0, p0), (_t1, p1), (t2, p2) = hist
