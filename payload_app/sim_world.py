@@ -21,8 +21,7 @@
 The bar is modelled in the base frame: a tilt of the vehicle changes the load on the arm, not
 the contact geometry. The bar reacts to the perch sequence (:meth:`on_perch_state`): the
 vehicle flies the approach leg when the arm is deployed (APPROACH) and backs off when it
-releases — the demo's and the
-end-to-end tests' scenario, independent of wall-clock timing.
+releases — the demo's and the end-to-end tests' scenario, independent of wall-clock timing.
 """
 
 from __future__ import annotations
