@@ -29,7 +29,7 @@ plant's trajectory: the tip's acceleration relative to the base, the D'Alembert 
 tip mass would feel, and the first bending mode's frequency with that mass. And the contact
 latency: a 0.5 N step on the tip at rest, from onset to the contact detector's decision (p50 /
 p95 over random poses and phases), with the harness's settings (debounce 0.15 s, the
-product's default) and with a 30 ms debounce.
+product's default) and with a 20 ms debounce.
 
 Usage: ``python benchmarks/bench_free_move_alignment.py [--moves N] [--rate-hz R]``.
 """
@@ -366,8 +366,8 @@ def main() -> None:
     out = {"benchmark": "free_move_alignment", "seed": args.seed,
            "free_moves": free_moves(args.moves, args.rate_hz, args.seed, args.theta_max_deg),
            "contact_latency": contact_latency(args.latency_trials, args.rate_hz, args.seed),
-           "contact_latency_debounce_30ms": contact_latency(args.latency_trials, args.rate_hz,
-                                                            args.seed, debounce_s=0.03)}
+           "contact_latency_debounce_20ms": contact_latency(args.latency_trials, args.rate_hz,
+                                                            args.seed, debounce_s=0.02)}
     print(json.dumps(out, indent=2))
 
 
