@@ -94,7 +94,8 @@ def fly_free_moves(app: App, n_moves: int, *, seed: int = 12, theta_max_deg: flo
                        and m.command == ARM_SET_CONFIGURATION
                        and m.result != mav.MAV_RESULT_IN_PROGRESS, move_timeout_s,
                        "final COMMAND_ACK of ARM_SET_CONFIGURATION")
-        name = mav.enums["MAV_RESULT"][ack.result].name
+        entry = mav.enums["MAV_RESULT"].get(ack.result)  # 6 CANCELLED is not in every dialect
+        name = entry.name if entry is not None else f"MAV_RESULT_{ack.result}"
         fig.results[name] = fig.results.get(name, 0) + 1
         if ack.result == mav.MAV_RESULT_ACCEPTED:
             fig.moves_done += 1
