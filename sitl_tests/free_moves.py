@@ -22,12 +22,18 @@ from payload_app.vehicle_motion import HoverMotion
 from sitl_tests.harness import NAV_LEG_S, App
 
 ARM_SET_CONFIGURATION = 31010
-#: Free-move telemetry: the force at 50 Hz (DEBUG_VECT ARM_FORCE), the rest at 20 Hz.
+#: Free-move telemetry: the force at 50 Hz (DEBUG_VECT ARM_FORCE), the rest at 20 Hz; the
+#: product's default contact thresholds (0.3 N on, 0.15 N off, 0.15 s debounce).
 FREE_MOVE_CONFIG = """
 [mavlink]
 force_rate_hz = 50.0
 angles_rate_hz = 20.0
 state_rate_hz = 20.0
+
+[estimator]
+# the product's own contact thresholds decide (the harness lowers them for its perch tests)
+contact_threshold_n = 0.3
+release_threshold_n = 0.15
 
 [sim]
 bar = false

@@ -7,8 +7,11 @@ vehicle leans in random gusts (roll and pitch up to 15°). Each move asks for le
 servos need, so the controller flies it at its top speed. Without the bar the true force
 (SIM_FTRU) is 0 throughout, so any contact would be false. What is asserted is what the app
 decides, never a time or a force level a starved machine could miss: ARM_CONT stays 0 (the
-estimator's own contact threshold decides) and no failsafe fires, every move completes. The
-magnitudes (ARM_FMAG max, p99) are the figures of ``benchmarks/bench_free_moves.py``.
+product's own contact threshold, 0.3 N for 0.15 s, decides) and no failsafe fires, every move
+completes. The magnitudes (ARM_FMAG max, p99) are the figures of
+``benchmarks/bench_free_moves.py``; on the virtual clock (``bench_free_move_alignment.py``)
+the estimate peaks at 0.07 N. On a machine at a load average of 7–13 (four times its cores)
+the harness's own lower threshold (0.2 N) was crossed in about one run in three.
 """
 
 from __future__ import annotations
