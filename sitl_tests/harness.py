@@ -24,7 +24,7 @@ from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
 from payload_app.cmd_demo import DEMO_CONFIG
-from payload_app.config import to_toml
+from payload_app.config import SimConfig, to_toml
 from payload_app.mock_autopilot import MockAutopilot
 
 REPO = Path(__file__).resolve().parents[1]
@@ -54,7 +54,13 @@ E2E_OVERRIDES: dict[str, dict[str, Any]] = {
         "servo_fault_after_failures": 10,
     },
     "log": {"directory": "{log_dir}", "max_total_mb": 500.0},  # the demo keeps 50 MB
-    "sim": {"approach_time_s": 2.0},
+    "sim": {"approach_time_s": 2.0,
+            # the demo's is 1 cm longer for its tip mass's sag; these tests' arm has none
+            "approach_distance_m": SimConfig().approach_distance_m},
+    # The demo's 40 g tip mass stays out of the shared base: `continuum-payload estimate`
+    # replays a sample log with the paper's massless arm (it takes no arm config), and the
+    # replay test compares it with the service. Tests of the self-load add it themselves.
+    "arm": {"tip_mass_kg": 0.0},
 }
 BASE_CONFIG = to_toml({name: {**DEMO_CONFIG.get(name, {}), **E2E_OVERRIDES.get(name, {})}
                        for name in {**DEMO_CONFIG, **E2E_OVERRIDES}})
