@@ -215,6 +215,41 @@ def parse_request(cmd: CommandIn, limits: CommandLimits) -> CommandRequest | Den
     return Denial(DenyReason.NONE, f"command {cmd.command} unsupported", CommandResult.UNSUPPORTED)
 
 
+def encode_request(request: CommandRequest) -> tuple[int, tuple[float, ...]]:
+    """The COMMAND_LONG (command id, param1..7) a commander sends for ``request``: the inverse
+    of :func:`parse_request` (a ground station's side of the same codec). Pure; ranges are
+    left to the payload, which knows its limits (its ARM_THETA_MAX may differ)."""
+    nan = math.nan
+    if isinstance(request, SetConfigurationRequest):
+        cmd, p = CMD_ARM_SET_CONFIGURATION, (request.theta_deg, request.delta_deg,
+                                             request.move_time_s, 0.0)
+    elif isinstance(request, SetTipPositionRequest):
+        cmd, p = CMD_ARM_SET_TIP_POSITION, (request.x_mm, request.y_mm, request.z_mm,
+                                            request.move_time_s)
+    elif isinstance(request, PerchRequest):
+        if request.via_gripper:
+            if request.action is PerchAction.ABORT:
+                raise ValueError("DO_GRIPPER has no abort: use ARM_PERCH action 0")
+            grab = 1.0 if request.action is PerchAction.START else 0.0
+            return MAV_CMD_DO_GRIPPER, (0.0, grab, 0.0, 0.0, 0.0, 0.0, 0.0)
+        extra = (request.contact_threshold_n, request.approach_theta_deg,
+                 request.approach_delta_deg)
+        if request.action is PerchAction.START and any(v is None for v in extra):
+            raise ValueError("ARM_PERCH start needs the threshold and the approach θ, δ "
+                             "(the payload's defaults are its PERCH_* parameters)")
+        cmd, p = CMD_ARM_PERCH, (float(request.action),
+                                 *(nan if v is None else float(v) for v in extra))
+        if request.action is not PerchAction.START:
+            p = (p[0], 0.0, 0.0, 0.0)
+    elif isinstance(request, TareRequest):
+        cmd, p = CMD_ARM_TARE, (0.0, 0.0, 0.0, 0.0)
+    elif isinstance(request, ModeRequest):
+        cmd, p = CMD_ARM_MODE, (float(request.mode), 0.0, 0.0, 0.0)
+    else:
+        raise TypeError(f"not a command request: {request!r}")
+    return cmd, (*(float(v) for v in p), 0.0, 0.0, 0.0)
+
+
 # --- protocol state -------------------------------------------------------------------------
 AckSender = Callable[[tuple[int, int], int, CommandResult, int, int], None]
 """send_ack(target (sys, comp), command, result, progress, result_param2)"""
@@ -311,6 +346,10 @@ class CommandProcessor:
         self._bridge_command = bridge_command
         self._on_message = on_message
         self._recent: dict[tuple[tuple[int, int], int], _Record] = {}
+        # Running actions whose record a newer attempt of the same command from the same
+        # sender replaced (an ARM_PERCH abort while ARM_PERCH start runs, a second
+        # ARM_SET_CONFIGURATION): their final ACK is still owed.
+        self._displaced: list[_Record] = []
         self.stats = CommandStats()
 
     # addressing -----------------------------------------------------------------------------
@@ -321,6 +360,16 @@ class CommandProcessor:
         if target[1] == our_comp:
             return True
         return target[1] == 0 and command in DIALECT_COMMANDS
+
+    def _records(self) -> list[_Record]:
+        return [*self._recent.values(), *self._displaced]
+
+    def _store(self, key: tuple[tuple[int, int], int], rec: _Record) -> None:
+        old = self._recent.get(key)
+        if old is not None and old.action is not None and \
+                old.result is CommandResult.IN_PROGRESS:
+            self._displaced.append(old)
+        self._recent[key] = rec
 
     # entry points ---------------------------------------------------------------------------
     def handle_command(self, msg: Any, now_s: float) -> None:
@@ -367,7 +416,7 @@ class CommandProcessor:
         result = CommandResult(outcome.result)
         rec = _Record(cmd, now_s, result, outcome.progress_pct, int(outcome.reason),
                       action if result is CommandResult.IN_PROGRESS else None)
-        self._recent[key] = rec
+        self._store(key, rec)
         if result is not CommandResult.IN_PROGRESS:
             action._finished = True  # a finished command has no reporter any more
         if outcome.message and self._on_message is not None:
@@ -383,7 +432,7 @@ class CommandProcessor:
         if not self.addressed_to_us(target, msg.command) or not self._authorized(msg):
             return
         sender = (msg.get_srcSystem(), msg.get_srcComponent())
-        for rec in list(self._recent.values()):
+        for rec in self._records():
             action = rec.action
             if (action is None or rec.cmd.command != msg.command or action.sender != sender
                     or rec.result is not CommandResult.IN_PROGRESS or action.finished):
@@ -403,11 +452,11 @@ class CommandProcessor:
     def _answer(self, cmd: CommandIn, key: tuple[tuple[int, int], int], now_s: float,
                 denial: Denial | None) -> None:
         if denial is None:
-            self._recent[key] = _Record(cmd, now_s, CommandResult.ACCEPTED)
+            self._store(key, _Record(cmd, now_s, CommandResult.ACCEPTED))
             self._ack(cmd, CommandResult.ACCEPTED, 0, 0)
             return
         self.stats.denied += 1
-        self._recent[key] = _Record(cmd, now_s, denial.result, 0, int(denial.reason))
+        self._store(key, _Record(cmd, now_s, denial.result, 0, int(denial.reason)))
         if denial.message and self._on_message is not None:
             name = COMMAND_NAMES.get(cmd.command, str(cmd.command))
             self._on_message(f"{name} {denial.result.name.lower()}: {denial.message}", 4)
@@ -421,7 +470,9 @@ class CommandProcessor:
 
     def _record_of(self, action: Action) -> _Record | None:
         rec = self._recent.get((action.sender, action.command_id))
-        return rec if rec is not None and rec.action is action else None
+        if rec is not None and rec.action is action:
+            return rec
+        return next((r for r in self._displaced if r.action is action), None)
 
     def _progress(self, action: Action, pct: int) -> None:
         rec = self._record_of(action)
@@ -439,6 +490,7 @@ class CommandProcessor:
         rec.reason = reason
         rec.progress = 100 if result is CommandResult.ACCEPTED else rec.progress
         rec.t_s = self._clock()
+        self._displaced = [r for r in self._displaced if r is not rec]
         if message and self._on_message is not None:
             name = COMMAND_NAMES.get(rec.cmd.command, str(rec.cmd.command))
             self._on_message(f"{name}: {message}",

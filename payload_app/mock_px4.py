@@ -5,8 +5,9 @@ payload items", PX4 part; recorded against PX4 SITL, upstream main of 2026-03).
 - HEARTBEAT autopilot MAV_AUTOPILOT_PX4, custom_mode ``main << 16 | sub << 24`` (AUTO.LOITER
   on the ground, AUTO.MISSION once asked; base_mode 29, +128 armed).
 - ATTITUDE_QUATERNION (50 Hz) and MISSION_CURRENT (1 Hz) streamed on the companion link and
-  on the GCS links unasked; SET_MESSAGE_INTERVAL for MISSION_CURRENT ACKed FAILED (the stream
-  goes on).
+  on the GCS links unasked, and on the companion link HIGHRES_IMU (50 Hz, PX4's Onboard-mode
+  default in ``mavlink_main.cpp``; checked on PX4 SITL); SET_MESSAGE_INTERVAL for
+  MISSION_CURRENT ACKed FAILED (the stream goes on).
 - Mission storage: no home item, seq 0 is the first item, and the items come back as sent.
   USER commands, NAV_SCRIPT_TIME, DO_SEND_SCRIPT_MESSAGE and DO_SET_SERVO are refused with
   MAV_MISSION_UNSUPPORTED (DO_WINCH, DO_GRIPPER, DO_SET_ACTUATOR are accepted).
@@ -32,10 +33,12 @@ from payload_app.mock_autopilot import MissionItem, MockAutopilot, _c_uint32, is
 
 ONBOARD_DEFAULT_STREAMS_S = {
     mav.MAVLINK_MSG_ID_ATTITUDE_QUATERNION: 1 / 50,
+    mav.MAVLINK_MSG_ID_HIGHRES_IMU: 1 / 50,
     mav.MAVLINK_MSG_ID_MISSION_CURRENT: 1.0,
 }
 #: the Normal (GCS) link streams these too, unasked (and much else the app does not rely on)
-NORMAL_DEFAULT_STREAMS_S = ONBOARD_DEFAULT_STREAMS_S
+NORMAL_DEFAULT_STREAMS_S = {k: v for k, v in ONBOARD_DEFAULT_STREAMS_S.items()
+                            if k != mav.MAVLINK_MSG_ID_HIGHRES_IMU}
 
 
 def px4_custom_mode(main: int, sub: int = 0) -> int:

@@ -37,7 +37,7 @@ class VehicleState:
     rates_body_rad_s: NDArray[np.float64]  # (3,) roll, pitch, yaw rate (body frame)
     position_ned_m: NDArray[np.float64]  # (3,) relative to home
     velocity_ned_m_s: NDArray[np.float64]  # (3,)
-    accel_ned_mps2: NDArray[np.float64]  # (3,) m/s², NED, without gravity
+    accel_ned_mps2: NDArray[np.float64]  # (3,) m/s², NED, without gravity (d²position/dt²)
 
     @property
     def roll_pitch_yaw_rad(self) -> tuple[float, float, float]:

@@ -1,8 +1,8 @@
 """The same script against the mock's PX4 personality and against PX4 SITL: what the app relies
-on must come out the same (HEARTBEAT autopilot, the Onboard link's default streams, stream
-requests and their ACKs, MISSION_CURRENT with no mission, command forwarding to 191, mission
-storage: what is refused, what a companion downloads, MISSION_CURRENT's total, no MISSION_ACK
-for the companion).
+on must come out the same (HEARTBEAT autopilot, the Onboard link's default streams including
+HIGHRES_IMU, stream requests and their ACKs, MISSION_CURRENT with no mission, command
+forwarding to 191, mission storage: what is refused, what a companion downloads,
+MISSION_CURRENT's total, no MISSION_ACK for the companion).
 
 Needs ``PX4_SITL_RUN_SIH`` (see test_px4_sitl.py); skips otherwise. ≈ 25 s.
 """
@@ -78,6 +78,12 @@ def run_script(companion_url: str, gcs_url: str, system: int = 1) -> dict[str, A
             "att_q_unasked_50hz": _rate([t for t, _m in of("comp", "ATTITUDE_QUATERNION")],
                                         t1 - 2.0) > UNASKED_MIN_HZ,
             "mission_current_unasked": bool(mc),
+            # the accelerometer the app uses for the self-load (issue 12): body FRD specific
+            # force in m/s², z ≈ −g at rest and level
+            "highres_imu_unasked_50hz": _rate([t for t, _m in of("comp", "HIGHRES_IMU")],
+                                              t1 - 2.0) > UNASKED_MIN_HZ,
+            "highres_imu_z_is_minus_g": bool(of("comp", "HIGHRES_IMU")) and all(
+                -10.4 < m.zacc < -9.2 for _t, m in of("comp", "HIGHRES_IMU", t1 - 2.0)),
             "mission_current_total_no_mission": mc[-1].total if mc else None,
         }
         comp.mav.command_long_send(system, 1, mav.MAV_CMD_SET_MESSAGE_INTERVAL, 0,
@@ -85,12 +91,19 @@ def run_script(companion_url: str, gcs_url: str, system: int = 1) -> dict[str, A
         pump(0.5)
         comp.mav.command_long_send(system, 1, mav.MAV_CMD_SET_MESSAGE_INTERVAL, 0,
                                    mav.MAVLINK_MSG_ID_MISSION_CURRENT, 1e6, 0, 0, 0, 0, 0)
+        pump(0.5)
+        # what the app asks for an arm with mass: HIGHRES_IMU at ATT_RATE_HZ
+        comp.mav.command_long_send(system, 1, mav.MAV_CMD_SET_MESSAGE_INTERVAL, 0,
+                                   mav.MAVLINK_MSG_ID_HIGHRES_IMU, 50_000, 0, 0, 0, 0, 0)
         pump(3.0)
         acks = [m for _t, m in of("comp", "COMMAND_ACK", t1)
                 if m.command == mav.MAV_CMD_SET_MESSAGE_INTERVAL]
         out["interval_acks"] = [int(m.result) for m in acks]
         out["att_q_asked_20hz"] = ASKED_BAND_HZ[0] <= _rate(
             [t for t, _m in of("comp", "ATTITUDE_QUATERNION")],
+            time.monotonic() - 2.0) <= ASKED_BAND_HZ[1]
+        out["highres_imu_asked_20hz"] = ASKED_BAND_HZ[0] <= _rate(
+            [t for t, _m in of("comp", "HIGHRES_IMU")],
             time.monotonic() - 2.0) <= ASKED_BAND_HZ[1]
         t2 = time.monotonic()
         gcs.mav.command_long_send(system, 191, 31010, 0, 10.0, 0, 1.0, 0, 0, 0, 0)
