@@ -156,6 +156,12 @@ class ControllerSnapshot:
     measured_residual_m: float | None
     commanded_tendon_displacements_m: tuple[float, ...]
     tendon_displacements_m: tuple[float, ...] | None  # measured actuator displacements
+    # the pulleys' expected velocity over the next control period (m/s; ArmController.
+    # _tendon_velocities), None without two recent complete readings: where the pulleys will
+    # be at a later sample time (held_displacements_at)
+    tendon_velocities_m_s: tuple[float, ...] | None
+    reading_time_s: float  # when the servos were read (the middle of the read)
+    goal_tendon_displacements_m: tuple[float, ...] | None  # the goals written after it
     tensions_n: tuple[float, ...] | None  # from Present Load
     servo_health: Mapping[int, ServoHealth]
     motion: MotionStatus | None
@@ -171,6 +177,32 @@ class ControllerSnapshot:
     @property
     def motion_progress(self) -> float:
         return 1.0 if self.motion is None else self.motion.progress
+
+
+def held_displacements_at(snapshot: ControllerSnapshot, t_s: float, horizon_s: float
+                          ) -> tuple[float, ...] | None:
+    """The tendon displacements the servos hold at time ``t_s`` (m), from the snapshot's
+    reading at ``snapshot.reading_time_s``: extrapolated with the pulleys' expected velocity
+    (``tendon_velocities_m_s``) by at most ``horizon_s`` either way, and, ahead of the
+    reading, never past the goals written after it (a position servo moves towards its goal,
+    so a move that ends within the horizon does not overshoot). None without a complete
+    reading.
+
+    Why: the servos are read at the control rate, a sensor sampled between two readings sees
+    the arm where the pulleys are *then*; at top speed (θ' ≈ 4 rad/s) a reading 10–20 ms old
+    is 2–5° behind (issue 12)."""
+    q = snapshot.tendon_displacements_m
+    if q is None or not all(math.isfinite(x) for x in q):
+        return None
+    vel = snapshot.tendon_velocities_m_s
+    if vel is None or not any(vel):
+        return q
+    dt = min(max(t_s - snapshot.reading_time_s, -horizon_s), horizon_s)
+    goal = snapshot.goal_tendon_displacements_m
+    if dt <= 0.0 or goal is None:  # a sample older than the reading: where they came from
+        return tuple(x + v * dt for x, v in zip(q, vel, strict=True))
+    return tuple(min(max(x + v * dt, min(x, g)), max(x, g)) for x, v, g in zip(
+        q, vel, goal, strict=True))
 
 
 @dataclass(slots=True)
@@ -242,6 +274,8 @@ class ArmController:
         self._deadline_misses = 0
         self._ticks = 0
         self._last_reading: BusReading | None = None
+        # (time, held q, goal q) of the last complete reading and the goal written after it
+        self._last_q: tuple[float, NDArray[np.float64], NDArray[np.float64]] | None = None
         self._thread: threading.Thread | None = None
         self._stop_event = threading.Event()
         self._faulted_ids: set[int] = set()
@@ -630,10 +664,14 @@ class ArmController:
         """One control step: read the servos, advance the motion, write goals, publish."""
         with self._tick_lock:
             t0 = time.perf_counter()
+            explicit = now is not None
             now = self.clock() if now is None else now
             if self._mode is Mode.STOPPED:
                 raise DriveFaultError("controller not started: call open() or start() first")
             reading = self.bus.read(now)  # faults arrive via the listener
+            # the servos latched Present Position somewhere during the read: its middle (a
+            # loaded machine can make the read itself take milliseconds)
+            read_at = now if explicit else 0.5 * (now + self.clock())
             self._re_enable_recovered(reading)
             with self._lock:
                 finished = False
@@ -656,7 +694,7 @@ class ArmController:
                 elapsed = time.perf_counter() - t0
                 if elapsed > self.period_s and self._thread is None:
                     self._deadline_misses += 1
-                self._update_snapshot(now, reading, elapsed)
+                self._update_snapshot(now, reading, elapsed, read_at)
                 assert self._snapshot is not None
                 return self._snapshot
 
@@ -704,8 +742,46 @@ class ArmController:
         self._goal_ticks = goals
         return goals
 
-    def _update_snapshot(self, now: float, reading: BusReading, elapsed: float) -> None:
+    def _goal_displacements(self) -> NDArray[np.float64] | None:
+        """The tendon displacements of the goals last written (m); None in limp."""
+        goals = self._goal_ticks
+        if goals is None or self._mode is Mode.LIMP or set(goals) != set(self.mapping.ids):
+            return None
+        return self.mapping.displacements_m(goals)
+
+    def _tendon_velocities(self, now: float, q_act: NDArray[np.float64] | None
+                           ) -> tuple[float, ...] | None:
+        """The pulleys' velocity over the next control period (m/s), from how each servo
+        answered its last goal: it completed a fraction ``β`` of the step from where it was
+        read to the goal it was given (``β = 1`` when the step was under 2 ticks, too small to
+        measure), and is expected to do the same with the step it has now:
+        ``v = β·(goal − held)/period``, at most the no-load speed. Unlike the last period's
+        average velocity, this turns with the goal (the start and end of a move), and it is 0
+        for a servo that does not move (stalled, saturated): no model of the servo's dynamics,
+        only its last response.
+        None without two consecutive complete readings or in limp."""
+        g = self._goal_displacements()
+        last, self._last_q = self._last_q, (None if q_act is None or g is None
+                                            else (now, q_act, g))
+        if q_act is None or g is None or last is None:
+            return None
+        t0, q0, g0 = last
+        if not 0.0 < now - t0 <= 3.0 * self.period_s:
+            return None
+        step0 = g0 - q0
+        small = np.abs(step0) < 2.0 * self.mapping.metres_per_tick
+        beta = np.where(small, 1.0, np.clip((q_act - q0) / np.where(small, 1.0, step0),
+                                            0.0, 1.0))
+        # never faster than the motor can turn (a late tick leaves a step of several periods)
+        v_max = self.mapping.max_tendon_speed_m_s
+        v = np.clip(beta * (g - q_act) / self.period_s, -v_max, v_max)
+        return tuple(float(x) for x in v)
+
+    def _update_snapshot(self, now: float, reading: BusReading, elapsed: float,
+                         read_at: float | None = None) -> None:
+        read_at = now if read_at is None else read_at
         psi_m, residual, q_act, tensions = self._measure(reading)
+        velocities = self._tendon_velocities(read_at, q_act)
         commanded_q = tuple(float(x) for x in self._actuator(self._commanded_psi))
         motion = self._motion.status if self._motion is not None else self._last_motion
         self._snapshot = ControllerSnapshot(
@@ -714,6 +790,9 @@ class ArmController:
             measured_psi=psi_m, measured_residual_m=residual,
             commanded_tendon_displacements_m=commanded_q,
             tendon_displacements_m=None if q_act is None else tuple(float(x) for x in q_act),
+            tendon_velocities_m_s=velocities, reading_time_s=read_at,
+            goal_tendon_displacements_m=None if self._last_q is None else tuple(
+                float(x) for x in self._last_q[2]),
             tensions_n=None if tensions is None else tuple(float(x) for x in tensions),
             servo_health=self.bus.health(), motion=motion,
             deadline_misses=self._deadline_misses, ticks=self._ticks, last_tick_s=elapsed,

@@ -57,6 +57,7 @@ from arm.controller import (
     DriveFaultError,
     Mode,
     MotionState,
+    held_displacements_at,
     psi_to_w,
     w_to_psi,
 )
@@ -398,6 +399,7 @@ class PayloadService(PayloadHandlerBase):
 
     def __init__(self, cfg: Config, *, connection: str | None = None,
                  attitude_for_sim: Callable[[], NDArray[np.float64] | None] | None = None,
+                 vehicle_for_sim: Any = None,
                  clock: Callable[[], float] = time.monotonic,
                  guard: ThreadGuard | None = None) -> None:
         self.cfg = cfg
@@ -425,6 +427,8 @@ class PayloadService(PayloadHandlerBase):
         self._accel_said = ""  # the last acceleration state announced (STATUSTEXT, log)
         self._latest_attitude: NDArray[np.float64] | None = None
         self._attitude_for_sim = attitude_for_sim
+        # the emulated world's vehicle (attitude, acceleration): sim_world.VehicleProvider
+        self._vehicle_for_sim = vehicle_for_sim
         self.perch = PerchMachine(PerchSettings.from_config(cfg))
         #: the perch state as the supervisor (its owner) last published it, for other threads
         self._perch_state: PerchState = self.perch.state
@@ -471,6 +475,10 @@ class PayloadService(PayloadHandlerBase):
         self._tare_samples: deque[ForceSample] = deque(maxlen=cfg.estimator.tare_samples)
         self._held_memo: tuple[tuple[float, ...], NDArray[np.float64],
                                NDArray[np.float64]] | None = None
+        # how far a servo reading is brought to an IMU sample's time, at most; a sample
+        # further from every reading is skipped (samples_unpaired)
+        self._pairing_horizon_s = 2.5 / cfg.servos.control_rate_hz
+        self.samples_unpaired = 0
         self._tared = False
         self._tare_pending: ActionReporter | None = None
         self._motion_action: _MotionAction | None = None
@@ -565,7 +573,8 @@ class PayloadService(PayloadHandlerBase):
             from payload_app.sim_world import SimWorld
 
             self.sim = SimWorld(self.cfg.arm, self.mapping, self.cfg.sim, self.calibration,
-                                attitude=self._attitude_for_sim or self.latest_attitude)
+                                attitude=self._attitude_for_sim or self.latest_attitude,
+                                vehicle=self._vehicle_for_sim)
             plant = self.sim.plant
 
         def bring_up() -> None:  # the whole bus bring-up, tried again by retry_startup
@@ -592,6 +601,7 @@ class PayloadService(PayloadHandlerBase):
 
         retry_startup("servos", bring_up, undo=undo)
         if self.sim is not None:
+            self.sim.attach_servos(self.servo_emulator)
             self.sim.schedule_servo_silence(self.servo_emulator)
             self.sim.start()
         snap = self.controller.snapshot()
@@ -774,25 +784,29 @@ class PayloadService(PayloadHandlerBase):
                     if f is not None:
                         self._log_flushes.call(f.flush)
 
-    def _held_reference(self, snap: ControllerSnapshot
+    def _held_reference(self, snap: ControllerSnapshot, t_s: float
                         ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         """The estimator's reference: the tendon displacements the servos *hold* (Present
         Position) and the unloaded configuration they imply, not the commands: during a move
         the servos lag the goal by up to 12°, which read as a deflection, and so as a force
-        (issue 12). The commands stand in only while no complete servo reading exists."""
-        q = snap.tendon_displacements_m
-        if q is None or not all(math.isfinite(x) for x in q):
+        (issue 12). The commands stand in only while no complete servo reading exists.
+
+        The reading is brought to the IMU sample's time ``t_s``
+        (:func:`arm.controller.held_displacements_at`, by at most 2.5 control periods): read
+        at 50 Hz against an IMU at 100 Hz, the reading as it was read lagged the tip the IMU
+        saw by 2–5° at top speed, which read 0.2–0.4 N of phantom force."""
+        q = held_displacements_at(snap, t_s, self._pairing_horizon_s)
+        if q is None:
             return (np.asarray(snap.commanded_psi, dtype=float),
                     np.asarray(snap.commanded_tendon_displacements_m, dtype=float))
-        key = tuple(q)
         memo = self._held_memo
-        if memo is not None and memo[0] == key:
+        if memo is not None and memo[0] == q:
             return memo[1], memo[2]
-        u, v = unloaded_configuration_uv(key, self.cfg.arm)
+        u, v = unloaded_configuration_uv(q, self.cfg.arm)
         theta = math.hypot(u, v)
         psi = np.array([theta, math.atan2(v, u) if theta > 0.0 else 0.0])
-        q_arr = np.asarray(key, dtype=float)
-        self._held_memo = (key, psi, q_arr)
+        q_arr = np.asarray(q, dtype=float)
+        self._held_memo = (q, psi, q_arr)
         return psi, q_arr
 
     def _process_sample(self, sample: Any) -> None:
@@ -820,12 +834,19 @@ class PayloadService(PayloadHandlerBase):
         if limp:
             reason = "limp: no reference configuration"
             self.lowpass.reset()
+        elif (snap.tendon_displacements_m is not None
+              and abs(sample.t_host_s - snap.reading_time_s) > self._pairing_horizon_s):
+            # A sample that cannot be paired with a servo reading of its time (the app fell
+            # behind and reads a backlog of IMU frames, or the control loop was starved):
+            # skipped like a dropped frame, neither an estimate nor a contact decision.
+            self.samples_unpaired += 1
+            return
         if tip.valid and not limp:
             try:
                 # Built directly (not ForceSample.make): every input here comes from our own
                 # rotations and the controller, already finite and of the right shapes; the
                 # validation costs as much as the paper estimator itself.
-                psi_ref, q_held = self._held_reference(snap)
+                psi_ref, q_held = self._held_reference(snap, float(sample.t_host_s))
                 fs = ForceSample(
                     t_s=float(sample.t_host_s), R_world_tip=tip.R_ned_tip,
                     psi_ref=psi_ref, R_world_base=tip.R_ned_base,
@@ -1636,6 +1657,7 @@ class PayloadService(PayloadHandlerBase):
         """Loop accounting since start (logged at INFO as ``run summary: {json}`` on stop):
         per loop its iterations, deadline misses (in all, and since "Arm ready": start-up
         moves and the bus bring-up excluded) and start jitter; IMU samples and estimates;
+        IMU samples skipped as too far from any servo reading (``imu_samples_unpaired``);
         sample-log rows dropped and log writes/flushes that failed; link counters; for an arm
         with mass, the accelerometer samples converted and refused (no attitude at their
         time)."""
@@ -1655,6 +1677,7 @@ class PayloadService(PayloadHandlerBase):
         bs = self.bridge.status() if self.bridge is not None else None
         return {"t_s": round(self.now(), 3), "loops": loops, "imu_samples": self.imu_samples,
                 "estimates": self.estimates, "log_rows_dropped": self.log_rows_dropped,
+                "imu_samples_unpaired": self.samples_unpaired,
                 "log_write_errors": self._log_writes.failures + self._log_flushes.failures,
                 "link": bs.counters if bs is not None else {},
                 "link_state": self.link_summary(),
