@@ -146,11 +146,12 @@ def test_telemetry_callbacks_get_every_update(client: PayloadClient) -> None:
 
     def listener(snap: object) -> None:
         got.append(snap)
-        seen.set()
+        if math.isfinite(snap.theta_deg):  # type: ignore[attr-defined]
+            seen.set()  # an update per message: θ comes with its own
 
     client.on_telemetry(listener)
-    assert seen.wait(10.0), "no telemetry update reached the callback"
-    assert got[-1].theta_deg == pytest.approx(30.0)  # type: ignore[attr-defined]
+    assert seen.wait(10.0), f"no θ reached the callback in {len(got)} updates"
+    assert any(s.theta_deg == pytest.approx(30.0) for s in got)  # type: ignore[attr-defined]
 
 
 def test_the_control_lock_is_taken_and_released(client: PayloadClient) -> None:
