@@ -54,6 +54,7 @@ SHARED_GROUPS = {
     "sitl_tests/test_ardupilot_signing_sitl.py": "ardupilot-sitl",
     "sitl_tests/test_px4_sitl.py": "px4-sitl",
     "sitl_tests/test_px4_mock_comparison.py": "px4-sitl",
+    "sitl_tests/test_px4_component_metadata.py": "px4-sitl",
 }
 
 
