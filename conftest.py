@@ -19,6 +19,10 @@ _PRIVATE_TMP: Path | None = None
 def pytest_configure(config: pytest.Config) -> None:
     global _PRIVATE_TMP
     if hasattr(config, "workerinput"):  # an xdist worker: the controller's folder is shared
+        # each worker its own ArduPilot SITL instances (payload_app.sitl), inherited by the
+        # demos it starts: two workers starting SITL at once cannot take the same one
+        n = int(str(config.workerinput.get("workerid", "gw0"))[2:] or 0)  # type: ignore[attr-defined]
+        os.environ.setdefault("CONTINUUM_SITL_INSTANCES", f"{5 * n}-{5 * n + 4}")
         return
     # pytest's tmp_path folders stay where they were (kept for a look after a failure)
     os.environ.setdefault("PYTEST_DEBUG_TEMPROOT", tempfile.gettempdir())
@@ -43,15 +47,10 @@ def pytest_sessionfinish(session: pytest.Session, exitstatus: int) -> None:
 
 # --- parallel runs (pytest-xdist, `-n 2 --dist loadgroup` in pyproject) ----------------------
 # Each module runs whole on one worker (its module-scoped apps and autopilots are started
-# once), and the modules that start the same autopilot share one group: two ArduPilot or two
-# PX4 SITLs picking their first free instance at the same moment would both take instance 0.
+# once). The ArduPilot SITL modules spread over the workers, each worker on its own instances
+# (above). The PX4 modules share one group: two PX4 SITLs picking their first free instance
+# at the same moment would both take instance 0.
 SHARED_GROUPS = {
-    "sitl_tests/test_ardupilot_sitl.py": "ardupilot-sitl",
-    "sitl_tests/test_mission_storage_sitl.py": "ardupilot-sitl",
-    "sitl_tests/test_accel_sitl.py": "ardupilot-sitl",
-    "sitl_tests/test_demo_sitl.py": "ardupilot-sitl",
-    "sitl_tests/test_ardupilot_routing_sitl.py": "ardupilot-sitl",
-    "sitl_tests/test_ardupilot_signing_sitl.py": "ardupilot-sitl",
     "sitl_tests/test_px4_sitl.py": "px4-sitl",
     "sitl_tests/test_px4_mock_comparison.py": "px4-sitl",
     "sitl_tests/test_px4_component_metadata.py": "px4-sitl",

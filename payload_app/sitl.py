@@ -77,13 +77,35 @@ def port_free(port: int, kind: int = socket.SOCK_STREAM, host: str = "127.0.0.1"
     return True
 
 
+#: The SITL instances this process may take, ``A-B`` (inclusive); all of 0..9 when unset. Two
+#: processes starting SITL at the same moment with disjoint ranges (e.g. two test workers,
+#: two demos) cannot both pick the same free instance.
+INSTANCES_ENV = "CONTINUUM_SITL_INSTANCES"
+
+
+def instance_range() -> range:
+    spec = os.environ.get(INSTANCES_ENV, "").strip()
+    if not spec:
+        return range(INSTANCES)
+    try:
+        first, last = (int(v) for v in spec.split("-"))
+    except ValueError:
+        raise SitlError(f"{INSTANCES_ENV}={spec!r}: give a range of SITL instances, e.g. "
+                        "0-4") from None
+    if not 0 <= first <= last:
+        raise SitlError(f"{INSTANCES_ENV}={spec!r}: the range must be A-B with 0 <= A <= B")
+    return range(first, last + 1)
+
+
 def free_instance() -> int:
-    """The first SITL instance whose ports (5760..5763 + 10·I) are free."""
-    for i in range(INSTANCES):
+    """The first SITL instance of :func:`instance_range` whose ports (5760..5763 + 10·I) are
+    free."""
+    instances = instance_range()
+    for i in instances:
         if all(port_free(5760 + 10 * i + k) for k in (0, 2, 3)):
             return i
     raise SitlError(f"no free SITL instance: TCP 5760+10·I .. 5763+10·I are taken for every "
-                    f"I < {INSTANCES} (other SITLs running?)")
+                    f"I in {instances.start}..{instances.stop - 1} (other SITLs running?)")
 
 
 @dataclass
