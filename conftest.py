@@ -57,8 +57,28 @@ SHARED_GROUPS = {
 }
 
 
+#: The longest modules (≈ wall seconds seen on the 2-core VM), dispatched first: xdist hands
+#: out the groups in collection order, and these arriving last left one worker flying SITL
+#: for minutes after the other had finished (10:42 for the suite).
+LONG_FIRST = {
+    "sitl_tests/test_ardupilot_sitl.py": 110,
+    "sitl_tests/test_demo_sitl.py": 95,
+    "sitl_tests/test_px4_sitl.py": 65,
+    "sitl_tests/test_ardupilot_routing_sitl.py": 60,
+    "sitl_tests/test_gcs_client_sitl.py": 60,
+    "sitl_tests/test_ardupilot_signing_sitl.py": 45,
+    "sitl_tests/test_accel_sitl.py": 45,
+    "sitl_tests/test_mission_storage_sitl.py": 35,
+    "sitl_tests/test_px4_mock_comparison.py": 30,
+}
+
+
 def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
     root = Path(str(config.rootpath))
+    module_of: dict[int, str] = {}
     for item in items:
         module = Path(str(item.path)).resolve().relative_to(root).as_posix()
+        module_of[id(item)] = module
         item.add_marker(pytest.mark.xdist_group(SHARED_GROUPS.get(module, module)))
+    # stable: within a module the order stays as written
+    items.sort(key=lambda it: -LONG_FIRST.get(module_of[id(it)], 0))
