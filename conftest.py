@@ -57,9 +57,10 @@ SHARED_GROUPS = {
 }
 
 
-#: The longest modules (≈ wall seconds seen on the 2-core VM), dispatched first: xdist hands
-#: out the groups in collection order, and these arriving last left one worker flying SITL
-#: for minutes after the other had finished (10:42 for the suite).
+#: The longest modules (≈ wall seconds seen on the 2-core VM), collected first so that xdist
+#: hands them out early: arriving last, they left one worker flying SITL for minutes after
+#: the other had finished. Measured: 10:42 → 10:13, and test_demo_sitl still started near
+#: the end (xdist's loadgroup does not dispatch strictly in collection order).
 LONG_FIRST = {
     "sitl_tests/test_ardupilot_sitl.py": 110,
     "sitl_tests/test_demo_sitl.py": 95,
