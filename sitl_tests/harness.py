@@ -21,11 +21,11 @@ from typing import Any
 os.environ.setdefault("MAVLINK20", "1")
 
 from pymavlink import mavutil
-from pymavlink.dialects.v20 import ardupilotmega as mav
 
 from payload_app.cmd_demo import DEMO_CONFIG
 from payload_app.config import SimConfig, to_toml
 from payload_app.mock_autopilot import MockAutopilot
+from payload_app.sitl import SitlGcs
 
 REPO = Path(__file__).resolve().parents[1]
 GCS_IDS = (255, 190)
@@ -113,31 +113,13 @@ def run_cli(*args: str, timeout_s: float = 30.0) -> subprocess.CompletedProcess[
 
 
 @dataclass
-class Gcs:
-    """A pymavlink GCS peer that keeps its heartbeat going while it waits."""
+class Gcs(SitlGcs):
+    """A pymavlink GCS peer that keeps its heartbeat going while it waits (the product's
+    :class:`~payload_app.sitl.SitlGcs` pump), keeping everything it saw in a list."""
 
-    conn: Any
-    seen: list[Any] = field(default_factory=list)
-    _next_hb: float = 0.0
+    seen: list[Any] = field(default_factory=list)  # type: ignore[assignment]
     #: the app's (system, component): its system id is the autopilot's (PX4 instance I: I + 1)
     app_ids: tuple[int, int] = APP_IDS
-
-    def pump(self, duration_s: float = 0.05) -> list[Any]:
-        out = []
-        deadline = time.monotonic() + duration_s
-        while True:
-            now = time.monotonic()
-            if now >= self._next_hb:
-                self._next_hb = now + 1.0
-                self.conn.mav.heartbeat_send(mav.MAV_TYPE_GCS, mav.MAV_AUTOPILOT_INVALID, 0, 0, 4)
-            left = deadline - now
-            if left <= 0:
-                break
-            m = self.conn.recv_match(blocking=True, timeout=min(left, 0.05))
-            if m is not None and m.get_type() != "BAD_DATA":
-                out.append(m)
-                self.seen.append(m)
-        return out
 
     def wait(self, pred: Callable[[Any], bool], timeout_s: float, what: str = "") -> Any:
         deadline = time.monotonic() + timeout_s
