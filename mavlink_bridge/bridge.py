@@ -293,6 +293,11 @@ class MavlinkBridge:
     def system_id(self) -> int | None:
         return self._system_id
 
+    def silent(self, sender: tuple[int, int]) -> bool:
+        """True when nothing came from ``sender`` (system id, component id) for longer than
+        LINK_TIMEOUT. Safe from any thread (a read of what the I/O thread records)."""
+        return self.peers.silent(sender, self._clock())
+
     # --- I/O thread -----------------------------------------------------------------------
     def _wake(self) -> None:
         with contextlib.suppress(OSError):
@@ -474,6 +479,7 @@ class MavlinkBridge:
         kind = msg.get_type()
         sender = (msg.get_srcSystem(), msg.get_srcComponent())
         self.lock.heard(sender, now)
+        self.peers.heard(sender, now)
         if kind == "HEARTBEAT":
             self._on_heartbeat(msg, now)
         elif kind in ("COMMAND_LONG", "COMMAND_INT"):

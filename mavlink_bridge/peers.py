@@ -12,6 +12,7 @@ from typing import Any
 from mavlink_bridge.api import PeerKind
 
 MAV_TYPE_GCS = 6
+MAX_SENDERS = 256
 MAV_AUTOPILOT_INVALID = 8
 NON_VEHICLE_TYPES = frozenset({
     MAV_TYPE_GCS, 18, 26, 27, 30, 31, 32, 33, 34, 35, 36, 37, 38, 39, 40, 41, 42, 43, 44,
@@ -43,6 +44,19 @@ class PeerTracker:
         self.gcs: dict[tuple[int, int], Peer] = {}
         self._up: dict[PeerKind, bool] = {PeerKind.AUTOPILOT: False, PeerKind.GCS: False}
         self.last_heartbeat: dict[tuple[int, int], float] = {}
+        #: any message, by sender (bounded: a hostile link cannot grow it without end)
+        self.last_heard: dict[tuple[int, int], float] = {}
+
+    def heard(self, sender: tuple[int, int], now_s: float) -> None:
+        """Record that ``sender`` (system id, component id) sent something at ``now_s``."""
+        if sender not in self.last_heard and len(self.last_heard) >= MAX_SENDERS:
+            del self.last_heard[min(self.last_heard, key=self.last_heard.__getitem__)]
+        self.last_heard[sender] = now_s
+
+    def silent(self, sender: tuple[int, int], now_s: float) -> bool:
+        """True when nothing came from ``sender`` for more than the link timeout."""
+        heard = self.last_heard.get(sender)
+        return heard is None or now_s - heard > self.timeout_s
 
     def is_up(self, kind: PeerKind) -> bool:
         return self._up[kind]

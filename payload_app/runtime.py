@@ -482,6 +482,8 @@ class PayloadService(PayloadHandlerBase):
         self._tared = False
         self._tare_pending: ActionReporter | None = None
         self._motion_action: _MotionAction | None = None
+        #: no GCS heartbeat for LINK_TIMEOUT (bridge thread writes, supervisor reads)
+        self._gcs_link_down = False
         self._perch_action: _PerchAction | None = None
         self._perch_motion_id: int | None = None
         self._perch_motion_done = True
@@ -954,6 +956,8 @@ class PayloadService(PayloadHandlerBase):
         assert self.controller is not None
         now_abs = self._clock()
         self._watch_link(now_abs)
+        if self._gcs_link_down:
+            self._hold_commanded_motion("GCS link lost")
         now = now_abs - self._t0
         snap = self.controller.snapshot()
         with self._est_lock:
@@ -1491,21 +1495,35 @@ class PayloadService(PayloadHandlerBase):
         if peer is PeerKind.AUTOPILOT:
             self.follower.invalidate()
         elif peer is PeerKind.GCS:
-            self._hold_commanded_motion("GCS link lost")
+            self._gcs_link_down = True
+            if not self._hold_commanded_motion("GCS link lost"):
+                log.info("GCS link lost, but the commander of the running move is still heard:"
+                         " it goes on while the commander is heard")
 
-    def _hold_commanded_motion(self, why: str) -> None:
-        """The commander of a running motion is gone: stop where the arm is (a motion a GCS
-        commanded is not carried on unsupervised; mission motions have no reporter and go on)."""
+    def on_link_restored(self, peer: PeerKind) -> None:
+        if peer is PeerKind.GCS:
+            self._gcs_link_down = False
+
+    def _hold_commanded_motion(self, why: str) -> bool:
+        """The GCS link is lost (no GCS heartbeat): stop where the arm is if the commander of a
+        running motion is silent too (a motion a GCS commanded is not carried on unsupervised;
+        mission motions have no reporter and go on). A commander still heard from goes on
+        until it falls silent (the supervisor asks again): the GCS whose heartbeats stopped
+        may be another one, e.g. one that just left while the commander's first heartbeat is
+        on its way. False when the commander is still heard."""
         with self._lock:
             act = self._motion_action
             if act is None or act.reporter is None or self.controller is None:
-                return
+                return True
+            if self.bridge is not None and not self.bridge.silent(act.reporter.sender):
+                return False
             try:
                 self.controller.hold()
             except DriveFaultError as exc:
                 log.warning("%s: could not hold: %s", why, exc)
             self._cancel_motion_action(why)
         self._text(f"{why}: holding the arm", Severity.WARNING)
+        return True
 
     def on_attitude(self, sample: AttitudeSample) -> None:
         q = np.asarray(sample.q_wxyz, dtype=float)
