@@ -58,18 +58,24 @@ SHARED_GROUPS = {
 
 
 #: The longest modules (≈ wall seconds seen on the 2-core VM), collected first so that xdist
-#: hands them out early: arriving last, they left one worker flying SITL for minutes after
-#: the other had finished. Measured: 10:42 → 10:13, and test_demo_sitl still started near
-#: the end (xdist's loadgroup does not dispatch strictly in collection order).
+#: hands them out early (longest first: the two workers end close together). Arriving last,
+#: they left one worker flying SITL for minutes after the other had finished. xdist's own
+#: reordering (modules with the most tests first) is off (--no-loadscope-reorder, pyproject).
 LONG_FIRST = {
     "sitl_tests/test_ardupilot_sitl.py": 110,
-    "sitl_tests/test_demo_sitl.py": 95,
+    "sitl_tests/test_demo_sitl.py": 100,
+    "sitl_tests/reliability/test_app_faults.py": 75,
     "sitl_tests/test_px4_sitl.py": 65,
     "sitl_tests/test_ardupilot_routing_sitl.py": 60,
     "sitl_tests/test_gcs_client_sitl.py": 60,
+    "sitl_tests/test_demo.py": 45,
     "sitl_tests/test_ardupilot_signing_sitl.py": 45,
     "sitl_tests/test_accel_sitl.py": 45,
+    "sitl_tests/test_report_demo.py": 40,
+    "sitl_tests/reliability/test_faults.py": 40,
+    "sitl_tests/test_gcs_client.py": 40,
     "sitl_tests/test_mission_storage_sitl.py": 35,
+    "sitl_tests/test_free_moves.py": 33,
     "sitl_tests/test_px4_mock_comparison.py": 30,
 }
 
