@@ -46,9 +46,11 @@ from mavlink_bridge.params import encode_param_value
 from mavlink_bridge.security import Security, SigningKeyError, load_key
 from payload_app.config import PARAM_TABLE
 from payload_app.ground_protocol import (
+    CANCEL_CONFIRM_S,
     PAYLOAD_COMPONENT_ID,
     ActionTimeoutError,
     ArmTelemetry,
+    CancelReport,
     CommandCancelledError,
     CommandDeniedError,
     CommandError,
@@ -65,6 +67,7 @@ from payload_app.ground_protocol import (
     PayloadNotFoundError,
     StatusTexts,
     TelemetryDecoder,
+    cancel_fallbacks,
     command_error,
     describe_request,
     param_spec,
@@ -73,7 +76,7 @@ from payload_app.ground_protocol import (
 )
 
 __all__ = [
-    "DEFAULT_URL", "ActionTimeoutError", "ArmTelemetry", "CommandCancelledError",
+    "DEFAULT_URL", "ActionTimeoutError", "ArmTelemetry", "CancelReport", "CommandCancelledError",
     "CommandDeniedError", "CommandError", "CommandFailedError", "CommandReply",
     "CommandTemporarilyRejectedError", "CommandTimeoutError", "CommandUnsupportedError",
     "ParamRejectedError", "ParamTimeoutError", "PayloadClient", "PayloadClientError",
@@ -149,6 +152,7 @@ class PayloadClient:
         self._payload: tuple[int, int] | None = None
         self._telemetry = TelemetryDecoder()
         self._exchanges: dict[int, CommandExchange] = {}
+        self._cancelled_s: dict[int, float] = {}  # command -> last final CANCELLED to us
         self._params: dict[str, tuple[float, int, int, float]] = {}  # value, index, count, t
         self._texts = StatusTexts()
         self._listeners: list[Callable[[ArmTelemetry], None]] = []
@@ -338,11 +342,15 @@ class PayloadClient:
                 text = self._texts.about(ex.command, texts_before)
         return text
 
-    def cancel(self, command: int | None = None) -> list[int]:
-        """COMMAND_CANCEL for ``command`` (default: each of this client's commands in
-        flight, else every long command of the payload). The action ends with ACK CANCELLED
-        to the commander that started it: the same system/component ids as ours. The cancel
-        itself gets no ACK. Returns the command ids a cancel was sent for."""
+    def cancel(self, command: int | None = None, *,
+               confirm_s: float = CANCEL_CONFIRM_S) -> CancelReport:
+        """Stop ``command``'s action (default: each of this client's commands in flight, else
+        every long command of the payload). First COMMAND_CANCEL: the action ends with ACK
+        CANCELLED to the commander that started it (the same system/component ids as ours;
+        the cancel itself gets no ACK). Where no CANCELLED comes within ``confirm_s``, as
+        through ArduPilot, which drops COMMAND_CANCEL, the command of
+        :data:`~payload_app.ground_protocol.CANCEL_FALLBACK` stops it (ARM_MODE hold, ARM_PERCH
+        abort); ``confirm_s`` = 0 sends COMMAND_CANCEL only."""
         target = self._require_payload()
         with self._cond:
             running = list(self._exchanges)
@@ -352,9 +360,28 @@ class PayloadClient:
             ids = running
         else:
             ids = sorted(MOTION_COMMANDS)
+        t0 = time.monotonic()
         for c in ids:
             self._post(self._m.MAVLink_command_cancel_message(target[0], target[1], c))
-        return ids
+        if confirm_s <= 0.0:
+            return CancelReport(tuple(ids), (), ())
+        end = t0 + confirm_s
+        with self._cond:
+            while True:
+                confirmed = [c for c in ids if self._cancelled_s.get(c, -math.inf) >= t0]
+                left = end - time.monotonic()
+                if len(confirmed) == len(ids) or left <= 0.0:
+                    break
+                self._cond.wait(min(left, 0.05))
+        stopped: list[str] = []
+        for request in cancel_fallbacks([c for c in ids if c not in confirmed]):
+            what = describe_request(request)
+            try:
+                self.execute(request, timeout_s=5.0)
+                stopped.append(f"{what}: ACCEPTED")
+            except CommandError as exc:  # e.g. a perch abort with no perch running
+                stopped.append(f"{what}: {exc}")
+        return CancelReport(tuple(ids), tuple(confirmed), tuple(stopped))
 
     # --- parameters -------------------------------------------------------------------------
     def param_get(self, name: str, *, timeout_s: float = 3.0) -> float:
@@ -600,6 +627,9 @@ class PayloadClient:
             if src != self._payload:
                 return
             if kind == "COMMAND_ACK":
+                if msg.result == CommandResult.CANCELLED and msg.target_system in (
+                        0, self.source[0]) and msg.target_component in (0, self.source[1]):
+                    self._cancelled_s[msg.command] = now
                 ex = self._exchanges.get(msg.command)
                 if ex is not None and msg.target_system in (0, self.source[0]) and \
                         msg.target_component in (0, self.source[1]):

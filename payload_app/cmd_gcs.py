@@ -253,9 +253,7 @@ def _command(call: Callable[[PayloadClient, argparse.Namespace, Callable[[int], 
                 reply = call(client, args, progress)
             except KeyboardInterrupt:
                 progress.close()
-                ids = client.cancel()
-                _err("interrupted: COMMAND_CANCEL sent for "
-                     + ", ".join(COMMAND_NAMES.get(c, str(c)) for c in ids))
+                _err("interrupted: " + client.cancel().describe())
                 return exit_code(CommandResult.CANCELLED)
             except ActionTimeoutError as exc:  # still running: this command still holds it
                 progress.close()
@@ -286,10 +284,10 @@ def _let_go(client: PayloadClient) -> None:
 def _run_cancel(args: argparse.Namespace) -> int:
     with _client(args) as client:
         command = args.command_ids[args.command] if args.command else None
-        ids = client.cancel(command)
+        report = client.cancel(command)
         time.sleep(0.2)  # let the I/O thread send before the link closes
-    print("COMMAND_CANCEL sent for " + ", ".join(COMMAND_NAMES.get(c, str(c)) for c in ids)
-          + " (the action ends with CANCELLED to the ground station that started it)")
+    print(report.describe() + " (the action ends with CANCELLED to the ground station that"
+          " started it)")
     return EXIT_OK
 
 

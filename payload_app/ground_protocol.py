@@ -33,9 +33,20 @@ from mavlink_bridge.api import (
     DenyReason,
     DriveMode,
     Health,
+    ModeRequest,
     PerchAction,
+    PerchRequest,
 )
-from mavlink_bridge.commands import COMMAND_NAMES, DUPLICATE_WINDOW_S, encode_request
+from mavlink_bridge.commands import (
+    CMD_ARM_MODE,
+    CMD_ARM_PERCH,
+    CMD_ARM_SET_CONFIGURATION,
+    CMD_ARM_SET_TIP_POSITION,
+    COMMAND_NAMES,
+    DUPLICATE_WINDOW_S,
+    MAV_CMD_DO_GRIPPER,
+    encode_request,
+)
 from mavlink_bridge.params import (
     ParamSpec,
     ParamType,
@@ -55,6 +66,31 @@ from payload_app.perch import SEVERITY_WARNING, PerchState
 
 PAYLOAD_COMPONENT_ID = 191
 MAX_CONFIRMATION = 255  # COMMAND_LONG.confirmation is uint8
+
+#: The command that stops each long action where COMMAND_CANCEL cannot reach the payload:
+#: ArduPilot drops COMMAND_CANCEL (its message set lacks id 80; ArduCopter SITL,
+#: sitl_tests/test_ardupilot_routing_sitl.py). Each ends the running action with its final ACK
+#: CANCELLED, as COMMAND_CANCEL would. ARM_TARE has none: it takes about a second.
+CANCEL_FALLBACK: dict[int, CommandRequest] = {
+    CMD_ARM_SET_CONFIGURATION: ModeRequest(DriveMode.HOLD),
+    CMD_ARM_SET_TIP_POSITION: ModeRequest(DriveMode.HOLD),
+    CMD_ARM_MODE: ModeRequest(DriveMode.HOLD),  # a stow on its way
+    CMD_ARM_PERCH: PerchRequest(PerchAction.ABORT),
+    MAV_CMD_DO_GRIPPER: PerchRequest(PerchAction.ABORT),
+}
+#: How long a cancel waits for the action's final CANCELLED before it sends the fallback (s).
+CANCEL_CONFIRM_S = 1.0
+
+
+def cancel_fallbacks(commands: list[int]) -> list[CommandRequest]:
+    """The fallback requests for the actions of ``commands`` that a COMMAND_CANCEL did not
+    end, each once, in order."""
+    out: list[CommandRequest] = []
+    for c in commands:
+        r = CANCEL_FALLBACK.get(c)
+        if r is not None and r not in out:
+            out.append(r)
+    return out
 
 
 # --- errors -----------------------------------------------------------------------------------
@@ -160,6 +196,28 @@ class CommandReply:
     progress: int
     attempts: int
     elapsed_s: float
+
+
+@dataclass(frozen=True, slots=True)
+class CancelReport:
+    """What a cancel did: the commands a COMMAND_CANCEL went for, those whose action then
+    ended CANCELLED, and the fallback commands sent for the rest with how each ended
+    (:data:`CANCEL_FALLBACK`)."""
+
+    commands: tuple[int, ...]
+    confirmed: tuple[int, ...]
+    fallbacks: tuple[str, ...]
+
+    def describe(self) -> str:
+        names = ", ".join(COMMAND_NAMES.get(c, str(c)) for c in self.commands)
+        text = f"COMMAND_CANCEL sent for {names}"
+        if self.confirmed:
+            text += "; CANCELLED: " + ", ".join(COMMAND_NAMES.get(c, str(c))
+                                                  for c in self.confirmed)
+        if self.fallbacks:
+            text += ("; no CANCELLED came back (ArduPilot drops COMMAND_CANCEL), so: "
+                     + "; ".join(self.fallbacks))
+        return text
 
 
 @dataclass(frozen=True, slots=True)

@@ -48,10 +48,12 @@ from mavlink_bridge.commands import (
 from mavlink_bridge.params import encode_param_value
 from payload_app.config import PARAM_TABLE
 from payload_app.ground_protocol import (
+    CANCEL_CONFIRM_S,
     PAYLOAD_COMPONENT_ID,
     CommandExchange,
     StatusTexts,
     TelemetryDecoder,
+    cancel_fallbacks,
     command_error,
     describe_request,
     param_spec,
@@ -119,6 +121,8 @@ class PayloadModule(_mavproxy_module_base()):  # type: ignore[misc]
         self.params: dict[str, tuple[float, float]] = {}  # name -> (value, time heard)
         self.pending: dict[int, _Pending] = {}
         self._param_waits: list[tuple[float, list[str], Callable[[], None]]] = []
+        self._cancelled_s: dict[int, float] = {}  # command -> last final CANCELLED to us
+        self._cancel_check: tuple[float, float, list[int]] | None = None  # sent, due, ids
         self._last_state: Any = None
 
     # --- commands -----------------------------------------------------------------------------
@@ -237,6 +241,21 @@ class PayloadModule(_mavproxy_module_base()):  # type: ignore[misc]
             self.master.mav.send(self._m.MAVLink_command_cancel_message(target[0], target[1], c))
         print("payload: COMMAND_CANCEL sent for "
               + ", ".join(COMMAND_NAMES.get(c, str(c)) for c in ids))
+        now = time.monotonic()
+        self._cancel_check = (now, now + CANCEL_CONFIRM_S, ids)
+
+    def _check_cancel(self, now: float) -> None:
+        """No CANCELLED within CANCEL_CONFIRM_S (ArduPilot drops COMMAND_CANCEL): stop the
+        actions with their fallback commands (ARM_MODE hold, ARM_PERCH abort)."""
+        if self._cancel_check is None or now < self._cancel_check[1]:
+            return
+        sent, _due, ids = self._cancel_check
+        self._cancel_check = None
+        left = [c for c in ids if self._cancelled_s.get(c, -1.0) < sent]
+        for request in cancel_fallbacks(left):
+            print(f"payload: no CANCELLED came back (ArduPilot drops COMMAND_CANCEL): "
+                  f"sending {describe_request(request)}")
+            self.start(request)
 
     def _target(self) -> tuple[int, int]:
         if self.ids is None:
@@ -247,6 +266,7 @@ class PayloadModule(_mavproxy_module_base()):  # type: ignore[misc]
     def idle_task(self) -> None:
         now = time.monotonic()
         self._step(now)
+        self._check_cancel(now)
         for entry in list(self._param_waits):
             deadline, names, then = entry
             if all(n in self.params for n in names):
@@ -292,8 +312,11 @@ class PayloadModule(_mavproxy_module_base()):  # type: ignore[misc]
         now = time.monotonic()
         if kind == "COMMAND_ACK":
             p = self.pending.get(m.command)
-            if p is not None and m.target_system in (0, self.master.mav.srcSystem) and \
-                    m.target_component in (0, self.master.mav.srcComponent):
+            to_us = m.target_system in (0, self.master.mav.srcSystem) and \
+                m.target_component in (0, self.master.mav.srcComponent)
+            if to_us and m.result == CommandResult.CANCELLED:
+                self._cancelled_s[m.command] = now
+            if p is not None and to_us:
                 p.ex.on_ack(m.result, m.progress, m.result_param2, now)
                 self._step(now)
         elif kind == "STATUSTEXT":

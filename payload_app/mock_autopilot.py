@@ -6,6 +6,9 @@ It behaves as ``AUTOPILOTS.md`` describes ArduCopter towards a companion compone
 - route learning (sysid, compid) → link from every packet; heartbeats forwarded to every other
   link; addressed messages forwarded only to the link where the target was heard; unaddressed
   messages forwarded to links that have been heard from; RADIO/RADIO_STATUS not forwarded;
+  a message its dialect does not define (our ARM_STATUS, COMMAND_CANCEL) is dropped, neither
+  forwarded nor learnt from, as ArduCopter SITL does (it cannot check such a packet's CRC;
+  sitl_tests/test_ardupilot_routing_sitl.py and tests/app/test_mock_autopilot.py);
 - a COMMAND_LONG for another component is forwarded, not answered; addressed to component 0 it
   is forwarded *and* handled (unknown commands ACK'd UNSUPPORTED); for an unheard component it
   is handled locally;
@@ -205,6 +208,8 @@ class MockAutopilot:
     FIRST_ITEM = 1
     #: custom_mode of the mode that flies the mission
     AUTO_MODE = COPTER_MODE_AUTO
+    #: drop what the dialect does not define (ArduPilot); PX4's behaviour is not measured
+    DROPS_UNKNOWN_MESSAGES = True
 
     def __init__(
         self,
@@ -548,6 +553,8 @@ class MockAutopilot:
 
     # ------------------------------------------------------------------ receiving & routing
     def _handle(self, link: _Link, m: Any) -> None:
+        if self.DROPS_UNKNOWN_MESSAGES and isinstance(m, mav.MAVLink_unknown):
+            return
         src = (m.get_srcSystem(), m.get_srcComponent())
         now = time.monotonic()
         link.heard = True

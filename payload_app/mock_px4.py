@@ -74,6 +74,8 @@ class MockPx4Autopilot(MockAutopilot):
 
     FIRST_ITEM = 0
     AUTO_MODE = PX4_AUTO_MISSION
+    #: not measured on PX4 SITL yet: the mock goes on forwarding them
+    DROPS_UNKNOWN_MESSAGES = False
 
     def __init__(self, *args: Any, **kwargs: Any) -> None:
         super().__init__(*args, **kwargs)

@@ -324,3 +324,40 @@ def test_a_legacy_mission_item_with_a_nan_latitude_is_refused(ap: MockAutopilot)
     ack = recv_until(g, "MISSION_ACK", 2.0)
     assert ack is not None and ack.type == mav.MAV_MISSION_INVALID_PARAM5_X
     assert ap._thread is not None and ap._thread.is_alive()
+
+
+def _ours(sysid: int, compid: int) -> Any:
+    """A sender on our own dialect (ARM_STATUS, COMMAND_CANCEL), bytes only."""
+    from mavlink_bridge import dialect
+
+    m = dialect.load()
+    return m, m.MAVLink(None, srcSystem=sysid, srcComponent=compid)
+
+
+@pytest.mark.parametrize("mock", ["ardupilot", "px4"])
+def test_messages_its_dialect_lacks_are_dropped_as_ardupilot_does(mock: str) -> None:
+    """As ArduCopter SITL (sitl_tests/test_ardupilot_routing_sitl.py): our ARM_STATUS does not
+    reach the GCS and a GCS's COMMAND_CANCEL does not reach the companion, while a message of
+    the common set goes through. The PX4 mock keeps forwarding them (not measured on PX4)."""
+    from payload_app.mock_px4 import MockPx4Autopilot
+
+    cls = MockAutopilot if mock == "ardupilot" else MockPx4Autopilot
+    with cls(gcs=("udpin:127.0.0.1:0",), nav_leg_s=0.3) as a:
+        c, g = companion(a), gcs(a)
+        heard(a, COMP)
+        heard(a, GCS)
+        m, enc = _ours(*COMP)
+        c.write(m.MAVLink_arm_status_message(1, [0.0, 0.0, 0.0], 1.0, 2.0, 0.0, 0, 0, 4)
+                .pack(enc))
+        c.mav.named_value_float_send(1, b"ARM_TH", 1.0)
+        mg, encg = _ours(*GCS)
+        g.write(mg.MAVLink_command_cancel_message(*COMP, 31012).pack(encg))
+        g.mav.named_value_float_send(1, b"GCS_X", 2.0)
+        at_gcs = collect(g, 1.0)
+        at_companion = collect(c, 1.0)
+    kinds_gcs = {x.get_type() for x in at_gcs}
+    kinds_companion = {x.get_type() for x in at_companion}
+    assert "NAMED_VALUE_FLOAT" in kinds_gcs and "NAMED_VALUE_FLOAT" in kinds_companion
+    forwarded = mock == "px4"
+    assert ("UNKNOWN_31010" in kinds_gcs or "ARM_STATUS" in kinds_gcs) is forwarded, kinds_gcs
+    assert ("UNKNOWN_80" in kinds_companion) is forwarded, kinds_companion

@@ -36,6 +36,7 @@ from mavlink_bridge.params import ParamRangeError, ParamStore
 from payload_app.client import (
     CommandCancelledError,
     CommandDeniedError,
+    CommandError,
     CommandTimeoutError,
     ParamRejectedError,
     ParamTimeoutError,
@@ -194,6 +195,47 @@ def test_cancel_ends_the_running_action_with_cancelled(client: PayloadClient,
     with pytest.raises(CommandCancelledError):
         client.perch(0.3, 30.0, 0.0)
     assert len(handler.cancelled) == 1
+
+
+def test_a_cancel_that_ends_the_action_needs_no_fallback(client: PayloadClient,
+                                                         handler: FakeHandler) -> None:
+    handler.outcome = CommandOutcome.in_progress(10)
+    reports = []
+    later(lambda: (wait_action(handler), reports.append(client.cancel(CMD_ARM_PERCH))))
+    with pytest.raises(CommandCancelledError):
+        client.perch(0.3, 30.0, 0.0)
+    end = time.monotonic() + 10.0
+    while not reports and time.monotonic() < end:
+        time.sleep(0.01)
+    assert reports and reports[0].confirmed == (CMD_ARM_PERCH,), reports
+    assert reports[0].fallbacks == ()
+    assert handler.commands == [PerchRequest(PerchAction.START, pytest.approx(0.3), 30.0, 0.0)]
+
+
+def test_a_cancel_that_does_not_arrive_is_followed_by_the_abort_command(
+        client: PayloadClient, handler: FakeHandler) -> None:
+    """Through ArduPilot COMMAND_CANCEL never reaches the payload: no CANCELLED comes back (here
+    the payload ignores it), and the client stops the perch with ARM_PERCH abort instead."""
+    handler.outcome = CommandOutcome.in_progress(10)
+    handler.cancel_result = False
+    reports = []
+
+    def cancel() -> None:
+        wait_action(handler)
+        handler.outcome = CommandOutcome.accepted()  # the abort is accepted at once
+        reports.append(client.cancel(CMD_ARM_PERCH))
+
+    later(cancel)
+    with pytest.raises(CommandError):  # the start is superseded by the abort
+        client.perch(0.3, 30.0, 0.0)
+    end = time.monotonic() + 10.0
+    while not reports and time.monotonic() < end:
+        time.sleep(0.01)
+    assert reports, "cancel() never returned"
+    assert reports[0].confirmed == ()
+    assert reports[0].fallbacks == ("ARM_PERCH abort: ACCEPTED",)
+    assert handler.commands[-1] == PerchRequest(PerchAction.ABORT)
+    assert "ArduPilot drops COMMAND_CANCEL" in reports[0].describe()
 
 
 def test_perch_without_values_uses_the_payloads_perch_parameters(
