@@ -131,8 +131,9 @@ def test_a_request_is_described_in_the_users_units() -> None:
 # --- against the payload's bridge ------------------------------------------------------------
 def test_the_client_finds_component_191_and_reads_its_telemetry(client: PayloadClient) -> None:
     assert client.payload_ids == (1, 191)
-    snap = client.wait_telemetry(5.0, lambda s: math.isfinite(s.theta_deg)
-                                 and math.isfinite(s.force_base_n[0]) and s.contact)
+    # complete: every part heard once (the perch state may come in a later message than
+    # the force and the angles; a busy machine spreads them out)
+    snap = client.wait_telemetry(5.0, lambda s: s.complete)
     assert snap.force_base_n == pytest.approx((1.0, -2.0, 3.0))
     assert snap.fmag_n == pytest.approx(3.74, abs=1e-5)
     assert (snap.theta_deg, snap.delta_deg) == pytest.approx((30.0, 45.0))
