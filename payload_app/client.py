@@ -349,8 +349,8 @@ class PayloadClient:
         CANCELLED to the commander that started it (the same system/component ids as ours;
         the cancel itself gets no ACK). Where no CANCELLED comes within ``confirm_s``, as
         through ArduPilot, which drops COMMAND_CANCEL, the command of
-        :data:`~payload_app.ground_protocol.CANCEL_FALLBACK` stops it (ARM_MODE hold, ARM_PERCH
-        abort); ``confirm_s`` = 0 sends COMMAND_CANCEL only."""
+        :data:`~payload_app.ground_protocol.CANCEL_FALLBACK` stops it (ARM_MODE hold for a
+        move, ARM_MODE stow for a perch); ``confirm_s`` = 0 sends COMMAND_CANCEL only."""
         target = self._require_payload()
         with self._cond:
             running = list(self._exchanges)
@@ -377,9 +377,9 @@ class PayloadClient:
         for request in cancel_fallbacks([c for c in ids if c not in confirmed]):
             what = describe_request(request)
             try:
-                self.execute(request, timeout_s=5.0)
+                self.execute(request, timeout_s=30.0)  # a stow takes some seconds
                 stopped.append(f"{what}: ACCEPTED")
-            except CommandError as exc:  # e.g. a perch abort with no perch running
+            except CommandError as exc:
                 stopped.append(f"{what}: {exc}")
         return CancelReport(tuple(ids), tuple(confirmed), tuple(stopped))
 

@@ -35,10 +35,8 @@ from mavlink_bridge.api import (
     Health,
     ModeRequest,
     PerchAction,
-    PerchRequest,
 )
 from mavlink_bridge.commands import (
-    CMD_ARM_MODE,
     CMD_ARM_PERCH,
     CMD_ARM_SET_CONFIGURATION,
     CMD_ARM_SET_TIP_POSITION,
@@ -70,13 +68,15 @@ MAX_CONFIRMATION = 255  # COMMAND_LONG.confirmation is uint8
 #: The command that stops each long action where COMMAND_CANCEL cannot reach the payload:
 #: ArduPilot drops COMMAND_CANCEL (its message set lacks id 80; ArduCopter SITL,
 #: sitl_tests/test_ardupilot_routing_sitl.py). Each ends the running action with its final ACK
-#: CANCELLED, as COMMAND_CANCEL would. ARM_TARE has none: it takes about a second.
+#: CANCELLED, as COMMAND_CANCEL would, and is itself a different command, so that its own
+#: ACK (to the same ids) cannot pass for the action's final answer: a move is held where it
+#: is, a perch is aborted with a stow (the payload's default perch abort action). A stow on its
+#: way and ARM_TARE have none (ARM_MODE's own ACK would be mistaken; a tare takes a second).
 CANCEL_FALLBACK: dict[int, CommandRequest] = {
     CMD_ARM_SET_CONFIGURATION: ModeRequest(DriveMode.HOLD),
     CMD_ARM_SET_TIP_POSITION: ModeRequest(DriveMode.HOLD),
-    CMD_ARM_MODE: ModeRequest(DriveMode.HOLD),  # a stow on its way
-    CMD_ARM_PERCH: PerchRequest(PerchAction.ABORT),
-    MAV_CMD_DO_GRIPPER: PerchRequest(PerchAction.ABORT),
+    CMD_ARM_PERCH: ModeRequest(DriveMode.STOW),
+    MAV_CMD_DO_GRIPPER: ModeRequest(DriveMode.STOW),
 }
 #: How long a cancel waits for the action's final CANCELLED before it sends the fallback (s).
 CANCEL_CONFIRM_S = 1.0

@@ -246,7 +246,7 @@ class PayloadModule(_mavproxy_module_base()):  # type: ignore[misc]
 
     def _check_cancel(self, now: float) -> None:
         """No CANCELLED within CANCEL_CONFIRM_S (ArduPilot drops COMMAND_CANCEL): stop the
-        actions with their fallback commands (ARM_MODE hold, ARM_PERCH abort)."""
+        actions with their fallback commands (ARM_MODE hold for a move, stow for a perch)."""
         if self._cancel_check is None or now < self._cancel_check[1]:
             return
         sent, _due, ids = self._cancel_check

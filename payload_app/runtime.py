@@ -1375,6 +1375,10 @@ class PayloadService(PayloadHandlerBase):
         assert self.controller is not None
         if self.perch.busy and request.mode is not DriveMode.HOLD:
             self._apply_perch(self.perch.handle(AbortPerch("mode command", action="none"), now))
+            if self._perch_action is not None and self._perch_action.reporter is not None:
+                self._perch_action.reporter.finish(
+                    CommandResult.CANCELLED, message=f"ARM_MODE {request.mode.name.lower()}")
+            self._perch_action = None
         try:
             if request.mode is DriveMode.LIMP:
                 self._cancel_motion_action("limp")

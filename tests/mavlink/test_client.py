@@ -17,7 +17,9 @@ from mavlink_bridge.api import (
     CommandOutcome,
     CommandResult,
     DenyReason,
+    DriveMode,
     Health,
+    ModeRequest,
     PerchAction,
     PerchRequest,
     SetConfigurationRequest,
@@ -36,7 +38,6 @@ from mavlink_bridge.params import ParamRangeError, ParamStore
 from payload_app.client import (
     CommandCancelledError,
     CommandDeniedError,
-    CommandError,
     CommandTimeoutError,
     ParamRejectedError,
     ParamTimeoutError,
@@ -213,29 +214,31 @@ def test_a_cancel_that_ends_the_action_needs_no_fallback(client: PayloadClient,
     assert handler.commands == [PerchRequest(PerchAction.START, pytest.approx(0.3), 30.0, 0.0)]
 
 
-def test_a_cancel_that_does_not_arrive_is_followed_by_the_abort_command(
+def test_a_cancel_that_does_not_arrive_is_followed_by_a_stow(
         client: PayloadClient, handler: FakeHandler) -> None:
     """Through ArduPilot COMMAND_CANCEL never reaches the payload: no CANCELLED comes back (here
-    the payload ignores it), and the client stops the perch with ARM_PERCH abort instead."""
+    the payload ignores it), and the client stops the perch with ARM_MODE stow instead (a
+    command of its own id: its ACK cannot pass for the perch's final answer)."""
     handler.outcome = CommandOutcome.in_progress(10)
     handler.cancel_result = False
     reports = []
 
     def cancel() -> None:
-        wait_action(handler)
-        handler.outcome = CommandOutcome.accepted()  # the abort is accepted at once
+        action = wait_action(handler)
+        handler.outcome = CommandOutcome.accepted()  # the stow is accepted at once
         reports.append(client.cancel(CMD_ARM_PERCH))
+        action.finish(CommandResult.CANCELLED, message="ARM_MODE stow")  # as the app does
 
     later(cancel)
-    with pytest.raises(CommandError):  # the start is superseded by the abort
+    with pytest.raises(CommandCancelledError):
         client.perch(0.3, 30.0, 0.0)
     end = time.monotonic() + 10.0
     while not reports and time.monotonic() < end:
         time.sleep(0.01)
     assert reports, "cancel() never returned"
     assert reports[0].confirmed == ()
-    assert reports[0].fallbacks == ("ARM_PERCH abort: ACCEPTED",)
-    assert handler.commands[-1] == PerchRequest(PerchAction.ABORT)
+    assert reports[0].fallbacks == ("ARM_MODE stow: ACCEPTED",)
+    assert handler.commands[-1] == ModeRequest(DriveMode.STOW)
     assert "ArduPilot drops COMMAND_CANCEL" in reports[0].describe()
 
 
