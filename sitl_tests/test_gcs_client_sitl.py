@@ -54,6 +54,38 @@ def test_the_client_finds_the_payload_through_ardupilot_and_commands_it(
     client.release_control()
 
 
+def test_a_cancel_through_ardupilot_stops_the_move_with_a_hold(client: PayloadClient) -> None:
+    """ArduPilot drops COMMAND_CANCEL: the client sees no CANCELLED and holds the arm with
+    ARM_MODE hold, which ends the move CANCELLED."""
+    import threading
+
+    from mavlink_bridge.commands import CMD_ARM_SET_CONFIGURATION
+    from payload_app.client import CommandCancelledError
+
+    client.wait_telemetry(15.0, lambda t: t.complete)
+    ended: list[BaseException | None] = []
+
+    def move() -> None:
+        try:
+            client.set_configuration(60.0, 0.0, 12.0)
+            ended.append(None)
+        except BaseException as exc:  # handed to the test thread
+            ended.append(exc)
+
+    t = threading.Thread(target=move, daemon=True)
+    t.start()
+    client.wait_telemetry(15.0, lambda s: s.theta_deg > 5.0)
+    report = client.cancel(CMD_ARM_SET_CONFIGURATION)
+    t.join(30.0)
+    assert report.confirmed == (), report  # the COMMAND_CANCEL never arrived
+    assert report.fallbacks == ("ARM_MODE hold: ACCEPTED",), report
+    assert ended and isinstance(ended[0], CommandCancelledError), ended
+    theta = client.wait_telemetry(5.0, lambda s: True).theta_deg
+    assert theta < 50.0, theta  # held on the way, far from 60 deg
+    client.mode("stow")
+    client.release_control()
+
+
 def test_gcs_commands_reach_the_payload_through_ardupilot(setup: Setup) -> None:  # noqa: F811
     out = gcs(setup, "status", "--once", "--json")
     assert out.returncode == 0, out.stderr
