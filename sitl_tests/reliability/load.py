@@ -43,6 +43,7 @@ class LoadResult:
     app_kernel_drops: int = 0  # datagrams the kernel dropped before the app could read them
     peer_kernel_drops: int = 0  # the same at the autopilot's socket (ACKs, telemetry)
     control_ticks: int = 0
+    control_ticks_each_s: list[int] = field(default_factory=list)  # per whole second of flood
     deadline_misses: int = 0
     deadline_miss_fraction: float = 0.0
     arm_commands_executed: int = 0
@@ -85,7 +86,12 @@ def run_load(duration_s: float = 10.0, rate_hz: float = 1000.0, param_list_hz: f
         names = [s.name.encode() for s in rig.store.table]
         t0 = time.monotonic()
         next_slot = t0
+        next_second, ticks_at = t0 + 1.0, snap0.ticks
         while time.monotonic() - t0 < duration_s:
+            if time.monotonic() >= next_second:
+                ticks = rig.controller.snapshot().ticks
+                res.control_ticks_each_s.append(ticks - ticks_at)
+                next_second, ticks_at = next_second + 1.0, ticks
             owed += per_slot
             while owed >= 1.0:
                 owed -= 1.0

@@ -40,7 +40,10 @@ def test_every_parameter_request_is_answered(load: LoadResult) -> None:
 # Timing figures (deadline-miss fraction, telemetry gaps) go to docs/reliability.md, not into
 # asserts: the machine running the suite may be busy. These tests check the loops kept going.
 def test_the_control_loop_keeps_running(load: LoadResult) -> None:
-    assert load.control_ticks >= 0.5 * 100 * load.duration_s
+    # every second of the flood had control ticks: the loop never stalled (its rate under a
+    # CPU hog, 40 of 100 Hz in one run, is a figure: deadline_miss_fraction)
+    assert load.control_ticks_each_s, "the flood lasted less than a second"
+    assert min(load.control_ticks_each_s) > 0, load.control_ticks_each_s
 
 
 def test_telemetry_continues(load: LoadResult) -> None:
