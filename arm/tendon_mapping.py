@@ -26,10 +26,10 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from arm.atomic_file import atomic_write_text
 from arm.dynamixel import control_table as ct
 from arm.errors import ArmError, InvalidParameterError
 from arm.params import ArmParams
+from continuum_payload.atomic_file import atomic_write_text
 from continuum_payload.errors import PayloadInitError, PayloadOperationError
 
 CALIBRATION_FORMAT = "continuum-payload/tendon-calibration/1"

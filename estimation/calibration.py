@@ -35,7 +35,7 @@ from numpy.typing import ArrayLike
 from scipy.optimize import least_squares
 from scipy.spatial.transform import Rotation
 
-from arm.atomic_file import atomic_write_text
+from continuum_payload.atomic_file import atomic_write_text
 from continuum_payload.errors import PayloadInitError
 from estimation.force_errors import EstimationError
 from estimation.frames import (

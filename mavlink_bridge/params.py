@@ -22,7 +22,7 @@ from enum import IntEnum
 from pathlib import Path
 from typing import Any
 
-from arm.atomic_file import atomic_write_text
+from continuum_payload.atomic_file import atomic_write_text
 from continuum_payload.errors import ContinuumPayloadError, PayloadInitError, PayloadOperationError
 from continuum_payload.schema import KeyRange, KeySchema
 

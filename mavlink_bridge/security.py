@@ -22,7 +22,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from arm.atomic_file import atomic_write_bytes
+from continuum_payload.atomic_file import atomic_write_bytes
 from continuum_payload.errors import PayloadInitError
 
 KEY_LEN = 32

@@ -99,7 +99,7 @@ def test_atomic_write_keeps_old_file_when_the_write_fails(tmp_path: Path, monkey
 
     def fail(*_a, **_k):
         raise OSError(28, "No space left on device")
-    monkeypatch.setattr("arm.atomic_file.os.fsync", fail)
+    monkeypatch.setattr("continuum_payload.atomic_file.os.fsync", fail)
     with pytest.raises(OSError):
         write_param_file(path, {"EST_CONT_THR": 2.0})
     assert json.loads(path.read_text())["params"] == {"EST_CONT_THR": 1.0}
@@ -131,7 +131,7 @@ def test_a_set_whose_write_fails_keeps_the_old_value(tmp_path: Path, monkeypatch
 
     def fail(*_a, **_k):
         raise OSError(28, "No space left on device")
-    monkeypatch.setattr("arm.atomic_file.os.fsync", fail)
+    monkeypatch.setattr("continuum_payload.atomic_file.os.fsync", fail)
     with pytest.raises(OSError):
         store.set("PERCH_TIMEOUT", 44.0)
     assert store.get("PERCH_TIMEOUT") == 60.0
