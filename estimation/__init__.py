@@ -1,4 +1,7 @@
-"""Tip IMU input, frames, and contact-force estimation."""
+"""Tip IMU input, frames, and contact-force estimation.
+
+Every estimator module is imported here: each registers its estimator by name with
+:meth:`ForceEstimator.create` when it loads (the factory imports none of them)."""
 
 from estimation.estimators import ForceEstimate, ForceEstimator, ForceSample
 from estimation.observer import ObserverEstimator

@@ -293,9 +293,11 @@ class ForceEstimator(ABC):
 
     @classmethod
     def create(cls, name: str, params: ArmParams, **options: Any) -> ForceEstimator:
-        """Build an estimator by name: ``"paper"``, ``"directional"`` or ``"observer"``."""
-        import estimation.observer  # noqa: F401  (registers "observer")
+        """Build an estimator by name: ``"paper"``, ``"directional"`` or ``"observer"``.
 
+        Each subclass registers its ``name`` when its module loads; the package
+        (``estimation/__init__.py``) imports every estimator module, and Python runs it before
+        any of its modules, so this factory needs to import none of them."""
         try:
             kind = cls._registry[name]
         except KeyError:
@@ -309,8 +311,6 @@ class ForceEstimator(ABC):
 
     @classmethod
     def names(cls) -> tuple[str, ...]:
-        import estimation.observer  # noqa: F401
-
         return tuple(sorted(cls._registry))
 
     # -- shared helpers ---------------------------------------------------------------------

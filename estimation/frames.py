@@ -22,8 +22,9 @@ The composition the app uses per sample is::
     R_ned_base = R_ned_body @ R_body_base
 
 with ``R_ned_body`` from an :class:`AttitudeBuffer` time-aligned to the IMU sample, and the
-constant ``R_ned_imuworld``, ``R_imu_tip``, ``R_body_base`` from a
-:class:`estimation.calibration.FrameCalibration`.
+constant ``R_ned_imuworld``, ``R_imu_tip``, ``R_body_base`` from a :class:`MountRotations`
+(an :class:`estimation.calibration.FrameCalibration` is one; this module does not import it:
+the calibration is built on these frames).
 """
 
 from __future__ import annotations
@@ -33,7 +34,7 @@ import math
 import threading
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, NamedTuple
+from typing import TYPE_CHECKING, NamedTuple, Protocol
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -42,7 +43,6 @@ from continuum_payload.errors import PayloadOperationError
 from estimation.force_errors import EstimationError
 
 if TYPE_CHECKING:  # pragma: no cover - typing only
-    from estimation.calibration import FrameCalibration
     from estimation.imu.sample import ImuSample
 
 FloatArray = NDArray[np.float64]
@@ -55,6 +55,20 @@ _IDENTITY3: FloatArray = np.eye(3)
 
 #: ENU -> NED as a proper rotation (x<->y swap, z flipped): ``v_ned = R_NED_ENU @ v_enu``.
 R_NED_ENU: FloatArray = np.array([[0.0, 1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, -1.0]])
+
+
+class MountRotations(Protocol):
+    """The constant rotations of the frame chain (:class:`estimation.calibration.FrameCalibration`
+    has them, estimated or from the config's mount angles)."""
+
+    @property
+    def R_ned_imuworld(self) -> FloatArray: ...
+
+    @property
+    def R_imu_tip(self) -> FloatArray: ...
+
+    @property
+    def R_body_base(self) -> FloatArray: ...
 
 
 class FrameError(EstimationError, PayloadOperationError, ValueError):
@@ -451,7 +465,7 @@ _EYE3_RO.flags.writeable = False
 def tip_and_base_in_ned(
     sample: ImuSample,
     attitude: AttitudeBuffer | ArrayLike,
-    calibration: FrameCalibration,
+    calibration: MountRotations,
     *,
     min_accuracy_status: int = 1,
 ) -> TipAndBase:
@@ -495,7 +509,7 @@ def tip_and_base_in_ned(
 def tip_orientation_in_base(
     sample: ImuSample,
     attitude: AttitudeBuffer | ArrayLike,
-    calibration: FrameCalibration,
+    calibration: MountRotations,
     *,
     min_accuracy_status: int = 1,
 ) -> TipOrientation:
@@ -519,7 +533,7 @@ def tip_orientation_in_base(
 def imu_orientation_for_pose(
     R_ned_body: ArrayLike,
     R_base_tip: ArrayLike,
-    calibration: FrameCalibration,
+    calibration: MountRotations,
 ) -> FloatArray:
     """What the tip IMU reads, ``q_imuworld_imu`` (w, x, y, z, w ≥ 0), for a body attitude and an
     arm pose: the inverse of :func:`tip_orientation_in_base` (for plants and emulators).

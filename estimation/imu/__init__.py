@@ -1,5 +1,8 @@
 """Tip IMU input: BNO08x parsers (UART-RVC, SH-2 over UART), sources, emulators, replay.
 
+The emulated source (:mod:`estimation.imu.emulated`) and the emulators are not imported here:
+:func:`create_imu_source` loads them only for ``driver = "emulated"``.
+
 Typical use (the app)::
 
     from estimation.imu import ImuConfig, create_imu_source
@@ -8,10 +11,10 @@ Typical use (the app)::
 """
 
 from estimation.imu.errors import ImuConfigError, ImuError, ImuFrameError, ImuReplayError
+from estimation.imu.factory import create_imu_source
 from estimation.imu.sample import ImuSample
 from estimation.imu.sources import (
     DRIVERS,
-    EmulatedImuSource,
     ImuConfig,
     ImuCsvRecorder,
     ImuSource,
@@ -19,14 +22,12 @@ from estimation.imu.sources import (
     RvcSerialSource,
     ShtpSerialSource,
     SourceStatus,
-    create_imu_source,
     read_samples_csv,
     write_samples_csv,
 )
 
 __all__ = [
     "DRIVERS",
-    "EmulatedImuSource",
     "ImuConfig",
     "ImuConfigError",
     "ImuCsvRecorder",

@@ -3,8 +3,10 @@
 - ``"bno08x-rvc"`` -> :class:`RvcSerialSource` (pyserial, 115200 8N1, UART-RVC frames);
 - ``"bno08x-shtp"`` -> :class:`ShtpSerialSource` (pyserial, 3 Mbit/s, SH-2 rotation vector or
   game rotation vector, configured with Set Feature; host bytes ≥ 100 µs apart);
-- ``"emulated"`` -> :class:`EmulatedImuSource` (an emulator on a pty read through the real
-  serial source, or ``emulated_protocol = "direct"`` for in-process samples);
+- ``"emulated"`` -> :class:`~estimation.imu.emulated.EmulatedImuSource` (an emulator on a pty
+  read through the real serial source, or ``emulated_protocol = "direct"`` for in-process
+  samples; in its own module, which :func:`~estimation.imu.factory.create_imu_source`
+  imports only for this driver);
 - ``"replay"`` -> :class:`ReplayImuSource` (a CSV recorded with :class:`ImuCsvRecorder`).
 
 Every source has ``read(timeout_s) -> list[ImuSample]`` (waits at most ``timeout_s``; returns
@@ -27,20 +29,10 @@ from dataclasses import asdict, dataclass, field, fields, is_dataclass
 from pathlib import Path
 from typing import Any, Literal, Protocol, get_args
 
-import numpy as np
 import serial
 
 from continuum_payload.schema import parse_section, setting
 from estimation.imu import shtp_parser as sh
-from estimation.imu.emulator import (
-    FaultModel,
-    NoiseModel,
-    RvcEmulator,
-    ShtpEmulator,
-    Trajectory,
-    _PtyEmulator,
-    constant_trajectory,
-)
 from estimation.imu.errors import ImuConfigError, ImuReplayError
 from estimation.imu.rvc_parser import RVC_FRAME_PERIOD_S, RvcParser
 from estimation.imu.sample import CSV_COLUMNS, ImuSample, sample_from_row, sample_to_row
@@ -394,111 +386,6 @@ class ShtpSerialSource(_SerialImuSource):
 
 
 # --------------------------------------------------------------------------------------------
-# Emulated source
-
-
-class EmulatedImuSource(ImuSource):
-    """Simulated tip IMU driven by ``trajectory`` (``t_s -> q_imuworld_imu`` wxyz).
-
-    ``protocol = "rvc"`` or ``"shtp"``: starts the matching pty emulator and reads it with the
-    real serial source and parser (the whole byte path runs). ``"direct"``: produces samples
-    in-process at ``rate_hz`` from the trajectory (with the same noise model), no pty.
-    """
-
-    driver = "emulated"
-
-    def __init__(
-        self,
-        trajectory: Trajectory | None = None,
-        *,
-        protocol: str = "rvc",
-        rate_hz: float = 100.0,
-        report: str = "game-rotation-vector",
-        noise: NoiseModel | None = None,
-        faults: FaultModel | None = None,
-        seed: int | None = 0,
-    ) -> None:
-        super().__init__()
-        self.trajectory = trajectory or constant_trajectory()
-        self.protocol = protocol
-        self.emulator: _PtyEmulator | None = None
-        self.inner: ImuSource | None = None
-        if protocol == "rvc":
-            self.emulator = RvcEmulator(
-                self.trajectory, rate_hz=rate_hz, noise=noise, faults=faults, seed=seed
-            ).start()
-            self.inner = RvcSerialSource(self.emulator.port, frame_period_s=1.0 / rate_hz)
-        elif protocol == "shtp":
-            self.emulator = ShtpEmulator(
-                self.trajectory, noise=noise, faults=faults, seed=seed
-            ).start()
-            self.inner = ShtpSerialSource(self.emulator.port, report=report, rate_hz=rate_hz)
-        elif protocol == "direct":
-            self._direct = RvcEmulator(self.trajectory, noise=noise, seed=seed)  # noise model only
-            self._period = 1.0 / rate_hz
-            self._t0 = time.monotonic()
-            self._next_t = self._t0
-            self._seq = 0
-        else:
-            raise ImuConfigError(
-                "imu.emulated_protocol", f"must be one of {get_args(EmulatedProtocol)}, "
-                f"got {protocol!r}")
-
-    def read(self, timeout_s: float = 0.1) -> list[ImuSample]:
-        if self.inner is not None:
-            samples = self.inner.read(timeout_s)
-            for ev in self.inner.drain_events():
-                self._event(ev)
-            return self._count(samples)
-        deadline = time.monotonic() + max(0.0, timeout_s)
-        now = time.monotonic()
-        if now < self._next_t:
-            if self._next_t > deadline:
-                time.sleep(max(0.0, deadline - now))
-                return []
-            time.sleep(self._next_t - now)
-        out: list[ImuSample] = []
-        now = time.monotonic()
-        if now - self._next_t > 1.0:  # not read for a long time: skip ahead like a full FIFO
-            skipped = int((now - self._next_t) / self._period)
-            self._next_t += skipped * self._period
-            self._seq = (self._seq + skipped) & 0xFF
-        while self._next_t <= now and len(out) < 1000:
-            q = self._direct.measured_orientation(self._next_t - self._t0)
-            out.append(
-                ImuSample(
-                    t_host_s=self._next_t,
-                    q_imuworld_imu_wxyz=(float(q[0]), float(q[1]), float(q[2]), float(q[3])),
-                    source=self.driver,
-                    sequence=self._seq,
-                )
-            )
-            self._seq = (self._seq + 1) & 0xFF
-            self._next_t += self._period
-        return self._count(out)
-
-    def status(self) -> SourceStatus:
-        if self.inner is not None:
-            st = self.inner.status()
-            return SourceStatus(
-                self.driver,
-                st.connected,
-                st.reconnects,
-                st.last_error,
-                self.samples_read,
-                st.counters,
-            )
-        return SourceStatus(self.driver, True, 0, None, self.samples_read, {})
-
-    def close(self) -> None:
-        if self.inner is not None:
-            self.inner.close()
-        if self.emulator is not None:
-            self.emulator.stop()
-            self.emulator = None
-
-
-# --------------------------------------------------------------------------------------------
 # Recording and replay
 
 
@@ -727,39 +614,3 @@ def imu_config_from(config: Mapping[str, Any] | ImuConfig | Any) -> ImuConfig:
             raw["baud"] = 0  # the app's generic default (an RVC rate): use the SHTP rate
         return ImuConfig.from_mapping(raw, strict=False)
     raise ImuConfigError("imu", f"must be a table, got {type(config).__name__}")
-
-
-def create_imu_source(
-    config: Mapping[str, Any] | ImuConfig | Any,
-    *,
-    trajectory: Trajectory | None = None,
-    faults: FaultModel | None = None,
-) -> ImuSource:
-    """Build the source the ``[imu]`` config asks for (``trajectory`` drives "emulated")."""
-    cfg = imu_config_from(config)
-    if cfg.driver == "bno08x-rvc":
-        return RvcSerialSource(
-            cfg.port,
-            cfg.effective_baud,
-            allow_motion_bytes=cfg.allow_motion_bytes,
-            backoff_max_s=cfg.reconnect_backoff_max_s,
-        )
-    if cfg.driver == "bno08x-shtp":
-        return ShtpSerialSource(
-            cfg.port,
-            cfg.effective_baud,
-            report=cfg.report,
-            rate_hz=cfg.rate_hz,
-            backoff_max_s=cfg.reconnect_backoff_max_s,
-        )
-    if cfg.driver == "emulated":
-        noise = NoiseModel(orientation_sigma_rad=float(np.radians(cfg.noise_deg)))
-        return EmulatedImuSource(
-            trajectory,
-            protocol=cfg.emulated_protocol,
-            rate_hz=cfg.rate_hz,
-            report=cfg.report,
-            noise=noise,
-            faults=faults,
-        )
-    return ReplayImuSource(cfg.replay_file, speed=cfg.replay_speed)

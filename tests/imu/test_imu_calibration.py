@@ -164,8 +164,8 @@ def test_average_quaternion_ignores_sign_flips() -> None:
 def test_calibration_routine_on_the_emulated_imu_recovers_the_offset() -> None:
     from estimation.calibration import collect_calibration_poses
     from estimation.frames import imu_orientation_for_pose
+    from estimation.imu.emulated import EmulatedImuSource
     from estimation.imu.emulator import NoiseModel
-    from estimation.imu.sources import EmulatedImuSource
 
     truth = FrameCalibration(R_ned_imuworld=R_NED_IMUWORLD_TRUE, R_imu_tip=R_IMU_TIP_TRUE)
     R_ned_body = rot_z(math.radians(30.0)) @ rot_x(math.radians(3.0))  # hovering, yawed

@@ -10,6 +10,7 @@ import pytest
 
 from estimation.frames import quat_wxyz_to_matrix, rotation_angle_rad
 from estimation.imu import shtp_parser as sh
+from estimation.imu.emulated import EmulatedImuSource
 from estimation.imu.emulator import (
     FaultModel,
     RvcEmulator,
@@ -19,7 +20,6 @@ from estimation.imu.emulator import (
 )
 from estimation.imu.sample import ImuSample
 from estimation.imu.sources import (
-    EmulatedImuSource,
     ImuSource,
     RvcSerialSource,
     ShtpSerialSource,

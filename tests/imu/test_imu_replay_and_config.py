@@ -7,17 +7,17 @@ import time
 import pytest
 
 from estimation.calibration import FrameCalibration
+from estimation.imu.emulated import EmulatedImuSource
 from estimation.imu.emulator import constant_trajectory
 from estimation.imu.errors import ImuConfigError, ImuReplayError
+from estimation.imu.factory import create_imu_source
 from estimation.imu.sample import ImuSample
 from estimation.imu.sources import (
-    EmulatedImuSource,
     ImuConfig,
     ImuCsvRecorder,
     ReplayImuSource,
     RvcSerialSource,
     ShtpSerialSource,
-    create_imu_source,
     read_samples_csv,
     write_samples_csv,
 )
