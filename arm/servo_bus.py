@@ -847,10 +847,11 @@ class OpenedBus:
 
 def open_servo_bus(driver: str, config: BusConfig | None = None, *,
                    ids: Sequence[int] = (1, 2, 3, 4), baud: int = 1_000_000, port: str = "",
-                   plant: Any = None,
+                   plant: Any = None, plant_period_s: float | None = None,
                    **config_kwargs: Any) -> OpenedBus:
     """Factory by configuration: ``driver = "dynamixel"`` (real port) or ``"emulated"`` (starts
-    an emulator on a pty, optionally fed by ``plant``). The bus is created, not started."""
+    an emulator on a pty, optionally fed by ``plant``, refreshed every ``plant_period_s``; the
+    emulator module is imported only then). The bus is created, not started."""
     if driver == "dynamixel":
         if config is None:
             if not port:
@@ -862,7 +863,8 @@ def open_servo_bus(driver: str, config: BusConfig | None = None, *,
 
         use_ids = tuple(config.ids) if config is not None else tuple(ids)
         use_baud = config.baud if config is not None else baud
-        emulator, path = start_emulated_bus(use_ids, use_baud, plant)
+        period = {} if plant_period_s is None else {"plant_period_s": plant_period_s}
+        emulator, path = start_emulated_bus(use_ids, use_baud, plant, **period)
         if config is None:
             # the emulator shares this process's GIL with the app: allow it scheduling slack
             config_kwargs.setdefault("latency_timer_ms", EMULATED_LATENCY_TIMER_MS)

@@ -71,7 +71,7 @@ def bench_client_download(repeats: int = 5) -> dict[str, Any]:
 def bench_mavproxy_param_fetch(fetches: int) -> dict[str, Any]:
     if importlib.util.find_spec("MAVProxy") is None:
         return {"skipped": "MAVProxy is not installed"}
-    from payload_app.mock_autopilot import MockAutopilot
+    from payload_app.sim.mock_autopilot import MockAutopilot
     from sitl_tests.harness import NAV_LEG_S, running_app
     from tests.mavlink.mavproxy import MavProxy
 

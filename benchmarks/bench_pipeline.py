@@ -3,7 +3,7 @@
 The app runs as it does on a companion computer: ``continuum-payload run --config FILE`` in its
 own process, with its real drivers (Dynamixel Protocol 2.0 through ``dynamixel-sdk``, BNO08x
 UART-RVC through ``pyserial``) on pseudo-terminals. This process is the rig
-(:class:`payload_app.sim_rig.EmulatedRig`): emulated servos with the arm plant, the RVC
+(:class:`payload_app.sim.rig.EmulatedRig`): emulated servos with the arm plant, the RVC
 emulator, the perch bar, and the mocked ArduPilot (the app's TCP link like SITL's SERIAL1; the
 "GCS" here listens on one of its UDP links). Prints JSON:
 
@@ -58,7 +58,7 @@ sys.path.insert(0, str(REPO))
 
 from payload_app import sitl as ap  # noqa: E402
 from payload_app.cmd_demo import DEMO_CONFIG  # noqa: E402
-from payload_app.sim_rig import EmulatedRig  # noqa: E402
+from payload_app.sim.rig import EmulatedRig  # noqa: E402
 
 SCENARIOS = ("latency", "nominal", "ardupilot_routing")
 CLK_TCK = os.sysconf("SC_CLK_TCK")

@@ -14,7 +14,18 @@ from mavlink_bridge.api import Mission, MissionItem
 
 MAV_MISSION_TYPE_MISSION = 0
 MAV_MISSION_ACCEPTED = 0
+#: Frames whose x/y are latitude/longitude (GLOBAL, GLOBAL_RELATIVE_ALT, their _INT forms,
+#: GLOBAL_TERRAIN_ALT and its _INT form): · 1e7 in MISSION_ITEM_INT, degrees in MISSION_ITEM.
 GLOBAL_FRAMES = frozenset({0, 3, 5, 6, 10, 11})
+MAV_CMD_NAV_LAST = 95
+MAV_CMD_NAV_SCRIPT_TIME = 42702
+MAV_CMD_NAV_ATTITUDE_TIME = 42703
+
+
+def is_nav_command(command: int) -> bool:
+    """NAV commands (the only ones MISSION_CURRENT shows)."""
+    return command <= MAV_CMD_NAV_LAST or command in (MAV_CMD_NAV_SCRIPT_TIME,
+                                                       MAV_CMD_NAV_ATTITUDE_TIME)
 
 
 class DownloadState(Enum):

@@ -30,7 +30,7 @@ from dataclasses import replace
 import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
-from payload_app.mission_plans import MissionItem
+from payload_app.mission_item import MissionItem
 
 __all__ = ["store", "to_float16", "truncate_int"]
 

@@ -49,8 +49,8 @@ def main(args: argparse.Namespace) -> int:
     from arm.plant import ArmPlant
     from arm.servo_bus import ServoBusError, open_servo_bus
     from arm.tendon_mapping import TendonCalibrationError, calibrate_and_save
+    from payload_app.assembly import servo_bus_config, tendon_mapping_from_config
     from payload_app.config import ConfigError, load_config
-    from payload_app.runtime import servo_bus_config, tendon_mapping_from_config
 
     try:
         cfg = load_config(args.config)

@@ -72,7 +72,7 @@ APPROACH_LEAN_DEG = 12.0
 def lean_into_approach(autopilot: Any, cfg: Config) -> Any:
     """A perch-state listener that flies the mocked autopilot's scripted motion with the
     emulated world's approach leg (same distance, duration and cosine profile as
-    :meth:`payload_app.sim_world.SimWorld.fly_to`), leaning by :data:`APPROACH_LEAN_DEG` at
+    :meth:`payload_app.sim.world.SimWorld.fly_to`), leaning by :data:`APPROACH_LEAN_DEG` at
     the bar and levelling again on the way back."""
     import dataclasses
 
@@ -155,11 +155,11 @@ def run(args: argparse.Namespace) -> int:
                         format="%(levelname)s %(name)s: %(message)s")
     from mavlink_bridge.link import LinkUrlError
     from payload_app.cli import EXIT_THREAD_DIED
-    from payload_app.live_view import LiveView
-    from payload_app.mock_autopilot import MockAutopilot
+    from payload_app.live_view import LiveView, demo_summary
     from payload_app.runtime import PayloadService, StartupError
+    from payload_app.sim.mock_autopilot import MockAutopilot
+    from payload_app.sim.vehicle_motion import HoverMotion
     from payload_app.thread_guard import ThreadGuard
-    from payload_app.vehicle_motion import HoverMotion
 
     duration = args.duration if args.duration is not None else (
         40.0 if args.scenario == "perch" else 120.0)
@@ -241,7 +241,7 @@ def run(args: argparse.Namespace) -> int:
                 view.update(st, extra)
                 stop.wait(0.25)
     finally:
-        summary = _summary(service, autopilot, time.monotonic() - t0)
+        summary = demo_summary(service, autopilot, time.monotonic() - t0)
         service.stop()
         autopilot.stop()
         for s, h in previous.items():
@@ -260,34 +260,3 @@ def _vehicle_text(ap: Any, service: Any) -> str:
     mode = {3: "AUTO", 4: "GUIDED", 5: "LOITER"}.get(ap.mode, str(ap.mode))
     off = service.sim.vehicle_offset_m if service.sim is not None else 0.0
     return f"{mode} item {seq}, {off * 100:.0f} cm towards the bar"
-
-
-def _summary(service: Any, ap: Any, elapsed_s: float) -> str:
-    lines = [f"--- demo summary ({elapsed_s:.1f} s) ---"]
-    if service.contact_events:
-        t, f = service.contact_events[0]
-        lines.append(f"contact detected at t={t:.1f} s, estimated {f:.2f} N")
-    else:
-        lines.append("no contact detected")
-    lines.append(f"peak force (estimated, while in contact): {service.peak_force_n:.2f} N")
-    states = " -> ".join(new for _t, _old, new in service.perch_log) or "none"
-    lines.append(f"perch states: {states}")
-    st = service.status()
-    if service.perch_log and service.perch_log[-1][2] == "IDLE" and any(
-            old == "STOW" for _t, old, _new in service.perch_log):
-        # the residual of the estimate once the arm is stowed and unloaded again
-        true = f"{st.true_force_n:.2f} N" if st.true_force_n is not None else "unknown"
-        lines.append(f"force after stow: {st.fmag_n:.2f} N (true {true})")
-    loops = service.run_summary()["loops"]
-    misses = ", ".join(
-        f"{k} {v}" + (f" ({loops[k]['deadline_misses_since_ready']} since ready)"
-                      if "deadline_misses_since_ready" in loops.get(k, {}) else "")
-        for k, v in st.deadline_misses.items())
-    lines.append(f"deadline misses: {misses}")
-    lines.append(f"IMU samples: {st.imu_samples}, estimates: {service.estimates}")
-    lines.append(f"MAVLink messages sent by the payload: {st.link.get('messages_out', 0)}, "
-                 f"received: {st.link.get('messages_in', 0)}")
-    with contextlib.suppress(Exception):
-        lines.append(f"mocked autopilot: {ap.messages_sent} messages sent, "
-                     f"{len(ap.received)} received")
-    return "\n".join(lines)

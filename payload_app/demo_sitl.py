@@ -101,9 +101,9 @@ def run_sitl_demo(binary: str, cfg: Config, duration_s: float | None, log_dir: s
 
     from pymavlink.dialects.v20 import ardupilotmega as mav
 
+    import payload_app.sim  # noqa: F401  (registers the world the emulated servos run against)
     from payload_app.cli import EXIT_THREAD_DIED
-    from payload_app.cmd_demo import _summary
-    from payload_app.live_view import LiveView
+    from payload_app.live_view import LiveView, demo_summary
     from payload_app.runtime import PayloadService, StartupError
     from payload_app.sitl import (
         AUTO_WITHOUT_RC,
@@ -192,7 +192,7 @@ def run_sitl_demo(binary: str, cfg: Config, duration_s: float | None, log_dir: s
         code = 1
     finally:
         if service is not None:
-            summary = _summary(service, vehicle, time.monotonic() - t0)
+            summary = demo_summary(service, vehicle, time.monotonic() - t0)
             service.stop()
         if gcs is not None:
             with contextlib.suppress(Exception):

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import sys
 from typing import IO, Any
 
@@ -102,3 +103,35 @@ class LiveView:
             self._console.print(text)
         else:
             print(text, file=self.out, flush=True)
+
+
+def demo_summary(service: Any, ap: Any, elapsed_s: float) -> str:
+    """The lines the demo prints when it ends (mocked autopilot or SITL as ``ap``)."""
+    lines = [f"--- demo summary ({elapsed_s:.1f} s) ---"]
+    if service.contact_events:
+        t, f = service.contact_events[0]
+        lines.append(f"contact detected at t={t:.1f} s, estimated {f:.2f} N")
+    else:
+        lines.append("no contact detected")
+    lines.append(f"peak force (estimated, while in contact): {service.peak_force_n:.2f} N")
+    states = " -> ".join(new for _t, _old, new in service.perch_log) or "none"
+    lines.append(f"perch states: {states}")
+    st = service.status()
+    if service.perch_log and service.perch_log[-1][2] == "IDLE" and any(
+            old == "STOW" for _t, old, _new in service.perch_log):
+        # the residual of the estimate once the arm is stowed and unloaded again
+        true = f"{st.true_force_n:.2f} N" if st.true_force_n is not None else "unknown"
+        lines.append(f"force after stow: {st.fmag_n:.2f} N (true {true})")
+    loops = service.run_summary()["loops"]
+    misses = ", ".join(
+        f"{k} {v}" + (f" ({loops[k]['deadline_misses_since_ready']} since ready)"
+                      if "deadline_misses_since_ready" in loops.get(k, {}) else "")
+        for k, v in st.deadline_misses.items())
+    lines.append(f"deadline misses: {misses}")
+    lines.append(f"IMU samples: {st.imu_samples}, estimates: {service.estimates}")
+    lines.append(f"MAVLink messages sent by the payload: {st.link.get('messages_out', 0)}, "
+                 f"received: {st.link.get('messages_in', 0)}")
+    with contextlib.suppress(Exception):
+        lines.append(f"mocked autopilot: {ap.messages_sent} messages sent, "
+                     f"{len(ap.received)} received")
+    return "\n".join(lines)

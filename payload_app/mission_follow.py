@@ -41,20 +41,18 @@ from mavlink_bridge.commands import (
     CMD_ARM_SET_TIP_POSITION,
     CMD_ARM_TARE,
 )
+from mavlink_bridge.mission import MAV_CMD_NAV_SCRIPT_TIME, is_nav_command
 
 __all__ = [
     "CMD_ARM_MODE", "CMD_ARM_PERCH", "CMD_ARM_SET_CONFIGURATION", "CMD_ARM_SET_TIP_POSITION",
     "CMD_ARM_TARE", "NAV_SCRIPT_TIME_ACTIONS", "NAV_SCRIPT_TIME_MAX_TIMEOUT_S", "OUR_COMMANDS",
-    "MissionEntry", "MissionFollower", "PayloadCommand", "due_commands", "is_nav_command",
+    "MissionEntry", "MissionFollower", "PayloadCommand", "due_commands",
     "nav_script_time_code", "payload_command_for_item",
 ]
 
 OUR_COMMANDS = frozenset({CMD_ARM_SET_CONFIGURATION, CMD_ARM_SET_TIP_POSITION, CMD_ARM_PERCH,
                           CMD_ARM_TARE, CMD_ARM_MODE})
 
-MAV_CMD_NAV_LAST = 95
-MAV_CMD_NAV_SCRIPT_TIME = _mav.MAV_CMD_NAV_SCRIPT_TIME
-MAV_CMD_NAV_ATTITUDE_TIME = _mav.MAV_CMD_NAV_ATTITUDE_TIME
 MAV_CMD_DO_SET_ACTUATOR = _mav.MAV_CMD_DO_SET_ACTUATOR
 MAV_CMD_DO_GRIPPER = _mav.MAV_CMD_DO_GRIPPER
 MAV_CMD_DO_SEND_SCRIPT_MESSAGE = _mav.MAV_CMD_DO_SEND_SCRIPT_MESSAGE
@@ -92,12 +90,6 @@ def _script_time_action(p1: float) -> int | None:
     if code in NAV_SCRIPT_TIME_ACTIONS.values():
         return code
     return None
-
-
-def is_nav_command(command: int) -> bool:
-    """NAV commands (the only ones MISSION_CURRENT shows)."""
-    return command <= MAV_CMD_NAV_LAST or command in (MAV_CMD_NAV_SCRIPT_TIME,
-                                                       MAV_CMD_NAV_ATTITUDE_TIME)
 
 
 @dataclass(frozen=True, slots=True)

@@ -23,13 +23,14 @@ from __future__ import annotations
 import json
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
 from continuum_payload.errors import PayloadInitError
+from mavlink_bridge.mission import GLOBAL_FRAMES
+from payload_app.ardupilot_storage import store
 from payload_app.mission_follow import (
     CMD_ARM_MODE,
     CMD_ARM_PERCH,
@@ -39,57 +40,16 @@ from payload_app.mission_follow import (
     nav_script_time_code,
     payload_command_for_item,
 )
+from payload_app.mission_item import MissionItem
 
 __all__ = ["AUTOPILOTS", "MissionItem", "PlanError", "check_plan", "load_plan",
            "parse_qgc_plan", "parse_waypoints", "payload_actions", "perch_script_time_item",
            "perching_mission", "to_qgc_plan", "to_waypoints"]
 
-#: Frames whose x/y are latitude/longitude (sent · 1e7 in MISSION_ITEM_INT).
-GLOBAL_FRAMES = frozenset({
-    mav.MAV_FRAME_GLOBAL, mav.MAV_FRAME_GLOBAL_RELATIVE_ALT, mav.MAV_FRAME_GLOBAL_TERRAIN_ALT,
-    mav.MAV_FRAME_GLOBAL_INT, mav.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
-    mav.MAV_FRAME_GLOBAL_TERRAIN_ALT_INT,
-})
 
 
 class PlanError(PayloadInitError, ValueError):
     """A plan file that cannot be read (the message names the file and the item)."""
-
-
-@dataclass(frozen=True, slots=True)
-class MissionItem:
-    """A mission item as MISSION_ITEM_INT carries it (x, y lat/lon ·1e7 for global frames)."""
-
-    command: int
-    param1: float = 0.0
-    param2: float = 0.0
-    param3: float = 0.0
-    param4: float = 0.0
-    x: int = 0
-    y: int = 0
-    z: float = 0.0
-    frame: int = mav.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT
-    autocontinue: int = 1
-
-    @classmethod
-    def from_message(cls, m: Any) -> MissionItem:
-        x, y = m.x, m.y
-        if m.get_type() == "MISSION_ITEM" and m.frame in GLOBAL_FRAMES:  # float lat/lon
-            x, y = round(m.x * 1e7), round(m.y * 1e7)
-        return cls(command=m.command, param1=m.param1, param2=m.param2, param3=m.param3,
-                   param4=m.param4, x=int(x), y=int(y), z=float(m.z), frame=m.frame,
-                   autocontinue=m.autocontinue)
-
-    @classmethod
-    def from_plan_fields(cls, frame: int, command: int, params: Sequence[float],
-                         autocontinue: int = 1) -> MissionItem:
-        """From p1..p7 as plan files hold them (p5/p6 lat/lon in degrees for global frames)."""
-        p = [math.nan if v is None else float(v) for v in params]
-        scale = 1e7 if frame in GLOBAL_FRAMES else 1.0
-        x, y = (0 if not math.isfinite(v) else round(v * scale) for v in (p[4], p[5]))
-        z = p[6] if math.isfinite(p[6]) else 0.0
-        return cls(command=command, param1=p[0], param2=p[1], param3=p[2], param4=p[3],
-                   x=x, y=y, z=z, frame=frame, autocontinue=autocontinue)
 
 
 def _num(v: Any, where: str) -> float:
@@ -182,7 +142,6 @@ def check_plan(items: Sequence[MissionItem], *, theta_max_deg: float = 90.0) -> 
     An item ArduPilot refuses, a NAV_SCRIPT_TIME timeout over 255 s (it wraps), and a payload
     item whose action reads differently after storage (e.g. an argument beyond float16).
     """
-    from payload_app.ardupilot_storage import store  # here: that module imports this one
 
     problems = []
     for seq, it in enumerate(items[1:], start=1):

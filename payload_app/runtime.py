@@ -62,9 +62,7 @@ from arm.controller import (
     w_to_psi,
 )
 from arm.errors import ArmError, OutOfWorkspaceError, UnreachableError
-from arm.servo_bus import BusConfig, DynamixelBus, OpenedBus, ServoBusError
-from arm.servo_emulator import start_emulated_bus
-from arm.tendon_mapping import TendonCalibrationFileError, TendonMapping, load_calibration
+from arm.servo_bus import ServoBusError, open_servo_bus
 from continuum_payload.errors import (
     ContinuumPayloadError,
     FailureTally,
@@ -72,7 +70,6 @@ from continuum_payload.errors import (
     best_effort,
 )
 from estimation.base_accel import AutopilotClock, BaseAccelInput
-from estimation.calibration import FrameCalibration
 from estimation.contact import ContactDetector
 from estimation.estimators import ForceEstimate, ForceEstimator, ForceSample
 from estimation.force import unloaded_configuration_uv
@@ -117,8 +114,15 @@ from mavlink_bridge.commands import (
 from mavlink_bridge.link import TlogWriter
 from mavlink_bridge.params import ParamStore
 from mavlink_bridge.security import Commander
+from payload_app.assembly import (
+    StartupError,
+    frame_calibration_from_config,
+    servo_bus_config,
+    tendon_mapping_from_config,
+    world_for,
+)
 from payload_app.compliance import ApproachCompliance
-from payload_app.config import PARAM_TABLE, Config, ServosConfig, effective_mapping
+from payload_app.config import PARAM_TABLE, Config, effective_mapping
 from payload_app.failsafe import (
     MAV_STATE_CRITICAL,
     MAV_STATE_EMERGENCY,
@@ -169,10 +173,6 @@ LOG_BATCH_S = 0.1  # the sample-log writer wakes this often and writes what has 
 LOG_ROWS_MAX = 4096  # rows waiting for the writer beyond this are dropped (and counted)
 
 
-class StartupError(PayloadInitError, RuntimeError):
-    """A part failed to start; the message says which and why."""
-
-
 # ------------------------------------------------------------------------------------------
 # Small pure helpers
 # ------------------------------------------------------------------------------------------
@@ -199,39 +199,6 @@ class LowPass3:
         return self._y
 
 
-def frame_calibration_from_config(cfg: Config) -> FrameCalibration:
-    """The IMU mounting and world rotations: ``imu.calibration_file`` if set, else the
-    ``*_ypr_deg`` keys of ``[imu]``."""
-    if cfg.imu.calibration_file:
-        return FrameCalibration.from_imu_config(cfg.imu)
-    return FrameCalibration.from_ypr_deg(
-        imuworld_in_ned_ypr_deg=cfg.imu.imuworld_in_ned_ypr_deg,
-        imu_in_tip_ypr_deg=cfg.imu.imu_in_tip_ypr_deg,
-        base_in_body_ypr_deg=cfg.imu.base_in_body_ypr_deg)
-
-
-def tendon_mapping_from_config(cfg: Config, *, calibrated: bool = True) -> TendonMapping:
-    """The servo ↔ tendon mapping of ``[servos]``, with the zero offsets of
-    ``servos.calibration_file`` when ``calibrated``. Real servos need that file: their
-    just-taut pulley positions are a property of the assembled arm. Raises
-    :class:`StartupError` naming the key when it is missing or unusable."""
-    s = cfg.servos
-    mapping = TendonMapping(ids=tuple(s.ids), pulley_radius_m=s.pulley_radius_m,
-                            directions=tuple(s.directions))
-    if not calibrated:
-        return mapping
-    if not s.calibration_file:
-        if s.driver == "dynamixel":
-            raise StartupError(
-                "servos: servos.calibration_file is not set: the tendon zero offsets of this "
-                "arm are unknown; run `continuum-payload calibrate-tendons --config FILE`")
-        return mapping
-    try:
-        return load_calibration(s.calibration_file, mapping)
-    except TendonCalibrationFileError as exc:
-        raise StartupError(f"servos: servos.calibration_file: {exc}") from None
-
-
 def config_values_for_params(cfg: Config) -> dict[str, Any]:
     """Our effective config as ``{"section.key": value}``, the form
     :class:`mavlink_bridge.params.ParamStore` takes (each parameter names its config key)."""
@@ -240,23 +207,6 @@ def config_values_for_params(cfg: Config) -> dict[str, Any]:
         for key, value in values.items():
             out[f"{section}.{key}"] = value
     return out
-
-
-EMULATED_BUS_BAUD = 1_000_000
-
-
-def servo_bus_config(s: ServosConfig, *, port: str | None = None) -> BusConfig:
-    """The servo bus settings of ``[servos]``, as the service opens the bus: the dynamixel
-    driver on ``servos.port`` at ``servos.baud``; the emulated one on the emulator's pty
-    ``port`` at 1 Mbit/s. The emulator is a user-space thread of this process (and runs the
-    plant's equilibrium solve): on a loaded machine it answers late now and then, so emulated
-    servos get a longer packet timeout and only count as lost after about a second of missed
-    cycles. Raises :class:`arm.servo_bus.ServoConfigError` for a setting the bus refuses."""
-    if s.driver == "emulated":
-        return BusConfig(port=port or "(emulated)", ids=tuple(s.ids), baud=EMULATED_BUS_BAUD,
-                         drop_after_failures=max(10, round(s.control_rate_hz)),
-                         latency_timer_ms=50.0)
-    return BusConfig(port=port or s.port, ids=tuple(s.ids), baud=s.baud)
 
 
 def retry_startup(part: str, step: Callable[[], T], *, attempts: int = 3,
@@ -427,7 +377,7 @@ class PayloadService(PayloadHandlerBase):
         self._accel_said = ""  # the last acceleration state announced (STATUSTEXT, log)
         self._latest_attitude: NDArray[np.float64] | None = None
         self._attitude_for_sim = attitude_for_sim
-        # the emulated world's vehicle (attitude, acceleration): sim_world.VehicleProvider
+        # the emulated world's vehicle (attitude, acceleration): assembly.VehicleProvider
         self._vehicle_for_sim = vehicle_for_sim
         self.perch = PerchMachine(PerchSettings.from_config(cfg))
         #: the perch state as the supervisor (its owner) last published it, for other threads
@@ -571,23 +521,17 @@ class PayloadService(PayloadHandlerBase):
     def _start_servos(self) -> None:
         s = self.cfg.servos
         plant = None
-        if s.driver == "emulated":
-            from payload_app.sim_world import SimWorld
-
-            self.sim = SimWorld(self.cfg.arm, self.mapping, self.cfg.sim, self.calibration,
-                                attitude=self._attitude_for_sim or self.latest_attitude,
-                                vehicle=self._vehicle_for_sim)
+        world = world_for(s.driver)
+        if world is not None:
+            self.sim = world(self.cfg, self.mapping, self.calibration,
+                             attitude=self._attitude_for_sim or self.latest_attitude,
+                             vehicle=self._vehicle_for_sim)
             plant = self.sim.plant
 
         def bring_up() -> None:  # the whole bus bring-up, tried again by retry_startup
-            if s.driver == "emulated":
-                # the plant follows the pulleys at the control rate (not every 5 ms)
-                emulator, path = start_emulated_bus(tuple(s.ids), EMULATED_BUS_BAUD, plant,
-                                                    plant_period_s=1.0 / s.control_rate_hz)
-                self._opened_bus = OpenedBus(DynamixelBus(servo_bus_config(s, port=path)),
-                                             emulator)
-            else:
-                self._opened_bus = OpenedBus(DynamixelBus(servo_bus_config(s)))
+            # emulated: the plant follows the pulleys at the control rate (not every 5 ms)
+            self._opened_bus = open_servo_bus(s.driver, servo_bus_config(s), plant=plant,
+                                              plant_period_s=1.0 / s.control_rate_hz)
             self.servo_emulator = self._opened_bus.emulator
             self.controller = ArmController(
                 self._opened_bus.bus, self.mapping,

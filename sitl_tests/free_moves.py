@@ -17,8 +17,8 @@ from typing import Any
 
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
-from payload_app.mock_autopilot import MockAutopilot
-from payload_app.vehicle_motion import HoverMotion
+from payload_app.sim.mock_autopilot import MockAutopilot
+from payload_app.sim.vehicle_motion import HoverMotion
 from sitl_tests.harness import NAV_LEG_S, App
 
 ARM_SET_CONFIGURATION = 31010

@@ -24,7 +24,7 @@ from pymavlink import mavutil
 
 from payload_app.cmd_demo import DEMO_CONFIG
 from payload_app.config import SimConfig, to_toml
-from payload_app.mock_autopilot import MockAutopilot
+from payload_app.sim.mock_autopilot import MockAutopilot
 from payload_app.sitl import SitlGcs
 
 REPO = Path(__file__).resolve().parents[1]

@@ -10,7 +10,7 @@ the MAVLink work of an autopilot component (system 1, component 1):
   :meth:`MavsdkAutopilot.complete_current_item` advances it. MAVSDK steps through *every* item
   and each DO item stays "current" until advanced, unlike ArduPilot, which shows NAV items
   only, and unlike PX4, whose DO items are current for the ~20 ms they take, so its 1 Hz
-  MISSION_CURRENT practically never shows one (recorded on PX4 SITL; payload_app/mock_px4.py);
+  MISSION_CURRENT practically never shows one (recorded on PX4 SITL; payload_app/sim/mock_px4.py);
 - parameters (``ParamServer``: PARAM_REQUEST_LIST / READ / SET);
 - position and home at ``position_rate_hz``, Euler attitude at ``euler_rate_hz``
   (``TelemetryServer``: GLOBAL_POSITION_INT, HOME_POSITION, ATTITUDE), STATUSTEXT; armed

@@ -28,8 +28,8 @@ from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
 from estimation.replay import read_log_arrays
-from payload_app.mock_autopilot import MockAutopilot
-from payload_app.vehicle_motion import HoverMotion
+from payload_app.sim.mock_autopilot import MockAutopilot
+from payload_app.sim.vehicle_motion import HoverMotion
 from sitl_tests import ardupilot as ap
 from sitl_tests.harness import REPO, Gcs, app_env, supervised_app, write_config
 

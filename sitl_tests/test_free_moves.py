@@ -20,7 +20,7 @@ from pathlib import Path
 
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
-from payload_app.vehicle_motion import HoverMotion
+from payload_app.sim.vehicle_motion import HoverMotion
 from sitl_tests.free_moves import (
     FREE_MOVE_CONFIG,
     TIP_MASS_CONFIG,

@@ -13,7 +13,7 @@ from pathlib import Path
 
 import pytest
 
-from payload_app.mock_autopilot import MockAutopilot, Received
+from payload_app.sim.mock_autopilot import MockAutopilot, Received
 from sitl_tests.harness import NAV_LEG_S, running_app
 from tests.mavlink.mavproxy import MavProxy
 

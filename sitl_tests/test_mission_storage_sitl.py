@@ -27,7 +27,7 @@ from payload_app.mission_plans import (
     payload_actions,
     same_actions,
 )
-from payload_app.mock_autopilot import MockAutopilot
+from payload_app.sim.mock_autopilot import MockAutopilot
 from sitl_tests import ardupilot as ap
 from sitl_tests.harness import Gcs
 

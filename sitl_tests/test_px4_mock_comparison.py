@@ -16,7 +16,7 @@ from typing import Any
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
-from payload_app.mock_px4 import MockPx4Autopilot
+from payload_app.sim.mock_px4 import MockPx4Autopilot
 from sitl_tests.test_px4_sitl import Px4, _instance, px4_system_id  # skips the module without PX4
 
 #: What tells "the default stream" from "the rate asked" without timing the machine: the

@@ -1,5 +1,5 @@
 """End to end, always run: the app follows a PX4 mission flown by the mocked autopilot's PX4
-personality (payload_app/mock_px4.py), with the same mission and the same checks as the real
+personality (payload_app/sim/mock_px4.py), with the same mission and the same checks as the real
 PX4 SITL flight in test_px4_sitl.py (which needs PX4_SITL_RUN_SIH)."""
 
 from __future__ import annotations
@@ -10,7 +10,7 @@ from typing import Any
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
-from payload_app.mock_px4 import MockPx4Autopilot
+from payload_app.sim.mock_px4 import MockPx4Autopilot
 from sitl_tests.harness import NAV_LEG_S, App, running_app
 
 NAN = float("nan")

@@ -16,7 +16,7 @@ from pathlib import Path
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
-from payload_app.mock_autopilot import MockAutopilot
+from payload_app.sim.mock_autopilot import MockAutopilot
 from sitl_tests.harness import GCS_IDS, REPO, Gcs, app_env, running_app, write_config
 
 

@@ -20,7 +20,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
 
-from payload_app.mock_autopilot import MockAutopilot
+from payload_app.sim.mock_autopilot import MockAutopilot
 
 
 def main() -> int:

@@ -17,7 +17,7 @@ from typing import Any
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
-from payload_app.mock_autopilot import MockAutopilot
+from payload_app.sim.mock_autopilot import MockAutopilot
 from payload_app.thread_guard import ThreadGuard
 from sitl_tests.reliability.mutate import hostile_float, mutate, random_bytes
 

@@ -17,10 +17,10 @@ from pymavlink.dialects.v20 import ardupilotmega as mav
 
 from estimation.replay import read_log_arrays
 from payload_app.cmd_demo import demo_config
-from payload_app.mock_autopilot import MockAutopilot, wait_until
 from payload_app.runtime import PayloadService
+from payload_app.sim.mock_autopilot import MockAutopilot, wait_until
+from payload_app.sim.vehicle_motion import HoverMotion
 from payload_app.thread_guard import ThreadGuard
-from payload_app.vehicle_motion import HoverMotion
 
 LEG_S = 2.0
 LEG_M = (3.0, 0.0, 0.0)  # north: up to 3.7 m/s² forward, then as much braking

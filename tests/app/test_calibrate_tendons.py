@@ -6,9 +6,9 @@ from pathlib import Path
 
 import pytest
 
+from payload_app.assembly import StartupError, tendon_mapping_from_config
 from payload_app.cli import main
 from payload_app.config import ConfigError, load_config, parse_config
-from payload_app.runtime import StartupError, tendon_mapping_from_config
 
 
 def write_config(tmp_path: Path, servos: str) -> Path:

@@ -14,8 +14,8 @@ import pytest
 
 from arm.servo_bus import ServoCommError
 from payload_app.cmd_demo import demo_config
-from payload_app.mock_autopilot import MockAutopilot, wait_until
 from payload_app.runtime import PayloadService
+from payload_app.sim.mock_autopilot import MockAutopilot, wait_until
 from payload_app.thread_guard import ThreadGuard
 
 

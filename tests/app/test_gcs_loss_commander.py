@@ -15,8 +15,8 @@ from pymavlink.dialects.v20 import ardupilotmega as mav
 from mavlink_bridge.api import CommandResult, SetConfigurationRequest
 from mavlink_bridge.commands import encode_request
 from payload_app.cmd_demo import demo_config
-from payload_app.mock_autopilot import MockAutopilot, wait_until
 from payload_app.runtime import PayloadService
+from payload_app.sim.mock_autopilot import MockAutopilot, wait_until
 from payload_app.thread_guard import ThreadGuard
 from tests.app.app_mav_peers import peer, recv_until
 

@@ -11,7 +11,7 @@ import pytest
 from app_mav_peers import collect, peer, recv_until
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
-from payload_app.mock_autopilot import MissionItem, MockAutopilot
+from payload_app.sim.mock_autopilot import MissionItem, MockAutopilot
 
 GCS = (255, 190)
 COMP = (1, 191)

@@ -15,9 +15,9 @@ from pymavlink.dialects.v20 import ardupilotmega as mav
 from estimation.base_accel import specific_force_from_accel_ned
 from estimation.frames import quat_wxyz_to_matrix
 from estimation.selfload import GRAVITY_M_S2
-from payload_app.mock_autopilot import MockAutopilot
-from payload_app.mock_px4 import MockPx4Autopilot
-from payload_app.vehicle_motion import HoverMotion
+from payload_app.sim.mock_autopilot import MockAutopilot
+from payload_app.sim.mock_px4 import MockPx4Autopilot
+from payload_app.sim.vehicle_motion import HoverMotion
 
 COMP = (1, 191)
 #: a 3 m leg north in 2 s from t = 0.5 s: up to 3.7 m/s² forward, then braking

@@ -1,5 +1,5 @@
 """The mocked autopilot's PX4 personality stores and flies missions as PX4 SITL was seen to
-(payload_app/mock_px4.py; sitl_tests/test_px4_mock_comparison.py holds it against the real
+(payload_app/sim/mock_px4.py; sitl_tests/test_px4_mock_comparison.py holds it against the real
 PX4), over real UDP sockets."""
 
 from __future__ import annotations
@@ -13,7 +13,7 @@ import pytest
 from app_mav_peers import peer, recv_until
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
-from payload_app.mock_px4 import PX4_AUTO_LOITER, PX4_AUTO_MISSION, MockPx4Autopilot
+from payload_app.sim.mock_px4 import PX4_AUTO_LOITER, PX4_AUTO_MISSION, MockPx4Autopilot
 
 GCS = (255, 190)
 COMP = (1, 191)

@@ -10,7 +10,7 @@ from arm.plant import ArmPlant
 from arm.tendon_mapping import TendonMapping
 from estimation.frames import quat_wxyz_to_matrix
 from payload_app.config import SimConfig
-from payload_app.sim_world import SimWorld
+from payload_app.sim.world import SimWorld
 
 
 class Clock:
@@ -96,7 +96,7 @@ def test_the_imu_sees_the_arm_where_the_pulleys_are_at_its_sample_time() -> None
 
 def test_the_plant_carries_its_weight_in_the_vehicles_tilt_and_acceleration() -> None:
     from estimation.selfload import specific_load_base
-    from payload_app.vehicle_motion import quaternion_wxyz_from_euler_zyx
+    from payload_app.sim.vehicle_motion import quaternion_wxyz_from_euler_zyx
 
     w = SimWorld(ArmParams(tip_mass_kg=0.04), TendonMapping(), SimConfig(bar=False),
                  clock=Clock())

@@ -22,8 +22,8 @@ import pytest
 from payload_app.cli import EXIT_THREAD_DIED
 from payload_app.cmd_demo import demo_config
 from payload_app.failsafe import Cause
-from payload_app.mock_autopilot import MockAutopilot, wait_until
 from payload_app.runtime import PayloadService
+from payload_app.sim.mock_autopilot import MockAutopilot, wait_until
 from payload_app.thread_guard import ThreadGuard
 
 REPO = Path(__file__).resolve().parents[2]
@@ -154,7 +154,7 @@ def test_a_part_that_is_not_restarted_raises_the_failsafe_and_makes_the_process_
 
 DEMO_WITH_A_DYING_AUTOPILOT = textwrap.dedent("""
     import sys, time
-    from payload_app import mock_autopilot
+    from payload_app.sim import mock_autopilot
     from payload_app.cli import main
 
     real = mock_autopilot.MockAutopilot._periodic

@@ -9,7 +9,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from payload_app.vehicle_motion import (
+from payload_app.sim.vehicle_motion import (
     HoverMotion,
     euler_zyx_from_quaternion_wxyz,
     quaternion_wxyz_from_euler_zyx,

@@ -24,8 +24,8 @@ from arm.servo_bus import (
 )
 from arm.servo_emulator import ServoEmulator
 from continuum_payload.errors import PayloadInitError
+from payload_app.assembly import servo_bus_config
 from payload_app.config import ConfigError, parse_config
-from payload_app.runtime import servo_bus_config
 
 
 def test_start_configures_every_servo_then_enables_torque(

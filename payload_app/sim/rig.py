@@ -32,11 +32,15 @@ from numpy.typing import NDArray
 from arm.servo_emulator import ServoEmulator, start_emulated_bus
 from arm.tendon_mapping import save_calibration
 from estimation.imu.emulator import NoiseModel, RvcEmulator
+from payload_app.assembly import (
+    AttitudeProvider,
+    frame_calibration_from_config,
+    tendon_mapping_from_config,
+)
 from payload_app.config import Config, parse_config, to_toml
-from payload_app.mock_autopilot import MockAutopilot
-from payload_app.runtime import frame_calibration_from_config, tendon_mapping_from_config
-from payload_app.sim_world import AttitudeProvider, SimWorld
-from payload_app.vehicle_motion import HoverMotion
+from payload_app.sim.mock_autopilot import MockAutopilot
+from payload_app.sim.vehicle_motion import HoverMotion
+from payload_app.sim.world import SimWorld
 
 SERVO_BAUD = 1_000_000
 

@@ -16,8 +16,9 @@ It behaves as ``AUTOPILOTS.md`` describes ArduCopter towards a companion compone
   clear, set-current; execution on a timeline (NAV items take ``nav_leg_s`` plus their own
   time), MISSION_CURRENT showing NAV items only, STATUSTEXT "Mission: N Name" per item as it
   starts, MISSION_ITEM_REACHED per NAV item;
-- ATTITUDE_QUATERNION (w, x, y, z) from a scripted :class:`~payload_app.vehicle_motion.HoverMotion`,
-  and the accelerometer as ArduPilot reports it (body FRD specific force, gravity included,
+- ATTITUDE_QUATERNION (w, x, y, z) from a scripted
+  :class:`~payload_app.sim.vehicle_motion.HoverMotion`, and the accelerometer as ArduPilot
+  reports it (body FRD specific force, gravity included,
   ``f = R_ned_bodyᵀ·(a − g·e_z)`` from the motion's acceleration): HIGHRES_IMU in m/s² (float,
   ``time_usec`` since boot), SCALED_IMU and RAW_IMU in mG (int16, truncated as ArduPilot's
   ``accel·1000/GRAVITY_MSS`` cast is); gyros from the body rates (rad/s; mrad/s).
@@ -45,17 +46,17 @@ from pymavlink.dialects.v20 import ardupilotmega as mav
 from estimation.base_accel import specific_force_from_accel_ned
 from estimation.frames import quat_wxyz_to_matrix
 from estimation.selfload import GRAVITY_M_S2
+from mavlink_bridge.mission import is_nav_command
 from payload_app.ardupilot_storage import store
-from payload_app.mission_follow import is_nav_command as _is_nav
 from payload_app.mission_plans import MissionItem
-from payload_app.sim_links import PacketLink, TcpListenLink, open_link
-from payload_app.vehicle_motion import HoverMotion, VehicleState
+from payload_app.sim.links import PacketLink, TcpListenLink, open_link
+from payload_app.sim.vehicle_motion import HoverMotion, VehicleState
 
 COPTER_MODE_AUTO = 3
 COPTER_MODE_GUIDED = 4
 COPTER_MODE_LOITER = 5
 
-__all__ = ["MissionItem", "MockAutopilot", "Received", "home_item", "is_nav_command",
+__all__ = ["MissionItem", "MockAutopilot", "Received", "home_item",
            "item_name", "wait_until"]
 
 STREAMABLE = {
@@ -139,12 +140,6 @@ def _imu_message(msgid: int, s: VehicleState) -> Any:
 def _int16(v: float) -> int:
     """C's float → int16_t: truncation towards zero (saturated here instead of wrapping)."""
     return max(-32768, min(32767, int(v)))
-
-
-def is_nav_command(command: int) -> bool:
-    """NAV commands are the ones MISSION_CURRENT shows (ids up to NAV_LAST, and NAV_SCRIPT_TIME,
-    NAV_ATTITUDE_TIME in ArduPilot's extension range)."""
-    return _is_nav(command)
 
 
 def item_name(command: int) -> str:

@@ -14,9 +14,10 @@
 
 - The arm's own mass (``arm.tip_mass_kg``, ``arm.backbone_mass_kg``) carries gravity and the
   base's acceleration: every step sets the plant's specific load
-  ``f_b = R_ned_baseᵀ·(g·e_z − a_ned)`` from the vehicle (:data:`VehicleProvider`: the mocked
-  autopilot's scripted motion where the world runs beside it, else the attitude the app
-  received with a = 0), so a tilt bends a massive arm as it would bend a real one.
+  ``f_b = R_ned_baseᵀ·(g·e_z − a_ned)`` from the vehicle (a
+  :data:`~payload_app.assembly.VehicleProvider`: the mocked autopilot's scripted motion where
+  the world runs beside it, else the attitude the app received with a = 0), so a tilt bends a
+  massive arm as it would bend a real one.
 
 The bar is modelled in the base frame: a tilt of the vehicle changes the load on the arm, not
 the contact geometry. The bar reacts to the perch sequence (:meth:`on_perch_state`): the
@@ -42,11 +43,8 @@ from arm.tendon_mapping import TendonMapping
 from estimation.calibration import FrameCalibration
 from estimation.frames import matrix_to_quat_wxyz, quat_wxyz_to_matrix
 from estimation.selfload import has_self_load, specific_load_base
-from payload_app.config import SimConfig
-
-AttitudeProvider = Callable[[], NDArray[np.float64] | None]  # q_ned_body (w, x, y, z)
-#: The vehicle now: ``(q_ned_body (w, x, y, z), accel_ned_mps2 (3,) or None = unknown, 0)``.
-VehicleProvider = Callable[[], tuple[NDArray[np.float64], NDArray[np.float64] | None] | None]
+from payload_app.assembly import AttitudeProvider, VehicleProvider
+from payload_app.config import Config, SimConfig
 
 RELAX_PER_STEP = 0.25
 
@@ -165,7 +163,8 @@ class SimWorld:
         return np.array([-s.bar_stiffness_n_per_m * pen, 0.0, 0.0])
 
     def vehicle_now(self) -> tuple[NDArray[np.float64], NDArray[np.float64] | None] | None:
-        """The vehicle's attitude and acceleration now (see :data:`VehicleProvider`)."""
+        """The vehicle's attitude and acceleration now (see
+        :data:`~payload_app.assembly.VehicleProvider`)."""
         if self.vehicle is not None:
             return self.vehicle()
         q_body = self.attitude() if self.attitude is not None else None
@@ -237,3 +236,10 @@ class SimWorld:
                 next_t = self._clock()
             elif delay > 0:
                 self._stop.wait(delay)
+
+
+def emulated_world(cfg: Config, mapping: TendonMapping, calibration: FrameCalibration, *,
+                   attitude: AttitudeProvider, vehicle: VehicleProvider | None) -> SimWorld:
+    """The world of a service whose servos are ``emulated`` (registered by
+    :mod:`payload_app.sim` as the :class:`~payload_app.assembly.WorldFactory` of that driver)."""
+    return SimWorld(cfg.arm, mapping, cfg.sim, calibration, attitude=attitude, vehicle=vehicle)

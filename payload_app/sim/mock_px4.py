@@ -29,7 +29,8 @@ from typing import Any
 
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
-from payload_app.mock_autopilot import MissionItem, MockAutopilot, _c_uint32, is_nav_command
+from mavlink_bridge.mission import is_nav_command
+from payload_app.sim.mock_autopilot import MissionItem, MockAutopilot, _c_uint32
 
 ONBOARD_DEFAULT_STREAMS_S = {
     mav.MAVLINK_MSG_ID_ATTITUDE_QUATERNION: 1 / 50,
