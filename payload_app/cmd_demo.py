@@ -154,9 +154,10 @@ def run(args: argparse.Namespace) -> int:
     logging.basicConfig(level=logging.WARNING, stream=sys.stderr,
                         format="%(levelname)s %(name)s: %(message)s")
     from mavlink_bridge.link import LinkUrlError
+    from payload_app.assembly import StartupError
     from payload_app.cli import EXIT_THREAD_DIED
     from payload_app.live_view import LiveView, demo_summary
-    from payload_app.runtime import PayloadService, StartupError
+    from payload_app.runtime import PayloadService
     from payload_app.sim.mock_autopilot import MockAutopilot
     from payload_app.sim.vehicle_motion import HoverMotion
     from payload_app.thread_guard import ThreadGuard

@@ -11,7 +11,6 @@ import sys
 import threading
 from types import FrameType
 
-from payload_app.assembly import WORLD_DRIVERS
 from payload_app.cli import (
     EXIT_FAILURE,
     EXIT_NO_AUTOPILOT,
@@ -56,9 +55,11 @@ def run(args: argparse.Namespace) -> int:
     log.debug("config %s loaded: %s", cfg.source, effective_mapping(cfg))
     for warning in config_warnings(cfg):
         log.warning("%s", warning)
+    from payload_app.assembly import WORLD_DRIVERS, StartupError
+
     if cfg.servos.driver in WORLD_DRIVERS:
         import payload_app.sim  # noqa: F401  (registers the world emulated servos run against)
-    from payload_app.runtime import PayloadService, StartupError
+    from payload_app.runtime import PayloadService
     from payload_app.thread_guard import ThreadGuard
 
     stop = threading.Event()

@@ -102,9 +102,10 @@ def run_sitl_demo(binary: str, cfg: Config, duration_s: float | None, log_dir: s
     from pymavlink.dialects.v20 import ardupilotmega as mav
 
     import payload_app.sim  # noqa: F401  (registers the world the emulated servos run against)
+    from payload_app.assembly import StartupError
     from payload_app.cli import EXIT_THREAD_DIED
     from payload_app.live_view import LiveView, demo_summary
-    from payload_app.runtime import PayloadService, StartupError
+    from payload_app.runtime import PayloadService
     from payload_app.sitl import (
         AUTO_WITHOUT_RC,
         SITL_PARAMS,
