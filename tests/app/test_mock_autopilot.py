@@ -339,7 +339,7 @@ def test_messages_its_dialect_lacks_are_dropped_as_ardupilot_does(mock: str) -> 
     """As ArduCopter SITL (sitl_tests/test_ardupilot_routing_sitl.py): our ARM_STATUS does not
     reach the GCS and a GCS's COMMAND_CANCEL does not reach the companion, while a message of
     the common set goes through. The PX4 mock keeps forwarding them (not measured on PX4)."""
-    from payload_app.mock_px4 import MockPx4Autopilot
+    from payload_app.sim.mock_px4 import MockPx4Autopilot
 
     cls = MockAutopilot if mock == "ardupilot" else MockPx4Autopilot
     with cls(gcs=("udpin:127.0.0.1:0",), nav_leg_s=0.3) as a:
