@@ -4,6 +4,12 @@ The generated module is committed under ``mavlink_bridge/generated/continuum.py`
 ruff). If it is missing (e.g. someone deleted it), :func:`load` regenerates it with mavgen into a
 cache directory and imports it from there, so a fresh clone always works. Regenerate the
 committed file after editing the XML with ``python -m mavlink_bridge.dialect``.
+
+The module is 1.8 MB of source. Compiled at every start (no ``__pycache__`` beside it:
+``PYTHONDONTWRITEBYTECODE``, or a read-only install such as the systemd unit's
+``ProtectSystem=strict``), it cost 1.2 s and 64 MB of peak heap per process, more than the
+rest of the app; from its bytecode, 0.1 s and 4 MB. So :func:`load` keeps that bytecode in
+the user's cache directory when Python has none of its own beside the source.
 """
 
 from __future__ import annotations
@@ -11,9 +17,11 @@ from __future__ import annotations
 import contextlib
 import hashlib
 import importlib
+import importlib.machinery
 import importlib.util
 import io
 import os
+import py_compile
 import shutil
 import sys
 import tempfile
@@ -83,13 +91,62 @@ def _import_file(path: Path) -> ModuleType:
     return module
 
 
+def _import_committed() -> ModuleType:
+    """The committed module, from bytecode: Python's own ``__pycache__`` if it is there and
+    fresh, else a copy compiled into the cache directory (named by the source's digest, so an
+    edited or regenerated module gets new bytecode); compiled in memory if neither works."""
+    name = f"mavlink_bridge.generated.{MODULE_NAME}"
+    spec = importlib.util.find_spec(name)
+    if spec is None or spec.origin is None:
+        raise ImportError(f"no module {name}")
+    source = Path(spec.origin)
+    if spec.cached is not None and _fresh_bytecode(source, Path(spec.cached)):
+        return importlib.import_module(name)
+    digest = hashlib.sha256(source.read_bytes()).hexdigest()[:16]
+    pyc = _cache_dir() / f"{MODULE_NAME}-{digest}.{sys.implementation.cache_tag}.pyc"
+    if not pyc.exists():
+        try:
+            pyc.parent.mkdir(parents=True, exist_ok=True)
+            # written atomically: a concurrent process never reads half a file
+            py_compile.compile(str(source), cfile=str(pyc), doraise=True)
+        except (OSError, py_compile.PyCompileError):
+            return importlib.import_module(name)  # no writable cache: compile in memory
+    loader = importlib.machinery.SourcelessFileLoader(name, str(pyc))
+    cached_spec = importlib.util.spec_from_loader(name, loader, origin=str(source))
+    if cached_spec is None:
+        return importlib.import_module(name)
+    module = importlib.util.module_from_spec(cached_spec)
+    sys.modules[name] = module
+    try:
+        loader.exec_module(module)
+    except Exception:
+        del sys.modules[name]
+        raise
+    return module
+
+
+def _fresh_bytecode(source: Path, pyc: Path) -> bool:
+    """Whether Python's own bytecode for ``source`` exists and matches it (PEP 552
+    timestamp form: flags 0, then the source's mtime and size)."""
+    try:
+        with pyc.open("rb") as f:
+            header = f.read(16)
+        st = source.stat()
+    except OSError:
+        return False
+    return (len(header) == 16 and header[:4] == importlib.util.MAGIC_NUMBER
+            and int.from_bytes(header[4:8], "little") == 0
+            and int.from_bytes(header[8:12], "little") == int(st.st_mtime) & 0xFFFFFFFF
+            and int.from_bytes(header[12:16], "little") == st.st_size & 0xFFFFFFFF)
+
+
 def load() -> ModuleType:
     """The dialect module (a pymavlink MAVLink 2 module: ``MAVLink``, message classes, enums)."""
     global _loaded
     if _loaded is not None:
         return _loaded
     try:
-        _loaded = importlib.import_module(f"mavlink_bridge.generated.{MODULE_NAME}")
+        _loaded = _import_committed()
     except ImportError:
         cached = _cache_dir() / f"{MODULE_NAME}.py"
         if not cached.exists():

@@ -2,7 +2,10 @@
 
 from __future__ import annotations
 
+import os
 import re
+import subprocess
+import sys
 import xml.etree.ElementTree as ET
 from pathlib import Path
 
@@ -73,3 +76,25 @@ def test_generated_code_imports_from_a_cache_directory_too(tmp_path: Path) -> No
     mav = mod.MAVLink(None, 1, 191)
     packet = mod.MAVLink_arm_status_message(1, [1, 2, 3], 4, 5, 6, 1, 2, 4).pack(mav)
     assert mav.decode(bytearray(packet)).get_type() == "ARM_STATUS"
+
+
+LOAD_AND_SAY_HOW = (
+    "from mavlink_bridge import dialect; m = dialect.load(); "
+    "print(type(m.__spec__.loader).__name__, m.__name__, m.MAVLink_arm_status_message.id)")
+
+
+def test_without_bytecode_beside_it_the_module_loads_from_bytecode_in_the_cache(
+        tmp_path: Path) -> None:
+    # PYTHONDONTWRITEBYTECODE (or a read-only install): compiled once into the cache, then
+    # read from there, under the package's own module name
+    env = dict(os.environ, XDG_CACHE_HOME=str(tmp_path), PYTHONDONTWRITEBYTECODE="1",
+               PYTHONPATH=os.pathsep.join([str(Path(dialect.__file__).parents[1]),
+                                           os.environ.get("PYTHONPATH", "")]))
+    env.pop("PYTHONPYCACHEPREFIX", None)
+    runs = [subprocess.run([sys.executable, "-c", LOAD_AND_SAY_HOW], env=env, text=True,
+                           capture_output=True, check=True).stdout.split() for _ in range(2)]
+    assert runs[0] == runs[1]
+    assert runs[0][1:] == ["mavlink_bridge.generated.continuum", "31010"]
+    if not (dialect.GENERATED_DIR / "__pycache__").is_dir():  # else Python's own is used
+        assert runs[0][0] == "SourcelessFileLoader"
+        assert len(list(tmp_path.glob("continuum-payload/dialect-*/continuum-*.pyc"))) == 1
