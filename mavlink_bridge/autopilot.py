@@ -20,9 +20,8 @@ from dataclasses import dataclass
 from types import ModuleType
 from typing import Any
 
-from pymavlink import mavutil
-
 from mavlink_bridge.api import AccelerometerSample, AttitudeSample, AutopilotState, MissionCurrent
+from mavlink_bridge.link import mavutil  # imported there without the dialect it does not need
 
 MSG_ID_ATTITUDE_QUATERNION = 31
 MSG_ID_MISSION_CURRENT = 42

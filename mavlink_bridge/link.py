@@ -19,6 +19,7 @@ import queue
 import re
 import socket
 import struct
+import sys
 import threading
 import time
 from collections.abc import Callable
@@ -27,8 +28,6 @@ from types import ModuleType
 from typing import Any, Protocol
 
 os.environ.setdefault("MAVLINK20", "1")  # before mavutil is imported anywhere through us
-
-from pymavlink import mavutil
 
 from continuum_payload.errors import ContinuumPayloadError, PayloadInitError
 from mavlink_bridge import dialect
@@ -39,6 +38,30 @@ from mavlink_bridge.socket_buffers import (
     rmem_max_bytes,
     udp_kernel_drops,
 )
+
+
+def _import_mavutil() -> ModuleType:
+    """pymavlink's ``mavutil``, without the MAVLink 1 ``all`` dialect it imports only to help
+    pyinstaller (``try: from pymavlink.dialects.v10 import all``): 6.4 MB that nothing here
+    uses. ``None`` in ``sys.modules`` makes that import fail, which mavutil tolerates; the
+    entry is removed afterwards, so a later import of that module works as usual. Under
+    MAVLink 1 (``MAVLINK20`` unset) mavutil's default dialect is that module: left alone."""
+    if "pymavlink.mavutil" in sys.modules or "MAVLINK20" not in os.environ:
+        import pymavlink.mavutil
+        return pymavlink.mavutil
+    blocked = "pymavlink.dialects.v10.all"
+    block = blocked not in sys.modules
+    if block:
+        sys.modules[blocked] = None  # type: ignore[assignment]
+    try:
+        import pymavlink.mavutil
+    finally:
+        if block and sys.modules.get(blocked, 0) is None:
+            del sys.modules[blocked]
+    return pymavlink.mavutil
+
+
+mavutil = _import_mavutil()
 
 READ_CHUNK = 4096
 log = logging.getLogger(__name__)

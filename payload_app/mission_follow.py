@@ -32,7 +32,9 @@ import math
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
 
-from pymavlink.dialects.v20 import ardupilotmega as _mav
+# ``all`` (which includes ardupilotmega.xml): mavutil has loaded it anyway; ardupilotmega's
+# own module would be 6 MB more
+from pymavlink.dialects.v20 import all as _mav
 
 from mavlink_bridge.commands import (
     CMD_ARM_MODE,
