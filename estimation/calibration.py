@@ -32,8 +32,6 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from numpy.typing import ArrayLike
-from scipy.optimize import least_squares
-from scipy.spatial.transform import Rotation
 
 from arm.atomic_file import atomic_write_text
 from continuum_payload.errors import PayloadInitError
@@ -46,6 +44,9 @@ from estimation.frames import (
     mean_rotation,
     quat_normalize,
     quat_wxyz_to_matrix,
+    rot_x,
+    rot_y,
+    rot_z,
     rotation_angle_rad,
     validate_rotation_matrix,
 )
@@ -65,8 +66,10 @@ class FrameCalibrationError(EstimationError, PayloadInitError, ValueError):
 
 
 def _ypr_deg_to_matrix(ypr_deg: Sequence[float]) -> FloatArray:
+    # intrinsic Z-Y'-X'' (scipy's "ZYX"); numpy here, as the service's config path reaches
+    # this: scipy (40 MB resident) is for the calibration procedure only, imported there
     yaw, pitch, roll = (math.radians(float(a)) for a in ypr_deg)
-    return Rotation.from_euler("ZYX", [yaw, pitch, roll]).as_matrix()
+    return rot_z(yaw) @ rot_y(pitch) @ rot_x(roll)
 
 
 @dataclass(frozen=True, eq=False)
@@ -313,6 +316,8 @@ class CalibrationResult:
 
 
 def _rotvec(R: ArrayLike) -> FloatArray:
+    from scipy.spatial.transform import Rotation
+
     return Rotation.from_matrix(np.asarray(R)).as_rotvec()
 
 
@@ -333,6 +338,9 @@ def estimate_calibration(
     ``A = R_ned_imuworld`` by vector alignment (needs ≥ 3 poses spanning ≥ 2 rotation axes),
     then ``R_imu_tip`` by a mean, then a joint nonlinear least-squares refinement.
     """
+    from scipy.optimize import least_squares
+    from scipy.spatial.transform import Rotation
+
     if len(poses) == 0:
         raise FrameCalibrationError("calibration needs at least one pose")
     B0 = validate_rotation_matrix(np.eye(3) if R_imu_tip is None else R_imu_tip, "R_imu_tip", 1e-5)
@@ -403,6 +411,8 @@ def estimate_calibration(
 
 def heading_offset_deg(cal: FrameCalibration) -> float:
     """Yaw (deg) of ``R_ned_imuworld`` (Z-Y'-X''): the IMU-world heading offset vs north."""
+    from scipy.spatial.transform import Rotation
+
     yaw, _p, _r = Rotation.from_matrix(cal.R_ned_imuworld).as_euler("ZYX")
     return math.degrees(yaw)
 

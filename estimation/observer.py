@@ -39,7 +39,6 @@ from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy.linalg.lapack import dgesv as _dgesv
 
 from arm import ArmParams
 from estimation.estimators import (
@@ -264,10 +263,12 @@ class ObserverEstimator(ForceEstimator):
         Rm[1, 1] = c11
         PHt = P @ H.T
         S = H @ PHt + Rm
-        # LAPACK's LU solve directly: np.linalg.solve's checks and dispatch cost 3x the solve
-        # of a 4x4 (6x6 with a prior) system. info > 0: S is singular.
-        _lu, _piv, Kt, info = _dgesv(S, PHt.T)
-        if info != 0:
+        # LAPACK's LU solve (dgesv) through numpy. scipy's dgesv wrapper skips numpy's checks
+        # (~20 us less per sample), but importing scipy.linalg costs the service 22 MB resident
+        # and 0.7 s of start-up for this one call.
+        try:
+            Kt = np.linalg.solve(S, PHt.T)
+        except np.linalg.LinAlgError:  # S is singular
             return self._invalid(sample, "singular innovation covariance")
         Kg = Kt.T
         unseen: NDArray[np.float64] | None = None
