@@ -55,6 +55,9 @@ def run(args: argparse.Namespace) -> int:
     log.debug("config %s loaded: %s", cfg.source, effective_mapping(cfg))
     for warning in config_warnings(cfg):
         log.warning("%s", warning)
+    from payload_app.realtime import apply as apply_realtime
+
+    apply_realtime(cfg.realtime)  # before any thread starts: they all inherit it
     from payload_app.runtime import PayloadService, StartupError
     from payload_app.thread_guard import ThreadGuard
 

@@ -154,6 +154,21 @@ class LogConfig:
 
 
 @dataclass(frozen=True, slots=True)
+class RealtimeConfig:
+    """``[realtime]``: how the service asks Linux for CPU time (:mod:`payload_app.realtime`),
+    applied to the whole process at the start of ``run``, before its threads start (they
+    inherit it). Defaults leave everything as the process was started (e.g. by systemd)."""
+
+    # "inherit" = as started; "other" = the normal time-sharing policy; "fifo"/"rr" = real-time
+    # (needs CAP_SYS_NICE: root, or the systemd unit's CPUSchedulingPolicy=)
+    sched_policy: Literal["inherit", "other", "fifo", "rr"] = "inherit"
+    # with "fifo"/"rr"; below the threaded IRQs (50) that deliver the serial bytes
+    sched_priority: int = _f(10, 1, 99)
+    cpu_affinity: tuple[int, ...] = _f((), 0, 1023)  # CPU numbers; empty = as started
+    nice: int = _f(0, -20, 19)  # 0 = as started; below 0 needs CAP_SYS_NICE (or systemd's Nice=)
+
+
+@dataclass(frozen=True, slots=True)
 class SimConfig:
     """``[sim]``: the emulated world used with emulated servos/IMU (demo, tests, bench).
 
@@ -192,6 +207,7 @@ class Config:
     perch: PerchConfig = field(default_factory=PerchConfig)
     failsafe: FailsafeConfig = field(default_factory=FailsafeConfig)
     log: LogConfig = field(default_factory=LogConfig)
+    realtime: RealtimeConfig = field(default_factory=RealtimeConfig)
     sim: SimConfig = field(default_factory=SimConfig)
     source: str | None = None
 
@@ -204,6 +220,7 @@ SECTIONS: dict[str, type] = {
     "perch": PerchConfig,
     "failsafe": FailsafeConfig,
     "log": LogConfig,
+    "realtime": RealtimeConfig,
     "sim": SimConfig,
 }
 ALL_SECTIONS = ("arm", *SECTIONS)
