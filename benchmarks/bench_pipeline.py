@@ -21,15 +21,25 @@ emulator, the perch bar, and the mocked ArduPilot (the app's TCP link like SITL'
   5762 + 10·I), the GCS on SERIAL0 (5760 + 10·I), so the DEBUG_VECT crosses ArduPilot's
   routing (its main loop, two TCP links). The rig's vehicle attitude is the ATTITUDE_QUATERNION
   the GCS gets from SITL. Without the variable: ``{"skipped": reason}``. One SITL per run.
+- ``contention`` (only with ``--only contention``): the ``nominal`` scenario on a busy
+  computer, one busy loop per core (``python -c "while True: pass"``, at the benchmark's own
+  niceness) running from before the launch to the stop; once with the config's ``[realtime]``
+  left as started, once with ``sched_policy = "fifo"`` (needs CAP_SYS_NICE, e.g. root; the
+  app's warning is reported otherwise). The rig stands for hardware, which a busy computer
+  does not slow down: where permitted it runs at SCHED_FIFO above the app for this scenario.
+  Reports the loops' deadline misses in % of their periods since "Arm ready" and the failsafes
+  raised after it (none is expected: nothing is wrong with the rig).
 - All: the app process's CPU use in % of one core (user + system from ``/proc/<pid>/stat``,
-  over the measured window only; start-up excluded), its peak RSS, and the loop accounting
-  (iterations, deadline misses, jitter) the app logs on a clean stop.
+  over the measured window only; start-up excluded), its peak RSS, launch → the app's first
+  HEARTBEAT and launch → "Arm ready" at the GCS, the loop accounting (iterations, deadline
+  misses, jitter) the app logs on a clean stop, and failsafes raised after "Arm ready".
+  ``summary.targets`` puts the issue-13 targets next to the medians.
 
 Usage: ``python benchmarks/bench_pipeline.py [--duration S] [--repeat N] [--only SCENARIO]``
-(default 15 s per scenario, each scenario run 3 times). ``summary`` gives the median and the
-range over the runs: on a shared virtual machine the same code measures ±15 % apart from one
-minute to the next, so one run says little. Numbers depend on the machine and its load; no
-pass/fail here.
+(default 15 s per scenario, each scenario but ``contention`` run 3 times). ``summary`` gives
+the median and the range over the runs: on a shared virtual machine the same code measures
+±15 % apart from one minute to the next, so one run says little. Numbers depend on the
+machine and its load; ``met`` compares a median with its target, the exit status does not.
 """
 
 from __future__ import annotations
@@ -38,6 +48,7 @@ import argparse
 import bisect
 import json
 import os
+import re
 import shutil
 import signal
 import subprocess
@@ -60,7 +71,15 @@ from payload_app import sitl as ap  # noqa: E402
 from payload_app.cmd_demo import DEMO_CONFIG  # noqa: E402
 from payload_app.sim_rig import EmulatedRig  # noqa: E402
 
-SCENARIOS = ("latency", "nominal", "ardupilot_routing")
+SCENARIOS = ("latency", "nominal", "ardupilot_routing", "contention")
+DEFAULT_SCENARIOS = ("latency", "nominal", "ardupilot_routing")
+#: issue 13's targets for the figures in ``summary.targets`` (upper bounds)
+TARGETS = {"peak_rss_mb": 90.0, "launch_to_first_heartbeat_s": 1.0,
+           "launch_to_arm_ready_s": 4.0, "cpu_percent_nominal": 6.0, "latency_p99_ms": 2.0,
+           "contention_deadline_miss_percent": 1.0, "contention_failsafes": 0}
+RT_SETTINGS = {"sched_policy": "fifo", "sched_priority": 10}
+RIG_RT_PRIORITY = 20  # the rig above the app: it stands for hardware
+FAILSAFE_RAISED = re.compile(r"^Failsafe (\w+): ")
 CLK_TCK = os.sysconf("SC_CLK_TCK")
 SETTLE_S = 2.0  # after "Arm ready": let start-up work (tare, first mission check) finish
 
@@ -79,12 +98,15 @@ def peak_rss_mb(pid: int) -> float:
     return float("nan")
 
 
-def app_config(telemetry_at_imu_rate: bool) -> dict[str, dict[str, Any]]:
+def app_config(telemetry_at_imu_rate: bool,
+               realtime: dict[str, Any] | None = None) -> dict[str, dict[str, Any]]:
     data = {k: dict(v) for k, v in DEMO_CONFIG.items()}
     data["sim"] = {"bar": False}  # hover in free air: no scenario, the app just runs
     if telemetry_at_imu_rate:
         data["mavlink"]["force_on_sample"] = True
         data["mavlink"]["force_rate_hz"] = 0.0
+    if realtime:
+        data["realtime"] = dict(realtime)
     return data
 
 
@@ -97,6 +119,8 @@ class Gcs:
                                                dialect="ardupilotmega")
         self.forces: list[tuple[float, float]] = []  # (received at, sample time), monotonic s
         self.texts: list[str] = []
+        self.text_times: list[float] = []  # monotonic s each of ``texts`` arrived
+        self.first_app_heartbeat: float | None = None  # monotonic s
         self.autopilot_heard = threading.Event()
         self.q_ned_body: np.ndarray | None = None
         self.recording = False
@@ -120,9 +144,14 @@ class Gcs:
                 if m.get_type() == "ATTITUDE_QUATERNION":
                     self.q_ned_body = np.array([m.q1, m.q2, m.q3, m.q4])
                 continue
-            if m.get_srcComponent() != 191 or m.get_type() == "HEARTBEAT":
+            if m.get_srcComponent() != 191:
+                continue
+            if m.get_type() == "HEARTBEAT":
+                if self.first_app_heartbeat is None:
+                    self.first_app_heartbeat = time.monotonic()
                 continue
             if m.get_type() == "STATUSTEXT":
+                self.text_times.append(time.monotonic())
                 self.texts.append(m.text)
             elif self.recording:
                 self.forces.append((time.monotonic(), m.time_usec * 1e-6))
@@ -135,6 +164,11 @@ class Gcs:
             time.sleep(0.05)
         return False
 
+    def text_time(self, text: str) -> float | None:
+        """When the first text containing ``text`` arrived (monotonic s), or None."""
+        return next((t for t, x in zip(self.text_times, self.texts, strict=True) if text in x),
+                    None)
+
     def close(self) -> None:
         if self._stop.is_set():
             return
@@ -143,14 +177,41 @@ class Gcs:
         self.conn.close()
 
 
-def run(duration_s: float, telemetry_at_imu_rate: bool) -> dict[str, Any]:
+def run(duration_s: float, telemetry_at_imu_rate: bool,
+        realtime: dict[str, Any] | None = None, busy_loops: int = 0) -> dict[str, Any]:
     frames: list[float] = []
     log_dir = tempfile.mkdtemp(prefix="bench-pipeline-")
-    with EmulatedRig(app_config(telemetry_at_imu_rate), frame_hook=frames.append) as rig:
+    with EmulatedRig(app_config(telemetry_at_imu_rate, realtime),
+                     frame_hook=frames.append) as rig:
         assert rig.autopilot is not None
         gcs = Gcs(f"udpout:127.0.0.1:{rig.autopilot.link_port('gcs')}")
-        result = measure(rig, gcs, log_dir, frames, duration_s)
+        # the rig settles (its autopilot streams) before the app is launched
+        if not gcs.autopilot_heard.wait(30.0):
+            raise RuntimeError("the rig's mocked autopilot never reached the GCS")
+        with BusyLoops(busy_loops):
+            result = measure(rig, gcs, log_dir, frames, duration_s)
     return finish(result, frames, gcs, telemetry_at_imu_rate)
+
+
+class BusyLoops:
+    """``n`` processes spinning at this process's niceness (the computer's other work)."""
+
+    def __init__(self, n: int) -> None:
+        self.n = n
+        self.procs: list[subprocess.Popen[bytes]] = []
+
+    def __enter__(self) -> BusyLoops:
+        for _ in range(self.n):
+            self.procs.append(subprocess.Popen(  # normal policy, even from a real-time rig
+                [sys.executable, "-c", "import os; os.sched_setscheduler(0, os.SCHED_OTHER, "
+                 "os.sched_param(0))\nwhile True: pass"]))
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        for p in self.procs:
+            p.kill()
+        for p in self.procs:
+            p.wait()
 
 
 def run_ardupilot(duration_s: float, binary: str) -> dict[str, Any]:
@@ -195,6 +256,7 @@ def measure(rig: EmulatedRig, gcs: Gcs, log_dir: str, frames: list[float],
     config_path = rig.write_app_config(log_dir)
     env = dict(os.environ, MAVLINK20="1")
     env["PYTHONPATH"] = os.pathsep.join([str(REPO), env.get("PYTHONPATH", "")])
+    launched = time.monotonic()
     proc = subprocess.Popen(
         [sys.executable, "-m", "payload_app", "run", "--config", str(config_path),
          "--log-level", "INFO"], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
@@ -203,6 +265,7 @@ def measure(rig: EmulatedRig, gcs: Gcs, log_dir: str, frames: list[float],
         if not gcs.wait_text("Arm ready", 30.0):
             proc.kill()
             raise RuntimeError(f"the app never became ready: {proc.communicate()[1][-2000:]}")
+        ready = gcs.text_time("Arm ready")
         time.sleep(SETTLE_S)
         gcs.recording = True
         cpu0, wall0 = process_cpu_s(proc.pid), time.monotonic()
@@ -211,6 +274,7 @@ def measure(rig: EmulatedRig, gcs: Gcs, log_dir: str, frames: list[float],
         gcs.recording = False
         rss = peak_rss_mb(proc.pid)
     finally:
+        stopped = time.monotonic()
         proc.send_signal(signal.SIGTERM)
         try:
             _out, err = proc.communicate(timeout=20)
@@ -221,14 +285,37 @@ def measure(rig: EmulatedRig, gcs: Gcs, log_dir: str, frames: list[float],
     summary = next((json.loads(line.split("run summary: ", 1)[1])
                     for line in err.splitlines() if "run summary: " in line), None)
     wall = wall1 - wall0
+    assert ready is not None
+    hb = gcs.first_app_heartbeat
+    after_ready = [x for t, x in zip(gcs.text_times, gcs.texts, strict=True) if t >= ready]
     return {
         "duration_s": round(wall, 2),
         "app_exit_code": proc.returncode,
         "cpu_percent_of_one_core": round(100.0 * (cpu1 - cpu0) / wall, 2),
         "peak_rss_mb": round(rss, 1),
+        "launch_to_first_heartbeat_s": None if hb is None else round(hb - launched, 3),
+        "launch_to_arm_ready_s": round(ready - launched, 3),
+        "failsafes_after_ready": [m.group(1) for m in map(FAILSAFE_RAISED.match, after_ready)
+                                  if m],
+        "deadline_miss_percent_since_ready": miss_percent(summary, rig.cfg, stopped - ready),
+        "realtime_warnings": [line.split("WARNING payload_app: ", 1)[1]
+                              for line in err.splitlines()
+                              if "WARNING payload_app: realtime." in line],
         "frames_written": len(frames),
         "app_run_summary": summary,
     }
+
+
+def miss_percent(summary: dict[str, Any] | None, cfg: Any, since_ready_s: float
+                 ) -> dict[str, float]:
+    """Each loop's deadline misses since "Arm ready" in % of its periods in that time."""
+    rates = {"controller": cfg.servos.control_rate_hz, "supervisor": cfg.servos.control_rate_hz,
+             "imu": cfg.imu.rate_hz}
+    loops = (summary or {}).get("loops", {})
+    return {name: round(100.0 * loop["deadline_misses_since_ready"]
+                        / max(1.0, rates[name] * since_ready_s), 2)
+            for name, loop in loops.items()
+            if name in rates and "deadline_misses_since_ready" in loop}
 
 
 def finish(result: dict[str, Any], frames: list[float], gcs: Gcs,
@@ -258,7 +345,7 @@ def latency(frames: list[float], forces: list[tuple[float, float]]) -> dict[str,
         return {"p50": round(float(np.percentile(a, 50)), 3),
                 "p99": round(float(np.percentile(a, 99)), 3), "max": round(float(a.max()), 3)}
 
-    return {"matched": len(total), **pct(total), "target_p99": 5.0,
+    return {"matched": len(total), **pct(total), "target_p99": TARGETS["latency_p99_ms"],
             "frame_to_sample": pct(read), "sample_to_gcs": pct(send)}
 
 
@@ -277,17 +364,86 @@ def summary(latency_runs: list[dict[str, Any]], nominal_runs: list[dict[str, Any
         loops = (r.get("app_run_summary") or {}).get("loops", {})
         return {k: v.get("deadline_misses_since_ready") for k, v in loops.items()}
 
+    all_runs = latency_runs + nominal_runs
     return {
+        "targets": targets(all_runs, latency_runs, nominal_runs),
         "runs": max(len(latency_runs), len(nominal_runs)),
         "latency_p50_ms": stat([r["latency_ms"]["p50"] for r in latency_runs]),
         "latency_p99_ms": stat([r["latency_ms"]["p99"] for r in latency_runs]),
-        "latency_target_p99_ms": 5.0,
+        "latency_target_p99_ms": TARGETS["latency_p99_ms"],
         "cpu_percent_nominal": stat([r["cpu_percent_of_one_core"] for r in nominal_runs]),
         "cpu_percent_telemetry_at_imu_rate": stat(
             [r["cpu_percent_of_one_core"] for r in latency_runs]),
-        "cpu_target_percent": 10.0,
+        "cpu_target_percent": TARGETS["cpu_percent_nominal"],
         "deadline_misses_since_ready_nominal": [misses(r) for r in nominal_runs],
     }
+
+
+def target(value: dict[str, float] | None, limit: float) -> dict[str, Any]:
+    """A figure's median and range next to its target (an upper bound)."""
+    return {"measured": value, "target_max": limit,
+            "met": None if value is None else value["median"] <= limit}
+
+
+def targets(all_runs: list[dict[str, Any]], latency_runs: list[dict[str, Any]],
+            nominal_runs: list[dict[str, Any]]) -> dict[str, Any]:
+    hb = [r["launch_to_first_heartbeat_s"] for r in all_runs
+          if r.get("launch_to_first_heartbeat_s") is not None]
+    return {
+        "peak_rss_mb": target(stat([r["peak_rss_mb"] for r in all_runs]),
+                              TARGETS["peak_rss_mb"]),
+        "launch_to_first_heartbeat_s": target(stat(hb), TARGETS["launch_to_first_heartbeat_s"]),
+        "launch_to_arm_ready_s": target(stat([r["launch_to_arm_ready_s"] for r in all_runs]),
+                                        TARGETS["launch_to_arm_ready_s"]),
+        "cpu_percent_nominal": target(stat([r["cpu_percent_of_one_core"] for r in nominal_runs]),
+                                      TARGETS["cpu_percent_nominal"]),
+        "latency_p99_ms": target(stat([r["latency_ms"]["p99"] for r in latency_runs
+                                       if r["latency_ms"].get("matched")]),
+                                 TARGETS["latency_p99_ms"]),
+    }
+
+
+def run_contention(duration_s: float) -> dict[str, Any]:
+    """``nominal`` with a busy loop per core, without and with real-time scheduling."""
+    busy = os.cpu_count() or 1
+    rig_rt = True
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(RIG_RT_PRIORITY))
+    except PermissionError:
+        rig_rt = False
+    out: dict[str, Any] = {"busy_loops": busy, "rig_sched_fifo": rig_rt}
+    try:
+        # "other" resets what the app would inherit from a real-time rig
+        for name, settings in (("without_realtime", {"sched_policy": "other"}),
+                               ("with_realtime", RT_SETTINGS)):
+            try:
+                r = run(duration_s, telemetry_at_imu_rate=False, realtime=settings,
+                        busy_loops=busy)
+            except RuntimeError as exc:  # e.g. never ready on the busy computer
+                out[name] = {"realtime": settings, "error": str(exc)[-1500:]}
+                continue
+            misses = r["deadline_miss_percent_since_ready"]
+            worst = max((misses.get(k, 0.0) for k in ("controller", "imu")), default=None)
+            out[name] = {
+                "realtime": settings,
+                "deadline_miss_percent_since_ready": misses,
+                "failsafes_after_ready": r["failsafes_after_ready"],
+                "targets": {
+                    "control_and_imu_deadline_miss_percent": {
+                        "measured": worst,
+                        "target_max": TARGETS["contention_deadline_miss_percent"],
+                        "met": None if worst is None
+                        else worst <= TARGETS["contention_deadline_miss_percent"]},
+                    "failsafes": {"measured": len(r["failsafes_after_ready"]),
+                                  "target_max": TARGETS["contention_failsafes"],
+                                  "met": not r["failsafes_after_ready"]},
+                },
+                "run": r,
+            }
+    finally:
+        if rig_rt:
+            os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+    return out
 
 
 def routing_summary(runs: list[dict[str, Any]]) -> dict[str, Any]:
@@ -311,9 +467,10 @@ def main() -> int:
     parser.add_argument("--duration", type=float, default=15.0, help="seconds per scenario run")
     parser.add_argument("--repeat", type=int, default=3, help="runs of each scenario")
     parser.add_argument("--only", choices=SCENARIOS, action="append",
-                        help="run only this scenario (repeatable); default all")
+                        help="run only this scenario (repeatable); default all but "
+                        "contention")
     args = parser.parse_args()
-    chosen = set(args.only or SCENARIOS)
+    chosen = set(args.only or DEFAULT_SCENARIOS)
     binary = os.environ.get("ARDUPILOT_SITL_BIN", "")
     skip_sitl = ("ARDUPILOT_SITL_BIN is not set: no ArduCopter SITL to route through" if not
                  binary else f"ARDUPILOT_SITL_BIN={binary!r} is not an executable file"
@@ -335,6 +492,8 @@ def main() -> int:
         "ardupilot_routing": ({"skipped": skip_sitl} if skip_sitl else
                               {"summary": routing_summary(runs["ardupilot_routing"]),
                                "runs": runs["ardupilot_routing"]}),
+        "contention": (run_contention(args.duration) if "contention" in chosen
+                       else {"skipped": "run with --only contention"}),
         "cpu_count": os.cpu_count(),
         "load_average": os.getloadavg(),
     }
