@@ -42,7 +42,7 @@ from estimation.replay import (
 from mavlink_bridge.link import seq_gap
 from payload_app.log_files import LOG_PREFIX
 
-# the app's own columns of the sample log (payload_app.runtime.APP_COLUMNS) that the report uses
+# the app's own columns of the sample log (payload_app.telemetry.APP_COLUMNS) that the report uses
 SAMPLE_EXTRA_COLUMNS = ("fx_n", "fy_n", "fz_n", "fmag_n", "sigma_x_n", "sigma_y_n", "sigma_z_n",
                         "valid", "contact", "perch_state", "theta_meas_rad", "delta_meas_rad")
 DEFAULT_COMPONENT_ID = 191

@@ -9,7 +9,7 @@ from rich.console import Console
 from rich.live import Live
 from rich.table import Table
 
-from payload_app.runtime import ServiceStatus
+from payload_app.telemetry import ServiceStatus
 
 STRAIGHT_DEG = 0.5  # below this bend the bending plane δ means nothing: shown as "--"
 

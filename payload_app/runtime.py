@@ -79,7 +79,6 @@ from estimation.force import unloaded_configuration_uv
 from estimation.force_errors import InvalidSampleError
 from estimation.frames import AttitudeBuffer, tip_and_base_in_ned
 from estimation.imu import ImuSource, create_imu_source
-from estimation.replay import log_columns, sample_log_fields
 from estimation.selfload import has_self_load
 from mavlink_bridge.api import (
     AccelerometerSample,
@@ -158,6 +157,17 @@ from payload_app.perch import (
     StatusText,
     Stow,
 )
+from payload_app.telemetry import APP_COLUMNS as APP_COLUMNS
+from payload_app.telemetry import EstimateState as EstimateState
+from payload_app.telemetry import (
+    SampleLogRows,
+    loops_report,
+    sample_log_columns,
+    telemetry_state,
+)
+from payload_app.telemetry import ServiceStatus as ServiceStatus
+from payload_app.telemetry import csv_line as _csv_line
+from payload_app.telemetry import sample_log_row as sample_log_row
 from payload_app.thread_guard import ThreadFault, ThreadGuard
 
 log = logging.getLogger("payload_app")
@@ -165,8 +175,6 @@ log = logging.getLogger("payload_app")
 
 T = TypeVar("T")
 
-LOG_BATCH_S = 0.1  # the sample-log writer wakes this often and writes what has come
-LOG_ROWS_MAX = 4096  # rows waiting for the writer beyond this are dropped (and counted)
 
 
 class StartupError(PayloadInitError, RuntimeError):
@@ -342,46 +350,6 @@ class _NullReporter:
         return None
 
 
-@dataclass(frozen=True, slots=True)
-class EstimateState:
-    t_s: float
-    force_base_n: tuple[float, float, float]
-    fmag_n: float
-    valid: bool
-    reason: str
-    psi_measured: tuple[float, float]
-    contact: bool
-    # the estimator's 1σ of this sample's estimate (before the low-pass), N; NaN when invalid
-    sigma_n: tuple[float, float, float] = (math.nan, math.nan, math.nan)
-
-
-@dataclass(frozen=True, slots=True)
-class ServiceStatus:
-    """A snapshot for the live view and the demo's summary."""
-
-    t_s: float
-    ready: bool
-    health: Health
-    perch_state: PerchState
-    commanded_psi_deg: tuple[float, float]
-    measured_psi_deg: tuple[float, float] | None
-    force_base_n: tuple[float, float, float]
-    fmag_n: float
-    estimate_valid: bool
-    contact: bool
-    failsafe: str
-    autopilot_up: bool
-    gcs_up: bool
-    link: dict[str, int]
-    imu_samples: int
-    deadline_misses: dict[str, int]
-    true_force_n: float | None
-    last_text: str
-    # the autopilot's acceleration input: "ok", why it is not used now (stale, none received),
-    # or "not used (massless arm)"
-    accel_input: str = ""
-
-
 class PayloadService(PayloadHandlerBase):
     """The whole service (see the module docstring).
 
@@ -497,14 +465,10 @@ class PayloadService(PayloadHandlerBase):
         self.imu_samples = 0
         self._misses_at_ready: dict[str, int] | None = None
         # Sample-log rows, appended by the IMU loop and written in batches by the log writer
-        # (deque appends are atomic; a per-row queue hand-off woke the writer 100 times/s).
-        self._log_rows: deque[tuple[ForceSample, EstimateState, PerchState]] = deque()
-        self._log_wake = threading.Event()
+        self._sample_rows = SampleLogRows(cfg.arm.n_tendons)
         self._writer_thread: threading.Thread | None = None
-        self.log_rows_dropped = 0
-        # sample-log writes (log-writer thread) and log flushes (IMU loop) that failed: the
-        # first of a run is logged, the rest counted (run summary: log_write_errors)
-        self._log_writes = FailureTally(log, "sample log write")
+        # log flushes (IMU loop) that failed: the first of a run is logged, the rest counted
+        # (run summary: log_write_errors, with the sample-log writes that failed)
         self._log_flushes = FailureTally(log, "log flush")
         self._next_sim = 0.0
         self._imu_gaps = GapLog()  # IMU loop notes, supervisor takes
@@ -658,19 +622,17 @@ class PayloadService(PayloadHandlerBase):
         self.guard.restartable("mavlink-io", self.bridge.restart_io_thread)
 
     def _log_writer(self) -> None:
-        """Formats and writes sample-log rows off the IMU loop (which only appends them), in
-        batches every LOG_BATCH_S; after stop, writes what is left and returns."""
-        n = self.cfg.arm.n_tendons
-        rows = self._log_rows
-        while True:
-            stopping = self._log_wake.wait(LOG_BATCH_S)
-            while rows:
-                fs, state, perch_state = rows.popleft()
-                if self._samples_log is not None:
-                    self._log_writes.call(self._samples_log.write,
-                                          _csv_line(sample_log_row(fs, state, perch_state, n)))
-            if stopping:
-                return
+        """The log-writer thread (:meth:`payload_app.telemetry.SampleLogRows.run`)."""
+        self._sample_rows.run(self._samples_log)
+
+    @property
+    def _log_wake(self) -> threading.Event:
+        """Set on stop: the log writer writes what is left and returns."""
+        return self._sample_rows.wake
+
+    @property
+    def log_rows_dropped(self) -> int:
+        return self._sample_rows.dropped
 
     def _start_loops(self) -> None:
         self._imu_started_s = self._clock()
@@ -890,10 +852,7 @@ class PayloadService(PayloadHandlerBase):
         if fs is not None and not snap.motion_active and perch_state is PerchState.IDLE:
             self._tare_samples.append(fs)
         if fs is not None and self._samples_log is not None:
-            if len(self._log_rows) < LOG_ROWS_MAX:
-                self._log_rows.append((fs, state, perch_state))
-            else:  # the writer is stuck (a full or slow disk): count, never block the loop
-                self.log_rows_dropped += 1
+            self._sample_rows.offer(fs, state, perch_state)
         if self.latency_probe is not None:
             self.latency_probe(sample.t_host_s)
 
@@ -1415,23 +1374,7 @@ class PayloadService(PayloadHandlerBase):
     def telemetry_snapshot(self) -> TelemetryState:
         with self._est_lock:
             est = self._estimate
-        psi = est.psi_measured
-        snap_psi: tuple[float, float] | None = None
-        if self.controller is not None:
-            with contextlib.suppress(DriveFaultError):
-                snap_psi = self.controller.snapshot().measured_psi
-        if snap_psi is None:
-            snap_psi = psi
-        return TelemetryState(
-            force_base_n=est.force_base_n,
-            theta_deg=math.degrees(psi[0]),
-            delta_deg=math.degrees(psi[1]),
-            fmag_n=est.fmag_n,
-            contact=est.contact,
-            perch_state=int(self._perch_state),
-            health=self.health,
-            sample_time_s=est.t_s if est.t_s > 0.0 else None,
-        )
+        return telemetry_state(est, self._perch_state, self.health)
 
     @property
     def health(self) -> Health:
@@ -1679,24 +1622,18 @@ class PayloadService(PayloadHandlerBase):
         sample-log rows dropped and log writes/flushes that failed; link counters; for an arm
         with mass, the accelerometer samples converted and refused (no attitude at their
         time)."""
-        loops: dict[str, Any] = {}
+        snap = None
         if self.controller is not None:
             with contextlib.suppress(DriveFaultError):
                 snap = self.controller.snapshot()
-                loops["controller"] = {"iterations": snap.ticks,
-                                       "deadline_misses": snap.deadline_misses}
-        for stats in (self.supervisor_stats, self.imu_stats):
-            loops[stats.name] = stats.report().as_dict()
-        if self._misses_at_ready is not None:
-            now = self._deadline_misses()
-            for name, loop in loops.items():
-                if name in now and name in self._misses_at_ready:
-                    loop["deadline_misses_since_ready"] = now[name] - self._misses_at_ready[name]
+        loops = loops_report(snap, (self.supervisor_stats, self.imu_stats),
+                             self._misses_at_ready, self._deadline_misses())
         bs = self.bridge.status() if self.bridge is not None else None
         return {"t_s": round(self.now(), 3), "loops": loops, "imu_samples": self.imu_samples,
                 "estimates": self.estimates, "log_rows_dropped": self.log_rows_dropped,
                 "imu_samples_unpaired": self.samples_unpaired,
-                "log_write_errors": self._log_writes.failures + self._log_flushes.failures,
+                "log_write_errors": (self._sample_rows.writes.failures
+                                     + self._log_flushes.failures),
                 "link": bs.counters if bs is not None else {},
                 "link_state": self.link_summary(),
                 **({"accel_samples": {"accepted": self.accel.accepted,
@@ -1708,41 +1645,10 @@ class PayloadService(PayloadHandlerBase):
         return self._ready
 
 
-# ------------------------------------------------------------------------------------------
-# Sample log (the estim part's log format, plus the app's columns at the end)
-# ------------------------------------------------------------------------------------------
-APP_COLUMNS = ("fx_n", "fy_n", "fz_n", "fmag_n", "sigma_x_n", "sigma_y_n", "sigma_z_n",
-               "valid", "contact", "perch_state", "theta_meas_rad", "delta_meas_rad")
-
-
-def sample_log_columns(n_tendons: int) -> list[str]:
-    """The estimator log's columns (what ``continuum-payload estimate`` replays), then ours."""
-    return log_columns(n_tendons) + list(APP_COLUMNS)
-
-
-def sample_log_row(fs: ForceSample, est: EstimateState, perch_state: PerchState,
-                   n: int) -> list[str]:
-    row = sample_log_fields(fs, n)
-    row += [_g(v) for v in est.force_base_n] + [_g(est.fmag_n)] + [_g(v) for v in est.sigma_n]
-    row += [str(int(est.valid)), str(int(est.contact)), str(int(perch_state)),
-            _g(est.psi_measured[0]), _g(est.psi_measured[1])]
-    return row
-
-
 def _w(psi: Any) -> tuple[float, float]:
     """(u, v) = (θ cos δ, θ sin δ) of a configuration, as floats."""
     u, v = psi_to_w(psi).tolist()
     return u, v
-
-
-def _g(v: float) -> str:
-    return f"{float(v):.9g}"
-
-
-def _csv_line(fields: list[str]) -> bytes:
-    """One CSV line. Every field here is a number, a column name or "nan": none needs quoting
-    (tests/app check the column names, where a future one could)."""
-    return (",".join(fields) + "\n").encode()
 
 
 # ------------------------------------------------------------------------------------------

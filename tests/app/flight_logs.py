@@ -21,7 +21,7 @@ from mavlink_bridge.telemetry import Stream, encode_heartbeat, encode_stream
 from payload_app.config import effective_mapping, parse_config
 from payload_app.log_files import RotatingLog, RunRecord
 from payload_app.perch import PerchState
-from payload_app.runtime import EstimateState, sample_log_columns, sample_log_row
+from payload_app.telemetry import EstimateState, sample_log_columns, sample_log_row
 
 T_MONO0_S = 5000.0  # the payload's CLOCK_MONOTONIC at the first sample
 T_UNIX0_S = 1_790_000_000.0
