@@ -44,7 +44,6 @@ import threading
 import time
 from collections import deque
 from collections.abc import Callable
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, TypeVar
 
@@ -56,10 +55,7 @@ from arm.controller import (
     ControllerSnapshot,
     DriveFaultError,
     Mode,
-    MotionState,
     held_displacements_at,
-    psi_to_w,
-    w_to_psi,
 )
 from arm.errors import ArmError, OutOfWorkspaceError, UnreachableError
 from arm.servo_bus import BusConfig, DynamixelBus, OpenedBus, ServoBusError
@@ -121,14 +117,9 @@ from payload_app.config import PARAM_TABLE, Config, ServosConfig, effective_mapp
 from payload_app.failsafe import (
     MAV_STATE_CRITICAL,
     MAV_STATE_EMERGENCY,
-    FailsafeCleared,
     FailsafeManager,
-    FailsafeRaised,
     FailsafeSettings,
-    HealthInputs,
-    servo_fault,
 )
-from payload_app.failsafe import Cause as FailsafeCause
 from payload_app.log_files import RotatingLog, RunRecord
 from payload_app.loop_stats import GapLog, LoopStats
 from payload_app.mission_follow import (
@@ -139,24 +130,13 @@ from payload_app.mission_follow import (
     MissionFollower,
     PayloadCommand,
 )
-from payload_app.perch import PROGRESS as PERCH_PROGRESS
+from payload_app.motion_actions import MotionAction, MotionActions, NullReporter, PerchActionState
 from payload_app.perch import (
-    AbortPerch,
-    Hold,
-    Limp,
-    MoveTo,
-    Observation,
     PerchMachine,
-    PerchOutput,
-    PerchRejected,
     PerchSettings,
     PerchState,
-    ReleasePerch,
-    StartPerch,
-    StateChanged,
-    StatusText,
-    Stow,
 )
+from payload_app.supervision import Supervision
 from payload_app.telemetry import APP_COLUMNS as APP_COLUMNS
 from payload_app.telemetry import EstimateState as EstimateState
 from payload_app.telemetry import (
@@ -318,38 +298,6 @@ def estimator_options(cfg: Config) -> dict[str, Any]:
     return opts
 
 
-# ------------------------------------------------------------------------------------------
-# Running command actions
-# ------------------------------------------------------------------------------------------
-@dataclass
-class _MotionAction:
-    reporter: ActionReporter | None
-    motion_id: int
-    last_pct: int = -1
-
-
-@dataclass
-class _PerchAction:
-    reporter: ActionReporter | None
-    kind: str  # "start" or "release"
-    last_pct: int = -1
-
-
-class _NullReporter:
-    """For commands a mission item started: nobody to ACK."""
-
-    command_id = 0
-    sender = (0, 0)
-    finished = False
-
-    def progress(self, progress_pct: int) -> None:
-        return None
-
-    def finish(self, result: CommandResult, reason: DenyReason = DenyReason.NONE,
-               message: str = "") -> None:
-        return None
-
-
 class PayloadService(PayloadHandlerBase):
     """The whole service (see the module docstring).
 
@@ -398,14 +346,20 @@ class PayloadService(PayloadHandlerBase):
         # the emulated world's vehicle (attitude, acceleration): sim_world.VehicleProvider
         self._vehicle_for_sim = vehicle_for_sim
         self.perch = PerchMachine(PerchSettings.from_config(cfg))
-        #: the perch state as the supervisor (its owner) last published it, for other threads
-        self._perch_state: PerchState = self.perch.state
         self.compliance = ApproachCompliance(
             gain=cfg.perch.approach_compliance,
             max_yield_rad=math.radians(cfg.perch.approach_max_yield_deg))
-        # while the compliant approach runs: (w_approach, the reference we last set)
-        self._compliant: tuple[tuple[float, float], tuple[float, float]] | None = None
+        self.actions = MotionActions(self.perch, self.compliance,
+                                     controller=lambda: self.controller,
+                                     theta_max_rad=cfg.arm.theta_max_deg * math.pi / 180.0,
+                                     say=self._text, now=self.now,
+                                     on_state_changed=self._sim_perch_state)
         self.failsafe = FailsafeManager(FailsafeSettings.from_config(cfg))
+        self.supervision = Supervision(
+            self.failsafe, self.perch, self.actions, controller=lambda: self.controller,
+            estimator=lambda: self.estimator, reset_filter=lambda: self.lowpass.reset(),
+            say=self._text, servo_fault_after_failures=cfg.failsafe.servo_fault_after_failures,
+            connection=cfg.mavlink.connection, link_timeout_s=cfg.mavlink.link_timeout_s)
         self.follower = MissionFollower(
             theta_max_deg=cfg.arm.theta_max_deg,
             # release + stow, and the MISSION_CURRENT period: the item may have started up to
@@ -437,9 +391,6 @@ class PayloadService(PayloadHandlerBase):
         # when the IMU loop started reading: the IMU's start-up grace counts from here (the
         # bring-up before it, servos and link, can take a second on a loaded machine)
         self._imu_started_s: float | None = None
-        # when the MAVLink link started: an autopilot not heard yet is start-up until
-        # LINK_TIMEOUT after it (bringing up servos and IMU first can take seconds)
-        self._link_started_s: float | None = None
         self._tare_samples: deque[ForceSample] = deque(maxlen=cfg.estimator.tare_samples)
         self._held_memo: tuple[tuple[float, ...], NDArray[np.float64],
                                NDArray[np.float64]] | None = None
@@ -449,19 +400,8 @@ class PayloadService(PayloadHandlerBase):
         self.samples_unpaired = 0
         self._tared = False
         self._tare_pending: ActionReporter | None = None
-        self._motion_action: _MotionAction | None = None
         #: no GCS heartbeat for LINK_TIMEOUT (bridge thread writes, supervisor reads)
         self._gcs_link_down = False
-        self._perch_action: _PerchAction | None = None
-        self._perch_motion_id: int | None = None
-        self._perch_motion_done = True
-        self._autopilot_up = False
-        self._autopilot_last_up_s: float | None = None
-        self._link_error_logged = ""  # last link error said in the log (said once each)
-        self._link_was_connected: bool | None = None
-        self._no_autopilot_warned = False
-        self._failsafe_action: str | None = None
-        self._servo_fault: str | None = None
         self.imu_samples = 0
         self._misses_at_ready: dict[str, int] | None = None
         # Sample-log rows, appended by the IMU loop and written in batches by the log writer
@@ -475,18 +415,67 @@ class PayloadService(PayloadHandlerBase):
         self._next_mission_check = 0.0
         self.estimates = 0
         self.messages_text: deque[str] = deque(maxlen=50)
-        self.contact_events: list[tuple[float, float]] = []  # (t since start, force)
-        self.peak_force_n = 0.0
-        self.perch_log: list[tuple[float, str, str]] = []  # (t, old, new)
         period = 1.0 / cfg.servos.control_rate_hz
         self.supervisor_stats = LoopStats("supervisor", period)
         self.imu_stats = LoopStats("imu", 1.0 / cfg.imu.rate_hz)
-        self.on_perch_state: list[Callable[[PerchState], None]] = []
         self.latency_probe: Callable[[float], None] | None = None  # bench: IMU sample t_host_s
 
     # ------------------------------------------------------------------ config adapters
     def now(self) -> float:
         return self._clock() - self._t0
+
+    # ------------------------------------------------------------------ the running actions
+    # (payload_app.motion_actions owns them; these name what other modules and stop() read)
+    @property
+    def _perch_state(self) -> PerchState:
+        """The perch state as the supervisor last published it, for other threads."""
+        return self.actions.perch_state
+
+    @property
+    def _motion_action(self) -> MotionAction | None:
+        return self.actions.motion_action
+
+    @property
+    def _perch_action(self) -> PerchActionState | None:
+        return self.actions.perch_action
+
+    @property
+    def on_perch_state(self) -> list[Callable[[PerchState], None]]:
+        """Listeners called on every perch state change (the supervisor's thread)."""
+        return self.actions.listeners
+
+    @property
+    def perch_log(self) -> list[tuple[float, str, str]]:
+        """(t since start, old state, new state) of every perch state change."""
+        return self.actions.perch_log
+
+    @property
+    def contact_events(self) -> list[tuple[float, float]]:
+        """(t since start, force) of every contact the perch sequence detected."""
+        return self.actions.contact_events
+
+    @property
+    def peak_force_n(self) -> float:
+        """The largest force estimated while in contact or perched."""
+        return self.actions.peak_force_n
+
+    # (payload_app.supervision owns the failsafe action and the link's state)
+    @property
+    def _failsafe_action(self) -> str | None:
+        return self.supervision.action
+
+    @property
+    def _link_started_s(self) -> float | None:
+        """When the MAVLink link started (the autopilot's start-up grace counts from it)."""
+        return self.supervision.link_started_s
+
+    @_link_started_s.setter
+    def _link_started_s(self, t: float | None) -> None:
+        self.supervision.link_started_s = t
+
+    def _sim_perch_state(self, state: PerchState) -> None:
+        if self.sim is not None:
+            self.sim.on_perch_state(state.name)
 
     # ------------------------------------------------------------------ start-up
     def start(self) -> None:
@@ -646,20 +635,10 @@ class PayloadService(PayloadHandlerBase):
         self._writer_thread = t
 
     def _on_thread_fault(self, fault: ThreadFault) -> None:
-        """The thread rule's failsafe: ``internal_fault`` (hold) with STATUSTEXTs."""
+        """The thread rule's failsafe (:meth:`Supervision.on_thread_fault`)."""
         now = self.now()
-        then = "restarted" if fault.restarted else "stopping"
         with self._lock:
-            self._text(f"{fault.thread} died, {then}: {fault.error}"[:50], Severity.CRITICAL)
-            ev = self.failsafe.raise_fault(FailsafeCause.INTERNAL_FAULT, fault.text, now)
-            if ev is not None:
-                self._text(ev.text, Severity.CRITICAL)
-            action = self.failsafe.action
-            if action != self._failsafe_action and self.controller is not None:
-                try:
-                    self._apply_failsafe_action(action, now)
-                finally:
-                    self._failsafe_action = action
+            self.supervision.on_thread_fault(fault, now)
 
     # ------------------------------------------------------------------ shut-down
     def stop(self) -> None:
@@ -706,9 +685,7 @@ class PayloadService(PayloadHandlerBase):
             self.guard.uninstall()
 
     def _abort_perch_on_stop(self) -> None:
-        if self.perch.busy:
-            self._apply_perch(self.perch.handle(AbortPerch("shutdown", action="none"),
-                                                self.now()))
+        self.actions.abort_perch("shutdown", self.now())
 
     def _log_run_summary(self) -> None:
         summary = self.run_summary()
@@ -875,32 +852,11 @@ class PayloadService(PayloadHandlerBase):
     @property
     def autopilot_ever_heard(self) -> bool:
         """True once an autopilot's heartbeat has been heard since start."""
-        return self._autopilot_last_up_s is not None
+        return self.supervision.autopilot_ever_heard
 
     def _watch_link(self, now_abs: float) -> None:
-        """Say plainly in the log when the autopilot link cannot open, opens, is lost, or
-        opens yet no autopilot is heard within ``mavlink.link_timeout_s`` (each said once)."""
-        if self.bridge is None:
-            return
-        st = self.bridge.status()
-        url = self.cfg.mavlink.connection
-        if st.connected != self._link_was_connected:
-            if st.connected:
-                log.info("mavlink: link %s open", url)
-                self._link_error_logged = ""
-            self._link_was_connected = st.connected
-        if not st.connected and st.last_error and st.last_error != self._link_error_logged:
-            log.warning("mavlink: %s; retrying with back-off (up to 8 s)", st.last_error)
-            self._link_error_logged = st.last_error
-        if (not self._no_autopilot_warned and not self.autopilot_ever_heard
-                and not st.autopilot_up
-                and self._link_started_s is not None
-                and now_abs - self._link_started_s > self.cfg.mavlink.link_timeout_s):
-            self._no_autopilot_warned = True
-            state = "open" if st.connected else "not open"
-            log.warning("mavlink: no autopilot heard on %s in %.0f s (link %s); check "
-                        "mavlink.connection, the wiring and the autopilot's SERIALn_PROTOCOL",
-                        url, now_abs - self._link_started_s, state)
+        if self.bridge is not None:
+            self.supervision.watch_link(now_abs, self.bridge.status())
 
     def link_summary(self) -> dict[str, Any]:
         """The autopilot link for the run summary: URL, open now / ever, autopilot heard."""
@@ -930,17 +886,7 @@ class PayloadService(PayloadHandlerBase):
             self._update_failsafes(now_abs, now, snap, est, last_valid)
             self._announce_accel()
             self._announce_ready()
-            motion_done = self._perch_motion_finished(snap)
-            if est.fmag_n > self.peak_force_n and self.perch.state in (
-                    PerchState.CONTACT, PerchState.PERCHED):
-                self.peak_force_n = est.fmag_n
-            outputs = self.perch.update(now, Observation(est.fmag_n, est.valid, motion_done))
-            self._apply_perch(outputs)
-            if self._compliant is not None and not outputs:
-                self._comply(est)
-            self._report_motion_action(snap)
-            self._report_perch_action()
-            self._perch_state = self.perch.state  # published for the IMU loop
+            self.actions.tick(now, snap, est, self._failsafe_action is not None)
         if self.bridge is not None and now_abs >= self._next_mission_check:
             # mavlink.mission_refresh_s: autopilots that do not announce a new upload to us
             # (MISSION_ACK routed to the uploading GCS only, MISSION_CURRENT without total or
@@ -1020,214 +966,11 @@ class PayloadService(PayloadHandlerBase):
     def _update_failsafes(self, now_abs: float, now: float, snap: ControllerSnapshot,
                           est: EstimateState, last_valid: float | None) -> None:
         up = self.bridge.status().autopilot_up if self.bridge is not None else False
-        timeout = self.failsafe.settings.heartbeat_timeout_s
-        if up:
-            self._autopilot_last_up_s = now_abs
-            ap_age = 0.0
-        elif self._autopilot_last_up_s is None:  # never heard: start-up, then lost
-            ap_age = 0.0 if self._link_started_s is None else now_abs - self._link_started_s
-        else:
-            # the bridge declares the link lost after LINK_TIMEOUT of silence already
-            ap_age = now_abs - self._autopilot_last_up_s + timeout
-        self._autopilot_up = up
-        imu_seen = self._last_imu_s is not None
-        imu_gap = self._imu_gaps.take_max()
-        if self._last_imu_s is not None:
-            imu_age = max(now_abs - self._last_imu_s, imu_gap)
-        else:  # starting: the failsafe manager allows failsafe.imu_startup_grace_s
-            imu_age = now_abs - (self._imu_started_s if self._imu_started_s is not None
-                                 else self._t0)
-        est_invalid = 0.0 if est.valid else (
-            now_abs - last_valid if last_valid is not None else now)
-        limp = snap.mode is Mode.LIMP
-        if not self._tared or limp:
-            est_invalid = 0.0  # starting, or limp (no force to estimate): not a fault
-        fault = servo_fault(snap.servo_health.values(),
-                            self.cfg.failsafe.servo_fault_after_failures)
-        self._servo_fault = fault
-        force = est.fmag_n if est.valid and not limp else 0.0
-        events = self.failsafe.update(HealthInputs(now, ap_age, imu_age, est_invalid, force,
-                                                   fault, imu_seen=imu_seen))
-        for ev in events:
-            if isinstance(ev, FailsafeRaised):
-                self._text(ev.text, Severity.CRITICAL)
-            elif isinstance(ev, FailsafeCleared):
-                self._text(ev.text, Severity.NOTICE)
-        action = self.failsafe.action
-        if action != self._failsafe_action:
-            self._apply_failsafe_action(action, now)
-            self._failsafe_action = action
-
-    def _apply_failsafe_action(self, action: str | None, now: float) -> None:
-        assert self.controller is not None
-        previous = self._failsafe_action
-        try:
-            if action is None:
-                # recovered: a frozen perch resumes; a limp/stowed arm holds where it is
-                if self.perch.frozen:
-                    self.perch.thaw(now)
-                if previous in ("limp", "stow"):
-                    # from a known pose again: torque on, straighten, estimator restarted
-                    if self.estimator is not None:
-                        self.estimator.reset()
-                    self.lowpass.reset()
-                    self.controller.stow()
-                return
-            self._cancel_motion_action("failsafe")
-            if action == "hold":
-                self.perch.freeze(now)
-                self.controller.hold()
-                return
-            if self.perch.busy:
-                self._apply_perch(self.perch.handle(AbortPerch(f"failsafe {action}",
-                                                               action="none"), now))
-            if action == "stow":
-                self.controller.stow()
-            else:
-                self.controller.limp()
-        except (ArmError, ServoBusError) as exc:
-            self._text(f"Failsafe action {action} failed: {exc}"[:50], Severity.ERROR)
-            best_effort(log, f"limp after the failed failsafe action {action}",
-                        self.controller.limp)
-
-    # ------------------------------------------------------------------ perch plumbing
-    def _perch_motion_finished(self, snap: ControllerSnapshot) -> bool:
-        if self._perch_motion_id is None:
-            return self._perch_motion_done
-        m = snap.motion
-        if m is not None and m.motion_id == self._perch_motion_id:
-            if m.finished:
-                self._perch_motion_done = m.state is MotionState.DONE
-                self._perch_motion_id = None
-                return self._perch_motion_done
-            return False
-        if m is not None and m.motion_id > self._perch_motion_id:
-            self._perch_motion_id = None
-            self._perch_motion_done = False
-        return False
-
-    def _comply(self, est: EstimateState) -> None:
-        """One step of the compliant approach (:mod:`payload_app.compliance`): move the held
-        reference along the arm's measured deflection. Stops for good when anything else
-        commanded the arm (a GCS command, a failsafe action, a new perch step), and skips a
-        tick while the perch is frozen by a failsafe or the estimate is invalid."""
-        assert self._compliant is not None and self.controller is not None
-        w_approach, w_last = self._compliant
-        mode, psi_ref = self.controller.reference()
-        w_ref = _w(psi_ref)
-        if (self.perch.state is not PerchState.APPROACH or mode is not Mode.HOLD
-                or math.dist(w_ref, w_last) > 1e-9):
-            self._compliant = None
-            return
-        if self.perch.frozen or self._failsafe_action is not None or not est.valid:
-            return
-        w_new = self.compliance.step(w_approach, w_ref, _w(est.psi_measured))
-        theta, delta = w_to_psi(w_new, delta_if_straight=psi_ref[1]).tolist()
-        theta = min(theta, self.cfg.arm.theta_max_deg * math.pi / 180.0)
-        try:
-            self.controller.track(theta, delta)
-        except (ArmError, ServoBusError) as exc:
-            self._compliant = None
-            self._text(f"Perch: compliance off: {exc}"[:50], Severity.WARNING)
-            return
-        self._compliant = (w_approach, _w((theta, delta)))
-
-    def _apply_perch(self, outputs: list[PerchOutput]) -> None:
-        assert self.controller is not None
-        for out in outputs:
-            if isinstance(out, MoveTo | Stow | Hold | Limp):
-                self._compliant = None
-            try:
-                if isinstance(out, MoveTo):
-                    st = self.controller.set_configuration(out.theta_rad, out.delta_rad,
-                                                           out.duration_s)
-                    self._perch_motion_id, self._perch_motion_done = st.motion_id, False
-                elif isinstance(out, Stow):
-                    st = self.controller.stow(out.duration_s)
-                    self._perch_motion_id, self._perch_motion_done = st.motion_id, False
-                elif isinstance(out, Hold):
-                    self.controller.hold()
-                    self._perch_motion_id, self._perch_motion_done = None, True
-                    if out.compliant and self.compliance.active:
-                        held = _w(self.controller.reference()[1])
-                        self._compliant = (held, held)
-                elif isinstance(out, Limp):
-                    self.controller.limp()
-                    self._perch_motion_id, self._perch_motion_done = None, True
-                elif isinstance(out, StatusText):
-                    self._text(out.text, out.severity)
-                elif isinstance(out, StateChanged):
-                    self._perch_state = out.new
-                    self.perch_log.append((self.now(), out.old.name, out.new.name))
-                    if out.new is PerchState.CONTACT and self.perch.contact_force_n is not None:
-                        self.contact_events.append((self.now(), self.perch.contact_force_n))
-                    if self.sim is not None:
-                        self.sim.on_perch_state(out.new.name)
-                    for cb in list(self.on_perch_state):
-                        best_effort(log, "a perch state listener", cb, out.new)
-            except (ArmError, ServoBusError) as exc:
-                self._text(f"Perch: arm command failed: {exc}"[:50], Severity.ERROR)
-                self._perch_motion_id, self._perch_motion_done = None, False
-
-    def _report_perch_action(self) -> None:
-        act = self._perch_action
-        if act is None or act.reporter is None:
-            return
-        st = self.perch.state
-        pct = PERCH_PROGRESS.get(st, act.last_pct)
-        if act.kind == "start":
-            if st is PerchState.PERCHED:
-                act.reporter.finish(CommandResult.ACCEPTED)
-                self._perch_action = None
-                return
-            if st in (PerchState.ABORT, PerchState.IDLE, PerchState.RELEASE, PerchState.STOW):
-                act.reporter.finish(CommandResult.FAILED, DenyReason.NONE,
-                                    f"perch ended in {st.name}")
-                self._perch_action = None
-                return
-        elif st is PerchState.IDLE:
-            act.reporter.finish(CommandResult.ACCEPTED)
-            self._perch_action = None
-            return
-        elif st is PerchState.ABORT:
-            act.reporter.finish(CommandResult.FAILED, DenyReason.NONE, "release aborted")
-            self._perch_action = None
-            return
-        if pct != act.last_pct and pct < 100:
-            act.last_pct = pct
-            act.reporter.progress(pct)
-
-    def _report_motion_action(self, snap: ControllerSnapshot) -> None:
-        act = self._motion_action
-        if act is None:
-            return
-        m = snap.motion
-        if m is None or m.motion_id < act.motion_id:
-            return
-        if m.motion_id > act.motion_id:
-            if act.reporter is not None:
-                act.reporter.finish(CommandResult.CANCELLED, message="superseded")
-            self._motion_action = None
-            return
-        if m.finished:
-            if act.reporter is not None:
-                result = {MotionState.DONE: CommandResult.ACCEPTED,
-                          MotionState.CANCELLED: CommandResult.CANCELLED}.get(
-                              m.state, CommandResult.FAILED)
-                act.reporter.finish(result, message=m.message)
-            self._motion_action = None
-            return
-        pct = int(m.progress * 100)
-        if act.reporter is not None and pct // 10 != act.last_pct // 10 and pct < 100:
-            act.last_pct = pct
-            act.reporter.progress(pct)
-
-    def _cancel_motion_action(self, why: str) -> None:
-        act = self._motion_action
-        if act is not None:
-            if act.reporter is not None:
-                act.reporter.finish(CommandResult.CANCELLED, message=why)
-            self._motion_action = None
+        self.supervision.update(
+            now_abs, now, snap, est, last_valid, autopilot_up=up, last_imu_s=self._last_imu_s,
+            imu_gap_s=self._imu_gaps.take_max(),
+            imu_started_s=self._imu_started_s if self._imu_started_s is not None else self._t0,
+            tared=self._tared)
 
     # ------------------------------------------------------------------ messages
     def _text(self, text: str, severity: int = Severity.INFO) -> None:
@@ -1282,65 +1025,30 @@ class PayloadService(PayloadHandlerBase):
                 return CommandOutcome.denied(DenyReason.FAULT, str(exc))
             except ArmError as exc:
                 return CommandOutcome.denied(DenyReason.WORKSPACE, str(exc))
-            self._cancel_motion_action("superseded")
-            self._motion_action = _MotionAction(action, st.motion_id)
+            self.actions.start_motion_action(action, st.motion_id)
             return CommandOutcome.in_progress(0)
         if isinstance(request, PerchRequest):
-            return self._perch_command(request, action, now)
+            return self.actions.perch_command(request, action, now)
         if isinstance(request, TareRequest):
             if self.perch.busy:
                 return CommandOutcome.denied(DenyReason.WRONG_STATE, "perching: not unloaded")
             self._tare_samples.clear()
-            self._tare_pending = action if action is not None else _NullReporter()
+            self._tare_pending = action if action is not None else NullReporter()
             return CommandOutcome.in_progress(0)
         return CommandOutcome(CommandResult.UNSUPPORTED)
-
-    def _perch_command(self, request: PerchRequest, action: ActionReporter | None,
-                       now: float, hold_s: float | None = None) -> CommandOutcome:
-        if request.action is PerchAction.ABORT:
-            try:
-                self._apply_perch(self.perch.handle(AbortPerch("abort command"), now))
-            except PerchRejected as exc:
-                return CommandOutcome.denied(DenyReason.WRONG_STATE, str(exc))
-            if self._perch_action is not None and self._perch_action.reporter is not None:
-                self._perch_action.reporter.finish(CommandResult.CANCELLED, message="aborted")
-            self._perch_action = None
-            return CommandOutcome.accepted()
-        try:
-            if request.action is PerchAction.START:
-                if self._motion_action is not None:
-                    self._cancel_motion_action("perch started")
-                ev = StartPerch(
-                    contact_threshold_n=request.contact_threshold_n,
-                    approach_theta_rad=_rad_or_none(request.approach_theta_deg),
-                    approach_delta_rad=_rad_or_none(request.approach_delta_deg),
-                    hold_s=hold_s,
-                    source="gripper" if request.via_gripper else "command")
-                outputs = self.perch.handle(ev, now)
-                kind = "start"
-            else:
-                outputs = self.perch.handle(ReleasePerch(), now)
-                kind = "release"
-        except PerchRejected as exc:
-            return CommandOutcome.denied(DenyReason.WRONG_STATE, str(exc))
-        self._apply_perch(outputs)
-        if self._perch_action is not None and self._perch_action.reporter is not None:
-            self._perch_action.reporter.finish(CommandResult.CANCELLED, message="superseded")
-        self._perch_action = _PerchAction(action, kind)
-        return CommandOutcome.in_progress(PERCH_PROGRESS.get(self.perch.state, 0))
 
     def _mode(self, request: ModeRequest, action: ActionReporter | None, now: float
               ) -> CommandOutcome:
         assert self.controller is not None
-        if self.perch.busy and request.mode is not DriveMode.HOLD:
-            self._apply_perch(self.perch.handle(AbortPerch("mode command", action="none"), now))
+        if request.mode is not DriveMode.HOLD:
+            self.actions.abort_perch("mode command", now)
         try:
             if request.mode is DriveMode.LIMP:
-                self._cancel_motion_action("limp")
+                self.actions.cancel_motion_action("limp")
                 self.controller.limp()
                 return CommandOutcome.accepted()
             if request.mode is DriveMode.HOLD:
-                self._cancel_motion_action("hold")
+                self.actions.cancel_motion_action("hold")
                 if self.perch.busy:
                     self.perch.freeze(now)
                 self.controller.hold()
@@ -1350,21 +1058,13 @@ class PayloadService(PayloadHandlerBase):
             return CommandOutcome.denied(DenyReason.FAULT, str(exc))
         except (ArmError, ServoBusError) as exc:
             return CommandOutcome.failed(DenyReason.INTERNAL, str(exc))
-        self._cancel_motion_action("stow")
-        self._motion_action = _MotionAction(action, st.motion_id)
+        self.actions.start_motion_action(action, st.motion_id, why="stow")
         return CommandOutcome.in_progress(0)
 
     def on_cancel(self, action: ActionReporter) -> bool:
         assert self.controller is not None
         with self._lock:
-            if self._motion_action is not None and self._motion_action.reporter is action:
-                self.controller.hold()
-                self._motion_action = None
-                return True
-            if self._perch_action is not None and self._perch_action.reporter is action:
-                with contextlib.suppress(PerchRejected):
-                    self._apply_perch(self.perch.handle(AbortPerch("cancelled"), self.now()))
-                self._perch_action = None
+            if self.actions.cancel(action, self.now()):
                 return True
             if self._tare_pending is action:
                 self._tare_pending = None
@@ -1455,18 +1155,13 @@ class PayloadService(PayloadHandlerBase):
         may be another one, e.g. one that just left while the commander's first heartbeat is
         on its way. False when the commander is still heard."""
         with self._lock:
-            act = self._motion_action
-            if act is None or act.reporter is None or self.controller is None:
-                return True
-            if self.bridge is not None and not self.bridge.silent(act.reporter.sender):
-                return False
-            try:
-                self.controller.hold()
-            except DriveFaultError as exc:
-                log.warning("%s: could not hold: %s", why, exc)
-            self._cancel_motion_action(why)
-        self._text(f"{why}: holding the arm", Severity.WARNING)
-        return True
+            held = self.supervision.hold_commanded_motion(
+                why, self.bridge.silent if self.bridge is not None else None)
+        if held is None:
+            return True
+        if held:
+            self._text(f"{why}: holding the arm", Severity.WARNING)
+        return held
 
     def on_attitude(self, sample: AttitudeSample) -> None:
         q = np.asarray(sample.q_wxyz, dtype=float)
@@ -1568,7 +1263,7 @@ class PayloadService(PayloadHandlerBase):
             return
         self._text(f"Mission item {cmd.seq}: {name}"[:50], Severity.INFO)
         if isinstance(request, PerchRequest):
-            out = self._perch_command(request, None, self.now(), hold_s=cmd.hold_s)
+            out = self.actions.perch_command(request, None, self.now(), hold_s=cmd.hold_s)
         else:
             out = self._execute(request, None)
         if out.result not in (CommandResult.ACCEPTED, CommandResult.IN_PROGRESS):
@@ -1645,12 +1340,6 @@ class PayloadService(PayloadHandlerBase):
         return self._ready
 
 
-def _w(psi: Any) -> tuple[float, float]:
-    """(u, v) = (θ cos δ, θ sin δ) of a configuration, as floats."""
-    u, v = psi_to_w(psi).tolist()
-    return u, v
-
-
 # ------------------------------------------------------------------------------------------
 # Mission commands ↔ requests
 # ------------------------------------------------------------------------------------------
@@ -1659,10 +1348,6 @@ def _finite_or_none(values: Any) -> NDArray[np.float64] | None:
         return None
     arr = np.asarray(values, dtype=float)
     return arr if np.isfinite(arr).all() else None
-
-
-def _rad_or_none(deg: float | None) -> float | None:
-    return None if deg is None or not math.isfinite(deg) else math.radians(deg)
 
 
 def _as_payload_command(request: CommandRequest) -> PayloadCommand | None:
