@@ -57,7 +57,7 @@ from arm.controller import (
     Mode,
     held_displacements_at,
 )
-from arm.errors import ArmError, OutOfWorkspaceError, UnreachableError
+from arm.errors import ArmError
 from arm.servo_bus import BusConfig, DynamixelBus, OpenedBus, ServoBusError
 from arm.servo_emulator import start_emulated_bus
 from arm.tendon_mapping import TendonCalibrationFileError, TendonMapping, load_calibration
@@ -85,33 +85,22 @@ from mavlink_bridge.api import (
     CommandRequest,
     CommandResult,
     DenyReason,
-    DriveMode,
     Health,
     Mission,
     MissionCurrent,
-    ModeRequest,
     PayloadHandlerBase,
     PeerKind,
-    PerchAction,
-    PerchRequest,
-    SetConfigurationRequest,
-    SetTipPositionRequest,
-    TareRequest,
     TelemetryState,
 )
 from mavlink_bridge.autopilot import MISSION_CURRENT_INTERVAL_S
 from mavlink_bridge.bridge import BridgeConfig, MavlinkBridge, Severity
 from mavlink_bridge.commands import (
-    COMMAND_NAMES,
-    COMMAND_SHORT_NAMES,
-    CommandIn,
     CommandLimits,
-    Denial,
-    parse_request,
 )
 from mavlink_bridge.link import TlogWriter
 from mavlink_bridge.params import ParamStore
 from mavlink_bridge.security import Commander
+from payload_app.commanding import Commanding, as_payload_command
 from payload_app.compliance import ApproachCompliance
 from payload_app.config import PARAM_TABLE, Config, ServosConfig, effective_mapping
 from payload_app.failsafe import (
@@ -123,14 +112,10 @@ from payload_app.failsafe import (
 from payload_app.log_files import RotatingLog, RunRecord
 from payload_app.loop_stats import GapLog, LoopStats
 from payload_app.mission_follow import (
-    CMD_ARM_PERCH,
-    CMD_ARM_SET_CONFIGURATION,
-    CMD_ARM_SET_TIP_POSITION,
     MissionEntry,
     MissionFollower,
-    PayloadCommand,
 )
-from payload_app.motion_actions import MotionAction, MotionActions, NullReporter, PerchActionState
+from payload_app.motion_actions import MotionAction, MotionActions, PerchActionState
 from payload_app.perch import (
     PerchMachine,
     PerchSettings,
@@ -371,6 +356,12 @@ class PayloadService(PayloadHandlerBase):
                                        cfg.estimator.release_threshold_n,
                                        debounce_on_s=cfg.estimator.contact_debounce_s,
                                        debounce_off_s=cfg.estimator.contact_debounce_s)
+        self.commanding = Commanding(
+            cfg, self.perch, self.failsafe, self.actions, self.contact,
+            ready=lambda: self._ready,
+            stopping=lambda: self._stopping, command_limits=self._command_limits,
+            request_tare=self._request_tare, swap_estimator=self._swap_estimator,
+            set_filter_cutoff=self._set_filter_cutoff, say=self._text, now=self.now)
         self.mapping = tendon_mapping_from_config(cfg)
         self.sim: Any = None
         self.servo_emulator: Any = None
@@ -981,85 +972,11 @@ class PayloadService(PayloadHandlerBase):
 
     # ------------------------------------------------------------------ PayloadHandler
     def on_command(self, request: CommandRequest, action: ActionReporter) -> CommandOutcome:
-        cmd = _as_payload_command(request)
+        cmd = as_payload_command(request)
         with self._lock:
             if cmd is not None and self.follower.is_duplicate(cmd, self.now()):
                 return CommandOutcome.accepted()  # PX4 re-sent a mission item we already ran
-            return self._execute(request, action)
-
-    def _execute(self, request: CommandRequest, action: ActionReporter | None
-                 ) -> CommandOutcome:
-        assert self.controller is not None
-        if not self._ready:
-            return CommandOutcome.rejected(DenyReason.NOT_READY,
-                                           "starting up" if not self._stopping else "stopping")
-        now = self.now()
-        in_failsafe = self.failsafe.action is not None
-        if isinstance(request, ModeRequest):
-            return self._mode(request, action, now)
-        if in_failsafe and not (isinstance(request, PerchRequest)
-                                and request.action is PerchAction.ABORT):
-            return CommandOutcome.denied(DenyReason.FAILSAFE,
-                                         f"failsafe active: {self.failsafe.describe()}")
-        if isinstance(request, SetConfigurationRequest | SetTipPositionRequest):
-            if self.perch.busy:
-                return CommandOutcome.denied(DenyReason.BUSY,
-                                             f"perching ({self.perch.state.name})")
-            try:
-                if isinstance(request, SetConfigurationRequest):
-                    cur = self.controller.snapshot().commanded_psi
-                    th = request.theta_deg
-                    dl = request.delta_deg
-                    theta = math.radians(th) if math.isfinite(th) else cur[0]
-                    delta = math.radians(dl) if math.isfinite(dl) else cur[1]
-                    t = request.move_time_s if math.isfinite(request.move_time_s) else \
-                        self.cfg.servos.move_time_default_s
-                    st = self.controller.set_configuration(theta, delta, t)
-                else:
-                    st = self.controller.set_tip_position(request.p_base_m, request.move_time_s)
-            except UnreachableError as exc:
-                return CommandOutcome.denied(DenyReason.UNREACHABLE, str(exc))
-            except OutOfWorkspaceError as exc:
-                return CommandOutcome.denied(DenyReason.THETA_RANGE, str(exc))
-            except DriveFaultError as exc:
-                return CommandOutcome.denied(DenyReason.FAULT, str(exc))
-            except ArmError as exc:
-                return CommandOutcome.denied(DenyReason.WORKSPACE, str(exc))
-            self.actions.start_motion_action(action, st.motion_id)
-            return CommandOutcome.in_progress(0)
-        if isinstance(request, PerchRequest):
-            return self.actions.perch_command(request, action, now)
-        if isinstance(request, TareRequest):
-            if self.perch.busy:
-                return CommandOutcome.denied(DenyReason.WRONG_STATE, "perching: not unloaded")
-            self._tare_samples.clear()
-            self._tare_pending = action if action is not None else NullReporter()
-            return CommandOutcome.in_progress(0)
-        return CommandOutcome(CommandResult.UNSUPPORTED)
-
-    def _mode(self, request: ModeRequest, action: ActionReporter | None, now: float
-              ) -> CommandOutcome:
-        assert self.controller is not None
-        if request.mode is not DriveMode.HOLD:
-            self.actions.abort_perch("mode command", now)
-        try:
-            if request.mode is DriveMode.LIMP:
-                self.actions.cancel_motion_action("limp")
-                self.controller.limp()
-                return CommandOutcome.accepted()
-            if request.mode is DriveMode.HOLD:
-                self.actions.cancel_motion_action("hold")
-                if self.perch.busy:
-                    self.perch.freeze(now)
-                self.controller.hold()
-                return CommandOutcome.accepted()
-            st = self.controller.stow()
-        except DriveFaultError as exc:
-            return CommandOutcome.denied(DenyReason.FAULT, str(exc))
-        except (ArmError, ServoBusError) as exc:
-            return CommandOutcome.failed(DenyReason.INTERNAL, str(exc))
-        self.actions.start_motion_action(action, st.motion_id, why="stow")
-        return CommandOutcome.in_progress(0)
+            return self.commanding.execute(request, action)
 
     def on_cancel(self, action: ActionReporter) -> bool:
         assert self.controller is not None
@@ -1092,47 +1009,30 @@ class PayloadService(PayloadHandlerBase):
 
     def on_param_changed(self, name: str, value: float) -> bool:
         with self._lock:
-            s = self.perch.settings
-            if name == "ARM_THETA_MAX":
-                return value <= self.cfg.arm.theta_max_deg + 1e-9
-            if name == "EST_KIND":
-                if self.perch.busy:
-                    return False
-                kind = ("paper", "directional", "observer")[int(value)]
-                cfg = dataclasses.replace(self.cfg, estimator=dataclasses.replace(
-                    self.cfg.estimator, kind=kind))
-                try:
-                    est = ForceEstimator.create(kind, self.cfg.arm, **estimator_options(cfg))
-                    if self._tare_samples:
-                        est.tare(list(self._tare_samples))
-                except Exception:
-                    return False
-                self.estimator = est
-                self.lowpass.reset()
-            elif name == "EST_CONT_THR":
-                if value <= self.contact.off_threshold_n:
-                    return False
-                self.contact.on_threshold_n = value
-            elif name == "EST_FILT_HZ":
-                self.lowpass.cutoff_hz = value
-            elif name == "PERCH_TIMEOUT":
-                self.perch.settings = dataclasses.replace(s, approach_timeout_s=value)
-            elif name == "PERCH_CONT_THR":
-                if value >= self.failsafe.settings.force_limit_n:
-                    return False
-                self.perch.settings = dataclasses.replace(s, contact_threshold_n=value)
-            elif name in ("PERCH_APPR_TH", "PERCH_GRIP_TH"):
-                if value > self.cfg.arm.theta_max_deg:
-                    return False
-                key = "approach_theta_rad" if name == "PERCH_APPR_TH" else "wrap_theta_rad"
-                self.perch.settings = dataclasses.replace(s, **{key: math.radians(value)})
-            elif name == "PERCH_APPR_DL":
-                self.perch.settings = dataclasses.replace(s, approach_delta_rad=math.radians(
-                    value))
-            elif name == "LINK_TIMEOUT":
-                self.failsafe.settings = dataclasses.replace(self.failsafe.settings,
-                                                             heartbeat_timeout_s=value)
+            return self.commanding.param_changed(name, value)
+
+    def _swap_estimator(self, kind: str) -> bool:
+        """EST_KIND: an estimator of ``kind`` in place of the running one, tared with the
+        samples the running one was tared with; False if it cannot be built."""
+        cfg = dataclasses.replace(self.cfg, estimator=dataclasses.replace(
+            self.cfg.estimator, kind=kind))
+        try:
+            est = ForceEstimator.create(kind, self.cfg.arm, **estimator_options(cfg))
+            if self._tare_samples:
+                est.tare(list(self._tare_samples))
+        except Exception:
+            return False
+        self.estimator = est
+        self.lowpass.reset()
         return True
+
+    def _request_tare(self, action: ActionReporter) -> None:
+        """A tare was commanded: the supervisor tares from the next unloaded samples."""
+        self._tare_samples.clear()
+        self._tare_pending = action
+
+    def _set_filter_cutoff(self, hz: float) -> None:
+        self.lowpass.cutoff_hz = hz
 
     def on_link_lost(self, peer: PeerKind) -> None:
         if peer is PeerKind.AUTOPILOT:
@@ -1201,48 +1101,7 @@ class PayloadService(PayloadHandlerBase):
             due = self.follower.on_mission_current(current.seq, total,
                                                    current.mission_state, self.now())
             for cmd in due:
-                self._run_mission_command(cmd)
-
-    def _mission_request(self, cmd: PayloadCommand) -> CommandRequest | Denial:
-        """A mission item's command, through the bridge's own codec (``parse_request``): the
-        finiteness and range checks of a COMMAND_LONG, whatever the source. NaN in a mission
-        field means "not given" (DO_SET_ACTUATOR's unchanged δ, a perch item without a
-        threshold, no move time): it stands for the current configuration or the configured
-        default. Every other value is checked as it came (θ = 500°, a negative move time, an
-        infinity: refused)."""
-        p1, p2, p3, p4 = cmd.params
-        nan = math.isnan
-        if any(nan(v) and not ok for v, ok in zip(cmd.params, cmd.defaultable, strict=True)):
-            return Denial(DenyReason.NOT_A_NUMBER,
-                          f"{COMMAND_NAMES.get(cmd.command, cmd.command)}: params must be "
-                          "finite")
-        params = [p1, p2, p3, p4]
-        perch_defaults: list[bool] = []
-        if cmd.command == CMD_ARM_SET_CONFIGURATION:
-            assert self.controller is not None
-            theta_rad, delta_rad = self.controller.snapshot().commanded_psi
-            params[0] = math.degrees(theta_rad) if nan(p1) else p1
-            params[1] = math.degrees(delta_rad) if nan(p2) else p2
-            params[2] = self.cfg.servos.move_time_default_s if nan(p3) else p3
-        elif cmd.command == CMD_ARM_SET_TIP_POSITION:
-            params[3] = self.cfg.servos.move_time_default_s if nan(p4) else p4
-        elif cmd.command == CMD_ARM_PERCH:
-            st = self.perch.settings
-            defaults = (self.cfg.perch.contact_threshold_n, math.degrees(st.approach_theta_rad),
-                        math.degrees(st.approach_delta_rad))
-            perch_defaults = [nan(v) for v in (p2, p3, p4)]
-            for i, (given, default) in enumerate(zip((p2, p3, p4), defaults, strict=True)):
-                params[i + 1] = default if nan(given) else given
-        parsed = parse_request(CommandIn(sender=(0, 0), target=(0, 0), command=cmd.command,
-                                         params=(*params, 0.0, 0.0, 0.0)),
-                               self._command_limits())
-        if isinstance(parsed, PerchRequest) and parsed.action is PerchAction.START:
-            # what was not given stays "the configured default" (a parameter set later wins)
-            given = (parsed.contact_threshold_n, parsed.approach_theta_deg,
-                     parsed.approach_delta_deg)
-            thr, th, dl = (None if d else v for d, v in zip(perch_defaults, given, strict=True))
-            parsed = PerchRequest(PerchAction.START, thr, th, dl)
-        return parsed
+                self.commanding.run_mission_command(cmd)
 
     def _command_limits(self) -> CommandLimits:
         """The limits COMMAND_LONGs are checked against (the bridge's, which follow its
@@ -1252,22 +1111,6 @@ class PayloadService(PayloadHandlerBase):
         return CommandLimits(theta_max_deg=self.cfg.arm.theta_max_deg,
                              move_time_max_s=self.cfg.mavlink.max_move_time_s,
                              arm_length_m=self.cfg.arm.length_m)
-
-    def _run_mission_command(self, cmd: PayloadCommand) -> None:
-        request = self._mission_request(cmd)
-        name = COMMAND_SHORT_NAMES.get(cmd.command, str(cmd.command))
-        if isinstance(request, Denial):
-            log.warning("mission item %s (%s) refused: %s", cmd.seq, name, request.message)
-            self._text(f"Mission item {cmd.seq} refused: {request.message}"[:50],
-                       Severity.WARNING)
-            return
-        self._text(f"Mission item {cmd.seq}: {name}"[:50], Severity.INFO)
-        if isinstance(request, PerchRequest):
-            out = self.actions.perch_command(request, None, self.now(), hold_s=cmd.hold_s)
-        else:
-            out = self._execute(request, None)
-        if out.result not in (CommandResult.ACCEPTED, CommandResult.IN_PROGRESS):
-            self._text(f"Mission item {cmd.seq} refused: {out.message}"[:50], Severity.WARNING)
 
     # ------------------------------------------------------------------ status for the view
     def status(self) -> ServiceStatus:
@@ -1341,20 +1184,10 @@ class PayloadService(PayloadHandlerBase):
 
 
 # ------------------------------------------------------------------------------------------
-# Mission commands ↔ requests
+# Small helpers of the IMU loop
 # ------------------------------------------------------------------------------------------
 def _finite_or_none(values: Any) -> NDArray[np.float64] | None:
     if values is None:
         return None
     arr = np.asarray(values, dtype=float)
     return arr if np.isfinite(arr).all() else None
-
-
-def _as_payload_command(request: CommandRequest) -> PayloadCommand | None:
-    nan = float("nan")
-    if isinstance(request, PerchRequest):
-        return PayloadCommand(CMD_ARM_PERCH, (float(request.action), nan, nan, nan), "command")
-    if isinstance(request, SetConfigurationRequest):
-        return PayloadCommand(CMD_ARM_SET_CONFIGURATION,
-                              (request.theta_deg, request.delta_deg, nan, nan), "command")
-    return None

@@ -1,5 +1,5 @@
 """Stand-ins for the arm controller and a commander's action reporter: the service's parts
-(payload_app.motion_actions, payload_app.supervision) tested without servos or a link."""
+(payload_app.motion_actions, .supervision, .commanding) tested without servos or a link."""
 
 from __future__ import annotations
 
@@ -41,6 +41,9 @@ class Controller:
 
     def reference(self) -> tuple[Mode, tuple[float, float]]:
         return Mode.HOLD, (0.0, 0.0)
+
+    def snapshot(self) -> SimpleNamespace:
+        return SimpleNamespace(commanded_psi=(0.0, 0.0))
 
 
 class Reporter:

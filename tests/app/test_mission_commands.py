@@ -11,6 +11,7 @@ import pytest
 from mavlink_bridge.api import PerchRequest, SetConfigurationRequest
 from mavlink_bridge.commands import CommandLimits, Denial, DenyReason
 from payload_app.cmd_demo import demo_config
+from payload_app.commanding import mission_request
 from payload_app.mission_follow import (
     CMD_ARM_PERCH,
     CMD_ARM_SET_CONFIGURATION,
@@ -18,27 +19,25 @@ from payload_app.mission_follow import (
     PayloadCommand,
     payload_command_for_item,
 )
-from payload_app.runtime import PayloadService
 
 NAN = math.nan
 SCRIPT_MESSAGE, SET_ACTUATOR = 217, 187
 
 
-def fake_service(tmp_path) -> SimpleNamespace:
-    cfg = demo_config(str(tmp_path))
-    snapshot = SimpleNamespace(commanded_psi=(math.radians(20.0), math.radians(90.0)))
-    return SimpleNamespace(
-        cfg=cfg,
-        controller=SimpleNamespace(snapshot=lambda: snapshot),
-        perch=SimpleNamespace(settings=SimpleNamespace(approach_theta_rad=math.radians(30.0),
-                                                       approach_delta_rad=0.0)),
-        _command_limits=lambda: CommandLimits(theta_max_deg=90.0, move_time_max_s=30.0))
+def mission_request_of(tmp_path, cmd: PayloadCommand):
+    """The request of a mission item's command, with θ = 20°, δ = 90° commanded now."""
+    perch = SimpleNamespace(approach_theta_rad=math.radians(30.0), approach_delta_rad=0.0)
+    return mission_request(
+        cmd, demo_config(str(tmp_path)),
+        commanded_psi=lambda: (math.radians(20.0), math.radians(90.0)),
+        perch=perch,  # type: ignore[arg-type]
+        limits=CommandLimits(theta_max_deg=90.0, move_time_max_s=30.0))
 
 
 def request_for(tmp_path, item: MissionEntry):
     cmd = payload_command_for_item(item, theta_max_deg=90.0)
     assert cmd is not None
-    return PayloadService._mission_request(fake_service(tmp_path), cmd)  # type: ignore[arg-type]
+    return mission_request_of(tmp_path, cmd)
 
 
 @pytest.mark.parametrize(("params", "reason"), [
@@ -62,10 +61,10 @@ def test_nan_where_the_mapping_allows_it_is_the_current_value(tmp_path) -> None:
 
 def test_a_perch_item_without_arguments_keeps_the_configured_defaults(tmp_path) -> None:
     cmd = PayloadCommand(CMD_ARM_PERCH, (1.0, NAN, NAN, NAN), "mission item 4", 4)
-    out = PayloadService._mission_request(fake_service(tmp_path), cmd)  # type: ignore[arg-type]
+    out = mission_request_of(tmp_path, cmd)
     assert out == PerchRequest(out.action, None, None, None)  # type: ignore[union-attr]
     cmd = PayloadCommand(CMD_ARM_PERCH, (1.0, 0.4, 500.0, NAN), "mission item 4", 4)
-    bad = PayloadService._mission_request(fake_service(tmp_path), cmd)  # type: ignore[arg-type]
+    bad = mission_request_of(tmp_path, cmd)
     assert isinstance(bad, Denial) and bad.reason is DenyReason.THETA_RANGE
 
 

@@ -1,0 +1,84 @@
+"""Commanding (payload_app.commanding) on its own: when a command is refused, what a move,
+a mode and a tare command do, what a parameter change applies. A stand-in controller, no
+service, no sockets."""
+
+from __future__ import annotations
+
+from typing import Any
+
+from estimation.contact import ContactDetector
+from mavlink_bridge.api import (
+    CommandResult,
+    DenyReason,
+    DriveMode,
+    ModeRequest,
+    SetConfigurationRequest,
+    TareRequest,
+)
+from mavlink_bridge.commands import CommandLimits
+from payload_app.cmd_demo import demo_config
+from payload_app.commanding import Commanding
+from payload_app.failsafe import Cause, FailsafeManager, FailsafeSettings
+from payload_app.motion_actions import NullReporter
+from tests.app.arm_fakes import Reporter, actions
+
+
+class World:
+    def __init__(self, tmp_path: Any, *, ready: bool = True) -> None:
+        acts, self.ctl, self.said, _sim = actions(tmp_path)
+        cfg = demo_config(str(tmp_path))
+        self.ready = ready
+        self.tares: list[Any] = []
+        self.kinds: list[str] = []
+        self.cutoffs: list[float] = []
+        self.failsafe = FailsafeManager(FailsafeSettings.from_config(cfg))
+        self.contact = ContactDetector(0.3, 0.15)
+        self.commanding = Commanding(
+            cfg, acts.perch, self.failsafe, acts, self.contact,
+            ready=lambda: self.ready, stopping=lambda: False,
+            command_limits=lambda: CommandLimits(theta_max_deg=90.0, move_time_max_s=30.0),
+            request_tare=self.tares.append,
+            swap_estimator=lambda kind: self.kinds.append(kind) is None,
+            set_filter_cutoff=self.cutoffs.append,
+            say=lambda text, _sev: self.said.append(text), now=lambda: 2.0)
+
+
+def test_commands_wait_for_ready_and_are_denied_in_a_failsafe(tmp_path) -> None:
+    w = World(tmp_path, ready=False)
+    out = w.commanding.execute(SetConfigurationRequest(20.0, 0.0, 1.0), Reporter())
+    assert out.result is CommandResult.TEMPORARILY_REJECTED and out.message == "starting up"
+    w.ready = True
+    w.failsafe.raise_fault(Cause.INTERNAL_FAULT, "a test", 1.0)
+    out = w.commanding.execute(SetConfigurationRequest(20.0, 0.0, 1.0), Reporter())
+    assert out.result is CommandResult.DENIED and out.reason is DenyReason.FAILSAFE
+    # a mode command is still obeyed: limp is how an operator makes the arm safe
+    out = w.commanding.execute(ModeRequest(DriveMode.LIMP), Reporter())
+    assert out.result is CommandResult.ACCEPTED and w.ctl.calls[-1][0] == "limp"
+
+
+def test_a_move_runs_as_an_action_and_a_tare_is_handed_on(tmp_path) -> None:
+    w = World(tmp_path)
+    reporter = Reporter()
+    out = w.commanding.execute(SetConfigurationRequest(20.0, 0.0, 1.0), reporter)
+    assert out.result is CommandResult.IN_PROGRESS
+    assert w.ctl.calls[-1][0] == "set_configuration"
+    assert w.commanding.actions.motion_action is not None
+    assert w.commanding.actions.motion_action.reporter is reporter
+    out = w.commanding.execute(TareRequest(), None)  # type: ignore[arg-type]
+    assert out.result is CommandResult.IN_PROGRESS
+    assert len(w.tares) == 1 and isinstance(w.tares[0], NullReporter)
+
+
+def test_parameter_changes_reach_the_parts_or_are_refused(tmp_path) -> None:
+    w = World(tmp_path)
+    c = w.commanding
+    assert not c.param_changed("EST_CONT_THR", 0.1)  # at or below the release threshold
+    assert c.param_changed("EST_CONT_THR", 0.5) and w.contact.on_threshold_n == 0.5
+    assert c.param_changed("EST_FILT_HZ", 4.0) and w.cutoffs == [4.0]
+    assert c.param_changed("EST_KIND", 1) and w.kinds == ["directional"]
+    assert c.param_changed("PERCH_TIMEOUT", 12.0)
+    assert c.perch.settings.approach_timeout_s == 12.0
+    assert c.param_changed("LINK_TIMEOUT", 4.0)
+    assert w.failsafe.settings.heartbeat_timeout_s == 4.0
+    limit = w.failsafe.settings.force_limit_n
+    assert not c.param_changed("PERCH_CONT_THR", limit)  # the force limit must stay above
