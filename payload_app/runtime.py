@@ -1,5 +1,19 @@
 """The payload service: owns the parts, runs the loops, implements the MAVLink handler.
 
+:class:`PayloadService` is the facade: it builds the parts, starts and stops them in order,
+runs the IMU and supervisor loops, and hands each MAVLink callback to the part it is for.
+Where a change goes:
+
+- :mod:`payload_app.commanding` — what a command does or why it is refused, a mission item's
+  command, what a parameter change applies;
+- :mod:`payload_app.motion_actions` — the perch sequence's arm moves, the compliant approach,
+  the COMMAND_ACK progress of a running move or perch;
+- :mod:`payload_app.supervision` — the failsafes' inputs and the arm action each takes, the
+  thread rule's failsafe, the hold on GCS loss, what the log says about the autopilot link;
+- :mod:`payload_app.telemetry` — the published estimate, the telemetry and status snapshots,
+  the sample-log rows and their writer, the run summary's loop figures;
+- here — start-up and shut-down, the loops, the force estimate of each IMU sample, the tare.
+
 Parts and their owners (one owner per piece of state):
 
 - servo bus + :class:`arm.controller.ArmController` — the controller's own thread at
@@ -14,8 +28,9 @@ Parts and their owners (one owner per piece of state):
   values only;
 - between them only published values: the controller's immutable snapshot (read without its
   lock), the latest estimate (``_est_lock``), the perch state the supervisor publishes
-  (``_perch_state``), and the IMU gaps the IMU loop notes for the supervisor (a
-  :class:`~payload_app.loop_stats.GapLog`, which loses no update);
+  (:attr:`~payload_app.motion_actions.MotionActions.perch_state`), and the IMU gaps the IMU
+  loop notes for the supervisor (a :class:`~payload_app.loop_stats.GapLog`, which loses no
+  update);
 - the emulated world (servo emulator with the plant, IMU emulator, bar) when the drivers are
   ``emulated``.
 
