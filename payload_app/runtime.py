@@ -12,14 +12,17 @@ Where a change goes:
   thread rule's failsafe, the hold on GCS loss, what the log says about the autopilot link;
 - :mod:`payload_app.telemetry` — the published estimate, the telemetry and status snapshots,
   the sample-log rows and their writer, the run summary's loop figures;
-- here — start-up and shut-down, the loops, the force estimate of each IMU sample, the tare.
+- :mod:`payload_app.force_estimate` — the force estimate of each IMU sample, the published
+  estimate, the tare;
+- here — start-up and shut-down, the loops, the MAVLink callbacks handed to those parts.
 
 Parts and their owners (one owner per piece of state):
 
 - servo bus + :class:`arm.controller.ArmController` — the controller's own thread at
   ``servos.control_rate_hz``; everyone else only calls its thread-safe command methods;
 - IMU source, estimator, low-pass, contact flag, sample log — the **IMU loop** thread (one
-  estimate per IMU sample); it publishes the latest estimate under ``_est_lock``;
+  estimate per IMU sample, :mod:`payload_app.force_estimate`); it publishes the latest
+  estimate under that part's lock;
 - perch state machine, failsafe manager, mission follower, running command actions — the
   **supervisor loop** at the control rate; command handlers (bridge thread) touch them only
   under ``_lock``;
@@ -27,10 +30,10 @@ Parts and their owners (one owner per piece of state):
   :class:`mavlink_bridge.MavlinkBridge` I/O thread; ``telemetry_snapshot()`` reads published
   values only;
 - between them only published values: the controller's immutable snapshot (read without its
-  lock), the latest estimate (``_est_lock``), the perch state the supervisor publishes
-  (:attr:`~payload_app.motion_actions.MotionActions.perch_state`), and the IMU gaps the IMU
-  loop notes for the supervisor (a :class:`~payload_app.loop_stats.GapLog`, which loses no
-  update);
+  lock), the latest estimate (``ForceEstimation.latest``), the perch state the supervisor
+  publishes (:attr:`~payload_app.motion_actions.MotionActions.perch_state`), and the IMU gaps
+  the IMU loop notes for the supervisor (a :class:`~payload_app.loop_stats.GapLog`, which
+  loses no update);
 - the emulated world (servo emulator with the plant, IMU emulator, bar) when the drivers are
   ``emulated``.
 
@@ -69,8 +72,6 @@ from arm.controller import (
     ArmController,
     ControllerSnapshot,
     DriveFaultError,
-    Mode,
-    held_displacements_at,
 )
 from arm.errors import ArmError
 from arm.servo_bus import BusConfig, DynamixelBus, OpenedBus, ServoBusError
@@ -85,10 +86,8 @@ from continuum_payload.errors import (
 from estimation.base_accel import AutopilotClock, BaseAccelInput
 from estimation.calibration import FrameCalibration
 from estimation.contact import ContactDetector
-from estimation.estimators import ForceEstimate, ForceEstimator, ForceSample
-from estimation.force import unloaded_configuration_uv
-from estimation.force_errors import InvalidSampleError
-from estimation.frames import AttitudeBuffer, tip_and_base_in_ned
+from estimation.estimators import ForceEstimator
+from estimation.frames import AttitudeBuffer
 from estimation.imu import ImuSource, create_imu_source
 from estimation.selfload import has_self_load
 from mavlink_bridge.api import (
@@ -99,7 +98,6 @@ from mavlink_bridge.api import (
     CommandOutcome,
     CommandRequest,
     CommandResult,
-    DenyReason,
     Health,
     Mission,
     MissionCurrent,
@@ -124,8 +122,9 @@ from payload_app.failsafe import (
     FailsafeManager,
     FailsafeSettings,
 )
+from payload_app.force_estimate import ForceEstimation
 from payload_app.log_files import RotatingLog, RunRecord
-from payload_app.loop_stats import GapLog, LoopStats
+from payload_app.loop_stats import LoopStats
 from payload_app.mission_follow import (
     MissionEntry,
     MissionFollower,
@@ -326,7 +325,6 @@ class PayloadService(PayloadHandlerBase):
         self._clock = clock
         self._t0 = clock()
         self._lock = threading.RLock()
-        self._est_lock = threading.Lock()
         self._stop = threading.Event()
         self._ready = False
         self._stopping = False
@@ -338,8 +336,6 @@ class PayloadService(PayloadHandlerBase):
         self.accel = BaseAccelInput(self.attitude, self.autopilot_clock,
                                     stale_s=cfg.estimator.accel_stale_s)
         self._uses_accel = has_self_load(cfg.arm)
-        self._accel_reason = "no acceleration received" if self._uses_accel else \
-            "not used (massless arm)"
         self._accel_said = ""  # the last acceleration state announced (STATUSTEXT, log)
         self._latest_attitude: NDArray[np.float64] | None = None
         self._attitude_for_sim = attitude_for_sim
@@ -373,10 +369,11 @@ class PayloadService(PayloadHandlerBase):
                                        debounce_off_s=cfg.estimator.contact_debounce_s)
         self.commanding = Commanding(
             cfg, self.perch, self.failsafe, self.actions, self.contact,
-            ready=lambda: self._ready,
-            stopping=lambda: self._stopping, command_limits=self._command_limits,
-            request_tare=self._request_tare, swap_estimator=self._swap_estimator,
-            set_filter_cutoff=self._set_filter_cutoff, say=self._text, now=self.now)
+            ready=lambda: self._ready, stopping=lambda: self._stopping,
+            command_limits=self._command_limits,
+            request_tare=lambda a: self.estimation.request_tare(a),
+            swap_estimator=self._swap_estimator, set_filter_cutoff=self._set_filter_cutoff,
+            say=self._text, now=self.now)
         self.mapping = tendon_mapping_from_config(cfg)
         self.sim: Any = None
         self.servo_emulator: Any = None
@@ -390,25 +387,11 @@ class PayloadService(PayloadHandlerBase):
         self._run_record: RunRecord | None = None
         self._run_started: dict[str, Any] = {}
         self._threads: list[threading.Thread] = []
-        self._estimate = EstimateState(0.0, (0.0, 0.0, 0.0), 0.0, False, "starting",
-                                       (0.0, 0.0), False)
-        self._last_valid_s: float | None = None
-        self._last_imu_s: float | None = None
         # when the IMU loop started reading: the IMU's start-up grace counts from here (the
         # bring-up before it, servos and link, can take a second on a loaded machine)
         self._imu_started_s: float | None = None
-        self._tare_samples: deque[ForceSample] = deque(maxlen=cfg.estimator.tare_samples)
-        self._held_memo: tuple[tuple[float, ...], NDArray[np.float64],
-                               NDArray[np.float64]] | None = None
-        # how far a servo reading is brought to an IMU sample's time, at most; a sample
-        # further from every reading is skipped (samples_unpaired)
-        self._pairing_horizon_s = 2.5 / cfg.servos.control_rate_hz
-        self.samples_unpaired = 0
-        self._tared = False
-        self._tare_pending: ActionReporter | None = None
         #: no GCS heartbeat for LINK_TIMEOUT (bridge thread writes, supervisor reads)
         self._gcs_link_down = False
-        self.imu_samples = 0
         self._misses_at_ready: dict[str, int] | None = None
         # Sample-log rows, appended by the IMU loop and written in batches by the log writer
         self._sample_rows = SampleLogRows(cfg.arm.n_tendons)
@@ -417,14 +400,21 @@ class PayloadService(PayloadHandlerBase):
         # (run summary: log_write_errors, with the sample-log writes that failed)
         self._log_flushes = FailureTally(log, "log flush")
         self._next_sim = 0.0
-        self._imu_gaps = GapLog()  # IMU loop notes, supervisor takes
         self._next_mission_check = 0.0
-        self.estimates = 0
         self.messages_text: deque[str] = deque(maxlen=50)
         period = 1.0 / cfg.servos.control_rate_hz
         self.supervisor_stats = LoopStats("supervisor", period)
         self.imu_stats = LoopStats("imu", 1.0 / cfg.imu.rate_hz)
         self.latency_probe: Callable[[float], None] | None = None  # bench: IMU sample t_host_s
+        self.estimation = ForceEstimation(
+            cfg.arm, attitude=self.attitude, calibration=self.calibration, accel=self.accel,
+            uses_accel=self._uses_accel, lowpass=self.lowpass, contact=self.contact,
+            controller=lambda: self.controller, estimator=lambda: self.estimator,
+            control_rate_hz=cfg.servos.control_rate_hz,
+            tare_samples=cfg.estimator.tare_samples, sample_rows=self._sample_rows,
+            logging=lambda: self._samples_log is not None,
+            perch_state=lambda: self._perch_state, on_estimate=self._send_force_now,
+            latency_probe=lambda: self.latency_probe, say=self._text)
 
     # ------------------------------------------------------------------ config adapters
     def now(self) -> float:
@@ -731,113 +721,13 @@ class PayloadService(PayloadHandlerBase):
                     if f is not None:
                         self._log_flushes.call(f.flush)
 
-    def _held_reference(self, snap: ControllerSnapshot, t_s: float
-                        ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-        """The estimator's reference: the tendon displacements the servos *hold* (Present
-        Position) and the unloaded configuration they imply, not the commands: during a move
-        the servos lag the goal by up to 12°, which read as a deflection, and so as a force
-        (issue 12). The commands stand in only while no complete servo reading exists.
-
-        The reading is brought to the IMU sample's time ``t_s``
-        (:func:`arm.controller.held_displacements_at`, by at most 2.5 control periods): read
-        at 50 Hz against an IMU at 100 Hz, the reading as it was read lagged the tip the IMU
-        saw by 2–5° at top speed, which read 0.2–0.4 N of phantom force."""
-        q = held_displacements_at(snap, t_s, self._pairing_horizon_s)
-        if q is None:
-            return (np.asarray(snap.commanded_psi, dtype=float),
-                    np.asarray(snap.commanded_tendon_displacements_m, dtype=float))
-        memo = self._held_memo
-        if memo is not None and memo[0] == q:
-            return memo[1], memo[2]
-        u, v = unloaded_configuration_uv(q, self.cfg.arm)
-        theta = math.hypot(u, v)
-        psi = np.array([theta, math.atan2(v, u) if theta > 0.0 else 0.0])
-        q_arr = np.asarray(q, dtype=float)
-        self._held_memo = (q, psi, q_arr)
-        return psi, q_arr
-
     def _process_sample(self, sample: Any) -> None:
-        assert self.estimator is not None and self.controller is not None
-        self.imu_samples += 1
-        if self._last_imu_s is not None:
-            # a gap between samples is staleness even if samples flow again by the time the
-            # supervisor looks (a stalled process, a sensor that hiccupped)
-            self._imu_gaps.note(sample.t_host_s - self._last_imu_s)
-        self._last_imu_s = sample.t_host_s
-        tip = tip_and_base_in_ned(sample, self.attitude, self.calibration)
-        accel = None
-        if self._uses_accel:
-            aq = self.accel.query(sample.t_host_s - (sample.latency_s or 0.0))
-            accel = aq.accel_ned_mps2  # None when stale: the covariance widens, no bias
-            self._accel_reason = "ok" if accel is not None else aq.reason
-        try:
-            snap = self.controller.snapshot()
-        except DriveFaultError:
-            return
-        est: ForceEstimate | None = None
-        reason = tip.reason
-        fs: ForceSample | None = None
-        limp = snap.mode is Mode.LIMP
-        if limp:
-            reason = "limp: no reference configuration"
-            self.lowpass.reset()
-        elif (snap.tendon_displacements_m is not None
-              and abs(sample.t_host_s - snap.reading_time_s) > self._pairing_horizon_s):
-            # A sample that cannot be paired with a servo reading of its time (the app fell
-            # behind and reads a backlog of IMU frames, or the control loop was starved):
-            # skipped like a dropped frame, neither an estimate nor a contact decision.
-            self.samples_unpaired += 1
-            return
-        if tip.valid and not limp:
-            try:
-                # Built directly (not ForceSample.make): every input here comes from our own
-                # rotations and the controller, already finite and of the right shapes; the
-                # validation costs as much as the paper estimator itself.
-                psi_ref, q_held = self._held_reference(snap, float(sample.t_host_s))
-                fs = ForceSample(
-                    t_s=float(sample.t_host_s), R_world_tip=tip.R_ned_tip,
-                    psi_ref=psi_ref, R_world_base=tip.R_ned_base,
-                    tensions_n=_finite_or_none(snap.tensions_n), q_actuator_m=q_held,
-                    accel_world_mps2=accel)
-                est = self.estimator.update(fs)
-            except (InvalidSampleError, ValueError, FloatingPointError) as exc:
-                reason = f"estimator: {exc}"
-                est = None
-        if est is not None and not est.valid:
-            reason = est.reason
-        force = est.force_base_n.tolist() if est is not None and est.valid else None
-        if force is not None and not all(math.isfinite(c) for c in force):
-            est, force, reason = None, None, "estimator: non-finite force"
-        if force is not None:
-            f = self.lowpass(sample.t_host_s, force)
-        elif limp:
-            f = (0.0, 0.0, 0.0)
-        else:
-            f = self._estimate.force_base_n
-        fmag = math.sqrt(f[0] * f[0] + f[1] * f[1] + f[2] * f[2])
-        ok = est is not None and est.valid
-        self.contact.update_value(sample.t_host_s, fmag, ok)
-        contact = self.contact.in_contact
-        psi_m = (tuple(float(v) for v in est.psi_measured) if est is not None
-                 else self._estimate.psi_measured)
-        sigma = (tuple(est.sigma_n().tolist()) if est is not None and ok
-                 else (math.nan, math.nan, math.nan))
-        state = EstimateState(sample.t_host_s, f, fmag, ok, "" if ok else reason,
-                              psi_m, contact, sigma)  # type: ignore[arg-type]
-        with self._est_lock:
-            self._estimate = state
-            if ok:
-                self._last_valid_s = sample.t_host_s
-        self.estimates += 1
+        self.estimation.process(sample)
+
+    def _send_force_now(self) -> None:
+        """mavlink.force_on_sample: the estimate just published, sent at once."""
         if self.bridge is not None and self.cfg.mavlink.force_on_sample and self._ready:
-            self.bridge.send_force_now(self.telemetry_snapshot())  # first: lowest latency
-        perch_state = self._perch_state
-        if fs is not None and not snap.motion_active and perch_state is PerchState.IDLE:
-            self._tare_samples.append(fs)
-        if fs is not None and self._samples_log is not None:
-            self._sample_rows.offer(fs, state, perch_state)
-        if self.latency_probe is not None:
-            self.latency_probe(sample.t_host_s)
+            self.bridge.send_force_now(self.telemetry_snapshot())
 
     # ------------------------------------------------------------------ supervisor loop
     def _supervisor_loop(self) -> None:
@@ -881,14 +771,12 @@ class PayloadService(PayloadHandlerBase):
             self._hold_commanded_motion("GCS link lost")
         now = now_abs - self._t0
         snap = self.controller.snapshot()
-        with self._est_lock:
-            est = self._estimate
-            last_valid = self._last_valid_s
+        est, last_valid = self.estimation.latest()
         with self._lock:
-            if not self._tared:
-                self._try_initial_tare()
-            if self._tare_pending is not None:
-                self._finish_tare()
+            if not self.estimation.tared:
+                self.estimation.try_initial_tare()
+            if self.estimation.tare_pending is not None:
+                self.estimation.finish_tare()
             self._update_failsafes(now_abs, now, snap, est, last_valid)
             self._announce_accel()
             self._announce_ready()
@@ -916,22 +804,12 @@ class PayloadService(PayloadHandlerBase):
         bridge.post(lambda: bridge.link.send(msg))
 
     # ------------------------------------------------------------------ tare
-    def _try_initial_tare(self) -> None:
-        if len(self._tare_samples) >= self._tare_samples.maxlen:  # type: ignore[operator]
-            assert self.estimator is not None
-            try:
-                self.estimator.tare(list(self._tare_samples))
-            except InvalidSampleError:
-                return
-            self._tared = True
-            self.lowpass.reset()
-
     def _announce_accel(self) -> None:
         """Say when the acceleration input goes stale or comes back (STATUSTEXT and log): the
         force estimate's covariance is wider meanwhile (``estimation.selfload``)."""
-        if not self._uses_accel or not self._tared:
+        if not self._uses_accel or not self.estimation.tared:
             return
-        ok = self._accel_reason == "ok"
+        ok = self.estimation.accel_reason == "ok"
         state = "ok" if ok else "stale"
         if state == self._accel_said:
             return
@@ -944,39 +822,26 @@ class PayloadService(PayloadHandlerBase):
             self._text("Accel input back", Severity.INFO)
         else:
             log.warning("acceleration input unusable (%s): force covariance widened",
-                        self._accel_reason)
+                        self.estimation.accel_reason)
             self._text("Accel input stale: force sigma widened", Severity.WARNING)
 
     def _announce_ready(self) -> None:
         """Ready = tared with no failsafe active: what a commander is told it may command
         now (a command in a failsafe is DENIED)."""
-        if self._tared and not self._ready and self.failsafe.action is None:
+        if self.estimation.tared and not self._ready and self.failsafe.action is None:
             self._misses_at_ready = self._deadline_misses()
             self._ready = True
             self._text("Arm ready: tared, holding", Severity.INFO)
-
-    def _finish_tare(self) -> None:
-        assert self.estimator is not None and self._tare_pending is not None
-        if len(self._tare_samples) < max(3, (self._tare_samples.maxlen or 3) // 2):
-            return
-        try:
-            self.estimator.tare(list(self._tare_samples))
-            self.lowpass.reset()
-            self._tare_pending.finish(CommandResult.ACCEPTED)
-            self._text("Force estimate tared", Severity.INFO)
-        except InvalidSampleError as exc:
-            self._tare_pending.finish(CommandResult.FAILED, DenyReason.INTERNAL, str(exc))
-        self._tare_pending = None
 
     # ------------------------------------------------------------------ failsafes
     def _update_failsafes(self, now_abs: float, now: float, snap: ControllerSnapshot,
                           est: EstimateState, last_valid: float | None) -> None:
         up = self.bridge.status().autopilot_up if self.bridge is not None else False
         self.supervision.update(
-            now_abs, now, snap, est, last_valid, autopilot_up=up, last_imu_s=self._last_imu_s,
-            imu_gap_s=self._imu_gaps.take_max(),
+            now_abs, now, snap, est, last_valid, autopilot_up=up,
+            last_imu_s=self.estimation.last_imu_s, imu_gap_s=self.estimation.imu_gaps.take_max(),
             imu_started_s=self._imu_started_s if self._imu_started_s is not None else self._t0,
-            tared=self._tared)
+            tared=self.estimation.tared)
 
     # ------------------------------------------------------------------ messages
     def _text(self, text: str, severity: int = Severity.INFO) -> None:
@@ -998,14 +863,13 @@ class PayloadService(PayloadHandlerBase):
         with self._lock:
             if self.actions.cancel(action, self.now()):
                 return True
-            if self._tare_pending is action:
-                self._tare_pending = None
+            if self.estimation.tare_pending is action:
+                self.estimation.tare_pending = None
                 return True
         return False
 
     def telemetry_snapshot(self) -> TelemetryState:
-        with self._est_lock:
-            est = self._estimate
+        est = self.estimation.latest()[0]
         return telemetry_state(est, self._perch_state, self.health)
 
     @property
@@ -1033,18 +897,13 @@ class PayloadService(PayloadHandlerBase):
             self.cfg.estimator, kind=kind))
         try:
             est = ForceEstimator.create(kind, self.cfg.arm, **estimator_options(cfg))
-            if self._tare_samples:
-                est.tare(list(self._tare_samples))
+            if self.estimation.tare_samples:
+                est.tare(list(self.estimation.tare_samples))
         except Exception:
             return False
         self.estimator = est
         self.lowpass.reset()
         return True
-
-    def _request_tare(self, action: ActionReporter) -> None:
-        """A tare was commanded: the supervisor tares from the next unloaded samples."""
-        self._tare_samples.clear()
-        self._tare_pending = action
 
     def _set_filter_cutoff(self, hz: float) -> None:
         self.lowpass.cutoff_hz = hz
@@ -1129,8 +988,7 @@ class PayloadService(PayloadHandlerBase):
 
     # ------------------------------------------------------------------ status for the view
     def status(self) -> ServiceStatus:
-        with self._est_lock:
-            est = self._estimate
+        est = self.estimation.latest()[0]
         cmd_deg: tuple[float, float] = (0.0, 0.0)
         meas_deg: tuple[float, float] | None = None
         ctrl_misses = 0
@@ -1150,13 +1008,13 @@ class PayloadService(PayloadHandlerBase):
             force_base_n=est.force_base_n, fmag_n=est.fmag_n, estimate_valid=est.valid,
             contact=est.contact, failsafe=self.failsafe.describe(),
             autopilot_up=bs.autopilot_up if bs else False, gcs_up=bs.gcs_up if bs else False,
-            link=bs.counters if bs else {}, imu_samples=self.imu_samples,
+            link=bs.counters if bs else {}, imu_samples=self.estimation.imu_samples,
             deadline_misses={"controller": ctrl_misses,
                              "supervisor": self.supervisor_stats.deadline_misses,
                              "imu": self.imu_stats.deadline_misses},
             true_force_n=self.sim.true_force_n if self.sim is not None else None,
             last_text=self.messages_text[-1] if self.messages_text else "",
-            accel_input=self._accel_reason,
+            accel_input=self.estimation.accel_reason,
         )
 
     def _deadline_misses(self) -> dict[str, int]:
@@ -1182,9 +1040,10 @@ class PayloadService(PayloadHandlerBase):
         loops = loops_report(snap, (self.supervisor_stats, self.imu_stats),
                              self._misses_at_ready, self._deadline_misses())
         bs = self.bridge.status() if self.bridge is not None else None
-        return {"t_s": round(self.now(), 3), "loops": loops, "imu_samples": self.imu_samples,
-                "estimates": self.estimates, "log_rows_dropped": self.log_rows_dropped,
-                "imu_samples_unpaired": self.samples_unpaired,
+        return {"t_s": round(self.now(), 3), "loops": loops,
+                "imu_samples": self.estimation.imu_samples,
+                "estimates": self.estimation.estimates, "log_rows_dropped": self.log_rows_dropped,
+                "imu_samples_unpaired": self.estimation.samples_unpaired,
                 "log_write_errors": (self._sample_rows.writes.failures
                                      + self._log_flushes.failures),
                 "link": bs.counters if bs is not None else {},
@@ -1197,12 +1056,17 @@ class PayloadService(PayloadHandlerBase):
     def ready(self) -> bool:
         return self._ready
 
+    @property
+    def imu_samples(self) -> int:
+        """IMU samples read since start."""
+        return self.estimation.imu_samples
 
-# ------------------------------------------------------------------------------------------
-# Small helpers of the IMU loop
-# ------------------------------------------------------------------------------------------
-def _finite_or_none(values: Any) -> NDArray[np.float64] | None:
-    if values is None:
-        return None
-    arr = np.asarray(values, dtype=float)
-    return arr if np.isfinite(arr).all() else None
+    @property
+    def estimates(self) -> int:
+        """Force estimates published since start."""
+        return self.estimation.estimates
+
+    @property
+    def samples_unpaired(self) -> int:
+        """IMU samples skipped as too far from any servo reading."""
+        return self.estimation.samples_unpaired

@@ -1,0 +1,276 @@
+"""The force estimate of each IMU sample: the tip attitude and the servos' reading paired at
+the sample's time, the estimator, the low-pass and the contact flag; the estimate published
+for the other threads; the unloaded samples the tare takes.
+
+Change how a sample becomes an estimate, when one is skipped, or what the published estimate
+holds in :meth:`ForceEstimation.process`; the estimator's reference configuration in
+:meth:`ForceEstimation.held_reference`; when and from what the estimate is tared in
+:meth:`ForceEstimation.try_initial_tare` and :meth:`ForceEstimation.finish_tare`.
+
+Threads: :meth:`ForceEstimation.process` runs on the IMU loop, which owns everything here but
+:attr:`ForceEstimation.estimate` and :attr:`ForceEstimation.last_valid_s` (published under
+:attr:`ForceEstimation.lock`), :attr:`ForceEstimation.imu_gaps` (a
+:class:`~payload_app.loop_stats.GapLog`, taken by the supervisor) and the tare (the supervisor
+and command handlers, under the service's ``_lock``; the IMU loop only appends samples).
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+from collections import deque
+from collections.abc import Callable
+from typing import Any, Protocol
+
+import numpy as np
+from numpy.typing import NDArray
+
+from arm import ArmParams
+from arm.controller import (
+    ArmController,
+    ControllerSnapshot,
+    DriveFaultError,
+    Mode,
+    held_displacements_at,
+)
+from estimation.base_accel import BaseAccelInput
+from estimation.calibration import FrameCalibration
+from estimation.contact import ContactDetector
+from estimation.estimators import ForceEstimate, ForceEstimator, ForceSample
+from estimation.force import unloaded_configuration_uv
+from estimation.force_errors import InvalidSampleError
+from estimation.frames import AttitudeBuffer, tip_and_base_in_ned
+from mavlink_bridge.api import ActionReporter, CommandResult, DenyReason
+from mavlink_bridge.bridge import Severity
+from payload_app.loop_stats import GapLog
+from payload_app.perch import PerchState
+from payload_app.telemetry import EstimateState, SampleLogRows
+
+
+class Filter3(Protocol):
+    """The force low-pass (:class:`payload_app.runtime.LowPass3`)."""
+
+    def reset(self) -> None: ...
+
+    def __call__(self, t_s: float, x: Any) -> tuple[float, float, float]: ...
+
+
+class ForceEstimation:
+    """See the module docstring.
+
+    Args:
+        arm: ``[arm]`` (the unloaded configuration of the held tendon displacements).
+        attitude, calibration: the vehicle attitude received and the IMU mounting.
+        accel: the base's acceleration input; used when ``uses_accel`` (an arm with mass).
+        lowpass, contact: the force low-pass and the contact flag (the service's: parameter
+            changes reach them).
+        controller, estimator: the arm controller and the force estimator as they are now.
+        control_rate_hz, tare_samples: ``servos.control_rate_hz``, ``estimator.tare_samples``.
+        sample_rows: the sample log's rows; ``logging`` says whether the log is open.
+        perch_state: the perch state the supervisor published (tare samples only in IDLE).
+        on_estimate: called right after each published estimate (the force-on-sample
+            telemetry).
+        latency_probe: the benchmark's probe, called with each sample's host time, if any.
+        say: a STATUSTEXT (and log line) for the operator (the tare's).
+    """
+
+    def __init__(self, arm: ArmParams, *, attitude: AttitudeBuffer, calibration: FrameCalibration,
+                 accel: BaseAccelInput, uses_accel: bool, lowpass: Filter3,
+                 contact: ContactDetector, controller: Callable[[], ArmController | None],
+                 estimator: Callable[[], ForceEstimator | None], control_rate_hz: float,
+                 tare_samples: int, sample_rows: SampleLogRows, logging: Callable[[], bool],
+                 perch_state: Callable[[], PerchState], on_estimate: Callable[[], None],
+                 latency_probe: Callable[[], Callable[[float], None] | None],
+                 say: Callable[[str, int], None]) -> None:
+        self._arm = arm
+        self.attitude = attitude
+        self.calibration = calibration
+        self.accel = accel
+        self.uses_accel = uses_accel
+        self.lowpass = lowpass
+        self.contact = contact
+        self._controller = controller
+        self._estimator = estimator
+        self._sample_rows = sample_rows
+        self._logging = logging
+        self._perch_state = perch_state
+        self._on_estimate = on_estimate
+        self._latency_probe = latency_probe
+        self._say = say
+        #: the latest estimate and when one was last valid, published under ``lock``
+        self.lock = threading.Lock()
+        self.estimate = EstimateState(0.0, (0.0, 0.0, 0.0), 0.0, False, "starting",
+                                      (0.0, 0.0), False)
+        self.last_valid_s: float | None = None
+        self.last_imu_s: float | None = None
+        self.imu_gaps = GapLog()  # IMU loop notes, supervisor takes
+        self.accel_reason = "no acceleration received" if uses_accel else \
+            "not used (massless arm)"
+        self.imu_samples = 0
+        self.estimates = 0
+        self.samples_unpaired = 0
+        self.tare_samples: deque[ForceSample] = deque(maxlen=tare_samples)
+        self.tared = False
+        self.tare_pending: ActionReporter | None = None
+        self._held_memo: tuple[tuple[float, ...], NDArray[np.float64],
+                               NDArray[np.float64]] | None = None
+        # how far a servo reading is brought to an IMU sample's time, at most; a sample
+        # further from every reading is skipped (samples_unpaired)
+        self._pairing_horizon_s = 2.5 / control_rate_hz
+
+    def latest(self) -> tuple[EstimateState, float | None]:
+        """The published estimate and when an estimate was last valid (any thread)."""
+        with self.lock:
+            return self.estimate, self.last_valid_s
+
+    # ------------------------------------------------------------------ the tare
+    def request_tare(self, action: ActionReporter) -> None:
+        """A tare was commanded: :meth:`finish_tare` tares from the next unloaded samples."""
+        self.tare_samples.clear()
+        self.tare_pending = action
+
+    def try_initial_tare(self) -> None:
+        """Before the first tare: tare once enough unloaded samples have come."""
+        if len(self.tare_samples) >= self.tare_samples.maxlen:  # type: ignore[operator]
+            estimator = self._estimator()
+            assert estimator is not None
+            try:
+                estimator.tare(list(self.tare_samples))
+            except InvalidSampleError:
+                return
+            self.tared = True
+            self.lowpass.reset()
+
+    def finish_tare(self) -> None:
+        """A commanded tare, once half the tare's samples have come; its commander hears."""
+        estimator = self._estimator()
+        assert estimator is not None and self.tare_pending is not None
+        if len(self.tare_samples) < max(3, (self.tare_samples.maxlen or 3) // 2):
+            return
+        try:
+            estimator.tare(list(self.tare_samples))
+            self.lowpass.reset()
+            self.tare_pending.finish(CommandResult.ACCEPTED)
+            self._say("Force estimate tared", Severity.INFO)
+        except InvalidSampleError as exc:
+            self.tare_pending.finish(CommandResult.FAILED, DenyReason.INTERNAL, str(exc))
+        self.tare_pending = None
+
+    # ------------------------------------------------------------------ the IMU loop's step
+    def held_reference(self, snap: ControllerSnapshot, t_s: float
+                        ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """The estimator's reference: the tendon displacements the servos *hold* (Present
+        Position) and the unloaded configuration they imply, not the commands: during a move
+        the servos lag the goal by up to 12°, which read as a deflection, and so as a force
+        (issue 12). The commands stand in only while no complete servo reading exists.
+
+        The reading is brought to the IMU sample's time ``t_s``
+        (:func:`arm.controller.held_displacements_at`, by at most 2.5 control periods): read
+        at 50 Hz against an IMU at 100 Hz, the reading as it was read lagged the tip the IMU
+        saw by 2–5° at top speed, which read 0.2–0.4 N of phantom force."""
+        q = held_displacements_at(snap, t_s, self._pairing_horizon_s)
+        if q is None:
+            return (np.asarray(snap.commanded_psi, dtype=float),
+                    np.asarray(snap.commanded_tendon_displacements_m, dtype=float))
+        memo = self._held_memo
+        if memo is not None and memo[0] == q:
+            return memo[1], memo[2]
+        u, v = unloaded_configuration_uv(q, self._arm)
+        theta = math.hypot(u, v)
+        psi = np.array([theta, math.atan2(v, u) if theta > 0.0 else 0.0])
+        q_arr = np.asarray(q, dtype=float)
+        self._held_memo = (q, psi, q_arr)
+        return psi, q_arr
+
+    def process(self, sample: Any) -> None:
+        """One IMU sample (the IMU loop's thread): the force estimate, the contact flag, the
+        published estimate, a tare sample while unloaded at rest, a sample-log row."""
+        estimator, controller = self._estimator(), self._controller()
+        assert estimator is not None and controller is not None
+        self.imu_samples += 1
+        if self.last_imu_s is not None:
+            # a gap between samples is staleness even if samples flow again by the time the
+            # supervisor looks (a stalled process, a sensor that hiccupped)
+            self.imu_gaps.note(sample.t_host_s - self.last_imu_s)
+        self.last_imu_s = sample.t_host_s
+        tip = tip_and_base_in_ned(sample, self.attitude, self.calibration)
+        accel = None
+        if self.uses_accel:
+            aq = self.accel.query(sample.t_host_s - (sample.latency_s or 0.0))
+            accel = aq.accel_ned_mps2  # None when stale: the covariance widens, no bias
+            self.accel_reason = "ok" if accel is not None else aq.reason
+        try:
+            snap = controller.snapshot()
+        except DriveFaultError:
+            return
+        est: ForceEstimate | None = None
+        reason = tip.reason
+        fs: ForceSample | None = None
+        limp = snap.mode is Mode.LIMP
+        if limp:
+            reason = "limp: no reference configuration"
+            self.lowpass.reset()
+        elif (snap.tendon_displacements_m is not None
+              and abs(sample.t_host_s - snap.reading_time_s) > self._pairing_horizon_s):
+            # A sample that cannot be paired with a servo reading of its time (the app fell
+            # behind and reads a backlog of IMU frames, or the control loop was starved):
+            # skipped like a dropped frame, neither an estimate nor a contact decision.
+            self.samples_unpaired += 1
+            return
+        if tip.valid and not limp:
+            try:
+                # Built directly (not ForceSample.make): every input here comes from our own
+                # rotations and the controller, already finite and of the right shapes; the
+                # validation costs as much as the paper estimator itself.
+                psi_ref, q_held = self.held_reference(snap, float(sample.t_host_s))
+                fs = ForceSample(
+                    t_s=float(sample.t_host_s), R_world_tip=tip.R_ned_tip,
+                    psi_ref=psi_ref, R_world_base=tip.R_ned_base,
+                    tensions_n=_finite_or_none(snap.tensions_n), q_actuator_m=q_held,
+                    accel_world_mps2=accel)
+                est = estimator.update(fs)
+            except (InvalidSampleError, ValueError, FloatingPointError) as exc:
+                reason = f"estimator: {exc}"
+                est = None
+        if est is not None and not est.valid:
+            reason = est.reason
+        force = est.force_base_n.tolist() if est is not None and est.valid else None
+        if force is not None and not all(math.isfinite(c) for c in force):
+            est, force, reason = None, None, "estimator: non-finite force"
+        if force is not None:
+            f = self.lowpass(sample.t_host_s, force)
+        elif limp:
+            f = (0.0, 0.0, 0.0)
+        else:
+            f = self.estimate.force_base_n
+        fmag = math.sqrt(f[0] * f[0] + f[1] * f[1] + f[2] * f[2])
+        ok = est is not None and est.valid
+        self.contact.update_value(sample.t_host_s, fmag, ok)
+        contact = self.contact.in_contact
+        psi_m = (tuple(float(v) for v in est.psi_measured) if est is not None
+                 else self.estimate.psi_measured)
+        sigma = (tuple(est.sigma_n().tolist()) if est is not None and ok
+                 else (math.nan, math.nan, math.nan))
+        state = EstimateState(sample.t_host_s, f, fmag, ok, "" if ok else reason,
+                              psi_m, contact, sigma)  # type: ignore[arg-type]
+        with self.lock:
+            self.estimate = state
+            if ok:
+                self.last_valid_s = sample.t_host_s
+        self.estimates += 1
+        self._on_estimate()  # first: lowest latency
+        perch_state = self._perch_state()
+        if fs is not None and not snap.motion_active and perch_state is PerchState.IDLE:
+            self.tare_samples.append(fs)
+        if fs is not None and self._logging():
+            self._sample_rows.offer(fs, state, perch_state)
+        probe = self._latency_probe()
+        if probe is not None:
+            probe(sample.t_host_s)
+
+
+def _finite_or_none(values: Any) -> NDArray[np.float64] | None:
+    if values is None:
+        return None
+    arr = np.asarray(values, dtype=float)
+    return arr if np.isfinite(arr).all() else None

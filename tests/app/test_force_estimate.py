@@ -1,0 +1,103 @@
+"""The force estimate of each IMU sample and the tare (payload_app.force_estimate) on their
+own: stand-in controller snapshots and estimator, no service, no sockets."""
+
+from __future__ import annotations
+
+from types import SimpleNamespace
+from typing import Any
+
+import pytest
+
+from arm.controller import Mode
+from estimation.base_accel import AutopilotClock, BaseAccelInput
+from estimation.calibration import FrameCalibration
+from estimation.contact import ContactDetector
+from estimation.frames import AttitudeBuffer
+from estimation.imu.sample import ImuSample
+from mavlink_bridge.api import CommandResult
+from payload_app.cmd_demo import demo_config
+from payload_app.force_estimate import ForceEstimation
+from payload_app.perch import PerchState
+from payload_app.runtime import LowPass3
+from payload_app.telemetry import SampleLogRows
+from tests.app.arm_fakes import Reporter
+
+
+class Estimator:
+    def __init__(self) -> None:
+        self.tared_with: list[int] = []
+
+    def tare(self, samples: list[Any]) -> None:
+        self.tared_with.append(len(samples))
+
+
+class World:
+    def __init__(self, tmp_path: Any, snap: Any) -> None:
+        cfg = demo_config(str(tmp_path))
+        self.snap = snap
+        self.estimator = Estimator()
+        self.published = 0
+        self.said: list[str] = []
+        attitude = AttitudeBuffer(max_extrapolation_s=0.1, max_gap_s=0.5)
+        self.fe = ForceEstimation(
+            cfg.arm, attitude=attitude, calibration=FrameCalibration.from_ypr_deg(),
+            accel=BaseAccelInput(attitude, AutopilotClock(), stale_s=0.2), uses_accel=False,
+            lowpass=LowPass3(2.0), contact=ContactDetector(0.3, 0.15),
+            controller=lambda: SimpleNamespace(snapshot=lambda: self.snap),  # type: ignore[arg-type,return-value]
+            estimator=lambda: self.estimator,  # type: ignore[arg-type,return-value]
+            control_rate_hz=50.0, tare_samples=4, sample_rows=SampleLogRows(4),
+            logging=lambda: True, perch_state=lambda: PerchState.IDLE,
+            on_estimate=self.count, latency_probe=lambda: None,
+            say=lambda text, _sev: self.said.append(text))
+
+    def count(self) -> None:
+        self.published += 1
+
+
+def sample(t: float) -> ImuSample:
+    return ImuSample(t, (1.0, 0.0, 0.0, 0.0), "emulated")
+
+
+def test_a_limp_arm_publishes_no_force_and_says_why(tmp_path) -> None:
+    w = World(tmp_path, SimpleNamespace(mode=Mode.LIMP, motion_active=False))
+    w.fe.process(sample(10.0))
+    w.fe.process(sample(10.01))
+    est, last_valid = w.fe.latest()
+    assert not est.valid and est.reason == "limp: no reference configuration"
+    assert est.force_base_n == (0.0, 0.0, 0.0) and last_valid is None
+    assert w.fe.imu_samples == w.fe.estimates == w.published == 2
+    assert w.fe.imu_gaps.take_max() == pytest.approx(0.01)  # the supervisor sees the gap
+
+
+def test_a_sample_far_from_every_servo_reading_is_skipped(tmp_path) -> None:
+    snap = SimpleNamespace(mode=Mode.HOLD, tendon_displacements_m=(0.0,) * 4,
+                           reading_time_s=9.0, motion_active=False)
+    w = World(tmp_path, snap)
+    w.fe.process(sample(10.0))  # 1 s after the reading; the horizon is 2.5 control periods
+    assert w.fe.samples_unpaired == 1 and w.fe.estimates == 0 and w.published == 0
+    assert w.fe.latest()[0].reason == "starting"
+
+
+def test_a_commanded_tare_waits_for_unloaded_samples_then_answers(tmp_path) -> None:
+    w = World(tmp_path, None)
+    reporter = Reporter()
+    w.fe.tare_samples.extend([object()] * 4)
+    w.fe.request_tare(reporter)  # type: ignore[arg-type]
+    assert not w.fe.tare_samples  # the samples from before the command do not count
+    w.fe.tare_samples.append(object())  # type: ignore[arg-type]
+    w.fe.finish_tare()
+    assert reporter.result is None and w.fe.tare_pending is reporter  # too few yet
+    w.fe.tare_samples.extend([object()] * 2)  # type: ignore[list-item]
+    w.fe.finish_tare()
+    assert reporter.result == (CommandResult.ACCEPTED, "") and w.fe.tare_pending is None
+    assert w.estimator.tared_with == [3] and w.said == ["Force estimate tared"]
+
+
+def test_the_first_tare_takes_a_full_set_of_samples(tmp_path) -> None:
+    w = World(tmp_path, None)
+    w.fe.tare_samples.extend([object()] * 3)  # type: ignore[list-item]
+    w.fe.try_initial_tare()
+    assert not w.fe.tared
+    w.fe.tare_samples.append(object())  # type: ignore[arg-type]
+    w.fe.try_initial_tare()
+    assert w.fe.tared and w.estimator.tared_with == [4]
