@@ -1,11 +1,28 @@
 """The payload service: owns the parts, runs the loops, implements the MAVLink handler.
 
+:class:`PayloadService` is the facade: it builds the parts, starts and stops them in order,
+runs the IMU and supervisor loops, and hands each MAVLink callback to the part it is for.
+Where a change goes:
+
+- :mod:`payload_app.commanding` — what a command does or why it is refused, a mission item's
+  command, what a parameter change applies;
+- :mod:`payload_app.motion_actions` — the perch sequence's arm moves, the compliant approach,
+  the COMMAND_ACK progress of a running move or perch;
+- :mod:`payload_app.supervision` — the failsafes' inputs and the arm action each takes, the
+  thread rule's failsafe, the hold on GCS loss, what the log says about the autopilot link;
+- :mod:`payload_app.telemetry` — the published estimate, the telemetry and status snapshots,
+  the sample-log rows and their writer, the run summary's loop figures;
+- :mod:`payload_app.force_estimate` — the force estimate of each IMU sample, the published
+  estimate, the tare;
+- here — start-up and shut-down, the loops, the MAVLink callbacks handed to those parts.
+
 Parts and their owners (one owner per piece of state):
 
 - servo bus + :class:`arm.controller.ArmController` — the controller's own thread at
   ``servos.control_rate_hz``; everyone else only calls its thread-safe command methods;
 - IMU source, estimator, low-pass, contact flag, sample log — the **IMU loop** thread (one
-  estimate per IMU sample); it publishes the latest estimate under ``_est_lock``;
+  estimate per IMU sample, :mod:`payload_app.force_estimate`); it publishes the latest
+  estimate under that part's lock;
 - perch state machine, failsafe manager, mission follower, running command actions — the
   **supervisor loop** at the control rate; command handlers (bridge thread) touch them only
   under ``_lock``;
@@ -13,9 +30,10 @@ Parts and their owners (one owner per piece of state):
   :class:`mavlink_bridge.MavlinkBridge` I/O thread; ``telemetry_snapshot()`` reads published
   values only;
 - between them only published values: the controller's immutable snapshot (read without its
-  lock), the latest estimate (``_est_lock``), the perch state the supervisor publishes
-  (``_perch_state``), and the IMU gaps the IMU loop notes for the supervisor (a
-  :class:`~payload_app.loop_stats.GapLog`, which loses no update);
+  lock), the latest estimate (``ForceEstimation.latest``), the perch state the supervisor
+  publishes (:attr:`~payload_app.motion_actions.MotionActions.perch_state`), and the IMU gaps
+  the IMU loop notes for the supervisor (a :class:`~payload_app.loop_stats.GapLog`, which
+  loses no update);
 - the emulated world (servo emulator with the plant, IMU emulator, bar) when the drivers are
   ``emulated``.
 
@@ -44,7 +62,6 @@ import threading
 import time
 from collections import deque
 from collections.abc import Callable
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, TypeVar
 
@@ -55,13 +72,8 @@ from arm.controller import (
     ArmController,
     ControllerSnapshot,
     DriveFaultError,
-    Mode,
-    MotionState,
-    held_displacements_at,
-    psi_to_w,
-    w_to_psi,
 )
-from arm.errors import ArmError, OutOfWorkspaceError, UnreachableError
+from arm.errors import ArmError
 from arm.servo_bus import ServoBusError, open_servo_bus
 from continuum_payload.errors import (
     ContinuumPayloadError,
@@ -71,12 +83,9 @@ from continuum_payload.errors import (
 )
 from estimation.base_accel import AutopilotClock, BaseAccelInput
 from estimation.contact import ContactDetector
-from estimation.estimators import ForceEstimate, ForceEstimator, ForceSample
-from estimation.force import unloaded_configuration_uv
-from estimation.force_errors import InvalidSampleError
-from estimation.frames import AttitudeBuffer, tip_and_base_in_ned
+from estimation.estimators import ForceEstimator
+from estimation.frames import AttitudeBuffer
 from estimation.imu import ImuSource, create_imu_source
-from estimation.replay import log_columns, sample_log_fields
 from estimation.selfload import has_self_load
 from mavlink_bridge.api import (
     AccelerometerSample,
@@ -86,30 +95,17 @@ from mavlink_bridge.api import (
     CommandOutcome,
     CommandRequest,
     CommandResult,
-    DenyReason,
-    DriveMode,
     Health,
     Mission,
     MissionCurrent,
-    ModeRequest,
     PayloadHandlerBase,
     PeerKind,
-    PerchAction,
-    PerchRequest,
-    SetConfigurationRequest,
-    SetTipPositionRequest,
-    TareRequest,
     TelemetryState,
 )
 from mavlink_bridge.autopilot import MISSION_CURRENT_INTERVAL_S
 from mavlink_bridge.bridge import BridgeConfig, MavlinkBridge, Severity
 from mavlink_bridge.commands import (
-    COMMAND_NAMES,
-    COMMAND_SHORT_NAMES,
-    CommandIn,
     CommandLimits,
-    Denial,
-    parse_request,
 )
 from mavlink_bridge.link import TlogWriter
 from mavlink_bridge.params import ParamStore
@@ -121,47 +117,40 @@ from payload_app.assembly import (
     tendon_mapping_from_config,
     world_for,
 )
+from payload_app.commanding import Commanding, as_payload_command
 from payload_app.compliance import ApproachCompliance
 from payload_app.config import PARAM_TABLE, Config, effective_mapping
 from payload_app.failsafe import (
     MAV_STATE_CRITICAL,
     MAV_STATE_EMERGENCY,
-    FailsafeCleared,
     FailsafeManager,
-    FailsafeRaised,
     FailsafeSettings,
-    HealthInputs,
-    servo_fault,
 )
-from payload_app.failsafe import Cause as FailsafeCause
+from payload_app.force_estimate import ForceEstimation
 from payload_app.log_files import RotatingLog, RunRecord
-from payload_app.loop_stats import GapLog, LoopStats
+from payload_app.loop_stats import LoopStats
 from payload_app.mission_follow import (
-    CMD_ARM_PERCH,
-    CMD_ARM_SET_CONFIGURATION,
-    CMD_ARM_SET_TIP_POSITION,
     MissionEntry,
     MissionFollower,
-    PayloadCommand,
 )
-from payload_app.perch import PROGRESS as PERCH_PROGRESS
+from payload_app.motion_actions import MotionAction, MotionActions, PerchActionState
 from payload_app.perch import (
-    AbortPerch,
-    Hold,
-    Limp,
-    MoveTo,
-    Observation,
     PerchMachine,
-    PerchOutput,
-    PerchRejected,
     PerchSettings,
     PerchState,
-    ReleasePerch,
-    StartPerch,
-    StateChanged,
-    StatusText,
-    Stow,
 )
+from payload_app.supervision import Supervision
+from payload_app.telemetry import APP_COLUMNS as APP_COLUMNS
+from payload_app.telemetry import EstimateState as EstimateState
+from payload_app.telemetry import (
+    SampleLogRows,
+    loops_report,
+    sample_log_columns,
+    telemetry_state,
+)
+from payload_app.telemetry import ServiceStatus as ServiceStatus
+from payload_app.telemetry import csv_line as _csv_line
+from payload_app.telemetry import sample_log_row as sample_log_row
 from payload_app.thread_guard import ThreadFault, ThreadGuard
 
 log = logging.getLogger("payload_app")
@@ -169,8 +158,6 @@ log = logging.getLogger("payload_app")
 
 T = TypeVar("T")
 
-LOG_BATCH_S = 0.1  # the sample-log writer wakes this often and writes what has come
-LOG_ROWS_MAX = 4096  # rows waiting for the writer beyond this are dropped (and counted)
 
 
 # ------------------------------------------------------------------------------------------
@@ -260,78 +247,6 @@ def estimator_options(cfg: Config) -> dict[str, Any]:
     return opts
 
 
-# ------------------------------------------------------------------------------------------
-# Running command actions
-# ------------------------------------------------------------------------------------------
-@dataclass
-class _MotionAction:
-    reporter: ActionReporter | None
-    motion_id: int
-    last_pct: int = -1
-
-
-@dataclass
-class _PerchAction:
-    reporter: ActionReporter | None
-    kind: str  # "start" or "release"
-    last_pct: int = -1
-
-
-class _NullReporter:
-    """For commands a mission item started: nobody to ACK."""
-
-    command_id = 0
-    sender = (0, 0)
-    finished = False
-
-    def progress(self, progress_pct: int) -> None:
-        return None
-
-    def finish(self, result: CommandResult, reason: DenyReason = DenyReason.NONE,
-               message: str = "") -> None:
-        return None
-
-
-@dataclass(frozen=True, slots=True)
-class EstimateState:
-    t_s: float
-    force_base_n: tuple[float, float, float]
-    fmag_n: float
-    valid: bool
-    reason: str
-    psi_measured: tuple[float, float]
-    contact: bool
-    # the estimator's 1σ of this sample's estimate (before the low-pass), N; NaN when invalid
-    sigma_n: tuple[float, float, float] = (math.nan, math.nan, math.nan)
-
-
-@dataclass(frozen=True, slots=True)
-class ServiceStatus:
-    """A snapshot for the live view and the demo's summary."""
-
-    t_s: float
-    ready: bool
-    health: Health
-    perch_state: PerchState
-    commanded_psi_deg: tuple[float, float]
-    measured_psi_deg: tuple[float, float] | None
-    force_base_n: tuple[float, float, float]
-    fmag_n: float
-    estimate_valid: bool
-    contact: bool
-    failsafe: str
-    autopilot_up: bool
-    gcs_up: bool
-    link: dict[str, int]
-    imu_samples: int
-    deadline_misses: dict[str, int]
-    true_force_n: float | None
-    last_text: str
-    # the autopilot's acceleration input: "ok", why it is not used now (stale, none received),
-    # or "not used (massless arm)"
-    accel_input: str = ""
-
-
 class PayloadService(PayloadHandlerBase):
     """The whole service (see the module docstring).
 
@@ -360,7 +275,6 @@ class PayloadService(PayloadHandlerBase):
         self._clock = clock
         self._t0 = clock()
         self._lock = threading.RLock()
-        self._est_lock = threading.Lock()
         self._stop = threading.Event()
         self._ready = False
         self._stopping = False
@@ -372,22 +286,26 @@ class PayloadService(PayloadHandlerBase):
         self.accel = BaseAccelInput(self.attitude, self.autopilot_clock,
                                     stale_s=cfg.estimator.accel_stale_s)
         self._uses_accel = has_self_load(cfg.arm)
-        self._accel_reason = "no acceleration received" if self._uses_accel else \
-            "not used (massless arm)"
         self._accel_said = ""  # the last acceleration state announced (STATUSTEXT, log)
         self._latest_attitude: NDArray[np.float64] | None = None
         self._attitude_for_sim = attitude_for_sim
         # the emulated world's vehicle (attitude, acceleration): assembly.VehicleProvider
         self._vehicle_for_sim = vehicle_for_sim
         self.perch = PerchMachine(PerchSettings.from_config(cfg))
-        #: the perch state as the supervisor (its owner) last published it, for other threads
-        self._perch_state: PerchState = self.perch.state
         self.compliance = ApproachCompliance(
             gain=cfg.perch.approach_compliance,
             max_yield_rad=math.radians(cfg.perch.approach_max_yield_deg))
-        # while the compliant approach runs: (w_approach, the reference we last set)
-        self._compliant: tuple[tuple[float, float], tuple[float, float]] | None = None
+        self.actions = MotionActions(self.perch, self.compliance,
+                                     controller=lambda: self.controller,
+                                     theta_max_rad=cfg.arm.theta_max_deg * math.pi / 180.0,
+                                     say=self._text, now=self.now,
+                                     on_state_changed=self._sim_perch_state)
         self.failsafe = FailsafeManager(FailsafeSettings.from_config(cfg))
+        self.supervision = Supervision(
+            self.failsafe, self.perch, self.actions, controller=lambda: self.controller,
+            estimator=lambda: self.estimator, reset_filter=lambda: self.lowpass.reset(),
+            say=self._text, servo_fault_after_failures=cfg.failsafe.servo_fault_after_failures,
+            connection=cfg.mavlink.connection, link_timeout_s=cfg.mavlink.link_timeout_s)
         self.follower = MissionFollower(
             theta_max_deg=cfg.arm.theta_max_deg,
             # release + stow, and the MISSION_CURRENT period: the item may have started up to
@@ -399,6 +317,13 @@ class PayloadService(PayloadHandlerBase):
                                        cfg.estimator.release_threshold_n,
                                        debounce_on_s=cfg.estimator.contact_debounce_s,
                                        debounce_off_s=cfg.estimator.contact_debounce_s)
+        self.commanding = Commanding(
+            cfg, self.perch, self.failsafe, self.actions, self.contact,
+            ready=lambda: self._ready, stopping=lambda: self._stopping,
+            command_limits=self._command_limits,
+            request_tare=lambda a: self.estimation.request_tare(a),
+            swap_estimator=self._swap_estimator, set_filter_cutoff=self._set_filter_cutoff,
+            say=self._text, now=self.now)
         self.mapping = tendon_mapping_from_config(cfg)
         self.sim: Any = None
         self.servo_emulator: Any = None
@@ -412,67 +337,91 @@ class PayloadService(PayloadHandlerBase):
         self._run_record: RunRecord | None = None
         self._run_started: dict[str, Any] = {}
         self._threads: list[threading.Thread] = []
-        self._estimate = EstimateState(0.0, (0.0, 0.0, 0.0), 0.0, False, "starting",
-                                       (0.0, 0.0), False)
-        self._last_valid_s: float | None = None
-        self._last_imu_s: float | None = None
         # when the IMU loop started reading: the IMU's start-up grace counts from here (the
         # bring-up before it, servos and link, can take a second on a loaded machine)
         self._imu_started_s: float | None = None
-        # when the MAVLink link started: an autopilot not heard yet is start-up until
-        # LINK_TIMEOUT after it (bringing up servos and IMU first can take seconds)
-        self._link_started_s: float | None = None
-        self._tare_samples: deque[ForceSample] = deque(maxlen=cfg.estimator.tare_samples)
-        self._held_memo: tuple[tuple[float, ...], NDArray[np.float64],
-                               NDArray[np.float64]] | None = None
-        # how far a servo reading is brought to an IMU sample's time, at most; a sample
-        # further from every reading is skipped (samples_unpaired)
-        self._pairing_horizon_s = 2.5 / cfg.servos.control_rate_hz
-        self.samples_unpaired = 0
-        self._tared = False
-        self._tare_pending: ActionReporter | None = None
-        self._motion_action: _MotionAction | None = None
         #: no GCS heartbeat for LINK_TIMEOUT (bridge thread writes, supervisor reads)
         self._gcs_link_down = False
-        self._perch_action: _PerchAction | None = None
-        self._perch_motion_id: int | None = None
-        self._perch_motion_done = True
-        self._autopilot_up = False
-        self._autopilot_last_up_s: float | None = None
-        self._link_error_logged = ""  # last link error said in the log (said once each)
-        self._link_was_connected: bool | None = None
-        self._no_autopilot_warned = False
-        self._failsafe_action: str | None = None
-        self._servo_fault: str | None = None
-        self.imu_samples = 0
         self._misses_at_ready: dict[str, int] | None = None
         # Sample-log rows, appended by the IMU loop and written in batches by the log writer
-        # (deque appends are atomic; a per-row queue hand-off woke the writer 100 times/s).
-        self._log_rows: deque[tuple[ForceSample, EstimateState, PerchState]] = deque()
-        self._log_wake = threading.Event()
+        self._sample_rows = SampleLogRows(cfg.arm.n_tendons)
         self._writer_thread: threading.Thread | None = None
-        self.log_rows_dropped = 0
-        # sample-log writes (log-writer thread) and log flushes (IMU loop) that failed: the
-        # first of a run is logged, the rest counted (run summary: log_write_errors)
-        self._log_writes = FailureTally(log, "sample log write")
+        # log flushes (IMU loop) that failed: the first of a run is logged, the rest counted
+        # (run summary: log_write_errors, with the sample-log writes that failed)
         self._log_flushes = FailureTally(log, "log flush")
         self._next_sim = 0.0
-        self._imu_gaps = GapLog()  # IMU loop notes, supervisor takes
         self._next_mission_check = 0.0
-        self.estimates = 0
         self.messages_text: deque[str] = deque(maxlen=50)
-        self.contact_events: list[tuple[float, float]] = []  # (t since start, force)
-        self.peak_force_n = 0.0
-        self.perch_log: list[tuple[float, str, str]] = []  # (t, old, new)
         period = 1.0 / cfg.servos.control_rate_hz
         self.supervisor_stats = LoopStats("supervisor", period)
         self.imu_stats = LoopStats("imu", 1.0 / cfg.imu.rate_hz)
-        self.on_perch_state: list[Callable[[PerchState], None]] = []
         self.latency_probe: Callable[[float], None] | None = None  # bench: IMU sample t_host_s
+        self.estimation = ForceEstimation(
+            cfg.arm, attitude=self.attitude, calibration=self.calibration, accel=self.accel,
+            uses_accel=self._uses_accel, lowpass=self.lowpass, contact=self.contact,
+            controller=lambda: self.controller, estimator=lambda: self.estimator,
+            control_rate_hz=cfg.servos.control_rate_hz,
+            tare_samples=cfg.estimator.tare_samples, sample_rows=self._sample_rows,
+            logging=lambda: self._samples_log is not None,
+            perch_state=lambda: self._perch_state, on_estimate=self._send_force_now,
+            latency_probe=lambda: self.latency_probe, say=self._text)
 
     # ------------------------------------------------------------------ config adapters
     def now(self) -> float:
         return self._clock() - self._t0
+
+    # ------------------------------------------------------------------ the running actions
+    # (payload_app.motion_actions owns them; these name what other modules and stop() read)
+    @property
+    def _perch_state(self) -> PerchState:
+        """The perch state as the supervisor last published it, for other threads."""
+        return self.actions.perch_state
+
+    @property
+    def _motion_action(self) -> MotionAction | None:
+        return self.actions.motion_action
+
+    @property
+    def _perch_action(self) -> PerchActionState | None:
+        return self.actions.perch_action
+
+    @property
+    def on_perch_state(self) -> list[Callable[[PerchState], None]]:
+        """Listeners called on every perch state change (the supervisor's thread)."""
+        return self.actions.listeners
+
+    @property
+    def perch_log(self) -> list[tuple[float, str, str]]:
+        """(t since start, old state, new state) of every perch state change."""
+        return self.actions.perch_log
+
+    @property
+    def contact_events(self) -> list[tuple[float, float]]:
+        """(t since start, force) of every contact the perch sequence detected."""
+        return self.actions.contact_events
+
+    @property
+    def peak_force_n(self) -> float:
+        """The largest force estimated while in contact or perched."""
+        return self.actions.peak_force_n
+
+    # (payload_app.supervision owns the failsafe action and the link's state)
+    @property
+    def _failsafe_action(self) -> str | None:
+        return self.supervision.action
+
+    @property
+    def _link_started_s(self) -> float | None:
+        """When the MAVLink link started (the autopilot's start-up grace counts from it)."""
+        return self.supervision.link_started_s
+
+    @_link_started_s.setter
+    def _link_started_s(self, t: float | None) -> None:
+        self.supervision.link_started_s = t
+
+    def _sim_perch_state(self, state: PerchState) -> None:
+        if self.sim is not None:
+            self.sim.on_perch_state(state.name)
 
     # ------------------------------------------------------------------ start-up
     def start(self) -> None:
@@ -602,19 +551,17 @@ class PayloadService(PayloadHandlerBase):
         self.guard.restartable("mavlink-io", self.bridge.restart_io_thread)
 
     def _log_writer(self) -> None:
-        """Formats and writes sample-log rows off the IMU loop (which only appends them), in
-        batches every LOG_BATCH_S; after stop, writes what is left and returns."""
-        n = self.cfg.arm.n_tendons
-        rows = self._log_rows
-        while True:
-            stopping = self._log_wake.wait(LOG_BATCH_S)
-            while rows:
-                fs, state, perch_state = rows.popleft()
-                if self._samples_log is not None:
-                    self._log_writes.call(self._samples_log.write,
-                                          _csv_line(sample_log_row(fs, state, perch_state, n)))
-            if stopping:
-                return
+        """The log-writer thread (:meth:`payload_app.telemetry.SampleLogRows.run`)."""
+        self._sample_rows.run(self._samples_log)
+
+    @property
+    def _log_wake(self) -> threading.Event:
+        """Set on stop: the log writer writes what is left and returns."""
+        return self._sample_rows.wake
+
+    @property
+    def log_rows_dropped(self) -> int:
+        return self._sample_rows.dropped
 
     def _start_loops(self) -> None:
         self._imu_started_s = self._clock()
@@ -628,20 +575,10 @@ class PayloadService(PayloadHandlerBase):
         self._writer_thread = t
 
     def _on_thread_fault(self, fault: ThreadFault) -> None:
-        """The thread rule's failsafe: ``internal_fault`` (hold) with STATUSTEXTs."""
+        """The thread rule's failsafe (:meth:`Supervision.on_thread_fault`)."""
         now = self.now()
-        then = "restarted" if fault.restarted else "stopping"
         with self._lock:
-            self._text(f"{fault.thread} died, {then}: {fault.error}"[:50], Severity.CRITICAL)
-            ev = self.failsafe.raise_fault(FailsafeCause.INTERNAL_FAULT, fault.text, now)
-            if ev is not None:
-                self._text(ev.text, Severity.CRITICAL)
-            action = self.failsafe.action
-            if action != self._failsafe_action and self.controller is not None:
-                try:
-                    self._apply_failsafe_action(action, now)
-                finally:
-                    self._failsafe_action = action
+            self.supervision.on_thread_fault(fault, now)
 
     # ------------------------------------------------------------------ shut-down
     def stop(self) -> None:
@@ -688,9 +625,7 @@ class PayloadService(PayloadHandlerBase):
             self.guard.uninstall()
 
     def _abort_perch_on_stop(self) -> None:
-        if self.perch.busy:
-            self._apply_perch(self.perch.handle(AbortPerch("shutdown", action="none"),
-                                                self.now()))
+        self.actions.abort_perch("shutdown", self.now())
 
     def _log_run_summary(self) -> None:
         summary = self.run_summary()
@@ -730,116 +665,13 @@ class PayloadService(PayloadHandlerBase):
                     if f is not None:
                         self._log_flushes.call(f.flush)
 
-    def _held_reference(self, snap: ControllerSnapshot, t_s: float
-                        ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-        """The estimator's reference: the tendon displacements the servos *hold* (Present
-        Position) and the unloaded configuration they imply, not the commands: during a move
-        the servos lag the goal by up to 12°, which read as a deflection, and so as a force
-        (issue 12). The commands stand in only while no complete servo reading exists.
-
-        The reading is brought to the IMU sample's time ``t_s``
-        (:func:`arm.controller.held_displacements_at`, by at most 2.5 control periods): read
-        at 50 Hz against an IMU at 100 Hz, the reading as it was read lagged the tip the IMU
-        saw by 2–5° at top speed, which read 0.2–0.4 N of phantom force."""
-        q = held_displacements_at(snap, t_s, self._pairing_horizon_s)
-        if q is None:
-            return (np.asarray(snap.commanded_psi, dtype=float),
-                    np.asarray(snap.commanded_tendon_displacements_m, dtype=float))
-        memo = self._held_memo
-        if memo is not None and memo[0] == q:
-            return memo[1], memo[2]
-        u, v = unloaded_configuration_uv(q, self.cfg.arm)
-        theta = math.hypot(u, v)
-        psi = np.array([theta, math.atan2(v, u) if theta > 0.0 else 0.0])
-        q_arr = np.asarray(q, dtype=float)
-        self._held_memo = (q, psi, q_arr)
-        return psi, q_arr
-
     def _process_sample(self, sample: Any) -> None:
-        assert self.estimator is not None and self.controller is not None
-        self.imu_samples += 1
-        if self._last_imu_s is not None:
-            # a gap between samples is staleness even if samples flow again by the time the
-            # supervisor looks (a stalled process, a sensor that hiccupped)
-            self._imu_gaps.note(sample.t_host_s - self._last_imu_s)
-        self._last_imu_s = sample.t_host_s
-        tip = tip_and_base_in_ned(sample, self.attitude, self.calibration)
-        accel = None
-        if self._uses_accel:
-            aq = self.accel.query(sample.t_host_s - (sample.latency_s or 0.0))
-            accel = aq.accel_ned_mps2  # None when stale: the covariance widens, no bias
-            self._accel_reason = "ok" if accel is not None else aq.reason
-        try:
-            snap = self.controller.snapshot()
-        except DriveFaultError:
-            return
-        est: ForceEstimate | None = None
-        reason = tip.reason
-        fs: ForceSample | None = None
-        limp = snap.mode is Mode.LIMP
-        if limp:
-            reason = "limp: no reference configuration"
-            self.lowpass.reset()
-        elif (snap.tendon_displacements_m is not None
-              and abs(sample.t_host_s - snap.reading_time_s) > self._pairing_horizon_s):
-            # A sample that cannot be paired with a servo reading of its time (the app fell
-            # behind and reads a backlog of IMU frames, or the control loop was starved):
-            # skipped like a dropped frame, neither an estimate nor a contact decision.
-            self.samples_unpaired += 1
-            return
-        if tip.valid and not limp:
-            try:
-                # Built directly (not ForceSample.make): every input here comes from our own
-                # rotations and the controller, already finite and of the right shapes; the
-                # validation costs as much as the paper estimator itself.
-                psi_ref, q_held = self._held_reference(snap, float(sample.t_host_s))
-                fs = ForceSample(
-                    t_s=float(sample.t_host_s), R_world_tip=tip.R_ned_tip,
-                    psi_ref=psi_ref, R_world_base=tip.R_ned_base,
-                    tensions_n=_finite_or_none(snap.tensions_n), q_actuator_m=q_held,
-                    accel_world_mps2=accel)
-                est = self.estimator.update(fs)
-            except (InvalidSampleError, ValueError, FloatingPointError) as exc:
-                reason = f"estimator: {exc}"
-                est = None
-        if est is not None and not est.valid:
-            reason = est.reason
-        force = est.force_base_n.tolist() if est is not None and est.valid else None
-        if force is not None and not all(math.isfinite(c) for c in force):
-            est, force, reason = None, None, "estimator: non-finite force"
-        if force is not None:
-            f = self.lowpass(sample.t_host_s, force)
-        elif limp:
-            f = (0.0, 0.0, 0.0)
-        else:
-            f = self._estimate.force_base_n
-        fmag = math.sqrt(f[0] * f[0] + f[1] * f[1] + f[2] * f[2])
-        ok = est is not None and est.valid
-        self.contact.update_value(sample.t_host_s, fmag, ok)
-        contact = self.contact.in_contact
-        psi_m = (tuple(float(v) for v in est.psi_measured) if est is not None
-                 else self._estimate.psi_measured)
-        sigma = (tuple(est.sigma_n().tolist()) if est is not None and ok
-                 else (math.nan, math.nan, math.nan))
-        state = EstimateState(sample.t_host_s, f, fmag, ok, "" if ok else reason,
-                              psi_m, contact, sigma)  # type: ignore[arg-type]
-        with self._est_lock:
-            self._estimate = state
-            if ok:
-                self._last_valid_s = sample.t_host_s
-        self.estimates += 1
+        self.estimation.process(sample)
+
+    def _send_force_now(self) -> None:
+        """mavlink.force_on_sample: the estimate just published, sent at once."""
         if self.bridge is not None and self.cfg.mavlink.force_on_sample and self._ready:
-            self.bridge.send_force_now(self.telemetry_snapshot())  # first: lowest latency
-        perch_state = self._perch_state
-        if fs is not None and not snap.motion_active and perch_state is PerchState.IDLE:
-            self._tare_samples.append(fs)
-        if fs is not None and self._samples_log is not None:
-            if len(self._log_rows) < LOG_ROWS_MAX:
-                self._log_rows.append((fs, state, perch_state))
-            else:  # the writer is stuck (a full or slow disk): count, never block the loop
-                self.log_rows_dropped += 1
-        if self.latency_probe is not None:
-            self.latency_probe(sample.t_host_s)
+            self.bridge.send_force_now(self.telemetry_snapshot())
 
     # ------------------------------------------------------------------ supervisor loop
     def _supervisor_loop(self) -> None:
@@ -860,32 +692,11 @@ class PayloadService(PayloadHandlerBase):
     @property
     def autopilot_ever_heard(self) -> bool:
         """True once an autopilot's heartbeat has been heard since start."""
-        return self._autopilot_last_up_s is not None
+        return self.supervision.autopilot_ever_heard
 
     def _watch_link(self, now_abs: float) -> None:
-        """Say plainly in the log when the autopilot link cannot open, opens, is lost, or
-        opens yet no autopilot is heard within ``mavlink.link_timeout_s`` (each said once)."""
-        if self.bridge is None:
-            return
-        st = self.bridge.status()
-        url = self.cfg.mavlink.connection
-        if st.connected != self._link_was_connected:
-            if st.connected:
-                log.info("mavlink: link %s open", url)
-                self._link_error_logged = ""
-            self._link_was_connected = st.connected
-        if not st.connected and st.last_error and st.last_error != self._link_error_logged:
-            log.warning("mavlink: %s; retrying with back-off (up to 8 s)", st.last_error)
-            self._link_error_logged = st.last_error
-        if (not self._no_autopilot_warned and not self.autopilot_ever_heard
-                and not st.autopilot_up
-                and self._link_started_s is not None
-                and now_abs - self._link_started_s > self.cfg.mavlink.link_timeout_s):
-            self._no_autopilot_warned = True
-            state = "open" if st.connected else "not open"
-            log.warning("mavlink: no autopilot heard on %s in %.0f s (link %s); check "
-                        "mavlink.connection, the wiring and the autopilot's SERIALn_PROTOCOL",
-                        url, now_abs - self._link_started_s, state)
+        if self.bridge is not None:
+            self.supervision.watch_link(now_abs, self.bridge.status())
 
     def link_summary(self) -> dict[str, Any]:
         """The autopilot link for the run summary: URL, open now / ever, autopilot heard."""
@@ -904,28 +715,16 @@ class PayloadService(PayloadHandlerBase):
             self._hold_commanded_motion("GCS link lost")
         now = now_abs - self._t0
         snap = self.controller.snapshot()
-        with self._est_lock:
-            est = self._estimate
-            last_valid = self._last_valid_s
+        est, last_valid = self.estimation.latest()
         with self._lock:
-            if not self._tared:
-                self._try_initial_tare()
-            if self._tare_pending is not None:
-                self._finish_tare()
+            if not self.estimation.tared:
+                self.estimation.try_initial_tare()
+            if self.estimation.tare_pending is not None:
+                self.estimation.finish_tare()
             self._update_failsafes(now_abs, now, snap, est, last_valid)
             self._announce_accel()
             self._announce_ready()
-            motion_done = self._perch_motion_finished(snap)
-            if est.fmag_n > self.peak_force_n and self.perch.state in (
-                    PerchState.CONTACT, PerchState.PERCHED):
-                self.peak_force_n = est.fmag_n
-            outputs = self.perch.update(now, Observation(est.fmag_n, est.valid, motion_done))
-            self._apply_perch(outputs)
-            if self._compliant is not None and not outputs:
-                self._comply(est)
-            self._report_motion_action(snap)
-            self._report_perch_action()
-            self._perch_state = self.perch.state  # published for the IMU loop
+            self.actions.tick(now, snap, est, self._failsafe_action is not None)
         if self.bridge is not None and now_abs >= self._next_mission_check:
             # mavlink.mission_refresh_s: autopilots that do not announce a new upload to us
             # (MISSION_ACK routed to the uploading GCS only, MISSION_CURRENT without total or
@@ -949,22 +748,12 @@ class PayloadService(PayloadHandlerBase):
         bridge.post(lambda: bridge.link.send(msg))
 
     # ------------------------------------------------------------------ tare
-    def _try_initial_tare(self) -> None:
-        if len(self._tare_samples) >= self._tare_samples.maxlen:  # type: ignore[operator]
-            assert self.estimator is not None
-            try:
-                self.estimator.tare(list(self._tare_samples))
-            except InvalidSampleError:
-                return
-            self._tared = True
-            self.lowpass.reset()
-
     def _announce_accel(self) -> None:
         """Say when the acceleration input goes stale or comes back (STATUSTEXT and log): the
         force estimate's covariance is wider meanwhile (``estimation.selfload``)."""
-        if not self._uses_accel or not self._tared:
+        if not self._uses_accel or not self.estimation.tared:
             return
-        ok = self._accel_reason == "ok"
+        ok = self.estimation.accel_reason == "ok"
         state = "ok" if ok else "stale"
         if state == self._accel_said:
             return
@@ -977,242 +766,26 @@ class PayloadService(PayloadHandlerBase):
             self._text("Accel input back", Severity.INFO)
         else:
             log.warning("acceleration input unusable (%s): force covariance widened",
-                        self._accel_reason)
+                        self.estimation.accel_reason)
             self._text("Accel input stale: force sigma widened", Severity.WARNING)
 
     def _announce_ready(self) -> None:
         """Ready = tared with no failsafe active: what a commander is told it may command
         now (a command in a failsafe is DENIED)."""
-        if self._tared and not self._ready and self.failsafe.action is None:
+        if self.estimation.tared and not self._ready and self.failsafe.action is None:
             self._misses_at_ready = self._deadline_misses()
             self._ready = True
             self._text("Arm ready: tared, holding", Severity.INFO)
-
-    def _finish_tare(self) -> None:
-        assert self.estimator is not None and self._tare_pending is not None
-        if len(self._tare_samples) < max(3, (self._tare_samples.maxlen or 3) // 2):
-            return
-        try:
-            self.estimator.tare(list(self._tare_samples))
-            self.lowpass.reset()
-            self._tare_pending.finish(CommandResult.ACCEPTED)
-            self._text("Force estimate tared", Severity.INFO)
-        except InvalidSampleError as exc:
-            self._tare_pending.finish(CommandResult.FAILED, DenyReason.INTERNAL, str(exc))
-        self._tare_pending = None
 
     # ------------------------------------------------------------------ failsafes
     def _update_failsafes(self, now_abs: float, now: float, snap: ControllerSnapshot,
                           est: EstimateState, last_valid: float | None) -> None:
         up = self.bridge.status().autopilot_up if self.bridge is not None else False
-        timeout = self.failsafe.settings.heartbeat_timeout_s
-        if up:
-            self._autopilot_last_up_s = now_abs
-            ap_age = 0.0
-        elif self._autopilot_last_up_s is None:  # never heard: start-up, then lost
-            ap_age = 0.0 if self._link_started_s is None else now_abs - self._link_started_s
-        else:
-            # the bridge declares the link lost after LINK_TIMEOUT of silence already
-            ap_age = now_abs - self._autopilot_last_up_s + timeout
-        self._autopilot_up = up
-        imu_seen = self._last_imu_s is not None
-        imu_gap = self._imu_gaps.take_max()
-        if self._last_imu_s is not None:
-            imu_age = max(now_abs - self._last_imu_s, imu_gap)
-        else:  # starting: the failsafe manager allows failsafe.imu_startup_grace_s
-            imu_age = now_abs - (self._imu_started_s if self._imu_started_s is not None
-                                 else self._t0)
-        est_invalid = 0.0 if est.valid else (
-            now_abs - last_valid if last_valid is not None else now)
-        limp = snap.mode is Mode.LIMP
-        if not self._tared or limp:
-            est_invalid = 0.0  # starting, or limp (no force to estimate): not a fault
-        fault = servo_fault(snap.servo_health.values(),
-                            self.cfg.failsafe.servo_fault_after_failures)
-        self._servo_fault = fault
-        force = est.fmag_n if est.valid and not limp else 0.0
-        events = self.failsafe.update(HealthInputs(now, ap_age, imu_age, est_invalid, force,
-                                                   fault, imu_seen=imu_seen))
-        for ev in events:
-            if isinstance(ev, FailsafeRaised):
-                self._text(ev.text, Severity.CRITICAL)
-            elif isinstance(ev, FailsafeCleared):
-                self._text(ev.text, Severity.NOTICE)
-        action = self.failsafe.action
-        if action != self._failsafe_action:
-            self._apply_failsafe_action(action, now)
-            self._failsafe_action = action
-
-    def _apply_failsafe_action(self, action: str | None, now: float) -> None:
-        assert self.controller is not None
-        previous = self._failsafe_action
-        try:
-            if action is None:
-                # recovered: a frozen perch resumes; a limp/stowed arm holds where it is
-                if self.perch.frozen:
-                    self.perch.thaw(now)
-                if previous in ("limp", "stow"):
-                    # from a known pose again: torque on, straighten, estimator restarted
-                    if self.estimator is not None:
-                        self.estimator.reset()
-                    self.lowpass.reset()
-                    self.controller.stow()
-                return
-            self._cancel_motion_action("failsafe")
-            if action == "hold":
-                self.perch.freeze(now)
-                self.controller.hold()
-                return
-            if self.perch.busy:
-                self._apply_perch(self.perch.handle(AbortPerch(f"failsafe {action}",
-                                                               action="none"), now))
-            if action == "stow":
-                self.controller.stow()
-            else:
-                self.controller.limp()
-        except (ArmError, ServoBusError) as exc:
-            self._text(f"Failsafe action {action} failed: {exc}"[:50], Severity.ERROR)
-            best_effort(log, f"limp after the failed failsafe action {action}",
-                        self.controller.limp)
-
-    # ------------------------------------------------------------------ perch plumbing
-    def _perch_motion_finished(self, snap: ControllerSnapshot) -> bool:
-        if self._perch_motion_id is None:
-            return self._perch_motion_done
-        m = snap.motion
-        if m is not None and m.motion_id == self._perch_motion_id:
-            if m.finished:
-                self._perch_motion_done = m.state is MotionState.DONE
-                self._perch_motion_id = None
-                return self._perch_motion_done
-            return False
-        if m is not None and m.motion_id > self._perch_motion_id:
-            self._perch_motion_id = None
-            self._perch_motion_done = False
-        return False
-
-    def _comply(self, est: EstimateState) -> None:
-        """One step of the compliant approach (:mod:`payload_app.compliance`): move the held
-        reference along the arm's measured deflection. Stops for good when anything else
-        commanded the arm (a GCS command, a failsafe action, a new perch step), and skips a
-        tick while the perch is frozen by a failsafe or the estimate is invalid."""
-        assert self._compliant is not None and self.controller is not None
-        w_approach, w_last = self._compliant
-        mode, psi_ref = self.controller.reference()
-        w_ref = _w(psi_ref)
-        if (self.perch.state is not PerchState.APPROACH or mode is not Mode.HOLD
-                or math.dist(w_ref, w_last) > 1e-9):
-            self._compliant = None
-            return
-        if self.perch.frozen or self._failsafe_action is not None or not est.valid:
-            return
-        w_new = self.compliance.step(w_approach, w_ref, _w(est.psi_measured))
-        theta, delta = w_to_psi(w_new, delta_if_straight=psi_ref[1]).tolist()
-        theta = min(theta, self.cfg.arm.theta_max_deg * math.pi / 180.0)
-        try:
-            self.controller.track(theta, delta)
-        except (ArmError, ServoBusError) as exc:
-            self._compliant = None
-            self._text(f"Perch: compliance off: {exc}"[:50], Severity.WARNING)
-            return
-        self._compliant = (w_approach, _w((theta, delta)))
-
-    def _apply_perch(self, outputs: list[PerchOutput]) -> None:
-        assert self.controller is not None
-        for out in outputs:
-            if isinstance(out, MoveTo | Stow | Hold | Limp):
-                self._compliant = None
-            try:
-                if isinstance(out, MoveTo):
-                    st = self.controller.set_configuration(out.theta_rad, out.delta_rad,
-                                                           out.duration_s)
-                    self._perch_motion_id, self._perch_motion_done = st.motion_id, False
-                elif isinstance(out, Stow):
-                    st = self.controller.stow(out.duration_s)
-                    self._perch_motion_id, self._perch_motion_done = st.motion_id, False
-                elif isinstance(out, Hold):
-                    self.controller.hold()
-                    self._perch_motion_id, self._perch_motion_done = None, True
-                    if out.compliant and self.compliance.active:
-                        held = _w(self.controller.reference()[1])
-                        self._compliant = (held, held)
-                elif isinstance(out, Limp):
-                    self.controller.limp()
-                    self._perch_motion_id, self._perch_motion_done = None, True
-                elif isinstance(out, StatusText):
-                    self._text(out.text, out.severity)
-                elif isinstance(out, StateChanged):
-                    self._perch_state = out.new
-                    self.perch_log.append((self.now(), out.old.name, out.new.name))
-                    if out.new is PerchState.CONTACT and self.perch.contact_force_n is not None:
-                        self.contact_events.append((self.now(), self.perch.contact_force_n))
-                    if self.sim is not None:
-                        self.sim.on_perch_state(out.new.name)
-                    for cb in list(self.on_perch_state):
-                        best_effort(log, "a perch state listener", cb, out.new)
-            except (ArmError, ServoBusError) as exc:
-                self._text(f"Perch: arm command failed: {exc}"[:50], Severity.ERROR)
-                self._perch_motion_id, self._perch_motion_done = None, False
-
-    def _report_perch_action(self) -> None:
-        act = self._perch_action
-        if act is None or act.reporter is None:
-            return
-        st = self.perch.state
-        pct = PERCH_PROGRESS.get(st, act.last_pct)
-        if act.kind == "start":
-            if st is PerchState.PERCHED:
-                act.reporter.finish(CommandResult.ACCEPTED)
-                self._perch_action = None
-                return
-            if st in (PerchState.ABORT, PerchState.IDLE, PerchState.RELEASE, PerchState.STOW):
-                act.reporter.finish(CommandResult.FAILED, DenyReason.NONE,
-                                    f"perch ended in {st.name}")
-                self._perch_action = None
-                return
-        elif st is PerchState.IDLE:
-            act.reporter.finish(CommandResult.ACCEPTED)
-            self._perch_action = None
-            return
-        elif st is PerchState.ABORT:
-            act.reporter.finish(CommandResult.FAILED, DenyReason.NONE, "release aborted")
-            self._perch_action = None
-            return
-        if pct != act.last_pct and pct < 100:
-            act.last_pct = pct
-            act.reporter.progress(pct)
-
-    def _report_motion_action(self, snap: ControllerSnapshot) -> None:
-        act = self._motion_action
-        if act is None:
-            return
-        m = snap.motion
-        if m is None or m.motion_id < act.motion_id:
-            return
-        if m.motion_id > act.motion_id:
-            if act.reporter is not None:
-                act.reporter.finish(CommandResult.CANCELLED, message="superseded")
-            self._motion_action = None
-            return
-        if m.finished:
-            if act.reporter is not None:
-                result = {MotionState.DONE: CommandResult.ACCEPTED,
-                          MotionState.CANCELLED: CommandResult.CANCELLED}.get(
-                              m.state, CommandResult.FAILED)
-                act.reporter.finish(result, message=m.message)
-            self._motion_action = None
-            return
-        pct = int(m.progress * 100)
-        if act.reporter is not None and pct // 10 != act.last_pct // 10 and pct < 100:
-            act.last_pct = pct
-            act.reporter.progress(pct)
-
-    def _cancel_motion_action(self, why: str) -> None:
-        act = self._motion_action
-        if act is not None:
-            if act.reporter is not None:
-                act.reporter.finish(CommandResult.CANCELLED, message=why)
-            self._motion_action = None
+        self.supervision.update(
+            now_abs, now, snap, est, last_valid, autopilot_up=up,
+            last_imu_s=self.estimation.last_imu_s, imu_gap_s=self.estimation.imu_gaps.take_max(),
+            imu_started_s=self._imu_started_s if self._imu_started_s is not None else self._t0,
+            tared=self.estimation.tared)
 
     # ------------------------------------------------------------------ messages
     def _text(self, text: str, severity: int = Severity.INFO) -> None:
@@ -1223,163 +796,25 @@ class PayloadService(PayloadHandlerBase):
 
     # ------------------------------------------------------------------ PayloadHandler
     def on_command(self, request: CommandRequest, action: ActionReporter) -> CommandOutcome:
-        cmd = _as_payload_command(request)
+        cmd = as_payload_command(request)
         with self._lock:
             if cmd is not None and self.follower.is_duplicate(cmd, self.now()):
                 return CommandOutcome.accepted()  # PX4 re-sent a mission item we already ran
-            return self._execute(request, action)
-
-    def _execute(self, request: CommandRequest, action: ActionReporter | None
-                 ) -> CommandOutcome:
-        assert self.controller is not None
-        if not self._ready:
-            return CommandOutcome.rejected(DenyReason.NOT_READY,
-                                           "starting up" if not self._stopping else "stopping")
-        now = self.now()
-        in_failsafe = self.failsafe.action is not None
-        if isinstance(request, ModeRequest):
-            return self._mode(request, action, now)
-        if in_failsafe and not (isinstance(request, PerchRequest)
-                                and request.action is PerchAction.ABORT):
-            return CommandOutcome.denied(DenyReason.FAILSAFE,
-                                         f"failsafe active: {self.failsafe.describe()}")
-        if isinstance(request, SetConfigurationRequest | SetTipPositionRequest):
-            if self.perch.busy:
-                return CommandOutcome.denied(DenyReason.BUSY,
-                                             f"perching ({self.perch.state.name})")
-            try:
-                if isinstance(request, SetConfigurationRequest):
-                    cur = self.controller.snapshot().commanded_psi
-                    th = request.theta_deg
-                    dl = request.delta_deg
-                    theta = math.radians(th) if math.isfinite(th) else cur[0]
-                    delta = math.radians(dl) if math.isfinite(dl) else cur[1]
-                    t = request.move_time_s if math.isfinite(request.move_time_s) else \
-                        self.cfg.servos.move_time_default_s
-                    st = self.controller.set_configuration(theta, delta, t)
-                else:
-                    st = self.controller.set_tip_position(request.p_base_m, request.move_time_s)
-            except UnreachableError as exc:
-                return CommandOutcome.denied(DenyReason.UNREACHABLE, str(exc))
-            except OutOfWorkspaceError as exc:
-                return CommandOutcome.denied(DenyReason.THETA_RANGE, str(exc))
-            except DriveFaultError as exc:
-                return CommandOutcome.denied(DenyReason.FAULT, str(exc))
-            except ArmError as exc:
-                return CommandOutcome.denied(DenyReason.WORKSPACE, str(exc))
-            self._cancel_motion_action("superseded")
-            self._motion_action = _MotionAction(action, st.motion_id)
-            return CommandOutcome.in_progress(0)
-        if isinstance(request, PerchRequest):
-            return self._perch_command(request, action, now)
-        if isinstance(request, TareRequest):
-            if self.perch.busy:
-                return CommandOutcome.denied(DenyReason.WRONG_STATE, "perching: not unloaded")
-            self._tare_samples.clear()
-            self._tare_pending = action if action is not None else _NullReporter()
-            return CommandOutcome.in_progress(0)
-        return CommandOutcome(CommandResult.UNSUPPORTED)
-
-    def _perch_command(self, request: PerchRequest, action: ActionReporter | None,
-                       now: float, hold_s: float | None = None) -> CommandOutcome:
-        if request.action is PerchAction.ABORT:
-            try:
-                self._apply_perch(self.perch.handle(AbortPerch("abort command"), now))
-            except PerchRejected as exc:
-                return CommandOutcome.denied(DenyReason.WRONG_STATE, str(exc))
-            if self._perch_action is not None and self._perch_action.reporter is not None:
-                self._perch_action.reporter.finish(CommandResult.CANCELLED, message="aborted")
-            self._perch_action = None
-            return CommandOutcome.accepted()
-        try:
-            if request.action is PerchAction.START:
-                if self._motion_action is not None:
-                    self._cancel_motion_action("perch started")
-                ev = StartPerch(
-                    contact_threshold_n=request.contact_threshold_n,
-                    approach_theta_rad=_rad_or_none(request.approach_theta_deg),
-                    approach_delta_rad=_rad_or_none(request.approach_delta_deg),
-                    hold_s=hold_s,
-                    source="gripper" if request.via_gripper else "command")
-                outputs = self.perch.handle(ev, now)
-                kind = "start"
-            else:
-                outputs = self.perch.handle(ReleasePerch(), now)
-                kind = "release"
-        except PerchRejected as exc:
-            return CommandOutcome.denied(DenyReason.WRONG_STATE, str(exc))
-        self._apply_perch(outputs)
-        if self._perch_action is not None and self._perch_action.reporter is not None:
-            self._perch_action.reporter.finish(CommandResult.CANCELLED, message="superseded")
-        self._perch_action = _PerchAction(action, kind)
-        return CommandOutcome.in_progress(PERCH_PROGRESS.get(self.perch.state, 0))
-
-    def _mode(self, request: ModeRequest, action: ActionReporter | None, now: float
-              ) -> CommandOutcome:
-        assert self.controller is not None
-        if self.perch.busy and request.mode is not DriveMode.HOLD:
-            self._apply_perch(self.perch.handle(AbortPerch("mode command", action="none"), now))
-            if self._perch_action is not None and self._perch_action.reporter is not None:
-                self._perch_action.reporter.finish(
-                    CommandResult.CANCELLED, message=f"ARM_MODE {request.mode.name.lower()}")
-            self._perch_action = None
-        try:
-            if request.mode is DriveMode.LIMP:
-                self._cancel_motion_action("limp")
-                self.controller.limp()
-                return CommandOutcome.accepted()
-            if request.mode is DriveMode.HOLD:
-                self._cancel_motion_action("hold")
-                if self.perch.busy:
-                    self.perch.freeze(now)
-                self.controller.hold()
-                return CommandOutcome.accepted()
-            st = self.controller.stow()
-        except DriveFaultError as exc:
-            return CommandOutcome.denied(DenyReason.FAULT, str(exc))
-        except (ArmError, ServoBusError) as exc:
-            return CommandOutcome.failed(DenyReason.INTERNAL, str(exc))
-        self._cancel_motion_action("stow")
-        self._motion_action = _MotionAction(action, st.motion_id)
-        return CommandOutcome.in_progress(0)
+            return self.commanding.execute(request, action)
 
     def on_cancel(self, action: ActionReporter) -> bool:
         assert self.controller is not None
         with self._lock:
-            if self._motion_action is not None and self._motion_action.reporter is action:
-                self.controller.hold()
-                self._motion_action = None
+            if self.actions.cancel(action, self.now()):
                 return True
-            if self._perch_action is not None and self._perch_action.reporter is action:
-                with contextlib.suppress(PerchRejected):
-                    self._apply_perch(self.perch.handle(AbortPerch("cancelled"), self.now()))
-                self._perch_action = None
-                return True
-            if self._tare_pending is action:
-                self._tare_pending = None
+            if self.estimation.tare_pending is action:
+                self.estimation.tare_pending = None
                 return True
         return False
 
     def telemetry_snapshot(self) -> TelemetryState:
-        with self._est_lock:
-            est = self._estimate
-        psi = est.psi_measured
-        snap_psi: tuple[float, float] | None = None
-        if self.controller is not None:
-            with contextlib.suppress(DriveFaultError):
-                snap_psi = self.controller.snapshot().measured_psi
-        if snap_psi is None:
-            snap_psi = psi
-        return TelemetryState(
-            force_base_n=est.force_base_n,
-            theta_deg=math.degrees(psi[0]),
-            delta_deg=math.degrees(psi[1]),
-            fmag_n=est.fmag_n,
-            contact=est.contact,
-            perch_state=int(self._perch_state),
-            health=self.health,
-            sample_time_s=est.t_s if est.t_s > 0.0 else None,
-        )
+        est = self.estimation.latest()[0]
+        return telemetry_state(est, self._perch_state, self.health)
 
     @property
     def health(self) -> Health:
@@ -1397,47 +832,25 @@ class PayloadService(PayloadHandlerBase):
 
     def on_param_changed(self, name: str, value: float) -> bool:
         with self._lock:
-            s = self.perch.settings
-            if name == "ARM_THETA_MAX":
-                return value <= self.cfg.arm.theta_max_deg + 1e-9
-            if name == "EST_KIND":
-                if self.perch.busy:
-                    return False
-                kind = ("paper", "directional", "observer")[int(value)]
-                cfg = dataclasses.replace(self.cfg, estimator=dataclasses.replace(
-                    self.cfg.estimator, kind=kind))
-                try:
-                    est = ForceEstimator.create(kind, self.cfg.arm, **estimator_options(cfg))
-                    if self._tare_samples:
-                        est.tare(list(self._tare_samples))
-                except Exception:
-                    return False
-                self.estimator = est
-                self.lowpass.reset()
-            elif name == "EST_CONT_THR":
-                if value <= self.contact.off_threshold_n:
-                    return False
-                self.contact.on_threshold_n = value
-            elif name == "EST_FILT_HZ":
-                self.lowpass.cutoff_hz = value
-            elif name == "PERCH_TIMEOUT":
-                self.perch.settings = dataclasses.replace(s, approach_timeout_s=value)
-            elif name == "PERCH_CONT_THR":
-                if value >= self.failsafe.settings.force_limit_n:
-                    return False
-                self.perch.settings = dataclasses.replace(s, contact_threshold_n=value)
-            elif name in ("PERCH_APPR_TH", "PERCH_GRIP_TH"):
-                if value > self.cfg.arm.theta_max_deg:
-                    return False
-                key = "approach_theta_rad" if name == "PERCH_APPR_TH" else "wrap_theta_rad"
-                self.perch.settings = dataclasses.replace(s, **{key: math.radians(value)})
-            elif name == "PERCH_APPR_DL":
-                self.perch.settings = dataclasses.replace(s, approach_delta_rad=math.radians(
-                    value))
-            elif name == "LINK_TIMEOUT":
-                self.failsafe.settings = dataclasses.replace(self.failsafe.settings,
-                                                             heartbeat_timeout_s=value)
+            return self.commanding.param_changed(name, value)
+
+    def _swap_estimator(self, kind: str) -> bool:
+        """EST_KIND: an estimator of ``kind`` in place of the running one, tared with the
+        samples the running one was tared with; False if it cannot be built."""
+        cfg = dataclasses.replace(self.cfg, estimator=dataclasses.replace(
+            self.cfg.estimator, kind=kind))
+        try:
+            est = ForceEstimator.create(kind, self.cfg.arm, **estimator_options(cfg))
+            if self.estimation.tare_samples:
+                est.tare(list(self.estimation.tare_samples))
+        except Exception:
+            return False
+        self.estimator = est
+        self.lowpass.reset()
         return True
+
+    def _set_filter_cutoff(self, hz: float) -> None:
+        self.lowpass.cutoff_hz = hz
 
     def on_link_lost(self, peer: PeerKind) -> None:
         if peer is PeerKind.AUTOPILOT:
@@ -1460,18 +873,13 @@ class PayloadService(PayloadHandlerBase):
         may be another one, e.g. one that just left while the commander's first heartbeat is
         on its way. False when the commander is still heard."""
         with self._lock:
-            act = self._motion_action
-            if act is None or act.reporter is None or self.controller is None:
-                return True
-            if self.bridge is not None and not self.bridge.silent(act.reporter.sender):
-                return False
-            try:
-                self.controller.hold()
-            except DriveFaultError as exc:
-                log.warning("%s: could not hold: %s", why, exc)
-            self._cancel_motion_action(why)
-        self._text(f"{why}: holding the arm", Severity.WARNING)
-        return True
+            held = self.supervision.hold_commanded_motion(
+                why, self.bridge.silent if self.bridge is not None else None)
+        if held is None:
+            return True
+        if held:
+            self._text(f"{why}: holding the arm", Severity.WARNING)
+        return held
 
     def on_attitude(self, sample: AttitudeSample) -> None:
         q = np.asarray(sample.q_wxyz, dtype=float)
@@ -1511,48 +919,7 @@ class PayloadService(PayloadHandlerBase):
             due = self.follower.on_mission_current(current.seq, total,
                                                    current.mission_state, self.now())
             for cmd in due:
-                self._run_mission_command(cmd)
-
-    def _mission_request(self, cmd: PayloadCommand) -> CommandRequest | Denial:
-        """A mission item's command, through the bridge's own codec (``parse_request``): the
-        finiteness and range checks of a COMMAND_LONG, whatever the source. NaN in a mission
-        field means "not given" (DO_SET_ACTUATOR's unchanged δ, a perch item without a
-        threshold, no move time): it stands for the current configuration or the configured
-        default. Every other value is checked as it came (θ = 500°, a negative move time, an
-        infinity: refused)."""
-        p1, p2, p3, p4 = cmd.params
-        nan = math.isnan
-        if any(nan(v) and not ok for v, ok in zip(cmd.params, cmd.defaultable, strict=True)):
-            return Denial(DenyReason.NOT_A_NUMBER,
-                          f"{COMMAND_NAMES.get(cmd.command, cmd.command)}: params must be "
-                          "finite")
-        params = [p1, p2, p3, p4]
-        perch_defaults: list[bool] = []
-        if cmd.command == CMD_ARM_SET_CONFIGURATION:
-            assert self.controller is not None
-            theta_rad, delta_rad = self.controller.snapshot().commanded_psi
-            params[0] = math.degrees(theta_rad) if nan(p1) else p1
-            params[1] = math.degrees(delta_rad) if nan(p2) else p2
-            params[2] = self.cfg.servos.move_time_default_s if nan(p3) else p3
-        elif cmd.command == CMD_ARM_SET_TIP_POSITION:
-            params[3] = self.cfg.servos.move_time_default_s if nan(p4) else p4
-        elif cmd.command == CMD_ARM_PERCH:
-            st = self.perch.settings
-            defaults = (self.cfg.perch.contact_threshold_n, math.degrees(st.approach_theta_rad),
-                        math.degrees(st.approach_delta_rad))
-            perch_defaults = [nan(v) for v in (p2, p3, p4)]
-            for i, (given, default) in enumerate(zip((p2, p3, p4), defaults, strict=True)):
-                params[i + 1] = default if nan(given) else given
-        parsed = parse_request(CommandIn(sender=(0, 0), target=(0, 0), command=cmd.command,
-                                         params=(*params, 0.0, 0.0, 0.0)),
-                               self._command_limits())
-        if isinstance(parsed, PerchRequest) and parsed.action is PerchAction.START:
-            # what was not given stays "the configured default" (a parameter set later wins)
-            given = (parsed.contact_threshold_n, parsed.approach_theta_deg,
-                     parsed.approach_delta_deg)
-            thr, th, dl = (None if d else v for d, v in zip(perch_defaults, given, strict=True))
-            parsed = PerchRequest(PerchAction.START, thr, th, dl)
-        return parsed
+                self.commanding.run_mission_command(cmd)
 
     def _command_limits(self) -> CommandLimits:
         """The limits COMMAND_LONGs are checked against (the bridge's, which follow its
@@ -1563,26 +930,9 @@ class PayloadService(PayloadHandlerBase):
                              move_time_max_s=self.cfg.mavlink.max_move_time_s,
                              arm_length_m=self.cfg.arm.length_m)
 
-    def _run_mission_command(self, cmd: PayloadCommand) -> None:
-        request = self._mission_request(cmd)
-        name = COMMAND_SHORT_NAMES.get(cmd.command, str(cmd.command))
-        if isinstance(request, Denial):
-            log.warning("mission item %s (%s) refused: %s", cmd.seq, name, request.message)
-            self._text(f"Mission item {cmd.seq} refused: {request.message}"[:50],
-                       Severity.WARNING)
-            return
-        self._text(f"Mission item {cmd.seq}: {name}"[:50], Severity.INFO)
-        if isinstance(request, PerchRequest):
-            out = self._perch_command(request, None, self.now(), hold_s=cmd.hold_s)
-        else:
-            out = self._execute(request, None)
-        if out.result not in (CommandResult.ACCEPTED, CommandResult.IN_PROGRESS):
-            self._text(f"Mission item {cmd.seq} refused: {out.message}"[:50], Severity.WARNING)
-
     # ------------------------------------------------------------------ status for the view
     def status(self) -> ServiceStatus:
-        with self._est_lock:
-            est = self._estimate
+        est = self.estimation.latest()[0]
         cmd_deg: tuple[float, float] = (0.0, 0.0)
         meas_deg: tuple[float, float] | None = None
         ctrl_misses = 0
@@ -1602,13 +952,13 @@ class PayloadService(PayloadHandlerBase):
             force_base_n=est.force_base_n, fmag_n=est.fmag_n, estimate_valid=est.valid,
             contact=est.contact, failsafe=self.failsafe.describe(),
             autopilot_up=bs.autopilot_up if bs else False, gcs_up=bs.gcs_up if bs else False,
-            link=bs.counters if bs else {}, imu_samples=self.imu_samples,
+            link=bs.counters if bs else {}, imu_samples=self.estimation.imu_samples,
             deadline_misses={"controller": ctrl_misses,
                              "supervisor": self.supervisor_stats.deadline_misses,
                              "imu": self.imu_stats.deadline_misses},
             true_force_n=self.sim.true_force_n if self.sim is not None else None,
             last_text=self.messages_text[-1] if self.messages_text else "",
-            accel_input=self._accel_reason,
+            accel_input=self.estimation.accel_reason,
         )
 
     def _deadline_misses(self) -> dict[str, int]:
@@ -1627,24 +977,19 @@ class PayloadService(PayloadHandlerBase):
         sample-log rows dropped and log writes/flushes that failed; link counters; for an arm
         with mass, the accelerometer samples converted and refused (no attitude at their
         time)."""
-        loops: dict[str, Any] = {}
+        snap = None
         if self.controller is not None:
             with contextlib.suppress(DriveFaultError):
                 snap = self.controller.snapshot()
-                loops["controller"] = {"iterations": snap.ticks,
-                                       "deadline_misses": snap.deadline_misses}
-        for stats in (self.supervisor_stats, self.imu_stats):
-            loops[stats.name] = stats.report().as_dict()
-        if self._misses_at_ready is not None:
-            now = self._deadline_misses()
-            for name, loop in loops.items():
-                if name in now and name in self._misses_at_ready:
-                    loop["deadline_misses_since_ready"] = now[name] - self._misses_at_ready[name]
+        loops = loops_report(snap, (self.supervisor_stats, self.imu_stats),
+                             self._misses_at_ready, self._deadline_misses())
         bs = self.bridge.status() if self.bridge is not None else None
-        return {"t_s": round(self.now(), 3), "loops": loops, "imu_samples": self.imu_samples,
-                "estimates": self.estimates, "log_rows_dropped": self.log_rows_dropped,
-                "imu_samples_unpaired": self.samples_unpaired,
-                "log_write_errors": self._log_writes.failures + self._log_flushes.failures,
+        return {"t_s": round(self.now(), 3), "loops": loops,
+                "imu_samples": self.estimation.imu_samples,
+                "estimates": self.estimation.estimates, "log_rows_dropped": self.log_rows_dropped,
+                "imu_samples_unpaired": self.estimation.samples_unpaired,
+                "log_write_errors": (self._sample_rows.writes.failures
+                                     + self._log_flushes.failures),
                 "link": bs.counters if bs is not None else {},
                 "link_state": self.link_summary(),
                 **({"accel_samples": {"accepted": self.accel.accepted,
@@ -1655,63 +1000,17 @@ class PayloadService(PayloadHandlerBase):
     def ready(self) -> bool:
         return self._ready
 
+    @property
+    def imu_samples(self) -> int:
+        """IMU samples read since start."""
+        return self.estimation.imu_samples
 
-# ------------------------------------------------------------------------------------------
-# Sample log (the estim part's log format, plus the app's columns at the end)
-# ------------------------------------------------------------------------------------------
-APP_COLUMNS = ("fx_n", "fy_n", "fz_n", "fmag_n", "sigma_x_n", "sigma_y_n", "sigma_z_n",
-               "valid", "contact", "perch_state", "theta_meas_rad", "delta_meas_rad")
+    @property
+    def estimates(self) -> int:
+        """Force estimates published since start."""
+        return self.estimation.estimates
 
-
-def sample_log_columns(n_tendons: int) -> list[str]:
-    """The estimator log's columns (what ``continuum-payload estimate`` replays), then ours."""
-    return log_columns(n_tendons) + list(APP_COLUMNS)
-
-
-def sample_log_row(fs: ForceSample, est: EstimateState, perch_state: PerchState,
-                   n: int) -> list[str]:
-    row = sample_log_fields(fs, n)
-    row += [_g(v) for v in est.force_base_n] + [_g(est.fmag_n)] + [_g(v) for v in est.sigma_n]
-    row += [str(int(est.valid)), str(int(est.contact)), str(int(perch_state)),
-            _g(est.psi_measured[0]), _g(est.psi_measured[1])]
-    return row
-
-
-def _w(psi: Any) -> tuple[float, float]:
-    """(u, v) = (θ cos δ, θ sin δ) of a configuration, as floats."""
-    u, v = psi_to_w(psi).tolist()
-    return u, v
-
-
-def _g(v: float) -> str:
-    return f"{float(v):.9g}"
-
-
-def _csv_line(fields: list[str]) -> bytes:
-    """One CSV line. Every field here is a number, a column name or "nan": none needs quoting
-    (tests/app check the column names, where a future one could)."""
-    return (",".join(fields) + "\n").encode()
-
-
-# ------------------------------------------------------------------------------------------
-# Mission commands ↔ requests
-# ------------------------------------------------------------------------------------------
-def _finite_or_none(values: Any) -> NDArray[np.float64] | None:
-    if values is None:
-        return None
-    arr = np.asarray(values, dtype=float)
-    return arr if np.isfinite(arr).all() else None
-
-
-def _rad_or_none(deg: float | None) -> float | None:
-    return None if deg is None or not math.isfinite(deg) else math.radians(deg)
-
-
-def _as_payload_command(request: CommandRequest) -> PayloadCommand | None:
-    nan = float("nan")
-    if isinstance(request, PerchRequest):
-        return PayloadCommand(CMD_ARM_PERCH, (float(request.action), nan, nan, nan), "command")
-    if isinstance(request, SetConfigurationRequest):
-        return PayloadCommand(CMD_ARM_SET_CONFIGURATION,
-                              (request.theta_deg, request.delta_deg, nan, nan), "command")
-    return None
+    @property
+    def samples_unpaired(self) -> int:
+        """IMU samples skipped as too far from any servo reading."""
+        return self.estimation.samples_unpaired
