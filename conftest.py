@@ -22,13 +22,29 @@ def pytest_configure(config: pytest.Config) -> None:
         # each worker its own ArduPilot SITL instances (payload_app.sitl), inherited by the
         # demos it starts: two workers starting SITL at once cannot take the same one
         n = int(str(config.workerinput.get("workerid", "gw0"))[2:] or 0)  # type: ignore[attr-defined]
-        os.environ.setdefault("CONTINUUM_SITL_INSTANCES", f"{5 * n}-{5 * n + 4}")
+        count = int(config.workerinput.get("workercount", 1))  # type: ignore[attr-defined]
+        os.environ["CONTINUUM_SITL_INSTANCES"] = _worker_instances(
+            os.environ.get("CONTINUUM_SITL_INSTANCES", ""), n, count)
         return
     # pytest's tmp_path folders stay where they were (kept for a look after a failure)
     os.environ.setdefault("PYTEST_DEBUG_TEMPROOT", tempfile.gettempdir())
     _PRIVATE_TMP = Path(tempfile.mkdtemp(prefix="continuum-tests-"))
     os.environ["TMPDIR"] = str(_PRIVATE_TMP)  # subprocesses the tests start
     tempfile.tempdir = str(_PRIVATE_TMP)  # this process (gettempdir() caches the first answer)
+
+
+def _worker_instances(spec: str, worker: int, workers: int) -> str:
+    """Worker ``worker``'s share of the SITL instances: five each from 0 by default, or its
+    slice of a range the user gave (``CONTINUUM_SITL_INSTANCES=A-B``), so that two workers
+    never take the same instance."""
+    if not spec.strip():
+        return f"{5 * worker}-{5 * worker + 4}"
+    from payload_app.sitl import instance_range
+
+    r = instance_range(spec)  # (says what is wrong with a bad one)
+    size = max(1, len(r) // max(1, workers))
+    first = r.start + min(worker * size, len(r) - 1)
+    return f"{first}-{min(first + size - 1, r.stop - 1)}"
 
 
 def pytest_sessionfinish(session: pytest.Session, exitstatus: int) -> None:

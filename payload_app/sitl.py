@@ -83,8 +83,10 @@ def port_free(port: int, kind: int = socket.SOCK_STREAM, host: str = "127.0.0.1"
 INSTANCES_ENV = "CONTINUUM_SITL_INSTANCES"
 
 
-def instance_range() -> range:
-    spec = os.environ.get(INSTANCES_ENV, "").strip()
+def instance_range(spec: str | None = None) -> range:
+    """The SITL instances this process may use: ``spec`` (default: the environment's
+    CONTINUUM_SITL_INSTANCES, e.g. "5-9"), else 0..INSTANCES-1."""
+    spec = (os.environ.get(INSTANCES_ENV, "") if spec is None else spec).strip()
     if not spec:
         return range(INSTANCES)
     try:
