@@ -57,12 +57,28 @@ def tilting_motion(duration_s: float, max_tilt_deg: float, *, seed: int = 12,
     return HoverMotion(wobble_deg=1.0, leans=leans)
 
 
+#: The deployment the README recommends for a busy companion (Deployment, ``[realtime]``): the
+#: app, and with it its emulated servos and IMU (they stand for hardware), at SCHED_FIFO, so
+#: that a CPU hog per core starves neither. Without CAP_SYS_NICE the app says so and runs on as
+#: started. Under such a hog, at normal priority, 24 free moves gave 6 false contacts
+#: (|F| up to 0.78 N) and a tilted perch's app did not get ready in time.
+REALTIME_CONFIG = """
+[realtime]
+sched_policy = "fifo"
+sched_priority = 10
+"""
+#: The mocked autopilot's thread above the app: it stands for the flight controller's own
+#: processor, whose attitude stream a busy companion does not delay.
+AUTOPILOT_RT_PRIORITY = 20
+
+
 def tilting_autopilot(duration_s: float, max_tilt_deg: float, *, seed: int = 12
                       ) -> MockAutopilot:
     """A started mocked autopilot (as the harness makes it) flying :func:`tilting_motion`."""
     ap = MockAutopilot(companion="tcpin:127.0.0.1:0", gcs=("udpin:127.0.0.1:0",),
                        nav_leg_s=NAV_LEG_S,
-                       motion=tilting_motion(duration_s, max_tilt_deg, seed=seed))
+                       motion=tilting_motion(duration_s, max_tilt_deg, seed=seed),
+                       realtime_priority=AUTOPILOT_RT_PRIORITY)
     ap.start()
     return ap
 

@@ -12,17 +12,24 @@ completes. The magnitudes (ARM_FMAG max, p99) are the figures of
 ``benchmarks/bench_free_moves.py``; on the virtual clock (``bench_free_move_alignment.py``)
 the estimate peaks at 0.07 N. On a machine at a load average of 7–13 (four times its cores)
 the harness's own lower threshold (0.2 N) was crossed in about one run in three.
+
+The app runs as the README recommends for a busy companion (``[realtime]`` SCHED_FIFO), and
+the mocked autopilot's thread above it, as the flight controller's own processor would be:
+with a CPU hog per core and neither, 24 moves gave 6 false contacts (see ``REALTIME_CONFIG``).
 """
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
 from payload_app.sim.vehicle_motion import HoverMotion
 from sitl_tests.free_moves import (
+    AUTOPILOT_RT_PRIORITY,
     FREE_MOVE_CONFIG,
+    REALTIME_CONFIG,
     TIP_MASS_CONFIG,
     fly_free_moves,
     tilting_autopilot,
@@ -38,7 +45,11 @@ FORCE_TOLERANCE = 0.2  # relative, estimated vs the plant's true force (as the p
 def test_random_free_moves_and_tilts_raise_no_false_contact(tmp_path: Path) -> None:
     ap = tilting_autopilot(600.0, 15.0, seed=2024)
     try:
-        with running_app(tmp_path, FREE_MOVE_CONFIG + TIP_MASS_CONFIG, autopilot=ap) as app:
+        with running_app(tmp_path, FREE_MOVE_CONFIG + TIP_MASS_CONFIG + REALTIME_CONFIG,
+                         autopilot=ap) as app:
+            if os.geteuid() == 0:  # privileged: the recommended deployment is in force
+                assert os.sched_getscheduler(app.proc.pid) == os.SCHED_FIFO
+                assert ap.realtime == f"fifo {AUTOPILOT_RT_PRIORITY}", ap.realtime
             fig = fly_free_moves(app, N_MOVES, seed=2024)
     finally:
         ap.stop()
@@ -51,7 +62,7 @@ def test_random_free_moves_and_tilts_raise_no_false_contact(tmp_path: Path) -> N
 def test_a_perch_while_leaning_with_a_tip_mass_detects_the_bar(tmp_path: Path) -> None:
     ap = tilting_autopilot(0.0, 0.0)
     try:
-        with running_app(tmp_path, TIP_MASS_CONFIG, autopilot=ap) as app:
+        with running_app(tmp_path, TIP_MASS_CONFIG + REALTIME_CONFIG, autopilot=ap) as app:
             g = app.gcs
             # lean nose-down (to 12°, and roll 5°) while the arm deploys, approaches, perches
             ap.motion = HoverMotion(wobble_deg=1.0, leans=((ap.now(), 12.0, 5.0, -12.0),))

@@ -36,6 +36,7 @@ from __future__ import annotations
 
 import contextlib
 import math
+import os
 import select
 import threading
 import time
@@ -197,6 +198,10 @@ class MockAutopilot:
         nav_leg_s: time a NAV item takes in addition to its own delay/hold time.
         highres_imu: False = an ArduPilot built without HIGHRES_IMU (boards of ≤ 1 MB flash):
             SET_MESSAGE_INTERVAL for it is DENIED, REQUEST_MESSAGE FAILED.
+        realtime_priority: run its thread at SCHED_FIFO with this priority (it stands for the
+            flight controller's own processor, which a busy companion does not slow down);
+            without the privilege (CAP_SYS_NICE) it runs as started and :attr:`realtime` says
+            why.
     """
 
     #: seq of the first uploaded item: ArduPilot keeps its home position as item 0
@@ -217,6 +222,7 @@ class MockAutopilot:
         nav_leg_s: float = 3.0,
         record: int = 20000,
         highres_imu: bool = True,
+        realtime_priority: int | None = None,
     ) -> None:
         self.streamable = frozenset(STREAMABLE) if highres_imu else \
             frozenset(STREAMABLE - {mav.MAVLINK_MSG_ID_HIGHRES_IMU})
@@ -224,6 +230,9 @@ class MockAutopilot:
         self.component_id = component_id
         self.motion = motion or HoverMotion()
         self.nav_leg_s = nav_leg_s
+        self.realtime_priority = realtime_priority
+        #: "" until the thread runs; then "fifo N", "normal" or why SCHED_FIFO was refused
+        self.realtime = ""
         self._mav = mav.MAVLink(None, srcSystem=system_id, srcComponent=component_id)
         self._links: dict[str, _Link] = {}
         self._routes: dict[tuple[int, int], str] = {}
@@ -425,6 +434,13 @@ class MockAutopilot:
 
     # ------------------------------------------------------------------ loop
     def _run(self) -> None:
+        self.realtime = "normal"
+        if self.realtime_priority is not None:
+            try:
+                os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(self.realtime_priority))
+                self.realtime = f"fifo {self.realtime_priority}"
+            except OSError as exc:  # no CAP_SYS_NICE: as started
+                self.realtime = f"normal (SCHED_FIFO refused: {exc})"
         while not self._stop.is_set():
             socks = [s for link in self._links.values() for s in link.transport.sockets()]
             try:
