@@ -76,7 +76,11 @@ def test_an_imu_that_never_sends_raises_imu_stale_after_the_startup_grace(
         assert age_s >= grace_s, raised.text
         at = next(i for i, m in enumerate(gcs.seen) if m is raised)
         before = app_heartbeats(gcs, gcs.seen[:at])
-        assert before and set(before) == {mav.MAV_STATE_BOOT}, before  # starting, not failsafe
+        # starting, not failsafe, until the failsafe: its EMERGENCY heartbeat may come just
+        # before its STATUSTEXT (the text goes through the rate limit)
+        while before and before[-1] == mav.MAV_STATE_EMERGENCY:
+            before.pop()
+        assert before and set(before) == {mav.MAV_STATE_BOOT}, before
         gcs.wait_status(mav.MAV_STATE_EMERGENCY, 3.0)
         assert "Arm ready" not in " ".join(app_texts(gcs, gcs.seen))
     finally:
