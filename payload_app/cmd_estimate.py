@@ -4,6 +4,7 @@
 from __future__ import annotations
 
 import argparse
+import math
 import os
 import sys
 from typing import Any
@@ -25,10 +26,55 @@ def register(subparsers: Any) -> None:
                    help="tare on the first S seconds of the log (arm unloaded); default 0")
     p.add_argument("--prior", default=None,
                    help="direction prior: gravity, base:X,Y,Z or world:X,Y,Z")
-    p.add_argument("--pretension-n", type=float, default=0.0,
+    p.add_argument("--pretension-n", type=float, default=None,
                    help="tendon pretension the controller held, N (used when the log has no "
-                        "q_act columns)")
+                        "q_act columns; default: the config's servos.pretension_n with "
+                        "--config, else 0)")
+    p.add_argument("--config", default=None,
+                   help="the app config the log was flown with: its [arm] (geometry, tip and "
+                        "backbone mass) and servos.pretension_n. Default: the arm in the run "
+                        "record of the log's run (continuum-run-*.json beside it), else the "
+                        "default arm")
+    p.add_argument("--tip-mass-g", type=float, default=None,
+                   help="mass at the tip, g (overrides the arm's tip_mass_kg): its weight in "
+                        "the tilting base is removed from the estimate")
     p.set_defaults(func=main)
+
+
+def _arm_and_pretension(args: argparse.Namespace) -> tuple[Any, float, str]:
+    """The arm parameters and pretension to replay with, and where they came from ("" = the
+    defaults). Raises ValueError / ConfigError with a message for the user."""
+    import dataclasses
+    import json
+    from pathlib import Path
+
+    from arm import ArmParams
+
+    arm, pretension, source = ArmParams(), 0.0, ""
+    if args.config is not None:
+        from payload_app.config import load_config
+
+        cfg = load_config(args.config)
+        arm, pretension, source = cfg.arm, cfg.servos.pretension_n, args.config
+    elif not os.path.isdir(args.log):
+        from payload_app.flight_log import run_record_of
+
+        record = run_record_of(Path(args.log))
+        if record is not None:
+            try:
+                flown = json.loads(record.read_text(encoding="utf-8"))["config"]
+                arm = ArmParams.from_mapping(flown["arm"])
+                pretension = float(flown.get("servos", {}).get("pretension_n", 0.0))
+                source = str(record)
+            except (OSError, ValueError, KeyError, TypeError):
+                pass  # an unreadable record: the default arm, as without one
+    if args.pretension_n is not None:
+        pretension = args.pretension_n
+    if args.tip_mass_g is not None:
+        if not (math.isfinite(args.tip_mass_g) and args.tip_mass_g >= 0.0):
+            raise ValueError(f"--tip-mass-g must be ≥ 0 g, got {args.tip_mass_g:g}")
+        arm = dataclasses.replace(arm, tip_mass_kg=args.tip_mass_g * 1e-3)
+    return arm, pretension, source
 
 
 def _parse_prior(text: str | None) -> Any:
@@ -57,7 +103,6 @@ def _unusable_log(path: str) -> str:
 
 
 def main(args: argparse.Namespace) -> int:
-    from arm import ArmParams
     from estimation import ForceEstimator
     from estimation.force_errors import EstimationError
     from estimation.replay import (
@@ -73,16 +118,21 @@ def main(args: argparse.Namespace) -> int:
         prior = _parse_prior(args.prior)
         if args.tare_s < 0:
             raise ValueError("--tare-s must be ≥ 0")
-        options: dict[str, Any] = {"pretension_n": args.pretension_n}
+        arm, pretension_n, source = _arm_and_pretension(args)
+        options: dict[str, Any] = {"pretension_n": pretension_n}
         if prior is not None:
             if args.estimator == "paper":
                 raise ValueError("the paper estimator takes no --prior; use directional or "
                                  "observer")
             options["prior"] = prior
-        est = ForceEstimator.create(args.estimator, ArmParams(), **options)
-    except (ValueError, EstimationError) as exc:
+        est = ForceEstimator.create(args.estimator, arm, **options)
+    except (ValueError, EstimationError) as exc:  # a ConfigError is a ValueError
         print(f"estimate: {exc}", file=sys.stderr)
         return 2
+    if source and arm.tip_mass_kg > 0.0:
+        print(f"estimate: the arm as flown, from {source}: tip mass "
+              f"{arm.tip_mass_kg * 1e3:g} g (its weight is removed; --tip-mass-g 0 to keep it)",
+              file=sys.stderr)
     bad = _unusable_log(args.log)
     if bad:
         print(f"estimate: {args.log}: {bad}", file=sys.stderr)

@@ -175,6 +175,20 @@ def _kind_of_name(p: Path) -> str | None:
     return m["kind"] if m else None
 
 
+def run_record_of(log: Path) -> Path | None:
+    """The run record of the run that wrote ``log`` (a sample log or tlog of the product's
+    naming): the newest ``continuum-run-*.json`` in its folder opened no later than it."""
+    if _kind_of_name(log) not in ("samples", "mavlink"):
+        return None
+    stamp = _name_key(log)[0]
+    try:
+        records = [p for p in log.parent.iterdir()
+                   if _kind_of_name(p) == "run" and _name_key(p)[0] <= stamp]
+    except OSError:
+        return None
+    return max(records, key=_name_key, default=None)
+
+
 def files_of_newest_run(directory: Path) -> tuple[list[Path], str]:
     """The files of the newest run in a log directory (its run record, then every tlog and
     sample log opened since, rotated parts included), and a note on how they were chosen."""

@@ -116,3 +116,57 @@ def test_fuzzed_logs_never_raise(tmp_path: Path, capsys: pytest.CaptureFixture[s
         assert code in (0, 2), (i, err)
         if code == 2:
             assert err.startswith(f"estimate: {path}: ") and err.count(str(path)) == 1, err
+
+
+# --- the arm it replays with (issue 12: estimate ignored the tip mass) --------------------------
+def _forces(out: Path) -> np.ndarray:
+    data = np.genfromtxt(out, delimiter=",", names=True, dtype=None, encoding="utf-8")
+    return np.stack([data["force_x_n"], data["force_y_n"], data["force_z_n"]], axis=-1)
+
+
+def test_the_tip_mass_of_the_flown_arm_is_removed_from_the_replay(tmp_path: Path) -> None:
+    """The synthetic flight of flight_logs (level base, θ 30°, the tip as if unloaded): with a
+    40 g tip mass given, by the flag, by a config or by the flight's run record, its weight is
+    removed, and all three give the same estimates; without one nothing changes."""
+    import json
+
+    from tests.app.flight_logs import write_flight
+
+    logs = write_flight(tmp_path / "logs")
+    sample_log = logs["samples"]
+
+    def estimate(name: str, *extra: str) -> tuple[np.ndarray, str]:
+        out = tmp_path / f"{name}.csv"
+        r = cli("estimate", str(sample_log), "--out", str(out), *extra)
+        assert r.returncode == 0, r.stderr
+        return _forces(out), r.stderr
+
+    plain, said = estimate("plain")
+    assert "as flown" not in said  # the run record's arm has no tip mass
+    flag, _ = estimate("flag", "--tip-mass-g", "40")
+    moved = np.abs(flag - plain).max(axis=1)
+    assert np.median(moved) > 0.05, np.median(moved)  # N: the weight's seen part (≈ 0.39 N · ...)
+    cfg = tmp_path / "app.toml"
+    cfg.write_text("[arm]\ntip_mass_kg = 0.04\n")
+    by_config, said = estimate("config", "--config", str(cfg))
+    assert "tip mass 40 g" in said
+    np.testing.assert_allclose(by_config, flag, atol=1e-6)
+    record = json.loads(logs["run"].read_text())
+    record["config"]["arm"]["tip_mass_kg"] = 0.04
+    logs["run"].write_text(json.dumps(record))
+    by_record, said = estimate("record")
+    assert f"from {logs['run']}" in said and "tip mass 40 g" in said, said
+    np.testing.assert_allclose(by_record, flag, atol=1e-6)
+    kept, _ = estimate("kept", "--tip-mass-g", "0")
+    np.testing.assert_allclose(kept, plain, atol=1e-6)
+
+
+@pytest.mark.parametrize("args, says", [
+    (["--tip-mass-g", "-5"], "--tip-mass-g must be ≥ 0 g"),
+    (["--config", "/nonexistent/app.toml"], "cannot read the config file"),
+])
+def test_a_bad_arm_source_is_one_message_and_exit_2(tmp_path: Path, args: list[str],
+                                                   says: str) -> None:
+    r = cli("estimate", str(write_sample_log(tmp_path / "s.csv")), *args)
+    assert r.returncode == 2, r.stderr
+    assert says in r.stderr and "Traceback" not in r.stderr
