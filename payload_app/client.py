@@ -74,6 +74,7 @@ from payload_app.ground_protocol import (
     param_value_of,
     text_of,
 )
+from payload_app.perch import PerchState
 
 __all__ = [
     "DEFAULT_URL", "ActionTimeoutError", "ArmTelemetry", "CancelReport", "CommandCancelledError",
@@ -374,7 +375,11 @@ class PayloadClient:
                     break
                 self._cond.wait(min(left, 0.05))
         stopped: list[str] = []
-        for request in cancel_fallbacks([c for c in ids if c not in confirmed]):
+        with self._cond:
+            perching = self._telemetry.perch_state != PerchState.IDLE
+        for request in cancel_fallbacks([c for c in ids if c not in confirmed],
+                                        known=command is not None or bool(running),
+                                        perching=perching):
             what = describe_request(request)
             try:
                 self.execute(request, timeout_s=30.0)  # a stow takes some seconds

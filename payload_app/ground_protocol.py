@@ -82,15 +82,19 @@ CANCEL_FALLBACK: dict[int, CommandRequest] = {
 CANCEL_CONFIRM_S = 1.0
 
 
-def cancel_fallbacks(commands: list[int]) -> list[CommandRequest]:
-    """The fallback requests for the actions of ``commands`` that a COMMAND_CANCEL did not
-    end, each once, in order."""
-    out: list[CommandRequest] = []
-    for c in commands:
-        r = CANCEL_FALLBACK.get(c)
-        if r is not None and r not in out:
-            out.append(r)
-    return out
+def cancel_fallbacks(commands: list[int], *, known: bool,
+                     perching: bool) -> list[CommandRequest]:
+    """The fallback for the actions of ``commands`` that a COMMAND_CANCEL did not end, each
+    once. ``known``: the caller knows these are what runs (it named the command or started
+    them); otherwise ("whatever runs") one request from the payload's last perch state
+    (``perching``: not IDLE): a stow while perching, else a hold, so that a cancel never stows
+    an arm that was only moving."""
+    wanted = [CANCEL_FALLBACK[c] for c in commands if c in CANCEL_FALLBACK]
+    if not wanted:
+        return []
+    if known:
+        return list(dict.fromkeys(wanted))
+    return [ModeRequest(DriveMode.STOW) if perching else ModeRequest(DriveMode.HOLD)]
 
 
 # --- errors -----------------------------------------------------------------------------------

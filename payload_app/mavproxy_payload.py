@@ -60,6 +60,7 @@ from payload_app.ground_protocol import (
     param_value_of,
     text_of,
 )
+from payload_app.perch import PerchState
 
 
 def _mavproxy_module_base() -> type:
@@ -122,7 +123,8 @@ class PayloadModule(_mavproxy_module_base()):  # type: ignore[misc]
         self.pending: dict[int, _Pending] = {}
         self._param_waits: list[tuple[float, list[str], Callable[[], None]]] = []
         self._cancelled_s: dict[int, float] = {}  # command -> last final CANCELLED to us
-        self._cancel_check: tuple[float, float, list[int]] | None = None  # sent, due, ids
+        #: sent, due, ids, whether they are known to run (this module started them)
+        self._cancel_check: tuple[float, float, list[int], bool] | None = None
         self._last_state: Any = None
 
     # --- commands -----------------------------------------------------------------------------
@@ -242,17 +244,18 @@ class PayloadModule(_mavproxy_module_base()):  # type: ignore[misc]
         print("payload: COMMAND_CANCEL sent for "
               + ", ".join(COMMAND_NAMES.get(c, str(c)) for c in ids))
         now = time.monotonic()
-        self._cancel_check = (now, now + CANCEL_CONFIRM_S, ids)
+        self._cancel_check = (now, now + CANCEL_CONFIRM_S, ids, bool(self.pending))
 
     def _check_cancel(self, now: float) -> None:
         """No CANCELLED within CANCEL_CONFIRM_S (ArduPilot drops COMMAND_CANCEL): stop the
         actions with their fallback commands (ARM_MODE hold for a move, stow for a perch)."""
         if self._cancel_check is None or now < self._cancel_check[1]:
             return
-        sent, _due, ids = self._cancel_check
+        sent, _due, ids, known = self._cancel_check
         self._cancel_check = None
         left = [c for c in ids if self._cancelled_s.get(c, -1.0) < sent]
-        for request in cancel_fallbacks(left):
+        perching = self.telemetry.perch_state != PerchState.IDLE
+        for request in cancel_fallbacks(left, known=known, perching=perching):
             print(f"payload: no CANCELLED came back (ArduPilot drops COMMAND_CANCEL): "
                   f"sending {describe_request(request)}")
             self.start(request)

@@ -405,3 +405,18 @@ def test_a_newer_command_of_the_same_id_supersedes_the_waiting_one(bare: BarePay
         assert c.set_configuration(20.0, 0.0, 1.0).result is CommandResult.ACCEPTED
         t.join(10.0)
     assert older and "superseded by a newer ARM_SET_CONFIGURATION" in str(older[0])
+
+
+def test_a_cancel_of_whatever_runs_stows_only_while_perching() -> None:
+    """The fallbacks of a cancel that COMMAND_CANCEL did not carry out: one command, and a stow
+    only for a perch (named, or seen in the telemetry), never for an arm that was only moving."""
+    from mavlink_bridge.commands import CMD_ARM_SET_CONFIGURATION, CMD_ARM_TARE, MOTION_COMMANDS
+    from payload_app.ground_protocol import cancel_fallbacks
+
+    hold, stow = ModeRequest(DriveMode.HOLD), ModeRequest(DriveMode.STOW)
+    every = sorted(MOTION_COMMANDS)
+    assert cancel_fallbacks(every, known=False, perching=False) == [hold]
+    assert cancel_fallbacks(every, known=False, perching=True) == [stow]
+    assert cancel_fallbacks([CMD_ARM_PERCH], known=True, perching=False) == [stow]
+    assert cancel_fallbacks([CMD_ARM_SET_CONFIGURATION], known=True, perching=True) == [hold]
+    assert cancel_fallbacks([CMD_ARM_TARE], known=True, perching=False) == []
