@@ -140,17 +140,15 @@ from payload_app.perch import (
     PerchState,
 )
 from payload_app.supervision import Supervision
-from payload_app.telemetry import APP_COLUMNS as APP_COLUMNS
-from payload_app.telemetry import EstimateState as EstimateState
 from payload_app.telemetry import (
+    EstimateState,
     SampleLogRows,
+    ServiceStatus,
     loops_report,
     sample_log_columns,
     telemetry_state,
 )
-from payload_app.telemetry import ServiceStatus as ServiceStatus
 from payload_app.telemetry import csv_line as _csv_line
-from payload_app.telemetry import sample_log_row as sample_log_row
 from payload_app.thread_guard import ThreadFault, ThreadGuard
 
 log = logging.getLogger("payload_app")
