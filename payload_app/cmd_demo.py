@@ -65,6 +65,8 @@ MAV_CMD_NAV_TAKEOFF = 22
 MAV_CMD_NAV_WAYPOINT = 16
 MAV_CMD_NAV_LAND = 21
 PERCH_ITEM_TIMEOUT_S = 16.0
+#: how long the perch scenario runs on once its mission is complete and the arm stowed (s)
+SCENARIO_TAIL_S = 1.0
 #: how far the vehicle pitches nose-down on its way to the bar (deg)
 APPROACH_LEAN_DEG = 12.0
 
@@ -125,8 +127,9 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
         "(default udpout:127.0.0.1:14550) so MAVProxy/QGroundControl can watch and command.",
     )
     p.add_argument("--duration", type=float, default=None, metavar="S",
-                   help="end after S seconds (default: 40 for perch, 120 for idle; 0 = run "
-                   "until Ctrl-C, as for `run`)")
+                   help="end after S seconds at the latest (default: 40 for perch, 120 for "
+                   "idle; 0 = run until Ctrl-C, as for `run`); the perch scenario ends by "
+                   "itself once its mission is complete and the arm stowed")
     p.add_argument("--mavlink", default="udpout:127.0.0.1:14550", metavar="URL",
                    help="GCS-side link of the mocked autopilot (udpout:/udpin:/tcpin:HOST:PORT)")
     p.add_argument("--scenario", choices=["perch", "idle"], default="perch",
@@ -230,6 +233,8 @@ def run(args: argparse.Namespace) -> int:
     view.message(f"demo: scenario {args.scenario}, {length}; GCS link {args.mavlink}; "
                  f"logs in {log_dir}")
     t0 = time.monotonic()
+    scenario_over = ScenarioEnd()
+    ended: str | None = None
     try:
         with view:
             while not stop.is_set() and time.monotonic() - t0 < duration:
@@ -238,11 +243,18 @@ def run(args: argparse.Namespace) -> int:
                     autopilot.load_mission(perch_mission(cfg.perch.contact_threshold_n))
                     autopilot.start_mission()
                     mission_started = True
+                if mission_started and scenario_over(autopilot, st, time.monotonic()):
+                    ended = "mission complete, arm stowed"
+                    break
                 extra = {"vehicle": _vehicle_text(autopilot, service)}
                 view.update(st, extra)
                 stop.wait(0.25)
     finally:
-        summary = demo_summary(service, autopilot, time.monotonic() - t0)
+        if ended is None and stop.is_set():
+            ended = "signalled" if guard.fatal_fault is None else "a thread died"
+        elif ended is None and time.monotonic() - t0 >= duration:
+            ended = f"--duration {duration:g} s reached"
+        summary = demo_summary(service, autopilot, time.monotonic() - t0, ended)
         service.stop()
         autopilot.stop()
         for s, h in previous.items():
@@ -254,6 +266,26 @@ def run(args: argparse.Namespace) -> int:
               file=sys.stderr)
         return EXIT_THREAD_DIED
     return 0
+
+
+class ScenarioEnd:
+    """The perch scenario is over once the mission is complete (the vehicle has landed) and
+    the perch is back in IDLE, for :data:`SCENARIO_TAIL_S` (the summary's force after stow):
+    the demo then ends before ``--duration``, which caps it. A fixed length alone cut a
+    scenario that ran late on a busy machine in the middle of its release (issue 15)."""
+
+    def __init__(self) -> None:
+        self._since: float | None = None
+
+    def __call__(self, autopilot: Any, status: Any, now: float) -> bool:
+        from payload_app.perch import PerchState
+
+        if not (autopilot.mission_complete and status.perch_state is PerchState.IDLE):
+            self._since = None
+            return False
+        if self._since is None:
+            self._since = now
+        return now - self._since >= SCENARIO_TAIL_S
 
 
 def _vehicle_text(ap: Any, service: Any) -> str:

@@ -105,9 +105,12 @@ class LiveView:
             print(text, file=self.out, flush=True)
 
 
-def demo_summary(service: Any, ap: Any, elapsed_s: float) -> str:
-    """The lines the demo prints when it ends (mocked autopilot or SITL as ``ap``)."""
+def demo_summary(service: Any, ap: Any, elapsed_s: float, ended: str | None = None) -> str:
+    """The lines the demo prints when it ends (mocked autopilot or SITL as ``ap``);
+    ``ended``: why it ended, if the caller knows."""
     lines = [f"--- demo summary ({elapsed_s:.1f} s) ---"]
+    if ended:
+        lines.append(f"ended: {ended}")
     if service.contact_events:
         t, f = service.contact_events[0]
         lines.append(f"contact detected at t={t:.1f} s, estimated {f:.2f} N")

@@ -18,12 +18,14 @@ def free_udp_port() -> int:
 
 def test_the_demo_perches_through_its_mission_and_summarises(tmp_path: Path) -> None:
     port = free_udp_port()
-    r = run_cli("demo", "--duration", "30", "--plain", "--mavlink", f"udpout:127.0.0.1:{port}",
+    r = run_cli("demo", "--duration", "60", "--plain", "--mavlink", f"udpout:127.0.0.1:{port}",
                 "--log-dir", str(tmp_path), timeout_s=90.0)
     assert r.returncode == 0, r.stderr[-2000:]
     assert any(tmp_path.glob("*.tlog")), sorted(p.name for p in tmp_path.iterdir())
     out = r.stdout
     assert "contact detected at t=" in out
+    # the scenario ends the demo, not the 60 s cap (a fixed 30 s cut a late scenario mid-release)
+    assert "ended: mission complete, arm stowed" in out, out[-3000:]
     assert "perch states: DEPLOY -> APPROACH -> CONTACT -> PERCHED -> RELEASE -> STOW -> IDLE" \
         in out
     assert "deadline misses:" in out and "MAVLink messages sent by the payload:" in out

@@ -15,7 +15,7 @@ from sitl_tests.test_demo import free_udp_port
 
 def test_the_report_of_a_demo_flight_shows_its_perch(tmp_path: Path) -> None:
     logs = tmp_path / "logs"
-    demo = run_cli("demo", "--duration", "30", "--plain", "--mavlink",
+    demo = run_cli("demo", "--duration", "60", "--plain", "--mavlink",
                    f"udpout:127.0.0.1:{free_udp_port()}", "--log-dir", str(logs),
                    timeout_s=90.0)
     assert demo.returncode == 0, demo.stderr[-2000:]
@@ -37,9 +37,15 @@ def test_the_report_of_a_demo_flight_shows_its_perch(tmp_path: Path) -> None:
     text = page.read_text(encoding="utf-8")
     summary = {html.unescape(k): html.unescape(v)
                for k, v in re.findall(r"<tr><th>(.*?)</th><td>(.*?)</td></tr>", text)}
+    assert "ended: mission complete, arm stowed" in demo.stdout, demo.stdout[-3000:]
     assert summary["Contacts"].startswith("1: first at"), summary
     assert summary["Perch outcome"].startswith("perched, held"), summary
-    assert "released, stowed, ended in IDLE" in summary["Perch outcome"]
+    assert "released, stowed, ended in IDLE" in summary["Perch outcome"], summary
+    # the report's sequence is the app's own (the demo prints its perch log)
+    states = re.search(r"perch states: (.*)", demo.stdout)
+    assert states, demo.stdout
+    flown = " → ".join(s for s in states.group(1).split(" -> ") if s != "IDLE")
+    assert f"({flown})" in summary["Perch outcome"], (flown, summary)
     assert summary["Contact threshold"] == "0.2 N (from the run record's config)"
     assert summary["Deadline misses"].startswith("controller "), summary
     # (no claim on failsafes: on a loaded machine the IMU loop can stall past imu_stale_s, and

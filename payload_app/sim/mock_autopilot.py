@@ -399,6 +399,12 @@ class MockAutopilot:
     def mode(self) -> int:
         return self._mode
 
+    @property
+    def mission_complete(self) -> bool:
+        """The mission ran to its last item ("Mission complete" was said)."""
+        with self._lock:
+            return self._mission_complete
+
     def wait_for(
         self,
         predicate: Callable[[Received], bool],
