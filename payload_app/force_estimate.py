@@ -109,6 +109,8 @@ class ForceEstimation:
         self.imu_samples = 0
         self.estimates = 0
         self.samples_unpaired = 0
+        #: why samples were skipped unpaired (see :meth:`pairing_problem`), counted
+        self.unpaired_reasons: dict[str, int] = {}
         self.tare_samples: deque[ForceSample] = deque(maxlen=tare_samples)
         self.tared = False
         self.tare_pending: ActionReporter | None = None
@@ -117,6 +119,7 @@ class ForceEstimation:
         # how far a servo reading is brought to an IMU sample's time, at most; a sample
         # further from every reading is skipped (samples_unpaired)
         self._pairing_horizon_s = 2.5 / control_rate_hz
+        self._control_period_s = 1.0 / control_rate_hz
 
     def latest(self) -> tuple[EstimateState, float | None]:
         """The published estimate and when an estimate was last valid (any thread)."""
@@ -182,6 +185,33 @@ class ForceEstimation:
         self._held_memo = (q, psi, q_arr)
         return psi, q_arr
 
+    def pairing_problem(self, snap: ControllerSnapshot, t_s: float) -> str | None:
+        """Why the servo reading of ``snap`` cannot stand for the arm at the IMU sample's
+        time ``t_s``, or None if it can (see :meth:`held_reference`):
+
+        - ``"stale"``: the reading is further than the pairing horizon (2.5 control periods)
+          from the sample (the app fell behind and reads a backlog of IMU frames, or the
+          control loop was starved);
+        - ``"no reading in a move"``: no complete reading while a motion runs (a servo did
+          not answer): the commands would stand in, and they lead the pulleys by up to 12°;
+        - ``"no velocity in a move"``: the reading is more than half a control period from
+          the sample while a motion runs and the pulleys' velocity is unknown (the previous
+          reading is missing or over 3 periods old), so it cannot be brought to the sample's
+          time: at top speed 10-50 ms is 2-10° of phantom deflection, 0.5-2 N.
+
+        At rest the reading (or the commands) stand for any time."""
+        q = snap.tendon_displacements_m
+        dt = abs(t_s - snap.reading_time_s)
+        if q is not None and dt > self._pairing_horizon_s:
+            return "stale"
+        if not snap.motion_active:
+            return None
+        if q is None:
+            return "no reading in a move"
+        if snap.tendon_velocities_m_s is None and dt > 0.5 * self._control_period_s:
+            return "no velocity in a move"
+        return None
+
     def process(self, sample: Any) -> None:
         """One IMU sample (the IMU loop's thread): the force estimate, the contact flag, the
         published estimate, a tare sample while unloaded at rest, a sample-log row."""
@@ -210,12 +240,11 @@ class ForceEstimation:
         if limp:
             reason = "limp: no reference configuration"
             self.lowpass.reset()
-        elif (snap.tendon_displacements_m is not None
-              and abs(sample.t_host_s - snap.reading_time_s) > self._pairing_horizon_s):
-            # A sample that cannot be paired with a servo reading of its time (the app fell
-            # behind and reads a backlog of IMU frames, or the control loop was starved):
-            # skipped like a dropped frame, neither an estimate nor a contact decision.
+        elif (unpaired := self.pairing_problem(snap, float(sample.t_host_s))) is not None:
+            # A sample that cannot be paired with a servo reading of its time: skipped like a
+            # dropped frame, neither an estimate nor a contact decision.
             self.samples_unpaired += 1
+            self.unpaired_reasons[unpaired] = self.unpaired_reasons.get(unpaired, 0) + 1
             return
         if tip.valid and not limp:
             try:

@@ -971,7 +971,9 @@ class PayloadService(PayloadHandlerBase):
         """Loop accounting since start (logged at INFO as ``run summary: {json}`` on stop):
         per loop its iterations, deadline misses (in all, and since "Arm ready": start-up
         moves and the bus bring-up excluded) and start jitter; IMU samples and estimates;
-        IMU samples skipped as too far from any servo reading (``imu_samples_unpaired``);
+        IMU samples skipped as too far from any servo reading (``imu_samples_unpaired``, and
+        ``imu_samples_unpaired_by_reason``: see
+        :meth:`~payload_app.force_estimate.ForceEstimation.pairing_problem`);
         sample-log rows dropped and log writes/flushes that failed; link counters; for an arm
         with mass, the accelerometer samples converted and refused (no attitude at their
         time)."""
@@ -986,6 +988,7 @@ class PayloadService(PayloadHandlerBase):
                 "imu_samples": self.estimation.imu_samples,
                 "estimates": self.estimation.estimates, "log_rows_dropped": self.log_rows_dropped,
                 "imu_samples_unpaired": self.estimation.samples_unpaired,
+                "imu_samples_unpaired_by_reason": dict(self.estimation.unpaired_reasons),
                 "log_write_errors": (self._sample_rows.writes.failures
                                      + self._log_flushes.failures),
                 "link": bs.counters if bs is not None else {},

@@ -10,9 +10,11 @@ meanwhile (:func:`tilting_autopilot`), with a tip mass whose weight the estimate
 
 from __future__ import annotations
 
+import json
 import math
 import random
 from dataclasses import asdict, dataclass, field
+from pathlib import Path
 from typing import Any
 
 from pymavlink.dialects.v20 import ardupilotmega as mav
@@ -70,6 +72,18 @@ sched_priority = 10
 #: The mocked autopilot's thread above the app: it stands for the flight controller's own
 #: processor, whose attitude stream a busy companion does not delay.
 AUTOPILOT_RT_PRIORITY = 20
+
+
+def run_figures(log_dir: Path) -> dict[str, Any]:
+    """What the app's run record says of its loops and pairing (for a failure's message):
+    deadline misses, IMU samples skipped unpaired and why. Empty if there is no record."""
+    records = sorted(log_dir.glob("continuum-run-*.json"))
+    if not records:
+        return {}
+    summary = json.loads(records[-1].read_text()).get("summary") or {}
+    keep = ("loops", "imu_samples", "estimates", "imu_samples_unpaired",
+            "imu_samples_unpaired_by_reason")
+    return {k: summary[k] for k in keep if k in summary}
 
 
 def tilting_autopilot(duration_s: float, max_tilt_deg: float, *, seed: int = 12

@@ -32,6 +32,7 @@ from sitl_tests.free_moves import (
     REALTIME_CONFIG,
     TIP_MASS_CONFIG,
     fly_free_moves,
+    run_figures,
     tilting_autopilot,
 )
 from sitl_tests.harness import running_app
@@ -55,7 +56,7 @@ def test_random_free_moves_and_tilts_raise_no_false_contact(tmp_path: Path) -> N
         ap.stop()
     assert fig.moves_done == N_MOVES, fig.results
     assert fig.true_force_max_n == 0.0
-    assert fig.contacts == 0, fig.as_dict()
+    assert fig.contacts == 0, (fig.as_dict(), run_figures(app.log_dir))
     assert fig.failsafes == [], fig.failsafes
 
 

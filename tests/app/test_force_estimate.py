@@ -78,6 +78,38 @@ def test_a_sample_far_from_every_servo_reading_is_skipped(tmp_path) -> None:
     assert w.fe.latest()[0].reason == "starting"
 
 
+def _snap(*, q: Any = (0.0,) * 4, vel: Any = (0.01,) * 4, read_at: float = 10.0,
+          moving: bool = True) -> SimpleNamespace:
+    return SimpleNamespace(mode=Mode.HOLD, tendon_displacements_m=q, tendon_velocities_m_s=vel,
+                           reading_time_s=read_at, motion_active=moving)
+
+
+def test_a_sample_in_a_move_is_paired_only_with_a_reading_it_can_be_brought_to(
+        tmp_path) -> None:
+    """A phantom force during a move comes from a reference that is not the arm at the
+    sample's time: the commands (no reading: they lead the pulleys by up to 12°) or a reading
+    that cannot be extrapolated (no velocity). Such samples are skipped, each reason counted;
+    at rest any reading, or the commands, stand for the arm."""
+    w = World(tmp_path, None)
+    fe = w.fe  # control at 50 Hz: 20 ms period, 50 ms horizon
+    assert fe.pairing_problem(_snap(), 10.04) is None  # extrapolated with the velocity
+    assert fe.pairing_problem(_snap(), 10.06) == "stale"
+    assert fe.pairing_problem(_snap(q=None, vel=None), 10.0) == "no reading in a move"
+    assert fe.pairing_problem(_snap(vel=None), 10.005) is None  # within half a period
+    assert fe.pairing_problem(_snap(vel=None), 10.015) == "no velocity in a move"
+    assert fe.pairing_problem(_snap(vel=None), 9.985) == "no velocity in a move"
+    assert fe.pairing_problem(_snap(q=None, vel=None, moving=False), 10.0) is None
+    assert fe.pairing_problem(_snap(vel=None, moving=False), 10.03) is None
+    assert fe.pairing_problem(_snap(moving=False), 10.06) == "stale"  # still too far
+
+    w.snap = _snap(q=None, vel=None)
+    w.fe.process(sample(10.0))
+    w.snap = _snap(vel=None)
+    w.fe.process(sample(10.02))
+    assert fe.samples_unpaired == 2 and fe.estimates == 0 and w.published == 0
+    assert fe.unpaired_reasons == {"no reading in a move": 1, "no velocity in a move": 1}
+
+
 def test_a_commanded_tare_waits_for_unloaded_samples_then_answers(tmp_path) -> None:
     w = World(tmp_path, None)
     reporter = Reporter()
