@@ -20,7 +20,7 @@ def pytest_configure(config: pytest.Config) -> None:
     global _PRIVATE_TMP
     if hasattr(config, "workerinput"):  # an xdist worker: the controller's folder is shared
         # each worker its own ArduPilot SITL instances (payload_app.sitl), inherited by the
-        # demos it starts: two workers starting SITL at once cannot take the same one
+        # demos it starts: workers starting SITL at once cannot take the same one
         n = int(str(config.workerinput.get("workerid", "gw0"))[2:] or 0)  # type: ignore[attr-defined]
         count = int(config.workerinput.get("workercount", 1))  # type: ignore[attr-defined]
         os.environ["CONTINUUM_SITL_INSTANCES"] = _worker_instances(
@@ -61,7 +61,7 @@ def pytest_sessionfinish(session: pytest.Session, exitstatus: int) -> None:
             session.exitstatus = pytest.ExitCode.TESTS_FAILED
 
 
-# --- parallel runs (pytest-xdist, `-n 2 --dist loadgroup` in pyproject) ----------------------
+# --- parallel runs (pytest-xdist, `-n 3 --dist loadgroup` in pyproject) ----------------------
 # Each module runs whole on one worker (its module-scoped apps and autopilots are started
 # once). The ArduPilot SITL modules spread over the workers, each worker on its own instances
 # (above). The PX4 modules share one group: two PX4 SITLs picking their first free instance
@@ -74,7 +74,7 @@ SHARED_GROUPS = {
 
 
 #: The longest modules (≈ wall seconds seen on the 2-core VM), collected first so that xdist
-#: hands them out early (longest first: the two workers end close together). Arriving last,
+#: hands them out early (longest first: the workers end close together). Arriving last,
 #: they left one worker flying SITL for minutes after the other had finished. xdist's own
 #: reordering (modules with the most tests first) is off (--no-loadscope-reorder, pyproject).
 LONG_FIRST = {
