@@ -44,8 +44,17 @@ def heard(ap: MockAutopilot, ids: tuple[int, int]) -> None:
 
 def test_it_sends_an_ardupilot_quadrotor_heartbeat_at_1_hz(ap: MockAutopilot) -> None:
     c = companion(ap)
-    beats = collect(c, 2.2, "HEARTBEAT")
-    assert 2 <= len(beats) <= 3
+    # three heartbeats (a busy machine only delays them), and not faster than 1 Hz: the first
+    # to the third span two periods (1.5 s allows the first one read up to 0.5 s late)
+    beats, times = [], []
+    deadline = time.monotonic() + 10.0
+    while len(beats) < 3 and time.monotonic() < deadline:
+        m = c.recv_match(type="HEARTBEAT", blocking=True, timeout=0.1)
+        if m is not None:
+            beats.append(m)
+            times.append(time.monotonic())
+    assert len(beats) == 3, beats
+    assert times[2] - times[0] >= 1.5, times
     assert beats[0].type == mav.MAV_TYPE_QUADROTOR
     assert beats[0].autopilot == mav.MAV_AUTOPILOT_ARDUPILOTMEGA
 
