@@ -339,6 +339,15 @@ def _check_cross(cfg: Config) -> None:
     if s.driver == "dynamixel" and not s.port:
         raise ConfigError("servos.port", 'is required with driver = "dynamixel" (e.g. '
                           '"/dev/ttyUSB0" or "/dev/serial/by-id/usb-FTDI_...")')
+    if s.driver == "dynamixel":
+        from arm.dynamixel.control_table import BAUD_VALUE_BY_RATE
+        from arm.servo_bus import SDK_BAUD_RATES  # the bus's own rule: run refuses the rest
+
+        usable = [r for r in SDK_BAUD_RATES if r in BAUD_VALUE_BY_RATE]
+        if s.baud not in usable:
+            raise ConfigError("servos.baud", f"{s.baud} is not a rate both the XL430 and the "
+                              f"Dynamixel SDK support; use one of {', '.join(map(str, usable))} "
+                              "(the servos' Baud Rate register must match)")
     if s.driver == "dynamixel" and not s.calibration_file:
         raise ConfigError(
             "servos.calibration_file",

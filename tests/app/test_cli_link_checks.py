@@ -52,6 +52,19 @@ def test_check_config_and_run_refuse_real_servos_without_a_tendon_calibration(
         assert "calibrate-tendons" in done.stderr
 
 
+@pytest.mark.parametrize("baud", [100000, 19200, 4500000])
+def test_check_config_and_run_refuse_a_servo_baud_the_sdk_or_the_xl430_cannot_use(
+        tmp_path: Path, baud: int) -> None:
+    # 100000: neither; 19200: the SDK only; 4500000: the XL430 only (run refused it at start)
+    path = write_config(tmp_path, f'[servos]\ndriver = "dynamixel"\nport = "/dev/ttyUSB0"\n'
+                        f'baud = {baud}\ncalibration_file = "tendons.json"')
+    for args in (("check-config", str(path)), ("run", "--config", str(path))):
+        done = cli(*args)
+        assert done.returncode == 2, done.stderr
+        assert f"bad config: servos.baud: {baud} is not a rate" in done.stderr
+        assert "57600, 115200, 1000000" in done.stderr and "Traceback" not in done.stderr
+
+
 def test_a_serial_device_that_does_not_exist_yet_is_a_warning_not_an_error(
         tmp_path: Path) -> None:
     # a USB autopilot or a udev name may appear after start-up: the link keeps reopening it
