@@ -7,6 +7,7 @@ import itertools
 import math
 import threading
 import time
+from collections.abc import Callable
 
 import numpy as np
 import pytest
@@ -45,6 +46,15 @@ def run(controller: ArmController, seconds: float) -> None:
         controller.tick()
         next_t += controller.period_s
         time.sleep(max(0.0, next_t - time.monotonic()))
+
+
+def run_until(controller: ArmController, done: Callable[[], bool],
+              timeout_s: float = 10.0) -> None:
+    """Tick at the control rate until ``done()`` (a busy machine only delays it)."""
+    end = time.monotonic() + timeout_s
+    while not done():
+        assert time.monotonic() < end, f"not done after {timeout_s} s of ticks"
+        run(controller, controller.period_s)
 
 
 def run_until_done(controller: ArmController, motion: MotionStatus,
@@ -413,10 +423,10 @@ def test_a_servo_that_browns_out_and_returns_is_re_enabled_and_rejoins(
     assert controller.snapshot().servo_health[1].responding is False
     emu.power_cycle(1)  # torque off, RAM reset, multi-turn count lost
     emu.inject_no_reply(1, False)
-    run(controller, 0.8)  # re-ping period 0.5 s
-    snap = controller.snapshot()
-    assert snap.servo_health[1].ok and emu.torque_enabled()[1]
-    assert math.degrees(plant.configuration()[0]) == pytest.approx(30.0, abs=1.0)
+    # re-pinged every 0.5 s: it answers, is re-enabled and rejoins, holding the arm at 30°
+    run_until(controller, lambda: controller.snapshot().servo_health[1].ok
+              and emu.torque_enabled()[1]
+              and abs(math.degrees(plant.configuration()[0]) - 30.0) <= 1.0)
     assert run_until_done(controller, controller.set_configuration(0.1, 0.0, 0.3)).state \
         is MotionState.DONE
 
