@@ -89,6 +89,25 @@ def w_to_psi(w: ArrayLike, delta_if_straight: float = 0.0) -> NDArray[np.float64
     return np.array([theta, delta])
 
 
+def minimum_jerk_duration_s(psi0: ArrayLike, psi1: ArrayLike, params: ArmParams,
+                            max_tendon_speed_m_s: float, *, pretension_n: float,
+                            compensate_stretch: bool = True) -> float:
+    """Shortest minimum-jerk move from ``psi0`` to ``psi1`` (straight in w = (u, v)) that keeps
+    every tendon within ``max_tendon_speed_m_s``: the controller's top speed (s).
+
+    The commanded q_act(s) is not linear along the path (holding tensions switch between
+    tendons), so the bound uses the largest |dq_act/ds| sampled along the path:
+    |q̇| ≤ max|dq/ds| · 1.875 / T."""
+    s = np.linspace(0.0, 1.0, 65)
+    w0, w1 = psi_to_w(psi0), psi_to_w(psi1)
+    w = w0[None, :] + (w1 - w0)[None, :] * s[:, None]
+    psi = np.stack([np.hypot(w[:, 0], w[:, 1]), np.arctan2(w[:, 1], w[:, 0])], axis=-1)
+    q = np.asarray(actuator_displacements(psi, params, pretension_n=pretension_n,
+                                          compensate_stretch=compensate_stretch), dtype=float)
+    slope = np.max(np.abs(np.diff(q, axis=0))) / (s[1] - s[0])
+    return float(slope) * MIN_JERK_PEAK_RATE / max_tendon_speed_m_s
+
+
 def validate_configuration(theta_rad: float, delta_rad: float, params: ArmParams) -> None:
     """Raise if (θ, δ) is not a finite configuration inside the workspace."""
     for name, value in (("theta", theta_rad), ("delta", delta_rad)):
@@ -574,19 +593,13 @@ class ArmController:
         return self._commanded_psi.copy()
 
     def _min_duration(self, psi0: NDArray[np.float64], psi1: NDArray[np.float64]) -> float:
-        """Shortest minimum-jerk time keeping every tendon within the speed limit.
-
-        The commanded q_act(s) is not linear along the path (holding tensions switch between
-        tendons), so the bound uses the largest |dq_act/ds| sampled along the path:
-        |q̇| ≤ max|dq/ds| · 1.875 / T."""
-        s = np.linspace(0.0, 1.0, 65)
-        w0, w1 = psi_to_w(psi0), psi_to_w(psi1)
-        w = w0[None, :] + (w1 - w0)[None, :] * s[:, None]
-        psi = np.stack([np.hypot(w[:, 0], w[:, 1]), np.arctan2(w[:, 1], w[:, 0])], axis=-1)
-        q = self._actuator(psi)
-        slope = np.max(np.abs(np.diff(q, axis=0))) / (s[1] - s[0])
-        v_max = self.mapping.max_tendon_speed_m_s * self._settings.speed_fraction
-        return float(slope) * MIN_JERK_PEAK_RATE / v_max
+        """Shortest minimum-jerk time keeping every tendon within the speed limit
+        (:func:`minimum_jerk_duration_s`)."""
+        settings = self._settings
+        return minimum_jerk_duration_s(
+            psi0, psi1, self.params,
+            self.mapping.max_tendon_speed_m_s * settings.speed_fraction,
+            pretension_n=settings.pretension_n, compensate_stretch=settings.compensate_stretch)
 
     def _actuator(self, psi: NDArray[np.float64]) -> NDArray[np.float64]:
         """Actuator displacements for ``psi`` (a batch of configurations, or one). One
