@@ -1,5 +1,7 @@
 """``continuum-payload validate``: run the estimators against the rod twin and write the
-report (Markdown tables like the paper's, plus a PNG when matplotlib is installed)."""
+report (Markdown tables like the paper's, plus a PNG when matplotlib is installed).
+``--scenario flight`` runs the flight study instead (:mod:`estimation.validate_flight`) and
+also writes its figures as JSON."""
 
 from __future__ import annotations
 
@@ -14,12 +16,24 @@ def register(subparsers: Any) -> None:
         "validate",
         help="run the estimators against the validation twin, write tables and plots",
         description="Re-create the paper's force-estimation experiment on a Kirchhoff-rod "
-                    "twin and report every estimator's errors.",
+                    "twin and report every estimator's errors. --scenario flight: the same "
+                    "twin in flight conditions (a tip mass, tilts to ±20°, accelerations to "
+                    "±3 m/s² per axis, free moves at top speed, the paper's rows under tilt): "
+                    "phantom forces with no contact and the rows' errors.",
     )
-    p.add_argument("--out", default="validation.md",
-                   help="report file (Markdown; default validation.md in the current folder)")
+    p.add_argument("--scenario", choices=("paper", "flight"), default="paper",
+                   help="paper: the paper's experiment (default); flight: flight conditions")
+    p.add_argument("--out", default=None,
+                   help="report file (Markdown; default validation.md, or validation-flight.md "
+                        "with --scenario flight, in the current folder)")
     p.add_argument("--png", default=None,
                    help="figure file (default: the report's name with .png)")
+    p.add_argument("--json", default=None,
+                   help="flight: the figures as JSON (default: the report's name with .json)")
+    p.add_argument("--tip-mass-g", type=float, default=40.0,
+                   help="flight: the tip mass the arm carries, g (default 40)")
+    p.add_argument("--moves", type=int, default=4,
+                   help="flight: free moves at top speed (default 4)")
     p.add_argument("--seed", type=int, default=1, help="noise seed (default 1)")
     p.add_argument("--pretension-n", type=float, default=5.0,
                    help="tendon pretension held by the servos, N (default 5)")
@@ -40,7 +54,9 @@ def main(args: argparse.Namespace) -> int:
     if not (args.pretension_n >= 0.0):
         print("validate: --pretension-n must be ≥ 0", file=sys.stderr)
         return 2
-    out = args.out
+    if args.scenario == "flight":
+        return _flight(args)
+    out = args.out or "validation.md"
     png = args.png or (os.path.splitext(out)[0] + ".png")
     try:
         result = run_validation(pretension_n=args.pretension_n, seed=args.seed,
@@ -49,21 +65,70 @@ def main(args: argparse.Namespace) -> int:
             run_validation(pretension_n=0.0, seed=args.seed)]
         oop = [] if args.no_sensitivity else out_of_plane_study(pretension_n=args.pretension_n)
     except TwinSolveError as exc:
-        print(f"validate: the rod twin failed: {exc}", file=sys.stderr)
-        return 1
+        return _failed("the rod twin failed", exc)
     try:
         wrote_png = render_plot(result, png)
         if not wrote_png:
-            print("validate: matplotlib is not installed (pip install "
-                  "'continuum-payload[plot]'); writing the report without the figure",
-                  file=sys.stderr)
+            _say_no_matplotlib()
         rel = os.path.relpath(png, os.path.dirname(os.path.abspath(out)) or ".")
         text = render_report(result, png_name=rel if wrote_png else None, extra=extra,
                              out_of_plane=oop)
         with open(out, "w", encoding="utf-8") as f:
             f.write(text)
     except OSError as exc:
-        print(f"validate: cannot write the report: {exc}", file=sys.stderr)
-        return 1
+        return _failed("cannot write the report", exc)
     print(f"wrote {out}" + (f" and {png}" if wrote_png else ""))
     return 0
+
+
+def _flight(args: argparse.Namespace) -> int:
+    from estimation.twin import TwinSolveError
+    from estimation.validate_flight import (
+        render_flight_plot,
+        render_flight_report,
+        run_flight_validation,
+        write_flight_json,
+    )
+
+    if not (0.0 <= args.tip_mass_g <= 500.0):
+        print("validate: --tip-mass-g must be within 0..500", file=sys.stderr)
+        return 2
+    if args.moves < 0:
+        print("validate: --moves must be ≥ 0", file=sys.stderr)
+        return 2
+    out = args.out or "validation-flight.md"
+    stem = os.path.splitext(out)[0]
+    png = args.png or stem + ".png"
+    js = args.json or stem + ".json"
+    try:
+        result = run_flight_validation(tip_mass_kg=args.tip_mass_g * 1e-3,
+                                       pretension_n=args.pretension_n, seed=args.seed,
+                                       n_moves=args.moves,
+                                       progress=lambda m: print(m, file=sys.stderr))
+    except TwinSolveError as exc:
+        return _failed("the rod twin failed", exc)
+    try:
+        wrote_png = render_flight_plot(result, png)
+        if not wrote_png:
+            _say_no_matplotlib()
+        here = os.path.dirname(os.path.abspath(out)) or "."
+        write_flight_json(result, js)
+        text = render_flight_report(result,
+                                    png_name=os.path.relpath(png, here) if wrote_png else None,
+                                    json_name=os.path.relpath(js, here))
+        with open(out, "w", encoding="utf-8") as f:
+            f.write(text)
+    except OSError as exc:
+        return _failed("cannot write the report", exc)
+    print(f"wrote {out}, {js}" + (f" and {png}" if wrote_png else ""))
+    return 0
+
+
+def _say_no_matplotlib() -> None:
+    print("validate: matplotlib is not installed (pip install 'continuum-payload[plot]'); "
+          "writing the report without the figure", file=sys.stderr)
+
+
+def _failed(what: str, exc: Exception) -> int:
+    print(f"validate: {what}: {exc}", file=sys.stderr)
+    return 1
