@@ -197,6 +197,10 @@ class FlightResult:
                          for _c, _t, _d, cond, a, e in self.rows[label]
                          if condition is None or cond == condition])
 
+    def row_conditions(self) -> list[str]:
+        """The conditions the paper's rows were repeated under, in order."""
+        return list(dict.fromkeys(r[3] for rows in self.rows.values() for r in rows))
+
     def figures(self) -> dict[str, Any]:
         """Every figure of the report, for JSON."""
         out: dict[str, Any] = {
@@ -221,8 +225,8 @@ class FlightResult:
                 err = self.row_errors(lab)
                 out["rows"][lab] = {
                     "mean_n": round(float(err.mean()), 5), "max_n": round(float(err.max()), 5),
-                    "conditions": {c.name: round(float(self.row_errors(lab, c.name).max()), 5)
-                                   for c in ROW_CONDITIONS}}
+                    "conditions": {c: round(float(self.row_errors(lab, c).max()), 5)
+                                   for c in self.row_conditions()}}
             if any(self.moves.get(lab, {}).values()):
                 out["free_moves"][lab] = {
                     k: {"max_n": round(float(np.max(v)), 5),
@@ -669,7 +673,7 @@ def render_flight_plot(result: FlightResult, path: str) -> bool:
     ax0.set_title(f"no contact, {result.params.tip_mass_kg * 1e3:g} g tip mass, tared level")
     ax0.legend(fontsize=7, ncol=2)
     ax0.grid(True, axis="y", alpha=0.3)
-    rnames = [c.name for c in ROW_CONDITIONS]
+    rnames = result.row_conditions()
     xr = np.arange(len(rnames))
     labels = [lab for lab in result.rows if result.rows[lab]]
     wr = 0.8 / max(1, len(labels))

@@ -8,6 +8,7 @@ from __future__ import annotations
 import argparse
 import os
 import sys
+from collections.abc import Callable
 from typing import Any
 
 
@@ -66,19 +67,9 @@ def main(args: argparse.Namespace) -> int:
         oop = [] if args.no_sensitivity else out_of_plane_study(pretension_n=args.pretension_n)
     except TwinSolveError as exc:
         return _failed("the rod twin failed", exc)
-    try:
-        wrote_png = render_plot(result, png)
-        if not wrote_png:
-            _say_no_matplotlib()
-        rel = os.path.relpath(png, os.path.dirname(os.path.abspath(out)) or ".")
-        text = render_report(result, png_name=rel if wrote_png else None, extra=extra,
-                             out_of_plane=oop)
-        with open(out, "w", encoding="utf-8") as f:
-            f.write(text)
-    except OSError as exc:
-        return _failed("cannot write the report", exc)
-    print(f"wrote {out}" + (f" and {png}" if wrote_png else ""))
-    return 0
+    return _write(out, png, lambda: render_plot(result, png),
+                  lambda png_name, _here: render_report(result, png_name=png_name, extra=extra,
+                                                        out_of_plane=oop))
 
 
 def _flight(args: argparse.Namespace) -> int:
@@ -107,26 +98,32 @@ def _flight(args: argparse.Namespace) -> int:
                                        progress=lambda m: print(m, file=sys.stderr))
     except TwinSolveError as exc:
         return _failed("the rod twin failed", exc)
-    try:
-        wrote_png = render_flight_plot(result, png)
-        if not wrote_png:
-            _say_no_matplotlib()
-        here = os.path.dirname(os.path.abspath(out)) or "."
+    def text(png_name: str | None, here: str) -> str:
         write_flight_json(result, js)
-        text = render_flight_report(result,
-                                    png_name=os.path.relpath(png, here) if wrote_png else None,
+        return render_flight_report(result, png_name=png_name,
                                     json_name=os.path.relpath(js, here))
+
+    return _write(out, png, lambda: render_flight_plot(result, png), text, also=js)
+
+
+def _write(out: str, png: str, draw: Callable[[], bool],
+           text_of: Callable[[str | None, str], str], also: str | None = None) -> int:
+    """Draw the figure (False: no matplotlib), then write the report ``text_of(png name
+    relative to the report or None, the report's folder)``."""
+    try:
+        wrote_png = draw()
+        if not wrote_png:
+            print("validate: matplotlib is not installed (pip install "
+                  "'continuum-payload[plot]'); writing the report without the figure",
+                  file=sys.stderr)
+        here = os.path.dirname(os.path.abspath(out)) or "."
+        text = text_of(os.path.relpath(png, here) if wrote_png else None, here)
         with open(out, "w", encoding="utf-8") as f:
             f.write(text)
     except OSError as exc:
         return _failed("cannot write the report", exc)
-    print(f"wrote {out}, {js}" + (f" and {png}" if wrote_png else ""))
+    print(f"wrote {out}" + (f", {also}" if also else "") + (f" and {png}" if wrote_png else ""))
     return 0
-
-
-def _say_no_matplotlib() -> None:
-    print("validate: matplotlib is not installed (pip install 'continuum-payload[plot]'); "
-          "writing the report without the figure", file=sys.stderr)
 
 
 def _failed(what: str, exc: Exception) -> int:
