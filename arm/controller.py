@@ -39,7 +39,7 @@ from arm.errors import (
     MotionTimeoutError,
     OutOfWorkspaceError,
 )
-from arm.params import ArmParams
+from arm.params import DEFAULT_SPEED_FRACTION, ArmParams
 from arm.servo_bus import BusReading, FaultKind, ServoBus, ServoBusError, ServoFault, ServoHealth
 from arm.tendon_mapping import TendonMapping, actuator_displacements
 from continuum_payload.errors import PayloadOperationError, best_effort
@@ -258,7 +258,7 @@ class ArmController:
 
     def __init__(self, bus: ServoBus, mapping: TendonMapping, params: ArmParams | None = None, *,
                  rate_hz: float = 100.0, pretension_n: float = 1.0,
-                 compensate_stretch: bool = True, speed_fraction: float = 0.8,
+                 compensate_stretch: bool = True, speed_fraction: float = DEFAULT_SPEED_FRACTION,
                  stow_duration_s: float = 2.0,
                  clock: Callable[[], float] = time.monotonic) -> None:
         if not (math.isfinite(rate_hz) and 1.0 <= rate_hz <= 1000.0):

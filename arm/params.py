@@ -18,6 +18,10 @@ PAPER_BACKBONE_INERTIA_M4 = 0.2485e-12
 PAPER_TENDON_MODULUS_PA = 2.34e9
 PAPER_TENDON_AREA_M2 = 0.2642e-6
 
+#: the fraction of the servos' no-load tendon speed a motion may use (``servos.speed_fraction``,
+#: :class:`arm.controller.ArmController`'s ``speed_fraction``)
+DEFAULT_SPEED_FRACTION = 0.8
+
 #: ranges of ``[arm]`` keys (user-facing names and units) beyond "positive", as enforced on
 #: construction; what mirrors such a key (the MAVLink parameter ARM_THETA_MAX) reads it here
 ARM_KEY_RANGES: dict[str, KeyRange] = {"theta_max_deg": KeyRange(0.0, 180.0, lo_open=True)}

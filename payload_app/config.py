@@ -22,7 +22,7 @@ from typing import Any, Literal
 
 from arm import ArmParams
 from arm.errors import InvalidParameterError
-from arm.params import ARM_KEY_RANGES
+from arm.params import ARM_KEY_RANGES, DEFAULT_SPEED_FRACTION
 from continuum_payload.schema import ConfigError, KeySchema, key_schema, kind_of, parse_section
 from continuum_payload.schema import setting as _f
 from continuum_payload.schema import value_range as _rng
@@ -49,6 +49,8 @@ class ServosConfig:
     control_rate_hz: float = _f(50.0, 1.0, 500.0)
     pretension_n: float = _f(0.5, 0.0, 20.0)
     move_time_default_s: float = _f(2.0, 0.0, 120.0, lo_open=True)
+    # how much of the XL430's no-load speed a move may use: a move asked faster is stretched
+    speed_fraction: float = _f(DEFAULT_SPEED_FRACTION, 0.0, 1.0, lo_open=True)
     # tendon zero offsets written by `continuum-payload calibrate-tendons`; required with the
     # dynamixel driver (the just-taut pulley positions differ on every assembled arm)
     calibration_file: str = ""

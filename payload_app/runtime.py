@@ -483,7 +483,7 @@ class PayloadService(PayloadHandlerBase):
             self.controller = ArmController(
                 self._opened_bus.bus, self.mapping,
                 self.cfg.arm, rate_hz=s.control_rate_hz, pretension_n=s.pretension_n,
-                stow_duration_s=s.move_time_default_s)
+                stow_duration_s=s.move_time_default_s, speed_fraction=s.speed_fraction)
             self.controller.start()
 
         def undo() -> None:
