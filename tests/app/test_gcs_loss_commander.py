@@ -17,25 +17,16 @@ from mavlink_bridge.commands import encode_request
 from payload_app.cmd_demo import demo_config
 from payload_app.runtime import PayloadService
 from payload_app.sim.mock_autopilot import MockAutopilot, wait_until
-from payload_app.thread_guard import ThreadGuard
 from tests.app.app_mav_peers import peer, recv_until
+from tests.app.in_process import running_service
 
 MOVE_S = 8.0
 
 
 @pytest.fixture
 def app(tmp_path: Path) -> Iterator[tuple[PayloadService, MockAutopilot]]:
-    cfg = demo_config(str(tmp_path))
-    with ThreadGuard() as guard:
-        ap = MockAutopilot(companion="tcpin:127.0.0.1:0", gcs=("udpin:127.0.0.1:0",)).start()
-        service = PayloadService(cfg, connection=ap.companion_url, guard=guard)
-        try:
-            service.start()
-            assert wait_until(lambda: service.ready, 30.0), "service never got ready"
-            yield service, ap
-        finally:
-            service.stop()
-            ap.stop()
+    with running_service(demo_config(str(tmp_path))) as running:
+        yield running
 
 
 def _heartbeat(conn) -> None:  # type: ignore[no-untyped-def]

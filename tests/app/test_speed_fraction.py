@@ -13,9 +13,7 @@ import pytest
 from continuum_payload.schema import ConfigError
 from payload_app.cmd_demo import demo_config
 from payload_app.config import parse_config
-from payload_app.runtime import PayloadService
-from payload_app.sim.mock_autopilot import MockAutopilot, wait_until
-from payload_app.thread_guard import ThreadGuard
+from tests.app.in_process import running_service
 
 
 def _top_speed_move_s(tmp_path: Path, speed_fraction: float | None) -> float:
@@ -23,18 +21,10 @@ def _top_speed_move_s(tmp_path: Path, speed_fraction: float | None) -> float:
     if speed_fraction is not None:
         cfg = dataclasses.replace(
             cfg, servos=dataclasses.replace(cfg.servos, speed_fraction=speed_fraction))
-    with ThreadGuard() as guard:
-        ap = MockAutopilot(companion="tcpin:127.0.0.1:0", gcs=("udpin:127.0.0.1:0",)).start()
-        service = PayloadService(cfg, connection=ap.companion_url, guard=guard)
-        try:
-            service.start()
-            assert wait_until(lambda: service.ready, 30.0), "service never got ready"
-            assert service.controller is not None
-            status = service.controller.set_configuration(math.radians(40.0), 0.0, 0.01)
-            return status.duration_s
-        finally:
-            service.stop()
-            ap.stop()
+    with running_service(cfg) as (service, _ap):
+        assert service.controller is not None
+        status = service.controller.set_configuration(math.radians(40.0), 0.0, 0.01)
+        return status.duration_s
 
 
 def test_a_lower_speed_fraction_stretches_a_top_speed_move(tmp_path: Path) -> None:
