@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import threading
 import time
 
@@ -271,11 +272,14 @@ def test_a_bad_servos_section_names_the_key(section: dict[str, object], key: str
 
 
 def test_a_baud_the_sdk_cannot_set_is_an_init_error_naming_the_key() -> None:
-    cfg = parse_config({"servos": {"driver": "dynamixel", "port": "/dev/ttyUSB0",
-                                   "calibration_file": "t.json",
-                                   "baud": 57601}})  # in the schema's range, not an SDK rate
+    servos = {"driver": "dynamixel", "port": "/dev/ttyUSB0", "calibration_file": "t.json"}
+    # in the schema's range, not an SDK rate: the config refuses it up front ...
+    with pytest.raises(ConfigError, match=r"servos\.baud: 57601 is not a rate"):
+        parse_config({"servos": {**servos, "baud": 57601}})
+    # ... and the bus refuses it too, for a [servos] section that did not come through it
+    cfg = parse_config({"servos": servos})
     with pytest.raises(ServoConfigError, match=r"servos\.baud 57601") as err:
-        servo_bus_config(cfg.servos)
+        servo_bus_config(dataclasses.replace(cfg.servos, baud=57601))
     assert isinstance(err.value, PayloadInitError)
 
 
