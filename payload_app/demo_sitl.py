@@ -6,9 +6,17 @@ binary as defaults, plus ours: AUTO_OPTIONS 7 so it arms and takes off in AUTO w
 transmitter), connects its own GCS peer to SERIAL0 (SITL opens nothing else before that),
 runs the payload service on SERIAL1 with the emulated servos, IMU and bar, uploads the perching
 mission (take-off, a waypoint 10 m north, NAV_SCRIPT_TIME action 36 = perch for 20 s, land),
-arms in AUTO and shows the live view until the vehicle has landed and disarmed. Then it stops
-the service and SITL, removes the folder and prints its summary. SERIAL2 (TCP 5763 + 10·I) is
-free for the user's own GCS (MAVProxy: ``mavproxy.py --master tcp:127.0.0.1:5763``).
+arms in AUTO and shows the live view until the vehicle has
+landed and disarmed. Then it stops the service and SITL, removes the folder and prints its
+summary. SERIAL2 (TCP 5763 + 10·I) is free for the user's own GCS (MAVProxy:
+``mavproxy.py --master tcp:127.0.0.1:5763``).
+
+The bar is fixed in the world at the perch waypoint (:func:`perch_bar`, placed once SITL has
+its EKF origin and has armed): the demo's GCS peer asks SITL for LOCAL_POSITION_NED at
+:data:`POSITION_RATE_HZ` and GPS_GLOBAL_ORIGIN (to put the waypoint into that local frame), and
+the emulated world computes the bar in the arm's base frame from that position and the
+attitude the payload receives (ATTITUDE_QUATERNION). The arm meets the bar only because the
+vehicle flew there; the summary says where the vehicle was at the contact.
 """
 
 from __future__ import annotations
@@ -24,12 +32,33 @@ from pathlib import Path
 from types import FrameType
 from typing import Any
 
+import numpy as np
+from numpy.typing import NDArray
+
 from payload_app.config import Config
-from payload_app.mission_plans import MissionItem
+from payload_app.mission_plans import MissionItem, north_east_m
+from payload_app.sim.perch_bar import WorldBar
 
 PERCH_ITEM_S = 20.0
 TAKEOFF_ALT_M = 5.0
 WAYPOINT_NORTH_M = 10.0
+#: LOCAL_POSITION_NED on the demo's GCS link (SERIAL0), for the world's bar
+POSITION_RATE_HZ = 20.0
+#: the bar fixed at the waypoint: its face across the approach, wide and tall enough for the
+#: vehicle's hover error (a few cm), one deep; its spring is the base-frame bar's
+BAR_WIDTH_M = 1.0
+BAR_HEIGHT_M = 0.2
+BAR_DEPTH_M = 0.05
+#: ArduCopter ends its arrival up to 0.15 m past a waypoint (SITL, 3 runs: it brakes to a halt
+#: 0.09-0.14 m past it and holds there through NAV_SCRIPT_TIME, ±2 cm; a 1 s stop at the
+#: waypoint, NAV_WAYPOINT p1, did not change that): the bar's face lies this far past the
+#: waypoint, clear of the stowed arm, and the world's guarded creep closes the rest
+BAR_PAST_WAYPOINT_M = 0.2
+#: the creep stops once the bar pushes back with this many times the perch's contact threshold
+CREEP_STOP_THRESHOLDS = 2.0
+#: how near the waypoint the vehicle must be at the contact for the summary to say "at the
+#: waypoint" (m)
+AT_WAYPOINT_M = 0.5
 #: time the vehicle gets to be ready to arm (GPS/EKF: 20–30 s at speedup 1) and to fly the plan
 ARM_TIMEOUT_S = 120.0
 DEFAULT_DURATION_S = 240.0
@@ -56,8 +85,42 @@ def sitl_perch_mission(contact_threshold_n: float) -> list[MissionItem]:
     ]
 
 
+def waypoint_ned_m(item: MissionItem, origin_e7: tuple[int, int],
+                   home_down_m: float) -> NDArray[np.float64]:
+    """A relative-altitude waypoint in the autopilot's local NED frame (m): north/east from
+    its EKF origin (GPS_GLOBAL_ORIGIN), down from home's local down (where it armed)."""
+    north, east = north_east_m(origin_e7[0] * 1e-7, origin_e7[1] * 1e-7, item.x * 1e-7,
+                               item.y * 1e-7)
+    return np.array([north, east, home_down_m - item.z])
+
+
+def perch_bar(cfg: Config, waypoint_ned: NDArray[np.float64],
+              heading_deg: float = 0.0) -> WorldBar:
+    """The bar at the perch waypoint, for a vehicle flying to it at ``heading_deg``: its face
+    :data:`BAR_PAST_WAYPOINT_M` past the waypoint across the approach, centred at the height of
+    the arm's tip at the approach configuration, with the base-frame bar's stiffness."""
+    from arm.kinematics import tip_position
+
+    s = cfg.sim
+    tip = np.asarray(tip_position(np.radians([cfg.perch.approach_theta_deg,
+                                              cfg.perch.approach_delta_deg]), cfg.arm))
+    b = math.radians(heading_deg)
+    ahead = BAR_PAST_WAYPOINT_M
+    face = np.asarray(waypoint_ned, dtype=float) + np.array(
+        [ahead * math.cos(b), ahead * math.sin(b), float(tip[2])])
+    return WorldBar(face_ned_m=(float(face[0]), float(face[1]), float(face[2])),
+                    approach_bearing_deg=heading_deg, width_m=BAR_WIDTH_M,
+                    height_m=BAR_HEIGHT_M, depth_m=BAR_DEPTH_M,
+                    stiffness_n_per_m=s.bar_stiffness_n_per_m)
+
+
+def _ned_text(p: NDArray[np.float64]) -> str:
+    return f"N {p[0]:.2f} E {p[1]:.2f} D {p[2]:.2f} m"
+
+
 class _Vehicle:
-    """What the demo's GCS peer last heard of the vehicle (for the live view and the end)."""
+    """What the demo's GCS peer last heard of the vehicle (for the live view, the world's bar
+    and the end). :meth:`observe` runs for every message as it arrives."""
 
     def __init__(self) -> None:
         self.armed = False
@@ -66,23 +129,35 @@ class _Vehicle:
         self.seq = 0
         self.alt_m = 0.0
         self.messages = 0
+        self.origin_e7: tuple[int, int] | None = None  # GPS_GLOBAL_ORIGIN lat, lon
+        self.home_down_m: float | None = None  # local down when it armed (home)
+        self._position: NDArray[np.float64] | None = None  # LOCAL_POSITION_NED, m
 
-    def update(self, msgs: list[Any]) -> None:
+    def observe(self, m: Any) -> None:
         from pymavlink.dialects.v20 import ardupilotmega as mav
 
-        for m in msgs:
-            if (m.get_srcSystem(), m.get_srcComponent()) != (1, 1):
-                continue
-            self.messages += 1
-            kind = m.get_type()
-            if kind == "HEARTBEAT":
-                self.armed = bool(m.base_mode & mav.MAV_MODE_FLAG_SAFETY_ARMED)
-                self.was_armed = self.was_armed or self.armed
-                self.mode = int(m.custom_mode)
-            elif kind == "MISSION_CURRENT":
-                self.seq = int(m.seq)
-            elif kind == "GLOBAL_POSITION_INT":
-                self.alt_m = m.relative_alt / 1000.0
+        if (m.get_srcSystem(), m.get_srcComponent()) != (1, 1):
+            return
+        self.messages += 1
+        kind = m.get_type()
+        if kind == "HEARTBEAT":
+            self.armed = bool(m.base_mode & mav.MAV_MODE_FLAG_SAFETY_ARMED)
+            if self.armed and not self.was_armed and self._position is not None:
+                self.home_down_m = float(self._position[2])
+            self.was_armed = self.was_armed or self.armed
+            self.mode = int(m.custom_mode)
+        elif kind == "MISSION_CURRENT":
+            self.seq = int(m.seq)
+        elif kind == "GLOBAL_POSITION_INT":
+            self.alt_m = m.relative_alt / 1000.0
+        elif kind == "LOCAL_POSITION_NED":
+            self._position = np.array([m.x, m.y, m.z], dtype=float)  # one reference swap
+        elif kind == "GPS_GLOBAL_ORIGIN":
+            self.origin_e7 = (int(m.latitude), int(m.longitude))
+
+    def position_ned_m(self) -> NDArray[np.float64] | None:
+        """The vehicle's latest LOCAL_POSITION_NED (m; None before the first)."""
+        return self._position
 
     @property
     def landed(self) -> bool:
@@ -92,6 +167,41 @@ class _Vehicle:
         mode = {3: "AUTO", 4: "GUIDED", 5: "LOITER", 9: "LAND"}.get(self.mode, str(self.mode))
         state = "armed" if self.armed else "landed" if self.was_armed else "on the ground"
         return f"SITL {mode} item {self.seq}, {self.alt_m:.1f} m, {state}"
+
+
+class _BarContact:
+    """Where the vehicle was when the perch reached CONTACT (a perch-state listener)."""
+
+    def __init__(self, vehicle: _Vehicle, world: Any) -> None:
+        self._vehicle = vehicle
+        self._world = world
+        self.position_ned_m: NDArray[np.float64] | None = None
+        self.true_force_n = 0.0
+        self.creep_m = 0.0
+        self.mission_seq = 0
+
+    def __call__(self, state: Any) -> None:
+        if getattr(state, "name", "") == "CONTACT" and self.position_ned_m is None:
+            self.position_ned_m = self._vehicle.position_ned_m()
+            self.true_force_n = float(self._world.true_force_n)
+            self.creep_m = float(self._world.creep_m)
+            self.mission_seq = self._vehicle.seq
+
+    def text(self, waypoint_ned: NDArray[np.float64] | None, bar: WorldBar | None) -> list[str]:
+        if bar is None or waypoint_ned is None:
+            return ["bar: never placed (SITL sent no GPS_GLOBAL_ORIGIN, or never armed)"]
+        lines = [f"bar: fixed at {_ned_text(np.asarray(bar.face_ned_m))} (local NED, its face), "
+                 f"at the perch waypoint {_ned_text(waypoint_ned)}"]
+        p = self.position_ned_m
+        if p is None:
+            lines.append("bar contact: none")
+        else:
+            d = float(np.linalg.norm(p - waypoint_ned))
+            where = "at the waypoint" if d <= AT_WAYPOINT_M else "away from the waypoint"
+            lines.append(f"bar contact {where}: vehicle at {_ned_text(p)}, {d:.2f} m from "
+                         f"the waypoint, during mission item {self.mission_seq}, true force "
+                         f"{self.true_force_n:.2f} N after a creep of {self.creep_m:.2f} m")
+        return lines
 
 
 def run_sitl_demo(binary: str, cfg: Config, duration_s: float | None, log_dir: str,
@@ -138,6 +248,10 @@ def run_sitl_demo(binary: str, cfg: Config, duration_s: float | None, log_dir: s
     guard = ThreadGuard(on_fatal=lambda _fault: stop.set()).install()
     sitl = gcs = service = None
     vehicle = _Vehicle()
+    mission = sitl_perch_mission(cfg.perch.contact_threshold_n)
+    bar: WorldBar | None = None
+    waypoint: NDArray[np.float64] | None = None
+    contact: _BarContact | None = None
     t0 = time.monotonic()
     code = 0
     summary = ""
@@ -148,24 +262,43 @@ def run_sitl_demo(binary: str, cfg: Config, duration_s: float | None, log_dir: s
         gcs.wait(lambda m: m.get_type() == "HEARTBEAT"
                  and (m.get_srcSystem(), m.get_srcComponent()) == (1, 1), 60.0, "HEARTBEAT")
         wait_companion_port(sitl)
+        gcs.listeners.append(vehicle.observe)
         gcs.request_streams({mav.MAVLINK_MSG_ID_MISSION_CURRENT: 500_000,
-                             mav.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: 500_000})
+                             mav.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: 500_000,
+                             mav.MAVLINK_MSG_ID_LOCAL_POSITION_NED:
+                                 round(1e6 / POSITION_RATE_HZ)})
         service = PayloadService(cfg, connection=f"tcp:127.0.0.1:{sitl.companion_port}",
                                  guard=guard)
         service.start()
+        contact = _BarContact(vehicle, service.sim)
+        service.on_perch_state.append(contact)
         view = LiveView(force_plain=plain)
         length = "until landed" if math.isfinite(duration) else "until Ctrl-C"
         view.message(f"demo on ArduCopter SITL (instance {sitl.instance}, {length}); your GCS "
                      f"can connect to tcp:127.0.0.1:{sitl.user_gcs_port}; logs in {log_dir}")
-        phase, next_arm, arm_deadline = "starting", 0.0, math.inf
+        phase, next_arm, arm_deadline, next_origin = "starting", 0.0, math.inf, 0.0
         with view:
             while not stop.is_set() and time.monotonic() - t0 < duration:
                 msgs = gcs.pump(0.25)
-                vehicle.update(msgs)
                 st = service.status()
                 now = time.monotonic()
+                if vehicle.origin_e7 is None and now >= next_origin:
+                    gcs.conn.mav.command_long_send(1, 1, mav.MAV_CMD_REQUEST_MESSAGE, 0,
+                                                   mav.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN,
+                                                   0, 0, 0, 0, 0, 0)
+                    next_origin = now + 3.0
+                if (bar is None and vehicle.origin_e7 is not None
+                        and vehicle.home_down_m is not None):
+                    waypoint = waypoint_ned_m(mission[2], vehicle.origin_e7,
+                                              vehicle.home_down_m)
+                    bar = perch_bar(cfg, waypoint)
+                    service.sim.place_bar(bar, vehicle.position_ned_m,
+                                          stop_force_n=CREEP_STOP_THRESHOLDS
+                                          * cfg.perch.contact_threshold_n)
+                    view.message(f"bar fixed at {_ned_text(np.asarray(bar.face_ned_m))} "
+                                 f"(local NED), at the perch waypoint {_ned_text(waypoint)}")
                 if phase == "starting" and st.ready:
-                    result = upload(gcs, sitl_perch_mission(cfg.perch.contact_threshold_n))
+                    result = upload(gcs, mission)
                     if result != mav.MAV_MISSION_ACCEPTED:
                         raise SitlError(f"SITL refused the perching mission: "
                                         f"MAV_MISSION_RESULT {result}")
@@ -205,7 +338,8 @@ def run_sitl_demo(binary: str, cfg: Config, duration_s: float | None, log_dir: s
         guard.uninstall()
         shutil.rmtree(work, ignore_errors=True)
     if summary:
-        lines = [summary, f"vehicle: {vehicle.text()}"]
+        lines = [summary, *(contact.text(waypoint, bar) if contact is not None else []),
+                 f"vehicle: {vehicle.text()}"]
         if code == 0 and math.isfinite(duration) and not vehicle.landed:
             lines.append(f"the vehicle had not landed when the demo ended ({duration:g} s)")
         print("\n".join(lines))

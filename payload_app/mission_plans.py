@@ -207,6 +207,15 @@ def offset_deg(lat_deg: float, lon_deg: float, bearing_deg: float,
     return lat_deg + math.degrees(dlat), lon_deg + math.degrees(dlon)
 
 
+def north_east_m(lat0_deg: float, lon0_deg: float, lat_deg: float,
+                 lon_deg: float) -> tuple[float, float]:
+    """Where (lat, lon) lies from (lat0, lon0): north and east in metres, on the locally flat
+    earth of :func:`offset_deg` (its inverse)."""
+    north = math.radians(lat_deg - lat0_deg) * EARTH_RADIUS_M
+    east = math.radians(lon_deg - lon0_deg) * EARTH_RADIUS_M * math.cos(math.radians(lat0_deg))
+    return north, east
+
+
 def perch_script_time_item(perch_time_s: float, threshold_n: float = 0.0,
                            approach_theta_deg: float = 0.0) -> MissionItem:
     """ArduPilot's perch item: NAV_SCRIPT_TIME with the perch action code (stored uint8),

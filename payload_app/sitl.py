@@ -199,6 +199,8 @@ class SitlGcs:
 
     conn: Any
     seen: deque[Any] = field(default_factory=lambda: deque(maxlen=5000))
+    #: called with every message as it arrives (before :meth:`pump` returns its batch)
+    listeners: list[Callable[[Any], None]] = field(default_factory=list)
     _next_hb: float = 0.0
 
     def pump(self, duration_s: float = 0.05) -> list[Any]:
@@ -216,6 +218,8 @@ class SitlGcs:
             if m is not None and m.get_type() != "BAD_DATA":
                 out.append(m)
                 self.seen.append(m)
+                for listener in self.listeners:
+                    listener(m)
 
     def wait(self, pred: Callable[[Any], bool], timeout_s: float, what: str) -> Any:
         deadline = time.monotonic() + timeout_s

@@ -1,8 +1,10 @@
 """`continuum-payload demo --sitl PATH`: the perching demo with the real ArduCopter SITL as its
-autopilot, started and stopped by the demo itself (needs ARDUPILOT_SITL_BIN; ≈ 95 s)."""
+autopilot, started and stopped by the demo itself (needs ARDUPILOT_SITL_BIN; ≈ 95 s). The bar
+is fixed at the perch waypoint: the contact comes from where SITL really flew the vehicle."""
 
 from __future__ import annotations
 
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -12,6 +14,8 @@ from sitl_tests import ardupilot as ap
 SITL_BIN = ap.sitl_bin_or_skip()
 
 from sitl_tests.harness import REPO, app_env  # noqa: E402
+
+PERCH_ITEM_SEQ = 3  # NAV_SCRIPT_TIME perch in demo_sitl.sitl_perch_mission (0 = home)
 
 
 def _payload_texts(log_dir: Path) -> list[str]:
@@ -39,6 +43,17 @@ def test_the_demo_flies_a_perching_mission_on_sitl_and_ends_by_itself(tmp_path: 
     assert "contact detected" in summary, (summary, events)
     states = next(line for line in summary.splitlines() if line.startswith("perch states:"))
     assert "PERCHED -> RELEASE -> STOW -> IDLE" in states, (summary, events)
+    # the contact was with the bar fixed at the waypoint, the vehicle there (SITL's
+    # LOCAL_POSITION_NED at the CONTACT state) and the bar's true force on the tip
+    assert re.search(r"^bar: fixed at .* at the perch waypoint", summary, re.M), summary
+    touch = re.search(r"^bar contact at the waypoint: vehicle at N (\S+) E (\S+) D (\S+) m, "
+                      r"(\S+) m from the waypoint, during mission item (\d+), true force "
+                      r"(\S+) N", summary, re.M)
+    assert touch, (summary, events)
+    north, _east, down, off_m, seq, true_n = (float(v) for v in touch.groups())
+    assert 9.5 < north < 10.5 and -5.5 < down < -4.5, summary
+    assert off_m < 0.25 and true_n > 0.0, summary
+    assert seq == PERCH_ITEM_SEQ, summary  # in the perch item, not on the way down
     assert "landed" in summary.splitlines()[-1], summary
     # SITL's scratch folder is gone, and so is SITL (no process runs from that folder)
     assert not list((tmp_path / "tmp").glob("continuum-sitl-*"))
