@@ -6,17 +6,18 @@ binary as defaults, plus ours: AUTO_OPTIONS 7 so it arms and takes off in AUTO w
 transmitter), connects its own GCS peer to SERIAL0 (SITL opens nothing else before that),
 runs the payload service on SERIAL1 with the emulated servos, IMU and bar, uploads the perching
 mission (take-off, a waypoint 10 m north, NAV_SCRIPT_TIME action 36 = perch for 20 s, land),
-arms in AUTO and shows the live view until the vehicle has
-landed and disarmed. Then it stops the service and SITL, removes the folder and prints its
-summary. SERIAL2 (TCP 5763 + 10·I) is free for the user's own GCS (MAVProxy:
-``mavproxy.py --master tcp:127.0.0.1:5763``).
+arms in AUTO and shows the live view until the vehicle has landed and disarmed. Then it stops
+the service and SITL, removes the folder and prints its summary. SERIAL2 (TCP 5763 + 10·I) is
+free for the user's own GCS (MAVProxy: ``mavproxy.py --master tcp:127.0.0.1:5763``).
 
 The bar is fixed in the world at the perch waypoint (:func:`perch_bar`, placed once SITL has
 its EKF origin and has armed): the demo's GCS peer asks SITL for LOCAL_POSITION_NED at
 :data:`POSITION_RATE_HZ` and GPS_GLOBAL_ORIGIN (to put the waypoint into that local frame), and
 the emulated world computes the bar in the arm's base frame from that position and the
 attitude the payload receives (ATTITUDE_QUATERNION). The arm meets the bar only because the
-vehicle flew there; the summary says where the vehicle was at the contact.
+vehicle flew there (the last few centimetres are the world's guarded creep from the vehicle's
+real position: :mod:`payload_app.sim.world`); the summary says where the vehicle was at the
+contact.
 """
 
 from __future__ import annotations
@@ -45,7 +46,7 @@ WAYPOINT_NORTH_M = 10.0
 #: LOCAL_POSITION_NED on the demo's GCS link (SERIAL0), for the world's bar
 POSITION_RATE_HZ = 20.0
 #: the bar fixed at the waypoint: its face across the approach, wide and tall enough for the
-#: vehicle's hover error (a few cm), one deep; its spring is the base-frame bar's
+#: vehicle's hover error (a few cm), 5 cm deep; its spring is the base-frame bar's
 BAR_WIDTH_M = 1.0
 BAR_HEIGHT_M = 0.2
 BAR_DEPTH_M = 0.05
