@@ -1,10 +1,11 @@
 """The payload service in the test's process against a started mocked autopilot (companion on
-TCP, one GCS link on UDP), ready, stopped on exit."""
+TCP; by default one GCS link on UDP), ready, stopped on exit."""
 
 from __future__ import annotations
 
-from collections.abc import Iterator
+from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
+from typing import Any, NamedTuple
 
 from payload_app.config import Config
 from payload_app.runtime import PayloadService
@@ -12,16 +13,23 @@ from payload_app.sim.mock_autopilot import MockAutopilot, wait_until
 from payload_app.thread_guard import ThreadGuard
 
 
+class RunningService(NamedTuple):
+    service: PayloadService
+    autopilot: MockAutopilot
+    guard: ThreadGuard
+
+
 @contextmanager
-def running_service(cfg: Config, ready_timeout_s: float = 30.0
-                    ) -> Iterator[tuple[PayloadService, MockAutopilot]]:
+def running_service(cfg: Config, *, gcs: Sequence[str] = ("udpin:127.0.0.1:0",),
+                    ready_timeout_s: float = 30.0, **autopilot: Any) -> Iterator[RunningService]:
+    """``autopilot``: further :class:`MockAutopilot` arguments (motion, nav_leg_s, ...)."""
     with ThreadGuard() as guard:
-        ap = MockAutopilot(companion="tcpin:127.0.0.1:0", gcs=("udpin:127.0.0.1:0",)).start()
+        ap = MockAutopilot(companion="tcpin:127.0.0.1:0", gcs=tuple(gcs), **autopilot).start()
         service = PayloadService(cfg, connection=ap.companion_url, guard=guard)
         try:
             service.start()
             assert wait_until(lambda: service.ready, ready_timeout_s), "service never got ready"
-            yield service, ap
+            yield RunningService(service, ap, guard)
         finally:
             service.stop()
             ap.stop()

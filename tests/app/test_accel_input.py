@@ -20,7 +20,7 @@ from payload_app.cmd_demo import demo_config
 from payload_app.runtime import PayloadService
 from payload_app.sim.mock_autopilot import MockAutopilot, wait_until
 from payload_app.sim.vehicle_motion import HoverMotion
-from payload_app.thread_guard import ThreadGuard
+from tests.app.in_process import running_service
 
 LEG_S = 2.0
 LEG_M = (3.0, 0.0, 0.0)  # north: up to 3.7 m/s² forward, then as much braking
@@ -33,18 +33,9 @@ def flying(tmp_path: Path, request: pytest.FixtureRequest
     HIGHRES_IMU (boards of ≤ 1 MB flash)."""
     cfg = demo_config(str(tmp_path))
     cfg = dataclasses.replace(cfg, arm=dataclasses.replace(cfg.arm, tip_mass_kg=0.040))
-    with ThreadGuard() as guard:
-        ap = MockAutopilot(companion="tcpin:127.0.0.1:0", gcs=(),
-                           motion=HoverMotion(wobble_deg=1.0),
-                           highres_imu=getattr(request, "param", True)).start()
-        service = PayloadService(cfg, connection=ap.companion_url, guard=guard)
-        try:
-            service.start()
-            assert wait_until(lambda: service.ready, 30.0), "service never got ready"
-            yield service, ap, tmp_path
-        finally:
-            service.stop()
-            ap.stop()
+    with running_service(cfg, gcs=(), motion=HoverMotion(wobble_deg=1.0),
+                         highres_imu=getattr(request, "param", True)) as (service, ap, _guard):
+        yield service, ap, tmp_path
 
 
 def _samples(log_dir: Path) -> tuple[np.ndarray, np.ndarray]:

@@ -15,26 +15,16 @@ import pytest
 from arm.servo_bus import ServoCommError
 from payload_app.cmd_demo import demo_config
 from payload_app.runtime import PayloadService
-from payload_app.sim.mock_autopilot import MockAutopilot, wait_until
-from payload_app.thread_guard import ThreadGuard
+from payload_app.sim.mock_autopilot import wait_until
+from tests.app.in_process import running_service
 
 
 @pytest.fixture
 def service(tmp_path: Path) -> Iterator[PayloadService]:
     """A ready service; the test stops it (stop() is idempotent: stopped again at the end)."""
-    ap = MockAutopilot(companion="tcpin:127.0.0.1:0", gcs=(), nav_leg_s=0.5).start()
-    try:
-        with ThreadGuard() as guard:
-            svc = PayloadService(demo_config(str(tmp_path)), connection=ap.companion_url,
-                                 guard=guard)
-            try:
-                svc.start()
-                assert wait_until(lambda: svc.ready, 20.0), "service never got ready"
-                yield svc
-            finally:
-                svc.stop()
-    finally:
-        ap.stop()
+    with running_service(demo_config(str(tmp_path)), gcs=(), ready_timeout_s=20.0,
+                         nav_leg_s=0.5) as running:
+        yield running.service
 
 
 def servo_silent(what: str) -> object:

@@ -26,7 +26,7 @@ MOVE_S = 8.0
 @pytest.fixture
 def app(tmp_path: Path) -> Iterator[tuple[PayloadService, MockAutopilot]]:
     with running_service(demo_config(str(tmp_path))) as running:
-        yield running
+        yield running.service, running.autopilot
 
 
 def _heartbeat(conn) -> None:  # type: ignore[no-untyped-def]

@@ -25,6 +25,7 @@ from payload_app.failsafe import Cause
 from payload_app.runtime import PayloadService
 from payload_app.sim.mock_autopilot import MockAutopilot, wait_until
 from payload_app.thread_guard import ThreadGuard
+from tests.app.in_process import running_service
 
 REPO = Path(__file__).resolve().parents[2]
 # the guard hands each death on to pytest's own thread hook as well, which warns: expected here
@@ -45,17 +46,9 @@ class World:
 
 @pytest.fixture
 def world(tmp_path: Path) -> Iterator[World]:
-    with ThreadGuard() as guard:
-        ap = MockAutopilot(companion="tcpin:127.0.0.1:0", gcs=(), nav_leg_s=0.5).start()
-        service = PayloadService(demo_config(str(tmp_path)), connection=ap.companion_url,
-                                 guard=guard)
-        try:
-            service.start()
-            assert wait_until(lambda: service.ready, 20.0), "service never got ready"
-            yield World(service, ap, guard)
-        finally:
-            service.stop()
-            ap.stop()
+    with running_service(demo_config(str(tmp_path)), gcs=(), ready_timeout_s=20.0,
+                         nav_leg_s=0.5) as (service, ap, guard):
+        yield World(service, ap, guard)
 
 
 def fail_times(n: int, real: Callable[..., Any] | None = None) -> Callable[..., Any]:
