@@ -13,6 +13,8 @@ from pathlib import Path
 
 import pytest
 
+import testsupport  # noqa: F401  (MAVLink 2 for pymavlink: before any test module imports it)
+
 _PRIVATE_TMP: Path | None = None
 
 

@@ -25,7 +25,7 @@ from mavlink_bridge.commands import CMD_ARM_TARE
 from mavlink_bridge.params import ParamStore
 from payload_app.client import PayloadClient
 from payload_app.config import PARAM_TABLE
-from tests.mavlink.fakes import FakeHandler
+from testsupport.fakes import FakeHandler
 
 
 def free_udp_port() -> int:

@@ -69,7 +69,7 @@ PHYSICS_STEP_S = 0.001
 READ_DELAY_S = 0.0005  # the servos latch Present Position this long after the tick starts
 IMU_RATE_HZ = 100.0
 IMU_NOISE_DEG = 0.05
-#: the e2e harness's estimator settings (sitl_tests/harness.py)
+#: the e2e harness's estimator settings (testsupport/harness.py)
 HARNESS = {"estimator": {"kind": "observer", "contact_threshold_n": 0.2,
                          "release_threshold_n": 0.1}, "servos": {"pretension_n": 1.0}}
 

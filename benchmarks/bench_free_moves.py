@@ -23,13 +23,13 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from sitl_tests.free_moves import (
+from testsupport.free_moves import (
     FREE_MOVE_CONFIG,
     TIP_MASS_CONFIG,
     fly_free_moves,
     tilting_autopilot,
 )
-from sitl_tests.harness import running_app
+from testsupport.harness import running_app
 
 #: issue 12's targets for these figures
 TARGETS = {"fmag_max_n": 0.1, "false_contacts": 0}

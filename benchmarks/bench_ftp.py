@@ -32,8 +32,8 @@ from mavlink_bridge.component_metadata import GENERAL_PATH, PARAMETER_PATH
 from mavlink_bridge.ftp_files import PARAM_PCK_PATH
 from mavlink_bridge.params import ParamStore
 from payload_app.config import PARAM_TABLE
-from tests.mavlink.fakes import FakeHandler
-from tests.mavlink.peer import PeerEnd
+from testsupport.fakes import FakeHandler
+from testsupport.peer import PeerEnd
 
 
 def bench_client_download(repeats: int = 5) -> dict[str, Any]:
@@ -72,8 +72,8 @@ def bench_mavproxy_param_fetch(fetches: int) -> dict[str, Any]:
     if importlib.util.find_spec("MAVProxy") is None:
         return {"skipped": "MAVProxy is not installed"}
     from payload_app.sim.mock_autopilot import MockAutopilot
-    from sitl_tests.harness import NAV_LEG_S, running_app
-    from tests.mavlink.mavproxy import MavProxy
+    from testsupport.harness import NAV_LEG_S, running_app
+    from testsupport.mavproxy import MavProxy
 
     times: list[float] = []
     with tempfile.TemporaryDirectory(prefix="bench-ftp-") as tmp:

@@ -27,8 +27,8 @@ from mavlink_bridge.bridge import BridgeConfig, MavlinkBridge
 from mavlink_bridge.params import ParamStore
 from mavlink_bridge.telemetry import Stream, default_byte_rate
 from payload_app.config import PARAM_TABLE
-from tests.mavlink.fakes import FakeHandler
-from tests.mavlink.peer import PeerEnd, m
+from testsupport.fakes import FakeHandler
+from testsupport.peer import PeerEnd, m
 
 
 def bench_encode_send(n: int = 20000) -> float:

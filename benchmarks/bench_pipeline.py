@@ -254,7 +254,7 @@ def measure(rig: EmulatedRig, gcs: Gcs, log_dir: str, frames: list[float],
             duration_s: float) -> dict[str, Any]:
     """Run the app against ``rig``, record ``duration_s`` after it is ready, stop it."""
     config_path = rig.write_app_config(log_dir)
-    env = dict(os.environ, MAVLINK20="1")
+    env = dict(os.environ)
     env["PYTHONPATH"] = os.pathsep.join([str(REPO), env.get("PYTHONPATH", "")])
     launched = time.monotonic()
     proc = subprocess.Popen(

@@ -1,7 +1,7 @@
 """Cost of `continuum-payload report` on a long flight: reading the logs (tlog through
 pymavlink, the sample log through numpy) and drawing the page. Prints JSON.
 
-The flight is the tests' synthetic one (tests/app/flight_logs.py: the product's writers and
+The flight is the tests' synthetic one (testsupport/flight_logs.py: the product's writers and
 codec) idling on to ``--duration-s`` (default 600 s: 30 000 sample rows at 50 Hz, ~40 000
 MAVLink messages). CPU seconds, so a busy machine does not inflate them much.
 
@@ -19,7 +19,7 @@ from pathlib import Path
 
 from payload_app.flight_log import load_flight
 from payload_app.flight_report import contact_threshold_n, render_figure_png, render_html
-from tests.app.flight_logs import write_flight
+from testsupport.flight_logs import write_flight
 
 
 def main() -> None:

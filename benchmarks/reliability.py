@@ -211,7 +211,7 @@ def render(r: dict[str, Any], command: str) -> str:
     lines += [
         "",
         "The same kinds of fault on the real app process (`continuum-payload run` against the "
-        "mocked autopilot, through `sitl_tests/harness.py`), observed from outside only: "
+        "mocked autopilot, through `testsupport/harness.py`), observed from outside only: "
         "*detect* = fault → the app's `Failsafe …` STATUSTEXT at the GCS (the harness config: "
         "link timeout 2 s, autopilot timeout 3 s); *safe seen* = EMERGENCY heartbeat and "
         "ARM_THETA no longer changing (hold) / EMERGENCY (limp); *recovery* = fault removed → "

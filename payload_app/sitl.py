@@ -21,12 +21,10 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Protocol
 
-from continuum_payload.errors import PayloadInitError, PayloadTimeoutError
-
-os.environ.setdefault("MAVLINK20", "1")
-from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
+from continuum_payload.errors import PayloadInitError, PayloadTimeoutError
+from mavlink_bridge.link import mavutil  # MAVLink 2, set where the product sets it
 from payload_app.mission_plans import MissionItem
 
 AUTOPILOT = (1, 1)

@@ -17,8 +17,6 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import pytest
-
-os.environ.setdefault("MAVLINK20", "1")
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
 from payload_app.mission_plans import MissionItem
@@ -34,7 +32,7 @@ from payload_app.sitl import (  # the product's launcher, which the demo uses to
 )
 from payload_app.sitl import connect_gcs as _connect_gcs
 from payload_app.sitl import start_sitl as _start_sitl
-from sitl_tests.harness import Gcs, start_app, stop_app, write_config
+from testsupport.harness import Gcs, start_app, stop_app, write_config
 
 __all__ = ["AUTOPILOT", "HOME", "SITL_PARAMS", "Sitl", "SitlApp", "connect_gcs", "download",
            "port_free", "sitl_bin_or_skip", "sitl_with_app", "start_sitl", "upload",

@@ -12,7 +12,6 @@ samples carry is ≈ 0 at rest. The mock half always runs; the SITL half needs
 
 from __future__ import annotations
 
-import os
 import statistics
 import subprocess
 import sys
@@ -22,8 +21,6 @@ from typing import Any
 
 import numpy as np
 import pytest
-
-os.environ.setdefault("MAVLINK20", "1")
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
@@ -31,7 +28,7 @@ from estimation.replay import read_log_arrays
 from payload_app.sim.mock_autopilot import MockAutopilot
 from payload_app.sim.vehicle_motion import HoverMotion
 from sitl_tests import ardupilot as ap
-from sitl_tests.harness import REPO, Gcs, app_env, supervised_app, write_config
+from testsupport.harness import REPO, Gcs, app_env, supervised_app, write_config
 
 COMPANION = (1, 191)
 G = 9.80665

@@ -43,7 +43,7 @@ from mavlink_bridge.commands import (  # noqa: E402
     CMD_ARM_PERCH,
     CMD_ARM_SET_CONFIGURATION,
 )
-from sitl_tests.harness import Gcs, request_param_list, tlog_messages  # noqa: E402
+from testsupport.harness import Gcs, request_param_list, tlog_messages  # noqa: E402
 
 APP = (1, 191)
 GCS = (255, 190)

@@ -38,7 +38,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mav  # noqa: E402
 from mavlink_bridge.api import DenyReason  # noqa: E402
 from mavlink_bridge.commands import CMD_ARM_SET_CONFIGURATION  # noqa: E402
 from mavlink_bridge.security import now_signing_timestamp  # noqa: E402
-from sitl_tests.harness import Gcs, tlog_messages  # noqa: E402
+from testsupport.harness import Gcs, tlog_messages  # noqa: E402
 
 APP = (1, 191)
 AUTOPILOT = ap.AUTOPILOT

@@ -40,7 +40,7 @@ from payload_app.mission_follow import (  # noqa: E402
     nav_script_time_code,
 )
 from payload_app.mission_plans import MissionItem  # noqa: E402
-from sitl_tests.harness import Gcs  # noqa: E402
+from testsupport.harness import Gcs  # noqa: E402
 
 APP = (1, 191)
 AUTOPILOT = ap.AUTOPILOT

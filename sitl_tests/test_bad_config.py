@@ -6,7 +6,7 @@ from pathlib import Path
 
 import pytest
 
-from sitl_tests.harness import run_cli
+from testsupport.harness import run_cli
 
 
 @pytest.mark.parametrize(("text", "key"), [

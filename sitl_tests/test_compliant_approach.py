@@ -15,7 +15,7 @@ from pathlib import Path
 
 import pytest
 
-from sitl_tests.harness import App, running_app
+from testsupport.harness import App, running_app
 
 ARM_PERCH, APPROACH = 31012, 2
 APPROACH_THETA_DEG = 30.0

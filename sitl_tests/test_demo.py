@@ -7,7 +7,7 @@ import socket
 import tempfile
 from pathlib import Path
 
-from sitl_tests.harness import run_cli
+from testsupport.harness import run_cli
 
 
 def free_udp_port() -> int:

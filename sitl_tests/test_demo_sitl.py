@@ -13,7 +13,7 @@ from sitl_tests import ardupilot as ap
 
 SITL_BIN = ap.sitl_bin_or_skip()
 
-from sitl_tests.harness import REPO, app_env  # noqa: E402
+from testsupport.harness import REPO, app_env  # noqa: E402
 
 PERCH_ITEM_SEQ = 3  # NAV_SCRIPT_TIME perch in demo_sitl.sitl_perch_mission (0 = home)
 

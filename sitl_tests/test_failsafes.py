@@ -12,7 +12,7 @@ from collections.abc import Iterator
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
-from sitl_tests.harness import App, running_app
+from testsupport.harness import App, running_app
 
 FAULTS = """
 [sim]

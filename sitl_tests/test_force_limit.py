@@ -5,7 +5,7 @@ from __future__ import annotations
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
-from sitl_tests.harness import running_app
+from testsupport.harness import running_app
 
 
 def test_a_force_over_the_hard_limit_goes_limp_and_recovers(

@@ -26,7 +26,7 @@ from pathlib import Path
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
 from payload_app.sim.vehicle_motion import HoverMotion
-from sitl_tests.free_moves import (
+from testsupport.free_moves import (
     AUTOPILOT_RT_PRIORITY,
     FREE_MOVE_CONFIG,
     REALTIME_CONFIG,
@@ -35,7 +35,7 @@ from sitl_tests.free_moves import (
     run_figures,
     tilting_autopilot,
 )
-from sitl_tests.harness import running_app
+from testsupport.harness import running_app
 
 N_MOVES = 24  # ≈ 25 s of flying
 ARM_PERCH = 31012

@@ -14,8 +14,8 @@ from pathlib import Path
 import pytest
 
 from payload_app.sim.mock_autopilot import MockAutopilot, Received
-from sitl_tests.harness import NAV_LEG_S, running_app
-from tests.mavlink.mavproxy import MavProxy
+from testsupport.harness import NAV_LEG_S, running_app
+from testsupport.mavproxy import MavProxy
 
 pytestmark = pytest.mark.skipif(
     importlib.util.find_spec("MAVProxy") is None,

@@ -17,7 +17,7 @@ import pytest
 from mavlink_bridge.api import CommandResult, Health
 from payload_app.client import CommandDeniedError, PayloadClient
 from payload_app.perch import PerchState
-from sitl_tests.harness import REPO, App, app_env, run_cli, running_app
+from testsupport.harness import REPO, App, app_env, run_cli, running_app
 
 
 @pytest.fixture(scope="module")

@@ -16,8 +16,8 @@ from mavlink_bridge.api import CommandResult
 from payload_app.client import CommandDeniedError, PayloadClient
 from payload_app.perch import PerchState
 from sitl_tests import ardupilot as ap
-from sitl_tests.harness import REPO, run_cli
 from sitl_tests.test_ardupilot_sitl import Setup, setup  # noqa: F401 (the SITL + app fixture)
+from testsupport.harness import REPO, run_cli
 
 
 def serial2_url(s: Setup) -> str:
@@ -103,7 +103,7 @@ def test_gcs_commands_reach_the_payload_through_ardupilot(setup: Setup) -> None:
                     reason='MAVProxy is not installed (pip install --no-deps "mavproxy>=1.8.70")')
 def test_the_mavproxy_module_commands_the_payload_through_ardupilot(
         setup: Setup) -> None:  # noqa: F811
-    from tests.mavlink.mavproxy import MavProxy
+    from testsupport.mavproxy import MavProxy
 
     mp = MavProxy(0, REPO, master=serial2_url(setup))
     try:

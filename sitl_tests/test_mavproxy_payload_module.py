@@ -13,14 +13,14 @@ from collections.abc import Iterator
 
 import pytest
 
-from sitl_tests.harness import REPO, app_env
+from testsupport.harness import REPO, app_env
 
 pytestmark = pytest.mark.skipif(
     importlib.util.find_spec("MAVProxy") is None,
     reason='MAVProxy is not installed (pip install --no-deps "mavproxy>=1.8.70")',
 )
 
-from tests.mavlink.mavproxy import MavProxy, free_udp_port  # noqa: E402
+from testsupport.mavproxy import MavProxy, free_udp_port  # noqa: E402
 
 
 @pytest.fixture(scope="module")

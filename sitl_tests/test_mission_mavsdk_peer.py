@@ -24,13 +24,13 @@ import pytest
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
-from sitl_tests.harness import GCS_IDS, REPO, Gcs, app_env, supervised_app, write_config
+from testsupport.harness import GCS_IDS, REPO, Gcs, app_env, supervised_app, write_config
 
 try:
     from mavsdk import ComponentType, Configuration, Mavsdk
     from mavsdk.plugins.mission_raw import MissionItem, MissionRaw
 
-    from sitl_tests.mavsdk_autopilot import STREAMABLE, MavsdkAutopilot
+    from testsupport.mavsdk_autopilot import STREAMABLE, MavsdkAutopilot
 except Exception as exc:  # the native library missing raises at import time
     pytest.skip(f"mavsdk cannot be imported ({type(exc).__name__}: {exc})",
                 allow_module_level=True)

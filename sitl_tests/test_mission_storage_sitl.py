@@ -11,13 +11,10 @@ download as from the file. The mock half always runs; the SITL half needs
 from __future__ import annotations
 
 import math
-import os
 from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
-
-os.environ.setdefault("MAVLINK20", "1")
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
 from payload_app.mission_plans import (
@@ -29,7 +26,7 @@ from payload_app.mission_plans import (
 )
 from payload_app.sim.mock_autopilot import MockAutopilot
 from sitl_tests import ardupilot as ap
-from sitl_tests.harness import Gcs
+from testsupport.harness import Gcs
 
 REPO = Path(__file__).resolve().parents[1]
 PLANS = sorted((REPO / "configs" / "missions").glob("perch.*"))

@@ -12,7 +12,7 @@ from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
 from payload_app.sim.mock_autopilot import MissionItem
-from sitl_tests.harness import App, running_app
+from testsupport.harness import App, running_app
 
 ARM_PERCH, ARM_SET_CONFIGURATION = 31012, 31010
 PERCHED, IDLE = 4, 0

@@ -11,7 +11,7 @@ import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
 from payload_app.sim.mock_px4 import MockPx4Autopilot
-from sitl_tests.harness import NAV_LEG_S, App, running_app
+from testsupport.harness import NAV_LEG_S, App, running_app
 
 NAN = float("nan")
 REL = mav.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT

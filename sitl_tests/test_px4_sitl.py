@@ -43,12 +43,11 @@ if not (Path(RUN_SIH).is_file() and os.access(RUN_SIH, os.X_OK)):
     pytest.skip(f"PX4_SITL_RUN_SIH={RUN_SIH!r} is not an executable file",
                 allow_module_level=True)
 
-os.environ.setdefault("MAVLINK20", "1")
 from pymavlink import mavutil  # noqa: E402
 from pymavlink.dialects.v20 import ardupilotmega as mav  # noqa: E402
 
 from sitl_tests.ardupilot import port_free  # noqa: E402
-from sitl_tests.harness import (  # noqa: E402
+from testsupport.harness import (  # noqa: E402
     Gcs,
     request_param_list,
     start_app,

@@ -9,8 +9,8 @@ import math
 import re
 from pathlib import Path
 
-from sitl_tests.harness import run_cli
 from sitl_tests.test_demo import free_udp_port
+from testsupport.harness import run_cli
 
 
 def test_the_report_of_a_demo_flight_shows_its_perch(tmp_path: Path) -> None:

@@ -17,7 +17,7 @@ from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
 from payload_app.sim.mock_autopilot import MockAutopilot
-from sitl_tests.harness import GCS_IDS, REPO, Gcs, app_env, running_app, write_config
+from testsupport.harness import GCS_IDS, REPO, Gcs, app_env, running_app, write_config
 
 
 def app_heartbeats(gcs: Gcs, msgs: list) -> list[int]:

@@ -3,9 +3,9 @@ payload_app/ and continuum_payload/ (the generated MAVLink dialect left out).
 
 vulture rates an unused function, method, class or property at 60 % confidence (it cannot see
 calls made by name at run time); unused imports, arguments and unreachable code at 90–100 %.
-Both checks below read the tests, the SITL tests and the benchmarks as users of the product,
-so a helper that only they call counts as used; names only a library calls are in
-``tests/dead_code_whitelist.py``, each with its reason.
+Both checks below read the tests, the SITL tests, the benchmarks and their support package
+(``testsupport``) as users of the product, so a helper that only they call counts as used;
+names only a library calls are in ``tests/dead_code_whitelist.py``, each with its reason.
 """
 
 from __future__ import annotations
@@ -16,7 +16,7 @@ import vulture
 
 REPO = Path(__file__).resolve().parents[1]
 PRODUCT = ("arm", "estimation", "mavlink_bridge", "payload_app", "continuum_payload")
-USERS = ("tests", "sitl_tests", "benchmarks")
+USERS = ("tests", "sitl_tests", "benchmarks", "testsupport")
 EXCLUDE = ["mavlink_bridge/generated"]
 CODE_KINDS = {"function", "method", "class", "property"}
 

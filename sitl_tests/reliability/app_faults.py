@@ -1,6 +1,6 @@
 """Faults on the real app process (``continuum-payload run``) against the mocked autopilot,
 observed from the outside only (the GCS link through the autopilot's routing, the process, its
-log directory). Uses the app's end-to-end harness (:mod:`sitl_tests.harness`).
+log directory). Uses the app's end-to-end harness (:mod:`testsupport.harness`).
 
 Link faults (autopilot heartbeats paused, TCP reset of the companion link, the link cut for
 longer than the timeout), GCS heartbeat loss while it commands a motion, a process freeze
@@ -24,7 +24,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from sitl_tests.harness import App, running_app
+from testsupport.harness import App, running_app
 
 MAV_STATE_EMERGENCY = 6
 ARM_SET_CONFIGURATION = 31010

@@ -130,7 +130,7 @@ def test_the_tip_mass_of_the_flown_arm_is_removed_from_the_replay(tmp_path: Path
     removed, and all three give the same estimates; without one nothing changes."""
     import json
 
-    from tests.app.flight_logs import write_flight
+    from testsupport.flight_logs import write_flight
 
     logs = write_flight(tmp_path / "logs")
     sample_log = logs["samples"]

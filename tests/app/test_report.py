@@ -17,8 +17,8 @@ import pytest
 from payload_app.cli import main
 from payload_app.flight_log import FlightLogError, Track, load_flight
 from payload_app.flight_report import decimate, intervals, summary_rows
-from tests.app.flight_logs import write_flight
 from tests.app.test_cli_estimate_files import _mutate
+from testsupport.flight_logs import write_flight
 
 REPO = Path(__file__).resolve().parents[2]
 

@@ -13,7 +13,7 @@ import pytest
 from payload_app.cli import main
 from payload_app.flight_report import _STATE_COLOURS
 from payload_app.perch import PerchState
-from tests.app.flight_logs import write_flight
+from testsupport.flight_logs import write_flight
 
 CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
 WIDTH, HEIGHT = 1280, 2000

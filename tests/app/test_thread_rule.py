@@ -197,7 +197,7 @@ RUN_WITH_A_DYING_CONTROLLER = textwrap.dedent("""
 
 
 def test_run_stops_safely_and_exits_70_when_its_controller_thread_dies(tmp_path: Path) -> None:
-    from sitl_tests.harness import write_config
+    from testsupport.harness import write_config
 
     ap = MockAutopilot(companion="tcpin:127.0.0.1:0", gcs=("udpin:127.0.0.1:0",))
     ap.start()

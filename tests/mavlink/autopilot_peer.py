@@ -6,7 +6,7 @@ import threading
 import time
 from typing import Any
 
-from .peer import PeerEnd, m
+from testsupport.peer import PeerEnd, m
 
 
 class MiniAutopilot:

@@ -9,9 +9,8 @@ import pytest
 from mavlink_bridge.bridge import BridgeConfig, MavlinkBridge
 from mavlink_bridge.params import ParamStore
 from payload_app.config import PARAM_TABLE
-
-from .fakes import FakeHandler
-from .peer import PeerEnd
+from testsupport.fakes import FakeHandler
+from testsupport.peer import PeerEnd
 
 
 @pytest.fixture

@@ -47,9 +47,8 @@ from payload_app.client import (
 )
 from payload_app.config import PARAM_TABLE
 from payload_app.perch import PerchState
-
-from .fakes import FakeHandler
-from .peer import PeerEnd, m
+from testsupport.fakes import FakeHandler
+from testsupport.peer import PeerEnd, m
 
 
 def free_udp_port() -> int:

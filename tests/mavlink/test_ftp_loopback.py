@@ -17,10 +17,10 @@ from pymavlink.mavftp import MAVFTP, FtpError
 
 from mavlink_bridge.bridge import MavlinkBridge
 from mavlink_bridge.ftp_codec import FtpOpcode, FtpPacket, encode_ftp, mavlink_crc32
+from testsupport.fakes import FakeHandler
+from testsupport.peer import PeerEnd, m
 
 from .conftest import make_bridge
-from .fakes import FakeHandler
-from .peer import PeerEnd, m
 
 
 @pytest.fixture

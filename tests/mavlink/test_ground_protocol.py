@@ -9,8 +9,7 @@ from mavlink_bridge.api import CommandResult, TelemetryState
 from mavlink_bridge.commands import DUPLICATE_WINDOW_S
 from mavlink_bridge.telemetry import Stream, encode_stream
 from payload_app.ground_protocol import CommandExchange, StatusTexts, TelemetryDecoder
-
-from .peer import m
+from testsupport.peer import m
 
 
 def on_the_wire(msg: Any) -> Any:

@@ -13,9 +13,8 @@ import pytest
 from mavlink_bridge.bridge import BridgeConfig, MavlinkBridge
 from mavlink_bridge.params import ParamStore
 from payload_app.config import PARAM_TABLE
-
-from .fakes import FakeHandler
-from .mavproxy import MavProxy, free_udp_port
+from testsupport.fakes import FakeHandler
+from testsupport.mavproxy import MavProxy, free_udp_port
 
 pytestmark = pytest.mark.skipif(
     importlib.util.find_spec("MAVProxy") is None,

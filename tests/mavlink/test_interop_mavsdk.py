@@ -15,8 +15,7 @@ from mavlink_bridge.api import SetConfigurationRequest
 from mavlink_bridge.bridge import BridgeConfig, MavlinkBridge
 from mavlink_bridge.params import ParamStore, ParamType
 from payload_app.config import PARAM_TABLE
-
-from .fakes import FakeHandler
+from testsupport.fakes import FakeHandler
 
 mavsdk = pytest.importorskip("mavsdk", reason="the mavsdk package is not installed")
 from mavsdk import ComponentType, Configuration, Mavsdk  # noqa: E402

@@ -19,7 +19,7 @@ from typing import Any
 import pytest
 
 from mavlink_bridge.dialect import MAVEXPLORER_GRAPHS
-from tests.app.flight_logs import PEAK_N, write_flight
+from testsupport.flight_logs import PEAK_N, write_flight
 
 
 def _mavexplorer_script() -> Path | None:

@@ -9,9 +9,8 @@ import pytest
 from pymavlink.dialects.v20 import ardupilotmega as m
 
 from mavlink_bridge.bridge import MavlinkBridge
-
-from .fakes import FakeHandler
-from .peer import PeerEnd
+from testsupport.fakes import FakeHandler
+from testsupport.peer import PeerEnd
 
 
 def as_autopilot(gcs: PeerEnd) -> None:

@@ -15,10 +15,10 @@ from mavlink_bridge.api import PeerKind
 from mavlink_bridge.bridge import BridgeConfig, MavlinkBridge
 from mavlink_bridge.params import ParamStore
 from payload_app.config import PARAM_TABLE
+from testsupport.fakes import FakeHandler
+from testsupport.peer import m
 
 from .autopilot_peer import MiniAutopilot
-from .fakes import FakeHandler
-from .peer import m
 
 
 def wait(cond, timeout_s: float = 10.0) -> None:
@@ -180,7 +180,7 @@ def test_mission_is_downloaded_again_after_an_upload_is_acked(autopilot, handler
 
 def test_system_id_auto_sends_only_fallback_heartbeats_until_the_autopilot_is_heard(
         handler, tmp_path) -> None:
-    from .peer import PeerEnd
+    from testsupport.peer import PeerEnd
     listener = PeerEnd("udpin:127.0.0.1:0")
     b = MavlinkBridge(BridgeConfig(connection=f"udpout:127.0.0.1:{listener.port}",
                                    fallback_system_id=42), handler, ParamStore(PARAM_TABLE))

@@ -20,9 +20,8 @@ from mavlink_bridge.commands import (
     Denial,
     parse_request,
 )
-
-from .fakes import FakeHandler
-from .peer import m
+from testsupport.fakes import FakeHandler
+from testsupport.peer import m
 
 COMMANDS = [*sorted(SUPPORTED_COMMANDS), 400, 176]  # plus two the payload does not support
 PARAM = st.one_of(st.floats(width=32, allow_nan=True, allow_infinity=True),

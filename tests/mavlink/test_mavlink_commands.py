@@ -21,8 +21,7 @@ from mavlink_bridge.api import (
     TareRequest,
 )
 from mavlink_bridge.commands import CommandIn, CommandLimits, Denial, parse_request
-
-from .peer import m
+from testsupport.peer import m
 
 LIMITS = CommandLimits(theta_max_deg=90.0, move_time_max_s=30.0, arm_length_m=0.222)
 

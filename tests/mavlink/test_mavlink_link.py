@@ -15,8 +15,7 @@ import pytest
 from pymavlink import mavutil
 
 from mavlink_bridge.link import LinkUrlError, MavLink, split_url
-
-from .peer import m
+from testsupport.peer import m
 
 
 def packet(seq: int, sysid: int = 1, compid: int = 1) -> bytes:

@@ -19,9 +19,9 @@ from mavlink_bridge.params import (
     write_param_file,
 )
 from payload_app.config import PARAM_TABLE
+from testsupport.peer import m
 
 from .conftest import make_bridge
-from .peer import m
 
 
 def name_of(msg) -> str:

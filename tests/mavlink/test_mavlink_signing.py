@@ -14,8 +14,7 @@ from mavlink_bridge.bridge import BridgeConfig, MavlinkBridge
 from mavlink_bridge.params import ParamStore, ParamType
 from mavlink_bridge.security import Commander, SigningKeyError, load_key, read_timestamp
 from payload_app.config import PARAM_TABLE
-
-from .peer import PeerEnd, m
+from testsupport.peer import PeerEnd, m
 
 KEY = bytes(range(32))
 WRONG_KEY = bytes(range(1, 33))

@@ -16,9 +16,9 @@ from mavlink_bridge.telemetry import (
     default_byte_rate,
 )
 from payload_app.config import PARAM_TABLE
+from testsupport.peer import m
 
 from .conftest import make_bridge
-from .peer import m
 
 DEFAULT_RATES = {s: ParamStore(PARAM_TABLE).get(s.param_name) for s in Stream}
 RADIO_BUDGET_B_S = 0.2 * 57600 / 10  # 20 % of a 57,600-baud radio (10 bits per byte)

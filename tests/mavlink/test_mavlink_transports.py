@@ -10,9 +10,8 @@ from mavlink_bridge.api import CommandResult, TareRequest
 from mavlink_bridge.bridge import BridgeConfig, MavlinkBridge
 from mavlink_bridge.params import ParamStore
 from payload_app.config import PARAM_TABLE
-
-from .fakes import FakeHandler
-from .peer import PeerEnd
+from testsupport.fakes import FakeHandler
+from testsupport.peer import PeerEnd
 
 
 def test_bridge_over_tcp_answers_commands_and_survives_a_dropped_connection(

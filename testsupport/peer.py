@@ -2,13 +2,10 @@
 
 from __future__ import annotations
 
-import os
 import time
 from collections import deque
 from collections.abc import Callable
 from typing import Any
-
-os.environ.setdefault("MAVLINK20", "1")
 
 from pymavlink import mavutil
 

@@ -18,8 +18,6 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-os.environ.setdefault("MAVLINK20", "1")
-
 from pymavlink import mavutil
 
 from payload_app.cmd_demo import DEMO_CONFIG
@@ -82,7 +80,6 @@ def app_env(tmp: Path | None = None) -> dict[str, str]:
         (tmp / "tmp").mkdir(parents=True, exist_ok=True)
         env["TMPDIR"] = str(tmp / "tmp")
     env["PYTHONPATH"] = str(REPO) + os.pathsep + env.get("PYTHONPATH", "")
-    env["MAVLINK20"] = "1"
     return env
 
 

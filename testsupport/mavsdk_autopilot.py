@@ -26,7 +26,7 @@ links and back, the routing a real autopilot does.
 
 Run by hand (Ctrl-C stops it)::
 
-    python -m sitl_tests.mavsdk_autopilot --companion udpout://127.0.0.1:14550 \
+    python -m testsupport.mavsdk_autopilot --companion udpout://127.0.0.1:14550 \
         --gcs udpin://127.0.0.1:14551
 
 MAVSDK connection URLs: ``udpin://HOST:PORT`` (listen), ``udpout://HOST:PORT`` (send to),

@@ -21,7 +21,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mav
 
 from payload_app.sim.mock_autopilot import MockAutopilot
 from payload_app.sim.vehicle_motion import HoverMotion
-from sitl_tests.harness import NAV_LEG_S, App
+from testsupport.harness import NAV_LEG_S, App
 
 ARM_SET_CONFIGURATION = 31010
 #: Free-move telemetry: the force at 50 Hz (DEBUG_VECT ARM_FORCE), the rest at 20 Hz; the

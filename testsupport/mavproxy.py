@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import os
 import queue
 import socket
 import subprocess
@@ -32,7 +31,7 @@ class MavProxy:
              "--source-system=250", "--mav20", "--nowait",
              f"--cmd=set param_ftp {str(param_ftp).lower()}"],
             stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
-            text=True, cwd=cwd, env=dict(os.environ, MAVLINK20="1"),
+            text=True, cwd=cwd,
         )
         self.lines: queue.Queue[str] = queue.Queue()
         self.seen: list[str] = []

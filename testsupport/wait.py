@@ -1,0 +1,35 @@
+"""The one way tests and benchmarks wait for something: poll a predicate until it holds or a
+timeout passes, then fail saying what was awaited."""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable, Iterator
+from typing import TypeVar
+
+T = TypeVar("T")
+
+
+def wait_until(predicate: Callable[[], T], timeout_s: float, what: str, *,
+               poll_s: float = 0.01) -> T:
+    """The first truthy value ``predicate()`` returns within ``timeout_s``; it is asked once
+    more when the time is up (a slow machine may have starved the loop). Else AssertionError
+    "timed out after T s waiting for WHAT" (``what`` says what should have happened)."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        value = predicate()
+        if value:
+            return value
+        time.sleep(poll_s)
+    value = predicate()
+    if value:
+        return value
+    raise AssertionError(f"timed out after {timeout_s:g} s waiting for {what}")
+
+
+def for_duration(duration_s: float) -> Iterator[float]:
+    """Iterate until ``duration_s`` has passed, yielding the seconds left (each > 0): the
+    bounded loop of a test that gathers or repeats something for a time."""
+    deadline = time.monotonic() + duration_s
+    while (left := deadline - time.monotonic()) > 0:
+        yield left
