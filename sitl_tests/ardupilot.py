@@ -10,8 +10,7 @@ from __future__ import annotations
 
 import os
 import subprocess
-import time
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
@@ -36,7 +35,7 @@ from testsupport.harness import Gcs, start_app, stop_app, write_config
 
 __all__ = ["AUTOPILOT", "HOME", "SITL_PARAMS", "Sitl", "SitlApp", "connect_gcs", "download",
            "port_free", "sitl_bin_or_skip", "sitl_with_app", "start_sitl", "upload",
-           "wait_heartbeat", "wait_until"]
+           "wait_heartbeat"]
 
 
 def sitl_bin_or_skip() -> str:
@@ -109,15 +108,6 @@ def sitl_with_app(binary: str, work: Path, *, params: str = SITL_PARAMS,
     finally:
         stop_app(app)
         sitl.stop()
-
-
-def wait_until(pred: Callable[[], bool], timeout_s: float, what: str) -> None:
-    end = time.monotonic() + timeout_s
-    while time.monotonic() < end:
-        if pred():
-            return
-        time.sleep(0.1)
-    raise AssertionError(f"timed out after {timeout_s:g} s: {what}")
 
 
 def _from(msg: object, ids: tuple[int, int]) -> bool:

@@ -29,6 +29,7 @@ from payload_app.sim.mock_autopilot import MockAutopilot
 from payload_app.sim.vehicle_motion import HoverMotion
 from sitl_tests import ardupilot as ap
 from testsupport.harness import REPO, Gcs, app_env, supervised_app, write_config
+from testsupport.wait import wait_until
 
 COMPANION = (1, 191)
 G = 9.80665
@@ -168,7 +169,7 @@ def test_the_app_turns_ardupilots_accelerometer_into_the_bases_acceleration(
     ground: its samples carry a ≈ 0 (a wrong sign or frame would read ≈ 2 g)."""
     s, gcs = sitl
     port = s.companion_port + 1  # SERIAL2
-    ap.wait_until(lambda: not ap.port_free(port), 30.0, "SERIAL2 listening")
+    wait_until(lambda: not ap.port_free(port), 30.0, "SERIAL2 listening", poll_s=0.1)
     cfg = write_config(tmp_path, f"tcp:127.0.0.1:{port}", "[arm]\ntip_mass_kg = 0.04\n")
     err = (tmp_path / "app.err").open("w")
     proc = subprocess.Popen([sys.executable, "-m", "payload_app", "run", "--config", str(cfg),

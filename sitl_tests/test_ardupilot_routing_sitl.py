@@ -44,6 +44,7 @@ from mavlink_bridge.commands import (  # noqa: E402
     CMD_ARM_SET_CONFIGURATION,
 )
 from testsupport.harness import Gcs, request_param_list, tlog_messages  # noqa: E402
+from testsupport.wait import wait_until  # noqa: E402
 
 APP = (1, 191)
 GCS = (255, 190)
@@ -294,8 +295,8 @@ def test_heartbeat_lost_failsafe_when_sitl_dies_and_recovery_when_it_returns(
             f.seek(log_size)
             return f.read()
 
-    ap.wait_until(lambda: "Failsafe heartbeat_lost" in app_log(), 15.0,
-                  "the app raising the heartbeat-lost failsafe (app.err)")
+    wait_until(lambda: "Failsafe heartbeat_lost" in app_log(), 15.0,
+               "the app raising the heartbeat-lost failsafe (app.err)", poll_s=0.1)
     rig.gcs.conn.close()
     rig.sitl.restart()  # same folder, instance and ports
     rig.gcs = g = ap.connect_gcs(rig.sitl)  # first: SERIAL1 opens only after this

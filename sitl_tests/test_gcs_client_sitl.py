@@ -18,6 +18,7 @@ from payload_app.perch import PerchState
 from sitl_tests import ardupilot as ap
 from sitl_tests.test_ardupilot_sitl import Setup, setup  # noqa: F401 (the SITL + app fixture)
 from testsupport.harness import REPO, run_cli
+from testsupport.wait import wait_until
 
 
 def serial2_url(s: Setup) -> str:
@@ -27,8 +28,8 @@ def serial2_url(s: Setup) -> str:
 @pytest.fixture
 def client(setup: Setup) -> Iterator[PayloadClient]:  # noqa: F811
     # SITL's TCP ports take one client at a time: each test connects and leaves
-    ap.wait_until(lambda: not ap.port_free(setup.sitl.user_gcs_port), 30.0,
-                  "SERIAL2 listening")
+    wait_until(lambda: not ap.port_free(setup.sitl.user_gcs_port), 30.0, "SERIAL2 listening",
+               poll_s=0.1)
     with PayloadClient(serial2_url(setup), source_system=254, source_component=190) as c:
         c.connect(timeout_s=30.0)
         yield c

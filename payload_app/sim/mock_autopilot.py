@@ -34,7 +34,6 @@ methods are thread-safe.
 
 from __future__ import annotations
 
-import contextlib
 import math
 import os
 import select
@@ -60,8 +59,7 @@ COPTER_MODE_AUTO = 3
 COPTER_MODE_GUIDED = 4
 COPTER_MODE_LOITER = 5
 
-__all__ = ["MissionItem", "MockAutopilot", "Received", "home_item",
-           "item_name", "wait_until"]
+__all__ = ["MissionItem", "MockAutopilot", "Received", "home_item", "item_name"]
 
 STREAMABLE = {
     mav.MAVLINK_MSG_ID_ATTITUDE_QUATERNION,
@@ -920,14 +918,3 @@ class MockAutopilot:
             self._mode = COPTER_MODE_LOITER
         self._send_statustext("Mission complete")
 
-
-def wait_until(predicate: Callable[[], bool], timeout_s: float, poll_s: float = 0.02) -> bool:
-    """Poll ``predicate`` until true or the timeout passes (tests and the demo use this)."""
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        if predicate():
-            return True
-        time.sleep(poll_s)
-    with contextlib.suppress(Exception):
-        return bool(predicate())
-    return False

@@ -9,8 +9,9 @@ from typing import Any, NamedTuple
 
 from payload_app.config import Config
 from payload_app.runtime import PayloadService
-from payload_app.sim.mock_autopilot import MockAutopilot, wait_until
+from payload_app.sim.mock_autopilot import MockAutopilot
 from payload_app.thread_guard import ThreadGuard
+from testsupport.wait import wait_until
 
 
 class RunningService(NamedTuple):
@@ -28,7 +29,7 @@ def running_service(cfg: Config, *, gcs: Sequence[str] = ("udpin:127.0.0.1:0",),
         service = PayloadService(cfg, connection=ap.companion_url, guard=guard)
         try:
             service.start()
-            assert wait_until(lambda: service.ready, ready_timeout_s), "service never got ready"
+            wait_until(lambda: service.ready, ready_timeout_s, "the service to get ready")
             yield RunningService(service, ap, guard)
         finally:
             service.stop()

@@ -18,9 +18,10 @@ from pymavlink.dialects.v20 import ardupilotmega as mav
 from estimation.replay import read_log_arrays
 from payload_app.cmd_demo import demo_config
 from payload_app.runtime import PayloadService
-from payload_app.sim.mock_autopilot import MockAutopilot, wait_until
+from payload_app.sim.mock_autopilot import MockAutopilot
 from payload_app.sim.vehicle_motion import HoverMotion
 from tests.app.in_process import running_service
+from testsupport.wait import wait_until
 
 LEG_S = 2.0
 LEG_M = (3.0, 0.0, 0.0)  # north: up to 3.7 m/s² forward, then as much braking
@@ -53,7 +54,7 @@ def test_the_estimator_gets_the_vehicles_acceleration_during_a_leg(flying) -> No
     host_minus_ap = time.monotonic() - ap.now()
     t0 = ap.now() + 0.5
     ap.set_motion(HoverMotion(wobble_deg=1.0, approach=(t0, t0 + LEG_S, LEG_M)))
-    assert wait_until(lambda: ap.now() > t0 + LEG_S + 0.5, 20.0)
+    wait_until(lambda: ap.now() > t0 + LEG_S + 0.5, 20.0, "the leg flown")
     assert service.status().accel_input == "ok"
     assert service.run_summary()["accel_samples"]["accepted"] >= 50
     asked = {int(r.msg.param1) for r in list(ap.received) if r.msg.get_type() == "COMMAND_LONG"
@@ -77,10 +78,11 @@ def test_the_estimator_gets_the_vehicles_acceleration_during_a_leg(flying) -> No
 def test_a_stopped_accelerometer_stream_is_announced_and_samples_then_carry_none(
         flying) -> None:
     service, ap, log_dir = flying
-    assert wait_until(lambda: service.status().accel_input == "ok", 10.0)
+    wait_until(lambda: service.status().accel_input == "ok", 10.0, "the accelerometer input ok")
     since = time.monotonic()
     ap.stop_stream(mav.MAVLINK_MSG_ID_HIGHRES_IMU)
-    assert wait_until(lambda: "stale" in service.status().accel_input, 10.0)
+    wait_until(lambda: "stale" in service.status().accel_input, 10.0,
+               "the accelerometer input stale")
     stopped = time.monotonic()
     said = ap.wait_for(lambda r: r.msg.get_type() == "STATUSTEXT"
                        and "Accel input stale" in r.msg.text, 10.0, since_s=since)

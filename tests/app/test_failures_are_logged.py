@@ -15,8 +15,8 @@ import pytest
 from arm.servo_bus import ServoCommError
 from payload_app.cmd_demo import demo_config
 from payload_app.runtime import PayloadService
-from payload_app.sim.mock_autopilot import wait_until
 from tests.app.in_process import running_service
+from testsupport.wait import wait_until
 
 
 @pytest.fixture
@@ -61,7 +61,8 @@ def test_failing_sample_log_writes_are_logged_once_and_counted(
     caplog.set_level(logging.WARNING)
     assert service._samples_log is not None
     service._samples_log.close()  # every write from now on raises (as on a lost disk)
-    assert wait_until(lambda: service.run_summary()["log_write_errors"] >= 20, 10.0)
+    wait_until(lambda: service.run_summary()["log_write_errors"] >= 20, 10.0,
+               "20 failed log writes")
     failed = [r for r in warnings_of(caplog) if "sample log write failed" in r.getMessage()]
     assert len(failed) == 1, [r.getMessage() for r in failed]
     assert failed[0].levelno == logging.ERROR and failed[0].exc_info is not None

@@ -16,9 +16,10 @@ from mavlink_bridge.api import CommandResult, SetConfigurationRequest
 from mavlink_bridge.commands import encode_request
 from payload_app.cmd_demo import demo_config
 from payload_app.runtime import PayloadService
-from payload_app.sim.mock_autopilot import MockAutopilot, wait_until
+from payload_app.sim.mock_autopilot import MockAutopilot
 from tests.app.app_mav_peers import peer, recv_until
 from tests.app.in_process import running_service
+from testsupport.wait import wait_until
 
 MOVE_S = 8.0
 
@@ -52,8 +53,8 @@ def test_a_leaving_gcs_does_not_cancel_the_move_of_a_gcs_still_heard(app) -> Non
         for _ in range(3):  # the app hears a GCS: its GCS link is up
             _heartbeat(leaving)
             time.sleep(0.3)
-        assert wait_until(lambda: service.bridge is not None
-                          and service.bridge.status().gcs_up, 10.0), "GCS link never came up"
+        wait_until(lambda: service.bridge is not None and service.bridge.status().gcs_up, 10.0,
+                   "the GCS link up")
         _heartbeat(commander)  # the mock routes to a GCS it has heard from
         time.sleep(0.5)
         # the first GCS leaves; the commander sends its move but no more heartbeats, and
@@ -79,8 +80,8 @@ def test_the_move_of_a_gcs_that_goes_silent_is_held(app) -> None:
         for _ in range(3):
             _heartbeat(commander)
             time.sleep(0.3)
-        assert wait_until(lambda: service.bridge is not None
-                          and service.bridge.status().gcs_up, 10.0), "GCS link never came up"
+        wait_until(lambda: service.bridge is not None and service.bridge.status().gcs_up, 10.0,
+                   "the GCS link up")
         _long_move(commander)  # ... and then nothing more from it
         ack = _final_ack(commander, MOVE_S + 6.0)
         assert ack is not None, "no final COMMAND_ACK for the move"

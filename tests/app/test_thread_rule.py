@@ -23,9 +23,10 @@ from payload_app.cli import EXIT_THREAD_DIED
 from payload_app.cmd_demo import demo_config
 from payload_app.failsafe import Cause
 from payload_app.runtime import PayloadService
-from payload_app.sim.mock_autopilot import MockAutopilot, wait_until
+from payload_app.sim.mock_autopilot import MockAutopilot
 from payload_app.thread_guard import ThreadGuard
 from tests.app.in_process import running_service
+from testsupport.wait import wait_until
 
 REPO = Path(__file__).resolve().parents[2]
 # the guard hands each death on to pytest's own thread hook as well, which warns: expected here
@@ -64,7 +65,7 @@ def fail_times(n: int, real: Callable[..., Any] | None = None) -> Callable[..., 
 
 
 def assert_rule(w: World, name: str, caplog: pytest.LogCaptureFixture, *, restarted: bool) -> None:
-    assert wait_until(lambda: any(f.thread == name for f in w.guard.faults), 5.0)
+    wait_until(lambda: any(f.thread == name for f in w.guard.faults), 5.0, f"a fault of {name}")
     fault = next(f for f in w.guard.faults if f.thread == name)
     assert "RuntimeError: injected fault" in fault.error
     assert any(r.levelno == logging.CRITICAL and name in r.getMessage()
@@ -74,7 +75,7 @@ def assert_rule(w: World, name: str, caplog: pytest.LogCaptureFixture, *, restar
     assert f"{name} died" in " ".join(w.service.messages_text)
     if restarted:
         assert fault.restarted and not w.guard.fatal.is_set()
-        assert wait_until(lambda: w.thread(name) is not None, 2.0), f"{name} not restarted"
+        wait_until(lambda: w.thread(name) is not None, 2.0, f"{name} restarted")
     else:
         assert not fault.restarted and w.guard.fatal.is_set()
         assert w.guard.fatal_fault is not None and w.guard.fatal_fault.thread == name
@@ -102,11 +103,11 @@ def test_a_service_loop_that_dies_is_restarted_after_a_failsafe_and_works_again(
     assert_rule(world, name, caplog, restarted=True)
     assert world.saw_text("Failsafe internal_fault: hold", 5.0)
     samples, beats = world.service.imu_samples, len(world.ap.received)
-    assert wait_until(lambda: world.service.imu_samples > samples + 20, 3.0)
-    assert wait_until(lambda: len(world.ap.received) > beats + 5, 3.0)  # the link talks again
+    wait_until(lambda: world.service.imu_samples > samples + 20, 3.0, "20 more IMU samples")
+    wait_until(lambda: len(world.ap.received) > beats + 5, 3.0, "the link talking again")
     # the failsafe clears once the part has run for failsafe.recovery_s without dying again
-    assert wait_until(lambda: Cause.INTERNAL_FAULT not in world.service.failsafe.active,
-                      world.service.cfg.failsafe.recovery_s + 3.0)
+    wait_until(lambda: Cause.INTERNAL_FAULT not in world.service.failsafe.active,
+               world.service.cfg.failsafe.recovery_s + 3.0, "the internal-fault failsafe cleared")
 
 
 def test_a_loop_that_keeps_dying_ends_the_process_after_its_restart_budget(
@@ -120,7 +121,8 @@ def test_a_loop_that_keeps_dying_ends_the_process_after_its_restart_budget(
         return [f for f in world.guard.faults if f.thread == "supervisor"]
 
     # the fatal death is recorded just after ``fatal`` is set
-    assert wait_until(lambda: world.guard.fatal.is_set() and len(deaths()) > budget, 5.0)
+    wait_until(lambda: world.guard.fatal.is_set() and len(deaths()) > budget, 5.0,
+               "the restart budget spent and the guard fatal")
     assert [f.restarted for f in deaths()] == [True] * budget + [False]
 
 

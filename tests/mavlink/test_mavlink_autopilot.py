@@ -17,17 +17,9 @@ from mavlink_bridge.params import ParamStore
 from payload_app.config import PARAM_TABLE
 from testsupport.fakes import FakeHandler
 from testsupport.peer import m
+from testsupport.wait import wait_until
 
 from .autopilot_peer import MiniAutopilot
-
-
-def wait(cond, timeout_s: float = 10.0) -> None:
-    end = time.monotonic() + timeout_s
-    while time.monotonic() < end:
-        if cond():
-            return
-        time.sleep(0.01)
-    raise AssertionError("condition not reached")
 
 
 @pytest.fixture
@@ -54,7 +46,7 @@ def test_system_id_auto_is_learned_from_the_autopilot_heartbeat(autopilot, handl
                                                                 tmp_path) -> None:
     b = start_bridge(autopilot, handler, tmp_path)
     try:
-        wait(lambda: b.system_id == 7)
+        wait_until(lambda: b.system_id == 7, 10.0, "b.system_id == 7")
         hb = autopilot.wait_received(
             lambda x: x.get_type() == "HEARTBEAT" and x.get_srcSystem() == 7)
         assert (hb.get_srcComponent(), hb.type, hb.autopilot) == (191, 18, 8)
@@ -66,7 +58,7 @@ def test_streams_are_requested_from_the_autopilot(autopilot, handler, tmp_path) 
     b = start_bridge(autopilot, handler, tmp_path, system_id=7)
     try:
         b.link.send(m.MAVLink_heartbeat_message(18, 8, 0, 0, 4, 3))
-        wait(lambda: len(autopilot.commands) >= 3)
+        wait_until(lambda: len(autopilot.commands) >= 3, 10.0, "len(autopilot.commands) >= 3")
         asked = [(c.command, int(c.param1), c.param2) for c in autopilot.commands[:3]]
         assert asked == [(511, 31, 40000.0), (511, 42, 1e6), (512, 42, 0.0)]
         assert all((c.target_system, c.target_component) == (7, 1) for c in autopilot.commands)
@@ -101,7 +93,8 @@ def test_mission_is_downloaded_and_acked(autopilot, handler, tmp_path) -> None:
         assert [(i.seq, i.command, i.param1) for i in mission.items] == [
             (0, 16, 0.0), (1, 217, 31010.0)]
         assert mission.items[0].x == 473977000 and mission.items[0].z == 10.0
-        wait(lambda: len(autopilot.mission_acks) == 1)
+        wait_until(lambda: len(autopilot.mission_acks) == 1, 10.0,
+                   "len(autopilot.mission_acks) == 1")
         assert autopilot.mission_acks[0].type == 0
     finally:
         b.stop()
@@ -130,7 +123,8 @@ def test_mission_is_downloaded_again_when_its_count_changes(autopilot, handler,
         autopilot.send_mission_current()
         autopilot.mission = [(16, 0.0), (16, 0.0), (211, 1.0)]
         autopilot.send_mission_current()
-        wait(lambda: sum(1 for e, _ in handler.events if e == "mission") == 2)
+        wait_until(lambda: sum(1 for e, _ in handler.events if e == "mission") == 2, 10.0,
+                   "sum(1 for e, _ in handler.events if e == 'mission') == 2")
         last = [v for e, v in handler.events if e == "mission"][-1]
         assert [i.command for i in last.items] == [16, 16, 211]
     finally:
@@ -145,19 +139,21 @@ def test_link_lost_after_timeout_then_restored_with_streams_requested_again(
         def count(event: str) -> int:
             return handler.events.count((event, PeerKind.AUTOPILOT))
 
-        wait(lambda: count("restored") >= 1)
-        wait(lambda: len(autopilot.commands) >= 3)
+        wait_until(lambda: count("restored") >= 1, 10.0, "count('restored') >= 1")
+        wait_until(lambda: len(autopilot.commands) >= 3, 10.0,
+                   "len(autopilot.commands) >= 3")
         # counted from here: a starved test machine can lose (and restore) the 0.5 s link
         # before the heartbeats stop, and a "lost" already seen would pass the wait below
         lost = count("lost")
         autopilot.heartbeats = False
-        wait(lambda: count("lost") > lost)
-        wait(lambda: not b.status().autopilot_up)
+        wait_until(lambda: count("lost") > lost, 10.0, "count('lost') > lost")
+        wait_until(lambda: not b.status().autopilot_up, 10.0, "not b.status().autopilot_up")
         requests_before = len(autopilot.commands)
         restored = count("restored")
         autopilot.heartbeats = True
-        wait(lambda: count("restored") > restored)
-        wait(lambda: len(autopilot.commands) >= requests_before + 3)
+        wait_until(lambda: count("restored") > restored, 10.0, "count('restored') > restored")
+        wait_until(lambda: len(autopilot.commands) >= requests_before + 3, 10.0,
+                   "len(autopilot.commands) >= requests_before + 3")
     finally:
         b.stop()
 
@@ -171,7 +167,8 @@ def test_mission_is_downloaded_again_after_an_upload_is_acked(autopilot, handler
         autopilot.mission = [(16, 0.0), (217, 31012.0), (217, 31014.0)]
         # the autopilot accepts a GCS's upload: MISSION_ACK to the GCS (255:190)
         autopilot.send(m.MAVLink_mission_ack_message(255, 190, 0, 0))
-        wait(lambda: sum(1 for e, _ in handler.events if e == "mission") == 2)
+        wait_until(lambda: sum(1 for e, _ in handler.events if e == "mission") == 2, 10.0,
+                   "sum(1 for e, _ in handler.events if e == 'mission') == 2")
         last = [v for e, v in handler.events if e == "mission"][-1]
         assert [i.param1 for i in last.items] == [0.0, 31012.0, 31014.0]
     finally:
@@ -216,8 +213,9 @@ def test_a_mission_download_that_times_out_is_reported_and_retried(autopilot, ha
     b.mission.timeout_s, b.mission.retries, b.mission.retry_after_failure_s = 0.1, 2, 0.3
     try:
         b.link.send(m.MAVLink_heartbeat_message(18, 8, 0, 0, 4, 3))
-        wait(lambda: b.mission.failures >= 1)
-        wait(lambda: len(autopilot.mission_requests) >= 4)  # tried again after a pause
+        wait_until(lambda: b.mission.failures >= 1, 10.0, "b.mission.failures >= 1")
+        wait_until(lambda: len(autopilot.mission_requests) >= 4, 10.0,
+                   "len(autopilot.mission_requests) >= 4")  # tried again after a pause
         text = autopilot.wait_received(lambda t: t.get_type() == "STATUSTEXT"
                                        and "mission" in t.text)
         assert "timed out" in text.text
@@ -244,7 +242,8 @@ def test_px4_no_mission_total_does_not_start_a_download_each_time(autopilot, han
         autopilot.mission = [(22, 0.0), (211, 1.0)]
         autopilot.total = None
         autopilot.send_mission_current()
-        wait(lambda: sum(1 for e, _ in handler.events if e == "mission") == 2)
+        wait_until(lambda: sum(1 for e, _ in handler.events if e == "mission") == 2, 10.0,
+                   "sum(1 for e, _ in handler.events if e == 'mission') == 2")
     finally:
         b.stop()
 
@@ -271,7 +270,8 @@ def accelerations(handler: FakeHandler) -> list:
 def test_highres_imu_is_asked_for_at_the_attitude_rate(autopilot, handler, tmp_path) -> None:
     b = start_accel_bridge(autopilot, handler, tmp_path)
     try:
-        wait(lambda: (105, 40000.0) in intervals(autopilot), 10.0)
+        wait_until(lambda: (105, 40000.0) in intervals(autopilot), 10.0,
+                   "(105, 40000.0) in intervals(autopilot)")
         assert (31, 40000.0) in intervals(autopilot)
         assert all(i != 26 for i, _ in intervals(autopilot))  # accepted: no fallback
     finally:
@@ -283,7 +283,8 @@ def test_scaled_imu_is_asked_for_when_highres_imu_is_refused(autopilot, handler,
     autopilot.refuse_intervals = {105}
     b = start_accel_bridge(autopilot, handler, tmp_path)
     try:
-        wait(lambda: (26, 40000.0) in intervals(autopilot), 10.0)
+        wait_until(lambda: (26, 40000.0) in intervals(autopilot), 10.0,
+                   "(26, 40000.0) in intervals(autopilot)")
         assert [i for i, _ in intervals(autopilot)].index(105) < [
             i for i, _ in intervals(autopilot)].index(26)
     finally:
@@ -293,7 +294,7 @@ def test_scaled_imu_is_asked_for_when_highres_imu_is_refused(autopilot, handler,
 def test_a_massless_arm_asks_for_no_accelerometer(autopilot, handler, tmp_path) -> None:
     b = start_accel_bridge(autopilot, handler, tmp_path, acceleration=False)
     try:
-        wait(lambda: len(autopilot.commands) >= 3, 10.0)
+        wait_until(lambda: len(autopilot.commands) >= 3, 10.0, "len(autopilot.commands) >= 3")
         time.sleep(0.3)
         assert {i for i, _ in intervals(autopilot)} == {31, 42}
     finally:
@@ -304,7 +305,7 @@ def test_highres_imu_reaches_the_app_as_specific_force_in_m_s2(autopilot, handle
                                                               tmp_path) -> None:
     b = start_accel_bridge(autopilot, handler, tmp_path)
     try:
-        wait(lambda: b.status().autopilot_up, 10.0)
+        wait_until(lambda: b.status().autopilot_up, 10.0, "b.status().autopilot_up")
         autopilot.send(m.MAVLink_highres_imu_message(
             12_345_678, 0.5, -0.25, -9.7, 0.01, 0.02, 0.03, 0, 0, 0, 0, 0, 0, 0, 0x3F, 0))
         s = handler.wait_event("acceleration", 10.0)
@@ -319,19 +320,22 @@ def test_scaled_imu_in_mg_becomes_m_s2_and_is_ignored_while_highres_imu_comes(
         autopilot, handler, tmp_path) -> None:
     b = start_accel_bridge(autopilot, handler, tmp_path)
     try:
-        wait(lambda: b.status().autopilot_up, 10.0)
+        wait_until(lambda: b.status().autopilot_up, 10.0, "b.status().autopilot_up")
         autopilot.send(m.MAVLink_scaled_imu_message(4321, 100, -50, -1000, 0, 0, 0, 0, 0, 0, 0))
-        wait(lambda: len(accelerations(handler)) == 1, 10.0)
+        wait_until(lambda: len(accelerations(handler)) == 1, 10.0,
+                   "len(accelerations(handler)) == 1")
         s = accelerations(handler)[0]
         assert s.source == "SCALED_IMU" and s.time_boot_s == pytest.approx(4.321)
         assert s.specific_force_body_mps2 == pytest.approx((0.1 * G, -0.05 * G, -G))
         autopilot.send(m.MAVLink_highres_imu_message(
             5_000_000, 0.0, 0.0, -G, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0x3F, 0))
-        wait(lambda: len(accelerations(handler)) == 2, 10.0)
+        wait_until(lambda: len(accelerations(handler)) == 2, 10.0,
+                   "len(accelerations(handler)) == 2")
         autopilot.send(m.MAVLink_scaled_imu_message(5001, 0, 0, -1000, 0, 0, 0, 0, 0, 0, 0))
         autopilot.send(m.MAVLink_highres_imu_message(
             5_020_000, 0.0, 0.0, -G, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0x3F, 0))
-        wait(lambda: len(accelerations(handler)) == 3, 10.0)
+        wait_until(lambda: len(accelerations(handler)) == 3, 10.0,
+                   "len(accelerations(handler)) == 3")
         time.sleep(0.2)
         assert [s.source for s in accelerations(handler)] == [
             "SCALED_IMU", "HIGHRES_IMU", "HIGHRES_IMU"]

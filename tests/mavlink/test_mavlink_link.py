@@ -16,12 +16,21 @@ from pymavlink import mavutil
 
 from mavlink_bridge.link import LinkUrlError, MavLink, split_url
 from testsupport.peer import m
+from testsupport.wait import wait_until
 
 
 def packet(seq: int, sysid: int = 1, compid: int = 1) -> bytes:
     mav = m.MAVLink(None, sysid, compid)
     mav.seq = seq
     return bytes(m.MAVLink_heartbeat_message(2, 3, 0, 0, 4, 3).pack(mav))
+
+
+def lost(link: MavLink, send: bool = False) -> bool:
+    """One receive (and a send) on ``link``; True once it has noticed it is lost."""
+    link.receive()
+    if send:
+        link.send(m.MAVLink_named_value_float_message(1, b"ARM_CONT", 1.0))
+    return not link.connected
 
 
 @pytest.mark.parametrize("url", ["", "udpin:0.0.0.0", "tcp:host:notaport", "udpout::14550",
@@ -91,23 +100,14 @@ def test_lost_tcp_link_reconnects_with_backoff() -> None:
         assert link.open()
         first, _ = server.accept()
         first.sendall(packet(0))
-        deadline = time.monotonic() + 3
-        while not link.receive() and time.monotonic() < deadline:
-            time.sleep(0.01)
+        wait_until(link.receive, 3.0, "the first HEARTBEAT")
         first.close()  # the autopilot goes away
-        deadline = time.monotonic() + 3
-        while link.connected and time.monotonic() < deadline:
-            link.receive()
-            time.sleep(0.01)
+        wait_until(lambda: lost(link), 3.0, "the link lost")
         assert not link.connected and "lost" in link.last_error
-        while not link.maintain() and time.monotonic() < deadline:
-            time.sleep(0.01)
+        wait_until(link.maintain, 3.0, "the link reconnected")
         second, _ = server.accept()
         second.sendall(packet(1))
-        got = []
-        while not got and time.monotonic() < deadline:
-            got = link.receive()
-            time.sleep(0.01)
+        got = wait_until(link.receive, 3.0, "a HEARTBEAT on the new connection")
         assert [x.get_type() for x in got] == ["HEARTBEAT"]
         assert link.counters.reconnects == 1
         second.close()
@@ -136,18 +136,13 @@ def test_serial_link_on_a_pty_receives_and_sends() -> None:
     try:
         assert link.open()
         os.write(master, packet(0))
-        deadline = time.monotonic() + 3
-        got = []
-        while not got and time.monotonic() < deadline:
-            got = link.receive()
-            time.sleep(0.01)
+        got = wait_until(link.receive, 3.0, "a HEARTBEAT from the pty")
         assert [x.get_type() for x in got] == ["HEARTBEAT"]
         link.send(m.MAVLink_named_value_float_message(1, b"ARM_CONT", 1.0))
         parser = m.MAVLink(None, 255, 190)
-        parsed = None
-        while not parsed and time.monotonic() < deadline:
-            if select.select([master], [], [], 0.1)[0]:
-                parsed = parser.parse_buffer(os.read(master, 64))
+        parsed = wait_until(lambda: select.select([master], [], [], 0.1)[0]
+                            and parser.parse_buffer(os.read(master, 64)), 3.0,
+                            "ARM_CONT on the pty")
         assert parsed is not None and parsed[0].name == "ARM_CONT"
     finally:
         link.close()
@@ -164,11 +159,7 @@ def test_vanished_serial_device_is_detected_and_retried_with_backoff() -> None:
         assert link.open()
         os.close(slave)
         os.close(master)  # the USB adapter is unplugged
-        deadline = time.monotonic() + 3
-        while link.connected and time.monotonic() < deadline:
-            link.receive()
-            link.send(m.MAVLink_named_value_float_message(1, b"ARM_CONT", 1.0))
-            time.sleep(0.01)
+        wait_until(lambda: lost(link, send=True), 3.0, "the link lost")
         assert not link.connected and "lost" in link.last_error
         assert link.send(m.MAVLink_named_value_float_message(1, b"ARM_CONT", 1.0)) is False
         time.sleep(0.1)
@@ -188,23 +179,16 @@ def test_serial_link_comes_back_when_the_device_reappears(tmp_path: Path) -> Non
         assert link.open()
         os.close(slave)
         os.close(master)  # unplugged
-        deadline = time.monotonic() + 3
-        while link.connected and time.monotonic() < deadline:
-            link.receive()
-            time.sleep(0.01)
+        wait_until(lambda: lost(link), 3.0, "the link lost")
         assert not link.connected
         new_master, new_slave = pty.openpty()  # plugged in again
         tty.setraw(new_master)
         device.unlink()
         device.symlink_to(os.ttyname(new_slave))
-        while not link.maintain() and time.monotonic() < deadline:
-            time.sleep(0.01)
+        wait_until(link.maintain, 3.0, "the link reconnected")
         assert link.connected and link.counters.reconnects == 1
         os.write(new_master, packet(3))
-        got = []
-        while not got and time.monotonic() < deadline:
-            got = link.receive()
-            time.sleep(0.01)
+        got = wait_until(link.receive, 3.0, "a HEARTBEAT from the new device")
         assert [x.get_type() for x in got] == ["HEARTBEAT"]
     finally:
         link.close()
@@ -226,10 +210,8 @@ def test_reconnect_attempts_do_not_block_the_caller(monkeypatch) -> None:
     assert link.maintain() is False  # the attempt is still running: no second one
     assert time.monotonic() - t0 < 0.5
     released.set()
-    deadline = time.monotonic() + 3
-    while "timed out" not in link.last_error and time.monotonic() < deadline:
-        link.maintain()
-        time.sleep(0.01)
+    wait_until(lambda: not link.maintain() and "timed out" in link.last_error, 3.0,
+               "the slow connect's failure")
     assert "cannot open" in link.last_error
     link.close()
 

@@ -2,9 +2,6 @@
 
 from __future__ import annotations
 
-import time
-from collections.abc import Callable
-
 from arm.servo_bus import BusConfig
 
 IDS = (1, 2, 3, 4)
@@ -18,12 +15,3 @@ def make_config(port: str, **kwargs: object) -> BusConfig:
     kwargs.setdefault("ids", IDS)
     return BusConfig(port=port, **kwargs)  # type: ignore[arg-type]
 
-
-def wait_until(predicate: Callable[[], bool], timeout_s: float = 3.0,
-               period_s: float = 0.01) -> bool:
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        if predicate():
-            return True
-        time.sleep(period_s)
-    return bool(predicate())

@@ -7,7 +7,7 @@ import threading
 import time
 
 import pytest
-from servo_rig import IDS, make_config, wait_until
+from servo_rig import IDS, make_config
 
 from arm.dynamixel import control_table as ct
 from arm.servo_bus import (
@@ -27,6 +27,7 @@ from arm.servo_emulator import ServoEmulator
 from continuum_payload.errors import PayloadInitError
 from payload_app.assembly import servo_bus_config
 from payload_app.config import ConfigError, parse_config
+from testsupport.wait import wait_until
 
 
 def test_start_configures_every_servo_then_enables_torque(
@@ -96,7 +97,8 @@ def test_a_baud_rate_the_sdk_cannot_set_is_rejected_in_the_config() -> None:
 def test_a_move_reads_back_position_and_load(emulator: ServoEmulator, bus: DynamixelBus) -> None:
     bus.write_goal_positions({1: 2548, 2: 1548, 3: 2048, 4: 6144})
     emulator.set_load_fraction(2, -0.25)
-    assert wait_until(lambda: bus.read().servos[4].position_ticks == 6144, 3.0)
+    wait_until(lambda: bus.read().servos[4].position_ticks == 6144, 3.0,
+               "servo 4 at 6144 ticks")
     reading = bus.read()
     assert {i: s.position_ticks for i, s in reading.servos.items()} == {
         1: 2548, 2: 1548, 3: 2048, 4: 6144}
@@ -170,16 +172,16 @@ def test_overload_is_a_hardware_error_event_with_torque_off(
 
 def test_overheating_shuts_the_servo_down(emulator: ServoEmulator, bus: DynamixelBus) -> None:
     emulator.set_temperature(2, 80.0)
-    assert wait_until(lambda: any(f.kind is FaultKind.HARDWARE_ERROR and "overheating" in
-                                  f.message for f in bus.read().faults), 1.0)
+    wait_until(lambda: any(f.kind is FaultKind.HARDWARE_ERROR and "overheating" in
+                           f.message for f in bus.read().faults), 1.0, "an overheating fault")
     assert emulator.torque_enabled()[2] is False
 
 
 def test_a_voltage_drop_is_reported_but_keeps_torque(emulator: ServoEmulator,
                                                      bus: DynamixelBus) -> None:
     emulator.set_input_voltage(1, 5.0)
-    assert wait_until(lambda: any("input voltage error" in f.message
-                                  for f in bus.read().faults), 1.0)
+    wait_until(lambda: any("input voltage error" in f.message
+                           for f in bus.read().faults), 1.0, "an input voltage fault")
     assert emulator.torque_enabled()[1] is True  # not in the default Shutdown bits
     assert bus.health()[1].hardware_error_names == ("input voltage error",)
 
@@ -187,7 +189,8 @@ def test_a_voltage_drop_is_reported_but_keeps_torque(emulator: ServoEmulator,
 def test_reboot_clears_the_error_and_keeps_the_multi_turn_position(
         emulator: ServoEmulator, bus: DynamixelBus) -> None:
     bus.write_goal_positions({4: 2048 + 2 * 4096 + 10})
-    assert wait_until(lambda: bus.read().servos[4].position_ticks == 2048 + 2 * 4096 + 10, 4.0)
+    wait_until(lambda: bus.read().servos[4].position_ticks == 2048 + 2 * 4096 + 10, 4.0,
+               "servo 4 two turns and 10 ticks on")
     emulator.inject_hardware_error(4, ct.HW_ERROR_OVERLOAD)
     bus.read()
     bus.reboot(4, torque_on=True)
@@ -197,7 +200,8 @@ def test_reboot_clears_the_error_and_keeps_the_multi_turn_position(
     assert emulator.torque_enabled()[4] is True
     assert emulator.register(4, ct.OPERATING_MODE) == ct.OPERATING_MODE_EXTENDED_POSITION
     bus.write_goal_positions({4: 2048 + 2 * 4096 + 110})
-    assert wait_until(lambda: bus.read().servos[4].position_ticks == 2048 + 2 * 4096 + 110, 1.0)
+    wait_until(lambda: bus.read().servos[4].position_ticks == 2048 + 2 * 4096 + 110, 1.0,
+               "servo 4 two turns and 110 ticks on")
 
 
 def test_close_turns_torque_off(emulator: ServoEmulator, bus: DynamixelBus) -> None:

@@ -13,7 +13,6 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
-from servo_rig import wait_until
 
 from arm import ArmParams
 from arm.controller import (
@@ -34,6 +33,7 @@ from arm.plant import ArmPlant
 from arm.servo_bus import DynamixelBus, ServoFault
 from arm.servo_emulator import ServoEmulator
 from arm.tendon_mapping import TendonMapping
+from testsupport.wait import wait_until
 
 Rig = tuple[ServoEmulator, DynamixelBus, ArmPlant]
 
@@ -377,7 +377,7 @@ def test_a_slow_tick_is_counted_as_a_deadline_miss(controller: ArmController) ->
     controller.bus.read = slow_read  # type: ignore[method-assign]
     controller.start()
     try:
-        assert wait_until(lambda: calls[0] > 10, 2.0)
+        wait_until(lambda: calls[0] > 10, 2.0, "more than 10 ticks")
     finally:
         controller.stop()
     assert controller.snapshot().deadline_misses >= 3

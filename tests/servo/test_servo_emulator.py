@@ -6,12 +6,13 @@ import time
 
 import dynamixel_sdk as sdk
 import pytest
-from servo_rig import IDS, TEST_LATENCY_MS, wait_until
+from servo_rig import IDS, TEST_LATENCY_MS
 
 from arm.dynamixel import control_table as ct
 from arm.dynamixel import protocol as proto
 from arm.servo_bus import SelectPortHandler
 from arm.servo_emulator import ServoEmulator, start_emulated_bus
+from testsupport.wait import wait_until
 
 
 @pytest.fixture
@@ -110,7 +111,8 @@ def test_sync_write_and_sync_read_reach_every_servo(port, ph, emulator) -> None:
     for servo_id in IDS:
         writer.addParam(servo_id, [1])
     assert writer.txPacket() == sdk.COMM_SUCCESS
-    assert wait_until(lambda: all(emulator.register(i, ct.LED) == 1 for i in IDS))
+    wait_until(lambda: all(emulator.register(i, ct.LED) == 1 for i in IDS), 3.0,
+               "every LED on")
     reader = sdk.GroupSyncRead(port, ph, ct.PRESENT_POSITION.address, 4)
     for servo_id in IDS:
         reader.addParam(servo_id)
@@ -123,7 +125,8 @@ def test_bulk_write_and_bulk_read_reach_every_servo(port, ph, emulator) -> None:
     writer.addParam(1, ct.LED.address, 1, [1])
     writer.addParam(2, ct.PROFILE_VELOCITY.address, 4, [50, 0, 0, 0])
     assert writer.txPacket() == sdk.COMM_SUCCESS
-    assert wait_until(lambda: emulator.register(2, ct.PROFILE_VELOCITY) == 50)
+    wait_until(lambda: emulator.register(2, ct.PROFILE_VELOCITY) == 50, 3.0,
+               "servo 2's profile velocity written")
     reader = sdk.GroupBulkRead(port, ph)
     reader.addParam(1, ct.LED.address, 1)
     reader.addParam(2, ct.PROFILE_VELOCITY.address, 4)
@@ -154,7 +157,7 @@ def test_reboot_clears_the_error_and_the_multi_turn_count(port, ph, emulator) ->
     emulator.inject_hardware_error(2, ct.HW_ERROR_OVERHEATING)
     assert ph.reboot(port, 2) == (sdk.COMM_SUCCESS, proto.ERROR_ALERT)
     assert ph.ping(port, 2)[1] == sdk.COMM_RX_TIMEOUT  # still booting
-    assert wait_until(lambda: ph.ping(port, 2)[1] == sdk.COMM_SUCCESS, 1.0)
+    wait_until(lambda: ph.ping(port, 2)[1] == sdk.COMM_SUCCESS, 1.0, "servo 2 answering a ping")
     assert ph.read1ByteTxRx(port, 2, ct.HARDWARE_ERROR_STATUS.address)[0] == 0
     assert ph.read4ByteTxRx(port, 2, ct.PRESENT_POSITION.address)[0] == 100
 
@@ -162,7 +165,7 @@ def test_reboot_clears_the_error_and_the_multi_turn_count(port, ph, emulator) ->
 def test_factory_reset_restores_defaults_keeping_id_and_baud(port, ph, emulator) -> None:  # type: ignore[no-untyped-def]
     ph.write1ByteTxRx(port, 4, ct.RETURN_DELAY_TIME.address, 0)
     assert ph.factoryReset(port, 4, 0x02)[0] == sdk.COMM_SUCCESS
-    assert wait_until(lambda: ph.ping(port, 4)[1] == sdk.COMM_SUCCESS, 1.0)
+    wait_until(lambda: ph.ping(port, 4)[1] == sdk.COMM_SUCCESS, 1.0, "servo 4 answering a ping")
     assert emulator.register(4, ct.RETURN_DELAY_TIME) == 250
     assert emulator.register(4, ct.ID) == 4
 
