@@ -1,4 +1,10 @@
-"""A pymavlink peer (GCS, autopilot or attacker) for loopback tests, on our dialect."""
+"""Scripted MAVLink peers for loopback tests and benchmarks.
+
+:class:`PeerEnd` is a pymavlink peer (GCS, autopilot or attacker) on our dialect that sends only
+what the test tells it to (heartbeats included): the bridge tests' peer. :func:`connect`,
+:func:`recv_until` and :func:`collect` are the same for a plain pymavlink connection on
+ArduPilot's dialect (what a GCS without our dialect sees: the mocked autopilot's tests). The
+end-to-end GCS, which keeps its heartbeat going, is :class:`testsupport.harness.Gcs`."""
 
 from __future__ import annotations
 
@@ -10,6 +16,7 @@ from typing import Any
 from pymavlink import mavutil
 
 from mavlink_bridge import dialect
+from testsupport.wait import for_duration, wait_until
 
 m = dialect.load()
 
@@ -61,15 +68,15 @@ class PeerEnd:
     def wait_for(self, pred: Callable[[Any], bool], timeout_s: float = 3.0) -> Any:
         """The next message matching ``pred``; earlier non-matching ones are consumed, later
         ones stay pending."""
-        end = time.monotonic() + timeout_s
-        while time.monotonic() < end:
+        def matching() -> Any:
             batch = self.poll()
             for i, msg in enumerate(batch):
                 if pred(msg):
                     self._pending.extendleft(reversed(batch[i + 1:]))
                     return msg
-            time.sleep(0.002)
-        raise AssertionError("timed out waiting for a message")
+            return None
+
+        return wait_until(matching, timeout_s, "a matching message", poll_s=0.002)
 
     def wait_type(self, kind: str, timeout_s: float = 3.0,
                   pred: Callable[[Any], bool] | None = None) -> Any:
@@ -77,9 +84,8 @@ class PeerEnd:
             lambda msg: msg.get_type() == kind and (pred is None or pred(msg)), timeout_s)
 
     def collect(self, duration_s: float, kinds: set[str] | None = None) -> list[Any]:
-        end = time.monotonic() + duration_s
         out: list[Any] = []
-        while time.monotonic() < end:
+        for _ in for_duration(duration_s):
             out.extend(msg for msg in self.poll() if kinds is None or msg.get_type() in kinds)
             time.sleep(0.002)
         return out
@@ -96,3 +102,32 @@ class PeerEnd:
 
     def close(self) -> None:
         self.conn.close()
+
+
+def connect(url: str, sysid: int, compid: int) -> Any:
+    """A plain pymavlink connection on ArduPilot's dialect, as ``(sysid, compid)``."""
+    return mavutil.mavlink_connection(
+        url, source_system=sysid, source_component=compid, dialect="ardupilotmega"
+    )
+
+
+def recv_until(
+    conn: Any, mtype: str | list[str], timeout_s: float,
+    pred: Callable[[Any], bool] = lambda m: True,
+) -> Any:
+    """First message of ``mtype`` satisfying ``pred`` within the timeout, else None."""
+    for left in for_duration(timeout_s):
+        m = conn.recv_match(type=mtype, blocking=True, timeout=min(left, 0.1))
+        if m is not None and pred(m):
+            return m
+    return None
+
+
+def collect(conn: Any, duration_s: float, mtype: str | list[str] | None = None) -> list[Any]:
+    """Every message (of ``mtype``) ``conn`` receives for ``duration_s``."""
+    out = []
+    for left in for_duration(duration_s):
+        m = conn.recv_match(type=mtype, blocking=True, timeout=min(left, 0.05))
+        if m is not None and m.get_type() != "BAD_DATA":
+            out.append(m)
+    return out

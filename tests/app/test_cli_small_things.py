@@ -15,6 +15,8 @@ from pathlib import Path
 
 import pytest
 
+from testsupport.wait import wait_until
+
 REPO = Path(__file__).resolve().parents[2]
 CLI = [sys.executable, "-m", "payload_app"]
 
@@ -95,13 +97,15 @@ def test_demo_duration_0_runs_until_signalled_like_run(tmp_path: Path) -> None:
     try:
         # up and running first (a busy machine took > 6 s to import, and the SIGINT then hit
         # the imports), then running for a while by itself
-        deadline = time.monotonic() + 60.0
-        while not any("until Ctrl-C" in line for line in first):
-            assert time.monotonic() < deadline and proc.poll() is None, (first, proc.poll())
+        def running() -> bool:
+            assert proc.poll() is None, (first, proc.poll())
             try:
                 first.append(lines.get(timeout=0.5))
             except queue.Empty:
                 pass
+            return any("until Ctrl-C" in line for line in first)
+
+        wait_until(running, 60.0, "the demo to say it runs until Ctrl-C", poll_s=0.0)
         time.sleep(3.0)
         assert proc.poll() is None, "demo --duration 0 ended by itself"
         proc.send_signal(signal.SIGINT)

@@ -8,6 +8,7 @@ from __future__ import annotations
 import time
 from collections.abc import Iterator
 from pathlib import Path
+from typing import Any
 
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mav
@@ -17,8 +18,8 @@ from mavlink_bridge.commands import encode_request
 from payload_app.cmd_demo import demo_config
 from payload_app.runtime import PayloadService
 from payload_app.sim.mock_autopilot import MockAutopilot
-from tests.app.app_mav_peers import peer, recv_until
 from tests.app.in_process import running_service
+from testsupport.peer import connect, recv_until
 from testsupport.wait import wait_until
 
 MOVE_S = 8.0
@@ -48,7 +49,7 @@ def _final_ack(conn, timeout_s: float):  # type: ignore[no-untyped-def]
 def test_a_leaving_gcs_does_not_cancel_the_move_of_a_gcs_still_heard(app) -> None:
     service, ap = app
     url = f"udpout:127.0.0.1:{ap.link_port('gcs')}"
-    leaving, commander = peer(url, 255, 190), peer(url, 250, 230)
+    leaving, commander = connect(url, 255, 190), connect(url, 250, 230)
     try:
         for _ in range(3):  # the app hears a GCS: its GCS link is up
             _heartbeat(leaving)
@@ -60,11 +61,12 @@ def test_a_leaving_gcs_does_not_cancel_the_move_of_a_gcs_still_heard(app) -> Non
         # the first GCS leaves; the commander sends its move but no more heartbeats, and
         # keeps talking (a parameter read every 0.5 s) so that it is heard throughout
         _long_move(commander)
-        end = time.monotonic() + MOVE_S + 6.0
-        ack = None
-        while ack is None and time.monotonic() < end:
+
+        def final_ack() -> Any:
             commander.mav.param_request_read_send(1, 191, b"PERCH_TIMEOUT", -1)
-            ack = _final_ack(commander, 0.5)
+            return _final_ack(commander, 0.5)
+
+        ack = wait_until(final_ack, MOVE_S + 6.0, "the move's final COMMAND_ACK", poll_s=0.0)
         assert ack is not None, "no final COMMAND_ACK for the move"
         assert ack.result == CommandResult.ACCEPTED, ack
     finally:
@@ -75,7 +77,7 @@ def test_a_leaving_gcs_does_not_cancel_the_move_of_a_gcs_still_heard(app) -> Non
 def test_the_move_of_a_gcs_that_goes_silent_is_held(app) -> None:
     service, ap = app
     url = f"udpout:127.0.0.1:{ap.link_port('gcs')}"
-    commander = peer(url, 250, 230)
+    commander = connect(url, 250, 230)
     try:
         for _ in range(3):
             _heartbeat(commander)

@@ -8,10 +8,11 @@ from collections.abc import Iterator
 from typing import Any
 
 import pytest
-from app_mav_peers import collect, peer, recv_until
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
 from payload_app.sim.mock_autopilot import MissionItem, MockAutopilot
+from testsupport.peer import collect, connect, recv_until
+from testsupport.wait import wait_until
 
 GCS = (255, 190)
 COMP = (1, 191)
@@ -24,22 +25,19 @@ def ap() -> Iterator[MockAutopilot]:
 
 
 def companion(ap: MockAutopilot) -> Any:
-    c = peer(ap.companion_url, *COMP)
+    c = connect(ap.companion_url, *COMP)
     c.mav.heartbeat_send(mav.MAV_TYPE_ONBOARD_CONTROLLER, mav.MAV_AUTOPILOT_INVALID, 0, 0, 4)
     return c
 
 
 def gcs(ap: MockAutopilot) -> Any:
-    g = peer(f"udpout:127.0.0.1:{ap.link_port('gcs')}", *GCS)
+    g = connect(f"udpout:127.0.0.1:{ap.link_port('gcs')}", *GCS)
     g.mav.heartbeat_send(mav.MAV_TYPE_GCS, mav.MAV_AUTOPILOT_INVALID, 0, 0, 4)
     return g
 
 
 def heard(ap: MockAutopilot, ids: tuple[int, int]) -> None:
-    deadline = time.monotonic() + 2.0
-    while not ap.heard(*ids):
-        assert time.monotonic() < deadline, f"autopilot never heard {ids}"
-        time.sleep(0.01)
+    wait_until(lambda: ap.heard(*ids), 2.0, f"the autopilot to hear {ids}")
 
 
 def test_it_sends_an_ardupilot_quadrotor_heartbeat_at_1_hz(ap: MockAutopilot) -> None:
@@ -47,12 +45,14 @@ def test_it_sends_an_ardupilot_quadrotor_heartbeat_at_1_hz(ap: MockAutopilot) ->
     # three heartbeats (a busy machine only delays them), and not faster than 1 Hz: the first
     # to the third span two periods (1.5 s allows the first one read up to 0.5 s late)
     beats, times = [], []
-    deadline = time.monotonic() + 10.0
-    while len(beats) < 3 and time.monotonic() < deadline:
+    def third_beat() -> bool:
         m = c.recv_match(type="HEARTBEAT", blocking=True, timeout=0.1)
         if m is not None:
             beats.append(m)
             times.append(time.monotonic())
+        return len(beats) >= 3
+
+    wait_until(third_beat, 10.0, "three heartbeats", poll_s=0.0)
     assert len(beats) == 3, beats
     assert times[2] - times[0] >= 1.5, times
     assert beats[0].type == mav.MAV_TYPE_QUADROTOR
@@ -97,7 +97,7 @@ def test_companion_heartbeats_are_forwarded_to_the_gcs(ap: MockAutopilot) -> Non
 def test_broadcasts_reach_the_gcs_only_after_it_has_been_heard(ap: MockAutopilot) -> None:
     c = companion(ap)
     heard(ap, COMP)
-    g = peer(f"udpout:127.0.0.1:{ap.link_port('gcs')}", *GCS)
+    g = connect(f"udpout:127.0.0.1:{ap.link_port('gcs')}", *GCS)
     c.mav.named_value_float_send(0, b"ARM_FMAG", 0.5)
     time.sleep(0.2)
     g.mav.heartbeat_send(mav.MAV_TYPE_GCS, mav.MAV_AUTOPILOT_INVALID, 0, 0, 4)

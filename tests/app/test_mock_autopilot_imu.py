@@ -9,7 +9,6 @@ from typing import Any
 
 import numpy as np
 import pytest
-from app_mav_peers import collect, peer, recv_until
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
 from estimation.base_accel import specific_force_from_accel_ned
@@ -18,6 +17,7 @@ from estimation.selfload import GRAVITY_M_S2
 from payload_app.sim.mock_autopilot import MockAutopilot
 from payload_app.sim.mock_px4 import MockPx4Autopilot
 from payload_app.sim.vehicle_motion import HoverMotion
+from testsupport.peer import collect, connect, recv_until
 
 COMP = (1, 191)
 #: a 3 m leg north in 2 s from t = 0.5 s: up to 3.7 m/s² forward, then braking
@@ -31,7 +31,7 @@ def ap() -> Iterator[MockAutopilot]:
 
 
 def companion(ap: MockAutopilot) -> Any:
-    c = peer(ap.companion_url, *COMP)
+    c = connect(ap.companion_url, *COMP)
     c.mav.heartbeat_send(mav.MAV_TYPE_ONBOARD_CONTROLLER, mav.MAV_AUTOPILOT_INVALID, 0, 0, 4)
     return c
 

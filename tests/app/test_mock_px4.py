@@ -5,15 +5,15 @@ PX4), over real UDP sockets."""
 from __future__ import annotations
 
 import math
-import time
 from collections.abc import Iterator
 from typing import Any
 
 import pytest
-from app_mav_peers import peer, recv_until
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
 from payload_app.sim.mock_px4 import PX4_AUTO_LOITER, PX4_AUTO_MISSION, MockPx4Autopilot
+from testsupport.peer import connect, recv_until
+from testsupport.wait import wait_until
 
 GCS = (255, 190)
 COMP = (1, 191)
@@ -38,7 +38,7 @@ def ap() -> Iterator[MockPx4Autopilot]:
 
 
 def _peer(url: str, ids: tuple[int, int], kind: int) -> Any:
-    p = peer(url, *ids)
+    p = connect(url, *ids)
     p.mav.heartbeat_send(kind, mav.MAV_AUTOPILOT_INVALID, 0, 0, 4)
     return p
 
@@ -57,17 +57,16 @@ def companion(ap: MockPx4Autopilot) -> Any:
 
 def upload(g: Any, items: list[tuple[Any, ...]]) -> int:
     g.mav.mission_count_send(1, 1, len(items), 0)
-    deadline = time.monotonic() + 10.0
-    while time.monotonic() < deadline:
+    def ack() -> Any:
         m = g.recv_match(type=["MISSION_REQUEST_INT", "MISSION_ACK"], blocking=True,
                          timeout=0.2)
-        if m is None:
-            continue
-        if m.get_type() == "MISSION_ACK":
-            return int(m.type)
+        if m is None or m.get_type() == "MISSION_ACK":
+            return m
         cmd, frame, p1, p2, p3, p4, x, y, z = items[m.seq]
         g.mav.mission_item_int_send(1, 1, m.seq, frame, cmd, 0, 1, p1, p2, p3, p4, x, y, z, 0)
-    raise AssertionError("no MISSION_ACK")
+        return None
+
+    return int(wait_until(ack, 10.0, "the MISSION_ACK", poll_s=0.0).type)
 
 
 def download(c: Any) -> list[Any]:
@@ -115,16 +114,16 @@ def test_a_flown_mission_runs_do_items_when_reached_and_resends_them_to_componen
     g.mav.command_long_send(1, 1, mav.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0, 0)
     g.mav.command_long_send(1, 1, mav.MAV_CMD_DO_SET_MODE, 0, 1 | 128, 4, 4, 0, 0, 0, 0)
     seen: list[Any] = []
-    deadline = time.monotonic() + 30.0
-    while time.monotonic() < deadline:
+
+    def complete() -> bool:
         m = c.recv_match(blocking=True, timeout=0.2)
         if m is None or m.get_type() == "BAD_DATA":
-            continue
+            return False
         seen.append(m)
-        if m.get_type() == "MISSION_CURRENT" and m.mission_state == mav.MISSION_STATE_COMPLETE:
-            break
-    else:
-        raise AssertionError("the mission never completed")
+        return m.get_type() == "MISSION_CURRENT" and \
+            m.mission_state == mav.MISSION_STATE_COMPLETE
+
+    wait_until(complete, 30.0, "the mission to complete", poll_s=0.0)
     kinds = {m.get_type() for m in seen}
     assert "MISSION_CURRENT" in kinds
     currents = [m.seq for m in seen if m.get_type() == "MISSION_CURRENT"]

@@ -14,6 +14,7 @@ from pathlib import Path
 import pytest
 
 from mavlink_bridge.api import (
+    ActionReporter,
     CommandOutcome,
     CommandResult,
     DenyReason,
@@ -49,6 +50,7 @@ from payload_app.config import PARAM_TABLE
 from payload_app.perch import PerchState
 from testsupport.fakes import FakeHandler
 from testsupport.peer import PeerEnd, m
+from testsupport.wait import wait_until
 
 
 def free_udp_port() -> int:
@@ -97,13 +99,11 @@ def later(fn, delay_s: float = 0.0) -> threading.Thread:
 
 
 def wait_action(handler: FakeHandler, n: int = 1, timeout_s: float = 10.0):
-    end = time.monotonic() + timeout_s
-    while time.monotonic() < end:
+    def nth() -> ActionReporter | None:
         with handler.lock:
-            if len(handler.actions) >= n:
-                return handler.actions[n - 1]
-        time.sleep(0.01)
-    raise AssertionError("the payload never got the command")
+            return handler.actions[n - 1] if len(handler.actions) >= n else None
+
+    return wait_until(nth, timeout_s, f"the payload to get command {n}")
 
 
 # --- the codec ---------------------------------------------------------------------------------
@@ -205,9 +205,7 @@ def test_a_cancel_that_ends_the_action_needs_no_fallback(client: PayloadClient,
     later(lambda: (wait_action(handler), reports.append(client.cancel(CMD_ARM_PERCH))))
     with pytest.raises(CommandCancelledError):
         client.perch(0.3, 30.0, 0.0)
-    end = time.monotonic() + 10.0
-    while not reports and time.monotonic() < end:
-        time.sleep(0.01)
+    wait_until(lambda: reports, 10.0, "cancel() to return")
     assert reports and reports[0].confirmed == (CMD_ARM_PERCH,), reports
     assert reports[0].fallbacks == ()
     assert handler.commands == [PerchRequest(PerchAction.START, pytest.approx(0.3), 30.0, 0.0)]
@@ -231,9 +229,7 @@ def test_a_cancel_that_does_not_arrive_is_followed_by_a_stow(
     later(cancel)
     with pytest.raises(CommandCancelledError):
         client.perch(0.3, 30.0, 0.0)
-    end = time.monotonic() + 10.0
-    while not reports and time.monotonic() < end:
-        time.sleep(0.01)
+    wait_until(lambda: reports, 10.0, "cancel() to return")
     assert reports, "cancel() never returned"
     assert reports[0].confirmed == ()
     assert reports[0].fallbacks == ("ARM_MODE stow: ACCEPTED",)
@@ -397,9 +393,7 @@ def test_a_newer_command_of_the_same_id_supersedes_the_waiting_one(bare: BarePay
                 older.append(exc)
 
         t = later(first)
-        end = time.monotonic() + 10.0
-        while not bare.commands and time.monotonic() < end:
-            time.sleep(0.01)
+        wait_until(lambda: bare.commands, 10.0, "the first command at the payload")
         time.sleep(0.2)  # its IN_PROGRESS is in
         assert c.set_configuration(20.0, 0.0, 1.0).result is CommandResult.ACCEPTED
         t.join(10.0)

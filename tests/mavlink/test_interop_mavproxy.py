@@ -15,6 +15,7 @@ from mavlink_bridge.params import ParamStore
 from payload_app.config import PARAM_TABLE
 from testsupport.fakes import FakeHandler
 from testsupport.mavproxy import MavProxy, free_udp_port
+from testsupport.wait import for_duration, wait_until
 
 pytestmark = pytest.mark.skipif(
     importlib.util.find_spec("MAVProxy") is None,
@@ -38,12 +39,15 @@ def test_mavproxy_sees_heartbeat_and_force_and_sets_a_parameter(tmp_path: Path) 
         assert "ARM_FORCE" in line and "x : 1.0" in line
         # MAVProxy knows a parameter only after its fetch ("Unable to find parameter" until
         # then): retry the set until it lands
-        end = time.monotonic() + 40
-        while bridge.params.get("PERCH_TIMEOUT") != 44.0 and time.monotonic() < end:
+        def set_once() -> bool:
             mavproxy.command("param set PERCH_TIMEOUT 44")
-            step = time.monotonic() + 2
-            while bridge.params.get("PERCH_TIMEOUT") != 44.0 and time.monotonic() < step:
+            for _ in for_duration(2.0):
+                if bridge.params.get("PERCH_TIMEOUT") == 44.0:
+                    return True
                 time.sleep(0.05)
+            return False
+
+        wait_until(set_once, 40.0, "PERCH_TIMEOUT 44 set through MAVProxy", poll_s=0.0)
         assert bridge.params.get("PERCH_TIMEOUT") == 44.0
         assert ParamStore(PARAM_TABLE, path=tmp_path / "params.json").get("PERCH_TIMEOUT") == 44.0
         assert handler.params == [("PERCH_TIMEOUT", 44.0)]

@@ -6,7 +6,6 @@ from __future__ import annotations
 
 import json
 import socket
-import time
 from pathlib import Path
 
 import pytest
@@ -16,6 +15,7 @@ from mavlink_bridge.bridge import BridgeConfig, MavlinkBridge
 from mavlink_bridge.params import ParamStore, ParamType
 from payload_app.config import PARAM_TABLE
 from testsupport.fakes import FakeHandler
+from testsupport.wait import wait_until
 
 mavsdk = pytest.importorskip("mavsdk", reason="the mavsdk package is not installed")
 from mavsdk import ComponentType, Configuration, Mavsdk  # noqa: E402
@@ -41,11 +41,8 @@ def mavsdk_and_bridge(tmp_path: Path, monkeypatch: pytest.MonkeyPatch):
     bridge = MavlinkBridge(BridgeConfig(connection=f"udpout:127.0.0.1:{port}", system_id=1),
                            handler, ParamStore(PARAM_TABLE, path=tmp_path / "params.json"))
     bridge.start()
-    system = None
-    end = time.monotonic() + 10
-    while system is None and time.monotonic() < end:
-        system = next((s for s in sdk.get_systems() if 191 in s.component_ids()), None)
-        time.sleep(0.05)
+    system = wait_until(lambda: next((s for s in sdk.get_systems() if 191 in s.component_ids()),
+                                     None), 10.0, "MAVSDK to see component 191", poll_s=0.05)
     assert system is not None, "MAVSDK never saw component 191"
     yield sdk, system, bridge, handler
     bridge.stop()
@@ -93,13 +90,14 @@ def test_mavsdk_fetches_our_parameter_metadata_over_ftp(mavsdk_and_bridge) -> No
     _sdk, system, bridge, _handler = mavsdk_and_bridge
     metadata = ComponentMetadata(system)
     metadata.request_component(191)
-    doc = None
-    end = time.monotonic() + 30
-    while doc is None and time.monotonic() < end:
+    def parameter_metadata() -> str | None:
         try:
-            doc = metadata.get_metadata(191, MetadataType.PARAMETER).json_metadata
+            return metadata.get_metadata(191, MetadataType.PARAMETER).json_metadata
         except ComponentMetadataError:
-            time.sleep(0.1)
+            return None
+
+    doc = wait_until(parameter_metadata, 30.0, "component 191's parameter metadata",
+                     poll_s=0.1)
     assert doc is not None, "MAVSDK never got component 191's parameter metadata"
     assert json.loads(doc) == json.loads(bridge.metadata.parameter)
     assert bridge.ftp.stats.sessions_opened == 2  # downloaded (general, parameter), not cached

@@ -3,7 +3,6 @@ recovery after the peer drops the connection, and listening on udpin: for a GCS.
 
 from __future__ import annotations
 
-import time
 from pathlib import Path
 
 from mavlink_bridge.api import CommandResult, TareRequest
@@ -12,6 +11,7 @@ from mavlink_bridge.params import ParamStore
 from payload_app.config import PARAM_TABLE
 from testsupport.fakes import FakeHandler
 from testsupport.peer import PeerEnd
+from testsupport.wait import wait_until
 
 
 def test_bridge_over_tcp_answers_commands_and_survives_a_dropped_connection(
@@ -30,10 +30,11 @@ def test_bridge_over_tcp_answers_commands_and_survives_a_dropped_connection(
         server.conn.port.close()
         server.conn.port = None
         server.conn.fd = server.conn.listen.fileno()
-        end = time.monotonic() + 5
-        while bridge.status().counters["reconnects"] < 1 and time.monotonic() < end:
+        def reconnected() -> bool:
             server.poll()  # accepts the bridge's new connection
-            time.sleep(0.02)
+            return bridge.status().counters["reconnects"] >= 1
+
+        wait_until(reconnected, 5.0, "the bridge reconnected", poll_s=0.02)
         assert bridge.status().counters["reconnects"] == 1
         server.wait_type("HEARTBEAT")
         server.command_long(31013)

@@ -33,16 +33,15 @@ from arm.plant import ArmPlant
 from arm.servo_bus import DynamixelBus, ServoFault
 from arm.servo_emulator import ServoEmulator
 from arm.tendon_mapping import TendonMapping
-from testsupport.wait import wait_until
+from testsupport.wait import for_duration, wait_until
 
 Rig = tuple[ServoEmulator, DynamixelBus, ArmPlant]
 
 
 def run(controller: ArmController, seconds: float) -> None:
     """Tick at the control rate from the test's thread for ``seconds``."""
-    end = time.monotonic() + seconds
     next_t = time.monotonic()
-    while time.monotonic() < end:
+    for _ in for_duration(seconds):
         controller.tick()
         next_t += controller.period_s
         time.sleep(max(0.0, next_t - time.monotonic()))
@@ -51,22 +50,18 @@ def run(controller: ArmController, seconds: float) -> None:
 def run_until(controller: ArmController, done: Callable[[], bool],
               timeout_s: float = 10.0) -> None:
     """Tick at the control rate until ``done()`` (a busy machine only delays it)."""
-    end = time.monotonic() + timeout_s
-    while not done():
-        assert time.monotonic() < end, f"not done after {timeout_s} s of ticks"
-        run(controller, controller.period_s)
+    wait_until(lambda: done() or run(controller, controller.period_s), timeout_s,
+               "the ticks to get it done", poll_s=0.0)
 
 
 def run_until_done(controller: ArmController, motion: MotionStatus,
                    timeout_s: float = 5.0) -> MotionStatus:
-    end = time.monotonic() + timeout_s
-    while time.monotonic() < end:
-        snap = controller.tick()
-        if snap.motion is not None and snap.motion.motion_id == motion.motion_id and \
-                snap.motion.finished:
-            return snap.motion
-        time.sleep(controller.period_s)
-    raise AssertionError(f"motion {motion.motion_id} did not finish in {timeout_s} s")
+    def finished() -> MotionStatus | None:
+        m = controller.tick().motion
+        return m if m is not None and m.motion_id == motion.motion_id and m.finished else None
+
+    return wait_until(finished, timeout_s, f"motion {motion.motion_id} to finish",
+                      poll_s=controller.period_s)
 
 
 @pytest.fixture
