@@ -21,7 +21,6 @@ parameter file below is ours. Written against AUTOPILOTS.md:
 from __future__ import annotations
 
 import math
-import time
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
@@ -41,6 +40,7 @@ from payload_app.mission_follow import (  # noqa: E402
 )
 from payload_app.mission_plans import MissionItem  # noqa: E402
 from testsupport.harness import Gcs  # noqa: E402
+from testsupport.wait import for_duration, wait_until  # noqa: E402
 
 APP = (1, 191)
 AUTOPILOT = ap.AUTOPILOT
@@ -111,8 +111,7 @@ def test_attitude_quaternion_is_requested_and_consumed(setup: Setup) -> None:
     # the estimate settles for a while after start (DCM, then EKF3's yaw alignment): compare
     # once the vehicle's yaw holds still, so the app's last sample and ours are the same yaw
     yaw_vehicle = yaw_now()
-    end = time.monotonic() + 45.0
-    while time.monotonic() < end:
+    for _ in for_duration(45.0):
         g.pump(1.0)
         previous, yaw_vehicle = yaw_vehicle, yaw_now()
         if abs(math.remainder(yaw_vehicle - previous, 2 * math.pi)) < math.radians(0.5):
@@ -183,8 +182,7 @@ def _flight_plan() -> list[MissionItem]:
 
 def _arm_in_auto(g: Gcs, timeout_s: float) -> None:
     """AUTO, then arm (AUTO_OPTIONS 7): retried until the pre-arm checks pass (GPS, EKF)."""
-    end = time.monotonic() + timeout_s
-    while time.monotonic() < end:
+    def armed() -> bool:
         g.conn.mav.command_long_send(*AUTOPILOT, mav.MAV_CMD_DO_SET_MODE, 0,
                                      mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, 3, 0, 0, 0, 0, 0)
         g.conn.mav.command_long_send(*AUTOPILOT, mav.MAV_CMD_COMPONENT_ARM_DISARM, 0,
@@ -193,12 +191,14 @@ def _arm_in_auto(g: Gcs, timeout_s: float) -> None:
             ack = g.wait(lambda m: m.get_type() == "COMMAND_ACK" and _from(m, AUTOPILOT)
                          and m.command == mav.MAV_CMD_COMPONENT_ARM_DISARM, 3.0, "arm ACK")
         except AssertionError:
-            continue
+            return False
         if ack.result == mav.MAV_RESULT_ACCEPTED:
-            return
+            return True
         g.pump(2.0)
-    texts = [m.text for m in g.seen if m.get_type() == "STATUSTEXT"][-10:]
-    raise AssertionError(f"SITL never armed in AUTO within {timeout_s:g} s: {texts}")
+        return False
+
+    wait_until(armed, timeout_s, lambda: "SITL to arm in AUTO; its last texts: "
+               f"{[m.text for m in g.seen if m.get_type() == 'STATUSTEXT'][-10:]}", poll_s=0.0)
 
 
 def _armed(m: Any) -> bool:

@@ -9,13 +9,13 @@ measure), ARM_FMAG (the estimate) and SIM_FTRU (the emulated world's true force)
 
 from __future__ import annotations
 
-import time
 from contextlib import ExitStack
 from pathlib import Path
 
 import pytest
 
 from testsupport.harness import App, running_app
+from testsupport.wait import for_duration, wait_until
 
 ARM_PERCH, APPROACH = 31012, 2
 APPROACH_THETA_DEG = 30.0
@@ -31,8 +31,7 @@ approach_distance_m = 0.2
 
 def pump_all(apps: list[App], duration_s: float) -> None:
     """Keep every GCS link alive (heartbeats) and its messages recorded."""
-    end = time.monotonic() + duration_s
-    while time.monotonic() < end:
+    for _ in for_duration(duration_s):
         for a in apps:
             a.gcs.pump(0.02)
 
@@ -65,16 +64,22 @@ def test_the_compliant_approach_gives_way_and_pushes_less(tmp_path: Path) -> Non
         apps = [stiff, soft]
         for a in apps:  # threshold out of reach: stay in APPROACH against the bar
             a.gcs.command(ARM_PERCH, 1, 2.5, APPROACH_THETA_DEG, 0.0)
-        deadline = time.monotonic() + 15.0
         reached: set[int] = set()
-        while len(reached) < 2 and time.monotonic() < deadline:
+
+        def both_in_approach() -> bool:
             pump_all(apps, 0.1)
             for i, a in enumerate(apps):
                 if a.gcs.latest_value("ARM_STATE") == APPROACH:
                     reached.add(i)
-        assert reached == {0, 1}, "both apps must reach APPROACH; " + "; ".join(
-            f"{name}: states {_changes(a, 'ARM_STATE')}, texts {_texts(a)}"
-            for name, a in zip(("stiff", "soft"), apps, strict=True))
+            return len(reached) == 2
+
+        def what() -> str:
+            return "both apps in APPROACH; " + "; ".join(
+                f"{name}: states {_changes(a, 'ARM_STATE')}, texts {_texts(a)}"
+                for name, a in zip(("stiff", "soft"), apps, strict=True))
+
+        wait_until(both_in_approach, 15.0, what, poll_s=0.0)
+        assert reached == {0, 1}, what()
         marks = [a.gcs.mark() for a in apps]
         pump_all(apps, 5.0)  # the 2 s approach leg, then settling against the bar
         assert all(a.gcs.latest_value("ARM_STATE") == APPROACH for a in apps)

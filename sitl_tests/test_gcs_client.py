@@ -8,7 +8,6 @@ import json
 import math
 import subprocess
 import sys
-import time
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -18,6 +17,7 @@ from mavlink_bridge.api import CommandResult, Health
 from payload_app.client import CommandDeniedError, PayloadClient
 from payload_app.perch import PerchState
 from testsupport.harness import REPO, App, app_env, run_cli, running_app
+from testsupport.wait import for_duration
 
 
 @pytest.fixture(scope="module")
@@ -109,10 +109,11 @@ def test_gcs_cancel_stops_a_running_perch(app: App, tmp_path: Path) -> None:
         cwd=REPO)
     try:
         assert perch.stdout is not None
-        end = time.monotonic() + 30.0
         line = ""
-        while "in progress" not in line and time.monotonic() < end:
+        for _ in for_duration(30.0):  # (readline blocks: no wait_until, which asks once more)
             line = perch.stdout.readline()
+            if "in progress" in line:
+                break
         assert "in progress" in line
         out = gcs(app, "cancel", "--command", "perch")
         assert out.returncode == 0, out.stderr

@@ -8,7 +8,6 @@ from __future__ import annotations
 import importlib.util
 import subprocess
 import sys
-import time
 from collections.abc import Iterator
 
 import pytest
@@ -21,6 +20,7 @@ pytestmark = pytest.mark.skipif(
 )
 
 from testsupport.mavproxy import MavProxy, free_udp_port  # noqa: E402
+from testsupport.wait import wait_until  # noqa: E402
 
 
 @pytest.fixture(scope="module")
@@ -38,14 +38,15 @@ def mavproxy(tmp_path_factory: pytest.TempPathFactory) -> Iterator[MavProxy]:
         mp.command("module load payload_app.mavproxy_payload")
         mp.wait_for("Loaded module payload_app.mavproxy_payload")
         mp.wait_for("payload: found the continuum arm at 1:191", 40.0)
-        end = time.monotonic() + 60.0
-        while True:  # the demo's service answers commands once it is ready (ACTIVE)
+        lines: list[str] = []
+
+        def active() -> bool:  # the demo's service answers commands once it is ready (ACTIVE)
             mp.command("payload status")
-            line = mp.wait_for("payload 1:191:", 10.0)
-            if "ACTIVE" in line or time.monotonic() > end:
-                break
-            time.sleep(1.0)
-        assert "ACTIVE" in line, line
+            lines.append(mp.wait_for("payload 1:191:", 10.0))
+            return "ACTIVE" in lines[-1]
+
+        wait_until(active, 60.0, lambda: f"the payload ACTIVE; it said {lines[-3:]}", poll_s=1.0)
+        assert "ACTIVE" in lines[-1], lines[-1]
         yield mp
     finally:
         mp.close()

@@ -13,7 +13,6 @@ import signal
 import socket
 import subprocess
 import sys
-import time
 from collections.abc import Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass
@@ -25,6 +24,7 @@ from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
 from testsupport.harness import GCS_IDS, REPO, Gcs, app_env, supervised_app, write_config
+from testsupport.wait import wait_until
 
 try:
     from mavsdk import ComponentType, Configuration, Mavsdk
@@ -266,8 +266,10 @@ def test_the_mavsdk_autopilot_exposes_its_params_to_a_pymavlink_gcs(rig: Rig) ->
 
 def test_sigterm_ends_the_app_cleanly_with_the_mavsdk_autopilot_still_up(rig: Rig) -> None:
     rig.proc.send_signal(signal.SIGTERM)
-    deadline = time.monotonic() + 20.0
-    while rig.proc.poll() is None and time.monotonic() < deadline:
+    def ended() -> bool:
         rig.observer.pump(0.1)
+        return rig.proc.poll() is not None
+
+    wait_until(ended, 20.0, "the app to end after SIGTERM", poll_s=0.0)
     assert rig.proc.poll() == 0, rig.proc.communicate(timeout=5)[1][-2000:]
     assert any("shutting down" in m.text for m in rig.app_texts())

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import threading
-import time
 from typing import Any
 
 from mavlink_bridge.api import (
@@ -15,6 +14,7 @@ from mavlink_bridge.api import (
     PeerKind,
     TelemetryState,
 )
+from testsupport.wait import wait_until
 
 
 class FakeHandler(PayloadHandlerBase):
@@ -73,10 +73,8 @@ class FakeHandler(PayloadHandlerBase):
         self.events.append(("mission_current", current))
 
     def wait_event(self, name: str, timeout_s: float = 3.0) -> Any:
-        end = time.monotonic() + timeout_s
-        while time.monotonic() < end:
-            for ev, value in list(self.events):
-                if ev == name:
-                    return value
-            time.sleep(0.005)
-        raise AssertionError(f"no {name} event; got {[e for e, _ in self.events]}")
+        found = wait_until(lambda: next(((value,) for ev, value in list(self.events)
+                                         if ev == name), None), timeout_s,
+                           lambda: f"a {name} event; got {[e for e, _ in self.events]}",
+                           poll_s=0.005)
+        return found[0]

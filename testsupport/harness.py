@@ -11,7 +11,6 @@ import os
 import signal
 import subprocess
 import sys
-import time
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass, field
@@ -24,6 +23,7 @@ from payload_app.cmd_demo import DEMO_CONFIG
 from payload_app.config import SimConfig, to_toml
 from payload_app.sim.mock_autopilot import MockAutopilot
 from payload_app.sitl import SitlGcs
+from testsupport.wait import for_duration, wait_until
 
 REPO = Path(__file__).resolve().parents[1]
 GCS_IDS = (255, 190)
@@ -119,14 +119,12 @@ class Gcs(SitlGcs):
     app_ids: tuple[int, int] = APP_IDS
 
     def wait(self, pred: Callable[[Any], bool], timeout_s: float, what: str = "") -> Any:
-        deadline = time.monotonic() + timeout_s
-        while time.monotonic() < deadline:
-            for m in self.pump(0.05):
-                if pred(m):
-                    return m
-        texts = [m.text for m in self.seen if m.get_type() == "STATUSTEXT"][-15:]
-        raise AssertionError(f"timed out after {timeout_s:g} s waiting for {what or pred}; "
-                             f"last texts: {texts}")
+        def last_texts() -> str:
+            texts = [m.text for m in self.seen if m.get_type() == "STATUSTEXT"][-15:]
+            return f"{what or pred}; last texts: {texts}"
+
+        return wait_until(lambda: next((m for m in self.pump(0.05) if pred(m)), None),
+                          timeout_s, last_texts, poll_s=0.0)
 
     def from_app(self, m: Any) -> bool:
         return (m.get_srcSystem(), m.get_srcComponent()) == self.app_ids
@@ -202,9 +200,10 @@ def request_param_list(g: Gcs, target: tuple[int, int], count: int, *,
 
     first = g.mark()
     g.conn.mav.param_request_list_send(*target)
-    end = time.monotonic() + first_pass_s
     names: set[str] = set()
-    while time.monotonic() < end and len(names) < count:
+    for _ in for_duration(first_pass_s):
+        if len(names) >= count:
+            break
         g.pump(0.2)
         names = {m.param_id for m in heard()}
     first_pass = len(names)

@@ -7,8 +7,9 @@ import socket
 import subprocess
 import sys
 import threading
-import time
 from pathlib import Path
+
+from testsupport.wait import wait_until
 
 
 def free_udp_port() -> int:
@@ -48,16 +49,17 @@ class MavProxy:
         self.proc.stdin.flush()
 
     def wait_for(self, needle: str, timeout_s: float = 25.0) -> str:
-        end = time.monotonic() + timeout_s
-        while time.monotonic() < end:
+        def line_with_needle() -> str | None:
             try:
                 line = self.lines.get(timeout=0.1)
             except queue.Empty:
-                continue
+                return None
             self.seen.append(line)
-            if needle in line:
-                return line
-        raise AssertionError(f"MAVProxy never printed {needle!r}; output:\n{''.join(self.seen)}")
+            return line if needle in line else None
+
+        return wait_until(line_with_needle, timeout_s,
+                          lambda: f"MAVProxy to print {needle!r}; output:\n{''.join(self.seen)}",
+                          poll_s=0.0)
 
     def close(self) -> None:
         if self.proc.poll() is None:

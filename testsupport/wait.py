@@ -10,21 +10,25 @@ from typing import TypeVar
 T = TypeVar("T")
 
 
-def wait_until(predicate: Callable[[], T], timeout_s: float, what: str, *,
+def wait_until(predicate: Callable[[], T], timeout_s: float, what: str | Callable[[], str], *,
                poll_s: float = 0.01) -> T:
     """The first truthy value ``predicate()`` returns within ``timeout_s``; it is asked once
     more when the time is up (a slow machine may have starved the loop). Else AssertionError
-    "timed out after T s waiting for WHAT" (``what`` says what should have happened)."""
+    "timed out after T s waiting for WHAT": ``what`` says what should have happened (a
+    callable is asked only then, for what the test saw meanwhile). ``poll_s`` is the pause
+    between two asks (0 for a predicate that blocks for a while itself)."""
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline:
         value = predicate()
         if value:
             return value
-        time.sleep(poll_s)
+        if poll_s > 0:
+            time.sleep(poll_s)
     value = predicate()
     if value:
         return value
-    raise AssertionError(f"timed out after {timeout_s:g} s waiting for {what}")
+    said = what() if callable(what) else what
+    raise AssertionError(f"timed out after {timeout_s:g} s waiting for {said}")
 
 
 def for_duration(duration_s: float) -> Iterator[float]:

@@ -25,14 +25,14 @@ from estimation.imu.sources import (
     ShtpSerialSource,
     write_spaced,
 )
+from testsupport.wait import for_duration
 
 Q_TILT = (math.cos(0.2), math.sin(0.2) * 0.6, 0.0, math.sin(0.2) * 0.8)  # 0.4 rad about (0.6,0,0.8)
 
 
 def read_for(source: ImuSource, duration_s: float, want: int | None = None) -> list[ImuSample]:
     out: list[ImuSample] = []
-    end = time.monotonic() + duration_s
-    while time.monotonic() < end:
+    for _ in for_duration(duration_s):
         out.extend(source.read(timeout_s=0.05))
         if want is not None and len(out) >= want:
             break
@@ -127,8 +127,9 @@ def test_vanished_port_is_reported_and_reopened_when_it_returns(mode: str) -> No
             before = read_for(src, 0.45)
             gap_seen = False
             after: list[ImuSample] = []
-            end = time.monotonic() + 4.0
-            while time.monotonic() < end and len(after) < 20:
+            for _ in for_duration(4.0):
+                if len(after) >= 20:
+                    break
                 got = src.read(timeout_s=0.05)
                 if not src.connected:
                     gap_seen = True
@@ -217,8 +218,9 @@ def test_shtp_emulator_clamps_the_interval_and_answers_feature_and_product_id_re
             write_spaced(port, host)
             parser = ShtpParser()
             samples: list[ImuSample] = []
-            end = time.monotonic() + 2.0
-            while time.monotonic() < end and (len(samples) < 20 or not parser.events.product_ids):
+            for _ in for_duration(2.0):
+                if len(samples) >= 20 and parser.events.product_ids:
+                    break
                 samples += parser.feed(port.read(4096))
         finally:
             port.close()
@@ -255,8 +257,7 @@ def test_moving_base_through_the_byte_path_gives_the_arm_pose() -> None:
         buf = AttitudeBuffer()
         errors = []
         try:
-            end = time.monotonic() + 1.5
-            while time.monotonic() < end:
+            for _ in for_duration(1.5):
                 now = time.monotonic()
                 buf.push(now, matrix_to_quat_wxyz(R_ned_body(now - emu._t0)))  # 'autopilot'
                 for s in src.read(timeout_s=0.01):
@@ -282,8 +283,9 @@ def test_host_reset_command_reboots_the_shtp_emulator_which_announces_itself() -
                 port, sh.shtp_message(sh.CHANNEL_EXECUTABLE, 0, bytes([sh.EXECUTABLE_RESET]))
             )
             parser = ShtpParser()
-            end = time.monotonic() + 2.0
-            while time.monotonic() < end and parser.events.initialize_responses == 0:
+            for _ in for_duration(2.0):
+                if parser.events.initialize_responses:
+                    break
                 parser.feed(port.read(4096))
         finally:
             port.close()

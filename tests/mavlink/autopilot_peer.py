@@ -7,6 +7,7 @@ import time
 from typing import Any
 
 from testsupport.peer import PeerEnd, m
+from testsupport.wait import wait_until
 
 
 class MiniAutopilot:
@@ -48,16 +49,16 @@ class MiniAutopilot:
         """The first message this autopilot received that matches ``pred``. Only its own
         thread reads the socket (two readers would take each other's messages: the flaky
         heartbeat test); tests look at what it recorded."""
-        end = time.monotonic() + timeout_s
         seen = 0
-        while time.monotonic() < end:
+
+        def matching() -> Any:
+            nonlocal seen
             batch = self.peer.received[seen:]
-            for msg in batch:
-                if pred(msg):
-                    return msg
             seen += len(batch)
-            time.sleep(0.005)
-        raise AssertionError(f"the autopilot received nothing matching in {timeout_s:g} s")
+            return next((msg for msg in batch if pred(msg)), None)
+
+        return wait_until(matching, timeout_s, "a matching message at the autopilot",
+                          poll_s=0.005)
 
     def _run(self) -> None:
         next_hb = 0.0
