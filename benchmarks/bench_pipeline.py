@@ -59,17 +59,20 @@ import time
 from pathlib import Path
 from typing import Any
 
-os.environ.setdefault("MAVLINK20", "1")
-
-import numpy as np
-from pymavlink import mavutil
-
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
+
+import testsupport  # noqa: E402, F401  (MAVLink 2 for pymavlink, before it is imported)
+
+# isort: split
+import numpy as np  # noqa: E402
+from pymavlink import mavutil  # noqa: E402
 
 from payload_app import sitl as ap  # noqa: E402
 from payload_app.cmd_demo import DEMO_CONFIG  # noqa: E402
 from payload_app.sim.rig import EmulatedRig  # noqa: E402
+from testsupport.harness import Gcs  # noqa: E402
+from testsupport.wait import wait_until  # noqa: E402
 
 SCENARIOS = ("latency", "nominal", "ardupilot_routing", "contention")
 DEFAULT_SCENARIOS = ("latency", "nominal", "ardupilot_routing")
@@ -110,13 +113,16 @@ def app_config(telemetry_at_imu_rate: bool,
     return data
 
 
-class Gcs:
-    """A GCS on a link of the autopilot (``url``): heartbeats at 1 Hz, records ARM_FORCE and
-    the autopilot's latest ATTITUDE_QUATERNION."""
+class GcsRecorder:
+    """The tests' GCS (:class:`testsupport.harness.Gcs`: heartbeats at 1 Hz while it pumps) on
+    a link of the autopilot (``url``), pumped by a thread, recording as each message arrives:
+    ARM_FORCE, the app's texts and first HEARTBEAT, the autopilot's latest
+    ATTITUDE_QUATERNION."""
 
     def __init__(self, url: str) -> None:
-        self.conn = mavutil.mavlink_connection(url, source_system=255, source_component=190,
-                                               dialect="ardupilotmega")
+        self.gcs = Gcs(mavutil.mavlink_connection(url, source_system=255, source_component=190,
+                                                  dialect="ardupilotmega"))
+        self.gcs.listeners.append(self._record)
         self.forces: list[tuple[float, float]] = []  # (received at, sample time), monotonic s
         self.texts: list[str] = []
         self.text_times: list[float] = []  # monotonic s each of ``texts`` arrived
@@ -128,41 +134,33 @@ class Gcs:
         self._thread = threading.Thread(target=self._run, name="bench-gcs", daemon=True)
         self._thread.start()
 
-    def _run(self) -> None:
-        next_hb = 0.0
-        while not self._stop.is_set():
-            now = time.monotonic()
-            if now >= next_hb:
-                next_hb = now + 1.0
-                self.conn.mav.heartbeat_send(6, 8, 0, 0, 4)
-            m = self.conn.recv_match(type=["DEBUG_VECT", "STATUSTEXT", "ATTITUDE_QUATERNION",
-                                           "HEARTBEAT"], blocking=True, timeout=0.05)
-            if m is None:
-                continue
-            if m.get_srcComponent() == 1:  # the autopilot
-                self.autopilot_heard.set()
-                if m.get_type() == "ATTITUDE_QUATERNION":
-                    self.q_ned_body = np.array([m.q1, m.q2, m.q3, m.q4])
-                continue
-            if m.get_srcComponent() != 191:
-                continue
-            if m.get_type() == "HEARTBEAT":
-                if self.first_app_heartbeat is None:
-                    self.first_app_heartbeat = time.monotonic()
-                continue
-            if m.get_type() == "STATUSTEXT":
-                self.text_times.append(time.monotonic())
-                self.texts.append(m.text)
-            elif self.recording:
-                self.forces.append((time.monotonic(), m.time_usec * 1e-6))
+    @property
+    def conn(self) -> Any:
+        return self.gcs.conn
 
-    def wait_text(self, text: str, timeout_s: float) -> bool:
-        deadline = time.monotonic() + timeout_s
-        while time.monotonic() < deadline:
-            if any(text in t for t in self.texts):
-                return True
-            time.sleep(0.05)
-        return False
+    def _run(self) -> None:
+        while not self._stop.is_set():
+            self.gcs.pump(0.05)
+            self.gcs.seen.clear()  # everything is recorded as it arrives
+
+    def _record(self, m: Any) -> None:
+        now = time.monotonic()
+        kind = m.get_type()
+        if m.get_srcComponent() == 1:  # the autopilot
+            self.autopilot_heard.set()
+            if kind == "ATTITUDE_QUATERNION":
+                self.q_ned_body = np.array([m.q1, m.q2, m.q3, m.q4])
+            return
+        if m.get_srcComponent() != 191:
+            return
+        if kind == "HEARTBEAT":
+            if self.first_app_heartbeat is None:
+                self.first_app_heartbeat = now
+        elif kind == "STATUSTEXT":
+            self.text_times.append(now)
+            self.texts.append(m.text)
+        elif kind == "DEBUG_VECT" and self.recording:
+            self.forces.append((now, m.time_usec * 1e-6))
 
     def text_time(self, text: str) -> float | None:
         """When the first text containing ``text`` arrived (monotonic s), or None."""
@@ -174,7 +172,7 @@ class Gcs:
             return
         self._stop.set()
         self._thread.join(timeout=2.0)
-        self.conn.close()
+        self.gcs.close()
 
 
 def run(duration_s: float, telemetry_at_imu_rate: bool,
@@ -184,7 +182,7 @@ def run(duration_s: float, telemetry_at_imu_rate: bool,
     with EmulatedRig(app_config(telemetry_at_imu_rate, realtime),
                      frame_hook=frames.append) as rig:
         assert rig.autopilot is not None
-        gcs = Gcs(f"udpout:127.0.0.1:{rig.autopilot.link_port('gcs')}")
+        gcs = GcsRecorder(f"udpout:127.0.0.1:{rig.autopilot.link_port('gcs')}")
         # the rig settles (its autopilot streams) before the app is launched
         if not gcs.autopilot_heard.wait(30.0):
             raise RuntimeError("the rig's mocked autopilot never reached the GCS")
@@ -222,14 +220,14 @@ def run_ardupilot(duration_s: float, binary: str) -> dict[str, Any]:
         sitl = ap.start_sitl(binary, work)
     except ap.SitlError as exc:  # no free instance
         return {"skipped": str(exc)}
-    gcs: Gcs | None = None
+    gcs: GcsRecorder | None = None
     try:
-        end = time.monotonic() + 30.0
-        while ap.port_free(sitl.gcs_port):
-            if sitl.proc.poll() is not None or time.monotonic() > end:
-                raise RuntimeError(f"SITL never listened on {sitl.gcs_port}; see {sitl.output}")
-            time.sleep(0.1)
-        gcs = Gcs(f"tcp:127.0.0.1:{sitl.gcs_port}")  # first: SERIAL1 opens after it
+        wait_until(lambda: sitl.proc.poll() is not None or not ap.port_free(sitl.gcs_port),
+                   30.0, f"SITL to listen on {sitl.gcs_port}; see {sitl.output}", poll_s=0.1)
+        if sitl.proc.poll() is not None:
+            raise RuntimeError(f"SITL ended before listening on {sitl.gcs_port}; see "
+                               f"{sitl.output}")
+        gcs = GcsRecorder(f"tcp:127.0.0.1:{sitl.gcs_port}")  # first: SERIAL1 opens after it
         if not gcs.autopilot_heard.wait(60.0):
             raise RuntimeError(f"no heartbeat from SITL; see {work / 'sitl.out'}")
         gcs.conn.mav.command_long_send(*ap.AUTOPILOT, mavutil.mavlink.MAV_CMD_SET_MESSAGE_INTERVAL,
@@ -250,7 +248,7 @@ def run_ardupilot(duration_s: float, binary: str) -> dict[str, Any]:
     return finish(result, frames, gcs, True)
 
 
-def measure(rig: EmulatedRig, gcs: Gcs, log_dir: str, frames: list[float],
+def measure(rig: EmulatedRig, gcs: GcsRecorder, log_dir: str, frames: list[float],
             duration_s: float) -> dict[str, Any]:
     """Run the app against ``rig``, record ``duration_s`` after it is ready, stop it."""
     config_path = rig.write_app_config(log_dir)
@@ -262,10 +260,13 @@ def measure(rig: EmulatedRig, gcs: Gcs, log_dir: str, frames: list[float],
          "--log-level", "INFO"], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
         text=True, env=env, cwd=REPO)
     try:
-        if not gcs.wait_text("Arm ready", 30.0):
+        try:
+            ready = wait_until(lambda: gcs.text_time("Arm ready"), 30.0, "the app's Arm ready",
+                               poll_s=0.05)
+        except AssertionError:
             proc.kill()
-            raise RuntimeError(f"the app never became ready: {proc.communicate()[1][-2000:]}")
-        ready = gcs.text_time("Arm ready")
+            err = proc.communicate()[1][-2000:]
+            raise RuntimeError(f"the app never became ready: {err}") from None
         time.sleep(SETTLE_S)
         gcs.recording = True
         cpu0, wall0 = process_cpu_s(proc.pid), time.monotonic()
@@ -318,7 +319,7 @@ def miss_percent(summary: dict[str, Any] | None, cfg: Any, since_ready_s: float
             if name in rates and "deadline_misses_since_ready" in loop}
 
 
-def finish(result: dict[str, Any], frames: list[float], gcs: Gcs,
+def finish(result: dict[str, Any], frames: list[float], gcs: GcsRecorder,
            telemetry_at_imu_rate: bool) -> dict[str, Any]:
     if telemetry_at_imu_rate:
         result["latency_ms"] = latency(frames, gcs.forces)

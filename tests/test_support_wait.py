@@ -1,0 +1,45 @@
+"""The one wait of the tests and benchmarks (testsupport.wait)."""
+
+from __future__ import annotations
+
+import itertools
+
+import pytest
+
+from testsupport.wait import for_duration, wait_until
+
+
+def test_wait_until_returns_the_first_truthy_value() -> None:
+    calls = itertools.count()
+    assert wait_until(lambda: next(calls) >= 3 and "done", 5.0, "three calls",
+                      poll_s=0.0) == "done"
+
+
+def test_wait_until_asks_once_more_when_the_time_is_up() -> None:
+    calls: list[int] = []
+    assert wait_until(lambda: calls.append(1) or len(calls), 0.0, "one ask") == 1
+
+
+def test_wait_until_fails_saying_what_it_waited_for() -> None:
+    with pytest.raises(AssertionError, match=r"timed out after 0\.05 s waiting for the bar"):
+        wait_until(lambda: None, 0.05, "the bar")
+
+
+def test_a_failing_wait_asks_what_only_then() -> None:
+    seen: list[str] = []
+
+    def what() -> str:
+        seen.append("asked")
+        return "what it saw"
+
+    assert wait_until(lambda: True, 1.0, what) is True and seen == []
+    with pytest.raises(AssertionError, match="waiting for what it saw"):
+        wait_until(lambda: 0, 0.02, what)
+    assert seen == ["asked"]
+
+
+def test_for_duration_ends_by_itself_with_time_left_each_round() -> None:
+    left = list(for_duration(0.05))
+    assert left and all(x > 0 for x in left)
+    assert left == sorted(left, reverse=True)
+    assert list(for_duration(0.0)) == []
