@@ -7,6 +7,7 @@ the product never imports; the benchmarks import it, never the tests themselves.
 from __future__ import annotations
 
 import ast
+import tomllib
 from pathlib import Path
 
 import pytest
@@ -83,3 +84,9 @@ def test_the_benchmarks_share_only_the_support_package_with_the_tests() -> None:
 def test_the_support_package_imports_no_test_module() -> None:
     assert not imports_of("testsupport", {"tests", "sitl_tests"}), (
         "testsupport imports a test module: benchmarks would depend on the tests")
+
+
+def test_the_wheel_ships_the_product_and_no_test_code() -> None:
+    pyproject = tomllib.loads((REPO / "pyproject.toml").read_text(encoding="utf-8"))
+    packages = pyproject["tool"]["hatch"]["build"]["targets"]["wheel"]["packages"]
+    assert sorted(packages) == sorted(PRODUCT), packages
