@@ -457,6 +457,19 @@ def effective_mapping(cfg: Config) -> dict[str, dict[str, Any]]:
     return out
 
 
+def with_values(cfg: Config, values: Mapping[str, Any]) -> Config:
+    """``cfg`` with ``{"section.key": value}`` (config terms, e.g. a parameter's
+    :meth:`~mavlink_bridge.params.ParamSpec.to_config`) in place, checked as a config file is
+    (:class:`ConfigError`, with the cross-key rules)."""
+    data = effective_mapping(cfg)
+    for key, value in values.items():
+        section, _, name = key.partition(".")
+        if section not in data or not name:
+            raise ConfigError(key, f"no config key {key!r}")
+        data[section][name] = value
+    return parse_config(data)
+
+
 def to_toml(mapping: Mapping[str, Mapping[str, Any]]) -> str:
     """Render a two-level mapping as TOML (values: str, bool, int, float, tuples of these)."""
     lines: list[str] = []

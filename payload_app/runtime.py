@@ -119,7 +119,7 @@ from payload_app.assembly import (
 )
 from payload_app.commanding import Commanding, as_payload_command
 from payload_app.compliance import ApproachCompliance
-from payload_app.config import PARAM_TABLE, Config, effective_mapping
+from payload_app.config import PARAM_TABLE, Config, ConfigError, effective_mapping, with_values
 from payload_app.failsafe import (
     MAV_STATE_CRITICAL,
     MAV_STATE_EMERGENCY,
@@ -194,6 +194,31 @@ def config_values_for_params(cfg: Config) -> dict[str, Any]:
     return out
 
 
+def with_persisted_params(cfg: Config) -> Config:
+    """``cfg`` with the parameter values a GCS set, as ``mavlink.param_file`` persisted them:
+    they win over the config file at start (README, Parameters), so that what a GCS reads
+    back is also what the perch, estimator and failsafes use. Values the config's cross-key
+    rules refuse leave ``cfg`` as it is, with a warning."""
+    m = cfg.mavlink
+    if not m.param_file or not Path(m.param_file).exists():
+        return cfg
+    configured = config_values_for_params(cfg)
+    store = ParamStore(PARAM_TABLE, path=Path(m.param_file), config_values=configured)
+    changed = {key: value for key, value in store.config_overrides().items()
+               if value != configured.get(key)}
+    if not changed:
+        return cfg
+    try:
+        out = with_values(cfg, changed)
+    except ConfigError as exc:
+        log.warning("%s: the persisted parameters are not applied (%s); the config's values "
+                    "are used", m.param_file, exc)
+        return cfg
+    log.info("parameters persisted in %s applied: %s", m.param_file,
+             ", ".join(f"{k} = {v}" for k, v in changed.items()))
+    return out
+
+
 def retry_startup(part: str, step: Callable[[], T], *, attempts: int = 3,
                   retry_delay_s: float = 0.5, undo: Callable[[], object] | None = None) -> T:
     """Run the start-up ``step`` of ``part``, and again (up to ``attempts`` times in all) when
@@ -265,6 +290,7 @@ class PayloadService(PayloadHandlerBase):
                  vehicle_for_sim: Any = None,
                  clock: Callable[[], float] = time.monotonic,
                  guard: ThreadGuard | None = None) -> None:
+        cfg = with_persisted_params(cfg)
         self.cfg = cfg
         self._own_guard = guard is None
         self.guard = guard if guard is not None else ThreadGuard()
