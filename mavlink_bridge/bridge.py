@@ -188,7 +188,7 @@ class MavlinkBridge:
             handler, self._send_ack, self.post,
             our_ids=self._our_ids, limits=self._limits, authorized=self.security.authorized,
             lock_take=self.lock.try_take, bridge_command=self._bridge_command,
-            on_message=self._queue_text, clock=clock,
+            on_message=self._queue_text, clock=clock, run_posted=self._run_posted,
         )
         self.param_server = ParamServer(
             self.m, self.params, self._send, our_ids=self._our_ids,

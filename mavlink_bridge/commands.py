@@ -334,8 +334,10 @@ class CommandProcessor:
         bridge_command: Callable[[CommandIn, float], Denial | None],
         on_message: Callable[[str, int], None] | None = None,
         clock: Callable[[], float] = time.monotonic,
+        run_posted: Callable[[], None] | None = None,
     ) -> None:
         self._clock = clock
+        self._run_posted = run_posted
         self._handler = handler
         self._send_ack = send_ack
         self._post = post
@@ -423,6 +425,11 @@ class CommandProcessor:
             self._on_message(f"{COMMAND_NAMES.get(cmd.command, cmd.command)}: {outcome.message}",
                              4 if result not in (CommandResult.ACCEPTED,
                                                  CommandResult.IN_PROGRESS) else 6)
+        if self._run_posted is not None:
+            # the final ACKs this command caused (an ARM_PERCH abort ends the running start
+            # CANCELLED) go out before its own: a ground tool waiting for the start, which
+            # the ACK names only by command id, sees CANCELLED first and not the abort's ACCEPTED
+            self._run_posted()
         self._ack(cmd, result, rec.progress, rec.reason)
 
     def handle_cancel(self, msg: Any, now_s: float) -> None:

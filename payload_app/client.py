@@ -70,6 +70,7 @@ from payload_app.ground_protocol import (
     cancel_fallbacks,
     command_error,
     describe_request,
+    is_perch_abort,
     param_spec,
     param_value_of,
     text_of,
@@ -283,20 +284,24 @@ class PayloadClient:
         its final result."""
         command, params = encode_request(request)
         return self.command(command, params, timeout_s=timeout_s, on_progress=on_progress,
-                            what=describe_request(request))
+                            what=describe_request(request),
+                            expect_cancelled_first=is_perch_abort(request))
 
     # --- the command protocol ---------------------------------------------------------------
     def command(self, command: int, params: Sequence[float], *, timeout_s: float,
                 on_progress: Callable[[int], None] | None = None,
-                what: str | None = None) -> CommandReply:
+                what: str | None = None, expect_cancelled_first: bool = False) -> CommandReply:
         """COMMAND_LONG to the payload with retries, progress and a final result
         (:class:`~payload_app.ground_protocol.CommandExchange`). Returns on ACCEPTED;
-        raises one of the :class:`CommandError` types otherwise."""
+        raises one of the :class:`CommandError` types otherwise. ``expect_cancelled_first``:
+        the command ends a running one of the same id (an ARM_PERCH abort of a perch another
+        tool started with our ids), whose CANCELLED comes first and is not this answer."""
         target = self._require_payload()
         what = what or COMMAND_NAMES.get(command, f"command {command}")
         ex = CommandExchange(command, tuple(params), timeout_s=timeout_s,
                              now_s=time.monotonic(), ack_timeout_s=self.ack_timeout_s,
                              retries=self.retries, poll_s=self.poll_s)
+        ex.expect_stray_cancel = expect_cancelled_first
         seen_progress = -1
         with self._cond:
             texts_before = self._texts.count
@@ -351,7 +356,8 @@ class PayloadClient:
         the cancel itself gets no ACK). Where no CANCELLED comes within ``confirm_s``, as
         through ArduPilot, which drops COMMAND_CANCEL, the command of
         :data:`~payload_app.ground_protocol.CANCEL_FALLBACK` stops it (ARM_MODE hold for a
-        move, ARM_MODE stow for a perch); ``confirm_s`` = 0 sends COMMAND_CANCEL only."""
+        move, ARM_PERCH abort for a perch: the payload's own ``perch.abort_action``);
+        ``confirm_s`` = 0 sends COMMAND_CANCEL only."""
         target = self._require_payload()
         with self._cond:
             running = list(self._exchanges)

@@ -35,6 +35,7 @@ from mavlink_bridge.api import (
     Health,
     ModeRequest,
     PerchAction,
+    PerchRequest,
 )
 from mavlink_bridge.commands import (
     CMD_ARM_PERCH,
@@ -75,8 +76,8 @@ MAX_CONFIRMATION = 255  # COMMAND_LONG.confirmation is uint8
 CANCEL_FALLBACK: dict[int, CommandRequest] = {
     CMD_ARM_SET_CONFIGURATION: ModeRequest(DriveMode.HOLD),
     CMD_ARM_SET_TIP_POSITION: ModeRequest(DriveMode.HOLD),
-    CMD_ARM_PERCH: ModeRequest(DriveMode.STOW),
-    MAV_CMD_DO_GRIPPER: ModeRequest(DriveMode.STOW),
+    CMD_ARM_PERCH: PerchRequest(PerchAction.ABORT),
+    MAV_CMD_DO_GRIPPER: PerchRequest(PerchAction.ABORT),
 }
 #: How long a cancel waits for the action's final CANCELLED before it sends the fallback (s).
 CANCEL_CONFIRM_S = 1.0
@@ -87,14 +88,23 @@ def cancel_fallbacks(commands: list[int], *, known: bool,
     """The fallback for the actions of ``commands`` that a COMMAND_CANCEL did not end, each
     once. ``known``: the caller knows these are what runs (it named the command or started
     them); otherwise ("whatever runs") one request from the payload's last perch state
-    (``perching``: not IDLE): a stow while perching, else a hold, so that a cancel never stows
-    an arm that was only moving."""
+    (``perching``: not IDLE): an ARM_PERCH abort while perching, else a hold, so that a cancel
+    never aborts a perch for an arm that was only moving. A perch is stopped with the
+    payload's own abort (its ``perch.abort_action``: stow, hold or limp), not with a mode of
+    the ground's choosing. The abort ends the running start CANCELLED before it is itself
+    ACKed ACCEPTED (both name ARM_PERCH): its sender sets that CANCELLED aside
+    (:func:`is_perch_abort`)."""
     wanted = [CANCEL_FALLBACK[c] for c in commands if c in CANCEL_FALLBACK]
     if not wanted:
         return []
     if known:
         return list(dict.fromkeys(wanted))
-    return [ModeRequest(DriveMode.STOW) if perching else ModeRequest(DriveMode.HOLD)]
+    return [PerchRequest(PerchAction.ABORT) if perching else ModeRequest(DriveMode.HOLD)]
+
+
+def is_perch_abort(request: CommandRequest) -> bool:
+    """An ARM_PERCH abort: its sender expects the CANCELLED of the start it ends first."""
+    return isinstance(request, PerchRequest) and request.action is PerchAction.ABORT
 
 
 # --- errors -----------------------------------------------------------------------------------

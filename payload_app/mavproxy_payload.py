@@ -56,6 +56,7 @@ from payload_app.ground_protocol import (
     cancel_fallbacks,
     command_error,
     describe_request,
+    is_perch_abort,
     param_spec,
     param_value_of,
     text_of,
@@ -222,13 +223,17 @@ class PayloadModule(_mavproxy_module_base()):  # type: ignore[misc]
         command, params = encode_request(request)
         timeout_s = getattr(request, "move_time_s", 0.0) + 15.0 if isinstance(
             request, SetConfigurationRequest | SetTipPositionRequest) else 180.0
-        self._send_command(command, params, describe_request(request), timeout_s)
+        self._send_command(command, params, describe_request(request), timeout_s,
+                           expect_cancelled_first=is_perch_abort(request))
 
     def _send_command(self, command: int, params: tuple[float, ...], what: str,
-                      timeout_s: float) -> None:
+                      timeout_s: float, *, expect_cancelled_first: bool = False) -> None:
+        """``expect_cancelled_first``: the command ends a running one of the same id (a perch
+        abort), whose CANCELLED comes first and is not this one's answer."""
         self._target()
         now = time.monotonic()
         ex = CommandExchange(command, params, timeout_s=timeout_s, now_s=now)
+        ex.expect_stray_cancel = expect_cancelled_first
         older = self.pending.get(command)
         if older is not None:
             older.ex.supersede(ex)
@@ -248,7 +253,8 @@ class PayloadModule(_mavproxy_module_base()):  # type: ignore[misc]
 
     def _check_cancel(self, now: float) -> None:
         """No CANCELLED within CANCEL_CONFIRM_S (ArduPilot drops COMMAND_CANCEL): stop the
-        actions with their fallback commands (ARM_MODE hold for a move, stow for a perch)."""
+        actions with their fallback commands (ARM_MODE hold for a move, ARM_PERCH abort for a
+        perch: the payload's own abort action)."""
         if self._cancel_check is None or now < self._cancel_check[1]:
             return
         sent, _due, ids, known = self._cancel_check

@@ -116,6 +116,9 @@ def test_gcs_cancel_stops_a_running_perch(app: App, tmp_path: Path) -> None:
         assert "in progress" in line
         out = gcs(app, "cancel", "--command", "perch")
         assert out.returncode == 0, out.stderr
+        # the mocked autopilot drops COMMAND_CANCEL as ArduPilot does: the payload's own abort,
+        # whose ACCEPTED the waiting `gcs perch` (same ids) must not take for "perched"
+        assert "ARM_PERCH abort: ACCEPTED" in out.stdout, out.stdout
         _o, err = perch.communicate(timeout=30.0)
         assert perch.returncode == 10 + CommandResult.CANCELLED, err
     finally:

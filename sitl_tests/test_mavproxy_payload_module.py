@@ -87,10 +87,11 @@ def test_payload_perch_uses_the_payloads_defaults_and_cancel_stops_it(
     mavproxy.wait_for("payload: COMMAND_CANCEL sent for ARM_PERCH")
     # the mocked autopilot drops COMMAND_CANCEL as ArduPilot does: the module aborts instead
     mavproxy.wait_for("payload: no CANCELLED came back (ArduPilot drops COMMAND_CANCEL): "
-                      "sending ARM_MODE stow", 10.0)
+                      "sending ARM_PERCH abort", 10.0)  # the payload's own abort action
     line = mavproxy.wait_for("payload: ARM_PERCH start, contact_threshold 0.25 N", 20.0)
-    assert ": CANCELLED" in line, line  # (0.25 N: the demo's perch.contact_threshold_n)
-    mavproxy.wait_for("payload: ARM_MODE stow: ACCEPTED", 30.0)
+    # (0.25 N: the demo's perch.contact_threshold_n) the abort, of the same command id, ends it
+    assert "superseded by a newer ARM_PERCH" in line, line
+    mavproxy.wait_for("payload: ARM_PERCH abort: ACCEPTED", 30.0)
 
 
 def test_payload_param_set_and_mode(mavproxy: MavProxy) -> None:

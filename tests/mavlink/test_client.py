@@ -214,20 +214,21 @@ def test_a_cancel_that_ends_the_action_needs_no_fallback(client: PayloadClient,
     assert handler.commands == [PerchRequest(PerchAction.START, pytest.approx(0.3), 30.0, 0.0)]
 
 
-def test_a_cancel_that_does_not_arrive_is_followed_by_a_stow(
+def test_a_cancel_that_does_not_arrive_is_followed_by_a_perch_abort(
         client: PayloadClient, handler: FakeHandler) -> None:
     """Through ArduPilot COMMAND_CANCEL never reaches the payload: no CANCELLED comes back (here
-    the payload ignores it), and the client stops the perch with ARM_MODE stow instead (a
-    command of its own id: its ACK cannot pass for the perch's final answer)."""
+    the payload ignores it), and the client stops the perch with ARM_PERCH abort instead, so
+    that the payload's own ``perch.abort_action`` applies (the start it ends is CANCELLED
+    first; the abort's ACCEPTED is the abort's answer, not the start's)."""
     handler.outcome = CommandOutcome.in_progress(10)
     handler.cancel_result = False
     reports = []
 
     def cancel() -> None:
         action = wait_action(handler)
-        handler.outcome = CommandOutcome.accepted()  # the stow is accepted at once
+        handler.outcome = CommandOutcome.accepted()  # the abort is accepted at once
         reports.append(client.cancel(CMD_ARM_PERCH))
-        action.finish(CommandResult.CANCELLED, message="ARM_MODE stow")  # as the app does
+        action.finish(CommandResult.CANCELLED, message="aborted")  # as the app does
 
     later(cancel)
     with pytest.raises(CommandCancelledError):
@@ -237,8 +238,8 @@ def test_a_cancel_that_does_not_arrive_is_followed_by_a_stow(
         time.sleep(0.01)
     assert reports, "cancel() never returned"
     assert reports[0].confirmed == ()
-    assert reports[0].fallbacks == ("ARM_MODE stow: ACCEPTED",)
-    assert handler.commands[-1] == ModeRequest(DriveMode.STOW)
+    assert reports[0].fallbacks == ("ARM_PERCH abort: ACCEPTED",)
+    assert handler.commands[-1] == PerchRequest(PerchAction.ABORT)
     assert "ArduPilot drops COMMAND_CANCEL" in reports[0].describe()
 
 
@@ -407,16 +408,17 @@ def test_a_newer_command_of_the_same_id_supersedes_the_waiting_one(bare: BarePay
     assert older and "superseded by a newer ARM_SET_CONFIGURATION" in str(older[0])
 
 
-def test_a_cancel_of_whatever_runs_stows_only_while_perching() -> None:
-    """The fallbacks of a cancel that COMMAND_CANCEL did not carry out: one command, and a stow
-    only for a perch (named, or seen in the telemetry), never for an arm that was only moving."""
+def test_a_cancel_of_whatever_runs_aborts_a_perch_only_while_perching() -> None:
+    """The fallbacks of a cancel that COMMAND_CANCEL did not carry out: one command, and a perch
+    abort only for a perch (named, or seen in the telemetry), never for an arm that was only
+    moving."""
     from mavlink_bridge.commands import CMD_ARM_SET_CONFIGURATION, CMD_ARM_TARE, MOTION_COMMANDS
     from payload_app.ground_protocol import cancel_fallbacks
 
-    hold, stow = ModeRequest(DriveMode.HOLD), ModeRequest(DriveMode.STOW)
+    hold, abort = ModeRequest(DriveMode.HOLD), PerchRequest(PerchAction.ABORT)
     every = sorted(MOTION_COMMANDS)
     assert cancel_fallbacks(every, known=False, perching=False) == [hold]
-    assert cancel_fallbacks(every, known=False, perching=True) == [stow]
-    assert cancel_fallbacks([CMD_ARM_PERCH], known=True, perching=False) == [stow]
+    assert cancel_fallbacks(every, known=False, perching=True) == [abort]
+    assert cancel_fallbacks([CMD_ARM_PERCH], known=True, perching=False) == [abort]
     assert cancel_fallbacks([CMD_ARM_SET_CONFIGURATION], known=True, perching=True) == [hold]
     assert cancel_fallbacks([CMD_ARM_TARE], known=True, perching=False) == []
