@@ -225,8 +225,8 @@ class Commanding:
         name = COMMAND_SHORT_NAMES.get(cmd.command, str(cmd.command))
         if isinstance(request, Denial):
             log.warning("mission item %s (%s) refused: %s", cmd.seq, name, request.message)
-            self._say(f"Mission item {cmd.seq} refused: {request.message}"[:50],
-                      Severity.WARNING)
+            # whole: the bridge sends a long text in chunks, and the reason is the point
+            self._say(f"Mission item {cmd.seq} refused: {request.message}", Severity.WARNING)
             return
         self._say(f"Mission item {cmd.seq}: {name}"[:50], Severity.INFO)
         if isinstance(request, PerchRequest):
@@ -234,7 +234,7 @@ class Commanding:
         else:
             out = self.execute(request, None)
         if out.result not in (CommandResult.ACCEPTED, CommandResult.IN_PROGRESS):
-            self._say(f"Mission item {cmd.seq} refused: {out.message}"[:50], Severity.WARNING)
+            self._say(f"Mission item {cmd.seq} refused: {out.message}", Severity.WARNING)
 
 
 def mission_request(cmd: PayloadCommand, cfg: Config, *,

@@ -6,6 +6,7 @@ import math
 import signal
 from collections.abc import Iterator
 from pathlib import Path
+from typing import Any
 
 import pytest
 from pymavlink import mavutil
@@ -116,9 +117,26 @@ def test_mission_items_out_of_range_are_refused_and_move_nothing(app: App) -> No
               and m.name == "ARM_THETA"]
     assert thetas and all(abs(v - theta0) < 1.0 for v in thetas), (theta0, thetas[::5])
     g.wait_value("ARM_THETA", lambda v: abs(v - 12.0) < 1.0, 10.0)
-    texts = [m.text for m in g.seen[start:] if m.get_type() == "STATUSTEXT" and g.from_app(m)]
-    assert any("theta 500 deg outside" in t for t in texts), texts
-    assert any("move time -1 s outside" in t for t in texts), texts
+    texts = whole_texts([m for m in g.seen[start:]
+                         if m.get_type() == "STATUSTEXT" and g.from_app(m)])
+    # the refusal says why, whole (a long text comes in chunks, MAVLink's STATUSTEXT id)
+    assert any(t.startswith("Mission item 2 refused: ") and "theta 500 deg outside 0.." in t
+               and t.endswith(" deg") for t in texts), texts
+    assert any(t.startswith("Mission item 4 refused: ") and "move time -1 s outside (0, " in t
+               and t.endswith("] s") for t in texts), texts
+
+
+def whole_texts(msgs: list[Any]) -> list[str]:
+    """STATUSTEXTs with their chunks joined (by ``id``, in ``chunk_seq`` order)."""
+    out: list[str] = []
+    parts: dict[int, list[tuple[int, str]]] = {}
+    for m in msgs:
+        if not getattr(m, "id", 0):
+            out.append(m.text)
+            continue
+        parts.setdefault(m.id, []).append((m.chunk_seq, m.text))
+    out += ["".join(t for _seq, t in sorted(p)) for p in parts.values()]
+    return out
 
 
 def upload(conn: mavutil.mavfile, items: list[MissionItem]) -> None:
