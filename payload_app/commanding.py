@@ -57,6 +57,22 @@ from payload_app.perch import PerchMachine, PerchSettings
 
 log = logging.getLogger("payload_app")
 
+#: A mission item refused for a passing reason (a failsafe, still starting up) runs once
+#: that reason is gone, while the mission is still on the item it came due with, for at most
+#: this long (s).
+MISSION_RETRY_S = 30.0
+_PASSING = frozenset({DenyReason.FAILSAFE, DenyReason.NOT_READY})
+
+
+@dataclasses.dataclass(frozen=True, slots=True)
+class DeferredItem:
+    """A mission item's command that waits: ``current_seq`` is the MISSION_CURRENT it came due
+    with, ``until_s`` (service time) when waiting ends."""
+
+    cmd: PayloadCommand
+    current_seq: int
+    until_s: float
+
 
 class Commanding:
     """Commands and parameter changes.
@@ -97,6 +113,8 @@ class Commanding:
         self._set_filter_cutoff = set_filter_cutoff
         self._say = say
         self.now = now
+        #: mission items refused for a passing reason, oldest first (:meth:`retry_deferred`)
+        self.deferred: list[DeferredItem] = []
 
     @property
     def controller(self) -> ArmController:
@@ -218,9 +236,11 @@ class Commanding:
                                commanded_psi=lambda: self.controller.snapshot().commanded_psi,
                                perch=self.perch.settings, limits=self._command_limits())
 
-    def run_mission_command(self, cmd: PayloadCommand) -> None:
+    def run_mission_command(self, cmd: PayloadCommand, current_seq: int | None = None) -> None:
         """A payload command of the mission item that is due: run like a command nobody ACKs;
-        a refusal is told in a STATUSTEXT."""
+        a refusal is told in a STATUSTEXT. One refused for a passing reason (a failsafe, not
+        ready yet) waits (:attr:`deferred`) if ``current_seq``, the MISSION_CURRENT it came
+        due with, is given: :meth:`retry_deferred` runs it once the reason is gone."""
         request = self.mission_request(cmd)
         name = COMMAND_SHORT_NAMES.get(cmd.command, str(cmd.command))
         if isinstance(request, Denial):
@@ -228,13 +248,55 @@ class Commanding:
             # whole: the bridge sends a long text in chunks, and the reason is the point
             self._say(f"Mission item {cmd.seq} refused: {request.message}", Severity.WARNING)
             return
-        self._say(f"Mission item {cmd.seq}: {name}"[:50], Severity.INFO)
-        if isinstance(request, PerchRequest):
-            out = self.actions.perch_command(request, None, self.now(), hold_s=cmd.hold_s)
-        else:
-            out = self.execute(request, None)
-        if out.result not in (CommandResult.ACCEPTED, CommandResult.IN_PROGRESS):
-            self._say(f"Mission item {cmd.seq} refused: {out.message}", Severity.WARNING)
+        out = self._passing_refusal(request)
+        if out is None:
+            self._say(f"Mission item {cmd.seq}: {name}"[:50], Severity.INFO)
+            if isinstance(request, PerchRequest):
+                out = self.actions.perch_command(request, None, self.now(), hold_s=cmd.hold_s)
+            else:
+                out = self.execute(request, None)
+        if out.result in (CommandResult.ACCEPTED, CommandResult.IN_PROGRESS):
+            return
+        if out.reason in _PASSING and current_seq is not None:
+            self.deferred.append(DeferredItem(cmd, current_seq, self.now() + MISSION_RETRY_S))
+            log.warning("mission item %s (%s) waits: %s", cmd.seq, name, out.message)
+            self._say(f"Mission item {cmd.seq} waits: {out.message}", Severity.WARNING)
+            return
+        self._say(f"Mission item {cmd.seq} refused: {out.message}", Severity.WARNING)
+
+    def _passing_refusal(self, request: CommandRequest) -> CommandOutcome | None:
+        """The refusal of a mission request that may pass (not ready, a failsafe), or None. A
+        perch item is held to a command's rule too: nothing but an abort in a failsafe."""
+        if not self._ready():
+            return CommandOutcome.rejected(DenyReason.NOT_READY,
+                                           "starting up" if not self._stopping() else "stopping")
+        if self.failsafe.action is not None and not (
+                isinstance(request, PerchRequest) and request.action is PerchAction.ABORT):
+            return CommandOutcome.denied(DenyReason.FAILSAFE,
+                                         f"failsafe active: {self.failsafe.describe()}")
+        return None
+
+    def retry_deferred(self, current_seq: int) -> None:
+        """Run the waiting mission items whose reason has passed, while MISSION_CURRENT is
+        still ``current_seq``, the item they came due with; drop (and say so) the ones the
+        mission moved on from or that waited :data:`MISSION_RETRY_S`."""
+        if not self.deferred:
+            return
+        now = self.now()
+        waiting, self.deferred = self.deferred, []
+        for d in waiting:
+            if d.current_seq != current_seq or now > d.until_s:
+                why = ("the mission moved on" if d.current_seq != current_seq
+                       else f"still refused after {MISSION_RETRY_S:g} s")
+                log.warning("mission item %s not run: %s", d.cmd.seq, why)
+                self._say(f"Mission item {d.cmd.seq} not run: {why}", Severity.WARNING)
+            elif self._passing_refusal_now():
+                self.deferred.append(d)
+            else:
+                self.run_mission_command(d.cmd, d.current_seq)
+
+    def _passing_refusal_now(self) -> bool:
+        return not self._ready() or self.failsafe.action is not None
 
 
 def mission_request(cmd: PayloadCommand, cfg: Config, *,

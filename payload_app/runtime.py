@@ -943,7 +943,8 @@ class PayloadService(PayloadHandlerBase):
             due = self.follower.on_mission_current(current.seq, total,
                                                    current.mission_state, self.now())
             for cmd in due:
-                self.commanding.run_mission_command(cmd)
+                self.commanding.run_mission_command(cmd, current.seq)
+            self.commanding.retry_deferred(current.seq)
 
     def _command_limits(self) -> CommandLimits:
         """The limits COMMAND_LONGs are checked against (the bridge's, which follow its

@@ -17,15 +17,18 @@ from mavlink_bridge.api import (
 )
 from mavlink_bridge.commands import CommandLimits
 from payload_app.cmd_demo import demo_config
-from payload_app.commanding import Commanding
+from payload_app.commanding import MISSION_RETRY_S, Commanding
 from payload_app.failsafe import Cause, FailsafeManager, FailsafeSettings
+from payload_app.mission_follow import CMD_ARM_PERCH, CMD_ARM_SET_CONFIGURATION, PayloadCommand
 from payload_app.motion_actions import NullReporter
+from payload_app.perch import PerchState
 from tests.app.arm_fakes import Reporter, actions
 
 
 class World:
     def __init__(self, tmp_path: Any, *, ready: bool = True) -> None:
         acts, self.ctl, self.said, _sim = actions(tmp_path)
+        self.perch = acts.perch
         cfg = demo_config(str(tmp_path))
         self.ready = ready
         self.tares: list[Any] = []
@@ -82,3 +85,63 @@ def test_parameter_changes_reach_the_parts_or_are_refused(tmp_path) -> None:
     assert w.failsafe.settings.heartbeat_timeout_s == 4.0
     limit = w.failsafe.settings.force_limit_n
     assert not c.param_changed("PERCH_CONT_THR", limit)  # the force limit must stay above
+
+
+def _perch_item(seq: int) -> PayloadCommand:
+    return PayloadCommand(CMD_ARM_PERCH, (1.0, float("nan"), float("nan"), float("nan")),
+                          "mission", seq=seq, hold_s=5.0)
+
+
+def test_a_mission_item_refused_in_a_failsafe_runs_once_it_clears(tmp_path) -> None:
+    """A brief failsafe (a loaded demo's 1 s imu_stale) used to lose the perch item for good:
+    it now waits while its mission item is still the current one, and runs once cleared."""
+    w = World(tmp_path)
+    clock = [10.0]
+    w.commanding.now = lambda: clock[0]
+    w.failsafe.raise_fault(Cause.IMU_STALE, "a test", 10.0)
+    w.commanding.run_mission_command(_perch_item(3), current_seq=3)
+    assert w.perch.state is PerchState.IDLE  # not started in the failsafe
+    assert [d.cmd.seq for d in w.commanding.deferred] == [3]
+    assert any(t.startswith("Mission item 3 waits: failsafe active") for t in w.said), w.said
+    clock[0] = 11.0
+    w.commanding.retry_deferred(3)  # still in the failsafe: still waiting
+    assert w.perch.state is PerchState.IDLE and len(w.commanding.deferred) == 1
+    w.failsafe.active.clear()
+    clock[0] = 12.0
+    w.commanding.retry_deferred(3)
+    assert w.perch.state is PerchState.DEPLOY
+    assert w.commanding.deferred == []
+    assert "Mission item 3: perch" in w.said
+
+
+def test_a_waiting_mission_item_is_dropped_when_the_mission_moves_on_or_too_late(
+        tmp_path) -> None:
+    w = World(tmp_path)
+    clock = [10.0]
+    w.commanding.now = lambda: clock[0]
+    w.failsafe.raise_fault(Cause.IMU_STALE, "a test", 10.0)
+    w.commanding.run_mission_command(_perch_item(3), current_seq=3)
+    w.commanding.run_mission_command(_perch_item(5), current_seq=5)
+    w.failsafe.active.clear()
+    w.commanding.retry_deferred(5)  # item 3's NAV item is over: dropped; item 5 runs
+    assert "Mission item 3 not run: the mission moved on" in w.said
+    assert w.perch.state is PerchState.DEPLOY and w.commanding.deferred == []
+    w2 = World(tmp_path)
+    clock2 = [10.0]
+    w2.commanding.now = lambda: clock2[0]
+    w2.failsafe.raise_fault(Cause.IMU_STALE, "a test", 10.0)
+    w2.commanding.run_mission_command(_perch_item(3), current_seq=3)
+    w2.failsafe.active.clear()
+    clock2[0] = 10.0 + MISSION_RETRY_S + 0.1
+    w2.commanding.retry_deferred(3)
+    assert f"Mission item 3 not run: still refused after {MISSION_RETRY_S:g} s" in w2.said
+    assert w2.perch.state is PerchState.IDLE
+
+
+def test_a_mission_item_out_of_range_is_refused_for_good(tmp_path) -> None:
+    w = World(tmp_path)
+    item = PayloadCommand(CMD_ARM_SET_CONFIGURATION, (500.0, 0.0, 1.0, float("nan")),
+                          "mission", seq=2)
+    w.commanding.run_mission_command(item, current_seq=2)
+    assert w.commanding.deferred == []
+    assert any(t.startswith("Mission item 2 refused: ") for t in w.said), w.said
