@@ -604,7 +604,9 @@ class DynamixelBus(ServoBus):
                         # reported success): a corrupt reply, not a reading (the fuzz found it)
                         self._comm_failure(servo_id, sdk.COMM_RX_CORRUPT, now, faults)
                         continue
-                    readings[servo_id] = self._decode(servo_id, data, now, faults)
+                    reading = self._decode(servo_id, data, now, faults)
+                    if reading is not None:
+                        readings[servo_id] = reading
                 if failed_id is not None:
                     self._comm_failure(failed_id, result, now, faults)
                     # the SDK stops at the first failure; read the servos after it one by one
@@ -613,7 +615,9 @@ class DynamixelBus(ServoBus):
                             self._require_port(), servo_id, ct.INDIRECT_DATA_1.address,
                             ct.FAST_BLOCK_SIZE)
                         if res == sdk.COMM_SUCCESS and len(data) == ct.FAST_BLOCK_SIZE:
-                            readings[servo_id] = self._decode(servo_id, bytes(data), now, faults)
+                            reading = self._decode(servo_id, bytes(data), now, faults)
+                            if reading is not None:
+                                readings[servo_id] = reading
                         else:
                             self._comm_failure(servo_id, res, now, faults)
             self._reping_lost(now, faults)
@@ -643,9 +647,13 @@ class DynamixelBus(ServoBus):
                 group.data_dict[servo_id] = []
 
     def _decode(self, servo_id: int, data: bytes, now: float,
-                faults: list[ServoFault]) -> ServoReading:
+                faults: list[ServoFault]) -> ServoReading | None:
+        """The servo's reading, or None for a servo that browned out (:meth:`_browned_out`)."""
         state = self._state[servo_id]
-        bits, load, velocity, raw_position = ct.decode_fast_block(data)
+        sentinel, bits, load, velocity, raw_position = ct.decode_fast_block(data)
+        if sentinel != ct.FAST_BLOCK_SENTINEL:
+            self._browned_out(servo_id, now, faults)
+            return None
         if state.consecutive_failures:
             state.consecutive_failures = 0
         position = raw_position + state.turn_offset_ticks
@@ -683,6 +691,28 @@ class DynamixelBus(ServoBus):
                 f"servo {servo_id} dropped from the cyclic read after "
                 f"{state.consecutive_failures} failures; re-pinging every "
                 f"{self.config.reping_period_s:g} s", now))
+
+    def _browned_out(self, servo_id: int, now: float, faults: list[ServoFault]) -> None:
+        """A servo answered the cyclic read without its sentinel: it restarted (a brown-out
+        shorter than ``drop_after_failures`` reads), its RAM is back to defaults (torque off,
+        the Indirect Addresses gone, the multi-turn count lost). Configure it again and report it
+        RECOVERED, torque off, as a re-pinged servo is, so the controller takes it back."""
+        state = self._state[servo_id]
+        try:
+            self._configure(servo_id)
+            raw = self._read(servo_id, ct.PRESENT_POSITION)
+            bits = self._read(servo_id, ct.HARDWARE_ERROR_STATUS)
+        except ServoBusError as exc:
+            code = exc.comm_result if isinstance(exc, ServoCommError) else None
+            self._comm_failure(servo_id, sdk.COMM_RX_CORRUPT if code is None else code, now,
+                               faults)
+            return
+        self._fix_turns(servo_id, raw)
+        state.consecutive_failures = 0
+        state.hardware_error = bits
+        faults.append(ServoFault(servo_id, FaultKind.RECOVERED,
+                                 f"servo {servo_id} restarted (a brown-out: its RAM was reset); "
+                                 "reconfigured, torque off", now, bits))
 
     def _reping_lost(self, now: float, faults: list[ServoFault]) -> None:
         for servo_id in self.ids:

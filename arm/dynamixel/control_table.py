@@ -147,10 +147,15 @@ EEPROM_END = 64  # addresses below this are EEPROM: writable only with torque of
 CONTROL_TABLE_SIZE = 252  # the emulator models addresses 0..251
 
 # The block the driver reads every tick, mapped through Indirect Address 1.. so that one
-# GroupSyncRead returns hardware error status, load, velocity and position (14 bytes per servo
-# instead of 66 for a contiguous read of 70..135).
-FAST_BLOCK: tuple[Item, ...] = (HARDWARE_ERROR_STATUS, PRESENT_LOAD, PRESENT_VELOCITY,
-                                PRESENT_POSITION)
+# GroupSyncRead returns status return level, hardware error status, load, velocity and
+# position (12 bytes per servo instead of 66 for a contiguous read of 68..135).
+# Status Return Level comes first as a sentinel: it is 2 whenever reads are answered, and the
+# Indirect Addresses are RAM (they may point at 64..251 only), so a servo that browned out and
+# restarted between two reads answers with its own Indirect Data bytes (all 0).
+FAST_BLOCK: tuple[Item, ...] = (STATUS_RETURN_LEVEL, HARDWARE_ERROR_STATUS, PRESENT_LOAD,
+                                PRESENT_VELOCITY, PRESENT_POSITION)
+#: The sentinel's value while the Indirect Addresses hold (Status Return Level: reply to all).
+FAST_BLOCK_SENTINEL = 2
 FAST_BLOCK_SIZE = sum(item.size for item in FAST_BLOCK)
 # Read at a lower rate: Present Input Voltage (144, 2 bytes) and Present Temperature (146, 1).
 SLOW_BLOCK_ADDRESS = PRESENT_INPUT_VOLTAGE.address
@@ -174,9 +179,11 @@ def _struct_code(item: Item) -> str:
 _FAST_BLOCK_STRUCT = struct.Struct("<" + "".join(_struct_code(i) for i in FAST_BLOCK))
 
 
-def decode_fast_block(data: bytes | bytearray) -> tuple[int, int, int, int]:
-    """(hardware_error_status, present_load, present_velocity, present_position) from the block."""
+def decode_fast_block(data: bytes | bytearray) -> tuple[int, int, int, int, int]:
+    """(sentinel, hardware_error_status, present_load, present_velocity, present_position)
+    from the block; a sentinel other than :data:`FAST_BLOCK_SENTINEL` says the servo's
+    Indirect Addresses were reset (it restarted: a brown-out)."""
     if len(data) != FAST_BLOCK_SIZE:
         raise ValueError(f"the fast block is {FAST_BLOCK_SIZE} bytes, got {len(data)}")
-    bits, load, velocity, position = _FAST_BLOCK_STRUCT.unpack(bytes(data))
-    return bits, load, velocity, position
+    sentinel, bits, load, velocity, position = _FAST_BLOCK_STRUCT.unpack(bytes(data))
+    return sentinel, bits, load, velocity, position

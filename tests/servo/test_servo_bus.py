@@ -149,6 +149,35 @@ def test_a_silent_servo_that_answers_again_is_recovered(
         assert set(bus.read().servos) == set(IDS)
 
 
+def test_a_servo_that_restarts_between_two_reads_is_reconfigured_and_recovered(
+        emulator: ServoEmulator) -> None:
+    """A brown-out shorter than drop_after_failures reads: the servo answers again with its RAM
+    reset (torque off, no Indirect Addresses, the multi-turn count lost). Its block used to
+    decode as position 0 and nothing noticed the torque off; now the sentinel catches it, the
+    servo is configured again and reported RECOVERED, torque off, its position continuous.
+    (Dropped only after many failed reads here: the emulator is deaf for 50 ms as it boots.)"""
+    with DynamixelBus(make_config(emulator.port_path, drop_after_failures=1000)) as bus:
+        _restart_between_reads(emulator, bus)
+
+
+def _restart_between_reads(emulator: ServoEmulator, bus: DynamixelBus) -> None:
+    bus.write_goal_positions({2: 2048 + 4096 + 300})
+    assert wait_until(lambda: bus.read().servos[2].position_ticks == 2048 + 4096 + 300, 4.0)
+    emulator.power_cycle(2)
+    faults: list[ServoFault] = []
+    recovered = wait_until(lambda: bool(faults.extend(bus.read().faults)) or any(
+        f.kind is FaultKind.RECOVERED and f.servo_id == 2 for f in faults), 5.0)
+    assert recovered, faults
+    assert "restarted" in next(f.message for f in faults if f.kind is FaultKind.RECOVERED)
+    assert not any(f.kind is FaultKind.LOST for f in faults), faults  # caught before that
+    assert bus.health()[2].torque_on is False
+    assert emulator.register(2, ct.OPERATING_MODE) == ct.OPERATING_MODE_EXTENDED_POSITION
+    assert bus.read().servos[2].position_ticks == 2048 + 4096 + 300  # not 0, not a turn off
+    assert bus.set_torque(True, [2]) == []
+    bus.write_goal_positions({2: 2048 + 4096 + 400})
+    assert wait_until(lambda: bus.read().servos[2].position_ticks == 2048 + 4096 + 400, 4.0)
+
+
 def test_a_corrupted_status_packet_is_a_corrupt_packet_fault(
         emulator: ServoEmulator, bus: DynamixelBus) -> None:
     emulator.inject_corrupt_crc(4)

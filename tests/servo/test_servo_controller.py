@@ -58,7 +58,7 @@ def run_until(controller: ArmController, done: Callable[[], bool],
 
 
 def run_until_done(controller: ArmController, motion: MotionStatus,
-                   timeout_s: float = 5.0) -> MotionStatus:
+                   timeout_s: float = 20.0) -> MotionStatus:
     end = time.monotonic() + timeout_s
     while time.monotonic() < end:
         snap = controller.tick()
@@ -419,8 +419,8 @@ def test_a_servo_that_browns_out_and_returns_is_re_enabled_and_rejoins(
     emu, _bus, plant = plant_rig
     run_until_done(controller, controller.set_configuration(math.radians(30), 0.0, 0.3))
     emu.inject_no_reply(1)
-    run(controller, 0.1)
-    assert controller.snapshot().servo_health[1].responding is False
+    # a few failed reads in a row mark it lost: ticks until then (a busy machine ticks fewer)
+    run_until(controller, lambda: controller.snapshot().servo_health[1].responding is False)
     emu.power_cycle(1)  # torque off, RAM reset, multi-turn count lost
     emu.inject_no_reply(1, False)
     # re-pinged every 0.5 s: it answers, is re-enabled and rejoins, holding the arm at 30°

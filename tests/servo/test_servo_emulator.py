@@ -137,7 +137,21 @@ def test_indirect_data_reads_the_mapped_addresses(port, ph) -> None:  # type: ig
         ph.write2ByteTxRx(port, 1, 168 + 2 * slot, address)
     data, result, _ = ph.readTxRx(port, 1, 224, ct.FAST_BLOCK_SIZE)
     assert result == sdk.COMM_SUCCESS
-    assert ct.decode_fast_block(bytes(data)) == (0, 0, 0, 2048)
+    assert ct.decode_fast_block(bytes(data)) == (ct.FAST_BLOCK_SENTINEL, 0, 0, 0, 2048)
+
+
+def test_a_restarted_servo_has_lost_its_indirect_addresses(port, ph, emulator) -> None:  # type: ignore[no-untyped-def]
+    """What the driver's brown-out check relies on: the Indirect Addresses are RAM, so after a
+    restart the block reads its own Indirect Data bytes, and the sentinel is 0."""
+    for slot, address in enumerate(ct.fast_block_indirect_addresses()):
+        ph.write2ByteTxRx(port, 1, 168 + 2 * slot, address)
+    emulator.power_cycle(1)
+    end = time.monotonic() + 5.0
+    result = -1
+    while result != sdk.COMM_SUCCESS and time.monotonic() < end:  # deaf while it boots
+        data, result, _ = ph.readTxRx(port, 1, 224, ct.FAST_BLOCK_SIZE)
+    assert result == sdk.COMM_SUCCESS
+    assert ct.decode_fast_block(bytes(data))[0] != ct.FAST_BLOCK_SENTINEL
 
 
 def test_hardware_error_sets_the_alert_bit_and_shuts_down(port, ph, emulator) -> None:  # type: ignore[no-untyped-def]
