@@ -19,6 +19,7 @@ perch approach); the per-tick rate limit applies to it as well.
 
 from __future__ import annotations
 
+import collections
 import contextlib
 import enum
 import functools
@@ -276,7 +277,9 @@ class ArmController:
         self.clock = clock
         self._settings = _Settings(pretension_n, compensate_stretch, speed_fraction,
                                    stow_duration_s)
-        self._lock = threading.RLock()
+        # Plain locks, taken in this order: _tick_lock, then _lock (never _lock twice: a bus
+        # call made under _lock reports its faults into _bus_faults, absorbed under that lock)
+        self._lock = threading.Lock()
         self._tick_lock = threading.Lock()
         self._mode = Mode.STOPPED
         self._commanded_psi = np.zeros(2)
@@ -303,6 +306,8 @@ class ArmController:
         # listener events, delivered after the lock is released (see _deliver_events)
         self._pending_faults: list[ServoFault] = []
         self._pending_motions: list[MotionStatus] = []
+        # the bus's fault events, as it calls back (maybe inside our own locked bus call)
+        self._bus_faults: collections.deque[ServoFault] = collections.deque()
         bus.add_fault_listener(self._on_bus_fault)
 
     # -- lifecycle --------------------------------------------------------------------------
@@ -314,6 +319,7 @@ class ArmController:
             if not getattr(self.bus, "started", False):
                 self.bus.start()
             reading = self.bus.read()
+            self._absorb_bus_faults()
             ticks = {i: s.position_ticks for i, s in reading.servos.items()}
             self._hold_ticks = dict(ticks)
             self._goal_ticks = dict(ticks)
@@ -397,7 +403,13 @@ class ArmController:
         self._motion_listeners.append(callback)
 
     def _on_bus_fault(self, fault: ServoFault) -> None:
-        self._record_fault(fault)
+        # no lock: the bus calls back from inside our own bus calls, which hold _lock
+        self._bus_faults.append(fault)
+
+    def _absorb_bus_faults(self) -> None:
+        """Record the bus's fault events so far (with ``_lock`` held): after every bus call."""
+        while self._bus_faults:
+            self._record_fault_locked(self._bus_faults.popleft())
 
     def _deliver_events(self) -> None:
         with self._lock:
@@ -414,15 +426,19 @@ class ArmController:
 
     def _record_fault(self, fault: ServoFault) -> None:
         with self._lock:
-            self._faults.append(fault)
-            del self._faults[: -self._settings.recent_faults]
-            if fault.kind in (FaultKind.HARDWARE_ERROR, FaultKind.LOST):
-                self._faulted_ids.add(fault.servo_id)
-                self._fail_motion(f"stopped: {fault.message}")
-            elif fault.kind is FaultKind.RECOVERED:
-                self._faulted_ids.discard(fault.servo_id)
-                self._needs_enable.add(fault.servo_id)
-            self._pending_faults.append(fault)
+            self._absorb_bus_faults()
+            self._record_fault_locked(fault)
+
+    def _record_fault_locked(self, fault: ServoFault) -> None:
+        self._faults.append(fault)
+        del self._faults[: -self._settings.recent_faults]
+        if fault.kind in (FaultKind.HARDWARE_ERROR, FaultKind.LOST):
+            self._faulted_ids.add(fault.servo_id)
+            self._fail_motion(f"stopped: {fault.message}")
+        elif fault.kind is FaultKind.RECOVERED:
+            self._faulted_ids.discard(fault.servo_id)
+            self._needs_enable.add(fault.servo_id)
+        self._pending_faults.append(fault)
 
     # -- commands ---------------------------------------------------------------------------
     def set_configuration(self, theta_rad: float, delta_rad: float,
@@ -516,6 +532,7 @@ class ArmController:
         with self._lock:
             self._cancel_motion("cancelled: limp")
             faults = self.bus.set_torque(False)
+            self._absorb_bus_faults()
             self._mode = Mode.LIMP if self._mode is not Mode.STOPPED else Mode.STOPPED
             self._hold_ticks = None
             return faults
@@ -525,10 +542,14 @@ class ArmController:
         with self._lock:
             was_limp = self._mode is Mode.LIMP
             self._cancel_motion("cancelled: servo reboot")
-            self.bus.reboot(servo_id, torque_on=not was_limp)
+            try:
+                self.bus.reboot(servo_id, torque_on=not was_limp)
+            finally:
+                self._absorb_bus_faults()
             self._faulted_ids.discard(servo_id)
             if not was_limp:
                 reading = self.bus.read()
+                self._absorb_bus_faults()
                 self._hold_ticks = {i: s.position_ticks for i, s in reading.servos.items()}
                 self._goal_ticks = dict(self._hold_ticks)
                 psi = self._measure(reading)[0]
@@ -577,9 +598,11 @@ class ArmController:
 
     def _enable_torque(self) -> None:
         faults = self.bus.set_torque(True)
+        self._absorb_bus_faults()
         if faults:
             raise DriveFaultError("cannot enable torque: " + "; ".join(f.message for f in faults))
         reading = self.bus.read()
+        self._absorb_bus_faults()
         self._hold_ticks = {i: s.position_ticks for i, s in reading.servos.items()}
         self._goal_ticks = dict(self._hold_ticks)
         psi = self._measure(reading)[0]
@@ -701,6 +724,7 @@ class ArmController:
                 except ServoBusError as exc:
                     self._record_fault(ServoFault(-1, FaultKind.NO_REPLY, str(exc), now))
             with self._lock:
+                self._absorb_bus_faults()
                 if finished and self._motion is not None:
                     self._finish_motion(MotionState.DONE, "done")
                 self._ticks += 1
@@ -715,6 +739,7 @@ class ArmController:
         """A servo that answers again comes back with torque off: unless the arm is limp,
         torque it on where it is and let the rate limiter bring it back to the command."""
         with self._lock:
+            self._absorb_bus_faults()  # the tick's read reports a servo that answers again
             ids = sorted(self._needs_enable)
             self._needs_enable.clear()
             if not ids or self._mode in (Mode.LIMP, Mode.STOPPED):
@@ -723,9 +748,12 @@ class ArmController:
             ids = [i for i in ids if health[i].ok and not health[i].torque_on]
             if not ids:
                 return
-            for fault in self.bus.set_torque(True, ids):
-                self._record_fault(fault)
+            refused = self.bus.set_torque(True, ids)
+            self._absorb_bus_faults()
+            for fault in refused:
+                self._record_fault_locked(fault)
             fresh = self.bus.read()
+            self._absorb_bus_faults()
             if self._goal_ticks is not None:
                 for servo_id in ids:
                     if servo_id in fresh.servos:

@@ -368,7 +368,7 @@ class DynamixelBus(ServoBus):
     def __init__(self, config: BusConfig) -> None:
         self.config = config
         self.ids = tuple(config.ids)
-        self._lock = threading.RLock()
+        self._lock = threading.Lock()  # never taken twice by one thread: *_locked helpers
         self._port: SelectPortHandler | None = None
         self._ph: Any = sdk.PacketHandler(2.0)
         self._state = {i: _ServoState() for i in self.ids}
@@ -463,7 +463,7 @@ class DynamixelBus(ServoBus):
                     for servo_id in self.ids:
                         self._prime_and_enable(servo_id)
                 except BaseException:
-                    self.close()
+                    self._close_locked()
                     raise
                 self.started = True
         finally:
@@ -826,18 +826,20 @@ class DynamixelBus(ServoBus):
 
     def close(self) -> None:
         with self._lock:
-            if self._port is None:
-                return
-            if self.started:
-                for servo_id in self.ids:
-                    with contextlib.suppress(Exception):
-                        self._ph.write1ByteTxRx(self._port, servo_id,
-                                                ct.TORQUE_ENABLE.address, 0)
-                    self._state[servo_id].torque_on = False
-            with contextlib.suppress(Exception):
-                self._port.closePort()
-            self._port = None
-            self.started = False
+            self._close_locked()
+
+    def _close_locked(self) -> None:
+        if self._port is None:
+            return
+        if self.started:
+            for servo_id in self.ids:
+                with contextlib.suppress(Exception):
+                    self._ph.write1ByteTxRx(self._port, servo_id, ct.TORQUE_ENABLE.address, 0)
+                self._state[servo_id].torque_on = False
+        with contextlib.suppress(Exception):
+            self._port.closePort()
+        self._port = None
+        self.started = False
 
     def __enter__(self) -> DynamixelBus:
         self.start()
