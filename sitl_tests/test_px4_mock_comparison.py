@@ -1,37 +1,66 @@
-"""The same script against the mock's PX4 personality and against PX4 SITL: what the app relies
-on must come out the same (HEARTBEAT autopilot, the Onboard link's default streams including
-HIGHRES_IMU, stream requests and their ACKs, MISSION_CURRENT with no mission, command
-forwarding to 191, mission storage: what is refused, what a companion downloads,
-MISSION_CURRENT's total, no MISSION_ACK for the companion).
+"""One script against PX4 SITL, the mock's PX4 personality and the MAVSDK stand-in's PX4
+personality: what the app relies on must come out the same, item by item.
 
-Needs ``PX4_SITL_RUN_SIH`` (see test_px4_sitl.py); skips otherwise. ≈ 25 s.
+The script, from a companion (1/191) and a GCS (255/190): HEARTBEAT autopilot; the Onboard
+link's default streams (ATTITUDE_QUATERNION, HIGHRES_IMU at 50 Hz, MISSION_CURRENT) unasked;
+stream requests and their ACKs (and REQUEST_MESSAGE for MISSION_CURRENT answered); MISSION_CURRENT
+with no mission; a command to 191 forwarded and not answered by the autopilot; mission storage
+(what is refused, what the companion downloads, MISSION_CURRENT's ``total``, no MISSION_ACK for
+the companion); then a mission flown (take off, DO_SET_ACTUATOR, waypoint, DO_GRIPPER, land):
+MISSION_CURRENT's states and NAV items, each DO item run once its NAV item is reached and re-sent
+as COMMAND_LONG to (1, 0) with ``confirmation`` 0..3, the mode and arming in the HEARTBEAT.
+
+Mock against stand-in runs always (≈ 45 s; the stand-in part skips if ``mavsdk`` cannot load).
+Against PX4 SITL it needs ``PX4_SITL_RUN_SIH`` (see test_px4_sitl.py) and skips otherwise
+(≈ 60 s more). Where MAVSDK cannot do what PX4 does, :data:`STAND_IN_CANNOT` holds what the
+stand-in does instead, asserted as such (sitl_tests/mavsdk_autopilot.py says why).
 """
 
 from __future__ import annotations
 
+import os
 import time
+from collections.abc import Callable
+from itertools import pairwise
 from pathlib import Path
 from typing import Any
 
+import pytest
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
-from payload_app.sim.mock_px4 import MockPx4Autopilot
-from sitl_tests.test_px4_sitl import Px4, _instance, px4_system_id  # skips the module without PX4
+from mavlink_bridge.mission import is_nav_command
+from payload_app.sim.mock_px4 import PX4_AUTO_LOITER, PX4_AUTO_MISSION, MockPx4Autopilot
+from tests.mavlink.mavproxy import free_udp_port
 
+RUN_SIH = os.environ.get("PX4_SITL_RUN_SIH", "")
 #: What tells "the default stream" from "the rate asked" without timing the machine: the
 #: Onboard link streams ATTITUDE_QUATERNION at 50 Hz unasked, the script asks for 20 Hz. PX4
 #: thins its streams when its loop or the link falls behind (14.5 Hz for 20 asked in a
 #: clean-clone run on a busy machine), so the bands are wide and do not overlap.
 UNASKED_MIN_HZ = 35.0
 REL = mav.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT
+NAN = float("nan")
 #: (command, frame, p1..p4, x, y, z): a waypoint, a grab, a waypoint (near PX4 SITL's home)
 STORED_MISSION = [
-    (mav.MAV_CMD_NAV_WAYPOINT, REL, 0, 0, 0, float("nan"), 473978503, 85455956, 5.0),
+    (mav.MAV_CMD_NAV_WAYPOINT, REL, 0, 0, 0, NAN, 473978503, 85455956, 5.0),
     (mav.MAV_CMD_DO_GRIPPER, 2, 1, 1, 0, 0, 0, 0, 0.0),
-    (mav.MAV_CMD_NAV_WAYPOINT, REL, 0, 0, 0, float("nan"), 473978503, 85457551, 5.0),
+    (mav.MAV_CMD_NAV_WAYPOINT, REL, 0, 0, 0, NAN, 473978503, 85457551, 5.0),
+]
+#: flown: take off at PX4 SITL's home, set the arm, 12 m north, grab, land there
+FLOWN_MISSION = [
+    (mav.MAV_CMD_NAV_TAKEOFF, REL, 0, 0, 0, NAN, 473977423, 85455956, 5.0),  # 0
+    (mav.MAV_CMD_DO_SET_ACTUATOR, 2, 0.3, 0.0, NAN, NAN, 0, 0, 0.0),  # 1
+    (mav.MAV_CMD_NAV_WAYPOINT, REL, 0, 0, 0, NAN, 473978503, 85455956, 5.0),  # 2
+    (mav.MAV_CMD_DO_GRIPPER, 2, 1, 1, 0, 0, 0, 0, 0.0),  # 3
+    (mav.MAV_CMD_NAV_LAND, REL, 0, 0, 0, NAN, 473978503, 85455956, 0.0),  # 4
 ]
 ASKED_BAND_HZ = (8.0, 30.0)
+#: the doubles' NAV items: long enough for a 1 Hz MISSION_CURRENT to show each one
+DOUBLE_NAV_LEG_S = 1.5
+#: What MAVSDK's server plugins cannot do as PX4 does, and what the stand-in does instead
+#: (PX4 and the mock: MAV_MISSION_UNSUPPORTED): MissionRawServer ACKs every item ACCEPTED.
+STAND_IN_CANNOT = {"user_item_upload": mav.MAV_MISSION_ACCEPTED}
 
 
 def _rate(times: list[float], since: float) -> float:
@@ -39,7 +68,8 @@ def _rate(times: list[float], since: float) -> float:
     return (len(ts) - 1) / (ts[-1] - ts[0]) if len(ts) > 2 else 0.0
 
 
-def run_script(companion_url: str, gcs_url: str, system: int = 1) -> dict[str, Any]:
+def run_script(companion_url: str, gcs_url: str, system: int = 1, *,
+               flight_timeout_s: float = 30.0) -> dict[str, Any]:
     """The script, with the vehicle as MAVLink ``system`` (the companion takes the same)."""
     comp = mavutil.mavlink_connection(companion_url, source_system=system,
                                       source_component=191, dialect="ardupilotmega")
@@ -48,10 +78,10 @@ def run_script(companion_url: str, gcs_url: str, system: int = 1) -> dict[str, A
     got: dict[str, list[tuple[float, Any]]] = {"comp": [], "gcs": []}
     next_hb = 0.0
 
-    def pump(duration_s: float) -> None:
+    def pump(duration_s: float, until: Callable[[], bool] | None = None) -> None:
         nonlocal next_hb
         end = time.monotonic() + duration_s
-        while time.monotonic() < end:
+        while time.monotonic() < end and not (until is not None and until()):
             now = time.monotonic()
             if now >= next_hb:
                 next_hb = now + 1.0
@@ -67,6 +97,15 @@ def run_script(companion_url: str, gcs_url: str, system: int = 1) -> dict[str, A
     def of(name: str, kind: str, since: float = 0.0) -> list[tuple[float, Any]]:
         return [(t, m) for t, m in got[name] if t >= since and m.get_type() == kind
                 and (m.get_srcSystem(), m.get_srcComponent()) in ((system, 1), (system, 191))]
+
+    def command(name: str, cmd: int, *params: float, timeout_s: float = 3.0) -> int | None:
+        """COMMAND_LONG from ``name`` to the autopilot; its ACK's result (None: none came)."""
+        t = time.monotonic()
+        p = [*params, *[0.0] * (7 - len(params))]
+        (comp if name == "comp" else gcs).mav.command_long_send(system, 1, cmd, 0, *p)
+        pump(timeout_s, lambda: any(m.command == cmd for _t, m in of(name, "COMMAND_ACK", t)))
+        acks = [m for _t, m in of(name, "COMMAND_ACK", t) if m.command == cmd]
+        return int(acks[0].result) if acks else None
 
     try:
         pump(4.0)
@@ -85,6 +124,7 @@ def run_script(companion_url: str, gcs_url: str, system: int = 1) -> dict[str, A
             "highres_imu_z_is_minus_g": bool(of("comp", "HIGHRES_IMU")) and all(
                 -10.4 < m.zacc < -9.2 for _t, m in of("comp", "HIGHRES_IMU", t1 - 2.0)),
             "mission_current_total_no_mission": mc[-1].total if mc else None,
+            "mission_state_no_mission": mc[-1].mission_state if mc else None,
         }
         comp.mav.command_long_send(system, 1, mav.MAV_CMD_SET_MESSAGE_INTERVAL, 0,
                                    mav.MAVLINK_MSG_ID_ATTITUDE_QUATERNION, 50_000, 0, 0, 0, 0, 0)
@@ -105,6 +145,11 @@ def run_script(companion_url: str, gcs_url: str, system: int = 1) -> dict[str, A
         out["highres_imu_asked_20hz"] = ASKED_BAND_HZ[0] <= _rate(
             [t for t, _m in of("comp", "HIGHRES_IMU")],
             time.monotonic() - 2.0) <= ASKED_BAND_HZ[1]
+        # the app asks for one MISSION_CURRENT at start and waits for the ACK (any result)
+        # before its next request: an autopilot that stays silent delays them by 3 retries
+        out["request_message_mission_current_answered"] = command(
+            "comp", mav.MAV_CMD_REQUEST_MESSAGE,
+            mav.MAVLINK_MSG_ID_MISSION_CURRENT) is not None
         t2 = time.monotonic()
         gcs.mav.command_long_send(system, 191, 31010, 0, 10.0, 0, 1.0, 0, 0, 0, 0)
         pump(1.5)
@@ -157,32 +202,154 @@ def run_script(companion_url: str, gcs_url: str, system: int = 1) -> dict[str, A
         pump(1.5)
         after = of("comp", "MISSION_CURRENT", time.monotonic() - 1.2)
         out["total_after_upload"] = after[-1][1].total if after else None
+        out["state_after_upload"] = after[-1][1].mission_state if after else None
         out["companion_heard_the_gcs_upload_ack"] = bool(
             [m for _t, m in got["comp"] if _t >= t3 and m.get_type() == "MISSION_ACK"
              and m.get_srcComponent() == 1 and m.target_component != 191])
+        out.update(_fly(upload, command, pump, of, flight_timeout_s))
         return out
     finally:
         comp.close()
         gcs.close()
 
 
-def test_the_mocks_px4_personality_matches_px4_sitl(tmp_path: Path) -> None:
-    ap = MockPx4Autopilot(companion="udpin:127.0.0.1:0", gcs=("udpin:127.0.0.1:0",))
+def _fly(upload: Any, command: Any, pump: Any, of: Any, timeout_s: float) -> dict[str, Any]:
+    """Upload :data:`FLOWN_MISSION`, arm (again until accepted: PX4 waits for its pre-flight
+    checks), AUTO.MISSION, until MISSION_CURRENT says complete; what the companion saw."""
+    out: dict[str, Any] = {"flown_upload": upload(FLOWN_MISSION)}
+    pump(1.5)
+    t_arm = time.monotonic()
+    end = t_arm + 60.0
+    armed = None
+    while time.monotonic() < end and armed != mav.MAV_RESULT_ACCEPTED:
+        armed = command("gcs", mav.MAV_CMD_COMPONENT_ARM_DISARM, 1)
+        if armed != mav.MAV_RESULT_ACCEPTED:
+            pump(1.0)
+    out["armed"] = armed
+    # AUTO.MISSION: base mode custom (+ armed), main mode 4 (AUTO), sub mode 4 (MISSION)
+    out["mission_mode_set"] = command("gcs", mav.MAV_CMD_DO_SET_MODE, 1 | 128, 4, 4)
+    t0 = time.monotonic()
+
+    def complete() -> bool:
+        return any(m.mission_state == 5 for _t, m in of("comp", "MISSION_CURRENT", t0))
+
+    pump(timeout_s, complete)
+    pump(1.5)
+    mc = [m for _t, m in of("comp", "MISSION_CURRENT", t0)]
+    states = [m.mission_state for m in mc]
+    seqs = [m.seq for m in mc if m.mission_state == 3]
+    out["mission_states"] = [s for i, s in enumerate(states) if i == 0 or states[i - 1] != s]
+    out["nav_items_current"] = sorted({s for s in seqs if is_nav_command(FLOWN_MISSION[s][0])})
+    out["current_never_goes_back"] = all(a <= b for a, b in pairwise(seqs))
+    last = mc[-1] if mc else None
+    out["last_mission_current"] = (last.seq, last.total, last.mission_state,
+                                   last.mission_mode) if last else None
+    # each DO item: re-sent to (1, 0) with confirmation 0..3, first while MISSION_CURRENT
+    # still showed the NAV item before it (run once that item was reached), and the next
+    # MISSION_CURRENT on that item or beyond
+    runs = []
+    for seq, item in enumerate(FLOWN_MISSION):
+        if is_nav_command(item[0]):
+            continue
+        longs = [(t, m) for t, m in of("comp", "COMMAND_LONG", t0)
+                 if m.get_srcComponent() == 1 and m.command == item[0]]
+        if not longs:
+            runs.append((item[0], None))
+            continue
+        t_run = longs[0][0]
+        before = [m.seq for t, m in of("comp", "MISSION_CURRENT", t0) if t <= t_run]
+        later = [m.seq for t, m in of("comp", "MISSION_CURRENT", t_run) if t > t_run]
+        nav_before = max(s for s in range(seq) if is_nav_command(FLOWN_MISSION[s][0]))
+        runs.append((item[0], {
+            # p1..p4 as the item holds them (NaN kept: DO_SET_ACTUATOR's unused outputs)
+            "params": tuple(f"{getattr(longs[0][1], f'param{i}'):.3g}" for i in range(1, 5)),
+            "targets": sorted({(m.target_system, m.target_component) for _t, m in longs}),
+            "confirmations": sorted({int(m.confirmation) for _t, m in longs}),
+            "run_after_its_nav_item": bool(before) and before[-1] == nav_before,
+            "then_current_at_or_beyond": bool(later) and later[0] >= seq}))
+    out["do_items"] = runs
+    hbs = [m for _t, m in of("comp", "HEARTBEAT", t_arm - 1.5) if m.get_srcComponent() == 1]
+    modes = [(m.custom_mode, bool(m.base_mode & mav.MAV_MODE_FLAG_SAFETY_ARMED)) for m in hbs]
+    out["first_mode"] = modes[0] if modes else None
+    out["armed_in_mission_seen"] = (PX4_AUTO_MISSION, True) in modes
+    out["last_mode"] = modes[-1] if modes else None
+    return out
+
+
+def _mock_results() -> dict[str, Any]:
+    ap = MockPx4Autopilot(companion="udpin:127.0.0.1:0", gcs=("udpin:127.0.0.1:0",),
+                          nav_leg_s=DOUBLE_NAV_LEG_S)
     ap.start()
     try:
-        mock = run_script(f"udpout:127.0.0.1:{ap.companion_port}",
+        return run_script(f"udpout:127.0.0.1:{ap.companion_port}",
                           f"udpout:127.0.0.1:{ap.link_port('gcs')}")
     finally:
         ap.stop()
+
+
+def _stand_in_results() -> tuple[dict[str, Any], int]:
+    """The script against the stand-in, and the uploads it counted as refused by PX4."""
+    try:
+        from sitl_tests.mavsdk_autopilot import MavsdkAutopilot
+    except Exception as exc:  # the native library missing raises at import time
+        pytest.skip(f"mavsdk cannot be imported ({type(exc).__name__}: {exc})")
+    gcs_port = free_udp_port()
+    ap = MavsdkAutopilot("udpin://127.0.0.1:0", [f"udpin://127.0.0.1:{gcs_port}"],
+                         personality="px4", nav_leg_s=DOUBLE_NAV_LEG_S)
+    try:
+        ap.start()
+    except Exception as exc:  # libcmavsdk failing to start is an environment problem
+        pytest.skip(f"MAVSDK's autopilot side cannot start ({type(exc).__name__}: {exc})")
+    try:
+        out = run_script(f"udpout:127.0.0.1:{ap.companion_port}",
+                         f"udpout:127.0.0.1:{gcs_port}")
+        return out, ap.refused_uploads
+    finally:
+        ap.stop()
+
+
+@pytest.fixture(scope="module")
+def mock() -> dict[str, Any]:
+    return _mock_results()
+
+
+def _as_px4_would(stand_in: dict[str, Any]) -> dict[str, Any]:
+    """The stand-in's results with what MAVSDK cannot do checked and set to PX4's value."""
+    out = dict(stand_in)
+    for key, value in STAND_IN_CANNOT.items():
+        assert out[key] == value, (key, out[key])
+        out[key] = mav.MAV_MISSION_UNSUPPORTED
+    return out
+
+
+def test_the_mavsdk_stand_in_matches_the_mocks_px4_personality(mock: dict[str, Any]) -> None:
+    stand_in, refused = _stand_in_results()
+    print(f"\nmock:     {mock}\nstand-in: {stand_in}")
+    assert mock["autopilot"] == mav.MAV_AUTOPILOT_PX4, mock
+    assert refused == 1, "the USER item upload, which PX4 refuses, was counted"
+    assert _as_px4_would(stand_in) == mock
+
+
+def test_px4_sitl_matches_the_mock_and_the_stand_in(mock: dict[str, Any], tmp_path: Path
+                                                     ) -> None:
+    if not RUN_SIH:
+        pytest.skip("PX4_SITL_RUN_SIH is not set: no PX4 SITL to compare the mock and the "
+                    "stand-in with (set it to PX4's run-sih, e.g. ../shared/px4/run-sih)")
+    from sitl_tests.test_px4_sitl import Px4, _instance, px4_system_id
+
     px4 = Px4(tmp_path / "px4", _instance())
     try:
         px4.start()
         time.sleep(3.0)  # PX4's first HEARTBEAT comes at about 1.5 s
         real = run_script(f"udpout:127.0.0.1:{14580 + px4.instance}",
                           f"udpout:127.0.0.1:{18570 + px4.instance}",
-                          system=px4_system_id(px4.instance))
+                          system=px4_system_id(px4.instance), flight_timeout_s=90.0)
     finally:
         px4.stop()
     print(f"\nmock: {mock}\nPX4:  {real}")
     assert real["autopilot"] == mav.MAV_AUTOPILOT_PX4, real
+    assert real["first_mode"] == (PX4_AUTO_LOITER, False), real
     assert mock == real
+    stand_in, _refused = _stand_in_results()
+    print(f"stand-in: {stand_in}")
+    assert _as_px4_would(stand_in) == real
