@@ -91,6 +91,7 @@ def run_script(companion_url: str, gcs_url: str, system: int = 1, *,
             for name, conn in (("comp", comp), ("gcs", gcs)):
                 while (m := conn.recv_match(blocking=False)) is not None:
                     if m.get_type() != "BAD_DATA":
+                        m._order = len(got[name])  # arrival order on this link
                         got[name].append((now, m))
             time.sleep(0.002)
 
@@ -244,9 +245,11 @@ def _fly(upload: Any, command: Any, pump: Any, of: Any, timeout_s: float) -> dic
     last = mc[-1] if mc else None
     out["last_mission_current"] = (last.seq, last.total, last.mission_state,
                                    last.mission_mode) if last else None
-    # each DO item: re-sent to (1, 0) with confirmation 0..3, first while MISSION_CURRENT
-    # still showed the NAV item before it (run once that item was reached), and the next
-    # MISSION_CURRENT on that item or beyond
+    # each DO item: re-sent to (1, 0) with confirmation 0..3; run while MISSION_CURRENT showed
+    # the NAV item before it or the DO item itself (PX4 makes it current a moment before it
+    # sends the COMMAND_LONG: a 1 Hz tick caught seq 1 first in one run), and every
+    # MISSION_CURRENT after it on that item or beyond: run when the NAV item was reached, not
+    # as it started (ArduPilot's rule would show the NAV item for its whole leg after it)
     runs = []
     for seq, item in enumerate(FLOWN_MISSION):
         if is_nav_command(item[0]):
@@ -256,16 +259,19 @@ def _fly(upload: Any, command: Any, pump: Any, of: Any, timeout_s: float) -> dic
         if not longs:
             runs.append((item[0], None))
             continue
-        t_run = longs[0][0]
-        before = [m.seq for t, m in of("comp", "MISSION_CURRENT", t0) if t <= t_run]
-        later = [m.seq for t, m in of("comp", "MISSION_CURRENT", t_run) if t > t_run]
+        # in the order the companion received them (one pump pass shares a timestamp)
+        seen = [m for _t, m in of("comp", "MISSION_CURRENT", t0) + of("comp", "COMMAND_LONG", t0)]
+        seen.sort(key=lambda m: m._order)
+        i_run = seen.index(longs[0][1])
+        before = [m.seq for m in seen[:i_run] if m.get_type() == "MISSION_CURRENT"]
+        later = [m.seq for m in seen[i_run:] if m.get_type() == "MISSION_CURRENT"]
         nav_before = max(s for s in range(seq) if is_nav_command(FLOWN_MISSION[s][0]))
         runs.append((item[0], {
             # p1..p4 as the item holds them (NaN kept: DO_SET_ACTUATOR's unused outputs)
             "params": tuple(f"{getattr(longs[0][1], f'param{i}'):.3g}" for i in range(1, 5)),
             "targets": sorted({(m.target_system, m.target_component) for _t, m in longs}),
             "confirmations": sorted({int(m.confirmation) for _t, m in longs}),
-            "run_after_its_nav_item": bool(before) and before[-1] == nav_before,
+            "run_after_its_nav_item": bool(before) and nav_before <= before[-1] <= seq,
             "then_current_at_or_beyond": bool(later) and later[0] >= seq}))
     out["do_items"] = runs
     hbs = [m for _t, m in of("comp", "HEARTBEAT", t_arm - 1.5) if m.get_srcComponent() == 1]
@@ -313,6 +319,11 @@ def mock() -> dict[str, Any]:
     return _mock_results()
 
 
+@pytest.fixture(scope="module")
+def stand_in() -> tuple[dict[str, Any], int]:
+    return _stand_in_results()
+
+
 def _as_px4_would(stand_in: dict[str, Any]) -> dict[str, Any]:
     """The stand-in's results with what MAVSDK cannot do checked and set to PX4's value."""
     out = dict(stand_in)
@@ -322,16 +333,17 @@ def _as_px4_would(stand_in: dict[str, Any]) -> dict[str, Any]:
     return out
 
 
-def test_the_mavsdk_stand_in_matches_the_mocks_px4_personality(mock: dict[str, Any]) -> None:
-    stand_in, refused = _stand_in_results()
-    print(f"\nmock:     {mock}\nstand-in: {stand_in}")
+def test_the_mavsdk_stand_in_matches_the_mocks_px4_personality(
+        mock: dict[str, Any], stand_in: tuple[dict[str, Any], int]) -> None:
+    results, refused = stand_in
+    print(f"\nmock:     {mock}\nstand-in: {results}")
     assert mock["autopilot"] == mav.MAV_AUTOPILOT_PX4, mock
     assert refused == 1, "the USER item upload, which PX4 refuses, was counted"
-    assert _as_px4_would(stand_in) == mock
+    assert _as_px4_would(results) == mock
 
 
-def test_px4_sitl_matches_the_mock_and_the_stand_in(mock: dict[str, Any], tmp_path: Path
-                                                     ) -> None:
+def test_px4_sitl_matches_the_mock_and_the_stand_in(
+        mock: dict[str, Any], stand_in: tuple[dict[str, Any], int], tmp_path: Path) -> None:
     if not RUN_SIH:
         pytest.skip("PX4_SITL_RUN_SIH is not set: no PX4 SITL to compare the mock and the "
                     "stand-in with (set it to PX4's run-sih, e.g. ../shared/px4/run-sih)")
@@ -350,6 +362,4 @@ def test_px4_sitl_matches_the_mock_and_the_stand_in(mock: dict[str, Any], tmp_pa
     assert real["autopilot"] == mav.MAV_AUTOPILOT_PX4, real
     assert real["first_mode"] == (PX4_AUTO_LOITER, False), real
     assert mock == real
-    stand_in, _refused = _stand_in_results()
-    print(f"stand-in: {stand_in}")
-    assert _as_px4_would(stand_in) == real
+    assert _as_px4_would(stand_in[0]) == real
