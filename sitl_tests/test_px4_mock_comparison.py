@@ -115,6 +115,9 @@ def run_script(companion_url: str, gcs_url: str, system: int = 1, *,
         mc = [m for _t, m in of("comp", "MISSION_CURRENT")]
         out: dict[str, Any] = {
             "autopilot": hb[-1].autopilot if hb else None,
+            # on the ground: MAV_TYPE_QUADROTOR, base mode 29, MAV_STATE_STANDBY
+            "heartbeat_type_base_status": (hb[-1].type, hb[-1].base_mode,
+                                           hb[-1].system_status) if hb else None,
             "att_q_unasked_50hz": _rate([t for t, _m in of("comp", "ATTITUDE_QUATERNION")],
                                         t1 - 2.0) > UNASKED_MIN_HZ,
             "mission_current_unasked": bool(mc),
@@ -276,6 +279,8 @@ def _fly(upload: Any, command: Any, pump: Any, of: Any, timeout_s: float) -> dic
     out["do_items"] = runs
     hbs = [m for _t, m in of("comp", "HEARTBEAT", t_arm - 1.5) if m.get_srcComponent() == 1]
     modes = [(m.custom_mode, bool(m.base_mode & mav.MAV_MODE_FLAG_SAFETY_ARMED)) for m in hbs]
+    out["armed_status"] = sorted({m.system_status for m in hbs
+                                  if m.base_mode & mav.MAV_MODE_FLAG_SAFETY_ARMED})
     out["first_mode"] = modes[0] if modes else None
     out["armed_in_mission_seen"] = (PX4_AUTO_MISSION, True) in modes
     out["last_mode"] = modes[-1] if modes else None
