@@ -92,7 +92,7 @@ LONG_FIRST = {
     "sitl_tests/test_gcs_client.py": 40,
     "sitl_tests/test_mission_storage_sitl.py": 35,
     "sitl_tests/test_free_moves.py": 33,
-    "sitl_tests/test_px4_mock_comparison.py": 30,
+    "sitl_tests/test_px4_mock_comparison.py": 100,  # ≈ 40 s without PX4 SITL
 }
 
 

@@ -10,9 +10,9 @@ the companion); then a mission flown (take off, DO_SET_ACTUATOR, waypoint, DO_GR
 MISSION_CURRENT's states and NAV items, each DO item run once its NAV item is reached and re-sent
 as COMMAND_LONG to (1, 0) with ``confirmation`` 0..3, the mode and arming in the HEARTBEAT.
 
-Mock against stand-in runs always (≈ 45 s; the stand-in part skips if ``mavsdk`` cannot load).
+Mock against stand-in runs always (≈ 40 s; the stand-in part skips if ``mavsdk`` cannot load).
 Against PX4 SITL it needs ``PX4_SITL_RUN_SIH`` (see test_px4_sitl.py) and skips otherwise
-(≈ 60 s more). Where MAVSDK cannot do what PX4 does, :data:`STAND_IN_CANNOT` holds what the
+(≈ 50 s more). Where MAVSDK cannot do what PX4 does, :data:`STAND_IN_CANNOT` holds what the
 stand-in does instead, asserted as such (sitl_tests/mavsdk_autopilot.py says why).
 """
 
