@@ -240,7 +240,7 @@ class _RawUdpLink:
             return  # udpin: nobody has spoken yet
         try:
             self._sock.sendto(data, peer)
-        except OSError:  # the peer gone (ICMP refused) must not end MAVSDK's send thread
+        except OSError:  # the peer gone (ICMP refused), or closed: MAVSDK's thread goes on
             return
 
     def _run(self) -> None:
@@ -435,12 +435,12 @@ class MavsdkAutopilot:
             self._thread.join(timeout=5.0)
             self._thread = None
         self._plugins.clear()
+        if self._raw is not None:  # first: nothing more is passed to a MAVSDK going away
+            self._raw.close()
         if self._mavsdk is not None:
             self._mavsdk.destroy()
             self._mavsdk = None
-        if self._raw is not None:
-            self._raw.close()
-            self._raw = None
+        self._raw = None
 
     def __enter__(self) -> MavsdkAutopilot:
         return self.start()
