@@ -114,12 +114,21 @@ from estimation.base_accel import specific_force_from_accel_ned
 from estimation.frames import quat_wxyz_to_matrix
 from mavlink_bridge.mission import is_nav_command
 from payload_app.sim.mock_px4 import (
+    FIRST_RESEND_S,
+    LANDING_COMMANDS,
     ONBOARD_DEFAULT_STREAMS_S,
     PX4_BASE_MODE,
     REFUSED_ITEMS,
     RESEND_PERIOD_S,
     RESEND_RETRIES,
     RESENT_COMMANDS,
+    TEXT_ARMED,
+    TEXT_DISARMED,
+    TEXT_EXECUTING,
+    TEXT_LANDING_DETECTED,
+    TEXT_MISSION_FINISHED,
+    TEXT_TAKEOFF_DETECTED,
+    text_climb,
 )
 
 MAV_CMD_MISSION_START = 300
@@ -310,6 +319,11 @@ class _State:
     do_run_seq: int | None = None  # the DO item whose action has run
     last_reached: int | None = None
     resends: list[_Resend] = field(default_factory=list)
+    #: what PX4's flight texts have said so far (armed, flying, the take-off items)
+    said_armed: bool = False
+    said_flying: bool = False
+    said_climb_seq: int | None = None
+    said_takeoff_seq: int | None = None
     #: the companion's SET_MESSAGE_INTERVALs not ACKed yet, in order: for MISSION_CURRENT?
     interval_requests: deque[bool] = field(default_factory=deque)
 
@@ -626,6 +640,8 @@ class MavsdkAutopilot:
         if raw is None:
             return
         ids = _frame_ids(data)
+        if ids is not None and ids[1:3] == (1, 1) and ids[0] == mav.MAVLINK_MSG_ID_STATUSTEXT:
+            return  # PX4's Onboard link carries no STATUSTEXT
         if ids is None or ids[1:3] != (1, 1) or ids[0] not in (
                 mav.MAVLINK_MSG_ID_HEARTBEAT, mav.MAVLINK_MSG_ID_MISSION_CURRENT,
                 mav.MAVLINK_MSG_ID_COMMAND_ACK, mav.MAVLINK_MSG_ID_COMMAND_LONG):
@@ -838,6 +854,33 @@ class MavsdkAutopilot:
             self._publish_px4_mission_current()
         for r in due:
             self._send_command_long(r.item, r.confirmation - 1)
+        for text in self._px4_flight_texts():
+            self.status_text(text)
+
+    def _px4_flight_texts(self) -> list[str]:
+        """PX4's texts for what changed since the last tick: armed, the mission executing, a
+        take-off item started and done (the landing's come with it, :meth:`_px4_finish`)."""
+        texts = []
+        with self._lock:
+            st = self._state
+            if st.armed and not st.said_armed:
+                texts.append(TEXT_ARMED)
+            st.said_armed = st.armed
+            flying = self._flying()
+            if flying and not st.said_flying:
+                texts.append(TEXT_EXECUTING)
+            st.said_flying = flying
+            seq, reached, mission = st.current_seq, st.last_reached, st.mission
+            if flying and seq is not None and seq < len(mission) and \
+                    mission[seq].command == mav.MAV_CMD_NAV_TAKEOFF and st.said_climb_seq != seq:
+                texts.append(text_climb(mission[seq].z))
+                st.said_climb_seq = seq
+            if reached is not None and reached < len(mission) and \
+                    mission[reached].command == mav.MAV_CMD_NAV_TAKEOFF and \
+                    st.said_takeoff_seq != reached:
+                texts.append(TEXT_TAKEOFF_DETECTED)
+                st.said_takeoff_seq = reached
+        return texts
 
     def _px4_run_do(self, item: PeerItem, now: float) -> None:
         """Once per DO item as it becomes current: what PX4 re-sends goes out to (1, 0)."""
@@ -846,11 +889,16 @@ class MavsdkAutopilot:
             if st.do_run_seq == item.seq:
                 return
             st.do_run_seq = item.seq
-            if item.command in RESENT_COMMANDS:
-                st.resends = [r for r in st.resends if r.item.command != item.command]
-                st.resends.append(_Resend(item, 1, now + RESEND_PERIOD_S))
         if item.command in RESENT_COMMANDS:
-            self._send_command_long(item, 0)
+            self._px4_resend(item, now)
+
+    def _px4_resend(self, item: PeerItem, now: float) -> None:
+        """Send ``item`` as COMMAND_LONG to (1, 0) now, and again until ACKed (1..3)."""
+        with self._lock:
+            st = self._state
+            st.resends = [r for r in st.resends if r.item.command != item.command]
+            st.resends.append(_Resend(item, 1, now + FIRST_RESEND_S))
+        self._send_command_long(item, 0)
 
     def _send_command_long(self, item: PeerItem, confirmation: int) -> None:
         params = [item.param1, item.param2, item.param3, item.param4, float(item.x),
@@ -869,12 +917,15 @@ class MavsdkAutopilot:
             self._state.mission_complete = True
             self._state.last_reached = last.seq
         if last.command == mav.MAV_CMD_NAV_LAND:
-            self.status_text("Landing detected")
-            self.status_text("Mission finished, landed")
+            self.status_text(TEXT_LANDING_DETECTED)
+            for command in LANDING_COMMANDS:  # camera triggering off (p1 0), as PX4
+                self._px4_resend(PeerItem(-1, 0, command, 0.0, 0.0, 0.0, 0.0, 0, 0, 0.0),
+                                 time.monotonic())
+            self.status_text(TEXT_MISSION_FINISHED)
             self._plugins["action"].set_armed_state(False)
             with self._lock:
                 self._state.armed = False
-            self.status_text("Disarmed by landing")
+            self.status_text(TEXT_DISARMED)
 
     def _publish_px4_mission_current(self) -> None:
         with self._lock:

@@ -3,12 +3,14 @@ personality: what the app relies on must come out the same, item by item.
 
 The script, from a companion (1/191) and a GCS (255/190): HEARTBEAT autopilot; the Onboard
 link's default streams (ATTITUDE_QUATERNION, HIGHRES_IMU at 50 Hz, MISSION_CURRENT) unasked;
-stream requests and their ACKs (and REQUEST_MESSAGE for MISSION_CURRENT answered); MISSION_CURRENT
+stream requests and their ACKs (and REQUEST_MESSAGE for MISSION_CURRENT: DENIED); MISSION_CURRENT
 with no mission; a command to 191 forwarded and not answered by the autopilot; mission storage
 (what is refused, what the companion downloads, MISSION_CURRENT's ``total``, no MISSION_ACK for
 the companion); then a mission flown (take off, DO_SET_ACTUATOR, waypoint, DO_GRIPPER, land):
 MISSION_CURRENT's states and NAV items, each DO item run once its NAV item is reached and re-sent
-as COMMAND_LONG to (1, 0) with ``confirmation`` 0..3, the mode and arming in the HEARTBEAT.
+as COMMAND_LONG to (1, 0) with ``confirmation`` 0..3 (the first re-send ≈ 1 s after, the others
+0.5 s apart), DO_TRIGGER_CONTROL re-sent so at the landing, the mode and arming in the
+HEARTBEAT, and STATUSTEXT on the GCS link only (none on the Onboard link).
 
 Mock against stand-in runs always (≈ 40 s; the stand-in part skips if ``mavsdk`` cannot load).
 Against PX4 SITL it needs ``PX4_SITL_RUN_SIH`` (see test_px4_sitl.py) and skips otherwise
@@ -151,9 +153,8 @@ def run_script(companion_url: str, gcs_url: str, system: int = 1, *,
             time.monotonic() - 2.0) <= ASKED_BAND_HZ[1]
         # the app asks for one MISSION_CURRENT at start and waits for the ACK (any result)
         # before its next request: an autopilot that stays silent delays them by 3 retries
-        out["request_message_mission_current_answered"] = command(
-            "comp", mav.MAV_CMD_REQUEST_MESSAGE,
-            mav.MAVLINK_MSG_ID_MISSION_CURRENT) is not None
+        out["request_message_mission_current"] = command(
+            "comp", mav.MAV_CMD_REQUEST_MESSAGE, mav.MAVLINK_MSG_ID_MISSION_CURRENT)
         t2 = time.monotonic()
         gcs.mav.command_long_send(system, 191, 31010, 0, 10.0, 0, 1.0, 0, 0, 0, 0)
         pump(1.5)
@@ -238,7 +239,7 @@ def _fly(upload: Any, command: Any, pump: Any, of: Any, timeout_s: float) -> dic
         return any(m.mission_state == 5 for _t, m in of("comp", "MISSION_CURRENT", t0))
 
     pump(timeout_s, complete)
-    pump(1.5)
+    pump(2.5)  # the landing's re-sends: confirmation 3 comes 2 s after the first
     mc = [m for _t, m in of("comp", "MISSION_CURRENT", t0)]
     states = [m.mission_state for m in mc]
     seqs = [m.seq for m in mc if m.mission_state == 3]
@@ -274,9 +275,20 @@ def _fly(upload: Any, command: Any, pump: Any, of: Any, timeout_s: float) -> dic
             "params": tuple(f"{getattr(longs[0][1], f'param{i}'):.3g}" for i in range(1, 5)),
             "targets": sorted({(m.target_system, m.target_component) for _t, m in longs}),
             "confirmations": sorted({int(m.confirmation) for _t, m in longs}),
+            "first_resend_after_1s": _first_resend_late(longs),
             "run_after_its_nav_item": bool(before) and nav_before <= before[-1] <= seq,
             "then_current_at_or_beyond": bool(later) and later[0] >= seq}))
     out["do_items"] = runs
+    landing = [(t, m) for t, m in of("comp", "COMMAND_LONG", t0) if m.get_srcComponent() == 1
+               and m.command == mav.MAV_CMD_DO_TRIGGER_CONTROL]
+    out["landing_resent"] = {
+        "targets": sorted({(m.target_system, m.target_component) for _t, m in landing}),
+        "confirmations": sorted({int(m.confirmation) for _t, m in landing}),
+        "first_resend_after_1s": _first_resend_late(landing)}
+    out["statustext_on_companion"] = sorted({
+        m.text for _t, m in of("comp", "STATUSTEXT", t0) if m.get_srcComponent() == 1})
+    out["statustext_on_gcs"] = sorted({
+        m.text for _t, m in of("gcs", "STATUSTEXT", t_arm - 1.5) if m.get_srcComponent() == 1})
     hbs = [m for _t, m in of("comp", "HEARTBEAT", t_arm - 1.5) if m.get_srcComponent() == 1]
     modes = [(m.custom_mode, bool(m.base_mode & mav.MAV_MODE_FLAG_SAFETY_ARMED)) for m in hbs]
     out["armed_status"] = sorted({m.system_status for m in hbs
@@ -285,6 +297,16 @@ def _fly(upload: Any, command: Any, pump: Any, of: Any, timeout_s: float) -> dic
     out["armed_in_mission_seen"] = (PX4_AUTO_MISSION, True) in modes
     out["last_mode"] = modes[-1] if modes else None
     return out
+
+
+def _first_resend_late(longs: list[tuple[float, Any]]) -> bool | None:
+    """Whether the first re-send (confirmation 1) came ≥ 0.75 s after the first send (PX4:
+    ≈ 1.0 s, then 0.5 s apart); None without both."""
+    first = [t for t, m in longs if m.confirmation == 0]
+    again = [t for t, m in longs if m.confirmation == 1]
+    if not first or not again:
+        return None
+    return again[0] - first[0] >= 0.75
 
 
 def _mock_results() -> dict[str, Any]:

@@ -17,9 +17,14 @@ payload items", PX4 part; recorded against PX4 SITL, upstream main of 2026-03).
   the 1 Hz MISSION_CURRENT never shows it (``0, 2, 4, 6`` for ``takeoff, actuator, wp, grab,
   wp, release, land``). MISSION_ITEM_REACHED goes out for every item, NAV and DO, and is
   repeated at 1 Hz for the last one reached. DO_GRIPPER and DO_SET_ACTUATOR are re-sent as
-  COMMAND_LONG from (sys, 1) to **(sys, 0)** on every link, with ``confirmation`` 1..3 every
-  0.5 s until someone ACKs. At the landing: "Landing detected", "Mission finished, landed",
-  "Disarmed by landing"; the mode stays AUTO.MISSION, disarmed.
+  COMMAND_LONG from (sys, 1) to **(sys, 0)** on every link, ``confirmation`` 0, then 1..3
+  from 1 s on every 0.5 s, until someone ACKs; so is DO_TRIGGER_CONTROL at the landing. The
+  mode stays AUTO.MISSION, disarmed, after the landing.
+- STATUSTEXT goes to the GCS links only (PX4's Onboard link carries none), each text ending
+  with a tab, as PX4's do: "Armed by external command", "Executing Mission", "Climb to 5.0
+  meters above home", "Takeoff detected", "Landing detected", "Mission finished, landed",
+  "Disarmed by landing".
+- REQUEST_MESSAGE for MISSION_CURRENT is DENIED (the 1 Hz stream goes on).
 """
 
 from __future__ import annotations
@@ -59,7 +64,31 @@ REFUSED_ITEMS = frozenset({*range(31000, 31015), mav.MAV_CMD_NAV_SCRIPT_TIME,
 #: mission commands PX4 re-sends as COMMAND_LONG to (sys, 0) as it runs them
 RESENT_COMMANDS = frozenset({mav.MAV_CMD_DO_GRIPPER, mav.MAV_CMD_DO_SET_ACTUATOR})
 RESEND_PERIOD_S = 0.5
+#: PX4's first re-send comes later than the next ones (measured on PX4 SITL: ≈ 1.0 s)
+FIRST_RESEND_S = 1.0
 RESEND_RETRIES = 3
+#: what PX4 re-sends the same way at the landing (camera triggering off)
+LANDING_COMMANDS = (mav.MAV_CMD_DO_TRIGGER_CONTROL,)
+
+
+def px4_text(text: str) -> str:
+    """A STATUSTEXT as PX4 sends it: its texts end with a tab (PX4's marker for a message that
+    also has an event; seen on PX4 SITL)."""
+    return text + "\t"
+
+
+#: PX4's texts on a flight, as PX4 SITL sent them to the GCS link (in this order)
+TEXT_ARMED = px4_text("Armed by external command")
+TEXT_EXECUTING = px4_text("Executing Mission")
+TEXT_TAKEOFF_DETECTED = px4_text("Takeoff detected")
+TEXT_LANDING_DETECTED = px4_text("Landing detected")
+TEXT_MISSION_FINISHED = px4_text("Mission finished, landed")
+TEXT_DISARMED = px4_text("Disarmed by landing")
+
+
+def text_climb(altitude_m: float) -> str:
+    """PX4's text as a take-off item starts."""
+    return px4_text(f"Climb to {altitude_m:.1f} meters above home")
 REACHED_REPEAT_S = 1.0
 
 
@@ -127,6 +156,16 @@ class MockPx4Autopilot(MockAutopilot):
                 _c_uint32(m.param1) == mav.MAVLINK_MSG_ID_MISSION_CURRENT:
             self._ack(link, src, m.command, mav.MAV_RESULT_FAILED)  # as PX4; it streams anyway
             return
+        if m.command == mav.MAV_CMD_REQUEST_MESSAGE and \
+                _c_uint32(m.param1) == mav.MAVLINK_MSG_ID_MISSION_CURRENT:
+            self._ack(link, src, m.command, mav.MAV_RESULT_DENIED)  # as PX4
+            return
+        if m.command == mav.MAV_CMD_COMPONENT_ARM_DISARM:
+            was_armed = self._armed
+            super()._handle_command(link, src, m)
+            if self._armed and not was_armed:
+                self._send_statustext(TEXT_ARMED)
+            return
         if m.command == mav.MAV_CMD_DO_SET_MODE:
             # PX4: p1 base mode with the custom flag, p2 main mode, p3 sub mode
             if not _c_uint32(m.param1) & mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
@@ -146,6 +185,7 @@ class MockPx4Autopilot(MockAutopilot):
             else self._current
         self._mode = self.AUTO_MODE
         self._mission_complete = False
+        self._send_statustext(TEXT_EXECUTING)
         self._begin_item(start, self.now())
 
     def _begin_item(self, seq: int, t: float) -> None:
@@ -159,6 +199,8 @@ class MockPx4Autopilot(MockAutopilot):
         self._mission_running = True
         self._current = seq
         self._nav_end_s = t + self._nav_duration_s(self.mission[seq])
+        if self.mission[seq].command == mav.MAV_CMD_NAV_TAKEOFF:
+            self._send_statustext(text_climb(self.mission[seq].z))
 
     def _jump_to(self, seq: int, t: float) -> None:
         self._begin_item(seq, t)
@@ -167,13 +209,24 @@ class MockPx4Autopilot(MockAutopilot):
         self._reached(seq, t)
         it = self.mission[seq]
         if it.command in RESENT_COMMANDS:
-            self._send_command_long(it, 0)
-            self._resends.append(_Resend(it, 1, t + RESEND_PERIOD_S))
+            self._resend(it, t)
+
+    def _resend(self, it: MissionItem, t: float) -> None:
+        """Send ``it`` as COMMAND_LONG now and again until ACKed (confirmation 1..3)."""
+        self._send_command_long(it, 0)
+        self._resends.append(_Resend(it, 1, t + FIRST_RESEND_S))
 
     def _reached(self, seq: int, t: float) -> None:
         self._broadcast(mav.MAVLink_mission_item_reached_message(seq))
         self._last_reached = seq
         self._reached_due_s = t + REACHED_REPEAT_S
+
+    def _send_statustext(self, text: str, severity: int = mav.MAV_SEVERITY_INFO) -> None:
+        self.statustexts.append(text)
+        msg = mav.MAVLink_statustext_message(severity, text.encode()[:50])
+        for link in self._links.values():
+            if link.role != "companion":  # PX4's Onboard link carries no STATUSTEXT
+                self._send_link(link, msg)
 
     def _send_command_long(self, it: MissionItem, confirmation: int) -> None:
         self._broadcast(mav.MAVLink_command_long_message(
@@ -194,8 +247,12 @@ class MockPx4Autopilot(MockAutopilot):
         if not self._mission_running or not self._in_auto() or t < self._nav_end_s:
             return
         seq = self._current
+        if self.mission[seq].command == mav.MAV_CMD_NAV_TAKEOFF:
+            self._send_statustext(TEXT_TAKEOFF_DETECTED)
         if self.mission[seq].command == mav.MAV_CMD_NAV_LAND:
-            self._send_statustext("Landing detected")
+            self._send_statustext(TEXT_LANDING_DETECTED)
+            for command in LANDING_COMMANDS:  # camera triggering off (p1 0)
+                self._resend(MissionItem(command=command, param1=0.0), t)
         self._reached(seq, t)
         self._begin_item(seq + 1, t)
 
@@ -203,7 +260,7 @@ class MockPx4Autopilot(MockAutopilot):
         self._mission_running = False
         self._mission_complete = True
         if self.mission and self.mission[self._current].command == mav.MAV_CMD_NAV_LAND:
-            self._send_statustext("Mission finished, landed")
+            self._send_statustext(TEXT_MISSION_FINISHED)
             self._armed = False
-            self._send_statustext("Disarmed by landing")
+            self._send_statustext(TEXT_DISARMED)
         # PX4 stays in AUTO.MISSION; with no landing it loiters at the last item

@@ -13,7 +13,15 @@ import pytest
 from app_mav_peers import peer, recv_until
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
-from payload_app.sim.mock_px4 import PX4_AUTO_LOITER, PX4_AUTO_MISSION, MockPx4Autopilot
+from payload_app.sim.mock_px4 import (
+    PX4_AUTO_LOITER,
+    PX4_AUTO_MISSION,
+    TEXT_ARMED,
+    TEXT_DISARMED,
+    TEXT_EXECUTING,
+    TEXT_MISSION_FINISHED,
+    MockPx4Autopilot,
+)
 
 GCS = (255, 190)
 COMP = (1, 191)
@@ -115,8 +123,16 @@ def test_a_flown_mission_runs_do_items_when_reached_and_resends_them_to_componen
     g.mav.command_long_send(1, 1, mav.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0, 0)
     g.mav.command_long_send(1, 1, mav.MAV_CMD_DO_SET_MODE, 0, 1 | 128, 4, 4, 0, 0, 0, 0)
     seen: list[Any] = []
+    texts: list[str] = []  # the GCS link's, read as they come (its socket buffer is small)
+
+    def gcs_texts() -> None:
+        while (mg := g.recv_match(blocking=False)) is not None:
+            if mg.get_type() == "STATUSTEXT" and mg.get_srcComponent() == 1:
+                texts.append(mg.text)
+
     deadline = time.monotonic() + 30.0
     while time.monotonic() < deadline:
+        gcs_texts()
         m = c.recv_match(blocking=True, timeout=0.2)
         if m is None or m.get_type() == "BAD_DATA":
             continue
@@ -141,8 +157,14 @@ def test_a_flown_mission_runs_do_items_when_reached_and_resends_them_to_componen
     assert grab == [0, 1, 2, 3] and release[:1] == [0]  # the release's retries outlast it
     beats = [m for m in seen if m.get_type() == "HEARTBEAT" and m.get_srcComponent() == 1]
     assert any(b.custom_mode == PX4_AUTO_MISSION and b.base_mode & 128 for b in beats)
-    texts = [m.text for m in seen if m.get_type() == "STATUSTEXT"]
-    assert "Mission finished, landed" in texts and "Disarmed by landing" in texts
+    # PX4's Onboard link carries no STATUSTEXT; the GCS link has PX4's texts (tab-ended)
+    assert not [m.text for m in seen if m.get_type() == "STATUSTEXT"]
+    end = time.monotonic() + 3.0
+    while TEXT_DISARMED not in texts and time.monotonic() < end:
+        gcs_texts()
+        time.sleep(0.05)
+    assert TEXT_ARMED in texts and texts.index(TEXT_ARMED) < texts.index(TEXT_EXECUTING), texts
+    assert TEXT_MISSION_FINISHED in texts and texts[-1] == TEXT_DISARMED, texts
     hb = recv_until(c, "HEARTBEAT", 3.0, from_px4)
     assert not hb.base_mode & mav.MAV_MODE_FLAG_SAFETY_ARMED
     assert hb.custom_mode == PX4_AUTO_MISSION
