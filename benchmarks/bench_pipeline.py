@@ -11,10 +11,15 @@ emulator, the perch bar, and the mocked ArduPilot (the app's TCP link like SITL'
   per IMU sample). From the rig writing an RVC frame's last byte into the pty to the DEBUG_VECT
   with that sample's estimate arriving at the GCS's UDP socket (through the autopilot's
   routing, as a GCS sees it): p50/p99/max in ms. ARM_FORCE's ``time_usec`` is the IMU sample's
-  host time (CLOCK_MONOTONIC, shared by both processes), so each DEBUG_VECT is matched to the
-  last frame written before its sample was taken, and the two stages are reported apart:
-  ``frame_to_sample`` (pty → the app's reader) and ``sample_to_gcs`` (estimate, telemetry,
-  autopilot routing, UDP).
+  time on the host's clock (CLOCK_MONOTONIC, shared by both processes), so each DEBUG_VECT is
+  matched to the frame written nearest that time (among those written before the DEBUG_VECT
+  arrived), and the two stages are reported apart: ``frame_to_sample`` (the sample's time
+  minus the frame's write) and ``sample_to_gcs`` (estimate, telemetry, autopilot routing,
+  UDP). The app stamps a sample with when the sensor sent it (``RvcParser``'s frame clock:
+  the frame grid at the earliest arrival seen), which is before most frames' writes (the
+  rig's writer wakes a little late each period): ``frame_to_sample`` is then negative, a few
+  tenths of a ms. (Matched to the last frame written *before* the stamp, as until
+  2026-12-24, such a sample took the frame before its own, and the latency read 10 ms high.)
 - ``nominal``: the configured rates (ARM_FORCE at 10 Hz, IMU 100 Hz, control 50 Hz).
 - ``ardupilot_routing``: the ``latency`` scenario with a real ArduCopter SITL
   (``ARDUPILOT_SITL_BIN``) instead of the mocked autopilot: the app on SITL's SERIAL1 (TCP
@@ -327,11 +332,23 @@ def finish(result: dict[str, Any], frames: list[float], gcs: Gcs,
     return result
 
 
+def frame_of(frames: list[float], t_sample: float, t_recv: float) -> int:
+    """Index of the frame (write times, ascending) written nearest the sample's time
+    ``t_sample`` and before its DEBUG_VECT arrived at ``t_recv``; -1 if none."""
+    last = bisect.bisect_right(frames, t_recv) - 1  # frames written before the receipt
+    k = min(bisect.bisect_right(frames, t_sample), last)
+    if k < 0:
+        return -1
+    if k > 0 and abs(frames[k - 1] - t_sample) <= abs(frames[k] - t_sample):
+        return k - 1
+    return k
+
+
 def latency(frames: list[float], forces: list[tuple[float, float]]) -> dict[str, Any]:
     """Frame write → DEBUG_VECT receipt (see the module docstring), with the two stages."""
     total, read, send = [], [], []
     for t_recv, t_sample in forces:
-        k = bisect.bisect_right(frames, t_sample) - 1
+        k = frame_of(frames, t_sample, t_recv)
         if k < 0:
             continue
         total.append(t_recv - frames[k])

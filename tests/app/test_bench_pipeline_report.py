@@ -61,3 +61,23 @@ def test_deadline_misses_are_a_percentage_of_each_loops_periods_since_ready() ->
                          "supervisor": {"iterations": 900}}}
     assert bench().miss_percent(summary, cfg, 10.0) == {"controller": 1.0, "imu": 2.0}
     assert bench().miss_percent(None, cfg, 10.0) == {}
+
+
+def test_latency_matches_a_sample_stamped_before_its_frame_was_written_to_that_frame() -> None:
+    # the app's frame clock stamps a sample with the frame grid at the earliest arrival seen,
+    # a little before the rig's late-waking writer wrote most frames: the frame written
+    # nearest the stamp is the sample's own, not the one 10 ms before it
+    b = bench()
+    frames = [1.0000, 1.0103, 1.0201, 1.0305]
+    forces = [(1.0125, 1.0100), (1.0222, 1.0200), (1.0330, 1.0300)]  # (received, stamp)
+    lat = b.latency(frames, forces)
+    assert lat["matched"] == 3
+    assert abs(lat["max"] - 2.5) < 1e-6  # 1.0330 - 1.0305, not 1.0330 - 1.0201
+    assert lat["frame_to_sample"]["max"] < 0.0  # each stamp is before its frame's write
+
+
+def test_latency_never_matches_a_frame_written_after_the_debug_vect_arrived() -> None:
+    b = bench()
+    frames = [1.0000, 1.0100]
+    lat = b.latency(frames, [(1.0060, 1.0070)])  # nearest is 1.0100, written after receipt
+    assert lat["matched"] == 1 and abs(lat["p50"] - 6.0) < 1e-6
