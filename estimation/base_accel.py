@@ -37,7 +37,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from estimation.frames import AttitudeBuffer, quat_wxyz_to_matrix
+from estimation.frames import AttitudeBuffer
 from estimation.selfload import GRAVITY_M_S2
 
 __all__ = [
@@ -59,6 +59,18 @@ def accel_ned_from_specific_force(R_ned_body: ArrayLike, f_body_mps2: ArrayLike
     R = np.asarray(R_ned_body, dtype=float)
     f = np.asarray(f_body_mps2, dtype=float)
     return np.einsum("...ij,...j->...i", R, f) + _GZ
+
+
+def _accel_ned_one(q_ned_body_wxyz: NDArray[np.float64], f0: float, f1: float, f2: float
+                   ) -> NDArray[np.float64]:
+    """:func:`accel_ned_from_specific_force` of one sample, rotated by a unit quaternion
+    ``q_ned_body`` (w, x, y, z) in floats (the rotation matrix's rows times ``f``)."""
+    w, x, y, z = q_ned_body_wxyz.tolist()
+    return np.array([
+        (1 - 2 * (y * y + z * z)) * f0 + 2 * (x * y - w * z) * f1 + 2 * (x * z + w * y) * f2,
+        2 * (x * y + w * z) * f0 + (1 - 2 * (x * x + z * z)) * f1 + 2 * (y * z - w * x) * f2,
+        2 * (x * z - w * y) * f0 + 2 * (y * z + w * x) * f1 + (1 - 2 * (x * x + y * y)) * f2
+        + GRAVITY_M_S2])
 
 
 def specific_force_from_accel_ned(R_ned_body: ArrayLike, accel_ned_mps2: ArrayLike
@@ -161,8 +173,12 @@ class BaseAccelInput:
         """One accelerometer sample (specific force, m/s², body FRD) that arrived at host
         time ``arrival_s``, measured at autopilot boot time ``boot_s`` (or None). Returns
         False (and counts it) when it cannot be converted."""
-        f = np.asarray(f_body_mps2, dtype=float)
-        if f.shape != (3,) or not np.isfinite(f).all() or not math.isfinite(arrival_s):
+        try:  # floats: this runs for every accelerometer sample (50 Hz)
+            f0, f1, f2 = (float(c) for c in f_body_mps2)  # type: ignore[union-attr]
+        except (TypeError, ValueError):
+            return self._reject("accelerometer reading not finite")
+        if not (math.isfinite(f0) and math.isfinite(f1) and math.isfinite(f2)
+                and math.isfinite(arrival_s)):
             return self._reject("accelerometer reading not finite")
         t = arrival_s
         if boot_s is not None and math.isfinite(boot_s):
@@ -172,7 +188,7 @@ class BaseAccelInput:
         aq = self.attitude.query(t)
         if aq.q_ned_body_wxyz is None:
             return self._reject(f"no attitude to rotate it with: {aq.reason}")
-        a = accel_ned_from_specific_force(quat_wxyz_to_matrix(aq.q_ned_body_wxyz), f)
+        a = _accel_ned_one(aq.q_ned_body_wxyz, f0, f1, f2)
         with self._lock:
             i = bisect.bisect_right(self._times, t)
             self._times.insert(i, t)

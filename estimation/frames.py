@@ -33,7 +33,6 @@ import bisect
 import math
 import threading
 from collections.abc import Sequence
-from dataclasses import dataclass
 from typing import TYPE_CHECKING, NamedTuple, Protocol
 
 import numpy as np
@@ -263,9 +262,30 @@ def quat_wxyz_to_ypr_zyx(q_wxyz: ArrayLike) -> tuple[float, float, float]:
     return yaw, pitch, roll
 
 
+def _slerp_unit(q0: tuple[float, ...], q1: tuple[float, ...], u: float) -> FloatArray:
+    """:func:`slerp_wxyz` of two unit quaternions given as floats (the attitude buffer's per
+    sample path: no normalisation, no numpy until the result)."""
+    a0, a1, a2, a3 = q0
+    b0, b1, b2, b3 = q1
+    dot = a0 * b0 + a1 * b1 + a2 * b2 + a3 * b3
+    if dot < 0.0:
+        b0, b1, b2, b3, dot = -b0, -b1, -b2, -b3, -dot
+    if dot > 0.9995:
+        c0, c1, c2, c3 = a0 + u * (b0 - a0), a1 + u * (b1 - a1), a2 + u * (b2 - a2), \
+            a3 + u * (b3 - a3)
+        n = math.sqrt(c0 * c0 + c1 * c1 + c2 * c2 + c3 * c3)
+        return np.array([c0 / n, c1 / n, c2 / n, c3 / n])
+    omega = math.acos(min(1.0, dot))
+    so = math.sin(omega)
+    k0, k1 = math.sin((1.0 - u) * omega) / so, math.sin(u * omega) / so
+    return np.array([k0 * a0 + k1 * b0, k0 * a1 + k1 * b1, k0 * a2 + k1 * b2, k0 * a3 + k1 * b3])
+
+
 def slerp_wxyz(q0_wxyz: ArrayLike, q1_wxyz: ArrayLike, u: float) -> FloatArray:
     """Spherical interpolation from q0 (u = 0) to q1 (u = 1) along the shorter arc, (w, x, y, z)."""
     q0, q1 = quat_normalize(q0_wxyz), quat_normalize(q1_wxyz)
+    if q0.shape == (4,) and q1.shape == (4,):
+        return _slerp_unit(tuple(q0.tolist()), tuple(q1.tolist()), u)
     dot = float(np.dot(q0, q1))
     if dot < 0.0:
         q1, dot = -q1, -dot
@@ -317,12 +337,6 @@ class AttitudeQuery(NamedTuple):
     reason: str
 
 
-@dataclass(frozen=True)
-class _AttitudeEntry:
-    t_s: float
-    q_wxyz: FloatArray
-
-
 class AttitudeBuffer:
     """Recent autopilot attitudes ``q_ned_body`` (w, x, y, z) keyed by host monotonic time.
 
@@ -357,7 +371,7 @@ class AttitudeBuffer:
         self.max_gap_s = float(max_gap_s)
         self.history_s = float(history_s)
         self._times: list[float] = []
-        self._entries: list[_AttitudeEntry] = []
+        self._quats: list[tuple[float, float, float, float]] = []  # unit, as floats
         self._lock = threading.Lock()
         self.rejected_pushes = 0
 
@@ -374,45 +388,55 @@ class AttitudeBuffer:
         if q.shape != (4,) or not math.isfinite(t_s):
             self.rejected_pushes += 1
             return False
+        w, x, y, z = q.tolist()
         with self._lock:
             i = bisect.bisect_right(self._times, t_s)
             self._times.insert(i, float(t_s))
-            self._entries.insert(i, _AttitudeEntry(float(t_s), q))
+            self._quats.insert(i, (w, x, y, z))
             cutoff = self._times[-1] - self.history_s
             k = bisect.bisect_left(self._times, cutoff)
             if k > 0:
                 del self._times[:k]
-                del self._entries[:k]
+                del self._quats[:k]
         return True
 
     def query(self, t_s: float) -> AttitudeQuery:
         """Attitude ``q_ned_body`` (w, x, y, z) at host time ``t_s``, with validity and reason."""
+        # the bracketing entries are picked under the lock (no copy of the history: this runs
+        # for every IMU and accelerometer sample), the interpolation outside it
         with self._lock:
-            times, entries = list(self._times), list(self._entries)
-        if not times:
-            return AttitudeQuery(None, False, "no attitude received")
-        if t_s < times[0]:
-            lag = times[0] - t_s
+            times = self._times
+            if not times:
+                return AttitudeQuery(None, False, "no attitude received")
+            first, last = times[0], times[-1]
+            if t_s < first:
+                held: tuple[float, ...] | None = self._quats[0]
+            elif t_s >= last:
+                held = self._quats[-1]
+            else:
+                held = None
+                i = bisect.bisect_right(times, t_s)
+                t0, t1 = times[i - 1], times[i]
+                q0, q1 = self._quats[i - 1], self._quats[i]
+        if t_s < first:
+            lag = first - t_s
             if lag > self.max_extrapolation_s:
                 return AttitudeQuery(
                     None, False, f"attitude stale: sample {lag:.3f} s before buffered range"
                 )
-            return AttitudeQuery(entries[0].q_wxyz.copy(), True, "ok (held oldest)")
-        if t_s >= times[-1]:
-            lag = t_s - times[-1]
+            return AttitudeQuery(np.array(held), True, "ok (held oldest)")
+        if held is not None:
+            lag = t_s - last
             if lag > self.max_extrapolation_s:
                 return AttitudeQuery(
                     None, False, f"attitude stale: newest is {lag:.3f} s older than the sample"
                 )
-            return AttitudeQuery(entries[-1].q_wxyz.copy(), True, "ok (held newest)")
-        i = bisect.bisect_right(times, t_s)
-        t0, t1 = times[i - 1], times[i]
+            return AttitudeQuery(np.array(held), True, "ok (held newest)")
         gap = t1 - t0
         if gap > self.max_gap_s:
             return AttitudeQuery(None, False, f"attitude gap: {gap:.3f} s around the sample")
         u = 0.0 if gap <= 0.0 else (t_s - t0) / gap
-        q = slerp_wxyz(entries[i - 1].q_wxyz, entries[i].q_wxyz, u)
-        return AttitudeQuery(q, True, "ok")
+        return AttitudeQuery(_slerp_unit(q0, q1, u), True, "ok")
 
 
 # --------------------------------------------------------------------------------------------
