@@ -14,7 +14,10 @@ Where a change goes:
   the sample-log rows and their writer, the run summary's loop figures;
 - :mod:`payload_app.force_estimate` — the force estimate of each IMU sample, the published
   estimate, the tare;
-- here — start-up and shut-down, the loops, the MAVLink callbacks handed to those parts.
+- :mod:`payload_app.loops` — how the IMU and supervisor loops wait, time their iterations
+  and flush the logs;
+- here — start-up and shut-down, each loop's step, the MAVLink callbacks handed to those
+  parts.
 
 Parts and their owners (one owner per piece of state):
 
@@ -129,6 +132,7 @@ from payload_app.failsafe import (
 from payload_app.force_estimate import ForceEstimation
 from payload_app.log_files import RotatingLog, RunRecord
 from payload_app.loop_stats import LoopStats
+from payload_app.loops import run_imu_loop, run_periodic_loop
 from payload_app.mission_follow import (
     MissionEntry,
     MissionFollower,
@@ -632,36 +636,15 @@ class PayloadService(PayloadHandlerBase):
             self._run_record.write({**self._run_started, "stopped_unix_s": time.time(),
                                     "summary": summary})
 
-    # ------------------------------------------------------------------ IMU loop
+    # ------------------------------------------------------------------ the loops
+    # (payload_app.loops drives them; each step looked up per call: tests replace it)
     def _imu_loop(self) -> None:
         assert self.imu is not None and self.estimator is not None
-        flush_every = self.cfg.log.flush_interval_s
-        next_flush = self._clock() + flush_every
-        expected = self.imu_stats.period_s
-        last_t: float | None = None
-        while not self._stop.is_set():
-            try:
-                samples = self.imu.read(timeout_s=0.05)
-            except Exception as exc:  # a source must not kill the loop
-                log.warning("imu read failed: %s", exc)
-                time.sleep(0.05)
-                continue
-            for ev in self.imu.drain_events():
-                self._text(f"IMU: {ev}"[:50], Severity.WARNING)
-            for sample in samples:
-                started = self._clock()
-                self._process_sample(sample)
-                done = self._clock()
-                sched = sample.t_host_s if last_t is None else max(sample.t_host_s,
-                                                                   last_t + expected)
-                self.imu_stats.record(min(sched, started), started, done)
-                last_t = sample.t_host_s
-            now = self._clock()
-            if now >= next_flush:
-                next_flush = now + flush_every
-                for f in (self._samples_log, self._tlog):
-                    if f is not None:
-                        self._log_flushes.call(f.flush)
+        run_imu_loop(self.imu, lambda sample: self._process_sample(sample), stop=self._stop,
+                     stats=self.imu_stats, clock=self._clock,
+                     say=lambda text: self._text(text, Severity.WARNING),
+                     flush_every_s=self.cfg.log.flush_interval_s,
+                     logs=lambda: (self._samples_log, self._tlog), flushes=self._log_flushes)
 
     def _process_sample(self, sample: Any) -> None:
         self.estimation.process(sample)
@@ -671,21 +654,9 @@ class PayloadService(PayloadHandlerBase):
         if self.bridge is not None and self.cfg.mavlink.force_on_sample and self._ready:
             self.bridge.send_force_now(self.telemetry_snapshot())
 
-    # ------------------------------------------------------------------ supervisor loop
     def _supervisor_loop(self) -> None:
-        period = self.supervisor_stats.period_s
-        next_t = self._clock()
-        while not self._stop.is_set():
-            started = self._clock()
-            self._supervise()  # raising ends the thread: the thread guard restarts it
-            done = self._clock()
-            self.supervisor_stats.record(next_t, started, done)
-            next_t += period
-            if done - next_t > period:
-                next_t = done  # far behind: resynchronise rather than burst
-            delay = next_t - self._clock()
-            if delay > 0:
-                self._stop.wait(delay)
+        run_periodic_loop(lambda: self._supervise(), stop=self._stop,
+                          stats=self.supervisor_stats, clock=self._clock)
 
     @property
     def autopilot_ever_heard(self) -> bool:
