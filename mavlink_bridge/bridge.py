@@ -110,7 +110,7 @@ MAX_FAILED_STEPS = 50  # I/O steps in a row that raise before the I/O thread giv
 @dataclass(frozen=True, slots=True)
 class BridgeConfig:
     """What the bridge takes of the app's ``[mavlink]`` section (the app's config schema
-    validates it; ``payload_app.runtime.bridge_config`` builds this). Telemetry rates and
+    validates it; ``payload_app.startup.bridge_config`` builds this). Telemetry rates and
     timeouts are parameters (ParamStore)."""
 
     connection: str = "udpout:127.0.0.1:14550"

@@ -16,6 +16,8 @@ Where a change goes:
   estimate, the tare;
 - :mod:`payload_app.loops` — how the IMU and supervisor loops wait, time their iterations
   and flush the logs;
+- :mod:`payload_app.startup` — what the bridge, its parameters, the estimator and the IMU
+  source are built from, and the retry of a start-up step;
 - here — start-up and shut-down, each loop's step, the MAVLink callbacks handed to those
   parts.
 
@@ -65,7 +67,6 @@ import threading
 import time
 from collections import deque
 from collections.abc import Callable
-from pathlib import Path
 from typing import Any, TypeVar
 
 import numpy as np
@@ -79,16 +80,14 @@ from arm.controller import (
 from arm.errors import ArmError
 from arm.servo_bus import ServoBusError, open_servo_bus
 from continuum_payload.errors import (
-    ContinuumPayloadError,
     FailureTally,
-    PayloadInitError,
     best_effort,
 )
 from estimation.base_accel import AutopilotClock, BaseAccelInput
 from estimation.contact import ContactDetector
 from estimation.estimators import ForceEstimator
 from estimation.frames import AttitudeBuffer
-from estimation.imu import ImuSource, create_imu_source
+from estimation.imu import ImuSource
 from estimation.selfload import has_self_load
 from mavlink_bridge.api import (
     AccelerometerSample,
@@ -106,13 +105,11 @@ from mavlink_bridge.api import (
     TelemetryState,
 )
 from mavlink_bridge.autopilot import MISSION_CURRENT_INTERVAL_S
-from mavlink_bridge.bridge import BridgeConfig, MavlinkBridge, Severity
+from mavlink_bridge.bridge import MavlinkBridge, Severity
 from mavlink_bridge.commands import (
     CommandLimits,
 )
 from mavlink_bridge.link import TlogWriter
-from mavlink_bridge.params import ParamStore
-from mavlink_bridge.security import Commander
 from payload_app.assembly import (
     StartupError,
     frame_calibration_from_config,
@@ -122,7 +119,7 @@ from payload_app.assembly import (
 )
 from payload_app.commanding import Commanding, as_payload_command
 from payload_app.compliance import ApproachCompliance
-from payload_app.config import PARAM_TABLE, Config, effective_mapping
+from payload_app.config import Config, effective_mapping
 from payload_app.failsafe import (
     MAV_STATE_CRITICAL,
     MAV_STATE_EMERGENCY,
@@ -142,6 +139,13 @@ from payload_app.perch import (
     PerchMachine,
     PerchSettings,
     PerchState,
+)
+from payload_app.startup import (
+    create_estimator,
+    estimator_options,
+    open_bridge,
+    open_imu,
+    retry_startup,
 )
 from payload_app.supervision import Supervision
 from payload_app.telemetry import (
@@ -186,67 +190,6 @@ class LowPass3:
         self._y = (y0 + a * (x0 - y0), y1 + a * (x1 - y1), y2 + a * (x2 - y2))
         self._t = t_s
         return self._y
-
-
-def config_values_for_params(cfg: Config) -> dict[str, Any]:
-    """Our effective config as ``{"section.key": value}``, the form
-    :class:`mavlink_bridge.params.ParamStore` takes (each parameter names its config key)."""
-    out: dict[str, Any] = {}
-    for section, values in effective_mapping(cfg).items():
-        for key, value in values.items():
-            out[f"{section}.{key}"] = value
-    return out
-
-
-def retry_startup(part: str, step: Callable[[], T], *, attempts: int = 3,
-                  retry_delay_s: float = 0.5, undo: Callable[[], object] | None = None) -> T:
-    """Run the start-up ``step`` of ``part``, and again (up to ``attempts`` times in all) when
-    it fails in a way a second try may not: servos still powering up, or an emulator thread
-    not yet scheduled, miss the first PINGs. Before each retry ``undo`` cleans up what the
-    failed attempt left. An init error (:class:`PayloadInitError`: a bad setting, a missing
-    port, the wrong servo model) is not retried: the same step fails the same way. Operation
-    errors (a servo that did not answer, a request outside the workspace) and OS errors are.
-    Raises :class:`StartupError` ``"<part>: <error>"``."""
-    attempt = 1
-    while True:
-        try:
-            return step()
-        except (ContinuumPayloadError, OSError, ValueError) as exc:
-            if undo is not None:
-                best_effort(log, f"{part}: clean-up after a failed attempt", undo)
-            if attempt >= attempts or isinstance(exc, PayloadInitError):
-                raise StartupError(f"{part}: {exc}") from None
-            log.warning("%s: %s; retrying (%d/%d)", part, exc, attempt, attempts)
-            attempt += 1
-            time.sleep(retry_delay_s)
-
-
-def bridge_config(cfg: Config, connection: str | None = None) -> BridgeConfig:
-    m = cfg.mavlink
-    return BridgeConfig(
-        connection=connection or m.connection,
-        baud=m.baud,
-        system_id=None if m.system_id == "auto" else int(m.system_id),
-        component_id=m.component_id,
-        signing_key_file=Path(m.signing_key_file) if m.signing_key_file else None,
-        allowed_commanders=tuple(Commander.parse(c.replace(":*", "")) for c in
-                                 m.allowed_commanders),
-        heartbeat_hz=m.heartbeat_rate_hz,
-        download_mission=True,
-        # the base's acceleration only matters for an arm with mass (its self-load)
-        request_acceleration=has_self_load(cfg.arm),
-    )
-
-
-def estimator_options(cfg: Config) -> dict[str, Any]:
-    e = cfg.estimator
-    opts: dict[str, Any] = {"imu_sigma_deg": e.imu_sigma_deg, "unseen_sigma_n": e.unseen_sigma_n,
-                            "pretension_n": cfg.servos.pretension_n}
-    if e.kind in ("paper", "directional"):
-        opts["average_n"] = e.average_samples
-    if e.kind in ("directional", "observer") and e.prior != "none":
-        opts["prior"] = e.prior
-    return opts
 
 
 class PayloadService(PayloadHandlerBase):
@@ -511,43 +454,13 @@ class PayloadService(PayloadHandlerBase):
                 raise StartupError(f"servos: cannot bring the arm to rest: {exc}") from None
 
     def _start_imu(self) -> None:
-        trajectory = self.sim.imu_orientation if self.sim is not None else None
-        faults = None
-        sim = self.cfg.sim
-        if self.cfg.imu.driver == "emulated" and sim.imu_vanish_after_s > 0:
-            from estimation.imu.emulator import FaultModel
-
-            faults = FaultModel(vanish_after_s=sim.imu_vanish_after_s,
-                                return_after_s=sim.imu_return_after_s or None)
-        try:
-            self.imu = create_imu_source(self.cfg.imu,
-                                         trajectory=trajectory, faults=faults)
-        except Exception as exc:
-            raise StartupError(f"imu: {exc}") from None
+        self.imu = open_imu(self.cfg, self.sim.imu_orientation if self.sim is not None else None)
 
     def _start_estimator(self) -> None:
-        try:
-            self.estimator = ForceEstimator.create(self.cfg.estimator.kind, self.cfg.arm,
-                                                   **estimator_options(self.cfg))
-        except Exception as exc:
-            raise StartupError(f"estimator: {exc}") from None
+        self.estimator = create_estimator(self.cfg)
 
     def _start_mavlink(self) -> None:
-        m = self.cfg.mavlink
-        try:
-            store = ParamStore(PARAM_TABLE, path=Path(m.param_file) if m.param_file else None,
-                               config_values=config_values_for_params(self.cfg))
-            for w in store.warnings:
-                log.warning("%s", w)
-            # every packet in and out goes to our tlog writer (rotating, disk-bounded)
-            self.bridge = MavlinkBridge(bridge_config(self.cfg, self._connection), self, store,
-                                        arm=self.cfg.arm, tlog=self._tlog)
-        except Exception as exc:
-            raise StartupError(f"mavlink: {exc}") from None
-        try:
-            self.bridge.start()
-        except Exception as exc:
-            raise StartupError(f"mavlink: cannot open {m.connection}: {exc}") from None
+        self.bridge = open_bridge(self.cfg, self._connection, self, self._tlog)
         self._link_started_s = self._clock()
         self._watch_link(self._clock())
         self.guard.restartable("mavlink-io", self.bridge.restart_io_thread)

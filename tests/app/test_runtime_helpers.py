@@ -16,10 +16,9 @@ from payload_app.config import PARAM_TABLE, parse_config
 from payload_app.loop_stats import LoopStats
 from payload_app.runtime import (
     LowPass3,
-    bridge_config,
-    config_values_for_params,
     sample_log_columns,
 )
+from payload_app.startup import bridge_config, config_values_for_params
 
 CONFIGS = Path(__file__).resolve().parents[2] / "configs"
 

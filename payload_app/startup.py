@@ -1,0 +1,142 @@
+"""The service's start-up, read off the config: the MAVLink bridge's settings and its
+parameters, the estimator and the IMU source, each opened with its part named in the error,
+and the retry of a step that may succeed a second time.
+
+:class:`~payload_app.runtime.PayloadService` calls these in its start-up order (see its
+module); change what a part is built from here, the order there.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any, TypeVar
+
+import numpy as np
+from numpy.typing import NDArray
+
+from continuum_payload.errors import ContinuumPayloadError, PayloadInitError, best_effort
+from estimation.estimators import ForceEstimator
+from estimation.imu import ImuSource, create_imu_source
+from estimation.selfload import has_self_load
+from mavlink_bridge.api import PayloadHandlerBase
+from mavlink_bridge.bridge import BridgeConfig, MavlinkBridge
+from mavlink_bridge.link import TlogWriter
+from mavlink_bridge.params import ParamStore
+from mavlink_bridge.security import Commander
+from payload_app.assembly import StartupError
+from payload_app.config import PARAM_TABLE, Config, effective_mapping
+
+log = logging.getLogger("payload_app")
+
+T = TypeVar("T")
+
+
+def config_values_for_params(cfg: Config) -> dict[str, Any]:
+    """Our effective config as ``{"section.key": value}``, the form
+    :class:`mavlink_bridge.params.ParamStore` takes (each parameter names its config key)."""
+    out: dict[str, Any] = {}
+    for section, values in effective_mapping(cfg).items():
+        for key, value in values.items():
+            out[f"{section}.{key}"] = value
+    return out
+
+
+def retry_startup(part: str, step: Callable[[], T], *, attempts: int = 3,
+                  retry_delay_s: float = 0.5, undo: Callable[[], object] | None = None) -> T:
+    """Run the start-up ``step`` of ``part``, and again (up to ``attempts`` times in all) when
+    it fails in a way a second try may not: servos still powering up, or an emulator thread
+    not yet scheduled, miss the first PINGs. Before each retry ``undo`` cleans up what the
+    failed attempt left. An init error (:class:`PayloadInitError`: a bad setting, a missing
+    port, the wrong servo model) is not retried: the same step fails the same way. Operation
+    errors (a servo that did not answer, a request outside the workspace) and OS errors are.
+    Raises :class:`StartupError` ``"<part>: <error>"``."""
+    attempt = 1
+    while True:
+        try:
+            return step()
+        except (ContinuumPayloadError, OSError, ValueError) as exc:
+            if undo is not None:
+                best_effort(log, f"{part}: clean-up after a failed attempt", undo)
+            if attempt >= attempts or isinstance(exc, PayloadInitError):
+                raise StartupError(f"{part}: {exc}") from None
+            log.warning("%s: %s; retrying (%d/%d)", part, exc, attempt, attempts)
+            attempt += 1
+            time.sleep(retry_delay_s)
+
+
+def bridge_config(cfg: Config, connection: str | None = None) -> BridgeConfig:
+    m = cfg.mavlink
+    return BridgeConfig(
+        connection=connection or m.connection,
+        baud=m.baud,
+        system_id=None if m.system_id == "auto" else int(m.system_id),
+        component_id=m.component_id,
+        signing_key_file=Path(m.signing_key_file) if m.signing_key_file else None,
+        allowed_commanders=tuple(Commander.parse(c.replace(":*", "")) for c in
+                                 m.allowed_commanders),
+        heartbeat_hz=m.heartbeat_rate_hz,
+        download_mission=True,
+        # the base's acceleration only matters for an arm with mass (its self-load)
+        request_acceleration=has_self_load(cfg.arm),
+    )
+
+
+def estimator_options(cfg: Config) -> dict[str, Any]:
+    e = cfg.estimator
+    opts: dict[str, Any] = {"imu_sigma_deg": e.imu_sigma_deg, "unseen_sigma_n": e.unseen_sigma_n,
+                            "pretension_n": cfg.servos.pretension_n}
+    if e.kind in ("paper", "directional"):
+        opts["average_n"] = e.average_samples
+    if e.kind in ("directional", "observer") and e.prior != "none":
+        opts["prior"] = e.prior
+    return opts
+
+
+def open_imu(cfg: Config, trajectory: Callable[[float], NDArray[np.float64]] | None
+             ) -> ImuSource:
+    """The configured IMU source (``trajectory``: the emulated world's tip orientation, for
+    ``imu.driver = "emulated"``, with the ``[sim]`` vanish fault if set)."""
+    faults = None
+    sim = cfg.sim
+    if cfg.imu.driver == "emulated" and sim.imu_vanish_after_s > 0:
+        from estimation.imu.emulator import FaultModel
+
+        faults = FaultModel(vanish_after_s=sim.imu_vanish_after_s,
+                            return_after_s=sim.imu_return_after_s or None)
+    try:
+        return create_imu_source(cfg.imu, trajectory=trajectory, faults=faults)
+    except Exception as exc:
+        raise StartupError(f"imu: {exc}") from None
+
+
+def create_estimator(cfg: Config) -> ForceEstimator:
+    """The configured force estimator (``estimator.kind`` with its options)."""
+    try:
+        return ForceEstimator.create(cfg.estimator.kind, cfg.arm, **estimator_options(cfg))
+    except Exception as exc:
+        raise StartupError(f"estimator: {exc}") from None
+
+
+def open_bridge(cfg: Config, connection: str | None, handler: PayloadHandlerBase,
+                tlog: TlogWriter | None) -> MavlinkBridge:
+    """The MAVLink bridge on ``connection`` (default ``mavlink.connection``), its parameters
+    loaded (warnings logged), every packet in and out to ``tlog``; started."""
+    m = cfg.mavlink
+    try:
+        store = ParamStore(PARAM_TABLE, path=Path(m.param_file) if m.param_file else None,
+                           config_values=config_values_for_params(cfg))
+        for w in store.warnings:
+            log.warning("%s", w)
+        # every packet in and out goes to our tlog writer (rotating, disk-bounded)
+        bridge = MavlinkBridge(bridge_config(cfg, connection), handler, store, arm=cfg.arm,
+                               tlog=tlog)
+    except Exception as exc:
+        raise StartupError(f"mavlink: {exc}") from None
+    try:
+        bridge.start()
+    except Exception as exc:
+        raise StartupError(f"mavlink: cannot open {m.connection}: {exc}") from None
+    return bridge
