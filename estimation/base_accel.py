@@ -37,7 +37,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from estimation.frames import AttitudeBuffer
+from estimation.frames import AttitudeBuffer, quat_wxyz_to_matrix
 from estimation.selfload import GRAVITY_M_S2
 
 __all__ = [
@@ -59,18 +59,6 @@ def accel_ned_from_specific_force(R_ned_body: ArrayLike, f_body_mps2: ArrayLike
     R = np.asarray(R_ned_body, dtype=float)
     f = np.asarray(f_body_mps2, dtype=float)
     return np.einsum("...ij,...j->...i", R, f) + _GZ
-
-
-def _accel_ned_one(q_ned_body_wxyz: NDArray[np.float64], f0: float, f1: float, f2: float
-                   ) -> NDArray[np.float64]:
-    """:func:`accel_ned_from_specific_force` of one sample, rotated by a unit quaternion
-    ``q_ned_body`` (w, x, y, z) in floats (the rotation matrix's rows times ``f``)."""
-    w, x, y, z = q_ned_body_wxyz.tolist()
-    return np.array([
-        (1 - 2 * (y * y + z * z)) * f0 + 2 * (x * y - w * z) * f1 + 2 * (x * z + w * y) * f2,
-        2 * (x * y + w * z) * f0 + (1 - 2 * (x * x + z * z)) * f1 + 2 * (y * z - w * x) * f2,
-        2 * (x * z - w * y) * f0 + 2 * (y * z + w * x) * f1 + (1 - 2 * (x * x + y * y)) * f2
-        + GRAVITY_M_S2])
 
 
 def specific_force_from_accel_ned(R_ned_body: ArrayLike, accel_ned_mps2: ArrayLike
@@ -188,7 +176,8 @@ class BaseAccelInput:
         aq = self.attitude.query(t)
         if aq.q_ned_body_wxyz is None:
             return self._reject(f"no attitude to rotate it with: {aq.reason}")
-        a = _accel_ned_one(aq.q_ned_body_wxyz, f0, f1, f2)
+        a = accel_ned_from_specific_force(quat_wxyz_to_matrix(aq.q_ned_body_wxyz),
+                                          (f0, f1, f2))
         with self._lock:
             i = bisect.bisect_right(self._times, t)
             self._times.insert(i, t)

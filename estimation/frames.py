@@ -284,17 +284,7 @@ def _slerp_unit(q0: tuple[float, ...], q1: tuple[float, ...], u: float) -> Float
 def slerp_wxyz(q0_wxyz: ArrayLike, q1_wxyz: ArrayLike, u: float) -> FloatArray:
     """Spherical interpolation from q0 (u = 0) to q1 (u = 1) along the shorter arc, (w, x, y, z)."""
     q0, q1 = quat_normalize(q0_wxyz), quat_normalize(q1_wxyz)
-    if q0.shape == (4,) and q1.shape == (4,):
-        return _slerp_unit(tuple(q0.tolist()), tuple(q1.tolist()), u)
-    dot = float(np.dot(q0, q1))
-    if dot < 0.0:
-        q1, dot = -q1, -dot
-    if dot > 0.9995:
-        out = q0 + u * (q1 - q0)
-        return out / np.linalg.norm(out)
-    omega = math.acos(min(1.0, dot))
-    so = math.sin(omega)
-    return (math.sin((1.0 - u) * omega) / so) * q0 + (math.sin(u * omega) / so) * q1
+    return _slerp_unit(tuple(q0.tolist()), tuple(q1.tolist()), u)
 
 
 def rotation_angle_rad(R: ArrayLike) -> float:
