@@ -161,8 +161,12 @@ class BaseAccelInput:
         """One accelerometer sample (specific force, m/s², body FRD) that arrived at host
         time ``arrival_s``, measured at autopilot boot time ``boot_s`` (or None). Returns
         False (and counts it) when it cannot be converted."""
-        f = np.asarray(f_body_mps2, dtype=float)
-        if f.shape != (3,) or not np.isfinite(f).all() or not math.isfinite(arrival_s):
+        try:  # floats: this runs for every accelerometer sample (50 Hz)
+            f0, f1, f2 = (float(c) for c in f_body_mps2)  # type: ignore[union-attr]
+        except (TypeError, ValueError):
+            return self._reject("accelerometer reading not finite")
+        if not (math.isfinite(f0) and math.isfinite(f1) and math.isfinite(f2)
+                and math.isfinite(arrival_s)):
             return self._reject("accelerometer reading not finite")
         t = arrival_s
         if boot_s is not None and math.isfinite(boot_s):
@@ -172,7 +176,8 @@ class BaseAccelInput:
         aq = self.attitude.query(t)
         if aq.q_ned_body_wxyz is None:
             return self._reject(f"no attitude to rotate it with: {aq.reason}")
-        a = accel_ned_from_specific_force(quat_wxyz_to_matrix(aq.q_ned_body_wxyz), f)
+        a = accel_ned_from_specific_force(quat_wxyz_to_matrix(aq.q_ned_body_wxyz),
+                                          (f0, f1, f2))
         with self._lock:
             i = bisect.bisect_right(self._times, t)
             self._times.insert(i, t)
