@@ -42,6 +42,11 @@ Parts and their owners (one owner per piece of state):
 - the emulated world (servo emulator with the plant, IMU emulator, bar) when the drivers are
   ``emulated``.
 
+Locks are plain (none is taken twice by one thread), taken in one order: the service's
+``_lock``, then the arm controller's, then the servo bus's. Nothing the service calls under
+``_lock`` calls back into it (the controller's listeners run after its lock is released, the
+bridge's sends are posted to its thread).
+
 Threads that die (:mod:`payload_app.thread_guard`): an uncaught exception in any thread is
 logged with its traceback and raises the ``internal_fault`` failsafe (hold, STATUSTEXT). The
 IMU loop, the supervisor, the log writer and the MAVLink I/O thread are then restarted (at most
@@ -221,7 +226,7 @@ class PayloadService(PayloadHandlerBase):
         self._connection = connection
         self._clock = clock
         self._t0 = clock()
-        self._lock = threading.RLock()
+        self._lock = threading.Lock()  # never taken twice by one thread (module docstring)
         self._stop = threading.Event()
         self._ready = False
         self._stopping = False
