@@ -8,7 +8,13 @@ tensions as Present Load. An arm with mass (``ArmParams.tip_mass_kg``, ``backbon
 also carries its own weight and inertial load in the moving base:
 :meth:`ArmPlant.set_specific_load` sets ``f_b = R_world_baseᵀ·(g·e_z − a_world)``, and the
 equilibrium is then the estimators' own self-loaded statics
-(:func:`estimation.selfload.loaded_configuration_uv`: one model, one place). Torque-off
+(:func:`estimation.selfload.loaded_configuration_uv`: one model, one place). The tip mass also
+feels its own acceleration relative to the base: given the pulleys' velocities and
+accelerations (:meth:`ArmPlant.configuration_for`, from the servo emulator's motors), the
+plant takes the second time derivative of the tip's trajectory ``ä = d²p_tip/dt²`` (base frame,
+:meth:`ArmPlant.tip_acceleration_base`) and loads the tip with ``m_t·(f_b − ä)``: the inertia
+of the arm's own top-speed moves (up to ≈ 30 m/s² at the tip), which the tip IMU's
+accelerometer measures too. Torque-off
 pulleys are back-driven by their tendon until it is slack (a limp arm springs straight).
 ``configuration()`` and ``R_base_tip()`` give the arm's actual pose, so an IMU emulator fed
 from ``plant.R_base_tip`` stays consistent with the servos and with the force applied.
@@ -59,6 +65,7 @@ class ArmPlant:
         self._tensions = np.zeros(self.mapping.n)
         self._force_base_n = np.zeros(3)
         self._specific_load: tuple[float, float, float] = (0.0, 0.0, 0.0)
+        self._tip_accel_base = np.zeros(3)  # the tip's acceleration relative to the base
         self._last_key: tuple[float, ...] | None = None
         self.updates = 0
         self.solver_failures = 0
@@ -99,10 +106,60 @@ class ArmPlant:
         return self._refresh(positions_ticks, torque_on)[1]
 
     def configuration_for(self, positions_ticks: Mapping[int, float],
-                          torque_on: Mapping[int, bool]) -> NDArray[np.float64]:
+                          torque_on: Mapping[int, bool],
+                          velocities_ticks_s: Mapping[int, float] | None = None,
+                          accels_ticks_s2: Mapping[int, float] | None = None
+                          ) -> NDArray[np.float64]:
         """The configuration (and the plant's state) at these pulley positions: what a sensor
-        sampling the arm at that instant sees, whatever another thread refreshes meanwhile."""
+        sampling the arm at that instant sees, whatever another thread refreshes meanwhile.
+        With the pulleys' velocities and accelerations, the tip's acceleration relative to
+        the base is updated first (:meth:`tip_acceleration_base`): the tip mass's inertial
+        load from then on (the emulator's own refreshes keep the latest)."""
+        if velocities_ticks_s is not None and accels_ticks_s2 is not None:
+            a = self.tip_acceleration_base(positions_ticks, velocities_ticks_s, accels_ticks_s2,
+                                           torque_on)
+            with self._lock:
+                self._tip_accel_base = a
         return self._refresh(positions_ticks, torque_on)[0]
+
+    def tip_acceleration_base(self, positions_ticks: Mapping[int, float],
+                              velocities_ticks_s: Mapping[int, float],
+                              accels_ticks_s2: Mapping[int, float],
+                              torque_on: Mapping[int, bool]) -> NDArray[np.float64]:
+        """The tip's acceleration relative to the base (m/s², base frame) as the pulleys move:
+        ``ä = J·q̈ + q̇ᵀ·H·q̇`` of the tip position ``p(q)`` the held tendons give (the unloaded
+        pull-only statics, exact for a massless arm; the self-load's sag is left out of the
+        kinematics), by the second difference ``[p(q + hq̇ + ½h²q̈) − 2p(q) + p(q − hq̇ + ½h²q̈)]/h²``
+        with h = 1 ms. The base's rotation rates are neglected (as in :mod:`estimation.selfload`).
+        A limp pulley contributes no motion."""
+        from estimation.force import tip_position_uv, unloaded_configuration_uv
+
+        ids = self.mapping.ids
+        on = np.array([bool(torque_on.get(i, False)) for i in ids])
+        if not on.any():
+            return np.zeros(3)
+        q = self.mapping.displacements_m({i: positions_ticks[i] for i in ids})
+        scale = np.asarray(self.mapping.displacements_m({i: 1.0 for i in ids})
+                           - self.mapping.displacements_m({i: 0.0 for i in ids}))
+        qd = scale * np.array([velocities_ticks_s[i] for i in ids])
+        qdd = scale * np.array([accels_ticks_s2[i] for i in ids])
+        if not (qd.any() or qdd.any()):
+            return np.zeros(3)
+        h = 1e-3
+        q_eff = np.where(on, q, -1.0)
+        dq_a = np.where(on, h * qd, 0.0)
+        dq_b = np.where(on, 0.5 * h * h * qdd, 0.0)
+
+        def p(qq: NDArray[np.float64]) -> NDArray[np.float64]:
+            return np.asarray(tip_position_uv(unloaded_configuration_uv(qq, self.params),
+                                              self.params), dtype=float)
+
+        return (p(q_eff + dq_a + dq_b) - 2.0 * p(q_eff) + p(q_eff - dq_a + dq_b)) / (h * h)
+
+    def tip_accel_base_mps2(self) -> NDArray[np.float64]:
+        """The tip's acceleration relative to the base the plant loads the tip mass with."""
+        with self._lock:
+            return self._tip_accel_base.copy()
 
     def _refresh(self, positions_ticks: Mapping[int, float], torque_on: Mapping[int, bool]
                  ) -> tuple[NDArray[np.float64], LoadFeedback]:
@@ -113,12 +170,18 @@ class ArmPlant:
         with self._lock:
             force = self._force_base_n.copy()
             f_self = self._specific_load if self._massive else (0.0, 0.0, 0.0)
+            f_tip: tuple[float, float, float] | None = None
+            if self.params.tip_mass_kg > 0.0 and self._tip_accel_base.any():
+                a = self._tip_accel_base
+                f_tip = (f_self[0] - float(a[0]), f_self[1] - float(a[1]),
+                         f_self[2] - float(a[2]))
             # the specific load to 0.01 m/s² (0.4 mN on 40 g): a wobble needs no solve per step
-            key = (*np.round(q_act, 9), *on.astype(float), *force, *np.round(f_self, 2))
+            key = (*np.round(q_act, 9), *on.astype(float), *force, *np.round(f_self, 2),
+                   *np.round(f_tip or (0.0, 0.0, 0.0), 2))
             same = key == self._last_key
             psi, tensions = self._psi.copy(), self._tensions.copy()
         if not same:  # the solve is skipped, never the back-drive (several callers share this)
-            psi = self._solve(q_eff, force, psi, f_self)
+            psi = self._solve(q_eff, force, psi, f_self, f_tip)
             tensions = np.asarray(tendon_tensions(psi, q_eff, self.params), dtype=float)
         backdrive: dict[int, float] = {}
         if not on.all():
@@ -141,15 +204,17 @@ class ArmPlant:
 
     def _solve(self, q_eff: NDArray[np.float64], force: NDArray[np.float64],
                psi0: NDArray[np.float64],
-               f_self: tuple[float, float, float] = (0.0, 0.0, 0.0)) -> NDArray[np.float64]:
+               f_self: tuple[float, float, float] = (0.0, 0.0, 0.0),
+               f_tip: tuple[float, float, float] | None = None) -> NDArray[np.float64]:
         """Equilibrium via :func:`arm.statics.equilibrium_configuration`, warm-started by an
         exact active-set solve of the piecewise-linear tendon statics (the model's damped
         Newton alone takes up to tens of ms from a cold start; warm, it confirms in one or two
         residual evaluations, which keeps the emulator's replies on time). Without any load,
         the estimators' exact active-set solve (``unloaded_configuration_uv``). With a self-load,
         the same pull-only CC statics with the arm's own mass added
-        (:func:`estimation.selfload.loaded_configuration_uv`), from the same warm start."""
-        if not any(f_self) and not force.any():
+        (:func:`estimation.selfload.loaded_configuration_uv`), from the same warm start;
+        ``f_tip``: the tip mass's own specific load when it accelerates relative to the base."""
+        if not any(f_self) and not force.any() and f_tip is None:
             # no load at all: the exact active-set solve of the same statics (18 µs; the
             # Newton confirmation below costs ~1 ms, at every IMU sample of a move)
             from estimation.force import unloaded_configuration_uv
@@ -158,12 +223,12 @@ class ArmPlant:
             theta = float(np.hypot(u, v))
             return np.array([theta, float(np.arctan2(v, u)) if theta > 0 else 0.0])
         guess = self._active_set_guess(q_eff, force, psi0)
-        if any(f_self):
+        if any(f_self) or f_tip is not None:
             from estimation.selfload import loaded_configuration_uv
 
             w0 = (float(guess[0] * np.cos(guess[1])), float(guess[0] * np.sin(guess[1])))
             u, v = loaded_configuration_uv(q_eff, self.params, f_self, w0=w0,
-                                           tip_force_base_n=force)
+                                           tip_force_base_n=force, f_tip=f_tip)
             theta = float(np.hypot(u, v))
             if not np.isfinite(theta):
                 self.solver_failures += 1

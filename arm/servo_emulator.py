@@ -84,6 +84,8 @@ class EmulatedServo:
         self._put(ct.BAUD_RATE, ct.BAUD_VALUE_BY_RATE[baud])
         self.position_ticks = float(initial_position_ticks)
         self.velocity_ticks_s = 0.0
+        #: the output's acceleration over the last physics step (ticks/s²)
+        self.accel_ticks_s2 = 0.0
         self.load_fraction = 0.0
         self.input_voltage_v = 11.1
         self.temperature_c = 30.0
@@ -246,13 +248,16 @@ class EmulatedServo:
             step = 0.5 * (self.velocity_ticks_s + v_new) * dt_s
             if abs(step) > abs(error) and step * error > 0:
                 step, v_new = error, 0.0
+            v_old = self.velocity_ticks_s
             self.velocity_ticks_s = v_new
             self.position_ticks += step
             if abs(goal - self.position_ticks) < 0.5 and abs(self.velocity_ticks_s) < v_max * 0.05:
                 self.position_ticks = goal
                 self.velocity_ticks_s = 0.0
+            self.accel_ticks_s2 = (self.velocity_ticks_s - v_old) / max(dt_s, 1e-6)
         else:
             self.velocity_ticks_s = 0.0
+            self.accel_ticks_s2 = 0.0
         self._update_present()
 
     def motor_speed_limit_ticks_s(self, direction: float) -> float:
@@ -405,6 +410,19 @@ class ServoEmulator:
         with self.lock:
             self._advance(time.monotonic())
             return {i: s.position_ticks for i, s in self.servos.items()}
+
+    def present_motion(self) -> tuple[dict[int, float], dict[int, float], dict[int, float],
+                                      dict[int, bool]]:
+        """The pulleys now (the motors advanced to this instant first), in one lock: position
+        (ticks), velocity (ticks/s), acceleration over the last physics step (ticks/s²) and
+        torque on: what a plant needs for the tip's acceleration (:meth:`arm.plant.ArmPlant.
+        configuration_for`)."""
+        with self.lock:
+            self._advance(time.monotonic())
+            ss = self.servos.items()
+            return ({i: s.position_ticks for i, s in ss}, {i: s.velocity_ticks_s for i, s in ss},
+                    {i: s.accel_ticks_s2 for i, s in ss},
+                    {i: bool(s.table[ct.TORQUE_ENABLE.address]) for i, s in ss})
 
     def torque_enabled(self) -> dict[int, bool]:
         with self.lock:

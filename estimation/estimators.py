@@ -51,6 +51,7 @@ from estimation.selfload import (
     self_load_generalized_uv,
     self_load_lateral_mass_kg,
     specific_load_base,
+    tip_specific_load_base,
 )
 
 __all__ = [
@@ -123,6 +124,13 @@ class ForceSample:
             gravity (m/s²), or None when unknown or stale: then an arm with mass
             (``tip_mass_kg``/``backbone_mass_kg``) is estimated with a = 0 and its covariance
             grows by (m_t + m_b/3)²·``missing_accel_sigma_mps2``² per axis.
+        specific_force_tip_mps2: what the tip IMU's accelerometer measures, the specific
+            force ``a_tip − g`` (m/s²) in the tip frame (the BNO08x's RVC acceleration rotated
+            by ``R_imu_tipᵀ``), or None. With it, the tip mass's load is ``−m_t·s`` (its
+            weight and its inertia, the arm's own moves included) instead of the base's
+            ``m_t·(g − a)``; without it, a moving arm's tip inertia is unknown and the
+            covariance grows by (m_t·``missing_tip_accel_sigma_mps2``)² per axis while the
+            reference configuration moves.
     """
 
     t_s: float
@@ -134,13 +142,15 @@ class ForceSample:
     direction_base: NDArray[np.float64] | None = None
     direction_world: NDArray[np.float64] | None = None
     accel_world_mps2: NDArray[np.float64] | None = None
+    specific_force_tip_mps2: NDArray[np.float64] | None = None
 
     @classmethod
     def make(cls, t_s: float, R_world_tip: ArrayLike, psi_ref: ArrayLike, *,
              R_world_base: ArrayLike | None = None, tensions_n: ArrayLike | None = None,
              q_actuator_m: ArrayLike | None = None, direction_base: ArrayLike | None = None,
              direction_world: ArrayLike | None = None,
-             accel_world_mps2: ArrayLike | None = None) -> ForceSample:
+             accel_world_mps2: ArrayLike | None = None,
+             specific_force_tip_mps2: ArrayLike | None = None) -> ForceSample:
         """Validated construction (shapes, finiteness, rotations, unit directions)."""
         if not math.isfinite(float(t_s)):
             raise InvalidSampleError(f"t_s must be finite, got {t_s}")
@@ -167,6 +177,8 @@ class ForceSample:
             direction_world=None if direction_world is None else _unit(direction_world,
                                                                        "direction_world"),
             accel_world_mps2=_vec(accel_world_mps2, 3, "accel_world_mps2"),
+            specific_force_tip_mps2=_vec(specific_force_tip_mps2, 3,
+                                         "specific_force_tip_mps2"),
         )
 
     @classmethod
@@ -254,11 +266,17 @@ class ForceEstimator(ABC):
         missing_accel_sigma_mps2: the base acceleration assumed (1σ per axis, m/s²) when a
             sample carries none, for an arm with mass (default 3: the flight envelope's
             ±3 m/s²); it widens the covariance, it does not bias the estimate.
+        missing_tip_accel_sigma_mps2: the tip's own acceleration relative to the base assumed
+            (1σ per axis, m/s²) for a tip mass when a sample carries no tip accelerometer
+            reading (``specific_force_tip_mps2``) and the reference configuration moved since
+            the previous sample (default 30: the arm's top-speed moves reach 29.5 m/s²).
 
     Self-load (:mod:`estimation.selfload`): with ``params.tip_mass_kg`` or
     ``params.backbone_mass_kg`` > 0, every estimator removes the arm's own weight and inertial
     load m·(g − a) in the base frame at the measured configuration, and the tare solves the
-    loaded equilibrium at the tare's attitude.
+    loaded equilibrium at the tare's attitude. The tip mass's load comes from the tip
+    accelerometer when the sample carries it (``specific_force_tip_mps2``: the arm's own moves
+    included), else from the base's attitude and acceleration.
     """
 
     name: ClassVar[str] = ""
@@ -271,11 +289,13 @@ class ForceEstimator(ABC):
 
     def __init__(self, params: ArmParams, *, imu_sigma_deg: float = 0.1,
                  unseen_sigma_n: float = 2.0, pretension_n: float = 0.0,
-                 imu_bias_sigma_deg: float = 0.1, missing_accel_sigma_mps2: float = 3.0) -> None:
+                 imu_bias_sigma_deg: float = 0.1, missing_accel_sigma_mps2: float = 3.0,
+                 missing_tip_accel_sigma_mps2: float = 30.0) -> None:
         for key, value in (("imu_sigma_deg", imu_sigma_deg), ("unseen_sigma_n", unseen_sigma_n),
                            ("imu_bias_sigma_deg", imu_bias_sigma_deg),
                            ("pretension_n", pretension_n),
-                           ("missing_accel_sigma_mps2", missing_accel_sigma_mps2)):
+                           ("missing_accel_sigma_mps2", missing_accel_sigma_mps2),
+                           ("missing_tip_accel_sigma_mps2", missing_tip_accel_sigma_mps2)):
             if not (math.isfinite(value) and value >= 0.0):
                 raise InvalidSampleError(f"estimator option {key} must be finite and ≥ 0, "
                                          f"got {value}")
@@ -285,7 +305,9 @@ class ForceEstimator(ABC):
         self.unseen_sigma_n = float(unseen_sigma_n)
         self.pretension_n = float(pretension_n)
         self.missing_accel_sigma_mps2 = float(missing_accel_sigma_mps2)
+        self.missing_tip_accel_sigma_mps2 = float(missing_tip_accel_sigma_mps2)
         self.self_load = has_self_load(params)
+        self._psi_ref_prev: tuple[float, float] | None = None
         self._R_bias_inv: NDArray[np.float64] | None = None  # Bᵀ, right-multiplied
         self._tension_offset_n: NDArray[np.float64] | None = None
         self._qa_key: tuple[float, float] | None = None
@@ -337,12 +359,36 @@ class ForceEstimator(ABC):
             return None
         return specific_load_base(sample.R_world_base, sample.accel_world_mps2)
 
+    def tip_load(self, sample: ForceSample) -> tuple[float, float, float] | None:
+        """The tip mass's specific load in the base frame (m/s²) from the tip accelerometer,
+        ``g − a_tip`` (:func:`estimation.selfload.tip_specific_load_base`); None when the
+        sample carries no accelerometer reading or the arm has no tip mass (then the tip takes
+        the base's :meth:`specific_load`)."""
+        s = sample.specific_force_tip_mps2
+        if s is None or self.params.tip_mass_kg <= 0.0:
+            return None
+        return tip_specific_load_base(sample.R_world_base, sample.R_world_tip, s)
+
     def self_load_covariance(self, sample: ForceSample) -> float:
-        """Variance (N², per axis) the unknown base acceleration adds (0 when known)."""
-        if not self.self_load or sample.accel_world_mps2 is not None:
+        """Variance (N², per axis) the unknown accelerations add (0 when known): the base's
+        (missing ``accel_world_mps2``) on the mass that takes it, and, without a tip
+        accelerometer reading, the tip's own motion while the reference configuration
+        moves (a free move: the tip accelerates at up to 30 m/s² relative to the base)."""
+        psi = (float(sample.psi_ref[0]), float(sample.psi_ref[1]))
+        prev, self._psi_ref_prev = self._psi_ref_prev, psi
+        if not self.self_load:
             return 0.0
-        m = self_load_lateral_mass_kg(self.params)
-        return (m * self.missing_accel_sigma_mps2) ** 2
+        p = self.params
+        tip_measured = sample.specific_force_tip_mps2 is not None and p.tip_mass_kg > 0.0
+        var = 0.0
+        if sample.accel_world_mps2 is None:
+            m = (self_load_lateral_mass_kg(p) - p.tip_mass_kg) if tip_measured \
+                else self_load_lateral_mass_kg(p)
+            var += (m * self.missing_accel_sigma_mps2) ** 2
+        if not tip_measured and p.tip_mass_kg > 0.0 and prev is not None \
+                and abs(psi[0] - prev[0]) + abs(psi[1] - prev[1]) * psi[0] > 1e-5:
+            var += (p.tip_mass_kg * self.missing_tip_accel_sigma_mps2) ** 2
+        return var
 
     def actuator_commands(self, sample: ForceSample) -> NDArray[np.float64]:
         """Commanded tendon displacements (m): the sample's, or rebuilt from ``psi_ref``."""
@@ -466,7 +512,7 @@ class PaperEstimator(ForceEstimator):
         else:
             # self-load at the measured configuration, in ψ = (θ, δ) at the paper's ψ_ref
             ub, vb = uv_from_orientation_scalar(Rl)
-            qu, qv = self_load_generalized_uv(ub, vb, f_b, self.params)
+            qu, qv = self_load_generalized_uv(ub, vb, f_b, self.params, self.tip_load(sample))
             c, s_ = math.cos(de), math.sin(de)
             f = estimate_force_paper_scalar(Rl, th, de, self.params,
                                             self_theta=c * qu + s_ * qv,
@@ -577,9 +623,10 @@ class DirectionalEstimator(ForceEstimator):
 
     def _magnitude(self, u: float, v: float, q_a: list[float],
                    d: tuple[float, float, float],
-                   f_b: tuple[float, float, float] | None = None) -> tuple[float, float]:
+                   f_b: tuple[float, float, float] | None = None,
+                   f_t: tuple[float, float, float] | None = None) -> tuple[float, float]:
         """(f, |a|²): least-squares magnitude along d at configuration (u, v), the self-load
-        (specific load ``f_b``) removed."""
+        (specific load ``f_b``; the tip mass's own ``f_t`` when measured) removed."""
         cst = cc_constants(self.params)
         r = cst.pitch_radius_m
         k = cst.tendon_n_per_m
@@ -592,7 +639,7 @@ class DirectionalEstimator(ForceEstimator):
         g0 = cst.bending_nm_per_rad * u - r * sum_tc
         g1 = cst.bending_nm_per_rad * v - r * sum_ts
         if f_b is not None:
-            qs0, qs1 = self_load_generalized_uv(u, v, f_b, self.params)
+            qs0, qs1 = self_load_generalized_uv(u, v, f_b, self.params, f_t)
             g0 -= qs0
             g1 -= qs1
         j00, j01, j11, j20, j21 = jacobian_v_uv_scalar(u, v, cst.length_m)
@@ -614,7 +661,8 @@ class DirectionalEstimator(ForceEstimator):
         u, v = float(w[0]), float(w[1])
         dt = (float(d[0]), float(d[1]), float(d[2]))
         f_b = self.specific_load(sample)
-        f, aa = self._magnitude(u, v, q_a, dt, f_b)
+        f_t = self.tip_load(sample)
+        f, aa = self._magnitude(u, v, q_a, dt, f_b, f_t)
         cst = cc_constants(self.params)
         # |a| is a lever arm (m); below 1 % of L the direction is not seen.
         if not (aa > (0.01 * cst.length_m) ** 2 and math.isfinite(f)):
@@ -625,10 +673,10 @@ class DirectionalEstimator(ForceEstimator):
         f_mean = sum(self._recent) / len(self._recent)
         # Noise propagation: ∂f/∂w by central differences, IMU σ per axis.
         h = 1e-6
-        gu = (self._magnitude(u + h, v, q_a, dt, f_b)[0]
-              - self._magnitude(u - h, v, q_a, dt, f_b)[0]) / (2 * h)
-        gv = (self._magnitude(u, v + h, q_a, dt, f_b)[0]
-              - self._magnitude(u, v - h, q_a, dt, f_b)[0]) / (2 * h)
+        gu = (self._magnitude(u + h, v, q_a, dt, f_b, f_t)[0]
+              - self._magnitude(u - h, v, q_a, dt, f_b, f_t)[0]) / (2 * h)
+        gv = (self._magnitude(u, v + h, q_a, dt, f_b, f_t)[0]
+              - self._magnitude(u, v - h, q_a, dt, f_b, f_t)[0]) / (2 * h)
         var_f = (gu * gu + gv * gv) * (self.imu_sigma_rad**2 / len(self._recent)
                                       + self.imu_bias_sigma_rad**2)
         var_f += (self.model_rel_sigma * f_mean) ** 2

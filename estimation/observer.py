@@ -183,11 +183,14 @@ class ObserverEstimator(ForceEstimator):
             # in the linearisation below the tip mass is exact and the backbone is lumped at
             # the tip as m_b/4 (its ∂Q/∂w weight ∫σ³dσ), a few % of a term that is itself
             # ≈ 5 % of the stiffness: it changes the filter's path, not its fixed point.
-            qs0, qs1 = self_load_generalized_uv(u, v, f_b, p)
+            f_t = self.tip_load(sample) or f_b  # the tip accelerometer's, else the base's
+            qs0, qs1 = self_load_generalized_uv(u, v, f_b, p, f_t)
             g0 -= qs0
             g1 -= qs1
-            md = p.tip_mass_kg + 0.25 * p.backbone_mass_kg
-            G0, G1, G2 = F0 + md * f_b[0], F1 + md * f_b[1], F2 + md * f_b[2]
+            mt, mq = p.tip_mass_kg, 0.25 * p.backbone_mass_kg
+            G0 = F0 + mt * f_t[0] + mq * f_b[0]
+            G1 = F1 + mt * f_t[1] + mq * f_b[1]
+            G2 = F2 + mt * f_t[2] + mq * f_b[2]
         else:
             G0, G1, G2 = F0, F1, F2
         # ∂g/∂w: backbone + taut tendons − load geometric term (central differences of J_vᵀF).

@@ -43,6 +43,7 @@ __all__ = [
     "self_load_generalized_uv",
     "self_load_lateral_mass_kg",
     "specific_load_base",
+    "tip_specific_load_base",
 ]
 
 GRAVITY_M_S2 = 9.80665
@@ -77,20 +78,43 @@ def specific_load_base(R_world_base: ArrayLike,
             float(R[0, 2] * a0 + R[1, 2] * a1 + R[2, 2] * a2))
 
 
+def tip_specific_load_base(R_world_base: ArrayLike, R_world_tip: ArrayLike,
+                           specific_force_tip_mps2: ArrayLike) -> tuple[float, float, float]:
+    """The tip mass's specific load in the base frame (m/s²) from the tip accelerometer:
+    ``f_t = −R_world_baseᵀ·R_world_tip·s_tip``, where ``s_tip = a_tip − g·e_z`` is the
+    specific force the accelerometer measures, in the tip frame. ``m_t·f_t = m_t·(g − a_tip)``
+    is the tip mass's weight and inertial load, whatever moves the tip (the base, the arm's
+    own top-speed moves, a base rotation). ``R_world_tip`` is the *measured* orientation
+    (before the tare's bias correction): the accelerometer sits in the same sensor as the
+    orientation, so a mounting error rotates both alike."""
+    R = np.asarray(R_world_base, dtype=float).T @ np.asarray(R_world_tip, dtype=float)
+    s = np.asarray(specific_force_tip_mps2, dtype=float)
+    f = -(R @ s)
+    return float(f[0]), float(f[1]), float(f[2])
+
+
 def self_load_generalized_uv(u: float, v: float, f_base: tuple[float, float, float],
-                             params: ArmParams) -> tuple[float, float]:
+                             params: ArmParams,
+                             f_tip: tuple[float, float, float] | None = None
+                             ) -> tuple[float, float]:
     """Generalised force (N·m/rad, w = (u, v)) the arm's own mass applies at configuration
     (u, v) under the specific load ``f_base`` (m/s², base frame); same sign convention as
-    ``J_vᵀ·F`` for an external tip force F. Regular at θ = 0."""
+    ``J_vᵀ·F`` for an external tip force F. Regular at θ = 0.
+
+    ``f_tip`` (m/s², base frame): the tip mass's own specific load when it differs from the
+    base's, ``g − a_tip`` with the tip's total acceleration (the base's and the arm's own
+    motion; :func:`tip_specific_load_base`); None = ``f_base`` (the tip moves with the base).
+    The backbone always takes ``f_base``."""
     mt = params.tip_mass_kg
     mb = params.backbone_mass_kg
     L = params.length_m
     f0, f1, f2 = f_base
     q0 = q1 = 0.0
     if mt > 0.0:
+        t0, t1, t2 = f_base if f_tip is None else f_tip
         j00, j01, j11, j20, j21 = jacobian_v_uv_scalar(u, v, L)
-        q0 = mt * (j00 * f0 + j01 * f1 + j20 * f2)
-        q1 = mt * (j01 * f0 + j11 * f1 + j21 * f2)
+        q0 = mt * (j00 * t0 + j01 * t1 + j20 * t2)
+        q1 = mt * (j01 * t0 + j11 * t1 + j21 * t2)
     if mb > 0.0:
         for s, wk in _GL3:
             j00, j01, j11, j20, j21 = jacobian_v_uv_scalar(s * u, s * v, L)
@@ -103,11 +127,14 @@ def self_load_generalized_uv(u: float, v: float, f_base: tuple[float, float, flo
 def loaded_configuration_uv(q_actuator_m: ArrayLike, params: ArmParams,
                             f_base: tuple[float, float, float],
                             w0: tuple[float, float] | None = None,
-                            tip_force_base_n: ArrayLike | None = None) -> tuple[float, float]:
+                            tip_force_base_n: ArrayLike | None = None,
+                            f_tip: tuple[float, float, float] | None = None
+                            ) -> tuple[float, float]:
     """The configuration (u, v) the arm takes with its tendons held at ``q_actuator_m`` (m)
     under its own self-load (``f_base``, m/s²) and an optional external tip force (N, base):
     the root of ``k_b·w − r·Σ a_i·k·max(0, q_a,i − r·a_iᵀw) − Q_self(w) − J_v(w)ᵀF = 0``
-    (pull-only CC statics), by Newton's method from ``w0`` (default: the unloaded one)."""
+    (pull-only CC statics), by Newton's method from ``w0`` (default: the unloaded one).
+    ``f_tip``: the tip mass's own specific load (see :func:`self_load_generalized_uv`)."""
     from estimation.force import unloaded_configuration_uv
 
     cst = cc_constants(params)
@@ -129,7 +156,7 @@ def loaded_configuration_uv(q_actuator_m: ArrayLike, params: ArmParams,
             if st > 0.0:
                 s0 += k * st * c
                 s1 += k * st * s
-        qs0, qs1 = self_load_generalized_uv(u, v, f_base, params)
+        qs0, qs1 = self_load_generalized_uv(u, v, f_base, params, f_tip)
         j00, j01, j11, j20, j21 = jacobian_v_uv_scalar(u, v, L)
         return (kb * u - r * s0 - qs0 - (j00 * F[0] + j01 * F[1] + j20 * F[2]),
                 kb * v - r * s1 - qs1 - (j01 * F[0] + j11 * F[1] + j21 * F[2]))

@@ -212,6 +212,18 @@ class ForceEstimation:
             return "no velocity in a move"
         return None
 
+    def tip_specific_force(self, sample: Any) -> NDArray[np.float64] | None:
+        """The tip accelerometer's specific force ``a_tip − g`` in the tip frame (m/s²): the
+        IMU sample's acceleration (BNO08x UART-RVC frames carry it, in IMU axes, taken with
+        the orientation) rotated by the mounting's ``R_imu_tipᵀ``; None for an arm without a
+        tip mass (not needed) or a sample without acceleration (SH-2, a replay without it):
+        the estimators then take the base's load for the tip and widen the covariance while
+        the arm moves (:meth:`estimation.estimators.ForceEstimator.self_load_covariance`)."""
+        a = sample.accel_imu_mps2
+        if a is None or self._arm.tip_mass_kg <= 0.0:
+            return None
+        return self.calibration.R_imu_tip.T @ np.asarray(a, dtype=float)
+
     def process(self, sample: Any) -> None:
         """One IMU sample (the IMU loop's thread): the force estimate, the contact flag, the
         published estimate, a tare sample while unloaded at rest, a sample-log row."""
@@ -256,7 +268,7 @@ class ForceEstimation:
                     t_s=float(sample.t_host_s), R_world_tip=tip.R_ned_tip,
                     psi_ref=psi_ref, R_world_base=tip.R_ned_base,
                     tensions_n=_finite_or_none(snap.tensions_n), q_actuator_m=q_held,
-                    accel_world_mps2=accel)
+                    accel_world_mps2=accel, specific_force_tip_mps2=self.tip_specific_force(sample))
                 est = estimator.update(fs)
             except (InvalidSampleError, ValueError, FloatingPointError) as exc:
                 reason = f"estimator: {exc}"

@@ -508,6 +508,7 @@ class PayloadService(PayloadHandlerBase):
 
     def _start_imu(self) -> None:
         trajectory = self.sim.imu_orientation if self.sim is not None else None
+        specific_force = self.sim.imu_specific_force if self.sim is not None else None
         faults = None
         sim = self.cfg.sim
         if self.cfg.imu.driver == "emulated" and sim.imu_vanish_after_s > 0:
@@ -516,8 +517,8 @@ class PayloadService(PayloadHandlerBase):
             faults = FaultModel(vanish_after_s=sim.imu_vanish_after_s,
                                 return_after_s=sim.imu_return_after_s or None)
         try:
-            self.imu = create_imu_source(self.cfg.imu,
-                                         trajectory=trajectory, faults=faults)
+            self.imu = create_imu_source(self.cfg.imu, trajectory=trajectory, faults=faults,
+                                         specific_force=specific_force)
         except Exception as exc:
             raise StartupError(f"imu: {exc}") from None
 

@@ -36,6 +36,9 @@ class EmulatedImuSource(ImuSource):
     ``protocol = "rvc"`` or ``"shtp"``: starts the matching pty emulator and reads it with the
     real serial source and parser (the whole byte path runs). ``"direct"``: produces samples
     in-process at ``rate_hz`` from the trajectory (with the same noise model), no pty.
+    ``specific_force`` (``t_s -> m/s²`` in IMU axes): the accelerometer's reading the RVC
+    frames and direct samples carry (see :class:`~estimation.imu.emulator.RvcEmulator`);
+    SH-2 streams only the rotation report.
     """
 
     driver = "emulated"
@@ -50,6 +53,7 @@ class EmulatedImuSource(ImuSource):
         noise: NoiseModel | None = None,
         faults: FaultModel | None = None,
         seed: int | None = 0,
+        specific_force: Trajectory | None = None,
     ) -> None:
         super().__init__()
         self.trajectory = trajectory or constant_trajectory()
@@ -58,7 +62,8 @@ class EmulatedImuSource(ImuSource):
         self.inner: ImuSource | None = None
         if protocol == "rvc":
             self.emulator = RvcEmulator(
-                self.trajectory, rate_hz=rate_hz, noise=noise, faults=faults, seed=seed
+                self.trajectory, rate_hz=rate_hz, noise=noise, faults=faults, seed=seed,
+                specific_force=specific_force,
             ).start()
             self.inner = RvcSerialSource(self.emulator.port, frame_period_s=1.0 / rate_hz)
         elif protocol == "shtp":
@@ -67,7 +72,8 @@ class EmulatedImuSource(ImuSource):
             ).start()
             self.inner = ShtpSerialSource(self.emulator.port, report=report, rate_hz=rate_hz)
         elif protocol == "direct":
-            self._direct = RvcEmulator(self.trajectory, noise=noise, seed=seed)  # noise model only
+            self._direct = RvcEmulator(self.trajectory, noise=noise, seed=seed,  # noise model only
+                                       specific_force=specific_force)
             self._period = 1.0 / rate_hz
             self._t0 = time.monotonic()
             self._next_t = self._t0
@@ -98,12 +104,14 @@ class EmulatedImuSource(ImuSource):
             self._seq = (self._seq + skipped) & 0xFF
         while self._next_t <= now and len(out) < 1000:
             q = self._direct.measured_orientation(self._next_t - self._t0)
+            f = self._direct.measured_specific_force(self._next_t - self._t0, q)
             out.append(
                 ImuSample(
                     t_host_s=self._next_t,
                     q_imuworld_imu_wxyz=(float(q[0]), float(q[1]), float(q[2]), float(q[3])),
                     source=self.driver,
                     sequence=self._seq,
+                    accel_imu_mps2=(float(f[0]), float(f[1]), float(f[2])),
                 )
             )
             self._seq = (self._seq + 1) & 0xFF

@@ -360,7 +360,16 @@ class _PtyEmulator:
 
 
 class RvcEmulator(_PtyEmulator):
-    """BNO08x in UART-RVC mode on a pty: banner at boot, then frames at ``rate_hz`` (100)."""
+    """BNO08x in UART-RVC mode on a pty: banner at boot, then frames at ``rate_hz`` (100).
+
+    The frames' acceleration is the accelerometer's specific force ``a − g`` in IMU axes:
+    ``specific_force(t_s)`` (m/s², called right after the frame's orientation, e.g.
+    :meth:`payload_app.sim.world.SimWorld.imu_specific_force`: the tip's own motion
+    included), else gravity alone at the frame's orientation (a sensor at rest, in a world
+    frame whose z is up). The noise model's constant bias rotates it as it rotates the
+    orientation (one sensor); ``accel_sigma_mps2`` adds white noise; it is sent in mg, as the
+    sensor does.
+    """
 
     def __init__(
         self,
@@ -372,11 +381,13 @@ class RvcEmulator(_PtyEmulator):
         link_path: str | None = None,
         seed: int | None = 0,
         banner: bool = True,
+        specific_force: Trajectory | None = None,
     ) -> None:
         super().__init__(
             trajectory, rate_hz=rate_hz, noise=noise, faults=faults, link_path=link_path, seed=seed
         )
         self.banner = banner
+        self.specific_force = specific_force
         self._index = 0
         self._last_true: tuple[float, np.ndarray] | None = None
 
@@ -404,8 +415,7 @@ class RvcEmulator(_PtyEmulator):
         """The next RVC frame for time ``t_s`` (advances the index)."""
         q = self.measured_orientation(t_s, self._on_time_orientation(t_s))
         yaw, pitch, roll = quat_wxyz_to_ypr_zyx(q)
-        # Specific force at rest: +g along the world's up axis (the BNO08x world is z-up).
-        f_imu = quat_wxyz_to_matrix(q).T @ np.array([0.0, 0.0, GRAVITY_MPS2])
+        f_imu = self.measured_specific_force(t_s, q)
         if self.noise.accel_sigma_mps2 > 0:
             f_imu = f_imu + self._rng.normal(0.0, self.noise.accel_sigma_mps2, 3)
         accel_mg = tuple(round(float(a) / GRAVITY_MPS2 * 1000.0) for a in f_imu)
@@ -418,6 +428,18 @@ class RvcEmulator(_PtyEmulator):
         )
         self._index = (self._index + 1) & 0xFF
         return frame
+
+    def measured_specific_force(self, t_s: float, q_measured: np.ndarray) -> np.ndarray:
+        """The accelerometer's reading (m/s², IMU axes) for a frame at ``t_s`` whose measured
+        orientation is ``q_measured`` (see the class docstring)."""
+        if self.specific_force is None:
+            # at rest: +g along the world's up axis (the BNO08x world is z-up)
+            return quat_wxyz_to_matrix(q_measured).T @ np.array([0.0, 0.0, GRAVITY_MPS2])
+        f_imu = np.asarray(self.specific_force(t_s), dtype=float)
+        bias = np.asarray(self.noise.bias_rotvec_rad, dtype=float)
+        if np.any(bias):  # the sensor's axes are where its biased orientation says
+            f_imu = quat_wxyz_to_matrix(_rotvec_to_quat_wxyz(bias)).T @ f_imu
+        return f_imu
 
     def _tick(self, t_s: float) -> None:
         self._emit_frame(self.frame_at(t_s))

@@ -29,8 +29,10 @@ def create_imu_source(
     *,
     trajectory: Trajectory | None = None,
     faults: FaultModel | None = None,
+    specific_force: Trajectory | None = None,
 ) -> ImuSource:
-    """Build the source the ``[imu]`` config asks for (``trajectory`` drives "emulated")."""
+    """Build the source the ``[imu]`` config asks for (``trajectory`` and the accelerometer's
+    ``specific_force`` drive "emulated")."""
     cfg = imu_config_from(config)
     if cfg.driver == "bno08x-rvc":
         return RvcSerialSource(
@@ -59,5 +61,6 @@ def create_imu_source(
             report=cfg.report,
             noise=noise,
             faults=faults,
+            specific_force=specific_force,
         )
     return ReplayImuSource(cfg.replay_file, speed=cfg.replay_speed)

@@ -103,6 +103,7 @@ class EmulatedRig:
         self.world.start()
         noise = NoiseModel(orientation_sigma_rad=np.radians(cfg.imu.noise_deg))
         self.imu = RvcEmulator(self.world.imu_orientation, rate_hz=cfg.imu.rate_hz, noise=noise,
+                               specific_force=self.world.imu_specific_force,
                                link_path=str(self.directory / "imu"))
         if self.frame_hook is not None:
             self._time_frames(self.imu, self.frame_hook)

@@ -17,7 +17,10 @@
   ``f_b = R_ned_baseᵀ·(g·e_z − a_ned)`` from the vehicle (a
   :data:`~payload_app.assembly.VehicleProvider`: the mocked autopilot's scripted motion where
   the world runs beside it, else the attitude the app received with a = 0), so a tilt bends a
-  massive arm as it would bend a real one.
+  massive arm as it would bend a real one. The tip mass also carries its own acceleration
+  relative to the base, from the pulleys' motion (:meth:`ArmPlant.tip_acceleration_base`),
+  and the IMU emulator's accelerometer reads the same tip's specific force
+  (:meth:`SimWorld.imu_specific_force`): what a BNO08x at the tip measures.
 
 The bar is modelled in the base frame: a tilt of the vehicle changes the load on the arm, not
 the contact geometry. The bar reacts to the perch sequence (:meth:`on_perch_state`): the
@@ -52,7 +55,7 @@ from arm.plant import ArmPlant
 from arm.tendon_mapping import TendonMapping
 from estimation.calibration import FrameCalibration
 from estimation.frames import matrix_to_quat_wxyz, quat_wxyz_to_matrix
-from estimation.selfload import has_self_load, specific_load_base
+from estimation.selfload import GRAVITY_M_S2, has_self_load, specific_load_base
 from payload_app.assembly import AttitudeProvider, VehicleProvider
 from payload_app.config import Config, SimConfig
 from payload_app.sim.perch_bar import WorldBar, bar_force_base
@@ -104,6 +107,8 @@ class SimWorld:
         self._creep_dir = 0  # +1 creeping in, -1 backing off, 0 still
         self._creep_stop_n = math.inf
         self._last_step_s: float | None = None
+        # the accelerometer's reading at the last imu_orientation (IMU axes, m/s²)
+        self._imu_specific_force = np.array([0.0, 0.0, -9.80665])
 
     def attach_servos(self, emulator: Any) -> None:
         """The emulator whose pulleys drive the plant: the IMU's view then solves the plant at
@@ -121,16 +126,30 @@ class SimWorld:
         of the simulation, not of an arm."""
         servos = self._servos
         if servos is not None:
-            psi = self.plant.configuration_for(servos.present_positions_ticks(),
-                                               servos.torque_enabled())
+            pos, vel, acc, on = servos.present_motion()
+            psi = self.plant.configuration_for(pos, on, vel, acc)
             R_base_tip = np.asarray(tip_rotation(psi, self.arm), dtype=float)
         else:
             R_base_tip = self.plant.R_base_tip()
         q_body = self.attitude() if self.attitude is not None else None
         R_ned_body = np.eye(3) if q_body is None else quat_wxyz_to_matrix(q_body)
         c = self.calibration
-        R_ned_imu = R_ned_body @ c.R_body_base @ R_base_tip @ c.R_imu_tip.T
+        R_ned_base = R_ned_body @ c.R_body_base
+        R_ned_imu = R_ned_base @ R_base_tip @ c.R_imu_tip.T
+        # the accelerometer at the tip: a_tip − g (NED: g down), the base's acceleration plus
+        # the tip's own relative to the base, in IMU axes; the same the plant loads it with
+        v = self.vehicle_now()
+        a_ned = np.zeros(3) if v is None or v[1] is None else np.asarray(v[1], dtype=float)
+        s_ned = a_ned + R_ned_base @ self.plant.tip_accel_base_mps2() \
+            - np.array([0.0, 0.0, GRAVITY_M_S2])
+        self._imu_specific_force = R_ned_imu.T @ s_ned
         return matrix_to_quat_wxyz(c.R_ned_imuworld.T @ R_ned_imu)
+
+    def imu_specific_force(self, _t_emulator_s: float = 0.0) -> NDArray[np.float64]:
+        """What the tip IMU's accelerometer reads (m/s², IMU axes): the specific force
+        ``a_tip − g`` at the last :meth:`imu_orientation` (an emulator asks right after it,
+        for the same frame)."""
+        return self._imu_specific_force
 
     # ------------------------------------------------------------------ the scenario
     def place_bar(self, bar: WorldBar, position: PositionProvider, *,

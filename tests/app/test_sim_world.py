@@ -65,13 +65,18 @@ def test_the_imu_sees_the_plants_tip_rotation_under_the_vehicle_attitude() -> No
 
 
 class Pulleys:
-    """Stands in for the servo emulator: its present positions and torque flags."""
+    """Stands in for the servo emulator: its present positions, velocities, accelerations
+    and torque flags (``ServoEmulator.present_motion``)."""
 
-    def __init__(self, ticks: dict[int, float]) -> None:
+    def __init__(self, ticks: dict[int, float], vel: dict[int, float] | None = None,
+                 acc: dict[int, float] | None = None) -> None:
         self.ticks = ticks
+        self.vel = vel or {i: 0.0 for i in ticks}
+        self.acc = acc or {i: 0.0 for i in ticks}
 
-    def present_positions_ticks(self) -> dict[int, float]:
-        return dict(self.ticks)
+    def present_motion(self) -> tuple[dict[int, float], dict[int, float], dict[int, float],
+                                      dict[int, bool]]:
+        return dict(self.ticks), dict(self.vel), dict(self.acc), self.torque_enabled()
 
     def torque_enabled(self) -> dict[int, bool]:
         return {i: True for i in self.ticks}
@@ -111,3 +116,46 @@ def test_the_plant_carries_its_weight_in_the_vehicles_tilt_and_acceleration() ->
     w.step()
     assert w.plant.specific_load_base_mps2() == pytest.approx(
         specific_load_base(quat_wxyz_to_matrix(q_body)))
+
+
+def test_a_moving_arm_loads_its_tip_mass_with_the_tips_acceleration_and_the_imu_reads_it(
+) -> None:
+    """The plant's tip acceleration is the second derivative of the tip's trajectory as the
+    pulleys move (checked against the trajectory itself, differenced in time); the tip mass
+    carries m·(g − a_tip) (the plant's equilibrium is the self-loaded statics with that tip
+    load) and the IMU emulator's accelerometer reads the same a_tip − g in IMU axes."""
+    from arm.kinematics import tendon_displacements
+    from estimation.force import tip_position_uv, unloaded_configuration_uv
+    from estimation.selfload import GRAVITY_M_S2, loaded_configuration_uv
+
+    params = ArmParams(tip_mass_kg=0.04)
+    m = TendonMapping()
+    w = SimWorld(params, m, SimConfig(bar=False), clock=Clock())
+    q = np.asarray(tendon_displacements([np.radians(30.0), 0.5], params)) + 3e-4
+    qd = np.array([0.08, -0.03, -0.08, 0.03])  # m/s: a top-speed move
+    qdd = np.array([-6.0, 2.0, 6.0, -2.0])  # m/s²: braking
+
+    def ticks(x: np.ndarray) -> dict[int, float]:
+        return {i: m.zero_offsets_ticks[k] + m.directions[k] * x[k] / m.metres_per_tick
+                for k, i in enumerate(m.ids)}
+
+    def rate(x: np.ndarray) -> dict[int, float]:
+        return {i: m.directions[k] * x[k] / m.metres_per_tick for k, i in enumerate(m.ids)}
+
+    w.attach_servos(Pulleys(ticks(q), rate(qd), rate(qdd)))
+    w.step()  # the specific load of the level vehicle
+    w.imu_orientation()
+    a_tip = w.plant.tip_accel_base_mps2()
+    h = 1e-3
+    p = [tip_position_uv(unloaded_configuration_uv(q + qd * t + 0.5 * qdd * t * t, params),
+                         params) for t in (-h, 0.0, h)]
+    expected = (p[0] - 2.0 * p[1] + p[2]) / (h * h)
+    assert np.linalg.norm(a_tip) > 5.0  # the move really accelerates the tip
+    assert a_tip == pytest.approx(expected, rel=1e-3, abs=1e-3)
+    f_b = w.plant.specific_load_base_mps2()
+    u, v = loaded_configuration_uv(q, params, tuple(f_b), f_tip=tuple(f_b - a_tip))
+    psi = w.plant.configuration()
+    assert psi[0] == pytest.approx(np.hypot(u, v), abs=1e-9)
+    R_ned_imu = quat_wxyz_to_matrix(w.imu_orientation())  # level vehicle, identity mounting
+    s_ned = R_ned_imu @ w.imu_specific_force()
+    assert s_ned == pytest.approx(a_tip - np.array([0.0, 0.0, GRAVITY_M_S2]), abs=1e-9)

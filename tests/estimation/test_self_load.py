@@ -11,7 +11,12 @@ import pytest
 
 from arm import ArmParams
 from estimation.estimators import ForceEstimator, ForceSample
-from estimation.force import jacobian_v_uv, tip_position_uv
+from estimation.force import (
+    jacobian_v_uv,
+    tendon_tensions_uv,
+    tip_position_uv,
+    tip_rotation_uv,
+)
 from estimation.selfload import (
     GRAVITY_M_S2,
     loaded_configuration_uv,
@@ -178,3 +183,87 @@ def test_a_massless_arm_is_estimated_as_before() -> None:
             [dataclasses.replace(x, accel_world_mps2=None) for x in s])[-1]
         np.testing.assert_array_equal(a.force_base_n, b.force_base_n)
         np.testing.assert_array_equal(a.covariance_n2, b.covariance_n2)
+
+
+
+def _moving_tip_samples(psi: np.ndarray, a_rel_base: np.ndarray, n: int, t0: float,
+                        with_accelerometer: bool, truth: str = "twin",
+                        pretension_n: float = PRETENSION_N) -> list[ForceSample]:
+    """A level arm whose 40 g tip accelerates at ``a_rel_base`` relative to the base (an arm's
+    own move, frozen at one instant): the tip force is m·(g − a_tip), and the tip
+    accelerometer reads a_tip − g in the tip frame. ``truth``: the elastica twin, or the
+    constant-curvature statics the simulated plant solves (``"cc"``)."""
+    twin = RodTwin(P_TIP, pretension_n=pretension_n)
+    q = twin.actuator_commands(psi)
+    f_base = specific_load_base(np.eye(3))
+    f_tip = np.array(f_base) - a_rel_base
+    if truth == "twin":
+        sol = twin.solve(psi, P_TIP.tip_mass_kg * f_tip)
+        R_base_tip, tensions = sol.R_base_tip, sol.tensions_n
+    else:
+        w = np.array(loaded_configuration_uv(q, P_TIP, f_base, f_tip=tuple(f_tip)))
+        R_base_tip, tensions = tip_rotation_uv(w), tendon_tensions_uv(w, q, P_TIP)
+    s_tip = -R_base_tip.T @ f_tip
+    d = [0.0, 1.0, 0.0] if a_rel_base[1] else [1.0, 0.0, 0.0]  # the direction prior
+    return [ForceSample.make(t0 + 0.01 * i, R_base_tip, psi, q_actuator_m=q,
+                             tensions_n=tensions, accel_world_mps2=np.zeros(3),
+                             direction_base=d,
+                             specific_force_tip_mps2=s_tip if with_accelerometer else None)
+            for i in range(n)]
+
+
+def _with_and_without_accelerometer(kind: str, psi: np.ndarray, a: np.ndarray, truth: str
+                                    ) -> tuple[float, float]:
+    pt = 5.0 if kind == "paper" else PRETENSION_N
+    est = ForceEstimator.create(kind, P_TIP, pretension_n=pt)
+    out = []
+    for k, acc in enumerate((True, False)):
+        est.tare(_moving_tip_samples(psi, np.zeros(3), 5, 3.0 * k, True, truth, pt))
+        e = est.run(_moving_tip_samples(psi, a, 30, 3.0 * k + 1.0, acc, truth, pt))[-1]
+        assert e.valid
+        out.append(float(np.linalg.norm(e.force_base_n)))
+    return out[0], out[1]
+
+
+@pytest.mark.parametrize("kind", ["observer", "directional", "paper"])
+@pytest.mark.parametrize("a_rel", [(25.0, 0.0, -8.0), (-20.0, 0.0, 10.0), (0.0, 15.0, 0.0)])
+def test_the_tip_accelerometer_removes_the_tip_masss_inertia_in_a_top_speed_move(
+        kind: str, a_rel: tuple[float, float, float]) -> None:
+    """A top-speed move accelerates the tip at up to 30 m/s² relative to the base: the 40 g
+    tip's inertia is 0.6–1.1 N, which the base's acceleration cannot tell. With the tip IMU's
+    accelerometer in the sample the estimators remove it: exactly on the constant-curvature
+    statics the simulated plant solves (`paper`, linear in Δψ, leaves 0.06 N of a lateral
+    one), on the elastica twin to the model's error under that load (7–12 %)."""
+    psi = np.radians([30.0, 0.0])
+    a = np.array(a_rel)
+    with_acc, without = _with_and_without_accelerometer(kind, psi, a, "cc")
+    assert without > 0.5
+    assert with_acc <= (0.07 if kind == "paper" and a_rel[1] else 1e-3)
+    if a_rel[1] == 0.0:  # the planar twin takes loads in the bending plane only
+        with_acc, without = _with_and_without_accelerometer(kind, psi, a, "twin")
+        assert without > 0.8
+        assert with_acc <= 0.15 * without
+
+
+@pytest.mark.parametrize("kind", ["observer", "directional", "paper"])
+def test_without_the_tip_accelerometer_a_moving_arm_widens_the_covariance(kind: str) -> None:
+    """No accelerometer reading while the held configuration moves: the tip's own
+    acceleration is unknown, and the covariance says so (m_t·30 m/s² = 1.2 N, 1σ, per axis;
+    `directional` along its direction); at rest, or with the reading, it does not grow."""
+    psi = np.radians([30.0, 0.0])
+    a0 = np.array([1.0, 0.0, 0.0])  # (only the direction prior: nothing accelerates)
+    est = ForceEstimator.create(kind, P_TIP, pretension_n=PRETENSION_N)
+
+    def run(acc: bool, t0: float, step_deg: float) -> float:
+        ss = _moving_tip_samples(psi, 0.0 * a0, 3, t0, acc)
+        ss = [dataclasses.replace(s, psi_ref=s.psi_ref + np.radians([step_deg * (i + 1), 0.0]),
+                                  direction_base=a0) for i, s in enumerate(ss)]
+        return float(np.trace(est.run(ss)[-1].covariance_n2))
+
+    est.tare(_moving_tip_samples(psi, 0.0 * a0, 3, 0.0, True))
+    still = run(False, 1.0, 0.0)
+    moving = run(False, 2.0, 0.5)
+    measured = run(True, 3.0, 0.5)
+    grow2 = (P_TIP.tip_mass_kg * 30.0) ** 2 * (1 if kind == "directional" else 3)
+    assert moving - still >= 0.99 * grow2
+    assert abs(measured - still) <= 0.01 * grow2
