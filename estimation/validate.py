@@ -85,6 +85,9 @@ class ImuNoiseModel:
     mount_bias_deg: float = 2.0
     heading_drift_deg_per_min: float = 0.5
     rate_hz: float = 100.0
+    #: the accelerometer's white noise per axis (m/s²; the RVC frame's 1 mg resolution and the
+    #: BNO08x accelerometer's noise at 100 Hz), for the flight scenario's tip accelerometer
+    accel_sigma_mps2: float = 0.02
 
 
 @dataclass(frozen=True, slots=True)

@@ -30,7 +30,15 @@ at a fixed δ (the bending plane stays the same: the planar twin), minimum-jerk,
 controller's top speed (:func:`arm.controller.minimum_jerk_duration_s`); the twin is
 quasi-static, so it is solved at every IMU sample, once with the tip mass's weight only and
 once with its D'Alembert load ``−m_t·a_tip`` too (the tip's acceleration along the commanded
-path, relative to the base): the dynamic term the estimators do not model.
+path, relative to the base).
+
+The tip IMU's accelerometer (as a BNO08x in UART-RVC mode gives it with every orientation
+frame) reads the tip's specific force ``a_tip − g`` in its own axes (the mounting error
+included, white noise ``ImuNoiseModel.accel_sigma_mps2``), and every sample carries it
+(``ForceSample.specific_force_tip_mps2``) unless ``tip_accelerometer=False``: with it the
+estimators remove the tip mass's load, inertia included, from what the tip measures. The free
+moves with the tip's inertia are also run once without it (the estimators then know only the
+base's load), to show what it removes.
 """
 
 from __future__ import annotations
@@ -79,6 +87,10 @@ __all__ = [
 
 #: issue 12's targets: phantom force with no contact; error on the paper's rows, direction known
 PHANTOM_TARGET_N = 0.02
+#: the free moves' runs: the twin without the tip's inertia; with it (the estimators read the
+#: tip accelerometer); with it, the samples without the accelerometer (the base's load only)
+NO_ACCELEROMETER = "with tip inertia, no tip accelerometer"
+MOVE_KINDS = ("quasi-static", "with tip inertia", NO_ACCELEROMETER)
 ROW_TARGET_N = 0.03
 _IN_PLANE_TOL_N = 1e-9
 
@@ -169,7 +181,7 @@ class FlightResult:
     twins: dict[str, set[str]]
     #: label -> (case, θ, δ, condition name, applied (3,), estimated (3,))
     rows: dict[str, list[tuple[str, float, float, str, list[float], list[float]]]]
-    #: label -> "quasi-static" | "with tip inertia" -> |F| per sample of the moves
+    #: label -> a :data:`MOVE_KINDS` entry -> |F| per sample of the moves
     moves: dict[str, dict[str, list[float]]]
     move_figures: dict[str, float] = field(default_factory=dict)
     #: tare_s, ramp_s, hold_s, speed_fraction of the run
@@ -251,11 +263,16 @@ class _Rig:
     """The twin, the noise and the time of one study (deterministic for a seed)."""
 
     def __init__(self, params: ArmParams, pretension_n: float, seed: int,
-                 imu: ImuNoiseModel, tension: TensionNoiseModel) -> None:
+                 imu: ImuNoiseModel, tension: TensionNoiseModel,
+                 tip_accelerometer: bool = True) -> None:
         self.params = params
+        self.tip_accelerometer = tip_accelerometer
         self.twin = RodTwin(params, pretension_n=pretension_n)
         self.twin3 = RodTwin3D(params, pretension_n=pretension_n)
         self.rng = np.random.default_rng(seed)
+        # the accelerometer's noise: its own stream, so the orientation and servo noise of a
+        # seed are the same with and without the accelerometer
+        self.accel_rng = np.random.default_rng([seed, 1])
         self.imu = imu
         self.tension = tension
         self.dt = 1.0 / imu.rate_hz
@@ -300,11 +317,21 @@ class _Rig:
 
     def sample(self, R_base_tip: NDArray[np.float64], tensions: NDArray[np.float64],
                q_a: NDArray[np.float64], cond_R: NDArray[np.float64],
-               accel: NDArray[np.float64], direction: NDArray[np.float64] | None
-               ) -> ForceSample:
+               accel: NDArray[np.float64], direction: NDArray[np.float64] | None,
+               tip_load: NDArray[np.float64] | None = None,
+               accelerometer: bool | None = None) -> ForceSample:
         """One sample as the service builds it: held displacements and the unloaded
-        configuration they imply as the reference."""
+        configuration they imply as the reference; the tip accelerometer's reading of the
+        tip's specific load ``tip_load`` (g − a_tip, m/s², base frame; None: the base's, the
+        tip at rest relative to it) unless ``accelerometer`` (default: the rig's) is off."""
         imu = self.imu
+        s_tip = None
+        if self.tip_accelerometer if accelerometer is None else accelerometer:
+            f_tip = (np.array(specific_load_base(cond_R, accel)) if tip_load is None
+                     else tip_load)
+            # in the sensor's axes (the mounting error B is the sensor's), with white noise
+            s_tip = (-(R_base_tip @ self.B).T @ f_tip
+                     + self.accel_rng.normal(scale=imu.accel_sigma_mps2, size=3))
         noise = self.rng.normal(scale=math.radians(imu.white_sigma_deg), size=3)
         R_w_tip = (rot_z(self.drift_rad_s * (self.t - self.t_tare)) @ cond_R @ R_base_tip @ self.B
                    @ _rotvec_to_R(noise))
@@ -315,7 +342,7 @@ class _Rig:
         psi_ref = np.array([theta, math.atan2(v, u) if theta > 0.0 else 0.0])
         s = ForceSample(t_s=self.t, R_world_tip=R_w_tip, psi_ref=psi_ref, R_world_base=cond_R,
                         tensions_n=tens, q_actuator_m=q_a, accel_world_mps2=accel,
-                        direction_base=direction)
+                        direction_base=direction, specific_force_tip_mps2=s_tip)
         self.t += self.dt
         return s
 
@@ -353,16 +380,18 @@ def run_flight_validation(params: ArmParams | None = None, *, tip_mass_kg: float
                           imu: ImuNoiseModel | None = None,
                           tension: TensionNoiseModel | None = None,
                           specs: Sequence[FlightSpec] | None = None,
+                          tip_accelerometer: bool = True,
                           progress: Callable[[str], None] | None = None) -> FlightResult:
     """Run the flight study (deterministic for a seed); see the module docstring.
     ``paper_cases``: how many of the paper's four (θ, δ) cases to repeat under tilt (None:
     all); ``speed_fraction``: of the servos' no-load tendon speed, as the controller's
-    default; ``settle_s``: how long each free move is followed after it ends."""
+    default; ``settle_s``: how long each free move is followed after it ends;
+    ``tip_accelerometer``: whether the samples carry the tip IMU's accelerometer reading."""
     params = replace(params or ArmParams(), tip_mass_kg=tip_mass_kg, backbone_mass_kg=0.0)
     imu = imu or ImuNoiseModel()
     tension = tension or TensionNoiseModel()
     specs = tuple(specs) if specs is not None else default_flight_specs(pretension_n)
-    rig = _Rig(params, pretension_n, seed, imu, tension)
+    rig = _Rig(params, pretension_n, seed, imu, tension, tip_accelerometer)
     labels = [s.label for s in specs]
     conds = tuple(conditions)
     phantom: list[tuple[str, int, str, str, bool, float]] = []
@@ -442,8 +471,7 @@ def run_flight_validation(params: ArmParams | None = None, *, tip_mass_kg: float
                     rows[s.label].append((case, th, de, c.name, F.tolist(), f.tolist()))
 
     # -- free moves at top speed, level hover -----------------------------------------------
-    moves: dict[str, dict[str, list[float]]] = {lab: {"quasi-static": [],
-                                                       "with tip inertia": []}
+    moves: dict[str, dict[str, list[float]]] = {lab: {k: [] for k in MOVE_KINDS}
                                                 for lab in labels}
     move_figs = _free_moves(rig, specs, labels, moves, n_moves, theta_max_deg, speed_fraction,
                             pretension_n, n_tare, settle_s, seed, progress)
@@ -492,7 +520,9 @@ def _free_moves(rig: _Rig, specs: Sequence[FlightSpec], labels: Sequence[str],
                  T: float = T) -> NDArray[np.float64]:
             return w0 + (w1 - w0) * minimum_jerk(t / T if T > 0 else 1.0)
 
-        for kind in ("quasi-static", "with tip inertia"):
+        for kind in MOVE_KINDS:
+            if kind == NO_ACCELEROMETER and not rig.tip_accelerometer:
+                continue  # the same as the one before
             psi0 = psi_of(w0)
             ests, _ = rig.tared(specs, psi0, m_t * f_level, rig.twin.actuator_commands(psi0),
                                 _in_plane_direction(psi0), n_tare)
@@ -502,16 +532,17 @@ def _free_moves(rig: _Rig, specs: Sequence[FlightSpec], labels: Sequence[str],
                 w = w_at(t)
                 psi = psi_of(w)
                 q_a = rig.twin.actuator_commands(psi)
-                F = m_t * f_level
-                if kind == "with tip inertia":
+                f_tip = f_level
+                if kind != "quasi-static":
                     p = [tip_position_uv(w_at(t + j * h), params) for j in (-1, 0, 1)]
                     a_tip = (p[0] - 2.0 * p[1] + p[2]) / (h * h)
                     acc_max = max(acc_max, float(np.linalg.norm(a_tip)))
-                    F = F - m_t * a_tip
-                sol = rig.twin.solve(psi, F, q_actuator_m=q_a)
-                forces = _feed(ests, specs, rig.sample(sol.R_base_tip, sol.tensions_n, q_a,
-                                                       R_level, LEVEL.accel,
-                                                       _in_plane_direction(psi)))
+                    f_tip = f_level - a_tip
+                sol = rig.twin.solve(psi, m_t * f_tip, q_actuator_m=q_a)
+                forces = _feed(ests, specs, rig.sample(
+                    sol.R_base_tip, sol.tensions_n, q_a, R_level, LEVEL.accel,
+                    _in_plane_direction(psi), tip_load=f_tip,
+                    accelerometer=False if kind == NO_ACCELEROMETER else None))
                 for lab, f in zip(labels, forces, strict=True):
                     moves[lab][kind].append(float(np.linalg.norm(f)))
     return {"moves": n_moves,
@@ -567,8 +598,9 @@ def render_flight_report(result: FlightResult, *, png_name: str | None,
       "ramps between conditions. Paper rows under tilt (direction known; target ≤ 0.03 N): "
       "error norm mean / max. Free moves: max / p99.\n\n")
     w("| estimator | phantom, in-plane | phantom, across-plane | phantom, ramps | paper rows "
-      "under tilt | free moves, quasi-static | free moves, with tip inertia |\n"
-      "|---|---|---|---|---|---|---|\n")
+      "under tilt | free moves, quasi-static | free moves, with tip inertia | free moves, "
+      "with tip inertia, no tip accelerometer |\n"
+      "|---|---|---|---|---|---|---|---|\n")
 
     def pair(d: dict[str, Any] | None) -> str:
         if not d or d.get("max_n") is None:
@@ -583,7 +615,8 @@ def render_flight_report(result: FlightResult, *, png_name: str | None,
         w(f"| {lab} | {pair(ph['in_plane'])} | {pair(ph['across_plane'])} | "
           f"{pair(ph['ramps'])} | "
           + (f"{_f(rw['mean_n'])} / {_f(rw['max_n'])}" if rw else "–")
-          + f" | {pair(mv.get('quasi-static'))} | {pair(mv.get('with tip inertia'))} |\n")
+          + f" | {pair(mv.get('quasi-static'))} | {pair(mv.get('with tip inertia'))} | "
+          f"{pair(mv.get(NO_ACCELEROMETER))} |\n")
     w("\n## Phantom force per condition (held samples, max / p99 over the poses, N)\n\n")
     w("| condition | twin | " + " | ".join(s.label for s in result.specs) + " |\n")
     w("|---|---|" + "---|" * len(result.specs) + "\n")
@@ -621,7 +654,10 @@ def render_flight_report(result: FlightResult, *, png_name: str | None,
       f"*Quasi-static*: the twin carries the tip mass's "
       f"weight only; *with tip inertia*: also −m·a_tip along the commanded path (up to "
       f"{mf.get('tip_accel_max_mps2', 0)} m/s², {mf.get('tip_inertia_max_n', 0)} N for the "
-      f"tip mass), which the estimators do not model.\n\n")
+      f"tip mass), which the estimators remove with the tip accelerometer's reading "
+      f"(a_tip − g, in every sample); *no tip accelerometer*: the same moves, the samples "
+      f"without that reading (the estimators know only the base's load, and widen their "
+      f"covariance while the arm moves).\n\n")
     w(_findings(result, figs))
     return out.getvalue()
 

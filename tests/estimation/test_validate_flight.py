@@ -8,6 +8,8 @@ import pytest
 
 from estimation.validate import ImuNoiseModel, TensionNoiseModel
 from estimation.validate_flight import (
+    MOVE_KINDS,
+    NO_ACCELEROMETER,
     PHANTOM_TARGET_N,
     FlightCondition,
     default_flight_specs,
@@ -64,8 +66,7 @@ def test_the_figures_are_json_with_the_targets_and_every_part(result):
     assert ph["in_plane"]["max_n"] is not None and ph["across_plane"]["max_n"] is not None
     assert set(ph["conditions"]) == {"level hover (the noise floor)", "pitch +20°", "roll +20°"}
     assert len(result.rows["directional (direction known)"]) == 5 * 2  # rows × tilts
-    assert set(figs["free_moves"]["observer (no prior)"]) == {"quasi-static",
-                                                              "with tip inertia"}
+    assert set(figs["free_moves"]["observer (no prior)"]) == set(MOVE_KINDS)
     assert figs["free_move_path"]["moves"] == 1
 
 
@@ -108,3 +109,17 @@ def test_validate_flight_writes_the_report_json_and_figure(tmp_path, monkeypatch
     text = out.read_text()
     assert "`flight.json`" in text and "| pitch +20° |" in text
     assert "wrote" in capsys.readouterr().out
+
+
+def test_the_tip_accelerometer_removes_the_tip_inertia_of_top_speed_moves():
+    """Free moves at top speed accelerate the 40 g tip by up to ≈ 30 m/s²: without the tip
+    accelerometer the estimators read that inertia as ≈ 1 N of force; with its reading in the
+    samples they remove it, to the constant-curvature model's error on the rod twin."""
+    r = small(n_moves=2, theta_max_deg=40.0, settle_s=0.05, conditions=(LEVEL,),
+              imu=QUIET_IMU, tension=QUIET_SERVOS, specs=(OBSERVER_D, DIRECTIONAL))
+    assert r.move_figures["tip_inertia_max_n"] > 0.5
+    for spec in (OBSERVER_D, DIRECTIONAL):
+        with_acc = max(r.moves[spec.label]["with tip inertia"])
+        without = max(r.moves[spec.label][NO_ACCELEROMETER])
+        assert without > 0.4, spec.label
+        assert with_acc <= 0.25 * without, (spec.label, with_acc, without)
