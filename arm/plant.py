@@ -22,6 +22,7 @@ from ``plant.R_base_tip`` stays consistent with the servos and with the force ap
 
 from __future__ import annotations
 
+import math
 import threading
 from collections.abc import Mapping
 
@@ -41,6 +42,19 @@ from arm.params import ArmParams
 from arm.servo_emulator import LoadFeedback
 from arm.statics import equilibrium_configuration, tendon_tensions
 from arm.tendon_mapping import TendonMapping
+
+
+def _tip_position_scalar(u: float, v: float, length_m: float) -> tuple[float, float, float]:
+    """The CC tip position ``L·[u·a(θ), v·a(θ), b(θ)]`` (m), a = (1 − cos θ)/θ², b = sin θ/θ,
+    as :func:`estimation.force.tip_position_uv` (its series below θ = 1e-3), in scalars."""
+    t = math.hypot(u, v)
+    if t < 1e-3:
+        t2 = t * t
+        a, b = 0.5 - t2 / 24.0, 1.0 - t2 / 6.0 + t2 * t2 / 120.0
+    else:
+        half = math.sin(0.5 * t)
+        a, b = 2.0 * half * half / (t * t), math.sin(t) / t
+    return length_m * u * a, length_m * v * a, length_m * b
 
 
 class ArmPlant:
@@ -66,6 +80,8 @@ class ArmPlant:
         self._force_base_n = np.zeros(3)
         self._specific_load: tuple[float, float, float] = (0.0, 0.0, 0.0)
         self._tip_accel_base = np.zeros(3)  # the tip's acceleration relative to the base
+        # signed metres per tick of each pulley (the drive geometry's, for the velocities)
+        self._metres_per_tick = [d * self.mapping.metres_per_tick for d in self.mapping.directions]
         self._last_key: tuple[float, ...] | None = None
         self.updates = 0
         self.solver_failures = 0
@@ -132,29 +148,34 @@ class ArmPlant:
         kinematics), by the second difference ``[p(q + hq̇ + ½h²q̈) − 2p(q) + p(q − hq̇ + ½h²q̈)]/h²``
         with h = 1 ms. The base's rotation rates are neglected (as in :mod:`estimation.selfload`).
         A limp pulley contributes no motion."""
-        from estimation.force import tip_position_uv, unloaded_configuration_uv
+        from estimation.force import unloaded_configuration_uv
 
         ids = self.mapping.ids
-        on = np.array([bool(torque_on.get(i, False)) for i in ids])
-        if not on.any():
-            return np.zeros(3)
-        q = self.mapping.displacements_m({i: positions_ticks[i] for i in ids})
-        scale = np.asarray(self.mapping.displacements_m({i: 1.0 for i in ids})
-                           - self.mapping.displacements_m({i: 0.0 for i in ids}))
-        qd = scale * np.array([velocities_ticks_s[i] for i in ids])
-        qdd = scale * np.array([accels_ticks_s2[i] for i in ids])
-        if not (qd.any() or qdd.any()):
-            return np.zeros(3)
         h = 1e-3
-        q_eff = np.where(on, q, -1.0)
-        dq_a = np.where(on, h * qd, 0.0)
-        dq_b = np.where(on, 0.5 * h * h * qdd, 0.0)
-
-        def p(qq: NDArray[np.float64]) -> NDArray[np.float64]:
-            return np.asarray(tip_position_uv(unloaded_configuration_uv(qq, self.params),
-                                              self.params), dtype=float)
-
-        return (p(q_eff + dq_a + dq_b) - 2.0 * p(q_eff) + p(q_eff - dq_a + dq_b)) / (h * h)
+        q_mid: list[float] = []
+        q_plus: list[float] = []
+        q_minus: list[float] = []
+        moving = False
+        for k, i in enumerate(ids):
+            if not torque_on.get(i, False):  # limp: slack, no motion of its own
+                q_mid.append(-1.0)
+                q_plus.append(-1.0)
+                q_minus.append(-1.0)
+                continue
+            mpt = self._metres_per_tick[k]
+            qk = mpt * (positions_ticks[i] - self.mapping.zero_offsets_ticks[k])
+            a = h * mpt * velocities_ticks_s[i]
+            b = 0.5 * h * h * mpt * accels_ticks_s2[i]
+            moving = moving or a != 0.0 or b != 0.0
+            q_mid.append(qk)
+            q_plus.append(qk + a + b)
+            q_minus.append(qk - a + b)
+        if not moving:
+            return np.zeros(3)
+        L = self.params.length_m
+        p0, p1, p2 = (_tip_position_scalar(*unloaded_configuration_uv(qq, self.params), L)
+                      for qq in (q_plus, q_mid, q_minus))
+        return np.array([(p0[j] - 2.0 * p1[j] + p2[j]) / (h * h) for j in range(3)])
 
     def tip_accel_base_mps2(self) -> NDArray[np.float64]:
         """The tip's acceleration relative to the base the plant loads the tip mass with."""
