@@ -10,11 +10,18 @@ also carries its own weight and inertial load in the moving base:
 equilibrium is then the estimators' own self-loaded statics
 (:func:`estimation.selfload.loaded_configuration_uv`: one model, one place). The tip mass also
 feels its own acceleration relative to the base: given the pulleys' velocities and
-accelerations (:meth:`ArmPlant.configuration_for`, from the servo emulator's motors), the
-plant takes the second time derivative of the tip's trajectory ``ä = d²p_tip/dt²`` (base frame,
-:meth:`ArmPlant.tip_acceleration_base`) and loads the tip with ``m_t·(f_b − ä)``: the inertia
-of the arm's own top-speed moves (up to ≈ 30 m/s² at the tip), which the tip IMU's
-accelerometer measures too. Torque-off
+accelerations (:meth:`ArmPlant.update`, :meth:`ArmPlant.configuration_for`, from the servo
+emulator's motors), the plant takes the time derivatives of the tip's quasi-static trajectory
+(base frame, :meth:`ArmPlant.tip_motion_base`) and loads the tip with ``m_t·(f_b − a)``, where
+``a`` is that trajectory's acceleration as the tip follows it through the arm's first bending
+mode (a second-order low-pass of ``tip_mode_hz``, 5 Hz, damping ``tip_mode_damping``, 0.2:
+the mode of a 40 g tip on this arm is 2.2–6.8 Hz): the motors' 10 ms speed-ups at every
+50 Hz goal step (up to 70 m/s² of the quasi-static trajectory) are not followed by a tip
+with mass, the move's own acceleration (≈ 30 m/s² at top speed) and the ringing after it are.
+For a massless backbone with a tip mass this is the arm's dynamics to first order: the
+elastic arm is in equilibrium with the tip load ``m_t·(g − a_tip)`` at every instant, which is
+what the estimators model with the tip IMU's accelerometer (which measures the same ``a``).
+Torque-off
 pulleys are back-driven by their tendon until it is slack (a limp arm springs straight).
 ``configuration()`` and ``R_base_tip()`` give the arm's actual pose, so an IMU emulator fed
 from ``plant.R_base_tip`` stays consistent with the servos and with the force applied.
@@ -68,8 +75,16 @@ class ArmPlant:
     """
 
     def __init__(self, params: ArmParams | None = None,
-                 mapping: TendonMapping | None = None) -> None:
+                 mapping: TendonMapping | None = None, *, tip_mode_hz: float = 5.0,
+                 tip_mode_damping: float = 0.2) -> None:
         self.params = params or ArmParams()
+        self._omega = 2.0 * math.pi * tip_mode_hz
+        self._zeta = tip_mode_damping
+        # the tip's velocity and acceleration as it follows the quasi-static trajectory
+        # through the first mode (the filter's state), and when it was last advanced
+        self._tip_vel_f = np.zeros(3)
+        self._tip_acc_f = np.zeros(3)
+        self._motion_t: float | None = None
         self.mapping = mapping or TendonMapping()
         if self.mapping.n != self.params.n_tendons:
             raise ValueError(f"plant: {self.mapping.n} servos for {self.params.n_tendons} tendons")
@@ -118,36 +133,71 @@ class ArmPlant:
 
     # -- the emulator hook ------------------------------------------------------------------
     def update(self, now_s: float, positions_ticks: Mapping[int, float],
-               torque_on: Mapping[int, bool]) -> LoadFeedback:
+               torque_on: Mapping[int, bool],
+               velocities_ticks_s: Mapping[int, float] | None = None,
+               accels_ticks_s2: Mapping[int, float] | None = None) -> LoadFeedback:
+        """The emulator's refresh (Present Load): with the pulleys' velocities and
+        accelerations the tip mass's inertia is that of this instant, as for the IMU's view."""
+        self._set_motion(now_s, positions_ticks, torque_on, velocities_ticks_s, accels_ticks_s2)
         return self._refresh(positions_ticks, torque_on)[1]
+
+    def _set_motion(self, now_s: float | None, positions_ticks: Mapping[int, float],
+                    torque_on: Mapping[int, bool],
+                    velocities_ticks_s: Mapping[int, float] | None,
+                    accels_ticks_s2: Mapping[int, float] | None) -> None:
+        """Advance the tip's first-mode response to ``now_s`` (s, monotonic) towards the
+        quasi-static trajectory's velocity now: its velocity ``z1 = H·v_qs`` and acceleration
+        ``z2 = ż1 = H·a_qs`` (``H = ω²/(s² + 2ζωs + ω²)``), in steps of ≤ 1 ms with ``v_qs``
+        held (it is continuous: the motors' accelerations, bang-bang at each goal step, are
+        not sampled). A call older than the last (another thread's) or after more than 0.2 s
+        restarts the response at the trajectory's own motion."""
+        if velocities_ticks_s is None or accels_ticks_s2 is None or now_s is None:
+            return
+        v_qs, a_qs = self.tip_motion_base(positions_ticks, velocities_ticks_s, accels_ticks_s2,
+                                          torque_on)
+        w, z = self._omega, self._zeta
+        with self._lock:
+            last = self._motion_t
+            if last is not None and now_s < last:
+                return
+            if last is None or now_s - last > 0.2:
+                self._tip_vel_f, self._tip_acc_f = v_qs, a_qs
+            else:
+                dt_total = now_s - last
+                n = max(1, math.ceil(dt_total / 1e-3))
+                h = dt_total / n
+                z1, z2 = self._tip_vel_f.copy(), self._tip_acc_f.copy()
+                for _ in range(n):  # semi-implicit Euler (stable for ω·h ≪ 2)
+                    z2 = z2 + h * (w * w * (v_qs - z1) - 2.0 * z * w * z2)
+                    z1 = z1 + h * z2
+                self._tip_vel_f, self._tip_acc_f = z1, z2
+            self._motion_t = now_s
+            self._tip_accel_base = self._tip_acc_f.copy()
 
     def configuration_for(self, positions_ticks: Mapping[int, float],
                           torque_on: Mapping[int, bool],
                           velocities_ticks_s: Mapping[int, float] | None = None,
-                          accels_ticks_s2: Mapping[int, float] | None = None
-                          ) -> NDArray[np.float64]:
+                          accels_ticks_s2: Mapping[int, float] | None = None,
+                          now_s: float | None = None) -> NDArray[np.float64]:
         """The configuration (and the plant's state) at these pulley positions: what a sensor
         sampling the arm at that instant sees, whatever another thread refreshes meanwhile.
-        With the pulleys' velocities and accelerations, the tip's acceleration relative to
-        the base is updated first (:meth:`tip_acceleration_base`): the tip mass's inertial
-        load from then on (the emulator's own refreshes keep the latest)."""
-        if velocities_ticks_s is not None and accels_ticks_s2 is not None:
-            a = self.tip_acceleration_base(positions_ticks, velocities_ticks_s, accels_ticks_s2,
-                                           torque_on)
-            with self._lock:
-                self._tip_accel_base = a
+        With the pulleys' velocities and accelerations and the time ``now_s`` (s, monotonic),
+        the tip's acceleration relative to the base is advanced first (see the module
+        docstring): the tip mass's inertial load from then on."""
+        self._set_motion(now_s, positions_ticks, torque_on, velocities_ticks_s, accels_ticks_s2)
         return self._refresh(positions_ticks, torque_on)[0]
 
-    def tip_acceleration_base(self, positions_ticks: Mapping[int, float],
-                              velocities_ticks_s: Mapping[int, float],
-                              accels_ticks_s2: Mapping[int, float],
-                              torque_on: Mapping[int, bool]) -> NDArray[np.float64]:
-        """The tip's acceleration relative to the base (m/s², base frame) as the pulleys move:
-        ``ä = J·q̈ + q̇ᵀ·H·q̇`` of the tip position ``p(q)`` the held tendons give (the unloaded
-        pull-only statics, exact for a massless arm; the self-load's sag is left out of the
-        kinematics), by the second difference ``[p(q + hq̇ + ½h²q̈) − 2p(q) + p(q − hq̇ + ½h²q̈)]/h²``
-        with h = 1 ms. The base's rotation rates are neglected (as in :mod:`estimation.selfload`).
-        A limp pulley contributes no motion."""
+    def tip_motion_base(self, positions_ticks: Mapping[int, float],
+                        velocities_ticks_s: Mapping[int, float],
+                        accels_ticks_s2: Mapping[int, float],
+                        torque_on: Mapping[int, bool]
+                        ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """The quasi-static tip trajectory's velocity and acceleration relative to the base
+        (m/s, m/s², base frame) as the pulleys move: of the tip position ``p(q)`` the held
+        tendons give (the unloaded pull-only statics; the self-load's sag is left out of the
+        kinematics), ``v = J·q̇`` and ``a = J·q̈ + q̇ᵀ·H·q̇`` by the differences of
+        ``p(q ± hq̇ + ½h²q̈)`` and ``p(q)``, h = 1 ms. The base's rotation rates are neglected
+        (as in :mod:`estimation.selfload`). A limp pulley contributes no motion."""
         from estimation.force import unloaded_configuration_uv
 
         ids = self.mapping.ids
@@ -171,11 +221,12 @@ class ArmPlant:
             q_plus.append(qk + a + b)
             q_minus.append(qk - a + b)
         if not moving:
-            return np.zeros(3)
+            return np.zeros(3), np.zeros(3)
         L = self.params.length_m
         p0, p1, p2 = (_tip_position_scalar(*unloaded_configuration_uv(qq, self.params), L)
                       for qq in (q_plus, q_mid, q_minus))
-        return np.array([(p0[j] - 2.0 * p1[j] + p2[j]) / (h * h) for j in range(3)])
+        return (np.array([(p0[j] - p2[j]) / (2.0 * h) for j in range(3)]),
+                np.array([(p0[j] - 2.0 * p1[j] + p2[j]) / (h * h) for j in range(3)]))
 
     def tip_accel_base_mps2(self) -> NDArray[np.float64]:
         """The tip's acceleration relative to the base the plant loads the tip mass with."""

@@ -18,8 +18,9 @@ answers like the servos would:
   does not match the line's baud (read from the pty's termios) does not hear the packet.
 - Fault injection (:meth:`ServoEmulator.inject_no_reply`, :meth:`inject_corrupt_crc`,
   :meth:`inject_hardware_error`, :meth:`set_input_voltage`, :meth:`set_temperature`).
-- A plant hook: an object with ``update(now_s, positions_ticks, torque_on) -> LoadFeedback``
-  turns present positions into Present Load (and back-drives limp pulleys), see :mod:`arm.plant`.
+- A plant hook: an object with ``update(now_s, positions_ticks, torque_on, velocities_ticks_s,
+  accels_ticks_s2) -> LoadFeedback`` turns the pulleys' present motion into Present Load (and
+  back-drives limp pulleys), see :mod:`arm.plant`.
 """
 
 from __future__ import annotations
@@ -63,7 +64,8 @@ class LoadFeedback:
 
 class PlantHook(Protocol):
     def update(self, now_s: float, positions_ticks: Mapping[int, float],
-               torque_on: Mapping[int, bool]) -> LoadFeedback: ...
+               torque_on: Mapping[int, bool], velocities_ticks_s: Mapping[int, float],
+               accels_ticks_s2: Mapping[int, float]) -> LoadFeedback: ...
 
 
 class EmulatedServo:
@@ -254,7 +256,10 @@ class EmulatedServo:
             if abs(goal - self.position_ticks) < 0.5 and abs(self.velocity_ticks_s) < v_max * 0.05:
                 self.position_ticks = goal
                 self.velocity_ticks_s = 0.0
-            self.accel_ticks_s2 = (self.velocity_ticks_s - v_old) / max(dt_s, 1e-6)
+            # what the output's profile does, at most the motor's own limit: the snap onto the
+            # goal (and a step cut short at it) is the integrator's, not a jolt of the motor
+            dv_dt = (self.velocity_ticks_s - v_old) / max(dt_s, 1e-6)
+            self.accel_ticks_s2 = max(-a_max, min(a_max, dv_dt))
         else:
             self.velocity_ticks_s = 0.0
             self.accel_ticks_s2 = 0.0
@@ -530,9 +535,11 @@ class ServoEmulator:
         if with_plant and self.plant is not None and \
                 now_s - self._last_plant_s >= self.plant_period_s:
             self._last_plant_s = now_s
+            ss = self.servos.items()
             feedback = self.plant.update(
-                now_s, {i: s.position_ticks for i, s in self.servos.items()},
-                {i: bool(s.table[ct.TORQUE_ENABLE.address]) for i, s in self.servos.items()})
+                now_s, {i: s.position_ticks for i, s in ss},
+                {i: bool(s.table[ct.TORQUE_ENABLE.address]) for i, s in ss},
+                {i: s.velocity_ticks_s for i, s in ss}, {i: s.accel_ticks_s2 for i, s in ss})
             for servo_id, fraction in feedback.load_fraction.items():
                 if servo_id in self.servos:
                     self.servos[servo_id].load_fraction = fraction

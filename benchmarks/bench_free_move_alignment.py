@@ -62,6 +62,7 @@ from arm.tendon_mapping import TendonMapping
 from estimation.contact import ContactDetector
 from estimation.estimators import ForceEstimator, ForceSample
 from estimation.force import unloaded_configuration_uv
+from estimation.selfload import specific_load_base
 from payload_app.config import parse_config
 from payload_app.runtime import LowPass3, estimator_options
 
@@ -98,6 +99,11 @@ class VirtualBus(ServoBus):
     def torque(self) -> dict[int, bool]:
         return {i: bool(s.table[ct.TORQUE_ENABLE.address]) for i, s in self.servos.items()}
 
+    def motion(self) -> tuple[dict[int, float], dict[int, float]]:
+        """The motors' velocities (ticks/s) and accelerations (ticks/s²) now."""
+        return ({i: s.velocity_ticks_s for i, s in self.servos.items()},
+                {i: s.accel_ticks_s2 for i, s in self.servos.items()})
+
     def start(self) -> None:
         self.started = True
 
@@ -108,7 +114,7 @@ class VirtualBus(ServoBus):
     def read(self, now_s: float | None = None) -> BusReading:
         now = self.t if now_s is None else now_s
         self.advance(now + READ_DELAY_S)
-        feedback = self.plant.update(self.t, self.positions(), self.torque())
+        feedback = self.plant.update(self.t, self.positions(), self.torque(), *self.motion())
         out = {}
         for i, s in self.servos.items():
             s.load_fraction = feedback.load_fraction[i]
@@ -168,13 +174,15 @@ class Channel:
         self.contact_events = 0
 
     def update(self, t: float, R_base_tip: Any, q: tuple[float, ...],
-               w_true: tuple[float, float]) -> bool:
+               w_true: tuple[float, float], s_tip: Any = None) -> bool:
+        """One IMU sample; ``s_tip``: the tip accelerometer's reading (a_tip − g, tip frame)."""
         w_ref = unloaded_configuration_uv(q, self.params)
         self.angle_deg.append(math.degrees(math.hypot(w_true[0] - w_ref[0],
                                                       w_true[1] - w_ref[1])))
         fs = ForceSample(t_s=t, R_world_tip=R_base_tip, psi_ref=np.array(_psi(w_ref)),
                          R_world_base=np.eye(3), tensions_n=None,
-                         q_actuator_m=np.asarray(q, dtype=float))
+                         q_actuator_m=np.asarray(q, dtype=float),
+                         accel_world_mps2=np.zeros(3), specific_force_tip_mps2=s_tip)
         est = self.est.update(fs)
         f = est.force_base_n if est.valid else np.zeros(3)
         self.raw.append(float(np.linalg.norm(f)))
@@ -207,6 +215,7 @@ class Rig:
         self.params = cfg.arm
         self.mapping = TendonMapping()
         self.plant = ArmPlant(self.params, self.mapping)
+        self.plant.set_specific_load(specific_load_base(np.eye(3)))  # level hover
         self.bus = VirtualBus(self.mapping, self.plant)
         self.ctrl = ArmController(self.bus, self.mapping, self.params, rate_hz=rate_hz,
                                   pretension_n=cfg.servos.pretension_n, clock=lambda: self.t)
@@ -241,16 +250,25 @@ class Rig:
                 self.next_tick += self.period
             else:
                 self.bus.advance(t_next)
-                self.plant.update(t_next, self.bus.positions(), self.bus.torque())
+                self.plant.update(t_next, self.bus.positions(), self.bus.torque(),
+                                  *self.bus.motion())
                 on_imu(t_next)
                 self.next_imu += 1.0 / IMU_RATE_HZ
 
 
-def free_moves(n_moves: int, rate_hz: float, seed: int, theta_max_deg: float
-               ) -> dict[str, Any]:
-    cfg = parse_config(HARNESS)
+def tip_accelerometer(rig: Rig, psi: Any) -> Any:
+    """What the tip IMU's accelerometer reads (a_tip − g, tip frame): the plant's tip
+    acceleration relative to the level base, and gravity."""
+    f_tip = np.array(specific_load_base(np.eye(3))) - rig.plant.tip_accel_base_mps2()
+    return -np.asarray(tip_rotation(psi, rig.params), dtype=float).T @ f_tip
+
+
+def free_moves(n_moves: int, rate_hz: float, seed: int, theta_max_deg: float,
+               tip_mass_kg: float = 0.0) -> dict[str, Any]:
+    cfg = parse_config({**HARNESS, "arm": {"tip_mass_kg": tip_mass_kg}})
     rig = Rig(rate_hz, cfg, seed)
-    names = ("before", "as_read", "aligned", "exact")
+    names = ("before", "as_read", "aligned", "exact") + (
+        ("aligned_no_accelerometer",) if tip_mass_kg > 0.0 else ())
     channels = {name: Channel(rig.params, cfg) for name in names}
     horizon = 2.0 * rig.period
     tip_acc: list[float] = []
@@ -266,8 +284,11 @@ def free_moves(n_moves: int, rate_hz: float, seed: int, theta_max_deg: float
         q_aligned = held_displacements_at(snap, t, horizon)
         assert q_aligned is not None
         q_exact = tuple(float(x) for x in rig.mapping.displacements_m(rig.bus.positions()))
+        s_tip = tip_accelerometer(rig, psi) if tip_mass_kg > 0.0 else None
         for name, q in (("as_read", q_read), ("aligned", q_aligned), ("exact", q_exact)):
-            channels[name].update(t, R, q, w_true)
+            channels[name].update(t, R, q, w_true, s_tip)
+        if tip_mass_kg > 0.0:
+            channels["aligned_no_accelerometer"].update(t, R, q_aligned, w_true)
         # the simulation before issue 12's fix: the IMU saw the plant as the servo emulator
         # last refreshed it (at the control rate), the estimator the reading as read
         psi_old = rig.psi_refreshed
@@ -362,9 +383,14 @@ def main() -> None:
     ap.add_argument("--seed", type=int, default=12)
     ap.add_argument("--theta-max-deg", type=float, default=40.0)
     ap.add_argument("--latency-trials", type=int, default=40)
+    ap.add_argument("--tip-mass-g", type=float, default=0.0,
+                    help="a tip mass (the demo's: 40): the plant loads it with its inertia, "
+                         "the estimator reads the tip accelerometer")
     args = ap.parse_args()
     out = {"benchmark": "free_move_alignment", "seed": args.seed,
-           "free_moves": free_moves(args.moves, args.rate_hz, args.seed, args.theta_max_deg),
+           "tip_mass_g": args.tip_mass_g,
+           "free_moves": free_moves(args.moves, args.rate_hz, args.seed, args.theta_max_deg,
+                                    args.tip_mass_g * 1e-3),
            "contact_latency": contact_latency(args.latency_trials, args.rate_hz, args.seed),
            "contact_latency_debounce_20ms": contact_latency(args.latency_trials, args.rate_hz,
                                                             args.seed, debounce_s=0.02)}

@@ -10,7 +10,7 @@ targets. With ``--tilt-deg`` the vehicle leans in random gusts meanwhile and the
 ``bench_free_move_alignment.py``.
 
 Usage: ``python benchmarks/bench_free_moves.py [--moves N] [--seed S] [--estimator KIND]
-[--tilt-deg D]``.
+[--tilt-deg D] [--realtime]``.
 """
 
 from __future__ import annotations
@@ -25,6 +25,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from sitl_tests.free_moves import (
     FREE_MOVE_CONFIG,
+    REALTIME_CONFIG,
     TIP_MASS_CONFIG,
     fly_free_moves,
     tilting_autopilot,
@@ -43,8 +44,14 @@ def main() -> None:
     ap.add_argument("--theta-max-deg", type=float, default=40.0)
     ap.add_argument("--tilt-deg", type=float, default=0.0,
                     help="random leans up to this roll and pitch, with a 40 g tip mass")
+    ap.add_argument("--realtime", action="store_true",
+                    help="run the app at SCHED_FIFO (the README's deployment for a busy "
+                         "companion, as the e2e test does): the physics, not a starved "
+                         "machine's timing")
     args = ap.parse_args()
     extra = FREE_MOVE_CONFIG + f'\n[estimator]\nkind = "{args.estimator}"\n'
+    if args.realtime:
+        extra += REALTIME_CONFIG
     autopilot = None
     if args.tilt_deg > 0:
         extra += TIP_MASS_CONFIG
@@ -58,7 +65,8 @@ def main() -> None:
         if autopilot is not None:
             autopilot.stop()
     out = {"benchmark": "free_moves", "estimator": args.estimator, "seed": args.seed,
-           "tilt_deg": args.tilt_deg, **fig.as_dict(), "targets": TARGETS,
+           "tilt_deg": args.tilt_deg, "realtime": args.realtime, **fig.as_dict(),
+           "targets": TARGETS,
            "meets_targets": fig.fmag_max_n <= TARGETS["fmag_max_n"]
            and fig.false_contacts == TARGETS["false_contacts"]}
     print(json.dumps(out, indent=2))

@@ -127,7 +127,7 @@ class SimWorld:
         servos = self._servos
         if servos is not None:
             pos, vel, acc, on = servos.present_motion()
-            psi = self.plant.configuration_for(pos, on, vel, acc)
+            psi = self.plant.configuration_for(pos, on, vel, acc, now_s=self._clock())
             R_base_tip = np.asarray(tip_rotation(psi, self.arm), dtype=float)
         else:
             R_base_tip = self.plant.R_base_tip()

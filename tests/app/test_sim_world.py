@@ -120,10 +120,10 @@ def test_the_plant_carries_its_weight_in_the_vehicles_tilt_and_acceleration() ->
 
 def test_a_moving_arm_loads_its_tip_mass_with_the_tips_acceleration_and_the_imu_reads_it(
 ) -> None:
-    """The plant's tip acceleration is the second derivative of the tip's trajectory as the
-    pulleys move (checked against the trajectory itself, differenced in time); the tip mass
-    carries m·(g − a_tip) (the plant's equilibrium is the self-loaded statics with that tip
-    load) and the IMU emulator's accelerometer reads the same a_tip − g in IMU axes."""
+    """The plant's tip trajectory moves as the pulleys do (its velocity and acceleration
+    checked against the trajectory itself, differenced in time); the tip mass carries
+    m·(g − a_tip) (the plant's equilibrium is the self-loaded statics with that tip load) and
+    the IMU emulator's accelerometer reads the same a_tip − g in IMU axes."""
     from arm.kinematics import tendon_displacements
     from estimation.force import tip_position_uv, unloaded_configuration_uv
     from estimation.selfload import GRAVITY_M_S2, loaded_configuration_uv
@@ -142,16 +142,20 @@ def test_a_moving_arm_loads_its_tip_mass_with_the_tips_acceleration_and_the_imu_
     def rate(x: np.ndarray) -> dict[int, float]:
         return {i: m.directions[k] * x[k] / m.metres_per_tick for k, i in enumerate(m.ids)}
 
-    w.attach_servos(Pulleys(ticks(q), rate(qd), rate(qdd)))
+    pulleys = Pulleys(ticks(q), rate(qd), rate(qdd))
+    w.attach_servos(pulleys)
     w.step()  # the specific load of the level vehicle
-    w.imu_orientation()
+    w.imu_orientation()  # the first: the tip's response starts at the trajectory's motion
     a_tip = w.plant.tip_accel_base_mps2()
     h = 1e-3
     p = [tip_position_uv(unloaded_configuration_uv(q + qd * t + 0.5 * qdd * t * t, params),
                          params) for t in (-h, 0.0, h)]
-    expected = (p[0] - 2.0 * p[1] + p[2]) / (h * h)
+    v_qs, a_qs = w.plant.tip_motion_base(pulleys.ticks, pulleys.vel, pulleys.acc,
+                                         pulleys.torque_enabled())
+    assert v_qs == pytest.approx((p[2] - p[0]) / (2.0 * h), rel=1e-3, abs=1e-4)
+    assert a_qs == pytest.approx((p[0] - 2.0 * p[1] + p[2]) / (h * h), rel=1e-3, abs=1e-3)
     assert np.linalg.norm(a_tip) > 5.0  # the move really accelerates the tip
-    assert a_tip == pytest.approx(expected, rel=1e-3, abs=1e-3)
+    assert a_tip == pytest.approx(a_qs)
     f_b = w.plant.specific_load_base_mps2()
     u, v = loaded_configuration_uv(q, params, tuple(f_b), f_tip=tuple(f_b - a_tip))
     psi = w.plant.configuration()
@@ -159,3 +163,29 @@ def test_a_moving_arm_loads_its_tip_mass_with_the_tips_acceleration_and_the_imu_
     R_ned_imu = quat_wxyz_to_matrix(w.imu_orientation())  # level vehicle, identity mounting
     s_ned = R_ned_imu @ w.imu_specific_force()
     assert s_ned == pytest.approx(a_tip - np.array([0.0, 0.0, GRAVITY_M_S2]), abs=1e-9)
+
+
+def test_the_tip_follows_the_trajectory_through_the_first_mode() -> None:
+    """A steady pulley speed-up: the tip's acceleration (the first mode's response) rises
+    to the trajectory's and settles there; a jolt shorter than the mode is not followed."""
+    params = ArmParams(tip_mass_kg=0.04)
+    m = TendonMapping()
+    plant = ArmPlant(params, m)
+    on = {i: True for i in m.ids}
+    acc = {i: 2000.0 * m.directions[k] * (1.0 if k == 0 else -1.0) for k, i in enumerate(m.ids)}
+
+    def at(t: float, accel: dict[int, float]) -> np.ndarray:
+        vel = {i: a * t for i, a in accel.items()}
+        pos = {i: m.zero_offsets_ticks[k] + 3e-4 / m.metres_per_tick * m.directions[k]
+               + 0.5 * accel[i] * t * t for k, i in enumerate(m.ids)}
+        plant.update(t, pos, on, vel, accel)
+        return plant.tip_motion_base(pos, vel, accel, on)[1]
+
+    zero = {i: 0.0 for i in m.ids}
+    at(0.0, zero)
+    a_qs = at(0.01, acc)
+    early = plant.tip_accel_base_mps2()
+    assert np.linalg.norm(early) < 0.3 * np.linalg.norm(a_qs)  # 10 ms into a 5 Hz mode
+    for k in range(2, 120):
+        a_qs = at(0.01 * k, acc)
+    assert plant.tip_accel_base_mps2() == pytest.approx(a_qs, rel=0.05, abs=0.2)
