@@ -9,8 +9,15 @@ targets. With ``--tilt-deg`` the vehicle leans in random gusts meanwhile and the
 40 g tip mass. No pass/fail here. The same moves on a virtual clock, cause by cause:
 ``bench_free_move_alignment.py``.
 
+With ``--contacts N`` it measures contacts instead (``sitl_tests/contact_pushes.py``): the app
+against the emulated rig, the arm at rest at N random poses, the world pushing the tip to
+0.5 N in 20 ms; it prints when the app decided "contact" after the push's onset and after the
+true force crossed the contact threshold (p50 / p95 / max), beside issue 12's target (0.5 N
+detected, p95 ≤ 50 ms), with ``estimator.contact_debounce_s`` as configured (the product's
+0.15 s) or ``--debounce-s``.
+
 Usage: ``python benchmarks/bench_free_moves.py [--moves N] [--seed S] [--estimator KIND]
-[--tilt-deg D] [--realtime]``.
+[--tilt-deg D] [--realtime] [--contacts N [--debounce-s S]]``.
 """
 
 from __future__ import annotations
@@ -23,6 +30,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from sitl_tests.contact_pushes import push_contacts
 from sitl_tests.free_moves import (
     FREE_MOVE_CONFIG,
     REALTIME_CONFIG,
@@ -34,6 +42,7 @@ from sitl_tests.harness import running_app
 
 #: issue 12's targets for these figures
 TARGETS = {"fmag_max_n": 0.1, "false_contacts": 0}
+CONTACT_P95_TARGET_MS = 50.0  # a 0.5 N contact detected after onset (issue 12)
 
 
 def main() -> None:
@@ -48,7 +57,23 @@ def main() -> None:
                     help="run the app at SCHED_FIFO (the README's deployment for a busy "
                          "companion, as the e2e test does): the physics, not a starved "
                          "machine's timing")
+    ap.add_argument("--contacts", type=int, default=0,
+                    help="measure N pushes of 0.5 N on the arm at rest instead of free moves")
+    ap.add_argument("--debounce-s", type=float, default=None,
+                    help="with --contacts: estimator.contact_debounce_s (default: the product's)")
     args = ap.parse_args()
+    if args.contacts > 0:
+        with tempfile.TemporaryDirectory() as tmp:
+            pushes = push_contacts(Path(tmp), args.contacts, seed=args.seed,
+                                   debounce_s=args.debounce_s, realtime=args.realtime)
+        d = pushes.as_dict()
+        p95 = (d["from_crossing_ms"] or {}).get("p95")
+        print(json.dumps({"benchmark": "contact_latency", "seed": args.seed,
+                          "realtime": args.realtime, **d,
+                          "target": {"contact_n": 0.5, "p95_ms": CONTACT_P95_TARGET_MS},
+                          "meets_target": pushes.detected == pushes.pushes and p95 is not None
+                          and p95 <= CONTACT_P95_TARGET_MS}, indent=2))
+        return
     extra = FREE_MOVE_CONFIG + f'\n[estimator]\nkind = "{args.estimator}"\n'
     if args.realtime:
         extra += REALTIME_CONFIG

@@ -26,6 +26,7 @@ from pathlib import Path
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
 from payload_app.sim.vehicle_motion import HoverMotion
+from sitl_tests.contact_pushes import push_contacts
 from sitl_tests.free_moves import (
     AUTOPILOT_RT_PRIORITY,
     FREE_MOVE_CONFIG,
@@ -80,3 +81,14 @@ def test_a_perch_while_leaning_with_a_tip_mass_detects_the_bar(tmp_path: Path) -
             assert abs(estimated - true) <= FORCE_TOLERANCE * true
     finally:
         ap.stop()
+
+
+def test_a_half_newton_push_on_the_arm_at_rest_is_a_contact_and_ends_with_it(
+        tmp_path: Path) -> None:
+    """The contact the latency benchmark times (``bench_free_moves.py --contacts``): the app
+    on its real drivers against the rig, the arm carrying its 40 g tip mass at rest at random
+    bent poses, the world pushing the tip to 0.5 N. Every push is marked in contact by the
+    product's own thresholds while it lasts, and the contact ends once it is let go."""
+    fig = push_contacts(tmp_path, 3, seed=5, realtime=True)
+    assert fig.detected == 3, fig.as_dict()
+    assert fig.released == 3, fig.as_dict()

@@ -107,6 +107,8 @@ class SimWorld:
         self._creep_dir = 0  # +1 creeping in, -1 backing off, 0 still
         self._creep_stop_n = math.inf
         self._last_step_s: float | None = None
+        # a scripted push on the tip (push): start time, ramp (s), from, to (N, base frame)
+        self._push: tuple[float, float, NDArray[np.float64], NDArray[np.float64]] | None = None
         # the accelerometer's reading at the last imu_orientation (IMU axes, m/s²)
         self._imu_specific_force = np.array([0.0, 0.0, -9.80665])
 
@@ -217,6 +219,23 @@ class SimWorld:
         u = (now - t0) / (t1 - t0)
         return x0 + (x1 - x0) * (0.5 - 0.5 * math.cos(math.pi * u))
 
+    def push(self, force_base_n: NDArray[np.float64] | list[float], ramp_s: float = 0.0
+             ) -> None:
+        """A scripted contact on the tip (N, base frame), reached linearly over ``ramp_s``
+        from now and held, on top of the bar's (zeros: let go): a touch for the contact
+        benchmark. The world's step relaxes the true force towards it as towards the bar."""
+        f = np.asarray(force_base_n, dtype=float)
+        now = self._clock()
+        with self._lock:
+            self._push = (now, max(0.0, float(ramp_s)), self._push_at(now), f)
+
+    def _push_at(self, now: float) -> NDArray[np.float64]:
+        if self._push is None:
+            return np.zeros(3)
+        t0, ramp, f0, f1 = self._push
+        u = 1.0 if ramp <= 0.0 else min(1.0, max(0.0, (now - t0) / ramp))
+        return f0 + u * (f1 - f0)
+
     @property
     def vehicle_offset_m(self) -> float:
         with self._lock:
@@ -284,12 +303,14 @@ class SimWorld:
         with self._lock:
             offset = self._offset_at(now)
             current = self._force_base_n.copy()
+            pushed = self._push_at(now)
         p_tip = np.asarray(tip_position(self.plant.configuration(), self.arm), dtype=float)
         if self._world_bar is None:
             target = self.contact_force(p_tip, offset)
         else:
             self._run_creep(now)
             target = self.world_bar_force(p_tip)
+        target = target + pushed
         new = current + RELAX_PER_STEP * (target - current)
         if np.linalg.norm(new) < 1e-4 and not target.any():
             new = np.zeros(3)
