@@ -461,7 +461,9 @@ class PayloadService(PayloadHandlerBase):
                 raise StartupError(f"servos: cannot bring the arm to rest: {exc}") from None
 
     def _start_imu(self) -> None:
-        self.imu = open_imu(self.cfg, self.sim.imu_orientation if self.sim is not None else None)
+        sim = self.sim
+        self.imu = open_imu(self.cfg, sim.imu_orientation if sim is not None else None,
+                            sim.imu_specific_force if sim is not None else None)
 
     def _start_estimator(self) -> None:
         self.estimator = create_estimator(self.cfg)

@@ -120,10 +120,12 @@ def estimator_options(cfg: Config) -> dict[str, Any]:
     return opts
 
 
-def open_imu(cfg: Config, trajectory: Callable[[float], NDArray[np.float64]] | None
+def open_imu(cfg: Config, trajectory: Callable[[float], NDArray[np.float64]] | None,
+             specific_force: Callable[[float], NDArray[np.float64]] | None = None
              ) -> ImuSource:
-    """The configured IMU source (``trajectory``: the emulated world's tip orientation, for
-    ``imu.driver = "emulated"``, with the ``[sim]`` vanish fault if set)."""
+    """The configured IMU source (``trajectory``: the emulated world's tip orientation, and
+    ``specific_force`` its tip accelerometer's reading, for ``imu.driver = "emulated"``, with
+    the ``[sim]`` vanish fault if set)."""
     faults = None
     sim = cfg.sim
     if cfg.imu.driver == "emulated" and sim.imu_vanish_after_s > 0:
@@ -132,7 +134,8 @@ def open_imu(cfg: Config, trajectory: Callable[[float], NDArray[np.float64]] | N
         faults = FaultModel(vanish_after_s=sim.imu_vanish_after_s,
                             return_after_s=sim.imu_return_after_s or None)
     try:
-        return create_imu_source(cfg.imu, trajectory=trajectory, faults=faults)
+        return create_imu_source(cfg.imu, trajectory=trajectory, faults=faults,
+                                 specific_force=specific_force)
     except Exception as exc:
         raise StartupError(f"imu: {exc}") from None
 
