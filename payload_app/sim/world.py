@@ -17,7 +17,10 @@
   ``f_b = R_ned_baseᵀ·(g·e_z − a_ned)`` from the vehicle (a
   :data:`~payload_app.assembly.VehicleProvider`: the mocked autopilot's scripted motion where
   the world runs beside it, else the attitude the app received with a = 0), so a tilt bends a
-  massive arm as it would bend a real one.
+  massive arm as it would bend a real one. The tip mass also carries its own acceleration
+  relative to the base, from the pulleys' motion (:meth:`ArmPlant.tip_acceleration_base`),
+  and the IMU emulator's accelerometer reads the same tip's specific force
+  (:meth:`SimWorld.imu_specific_force`): what a BNO08x at the tip measures.
 
 The bar is modelled in the base frame: a tilt of the vehicle changes the load on the arm, not
 the contact geometry. The bar reacts to the perch sequence (:meth:`on_perch_state`): the
@@ -52,7 +55,7 @@ from arm.plant import ArmPlant
 from arm.tendon_mapping import TendonMapping
 from estimation.calibration import FrameCalibration
 from estimation.frames import matrix_to_quat_wxyz, quat_wxyz_to_matrix
-from estimation.selfload import has_self_load, specific_load_base
+from estimation.selfload import GRAVITY_M_S2, has_self_load, specific_load_base
 from payload_app.assembly import AttitudeProvider, VehicleProvider
 from payload_app.config import Config, SimConfig
 from payload_app.sim.perch_bar import WorldBar, bar_force_base
@@ -104,6 +107,10 @@ class SimWorld:
         self._creep_dir = 0  # +1 creeping in, -1 backing off, 0 still
         self._creep_stop_n = math.inf
         self._last_step_s: float | None = None
+        # a scripted push on the tip (push): start time, ramp (s), from, to (N, base frame)
+        self._push: tuple[float, float, NDArray[np.float64], NDArray[np.float64]] | None = None
+        # the accelerometer's reading at the last imu_orientation (IMU axes, m/s²)
+        self._imu_specific_force = np.array([0.0, 0.0, -9.80665])
 
     def attach_servos(self, emulator: Any) -> None:
         """The emulator whose pulleys drive the plant: the IMU's view then solves the plant at
@@ -121,16 +128,30 @@ class SimWorld:
         of the simulation, not of an arm."""
         servos = self._servos
         if servos is not None:
-            psi = self.plant.configuration_for(servos.present_positions_ticks(),
-                                               servos.torque_enabled())
+            pos, vel, acc, on = servos.present_motion()
+            psi = self.plant.configuration_for(pos, on, vel, acc, now_s=self._clock())
             R_base_tip = np.asarray(tip_rotation(psi, self.arm), dtype=float)
         else:
             R_base_tip = self.plant.R_base_tip()
         q_body = self.attitude() if self.attitude is not None else None
         R_ned_body = np.eye(3) if q_body is None else quat_wxyz_to_matrix(q_body)
         c = self.calibration
-        R_ned_imu = R_ned_body @ c.R_body_base @ R_base_tip @ c.R_imu_tip.T
+        R_ned_base = R_ned_body @ c.R_body_base
+        R_ned_imu = R_ned_base @ R_base_tip @ c.R_imu_tip.T
+        # the accelerometer at the tip: a_tip − g (NED: g down), the base's acceleration plus
+        # the tip's own relative to the base, in IMU axes; the same the plant loads it with
+        v = self.vehicle_now()
+        a_ned = np.zeros(3) if v is None or v[1] is None else np.asarray(v[1], dtype=float)
+        s_ned = a_ned + R_ned_base @ self.plant.tip_accel_base_mps2() \
+            - np.array([0.0, 0.0, GRAVITY_M_S2])
+        self._imu_specific_force = R_ned_imu.T @ s_ned
         return matrix_to_quat_wxyz(c.R_ned_imuworld.T @ R_ned_imu)
+
+    def imu_specific_force(self, _t_emulator_s: float = 0.0) -> NDArray[np.float64]:
+        """What the tip IMU's accelerometer reads (m/s², IMU axes): the specific force
+        ``a_tip − g`` at the last :meth:`imu_orientation` (an emulator asks right after it,
+        for the same frame)."""
+        return self._imu_specific_force
 
     # ------------------------------------------------------------------ the scenario
     def place_bar(self, bar: WorldBar, position: PositionProvider, *,
@@ -197,6 +218,23 @@ class SimWorld:
             return x1
         u = (now - t0) / (t1 - t0)
         return x0 + (x1 - x0) * (0.5 - 0.5 * math.cos(math.pi * u))
+
+    def push(self, force_base_n: NDArray[np.float64] | list[float], ramp_s: float = 0.0
+             ) -> None:
+        """A scripted contact on the tip (N, base frame), reached linearly over ``ramp_s``
+        from now and held, on top of the bar's (zeros: let go): a touch for the contact
+        benchmark. The world's step relaxes the true force towards it as towards the bar."""
+        f = np.asarray(force_base_n, dtype=float)
+        now = self._clock()
+        with self._lock:
+            self._push = (now, max(0.0, float(ramp_s)), self._push_at(now), f)
+
+    def _push_at(self, now: float) -> NDArray[np.float64]:
+        if self._push is None:
+            return np.zeros(3)
+        t0, ramp, f0, f1 = self._push
+        u = 1.0 if ramp <= 0.0 else min(1.0, max(0.0, (now - t0) / ramp))
+        return f0 + u * (f1 - f0)
 
     @property
     def vehicle_offset_m(self) -> float:
@@ -265,12 +303,14 @@ class SimWorld:
         with self._lock:
             offset = self._offset_at(now)
             current = self._force_base_n.copy()
+            pushed = self._push_at(now)
         p_tip = np.asarray(tip_position(self.plant.configuration(), self.arm), dtype=float)
         if self._world_bar is None:
             target = self.contact_force(p_tip, offset)
         else:
             self._run_creep(now)
             target = self.world_bar_force(p_tip)
+        target = target + pushed
         new = current + RELAX_PER_STEP * (target - current)
         if np.linalg.norm(new) < 1e-4 and not target.any():
             new = np.zeros(3)

@@ -5,15 +5,24 @@ PX4), over real UDP sockets."""
 from __future__ import annotations
 
 import math
+import time
 from collections.abc import Iterator
 from typing import Any
 
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
-from payload_app.sim.mock_px4 import PX4_AUTO_LOITER, PX4_AUTO_MISSION, MockPx4Autopilot
+from payload_app.sim.mock_px4 import (
+    PX4_AUTO_LOITER,
+    PX4_AUTO_MISSION,
+    TEXT_ARMED,
+    TEXT_DISARMED,
+    TEXT_EXECUTING,
+    TEXT_MISSION_FINISHED,
+    MockPx4Autopilot,
+)
 from testsupport.peer import connect, recv_until
-from testsupport.wait import wait_until
+from testsupport.wait import for_duration, wait_until
 
 GCS = (255, 190)
 COMP = (1, 191)
@@ -114,8 +123,15 @@ def test_a_flown_mission_runs_do_items_when_reached_and_resends_them_to_componen
     g.mav.command_long_send(1, 1, mav.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0, 0)
     g.mav.command_long_send(1, 1, mav.MAV_CMD_DO_SET_MODE, 0, 1 | 128, 4, 4, 0, 0, 0, 0)
     seen: list[Any] = []
+    texts: list[str] = []  # the GCS link's, read as they come (its socket buffer is small)
+
+    def gcs_texts() -> None:
+        while (mg := g.recv_match(blocking=False)) is not None:
+            if mg.get_type() == "STATUSTEXT" and mg.get_srcComponent() == 1:
+                texts.append(mg.text)
 
     def complete() -> bool:
+        gcs_texts()
         m = c.recv_match(blocking=True, timeout=0.2)
         if m is None or m.get_type() == "BAD_DATA":
             return False
@@ -140,8 +156,15 @@ def test_a_flown_mission_runs_do_items_when_reached_and_resends_them_to_componen
     assert grab == [0, 1, 2, 3] and release[:1] == [0]  # the release's retries outlast it
     beats = [m for m in seen if m.get_type() == "HEARTBEAT" and m.get_srcComponent() == 1]
     assert any(b.custom_mode == PX4_AUTO_MISSION and b.base_mode & 128 for b in beats)
-    texts = [m.text for m in seen if m.get_type() == "STATUSTEXT"]
-    assert "Mission finished, landed" in texts and "Disarmed by landing" in texts
+    # PX4's Onboard link carries no STATUSTEXT; the GCS link has PX4's texts (tab-ended)
+    assert not [m.text for m in seen if m.get_type() == "STATUSTEXT"]
+    for _ in for_duration(3.0):
+        if TEXT_DISARMED in texts:
+            break
+        gcs_texts()
+        time.sleep(0.05)
+    assert TEXT_ARMED in texts and texts.index(TEXT_ARMED) < texts.index(TEXT_EXECUTING), texts
+    assert TEXT_MISSION_FINISHED in texts and texts[-1] == TEXT_DISARMED, texts
     hb = recv_until(c, "HEARTBEAT", 3.0, from_px4)
     assert not hb.base_mode & mav.MAV_MODE_FLAG_SAFETY_ARMED
     assert hb.custom_mode == PX4_AUTO_MISSION

@@ -13,7 +13,8 @@ import pytest
 from mavlink_bridge.params import ParamStore
 from payload_app.cmd_demo import DEMO_CONFIG
 from payload_app.config import PARAM_TABLE, Config, parse_config
-from payload_app.runtime import PayloadService, config_values_for_params, with_persisted_params
+from payload_app.runtime import PayloadService
+from payload_app.startup import config_values_for_params, with_persisted_params
 
 
 def _config(tmp_path: Path, param_file: str = "params.json") -> Config:
@@ -56,7 +57,7 @@ def test_values_the_config_rules_refuse_leave_the_config_with_a_warning(
     cfg = _config(tmp_path)
     # each in its range, but the perch threshold above the failsafe's force limit (3 N)
     _persist(cfg, tmp_path, PERCH_CONT_THR=5.0)
-    with caplog.at_level(logging.WARNING, logger="payload_app.runtime"):
+    with caplog.at_level(logging.WARNING, logger="payload_app"):
         out = with_persisted_params(cfg)
     assert out is cfg
     assert any("persisted parameters are not applied" in r.getMessage()
