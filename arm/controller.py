@@ -53,6 +53,11 @@ MIN_JERK_PEAK_RATE = 1.875  # max of ds/dτ for s = 10τ³ − 15τ⁴ + 6τ⁵
 _F = TypeVar("_F", bound=Callable[..., Any])
 
 
+#: The largest bend (rad) a reading may imply and still be taken for the arm's: a full circle
+#: of backbone. The configuration a reading implies beyond it (or not finite) is no arm's.
+PLAUSIBLE_THETA_RAD = 2.0 * math.pi
+
+
 def _delivers_events(method: _F) -> _F:
     """Run the listeners for pending events once the method has returned, with no controller
     lock held. Only :meth:`ArmController.tick` delivers: commands never call a listener in the
@@ -308,6 +313,7 @@ class ArmController:
         self._pending_motions: list[MotionStatus] = []
         # the bus's fault events, as it calls back (maybe inside our own locked bus call)
         self._bus_faults: collections.deque[ServoFault] = collections.deque()
+        self._implausible = 0  # readings in a row whose pulley positions no arm can have
         bus.add_fault_listener(self._on_bus_fault)
 
     # -- lifecycle --------------------------------------------------------------------------
@@ -692,6 +698,17 @@ class ArmController:
         except ArmError:
             return None, None, q_act, tensions
         psi = np.asarray(psi, dtype=float)
+        if not (np.all(np.isfinite(psi)) and abs(float(psi[0])) <= PLAUSIBLE_THETA_RAD):
+            # pulley positions no arm can have (a garbled reading, a position that jumped):
+            # nothing downstream may take them for a bend, a deflection or a force
+            if not self._implausible:
+                self._record_fault_locked(ServoFault(
+                    -1, FaultKind.CORRUPT_PACKET,
+                    f"pulley positions imply θ = {math.degrees(float(psi[0])):.3g}°, which no "
+                    "arm can bend: reading ignored", reading.time_s))
+            self._implausible += 1
+            return None, None, None, None
+        self._implausible = 0
         return ((float(psi[0]), float(psi[1])), float(np.max(np.abs(residual))), q_act,
                 tensions)
 

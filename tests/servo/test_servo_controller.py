@@ -30,7 +30,7 @@ from arm.dynamixel import control_table as ct
 from arm.errors import ArmError, InvalidConfigurationError, OutOfWorkspaceError, UnreachableError
 from arm.kinematics import tip_position, tip_rotation
 from arm.plant import ArmPlant
-from arm.servo_bus import DynamixelBus, ServoFault
+from arm.servo_bus import DynamixelBus, FaultKind, ServoFault
 from arm.servo_emulator import ServoEmulator
 from arm.tendon_mapping import TendonMapping
 from testsupport.wait import for_duration, wait_until
@@ -407,6 +407,28 @@ def test_a_tip_force_deflects_the_arm_and_changes_the_loads(controller: ArmContr
     run(controller, 0.1)
     assert plant.configuration()[0] > theta_before + math.radians(0.5)
     assert controller.snapshot().tensions_n != tension_before
+
+
+def test_pulley_positions_no_arm_can_have_are_not_taken_for_a_bend(
+        controller: ArmController, plant_rig: Rig) -> None:
+    """Starved demos showed θ ≈ 8·10⁷° and force limits of 10⁵ N: a reading whose pulley
+    positions imply a bend no arm can have is not a configuration, a deflection or a force.
+    It is ignored (as an incomplete reading is), and said once as a fault."""
+    emu, _bus, _plant = plant_rig
+    run(controller, 0.05)
+    assert controller.snapshot().measured_psi is not None
+    with emu.lock:
+        emu.servos[2].position_ticks += 5e8  # ≈ 10⁵ turns away
+    controller.tick()
+    controller.tick()
+    snap = controller.snapshot()
+    assert snap.measured_psi is None and snap.tendon_displacements_m is None
+    said = [f for f in snap.faults if "no arm can bend" in f.message]
+    assert len(said) == 1 and said[0].kind is FaultKind.CORRUPT_PACKET, snap.faults
+    with emu.lock:
+        emu.servos[2].position_ticks -= 5e8
+    run_until(controller, lambda: controller.snapshot().measured_psi is not None)
+    assert len([f for f in controller.snapshot().faults if "no arm can bend" in f.message]) == 1
 
 
 def test_a_servo_that_browns_out_and_returns_is_re_enabled_and_rejoins(
