@@ -131,7 +131,7 @@ class Security:
         sig.link_id = self.link_id
         sig.timestamp = max(now_signing_timestamp(), stored + 1)
         sig.allow_unsigned_callback = _accept_at_parse_level
-        mav.check_signature = types.MethodType(_check_signature_hash_first, mav)
+        mav.check_signature = types.MethodType(check_signature_hash_first, mav)
 
     def persist_timestamp(self) -> None:
         if self.key is not None and self.timestamp_path is not None and self._mav is not None:
@@ -155,9 +155,11 @@ _SIGN_TIMESTAMP = struct.Struct("<IH")
 _NEW_STREAM_WINDOW = 6000 * 1000  # one minute in 10 µs units, as pymavlink and the spec
 
 
-def _check_signature_hash_first(mav: Any, msgbuf: bytearray, src_system: int,
-                                src_component: int) -> bool:
-    """pymavlink's ``MAVLink.check_signature`` with the hash checked first.
+def check_signature_hash_first(mav: Any, msgbuf: bytearray, src_system: int,
+                               src_component: int) -> bool:
+    """pymavlink's ``MAVLink.check_signature`` with the hash checked first, as the MAVLink C
+    library (``mavlink_signature_check``, which ArduPilot runs) does: a pymavlink ``MAVLink``
+    object's ``check_signature`` method (``types.MethodType``).
 
     pymavlink records a packet's timestamp for its (link id, sysid, compid) stream *before* it
     checks the hash, so one forged packet with a far-future timestamp makes every genuine

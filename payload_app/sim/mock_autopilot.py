@@ -43,6 +43,7 @@ import time
 from collections import deque
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 from pymavlink.dialects.v20 import ardupilotmega as mav
@@ -53,6 +54,7 @@ from estimation.selfload import GRAVITY_M_S2
 from mavlink_bridge.mission import is_nav_command
 from payload_app.ardupilot_storage import store
 from payload_app.mission_plans import MissionItem
+from payload_app.sim.autopilot_signing import ArduPilotSigning
 from payload_app.sim.links import PacketLink, TcpListenLink, open_link
 from payload_app.sim.vehicle_motion import HoverMotion, VehicleState
 
@@ -161,6 +163,8 @@ class _Link:
     role: str  # "gcs" or "companion"
     transport: PacketLink
     parser: Any
+    sender: Any  # our own packets on this link (its own sequence numbers, as ArduPilot's)
+    channel: int  # ArduPilot's MAVLink channel: 0 the first GCS link (SERIAL0), 1 the companion
     cut: bool = False
     heard: bool = False
     streams: dict[int, list[float]] = field(default_factory=dict)  # msgid -> [interval, due]
@@ -202,6 +206,8 @@ class MockAutopilot:
             flight controller's own processor, which a busy companion does not slow down);
             without the privilege (CAP_SYS_NICE) it runs as started and :attr:`realtime` says
             why.
+        signing_storage: a file that keeps the signing key and clock across restarts (as
+            ArduPilot's storage does); None = the key lasts as long as this object.
     """
 
     #: seq of the first uploaded item: ArduPilot keeps its home position as item 0
@@ -210,6 +216,8 @@ class MockAutopilot:
     AUTO_MODE = COPTER_MODE_AUTO
     #: drop what the dialect does not define (ArduPilot); PX4's behaviour is not measured
     DROPS_UNKNOWN_MESSAGES = True
+    #: SETUP_SIGNING gives the autopilot a key (ArduPilot); PX4's behaviour is not measured
+    TAKES_SIGNING_KEY = True
 
     def __init__(
         self,
@@ -223,6 +231,7 @@ class MockAutopilot:
         record: int = 20000,
         highres_imu: bool = True,
         realtime_priority: int | None = None,
+        signing_storage: Path | None = None,
     ) -> None:
         self.streamable = frozenset(STREAMABLE) if highres_imu else \
             frozenset(STREAMABLE - {mav.MAVLINK_MSG_ID_HIGHRES_IMU})
@@ -233,7 +242,7 @@ class MockAutopilot:
         self.realtime_priority = realtime_priority
         #: "" until the thread runs; then "fifo N", "normal" or why SCHED_FIFO was refused
         self.realtime = ""
-        self._mav = mav.MAVLink(None, srcSystem=system_id, srcComponent=component_id)
+        self.signing = ArduPilotSigning(signing_storage if self.TAKES_SIGNING_KEY else None)
         self._links: dict[str, _Link] = {}
         self._routes: dict[tuple[int, int], str] = {}
         self._add_link("companion", "companion", companion)
@@ -266,7 +275,11 @@ class MockAutopilot:
         transport = open_link(name, url)
         parser = mav.MAVLink(None)
         parser.robust_parsing = True
-        self._links[name] = _Link(name, role, transport, parser)
+        sender = mav.MAVLink(None, srcSystem=self.system_id, srcComponent=self.component_id)
+        # ArduPilot's channels: SERIAL0 (the first GCS link) 0, SERIAL1 (companion) 1, then on
+        channel = 0 if name == "gcs" else 1 if role == "companion" else len(self._links)
+        self.signing.attach(parser, sender, channel=channel)
+        self._links[name] = _Link(name, role, transport, parser, sender, channel)
 
     @property
     def companion_port(self) -> int:
@@ -479,6 +492,7 @@ class MockAutopilot:
             self._broadcast(self._heartbeat_msg())
         self._mission_tick(t)
         self._upload_tick(t)
+        self.signing.tick()
         for link in self._links.values():
             if self._streams_paused:
                 break
@@ -494,15 +508,13 @@ class MockAutopilot:
     def _send_link(self, link: _Link, msg: Any) -> None:
         if link.cut:
             return
-        buf = msg.pack(self._mav)
-        link.transport.send(buf)
+        link.transport.send(self.signing.pack(msg, link.sender, link.channel))
         self.messages_sent += 1
 
     def _broadcast(self, msg: Any) -> None:
-        buf = msg.pack(self._mav)
         for link in self._links.values():
             if not link.cut:
-                link.transport.send(buf)
+                link.transport.send(self.signing.pack(msg, link.sender, link.channel))
         self.messages_sent += 1
 
     def _send_statustext(self, text: str, severity: int = mav.MAV_SEVERITY_INFO) -> None:
@@ -698,6 +710,9 @@ class MockAutopilot:
         elif mtype == "SET_MODE":
             if int(m.custom_mode) in COPTER_MODES:
                 self._set_mode(int(m.custom_mode))
+        elif mtype == "SETUP_SIGNING" and self.TAKES_SIGNING_KEY:
+            # it got here, so it passed this link's check (autopilot_signing's docstring)
+            self.signing.setup(bytes(m.secret_key), int(m.initial_timestamp))
 
     def _handle_command(self, link: _Link, src: tuple[int, int], m: Any) -> None:
         """Answer a command as ArduCopter does, whatever its params hold (NaN, inf, huge):

@@ -77,6 +77,8 @@ class MockPx4Autopilot(MockAutopilot):
     AUTO_MODE = PX4_AUTO_MISSION
     #: not measured on PX4 SITL yet: the mock goes on forwarding them
     DROPS_UNKNOWN_MESSAGES = False
+    #: not measured on PX4 SITL either: SETUP_SIGNING is ignored
+    TAKES_SIGNING_KEY = False
 
     def __init__(self, *args: Any, **kwargs: Any) -> None:
         super().__init__(*args, **kwargs)

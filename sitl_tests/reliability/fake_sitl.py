@@ -30,7 +30,9 @@ def main() -> int:
     base = 5760 + 10 * _args.instance
     mock = MockAutopilot(companion=f"tcpin:127.0.0.1:{base + 2}",
                          gcs=(f"tcpin:127.0.0.1:{base}", f"tcpin:127.0.0.1:{base + 3}"),
-                         nav_leg_s=1.0)
+                         nav_leg_s=1.0,
+                         # SITL keeps its key in eeprom.bin, in the folder it runs in
+                         signing_storage=Path("signing-key.bin"))
     stop = threading.Event()
     signal.signal(signal.SIGTERM, lambda *_: stop.set())
     signal.signal(signal.SIGINT, lambda *_: stop.set())
