@@ -9,7 +9,10 @@ import sys
 from pathlib import Path
 
 from payload_app.mission_plans import (
+    APPROACH_SPEED_M_S,
     AUTOPILOTS,
+    DEFAULT_STANDOFF_M,
+    DEPLOY_HOVER_S,
     PlanError,
     payload_actions,
     perching_mission,
@@ -23,10 +26,12 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
         "plan", help="write a perching mission (.plan and .waypoints) for a bar",
         description="Write a perching mission for a bar at LAT/LON, ALT m above home: take "
         "off, fly to a point --standoff-m before the bar (the bar ahead along --heading-deg), "
-        "on to --above-bar-m over it, perch for --perch-time-s, fly on past it, stow, land. "
-        "ArduPilot: a NAV_SCRIPT_TIME perch item (action 36) carrying the threshold and "
-        "approach θ; PX4: DO_GRIPPER grab/release around a waypoint hold (the payload's "
-        "PERCH_* parameters give the threshold and θ). Exit 2 for values the autopilot "
+        "on to --above-bar-m over it, perch for --perch-time-s, leave, land. ArduPilot: the "
+        "arm deploys in a hover at the approach point, the vehicle flies the last leg onto the "
+        "bar at --approach-speed-m-s and stops at the perch point, a NAV_SCRIPT_TIME perch "
+        "item (action 36) holds it there; it backs off to the approach point and lands. PX4: "
+        "DO_GRIPPER grab/release around a waypoint hold (the payload's PERCH_* parameters "
+        "give the threshold and θ), leaving past the bar. Exit 2 for values the autopilot "
         "cannot store.")
     p.add_argument("--bar-lat", type=float, required=True, metavar="DEG",
                    help="bar latitude, deg")
@@ -43,8 +48,15 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     p.add_argument("--approach-theta-deg", type=float, default=0.0, metavar="DEG",
                    help="approach θ, deg (ArduPilot plans; 0 = the payload's PERCH_APPR_TH)")
     p.add_argument("--autopilot", choices=AUTOPILOTS, default="ardupilot")
-    p.add_argument("--standoff-m", type=float, default=5.0, metavar="M",
-                   help="approach and departure points this far from the bar (default 5)")
+    p.add_argument("--standoff-m", type=float, default=DEFAULT_STANDOFF_M, metavar="M",
+                   help="approach (and PX4's departure) point this far from the bar; "
+                   f"ArduPilot flies it slowly (default {DEFAULT_STANDOFF_M:g})")
+    p.add_argument("--approach-speed-m-s", type=float, default=APPROACH_SPEED_M_S,
+                   metavar="M/S", help="ArduPilot: the final leg's speed (DO_CHANGE_SPEED; "
+                   f"default {APPROACH_SPEED_M_S:g})")
+    p.add_argument("--deploy-hover-s", type=float, default=DEPLOY_HOVER_S, metavar="S",
+                   help="ArduPilot: hover at the approach point while the arm deploys "
+                   f"(NAV_DELAY, whole s; default {DEPLOY_HOVER_S:g})")
     p.add_argument("--above-bar-m", type=float, default=0.3, metavar="M",
                    help="the vehicle holds this high above the bar (default 0.3)")
     p.add_argument("--release-time-s", type=float, default=6.0, metavar="S",
@@ -66,7 +78,8 @@ def run(args: argparse.Namespace) -> int:
             threshold_n=args.threshold_n, autopilot=args.autopilot,
             approach_theta_deg=args.approach_theta_deg, standoff_m=args.standoff_m,
             above_bar_m=args.above_bar_m, release_time_s=args.release_time_s,
-            home_alt_amsl_m=args.home_alt_amsl_m)
+            home_alt_amsl_m=args.home_alt_amsl_m, approach_speed_m_s=args.approach_speed_m_s,
+            deploy_hover_s=args.deploy_hover_s)
     except PlanError as exc:
         print(f"continuum-payload plan: {exc}", file=sys.stderr)
         return 2

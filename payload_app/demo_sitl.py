@@ -5,8 +5,10 @@ The demo starts SITL itself in a temporary folder (ArduPilot's ``copter.parm`` n
 binary as defaults, plus ours: AUTO_OPTIONS 7 so it arms and takes off in AUTO without an RC
 transmitter), connects its own GCS peer to SERIAL0 (SITL opens nothing else before that),
 runs the payload service on SERIAL1 with the emulated servos, IMU and bar, uploads the perching
-mission (take-off, a waypoint 10 m north, NAV_SCRIPT_TIME action 36 = perch for 20 s, land),
-arms in AUTO and shows the live view until the vehicle has landed and disarmed. Then it stops
+mission the product plans (:func:`payload_app.mission_plans.perching_mission`: the perch point
+10 m north of home, the approach point 1.5 m before it, the arm deployed there, the slow leg
+onto the bar, NAV_SCRIPT_TIME action 36 = perch for 20 s, back, land), arms in AUTO and shows
+the live view until the vehicle has landed and disarmed. Then it stops
 the service and SITL, removes the folder and prints its summary. SERIAL2 (TCP 5763 + 10·I) is
 free for the user's own GCS (MAVProxy: ``mavproxy.py --master tcp:127.0.0.1:5763``).
 
@@ -14,10 +16,9 @@ The bar is fixed in the world at the perch waypoint (:func:`perch_bar`, placed o
 its EKF origin and has armed): the demo's GCS peer asks SITL for LOCAL_POSITION_NED at
 :data:`POSITION_RATE_HZ` and GPS_GLOBAL_ORIGIN (to put the waypoint into that local frame), and
 the emulated world computes the bar in the arm's base frame from that position and the
-attitude the payload receives (ATTITUDE_QUATERNION). The arm meets the bar only because the
-vehicle flew there (the last few centimetres are the world's guarded creep from the vehicle's
-real position: :mod:`payload_app.sim.world`); the summary says where the vehicle was at the
-contact.
+attitude the payload receives (ATTITUDE_QUATERNION). The arm meets the bar only because
+SITL flew the vehicle onto it, on the mission's slow final leg; the summary says where the
+vehicle was at the contact.
 """
 
 from __future__ import annotations
@@ -40,23 +41,23 @@ from payload_app.config import Config
 from payload_app.mission_plans import MissionItem, north_east_m
 from payload_app.sim.perch_bar import WorldBar
 
-PERCH_ITEM_S = 20.0
+PERCH_ITEM_S = 20
 TAKEOFF_ALT_M = 5.0
 WAYPOINT_NORTH_M = 10.0
+APPROACH_HEADING_DEG = 0.0
 #: LOCAL_POSITION_NED on the demo's GCS link (SERIAL0), for the world's bar
 POSITION_RATE_HZ = 20.0
 #: the bar fixed at the waypoint: its face across the approach, wide and tall enough for the
 #: vehicle's hover error (a few cm), 5 cm deep; its spring is the base-frame bar's
 BAR_WIDTH_M = 1.0
 BAR_HEIGHT_M = 0.2
-BAR_DEPTH_M = 0.05
-#: ArduCopter ends its arrival up to 0.15 m past a waypoint (SITL, 3 runs: it brakes to a halt
-#: 0.09-0.14 m past it and holds there through NAV_SCRIPT_TIME, ±2 cm; a 1 s stop at the
-#: waypoint, NAV_WAYPOINT p1, did not change that): the bar's face lies this far past the
-#: waypoint, clear of the stowed arm, and the world's guarded creep closes the rest
-BAR_PAST_WAYPOINT_M = 0.2
-#: the creep stops once the bar pushes back with this many times the perch's contact threshold
-CREEP_STOP_THRESHOLDS = 2.0
+BAR_DEPTH_M = 0.1
+#: where ArduCopter stops after the slow final leg (APPROACH_SPEED_M_S): 0.06 m past the perch
+#: point, ±0.02 m through NAV_SCRIPT_TIME (SITL, 0.2 m/s)
+STOP_PAST_PERCH_POINT_M = 0.06
+#: how far the deployed arm's tip is meant to end inside the bar's face there (m): the
+#: contact (the threshold, through the arm's and the bar's springs) comes before that
+PRESS_M = 0.03
 #: how near the waypoint the vehicle must be at the contact for the summary to say "at the
 #: waypoint" (m)
 AT_WAYPOINT_M = 0.5
@@ -65,25 +66,36 @@ ARM_TIMEOUT_S = 120.0
 DEFAULT_DURATION_S = 240.0
 
 
-def sitl_perch_mission(contact_threshold_n: float) -> list[MissionItem]:
-    """Home, take off, a waypoint north of home, perch there (NAV_SCRIPT_TIME action 36), land
-    — the encoding that survives ArduPilot's mission storage (README, "Missions")."""
+def sitl_perch_mission(cfg: Config) -> list[MissionItem]:
+    """The product's ArduPilot perching mission (:func:`perching_mission`) for a perch point
+    :data:`WAYPOINT_NORTH_M` north of SITL's home at :data:`TAKEOFF_ALT_M`, approached
+    northwards: the bar's height there is the deployed tip's."""
+    from payload_app.mission_plans import offset_deg, perching_mission
+    from payload_app.sitl import HOME
+
+    lat, lon = offset_deg(HOME[0], HOME[1], 0.0, WAYPOINT_NORTH_M)
+    below = float(_tip_base_m(cfg)[2])  # the deployed tip below the base
+    return perching_mission(bar_lat_deg=lat, bar_lon_deg=lon, bar_alt_m=TAKEOFF_ALT_M - below,
+                            above_bar_m=below, heading_deg=APPROACH_HEADING_DEG,
+                            perch_time_s=PERCH_ITEM_S,
+                            threshold_n=cfg.perch.contact_threshold_n, autopilot="ardupilot",
+                            approach_theta_deg=cfg.perch.approach_theta_deg)
+
+
+def perch_point_seq(mission: list[MissionItem]) -> int:
+    """The perch point: the waypoint just before the NAV_SCRIPT_TIME perch item."""
     from pymavlink.dialects.v20 import ardupilotmega as mav
 
-    from payload_app.mission_follow import CMD_ARM_PERCH, nav_script_time_code
-    from payload_app.sitl import home_e7
+    perch = next(i for i, it in enumerate(mission) if it.command == mav.MAV_CMD_NAV_SCRIPT_TIME)
+    return max(i for i in range(perch) if mission[i].command == mav.MAV_CMD_NAV_WAYPOINT)
 
-    lat, lon = home_e7()
-    north = round(WAYPOINT_NORTH_M / 111_111.0 * 1e7)
-    rel = mav.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT
-    return [
-        MissionItem(mav.MAV_CMD_NAV_WAYPOINT, x=lat, y=lon, frame=mav.MAV_FRAME_GLOBAL),
-        MissionItem(mav.MAV_CMD_NAV_TAKEOFF, z=TAKEOFF_ALT_M, frame=rel),
-        MissionItem(mav.MAV_CMD_NAV_WAYPOINT, x=lat + north, y=lon, z=TAKEOFF_ALT_M, frame=rel),
-        MissionItem(mav.MAV_CMD_NAV_SCRIPT_TIME, nav_script_time_code(CMD_ARM_PERCH),
-                    PERCH_ITEM_S, contact_threshold_n, 30.0, frame=mav.MAV_FRAME_MISSION),
-        MissionItem(mav.MAV_CMD_NAV_LAND, x=lat + north, y=lon, frame=rel),
-    ]
+
+def _tip_base_m(cfg: Config) -> NDArray[np.float64]:
+    """The tip at the approach configuration, in the arm's base frame (m)."""
+    from arm.kinematics import tip_position
+
+    return np.asarray(tip_position(np.radians([cfg.perch.approach_theta_deg,
+                                               cfg.perch.approach_delta_deg]), cfg.arm))
 
 
 def waypoint_ned_m(item: MissionItem, origin_e7: tuple[int, int],
@@ -95,18 +107,21 @@ def waypoint_ned_m(item: MissionItem, origin_e7: tuple[int, int],
     return np.array([north, east, home_down_m - item.z])
 
 
-def perch_bar(cfg: Config, waypoint_ned: NDArray[np.float64],
-              heading_deg: float = 0.0) -> WorldBar:
-    """The bar at the perch waypoint, for a vehicle flying to it at ``heading_deg``: its face
-    :data:`BAR_PAST_WAYPOINT_M` past the waypoint across the approach, centred at the height of
-    the arm's tip at the approach configuration, with the base-frame bar's stiffness."""
-    from arm.kinematics import tip_position
+def bar_past_perch_point_m(cfg: Config) -> float:
+    """How far past the perch point the bar's face lies: where the deployed tip is
+    :data:`PRESS_M` inside it once ArduCopter has stopped (:data:`STOP_PAST_PERCH_POINT_M`)."""
+    return float(_tip_base_m(cfg)[0]) + STOP_PAST_PERCH_POINT_M - PRESS_M
 
+
+def perch_bar(cfg: Config, waypoint_ned: NDArray[np.float64],
+              heading_deg: float = APPROACH_HEADING_DEG) -> WorldBar:
+    """The bar at the perch point, for a vehicle flying to it at ``heading_deg``: its face
+    :func:`bar_past_perch_point_m` past the point across the approach, centred at the height
+    of the arm's tip at the approach configuration, with the base-frame bar's stiffness."""
     s = cfg.sim
-    tip = np.asarray(tip_position(np.radians([cfg.perch.approach_theta_deg,
-                                              cfg.perch.approach_delta_deg]), cfg.arm))
+    tip = _tip_base_m(cfg)
     b = math.radians(heading_deg)
-    ahead = BAR_PAST_WAYPOINT_M
+    ahead = bar_past_perch_point_m(cfg)
     face = np.asarray(waypoint_ned, dtype=float) + np.array(
         [ahead * math.cos(b), ahead * math.sin(b), float(tip[2])])
     return WorldBar(face_ned_m=(float(face[0]), float(face[1]), float(face[2])),
@@ -178,14 +193,12 @@ class _BarContact:
         self._world = world
         self.position_ned_m: NDArray[np.float64] | None = None
         self.true_force_n = 0.0
-        self.creep_m = 0.0
         self.mission_seq = 0
 
     def __call__(self, state: Any) -> None:
         if getattr(state, "name", "") == "CONTACT" and self.position_ned_m is None:
             self.position_ned_m = self._vehicle.position_ned_m()
             self.true_force_n = float(self._world.true_force_n)
-            self.creep_m = float(self._world.creep_m)
             self.mission_seq = self._vehicle.seq
 
     def text(self, waypoint_ned: NDArray[np.float64] | None, bar: WorldBar | None) -> list[str]:
@@ -201,7 +214,7 @@ class _BarContact:
             where = "at the waypoint" if d <= AT_WAYPOINT_M else "away from the waypoint"
             lines.append(f"bar contact {where}: vehicle at {_ned_text(p)}, {d:.2f} m from "
                          f"the waypoint, during mission item {self.mission_seq}, true force "
-                         f"{self.true_force_n:.2f} N after a creep of {self.creep_m:.2f} m")
+                         f"{self.true_force_n:.2f} N")
         return lines
 
 
@@ -249,7 +262,7 @@ def run_sitl_demo(binary: str, cfg: Config, duration_s: float | None, log_dir: s
     guard = ThreadGuard(on_fatal=lambda _fault: stop.set()).install()
     sitl = gcs = service = None
     vehicle = _Vehicle()
-    mission = sitl_perch_mission(cfg.perch.contact_threshold_n)
+    mission = sitl_perch_mission(cfg)
     bar: WorldBar | None = None
     waypoint: NDArray[np.float64] | None = None
     contact: _BarContact | None = None
@@ -290,12 +303,10 @@ def run_sitl_demo(binary: str, cfg: Config, duration_s: float | None, log_dir: s
                     next_origin = now + 3.0
                 if (bar is None and vehicle.origin_e7 is not None
                         and vehicle.home_down_m is not None):
-                    waypoint = waypoint_ned_m(mission[2], vehicle.origin_e7,
-                                              vehicle.home_down_m)
+                    waypoint = waypoint_ned_m(mission[perch_point_seq(mission)],
+                                              vehicle.origin_e7, vehicle.home_down_m)
                     bar = perch_bar(cfg, waypoint)
-                    service.sim.place_bar(bar, vehicle.position_ned_m,
-                                          stop_force_n=CREEP_STOP_THRESHOLDS
-                                          * cfg.perch.contact_threshold_n)
+                    service.sim.place_bar(bar, vehicle.position_ned_m)
                     view.message(f"bar fixed at {_ned_text(np.asarray(bar.face_ned_m))} "
                                  f"(local NED), at the perch waypoint {_ned_text(waypoint)}")
                 if phase == "starting" and st.ready:

@@ -9,7 +9,10 @@ What is read is what the autopilot *stored* (a download), so every field we use 
 ArduPilot's storage widths (AP_Mission's packed items):
 
 - DO_SEND_SCRIPT_MESSAGE (217), ArduPilot: p1 (stored uint16) = one of our command ids
-  31010..31014, p2..p4 (stored float) = that command's p1..p3 → that command.
+  31010..31014, p2..p4 (stored float) = that command's p1..p3 → that command. A perch start
+  (31012, p2 = 1) reads p3 threshold / p4 approach θ 0 as "configured", as the perch item.
+  - 36 perch reached while a perch runs (started on the way in by such a DO item): it joins
+    that perch and only sets its release (:class:`payload_app.perch.StartPerch`).
 - NAV_SCRIPT_TIME (42702), ArduPilot: ``command`` (stored **uint8**) = an action code, the low
   byte of our command id (:data:`NAV_SCRIPT_TIME_ACTIONS`: 34 set configuration, 36 perch,
   37 tare, 38 mode); ``timeout_s`` (uint8, ≤ 255 s); arg1/arg2 (float16) the action's
@@ -143,6 +146,12 @@ def payload_command_for_item(
     """
     src = f"mission item {item.seq}"
     c = item.command
+    if c == MAV_CMD_DO_SEND_SCRIPT_MESSAGE and item.param1 == CMD_ARM_PERCH \
+            and item.param2 == PERCH_START:
+        # a perch start, as the perch item reads it: threshold / θ 0 = the payload's own
+        thr = item.param3 if item.param3 > 0 else NAN
+        theta = item.param4 if item.param4 > 0 else NAN
+        return PayloadCommand(CMD_ARM_PERCH, (PERCH_START, thr, theta, NAN), src, item.seq)
     if c == MAV_CMD_DO_SEND_SCRIPT_MESSAGE and int(item.param1) in OUR_COMMANDS \
             and item.param1 == int(item.param1):
         return PayloadCommand(int(item.param1), (item.param2, item.param3, item.param4, NAN),

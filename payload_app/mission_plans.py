@@ -35,6 +35,7 @@ from payload_app.mission_follow import (
     CMD_ARM_MODE,
     CMD_ARM_PERCH,
     NAV_SCRIPT_TIME_MAX_TIMEOUT_S,
+    PERCH_START,
     MissionEntry,
     PayloadCommand,
     nav_script_time_code,
@@ -233,22 +234,48 @@ def _nav(command: int, lat_deg: float, lon_deg: float, alt_m: float,
                        y=round(lon_deg * 1e7), z=alt_m, frame=mav.MAV_FRAME_GLOBAL_RELATIVE_ALT)
 
 
+#: ArduPilot plans: the final leg onto the bar, flown with the arm deployed (m/s)
+APPROACH_SPEED_M_S = 0.2
+#: ArduPilot plans: the hover at the approach point while the arm deploys (s)
+DEPLOY_HOVER_S = 5.0
+DEFAULT_STANDOFF_M = 1.5
+_GROUND_SPEED = 1.0  # DO_CHANGE_SPEED p1
+
+
+def change_speed_item(speed_m_s: float) -> MissionItem:
+    """DO_CHANGE_SPEED: ground speed ``speed_m_s`` for the legs that follow, throttle as is."""
+    return MissionItem(command=mav.MAV_CMD_DO_CHANGE_SPEED, param1=_GROUND_SPEED,
+                       param2=speed_m_s, param3=-1.0, frame=mav.MAV_FRAME_MISSION)
+
+
 def perching_mission(*, bar_lat_deg: float, bar_lon_deg: float, bar_alt_m: float,
                      heading_deg: float, perch_time_s: float, threshold_n: float,
                      autopilot: str, approach_theta_deg: float = 0.0,
-                     standoff_m: float = 5.0, above_bar_m: float = 0.3,
-                     release_time_s: float = 6.0, home_alt_amsl_m: float = 0.0
-                     ) -> list[MissionItem]:
+                     standoff_m: float = DEFAULT_STANDOFF_M, above_bar_m: float = 0.3,
+                     release_time_s: float = 6.0, home_alt_amsl_m: float = 0.0,
+                     approach_speed_m_s: float = APPROACH_SPEED_M_S,
+                     deploy_hover_s: float = DEPLOY_HOVER_S) -> list[MissionItem]:
     """A perching mission, home first (seq 0 = home at the approach point).
 
-    The vehicle takes off, flies to the approach point ``standoff_m`` before the bar (the bar
-    ahead along ``heading_deg``), on to the perch point ``above_bar_m`` above the bar
-    (``bar_alt_m`` is relative to home), perches for ``perch_time_s``, flies on ``standoff_m``
-    past the bar, stows the arm and lands there.
+    The vehicle takes off, flies to the approach point ``standoff_m`` before the perch point
+    (the bar ahead along ``heading_deg``), and on to the perch point ``above_bar_m`` above the
+    bar's position (``bar_alt_m`` is relative to home): where the vehicle's base stops,
+    the deployed arm's tip reaching ahead of it onto the bar. It perches for
+    ``perch_time_s`` and leaves.
 
-    - ArduPilot: the perch is ``NAV_SCRIPT_TIME`` action 36 (:func:`perch_script_time_item`),
-      which holds the mission for its timeout; the payload releases and stows before it ends.
-      ``DO_SEND_SCRIPT_MESSAGE`` 31014 p2 = 2 (stow) runs as the departure leg starts.
+    - ArduPilot: the vehicle itself flies the arm onto the bar. At the approach point it hovers
+      ``deploy_hover_s`` (NAV_DELAY) while the perch starts (``DO_SEND_SCRIPT_MESSAGE``
+      31012: p2 1 = start, p3 threshold, p4 approach θ; 0 = the payload's own): the arm
+      deploys and watches for contact, compliant. ``DO_CHANGE_SPEED`` sets
+      ``approach_speed_m_s`` for the final leg to the perch point, on which the arm meets the
+      bar (CONTACT, then the grip: PERCHED). The leg ends at the perch point, so the vehicle
+      stops there (the payload sends the autopilot nothing). There ``NAV_SCRIPT_TIME`` action
+      36 (:func:`perch_script_time_item`) holds the mission for ``perch_time_s``: it joins
+      the running perch, and the payload lets go of the bar (RELEASE) before it ends. The
+      vehicle then backs off to the approach point, still at the approach speed, which frees
+      the arm from the bar (the perch stows it), and lands there, the arm stowed again
+      (``DO_SEND_SCRIPT_MESSAGE`` 31014 p2 = 2, as the landing starts). ArduCopter's own
+      speed (WPNAV_SPEED) is back at the next start of AUTO.
     - PX4 (no NAV_SCRIPT_TIME; DO items run once the NAV item before them is reached):
       ``DO_GRIPPER`` grab after the approach point (the arm deploys on the way in), the
       perch point held for ``perch_time_s``, ``DO_GRIPPER`` release, the same point held
@@ -265,7 +292,9 @@ def perching_mission(*, bar_lat_deg: float, bar_lon_deg: float, bar_alt_m: float
             raise PlanError(f"{name} {value:g} deg is not within ±{limit:g} deg")
     for name, value, low in (("bar altitude", bar_alt_m, 0.5), ("standoff", standoff_m, 1.0),
                              ("height above the bar", above_bar_m, 0.0),
-                             ("threshold", threshold_n, 0.0)):
+                             ("threshold", threshold_n, 0.0),
+                             ("approach speed", approach_speed_m_s, 0.05),
+                             ("deploy hover", deploy_hover_s, 1.0)):
         if not (math.isfinite(value) and value >= low):
             raise PlanError(f"{name} {value:g} must be at least {low:g}")
     if not math.isfinite(heading_deg):
@@ -288,15 +317,20 @@ def perching_mission(*, bar_lat_deg: float, bar_lon_deg: float, bar_alt_m: float
         takeoff = MissionItem(command=mav.MAV_CMD_NAV_TAKEOFF, z=alt,
                               frame=mav.MAV_FRAME_GLOBAL_RELATIVE_ALT)
         to_approach = _nav(mav.MAV_CMD_NAV_WAYPOINT, *approach, alt)
-        land = _nav(mav.MAV_CMD_NAV_LAND, *depart, 0.0)
         items = [
             home, takeoff, to_approach,
+            MissionItem(command=mav.MAV_CMD_NAV_DELAY, param1=round(deploy_hover_s),
+                        param2=-1.0, param3=-1.0, param4=-1.0, frame=mav.MAV_FRAME_MISSION),
+            MissionItem(command=mav.MAV_CMD_DO_SEND_SCRIPT_MESSAGE, param1=CMD_ARM_PERCH,
+                        param2=PERCH_START, param3=threshold_n, param4=approach_theta_deg,
+                        frame=mav.MAV_FRAME_MISSION),
+            change_speed_item(approach_speed_m_s),
             _nav(mav.MAV_CMD_NAV_WAYPOINT, bar_lat_deg, bar_lon_deg, alt),
             perch_script_time_item(perch_time_s, threshold_n, approach_theta_deg),
-            _nav(mav.MAV_CMD_NAV_WAYPOINT, *depart, alt),
+            _nav(mav.MAV_CMD_NAV_WAYPOINT, *approach, alt),
+            _nav(mav.MAV_CMD_NAV_LAND, *approach, 0.0),
             MissionItem(command=mav.MAV_CMD_DO_SEND_SCRIPT_MESSAGE, param1=CMD_ARM_MODE,
                         param2=DRIVE_MODE_STOW, frame=mav.MAV_FRAME_MISSION),
-            land,
         ]
         problems = check_plan(items)
         if problems:

@@ -43,6 +43,11 @@ class PerchState(IntEnum):
     ABORT = 7
 
 
+#: a perch a mission's perch item joins instead of refusing (StartPerch)
+_JOINABLE = frozenset({PerchState.DEPLOY, PerchState.APPROACH, PerchState.CONTACT,
+                       PerchState.PERCHED})
+
+
 class PerchRejected(PayloadOperationError, ValueError):
     """An event that is not allowed in the current state (the command is DENIED)."""
 
@@ -98,7 +103,11 @@ class PerchSettings:
 class StartPerch:
     """Begin perching. ``None`` fields take the settings' values. ``hold_s`` > 0: release by
     itself at the latest that long after the start (a mission's NAV_SCRIPT_TIME timeout minus
-    the release time), instead of ``perched_timeout_s`` counted from PERCHED."""
+    the release time), instead of ``perched_timeout_s`` counted from PERCHED.
+
+    With ``hold_s`` (a mission's perch item) while a perch already runs (DEPLOY to PERCHED:
+    started on the way in, for the vehicle's own approach onto the bar) that perch goes on,
+    its threshold and θ unchanged, and only the release time is set from now."""
 
     contact_threshold_n: float | None = None
     approach_theta_rad: float | None = None
@@ -234,6 +243,10 @@ class PerchMachine:
         return self._release(event, now_s)
 
     def _start(self, ev: StartPerch, now: float) -> list[PerchOutput]:
+        if self.state in _JOINABLE and ev.hold_s is not None and ev.hold_s > 0:
+            self._release_at_s = now + ev.hold_s
+            return [StatusText(SEVERITY_INFO, (
+                f"Perch: {self.state.name} goes on, release in {ev.hold_s:.0f} s"))]
         if self.state is not PerchState.IDLE:
             raise PerchRejected(f"already perching (state {self.state.name}); release or abort")
         s = self.settings

@@ -313,6 +313,3 @@ def send_auto_and_arm(g: MavPeer) -> None:
     g.conn.mav.command_long_send(*AUTOPILOT, mav.MAV_CMD_COMPONENT_ARM_DISARM, 0,
                                  1, 0, 0, 0, 0, 0, 0)
 
-
-def home_e7() -> tuple[int, int]:
-    return round(HOME[0] * 1e7), round(HOME[1] * 1e7)

@@ -1,6 +1,7 @@
 """`continuum-payload demo --sitl PATH`: the perching demo with the real ArduCopter SITL as its
-autopilot, started and stopped by the demo itself (needs ARDUPILOT_SITL_BIN; ≈ 95 s). The bar
-is fixed at the perch waypoint: the contact comes from where SITL really flew the vehicle."""
+autopilot, started and stopped by the demo itself (needs ARDUPILOT_SITL_BIN; ≈ 110 s). The bar
+is fixed at the perch point: the contact comes from SITL flying the vehicle onto it, on the
+mission's slow final leg with the arm deployed (nothing of the world moves the vehicle)."""
 
 from __future__ import annotations
 
@@ -13,9 +14,12 @@ from sitl_tests import ardupilot as ap
 
 SITL_BIN = ap.sitl_bin_or_skip()
 
+from payload_app.cmd_demo import demo_config  # noqa: E402
+from payload_app.demo_sitl import perch_point_seq, sitl_perch_mission  # noqa: E402
 from sitl_tests.harness import REPO, app_env  # noqa: E402
 
-PERCH_ITEM_SEQ = 3  # NAV_SCRIPT_TIME perch in demo_sitl.sitl_perch_mission (0 = home)
+#: the final leg onto the bar (its waypoint is the perch point), then the perch item
+FINAL_LEG_SEQ = perch_point_seq(sitl_perch_mission(demo_config("unused")))
 
 
 def _payload_texts(log_dir: Path) -> list[str]:
@@ -43,8 +47,9 @@ def test_the_demo_flies_a_perching_mission_on_sitl_and_ends_by_itself(tmp_path: 
     assert "contact detected" in summary, (summary, events)
     states = next(line for line in summary.splitlines() if line.startswith("perch states:"))
     assert "PERCHED -> RELEASE -> STOW -> IDLE" in states, (summary, events)
-    # the contact was with the bar fixed at the waypoint, the vehicle there (SITL's
-    # LOCAL_POSITION_NED at the CONTACT state) and the bar's true force on the tip
+    # the contact was with the bar fixed at the perch point, the vehicle there (SITL's
+    # LOCAL_POSITION_NED at the CONTACT state), flown onto it by SITL on the final leg (or
+    # just arrived: the perch item), and the bar's true force on the tip
     assert re.search(r"^bar: fixed at .* at the perch waypoint", summary, re.M), summary
     touch = re.search(r"^bar contact at the waypoint: vehicle at N (\S+) E (\S+) D (\S+) m, "
                       r"(\S+) m from the waypoint, during mission item (\d+), true force "
@@ -53,7 +58,7 @@ def test_the_demo_flies_a_perching_mission_on_sitl_and_ends_by_itself(tmp_path: 
     north, _east, down, off_m, seq, true_n = (float(v) for v in touch.groups())
     assert 9.5 < north < 10.5 and -5.5 < down < -4.5, summary
     assert off_m < 0.25 and true_n > 0.0, summary
-    assert seq == PERCH_ITEM_SEQ, summary  # in the perch item, not on the way down
+    assert seq in (FINAL_LEG_SEQ, FINAL_LEG_SEQ + 1), summary  # not on the way in or down
     assert "landed" in summary.splitlines()[-1], summary
     # SITL's scratch folder is gone, and so is SITL (no process runs from that folder)
     assert not list((tmp_path / "tmp").glob("continuum-sitl-*"))

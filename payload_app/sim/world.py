@@ -27,12 +27,8 @@ releases — the demo's and the end-to-end tests' scenario, independent of wall-
 With a real autopilot flying (``demo --sitl``), :meth:`SimWorld.place_bar` fixes the bar in the
 world instead (:class:`~payload_app.sim.perch_bar.WorldBar`, local NED): from then on the bar's
 force comes from where the vehicle really is (its reported position and attitude) and the
-base-frame bar is gone. An autopilot holds its position during the perch item (ArduCopter's
-NAV_SCRIPT_TIME), a few centimetres off where it was sent, while the arm reaches only ≈ 5 cm
-ahead: the last part of the approach, the creep a perching vehicle flies at contact speed, is
-the world's — guarded: from APPROACH the vehicle creeps along the bar's approach at
-:data:`CREEP_SPEED_M_S` until the bar pushes the tip back with ``stop_force_n`` (at most
-:data:`CREEP_MAX_M`), and backs off to its real position on RELEASE or ABORT.
+base-frame bar is gone: the tip meets the bar only because the autopilot flew the vehicle
+onto it (the perching mission's slow final leg), and nothing of the world moves the vehicle.
 """
 
 from __future__ import annotations
@@ -61,10 +57,6 @@ from payload_app.sim.perch_bar import WorldBar, bar_force_base
 PositionProvider = Callable[[], NDArray[np.float64] | None]
 
 RELAX_PER_STEP = 0.25
-#: the guarded creep towards a bar fixed in the world (m/s, m; see place_bar)
-CREEP_SPEED_M_S = 0.05
-CREEP_BACK_SPEED_M_S = 0.2
-CREEP_MAX_M = 0.3
 
 
 class SimWorld:
@@ -100,10 +92,6 @@ class SimWorld:
         self._servos: Any = None  # the servo emulator the plant sits behind (attach_servos)
         # a bar fixed in the world and where the vehicle is (place_bar); None: the base-frame bar
         self._world_bar: tuple[WorldBar, PositionProvider] | None = None
-        self._creep_m = 0.0  # the guarded creep along the bar's approach (m)
-        self._creep_dir = 0  # +1 creeping in, -1 backing off, 0 still
-        self._creep_stop_n = math.inf
-        self._last_step_s: float | None = None
 
     def attach_servos(self, emulator: Any) -> None:
         """The emulator whose pulleys drive the plant: the IMU's view then solves the plant at
@@ -133,47 +121,19 @@ class SimWorld:
         return matrix_to_quat_wxyz(c.R_ned_imuworld.T @ R_ned_imu)
 
     # ------------------------------------------------------------------ the scenario
-    def place_bar(self, bar: WorldBar, position: PositionProvider, *,
-                  stop_force_n: float) -> None:
+    def place_bar(self, bar: WorldBar, position: PositionProvider) -> None:
         """From now on the bar is ``bar``, fixed in local NED, and the vehicle's position
         comes from ``position`` (its attitude as before): the tip meets the bar where the
-        vehicle really flies. The scripted approach of the base-frame bar is off; from
-        APPROACH the vehicle creeps towards the bar until it pushes back with
-        ``stop_force_n`` (see the module's docstring)."""
+        vehicle really flies. The scripted approach of the base-frame bar is off."""
         with self._lock:
             self._world_bar = (bar, position)
             self._leg = None
             self._offset_x_m = 0.0
-            self._creep_stop_n = stop_force_n
-
-    @property
-    def creep_m(self) -> float:
-        """How far the guarded creep has taken the vehicle towards the bar (m)."""
-        return self._creep_m
-
-    def _run_creep(self, now: float) -> None:
-        last, self._last_step_s = self._last_step_s, now
-        if self._creep_dir == 0 or last is None:
-            return
-        dt = max(0.0, now - last)
-        if self._creep_dir > 0:
-            if float(np.linalg.norm(self._force_base_n)) < self._creep_stop_n:
-                self._creep_m = min(CREEP_MAX_M, self._creep_m + CREEP_SPEED_M_S * dt)
-        else:
-            self._creep_m = max(0.0, self._creep_m - CREEP_BACK_SPEED_M_S * dt)
-            if self._creep_m == 0.0:
-                self._creep_dir = 0
 
     def on_perch_state(self, state_name: str) -> None:
-        """The vehicle approaches the bar once deployed and backs off on release (with a bar
-        fixed in the world: the guarded creep)."""
-        if not self.sim.bar:
-            return
-        if self._world_bar is not None:
-            if state_name == "APPROACH":
-                self._creep_dir = 1
-            elif state_name in ("RELEASE", "ABORT"):
-                self._creep_dir = -1
+        """The vehicle approaches the bar once deployed and backs off on release (not with a
+        bar fixed in the world: there the autopilot flies the vehicle)."""
+        if not self.sim.bar or self._world_bar is not None:
             return
         if state_name == "APPROACH":
             self.fly_to(self.sim.approach_distance_m)
@@ -235,7 +195,7 @@ class SimWorld:
         p_ned = position()
         if p_ned is None:
             return np.zeros(3)
-        p_ned = np.asarray(p_ned, dtype=float) + self._creep_m * bar.approach_ned
+        p_ned = np.asarray(p_ned, dtype=float)
         v = self.vehicle_now()
         R_ned_body = np.eye(3) if v is None else quat_wxyz_to_matrix(v[0])
         R_ned_base = R_ned_body @ self.calibration.R_body_base
@@ -269,7 +229,6 @@ class SimWorld:
         if self._world_bar is None:
             target = self.contact_force(p_tip, offset)
         else:
-            self._run_creep(now)
             target = self.world_bar_force(p_tip)
         new = current + RELAX_PER_STEP * (target - current)
         if np.linalg.norm(new) < 1e-4 and not target.any():

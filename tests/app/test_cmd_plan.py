@@ -7,6 +7,7 @@ import math
 from pathlib import Path
 
 import pytest
+from pymavlink.dialects.v20 import ardupilotmega as mav
 
 from payload_app.cli import main
 from payload_app.mission_follow import CMD_ARM_MODE, CMD_ARM_PERCH
@@ -45,11 +46,32 @@ def test_an_ardupilot_plan_perches_with_its_threshold_for_its_time_then_stows(
         tmp_path: Path) -> None:
     plan, _ = write(tmp_path, "ardupilot", "--perch-time-s", "30", "--threshold-n", "0.4",
                     "--approach-theta-deg", "35")
-    actions = payload_actions(load_plan(plan), theta_max_deg=90.0)
-    perch, stow = actions
+    items = load_plan(plan)
+    start, perch, stow = payload_actions(items, theta_max_deg=90.0)
+    # the perch starts in the hover at the approach point, before the final leg ...
+    assert items[(start.seq or 0) - 1].command == mav.MAV_CMD_NAV_DELAY
+    assert start.command == CMD_ARM_PERCH and start.params[:3] == (1.0, 0.4, 35.0)
+    assert start.hold_s is None
+    # ... and the perch item at the perch point holds it there for its time
     assert perch.command == CMD_ARM_PERCH and perch.params[:3] == (1.0, 0.4, 35.0)
     assert perch.hold_s == 30.0
     assert stow.command == CMD_ARM_MODE and stow.params[0] == 2.0
+    assert items[(stow.seq or 0) - 1].command == mav.MAV_CMD_NAV_LAND
+
+
+def test_an_ardupilot_plan_flies_the_final_leg_slowly_with_the_arm_deployed(
+        tmp_path: Path) -> None:
+    items = load_plan(write(tmp_path, "ardupilot", "--approach-speed-m-s", "0.15",
+                            "--deploy-hover-s", "6")[0])
+    kinds = [it.command for it in items[1:]]
+    assert kinds == [mav.MAV_CMD_NAV_TAKEOFF, mav.MAV_CMD_NAV_WAYPOINT, mav.MAV_CMD_NAV_DELAY,
+                     mav.MAV_CMD_DO_SEND_SCRIPT_MESSAGE, mav.MAV_CMD_DO_CHANGE_SPEED,
+                     mav.MAV_CMD_NAV_WAYPOINT, mav.MAV_CMD_NAV_SCRIPT_TIME,
+                     mav.MAV_CMD_NAV_WAYPOINT, mav.MAV_CMD_NAV_LAND,
+                     mav.MAV_CMD_DO_SEND_SCRIPT_MESSAGE]
+    delay, speed = items[3], items[5]
+    assert delay.param1 == 6.0
+    assert (speed.param1, speed.param2) == (1.0, 0.15)  # ground speed for the legs after it
 
 
 def test_a_px4_plan_grabs_on_the_way_in_and_releases_before_it_leaves(tmp_path: Path) -> None:
@@ -61,13 +83,23 @@ def test_a_px4_plan_grabs_on_the_way_in_and_releases_before_it_leaves(tmp_path: 
     assert hold.param1 == 12.5 and (after.x, after.y) == (hold.x, hold.y) and after.param1 > 0
 
 
-def test_the_vehicle_comes_in_along_the_heading_and_leaves_past_the_bar(tmp_path: Path) -> None:
+def test_the_vehicle_comes_in_along_the_heading_and_backs_off_the_same_way(
+        tmp_path: Path) -> None:
     items = load_plan(write(tmp_path, "ardupilot", "--standoff-m", "8")[0])
     bar = (473_977_000, 85_456_000)
-    approach, perch, depart = (it for it in items if it.command == 16 and it.frame == 3)
+    approach, perch, back = (it for it in items if it.command == 16 and it.frame == 3)
     assert (perch.x, perch.y) == bar and perch.z == pytest.approx(6.3)
     assert distance_m(bar, (approach.x, approach.y)) == pytest.approx((0.0, -8.0), abs=0.02)
-    assert distance_m(bar, (depart.x, depart.y)) == pytest.approx((0.0, 8.0), abs=0.02)
+    assert (back.x, back.y, back.z) == (approach.x, approach.y, approach.z)  # not over the bar
+    land = items[-2]
+    assert land.command == 21 and (land.x, land.y) == (approach.x, approach.y)
+
+
+def test_the_px4_plan_still_leaves_past_the_bar(tmp_path: Path) -> None:
+    items = load_plan(write(tmp_path, "px4", "--standoff-m", "8")[0])
+    depart = [it for it in items if it.command == 16][-1]
+    assert distance_m((473_977_000, 85_456_000), (depart.x, depart.y)) == pytest.approx(
+        (0.0, 8.0), abs=0.02)
 
 
 @pytest.mark.parametrize("perch_time", ["300", "12.5"])

@@ -202,6 +202,40 @@ def test_starting_twice_is_rejected() -> None:
         m.handle(StartPerch(), 0.1)
 
 
+@pytest.mark.parametrize("running", ["APPROACH", "PERCHED"])
+def test_a_mission_perch_item_joins_a_running_perch_and_sets_its_release(running: str) -> None:
+    """The vehicle's own approach: a perch started on the way in (a DO item) is joined by the
+    perch item reached at the perch point, which only sets when it releases."""
+    m = PerchMachine(S)
+    if running == "PERCHED":
+        t = perched(m)
+    else:
+        m.handle(StartPerch(contact_threshold_n=0.4), 0.0)
+        t = 1.0
+        m.update(t, Observation(0.0, motion_done=True))
+    assert m.state.name == running
+    joined = t
+    out = m.handle(StartPerch(contact_threshold_n=0.9, hold_s=3.0, source="item 6"), t)
+    assert m.state.name == running and not of(out, MoveTo) and not of(out, StateChanged)
+    assert "goes on" in of(out, StatusText)[0].text
+    if running == "APPROACH":  # its own threshold, not the item's
+        t, _ = run(m, t, t + 0.3, 0.5)
+        assert m.state is PerchState.CONTACT
+        m.update(t, Observation(0.5, motion_done=True))
+    assert m.state is PerchState.PERCHED
+    m.update(joined + 2.9, Observation(0.5))
+    assert m.state is PerchState.PERCHED
+    m.update(joined + 3.01, Observation(0.5))
+    assert m.state is PerchState.RELEASE
+
+
+def test_a_start_without_a_mission_time_still_refuses_a_running_perch() -> None:
+    m = PerchMachine(S)
+    m.handle(StartPerch(), 0.0)
+    with pytest.raises(PerchRejected, match="already perching"):
+        m.handle(StartPerch(hold_s=None), 0.1)
+
+
 def test_releasing_when_idle_is_rejected() -> None:
     with pytest.raises(PerchRejected, match="not perched"):
         PerchMachine(S).handle(ReleasePerch(), 0.0)

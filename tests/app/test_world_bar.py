@@ -1,5 +1,5 @@
 """The perch bar fixed in the world (local NED): its force on the tip, the tip seen from where
-the vehicle is, and the bar ``demo --sitl`` puts at the perch waypoint. No SITL."""
+the vehicle is, and the bar ``demo --sitl`` puts at the perch point. No SITL."""
 
 from __future__ import annotations
 
@@ -15,14 +15,17 @@ from estimation.frames import quat_wxyz_to_matrix
 from payload_app.cmd_demo import demo_config
 from payload_app.config import SimConfig
 from payload_app.demo_sitl import (
-    BAR_PAST_WAYPOINT_M,
+    PRESS_M,
+    STOP_PAST_PERCH_POINT_M,
+    bar_past_perch_point_m,
     perch_bar,
+    perch_point_seq,
     sitl_perch_mission,
     waypoint_ned_m,
 )
 from payload_app.mission_plans import offset_deg
 from payload_app.sim.perch_bar import WorldBar, bar_force_base, bar_force_ned
-from payload_app.sim.world import CREEP_MAX_M, SimWorld
+from payload_app.sim.world import SimWorld
 
 # a bar 10 m north, approached northwards, its face centred 4.8 m up
 BAR = WorldBar(face_ned_m=(10.0, 0.0, -4.8), approach_bearing_deg=0.0, width_m=1.0,
@@ -77,7 +80,7 @@ def world_with_bar(position: np.ndarray | None, clock: Clock | None = None,
                    **sim: object) -> SimWorld:
     w = SimWorld(ArmParams(), TendonMapping(), SimConfig(**sim),  # type: ignore[arg-type]
                  attitude=lambda: yaw_quat_wxyz(0.0), clock=clock or Clock())
-    w.place_bar(BAR, lambda: position, stop_force_n=0.5)
+    w.place_bar(BAR, lambda: position)
     return w
 
 
@@ -109,42 +112,47 @@ def test_a_placed_bar_replaces_the_base_frame_bar_and_its_scripted_approach() ->
 
 
 def test_the_waypoint_is_put_into_the_autopilots_local_frame_from_its_origin() -> None:
-    wp = sitl_perch_mission(0.25)[2]
+    mission = sitl_perch_mission(demo_config("/tmp"))
+    wp = mission[perch_point_seq(mission)]
     lat, lon = offset_deg(wp.x * 1e-7, wp.y * 1e-7, 225.0, 2.0)  # origin 2 m south-west
     p = waypoint_ned_m(wp, (round(lat * 1e7), round(lon * 1e7)), home_down_m=0.01)
     assert p == pytest.approx([math.sqrt(2.0), math.sqrt(2.0), 0.01 - wp.z], abs=0.02)
 
 
-def test_the_demo_bar_is_clear_of_the_stowed_arm_and_within_the_deployed_arms_creep() -> None:
+def test_the_demo_bar_is_met_on_the_final_leg_and_clear_of_the_stowed_arm() -> None:
+    """Where ArduCopter stops after the slow leg (STOP_PAST_PERCH_POINT_M past the perch point,
+    ±0.02 m in SITL) the deployed tip is PRESS_M inside the bar's face; the stowed arm is clear
+    of it there, and so is the deployed arm at the approach point."""
     cfg = demo_config("/tmp")
+    mission = sitl_perch_mission(cfg)
     wp = np.array([10.0, 0.0, -5.0])
     bar = perch_bar(cfg, wp)
-    approach = tip_position(np.radians([cfg.perch.approach_theta_deg, 0.0]), cfg.arm)
+    deployed = tip_position(np.radians([cfg.perch.approach_theta_deg, 0.0]), cfg.arm)
     stowed = tip_position(np.zeros(2), cfg.arm)
     level = np.eye(3)
-    past = wp + np.array([0.15, 0.0, 0.0])  # ArduCopter's arrival, at most
-    assert not bar_force_base(bar, stowed, past, level).any()
-    assert not bar_force_base(bar, approach, wp, level).any()  # not without the creep
-    creep = BAR_PAST_WAYPOINT_M - approach[0] + 0.01  # 1 cm into the bar
-    assert creep < CREEP_MAX_M
-    assert bar_force_base(bar, approach, wp + np.array([creep, 0.0, 0.0]), level)[0] < 0.0
-    assert bar.face_ned_m[0] - wp[0] == pytest.approx(BAR_PAST_WAYPOINT_M)
-    assert bar.face_ned_m[2] - wp[2] == pytest.approx(approach[2])
+    stop = wp + np.array([STOP_PAST_PERCH_POINT_M, 0.0, 0.0])
+    f = bar_force_base(bar, deployed, stop, level)
+    assert f[0] == pytest.approx(-cfg.sim.bar_stiffness_n_per_m * PRESS_M)
+    for wobble in (-0.02, 0.02):  # pushed into the bar wherever it holds
+        assert bar_force_base(bar, deployed, stop + np.array([wobble, 0, 0]), level)[0] < 0.0
+    assert not bar_force_base(bar, stowed, stop + np.array([0.02, 0, 0]), level).any()
+    approach = mission[perch_point_seq(mission) - 4]  # the approach point, before the hover
+    assert approach.command == 16
+    standoff = (mission[perch_point_seq(mission)].x - approach.x) * 1e-7 * math.pi / 180 \
+        * 6378137.0
+    assert not bar_force_base(bar, deployed, wp - np.array([standoff - 0.2, 0, 0]),
+                              level).any()
+    assert bar.face_ned_m[0] - wp[0] == pytest.approx(bar_past_perch_point_m(cfg))
+    assert bar.face_ned_m[2] - wp[2] == pytest.approx(deployed[2])
 
 
-def test_the_creep_closes_on_the_bar_until_it_pushes_back_and_backs_off_on_release() -> None:
+def test_nothing_in_the_world_moves_the_vehicle_onto_a_placed_bar() -> None:
+    """The force comes from where the vehicle is: short of the bar, perching changes nothing
+    (no creep of the world's own)."""
     clock = Clock()
     w = world_with_bar(np.array([9.8, 0.0, -5.0]), clock)  # 0.2 m short of the bar's face
-    w.place_bar(BAR, lambda: np.array([9.8, 0.0, -5.0]), stop_force_n=0.3)
-    w.step()
     w.on_perch_state("APPROACH")
-    for _ in range(2000):  # 10 s at 200 Hz: the creep reaches the bar, then stops
+    for _ in range(1000):  # 5 s at 200 Hz
         clock.t += 0.005
         w.step()
-    assert w.true_force_n >= 0.3
-    assert w.creep_m < CREEP_MAX_M
-    w.on_perch_state("RELEASE")
-    for _ in range(400):
-        clock.t += 0.005
-        w.step()
-    assert w.creep_m == 0.0 and w.true_force_n < 0.01
+    assert w.true_force_n == 0.0
