@@ -7,8 +7,9 @@ companion, (1, 191)) and SERIAL2 ((254, 190)). The script: no key; SETUP_SIGNING
 while there is none; which link accepts what unsigned, signed with the key, with a wrong key,
 replayed; forwarding (unsigned from SERIAL0 to the companion; the companion's signature kept);
 SETUP_SIGNING again, unsigned and signed, from SERIAL2, then from SERIAL0; a restart (the key
-kept, the clock not back); the all-zero key. The mock half always runs; the SITL half needs
-``ARDUPILOT_SITL_BIN`` (it skips with the reason otherwise).
+kept, the clock not back); the all-zero key; SETUP_SIGNING while armed (refused, said). The
+mock half always runs; the SITL half needs ``ARDUPILOT_SITL_BIN`` (it skips with the reason
+otherwise).
 """
 
 from __future__ import annotations
@@ -26,7 +27,7 @@ from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
 from mavlink_bridge.security import now_signing_timestamp
-from payload_app.sim.autopilot_signing import RESTART_STEP
+from payload_app.sim.autopilot_signing import RESTART_STEP, SIGNING_REFUSED_ARMED
 from payload_app.sim.mock_autopilot import MockAutopilot
 from sitl_tests import ardupilot as ap
 from sitl_tests.harness import Gcs
@@ -36,6 +37,7 @@ KEY2 = os.urandom(32)
 COMPANION = (1, 191)
 SERIAL2_IDS = (254, 190)
 PEER_LINK_ID = 5  # the companion's own link id in its signatures
+FORCE = 21196  # MAV_CMD_COMPONENT_ARM_DISARM p2: arm without the pre-arm checks
 
 
 def _accept(_mav: Any, _msgid: int) -> bool:
@@ -218,6 +220,19 @@ class Autopilot:
         out.append(("zero key: heartbeats signed", [s is not None for s in sigs]))
         out.append(("zero key: unsigned answered on SERIAL1/2",
                     [self.answered(1), self.answered(2)]))
+        # armed (forced: no pre-arm checks needed), a key is refused and said so
+        g = self.peers[0]
+        g.conn.mav.command_long_send(*ap.AUTOPILOT, mav.MAV_CMD_COMPONENT_ARM_DISARM, 0,
+                                     1, FORCE, 0, 0, 0, 0, 0)
+        g.wait(lambda m: m.get_type() == "HEARTBEAT" and _is_ap(m)
+               and m.base_mode & mav.MAV_MODE_FLAG_SAFETY_ARMED, 10.0, "armed")
+        g.conn.mav.setup_signing_send(*ap.AUTOPILOT, list(KEY), now_signing_timestamp())
+        refusal = g.wait(lambda m: m.get_type() == "STATUSTEXT" and _is_ap(m)
+                         and "signing" in m.text, 5.0, "the refusal")
+        signed = [s is not None for s in self.heartbeat_signatures()]
+        g.conn.mav.command_long_send(*ap.AUTOPILOT, mav.MAV_CMD_COMPONENT_ARM_DISARM, 0,
+                                     0, FORCE, 0, 0, 0, 0, 0)
+        out.append(("armed: SETUP_SIGNING refused", (refusal.severity, refusal.text, signed)))
         return out
 
 
@@ -260,6 +275,8 @@ EXPECTED: list[tuple[str, object]] = [
     ("after a restart: unsigned answered on SERIAL1", False),
     ("zero key: heartbeats signed", [False, False, False]),
     ("zero key: unsigned answered on SERIAL1/2", [True, True]),
+    ("armed: SETUP_SIGNING refused", (mav.MAV_SEVERITY_WARNING, SIGNING_REFUSED_ARMED,
+                                      [False, False, False])),
 ]
 
 

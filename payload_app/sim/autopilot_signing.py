@@ -21,6 +21,7 @@ script against the mock and SITL and compares):
 - What it forwards it forwards byte for byte: an unsigned packet from SERIAL0 reaches the
   companion unsigned, a packet signed by the GCS keeps the GCS's signature.
 - An all-zero key with timestamp 0 turns signing off (nothing signed, everything accepted).
+- Armed, SETUP_SIGNING is refused with a STATUSTEXT (:data:`SIGNING_REFUSED_ARMED`, WARNING).
 - The key survives a restart (``storage``; ArduPilot keeps it in its storage, SITL's
   ``eeprom.bin``).
 
@@ -40,7 +41,8 @@ from pymavlink.dialects.v20 import ardupilotmega as mav
 from continuum_payload.atomic_file import atomic_write_bytes
 from mavlink_bridge.security import KEY_LEN, check_signature_hash_first
 
-__all__ = ["RESTART_STEP", "SAVE_INTERVAL_S", "UNSIGNED_ACCEPTED", "ArduPilotSigning"]
+__all__ = ["RESTART_STEP", "SAVE_INTERVAL_S", "SIGNING_REFUSED_ARMED", "UNSIGNED_ACCEPTED",
+           "ArduPilotSigning"]
 
 #: how far past the stored timestamp the clock starts when the key is loaded (10 µs units)
 RESTART_STEP = 60 * 100_000
@@ -49,6 +51,8 @@ SAVE_INTERVAL_S = 30.0
 #: what ArduPilot accepts unsigned on any link (its ``accept_list``)
 UNSIGNED_ACCEPTED = frozenset({mav.MAVLINK_MSG_ID_RADIO_STATUS, mav.MAVLINK_MSG_ID_RADIO})
 SECURE_CHANNEL = 0
+#: ArduPilot's STATUSTEXT (severity WARNING) for a SETUP_SIGNING while armed
+SIGNING_REFUSED_ARMED = "ERROR: Won't setup signing when armed"
 _MAGIC = 0x3852FCD1  # ArduPilot's SIGNING_KEY_MAGIC
 _RECORD = struct.Struct(f"<IQ{KEY_LEN}s")  # ArduPilot's SigningKey: magic, timestamp, key
 

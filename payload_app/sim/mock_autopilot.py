@@ -54,7 +54,7 @@ from estimation.selfload import GRAVITY_M_S2
 from mavlink_bridge.mission import is_nav_command
 from payload_app.ardupilot_storage import store
 from payload_app.mission_plans import MissionItem
-from payload_app.sim.autopilot_signing import ArduPilotSigning
+from payload_app.sim.autopilot_signing import SIGNING_REFUSED_ARMED, ArduPilotSigning
 from payload_app.sim.links import PacketLink, TcpListenLink, open_link
 from payload_app.sim.vehicle_motion import HoverMotion, VehicleState
 
@@ -712,7 +712,10 @@ class MockAutopilot:
                 self._set_mode(int(m.custom_mode))
         elif mtype == "SETUP_SIGNING" and self.TAKES_SIGNING_KEY:
             # it got here, so it passed this link's check (autopilot_signing's docstring)
-            self.signing.setup(bytes(m.secret_key), int(m.initial_timestamp))
+            if self._armed:
+                self._send_statustext(SIGNING_REFUSED_ARMED, mav.MAV_SEVERITY_WARNING)
+            else:
+                self.signing.setup(bytes(m.secret_key), int(m.initial_timestamp))
 
     def _handle_command(self, link: _Link, src: tuple[int, int], m: Any) -> None:
         """Answer a command as ArduCopter does, whatever its params hold (NaN, inf, huge):
