@@ -50,6 +50,14 @@ def perched(m: PerchMachine) -> float:
     return t
 
 
+def releases_at(m: PerchMachine, at: float) -> None:
+    """Perched until just before ``at``, releasing just after."""
+    m.update(at - 0.1, Observation(0.5))
+    assert m.state is PerchState.PERCHED
+    m.update(at + 0.01, Observation(0.5))
+    assert m.state is PerchState.RELEASE
+
+
 def test_start_deploys_to_the_approach_configuration() -> None:
     m = PerchMachine(S)
     out = m.handle(StartPerch(approach_theta_rad=math.radians(30)), 0.0)
@@ -140,19 +148,12 @@ def test_a_mission_hold_time_releases_by_itself_counted_from_the_start() -> None
     t, _ = run(m, 1.0, 1.2, 0.5)
     m.update(t, Observation(0.5, motion_done=True))
     assert m.state is PerchState.PERCHED
-    m.update(4.9, Observation(0.5))
-    assert m.state is PerchState.PERCHED
-    m.update(5.01, Observation(0.5))
-    assert m.state is PerchState.RELEASE
+    releases_at(m, 5.0)
 
 
 def test_the_configured_perched_timeout_counts_from_perched() -> None:
     m = PerchMachine(PerchSettings(perched_timeout_s=2.0, contact_debounce_s=0.0))
-    t = perched(m)
-    m.update(t + 1.9, Observation(0.5))
-    assert m.state is PerchState.PERCHED
-    m.update(t + 2.01, Observation(0.5))
-    assert m.state is PerchState.RELEASE
+    releases_at(m, perched(m) + 2.0)
 
 
 def test_no_contact_within_the_approach_timeout_aborts_and_stows() -> None:
@@ -223,10 +224,7 @@ def test_a_mission_perch_item_joins_a_running_perch_and_sets_its_release(running
         assert m.state is PerchState.CONTACT
         m.update(t, Observation(0.5, motion_done=True))
     assert m.state is PerchState.PERCHED
-    m.update(joined + 2.9, Observation(0.5))
-    assert m.state is PerchState.PERCHED
-    m.update(joined + 3.01, Observation(0.5))
-    assert m.state is PerchState.RELEASE
+    releases_at(m, joined + 3.0)
 
 
 def test_a_start_without_a_mission_time_still_refuses_a_running_perch() -> None:
