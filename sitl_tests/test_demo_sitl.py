@@ -44,7 +44,8 @@ def test_the_demo_flies_a_perching_mission_on_sitl_and_ends_by_itself(tmp_path: 
     assert done.returncode == 0, (done.returncode, done.stderr[-3000:], events)
     summary = out[out.index("--- demo summary"):]
     events += _payload_texts(tmp_path / "logs")
-    assert "contact detected" in summary, (summary, events)
+    # (not "no contact detected", which holds the same words)
+    assert re.search(r"^contact detected at", summary, re.M), (summary, events)
     states = next(line for line in summary.splitlines() if line.startswith("perch states:"))
     assert "PERCHED -> RELEASE -> STOW -> IDLE" in states, (summary, events)
     # the contact was with the bar fixed at the perch point, the vehicle there (SITL's
