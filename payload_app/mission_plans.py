@@ -265,8 +265,9 @@ def perching_mission(*, bar_lat_deg: float, bar_lon_deg: float, bar_alt_m: float
 
     - ArduPilot: the vehicle itself flies the arm onto the bar. At the approach point it hovers
       ``deploy_hover_s`` (NAV_DELAY) while the perch starts (``DO_SEND_SCRIPT_MESSAGE``
-      31012: p2 1 = start, p3 threshold, p4 approach θ; 0 = the payload's own): the arm
-      deploys and watches for contact, compliant. ``DO_CHANGE_SPEED`` sets
+      31012: p2 1 = start, p3 threshold, p4 approach θ; 0 = the payload's own; the payload
+      runs it as the hover starts): the arm deploys and watches for contact, compliant.
+      ``DO_CHANGE_SPEED`` (before it: ArduCopter runs both as the hover ends) sets
       ``approach_speed_m_s`` for the final leg to the perch point, on which the arm meets the
       bar (CONTACT, then the grip: PERCHED). The leg ends at the perch point, so the vehicle
       stops there (the payload sends the autopilot nothing). There ``NAV_SCRIPT_TIME`` action
@@ -321,10 +322,12 @@ def perching_mission(*, bar_lat_deg: float, bar_lon_deg: float, bar_alt_m: float
             home, takeoff, to_approach,
             MissionItem(command=mav.MAV_CMD_NAV_DELAY, param1=round(deploy_hover_s),
                         param2=-1.0, param3=-1.0, param4=-1.0, frame=mav.MAV_FRAME_MISSION),
+            # first: ArduCopter runs these as the delay ends, and the next leg starts with
+            # them; a speed set after the perch start came too late for it (SITL)
+            change_speed_item(approach_speed_m_s),
             MissionItem(command=mav.MAV_CMD_DO_SEND_SCRIPT_MESSAGE, param1=CMD_ARM_PERCH,
                         param2=PERCH_START, param3=threshold_n, param4=approach_theta_deg,
                         frame=mav.MAV_FRAME_MISSION),
-            change_speed_item(approach_speed_m_s),
             _nav(mav.MAV_CMD_NAV_WAYPOINT, bar_lat_deg, bar_lon_deg, alt),
             perch_script_time_item(perch_time_s, threshold_n, approach_theta_deg),
             _nav(mav.MAV_CMD_NAV_WAYPOINT, *approach, alt),

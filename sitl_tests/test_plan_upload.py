@@ -43,11 +43,11 @@ def test_a_written_plan_survives_the_autopilots_storage(
     before = payload_actions(written, theta_max_deg=90.0)
     after = payload_actions(stored, theta_max_deg=90.0)
     # the perch start in the hover, the perch item at the perch point, the stow at the landing
-    assert [(a.seq, a.command) for a in after] == [(4, 31012), (7, 31012), (10, 31014)]
+    assert [(a.seq, a.command) for a in after] == [(5, 31012), (7, 31012), (10, 31014)]
     assert same_actions(before, after)
     assert after[0].hold_s is None and after[0].params[1] == pytest.approx(0.35, rel=1e-3)
     assert after[1].hold_s == 25.0 and after[1].params[1] == pytest.approx(0.35, rel=1e-3)
-    assert stored[5].command == mav.MAV_CMD_DO_CHANGE_SPEED and stored[5].param2 == \
+    assert stored[4].command == mav.MAV_CMD_DO_CHANGE_SPEED and stored[4].param2 == \
         pytest.approx(0.2)  # the slow final leg survives too
 
     back = tmp_path / "downloaded.plan"

@@ -49,7 +49,7 @@ def test_an_ardupilot_plan_perches_with_its_threshold_for_its_time_then_stows(
     items = load_plan(plan)
     start, perch, stow = payload_actions(items, theta_max_deg=90.0)
     # the perch starts in the hover at the approach point, before the final leg ...
-    assert items[(start.seq or 0) - 1].command == mav.MAV_CMD_NAV_DELAY
+    assert items[(start.seq or 0) - 2].command == mav.MAV_CMD_NAV_DELAY
     assert start.command == CMD_ARM_PERCH and start.params[:3] == (1.0, 0.4, 35.0)
     assert start.hold_s is None
     # ... and the perch item at the perch point holds it there for its time
@@ -65,11 +65,11 @@ def test_an_ardupilot_plan_flies_the_final_leg_slowly_with_the_arm_deployed(
                             "--deploy-hover-s", "6")[0])
     kinds = [it.command for it in items[1:]]
     assert kinds == [mav.MAV_CMD_NAV_TAKEOFF, mav.MAV_CMD_NAV_WAYPOINT, mav.MAV_CMD_NAV_DELAY,
-                     mav.MAV_CMD_DO_SEND_SCRIPT_MESSAGE, mav.MAV_CMD_DO_CHANGE_SPEED,
+                     mav.MAV_CMD_DO_CHANGE_SPEED, mav.MAV_CMD_DO_SEND_SCRIPT_MESSAGE,
                      mav.MAV_CMD_NAV_WAYPOINT, mav.MAV_CMD_NAV_SCRIPT_TIME,
                      mav.MAV_CMD_NAV_WAYPOINT, mav.MAV_CMD_NAV_LAND,
                      mav.MAV_CMD_DO_SEND_SCRIPT_MESSAGE]
-    delay, speed = items[3], items[5]
+    delay, speed = items[3], items[4]
     assert delay.param1 == 6.0
     assert (speed.param1, speed.param2) == (1.0, 0.15)  # ground speed for the legs after it
 

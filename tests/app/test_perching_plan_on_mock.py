@@ -43,7 +43,7 @@ def test_the_perching_plan_perches_once_on_the_way_in_and_releases_in_the_perch_
         assert joined is not None, states
         assert wait_until(lambda: ap.mission_complete and states[-1:] == ["IDLE"], 90.0), \
             (states, ap.statustexts[-5:])
-    # one perch: started once (item 4, in the hover), perched before the perch item came
+    # one perch: started once (item 5, in the hover), perched before the perch item came
     assert states.count("DEPLOY") == 1, states
     assert states[:7] == ["DEPLOY", "APPROACH", "CONTACT", "PERCHED", "RELEASE", "STOW",
                           "IDLE"], states
