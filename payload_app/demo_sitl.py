@@ -56,8 +56,10 @@ BAR_DEPTH_M = 0.1
 #: point, ±0.02 m through NAV_SCRIPT_TIME (SITL, 0.2 m/s)
 STOP_PAST_PERCH_POINT_M = 0.06
 #: how far the deployed arm's tip is meant to end inside the bar's face there (m): the
-#: contact (the threshold, through the arm's and the bar's springs) comes before that
-PRESS_M = 0.03
+#: compliant approach gives way by a few centimetres before the force builds (with 0.03 m the
+#: contact came only from the vehicle's wobble in the hold, 17 s late, at 0.20 N; SITL), and
+#: the contact (the threshold) comes on the way in
+PRESS_M = 0.05
 #: how near the waypoint the vehicle must be at the contact for the summary to say "at the
 #: waypoint" (m)
 AT_WAYPOINT_M = 0.5
