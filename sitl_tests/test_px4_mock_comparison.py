@@ -15,7 +15,7 @@ HEARTBEAT, and STATUSTEXT on the GCS link only (none on the Onboard link).
 Mock against stand-in runs always (≈ 40 s; the stand-in part skips if ``mavsdk`` cannot load).
 Against PX4 SITL it needs ``PX4_SITL_RUN_SIH`` (see test_px4_sitl.py) and skips otherwise
 (≈ 50 s more). Where MAVSDK cannot do what PX4 does, :data:`STAND_IN_CANNOT` holds what the
-stand-in does instead, asserted as such (sitl_tests/mavsdk_autopilot.py says why).
+stand-in does instead, asserted as such (testsupport/mavsdk_autopilot.py says why).
 """
 
 from __future__ import annotations
