@@ -32,6 +32,7 @@ from sitl_tests.reliability import (  # noqa: E402
     load,
     persistence,
 )
+from sitl_tests.reliability.rig import RigOptions  # noqa: E402
 
 SIZES = {
     "report": {"mavlink": 20_000, "stream": 20_000, "sdk_ticks": 400, "config": 3_000,
@@ -98,6 +99,7 @@ def _ms(x: float | None) -> str:
 
 
 def render(r: dict[str, Any], command: str) -> str:
+    opts = RigOptions()
     fm = r["fuzz_mavlink"]
     parsers = r["fuzz_parsers"]
     sec = r["security"]
@@ -106,7 +108,7 @@ def render(r: dict[str, Any], command: str) -> str:
     ld = r["load"]
     inputs = fm["datagrams"] + sum(p["inputs"] for p in parsers)
     crashes = fm["crashes"] + sum(p["crashes"] for p in parsers)
-    unintended = fm["unintended_motions"] + sum(
+    unintended = fm["unintended_motions"] + ld["malformed_moved"] + sum(
         p["bad_outputs"] for p in parsers if "controller" in p["name"])
     bad_outputs = sum(p["bad_outputs"] for p in parsers)
     # a freeze may legitimately raise nothing (the IMU thread woke first): see section 2
@@ -136,17 +138,20 @@ def render(r: dict[str, Any], command: str) -> str:
         f"| inputs tried, all parsers | {inputs:,} | ≥ 100,000 in the long form |",
         f"| crashes (exceptions escaping a parser, bridge loop errors) | {crashes} | 0 |",
         f"| unintended motions (commands reaching the arm against the spec; goal ticks "
-        f"moved under hostile servo replies) | {unintended} | 0 |",
+        f"moved under hostile servo replies; malformed commands moving the real service's "
+        f"arm) | {unintended} | 0 |",
         f"| bad parser outputs (non-unit quaternions, non-CRC-valid packets, silent config "
         f"errors) | {bad_outputs} | 0 |",
-        f"| malformed commands not DENIED / commands without ACK | "
-        f"{fm['malformed_not_denied']} / {fm['acks_missing']} | 0 / 0 |",
+        f"| malformed commands not DENIED / commands without ACK (bridge fuzz; real "
+        f"service) | {fm['malformed_not_denied']} / {fm['acks_missing']}; "
+        f"{ld['malformed_not_denied']} / {ld['malformed_unanswered']} + "
+        f"{ld['unanswered']} | 0 / 0 |",
         f"| faults injected (kinds × runs) | {len(recs)} | every kind in the issue |",
         f"| worst time failsafe raised → safe state confirmed | "
         f"{_ms(max(to_safe) if to_safe else None)} ms | ≤ 100 ms |",
         f"| faults whose safe state was not confirmed | {len(safe_missing)} "
         f"{'(' + '; '.join(sorted(set(safe_missing))) + ')' if safe_missing else ''} | 0 |",
-        f"| faults recovered without restart (rig; app process) | "
+        f"| faults recovered without restart (service in-process; app process) | "
         f"{sum(1 for x in recs if x['recovered'])}/{len(recs)}; "
         f"{sum(1 for x in r['app_faults'] if x['recovered'])}/{len(r['app_faults'])} | all |",
         f"| app-process faults whose safe state was not seen | "
@@ -188,16 +193,22 @@ def render(r: dict[str, Any], command: str) -> str:
         "",
         "## 2. Faults",
         "",
-        "Component-level rig (`sitl_tests/reliability/rig.py`): the real bridge over UDP or TCP "
-        "to a fake autopilot that also carries a GCS, the real controller on the real SDK "
-        "against the pty servo emulator with the arm plant, the real RVC IMU source on a pty "
-        "emulator, the failsafe manager in a 100 Hz supervisor. Timeouts in the rig: link 1 s, "
-        "IMU 0.5 s, recovery 0.5 s. *detect* = injection → failsafe raised (includes the "
-        "timeout); *to safe* = raised → safe state confirmed on the hardware side (torque off in "
-        "every reachable emulated servo for limp; controller holding and goals still for hold); "
-        "*recovery* = fault removed → failsafe cleared; *recovered* = a GCS command moves the "
-        "arm again with no restart; *logged* = raise and clear in the event log and as "
-        "STATUSTEXT on the link.",
+        "The real service (`payload_app.runtime.PayloadService`, `sitl_tests/reliability/"
+        "rig.py`) in the campaign's process, on its emulated hardware (`servos.driver = "
+        "\"emulated\"`, `imu.driver = \"emulated\"`: the servo emulator with the arm plant "
+        "and the RVC IMU emulator on ptys, through the real SDK and serial source), against "
+        "the mocked ArduPilot on UDP or TCP, a GCS on the mock's GCS link. Faults act on the "
+        "service's hardware edges and links only; the failsafe, the safe action and the "
+        f"ACKs are the service's. Its settings: link timeout {opts.link_timeout_s:g} s, IMU "
+        f"stale {opts.imu_stale_s:g} s, recovery {opts.recovery_s:g} s, servo fault after "
+        f"{opts.servo_fault_after_failures} missed replies (the product defaults), the demo "
+        "config otherwise. *detect* = injection → failsafe raised in the service's log "
+        "(includes the timeout); *to safe* = raised → safe state confirmed on the hardware "
+        "side (torque off in every reachable emulated servo for limp; controller holding and "
+        "goals still for hold); *recovery* = fault removed → failsafe cleared; *recovered* = "
+        "a GCS command moves the arm again with no restart; *logged* = raise and clear in the "
+        "service's log and as STATUSTEXT at the GCS. The service has no servo reboot command: "
+        "a servo that shut itself down is recovered by a power cycle, as on the vehicle.",
         "",
         "| fault | cause | safe action | detect ms | to safe ms | recovery ms | recovered | "
         "logged | notes |",
@@ -268,9 +279,12 @@ def render(r: dict[str, Any], command: str) -> str:
         "",
         "## 4. Load",
         "",
-        "Through the autopilot link while the arm moves: 35 % valid ARM_SET_CONFIGURATION, 15 % "
+        "On the real service, from the GCS through the mocked autopilot (its Python router "
+        "in the same process) while the arm moves: 35 % valid ARM_SET_CONFIGURATION, 15 % "
         "valid REQUEST_MESSAGE, 50 % invalid (NaN/out-of-range θ, unknown commands, bad "
-        "ARM_MODE), plus PARAM_REQUEST_LIST at 10/s and PARAM_REQUEST_READ at 200/s.",
+        "ARM_MODE), plus PARAM_REQUEST_LIST at 10/s and PARAM_REQUEST_READ at 200/s; then "
+        f"{ld['malformed_sent']} malformed commands one by one. Kernel drops are counted "
+        "on every UDP socket on the way (GCS → mock → service and back).",
         "",
         "| figure | value |",
         "| --- | --- |",
@@ -286,7 +300,13 @@ def render(r: dict[str, Any], command: str) -> str:
         f"| HEARTBEAT max gap | {ld['heartbeat_max_gap_s'] * 1000:.0f} ms (1 Hz nominal) |",
         f"| DEBUG_VECT ARM_FORCE messages / max gap | {ld['force_msgs']:,} / "
         f"{ld['force_max_gap_s'] * 1000:.0f} ms |",
-        f"| failsafes raised by the load | {', '.join(ld['failsafes_raised']) or 'none'} |",
+        f"| failsafes raised by the load / still active after it | "
+        f"{', '.join(ld['failsafes_raised']) or 'none'} / {ld['failsafe_after'] or 'none'} |",
+        f"| kernel drops to the service / back | {ld['app_kernel_drops']} / "
+        f"{ld['peer_kernel_drops']} |",
+        f"| malformed commands one by one: sent / unanswered / not refused / moved the arm | "
+        f"{ld['malformed_sent']} / {ld['malformed_unanswered']} / "
+        f"{ld['malformed_not_denied']} / {ld['malformed_moved']} |",
         "",
         "## 5. Security (signing on, one allowed commander)",
         "",

@@ -87,11 +87,6 @@ class SetConfigurationRequest:
     delta_deg: float
     move_time_s: float
 
-    @property
-    def psi_rad(self) -> tuple[float, float]:
-        """[theta_rad, delta_rad] as the arm model wants it."""
-        return (math.radians(self.theta_deg), math.radians(self.delta_deg))
-
 
 @dataclass(frozen=True, slots=True)
 class SetTipPositionRequest:

@@ -15,7 +15,6 @@ import json
 import math
 import random
 import signal
-import socket
 import struct
 import tempfile
 import time
@@ -25,6 +24,7 @@ from pathlib import Path
 from typing import Any
 
 from sitl_tests.harness import App, running_app
+from sitl_tests.reliability.rig import reset_companion_tcp
 
 MAV_STATE_EMERGENCY = 6
 ARM_SET_CONFIGURATION = 31010
@@ -163,15 +163,6 @@ def _link_fault(app: App, name: str, cause: str, inject: Callable[[], None],
     return rec
 
 
-def _reset_companion_tcp(app: App) -> None:
-    link = app.autopilot._links["companion"]
-    transport = link.transport
-    with app.autopilot._lock:
-        for c in list(transport._clients):
-            c.setsockopt(socket.SOL_SOCKET, socket.SO_LINGER, struct.pack("ii", 1, 0))
-            transport._drop(c)
-
-
 def run_link_faults(tmp: Path, full: bool = True) -> list[AppFaultRecord]:
     """``full=False`` (the pytest form) leaves out the 7 s link cut and the freeze."""
     records: list[AppFaultRecord] = []
@@ -186,7 +177,7 @@ def run_link_faults(tmp: Path, full: bool = True) -> list[AppFaultRecord]:
                              "reconnect")
         t0 = time.monotonic()
         first = len(app.gcs.seen)
-        _reset_companion_tcp(app)
+        reset_companion_tcp(app.autopilot)
         try:
             app.gcs.wait(lambda m: m.get_type() == "HEARTBEAT" and app.gcs.from_app(m), 5.0)
             rec.recovery_s = time.monotonic() - t0

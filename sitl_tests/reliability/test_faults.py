@@ -1,5 +1,7 @@
-"""Faults injected on the running parts (component-level rig): each reaches its safe action,
-recovers without a restart, and leaves its raise and clear in the log and on the link."""
+"""Faults injected at the real service's hardware edges and links (the emulated servos and IMU
+behind its drivers, the mocked autopilot, the GCS): each reaches the service's safe action,
+recovers without a restart, and leaves its raise and clear in the service's log and on the
+link."""
 
 from __future__ import annotations
 
@@ -15,24 +17,24 @@ from arm.servo_bus import BusConfig, DynamixelBus
 from arm.servo_emulator import ServoEmulator
 from arm.tendon_mapping import TendonMapping
 from sitl_tests.reliability import faults
-from sitl_tests.reliability.rig import TEST_IMU_STALE_S, FaultRecord
+from sitl_tests.reliability.rig import FaultRecord, RigOptions
 
 STALL = "clock jump: process frozen 1.5 s (monotonic jumps)"
 
 
 @pytest.fixture(scope="module")
 def records() -> Iterator[dict[str, FaultRecord]]:
-    yield {r.name: r for r in faults.run_fault_campaign(imu_stale_s=TEST_IMU_STALE_S)}
+    yield {r.name: r for r in faults.run_fault_campaign(RigOptions.for_tests())}
 
 
 FAULTS = [
     "IMU port vanishes and returns",
     "servo 2 no reply (unplugged)",
     "servo 3 CRC errors",
-    "servo 1 overload (shutdown)",
-    "servo 4 overheating (shutdown)",
+    "servo 1 overload (shutdown), power-cycled",
+    "servo 4 overheating (shutdown), cooled, power-cycled",
     "autopilot link: UDP silence",
-    "autopilot link: TCP reset, down 2 s",
+    "autopilot link: TCP reset, then silence",
     "GCS heartbeat loss while in control",
 ]
 @pytest.mark.parametrize("name", FAULTS)
@@ -97,7 +99,7 @@ def test_a_wall_clock_jump_changes_nothing(records: dict[str, FaultRecord]) -> N
 
 def test_imu_corruption_yields_no_bad_sample_and_no_failsafe() -> None:
     for rec in faults.run_imu_corruption((0.01, 0.10), seconds=1.5,
-                                         imu_stale_s=TEST_IMU_STALE_S):
+                                         options=RigOptions.for_tests()):
         assert rec.bytes_corrupted > 0
         assert rec.bad_samples == 0
         assert rec.samples_per_s > 5.0, rec  # frames between the corrupted ones still arrive

@@ -1,5 +1,5 @@
 """The payload service in the test's process against a started mocked autopilot (companion on
-TCP; by default one GCS link on UDP), ready, stopped on exit."""
+TCP unless told; by default one GCS link on UDP), ready, stopped on exit."""
 
 from __future__ import annotations
 
@@ -21,10 +21,13 @@ class RunningService(NamedTuple):
 
 @contextmanager
 def running_service(cfg: Config, *, gcs: Sequence[str] = ("udpin:127.0.0.1:0",),
-                    ready_timeout_s: float = 30.0, **autopilot: Any) -> Iterator[RunningService]:
-    """``autopilot``: further :class:`MockAutopilot` arguments (motion, nav_leg_s, ...)."""
+                    ready_timeout_s: float = 30.0, companion: str = "tcpin:127.0.0.1:0",
+                    **autopilot: Any) -> Iterator[RunningService]:
+    """``companion``: the mocked autopilot's side of the service's link (``udpin:...`` for a
+    UDP one); ``autopilot``: further :class:`MockAutopilot` arguments (motion, nav_leg_s,
+    ...)."""
     with ThreadGuard() as guard:
-        ap = MockAutopilot(companion="tcpin:127.0.0.1:0", gcs=tuple(gcs), **autopilot).start()
+        ap = MockAutopilot(companion=companion, gcs=tuple(gcs), **autopilot).start()
         service = PayloadService(cfg, connection=ap.companion_url, guard=guard)
         try:
             service.start()
