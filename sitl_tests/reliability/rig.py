@@ -238,6 +238,7 @@ class Rig:
         self._stack = contextlib.ExitStack()
         self._tmp = tempfile.TemporaryDirectory(prefix="rel-rig-")
         self.log_dir = Path(self._tmp.name)
+        self._old_level = logging.NOTSET
         self.service: PayloadService
         self.autopilot: MockAutopilot
         self.gcs: GcsPeer
