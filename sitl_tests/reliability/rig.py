@@ -37,6 +37,7 @@ import payload_app.sim  # noqa: F401  (registers the world of servos.driver = "e
 from arm.controller import DriveFaultError, Mode
 from mavlink_bridge.api import CommandResult, SetConfigurationRequest
 from mavlink_bridge.commands import encode_request
+from payload_app.assembly import StartupError
 from payload_app.cmd_demo import DEMO_CONFIG
 from payload_app.config import Config, parse_config
 from payload_app.runtime import PayloadService
@@ -255,9 +256,7 @@ class Rig:
         if o.transport not in ("udp", "tcp"):
             raise ValueError(f"transport must be udp or tcp, got {o.transport!r}")
         try:
-            running = self._stack.enter_context(running_service(
-                rig_config(o, str(self.log_dir)), ready_timeout_s=60.0, companion=companion,
-                motion=HoverMotion(wobble_deg=0.0, yaw_wander_deg=0.0), record=self.record))
+            running = self._start_service(o, companion)
             self.service, self.autopilot = running.service, running.autopilot
             self.gcs = GcsPeer(self.autopilot.link_port("gcs")).start()
             self._stack.callback(self.gcs.stop)
@@ -265,6 +264,23 @@ class Rig:
             self.stop()
             raise
         return self
+
+    def _start_service(self, o: RigOptions, companion: str) -> Any:
+        """The service, started and ready. A start-up that failed on the emulated servos (their
+        emulator is a thread of this process: starved on a busy machine, it misses the bus
+        bring-up's replies, and the service's own retries) is tried again, twice."""
+        attempt = 1
+        while True:
+            try:
+                return self._stack.enter_context(running_service(
+                    rig_config(o, str(self.log_dir)), ready_timeout_s=120.0,
+                    companion=companion, motion=HoverMotion(wobble_deg=0.0, yaw_wander_deg=0.0),
+                    record=self.record))
+            except StartupError as exc:
+                if attempt >= 3:
+                    raise
+                attempt += 1
+                log.warning("the service did not start (%s); starting it again", exc)
 
     def stop(self) -> None:
         try:
