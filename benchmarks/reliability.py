@@ -16,13 +16,15 @@ import platform
 import subprocess
 import sys
 import time
+from collections.abc import Callable
 from dataclasses import asdict
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeVar
 
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
+from payload_app.assembly import StartupError  # noqa: E402
 from sitl_tests.reliability import (  # noqa: E402
     app_faults,
     attacks,
@@ -33,6 +35,8 @@ from sitl_tests.reliability import (  # noqa: E402
     persistence,
 )
 from sitl_tests.reliability.rig import RigOptions  # noqa: E402
+
+T = TypeVar("T")
 
 SIZES = {
     "report": {"mavlink": 20_000, "stream": 20_000, "sdk_ticks": 400, "config": 3_000,
@@ -76,22 +80,35 @@ def run(form: str) -> dict[str, Any]:
     per = persistence.run_persistence_campaign(size["persistence"], seed=108)
     out["persistence"] = asdict(per)
     print("[reliability] faults", file=sys.stderr)
-    records = []
+    records: list[Any] = []
+    out["campaign_errors"] = errors = []
     for _ in range(size["fault_runs"]):
-        records.extend(faults.run_fault_campaign())
+        records.extend(_or_none(errors, "faults", faults.run_fault_campaign) or [])
     out["faults"] = [asdict(r) for r in records]
-    corr = faults.run_imu_corruption((0.01, 0.02, 0.05, 0.10), seconds=size["corruption_s"])
+    corr = _or_none(errors, "IMU corruption", lambda: faults.run_imu_corruption(
+        (0.01, 0.02, 0.05, 0.10), seconds=size["corruption_s"])) or []
     out["imu_corruption"] = [asdict(c) for c in corr]
     print("[reliability] faults on the app process", file=sys.stderr)
     app_records, kill = app_faults.run_app_campaign(full=True, kill_trials=size["app_kills"])
     out["app_faults"] = [asdict(x) for x in app_records]
     out["app_kill9"] = asdict(kill)
     print("[reliability] load", file=sys.stderr)
-    ld = load.run_load(duration_s=size["load_s"])
-    out["load"] = asdict(ld)
+    ld = _or_none(errors, "load", lambda: load.run_load(duration_s=size["load_s"]))
+    out["load"] = asdict(ld if ld is not None else load.LoadResult(notes=["not run"]))
     out["seconds"] = time.monotonic() - t0
     out["load_average_after"] = os.getloadavg()
     return out
+
+
+def _or_none(errors: list[str], what: str, campaign: Callable[[], T]) -> T | None:
+    """Run a campaign on the in-process service; when the service cannot start (a starved
+    machine: its emulated servos miss the bring-up), say so in the report instead of dying."""
+    try:
+        return campaign()
+    except (AssertionError, StartupError) as exc:
+        errors.append(f"{what}: {exc}")
+        print(f"[reliability] {what} not run: {exc}", file=sys.stderr)
+        return None
 
 
 def _ms(x: float | None) -> str:
@@ -130,7 +147,8 @@ def render(r: dict[str, Any], command: str) -> str:
         "Regenerate with `python benchmarks/reliability.py` (long form: `--long`). "
         "The pytest suite `sitl_tests/reliability/` runs the same campaigns in a bounded "
         "form and asserts the invariants; the timings below are reported, not asserted.",
-        "",
+        *([f"**Campaigns that could not run:** {'; '.join(r['campaign_errors'])}.", ""]
+          if r.get("campaign_errors") else [""]),
         "## Summary",
         "",
         "| figure | value | wanted |",
@@ -358,11 +376,11 @@ def main(argv: list[str] | None = None) -> int:
     form = "long" if args.long else "report"
     result = run(form)
     command = "python benchmarks/reliability.py" + (" --long" if args.long else "")
+    text = json.dumps(result, indent=1, default=str)
+    if args.json is not None:  # first: a report that fails to render keeps its figures
+        args.json.write_text(text + "\n", encoding="utf-8")
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(render(result, command) + "\n", encoding="utf-8")
-    text = json.dumps(result, indent=1, default=str)
-    if args.json is not None:
-        args.json.write_text(text + "\n", encoding="utf-8")
     print(text)
     return 0
 
