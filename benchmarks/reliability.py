@@ -147,8 +147,9 @@ def render(r: dict[str, Any], command: str) -> str:
         "Regenerate with `python benchmarks/reliability.py` (long form: `--long`). "
         "The pytest suite `sitl_tests/reliability/` runs the same campaigns in a bounded "
         "form and asserts the invariants; the timings below are reported, not asserted.",
-        *([f"**Campaigns that could not run:** {'; '.join(r['campaign_errors'])}.", ""]
-          if r.get("campaign_errors") else [""]),
+        *(["", f"**Campaigns that could not run:** {'; '.join(r['campaign_errors'])}."]
+          if r.get("campaign_errors") else []),
+        "",
         "## Summary",
         "",
         "| figure | value | wanted |",
