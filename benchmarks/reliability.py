@@ -89,7 +89,9 @@ def run(form: str) -> dict[str, Any]:
         (0.01, 0.02, 0.05, 0.10), seconds=size["corruption_s"])) or []
     out["imu_corruption"] = [asdict(c) for c in corr]
     print("[reliability] faults on the app process", file=sys.stderr)
-    app_records, kill = app_faults.run_app_campaign(full=True, kill_trials=size["app_kills"])
+    app_records, kill = _or_none(errors, "faults on the app process", lambda: (
+        app_faults.run_app_campaign(full=True, kill_trials=size["app_kills"]))) or (
+        [], app_faults.AppKillResult(notes=["not run"]))
     out["app_faults"] = [asdict(x) for x in app_records]
     out["app_kill9"] = asdict(kill)
     print("[reliability] load", file=sys.stderr)
@@ -101,8 +103,9 @@ def run(form: str) -> dict[str, Any]:
 
 
 def _or_none(errors: list[str], what: str, campaign: Callable[[], T]) -> T | None:
-    """Run a campaign on the in-process service; when the service cannot start (a starved
-    machine: its emulated servos miss the bring-up), say so in the report instead of dying."""
+    """Run a campaign on the service (in-process or the app process); when it cannot start (a
+    starved machine: its emulated servos miss the bring-up), say so in the report instead of
+    ending the run."""
     try:
         return campaign()
     except (AssertionError, StartupError) as exc:
