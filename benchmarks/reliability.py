@@ -164,10 +164,10 @@ def render(r: dict[str, Any], command: str) -> str:
         f"arm) | {unintended} | 0 |",
         f"| bad parser outputs (non-unit quaternions, non-CRC-valid packets, silent config "
         f"errors) | {bad_outputs} | 0 |",
-        f"| malformed commands not DENIED / commands without ACK (bridge fuzz; real "
-        f"service) | {fm['malformed_not_denied']} / {fm['acks_missing']}; "
-        f"{ld['malformed_not_denied']} / {ld['malformed_unanswered']} + "
-        f"{ld['unanswered']} | 0 / 0 |",
+        f"| malformed commands not DENIED / commands received without ACK (bridge fuzz; "
+        f"real service) | {fm['malformed_not_denied']} / {fm['acks_missing']}; "
+        f"{ld['malformed_not_denied']} / "
+        f"{ld['malformed_unanswered'] + ld['app_received'] - ld['app_answered']} | 0 / 0 |",
         f"| faults injected (kinds × runs) | {len(recs)} | every kind in the issue |",
         f"| worst time failsafe raised → safe state confirmed | "
         f"{_ms(max(to_safe) if to_safe else None)} ms | ≤ 100 ms |",
@@ -181,7 +181,8 @@ def render(r: dict[str, Any], command: str) -> str:
         f"none |",
         f"| load: {ld['commands_per_s']:,.0f} COMMAND_LONG/s for {ld['duration_s']:.0f} s + "
         f"param storm — held | {'yes' if held else 'no'} (deadline misses "
-        f"{ld['deadline_miss_fraction'] * 100:.2f} %, unanswered {ld['unanswered']}) | "
+        f"{ld['deadline_miss_fraction'] * 100:.2f} %, unanswered {ld['unanswered']}, "
+        f"{ld['app_kernel_drops']} dropped by the kernel before the service read them) | "
         f"misses < 1 %, all answered |",
         f"| persistence trials (kill -9 during writes) / corruptions / lost acknowledged "
         f"writes | {per['trials']} / {per['corruptions']} / {per['lost_acknowledged_writes']} "
@@ -376,10 +377,15 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--long", action="store_true", help="the long form")
     ap.add_argument("--out", type=Path, default=REPO / "docs" / "reliability.md")
     ap.add_argument("--json", type=Path, default=None, help="also write the raw figures here")
+    ap.add_argument("--render", type=Path, default=None, metavar="JSON",
+                    help="no run: write the report from the raw figures of an earlier run")
     args = ap.parse_args(argv)
-    form = "long" if args.long else "report"
-    result = run(form)
-    command = "python benchmarks/reliability.py" + (" --long" if args.long else "")
+    if args.render is not None:
+        result = json.loads(args.render.read_text(encoding="utf-8"))
+    else:
+        result = run("long" if args.long else "report")
+    command = "python benchmarks/reliability.py" + (" --long" if result["form"] == "long"
+                                                    else "")
     text = json.dumps(result, indent=1, default=str)
     if args.json is not None:  # first: a report that fails to render keeps its figures
         args.json.write_text(text + "\n", encoding="utf-8")

@@ -181,7 +181,7 @@ def run_fault_campaign(options: RigOptions | None = None, include_tcp: bool = Tr
                                lambda: ap.restore_link("companion"),
                                detect_timeout_s=o.link_timeout_s + 4.0, move_s=link_move_s,
                                link_cut=True))
-        records.append(_gcs_loss(rig, link_move_s))
+        records.append(_gcs_loss(rig, link_move_s + 3.0))  # GCS loss: up to 1 s more
         records.append(_stall_fault(rig))
         records.append(_wall_clock_jump(rig))
     if include_tcp:
