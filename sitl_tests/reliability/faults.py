@@ -316,7 +316,8 @@ class CorruptionRecord:
     fraction: float
     seconds: float
     bytes_corrupted: int
-    samples_per_s: float  # IMU samples the service logged per second
+    samples: int  # IMU samples the service logged meanwhile
+    samples_per_s: float
     bad_samples: int  # non-unit or non-finite in the service's sample log: must be 0
     wrong_samples: int  # passed the RVC 8-bit checksum but are not the true orientation
     failsafes: list[str] = field(default_factory=list)
@@ -366,7 +367,7 @@ def run_imu_corruption(fractions: tuple[float, ...] = (0.01, 0.05, 0.10),
                 ok = rig.controller.snapshot().mode.value in ("hold", "moving")
             except DriveFaultError:  # a failed record, not a crash
                 ok = False
-            out.append(CorruptionRecord(p, dt, imu.bytes_corrupted - c0, 0.0, 0, 0,
+            out.append(CorruptionRecord(p, dt, imu.bytes_corrupted - c0, 0, 0.0, 0, 0,
                                         [e.text for e in rig.events_since(t0, "raised")], ok))
             time.sleep(0.8)
         time.sleep(1.0)  # the log writer writes its last batch
@@ -375,6 +376,7 @@ def run_imu_corruption(fractions: tuple[float, ...] = (0.01, 0.05, 0.10),
     ref = next((q for t, q in logged if t < windows[0][0]), None) if windows else None
     for rec, (s0, s1) in zip(out, windows, strict=True):
         qs = [q for t, q in logged if s0 <= t <= s1]
+        rec.samples = len(qs)
         rec.samples_per_s = len(qs) / max(1e-9, s1 - s0)
         for q in qs:
             norm = math.sqrt(sum(c * c for c in q))
