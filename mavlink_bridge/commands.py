@@ -425,10 +425,12 @@ class CommandProcessor:
             self._on_message(f"{COMMAND_NAMES.get(cmd.command, cmd.command)}: {outcome.message}",
                              4 if result not in (CommandResult.ACCEPTED,
                                                  CommandResult.IN_PROGRESS) else 6)
-        if self._run_posted is not None:
-            # the final ACKs this command caused (an ARM_PERCH abort ends the running start
-            # CANCELLED) go out before its own: a ground tool waiting for the start, which
-            # the ACK names only by command id, sees CANCELLED first and not the abort's ACCEPTED
+        if self._run_posted is not None and result is not CommandResult.IN_PROGRESS:
+            # a command answered at once (an ARM_PERCH abort ending the running start
+            # CANCELLED): the final ACKs it caused go out before its own, so a ground tool
+            # waiting for the start, which the ACK names only by command id, sees CANCELLED
+            # and not the abort's ACCEPTED. A command that runs on (a move superseding a move)
+            # is answered IN_PROGRESS first: its sender's first answer is its own
             self._run_posted()
         self._ack(cmd, result, rec.progress, rec.reason)
 

@@ -8,14 +8,12 @@ wait is bounded.
 
 from __future__ import annotations
 
-import os
 import socket
 import time
 from collections.abc import Callable, Iterable
 from typing import Any
 
-os.environ.setdefault("MAVLINK20", "1")
-
+import testsupport  # noqa: F401  (MAVLINK20 for tests and benchmarks: set once, there)
 from mavlink_bridge import dialect
 
 m = dialect.load()
