@@ -80,8 +80,9 @@ SHARED_GROUPS = {
 #: they left one worker flying SITL for minutes after the other had finished. xdist's own
 #: reordering (modules with the most tests first) is off (--no-loadscope-reorder, pyproject).
 LONG_FIRST = {
+    "sitl_tests/test_signing_compare_sitl.py": 200,  # ≈ 70 s on the mock + ≈ 130 s on SITL
+    "sitl_tests/test_demo_sitl.py": 120,
     "sitl_tests/test_ardupilot_sitl.py": 110,
-    "sitl_tests/test_demo_sitl.py": 100,
     "sitl_tests/reliability/test_app_faults.py": 75,
     "sitl_tests/test_px4_sitl.py": 65,
     "sitl_tests/test_ardupilot_routing_sitl.py": 60,

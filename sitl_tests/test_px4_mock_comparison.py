@@ -8,9 +8,10 @@ with no mission; a command to 191 forwarded and not answered by the autopilot; m
 (what is refused, what the companion downloads, MISSION_CURRENT's ``total``, no MISSION_ACK for
 the companion); then a mission flown (take off, DO_SET_ACTUATOR, waypoint, DO_GRIPPER, land):
 MISSION_CURRENT's states and NAV items, each DO item run once its NAV item is reached and re-sent
-as COMMAND_LONG to (1, 0) with ``confirmation`` 0..3 (the first re-send ≈ 1 s after, the others
-0.5 s apart), DO_TRIGGER_CONTROL re-sent so at the landing, the mode and arming in the
-HEARTBEAT, and STATUSTEXT on the GCS link only (none on the Onboard link).
+as COMMAND_LONG to (1, 0) with ``confirmation`` 0 to 3 (PX4's first re-send comes ≈ 1 s after,
+the others 0.5 s apart: recorded, not compared), DO_TRIGGER_CONTROL re-sent so at the landing,
+the mode and arming in the HEARTBEAT, and STATUSTEXT on the GCS link only (none on the Onboard
+link).
 
 Mock against stand-in runs always (≈ 40 s; the stand-in part skips if ``mavsdk`` cannot load).
 Against PX4 SITL it needs ``PX4_SITL_RUN_SIH`` (see test_px4_sitl.py) and skips otherwise
@@ -32,6 +33,7 @@ from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
 from mavlink_bridge.mission import is_nav_command
+from mavlink_bridge.socket_buffers import raise_receive_buffer
 from payload_app.sim.mock_px4 import PX4_AUTO_LOITER, PX4_AUTO_MISSION, MockPx4Autopilot
 from testsupport.mavproxy import free_udp_port
 
@@ -77,6 +79,8 @@ def run_script(companion_url: str, gcs_url: str, system: int = 1, *,
                                       source_component=191, dialect="ardupilotmega")
     gcs = mavutil.mavlink_connection(gcs_url, source_system=255, source_component=190,
                                      dialect="ardupilotmega")
+    for conn in (comp, gcs):  # 100 datagrams a second: a busy machine must not drop them
+        raise_receive_buffer(conn.port)
     got: dict[str, list[tuple[float, Any]]] = {"comp": [], "gcs": []}
     next_hb = 0.0
 
@@ -270,21 +274,25 @@ def _fly(upload: Any, command: Any, pump: Any, of: Any, timeout_s: float) -> dic
         before = [m.seq for m in seen[:i_run] if m.get_type() == "MISSION_CURRENT"]
         later = [m.seq for m in seen[i_run:] if m.get_type() == "MISSION_CURRENT"]
         nav_before = max(s for s in range(seq) if is_nav_command(FLOWN_MISSION[s][0]))
+        # PX4 sends the COMMAND_LONG and MISSION_CURRENT from different loops: the 1 Hz
+        # MISSION_CURRENT may show the next NAV item a moment before the DO item's command
+        # arrives (seen in a clean-clone run); run as the NAV item before it *started* would
+        # have shown that item or nothing
+        nav_after = min(s for s in range(seq + 1, len(FLOWN_MISSION))
+                        if is_nav_command(FLOWN_MISSION[s][0]))
         runs.append((item[0], {
             # p1..p4 as the item holds them (NaN kept: DO_SET_ACTUATOR's unused outputs)
             "params": tuple(f"{getattr(longs[0][1], f'param{i}'):.3g}" for i in range(1, 5)),
             "targets": sorted({(m.target_system, m.target_component) for _t, m in longs}),
-            "confirmations": sorted({int(m.confirmation) for _t, m in longs}),
-            "first_resend_after_1s": _first_resend_late(longs),
-            "run_after_its_nav_item": bool(before) and nav_before <= before[-1] <= seq,
+            "confirmations": _first_and_last(longs),
+            "run_after_its_nav_item": bool(before) and nav_before <= before[-1] <= nav_after,
             "then_current_at_or_beyond": bool(later) and later[0] >= seq}))
     out["do_items"] = runs
     landing = [(t, m) for t, m in of("comp", "COMMAND_LONG", t0) if m.get_srcComponent() == 1
                and m.command == mav.MAV_CMD_DO_TRIGGER_CONTROL]
     out["landing_resent"] = {
         "targets": sorted({(m.target_system, m.target_component) for _t, m in landing}),
-        "confirmations": sorted({int(m.confirmation) for _t, m in landing}),
-        "first_resend_after_1s": _first_resend_late(landing)}
+        "confirmations": _first_and_last(landing)}
     out["statustext_on_companion"] = sorted({
         m.text for _t, m in of("comp", "STATUSTEXT", t0) if m.get_srcComponent() == 1})
     out["statustext_on_gcs"] = sorted({
@@ -299,14 +307,13 @@ def _fly(upload: Any, command: Any, pump: Any, of: Any, timeout_s: float) -> dic
     return out
 
 
-def _first_resend_late(longs: list[tuple[float, Any]]) -> bool | None:
-    """Whether the first re-send (confirmation 1) came ≥ 0.75 s after the first send (PX4:
-    ≈ 1.0 s, then 0.5 s apart); None without both."""
-    first = [t for t, m in longs if m.confirmation == 0]
-    again = [t for t, m in longs if m.confirmation == 1]
-    if not first or not again:
-        return None
-    return again[0] - first[0] >= 0.75
+def _first_and_last(longs: list[tuple[float, Any]]) -> tuple[int, int] | None:
+    """The first and last ``confirmation`` of a re-sent command: (0, 3) when it was sent and
+    re-sent 3 times (a re-send lost to a busy machine in between changes nothing). PX4's
+    timing (the first re-send ≈ 1 s after, then every 0.5 s, recorded on PX4 SITL:
+    ``mock_px4.FIRST_RESEND_S``) is not compared: a busy machine shifts it."""
+    seen = [int(m.confirmation) for _t, m in longs]
+    return (min(seen), max(seen)) if seen else None
 
 
 def _mock_results() -> dict[str, Any]:
