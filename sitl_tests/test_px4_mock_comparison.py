@@ -34,7 +34,18 @@ from pymavlink.dialects.v20 import ardupilotmega as mav
 
 from mavlink_bridge.mission import is_nav_command
 from mavlink_bridge.socket_buffers import raise_receive_buffer
-from payload_app.sim.mock_px4 import PX4_AUTO_LOITER, PX4_AUTO_MISSION, MockPx4Autopilot
+from payload_app.sim.mock_px4 import (
+    PX4_AUTO_LOITER,
+    PX4_AUTO_MISSION,
+    TEXT_ARMED,
+    TEXT_DISARMED,
+    TEXT_EXECUTING,
+    TEXT_LANDING_DETECTED,
+    TEXT_MISSION_FINISHED,
+    TEXT_TAKEOFF_DETECTED,
+    MockPx4Autopilot,
+    text_climb,
+)
 from testsupport.mavproxy import free_udp_port
 
 RUN_SIH = os.environ.get("PX4_SITL_RUN_SIH", "")
@@ -60,6 +71,9 @@ FLOWN_MISSION = [
     (mav.MAV_CMD_NAV_LAND, REL, 0, 0, 0, NAN, 473978503, 85455956, 0.0),  # 4
 ]
 ASKED_BAND_HZ = (8.0, 30.0)
+#: PX4's texts on the flight below (take-off to 5 m), as PX4 SITL sent them to the GCS link
+FLIGHT_TEXTS = frozenset({TEXT_ARMED, TEXT_EXECUTING, text_climb(5.0), TEXT_TAKEOFF_DETECTED,
+                          TEXT_LANDING_DETECTED, TEXT_MISSION_FINISHED, TEXT_DISARMED})
 #: the doubles' NAV items: long enough for a 1 Hz MISSION_CURRENT to show each one
 DOUBLE_NAV_LEG_S = 1.5
 #: What MAVSDK's server plugins cannot do as PX4 does, and what the stand-in does instead
@@ -247,7 +261,10 @@ def _fly(upload: Any, command: Any, pump: Any, of: Any, timeout_s: float) -> dic
     mc = [m for _t, m in of("comp", "MISSION_CURRENT", t0)]
     states = [m.mission_state for m in mc]
     seqs = [m.seq for m in mc if m.mission_state == 3]
-    out["mission_states"] = [s for i, s in enumerate(states) if i == 0 or states[i - 1] != s]
+    # from the first active one: a MISSION_CURRENT "not started" (2) sent as the mode changed
+    # may come before it or not (PX4, one fresh-clone run in four)
+    active = states[states.index(3):] if 3 in states else states
+    out["mission_states"] = [s for i, s in enumerate(active) if i == 0 or active[i - 1] != s]
     out["nav_items_current"] = sorted({s for s in seqs if is_nav_command(FLOWN_MISSION[s][0])})
     out["current_never_goes_back"] = all(a <= b for a, b in pairwise(seqs))
     last = mc[-1] if mc else None
@@ -295,8 +312,11 @@ def _fly(upload: Any, command: Any, pump: Any, of: Any, timeout_s: float) -> dic
         "confirmations": _first_and_last(landing)}
     out["statustext_on_companion"] = sorted({
         m.text for _t, m in of("comp", "STATUSTEXT", t0) if m.get_srcComponent() == 1})
+    # PX4's flight texts (an arming refused while its checks run adds "Arming denied" texts on
+    # a slow machine, which the doubles do not model: not compared)
     out["statustext_on_gcs"] = sorted({
-        m.text for _t, m in of("gcs", "STATUSTEXT", t_arm - 1.5) if m.get_srcComponent() == 1})
+        m.text for _t, m in of("gcs", "STATUSTEXT", t_arm - 1.5)
+        if m.get_srcComponent() == 1 and m.text in FLIGHT_TEXTS})
     hbs = [m for _t, m in of("comp", "HEARTBEAT", t_arm - 1.5) if m.get_srcComponent() == 1]
     modes = [(m.custom_mode, bool(m.base_mode & mav.MAV_MODE_FLAG_SAFETY_ARMED)) for m in hbs]
     out["armed_status"] = sorted({m.system_status for m in hbs
