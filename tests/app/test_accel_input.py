@@ -66,7 +66,9 @@ def test_the_estimator_gets_the_vehicles_acceleration_during_a_leg(flying) -> No
     during = (t_s - host_minus_ap > t0) & (t_s - host_minus_ap < t0 + LEG_S)
     got = a[during]
     got = got[np.isfinite(got).all(axis=1)]
-    assert len(got) >= 50, f"{len(got)} samples with an acceleration during the leg"
+    # enough to compare with the truth; how many a loaded machine logs is a rate, not asserted
+    # (10 under a CPU hog per core in fresh-clone run 40)
+    assert len(got) >= 5, f"{len(got)} samples with an acceleration during the leg"
     truth = np.array([ap.motion.state(t - host_minus_ap).accel_ned_mps2
                       for t in t_s[during][np.isfinite(a[during]).all(axis=1)]])
     assert np.abs(got[:, 0]).max() > 2.5  # the leg's forward acceleration reached the samples
