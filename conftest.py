@@ -87,10 +87,9 @@ LONG_FIRST = {
     "sitl_tests/test_px4_sitl.py": 65,
     "sitl_tests/test_ardupilot_routing_sitl.py": 60,
     "sitl_tests/test_gcs_client_sitl.py": 60,
-    "sitl_tests/test_demo.py": 45,
+    "sitl_tests/test_demo.py": 65,  # one demo flight, the summary and the report of it
     "sitl_tests/test_ardupilot_signing_sitl.py": 45,
     "sitl_tests/test_accel_sitl.py": 45,
-    "sitl_tests/test_report_demo.py": 40,
     "sitl_tests/reliability/test_faults.py": 40,
     "sitl_tests/test_gcs_client.py": 40,
     "sitl_tests/test_mission_storage_sitl.py": 35,

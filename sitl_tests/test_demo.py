@@ -1,29 +1,41 @@
-"""End to end: `continuum-payload demo` flies its perch mission and prints the summary."""
+"""End to end: `continuum-payload demo` flies its perch mission, prints the summary, and its own
+logs make a flight report that says what happened (one 60 s demo flight for both: each test ran
+its own before, ≈ 40 s of suite time)."""
 
 from __future__ import annotations
 
+import csv
+import html
+import json
+import math
 import re
-import socket
+import subprocess
 import tempfile
 from pathlib import Path
 
+import pytest
+
 from testsupport.harness import run_cli
+from testsupport.mavproxy import free_udp_port
 
 
-def free_udp_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
+@pytest.fixture(scope="module")
+def flight(tmp_path_factory: pytest.TempPathFactory) -> tuple[subprocess.CompletedProcess[str],
+                                                               Path]:
+    """The demo's perch scenario, flown once: its CLI result and its log folder."""
+    logs = tmp_path_factory.mktemp("demo") / "logs"
+    r = run_cli("demo", "--duration", "60", "--plain", "--mavlink",
+                f"udpout:127.0.0.1:{free_udp_port()}", "--log-dir", str(logs), timeout_s=90.0)
+    return r, logs
 
 
-def test_the_demo_perches_through_its_mission_and_summarises(tmp_path: Path) -> None:
-    port = free_udp_port()
-    r = run_cli("demo", "--duration", "60", "--plain", "--mavlink", f"udpout:127.0.0.1:{port}",
-                "--log-dir", str(tmp_path), timeout_s=90.0)
+def test_the_demo_perches_through_its_mission_and_summarises(
+        flight: tuple[subprocess.CompletedProcess[str], Path]) -> None:
+    r, logs = flight
     assert r.returncode == 0, r.stderr[-2000:]
-    assert any(tmp_path.glob("*.tlog")), sorted(p.name for p in tmp_path.iterdir())
+    assert any(logs.glob("*.tlog")), sorted(p.name for p in logs.iterdir())
     out = r.stdout
-    assert "contact detected at t=" in out
+    assert "contact detected at t=" in out, out[-3000:]
     # the scenario ends the demo, not the 60 s cap (a fixed 30 s cut a late scenario mid-release)
     assert "ended: mission complete, arm stowed" in out, out[-3000:]
     assert "perch states: DEPLOY -> APPROACH -> CONTACT -> PERCHED -> RELEASE -> STOW -> IDLE" \
@@ -36,6 +48,51 @@ def test_the_demo_perches_through_its_mission_and_summarises(tmp_path: Path) -> 
     m = re.search(r"force after stow: (\d+\.\d+) N \(true (\d+\.\d+) N\)", out)
     assert m, out
     assert float(m.group(2)) == 0.0 and float(m.group(1)) < 0.03, m.group(0)
+
+
+def test_the_report_of_a_demo_flight_shows_its_perch(
+        flight: tuple[subprocess.CompletedProcess[str], Path], tmp_path: Path) -> None:
+    demo, logs = flight
+    assert demo.returncode == 0, demo.stderr[-2000:]
+    # the app's logs carry what the report needs: a run record with its summary, and the
+    # estimator's 1σ beside each sample
+    (record,) = logs.glob("continuum-run-*.json")
+    data = json.loads(record.read_text())
+    assert "deadline_misses" in data["summary"]["loops"]["imu"]
+    assert data["config"]["estimator"]["kind"] == "observer"
+    (samples,) = logs.glob("continuum-samples-*.csv")
+    with open(samples, newline="") as f:
+        rows = list(csv.DictReader(f))
+    sigma = [float(r["sigma_x_n"]) for r in rows if r["valid"] == "1"]
+    assert sigma and all(math.isfinite(s) and s > 0 for s in sigma)
+
+    page = tmp_path / "report.html"
+    done = run_cli("report", str(logs), "--out", str(page), timeout_s=120.0)
+    assert done.returncode == 0, done.stderr
+    text = page.read_text(encoding="utf-8")
+    summary = {html.unescape(k): html.unescape(v)
+               for k, v in re.findall(r"<tr><th>(.*?)</th><td>(.*?)</td></tr>", text)}
+    assert "ended: mission complete, arm stowed" in demo.stdout, demo.stdout[-3000:]
+    assert summary["Contacts"].startswith("1: first at"), summary
+    assert summary["Perch outcome"].startswith("perched, held"), summary
+    assert "released, stowed, ended in IDLE" in summary["Perch outcome"], summary
+    # the report's sequence is the app's own (the demo prints its perch log)
+    states = re.search(r"perch states: (.*)", demo.stdout)
+    assert states, demo.stdout
+    flown = " → ".join(s for s in states.group(1).split(" -> ") if s != "IDLE")
+    assert f"({flown})" in summary["Perch outcome"], (flown, summary)
+    assert summary["Contact threshold"] == "0.2 N (from the run record's config)"
+    assert summary["Deadline misses"].startswith("controller "), summary
+    # (no claim on failsafes: on a loaded machine the IMU loop can stall past imu_stale_s, and
+    # the report then rightly shows imu_stale)
+    assert "Incomplete logs" not in text
+    # the report's peak is the demo's own summary's (the demo samples it at 50 Hz while the
+    # perch is in CONTACT or PERCHED, the report reads every 100 Hz row while ARM_CONT is 1)
+    demo_peak = re.search(r"peak force \(estimated, while in contact\): (\d+\.\d+) N",
+                          demo.stdout)
+    report_peak = re.search(r"(\d+\.\d+) N while in contact", summary["Peak force"])
+    assert demo_peak and report_peak, (demo.stdout, summary["Peak force"])
+    assert abs(float(demo_peak.group(1)) - float(report_peak.group(1))) <= 0.03
 
 
 def test_a_bad_gcs_url_exits_2_and_leaves_no_folder() -> None:
