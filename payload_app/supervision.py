@@ -156,7 +156,7 @@ class Supervision:
     def on_thread_fault(self, fault: ThreadFault, now: float) -> None:
         """The thread rule's failsafe: ``internal_fault`` (hold) with STATUSTEXTs."""
         then = "restarted" if fault.restarted else "stopping"
-        self._say(f"{fault.thread} died, {then}: {fault.error}"[:50], Severity.CRITICAL)
+        self._say(f"{fault.thread} died, {then}: {fault.error}", Severity.CRITICAL)
         ev = self.failsafe.raise_fault(FailsafeCause.INTERNAL_FAULT, fault.text, now)
         if ev is not None:
             self._say(ev.text, Severity.CRITICAL)
@@ -196,9 +196,11 @@ class Supervision:
             else:
                 controller.limp()
         except (ArmError, ServoBusError) as exc:
-            self._say(f"Failsafe action {action} failed: {exc}"[:50], Severity.ERROR)
-            best_effort(log, f"limp after the failed failsafe action {action}",
-                        controller.limp)
+            # the whole text (the bridge chunks it): what failed is what the operator must fix
+            what = f"Failsafe action {action}" if action is not None else \
+                f"Recovery from {previous}: stow"
+            self._say(f"{what} failed, arm limp: {exc}", Severity.ERROR)
+            best_effort(log, f"limp after the failed {what.lower()}", controller.limp)
 
     # ------------------------------------------------------------------ the GCS link
     def hold_commanded_motion(self, why: str, silent: Callable[[tuple[int, int]], bool] | None

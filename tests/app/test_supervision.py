@@ -10,6 +10,7 @@ from typing import Any
 
 import pytest
 
+from arm.servo_bus import ServoBusError
 from mavlink_bridge.api import CommandResult
 from payload_app.cmd_demo import demo_config
 from payload_app.failsafe import Cause, FailsafeManager, FailsafeSettings
@@ -47,6 +48,21 @@ def test_recovering_from_limp_restarts_the_estimate_and_straightens_the_arm(tmp_
     assert ctl.calls[-1][0] == "limp"
     sup.apply_action(None, 2.0)
     assert events == ["estimator reset", "filter reset"] and ctl.calls[-1][0] == "stow"
+
+
+def test_a_failed_recovery_stow_says_what_failed_in_full_and_goes_limp(tmp_path) -> None:
+    sup, ctl, said, _events = supervision(tmp_path)
+    sup.apply_action("limp", 1.0)
+    sup.action = "limp"
+
+    def stow_fails(_t: float | None = None) -> None:
+        raise ServoBusError("servo 2 does not answer (timeout after 3 tries): check its wiring")
+
+    ctl.stow = stow_fails  # type: ignore[method-assign]
+    sup.apply_action(None, 2.0)
+    assert said[-1] == ("Recovery from limp: stow failed, arm limp: servo 2 does not answer "
+                        "(timeout after 3 tries): check its wiring")
+    assert ctl.calls[-1][0] == "limp"
 
 
 def test_a_dead_thread_raises_the_internal_fault_failsafe_once(tmp_path) -> None:
