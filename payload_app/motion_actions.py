@@ -185,7 +185,7 @@ class MotionActions:
             ctl.track(theta, delta)
         except (ArmError, ServoBusError) as exc:
             self.compliant = None
-            self._say(f"Perch: compliance off: {exc}"[:50], Severity.WARNING)
+            self._say(f"Perch: compliance off: {exc}", Severity.WARNING)
             return
         self.compliant = (w_approach, _w((theta, delta)))
 
@@ -215,7 +215,7 @@ class MotionActions:
                 elif isinstance(out, StateChanged):
                     self._state_changed(out)
             except (ArmError, ServoBusError) as exc:
-                self._say(f"Perch: arm command failed: {exc}"[:50], Severity.ERROR)
+                self._say(f"Perch: arm command failed: {exc}", Severity.ERROR)
                 self._perch_motion_id, self._perch_motion_done = None, False
 
     def _state_changed(self, out: StateChanged) -> None:
