@@ -290,13 +290,15 @@ class Commanding:
                        else f"still refused after {MISSION_RETRY_S:g} s")
                 log.warning("mission item %s not run: %s", d.cmd.seq, why)
                 self._say(f"Mission item {d.cmd.seq} not run: {why}", Severity.WARNING)
-            elif self._passing_refusal_now():
+            elif self._still_passing(d.cmd):
                 self.deferred.append(d)
             else:
                 self.run_mission_command(d.cmd, d.current_seq)
 
-    def _passing_refusal_now(self) -> bool:
-        return not self._ready() or self.failsafe.action is not None
+    def _still_passing(self, cmd: PayloadCommand) -> bool:
+        """Is a waiting item still refused for the passing reason it waits for?"""
+        request = self.mission_request(cmd)
+        return not isinstance(request, Denial) and self._passing_refusal(request) is not None
 
 
 def mission_request(cmd: PayloadCommand, cfg: Config, *,

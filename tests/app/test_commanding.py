@@ -145,3 +145,19 @@ def test_a_mission_item_out_of_range_is_refused_for_good(tmp_path) -> None:
     w.commanding.run_mission_command(item, current_seq=2)
     assert w.commanding.deferred == []
     assert any(t.startswith("Mission item 2 refused: ") for t in w.said), w.said
+
+
+def test_a_waiting_perch_abort_runs_in_a_failsafe_once_the_payload_is_ready(tmp_path) -> None:
+    """An abort waits only for what refuses it: "starting up", not a failsafe (an abort is
+    what a failsafe allows)."""
+    w = World(tmp_path, ready=False)
+    abort = PayloadCommand(CMD_ARM_PERCH, (0.0, float("nan"), float("nan"), float("nan")),
+                           "mission", seq=4, hold_s=0.0)
+    w.commanding.run_mission_command(abort, current_seq=4)
+    assert [d.cmd.seq for d in w.commanding.deferred] == [4]
+    assert any(t.startswith("Mission item 4 waits: starting up") for t in w.said), w.said
+    w.ready = True
+    w.failsafe.raise_fault(Cause.IMU_STALE, "a test", 2.0)
+    w.commanding.retry_deferred(4)
+    assert w.commanding.deferred == []
+    assert "Mission item 4: perch" in w.said, w.said
