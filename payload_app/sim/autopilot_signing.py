@@ -9,8 +9,12 @@ script against the mock and SITL and compares):
   when it is signed with the current key. The key and the initial timestamp are stored, then
   loaded at once on every link.
 - Loaded, ArduPilot's signing clock starts **one minute past** the stored timestamp (so a
-  reboot never reuses a timestamp: it saves the clock every 30 s); the clock is one for all
-  links and moves on with each signed packet, sent or accepted.
+  reboot never reuses a timestamp); the clock is one for all links and moves on with each
+  signed packet, sent or accepted.
+- With a GPS fix, every GPS time update (``AP_RTC::set_utc_usec`` →
+  ``update_signing_timestamp``) moves the clock up to UTC if it is behind and writes it back
+  to the storage if it is past the stored one (a forced save). The mock has its fix from the
+  start and does this every :data:`GPS_TIME_INTERVAL_S`.
 - It signs everything it sends, each link with its channel number as the link id (0, 1, 2 for
   SERIAL0, 1, 2).
 - It accepts a packet with a good signature (right key; the hash checked first, then the
@@ -24,8 +28,6 @@ script against the mock and SITL and compares):
 - Armed, SETUP_SIGNING is refused with a STATUSTEXT (:data:`SIGNING_REFUSED_ARMED`, WARNING).
 - The key survives a restart (``storage``; ArduPilot keeps it in its storage, SITL's
   ``eeprom.bin``).
-
-Not modelled: ArduPilot also moves its clock up to GPS time once it has a fix.
 """
 
 from __future__ import annotations
@@ -39,15 +41,16 @@ from typing import Any
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
 from continuum_payload.atomic_file import atomic_write_bytes
-from mavlink_bridge.security import KEY_LEN, check_signature_hash_first
+from mavlink_bridge.security import KEY_LEN, check_signature_hash_first, now_signing_timestamp
 
-__all__ = ["RESTART_STEP", "SAVE_INTERVAL_S", "SIGNING_REFUSED_ARMED", "UNSIGNED_ACCEPTED",
+__all__ = ["GPS_TIME_INTERVAL_S", "RESTART_STEP", "SIGNING_REFUSED_ARMED", "UNSIGNED_ACCEPTED",
            "ArduPilotSigning"]
 
 #: how far past the stored timestamp the clock starts when the key is loaded (10 µs units)
 RESTART_STEP = 60 * 100_000
-#: how often the clock is written back to the storage
-SAVE_INTERVAL_S = 30.0
+#: how often the mock's GPS time reaches the signing clock (SITL's GPS sends 5 Hz; a save
+#: each time the clock moved on, so 1 s keeps the storage writes few)
+GPS_TIME_INTERVAL_S = 1.0
 #: what ArduPilot accepts unsigned on any link (its ``accept_list``)
 UNSIGNED_ACCEPTED = frozenset({mav.MAVLINK_MSG_ID_RADIO_STATUS, mav.MAVLINK_MSG_ID_RADIO})
 SECURE_CHANNEL = 0
@@ -93,15 +96,21 @@ class ArduPilotSigning:
         self._write(initial_timestamp, key)
         self._load(initial_timestamp, key)
 
-    def tick(self, now_s: float | None = None) -> None:
-        """Write the clock back every :data:`SAVE_INTERVAL_S` (ArduPilot's
-        ``save_signing_timestamp``)."""
+    def tick(self, now_s: float | None = None, utc_timestamp: int | None = None) -> None:
+        """A GPS time update every :data:`GPS_TIME_INTERVAL_S` (ArduPilot's
+        ``update_signing_timestamp``): the clock moved up to UTC (``utc_timestamp``, 10 µs
+        units since 2015; now by default), then written back if it is past the stored one."""
         now_s = time.monotonic() if now_s is None else now_s
         if now_s < self._next_save_s:
             return
-        self._next_save_s = now_s + SAVE_INTERVAL_S
+        self._next_save_s = now_s + GPS_TIME_INTERVAL_S
         key = self.state.secret_key
-        if self.active and key is not None and self.state.timestamp > self._saved_timestamp:
+        if not self.active or key is None:
+            return
+        utc = now_signing_timestamp() if utc_timestamp is None else utc_timestamp
+        if self.state.timestamp < utc:
+            self.state.timestamp = utc
+        if self.state.timestamp > self._saved_timestamp:
             self._write(int(self.state.timestamp), key)
 
     # ------------------------------------------------------------------ internals
