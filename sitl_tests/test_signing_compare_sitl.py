@@ -15,7 +15,6 @@ otherwise).
 from __future__ import annotations
 
 import os
-import time
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
@@ -29,6 +28,7 @@ from payload_app.sim.autopilot_signing import RESTART_STEP, SIGNING_REFUSED_ARME
 from payload_app.sim.mock_autopilot import MockAutopilot
 from sitl_tests import ardupilot as ap
 from testsupport.harness import Gcs
+from testsupport.wait import for_duration
 
 KEY = os.urandom(32)
 KEY2 = os.urandom(32)
@@ -112,8 +112,7 @@ class Autopilot:
 
     # ---------------------------------------------------------------- observations
     def pump(self, duration_s: float) -> None:
-        end = time.monotonic() + duration_s
-        while time.monotonic() < end:
+        for _ in for_duration(duration_s):
             for p in self.peers:
                 p.pump(0.02)
 
@@ -134,9 +133,16 @@ class Autopilot:
         mark = p.mark()
         p.conn.mav.command_long_send(*ap.AUTOPILOT, mav.MAV_CMD_REQUEST_MESSAGE, 0,
                                      mav.MAVLINK_MSG_ID_HEARTBEAT, 0, 0, 0, 0, 0, 0)
-        self.pump(1.5)
-        return any(m.get_type() == "COMMAND_ACK" and _is_ap(m)
-                   and m.command == mav.MAV_CMD_REQUEST_MESSAGE for m in p.seen[mark:])
+        def acked() -> bool:
+            return any(m.get_type() == "COMMAND_ACK" and _is_ap(m)
+                       and m.command == mav.MAV_CMD_REQUEST_MESSAGE for m in p.seen[mark:])
+
+        for _ in for_duration(1.5):  # a refusal is silence: only an ACK ends it sooner
+            if acked():
+                return True
+            for q in self.peers:
+                q.pump(0.02)
+        return acked()
 
     def sign(self, i: int, key: bytes | None, link_id: int = PEER_LINK_ID) -> None:
         conn = self.peers[i].conn
