@@ -160,7 +160,8 @@ def store(item: MissionItem) -> MissionItem | int:
     elif c == mav.MAV_CMD_CONDITION_DELAY:
         out = _item(c, param1=_f32(p[0]))
     elif c == mav.MAV_CMD_DO_CHANGE_SPEED:
-        out = _item(c, param1=_u8(p[0]), param2=_f32(p[1]), param3=_u8(p[2]))
+        # speed type uint8, speed and throttle float (-1 = unchanged comes back -1, SITL)
+        out = _item(c, param1=_u8(p[0]), param2=_f32(p[1]), param3=_f32(p[2]))
     elif c == mav.MAV_CMD_DO_JUMP:
         out = _item(c, param1=_u16(p[0]), param2=_i16(p[1]))
     elif c == mav.MAV_CMD_DO_SET_RELAY:

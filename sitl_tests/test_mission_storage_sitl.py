@@ -62,6 +62,7 @@ WIDTHS = [
     _item(mav.MAV_CMD_NAV_SCRIPT_TIME, 34, 255.9, 0.1, 179.9),
     _wp(mav.MAV_CMD_NAV_LOITER_TIME, 12.6, 1, -1, 1),
     _item(mav.MAV_CMD_DO_SET_RELAY, 0, 1, 2, 3),
+    _item(mav.MAV_CMD_DO_CHANGE_SPEED, 1, 0.2, -1, 7),  # the perching plan's final leg
     _wp(mav.MAV_CMD_NAV_LAND, 2, 3, 4, 0, z=0.0),
 ]
 
