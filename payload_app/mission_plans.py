@@ -360,8 +360,11 @@ def perching_mission(*, bar_lat_deg: float, bar_lon_deg: float, bar_alt_m: float
 
 def _plan_fields(it: MissionItem) -> list[float | None]:
     """p1..p7 as plan files hold them: lat/lon in degrees for global frames, NaN as null."""
-    scale = 1e-7 if it.frame in GLOBAL_FRAMES else 1.0
-    values = [it.param1, it.param2, it.param3, it.param4, it.x * scale, it.y * scale, it.z]
+    if it.frame in GLOBAL_FRAMES:  # degrees to the 1e-7 of the int fields (no 0.4999999…)
+        x, y = round(it.x * 1e-7, 7), round(it.y * 1e-7, 7)
+    else:
+        x, y = float(it.x), float(it.y)
+    values = [it.param1, it.param2, it.param3, it.param4, x, y, it.z]
     return [None if math.isnan(v) else float(v) for v in values]
 
 

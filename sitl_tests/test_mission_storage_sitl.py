@@ -171,7 +171,20 @@ def test_the_example_plans_are_readable_and_survive_ardupilot_storage(plan: Path
     items = load_plan(plan)
     assert check_plan(items) == []
     actions = payload_actions(items, theta_max_deg=90.0)
-    assert [(a.seq, a.command) for a in actions] == [(3, 31010), (4, 31012), (6, 31014)]
+    # the perch start in the deploy hover, the perch item at the bar, the stow at the landing
+    assert [(a.seq, a.command) for a in actions] == [(5, 31012), (7, 31012), (10, 31014)]
+
+
+def test_the_example_plans_are_what_the_planner_writes(tmp_path: Path) -> None:
+    """The README's `continuum-payload plan` line gives these files byte for byte (they held
+    an older at-the-point perch until they were written by the planner)."""
+    from payload_app.cli import main
+
+    assert main(["plan", "--bar-lat", "-35.363171", "--bar-lon", "149.16523", "--bar-alt-m",
+                 "4.7", "--heading-deg", "0", "--home-alt-amsl-m", "584", "--out",
+                 str(tmp_path / "perch")]) == 0
+    for plan in PLANS:
+        assert (tmp_path / plan.name).read_text() == plan.read_text(), plan.name
 
 
 def test_both_example_plans_hold_the_same_mission() -> None:

@@ -15,7 +15,7 @@ PLANS = Path(__file__).resolve().parents[2] / "configs" / "missions"
 def test_the_example_plans_check_clean(name: str, capsys: pytest.CaptureFixture[str]) -> None:
     assert main(["check-plan", str(PLANS / name)]) == 0
     out = capsys.readouterr().out
-    assert "item 4: ARM_PERCH" in out and "problem" not in out
+    assert "item 5: ARM_PERCH" in out and "item 7: ARM_PERCH" in out and "problem" not in out
 
 
 def test_a_plan_that_does_not_survive_ardupilot_is_named(
