@@ -28,7 +28,10 @@ It behaves as ``AUTOPILOTS.md`` describes ArduCopter towards a companion compone
   ``highres_imu=False`` is an ArduPilot built without HIGHRES_IMU (≤ 1 MB flash: DENIED).
 
 The scenario API (``cut_link``, ``pause_heartbeats``, ``start_mission``, …) lets
-tests and the demo script failures. Everything runs in one background thread; the public
+tests and the demo script failures; :meth:`MockAutopilot.send` and
+:meth:`MockAutopilot.lose_incoming` script one link's traffic (a message the simulation does not
+make by itself, a lossy link), and :attr:`MockAutopilot.received` / :meth:`MockAutopilot.wait_for`
+show what came in on each link. Everything runs in one background thread; the public
 methods are thread-safe.
 """
 
@@ -267,6 +270,9 @@ class MockAutopilot:
         self._cond = threading.Condition(self._lock)
         self.messages_sent = 0
         self.statustexts: list[str] = []  # every STATUSTEXT we sent (mission progress etc.)
+        #: messages a lossy link lost (:meth:`lose_incoming`): never handled, not in received
+        self.lost: list[Received] = []
+        self._losses: dict[str, tuple[frozenset[str], int]] = {}
 
     # ------------------------------------------------------------------ lifecycle
     def _add_link(self, name: str, role: str, url: str) -> None:
@@ -353,6 +359,19 @@ class MockAutopilot:
     def set_motion(self, motion: HoverMotion) -> None:
         with self._lock:
             self.motion = motion
+
+    def send(self, msg: Any, link: str = "companion") -> None:
+        """Send ``msg`` as the autopilot on one link (its own sequence numbers, signed when
+        signing is on): what a scenario needs beyond what the simulation makes by itself, e.g.
+        an exact attitude or IMU sample, or a GCS upload's MISSION_ACK a router passed on."""
+        with self._lock:
+            self._send_link(self._links[link], msg)
+
+    def lose_incoming(self, kinds: Iterable[str], count: int, link: str = "companion") -> None:
+        """A lossy link: the next ``count`` messages of these types (``"MISSION_REQUEST_LIST"``
+        …) that arrive on ``link`` are lost, never handled; each goes to :attr:`lost`."""
+        with self._lock:
+            self._losses[link] = (frozenset(kinds), count)
 
     # ------------------------------------------------------------------ the autopilot's storage
     def _empty_mission(self) -> list[MissionItem]:
@@ -580,6 +599,11 @@ class MockAutopilot:
 
     # ------------------------------------------------------------------ receiving & routing
     def _handle(self, link: _Link, m: Any) -> None:
+        kinds, left = self._losses.get(link.name, (frozenset(), 0))
+        if left > 0 and m.get_type() in kinds:
+            self._losses[link.name] = (kinds, left - 1)
+            self.lost.append(Received(time.monotonic(), link.name, m))
+            return
         if self.DROPS_UNKNOWN_MESSAGES and isinstance(m, mav.MAVLink_unknown):
             return
         src = (m.get_srcSystem(), m.get_srcComponent())
