@@ -33,11 +33,11 @@ from mavlink_bridge.ftp_files import PARAM_PCK_PATH
 from mavlink_bridge.params import ParamStore
 from payload_app.config import PARAM_TABLE
 from testsupport.fakes import FakeHandler
-from testsupport.peer import PeerEnd
+from testsupport.peer import Peer
 
 
 def bench_client_download(repeats: int = 5) -> dict[str, Any]:
-    peer = PeerEnd("udpin:127.0.0.1:0")
+    peer = Peer.open("udpin:127.0.0.1:0")
     bridge = MavlinkBridge(BridgeConfig(connection=f"udpout:127.0.0.1:{peer.port}",
                                         system_id=1), FakeHandler(), ParamStore(PARAM_TABLE))
     bridge.start()

@@ -28,11 +28,11 @@ from mavlink_bridge.params import ParamStore
 from mavlink_bridge.telemetry import Stream, default_byte_rate
 from payload_app.config import PARAM_TABLE
 from testsupport.fakes import FakeHandler
-from testsupport.peer import PeerEnd, m
+from testsupport.peer import Peer, m
 
 
 def bench_encode_send(n: int = 20000) -> float:
-    peer = PeerEnd("udpin:127.0.0.1:0")
+    peer = Peer.open("udpin:127.0.0.1:0")
     cfg = BridgeConfig(connection=f"udpout:127.0.0.1:{peer.port}", system_id=1)
     bridge = MavlinkBridge(cfg, FakeHandler(), ParamStore(PARAM_TABLE))
     bridge.link.open()
@@ -46,7 +46,7 @@ def bench_encode_send(n: int = 20000) -> float:
 
 
 def bench_receive_dispatch(n: int = 5000) -> float:
-    peer = PeerEnd("udpin:127.0.0.1:0")
+    peer = Peer.open("udpin:127.0.0.1:0")
     cfg = BridgeConfig(connection=f"udpout:127.0.0.1:{peer.port}", system_id=1)
     bridge = MavlinkBridge(cfg, FakeHandler(), ParamStore(PARAM_TABLE))
     mav = m.MAVLink(None, 255, 190)
@@ -67,7 +67,7 @@ def bench_receive_dispatch(n: int = 5000) -> float:
 
 
 def bench_throughput(duration_s: float = 2.0, window: int = 1) -> float:
-    peer = PeerEnd("udpin:127.0.0.1:0")
+    peer = Peer.open("udpin:127.0.0.1:0")
     with tempfile.TemporaryDirectory() as tmp:
         cfg = BridgeConfig(connection=f"udpout:127.0.0.1:{peer.port}", system_id=1)
         store = ParamStore(PARAM_TABLE, path=Path(tmp) / "p.json")
@@ -75,7 +75,7 @@ def bench_throughput(duration_s: float = 2.0, window: int = 1) -> float:
         bridge.start()
         peer.wait_type("HEARTBEAT")
         for s in Stream:  # quiet link: measure commands, not telemetry
-            peer.command_long(511, s.message_id, -1)
+            peer.command(511, s.message_id, -1)
         peer.collect(0.3)
         acked = 0
         in_flight = 0
@@ -83,7 +83,7 @@ def bench_throughput(duration_s: float = 2.0, window: int = 1) -> float:
         end = t0 + duration_s
         while time.perf_counter() < end:
             while in_flight < window:
-                peer.command_long(31013)
+                peer.command(31013)
                 in_flight += 1
             for msg in peer.poll():
                 if msg.get_type() == "COMMAND_ACK" and msg.command == 31013:
@@ -131,7 +131,7 @@ def bench_idle_cpu(duration_s: float = 3.0) -> float:
     """CPU share of the bridge (I/O thread) streaming the default telemetry, in %."""
     import resource
 
-    peer = PeerEnd("udpin:127.0.0.1:0")
+    peer = Peer.open("udpin:127.0.0.1:0")
     cfg = BridgeConfig(connection=f"udpout:127.0.0.1:{peer.port}", system_id=1)
     bridge = MavlinkBridge(cfg, FakeHandler(), ParamStore(PARAM_TABLE))
     bridge.start()

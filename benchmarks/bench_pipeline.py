@@ -76,7 +76,7 @@ from pymavlink import mavutil  # noqa: E402
 from payload_app import sitl as ap  # noqa: E402
 from payload_app.cmd_demo import DEMO_CONFIG  # noqa: E402
 from payload_app.sim.rig import EmulatedRig  # noqa: E402
-from testsupport.harness import Gcs  # noqa: E402
+from testsupport.peer import Peer  # noqa: E402
 from testsupport.wait import wait_until  # noqa: E402
 
 SCENARIOS = ("latency", "nominal", "ardupilot_routing", "contention")
@@ -119,13 +119,13 @@ def app_config(telemetry_at_imu_rate: bool,
 
 
 class GcsRecorder:
-    """The tests' GCS (:class:`testsupport.harness.Gcs`: heartbeats at 1 Hz while it pumps) on
+    """The tests' GCS (:class:`testsupport.harness.Peer`: heartbeats at 1 Hz while it pumps) on
     a link of the autopilot (``url``), pumped by a thread, recording as each message arrives:
     ARM_FORCE, the app's texts and first HEARTBEAT, the autopilot's latest
     ATTITUDE_QUATERNION."""
 
     def __init__(self, url: str) -> None:
-        self.gcs = Gcs(mavutil.mavlink_connection(url, source_system=255, source_component=190,
+        self.gcs = Peer(mavutil.mavlink_connection(url, source_system=255, source_component=190,
                                                   dialect="ardupilotmega"))
         self.gcs.listeners.append(self._record)
         self.forces: list[tuple[float, float]] = []  # (received at, sample time), monotonic s

@@ -179,7 +179,7 @@ def copter_defaults(binary: str) -> list[Path]:
 
 class MavPeer(Protocol):
     """A MAVLink peer that keeps its heartbeat going while it pumps (:class:`SitlGcs`, the
-    tests' ``Gcs``)."""
+    tests' ``Peer``)."""
 
     conn: Any
 

@@ -31,7 +31,8 @@ from payload_app.sitl import (  # the product's launcher, which the demo uses to
 )
 from payload_app.sitl import connect_gcs as _connect_gcs
 from payload_app.sitl import start_sitl as _start_sitl
-from testsupport.harness import Gcs, start_app, stop_app, write_config
+from testsupport.harness import start_app, stop_app, write_config
+from testsupport.peer import Peer
 
 __all__ = ["AUTOPILOT", "HOME", "SITL_PARAMS", "Sitl", "SitlApp", "connect_gcs", "download",
            "port_free", "sitl_bin_or_skip", "sitl_with_app", "start_sitl", "upload",
@@ -59,12 +60,12 @@ def start_sitl(binary: str, workdir: Path, *, params: str = SITL_PARAMS,
         pytest.skip(str(exc))
 
 
-def connect_gcs(sitl: Sitl, timeout_s: float = 30.0) -> Gcs:
+def connect_gcs(sitl: Sitl, timeout_s: float = 30.0) -> Peer:
     """A GCS (255, 190) on SERIAL0; SITL runs nothing (and opens no other port) before it."""
-    return Gcs(_connect_gcs(sitl, timeout_s).conn)
+    return Peer(_connect_gcs(sitl, timeout_s).conn)
 
 
-def wait_heartbeat(g: Gcs, timeout_s: float = 60.0) -> None:
+def wait_heartbeat(g: Peer, timeout_s: float = 60.0) -> None:
     g.wait(lambda m: m.get_type() == "HEARTBEAT" and _from(m, AUTOPILOT), timeout_s,
            "the autopilot's HEARTBEAT on SERIAL0")
 
@@ -74,7 +75,7 @@ class SitlApp:
     """SITL, a GCS on its SERIAL0 and ``continuum-payload run`` on its SERIAL1."""
 
     sitl: Sitl
-    gcs: Gcs
+    gcs: Peer
     app: subprocess.Popen[str]
     work: Path
 
@@ -114,7 +115,7 @@ def _from(msg: object, ids: tuple[int, int]) -> bool:
     return (msg.get_srcSystem(), msg.get_srcComponent()) == ids  # type: ignore[attr-defined]
 
 
-def download(g: Gcs, *, target: tuple[int, int] = AUTOPILOT,
+def download(g: Peer, *, target: tuple[int, int] = AUTOPILOT,
              timeout_s: float = 5.0) -> list[tuple[MissionItem, int]]:
     """The autopilot's mission as MISSION_ITEM_INT: (item, its ``current`` flag) per seq."""
     g.conn.mav.mission_request_list_send(*target, 0)

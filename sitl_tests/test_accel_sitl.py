@@ -28,7 +28,8 @@ from estimation.replay import read_log_arrays
 from payload_app.sim.mock_autopilot import MockAutopilot
 from payload_app.sim.vehicle_motion import HoverMotion
 from sitl_tests import ardupilot as ap
-from testsupport.harness import REPO, Gcs, app_env, supervised_app, write_config
+from testsupport.harness import REPO, app_env, supervised_app, write_config
+from testsupport.peer import Peer
 from testsupport.wait import wait_until
 
 COMPANION = (1, 191)
@@ -48,7 +49,7 @@ def _stamp_s(m: Any) -> float:
     return m.time_usec * 1e-6 if hasattr(m, "time_usec") else m.time_boot_ms * 1e-3
 
 
-def _interval(g: Gcs, msgid: int, interval_us: float) -> int:
+def _interval(g: Peer, msgid: int, interval_us: float) -> int:
     g.conn.mav.command_long_send(*ap.AUTOPILOT, mav.MAV_CMD_SET_MESSAGE_INTERVAL, 0, msgid,
                                  interval_us, 0, 0, 0, 0, 0)
     return int(g.wait(lambda m: m.get_type() == "COMMAND_ACK" and _from_autopilot(m)
@@ -56,7 +57,7 @@ def _interval(g: Gcs, msgid: int, interval_us: float) -> int:
                       "SET_MESSAGE_INTERVAL's ACK").result)
 
 
-def run_script(g: Gcs) -> dict[str, Any]:
+def run_script(g: Peer) -> dict[str, Any]:
     """What the comparison looks at (plain values, so mock and SITL compare with ==)."""
     out: dict[str, Any] = {}
     before = [m for m in g.pump(1.5) if m.get_type() in IMU_TYPES]
@@ -98,11 +99,11 @@ def run_script(g: Gcs) -> dict[str, Any]:
     return out
 
 
-def _companion(url: str) -> Gcs:
+def _companion(url: str) -> Peer:
     conn = mavutil.mavlink_connection(url, source_system=COMPANION[0],
                                       source_component=COMPANION[1], dialect="ardupilotmega",
                                       autoreconnect=True)
-    g = Gcs(conn)
+    g = Peer(conn)
     g.wait(lambda m: m.get_type() == "HEARTBEAT" and _from_autopilot(m), 60.0,
            "the autopilot's HEARTBEAT on the companion link")
     return g
@@ -121,7 +122,7 @@ def mock_script() -> Iterator[dict[str, Any]]:
 
 
 @pytest.fixture(scope="module")
-def sitl(tmp_path_factory: pytest.TempPathFactory) -> Iterator[tuple[ap.Sitl, Gcs]]:
+def sitl(tmp_path_factory: pytest.TempPathFactory) -> Iterator[tuple[ap.Sitl, Peer]]:
     binary = ap.sitl_bin_or_skip()
     # SERIAL2 (5763 + 10·I) for the app in the last test, MAVLink 2 like SERIAL1
     s = ap.start_sitl(binary, tmp_path_factory.mktemp("sitl-accel"),
@@ -139,7 +140,7 @@ def sitl(tmp_path_factory: pytest.TempPathFactory) -> Iterator[tuple[ap.Sitl, Gc
 
 
 @pytest.fixture(scope="module")
-def sitl_script(sitl: tuple[ap.Sitl, Gcs]) -> dict[str, Any]:
+def sitl_script(sitl: tuple[ap.Sitl, Peer]) -> dict[str, Any]:
     g = _companion(f"tcp:127.0.0.1:{sitl[0].companion_port}")
     try:
         return run_script(g)
@@ -164,7 +165,7 @@ def test_the_mock_streams_the_accelerometer_as_ardupilot_sitl_does(
 
 
 def test_the_app_turns_ardupilots_accelerometer_into_the_bases_acceleration(
-        sitl: tuple[ap.Sitl, Gcs], tmp_path: Path) -> None:
+        sitl: tuple[ap.Sitl, Peer], tmp_path: Path) -> None:
     """The app (emulated rig, a 40 g tip mass) on SERIAL2 of the same SITL, at rest on the
     ground: its samples carry a ≈ 0 (a wrong sign or frame would read ≈ 2 g)."""
     s, gcs = sitl

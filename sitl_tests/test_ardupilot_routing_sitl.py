@@ -43,7 +43,8 @@ from mavlink_bridge.commands import (  # noqa: E402
     CMD_ARM_PERCH,
     CMD_ARM_SET_CONFIGURATION,
 )
-from testsupport.harness import Gcs, request_param_list, tlog_messages  # noqa: E402
+from testsupport.harness import request_param_list, tlog_messages  # noqa: E402
+from testsupport.peer import Peer  # noqa: E402
 from testsupport.wait import wait_until  # noqa: E402
 
 APP = (1, 191)
@@ -67,7 +68,7 @@ class Setup:
     notes: dict[str, Any] = field(default_factory=dict)
 
     @property
-    def gcs(self) -> Gcs:
+    def gcs(self) -> Peer:
         return self.rig.gcs
 
 
@@ -75,7 +76,7 @@ def _from(msg: Any, ids: tuple[int, int]) -> bool:
     return (msg.get_srcSystem(), msg.get_srcComponent()) == ids
 
 
-def _request_gcs_attitude(g: Gcs) -> None:
+def _request_gcs_attitude(g: Peer) -> None:
     g.conn.mav.command_long_send(*AUTOPILOT, mav.MAV_CMD_SET_MESSAGE_INTERVAL, 0,
                                  mav.MAVLINK_MSG_ID_ATTITUDE_QUATERNION,
                                  int(1e6 / GCS_ATT_RATE_HZ), 0, 0, 0, 0, 0)
@@ -94,12 +95,12 @@ def setup(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Setup]:
           f"{time.monotonic() - MODULE_T0:.1f} s")
 
 
-def _acks(g: Gcs, since: int, command: int, ids: tuple[int, int] = APP) -> list[Any]:
+def _acks(g: Peer, since: int, command: int, ids: tuple[int, int] = APP) -> list[Any]:
     return [m for m in g.seen[since:] if m.get_type() == "COMMAND_ACK" and _from(m, ids)
             and m.command == command]
 
 
-def _final_ack(g: Gcs, since: int, command: int, timeout_s: float,
+def _final_ack(g: Peer, since: int, command: int, timeout_s: float,
                result: int | None = None) -> Any:
     """The first ACK from the app for ``command`` after ``since`` that is not IN_PROGRESS
     (and has ``result``, if given)."""

@@ -38,7 +38,8 @@ from pymavlink.dialects.v20 import ardupilotmega as mav  # noqa: E402
 from mavlink_bridge.api import DenyReason  # noqa: E402
 from mavlink_bridge.commands import CMD_ARM_SET_CONFIGURATION  # noqa: E402
 from mavlink_bridge.security import now_signing_timestamp  # noqa: E402
-from testsupport.harness import Gcs, tlog_messages  # noqa: E402
+from testsupport.harness import tlog_messages  # noqa: E402
+from testsupport.peer import Peer  # noqa: E402
 
 APP = (1, 191)
 AUTOPILOT = ap.AUTOPILOT
@@ -49,10 +50,10 @@ KEY = os.urandom(32)
 @dataclass
 class Setup:
     rig: ap.SitlApp
-    keyless: Gcs
+    keyless: Peer
 
     @property
-    def gcs(self) -> Gcs:
+    def gcs(self) -> Peer:
         return self.rig.gcs
 
 
@@ -76,7 +77,7 @@ signing_key_file = "{work / 'arm.key'}"
         rig.gcs.conn.setup_signing(KEY, sign_outgoing=True,
                                    allow_unsigned_callback=_accept_unsigned, link_id=1)
         port = rig.sitl.user_gcs_port  # SERIAL2, MAVLink 2 (ap.SITL_PARAMS)
-        keyless = Gcs(mavutil.mavlink_connection(f"tcp:127.0.0.1:{port}",
+        keyless = Peer(mavutil.mavlink_connection(f"tcp:127.0.0.1:{port}",
                                                  source_system=OTHER_GCS[0],
                                                  source_component=OTHER_GCS[1],
                                                  dialect="ardupilotmega"))
@@ -104,7 +105,7 @@ def test_our_packets_cross_ardupilot_unchanged_and_verify_with_the_key(setup: Se
     assert not changed, f"not byte for byte what the app sent: {changed[:10]}"
 
 
-def _move_accepted_signed(g: Gcs, theta_deg: float) -> None:
+def _move_accepted_signed(g: Peer, theta_deg: float) -> None:
     """ARM_SET_CONFIGURATION from ``g``: every ACK of it signed, the final one ACCEPTED."""
     first = g.mark()
     g.command(CMD_ARM_SET_CONFIGURATION, theta_deg, 0.0, 1.0)
@@ -121,7 +122,7 @@ def test_a_signed_command_through_ardupilot_takes_effect(setup: Setup) -> None:
     setup.gcs.wait_value("ARM_THETA", lambda v: abs(v - 25.0) < 3.0, 10.0)
 
 
-def _param(g: Gcs, name: bytes, timeout_s: float = 10.0) -> float:
+def _param(g: Peer, name: bytes, timeout_s: float = 10.0) -> float:
     g.conn.mav.param_request_read_send(*APP, name, -1)
     return float(g.wait(lambda m: m.get_type() == "PARAM_VALUE" and _from(m, APP)
                         and m.param_id == name.decode(), timeout_s, f"PARAM_VALUE {name!r}"

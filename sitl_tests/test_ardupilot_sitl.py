@@ -39,7 +39,7 @@ from payload_app.mission_follow import (  # noqa: E402
     nav_script_time_code,
 )
 from payload_app.mission_plans import MissionItem  # noqa: E402
-from testsupport.harness import Gcs  # noqa: E402
+from testsupport.peer import Peer  # noqa: E402
 from testsupport.wait import for_duration, wait_until  # noqa: E402
 
 APP = (1, 191)
@@ -140,7 +140,7 @@ def test_attitude_quaternion_is_requested_and_consumed(setup: Setup) -> None:
     assert abs(err) < math.radians(10), "the app's base attitude follows the vehicle's yaw"
 
 
-def _text_since(g: Gcs, first: int, needle: str, timeout_s: float) -> None:
+def _text_since(g: Peer, first: int, needle: str, timeout_s: float) -> None:
     """A STATUSTEXT from the app containing ``needle`` received since message ``first`` (it
     may already have arrived while something else was being waited for)."""
     if any(m.get_type() == "STATUSTEXT" and _from(m, APP) and needle in m.text
@@ -180,7 +180,7 @@ def _flight_plan() -> list[MissionItem]:
     ]
 
 
-def _arm_in_auto(g: Gcs, timeout_s: float) -> None:
+def _arm_in_auto(g: Peer, timeout_s: float) -> None:
     """AUTO, then arm (AUTO_OPTIONS 7): retried until the pre-arm checks pass (GPS, EKF)."""
     def armed() -> bool:
         g.conn.mav.command_long_send(*AUTOPILOT, mav.MAV_CMD_DO_SET_MODE, 0,
@@ -250,7 +250,7 @@ def test_a_mission_with_payload_items_is_flown_in_auto(setup: Setup) -> None:
     assert setup.app.poll() is None, "the app is still running"
 
 
-def _index_of_text(g: Gcs, start: int, needle: str) -> int:
+def _index_of_text(g: Peer, start: int, needle: str) -> int:
     return next(i for i in range(start, len(g.seen)) if _app_text(g.seen[i], needle))
 
 

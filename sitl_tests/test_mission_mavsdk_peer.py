@@ -23,7 +23,8 @@ import pytest
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
-from testsupport.harness import GCS_IDS, REPO, Gcs, app_env, supervised_app, write_config
+from testsupport.harness import REPO, app_env, supervised_app, write_config
+from testsupport.peer import GCS_IDS, Peer
 from testsupport.wait import wait_until
 
 try:
@@ -73,7 +74,7 @@ def free_udp_port() -> int:
 class Rig:
     peer: MavsdkAutopilot
     ground: Mavsdk
-    observer: Gcs
+    observer: Peer
     proc: subprocess.Popen[str]
 
     def app_texts(self) -> list[Any]:
@@ -127,7 +128,7 @@ def running_rig(tmp: Path, streams: frozenset[int] = STREAMABLE) -> Iterator[Rig
         [sys.executable, "-m", "payload_app", "run", "--config", str(cfg), "--log-level",
          "WARNING"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
         env=app_env(tmp), cwd=REPO)
-    rig = Rig(peer, ground, Gcs(observer_conn), proc)
+    rig = Rig(peer, ground, Peer(observer_conn), proc)
     try:
         with supervised_app(proc, lambda: rig.observer.wait_text("Arm ready", 20.0)):
             yield rig

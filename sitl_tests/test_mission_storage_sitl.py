@@ -26,7 +26,7 @@ from payload_app.mission_plans import (
 )
 from payload_app.sim.mock_autopilot import MockAutopilot
 from sitl_tests import ardupilot as ap
-from testsupport.harness import Gcs
+from testsupport.peer import Peer
 
 REPO = Path(__file__).resolve().parents[1]
 PLANS = sorted((REPO / "configs" / "missions").glob("perch.*"))
@@ -78,10 +78,10 @@ REFUSED = [
 ]
 
 
-class Peer:
+class AutopilotSide:
     """An autopilot seen from a GCS: the mocked one or SITL."""
 
-    def __init__(self, name: str, gcs: Gcs) -> None:
+    def __init__(self, name: str, gcs: Peer) -> None:
         self.name = name
         self.gcs = gcs
         self.log: list[object] = []  # everything recorded, in order, for the comparison
@@ -128,40 +128,40 @@ def _fields(items: list[tuple[MissionItem, int]]) -> list[tuple[object, ...]]:
 
 
 @pytest.fixture(scope="module")
-def mock_peer() -> Iterator[Peer]:
+def mock_peer() -> Iterator[AutopilotSide]:
     with MockAutopilot(companion="udpin:127.0.0.1:0", gcs=("tcpin:127.0.0.1:0",)) as mock:
         from pymavlink import mavutil
 
         conn = mavutil.mavlink_connection(f"tcp:127.0.0.1:{mock.link_port('gcs')}",
                                           source_system=255, source_component=190,
                                           dialect="ardupilotmega")
-        g = Gcs(conn)
+        g = Peer(conn)
         g.wait(lambda m: m.get_type() == "HEARTBEAT", 5.0, "the mock's HEARTBEAT")
-        yield Peer("mock", g)
+        yield AutopilotSide("mock", g)
         conn.close()
 
 
 @pytest.fixture(scope="module")
-def sitl_peer(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Peer]:
+def sitl_peer(tmp_path_factory: pytest.TempPathFactory) -> Iterator[AutopilotSide]:
     binary = ap.sitl_bin_or_skip()
     sitl = ap.start_sitl(binary, tmp_path_factory.mktemp("sitl-storage"))
     try:
         g = ap.connect_gcs(sitl)
         g.wait(lambda m: m.get_type() == "HEARTBEAT" and (m.get_srcSystem(),
                m.get_srcComponent()) == ap.AUTOPILOT, 60.0, "the autopilot's HEARTBEAT")
-        yield Peer("sitl", g)
+        yield AutopilotSide("sitl", g)
         g.conn.close()
     finally:
         sitl.stop()
 
 
 @pytest.fixture(scope="module")
-def mock_script(mock_peer: Peer) -> list[object]:
+def mock_script(mock_peer: AutopilotSide) -> list[object]:
     return mock_peer.run_script()
 
 
 @pytest.fixture(scope="module")
-def sitl_script(sitl_peer: Peer) -> list[object]:
+def sitl_script(sitl_peer: AutopilotSide) -> list[object]:
     return sitl_peer.run_script()
 
 

@@ -48,7 +48,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mav  # noqa: E402
 
 from sitl_tests.ardupilot import port_free  # noqa: E402
 from testsupport.harness import (  # noqa: E402
-    Gcs,
+    Peer,
     request_param_list,
     start_app,
     stop_app,
@@ -130,7 +130,7 @@ class Px4:
 @dataclass
 class Setup:
     px4: Px4
-    gcs: Gcs
+    gcs: Peer
     app: subprocess.Popen[str]
     work: Path
     log_dir: Path
@@ -147,9 +147,9 @@ def px4_system_id(instance: int) -> int:
     return instance + 1
 
 
-def _gcs(instance: int) -> Gcs:
+def _gcs(instance: int) -> Peer:
     # udpout: the GCS talks first (its heartbeat), so PX4's Normal link answers this socket
-    return Gcs(mavutil.mavlink_connection(f"udpout:127.0.0.1:{18570 + instance}",
+    return Peer(mavutil.mavlink_connection(f"udpout:127.0.0.1:{18570 + instance}",
                                           source_system=255, source_component=190,
                                           dialect="ardupilotmega"),
                app_ids=(px4_system_id(instance), 191))
@@ -252,7 +252,7 @@ def _offset(home: tuple[int, int], north_m: float, east_m: float) -> tuple[int, 
             int(lon + east_m / (111_111.0 * math.cos(math.radians(lat / 1e7))) * 1e7))
 
 
-def upload_mission(g: Gcs, items: list[tuple[Any, ...]], timeout_s: float = 15.0) -> int:
+def upload_mission(g: Peer, items: list[tuple[Any, ...]], timeout_s: float = 15.0) -> int:
     """(command, frame, p1..p4, x, y, z) items by the mission protocol; the MISSION_ACK type."""
     g.conn.mav.mission_count_send(*IDS.ap, len(items), 0)
     end = time.monotonic() + timeout_s
@@ -284,7 +284,7 @@ def px4_payload_mission(home: tuple[int, int]) -> list[tuple[Any, ...]]:
     ]
 
 
-def arm_px4(g: Gcs, timeout_s: float = 60.0) -> None:
+def arm_px4(g: Peer, timeout_s: float = 60.0) -> None:
     """Arm PX4, again until it accepts: it denies arming until its pre-flight checks pass
     (estimator and GPS settled), which on a busy machine takes longer than the first HEARTBEAT
     and position suggest; a denied arm left the whole mission unflown."""
@@ -304,7 +304,7 @@ def arm_px4(g: Gcs, timeout_s: float = 60.0) -> None:
                          f"its texts: {texts[-8:]}")
 
 
-def _latest(g: Gcs, upto: int, kind: str, ids: tuple[int, int]) -> Any:
+def _latest(g: Peer, upto: int, kind: str, ids: tuple[int, int]) -> Any:
     return next((m for m in reversed(g.seen[:upto]) if m.get_type() == kind and _from(m, ids)),
                 None)
 

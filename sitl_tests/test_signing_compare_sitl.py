@@ -28,7 +28,7 @@ from mavlink_bridge.security import now_signing_timestamp
 from payload_app.sim.autopilot_signing import RESTART_STEP, SIGNING_REFUSED_ARMED
 from payload_app.sim.mock_autopilot import MockAutopilot
 from sitl_tests import ardupilot as ap
-from testsupport.harness import Gcs
+from testsupport.peer import Peer
 
 KEY = os.urandom(32)
 KEY2 = os.urandom(32)
@@ -63,7 +63,7 @@ class Autopilot:
         self.work = work
         self.mock: MockAutopilot | None = None
         self.sitl: ap.Sitl | None = None
-        self.peers: list[Gcs] = []
+        self.peers: list[Peer] = []
 
     # ---------------------------------------------------------------- lifecycle
     def start(self) -> None:
@@ -73,7 +73,7 @@ class Autopilot:
                                       signing_storage=self.work / "signing-key.bin").start()
             ports = [self.mock.link_port("gcs"), self.mock.companion_port,
                      self.mock.link_port("gcs1")]
-            g = Gcs(mavutil.mavlink_connection(f"tcp:127.0.0.1:{ports[0]}",
+            g = Peer(mavutil.mavlink_connection(f"tcp:127.0.0.1:{ports[0]}",
                                                source_system=255, source_component=190,
                                                dialect="ardupilotmega"))
         else:
@@ -85,7 +85,7 @@ class Autopilot:
         if self.sitl is not None:
             ap.wait_companion_port(self.sitl)
         self.peers = [g] + [
-            Gcs(mavutil.mavlink_connection(f"tcp:127.0.0.1:{port}", source_system=ids[0],
+            Peer(mavutil.mavlink_connection(f"tcp:127.0.0.1:{port}", source_system=ids[0],
                                            source_component=ids[1], dialect="ardupilotmega"))
             for port, ids in ((ports[1], COMPANION), (ports[2], SERIAL2_IDS))]
         self.pump(2.0)

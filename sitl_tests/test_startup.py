@@ -17,14 +17,15 @@ from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
 from payload_app.sim.mock_autopilot import MockAutopilot
-from testsupport.harness import GCS_IDS, REPO, Gcs, app_env, running_app, write_config
+from testsupport.harness import REPO, app_env, running_app, write_config
+from testsupport.peer import GCS_IDS, Peer
 
 
-def app_heartbeats(gcs: Gcs, msgs: list) -> list[int]:
+def app_heartbeats(gcs: Peer, msgs: list) -> list[int]:
     return [m.system_status for m in msgs if m.get_type() == "HEARTBEAT" and gcs.from_app(m)]
 
 
-def app_texts(gcs: Gcs, msgs: list) -> list[str]:
+def app_texts(gcs: Peer, msgs: list) -> list[str]:
     return [m.text for m in msgs if m.get_type() == "STATUSTEXT" and gcs.from_app(m)]
 
 
@@ -60,7 +61,7 @@ def test_an_imu_that_never_sends_raises_imu_stale_after_the_startup_grace(
         cfg = write_config(tmp_path, ap.companion_url,
                            f'[imu]\ndriver = "bno08x-rvc"\nport = "{os.ttyname(slave)}"\n'
                            f"[failsafe]\nimu_stale_s = 0.5\nimu_startup_grace_s = {grace_s}\n")
-        gcs = Gcs(mavutil.mavlink_connection(f"udpout:127.0.0.1:{ap.link_port('gcs')}",
+        gcs = Peer(mavutil.mavlink_connection(f"udpout:127.0.0.1:{ap.link_port('gcs')}",
                                              source_system=GCS_IDS[0],
                                              source_component=GCS_IDS[1],
                                              dialect="ardupilotmega"))

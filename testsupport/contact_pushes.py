@@ -38,7 +38,10 @@ from payload_app.cmd_demo import DEMO_CONFIG
 from payload_app.config import EstimatorConfig
 from payload_app.sim.rig import EmulatedRig
 from testsupport.free_moves import ARM_SET_CONFIGURATION
-from testsupport.harness import GCS_IDS, Gcs, start_app, supervised_app
+from testsupport.harness import start_app, supervised_app
+
+#: the rig's threads above the app's SCHED_FIFO 10 (as the e2e free moves' autopilot)
+from testsupport.peer import GCS_IDS, Peer
 
 #: the rig's threads above the app's SCHED_FIFO 10 (as the e2e free moves' autopilot)
 RIG_RT_PRIORITY = 20
@@ -112,7 +115,7 @@ def _push_contacts(work: Path, n_pushes: int, force_n: float, ramp_s: float, hol
         est = rig.cfg.estimator
         fig = PushFigures(pushes=n_pushes, threshold_n=est.contact_threshold_n,
                           debounce_s=est.contact_debounce_s)
-        gcs = Gcs(mavutil.mavlink_connection(
+        gcs = Peer(mavutil.mavlink_connection(
             f"udpout:127.0.0.1:{rig.autopilot.link_port('gcs')}", source_system=GCS_IDS[0],
             source_component=GCS_IDS[1], dialect="ardupilotmega"))
         proc = start_app(rig.write_app_config(log_dir), work)

@@ -13,7 +13,7 @@ import subprocess
 import sys
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -22,12 +22,10 @@ from pymavlink import mavutil
 from payload_app.cmd_demo import DEMO_CONFIG
 from payload_app.config import SimConfig, to_toml
 from payload_app.sim.mock_autopilot import MockAutopilot
-from payload_app.sitl import SitlGcs
-from testsupport.wait import for_duration, wait_until
+from testsupport.peer import Peer
+from testsupport.wait import for_duration
 
 REPO = Path(__file__).resolve().parents[1]
-GCS_IDS = (255, 190)
-APP_IDS = (1, 191)
 
 #: What the e2e tests change of the demo's config (``DEMO_CONFIG``, = configs/demo.toml): where
 #: the app talks and logs, faster telemetry, shorter moves and timeouts, and the tolerances a
@@ -109,58 +107,6 @@ def run_cli(*args: str, timeout_s: float = 30.0) -> subprocess.CompletedProcess[
                           text=True, env=app_env(), timeout=timeout_s, cwd=REPO)
 
 
-@dataclass
-class Gcs(SitlGcs):
-    """A pymavlink GCS peer that keeps its heartbeat going while it waits (the product's
-    :class:`~payload_app.sitl.SitlGcs` pump), keeping everything it saw in a list."""
-
-    seen: list[Any] = field(default_factory=list)  # type: ignore[assignment]
-    #: the app's (system, component): its system id is the autopilot's (PX4 instance I: I + 1)
-    app_ids: tuple[int, int] = APP_IDS
-
-    def wait(self, pred: Callable[[Any], bool], timeout_s: float, what: str = "") -> Any:
-        def last_texts() -> str:
-            texts = [m.text for m in self.seen if m.get_type() == "STATUSTEXT"][-15:]
-            return f"{what or pred}; last texts: {texts}"
-
-        return wait_until(lambda: next((m for m in self.pump(0.05) if pred(m)), None),
-                          timeout_s, last_texts, poll_s=0.0)
-
-    def from_app(self, m: Any) -> bool:
-        return (m.get_srcSystem(), m.get_srcComponent()) == self.app_ids
-
-    def mark(self) -> int:
-        """A position in :attr:`seen`, for :meth:`wait_text` ``since``."""
-        return len(self.seen)
-
-    def wait_text(self, needle: str, timeout_s: float, since: int | None = None) -> Any:
-        """The app's STATUSTEXT containing ``needle``: already seen after ``since``, or new."""
-        if since is not None:
-            for m in self.seen[since:]:
-                if m.get_type() == "STATUSTEXT" and self.from_app(m) and needle in m.text:
-                    return m
-        return self.wait(lambda m: m.get_type() == "STATUSTEXT" and self.from_app(m)
-                         and needle in m.text, timeout_s, f"STATUSTEXT {needle!r}")
-
-    def wait_value(self, name: str, pred: Callable[[float], bool], timeout_s: float) -> Any:
-        return self.wait(lambda m: m.get_type() == "NAMED_VALUE_FLOAT" and self.from_app(m)
-                         and m.name == name and pred(m.value), timeout_s, f"{name} value")
-
-    def wait_status(self, status: int, timeout_s: float) -> Any:
-        return self.wait(lambda m: m.get_type() == "HEARTBEAT" and self.from_app(m)
-                         and m.system_status == status, timeout_s, f"system_status {status}")
-
-    def latest_value(self, name: str) -> float | None:
-        for m in reversed(self.seen):
-            if m.get_type() == "NAMED_VALUE_FLOAT" and m.name == name and self.from_app(m):
-                return float(m.value)
-        return None
-
-    def command(self, command: int, *params: float) -> None:
-        p = [*params, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0][:7]
-        self.conn.mav.command_long_send(self.app_ids[0], self.app_ids[1], command, 0, *p)
-
-
 def tlog_messages(log_dir: Path, kind: str | None = None) -> list[Any]:
     """The messages (all, or those of type ``kind``) of the app's tlogs in ``log_dir``, in and
     out, in order. Each has ``_timestamp`` (UNIX s, when the app logged it) and
@@ -189,7 +135,7 @@ class ParamList:
     values: dict[str, Any]
 
 
-def request_param_list(g: Gcs, target: tuple[int, int], count: int, *,
+def request_param_list(g: Peer, target: tuple[int, int], count: int, *,
                        first_pass_s: float = 15.0, rounds: int = 3) -> ParamList:
     """PARAM_REQUEST_LIST to ``target`` (``count`` parameters expected), then, as GCSs (QGC,
     MAVSDK) do when a router thins the burst, PARAM_REQUEST_READ by index for each index not
@@ -222,7 +168,7 @@ def request_param_list(g: Gcs, target: tuple[int, int], count: int, *,
 class App:
     proc: subprocess.Popen[str]
     autopilot: MockAutopilot
-    gcs: Gcs
+    gcs: Peer
     log_dir: Path
     config_path: Path
 
@@ -301,9 +247,8 @@ def running_app(tmp: Path, extra_config: str = "", *, ready_timeout_s: float = 2
         [sys.executable, "-m", "payload_app", "run", "--config", str(cfg), "--log-level",
          "WARNING"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
         env=app_env(tmp), cwd=REPO)
-    gcs = Gcs(mavutil.mavlink_connection(f"udpout:127.0.0.1:{ap.link_port('gcs')}",
-                                         source_system=GCS_IDS[0],
-                                         source_component=GCS_IDS[1], dialect="ardupilotmega"))
+    gcs = Peer.open(f"udpout:127.0.0.1:{ap.link_port('gcs')}", dialect="ardupilotmega",
+                    heartbeat=True)
     app = App(proc, ap, gcs, tmp / "logs", cfg)
     try:
         with supervised_app(proc, lambda: gcs.wait_text("Arm ready", ready_timeout_s)):

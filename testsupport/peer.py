@@ -1,40 +1,81 @@
-"""Scripted MAVLink peers for loopback tests and benchmarks.
+"""The scripted MAVLink peer of the loopback tests, the SITL tests and the benchmarks.
 
-:class:`PeerEnd` is a pymavlink peer (GCS, autopilot or attacker) on our dialect that sends only
-what the test tells it to (heartbeats included): the bridge tests' peer. :func:`connect`,
-:func:`recv_until` and :func:`collect` are the same for a plain pymavlink connection on
-ArduPilot's dialect (what a GCS without our dialect sees: the mocked autopilot's tests). The
-end-to-end GCS, which keeps its heartbeat going, is :class:`testsupport.harness.Gcs`."""
+:class:`Peer` is one pymavlink peer (GCS, autopilot, listener or attacker), on our dialect or
+ArduPilot's, with or without its own heartbeat. :func:`connect`, :func:`recv_until` and
+:func:`collect` read a plain pymavlink connection on ArduPilot's dialect (the mocked
+autopilot's tests)."""
 
 from __future__ import annotations
 
+import math
 import time
 from collections import deque
 from collections.abc import Callable
+from dataclasses import dataclass, field
 from typing import Any
 
 from pymavlink import mavutil
 
 from mavlink_bridge import dialect
+from payload_app.sitl import GCS_IDS, SitlGcs
 from testsupport.wait import for_duration, wait_until
 
 m = dialect.load()
+#: the app's (system, component) in the tests: the autopilot's system 1, component 191
+APP_IDS = (1, 191)
 
 
-class PeerEnd:
-    def __init__(self, url: str, system_id: int = 255, component_id: int = 190,
-                 key: bytes | None = None) -> None:
-        self.conn = mavutil.mavlink_connection(url, source_system=system_id,
-                                               source_component=component_id)
-        self.conn.first_byte = False
-        self.conn.mav = m.MAVLink(self.conn, srcSystem=system_id, srcComponent=component_id,
-                                  use_native=False)
-        self.conn.mav.robust_parsing = True
-        self.mav = self.conn.mav
-        self.received: list[Any] = []
-        self._pending: deque[Any] = deque()
+@dataclass
+class Peer(SitlGcs):
+    """The tests' and benchmarks' MAVLink peer: a GCS, an autopilot, a listener or an attacker.
+
+    It wraps a pymavlink connection (:meth:`open` makes one, on our dialect or ArduPilot's) and
+    keeps everything it received in :attr:`seen`. With ``heartbeat`` (the default of a wrapped
+    connection: the end-to-end GCS) it keeps its GCS heartbeat going at 1 Hz while it pumps,
+    as the product's :class:`~payload_app.sitl.SitlGcs` does; without (the default of
+    :meth:`open`: the bridge tests' peer) it sends only what the test tells it to.
+    :meth:`wait` returns the next match and keeps the messages after it for the next call.
+    """
+
+    seen: list[Any] = field(default_factory=list)  # type: ignore[assignment]
+    #: the app's (system, component): its system id is the autopilot's (PX4 instance I: I + 1)
+    app_ids: tuple[int, int] = APP_IDS
+    heartbeat_going: bool = True
+    _pending: deque[Any] = field(default_factory=deque)
+
+    def __post_init__(self) -> None:
+        if not self.heartbeat_going:
+            self._next_hb = math.inf  # SitlGcs.pump sends one when this time has come
+
+    @classmethod
+    def open(cls, url: str, system_id: int = GCS_IDS[0], component_id: int = GCS_IDS[1], *,
+             dialect: str = "ours", key: bytes | None = None, heartbeat: bool = False,
+             app_ids: tuple[int, int] = APP_IDS) -> Peer:
+        """A peer on a new connection to ``url`` as ``(system_id, component_id)``, speaking
+        our dialect (``"ours"``, pure Python: the native parser keeps its own message table)
+        or ``"ardupilotmega"`` (what a GCS without our dialect sees); signed with ``key``."""
+        if dialect == "ours":
+            conn = mavutil.mavlink_connection(url, source_system=system_id,
+                                              source_component=component_id)
+            conn.first_byte = False
+            conn.mav = m.MAVLink(conn, srcSystem=system_id, srcComponent=component_id,
+                                 use_native=False)
+            conn.mav.robust_parsing = True
+        else:
+            conn = mavutil.mavlink_connection(url, source_system=system_id,
+                                              source_component=component_id, dialect=dialect)
+        peer = cls(conn, app_ids=app_ids, heartbeat_going=heartbeat)
         if key is not None:
-            self.sign_with(key)
+            peer.sign_with(key)
+        return peer
+
+    @property
+    def mav(self) -> Any:
+        return self.conn.mav
+
+    @property
+    def port(self) -> int:
+        return int(self.conn.port.getsockname()[1])
 
     def sign_with(self, key: bytes, timestamp: int | None = None, link_id: int = 0) -> None:
         sig = self.mav.signing
@@ -45,63 +86,91 @@ class PeerEnd:
         sig.timestamp = timestamp if timestamp is not None else int(
             (time.time() - 1420070400) * 100_000)
 
-    @property
-    def port(self) -> int:
-        return int(self.conn.port.getsockname()[1])
-
     def send(self, msg: Any) -> None:
         self.mav.send(msg)
 
-    def poll(self) -> list[Any]:
-        """Messages not yet consumed (oldest first); consumes them."""
-        while True:
-            msg = self.conn.recv_msg()
-            if msg is None:
-                break
-            if msg.get_type() != "BAD_DATA":
-                self.received.append(msg)
-                self._pending.append(msg)
+    def pump(self, duration_s: float = 0.05) -> list[Any]:
+        """The messages kept by :meth:`wait`, then those received for ``duration_s``."""
         out = list(self._pending)
         self._pending.clear()
-        return out
+        return out + super().pump(duration_s)
 
-    def wait_for(self, pred: Callable[[Any], bool], timeout_s: float = 3.0) -> Any:
-        """The next message matching ``pred``; earlier non-matching ones are consumed, later
-        ones stay pending."""
+    def poll(self) -> list[Any]:
+        """Messages not consumed yet (oldest first), waiting at most a moment for them."""
+        return self.pump(0.002)
+
+    def wait(self, pred: Callable[[Any], bool], timeout_s: float = 3.0, what: str = "") -> Any:
+        """The next message matching ``pred``; earlier ones are consumed, later ones kept.
+        AssertionError (with the last STATUSTEXTs) if none comes within ``timeout_s``."""
         def matching() -> Any:
-            batch = self.poll()
+            batch = self.pump(0.05)
             for i, msg in enumerate(batch):
                 if pred(msg):
-                    self._pending.extendleft(reversed(batch[i + 1:]))
+                    self._pending.extend(batch[i + 1:])
                     return msg
             return None
 
-        return wait_until(matching, timeout_s, "a matching message", poll_s=0.002)
+        def last_texts() -> str:
+            texts = [m.text for m in self.seen if m.get_type() == "STATUSTEXT"][-15:]
+            return f"{what or 'a matching message'}; last texts: {texts}"
+
+        return wait_until(matching, timeout_s, last_texts, poll_s=0.0)
 
     def wait_type(self, kind: str, timeout_s: float = 3.0,
                   pred: Callable[[Any], bool] | None = None) -> Any:
-        return self.wait_for(
-            lambda msg: msg.get_type() == kind and (pred is None or pred(msg)), timeout_s)
+        return self.wait(lambda msg: msg.get_type() == kind and (pred is None or pred(msg)),
+                         timeout_s, kind)
 
     def collect(self, duration_s: float, kinds: set[str] | None = None) -> list[Any]:
         out: list[Any] = []
-        for _ in for_duration(duration_s):
-            out.extend(msg for msg in self.poll() if kinds is None or msg.get_type() in kinds)
-            time.sleep(0.002)
+        for left in for_duration(duration_s):
+            out.extend(msg for msg in self.pump(min(left, 0.05))
+                       if kinds is None or msg.get_type() in kinds)
         return out
+
+    def from_app(self, msg: Any) -> bool:
+        return (msg.get_srcSystem(), msg.get_srcComponent()) == self.app_ids
+
+    def mark(self) -> int:
+        """A position in :attr:`seen`, for :meth:`wait_text` ``since``."""
+        return len(self.seen)
+
+    def wait_text(self, needle: str, timeout_s: float, since: int | None = None) -> Any:
+        """The app's STATUSTEXT containing ``needle``: already seen after ``since``, or new."""
+        if since is not None:
+            for msg in self.seen[since:]:
+                if msg.get_type() == "STATUSTEXT" and self.from_app(msg) and needle in msg.text:
+                    return msg
+        return self.wait(lambda msg: msg.get_type() == "STATUSTEXT" and self.from_app(msg)
+                         and needle in msg.text, timeout_s, f"STATUSTEXT {needle!r}")
+
+    def wait_value(self, name: str, pred: Callable[[float], bool], timeout_s: float) -> Any:
+        return self.wait(lambda msg: msg.get_type() == "NAMED_VALUE_FLOAT"
+                         and self.from_app(msg) and msg.name == name and pred(msg.value),
+                         timeout_s, f"{name} value")
+
+    def wait_status(self, status: int, timeout_s: float) -> Any:
+        return self.wait(lambda msg: msg.get_type() == "HEARTBEAT" and self.from_app(msg)
+                         and msg.system_status == status, timeout_s, f"system_status {status}")
+
+    def latest_value(self, name: str) -> float | None:
+        for msg in reversed(self.seen):
+            if msg.get_type() == "NAMED_VALUE_FLOAT" and msg.name == name \
+                    and self.from_app(msg):
+                return float(msg.value)
+        return None
 
     def heartbeat(self, mav_type: int = 6, autopilot: int = 8, base_mode: int = 0,
                   custom_mode: int = 0) -> None:
+        """One HEARTBEAT (a GCS's by default)."""
         self.send(m.MAVLink_heartbeat_message(mav_type, autopilot, base_mode, custom_mode, 4, 3))
 
-    def command_long(self, command: int, *params: float, target: tuple[int, int] = (1, 191),
-                     confirmation: int = 0) -> None:
-        p = [*params, *[0.0] * (7 - len(params))]
-        self.send(m.MAVLink_command_long_message(target[0], target[1], command, confirmation,
-                                                 *p))
-
-    def close(self) -> None:
-        self.conn.close()
+    def command(self, command: int, *params: float, target: tuple[int, int] | None = None,
+                confirmation: int = 0) -> None:
+        """COMMAND_LONG to ``target`` (default: the app)."""
+        p = [*params, *[0.0] * (7 - len(params))][:7]
+        to = target if target is not None else self.app_ids
+        self.send(m.MAVLink_command_long_message(to[0], to[1], command, confirmation, *p))
 
 
 def connect(url: str, sysid: int, compid: int) -> Any:

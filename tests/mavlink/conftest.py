@@ -10,7 +10,7 @@ from mavlink_bridge.bridge import BridgeConfig, MavlinkBridge
 from mavlink_bridge.params import ParamStore
 from payload_app.config import PARAM_TABLE
 from testsupport.fakes import FakeHandler
-from testsupport.peer import PeerEnd
+from testsupport.peer import Peer
 
 
 @pytest.fixture
@@ -19,13 +19,13 @@ def handler() -> FakeHandler:
 
 
 @pytest.fixture
-def gcs() -> Iterator[PeerEnd]:
-    peer = PeerEnd("udpin:127.0.0.1:0", system_id=255, component_id=190)
+def gcs() -> Iterator[Peer]:
+    peer = Peer.open("udpin:127.0.0.1:0", system_id=255, component_id=190)
     yield peer
     peer.close()
 
 
-def make_bridge(peer: PeerEnd, handler: FakeHandler, tmp_path: Path, **config: Any
+def make_bridge(peer: Peer, handler: FakeHandler, tmp_path: Path, **config: Any
                 ) -> MavlinkBridge:
     params = config.pop("params", None) or ParamStore(PARAM_TABLE, path=tmp_path / "params.json")
     cfg = BridgeConfig(connection=f"udpout:127.0.0.1:{peer.port}",
@@ -34,7 +34,7 @@ def make_bridge(peer: PeerEnd, handler: FakeHandler, tmp_path: Path, **config: A
 
 
 @pytest.fixture
-def bridge(gcs: PeerEnd, handler: FakeHandler, tmp_path: Path) -> Iterator[MavlinkBridge]:
+def bridge(gcs: Peer, handler: FakeHandler, tmp_path: Path) -> Iterator[MavlinkBridge]:
     b = make_bridge(gcs, handler, tmp_path)
     b.start()
     gcs.wait_type("HEARTBEAT")  # the bridge is up and the peer knows its address

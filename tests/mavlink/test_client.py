@@ -49,7 +49,7 @@ from payload_app.client import (
 from payload_app.config import PARAM_TABLE
 from payload_app.perch import PerchState
 from testsupport.fakes import FakeHandler
-from testsupport.peer import PeerEnd, m
+from testsupport.peer import Peer, m
 from testsupport.wait import wait_until
 
 
@@ -300,7 +300,7 @@ class BarePayload:
     """A pymavlink peer with the payload's ids; the test decides what it answers."""
 
     def __init__(self) -> None:
-        self.peer = PeerEnd("udpin:127.0.0.1:0", system_id=1, component_id=191)
+        self.peer = Peer.open("udpin:127.0.0.1:0", system_id=1, component_id=191)
         self.commands: list[tuple[int, int]] = []  # (command, confirmation)
         self._stop = threading.Event()
         self.answer = lambda cmd: []  # COMMAND_LONG -> [(result, progress)] to send

@@ -18,13 +18,13 @@ from pymavlink.mavftp import MAVFTP, FtpError
 from mavlink_bridge.bridge import MavlinkBridge
 from mavlink_bridge.ftp_codec import FtpOpcode, FtpPacket, encode_ftp, mavlink_crc32
 from testsupport.fakes import FakeHandler
-from testsupport.peer import PeerEnd, m
+from testsupport.peer import Peer, m
 
 from .conftest import make_bridge
 
 
 @pytest.fixture
-def ftp_bridge(gcs: PeerEnd, handler: FakeHandler, tmp_path: Path) -> Iterator[MavlinkBridge]:
+def ftp_bridge(gcs: Peer, handler: FakeHandler, tmp_path: Path) -> Iterator[MavlinkBridge]:
     b = make_bridge(gcs, handler, tmp_path)
     b.start()
     gcs.wait_type("HEARTBEAT", timeout_s=10)
@@ -33,7 +33,7 @@ def ftp_bridge(gcs: PeerEnd, handler: FakeHandler, tmp_path: Path) -> Iterator[M
     b.stop()
 
 
-def live_params(gcs: PeerEnd, count: int) -> dict[str, Any]:
+def live_params(gcs: Peer, count: int) -> dict[str, Any]:
     gcs.send(m.MAVLink_param_request_list_message(1, 191))
     out: dict[str, Any] = {}
     while len(out) < count:
@@ -42,8 +42,8 @@ def live_params(gcs: PeerEnd, count: int) -> dict[str, Any]:
     return out
 
 
-def component_metadata(gcs: PeerEnd) -> Any:
-    gcs.command_long(m.MAV_CMD_REQUEST_MESSAGE, 397)
+def component_metadata(gcs: Peer) -> Any:
+    gcs.command(m.MAV_CMD_REQUEST_MESSAGE, 397)
     ack = gcs.wait_type("COMMAND_ACK", timeout_s=10,
                         pred=lambda a: a.command == m.MAV_CMD_REQUEST_MESSAGE)
     assert ack.result == m.MAV_RESULT_ACCEPTED
@@ -71,7 +71,7 @@ def path_of(uri: str) -> str:
 
 
 def test_an_independent_client_downloads_params_and_metadata_that_match_the_live_list(
-        ftp_bridge: MavlinkBridge, gcs: PeerEnd) -> None:
+        ftp_bridge: MavlinkBridge, gcs: Peer) -> None:
     gcs.send(m.MAVLink_param_set_message(1, 191, b"PERCH_TIMEOUT", 45.0, m.MAV_PARAM_TYPE_REAL32))
     gcs.wait_type("PARAM_VALUE", timeout_s=10, pred=lambda v: v.param_id == "PERCH_TIMEOUT")
     live = live_params(gcs, len(ftp_bridge.params))
@@ -105,7 +105,7 @@ def test_an_independent_client_downloads_params_and_metadata_that_match_the_live
         assert entry["min"] <= values[name] <= entry["max"]
 
 
-def test_listing_and_crc_through_the_client(ftp_bridge: MavlinkBridge, gcs: PeerEnd) -> None:
+def test_listing_and_crc_through_the_client(ftp_bridge: MavlinkBridge, gcs: Peer) -> None:
     client = MAVFTP(gcs.conn, target_system=1, target_component=191)
     listing = client.cmd_list(["@COMP"])
     assert listing.error_code == FtpError.Success
@@ -118,7 +118,7 @@ def test_listing_and_crc_through_the_client(ftp_bridge: MavlinkBridge, gcs: Peer
 
 
 def test_ftp_for_another_component_is_left_to_it(ftp_bridge: MavlinkBridge,
-                                                 gcs: PeerEnd) -> None:
+                                                 gcs: Peer) -> None:
     payload = encode_ftp(FtpPacket(3, 0, FtpOpcode.LIST_DIRECTORY, data=b"/"))
     for target in ((1, 1), (1, 0), (2, 191)):
         gcs.send(m.MAVLink_file_transfer_protocol_message(
@@ -134,7 +134,7 @@ def test_ftp_for_another_component_is_left_to_it(ftp_bridge: MavlinkBridge,
 
 
 def test_a_traversal_attempt_is_naked_and_reported(ftp_bridge: MavlinkBridge,
-                                                   gcs: PeerEnd) -> None:
+                                                   gcs: Peer) -> None:
     gcs.send(m.MAVLink_file_transfer_protocol_message(0, 1, 191, list(encode_ftp(FtpPacket(
         5, 0, FtpOpcode.OPEN_FILE_RO, data=b"@PARAM/../../etc/passwd")).ljust(251, b"\x00"))))
     reply = gcs.wait_type("FILE_TRANSFER_PROTOCOL", timeout_s=10)

@@ -10,15 +10,15 @@ from pymavlink.dialects.v20 import ardupilotmega as m
 
 from mavlink_bridge.bridge import MavlinkBridge
 from testsupport.fakes import FakeHandler
-from testsupport.peer import PeerEnd
+from testsupport.peer import Peer
 
 
-def as_autopilot(gcs: PeerEnd) -> None:
+def as_autopilot(gcs: Peer) -> None:
     gcs.mav.srcSystem, gcs.mav.srcComponent = 1, 1
     gcs.heartbeat(mav_type=2, autopilot=3)
 
 
-def test_euler_attitude_is_used_when_no_quaternion_comes(bridge: MavlinkBridge, gcs: PeerEnd,
+def test_euler_attitude_is_used_when_no_quaternion_comes(bridge: MavlinkBridge, gcs: Peer,
                                                          handler: FakeHandler) -> None:
     as_autopilot(gcs)
     gcs.send(m.MAVLink_attitude_message(10, 0.0, 0.0, math.pi / 2, 0.1, 0.2, 0.3))
@@ -28,7 +28,7 @@ def test_euler_attitude_is_used_when_no_quaternion_comes(bridge: MavlinkBridge, 
     assert sample.rates_body_rad_s == pytest.approx((0.1, 0.2, 0.3))
 
 
-def test_euler_roll_pitch_give_the_zyx_quaternion(bridge: MavlinkBridge, gcs: PeerEnd,
+def test_euler_roll_pitch_give_the_zyx_quaternion(bridge: MavlinkBridge, gcs: Peer,
                                                   handler: FakeHandler) -> None:
     as_autopilot(gcs)
     roll, pitch = 0.3, -0.2
@@ -41,7 +41,7 @@ def test_euler_roll_pitch_give_the_zyx_quaternion(bridge: MavlinkBridge, gcs: Pe
     assert all(abs(a - b) < 1e-6 for a, b in zip(zb, expected, strict=True))
 
 
-def test_euler_attitude_is_ignored_while_quaternions_come(bridge: MavlinkBridge, gcs: PeerEnd,
+def test_euler_attitude_is_ignored_while_quaternions_come(bridge: MavlinkBridge, gcs: Peer,
                                                           handler: FakeHandler) -> None:
     as_autopilot(gcs)
     gcs.send(m.MAVLink_attitude_quaternion_message(10, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0))

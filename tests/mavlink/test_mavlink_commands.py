@@ -94,7 +94,7 @@ def test_every_command_is_acked_exactly_once_to_its_sender(bridge, gcs, handler)
     sent = [(31010, (30, 45, 2)), (31011, (0, 0, 200, 1)), (31012, (0,)), (31013, ()),
             (31014, (1,)), (211, (1, 1)), (512, (31010,)), (511, (250, 200000))]
     for command, params in sent:
-        gcs.command_long(command, *params)
+        gcs.command(command, *params)
     got = gcs.collect(0.5, {"COMMAND_ACK"})
     assert sorted(a.command for a in got) == sorted(c for c, _ in sent)
     assert all(a.result == CommandResult.ACCEPTED for a in got)
@@ -117,9 +117,9 @@ def test_command_int_tip_position_travels_in_x_y_z(bridge, gcs, handler) -> None
 
 
 def test_retransmitted_command_is_reacked_not_executed_twice(bridge, gcs, handler) -> None:
-    gcs.command_long(31013, confirmation=0)
-    gcs.command_long(31013, confirmation=1)
-    gcs.command_long(31013, confirmation=2)
+    gcs.command(31013, confirmation=0)
+    gcs.command(31013, confirmation=1)
+    gcs.command(31013, confirmation=2)
     got = acks(gcs, 31013, 0.5)
     assert len(got) == 3 and all(a.result == CommandResult.ACCEPTED for a in got)
     assert handler.commands == [TareRequest()]
@@ -127,15 +127,15 @@ def test_retransmitted_command_is_reacked_not_executed_twice(bridge, gcs, handle
 
 
 def test_same_command_with_confirmation_zero_is_a_new_attempt(bridge, gcs, handler) -> None:
-    gcs.command_long(31013)
+    gcs.command(31013)
     gcs.wait_type("COMMAND_ACK")
-    gcs.command_long(31013)
+    gcs.command(31013)
     gcs.wait_type("COMMAND_ACK")
     assert handler.commands == [TareRequest(), TareRequest()]
 
 
 def test_nan_parameter_is_denied_with_reason_and_no_motion(bridge, gcs, handler) -> None:
-    gcs.command_long(31010, math.nan, 0, 2)
+    gcs.command(31010, math.nan, 0, 2)
     ack = gcs.wait_type("COMMAND_ACK")
     assert ack.result == CommandResult.DENIED
     assert ack.result_param2 == DenyReason.NOT_A_NUMBER
@@ -143,7 +143,7 @@ def test_nan_parameter_is_denied_with_reason_and_no_motion(bridge, gcs, handler)
 
 
 def test_out_of_range_theta_is_denied_and_explained(bridge, gcs, handler) -> None:
-    gcs.command_long(31010, 120, 0, 2)
+    gcs.command(31010, 120, 0, 2)
     ack = gcs.wait_type("COMMAND_ACK")
     assert (ack.result, ack.result_param2) == (CommandResult.DENIED, DenyReason.THETA_RANGE)
     text = gcs.wait_type("STATUSTEXT")
@@ -154,18 +154,18 @@ def test_theta_limit_follows_arm_theta_max_but_never_exceeds_the_arm_model(
         bridge, gcs, handler) -> None:
     gcs.send(m.MAVLink_param_set_message(1, 191, b"ARM_THETA_MAX", 60.0, 9))
     gcs.wait_type("PARAM_VALUE")
-    gcs.command_long(31010, 70, 0, 2)
+    gcs.command(31010, 70, 0, 2)
     assert gcs.wait_type("COMMAND_ACK").result_param2 == DenyReason.THETA_RANGE
     gcs.send(m.MAVLink_param_set_message(1, 191, b"ARM_THETA_MAX", 120.0, 9))
     gcs.wait_type("PARAM_VALUE")
-    gcs.command_long(31010, 100, 0, 2)  # the arm model (ArmParams) says 90°
+    gcs.command(31010, 100, 0, 2)  # the arm model (ArmParams) says 90°
     assert gcs.wait_type("COMMAND_ACK").result_param2 == DenyReason.THETA_RANGE
     assert handler.commands == []
 
 
 def test_long_action_reports_in_progress_then_final(bridge, gcs, handler) -> None:
     handler.outcome = CommandOutcome.in_progress(0)
-    gcs.command_long(31010, 30, 0, 2)
+    gcs.command(31010, 30, 0, 2)
     first = gcs.wait_type("COMMAND_ACK")
     assert (first.result, first.progress) == (CommandResult.IN_PROGRESS, 0)
     action = handler.actions[0]
@@ -181,11 +181,11 @@ def test_long_action_reports_in_progress_then_final(bridge, gcs, handler) -> Non
 
 def test_retransmission_during_a_long_action_gets_its_progress(bridge, gcs, handler) -> None:
     handler.outcome = CommandOutcome.in_progress(0)
-    gcs.command_long(31010, 30, 0, 2)
+    gcs.command(31010, 30, 0, 2)
     gcs.wait_type("COMMAND_ACK")
     handler.actions[0].progress(40)
     gcs.wait_type("COMMAND_ACK")
-    gcs.command_long(31010, 30, 0, 2, confirmation=1)
+    gcs.command(31010, 30, 0, 2, confirmation=1)
     again = gcs.wait_type("COMMAND_ACK")
     assert (again.result, again.progress) == (CommandResult.IN_PROGRESS, 40)
     assert len(handler.commands) == 1
@@ -193,7 +193,7 @@ def test_retransmission_during_a_long_action_gets_its_progress(bridge, gcs, hand
 
 def test_cancel_stops_a_running_action_with_final_cancelled(bridge, gcs, handler) -> None:
     handler.outcome = CommandOutcome.in_progress(0)
-    gcs.command_long(31012, 1, 1.0, 30, 0)
+    gcs.command(31012, 1, 1.0, 30, 0)
     gcs.wait_type("COMMAND_ACK")
     gcs.send(m.MAVLink_command_cancel_message(1, 191, 31012))
     final = gcs.wait_type("COMMAND_ACK")
@@ -208,7 +208,7 @@ def test_a_newer_attempt_of_the_same_command_still_gets_the_running_ones_final_a
     # through ArduPilot there is no COMMAND_CANCEL (it drops id 80): a perch is stopped with
     # ARM_PERCH abort, the same command id. The start's attempt still ends with its final ACK.
     handler.outcome = CommandOutcome.in_progress(10)
-    gcs.command_long(31012, 1, 1.0, 30, 0)
+    gcs.command(31012, 1, 1.0, 30, 0)
     assert gcs.wait_type("COMMAND_ACK").result == CommandResult.IN_PROGRESS
     start = handler.actions[0]
     handler.outcome = CommandOutcome.accepted()
@@ -217,7 +217,7 @@ def test_a_newer_attempt_of_the_same_command_still_gets_the_running_ones_final_a
         start.finish(CommandResult.CANCELLED)
         return CommandOutcome.accepted()
     handler.on_command = abort  # type: ignore[method-assign]
-    gcs.command_long(31012, 0)
+    gcs.command(31012, 0)
     got = sorted((a.result, a.progress) for a in acks(gcs, 31012, 0.5))
     assert got == [(CommandResult.ACCEPTED, 0), (CommandResult.CANCELLED, 10)]
     start.finish(CommandResult.ACCEPTED)  # already finished: nothing more
@@ -227,7 +227,7 @@ def test_a_newer_attempt_of_the_same_command_still_gets_the_running_ones_final_a
 def test_cancel_refused_by_the_app_leaves_the_action_running(bridge, gcs, handler) -> None:
     handler.outcome = CommandOutcome.in_progress(0)
     handler.cancel_result = False
-    gcs.command_long(31010, 10, 0, 5)
+    gcs.command(31010, 10, 0, 5)
     gcs.wait_type("COMMAND_ACK")
     gcs.send(m.MAVLink_command_cancel_message(1, 191, 31010))
     assert acks(gcs, 31010, 0.3) == []
@@ -238,29 +238,29 @@ def test_app_exception_becomes_failed_ack(bridge, gcs, handler) -> None:
     def boom(request, action):
         raise RuntimeError("servo bus down")
     handler.on_command = boom  # type: ignore[method-assign]
-    gcs.command_long(31013)
+    gcs.command(31013)
     ack = gcs.wait_type("COMMAND_ACK")
     assert (ack.result, ack.result_param2) == (CommandResult.FAILED, DenyReason.INTERNAL)
 
 
 def test_unknown_command_to_our_component_is_unsupported(bridge, gcs) -> None:
-    gcs.command_long(400, 1)  # MAV_CMD_COMPONENT_ARM_DISARM
+    gcs.command(400, 1)  # MAV_CMD_COMPONENT_ARM_DISARM
     ack = gcs.wait_type("COMMAND_ACK")
     assert (ack.command, ack.result) == (400, CommandResult.UNSUPPORTED)
 
 
 def test_broadcast_handles_our_commands_and_ignores_others(bridge, gcs, handler) -> None:
-    gcs.command_long(400, 1, target=(1, 0))
-    gcs.command_long(211, 1, 1, target=(1, 0))
-    gcs.command_long(31013, target=(0, 0))
+    gcs.command(400, 1, target=(1, 0))
+    gcs.command(211, 1, 1, target=(1, 0))
+    gcs.command(31013, target=(0, 0))
     got = gcs.collect(0.4, {"COMMAND_ACK"})
     assert [a.command for a in got] == [31013]
     assert handler.commands == [TareRequest()]
 
 
 def test_commands_for_other_components_or_systems_are_ignored(bridge, gcs, handler) -> None:
-    gcs.command_long(31013, target=(1, 1))
-    gcs.command_long(31013, target=(2, 191))
+    gcs.command(31013, target=(1, 1))
+    gcs.command(31013, target=(2, 191))
     assert gcs.collect(0.3, {"COMMAND_ACK"}) == []
     assert handler.commands == []
 
@@ -272,9 +272,9 @@ def as_sender(gcs, system_id: int):
 
 
 def test_second_commander_is_rejected_while_first_holds_the_lock(bridge, gcs, handler) -> None:
-    gcs.command_long(31013)
+    gcs.command(31013)
     assert gcs.wait_type("COMMAND_ACK").result == CommandResult.ACCEPTED
-    as_sender(gcs, 254).command_long(31013)
+    as_sender(gcs, 254).command(31013)
     ack = gcs.wait_type("COMMAND_ACK")
     assert (ack.result, ack.result_param2, ack.target_system) == (
         CommandResult.TEMPORARILY_REJECTED, DenyReason.LOCKED, 254)
@@ -282,12 +282,12 @@ def test_second_commander_is_rejected_while_first_holds_the_lock(bridge, gcs, ha
 
 
 def test_explicit_release_lets_another_commander_take_control(bridge, gcs, handler) -> None:
-    gcs.command_long(31015, 1)
+    gcs.command(31015, 1)
     assert gcs.wait_type("COMMAND_ACK").result == CommandResult.ACCEPTED
     assert bridge.status().lock_holder == (255, 190)
-    gcs.command_long(31015, 0)
+    gcs.command(31015, 0)
     assert gcs.wait_type("COMMAND_ACK").result == CommandResult.ACCEPTED
-    as_sender(gcs, 254).command_long(31013)
+    as_sender(gcs, 254).command(31013)
     assert gcs.wait_type("COMMAND_ACK").result == CommandResult.ACCEPTED
     time.sleep(0.1)
     assert bridge.status().lock_holder == (254, 190)
@@ -303,11 +303,11 @@ def test_lock_is_released_when_its_holder_goes_silent(gcs, handler, tmp_path) ->
     b.start()
     try:
         gcs.wait_type("HEARTBEAT")
-        gcs.command_long(31013)
+        gcs.command(31013)
         gcs.wait_type("COMMAND_ACK")
         time.sleep(0.8)  # the holder (255) says nothing for longer than LINK_TIMEOUT
         gcs.wait_type("STATUSTEXT", pred=lambda t: "control released" in t.text)
-        as_sender(gcs, 254).command_long(31013)
+        as_sender(gcs, 254).command(31013)
         assert gcs.wait_type("COMMAND_ACK").result == CommandResult.ACCEPTED
     finally:
         b.stop()
@@ -315,7 +315,7 @@ def test_lock_is_released_when_its_holder_goes_silent(gcs, handler, tmp_path) ->
 
 def test_cancel_from_another_commander_does_not_stop_the_action(bridge, gcs, handler) -> None:
     handler.outcome = CommandOutcome.in_progress(0)
-    gcs.command_long(31010, 10, 0, 5)
+    gcs.command(31010, 10, 0, 5)
     gcs.wait_type("COMMAND_ACK")
     as_sender(gcs, 254).send(m.MAVLink_command_cancel_message(1, 191, 31010))
     assert acks(gcs, 31010, 0.3) == []

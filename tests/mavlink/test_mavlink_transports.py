@@ -10,13 +10,13 @@ from mavlink_bridge.bridge import BridgeConfig, MavlinkBridge
 from mavlink_bridge.params import ParamStore
 from payload_app.config import PARAM_TABLE
 from testsupport.fakes import FakeHandler
-from testsupport.peer import PeerEnd
+from testsupport.peer import Peer
 from testsupport.wait import wait_until
 
 
 def test_bridge_over_tcp_answers_commands_and_survives_a_dropped_connection(
         tmp_path: Path) -> None:
-    server = PeerEnd("tcpin:127.0.0.1:0", system_id=255, component_id=190)
+    server = Peer.open("tcpin:127.0.0.1:0", system_id=255, component_id=190)
     port = server.conn.listen.getsockname()[1]
     handler = FakeHandler()
     bridge = MavlinkBridge(BridgeConfig(connection=f"tcp:127.0.0.1:{port}", system_id=1),
@@ -24,7 +24,7 @@ def test_bridge_over_tcp_answers_commands_and_survives_a_dropped_connection(
     bridge.start()
     try:
         server.wait_type("HEARTBEAT")
-        server.command_long(31013)
+        server.command(31013)
         assert server.wait_type("COMMAND_ACK").result == CommandResult.ACCEPTED
         # the autopilot side drops the TCP connection
         server.conn.port.close()
@@ -37,7 +37,7 @@ def test_bridge_over_tcp_answers_commands_and_survives_a_dropped_connection(
         wait_until(reconnected, 5.0, "the bridge reconnected", poll_s=0.02)
         assert bridge.status().counters["reconnects"] == 1
         server.wait_type("HEARTBEAT")
-        server.command_long(31013)
+        server.command(31013)
         assert server.wait_type("COMMAND_ACK").result == CommandResult.ACCEPTED
         assert handler.commands == [TareRequest(), TareRequest()]
     finally:
@@ -54,10 +54,10 @@ def test_bridge_listening_on_udpin_answers_the_gcs_that_spoke(tmp_path: Path) ->
     bridge = MavlinkBridge(BridgeConfig(connection=f"udpin:127.0.0.1:{port}", system_id=1),
                            handler, ParamStore(PARAM_TABLE, path=tmp_path / "p.json"))
     bridge.start()
-    gcs = PeerEnd(f"udpout:127.0.0.1:{port}")
+    gcs = Peer.open(f"udpout:127.0.0.1:{port}")
     try:
         gcs.heartbeat()
-        gcs.command_long(31013)
+        gcs.command(31013)
         assert gcs.wait_type("COMMAND_ACK").result == CommandResult.ACCEPTED
         assert gcs.wait_type("DEBUG_VECT").name == "ARM_FORCE"
     finally:
