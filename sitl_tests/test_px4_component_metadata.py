@@ -20,6 +20,7 @@ from pymavlink.mavftp import MAVFTP, FtpError
 from mavlink_bridge import dialect
 from mavlink_bridge.ftp_codec import mavlink_crc32
 from sitl_tests.test_px4_sitl import Px4, _instance, px4_system_id  # skips without PX4
+from testsupport.wait import for_duration
 
 SCHEMAS = Path(__file__).resolve().parents[1] / "tests" / "data" / "mavlink_component_metadata"
 COMPONENT_METADATA = 397
@@ -69,9 +70,10 @@ def test_px4s_metadata_comes_over_ftp_with_the_client_that_reads_ours(tmp_path: 
                                          use_native=False)
         meta = None
         kinds: dict[str, int] = {}
-        deadline = time.monotonic() + 40.0
         next_ask = 0.0
-        while meta is None and time.monotonic() < deadline:
+        for _ in for_duration(40.0):
+            if meta is not None:
+                break
             if time.monotonic() >= next_ask:  # PX4 answers once it is up; ask again till then
                 next_ask = time.monotonic() + 2.0
                 gcs.mav.heartbeat_send(6, 8, 0, 0, 4)

@@ -47,6 +47,7 @@ from payload_app.sim.mock_px4 import (
     text_climb,
 )
 from testsupport.mavproxy import free_udp_port
+from testsupport.wait import for_duration
 
 RUN_SIH = os.environ.get("PX4_SITL_RUN_SIH", "")
 #: What tells "the default stream" from "the rate asked" without timing the machine: the
@@ -100,8 +101,9 @@ def run_script(companion_url: str, gcs_url: str, system: int = 1, *,
 
     def pump(duration_s: float, until: Callable[[], bool] | None = None) -> None:
         nonlocal next_hb
-        end = time.monotonic() + duration_s
-        while time.monotonic() < end and not (until is not None and until()):
+        for _ in for_duration(duration_s):
+            if until is not None and until():
+                break
             now = time.monotonic()
             if now >= next_hb:
                 next_hb = now + 1.0
@@ -188,7 +190,7 @@ def run_script(companion_url: str, gcs_url: str, system: int = 1, *,
             t = time.monotonic()
             gcs.mav.mission_count_send(system, 1, len(items), 0)
             sent: set[int] = set()
-            while time.monotonic() < t + 10.0:
+            for _ in for_duration(10.0):
                 pump(0.05)
                 for _t, m in of("gcs", "MISSION_REQUEST_INT", t):
                     if m.seq not in sent and m.seq < len(items):
@@ -204,7 +206,7 @@ def run_script(companion_url: str, gcs_url: str, system: int = 1, *,
             t = time.monotonic()
             comp.mav.mission_request_list_send(system, 1, 0)
             commands: dict[int, int] = {}
-            while time.monotonic() < t + 10.0:
+            for _ in for_duration(10.0):
                 pump(0.05)
                 counts = of("comp", "MISSION_COUNT", t)
                 if not counts:
@@ -242,9 +244,10 @@ def _fly(upload: Any, command: Any, pump: Any, of: Any, timeout_s: float) -> dic
     out: dict[str, Any] = {"flown_upload": upload(FLOWN_MISSION)}
     pump(1.5)
     t_arm = time.monotonic()
-    end = t_arm + 60.0
     armed = None
-    while time.monotonic() < end and armed != mav.MAV_RESULT_ACCEPTED:
+    for _ in for_duration(60.0):
+        if armed == mav.MAV_RESULT_ACCEPTED:
+            break
         armed = command("gcs", mav.MAV_CMD_COMPONENT_ARM_DISARM, 1)
         if armed != mav.MAV_RESULT_ACCEPTED:
             pump(1.0)

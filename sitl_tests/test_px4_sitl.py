@@ -48,13 +48,14 @@ from pymavlink.dialects.v20 import ardupilotmega as mav  # noqa: E402
 
 from sitl_tests.ardupilot import port_free  # noqa: E402
 from testsupport.harness import (  # noqa: E402
-    Peer,
     request_param_list,
     start_app,
     stop_app,
     tlog_messages,
     write_config,
 )
+from testsupport.peer import Peer  # noqa: E402
+from testsupport.wait import for_duration, wait_until  # noqa: E402
 
 
 @dataclass
@@ -117,14 +118,16 @@ class Px4:
         if not self.pid or not self.alive():
             return
         os.kill(self.pid, sig)
-        end = time.monotonic() + 10
-        while time.monotonic() < end and self.alive():
-            time.sleep(0.1)
-        if self.alive():
+        if not self._gone_within(10.0):
             os.kill(self.pid, signal.SIGKILL)
-            end = time.monotonic() + 5
-            while time.monotonic() < end and self.alive():
-                time.sleep(0.1)
+            self._gone_within(5.0)
+
+    def _gone_within(self, timeout_s: float) -> bool:
+        for _ in for_duration(timeout_s):
+            if not self.alive():
+                return True
+            time.sleep(0.1)
+        return not self.alive()
 
 
 @dataclass
@@ -255,9 +258,8 @@ def _offset(home: tuple[int, int], north_m: float, east_m: float) -> tuple[int, 
 def upload_mission(g: Peer, items: list[tuple[Any, ...]], timeout_s: float = 15.0) -> int:
     """(command, frame, p1..p4, x, y, z) items by the mission protocol; the MISSION_ACK type."""
     g.conn.mav.mission_count_send(*IDS.ap, len(items), 0)
-    end = time.monotonic() + timeout_s
-    while time.monotonic() < end:
-        for m in g.pump(0.05):
+    for left in for_duration(timeout_s):
+        for m in g.pump(min(left, 0.05)):
             if m.get_type() in ("MISSION_REQUEST_INT", "MISSION_REQUEST") \
                     and _from(m, IDS.ap):
                 cmd, frame, p1, p2, p3, p4, x, y, z = items[m.seq]
@@ -288,9 +290,8 @@ def arm_px4(g: Peer, timeout_s: float = 60.0) -> None:
     """Arm PX4, again until it accepts: it denies arming until its pre-flight checks pass
     (estimator and GPS settled), which on a busy machine takes longer than the first HEARTBEAT
     and position suggest; a denied arm left the whole mission unflown."""
-    end = time.monotonic() + timeout_s
     result = None
-    while time.monotonic() < end:
+    for _ in for_duration(timeout_s):
         g.conn.mav.command_long_send(*IDS.ap, mav.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0,
                                      0, 0, 0, 0)
         ack = g.wait(lambda m: m.get_type() == "COMMAND_ACK" and _from(m, IDS.ap)
@@ -355,10 +356,9 @@ def test_heartbeat_lost_failsafe_when_px4_dies_and_recovery_when_it_returns(
         setup: Setup) -> None:
     err = setup.work / "app.err"
     setup.px4.stop(signal.SIGKILL)
-    end = time.monotonic() + 15.0
-    while time.monotonic() < end and "Failsafe heartbeat_lost" not in err.read_text():
-        time.sleep(0.2)
-    assert "Failsafe heartbeat_lost" in err.read_text(), err.read_text()[-2000:]
+    wait_until(lambda: "Failsafe heartbeat_lost" in err.read_text(), 15.0,
+               lambda: f"'Failsafe heartbeat_lost' in app.err: {err.read_text()[-2000:]}",
+               poll_s=0.2)
     setup.px4.start()  # same workdir, instance and ports
     g = _gcs(setup.px4.instance)  # a new GCS socket: the restarted PX4 takes the first sender
     setup.gcs.conn.close()
