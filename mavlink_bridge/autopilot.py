@@ -21,6 +21,7 @@ from types import ModuleType
 from typing import Any
 
 from mavlink_bridge.api import AccelerometerSample, AttitudeSample, AutopilotState, MissionCurrent
+from mavlink_bridge.commands import MAV_CMD_REQUEST_MESSAGE, MAV_CMD_SET_MESSAGE_INTERVAL
 from mavlink_bridge.link import mavutil  # imported there without the dialect it does not need
 
 MSG_ID_ATTITUDE_QUATERNION = 31
@@ -30,8 +31,6 @@ MSG_ID_SCALED_IMU = 26
 #: MAVLink's mG: a thousandth of standard gravity (ArduPilot's GRAVITY_MSS), in m/s²
 MG_TO_MPS2 = 9.80665e-3
 MAV_RESULT_ACCEPTED = 0
-MAV_CMD_SET_MESSAGE_INTERVAL = 511
-MAV_CMD_REQUEST_MESSAGE = 512
 MAV_MODE_FLAG_SAFETY_ARMED = 128
 #: The MISSION_CURRENT interval we ask the autopilot for: a new item is seen up to this late.
 MISSION_CURRENT_INTERVAL_S = 1.0

@@ -61,9 +61,6 @@ DEMO_CONFIG: dict[str, dict[str, Any]] = {
     "sim": {"bar": True, "approach_distance_m": 0.19},
 }
 
-MAV_CMD_NAV_TAKEOFF = 22
-MAV_CMD_NAV_WAYPOINT = 16
-MAV_CMD_NAV_LAND = 21
 PERCH_ITEM_TIMEOUT_S = 16.0
 #: how long the perch scenario runs on once its mission is complete and the arm stowed (s)
 SCENARIO_TAIL_S = 1.0
@@ -107,14 +104,16 @@ def lean_into_approach(autopilot: Any, cfg: Config) -> Any:
 
 def perch_mission(contact_threshold_n: float) -> list[Any]:
     """Take off, fly to the bar, perch there (NAV_SCRIPT_TIME action 36), leave, land."""
+    from pymavlink.dialects.v20 import ardupilotmega as mav
+
     from payload_app.mission_plans import MissionItem, perch_script_time_item
 
     return [
-        MissionItem(command=MAV_CMD_NAV_TAKEOFF, z=5.0),
-        MissionItem(command=MAV_CMD_NAV_WAYPOINT, x=-353632000, y=1491652000, z=5.0),
+        MissionItem(command=mav.MAV_CMD_NAV_TAKEOFF, z=5.0),
+        MissionItem(command=mav.MAV_CMD_NAV_WAYPOINT, x=-353632000, y=1491652000, z=5.0),
         perch_script_time_item(PERCH_ITEM_TIMEOUT_S, contact_threshold_n),
-        MissionItem(command=MAV_CMD_NAV_WAYPOINT, x=-353633000, y=1491653000, z=5.0),
-        MissionItem(command=MAV_CMD_NAV_LAND),
+        MissionItem(command=mav.MAV_CMD_NAV_WAYPOINT, x=-353633000, y=1491653000, z=5.0),
+        MissionItem(command=mav.MAV_CMD_NAV_LAND),
     ]
 
 

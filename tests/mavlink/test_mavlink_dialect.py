@@ -56,6 +56,20 @@ def test_command_ids_are_the_user_commands_of_common() -> None:
     assert str(mod.ARM_CMD_CONTROL) not in common_cmds
 
 
+def test_the_command_codec_uses_the_dialects_command_ids() -> None:
+    """mavlink_bridge.commands keeps the ids as plain ints (no dialect import for the CLI
+    tools): they are the dialect's, and its MAV_CMD numbers are common's."""
+    from mavlink_bridge import commands as c
+    mod = dialect.load()
+    assert [c.CMD_ARM_SET_CONFIGURATION, c.CMD_ARM_SET_TIP_POSITION, c.CMD_ARM_PERCH,
+            c.CMD_ARM_TARE, c.CMD_ARM_MODE, c.CMD_ARM_CONTROL] == [
+        mod.ARM_CMD_SET_CONFIGURATION, mod.ARM_CMD_SET_TIP_POSITION, mod.ARM_CMD_PERCH,
+        mod.ARM_CMD_TARE, mod.ARM_CMD_MODE, mod.ARM_CMD_CONTROL]
+    assert [c.MAV_CMD_DO_GRIPPER, c.MAV_CMD_SET_MESSAGE_INTERVAL, c.MAV_CMD_REQUEST_MESSAGE] \
+        == [mod.MAV_CMD_DO_GRIPPER, mod.MAV_CMD_SET_MESSAGE_INTERVAL,
+            mod.MAV_CMD_REQUEST_MESSAGE]
+
+
 def test_deny_reasons_match_the_api_enum() -> None:
     from mavlink_bridge.api import DenyReason
     mod = dialect.load()
