@@ -12,7 +12,6 @@ microsecond UNIX timestamp followed by the raw packet.
 
 from __future__ import annotations
 
-import contextlib
 import logging
 import os
 import queue
@@ -29,7 +28,7 @@ from typing import Any, Protocol
 
 os.environ.setdefault("MAVLINK20", "1")  # before mavutil is imported anywhere through us
 
-from continuum_payload.errors import ContinuumPayloadError, PayloadInitError
+from continuum_payload.errors import ContinuumPayloadError, PayloadInitError, best_effort
 from mavlink_bridge import dialect
 from mavlink_bridge.api import LinkCounters
 from mavlink_bridge.socket_buffers import (
@@ -340,8 +339,8 @@ class MavLink:
             self._opened.put((False, exc))
             return
         if self._closed:
-            with contextlib.suppress(Exception):
-                conn.close()
+            best_effort(log, f"closing a reopen of {self.url} that came after close()",
+                        conn.close)
             return
         self._opened.put((True, conn))
 
@@ -350,11 +349,9 @@ class MavLink:
         self._kernel_drops_before = self.kernel_drops(max_age_s=0.0)
         self._kernel_drops_now = 0
         conn, self._conn = self._conn, None
-        try:
-            if conn is not None:
-                conn.close()
-        except Exception:
-            pass
+        if conn is not None:
+            best_effort(log, f"closing the lost link {self.url}", conn.close,
+                        level=logging.DEBUG)
         self.mav.buf = bytearray()
         self.mav.buf_index = 0
         self._schedule_retry()
@@ -367,13 +364,9 @@ class MavLink:
             except queue.Empty:
                 break
             if ok:
-                with contextlib.suppress(Exception):
-                    value.close()
+                best_effort(log, f"closing an unused reopen of {self.url}", value.close)
         if self._conn is not None:
-            try:
-                self._conn.close()
-            except Exception:
-                pass
+            best_effort(log, f"closing the link {self.url}", self._conn.close)
             self._conn = None
         if self._tlog is not None:
             self._tlog.close()
