@@ -96,8 +96,15 @@ class Peer(SitlGcs):
         return out + super().pump(duration_s)
 
     def poll(self) -> list[Any]:
-        """Messages not consumed yet (oldest first), waiting at most a moment for them."""
-        return self.pump(0.002)
+        """Messages not consumed yet (oldest first), without waiting (a benchmark's spin)."""
+        out = self.pump(0.0)  # the kept ones, and a heartbeat if one is due
+        while (msg := self.conn.recv_match(blocking=False)) is not None:
+            if msg.get_type() != "BAD_DATA":
+                self.seen.append(msg)
+                for listener in self.listeners:
+                    listener(msg)
+                out.append(msg)
+        return out
 
     def wait(self, pred: Callable[[Any], bool], timeout_s: float = 3.0, what: str = "") -> Any:
         """The next message matching ``pred``; earlier ones are consumed, later ones kept.
