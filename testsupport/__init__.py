@@ -1,7 +1,8 @@
 """What the tests, the SITL tests and the benchmarks share (not shipped: the wheel holds the
-product's packages only): the GCS and autopilot peers, the bridge tests' fake payload app, the
-end-to-end harness (the app as a subprocess against the mocked autopilot), the MAVSDK-based
-autopilot, the synthetic flight logs, MAVProxy as a subprocess, and :func:`wait.wait_until`.
+product's packages only): the MAVLink peer, the bridge tests' fake payload app, the end-to-end
+harness (the app as a subprocess against the mocked autopilot), the service in the test's own
+process (``in_process``), the MAVSDK-based autopilot, the synthetic flight logs, MAVProxy as a
+subprocess, and :func:`wait.wait_until`.
 
 Importing it selects MAVLink 2 for pymavlink (``MAVLINK20``, read when ``pymavlink.mavutil``
 is first imported), for this process and the apps, demos and tools it starts: the one place

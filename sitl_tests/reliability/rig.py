@@ -44,7 +44,7 @@ from payload_app.runtime import PayloadService
 from payload_app.sim.mock_autopilot import MockAutopilot, Received
 from payload_app.sim.vehicle_motion import HoverMotion
 from sitl_tests.reliability.peer import RawPeer, encoder, m
-from tests.app.in_process import running_service
+from testsupport.in_process import running_service
 
 log = logging.getLogger("rel.rig")
 GCS = (255, 190)

@@ -20,7 +20,7 @@ from payload_app.cmd_demo import demo_config
 from payload_app.runtime import PayloadService
 from payload_app.sim.mock_autopilot import MockAutopilot
 from payload_app.sim.vehicle_motion import HoverMotion
-from tests.app.in_process import running_service
+from testsupport.in_process import running_service
 from testsupport.wait import wait_until
 
 LEG_S = 2.0

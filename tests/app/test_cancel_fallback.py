@@ -21,7 +21,7 @@ from payload_app.config import parse_config
 from payload_app.ground_protocol import CommandCancelledError, CommandError
 from payload_app.perch import PerchState
 from payload_app.runtime import PayloadService
-from tests.app.in_process import running_service
+from testsupport.in_process import running_service
 from testsupport.wait import wait_until
 
 SAME_IDS = {"source_system": 254, "source_component": 190}

@@ -15,7 +15,7 @@ import pytest
 from arm.servo_bus import ServoCommError
 from payload_app.cmd_demo import demo_config
 from payload_app.runtime import PayloadService
-from tests.app.in_process import running_service
+from testsupport.in_process import running_service
 from testsupport.wait import wait_until
 
 

@@ -18,7 +18,7 @@ from mavlink_bridge.commands import encode_request
 from payload_app.cmd_demo import demo_config
 from payload_app.runtime import PayloadService
 from payload_app.sim.mock_autopilot import MockAutopilot
-from tests.app.in_process import running_service
+from testsupport.in_process import running_service
 from testsupport.peer import connect, recv_until
 from testsupport.wait import wait_until
 

@@ -11,7 +11,7 @@ from payload_app.cmd_demo import DEMO_CONFIG
 from payload_app.config import parse_config
 from payload_app.demo_sitl import sitl_perch_mission
 from payload_app.sim.mock_autopilot import Received
-from tests.app.in_process import running_service
+from testsupport.in_process import running_service
 from testsupport.wait import wait_until
 
 #: what a loaded test machine needs (the emulators' threads run late), as the e2e harness

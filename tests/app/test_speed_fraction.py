@@ -13,7 +13,7 @@ import pytest
 from continuum_payload.schema import ConfigError
 from payload_app.cmd_demo import demo_config
 from payload_app.config import parse_config
-from tests.app.in_process import running_service
+from testsupport.in_process import running_service
 
 
 def _top_speed_move_s(tmp_path: Path, speed_fraction: float | None) -> float:

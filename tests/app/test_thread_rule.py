@@ -25,7 +25,7 @@ from payload_app.failsafe import Cause
 from payload_app.runtime import PayloadService
 from payload_app.sim.mock_autopilot import MockAutopilot
 from payload_app.thread_guard import ThreadGuard
-from tests.app.in_process import running_service
+from testsupport.in_process import running_service
 from testsupport.wait import wait_until
 
 REPO = Path(__file__).resolve().parents[2]
