@@ -15,7 +15,6 @@ otherwise).
 from __future__ import annotations
 
 import os
-import time
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
@@ -29,6 +28,7 @@ from payload_app.sim.autopilot_signing import RESTART_STEP, SIGNING_REFUSED_ARME
 from payload_app.sim.mock_autopilot import MockAutopilot
 from sitl_tests import ardupilot as ap
 from testsupport.peer import Peer
+from testsupport.wait import for_duration
 
 KEY = os.urandom(32)
 KEY2 = os.urandom(32)
@@ -112,8 +112,7 @@ class Autopilot:
 
     # ---------------------------------------------------------------- observations
     def pump(self, duration_s: float) -> None:
-        end = time.monotonic() + duration_s
-        while time.monotonic() < end:
+        for _ in for_duration(duration_s):
             for p in self.peers:
                 p.pump(0.02)
 

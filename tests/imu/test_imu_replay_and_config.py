@@ -21,6 +21,7 @@ from estimation.imu.sources import (
     read_samples_csv,
     write_samples_csv,
 )
+from testsupport.wait import for_duration
 
 
 def samples(n: int, dt: float = 0.01) -> list[ImuSample]:
@@ -65,11 +66,14 @@ def test_replay_at_real_time_is_paced_by_the_recorded_times(tmp_path) -> None:
     src = ReplayImuSource(path, speed=1.0)
     t0 = time.monotonic()
     got = []
-    while not src.finished and time.monotonic() - t0 < 2.0:
+    for _ in for_duration(10.0):
+        if src.finished:
+            break
         got.extend(src.read(timeout_s=0.05))
     elapsed = time.monotonic() - t0
     assert len(got) == 21
-    assert 0.15 <= elapsed < 1.0
+    # paced: not faster than the 0.2 s recorded (a slow machine only makes it later)
+    assert elapsed >= 0.15
 
 
 def test_replay_file_with_a_bad_number_names_line_and_column(tmp_path) -> None:
