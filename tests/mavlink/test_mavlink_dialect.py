@@ -70,6 +70,16 @@ def test_the_command_codec_uses_the_dialects_command_ids() -> None:
             mod.MAV_CMD_REQUEST_MESSAGE]
 
 
+def test_the_mission_codec_s_nav_numbers_are_ardupilots() -> None:
+    """mavlink_bridge.mission keeps them as plain ints too; ArduPilot's dialect defines them."""
+    from pymavlink.dialects.v20 import ardupilotmega as apm
+
+    from mavlink_bridge import mission
+    assert [mission.MAV_CMD_NAV_LAST, mission.MAV_CMD_NAV_SCRIPT_TIME,
+            mission.MAV_CMD_NAV_ATTITUDE_TIME] == [
+        apm.MAV_CMD_NAV_LAST, apm.MAV_CMD_NAV_SCRIPT_TIME, apm.MAV_CMD_NAV_ATTITUDE_TIME]
+
+
 def test_deny_reasons_match_the_api_enum() -> None:
     from mavlink_bridge.api import DenyReason
     mod = dialect.load()
