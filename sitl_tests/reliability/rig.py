@@ -1,7 +1,7 @@
 """The rig the fault and load campaigns run on: the real payload service.
 
 :class:`payload_app.runtime.PayloadService` runs in this process (started by
-:func:`tests.app.in_process.running_service`) on its emulated hardware — ``servos.driver =
+:func:`testsupport.in_process.running_service`) on its emulated hardware — ``servos.driver =
 "emulated"`` and ``imu.driver = "emulated"``: the servo emulator with the arm plant and the RVC
 IMU emulator on ptys, read through the real SDK and the real serial source, the world
 registered by :mod:`payload_app.sim` — against the mocked ArduPilot of :mod:`payload_app.sim`
