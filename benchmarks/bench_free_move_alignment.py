@@ -64,7 +64,8 @@ from estimation.estimators import ForceEstimator, ForceSample
 from estimation.force import unloaded_configuration_uv
 from estimation.selfload import specific_load_base
 from payload_app.config import parse_config
-from payload_app.runtime import LowPass3, estimator_options
+from payload_app.force_estimate import LowPass3
+from payload_app.startup import estimator_options
 
 PHYSICS_STEP_S = 0.001
 READ_DELAY_S = 0.0005  # the servos latch Present Position this long after the tick starts

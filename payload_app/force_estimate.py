@@ -1,6 +1,7 @@
 """The force estimate of each IMU sample: the tip attitude and the servos' reading paired at
 the sample's time, the estimator, the low-pass and the contact flag; the estimate published
-for the other threads; the unloaded samples the tare takes.
+for the other threads; the unloaded samples the tare takes; the force low-pass
+(:class:`LowPass3`).
 
 Change how a sample becomes an estimate, when one is skipped, or what the published estimate
 holds in :meth:`ForceEstimation.process`; the estimator's reference configuration in
@@ -47,8 +48,31 @@ from payload_app.perch import PerchState
 from payload_app.telemetry import EstimateState, SampleLogRows
 
 
+class LowPass3:
+    """First-order low-pass on a 3-vector with a cut-off in Hz (time-step aware)."""
+
+    def __init__(self, cutoff_hz: float) -> None:
+        self.cutoff_hz = cutoff_hz
+        self._y: tuple[float, float, float] | None = None
+        self._t: float | None = None
+
+    def reset(self) -> None:
+        self._y = self._t = None
+
+    def __call__(self, t_s: float, x: Any) -> tuple[float, float, float]:
+        x0, x1, x2 = (float(v) for v in x)
+        if self._y is None or self._t is None or t_s <= self._t:
+            self._y, self._t = (x0, x1, x2), t_s
+            return self._y
+        a = 1.0 - math.exp(-2.0 * math.pi * self.cutoff_hz * (t_s - self._t))
+        y0, y1, y2 = self._y
+        self._y = (y0 + a * (x0 - y0), y1 + a * (x1 - y1), y2 + a * (x2 - y2))
+        self._t = t_s
+        return self._y
+
+
 class Filter3(Protocol):
-    """The force low-pass (:class:`payload_app.runtime.LowPass3`)."""
+    """The force low-pass (:class:`LowPass3`)."""
 
     def reset(self) -> None: ...
 

@@ -1,6 +1,7 @@
-"""The service's start-up, read off the config: the MAVLink bridge's settings and its
-parameters, the estimator and the IMU source, each opened with its part named in the error,
-and the retry of a step that may succeed a second time.
+"""The service's start-up, read off the config: the servo bus and the arm controller (and the
+arm brought to rest), the MAVLink bridge's settings and its parameters, the estimator and the
+IMU source, each opened with its part named in the error, and the retry of a step that may
+succeed a second time.
 
 :class:`~payload_app.runtime.PayloadService` calls these in its start-up order (see its
 module); change what a part is built from here, the order there.
@@ -8,15 +9,21 @@ module); change what a part is built from here, the order there.
 
 from __future__ import annotations
 
+import dataclasses
 import logging
+import math
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any, TypeVar
 
 import numpy as np
 from numpy.typing import NDArray
 
+from arm.controller import ArmController
+from arm.errors import ArmError
+from arm.servo_bus import OpenedBus, ServoBusError, open_servo_bus
+from arm.tendon_mapping import TendonMapping
 from continuum_payload.errors import ContinuumPayloadError, PayloadInitError, best_effort
 from estimation.estimators import ForceEstimator
 from estimation.imu import ImuSource, create_imu_source
@@ -26,7 +33,7 @@ from mavlink_bridge.bridge import BridgeConfig, MavlinkBridge
 from mavlink_bridge.link import TlogWriter
 from mavlink_bridge.params import ParamStore
 from mavlink_bridge.security import Commander
-from payload_app.assembly import StartupError
+from payload_app.assembly import StartupError, servo_bus_config
 from payload_app.config import PARAM_TABLE, Config, ConfigError, effective_mapping, with_values
 
 log = logging.getLogger("payload_app")
@@ -168,3 +175,62 @@ def open_bridge(cfg: Config, connection: str | None, handler: PayloadHandlerBase
     except Exception as exc:
         raise StartupError(f"mavlink: cannot open {m.connection}: {exc}") from None
     return bridge
+
+
+def open_servos(cfg: Config, mapping: TendonMapping, plant: Any = None
+                ) -> tuple[OpenedBus, ArmController]:
+    """The servo bus of ``[servos]`` and the arm controller on it, started and holding (the
+    whole bring-up tried again by :func:`retry_startup`); emulated servos pull on ``plant``
+    (the simulated world's). Raises :class:`StartupError` ``"servos: ..."``."""
+    s = cfg.servos
+    opened: OpenedBus | None = None
+    controller: ArmController | None = None
+
+    def bring_up() -> None:  # the whole bus bring-up, tried again by retry_startup
+        nonlocal opened, controller
+        # emulated: the plant follows the pulleys at the control rate (not every 5 ms)
+        opened = open_servo_bus(s.driver, servo_bus_config(s), plant=plant,
+                                plant_period_s=1.0 / s.control_rate_hz)
+        controller = ArmController(
+            opened.bus, mapping, cfg.arm, rate_hz=s.control_rate_hz,
+            pretension_n=s.pretension_n, stow_duration_s=s.move_time_default_s,
+            speed_fraction=s.speed_fraction)
+        controller.start()
+
+    def undo() -> None:
+        nonlocal opened, controller
+        controller = None
+        was, opened = opened, None
+        if was is not None:
+            was.close()
+
+    retry_startup("servos", bring_up, undo=undo)
+    assert opened is not None and controller is not None
+    return opened, controller
+
+
+def bring_arm_to_rest(controller: ArmController, move_time_s: float) -> None:
+    """Stow the arm in ``move_time_s`` unless it already is at rest (bent by less than 1°, as
+    measured); raises :class:`StartupError` ``"servos: ..."`` when it cannot be."""
+    measured = controller.snapshot().measured_psi
+    if measured is None or measured[0] > math.radians(1.0):
+        try:
+            motion = controller.stow(move_time_s)
+            controller.wait_motion(motion.motion_id, 30.0)
+        except (ArmError, ServoBusError, TimeoutError) as exc:
+            raise StartupError(f"servos: cannot bring the arm to rest: {exc}") from None
+
+
+def estimator_of_kind(cfg: Config, kind: str, tare_samples: Sequence[Any]
+                      ) -> ForceEstimator | None:
+    """EST_KIND: an estimator of ``kind`` with the configured options, tared with
+    ``tare_samples`` (those the running one was tared with, if any); None if it cannot be
+    built."""
+    cfg = dataclasses.replace(cfg, estimator=dataclasses.replace(cfg.estimator, kind=kind))
+    try:
+        est = ForceEstimator.create(kind, cfg.arm, **estimator_options(cfg))
+        if tare_samples:
+            est.tare(list(tare_samples))
+    except Exception:
+        return None
+    return est

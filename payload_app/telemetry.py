@@ -4,7 +4,8 @@ summary.
 
 Change the telemetry the bridge streams in :func:`telemetry_state`, a sample-log column in
 :data:`APP_COLUMNS` and :func:`sample_log_row`, a run-summary figure in :func:`loops_report`
-(or :meth:`payload_app.runtime.PayloadService.run_summary`, which assembles the rest).
+(or :meth:`payload_app.service_report.ServiceReport.run_summary`, which assembles the rest),
+the HEARTBEAT's health in :func:`service_health`.
 
 Threads: the IMU loop offers rows to a :class:`SampleLogRows` (appends only: a deque append is
 atomic), its writer thread takes them in batches; nothing else here holds state.
@@ -25,6 +26,7 @@ from continuum_payload.errors import FailureTally
 from estimation.estimators import ForceSample
 from estimation.replay import log_columns, sample_log_fields
 from mavlink_bridge.api import Health, TelemetryState
+from payload_app.failsafe import MAV_STATE_CRITICAL, MAV_STATE_EMERGENCY
 from payload_app.loop_stats import LoopStats
 from payload_app.perch import PerchState
 
@@ -89,6 +91,20 @@ def telemetry_state(est: EstimateState, perch_state: PerchState, health: Health
         health=health,
         sample_time_s=est.t_s if est.t_s > 0.0 else None,
     )
+
+
+def service_health(system_status: int, ready: bool) -> Health:
+    """The HEARTBEAT's health: BOOT while starting (before the tare: no IMU sample yet, or too
+    few), EMERGENCY whenever a failsafe is active (``system_status`` MAV_STATE_EMERGENCY, also
+    while starting: an IMU that never sends, no autopilot), else CRITICAL while a cause is
+    present but not yet raised (MAV_STATE_CRITICAL), ACTIVE."""
+    if system_status == MAV_STATE_EMERGENCY:
+        return Health.EMERGENCY
+    if not ready:
+        return Health.BOOT
+    if system_status == MAV_STATE_CRITICAL:
+        return Health.CRITICAL
+    return Health.ACTIVE
 
 
 def loops_report(snap: ControllerSnapshot | None, stats: tuple[LoopStats, ...],

@@ -59,8 +59,8 @@ def test_a_stop_whose_stow_and_torque_off_fail_logs_each_step_and_still_closes_t
 def test_failing_sample_log_writes_are_logged_once_and_counted(
         service: PayloadService, caplog: pytest.LogCaptureFixture) -> None:
     caplog.set_level(logging.WARNING)
-    assert service._samples_log is not None
-    service._samples_log.close()  # every write from now on raises (as on a lost disk)
+    assert service.logs.samples is not None
+    service.logs.samples.close()  # every write from now on raises (as on a lost disk)
     wait_until(lambda: service.run_summary()["log_write_errors"] >= 20, 10.0,
                "20 failed log writes")
     failed = [r for r in warnings_of(caplog) if "sample log write failed" in r.getMessage()]

@@ -16,9 +16,8 @@ from estimation.frames import AttitudeBuffer
 from estimation.imu.sample import ImuSample
 from mavlink_bridge.api import CommandResult
 from payload_app.cmd_demo import demo_config
-from payload_app.force_estimate import ForceEstimation
+from payload_app.force_estimate import ForceEstimation, LowPass3
 from payload_app.perch import PerchState
-from payload_app.runtime import LowPass3
 from payload_app.telemetry import SampleLogRows
 from tests.app.arm_fakes import Reporter
 

@@ -13,12 +13,10 @@ from estimation.contact import ContactDetector
 from mavlink_bridge.params import ParamStore
 from payload_app.cmd_demo import DEMO_CONFIG
 from payload_app.config import PARAM_TABLE, parse_config
+from payload_app.force_estimate import LowPass3
 from payload_app.loop_stats import LoopStats
-from payload_app.runtime import (
-    LowPass3,
-    sample_log_columns,
-)
 from payload_app.startup import bridge_config, config_values_for_params
+from payload_app.telemetry import sample_log_columns
 
 CONFIGS = Path(__file__).resolve().parents[2] / "configs"
 

@@ -14,7 +14,7 @@ from arm.errors import OutOfWorkspaceError
 from arm.servo_bus import ServoConfigError, ServoNotFoundError
 from continuum_payload.errors import PayloadInitError, PayloadOperationError
 from payload_app.assembly import StartupError
-from payload_app.runtime import retry_startup
+from payload_app.startup import retry_startup
 
 
 class Step:

@@ -10,6 +10,7 @@ import numpy as np
 from estimation.estimators import ForceSample
 from estimation.force import tip_rotation_uv
 from mavlink_bridge.api import Health
+from payload_app.failsafe import MAV_STATE_ACTIVE, MAV_STATE_CRITICAL, MAV_STATE_EMERGENCY
 from payload_app.loop_stats import LoopStats
 from payload_app.perch import PerchState
 from payload_app.telemetry import (
@@ -17,6 +18,7 @@ from payload_app.telemetry import (
     SampleLogRows,
     loops_report,
     sample_log_columns,
+    service_health,
     telemetry_state,
 )
 
@@ -76,3 +78,10 @@ def test_deadline_misses_since_ready_are_counted_from_the_ready_figures() -> Non
     loops = loops_report(None, (stats,), {"imu": 2}, {"imu": 5})
     assert loops["imu"]["deadline_misses_since_ready"] == 3 and "controller" not in loops
     assert "deadline_misses_since_ready" not in loops_report(None, (stats,), None, {})["imu"]
+
+
+def test_the_health_is_boot_until_ready_and_emergency_in_a_failsafe() -> None:
+    assert service_health(MAV_STATE_ACTIVE, ready=False) is Health.BOOT
+    assert service_health(MAV_STATE_EMERGENCY, ready=False) is Health.EMERGENCY
+    assert service_health(MAV_STATE_CRITICAL, ready=True) is Health.CRITICAL
+    assert service_health(MAV_STATE_ACTIVE, ready=True) is Health.ACTIVE
