@@ -6,7 +6,9 @@ bench rig and the tests. The service (:mod:`payload_app.runtime`) never imports 
 - :mod:`payload_app.sim.rig`: the emulated hardware served to an app in another process;
 - :mod:`payload_app.sim.mock_autopilot`, :mod:`payload_app.sim.mock_px4`: the mocked
   ArduPilot and PX4, on :mod:`payload_app.sim.links` (raw sockets), flying
-  :mod:`payload_app.sim.vehicle_motion`.
+  :mod:`payload_app.sim.vehicle_motion`; the mocked ArduPilot's routing, mission and vehicle
+  messages are :mod:`~payload_app.sim.autopilot_routing`,
+  :mod:`~payload_app.sim.autopilot_mission` and :mod:`~payload_app.sim.autopilot_messages`.
 
 Importing this package registers the world of ``servos.driver = "emulated"`` with
 :func:`payload_app.assembly.register_world`: the service builds it from the config's driver,

@@ -35,7 +35,8 @@ from typing import Any
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
 from mavlink_bridge.mission import is_nav_command
-from payload_app.sim.mock_autopilot import MissionItem, MockAutopilot, _c_uint32
+from payload_app.sim.autopilot_messages import c_uint32
+from payload_app.sim.mock_autopilot import MissionItem, MockAutopilot
 
 ONBOARD_DEFAULT_STREAMS_S = {
     mav.MAVLINK_MSG_ID_ATTITUDE_QUATERNION: 1 / 50,
@@ -155,11 +156,11 @@ class MockPx4Autopilot(MockAutopilot):
 
     def _handle_command(self, link: Any, src: tuple[int, int], m: Any) -> None:
         if m.command == mav.MAV_CMD_SET_MESSAGE_INTERVAL and \
-                _c_uint32(m.param1) == mav.MAVLINK_MSG_ID_MISSION_CURRENT:
+                c_uint32(m.param1) == mav.MAVLINK_MSG_ID_MISSION_CURRENT:
             self._ack(link, src, m.command, mav.MAV_RESULT_FAILED)  # as PX4; it streams anyway
             return
         if m.command == mav.MAV_CMD_REQUEST_MESSAGE and \
-                _c_uint32(m.param1) == mav.MAVLINK_MSG_ID_MISSION_CURRENT:
+                c_uint32(m.param1) == mav.MAVLINK_MSG_ID_MISSION_CURRENT:
             self._ack(link, src, m.command, mav.MAV_RESULT_DENIED)  # as PX4
             return
         if m.command == mav.MAV_CMD_COMPONENT_ARM_DISARM:
@@ -170,12 +171,12 @@ class MockPx4Autopilot(MockAutopilot):
             return
         if m.command == mav.MAV_CMD_DO_SET_MODE:
             # PX4: p1 base mode with the custom flag, p2 main mode, p3 sub mode
-            if not _c_uint32(m.param1) & mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
+            if not c_uint32(m.param1) & mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
                 self._ack(link, src, m.command, mav.MAV_RESULT_DENIED)
                 return
             self._ack(link, src, m.command, mav.MAV_RESULT_ACCEPTED)
-            self._set_mode(px4_custom_mode(_c_uint32(m.param2) & 0xFF,
-                                           _c_uint32(m.param3) & 0xFF))
+            self._set_mode(px4_custom_mode(c_uint32(m.param2) & 0xFF,
+                                           c_uint32(m.param3) & 0xFF))
             return
         super()._handle_command(link, src, m)
 
