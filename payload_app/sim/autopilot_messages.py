@@ -93,15 +93,15 @@ def imu_message(msgid: int, s: VehicleState) -> Any:
     g = s.rates_body_rad_s
     t_us = int(s.time_s * 1e6)
     if msgid == mav.MAVLINK_MSG_ID_HIGHRES_IMU:
-        return mav.MAVLink_highresimu_message(
+        return mav.MAVLink_highres_imu_message(
             t_us, *(float(v) for v in f), *(float(v) for v in g), 0.0, 0.0, 0.0, 0.0, 0.0,
             0.0, 0.0, HIGHRES_IMU_ACCEL_GYRO_FIELDS, 0)
     acc_mg = [int16(v * 1000.0 / GRAVITY_M_S2) for v in f]
     gyro_mrad = [int16(v * 1000.0) for v in g]
     if msgid == mav.MAVLINK_MSG_ID_SCALED_IMU:
-        return mav.MAVLink_scaledimu_message(int(s.time_s * 1000) & 0xFFFFFFFF, *acc_mg,
+        return mav.MAVLink_scaled_imu_message(int(s.time_s * 1000) & 0xFFFFFFFF, *acc_mg,
                                               *gyro_mrad, 0, 0, 0, 0)
-    return mav.MAVLink_rawimu_message(t_us, *acc_mg, *gyro_mrad, 0, 0, 0, 0, 0)
+    return mav.MAVLink_raw_imu_message(t_us, *acc_mg, *gyro_mrad, 0, 0, 0, 0, 0)
 
 
 def int16(v: float) -> int:
