@@ -17,8 +17,9 @@ import tempfile
 import time
 from pathlib import Path
 
+from payload_app.flight_figure import render_figure_png
 from payload_app.flight_log import load_flight
-from payload_app.flight_report import contact_threshold_n, render_figure_png, render_html
+from payload_app.flight_report import contact_threshold_n, render_html
 from testsupport.flight_logs import write_flight
 
 

@@ -1,6 +1,6 @@
 """``continuum-payload report LOG_DIR_OR_FILES``: a flight's logs as one self-contained HTML
-page (see :mod:`payload_app.flight_report`; the files are read by
-:mod:`payload_app.flight_log`)."""
+page (see :mod:`payload_app.flight_report`, its figure :mod:`payload_app.flight_figure`; the
+files are read by :mod:`payload_app.flight_log`)."""
 
 from __future__ import annotations
 
@@ -48,8 +48,9 @@ def main(args: argparse.Namespace) -> int:
         print(f"report: --contact-threshold-n must be a force > 0 N, got {thr:g}",
               file=sys.stderr)
         return EXIT_USAGE
+    from payload_app.flight_figure import render_figure_png
     from payload_app.flight_log import FlightLogError, load_flight
-    from payload_app.flight_report import contact_threshold_n, render_figure_png, render_html
+    from payload_app.flight_report import contact_threshold_n, render_html
 
     try:
         with _Progress(args.progress or sys.stderr.isatty(), forced=args.progress) as progress:

@@ -15,8 +15,9 @@ import numpy as np
 import pytest
 
 from payload_app.cli import main
+from payload_app.flight_figure import decimate
 from payload_app.flight_log import FlightLogError, Track, load_flight
-from payload_app.flight_report import decimate, intervals, summary_rows
+from payload_app.flight_report import intervals, summary_rows
 from tests.app.test_cli_estimate_files import _mutate
 from testsupport.flight_logs import write_flight
 

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from payload_app.cli import main
-from payload_app.flight_report import _STATE_COLOURS
+from payload_app.flight_figure import _STATE_COLOURS
 from payload_app.perch import PerchState
 from testsupport.flight_logs import write_flight
 
