@@ -13,8 +13,8 @@ With ``--contacts N`` it measures contacts instead (``testsupport/contact_pushes
 against the emulated rig, the arm at rest at N random poses, the world pushing the tip to
 0.5 N in 20 ms; it prints when the app decided "contact" after the push's onset and after the
 true force crossed the contact threshold (p50 / p95 / max), beside issue 12's target (0.5 N
-detected, p95 ≤ 50 ms), with ``estimator.contact_debounce_s`` as configured (the product's
-0.15 s) or ``--debounce-s``.
+detected, p95 ≤ 50 ms). Both modes run with ``estimator.contact_debounce_s`` as configured
+(the product's default) or ``--debounce-s``.
 
 Usage: ``python benchmarks/bench_free_moves.py [--moves N] [--seed S] [--estimator KIND]
 [--tilt-deg D] [--realtime] [--contacts N [--debounce-s S]]``.
@@ -60,7 +60,7 @@ def main() -> None:
     ap.add_argument("--contacts", type=int, default=0,
                     help="measure N pushes of 0.5 N on the arm at rest instead of free moves")
     ap.add_argument("--debounce-s", type=float, default=None,
-                    help="with --contacts: estimator.contact_debounce_s (default: the product's)")
+                    help="estimator.contact_debounce_s (default: the product's)")
     args = ap.parse_args()
     if args.contacts > 0:
         with tempfile.TemporaryDirectory() as tmp:
@@ -75,6 +75,8 @@ def main() -> None:
                           and p95 <= CONTACT_P95_TARGET_MS}, indent=2))
         return
     extra = FREE_MOVE_CONFIG + f'\n[estimator]\nkind = "{args.estimator}"\n'
+    if args.debounce_s is not None:
+        extra += f"contact_debounce_s = {args.debounce_s}\n"
     if args.realtime:
         extra += REALTIME_CONFIG
     autopilot = None
@@ -90,7 +92,8 @@ def main() -> None:
         if autopilot is not None:
             autopilot.stop()
     out = {"benchmark": "free_moves", "estimator": args.estimator, "seed": args.seed,
-           "tilt_deg": args.tilt_deg, "realtime": args.realtime, **fig.as_dict(),
+           "tilt_deg": args.tilt_deg, "realtime": args.realtime,
+           "debounce_s": args.debounce_s, **fig.as_dict(),
            "targets": TARGETS,
            "meets_targets": fig.fmag_max_n <= TARGETS["fmag_max_n"]
            and fig.false_contacts == TARGETS["false_contacts"]}

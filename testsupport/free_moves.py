@@ -124,19 +124,23 @@ def fly_free_moves(app: App, n_moves: int, *, seed: int = 12, theta_max_deg: flo
     for _ in range(n_moves):
         theta = rng.uniform(0.0, theta_max_deg)
         delta = rng.uniform(-180.0, 180.0)
-        mark = gcs.mark()
         gcs.command(ARM_SET_CONFIGURATION, theta, delta, move_time_s)
-        ack = gcs.wait(lambda m: m.get_type() == "COMMAND_ACK" and gcs.from_app(m)
-                       and m.command == ARM_SET_CONFIGURATION
-                       and m.result != mav.MAV_RESULT_IN_PROGRESS, move_timeout_s,
-                       "final COMMAND_ACK of ARM_SET_CONFIGURATION")
+        try:
+            ack = gcs.wait(lambda m: m.get_type() == "COMMAND_ACK" and gcs.from_app(m)
+                           and m.command == ARM_SET_CONFIGURATION
+                           and m.result != mav.MAV_RESULT_IN_PROGRESS, move_timeout_s,
+                           "final COMMAND_ACK of ARM_SET_CONFIGURATION")
+        except AssertionError:
+            # counted, not raised: a lost ACK (a starved machine's full UDP buffer) is one
+            # move not done (the test asserts every move done), not the end of the figures
+            fig.results["NO_FINAL_ACK"] = fig.results.get("NO_FINAL_ACK", 0) + 1
+            continue
         entry = mav.enums["MAV_RESULT"].get(ack.result)  # 6 CANCELLED is not in every dialect
         name = entry.name if entry is not None else f"MAV_RESULT_{ack.result}"
         fig.results[name] = fig.results.get(name, 0) + 1
         if ack.result == mav.MAV_RESULT_ACCEPTED:
             fig.moves_done += 1
         gcs.pump(settle_s)
-        del mark
     fmags: list[float] = []
     was_in_contact = False
     for m in gcs.seen[start:]:
