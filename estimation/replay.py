@@ -21,6 +21,11 @@ Columns (unit; required?):
 - ``accel_world_x_mps2``, ``accel_world_y_mps2``, ``accel_world_z_mps2`` (m/s²; no): the
   base's linear acceleration in NED without gravity (``ForceSample.accel_world_mps2``, from
   the autopilot's accelerometer); empty or ``nan`` = unknown or stale.
+- ``specific_force_tip_x_mps2``, ``specific_force_tip_y_mps2``, ``specific_force_tip_z_mps2``
+  (m/s²; no): what the tip IMU's accelerometer measured, ``a_tip − g`` in the tip frame
+  (``ForceSample.specific_force_tip_mps2``); empty or ``nan`` = none (an SH-2 sensor without
+  the accelerometer report, an arm without a tip mass, a log older than the column: the
+  estimators then take the base's load for the tip, as in flight without the reading).
 
 (*) one of the two orientation forms. The app's logger writes exactly this with
 :class:`SampleLogWriter` (which always writes the quaternion form).
@@ -86,10 +91,13 @@ def log_columns(n_tendons: int = 4) -> list[str]:
     cols += [f"q_act_{i}_m" for i in range(n_tendons)]
     cols += ["dir_base_x", "dir_base_y", "dir_base_z"]
     cols += list(_ACCEL_COLS)
+    cols += list(_TIP_FORCE_COLS)
     return cols
 
 
 _ACCEL_COLS = ("accel_world_x_mps2", "accel_world_y_mps2", "accel_world_z_mps2")
+_TIP_FORCE_COLS = ("specific_force_tip_x_mps2", "specific_force_tip_y_mps2",
+                   "specific_force_tip_z_mps2")
 
 
 LOG_COLUMNS: tuple[str, ...] = tuple(log_columns(4))
@@ -127,7 +135,8 @@ def sample_log_fields(sample: ForceSample, n_tendons: int = 4) -> list[str]:
     row += [_fmt(v) for v in quat_wxyz_from_R(sample.R_world_base)]
     row += [_fmt(sample.psi_ref[0]), _fmt(sample.psi_ref[1])]
     for values, n in ((sample.tensions_n, n_tendons), (sample.q_actuator_m, n_tendons),
-                      (sample.direction_base, 3), (sample.accel_world_mps2, 3)):
+                      (sample.direction_base, 3), (sample.accel_world_mps2, 3),
+                      (sample.specific_force_tip_mps2, 3)):
         row += [_fmt(v) for v in values] if values is not None else ["nan"] * n
     return row
 
@@ -186,6 +195,7 @@ class LogArrays:
     q_actuator_m: NDArray[np.float64] | None
     direction_base: NDArray[np.float64] | None  # (N, 3), NaN = none
     accel_world_mps2: NDArray[np.float64] | None = None  # (N, 3), NaN = unknown
+    specific_force_tip_mps2: NDArray[np.float64] | None = None  # (N, 3), NaN = none
     # the numeric columns asked for by name (e.g. the app's fx_n, contact), those the log has
     extra: dict[str, NDArray[np.float64]] = field(default_factory=dict)
 
@@ -358,26 +368,28 @@ def _arrays_from_table(A: NDArray[np.float64], header: list[str], idx: dict[str,
                         if all(c in header for c in dcols) else None),
         accel_world_mps2=(np.stack([col(c) for c in _ACCEL_COLS], axis=-1)
                           if all(c in header for c in _ACCEL_COLS) else None),
+        specific_force_tip_mps2=(np.stack([col(c) for c in _TIP_FORCE_COLS], axis=-1)
+                                 if all(c in header for c in _TIP_FORCE_COLS) else None),
     )
+
+
+def _row(values: NDArray[np.float64] | None, i: int) -> NDArray[np.float64] | None:
+    """Row ``i`` of an optional column group; None if the log has no such columns or the row
+    holds an empty or non-finite cell (= not measured)."""
+    if values is None or not np.isfinite(values[i]).all():
+        return None
+    return values[i]
 
 
 def samples_from_arrays(arr: LogArrays) -> Iterator[ForceSample]:
     for i in range(len(arr.t_s)):
-        tens = None
-        if arr.tensions_n is not None and np.isfinite(arr.tensions_n[i]).all():
-            tens = arr.tensions_n[i]
-        qa = None
-        if arr.q_actuator_m is not None and np.isfinite(arr.q_actuator_m[i]).all():
-            qa = arr.q_actuator_m[i]
-        d = None
-        if arr.direction_base is not None and np.isfinite(arr.direction_base[i]).all():
-            d = arr.direction_base[i]
-        a = None
-        if arr.accel_world_mps2 is not None and np.isfinite(arr.accel_world_mps2[i]).all():
-            a = arr.accel_world_mps2[i]
         yield ForceSample.make(arr.t_s[i], arr.R_world_tip[i], arr.psi_ref[i],
-                               R_world_base=arr.R_world_base[i], tensions_n=tens,
-                               q_actuator_m=qa, direction_base=d, accel_world_mps2=a)
+                               R_world_base=arr.R_world_base[i],
+                               tensions_n=_row(arr.tensions_n, i),
+                               q_actuator_m=_row(arr.q_actuator_m, i),
+                               direction_base=_row(arr.direction_base, i),
+                               accel_world_mps2=_row(arr.accel_world_mps2, i),
+                               specific_force_tip_mps2=_row(arr.specific_force_tip_mps2, i))
 
 
 def read_sample_log(source: str | os.PathLike[str] | IO[str]) -> list[ForceSample]:

@@ -36,7 +36,9 @@ def make_samples(n=20):
                                     R_world_base=R_wb,
                                     tensions_n=[5.0, 4.0, 3.0, 2.0] if i % 2 else None,
                                     direction_base=[1.0, 0.0, 0.0] if i == 3 else None,
-                                    accel_world_mps2=[0.1 * i, -1.0, 0.5] if i % 3 else None))
+                                    accel_world_mps2=[0.1 * i, -1.0, 0.5] if i % 3 else None,
+                                    specific_force_tip_mps2=([0.3, -0.2 * i, 9.8] if i % 4
+                                                             else None)))
     return out
 
 
@@ -63,6 +65,10 @@ def test_written_log_reads_back_as_the_same_samples():
             assert b.accel_world_mps2 is None
         else:
             np.testing.assert_array_equal(b.accel_world_mps2, a.accel_world_mps2)
+        if a.specific_force_tip_mps2 is None:  # no reading stays none (the fallback model)
+            assert b.specific_force_tip_mps2 is None
+        else:
+            np.testing.assert_array_equal(b.specific_force_tip_mps2, a.specific_force_tip_mps2)
 
 
 def test_batch_paper_replay_equals_per_sample_estimates():

@@ -1,0 +1,101 @@
+"""End to end: a flight's sample log records the tip accelerometer, and a replay of it
+estimates what the flight estimated (issue 12: the tip's inertia in free moves).
+
+The app flies free moves at top speed on its emulated rig with a 40 g tip (the UART-RVC IMU
+emulator sends the plant's tip specific force with every orientation); the test replays its
+sample log through the product's reader, estimator and low-pass, and compares with the rows
+the service logged. A log without the tip columns (an older one) still replays: the
+estimators then take the base's load for the tip and say so in the covariance.
+"""
+
+from __future__ import annotations
+
+import csv
+import signal
+from pathlib import Path
+
+import numpy as np
+
+from estimation import ForceEstimator
+from estimation.replay import read_sample_log
+from payload_app.config import load_config
+from payload_app.runtime import LowPass3
+from payload_app.startup import estimator_options
+from testsupport.free_moves import (
+    FREE_MOVE_CONFIG,
+    REALTIME_CONFIG,
+    TIP_MASS_CONFIG,
+    fly_free_moves,
+)
+from testsupport.harness import running_app
+
+N_MOVES = 6
+TIP_COLUMNS = ("specific_force_tip_x_mps2", "specific_force_tip_y_mps2",
+               "specific_force_tip_z_mps2")
+#: replayed vs on-line force, N: the same inputs through the same code; what is left is the
+#: tare (the service's first unloaded samples, the replay's first rows) and the log's 9 digits
+AGREEMENT_N = 0.02
+
+
+def _replayed(log: Path, config: Path, tare_rows: int) -> tuple[np.ndarray, np.ndarray]:
+    """(low-passed force (N, 3), sigma (N, 3)) of the log replayed as the service ran it."""
+    cfg = load_config(config)
+    samples = read_sample_log(log)
+    est = ForceEstimator.create(cfg.estimator.kind, cfg.arm, **estimator_options(cfg))
+    est.tare(samples[:tare_rows])
+    lowpass = LowPass3(cfg.estimator.filter_cutoff_hz)
+    forces, sigmas = [], []
+    for s in samples:
+        e = est.update(s)
+        forces.append(lowpass(s.t_s, e.force_base_n) if e.valid else (np.nan,) * 3)
+        sigmas.append(e.sigma_n() if e.valid else (np.nan,) * 3)
+    return np.asarray(forces, dtype=float), np.asarray(sigmas, dtype=float)
+
+
+def test_a_replayed_flight_estimates_what_the_flight_estimated(tmp_path: Path) -> None:
+    with running_app(tmp_path, FREE_MOVE_CONFIG + TIP_MASS_CONFIG + REALTIME_CONFIG) as app:
+        fig = fly_free_moves(app, N_MOVES, seed=77)
+        code, err = app.terminate(signal.SIGTERM)
+    assert fig.moves_done == N_MOVES, fig.results
+    assert code == 0, err[-2000:]
+    logs = sorted(app.log_dir.glob("continuum-samples-*.csv"))
+    assert logs
+    with logs[0].open() as f:
+        rows = list(csv.DictReader(f))
+    tip = np.array([[float(r[c]) for c in TIP_COLUMNS] for r in rows])
+    assert np.isfinite(tip).all(), "a row without the tip accelerometer's reading"
+    # the reading is the accelerometer's: |a − g| ≈ g at rest, more in the moves
+    tip_norm = np.linalg.norm(tip, axis=1)
+    assert abs(np.median(tip_norm) - 9.81) < 0.5, np.median(tip_norm)
+    assert np.ptp(tip_norm) > 2.0, "the moves never moved the tip"
+    online = np.array([[float(r["fx_n"]), float(r["fy_n"]), float(r["fz_n"])] for r in rows])
+    valid = np.array([r["valid"] == "1" for r in rows])
+    # the rows after the service's first tare (its first estimator.tare_samples unloaded ones)
+    tare_rows = load_config(app.config_path).estimator.tare_samples
+    after = np.arange(len(rows)) >= 2 * tare_rows
+    forces, sigmas = _replayed(logs[0], app.config_path, tare_rows)
+    both = valid & after & np.isfinite(forces).all(axis=1)
+    assert both.sum() > 0.9 * (valid & after).sum()
+    diff = np.linalg.norm(forces[both] - online[both], axis=1)
+    assert diff.max() < AGREEMENT_N, (diff.max(), np.percentile(diff, 99))
+
+    # An older log, without the tip columns, replays with the fallback model: the base's
+    # load for the tip and, while the arm moves, a covariance that says the tip's inertia is
+    # unknown (m_t · 30 m/s², 1.2 N 1σ for 40 g), never a silent zero.
+    old = tmp_path / "old-samples.csv"
+    with logs[0].open() as f, old.open("w", newline="") as g:
+        reader = csv.DictReader(f)
+        keep = [c for c in reader.fieldnames or () if c not in TIP_COLUMNS]
+        w = csv.DictWriter(g, keep, extrasaction="ignore")
+        w.writeheader()
+        w.writerows(reader)
+    old_forces, old_sigmas = _replayed(old, app.config_path, tare_rows)
+    assert len(old_forces) == len(rows)
+    assert np.isfinite(old_forces[both]).all()
+    # (and it is the column that made the replay agree: without it the tip's inertia in the
+    # moves is missing from the estimate)
+    old_diff = np.linalg.norm(old_forces[both] - online[both], axis=1)
+    assert old_diff.max() > 5 * AGREEMENT_N, old_diff.max()
+    widened = np.linalg.norm(old_sigmas[both], axis=1) - np.linalg.norm(sigmas[both], axis=1)
+    assert widened.min() > -1e-6  # never narrower without the reading
+    assert widened.max() > 0.5  # and wider while the arm moved
