@@ -215,8 +215,9 @@ class ForceEstimation:
     def tip_specific_force(self, sample: Any) -> NDArray[np.float64] | None:
         """The tip accelerometer's specific force ``a_tip − g`` in the tip frame (m/s²): the
         IMU sample's acceleration (BNO08x UART-RVC frames carry it, in IMU axes, taken with
-        the orientation) rotated by the mounting's ``R_imu_tipᵀ``; None for an arm without a
-        tip mass (not needed) or a sample without acceleration (SH-2, a replay without it):
+        the orientation; SH-2 when its accelerometer report pairs with the rotation one)
+        rotated by the mounting's ``R_imu_tipᵀ``; None for an arm without a tip mass (not
+        needed) or a sample without acceleration (SH-2 unpaired, a replay without it):
         the estimators then take the base's load for the tip and widen the covariance while
         the arm moves (:meth:`estimation.estimators.ForceEstimator.self_load_covariance`)."""
         a = sample.accel_imu_mps2

@@ -37,8 +37,8 @@ class EmulatedImuSource(ImuSource):
     real serial source and parser (the whole byte path runs). ``"direct"``: produces samples
     in-process at ``rate_hz`` from the trajectory (with the same noise model), no pty.
     ``specific_force`` (``t_s -> m/s²`` in IMU axes): the accelerometer's reading the RVC
-    frames and direct samples carry (see :class:`~estimation.imu.emulator.RvcEmulator`);
-    SH-2 streams only the rotation report.
+    frames, the SH-2 accelerometer reports and direct samples carry (see
+    :class:`~estimation.imu.emulator.RvcEmulator`).
     """
 
     driver = "emulated"
@@ -68,7 +68,8 @@ class EmulatedImuSource(ImuSource):
             self.inner = RvcSerialSource(self.emulator.port, frame_period_s=1.0 / rate_hz)
         elif protocol == "shtp":
             self.emulator = ShtpEmulator(
-                self.trajectory, noise=noise, faults=faults, seed=seed
+                self.trajectory, noise=noise, faults=faults, seed=seed,
+                specific_force=specific_force,
             ).start()
             self.inner = ShtpSerialSource(self.emulator.port, report=report, rate_hz=rate_hz)
         elif protocol == "direct":

@@ -9,7 +9,8 @@ provides it). Each emulator owns a pseudo-terminal and a stable symlink to its s
 - :class:`ShtpEmulator`: at boot sends the SHTP advertisement (channel 0), reset complete
   (channel 1) and the unsolicited SH-2 initialize response (channel 2); answers the host's Set
   Feature (0xFD) with a Get Feature Response (0xFC) and then streams that rotation report on
-  channel 3 (base timestamp + report) at the requested interval (≥ 2.5 ms, i.e. ≤ 400 Hz);
+  channel 3 (base timestamp + report) at the requested interval (≥ 2.5 ms, i.e. ≤ 400 Hz),
+  with the accelerometer report (0x01) in the same cargo once the host enables it too;
   answers Get Feature Request (0xFE) and Product ID Request (0xF9); a reset command on the
   executable channel reboots it.
 
@@ -126,7 +127,12 @@ class FaultModel:
 
 
 class _PtyEmulator:
-    """Pty, symlink, pacing thread and fault injection shared by both emulators."""
+    """Pty, symlink, pacing thread and fault injection shared by both emulators, and the
+    accelerometer's reading: ``specific_force(t_s)`` (m/s², IMU axes, e.g.
+    :meth:`payload_app.sim.world.SimWorld.imu_specific_force`: the tip's own motion
+    included), else gravity alone at the frame's orientation (a sensor at rest, in a world
+    frame whose z is up). The noise model's constant bias rotates it as it rotates the
+    orientation (one sensor); ``accel_sigma_mps2`` adds white noise."""
 
     def __init__(
         self,
@@ -137,10 +143,12 @@ class _PtyEmulator:
         faults: FaultModel | None = None,
         link_path: str | None = None,
         seed: int | None = 0,
+        specific_force: Trajectory | None = None,
     ) -> None:
         if not (math.isfinite(rate_hz) and rate_hz > 0):
             raise ValueError(f"rate_hz must be positive, got {rate_hz}")
         self.trajectory = trajectory
+        self.specific_force = specific_force
         self.rate_hz = float(rate_hz)
         self.noise = noise or NoiseModel()
         self.faults = faults or FaultModel()
@@ -294,6 +302,26 @@ class _PtyEmulator:
         q = quat_normalize(q)
         return -q if q[0] < 0 else q
 
+    def measured_specific_force(self, t_s: float, q_measured: np.ndarray) -> np.ndarray:
+        """The accelerometer's reading (m/s², IMU axes) for a frame at ``t_s`` whose measured
+        orientation is ``q_measured``, without white noise (see the class docstring)."""
+        if self.specific_force is None:
+            # at rest: +g along the world's up axis (the BNO08x world is z-up)
+            return quat_wxyz_to_matrix(q_measured).T @ np.array([0.0, 0.0, GRAVITY_MPS2])
+        f_imu = np.asarray(self.specific_force(t_s), dtype=float)
+        bias = np.asarray(self.noise.bias_rotvec_rad, dtype=float)
+        if np.any(bias):  # the sensor's axes are where its biased orientation says
+            f_imu = quat_wxyz_to_matrix(_rotvec_to_quat_wxyz(bias)).T @ f_imu
+        return f_imu
+
+    def accelerometer_reading(self, t_s: float, q_measured: np.ndarray) -> np.ndarray:
+        """:meth:`measured_specific_force` with the noise model's white noise: what a frame
+        sends."""
+        f_imu = self.measured_specific_force(t_s, q_measured)
+        if self.noise.accel_sigma_mps2 > 0:
+            f_imu = f_imu + self._rng.normal(0.0, self.noise.accel_sigma_mps2, 3)
+        return f_imu
+
     # -- the pacing loop ---------------------------------------------------------------------
     def _run(self) -> None:
         period = 1.0 / self.rate_hz
@@ -362,13 +390,9 @@ class _PtyEmulator:
 class RvcEmulator(_PtyEmulator):
     """BNO08x in UART-RVC mode on a pty: banner at boot, then frames at ``rate_hz`` (100).
 
-    The frames' acceleration is the accelerometer's specific force ``a − g`` in IMU axes:
-    ``specific_force(t_s)`` (m/s², called right after the frame's orientation, e.g.
-    :meth:`payload_app.sim.world.SimWorld.imu_specific_force`: the tip's own motion
-    included), else gravity alone at the frame's orientation (a sensor at rest, in a world
-    frame whose z is up). The noise model's constant bias rotates it as it rotates the
-    orientation (one sensor); ``accel_sigma_mps2`` adds white noise; it is sent in mg, as the
-    sensor does.
+    The frames' acceleration is the accelerometer's specific force ``a − g`` in IMU axes
+    (:meth:`accelerometer_reading`, called right after the frame's orientation); it is sent
+    in mg, as the sensor does.
     """
 
     def __init__(
@@ -384,10 +408,10 @@ class RvcEmulator(_PtyEmulator):
         specific_force: Trajectory | None = None,
     ) -> None:
         super().__init__(
-            trajectory, rate_hz=rate_hz, noise=noise, faults=faults, link_path=link_path, seed=seed
+            trajectory, rate_hz=rate_hz, noise=noise, faults=faults, link_path=link_path,
+            seed=seed, specific_force=specific_force,
         )
         self.banner = banner
-        self.specific_force = specific_force
         self._index = 0
         self._last_true: tuple[float, np.ndarray] | None = None
 
@@ -415,9 +439,7 @@ class RvcEmulator(_PtyEmulator):
         """The next RVC frame for time ``t_s`` (advances the index)."""
         q = self.measured_orientation(t_s, self._on_time_orientation(t_s))
         yaw, pitch, roll = quat_wxyz_to_ypr_zyx(q)
-        f_imu = self.measured_specific_force(t_s, q)
-        if self.noise.accel_sigma_mps2 > 0:
-            f_imu = f_imu + self._rng.normal(0.0, self.noise.accel_sigma_mps2, 3)
+        f_imu = self.accelerometer_reading(t_s, q)
         accel_mg = tuple(round(float(a) / GRAVITY_MPS2 * 1000.0) for a in f_imu)
         frame = encode_rvc_frame(
             self._index,
@@ -428,18 +450,6 @@ class RvcEmulator(_PtyEmulator):
         )
         self._index = (self._index + 1) & 0xFF
         return frame
-
-    def measured_specific_force(self, t_s: float, q_measured: np.ndarray) -> np.ndarray:
-        """The accelerometer's reading (m/s², IMU axes) for a frame at ``t_s`` whose measured
-        orientation is ``q_measured`` (see the class docstring)."""
-        if self.specific_force is None:
-            # at rest: +g along the world's up axis (the BNO08x world is z-up)
-            return quat_wxyz_to_matrix(q_measured).T @ np.array([0.0, 0.0, GRAVITY_MPS2])
-        f_imu = np.asarray(self.specific_force(t_s), dtype=float)
-        bias = np.asarray(self.noise.bias_rotvec_rad, dtype=float)
-        if np.any(bias):  # the sensor's axes are where its biased orientation says
-            f_imu = quat_wxyz_to_matrix(_rotvec_to_quat_wxyz(bias)).T @ f_imu
-        return f_imu
 
     def _tick(self, t_s: float) -> None:
         self._emit_frame(self.frame_at(t_s))
@@ -456,6 +466,9 @@ class ShtpEmulator(_PtyEmulator):
 
     Streams nothing until the host enables a rotation report with Set Feature, like the sensor.
     ``host_commands`` lists (report id, interval µs) of the Set Feature commands received.
+    Once the host enables the accelerometer (0x01) too, each rotation report's cargo carries an
+    accelerometer record first (:meth:`accelerometer_reading` at the same instant, Q8 m/s²):
+    the emulator reports both at the rotation report's interval.
     """
 
     def __init__(
@@ -468,9 +481,11 @@ class ShtpEmulator(_PtyEmulator):
         seed: int | None = 0,
         accuracy_rad: float = 0.05,
         accuracy_status: int = 3,
+        specific_force: Trajectory | None = None,
     ) -> None:
         super().__init__(
-            trajectory, rate_hz=100.0, noise=noise, faults=faults, link_path=link_path, seed=seed
+            trajectory, rate_hz=100.0, noise=noise, faults=faults, link_path=link_path,
+            seed=seed, specific_force=specific_force,
         )
         self.accuracy_rad = accuracy_rad
         self.accuracy_status = accuracy_status
@@ -479,6 +494,7 @@ class ShtpEmulator(_PtyEmulator):
         self._report_seq: dict[int, int] = {}
         self.enabled_report: int | None = None
         self.report_interval_us = 0
+        self.accel_enabled = False
         self.host_commands: list[tuple[int, int]] = []
         self.host_bytes = 0
         self.boots = 0
@@ -502,6 +518,7 @@ class ShtpEmulator(_PtyEmulator):
         self._report_seq.clear()
         self.enabled_report = None
         self.report_interval_us = 0
+        self.accel_enabled = False
         self._host = sh.UartFrameDecoder()
         # Advertisement: 0x00 then TLVs (tag 1 GUID, tag 2 max cargo write, tag 3 max read).
         advert = bytes([0x00, 1, 4, 0, 0, 0, 0, 2, 2, 0x00, 0x01, 3, 2, 0x00, 0x01])
@@ -539,6 +556,8 @@ class ShtpEmulator(_PtyEmulator):
             if cmd is not None:
                 report_id, interval_us = cmd
                 self.host_commands.append(cmd)
+                if report_id == sh.REPORT_ACCELEROMETER:
+                    self.accel_enabled = interval_us > 0
                 if interval_us == 0:
                     if self.enabled_report == report_id:
                         self.enabled_report = None
@@ -553,7 +572,9 @@ class ShtpEmulator(_PtyEmulator):
                 )
             elif cargo[0] == sh.GET_FEATURE_REQUEST and len(cargo) >= 2:
                 fid = cargo[1]
-                interval = self.report_interval_us if fid == self.enabled_report else 0
+                enabled = fid == self.enabled_report or (
+                    fid == sh.REPORT_ACCELEROMETER and self.accel_enabled)
+                interval = self.report_interval_us if enabled else 0
                 self._write(self._send(sh.CHANNEL_CONTROL, sh.get_feature_response(fid, interval)))
             elif cargo[0] == sh.PRODUCT_ID_REQUEST:
                 pid = bytes([sh.PRODUCT_ID_RESPONSE, 0, 3, 2]) + (10004563).to_bytes(4, "little")
@@ -575,6 +596,13 @@ class ShtpEmulator(_PtyEmulator):
             accuracy_status=self.accuracy_status,
             accuracy_rad=self.accuracy_rad,
         )
+        if self.accel_enabled:
+            aseq = self._report_seq.get(sh.REPORT_ACCELEROMETER, 0)
+            self._report_seq[sh.REPORT_ACCELEROMETER] = (aseq + 1) & 0xFF
+            f = self.accelerometer_reading(t_s, q)
+            rec = sh.accelerometer_report(
+                aseq, (float(f[0]), float(f[1]), float(f[2])),
+                accuracy_status=self.accuracy_status) + rec
         return self._send(sh.CHANNEL_REPORTS, sh.base_timestamp_record(0) + rec)
 
     def _tick(self, t_s: float) -> None:

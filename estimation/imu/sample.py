@@ -22,7 +22,9 @@ class ImuSample:
       ``"replay"``).
     - ``sequence``: the sensor's frame index (RVC, 0-255) or report sequence number (SH-2).
     - ``dropped_before``: frames the sequence number says were lost just before this one.
-    - ``accel_imu_mps2``: acceleration in IMU axes (RVC gives it), m/s², else None.
+    - ``accel_imu_mps2``: the accelerometer's specific force ``a − g`` in IMU axes, m/s² (RVC
+      frames carry it; SH-2 when an accelerometer report pairs with the rotation one), else
+      None.
     - ``accuracy_status``: SH-2 status bits 0 (unreliable) … 3 (high), else None.
     - ``accuracy_rad``: SH-2 rotation-vector heading accuracy estimate, rad, else None.
     - ``latency_s``: SH-2 base-timestamp delta + report delay (sensor time before the

@@ -15,8 +15,15 @@ against Adafruit_CircuitPython_BNO08x and CEVA's sh2 library):
    followed by sensor reports; rotation vector 0x05 (14 bytes) and game rotation vector 0x08
    (12 bytes) are ``id, sequence, status, delay, i, j, k, real`` (int16 Q14) and, for 0x05,
    ``accuracy`` (int16 Q12, rad). Status bits 1:0 are the accuracy (0 unreliable … 3 high);
-   bits 7:2 are the delay's high 6 bits (delay in 100 µs). On channel 2 the sensor answers a
+   bits 7:2 are the delay's high 6 bits (delay in 100 µs). The accelerometer 0x01 (10 bytes)
+   is ``id, sequence, status, delay, x, y, z`` (int16 Q8, m/s², sensor axes, gravity
+   included: the specific force ``a − g``, +g up at rest; SH-2 Reference Manual 6.5.9, the
+   same layout in Adafruit's and CEVA's drivers). On channel 2 the sensor answers a
    Set Feature command (0xFD, 17 bytes) with a Get Feature Response (0xFC, same layout).
+
+The accelerometer is paired with the rotation report (:class:`ShtpParser`): a rotation sample
+carries the newest accelerometer reading taken within ``accel_max_age_s`` of it (sensor time:
+arrival minus the report's latency), the reading in the same cargo first; none otherwise.
 
 The parser never opens a port; the transport writes :func:`set_feature_packet` bytes with the
 datasheet's ≥100 µs gap between host bytes.
@@ -45,6 +52,7 @@ CHANNEL_REPORTS = 3
 CHANNEL_WAKE_REPORTS = 4
 CHANNEL_GYRO_RV = 5
 
+REPORT_ACCELEROMETER = 0x01
 REPORT_ROTATION_VECTOR = 0x05
 REPORT_GAME_ROTATION_VECTOR = 0x08
 REPORT_GEOMAGNETIC_ROTATION_VECTOR = 0x09
@@ -63,11 +71,15 @@ SH2_CMD_INITIALIZE = 0x04
 SH2_INIT_UNSOLICITED = 0x80
 
 Q14 = 1.0 / (1 << 14)
+Q8 = 1.0 / (1 << 8)
 Q12 = 1.0 / (1 << 12)
 TIME_UNIT_S = 100e-6
 MAX_SHTP_PACKET = 1024  # larger than any BNO08x packet (advertisement ≈ 300 bytes)
 NORM_TOLERANCE = 0.02  # Q14 rounding leaves | |q| - 1 | < 2e-4 on a healthy report
 MAX_LATENCY_S = 0.5  # a larger base-timestamp delta + delay is corrupt (no batching is used)
+#: an accelerometer reading further than this (sensor time) from a rotation sample is not
+#: paired with it (the source sets 1.5 report periods)
+ACCEL_MAX_AGE_S = 0.015
 
 #: Lengths of the channel-3/4 records (SH-2 Reference Manual, section 6.5), so unknown-to-us
 #: reports inside one cargo can be skipped rather than ending the cargo.
@@ -93,6 +105,7 @@ REPORT_LENGTHS: dict[int, int] = {
 _ROTATION_REPORTS = {REPORT_ROTATION_VECTOR, REPORT_GAME_ROTATION_VECTOR, 0x09, 0x28, 0x29}
 _HAS_ACCURACY = {REPORT_ROTATION_VECTOR, 0x09, 0x28}
 _QUAT = struct.Struct("<hhhh")
+_VEC3 = struct.Struct("<hhh")
 _FEATURE = struct.Struct(
     "<BBBHIII"
 )  # id, feature report id, flags, sensitivity, interval, batch, specific
@@ -189,13 +202,49 @@ def rotation_report(
     ``q_wxyz`` is scalar-first; it is written in SH-2 order (i, j, k, real).
     """
     w, x, y, z = q_wxyz
-    status = (accuracy_status & 0x03) | ((delay_100us >> 8) & 0x3F) << 2
+    status = _status_byte(accuracy_status, delay_100us)
     rec = bytes([report_id, sequence & 0xFF, status, delay_100us & 0xFF]) + _QUAT.pack(
         _q14(x), _q14(y), _q14(z), _q14(w)
     )
     if report_id in _HAS_ACCURACY:
         rec += struct.pack("<h", max(-32768, min(32767, round(accuracy_rad * (1 << 12)))))
     return rec
+
+
+def _q8(v: float) -> int:
+    return max(-32768, min(32767, round(v * (1 << 8))))
+
+
+def _status_byte(accuracy_status: int, delay_100us: int) -> int:
+    return (accuracy_status & 0x03) | ((delay_100us >> 8) & 0x3F) << 2
+
+
+def accelerometer_report(
+    sequence: int,
+    accel_mps2: tuple[float, float, float],
+    *,
+    accuracy_status: int = 3,
+    delay_100us: int = 0,
+) -> bytes:
+    """An accelerometer record (0x01, 10 bytes): ``accel_mps2`` in sensor axes, m/s², Q8."""
+    x, y, z = accel_mps2
+    return bytes(
+        [REPORT_ACCELEROMETER, sequence & 0xFF, _status_byte(accuracy_status, delay_100us),
+         delay_100us & 0xFF]
+    ) + _VEC3.pack(_q8(x), _q8(y), _q8(z))
+
+
+def decode_accelerometer_report(
+    rec: bytes | bytearray | memoryview,
+) -> tuple[int, int, int, tuple[float, float, float]]:
+    """Decode one accelerometer record: (sequence, accuracy status, delay 100 µs,
+    (x, y, z) m/s²). Raises :class:`ImuFrameError` if too short."""
+    if len(rec) < 10 or rec[0] != REPORT_ACCELEROMETER:
+        raise ImuFrameError(f"not a 10-byte SH-2 accelerometer record: {bytes(rec[:10]).hex()}")
+    status = rec[2]
+    delay = ((status & 0xFC) << 6) | rec[3]
+    x, y, z = _VEC3.unpack_from(rec, 4)
+    return rec[1], status & 0x03, delay, (x * Q8, y * Q8, z * Q8)
 
 
 def base_timestamp_record(delta_100us: int = 0) -> bytes:
@@ -319,15 +368,23 @@ class ShtpParser:
     ``bad_timestamps`` reports whose latency exceeds ``MAX_LATENCY_S`` (latency set to None);
     ``bad_norm_reports`` rotation records whose quaternion norm is not ≈ 1 (corrupt, dropped);
     ``packet_sequence_gaps`` lost packets according to each channel's SHTP sequence number;
-    ``bsq_frames`` buffer-status frames (protocol 0x00), ignored.
+    ``bsq_frames`` buffer-status frames (protocol 0x00), ignored; ``accel_reports``
+    accelerometer records read, ``accel_paired`` rotation samples that carry one (see the
+    module docstring: within ``accel_max_age_s`` of the sample).
     Non-sample messages (feature responses, resets, advertisements) go to :attr:`events`.
     """
 
     source_name = "bno08x-shtp"
 
-    def __init__(self, *, source_name: str | None = None) -> None:
+    def __init__(self, *, source_name: str | None = None,
+                 accel_max_age_s: float = ACCEL_MAX_AGE_S) -> None:
         if source_name is not None:
             self.source_name = source_name
+        self.accel_max_age_s = accel_max_age_s
+        #: the newest accelerometer reading: (sensor time on the host clock, m/s²)
+        self._accel: tuple[float, tuple[float, float, float]] | None = None
+        self.accel_reports = 0
+        self.accel_paired = 0
         self._uart = UartFrameDecoder()
         self._channel_seq: dict[int, int] = {}
         self._report_seq: dict[int, int] = {}
@@ -362,12 +419,15 @@ class ShtpParser:
             "bad_timestamps": self.bad_timestamps,
             "packet_sequence_gaps": self.packet_sequence_gaps,
             "bytes_discarded": self.bytes_discarded,
+            "accel_reports": self.accel_reports,
+            "accel_paired": self.accel_paired,
         }
 
     def reset_sequence(self) -> None:
         """Forget sequence numbers (after a reconnect or a sensor reset)."""
         self._channel_seq.clear()
         self._report_seq.clear()
+        self._accel = None
         self._uart = UartFrameDecoder()
 
     def feed(
@@ -404,6 +464,7 @@ class ShtpParser:
                 if len(cargo) >= 1 and cargo[0] == EXECUTABLE_RESET_COMPLETE:
                     self.events.resets += 1
                     self._report_seq.clear()
+                    self._accel = None
             elif channel == CHANNEL_COMMAND:
                 if len(cargo) >= 1 and cargo[0] == 0x00:
                     self.events.advertisements += 1
@@ -427,7 +488,10 @@ class ShtpParser:
         elif rid == PRODUCT_ID_RESPONSE:
             self.events.product_ids.append(bytes(cargo))
 
-    def _sensor_cargo(self, cargo: memoryview, t_host_s: float, out: list[ImuSample]) -> None:
+    def _records(self, cargo: memoryview) -> list[tuple[int, memoryview, int]]:
+        """The cargo's sensor records as (report id, record, base-timestamp delta in 100 µs
+        before it); an unknown or truncated record ends the list (counted)."""
+        out: list[tuple[int, memoryview, int]] = []
         pos, n = 0, len(cargo)
         base_delta = 0
         while pos < n:
@@ -435,26 +499,48 @@ class ShtpParser:
             size = REPORT_LENGTHS.get(rid)
             if size is None:
                 self.unknown_reports += 1
-                return
+                break
             if pos + size > n:
                 self.length_errors += 1
-                return
+                break
             rec = cargo[pos : pos + size]
             pos += size
             if rid == BASE_TIMESTAMP:
                 base_delta = struct.unpack_from("<I", rec, 1)[0]
+            elif rid == REPORT_ACCELEROMETER or rid in _ROTATION_REPORTS:
+                out.append((rid, rec, base_delta))
+        return out
+
+    def _sequence(self, rid: int, seq: int) -> int:
+        """Reports of ``rid`` lost before this one (counted in ``dropped_reports``)."""
+        dropped = 0
+        last = self._report_seq.get(rid)
+        if last is not None:
+            dropped = ((seq - last) & 0xFF) - 1
+            if dropped < 0:
+                dropped = 0  # a repeated sequence number: not a loss
+            self.dropped_reports += dropped
+        self._report_seq[rid] = seq
+        return dropped
+
+    def _sensor_cargo(self, cargo: memoryview, t_host_s: float, out: list[ImuSample]) -> None:
+        records = self._records(cargo)
+        # the accelerometer first: a rotation record pairs with the reading of its own cargo
+        for rid, rec, base_delta in records:
+            if rid != REPORT_ACCELEROMETER:
                 continue
-            if rid not in _ROTATION_REPORTS:
+            seq, _status, delay, accel = decode_accelerometer_report(rec)
+            self._sequence(rid, seq)
+            self.accel_reports += 1
+            latency = (base_delta + delay) * TIME_UNIT_S
+            t_sample = t_host_s - (latency if latency <= MAX_LATENCY_S else 0.0)
+            if self._accel is None or t_sample >= self._accel[0]:
+                self._accel = (t_sample, accel)
+        for rid, rec, base_delta in records:
+            if rid == REPORT_ACCELEROMETER:
                 continue
             rid, seq, status, delay, q, acc = decode_rotation_report(rec)
-            dropped = 0
-            last = self._report_seq.get(rid)
-            if last is not None:
-                dropped = ((seq - last) & 0xFF) - 1
-                if dropped < 0:
-                    dropped = 0  # a repeated sequence number: not a loss
-                self.dropped_reports += dropped
-            self._report_seq[rid] = seq
+            dropped = self._sequence(rid, seq)
             norm = math.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3])
             if abs(norm - 1.0) > NORM_TOLERANCE:
                 # UART-SHTP has no checksum: a unit quaternion far from norm 1 is a corrupt
@@ -466,6 +552,7 @@ class ShtpParser:
             if latency_s > MAX_LATENCY_S:  # type: ignore[operator]
                 self.bad_timestamps += 1
                 latency_s = None
+            accel_imu = self._paired_accel(t_host_s - (latency_s or 0.0))
             out.append(
                 ImuSample(
                     t_host_s=t_host_s,
@@ -477,8 +564,17 @@ class ShtpParser:
                     accuracy_rad=acc,
                     latency_s=latency_s,
                     report_id=rid,
+                    accel_imu_mps2=accel_imu,
                 )
             )
+
+    def _paired_accel(self, t_sample_s: float) -> tuple[float, float, float] | None:
+        """The accelerometer reading for a rotation sample taken at ``t_sample_s`` (host
+        clock), or None if the newest one is further than ``accel_max_age_s`` from it."""
+        if self._accel is None or abs(t_sample_s - self._accel[0]) > self.accel_max_age_s:
+            return None
+        self.accel_paired += 1
+        return self._accel[1]
 
 
 def shtp_message(channel: int, sequence: int, cargo: bytes | bytearray) -> bytes:

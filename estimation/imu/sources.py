@@ -2,7 +2,8 @@
 
 - ``"bno08x-rvc"`` -> :class:`RvcSerialSource` (pyserial, 115200 8N1, UART-RVC frames);
 - ``"bno08x-shtp"`` -> :class:`ShtpSerialSource` (pyserial, 3 Mbit/s, SH-2 rotation vector or
-  game rotation vector, configured with Set Feature; host bytes ≥ 100 µs apart);
+  game rotation vector and the accelerometer, configured with Set Feature; host bytes ≥ 100 µs
+  apart);
 - ``"emulated"`` -> :class:`~estimation.imu.emulated.EmulatedImuSource` (an emulator on a pty
   read through the real serial source, or ``emulated_protocol = "direct"`` for in-process
   samples; in its own module, which :func:`~estimation.imu.factory.create_imu_source`
@@ -307,12 +308,18 @@ class RvcSerialSource(_SerialImuSource):
 
 
 class ShtpSerialSource(_SerialImuSource):
-    """A BNO08x in UART-SHTP mode (3 Mbit/s): enables a rotation report and reads it.
+    """A BNO08x in UART-SHTP mode (3 Mbit/s): enables a rotation report and the accelerometer
+    and reads them.
 
     After opening the port, and again whenever the sensor reports a reset, it sends Set Feature
-    for ``report`` at ``rate_hz`` (≤ 400) and waits for the Get Feature Response; without one
-    within ``configure_timeout_s`` it sends the command again. ``configured`` tells whether the
-    sensor confirmed; ``confirmed_interval_us`` is the interval it reported.
+    for ``report`` at ``rate_hz`` (≤ 400), then for the accelerometer (0x01) at the same rate,
+    and waits for the Get Feature Responses; for a report without one within
+    ``configure_timeout_s`` it sends that command again. ``configured`` tells whether the
+    sensor confirmed the rotation report (``confirmed_interval_us`` is the interval it
+    reported), ``accel_configured`` the accelerometer. Each rotation sample carries the
+    accelerometer reading the parser paired with it (within 1.5 report periods, see
+    :class:`~estimation.imu.shtp_parser.ShtpParser`), else none (the estimators then take
+    the base's load for the tip mass).
     """
 
     driver = "bno08x-shtp"
@@ -334,7 +341,7 @@ class ShtpSerialSource(_SerialImuSource):
         if not (math.isfinite(rate_hz) and 0 < rate_hz <= SHTP_MAX_RATE_HZ):
             raise ImuConfigError(
                 "imu.rate_hz", f"must be in (0, {SHTP_MAX_RATE_HZ:g}] for SH-2, got {rate_hz}")
-        super().__init__(port, baud, ShtpParser(), **kwargs)
+        super().__init__(port, baud, ShtpParser(accel_max_age_s=1.5 / rate_hz), **kwargs)
         self.report = report
         self.report_id = SHTP_REPORTS[report]
         self.rate_hz = float(rate_hz)
@@ -345,18 +352,24 @@ class ShtpSerialSource(_SerialImuSource):
         self._sent_at: float | None = None
         self._resets_seen = 0
         self.configured = False
+        self.accel_configured = False
         self.confirmed_interval_us: int | None = None
         self.configure_attempts = 0
 
     def _send_set_feature(self, port: SerialPort) -> None:
-        frame = sh.set_feature_packet(self._seq_ch2, self.report_id, self.report_interval_us)
-        self._seq_ch2 = (self._seq_ch2 + 1) & 0xFF
-        write_spaced(port, frame, self.host_byte_gap_s)
+        """Set Feature for each report the sensor has not confirmed (the rotation one first)."""
+        for report_id, done in ((self.report_id, self.configured),
+                                (sh.REPORT_ACCELEROMETER, self.accel_configured)):
+            if done:
+                continue
+            frame = sh.set_feature_packet(self._seq_ch2, report_id, self.report_interval_us)
+            self._seq_ch2 = (self._seq_ch2 + 1) & 0xFF
+            write_spaced(port, frame, self.host_byte_gap_s)
         self._sent_at = time.monotonic()
         self.configure_attempts += 1
 
     def _on_open(self, port: SerialPort) -> None:
-        self.configured = False
+        self.configured = self.accel_configured = False
         self._resets_seen = self.parser.events.resets  # type: ignore[union-attr]
         self._send_set_feature(port)
 
@@ -366,19 +379,23 @@ class ShtpSerialSource(_SerialImuSource):
             if resp.report_id == self.report_id:
                 self.confirmed_interval_us = resp.report_interval_us
                 self.configured = resp.report_interval_us > 0
-                self._event(
-                    f"BNO08x confirmed report 0x{resp.report_id:02X} every "
-                    f"{resp.report_interval_us} us"
-                )
+            elif resp.report_id == sh.REPORT_ACCELEROMETER:
+                self.accel_configured = resp.report_interval_us > 0
+            else:
+                continue
+            self._event(
+                f"BNO08x confirmed report 0x{resp.report_id:02X} every "
+                f"{resp.report_interval_us} us"
+            )
         events.feature_responses.clear()
         if events.resets != self._resets_seen:
             self._resets_seen = events.resets
-            self.configured = False
+            self.configured = self.accel_configured = False
             self._event("BNO08x reset reported; re-sending the report configuration")
             self._send_set_feature(port)
             return
         if (
-            not self.configured
+            not (self.configured and self.accel_configured)
             and self._sent_at is not None
             and time.monotonic() - self._sent_at > self.configure_timeout_s
         ):

@@ -96,6 +96,45 @@ def test_shtp_source_enables_the_report_and_receives_the_feature_response() -> N
     assert src.parser.dropped_reports == 0
 
 
+def test_shtp_source_enables_the_accelerometer_and_pairs_it_with_the_rotation() -> None:
+    """The SH-2 path carries the tip accelerometer too (issue 12): Set Feature for 0x01 after
+    the rotation report, and every rotation sample with the reading of its own instant."""
+
+    def specific_force(t_s: float) -> np.ndarray:  # a tip swinging while at 1 g
+        return np.array([3.0 * math.sin(5.0 * t_s), -1.5, 9.80665])
+
+    with ShtpEmulator(constant_trajectory(Q_TILT), specific_force=specific_force) as emu:
+        src = ShtpSerialSource(emu.port, report="game-rotation-vector", rate_hz=100)
+        try:
+            samples = read_for(src, 3.0, want=40)
+        finally:
+            src.close()
+    assert [c[0] for c in emu.host_commands[:2]] == [sh.REPORT_GAME_ROTATION_VECTOR,
+                                                     sh.REPORT_ACCELEROMETER]
+    assert src.configured and src.accel_configured
+    assert len(samples) >= 40
+    paired = [s for s in samples if s.accel_imu_mps2 is not None]
+    assert len(paired) >= len(samples) - 2  # the first, before any reading, may have none
+    for s in paired:
+        f = np.array(s.accel_imu_mps2)
+        assert f[1] == pytest.approx(-1.5, abs=1 / 256) and f[2] == pytest.approx(9.80665,
+                                                                                  abs=1 / 256)
+        assert abs(f[0]) <= 3.0 + 1 / 256
+    assert np.ptp([s.accel_imu_mps2[0] for s in paired]) > 0.5  # it follows the swing
+    assert src.parser.dropped_reports == 0
+
+
+def test_emulated_shtp_source_carries_the_tip_accelerometer_at_rest() -> None:
+    src = EmulatedImuSource(constant_trajectory(Q_TILT), protocol="shtp", rate_hz=100)
+    try:
+        samples = read_for(src, 3.0, want=20)
+    finally:
+        src.close()
+    assert len(samples) >= 20
+    up_imu = quat_wxyz_to_matrix(Q_TILT).T @ np.array([0.0, 0.0, 9.80665])
+    np.testing.assert_allclose(np.array(samples[-1].accel_imu_mps2), up_imu, atol=0.01)
+
+
 def test_shtp_source_reconfigures_after_the_sensor_reboots() -> None:
     with ShtpEmulator(constant_trajectory(Q_TILT)) as emu:
         src = ShtpSerialSource(emu.port, report="game-rotation-vector", rate_hz=100)

@@ -197,3 +197,57 @@ def test_implausible_base_timestamp_drops_the_latency_not_the_sample() -> None:
     p = ShtpParser()
     (s,) = p.feed(sh.shtp_message(3, 0, cargo))
     assert s.latency_s is None and p.bad_timestamps == 1
+
+
+# An accelerometer (0x01) input report, by hand from the SH-2 layout (Reference Manual 6.5.9):
+# report 01, seq 0x07, status 0x03, delay 0, x = 0x0100 (Q8: 1.0 m/s²), y = 0xFF80 (-0.5),
+# z = 0x09CE (2510/256 = 9.8047 m/s²), in the same cargo as the rotation vector above.
+ACC_RECORD = bytes.fromhex("01 07 03 00  00 01  80 FF  CE 09")
+
+
+def _cargo_packet(channel_seq: int, records: bytes) -> bytes:
+    return sh.encode_uart_frame(sh.build_shtp_packet(sh.CHANNEL_REPORTS, channel_seq, records))
+
+
+def test_accelerometer_report_decodes_q8_mps2_and_pairs_with_the_rotation_of_its_cargo() -> None:
+    records = RV_PACKET[4:9] + ACC_RECORD + RV_PACKET[9:]  # base timestamp, accel, rotation
+    parser = ShtpParser()
+    (s,) = parser.feed(_cargo_packet(0x10, records), t_host_s=2.0)
+    assert s.report_id == sh.REPORT_ROTATION_VECTOR
+    assert s.accel_imu_mps2 == pytest.approx((1.0, -0.5, 2510 / 256))
+    assert parser.accel_reports == 1 and parser.accel_paired == 1
+    # the encoder writes the same bytes the hand-built record holds
+    assert sh.accelerometer_report(7, (1.0, -0.5, 2510 / 256)) == ACC_RECORD
+    assert sh.decode_accelerometer_report(ACC_RECORD) == (7, 3, 0, pytest.approx(
+        (1.0, -0.5, 2510 / 256)))
+
+
+def test_a_rotation_sample_takes_the_newest_accelerometer_reading_only_when_it_is_recent() -> None:
+    parser = ShtpParser(accel_max_age_s=0.015)
+    ts = RV_PACKET[4:9]
+    rv = RV_PACKET[9:]
+    assert parser.feed(_cargo_packet(0, ts + ACC_RECORD), t_host_s=1.000) == []
+    # a rotation 10 ms later in its own cargo: paired with the held reading
+    (near,) = parser.feed(_cargo_packet(1, ts + rv), t_host_s=1.010)
+    assert near.accel_imu_mps2 == pytest.approx((1.0, -0.5, 2510 / 256))
+    # 30 ms after the reading, with no newer one: none, never a stale value
+    rv2 = bytearray(rv)
+    rv2[1] = 0x22  # the next rotation sequence number
+    (far,) = parser.feed(_cargo_packet(2, ts + bytes(rv2)), t_host_s=1.030)
+    assert far.accel_imu_mps2 is None
+    assert parser.accel_paired == 1 and parser.dropped_reports == 0
+    # a reset forgets the reading
+    parser.feed(sh.shtp_message(sh.CHANNEL_EXECUTABLE, 0, bytes([sh.EXECUTABLE_RESET_COMPLETE])))
+    rv3 = bytearray(rv)
+    rv3[1] = 0x23
+    parser.feed(_cargo_packet(3, ts + ACC_RECORD), t_host_s=2.0)
+    parser.feed(sh.shtp_message(sh.CHANNEL_EXECUTABLE, 1, bytes([sh.EXECUTABLE_RESET_COMPLETE])))
+    (after_reset,) = parser.feed(_cargo_packet(4, ts + bytes(rv3)), t_host_s=2.001)
+    assert after_reset.accel_imu_mps2 is None
+
+
+def test_a_short_accelerometer_record_is_an_imu_frame_error() -> None:
+    from estimation.imu.errors import ImuFrameError
+
+    with pytest.raises(ImuFrameError):
+        sh.decode_accelerometer_report(ACC_RECORD[:8])
