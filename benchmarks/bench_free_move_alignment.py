@@ -28,8 +28,8 @@ It also prints the dynamic terms the quasi-static model leaves out at top speed,
 plant's trajectory: the tip's acceleration relative to the base, the D'Alembert force a 40 g
 tip mass would feel, and the first bending mode's frequency with that mass. And the contact
 latency: a 0.5 N step on the tip at rest, from onset to the contact detector's decision (p50 /
-p95 over random poses and phases), with the harness's settings (debounce 0.15 s, the
-product's default) and with a 20 ms debounce.
+p95 over random poses and phases), with the harness's settings (the product's default
+debounce) and with a 20 ms debounce.
 
 Usage: ``python benchmarks/bench_free_move_alignment.py [--moves N] [--rate-hz R]``.
 """
