@@ -99,3 +99,26 @@ def test_a_replayed_flight_estimates_what_the_flight_estimated(tmp_path: Path) -
     widened = np.linalg.norm(old_sigmas[both], axis=1) - np.linalg.norm(sigmas[both], axis=1)
     assert widened.min() > -1e-6  # never narrower without the reading
     assert widened.max() > 0.5  # and wider while the arm moved
+
+
+def test_the_sh2_path_gives_the_estimator_the_tip_accelerometer_too(tmp_path: Path) -> None:
+    """The same rig with the BNO08x in SH-2 mode (the emulator on a pty, the real driver):
+    the accelerometer report pairs with the rotation one, so the logged rows carry the tip's
+    specific force as with UART-RVC."""
+    extra = FREE_MOVE_CONFIG + TIP_MASS_CONFIG + REALTIME_CONFIG + """
+[imu]
+emulated_protocol = "shtp"
+"""
+    with running_app(tmp_path, extra) as app:
+        fig = fly_free_moves(app, 2, seed=78)
+        code, err = app.terminate(signal.SIGTERM)
+    assert fig.moves_done == 2, fig.results
+    assert code == 0, err[-2000:]
+    logs = sorted(app.log_dir.glob("continuum-samples-*.csv"))
+    assert logs
+    with logs[0].open() as f:
+        rows = list(csv.DictReader(f))
+    tip = np.array([[float(r[c]) for c in TIP_COLUMNS] for r in rows])
+    paired = np.isfinite(tip).all(axis=1)
+    assert paired.sum() >= 0.95 * len(rows), (paired.sum(), len(rows))
+    assert abs(np.median(np.linalg.norm(tip[paired], axis=1)) - 9.81) < 0.5
