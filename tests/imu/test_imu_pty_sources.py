@@ -114,7 +114,12 @@ def test_shtp_source_enables_the_accelerometer_and_pairs_it_with_the_rotation() 
     assert src.configured and src.accel_configured
     assert len(samples) >= 40
     paired = [s for s in samples if s.accel_imu_mps2 is not None]
-    assert len(paired) >= len(samples) - 2  # the first, before any reading, may have none
+    assert paired, "no rotation sample came with an accelerometer reading"
+    # the samples before the accelerometer's Set Feature took effect have none (how many is
+    # the machine's timing: 10 of 40 on a loaded one); from the first reading on, every one
+    after = samples[samples.index(paired[0]):]
+    assert len(after) >= 20 and all(s.accel_imu_mps2 is not None for s in after), \
+        [s.accel_imu_mps2 is not None for s in samples]
     for s in paired:
         f = np.array(s.accel_imu_mps2)
         assert f[1] == pytest.approx(-1.5, abs=1 / 256) and f[2] == pytest.approx(9.80665,
