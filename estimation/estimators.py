@@ -44,6 +44,7 @@ from estimation.force import (
 )
 from estimation.force_errors import InvalidSampleError, UnknownEstimatorError
 from estimation.projection import uv_from_orientation_scalar
+from estimation.rodshape import shape_jacobian_delta_uv
 from estimation.selfload import (
     GRAVITY_M_S2,
     has_self_load,
@@ -69,6 +70,9 @@ __all__ = [
 GRAVITY_WORLD_NED = np.array([0.0, 0.0, 1.0])
 _EYE3 = np.eye(3)
 _EYE3.setflags(write=False)
+#: at most this many fixed-point passes of the directional estimator's magnitude through the
+#: rod's shape (it stops when f changes by < 1e-9 N)
+_SHAPE_ITER = 8
 
 
 def _vec(x: ArrayLike | None, n: int, name: str) -> NDArray[np.float64] | None:
@@ -624,9 +628,15 @@ class DirectionalEstimator(ForceEstimator):
     def _magnitude(self, u: float, v: float, q_a: list[float],
                    d: tuple[float, float, float],
                    f_b: tuple[float, float, float] | None = None,
-                   f_t: tuple[float, float, float] | None = None) -> tuple[float, float]:
-        """(f, |a|²): least-squares magnitude along d at configuration (u, v), the self-load
-        (specific load ``f_b``; the tip mass's own ``f_t`` when measured) removed."""
+                   f_t: tuple[float, float, float] | None = None,
+                   dj: tuple[float, float, float, float, float] | None = None
+                   ) -> tuple[float, float, tuple[float, float, float, float, float]]:
+        """(f, |a|², ΔJ): least-squares magnitude along d at configuration (u, v), the
+        self-load (specific load ``f_b``; the tip mass's own ``f_t`` when measured) removed.
+        The tip force ``f·d + m_t·f_t`` acts through the CC Jacobian plus the rod's shape
+        under it (:mod:`estimation.rodshape`), which depends on f: a fixed point, from the
+        CC Jacobian; ΔJ is the shape's part found. ``dj``: use this shape part as it is (no
+        iteration)."""
         cst = cc_constants(self.params)
         r = cst.pitch_radius_m
         k = cst.tendon_n_per_m
@@ -638,15 +648,35 @@ class DirectionalEstimator(ForceEstimator):
                 sum_ts += k * slack * s
         g0 = cst.bending_nm_per_rad * u - r * sum_tc
         g1 = cst.bending_nm_per_rad * v - r * sum_ts
-        if f_b is not None:
-            qs0, qs1 = self_load_generalized_uv(u, v, f_b, self.params, f_t)
-            g0 -= qs0
-            g1 -= qs1
-        j00, j01, j11, j20, j21 = jacobian_v_uv_scalar(u, v, cst.length_m)
-        a0 = j00 * d[0] + j01 * d[1] + j20 * d[2]
-        a1 = j01 * d[0] + j11 * d[1] + j21 * d[2]
-        aa = a0 * a0 + a1 * a1
-        return ((a0 * g0 + a1 * g1) / aa if aa > 0.0 else math.nan), aa
+        mt = self.params.tip_mass_kg
+        t = (f_b if f_t is None else f_t) if f_b is not None else None
+        L = cst.length_m
+        jc = jacobian_v_uv_scalar(u, v, L)
+        frozen = dj is not None
+        if dj is None:
+            dj = (0.0, 0.0, 0.0, 0.0, 0.0)
+        f = math.nan
+        aa = 0.0
+        for _ in range(1 if frozen else _SHAPE_ITER):
+            J = (jc[0] + dj[0], jc[1] + dj[1], jc[2] + dj[2], jc[3] + dj[3], jc[4] + dj[4])
+            j00, j01, j11, j20, j21 = J
+            h0, h1 = g0, g1
+            if f_b is not None:
+                qs0, qs1 = self_load_generalized_uv(u, v, f_b, self.params, f_t, J)
+                h0 -= qs0
+                h1 -= qs1
+            a0 = j00 * d[0] + j01 * d[1] + j20 * d[2]
+            a1 = j01 * d[0] + j11 * d[1] + j21 * d[2]
+            aa = a0 * a0 + a1 * a1
+            f_new = (a0 * h0 + a1 * h1) / aa if aa > 0.0 else math.nan
+            done = not math.isfinite(f_new) or abs(f_new - f) < 1e-9
+            f = f_new
+            if done or frozen:
+                break
+            G = (f * d[0], f * d[1], f * d[2]) if t is None else (
+                f * d[0] + mt * t[0], f * d[1] + mt * t[1], f * d[2] + mt * t[2])
+            dj = shape_jacobian_delta_uv(u, v, G, L, cst.bending_nm_per_rad * L)
+        return f, aa, dj
 
     def update(self, sample: ForceSample) -> ForceEstimate:
         R = self.corrected_R_base_tip(sample)
@@ -662,7 +692,7 @@ class DirectionalEstimator(ForceEstimator):
         dt = (float(d[0]), float(d[1]), float(d[2]))
         f_b = self.specific_load(sample)
         f_t = self.tip_load(sample)
-        f, aa = self._magnitude(u, v, q_a, dt, f_b, f_t)
+        f, aa, dj = self._magnitude(u, v, q_a, dt, f_b, f_t)
         cst = cc_constants(self.params)
         # |a| is a lever arm (m); below 1 % of L the direction is not seen.
         if not (aa > (0.01 * cst.length_m) ** 2 and math.isfinite(f)):
@@ -673,10 +703,10 @@ class DirectionalEstimator(ForceEstimator):
         f_mean = sum(self._recent) / len(self._recent)
         # Noise propagation: ∂f/∂w by central differences, IMU σ per axis.
         h = 1e-6
-        gu = (self._magnitude(u + h, v, q_a, dt, f_b, f_t)[0]
-              - self._magnitude(u - h, v, q_a, dt, f_b, f_t)[0]) / (2 * h)
-        gv = (self._magnitude(u, v + h, q_a, dt, f_b, f_t)[0]
-              - self._magnitude(u, v - h, q_a, dt, f_b, f_t)[0]) / (2 * h)
+        gu = (self._magnitude(u + h, v, q_a, dt, f_b, f_t, dj)[0]
+              - self._magnitude(u - h, v, q_a, dt, f_b, f_t, dj)[0]) / (2 * h)
+        gv = (self._magnitude(u, v + h, q_a, dt, f_b, f_t, dj)[0]
+              - self._magnitude(u, v - h, q_a, dt, f_b, f_t, dj)[0]) / (2 * h)
         var_f = (gu * gu + gv * gv) * (self.imu_sigma_rad**2 / len(self._recent)
                                       + self.imu_bias_sigma_rad**2)
         var_f += (self.model_rel_sigma * f_mean) ** 2

@@ -51,6 +51,7 @@ from estimation.estimators import (
 from estimation.force import cc_constants, jacobian_v_uv_scalar
 from estimation.force_errors import InvalidSampleError
 from estimation.projection import uv_from_orientation_scalar
+from estimation.rodshape import shape_jacobian_delta_uv
 from estimation.selfload import self_load_generalized_uv
 
 __all__ = ["ObserverEstimator"]
@@ -172,22 +173,32 @@ class ObserverEstimator(ForceEstimator):
                 kcc += ca[i] * ca[i]
                 kcs += ca[i] * sa[i]
                 kss += sa[i] * sa[i]
-        j00, j01, j11, j20, j21 = jacobian_v_uv_scalar(u, v, L)
+        f_b = self.specific_load(sample)
+        f_t = (self.tip_load(sample) or f_b) if f_b is not None else None
+        mt = p.tip_mass_kg
+        # The tip force (the state's plus the tip mass's load) acts through the rod's shape
+        # under it (estimation.rodshape), taken at the predicted state: exact at the fixed
+        # point, and the planar rod's statics there, not the CC arc's.
+        Gt = (F0, F1, F2) if f_t is None else (F0 + mt * f_t[0], F1 + mt * f_t[1],
+                                               F2 + mt * f_t[2])
+        jc = jacobian_v_uv_scalar(u, v, L)
+        dj = shape_jacobian_delta_uv(u, v, Gt, L, EI_L * L)
+        j00, j01, j11, j20, j21 = (jc[0] + dj[0], jc[1] + dj[1], jc[2] + dj[2],
+                                   jc[3] + dj[3], jc[4] + dj[4])
         JvT_F0 = j00 * F0 + j01 * F1 + j20 * F2
         JvT_F1 = j01 * F0 + j11 * F1 + j21 * F2
         g0 = EI_L * u - r * sum_tc - JvT_F0
         g1 = EI_L * v - r * sum_ts - JvT_F1
-        f_b = self.specific_load(sample)
-        if f_b is not None:
+        if f_b is not None and f_t is not None:
             # the arm's own mass (estimation.selfload): its generalised force is exact here;
             # in the linearisation below the tip mass is exact and the backbone is lumped at
             # the tip as m_b/4 (its ∂Q/∂w weight ∫σ³dσ), a few % of a term that is itself
             # ≈ 5 % of the stiffness: it changes the filter's path, not its fixed point.
-            f_t = self.tip_load(sample) or f_b  # the tip accelerometer's, else the base's
-            qs0, qs1 = self_load_generalized_uv(u, v, f_b, p, f_t)
+            qs0, qs1 = self_load_generalized_uv(u, v, f_b, p, f_t,
+                                                (j00, j01, j11, j20, j21))
             g0 -= qs0
             g1 -= qs1
-            mt, mq = p.tip_mass_kg, 0.25 * p.backbone_mass_kg
+            mq = 0.25 * p.backbone_mass_kg
             G0 = F0 + mt * f_t[0] + mq * f_b[0]
             G1 = F1 + mt * f_t[1] + mq * f_b[1]
             G2 = F2 + mt * f_t[2] + mq * f_b[2]
