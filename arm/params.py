@@ -48,6 +48,9 @@ class ArmParams:
             behaviour); set it for a real arm (the prototype's end disk + BNO08x ≈ 0.01–0.04 kg).
         backbone_mass_kg: mass spread evenly along the backbone (NiTi wire + spacer disks) (kg),
             default 0 (the 1.5 mm × 222 mm NiTi wire alone is ≈ 2.5 g).
+        backbone_poisson_ratio: Poisson's ratio ν of the backbone (NiTi ≈ 0.33): its torsional
+            stiffness is G·J = E·I/(1 + ν) for a round wire. A bent arm twists under a force
+            across its bending plane; the estimators model that (:mod:`estimation.rodshape`).
     """
 
     length_m: float = PAPER_LENGTH_M
@@ -62,6 +65,7 @@ class ArmParams:
     tendon_phase_rad: float = 0.0
     tip_mass_kg: float = 0.0
     backbone_mass_kg: float = 0.0
+    backbone_poisson_ratio: float = 0.33
 
     def __post_init__(self) -> None:
         positive = (
@@ -105,6 +109,10 @@ class ArmParams:
             _check_real(name, value)
             if not value >= 0.0:
                 raise InvalidParameterError(f"arm parameter {name} must be ≥ 0, got {value!r}")
+        _check_real("backbone_poisson_ratio", self.backbone_poisson_ratio)
+        if not 0.0 <= self.backbone_poisson_ratio < 0.5:
+            raise InvalidParameterError(f"arm parameter backbone_poisson_ratio must be in "
+                                        f"[0, 0.5), got {self.backbone_poisson_ratio!r}")
 
     # Derived quantities -------------------------------------------------------------------
     @property
@@ -134,7 +142,8 @@ class ArmParams:
 
         Keys: ``length_m``, ``pitch_radius_m``, ``backbone_modulus_pa``, ``backbone_inertia_m4``,
         ``tendon_modulus_pa``, ``tendon_area_m2``, ``theta_max_deg``, ``n_tendons``,
-        ``tendon_length_m``, ``tendon_phase_deg``, ``tip_mass_kg``, ``backbone_mass_kg``.
+        ``tendon_length_m``, ``tendon_phase_deg``, ``tip_mass_kg``, ``backbone_mass_kg``,
+        ``backbone_poisson_ratio``.
         Missing keys take the paper's values (masses 0); an unknown key or a bad value raises
         :class:`InvalidParameterError` naming ``where.key``.
         """
@@ -180,6 +189,7 @@ class ArmParams:
             "tendon_phase_deg": math.degrees(self.tendon_phase_rad),
             "tip_mass_kg": self.tip_mass_kg,
             "backbone_mass_kg": self.backbone_mass_kg,
+            "backbone_poisson_ratio": self.backbone_poisson_ratio,
         }
         if self.tendon_length_m is not None:
             out["tendon_length_m"] = self.tendon_length_m

@@ -44,7 +44,7 @@ from estimation.force import (
 )
 from estimation.force_errors import InvalidSampleError, UnknownEstimatorError
 from estimation.projection import uv_from_orientation_scalar
-from estimation.rodshape import shape_jacobian_delta_uv
+from estimation.rodshape import rod_jacobian_delta_uv
 from estimation.selfload import (
     GRAVITY_M_S2,
     has_self_load,
@@ -516,7 +516,15 @@ class PaperEstimator(ForceEstimator):
         else:
             # self-load at the measured configuration, in ψ = (θ, δ) at the paper's ψ_ref
             ub, vb = uv_from_orientation_scalar(Rl)
-            qu, qv = self_load_generalized_uv(ub, vb, f_b, self.params, self.tip_load(sample))
+            f_t = self.tip_load(sample)
+            t = f_b if f_t is None else f_t
+            mt = self.params.tip_mass_kg
+            jc = jacobian_v_uv_scalar(ub, vb, self.params.length_m)
+            dj = rod_jacobian_delta_uv(ub, vb, (mt * t[0], mt * t[1], mt * t[2]),
+                                       self.actuator_commands(sample).tolist(), self.params)
+            qu, qv = self_load_generalized_uv(ub, vb, f_b, self.params, f_t,
+                                              (jc[0] + dj[0], jc[1] + dj[1], jc[2] + dj[2],
+                                               jc[3] + dj[3], jc[4] + dj[4]))
             c, s_ = math.cos(de), math.sin(de)
             f = estimate_force_paper_scalar(Rl, th, de, self.params,
                                             self_theta=c * qu + s_ * qv,
@@ -589,8 +597,10 @@ class DirectionalEstimator(ForceEstimator):
     The CC statics give the generalised force that holds the arm at the measured
     configuration w̄ against the backbone and the pull-only tendons held at the commanded
     displacements, ``F* = ∇E(w̄) − J_qᵀ τ(w̄)`` (no linearisation: slack tendons, the active
-    term and large deflections are all in it); the tip force ``f·d`` produces
-    ``J_v(w̄)ᵀ d·f``, so ``f = aᵀF*/|a|²`` with ``a = J_v(w̄)ᵀ d``.
+    term and large deflections are all in it); the tip force ``f·d`` produces ``Jᵀ d·f``,
+    so ``f = aᵀF*/|a|²`` with ``a = Jᵀ d``, where ``J = J_v(w̄) + ΔJ`` is the CC Jacobian
+    plus the rod's shape under the tip force (contact and tip mass) and its twist
+    (:func:`estimation.rodshape.rod_jacobian_delta_uv`; f and ΔJ by a fixed point).
 
     The direction comes from the sample (``direction_base`` / ``direction_world``) or from the
     ``prior`` option: ``"gravity"`` (a carried or hanging load: then ``load_mass_kg`` is
@@ -598,15 +608,16 @@ class DirectionalEstimator(ForceEstimator):
     perch surface's normal). Without a direction the estimate is invalid. It is also invalid
     when the direction is one the tip rotation cannot see (|a| tiny, e.g. an axial force at
     θ = 0). Options: ``average_n`` (default 1), ``model_rel_sigma`` (relative model error of
-    the CC statics, default 0.03), ``torsion_rel_per_rad2`` (1.9: the CC model has no twist,
-    so the part of the force acting across the bending plane is overestimated by ≈ 1.9·θ² on
-    the 3-D rod twin — reported in the covariance, not corrected) and the common ones.
+    the CC statics, default 0.03), ``torsion_rel_per_rad2`` (0.25: the rod's twist is modelled
+    linearised, :mod:`estimation.rodshape`; what it leaves of the part of the force acting
+    across the bending plane, ≈ 0.25·θ² relative on the 3-D rod twin where the CC arc alone
+    errs by 1.9·θ², is reported in the covariance) and the common ones.
     """
 
     name = "directional"
 
     def __init__(self, params: ArmParams, *, prior: Any = None, average_n: int = 1,
-                 model_rel_sigma: float = 0.03, torsion_rel_per_rad2: float = 1.9,
+                 model_rel_sigma: float = 0.03, torsion_rel_per_rad2: float = 0.25,
                  **common: Any) -> None:
         super().__init__(params, **common)
         self._prior = parse_direction_prior(prior)
@@ -634,9 +645,9 @@ class DirectionalEstimator(ForceEstimator):
         """(f, |a|², ΔJ): least-squares magnitude along d at configuration (u, v), the
         self-load (specific load ``f_b``; the tip mass's own ``f_t`` when measured) removed.
         The tip force ``f·d + m_t·f_t`` acts through the CC Jacobian plus the rod's shape
-        under it (:mod:`estimation.rodshape`), which depends on f: a fixed point, from the
-        CC Jacobian; ΔJ is the shape's part found. ``dj``: use this shape part as it is (no
-        iteration)."""
+        under it and its twist (:mod:`estimation.rodshape`), which depends on f: a fixed
+        point, from the CC Jacobian; ΔJ is the rod's part found. ``dj``: use this rod part
+        as it is (no iteration)."""
         cst = cc_constants(self.params)
         r = cst.pitch_radius_m
         k = cst.tendon_n_per_m
@@ -675,7 +686,7 @@ class DirectionalEstimator(ForceEstimator):
                 break
             G = (f * d[0], f * d[1], f * d[2]) if t is None else (
                 f * d[0] + mt * t[0], f * d[1] + mt * t[1], f * d[2] + mt * t[2])
-            dj = shape_jacobian_delta_uv(u, v, G, L, cst.bending_nm_per_rad * L)
+            dj = rod_jacobian_delta_uv(u, v, G, q_a, self.params)
         return f, aa, dj
 
     def update(self, sample: ForceSample) -> ForceEstimate:

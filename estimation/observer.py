@@ -7,14 +7,17 @@ measurements:
 
 1. IMU: ``w̄ = (u, v)`` projected from the tare-corrected ``R_base_tip``; noise
    ``imu_sigma_deg`` per axis.
-2. CC statics as a pseudo-measurement ``0 = ∇E(w) − J_qᵀ τ(w) − J_v(w)ᵀ F`` with pull-only
-   tendons ``τ_i = k·max(0, q_a,i − q_i(w))`` held at the commanded displacements; its noise
-   is ``model_abs_sigma_nm``. The CC model's systematic error (the rod twin puts it at ≤ 3 %
-   of the seen force, ``model_rel_sigma``) is a bias, not noise: it is added to the reported
-   covariance instead, together with the residual orientation bias ``imu_bias_sigma_deg``
-   and the CC model's missing twist: the force acting across the bending plane is
-   overestimated by ≈ ``torsion_rel_per_rad2``·θ² (1.9/rad² on the 3-D rod twin, see
-   docs/validation.md), added as a relative error on that part.
+2. CC statics as a pseudo-measurement ``0 = ∇E(w) − J_qᵀ τ(w) − J(w, G)ᵀ F`` with pull-only
+   tendons ``τ_i = k·max(0, q_a,i − q_i(w))`` held at the commanded displacements, and the
+   tip force (with the tip mass's load, G) acting through ``J = J_v + ΔJ``: the CC Jacobian
+   plus the rod's shape under G in the bending plane and its twist across it
+   (:func:`estimation.rodshape.rod_jacobian_delta_uv`); its noise is ``model_abs_sigma_nm``.
+   The model's systematic error (the rod twin puts it at ≤ 3 % of the seen force,
+   ``model_rel_sigma``) is a bias, not noise: it is added to the reported covariance
+   instead, together with the residual orientation bias ``imu_bias_sigma_deg`` and what the
+   linearised twist leaves of a force across the bending plane, ≈
+   ``torsion_rel_per_rad2``·θ² (0.25/rad², 15 % at 45°, where the 3-D rod twin shows ≤ 8 %;
+   the CC arc alone errs by 1.9/rad²), added as a relative error on that part.
 3. Tendon tensions (servo Present Load), when the sample carries them: ``τ(w)`` with noise
    ``tension_sigma_n``. They measure the same tip rotation as the IMU (each tendon stretches by
    r·Δφ(L)), but do not depend on the base attitude or the IMU's heading drift.
@@ -51,7 +54,7 @@ from estimation.estimators import (
 from estimation.force import cc_constants, jacobian_v_uv_scalar
 from estimation.force_errors import InvalidSampleError
 from estimation.projection import uv_from_orientation_scalar
-from estimation.rodshape import shape_jacobian_delta_uv
+from estimation.rodshape import rod_jacobian_delta_uv
 from estimation.selfload import self_load_generalized_uv
 
 __all__ = ["ObserverEstimator"]
@@ -69,7 +72,7 @@ class ObserverEstimator(ForceEstimator):
     ``config_rate_sigma_rad_s`` 1.0, ``imu_bias_sigma_deg`` 0.1,
     ``prior`` (None, "gravity", ("base"|"world", [x,y,z])),
     ``prior_sigma_n`` 1e-3, ``use_tensions`` True, ``pretension_n`` 0,
-    ``torsion_rel_per_rad2`` 1.9."""
+    ``torsion_rel_per_rad2`` 0.25."""
 
     name = "observer"
 
@@ -77,7 +80,7 @@ class ObserverEstimator(ForceEstimator):
                  model_rel_sigma: float = 0.03, model_abs_sigma_nm: float = 2e-4,
                  force_rate_sigma_n_s: float = 0.02, config_rate_sigma_rad_s: float = 1.0,
                  prior: Any = None, prior_sigma_n: float = 1e-3, use_tensions: bool = True,
-                 torsion_rel_per_rad2: float = 1.9, **common: Any) -> None:
+                 torsion_rel_per_rad2: float = 0.25, **common: Any) -> None:
         super().__init__(params, **common)
         for key, value in (("tension_sigma_n", tension_sigma_n),
                            ("model_rel_sigma", model_rel_sigma),
@@ -177,12 +180,12 @@ class ObserverEstimator(ForceEstimator):
         f_t = (self.tip_load(sample) or f_b) if f_b is not None else None
         mt = p.tip_mass_kg
         # The tip force (the state's plus the tip mass's load) acts through the rod's shape
-        # under it (estimation.rodshape), taken at the predicted state: exact at the fixed
-        # point, and the planar rod's statics there, not the CC arc's.
+        # under it and its twist (estimation.rodshape), taken at the predicted state: the
+        # rod's statics at the fixed point, not the CC arc's.
         Gt = (F0, F1, F2) if f_t is None else (F0 + mt * f_t[0], F1 + mt * f_t[1],
                                                F2 + mt * f_t[2])
         jc = jacobian_v_uv_scalar(u, v, L)
-        dj = shape_jacobian_delta_uv(u, v, Gt, L, EI_L * L)
+        dj = rod_jacobian_delta_uv(u, v, Gt, q_a, p)
         j00, j01, j11, j20, j21 = (jc[0] + dj[0], jc[1] + dj[1], jc[2] + dj[2],
                                    jc[3] + dj[3], jc[4] + dj[4])
         JvT_F0 = j00 * F0 + j01 * F1 + j20 * F2

@@ -27,13 +27,33 @@ for what the CC model lacks there). The effective ``J = J_v(w) + ΔJ`` is used a
 for the external force and the tip mass alike. Regular at θ = 0 (the plane is then that of the
 lateral part of G, where it bends). Quadrature: the trapezoid rule on ``_N`` intervals, the arc's
 own terms taken with the same rule, so the correction is exactly 0 for G = 0.
+
+**Across the plane** (:func:`twist_jacobian_delta_uv`): the CC arm can turn its tip sideways
+only by changing δ, which the tendons resist; a rod also twists (torsion GJ = E·I/(1 + ν), plus
+the tendons' helix stiffness Σ T_i r²), so a bent rod gives way more to a force across its
+plane. Linearised about the arc (curvature κ = θ/L, body rotation perturbation ε = (ε_x, ε_z),
+``ε' = δu − u₀×ε``, the moment of the tip force F_t across the plane
+``m_x = −F_t ρ sin φ``, ``m_z = F_t ρ (1 − cos φ)`` at φ = κ·(L − s), ρ = 1/κ, the tendons
+across the plane resisting ∫δu_x ds with ``K_t = k Σ_taut r² sin²(α_i − δ)``), the tip's
+sideways rotation per unit F_t is, with a = (1 − cos θ)/θ², b = sin θ/θ,
+
+    X = −(L² a / EI) / (1 + K_t L / EI),
+    ε_x(L) = −L² b² / (2 EI) − K_t X L b / EI − (L² / GJ')·(a − b²/2),
+    Δw_t = −ε_x(L) / b,
+
+against the CC model's ``L·a / (E I/L + K_t)``. Their ratio ρ_t (1 at θ = 0; 2.19 at θ = 45°
+with a 5 N pretension) scales the CC Jacobian's across-plane column ``L·a·e_t``. Checked
+against the 3-D rod twin in ``tests/estimation/test_rod_shape.py``.
 """
 
 from __future__ import annotations
 
 import math
 
-__all__ = ["shape_jacobian_delta_uv"]
+from arm import ArmParams
+from estimation.force import cc_constants
+
+__all__ = ["rod_jacobian_delta_uv", "shape_jacobian_delta_uv", "twist_jacobian_delta_uv"]
 
 _N = 24
 _SIGMA = tuple(i / _N for i in range(_N + 1))
@@ -89,3 +109,57 @@ def shape_jacobian_delta_uv(u: float, v: float, G: tuple[float, float, float],
     dr *= L
     dz *= L
     return dr * cr * cr, dr * cr * sr, dr * sr * sr, dz * cr, dz * sr
+
+
+def twist_jacobian_delta_uv(u: float, v: float, tensions_n: list[float],
+                            params: ArmParams) -> tuple[float, float, float, float, float]:
+    """``ΔJ`` (m/rad, the 5-tuple of :func:`estimation.force.jacobian_v_uv_scalar`) that turns
+    the CC Jacobian's across-plane column into the twisting rod's (see the module docstring),
+    at configuration (u, v) with the model's tendon tensions ``tensions_n`` (N; 0 = slack).
+    Exactly 0 at θ = 0."""
+    theta = math.hypot(u, v)
+    if theta < 1e-6:
+        return 0.0, 0.0, 0.0, 0.0, 0.0
+    cst = cc_constants(params)
+    L = cst.length_m
+    r = cst.pitch_radius_m
+    k = cst.tendon_n_per_m
+    kb = cst.bending_nm_per_rad
+    EI = kb * L
+    cd, sd = u / theta, v / theta
+    k_t = 0.0
+    t_sum = 0.0
+    for t_i, c, s in zip(tensions_n, cst.cos_alpha, cst.sin_alpha, strict=True):
+        if t_i > 0.0:
+            across = s * cd - c * sd  # sin(α_i − δ)
+            k_t += k * r * r * across * across
+            t_sum += t_i
+    gj = EI / (1.0 + params.backbone_poisson_ratio) + t_sum * r * r
+    h = math.sin(0.5 * theta)
+    a = 2.0 * h * h / (theta * theta)
+    b = math.sin(theta) / theta
+    x = -(L * L * a / EI) / (1.0 + k_t * L / EI)
+    eps_x = -L * L * b * b / (2.0 * EI) - k_t * x * L * b / EI - (L * L / gj) * (a - 0.5 * b * b)
+    rho_t = (-eps_x / b) / (L * a / (kb + k_t))
+    # (ρ_t − 1)·L·a·e_t ⊗ e_t, e_t = (−sin δ, cos δ, 0)
+    c_t = (rho_t - 1.0) * L * a
+    return c_t * sd * sd, -c_t * sd * cd, c_t * cd * cd, 0.0, 0.0
+
+
+def rod_jacobian_delta_uv(u: float, v: float, G: tuple[float, float, float],
+                          q_actuator_m: list[float], params: ArmParams
+                          ) -> tuple[float, float, float, float, float]:
+    """The rod's correction of the CC tip Jacobian at (u, v) (m/rad, the 5-tuple of
+    :func:`estimation.force.jacobian_v_uv_scalar`): the shape under the total tip force ``G``
+    (N, base; the contact plus the tip mass's load) in the bending plane, and the twist
+    across it with the tendons held at ``q_actuator_m`` (m). ``J_v(w) + ΔJ`` is the Jacobian
+    every estimator's statics, the tare and the plant's equilibrium use."""
+    cst = cc_constants(params)
+    L = cst.length_m
+    d1 = shape_jacobian_delta_uv(u, v, G, L, cst.bending_nm_per_rad * L)
+    r = cst.pitch_radius_m
+    k = cst.tendon_n_per_m
+    tens = [k * max(0.0, q - r * (c * u + s * v))
+            for q, c, s in zip(q_actuator_m, cst.cos_alpha, cst.sin_alpha, strict=True)]
+    d2 = twist_jacobian_delta_uv(u, v, tens, params)
+    return (d1[0] + d2[0], d1[1] + d2[1], d1[2] + d2[2], d1[3] + d2[3], d1[4] + d2[4])

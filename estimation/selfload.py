@@ -35,7 +35,7 @@ from numpy.typing import ArrayLike
 from arm import ArmParams
 from estimation.force import cc_constants, jacobian_v_uv_scalar
 from estimation.force_errors import InvalidSampleError
-from estimation.rodshape import shape_jacobian_delta_uv
+from estimation.rodshape import rod_jacobian_delta_uv
 
 __all__ = [
     "GRAVITY_M_S2",
@@ -44,7 +44,6 @@ __all__ = [
     "self_load_generalized_uv",
     "self_load_lateral_mass_kg",
     "specific_load_base",
-    "tip_force_jacobian_uv",
     "tip_specific_load_base",
 ]
 
@@ -95,21 +94,6 @@ def tip_specific_load_base(R_world_base: ArrayLike, R_world_tip: ArrayLike,
     return float(f[0]), float(f[1]), float(f[2])
 
 
-def tip_force_jacobian_uv(u: float, v: float, G: tuple[float, float, float],
-                          params: ArmParams) -> tuple[float, float, float, float, float]:
-    """The tip Jacobian ∂p/∂w (m/rad, the 5-tuple of
-    :func:`estimation.force.jacobian_v_uv_scalar`) through which a total tip force ``G`` (N,
-    base frame: the contact plus the tip mass's load) acts at the measured configuration
-    (u, v): the CC one plus the rod's shape under G in the bending plane
-    (:mod:`estimation.rodshape`), so that ``Jᵀ·G`` is the generalised force a planar rod
-    with that tip angle carries."""
-    cst = cc_constants(params)
-    L = cst.length_m
-    j = jacobian_v_uv_scalar(u, v, L)
-    d = shape_jacobian_delta_uv(u, v, G, L, cst.bending_nm_per_rad * L)
-    return (j[0] + d[0], j[1] + d[1], j[2] + d[2], j[3] + d[3], j[4] + d[4])
-
-
 def self_load_generalized_uv(u: float, v: float, f_base: tuple[float, float, float],
                              params: ArmParams,
                              f_tip: tuple[float, float, float] | None = None,
@@ -123,7 +107,8 @@ def self_load_generalized_uv(u: float, v: float, f_base: tuple[float, float, flo
     base's, ``g − a_tip`` with the tip's total acceleration (the base's and the arm's own
     motion; :func:`tip_specific_load_base`); None = ``f_base`` (the tip moves with the base).
     The backbone always takes ``f_base``. ``jac_tip``: the tip Jacobian the tip mass acts
-    through (:func:`tip_force_jacobian_uv` of the total tip force); None = the CC one."""
+    through (CC plus :func:`estimation.rodshape.rod_jacobian_delta_uv` of the total tip force);
+    None = the CC one."""
     mt = params.tip_mass_kg
     mb = params.backbone_mass_kg
     L = params.length_m
@@ -153,9 +138,10 @@ def loaded_configuration_uv(q_actuator_m: ArrayLike, params: ArmParams,
     """The configuration (u, v) the arm takes with its tendons held at ``q_actuator_m`` (m)
     under its own self-load (``f_base``, m/s²) and an optional external tip force (N, base):
     the root of ``k_b·w − r·Σ a_i·k·max(0, q_a,i − r·a_iᵀw) − Q_self(w) − J_v(w)ᵀF = 0``
-    (pull-only CC statics, the tip force ``F + m_t·f_tip`` acting through the rod's shape:
-    :func:`tip_force_jacobian_uv`), by Newton's method from ``w0`` (default: the unloaded
-    one). ``f_tip``: the tip mass's own specific load (see :func:`self_load_generalized_uv`)."""
+    (pull-only CC statics, the tip force ``F + m_t·f_tip`` acting through the rod's shape
+    and twist: :func:`estimation.rodshape.rod_jacobian_delta_uv`), by Newton's method from
+    ``w0`` (default: the unloaded one). ``f_tip``: the tip mass's own specific load (see
+    :func:`self_load_generalized_uv`)."""
     from estimation.force import unloaded_configuration_uv
 
     cst = cc_constants(params)
@@ -173,7 +159,6 @@ def loaded_configuration_uv(q_actuator_m: ArrayLike, params: ArmParams,
     t = f_base if f_tip is None else f_tip
     mt = params.tip_mass_kg
     G = (F[0] + mt * t[0], F[1] + mt * t[1], F[2] + mt * t[2])
-    EI = kb * L
     dj = (0.0, 0.0, 0.0, 0.0, 0.0)
 
     def resid(u: float, v: float) -> tuple[float, float]:
@@ -195,7 +180,7 @@ def loaded_configuration_uv(q_actuator_m: ArrayLike, params: ArmParams,
     h = 1e-7
     for _ in range(50):
         # the rod's shape under G at this iterate, frozen for the step (exact at the root)
-        dj = shape_jacobian_delta_uv(u, v, G, L, EI)
+        dj = rod_jacobian_delta_uv(u, v, G, q, params)
         g0, g1 = resid(u, v)
         a0, a1 = resid(u + h, v)
         b0, b1 = resid(u - h, v)

@@ -71,11 +71,10 @@ def test_tilting_a_straight_arm_alone_is_enough() -> None:
     assert abs(cal.tip_mass_kg - 0.040) <= TOLERANCE_KG, cal
 
 
-def test_the_calibrated_mass_leaves_the_estimators_less_phantom_force_than_the_true_one(
-        ) -> None:
-    """Tare level, pitch ±20°, no contact, on the rod twin: with the calibrated (CC-effective)
-    mass the observer reads 3.4 mN at worst here (≤ 6 mN asserted); with the true 40 g,
-    15 mN."""
+def test_the_calibrated_mass_leaves_the_estimators_a_few_mn_of_phantom_force() -> None:
+    """Tare level, pitch ±20°, no contact, on the rod twin: the model's statics are the rod's
+    (estimation.rodshape), so the true 40 g leaves ≈ 0.03 mN and the calibrated mass ≈ 1 mN
+    (≤ 6 mN asserted for both; with the CC arc's statics the true mass left 15 mN)."""
     cal = calibrate_tip_mass(twin_log(0.040), P0, pretension_n=PRETENSION_N)
 
     def worst(mass_kg: float) -> float:
@@ -90,7 +89,7 @@ def test_the_calibrated_mass_leaves_the_estimators_less_phantom_force_than_the_t
         return max(out)
 
     calibrated, true = worst(cal.tip_mass_kg), worst(0.040)
-    assert calibrated <= 0.006 and calibrated < true, (calibrated, true)
+    assert calibrated <= 0.006 and true <= 0.006, (calibrated, true)
 
 
 def test_a_massless_tip_reads_about_zero() -> None:

@@ -232,13 +232,14 @@ def test_the_tip_accelerometer_removes_the_tip_masss_inertia_in_a_top_speed_move
     """A top-speed move accelerates the tip at up to 30 m/s² relative to the base: the 40 g
     tip's inertia is 0.6–1.1 N, which the base's acceleration cannot tell. With the tip IMU's
     accelerometer in the sample the estimators remove it: exactly on the constant-curvature
-    statics the simulated plant solves (`paper`, linear in Δψ, leaves 0.06 N of a lateral
-    one), on the elastica twin to the model's error under that load (7–12 %)."""
+    statics the simulated plant solves (`paper`, linear in Δψ and without the rod's twist the
+    plant models, leaves 0.11 N of a lateral one), on the elastica twin to the model's error
+    under that load (7–12 %)."""
     psi = np.radians([30.0, 0.0])
     a = np.array(a_rel)
     with_acc, without = _with_and_without_accelerometer(kind, psi, a, "cc")
     assert without > 0.5
-    assert with_acc <= (0.07 if kind == "paper" and a_rel[1] else 1e-3)
+    assert with_acc <= (0.12 if kind == "paper" and a_rel[1] else 1e-3)
     if a_rel[1] == 0.0:  # the planar twin takes loads in the bending plane only
         with_acc, without = _with_and_without_accelerometer(kind, psi, a, "twin")
         assert without > 0.8

@@ -105,16 +105,16 @@ def test_out_of_plane_force_on_the_straight_3d_rod_is_estimated_like_an_in_plane
     assert _directional_ratio_on_3d_rod(0.0, (0.0, 0.3, 0.0)) == pytest.approx(1.0, abs=0.02)
 
 
-def test_bent_rod_twists_under_an_out_of_plane_force_which_cc_cannot_represent():
-    # A known limitation, kept visible: the single NiTi backbone is torsionally soft, the CC
-    # model has no twist, so CC-based estimates of out-of-plane forces at a bent pose are
-    # too large (≈1.9x at θ = 40°). In-plane forces are unaffected (see the validation).
-    assert _directional_ratio_on_3d_rod(40.0, (0.0, 0.3, 0.0)) > 1.5
+def test_bent_rod_twists_under_an_out_of_plane_force_and_the_estimators_model_it():
+    # The single NiTi backbone is torsionally soft: a bent rod turns its tip sideways ≈ 1.9x
+    # as far as the CC arc does at θ = 40° (CC-only estimates read 1.9x the force). The
+    # estimators' linearised twist (estimation.rodshape) brings it back to the force.
+    assert _directional_ratio_on_3d_rod(40.0, (0.0, 0.3, 0.0)) == pytest.approx(1.0, abs=0.03)
 
 
 @pytest.mark.parametrize("name", ["directional", "observer"])
 @pytest.mark.parametrize("F", [(0.0, 0.3, 0.0), (0.2, 0.35, -0.1)])
-def test_reported_2sigma_covers_the_out_of_plane_error_the_cc_model_makes(name, F):
+def test_reported_2sigma_covers_the_out_of_plane_error_left_after_the_twist(name, F):
     from estimation import ForceEstimator, ForceSample
     from estimation.twin import RodTwin3D
 
@@ -130,4 +130,4 @@ def test_reported_2sigma_covers_the_out_of_plane_error_the_cc_model_makes(name, 
                    for i in range(60)])[-1]
     err = np.abs(out.force_base_n - F)
     assert np.all(err <= 2.0 * out.sigma_n() + 1e-9)
-    assert np.linalg.norm(err) > 0.1  # the bias is real, not hidden
+    assert np.linalg.norm(err) <= 0.03  # the twist is modelled (CC alone erred by > 0.1 N)
