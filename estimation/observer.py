@@ -181,9 +181,15 @@ class ObserverEstimator(ForceEstimator):
         mt = p.tip_mass_kg
         # The tip force (the state's plus the tip mass's load) acts through the rod's shape
         # under it and its twist (estimation.rodshape), taken at the predicted state: the
-        # rod's statics at the fixed point, not the CC arc's.
-        Gt = (F0, F1, F2) if f_t is None else (F0 + mt * f_t[0], F1 + mt * f_t[1],
-                                               F2 + mt * f_t[2])
+        # rod's statics at the fixed point, not the CC arc's. Without a direction prior the
+        # state's force is the minimum-norm one: its unseen component, which bends the rod
+        # too, is unknown, so the shape is taken under the known self-load alone (the
+        # static paper rows read 0.090 N inward with the minimum-norm force's shape against
+        # 0.024 N with the CC arc's; the twist does not depend on the force).
+        d, gravity = self._prior.direction_base(sample)
+        Fs = (F0, F1, F2) if d is not None else (0.0, 0.0, 0.0)
+        Gt = Fs if f_t is None else (Fs[0] + mt * f_t[0], Fs[1] + mt * f_t[1],
+                                     Fs[2] + mt * f_t[2])
         jc = jacobian_v_uv_scalar(u, v, L)
         dj = rod_jacobian_delta_uv(u, v, Gt, q_a, p)
         j00, j01, j11, j20, j21 = (jc[0] + dj[0], jc[1] + dj[1], jc[2] + dj[2],
@@ -259,7 +265,6 @@ class ObserverEstimator(ForceEstimator):
         ]
         innov: list[float] = [c00 * b0 + c01 * b1_, c01 * b0 + c11 * b1_, -g0, -g1]
         rdiag: list[float] = [0.0, 0.0, s_mod2, s_mod2]
-        d, gravity = self._prior.direction_base(sample)
         if d is not None:
             d0, d1, d2 = d.tolist()
             # Orthonormal basis (b1, b2) of the plane perpendicular to d.
