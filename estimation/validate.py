@@ -414,8 +414,9 @@ def _explanation(result: ValidationResult, extra: Sequence[ValidationResult]) ->
     w("- **What removes the error.** With the direction known (the paper measured it with an "
       "EM tracker), the one measured component fixes the whole force: `directional` and "
       "`observer` evaluate the nonlinear CC statics (pull-only tensions, large deflection) "
-      "at the measured configuration. What remains is the CC model's error against the rod "
-      "(the tip-angle relation is within ≈3 % of the rod even at 1 N) and the IMU noise. "
+      "at the measured configuration, the tip force acting through the rod's shape under it "
+      "(`estimation.rodshape`; the CC arc's own tip-angle relation is within ≈3 % of the "
+      "rod at 1 N). What remains is the IMU noise and the model's discretisation. "
       "Without a prior, `observer` reports the seen part accurately and a 2σ of several "
       "newtons along the unseen direction, so its coverage stays honest.\n\n")
     return out.getvalue()
@@ -466,12 +467,14 @@ def render_out_of_plane(rows: Sequence[tuple[float, float, float]], force_n: flo
     w("| θ | estimate / applied | tip twist (deg) |\n|---|---|---|\n")
     for th, ratio, twist in rows:
         w(f"| {th:g}° | {ratio:.2f} | {twist:+.2f} |\n")
-    w("\nThe single backbone is torsionally soft and the CC model has no twist, so at a bent "
-      "pose an out-of-plane force deflects the tip more than CC predicts and every CC-based "
-      "estimate of it comes out too large. In-plane forces (the paper's experiment, and any "
-      "load in the bending plane) are unaffected. For perching with out-of-plane contact, "
-      "approach with the contact normal in the bending plane, or calibrate the δ-direction "
-      "stiffness on the real arm.\n\n")
+    w("\nThe single backbone is torsionally soft: at a bent pose an out-of-plane force turns "
+      "the tip sideways more than the constant-curvature arc can (a CC-only estimate reads "
+      "≈ 1 + 1.9·θ² times the force: 1.23 at 20°, 2.2 at 45°). The estimators model the "
+      "twist, linearised about the arc from the backbone's E·I and Poisson's ratio "
+      "(`arm.backbone_poisson_ratio`, 0.33 for NiTi, as the twin's) and the tendons "
+      "(`estimation.rodshape`); what is left is the table's. It assumes the real backbone "
+      "twists as a bare wire: spacer disks or tendon friction would stiffen it; calibrate "
+      "on the real arm if out-of-plane contact matters.\n\n")
     return out.getvalue()
 
 
