@@ -71,7 +71,7 @@ GRAVITY_WORLD_NED = np.array([0.0, 0.0, 1.0])
 _EYE3 = np.eye(3)
 _EYE3.setflags(write=False)
 #: at most this many fixed-point passes of the directional estimator's magnitude through the
-#: rod's shape (it stops when f changes by < 1e-9 N)
+#: rod's shape (it stops when f changes by < 1e-6 N)
 _SHAPE_ITER = 8
 
 
@@ -680,7 +680,7 @@ class DirectionalEstimator(ForceEstimator):
             a1 = j01 * d[0] + j11 * d[1] + j21 * d[2]
             aa = a0 * a0 + a1 * a1
             f_new = (a0 * h0 + a1 * h1) / aa if aa > 0.0 else math.nan
-            done = not math.isfinite(f_new) or abs(f_new - f) < 1e-9
+            done = not math.isfinite(f_new) or abs(f_new - f) < 1e-6
             f = f_new
             if done or frozen:
                 break

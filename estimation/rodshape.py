@@ -25,8 +25,10 @@ Jacobian this shape makes: ``ΔJ = ΔJ_θ ⊗ e_r`` (only the θ-column changes:
 the plane, so the force across it keeps the CC column; see MODEL.md and the out-of-plane study
 for what the CC model lacks there). The effective ``J = J_v(w) + ΔJ`` is used as ``J_vᵀ`` is,
 for the external force and the tip mass alike. Regular at θ = 0 (the plane is then that of the
-lateral part of G, where it bends). Quadrature: the trapezoid rule on ``_N`` intervals, the arc's
-own terms taken with the same rule, so the correction is exactly 0 for G = 0.
+lateral part of G, where it bends). Beyond ≈ 3 N of tip force the plain fixed point may not
+converge; the correction is then 0 (the CC arc's Jacobian). Quadrature: the trapezoid rule on
+``_N`` intervals, the arc's own terms taken with the same rule, so the correction is exactly 0
+for G = 0.
 
 **Across the plane** (:func:`twist_jacobian_delta_uv`): the CC arm can turn its tip sideways
 only by changing δ, which the tendons resist; a rod also twists (torsion GJ = E·I/(1 + ν), plus
@@ -55,10 +57,10 @@ from estimation.force import cc_constants
 
 __all__ = ["rod_jacobian_delta_uv", "shape_jacobian_delta_uv", "twist_jacobian_delta_uv"]
 
-_N = 24
+_N = 16
 _SIGMA = tuple(i / _N for i in range(_N + 1))
 _ITER_MAX = 30
-_TOL_RAD = 1e-12
+_TOL_RAD = 1e-9
 
 
 def shape_jacobian_delta_uv(u: float, v: float, G: tuple[float, float, float],
@@ -100,6 +102,10 @@ def shape_jacobian_delta_uv(u: float, v: float, G: tuple[float, float, float],
         phi = new
         if change < _TOL_RAD:
             break
+    else:
+        # Beyond ≈ 3 N of tip force (the arm's loads are ≤ 1.5 N; the force limit stops it
+        # earlier) the plain fixed point can oscillate: then the CC arc's Jacobian is kept.
+        return 0.0, 0.0, 0.0, 0.0, 0.0
     # ΔJ_θ = L·∫σ[(cos φ − cos θσ) e_r − (sin φ − sin θσ) e_z] dσ (same trapezoid rule)
     dr = dz = 0.0
     for i, (p, a) in enumerate(zip(phi, arc, strict=True)):
