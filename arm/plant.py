@@ -282,9 +282,10 @@ class ArmPlant:
         exact active-set solve of the piecewise-linear tendon statics (the model's damped
         Newton alone takes up to tens of ms from a cold start; warm, it confirms in one or two
         residual evaluations, which keeps the emulator's replies on time). Without any load,
-        the estimators' exact active-set solve (``unloaded_configuration_uv``). With a self-load,
-        the same pull-only CC statics with the arm's own mass added
-        (:func:`estimation.selfload.loaded_configuration_uv`), from the same warm start;
+        the estimators' exact active-set solve (``unloaded_configuration_uv``). With a load (a
+        tip force, the arm's own mass), the estimators' statics
+        (:func:`estimation.selfload.loaded_configuration_uv`: pull-only CC, the tip force
+        through the rod's shape and twist), from the same warm start;
         ``f_tip``: the tip mass's own specific load when it accelerates relative to the base."""
         if not any(f_self) and not force.any() and f_tip is None:
             # no load at all: the exact active-set solve of the same statics (18 µs; the
@@ -295,18 +296,21 @@ class ArmPlant:
             theta = float(np.hypot(u, v))
             return np.array([theta, float(np.arctan2(v, u)) if theta > 0 else 0.0])
         guess = self._active_set_guess(q_eff, force, psi0)
-        if any(f_self) or f_tip is not None:
+        if any(f_self) or f_tip is not None or force.any():
+            # one statics with the estimators' (issue 12): the tip force, a contact's and the
+            # tip mass's, acts through the rod's shape and twist (estimation.rodshape)
             from estimation.selfload import loaded_configuration_uv
 
             w0 = (float(guess[0] * np.cos(guess[1])), float(guess[0] * np.sin(guess[1])))
             u, v = loaded_configuration_uv(q_eff, self.params, f_self, w0=w0,
                                            tip_force_base_n=force, f_tip=f_tip)
             theta = float(np.hypot(u, v))
-            if not np.isfinite(theta):
+            if np.isfinite(theta):
+                return np.array([theta, float(np.arctan2(v, u)) if theta > 0 else 0.0])
+            if any(f_self) or f_tip is not None:
                 self.solver_failures += 1
                 return guess
-            return np.array([theta, float(np.arctan2(v, u)) if theta > 0 else 0.0])
-        try:
+        try:  # a tip force alone that Newton could not solve: the CC arc's damped Newton
             return np.asarray(equilibrium_configuration(
                 q_eff, self.params, tip_force_base=force, psi0=guess, tol=1e-10), dtype=float)
         except ArmError:
