@@ -7,14 +7,17 @@ measurements:
 
 1. IMU: ``w̄ = (u, v)`` projected from the tare-corrected ``R_base_tip``; noise
    ``imu_sigma_deg`` per axis.
-2. CC statics as a pseudo-measurement ``0 = ∇E(w) − J_qᵀ τ(w) − J_v(w)ᵀ F`` with pull-only
-   tendons ``τ_i = k·max(0, q_a,i − q_i(w))`` held at the commanded displacements; its noise
-   is ``model_abs_sigma_nm``. The CC model's systematic error (the rod twin puts it at ≤ 3 %
-   of the seen force, ``model_rel_sigma``) is a bias, not noise: it is added to the reported
-   covariance instead, together with the residual orientation bias ``imu_bias_sigma_deg``
-   and the CC model's missing twist: the force acting across the bending plane is
-   overestimated by ≈ ``torsion_rel_per_rad2``·θ² (1.9/rad² on the 3-D rod twin, see
-   docs/validation.md), added as a relative error on that part.
+2. CC statics as a pseudo-measurement ``0 = ∇E(w) − J_qᵀ τ(w) − J(w, G)ᵀ F`` with pull-only
+   tendons ``τ_i = k·max(0, q_a,i − q_i(w))`` held at the commanded displacements, and the
+   tip force (with the tip mass's load, G) acting through ``J = J_v + ΔJ``: the CC Jacobian
+   plus the rod's shape under G in the bending plane and its twist across it
+   (:func:`estimation.rodshape.rod_jacobian_delta_uv`); its noise is ``model_abs_sigma_nm``.
+   The model's systematic error (the rod twin puts it at ≤ 3 % of the seen force,
+   ``model_rel_sigma``) is a bias, not noise: it is added to the reported covariance
+   instead, together with the residual orientation bias ``imu_bias_sigma_deg`` and what the
+   linearised twist leaves of a force across the bending plane, ≈
+   ``torsion_rel_per_rad2``·θ² (0.25/rad², 15 % at 45°, where the 3-D rod twin shows ≤ 8 %;
+   the CC arc alone errs by 1.9/rad²), added as a relative error on that part.
 3. Tendon tensions (servo Present Load), when the sample carries them: ``τ(w)`` with noise
    ``tension_sigma_n``. They measure the same tip rotation as the IMU (each tendon stretches by
    r·Δφ(L)), but do not depend on the base attitude or the IMU's heading drift.
@@ -51,6 +54,7 @@ from estimation.estimators import (
 from estimation.force import cc_constants, jacobian_v_uv_scalar
 from estimation.force_errors import InvalidSampleError
 from estimation.projection import uv_from_orientation_scalar
+from estimation.rodshape import rod_jacobian_delta_uv
 from estimation.selfload import self_load_generalized_uv
 
 __all__ = ["ObserverEstimator"]
@@ -68,7 +72,7 @@ class ObserverEstimator(ForceEstimator):
     ``config_rate_sigma_rad_s`` 1.0, ``imu_bias_sigma_deg`` 0.1,
     ``prior`` (None, "gravity", ("base"|"world", [x,y,z])),
     ``prior_sigma_n`` 1e-3, ``use_tensions`` True, ``pretension_n`` 0,
-    ``torsion_rel_per_rad2`` 1.9."""
+    ``torsion_rel_per_rad2`` 0.25."""
 
     name = "observer"
 
@@ -76,7 +80,7 @@ class ObserverEstimator(ForceEstimator):
                  model_rel_sigma: float = 0.03, model_abs_sigma_nm: float = 2e-4,
                  force_rate_sigma_n_s: float = 0.02, config_rate_sigma_rad_s: float = 1.0,
                  prior: Any = None, prior_sigma_n: float = 1e-3, use_tensions: bool = True,
-                 torsion_rel_per_rad2: float = 1.9, **common: Any) -> None:
+                 torsion_rel_per_rad2: float = 0.25, **common: Any) -> None:
         super().__init__(params, **common)
         for key, value in (("tension_sigma_n", tension_sigma_n),
                            ("model_rel_sigma", model_rel_sigma),
@@ -172,22 +176,38 @@ class ObserverEstimator(ForceEstimator):
                 kcc += ca[i] * ca[i]
                 kcs += ca[i] * sa[i]
                 kss += sa[i] * sa[i]
-        j00, j01, j11, j20, j21 = jacobian_v_uv_scalar(u, v, L)
+        f_b = self.specific_load(sample)
+        f_t = (self.tip_load(sample) or f_b) if f_b is not None else None
+        mt = p.tip_mass_kg
+        # The tip force (the state's plus the tip mass's load) acts through the rod's shape
+        # under it and its twist (estimation.rodshape), taken at the predicted state: the
+        # rod's statics at the fixed point, not the CC arc's. Without a direction prior the
+        # state's force is the minimum-norm one: its unseen component, which bends the rod
+        # too, is unknown, so the shape is taken under the known self-load alone (the
+        # static paper rows read 0.090 N inward with the minimum-norm force's shape against
+        # 0.024 N with the CC arc's; the twist does not depend on the force).
+        d, gravity = self._prior.direction_base(sample)
+        Fs = (F0, F1, F2) if d is not None else (0.0, 0.0, 0.0)
+        Gt = Fs if f_t is None else (Fs[0] + mt * f_t[0], Fs[1] + mt * f_t[1],
+                                     Fs[2] + mt * f_t[2])
+        jc = jacobian_v_uv_scalar(u, v, L)
+        dj = rod_jacobian_delta_uv(u, v, Gt, q_a, p)
+        j00, j01, j11, j20, j21 = (jc[0] + dj[0], jc[1] + dj[1], jc[2] + dj[2],
+                                   jc[3] + dj[3], jc[4] + dj[4])
         JvT_F0 = j00 * F0 + j01 * F1 + j20 * F2
         JvT_F1 = j01 * F0 + j11 * F1 + j21 * F2
         g0 = EI_L * u - r * sum_tc - JvT_F0
         g1 = EI_L * v - r * sum_ts - JvT_F1
-        f_b = self.specific_load(sample)
-        if f_b is not None:
+        if f_b is not None and f_t is not None:
             # the arm's own mass (estimation.selfload): its generalised force is exact here;
             # in the linearisation below the tip mass is exact and the backbone is lumped at
             # the tip as m_b/4 (its ∂Q/∂w weight ∫σ³dσ), a few % of a term that is itself
             # ≈ 5 % of the stiffness: it changes the filter's path, not its fixed point.
-            f_t = self.tip_load(sample) or f_b  # the tip accelerometer's, else the base's
-            qs0, qs1 = self_load_generalized_uv(u, v, f_b, p, f_t)
+            qs0, qs1 = self_load_generalized_uv(u, v, f_b, p, f_t,
+                                                (j00, j01, j11, j20, j21))
             g0 -= qs0
             g1 -= qs1
-            mt, mq = p.tip_mass_kg, 0.25 * p.backbone_mass_kg
+            mq = 0.25 * p.backbone_mass_kg
             G0 = F0 + mt * f_t[0] + mq * f_b[0]
             G1 = F1 + mt * f_t[1] + mq * f_b[1]
             G2 = F2 + mt * f_t[2] + mq * f_b[2]
@@ -245,7 +265,6 @@ class ObserverEstimator(ForceEstimator):
         ]
         innov: list[float] = [c00 * b0 + c01 * b1_, c01 * b0 + c11 * b1_, -g0, -g1]
         rdiag: list[float] = [0.0, 0.0, s_mod2, s_mod2]
-        d, gravity = self._prior.direction_base(sample)
         if d is not None:
             d0, d1, d2 = d.tolist()
             # Orthonormal basis (b1, b2) of the plane perpendicular to d.
