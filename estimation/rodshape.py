@@ -52,15 +52,42 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
+from numpy.typing import NDArray
+
 from arm import ArmParams
 from estimation.force import cc_constants
 
 __all__ = ["rod_jacobian_delta_uv", "shape_jacobian_delta_uv", "twist_jacobian_delta_uv"]
 
 _N = 16
-_SIGMA = tuple(i / _N for i in range(_N + 1))
+_SIGMA = np.linspace(0.0, 1.0, _N + 1)
 _ITER_MAX = 30
 _TOL_RAD = 1e-9
+
+
+def _shape_operator(n: int) -> NDArray[np.float64]:
+    """``A`` with ``∫_0^σ μ − σ ∫_0^1 μ = A·f`` on the grid (μ(σ) = ∫_σ^1 f), both integrals
+    by the trapezoid rule on ``n`` intervals: the fixed point's linear part, once."""
+    ds = 1.0 / n
+    tail = np.zeros((n + 1, n + 1))  # μ = tail·f: trapezoids from the tip down to σ_i
+    for i in range(n - 1, -1, -1):
+        tail[i] = tail[i + 1]
+        tail[i, i] += 0.5 * ds
+        tail[i, i + 1] += 0.5 * ds
+    head = np.zeros((n + 1, n + 1))  # ∫_0^σ μ = head·μ
+    for i in range(1, n + 1):
+        head[i] = head[i - 1]
+        head[i, i - 1] += 0.5 * ds
+        head[i, i] += 0.5 * ds
+    integral = head @ tail
+    return integral - np.outer(np.linspace(0.0, 1.0, n + 1), integral[n])
+
+
+_A = _shape_operator(_N)
+#: trapezoid weights of L·∫σ(·)dσ for ΔJ_θ (per unit L)
+_W_SIGMA = np.where((np.arange(_N + 1) == 0) | (np.arange(_N + 1) == _N), 0.5, 1.0) \
+    * (1.0 / _N) * _SIGMA
 
 
 def shape_jacobian_delta_uv(u: float, v: float, G: tuple[float, float, float],
@@ -82,23 +109,14 @@ def shape_jacobian_delta_uv(u: float, v: float, G: tuple[float, float, float],
     if g_r == 0.0 and g_z == 0.0:
         return 0.0, 0.0, 0.0, 0.0, 0.0
     L = length_m
-    n = _N
-    ds = 1.0 / n
-    c_sh = L * L / ei_nm2  # μ = L·(…), φ correction = (L/EI)·∫μ: L²/EI per unit G
-    arc = [theta * s for s in _SIGMA]
-    phi = list(arc)
+    # μ = L·(…), φ correction = (L/EI)·∫μ: L²/EI per unit G, folded into the operator
+    a_op = (L * L / ei_nm2) * _A
+    arc = theta * _SIGMA
+    phi = arc
     for _ in range(_ITER_MAX):
-        # m(σ) = ∫_σ^1 (cos φ g_r − sin φ g_z) dσ' (per unit L), trapezoid from the tip
-        f = [math.cos(p) * g_r - math.sin(p) * g_z for p in phi]
-        mu = [0.0] * (n + 1)
-        for i in range(n - 1, -1, -1):
-            mu[i] = mu[i + 1] + 0.5 * ds * (f[i] + f[i + 1])
-        im = [0.0] * (n + 1)
-        for i in range(1, n + 1):
-            im[i] = im[i - 1] + 0.5 * ds * (mu[i - 1] + mu[i])
-        tot = im[n]
-        new = [a + c_sh * (im[i] - _SIGMA[i] * tot) for i, a in enumerate(arc)]
-        change = max(abs(a - b) for a, b in zip(new, phi, strict=True))
+        # φ = arc + (L²/EI)·A·(cos φ g_r − sin φ g_z)
+        new = arc + a_op @ (np.cos(phi) * g_r - np.sin(phi) * g_z)
+        change = float(np.max(np.abs(new - phi)))
         phi = new
         if change < _TOL_RAD:
             break
@@ -107,13 +125,8 @@ def shape_jacobian_delta_uv(u: float, v: float, G: tuple[float, float, float],
         # earlier) the plain fixed point can oscillate: then the CC arc's Jacobian is kept.
         return 0.0, 0.0, 0.0, 0.0, 0.0
     # ΔJ_θ = L·∫σ[(cos φ − cos θσ) e_r − (sin φ − sin θσ) e_z] dσ (same trapezoid rule)
-    dr = dz = 0.0
-    for i, (p, a) in enumerate(zip(phi, arc, strict=True)):
-        wgt = (0.5 if i in (0, n) else 1.0) * ds * _SIGMA[i]
-        dr += wgt * (math.cos(p) - math.cos(a))
-        dz -= wgt * (math.sin(p) - math.sin(a))
-    dr *= L
-    dz *= L
+    dr = L * float(_W_SIGMA @ (np.cos(phi) - np.cos(arc)))
+    dz = -L * float(_W_SIGMA @ (np.sin(phi) - np.sin(arc)))
     return dr * cr * cr, dr * cr * sr, dr * sr * sr, dz * cr, dz * sr
 
 
