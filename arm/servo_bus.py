@@ -417,11 +417,33 @@ class DynamixelBus(ServoBus):
     def _read(self, servo_id: int, item: ct.Item) -> int:
         port = self._require_port()
         for _ in range(self.config.retries):
-            data, result, error = self._ph.readTxRx(port, servo_id, item.address, item.size)
+            data, result, error = self._read_exact(port, servo_id, item)
             if result not in _RETRYABLE:
                 break
         self._check(servo_id, f"read {item.name}", result, error)
         return item.decode(bytes(data))
+
+    def _read_exact(self, port: SelectPortHandler, servo_id: int,
+                    item: ct.Item) -> tuple[list[int], int, int]:
+        """The SDK's READ, with the reply held to the length asked for: the SDK takes the first
+        status packet with the servo's ID whatever its length, so a late reply to an earlier
+        request (its cyclic block, a ping) read as this one, and each read after it took the
+        one before's reply. A reply of another length is COMM_RX_CORRUPT (retried)."""
+        tx = [0] * 14
+        tx[sdk.PKT_ID] = servo_id
+        tx[sdk.PKT_LENGTH_L] = 7
+        tx[sdk.PKT_INSTRUCTION] = sdk.INST_READ
+        tx[sdk.PKT_PARAMETER0:sdk.PKT_PARAMETER0 + 4] = [
+            sdk.DXL_LOBYTE(item.address), sdk.DXL_HIBYTE(item.address),
+            sdk.DXL_LOBYTE(item.size), sdk.DXL_HIBYTE(item.size)]
+        rx, result, error = self._ph.txRxPacket(port, tx)
+        if result != sdk.COMM_SUCCESS:
+            return [], result, error
+        # status length = instruction + error + parameters + CRC
+        if sdk.DXL_MAKEWORD(rx[sdk.PKT_LENGTH_L], rx[sdk.PKT_LENGTH_H]) != item.size + 4:
+            return [], sdk.COMM_RX_CORRUPT, 0
+        return list(rx[sdk.PKT_PARAMETER0 + 1:sdk.PKT_PARAMETER0 + 1 + item.size]), \
+            result, rx[sdk.PKT_ERROR]
 
     def _require_port(self) -> SelectPortHandler:
         if self._port is None:

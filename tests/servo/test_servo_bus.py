@@ -334,3 +334,46 @@ def test_cyclic_io_before_start_says_to_start_first(emulator: ServoEmulator) -> 
         bus.read()
     with pytest.raises(ServoBusError, match="start"):
         bus.write_goal_positions({1: 2048})
+
+
+def test_a_late_reply_to_another_read_is_not_taken_for_the_position(
+        emulator: ServoEmulator) -> None:
+    """A servo's late status packet (here: its 12-byte cyclic block, as after a timeout on a
+    loaded bus or a slow USB adapter) arrives just before the reply to a Present Position
+    read. The SDK takes the first packet with the right ID whatever its length, so its first
+    4 bytes (sentinel, error bits, load) became the position: the recovery's turn offset then
+    put every later reading thousands of turns off (θ ≈ 8·10⁷°, seen under starvation). A
+    reply whose length is not the one asked for is now a corrupt reply, and the read retried."""
+    from arm.dynamixel import protocol as proto
+
+    with DynamixelBus(make_config(emulator.port_path, reping_period_s=0.05)) as bus:
+        emulator.inject_no_reply(1)
+        for _ in range(3):
+            bus.read()
+        armed = {"on": True}
+        original_send = emulator._send
+
+        def late_block_first(replies: list, *args: object, **kwargs: object) -> None:
+            for i, (servo, raw) in enumerate(replies):
+                params = int.from_bytes(raw[5:7], "little") - 4
+                if armed["on"] and servo.servo_id == 1 and params == 4:  # a 4-byte read
+                    armed["on"] = False
+                    stale = proto.encode_status(1, 0, bytes([ct.FAST_BLOCK_SENTINEL, 0, 0x40,
+                                                             0x01, 0, 0, 0, 0, 0, 8, 0, 0]))
+                    replies = [*replies[:i], (servo, stale), *replies[i:]]
+                    break
+            original_send(replies, *args, **kwargs)
+
+        emulator._send = late_block_first  # type: ignore[method-assign]
+        emulator.inject_no_reply(1, False)
+        time.sleep(0.06)
+        faults: list[ServoFault] = []
+        wait_until(lambda: bool(faults.extend(bus.read().faults)) or any(
+            f.kind is FaultKind.RECOVERED for f in faults), 5.0,
+            lambda: f"servo 1 recovered; faults {faults}")
+        assert not armed["on"], "no 4-byte read of servo 1 to answer late"
+        # the packets after the late one may each still be one behind (rejected, not read as
+        # another register); every reading of servo 1 from then on is where it is
+        seen = [r.servos[1].position_ticks for r in (bus.read() for _ in range(10))
+                if 1 in r.servos]
+        assert seen and all(abs(p - 2048) < 50 for p in seen), seen
