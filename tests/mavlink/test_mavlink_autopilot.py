@@ -374,9 +374,12 @@ def test_scaled_imu_in_mg_becomes_m_s2(no_highres_autopilot, handler, tmp_path) 
     try:
         s = handler.wait_event("acceleration", 10.0)
         assert s.source == "SCALED_IMU" and 0 < s.time_boot_s <= ap.now()
-        mg = GRAVITY_M_S2 / 1000.0  # int16 mG, truncated: within 1 mG of the truth
+        # int16 mG, truncated: within 1 mG of the truth at the sample's instant; that instant
+        # is known to the ms (time_boot_ms), in which the wobble moves it up to ~0.3 mG (a
+        # loaded run read 1.04 mG off with 1.01 allowed)
+        mg = GRAVITY_M_S2 / 1000.0
         assert s.specific_force_body_mps2 == pytest.approx(
-            specific_force(ap, s.time_boot_s), abs=1.01 * mg)
+            specific_force(ap, s.time_boot_s), abs=1.5 * mg)
     finally:
         b.stop()
 
