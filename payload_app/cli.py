@@ -23,24 +23,30 @@ EXIT_THREAD_DIED = 70  # sysexits.h EX_SOFTWARE: a thread died and was not resta
 # of payload_app.thread_guard); the arm was stopped safely and systemd's Restart= brings it back
 EXIT_INTERRUPTED = 130  # 128 + SIGINT: Ctrl-C before the command was running
 
-# Modules providing subcommands, in the order `--help` lists them.
-COMMAND_MODULES: tuple[str, ...] = (
-    "payload_app.cmd_model",
-    "payload_app.cmd_run",
-    "payload_app.cmd_demo",
-    "payload_app.cmd_check_config",
-    "payload_app.cmd_check_plan",
-    "payload_app.cmd_plan",
-    "payload_app.cmd_calibrate",
-    "payload_app.cmd_calibrate_mass",
-    "payload_app.cmd_estimate",
-    "payload_app.cmd_report",
-    "payload_app.cmd_validate",
-    "payload_app.cmd_gcs",
-)
+# The subcommands and the module providing each, in the order `--help` lists them.
+COMMANDS: dict[str, str] = {
+    "model": "payload_app.cmd_model",
+    "run": "payload_app.cmd_run",
+    "demo": "payload_app.cmd_demo",
+    "check-config": "payload_app.cmd_check_config",
+    "check-plan": "payload_app.cmd_check_plan",
+    "plan": "payload_app.cmd_plan",
+    "calibrate-tendons": "payload_app.cmd_calibrate",
+    "calibrate-mass": "payload_app.cmd_calibrate_mass",
+    "estimate": "payload_app.cmd_estimate",
+    "report": "payload_app.cmd_report",
+    "validate": "payload_app.cmd_validate",
+    "gcs": "payload_app.cmd_gcs",
+}
 
 
-def build_parser() -> argparse.ArgumentParser:
+def build_parser(argv: Sequence[str] | None = None) -> argparse.ArgumentParser:
+    """The command line's parser. Given the arguments ``argv`` that name a command first,
+    only that command's module is imported and registered: every module imports what its
+    command needs (the service's ``run`` imports none of the ground tools, the planner,
+    the report), and the service's first heartbeat waited for all of them (issue 13).
+    Without ``argv``, or when ``argv`` names no command (``--help``, a typo), every
+    command is registered, so the help and the error list them all."""
     parser = argparse.ArgumentParser(
         prog="continuum-payload",
         description="A cable-driven continuum arm as a MAVLink payload.",
@@ -48,13 +54,29 @@ def build_parser() -> argparse.ArgumentParser:
         "config or input file (the message says what to fix); 3 `run --duration` ended "
         "without any autopilot heard; 130 interrupted before the command was running.",
     )
-    parser.add_argument("--version", action="version",
-                        version=f"%(prog)s {_version()}")
+    parser.add_argument("--version", action=_VersionAction)
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     sub.required = True
-    for name in COMMAND_MODULES:
-        importlib.import_module(name).register(sub)
+    first = argv[0] if argv else None
+    names = [first] if first in COMMANDS else list(COMMANDS)
+    for name in names:
+        importlib.import_module(COMMANDS[name]).register(sub)
     return parser
+
+
+class _VersionAction(argparse.Action):
+    """``--version``: the installed package's version, looked up only when asked for
+    (``importlib.metadata`` is a tenth of a second of every start otherwise)."""
+
+    def __init__(self, option_strings: Sequence[str], dest: str = argparse.SUPPRESS,
+                 default: str = argparse.SUPPRESS,
+                 help: str = "show program's version number and exit") -> None:
+        super().__init__(option_strings, dest=dest, default=default, nargs=0, help=help)
+
+    def __call__(self, parser: argparse.ArgumentParser, namespace: argparse.Namespace,
+                 values: object, option_string: str | None = None) -> None:
+        sys.stdout.write(f"{parser.prog} {_version()}\n")  # where argparse's "version" prints
+        parser.exit()
 
 
 def _version() -> str:
@@ -68,7 +90,8 @@ def _version() -> str:
 
 def main(argv: Sequence[str] | None = None) -> int:
     try:
-        args = build_parser().parse_args(argv)
+        args_in = sys.argv[1:] if argv is None else list(argv)
+        args = build_parser(args_in).parse_args(args_in)
         code = args.func(args)
         sys.stdout.flush()
     except KeyboardInterrupt:

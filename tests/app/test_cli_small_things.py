@@ -12,6 +12,7 @@ import sys
 import threading
 import time
 from pathlib import Path
+from typing import Any
 
 import pytest
 
@@ -30,6 +31,36 @@ def test_version_prints_the_package_version() -> None:
     done = cli("--version")
     assert done.returncode == 0
     assert done.stdout.startswith("continuum-payload ")
+
+
+def test_each_command_is_registered_by_the_module_cli_names_for_it() -> None:
+    from payload_app.cli import COMMANDS, build_parser
+
+    def commands(parser: Any) -> list[str]:
+        sub = next(a for a in parser._actions if a.dest == "command")
+        return list(sub.choices)
+
+    assert commands(build_parser()) == list(COMMANDS)
+    for name in COMMANDS:  # a named command: its module alone
+        assert commands(build_parser([name, "--help"])) == [name]
+    assert commands(build_parser(["--help"])) == list(COMMANDS)
+    assert commands(build_parser(["no-such-command"])) == list(COMMANDS)
+
+
+def test_run_imports_no_other_command_and_no_package_metadata() -> None:
+    code = ("import sys; from payload_app.cli import build_parser; build_parser(['run']); "
+            "print(sorted(m for m in sys.modules if m.startswith('payload_app.cmd_') "
+            "or m == 'importlib.metadata'))")
+    done = subprocess.run([sys.executable, "-c", code], cwd=REPO, capture_output=True,
+                          text=True, timeout=60)
+    assert done.returncode == 0, done.stderr
+    assert done.stdout.strip() == "['payload_app.cmd_run']"
+
+
+def test_a_typo_lists_every_command() -> None:
+    done = cli("rnu")
+    assert done.returncode == 2
+    assert "invalid choice: 'rnu'" in done.stderr and "calibrate-tendons" in done.stderr
 
 
 def test_model_refuses_a_negative_theta_in_degrees_not_radians() -> None:
