@@ -30,6 +30,8 @@ from types import ModuleType
 
 import pymavlink
 
+from continuum_payload import bytecode
+
 XML_PATH = Path(__file__).with_name("xml") / "continuum.xml"
 # MAVExplorer graphs of our telemetry (copy into ~/.mavproxy/; README "After the flight")
 MAVEXPLORER_GRAPHS = Path(__file__).with_name("xml") / "mavexplorer-graphs.xml"
@@ -77,8 +79,7 @@ def xml_digest() -> str:
 
 
 def _cache_dir() -> Path:
-    base = os.environ.get("XDG_CACHE_HOME") or str(Path.home() / ".cache")
-    return Path(base) / "continuum-payload" / f"dialect-{xml_digest()[:16]}"
+    return bytecode.cache_dir() / f"dialect-{xml_digest()[:16]}"
 
 
 def _import_file(path: Path) -> ModuleType:
@@ -100,7 +101,7 @@ def _import_committed() -> ModuleType:
     if spec is None or spec.origin is None:
         raise ImportError(f"no module {name}")
     source = Path(spec.origin)
-    if spec.cached is not None and _fresh_bytecode(source, Path(spec.cached)):
+    if spec.cached is not None and bytecode.fresh_bytecode(source, Path(spec.cached)):
         return importlib.import_module(name)
     digest = hashlib.sha256(source.read_bytes()).hexdigest()[:16]
     pyc = _cache_dir() / f"{MODULE_NAME}-{digest}.{sys.implementation.cache_tag}.pyc"
@@ -123,21 +124,6 @@ def _import_committed() -> ModuleType:
         del sys.modules[name]
         raise
     return module
-
-
-def _fresh_bytecode(source: Path, pyc: Path) -> bool:
-    """Whether Python's own bytecode for ``source`` exists and matches it (PEP 552
-    timestamp form: flags 0, then the source's mtime and size)."""
-    try:
-        with pyc.open("rb") as f:
-            header = f.read(16)
-        st = source.stat()
-    except OSError:
-        return False
-    return (len(header) == 16 and header[:4] == importlib.util.MAGIC_NUMBER
-            and int.from_bytes(header[4:8], "little") == 0
-            and int.from_bytes(header[8:12], "little") == int(st.st_mtime) & 0xFFFFFFFF
-            and int.from_bytes(header[12:16], "little") == st.st_size & 0xFFFFFFFF)
 
 
 def load() -> ModuleType:

@@ -13,6 +13,8 @@ import os
 import sys
 from collections.abc import Sequence
 
+from continuum_payload import bytecode
+
 # Exit codes (README "Command line"; INTERFACES.md: 0 ok, 2 bad usage or config, 1 runtime
 # failure; 3 and 70 are ours).
 EXIT_OK = 0
@@ -73,8 +75,8 @@ class _VersionAction(argparse.Action):
                  help: str = "show program's version number and exit") -> None:
         super().__init__(option_strings, dest=dest, default=default, nargs=0, help=help)
 
-    def __call__(self, parser: argparse.ArgumentParser, namespace: argparse.Namespace,
-                 values: object, option_string: str | None = None) -> None:
+    def __call__(self, parser: argparse.ArgumentParser, _namespace: argparse.Namespace,
+                 _values: object, _option_string: str | None = None) -> None:
         sys.stdout.write(f"{parser.prog} {_version()}\n")  # where argparse's "version" prints
         parser.exit()
 
@@ -89,6 +91,7 @@ def _version() -> str:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
+    bytecode.install()  # before the command's modules are imported (issue 13)
     try:
         args_in = sys.argv[1:] if argv is None else list(argv)
         args = build_parser(args_in).parse_args(args_in)
