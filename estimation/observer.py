@@ -38,7 +38,6 @@ import math
 from typing import Any
 
 import numpy as np
-from numpy.linalg import _umath_linalg  # type: ignore[attr-defined]
 from numpy.typing import NDArray
 
 from arm import ArmParams
@@ -270,8 +269,9 @@ class ObserverEstimator(ForceEstimator):
         # LAPACK's LU solve (dgesv) through numpy. scipy's dgesv wrapper skips numpy's checks
         # (~20 us less per sample), but importing scipy.linalg costs the service 22 MB resident
         # and 0.7 s of start-up for this one call.
-        Kt = _solve(S, PHt.T)
-        if Kt is None:  # S is singular
+        try:
+            Kt = np.linalg.solve(S, PHt.T)
+        except np.linalg.LinAlgError:  # S is singular
             return self._invalid(sample, "singular innovation covariance")
         Kg = Kt.T
         unseen: NDArray[np.float64] | None = None
@@ -286,7 +286,7 @@ class ObserverEstimator(ForceEstimator):
             nn = n0 * n0 + n1 * n1 + n2 * n2
             if nn > 0.0:
                 nv = np.array([n0, n1, n2]) / math.sqrt(nn)
-                Kg[2:, :] -= nv[:, None] * (nv @ Kg[2:, :])  # np.outer's product, less overhead
+                Kg[2:, :] -= np.outer(nv, nv @ Kg[2:, :])
                 unseen = nv
         x += Kg @ np.array(innov)
         if unseen is not None:
@@ -358,20 +358,3 @@ class ObserverEstimator(ForceEstimator):
     def _invalid(self, sample: ForceSample, why: str) -> ForceEstimate:
         return ForceEstimate(sample.t_s, np.zeros(3), self.unseen_sigma_n**2 * np.eye(3), False,
                              np.zeros(2), reason=why)
-
-
-def _solve(a: NDArray[np.float64], b: NDArray[np.float64]) -> NDArray[np.float64] | None:
-    """``np.linalg.solve(a, b)`` for float64 matrices, None where it raises ``LinAlgError``
-    (``a`` singular). A performance edit only (issue 13): numpy's wrapper costs ~25 µs per
-    call in checks and an ``errstate`` around the very LAPACK gufunc (dgesv) called here
-    directly (~4 µs); the result is the same. That gufunc writes NaN where ``a`` is
-    singular, so anything not finite goes through numpy's own call, which tells a singular
-    ``a`` (None) from non-finite inputs (their NaN result is returned as numpy returns it)."""
-    with np.errstate(all="ignore"):
-        r = _umath_linalg.solve(a, b, signature="dd->d")
-    if np.isfinite(r).all():
-        return r  # type: ignore[no-any-return]
-    try:
-        return np.linalg.solve(a, b)
-    except np.linalg.LinAlgError:
-        return None
