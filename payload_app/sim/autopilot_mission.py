@@ -137,7 +137,8 @@ class MissionMixin:
         self._current = 0
         self._send_link(link, mav.MAVLink_mission_ack_message(
             src[0], src[1], mav.MAV_MISSION_ACCEPTED, 0))
-        self._send_statustext("Flight plan received")
+        if self.UPLOAD_TEXT is not None:
+            self._send_statustext(self.UPLOAD_TEXT)
 
     def _upload_tick(self, _t: float) -> None:
         up = self._upload

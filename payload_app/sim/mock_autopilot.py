@@ -106,6 +106,8 @@ class MockAutopilot(RoutingMixin, MissionMixin):
     DROPS_UNKNOWN_MESSAGES = True
     #: SETUP_SIGNING gives the autopilot a key (ArduPilot); PX4's behaviour is not measured
     TAKES_SIGNING_KEY = True
+    #: the STATUSTEXT after an accepted upload (ArduPilot's; PX4 SITL sends none)
+    UPLOAD_TEXT: str | None = "Flight plan received"
 
     def __init__(
         self,

@@ -109,6 +109,8 @@ class MockPx4Autopilot(MockAutopilot):
     DROPS_UNKNOWN_MESSAGES = False
     #: not measured on PX4 SITL either: SETUP_SIGNING is ignored
     TAKES_SIGNING_KEY = False
+    #: PX4 says nothing after an upload (the PX4 personality sent ArduPilot's text)
+    UPLOAD_TEXT = None
 
     def __init__(self, *args: Any, **kwargs: Any) -> None:
         super().__init__(*args, **kwargs)

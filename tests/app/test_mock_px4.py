@@ -112,6 +112,7 @@ def test_a_mission_is_stored_without_a_home_item_and_comes_back_as_sent(
     assert (items[2].x, items[2].y) == (473978503, 85455956)
     mc = recv_until(c, "MISSION_CURRENT", 3.0, lambda m: m.total == len(MISSION))
     assert mc is not None and mc.mission_state == mav.MISSION_STATE_NOT_STARTED
+    assert ap.statustexts == []  # PX4 says nothing of an upload (ArduPilot: "Flight plan …")
 
 
 def test_a_flown_mission_runs_do_items_when_reached_and_resends_them_to_component_0(
