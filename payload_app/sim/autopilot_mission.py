@@ -197,7 +197,8 @@ class MissionMixin:
         it = self.mission[seq]
         self._send_statustext(f"Mission: {seq} {item_name(it.command)}")
         self._nav_end_s = t + self._nav_duration_s(it)
-        self._run_do_items(seq + 1)
+        if it.command != mav.MAV_CMD_NAV_DELAY:  # ArduCopter: after a delay, as it ends
+            self._run_do_items(seq + 1)
 
     def _run_do_items(self, start: int, until: int | None = None) -> None:
         end = len(self.mission) if until is None else until
@@ -212,6 +213,8 @@ class MissionMixin:
         if t < self._nav_end_s:
             return
         self._broadcast(mav.MAVLink_mission_item_reached_message(self._current))
+        if self.mission[self._current].command == mav.MAV_CMD_NAV_DELAY:
+            self._run_do_items(self._current + 1)
         nxt = next((i for i in range(self._current + 1, len(self.mission))
                     if is_nav_command(self.mission[i].command)), None)
         if nxt is None:

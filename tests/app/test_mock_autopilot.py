@@ -230,6 +230,22 @@ def test_mission_execution_announces_items_and_shows_only_nav_items(ap: MockAuto
     assert reached[:3] == [1, 3, 4]
 
 
+def test_the_do_items_after_a_nav_delay_run_as_the_delay_ends(ap: MockAutopilot) -> None:
+    """ArduCopter SITL runs them then (the perching plan's speed change comes after its
+    deploy hover because of it); after any other NAV item they run as it starts."""
+    ap.load_mission([MissionItem(command=mav.MAV_CMD_NAV_DELAY, param1=1.0),
+                     MissionItem(command=mav.MAV_CMD_DO_CHANGE_SPEED, param1=1, param2=0.2),
+                     MissionItem(command=mav.MAV_CMD_NAV_WAYPOINT)])
+    ap.start_mission()
+    wait_until(lambda: "Mission: 1 Delay" in ap.statustexts, 5.0, "the delay started")
+    t0 = time.monotonic()
+    wait_until(lambda: "Mission: 2 ChangeSpeed" in ap.statustexts, 5.0, "the DO item ran")
+    assert time.monotonic() - t0 >= 0.9  # not before the 1 s delay is over (a lower bound)
+    wait_until(lambda: "Mission: 3 WP" in ap.statustexts, 5.0, "the waypoint started")
+    assert ap.statustexts[-3:] == ["Mission: 1 Delay", "Mission: 2 ChangeSpeed",
+                                   "Mission: 3 WP"], ap.statustexts
+
+
 def test_nav_script_time_holds_the_mission_for_its_timeout(ap: MockAutopilot) -> None:
     ap.load_mission([MissionItem(command=mav.MAV_CMD_NAV_SCRIPT_TIME, param1=31012, param2=1.0),
                      MissionItem(command=mav.MAV_CMD_NAV_WAYPOINT)])
