@@ -25,7 +25,7 @@ from testsupport.harness import NAV_LEG_S, App
 
 ARM_SET_CONFIGURATION = 31010
 #: Free-move telemetry: the force at 50 Hz (DEBUG_VECT ARM_FORCE), the rest at 20 Hz; the
-#: product's default contact thresholds (0.3 N on, 0.15 N off, 0.01 s debounce).
+#: product's default contact thresholds (0.3 N on, 0.15 N off, 0.15 s debounce).
 FREE_MOVE_CONFIG = """
 [mavlink]
 force_rate_hz = 50.0
