@@ -13,13 +13,14 @@ from __future__ import annotations
 import csv
 import signal
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
 from estimation import ForceEstimator
 from estimation.replay import read_sample_log
 from payload_app.config import load_config
-from payload_app.runtime import LowPass3
+from payload_app.force_estimate import LowPass3
 from payload_app.startup import estimator_options
 from testsupport.free_moves import (
     FREE_MOVE_CONFIG,
@@ -52,16 +53,25 @@ def _replayed(log: Path, config: Path, tare_rows: int) -> tuple[np.ndarray, np.n
     return np.asarray(forces, dtype=float), np.asarray(sigmas, dtype=float)
 
 
-def test_a_replayed_flight_estimates_what_the_flight_estimated(tmp_path: Path) -> None:
-    with running_app(tmp_path, FREE_MOVE_CONFIG + TIP_MASS_CONFIG + REALTIME_CONFIG) as app:
-        fig = fly_free_moves(app, N_MOVES, seed=77)
+def _fly(tmp_path: Path, config: str, moves: int, *, seed: int
+         ) -> tuple[Any, Path, list[dict[str, str]]]:
+    """The app flown through ``moves`` free moves and stopped: the app, its sample log and
+    the log's rows."""
+    with running_app(tmp_path, config) as app:
+        fig = fly_free_moves(app, moves, seed=seed)
         code, err = app.terminate(signal.SIGTERM)
-    assert fig.moves_done == N_MOVES, fig.results
+    assert fig.moves_done == moves, fig.results
     assert code == 0, err[-2000:]
     logs = sorted(app.log_dir.glob("continuum-samples-*.csv"))
     assert logs
     with logs[0].open() as f:
         rows = list(csv.DictReader(f))
+    return app, logs[0], rows
+
+
+def test_a_replayed_flight_estimates_what_the_flight_estimated(tmp_path: Path) -> None:
+    app, log, rows = _fly(tmp_path, FREE_MOVE_CONFIG + TIP_MASS_CONFIG + REALTIME_CONFIG,
+                          N_MOVES, seed=77)
     tip = np.array([[float(r[c]) for c in TIP_COLUMNS] for r in rows])
     assert np.isfinite(tip).all(), "a row without the tip accelerometer's reading"
     # the reading is the accelerometer's: |a − g| ≈ g at rest, more in the moves
@@ -73,7 +83,7 @@ def test_a_replayed_flight_estimates_what_the_flight_estimated(tmp_path: Path) -
     # the rows after the service's first tare (its first estimator.tare_samples unloaded ones)
     tare_rows = load_config(app.config_path).estimator.tare_samples
     after = np.arange(len(rows)) >= 2 * tare_rows
-    forces, sigmas = _replayed(logs[0], app.config_path, tare_rows)
+    forces, sigmas = _replayed(log, app.config_path, tare_rows)
     both = valid & after & np.isfinite(forces).all(axis=1)
     assert both.sum() > 0.9 * (valid & after).sum()
     diff = np.linalg.norm(forces[both] - online[both], axis=1)
@@ -83,7 +93,7 @@ def test_a_replayed_flight_estimates_what_the_flight_estimated(tmp_path: Path) -
     # load for the tip and, while the arm moves, a covariance that says the tip's inertia is
     # unknown (m_t · 30 m/s², 1.2 N 1σ for 40 g), never a silent zero.
     old = tmp_path / "old-samples.csv"
-    with logs[0].open() as f, old.open("w", newline="") as g:
+    with log.open() as f, old.open("w", newline="") as g:
         reader = csv.DictReader(f)
         keep = [c for c in reader.fieldnames or () if c not in TIP_COLUMNS]
         w = csv.DictWriter(g, keep, extrasaction="ignore")
@@ -109,15 +119,7 @@ def test_the_sh2_path_gives_the_estimator_the_tip_accelerometer_too(tmp_path: Pa
 [imu]
 emulated_protocol = "shtp"
 """
-    with running_app(tmp_path, extra) as app:
-        fig = fly_free_moves(app, 2, seed=78)
-        code, err = app.terminate(signal.SIGTERM)
-    assert fig.moves_done == 2, fig.results
-    assert code == 0, err[-2000:]
-    logs = sorted(app.log_dir.glob("continuum-samples-*.csv"))
-    assert logs
-    with logs[0].open() as f:
-        rows = list(csv.DictReader(f))
+    _app, _log, rows = _fly(tmp_path, extra, 2, seed=78)
     tip = np.array([[float(r[c]) for c in TIP_COLUMNS] for r in rows])
     paired = np.isfinite(tip).all(axis=1)
     assert paired.sum() >= 0.95 * len(rows), (paired.sum(), len(rows))
