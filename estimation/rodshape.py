@@ -58,7 +58,8 @@ from numpy.typing import NDArray
 from arm import ArmParams
 from estimation.force import cc_constants
 
-__all__ = ["rod_jacobian_delta_uv", "shape_jacobian_delta_uv", "twist_jacobian_delta_uv"]
+__all__ = ["rod_jacobian_delta_uv", "rod_jacobian_delta_uv_from", "shape_jacobian_delta_uv",
+           "twist_jacobian_delta_uv"]
 
 _N = 16
 _SIGMA = np.linspace(0.0, 1.0, _N + 1)
@@ -98,6 +99,16 @@ def shape_jacobian_delta_uv(u: float, v: float, G: tuple[float, float, float],
     :func:`estimation.force.jacobian_v_uv_scalar`: ``(ΔJ00, ΔJ01, ΔJ11, ΔJ20, ΔJ21)``
     (ΔJ10 = ΔJ01: ``ΔJ_θ ⊗ e_r`` is symmetric in its x-y block). ``ei_nm2``: the backbone's
     E·I (N·m²)."""
+    return _shape_jacobian(u, v, G, length_m, ei_nm2, None)[0]
+
+
+def _shape_jacobian(u: float, v: float, G: tuple[float, float, float], length_m: float,
+                    ei_nm2: float, bend0: NDArray[np.float64] | None
+                    ) -> tuple[tuple[float, float, float, float, float],
+                               NDArray[np.float64] | None]:
+    """:func:`shape_jacobian_delta_uv` and the shape's bend ``φ − θσ`` (rad, on the grid),
+    the fixed point started from ``bend0`` (a nearby solve's bend; None = the arc itself).
+    The same fixed point to the same tolerance, in fewer steps from a nearby start."""
     theta = math.hypot(u, v)
     if theta > 1e-9:
         cr, sr = u / theta, v / theta
@@ -107,12 +118,12 @@ def shape_jacobian_delta_uv(u: float, v: float, G: tuple[float, float, float],
     g_r = G[0] * cr + G[1] * sr
     g_z = G[2]
     if g_r == 0.0 and g_z == 0.0:
-        return 0.0, 0.0, 0.0, 0.0, 0.0
+        return (0.0, 0.0, 0.0, 0.0, 0.0), None
     L = length_m
     # μ = L·(…), φ correction = (L/EI)·∫μ: L²/EI per unit G, folded into the operator
     a_op = (L * L / ei_nm2) * _A
     arc = theta * _SIGMA
-    phi = arc
+    phi = arc if bend0 is None else arc + bend0
     for _ in range(_ITER_MAX):
         # φ = arc + (L²/EI)·A·(cos φ g_r − sin φ g_z)
         new = arc + a_op @ (np.cos(phi) * g_r - np.sin(phi) * g_z)
@@ -123,11 +134,11 @@ def shape_jacobian_delta_uv(u: float, v: float, G: tuple[float, float, float],
     else:
         # Beyond ≈ 3 N of tip force (the arm's loads are ≤ 1.5 N; the force limit stops it
         # earlier) the plain fixed point can oscillate: then the CC arc's Jacobian is kept.
-        return 0.0, 0.0, 0.0, 0.0, 0.0
+        return (0.0, 0.0, 0.0, 0.0, 0.0), None
     # ΔJ_θ = L·∫σ[(cos φ − cos θσ) e_r − (sin φ − sin θσ) e_z] dσ (same trapezoid rule)
     dr = L * float(_W_SIGMA @ (np.cos(phi) - np.cos(arc)))
     dz = -L * float(_W_SIGMA @ (np.sin(phi) - np.sin(arc)))
-    return dr * cr * cr, dr * cr * sr, dr * sr * sr, dz * cr, dz * sr
+    return (dr * cr * cr, dr * cr * sr, dr * sr * sr, dz * cr, dz * sr), phi - arc
 
 
 def twist_jacobian_delta_uv(u: float, v: float, tensions_n: list[float],
@@ -173,12 +184,23 @@ def rod_jacobian_delta_uv(u: float, v: float, G: tuple[float, float, float],
     (N, base; the contact plus the tip mass's load) in the bending plane, and the twist
     across it with the tendons held at ``q_actuator_m`` (m). ``J_v(w) + ΔJ`` is the Jacobian
     every estimator's statics, the tare and the plant's equilibrium use."""
+    return rod_jacobian_delta_uv_from(u, v, G, q_actuator_m, params, None)[0]
+
+
+def rod_jacobian_delta_uv_from(u: float, v: float, G: tuple[float, float, float],
+                               q_actuator_m: list[float], params: ArmParams,
+                               bend0: NDArray[np.float64] | None
+                               ) -> tuple[tuple[float, float, float, float, float],
+                                          NDArray[np.float64] | None]:
+    """:func:`rod_jacobian_delta_uv` with the shape's fixed point started from ``bend0``, the
+    bend this returns second (of a nearby configuration and force; None = from the arc): for
+    an iterative solve that asks for the correction at one iterate after another."""
     cst = cc_constants(params)
     L = cst.length_m
-    d1 = shape_jacobian_delta_uv(u, v, G, L, cst.bending_nm_per_rad * L)
+    d1, bend = _shape_jacobian(u, v, G, L, cst.bending_nm_per_rad * L, bend0)
     r = cst.pitch_radius_m
     k = cst.tendon_n_per_m
     tens = [k * max(0.0, q - r * (c * u + s * v))
             for q, c, s in zip(q_actuator_m, cst.cos_alpha, cst.sin_alpha, strict=True)]
     d2 = twist_jacobian_delta_uv(u, v, tens, params)
-    return (d1[0] + d2[0], d1[1] + d2[1], d1[2] + d2[2], d1[3] + d2[3], d1[4] + d2[4])
+    return (d1[0] + d2[0], d1[1] + d2[1], d1[2] + d2[2], d1[3] + d2[3], d1[4] + d2[4]), bend

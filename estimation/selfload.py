@@ -35,7 +35,7 @@ from numpy.typing import ArrayLike
 from arm import ArmParams
 from estimation.force import cc_constants, jacobian_v_uv_scalar
 from estimation.force_errors import InvalidSampleError
-from estimation.rodshape import rod_jacobian_delta_uv
+from estimation.rodshape import rod_jacobian_delta_uv_from
 
 __all__ = [
     "GRAVITY_M_S2",
@@ -178,9 +178,11 @@ def loaded_configuration_uv(q_actuator_m: ArrayLike, params: ArmParams,
 
     u, v = unloaded_configuration_uv(q, params) if w0 is None else w0
     h = 1e-7
+    bend = None
     for _ in range(50):
-        # the rod's shape under G at this iterate, frozen for the step (exact at the root)
-        dj = rod_jacobian_delta_uv(u, v, G, q, params)
+        # the rod's shape under G at this iterate, frozen for the step (exact at the root);
+        # its fixed point starts from the last iterate's shape, a few steps from this one's
+        dj, bend = rod_jacobian_delta_uv_from(u, v, G, q, params, bend)
         g0, g1 = resid(u, v)
         a0, a1 = resid(u + h, v)
         b0, b1 = resid(u - h, v)
@@ -195,6 +197,6 @@ def loaded_configuration_uv(q_actuator_m: ArrayLike, params: ArmParams,
         dv = (m00 * g1 - m10 * g0) / det
         u -= du
         v -= dv
-        if abs(du) + abs(dv) < 1e-13:
+        if abs(du) + abs(dv) < 1e-10:
             break
     return u, v
