@@ -342,7 +342,12 @@ class ServoEmulator:
         return_delay_us: initial Return Delay Time (factory default 500 µs).
         model_number: what PING reports (1060 = XL430-W250).
         initial_positions_ticks: starting present positions per id.
-        physics_period_s: motion integration step of the emulator thread.
+        physics_period_s: motion integration step (s). The motors are advanced to the instant
+            of every request and query, in such steps; between requests the thread wakes
+            every ``min(plant_period_s, 5 ms)`` for the plant, not every step (a wake-up per
+            millisecond cost the emulated rig's process its IMU deadlines on 2 cores).
+        plant_period_s: how often the plant is refreshed (s; Present Load, a limp pulley's
+            back-drive).
     """
 
     def __init__(self, ids: Iterable[int], baud: int = 1_000_000, plant: PlantHook | None = None,
@@ -362,6 +367,7 @@ class ServoEmulator:
         self.plant = plant
         self.physics_period_s = physics_period_s
         self.plant_period_s = plant_period_s
+        self._idle_wake_s = max(physics_period_s, min(plant_period_s, 0.005))
         self.lock = threading.RLock()
         self.packets_received = 0
         self.instruction_counts: dict[str, int] = {}
@@ -484,7 +490,7 @@ class ServoEmulator:
         self._physics_t = time.monotonic()
         try:
             while not self._stop.is_set():
-                ready, _, _ = select.select([master], [], [], self.physics_period_s)
+                ready, _, _ = select.select([master], [], [], self._idle_wake_s)
                 if ready:
                     # answer first: the physics step (and plant) can wait a millisecond
                     try:
