@@ -115,6 +115,8 @@ class MotionActions:
         self.listeners: list[Callable[[PerchState], None]] = []
         self.perch_log: list[tuple[float, str, str]] = []  # (t, old, new)
         self.contact_events: list[tuple[float, float]] = []  # (t since start, force)
+        #: the largest force estimated while in contact (ARM_CONT = 1), as the flight report
+        #: reads it from the sample log (there from every row, here at the supervisor's rate)
         self.peak_force_n = 0.0
         # while the compliant approach runs: (w_approach, the reference we last set)
         self.compliant: tuple[tuple[float, float], tuple[float, float]] | None = None
@@ -136,8 +138,7 @@ class MotionActions:
         outputs are applied (else the compliant approach steps), the commanders hear of
         their actions, and the perch state is published."""
         motion_done = self._perch_motion_finished(snap)
-        if est.fmag_n > self.peak_force_n and self.perch.state in (
-                PerchState.CONTACT, PerchState.PERCHED):
+        if est.contact and est.fmag_n > self.peak_force_n:  # while ARM_CONT is 1
             self.peak_force_n = est.fmag_n
         outputs = self.perch.update(now, Observation(est.fmag_n, est.valid, motion_done))
         self.apply_perch(outputs)

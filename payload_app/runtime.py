@@ -242,7 +242,7 @@ class PayloadService:
 
     @property
     def peak_force_n(self) -> float:
-        """The largest force estimated while in contact or perched."""
+        """The largest force estimated while in contact (ARM_CONT = 1), N."""
         return self.actions.peak_force_n
 
     @property

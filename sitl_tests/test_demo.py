@@ -86,13 +86,16 @@ def test_the_report_of_a_demo_flight_shows_its_perch(
     # (no claim on failsafes: on a loaded machine the IMU loop can stall past imu_stale_s, and
     # the report then rightly shows imu_stale)
     assert "Incomplete logs" not in text
-    # the report's peak is the demo's own summary's (the demo samples it at 50 Hz while the
-    # perch is in CONTACT or PERCHED, the report reads every 100 Hz row while ARM_CONT is 1)
+    # the report's peak is the demo's own summary's: both the largest estimate while ARM_CONT
+    # is 1, the report's from every sample-log row (100 Hz), the demo's from the estimates the
+    # supervisor saw (50 Hz, a subset of them): never above the report's, and below it by at
+    # most the force's change between two ticks the supervisor sees (more under a CPU hog)
     demo_peak = re.search(r"peak force \(estimated, while in contact\): (\d+\.\d+) N",
                           demo.stdout)
     report_peak = re.search(r"(\d+\.\d+) N while in contact", summary["Peak force"])
     assert demo_peak and report_peak, (demo.stdout, summary["Peak force"])
-    assert abs(float(demo_peak.group(1)) - float(report_peak.group(1))) <= 0.03
+    peaks = float(demo_peak.group(1)), float(report_peak.group(1))
+    assert peaks[1] - 0.1 <= peaks[0] <= peaks[1], peaks
 
 
 def test_a_bad_gcs_url_exits_2_and_leaves_no_folder() -> None:

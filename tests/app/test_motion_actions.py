@@ -49,6 +49,10 @@ def test_a_newer_move_supersedes_the_running_one(tmp_path) -> None:
 
 def test_the_tick_publishes_the_perch_state_and_the_peak_force(tmp_path) -> None:
     acts, _ctl, _said, _sim = actions(tmp_path)
-    est = EstimateState(1.0, (0.5, 0.0, 0.0), 0.5, True, "", (0.0, 0.0), True)
-    acts.tick(1.0, snapshot(0, MotionState.DONE, 1.0), est, failsafe_active=False)
-    assert acts.perch_state is PerchState.IDLE and acts.peak_force_n == 0.0  # not in contact
+    free = EstimateState(1.0, (0.9, 0.0, 0.0), 0.9, True, "", (0.0, 0.0), False)
+    acts.tick(1.0, snapshot(0, MotionState.DONE, 1.0), free, failsafe_active=False)
+    assert acts.perch_state is PerchState.IDLE and acts.peak_force_n == 0.0  # ARM_CONT 0
+    touch = EstimateState(1.02, (0.5, 0.0, 0.0), 0.5, True, "", (0.0, 0.0), True)
+    acts.tick(1.02, snapshot(0, MotionState.DONE, 1.02), touch, failsafe_active=False)
+    # the flight report's meaning: the peak while ARM_CONT is 1, whatever the perch state
+    assert acts.peak_force_n == 0.5
