@@ -66,8 +66,11 @@ def test_a_perch_cancel_without_cancelled_aborts_with_the_payloads_abort_action(
         waiter.connect(timeout_s=15.0)
         outcome: list[object] = []
         t = _perch_in_thread(waiter, outcome)
-        wait_until(lambda: svc.perch.state in (PerchState.DEPLOY, PerchState.APPROACH), 30.0,
+        # (or the command to end: a refused perch says why, instead of a 30 s wait)
+        wait_until(lambda: svc.perch.state in (PerchState.DEPLOY, PerchState.APPROACH)
+                   or bool(outcome), 30.0,
                    lambda: f"the perch to start (it is {svc.perch.state.name})")
+        assert not outcome, f"the perch ended before it was cancelled: {outcome}"
         if same_client:
             report = waiter.cancel(CMD_ARM_PERCH)
         else:
