@@ -54,7 +54,7 @@ from estimation.estimators import (
 from estimation.force import cc_constants, jacobian_v_uv_scalar
 from estimation.force_errors import InvalidSampleError
 from estimation.projection import uv_from_orientation_scalar
-from estimation.rodshape import rod_jacobian_delta_uv
+from estimation.rodshape import rod_jacobian_delta_uv_from
 from estimation.selfload import self_load_generalized_uv
 
 __all__ = ["ObserverEstimator"]
@@ -113,9 +113,13 @@ class ObserverEstimator(ForceEstimator):
         self._P = np.zeros((5, 5))
         self._t_prev: float | None = None
         self._w_ref_prev = (0.0, 0.0)
+        # the rod's bend at the last sample: its shape's fixed point starts there (the state
+        # moves little in one sample; 2-3 steps instead of 6-8, the most of an update's cost)
+        self._bend: NDArray[np.float64] | None = None
 
     def reset(self) -> None:
         self._t_prev = None
+        self._bend = None
 
     @property
     def state(self) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
@@ -191,7 +195,7 @@ class ObserverEstimator(ForceEstimator):
         Gt = Fs if f_t is None else (Fs[0] + mt * f_t[0], Fs[1] + mt * f_t[1],
                                      Fs[2] + mt * f_t[2])
         jc = jacobian_v_uv_scalar(u, v, L)
-        dj = rod_jacobian_delta_uv(u, v, Gt, q_a, p)
+        dj, self._bend = rod_jacobian_delta_uv_from(u, v, Gt, q_a, p, self._bend)
         j00, j01, j11, j20, j21 = (jc[0] + dj[0], jc[1] + dj[1], jc[2] + dj[2],
                                    jc[3] + dj[3], jc[4] + dj[4])
         JvT_F0 = j00 * F0 + j01 * F1 + j20 * F2
