@@ -223,13 +223,13 @@ def calibrate_pretension(bus: Any, mapping: TendonMapping, params: ArmParams, *,
     n = mapping.n
     dirs = mapping.directions
     deadline = clock() + timeout_s
-    reading = bus.read()
+    reading = _read_all(bus, mapping.ids)
     start = [_position(reading, i) for i in mapping.ids]
     goal = list(start)
     taut: list[int | None] = [None] * n
 
     def tensions() -> tuple[list[float], list[int]]:
-        r = bus.read()
+        r = _read_all(bus, mapping.ids)
         pos = [_position(r, i) for i in mapping.ids]
         loads = {i: r.servos[i].load_fraction for i in mapping.ids}
         return list(mapping.tensions_n(loads)), pos
@@ -288,10 +288,29 @@ def calibrate_and_save(bus: Any, mapping: TendonMapping, params: ArmParams,
     return calibrated
 
 
+#: Reads of the whole bus before a servo that keeps missing fails the calibration: one lost
+#: reply (line noise, a starved host missing the reply window) is not a missing servo.
+CALIBRATION_READ_TRIES = 3
+
+
+def _read_all(bus: Any, ids: tuple[int, ...] | list[int]) -> Any:
+    """A reading of the bus in which every servo of ``ids`` answered, within
+    :data:`CALIBRATION_READ_TRIES` reads (the last one, incomplete, otherwise: the caller
+    names the servo that did not answer)."""
+    reading = bus.read()
+    for _ in range(CALIBRATION_READ_TRIES - 1):
+        if all(i in reading.servos for i in ids):
+            break
+        reading = bus.read()
+    return reading
+
+
 def _position(reading: Any, servo_id: int) -> int:
     servo = reading.servos.get(servo_id)
     if servo is None:
-        raise TendonCalibrationError(f"servo {servo_id} did not answer during calibration")
+        raise TendonCalibrationError(
+            f"servo {servo_id} did not answer during calibration ({CALIBRATION_READ_TRIES} "
+            f"reads of the bus in a row); check its power, wiring and servos.ids")
     return int(servo.position_ticks)
 
 

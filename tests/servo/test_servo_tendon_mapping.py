@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import os
@@ -16,7 +17,7 @@ from arm import ArmParams
 from arm.errors import InvalidParameterError
 from arm.kinematics import tendon_displacements
 from arm.plant import ArmPlant
-from arm.servo_bus import DynamixelBus
+from arm.servo_bus import BusReading, DynamixelBus
 from arm.servo_emulator import ServoEmulator
 from arm.statics import tendon_tensions
 from arm.tendon_mapping import (
@@ -110,6 +111,53 @@ def test_pretension_calibration_finds_the_just_taut_points_and_persists_them(
             assert np.degrees(plant.configuration()[0]) < 1.0
     finally:
         emu.stop()
+
+
+class _LosesOneReply:
+    """The real bus, but one read (the ``nth``) comes back without ``servo_id``'s reply: a
+    reply lost to line noise, or missed by a starved host."""
+
+    def __init__(self, bus: DynamixelBus, servo_id: int, nth: int) -> None:
+        self._bus, self._servo_id, self._nth, self.reads = bus, servo_id, nth, 0
+
+    def read(self) -> BusReading:
+        reading = self._bus.read()
+        self.reads += 1
+        if self.reads != self._nth:
+            return reading
+        return dataclasses.replace(reading, servos={
+            i: r for i, r in reading.servos.items() if i != self._servo_id})
+
+    def write_goal_positions(self, goals: dict[int, float]) -> None:
+        self._bus.write_goal_positions(goals)
+
+
+def test_a_lost_reply_during_calibration_is_read_again(params: ArmParams) -> None:
+    true = TendonMapping(ids=IDS, directions=(1, -1, 1, -1),
+                         zero_offsets_ticks=(2100.0, 1990.0, 2080.0, 2000.0))
+    plant = ArmPlant(params, true)
+    slack = {i: z - d * 40 for i, z, d in zip(IDS, true.zero_offsets_ticks, true.directions,
+                                              strict=True)}
+    emu = ServoEmulator(IDS, 1_000_000, plant, initial_positions_ticks=slack)
+    emu.start()
+    try:
+        with DynamixelBus(make_config(emu.port_path)) as bus:
+            lossy = _LosesOneReply(bus, IDS[1], nth=3)
+            result = calibrate_pretension(lossy, TendonMapping(ids=IDS, directions=true.directions),
+                                          params, pretension_n=1.0, timeout_s=10.0)
+            assert lossy.reads > 3  # the lost reply was read again, the calibration went on
+            assert np.max(np.abs(np.array(result.zero_offsets_ticks)
+                                 - np.array(true.zero_offsets_ticks))) < 6.0
+    finally:
+        emu.stop()
+
+
+def test_a_servo_that_never_answers_fails_the_calibration_by_name(
+        params: ArmParams, emulator: ServoEmulator, bus: DynamixelBus) -> None:
+    emulator.inject_no_reply(IDS[2])
+    with pytest.raises(TendonCalibrationError,
+                       match=rf"servo {IDS[2]} did not answer during calibration \(3 reads"):
+        calibrate_pretension(bus, TendonMapping(ids=IDS), params, settle_s=0.0)
 
 
 def test_calibration_names_a_tendon_that_never_tightens(params: ArmParams,
