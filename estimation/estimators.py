@@ -63,6 +63,7 @@ __all__ = [
     "ForceEstimator",
     "ForceSample",
     "PaperEstimator",
+    "Tare",
     "estimator_from_config",
 ]
 
@@ -257,6 +258,17 @@ def _rot_of(rv: NDArray[np.float64]) -> NDArray[np.float64]:
     return np.eye(3) + math.sin(ang) * K + (1.0 - math.cos(ang)) * (K @ K)
 
 
+@dataclass(frozen=True)
+class Tare:
+    """A tare (:meth:`ForceEstimator.compute_tare`): the inverse of the tip-side orientation
+    bias ``Bᵀ`` (right-multiplied onto the measured ``R_base_tip``), the Present-Load tension
+    offsets (N, per tendon; None without tensions) and how many samples it averaged."""
+
+    R_bias_inv: NDArray[np.float64]
+    tension_offset_n: NDArray[np.float64] | None
+    samples: int
+
+
 class ForceEstimator(ABC):
     """Base class and factory of the tip-force estimators.
 
@@ -397,21 +409,36 @@ class ForceEstimator(ABC):
     def actuator_commands(self, sample: ForceSample) -> NDArray[np.float64]:
         """Commanded tendon displacements (m): the sample's, or rebuilt from ``psi_ref``."""
         if sample.q_actuator_m is not None:
-            if sample.q_actuator_m.shape != (self.params.n_tendons,):
-                raise InvalidSampleError(f"q_actuator_m must have {self.params.n_tendons} "
-                                         f"entries, got {sample.q_actuator_m.shape[0]}")
-            return sample.q_actuator_m
+            return self._checked_q(sample.q_actuator_m)
         key = (float(sample.psi_ref[0]), float(sample.psi_ref[1]))
         if key != self._qa_key:
-            w_ref = _w_of_psi(sample.psi_ref)
-            tau = holding_tensions_uv(w_ref, self.params, self.pretension_n)
-            self._qa = (tendon_displacements_uv(w_ref, self.params)
-                        + tau / self.params.tendon_stiffness_n_per_m)
+            self._qa = self._q_of_psi(sample.psi_ref)
             self._qa_key = key
         return self._qa
 
+    def _checked_q(self, q: NDArray[np.float64]) -> NDArray[np.float64]:
+        if q.shape != (self.params.n_tendons,):
+            raise InvalidSampleError(f"q_actuator_m must have {self.params.n_tendons} "
+                                     f"entries, got {q.shape[0]}")
+        return q
+
+    def _q_of_psi(self, psi_ref: NDArray[np.float64]) -> NDArray[np.float64]:
+        w_ref = _w_of_psi(psi_ref)
+        tau = holding_tensions_uv(w_ref, self.params, self.pretension_n)
+        return np.asarray(tendon_displacements_uv(w_ref, self.params)
+                          + tau / self.params.tendon_stiffness_n_per_m, dtype=float)
+
     def tare(self, samples: Iterable[ForceSample]) -> None:
-        """Zero the estimator with the arm unloaded at the samples' ``psi_ref``.
+        """Zero the estimator with the arm unloaded at the samples' ``psi_ref``:
+        :meth:`apply_tare` of :meth:`compute_tare`. Raises :class:`InvalidSampleError` if
+        given no samples."""
+        self.apply_tare(self.compute_tare(samples))
+
+    def compute_tare(self, samples: Iterable[ForceSample]) -> Tare:
+        """The tare of the arm unloaded at the samples' ``psi_ref``, without applying it: it
+        reads the parameters only, never the estimator's state, so another thread may
+        compute it while this one estimates (the service's supervisor does; its IMU loop,
+        which owns the estimator, applies it between two samples).
 
         Estimates the constant tip-side orientation bias ``B = R_trueᵀ·R_meas`` (mean rotation
         vector over the samples) and, when tensions are present, the Present-Load offsets.
@@ -420,22 +447,30 @@ class ForceEstimator(ABC):
         attitude. Raises :class:`InvalidSampleError` if given no samples."""
         rvs = []
         offs = []
+        n = 0
         for s in samples:
+            n += 1
+            q_a = (self._checked_q(s.q_actuator_m) if s.q_actuator_m is not None
+                   else self._q_of_psi(s.psi_ref))
             w_true = _w_of_psi(s.psi_ref)
             f_b = self.specific_load(s)
             if f_b is not None:
-                w_true = np.array(loaded_configuration_uv(self.actuator_commands(s),
-                                                          self.params, f_b))
+                w_true = np.array(loaded_configuration_uv(q_a, self.params, f_b))
             R_true = tip_rotation_uv(w_true)
             R_meas = s.R_world_base.T @ s.R_world_tip
             rvs.append(_rotvec_of(R_true.T @ R_meas))
             if s.tensions_n is not None:
-                model = tendon_tensions_uv(w_true, self.actuator_commands(s), self.params)
+                model = tendon_tensions_uv(w_true, q_a, self.params)
                 offs.append(s.tensions_n - model)
         if not rvs:
             raise InvalidSampleError("tare needs at least one sample of the unloaded arm")
-        self._R_bias_inv = _rot_of(np.mean(rvs, axis=0)).T
-        self._tension_offset_n = np.mean(offs, axis=0) if offs else None
+        return Tare(_rot_of(np.mean(rvs, axis=0)).T,
+                    np.mean(offs, axis=0) if offs else None, n)
+
+    def apply_tare(self, tare: Tare) -> None:
+        """Zero the estimator with a :meth:`compute_tare` result; forgets the filter state."""
+        self._R_bias_inv = tare.R_bias_inv
+        self._tension_offset_n = tare.tension_offset_n
         self.reset()
 
     def reset(self) -> None:  # noqa: B027  (optional hook: stateless estimators keep none)

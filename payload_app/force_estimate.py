@@ -11,8 +11,10 @@ holds in :meth:`ForceEstimation.process`; the estimator's reference configuratio
 Threads: :meth:`ForceEstimation.process` runs on the IMU loop, which owns everything here but
 :attr:`ForceEstimation.estimate` and :attr:`ForceEstimation.last_valid_s` (published under
 :attr:`ForceEstimation.lock`), :attr:`ForceEstimation.imu_gaps` (a
-:class:`~payload_app.loop_stats.GapLog`, taken by the supervisor) and the tare (the supervisor
-and command handlers, under the service's ``_lock``; the IMU loop only appends samples).
+:class:`~payload_app.loop_stats.GapLog`, taken by the supervisor) and the tare: the supervisor
+computes it (under the service's ``_lock``, from the unloaded samples the IMU loop appends) and
+hands it over under :attr:`ForceEstimation.lock`; the IMU loop applies it between two samples
+(the estimator and the low-pass are the IMU loop's alone).
 """
 
 from __future__ import annotations
@@ -37,7 +39,7 @@ from arm.controller import (
 from estimation.base_accel import BaseAccelInput
 from estimation.calibration import FrameCalibration
 from estimation.contact import ContactDetector
-from estimation.estimators import ForceEstimate, ForceEstimator, ForceSample
+from estimation.estimators import ForceEstimate, ForceEstimator, ForceSample, Tare
 from estimation.force import unloaded_configuration_uv
 from estimation.force_errors import InvalidSampleError
 from estimation.frames import AttitudeBuffer, tip_and_base_in_ned
@@ -136,7 +138,12 @@ class ForceEstimation:
         #: why samples were skipped unpaired (see :meth:`pairing_problem`), counted
         self.unpaired_reasons: dict[str, int] = {}
         self.tare_samples: deque[ForceSample] = deque(maxlen=tare_samples)
+        #: set by the IMU loop once a tare is applied (read by the supervisor)
         self.tared = False
+        #: the tares applied: the samples' time span, and the first sample estimated with it
+        #: (``applied_t_s``; host clock, the sample log's ``t_s``); the run record's ``tares``
+        self.tares: list[dict[str, Any]] = []
+        self._ready_tare: tuple[ForceEstimator, Tare, dict[str, Any]] | None = None
         self.tare_pending: ActionReporter | None = None
         self._held_memo: tuple[tuple[float, ...], NDArray[np.float64],
                                NDArray[np.float64]] | None = None
@@ -157,16 +164,19 @@ class ForceEstimation:
         self.tare_pending = action
 
     def try_initial_tare(self) -> None:
-        """Before the first tare: tare once enough unloaded samples have come."""
+        """Before the first tare: tare once enough unloaded samples have come (computed here,
+        applied by the IMU loop at its next sample: :meth:`apply_ready_tare`)."""
+        if self._ready_tare is not None:
+            return  # computed, not yet applied
         if len(self.tare_samples) >= self.tare_samples.maxlen:  # type: ignore[operator]
             estimator = self._estimator()
             assert estimator is not None
+            samples = list(self.tare_samples)
             try:
-                estimator.tare(list(self.tare_samples))
+                tare = estimator.compute_tare(samples)
             except InvalidSampleError:
                 return
-            self.tared = True
-            self.lowpass.reset()
+            self._hand_over(estimator, tare, samples, commanded=False)
 
     def finish_tare(self) -> None:
         """A commanded tare, once half the tare's samples have come; its commander hears."""
@@ -174,14 +184,41 @@ class ForceEstimation:
         assert estimator is not None and self.tare_pending is not None
         if len(self.tare_samples) < max(3, (self.tare_samples.maxlen or 3) // 2):
             return
+        samples = list(self.tare_samples)
         try:
-            estimator.tare(list(self.tare_samples))
-            self.lowpass.reset()
-            self.tare_pending.finish(CommandResult.ACCEPTED)
-            self._say("Force estimate tared", Severity.INFO)
+            tare = estimator.compute_tare(samples)
         except InvalidSampleError as exc:
             self.tare_pending.finish(CommandResult.FAILED, DenyReason.INTERNAL, str(exc))
+        else:
+            self._hand_over(estimator, tare, samples, commanded=True)
+            self.tare_pending.finish(CommandResult.ACCEPTED)
+            self._say("Force estimate tared", Severity.INFO)
         self.tare_pending = None
+
+    def _hand_over(self, estimator: ForceEstimator, tare: Tare, samples: list[ForceSample],
+                   *, commanded: bool) -> None:
+        """A tare computed on the supervisor's thread, for the IMU loop to apply: the IMU loop
+        owns the estimator and the low-pass (a tare applied from here raced its update: the
+        filter reset under a running update, one sample with half a tare)."""
+        record = {"samples": len(samples), "from_t_s": round(samples[0].t_s, 6),
+                  "to_t_s": round(samples[-1].t_s, 6), "commanded": commanded}
+        with self.lock:
+            self._ready_tare = (estimator, tare, record)
+
+    def apply_ready_tare(self, t_s: float) -> None:
+        """The IMU loop, before estimating the sample at ``t_s``: apply a tare handed over
+        (to the estimator it was computed for), restart the low-pass, record it."""
+        with self.lock:
+            ready, self._ready_tare = self._ready_tare, None
+        if ready is None:
+            return
+        estimator, tare, record = ready
+        if estimator is not self._estimator():
+            return  # the estimator was swapped meanwhile; its replacement tares itself
+        estimator.apply_tare(tare)
+        self.lowpass.reset()
+        self.tared = True
+        self.tares.append({**record, "applied_t_s": round(t_s, 6)})
 
     # ------------------------------------------------------------------ the IMU loop's step
     def held_reference(self, snap: ControllerSnapshot, t_s: float
@@ -260,6 +297,7 @@ class ForceEstimation:
             # supervisor looks (a stalled process, a sensor that hiccupped)
             self.imu_gaps.note(sample.t_host_s - self.last_imu_s)
         self.last_imu_s = sample.t_host_s
+        self.apply_ready_tare(float(sample.t_host_s))
         tip = tip_and_base_in_ned(sample, self.attitude, self.calibration)
         accel = None
         if self.uses_accel:

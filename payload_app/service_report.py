@@ -136,7 +136,9 @@ class ServiceReport:
         moves and the bus bring-up excluded) and start jitter; IMU samples and estimates;
         IMU samples skipped as too far from any servo reading (``imu_samples_unpaired``, and
         ``imu_samples_unpaired_by_reason``: see
-        :meth:`~payload_app.force_estimate.ForceEstimation.pairing_problem`);
+        :meth:`~payload_app.force_estimate.ForceEstimation.pairing_problem`); the tares
+        applied (``tares``: the samples' span, the first sample estimated with each, whether
+        commanded; times on the host clock of the sample log's ``t_s``);
         sample-log rows dropped and log writes/flushes that failed; link counters; for an arm
         with mass, the accelerometer samples converted and refused (no attitude at their
         time)."""
@@ -152,6 +154,7 @@ class ServiceReport:
                 "estimates": est.estimates, "log_rows_dropped": self._sample_rows.dropped,
                 "imu_samples_unpaired": est.samples_unpaired,
                 "imu_samples_unpaired_by_reason": dict(est.unpaired_reasons),
+                "tares": list(est.tares),
                 "log_write_errors": (self._sample_rows.writes.failures
                                      + self._log_flushes.failures),
                 "link": bs.counters if bs is not None else {},

@@ -11,6 +11,7 @@ estimators then take the base's load for the tip and say so in the covariance.
 from __future__ import annotations
 
 import csv
+import json
 import signal
 from pathlib import Path
 from typing import Any
@@ -33,23 +34,43 @@ from testsupport.harness import running_app
 N_MOVES = 6
 TIP_COLUMNS = ("specific_force_tip_x_mps2", "specific_force_tip_y_mps2",
                "specific_force_tip_z_mps2")
-#: replayed vs on-line force, N: the same inputs through the same code; what is left is the
-#: tare (the service's first unloaded samples, the replay's first rows) and the log's 9 digits
+#: replayed vs on-line force, N: the same inputs through the same code, the tares where the
+#: service applied them (its run record says which rows and from when); what is left is the
+#: log's 9 digits
 AGREEMENT_N = 0.02
 
 
-def _replayed(log: Path, config: Path, tare_rows: int) -> tuple[np.ndarray, np.ndarray]:
-    """(low-passed force (N, 3), sigma (N, 3)) of the log replayed as the service ran it."""
+def _tares(app: Any) -> list[dict[str, Any]]:
+    """The tares the service applied, from its run record (see ``run_summary``)."""
+    (record,) = sorted(app.log_dir.glob("continuum-run-*.json"))
+    tares = json.loads(record.read_text())["summary"]["tares"]
+    assert tares, "the service never tared"
+    return list(tares)
+
+
+def _replayed(log: Path, config: Path, tares: list[dict[str, Any]]
+              ) -> tuple[np.ndarray, np.ndarray]:
+    """(low-passed force (N, 3), sigma (N, 3)) of the log replayed as the service ran it:
+    untared until its first tare, each tare from the rows it took, applied (and the low-pass
+    restarted) at the row the service applied it."""
     cfg = load_config(config)
     samples = read_sample_log(log)
     est = ForceEstimator.create(cfg.estimator.kind, cfg.arm, **estimator_options(cfg))
-    est.tare(samples[:tare_rows])
     lowpass = LowPass3(cfg.estimator.filter_cutoff_hz)
+    pending = sorted(tares, key=lambda t: t["applied_t_s"])
     forces, sigmas = [], []
     for s in samples:
+        while pending and s.t_s >= pending[0]["applied_t_s"] - 1e-6:
+            tare = pending.pop(0)
+            taken = [x for x in samples
+                     if tare["from_t_s"] - 1e-6 <= x.t_s <= tare["to_t_s"] + 1e-6]
+            assert len(taken) == tare["samples"], (len(taken), tare)
+            est.tare(taken)
+            lowpass.reset()
         e = est.update(s)
         forces.append(lowpass(s.t_s, e.force_base_n) if e.valid else (np.nan,) * 3)
         sigmas.append(e.sigma_n() if e.valid else (np.nan,) * 3)
+    assert not pending, f"tares after the log's last row: {pending}"
     return np.asarray(forces, dtype=float), np.asarray(sigmas, dtype=float)
 
 
@@ -80,12 +101,10 @@ def test_a_replayed_flight_estimates_what_the_flight_estimated(tmp_path: Path) -
     assert np.ptp(tip_norm) > 2.0, "the moves never moved the tip"
     online = np.array([[float(r["fx_n"]), float(r["fy_n"]), float(r["fz_n"])] for r in rows])
     valid = np.array([r["valid"] == "1" for r in rows])
-    # the rows after the service's first tare (its first estimator.tare_samples unloaded ones)
-    tare_rows = load_config(app.config_path).estimator.tare_samples
-    after = np.arange(len(rows)) >= 2 * tare_rows
-    forces, sigmas = _replayed(log, app.config_path, tare_rows)
-    both = valid & after & np.isfinite(forces).all(axis=1)
-    assert both.sum() > 0.9 * (valid & after).sum()
+    tares = _tares(app)
+    forces, sigmas = _replayed(log, app.config_path, tares)
+    both = valid & np.isfinite(forces).all(axis=1)  # every row, before the tare too
+    assert both.sum() > 0.9 * valid.sum()
     diff = np.linalg.norm(forces[both] - online[both], axis=1)
     assert diff.max() < AGREEMENT_N, (diff.max(), np.percentile(diff, 99))
 
@@ -99,7 +118,7 @@ def test_a_replayed_flight_estimates_what_the_flight_estimated(tmp_path: Path) -
         w = csv.DictWriter(g, keep, extrasaction="ignore")
         w.writeheader()
         w.writerows(reader)
-    old_forces, old_sigmas = _replayed(old, app.config_path, tare_rows)
+    old_forces, old_sigmas = _replayed(old, app.config_path, tares)
     assert len(old_forces) == len(rows)
     assert np.isfinite(old_forces[both]).all()
     # (and it is the column that made the replay agree: without it the tip's inertia in the
@@ -107,7 +126,9 @@ def test_a_replayed_flight_estimates_what_the_flight_estimated(tmp_path: Path) -
     old_diff = np.linalg.norm(old_forces[both] - online[both], axis=1)
     assert old_diff.max() > 5 * AGREEMENT_N, old_diff.max()
     widened = np.linalg.norm(old_sigmas[both], axis=1) - np.linalg.norm(sigmas[both], axis=1)
-    assert widened.min() > -1e-6  # never narrower without the reading
+    # never narrower without the reading (to the filter's rounding: its covariance follows
+    # its path, and the two paths differ; -1.5e-6 N was seen on the rows before the tare)
+    assert widened.min() > -1e-5
     assert widened.max() > 0.5  # and wider while the arm moved
 
 

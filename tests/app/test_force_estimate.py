@@ -23,11 +23,23 @@ from tests.app.arm_fakes import Reporter
 
 
 class Estimator:
+    """Computes a tare anywhere; it counts only once applied (as the IMU loop does)."""
+
     def __init__(self) -> None:
+        self.computed: list[int] = []
         self.tared_with: list[int] = []
 
-    def tare(self, samples: list[Any]) -> None:
-        self.tared_with.append(len(samples))
+    def compute_tare(self, samples: list[Any]) -> int:
+        self.computed.append(len(samples))
+        return len(samples)
+
+    def apply_tare(self, tare: int) -> None:
+        self.tared_with.append(tare)
+
+
+def unloaded(n: int, t0: float = 0.0) -> list[Any]:
+    """Unloaded samples as the IMU loop appends them (only their time is read here)."""
+    return [SimpleNamespace(t_s=t0 + 0.01 * k) for k in range(n)]
 
 
 class World:
@@ -112,23 +124,42 @@ def test_a_sample_in_a_move_is_paired_only_with_a_reading_it_can_be_brought_to(
 def test_a_commanded_tare_waits_for_unloaded_samples_then_answers(tmp_path) -> None:
     w = World(tmp_path, None)
     reporter = Reporter()
-    w.fe.tare_samples.extend([object()] * 4)
+    w.fe.tare_samples.extend(unloaded(4))
     w.fe.request_tare(reporter)  # type: ignore[arg-type]
     assert not w.fe.tare_samples  # the samples from before the command do not count
-    w.fe.tare_samples.append(object())  # type: ignore[arg-type]
+    w.fe.tare_samples.extend(unloaded(1, 1.0))
     w.fe.finish_tare()
     assert reporter.result is None and w.fe.tare_pending is reporter  # too few yet
-    w.fe.tare_samples.extend([object()] * 2)  # type: ignore[list-item]
+    w.fe.tare_samples.extend(unloaded(2, 1.01))
     w.fe.finish_tare()
     assert reporter.result == (CommandResult.ACCEPTED, "") and w.fe.tare_pending is None
-    assert w.estimator.tared_with == [3] and w.said == ["Force estimate tared"]
+    assert w.estimator.computed == [3] and w.said == ["Force estimate tared"]
+    assert w.estimator.tared_with == []  # not on the supervisor's thread: the IMU loop's
+    w.fe.apply_ready_tare(1.05)
+    assert w.estimator.tared_with == [3]
+    assert w.fe.tares == [{"samples": 3, "from_t_s": 1.0, "to_t_s": 1.02, "commanded": True,
+                           "applied_t_s": 1.05}]
 
 
 def test_the_first_tare_takes_a_full_set_of_samples(tmp_path) -> None:
     w = World(tmp_path, None)
-    w.fe.tare_samples.extend([object()] * 3)  # type: ignore[list-item]
+    w.fe.tare_samples.extend(unloaded(3))
     w.fe.try_initial_tare()
-    assert not w.fe.tared
-    w.fe.tare_samples.append(object())  # type: ignore[arg-type]
+    assert not w.fe.tared and w.estimator.computed == []
+    w.fe.tare_samples.extend(unloaded(1, 0.03))
     w.fe.try_initial_tare()
+    w.fe.try_initial_tare()  # the next supervisor tick, before the IMU loop applied it
+    assert w.estimator.computed == [4] and not w.fe.tared  # computed once, not yet applied
+    w.fe.apply_ready_tare(0.05)
     assert w.fe.tared and w.estimator.tared_with == [4]
+    assert w.fe.tares[0]["applied_t_s"] == 0.05 and not w.fe.tares[0]["commanded"]
+
+
+def test_a_tare_computed_for_a_swapped_estimator_is_not_applied_to_its_successor(
+        tmp_path) -> None:
+    w = World(tmp_path, None)
+    w.fe.tare_samples.extend(unloaded(4))
+    w.fe.try_initial_tare()
+    old, w.estimator = w.estimator, Estimator()  # EST_KIND changed meanwhile
+    w.fe.apply_ready_tare(0.05)
+    assert old.tared_with == [] and w.estimator.tared_with == [] and not w.fe.tared

@@ -30,6 +30,9 @@ class Estimation:
     samples_unpaired = 2
     unpaired_reasons: ClassVar[dict[str, int]] = {"no servo reading near the sample": 2}
     accel_reason = "ok"
+    tares: ClassVar[list[dict[str, object]]] = [
+        {"samples": 50, "from_t_s": 1.0, "to_t_s": 1.49, "commanded": False,
+         "applied_t_s": 1.52}]
 
     def latest(self) -> tuple[EstimateState, float | None]:
         return EstimateState(3.0, (0.1, 0.2, 0.3), 0.37, True, "ok", (0.0, 0.0), False), 3.0
@@ -73,6 +76,7 @@ def test_the_run_summary_counts_the_loops_and_misses_since_ready() -> None:
     assert s["loops"]["imu"]["deadline_misses_since_ready"] == 1
     assert "controller" not in s["loops"]
     assert s["imu_samples_unpaired"] == 2 and s["log_write_errors"] == 0
+    assert s["tares"] == Estimation.tares and s["tares"] is not Estimation.tares  # a copy
     assert s["accel_samples"] == {"accepted": 0, "refused": 0}
     assert s["link_state"] == {"url": URL, "connected": False, "ever_opened": False,
                                "autopilot_heard": False, "last_error": ""}
