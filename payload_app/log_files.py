@@ -155,12 +155,20 @@ class RotatingLog:
 
 class RunRecord:
     """The run's JSON record in the log directory, replaced whole (write to a temporary file,
-    then rename) on every :meth:`write`, so a reader never sees half of one."""
+    then rename) on every :meth:`write`, so a reader never sees half of one. Until
+    :meth:`close` the disk bound never deletes it, as it never deletes a file being written:
+    it is the run's oldest file, and a long run's rotation took it first (a run that then
+    ended without a clean stop had no record of its config)."""
 
     def __init__(self, directory: str | Path, clock: Callable[[], float] = time.time) -> None:
         self.directory = Path(directory)
         self.directory.mkdir(parents=True, exist_ok=True)
         self.path, _ = new_log_path(self.directory, "run", "json", clock())
+        RotatingLog._open_paths.add(self.path)
+
+    def close(self) -> None:
+        """The run is over: from now on its record is an old file like any other."""
+        RotatingLog._open_paths.discard(self.path)
 
     def write(self, record: dict[str, Any]) -> None:
         tmp = self.path.with_name(f".{self.path.name}.tmp")

@@ -58,3 +58,4 @@ class RunLogs:
         if self._record is not None:
             self._record.write({**self._started, "stopped_unix_s": time.time(),
                                 "summary": summary})
+            self._record.close()

@@ -11,6 +11,7 @@ from mavlink_bridge.link import TlogWriter
 from payload_app.log_files import (
     LogFileInfo,
     RotatingLog,
+    RunRecord,
     files_to_delete,
     managed_files,
 )
@@ -45,6 +46,23 @@ def test_the_directory_stays_within_the_total_bound(tmp_path: Path) -> None:
     log.close()
     assert sum(f.size_bytes for f in managed_files(tmp_path)) <= 3000
     assert log.path is not None and log.path.exists()
+
+
+def test_the_runs_record_outlives_the_rotation_of_its_own_logs(tmp_path: Path) -> None:
+    record = RunRecord(tmp_path)
+    record.write({"started_unix_s": 1.0})
+    log = RotatingLog(tmp_path, "samples", "csv", max_file_bytes=500, max_total_bytes=1000)
+    for _ in range(50):  # 5 kB through a 1 kB bound: the run's oldest files go
+        log.write(b"x" * 100)
+    assert record.path.exists()
+    assert len([p for p in log.files_written if p.exists()]) < len(log.files_written)
+    record.close()  # the run is over: the next run's rotation may take it
+    log.close()
+    nxt = RotatingLog(tmp_path, "samples", "csv", max_file_bytes=500, max_total_bytes=600)
+    for _ in range(20):
+        nxt.write(b"x" * 100)
+    nxt.close()
+    assert not record.path.exists()
 
 
 def test_other_files_in_the_directory_are_left_alone(tmp_path: Path) -> None:
