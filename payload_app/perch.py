@@ -55,24 +55,26 @@ class PerchRejected(PayloadOperationError, ValueError):
 # ------------------------------------------------------------------ settings
 @dataclass(frozen=True, slots=True)
 class PerchSettings:
-    """Perch parameters in SI units (built from ``[perch]`` + ``[estimator]``)."""
+    """Perch parameters in SI units, built from ``[perch]`` + ``[estimator]`` +
+    ``arm.theta_max_deg`` (:meth:`from_config`): their defaults and ranges are the config's
+    alone (these once kept their own, 45° and 0.3 N where the config said 30° and 0.5 N)."""
 
-    approach_theta_rad: float = math.radians(45.0)
-    approach_delta_rad: float = 0.0
-    wrap_theta_rad: float = math.radians(80.0)
-    stow_theta_rad: float = 0.0
-    contact_threshold_n: float = 0.3
-    contact_debounce_s: float = 0.15
-    release_threshold_n: float = 0.15
-    move_time_s: float = 2.0
-    deploy_timeout_s: float = 10.0
-    approach_timeout_s: float = 60.0
-    contact_timeout_s: float = 10.0
-    perched_timeout_s: float = 0.0  # 0 = stay perched until released
-    release_timeout_s: float = 10.0
-    stow_timeout_s: float = 10.0
-    abort_action: SafeAction = "stow"
-    theta_max_rad: float = math.radians(90.0)
+    approach_theta_rad: float
+    approach_delta_rad: float
+    wrap_theta_rad: float
+    contact_threshold_n: float
+    contact_debounce_s: float
+    release_threshold_n: float
+    move_time_s: float
+    deploy_timeout_s: float
+    approach_timeout_s: float
+    contact_timeout_s: float
+    perched_timeout_s: float  # 0 = stay perched until released
+    release_timeout_s: float
+    stow_timeout_s: float
+    abort_action: SafeAction
+    theta_max_rad: float
+    stow_theta_rad: float = 0.0  # the stow pose: straight
 
     @classmethod
     def from_config(cls, cfg: object) -> PerchSettings:

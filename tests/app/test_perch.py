@@ -3,9 +3,11 @@
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
 import pytest
 
+from payload_app.config import parse_config
 from payload_app.perch import (
     AbortPerch,
     Hold,
@@ -23,8 +25,10 @@ from payload_app.perch import (
     Stow,
 )
 
-S = PerchSettings(contact_threshold_n=0.3, contact_debounce_s=0.1, release_threshold_n=0.1,
-                  move_time_s=1.0, approach_timeout_s=5.0)
+#: the product's defaults (the config's), with a shorter sequence for the tests
+DEFAULTS = PerchSettings.from_config(parse_config({}))
+S = replace(DEFAULTS, contact_threshold_n=0.3, contact_debounce_s=0.1,
+            release_threshold_n=0.1, move_time_s=1.0, approach_timeout_s=5.0)
 
 
 def of(outputs: list, kind: type) -> list:
@@ -152,7 +156,7 @@ def test_a_mission_hold_time_releases_by_itself_counted_from_the_start() -> None
 
 
 def test_the_configured_perched_timeout_counts_from_perched() -> None:
-    m = PerchMachine(PerchSettings(perched_timeout_s=2.0, contact_debounce_s=0.0))
+    m = PerchMachine(replace(DEFAULTS, perched_timeout_s=2.0, contact_debounce_s=0.0))
     releases_at(m, perched(m) + 2.0)
 
 
