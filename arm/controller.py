@@ -44,6 +44,7 @@ from arm.params import DEFAULT_SPEED_FRACTION, ArmParams
 from arm.servo_bus import BusReading, FaultKind, ServoBus, ServoBusError, ServoFault, ServoHealth
 from arm.tendon_mapping import TendonMapping, actuator_displacements
 from continuum_payload.errors import PayloadOperationError, best_effort
+from continuum_payload.threads import name_this_thread
 
 log = logging.getLogger(__name__)
 
@@ -371,6 +372,7 @@ class ArmController:
                         fault.servo_id, fault.message)
 
     def _run(self) -> None:
+        name_this_thread()  # `top -H` shows it by its job
         next_t = self.clock()
         failures = 0
         # about a second of ticks that all raise ends the thread (its owner's thread rule

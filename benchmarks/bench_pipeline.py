@@ -35,7 +35,9 @@ emulator, the perch bar, and the mocked ArduPilot (the app's TCP link like SITL'
   Reports the loops' deadline misses in % of their periods since "Arm ready" and the failsafes
   raised after it (none is expected: nothing is wrong with the rig).
 - All: the app process's CPU use in % of one core (user + system from ``/proc/<pid>/stat``,
-  over the measured window only; start-up excluded), its peak RSS, launch → the app's first
+  over the measured window only; start-up excluded), and by thread (``cpu_percent_by_thread``,
+  by the OS names the service gives its threads: ``imu-loop``, ``arm-controller``,
+  ``mavlink-io``, ``supervisor``, ``log-writer``), its peak RSS, launch → the app's first
   HEARTBEAT and launch → "Arm ready" at the GCS, the loop accounting (iterations, deadline
   misses, jitter) the app logs on a clean stop, and failsafes raised after "Arm ready".
   ``summary.targets`` puts the issue-13 targets next to the medians.
@@ -96,6 +98,21 @@ def process_cpu_s(pid: int) -> float:
     with open(f"/proc/{pid}/stat") as f:
         fields = f.read().rsplit(")", 1)[1].split()
     return (int(fields[11]) + int(fields[12])) / CLK_TCK
+
+
+def threads_cpu_s(pid: int) -> dict[str, float]:
+    """CPU seconds (user + system) of each of the process's threads by their OS name (the
+    service names its threads by their job: ``continuum_payload.threads``); threads of one
+    name are summed, a thread gone meanwhile is left out."""
+    out: dict[str, float] = {}
+    for task in Path(f"/proc/{pid}/task").iterdir():
+        try:
+            name = (task / "comm").read_text().strip()
+            fields = (task / "stat").read_text().rsplit(")", 1)[1].split()
+        except OSError:
+            continue
+        out[name] = out.get(name, 0.0) + (int(fields[11]) + int(fields[12])) / CLK_TCK
+    return out
 
 
 def peak_rss_mb(pid: int) -> float:
@@ -275,8 +292,10 @@ def measure(rig: EmulatedRig, gcs: GcsRecorder, log_dir: str, frames: list[float
         time.sleep(SETTLE_S)
         gcs.recording = True
         cpu0, wall0 = process_cpu_s(proc.pid), time.monotonic()
+        threads0 = threads_cpu_s(proc.pid)
         time.sleep(duration_s)
         cpu1, wall1 = process_cpu_s(proc.pid), time.monotonic()
+        threads1 = threads_cpu_s(proc.pid)
         gcs.recording = False
         rss = peak_rss_mb(proc.pid)
     finally:
@@ -298,6 +317,9 @@ def measure(rig: EmulatedRig, gcs: GcsRecorder, log_dir: str, frames: list[float
         "duration_s": round(wall, 2),
         "app_exit_code": proc.returncode,
         "cpu_percent_of_one_core": round(100.0 * (cpu1 - cpu0) / wall, 2),
+        "cpu_percent_by_thread": dict(sorted(
+            ((name, round(100.0 * (t1 - threads0.get(name, 0.0)) / wall, 2))
+             for name, t1 in threads1.items()), key=lambda kv: -kv[1])),
         "peak_rss_mb": round(rss, 1),
         "launch_to_first_heartbeat_s": None if hb is None else round(hb - launched, 3),
         "launch_to_arm_ready_s": round(ready - launched, 3),
@@ -390,6 +412,11 @@ def summary(latency_runs: list[dict[str, Any]], nominal_runs: list[dict[str, Any
         "latency_p99_ms": stat([r["latency_ms"]["p99"] for r in latency_runs]),
         "latency_target_p99_ms": TARGETS["latency_p99_ms"],
         "cpu_percent_nominal": stat([r["cpu_percent_of_one_core"] for r in nominal_runs]),
+        "cpu_percent_by_thread_nominal": {  # medians over the runs: where the CPU goes
+            name: round(float(np.median([r.get("cpu_percent_by_thread", {}).get(name, 0.0)
+                                         for r in nominal_runs])), 2)
+            for name in dict.fromkeys(n for r in nominal_runs
+                                      for n in r.get("cpu_percent_by_thread", {}))},
         "cpu_percent_telemetry_at_imu_rate": stat(
             [r["cpu_percent_of_one_core"] for r in latency_runs]),
         "cpu_target_percent": TARGETS["cpu_percent_nominal"],

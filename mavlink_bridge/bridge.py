@@ -31,6 +31,7 @@ from pathlib import Path
 from typing import Any
 
 from arm.params import ArmParams
+from continuum_payload.threads import name_this_thread
 from mavlink_bridge.api import (
     AutopilotState,
     CommandResult,
@@ -304,6 +305,7 @@ class MavlinkBridge:
             self._wake_w.send(b"\x00")
 
     def _run(self) -> None:
+        name_this_thread()  # `top -H` shows it by its job
         failures = 0
         while not self._stop.is_set():
             try:

@@ -32,6 +32,8 @@ from dataclasses import dataclass
 from types import TracebackType
 from typing import Any
 
+from continuum_payload.threads import name_this_thread
+
 log = logging.getLogger("payload_app.threads")
 
 
@@ -112,7 +114,11 @@ class ThreadGuard:
         """Start ``target`` in a daemon thread called ``name``, restarted the same way if it
         dies (within the budget); ``on_start(thread)`` is called for each new thread (to join
         it later). Returns the first thread."""
-        t = threading.Thread(target=target, name=name, daemon=True)
+        def run() -> None:
+            name_this_thread(name)  # `top -H` shows the loop by its job
+            target()
+
+        t = threading.Thread(target=run, name=name, daemon=True)
         self.restartable(name, lambda: self.start(name, target, on_start=on_start))
         if on_start is not None:
             on_start(t)

@@ -49,6 +49,15 @@ def test_summary_puts_each_target_next_to_the_median_and_range() -> None:
     assert t["launch_to_arm_ready_s"]["target_max"] == 4.0
 
 
+def test_the_cpu_by_thread_is_the_median_over_the_nominal_runs() -> None:
+    nominal = [a_run(85.0, 0.8, 3.2, 5.0), a_run(86.0, 0.9, 3.9, 6.5), a_run(86.0, 0.9, 3.9, 6.0)]
+    for run, imu in zip(nominal, (3.0, 4.0, 5.0), strict=True):
+        run["cpu_percent_by_thread"] = {"imu-loop": imu, "arm-controller": 1.0}
+    nominal[2]["cpu_percent_by_thread"]["log-writer"] = 0.6  # absent from the others: 0
+    by_thread = bench().summary([], nominal)["cpu_percent_by_thread_nominal"]
+    assert by_thread == {"imu-loop": 4.0, "arm-controller": 1.0, "log-writer": 0.0}
+
+
 def test_a_scenario_that_did_not_run_has_no_verdict() -> None:
     t = bench().summary([], [])["targets"]
     assert all(v["measured"] is None and v["met"] is None for v in t.values())
