@@ -144,6 +144,7 @@ class ForceEstimation:
         #: (``applied_t_s``; host clock, the sample log's ``t_s``); the run record's ``tares``
         self.tares: list[dict[str, Any]] = []
         self._ready_tare: tuple[ForceEstimator, Tare, dict[str, Any]] | None = None
+        self._restart = False  # asked by request_restart, done by the IMU loop
         self.tare_pending: ActionReporter | None = None
         self._held_memo: tuple[tuple[float, ...], NDArray[np.float64],
                                NDArray[np.float64]] | None = None
@@ -166,8 +167,9 @@ class ForceEstimation:
     def try_initial_tare(self) -> None:
         """Before the first tare: tare once enough unloaded samples have come (computed here,
         applied by the IMU loop at its next sample: :meth:`apply_ready_tare`)."""
-        if self._ready_tare is not None:
-            return  # computed, not yet applied
+        with self.lock:
+            if self._ready_tare is not None or self.tared:
+                return  # computed, not yet applied (or applied meanwhile)
         if len(self.tare_samples) >= self.tare_samples.maxlen:  # type: ignore[operator]
             estimator = self._estimator()
             assert estimator is not None
@@ -205,20 +207,36 @@ class ForceEstimation:
         with self.lock:
             self._ready_tare = (estimator, tare, record)
 
+    def request_restart(self) -> None:
+        """Restart the estimate from a known pose (a recovery from limp or stow; any thread):
+        the estimator's filter state and the low-pass, forgotten by the IMU loop before its
+        next sample (:meth:`process`), as a tare is applied."""
+        with self.lock:
+            self._restart = True
+
+    def _restart_if_asked(self) -> None:
+        with self.lock:
+            asked, self._restart = self._restart, False
+        if asked:
+            estimator = self._estimator()
+            if estimator is not None:
+                estimator.reset()
+            self.lowpass.reset()
+
     def apply_ready_tare(self, t_s: float) -> None:
         """The IMU loop, before estimating the sample at ``t_s``: apply a tare handed over
         (to the estimator it was computed for), restart the low-pass, record it."""
-        with self.lock:
+        with self.lock:  # one step for the supervisor: handed over, or applied and tared
             ready, self._ready_tare = self._ready_tare, None
-        if ready is None:
-            return
-        estimator, tare, record = ready
-        if estimator is not self._estimator():
-            return  # the estimator was swapped meanwhile; its replacement tares itself
-        estimator.apply_tare(tare)
-        self.lowpass.reset()
-        self.tared = True
-        self.tares.append({**record, "applied_t_s": round(t_s, 6)})
+            if ready is None:
+                return
+            estimator, tare, record = ready
+            if estimator is not self._estimator():
+                return  # the estimator was swapped meanwhile; its replacement tares itself
+            estimator.apply_tare(tare)
+            self.lowpass.reset()
+            self.tared = True
+            self.tares.append({**record, "applied_t_s": round(t_s, 6)})
 
     # ------------------------------------------------------------------ the IMU loop's step
     def held_reference(self, snap: ControllerSnapshot, t_s: float
@@ -297,6 +315,7 @@ class ForceEstimation:
             # supervisor looks (a stalled process, a sensor that hiccupped)
             self.imu_gaps.note(sample.t_host_s - self.last_imu_s)
         self.last_imu_s = sample.t_host_s
+        self._restart_if_asked()
         self.apply_ready_tare(float(sample.t_host_s))
         tip = tip_and_base_in_ned(sample, self.attitude, self.calibration)
         accel = None

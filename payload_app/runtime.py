@@ -133,7 +133,7 @@ class PayloadService:
         self.failsafe = FailsafeManager(FailsafeSettings.from_config(cfg))
         self.supervision = Supervision(
             self.failsafe, self.perch, self.actions, controller=lambda: self.controller,
-            estimator=lambda: self.estimator, reset_filter=lambda: self.lowpass.reset(),
+            restart_estimate=lambda: self.estimation.request_restart(),
             say=self._text, servo_fault_after_failures=cfg.failsafe.servo_fault_after_failures,
             connection=cfg.mavlink.connection, link_timeout_s=cfg.mavlink.link_timeout_s)
         self.follower = MissionFollower(

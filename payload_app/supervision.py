@@ -19,7 +19,6 @@ from arm.controller import ArmController, ControllerSnapshot, DriveFaultError, M
 from arm.errors import ArmError
 from arm.servo_bus import ServoBusError
 from continuum_payload.errors import best_effort
-from estimation.estimators import ForceEstimator
 from mavlink_bridge.bridge import BridgeStatus, Severity
 from payload_app.failsafe import Cause as FailsafeCause
 from payload_app.failsafe import (
@@ -44,9 +43,11 @@ class Supervision:
         failsafe: the failsafe manager (its settings follow parameter changes).
         perch: the perch machine (frozen by a hold, thawed on recovery).
         actions: the running actions (cancelled by a failsafe; a perch is aborted).
-        controller, estimator: the arm controller and the force estimator as they are now
-            (None before they are up; the estimator is replaced by an EST_KIND change).
-        reset_filter: restarts the force low-pass (after limp or stow, from a known pose).
+        controller: the arm controller as it is now (None before it is up).
+        restart_estimate: restarts the force estimate from a known pose (after limp or stow:
+            the estimator's filter state and the low-pass), which the IMU loop, their owner,
+            does before its next sample
+            (:meth:`payload_app.force_estimate.ForceEstimation.request_restart`).
         say: a STATUSTEXT (and log line) for the operator.
         servo_fault_after_failures: ``failsafe.servo_fault_after_failures``.
         connection: ``mavlink.connection``, as the log names it.
@@ -56,16 +57,14 @@ class Supervision:
 
     def __init__(self, failsafe: FailsafeManager, perch: PerchMachine, actions: MotionActions,
                  *, controller: Callable[[], ArmController | None],
-                 estimator: Callable[[], ForceEstimator | None],
-                 reset_filter: Callable[[], None], say: Callable[[str, int], None],
+                 restart_estimate: Callable[[], None], say: Callable[[str, int], None],
                  servo_fault_after_failures: int, connection: str,
                  link_timeout_s: float) -> None:
         self.failsafe = failsafe
         self.perch = perch
         self.actions = actions
         self._controller = controller
-        self._estimator = estimator
-        self._reset_filter = reset_filter
+        self._restart_estimate = restart_estimate
         self._say = say
         self._servo_fault_after = servo_fault_after_failures
         self._connection = connection
@@ -179,10 +178,7 @@ class Supervision:
                     self.perch.thaw(now)
                 if previous in ("limp", "stow"):
                     # from a known pose again: torque on, straighten, estimator restarted
-                    estimator = self._estimator()
-                    if estimator is not None:
-                        estimator.reset()
-                    self._reset_filter()
+                    self._restart_estimate()
                     controller.stow()
                 return
             self.actions.cancel_motion_action("failsafe")

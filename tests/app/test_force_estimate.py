@@ -80,6 +80,21 @@ def test_a_limp_arm_publishes_no_force_and_says_why(tmp_path) -> None:
     assert w.fe.imu_gaps.take_max() == pytest.approx(0.01)  # the supervisor sees the gap
 
 
+def test_a_restart_asked_from_another_thread_is_done_by_the_imu_loop_before_its_sample(
+        tmp_path) -> None:
+    w = World(tmp_path, SimpleNamespace(mode=Mode.LIMP, motion_active=False))
+    resets: list[str] = []
+    w.estimator.reset = lambda: resets.append("estimator")  # type: ignore[attr-defined]
+    w.fe.lowpass = SimpleNamespace(reset=lambda: resets.append("low-pass"))  # type: ignore[assignment]
+    w.fe.request_restart()  # the supervisor's recovery from limp
+    assert resets == []  # not on the asking thread
+    w.fe.process(sample(10.0))
+    assert resets[:2] == ["estimator", "low-pass"]
+    resets.clear()
+    w.fe.process(sample(10.01))
+    assert "estimator" not in resets  # once per request
+
+
 def test_a_sample_far_from_every_servo_reading_is_skipped(tmp_path) -> None:
     snap = SimpleNamespace(mode=Mode.HOLD, tendon_displacements_m=(0.0,) * 4,
                            reading_time_s=9.0, motion_active=False)

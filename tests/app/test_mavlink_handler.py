@@ -69,7 +69,7 @@ class Parts:
         supervision = Supervision(
             failsafe, self.acts.perch, self.acts,
             controller=lambda: self.ctl,  # type: ignore[arg-type,return-value]
-            estimator=lambda: None, reset_filter=lambda: None, say=say2,
+            restart_estimate=lambda: None, say=say2,
             servo_fault_after_failures=3, connection="udpout:127.0.0.1:14560",
             link_timeout_s=5.0)
         self.handler = ServiceHandler(

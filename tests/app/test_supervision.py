@@ -22,11 +22,10 @@ from tests.app.arm_fakes import Controller, Reporter, actions
 def supervision(tmp_path: Any) -> tuple[Supervision, Controller, list[str], list[str]]:
     acts, ctl, said, _sim = actions(tmp_path)
     events: list[str] = []
-    estimator = SimpleNamespace(reset=lambda: events.append("estimator reset"))
     sup = Supervision(
         FailsafeManager(FailsafeSettings.from_config(demo_config(str(tmp_path)))), acts.perch, acts,
-        controller=lambda: ctl, estimator=lambda: estimator,  # type: ignore[arg-type,return-value]
-        reset_filter=lambda: events.append("filter reset"),
+        controller=lambda: ctl,  # type: ignore[arg-type,return-value]
+        restart_estimate=lambda: events.append("estimate restarted"),
         say=lambda text, _sev: said.append(text), servo_fault_after_failures=3,
         connection="udpout:127.0.0.1:14560", link_timeout_s=5.0)
     return sup, ctl, said, events
@@ -47,7 +46,7 @@ def test_recovering_from_limp_restarts_the_estimate_and_straightens_the_arm(tmp_
     sup.action = "limp"
     assert ctl.calls[-1][0] == "limp"
     sup.apply_action(None, 2.0)
-    assert events == ["estimator reset", "filter reset"] and ctl.calls[-1][0] == "stow"
+    assert events == ["estimate restarted"] and ctl.calls[-1][0] == "stow"
 
 
 def test_a_failed_recovery_stow_says_what_failed_in_full_and_goes_limp(tmp_path) -> None:
