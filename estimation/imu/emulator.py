@@ -302,22 +302,27 @@ class _PtyEmulator:
         q = quat_normalize(q)
         return -q if q[0] < 0 else q
 
-    def measured_specific_force(self, t_s: float, q_measured: np.ndarray) -> np.ndarray:
+    def measured_specific_force(self, t_s: float, q_measured: np.ndarray,
+                                true_imu: np.ndarray | None = None) -> np.ndarray:
         """The accelerometer's reading (m/s², IMU axes) for a frame at ``t_s`` whose measured
-        orientation is ``q_measured``, without white noise (see the class docstring)."""
+        orientation is ``q_measured``, without white noise (see the class docstring);
+        ``true_imu``: the true specific force of the frame's instant, if known (else the
+        ``specific_force`` trajectory's at ``t_s``)."""
         if self.specific_force is None:
             # at rest: +g along the world's up axis (the BNO08x world is z-up)
             return quat_wxyz_to_matrix(q_measured).T @ np.array([0.0, 0.0, GRAVITY_MPS2])
-        f_imu = np.asarray(self.specific_force(t_s), dtype=float)
+        f_imu = np.asarray(self.specific_force(t_s) if true_imu is None else true_imu,
+                           dtype=float)
         bias = np.asarray(self.noise.bias_rotvec_rad, dtype=float)
         if np.any(bias):  # the sensor's axes are where its biased orientation says
             f_imu = quat_wxyz_to_matrix(_rotvec_to_quat_wxyz(bias)).T @ f_imu
         return f_imu
 
-    def accelerometer_reading(self, t_s: float, q_measured: np.ndarray) -> np.ndarray:
+    def accelerometer_reading(self, t_s: float, q_measured: np.ndarray,
+                              true_imu: np.ndarray | None = None) -> np.ndarray:
         """:meth:`measured_specific_force` with the noise model's white noise: what a frame
         sends."""
-        f_imu = self.measured_specific_force(t_s, q_measured)
+        f_imu = self.measured_specific_force(t_s, q_measured, true_imu)
         if self.noise.accel_sigma_mps2 > 0:
             f_imu = f_imu + self._rng.normal(0.0, self.noise.accel_sigma_mps2, 3)
         return f_imu
@@ -413,7 +418,9 @@ class RvcEmulator(_PtyEmulator):
         )
         self.banner = banner
         self._index = 0
-        self._last_true: tuple[float, np.ndarray] | None = None
+        #: the last frame's true sample: (time, orientation, specific force in IMU axes)
+        self._last_true: tuple[float, np.ndarray, np.ndarray | None] | None = None
+        self._on_time_force: np.ndarray | None = None
 
     def _on_boot(self) -> None:
         self._index = 0
@@ -426,12 +433,19 @@ class RvcEmulator(_PtyEmulator):
         sample and now. A sensor samples on its own clock; a late emulator thread must not
         report a later instant as the due one (the host stamps frames on that grid)."""
         q_now = quat_normalize(self.trajectory(t_s))
+        # the accelerometer of the same instant (a frame carries both from one sample): at a
+        # thread 5 ms late the tip's acceleration at top speed moves by metres per second²
+        f_now = (None if self.specific_force is None
+                 else np.asarray(self.specific_force(t_s), dtype=float))
         due = getattr(self, "_scheduled_s", t_s)
         prev = self._last_true
-        self._last_true = (t_s, q_now)
+        self._last_true = (t_s, q_now, f_now)
+        self._on_time_force = f_now
         if prev is None or not prev[0] < due < t_s - 1e-4:
             return q_now
         u = (due - prev[0]) / (t_s - prev[0])
+        if f_now is not None and prev[2] is not None:
+            self._on_time_force = prev[2] + u * (f_now - prev[2])
         q0 = prev[1] if float(np.dot(prev[1], q_now)) >= 0.0 else -prev[1]
         return quat_normalize(q0 + u * (q_now - q0))  # nlerp over ≤ 2 periods
 
@@ -439,7 +453,7 @@ class RvcEmulator(_PtyEmulator):
         """The next RVC frame for time ``t_s`` (advances the index)."""
         q = self.measured_orientation(t_s, self._on_time_orientation(t_s))
         yaw, pitch, roll = quat_wxyz_to_ypr_zyx(q)
-        f_imu = self.accelerometer_reading(t_s, q)
+        f_imu = self.accelerometer_reading(t_s, q, self._on_time_force)
         accel_mg = tuple(round(float(a) / GRAVITY_MPS2 * 1000.0) for a in f_imu)
         frame = encode_rvc_frame(
             self._index,

@@ -18,6 +18,7 @@ from estimation.imu.emulator import (
     constant_trajectory,
     waypoint_trajectory,
 )
+from estimation.imu.rvc_parser import decode_rvc_frame
 from estimation.imu.sample import ImuSample
 from estimation.imu.sources import (
     ImuSource,
@@ -388,3 +389,15 @@ def test_a_late_rvc_emulator_reports_the_orientation_of_the_instant_the_frame_wa
     emu._scheduled_s = 1.01  # due at 1.01 s, the thread only ran at 1.02 s
     yaw_deg = decode_rvc_frame(emu.frame_at(1.02)).yaw_deg
     assert yaw_deg == pytest.approx(math.degrees(10.0 * 1.01) % 360 - 360, abs=0.05)
+
+
+def test_a_late_rvc_frame_carries_the_accelerometer_of_its_due_instant() -> None:
+    """A frame samples orientation and acceleration at one instant: when the emulator's
+    thread runs late, both are those of the frame's due time, not of when it ran (at top
+    speed the tip's acceleration moves by metres per second² in a few ms)."""
+    emu = RvcEmulator(constant_trajectory(Q_TILT),
+                      specific_force=lambda t: np.array([100.0 * t, 0.0, 9.8]))
+    emu.frame_at(0.0)
+    emu._scheduled_s = 0.005  # due at 5 ms, sampled at 10 ms: the thread ran 5 ms late
+    late = decode_rvc_frame(emu.frame_at(0.010))
+    assert late.accel_mps2[0] == pytest.approx(0.5, abs=0.01)  # 100 · 0.005, not 100 · 0.010
