@@ -6,7 +6,7 @@ import itertools
 
 import pytest
 
-from testsupport.wait import for_duration, wait_until
+from testsupport.wait import for_duration, seconds_until, wait_until
 
 
 def test_wait_until_returns_the_first_truthy_value() -> None:
@@ -43,3 +43,12 @@ def test_for_duration_ends_by_itself_with_time_left_each_round() -> None:
     assert left and all(x > 0 for x in left)
     assert left == sorted(left, reverse=True)
     assert list(for_duration(0.0)) == []
+
+
+def test_seconds_until_measures_the_wait_or_says_none() -> None:
+    calls = itertools.count()
+    took = seconds_until(lambda: next(calls) >= 3, 5.0, poll_s=0.0)
+    assert took is not None and took >= 0.0
+    asked: list[int] = []
+    assert seconds_until(lambda: asked.append(1), 0.03) is None
+    assert len(asked) >= 2  # in the time, and once more when it was up

@@ -42,6 +42,7 @@ from testsupport.harness import start_app, supervised_app
 
 #: the rig's threads above the app's SCHED_FIFO 10 (as the e2e free moves' autopilot)
 from testsupport.peer import GCS_IDS, Peer
+from testsupport.wait import for_duration
 
 #: the rig's threads above the app's SCHED_FIFO 10 (as the e2e free moves' autopilot)
 RIG_RT_PRIORITY = 20
@@ -135,7 +136,7 @@ def _push_contacts(work: Path, n_pushes: int, force_n: float, ramp_s: float, hol
                 onset = time.monotonic()
                 world.push([-force_n * math.cos(d), -force_n * math.sin(d), 0.0], ramp_s)
                 crossing = None
-                while time.monotonic() - onset < ramp_s + 0.25:  # the world's true force
+                for _ in for_duration(ramp_s + 0.25):  # the world's true force
                     if crossing is None and world.true_force_n >= est.contact_threshold_n:
                         crossing = time.monotonic()
                     time.sleep(0.001)

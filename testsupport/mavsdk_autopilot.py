@@ -130,6 +130,7 @@ from payload_app.sim.mock_px4 import (
     TEXT_TAKEOFF_DETECTED,
     text_climb,
 )
+from testsupport.wait import for_duration
 
 MAV_CMD_MISSION_START = 300
 MAV_CMD_SET_MESSAGE_INTERVAL = 511
@@ -500,14 +501,10 @@ class MavsdkAutopilot:
 
     def wait_for_mission(self, count: int, timeout_s: float) -> list[PeerItem]:
         """Block until a mission of ``count`` items was uploaded to us."""
-        deadline = time.monotonic() + timeout_s
         with self._lock:
-            while len(self._state.mission) != count:
-                left = deadline - time.monotonic()
-                if left <= 0:
-                    raise PeerError(f"no {count}-item mission uploaded within {timeout_s:g} s "
-                                    f"(have {len(self._state.mission)})")
-                self._lock.wait(left)
+            if not self._lock.wait_for(lambda: len(self._state.mission) == count, timeout_s):
+                raise PeerError(f"no {count}-item mission uploaded within {timeout_s:g} s "
+                                f"(have {len(self._state.mission)})")
             return list(self._state.mission)
 
     def complete_current_item(self, timeout_s: float = 2.0) -> int:
@@ -522,23 +519,21 @@ class MavsdkAutopilot:
         self._complete_current(last)
         if last:
             return seq
-        deadline = time.monotonic() + timeout_s
         with self._lock:
-            while self._state.current_changes == before:
-                left = deadline - time.monotonic()
-                if left <= 0:
-                    raise PeerError(f"MAVSDK did not move past item {seq} in {timeout_s:g} s")
-                self._lock.wait(left)
+            if not self._lock.wait_for(lambda: self._state.current_changes != before,
+                                       timeout_s):
+                raise PeerError(f"MAVSDK did not move past item {seq} in {timeout_s:g} s")
             assert self._state.current_seq is not None
             return self._state.current_seq
 
     def advance_to(self, seq: int, timeout_s: float = 5.0) -> None:
         """Complete items until ``seq`` is current."""
-        deadline = time.monotonic() + timeout_s
-        while (self.current_seq or 0) < seq:
-            if time.monotonic() > deadline:
-                raise PeerError(f"mission did not reach item {seq} in {timeout_s:g} s")
-            self.complete_current_item(max(0.1, deadline - time.monotonic()))
+        for left in for_duration(timeout_s):
+            if (self.current_seq or 0) >= seq:
+                return
+            self.complete_current_item(max(0.1, left))
+        if (self.current_seq or 0) < seq:
+            raise PeerError(f"mission did not reach item {seq} in {timeout_s:g} s")
 
     def start_mission(self) -> None:
         """Walk the mission by itself: ``nav_leg_s`` per NAV item, ``do_item_s`` per DO item

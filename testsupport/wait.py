@@ -17,6 +17,23 @@ def wait_until(predicate: Callable[[], T], timeout_s: float, what: str | Callabl
     "timed out after T s waiting for WHAT": ``what`` says what should have happened (a
     callable is asked only then, for what the test saw meanwhile). ``poll_s`` is the pause
     between two asks (0 for a predicate that blocks for a while itself)."""
+    value = _first(predicate, timeout_s, poll_s)
+    if value:
+        return value
+    said = what() if callable(what) else what
+    raise AssertionError(f"timed out after {timeout_s:g} s waiting for {said}")
+
+
+def seconds_until(predicate: Callable[[], object], timeout_s: float, *,
+                  poll_s: float = 0.01) -> float | None:
+    """The seconds until ``predicate()`` first holds (asked as :func:`wait_until` asks it),
+    or None if it does not within ``timeout_s``: for a figure (how long a recovery took) or
+    an outcome a campaign reports rather than asserts."""
+    t0 = time.monotonic()
+    return time.monotonic() - t0 if _first(predicate, timeout_s, poll_s) else None
+
+
+def _first(predicate: Callable[[], T], timeout_s: float, poll_s: float) -> T | None:
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline:
         value = predicate()
@@ -24,11 +41,7 @@ def wait_until(predicate: Callable[[], T], timeout_s: float, what: str | Callabl
             return value
         if poll_s > 0:
             time.sleep(poll_s)
-    value = predicate()
-    if value:
-        return value
-    said = what() if callable(what) else what
-    raise AssertionError(f"timed out after {timeout_s:g} s waiting for {said}")
+    return predicate() or None
 
 
 def for_duration(duration_s: float) -> Iterator[float]:

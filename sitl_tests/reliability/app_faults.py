@@ -25,6 +25,7 @@ from typing import Any
 
 from sitl_tests.reliability.rig import reset_companion_tcp
 from testsupport.harness import App, running_app
+from testsupport.wait import for_duration
 
 MAV_STATE_EMERGENCY = 6
 ARM_SET_CONFIGURATION = 31010
@@ -78,9 +79,8 @@ def _text_after(app: App, needle: str, timeout_s: float, since: int | None = Non
 
 def _theta_series(app: App, seconds: float) -> list[float]:
     out: list[float] = []
-    end = time.monotonic() + seconds
-    while time.monotonic() < end:
-        for msg in app.gcs.pump(0.05):
+    for left in for_duration(seconds):
+        for msg in app.gcs.pump(min(left, 0.05)):
             if msg.get_type() == "NAMED_VALUE_FLOAT" and app.gcs.from_app(msg) \
                     and msg.name == "ARM_THETA":
                 out.append(float(msg.value))
@@ -387,9 +387,8 @@ def run_app_kill9(tmp: Path, trials: int = 5, seed: int = 12) -> AppKillResult:
         (tmp / f"k{i}").mkdir(parents=True, exist_ok=True)
         with running_app(tmp / f"k{i}", extra) as app:
             res.trials += 1
-            end = time.monotonic() + rng.uniform(0.3, 1.5)
             k = 0
-            while time.monotonic() < end:
+            for _ in for_duration(rng.uniform(0.3, 1.5)):
                 value = round(0.05 + 0.01 * ((i * 1000 + k) % 1900), 2)
                 sent.add(float(struct.unpack("<f", struct.pack("<f", value))[0]))
                 app.gcs.conn.mav.param_set_send(1, 191, b"EST_CONT_THR", value,

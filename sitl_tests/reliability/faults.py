@@ -28,6 +28,7 @@ from estimation.imu.emulator import FaultModel
 from mavlink_bridge.api import SetConfigurationRequest
 from mavlink_bridge.commands import encode_request
 from sitl_tests.reliability.rig import RUNS, FaultRecord, Rig, RigOptions, reset_companion_tcp
+from testsupport.wait import for_duration
 
 MOVE = (40.0, 3.0)  # θ (deg), move time (s): the motion a fault interrupts
 BACK = (5.0, 90.0, 1.0)  # θ, δ (deg), move time (s): the command that proves recovery
@@ -158,8 +159,7 @@ def _stall(seconds: float) -> None:
     old = sys.getswitchinterval()
     sys.setswitchinterval(seconds + 1.0)
     try:
-        end = time.monotonic() + seconds
-        while time.monotonic() < end:
+        for _ in for_duration(seconds):
             pass
     finally:
         sys.setswitchinterval(old)

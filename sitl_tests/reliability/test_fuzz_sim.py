@@ -20,6 +20,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mav
 from payload_app.sim.mock_autopilot import MockAutopilot
 from payload_app.thread_guard import ThreadGuard
 from sitl_tests.reliability.mutate import hostile_float, mutate, random_bytes
+from testsupport.wait import seconds_until
 
 COMMANDS = (mav.MAV_CMD_SET_MESSAGE_INTERVAL, mav.MAV_CMD_REQUEST_MESSAGE,
             mav.MAV_CMD_DO_SET_MODE, mav.MAV_CMD_COMPONENT_ARM_DISARM, mav.MAV_CMD_MISSION_START,
@@ -71,20 +72,23 @@ def _still_answers(sock: socket.socket, addr: tuple[str, int], timeout_s: float 
     sock.sendto(bytes(mav.MAVLink_command_long_message(
         1, 1, mav.MAV_CMD_REQUEST_MESSAGE, 0, mav.MAVLINK_MSG_ID_SYS_STATUS, 0, 0, 0, 0, 0, 0,
     ).pack(enc)), addr)
-    acked = beat = False
-    deadline = time.monotonic() + timeout_s
+    heard: set[str] = set()
     sock.settimeout(0.1)
-    while time.monotonic() < deadline and not (acked and beat):
+
+    def both_heard() -> bool:
         try:
             data = sock.recv(4096)
         except TimeoutError:
-            continue
+            return False
         for msg in parser.parse_buffer(data) or []:
-            t = msg.get_type()
-            beat = beat or t == "HEARTBEAT"
-            acked = acked or (t == "COMMAND_ACK" and msg.command == mav.MAV_CMD_REQUEST_MESSAGE
-                              and msg.result == mav.MAV_RESULT_ACCEPTED)
-    return acked and beat
+            if msg.get_type() == "HEARTBEAT":
+                heard.add("beat")
+            if msg.get_type() == "COMMAND_ACK" and msg.command == mav.MAV_CMD_REQUEST_MESSAGE \
+                    and msg.result == mav.MAV_RESULT_ACCEPTED:
+                heard.add("ack")
+        return heard == {"ack", "beat"}
+
+    return seconds_until(both_heard, timeout_s, poll_s=0.0) is not None
 
 
 @pytest.fixture
