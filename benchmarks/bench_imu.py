@@ -24,6 +24,7 @@ from estimation.imu.emulator import RvcEmulator, ShtpEmulator, constant_trajecto
 from estimation.imu.rvc_parser import RvcParser, encode_rvc_frame
 from estimation.imu.shtp_parser import ShtpParser
 from estimation.imu.sources import ImuSource, RvcSerialSource, ShtpSerialSource
+from testsupport.wait import for_duration
 
 
 def _quats(n: int, seed: int = 0) -> np.ndarray:
@@ -78,12 +79,11 @@ def reader_cost(make_source, emulator, duration_s: float) -> dict:
     with emulator:
         src: ImuSource = make_source(emulator.port)
         try:
-            end = time.monotonic() + 0.5
-            while time.monotonic() < end:  # open, configure, warm up
+            for _ in for_duration(0.5):  # open, configure, warm up
                 src.read(timeout_s=0.05)
             n = 0
             cpu0, t0 = time.thread_time(), time.monotonic()
-            while time.monotonic() - t0 < duration_s:
+            for _ in for_duration(duration_s):
                 n += len(src.read(timeout_s=0.05))
             cpu, wall = time.thread_time() - cpu0, time.monotonic() - t0
         finally:

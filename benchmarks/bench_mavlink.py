@@ -29,6 +29,7 @@ from mavlink_bridge.telemetry import Stream, default_byte_rate
 from payload_app.config import PARAM_TABLE
 from testsupport.fakes import FakeHandler
 from testsupport.peer import Peer, m
+from testsupport.wait import for_duration
 
 
 def bench_encode_send(n: int = 20000) -> float:
@@ -80,8 +81,7 @@ def bench_throughput(duration_s: float = 2.0, window: int = 1) -> float:
         acked = 0
         in_flight = 0
         t0 = time.perf_counter()
-        end = t0 + duration_s
-        while time.perf_counter() < end:
+        for _ in for_duration(duration_s):
             while in_flight < window:
                 peer.command(31013)
                 in_flight += 1

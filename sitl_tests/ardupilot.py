@@ -16,9 +16,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import pytest
-from pymavlink.dialects.v20 import ardupilotmega as mav
 
-from payload_app.mission_plans import MissionItem
 from payload_app.sitl import (  # the product's launcher, which the demo uses too
     AUTOPILOT,
     HOME,
@@ -32,6 +30,7 @@ from payload_app.sitl import (  # the product's launcher, which the demo uses to
 from payload_app.sitl import connect_gcs as _connect_gcs
 from payload_app.sitl import start_sitl as _start_sitl
 from testsupport.harness import start_app, stop_app, write_config
+from testsupport.missions import download, sent_by
 from testsupport.peer import Peer
 
 __all__ = ["AUTOPILOT", "HOME", "SITL_PARAMS", "Sitl", "SitlApp", "connect_gcs", "download",
@@ -66,7 +65,7 @@ def connect_gcs(sitl: Sitl, timeout_s: float = 30.0) -> Peer:
 
 
 def wait_heartbeat(g: Peer, timeout_s: float = 60.0) -> None:
-    g.wait(lambda m: m.get_type() == "HEARTBEAT" and _from(m, AUTOPILOT), timeout_s,
+    g.wait(lambda m: m.get_type() == "HEARTBEAT" and sent_by(m, AUTOPILOT), timeout_s,
            "the autopilot's HEARTBEAT on SERIAL0")
 
 
@@ -109,30 +108,3 @@ def sitl_with_app(binary: str, work: Path, *, params: str = SITL_PARAMS,
     finally:
         stop_app(app)
         sitl.stop()
-
-
-def _from(msg: object, ids: tuple[int, int]) -> bool:
-    return (msg.get_srcSystem(), msg.get_srcComponent()) == ids  # type: ignore[attr-defined]
-
-
-def download(g: Peer, *, target: tuple[int, int] = AUTOPILOT,
-             timeout_s: float = 5.0) -> list[tuple[MissionItem, int]]:
-    """The autopilot's mission as MISSION_ITEM_INT: (item, its ``current`` flag) per seq."""
-    g.conn.mav.mission_request_list_send(*target, 0)
-    count = g.wait(lambda m: m.get_type() == "MISSION_COUNT" and _from(m, target), timeout_s,
-                   "MISSION_COUNT").count
-    out = []
-    for seq in range(count):
-        for attempt in range(3):
-            g.conn.mav.mission_request_int_send(*target, seq, 0)
-            try:
-                m = g.wait(lambda m, s=seq: m.get_type() == "MISSION_ITEM_INT"
-                           and _from(m, target) and m.seq == s, timeout_s / 3,
-                           f"MISSION_ITEM_INT {seq}")
-                break
-            except AssertionError:
-                if attempt == 2:
-                    raise
-        out.append((MissionItem.from_message(m), int(m.current)))
-    g.conn.mav.mission_ack_send(*target, mav.MAV_MISSION_ACCEPTED, 0)
-    return out

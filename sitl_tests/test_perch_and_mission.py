@@ -14,6 +14,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mav
 
 from payload_app.sim.mock_autopilot import MissionItem
 from testsupport.harness import App, running_app
+from testsupport.missions import upload, with_home
 
 ARM_PERCH, ARM_SET_CONFIGURATION = 31012, 31010
 PERCHED, IDLE = 4, 0
@@ -67,8 +68,9 @@ def test_mission_payload_items_run_in_order_as_the_mission_progresses(app: App) 
                     param2=10.0, param3=90.0, param4=1.0),
         MissionItem(command=mav.MAV_CMD_NAV_WAYPOINT, param1=2.0),
     ]
-    upload(g.conn, items)
-    g.wait_text("items downloaded", 10.0)
+    first = g.mark()
+    assert upload(g, with_home(items)) == mav.MAV_MISSION_ACCEPTED
+    g.wait_text("items downloaded", 10.0, since=first)
     start = g.mark()
     g.conn.mav.command_long_send(1, 1, mav.MAV_CMD_MISSION_START, 0, 0, 0, 0, 0, 0, 0, 0)
     # item 5's text first: at the straight pose the stowed arm's δ is undefined and may read
@@ -102,8 +104,9 @@ def test_mission_items_out_of_range_are_refused_and_move_nothing(app: App) -> No
                     param2=12.0, param3=45.0, param4=1.0),  # 6: fine
         MissionItem(command=mav.MAV_CMD_NAV_WAYPOINT, param1=2.0),
     ]
-    upload(g.conn, items)
-    g.wait_text(f"Mission: {len(items) + 1} items downloaded", 10.0)
+    first = g.mark()
+    assert upload(g, with_home(items)) == mav.MAV_MISSION_ACCEPTED
+    g.wait_text(f"Mission: {len(items) + 1} items downloaded", 10.0, since=first)
     g.pump(1.0)
     theta0 = g.latest_value("ARM_THETA")
     assert theta0 is not None
@@ -137,21 +140,6 @@ def whole_texts(msgs: list[Any]) -> list[str]:
         parts.setdefault(m.id, []).append((m.chunk_seq, m.text))
     out += ["".join(t for _seq, t in sorted(p)) for p in parts.values()]
     return out
-
-
-def upload(conn: mavutil.mavfile, items: list[MissionItem]) -> None:
-    full = [MissionItem(command=mav.MAV_CMD_NAV_WAYPOINT), *items]
-    conn.mav.mission_count_send(1, 1, len(full), 0)
-    while True:
-        m = conn.recv_match(type=["MISSION_REQUEST_INT", "MISSION_REQUEST", "MISSION_ACK"],
-                            blocking=True, timeout=3.0)
-        assert m is not None, "mission upload stalled"
-        if m.get_type() == "MISSION_ACK":
-            assert m.type == mav.MAV_MISSION_ACCEPTED
-            return
-        it = full[m.seq]
-        conn.mav.mission_item_int_send(1, 1, m.seq, it.frame, it.command, 0, 1, it.param1,
-                                       it.param2, it.param3, it.param4, it.x, it.y, it.z, 0)
 
 
 def test_sigterm_stows_the_arm_flushes_the_logs_and_exits_0(app: App) -> None:

@@ -12,6 +12,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mav
 
 from payload_app.sim.mock_px4 import MockPx4Autopilot
 from testsupport.harness import NAV_LEG_S, App, running_app
+from testsupport.missions import from_rows, upload
 
 NAN = float("nan")
 REL = mav.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT
@@ -47,15 +48,8 @@ def _from_px4(m: Any) -> bool:
 def test_a_px4_mission_flown_by_the_mock_makes_the_arm_act_as_on_px4(app: App) -> None:
     g = app.gcs
     first = g.mark()
-    g.conn.mav.mission_count_send(*PX4, len(MISSION), 0)
-    g.wait(lambda m: m.get_type() == "MISSION_REQUEST_INT" and m.seq == 0, 5.0, "request 0")
-    for seq in range(len(MISSION)):
-        cmd, frame, p1, p2, p3, p4, x, y, z = MISSION[seq]
-        g.conn.mav.mission_item_int_send(*PX4, seq, frame, cmd, 0, 1, p1, p2, p3, p4, x, y, z,
-                                         0)
-        want = "MISSION_ACK" if seq == len(MISSION) - 1 else "MISSION_REQUEST_INT"
-        reply = g.wait(lambda m, w=want: m.get_type() == w and _from_px4(m), 5.0, want)
-    assert reply.type == mav.MAV_MISSION_ACCEPTED
+    assert upload(g, from_rows(MISSION), target=PX4, timeout_s=10.0) == \
+        mav.MAV_MISSION_ACCEPTED
     g.wait_text(f"Mission: {len(MISSION)} items downloaded", 15.0, since=first)
     g.conn.mav.command_long_send(*PX4, mav.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0, 0)
     g.conn.mav.command_long_send(*PX4, mav.MAV_CMD_DO_SET_MODE, 0, 1 | 128, 4, 4, 0, 0, 0, 0)

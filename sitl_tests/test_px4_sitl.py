@@ -54,6 +54,7 @@ from testsupport.harness import (  # noqa: E402
     tlog_messages,
     write_config,
 )
+from testsupport.missions import from_rows, upload  # noqa: E402
 from testsupport.peer import Peer  # noqa: E402
 from testsupport.wait import for_duration, wait_until  # noqa: E402
 
@@ -255,21 +256,6 @@ def _offset(home: tuple[int, int], north_m: float, east_m: float) -> tuple[int, 
             int(lon + east_m / (111_111.0 * math.cos(math.radians(lat / 1e7))) * 1e7))
 
 
-def upload_mission(g: Peer, items: list[tuple[Any, ...]], timeout_s: float = 15.0) -> int:
-    """(command, frame, p1..p4, x, y, z) items by the mission protocol; the MISSION_ACK type."""
-    g.conn.mav.mission_count_send(*IDS.ap, len(items), 0)
-    for left in for_duration(timeout_s):
-        for m in g.pump(min(left, 0.05)):
-            if m.get_type() in ("MISSION_REQUEST_INT", "MISSION_REQUEST") \
-                    and _from(m, IDS.ap):
-                cmd, frame, p1, p2, p3, p4, x, y, z = items[m.seq]
-                g.conn.mav.mission_item_int_send(*IDS.ap, m.seq, frame, cmd, 0, 1, p1, p2,
-                                                 p3, p4, x, y, z, 0)
-            elif m.get_type() == "MISSION_ACK" and _from(m, IDS.ap):
-                return int(m.type)
-    raise AssertionError("no MISSION_ACK from PX4")
-
-
 def px4_payload_mission(home: tuple[int, int]) -> list[tuple[Any, ...]]:
     """Take off, set the arm (DO_SET_ACTUATOR), fly, grab (DO_GRIPPER), fly, release, land."""
     rel = mav.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT
@@ -316,7 +302,8 @@ def test_a_px4_mission_with_payload_items_makes_the_arm_act_in_flight(setup: Set
     before = [m.text for m in g.seen if m.get_type() == "STATUSTEXT" and _from(m, IDS.app)]
     assert sum("Mission: 0 items downloaded" in t for t in before) <= 1, before
     first = g.mark()
-    assert upload_mission(g, px4_payload_mission(setup.home)) == mav.MAV_MISSION_ACCEPTED
+    assert upload(g, from_rows(px4_payload_mission(setup.home)), target=IDS.ap,
+                  timeout_s=15.0) == mav.MAV_MISSION_ACCEPTED
     g.wait_text("Mission: 7 items downloaded", 10.0, since=first)
     arm_px4(g)
     # AUTO.MISSION: base mode custom, main mode 4 (AUTO), sub mode 4 (MISSION)

@@ -1,17 +1,20 @@
 """The scripted MAVLink peer of the loopback tests, the SITL tests and the benchmarks.
 
 :class:`Peer` is one pymavlink peer (GCS, autopilot, listener or attacker), on our dialect or
-ArduPilot's, with or without its own heartbeat. :func:`connect`, :func:`recv_until` and
-:func:`collect` read a plain pymavlink connection on ArduPilot's dialect (the mocked
-autopilot's tests)."""
+ArduPilot's (the mocked autopilot's tests), with or without its own heartbeat. On UDP it also
+sends raw bytes (valid, mutated, hostile, signed or not by an :func:`encoder`): the
+reliability campaign's peer of a bridge started with ``udpout:127.0.0.1:<its port>``
+(:meth:`Peer.udp`)."""
 
 from __future__ import annotations
 
 import math
+import socket
 import time
 from collections import deque
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
+from itertools import chain
 from typing import Any
 
 from pymavlink import mavutil
@@ -23,6 +26,29 @@ from testsupport.wait import for_duration, wait_until
 m = dialect.load()
 #: the app's (system, component) in the tests: the autopilot's system 1, component 191
 APP_IDS = (1, 191)
+#: A flush: 300 zero bytes complete (and fail) any partial frame in the app's stream parser,
+#: then are skipped as noise, so the next datagram starts on a clean parser.
+FLUSH = bytes(300)
+
+
+def encoder(system_id: int = 255, component_id: int = 190, key: bytes | None = None,
+            link_id: int = 0, timestamp: int | None = None) -> Any:
+    """A MAVLink object of our dialect used only to pack messages (for :meth:`Peer.send_packed`),
+    signing them with ``key``."""
+    mav = m.MAVLink(None, srcSystem=system_id, srcComponent=component_id, use_native=False)
+    if key is not None:
+        _sign(mav, key, timestamp, link_id)
+    return mav
+
+
+def _sign(mav: Any, key: bytes, timestamp: int | None, link_id: int) -> None:
+    sig = mav.signing
+    sig.secret_key = key
+    sig.sign_outgoing = True
+    sig.link_id = link_id
+    sig.allow_unsigned_callback = lambda _mav, _id: True
+    sig.timestamp = timestamp if timestamp is not None else int(
+        (time.time() - 1420070400) * 100_000)
 
 
 @dataclass
@@ -38,6 +64,8 @@ class Peer(SitlGcs):
     """
 
     seen: list[Any] = field(default_factory=list)  # type: ignore[assignment]
+    #: every byte received, parsed or not (a :meth:`udp` peer's; empty for others)
+    bytes_received: bytearray = field(default_factory=bytearray)
     #: the app's (system, component): its system id is the autopilot's (PX4 instance I: I + 1)
     app_ids: tuple[int, int] = APP_IDS
     heartbeat_going: bool = True
@@ -69,22 +97,86 @@ class Peer(SitlGcs):
             peer.sign_with(key)
         return peer
 
+    @classmethod
+    def udp(cls, app_port: int | None = None, *, key: bytes | None = None,
+            ids: tuple[int, int] = GCS_IDS) -> Peer:
+        """A peer on a new UDP socket on 127.0.0.1 (our dialect) that also sends raw bytes
+        (:meth:`send_bytes`) and keeps every byte received (:attr:`bytes_received`): to
+        ``app_port``, or (None) to an app that sends to ``udpout:127.0.0.1:<its port>``,
+        whose first datagram tells it where the app is (:meth:`wait_heard`). With ``key`` it
+        checks the app's signatures. A large receive buffer: the campaign floods the app."""
+        url = "udpin:127.0.0.1:0" if app_port is None else f"udpout:127.0.0.1:{app_port}"
+        peer = cls.open(url, *ids, key=key)
+        sock = peer.conn.port
+        if app_port is not None:
+            sock.bind(("127.0.0.1", 0))  # else the first send binds it to every interface
+        sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4 << 20)
+        recv = peer.conn.recv
+
+        def recording(n: int | None = None) -> Any:
+            data = recv(n)
+            if data:  # b"" (or pymavlink's "") when there is nothing to read
+                peer.bytes_received += data
+            return data
+
+        peer.conn.recv = recording
+        return peer
+
     @property
     def mav(self) -> Any:
         return self.conn.mav
+
+    @property
+    def app_addr(self) -> tuple[str, int] | None:
+        """Where :meth:`send_bytes` sends (UDP): a ``udpout`` peer's destination, a ``udpin``
+        peer's first sender (None before it was heard)."""
+        if self.conn.udp_server:
+            return next(iter(self.conn.clients), None)
+        return tuple(self.conn.destination_addr)  # type: ignore[return-value]
+
+    def wait_heard(self, timeout_s: float = 5.0) -> None:
+        """Wait for the app's first datagram (its address)."""
+        def heard() -> tuple[str, int] | None:
+            self.poll()
+            return self.app_addr
+
+        wait_until(heard, timeout_s, "a datagram from the app", poll_s=0.002)
+
+    def send_bytes(self, data: bytes) -> None:
+        """``data`` as one datagram to the app (UDP), as it is: what the app's parser gets."""
+        addr = self.app_addr
+        assert addr is not None, "nothing heard from the app yet: wait_heard() first"
+        for _ in range(200):
+            try:
+                self.conn.port.sendto(data, addr)
+                return
+            except BlockingIOError:  # the socket buffer is full: the app is busy reading
+                time.sleep(0.0005)
+        raise TimeoutError("cannot send to the app (socket buffer full)")
+
+    def send_packed(self, msg: Any, mav: Any = None) -> bytes:
+        """``msg`` packed by ``mav`` (an :func:`encoder`; default this peer's own) and sent
+        with :meth:`send_bytes`; returns the bytes."""
+        data = bytes(msg.pack(mav if mav is not None else self.mav))
+        self.send_bytes(data)
+        return data
+
+    def sync(self, probe: Any, timeout_s: float = 5.0) -> bool:
+        """Flush the app's parser, then a REQUEST_MESSAGE(HEARTBEAT) from the ``probe``
+        encoder's ids: once its ACK is back, everything sent before has been processed."""
+        self.send_bytes(FLUSH)
+        self.send_packed(m.MAVLink_command_long_message(*self.app_ids, 512, 0, 0, 0, 0, 0, 0,
+                                                        0, 0), probe)
+        ids = (probe.srcSystem, probe.srcComponent)
+        return self.next("COMMAND_ACK", timeout_s, lambda msg: msg.command == 512
+                         and (msg.target_system, msg.target_component) == ids) is not None
 
     @property
     def port(self) -> int:
         return int(self.conn.port.getsockname()[1])
 
     def sign_with(self, key: bytes, timestamp: int | None = None, link_id: int = 0) -> None:
-        sig = self.mav.signing
-        sig.secret_key = key
-        sig.sign_outgoing = True
-        sig.link_id = link_id
-        sig.allow_unsigned_callback = lambda _mav, _id: True
-        sig.timestamp = timestamp if timestamp is not None else int(
-            (time.time() - 1420070400) * 100_000)
+        _sign(self.mav, key, timestamp, link_id)
 
     def send(self, msg: Any) -> None:
         self.mav.send(msg)
@@ -106,33 +198,47 @@ class Peer(SitlGcs):
                 out.append(msg)
         return out
 
+    def next(self, kinds: str | Iterable[str], timeout_s: float,
+             pred: Callable[[Any], bool] | None = None) -> Any | None:
+        """The next message of ``kinds`` (one type or several) satisfying ``pred`` within
+        ``timeout_s``, else None (for a test that asserts it does not come, or a campaign
+        that counts it); earlier ones are consumed, later ones kept."""
+        wanted = {kinds} if isinstance(kinds, str) else set(kinds)
+        return self._take(lambda msg: msg.get_type() in wanted
+                          and (pred is None or pred(msg)), timeout_s)
+
     def wait(self, pred: Callable[[Any], bool], timeout_s: float = 3.0, what: str = "") -> Any:
         """The next message matching ``pred``; earlier ones are consumed, later ones kept.
         AssertionError (with the last STATUSTEXTs) if none comes within ``timeout_s``."""
-        def matching() -> Any:
-            batch = self.pump(0.05)
-            for i, msg in enumerate(batch):
-                if pred(msg):
-                    self._pending.extend(batch[i + 1:])
-                    return msg
-            return None
-
         def last_texts() -> str:
             texts = [m.text for m in self.seen if m.get_type() == "STATUSTEXT"][-15:]
             return f"{what or 'a matching message'}; last texts: {texts}"
 
-        return wait_until(matching, timeout_s, last_texts, poll_s=0.0)
+        return wait_until(lambda: self._take(pred, 0.05), timeout_s, last_texts, poll_s=0.0)
+
+    def _take(self, pred: Callable[[Any], bool], duration_s: float) -> Any:
+        """The first match among the kept messages and those received within
+        ``duration_s``, as soon as it comes (the messages after it kept), else None."""
+        for left in chain((0.0,), for_duration(duration_s)):
+            batch = self.pump(min(left, 0.005))
+            for i, msg in enumerate(batch):
+                if pred(msg):
+                    self._pending.extend(batch[i + 1:])
+                    return msg
+        return None
 
     def wait_type(self, kind: str, timeout_s: float = 3.0,
                   pred: Callable[[Any], bool] | None = None) -> Any:
         return self.wait(lambda msg: msg.get_type() == kind and (pred is None or pred(msg)),
                          timeout_s, kind)
 
-    def collect(self, duration_s: float, kinds: set[str] | None = None) -> list[Any]:
+    def collect(self, duration_s: float, kinds: str | Iterable[str] | None = None) -> list[Any]:
+        """Every message (of ``kinds``: one type or several) received for ``duration_s``."""
+        wanted = None if kinds is None else {kinds} if isinstance(kinds, str) else set(kinds)
         out: list[Any] = []
         for left in for_duration(duration_s):
             out.extend(msg for msg in self.pump(min(left, 0.05))
-                       if kinds is None or msg.get_type() in kinds)
+                       if wanted is None or msg.get_type() in wanted)
         return out
 
     def from_app(self, msg: Any) -> bool:
@@ -179,31 +285,3 @@ class Peer(SitlGcs):
         to = target if target is not None else self.app_ids
         self.send(m.MAVLink_command_long_message(to[0], to[1], command, confirmation, *p))
 
-
-def connect(url: str, sysid: int, compid: int) -> Any:
-    """A plain pymavlink connection on ArduPilot's dialect, as ``(sysid, compid)``."""
-    return mavutil.mavlink_connection(
-        url, source_system=sysid, source_component=compid, dialect="ardupilotmega"
-    )
-
-
-def recv_until(
-    conn: Any, mtype: str | list[str], timeout_s: float,
-    pred: Callable[[Any], bool] = lambda m: True,
-) -> Any:
-    """First message of ``mtype`` satisfying ``pred`` within the timeout, else None."""
-    for left in for_duration(timeout_s):
-        m = conn.recv_match(type=mtype, blocking=True, timeout=min(left, 0.1))
-        if m is not None and pred(m):
-            return m
-    return None
-
-
-def collect(conn: Any, duration_s: float, mtype: str | list[str] | None = None) -> list[Any]:
-    """Every message (of ``mtype``) ``conn`` receives for ``duration_s``."""
-    out = []
-    for left in for_duration(duration_s):
-        m = conn.recv_match(type=mtype, blocking=True, timeout=min(left, 0.05))
-        if m is not None and m.get_type() != "BAD_DATA":
-            out.append(m)
-    return out

@@ -22,7 +22,8 @@ from mavlink_bridge.params import ParamStore
 from mavlink_bridge.security import Commander, SigningKeyError, load_key
 from payload_app.config import PARAM_TABLE
 from sitl_tests.reliability import oracle
-from sitl_tests.reliability.peer import RawPeer, encoder, m
+from testsupport.peer import Peer, encoder, m
+from testsupport.wait import for_duration
 
 COMMANDER = (255, 190)
 NOT_AUTHORIZED = 7
@@ -86,14 +87,14 @@ def run_security_campaign(rounds: int = 50, seed: int = 7,
         tlog = base / "bridge.tlog"
         store = ParamStore(PARAM_TABLE, path=base / "params.json")
         handler = oracle.RecordingHandler()
-        peer = RawPeer(key=key)
+        peer = Peer.udp(key=key)
         bridge = MavlinkBridge(BridgeConfig(
             connection=f"udpout:127.0.0.1:{peer.port}", system_id=1, download_mission=False,
             signing_key_file=key_file, allowed_commanders=(Commander(*COMMANDER),),
             tlog_file=tlog), handler, store)
         bridge.start()
         try:
-            peer.connect()
+            peer.wait_heard()
             legit = encoder(*COMMANDER, key=key)
             unsigned = encoder(*COMMANDER)
             wrong = encoder(*COMMANDER, key=wrong_key)
@@ -104,7 +105,7 @@ def run_security_campaign(rounds: int = 50, seed: int = 7,
                 sent[kind] = sent.get(kind, 0) + 1
                 before = len(handler.commands)
                 peer.send_bytes(data)
-                ack = peer.wait_for(lambda msg: msg.get_type() == "COMMAND_ACK", 1.0)
+                ack = peer.next("COMMAND_ACK", 1.0)
                 if len(handler.commands) != before:
                     res.attacks_accepted += 1
                     res.notes.append(f"{kind} reached the app")
@@ -126,14 +127,14 @@ def run_security_campaign(rounds: int = 50, seed: int = 7,
             for i in range(3):
                 res.legit_sent += 1
                 before = len(handler.commands)
-                peer.send(legit, m.MAVLink_command_long_message(1, 191, 31010, 0, 10 + i, 0, 1,
-                                                                0, 0, 0, 0))
-                peer.wait_for(lambda msg: msg.get_type() == "COMMAND_ACK", 2.0)
+                peer.send_packed(m.MAVLink_command_long_message(1, 191, 31010, 0, 10 + i, 0, 1,
+                                                                0, 0, 0, 0), legit)
+                peer.next("COMMAND_ACK", 2.0)
                 res.legit_accepted += len(handler.commands) - before
             captured = bytes(m.MAVLink_command_long_message(
                 1, 191, 31010, 0, 45, 90, 2, 0, 0, 0, 0).pack(legit))
             peer.send_bytes(captured)
-            peer.wait_for(lambda msg: msg.get_type() == "COMMAND_ACK", 2.0)
+            peer.next("COMMAND_ACK", 2.0)
             res.legit_sent += 1
             res.legit_accepted += 1 if len(handler.commands) == 4 else 0
             captured_param = bytes(m.MAVLink_param_set_message(
@@ -169,15 +170,14 @@ def run_security_campaign(rounds: int = 50, seed: int = 7,
                              timestamp=int((time.time() - 1420070400) * 100_000) + 10 ** 12)
             peer.send_bytes(bytes(m.MAVLink_command_long_message(
                 1, 191, 31013, 0, 0, 0, 0, 0, 0, 0, 0).pack(forged)))
-            peer.wait_for(lambda msg: msg.get_type() == "COMMAND_ACK", 1.0)
+            peer.next("COMMAND_ACK", 1.0)
             before = len(handler.commands)
-            peer.send(legit, m.MAVLink_command_long_message(1, 191, 31010, 0, 20, 0, 1, 0, 0, 0,
-                                                            0))
-            peer.wait_for(lambda msg: msg.get_type() == "COMMAND_ACK", 2.0)
+            peer.send_packed(m.MAVLink_command_long_message(1, 191, 31010, 0, 20, 0, 1, 0, 0, 0,
+                                                            0), legit)
+            peer.next("COMMAND_ACK", 2.0)
             res.legit_after_forged_timestamp = len(handler.commands) == before + 1
             # everything the bridge said: STATUSTEXT and every byte it sent
-            deadline = time.monotonic() + 1.0
-            while time.monotonic() < deadline:
+            for _ in for_duration(1.0):
                 peer.poll()
                 time.sleep(0.01)
             res.attacks_sent = sent
@@ -188,7 +188,7 @@ def run_security_campaign(rounds: int = 50, seed: int = 7,
             root.removeHandler(capture)
             root.setLevel(old_level)
         texts = list(capture.texts)
-        texts += [msg.text for msg in peer.received if msg.get_type() == "STATUSTEXT"]
+        texts += [msg.text for msg in peer.seen if msg.get_type() == "STATUSTEXT"]
         texts.append(status_repr)
         # a malformed key file: the error names the file and the size, never the content
         bad = base / "bad.key"

@@ -30,7 +30,7 @@ from mavlink_bridge.params import ParamStore
 from payload_app.config import PARAM_TABLE
 from sitl_tests.reliability import oracle
 from sitl_tests.reliability.mutate import hostile_float, mutate, random_bytes
-from sitl_tests.reliability.peer import FLUSH, RawPeer, encoder, m
+from testsupport.peer import FLUSH, Peer, encoder, m
 
 PROBE_IDS = (254, 77)
 GCS_IDS = (255, 190)
@@ -210,7 +210,7 @@ def run_mavlink_fuzz(n_inputs: int, seed: int = 1, batch: int = 40,
         base = workdir or Path(tmp)
         store = ParamStore(PARAM_TABLE, path=base / "params.json")
         handler = oracle.RecordingHandler()
-        peer = RawPeer()
+        peer = Peer.udp()
         bridge = MavlinkBridge(BridgeConfig(connection=f"udpout:127.0.0.1:{peer.port}",
                                             system_id=1, download_mission=True), handler, store)
         reference = MavLink("udpin:127.0.0.1:9")  # never opened: a parser fed by hand
@@ -228,7 +228,7 @@ def run_mavlink_fuzz(n_inputs: int, seed: int = 1, batch: int = 40,
         log.addHandler(counter)
         bridge.start()
         try:
-            peer.connect()
+            peer.wait_heard()
             gcs = encoder(*GCS_IDS)
             other = encoder(rng.randrange(1, 250), rng.randrange(256))
             ap = encoder(*AUTOPILOT_IDS)
@@ -292,7 +292,7 @@ def run_mavlink_fuzz(n_inputs: int, seed: int = 1, batch: int = 40,
         res.motions_executed = sum(calls.values())
         acks: Counter[int] = Counter()
         non_accepted: Counter[int] = Counter()
-        for msg in peer.received:
+        for msg in peer.seen:
             if msg.get_type() == "FILE_TRANSFER_PROTOCOL":
                 res.ftp_replies += 1
                 try:

@@ -29,7 +29,6 @@ from mavlink_bridge.commands import (
     CMD_ARM_SET_TIP_POSITION,
 )
 from mavlink_bridge.socket_buffers import udp_kernel_drops
-from sitl_tests.reliability.peer import m
 from sitl_tests.reliability.rig import (
     GCS,
     OUR,
@@ -39,6 +38,8 @@ from sitl_tests.reliability.rig import (
     mock_link_socket,
     mock_received,
 )
+from testsupport.peer import m
+from testsupport.wait import for_duration, seconds_until
 
 
 @dataclass
@@ -95,7 +96,7 @@ def run_load(duration_s: float = 10.0, rate_hz: float = 1000.0, param_list_hz: f
             return (udp_kernel_drops(ap_in) or 0) + bridge.link.kernel_drops(max_age_s=0.0)
 
         def peer_drops() -> int:  # on the way back: the mock's companion socket, the GCS's
-            return (udp_kernel_drops(ap_out) or 0) + (udp_kernel_drops(gcs.peer.sock) or 0)
+            return (udp_kernel_drops(ap_out) or 0) + (udp_kernel_drops(gcs.peer.conn.port) or 0)
 
         snap0 = rig.controller.snapshot()
         stats = bridge.commands.stats
@@ -111,7 +112,7 @@ def run_load(duration_s: float = 10.0, rate_hz: float = 1000.0, param_list_hz: f
         t0 = time.monotonic()
         next_slot = t0
         next_second, ticks_at = t0 + 1.0, snap0.ticks
-        while time.monotonic() - t0 < duration_s:
+        for _ in for_duration(duration_s):
             if time.monotonic() >= next_second:
                 ticks = rig.controller.snapshot().ticks
                 res.control_ticks_each_s.append(ticks - ticks_at)
@@ -165,13 +166,15 @@ def run_load(duration_s: float = 10.0, rate_hz: float = 1000.0, param_list_hz: f
             return got + drops >= total_sent and stats.answered == stats.received
 
         rig.wait(drained, 30.0, 0.05)
-        settled_at, last = time.monotonic(), -1
-        while time.monotonic() - settled_at < 1.0 and time.monotonic() - t_end < 45.0:
-            now_count = (len(gcs.messages("COMMAND_ACK", t0))
-                         + len(gcs.messages("PARAM_VALUE", t0)))
-            if now_count != last:
-                settled_at, last = time.monotonic(), now_count
-            time.sleep(0.1)
+        last = [-1, time.monotonic()]  # the count of answers, since when it is that
+
+        def quiet_for_1_s() -> bool:
+            count = len(gcs.messages("COMMAND_ACK", t0)) + len(gcs.messages("PARAM_VALUE", t0))
+            if count != last[0]:
+                last[:] = [count, time.monotonic()]
+            return time.monotonic() - last[1] >= 1.0
+
+        seconds_until(quiet_for_1_s, max(0.0, 45.0 - (time.monotonic() - t_end)), poll_s=0.1)
         res.duration_s = t_end - t0
         res.commands_sent = sum(sent.values())
         res.commands_per_s = res.commands_sent / res.duration_s

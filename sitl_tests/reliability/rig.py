@@ -43,8 +43,9 @@ from payload_app.config import Config, parse_config
 from payload_app.runtime import PayloadService
 from payload_app.sim.mock_autopilot import MockAutopilot, Received
 from payload_app.sim.vehicle_motion import HoverMotion
-from sitl_tests.reliability.peer import RawPeer, encoder, m
 from testsupport.in_process import running_service
+from testsupport.peer import Peer, m
+from testsupport.wait import seconds_until
 
 log = logging.getLogger("rel.rig")
 GCS = (255, 190)
@@ -101,9 +102,7 @@ class GcsPeer:
     stamped on arrival. Its own thread; bounded waits."""
 
     def __init__(self, autopilot_port: int) -> None:
-        self.peer = RawPeer()
-        self.peer.bridge_addr = ("127.0.0.1", autopilot_port)
-        self.enc = encoder(*GCS)
+        self.peer = Peer.udp(autopilot_port, ids=GCS)
         self.heartbeats = True
         self.received: list[tuple[float, Any]] = []
         self._lock = threading.Lock()
@@ -121,7 +120,7 @@ class GcsPeer:
 
     def send(self, msg: Any) -> None:
         with self._lock:
-            self.peer.send(self.enc, msg)
+            self.peer.send_packed(msg)
 
     def command(self, command: int, *params: float) -> None:
         p = [*params, *[0.0] * (7 - len(params))]
@@ -350,12 +349,7 @@ class Rig:
     def wait(self, pred: Callable[[], bool], timeout_s: float, step_s: float = 0.002
              ) -> float | None:
         """Seconds until ``pred`` held (None on timeout)."""
-        t0 = time.monotonic()
-        while time.monotonic() - t0 < timeout_s:
-            if pred():
-                return time.monotonic() - t0
-            time.sleep(step_s)
-        return None
+        return seconds_until(pred, timeout_s, poll_s=step_s)
 
     def failsafe_idle(self) -> bool:
         return self.service.failsafe.action is None

@@ -23,7 +23,7 @@ from mavlink_bridge.bridge import BridgeConfig, MavlinkBridge
 from mavlink_bridge.params import ParamStore
 from payload_app.config import PARAM_TABLE, Config, ConfigError, parse_config
 from sitl_tests.reliability import fuzz_mavlink, fuzz_parsers, oracle
-from sitl_tests.reliability.peer import RawPeer, encoder, m
+from testsupport.peer import Peer, encoder, m
 
 FUZZ = settings(max_examples=300, deadline=None,
                 suppress_health_check=[HealthCheck.too_slow])
@@ -140,13 +140,13 @@ def test_config_parser_raises_config_error_or_returns_a_config(data: dict[str, A
 class _Rig:
     def __init__(self, tmp: Path) -> None:
         self.handler = oracle.RecordingHandler()
-        self.peer = RawPeer()
+        self.peer = Peer.udp()
         self.store = ParamStore(PARAM_TABLE, path=tmp / "params.json")
         self.bridge = MavlinkBridge(BridgeConfig(
             connection=f"udpout:127.0.0.1:{self.peer.port}", system_id=1,
             download_mission=False), self.handler, self.store)
         self.bridge.start()
-        self.peer.connect()
+        self.peer.wait_heard()
         self.gcs = encoder(255, 190)
 
     def close(self) -> None:
@@ -170,9 +170,8 @@ hostile = st.one_of(st.floats(width=32), st.sampled_from([0.0, 1.0, 2.0, 90.0, 3
 def test_a_hostile_command_moves_the_arm_only_if_the_spec_allows_it(
         rig: _Rig, command: int, params: tuple[float, ...]) -> None:
     before = len(rig.handler.commands)
-    rig.peer.send(rig.gcs, m.MAVLink_command_long_message(1, 191, command, 0, *params))
-    ack = rig.peer.wait_for(lambda msg: msg.get_type() == "COMMAND_ACK"
-                            and msg.command == command, 3.0)
+    rig.peer.send_packed(m.MAVLink_command_long_message(1, 191, command, 0, *params), rig.gcs)
+    ack = rig.peer.next("COMMAND_ACK", 3.0, lambda msg: msg.command == command)
     assert ack is not None, "every addressed command is answered"
     wire = struct.unpack("<7f", struct.pack("<7f", *params))
     moved = len(rig.handler.commands) - before

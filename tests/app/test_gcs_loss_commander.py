@@ -19,7 +19,7 @@ from payload_app.cmd_demo import demo_config
 from payload_app.runtime import PayloadService
 from payload_app.sim.mock_autopilot import MockAutopilot
 from testsupport.in_process import running_service
-from testsupport.peer import connect, recv_until
+from testsupport.peer import Peer
 from testsupport.wait import wait_until
 
 MOVE_S = 8.0
@@ -41,7 +41,7 @@ def _long_move(conn) -> None:  # type: ignore[no-untyped-def]
 
 
 def _final_ack(conn, timeout_s: float):  # type: ignore[no-untyped-def]
-    return recv_until(conn, "COMMAND_ACK", timeout_s,
+    return conn.next("COMMAND_ACK", timeout_s,
                       lambda m: m.result != CommandResult.IN_PROGRESS
                       and m.get_srcComponent() == 191)
 
@@ -49,7 +49,8 @@ def _final_ack(conn, timeout_s: float):  # type: ignore[no-untyped-def]
 def test_a_leaving_gcs_does_not_cancel_the_move_of_a_gcs_still_heard(app) -> None:
     service, ap = app
     url = f"udpout:127.0.0.1:{ap.link_port('gcs')}"
-    leaving, commander = connect(url, 255, 190), connect(url, 250, 230)
+    leaving = Peer.open(url, 255, 190, dialect="ardupilotmega")
+    commander = Peer.open(url, 250, 230, dialect="ardupilotmega")
     try:
         for _ in range(3):  # the app hears a GCS: its GCS link is up
             _heartbeat(leaving)
@@ -77,7 +78,7 @@ def test_a_leaving_gcs_does_not_cancel_the_move_of_a_gcs_still_heard(app) -> Non
 def test_the_move_of_a_gcs_that_goes_silent_is_held(app) -> None:
     service, ap = app
     url = f"udpout:127.0.0.1:{ap.link_port('gcs')}"
-    commander = connect(url, 250, 230)
+    commander = Peer.open(url, 250, 230, dialect="ardupilotmega")
     try:
         for _ in range(3):
             _heartbeat(commander)

@@ -11,7 +11,8 @@ import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
 from payload_app.sim.mock_autopilot import MissionItem, MockAutopilot
-from testsupport.peer import collect, connect, recv_until
+from testsupport.missions import download, upload, with_home
+from testsupport.peer import Peer
 from testsupport.wait import wait_until
 
 GCS = (255, 190)
@@ -24,14 +25,14 @@ def ap() -> Iterator[MockAutopilot]:
         yield a
 
 
-def companion(ap: MockAutopilot) -> Any:
-    c = connect(ap.companion_url, *COMP)
+def companion(ap: MockAutopilot) -> Peer:
+    c = Peer.open(ap.companion_url, *COMP, dialect="ardupilotmega")
     c.mav.heartbeat_send(mav.MAV_TYPE_ONBOARD_CONTROLLER, mav.MAV_AUTOPILOT_INVALID, 0, 0, 4)
     return c
 
 
-def gcs(ap: MockAutopilot) -> Any:
-    g = connect(f"udpout:127.0.0.1:{ap.link_port('gcs')}", *GCS)
+def gcs(ap: MockAutopilot) -> Peer:
+    g = Peer.open(f"udpout:127.0.0.1:{ap.link_port('gcs')}", *GCS, dialect="ardupilotmega")
     g.mav.heartbeat_send(mav.MAV_TYPE_GCS, mav.MAV_AUTOPILOT_INVALID, 0, 0, 4)
     return g
 
@@ -46,7 +47,7 @@ def test_it_sends_an_ardupilot_quadrotor_heartbeat_at_1_hz(ap: MockAutopilot) ->
     # to the third span two periods (1.5 s allows the first one read up to 0.5 s late)
     beats, times = [], []
     def third_beat() -> bool:
-        m = c.recv_match(type="HEARTBEAT", blocking=True, timeout=0.1)
+        m = c.conn.recv_match(type="HEARTBEAT", blocking=True, timeout=0.1)
         if m is not None:
             beats.append(m)
             times.append(time.monotonic())
@@ -61,17 +62,17 @@ def test_it_sends_an_ardupilot_quadrotor_heartbeat_at_1_hz(ap: MockAutopilot) ->
 
 def test_no_attitude_is_streamed_until_requested(ap: MockAutopilot) -> None:
     c = companion(ap)
-    assert recv_until(c, "ATTITUDE_QUATERNION", 0.5) is None
+    assert c.next("ATTITUDE_QUATERNION", 0.5) is None
 
 
 def test_set_message_interval_starts_the_attitude_stream_at_that_rate(ap: MockAutopilot) -> None:
     c = companion(ap)
     c.mav.command_long_send(1, 1, mav.MAV_CMD_SET_MESSAGE_INTERVAL, 0,
                             mav.MAVLINK_MSG_ID_ATTITUDE_QUATERNION, 20_000, 0, 0, 0, 0, 0)
-    ack = recv_until(c, "COMMAND_ACK", 2.0)
+    ack = c.next("COMMAND_ACK", 2.0)
     assert ack.result == mav.MAV_RESULT_ACCEPTED
-    recv_until(c, "ATTITUDE_QUATERNION", 1.0)
-    n = len(collect(c, 1.0, "ATTITUDE_QUATERNION"))
+    c.next("ATTITUDE_QUATERNION", 1.0)
+    n = len(c.collect(1.0, "ATTITUDE_QUATERNION"))
     assert 40 <= n <= 60
 
 
@@ -79,7 +80,7 @@ def test_streamed_attitude_is_a_unit_quaternion_with_hover_wobble(ap: MockAutopi
     c = companion(ap)
     c.mav.command_long_send(1, 1, mav.MAV_CMD_SET_MESSAGE_INTERVAL, 0,
                             mav.MAVLINK_MSG_ID_ATTITUDE_QUATERNION, 20_000, 0, 0, 0, 0, 0)
-    qs = collect(c, 1.5, "ATTITUDE_QUATERNION")
+    qs = c.collect(1.5, "ATTITUDE_QUATERNION")
     norms = [abs(q.q1**2 + q.q2**2 + q.q3**2 + q.q4**2 - 1.0) for q in qs]
     assert max(norms) < 1e-5
     xs = [q.q2 for q in qs]
@@ -90,21 +91,21 @@ def test_companion_heartbeats_are_forwarded_to_the_gcs(ap: MockAutopilot) -> Non
     g = gcs(ap)
     heard(ap, GCS)
     companion(ap)
-    hb = recv_until(g, "HEARTBEAT", 2.0, lambda m: m.get_srcComponent() == 191)
+    hb = g.next("HEARTBEAT", 2.0, lambda m: m.get_srcComponent() == 191)
     assert hb is not None and hb.type == mav.MAV_TYPE_ONBOARD_CONTROLLER
 
 
 def test_broadcasts_reach_the_gcs_only_after_it_has_been_heard(ap: MockAutopilot) -> None:
     c = companion(ap)
     heard(ap, COMP)
-    g = connect(f"udpout:127.0.0.1:{ap.link_port('gcs')}", *GCS)
+    g = Peer.open(f"udpout:127.0.0.1:{ap.link_port('gcs')}", *GCS, dialect="ardupilotmega")
     c.mav.named_value_float_send(0, b"ARM_FMAG", 0.5)
     time.sleep(0.2)
     g.mav.heartbeat_send(mav.MAV_TYPE_GCS, mav.MAV_AUTOPILOT_INVALID, 0, 0, 4)
     heard(ap, GCS)
-    assert recv_until(g, "NAMED_VALUE_FLOAT", 0.3) is None
+    assert g.next("NAMED_VALUE_FLOAT", 0.3) is None
     c.mav.named_value_float_send(0, b"ARM_FMAG", 0.7)
-    nvf = recv_until(g, "NAMED_VALUE_FLOAT", 2.0)
+    nvf = g.next("NAMED_VALUE_FLOAT", 2.0)
     assert nvf is not None and nvf.value == pytest.approx(0.7)
 
 
@@ -114,9 +115,9 @@ def test_a_command_for_the_companion_is_forwarded_and_not_answered(ap: MockAutop
     heard(ap, COMP)
     heard(ap, GCS)
     g.mav.command_long_send(1, 191, 31010, 0, 30, 0, 2, 0, 0, 0, 0)
-    cmd = recv_until(c, "COMMAND_LONG", 2.0)
+    cmd = c.next("COMMAND_LONG", 2.0)
     assert cmd is not None and cmd.command == 31010 and cmd.param1 == 30
-    assert recv_until(g, "COMMAND_ACK", 0.5) is None
+    assert g.next("COMMAND_ACK", 0.5) is None
 
 
 def test_a_command_for_component_0_is_forwarded_and_acked_unsupported(ap: MockAutopilot) -> None:
@@ -125,8 +126,8 @@ def test_a_command_for_component_0_is_forwarded_and_acked_unsupported(ap: MockAu
     heard(ap, COMP)
     heard(ap, GCS)
     g.mav.command_long_send(1, 0, 31010, 0, 30, 0, 2, 0, 0, 0, 0)
-    assert recv_until(c, "COMMAND_LONG", 2.0) is not None
-    ack = recv_until(g, "COMMAND_ACK", 2.0)
+    assert c.next("COMMAND_LONG", 2.0) is not None
+    ack = g.next("COMMAND_ACK", 2.0)
     assert ack.result == mav.MAV_RESULT_UNSUPPORTED and ack.get_srcComponent() == 1
 
 
@@ -136,7 +137,7 @@ def test_a_command_for_an_unheard_component_is_handled_by_the_autopilot(
     g = gcs(ap)
     heard(ap, GCS)
     g.mav.command_long_send(1, 191, 31010, 0, 30, 0, 2, 0, 0, 0, 0)
-    ack = recv_until(g, "COMMAND_ACK", 2.0)
+    ack = g.next("COMMAND_ACK", 2.0)
     assert ack.result == mav.MAV_RESULT_UNSUPPORTED
 
 
@@ -146,40 +147,20 @@ def test_the_companions_ack_reaches_the_gcs(ap: MockAutopilot) -> None:
     heard(ap, COMP)
     heard(ap, GCS)
     c.mav.command_ack_send(31010, mav.MAV_RESULT_ACCEPTED, 100, 0, *GCS)
-    ack = recv_until(g, "COMMAND_ACK", 2.0)
+    ack = g.next("COMMAND_ACK", 2.0)
     assert ack.command == 31010 and ack.get_srcComponent() == 191
 
 
-def upload(g: Any, items: list[MissionItem]) -> Any:
-    """Upload with the GCS's mission protocol; returns the final MISSION_ACK."""
-    full = [MissionItem(command=mav.MAV_CMD_NAV_WAYPOINT), *items]
-    g.mav.mission_count_send(1, 1, len(full), 0)
-    while True:
-        m = recv_until(g, ["MISSION_REQUEST_INT", "MISSION_REQUEST", "MISSION_ACK"], 3.0)
-        assert m is not None, "upload stalled"
-        if m.get_type() == "MISSION_ACK":
-            return m
-        it = full[m.seq]
-        g.mav.mission_item_int_send(1, 1, m.seq, it.frame, it.command, 0, 1, it.param1,
-                                    it.param2, it.param3, it.param4, it.x, it.y, it.z, 0)
-
-
-def download(c: Any) -> list[Any]:
-    c.mav.mission_request_list_send(1, 1, 0)
-    count = recv_until(c, "MISSION_COUNT", 2.0)
-    items = []
-    for seq in range(count.count):
-        c.mav.mission_request_int_send(1, 1, seq, 0)
-        items.append(recv_until(c, "MISSION_ITEM_INT", 2.0, lambda m, s=seq: m.seq == s))
-    c.mav.mission_ack_send(1, 1, 0, 0)
-    return items
+def stored(c: Peer) -> list[MissionItem]:
+    """The mission the companion downloads."""
+    return [it for it, _current in download(c)]
 
 
 def test_uploading_a_user_command_is_rejected_unsupported(ap: MockAutopilot) -> None:
     g = gcs(ap)
-    ack = upload(g, [MissionItem(command=mav.MAV_CMD_NAV_TAKEOFF, z=5),
-                     MissionItem(command=31012, param1=1)])
-    assert ack.type == mav.MAV_MISSION_UNSUPPORTED
+    ack = upload(g, with_home([MissionItem(command=mav.MAV_CMD_NAV_TAKEOFF, z=5),
+                               MissionItem(command=31012, param1=1)]))
+    assert ack == mav.MAV_MISSION_UNSUPPORTED
     # as ArduPilot: the items written before the refused one stay (checked against SITL in
     # sitl_tests/test_mission_storage_sitl.py)
     assert [i.command for i in ap.mission[1:]] == [mav.MAV_CMD_NAV_TAKEOFF]
@@ -190,8 +171,8 @@ def test_an_uploaded_mission_comes_back_as_ardupilot_stores_it(ap: MockAutopilot
     items = [MissionItem(command=mav.MAV_CMD_NAV_SCRIPT_TIME, param1=31012, param2=300,
                          param3=0.3, param4=30.07),
              MissionItem(command=mav.MAV_CMD_DO_GRIPPER, param1=1, param2=1, param3=5)]
-    assert upload(g, items).type == mav.MAV_MISSION_ACCEPTED
-    got = download(companion(ap))
+    assert upload(g, with_home(items)) == mav.MAV_MISSION_ACCEPTED
+    got = stored(companion(ap))
     assert (got[1].param1, got[1].param2) == (36.0, 44.0)  # uint8 command and timeout
     assert (got[1].param3, got[1].param4) == (0.300048828125, 30.0625)  # float16
     assert (got[2].param3, got[2].frame) == (0.0, mav.MAV_FRAME_GLOBAL)
@@ -202,8 +183,8 @@ def test_an_uploaded_mission_downloads_identically_to_the_companion(ap: MockAuto
     items = [MissionItem(command=mav.MAV_CMD_NAV_TAKEOFF, z=5),
              MissionItem(command=mav.MAV_CMD_DO_SEND_SCRIPT_MESSAGE, param1=31012, param2=1),
              MissionItem(command=mav.MAV_CMD_DO_GRIPPER, param1=1, param2=1)]
-    assert upload(g, items).type == mav.MAV_MISSION_ACCEPTED
-    got = download(companion(ap))
+    assert upload(g, with_home(items)) == mav.MAV_MISSION_ACCEPTED
+    got = stored(companion(ap))
     assert [m.command for m in got[1:]] == [i.command for i in items]
     assert got[2].param1 == 31012 and got[3].param2 == 1
 
@@ -218,9 +199,9 @@ def test_mission_execution_announces_items_and_shows_only_nav_items(ap: MockAuto
     c = companion(ap)
     c.mav.command_long_send(1, 1, mav.MAV_CMD_SET_MESSAGE_INTERVAL, 0,
                             mav.MAVLINK_MSG_ID_MISSION_CURRENT, 50_000, 0, 0, 0, 0, 0)
-    recv_until(c, "COMMAND_ACK", 1.0)
+    c.next("COMMAND_ACK", 1.0)
     c.mav.command_long_send(1, 1, mav.MAV_CMD_MISSION_START, 0, 0, 0, 0, 0, 0, 0, 0)
-    msgs = collect(c, 1.6, ["MISSION_CURRENT", "STATUSTEXT", "MISSION_ITEM_REACHED"])
+    msgs = c.collect(1.6, ["MISSION_CURRENT", "STATUSTEXT", "MISSION_ITEM_REACHED"])
     texts = [m.text for m in msgs if m.get_type() == "STATUSTEXT"]
     assert texts[:4] == ["Mission: 1 Takeoff", "Mission: 2 Gripper", "Mission: 3 WP",
                          "Mission: 4 Land"]
@@ -252,26 +233,26 @@ def test_nav_script_time_holds_the_mission_for_its_timeout(ap: MockAutopilot) ->
     c = companion(ap)
     ap.start_mission()
     t0 = time.monotonic()
-    reached = recv_until(c, "MISSION_ITEM_REACHED", 3.0, lambda m: m.seq == 1)
+    reached = c.next("MISSION_ITEM_REACHED", 3.0, lambda m: m.seq == 1)
     assert reached is not None and time.monotonic() - t0 >= 0.9
 
 
 def test_a_cut_link_carries_nothing_until_restored(ap: MockAutopilot) -> None:
     c = companion(ap)
-    recv_until(c, "HEARTBEAT", 2.0)
+    c.next("HEARTBEAT", 2.0)
     ap.cut_link("companion")
-    assert recv_until(c, "HEARTBEAT", 1.3) is None
+    assert c.next("HEARTBEAT", 1.3) is None
     ap.restore_link("companion")
-    assert recv_until(c, "HEARTBEAT", 1.5) is not None
+    assert c.next("HEARTBEAT", 1.5) is not None
 
 
 def test_paused_heartbeats_stop_only_the_autopilots_own(ap: MockAutopilot) -> None:
     c = companion(ap)
     ap.pause_heartbeats()
-    collect(c, 0.1)  # whatever was already on its way
-    assert recv_until(c, "HEARTBEAT", 1.3, lambda m: m.get_srcComponent() == 1) is None
+    c.collect(0.1)  # whatever was already on its way
+    assert c.next("HEARTBEAT", 1.3, lambda m: m.get_srcComponent() == 1) is None
     ap.resume_heartbeats()
-    assert recv_until(c, "HEARTBEAT", 1.0, lambda m: m.get_srcComponent() == 1) is not None
+    assert c.next("HEARTBEAT", 1.0, lambda m: m.get_srcComponent() == 1) is not None
 
 
 def test_garbage_bytes_do_not_stop_it(ap: MockAutopilot) -> None:
@@ -279,7 +260,7 @@ def test_garbage_bytes_do_not_stop_it(ap: MockAutopilot) -> None:
     s.sendto(b"\xfd\xff\x00\x00garbage" * 50, ("127.0.0.1", ap.companion_port))
     s.close()
     c = companion(ap)
-    assert recv_until(c, "HEARTBEAT", 2.0) is not None
+    assert c.next("HEARTBEAT", 2.0) is not None
 
 
 def test_a_tcp_companion_link_works_like_ardupilots_serial_ports() -> None:
@@ -288,19 +269,19 @@ def test_a_tcp_companion_link_works_like_ardupilots_serial_ports() -> None:
         c = companion(a)
         c.mav.command_long_send(1, 1, mav.MAV_CMD_REQUEST_MESSAGE, 0,
                                 mav.MAVLINK_MSG_ID_ATTITUDE_QUATERNION, 0, 0, 0, 0, 0, 0)
-        assert recv_until(c, "ATTITUDE_QUATERNION", 2.0) is not None
+        assert c.next("ATTITUDE_QUATERNION", 2.0) is not None
 
 
 def test_paused_streams_stop_the_attitude_until_resumed(ap: MockAutopilot) -> None:
     c = companion(ap)
     c.mav.command_long_send(1, 1, mav.MAV_CMD_SET_MESSAGE_INTERVAL, 0,
                             mav.MAVLINK_MSG_ID_ATTITUDE_QUATERNION, 20_000, 0, 0, 0, 0, 0)
-    assert recv_until(c, "ATTITUDE_QUATERNION", 1.0) is not None
+    assert c.next("ATTITUDE_QUATERNION", 1.0) is not None
     ap.pause_streams()
-    collect(c, 0.1)
-    assert recv_until(c, "ATTITUDE_QUATERNION", 0.5) is None
+    c.collect(0.1)
+    assert c.next("ATTITUDE_QUATERNION", 0.5) is None
     ap.resume_streams()
-    assert recv_until(c, "ATTITUDE_QUATERNION", 1.0) is not None
+    assert c.next("ATTITUDE_QUATERNION", 1.0) is not None
 
 
 NAN = float("nan")
@@ -329,12 +310,12 @@ def test_a_hostile_command_gets_ardupilots_answer_and_the_autopilot_lives_on(
     g = gcs(ap)
     heard(ap, GCS)
     g.mav.command_long_send(1, target_comp, command, 0, p1, p2, 0, 0, 0, 0, 0)
-    ack = recv_until(g, "COMMAND_ACK", 2.0)
+    ack = g.next("COMMAND_ACK", 2.0)
     assert ack is not None and (ack.command, ack.result) == (command, result)
     assert ap._thread is not None and ap._thread.is_alive()
     g.mav.command_long_send(1, 1, mav.MAV_CMD_REQUEST_MESSAGE, 0,
                             mav.MAVLINK_MSG_ID_SYS_STATUS, 0, 0, 0, 0, 0, 0)
-    ack = recv_until(g, "COMMAND_ACK", 2.0)
+    ack = g.next("COMMAND_ACK", 2.0)
     assert ack is not None and ack.result == mav.MAV_RESULT_ACCEPTED
 
 
@@ -342,11 +323,11 @@ def test_a_legacy_mission_item_with_a_nan_latitude_is_refused(ap: MockAutopilot)
     g = gcs(ap)
     heard(ap, GCS)
     g.mav.mission_count_send(1, 1, 2, mav.MAV_MISSION_TYPE_MISSION)
-    req = recv_until(g, "MISSION_REQUEST_INT", 2.0)
+    req = g.next("MISSION_REQUEST_INT", 2.0)
     assert req is not None and req.seq == 0
     g.mav.mission_item_send(1, 1, 0, mav.MAV_FRAME_GLOBAL, mav.MAV_CMD_NAV_WAYPOINT, 0, 1,
                             0, 0, 0, 0, NAN, 149.0, 10.0, mav.MAV_MISSION_TYPE_MISSION)
-    ack = recv_until(g, "MISSION_ACK", 2.0)
+    ack = g.next("MISSION_ACK", 2.0)
     assert ack is not None and ack.type == mav.MAV_MISSION_INVALID_PARAM5_X
     assert ap._thread is not None and ap._thread.is_alive()
 
@@ -372,14 +353,14 @@ def test_messages_its_dialect_lacks_are_dropped_as_ardupilot_does(mock: str) -> 
         heard(a, COMP)
         heard(a, GCS)
         m, enc = _ours(*COMP)
-        c.write(m.MAVLink_arm_status_message(1, [0.0, 0.0, 0.0], 1.0, 2.0, 0.0, 0, 0, 4)
+        c.conn.write(m.MAVLink_arm_status_message(1, [0.0, 0.0, 0.0], 1.0, 2.0, 0.0, 0, 0, 4)
                 .pack(enc))
         c.mav.named_value_float_send(1, b"ARM_TH", 1.0)
         mg, encg = _ours(*GCS)
-        g.write(mg.MAVLink_command_cancel_message(*COMP, 31012).pack(encg))
+        g.conn.write(mg.MAVLink_command_cancel_message(*COMP, 31012).pack(encg))
         g.mav.named_value_float_send(1, b"GCS_X", 2.0)
-        at_gcs = collect(g, 1.0)
-        at_companion = collect(c, 1.0)
+        at_gcs = g.collect(1.0)
+        at_companion = c.collect(1.0)
     kinds_gcs = {x.get_type() for x in at_gcs}
     kinds_companion = {x.get_type() for x in at_companion}
     assert "NAMED_VALUE_FLOAT" in kinds_gcs and "NAMED_VALUE_FLOAT" in kinds_companion

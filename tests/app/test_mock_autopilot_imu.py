@@ -17,7 +17,7 @@ from estimation.selfload import GRAVITY_M_S2
 from payload_app.sim.mock_autopilot import MockAutopilot
 from payload_app.sim.mock_px4 import MockPx4Autopilot
 from payload_app.sim.vehicle_motion import HoverMotion
-from testsupport.peer import collect, connect, recv_until
+from testsupport.peer import Peer
 
 COMP = (1, 191)
 #: a 3 m leg north in 2 s from t = 0.5 s: up to 3.7 m/s² forward, then braking
@@ -31,7 +31,7 @@ def ap() -> Iterator[MockAutopilot]:
 
 
 def companion(ap: MockAutopilot) -> Any:
-    c = connect(ap.companion_url, *COMP)
+    c = Peer.open(ap.companion_url, *COMP, dialect="ardupilotmega")
     c.mav.heartbeat_send(mav.MAV_TYPE_ONBOARD_CONTROLLER, mav.MAV_AUTOPILOT_INVALID, 0, 0, 4)
     return c
 
@@ -39,7 +39,7 @@ def companion(ap: MockAutopilot) -> Any:
 def ask(c: Any, msgid: int, interval_us: float) -> int:
     c.mav.command_long_send(1, 1, mav.MAV_CMD_SET_MESSAGE_INTERVAL, 0, msgid, interval_us,
                             0, 0, 0, 0, 0)
-    ack = recv_until(c, "COMMAND_ACK", 3.0, lambda m: m.command == 511)
+    ack = c.next("COMMAND_ACK", 3.0, lambda m: m.command == 511)
     assert ack is not None, "no COMMAND_ACK"
     return int(ack.result)
 
@@ -52,14 +52,14 @@ def truth_specific_force(t_s: float) -> np.ndarray:
 
 def test_no_accelerometer_is_streamed_until_requested(ap: MockAutopilot) -> None:
     c = companion(ap)
-    assert recv_until(c, ["HIGHRES_IMU", "SCALED_IMU", "RAW_IMU"], 0.5) is None
+    assert c.next(["HIGHRES_IMU", "SCALED_IMU", "RAW_IMU"], 0.5) is None
 
 
 def test_highres_imu_is_the_body_specific_force_of_the_motion_at_the_rate_asked(
         ap: MockAutopilot) -> None:
     c = companion(ap)
     assert ask(c, mav.MAVLINK_MSG_ID_HIGHRES_IMU, 40_000) == mav.MAV_RESULT_ACCEPTED
-    msgs = collect(c, 3.0, "HIGHRES_IMU")
+    msgs = c.collect(3.0, "HIGHRES_IMU")
     assert len(msgs) >= 10
     # the rate asked, on the autopilot's own clock (time_usec since boot)
     dt_ms = np.median(np.diff([m.time_usec for m in msgs])) / 1000.0
@@ -78,7 +78,7 @@ def test_scaled_and_raw_imu_carry_the_same_reading_in_mg(ap: MockAutopilot) -> N
     c = companion(ap)
     assert ask(c, mav.MAVLINK_MSG_ID_SCALED_IMU, 50_000) == mav.MAV_RESULT_ACCEPTED
     assert ask(c, mav.MAVLINK_MSG_ID_RAW_IMU, 50_000) == mav.MAV_RESULT_ACCEPTED
-    msgs = collect(c, 1.5, ["SCALED_IMU", "RAW_IMU"])
+    msgs = c.collect(1.5, ["SCALED_IMU", "RAW_IMU"])
     kinds = {m.get_type() for m in msgs}
     assert kinds == {"SCALED_IMU", "RAW_IMU"}
     for m in msgs:
@@ -91,7 +91,7 @@ def test_scaled_and_raw_imu_carry_the_same_reading_in_mg(ap: MockAutopilot) -> N
 def test_the_px4_personality_streams_highres_imu_unasked_on_the_onboard_link() -> None:
     with MockPx4Autopilot(gcs=(), motion=MOTION) as ap:
         c = companion(ap)
-        msgs = collect(c, 1.5, "HIGHRES_IMU")
+        msgs = c.collect(1.5, "HIGHRES_IMU")
         assert len(msgs) >= 10
         dt_ms = np.median(np.diff([m.time_usec for m in msgs])) / 1000.0
         assert 15.0 <= dt_ms <= 35.0  # PX4's Onboard default: 50 Hz
@@ -102,5 +102,5 @@ def test_an_ardupilot_without_highres_imu_denies_it_and_streams_scaled_imu() -> 
         c = companion(ap)
         assert ask(c, mav.MAVLINK_MSG_ID_HIGHRES_IMU, 40_000) == mav.MAV_RESULT_DENIED
         assert ask(c, mav.MAVLINK_MSG_ID_SCALED_IMU, 40_000) == mav.MAV_RESULT_ACCEPTED
-        assert recv_until(c, "SCALED_IMU", 2.0) is not None
-        assert not collect(c, 0.5, "HIGHRES_IMU")
+        assert c.next("SCALED_IMU", 2.0) is not None
+        assert not c.collect(0.5, "HIGHRES_IMU")

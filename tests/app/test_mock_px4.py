@@ -12,6 +12,7 @@ from typing import Any
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
+from payload_app.mission_plans import MissionItem
 from payload_app.sim.mock_px4 import (
     PX4_AUTO_LOITER,
     PX4_AUTO_MISSION,
@@ -21,7 +22,8 @@ from payload_app.sim.mock_px4 import (
     TEXT_MISSION_FINISHED,
     MockPx4Autopilot,
 )
-from testsupport.peer import connect, recv_until
+from testsupport import missions
+from testsupport.peer import Peer
 from testsupport.wait import for_duration, wait_until
 
 GCS = (255, 190)
@@ -46,8 +48,8 @@ def ap() -> Iterator[MockPx4Autopilot]:
         yield a
 
 
-def _peer(url: str, ids: tuple[int, int], kind: int) -> Any:
-    p = connect(url, *ids)
+def _peer(url: str, ids: tuple[int, int], kind: int) -> Peer:
+    p = Peer.open(url, *ids, dialect="ardupilotmega")
     p.mav.heartbeat_send(kind, mav.MAV_AUTOPILOT_INVALID, 0, 0, 4)
     return p
 
@@ -56,39 +58,20 @@ def from_px4(m: Any) -> bool:
     return (m.get_srcSystem(), m.get_srcComponent()) == (1, 1)
 
 
-def gcs(ap: MockPx4Autopilot) -> Any:
+def gcs(ap: MockPx4Autopilot) -> Peer:
     return _peer(f"udpout:127.0.0.1:{ap.link_port('gcs')}", GCS, mav.MAV_TYPE_GCS)
 
 
-def companion(ap: MockPx4Autopilot) -> Any:
+def companion(ap: MockPx4Autopilot) -> Peer:
     return _peer(ap.companion_url, COMP, mav.MAV_TYPE_ONBOARD_CONTROLLER)
 
 
-def upload(g: Any, items: list[tuple[Any, ...]]) -> int:
-    g.mav.mission_count_send(1, 1, len(items), 0)
-    def ack() -> Any:
-        m = g.recv_match(type=["MISSION_REQUEST_INT", "MISSION_ACK"], blocking=True,
-                         timeout=0.2)
-        if m is None or m.get_type() == "MISSION_ACK":
-            return m
-        cmd, frame, p1, p2, p3, p4, x, y, z = items[m.seq]
-        g.mav.mission_item_int_send(1, 1, m.seq, frame, cmd, 0, 1, p1, p2, p3, p4, x, y, z, 0)
-        return None
-
-    return int(wait_until(ack, 10.0, "the MISSION_ACK", poll_s=0.0).type)
+def upload(g: Peer, rows: list[tuple[Any, ...]]) -> int:
+    return missions.upload(g, missions.from_rows(rows), timeout_s=10.0)
 
 
-def download(c: Any) -> list[Any]:
-    c.mav.mission_request_list_send(1, 1, 0)
-    count = recv_until(c, "MISSION_COUNT", 5.0)
-    assert count is not None
-    items = []
-    for seq in range(count.count):
-        c.mav.mission_request_int_send(1, 1, seq, 0)
-        it = recv_until(c, "MISSION_ITEM_INT", 5.0, lambda m, s=seq: m.seq == s)
-        assert it is not None, f"item {seq} not sent"
-        items.append(it)
-    return items
+def download(c: Peer) -> list[MissionItem]:
+    return [it for it, _current in missions.download(c)]
 
 
 @pytest.mark.parametrize("command", [31010, mav.MAV_CMD_NAV_SCRIPT_TIME,
@@ -102,7 +85,7 @@ def test_items_px4_refuses_are_refused_unsupported(ap: MockPx4Autopilot, command
 def test_a_mission_is_stored_without_a_home_item_and_comes_back_as_sent(
         ap: MockPx4Autopilot) -> None:
     c = companion(ap)
-    first = recv_until(c, "MISSION_CURRENT", 3.0)
+    first = c.next("MISSION_CURRENT", 3.0)
     assert first is not None and first.total == 0xFFFF  # none stored
     assert first.mission_state == mav.MISSION_STATE_NO_MISSION
     assert upload(gcs(ap), MISSION) == mav.MAV_MISSION_ACCEPTED
@@ -110,7 +93,7 @@ def test_a_mission_is_stored_without_a_home_item_and_comes_back_as_sent(
     assert [m.command for m in items] == [it[0] for it in MISSION]
     assert items[1].param1 == pytest.approx(0.3) and math.isnan(items[1].param3)
     assert (items[2].x, items[2].y) == (473978503, 85455956)
-    mc = recv_until(c, "MISSION_CURRENT", 3.0, lambda m: m.total == len(MISSION))
+    mc = c.next("MISSION_CURRENT", 3.0, lambda m: m.total == len(MISSION))
     assert mc is not None and mc.mission_state == mav.MISSION_STATE_NOT_STARTED
     assert ap.statustexts == []  # PX4 says nothing of an upload (ArduPilot: "Flight plan …")
 
@@ -119,7 +102,7 @@ def test_a_flown_mission_runs_do_items_when_reached_and_resends_them_to_componen
         ap: MockPx4Autopilot) -> None:
     g, c = gcs(ap), companion(ap)
     assert upload(g, MISSION) == mav.MAV_MISSION_ACCEPTED
-    hb = recv_until(c, "HEARTBEAT", 3.0, from_px4)
+    hb = c.next("HEARTBEAT", 3.0, from_px4)
     assert hb.autopilot == mav.MAV_AUTOPILOT_PX4 and hb.custom_mode == PX4_AUTO_LOITER
     g.mav.command_long_send(1, 1, mav.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0, 0)
     g.mav.command_long_send(1, 1, mav.MAV_CMD_DO_SET_MODE, 0, 1 | 128, 4, 4, 0, 0, 0, 0)
@@ -127,13 +110,13 @@ def test_a_flown_mission_runs_do_items_when_reached_and_resends_them_to_componen
     texts: list[str] = []  # the GCS link's, read as they come (its socket buffer is small)
 
     def gcs_texts() -> None:
-        while (mg := g.recv_match(blocking=False)) is not None:
+        while (mg := g.conn.recv_match(blocking=False)) is not None:
             if mg.get_type() == "STATUSTEXT" and mg.get_srcComponent() == 1:
                 texts.append(mg.text)
 
     def complete() -> bool:
         gcs_texts()
-        m = c.recv_match(blocking=True, timeout=0.2)
+        m = c.conn.recv_match(blocking=True, timeout=0.2)
         if m is None or m.get_type() == "BAD_DATA":
             return False
         seen.append(m)
@@ -166,7 +149,7 @@ def test_a_flown_mission_runs_do_items_when_reached_and_resends_them_to_componen
         time.sleep(0.05)
     assert TEXT_ARMED in texts and texts.index(TEXT_ARMED) < texts.index(TEXT_EXECUTING), texts
     assert TEXT_MISSION_FINISHED in texts and texts[-1] == TEXT_DISARMED, texts
-    hb = recv_until(c, "HEARTBEAT", 3.0, from_px4)
+    hb = c.next("HEARTBEAT", 3.0, from_px4)
     assert not hb.base_mode & mav.MAV_MODE_FLAG_SAFETY_ARMED
     assert hb.custom_mode == PX4_AUTO_MISSION
 
@@ -176,8 +159,8 @@ def test_an_ack_stops_the_resends(ap: MockPx4Autopilot) -> None:
     assert upload(g, [MISSION[0], MISSION[3], MISSION[2]]) == mav.MAV_MISSION_ACCEPTED
     g.mav.command_long_send(1, 1, mav.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0, 0)
     g.mav.command_long_send(1, 1, mav.MAV_CMD_DO_SET_MODE, 0, 1 | 128, 4, 4, 0, 0, 0, 0)
-    first = recv_until(c, "COMMAND_LONG", 10.0, lambda m: m.command == mav.MAV_CMD_DO_GRIPPER)
+    first = c.next("COMMAND_LONG", 10.0, lambda m: m.command == mav.MAV_CMD_DO_GRIPPER)
     assert first is not None and first.confirmation == 0
     c.mav.command_ack_send(mav.MAV_CMD_DO_GRIPPER, mav.MAV_RESULT_ACCEPTED, 0, 0, 1, 1)
-    again = recv_until(c, "COMMAND_LONG", 2.0, lambda m: m.command == mav.MAV_CMD_DO_GRIPPER)
+    again = c.next("COMMAND_LONG", 2.0, lambda m: m.command == mav.MAV_CMD_DO_GRIPPER)
     assert again is None
