@@ -20,6 +20,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mav
 from payload_app.sim.mock_autopilot import MockAutopilot
 from payload_app.thread_guard import ThreadGuard
 from sitl_tests.reliability.mutate import hostile_float, mutate, random_bytes
+from testsupport.peer import Peer
 from testsupport.wait import seconds_until
 
 COMMANDS = (mav.MAV_CMD_SET_MESSAGE_INTERVAL, mav.MAV_CMD_REQUEST_MESSAGE,
@@ -64,29 +65,18 @@ def _inputs(n: int, seed: int) -> Iterator[bytes]:
             yield random_bytes(rng)
 
 
-def _still_answers(sock: socket.socket, addr: tuple[str, int], timeout_s: float = 3.0) -> bool:
+def _still_answers(peer: Peer, timeout_s: float = 3.0) -> bool:
     """A valid REQUEST_MESSAGE(SYS_STATUS) is ACKed and a heartbeat arrives."""
-    enc = mav.MAVLink(None, srcSystem=SENDER[0], srcComponent=SENDER[1])
-    parser = mav.MAVLink(None)
-    parser.robust_parsing = True
-    sock.sendto(bytes(mav.MAVLink_command_long_message(
-        1, 1, mav.MAV_CMD_REQUEST_MESSAGE, 0, mav.MAVLINK_MSG_ID_SYS_STATUS, 0, 0, 0, 0, 0, 0,
-    ).pack(enc)), addr)
-    heard: set[str] = set()
-    sock.settimeout(0.1)
+    since = peer.mark()
+    peer.send_packed(mav.MAVLink_command_long_message(
+        1, 1, mav.MAV_CMD_REQUEST_MESSAGE, 0, mav.MAVLINK_MSG_ID_SYS_STATUS, 0, 0, 0, 0, 0, 0))
 
     def both_heard() -> bool:
-        try:
-            data = sock.recv(4096)
-        except TimeoutError:
-            return False
-        for msg in parser.parse_buffer(data) or []:
-            if msg.get_type() == "HEARTBEAT":
-                heard.add("beat")
-            if msg.get_type() == "COMMAND_ACK" and msg.command == mav.MAV_CMD_REQUEST_MESSAGE \
-                    and msg.result == mav.MAV_RESULT_ACCEPTED:
-                heard.add("ack")
-        return heard == {"ack", "beat"}
+        peer.pump(0.05)
+        got = peer.seen[since:]
+        return any(msg.get_type() == "HEARTBEAT" for msg in got) and any(
+            msg.get_type() == "COMMAND_ACK" and msg.command == mav.MAV_CMD_REQUEST_MESSAGE
+            and msg.result == mav.MAV_RESULT_ACCEPTED for msg in got)
 
     return seconds_until(both_heard, timeout_s, poll_s=0.0) is not None
 
@@ -101,20 +91,19 @@ def guard() -> Iterator[ThreadGuard]:
 def test_the_mocked_autopilot_survives_fuzz_on_its_udp_links(guard: ThreadGuard,
                                                              seed: int) -> None:
     with MockAutopilot(companion="udpin:127.0.0.1:0", gcs=("udpin:127.0.0.1:0",)) as ap:
-        links = {name: ("127.0.0.1", ap.link_port(name)) for name in ("gcs", "companion")}
-        socks = {name: socket.socket(socket.AF_INET, socket.SOCK_DGRAM) for name in links}
+        peers = {name: Peer.udp(ap.link_port(name), ids=SENDER) for name in ("gcs", "companion")}
         try:
             for i, data in enumerate(_inputs(3000, seed)):
                 name = "gcs" if i % 3 else "companion"
-                socks[name].sendto(data, links[name])
+                peers[name].send_bytes(data)
                 if i % 200 == 199:
                     time.sleep(0.02)  # let the loop drain: test the parser, not the buffer
                     assert ap._thread is not None and ap._thread.is_alive(), f"died at {i}"
-            for name, sock in socks.items():
-                assert _still_answers(sock, links[name]), f"{name} link went quiet"
+            for name, peer in peers.items():
+                assert _still_answers(peer), f"{name} link went quiet"
         finally:
-            for sock in socks.values():
-                sock.close()
+            for peer in peers.values():
+                peer.close()
         assert ap._thread is not None and ap._thread.is_alive()
     assert guard.faults == []
 
@@ -134,9 +123,9 @@ def test_the_mocked_autopilot_survives_fuzz_and_churn_on_a_tcp_link(guard: Threa
             finally:
                 c.close()
         assert ap._thread is not None and ap._thread.is_alive()
-        g = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        g = Peer.udp(ap.link_port("gcs"), ids=SENDER)
         try:
-            assert _still_answers(g, ("127.0.0.1", ap.link_port("gcs")))
+            assert _still_answers(g)
         finally:
             g.close()
     assert guard.faults == []
