@@ -68,9 +68,7 @@ def test_mission_payload_items_run_in_order_as_the_mission_progresses(app: App) 
                     param2=10.0, param3=90.0, param4=1.0),
         MissionItem(command=mav.MAV_CMD_NAV_WAYPOINT, param1=2.0),
     ]
-    first = g.mark()
-    assert upload(g, with_home(items)) == mav.MAV_MISSION_ACCEPTED
-    g.wait_text("items downloaded", 10.0, since=first)
+    upload_and_wait_downloaded(g, items, "items downloaded")
     start = g.mark()
     g.conn.mav.command_long_send(1, 1, mav.MAV_CMD_MISSION_START, 0, 0, 0, 0, 0, 0, 0, 0)
     # item 5's text first: at the straight pose the stowed arm's δ is undefined and may read
@@ -104,9 +102,7 @@ def test_mission_items_out_of_range_are_refused_and_move_nothing(app: App) -> No
                     param2=12.0, param3=45.0, param4=1.0),  # 6: fine
         MissionItem(command=mav.MAV_CMD_NAV_WAYPOINT, param1=2.0),
     ]
-    first = g.mark()
-    assert upload(g, with_home(items)) == mav.MAV_MISSION_ACCEPTED
-    g.wait_text(f"Mission: {len(items) + 1} items downloaded", 10.0, since=first)
+    upload_and_wait_downloaded(g, items, f"Mission: {len(items) + 1} items downloaded")
     g.pump(1.0)
     theta0 = g.latest_value("ARM_THETA")
     assert theta0 is not None
@@ -140,6 +136,15 @@ def whole_texts(msgs: list[Any]) -> list[str]:
         parts.setdefault(m.id, []).append((m.chunk_seq, m.text))
     out += ["".join(t for _seq, t in sorted(p)) for p in parts.values()]
     return out
+
+
+def upload_and_wait_downloaded(g: Any, items: list[MissionItem], text: str) -> None:
+    """Upload ``items`` after a home item, then the app's STATUSTEXT ``text`` sent after the
+    autopilot's MISSION_ACK (a download the app began on the half-uploaded mission may end
+    before it)."""
+    assert upload(g, with_home(items)) == mav.MAV_MISSION_ACCEPTED
+    acked = max(i for i, m in enumerate(g.seen) if m.get_type() == "MISSION_ACK")
+    g.wait_text(text, 10.0, since=acked + 1)
 
 
 def test_sigterm_stows_the_arm_flushes_the_logs_and_exits_0(app: App) -> None:

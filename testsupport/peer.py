@@ -220,7 +220,9 @@ class Peer(SitlGcs):
         """The first match among the kept messages and those received within
         ``duration_s``, as soon as it comes (the messages after it kept), else None."""
         for left in chain((0.0,), for_duration(duration_s)):
-            batch = self.pump(min(left, 0.005))
+            if left > 0:
+                self.conn.select(min(left, 0.05))  # until something can be read
+            batch = self.poll()
             for i, msg in enumerate(batch):
                 if pred(msg):
                     self._pending.extend(batch[i + 1:])
