@@ -20,18 +20,21 @@ from dataclasses import dataclass
 from types import ModuleType
 from typing import Any
 
+from mavlink_bridge import dialect
 from mavlink_bridge.api import AccelerometerSample, AttitudeSample, AutopilotState, MissionCurrent
 from mavlink_bridge.commands import MAV_CMD_REQUEST_MESSAGE, MAV_CMD_SET_MESSAGE_INTERVAL
 from mavlink_bridge.link import mavutil  # imported there without the dialect it does not need
 
-MSG_ID_ATTITUDE_QUATERNION = 31
-MSG_ID_MISSION_CURRENT = 42
-MSG_ID_HIGHRES_IMU = 105
-MSG_ID_SCALED_IMU = 26
+_mav = dialect.load()
+MSG_ID_ATTITUDE_QUATERNION: int = _mav.MAVLINK_MSG_ID_ATTITUDE_QUATERNION
+MSG_ID_MISSION_CURRENT: int = _mav.MAVLINK_MSG_ID_MISSION_CURRENT
+MSG_ID_HIGHRES_IMU: int = _mav.MAVLINK_MSG_ID_HIGHRES_IMU
+MSG_ID_SCALED_IMU: int = _mav.MAVLINK_MSG_ID_SCALED_IMU
 #: MAVLink's mG: a thousandth of standard gravity (ArduPilot's GRAVITY_MSS), in m/s²
 MG_TO_MPS2 = 9.80665e-3
-MAV_RESULT_ACCEPTED = 0
-MAV_MODE_FLAG_SAFETY_ARMED = 128
+MAV_RESULT_ACCEPTED: int = _mav.MAV_RESULT_ACCEPTED
+MAV_RESULT_IN_PROGRESS: int = _mav.MAV_RESULT_IN_PROGRESS
+MAV_MODE_FLAG_SAFETY_ARMED: int = _mav.MAV_MODE_FLAG_SAFETY_ARMED
 #: The MISSION_CURRENT interval we ask the autopilot for: a new item is seen up to this late.
 MISSION_CURRENT_INTERVAL_S = 1.0
 
@@ -175,7 +178,7 @@ class StreamRequester:
         if req is None or msg.command != req.command or (
             msg.get_srcSystem(), msg.get_srcComponent()) != self._target:
             return False
-        if msg.result == 5:  # IN_PROGRESS: keep waiting
+        if msg.result == MAV_RESULT_IN_PROGRESS:  # keep waiting
             req.deadline_s = now_s + self.timeout_s
             return True
         self.acked.append((req.command, int(msg.result)))

@@ -32,6 +32,7 @@ from typing import Any
 
 from arm.params import ArmParams
 from continuum_payload.threads import name_this_thread
+from mavlink_bridge import dialect
 from mavlink_bridge.api import (
     AutopilotState,
     CommandResult,
@@ -84,7 +85,7 @@ from mavlink_bridge.telemetry import (
 
 log = logging.getLogger("mavlink_bridge")
 
-MSG_ID_MESSAGE_INTERVAL = 244
+MSG_ID_MESSAGE_INTERVAL: int = dialect.load().MAVLINK_MSG_ID_MESSAGE_INTERVAL
 TIMESTAMP_PERSIST_PERIOD_S = 10.0
 MAX_TICK_S = 0.05
 TIMERS_PERIOD_S = 0.02  # timers run at least this often, and at every deadline

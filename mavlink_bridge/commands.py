@@ -17,6 +17,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
+from mavlink_bridge import dialect
 from mavlink_bridge.api import (
     CommandOutcome,
     CommandRequest,
@@ -33,15 +34,17 @@ from mavlink_bridge.api import (
     wrap_deg,
 )
 
-CMD_ARM_SET_CONFIGURATION = 31010  # MAV_CMD_USER_1
-CMD_ARM_SET_TIP_POSITION = 31011  # MAV_CMD_USER_2
-CMD_ARM_PERCH = 31012  # MAV_CMD_USER_3
-CMD_ARM_TARE = 31013  # MAV_CMD_USER_4
-CMD_ARM_MODE = 31014  # MAV_CMD_USER_5
-CMD_ARM_CONTROL = 31015  # dialect only: take/release the control lock
-MAV_CMD_DO_GRIPPER = 211
-MAV_CMD_SET_MESSAGE_INTERVAL = 511
-MAV_CMD_REQUEST_MESSAGE = 512
+# The ids are the dialect's (xml/continuum.xml, which includes common.xml): one place.
+_mav = dialect.load()
+CMD_ARM_SET_CONFIGURATION: int = _mav.ARM_CMD_SET_CONFIGURATION  # MAV_CMD_USER_1
+CMD_ARM_SET_TIP_POSITION: int = _mav.ARM_CMD_SET_TIP_POSITION  # MAV_CMD_USER_2
+CMD_ARM_PERCH: int = _mav.ARM_CMD_PERCH  # MAV_CMD_USER_3
+CMD_ARM_TARE: int = _mav.ARM_CMD_TARE  # MAV_CMD_USER_4
+CMD_ARM_MODE: int = _mav.ARM_CMD_MODE  # MAV_CMD_USER_5
+CMD_ARM_CONTROL: int = _mav.ARM_CMD_CONTROL  # dialect only: take/release the control lock
+MAV_CMD_DO_GRIPPER: int = _mav.MAV_CMD_DO_GRIPPER
+MAV_CMD_SET_MESSAGE_INTERVAL: int = _mav.MAV_CMD_SET_MESSAGE_INTERVAL
+MAV_CMD_REQUEST_MESSAGE: int = _mav.MAV_CMD_REQUEST_MESSAGE
 
 #: Commands of our dialect: handled even when sent to component 0 (broadcast).
 DIALECT_COMMANDS = frozenset(

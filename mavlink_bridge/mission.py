@@ -10,17 +10,24 @@ from enum import Enum
 from types import ModuleType
 from typing import Any
 
+from pymavlink.dialects.v20 import all as _all
+
+from mavlink_bridge import dialect
 from mavlink_bridge.api import Mission, MissionItem
 
-MAV_MISSION_TYPE_MISSION = 0
-MAV_MISSION_ACCEPTED = 0
+_mav = dialect.load()
+MAV_MISSION_TYPE_MISSION: int = _mav.MAV_MISSION_TYPE_MISSION
+MAV_MISSION_ACCEPTED: int = _mav.MAV_MISSION_ACCEPTED
 #: Frames whose x/y are latitude/longitude (GLOBAL, GLOBAL_RELATIVE_ALT, their _INT forms,
 #: GLOBAL_TERRAIN_ALT and its _INT form): · 1e7 in MISSION_ITEM_INT, degrees in MISSION_ITEM.
-GLOBAL_FRAMES = frozenset({0, 3, 5, 6, 10, 11})
-MAV_CMD_NAV_LAST = 95
-MAV_CMD_NAV_SCRIPT_TIME = 42702
-MAV_CMD_NAV_ATTITUDE_TIME = 42703
-
+GLOBAL_FRAMES = frozenset({
+    _mav.MAV_FRAME_GLOBAL, _mav.MAV_FRAME_GLOBAL_RELATIVE_ALT, _mav.MAV_FRAME_GLOBAL_INT,
+    _mav.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, _mav.MAV_FRAME_GLOBAL_TERRAIN_ALT,
+    _mav.MAV_FRAME_GLOBAL_TERRAIN_ALT_INT})
+MAV_CMD_NAV_LAST: int = _mav.MAV_CMD_NAV_LAST
+# ArduPilot's NAV commands (ardupilotmega.xml, in ``all``, which mavutil has loaded anyway)
+MAV_CMD_NAV_SCRIPT_TIME: int = _all.MAV_CMD_NAV_SCRIPT_TIME
+MAV_CMD_NAV_ATTITUDE_TIME: int = _all.MAV_CMD_NAV_ATTITUDE_TIME
 
 def is_nav_command(command: int) -> bool:
     """NAV commands (the only ones MISSION_CURRENT shows)."""

@@ -9,15 +9,18 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Any
 
+from mavlink_bridge import dialect
 from mavlink_bridge.api import PeerKind
 
-MAV_TYPE_GCS = 6
+_mav = dialect.load()
+MAV_TYPE_GCS: int = _mav.MAV_TYPE_GCS
 MAX_SENDERS = 256
-MAV_AUTOPILOT_INVALID = 8
-NON_VEHICLE_TYPES = frozenset({
-    MAV_TYPE_GCS, 18, 26, 27, 30, 31, 32, 33, 34, 35, 36, 37, 38, 39, 40, 41, 42, 43, 44,
-    45, 46,  # onboard controller, gimbal, ADSB, camera, charging station, ... (MAV_TYPE)
-})
+MAV_AUTOPILOT_INVALID: int = _mav.MAV_AUTOPILOT_INVALID
+#: MAV_TYPEs that are not a vehicle: a heartbeat of one is never the autopilot's.
+NON_VEHICLE_TYPES = frozenset(getattr(_mav, f"MAV_TYPE_{name}") for name in (
+    "GCS", "ONBOARD_CONTROLLER", "GIMBAL", "ADSB", "CAMERA", "CHARGING_STATION", "FLARM",
+    "SERVO", "ODID", "DECAROTOR", "BATTERY", "PARACHUTE", "LOG", "OSD", "IMU", "GPS", "WINCH",
+    "GENERIC_MULTIROTOR", "ILLUMINATOR", "SPACECRAFT_ORBITER", "GROUND_QUADRUPED"))
 
 
 @dataclass(slots=True)

@@ -11,12 +11,14 @@ from enum import Enum
 from types import ModuleType
 from typing import Any
 
+from mavlink_bridge import dialect
 from mavlink_bridge.api import TelemetryState
 
-MSG_ID_HEARTBEAT = 0
-MSG_ID_DEBUG_VECT = 250
-MSG_ID_NAMED_VALUE_FLOAT = 251
-MSG_ID_ARM_STATUS = 31010
+_mav = dialect.load()
+MSG_ID_HEARTBEAT: int = _mav.MAVLINK_MSG_ID_HEARTBEAT
+MSG_ID_DEBUG_VECT: int = _mav.MAVLINK_MSG_ID_DEBUG_VECT
+MSG_ID_NAMED_VALUE_FLOAT: int = _mav.MAVLINK_MSG_ID_NAMED_VALUE_FLOAT
+MSG_ID_ARM_STATUS: int = _mav.MAVLINK_MSG_ID_ARM_STATUS
 
 #: Names of our standard-message telemetry (DEBUG_VECT and NAMED_VALUE_FLOAT, ≤ 10 chars).
 FORCE_VECT_NAME = "ARM_FORCE"  # DEBUG_VECT x, y, z: tip force, arm base frame, N

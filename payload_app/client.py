@@ -29,6 +29,7 @@ from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 from typing import Any
 
+from mavlink_bridge import dialect
 from mavlink_bridge.api import (
     CommandRequest,
     CommandResult,
@@ -88,9 +89,10 @@ __all__ = [
 #: Where a ground station listens by default (the demo and MAVProxy's convention).
 DEFAULT_URL = "udpin:0.0.0.0:14550"
 GCS_IDS = (255, 190)  # MAVProxy's/QGC's usual system id, MAV_COMP_ID_MISSIONPLANNER
-MAV_TYPE_GCS = 6
-MAV_AUTOPILOT_INVALID = 8
-MAV_STATE_ACTIVE = 4
+_mav = dialect.load()
+MAV_TYPE_GCS: int = _mav.MAV_TYPE_GCS
+MAV_AUTOPILOT_INVALID: int = _mav.MAV_AUTOPILOT_INVALID
+MAV_STATE_ACTIVE: int = _mav.MAV_STATE_ACTIVE
 PAYLOAD_SWITCH_S = 3.0  # silence after which another system's component 191 is followed
 
 

@@ -33,12 +33,14 @@ from enum import StrEnum
 from typing import Literal
 
 from arm.servo_bus import ServoHealth
+from mavlink_bridge import dialect
 
 SafeAction = Literal["hold", "stow", "limp"]
 
-MAV_STATE_ACTIVE = 4
-MAV_STATE_CRITICAL = 5
-MAV_STATE_EMERGENCY = 6
+_mav = dialect.load()
+MAV_STATE_ACTIVE: int = _mav.MAV_STATE_ACTIVE
+MAV_STATE_CRITICAL: int = _mav.MAV_STATE_CRITICAL
+MAV_STATE_EMERGENCY: int = _mav.MAV_STATE_EMERGENCY
 
 _SEVERITY_ORDER: dict[str, int] = {"hold": 0, "stow": 1, "limp": 2}
 FORCE_CLEAR_FRACTION = 0.8

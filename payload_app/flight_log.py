@@ -39,6 +39,7 @@ from estimation.replay import (
     read_estimates_csv,
     read_log_arrays,
 )
+from mavlink_bridge import dialect
 from mavlink_bridge.link import seq_gap
 from payload_app.log_files import LOG_PREFIX
 
@@ -46,8 +47,8 @@ from payload_app.log_files import LOG_PREFIX
 SAMPLE_EXTRA_COLUMNS = ("fx_n", "fy_n", "fz_n", "fmag_n", "sigma_x_n", "sigma_y_n", "sigma_z_n",
                         "valid", "contact", "perch_state", "theta_meas_rad", "delta_meas_rad")
 DEFAULT_COMPONENT_ID = 191
-MAV_COMP_ID_AUTOPILOT1 = 1
-MAV_STATE_EMERGENCY = 6
+MAV_COMP_ID_AUTOPILOT1: int = dialect.load().MAV_COMP_ID_AUTOPILOT1
+MAV_STATE_EMERGENCY: int = dialect.load().MAV_STATE_EMERGENCY
 _NAME_RE = re.compile(rf"^{LOG_PREFIX}-(?P<kind>[a-z]+)-(?P<stamp>\d{{8}}T\d{{6}}Z)-(?P<n>\d+)\.")
 
 

@@ -25,6 +25,7 @@ import logging
 import threading
 from collections.abc import Callable
 
+from mavlink_bridge import dialect
 from mavlink_bridge.api import (
     AccelerometerSample,
     ActionReporter,
@@ -48,7 +49,7 @@ from payload_app.vehicle_inputs import VehicleInputs
 
 log = logging.getLogger("payload_app")
 
-MAV_AUTOPILOT_PX4 = 12
+MAV_AUTOPILOT_PX4: int = dialect.load().MAV_AUTOPILOT_PX4
 #: how often the supervisor asks whether the mission should be downloaded again, s
 MISSION_CHECK_S = 2.0
 

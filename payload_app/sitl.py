@@ -208,7 +208,8 @@ class SitlGcs:
             now = time.monotonic()
             if now >= self._next_hb:
                 self._next_hb = now + 1.0
-                self.conn.mav.heartbeat_send(mav.MAV_TYPE_GCS, mav.MAV_AUTOPILOT_INVALID, 0, 0, 4)
+                self.conn.mav.heartbeat_send(mav.MAV_TYPE_GCS, mav.MAV_AUTOPILOT_INVALID, 0, 0,
+                                             mav.MAV_STATE_ACTIVE)
             left = deadline - now
             if left <= 0:
                 return out

@@ -14,10 +14,12 @@ from pathlib import Path
 
 import pytest
 
+from mavlink_bridge.commands import CMD_ARM_PERCH
+from payload_app.perch import PerchState
 from testsupport.harness import App, running_app
 from testsupport.wait import for_duration, wait_until
 
-ARM_PERCH, APPROACH = 31012, 2
+APPROACH = PerchState.APPROACH
 APPROACH_THETA_DEG = 30.0
 EXTRA = """
 [perch]
@@ -63,7 +65,7 @@ def test_the_compliant_approach_gives_way_and_pushes_less(tmp_path: Path) -> Non
         soft = stack.enter_context(running_app(tmp_path / "soft", EXTRA.format(gain=1.0)))
         apps = [stiff, soft]
         for a in apps:  # threshold out of reach: stay in APPROACH against the bar
-            a.gcs.command(ARM_PERCH, 1, 2.5, APPROACH_THETA_DEG, 0.0)
+            a.gcs.command(CMD_ARM_PERCH, 1, 2.5, APPROACH_THETA_DEG, 0.0)
         reached: set[int] = set()
 
         def both_in_approach() -> bool:

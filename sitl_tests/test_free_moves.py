@@ -25,6 +25,7 @@ from pathlib import Path
 
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
+from mavlink_bridge.commands import CMD_ARM_PERCH
 from payload_app.sim.vehicle_motion import HoverMotion
 from testsupport.contact_pushes import push_contacts
 from testsupport.free_moves import (
@@ -39,7 +40,6 @@ from testsupport.free_moves import (
 from testsupport.harness import running_app
 
 N_MOVES = 24  # ≈ 25 s of flying
-ARM_PERCH = 31012
 PERCHED = 4
 FORCE_TOLERANCE = 0.2  # relative, estimated vs the plant's true force (as the perch tests)
 
@@ -68,9 +68,9 @@ def test_a_perch_while_leaning_with_a_tip_mass_detects_the_bar(tmp_path: Path) -
             g = app.gcs
             # lean nose-down (to 12°, and roll 5°) while the arm deploys, approaches, perches
             ap.motion = HoverMotion(wobble_deg=1.0, leans=((ap.now(), 12.0, 5.0, -12.0),))
-            g.command(ARM_PERCH, 1, 0.25, 30.0, 0.0)
+            g.command(CMD_ARM_PERCH, 1, 0.25, 30.0, 0.0)
             g.wait_text("contact detected", 30.0)
-            final = g.wait(lambda m: m.get_type() == "COMMAND_ACK" and m.command == ARM_PERCH
+            final = g.wait(lambda m: m.get_type() == "COMMAND_ACK" and m.command == CMD_ARM_PERCH
                            and m.result != mav.MAV_RESULT_IN_PROGRESS, 15.0, "final ACK")
             assert final.result == mav.MAV_RESULT_ACCEPTED
             g.wait_value("ARM_STATE", lambda v: v == PERCHED, 5.0)

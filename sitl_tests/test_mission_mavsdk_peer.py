@@ -23,6 +23,7 @@ import pytest
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
+from mavlink_bridge.commands import CMD_ARM_SET_CONFIGURATION
 from testsupport.harness import REPO, app_env, supervised_app, write_config
 from testsupport.peer import GCS_IDS, Peer
 from testsupport.wait import wait_until
@@ -36,7 +37,6 @@ except Exception as exc:  # the native library missing raises at import time
     pytest.skip(f"mavsdk cannot be imported ({type(exc).__name__}: {exc})",
                 allow_module_level=True)
 
-ARM_SET_CONFIGURATION, ARM_PERCH = 31010, 31012
 IDLE, PERCHED, RELEASING, STOWING = 0, 4, 5, 6
 FRAME = mav.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT
 
@@ -44,7 +44,7 @@ FRAME = mav.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT
 PLAN = [
     (mav.MAV_CMD_NAV_WAYPOINT, 0.0, 0.0, 0.0, 0.0, 0.0),        # 0 home
     (mav.MAV_CMD_NAV_TAKEOFF, 0.0, 0.0, 0.0, 0.0, 5.0),         # 1
-    (mav.MAV_CMD_DO_SEND_SCRIPT_MESSAGE, ARM_SET_CONFIGURATION, 20.0, 0.0, 1.0, 0.0),  # 2
+    (mav.MAV_CMD_DO_SEND_SCRIPT_MESSAGE, CMD_ARM_SET_CONFIGURATION, 20.0, 0.0, 1.0, 0.0),  # 2
     (mav.MAV_CMD_NAV_WAYPOINT, 0.0, 0.0, 0.0, 0.0, 5.0),        # 3
     (mav.MAV_CMD_DO_GRIPPER, 1.0, 1.0, 0.0, 0.0, 0.0),          # 4 grab: perch
     (mav.MAV_CMD_NAV_LOITER_TIME, 5.0, 0.0, 0.0, 0.0, 5.0),     # 5
@@ -56,7 +56,7 @@ PAYLOAD_ITEMS = (2, 4, 6)
 SHORT_PLAN = [
     (mav.MAV_CMD_NAV_WAYPOINT, 0.0, 0.0, 0.0, 0.0, 0.0),
     (mav.MAV_CMD_NAV_TAKEOFF, 0.0, 0.0, 0.0, 0.0, 5.0),
-    (mav.MAV_CMD_DO_SEND_SCRIPT_MESSAGE, ARM_SET_CONFIGURATION, 10.0, 90.0, 1.0, 0.0),
+    (mav.MAV_CMD_DO_SEND_SCRIPT_MESSAGE, CMD_ARM_SET_CONFIGURATION, 10.0, 90.0, 1.0, 0.0),
     (mav.MAV_CMD_NAV_LAND, 0.0, 0.0, 0.0, 0.0, 0.0),
 ]
 # MAVSDK tells nobody but the uploading GCS about a new mission (its MISSION_CURRENT has no

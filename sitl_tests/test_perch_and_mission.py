@@ -12,10 +12,10 @@ import pytest
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
+from mavlink_bridge.commands import CMD_ARM_PERCH, CMD_ARM_SET_CONFIGURATION
 from payload_app.sim.mock_autopilot import MissionItem
 from testsupport.harness import App, running_app
 
-ARM_PERCH, ARM_SET_CONFIGURATION = 31012, 31010
 PERCHED, IDLE = 4, 0
 FORCE_TOLERANCE = 0.2  # relative, estimated vs the plant's true force
 
@@ -28,12 +28,12 @@ def app(tmp_path_factory: pytest.TempPathFactory) -> Iterator[App]:
 
 def test_a_perch_command_reaches_perched_with_the_true_contact_force(app: App) -> None:
     g = app.gcs
-    g.command(ARM_PERCH, 1, 0.25, 30.0, 0.0)
-    ack = g.wait(lambda m: m.get_type() == "COMMAND_ACK" and m.command == ARM_PERCH, 5.0,
+    g.command(CMD_ARM_PERCH, 1, 0.25, 30.0, 0.0)
+    ack = g.wait(lambda m: m.get_type() == "COMMAND_ACK" and m.command == CMD_ARM_PERCH, 5.0,
                  "first ACK")
     assert ack.result == mav.MAV_RESULT_IN_PROGRESS
     g.wait_text("contact detected", 20.0)
-    final = g.wait(lambda m: m.get_type() == "COMMAND_ACK" and m.command == ARM_PERCH
+    final = g.wait(lambda m: m.get_type() == "COMMAND_ACK" and m.command == CMD_ARM_PERCH
                    and m.result != mav.MAV_RESULT_IN_PROGRESS, 10.0, "final ACK")
     assert final.result == mav.MAV_RESULT_ACCEPTED
     g.wait_value("ARM_STATE", lambda v: v == PERCHED, 5.0)
@@ -47,7 +47,7 @@ def test_a_perch_command_reaches_perched_with_the_true_contact_force(app: App) -
 
 def test_a_release_command_unwraps_and_stows(app: App) -> None:
     g = app.gcs
-    g.command(ARM_PERCH, 2)
+    g.command(CMD_ARM_PERCH, 2)
     g.wait_value("ARM_STATE", lambda v: v == 5, 5.0)
     g.wait_value("ARM_STATE", lambda v: v == 6, 10.0)
     g.wait_value("ARM_STATE", lambda v: v == IDLE, 10.0)
@@ -59,11 +59,11 @@ def test_mission_payload_items_run_in_order_as_the_mission_progresses(app: App) 
     g = app.gcs
     items = [
         MissionItem(command=mav.MAV_CMD_NAV_TAKEOFF, z=5.0),
-        MissionItem(command=mav.MAV_CMD_DO_SEND_SCRIPT_MESSAGE, param1=ARM_SET_CONFIGURATION,
+        MissionItem(command=mav.MAV_CMD_DO_SEND_SCRIPT_MESSAGE, param1=CMD_ARM_SET_CONFIGURATION,
                     param2=20.0, param3=0.0, param4=1.0),
         MissionItem(command=mav.MAV_CMD_NAV_WAYPOINT, param1=2.0),
         MissionItem(command=mav.MAV_CMD_DO_SET_SERVO, param1=9, param2=1500),
-        MissionItem(command=mav.MAV_CMD_DO_SEND_SCRIPT_MESSAGE, param1=ARM_SET_CONFIGURATION,
+        MissionItem(command=mav.MAV_CMD_DO_SEND_SCRIPT_MESSAGE, param1=CMD_ARM_SET_CONFIGURATION,
                     param2=10.0, param3=90.0, param4=1.0),
         MissionItem(command=mav.MAV_CMD_NAV_WAYPOINT, param1=2.0),
     ]
@@ -92,13 +92,13 @@ def test_mission_items_out_of_range_are_refused_and_move_nothing(app: App) -> No
     g = app.gcs
     items = [
         MissionItem(command=mav.MAV_CMD_NAV_TAKEOFF, z=5.0),
-        MissionItem(command=mav.MAV_CMD_DO_SEND_SCRIPT_MESSAGE, param1=ARM_SET_CONFIGURATION,
+        MissionItem(command=mav.MAV_CMD_DO_SEND_SCRIPT_MESSAGE, param1=CMD_ARM_SET_CONFIGURATION,
                     param2=500.0, param3=0.0, param4=1.0),  # 2: θ 500°
         MissionItem(command=mav.MAV_CMD_NAV_WAYPOINT, param1=2.0),
-        MissionItem(command=mav.MAV_CMD_DO_SEND_SCRIPT_MESSAGE, param1=ARM_SET_CONFIGURATION,
+        MissionItem(command=mav.MAV_CMD_DO_SEND_SCRIPT_MESSAGE, param1=CMD_ARM_SET_CONFIGURATION,
                     param2=15.0, param3=0.0, param4=-1.0),  # 4: a negative move time
         MissionItem(command=mav.MAV_CMD_NAV_WAYPOINT, param1=2.0),
-        MissionItem(command=mav.MAV_CMD_DO_SEND_SCRIPT_MESSAGE, param1=ARM_SET_CONFIGURATION,
+        MissionItem(command=mav.MAV_CMD_DO_SEND_SCRIPT_MESSAGE, param1=CMD_ARM_SET_CONFIGURATION,
                     param2=12.0, param3=45.0, param4=1.0),  # 6: fine
         MissionItem(command=mav.MAV_CMD_NAV_WAYPOINT, param1=2.0),
     ]

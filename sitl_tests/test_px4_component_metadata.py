@@ -18,13 +18,13 @@ from pymavlink import mavutil
 from pymavlink.mavftp import MAVFTP, FtpError
 
 from mavlink_bridge import dialect
+from mavlink_bridge.commands import MAV_CMD_REQUEST_MESSAGE
 from mavlink_bridge.ftp_codec import mavlink_crc32
 from sitl_tests.test_px4_sitl import Px4, _instance, px4_system_id  # skips without PX4
 from testsupport.wait import for_duration
 
 SCHEMAS = Path(__file__).resolve().parents[1] / "tests" / "data" / "mavlink_component_metadata"
 COMPONENT_METADATA = 397
-MAV_CMD_REQUEST_MESSAGE = 512
 
 
 def _schema_problems(doc: dict[str, Any], name: str) -> list[str]:

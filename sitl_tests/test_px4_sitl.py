@@ -46,6 +46,7 @@ if not (Path(RUN_SIH).is_file() and os.access(RUN_SIH, os.X_OK)):
 from pymavlink import mavutil  # noqa: E402
 from pymavlink.dialects.v20 import ardupilotmega as mav  # noqa: E402
 
+from mavlink_bridge.commands import CMD_ARM_SET_CONFIGURATION  # noqa: E402
 from sitl_tests.ardupilot import port_free  # noqa: E402
 from testsupport.harness import (  # noqa: E402
     request_param_list,
@@ -76,7 +77,6 @@ class Ids:
 
 
 IDS = Ids()
-ARM_SET_CONFIGURATION = 31010
 ATT_RATE_HZ = 20.0  # not PX4's 50 Hz default: the rate must be the one the app asks for
 #: (port PX4 listens on, base) of the links PX4 opens for instance I: each + I must be free
 PX4_PORTS = (18570, 14580, 14540, 14280, 13030, 19450)
@@ -201,15 +201,15 @@ def test_the_apps_heartbeat_and_telemetry_reach_the_gcs_through_px4(setup: Setup
 def test_a_command_to_191_is_answered_by_the_app_and_not_by_px4(setup: Setup) -> None:
     g = setup.gcs
     first = g.mark()
-    g.command(ARM_SET_CONFIGURATION, 20.0, 0.0, 1.0)
+    g.command(CMD_ARM_SET_CONFIGURATION, 20.0, 0.0, 1.0)
     ack = g.wait(lambda m: m.get_type() == "COMMAND_ACK" and _from(m, IDS.app)
-                 and m.command == ARM_SET_CONFIGURATION, 10.0, "the app's COMMAND_ACK")
+                 and m.command == CMD_ARM_SET_CONFIGURATION, 10.0, "the app's COMMAND_ACK")
     assert ack.result in (mav.MAV_RESULT_ACCEPTED, mav.MAV_RESULT_IN_PROGRESS)
     assert (ack.target_system, ack.target_component) == (255, 190)
     g.wait_value("ARM_THETA", lambda v: abs(v - 20.0) < 3.0, 15.0)
     g.pump(1.0)
     px4_acks = [m for m in g.seen[first:] if m.get_type() == "COMMAND_ACK"
-                and not _from(m, IDS.app) and m.command == ARM_SET_CONFIGURATION]
+                and not _from(m, IDS.app) and m.command == CMD_ARM_SET_CONFIGURATION]
     assert px4_acks == [], "PX4 answered a command meant for component 191"
 
 

@@ -34,10 +34,10 @@ from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
 from estimation.replay import read_log_arrays
+from mavlink_bridge.commands import CMD_ARM_SET_CONFIGURATION
 from payload_app.cmd_demo import DEMO_CONFIG
 from payload_app.config import EstimatorConfig
 from payload_app.sim.rig import EmulatedRig
-from testsupport.free_moves import ARM_SET_CONFIGURATION
 from testsupport.harness import start_app, supervised_app
 
 #: the rig's threads above the app's SCHED_FIFO 10 (as the e2e free moves' autopilot)
@@ -125,9 +125,9 @@ def _push_contacts(work: Path, n_pushes: int, force_n: float, ramp_s: float, hol
             for _ in range(n_pushes):
                 theta = rng.uniform(10.0, 40.0)
                 delta = rng.uniform(-180.0, 180.0)
-                gcs.command(ARM_SET_CONFIGURATION, theta, delta, 0.5)
+                gcs.command(CMD_ARM_SET_CONFIGURATION, theta, delta, 0.5)
                 gcs.wait(lambda m: m.get_type() == "COMMAND_ACK" and gcs.from_app(m)
-                         and m.command == ARM_SET_CONFIGURATION
+                         and m.command == CMD_ARM_SET_CONFIGURATION
                          and m.result != mav.MAV_RESULT_IN_PROGRESS, 10.0,
                          "final COMMAND_ACK of ARM_SET_CONFIGURATION")
                 gcs.pump(0.8)  # settle: the low-pass and the contact flag at rest

@@ -19,11 +19,11 @@ from typing import Any
 
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
+from mavlink_bridge.commands import CMD_ARM_SET_CONFIGURATION
 from payload_app.sim.mock_autopilot import MockAutopilot
 from payload_app.sim.vehicle_motion import HoverMotion
 from testsupport.harness import NAV_LEG_S, App
 
-ARM_SET_CONFIGURATION = 31010
 #: Free-move telemetry: the force at 50 Hz (DEBUG_VECT ARM_FORCE), the rest at 20 Hz; the
 #: product's default contact thresholds (0.3 N on, 0.15 N off, 0.15 s debounce).
 FREE_MOVE_CONFIG = """
@@ -124,10 +124,10 @@ def fly_free_moves(app: App, n_moves: int, *, seed: int = 12, theta_max_deg: flo
     for _ in range(n_moves):
         theta = rng.uniform(0.0, theta_max_deg)
         delta = rng.uniform(-180.0, 180.0)
-        gcs.command(ARM_SET_CONFIGURATION, theta, delta, move_time_s)
+        gcs.command(CMD_ARM_SET_CONFIGURATION, theta, delta, move_time_s)
         try:
             ack = gcs.wait(lambda m: m.get_type() == "COMMAND_ACK" and gcs.from_app(m)
-                           and m.command == ARM_SET_CONFIGURATION
+                           and m.command == CMD_ARM_SET_CONFIGURATION
                            and m.result != mav.MAV_RESULT_IN_PROGRESS, move_timeout_s,
                            "final COMMAND_ACK of ARM_SET_CONFIGURATION")
         except AssertionError:

@@ -112,6 +112,12 @@ from pymavlink.dialects.v20 import ardupilotmega as mav
 
 from estimation.base_accel import specific_force_from_accel_ned
 from estimation.frames import quat_wxyz_to_matrix
+from mavlink_bridge.autopilot import (
+    MSG_ID_ATTITUDE_QUATERNION,
+    MSG_ID_HIGHRES_IMU,
+    MSG_ID_MISSION_CURRENT,
+)
+from mavlink_bridge.commands import MAV_CMD_REQUEST_MESSAGE, MAV_CMD_SET_MESSAGE_INTERVAL
 from mavlink_bridge.mission import is_nav_command
 from payload_app.sim.mock_px4 import (
     FIRST_RESEND_S,
@@ -131,18 +137,15 @@ from payload_app.sim.mock_px4 import (
     text_climb,
 )
 
-MAV_CMD_MISSION_START = 300
-MAV_CMD_SET_MESSAGE_INTERVAL = 511
-MAV_CMD_REQUEST_MESSAGE = 512
-MSG_ID_ATTITUDE_QUATERNION = 31
-MSG_ID_MISSION_CURRENT = 42
-MSG_ID_HIGHRES_IMU = 105
+MAV_CMD_MISSION_START: int = mav.MAV_CMD_MISSION_START
 STREAMABLE = frozenset({MSG_ID_ATTITUDE_QUATERNION, MSG_ID_MISSION_CURRENT})
 #: the streams of the PX4 personality (MISSION_CURRENT at PX4's fixed 1 Hz: a request for it
 #: is ACKed FAILED and changes nothing, as on PX4)
 PX4_STREAMABLE = frozenset({MSG_ID_ATTITUDE_QUATERNION, MSG_ID_HIGHRES_IMU})
-MAV_RESULT_ACCEPTED, MAV_RESULT_DENIED, MAV_RESULT_UNSUPPORTED = 0, 2, 3
-MAV_RESULT_FAILED = 4
+MAV_RESULT_ACCEPTED: int = mav.MAV_RESULT_ACCEPTED
+MAV_RESULT_DENIED: int = mav.MAV_RESULT_DENIED
+MAV_RESULT_UNSUPPORTED: int = mav.MAV_RESULT_UNSUPPORTED
+MAV_RESULT_FAILED: int = mav.MAV_RESULT_FAILED
 PERSONALITIES = ("mavsdk", "px4")
 #: PX4's DO items take no time (one navigator cycle, ~20 ms on PX4 SITL)
 PX4_DO_ITEM_S = 0.02

@@ -23,11 +23,11 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from mavlink_bridge.commands import CMD_ARM_SET_CONFIGURATION
+from payload_app.failsafe import MAV_STATE_EMERGENCY
 from sitl_tests.reliability.rig import reset_companion_tcp
 from testsupport.harness import App, running_app
 
-MAV_STATE_EMERGENCY = 6
-ARM_SET_CONFIGURATION = 31010
 LINK_TIMEOUT_S = 2.0  # the harness config's mavlink.link_timeout_s
 AUTOPILOT_TIMEOUT_S = 3.0  # the config default (mavlink.autopilot_timeout_s)
 
@@ -91,10 +91,10 @@ def _moves_again(app: App, theta_deg: float, notes: list[str] | None = None) -> 
     """A GCS command moves the arm to ``theta_deg`` (retried like a GCS retries: 3 tries)."""
     acks: list[str] = []
     for _ in range(3):
-        app.gcs.command(ARM_SET_CONFIGURATION, theta_deg, 0.0, 0.5)
+        app.gcs.command(CMD_ARM_SET_CONFIGURATION, theta_deg, 0.0, 0.5)
         try:
             ack = app.gcs.wait(lambda m: m.get_type() == "COMMAND_ACK" and app.gcs.from_app(m)
-                               and m.command == ARM_SET_CONFIGURATION, 3.0, "ACK")
+                               and m.command == CMD_ARM_SET_CONFIGURATION, 3.0, "ACK")
             acks.append(f"{ack.result}/{ack.result_param2}")
             app.gcs.wait_value("ARM_THETA", lambda v: abs(v - theta_deg) < 3.0, 5.0)
             return True
@@ -111,10 +111,10 @@ def _start_long_motion(app: App, theta_deg: float = 60.0, move_s: float = 8.0) -
     active); returns "" or what went wrong."""
     why = ""
     for _ in range(4):
-        app.gcs.command(ARM_SET_CONFIGURATION, theta_deg, 0.0, move_s)
+        app.gcs.command(CMD_ARM_SET_CONFIGURATION, theta_deg, 0.0, move_s)
         try:
             ack = app.gcs.wait(lambda m: m.get_type() == "COMMAND_ACK" and app.gcs.from_app(m)
-                               and m.command == ARM_SET_CONFIGURATION, 5.0, "ACK")
+                               and m.command == CMD_ARM_SET_CONFIGURATION, 5.0, "ACK")
         except AssertionError:
             why = "no ACK for the motion command"
             continue

@@ -27,6 +27,7 @@ from mavlink_bridge.commands import (
     CMD_ARM_MODE,
     CMD_ARM_SET_CONFIGURATION,
     CMD_ARM_SET_TIP_POSITION,
+    MAV_CMD_REQUEST_MESSAGE,
 )
 from mavlink_bridge.socket_buffers import udp_kernel_drops
 from sitl_tests.reliability.peer import m
@@ -125,7 +126,7 @@ def run_load(duration_s: float = 10.0, rate_hz: float = 1000.0, param_list_hz: f
                     p = [rng.uniform(0, 60), rng.uniform(-180, 180), 0.5]
                     valid[cmd] += 1
                 elif r < 0.5:
-                    cmd, p = 512, [250.0]  # REQUEST_MESSAGE DEBUG_VECT
+                    cmd, p = MAV_CMD_REQUEST_MESSAGE, [250.0]  # DEBUG_VECT
                     valid[cmd] += 1
                 elif r < 0.75:
                     cmd = CMD_ARM_SET_CONFIGURATION

@@ -14,6 +14,7 @@ from collections import Counter
 from dataclasses import dataclass, field
 from typing import Any
 
+from mavlink_bridge import dialect
 from mavlink_bridge.api import (
     ActionReporter,
     CommandOutcome,
@@ -34,15 +35,17 @@ MOVE_TIME_MAX_S = 30.0  # CMD_MOVE_T_MAX default
 ARM_LENGTH_MM = 222.0  # ArmParams().length_m
 CONTACT_MAX_N = 50.0
 
-ARM_SET_CONFIGURATION = 31010
-ARM_SET_TIP_POSITION = 31011
-ARM_PERCH = 31012
-ARM_TARE = 31013
-ARM_MODE = 31014
-ARM_CONTROL = 31015
-DO_GRIPPER = 211
-SET_MESSAGE_INTERVAL = 511
-REQUEST_MESSAGE = 512
+# the numbers are the dialect's (one place); which commands move the arm is the oracle's own
+_mav = dialect.load()
+ARM_SET_CONFIGURATION: int = _mav.ARM_CMD_SET_CONFIGURATION
+ARM_SET_TIP_POSITION: int = _mav.ARM_CMD_SET_TIP_POSITION
+ARM_PERCH: int = _mav.ARM_CMD_PERCH
+ARM_TARE: int = _mav.ARM_CMD_TARE
+ARM_MODE: int = _mav.ARM_CMD_MODE
+ARM_CONTROL: int = _mav.ARM_CMD_CONTROL
+DO_GRIPPER: int = _mav.MAV_CMD_DO_GRIPPER
+SET_MESSAGE_INTERVAL: int = _mav.MAV_CMD_SET_MESSAGE_INTERVAL
+REQUEST_MESSAGE: int = _mav.MAV_CMD_REQUEST_MESSAGE
 DIALECT = {ARM_SET_CONFIGURATION, ARM_SET_TIP_POSITION, ARM_PERCH, ARM_TARE, ARM_MODE,
            ARM_CONTROL}
 MOTION = {ARM_SET_CONFIGURATION, ARM_SET_TIP_POSITION, ARM_PERCH, ARM_TARE, ARM_MODE,

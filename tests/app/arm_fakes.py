@@ -9,6 +9,7 @@ from typing import Any
 
 from arm.controller import Mode, MotionState
 from mavlink_bridge.api import CommandResult
+from mavlink_bridge.commands import CMD_ARM_PERCH
 from payload_app.cmd_demo import demo_config
 from payload_app.compliance import ApproachCompliance
 from payload_app.motion_actions import MotionActions
@@ -48,7 +49,7 @@ class Controller:
 
 class Reporter:
     sender = (255, 190)
-    command_id = 31012
+    command_id = CMD_ARM_PERCH
     finished = False
 
     def __init__(self) -> None:

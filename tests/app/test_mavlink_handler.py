@@ -11,6 +11,7 @@ from typing import Any
 import numpy as np
 
 from estimation.contact import ContactDetector
+from mavlink_bridge import dialect
 from mavlink_bridge.api import (
     AttitudeSample,
     AutopilotState,
@@ -33,7 +34,7 @@ from payload_app.telemetry import SampleLogRows
 from payload_app.vehicle_inputs import VehicleInputs
 from tests.app.arm_fakes import Reporter, actions
 
-MAV_CMD_NAV_WAYPOINT = 16
+MAV_CMD_NAV_WAYPOINT: int = dialect.load().MAV_CMD_NAV_WAYPOINT
 
 
 class Parts:

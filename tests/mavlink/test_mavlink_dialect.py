@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import ast
 import os
 import re
 import subprocess
@@ -56,22 +57,72 @@ def test_command_ids_are_the_user_commands_of_common() -> None:
     assert str(mod.ARM_CMD_CONTROL) not in common_cmds
 
 
-def test_the_command_codec_uses_the_dialects_command_ids() -> None:
-    """mavlink_bridge.commands keeps the ids as plain ints (no dialect import for the CLI
-    tools): they are the dialect's, and its MAV_CMD numbers are common's."""
-    from mavlink_bridge import commands as c
+REPO = Path(__file__).resolve().parents[2]
+#: every folder of Python that speaks MAVLink: the product, its tests, their support, benchmarks
+PYTHON_FOLDERS = ("continuum_payload", "arm", "estimation", "mavlink_bridge", "payload_app",
+                  "testsupport", "tests", "sitl_tests", "benchmarks")
+MAVLINK_NAME = re.compile(r"^_?(MAV_|MAVLINK_MSG_ID_|MSG_ID_|CMD_ARM_|ARM_CMD_)")
+
+
+def _int_literal(node: ast.expr) -> int | None:
+    if isinstance(node, ast.Constant) and type(node.value) is int:
+        return node.value
+    return None
+
+
+def hand_typed_numbers(source: str, our_ids: set[int]) -> list[tuple[int, str, int]]:
+    """(line, name, value) of each name bound to an int literal (module or class level, also
+    in a tuple assignment) that is a MAVLink number: named like one (``MAV_…``, ``MSG_ID_…``,
+    ``CMD_ARM_…``), or one of our dialect's command ids whatever its name."""
+    found = []
+    for node in ast.walk(ast.parse(source)):
+        if isinstance(node, ast.Assign):
+            pairs: list[tuple[ast.expr, ast.expr]] = []
+            for target in node.targets:
+                if isinstance(target, ast.Tuple) and isinstance(node.value, ast.Tuple):
+                    pairs += zip(target.elts, node.value.elts, strict=False)
+                else:
+                    pairs.append((target, node.value))
+        elif isinstance(node, ast.AnnAssign) and node.value is not None:
+            pairs = [(node.target, node.value)]
+        else:
+            continue
+        for target, value in pairs:
+            number = _int_literal(value)
+            name = target.id if isinstance(target, ast.Name) else (
+                target.attr if isinstance(target, ast.Attribute) else "")
+            if number is not None and name and (MAVLINK_NAME.match(name) or number in our_ids):
+                found.append((target.lineno, name, number))
+    return found
+
+
+def test_the_finder_finds_hand_typed_numbers() -> None:
+    src = ("MAV_CMD_DO_GRIPPER = 211\nARM_PERCH, WP = 31012, 16\nclass A:\n"
+           "    command_id: int = 31010\nMSG_ID_X = m.MAVLINK_MSG_ID_X\nTIMEOUT_S = 511\n")
+    assert hand_typed_numbers(src, {31010, 31012}) == [
+        (1, "MAV_CMD_DO_GRIPPER", 211), (2, "ARM_PERCH", 31012), (4, "command_id", 31010)]
+
+
+def test_no_module_hand_types_a_mavlink_number() -> None:
+    """Command, message and enum numbers come from the dialect (the product's names, or
+    ``dialect.load()``'s): a copy typed by hand drifts from it unseen."""
     mod = dialect.load()
-    assert [c.CMD_ARM_SET_CONFIGURATION, c.CMD_ARM_SET_TIP_POSITION, c.CMD_ARM_PERCH,
-            c.CMD_ARM_TARE, c.CMD_ARM_MODE, c.CMD_ARM_CONTROL] == [
-        mod.ARM_CMD_SET_CONFIGURATION, mod.ARM_CMD_SET_TIP_POSITION, mod.ARM_CMD_PERCH,
-        mod.ARM_CMD_TARE, mod.ARM_CMD_MODE, mod.ARM_CMD_CONTROL]
-    assert [c.MAV_CMD_DO_GRIPPER, c.MAV_CMD_SET_MESSAGE_INTERVAL, c.MAV_CMD_REQUEST_MESSAGE] \
-        == [mod.MAV_CMD_DO_GRIPPER, mod.MAV_CMD_SET_MESSAGE_INTERVAL,
-            mod.MAV_CMD_REQUEST_MESSAGE]
+    our_ids = {v for k, v in vars(mod).items() if k.startswith("ARM_CMD_")
+               and k != "ARM_CMD_ENUM_END"}
+    bad = {}
+    for folder in PYTHON_FOLDERS:
+        for path in sorted((REPO / folder).rglob("*.py")):
+            if "generated" in path.parts:
+                continue
+            found = hand_typed_numbers(path.read_text(encoding="utf-8"), our_ids)
+            if found:
+                bad[str(path.relative_to(REPO))] = found
+    assert bad == {}, "take these from the dialect or the product's names"
 
 
 def test_the_mission_codec_s_nav_numbers_are_ardupilots() -> None:
-    """mavlink_bridge.mission keeps them as plain ints too; ArduPilot's dialect defines them."""
+    """mavlink_bridge.mission takes ArduPilot's NAV commands from pymavlink's ``all``;
+    ArduPilot's own dialect defines the same numbers."""
     from pymavlink.dialects.v20 import ardupilotmega as apm
 
     from mavlink_bridge import mission
