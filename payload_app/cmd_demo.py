@@ -36,6 +36,8 @@ import sys
 import tempfile
 import threading
 import time
+import tomllib
+from importlib import resources
 from types import FrameType
 from typing import Any
 
@@ -43,23 +45,10 @@ import numpy as np
 
 from payload_app.config import Config, ConfigError, parse_config
 
-# The demo's config (configs/demo.toml is the same, as a file: a test keeps them equal).
-DEMO_CONFIG: dict[str, dict[str, Any]] = {
-    "arm": {"tip_mass_kg": 0.04},
-    "servos": {"driver": "emulated", "control_rate_hz": 50.0, "pretension_n": 0.5},
-    "imu": {"driver": "emulated", "rate_hz": 100.0, "noise_deg": 0.05},
-    "estimator": {"kind": "observer", "contact_threshold_n": 0.2, "release_threshold_n": 0.1},
-    "mavlink": {"connection": "udpout:127.0.0.1:14560", "system_id": "auto",
-                "component_id": 191, "param_file": "", "force_rate_hz": 10.0,
-                "angles_rate_hz": 4.0, "state_rate_hz": 2.0},
-    "perch": {"approach_theta_deg": 30.0, "approach_delta_deg": 0.0, "grip_theta_deg": 40.0,
-              "contact_threshold_n": 0.25, "move_time_s": 1.5, "timeout_s": 30.0},
-    "failsafe": {"force_limit_n": 3.0, "shutdown_action": "stow"},
-    "log": {"directory": "logs/demo", "max_total_mb": 50.0},
-    # 1 cm further than the default: the 40 g tip mass sags the deployed arm by ≈3°, which
-    # left the tip's final push on the bar (0.21 N) under the perch's 0.25 N threshold
-    "sim": {"bar": True, "approach_distance_m": 0.19},
-}
+#: The demo's config: the packaged ``payload_app/demo.toml`` (``configs/demo.toml`` links to it).
+DEMO_CONFIG_TOML = "demo.toml"
+DEMO_CONFIG: dict[str, dict[str, Any]] = tomllib.loads(
+    resources.files("payload_app").joinpath(DEMO_CONFIG_TOML).read_text("utf-8"))
 
 PERCH_ITEM_TIMEOUT_S = 16.0
 #: how long the perch scenario runs on once its mission is complete and the arm stowed (s)

@@ -70,9 +70,16 @@ def test_the_sample_log_starts_with_the_estimators_log_columns() -> None:
     assert all(not set(c) & set(',"\n\r') for c in cols)
 
 
-def test_the_demo_config_file_matches_the_builtin_demo() -> None:
-    from_file = tomllib.loads((CONFIGS / "demo.toml").read_text())
-    assert from_file == DEMO_CONFIG
+def test_the_demo_config_file_is_the_packaged_one_the_demo_reads() -> None:
+    """One file: ``configs/demo.toml`` links to ``payload_app/demo.toml``, which the demo
+    parses and the wheel ships (hatch takes every file of the packages it lists)."""
+    from payload_app import cmd_demo
+    packaged = Path(cmd_demo.__file__).with_name(cmd_demo.DEMO_CONFIG_TOML)
+    assert (CONFIGS / "demo.toml").resolve() == packaged.resolve()
+    pyproject = tomllib.loads((CONFIGS.parent / "pyproject.toml").read_text(encoding="utf-8"))
+    assert packaged.parent.name in pyproject["tool"]["hatch"]["build"]["targets"]["wheel"][
+        "packages"]
+    assert tomllib.loads(packaged.read_text(encoding="utf-8")) == DEMO_CONFIG
 
 
 def test_a_late_or_long_iteration_is_a_deadline_miss() -> None:
