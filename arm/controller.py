@@ -37,6 +37,7 @@ from numpy.typing import ArrayLike, NDArray
 from arm.errors import (
     ArmError,
     InvalidConfigurationError,
+    InvalidParameterError,
     MotionTimeoutError,
     OutOfWorkspaceError,
 )
@@ -269,16 +270,19 @@ class ArmController:
                  stow_duration_s: float = 2.0,
                  clock: Callable[[], float] = time.monotonic) -> None:
         if not (math.isfinite(rate_hz) and 1.0 <= rate_hz <= 1000.0):
-            raise ValueError(f"servos.control_rate_hz must be within 1..1000, got {rate_hz}")
+            raise InvalidParameterError(
+                f"servos.control_rate_hz must be within 1..1000, got {rate_hz}")
         if not 0.0 < speed_fraction <= 1.0:
-            raise ValueError(f"speed_fraction must be in (0, 1], got {speed_fraction}")
+            raise InvalidParameterError(f"speed_fraction must be in (0, 1], got {speed_fraction}")
         if list(bus.ids) != list(mapping.ids):
-            raise ValueError(f"bus ids {list(bus.ids)} differ from mapping ids {list(mapping.ids)}")
+            raise InvalidParameterError(
+                f"bus ids {list(bus.ids)} differ from mapping ids {list(mapping.ids)}")
         self.bus = bus
         self.mapping = mapping
         self.params = params or ArmParams()
         if self.params.n_tendons != mapping.n:
-            raise ValueError(f"arm has {self.params.n_tendons} tendons but {mapping.n} servos")
+            raise InvalidParameterError(
+                f"arm has {self.params.n_tendons} tendons but {mapping.n} servos")
         self.period_s = 1.0 / rate_hz
         self.clock = clock
         self._settings = _Settings(pretension_n, compensate_stretch, speed_fraction,

@@ -36,7 +36,7 @@ from collections.abc import Mapping
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from arm.errors import ArmError, InvalidConfigurationError
+from arm.errors import ArmError, InvalidConfigurationError, InvalidParameterError
 from arm.kinematics import (
     jacobian_delta_over_theta,
     jacobian_x,
@@ -87,7 +87,8 @@ class ArmPlant:
         self._motion_t: float | None = None
         self.mapping = mapping or TendonMapping()
         if self.mapping.n != self.params.n_tendons:
-            raise ValueError(f"plant: {self.mapping.n} servos for {self.params.n_tendons} tendons")
+            raise InvalidParameterError(
+                f"plant: {self.mapping.n} servos for {self.params.n_tendons} tendons")
         self._lock = threading.Lock()
         self._massive = self.params.tip_mass_kg > 0.0 or self.params.backbone_mass_kg > 0.0
         self._psi = np.zeros(2)

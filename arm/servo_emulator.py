@@ -39,6 +39,7 @@ from typing import Protocol
 
 from arm.dynamixel import control_table as ct
 from arm.dynamixel import protocol as proto
+from arm.errors import InvalidParameterError
 
 _TERMIOS_BAUD = {
     getattr(termios, f"B{rate}"): rate
@@ -74,10 +75,11 @@ class EmulatedServo:
     def __init__(self, servo_id: int, baud: int, model_number: int = ct.XL430_W250_MODEL_NUMBER,
                  initial_position_ticks: float = 2048.0) -> None:
         if not 0 <= servo_id <= proto.MAX_ID:
-            raise ValueError(f"emulated servo id must be 0..{proto.MAX_ID}, got {servo_id}")
+            raise InvalidParameterError(
+                f"emulated servo id must be 0..{proto.MAX_ID}, got {servo_id}")
         if baud not in ct.BAUD_VALUE_BY_RATE:
-            raise ValueError(f"emulated baud {baud} is not an XL430 rate; use one of "
-                             f"{sorted(ct.BAUD_VALUE_BY_RATE)}")
+            raise InvalidParameterError(f"emulated baud {baud} is not an XL430 rate; use one of "
+                                        f"{sorted(ct.BAUD_VALUE_BY_RATE)}")
         self.model_number = model_number
         self.table = bytearray(ct.CONTROL_TABLE_SIZE)
         self._factory_defaults()
@@ -356,7 +358,7 @@ class ServoEmulator:
                  physics_period_s: float = 0.001, plant_period_s: float = 0.005) -> None:
         ids = list(ids)
         if len(set(ids)) != len(ids):
-            raise ValueError(f"emulated servo ids must be unique, got {ids}")
+            raise InvalidParameterError(f"emulated servo ids must be unique, got {ids}")
         initial = dict(initial_positions_ticks or {})
         self.baud = baud
         self.servos: dict[int, EmulatedServo] = {}

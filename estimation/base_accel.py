@@ -37,6 +37,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from estimation.force_errors import EstimatorParameterError
 from estimation.frames import AttitudeBuffer, quat_wxyz_to_matrix
 from estimation.selfload import GRAVITY_M_S2
 
@@ -80,7 +81,7 @@ class AutopilotClock:
 
     def __init__(self, window: int = 100, reset_s: float = 1.0) -> None:
         if window < 1:
-            raise ValueError(f"AutopilotClock window must be ≥ 1, got {window}")
+            raise EstimatorParameterError(f"AutopilotClock window must be ≥ 1, got {window}")
         self._offsets: deque[float] = deque(maxlen=window)
         self._last_boot_s: float | None = None
         self.reset_s = float(reset_s)
@@ -143,7 +144,8 @@ class BaseAccelInput:
         for name, value in (("stale_s", stale_s), ("history_s", history_s),
                             ("max_clock_skew_s", max_clock_skew_s)):
             if not (math.isfinite(value) and value > 0.0):
-                raise ValueError(f"BaseAccelInput {name} must be a positive number, got {value}")
+                raise EstimatorParameterError(
+                    f"BaseAccelInput {name} must be a positive number, got {value}")
         self.attitude = attitude
         self.clock = clock
         self.stale_s = float(stale_s)

@@ -19,6 +19,11 @@ class InvalidSampleError(EstimationError, PayloadOperationError, ValueError):
     """A sample (orientation, configuration, tensions, direction prior) is malformed."""
 
 
+class EstimatorParameterError(EstimationError, PayloadInitError, ValueError):
+    """A construction argument of an estimation part (a time window, a history length) is
+    out of its range."""
+
+
 class UnknownEstimatorError(EstimationError, PayloadInitError, ValueError):
     """``ForceEstimator.create`` was given a name it does not know."""
 

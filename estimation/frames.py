@@ -39,7 +39,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from continuum_payload.errors import PayloadOperationError
-from estimation.force_errors import EstimationError
+from estimation.force_errors import EstimationError, EstimatorParameterError
 
 if TYPE_CHECKING:  # pragma: no cover - typing only
     from estimation.imu.sample import ImuSample
@@ -356,7 +356,8 @@ class AttitudeBuffer:
             ("history_s", history_s),
         ):
             if not (math.isfinite(value) and value > 0.0):
-                raise ValueError(f"AttitudeBuffer {name} must be a positive number, got {value}")
+                raise EstimatorParameterError(
+                    f"AttitudeBuffer {name} must be a positive number, got {value}")
         self.max_extrapolation_s = float(max_extrapolation_s)
         self.max_gap_s = float(max_gap_s)
         self.history_s = float(history_s)

@@ -17,6 +17,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
+from continuum_payload.errors import PayloadOperationError
 from mavlink_bridge import dialect
 from mavlink_bridge.api import (
     CommandOutcome,
@@ -33,6 +34,12 @@ from mavlink_bridge.api import (
     TareRequest,
     wrap_deg,
 )
+
+
+class CommandRequestError(PayloadOperationError, ValueError):
+    """A command request that cannot be sent as built (a DO_GRIPPER abort, a perch start
+    without its settings, an unknown drive mode name)."""
+
 
 # The ids are the dialect's (xml/continuum.xml, which includes common.xml): one place.
 _mav = dialect.load()
@@ -232,14 +239,14 @@ def encode_request(request: CommandRequest) -> tuple[int, tuple[float, ...]]:
     elif isinstance(request, PerchRequest):
         if request.via_gripper:
             if request.action is PerchAction.ABORT:
-                raise ValueError("DO_GRIPPER has no abort: use ARM_PERCH action 0")
+                raise CommandRequestError("DO_GRIPPER has no abort: use ARM_PERCH action 0")
             grab = 1.0 if request.action is PerchAction.START else 0.0
             return MAV_CMD_DO_GRIPPER, (0.0, grab, 0.0, 0.0, 0.0, 0.0, 0.0)
         extra = (request.contact_threshold_n, request.approach_theta_deg,
                  request.approach_delta_deg)
         if request.action is PerchAction.START and any(v is None for v in extra):
-            raise ValueError("ARM_PERCH start needs the threshold and the approach θ, δ "
-                             "(the payload's defaults are its PERCH_* parameters)")
+            raise CommandRequestError("ARM_PERCH start needs the threshold and the approach "
+                                      "θ, δ (the payload's defaults are its PERCH_* parameters)")
         cmd, p = CMD_ARM_PERCH, (float(request.action),
                                  *(nan if v is None else float(v) for v in extra))
         if request.action is not PerchAction.START:

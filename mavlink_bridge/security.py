@@ -24,6 +24,7 @@ from typing import Any
 
 from continuum_payload.atomic_file import atomic_write_bytes
 from continuum_payload.errors import PayloadInitError
+from continuum_payload.schema import ConfigError
 
 KEY_LEN = 32
 SIGNING_EPOCH_UNIX_S = 1420070400  # 2015-01-01T00:00:00Z
@@ -91,13 +92,11 @@ class Commander:
                 raise ValueError
             sysid, compid = parts[0], parts[1] if len(parts) == 2 else 0
         except (TypeError, ValueError):
-            raise ValueError(
-                f"mavlink.allowed_commanders entry {text!r}: expected 'SYSID' or 'SYSID:COMPID'"
-            ) from None
+            raise ConfigError("mavlink.allowed_commanders",
+                              f"entry {text!r}: expected 'SYSID' or 'SYSID:COMPID'") from None
         if not 1 <= sysid <= 255 or not 0 <= compid <= 255:
-            raise ValueError(
-                f"mavlink.allowed_commanders entry {text!r}: sysid 1..255, compid 0..255"
-            )
+            raise ConfigError("mavlink.allowed_commanders",
+                              f"entry {text!r}: sysid 1..255, compid 0..255")
         return cls(sysid, compid)
 
 

@@ -41,7 +41,13 @@ from mavlink_bridge.api import (
     SetTipPositionRequest,
     TareRequest,
 )
-from mavlink_bridge.commands import CMD_ARM_CONTROL, COMMAND_NAMES, MOTION_COMMANDS, encode_request
+from mavlink_bridge.commands import (
+    CMD_ARM_CONTROL,
+    COMMAND_NAMES,
+    MOTION_COMMANDS,
+    CommandRequestError,
+    encode_request,
+)
 from mavlink_bridge.link import MavLink
 from mavlink_bridge.params import encode_param_value
 from mavlink_bridge.security import Security, SigningKeyError, load_key
@@ -81,6 +87,7 @@ from payload_app.perch import PerchState
 __all__ = [
     "DEFAULT_URL", "ActionTimeoutError", "ArmTelemetry", "CancelReport", "CommandCancelledError",
     "CommandDeniedError", "CommandError", "CommandFailedError", "CommandReply",
+    "CommandRequestError",
     "CommandTemporarilyRejectedError", "CommandTimeoutError", "CommandUnsupportedError",
     "ParamRejectedError", "ParamTimeoutError", "PayloadClient", "PayloadClientError",
     "PayloadLinkError", "PayloadNotFoundError", "describe_request", "param_spec",
@@ -268,8 +275,8 @@ class PayloadClient:
             try:
                 mode = DriveMode[mode.upper()]
             except KeyError:
-                raise ValueError(f"mode {mode!r}: use one of "
-                                 f"{', '.join(m.name.lower() for m in DriveMode)}") from None
+                names = ", ".join(m.name.lower() for m in DriveMode)
+                raise CommandRequestError(f"mode {mode!r}: use one of {names}") from None
         return self.execute(ModeRequest(mode), timeout_s=timeout_s, on_progress=on_progress)
 
     def take_control(self, *, timeout_s: float = 5.0) -> CommandReply:

@@ -28,8 +28,14 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+from continuum_payload.errors import PayloadInitError
+
 MAX_GAIN = 5.0  # [perch] approach_compliance upper bound (relax·(1+gain) ≤ 1.2 at relax 0.2)
 DEFAULT_RELAX = 0.2  # per control tick: ≈ 0.1 s time constant at 50 Hz
+
+
+class ComplianceSettingError(PayloadInitError, ValueError):
+    """An approach compliance setting (gain, max yield, relax) is out of its range."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -49,14 +55,15 @@ class ApproachCompliance:
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.gain) and 0.0 <= self.gain <= MAX_GAIN):
-            raise ValueError(f"approach compliance gain must be within 0..{MAX_GAIN:g}, "
-                             f"got {self.gain!r}")
+            raise ComplianceSettingError(
+                f"approach compliance gain must be within 0..{MAX_GAIN:g}, got {self.gain!r}")
         if not (math.isfinite(self.max_yield_rad) and self.max_yield_rad >= 0.0):
-            raise ValueError(f"max yield must be a finite angle >= 0 rad, "
-                             f"got {self.max_yield_rad!r}")
+            raise ComplianceSettingError(
+                f"max yield must be a finite angle >= 0 rad, got {self.max_yield_rad!r}")
         if not (0.0 < self.relax <= 1.0 and self.relax * (1.0 + self.gain) < 2.0):
-            raise ValueError(f"relax must be within 0..1 with relax*(1+gain) < 2, "
-                             f"got relax={self.relax!r}, gain={self.gain!r}")
+            raise ComplianceSettingError(
+                f"relax must be within 0..1 with relax*(1+gain) < 2, "
+                f"got relax={self.relax!r}, gain={self.gain!r}")
 
     @property
     def active(self) -> bool:

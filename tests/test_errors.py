@@ -5,6 +5,7 @@ from __future__ import annotations
 import importlib
 import logging
 import pkgutil
+from collections.abc import Callable
 
 import pytest
 
@@ -93,3 +94,47 @@ def test_a_failure_tally_logs_the_first_of_a_run_and_counts_the_rest(
     assert first.levelno == logging.ERROR and first.exc_info is not None
     assert first.getMessage().startswith("log write failed: OSError: [Errno 28]")
     assert back.getMessage() == "log write works again after 100 failures"
+
+
+def _bad_arguments() -> list[tuple[str, Callable[[], object], type[BaseException]]]:
+    """(what, a call with a bad argument, the error it must raise): arguments a user can get
+    wrong (a config value, a script's request), once a plain ValueError each."""
+    from arm.errors import InvalidParameterError
+    from arm.servo_emulator import EmulatedServo, ServoEmulator
+    from continuum_payload.schema import ConfigError
+    from estimation.base_accel import AutopilotClock, BaseAccelInput
+    from estimation.force_errors import EstimatorParameterError
+    from estimation.frames import AttitudeBuffer
+    from estimation.imu.emulator import RvcEmulator
+    from estimation.imu.errors import ImuConfigError
+    from mavlink_bridge.api import PerchAction, PerchRequest
+    from mavlink_bridge.commands import CommandRequestError, encode_request
+    from mavlink_bridge.security import Commander
+    from payload_app.compliance import ApproachCompliance, ComplianceSettingError
+
+    return [
+        ("attitude buffer gap", lambda: AttitudeBuffer(max_gap_s=0.0), EstimatorParameterError),
+        ("autopilot clock window", lambda: AutopilotClock(window=0), EstimatorParameterError),
+        ("base accel staleness", lambda: BaseAccelInput(AttitudeBuffer(), AutopilotClock(),
+                                                        stale_s=-1.0), EstimatorParameterError),
+        ("emulated IMU rate", lambda: RvcEmulator(lambda t: (1.0, 0.0, 0.0, 0.0), rate_hz=0.0),
+         ImuConfigError),
+        ("emulated servo id", lambda: EmulatedServo(300, 57600), InvalidParameterError),
+        ("emulated servo ids", lambda: ServoEmulator([1, 1]), InvalidParameterError),
+        ("compliance gain", lambda: ApproachCompliance(gain=-1.0), ComplianceSettingError),
+        ("gripper abort", lambda: encode_request(PerchRequest(PerchAction.ABORT,
+                                                              via_gripper=True)),
+         CommandRequestError),
+        ("commander", lambda: Commander.parse("1:2:3"), ConfigError),
+    ]
+
+
+@pytest.mark.parametrize("what, call, error", _bad_arguments(), ids=lambda v: (
+    v if isinstance(v, str) else ""))
+def test_a_bad_argument_raises_the_trees_error_and_still_a_value_error(
+        what: str, call: Callable[[], object], error: type[BaseException]) -> None:
+    with pytest.raises(error) as raised:
+        call()
+    assert type(raised.value) is error, what
+    assert isinstance(raised.value, ValueError), f"{what}: callers catch a ValueError"
+    assert sum(isinstance(raised.value, k) for k in CATEGORIES) == 1, what

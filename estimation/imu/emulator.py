@@ -46,6 +46,7 @@ from estimation.frames import (
     slerp_wxyz,
 )
 from estimation.imu import shtp_parser as sh
+from estimation.imu.errors import ImuConfigError
 from estimation.imu.rvc_parser import encode_rvc_frame
 
 Trajectory = Callable[[float], ArrayLike]
@@ -146,7 +147,7 @@ class _PtyEmulator:
         specific_force: Trajectory | None = None,
     ) -> None:
         if not (math.isfinite(rate_hz) and rate_hz > 0):
-            raise ValueError(f"rate_hz must be positive, got {rate_hz}")
+            raise ImuConfigError("imu.rate_hz", f"must be a positive number, got {rate_hz}")
         self.trajectory = trajectory
         self.specific_force = specific_force
         self.rate_hz = float(rate_hz)

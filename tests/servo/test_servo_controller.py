@@ -27,12 +27,19 @@ from arm.controller import (
     w_to_psi,
 )
 from arm.dynamixel import control_table as ct
-from arm.errors import ArmError, InvalidConfigurationError, OutOfWorkspaceError, UnreachableError
+from arm.errors import (
+    ArmError,
+    InvalidConfigurationError,
+    InvalidParameterError,
+    OutOfWorkspaceError,
+    UnreachableError,
+)
 from arm.kinematics import tip_position, tip_rotation
 from arm.plant import ArmPlant
 from arm.servo_bus import DynamixelBus, FaultKind, ServoFault
 from arm.servo_emulator import ServoEmulator
 from arm.tendon_mapping import TendonMapping
+from continuum_payload.errors import PayloadInitError
 from testsupport.wait import for_duration, wait_until
 
 Rig = tuple[ServoEmulator, DynamixelBus, ArmPlant]
@@ -344,6 +351,16 @@ def test_commands_before_open_are_refused(plant_rig: Rig, mapping: TendonMapping
     c = ArmController(plant_rig[1], mapping)
     with pytest.raises(DriveFaultError, match="not started"):
         c.set_configuration(0.1, 0.0, 1.0)
+
+
+@pytest.mark.parametrize("kwargs, match", [
+    ({"rate_hz": 0.0}, "control_rate_hz"), ({"rate_hz": math.nan}, "control_rate_hz"),
+    ({"speed_fraction": 1.5}, "speed_fraction")])
+def test_bad_construction_arguments_are_the_arms_parameter_errors(
+        plant_rig: Rig, mapping: TendonMapping, kwargs: dict[str, float], match: str) -> None:
+    with pytest.raises(InvalidParameterError, match=match) as raised:
+        ArmController(plant_rig[1], mapping, **kwargs)  # type: ignore[arg-type]
+    assert isinstance(raised.value, PayloadInitError) and isinstance(raised.value, ValueError)
 
 
 # -- thread mode -----------------------------------------------------------------------------
