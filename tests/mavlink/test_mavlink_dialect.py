@@ -138,6 +138,20 @@ def test_deny_reasons_match_the_api_enum() -> None:
         assert getattr(mod, f"ARM_DENY_REASON_{reason.name}") == reason.value
 
 
+def test_the_api_s_result_and_health_enums_are_mav_result_and_mav_state() -> None:
+    """The typed enums of the Python API (INTERFACES.md) keep their values as literals; the
+    dialect holds them to MAVLink's."""
+    from mavlink_bridge.api import CommandResult, Health
+    mod = dialect.load()
+    # MAV_RESULT_CANCELLED (6, used with COMMAND_CANCEL) is not in the common.xml pymavlink ships
+    known = [r for r in CommandResult if hasattr(mod, f"MAV_RESULT_{r.name}")]
+    assert [r.name for r in CommandResult if r not in known] == ["CANCELLED"]
+    assert {r.name: r.value for r in known} == {
+        r.name: getattr(mod, f"MAV_RESULT_{r.name}") for r in known}
+    assert {h.name: h.value for h in Health} == {
+        h.name: getattr(mod, f"MAV_STATE_{h.name}") for h in Health}
+
+
 def test_committed_generated_module_matches_the_xml(tmp_path: Path) -> None:
     committed = (dialect.GENERATED_DIR / "continuum.py").read_text()
     assert committed.startswith(f"# generated from continuum.xml sha256={dialect.xml_digest()}")
