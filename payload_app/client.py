@@ -29,6 +29,7 @@ from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 from typing import Any
 
+from mavlink_bridge import dialect
 from mavlink_bridge.api import (
     CommandRequest,
     CommandResult,
@@ -40,7 +41,13 @@ from mavlink_bridge.api import (
     SetTipPositionRequest,
     TareRequest,
 )
-from mavlink_bridge.commands import CMD_ARM_CONTROL, COMMAND_NAMES, MOTION_COMMANDS, encode_request
+from mavlink_bridge.commands import (
+    CMD_ARM_CONTROL,
+    COMMAND_NAMES,
+    MOTION_COMMANDS,
+    CommandRequestError,
+    encode_request,
+)
 from mavlink_bridge.link import MavLink
 from mavlink_bridge.params import encode_param_value
 from mavlink_bridge.security import Security, SigningKeyError, load_key
@@ -80,6 +87,7 @@ from payload_app.perch import PerchState
 __all__ = [
     "DEFAULT_URL", "ActionTimeoutError", "ArmTelemetry", "CancelReport", "CommandCancelledError",
     "CommandDeniedError", "CommandError", "CommandFailedError", "CommandReply",
+    "CommandRequestError",
     "CommandTemporarilyRejectedError", "CommandTimeoutError", "CommandUnsupportedError",
     "ParamRejectedError", "ParamTimeoutError", "PayloadClient", "PayloadClientError",
     "PayloadLinkError", "PayloadNotFoundError", "describe_request", "param_spec",
@@ -88,9 +96,10 @@ __all__ = [
 #: Where a ground station listens by default (the demo and MAVProxy's convention).
 DEFAULT_URL = "udpin:0.0.0.0:14550"
 GCS_IDS = (255, 190)  # MAVProxy's/QGC's usual system id, MAV_COMP_ID_MISSIONPLANNER
-MAV_TYPE_GCS = 6
-MAV_AUTOPILOT_INVALID = 8
-MAV_STATE_ACTIVE = 4
+_mav = dialect.load()
+MAV_TYPE_GCS: int = _mav.MAV_TYPE_GCS
+MAV_AUTOPILOT_INVALID: int = _mav.MAV_AUTOPILOT_INVALID
+MAV_STATE_ACTIVE: int = _mav.MAV_STATE_ACTIVE
 PAYLOAD_SWITCH_S = 3.0  # silence after which another system's component 191 is followed
 
 
@@ -266,8 +275,8 @@ class PayloadClient:
             try:
                 mode = DriveMode[mode.upper()]
             except KeyError:
-                raise ValueError(f"mode {mode!r}: use one of "
-                                 f"{', '.join(m.name.lower() for m in DriveMode)}") from None
+                names = ", ".join(m.name.lower() for m in DriveMode)
+                raise CommandRequestError(f"mode {mode!r}: use one of {names}") from None
         return self.execute(ModeRequest(mode), timeout_s=timeout_s, on_progress=on_progress)
 
     def take_control(self, *, timeout_s: float = 5.0) -> CommandReply:
