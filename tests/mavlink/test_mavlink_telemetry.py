@@ -60,7 +60,8 @@ def test_set_message_interval_changes_and_disables_a_stream(bridge, gcs) -> None
     gcs.command(511, 250, 20_000)  # DEBUG_VECT at 50 Hz
     assert gcs.wait_type("COMMAND_ACK").result == CommandResult.ACCEPTED
     fast = len(gcs.collect(1.0, {"DEBUG_VECT"}))
-    assert 35 <= fast <= 60
+    # 50 Hz, not the default 10 Hz: a loaded machine sends fewer (33 at load 8), never more
+    assert 15 < fast <= 60
     gcs.command(511, 250, -1)
     gcs.wait_type("COMMAND_ACK")
     gcs.collect(0.1)
