@@ -9,25 +9,21 @@ the parameter table from :mod:`mavlink_bridge.params`, signing from
 final result, telemetry decoding) from :mod:`payload_app.ground_protocol`. Nothing here
 re-types a number the payload defines.
 
-Threads: one I/O thread owns the link (pymavlink has no locking): it sends our GCS heartbeat
-at 1 Hz (an autopilot forwards broadcasts only to links it has heard from), reads everything,
-keeps the latest telemetry and hands COMMAND_ACK / PARAM_VALUE / STATUSTEXT to the calls
-waiting for them. Calls are blocking and may come from any thread.
+Threads: one I/O thread owns the link (:class:`payload_app.client_link.ClientLink`: our GCS
+heartbeat, every message read, the latest telemetry, the ACKs, PARAM_VALUEs and STATUSTEXTs
+handed to the calls waiting for them). Calls are blocking and may come from any thread.
+
+Where a change goes: a typed command, the command protocol's loop, a cancel or the telemetry
+calls, here; the parameter calls, :mod:`payload_app.client_params`; what is done with a
+received message, :mod:`payload_app.client_link`.
 """
 
 from __future__ import annotations
 
-import contextlib
 import math
-import select
-import socket
-import struct
-import threading
 import time
-from collections import deque
 from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
-from typing import Any
 
 from mavlink_bridge.api import (
     CommandRequest,
@@ -41,13 +37,10 @@ from mavlink_bridge.api import (
     TareRequest,
 )
 from mavlink_bridge.commands import CMD_ARM_CONTROL, COMMAND_NAMES, MOTION_COMMANDS, encode_request
-from mavlink_bridge.link import MavLink
-from mavlink_bridge.params import encode_param_value
-from mavlink_bridge.security import Security, SigningKeyError, load_key
-from payload_app.config import PARAM_TABLE
+from payload_app.client_link import ClientLink
+from payload_app.client_params import all_params, param_get, param_set
 from payload_app.ground_protocol import (
     CANCEL_CONFIRM_S,
-    PAYLOAD_COMPONENT_ID,
     ActionTimeoutError,
     ArmTelemetry,
     CancelReport,
@@ -65,15 +58,11 @@ from payload_app.ground_protocol import (
     PayloadClientError,
     PayloadLinkError,
     PayloadNotFoundError,
-    StatusTexts,
-    TelemetryDecoder,
     cancel_fallbacks,
     command_error,
     describe_request,
     is_perch_abort,
     param_spec,
-    param_value_of,
-    text_of,
 )
 from payload_app.perch import PerchState
 
@@ -88,10 +77,6 @@ __all__ = [
 #: Where a ground station listens by default (the demo and MAVProxy's convention).
 DEFAULT_URL = "udpin:0.0.0.0:14550"
 GCS_IDS = (255, 190)  # MAVProxy's/QGC's usual system id, MAV_COMP_ID_MISSIONPLANNER
-MAV_TYPE_GCS = 6
-MAV_AUTOPILOT_INVALID = 8
-MAV_STATE_ACTIVE = 4
-PAYLOAD_SWITCH_S = 3.0  # silence after which another system's component 191 is followed
 
 
 class PayloadClient:
@@ -123,41 +108,14 @@ class PayloadClient:
         heartbeat_hz: float = 1.0,
         tlog_path: Path | None = None,
     ) -> None:
-        self._link = MavLink(url, baud=baud, source_system=source_system,
-                             source_component=source_component, tlog_path=tlog_path)
-        self._m = self._link.module
-        self._security: Security | None = None
-        if key_file is not None:
-            try:
-                key = load_key(Path(key_file))
-            except SigningKeyError as exc:  # its text names the payload's config key
-                raise SigningKeyError(str(exc).replace("mavlink.signing_key_file",
-                                                       "signing key file", 1)) from None
-            self._security = Security(key=key)
-            self._security.apply(self._link.mav)
+        self._io = ClientLink(url, baud=baud, key_file=key_file, source_system=source_system,
+                              source_component=source_component, target_system=target_system,
+                              heartbeat_hz=heartbeat_hz, tlog_path=tlog_path)
         self.url = url
         self.source = (source_system, source_component)
-        self._want_system = target_system
         self.ack_timeout_s = ack_timeout_s
         self.retries = retries
         self.poll_s = poll_s
-        self._heartbeat_period_s = 1.0 / heartbeat_hz
-        self._cond = threading.Condition()
-        self._outbox: deque[Any] = deque()
-        self._wake_r, self._wake_w = socket.socketpair()
-        self._wake_r.setblocking(False)
-        self._wake_w.setblocking(False)
-        self._thread: threading.Thread | None = None
-        self._stop = threading.Event()
-        self._io_error = ""
-        # state below is written by the I/O thread under _cond
-        self._payload: tuple[int, int] | None = None
-        self._telemetry = TelemetryDecoder()
-        self._exchanges: dict[int, CommandExchange] = {}
-        self._cancelled_s: dict[int, float] = {}  # command -> last final CANCELLED to us
-        self._params: dict[str, tuple[float, int, int, float]] = {}  # value, index, count, t
-        self._texts = StatusTexts()
-        self._listeners: list[Callable[[ArmTelemetry], None]] = []
 
     # --- lifetime ---------------------------------------------------------------------------
     def __enter__(self) -> PayloadClient:
@@ -168,50 +126,21 @@ class PayloadClient:
 
     def open(self) -> None:
         """Open the link and start the I/O thread (``connect`` does it if needed)."""
-        if self._thread is not None:
-            return
-        if not self._link.open():
-            raise PayloadLinkError(f"{self._link.last_error}: check the connection URL "
-                                   "(udpin:HOST:PORT, udpout:HOST:PORT, tcp:HOST:PORT or "
-                                   "a serial device)")
-        self._thread = threading.Thread(target=self._run, name="payload-client-io",
-                                        daemon=True)
-        self._thread.start()
+        self._io.open()
 
     def connect(self, timeout_s: float = 10.0) -> tuple[int, int]:
         """Open the link and wait for the payload's heartbeat; returns its (system, component).
         Raises :class:`PayloadNotFoundError` if none arrives within ``timeout_s``."""
         self.open()
-        deadline = time.monotonic() + timeout_s
-        with self._cond:
-            while self._payload is None:
-                self._check_io()
-                left = deadline - time.monotonic()
-                if left <= 0:
-                    who = (f"system {self._want_system}, component {PAYLOAD_COMPONENT_ID}"
-                           if self._want_system else f"component {PAYLOAD_COMPONENT_ID}")
-                    raise PayloadNotFoundError(
-                        f"no heartbeat of the payload ({who}) on {self.url} within "
-                        f"{timeout_s:g} s: is the payload running, and does this link reach "
-                        "it (an autopilot forwards it to the GCS links it has heard from)?")
-                self._cond.wait(min(left, 0.1))
-            return self._payload
+        return self._io.wait_payload(timeout_s)
 
     def close(self) -> None:
-        self._stop.set()
-        with contextlib.suppress(OSError):
-            self._wake_w.send(b"x")
-        if self._thread is not None:
-            self._thread.join(timeout=5.0)
-            self._thread = None
-        self._link.close()
-        self._wake_r.close()
-        self._wake_w.close()
+        self._io.close()
 
     @property
     def payload_ids(self) -> tuple[int, int] | None:
-        with self._cond:
-            return self._payload
+        with self._io.cond:
+            return self._io.payload
 
     # --- typed commands -----------------------------------------------------------------------
     def set_configuration(self, theta_deg: float, delta_deg: float, move_time_s: float, *,
@@ -296,56 +225,57 @@ class PayloadClient:
         raises one of the :class:`CommandError` types otherwise. ``expect_cancelled_first``:
         the command ends a running one of the same id (an ARM_PERCH abort of a perch another
         tool started with our ids), whose CANCELLED comes first and is not this answer."""
-        target = self._require_payload()
+        target = self._io.require_payload()
         what = what or COMMAND_NAMES.get(command, f"command {command}")
         ex = CommandExchange(command, tuple(params), timeout_s=timeout_s,
                              now_s=time.monotonic(), ack_timeout_s=self.ack_timeout_s,
                              retries=self.retries, poll_s=self.poll_s)
         ex.expect_stray_cancel = expect_cancelled_first
         seen_progress = -1
-        with self._cond:
-            texts_before = self._texts.count
-            older = self._exchanges.get(command)
+        with self._io.cond:
+            texts_before = self._io.texts.count
+            older = self._io.exchanges.get(command)
             if older is not None:  # e.g. abort() from another thread while perch() waits
                 older.supersede(ex)
-                self._cond.notify_all()
-            self._exchanges[command] = ex
+                self._io.cond.notify_all()
+            self._io.exchanges[command] = ex
             try:
                 while True:
-                    self._check_io()
+                    self._io.check_io()
                     now = time.monotonic()
                     if ex.step(now):
-                        self._post(self._m.MAVLink_command_long_message(
+                        self._io.post(self._io.m.MAVLink_command_long_message(
                             target[0], target[1], ex.command, ex.confirmation, *ex.params))
                     if ex.done:
                         break
                     if ex.result is CommandResult.IN_PROGRESS and ex.progress != seen_progress:
                         seen_progress = ex.progress
                         if on_progress is not None:
-                            self._cond.release()  # the callback may draw, or call us
+                            self._io.cond.release()  # the callback may draw, or call us
                             try:
                                 on_progress(ex.progress)
                             finally:
-                                self._cond.acquire()
+                                self._io.cond.acquire()
                             continue
-                    self._cond.wait(max(0.005, ex.wake_s(now) - now))
+                    self._io.cond.wait(max(0.005, ex.wake_s(now) - now))
             finally:
-                if self._exchanges.get(command) is ex:
-                    del self._exchanges[command]
+                if self._io.exchanges.get(command) is ex:
+                    del self._io.exchanges[command]
         if ex.result is CommandResult.ACCEPTED:
             return CommandReply(command, ex.result, ex.progress, ex.attempts,
                                 time.monotonic() - ex.started_s)
-        raise command_error(ex, what, self._who(), self._explanation(ex, texts_before), self._m)
+        raise command_error(ex, what, self._io.who(), self._explanation(ex, texts_before),
+                            self._io.m)
 
     def _explanation(self, ex: CommandExchange, texts_before: int) -> str:
         """The payload's STATUSTEXT about a command that did not end ACCEPTED (it is sent
         just after the ACK, through a rate limit: wait for it a little)."""
         end = time.monotonic() + (0.5 if ex.final else 0.0)
-        with self._cond:
-            text = self._texts.about(ex.command, texts_before)
+        with self._io.cond:
+            text = self._io.texts.about(ex.command, texts_before)
             while not text and time.monotonic() < end:
-                self._cond.wait(0.05)
-                text = self._texts.about(ex.command, texts_before)
+                self._io.cond.wait(0.05)
+                text = self._io.texts.about(ex.command, texts_before)
         return text
 
     def cancel(self, command: int | None = None, *,
@@ -358,9 +288,9 @@ class PayloadClient:
         :data:`~payload_app.ground_protocol.CANCEL_FALLBACK` stops it (ARM_MODE hold for a
         move, ARM_PERCH abort for a perch: the payload's own ``perch.abort_action``);
         ``confirm_s`` = 0 sends COMMAND_CANCEL only."""
-        target = self._require_payload()
-        with self._cond:
-            running = list(self._exchanges)
+        target = self._io.require_payload()
+        with self._io.cond:
+            running = list(self._io.exchanges)
         if command is not None:
             ids = [command]
         elif running:
@@ -369,20 +299,20 @@ class PayloadClient:
             ids = sorted(MOTION_COMMANDS)
         t0 = time.monotonic()
         for c in ids:
-            self._post(self._m.MAVLink_command_cancel_message(target[0], target[1], c))
+            self._io.post(self._io.m.MAVLink_command_cancel_message(target[0], target[1], c))
         if confirm_s <= 0.0:
             return CancelReport(tuple(ids), (), ())
         end = t0 + confirm_s
-        with self._cond:
+        with self._io.cond:
             while True:
-                confirmed = [c for c in ids if self._cancelled_s.get(c, -math.inf) >= t0]
+                confirmed = [c for c in ids if self._io.cancelled_s.get(c, -math.inf) >= t0]
                 left = end - time.monotonic()
                 if len(confirmed) == len(ids) or left <= 0.0:
                     break
-                self._cond.wait(min(left, 0.05))
+                self._io.cond.wait(min(left, 0.05))
         stopped: list[str] = []
-        with self._cond:
-            perching = self._telemetry.perch_state != PerchState.IDLE
+        with self._io.cond:
+            perching = self._io.telemetry.perch_state != PerchState.IDLE
         for request in cancel_fallbacks([c for c in ids if c not in confirmed],
                                         known=command is not None or bool(running),
                                         perching=perching):
@@ -394,20 +324,10 @@ class PayloadClient:
                 stopped.append(f"{what}: {exc}")
         return CancelReport(tuple(ids), tuple(confirmed), tuple(stopped))
 
-    # --- parameters -------------------------------------------------------------------------
+    # --- parameters (payload_app.client_params) ---------------------------------------------
     def param_get(self, name: str, *, timeout_s: float = 3.0) -> float:
         """One parameter's value (PARAM_REQUEST_READ; INT32 values decoded byte-wise)."""
-        spec = param_spec(name)
-        target = self._require_payload()
-        t_sent = time.monotonic()
-        for _ in range(max(1, self.retries)):
-            self._post(self._m.MAVLink_param_request_read_message(
-                target[0], target[1], spec.name.encode("ascii"), -1))
-            got = self._wait_param(spec.name, t_sent, timeout_s / max(1, self.retries))
-            if got is not None:
-                return got
-        raise ParamTimeoutError(f"no PARAM_VALUE for {spec.name} from {self._who()} within "
-                                f"{timeout_s:g} s")
+        return param_get(self._io, name, retries=self.retries, timeout_s=timeout_s)
 
     def param_set(self, name: str, value: float, *, timeout_s: float = 3.0) -> float:
         """Set a parameter; returns the value in force. Checks the name and range against
@@ -415,110 +335,36 @@ class PayloadClient:
         :class:`ParamRejectedError` if the payload kept another value and
         :class:`ParamTimeoutError` if it did not answer (an unsigned or unauthorised set
         gets no answer)."""
-        spec = param_spec(name)
-        checked = spec.check(value)
-        target = self._require_payload()
-        texts_before = self._texts.count
-        t_sent = time.monotonic()
-        got: float | None = None
-        for _ in range(max(1, self.retries)):
-            self._post(self._m.MAVLink_param_set_message(
-                target[0], target[1], spec.name.encode("ascii"),
-                encode_param_value(spec, checked), int(spec.type)))
-            got = self._wait_param(spec.name, t_sent, timeout_s / max(1, self.retries))
-            if got is not None:
-                break
-        if got is None:
-            raise ParamTimeoutError(
-                f"no PARAM_VALUE for {spec.name} from {self._who()} within {timeout_s:g} s "
-                "after PARAM_SET: a payload with signing on ignores an unsigned set or one "
-                "from a commander it does not allow")
-        if not _same_float32(got, checked):
-            with self._cond:
-                end = time.monotonic() + 0.5
-                text = self._param_text(texts_before)
-                while not text and time.monotonic() < end:
-                    self._cond.wait(0.05)
-                    text = self._param_text(texts_before)
-            raise ParamRejectedError(
-                f"{spec.name} = {_with_unit(checked, spec.unit)}: the payload kept "
-                f"{_with_unit(got, spec.unit)}" + (f" ({text})" if text else ""),
-                name=spec.name, value_in_force=got)
-        return got
+        return param_set(self._io, name, value, retries=self.retries, timeout_s=timeout_s)
 
     def params(self, *, timeout_s: float = 5.0) -> dict[str, float]:
         """Every parameter (PARAM_REQUEST_LIST; the missing ones asked by index)."""
-        target = self._require_payload()
-        t_sent = time.monotonic()
-        self._post(self._m.MAVLink_param_request_list_message(target[0], target[1]))
-        deadline = t_sent + timeout_s
-        quiet_s = 0.5
-        with self._cond:
-            while True:
-                fresh = {k: v for k, v in self._params.items() if v[3] >= t_sent}
-                count = max((v[2] for v in fresh.values()), default=len(PARAM_TABLE))
-                if fresh and len(fresh) >= count:
-                    break
-                last = max((v[3] for v in fresh.values()), default=t_sent)
-                now = time.monotonic()
-                if now >= deadline:
-                    missing = sorted({s.name for s in PARAM_TABLE} - set(fresh))
-                    raise ParamTimeoutError(
-                        f"only {len(fresh)} of {count} parameters from {self._who()} within "
-                        f"{timeout_s:g} s" + (f" (missing {', '.join(missing)})"
-                                               if missing else ""))
-                if now - last >= quiet_s:  # ask for the missing ones by index
-                    have = {v[1] for v in fresh.values()}
-                    for index in range(count):
-                        if index not in have:
-                            self._post(self._m.MAVLink_param_request_read_message(
-                                target[0], target[1], b"", index))
-                    quiet_s += 0.5
-                self._cond.wait(0.05)
-            ordered = sorted(fresh.items(), key=lambda kv: kv[1][1])
-        return {k: v[0] for k, v in ordered}
-
-    def _wait_param(self, name: str, since_s: float, timeout_s: float) -> float | None:
-        end = time.monotonic() + timeout_s
-        with self._cond:
-            while True:
-                self._check_io()
-                got = self._params.get(name)
-                if got is not None and got[3] >= since_s:
-                    return got[0]
-                left = end - time.monotonic()
-                if left <= 0:
-                    return None
-                self._cond.wait(min(left, 0.1))
-
-    def _param_text(self, since: int) -> str:
-        return next((t for _s, _v, t in reversed(self._texts.since(since))
-                     if t.startswith("param")), "")
+        return all_params(self._io, timeout_s=timeout_s)
 
     # --- telemetry ----------------------------------------------------------------------------
     def telemetry(self) -> ArmTelemetry:
         """The latest state (NaN where nothing was heard yet)."""
-        with self._cond:
-            return self._snapshot(time.monotonic())
+        with self._io.cond:
+            return self._io.snapshot(time.monotonic())
 
     def wait_telemetry(self, timeout_s: float = 5.0,
                        pred: Callable[[ArmTelemetry], bool] | None = None) -> ArmTelemetry:
         """The next telemetry update (that satisfies ``pred``); TimeoutError otherwise."""
         end = time.monotonic() + timeout_s
-        with self._cond:
-            seen = self._telemetry.updates
+        with self._io.cond:
+            seen = self._io.telemetry.updates
             while True:
-                self._check_io()
-                if self._telemetry.updates != seen:
-                    seen = self._telemetry.updates
-                    snap = self._snapshot(time.monotonic())
+                self._io.check_io()
+                if self._io.telemetry.updates != seen:
+                    seen = self._io.telemetry.updates
+                    snap = self._io.snapshot(time.monotonic())
                     if pred is None or pred(snap):
                         return snap
                 left = end - time.monotonic()
                 if left <= 0:
-                    raise TimeoutError(f"no telemetry update from {self._who()} within "
+                    raise TimeoutError(f"no telemetry update from {self._io.who()} within "
                                        f"{timeout_s:g} s")
-                self._cond.wait(min(left, 0.1))
+                self._io.cond.wait(min(left, 0.1))
 
     def stream(self, duration_s: float = math.inf, *,
                period_s: float = 0.0) -> Iterator[ArmTelemetry]:
@@ -540,133 +386,10 @@ class PayloadClient:
 
     def on_telemetry(self, callback: Callable[[ArmTelemetry], None]) -> None:
         """Call ``callback`` (on the I/O thread: return quickly) with every update."""
-        with self._cond:
-            self._listeners.append(callback)
+        with self._io.cond:
+            self._io.listeners.append(callback)
 
     def texts(self, since_s: float = -math.inf) -> list[tuple[float, int, str]]:
         """The payload's STATUSTEXTs (monotonic time, MAV_SEVERITY, text), oldest first."""
-        with self._cond:
-            return [t for t in self._texts.done if t[0] >= since_s]
-
-    def _snapshot(self, now_s: float) -> ArmTelemetry:
-        c = self._link.counters
-        return self._telemetry.snapshot(now_s, self._payload, c.messages_in, c.drops)
-
-    # --- I/O thread -----------------------------------------------------------------------
-    def _post(self, msg: Any) -> None:
-        with self._cond:
-            self._outbox.append(msg)
-        with contextlib.suppress(OSError):
-            self._wake_w.send(b"x")
-
-    def _require_payload(self) -> tuple[int, int]:
-        with self._cond:
-            self._check_io()
-            if self._payload is None:
-                raise PayloadNotFoundError("not connected: call connect() first")
-            return self._payload
-
-    def _check_io(self) -> None:
-        if self._io_error:
-            raise PayloadLinkError(self._io_error)
-        if self._thread is None:
-            raise PayloadLinkError("the client is not open (call connect())")
-
-    def _who(self) -> str:
-        ids = self._payload
-        return f"{ids[0]}:{ids[1]}" if ids else f"component {PAYLOAD_COMPONENT_ID}"
-
-    def _run(self) -> None:
-        next_hb = 0.0
-        try:
-            while not self._stop.is_set():
-                now = time.monotonic()
-                if not self._link.maintain():
-                    self._stop.wait(0.1)
-                    continue
-                if now >= next_hb:
-                    next_hb = now + self._heartbeat_period_s
-                    self._link.send(self._m.MAVLink_heartbeat_message(
-                        MAV_TYPE_GCS, MAV_AUTOPILOT_INVALID, 0, 0, MAV_STATE_ACTIVE, 3))
-                while True:
-                    with self._cond:
-                        msg = self._outbox.popleft() if self._outbox else None
-                    if msg is None:
-                        break
-                    self._link.send(msg)
-                fds: list[Any] = [self._wake_r]
-                fd = self._link.fileno()
-                if fd is not None:
-                    fds.append(fd)
-                wait_s = max(0.0, min(0.05, next_hb - time.monotonic()))
-                ready, _, _ = select.select(fds, [], [], wait_s)
-                if self._wake_r in ready:
-                    with contextlib.suppress(BlockingIOError):
-                        self._wake_r.recv(4096)
-                for m in self._link.receive():
-                    self._on_message(m)
-            with self._cond:  # closing: what was posted last (a cancel) still goes out
-                pending, self._outbox = list(self._outbox), deque()
-            for msg in pending:
-                self._link.send(msg)
-        except Exception as exc:  # the I/O thread ends: every waiting call is told why
-            with self._cond:
-                self._io_error = f"link {self.url} stopped: {exc}"
-                self._cond.notify_all()
-        if self._security is not None:
-            with contextlib.suppress(OSError):
-                self._security.persist_timestamp()
-
-    def _on_message(self, msg: Any) -> None:
-        kind = msg.get_type()
-        src = (msg.get_srcSystem(), msg.get_srcComponent())
-        now = time.monotonic()
-        listeners: list[Callable[[ArmTelemetry], None]] = []
-        snap: ArmTelemetry | None = None
-        with self._cond:
-            if kind == "HEARTBEAT" and src[1] == PAYLOAD_COMPONENT_ID and (
-                    self._want_system is None or src[0] == self._want_system):
-                if self._payload is None or (
-                        src != self._payload
-                        and now - self._telemetry.heartbeat_s > PAYLOAD_SWITCH_S):
-                    # the first payload heard; another system's 191 only once the first one
-                    # fell silent (with system_id "auto" the payload changes its id once it
-                    # has heard the autopilot)
-                    self._payload = src
-                elif src != self._payload:
-                    return
-            if src != self._payload:
-                return
-            if kind == "COMMAND_ACK":
-                if msg.result == CommandResult.CANCELLED and msg.target_system in (
-                        0, self.source[0]) and msg.target_component in (0, self.source[1]):
-                    self._cancelled_s[msg.command] = now
-                ex = self._exchanges.get(msg.command)
-                if ex is not None and msg.target_system in (0, self.source[0]) and \
-                        msg.target_component in (0, self.source[1]):
-                    ex.on_ack(msg.result, msg.progress, msg.result_param2, now)
-            elif kind == "PARAM_VALUE":
-                name, value = param_value_of(msg)
-                self._params[name] = (value, msg.param_index, msg.param_count, now)
-            elif kind == "STATUSTEXT":
-                self._texts.add(now, msg.severity, text_of(msg), getattr(msg, "id", 0),
-                                getattr(msg, "chunk_seq", 0))
-            elif self._telemetry.feed(msg, now):
-                listeners = list(self._listeners)
-                if listeners:
-                    snap = self._snapshot(now)
-            elif kind != "HEARTBEAT":
-                return
-            self._cond.notify_all()
-        for cb in listeners:
-            assert snap is not None
-            with contextlib.suppress(Exception):
-                cb(snap)
-
-
-def _with_unit(value: float, unit: str) -> str:
-    return f"{value:g} {unit}" if unit else f"{value:g}"
-
-
-def _same_float32(a: float, b: float) -> bool:
-    return struct.pack("<f", a) == struct.pack("<f", b)
+        with self._io.cond:
+            return [t for t in self._io.texts.done if t[0] >= since_s]
