@@ -5,7 +5,10 @@ on the steps its parts provide.
 goes, which thread owns which part, and the lock order: the package's map (:mod:`payload_app`).
 The MAVLink callbacks are :class:`~payload_app.mavlink_handler.ServiceHandler`'s, the
 supervisor's step is :class:`~payload_app.supervisor_tick.SupervisorTick`, the IMU loop's is
-:meth:`~payload_app.force_estimate.ForceEstimation.process`.
+:meth:`~payload_app.force_estimate.ForceEstimation.process`. What others read of the service
+(perch log, counts, health, the telemetry snapshot) is its base
+:class:`~payload_app.service_readings.ServiceReadings`; how each part is put away on stop,
+:func:`payload_app.shutdown.close_parts`.
 
 Threads that die (:mod:`payload_app.thread_guard`): an uncaught exception in any thread is
 logged with its traceback and raises the ``internal_fault`` failsafe (hold, STATUSTEXT). The
@@ -41,7 +44,7 @@ from estimation.contact import ContactDetector
 from estimation.estimators import ForceEstimator
 from estimation.imu import ImuSource
 from estimation.selfload import has_self_load
-from mavlink_bridge.api import CommandResult, Health, TelemetryState
+from mavlink_bridge.api import CommandResult
 from mavlink_bridge.autopilot import MISSION_CURRENT_INTERVAL_S
 from mavlink_bridge.bridge import MavlinkBridge, Severity
 from mavlink_bridge.commands import CommandLimits
@@ -63,7 +66,9 @@ from payload_app.mission_follow import MissionFollower
 from payload_app.motion_actions import MotionActions
 from payload_app.perch import PerchMachine, PerchSettings, PerchState
 from payload_app.run_logs import RunLogs
+from payload_app.service_readings import ServiceReadings
 from payload_app.service_report import ServiceReport
+from payload_app.shutdown import close_parts
 from payload_app.startup import (
     bring_arm_to_rest,
     create_estimator,
@@ -75,14 +80,14 @@ from payload_app.startup import (
 )
 from payload_app.supervision import Supervision
 from payload_app.supervisor_tick import SupervisorTick
-from payload_app.telemetry import SampleLogRows, service_health, telemetry_state
+from payload_app.telemetry import SampleLogRows
 from payload_app.thread_guard import ThreadFault, ThreadGuard
 from payload_app.vehicle_inputs import VehicleInputs
 
 log = logging.getLogger("payload_app")
 
 
-class PayloadService:
+class PayloadService(ServiceReadings):
     """The whole service (see the module docstring).
 
     Args:
@@ -224,60 +229,6 @@ class PayloadService:
     def now(self) -> float:
         return self._clock() - self._t0
 
-    # ------------------------------------------------------------------ what others read
-    @property
-    def on_perch_state(self) -> list[Callable[[PerchState], None]]:
-        """Listeners called on every perch state change (the supervisor's thread)."""
-        return self.actions.listeners
-
-    @property
-    def perch_log(self) -> list[tuple[float, str, str]]:
-        """(t since start, old state, new state) of every perch state change."""
-        return self.actions.perch_log
-
-    @property
-    def contact_events(self) -> list[tuple[float, float]]:
-        """(t since start, force) of every contact the perch sequence detected."""
-        return self.actions.contact_events
-
-    @property
-    def peak_force_n(self) -> float:
-        """The largest force estimated while in contact or perched."""
-        return self.actions.peak_force_n
-
-    @property
-    def autopilot_ever_heard(self) -> bool:
-        """True once an autopilot's heartbeat has been heard since start."""
-        return self.supervision.autopilot_ever_heard
-
-    @property
-    def ready(self) -> bool:
-        return self._ready
-
-    @property
-    def imu_samples(self) -> int:
-        """IMU samples read since start."""
-        return self.estimation.imu_samples
-
-    @property
-    def estimates(self) -> int:
-        """Force estimates published since start."""
-        return self.estimation.estimates
-
-    @property
-    def samples_unpaired(self) -> int:
-        """IMU samples skipped as too far from any servo reading."""
-        return self.estimation.samples_unpaired
-
-    @property
-    def health(self) -> Health:
-        """:func:`payload_app.telemetry.service_health` of the failsafes and readiness."""
-        return service_health(self.failsafe.system_status, self._ready)
-
-    def telemetry_snapshot(self) -> TelemetryState:
-        est = self.estimation.latest()[0]
-        return telemetry_state(est, self.actions.perch_state, self.health)
-
     def _sim_perch_state(self, state: PerchState) -> None:
         if self.sim is not None:
             self.sim.on_perch_state(state.name)
@@ -383,24 +334,10 @@ class PayloadService:
             self._log_wake.set()
             self._writer_thread.join(timeout=3.0)
         best_effort(log, "run summary on stop", self._log_run_summary)
-        if self.controller is not None:
-            best_effort(log, "arm shutdown on stop", self.controller.shutdown,
-                        stow_first=self.cfg.failsafe.shutdown_action == "stow",
-                        timeout_s=self.cfg.failsafe.shutdown_timeout_s)
-        if self._opened_bus is not None and self._opened_bus.emulator is not None:
-            best_effort(log, "servo emulator stop", self._opened_bus.emulator.stop)
-        if self.sim is not None:
-            self.sim.stop()
-        if self.imu is not None:
-            best_effort(log, "IMU close on stop", self.imu.close)
-        if self.bridge is not None:
-            if best_effort(log, "shutdown STATUSTEXT", self.bridge.send_statustext,
-                           "payload shutting down", Severity.NOTICE):
-                time.sleep(0.05)
-            best_effort(log, "MAVLink bridge stop", self.bridge.stop)
-        for what, f in (("sample log", self.logs.samples), ("tlog", self.logs.tlog)):
-            if f is not None:
-                best_effort(log, f"{what} close on stop", f.close)
+        close_parts(self.cfg.failsafe, controller=self.controller,
+                    servo_emulator=self._opened_bus.emulator
+                    if self._opened_bus is not None else None,
+                    sim=self.sim, imu=self.imu, bridge=self.bridge, logs=self.logs)
         self.guard.remove_listener(self._on_thread_fault)
         if self._installed_guard:
             self.guard.uninstall()
