@@ -23,7 +23,16 @@ each. Where a change goes:
 - :mod:`payload_app.vehicle_inputs` — the vehicle's attitude and acceleration as received;
 - :mod:`payload_app.telemetry` — the published estimate, the telemetry snapshot, the health,
   the sample-log rows and their writer, the run summary's loop figures;
+- :mod:`payload_app.service_readings` — what others read of the service (perch log, counts,
+  health, the telemetry snapshot);
+- :mod:`payload_app.shutdown` — how each part is put away on stop, in order;
 - :mod:`payload_app.service_report` — the status for the live view and the run summary.
+
+Around the service: :mod:`payload_app.config` (its sections, cross-key checks, parsing and
+rendering in ``config_*``), :mod:`payload_app.flight_log` (``flight_log_*``: the report's
+model, file choice, tlog scan), :mod:`payload_app.client` (``client_link``, ``client_params``)
+over :mod:`payload_app.ground_protocol` (``ground_commands``, ``ground_telemetry``,
+``ground_errors``); each of those modules' docstrings says what belongs where.
 
 Parts and their owners (one owner per piece of state):
 
