@@ -25,6 +25,7 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+from mavlink_bridge import dialect
 from mavlink_bridge.api import CommandResult
 from mavlink_bridge.link import MavLink
 from mavlink_bridge.security import Security, SigningKeyError, load_key
@@ -40,9 +41,10 @@ from payload_app.ground_protocol import (
     text_of,
 )
 
-MAV_TYPE_GCS = 6
-MAV_AUTOPILOT_INVALID = 8
-MAV_STATE_ACTIVE = 4
+_mav = dialect.load()
+MAV_TYPE_GCS: int = _mav.MAV_TYPE_GCS
+MAV_AUTOPILOT_INVALID: int = _mav.MAV_AUTOPILOT_INVALID
+MAV_STATE_ACTIVE: int = _mav.MAV_STATE_ACTIVE
 PAYLOAD_SWITCH_S = 3.0  # silence after which another system's component 191 is followed
 
 

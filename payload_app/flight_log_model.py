@@ -16,10 +16,11 @@ from numpy.typing import NDArray
 
 from continuum_payload.errors import PayloadInitError
 from estimation.replay import EstimateTable
+from mavlink_bridge import dialect
 
 DEFAULT_COMPONENT_ID = 191
-MAV_COMP_ID_AUTOPILOT1 = 1
-MAV_STATE_EMERGENCY = 6
+MAV_COMP_ID_AUTOPILOT1: int = dialect.load().MAV_COMP_ID_AUTOPILOT1
+MAV_STATE_EMERGENCY: int = dialect.load().MAV_STATE_EMERGENCY
 
 
 class FlightLogError(PayloadInitError, ValueError):

@@ -46,6 +46,7 @@ if not (Path(RUN_SIH).is_file() and os.access(RUN_SIH, os.X_OK)):
 from pymavlink import mavutil  # noqa: E402
 from pymavlink.dialects.v20 import ardupilotmega as mav  # noqa: E402
 
+from mavlink_bridge.commands import CMD_ARM_SET_CONFIGURATION  # noqa: E402
 from sitl_tests.ardupilot import port_free  # noqa: E402
 from testsupport.harness import (  # noqa: E402
     request_param_list,
@@ -54,6 +55,7 @@ from testsupport.harness import (  # noqa: E402
     tlog_messages,
     write_config,
 )
+from testsupport.missions import from_rows, upload  # noqa: E402
 from testsupport.peer import Peer  # noqa: E402
 from testsupport.wait import for_duration, wait_until  # noqa: E402
 
@@ -76,7 +78,6 @@ class Ids:
 
 
 IDS = Ids()
-ARM_SET_CONFIGURATION = 31010
 ATT_RATE_HZ = 20.0  # not PX4's 50 Hz default: the rate must be the one the app asks for
 #: (port PX4 listens on, base) of the links PX4 opens for instance I: each + I must be free
 PX4_PORTS = (18570, 14580, 14540, 14280, 13030, 19450)
@@ -201,15 +202,15 @@ def test_the_apps_heartbeat_and_telemetry_reach_the_gcs_through_px4(setup: Setup
 def test_a_command_to_191_is_answered_by_the_app_and_not_by_px4(setup: Setup) -> None:
     g = setup.gcs
     first = g.mark()
-    g.command(ARM_SET_CONFIGURATION, 20.0, 0.0, 1.0)
+    g.command(CMD_ARM_SET_CONFIGURATION, 20.0, 0.0, 1.0)
     ack = g.wait(lambda m: m.get_type() == "COMMAND_ACK" and _from(m, IDS.app)
-                 and m.command == ARM_SET_CONFIGURATION, 10.0, "the app's COMMAND_ACK")
+                 and m.command == CMD_ARM_SET_CONFIGURATION, 10.0, "the app's COMMAND_ACK")
     assert ack.result in (mav.MAV_RESULT_ACCEPTED, mav.MAV_RESULT_IN_PROGRESS)
     assert (ack.target_system, ack.target_component) == (255, 190)
     g.wait_value("ARM_THETA", lambda v: abs(v - 20.0) < 3.0, 15.0)
     g.pump(1.0)
     px4_acks = [m for m in g.seen[first:] if m.get_type() == "COMMAND_ACK"
-                and not _from(m, IDS.app) and m.command == ARM_SET_CONFIGURATION]
+                and not _from(m, IDS.app) and m.command == CMD_ARM_SET_CONFIGURATION]
     assert px4_acks == [], "PX4 answered a command meant for component 191"
 
 
@@ -253,21 +254,6 @@ def _offset(home: tuple[int, int], north_m: float, east_m: float) -> tuple[int, 
     lat, lon = home
     return (int(lat + north_m / 111_111.0 * 1e7),
             int(lon + east_m / (111_111.0 * math.cos(math.radians(lat / 1e7))) * 1e7))
-
-
-def upload_mission(g: Peer, items: list[tuple[Any, ...]], timeout_s: float = 15.0) -> int:
-    """(command, frame, p1..p4, x, y, z) items by the mission protocol; the MISSION_ACK type."""
-    g.conn.mav.mission_count_send(*IDS.ap, len(items), 0)
-    for left in for_duration(timeout_s):
-        for m in g.pump(min(left, 0.05)):
-            if m.get_type() in ("MISSION_REQUEST_INT", "MISSION_REQUEST") \
-                    and _from(m, IDS.ap):
-                cmd, frame, p1, p2, p3, p4, x, y, z = items[m.seq]
-                g.conn.mav.mission_item_int_send(*IDS.ap, m.seq, frame, cmd, 0, 1, p1, p2,
-                                                 p3, p4, x, y, z, 0)
-            elif m.get_type() == "MISSION_ACK" and _from(m, IDS.ap):
-                return int(m.type)
-    raise AssertionError("no MISSION_ACK from PX4")
 
 
 def px4_payload_mission(home: tuple[int, int]) -> list[tuple[Any, ...]]:
@@ -316,7 +302,8 @@ def test_a_px4_mission_with_payload_items_makes_the_arm_act_in_flight(setup: Set
     before = [m.text for m in g.seen if m.get_type() == "STATUSTEXT" and _from(m, IDS.app)]
     assert sum("Mission: 0 items downloaded" in t for t in before) <= 1, before
     first = g.mark()
-    assert upload_mission(g, px4_payload_mission(setup.home)) == mav.MAV_MISSION_ACCEPTED
+    assert upload(g, from_rows(px4_payload_mission(setup.home)), target=IDS.ap,
+                  timeout_s=15.0) == mav.MAV_MISSION_ACCEPTED
     g.wait_text("Mission: 7 items downloaded", 10.0, since=first)
     arm_px4(g)
     # AUTO.MISSION: base mode custom, main mode 4 (AUTO), sub mode 4 (MISSION)

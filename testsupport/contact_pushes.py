@@ -34,14 +34,15 @@ from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
 from estimation.replay import read_log_arrays
+from mavlink_bridge.commands import CMD_ARM_SET_CONFIGURATION
 from payload_app.cmd_demo import DEMO_CONFIG
 from payload_app.config import EstimatorConfig
 from payload_app.sim.rig import EmulatedRig
-from testsupport.free_moves import ARM_SET_CONFIGURATION
 from testsupport.harness import start_app, supervised_app
 
 #: the rig's threads above the app's SCHED_FIFO 10 (as the e2e free moves' autopilot)
 from testsupport.peer import GCS_IDS, Peer
+from testsupport.wait import for_duration
 
 #: the rig's threads above the app's SCHED_FIFO 10 (as the e2e free moves' autopilot)
 RIG_RT_PRIORITY = 20
@@ -125,9 +126,9 @@ def _push_contacts(work: Path, n_pushes: int, force_n: float, ramp_s: float, hol
             for _ in range(n_pushes):
                 theta = rng.uniform(10.0, 40.0)
                 delta = rng.uniform(-180.0, 180.0)
-                gcs.command(ARM_SET_CONFIGURATION, theta, delta, 0.5)
+                gcs.command(CMD_ARM_SET_CONFIGURATION, theta, delta, 0.5)
                 gcs.wait(lambda m: m.get_type() == "COMMAND_ACK" and gcs.from_app(m)
-                         and m.command == ARM_SET_CONFIGURATION
+                         and m.command == CMD_ARM_SET_CONFIGURATION
                          and m.result != mav.MAV_RESULT_IN_PROGRESS, 10.0,
                          "final COMMAND_ACK of ARM_SET_CONFIGURATION")
                 gcs.pump(0.8)  # settle: the low-pass and the contact flag at rest
@@ -135,7 +136,7 @@ def _push_contacts(work: Path, n_pushes: int, force_n: float, ramp_s: float, hol
                 onset = time.monotonic()
                 world.push([-force_n * math.cos(d), -force_n * math.sin(d), 0.0], ramp_s)
                 crossing = None
-                while time.monotonic() - onset < ramp_s + 0.25:  # the world's true force
+                for _ in for_duration(ramp_s + 0.25):  # the world's true force
                     if crossing is None and world.true_force_n >= est.contact_threshold_n:
                         crossing = time.monotonic()
                     time.sleep(0.001)

@@ -112,6 +112,12 @@ from pymavlink.dialects.v20 import ardupilotmega as mav
 
 from estimation.base_accel import specific_force_from_accel_ned
 from estimation.frames import quat_wxyz_to_matrix
+from mavlink_bridge.autopilot import (
+    MSG_ID_ATTITUDE_QUATERNION,
+    MSG_ID_HIGHRES_IMU,
+    MSG_ID_MISSION_CURRENT,
+)
+from mavlink_bridge.commands import MAV_CMD_REQUEST_MESSAGE, MAV_CMD_SET_MESSAGE_INTERVAL
 from mavlink_bridge.mission import is_nav_command
 from payload_app.sim.mock_px4 import (
     FIRST_RESEND_S,
@@ -130,19 +136,17 @@ from payload_app.sim.mock_px4 import (
     TEXT_TAKEOFF_DETECTED,
     text_climb,
 )
+from testsupport.wait import for_duration
 
-MAV_CMD_MISSION_START = 300
-MAV_CMD_SET_MESSAGE_INTERVAL = 511
-MAV_CMD_REQUEST_MESSAGE = 512
-MSG_ID_ATTITUDE_QUATERNION = 31
-MSG_ID_MISSION_CURRENT = 42
-MSG_ID_HIGHRES_IMU = 105
+MAV_CMD_MISSION_START: int = mav.MAV_CMD_MISSION_START
 STREAMABLE = frozenset({MSG_ID_ATTITUDE_QUATERNION, MSG_ID_MISSION_CURRENT})
 #: the streams of the PX4 personality (MISSION_CURRENT at PX4's fixed 1 Hz: a request for it
 #: is ACKed FAILED and changes nothing, as on PX4)
 PX4_STREAMABLE = frozenset({MSG_ID_ATTITUDE_QUATERNION, MSG_ID_HIGHRES_IMU})
-MAV_RESULT_ACCEPTED, MAV_RESULT_DENIED, MAV_RESULT_UNSUPPORTED = 0, 2, 3
-MAV_RESULT_FAILED = 4
+MAV_RESULT_ACCEPTED: int = mav.MAV_RESULT_ACCEPTED
+MAV_RESULT_DENIED: int = mav.MAV_RESULT_DENIED
+MAV_RESULT_UNSUPPORTED: int = mav.MAV_RESULT_UNSUPPORTED
+MAV_RESULT_FAILED: int = mav.MAV_RESULT_FAILED
 PERSONALITIES = ("mavsdk", "px4")
 #: PX4's DO items take no time (one navigator cycle, ~20 ms on PX4 SITL)
 PX4_DO_ITEM_S = 0.02
@@ -500,14 +504,10 @@ class MavsdkAutopilot:
 
     def wait_for_mission(self, count: int, timeout_s: float) -> list[PeerItem]:
         """Block until a mission of ``count`` items was uploaded to us."""
-        deadline = time.monotonic() + timeout_s
         with self._lock:
-            while len(self._state.mission) != count:
-                left = deadline - time.monotonic()
-                if left <= 0:
-                    raise PeerError(f"no {count}-item mission uploaded within {timeout_s:g} s "
-                                    f"(have {len(self._state.mission)})")
-                self._lock.wait(left)
+            if not self._lock.wait_for(lambda: len(self._state.mission) == count, timeout_s):
+                raise PeerError(f"no {count}-item mission uploaded within {timeout_s:g} s "
+                                f"(have {len(self._state.mission)})")
             return list(self._state.mission)
 
     def complete_current_item(self, timeout_s: float = 2.0) -> int:
@@ -522,23 +522,21 @@ class MavsdkAutopilot:
         self._complete_current(last)
         if last:
             return seq
-        deadline = time.monotonic() + timeout_s
         with self._lock:
-            while self._state.current_changes == before:
-                left = deadline - time.monotonic()
-                if left <= 0:
-                    raise PeerError(f"MAVSDK did not move past item {seq} in {timeout_s:g} s")
-                self._lock.wait(left)
+            if not self._lock.wait_for(lambda: self._state.current_changes != before,
+                                       timeout_s):
+                raise PeerError(f"MAVSDK did not move past item {seq} in {timeout_s:g} s")
             assert self._state.current_seq is not None
             return self._state.current_seq
 
     def advance_to(self, seq: int, timeout_s: float = 5.0) -> None:
         """Complete items until ``seq`` is current."""
-        deadline = time.monotonic() + timeout_s
-        while (self.current_seq or 0) < seq:
-            if time.monotonic() > deadline:
-                raise PeerError(f"mission did not reach item {seq} in {timeout_s:g} s")
-            self.complete_current_item(max(0.1, deadline - time.monotonic()))
+        for left in for_duration(timeout_s):
+            if (self.current_seq or 0) >= seq:
+                return
+            self.complete_current_item(max(0.1, left))
+        if (self.current_seq or 0) < seq:
+            raise PeerError(f"mission did not reach item {seq} in {timeout_s:g} s")
 
     def start_mission(self) -> None:
         """Walk the mission by itself: ``nav_leg_s`` per NAV item, ``do_item_s`` per DO item

@@ -23,11 +23,23 @@ from tests.app.arm_fakes import Reporter
 
 
 class Estimator:
+    """Computes a tare anywhere; it counts only once applied (as the IMU loop does)."""
+
     def __init__(self) -> None:
+        self.computed: list[int] = []
         self.tared_with: list[int] = []
 
-    def tare(self, samples: list[Any]) -> None:
-        self.tared_with.append(len(samples))
+    def compute_tare(self, samples: list[Any]) -> int:
+        self.computed.append(len(samples))
+        return len(samples)
+
+    def apply_tare(self, tare: int) -> None:
+        self.tared_with.append(tare)
+
+
+def unloaded(n: int, t0: float = 0.0) -> list[Any]:
+    """Unloaded samples as the IMU loop appends them (only their time is read here)."""
+    return [SimpleNamespace(t_s=t0 + 0.01 * k) for k in range(n)]
 
 
 class World:
@@ -66,6 +78,21 @@ def test_a_limp_arm_publishes_no_force_and_says_why(tmp_path) -> None:
     assert est.force_base_n == (0.0, 0.0, 0.0) and last_valid is None
     assert w.fe.imu_samples == w.fe.estimates == w.published == 2
     assert w.fe.imu_gaps.take_max() == pytest.approx(0.01)  # the supervisor sees the gap
+
+
+def test_a_restart_asked_from_another_thread_is_done_by_the_imu_loop_before_its_sample(
+        tmp_path) -> None:
+    w = World(tmp_path, SimpleNamespace(mode=Mode.LIMP, motion_active=False))
+    resets: list[str] = []
+    w.estimator.reset = lambda: resets.append("estimator")  # type: ignore[attr-defined]
+    w.fe.lowpass = SimpleNamespace(reset=lambda: resets.append("low-pass"))  # type: ignore[assignment]
+    w.fe.request_restart()  # the supervisor's recovery from limp
+    assert resets == []  # not on the asking thread
+    w.fe.process(sample(10.0))
+    assert resets[:2] == ["estimator", "low-pass"]
+    resets.clear()
+    w.fe.process(sample(10.01))
+    assert "estimator" not in resets  # once per request
 
 
 def test_a_sample_far_from_every_servo_reading_is_skipped(tmp_path) -> None:
@@ -112,23 +139,42 @@ def test_a_sample_in_a_move_is_paired_only_with_a_reading_it_can_be_brought_to(
 def test_a_commanded_tare_waits_for_unloaded_samples_then_answers(tmp_path) -> None:
     w = World(tmp_path, None)
     reporter = Reporter()
-    w.fe.tare_samples.extend([object()] * 4)
+    w.fe.tare_samples.extend(unloaded(4))
     w.fe.request_tare(reporter)  # type: ignore[arg-type]
     assert not w.fe.tare_samples  # the samples from before the command do not count
-    w.fe.tare_samples.append(object())  # type: ignore[arg-type]
+    w.fe.tare_samples.extend(unloaded(1, 1.0))
     w.fe.finish_tare()
     assert reporter.result is None and w.fe.tare_pending is reporter  # too few yet
-    w.fe.tare_samples.extend([object()] * 2)  # type: ignore[list-item]
+    w.fe.tare_samples.extend(unloaded(2, 1.01))
     w.fe.finish_tare()
     assert reporter.result == (CommandResult.ACCEPTED, "") and w.fe.tare_pending is None
-    assert w.estimator.tared_with == [3] and w.said == ["Force estimate tared"]
+    assert w.estimator.computed == [3] and w.said == ["Force estimate tared"]
+    assert w.estimator.tared_with == []  # not on the supervisor's thread: the IMU loop's
+    w.fe.apply_ready_tare(1.05)
+    assert w.estimator.tared_with == [3]
+    assert w.fe.tares == [{"samples": 3, "from_t_s": 1.0, "to_t_s": 1.02, "commanded": True,
+                           "applied_t_s": 1.05}]
 
 
 def test_the_first_tare_takes_a_full_set_of_samples(tmp_path) -> None:
     w = World(tmp_path, None)
-    w.fe.tare_samples.extend([object()] * 3)  # type: ignore[list-item]
+    w.fe.tare_samples.extend(unloaded(3))
     w.fe.try_initial_tare()
-    assert not w.fe.tared
-    w.fe.tare_samples.append(object())  # type: ignore[arg-type]
+    assert not w.fe.tared and w.estimator.computed == []
+    w.fe.tare_samples.extend(unloaded(1, 0.03))
     w.fe.try_initial_tare()
+    w.fe.try_initial_tare()  # the next supervisor tick, before the IMU loop applied it
+    assert w.estimator.computed == [4] and not w.fe.tared  # computed once, not yet applied
+    w.fe.apply_ready_tare(0.05)
     assert w.fe.tared and w.estimator.tared_with == [4]
+    assert w.fe.tares[0]["applied_t_s"] == 0.05 and not w.fe.tares[0]["commanded"]
+
+
+def test_a_tare_computed_for_a_swapped_estimator_is_not_applied_to_its_successor(
+        tmp_path) -> None:
+    w = World(tmp_path, None)
+    w.fe.tare_samples.extend(unloaded(4))
+    w.fe.try_initial_tare()
+    old, w.estimator = w.estimator, Estimator()  # EST_KIND changed meanwhile
+    w.fe.apply_ready_tare(0.05)
+    assert old.tared_with == [] and w.estimator.tared_with == [] and not w.fe.tared

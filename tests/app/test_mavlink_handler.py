@@ -11,6 +11,7 @@ from typing import Any
 import numpy as np
 
 from estimation.contact import ContactDetector
+from mavlink_bridge import dialect
 from mavlink_bridge.api import (
     AttitudeSample,
     AutopilotState,
@@ -33,7 +34,7 @@ from payload_app.telemetry import SampleLogRows
 from payload_app.vehicle_inputs import VehicleInputs
 from tests.app.arm_fakes import Reporter, actions
 
-MAV_CMD_NAV_WAYPOINT = 16
+MAV_CMD_NAV_WAYPOINT: int = dialect.load().MAV_CMD_NAV_WAYPOINT
 
 
 class Parts:
@@ -69,7 +70,7 @@ class Parts:
         supervision = Supervision(
             failsafe, self.acts.perch, self.acts,
             controller=lambda: self.ctl,  # type: ignore[arg-type,return-value]
-            estimator=lambda: None, reset_filter=lambda: None, say=say2,
+            restart_estimate=lambda: None, say=say2,
             servo_fault_after_failures=3, connection="udpout:127.0.0.1:14560",
             link_timeout_s=5.0)
         self.handler = ServiceHandler(
