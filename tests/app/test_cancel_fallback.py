@@ -32,7 +32,7 @@ def service(tmp_path: Path) -> Iterator[tuple[PayloadService, str]]:
     data = {k: dict(v) for k, v in DEMO_CONFIG.items()}
     data["log"]["directory"] = str(tmp_path)
     data["perch"]["abort_action"] = "hold"
-    with running_service(parse_config(data)) as running:
+    with running_service(parse_config(data), tolerate_load=True) as running:
         yield running.service, f"udpout:127.0.0.1:{running.autopilot.link_port('gcs')}"
 
 

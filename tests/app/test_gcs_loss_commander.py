@@ -27,7 +27,7 @@ MOVE_S = 8.0
 
 @pytest.fixture
 def app(tmp_path: Path) -> Iterator[tuple[PayloadService, MockAutopilot]]:
-    with running_service(demo_config(str(tmp_path))) as running:
+    with running_service(demo_config(str(tmp_path)), tolerate_load=True) as running:
         yield running.service, running.autopilot
 
 

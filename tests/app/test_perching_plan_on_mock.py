@@ -14,10 +14,6 @@ from payload_app.sim.mock_autopilot import Received
 from testsupport.in_process import running_service
 from testsupport.wait import wait_until
 
-#: what a loaded test machine needs (the emulators' threads run late), as the e2e harness
-TOLERANT = {"failsafe": {"imu_stale_s": 3.0, "servo_fault_after_failures": 10},
-            "estimator": {"valid_timeout_s": 3.0}}
-
 
 def _app_text(needle: str):  # type: ignore[no-untyped-def]
     def pred(r: Received) -> bool:
@@ -29,12 +25,12 @@ def _app_text(needle: str):  # type: ignore[no-untyped-def]
 
 def test_the_perching_plan_perches_once_on_the_way_in_and_releases_in_the_perch_item(
         tmp_path: Path) -> None:
-    data = {k: {**v, **TOLERANT.get(k, {})} for k, v in DEMO_CONFIG.items()}
+    data = {k: dict(v) for k, v in DEMO_CONFIG.items()}
     data["log"] = {**data["log"], "directory": str(tmp_path)}
     cfg = parse_config(data)
     mission = sitl_perch_mission(cfg)
     states: list[str] = []
-    with running_service(cfg, nav_leg_s=2.5) as r:
+    with running_service(cfg, nav_leg_s=2.5, tolerate_load=True) as r:
         r.service.on_perch_state.append(lambda s: states.append(s.name))
         ap = r.autopilot
         ap.load_mission(mission[1:])  # the mock keeps its own home as item 0

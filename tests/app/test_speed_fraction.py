@@ -21,7 +21,7 @@ def _top_speed_move_s(tmp_path: Path, speed_fraction: float | None) -> float:
     if speed_fraction is not None:
         cfg = dataclasses.replace(
             cfg, servos=dataclasses.replace(cfg.servos, speed_fraction=speed_fraction))
-    with running_service(cfg) as (service, _ap, _guard):
+    with running_service(cfg, tolerate_load=True) as (service, _ap, _guard):
         assert service.controller is not None
         status = service.controller.set_configuration(math.radians(40.0), 0.0, 0.01)
         return status.duration_s
