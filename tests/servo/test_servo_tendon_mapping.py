@@ -6,6 +6,8 @@ import dataclasses
 import json
 import math
 import os
+from collections.abc import Iterator
+from contextlib import contextmanager
 
 import numpy as np
 import pytest
@@ -89,28 +91,38 @@ def test_without_compensation_only_the_pretension_stretch_is_added(params: ArmPa
         np.full(4, 2.0 / params.tendon_stiffness_n_per_m))
 
 
-def test_pretension_calibration_finds_the_just_taut_points_and_persists_them(
-        params: ArmParams, tmp_path: os.PathLike[str]) -> None:
-    true = TendonMapping(ids=IDS, directions=(1, -1, 1, -1),
-                         zero_offsets_ticks=(2100.0, 1990.0, 2080.0, 2000.0))
-    plant = ArmPlant(params, true)
-    slack = {i: z - d * 40 for i, z, d in zip(IDS, true.zero_offsets_ticks, true.directions,
+#: the arm's true just-taut points, which a calibration must find
+TRUE = TendonMapping(ids=IDS, directions=(1, -1, 1, -1),
+                     zero_offsets_ticks=(2100.0, 1990.0, 2080.0, 2000.0))
+
+
+@contextmanager
+def slack_rig(params: ArmParams) -> Iterator[tuple[DynamixelBus, ArmPlant]]:
+    """The real bus on an emulator whose plant is :data:`TRUE`, every tendon 40 ticks slack."""
+    plant = ArmPlant(params, TRUE)
+    slack = {i: z - d * 40 for i, z, d in zip(IDS, TRUE.zero_offsets_ticks, TRUE.directions,
                                               strict=True)}
     emu = ServoEmulator(IDS, 1_000_000, plant, initial_positions_ticks=slack)
     emu.start()
     try:
         with DynamixelBus(make_config(emu.port_path)) as bus:
-            guess = TendonMapping(ids=IDS, directions=true.directions)
-            path = os.path.join(tmp_path, "tendons.json")
-            calibrated = calibrate_and_save(bus, guess, params, path, pretension_n=1.0,
-                                            timeout_s=10.0)
-            assert np.max(np.abs(np.array(calibrated.zero_offsets_ticks)
-                                 - np.array(true.zero_offsets_ticks))) < 6.0
-            assert load_calibration(path, guess) == calibrated
-            assert min(plant.tensions_n()) > 0.5
-            assert np.degrees(plant.configuration()[0]) < 1.0
+            yield bus, plant
     finally:
         emu.stop()
+
+
+def test_pretension_calibration_finds_the_just_taut_points_and_persists_them(
+        params: ArmParams, tmp_path: os.PathLike[str]) -> None:
+    with slack_rig(params) as (bus, plant):
+        guess = TendonMapping(ids=IDS, directions=TRUE.directions)
+        path = os.path.join(tmp_path, "tendons.json")
+        calibrated = calibrate_and_save(bus, guess, params, path, pretension_n=1.0,
+                                        timeout_s=10.0)
+        assert np.max(np.abs(np.array(calibrated.zero_offsets_ticks)
+                             - np.array(TRUE.zero_offsets_ticks))) < 6.0
+        assert load_calibration(path, guess) == calibrated
+        assert min(plant.tensions_n()) > 0.5
+        assert np.degrees(plant.configuration()[0]) < 1.0
 
 
 class _LosesOneReply:
@@ -133,23 +145,13 @@ class _LosesOneReply:
 
 
 def test_a_lost_reply_during_calibration_is_read_again(params: ArmParams) -> None:
-    true = TendonMapping(ids=IDS, directions=(1, -1, 1, -1),
-                         zero_offsets_ticks=(2100.0, 1990.0, 2080.0, 2000.0))
-    plant = ArmPlant(params, true)
-    slack = {i: z - d * 40 for i, z, d in zip(IDS, true.zero_offsets_ticks, true.directions,
-                                              strict=True)}
-    emu = ServoEmulator(IDS, 1_000_000, plant, initial_positions_ticks=slack)
-    emu.start()
-    try:
-        with DynamixelBus(make_config(emu.port_path)) as bus:
-            lossy = _LosesOneReply(bus, IDS[1], nth=3)
-            result = calibrate_pretension(lossy, TendonMapping(ids=IDS, directions=true.directions),
-                                          params, pretension_n=1.0, timeout_s=10.0)
-            assert lossy.reads > 3  # the lost reply was read again, the calibration went on
-            assert np.max(np.abs(np.array(result.zero_offsets_ticks)
-                                 - np.array(true.zero_offsets_ticks))) < 6.0
-    finally:
-        emu.stop()
+    with slack_rig(params) as (bus, _plant):
+        lossy = _LosesOneReply(bus, IDS[1], nth=3)
+        result = calibrate_pretension(lossy, TendonMapping(ids=IDS, directions=TRUE.directions),
+                                      params, pretension_n=1.0, timeout_s=10.0)
+        assert lossy.reads > 3  # the lost reply was read again, the calibration went on
+        assert np.max(np.abs(np.array(result.zero_offsets_ticks)
+                             - np.array(TRUE.zero_offsets_ticks))) < 6.0
 
 
 def test_a_servo_that_never_answers_fails_the_calibration_by_name(
