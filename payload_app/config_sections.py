@@ -155,6 +155,9 @@ class RealtimeConfig:
     sched_priority: int = _f(10, 1, 99)
     cpu_affinity: tuple[int, ...] = _f((), 0, 1023)  # CPU numbers; empty = as started
     nice: int = _f(0, -20, 19)  # 0 = as started; below 0 needs CAP_SYS_NICE (or systemd's Nice=)
+    # how long a thread may hold the interpreter's lock while another waits for it (Python's
+    # own default is 5 ms: half an IMU period that a loop woken by its frame would wait)
+    switch_interval_ms: float = _f(1.0, 0.1, 100.0)
 
 
 @dataclass(frozen=True, slots=True)

@@ -9,6 +9,10 @@ still waits whenever a thread at normal priority holds that lock and has been pr
 computer's other work. The kernel's real-time throttling (``sched_rt_runtime_us``, 95 % of
 each second by default) keeps a runaway service from locking up the machine.
 
+The interpreter's switch interval is set too (``switch_interval_ms``, 1 ms; Python's own is
+5 ms): a loop woken by its IMU frame or its period waits for that lock at most this long
+while another thread of the service runs Python code, where 5 ms is half an IMU period.
+
 What the process may not do (SCHED_FIFO/RR or a negative nice without ``CAP_SYS_NICE``, a CPU
 it may not use) is logged as a warning that says how to get it, and the service runs on as it
 was started: it still flies, only less protected against a busy computer.
@@ -18,6 +22,7 @@ from __future__ import annotations
 
 import logging
 import os
+import sys
 from dataclasses import dataclass, field
 
 from payload_app.config import RealtimeConfig
@@ -44,10 +49,12 @@ class Applied:
     cpus: tuple[int, ...]
     nice: int
     warnings: tuple[str, ...] = field(default=())
+    switch_interval_ms: float = field(default_factory=lambda: 1000.0 * sys.getswitchinterval())
 
     def as_dict(self) -> dict[str, object]:
         return {"sched_policy": self.policy, "sched_priority": self.priority,
                 "cpu_affinity": list(self.cpus), "nice": self.nice,
+                "switch_interval_ms": self.switch_interval_ms,
                 "warnings": list(self.warnings)}
 
 
@@ -64,6 +71,7 @@ def apply(cfg: RealtimeConfig) -> Applied:
     """Apply ``cfg`` to the calling thread (and so to the threads it starts afterwards);
     log and return what it runs with. Never raises for want of privilege: warns instead."""
     warnings: list[str] = []
+    sys.setswitchinterval(cfg.switch_interval_ms / 1000.0)  # the process's, not per thread
     if cfg.cpu_affinity:
         warnings += _set_affinity(cfg.cpu_affinity)
     if cfg.nice != 0:

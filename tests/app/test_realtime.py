@@ -18,7 +18,8 @@ REPO = Path(__file__).resolve().parents[2]
 
 def test_the_keys_parse_and_default_to_leaving_the_process_as_started() -> None:
     assert parse_config({}).realtime == RealtimeConfig(
-        sched_policy="inherit", sched_priority=10, cpu_affinity=(), nice=0)
+        sched_policy="inherit", sched_priority=10, cpu_affinity=(), nice=0,
+        switch_interval_ms=1.0)
     cfg = parse_config({"realtime": {"sched_policy": "fifo", "sched_priority": 40,
                                      "cpu_affinity": [1], "nice": -5}}).realtime
     assert cfg == RealtimeConfig(sched_policy="fifo", sched_priority=40, cpu_affinity=(1,),
@@ -33,6 +34,7 @@ def test_the_keys_parse_and_default_to_leaving_the_process_as_started() -> None:
     ({"cpu_affinity": 1}, "realtime.cpu_affinity", "must be an array"),
     ({"nice": 20}, "realtime.nice", "at most 19"),
     ({"nice": "high"}, "realtime.nice", "must be an integer"),
+    ({"switch_interval_ms": 0.0}, "realtime.switch_interval_ms", "at least 0.1"),
     ({"priority": 5}, "realtime.priority", "unknown key"),
 ])
 def test_bad_values_are_refused_naming_the_key(section: dict[str, object], key: str,
@@ -78,6 +80,13 @@ def test_affinity_and_nice_reach_the_threads_started_afterwards() -> None:
         assert view["nice"] == nice
         assert view["sched_policy"] == "other"
     assert r["applied"]["warnings"] == []
+
+
+def test_the_switch_interval_is_the_configured_one() -> None:
+    r = run_apply({})
+    assert r["applied"]["switch_interval_ms"] == pytest.approx(1.0)  # the default, not 5 ms
+    r = run_apply({"switch_interval_ms": 2.5})
+    assert r["thread"]["switch_interval_ms"] == pytest.approx(2.5)
 
 
 def test_a_cpu_the_process_may_not_use_is_a_warning_not_a_failure() -> None:
