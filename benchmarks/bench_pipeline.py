@@ -92,6 +92,7 @@ RIG_RT_PRIORITY = 20  # the rig above the app: it stands for hardware
 FAILSAFE_RAISED = re.compile(r"^Failsafe (\w+): ")
 CLK_TCK = os.sysconf("SC_CLK_TCK")
 SETTLE_S = 2.0  # after "Arm ready": let start-up work (tare, first mission check) finish
+ESTIMATOR_KIND: str | None = None  # --estimator: in place of the demo config's
 
 
 def process_cpu_s(pid: int) -> float:
@@ -127,6 +128,8 @@ def app_config(telemetry_at_imu_rate: bool,
                realtime: dict[str, Any] | None = None) -> dict[str, dict[str, Any]]:
     data = {k: dict(v) for k, v in DEMO_CONFIG.items()}
     data["sim"] = {"bar": False}  # hover in free air: no scenario, the app just runs
+    if ESTIMATOR_KIND is not None:
+        data["estimator"]["kind"] = ESTIMATOR_KIND
     if telemetry_at_imu_rate:
         data["mavlink"]["force_on_sample"] = True
         data["mavlink"]["force_rate_hz"] = 0.0
@@ -514,7 +517,12 @@ def main() -> int:
     parser.add_argument("--only", choices=SCENARIOS, action="append",
                         help="run only this scenario (repeatable); default all but "
                         "contention")
+    parser.add_argument("--estimator", choices=("paper", "directional", "observer"),
+                        help="the app's estimator.kind (default: the demo config's, "
+                        f"{DEMO_CONFIG['estimator']['kind']!r}): what the estimate costs")
     args = parser.parse_args()
+    global ESTIMATOR_KIND
+    ESTIMATOR_KIND = args.estimator
     chosen = set(args.only or DEFAULT_SCENARIOS)
     binary = os.environ.get("ARDUPILOT_SITL_BIN", "")
     skip_sitl = ("ARDUPILOT_SITL_BIN is not set: no ArduCopter SITL to route through" if not
@@ -531,6 +539,7 @@ def main() -> int:
                 run_ardupilot(args.duration, str(Path(binary).resolve())))
     out: dict[str, Any] = {
         "benchmark": "pipeline",
+        "estimator_kind": ESTIMATOR_KIND or DEMO_CONFIG["estimator"]["kind"],
         "summary": summary(runs["latency"], runs["nominal"]),
         "latency": runs["latency"],
         "nominal": runs["nominal"],
