@@ -104,7 +104,10 @@ def _import_committed() -> ModuleType:
     if spec.cached is not None and bytecode.fresh_bytecode(source, Path(spec.cached)):
         return importlib.import_module(name)
     digest = hashlib.sha256(source.read_bytes()).hexdigest()[:16]
-    pyc = _cache_dir() / f"{MODULE_NAME}-{digest}.{sys.implementation.cache_tag}.pyc"
+    # named by the source's path too: the bytecode carries it (tracebacks, profiles), and a
+    # checkout beside this one must not show this one's path
+    where = hashlib.sha256(str(source.resolve()).encode()).hexdigest()[:8]
+    pyc = _cache_dir() / f"{MODULE_NAME}-{digest}-{where}.{sys.implementation.cache_tag}.pyc"
     if not pyc.exists():
         try:
             pyc.parent.mkdir(parents=True, exist_ok=True)

@@ -5,6 +5,7 @@ from __future__ import annotations
 import ast
 import os
 import re
+import shutil
 import subprocess
 import sys
 import xml.etree.ElementTree as ET
@@ -169,7 +170,8 @@ def test_generated_code_imports_from_a_cache_directory_too(tmp_path: Path) -> No
 
 LOAD_AND_SAY_HOW = (
     "from mavlink_bridge import dialect; m = dialect.load(); "
-    "print(type(m.__spec__.loader).__name__, m.__name__, m.MAVLink_arm_status_message.id)")
+    "print(type(m.__spec__.loader).__name__, m.__name__, m.MAVLink_arm_status_message.id, "
+    "m.MAVLink.decode.__code__.co_filename)")
 
 
 def test_without_bytecode_beside_it_the_module_loads_from_bytecode_in_the_cache(
@@ -183,7 +185,29 @@ def test_without_bytecode_beside_it_the_module_loads_from_bytecode_in_the_cache(
     runs = [subprocess.run([sys.executable, "-c", LOAD_AND_SAY_HOW], env=env, text=True,
                            capture_output=True, check=True).stdout.split() for _ in range(2)]
     assert runs[0] == runs[1]
-    assert runs[0][1:] == ["mavlink_bridge.generated.continuum", "31010"]
+    assert runs[0][1:3] == ["mavlink_bridge.generated.continuum", "31010"]
+    # the bytecode names this checkout's source (tracebacks and profiles point at it), not
+    # that of another checkout that compiled the same dialect into the shared cache first
+    assert Path(runs[0][3]).resolve() == (dialect.GENERATED_DIR / "continuum.py").resolve()
     if not (dialect.GENERATED_DIR / "__pycache__").is_dir():  # else Python's own is used
         assert runs[0][0] == "SourcelessFileLoader"
         assert len(list(tmp_path.glob("continuum-payload/dialect-*/continuum-*.pyc"))) == 1
+
+
+def test_a_checkout_beside_this_one_does_not_lend_it_its_bytecode(tmp_path: Path) -> None:
+    # the same dialect in another checkout, loaded first, into the same cache
+    repo = Path(dialect.__file__).parents[1]
+    other = tmp_path / "other"
+    for package in ("mavlink_bridge", "continuum_payload"):
+        shutil.copytree(repo / package, other / package,
+                        ignore=shutil.ignore_patterns("__pycache__"))
+    seen = []
+    for root in (other, repo):
+        env = dict(os.environ, XDG_CACHE_HOME=str(tmp_path / "cache"),
+                   PYTHONDONTWRITEBYTECODE="1", PYTHONPATH=str(root))
+        env.pop("PYTHONPYCACHEPREFIX", None)
+        seen.append(subprocess.run([sys.executable, "-c", LOAD_AND_SAY_HOW], env=env, text=True,
+                                   capture_output=True, check=True, cwd=tmp_path).stdout.split())
+    for root, said in zip((other, repo), seen, strict=True):
+        if said[0] == "SourcelessFileLoader":  # else Python's own bytecode beside the source
+            assert Path(said[3]).resolve().is_relative_to(root.resolve())
