@@ -521,6 +521,10 @@ def main() -> int:
                         help="the app's estimator.kind (default: the demo config's, "
                         f"{DEMO_CONFIG['estimator']['kind']!r}): what the estimate costs")
     args = parser.parse_args()
+    # The rig stands for hardware and an autopilot, which share no interpreter lock with
+    # anything: its threads (the IMU writer, the autopilot's routing, the GCS) hand the lock
+    # over as often as the app's do ([realtime] switch_interval_ms), not every 5 ms.
+    sys.setswitchinterval(0.001)
     global ESTIMATOR_KIND
     ESTIMATOR_KIND = args.estimator
     chosen = set(args.only or DEFAULT_SCENARIOS)
