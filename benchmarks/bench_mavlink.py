@@ -24,6 +24,11 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from mavlink_bridge.bridge import BridgeConfig, MavlinkBridge
+from mavlink_bridge.commands import (
+    CMD_ARM_SET_CONFIGURATION,
+    CMD_ARM_TARE,
+    MAV_CMD_SET_MESSAGE_INTERVAL,
+)
 from mavlink_bridge.params import ParamStore
 from mavlink_bridge.telemetry import Stream, default_byte_rate
 from payload_app.config import PARAM_TABLE
@@ -55,7 +60,7 @@ def bench_receive_dispatch(n: int = 5000) -> float:
     for i in range(n):
         mav.seq = i % 256
         packets.append(bytes(m.MAVLink_command_long_message(
-            1, 191, 31010, 0, 10.0 + (i % 50), 0, 1, 0, 0, 0, 0).pack(mav)))
+            1, 191, CMD_ARM_SET_CONFIGURATION, 0, 10.0 + (i % 50), 0, 1, 0, 0, 0, 0).pack(mav)))
     bridge.link.open()
     t0 = time.perf_counter()
     for pkt in packets:
@@ -76,17 +81,17 @@ def bench_throughput(duration_s: float = 2.0, window: int = 1) -> float:
         bridge.start()
         peer.wait_type("HEARTBEAT")
         for s in Stream:  # quiet link: measure commands, not telemetry
-            peer.command(511, s.message_id, -1)
+            peer.command(MAV_CMD_SET_MESSAGE_INTERVAL, s.message_id, -1)
         peer.collect(0.3)
         acked = 0
         in_flight = 0
         t0 = time.perf_counter()
         for _ in for_duration(duration_s):
             while in_flight < window:
-                peer.command(31013)
+                peer.command(CMD_ARM_TARE)
                 in_flight += 1
             for msg in peer.poll():
-                if msg.get_type() == "COMMAND_ACK" and msg.command == 31013:
+                if msg.get_type() == "COMMAND_ACK" and msg.command == CMD_ARM_TARE:
                     acked += 1
                     in_flight -= 1
         dt = time.perf_counter() - t0

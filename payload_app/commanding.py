@@ -37,6 +37,9 @@ from mavlink_bridge.api import (
 )
 from mavlink_bridge.bridge import Severity
 from mavlink_bridge.commands import (
+    CMD_ARM_PERCH,
+    CMD_ARM_SET_CONFIGURATION,
+    CMD_ARM_SET_TIP_POSITION,
     COMMAND_NAMES,
     COMMAND_SHORT_NAMES,
     CommandIn,
@@ -46,12 +49,7 @@ from mavlink_bridge.commands import (
 )
 from payload_app.config import Config
 from payload_app.failsafe import FailsafeManager
-from payload_app.mission_follow import (
-    CMD_ARM_PERCH,
-    CMD_ARM_SET_CONFIGURATION,
-    CMD_ARM_SET_TIP_POSITION,
-    PayloadCommand,
-)
+from payload_app.mission_follow import PayloadCommand
 from payload_app.motion_actions import MotionActions, NullReporter
 from payload_app.perch import PerchMachine, PerchSettings
 

@@ -49,8 +49,7 @@ from mavlink_bridge.commands import (
 from mavlink_bridge.mission import MAV_CMD_NAV_SCRIPT_TIME, is_nav_command
 
 __all__ = [
-    "CMD_ARM_MODE", "CMD_ARM_PERCH", "CMD_ARM_SET_CONFIGURATION", "CMD_ARM_SET_TIP_POSITION",
-    "CMD_ARM_TARE", "NAV_SCRIPT_TIME_ACTIONS", "NAV_SCRIPT_TIME_MAX_TIMEOUT_S", "OUR_COMMANDS",
+    "NAV_SCRIPT_TIME_ACTIONS", "NAV_SCRIPT_TIME_MAX_TIMEOUT_S", "OUR_COMMANDS",
     "MissionEntry", "MissionFollower", "PayloadCommand", "due_commands",
     "nav_script_time_code", "payload_command_for_item",
 ]

@@ -29,11 +29,10 @@ from typing import Any
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
 from continuum_payload.errors import PayloadInitError
+from mavlink_bridge.commands import CMD_ARM_MODE, CMD_ARM_PERCH
 from mavlink_bridge.mission import GLOBAL_FRAMES
 from payload_app.ardupilot_storage import store
 from payload_app.mission_follow import (
-    CMD_ARM_MODE,
-    CMD_ARM_PERCH,
     NAV_SCRIPT_TIME_MAX_TIMEOUT_S,
     PERCH_START,
     MissionEntry,

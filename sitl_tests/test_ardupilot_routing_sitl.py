@@ -12,7 +12,7 @@ ports. What this ArduCopter (4.7.0-dev) was seen to do, and the tests assert:
 - COMMAND_LONG to (1, 191) is forwarded, every COMMAND_ACK of ours (IN_PROGRESS with its
   progress, the final result) is routed back to the commander, ArduPilot adds none;
 - ArduPilot drops what it cannot check the CRC of, i.e. every message its own definitions
-  lack: COMMAND_CANCEL (80) and our ARM_STATUS (31010) never cross it. Through ArduPilot a
+  lack: COMMAND_CANCEL (80) and our ARM_STATUS never cross it. Through ArduPilot a
   running move is stopped with ARM_MODE hold and a perch with ARM_PERCH abort (both end the
   running command with ACK CANCELLED);
 - stream rates are per link: the app's SET_MESSAGE_INTERVAL sets ATTITUDE_QUATERNION on its

@@ -33,11 +33,8 @@ SITL_BIN = ap.sitl_bin_or_skip()
 
 from pymavlink.dialects.v20 import ardupilotmega as mav  # noqa: E402
 
-from payload_app.mission_follow import (  # noqa: E402
-    CMD_ARM_PERCH,
-    CMD_ARM_SET_CONFIGURATION,
-    nav_script_time_code,
-)
+from mavlink_bridge.commands import CMD_ARM_PERCH, CMD_ARM_SET_CONFIGURATION  # noqa: E402
+from payload_app.mission_follow import nav_script_time_code  # noqa: E402
 from payload_app.mission_plans import MissionItem  # noqa: E402
 from testsupport.peer import Peer  # noqa: E402
 from testsupport.wait import for_duration, wait_until  # noqa: E402
@@ -206,8 +203,9 @@ def _armed(m: Any) -> bool:
 
 
 def test_a_mission_with_payload_items_is_flown_in_auto(setup: Setup) -> None:
-    """Take-off, waypoint with DO_SEND_SCRIPT_MESSAGE 31010 (θ 15°), NAV_SCRIPT_TIME 34 (θ 25°
-    for 8 s), NAV_SCRIPT_TIME 36 (perch for 20 s), land: the DO item runs as the waypoint
+    """Take-off, waypoint with DO_SEND_SCRIPT_MESSAGE ARM_SET_CONFIGURATION (θ 15°),
+    NAV_SCRIPT_TIME 34 (θ 25° for 8 s), NAV_SCRIPT_TIME 36 (perch for 20 s), land: the DO
+    item runs as the waypoint
     starts (and never shows in MISSION_CURRENT), the arm reaches θ during item 4, perches,
     releases and stows before item 5's time is up, the vehicle lands and disarms, and the
     payload never raises a failsafe."""

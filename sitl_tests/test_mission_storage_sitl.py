@@ -17,6 +17,12 @@ from pathlib import Path
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
+from mavlink_bridge.commands import (
+    CMD_ARM_MODE,
+    CMD_ARM_PERCH,
+    CMD_ARM_SET_CONFIGURATION,
+    CMD_ARM_SET_TIP_POSITION,
+)
 from payload_app.mission_plans import (
     MissionItem,
     check_plan,
@@ -53,10 +59,11 @@ WIDTHS = [
     HOME_ITEM,
     _wp(mav.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, NAN, z=10.37),
     _wp(mav.MAV_CMD_NAV_WAYPOINT, 3.7, 2, 3, NAN),
-    _item(mav.MAV_CMD_DO_SEND_SCRIPT_MESSAGE, 31010, 25.123, -7.5, 1.5, x=5, y=6, z=7.0),
+    _item(mav.MAV_CMD_DO_SEND_SCRIPT_MESSAGE, CMD_ARM_SET_CONFIGURATION, 25.123, -7.5, 1.5,
+          x=5, y=6, z=7.0),
     _item(mav.MAV_CMD_DO_GRIPPER, 1, 1, 5, 6),
     _item(mav.MAV_CMD_DO_SET_SERVO, 9, 1500.7, 3, 4),
-    _item(mav.MAV_CMD_NAV_SCRIPT_TIME, 31012, 300, 0.3, 30.07, x=70000, y=-5, z=5.0),
+    _item(mav.MAV_CMD_NAV_SCRIPT_TIME, CMD_ARM_PERCH, 300, 0.3, 30.07, x=70000, y=-5, z=5.0),
     _item(mav.MAV_CMD_NAV_SCRIPT_TIME, -1, 2049, 65520, 1e-6, x=1, y=2),
     _item(mav.MAV_CMD_NAV_SCRIPT_TIME, 36, 20, 2049, 2051, x=-40000),
     _item(mav.MAV_CMD_NAV_SCRIPT_TIME, 34, 255.9, 0.1, 179.9),
@@ -68,10 +75,11 @@ WIDTHS = [
 
 #: Uploads ArduPilot refuses, each with its MISSION_ACK result.
 REFUSED = [
-    [HOME_ITEM, _wp(mav.MAV_CMD_NAV_WAYPOINT), _item(31010, 30)],  # MAV_CMD_USER_1
-    [HOME_ITEM, _item(31014, 2)],  # MAV_CMD_USER_5
+    # our ids are MAV_CMD_USER_1 and _5: not mission items ArduPilot stores
+    [HOME_ITEM, _wp(mav.MAV_CMD_NAV_WAYPOINT), _item(CMD_ARM_SET_CONFIGURATION, 30)],
+    [HOME_ITEM, _item(CMD_ARM_MODE, 2)],
     [HOME_ITEM, _item(mav.MAV_CMD_NAV_SCRIPT_TIME, 36, NAN, 0.3)],
-    [HOME_ITEM, _item(mav.MAV_CMD_DO_SEND_SCRIPT_MESSAGE, 31010, math.inf)],
+    [HOME_ITEM, _item(mav.MAV_CMD_DO_SEND_SCRIPT_MESSAGE, CMD_ARM_SET_CONFIGURATION, math.inf)],
     [HOME_ITEM, _item(mav.MAV_CMD_DO_GRIPPER, NAN, 1)],
     [HOME_ITEM, _item(mav.MAV_CMD_NAV_WAYPOINT, x=LAT, y=LON, z=10.0,
                       frame=mav.MAV_FRAME_LOCAL_NED)],
@@ -99,7 +107,7 @@ class AutopilotSide:
             out.append((f"refused {i}", ap.upload(g, items)))
         # a refused upload leaves what ArduPilot had written so far (it truncates first)
         ap.upload(g, WIDTHS)
-        partial = [HOME_ITEM, _wp(mav.MAV_CMD_NAV_WAYPOINT, 9), _item(31011)]
+        partial = [HOME_ITEM, _wp(mav.MAV_CMD_NAV_WAYPOINT, 9), _item(CMD_ARM_SET_TIP_POSITION)]
         out.append(("partial", ap.upload(g, partial), _fields(ap.download(g))))
         # MISSION_SET_CURRENT while disarmed: where it points and the mission's state
         ap.upload(g, WIDTHS)
@@ -172,7 +180,8 @@ def test_the_example_plans_are_readable_and_survive_ardupilot_storage(plan: Path
     assert check_plan(items) == []
     actions = payload_actions(items, theta_max_deg=90.0)
     # the perch start in the deploy hover, the perch item at the bar, the stow at the landing
-    assert [(a.seq, a.command) for a in actions] == [(5, 31012), (7, 31012), (10, 31014)]
+    assert [(a.seq, a.command) for a in actions] == [
+        (5, CMD_ARM_PERCH), (7, CMD_ARM_PERCH), (10, CMD_ARM_MODE)]
 
 
 def test_the_example_plans_are_what_the_planner_writes(tmp_path: Path) -> None:

@@ -10,6 +10,7 @@ from pathlib import Path
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
+from mavlink_bridge.commands import CMD_ARM_MODE, CMD_ARM_PERCH
 from payload_app.cli import main
 from payload_app.mission_plans import (
     load_plan,
@@ -43,7 +44,8 @@ def test_a_written_plan_survives_the_autopilots_storage(
     before = payload_actions(written, theta_max_deg=90.0)
     after = payload_actions(stored, theta_max_deg=90.0)
     # the perch start in the hover, the perch item at the perch point, the stow at the landing
-    assert [(a.seq, a.command) for a in after] == [(5, 31012), (7, 31012), (10, 31014)]
+    assert [(a.seq, a.command) for a in after] == [
+        (5, CMD_ARM_PERCH), (7, CMD_ARM_PERCH), (10, CMD_ARM_MODE)]
     assert same_actions(before, after)
     assert after[0].hold_s is None and after[0].params[1] == pytest.approx(0.35, rel=1e-3)
     assert after[1].hold_s == 25.0 and after[1].params[1] == pytest.approx(0.35, rel=1e-3)

@@ -32,6 +32,7 @@ import pytest
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
+from mavlink_bridge.commands import CMD_ARM_SET_CONFIGURATION
 from mavlink_bridge.mission import is_nav_command
 from mavlink_bridge.socket_buffers import raise_receive_buffer
 from payload_app.sim.mock_px4 import (
@@ -176,13 +177,15 @@ def run_script(companion_url: str, gcs_url: str, system: int = 1, *,
         out["request_message_mission_current"] = command(
             "comp", mav.MAV_CMD_REQUEST_MESSAGE, mav.MAVLINK_MSG_ID_MISSION_CURRENT)
         t2 = time.monotonic()
-        gcs.mav.command_long_send(system, 191, 31010, 0, 10.0, 0, 1.0, 0, 0, 0, 0)
+        gcs.mav.command_long_send(system, 191, CMD_ARM_SET_CONFIGURATION, 0, 10.0, 0, 1.0,
+                                  0, 0, 0, 0)
         pump(1.5)
         out["command_to_191_forwarded"] = any(
-            m.command == 31010 and (m.target_system, m.target_component) == (system, 191)
+            m.command == CMD_ARM_SET_CONFIGURATION
+            and (m.target_system, m.target_component) == (system, 191)
             for _t, m in got["comp"][:] if m.get_type() == "COMMAND_LONG" and _t >= t2)
         out["autopilot_answered_for_191"] = any(
-            m.command == 31010 for _t, m in of("gcs", "COMMAND_ACK", t2)
+            m.command == CMD_ARM_SET_CONFIGURATION for _t, m in of("gcs", "COMMAND_ACK", t2)
             if m.get_srcComponent() == 1)
 
         # mission storage: a GCS uploads, the companion downloads what was stored
@@ -220,7 +223,8 @@ def run_script(companion_url: str, gcs_url: str, system: int = 1, *,
                 comp.mav.mission_request_int_send(system, 1, len(commands), 0)
             return None
 
-        out["user_item_upload"] = upload([(31010, 2, 20.0, 0, 1.0, 0, 0, 0, 0.0)])
+        out["user_item_upload"] = upload(
+            [(CMD_ARM_SET_CONFIGURATION, 2, 20.0, 0, 1.0, 0, 0, 0, 0.0)])
         t3 = time.monotonic()
         out["mission_upload"] = upload(STORED_MISSION)
         out["companion_download"] = download()

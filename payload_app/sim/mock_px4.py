@@ -60,7 +60,9 @@ PX4_BASE_MODE = (mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | mav.MAV_MODE_FLAG_AUTO_
                  | mav.MAV_MODE_FLAG_GUIDED_ENABLED | mav.MAV_MODE_FLAG_STABILIZE_ENABLED)  # 29
 
 #: mission items PX4 refused (MISSION_ACK MAV_MISSION_UNSUPPORTED) when uploaded alone
-REFUSED_ITEMS = frozenset({*range(31000, 31015), mav.MAV_CMD_NAV_SCRIPT_TIME,
+#: (all 15 user commands: WAYPOINT_USER_1 .. USER_5)
+REFUSED_ITEMS = frozenset({*range(mav.MAV_CMD_WAYPOINT_USER_1, mav.MAV_CMD_USER_5 + 1),
+                           mav.MAV_CMD_NAV_SCRIPT_TIME,
                            mav.MAV_CMD_DO_SEND_SCRIPT_MESSAGE, mav.MAV_CMD_DO_SET_SERVO})
 #: mission commands PX4 re-sends as COMMAND_LONG to (sys, 0) as it runs them
 RESENT_COMMANDS = frozenset({mav.MAV_CMD_DO_GRIPPER, mav.MAV_CMD_DO_SET_ACTUATOR})

@@ -18,6 +18,13 @@ from pathlib import Path
 from typing import Any
 
 from mavlink_bridge.bridge import BridgeConfig, MavlinkBridge
+from mavlink_bridge.commands import (
+    CMD_ARM_CONTROL,
+    CMD_ARM_MODE,
+    CMD_ARM_PERCH,
+    CMD_ARM_SET_CONFIGURATION,
+    CMD_ARM_TARE,
+)
 from mavlink_bridge.params import ParamStore
 from mavlink_bridge.security import Commander, SigningKeyError, load_key
 from payload_app.config import PARAM_TABLE
@@ -127,12 +134,12 @@ def run_security_campaign(rounds: int = 50, seed: int = 7,
             for i in range(3):
                 res.legit_sent += 1
                 before = len(handler.commands)
-                peer.send_packed(m.MAVLink_command_long_message(1, 191, 31010, 0, 10 + i, 0, 1,
-                                                                0, 0, 0, 0), legit)
+                peer.send_packed(m.MAVLink_command_long_message(
+                    1, 191, CMD_ARM_SET_CONFIGURATION, 0, 10 + i, 0, 1, 0, 0, 0, 0), legit)
                 peer.next("COMMAND_ACK", 2.0)
                 res.legit_accepted += len(handler.commands) - before
             captured = bytes(m.MAVLink_command_long_message(
-                1, 191, 31010, 0, 45, 90, 2, 0, 0, 0, 0).pack(legit))
+                1, 191, CMD_ARM_SET_CONFIGURATION, 0, 45, 90, 2, 0, 0, 0, 0).pack(legit))
             peer.send_bytes(captured)
             peer.next("COMMAND_ACK", 2.0)
             res.legit_sent += 1
@@ -146,17 +153,17 @@ def run_security_campaign(rounds: int = 50, seed: int = 7,
 
             for _ in range(rounds):
                 theta = rng.uniform(0, 90)
-                cmd = m.MAVLink_command_long_message(1, 191, rng.choice((31010, 31014, 31012)),
-                                                     0, theta, 0, 1, 0, 0, 0, 0)
-                cmd_int = m.MAVLink_command_int_message(1, 191, 0, 31010, 0, 0, theta, 0, 1, 0,
-                                                        0, 0, 0)
+                command = rng.choice((CMD_ARM_SET_CONFIGURATION, CMD_ARM_MODE, CMD_ARM_PERCH))
+                cmd = m.MAVLink_command_long_message(1, 191, command, 0, theta, 0, 1, 0, 0, 0, 0)
+                cmd_int = m.MAVLink_command_int_message(
+                    1, 191, 0, CMD_ARM_SET_CONFIGURATION, 0, 0, theta, 0, 1, 0, 0, 0, 0)
                 attack("unsigned COMMAND_LONG", bytes(cmd.pack(unsigned)))
                 attack("unsigned COMMAND_INT", bytes(cmd_int.pack(unsigned)))
                 attack("wrongly signed COMMAND_LONG", bytes(cmd.pack(wrong)))
                 attack("replayed signed COMMAND_LONG", captured)
                 attack("foreign sysid, signed", bytes(cmd.pack(foreign)))
                 attack("unsigned ARM_CONTROL take", bytes(m.MAVLink_command_long_message(
-                    1, 191, 31015, 0, 1, 0, 0, 0, 0, 0, 0).pack(unsigned)))
+                    1, 191, CMD_ARM_CONTROL, 0, 1, 0, 0, 0, 0, 0, 0).pack(unsigned)))
                 value = rng.uniform(0.05, 5.0)
                 pset = m.MAVLink_param_set_message(1, 191, b"EST_CONT_THR", value, 9)
                 param_attack("unsigned PARAM_SET", bytes(pset.pack(unsigned)))
@@ -169,11 +176,11 @@ def run_security_campaign(rounds: int = 50, seed: int = 7,
             forged = encoder(*COMMANDER, key=wrong_key,
                              timestamp=int((time.time() - 1420070400) * 100_000) + 10 ** 12)
             peer.send_bytes(bytes(m.MAVLink_command_long_message(
-                1, 191, 31013, 0, 0, 0, 0, 0, 0, 0, 0).pack(forged)))
+                1, 191, CMD_ARM_TARE, 0, 0, 0, 0, 0, 0, 0, 0).pack(forged)))
             peer.next("COMMAND_ACK", 1.0)
             before = len(handler.commands)
-            peer.send_packed(m.MAVLink_command_long_message(1, 191, 31010, 0, 20, 0, 1, 0, 0, 0,
-                                                            0), legit)
+            peer.send_packed(m.MAVLink_command_long_message(
+                1, 191, CMD_ARM_SET_CONFIGURATION, 0, 20, 0, 1, 0, 0, 0, 0), legit)
             peer.next("COMMAND_ACK", 2.0)
             res.legit_after_forged_timestamp = len(handler.commands) == before + 1
             # everything the bridge said: STATUSTEXT and every byte it sent

@@ -24,6 +24,14 @@ from pathlib import Path
 from typing import Any
 
 from mavlink_bridge.bridge import BridgeConfig, MavlinkBridge
+from mavlink_bridge.commands import (
+    CMD_ARM_MODE,
+    CMD_ARM_PERCH,
+    CMD_ARM_SET_CONFIGURATION,
+    CMD_ARM_SET_TIP_POSITION,
+    MAV_CMD_DO_GRIPPER,
+    MAV_CMD_SET_MESSAGE_INTERVAL,
+)
 from mavlink_bridge.ftp_codec import PAYLOAD_LEN, FtpDecodeError, FtpOpcode, decode_ftp
 from mavlink_bridge.link import MavLink
 from mavlink_bridge.params import ParamStore
@@ -157,14 +165,16 @@ def _heartbeat(rng: random.Random, mav: Any) -> bytes:
 
 def valid_corpus(mav: Any, ap: Any) -> list[bytes]:
     """Well-formed frames to mutate."""
+    long_cmd, int_cmd = m.MAVLink_command_long_message, m.MAVLink_command_int_message
     msgs = [
-        (mav, m.MAVLink_command_long_message(1, 191, 31010, 0, 30, 45, 1, 0, 0, 0, 0)),
-        (mav, m.MAVLink_command_long_message(1, 191, 31011, 0, 10, 20, 150, 1, 0, 0, 0)),
-        (mav, m.MAVLink_command_long_message(1, 191, 31012, 0, 1, 0.5, 30, 0, 0, 0, 0)),
-        (mav, m.MAVLink_command_long_message(1, 191, 31014, 0, 2, 0, 0, 0, 0, 0, 0)),
-        (mav, m.MAVLink_command_long_message(1, 191, 211, 0, 0, 1, 0, 0, 0, 0, 0)),
-        (mav, m.MAVLink_command_long_message(1, 191, 511, 0, 250, 100000, 0, 0, 0, 0, 0)),
-        (mav, m.MAVLink_command_int_message(1, 191, 0, 31010, 0, 0, 20, 10, 2, 0, 0, 0, 0)),
+        (mav, long_cmd(1, 191, CMD_ARM_SET_CONFIGURATION, 0, 30, 45, 1, 0, 0, 0, 0)),
+        (mav, long_cmd(1, 191, CMD_ARM_SET_TIP_POSITION, 0, 10, 20, 150, 1, 0, 0, 0)),
+        (mav, long_cmd(1, 191, CMD_ARM_PERCH, 0, 1, 0.5, 30, 0, 0, 0, 0)),
+        (mav, long_cmd(1, 191, CMD_ARM_MODE, 0, 2, 0, 0, 0, 0, 0, 0)),
+        (mav, long_cmd(1, 191, MAV_CMD_DO_GRIPPER, 0, 0, 1, 0, 0, 0, 0, 0)),
+        (mav, long_cmd(1, 191, MAV_CMD_SET_MESSAGE_INTERVAL, 0, m.MAVLINK_MSG_ID_DEBUG_VECT,
+                       100000, 0, 0, 0, 0, 0)),
+        (mav, int_cmd(1, 191, 0, CMD_ARM_SET_CONFIGURATION, 0, 0, 20, 10, 2, 0, 0, 0, 0)),
         (mav, m.MAVLink_param_set_message(1, 191, b"EST_CONT_THR", 0.5, 9)),
         (mav, m.MAVLink_param_request_list_message(1, 191)),
         (mav, m.MAVLink_param_request_read_message(1, 191, b"LINK_TIMEOUT", -1)),

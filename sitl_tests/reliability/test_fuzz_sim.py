@@ -17,6 +17,7 @@ from typing import Any
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
+from mavlink_bridge.commands import CMD_ARM_PERCH, CMD_ARM_SET_CONFIGURATION
 from payload_app.sim.mock_autopilot import MockAutopilot
 from payload_app.thread_guard import ThreadGuard
 from sitl_tests.reliability.mutate import hostile_float, mutate, random_bytes
@@ -25,7 +26,7 @@ from testsupport.wait import seconds_until
 
 COMMANDS = (mav.MAV_CMD_SET_MESSAGE_INTERVAL, mav.MAV_CMD_REQUEST_MESSAGE,
             mav.MAV_CMD_DO_SET_MODE, mav.MAV_CMD_COMPONENT_ARM_DISARM, mav.MAV_CMD_MISSION_START,
-            31010, 31012)
+            CMD_ARM_SET_CONFIGURATION, CMD_ARM_PERCH)
 SENDER = (255, 190)
 
 
@@ -44,7 +45,7 @@ def _hostile(rng: random.Random, enc: Any) -> bytes:
         msg = mav.MAVLink_mission_count_message(1, comp, rng.randrange(4), rng.randrange(256))
     elif r < 0.9:
         msg = mav.MAVLink_mission_item_message(1, comp, rng.randrange(4), rng.randrange(256),
-                                               rng.choice((16, 22, 42702, 31012)), 0, 1, *p)
+                                               rng.choice((16, 22, 42702, CMD_ARM_PERCH)), 0, 1, *p)
     else:
         msg = mav.MAVLink_request_data_stream_message(1, comp, rng.randrange(256),
                                                       rng.randrange(65536), rng.randrange(2))

@@ -8,6 +8,7 @@ import math
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
+from mavlink_bridge.commands import CMD_ARM_MODE, CMD_ARM_PERCH, CMD_ARM_SET_CONFIGURATION
 from payload_app.ardupilot_storage import store, to_float16, truncate_int
 from payload_app.mission_plans import (
     MissionItem,
@@ -26,27 +27,28 @@ def test_float16_as_ardupilot_keeps_it(value: float, stored: float) -> None:
 
 
 @pytest.mark.parametrize(("value", "bits", "out"), [
-    (31012, 8, 36), (31010, 8, 34), (300, 8, 44), (-1, 8, 255), (3.7, 16, 3),
-    (math.nan, 8, 0), (1e12, 16, 0)])
+    (CMD_ARM_PERCH, 8, 36), (CMD_ARM_SET_CONFIGURATION, 8, 34), (300, 8, 44), (-1, 8, 255),
+    (3.7, 16, 3), (math.nan, 8, 0), (1e12, 16, 0)])
 def test_float_to_unsigned_truncates_then_keeps_the_low_bits(value: float, bits: int,
                                                              out: int) -> None:
     assert truncate_int(value, bits) == out
 
 
 def test_nav_script_time_keeps_uint8_command_and_timeout_float16_args_int16_xy() -> None:
-    got = store(MissionItem(mav.MAV_CMD_NAV_SCRIPT_TIME, 31012, 300, 0.3, 30.07, x=70000, y=-5,
-                            z=5.0))
+    got = store(MissionItem(mav.MAV_CMD_NAV_SCRIPT_TIME, CMD_ARM_PERCH, 300, 0.3, 30.07,
+                            x=70000, y=-5, z=5.0))
     assert got == MissionItem(mav.MAV_CMD_NAV_SCRIPT_TIME, 36, 44, 0.300048828125, 30.0625,
                               x=4464, y=-5, z=0.0, frame=mav.MAV_FRAME_GLOBAL)
 
 
 def test_send_script_message_keeps_our_command_ids() -> None:
-    got = store(MissionItem(mav.MAV_CMD_DO_SEND_SCRIPT_MESSAGE, 31014, 2, 0.25, -1))
-    assert not isinstance(got, int) and (got.param1, got.param2, got.param3) == (31014, 2, 0.25)
+    got = store(MissionItem(mav.MAV_CMD_DO_SEND_SCRIPT_MESSAGE, CMD_ARM_MODE, 2, 0.25, -1))
+    assert not isinstance(got, int)
+    assert (got.param1, got.param2, got.param3) == (CMD_ARM_MODE, 2, 0.25)
 
 
 @pytest.mark.parametrize(("item", "result"), [
-    (MissionItem(31010, 30), mav.MAV_MISSION_UNSUPPORTED),
+    (MissionItem(CMD_ARM_SET_CONFIGURATION, 30), mav.MAV_MISSION_UNSUPPORTED),
     (MissionItem(mav.MAV_CMD_NAV_SCRIPT_TIME, 36, math.nan), mav.MAV_MISSION_INVALID_PARAM2),
     (MissionItem(mav.MAV_CMD_DO_GRIPPER, 1, math.inf), mav.MAV_MISSION_INVALID_PARAM2),
     (MissionItem(mav.MAV_CMD_NAV_WAYPOINT, z=90000.0), mav.MAV_MISSION_INVALID_PARAM7),
@@ -66,7 +68,7 @@ def test_check_plan_names_what_would_not_survive() -> None:
     items = [MissionItem(mav.MAV_CMD_NAV_WAYPOINT),
              MissionItem(mav.MAV_CMD_NAV_SCRIPT_TIME, 36, 300, 0.3),
              MissionItem(mav.MAV_CMD_NAV_SCRIPT_TIME, 34, 10, 70000.0),
-             MissionItem(31012, 1)]
+             MissionItem(CMD_ARM_PERCH, 1)]
     problems = check_plan(items)
     assert len(problems) == 4, problems
     assert "item 1" in problems[0] and "255" in problems[0]

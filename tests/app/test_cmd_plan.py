@@ -9,8 +9,8 @@ from pathlib import Path
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
+from mavlink_bridge.commands import CMD_ARM_MODE, CMD_ARM_PERCH
 from payload_app.cli import main
-from payload_app.mission_follow import CMD_ARM_MODE, CMD_ARM_PERCH
 from payload_app.mission_plans import load_plan, payload_actions, perching_mission
 
 BAR = ("--bar-lat", "47.3977", "--bar-lon", "8.5456", "--bar-alt-m", "6")

@@ -15,11 +15,11 @@ from mavlink_bridge.api import (
     SetConfigurationRequest,
     TareRequest,
 )
-from mavlink_bridge.commands import CommandLimits
+from mavlink_bridge.commands import CMD_ARM_PERCH, CMD_ARM_SET_CONFIGURATION, CommandLimits
 from payload_app.cmd_demo import demo_config
 from payload_app.commanding import MISSION_RETRY_S, Commanding
 from payload_app.failsafe import Cause, FailsafeManager, FailsafeSettings
-from payload_app.mission_follow import CMD_ARM_PERCH, CMD_ARM_SET_CONFIGURATION, PayloadCommand
+from payload_app.mission_follow import PayloadCommand
 from payload_app.motion_actions import NullReporter
 from payload_app.perch import PerchState
 from tests.app.arm_fakes import Reporter, actions

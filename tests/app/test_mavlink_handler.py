@@ -21,13 +21,13 @@ from mavlink_bridge.api import (
     PeerKind,
     SetConfigurationRequest,
 )
-from mavlink_bridge.commands import CommandLimits
+from mavlink_bridge.commands import CMD_ARM_PERCH, CommandLimits
 from payload_app.cmd_demo import demo_config
 from payload_app.commanding import Commanding
 from payload_app.failsafe import FailsafeManager, FailsafeSettings
 from payload_app.force_estimate import ForceEstimation, LowPass3
 from payload_app.mavlink_handler import MAV_AUTOPILOT_PX4, ServiceHandler
-from payload_app.mission_follow import CMD_ARM_PERCH, MissionFollower
+from payload_app.mission_follow import MissionFollower
 from payload_app.perch import PerchState
 from payload_app.supervision import Supervision
 from payload_app.telemetry import SampleLogRows

@@ -9,16 +9,17 @@ from types import SimpleNamespace
 import pytest
 
 from mavlink_bridge.api import PerchRequest, SetConfigurationRequest
-from mavlink_bridge.commands import CommandLimits, Denial, DenyReason
-from payload_app.cmd_demo import demo_config
-from payload_app.commanding import mission_request
-from payload_app.mission_follow import (
+from mavlink_bridge.commands import (
+    CMD_ARM_MODE,
     CMD_ARM_PERCH,
     CMD_ARM_SET_CONFIGURATION,
-    MissionEntry,
-    PayloadCommand,
-    payload_command_for_item,
+    CommandLimits,
+    Denial,
+    DenyReason,
 )
+from payload_app.cmd_demo import demo_config
+from payload_app.commanding import mission_request
+from payload_app.mission_follow import MissionEntry, PayloadCommand, payload_command_for_item
 
 NAN = math.nan
 SCRIPT_MESSAGE, SET_ACTUATOR = 217, 187
@@ -41,12 +42,12 @@ def request_for(tmp_path, item: MissionEntry):
 
 
 @pytest.mark.parametrize(("params", "reason"), [
-    ((31010, 500.0, 0.0, 1.0), DenyReason.THETA_RANGE),
-    ((31010, 20.0, 0.0, -1.0), DenyReason.MOVE_TIME_RANGE),
-    ((31010, NAN, 0.0, 1.0), DenyReason.NOT_A_NUMBER),
-    ((31010, 20.0, math.inf, 1.0), DenyReason.NOT_A_NUMBER),
-    ((31012, 1.0, 99.0, 30.0), DenyReason.THRESHOLD_RANGE),
-    ((31014, 7.0, 0.0, 0.0), DenyReason.BAD_ENUM),
+    ((CMD_ARM_SET_CONFIGURATION, 500.0, 0.0, 1.0), DenyReason.THETA_RANGE),
+    ((CMD_ARM_SET_CONFIGURATION, 20.0, 0.0, -1.0), DenyReason.MOVE_TIME_RANGE),
+    ((CMD_ARM_SET_CONFIGURATION, NAN, 0.0, 1.0), DenyReason.NOT_A_NUMBER),
+    ((CMD_ARM_SET_CONFIGURATION, 20.0, math.inf, 1.0), DenyReason.NOT_A_NUMBER),
+    ((CMD_ARM_PERCH, 1.0, 99.0, 30.0), DenyReason.THRESHOLD_RANGE),
+    ((CMD_ARM_MODE, 7.0, 0.0, 0.0), DenyReason.BAD_ENUM),
 ])
 def test_a_script_message_item_gets_a_command_long_s_checks(tmp_path, params, reason) -> None:
     out = request_for(tmp_path, MissionEntry(3, SCRIPT_MESSAGE, *params))

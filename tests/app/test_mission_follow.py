@@ -6,11 +6,15 @@ import math
 
 import pytest
 
-from payload_app.mission_follow import (
+from mavlink_bridge.commands import (
+    CMD_ARM_CONTROL,
     CMD_ARM_MODE,
     CMD_ARM_PERCH,
     CMD_ARM_SET_CONFIGURATION,
+    CMD_ARM_SET_TIP_POSITION,
     CMD_ARM_TARE,
+)
+from payload_app.mission_follow import (
     NAV_SCRIPT_TIME_ACTIONS,
     MissionEntry,
     MissionFollower,
@@ -35,7 +39,7 @@ def cmd_for(it: MissionEntry) -> PayloadCommand | None:
 
 
 def test_send_script_message_carries_one_of_our_commands_and_its_params() -> None:
-    c = cmd_for(item(3, SCRIPT_MSG, 31010, 30.0, 90.0, 2.0))
+    c = cmd_for(item(3, SCRIPT_MSG, CMD_ARM_SET_CONFIGURATION, 30.0, 90.0, 2.0))
     assert c is not None and c.command == CMD_ARM_SET_CONFIGURATION
     assert c.params[:3] == (30.0, 90.0, 2.0) and c.seq == 3
 
@@ -52,8 +56,9 @@ def test_nav_script_time_perches_and_releases_before_the_timeout_ends() -> None:
 
 
 def test_nav_script_time_action_codes_are_the_low_bytes_of_our_command_ids() -> None:
-    # ArduPilot stores NAV_SCRIPT_TIME's command as uint8: the code must be < 256, and a
-    # GCS that still sends the full id (31012) gets the same action after ArduPilot's storage
+    # ArduPilot stores NAV_SCRIPT_TIME's command as uint8: the code must be < 256, and a GCS
+    # that still sends the full id (CMD_ARM_PERCH) gets the same action after ArduPilot's
+    # storage
     assert NAV_SCRIPT_TIME_ACTIONS == {c & 0xFF: c for c in (CMD_ARM_SET_CONFIGURATION,
                                                              CMD_ARM_PERCH, CMD_ARM_TARE,
                                                              CMD_ARM_MODE)}
@@ -73,15 +78,16 @@ def test_nav_script_time_set_configuration_tare_and_mode() -> None:
 
 
 def test_nav_script_time_keeps_accepting_full_width_command_ids() -> None:
-    # an autopilot that stores the full width (e.g. MAVSDK's mission server) returns 31012
-    full, low = cmd_for(item(2, SCRIPT_TIME, 31012, 20.0, 0.4)), cmd_for(
+    # an autopilot that stores the full width (e.g. MAVSDK's mission server) returns CMD_ARM_PERCH
+    full, low = cmd_for(item(2, SCRIPT_TIME, CMD_ARM_PERCH, 20.0, 0.4)), cmd_for(
         item(2, SCRIPT_TIME, 36, 20.0, 0.4))
     assert full is not None and low is not None and full.same_action(low)
-    assert cmd_for(item(2, SCRIPT_TIME, 31010, 5.0, 30.0, 0.0)).command == \
+    assert cmd_for(item(2, SCRIPT_TIME, CMD_ARM_SET_CONFIGURATION, 5.0, 30.0, 0.0)).command == \
         CMD_ARM_SET_CONFIGURATION
 
 
-@pytest.mark.parametrize("code", [0, 1, 35, 39, 255, 31011, 31015, 36.5, math.nan])
+@pytest.mark.parametrize("code", [0, 1, 35, 39, 255, CMD_ARM_SET_TIP_POSITION, CMD_ARM_CONTROL,
+                                  36.5, math.nan])
 def test_other_nav_script_time_codes_are_not_ours(code: float) -> None:
     # 35 (ARM_SET_TIP_POSITION) needs three coordinates: DO_SEND_SCRIPT_MESSAGE only
     assert cmd_for(item(2, SCRIPT_TIME, code, 10.0, 1.0, 1.0)) is None
@@ -106,7 +112,7 @@ def test_other_items_are_not_for_the_payload() -> None:
 MISSION = [
     item(0, WP),
     item(1, TAKEOFF, 0, 0, 0, 0),
-    item(2, SCRIPT_MSG, 31013),
+    item(2, SCRIPT_MSG, CMD_ARM_TARE),
     item(3, SET_SERVO, 9, 1500),
     item(4, GRIPPER, 1, 1),
     item(5, WP),

@@ -10,6 +10,7 @@ from typing import Any
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
+from mavlink_bridge.commands import CMD_ARM_PERCH, CMD_ARM_SET_CONFIGURATION
 from payload_app.sim.mock_autopilot import MissionItem, MockAutopilot
 from testsupport.missions import download, upload, with_home
 from testsupport.peer import Peer
@@ -114,9 +115,9 @@ def test_a_command_for_the_companion_is_forwarded_and_not_answered(ap: MockAutop
     g = gcs(ap)
     heard(ap, COMP)
     heard(ap, GCS)
-    g.mav.command_long_send(1, 191, 31010, 0, 30, 0, 2, 0, 0, 0, 0)
+    g.mav.command_long_send(1, 191, CMD_ARM_SET_CONFIGURATION, 0, 30, 0, 2, 0, 0, 0, 0)
     cmd = c.next("COMMAND_LONG", 2.0)
-    assert cmd is not None and cmd.command == 31010 and cmd.param1 == 30
+    assert cmd is not None and cmd.command == CMD_ARM_SET_CONFIGURATION and cmd.param1 == 30
     assert g.next("COMMAND_ACK", 0.5) is None
 
 
@@ -125,7 +126,7 @@ def test_a_command_for_component_0_is_forwarded_and_acked_unsupported(ap: MockAu
     g = gcs(ap)
     heard(ap, COMP)
     heard(ap, GCS)
-    g.mav.command_long_send(1, 0, 31010, 0, 30, 0, 2, 0, 0, 0, 0)
+    g.mav.command_long_send(1, 0, CMD_ARM_SET_CONFIGURATION, 0, 30, 0, 2, 0, 0, 0, 0)
     assert c.next("COMMAND_LONG", 2.0) is not None
     ack = g.next("COMMAND_ACK", 2.0)
     assert ack.result == mav.MAV_RESULT_UNSUPPORTED and ack.get_srcComponent() == 1
@@ -136,7 +137,7 @@ def test_a_command_for_an_unheard_component_is_handled_by_the_autopilot(
 ) -> None:
     g = gcs(ap)
     heard(ap, GCS)
-    g.mav.command_long_send(1, 191, 31010, 0, 30, 0, 2, 0, 0, 0, 0)
+    g.mav.command_long_send(1, 191, CMD_ARM_SET_CONFIGURATION, 0, 30, 0, 2, 0, 0, 0, 0)
     ack = g.next("COMMAND_ACK", 2.0)
     assert ack.result == mav.MAV_RESULT_UNSUPPORTED
 
@@ -146,9 +147,9 @@ def test_the_companions_ack_reaches_the_gcs(ap: MockAutopilot) -> None:
     g = gcs(ap)
     heard(ap, COMP)
     heard(ap, GCS)
-    c.mav.command_ack_send(31010, mav.MAV_RESULT_ACCEPTED, 100, 0, *GCS)
+    c.mav.command_ack_send(CMD_ARM_SET_CONFIGURATION, mav.MAV_RESULT_ACCEPTED, 100, 0, *GCS)
     ack = g.next("COMMAND_ACK", 2.0)
-    assert ack.command == 31010 and ack.get_srcComponent() == 191
+    assert ack.command == CMD_ARM_SET_CONFIGURATION and ack.get_srcComponent() == 191
 
 
 def stored(c: Peer) -> list[MissionItem]:
@@ -159,7 +160,7 @@ def stored(c: Peer) -> list[MissionItem]:
 def test_uploading_a_user_command_is_rejected_unsupported(ap: MockAutopilot) -> None:
     g = gcs(ap)
     ack = upload(g, with_home([MissionItem(command=mav.MAV_CMD_NAV_TAKEOFF, z=5),
-                               MissionItem(command=31012, param1=1)]))
+                               MissionItem(command=CMD_ARM_PERCH, param1=1)]))
     assert ack == mav.MAV_MISSION_UNSUPPORTED
     # as ArduPilot: the items written before the refused one stay (checked against SITL in
     # sitl_tests/test_mission_storage_sitl.py)
@@ -168,7 +169,7 @@ def test_uploading_a_user_command_is_rejected_unsupported(ap: MockAutopilot) -> 
 
 def test_an_uploaded_mission_comes_back_as_ardupilot_stores_it(ap: MockAutopilot) -> None:
     g = gcs(ap)
-    items = [MissionItem(command=mav.MAV_CMD_NAV_SCRIPT_TIME, param1=31012, param2=300,
+    items = [MissionItem(command=mav.MAV_CMD_NAV_SCRIPT_TIME, param1=CMD_ARM_PERCH, param2=300,
                          param3=0.3, param4=30.07),
              MissionItem(command=mav.MAV_CMD_DO_GRIPPER, param1=1, param2=1, param3=5)]
     assert upload(g, with_home(items)) == mav.MAV_MISSION_ACCEPTED
@@ -181,12 +182,13 @@ def test_an_uploaded_mission_comes_back_as_ardupilot_stores_it(ap: MockAutopilot
 def test_an_uploaded_mission_downloads_identically_to_the_companion(ap: MockAutopilot) -> None:
     g = gcs(ap)
     items = [MissionItem(command=mav.MAV_CMD_NAV_TAKEOFF, z=5),
-             MissionItem(command=mav.MAV_CMD_DO_SEND_SCRIPT_MESSAGE, param1=31012, param2=1),
+             MissionItem(command=mav.MAV_CMD_DO_SEND_SCRIPT_MESSAGE, param1=CMD_ARM_PERCH,
+                         param2=1),
              MissionItem(command=mav.MAV_CMD_DO_GRIPPER, param1=1, param2=1)]
     assert upload(g, with_home(items)) == mav.MAV_MISSION_ACCEPTED
     got = stored(companion(ap))
     assert [m.command for m in got[1:]] == [i.command for i in items]
-    assert got[2].param1 == 31012 and got[3].param2 == 1
+    assert got[2].param1 == CMD_ARM_PERCH and got[3].param2 == 1
 
 
 def test_mission_execution_announces_items_and_shows_only_nav_items(ap: MockAutopilot) -> None:
@@ -228,8 +230,9 @@ def test_the_do_items_after_a_nav_delay_run_as_the_delay_ends(ap: MockAutopilot)
 
 
 def test_nav_script_time_holds_the_mission_for_its_timeout(ap: MockAutopilot) -> None:
-    ap.load_mission([MissionItem(command=mav.MAV_CMD_NAV_SCRIPT_TIME, param1=31012, param2=1.0),
-                     MissionItem(command=mav.MAV_CMD_NAV_WAYPOINT)])
+    ap.load_mission([
+        MissionItem(command=mav.MAV_CMD_NAV_SCRIPT_TIME, param1=CMD_ARM_PERCH, param2=1.0),
+        MissionItem(command=mav.MAV_CMD_NAV_WAYPOINT)])
     c = companion(ap)
     ap.start_mission()
     t0 = time.monotonic()
@@ -357,7 +360,7 @@ def test_messages_its_dialect_lacks_are_dropped_as_ardupilot_does(mock: str) -> 
                 .pack(enc))
         c.mav.named_value_float_send(1, b"ARM_TH", 1.0)
         mg, encg = _ours(*GCS)
-        g.conn.write(mg.MAVLink_command_cancel_message(*COMP, 31012).pack(encg))
+        g.conn.write(mg.MAVLink_command_cancel_message(*COMP, CMD_ARM_PERCH).pack(encg))
         g.mav.named_value_float_send(1, b"GCS_X", 2.0)
         at_gcs = g.collect(1.0)
         at_companion = c.collect(1.0)

@@ -12,6 +12,7 @@ from typing import Any
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
+from mavlink_bridge.commands import CMD_ARM_SET_CONFIGURATION
 from payload_app.mission_plans import MissionItem
 from payload_app.sim.mock_px4 import (
     PX4_AUTO_LOITER,
@@ -74,11 +75,11 @@ def download(c: Peer) -> list[MissionItem]:
     return [it for it, _current in missions.download(c)]
 
 
-@pytest.mark.parametrize("command", [31010, mav.MAV_CMD_NAV_SCRIPT_TIME,
+@pytest.mark.parametrize("command", [CMD_ARM_SET_CONFIGURATION, mav.MAV_CMD_NAV_SCRIPT_TIME,
                                      mav.MAV_CMD_DO_SEND_SCRIPT_MESSAGE,
                                      mav.MAV_CMD_DO_SET_SERVO])
 def test_items_px4_refuses_are_refused_unsupported(ap: MockPx4Autopilot, command: int) -> None:
-    assert upload(gcs(ap), [(command, 2, 31010, 12, 0.3, 30, 0, 0, 0.0)]) == \
+    assert upload(gcs(ap), [(command, 2, CMD_ARM_SET_CONFIGURATION, 12, 0.3, 30, 0, 0, 0.0)]) == \
         mav.MAV_MISSION_UNSUPPORTED
 
 

@@ -6,7 +6,7 @@ from __future__ import annotations
 from typing import Any
 
 from mavlink_bridge.api import CommandResult, TelemetryState
-from mavlink_bridge.commands import DUPLICATE_WINDOW_S
+from mavlink_bridge.commands import CMD_ARM_PERCH, CMD_ARM_SET_CONFIGURATION, DUPLICATE_WINDOW_S
 from mavlink_bridge.telemetry import Stream, encode_stream
 from payload_app.ground_protocol import CommandExchange, StatusTexts, TelemetryDecoder
 from testsupport.peer import m
@@ -28,14 +28,14 @@ def sends(ex: CommandExchange, until_s: float, step_s: float = 0.05) -> list[tup
 
 
 def test_an_unanswered_command_is_sent_retries_plus_one_times_then_times_out() -> None:
-    ex = CommandExchange(31010, (30.0, 0.0, 2.0), timeout_s=60.0, now_s=0.0,
+    ex = CommandExchange(CMD_ARM_SET_CONFIGURATION, (30.0, 0.0, 2.0), timeout_s=60.0, now_s=0.0,
                          ack_timeout_s=1.0, retries=3)
     assert sends(ex, 10.0) == [(0.0, 0), (1.0, 1), (2.0, 2), (3.0, 3)]
     assert ex.timed_out and ex.result is None and ex.attempts == 4
 
 
 def test_a_silent_running_action_is_polled_only_inside_the_duplicate_window() -> None:
-    ex = CommandExchange(31012, (1.0, 0.3, 30.0, 0.0), timeout_s=100.0, now_s=0.0,
+    ex = CommandExchange(CMD_ARM_PERCH, (1.0, 0.3, 30.0, 0.0), timeout_s=100.0, now_s=0.0,
                          poll_s=2.0)
     assert ex.step(0.0)
     ex.on_ack(CommandResult.IN_PROGRESS, 10, 0, 0.0)
@@ -46,7 +46,7 @@ def test_a_silent_running_action_is_polled_only_inside_the_duplicate_window() ->
 
 
 def test_after_the_final_ack_a_late_re_ack_changes_nothing_and_nothing_is_sent() -> None:
-    ex = CommandExchange(31010, (30.0,), timeout_s=10.0, now_s=0.0)
+    ex = CommandExchange(CMD_ARM_SET_CONFIGURATION, (30.0,), timeout_s=10.0, now_s=0.0)
     ex.step(0.0)
     ex.on_ack(CommandResult.DENIED, 0, 2, 0.1)
     ex.on_ack(CommandResult.ACCEPTED, 100, 0, 0.2)

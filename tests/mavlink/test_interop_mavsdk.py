@@ -12,6 +12,7 @@ import pytest
 
 from mavlink_bridge.api import SetConfigurationRequest
 from mavlink_bridge.bridge import BridgeConfig, MavlinkBridge
+from mavlink_bridge.commands import CMD_ARM_SET_CONFIGURATION
 from mavlink_bridge.params import ParamStore, ParamType
 from payload_app.config import PARAM_TABLE
 from testsupport.fakes import FakeHandler
@@ -69,13 +70,13 @@ def test_mavsdk_reads_all_parameters_of_our_component(mavsdk_and_bridge) -> None
 def test_mavsdk_sends_a_command_and_gets_our_ack(mavsdk_and_bridge) -> None:
     _sdk, system, _bridge, handler = mavsdk_and_bridge
     direct = MavlinkDirect(system)
-    fields = {"target_system": 1, "target_component": 191, "command": 31010,
+    fields = {"target_system": 1, "target_component": 191, "command": CMD_ARM_SET_CONFIGURATION,
               "confirmation": 0, "param1": 30, "param2": 10, "param3": 2, "param4": 0,
               "param5": 0, "param6": 0, "param7": 0}
     ack = direct.send_command(MavlinkMessage("COMMAND_LONG", 0, 0, 1, 191, json.dumps(fields)))
     reply = json.loads(ack.fields_json)
     assert (ack.system_id, ack.component_id) == (1, 191)
-    assert (reply["command"], reply["result"]) == (31010, 0)
+    assert (reply["command"], reply["result"]) == (CMD_ARM_SET_CONFIGURATION, 0)
     assert handler.commands == [SetConfigurationRequest(30.0, 10.0, 2.0)]
 
 

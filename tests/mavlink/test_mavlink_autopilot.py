@@ -21,6 +21,12 @@ from estimation.frames import quat_wxyz_to_matrix
 from estimation.selfload import GRAVITY_M_S2
 from mavlink_bridge.api import PeerKind
 from mavlink_bridge.bridge import BridgeConfig, MavlinkBridge
+from mavlink_bridge.commands import (
+    CMD_ARM_PERCH,
+    CMD_ARM_SET_CONFIGURATION,
+    MAV_CMD_REQUEST_MESSAGE,
+    MAV_CMD_SET_MESSAGE_INTERVAL,
+)
 from mavlink_bridge.params import ParamStore
 from payload_app.config import PARAM_TABLE
 from payload_app.mission_item import MissionItem
@@ -45,7 +51,7 @@ def autopilot() -> Iterator[MockAutopilot]:
     """An ArduCopter mock holding one DO item after its home (MISSION_CURRENT total 1), with a
     GCS link a test drives with a :class:`Peer` (:func:`gcs_of`)."""
     ap = MockAutopilot(gcs=("udpin:127.0.0.1:0",), system_id=SYSTEM)
-    ap.load_mission([script_item(31010.0)])
+    ap.load_mission([script_item(CMD_ARM_SET_CONFIGURATION)])
     ap.start()
     yield ap
     ap.stop()
@@ -100,7 +106,10 @@ def test_streams_are_requested_from_the_autopilot(autopilot, handler, tmp_path) 
                    "three COMMAND_LONGs at the autopilot")
         commands = from_bridge(autopilot, "COMMAND_LONG")
         asked = [(c.command, int(c.param1), c.param2) for c in commands[:3]]
-        assert asked == [(511, 31, 40000.0), (511, 42, 1e6), (512, 42, 0.0)]
+        assert asked == [
+            (MAV_CMD_SET_MESSAGE_INTERVAL, mav.MAVLINK_MSG_ID_ATTITUDE_QUATERNION, 40000.0),
+            (MAV_CMD_SET_MESSAGE_INTERVAL, mav.MAVLINK_MSG_ID_MISSION_CURRENT, 1e6),
+            (MAV_CMD_REQUEST_MESSAGE, mav.MAVLINK_MSG_ID_MISSION_CURRENT, 0.0)]
         assert all((c.target_system, c.target_component) == AUTOPILOT for c in commands)
     finally:
         b.stop()
@@ -134,7 +143,7 @@ def test_mission_is_downloaded_and_acked(autopilot, handler, tmp_path) -> None:
     try:
         mission = handler.wait_event("mission", 5.0)
         assert [(i.seq, i.command, i.param1) for i in mission.items] == [
-            (0, mav.MAV_CMD_NAV_WAYPOINT, 0.0), (1, SCRIPT_MESSAGE, 31010.0)]
+            (0, mav.MAV_CMD_NAV_WAYPOINT, 0.0), (1, SCRIPT_MESSAGE, CMD_ARM_SET_CONFIGURATION)]
         assert mission.items[0].x == HOME_LAT_E7 and mission.items[0].z == HOME_ALT_MM / 1000
         wait_until(lambda: from_bridge(autopilot, "MISSION_ACK"), 10.0,
                    "a MISSION_ACK at the autopilot")
@@ -209,10 +218,10 @@ def test_mission_is_downloaded_again_after_an_upload_is_acked(autopilot, handler
         handler.wait_event("mission", 5.0)
         # a GCS's upload of as many items (MISSION_CURRENT.total unchanged): the ACK the
         # autopilot sent the GCS (255:190) reaches the companion link through a router
-        autopilot.load_mission([script_item(31012.0)])
+        autopilot.load_mission([script_item(CMD_ARM_PERCH)])
         autopilot.send(mav.MAVLink_mission_ack_message(255, 190, mav.MAV_MISSION_ACCEPTED, 0))
         wait_until(lambda: len(missions(handler)) == 2, 10.0, "a second mission download")
-        assert [i.param1 for i in missions(handler)[-1].items] == [0.0, 31012.0]
+        assert [i.param1 for i in missions(handler)[-1].items] == [0.0, CMD_ARM_PERCH]
     finally:
         b.stop()
 

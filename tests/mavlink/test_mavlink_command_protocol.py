@@ -12,6 +12,7 @@ from hypothesis import strategies as st
 
 from mavlink_bridge.api import CommandOutcome, CommandResult
 from mavlink_bridge.commands import (
+    CMD_ARM_SET_CONFIGURATION,
     DIALECT_COMMANDS,
     SUPPORTED_COMMANDS,
     CommandIn,
@@ -25,7 +26,7 @@ from testsupport.peer import m
 
 COMMANDS = [*sorted(SUPPORTED_COMMANDS), 400, 176]  # plus two the payload does not support
 PARAM = st.one_of(st.floats(width=32, allow_nan=True, allow_infinity=True),
-                  st.sampled_from([0.0, 1.0, 2.0, 30.0, 250.0, 31010.0, -1.0]))
+                  st.sampled_from([0.0, 1.0, 2.0, 30.0, 250.0, CMD_ARM_SET_CONFIGURATION, -1.0]))
 
 
 @st.composite

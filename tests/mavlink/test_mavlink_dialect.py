@@ -57,6 +57,14 @@ def test_command_ids_are_the_user_commands_of_common() -> None:
     assert str(mod.ARM_CMD_CONTROL) not in common_cmds
 
 
+def test_command_ids_are_the_numbers_interfaces_md_gives() -> None:
+    # INTERFACES.md's numbers, typed on purpose: this file is the one place that holds the
+    # dialect to the contract, so the literal scan below exempts it (and only it)
+    mod = dialect.load()
+    assert [mod.ARM_CMD_SET_CONFIGURATION, mod.ARM_CMD_SET_TIP_POSITION, mod.ARM_CMD_PERCH,
+            mod.ARM_CMD_TARE, mod.ARM_CMD_MODE] == [31010, 31011, 31012, 31013, 31014]
+
+
 REPO = Path(__file__).resolve().parents[2]
 #: every folder of Python that speaks MAVLink: the product, its tests, their support, benchmarks
 PYTHON_FOLDERS = ("continuum_payload", "arm", "estimation", "mavlink_bridge", "payload_app",
@@ -103,21 +111,56 @@ def test_the_finder_finds_hand_typed_numbers() -> None:
         (1, "MAV_CMD_DO_GRIPPER", 211), (2, "ARM_PERCH", 31012), (4, "command_id", 31010)]
 
 
+def literal_ids(source: str, our_ids: set[int]) -> list[tuple[int, float]]:
+    """(line, value) of each number literal (int or float, anywhere in the code: a call's
+    argument, a tuple, a comparison) that is one of our dialect's command ids."""
+    return [(node.lineno, node.value) for node in ast.walk(ast.parse(source))
+            if isinstance(node, ast.Constant) and type(node.value) in (int, float)
+            and node.value in our_ids]
+
+
+def test_the_finder_finds_literal_ids() -> None:
+    src = ('gcs.command(31013)\nitem = (16, 31012.0)\nok = m.command == 31010\n'
+           'TEXT = "31011"\nN = 31009\n')
+    assert literal_ids(src, {31010, 31012, 31013}) == [(1, 31013), (2, 31012.0), (3, 31010)]
+
+
+def _our_ids() -> set[int]:
+    mod = dialect.load()
+    return {v for k, v in vars(mod).items() if k.startswith("ARM_CMD_")
+            and k != "ARM_CMD_ENUM_END"}
+
+
+def _python_files() -> list[Path]:
+    return [path for folder in PYTHON_FOLDERS for path in sorted((REPO / folder).rglob("*.py"))
+            if "generated" not in path.parts]
+
+
 def test_no_module_hand_types_a_mavlink_number() -> None:
     """Command, message and enum numbers come from the dialect (the product's names, or
     ``dialect.load()``'s): a copy typed by hand drifts from it unseen."""
-    mod = dialect.load()
-    our_ids = {v for k, v in vars(mod).items() if k.startswith("ARM_CMD_")
-               and k != "ARM_CMD_ENUM_END"}
+    our_ids = _our_ids()
     bad = {}
-    for folder in PYTHON_FOLDERS:
-        for path in sorted((REPO / folder).rglob("*.py")):
-            if "generated" in path.parts:
-                continue
-            found = hand_typed_numbers(path.read_text(encoding="utf-8"), our_ids)
-            if found:
-                bad[str(path.relative_to(REPO))] = found
+    for path in _python_files():
+        found = hand_typed_numbers(path.read_text(encoding="utf-8"), our_ids)
+        if found:
+            bad[str(path.relative_to(REPO))] = found
     assert bad == {}, "take these from the dialect or the product's names"
+
+
+def test_no_module_but_the_contract_test_types_our_command_ids() -> None:
+    """Tests, their support and benchmarks send and compare our commands by the product's
+    names (``mavlink_bridge.commands.CMD_ARM_*``), as the product does; only this file types
+    the numbers, to check them against INTERFACES.md."""
+    our_ids = _our_ids()
+    bad = {}
+    for path in _python_files():
+        if path == Path(__file__).resolve():
+            continue
+        found = literal_ids(path.read_text(encoding="utf-8"), our_ids)
+        if found:
+            bad[str(path.relative_to(REPO))] = found
+    assert bad == {}, "use CMD_ARM_* from mavlink_bridge.commands"
 
 
 def test_the_mission_codec_s_nav_numbers_are_ardupilots() -> None:

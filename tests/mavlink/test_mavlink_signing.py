@@ -11,6 +11,7 @@ import pytest
 
 from mavlink_bridge.api import CommandResult, DenyReason, TareRequest
 from mavlink_bridge.bridge import BridgeConfig, MavlinkBridge
+from mavlink_bridge.commands import CMD_ARM_TARE
 from mavlink_bridge.params import ParamStore, ParamType
 from mavlink_bridge.security import Commander, SigningKeyError, load_key, read_timestamp
 from payload_app.config import PARAM_TABLE
@@ -42,7 +43,7 @@ def signed_bridge(gcs: Peer, handler, tmp_path: Path, key_file: Path
 
 
 def test_signed_command_from_allowed_commander_is_executed(signed_bridge, gcs, handler) -> None:
-    gcs.command(31013)
+    gcs.command(CMD_ARM_TARE)
     ack = gcs.wait_type("COMMAND_ACK")
     assert ack.result == CommandResult.ACCEPTED and ack.get_signed()
     assert handler.commands == [TareRequest()]
@@ -50,7 +51,7 @@ def test_signed_command_from_allowed_commander_is_executed(signed_bridge, gcs, h
 
 def test_unsigned_command_is_denied_without_effect(signed_bridge, gcs, handler) -> None:
     gcs.mav.signing.sign_outgoing = False
-    gcs.command(31013)
+    gcs.command(CMD_ARM_TARE)
     ack = gcs.wait_type("COMMAND_ACK")
     assert (ack.result, ack.result_param2) == (CommandResult.DENIED, DenyReason.NOT_AUTHORIZED)
     assert handler.commands == []
@@ -58,7 +59,7 @@ def test_unsigned_command_is_denied_without_effect(signed_bridge, gcs, handler) 
 
 def test_command_signed_with_a_wrong_key_is_denied(signed_bridge, gcs, handler) -> None:
     gcs.mav.signing.secret_key = WRONG_KEY
-    gcs.command(31013)
+    gcs.command(CMD_ARM_TARE)
     gcs.mav.signing.secret_key = KEY  # to read the bridge's (signed) ACK
     ack = gcs.wait_type("COMMAND_ACK")
     assert (ack.result, ack.result_param2) == (CommandResult.DENIED, DenyReason.NOT_AUTHORIZED)
@@ -66,7 +67,7 @@ def test_command_signed_with_a_wrong_key_is_denied(signed_bridge, gcs, handler) 
 
 
 def test_replayed_packet_is_not_executed_again(signed_bridge, gcs, handler) -> None:
-    msg = m.MAVLink_command_long_message(1, 191, 31013, 0, 0, 0, 0, 0, 0, 0, 0)
+    msg = m.MAVLink_command_long_message(1, 191, CMD_ARM_TARE, 0, 0, 0, 0, 0, 0, 0, 0)
     gcs.send(msg)
     packet = bytes(msg.get_msgbuf())
     assert gcs.wait_type("COMMAND_ACK").result == CommandResult.ACCEPTED
@@ -78,14 +79,14 @@ def test_replayed_packet_is_not_executed_again(signed_bridge, gcs, handler) -> N
 
 def test_new_stream_with_an_old_timestamp_is_rejected(signed_bridge, gcs, handler) -> None:
     gcs.sign_with(KEY, timestamp=int((time.time() - 1420070400 - 3600) * 100_000), link_id=7)
-    gcs.command(31013)
+    gcs.command(CMD_ARM_TARE)
     ack = gcs.wait_type("COMMAND_ACK")
     assert ack.result == CommandResult.DENIED and handler.commands == []
 
 
 def test_signed_command_from_a_system_not_allowed_is_denied(signed_bridge, gcs, handler) -> None:
     gcs.mav.srcSystem = 42
-    gcs.command(31013)
+    gcs.command(CMD_ARM_TARE)
     ack = gcs.wait_type("COMMAND_ACK")
     assert (ack.result, ack.result_param2, ack.target_system) == (
         CommandResult.DENIED, DenyReason.NOT_AUTHORIZED, 42)

@@ -7,6 +7,7 @@ from dataclasses import replace
 import pytest
 
 from mavlink_bridge.api import CommandResult, DenyReason, Health, PeerKind
+from mavlink_bridge.commands import MAV_CMD_REQUEST_MESSAGE, MAV_CMD_SET_MESSAGE_INTERVAL
 from mavlink_bridge.params import ParamStore
 from mavlink_bridge.telemetry import (
     StatusTextQueue,
@@ -57,47 +58,49 @@ def test_force_and_named_values_carry_the_app_state(bridge, gcs) -> None:
 
 
 def test_set_message_interval_changes_and_disables_a_stream(bridge, gcs) -> None:
-    gcs.command(511, 250, 20_000)  # DEBUG_VECT at 50 Hz
+    gcs.command(MAV_CMD_SET_MESSAGE_INTERVAL, m.MAVLINK_MSG_ID_DEBUG_VECT, 20_000)  # 50 Hz
     assert gcs.wait_type("COMMAND_ACK").result == CommandResult.ACCEPTED
     fast = len(gcs.collect(1.0, {"DEBUG_VECT"}))
     # 50 Hz, not the default 10 Hz: a loaded machine sends fewer (33 at load 8), never more
     assert 15 < fast <= 60
-    gcs.command(511, 250, -1)
+    gcs.command(MAV_CMD_SET_MESSAGE_INTERVAL, m.MAVLINK_MSG_ID_DEBUG_VECT, -1)
     gcs.wait_type("COMMAND_ACK")
     gcs.collect(0.1)
     assert gcs.collect(0.5, {"DEBUG_VECT"}) == []
-    gcs.command(511, 250, 0)  # back to the TEL_FORCE_HZ default
+    # back to the TEL_FORCE_HZ default
+    gcs.command(MAV_CMD_SET_MESSAGE_INTERVAL, m.MAVLINK_MSG_ID_DEBUG_VECT, 0)
     gcs.wait_type("COMMAND_ACK")
     assert 3 <= len(gcs.collect(0.6, {"DEBUG_VECT"})) <= 8
 
 
 def test_set_message_interval_refuses_foreign_messages_and_silly_intervals(bridge, gcs) -> None:
-    gcs.command(511, 33, 100_000)  # GLOBAL_POSITION_INT: the autopilot's, not ours
+    # the autopilot's message, not ours
+    gcs.command(MAV_CMD_SET_MESSAGE_INTERVAL, m.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, 100_000)
     ack = gcs.wait_type("COMMAND_ACK")
     assert (ack.result, ack.result_param2) == (CommandResult.DENIED, DenyReason.UNKNOWN_MESSAGE)
-    gcs.command(511, 251, 10)  # 100 kHz
+    gcs.command(MAV_CMD_SET_MESSAGE_INTERVAL, m.MAVLINK_MSG_ID_NAMED_VALUE_FLOAT, 10)  # 100 kHz
     ack = gcs.wait_type("COMMAND_ACK")
     assert (ack.result, ack.result_param2) == (CommandResult.DENIED, DenyReason.INTERVAL_RANGE)
 
 
 def test_request_message_sends_it_once_after_the_ack(bridge, gcs) -> None:
-    gcs.command(511, 31010, -1)
+    gcs.command(MAV_CMD_SET_MESSAGE_INTERVAL, m.MAVLINK_MSG_ID_ARM_STATUS, -1)
     gcs.wait_type("COMMAND_ACK")
     gcs.collect(0.05)
-    gcs.command(512, 31010)
+    gcs.command(MAV_CMD_REQUEST_MESSAGE, m.MAVLINK_MSG_ID_ARM_STATUS)
     assert gcs.wait_type("COMMAND_ACK").result == CommandResult.ACCEPTED
     assert len(gcs.collect(0.4, {"ARM_STATUS"})) == 1
 
 
 def test_request_message_interval_reports_the_current_interval(bridge, gcs) -> None:
-    gcs.command(512, 244, 250)
+    gcs.command(MAV_CMD_REQUEST_MESSAGE, m.MAVLINK_MSG_ID_MESSAGE_INTERVAL, 250)
     gcs.wait_type("COMMAND_ACK")
     reply = gcs.wait_type("MESSAGE_INTERVAL")
     assert (reply.message_id, reply.interval_us) == (250, 100_000)
 
 
 def test_send_force_now_goes_out_even_with_the_stream_off(bridge, gcs, handler) -> None:
-    gcs.command(511, 250, -1)
+    gcs.command(MAV_CMD_SET_MESSAGE_INTERVAL, m.MAVLINK_MSG_ID_DEBUG_VECT, -1)
     gcs.wait_type("COMMAND_ACK")
     gcs.collect(0.1)
     bridge.send_force_now(replace(handler.state, force_base_n=(0.5, 0.25, -1.0)))

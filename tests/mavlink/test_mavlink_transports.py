@@ -7,6 +7,7 @@ from pathlib import Path
 
 from mavlink_bridge.api import CommandResult, TareRequest
 from mavlink_bridge.bridge import BridgeConfig, MavlinkBridge
+from mavlink_bridge.commands import CMD_ARM_TARE
 from mavlink_bridge.params import ParamStore
 from payload_app.config import PARAM_TABLE
 from testsupport.fakes import FakeHandler
@@ -24,7 +25,7 @@ def test_bridge_over_tcp_answers_commands_and_survives_a_dropped_connection(
     bridge.start()
     try:
         server.wait_type("HEARTBEAT")
-        server.command(31013)
+        server.command(CMD_ARM_TARE)
         assert server.wait_type("COMMAND_ACK").result == CommandResult.ACCEPTED
         # the autopilot side drops the TCP connection
         server.conn.port.close()
@@ -37,7 +38,7 @@ def test_bridge_over_tcp_answers_commands_and_survives_a_dropped_connection(
         wait_until(reconnected, 5.0, "the bridge reconnected", poll_s=0.02)
         assert bridge.status().counters["reconnects"] == 1
         server.wait_type("HEARTBEAT")
-        server.command(31013)
+        server.command(CMD_ARM_TARE)
         assert server.wait_type("COMMAND_ACK").result == CommandResult.ACCEPTED
         assert handler.commands == [TareRequest(), TareRequest()]
     finally:
@@ -57,7 +58,7 @@ def test_bridge_listening_on_udpin_answers_the_gcs_that_spoke(tmp_path: Path) ->
     gcs = Peer.open(f"udpout:127.0.0.1:{port}")
     try:
         gcs.heartbeat()
-        gcs.command(31013)
+        gcs.command(CMD_ARM_TARE)
         assert gcs.wait_type("COMMAND_ACK").result == CommandResult.ACCEPTED
         assert gcs.wait_type("DEBUG_VECT").name == "ARM_FORCE"
     finally:
