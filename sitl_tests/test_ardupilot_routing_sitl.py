@@ -43,6 +43,7 @@ from mavlink_bridge.commands import (  # noqa: E402
     CMD_ARM_PERCH,
     CMD_ARM_SET_CONFIGURATION,
 )
+from payload_app.perch import PerchState  # noqa: E402
 from testsupport.harness import request_param_list, tlog_messages  # noqa: E402
 from testsupport.peer import Peer  # noqa: E402
 from testsupport.wait import wait_until  # noqa: E402
@@ -52,7 +53,6 @@ GCS = (255, 190)
 AUTOPILOT = ap.AUTOPILOT
 ATT_RATE_HZ = 20.0  # not the app's 50 Hz default: the rate must be the one the app asks for
 GCS_ATT_RATE_HZ = 4.0  # the GCS's own request, on its own link
-PERCHED, IDLE = 4, 0
 HOLD = 1  # ARM_MODE p1
 ARM_STATUS = "UNKNOWN_31010"  # as pymavlink's ardupilotmega dialect names our message
 APP_CONFIG = f"""
@@ -211,21 +211,21 @@ def test_a_perch_is_acked_in_progress_then_accepted_and_its_abort_cancels_it(
     progress = [a.progress for a in acks if a.result == mav.MAV_RESULT_IN_PROGRESS]
     assert acks[0].result == mav.MAV_RESULT_IN_PROGRESS
     assert any(0 < p < 100 for p in progress) and progress == sorted(progress), progress
-    g.wait_value("ARM_STATE", lambda v: v == PERCHED, 5.0)
+    g.wait_value("ARM_STATE", lambda v: v == PerchState.PERCHED, 5.0)
 
     mark = g.mark()
     g.command(CMD_ARM_PERCH, 2)  # release: IN_PROGRESS until stowed, then ACCEPTED
     release = _final_ack(g, mark, CMD_ARM_PERCH, 30.0)
     assert release.result == mav.MAV_RESULT_ACCEPTED
     assert _acks(g, mark, CMD_ARM_PERCH)[0].result == mav.MAV_RESULT_IN_PROGRESS
-    g.wait_value("ARM_STATE", lambda v: v == IDLE, 10.0)
+    g.wait_value("ARM_STATE", lambda v: v == PerchState.IDLE, 10.0)
 
     # a perch stopped on its way: the abort is ACCEPTED, the running start ends CANCELLED
     mark = g.mark()
     g.command(CMD_ARM_PERCH, 1, 0.25, 30.0, 0.0)
     g.wait(lambda m: m.get_type() == "COMMAND_ACK" and _from(m, APP)
            and m.command == CMD_ARM_PERCH, 10.0, "the perch's first ACK")
-    g.wait_value("ARM_STATE", lambda v: v not in (IDLE, PERCHED), 10.0)
+    g.wait_value("ARM_STATE", lambda v: v not in (PerchState.IDLE, PerchState.PERCHED), 10.0)
     g.command(CMD_ARM_PERCH, 0)
     _final_ack(g, mark, CMD_ARM_PERCH, 10.0, CommandResult.CANCELLED)
     _final_ack(g, mark, CMD_ARM_PERCH, 10.0, mav.MAV_RESULT_ACCEPTED)
@@ -233,7 +233,7 @@ def test_a_perch_is_acked_in_progress_then_accepted_and_its_abort_cancels_it(
     finals = [a.result for a in _acks(g, mark, CMD_ARM_PERCH)
               if a.result != mav.MAV_RESULT_IN_PROGRESS]
     assert sorted(finals) == [mav.MAV_RESULT_ACCEPTED, CommandResult.CANCELLED], finals
-    g.wait_value("ARM_STATE", lambda v: v == IDLE, 20.0)
+    g.wait_value("ARM_STATE", lambda v: v == PerchState.IDLE, 20.0)
     assert not _acks(g, first, CMD_ARM_PERCH, AUTOPILOT), "ArduPilot ACKed a perch"
 
 

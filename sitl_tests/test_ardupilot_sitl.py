@@ -36,6 +36,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mav  # noqa: E402
 from mavlink_bridge.commands import CMD_ARM_PERCH, CMD_ARM_SET_CONFIGURATION  # noqa: E402
 from payload_app.mission_follow import nav_script_time_code  # noqa: E402
 from payload_app.mission_plans import MissionItem  # noqa: E402
+from payload_app.perch import PerchState  # noqa: E402
 from testsupport.peer import Peer  # noqa: E402
 from testsupport.wait import for_duration, wait_until  # noqa: E402
 
@@ -156,7 +157,6 @@ PERCH_ITEM_S = 20
 CONFIG_ITEM_S = 8
 THETA_DEG = 25.0
 DO_THETA_DEG = 15.0
-STATE_PERCHED, STATE_RELEASE, STATE_STOW, STATE_IDLE = 4, 5, 6, 0
 
 
 def _flight_plan() -> list[MissionItem]:
@@ -230,10 +230,10 @@ def test_a_mission_with_payload_items_is_flown_in_auto(setup: Setup) -> None:
                   and m.seq >= 6, PERCH_ITEM_S + 15.0, "MISSION_CURRENT past item 5")
     i6 = next(i for i in range(len(g.seen) - 1, i5, -1) if g.seen[i] is left)
     states = [m.value for m in g.seen[i5:i6] if _value(m, "ARM_STATE")]
-    assert STATE_PERCHED in states, f"ARM_STATE during the perch item: {sorted(set(states))}"
-    after = states[states.index(STATE_PERCHED):]
-    assert STATE_RELEASE in after and STATE_STOW in after, after
-    assert after[-1] == STATE_IDLE, f"not stowed before item 5 ended: {after[-5:]}"
+    assert PerchState.PERCHED in states, f"ARM_STATE during the perch item: {sorted(set(states))}"
+    after = states[states.index(PerchState.PERCHED):]
+    assert PerchState.RELEASE in after and PerchState.STOW in after, after
+    assert after[-1] == PerchState.IDLE, f"not stowed before item 5 ended: {after[-5:]}"
     # the vehicle lands and disarms (ArduCopter disarms by itself on the ground)
     g.wait(lambda m: m.get_type() == "HEARTBEAT" and _from(m, AUTOPILOT) and not _armed(m),
            60.0, "the vehicle landed and disarmed")

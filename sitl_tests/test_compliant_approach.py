@@ -19,7 +19,6 @@ from payload_app.perch import PerchState
 from testsupport.harness import App, running_app
 from testsupport.wait import for_duration, wait_until
 
-APPROACH = PerchState.APPROACH
 APPROACH_THETA_DEG = 30.0
 EXTRA = """
 [perch]
@@ -71,7 +70,7 @@ def test_the_compliant_approach_gives_way_and_pushes_less(tmp_path: Path) -> Non
         def both_in_approach() -> bool:
             pump_all(apps, 0.1)
             for i, a in enumerate(apps):
-                if a.gcs.latest_value("ARM_STATE") == APPROACH:
+                if a.gcs.latest_value("ARM_STATE") == PerchState.APPROACH:
                     reached.add(i)
             return len(reached) == 2
 
@@ -84,7 +83,7 @@ def test_the_compliant_approach_gives_way_and_pushes_less(tmp_path: Path) -> Non
         assert reached == {0, 1}, what()
         marks = [a.gcs.mark() for a in apps]
         pump_all(apps, 5.0)  # the 2 s approach leg, then settling against the bar
-        assert all(a.gcs.latest_value("ARM_STATE") == APPROACH for a in apps)
+        assert all(a.gcs.latest_value("ARM_STATE") == PerchState.APPROACH for a in apps)
         theta = [settled(a, "ARM_THETA", m) for a, m in zip(apps, marks, strict=True)]
         true = [settled(a, "SIM_FTRU", m) for a, m in zip(apps, marks, strict=True)]
         est = [settled(a, "ARM_FMAG", m) for a, m in zip(apps, marks, strict=True)]

@@ -6,6 +6,7 @@ import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
 from mavlink_bridge.commands import CMD_ARM_PERCH
+from payload_app.perch import PerchState
 from testsupport.harness import running_app
 
 
@@ -19,6 +20,6 @@ def test_a_force_over_the_hard_limit_goes_limp_and_recovers(
         raised = a.gcs.wait_text("Failsafe force_limit", 25.0)
         assert ": limp" in raised.text
         a.gcs.wait_status(mav.MAV_STATE_EMERGENCY, 3.0)
-        a.gcs.wait_value("ARM_STATE", lambda v: v == 0, 5.0)
+        a.gcs.wait_value("ARM_STATE", lambda v: v == PerchState.IDLE, 5.0)
         a.gcs.wait_text("Failsafe force_limit cleared", 10.0, since=start)
         a.gcs.wait_status(mav.MAV_STATE_ACTIVE, 5.0)

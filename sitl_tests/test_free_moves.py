@@ -26,6 +26,7 @@ from pathlib import Path
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
 from mavlink_bridge.commands import CMD_ARM_PERCH
+from payload_app.perch import PerchState
 from payload_app.sim.vehicle_motion import HoverMotion
 from testsupport.contact_pushes import push_contacts
 from testsupport.free_moves import (
@@ -40,7 +41,6 @@ from testsupport.free_moves import (
 from testsupport.harness import running_app
 
 N_MOVES = 24  # ≈ 25 s of flying
-PERCHED = 4
 FORCE_TOLERANCE = 0.2  # relative, estimated vs the plant's true force (as the perch tests)
 
 
@@ -73,7 +73,7 @@ def test_a_perch_while_leaning_with_a_tip_mass_detects_the_bar(tmp_path: Path) -
             final = g.wait(lambda m: m.get_type() == "COMMAND_ACK" and m.command == CMD_ARM_PERCH
                            and m.result != mav.MAV_RESULT_IN_PROGRESS, 15.0, "final ACK")
             assert final.result == mav.MAV_RESULT_ACCEPTED
-            g.wait_value("ARM_STATE", lambda v: v == PERCHED, 5.0)
+            g.wait_value("ARM_STATE", lambda v: v == PerchState.PERCHED, 5.0)
             g.pump(1.0)
             estimated = g.latest_value("ARM_FMAG")
             true = g.latest_value("SIM_FTRU")

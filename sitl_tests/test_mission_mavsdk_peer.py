@@ -24,6 +24,7 @@ from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
 from mavlink_bridge.commands import CMD_ARM_SET_CONFIGURATION
+from payload_app.perch import PerchState
 from testsupport.harness import REPO, app_env, supervised_app, write_config
 from testsupport.peer import GCS_IDS, Peer
 from testsupport.wait import wait_until
@@ -37,7 +38,6 @@ except Exception as exc:  # the native library missing raises at import time
     pytest.skip(f"mavsdk cannot be imported ({type(exc).__name__}: {exc})",
                 allow_module_level=True)
 
-IDLE, PERCHED, RELEASING, STOWING = 0, 4, 5, 6
 FRAME = mav.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT
 
 # (command, param1, param2, param3, param4, z) — MAVSDK steps through every one of them
@@ -206,13 +206,13 @@ def test_payload_items_run_once_each_in_order_as_mavsdk_advances_the_mission(rig
     peer.advance_to(3)  # through the DO item itself, onto the waypoint: the grab is due
     obs.wait_text("Mission item 4", 5.0)
     try:
-        obs.wait_value("ARM_STATE", lambda v: v == PERCHED, 25.0)
+        obs.wait_value("ARM_STATE", lambda v: v == PerchState.PERCHED, 25.0)
     except AssertionError as e:
         raise AssertionError(f"{e}\n{rig.summary()}") from None
     peer.advance_to(5)  # loiter starts: the release after it is due
     obs.wait_text("Mission item 6", 5.0)
-    obs.wait_value("ARM_STATE", lambda v: v in (RELEASING, STOWING), 5.0)
-    obs.wait_value("ARM_STATE", lambda v: v == IDLE, 15.0)
+    obs.wait_value("ARM_STATE", lambda v: v in (PerchState.RELEASE, PerchState.STOW), 5.0)
+    obs.wait_value("ARM_STATE", lambda v: v == PerchState.IDLE, 15.0)
     peer.advance_to(8)
     obs.pump(1.5)  # let any late (duplicate) trigger show up
 

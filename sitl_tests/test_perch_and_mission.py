@@ -13,11 +13,11 @@ from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
 from mavlink_bridge.commands import CMD_ARM_PERCH, CMD_ARM_SET_CONFIGURATION
+from payload_app.perch import PerchState
 from payload_app.sim.mock_autopilot import MissionItem
 from testsupport.harness import App, running_app
 from testsupport.missions import upload, with_home
 
-PERCHED, IDLE = 4, 0
 FORCE_TOLERANCE = 0.2  # relative, estimated vs the plant's true force
 
 
@@ -37,7 +37,7 @@ def test_a_perch_command_reaches_perched_with_the_true_contact_force(app: App) -
     final = g.wait(lambda m: m.get_type() == "COMMAND_ACK" and m.command == CMD_ARM_PERCH
                    and m.result != mav.MAV_RESULT_IN_PROGRESS, 10.0, "final ACK")
     assert final.result == mav.MAV_RESULT_ACCEPTED
-    g.wait_value("ARM_STATE", lambda v: v == PERCHED, 5.0)
+    g.wait_value("ARM_STATE", lambda v: v == PerchState.PERCHED, 5.0)
     g.pump(1.0)  # settle, then compare the estimate with the plant's truth
     estimated = g.latest_value("ARM_FMAG")
     true = g.latest_value("SIM_FTRU")
@@ -49,9 +49,9 @@ def test_a_perch_command_reaches_perched_with_the_true_contact_force(app: App) -
 def test_a_release_command_unwraps_and_stows(app: App) -> None:
     g = app.gcs
     g.command(CMD_ARM_PERCH, 2)
-    g.wait_value("ARM_STATE", lambda v: v == 5, 5.0)
-    g.wait_value("ARM_STATE", lambda v: v == 6, 10.0)
-    g.wait_value("ARM_STATE", lambda v: v == IDLE, 10.0)
+    g.wait_value("ARM_STATE", lambda v: v == PerchState.RELEASE, 5.0)
+    g.wait_value("ARM_STATE", lambda v: v == PerchState.STOW, 10.0)
+    g.wait_value("ARM_STATE", lambda v: v == PerchState.IDLE, 10.0)
     g.wait_value("ARM_THETA", lambda v: abs(v) < 1.0, 5.0)
     g.wait_value("ARM_CONT", lambda v: v == 0.0, 5.0)
 

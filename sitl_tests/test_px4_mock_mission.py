@@ -10,6 +10,7 @@ from typing import Any
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
+from payload_app.perch import PerchState
 from payload_app.sim.mock_px4 import MockPx4Autopilot
 from testsupport.harness import NAV_LEG_S, App, running_app
 from testsupport.missions import from_rows, upload
@@ -58,7 +59,7 @@ def test_a_px4_mission_flown_by_the_mock_makes_the_arm_act_as_on_px4(app: App) -
     g.wait_value("ARM_THETA", lambda v: abs(v - 27.0) < 3.0, 10.0)
     grab = g.wait_text("Mission item 3: perch", 20.0, since=i_act)
     i_grab = g.seen.index(grab)
-    g.wait_value("ARM_STATE", lambda v: v != 0.0, 10.0)
+    g.wait_value("ARM_STATE", lambda v: v != PerchState.IDLE, 10.0)
     release = g.wait_text("Mission item 5: perch", 20.0, since=i_grab)
     i_rel = g.seen.index(release)
     g.wait(lambda m: m.get_type() == "STATUSTEXT" and _from_px4(m)

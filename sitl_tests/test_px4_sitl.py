@@ -47,6 +47,7 @@ from pymavlink import mavutil  # noqa: E402
 from pymavlink.dialects.v20 import ardupilotmega as mav  # noqa: E402
 
 from mavlink_bridge.commands import CMD_ARM_SET_CONFIGURATION  # noqa: E402
+from payload_app.perch import PerchState  # noqa: E402
 from sitl_tests.ardupilot import port_free  # noqa: E402
 from testsupport.harness import (  # noqa: E402
     request_param_list,
@@ -317,7 +318,7 @@ def test_a_px4_mission_with_payload_items_makes_the_arm_act_in_flight(setup: Set
     g.wait_value("ARM_THETA", lambda v: abs(v - 27.0) < 3.0, 10.0)
     grab = g.wait_text("Mission item 3: perch", 40.0, since=i_act)
     i_grab = g.seen.index(grab)
-    g.wait_value("ARM_STATE", lambda v: v != 0.0, 10.0)
+    g.wait_value("ARM_STATE", lambda v: v != PerchState.IDLE, 10.0)
     release = g.wait_text("Mission item 5: perch", 40.0, since=i_grab)
     i_rel = g.seen.index(release)
     g.wait(lambda m: m.get_type() == "STATUSTEXT" and _from(m, IDS.ap)

@@ -14,6 +14,7 @@ from mavlink_bridge.api import (
     PeerKind,
     TelemetryState,
 )
+from payload_app.perch import PerchState
 from testsupport.wait import wait_until
 
 
@@ -31,7 +32,8 @@ class FakeHandler(PayloadHandlerBase):
         self.params: list[tuple[str, float]] = []
         self.refuse_params: set[str] = set()
         self.state = TelemetryState(force_base_n=(1.0, -2.0, 3.0), theta_deg=30.0,
-                                    delta_deg=45.0, fmag_n=3.74, contact=True, perch_state=2,
+                                    delta_deg=45.0, fmag_n=3.74, contact=True,
+                                    perch_state=PerchState.APPROACH,
                                     health=Health.ACTIVE)
 
     def on_command(self, request: CommandRequest, action: ActionReporter) -> CommandOutcome:

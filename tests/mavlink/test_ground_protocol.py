@@ -9,6 +9,7 @@ from mavlink_bridge.api import CommandResult, TelemetryState
 from mavlink_bridge.commands import CMD_ARM_PERCH, CMD_ARM_SET_CONFIGURATION, DUPLICATE_WINDOW_S
 from mavlink_bridge.telemetry import Stream, encode_stream
 from payload_app.ground_protocol import CommandExchange, StatusTexts, TelemetryDecoder
+from payload_app.perch import PerchState
 from testsupport.peer import m
 
 
@@ -66,7 +67,7 @@ def test_chunked_statustext_is_reassembled() -> None:
 def test_a_snapshot_is_complete_once_every_stream_was_heard() -> None:
     dec = TelemetryDecoder()
     state = TelemetryState(force_base_n=(0.1, 0.2, 0.3), theta_deg=30.0, delta_deg=-90.0,
-                           fmag_n=0.37, contact=True, perch_state=4)
+                           fmag_n=0.37, contact=True, perch_state=PerchState.PERCHED)
     for stream in (Stream.FORCE, Stream.ANGLES):
         for msg in encode_stream(m, stream, state, 1, 1):
             dec.feed(on_the_wire(msg), 1.0)

@@ -19,6 +19,7 @@ from typing import Any
 import pytest
 
 from mavlink_bridge.dialect import MAVEXPLORER_GRAPHS
+from payload_app.perch import PerchState
 from testsupport.flight_logs import PEAK_N, write_flight
 
 
@@ -114,6 +115,7 @@ def test_each_graph_plots_the_flight(tlog: Path, monkeypatch: pytest.MonkeyPatch
     assert max(series["Fz_N"]) == pytest.approx(0.2 * PEAK_N, abs=0.01)
     assert max(series["theta_deg"]) == pytest.approx(30.0) and max(series["delta_deg"]) == 0.0
     assert sorted(set(series["contact"])) == [0.0, 1.0]
-    assert sorted(set(series["perch_state"])) == [0, 1, 2, 3, 4, 5, 6]
+    # a perch without an abort: every state but ABORT
+    assert sorted(set(series["perch_state"])) == [s for s in PerchState if s != PerchState.ABORT]
     assert max(series["Fmag_N"]) == pytest.approx(PEAK_N * 1.02, abs=0.01)
     assert series["true_N"] == []  # SIM_FTRU: the demo's only

@@ -17,6 +17,7 @@ from mavlink_bridge.telemetry import (
     default_byte_rate,
 )
 from payload_app.config import PARAM_TABLE
+from payload_app.perch import PerchState
 from testsupport.peer import m
 
 from .conftest import make_bridge
@@ -52,9 +53,10 @@ def test_force_and_named_values_carry_the_app_state(bridge, gcs) -> None:
         "ARM_FORCE", 1.0, -2.0, 3.0)
     values = {x.name: x.value for x in msgs if x.get_type() == "NAMED_VALUE_FLOAT"}
     assert values == pytest.approx({"ARM_THETA": 30.0, "ARM_DELTA": 45.0, "ARM_FMAG": 3.74,
-                                    "ARM_CONT": 1.0, "ARM_STATE": 2.0})
+                                    "ARM_CONT": 1.0, "ARM_STATE": float(PerchState.APPROACH)})
     status = [x for x in msgs if x.get_type() == "ARM_STATUS"]
-    assert status and list(status[0].force) == [1.0, -2.0, 3.0] and status[0].perch_state == 2
+    assert status and list(status[0].force) == [1.0, -2.0, 3.0]
+    assert status[0].perch_state == PerchState.APPROACH
 
 
 def test_set_message_interval_changes_and_disables_a_stream(bridge, gcs) -> None:
