@@ -46,6 +46,7 @@ from arm.servo_bus import BusReading, FaultKind, ServoBus, ServoBusError, ServoF
 from arm.tendon_mapping import TendonMapping, actuator_displacements
 from continuum_payload.errors import PayloadOperationError, best_effort
 from continuum_payload.threads import name_this_thread
+from continuum_payload.waiting import first_within
 
 log = logging.getLogger(__name__)
 
@@ -571,17 +572,18 @@ class ArmController:
 
     def wait_motion(self, motion_id: int, timeout_s: float) -> MotionStatus:
         """Block until motion ``motion_id`` finishes (thread mode) or ``timeout_s`` passes."""
-        deadline = time.monotonic() + timeout_s
-        while True:
+        def finished() -> MotionStatus | None:
             with self._lock:
                 status = self._last_motion
             if status is not None and status.motion_id >= motion_id and (
                     status.motion_id > motion_id or status.finished):
                 return status
-            if time.monotonic() > deadline:
-                raise MotionTimeoutError(
-                    f"motion {motion_id} still running after {timeout_s:g} s")
-            time.sleep(self.period_s / 2)
+            return None
+
+        status = first_within(finished, timeout_s, poll_s=self.period_s / 2)
+        if status is None:
+            raise MotionTimeoutError(f"motion {motion_id} still running after {timeout_s:g} s")
+        return status
 
     def snapshot(self) -> ControllerSnapshot:
         """The last tick's published state (immutable). Never waits for the controller's lock,

@@ -32,6 +32,7 @@ import serial
 from arm.dynamixel import control_table as ct
 from arm.dynamixel import protocol as proto
 from continuum_payload.errors import ContinuumPayloadError, PayloadInitError, PayloadOperationError
+from continuum_payload.waiting import first_within
 
 COMM_RESULT_NAMES = {
     sdk.COMM_SUCCESS: "success",
@@ -800,15 +801,16 @@ class DynamixelBus(ServoBus):
         port = self._require_port()
         result, error = self._ph.reboot(port, servo_id)
         self._check(servo_id, "REBOOT", result, error)
-        deadline = time.monotonic() + timeout_s
-        while True:
+        results: list[int] = []
+
+        def answers() -> bool:
             _model, result, _ = self._ph.ping(port, servo_id)
-            if result == sdk.COMM_SUCCESS:
-                return
-            if time.monotonic() > deadline:
-                raise ServoCommError(servo_id, f"servo {servo_id} did not come back within "
-                                               f"{timeout_s:g} s after REBOOT", result)
-            time.sleep(0.01)
+            results.append(result)
+            return bool(result == sdk.COMM_SUCCESS)
+
+        if not first_within(answers, timeout_s, poll_s=0.01):
+            raise ServoCommError(servo_id, f"servo {servo_id} did not come back within "
+                                           f"{timeout_s:g} s after REBOOT", results[-1])
 
     def reboot(self, servo_id: int, torque_on: bool = False) -> None:
         if servo_id not in self._state:

@@ -24,7 +24,6 @@ import datetime as _dt
 import json
 import math
 import os
-import time
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -35,6 +34,7 @@ from numpy.typing import ArrayLike
 
 from continuum_payload.atomic_file import atomic_write_text
 from continuum_payload.errors import PayloadInitError
+from continuum_payload.waiting import for_duration
 from estimation.force_errors import EstimationError
 from estimation.frames import (
     AttitudeBuffer,
@@ -295,13 +295,11 @@ def collect_calibration_poses(
     poses = []
     for theta, delta in poses_psi_rad:
         move_arm(theta, delta)
-        t_end = time.monotonic() + settle_s
-        while time.monotonic() < t_end:
-            source.read(timeout_s=min(0.05, max(0.0, t_end - time.monotonic())))
+        for left in for_duration(settle_s):
+            source.read(timeout_s=min(0.05, left))
         collected: list[ImuSample] = []
-        t_end = time.monotonic() + average_s
-        while time.monotonic() < t_end:
-            collected.extend(source.read(timeout_s=min(0.05, max(0.0, t_end - time.monotonic()))))
+        for left in for_duration(average_s):
+            collected.extend(source.read(timeout_s=min(0.05, left)))
         poses.append(
             pose_from_rest_samples(collected, attitude, theta, delta, max_spread_rad=max_spread_rad)
         )

@@ -24,6 +24,7 @@ from typing import Any, Protocol
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
 from continuum_payload.errors import PayloadInitError, PayloadTimeoutError
+from continuum_payload.waiting import first_within, for_duration
 from mavlink_bridge.link import mavutil  # MAVLink 2, set where the product sets it
 from payload_app.mission_plans import MissionItem
 
@@ -203,26 +204,26 @@ class SitlGcs:
 
     def pump(self, duration_s: float = 0.05) -> list[Any]:
         out = []
-        deadline = time.monotonic() + duration_s
-        while True:
-            now = time.monotonic()
-            if now >= self._next_hb:
-                self._next_hb = now + 1.0
-                self.conn.mav.heartbeat_send(mav.MAV_TYPE_GCS, mav.MAV_AUTOPILOT_INVALID, 0, 0,
-                                             mav.MAV_STATE_ACTIVE)
-            left = deadline - now
-            if left <= 0:
-                return out
+        self._heartbeat()
+        for left in for_duration(duration_s):
             m = self.conn.recv_match(blocking=True, timeout=min(left, 0.05))
             if m is not None and m.get_type() != "BAD_DATA":
                 out.append(m)
                 self.seen.append(m)
                 for listener in self.listeners:
                     listener(m)
+            self._heartbeat()
+        return out
+
+    def _heartbeat(self) -> None:
+        now = time.monotonic()
+        if now >= self._next_hb:
+            self._next_hb = now + 1.0
+            self.conn.mav.heartbeat_send(mav.MAV_TYPE_GCS, mav.MAV_AUTOPILOT_INVALID, 0, 0,
+                                         mav.MAV_STATE_ACTIVE)
 
     def wait(self, pred: Callable[[Any], bool], timeout_s: float, what: str) -> Any:
-        deadline = time.monotonic() + timeout_s
-        while time.monotonic() < deadline:
+        for _ in for_duration(timeout_s):
             for m in self.pump(0.05):
                 if pred(m):
                     return m
@@ -240,36 +241,36 @@ class SitlGcs:
 def connect_gcs(sitl: Sitl, timeout_s: float = 30.0) -> SitlGcs:
     """A GCS on SERIAL0, connected as soon as SITL listens there."""
     port = sitl.gcs_port
-    end = time.monotonic() + timeout_s
-    while True:
+
+    def connected() -> SitlGcs | None:
         if sitl.proc.poll() is not None:
             raise SitlError(f"SITL exited with code {sitl.proc.returncode} before listening; "
                             f"see {sitl.output}")
         if port_free(port):
-            if time.monotonic() > end:
-                raise SitlTimeoutError(f"SITL never listened on TCP {port}; see {sitl.output}")
-            time.sleep(0.2)
-            continue
+            return None
         try:
-            conn = mavutil.mavlink_connection(f"tcp:127.0.0.1:{port}",
-                                              source_system=GCS_IDS[0],
-                                              source_component=GCS_IDS[1],
-                                              dialect="ardupilotmega", autoreconnect=True)
-            return SitlGcs(conn)
-        except OSError:
-            if time.monotonic() > end:
-                raise
-            time.sleep(0.2)
+            return SitlGcs(mavutil.mavlink_connection(
+                f"tcp:127.0.0.1:{port}", source_system=GCS_IDS[0], source_component=GCS_IDS[1],
+                dialect="ardupilotmega", autoreconnect=True))
+        except OSError:  # listening, not accepting yet
+            return None
+
+    gcs = first_within(connected, timeout_s, poll_s=0.2)
+    if gcs is None:
+        raise SitlTimeoutError(f"SITL did not take a GCS on TCP {port} within {timeout_s:g} s; "
+                               f"see {sitl.output}")
+    return gcs
 
 
 def wait_companion_port(sitl: Sitl, timeout_s: float = 30.0) -> None:
     """SERIAL1 opens once a GCS is on SERIAL0."""
-    end = time.monotonic() + timeout_s
-    while port_free(sitl.companion_port):
-        if sitl.proc.poll() is not None or time.monotonic() > end:
-            raise SitlTimeoutError(f"SITL's SERIAL1 (TCP {sitl.companion_port}) never opened; "
-                                   f"see {sitl.output}")
-        time.sleep(0.1)
+    def opened_or_ended() -> bool:
+        return not port_free(sitl.companion_port) or sitl.proc.poll() is not None
+
+    if not first_within(opened_or_ended, timeout_s, poll_s=0.1) or port_free(
+            sitl.companion_port):
+        raise SitlTimeoutError(f"SITL's SERIAL1 (TCP {sitl.companion_port}) never opened; "
+                               f"see {sitl.output}")
 
 
 def upload(g: MavPeer, items: Sequence[MissionItem], *, target: tuple[int, int] = AUTOPILOT,
@@ -277,20 +278,21 @@ def upload(g: MavPeer, items: Sequence[MissionItem], *, target: tuple[int, int] 
     """Upload ``items`` (seq 0 = home) with MISSION_ITEM_INT; returns the MISSION_ACK type.
 
     An autopilot still starting may answer MAV_MISSION_NO_SPACE (SITL does, for its first
-    second or two): that upload is repeated until the timeout.
+    second or two): that upload is repeated until the timeout (``timeout_s`` > 0).
     """
-    end = time.monotonic() + timeout_s
-    while True:
-        result = _upload_once(g, items, target, end)
-        if result != mav.MAV_MISSION_NO_SPACE or time.monotonic() > end:
-            return result
+    result = mav.MAV_MISSION_NO_SPACE
+    for left in for_duration(timeout_s):
+        result = _upload_once(g, items, target, left)
+        if result != mav.MAV_MISSION_NO_SPACE:
+            break
         g.pump(0.5)
+    return result
 
 
 def _upload_once(g: MavPeer, items: Sequence[MissionItem], target: tuple[int, int],
-                 end: float) -> int:
+                 timeout_s: float) -> int:
     g.conn.mav.mission_count_send(*target, len(items), 0)
-    while time.monotonic() < end:
+    for _ in for_duration(timeout_s):
         for msg in g.pump(0.1):
             if not _from(msg, target):
                 continue

@@ -1,4 +1,5 @@
-"""The one wait of the tests and benchmarks (testsupport.wait)."""
+"""The one wait of the tests and benchmarks (testsupport.wait), on the product's polling
+(continuum_payload.waiting)."""
 
 from __future__ import annotations
 
@@ -6,6 +7,7 @@ import itertools
 
 import pytest
 
+from continuum_payload import waiting
 from testsupport.wait import for_duration, seconds_until, wait_until
 
 
@@ -52,3 +54,10 @@ def test_seconds_until_measures_the_wait_or_says_none() -> None:
     asked: list[int] = []
     assert seconds_until(lambda: asked.append(1), 0.03) is None
     assert len(asked) >= 2  # in the time, and once more when it was up
+
+
+def test_the_support_wait_polls_as_the_product_does() -> None:
+    assert for_duration is waiting.for_duration
+    assert waiting.first_within(lambda: 0, 0.02) is None  # the product's says None, not fails
+    calls = itertools.count()
+    assert waiting.first_within(lambda: next(calls) >= 2 and "held", 5.0, poll_s=0.0) == "held"
