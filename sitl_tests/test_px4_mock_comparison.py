@@ -47,7 +47,9 @@ from payload_app.sim.mock_px4 import (
     MockPx4Autopilot,
     text_climb,
 )
+from payload_app.sitl import upload as sitl_upload
 from testsupport.mavproxy import free_udp_port
+from testsupport.missions import from_rows
 from testsupport.wait import for_duration
 
 RUN_SIH = os.environ.get("PX4_SITL_RUN_SIH", "")
@@ -188,22 +190,21 @@ def run_script(companion_url: str, gcs_url: str, system: int = 1, *,
             m.command == CMD_ARM_SET_CONFIGURATION for _t, m in of("gcs", "COMMAND_ACK", t2)
             if m.get_srcComponent() == 1)
 
-        # mission storage: a GCS uploads, the companion downloads what was stored
-        def upload(items: list[tuple[Any, ...]]) -> int | None:
-            t = time.monotonic()
-            gcs.mav.mission_count_send(system, 1, len(items), 0)
-            sent: set[int] = set()
-            for _ in for_duration(10.0):
-                pump(0.05)
-                for _t, m in of("gcs", "MISSION_REQUEST_INT", t):
-                    if m.seq not in sent and m.seq < len(items):
-                        sent.add(m.seq)
-                        cmd, frame, p1, p2, p3, p4, x, y, z = items[m.seq]
-                        gcs.mav.mission_item_int_send(system, 1, m.seq, frame, cmd, 0, 1, p1,
-                                                      p2, p3, p4, x, y, z, 0)
-                if acks := of("gcs", "MISSION_ACK", t):
-                    return int(acks[-1][1].type)
-            return None
+        # mission storage: a GCS uploads (the product's upload, driven through the
+        # recorder's pump: what it reads is recorded as the rest), the companion downloads
+        class RecordedGcs:
+            def __init__(self) -> None:
+                self.conn, self.read = gcs, len(got["gcs"])
+
+            def pump(self, duration_s: float = 0.05) -> list[Any]:
+                pump(duration_s)
+                new = [m for _t, m in got["gcs"][self.read:]]
+                self.read = len(got["gcs"])
+                return new
+
+        def upload(rows: list[tuple[Any, ...]]) -> int:
+            return sitl_upload(RecordedGcs(), from_rows(rows), target=(system, 1),
+                               timeout_s=10.0)
 
         def download() -> list[int] | None:
             t = time.monotonic()
