@@ -55,6 +55,13 @@ class ServoBusError(ContinuumPayloadError):
     """Base class of servo bus errors."""
 
 
+class ServoRequestError(PayloadOperationError, ValueError):
+    """A request the bus cannot address: a servo id that is not on it, a goal beyond the
+    extended position range. The caller's mistake, not the servo's: on purpose not a
+    :class:`ServoBusError`, which the control loop counts as a servo that did not answer
+    (a NO_REPLY fault)."""
+
+
 class ServoConfigError(ServoBusError, PayloadInitError, ValueError):
     """A bus setting (``[servos]`` key, driver, profile) is invalid; the message names it."""
 
@@ -584,11 +591,12 @@ class DynamixelBus(ServoBus):
             for servo_id, goal in goals_ticks.items():
                 state = self._state.get(servo_id)
                 if state is None:
-                    raise ValueError(f"servo id {servo_id} is not on this bus {self.ids}")
+                    raise ServoRequestError(f"servo id {servo_id} is not on this bus {self.ids}")
                 raw = int(goal) - state.turn_offset_ticks
                 if abs(raw) > ct.EXTENDED_POSITION_LIMIT_TICKS:
-                    raise ValueError(f"goal {goal} ticks for servo {servo_id} is beyond the "
-                                     f"extended position range ±{ct.EXTENDED_POSITION_LIMIT_TICKS}")
+                    raise ServoRequestError(
+                        f"goal {goal} ticks for servo {servo_id} is beyond the extended "
+                        f"position range ±{ct.EXTENDED_POSITION_LIMIT_TICKS}")
                 if state.lost:
                     continue
                 self._sync_write.changeParam(servo_id, list(ct.GOAL_POSITION.encode(raw)))
@@ -814,7 +822,7 @@ class DynamixelBus(ServoBus):
 
     def reboot(self, servo_id: int, torque_on: bool = False) -> None:
         if servo_id not in self._state:
-            raise ValueError(f"servo id {servo_id} is not on this bus {self.ids}")
+            raise ServoRequestError(f"servo id {servo_id} is not on this bus {self.ids}")
         try:
             self._reboot_locked(servo_id, torque_on)
         finally:

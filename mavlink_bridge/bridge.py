@@ -31,6 +31,7 @@ from pathlib import Path
 from typing import Any
 
 from arm.params import ArmParams
+from continuum_payload.errors import PayloadOperationError
 from continuum_payload.threads import name_this_thread
 from mavlink_bridge import dialect
 from mavlink_bridge.api import (
@@ -82,6 +83,11 @@ from mavlink_bridge.telemetry import (
     encode_stream,
     streams_for_message,
 )
+
+
+class BridgeStateError(PayloadOperationError, RuntimeError):
+    """A bridge call that its state does not allow (starting it twice)."""
+
 
 log = logging.getLogger("mavlink_bridge")
 
@@ -222,7 +228,7 @@ class MavlinkBridge:
     # --- public API (any thread) ----------------------------------------------------------
     def start(self) -> None:
         if self._thread is not None:
-            raise RuntimeError("bridge already started")
+            raise BridgeStateError("bridge already started")
         self.link.open()
         self._thread = threading.Thread(target=self._run, name="mavlink-io", daemon=True)
         self._thread.start()

@@ -17,8 +17,14 @@ from enum import IntEnum
 from importlib import metadata as importlib_metadata
 from typing import Any
 
+from continuum_payload.errors import PayloadInitError
 from mavlink_bridge.ftp_codec import mavlink_crc32
 from mavlink_bridge.params import ParamSpec, ParamType
+
+
+class MetadataError(PayloadInitError, ValueError):
+    """Component metadata that cannot be announced (its URI does not fit the message)."""
+
 
 GENERAL_PATH = "@COMP/general.json"
 PARAMETER_PATH = "@COMP/parameter.json"
@@ -129,5 +135,5 @@ def build_metadata(table: tuple[ParamSpec, ...], component_id: int,
         version if version is not None else firmware_version()))
     uri = ftp_uri(GENERAL_PATH, component_id)
     if len(uri) >= URI_LEN:
-        raise ValueError(f"metadata URI {uri!r} does not fit COMPONENT_METADATA.uri")
+        raise MetadataError(f"metadata URI {uri!r} does not fit COMPONENT_METADATA.uri")
     return MetadataFiles(general, parameter, uri)

@@ -31,6 +31,12 @@ from types import ModuleType
 import pymavlink
 
 from continuum_payload import bytecode
+from continuum_payload.errors import PayloadInitError
+
+
+class DialectError(PayloadInitError, RuntimeError):
+    """The dialect's XML that mavgen cannot generate code from."""
+
 
 XML_PATH = Path(__file__).with_name("xml") / "continuum.xml"
 # MAVExplorer graphs of our telemetry (copy into ~/.mavproxy/; README "After the flight")
@@ -64,7 +70,7 @@ def generate(output_py: Path) -> Path:
             str(tmp_dir / MODULE_NAME), wire_protocol="2.0", language="Python3", validate=True
         )
         if not mavgen.mavgen(opts, [str(xml)]):
-            raise RuntimeError(f"mavgen failed on {XML_PATH}")
+            raise DialectError(f"mavgen failed on {XML_PATH}")
         generated = tmp_dir / f"{MODULE_NAME}.py"
         text = generated.read_text(encoding="utf-8")
         digest = xml_digest()

@@ -76,6 +76,10 @@ class FtpDecodeError(PayloadOperationError, ValueError):
     """A payload too short to hold the FTP header."""
 
 
+class FtpEncodeError(PayloadOperationError, ValueError):
+    """A packet whose data does not fit one FTP payload."""
+
+
 @dataclass(frozen=True, slots=True)
 class FtpPacket:
     """One FTP request or reply. ``data`` holds exactly the meaningful bytes."""
@@ -108,7 +112,7 @@ def decode_ftp(payload: bytes) -> FtpPacket:
 def encode_ftp(packet: FtpPacket) -> bytes:
     """Header + data (not padded: the message encoder pads to 251, MAVLink 2 trims zeros)."""
     if len(packet.data) > MAX_DATA:
-        raise ValueError(f"FTP data of {len(packet.data)} bytes exceeds {MAX_DATA}")
+        raise FtpEncodeError(f"FTP data of {len(packet.data)} bytes exceeds {MAX_DATA}")
     return HEADER.pack(packet.seq & 0xFFFF, packet.session, packet.opcode,
                        packet.data_size, packet.req_opcode, int(packet.burst_complete),
                        packet.offset & 0xFFFFFFFF) + packet.data

@@ -13,7 +13,7 @@ import errno
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 
-from continuum_payload.errors import PayloadOperationError
+from continuum_payload.errors import PayloadInitError, PayloadOperationError
 from mavlink_bridge.component_metadata import GENERAL_PATH, PARAMETER_PATH, MetadataFiles
 from mavlink_bridge.ftp_codec import FtpError
 from mavlink_bridge.param_pack import param_pck
@@ -21,6 +21,11 @@ from mavlink_bridge.params import ParamStore
 
 PARAM_PCK_PATH = "@PARAM/param.pck"
 MAX_NAME = 200  # a listing entry ("F" name TAB size NUL) always fits one 239-byte reply
+
+
+class FtpSetupError(PayloadInitError, ValueError):
+    """An FTP server or served tree built as it cannot serve: a bad served path, a path both
+    file and directory, no session allowed."""
 
 
 class FtpFileError(PayloadOperationError):
@@ -95,15 +100,15 @@ class VirtualTree:
             try:
                 parsed = parse_path(path.encode("ascii"))
             except FtpFileError as exc:
-                raise ValueError(f"bad served path {path!r}: {exc}") from None
+                raise FtpSetupError(f"bad served path {path!r}: {exc}") from None
             if (not parsed.parts or parsed.query
                     or any(len(part) > MAX_NAME for part in parsed.parts)):
-                raise ValueError(f"bad served path {path!r}")
+                raise FtpSetupError(f"bad served path {path!r}")
             self._files[parsed.parts] = vfile
             for i in range(len(parsed.parts)):
                 self._dirs.add(parsed.parts[:i])
         if set(self._files) & self._dirs:
-            raise ValueError("a served path is both a file and a directory")
+            raise FtpSetupError("a served path is both a file and a directory")
 
     def read(self, raw: bytes) -> tuple[str, bytes]:
         """(path as text, content) of the file ``raw`` names, or FtpFileError."""

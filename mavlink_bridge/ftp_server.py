@@ -42,7 +42,7 @@ from mavlink_bridge.ftp_codec import (
     encode_ftp,
     mavlink_crc32,
 )
-from mavlink_bridge.ftp_files import FtpFileError, VirtualTree
+from mavlink_bridge.ftp_files import FtpFileError, FtpSetupError, VirtualTree
 
 log = logging.getLogger(__name__)
 
@@ -91,7 +91,7 @@ class FtpServer:
         once per REFUSAL_TEXT_PERIOD_S so a client looping on a bad path cannot crowd out the
         payload's own event texts."""
         if max_sessions < 1:
-            raise ValueError("max_sessions must be at least 1")
+            raise FtpSetupError("max_sessions must be at least 1")
         self.tree = tree
         self.max_sessions = max_sessions
         self.session_timeout_s = session_timeout_s

@@ -70,6 +70,10 @@ class LinkError(ContinuumPayloadError, RuntimeError):
     """Base class of the MAVLink link's errors."""
 
 
+class LinkSetupError(LinkError, PayloadInitError, ValueError):
+    """A link built with arguments that contradict each other."""
+
+
 class LinkUrlError(LinkError, PayloadInitError, ValueError):
     """A connection string (link URL) we do not understand; the message shows the form."""
 
@@ -210,7 +214,7 @@ class MavLink:
         self._clock = clock
         self._conn: Any = None
         if tlog is not None and tlog_path is not None:
-            raise ValueError("give either tlog_path or a tlog writer, not both")
+            raise LinkSetupError("give either tlog_path or a tlog writer, not both")
         self._tlog: TlogSink | None = (
             tlog if tlog is not None
             else TlogWriter.to_file(tlog_path) if tlog_path is not None else None

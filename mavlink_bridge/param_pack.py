@@ -20,7 +20,13 @@ from collections.abc import Iterable
 from dataclasses import dataclass
 from enum import IntEnum
 
-from mavlink_bridge.params import ParamStore, ParamType
+from continuum_payload.errors import PayloadOperationError
+from mavlink_bridge.params import ParamError, ParamStore, ParamType
+
+
+class ParamPackError(ParamError, PayloadOperationError):
+    """Entries param.pck cannot hold (more than 65535, a name of 0 or too many characters)."""
+
 
 PCK_MAGIC = 0x671B
 PCK_MAGIC_WITH_DEFAULTS = 0x671C
@@ -67,14 +73,15 @@ def encode_param_pck(entries: Iterable[PckEntry], with_defaults: bool,
     items = list(entries)
     total = len(items) if total is None else total
     if not len(items) <= total <= 0xFFFF:
-        raise ValueError("param.pck holds at most 65535 parameters, and no more than the total")
+        raise ParamPackError("param.pck holds at most 65535 parameters, and no more than the total")
     magic = PCK_MAGIC_WITH_DEFAULTS if with_defaults else PCK_MAGIC
     out = bytearray(struct.pack("<HHH", magic, len(items), total))
     previous = ""
     for entry in items:
         name = entry.name.encode("ascii")
         if not 1 <= len(name) <= MAX_SUFFIX:
-            raise ValueError(f"parameter name {entry.name!r} must be 1..{MAX_SUFFIX} characters")
+            raise ParamPackError(
+                f"parameter name {entry.name!r} must be 1..{MAX_SUFFIX} characters")
         # the suffix keeps at least one character (a name that is a prefix of the previous one)
         common = min(_common_prefix(entry.name, previous), MAX_COMMON, len(name) - 1)
         suffix = name[common:]

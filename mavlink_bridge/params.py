@@ -52,6 +52,11 @@ class ParamRangeError(ParamError, PayloadOperationError):
     """A value that is NaN, not integral for an integer parameter, or outside its range."""
 
 
+class ParamTableError(ParamError, PayloadInitError):
+    """A parameter table the schema cannot back (a bug of the table or of the schema): names,
+    ranges, choices or decimal places that do not fit."""
+
+
 class ParamFileError(ParamError, PayloadInitError):
     """The persisted parameter file cannot be read (it is then ignored)."""
 
@@ -178,13 +183,13 @@ def param_table(schema: Callable[[str], KeySchema],
     """The parameters of ``defs`` with the range and default of the config key each mirrors;
     ``schema(config_key)`` is what the config schema says of that key. An enum takes the
     index range of its ``choices`` (which must be the key's choices) and its default's index.
-    Raises ValueError if the schema cannot bound a parameter (a schema bug)."""
+    Raises :class:`ParamTableError` if the schema cannot bound a parameter (a schema bug)."""
     table = []
     for d in defs:
         key = schema(d.config_key)
         if d.choices:
             if set(d.choices) != set(key.choices):
-                raise ValueError(f"{d.name}: choices {d.choices} are not the choices "
+                raise ParamTableError(f"{d.name}: choices {d.choices} are not the choices "
                                  f"{key.choices} of {d.config_key}")
             table.append(ParamSpec(d.name, d.config_key, d.type, d.unit, 0.0,
                                    float(len(d.choices) - 1), float(d.choices.index(key.default)),
@@ -192,7 +197,7 @@ def param_table(schema: Callable[[str], KeySchema],
             continue
         lo, hi = key.range.lo, key.range.hi
         if lo is None or hi is None:
-            raise ValueError(f"{d.name}: config key {d.config_key} has no range {key.range}")
+            raise ParamTableError(f"{d.name}: config key {d.config_key} has no range {key.range}")
         table.append(ParamSpec(d.name, d.config_key, d.type, d.unit, float(lo), float(hi),
                                float(key.default), d.description,
                                minimum_open=key.range.lo_open,
@@ -205,15 +210,15 @@ def param_table(schema: Callable[[str], KeySchema],
 def _check_table(table: tuple[ParamSpec, ...]) -> None:
     names = [s.name for s in table]
     if len(set(names)) != len(names):
-        raise ValueError("duplicate parameter names in the table")
+        raise ParamTableError("duplicate parameter names in the table")
     for spec in table:
         if not 0 < len(spec.name) <= PARAM_ID_LEN or not spec.name.isascii():
-            raise ValueError(f"parameter name {spec.name!r} must be 1..16 ASCII characters")
+            raise ParamTableError(f"parameter name {spec.name!r} must be 1..16 ASCII characters")
         spec.check(spec.default)
         dp = spec.decimal_places
         if dp is None or not 0 <= dp <= 7 or any(
                 round(v, dp) != v for v in (spec.minimum, spec.maximum, spec.default)):
-            raise ValueError(f"{spec.name}: decimal places must show its range and default")
+            raise ParamTableError(f"{spec.name}: decimal places must show its range and default")
 
 
 def encode_param_value(spec: ParamSpec, value: float) -> float:

@@ -84,16 +84,13 @@ class Commander:
     def parse(cls, text: str | Iterable[int]) -> Commander:
         """"255", "255:190" or [255, 190]."""
         try:
-            if isinstance(text, str):
-                parts = [int(p) for p in text.split(":")]
-            else:
-                parts = [int(p) for p in text]
-            if not 1 <= len(parts) <= 2:
-                raise ValueError
-            sysid, compid = parts[0], parts[1] if len(parts) == 2 else 0
+            parts = [int(p) for p in (text.split(":") if isinstance(text, str) else text)]
         except (TypeError, ValueError):
+            parts = []
+        if not 1 <= len(parts) <= 2:
             raise ConfigError("mavlink.allowed_commanders",
-                              f"entry {text!r}: expected 'SYSID' or 'SYSID:COMPID'") from None
+                              f"entry {text!r}: expected 'SYSID' or 'SYSID:COMPID'")
+        sysid, compid = parts[0], parts[1] if len(parts) == 2 else 0
         if not 1 <= sysid <= 255 or not 0 <= compid <= 255:
             raise ConfigError("mavlink.allowed_commanders",
                               f"entry {text!r}: sysid 1..255, compid 0..255")

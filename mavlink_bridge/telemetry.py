@@ -11,8 +11,14 @@ from enum import Enum
 from types import ModuleType
 from typing import Any
 
+from continuum_payload.errors import PayloadOperationError
 from mavlink_bridge import dialect
 from mavlink_bridge.api import TelemetryState
+
+
+class StatusTextError(PayloadOperationError, ValueError):
+    """A STATUSTEXT that cannot be chunked as asked (a long text without a chunk id)."""
+
 
 _mav = dialect.load()
 MSG_ID_HEARTBEAT: int = _mav.MAVLINK_MSG_ID_HEARTBEAT
@@ -219,7 +225,7 @@ def chunk_statustext(text: str, chunk_id: int) -> list[tuple[bytes, int, int]]:
     if len(data) <= STATUSTEXT_LEN:
         return [(data, 0, 0)]
     if not 0 < chunk_id < 65536:
-        raise ValueError("chunk_id must be 1..65535 for a chunked STATUSTEXT")
+        raise StatusTextError("chunk_id must be 1..65535 for a chunked STATUSTEXT")
     chunks = [data[i : i + STATUSTEXT_LEN] for i in range(0, len(data), STATUSTEXT_LEN)]
     if len(chunks[-1]) == STATUSTEXT_LEN:
         chunks.append(b"")

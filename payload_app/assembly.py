@@ -24,6 +24,11 @@ from continuum_payload.errors import PayloadInitError
 from estimation.calibration import FrameCalibration
 from payload_app.config import Config, ServosConfig
 
+
+class WorldDriverError(PayloadInitError, ValueError):
+    """A simulated world registered for a servo driver that runs on real hardware."""
+
+
 EMULATED_BUS_BAUD = 1_000_000
 
 
@@ -126,7 +131,7 @@ _worlds: dict[str, WorldFactory] = {}
 def register_world(driver: str, factory: WorldFactory) -> None:
     """Make ``factory`` the world of servo driver ``driver`` (one of :data:`WORLD_DRIVERS`)."""
     if driver not in WORLD_DRIVERS:
-        raise ValueError(f"servo driver {driver!r} runs on real hardware, not in a world")
+        raise WorldDriverError(f"servo driver {driver!r} runs on real hardware, not in a world")
     _worlds[driver] = factory
 
 

@@ -9,6 +9,12 @@ import os
 import sys
 from typing import Any
 
+from continuum_payload.errors import PayloadInitError
+
+
+class EstimateArgumentError(PayloadInitError, ValueError):
+    """An ``estimate`` option out of its range or malformed (the message names it)."""
+
 
 def register(subparsers: Any) -> None:
     p = subparsers.add_parser(
@@ -43,7 +49,7 @@ def register(subparsers: Any) -> None:
 
 def _arm_and_pretension(args: argparse.Namespace) -> tuple[Any, float, str]:
     """The arm parameters and pretension to replay with, and where they came from ("" = the
-    defaults). Raises ValueError / ConfigError with a message for the user."""
+    defaults). Raises :class:`EstimateArgumentError` / ConfigError with a message for the user."""
     import dataclasses
     import json
     from pathlib import Path
@@ -72,7 +78,7 @@ def _arm_and_pretension(args: argparse.Namespace) -> tuple[Any, float, str]:
         pretension = args.pretension_n
     if args.tip_mass_g is not None:
         if not (math.isfinite(args.tip_mass_g) and args.tip_mass_g >= 0.0):
-            raise ValueError(f"--tip-mass-g must be ≥ 0 g, got {args.tip_mass_g:g}")
+            raise EstimateArgumentError(f"--tip-mass-g must be ≥ 0 g, got {args.tip_mass_g:g}")
         arm = dataclasses.replace(arm, tip_mass_kg=args.tip_mass_g * 1e-3)
     return arm, pretension, source
 
@@ -84,10 +90,11 @@ def _parse_prior(text: str | None) -> Any:
         return "gravity"
     frame, _, rest = text.partition(":")
     if frame not in ("base", "world") or not rest:
-        raise ValueError(f"--prior must be gravity, base:X,Y,Z or world:X,Y,Z; got {text!r}")
+        raise EstimateArgumentError(
+            f"--prior must be gravity, base:X,Y,Z or world:X,Y,Z; got {text!r}")
     vec = [float(x) for x in rest.split(",")]
     if len(vec) != 3:
-        raise ValueError(f"--prior direction needs 3 components, got {rest!r}")
+        raise EstimateArgumentError(f"--prior direction needs 3 components, got {rest!r}")
     return (frame, vec)
 
 
@@ -117,13 +124,13 @@ def main(args: argparse.Namespace) -> int:
     try:
         prior = _parse_prior(args.prior)
         if args.tare_s < 0:
-            raise ValueError("--tare-s must be ≥ 0")
+            raise EstimateArgumentError("--tare-s must be ≥ 0")
         arm, pretension_n, source = _arm_and_pretension(args)
         options: dict[str, Any] = {"pretension_n": pretension_n}
         if prior is not None:
             if args.estimator == "paper":
-                raise ValueError("the paper estimator takes no --prior; use directional or "
-                                 "observer")
+                raise EstimateArgumentError("the paper estimator takes no --prior; use "
+                                            "directional or observer")
             options["prior"] = prior
         est = ForceEstimator.create(args.estimator, arm, **options)
     except (ValueError, EstimationError) as exc:  # a ConfigError is a ValueError

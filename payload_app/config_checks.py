@@ -14,6 +14,7 @@ from pathlib import Path
 
 from continuum_payload.schema import ConfigError
 from mavlink_bridge.link import LinkUrlError, serial_device_missing, split_url
+from mavlink_bridge.security import SigningKeyError
 from payload_app.config_sections import Config
 
 
@@ -114,13 +115,12 @@ def parse_commander(where: str, text: str) -> tuple[int, int | None]:
     """``"255:190"`` → (255, 190); ``"255"`` or ``"255:*"`` → (255, None)."""
     parts = text.split(":")
     try:
-        if len(parts) > 2:
-            raise ValueError
-        sysid = int(parts[0])
-        compid = None if len(parts) == 1 or parts[1] == "*" else int(parts[1])
+        ids = (int(parts[0]), None if len(parts) == 1 or parts[1] == "*" else int(parts[1]))
     except ValueError:
-        raise ConfigError(where, f'must look like "sysid:compid" or "sysid", got {text!r}') \
-            from None
+        ids = None
+    if ids is None or len(parts) > 2:
+        raise ConfigError(where, f'must look like "sysid:compid" or "sysid", got {text!r}')
+    sysid, compid = ids
     if not 1 <= sysid <= 255 or (compid is not None and not 0 <= compid <= 255):
         raise ConfigError(where, f"ids must be in 1..255 (component 0..255), got {text!r}")
     return sysid, compid
@@ -137,6 +137,6 @@ def read_signing_key(path: Path) -> bytes:
             pass
     if len(raw) == 32:
         return raw
-    raise ValueError(
+    raise SigningKeyError(
         f"a signing key must be 32 raw bytes or 64 hex characters; {path} has {len(raw)} bytes"
     )

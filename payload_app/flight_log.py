@@ -135,10 +135,11 @@ def _read_run_record(p: Path, flight: FlightLog, named: bool) -> FileNote:
     note = FileNote(p, "run record")
     try:
         data = json.loads(p.read_text(encoding="utf-8"))
-        if not isinstance(data, dict):
-            raise ValueError("not a JSON object")
+        why = None if isinstance(data, dict) else "not a JSON object"
     except (OSError, ValueError) as exc:
-        note.skipped = f"not a run record ({exc})"
+        why = str(exc)
+    if why is not None:
+        note.skipped = f"not a run record ({why})"
         if named:
             raise FlightLogError(f"{p}: {note.skipped}") from None
         return note

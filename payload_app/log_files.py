@@ -24,6 +24,13 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, BinaryIO, ClassVar
 
+from continuum_payload.errors import PayloadOperationError
+
+
+class LogClosedError(PayloadOperationError, ValueError):
+    """A write to a log file that was closed (the service is stopping)."""
+
+
 LOG_PREFIX = "continuum"
 
 
@@ -120,7 +127,7 @@ class RotatingLog:
 
     def write(self, data: bytes) -> None:
         if self._file is None:
-            raise ValueError(f"log {self.kind} is closed")
+            raise LogClosedError(f"log {self.kind} is closed")
         if self._size + len(data) > self.max_file_bytes and self._size > len(self.header):
             self._open_new()
         assert self._file is not None

@@ -27,6 +27,7 @@ import time
 from collections.abc import Callable
 from typing import Any
 
+from continuum_payload.errors import PayloadOperationError
 from mavlink_bridge import dialect
 from mavlink_bridge.api import (
     CommandRequest,
@@ -62,6 +63,10 @@ from payload_app.ground_protocol import (
     text_of,
 )
 from payload_app.perch import PerchState
+
+
+class ConsoleUsageError(PayloadOperationError, ValueError):
+    """A ``payload`` console command that cannot run as typed (its usage is printed)."""
 
 
 def _mavproxy_module_base() -> type:
@@ -144,7 +149,7 @@ class PayloadModule(_mavproxy_module_base()):  # type: ignore[misc]
 
         def numbers(least: int, most: int, what: str) -> list[float]:
             if not least <= len(rest) <= most:
-                raise ValueError(f"{action} takes {what}")
+                raise ConsoleUsageError(f"{action} takes {what}")
             return [float(v) for v in rest]
 
         if action == "status":
@@ -165,7 +170,7 @@ class PayloadModule(_mavproxy_module_base()):  # type: ignore[misc]
             self.start(TareRequest())
         elif action == "mode":
             if len(rest) != 1:
-                raise ValueError("mode takes limp, hold or stow")
+                raise ConsoleUsageError("mode takes limp, hold or stow")
             self.start(ModeRequest(DriveMode[rest[0].upper()]))
         elif action == "cancel":
             self.cancel()
@@ -173,11 +178,11 @@ class PayloadModule(_mavproxy_module_base()):  # type: ignore[misc]
             self._param(rest)
         elif action == "control":
             if rest not in (["take"], ["release"]):
-                raise ValueError("control takes take or release")
+                raise ConsoleUsageError("control takes take or release")
             self._send_command(CMD_ARM_CONTROL, (1.0 if rest[0] == "take" else 0.0,),
                                f"ARM_CONTROL {rest[0]}", 5.0)
         else:
-            raise ValueError(f"unknown action {action!r}")
+            raise ConsoleUsageError(f"unknown action {action!r}")
 
     def _perch(self, given: list[float]) -> None:
         missing = list(PERCH_DEFAULTS[len(given):])
@@ -193,7 +198,7 @@ class PayloadModule(_mavproxy_module_base()):  # type: ignore[misc]
 
     def _param(self, rest: list[str]) -> None:
         if len(rest) < 2 or rest[0] not in ("get", "set") or (rest[0] == "set") != (len(rest) == 3):
-            raise ValueError("param get NAME | param set NAME VALUE")
+            raise ConsoleUsageError("param get NAME | param set NAME VALUE")
         spec = param_spec(rest[1])
         if rest[0] == "get":
             self._after_params([spec.name], lambda: self._show_param(spec.name))
@@ -268,7 +273,7 @@ class PayloadModule(_mavproxy_module_base()):  # type: ignore[misc]
 
     def _target(self) -> tuple[int, int]:
         if self.ids is None:
-            raise ValueError("no heartbeat of component 191 heard yet")
+            raise ConsoleUsageError("no heartbeat of component 191 heard yet")
         return self.ids
 
     # --- MAVProxy hooks -----------------------------------------------------------------------

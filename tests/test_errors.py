@@ -99,17 +99,27 @@ def test_a_failure_tally_logs_the_first_of_a_run_and_counts_the_rest(
 def _bad_arguments() -> list[tuple[str, Callable[[], object], type[BaseException]]]:
     """(what, a call with a bad argument, the error it must raise): arguments a user can get
     wrong (a config value, a script's request), once a plain ValueError each."""
+    from arm.dynamixel.control_table import decode_fast_block
+    from arm.dynamixel.protocol import ProtocolError
     from arm.errors import InvalidParameterError
     from arm.servo_emulator import EmulatedServo, ServoEmulator
     from continuum_payload.schema import ConfigError
     from estimation.base_accel import AutopilotClock, BaseAccelInput
     from estimation.force_errors import EstimatorParameterError
     from estimation.frames import AttitudeBuffer
-    from estimation.imu.emulator import RvcEmulator
-    from estimation.imu.errors import ImuConfigError
+    from estimation.imu.emulator import RvcEmulator, waypoint_trajectory
+    from estimation.imu.errors import ImuArgumentError, ImuConfigError
+    from estimation.imu.shtp_parser import set_feature_command
     from mavlink_bridge.api import PerchAction, PerchRequest
     from mavlink_bridge.commands import CommandRequestError, encode_request
+    from mavlink_bridge.ftp_codec import FtpEncodeError, FtpPacket, encode_ftp
+    from mavlink_bridge.ftp_files import FtpSetupError, VirtualFile, VirtualTree
+    from mavlink_bridge.ftp_server import FtpServer
+    from mavlink_bridge.param_pack import ParamPackError, PckEntry, PckType, encode_param_pck
     from mavlink_bridge.security import Commander
+    from mavlink_bridge.telemetry import StatusTextError, chunk_statustext
+    from payload_app.assembly import WorldDriverError, register_world
+    from payload_app.cmd_estimate import EstimateArgumentError, _parse_prior
     from payload_app.compliance import ApproachCompliance, ComplianceSettingError
 
     return [
@@ -126,6 +136,22 @@ def _bad_arguments() -> list[tuple[str, Callable[[], object], type[BaseException
                                                               via_gripper=True)),
          CommandRequestError),
         ("commander", lambda: Commander.parse("1:2:3"), ConfigError),
+        # invariants the product's own callers keep (once plain ValueErrors too)
+        ("fast block size", lambda: decode_fast_block(b"\x00"), ProtocolError),
+        ("IMU trajectory times", lambda: waypoint_trajectory([2.0, 1.0], [(1, 0, 0, 0)] * 2),
+         ImuArgumentError),
+        ("IMU report interval", lambda: set_feature_command(0x08, 0), ImuArgumentError),
+        ("param.pck name", lambda: encode_param_pck([PckEntry("", PckType.FLOAT, 0.0, 0.0)],
+                                                    False), ParamPackError),
+        ("FTP data size", lambda: encode_ftp(FtpPacket(1, 0, 0, data=bytes(300))),
+         FtpEncodeError),
+        ("FTP served path", lambda: VirtualTree({"": VirtualFile(lambda q: b"")}),
+         FtpSetupError),
+        ("FTP sessions", lambda: FtpServer(VirtualTree({}), max_sessions=0), FtpSetupError),
+        ("STATUSTEXT chunk id", lambda: chunk_statustext("x" * 60, 0), StatusTextError),
+        ("world of a hardware driver", lambda: register_world("dynamixel", lambda *a: None),
+         WorldDriverError),
+        ("estimate prior", lambda: _parse_prior("up"), EstimateArgumentError),
     ]
 
 
@@ -138,3 +164,21 @@ def test_a_bad_argument_raises_the_trees_error_and_still_a_value_error(
     assert type(raised.value) is error, what
     assert isinstance(raised.value, ValueError), f"{what}: callers catch a ValueError"
     assert sum(isinstance(raised.value, k) for k in CATEGORIES) == 1, what
+
+
+def test_the_state_errors_are_runtime_errors_in_the_tree() -> None:
+    """A call the object's state does not allow (once a plain RuntimeError each)."""
+    from mavlink_bridge.bridge import BridgeStateError
+    from mavlink_bridge.dialect import DialectError
+    from payload_app.sim.rig import RigStateError
+    for error in (BridgeStateError, DialectError, RigStateError):
+        assert issubclass(error, RuntimeError) and issubclass(error, ContinuumPayloadError)
+
+
+def test_a_wrong_request_to_the_servo_bus_is_not_a_servo_bus_error() -> None:
+    """The control loop counts a ServoBusError as a servo that did not answer (NO_REPLY): a
+    servo id that is not on the bus is the caller's mistake, and must not be counted so."""
+    from arm.servo_bus import ServoRequestError
+    assert issubclass(ServoRequestError, ValueError)
+    assert issubclass(ServoRequestError, PayloadOperationError)
+    assert not issubclass(ServoRequestError, ServoBusError)

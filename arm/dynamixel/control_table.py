@@ -10,6 +10,8 @@ import math
 import struct
 from dataclasses import dataclass
 
+from arm.dynamixel.protocol import ProtocolError
+
 XL430_W250_MODEL_NUMBER = 1060
 TICKS_PER_REV = 4096
 RAD_PER_TICK = 2.0 * math.pi / TICKS_PER_REV
@@ -184,6 +186,6 @@ def decode_fast_block(data: bytes | bytearray) -> tuple[int, int, int, int, int]
     from the block; a sentinel other than :data:`FAST_BLOCK_SENTINEL` says the servo's
     Indirect Addresses were reset (it restarted: a brown-out)."""
     if len(data) != FAST_BLOCK_SIZE:
-        raise ValueError(f"the fast block is {FAST_BLOCK_SIZE} bytes, got {len(data)}")
+        raise ProtocolError(f"the fast block is {FAST_BLOCK_SIZE} bytes, got {len(data)}")
     sentinel, bits, load, velocity, position = _FAST_BLOCK_STRUCT.unpack(bytes(data))
     return sentinel, bits, load, velocity, position

@@ -22,6 +22,7 @@ byte-level tests.
 
 from __future__ import annotations
 
+import abc
 import contextlib
 import math
 import os
@@ -46,7 +47,7 @@ from estimation.frames import (
     slerp_wxyz,
 )
 from estimation.imu import shtp_parser as sh
-from estimation.imu.errors import ImuConfigError
+from estimation.imu.errors import ImuArgumentError, ImuConfigError
 from estimation.imu.rvc_parser import encode_rvc_frame
 
 Trajectory = Callable[[float], ArrayLike]
@@ -71,9 +72,10 @@ def waypoint_trajectory(times_s: Sequence[float], quats_wxyz: ArrayLike) -> Traj
     ts = np.asarray(times_s, dtype=float)
     qs = quat_normalize(np.asarray(quats_wxyz, dtype=float))
     if ts.ndim != 1 or qs.shape != (ts.size, 4) or ts.size == 0:
-        raise ValueError("waypoint_trajectory needs n times and an (n, 4) array of quaternions")
+        raise ImuArgumentError(
+            "waypoint_trajectory needs n times and an (n, 4) array of quaternions")
     if np.any(np.diff(ts) <= 0):
-        raise ValueError("waypoint_trajectory times must be strictly increasing")
+        raise ImuArgumentError("waypoint_trajectory times must be strictly increasing")
 
     def trajectory(t: float) -> np.ndarray:
         if t <= ts[0]:
@@ -127,7 +129,7 @@ class FaultModel:
     return_after_s: float | None = None
 
 
-class _PtyEmulator:
+class _PtyEmulator(abc.ABC):
     """Pty, symlink, pacing thread and fault injection shared by both emulators, and the
     accelerometer's reading: ``specific_force(t_s)`` (m/s², IMU axes, e.g.
     :meth:`payload_app.sim.world.SimWorld.imu_specific_force`: the tip's own motion
@@ -376,6 +378,7 @@ class _PtyEmulator:
     # -- hooks for the concrete emulators ----------------------------------------------------
     def _missed(self, frames: int) -> None:
         """``frames`` sample times passed while the emulator could not run."""
+        return
 
     def _period_s(self) -> float:
         return 1.0 / self.rate_hz
@@ -389,8 +392,9 @@ class _PtyEmulator:
     def _on_boot(self) -> None:
         return
 
+    @abc.abstractmethod
     def _tick(self, t_s: float) -> None:
-        raise RuntimeError("subclasses implement _tick")  # pragma: no cover
+        """Send what is due at ``t_s`` (each emulator its own frames)."""
 
 
 class RvcEmulator(_PtyEmulator):

@@ -20,6 +20,11 @@ class ImuConfigError(ImuError, ConfigError):
     message names it and the accepted values. A :class:`ConfigError`, as the app's own."""
 
 
+class ImuArgumentError(ImuError, PayloadInitError, ValueError):
+    """An IMU helper given values it cannot use: a trajectory with unsorted times, a report
+    interval beyond the 32 bits of a Set Feature command."""
+
+
 class ImuFrameError(ImuError, PayloadOperationError, ValueError):
     """A byte frame cannot be decoded (bad length, checksum, framing or field range)."""
 

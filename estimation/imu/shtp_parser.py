@@ -36,7 +36,7 @@ import struct
 import time
 from dataclasses import dataclass, field
 
-from estimation.imu.errors import ImuFrameError
+from estimation.imu.errors import ImuArgumentError, ImuFrameError
 from estimation.imu.sample import ImuSample
 
 FLAG = 0x7E
@@ -151,7 +151,7 @@ def set_feature_command(
 ) -> bytes:
     """The 17-byte Set Feature command (0xFD) cargo for channel 2."""
     if not 0 < report_interval_us <= 0xFFFFFFFF:
-        raise ValueError(f"report_interval_us must be in 1..2^32-1, got {report_interval_us}")
+        raise ImuArgumentError(f"report_interval_us must be in 1..2^32-1, got {report_interval_us}")
     return _FEATURE.pack(
         SET_FEATURE_COMMAND,
         report_id,

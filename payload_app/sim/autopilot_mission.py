@@ -17,11 +17,16 @@ from typing import Any
 
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
+from continuum_payload.errors import PayloadOperationError
 from mavlink_bridge.mission import is_nav_command
 from payload_app.ardupilot_storage import store
 from payload_app.mission_plans import MissionItem
 from payload_app.sim.autopilot_link import AutopilotLink
 from payload_app.sim.autopilot_messages import COPTER_MODE_LOITER, home_item, item_name
+
+
+class MissionRefusedError(PayloadOperationError, ValueError):
+    """A mission loaded directly that the autopilot's storage refuses an item of."""
 
 
 class MissionMixin:
@@ -50,12 +55,12 @@ class MissionMixin:
     def load_mission(self, items: Iterable[MissionItem]) -> None:
         """Replace the mission directly (as if a GCS uploaded it: each item goes through the
         autopilot's storage, :meth:`_store`; ArduPilot's home item 0 is added). An item the
-        autopilot would refuse raises ValueError."""
+        autopilot would refuse raises :class:`MissionRefusedError`."""
         stored: list[MissionItem] = []
         for i, it in enumerate(items, start=self.FIRST_ITEM):
             st = self._store(it)
             if isinstance(st, int):
-                raise ValueError(f"mission item {i} (command {it.command}) refused by "
+                raise MissionRefusedError(f"mission item {i} (command {it.command}) refused by "
                                  f"the autopilot's storage: MAV_MISSION_RESULT {st}")
             stored.append(st)
         with self._lock:

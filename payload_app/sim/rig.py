@@ -31,6 +31,7 @@ from numpy.typing import NDArray
 
 from arm.servo_emulator import ServoEmulator, start_emulated_bus
 from arm.tendon_mapping import save_calibration
+from continuum_payload.errors import PayloadOperationError
 from estimation.imu.emulator import NoiseModel, RvcEmulator
 from payload_app.assembly import (
     AttitudeProvider,
@@ -41,6 +42,11 @@ from payload_app.config import Config, parse_config, to_toml
 from payload_app.sim.mock_autopilot import MockAutopilot
 from payload_app.sim.vehicle_motion import HoverMotion
 from payload_app.sim.world import SimWorld
+
+
+class RigStateError(PayloadOperationError, RuntimeError):
+    """A rig call that needs the rig started."""
+
 
 SERVO_BAUD = 1_000_000
 
@@ -142,7 +148,7 @@ class EmulatedRig:
     def app_config(self, log_dir: str | Path) -> dict[str, dict[str, Any]]:
         """The app's config with its real drivers pointed at this rig (call after start)."""
         if self.imu is None:
-            raise RuntimeError("EmulatedRig.app_config() needs a started rig")
+            raise RigStateError("EmulatedRig.app_config() needs a started rig")
         data = {k: dict(v) for k, v in self.config.items()}
         data["servos"].update(driver="dynamixel", port=self.servo_port, baud=SERVO_BAUD,
                               calibration_file=str(self.directory / "tendons.json"))

@@ -21,6 +21,7 @@ from arm.servo_bus import (
     ServoModelError,
     ServoNotFoundError,
     ServoPortError,
+    ServoRequestError,
     open_servo_bus,
 )
 from arm.servo_emulator import ServoEmulator
@@ -104,6 +105,19 @@ def test_a_move_reads_back_position_and_load(emulator: ServoEmulator, bus: Dynam
         1: 2548, 2: 1548, 3: 2048, 4: 6144}
     assert reading.servos[2].load_fraction == pytest.approx(-0.25)
     assert reading.faults == ()
+
+
+def test_a_request_for_a_servo_not_on_the_bus_is_the_callers_error_not_a_fault(
+        emulator: ServoEmulator, bus: DynamixelBus) -> None:
+    # not a ServoBusError: the controller would count that as a servo not answering
+    for request in (lambda: bus.write_goal_positions({99: 2048}),
+                    lambda: bus.write_goal_positions({1: 10 ** 9}),
+                    lambda: bus.reboot(99)):
+        with pytest.raises(ServoRequestError) as raised:
+            request()
+        assert not isinstance(raised.value, ServoBusError)
+    assert bus.read().faults == ()
+    assert all(h.ok for h in bus.health().values())
 
 
 def test_velocity_is_reported_while_moving(emulator: ServoEmulator, bus: DynamixelBus) -> None:

@@ -36,7 +36,7 @@ from arm.errors import (
 )
 from arm.kinematics import tip_position, tip_rotation
 from arm.plant import ArmPlant
-from arm.servo_bus import DynamixelBus, FaultKind, ServoFault
+from arm.servo_bus import DynamixelBus, FaultKind, ServoFault, ServoRequestError
 from arm.servo_emulator import ServoEmulator
 from arm.tendon_mapping import TendonMapping
 from continuum_payload.errors import PayloadInitError
@@ -332,6 +332,16 @@ def test_a_hardware_error_stops_the_motion_and_blocks_commands_until_reboot(
     controller.reboot_servo(2)
     assert run_until_done(controller, controller.set_configuration(0.2, 0.0, 0.3)).state \
         is MotionState.DONE
+
+
+def test_a_reboot_of_a_servo_not_on_the_bus_raises_and_is_no_servo_fault(
+        controller: ArmController) -> None:
+    faults: list = []
+    controller.add_fault_listener(faults.append)
+    with pytest.raises(ServoRequestError, match="servo id 99 is not on this bus"):
+        controller.reboot_servo(99)
+    run(controller, 0.1)
+    assert faults == [] and all(h.responding for h in controller.snapshot().servo_health.values())
 
 
 def test_a_servo_that_stops_answering_fails_the_motion(controller: ArmController,
