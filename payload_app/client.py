@@ -25,6 +25,7 @@ import time
 from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 
+from continuum_payload.waiting import for_duration
 from mavlink_bridge.api import (
     CommandRequest,
     CommandResult,
@@ -277,13 +278,10 @@ class PayloadClient:
     def _explanation(self, ex: CommandExchange, texts_before: int) -> str:
         """The payload's STATUSTEXT about a command that did not end ACCEPTED (it is sent
         just after the ACK, through a rate limit: wait for it a little)."""
-        end = time.monotonic() + (0.5 if ex.final else 0.0)
-        with self._io.cond:
-            text = self._io.texts.about(ex.command, texts_before)
-            while not text and time.monotonic() < end:
-                self._io.cond.wait(0.05)
-                text = self._io.texts.about(ex.command, texts_before)
-        return text
+        with self._io.cond:  # the link notifies on every message it keeps
+            return self._io.cond.wait_for(
+                lambda: self._io.texts.about(ex.command, texts_before),
+                0.5 if ex.final else 0.0)
 
     def cancel(self, command: int | None = None, *,
                confirm_s: float = CANCEL_CONFIRM_S) -> CancelReport:
@@ -309,14 +307,13 @@ class PayloadClient:
             self._io.post(self._io.m.MAVLink_command_cancel_message(target[0], target[1], c))
         if confirm_s <= 0.0:
             return CancelReport(tuple(ids), (), ())
-        end = t0 + confirm_s
+        def confirmed_now() -> list[int]:
+            return [c for c in ids if self._io.cancelled_s.get(c, -math.inf) >= t0]
+
         with self._io.cond:
-            while True:
-                confirmed = [c for c in ids if self._io.cancelled_s.get(c, -math.inf) >= t0]
-                left = end - time.monotonic()
-                if len(confirmed) == len(ids) or left <= 0.0:
-                    break
-                self._io.cond.wait(min(left, 0.05))
+            self._io.cond.wait_for(lambda: len(confirmed_now()) == len(ids),
+                                   max(0.0, t0 + confirm_s - time.monotonic()))
+            confirmed = confirmed_now()
         stopped: list[str] = []
         with self._io.cond:
             perching = self._io.telemetry.perch_state != PerchState.IDLE
@@ -357,32 +354,30 @@ class PayloadClient:
     def wait_telemetry(self, timeout_s: float = 5.0,
                        pred: Callable[[ArmTelemetry], bool] | None = None) -> ArmTelemetry:
         """The next telemetry update (that satisfies ``pred``); TimeoutError otherwise."""
-        end = time.monotonic() + timeout_s
         with self._io.cond:
             seen = self._io.telemetry.updates
-            while True:
+
+            def update() -> ArmTelemetry | None:
+                nonlocal seen
                 self._io.check_io()
-                if self._io.telemetry.updates != seen:
-                    seen = self._io.telemetry.updates
-                    snap = self._io.snapshot(time.monotonic())
-                    if pred is None or pred(snap):
-                        return snap
-                left = end - time.monotonic()
-                if left <= 0:
-                    raise TimeoutError(f"no telemetry update from {self._io.who()} within "
-                                       f"{timeout_s:g} s")
-                self._io.cond.wait(min(left, 0.1))
+                if self._io.telemetry.updates == seen:
+                    return None
+                seen = self._io.telemetry.updates
+                snap = self._io.snapshot(time.monotonic())
+                return snap if pred is None or pred(snap) else None
+
+            got = self._io.cond.wait_for(update, timeout_s)  # notified on every update
+        if got is None:
+            raise TimeoutError(f"no telemetry update from {self._io.who()} within "
+                               f"{timeout_s:g} s")
+        return got
 
     def stream(self, duration_s: float = math.inf, *,
                period_s: float = 0.0) -> Iterator[ArmTelemetry]:
         """Snapshots as telemetry arrives (at most one per ``period_s``), for ``duration_s``.
         Ends early if the link's I/O stops."""
-        end = time.monotonic() + duration_s
         next_s = 0.0
-        while True:
-            left = end - time.monotonic()
-            if left <= 0:
-                return
+        for left in for_duration(duration_s):
             try:
                 snap = self.wait_telemetry(min(left, 1.0))
             except TimeoutError:

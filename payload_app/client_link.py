@@ -103,20 +103,20 @@ class ClientLink:
     def wait_payload(self, timeout_s: float) -> tuple[int, int]:
         """The payload's (system, component) once its heartbeat was heard; raises
         :class:`PayloadNotFoundError` if none arrives within ``timeout_s``."""
-        deadline = time.monotonic() + timeout_s
-        with self.cond:
-            while self.payload is None:
-                self.check_io()
-                left = deadline - time.monotonic()
-                if left <= 0:
-                    who = (f"system {self.want_system}, component {PAYLOAD_COMPONENT_ID}"
-                           if self.want_system else f"component {PAYLOAD_COMPONENT_ID}")
-                    raise PayloadNotFoundError(
-                        f"no heartbeat of the payload ({who}) on {self.url} within "
-                        f"{timeout_s:g} s: is the payload running, and does this link reach "
-                        "it (an autopilot forwards it to the GCS links it has heard from)?")
-                self.cond.wait(min(left, 0.1))
+        def heard() -> tuple[int, int] | None:
+            self.check_io()  # the I/O thread notifies as it stops, too
             return self.payload
+
+        with self.cond:
+            payload = self.cond.wait_for(heard, timeout_s)
+        if payload is None:
+            who = (f"system {self.want_system}, component {PAYLOAD_COMPONENT_ID}"
+                   if self.want_system else f"component {PAYLOAD_COMPONENT_ID}")
+            raise PayloadNotFoundError(
+                f"no heartbeat of the payload ({who}) on {self.url} within "
+                f"{timeout_s:g} s: is the payload running, and does this link reach "
+                "it (an autopilot forwards it to the GCS links it has heard from)?")
+        return payload
 
     def close(self) -> None:
         self._stop.set()

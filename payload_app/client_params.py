@@ -55,12 +55,8 @@ def param_set(io: ClientLink, name: str, value: float, *, retries: int,
             "after PARAM_SET: a payload with signing on ignores an unsigned set or one "
             "from a commander it does not allow")
     if not _same_float32(got, checked):
-        with io.cond:
-            end = time.monotonic() + 0.5
-            text = _param_text(io, texts_before)
-            while not text and time.monotonic() < end:
-                io.cond.wait(0.05)
-                text = _param_text(io, texts_before)
+        with io.cond:  # the link notifies on every message it keeps
+            text = io.cond.wait_for(lambda: _param_text(io, texts_before), 0.5)
         raise ParamRejectedError(
             f"{spec.name} = {_with_unit(checked, spec.unit)}: the payload kept "
             f"{_with_unit(got, spec.unit)}" + (f" ({text})" if text else ""),
@@ -102,17 +98,14 @@ def all_params(io: ClientLink, *, timeout_s: float) -> dict[str, float]:
 
 
 def _wait_param(io: ClientLink, name: str, since_s: float, timeout_s: float) -> float | None:
-    end = time.monotonic() + timeout_s
-    with io.cond:
-        while True:
-            io.check_io()
-            got = io.params.get(name)
-            if got is not None and got[3] >= since_s:
-                return got[0]
-            left = end - time.monotonic()
-            if left <= 0:
-                return None
-            io.cond.wait(min(left, 0.1))
+    def answered() -> tuple[float, int, int, float] | None:
+        io.check_io()
+        got = io.params.get(name)
+        return got if got is not None and got[3] >= since_s else None
+
+    with io.cond:  # the link notifies on every message it keeps
+        got = io.cond.wait_for(answered, timeout_s)
+    return None if got is None else got[0]
 
 
 def _param_text(io: ClientLink, since: int) -> str:

@@ -281,23 +281,21 @@ class MockAutopilot(RoutingMixin, MissionMixin):
 
         ``since_s`` (monotonic) ignores older messages; default: any message still recorded.
         """
-        deadline = time.monotonic() + timeout_s
         seen = 0  # total count of messages already checked
-        with self._cond:
-            while True:
-                first = self._received_total - len(self.received)
-                start = max(seen, first)
-                for i in range(start - first, len(self.received)):
-                    r = self.received[i]
-                    if since_s is not None and r.time_s < since_s:
-                        continue
-                    if predicate(r):
-                        return r
-                seen = self._received_total
-                remaining = deadline - time.monotonic()
-                if remaining <= 0:
-                    return None
-                self._cond.wait(min(remaining, 0.05))
+
+        def match() -> Received | None:
+            nonlocal seen
+            first = self._received_total - len(self.received)
+            start = max(seen, first)
+            seen = self._received_total
+            for i in range(start - first, len(self.received)):
+                r = self.received[i]
+                if (since_s is None or r.time_s >= since_s) and predicate(r):
+                    return r
+            return None
+
+        with self._cond:  # notified as each message is received
+            return self._cond.wait_for(match, timeout_s)
 
     def heard(self, sysid: int, compid: int) -> bool:
         with self._lock:
