@@ -32,6 +32,7 @@ import serial
 from arm.dynamixel import control_table as ct
 from arm.dynamixel import protocol as proto
 from continuum_payload.errors import ContinuumPayloadError, PayloadInitError, PayloadOperationError
+from continuum_payload.waiting import first_within
 
 COMM_RESULT_NAMES = {
     sdk.COMM_SUCCESS: "success",
@@ -52,6 +53,13 @@ SDK_BAUD_RATES = (9600, 19200, 38400, 57600, 115200, 230400, 460800, 500000, 576
 # --- exceptions -----------------------------------------------------------------------------
 class ServoBusError(ContinuumPayloadError):
     """Base class of servo bus errors."""
+
+
+class ServoRequestError(PayloadOperationError, ValueError):
+    """A request the bus cannot address: a servo id that is not on it, a goal beyond the
+    extended position range. The caller's mistake, not the servo's: on purpose not a
+    :class:`ServoBusError`, which the control loop counts as a servo that did not answer
+    (a NO_REPLY fault)."""
 
 
 class ServoConfigError(ServoBusError, PayloadInitError, ValueError):
@@ -583,11 +591,12 @@ class DynamixelBus(ServoBus):
             for servo_id, goal in goals_ticks.items():
                 state = self._state.get(servo_id)
                 if state is None:
-                    raise ValueError(f"servo id {servo_id} is not on this bus {self.ids}")
+                    raise ServoRequestError(f"servo id {servo_id} is not on this bus {self.ids}")
                 raw = int(goal) - state.turn_offset_ticks
                 if abs(raw) > ct.EXTENDED_POSITION_LIMIT_TICKS:
-                    raise ValueError(f"goal {goal} ticks for servo {servo_id} is beyond the "
-                                     f"extended position range ±{ct.EXTENDED_POSITION_LIMIT_TICKS}")
+                    raise ServoRequestError(
+                        f"goal {goal} ticks for servo {servo_id} is beyond the extended "
+                        f"position range ±{ct.EXTENDED_POSITION_LIMIT_TICKS}")
                 if state.lost:
                     continue
                 self._sync_write.changeParam(servo_id, list(ct.GOAL_POSITION.encode(raw)))
@@ -800,19 +809,20 @@ class DynamixelBus(ServoBus):
         port = self._require_port()
         result, error = self._ph.reboot(port, servo_id)
         self._check(servo_id, "REBOOT", result, error)
-        deadline = time.monotonic() + timeout_s
-        while True:
+        results: list[int] = []
+
+        def answers() -> bool:
             _model, result, _ = self._ph.ping(port, servo_id)
-            if result == sdk.COMM_SUCCESS:
-                return
-            if time.monotonic() > deadline:
-                raise ServoCommError(servo_id, f"servo {servo_id} did not come back within "
-                                               f"{timeout_s:g} s after REBOOT", result)
-            time.sleep(0.01)
+            results.append(result)
+            return bool(result == sdk.COMM_SUCCESS)
+
+        if not first_within(answers, timeout_s, poll_s=0.01):
+            raise ServoCommError(servo_id, f"servo {servo_id} did not come back within "
+                                           f"{timeout_s:g} s after REBOOT", results[-1])
 
     def reboot(self, servo_id: int, torque_on: bool = False) -> None:
         if servo_id not in self._state:
-            raise ValueError(f"servo id {servo_id} is not on this bus {self.ids}")
+            raise ServoRequestError(f"servo id {servo_id} is not on this bus {self.ids}")
         try:
             self._reboot_locked(servo_id, torque_on)
         finally:
