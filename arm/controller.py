@@ -187,7 +187,7 @@ class ControllerSnapshot:
     # _tendon_velocities), None without two recent complete readings: where the pulleys will
     # be at a later sample time (held_displacements_at)
     tendon_velocities_m_s: tuple[float, ...] | None
-    reading_time_s: float  # when the servos were read (the middle of the read)
+    reading_time_s: float  # when the servos were read (the read request left)
     goal_tendon_displacements_m: tuple[float, ...] | None  # the goals written after it
     tensions_n: tuple[float, ...] | None  # from Present Load
     servo_health: Mapping[int, ServoHealth]
@@ -389,7 +389,7 @@ class ArmController:
                 self._deadline_misses += missed
                 next_t += missed * self.period_s
             try:
-                self.tick(now)
+                self.tick()  # the tick stamps its own reading (not this loop's wake-up)
                 failures = 0
             except Exception as exc:
                 failures += 1
@@ -727,10 +727,13 @@ class ArmController:
             now = self.clock() if now is None else now
             if self._mode is Mode.STOPPED:
                 raise DriveFaultError("controller not started: call open() or start() first")
+            # The servos latch Present Position as the request reaches them: the instant the
+            # request leaves, taken here, not the tick's start (a tick that waited for the
+            # lock or the GIL stamped a reading up to 4.5 ms before it was taken) nor the
+            # read's middle (the replies' wire time and decoding put it 0.5 ms late, median,
+            # on the emulated rig; issue 12).
+            read_at = now if explicit else self.clock()
             reading = self.bus.read(now)  # faults arrive via the listener
-            # the servos latched Present Position somewhere during the read: its middle (a
-            # loaded machine can make the read itself take milliseconds)
-            read_at = now if explicit else 0.5 * (now + self.clock())
             self._re_enable_recovered(reading)
             with self._lock:
                 finished = False
