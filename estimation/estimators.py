@@ -136,6 +136,12 @@ class ForceSample:
             ``m_t·(g − a)``; without it, a moving arm's tip inertia is unknown and the
             covariance grows by (m_t·``missing_tip_accel_sigma_mps2``)² per axis while the
             reference configuration moves.
+        q_actuator_sigma_m: how uncertain ``q_actuator_m`` is (m, 1σ per tendon, taken as
+            independent), or None (exact): the servos are read at the control rate and the
+            reading is brought to the sample's time along each pulley's expected velocity
+            q̇_i, so an error in that timing (its timestamps) or in the velocity (each servo's
+            own acceleration) misses it by ∝ |q̇_i|: 0 at rest, largest in a fast move, where
+            the estimators then trust what the held displacements imply less (issue 12).
     """
 
     t_s: float
@@ -148,6 +154,7 @@ class ForceSample:
     direction_world: NDArray[np.float64] | None = None
     accel_world_mps2: NDArray[np.float64] | None = None
     specific_force_tip_mps2: NDArray[np.float64] | None = None
+    q_actuator_sigma_m: NDArray[np.float64] | None = None
 
     @classmethod
     def make(cls, t_s: float, R_world_tip: ArrayLike, psi_ref: ArrayLike, *,
@@ -155,7 +162,8 @@ class ForceSample:
              q_actuator_m: ArrayLike | None = None, direction_base: ArrayLike | None = None,
              direction_world: ArrayLike | None = None,
              accel_world_mps2: ArrayLike | None = None,
-             specific_force_tip_mps2: ArrayLike | None = None) -> ForceSample:
+             specific_force_tip_mps2: ArrayLike | None = None,
+             q_actuator_sigma_m: ArrayLike | None = None) -> ForceSample:
         """Validated construction (shapes, finiteness, rotations, unit directions)."""
         if not math.isfinite(float(t_s)):
             raise InvalidSampleError(f"t_s must be finite, got {t_s}")
@@ -169,6 +177,10 @@ class ForceSample:
         qa = None if q_actuator_m is None else np.asarray(q_actuator_m, dtype=float)
         if qa is not None and (qa.ndim != 1 or not np.isfinite(qa).all()):
             raise InvalidSampleError(f"q_actuator_m must be a finite 1-D array, got {qa}")
+        qs = None if q_actuator_sigma_m is None else np.asarray(q_actuator_sigma_m, dtype=float)
+        if qs is not None and (qa is None or qs.shape != qa.shape or not np.isfinite(qs).all()):
+            raise InvalidSampleError("q_actuator_sigma_m must be finite, of q_actuator_m's "
+                                     f"shape, and only with q_actuator_m; got {qs}")
         return cls(
             t_s=float(t_s),
             R_world_tip=_rot(R_world_tip, "R_world_tip"),
@@ -184,6 +196,7 @@ class ForceSample:
             accel_world_mps2=_vec(accel_world_mps2, 3, "accel_world_mps2"),
             specific_force_tip_mps2=_vec(specific_force_tip_mps2, 3,
                                          "specific_force_tip_mps2"),
+            q_actuator_sigma_m=qs,
         )
 
     @classmethod

@@ -18,6 +18,11 @@ measurements:
    linearised twist leaves of a force across the bending plane, ≈
    ``torsion_rel_per_rad2``·θ² (0.25/rad², 15 % at 45°, where the 3-D rod twin shows ≤ 8 %;
    the CC arc alone errs by 1.9/rad²), added as a relative error on that part.
+   When the sample says how uncertain the held displacements are
+   (``ForceSample.q_actuator_sigma_m``: a fast move read at the control rate and brought to
+   the sample's time), that uncertainty is added to this row's noise through the tendons'
+   tensions, and to the tensions' below: a reading whose timing is unsure reads neither as a
+   deflection nor as a force.
 3. Tendon tensions (servo Present Load), when the sample carries them: ``τ(w)`` with noise
    ``tension_sigma_n``. They measure the same tip rotation as the IMU (each tendon stretches by
    r·Δφ(L)), but do not depend on the base attitude or the IMU's heading drift.
@@ -241,13 +246,28 @@ class ObserverEstimator(ForceEstimator):
         i01 = 0.0
         b0 = (ub - u) / s_imu2
         b1_ = (vb - v) / s_imu2
+        # The held displacements' uncertainty (ForceSample.q_actuator_sigma_m, s_i per
+        # tendon, independent): it moves a taut tendon's tension by k·s_i, so the statics'
+        # generalised force by r·k·a_i·s_i (covariance rq), and its predicted tension.
+        qs = sample.q_actuator_sigma_m
+        qs_l = qs.tolist() if qs is not None else None
+        rq00 = rq01 = rq11 = 0.0
+        if qs_l is not None:
+            for i in range(n):
+                if taut[i]:
+                    w2 = (r * k * qs_l[i]) ** 2
+                    rq00 += w2 * ca[i] * ca[i]
+                    rq01 += w2 * ca[i] * sa[i]
+                    rq11 += w2 * sa[i] * sa[i]
         tens = self.corrected_tensions(sample) if self.use_tensions else None
         if tens is not None:
-            inv_t2 = 1.0 / self.tension_sigma_n**2
+            s_t2 = self.tension_sigma_n**2
             kr = k * r
             tl = tens.tolist()
             for i in range(n):
                 if taut[i]:
+                    # (its correlation with the statics' rows is left out)
+                    inv_t2 = 1.0 / (s_t2 + (k * qs_l[i]) ** 2 if qs_l is not None else s_t2)
                     h0 = -kr * ca[i]
                     h1 = -kr * sa[i]
                     e = (tl[i] - tau[i]) * inv_t2
@@ -287,6 +307,11 @@ class ObserverEstimator(ForceEstimator):
         Rm[0, 0] = c00
         Rm[0, 1] = Rm[1, 0] = c01
         Rm[1, 1] = c11
+        if rq00 > 0.0 or rq11 > 0.0:
+            Rm[2, 2] += rq00
+            Rm[2, 3] += rq01
+            Rm[3, 2] += rq01
+            Rm[3, 3] += rq11
         PHt = P @ H.T
         S = H @ PHt + Rm
         # LAPACK's LU solve (dgesv) through numpy. scipy's dgesv wrapper skips numpy's checks

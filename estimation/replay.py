@@ -26,6 +26,9 @@ Columns (unit; required?):
   (``ForceSample.specific_force_tip_mps2``); empty or ``nan`` = none (an SH-2 sensor without
   the accelerometer report, an arm without a tip mass, a log older than the column: the
   estimators then take the base's load for the tip, as in flight without the reading).
+- ``q_act_sigma_0_m`` … ``q_act_sigma_{n-1}_m`` (m; no): how uncertain the held displacements
+  were (``ForceSample.q_actuator_sigma_m``, 1σ per tendon: the reading brought to the
+  sample's time in a move); empty or ``nan`` = exact (at rest, a log older than the column).
 
 (*) one of the two orientation forms. The app's logger writes exactly this with
 :class:`SampleLogWriter` (which always writes the quaternion form).
@@ -92,6 +95,7 @@ def log_columns(n_tendons: int = 4) -> list[str]:
     cols += ["dir_base_x", "dir_base_y", "dir_base_z"]
     cols += list(_ACCEL_COLS)
     cols += list(_TIP_FORCE_COLS)
+    cols += [f"q_act_sigma_{i}_m" for i in range(n_tendons)]
     return cols
 
 
@@ -136,7 +140,8 @@ def sample_log_fields(sample: ForceSample, n_tendons: int = 4) -> list[str]:
     row += [_fmt(sample.psi_ref[0]), _fmt(sample.psi_ref[1])]
     for values, n in ((sample.tensions_n, n_tendons), (sample.q_actuator_m, n_tendons),
                       (sample.direction_base, 3), (sample.accel_world_mps2, 3),
-                      (sample.specific_force_tip_mps2, 3)):
+                      (sample.specific_force_tip_mps2, 3),
+                      (sample.q_actuator_sigma_m, n_tendons)):
         row += [_fmt(v) for v in values] if values is not None else ["nan"] * n
     return row
 
@@ -196,6 +201,7 @@ class LogArrays:
     direction_base: NDArray[np.float64] | None  # (N, 3), NaN = none
     accel_world_mps2: NDArray[np.float64] | None = None  # (N, 3), NaN = unknown
     specific_force_tip_mps2: NDArray[np.float64] | None = None  # (N, 3), NaN = none
+    q_actuator_sigma_m: NDArray[np.float64] | None = None  # (N, n), NaN = exact
     # the numeric columns asked for by name (e.g. the app's fx_n, contact), those the log has
     extra: dict[str, NDArray[np.float64]] = field(default_factory=dict)
 
@@ -359,6 +365,7 @@ def _arrays_from_table(A: NDArray[np.float64], header: list[str], idx: dict[str,
     psi = np.stack([col("theta_ref_rad"), col("delta_ref_rad")], axis=-1)
     tc = _cols(header, "tension_", "_n")
     qc = _cols(header, "q_act_", "_m")
+    qsc = _cols(header, "q_act_sigma_", "_m")
     dcols = ["dir_base_x", "dir_base_y", "dir_base_z"]
     return LogArrays(
         t_s=col("t_s"), R_base_tip=R_bt, R_world_base=R_wb, R_world_tip=R_wt, psi_ref=psi,
@@ -370,6 +377,8 @@ def _arrays_from_table(A: NDArray[np.float64], header: list[str], idx: dict[str,
                           if all(c in header for c in _ACCEL_COLS) else None),
         specific_force_tip_mps2=(np.stack([col(c) for c in _TIP_FORCE_COLS], axis=-1)
                                  if all(c in header for c in _TIP_FORCE_COLS) else None),
+        q_actuator_sigma_m=(np.stack([col(c) for c in qsc], axis=-1)
+                            if qc and len(qsc) == len(qc) else None),
     )
 
 
@@ -389,7 +398,10 @@ def samples_from_arrays(arr: LogArrays) -> Iterator[ForceSample]:
                                q_actuator_m=_row(arr.q_actuator_m, i),
                                direction_base=_row(arr.direction_base, i),
                                accel_world_mps2=_row(arr.accel_world_mps2, i),
-                               specific_force_tip_mps2=_row(arr.specific_force_tip_mps2, i))
+                               specific_force_tip_mps2=_row(arr.specific_force_tip_mps2, i),
+                               q_actuator_sigma_m=(_row(arr.q_actuator_sigma_m, i)
+                                                   if _row(arr.q_actuator_m, i) is not None
+                                                   else None))
 
 
 def read_sample_log(source: str | os.PathLike[str] | IO[str]) -> list[ForceSample]:

@@ -49,6 +49,17 @@ from payload_app.loop_stats import GapLog
 from payload_app.perch import PerchState
 from payload_app.telemetry import EstimateState, SampleLogRows
 
+#: The servo reading's timing against the IMU sample's, 1σ (s): the IMU frame's stamp (the
+#: lowest-latency envelope of its arrivals: 1.2-1.5 ms late, p50, on the emulated rig) and the
+#: reading's (stamped when its request leaves; the servos latch Present Position as it
+#: arrives), traced in the app's process against the emulators' true instants (issue 12).
+READING_TIMING_SIGMA_S = 0.002
+#: The extrapolation's error relative to how far it reaches: a reading brought ``dt`` to the
+#: sample along the pulleys' expected velocity misses the pulleys by ``≈ 0.4·|q̇|·|dt|``
+#: (p50; p84 0.8, p95 0.9-1.0) in free moves at top speed, with both instants true: the
+#: servos' own acceleration within a control period, which the controller does not model.
+EXTRAPOLATION_REL_SIGMA = 0.5
+
 
 class LowPass3:
     """First-order low-pass on a 3-vector with a cut-off in Hz (time-step aware)."""
@@ -264,6 +275,26 @@ class ForceEstimation:
         self._held_memo = (q, psi, q_arr)
         return psi, q_arr
 
+    def held_uncertainty(self, snap: ControllerSnapshot, t_s: float
+                         ) -> NDArray[np.float64] | None:
+        """How uncertain :meth:`held_reference`'s displacements are at the sample's time
+        ``t_s``, as ``ForceSample.q_actuator_sigma_m``: ``s_i = σ_t·|q̇_i|`` (m, per tendon),
+        with ``q̇_i`` the pulley's expected velocity and
+        ``σ_t² = READING_TIMING_SIGMA_S² + (EXTRAPOLATION_REL_SIGMA·|dt|)²``, ``dt`` how far
+        the reading is brought (at most the pairing horizon). None at rest or without a
+        velocity (nothing moves: the reading holds for any time).
+
+        Why: in a fast move a timing error of 5 ms is 1° of configuration, which the
+        estimators read as 0.1-0.2 N unless the sample says how well its reference is known
+        (issue 12); at rest and in slow moves ``s`` is ≈ 0 and nothing changes."""
+        vel, q = snap.tendon_velocities_m_s, snap.tendon_displacements_m
+        if q is None or vel is None or not any(vel) or not all(math.isfinite(x) for x in q):
+            return None  # (held_reference then takes the commands, or the reading as read)
+        h = self._pairing_horizon_s
+        dt = min(max(t_s - snap.reading_time_s, -h), h)
+        sigma_t = math.sqrt(READING_TIMING_SIGMA_S**2 + (EXTRAPOLATION_REL_SIGMA * dt) ** 2)
+        return sigma_t * np.abs(np.asarray(vel, dtype=float))
+
     def pairing_problem(self, snap: ControllerSnapshot, t_s: float) -> str | None:
         """Why the servo reading of ``snap`` cannot stand for the arm at the IMU sample's
         time ``t_s``, or None if it can (see :meth:`held_reference`):
@@ -345,12 +376,14 @@ class ForceEstimation:
                 # Built directly (not ForceSample.make): every input here comes from our own
                 # rotations and the controller, already finite and of the right shapes; the
                 # validation costs as much as the paper estimator itself.
-                psi_ref, q_held = self.held_reference(snap, float(sample.t_host_s))
+                t_s = float(sample.t_host_s)
+                psi_ref, q_held = self.held_reference(snap, t_s)
                 fs = ForceSample(
-                    t_s=float(sample.t_host_s), R_world_tip=tip.R_ned_tip,
+                    t_s=t_s, R_world_tip=tip.R_ned_tip,
                     psi_ref=psi_ref, R_world_base=tip.R_ned_base,
                     tensions_n=_finite_or_none(snap.tensions_n), q_actuator_m=q_held,
-                    accel_world_mps2=accel, specific_force_tip_mps2=self.tip_specific_force(sample))
+                    accel_world_mps2=accel, specific_force_tip_mps2=self.tip_specific_force(sample),
+                    q_actuator_sigma_m=self.held_uncertainty(snap, t_s))
                 est = estimator.update(fs)
             except (InvalidSampleError, ValueError, FloatingPointError) as exc:
                 reason = f"estimator: {exc}"

@@ -3,6 +3,7 @@ own: stand-in controller snapshots and estimator, no service, no sockets."""
 
 from __future__ import annotations
 
+import math
 from types import SimpleNamespace
 from typing import Any
 
@@ -16,7 +17,12 @@ from estimation.frames import AttitudeBuffer
 from estimation.imu.sample import ImuSample
 from mavlink_bridge.api import CommandResult
 from payload_app.cmd_demo import demo_config
-from payload_app.force_estimate import ForceEstimation, LowPass3
+from payload_app.force_estimate import (
+    EXTRAPOLATION_REL_SIGMA,
+    READING_TIMING_SIGMA_S,
+    ForceEstimation,
+    LowPass3,
+)
 from payload_app.perch import PerchState
 from payload_app.telemetry import SampleLogRows
 from tests.app.arm_fakes import Reporter
@@ -134,6 +140,27 @@ def test_a_sample_in_a_move_is_paired_only_with_a_reading_it_can_be_brought_to(
     w.fe.process(sample(10.02))
     assert fe.samples_unpaired == 2 and fe.estimates == 0 and w.published == 0
     assert fe.unpaired_reasons == {"no reading in a move": 1, "no velocity in a move": 1}
+
+
+def test_the_held_reference_says_how_well_its_timing_is_known(tmp_path) -> None:
+    """In a move the reading brought to the sample's time is as uncertain as its timing
+    along each pulley's velocity (σ_t·|q̇_i|, σ_t growing with how far it is brought): the
+    estimators then read a fast move less as force (issue 12). At rest: exact."""
+    fe = World(tmp_path, None).fe
+    vel = (0.05, -0.05, 0.0, 0.02)
+    near = fe.held_uncertainty(_snap(vel=vel), 10.0)
+    far = fe.held_uncertainty(_snap(vel=vel), 10.02)
+    assert near is not None and far is not None
+    sigma_t = READING_TIMING_SIGMA_S
+    assert near.tolist() == pytest.approx([sigma_t * abs(v) for v in vel])
+    sigma_t = math.hypot(READING_TIMING_SIGMA_S, EXTRAPOLATION_REL_SIGMA * 0.02)
+    assert far.tolist() == pytest.approx([sigma_t * abs(v) for v in vel])
+    # brought at most the pairing horizon (50 ms at 50 Hz)
+    assert fe.held_uncertainty(_snap(vel=vel), 10.2).tolist() == pytest.approx(
+        fe.held_uncertainty(_snap(vel=vel), 10.05).tolist())
+    assert fe.held_uncertainty(_snap(vel=(0.0,) * 4, moving=False), 10.02) is None
+    assert fe.held_uncertainty(_snap(vel=None), 10.0) is None
+    assert fe.held_uncertainty(_snap(q=None, vel=None), 10.0) is None
 
 
 def test_a_commanded_tare_waits_for_unloaded_samples_then_answers(tmp_path) -> None:

@@ -38,7 +38,10 @@ def make_samples(n=20):
                                     direction_base=[1.0, 0.0, 0.0] if i == 3 else None,
                                     accel_world_mps2=[0.1 * i, -1.0, 0.5] if i % 3 else None,
                                     specific_force_tip_mps2=([0.3, -0.2 * i, 9.8] if i % 4
-                                                             else None)))
+                                                             else None),
+                                    q_actuator_m=[1e-3 * i, 0.0, -1e-3, 2e-3] if i % 5 else None,
+                                    q_actuator_sigma_m=([1e-4, 2e-4, 0.0, 3e-5 * i]
+                                                        if i % 5 and i % 2 else None)))
     return out
 
 
@@ -69,6 +72,12 @@ def test_written_log_reads_back_as_the_same_samples():
             assert b.specific_force_tip_mps2 is None
         else:
             np.testing.assert_array_equal(b.specific_force_tip_mps2, a.specific_force_tip_mps2)
+        for got, want in ((b.q_actuator_m, a.q_actuator_m),  # an exact reading stays exact
+                          (b.q_actuator_sigma_m, a.q_actuator_sigma_m)):
+            if want is None:
+                assert got is None
+            else:
+                np.testing.assert_array_equal(got, want)
 
 
 def test_batch_paper_replay_equals_per_sample_estimates():
