@@ -13,8 +13,9 @@ With ``--contacts N`` it measures contacts instead (``testsupport/contact_pushes
 against the emulated rig, the arm at rest at N random poses, the world pushing the tip to
 0.5 N in 20 ms; it prints when the app decided "contact" after the push's onset and after the
 true force crossed the contact threshold (p50 / p95 / max), beside issue 12's target (0.5 N
-detected, p95 ≤ 50 ms). Both modes run with ``estimator.contact_debounce_s`` as configured
-(the product's default) or ``--debounce-s``.
+detected, p95 ≤ 50 ms). Both modes run with ``estimator.contact_debounce_s`` (the contact's
+on-debounce; the release has its own, ``contact_release_debounce_s``) as configured (the
+product's default) or ``--debounce-s``.
 
 Usage: ``python benchmarks/bench_free_moves.py [--moves N] [--seed S] [--estimator KIND]
 [--tilt-deg D] [--realtime] [--contacts N [--debounce-s S]]``.
@@ -60,7 +61,8 @@ def main() -> None:
     ap.add_argument("--contacts", type=int, default=0,
                     help="measure N pushes of 0.5 N on the arm at rest instead of free moves")
     ap.add_argument("--debounce-s", type=float, default=None,
-                    help="estimator.contact_debounce_s (default: the product's)")
+                    help="estimator.contact_debounce_s, the on-debounce (default: the "
+                         "product's)")
     args = ap.parse_args()
     if args.contacts > 0:
         with tempfile.TemporaryDirectory() as tmp:

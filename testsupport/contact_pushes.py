@@ -7,7 +7,7 @@ against the rig (:class:`payload_app.sim.rig.EmulatedRig`: emulated servos with 
 the BNO08x on a pty, the mocked autopilot) in this process, so the world's force is this
 process's to set (:meth:`payload_app.sim.world.SimWorld.push`) and its true value to watch.
 The arm carries the demo's 40 g tip mass; the product's contact thresholds decide (0.3 N on,
-0.15 N off, ``estimator.contact_debounce_s``).
+0.15 N off, ``estimator.contact_debounce_s`` on, ``contact_release_debounce_s`` off).
 
 Each push: the arm goes to a random bent pose (θ 10–40°, any δ), settles, and the world pushes
 its tip against the bending direction, in the bending plane, ramping to ``force_n`` (0.5 N) in
