@@ -41,6 +41,7 @@ from estimation.force import (
     tendon_displacements_uv,
     tendon_tensions_uv,
     tip_rotation_uv,
+    unloaded_configuration_cov_uv,
 )
 from estimation.force_errors import InvalidSampleError, UnknownEstimatorError
 from estimation.projection import uv_from_orientation_scalar
@@ -594,11 +595,32 @@ class PaperEstimator(ForceEstimator):
         psi_bar = np.array([math.atan2(math.hypot(r13, r23), Rl[2][2]), math.atan2(r23, r13)])
         valid = math.isfinite(f[0] + f[1] + f[2])
         cov = self._covariance(th, de)
+        if sample.q_actuator_sigma_m is not None and sample.q_actuator_m is not None:
+            cov = cov + self._reference_covariance(sample, th, de)
         extra = self.self_load_covariance(sample)
         if extra > 0.0:
             cov = cov + extra * _EYE3
         return ForceEstimate(sample.t_s, F, cov, valid, psi_bar,
                              reason="" if valid else "non-finite estimate")
+
+    def _reference_covariance(self, sample: ForceSample, th: float, de: float
+                              ) -> NDArray[np.float64]:
+        """What an uncertain reference (``ForceSample.q_actuator_sigma_m``) adds: ψ_ref's
+        covariance through F = G·(ψ̄ − ψ_ref) (the estimate is unchanged: it has no other
+        reference; its covariance says how well it knows this one)."""
+        assert sample.q_actuator_m is not None and sample.q_actuator_sigma_m is not None
+        cov_w = unloaded_configuration_cov_uv(sample.q_actuator_m, sample.q_actuator_sigma_m,
+                                              self.params)
+        if th <= 1e-9:
+            return np.zeros((3, 3))
+        cst = cc_constants(self.params)
+        J = jacobian_v_psi(np.array([th, de]), self.params)
+        u, v = th * math.cos(de), th * math.sin(de)
+        # K·∂ψ/∂w, with K_δδ ∝ θ² against ∂δ/∂w ∝ 1/θ²: regular as θ → 0
+        KJ = np.array([[cst.paper_k_theta * u / th, cst.paper_k_theta * v / th],
+                       [-cst.paper_k_delta_per_theta2 * v, cst.paper_k_delta_per_theta2 * u]])
+        G = np.linalg.pinv(J.T, rcond=1e-12) @ KJ
+        return np.asarray(G @ cov_w @ G.T, dtype=float)
 
 
 @dataclass(frozen=True)
@@ -780,6 +802,17 @@ class DirectionalEstimator(ForceEstimator):
             frac_d = a_d * a_d / aa  # share of f coming through that component
             kt = self.torsion_rel_per_rad2 * th2 * frac_d
             var_f += (kt / (1.0 + kt) * f_mean) ** 2  # relative to the (inflated) estimate
+        qs = sample.q_actuator_sigma_m
+        if qs is not None and sample.q_actuator_m is not None:
+            # an uncertain reference (ForceSample.q_actuator_sigma_m), tendon by tendon
+            for i, s_i in enumerate(qs.tolist()):
+                if s_i != 0.0:
+                    qp, qm = list(q_a), list(q_a)
+                    qp[i] += s_i
+                    qm[i] -= s_i
+                    df = 0.5 * (self._magnitude(u, v, qp, dt, f_b, f_t, dj)[0]
+                                - self._magnitude(u, v, qm, dt, f_b, f_t, dj)[0])
+                    var_f += df * df
         var_f += self.self_load_covariance(sample)
         cov = var_f * np.outer(d, d)
         mass = f_mean / GRAVITY_M_S2 if gravity else None

@@ -322,6 +322,38 @@ def unloaded_configuration_uv(q_actuator_m: ArrayLike, params: ArmParams) -> tup
     return u, v
 
 
+def unloaded_configuration_cov_uv(q_actuator_m: ArrayLike, sigma_m: ArrayLike,
+                                  params: ArmParams) -> NDArray[np.float64]:
+    """The covariance (2×2, rad²) of :func:`unloaded_configuration_uv` when each held
+    displacement ``q_i`` is uncertain by ``sigma_m[i]`` (1σ, independent): on the taut set at
+    the solution the root is linear in q, ``∂w/∂q_i = M⁻¹·k·r·a_i`` with
+    ``M = k_b·I + k·r²·Σ_taut a_i·a_iᵀ``; a slack tendon moves nothing."""
+    cst = cc_constants(params)
+    q = [float(x) for x in np.asarray(q_actuator_m, dtype=float).ravel()]
+    sig = [float(x) for x in np.asarray(sigma_m, dtype=float).ravel()]
+    u, v = unloaded_configuration_uv(q, params)
+    r = cst.pitch_radius_m
+    k = cst.tendon_n_per_m
+    kr2 = k * r * r
+    m00 = m11 = cst.bending_nm_per_rad
+    m01 = 0.0
+    taut = [q[i] - r * (c * u + s_ * v) > 0.0
+            for i, (c, s_) in enumerate(zip(cst.cos_alpha, cst.sin_alpha, strict=True))]
+    for i, (c, s_) in enumerate(zip(cst.cos_alpha, cst.sin_alpha, strict=True)):
+        if taut[i]:
+            m00 += kr2 * c * c
+            m01 += kr2 * c * s_
+            m11 += kr2 * s_ * s_
+    det = m00 * m11 - m01 * m01
+    cov = np.zeros((2, 2))
+    for i, (c, s_) in enumerate(zip(cst.cos_alpha, cst.sin_alpha, strict=True)):
+        if taut[i] and sig[i] != 0.0:
+            b0, b1 = k * r * c * sig[i], k * r * s_ * sig[i]
+            d = np.array([(m11 * b0 - m01 * b1) / det, (m00 * b1 - m01 * b0) / det])
+            cov += np.outer(d, d)
+    return cov
+
+
 # -- the paper's estimator -----------------------------------------------------------------------
 def jacobian_v_psi(psi: ArrayLike, params: ArmParams) -> NDArray[np.float64]:
     """J_vψ = ∂ᵇp/∂[θ, δ] (m/rad), shape (..., 3, 2), with the 0/0 terms taken as limits."""

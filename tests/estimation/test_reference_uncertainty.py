@@ -13,6 +13,7 @@ from arm.kinematics import tip_rotation
 from arm.statics import equilibrium_configuration
 from arm.tendon_mapping import actuator_displacements
 from estimation.estimators import ForceEstimator, ForceSample
+from estimation.force import unloaded_configuration_cov_uv, unloaded_configuration_uv
 from estimation.force_errors import InvalidSampleError
 from payload_app.force_estimate import READING_TIMING_SIGMA_S
 
@@ -88,3 +89,35 @@ def test_the_uncertainty_needs_held_displacements_of_its_shape() -> None:
     with pytest.raises(InvalidSampleError, match="q_actuator_sigma_m"):
         ForceSample.make(0.0, R, [0.3, 0.2], q_actuator_m=[0.0] * 4,
                          q_actuator_sigma_m=[math.nan] * 4)
+
+
+@pytest.mark.parametrize("psi", [[0.0, 0.0], [0.3, 0.7], [0.6, -2.5]])
+def test_the_unloaded_configurations_covariance_is_its_derivative_through_the_tendons(
+        psi: list[float]) -> None:
+    q = actuator_displacements(np.array(psi), P, pretension_n=PRETENSION_N)
+    sigma = np.array([2e-5, 1e-5, 0.0, 3e-5])
+    want = np.zeros((2, 2))
+    for i, s_i in enumerate(sigma):
+        e = np.zeros(4)
+        e[i] = s_i
+        d = 0.5 * (np.array(unloaded_configuration_uv(q + e, P))
+                   - np.array(unloaded_configuration_uv(q - e, P)))
+        want += np.outer(d, d)
+    np.testing.assert_allclose(unloaded_configuration_cov_uv(q, sigma, P), want,
+                               rtol=1e-6, atol=1e-16)
+
+
+@pytest.mark.parametrize("kind", ["paper", "directional"])
+def test_the_static_estimators_say_so_in_their_covariance_not_their_estimate(
+        kind: str) -> None:
+    psi = np.array([0.5, math.radians(30.0)])
+    q = actuator_displacements(psi, P, pretension_n=PRETENSION_N)
+    force = np.array([-0.3, 0.1, 0.05])
+    R = tip_rotation(equilibrium_configuration(q, P, force), P)
+    opts = {"prior": ("base", list(force / np.linalg.norm(force)))} \
+        if kind == "directional" else {}
+    exact, unsure = (ForceEstimator.create(kind, P, **opts).update(ForceSample.make(
+        0.0, R, psi, q_actuator_m=q, q_actuator_sigma_m=s)) for s in (None, [2e-4] * 4))
+    np.testing.assert_array_equal(unsure.force_base_n, exact.force_base_n)
+    # 0.2 mm on each tendon: at least (0.045 N)² more
+    assert np.trace(unsure.covariance_n2) > np.trace(exact.covariance_n2) + 0.002
