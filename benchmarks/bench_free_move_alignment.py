@@ -20,7 +20,9 @@ configuration, and the contact detections:
   reading as read,
 - ``as_read``: the held configuration as the servos were last read (before issue 12's fix),
 - ``aligned``: the reading brought to the IMU sample's time
-  (:func:`arm.controller.held_displacements_at`, what the service does now),
+  (:func:`arm.controller.held_displacements_at`),
+- ``aligned_with_sigma``: the same, with how uncertain that is
+  (:func:`payload_app.force_estimate.held_uncertainty_at`: what the service does now),
 - ``exact``: the pulley positions at the IMU sample's own time (the floor: what perfect
   timing would leave; IMU noise and the estimator).
 
@@ -64,7 +66,7 @@ from estimation.estimators import ForceEstimator, ForceSample
 from estimation.force import unloaded_configuration_uv
 from estimation.selfload import specific_load_base
 from payload_app.config import parse_config
-from payload_app.force_estimate import LowPass3
+from payload_app.force_estimate import LowPass3, held_uncertainty_at
 from payload_app.startup import estimator_options
 
 PHYSICS_STEP_S = 0.001
@@ -167,7 +169,7 @@ class Channel:
         self.lowpass = LowPass3(e.filter_cutoff_hz)
         self.contact = ContactDetector(e.contact_threshold_n, e.release_threshold_n,
                                        debounce_on_s=e.contact_debounce_s,
-                                       debounce_off_s=e.contact_debounce_s)
+                                       debounce_off_s=e.contact_release_debounce_s)
         self.fmag: list[float] = []
         self.raw: list[float] = []
         self.angle_deg: list[float] = []
@@ -175,15 +177,17 @@ class Channel:
         self.contact_events = 0
 
     def update(self, t: float, R_base_tip: Any, q: tuple[float, ...],
-               w_true: tuple[float, float], s_tip: Any = None) -> bool:
-        """One IMU sample; ``s_tip``: the tip accelerometer's reading (a_tip − g, tip frame)."""
+               w_true: tuple[float, float], s_tip: Any = None, q_sigma: Any = None) -> bool:
+        """One IMU sample; ``s_tip``: the tip accelerometer's reading (a_tip − g, tip frame);
+        ``q_sigma``: how uncertain ``q`` is (``ForceSample.q_actuator_sigma_m``)."""
         w_ref = unloaded_configuration_uv(q, self.params)
         self.angle_deg.append(math.degrees(math.hypot(w_true[0] - w_ref[0],
                                                       w_true[1] - w_ref[1])))
         fs = ForceSample(t_s=t, R_world_tip=R_base_tip, psi_ref=np.array(_psi(w_ref)),
                          R_world_base=np.eye(3), tensions_n=None,
                          q_actuator_m=np.asarray(q, dtype=float),
-                         accel_world_mps2=np.zeros(3), specific_force_tip_mps2=s_tip)
+                         accel_world_mps2=np.zeros(3), specific_force_tip_mps2=s_tip,
+                         q_actuator_sigma_m=q_sigma)
         est = self.est.update(fs)
         f = est.force_base_n if est.valid else np.zeros(3)
         self.raw.append(float(np.linalg.norm(f)))
@@ -268,7 +272,7 @@ def free_moves(n_moves: int, rate_hz: float, seed: int, theta_max_deg: float,
                tip_mass_kg: float = 0.0) -> dict[str, Any]:
     cfg = parse_config({**HARNESS, "arm": {"tip_mass_kg": tip_mass_kg}})
     rig = Rig(rate_hz, cfg, seed)
-    names = ("before", "as_read", "aligned", "exact") + (
+    names = ("before", "as_read", "aligned", "aligned_with_sigma", "exact") + (
         ("aligned_no_accelerometer",) if tip_mass_kg > 0.0 else ())
     channels = {name: Channel(rig.params, cfg) for name in names}
     horizon = 2.0 * rig.period
@@ -288,6 +292,8 @@ def free_moves(n_moves: int, rate_hz: float, seed: int, theta_max_deg: float,
         s_tip = tip_accelerometer(rig, psi) if tip_mass_kg > 0.0 else None
         for name, q in (("as_read", q_read), ("aligned", q_aligned), ("exact", q_exact)):
             channels[name].update(t, R, q, w_true, s_tip)
+        channels["aligned_with_sigma"].update(t, R, q_aligned, w_true, s_tip,
+                                              held_uncertainty_at(snap, t, horizon))
         if tip_mass_kg > 0.0:
             channels["aligned_no_accelerometer"].update(t, R, q_aligned, w_true)
         # the simulation before issue 12's fix: the IMU saw the plant as the servo emulator

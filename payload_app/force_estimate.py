@@ -61,6 +61,27 @@ READING_TIMING_SIGMA_S = 0.002
 EXTRAPOLATION_REL_SIGMA = 0.5
 
 
+def held_uncertainty_at(snap: ControllerSnapshot, t_s: float, horizon_s: float
+                        ) -> NDArray[np.float64] | None:
+    """How uncertain the held displacements brought to the sample's time ``t_s``
+    (:func:`arm.controller.held_displacements_at`, by at most ``horizon_s``) are, as
+    ``ForceSample.q_actuator_sigma_m``: ``s_i = σ_t·|q̇_i|`` (m, per tendon), with ``q̇_i``
+    the pulley's expected velocity and
+    ``σ_t² = READING_TIMING_SIGMA_S² + (EXTRAPOLATION_REL_SIGMA·|dt|)²``, ``dt`` how far the
+    reading is brought. None at rest or without a velocity (nothing moves: the reading holds
+    for any time).
+
+    Why: in a fast move a timing error of 5 ms is 1° of configuration, which the estimators
+    read as 0.1-0.2 N unless the sample says how well its reference is known (issue 12); at
+    rest and in slow moves ``s`` is ≈ 0 and nothing changes."""
+    vel, q = snap.tendon_velocities_m_s, snap.tendon_displacements_m
+    if q is None or vel is None or not any(vel) or not all(math.isfinite(x) for x in q):
+        return None  # (held_reference then takes the commands, or the reading as read)
+    dt = min(max(t_s - snap.reading_time_s, -horizon_s), horizon_s)
+    sigma_t = math.sqrt(READING_TIMING_SIGMA_S**2 + (EXTRAPOLATION_REL_SIGMA * dt) ** 2)
+    return sigma_t * np.abs(np.asarray(vel, dtype=float))
+
+
 class LowPass3:
     """First-order low-pass on a 3-vector with a cut-off in Hz (time-step aware)."""
 
@@ -277,23 +298,8 @@ class ForceEstimation:
 
     def held_uncertainty(self, snap: ControllerSnapshot, t_s: float
                          ) -> NDArray[np.float64] | None:
-        """How uncertain :meth:`held_reference`'s displacements are at the sample's time
-        ``t_s``, as ``ForceSample.q_actuator_sigma_m``: ``s_i = σ_t·|q̇_i|`` (m, per tendon),
-        with ``q̇_i`` the pulley's expected velocity and
-        ``σ_t² = READING_TIMING_SIGMA_S² + (EXTRAPOLATION_REL_SIGMA·|dt|)²``, ``dt`` how far
-        the reading is brought (at most the pairing horizon). None at rest or without a
-        velocity (nothing moves: the reading holds for any time).
-
-        Why: in a fast move a timing error of 5 ms is 1° of configuration, which the
-        estimators read as 0.1-0.2 N unless the sample says how well its reference is known
-        (issue 12); at rest and in slow moves ``s`` is ≈ 0 and nothing changes."""
-        vel, q = snap.tendon_velocities_m_s, snap.tendon_displacements_m
-        if q is None or vel is None or not any(vel) or not all(math.isfinite(x) for x in q):
-            return None  # (held_reference then takes the commands, or the reading as read)
-        h = self._pairing_horizon_s
-        dt = min(max(t_s - snap.reading_time_s, -h), h)
-        sigma_t = math.sqrt(READING_TIMING_SIGMA_S**2 + (EXTRAPOLATION_REL_SIGMA * dt) ** 2)
-        return sigma_t * np.abs(np.asarray(vel, dtype=float))
+        """:func:`held_uncertainty_at` with the service's pairing horizon."""
+        return held_uncertainty_at(snap, t_s, self._pairing_horizon_s)
 
     def pairing_problem(self, snap: ControllerSnapshot, t_s: float) -> str | None:
         """Why the servo reading of ``snap`` cannot stand for the arm at the IMU sample's
