@@ -13,7 +13,10 @@ emulator, the perch bar, and the mocked ArduPilot (the app's TCP link like SITL'
   routing, as a GCS sees it): p50/p99/max in ms. ARM_FORCE's ``time_usec`` is the IMU sample's
   time on the host's clock (CLOCK_MONOTONIC, shared by both processes), so each DEBUG_VECT is
   matched to the frame written nearest that time (among those written before the DEBUG_VECT
-  arrived), and the two stages are reported apart: ``frame_to_sample`` (the sample's time
+  arrived). ``summary.app_read_to_sent_p50_ms``/``_p99_ms`` are the app's own part, from its
+  run summary (``imu_read_to_published_ms``: the frame's bytes read from the pty to its
+  DEBUG_VECT sent); the rest is the app's wake-up, the autopilot's routing and the GCS. The
+  two stages are reported apart: ``frame_to_sample`` (the sample's time
   minus the frame's write) and ``sample_to_gcs`` (estimate, telemetry, autopilot routing,
   UDP). The app stamps a sample with when the sensor sent it (``RvcParser``'s frame clock:
   the frame grid at the earliest arrival seen), which is before most frames' writes (the
@@ -414,6 +417,11 @@ def summary(latency_runs: list[dict[str, Any]], nominal_runs: list[dict[str, Any
         "latency_p50_ms": stat([r["latency_ms"]["p50"] for r in latency_runs]),
         "latency_p99_ms": stat([r["latency_ms"]["p99"] for r in latency_runs]),
         "latency_target_p99_ms": TARGETS["latency_p99_ms"],
+        # the app's own part (its run summary): the RVC frame's bytes read -> ARM_FORCE sent
+        "app_read_to_sent_p50_ms": stat([p50 for r in latency_runs
+                                         if (p50 := _app_latency(r, "p50")) is not None]),
+        "app_read_to_sent_p99_ms": stat([p99 for r in latency_runs
+                                         if (p99 := _app_latency(r, "p99")) is not None]),
         "cpu_percent_nominal": stat([r["cpu_percent_of_one_core"] for r in nominal_runs]),
         "cpu_percent_by_thread_nominal": {  # medians over the runs: where the CPU goes
             name: round(float(np.median([r.get("cpu_percent_by_thread", {}).get(name, 0.0)
@@ -425,6 +433,13 @@ def summary(latency_runs: list[dict[str, Any]], nominal_runs: list[dict[str, Any
         "cpu_target_percent": TARGETS["cpu_percent_nominal"],
         "deadline_misses_since_ready_nominal": [misses(r) for r in nominal_runs],
     }
+
+
+def _app_latency(run: dict[str, Any], which: str) -> float | None:
+    """The app's own ``imu_read_to_published_ms`` figure ``which`` of a run, if it said."""
+    figures = (run.get("app_run_summary") or {}).get("imu_read_to_published_ms") or {}
+    value = figures.get(which)
+    return None if value is None or not figures.get("n") else float(value)
 
 
 def target(value: dict[str, float] | None, limit: float) -> dict[str, Any]:

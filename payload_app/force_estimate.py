@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import math
 import threading
+import time
 from collections import deque
 from collections.abc import Callable
 from typing import Any, Protocol
@@ -45,7 +46,7 @@ from estimation.force_errors import InvalidSampleError
 from estimation.frames import AttitudeBuffer, tip_and_base_in_ned
 from mavlink_bridge.api import ActionReporter, CommandResult, DenyReason
 from mavlink_bridge.bridge import Severity
-from payload_app.loop_stats import GapLog
+from payload_app.loop_stats import GapLog, LatencyWindow
 from payload_app.perch import PerchState
 from payload_app.telemetry import EstimateState, SampleLogRows
 
@@ -166,6 +167,10 @@ class ForceEstimation:
             "not used (massless arm)"
         self.imu_samples = 0
         self.estimates = 0
+        #: from a sample's bytes read (``t_read_s``) to its estimate published (and sent,
+        #: with ``mavlink.force_on_sample``): the service's own part of the IMU → telemetry
+        #: latency (the run summary's ``imu_read_to_published_ms``)
+        self.publish_latency = LatencyWindow()
         self.samples_unpaired = 0
         #: why samples were skipped unpaired (see :meth:`pairing_problem`), counted
         self.unpaired_reasons: dict[str, int] = {}
@@ -421,6 +426,9 @@ class ForceEstimation:
                 self.last_valid_s = sample.t_host_s
         self.estimates += 1
         self._on_estimate()  # first: lowest latency
+        t_read = getattr(sample, "t_read_s", None)
+        if t_read is not None:
+            self.publish_latency.note(time.monotonic() - t_read)
         perch_state = self._perch_state()
         if fs is not None and not snap.motion_active and perch_state is PerchState.IDLE:
             self.tare_samples.append(fs)

@@ -70,6 +70,29 @@ class LoopStats:
                               _pct(busy, 99) * 1e3)
 
 
+class LatencyWindow:
+    """The latencies (s) of the last ``window`` events (one writing thread; any reader), as
+    ``{"n", "p50", "p99", "max"}`` in ms (``n``: all events noted)."""
+
+    def __init__(self, window: int = 2048) -> None:
+        self.n = 0
+        self._values: deque[float] = deque(maxlen=window)
+        self._lock = threading.Lock()
+
+    def note(self, latency_s: float) -> None:
+        with self._lock:
+            self.n += 1
+            self._values.append(latency_s)
+
+    def summary_ms(self) -> dict[str, float | int]:
+        with self._lock:
+            values = sorted(self._values)
+            n = self.n
+        return {"n": n, "p50": round(_pct(values, 50) * 1e3, 3),
+                "p99": round(_pct(values, 99) * 1e3, 3),
+                "max": round((values[-1] if values else 0.0) * 1e3, 3)}
+
+
 def _pct(values: list[float], p: float) -> float:
     if not values:
         return 0.0

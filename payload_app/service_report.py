@@ -141,7 +141,9 @@ class ServiceReport:
         commanded; times on the host clock of the sample log's ``t_s``);
         sample-log rows dropped and log writes/flushes that failed; link counters; for an arm
         with mass, the accelerometer samples converted and refused (no attitude at their
-        time)."""
+        time); from an IMU sample's bytes read to its estimate published (and its ARM_FORCE
+        sent, with ``mavlink.force_on_sample``), over the last 2048 samples read from a port
+        (``imu_read_to_published_ms``: n, p50, p99, max)."""
         snap = self._snapshot()
         loops = loops_report(snap, tuple(self._stats), self._misses_at_ready,
                              self.deadline_misses())
@@ -154,6 +156,7 @@ class ServiceReport:
                 "estimates": est.estimates, "log_rows_dropped": self._sample_rows.dropped,
                 "imu_samples_unpaired": est.samples_unpaired,
                 "imu_samples_unpaired_by_reason": dict(est.unpaired_reasons),
+                "imu_read_to_published_ms": est.publish_latency.summary_ms(),
                 "tares": list(est.tares),
                 "log_write_errors": (self._sample_rows.writes.failures
                                      + self._log_flushes.failures),

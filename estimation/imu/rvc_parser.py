@@ -279,6 +279,7 @@ class RvcParser:
                     sequence=index,
                     dropped_before=dropped,
                     accel_imu_mps2=(ax * MG_TO_MPS2, ay * MG_TO_MPS2, az * MG_TO_MPS2),
+                    t_read_s=t_host_s,
                 )
             )
             pos = end

@@ -30,6 +30,9 @@ class ImuSample:
     - ``latency_s``: SH-2 base-timestamp delta + report delay (sensor time before the
       interrupt at which the sample was taken), s, else None.
     - ``report_id``: SH-2 report id (0x05 rotation vector, 0x08 game rotation vector) or None.
+    - ``t_read_s``: the host's monotonic clock when the sample's bytes were read from the port
+      (``t_host_s`` may be earlier: the frame clock); None for a sample not read from a port
+      (the direct emulator, a replay). The service's latency figure counts from it.
     """
 
     t_host_s: float
@@ -42,6 +45,7 @@ class ImuSample:
     accuracy_rad: float | None = None
     latency_s: float | None = None
     report_id: int | None = None
+    t_read_s: float | None = None
 
 
 #: Column order of the IMU CSV (a header line with these names starts the file).

@@ -565,6 +565,7 @@ class ShtpParser:
                     latency_s=latency_s,
                     report_id=rid,
                     accel_imu_mps2=accel_imu,
+                    t_read_s=t_host_s,
                 )
             )
 

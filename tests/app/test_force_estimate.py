@@ -86,6 +86,19 @@ def test_a_limp_arm_publishes_no_force_and_says_why(tmp_path) -> None:
     assert w.fe.imu_gaps.take_max() == pytest.approx(0.01)  # the supervisor sees the gap
 
 
+def test_the_latency_from_a_samples_read_to_its_estimate_published_is_counted(
+        tmp_path) -> None:
+    import time
+
+    w = World(tmp_path, SimpleNamespace(mode=Mode.LIMP, motion_active=False))
+    w.fe.process(sample(10.0))  # not read from a port (the direct emulator): not counted
+    assert w.fe.publish_latency.summary_ms()["n"] == 0
+    read = time.monotonic() - 0.004  # its bytes were read 4 ms ago
+    w.fe.process(ImuSample(10.01, (1.0, 0.0, 0.0, 0.0), "bno08x-rvc", t_read_s=read))
+    got = w.fe.publish_latency.summary_ms()
+    assert got["n"] == 1 and got["p50"] == got["max"] >= 4.0
+
+
 def test_a_restart_asked_from_another_thread_is_done_by_the_imu_loop_before_its_sample(
         tmp_path) -> None:
     w = World(tmp_path, SimpleNamespace(mode=Mode.LIMP, motion_active=False))

@@ -14,7 +14,7 @@ from continuum_payload.errors import FailureTally
 from estimation.base_accel import AutopilotClock, BaseAccelInput
 from estimation.frames import AttitudeBuffer
 from mavlink_bridge.api import Health
-from payload_app.loop_stats import LoopStats
+from payload_app.loop_stats import LatencyWindow, LoopStats
 from payload_app.perch import PerchState
 from payload_app.service_report import ServiceReport
 from payload_app.telemetry import EstimateState, SampleLogRows
@@ -33,6 +33,11 @@ class Estimation:
     tares: ClassVar[list[dict[str, object]]] = [
         {"samples": 50, "from_t_s": 1.0, "to_t_s": 1.49, "commanded": False,
          "applied_t_s": 1.52}]
+
+    def __init__(self) -> None:
+        self.publish_latency = LatencyWindow()
+        for latency_s in (0.0008, 0.0009, 0.0031):
+            self.publish_latency.note(latency_s)
 
     def latest(self) -> tuple[EstimateState, float | None]:
         return EstimateState(3.0, (0.1, 0.2, 0.3), 0.37, True, "ok", (0.0, 0.0), False), 3.0
@@ -77,6 +82,7 @@ def test_the_run_summary_counts_the_loops_and_misses_since_ready() -> None:
     assert "controller" not in s["loops"]
     assert s["imu_samples_unpaired"] == 2 and s["log_write_errors"] == 0
     assert s["tares"] == Estimation.tares and s["tares"] is not Estimation.tares  # a copy
+    assert s["imu_read_to_published_ms"] == {"n": 3, "p50": 0.9, "p99": 3.1, "max": 3.1}
     assert s["accel_samples"] == {"accepted": 0, "refused": 0}
     assert s["link_state"] == {"url": URL, "connected": False, "ever_opened": False,
                                "autopilot_heard": False, "last_error": ""}

@@ -204,6 +204,7 @@ def test_frames_that_arrive_together_are_back_dated_by_the_frame_period() -> Non
     samples = RvcParser().feed(frames, t_host_s=5.0)
     assert [s.sequence for s in samples] == [254, 255, 1]
     assert [s.t_host_s for s in samples] == pytest.approx([4.97, 4.98, 5.0])
+    assert [s.t_read_s for s in samples] == [5.0, 5.0, 5.0]  # when their bytes were read
 
 
 def feed_one_by_one(parser: RvcParser, arrivals: np.ndarray) -> np.ndarray:

@@ -32,6 +32,7 @@ def test_rotation_vector_report_decodes_quaternion_order_ijkr_and_accuracy() -> 
     assert s.accuracy_status == 3
     assert s.accuracy_rad == pytest.approx(0x0324 / 4096)
     assert s.report_id == sh.REPORT_ROTATION_VECTOR
+    assert s.t_read_s == 2.0  # when its bytes were read
     assert s.sequence == 0x21
     assert s.latency_s == 0.0
     assert s.t_host_s == 2.0 and s.source == "bno08x-shtp"
