@@ -46,6 +46,7 @@ from mavlink_bridge.commands import (
 )
 from payload_app.client_link import ClientLink
 from payload_app.client_params import all_params, param_get, param_set
+from payload_app.ground_errors import TelemetryTimeoutError
 from payload_app.ground_protocol import (
     CANCEL_CONFIRM_S,
     ActionTimeoutError,
@@ -79,7 +80,8 @@ __all__ = [
     "CommandRequestError",
     "CommandTemporarilyRejectedError", "CommandTimeoutError", "CommandUnsupportedError",
     "ParamRejectedError", "ParamTimeoutError", "PayloadClient", "PayloadClientError",
-    "PayloadLinkError", "PayloadNotFoundError", "describe_request", "param_spec",
+    "PayloadLinkError", "PayloadNotFoundError", "TelemetryTimeoutError", "describe_request",
+    "param_spec",
 ]
 
 #: Where a ground station listens by default (the demo and MAVProxy's convention).
@@ -368,8 +370,8 @@ class PayloadClient:
 
             got = self._io.cond.wait_for(update, timeout_s)  # notified on every update
         if got is None:
-            raise TimeoutError(f"no telemetry update from {self._io.who()} within "
-                               f"{timeout_s:g} s")
+            raise TelemetryTimeoutError(f"no telemetry update from {self._io.who()} within "
+                                        f"{timeout_s:g} s")
         return got
 
     def stream(self, duration_s: float = math.inf, *,

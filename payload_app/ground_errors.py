@@ -73,6 +73,10 @@ class ParamTimeoutError(PayloadClientError, TimeoutError):
     allowed commander, gets no reply at all)."""
 
 
+class TelemetryTimeoutError(PayloadClientError, TimeoutError):
+    """No telemetry update (that the caller's predicate accepts) within the time asked."""
+
+
 class ParamRejectedError(PayloadClientError):
     """The payload kept another value than the one set (``value_in_force``)."""
 

@@ -43,7 +43,9 @@ from payload_app.client import (
     ParamRejectedError,
     ParamTimeoutError,
     PayloadClient,
+    PayloadClientError,
     PayloadNotFoundError,
+    TelemetryTimeoutError,
     describe_request,
 )
 from payload_app.config import PARAM_TABLE
@@ -140,6 +142,13 @@ def test_the_client_finds_component_191_and_reads_its_telemetry(client: PayloadC
     assert snap.perch_state is PerchState.APPROACH
     assert snap.health is Health.ACTIVE
     assert snap.as_dict()["perch_state_name"] == "APPROACH"
+
+
+def test_a_telemetry_wait_that_is_never_satisfied_says_so_in_the_error_tree(
+        client: PayloadClient) -> None:
+    with pytest.raises(TelemetryTimeoutError, match="no telemetry update") as err:
+        client.wait_telemetry(0.3, lambda s: s.theta_deg > 1000.0)
+    assert isinstance(err.value, TimeoutError) and isinstance(err.value, PayloadClientError)
 
 
 def test_telemetry_callbacks_get_every_update(client: PayloadClient) -> None:
