@@ -409,6 +409,11 @@ class MavlinkBridge:
 
     def _send_ack(self, target: tuple[int, int], command: int, result: CommandResult,
                   progress: int, reason: int) -> None:
+        # status() agrees with every ACK already sent: a client that reads it as soon as its
+        # ACK arrives sees what the command did (the lock holder, the counters), not the
+        # snapshot of the step before (the I/O thread refreshes it at the end of each step)
+        with self._status_lock:
+            self._status = self._make_status()
         self._send(self.m.MAVLink_command_ack_message(
             command, int(result), progress, reason, target[0], target[1]))
 

@@ -300,6 +300,23 @@ def test_second_commander_is_rejected_while_first_holds_the_lock(bridge, gcs, ha
     assert len(handler.commands) == 1
 
 
+def test_the_status_already_says_what_a_command_did_when_its_ack_leaves(bridge, gcs,
+                                                                        handler) -> None:
+    seen: list[tuple[object, int]] = []
+    send = bridge._send
+
+    def send_and_look(msg):  # on the bridge's thread, as each message leaves
+        if msg.get_type() == "COMMAND_ACK":
+            st = bridge.status()
+            seen.append((st.lock_holder, st.commands["acks_sent"]))
+        send(msg)
+
+    bridge._send = send_and_look
+    gcs.command(CMD_ARM_CONTROL, 1)
+    assert gcs.wait_type("COMMAND_ACK").result == CommandResult.ACCEPTED
+    assert seen == [((255, 190), 1)]
+
+
 def test_explicit_release_lets_another_commander_take_control(bridge, gcs, handler) -> None:
     gcs.command(CMD_ARM_CONTROL, 1)
     assert gcs.wait_type("COMMAND_ACK").result == CommandResult.ACCEPTED
@@ -308,7 +325,6 @@ def test_explicit_release_lets_another_commander_take_control(bridge, gcs, handl
     assert gcs.wait_type("COMMAND_ACK").result == CommandResult.ACCEPTED
     as_sender(gcs, 254).command(CMD_ARM_TARE)
     assert gcs.wait_type("COMMAND_ACK").result == CommandResult.ACCEPTED
-    time.sleep(0.1)
     assert bridge.status().lock_holder == (254, 190)
 
 
