@@ -169,11 +169,16 @@ def _flight_plan() -> list[MissionItem]:
         MissionItem(mav.MAV_CMD_NAV_WAYPOINT, x=lat + 900, y=lon, z=5.0, frame=rel),  # 2: 10 m N
         MissionItem(mav.MAV_CMD_DO_SEND_SCRIPT_MESSAGE, ARM_SET_CONFIGURATION, DO_THETA_DEG,
                     0.0, 1.0, frame=mav.MAV_FRAME_MISSION),  # 3: runs as item 2 starts
+        # 4, 5: refused, as the same COMMAND_LONG would be, and move nothing (issue 18)
+        MissionItem(mav.MAV_CMD_DO_SEND_SCRIPT_MESSAGE, ARM_SET_CONFIGURATION, 500.0,
+                    0.0, 1.0, frame=mav.MAV_FRAME_MISSION),  # 4: θ 500°
+        MissionItem(mav.MAV_CMD_DO_SEND_SCRIPT_MESSAGE, ARM_SET_CONFIGURATION, 5.0,
+                    0.0, -1.0, frame=mav.MAV_FRAME_MISSION),  # 5: a negative move time
         MissionItem(script, nav_script_time_code(ARM_SET_CONFIGURATION), CONFIG_ITEM_S,
-                    THETA_DEG, 0.0, frame=mav.MAV_FRAME_MISSION),  # 4: set configuration
+                    THETA_DEG, 0.0, frame=mav.MAV_FRAME_MISSION),  # 6: set configuration
         MissionItem(script, nav_script_time_code(ARM_PERCH), PERCH_ITEM_S, 0.25, 30.0,
-                    frame=mav.MAV_FRAME_MISSION),  # 5: perch
-        MissionItem(mav.MAV_CMD_NAV_LAND, x=lat + 900, y=lon, frame=rel),  # 6
+                    frame=mav.MAV_FRAME_MISSION),  # 7: perch
+        MissionItem(mav.MAV_CMD_NAV_LAND, x=lat + 900, y=lon, frame=rel),  # 8
     ]
 
 
@@ -203,43 +208,53 @@ def _armed(m: Any) -> bool:
 
 
 def test_a_mission_with_payload_items_is_flown_in_auto(setup: Setup) -> None:
-    """Take-off, waypoint with DO_SEND_SCRIPT_MESSAGE ARM_SET_CONFIGURATION (θ 15°),
-    NAV_SCRIPT_TIME 34 (θ 25° for 8 s), NAV_SCRIPT_TIME 36 (perch for 20 s), land: the DO
-    item runs as the waypoint
-    starts (and never shows in MISSION_CURRENT), the arm reaches θ during item 4, perches,
-    releases and stows before item 5's time is up, the vehicle lands and disarms, and the
-    payload never raises a failsafe."""
+    """Take-off, waypoint with DO_SEND_SCRIPT_MESSAGE ARM_SET_CONFIGURATION (θ 15°, then
+    θ 500° and a negative move time), NAV_SCRIPT_TIME 34 (θ 25° for 8 s), NAV_SCRIPT_TIME 36
+    (perch for 20 s), land: the DO items run as the waypoint starts (and never show in
+    MISSION_CURRENT), the two bad ones are refused with a STATUSTEXT and move nothing, the
+    arm reaches θ during item 6, perches, releases and stows before item 7's time is up, the
+    vehicle lands and disarms, and the payload never raises a failsafe."""
     g = setup.gcs
     first = len(g.seen)
     assert ap.upload(g, _flight_plan()) == mav.MAV_MISSION_ACCEPTED
-    _text_since(g, first, "Mission: 7 items downloaded", 20.0)
+    _text_since(g, first, "Mission: 9 items downloaded", 20.0)
     mark = len(g.seen)
     _arm_in_auto(g, 120.0)
     _text_since(g, mark, "Mission item 3: set configuration", 90.0)
     i3 = _index_of_text(g, mark, "Mission item 3")
-    _text_since(g, i3, "Mission item 4: set configuration", 30.0)
-    i4 = _index_of_text(g, i3, "Mission item 4")
-    thetas = [m.value for m in g.seen[i3:i4] if _value(m, "ARM_THETA")]
+    _text_since(g, i3, "Mission item 4 refused", 15.0)
+    _text_since(g, i3, "Mission item 5 refused", 15.0)
+    _text_since(g, i3, "Mission item 6: set configuration", 30.0)
+    i6 = _index_of_text(g, i3, "Mission item 6")
+    texts = [m.text for m in g.seen[i3:i6] if _app_text(m, "refused")]  # the first chunks
+    assert any("item 4 refused: theta 500 deg outside" in t for t in texts), texts
+    assert any("item 5 refused: move time -1 s outside" in t for t in texts), texts
+    thetas = [m.value for m in g.seen[i3:i6] if _value(m, "ARM_THETA")]
     assert any(abs(v - DO_THETA_DEG) < 2.0 for v in thetas), f"θ after item 3: {thetas[::5]}"
-    _text_since(g, i4, "Mission item 5: perch", CONFIG_ITEM_S + 15.0)
-    i5 = _index_of_text(g, i4, "Mission item 5")
-    thetas = [m.value for m in g.seen[i4:i5] if _value(m, "ARM_THETA")]
-    assert any(abs(v - THETA_DEG) < 2.0 for v in thetas), f"θ during item 4: {thetas[::5]}"
-    # the perch runs, and the arm is released and stowed before the autopilot leaves item 5
+    # the refused items moved nothing: θ went to item 3's 15° and stayed there (within what
+    # the flight's accelerations bend a 40 g tip), never on towards item 5's 5° or θ max
+    settled = thetas[next(i for i, v in enumerate(thetas) if abs(v - DO_THETA_DEG) < 2.0):]
+    assert max(abs(v - DO_THETA_DEG) for v in settled) < 5.0, f"θ after item 3: {settled}"
+    _text_since(g, i6, "Mission item 7: perch", CONFIG_ITEM_S + 15.0)
+    i7 = _index_of_text(g, i6, "Mission item 7")
+    thetas = [m.value for m in g.seen[i6:i7] if _value(m, "ARM_THETA")]
+    assert any(abs(v - THETA_DEG) < 2.0 for v in thetas), f"θ during item 6: {thetas[::5]}"
+    # the perch runs, and the arm is released and stowed before the autopilot leaves item 7
     left = g.wait(lambda m: m.get_type() == "MISSION_CURRENT" and _from(m, AUTOPILOT)
-                  and m.seq >= 6, PERCH_ITEM_S + 15.0, "MISSION_CURRENT past item 5")
-    i6 = next(i for i in range(len(g.seen) - 1, i5, -1) if g.seen[i] is left)
-    states = [m.value for m in g.seen[i5:i6] if _value(m, "ARM_STATE")]
+                  and m.seq >= 8, PERCH_ITEM_S + 15.0, "MISSION_CURRENT past item 7")
+    i8 = next(i for i in range(len(g.seen) - 1, i7, -1) if g.seen[i] is left)
+    states = [m.value for m in g.seen[i7:i8] if _value(m, "ARM_STATE")]
     assert PerchState.PERCHED in states, f"ARM_STATE during the perch item: {sorted(set(states))}"
     after = states[states.index(PerchState.PERCHED):]
     assert PerchState.RELEASE in after and PerchState.STOW in after, after
-    assert after[-1] == PerchState.IDLE, f"not stowed before item 5 ended: {after[-5:]}"
+    assert after[-1] == PerchState.IDLE, f"not stowed before item 7 ended: {after[-5:]}"
     # the vehicle lands and disarms (ArduCopter disarms by itself on the ground)
     g.wait(lambda m: m.get_type() == "HEARTBEAT" and _from(m, AUTOPILOT) and not _armed(m),
            60.0, "the vehicle landed and disarmed")
     current = {m.seq for m in g.seen[mark:] if m.get_type() == "MISSION_CURRENT"
                and _from(m, AUTOPILOT)}
-    assert 3 not in current and {2, 4, 5, 6} <= current, f"MISSION_CURRENT showed {current}"
+    assert not {3, 4, 5} & current and {2, 6, 7, 8} <= current, \
+        f"MISSION_CURRENT showed {current}"
     app_texts = [m.text for m in g.seen[mark:] if m.get_type() == "STATUSTEXT"
                  and _from(m, APP)]
     assert not [t for t in app_texts if "failsafe" in t.lower()], app_texts
