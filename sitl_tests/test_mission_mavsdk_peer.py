@@ -273,4 +273,8 @@ def test_sigterm_ends_the_app_cleanly_with_the_mavsdk_autopilot_still_up(rig: Ri
 
     wait_until(ended, 20.0, "the app to end after SIGTERM", poll_s=0.0)
     assert rig.proc.poll() == 0, rig.proc.communicate(timeout=5)[1][-2000:]
-    assert any("shutting down" in m.text for m in rig.app_texts())
+    # the text left the app before it exited; the MAVSDK autopilot forwards it a moment
+    # later (later still on a busy machine: seen missing when checked at once, under a hog)
+    if not any("shutting down" in m.text for m in rig.app_texts()):
+        rig.observer.wait(lambda m: m.get_type() == "STATUSTEXT" and rig.observer.from_app(m)
+                          and "shutting down" in m.text, 10.0, "the app's shutting-down text")
