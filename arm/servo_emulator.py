@@ -347,7 +347,8 @@ class ServoEmulator:
         physics_period_s: motion integration step (s). The motors are advanced to the instant
             of every request and query, in such steps; between requests the thread wakes
             every ``min(plant_period_s, 5 ms)`` for the plant, not every step (a wake-up per
-            millisecond cost the emulated rig's process its IMU deadlines on 2 cores).
+            millisecond cost the emulated rig's process its IMU deadlines on 2 cores), and a
+            refresh that falls due while requests keep coming runs after their replies.
         plant_period_s: how often the plant is refreshed (s; Present Load, a limp pulley's
             back-drive).
     """
@@ -507,6 +508,11 @@ class ServoEmulator:
                             self._physics(t_rx, with_plant=False)
                         for packet in self._stream.feed(chunk):
                             self._handle(packet, t_rx, line_baud)
+                        # the replies are out: a plant refresh that fell due while requests
+                        # kept arriving runs now (Present Load is never more than a request
+                        # behind Present Position, however busy the bus)
+                        with self.lock:
+                            self._physics(time.monotonic())
                         continue
                 now = time.monotonic()
                 with self.lock:

@@ -11,7 +11,7 @@ from servo_rig import IDS, TEST_LATENCY_MS
 from arm.dynamixel import control_table as ct
 from arm.dynamixel import protocol as proto
 from arm.servo_bus import SelectPortHandler
-from arm.servo_emulator import ServoEmulator, start_emulated_bus
+from arm.servo_emulator import LoadFeedback, ServoEmulator, start_emulated_bus
 from testsupport.wait import wait_until
 
 
@@ -235,6 +235,43 @@ def test_replies_take_at_least_the_wire_time_at_the_baud_rate() -> None:
         elapsed = time.perf_counter() - t0
         # 14-byte instruction + 15-byte status at 10 bits/byte
         assert elapsed >= (14 + 15) * 10 / 57600
+    finally:
+        handler.closePort()
+        emu.stop()
+
+
+class _LoadFollowsPosition:
+    """A plant whose Present Load is the pulley's offset from 2048 ticks, in thousandths."""
+
+    def update(self, now_s, positions_ticks, torque_on, velocities_ticks_s,  # type: ignore[no-untyped-def]
+               accels_ticks_s2):
+        return LoadFeedback({i: (p - 2048.0) / 1000.0 for i, p in positions_ticks.items()})
+
+
+def test_present_load_keeps_up_with_the_position_while_requests_never_pause() -> None:
+    """Back-to-back requests leave the emulator no idle wake-up: the plant still refreshes
+    (after the replies), so the load read is the one of where the pulley now is."""
+    emu = ServoEmulator([1], 1_000_000, _LoadFollowsPosition(), plant_period_s=0.005)
+    path = emu.start()
+    handler = SelectPortHandler(path, latency_timer_ms=TEST_LATENCY_MS)
+    handler.baudrate = 1_000_000
+    ph = sdk.PacketHandler(2.0)
+    try:
+        assert handler.openPort()
+        ph.write1ByteTxRx(handler, 1, ct.TORQUE_ENABLE.address, 1)
+        ph.write4ByteTxRx(handler, 1, ct.GOAL_POSITION.address, 2048 + 300)
+        arrived_at = None
+        load = None
+        for _ in range(20_000):  # bounded: ~1 ms a request
+            position = ph.read4ByteTxRx(handler, 1, ct.PRESENT_POSITION.address)[0]
+            load = ph.read2ByteTxRx(handler, 1, ct.PRESENT_LOAD.address)[0]
+            now = time.monotonic()
+            if arrived_at is None and position == 2048 + 300:
+                arrived_at = now
+            if arrived_at is not None and now - arrived_at > 0.05:
+                break
+        assert arrived_at is not None, "the servo never reached its goal"
+        assert load == 300
     finally:
         handler.closePort()
         emu.stop()
