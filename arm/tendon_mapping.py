@@ -207,7 +207,10 @@ def calibrate_pretension(bus: Any, mapping: TendonMapping, params: ArmParams, *,
                          clock: Callable[[], float] = time.monotonic,
                          sleep: Callable[[float], None] = time.sleep) -> CalibrationResult:
     """Wind every tendon in (all together, so the arm stays straight) until its Present Load
-    rises above ``detect_tension_n``, then back each off until it holds ``pretension_n``.
+    rises above ``detect_tension_n``, then back each off, a tick at a time, until it holds
+    ``pretension_n``. Each back-off step reads the load once its pulleys are at rest on their
+    goal (at most :data:`SETTLE_TIMEOUT_S`) and ``settle_s`` more, so a load that lags the
+    position (a starved host, a filtered reading) does not make it back off too far.
 
     ``bus`` is a started :class:`arm.servo_bus.ServoBus` with torque on. The returned zero
     offsets are the just-taut points (pretension point minus the pretension stretch T/k), ready
@@ -254,13 +257,30 @@ def calibrate_pretension(bus: Any, mapping: TendonMapping, params: ArmParams, *,
             if taut[k] is None and tension[k] >= detect:
                 taut[k] = pos[k]
                 goal[k] = pos[k]
+    def settled_tensions(active: list[int]) -> tuple[list[float], list[int]]:
+        # The load that decides a back-off step must be read with the pulley at rest where
+        # the step put it: a load read while it still moves, or computed before it stopped
+        # (a starved host, the servo's own filtering), says "still too tight" a tick later
+        # than it is and the back-off overshoots.
+        rest_by = min(deadline, clock() + SETTLE_TIMEOUT_S)
+        while True:
+            r = _read_all(bus, mapping.ids)
+            at_rest = all(
+                abs(_position(r, mapping.ids[k]) - goal[k]) <= 1
+                and r.servos[mapping.ids[k]].velocity_rad_s == 0.0 for k in active)
+            if at_rest or clock() > rest_by:  # a loaded servo may hold off its goal: go on
+                break
+            sleep(settle_s)
+        sleep(settle_s)
+        return tensions()
+
     # back off each tendon until it holds the pretension
     done = [False] * n
     while not all(done):
         if clock() > deadline:
             raise TendonCalibrationError(
                 f"pretension calibration timed out after {timeout_s:g} s while backing off")
-        tension, pos = tensions()
+        tension, pos = settled_tensions([k for k in range(n) if not done[k]])
         for k in range(n):
             if not done[k]:
                 if tension[k] <= pretension_n:
@@ -287,6 +307,9 @@ def calibrate_and_save(bus: Any, mapping: TendonMapping, params: ArmParams,
     save_calibration(path, calibrated, result)
     return calibrated
 
+
+#: Longest a back-off step waits for its pulleys to come to rest before reading the load (s).
+SETTLE_TIMEOUT_S = 0.5
 
 #: Reads of the whole bus before a servo that keeps missing fails the calibration: one lost
 #: reply (line noise, a starved host missing the reply window) is not a missing servo.

@@ -6,6 +6,7 @@ import dataclasses
 import json
 import math
 import os
+import time
 from collections.abc import Iterator
 from contextlib import contextmanager
 
@@ -152,6 +153,39 @@ def test_a_lost_reply_during_calibration_is_read_again(params: ArmParams) -> Non
         assert lossy.reads > 3  # the lost reply was read again, the calibration went on
         assert np.max(np.abs(np.array(result.zero_offsets_ticks)
                              - np.array(TRUE.zero_offsets_ticks))) < 6.0
+
+
+class _LoadLags:
+    """The real bus, but each Present Load is the one of ``lag_s`` earlier (positions are
+    current): a servo whose load filter lags, or a load computed before the pulley stopped."""
+
+    def __init__(self, bus: DynamixelBus, lag_s: float) -> None:
+        self._bus, self._lag_s = bus, lag_s
+        self._history: list[tuple[float, dict[int, float]]] = []
+
+    def read(self) -> BusReading:
+        reading = self._bus.read()
+        now = time.monotonic()
+        self._history.append((now, {i: r.load_fraction for i, r in reading.servos.items()}))
+        old = [loads for t, loads in self._history if t <= now - self._lag_s]
+        lagged = old[-1] if old else self._history[0][1]
+        return dataclasses.replace(reading, servos={
+            i: dataclasses.replace(r, load_fraction=lagged.get(i, r.load_fraction))
+            for i, r in reading.servos.items()})
+
+    def write_goal_positions(self, goals: dict[int, float]) -> None:
+        self._bus.write_goal_positions(goals)
+
+
+def test_a_lagging_load_reading_does_not_make_the_back_off_overshoot(params: ArmParams) -> None:
+    with slack_rig(params) as (bus, _plant):
+        lagging = _LoadLags(bus, lag_s=0.03)
+        result = calibrate_pretension(lagging,
+                                      TendonMapping(ids=IDS, directions=TRUE.directions),
+                                      params, pretension_n=1.0, timeout_s=20.0)
+        # one tick is the search's own step
+        assert np.max(np.abs(np.array(result.zero_offsets_ticks)
+                             - np.array(TRUE.zero_offsets_ticks))) <= 1.0
 
 
 def test_a_servo_that_never_answers_fails_the_calibration_by_name(
