@@ -61,7 +61,7 @@ from arm.servo_bus import BusReading, ServoBus, ServoFault, ServoHealth, ServoRe
 from arm.servo_emulator import EmulatedServo
 from arm.stiffness import configuration_stiffness
 from arm.tendon_mapping import TendonMapping
-from estimation.contact import ContactDetector
+from estimation.contact import ContactDetector, measured_with_sigma
 from estimation.estimators import ForceEstimator, ForceSample
 from estimation.force import unloaded_configuration_uv
 from estimation.selfload import specific_load_base
@@ -169,8 +169,12 @@ class Channel:
         self.lowpass = LowPass3(e.filter_cutoff_hz)
         self.contact = ContactDetector(e.contact_threshold_n, e.release_threshold_n,
                                        debounce_on_s=e.contact_debounce_s,
-                                       debounce_off_s=e.contact_release_debounce_s)
+                                       debounce_off_s=e.contact_release_debounce_s,
+                                       fast_sigma=e.contact_fast_sigma,
+                                       fast_debounce_s=e.contact_fast_debounce_s)
         self.fmag: list[float] = []
+        # the confident path's lower bound |F| − k·σ (k = contact_fast_sigma)
+        self.bound: list[float] = []
         self.raw: list[float] = []
         self.angle_deg: list[float] = []
         self.contact_samples = 0
@@ -195,7 +199,11 @@ class Channel:
         fmag = math.sqrt(sum(x * x for x in lp))
         self.fmag.append(fmag)
         was = self.contact.in_contact
-        self.contact.update_value(t, fmag, est.valid)
+        fast_n, fast_sigma_n = (measured_with_sigma(est.force_base_n, est.covariance_n2)
+                                if est.valid else (math.nan, math.inf))
+        self.bound.append(fast_n - self.contact.fast_sigma * fast_sigma_n if est.valid
+                          else -math.inf)
+        self.contact.update_value(t, fmag, est.valid, fast_n=fast_n, fast_sigma_n=fast_sigma_n)
         if self.contact.in_contact:
             self.contact_samples += 1
             self.contact_events += int(not was)
@@ -209,6 +217,7 @@ class Channel:
                 "raw_p99_n": round(float(np.percentile(raw, 99)), 4),
                 "angle_max_deg": round(float(ang.max()), 3),
                 "angle_p99_deg": round(float(np.percentile(ang, 99)), 3),
+                "fast_bound_max_n": round(float(np.max(self.bound)), 4),
                 "contact_samples": self.contact_samples,
                 "false_contacts": self.contact_events}
 
@@ -338,12 +347,15 @@ def free_moves(n_moves: int, rate_hz: float, seed: int, theta_max_deg: float,
 
 
 def contact_latency(n_trials: int, rate_hz: float, seed: int, force_n: float = 0.5,
-                    debounce_s: float | None = None) -> dict[str, Any]:
+                    debounce_s: float | None = None,
+                    fast_sigma: float | None = None) -> dict[str, Any]:
     """A ``force_n`` step on the tip of the arm at rest, onset to detection (aligned), with
-    the harness's contact settings (or another ``debounce_s``)."""
+    the harness's contact settings (or another ``debounce_s``, ``contact_fast_sigma``)."""
     settings = {k: dict(v) for k, v in HARNESS.items()}
     if debounce_s is not None:
         settings["estimator"]["contact_debounce_s"] = debounce_s
+    if fast_sigma is not None:
+        settings["estimator"]["contact_fast_sigma"] = fast_sigma
     cfg = parse_config(settings)
     latencies: list[float] = []
     missed = 0
@@ -378,6 +390,7 @@ def contact_latency(n_trials: int, rate_hz: float, seed: int, force_n: float = 0
     lat = np.array(latencies) * 1e3
     return {"contact_force_n": force_n, "trials": n_trials, "missed": missed,
             "debounce_s": cfg.estimator.contact_debounce_s,
+            "fast_sigma": cfg.estimator.contact_fast_sigma,
             "filter_cutoff_hz": cfg.estimator.filter_cutoff_hz,
             "latency_p50_ms": round(float(np.percentile(lat, 50)), 1) if len(lat) else None,
             "latency_p95_ms": round(float(np.percentile(lat, 95)), 1) if len(lat) else None}
@@ -400,7 +413,9 @@ def main() -> None:
                                     args.tip_mass_g * 1e-3),
            "contact_latency": contact_latency(args.latency_trials, args.rate_hz, args.seed),
            "contact_latency_debounce_20ms": contact_latency(args.latency_trials, args.rate_hz,
-                                                            args.seed, debounce_s=0.02)}
+                                                            args.seed, debounce_s=0.02),
+           "contact_latency_no_fast_path": contact_latency(args.latency_trials, args.rate_hz,
+                                                           args.seed, fast_sigma=0.0)}
     print(json.dumps(out, indent=2))
 
 

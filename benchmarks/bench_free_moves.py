@@ -13,12 +13,13 @@ With ``--contacts N`` it measures contacts instead (``testsupport/contact_pushes
 against the emulated rig, the arm at rest at N random poses, the world pushing the tip to
 0.5 N in 20 ms; it prints when the app decided "contact" after the push's onset and after the
 true force crossed the contact threshold (p50 / p95 / max), beside issue 12's target (0.5 N
-detected, p95 ≤ 50 ms). Both modes run with ``estimator.contact_debounce_s`` (the contact's
-on-debounce; the release has its own, ``contact_release_debounce_s``) as configured (the
-product's default) or ``--debounce-s``.
+detected after the onset, p95 ≤ 50 ms). Both modes run with ``estimator.contact_debounce_s``
+(the contact's on-debounce; the release has its own, ``contact_release_debounce_s``) and the
+confident path's ``contact_fast_sigma`` as configured (the product's defaults) or
+``--debounce-s`` / ``--fast-sigma``.
 
 Usage: ``python benchmarks/bench_free_moves.py [--moves N] [--seed S] [--estimator KIND]
-[--tilt-deg D] [--realtime] [--contacts N [--debounce-s S]]``.
+[--tilt-deg D] [--realtime] [--contacts N] [--debounce-s S] [--fast-sigma K]``.
 """
 
 from __future__ import annotations
@@ -63,13 +64,17 @@ def main() -> None:
     ap.add_argument("--debounce-s", type=float, default=None,
                     help="estimator.contact_debounce_s, the on-debounce (default: the "
                          "product's)")
+    ap.add_argument("--fast-sigma", type=float, default=None,
+                    help="estimator.contact_fast_sigma, the confident path's margin in σ "
+                         "(0 = off; default: the product's)")
     args = ap.parse_args()
     if args.contacts > 0:
         with tempfile.TemporaryDirectory() as tmp:
             pushes = push_contacts(Path(tmp), args.contacts, seed=args.seed,
-                                   debounce_s=args.debounce_s, realtime=args.realtime)
+                                   debounce_s=args.debounce_s, realtime=args.realtime,
+                                   fast_sigma=args.fast_sigma)
         d = pushes.as_dict()
-        p95 = (d["from_crossing_ms"] or {}).get("p95")
+        p95 = (d["from_onset_ms"] or {}).get("p95")
         print(json.dumps({"benchmark": "contact_latency", "seed": args.seed,
                           "realtime": args.realtime, **d,
                           "target": {"contact_n": 0.5, "p95_ms": CONTACT_P95_TARGET_MS},
@@ -79,6 +84,8 @@ def main() -> None:
     extra = FREE_MOVE_CONFIG + f'\n[estimator]\nkind = "{args.estimator}"\n'
     if args.debounce_s is not None:
         extra += f"contact_debounce_s = {args.debounce_s}\n"
+    if args.fast_sigma is not None:
+        extra += f"contact_fast_sigma = {args.fast_sigma}\n"
     if args.realtime:
         extra += REALTIME_CONFIG
     autopilot = None
@@ -95,7 +102,7 @@ def main() -> None:
             autopilot.stop()
     out = {"benchmark": "free_moves", "estimator": args.estimator, "seed": args.seed,
            "tilt_deg": args.tilt_deg, "realtime": args.realtime,
-           "debounce_s": args.debounce_s, **fig.as_dict(),
+           "debounce_s": args.debounce_s, "fast_sigma": args.fast_sigma, **fig.as_dict(),
            "targets": TARGETS,
            "meets_targets": fig.fmag_max_n <= TARGETS["fmag_max_n"]
            and fig.false_contacts == TARGETS["false_contacts"]}

@@ -56,6 +56,10 @@ class EstimatorConfig:
     # made the demo count two contacts on a loaded one (README, Contact debounce)
     contact_debounce_s: float = _f(0.15, 0.0, 10.0)
     contact_release_debounce_s: float = _f(0.15, 0.0, 10.0)  # off
+    # a confident contact turns on after contact_fast_debounce_s instead: the unfiltered
+    # estimate at least this many σ over the threshold (0 = off; README, Contact debounce)
+    contact_fast_sigma: float = _f(4.0, 0.0, 100.0)
+    contact_fast_debounce_s: float = _f(0.01, 0.0, 10.0)
     release_threshold_n: float = _f(0.15, 0.0, 50.0)
     valid_timeout_s: float = _f(1.0, 0.01, 60.0)
     tare_samples: int = _f(50, 1, 10000)

@@ -39,7 +39,7 @@ from arm.controller import (
 )
 from estimation.base_accel import BaseAccelInput
 from estimation.calibration import FrameCalibration
-from estimation.contact import ContactDetector
+from estimation.contact import ContactDetector, measured_with_sigma
 from estimation.estimators import ForceEstimate, ForceEstimator, ForceSample, Tare
 from estimation.force import unloaded_configuration_uv
 from estimation.force_errors import InvalidSampleError
@@ -412,7 +412,12 @@ class ForceEstimation:
             f = self.estimate.force_base_n
         fmag = math.sqrt(f[0] * f[0] + f[1] * f[1] + f[2] * f[2])
         ok = est is not None and est.valid
-        self.contact.update_value(sample.t_host_s, fmag, ok)
+        if ok and force is not None and not limp:
+            fast_n, fast_sigma_n = measured_with_sigma(est.force_base_n, est.covariance_n2)
+        else:
+            fast_n, fast_sigma_n = math.nan, math.inf
+        self.contact.update_value(sample.t_host_s, fmag, ok, fast_n=fast_n,
+                                  fast_sigma_n=fast_sigma_n)
         contact = self.contact.in_contact
         psi_m = (tuple(float(v) for v in est.psi_measured) if est is not None
                  else self.estimate.psi_measured)

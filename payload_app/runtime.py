@@ -151,7 +151,9 @@ class PayloadService(ServiceReadings):
         self.contact = ContactDetector(cfg.estimator.contact_threshold_n,
                                        cfg.estimator.release_threshold_n,
                                        debounce_on_s=cfg.estimator.contact_debounce_s,
-                                       debounce_off_s=cfg.estimator.contact_release_debounce_s)
+                                       debounce_off_s=cfg.estimator.contact_release_debounce_s,
+                                       fast_sigma=cfg.estimator.contact_fast_sigma,
+                                       fast_debounce_s=cfg.estimator.contact_fast_debounce_s)
         self.commanding = Commanding(
             cfg, self.perch, self.failsafe, self.actions, self.contact,
             ready=lambda: self._ready, stopping=lambda: self._stopping,

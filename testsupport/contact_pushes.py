@@ -55,6 +55,7 @@ class PushFigures:
     released: int = 0  # pushes after which the contact ended once let go
     threshold_n: float = 0.0
     debounce_s: float = 0.0
+    fast_sigma: float = 0.0  # estimator.contact_fast_sigma (0: the confident path off)
     #: per push (s): the app's decision after the onset, after the threshold crossing
     from_onset_s: list[float] = field(default_factory=list)
     from_crossing_s: list[float] = field(default_factory=list)
@@ -70,8 +71,8 @@ class PushFigures:
         return d
 
 
-def push_config(debounce_s: float | None = None, realtime: bool = False
-                ) -> dict[str, dict[str, Any]]:
+def push_config(debounce_s: float | None = None, realtime: bool = False,
+                fast_sigma: float | None = None) -> dict[str, dict[str, Any]]:
     """The demo's config in free air (no bar: the world's push is the only contact), with the
     product's own contact thresholds (the demo lowers them)."""
     data = {k: dict(v) for k, v in DEMO_CONFIG.items()}
@@ -82,6 +83,8 @@ def push_config(debounce_s: float | None = None, realtime: bool = False
                          "release_threshold_n": product.release_threshold_n}
     if debounce_s is not None:
         data["estimator"]["contact_debounce_s"] = debounce_s
+    if fast_sigma is not None:
+        data["estimator"]["contact_fast_sigma"] = fast_sigma
     if realtime:
         data["realtime"] = {"sched_policy": "fifo", "sched_priority": 10}
     return data
@@ -89,7 +92,7 @@ def push_config(debounce_s: float | None = None, realtime: bool = False
 
 def push_contacts(work: Path, n_pushes: int, *, force_n: float = 0.5, ramp_s: float = 0.02,
                   hold_s: float = 0.4, seed: int = 12, debounce_s: float | None = None,
-                  realtime: bool = False) -> PushFigures:
+                  realtime: bool = False, fast_sigma: float | None = None) -> PushFigures:
     """Run the app against a rig and push ``n_pushes`` times (see the module docstring).
     ``realtime``: the app at SCHED_FIFO, and the rig's threads (started here: they stand for
     hardware, which a busy computer does not slow down) above it, where permitted."""
@@ -99,23 +102,25 @@ def push_contacts(work: Path, n_pushes: int, *, force_n: float = 0.5, ramp_s: fl
             os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(RIG_RT_PRIORITY))
     try:
         return _push_contacts(work, n_pushes, force_n, ramp_s, hold_s, seed, debounce_s,
-                              realtime)
+                              realtime, fast_sigma)
     finally:
         with contextlib.suppress(PermissionError):
             os.sched_setscheduler(0, *old)
 
 
 def _push_contacts(work: Path, n_pushes: int, force_n: float, ramp_s: float, hold_s: float,
-                   seed: int, debounce_s: float | None, realtime: bool) -> PushFigures:
+                   seed: int, debounce_s: float | None, realtime: bool,
+                   fast_sigma: float | None) -> PushFigures:
     rng = random.Random(seed)
     work.mkdir(parents=True, exist_ok=True)
     log_dir = work / "logs"
-    with EmulatedRig(push_config(debounce_s, realtime)) as rig:
+    with EmulatedRig(push_config(debounce_s, realtime, fast_sigma)) as rig:
         assert rig.autopilot is not None and rig.world is not None
         world = rig.world
         est = rig.cfg.estimator
         fig = PushFigures(pushes=n_pushes, threshold_n=est.contact_threshold_n,
-                          debounce_s=est.contact_debounce_s)
+                          debounce_s=est.contact_debounce_s,
+                          fast_sigma=est.contact_fast_sigma)
         gcs = Peer(mavutil.mavlink_connection(
             f"udpout:127.0.0.1:{rig.autopilot.link_port('gcs')}", source_system=GCS_IDS[0],
             source_component=GCS_IDS[1], dialect="ardupilotmega"))

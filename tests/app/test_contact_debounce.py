@@ -44,3 +44,17 @@ def test_a_config_that_sets_only_the_on_debounce_keeps_the_default_release(
     contact = PayloadService(cfg, connection="udpout:127.0.0.1:9").contact
     assert contact.debounce_on_s == 0.05
     assert contact.debounce_off_s == EstimatorConfig().contact_release_debounce_s == 0.15
+
+
+def test_the_confident_path_comes_from_its_keys_and_is_on_by_default(tmp_path: Path) -> None:
+    contact = PayloadService(_config(tmp_path), connection="udpout:127.0.0.1:9").contact
+    defaults = EstimatorConfig()
+    assert (contact.fast_sigma, contact.fast_debounce_s) == (
+        defaults.contact_fast_sigma, defaults.contact_fast_debounce_s) == (4.0, 0.01)
+    cfg = _config(tmp_path, contact_fast_sigma=0.0)
+    off = PayloadService(cfg, connection="udpout:127.0.0.1:9").contact
+    assert off.fast_sigma == 0.0
+    on = cfg.estimator.contact_threshold_n
+    for i in range(5):  # confident, but the confident path is off: the slow debounce holds
+        off.update_value(i * 0.01, on + 0.5, True, fast_n=on + 0.5, fast_sigma_n=1e-3)
+    assert not off.in_contact
