@@ -16,10 +16,11 @@ true force crossed the contact threshold (p50 / p95 / max), beside issue 12's ta
 detected after the onset, p95 ≤ 50 ms). Both modes run with ``estimator.contact_debounce_s``
 (the contact's on-debounce; the release has its own, ``contact_release_debounce_s``) and the
 confident path's ``contact_fast_sigma`` as configured (the product's defaults) or
-``--debounce-s`` / ``--fast-sigma``.
+``--debounce-s`` / ``--fast-sigma`` / ``--fast-debounce-s``.
 
 Usage: ``python benchmarks/bench_free_moves.py [--moves N] [--seed S] [--estimator KIND]
-[--tilt-deg D] [--realtime] [--contacts N] [--debounce-s S] [--fast-sigma K]``.
+[--tilt-deg D] [--realtime] [--contacts N] [--debounce-s S] [--fast-sigma K]
+[--fast-debounce-s S]``.
 """
 
 from __future__ import annotations
@@ -67,12 +68,16 @@ def main() -> None:
     ap.add_argument("--fast-sigma", type=float, default=None,
                     help="estimator.contact_fast_sigma, the confident path's margin in σ "
                          "(0 = off; default: the product's)")
+    ap.add_argument("--fast-debounce-s", type=float, default=None,
+                    help="estimator.contact_fast_debounce_s (default: the product's)")
     args = ap.parse_args()
+    overrides = {key: value for key, value in (
+        ("contact_debounce_s", args.debounce_s), ("contact_fast_sigma", args.fast_sigma),
+        ("contact_fast_debounce_s", args.fast_debounce_s)) if value is not None}
     if args.contacts > 0:
         with tempfile.TemporaryDirectory() as tmp:
             pushes = push_contacts(Path(tmp), args.contacts, seed=args.seed,
-                                   debounce_s=args.debounce_s, realtime=args.realtime,
-                                   fast_sigma=args.fast_sigma)
+                                   realtime=args.realtime, estimator=overrides)
         d = pushes.as_dict()
         p95 = (d["from_onset_ms"] or {}).get("p95")
         print(json.dumps({"benchmark": "contact_latency", "seed": args.seed,
@@ -82,10 +87,7 @@ def main() -> None:
                           and p95 <= CONTACT_P95_TARGET_MS}, indent=2))
         return
     extra = FREE_MOVE_CONFIG + f'\n[estimator]\nkind = "{args.estimator}"\n'
-    if args.debounce_s is not None:
-        extra += f"contact_debounce_s = {args.debounce_s}\n"
-    if args.fast_sigma is not None:
-        extra += f"contact_fast_sigma = {args.fast_sigma}\n"
+    extra += "".join(f"{key} = {value}\n" for key, value in overrides.items())
     if args.realtime:
         extra += REALTIME_CONFIG
     autopilot = None
@@ -102,7 +104,7 @@ def main() -> None:
             autopilot.stop()
     out = {"benchmark": "free_moves", "estimator": args.estimator, "seed": args.seed,
            "tilt_deg": args.tilt_deg, "realtime": args.realtime,
-           "debounce_s": args.debounce_s, "fast_sigma": args.fast_sigma, **fig.as_dict(),
+           "estimator_overrides": overrides, **fig.as_dict(),
            "targets": TARGETS,
            "meets_targets": fig.fmag_max_n <= TARGETS["fmag_max_n"]
            and fig.false_contacts == TARGETS["false_contacts"]}

@@ -56,6 +56,7 @@ class PushFigures:
     threshold_n: float = 0.0
     debounce_s: float = 0.0
     fast_sigma: float = 0.0  # estimator.contact_fast_sigma (0: the confident path off)
+    fast_debounce_s: float = 0.0
     #: per push (s): the app's decision after the onset, after the threshold crossing
     from_onset_s: list[float] = field(default_factory=list)
     from_crossing_s: list[float] = field(default_factory=list)
@@ -71,28 +72,26 @@ class PushFigures:
         return d
 
 
-def push_config(debounce_s: float | None = None, realtime: bool = False,
-                fast_sigma: float | None = None) -> dict[str, dict[str, Any]]:
+def push_config(realtime: bool = False, estimator: dict[str, float] | None = None
+                ) -> dict[str, dict[str, Any]]:
     """The demo's config in free air (no bar: the world's push is the only contact), with the
-    product's own contact thresholds (the demo lowers them)."""
+    product's own contact thresholds (the demo lowers them), and ``estimator``'s keys over
+    them (e.g. ``contact_debounce_s``, ``contact_fast_sigma``)."""
     data = {k: dict(v) for k, v in DEMO_CONFIG.items()}
     data["sim"] = {**data.get("sim", {}), "bar": False}
     product = EstimatorConfig()
     data["estimator"] = {**data.get("estimator", {}),
                          "contact_threshold_n": product.contact_threshold_n,
                          "release_threshold_n": product.release_threshold_n}
-    if debounce_s is not None:
-        data["estimator"]["contact_debounce_s"] = debounce_s
-    if fast_sigma is not None:
-        data["estimator"]["contact_fast_sigma"] = fast_sigma
+    data["estimator"].update(estimator or {})
     if realtime:
         data["realtime"] = {"sched_policy": "fifo", "sched_priority": 10}
     return data
 
 
 def push_contacts(work: Path, n_pushes: int, *, force_n: float = 0.5, ramp_s: float = 0.02,
-                  hold_s: float = 0.4, seed: int = 12, debounce_s: float | None = None,
-                  realtime: bool = False, fast_sigma: float | None = None) -> PushFigures:
+                  hold_s: float = 0.4, seed: int = 12, realtime: bool = False,
+                  estimator: dict[str, float] | None = None) -> PushFigures:
     """Run the app against a rig and push ``n_pushes`` times (see the module docstring).
     ``realtime``: the app at SCHED_FIFO, and the rig's threads (started here: they stand for
     hardware, which a busy computer does not slow down) above it, where permitted."""
@@ -101,26 +100,27 @@ def push_contacts(work: Path, n_pushes: int, *, force_n: float = 0.5, ramp_s: fl
         with contextlib.suppress(PermissionError):
             os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(RIG_RT_PRIORITY))
     try:
-        return _push_contacts(work, n_pushes, force_n, ramp_s, hold_s, seed, debounce_s,
-                              realtime, fast_sigma)
+        return _push_contacts(work, n_pushes, force_n, ramp_s, hold_s, seed, realtime,
+                              estimator)
     finally:
         with contextlib.suppress(PermissionError):
             os.sched_setscheduler(0, *old)
 
 
 def _push_contacts(work: Path, n_pushes: int, force_n: float, ramp_s: float, hold_s: float,
-                   seed: int, debounce_s: float | None, realtime: bool,
-                   fast_sigma: float | None) -> PushFigures:
+                   seed: int, realtime: bool, estimator: dict[str, float] | None
+                   ) -> PushFigures:
     rng = random.Random(seed)
     work.mkdir(parents=True, exist_ok=True)
     log_dir = work / "logs"
-    with EmulatedRig(push_config(debounce_s, realtime, fast_sigma)) as rig:
+    with EmulatedRig(push_config(realtime, estimator)) as rig:
         assert rig.autopilot is not None and rig.world is not None
         world = rig.world
         est = rig.cfg.estimator
         fig = PushFigures(pushes=n_pushes, threshold_n=est.contact_threshold_n,
                           debounce_s=est.contact_debounce_s,
-                          fast_sigma=est.contact_fast_sigma)
+                          fast_sigma=est.contact_fast_sigma,
+                          fast_debounce_s=est.contact_fast_debounce_s)
         gcs = Peer(mavutil.mavlink_connection(
             f"udpout:127.0.0.1:{rig.autopilot.link_port('gcs')}", source_system=GCS_IDS[0],
             source_component=GCS_IDS[1], dialect="ardupilotmega"))
