@@ -52,8 +52,8 @@ class EstimatorConfig:
     prior: Literal["none", "gravity"] = "none"  # directional/observer force-direction prior
     filter_cutoff_hz: float = _f(10.0, 0.1, 100.0)  # low-pass on the reported force
     contact_threshold_n: float = _f(0.3, 0.01, 20.0)  # ARM_CONT flag (param EST_CONT_THR)
-    # on (and the perch's CONTACT); 0.01 meets issue 12's latency on a quiet companion, but
-    # made the demo count two contacts on a loaded one (README, Contact debounce)
+    # on, for what the confident path below does not trust (and the perch's CONTACT); 0.01
+    # made the demo count two contacts on a loaded companion (README, Contact debounce)
     contact_debounce_s: float = _f(0.15, 0.0, 10.0)
     contact_release_debounce_s: float = _f(0.15, 0.0, 10.0)  # off
     # a confident contact turns on after contact_fast_debounce_s instead: the unfiltered
