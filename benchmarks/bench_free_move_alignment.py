@@ -66,7 +66,7 @@ from estimation.estimators import ForceEstimator, ForceSample
 from estimation.force import unloaded_configuration_uv
 from estimation.selfload import specific_load_base
 from payload_app.config import parse_config
-from payload_app.force_estimate import LowPass3, held_uncertainty_at
+from payload_app.force_estimate import LowPass3, held_uncertainty_at, reference_at_rest
 from payload_app.startup import estimator_options
 
 PHYSICS_STEP_S = 0.001
@@ -181,9 +181,12 @@ class Channel:
         self.contact_events = 0
 
     def update(self, t: float, R_base_tip: Any, q: tuple[float, ...],
-               w_true: tuple[float, float], s_tip: Any = None, q_sigma: Any = None) -> bool:
+               w_true: tuple[float, float], s_tip: Any = None, q_sigma: Any = None,
+               at_rest: bool = False) -> bool:
         """One IMU sample; ``s_tip``: the tip accelerometer's reading (a_tip − g, tip frame);
-        ``q_sigma``: how uncertain ``q`` is (``ForceSample.q_actuator_sigma_m``)."""
+        ``q_sigma``: how uncertain ``q`` is (``ForceSample.q_actuator_sigma_m``);
+        ``at_rest``: the controller holds still (the service's gate on the confident path,
+        :func:`payload_app.force_estimate.reference_at_rest`)."""
         w_ref = unloaded_configuration_uv(q, self.params)
         self.angle_deg.append(math.degrees(math.hypot(w_true[0] - w_ref[0],
                                                       w_true[1] - w_ref[1])))
@@ -199,9 +202,10 @@ class Channel:
         fmag = math.sqrt(sum(x * x for x in lp))
         self.fmag.append(fmag)
         was = self.contact.in_contact
+        confident = est.valid and at_rest and self.est.covariance_trusted(fs)
         fast_n, fast_sigma_n = (measured_with_sigma(est.force_base_n, est.covariance_n2)
-                                if est.valid else (math.nan, math.inf))
-        self.bound.append(fast_n - self.contact.fast_sigma * fast_sigma_n if est.valid
+                                if confident else (math.nan, math.inf))
+        self.bound.append(fast_n - self.contact.fast_sigma * fast_sigma_n if confident
                           else -math.inf)
         self.contact.update_value(t, fmag, est.valid, fast_n=fast_n, fast_sigma_n=fast_sigma_n)
         if self.contact.in_contact:
@@ -299,17 +303,18 @@ def free_moves(n_moves: int, rate_hz: float, seed: int, theta_max_deg: float,
         assert q_aligned is not None
         q_exact = tuple(float(x) for x in rig.mapping.displacements_m(rig.bus.positions()))
         s_tip = tip_accelerometer(rig, psi) if tip_mass_kg > 0.0 else None
+        rest = reference_at_rest(snap)
         for name, q in (("as_read", q_read), ("aligned", q_aligned), ("exact", q_exact)):
-            channels[name].update(t, R, q, w_true, s_tip)
+            channels[name].update(t, R, q, w_true, s_tip, at_rest=rest)
         channels["aligned_with_sigma"].update(t, R, q_aligned, w_true, s_tip,
-                                              held_uncertainty_at(snap, t, horizon))
+                                              held_uncertainty_at(snap, t, horizon), rest)
         if tip_mass_kg > 0.0:
-            channels["aligned_no_accelerometer"].update(t, R, q_aligned, w_true)
+            channels["aligned_no_accelerometer"].update(t, R, q_aligned, w_true, at_rest=rest)
         # the simulation before issue 12's fix: the IMU saw the plant as the servo emulator
         # last refreshed it (at the control rate), the estimator the reading as read
         psi_old = rig.psi_refreshed
         channels["before"].update(t, _noisy(tip_rotation(psi_old, rig.params), rig.np_rng),
-                                  q_read, _w(psi_old))
+                                  q_read, _w(psi_old), at_rest=rest)
         hist.append((t, np.asarray(tip_position(psi, rig.params), dtype=float)))
         if len(hist) >= 3:
             (t0, p0), (_t1, p1), (t2, p2) = hist
@@ -374,7 +379,8 @@ def contact_latency(n_trials: int, rate_hz: float, seed: int, force_n: float = 0
             R = _noisy(tip_rotation(psi, rig.params), rig.np_rng)
             q = held_displacements_at(rig.snap, t, 2.0 * rig.period)
             assert q is not None
-            if ch.update(t, R, q, _w(psi)) and t >= onset and state["detected"] is None:
+            if ch.update(t, R, q, _w(psi), at_rest=reference_at_rest(rig.snap)) and \
+                    t >= onset and state["detected"] is None:
                 state["detected"] = t
 
         rig.run_until(onset, on_imu)

@@ -12,6 +12,10 @@ A *confident* contact turns on sooner: when the unfiltered estimate's lower boun
 above the threshold within a sample or two, while what a free move or a stale reading makes
 comes with the σ the estimator gives it (the reference uncertainty, a tip acceleration not
 measured, an unseen direction) and waits for the slow path's debounce like any other doubt.
+The path trusts that σ: the caller passes no unfiltered measure (``fast_n`` NaN) where the
+covariance is not known to bound the error (the service: the arm moving, an estimator not
+validated, a tip mass without its accelerometer; see
+:meth:`estimation.estimators.ForceEstimator.covariance_trusted`).
 """
 
 from __future__ import annotations

@@ -311,6 +311,9 @@ class ForceEstimator(ABC):
 
     name: ClassVar[str] = ""
     _registry: ClassVar[dict[str, type[ForceEstimator]]] = {}
+    #: whether this estimator's covariance is validated to bound its error on an arm held
+    #: still (what a confident contact decision trusts, see :meth:`covariance_trusted`)
+    covariance_bounds_error: ClassVar[bool] = False
 
     def __init_subclass__(cls, **kwargs: Any) -> None:
         super().__init_subclass__(**kwargs)
@@ -364,6 +367,16 @@ class ForceEstimator(ABC):
     @classmethod
     def names(cls) -> tuple[str, ...]:
         return tuple(sorted(cls._registry))
+
+    def covariance_trusted(self, sample: ForceSample) -> bool:
+        """Whether the covariance of this sample's estimate bounds its error well enough for
+        a contact to be decided on it at once (:class:`estimation.contact.ContactDetector`
+        ``fast_sigma``): the estimator's is validated (``covariance_bounds_error``), and the
+        tip's inertia is measured (a tip accelerometer reading) or there is no tip mass. A
+        tip mass still ringing after a move, read without its accelerometer, is a load no
+        covariance here accounts for once the reference stops."""
+        return self.covariance_bounds_error and (
+            self.params.tip_mass_kg <= 0.0 or sample.specific_force_tip_mps2 is not None)
 
     # -- shared helpers ---------------------------------------------------------------------
     def corrected_R_base_tip(self, sample: ForceSample) -> NDArray[np.float64]:

@@ -80,6 +80,9 @@ class ObserverEstimator(ForceEstimator):
     ``torsion_rel_per_rad2`` 0.25."""
 
     name = "observer"
+    # its covariance carries the model, reference and self-load uncertainties; the validation
+    # and the free moves check it bounds the error (the confident contact path trusts it)
+    covariance_bounds_error = True
 
     def __init__(self, params: ArmParams, *, tension_sigma_n: float = 0.5,
                  model_rel_sigma: float = 0.03, model_abs_sigma_nm: float = 2e-4,

@@ -83,6 +83,15 @@ def held_uncertainty_at(snap: ControllerSnapshot, t_s: float, horizon_s: float
     return sigma_t * np.abs(np.asarray(vel, dtype=float))
 
 
+def reference_at_rest(snap: ControllerSnapshot) -> bool:
+    """Whether the arm holds still by its controller's account: no move running and the
+    pulleys' velocities known and zero. Only then may a contact take the confident path
+    (:class:`estimation.contact.ContactDetector` ``fast_sigma``): in a move, an estimator's
+    covariance need not cover all its error (the ``paper`` estimator's does not)."""
+    vel = snap.tendon_velocities_m_s
+    return not snap.motion_active and vel is not None and not any(vel)
+
+
 class LowPass3:
     """First-order low-pass on a 3-vector with a cut-off in Hz (time-step aware)."""
 
@@ -412,7 +421,8 @@ class ForceEstimation:
             f = self.estimate.force_base_n
         fmag = math.sqrt(f[0] * f[0] + f[1] * f[1] + f[2] * f[2])
         ok = est is not None and est.valid
-        if ok and force is not None and not limp:
+        if ok and force is not None and not limp and fs is not None \
+                and reference_at_rest(snap) and estimator.covariance_trusted(fs):
             fast_n, fast_sigma_n = measured_with_sigma(est.force_base_n, est.covariance_n2)
         else:
             fast_n, fast_sigma_n = math.nan, math.inf

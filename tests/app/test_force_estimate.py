@@ -218,3 +218,12 @@ def test_a_tare_computed_for_a_swapped_estimator_is_not_applied_to_its_successor
     old, w.estimator = w.estimator, Estimator()  # EST_KIND changed meanwhile
     w.fe.apply_ready_tare(0.05)
     assert old.tared_with == [] and w.estimator.tared_with == [] and not w.fe.tared
+
+
+def test_a_contact_may_be_decided_at_once_only_with_the_arm_held_still() -> None:
+    from payload_app.force_estimate import reference_at_rest
+
+    assert reference_at_rest(_snap(vel=(0.0,) * 4, moving=False))
+    assert not reference_at_rest(_snap(vel=(0.0,) * 4, moving=True))  # a move runs
+    assert not reference_at_rest(_snap(moving=False))  # the pulleys still turn
+    assert not reference_at_rest(_snap(vel=None, moving=False))  # not known to be still

@@ -142,3 +142,20 @@ def test_the_fast_keys_come_from_the_config():
     assert (det.fast_sigma, det.fast_debounce_s) == (3.0, 0.02)
     with pytest.raises(InvalidSampleError, match="fast_sigma"):
         ContactDetector(fast_sigma=-1.0)
+
+
+def test_only_a_validated_covariance_with_the_tip_inertia_measured_is_trusted_at_once():
+    from arm import ArmParams
+    from estimation.estimators import ForceEstimator, ForceSample
+
+    R = np.eye(3)
+    plain = ForceSample.make(0.0, R, [0.0, 0.0])
+    with_accel = ForceSample.make(0.0, R, [0.0, 0.0], specific_force_tip_mps2=[0.0, 0.0, -9.8])
+    massless, tipped = ArmParams(), ArmParams(tip_mass_kg=0.04)
+    assert ForceEstimator.create("observer", massless).covariance_trusted(plain)
+    observer = ForceEstimator.create("observer", tipped)
+    assert observer.covariance_trusted(with_accel)
+    # a tip mass read without its accelerometer: its ringing after a move is in no covariance
+    assert not observer.covariance_trusted(plain)
+    # the paper's covariance is not validated to bound its error (its free moves read 0.6 N)
+    assert not ForceEstimator.create("paper", massless).covariance_trusted(with_accel)
