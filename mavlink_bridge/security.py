@@ -81,19 +81,23 @@ class Commander:
         return self.system_id == sender[0] and self.component_id in (0, sender[1])
 
     @classmethod
-    def parse(cls, text: str | Iterable[int]) -> Commander:
-        """"255", "255:190" or [255, 190]."""
+    def parse(cls, text: str | Iterable[int],
+              where: str = "mavlink.allowed_commanders") -> Commander:
+        """"255", "255:190", "255:*" (any component, as "255") or [255, 190]; a bad entry is
+        a :class:`ConfigError` naming ``where`` (the config key, or its list item)."""
+        pieces: list[Any] = text.split(":") if isinstance(text, str) else list(text)
+        if len(pieces) == 2 and isinstance(pieces[1], str) and pieces[1].strip() == "*":
+            pieces = pieces[:1]
         try:
-            parts = [int(p) for p in (text.split(":") if isinstance(text, str) else text)]
+            parts = [int(p) for p in pieces]
         except (TypeError, ValueError):
             parts = []
         if not 1 <= len(parts) <= 2:
-            raise ConfigError("mavlink.allowed_commanders",
-                              f"entry {text!r}: expected 'SYSID' or 'SYSID:COMPID'")
+            raise ConfigError(where, f"entry {text!r}: expected 'SYSID', 'SYSID:COMPID' or "
+                                     "'SYSID:*'")
         sysid, compid = parts[0], parts[1] if len(parts) == 2 else 0
         if not 1 <= sysid <= 255 or not 0 <= compid <= 255:
-            raise ConfigError("mavlink.allowed_commanders",
-                              f"entry {text!r}: sysid 1..255, compid 0..255")
+            raise ConfigError(where, f"entry {text!r}: sysid 1..255, compid 0..255")
         return cls(sysid, compid)
 
 

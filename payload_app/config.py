@@ -25,7 +25,7 @@ from arm import ArmParams
 from arm.params import ARM_KEY_RANGES
 from continuum_payload.schema import ConfigError, KeySchema, key_schema
 from mavlink_bridge.params import ParamSpec, param_table
-from payload_app.config_checks import config_warnings, parse_commander, read_signing_key
+from payload_app.config_checks import config_warnings, read_signing_key
 from payload_app.config_parse import load_config, parse_config
 from payload_app.config_render import effective_mapping, to_toml, with_values
 from payload_app.config_sections import (
@@ -47,7 +47,7 @@ __all__ = [
     "ALL_SECTIONS", "PARAM_TABLE", "SECTIONS", "Config", "ConfigError", "EstimatorConfig",
     "FailsafeConfig", "LogConfig", "MavlinkConfig", "PerchConfig", "RealtimeConfig",
     "SafeAction", "ServosConfig", "SimConfig", "config_key_schema", "config_warnings",
-    "effective_mapping", "load_config", "parse_commander", "parse_config", "read_signing_key",
+    "effective_mapping", "load_config", "parse_config", "read_signing_key",
     "to_toml", "with_values",
 ]
 

@@ -14,7 +14,7 @@ from pathlib import Path
 
 from continuum_payload.schema import ConfigError
 from mavlink_bridge.link import LinkUrlError, serial_device_missing, split_url
-from mavlink_bridge.security import SigningKeyError
+from mavlink_bridge.security import Commander, SigningKeyError
 from payload_app.config_sections import Config
 
 
@@ -87,7 +87,7 @@ def check_cross_keys(cfg: Config) -> None:
     except LinkUrlError as exc:
         raise ConfigError("mavlink.connection", str(exc)) from None
     for i, c in enumerate(m.allowed_commanders):
-        parse_commander(f"mavlink.allowed_commanders[{i}]", c)
+        Commander.parse(c, where=f"mavlink.allowed_commanders[{i}]")  # what run will use
     if m.signing_key_file:
         kp = Path(m.signing_key_file)
         if not kp.is_file():
@@ -109,21 +109,6 @@ def config_warnings(cfg: Config) -> list[str]:
         out.append(f"mavlink.connection: serial device {device} does not exist (now); the "
                    "service will keep trying to open it, check the wiring or the device name")
     return out
-
-
-def parse_commander(where: str, text: str) -> tuple[int, int | None]:
-    """``"255:190"`` → (255, 190); ``"255"`` or ``"255:*"`` → (255, None)."""
-    parts = text.split(":")
-    try:
-        ids = (int(parts[0]), None if len(parts) == 1 or parts[1] == "*" else int(parts[1]))
-    except ValueError:
-        ids = None
-    if ids is None or len(parts) > 2:
-        raise ConfigError(where, f'must look like "sysid:compid" or "sysid", got {text!r}')
-    sysid, compid = ids
-    if not 1 <= sysid <= 255 or (compid is not None and not 0 <= compid <= 255):
-        raise ConfigError(where, f"ids must be in 1..255 (component 0..255), got {text!r}")
-    return sysid, compid
 
 
 def read_signing_key(path: Path) -> bytes:

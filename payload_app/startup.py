@@ -107,8 +107,7 @@ def bridge_config(cfg: Config, connection: str | None = None) -> BridgeConfig:
         system_id=None if m.system_id == "auto" else int(m.system_id),
         component_id=m.component_id,
         signing_key_file=Path(m.signing_key_file) if m.signing_key_file else None,
-        allowed_commanders=tuple(Commander.parse(c.replace(":*", "")) for c in
-                                 m.allowed_commanders),
+        allowed_commanders=tuple(Commander.parse(c) for c in m.allowed_commanders),
         heartbeat_hz=m.heartbeat_rate_hz,
         download_mission=True,
         # the base's acceleration only matters for an arm with mass (its self-load)

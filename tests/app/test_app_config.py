@@ -138,6 +138,21 @@ def test_a_malformed_commander_is_named() -> None:
     assert e.value.key == "mavlink.allowed_commanders[0]"
 
 
+def test_a_commander_entry_means_the_same_to_the_config_check_and_the_bridge() -> None:
+    """One parser (the bridge's) for the config check and the service: "255:*" is any
+    component of system 255, like "255"; what the check refuses the bridge never sees."""
+    from mavlink_bridge.security import Commander
+
+    cfg = parse_config({"mavlink": {"allowed_commanders": ["255:*", "255", "1:190"]}})
+    parsed = [Commander.parse(c) for c in cfg.mavlink.allowed_commanders]
+    assert parsed == [Commander(255, 0), Commander(255, 0), Commander(1, 190)]
+    assert parsed[0].matches((255, 17)) and not parsed[2].matches((1, 191))
+    for bad in ("0:1", "255:256", "1:2:3", "a:*"):
+        with pytest.raises(ConfigError) as e:
+            parse_config({"mavlink": {"allowed_commanders": ["1", bad]}})
+        assert e.value.key == "mavlink.allowed_commanders[1]"
+
+
 def test_a_missing_signing_key_file_is_named(tmp_path: Path) -> None:
     p = write(tmp_path, '[mavlink]\nsigning_key_file = "nope.key"\n')
     with pytest.raises(ConfigError) as e:
