@@ -16,8 +16,9 @@ measurements:
    ``model_rel_sigma``) is a bias, not noise: it is added to the reported covariance
    instead, together with the residual orientation bias ``imu_bias_sigma_deg`` and what the
    linearised twist leaves of a force across the bending plane, ≈
-   ``torsion_rel_per_rad2``·θ² (0.25/rad², 15 % at 45°, where the 3-D rod twin shows ≤ 8 %;
-   the CC arc alone errs by 1.9/rad²), added as a relative error on that part.
+   ``torsion_rel_per_rad2``·θ² (0.25/rad², 15 % at 45°; the model's sideways response is the
+   3-D rod twin's to 0.3 % (first order), its second-order terms remain; the CC arc alone
+   errs by 1.9/rad²), added as a relative error on that part.
    When the sample says how uncertain the held displacements are
    (``ForceSample.q_actuator_sigma_m``: a fast move read at the control rate and brought to
    the sample's time), that uncertainty is added to this row's noise through the tendons'

@@ -470,7 +470,7 @@ def render_out_of_plane(rows: Sequence[tuple[float, float, float]], force_n: flo
     w("\nThe single backbone is torsionally soft: at a bent pose an out-of-plane force turns "
       "the tip sideways more than the constant-curvature arc can (a CC-only estimate reads "
       "≈ 1 + 1.9·θ² times the force: 1.23 at 20°, 2.2 at 45°). The estimators model the "
-      "twist, linearised about the arc from the backbone's E·I and Poisson's ratio "
+      "twist, linearised about the rod's loaded shape from the backbone's E·I and Poisson's ratio "
       "(`arm.backbone_poisson_ratio`, 0.33 for NiTi, as the twin's) and the tendons "
       "(`estimation.rodshape`); what is left is the table's. It assumes the real backbone "
       "twists as a bare wire: spacer disks or tendon friction would stiffen it; calibrate "

@@ -55,7 +55,9 @@ def test_directional_recovers_the_full_force_exactly_on_the_cc_model():
     d = F_TEST / np.linalg.norm(F_TEST)
     est = ForceEstimator.create("directional", P).run(samples_for(F_TEST, direction=d))[-1]
     assert est.valid
-    assert est.force_base_n == pytest.approx(F_TEST, abs=1e-9)
+    # to the fixed point's tolerance: the across-plane column depends on the force too (the
+    # rod's loaded shape), so f converges linearly, to 4e-9 N here
+    assert est.force_base_n == pytest.approx(F_TEST, abs=1e-8)
 
 
 def test_directional_without_a_direction_is_invalid_not_guessing():
@@ -80,7 +82,10 @@ def test_observer_with_direction_recovers_the_full_force():
 def test_observer_without_prior_recovers_the_seen_part_and_admits_the_unseen_one():
     est = ForceEstimator.create("observer", P).run(samples_for(F_TEST, n=150))[-1]
     Ps = seen_projector(PSI)
-    assert Ps @ est.force_base_n == pytest.approx(Ps @ F_TEST, abs=0.01)
+    # Without a prior the rod's shape and its across-plane column are taken under the known
+    # self-load only (here none): the unseen in-plane part of F (a 0.2 N compression) bends
+    # the truth's rod and softens it across the plane, which the seen part carries (0.011 N)
+    assert Ps @ est.force_base_n == pytest.approx(Ps @ F_TEST, abs=0.015)
     n = np.linalg.svd(Ps)[0][:, -1]  # the unseen direction
     assert n @ est.covariance_n2 @ n > 1.0  # N², i.e. σ ≥ 1 N: honestly unknown
     err = est.force_base_n - F_TEST
