@@ -45,7 +45,7 @@ from estimation.force import (
 )
 from estimation.force_errors import InvalidSampleError, UnknownEstimatorError
 from estimation.projection import uv_from_orientation_scalar
-from estimation.rodshape import rod_jacobian_delta_uv
+from estimation.rodshape import rod_jacobian_delta_uv, rod_jacobian_delta_uv_from
 from estimation.selfload import (
     GRAVITY_M_S2,
     has_self_load,
@@ -738,6 +738,7 @@ class DirectionalEstimator(ForceEstimator):
             dj = (0.0, 0.0, 0.0, 0.0, 0.0)
         f = math.nan
         aa = 0.0
+        bend = None  # the shape's fixed point of the pass before: a warm start for the next
         for _ in range(1 if frozen else _SHAPE_ITER):
             J = (jc[0] + dj[0], jc[1] + dj[1], jc[2] + dj[2], jc[3] + dj[3], jc[4] + dj[4])
             j00, j01, j11, j20, j21 = J
@@ -756,7 +757,7 @@ class DirectionalEstimator(ForceEstimator):
                 break
             G = (f * d[0], f * d[1], f * d[2]) if t is None else (
                 f * d[0] + mt * t[0], f * d[1] + mt * t[1], f * d[2] + mt * t[2])
-            dj = rod_jacobian_delta_uv(u, v, G, q_a, self.params)
+            dj, bend = rod_jacobian_delta_uv_from(u, v, G, q_a, self.params, bend)
         return f, aa, dj
 
     def update(self, sample: ForceSample) -> ForceEstimate:
