@@ -818,7 +818,8 @@ class ArmController:
             return None
         return self.mapping.displacements_m(goals)
 
-    def _tendon_velocities(self, now: float, q_act: NDArray[np.float64] | None
+    def _tendon_velocities(self, now: float, q_act: NDArray[np.float64] | None,
+                           present: NDArray[np.float64] | None = None
                            ) -> tuple[float, ...] | None:
         """The pulleys' velocity over the next control period (m/s), from how each servo
         answered its last goal: it completed a fraction ``β`` of the step from where it was
@@ -841,16 +842,29 @@ class ArmController:
         small = np.abs(step0) < 2.0 * self.mapping.metres_per_tick
         beta = np.where(small, 1.0, np.clip((q_act - q0) / np.where(small, 1.0, step0),
                                             0.0, 1.0))
+        # β was done in the time between the readings, not always a period: after a late
+        # tick the loop's next one comes early (on its grid), and a servo that set off from
+        # rest towards a far goal had done 0.1 of it in 7 ms, 0.3 a period (issue 12's
+        # stalls). A step not done is done at that pace over the next period.
+        beta = np.where(beta < 1.0, np.minimum(beta * self.period_s / (now - t0), 1.0), beta)
         # never faster than the motor can turn (a late tick leaves a step of several periods)
         v_max = self.mapping.max_tendon_speed_m_s
         v = np.clip(beta * (g - q_act) / self.period_s, -v_max, v_max)
+        if present is not None:
+            # nor slower than the pulley turns towards its goal (Present Velocity): a servo
+            # still speeding up when read (after a stall, from rest to a far goal) had done
+            # too little of its step to show its speed (issue 12)
+            towards = (present * (g - q_act) > 0.0) & (np.abs(present) > np.abs(v))
+            v = np.where(towards, np.clip(present, -v_max, v_max), v)
         return tuple(float(x) for x in v)
 
     def _update_snapshot(self, now: float, reading: BusReading, elapsed: float,
                          read_at: float | None = None) -> None:
         read_at = now if read_at is None else read_at
         psi_m, residual, q_act, tensions = self._measure(reading)
-        velocities = self._tendon_velocities(read_at, q_act)
+        present = None if q_act is None else self.mapping.velocities_m_s(
+            {i: s.velocity_rad_s for i, s in reading.servos.items()})
+        velocities = self._tendon_velocities(read_at, q_act, present)
         commanded_q = tuple(float(x) for x in self._actuator(self._commanded_psi))
         motion = self._motion.status if self._motion is not None else self._last_motion
         self._snapshot = ControllerSnapshot(

@@ -96,6 +96,12 @@ class TendonMapping:
         t = self._by_id(ticks)
         return self._dirs() * (t - np.asarray(self.zero_offsets_ticks)) * self.metres_per_tick
 
+    def velocities_m_s(self, velocities_rad_s: Mapping[int, float] | ArrayLike
+                       ) -> NDArray[np.float64]:
+        """Actuator tendon velocities (m/s, shape (n,)) from pulley velocities (rad/s, by id
+        or array; Present Velocity)."""
+        return self._dirs() * self._by_id(velocities_rad_s) * self.pulley_radius_m
+
     def ticks(self, displacements_m: ArrayLike) -> dict[int, int]:
         """Goal ticks (rounded) per id for actuator displacements (m, shape (n,))."""
         q = np.asarray(displacements_m, dtype=float)
