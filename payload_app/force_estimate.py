@@ -37,6 +37,7 @@ from arm.controller import (
     Mode,
     held_displacements_at,
 )
+from arm.tendon_mapping import TendonMapping
 from estimation.base_accel import BaseAccelInput
 from estimation.calibration import FrameCalibration
 from estimation.contact import ContactDetector
@@ -62,25 +63,84 @@ READING_TIMING_SIGMA_S = 0.002
 EXTRAPOLATION_REL_SIGMA = 0.5
 
 
-def held_uncertainty_at(snap: ControllerSnapshot, t_s: float, horizon_s: float
-                        ) -> NDArray[np.float64] | None:
+def held_uncertainty_at(snap: ControllerSnapshot, t_s: float, horizon_s: float,
+                        mapping: TendonMapping) -> NDArray[np.float64] | None:
     """How uncertain the held displacements brought to the sample's time ``t_s``
     (:func:`arm.controller.held_displacements_at`, by at most ``horizon_s``) are, as
-    ``ForceSample.q_actuator_sigma_m``: ``s_i = σ_t·|q̇_i|`` (m, per tendon), with ``q̇_i``
-    the pulley's expected velocity and
-    ``σ_t² = READING_TIMING_SIGMA_S² + (EXTRAPOLATION_REL_SIGMA·|dt|)²``, ``dt`` how far the
-    reading is brought. None at rest or without a velocity (nothing moves: the reading holds
-    for any time).
+    ``ForceSample.q_actuator_sigma_m`` (m, 1σ per tendon): the larger of
+
+    - the timing's: ``σ_t·|q̇_i|``, with ``q̇_i`` the pulley's expected velocity and
+      ``σ_t² = READING_TIMING_SIGMA_S² + (EXTRAPOLATION_REL_SIGMA·|dt|)²``, ``dt`` how far the
+      reading is brought;
+    - where the pulley can be, for a sample after the reading: between the reading and the
+      goal written after it (a goal within 2 ticks of the reading, as a servo holding a
+      load leaves it, does not count), and no further from the reading than the motors'
+      top speed (``mapping.max_tendon_speed_m_s``) reaches in ``dt``; the distance from the
+      extrapolated position to the farther end of that reach (a bound, taken as 1σ).
+      It does not trust the expected velocity, the servo's response to its last goal:
+      after a stalled control loop the servo rested on its old goal, then sped off to a
+      far new one, its expected velocity ≈ 0 (or none) and the pulley up to 6° of
+      configuration ahead of the extrapolation, which read as 0.4-0.7 N (issue 12's
+      peaks; half that distance as 1σ still read 0.29 N). In a move that tracks its goals
+      it is ≈ |q̇|·dt, twice the timing's.
+
+    None at rest (no velocity, or none that moves, and every goal on its reading): the
+    reading holds for any time.
 
     Why: in a fast move a timing error of 5 ms is 1° of configuration, which the estimators
     read as 0.1-0.2 N unless the sample says how well its reference is known (issue 12); at
     rest and in slow moves ``s`` is ≈ 0 and nothing changes."""
     vel, q = snap.tendon_velocities_m_s, snap.tendon_displacements_m
-    if q is None or vel is None or not any(vel) or not all(math.isfinite(x) for x in q):
-        return None  # (held_reference then takes the commands, or the reading as read)
+    if q is None or not all(math.isfinite(x) for x in q):
+        return None  # (held_reference then takes the commands)
     dt = min(max(t_s - snap.reading_time_s, -horizon_s), horizon_s)
-    sigma_t = math.sqrt(READING_TIMING_SIGMA_S**2 + (EXTRAPOLATION_REL_SIGMA * dt) ** 2)
-    return sigma_t * np.abs(np.asarray(vel, dtype=float))
+    goal = snap.goal_tendon_displacements_m
+    timing = None
+    if vel is not None and any(vel):
+        sigma_t = math.sqrt(READING_TIMING_SIGMA_S**2 + (EXTRAPOLATION_REL_SIGMA * dt) ** 2)
+        timing = sigma_t * np.abs(np.asarray(vel, dtype=float))
+    if dt <= 0.0 or goal is None or goal == q:
+        return timing
+    q_a, g_a = np.asarray(q, dtype=float), np.asarray(goal, dtype=float)
+    x = held_displacements_at(snap, t_s, horizon_s)
+    assert x is not None  # a complete, finite reading
+    step = np.abs(g_a - q_a)
+    step = np.where(step < 2.0 * mapping.metres_per_tick, 0.0, step)
+    reach = np.minimum(step, mapping.max_tendon_speed_m_s * dt)
+    done = np.minimum(np.abs(np.asarray(x, dtype=float) - q_a), reach)
+    spread = np.maximum(done, reach - done)
+    if not spread.any():
+        return timing
+    return spread if timing is None else np.maximum(timing, spread)
+
+
+def pairing_problem_at(snap: ControllerSnapshot, t_s: float, horizon_s: float,
+                       control_period_s: float) -> str | None:
+    """Why the servo reading of ``snap`` cannot stand for the arm at the IMU sample's
+    time ``t_s``, or None if it can (see :meth:`ForceEstimation.held_reference`):
+
+    - ``"stale"``: the reading is further than the pairing horizon ``horizon_s`` (the
+      service's: 2.5 control periods) from the sample (the app fell behind and reads a
+      backlog of IMU frames, or the control loop was starved);
+    - ``"no reading in a move"``: no complete reading while a motion runs (a servo did
+      not answer): the commands would stand in, and they lead the pulleys by up to 12°;
+    - ``"no velocity in a move"``: the reading is more than half a control period from
+      the sample while a motion runs and the pulleys' velocity is unknown (the previous
+      reading is missing or over 3 periods old), so it cannot be brought to the sample's
+      time: at top speed 10-50 ms is 2-10° of phantom deflection, 0.5-2 N.
+
+    At rest the reading (or the commands) stand for any time."""
+    q = snap.tendon_displacements_m
+    dt = abs(t_s - snap.reading_time_s)
+    if q is not None and dt > horizon_s:
+        return "stale"
+    if not snap.motion_active:
+        return None
+    if q is None:
+        return "no reading in a move"
+    if snap.tendon_velocities_m_s is None and dt > 0.5 * control_period_s:
+        return "no velocity in a move"
+    return None
 
 
 class LowPass3:
@@ -303,35 +363,15 @@ class ForceEstimation:
 
     def held_uncertainty(self, snap: ControllerSnapshot, t_s: float
                          ) -> NDArray[np.float64] | None:
-        """:func:`held_uncertainty_at` with the service's pairing horizon."""
-        return held_uncertainty_at(snap, t_s, self._pairing_horizon_s)
+        """:func:`held_uncertainty_at` with the service's pairing horizon and the motors'
+        top speed."""
+        controller = self._controller()
+        assert controller is not None
+        return held_uncertainty_at(snap, t_s, self._pairing_horizon_s, controller.mapping)
 
     def pairing_problem(self, snap: ControllerSnapshot, t_s: float) -> str | None:
-        """Why the servo reading of ``snap`` cannot stand for the arm at the IMU sample's
-        time ``t_s``, or None if it can (see :meth:`held_reference`):
-
-        - ``"stale"``: the reading is further than the pairing horizon (2.5 control periods)
-          from the sample (the app fell behind and reads a backlog of IMU frames, or the
-          control loop was starved);
-        - ``"no reading in a move"``: no complete reading while a motion runs (a servo did
-          not answer): the commands would stand in, and they lead the pulleys by up to 12°;
-        - ``"no velocity in a move"``: the reading is more than half a control period from
-          the sample while a motion runs and the pulleys' velocity is unknown (the previous
-          reading is missing or over 3 periods old), so it cannot be brought to the sample's
-          time: at top speed 10-50 ms is 2-10° of phantom deflection, 0.5-2 N.
-
-        At rest the reading (or the commands) stand for any time."""
-        q = snap.tendon_displacements_m
-        dt = abs(t_s - snap.reading_time_s)
-        if q is not None and dt > self._pairing_horizon_s:
-            return "stale"
-        if not snap.motion_active:
-            return None
-        if q is None:
-            return "no reading in a move"
-        if snap.tendon_velocities_m_s is None and dt > 0.5 * self._control_period_s:
-            return "no velocity in a move"
-        return None
+        """:func:`pairing_problem_at` with the service's pairing horizon and control period."""
+        return pairing_problem_at(snap, t_s, self._pairing_horizon_s, self._control_period_s)
 
     def tip_specific_force(self, sample: Any) -> NDArray[np.float64] | None:
         """The tip accelerometer's specific force ``a_tip − g`` in the tip frame (m/s²): the

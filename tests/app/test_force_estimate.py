@@ -10,6 +10,7 @@ from typing import Any
 import pytest
 
 from arm.controller import Mode
+from arm.tendon_mapping import TendonMapping
 from estimation.base_accel import AutopilotClock, BaseAccelInput
 from estimation.calibration import FrameCalibration
 from estimation.contact import ContactDetector
@@ -60,7 +61,8 @@ class World:
             cfg.arm, attitude=attitude, calibration=FrameCalibration.from_ypr_deg(),
             accel=BaseAccelInput(attitude, AutopilotClock(), stale_s=0.2), uses_accel=False,
             lowpass=LowPass3(2.0), contact=ContactDetector(0.3, 0.15),
-            controller=lambda: SimpleNamespace(snapshot=lambda: self.snap),  # type: ignore[arg-type,return-value]
+            controller=lambda: SimpleNamespace(snapshot=lambda: self.snap,
+                                               mapping=TendonMapping()),  # type: ignore[arg-type,return-value]
             estimator=lambda: self.estimator,  # type: ignore[arg-type,return-value]
             control_rate_hz=50.0, tare_samples=4, sample_rows=SampleLogRows(4),
             logging=lambda: True, perch_state=lambda: PerchState.IDLE,
@@ -124,9 +126,10 @@ def test_a_sample_far_from_every_servo_reading_is_skipped(tmp_path) -> None:
 
 
 def _snap(*, q: Any = (0.0,) * 4, vel: Any = (0.01,) * 4, read_at: float = 10.0,
-          moving: bool = True) -> SimpleNamespace:
+          moving: bool = True, goal: Any = None) -> SimpleNamespace:
     return SimpleNamespace(mode=Mode.HOLD, tendon_displacements_m=q, tendon_velocities_m_s=vel,
-                           reading_time_s=read_at, motion_active=moving)
+                           reading_time_s=read_at, motion_active=moving,
+                           goal_tendon_displacements_m=goal)
 
 
 def test_a_sample_in_a_move_is_paired_only_with_a_reading_it_can_be_brought_to(
