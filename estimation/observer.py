@@ -173,9 +173,10 @@ class ObserverEstimator(ForceEstimator):
         n = p.n_tendons
         tau = [0.0] * n
         taut = [False] * n
+        slacks = [0.0] * n
         sum_tc = sum_ts = kcc = kcs = kss = 0.0
         for i in range(n):
-            slack = q_a[i] - r * (ca[i] * u + sa[i] * v)
+            slack = slacks[i] = q_a[i] - r * (ca[i] * u + sa[i] * v)
             if slack > 0.0:
                 taut[i] = True
                 t_i = k * slack
@@ -254,7 +255,10 @@ class ObserverEstimator(ForceEstimator):
         rq00 = rq01 = rq11 = 0.0
         if qs_l is not None:
             for i in range(n):
-                if taut[i]:
+                # a tendon slack by less than 2σ of its held displacement may be taut: its
+                # uncertain tension counts as a taut one's (a reference behind a pulley that
+                # reels in read the tendon slack, its pull as a force: issue 12's stalls)
+                if taut[i] or slacks[i] > -2.0 * qs_l[i]:
                     w2 = (r * k * qs_l[i]) ** 2
                     rq00 += w2 * ca[i] * ca[i]
                     rq01 += w2 * ca[i] * sa[i]
