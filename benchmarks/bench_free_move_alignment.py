@@ -2,8 +2,9 @@
 
 The e2e figures (``bench_free_moves.py``) mix every cause with the machine's load. This runs
 the product's own parts on a *virtual* clock, so the figures depend on the physics and the
-timing only: the real :class:`arm.controller.ArmController` (minimum-jerk moves at the
-tendon speed limit, goals rate-limited per tick) driving emulated XL430 motors
+timing only (``testsupport/virtual_rig.py``): the real
+:class:`arm.controller.ArmController` (minimum-jerk moves at the tendon speed limit, goals
+rate-limited per tick) driving emulated XL430 motors
 (:class:`arm.servo_emulator.EmulatedServo`: speed limit, motor time constant, profile) on an
 in-memory bus read at the control rate; the arm plant (:class:`arm.plant.ArmPlant`) solved at
 the pulley positions of every IMU sample (100 Hz, random phase against the control ticks,
@@ -33,7 +34,14 @@ latency: a 0.5 N step on the tip at rest, from onset to the contact detector's d
 p95 over random poses and phases), with the harness's settings (the product's default
 debounce) and with a 20 ms debounce.
 
-Usage: ``python benchmarks/bench_free_move_alignment.py [--moves N] [--rate-hz R]``.
+With ``--stall-ms LO HI`` the control loop stalls once in every move, mid-move, for LO-HI ms
+(:meth:`testsupport.virtual_rig.Rig.stall`; ``--stall-kind late``: the tick wakes late,
+``read``: it stalls after its read request), the servo reading getting old while the IMU goes
+on: what the e2e runs' largest peaks came from (issue 12). The service's channel skips the
+samples the service skips (``service_samples_unpaired``).
+
+Usage: ``python benchmarks/bench_free_move_alignment.py [--moves N] [--rate-hz R]
+[--tip-mass-g G] [--stall-ms LO HI [--stall-kind late|read]] [--no-latency]``.
 """
 
 from __future__ import annotations
@@ -44,7 +52,6 @@ import math
 import random
 import sys
 from collections import deque
-from collections.abc import Iterable, Mapping
 from pathlib import Path
 from typing import Any
 
@@ -53,95 +60,22 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from arm import ArmParams
-from arm.controller import ArmController, ControllerSnapshot, held_displacements_at
-from arm.dynamixel import control_table as ct
+from arm.controller import held_displacements_at
 from arm.kinematics import tip_position, tip_rotation
-from arm.plant import ArmPlant
-from arm.servo_bus import BusReading, ServoBus, ServoFault, ServoHealth, ServoReading
-from arm.servo_emulator import EmulatedServo
 from arm.stiffness import configuration_stiffness
-from arm.tendon_mapping import TendonMapping
 from estimation.contact import ContactDetector
 from estimation.estimators import ForceEstimator, ForceSample
 from estimation.force import unloaded_configuration_uv
 from estimation.selfload import specific_load_base
 from payload_app.config import parse_config
-from payload_app.force_estimate import LowPass3, held_uncertainty_at
+from payload_app.force_estimate import LowPass3, held_uncertainty_at, pairing_problem_at
 from payload_app.startup import estimator_options
+from testsupport.virtual_rig import IMU_RATE_HZ, Rig
 
-PHYSICS_STEP_S = 0.001
-READ_DELAY_S = 0.0005  # the servos latch Present Position this long after the tick starts
-IMU_RATE_HZ = 100.0
 IMU_NOISE_DEG = 0.05
 #: the e2e harness's estimator settings (testsupport/harness.py)
 HARNESS = {"estimator": {"kind": "observer", "contact_threshold_n": 0.2,
                          "release_threshold_n": 0.1}, "servos": {"pretension_n": 1.0}}
-
-
-class VirtualBus(ServoBus):
-    """Emulated XL430 motors behind an in-memory bus, advanced by a virtual clock."""
-
-    def __init__(self, mapping: TendonMapping, plant: ArmPlant) -> None:
-        self.ids = tuple(mapping.ids)
-        self.plant = plant
-        self.t = 0.0
-        self.servos = {i: EmulatedServo(i, 1_000_000, initial_position_ticks=z)
-                       for i, z in zip(self.ids, mapping.zero_offsets_ticks, strict=True)}
-        for s in self.servos.values():
-            s.table[ct.OPERATING_MODE.address] = ct.OPERATING_MODE_EXTENDED_POSITION
-
-    def advance(self, t: float) -> None:
-        while self.t + PHYSICS_STEP_S <= t:
-            for s in self.servos.values():
-                s.step(PHYSICS_STEP_S)
-            self.t += PHYSICS_STEP_S
-
-    def positions(self) -> dict[int, float]:
-        return {i: s.position_ticks for i, s in self.servos.items()}
-
-    def torque(self) -> dict[int, bool]:
-        return {i: bool(s.table[ct.TORQUE_ENABLE.address]) for i, s in self.servos.items()}
-
-    def motion(self) -> tuple[dict[int, float], dict[int, float]]:
-        """The motors' velocities (ticks/s) and accelerations (ticks/s²) now."""
-        return ({i: s.velocity_ticks_s for i, s in self.servos.items()},
-                {i: s.accel_ticks_s2 for i, s in self.servos.items()})
-
-    def start(self) -> None:
-        self.started = True
-
-    def write_goal_positions(self, goals_ticks: Mapping[int, int]) -> None:
-        for i, g in goals_ticks.items():
-            self.servos[i]._put(ct.GOAL_POSITION, int(g))
-
-    def read(self, now_s: float | None = None) -> BusReading:
-        now = self.t if now_s is None else now_s
-        self.advance(now + READ_DELAY_S)
-        feedback = self.plant.update(self.t, self.positions(), self.torque(), *self.motion())
-        out = {}
-        for i, s in self.servos.items():
-            s.load_fraction = feedback.load_fraction[i]
-            out[i] = ServoReading(i, round(s.position_ticks),
-                                  s.velocity_ticks_s * ct.RAD_PER_TICK, s.load_fraction, 0)
-        return BusReading(now, out)
-
-    def set_torque(self, enabled: bool, ids: Iterable[int] | None = None) -> list[ServoFault]:
-        for i in (self.ids if ids is None else ids):
-            s = self.servos[i]
-            s.table[ct.TORQUE_ENABLE.address] = int(enabled)
-            s._put(ct.GOAL_POSITION, round(s.position_ticks))
-        return []
-
-    def reboot(self, servo_id: int, torque_on: bool = False) -> None:
-        self.servos[servo_id].hardware_error = 0
-        self.set_torque(torque_on, [servo_id])
-
-    def health(self) -> dict[int, ServoHealth]:
-        return {i: ServoHealth(i, True, bool(s.table[ct.TORQUE_ENABLE.address]), 0, (), 11.1,
-                               30.0, 0) for i, s in self.servos.items()}
-
-    def close(self) -> None:
-        self.set_torque(False)
 
 
 def _w(psi: Any) -> tuple[float, float]:
@@ -213,54 +147,6 @@ class Channel:
                 "false_contacts": self.contact_events}
 
 
-class Rig:
-    """Controller, virtual bus and plant on one virtual clock."""
-
-    def __init__(self, rate_hz: float, cfg: Any, seed: int) -> None:
-        self.params = cfg.arm
-        self.mapping = TendonMapping()
-        self.plant = ArmPlant(self.params, self.mapping)
-        self.plant.set_specific_load(specific_load_base(np.eye(3)))  # level hover
-        self.bus = VirtualBus(self.mapping, self.plant)
-        self.ctrl = ArmController(self.bus, self.mapping, self.params, rate_hz=rate_hz,
-                                  pretension_n=cfg.servos.pretension_n, clock=lambda: self.t)
-        self.t = 0.0
-        self.period = 1.0 / rate_hz
-        self.rng = random.Random(seed)
-        self.np_rng = np.random.default_rng(seed)
-        self.ctrl.open()
-        self.ctrl.bus.set_torque(True)
-        self.next_tick = 0.0
-        self.next_imu = self.rng.uniform(0.0, self.period)
-        # the servo emulator's own plant refresh (for Present Load), at the control rate with
-        # its own phase: what the IMU saw before the fix (``psi_refreshed``)
-        self.next_refresh = self.rng.uniform(0.0, self.period)
-        self.psi_refreshed = np.zeros(2)
-        self.snap: ControllerSnapshot = self.ctrl.tick(0.0)
-
-    def run_until(self, t_end: float, on_imu: Any) -> None:
-        while True:
-            t_next = min(self.next_tick, self.next_imu, self.next_refresh)
-            if t_next > t_end:
-                self.t = t_end
-                return
-            self.t = t_next
-            if t_next == self.next_refresh:
-                self.bus.advance(t_next)
-                self.psi_refreshed = self.plant.configuration_for(self.bus.positions(),
-                                                                  self.bus.torque())
-                self.next_refresh += self.period
-            elif t_next == self.next_tick:
-                self.snap = self.ctrl.tick(t_next)
-                self.next_tick += self.period
-            else:
-                self.bus.advance(t_next)
-                self.plant.update(t_next, self.bus.positions(), self.bus.torque(),
-                                  *self.bus.motion())
-                on_imu(t_next)
-                self.next_imu += 1.0 / IMU_RATE_HZ
-
-
 def tip_accelerometer(rig: Rig, psi: Any) -> Any:
     """What the tip IMU's accelerometer reads (a_tip − g, tip frame): the plant's tip
     acceleration relative to the level base, and gravity."""
@@ -269,13 +155,17 @@ def tip_accelerometer(rig: Rig, psi: Any) -> Any:
 
 
 def free_moves(n_moves: int, rate_hz: float, seed: int, theta_max_deg: float,
-               tip_mass_kg: float = 0.0) -> dict[str, Any]:
+               tip_mass_kg: float = 0.0, stall_ms: tuple[float, float] | None = None,
+               stall_kind: str = "late") -> dict[str, Any]:
     cfg = parse_config({**HARNESS, "arm": {"tip_mass_kg": tip_mass_kg}})
     rig = Rig(rate_hz, cfg, seed)
     names = ("before", "as_read", "aligned", "aligned_with_sigma", "exact") + (
         ("aligned_no_accelerometer",) if tip_mass_kg > 0.0 else ())
     channels = {name: Channel(rig.params, cfg) for name in names}
     horizon = 2.0 * rig.period
+    horizon_service = 2.5 * rig.period  # ForceEstimation's pairing horizon
+    unpaired = [0]
+    stall_rng = random.Random(seed + 1)
     tip_acc: list[float] = []
     hist: deque[tuple[float, np.ndarray]] = deque(maxlen=3)
 
@@ -292,8 +182,15 @@ def free_moves(n_moves: int, rate_hz: float, seed: int, theta_max_deg: float,
         s_tip = tip_accelerometer(rig, psi) if tip_mass_kg > 0.0 else None
         for name, q in (("as_read", q_read), ("aligned", q_aligned), ("exact", q_exact)):
             channels[name].update(t, R, q, w_true, s_tip)
-        channels["aligned_with_sigma"].update(t, R, q_aligned, w_true, s_tip,
-                                              held_uncertainty_at(snap, t, horizon))
+        if pairing_problem_at(snap, t, horizon_service, rig.period) is None:
+            # the service's path, which skips a sample no reading can stand for
+            q_service = held_displacements_at(snap, t, horizon_service)
+            assert q_service is not None
+            channels["aligned_with_sigma"].update(
+                t, R, q_service, w_true, s_tip,
+                held_uncertainty_at(snap, t, horizon_service, rig.mapping))
+        else:
+            unpaired[0] += 1
         if tip_mass_kg > 0.0:
             channels["aligned_no_accelerometer"].update(t, R, q_aligned, w_true)
         # the simulation before issue 12's fix: the IMU saw the plant as the servo emulator
@@ -310,12 +207,16 @@ def free_moves(n_moves: int, rate_hz: float, seed: int, theta_max_deg: float,
     rig.run_until(1.0, on_imu)
     for name in channels:  # start-up transients out of the figures
         channels[name] = Channel(rig.params, cfg)
+    unpaired[0] = 0
     durations: list[float] = []
     for _ in range(n_moves):
         theta = math.radians(rig.rng.uniform(0.0, theta_max_deg))
         delta = math.radians(rig.rng.uniform(-180.0, 180.0))
         status = rig.ctrl.set_configuration(theta, delta, 0.05)
         durations.append(status.duration_s)
+        if stall_ms is not None:  # one stall mid-move (its own draws: the same moves)
+            rig.stall(rig.t + stall_rng.uniform(0.2, 0.8) * status.duration_s,
+                      1e-3 * stall_rng.uniform(*stall_ms), stall_kind)
         rig.run_until(rig.t + status.duration_s + 0.3, on_imu)
     # the first bending mode with the demo's 40 g tip mass, in the bending plane at θ = 30°:
     # with no tendon taut (a lower bound), one and all four (the pretension keeps 1–2 taut)
@@ -330,6 +231,7 @@ def free_moves(n_moves: int, rate_hz: float, seed: int, theta_max_deg: float,
     acc = np.array(tip_acc[2:])
     return {"moves": n_moves, "control_rate_hz": rate_hz, "imu_rate_hz": IMU_RATE_HZ,
             "move_time_s_p50": round(float(np.median(durations)), 3),
+            "service_samples_unpaired": unpaired[0],
             **{name: ch.figures() for name, ch in channels.items()},
             "tip_accel_max_mps2": round(float(acc.max()), 2),
             "tip_accel_p99_mps2": round(float(np.percentile(acc, 99)), 2),
@@ -360,9 +262,12 @@ def contact_latency(n_trials: int, rate_hz: float, seed: int, force_n: float = 0
                    onset: float = onset) -> None:
             psi = rig.plant.configuration()
             R = _noisy(tip_rotation(psi, rig.params), rig.np_rng)
-            q = held_displacements_at(rig.snap, t, 2.0 * rig.period)
+            horizon = 2.5 * rig.period  # the service's path
+            q = held_displacements_at(rig.snap, t, horizon)
             assert q is not None
-            if ch.update(t, R, q, _w(psi)) and t >= onset and state["detected"] is None:
+            q_sigma = held_uncertainty_at(rig.snap, t, horizon, rig.mapping)
+            if ch.update(t, R, q, _w(psi), q_sigma=q_sigma) and t >= onset \
+                    and state["detected"] is None:
                 state["detected"] = t
 
         rig.run_until(onset, on_imu)
@@ -393,14 +298,24 @@ def main() -> None:
     ap.add_argument("--tip-mass-g", type=float, default=0.0,
                     help="a tip mass (the demo's: 40): the plant loads it with its inertia, "
                          "the estimator reads the tip accelerometer")
+    ap.add_argument("--stall-ms", type=float, nargs=2, default=None, metavar=("LO", "HI"),
+                    help="one control-loop stall per move, mid-move, of LO-HI ms")
+    ap.add_argument("--stall-kind", choices=("late", "read"), default="late",
+                    help="late: the tick wakes late; read: it stalls after its read request")
+    ap.add_argument("--no-latency", action="store_true", help="free moves only")
     args = ap.parse_args()
-    out = {"benchmark": "free_move_alignment", "seed": args.seed,
-           "tip_mass_g": args.tip_mass_g,
-           "free_moves": free_moves(args.moves, args.rate_hz, args.seed, args.theta_max_deg,
-                                    args.tip_mass_g * 1e-3),
-           "contact_latency": contact_latency(args.latency_trials, args.rate_hz, args.seed),
-           "contact_latency_debounce_20ms": contact_latency(args.latency_trials, args.rate_hz,
-                                                            args.seed, debounce_s=0.02)}
+    out: dict[str, Any] = {
+        "benchmark": "free_move_alignment", "seed": args.seed, "tip_mass_g": args.tip_mass_g,
+        "stall_ms": args.stall_ms, "stall_kind": args.stall_kind if args.stall_ms else None,
+        "free_moves": free_moves(args.moves, args.rate_hz, args.seed, args.theta_max_deg,
+                                 args.tip_mass_g * 1e-3, args.stall_ms, args.stall_kind)}
+    if args.no_latency:
+        print(json.dumps(out, indent=2))
+        return
+    out |= {
+        "contact_latency": contact_latency(args.latency_trials, args.rate_hz, args.seed),
+        "contact_latency_debounce_20ms": contact_latency(args.latency_trials, args.rate_hz,
+                                                         args.seed, debounce_s=0.02)}
     print(json.dumps(out, indent=2))
 
 
