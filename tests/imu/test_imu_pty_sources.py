@@ -131,14 +131,22 @@ def test_shtp_source_enables_the_accelerometer_and_pairs_it_with_the_rotation() 
 
 
 def test_emulated_shtp_source_carries_the_tip_accelerometer_at_rest() -> None:
+    """The samples before the accelerometer's Set Feature took effect carry none (how many
+    is the machine's timing: a fresh-clone run on a loaded machine still had none on its
+    20th), so this reads until ten carry one, and checks those."""
     src = EmulatedImuSource(constant_trajectory(Q_TILT), protocol="shtp", rate_hz=100)
+    paired: list[ImuSample] = []
     try:
-        samples = read_for(src, 3.0, want=20)
+        for _ in for_duration(10.0):
+            paired += [s for s in src.read(timeout_s=0.05) if s.accel_imu_mps2 is not None]
+            if len(paired) >= 10:
+                break
     finally:
         src.close()
-    assert len(samples) >= 20
+    assert len(paired) >= 10, f"only {len(paired)} samples came with an accelerometer reading"
     up_imu = quat_wxyz_to_matrix(Q_TILT).T @ np.array([0.0, 0.0, 9.80665])
-    np.testing.assert_allclose(np.array(samples[-1].accel_imu_mps2), up_imu, atol=0.01)
+    for s in paired:
+        np.testing.assert_allclose(np.array(s.accel_imu_mps2), up_imu, atol=0.01)
 
 
 def test_shtp_source_reconfigures_after_the_sensor_reboots() -> None:
