@@ -126,30 +126,33 @@ def _push_contacts(work: Path, n_pushes: int, force_n: float, ramp_s: float, hol
             source_component=GCS_IDS[1], dialect="ardupilotmega"))
         proc = start_app(rig.write_app_config(log_dir), work)
         windows: list[tuple[float, float | None, float]] = []  # onset, crossing, let go
-        with supervised_app(proc, lambda: gcs.wait_text("Arm ready", 30.0)):
-            gcs.pump(1.0)  # the initial tare
-            for _ in range(n_pushes):
-                theta = rng.uniform(10.0, 40.0)
-                delta = rng.uniform(-180.0, 180.0)
-                gcs.command(CMD_ARM_SET_CONFIGURATION, theta, delta, 0.5)
-                gcs.wait(lambda m: m.get_type() == "COMMAND_ACK" and gcs.from_app(m)
-                         and m.command == CMD_ARM_SET_CONFIGURATION
-                         and m.result != mav.MAV_RESULT_IN_PROGRESS, 10.0,
-                         "final COMMAND_ACK of ARM_SET_CONFIGURATION")
-                gcs.pump(0.8)  # settle: the low-pass and the contact flag at rest
-                d = math.radians(delta)
-                onset = time.monotonic()
-                world.push([-force_n * math.cos(d), -force_n * math.sin(d), 0.0], ramp_s)
-                crossing = None
-                for _ in for_duration(ramp_s + 0.25):  # the world's true force
-                    if crossing is None and world.true_force_n >= est.contact_threshold_n:
-                        crossing = time.monotonic()
-                    time.sleep(0.001)
-                gcs.pump(max(0.0, hold_s - 0.25))
-                let_go = time.monotonic()
-                world.push([0.0, 0.0, 0.0], ramp_s)
-                windows.append((onset, crossing, let_go))
-                gcs.pump(1.0)
+        try:
+            with supervised_app(proc, lambda: gcs.wait_text("Arm ready", 30.0)):
+                gcs.pump(1.0)  # the initial tare
+                for _ in range(n_pushes):
+                    theta = rng.uniform(10.0, 40.0)
+                    delta = rng.uniform(-180.0, 180.0)
+                    gcs.command(CMD_ARM_SET_CONFIGURATION, theta, delta, 0.5)
+                    gcs.wait(lambda m: m.get_type() == "COMMAND_ACK" and gcs.from_app(m)
+                             and m.command == CMD_ARM_SET_CONFIGURATION
+                             and m.result != mav.MAV_RESULT_IN_PROGRESS, 10.0,
+                             "final COMMAND_ACK of ARM_SET_CONFIGURATION")
+                    gcs.pump(0.8)  # settle: the low-pass and the contact flag at rest
+                    d = math.radians(delta)
+                    onset = time.monotonic()
+                    world.push([-force_n * math.cos(d), -force_n * math.sin(d), 0.0], ramp_s)
+                    crossing = None
+                    for _ in for_duration(ramp_s + 0.25):  # the world's true force
+                        if crossing is None and world.true_force_n >= est.contact_threshold_n:
+                            crossing = time.monotonic()
+                        time.sleep(0.001)
+                    gcs.pump(max(0.0, hold_s - 0.25))
+                    let_go = time.monotonic()
+                    world.push([0.0, 0.0, 0.0], ramp_s)
+                    windows.append((onset, crossing, let_go))
+                    gcs.pump(1.0)
+        finally:
+            gcs.conn.close()  # its socket, not left to the garbage collector
         logs = sorted(log_dir.glob("continuum-samples-*.csv"))
         if not logs:
             raise AssertionError(f"the app wrote no sample log in {log_dir}")
