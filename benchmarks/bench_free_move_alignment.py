@@ -69,6 +69,7 @@ from estimation.force import unloaded_configuration_uv
 from estimation.selfload import specific_load_base
 from payload_app.config import parse_config
 from payload_app.force_estimate import (
+    PAIRING_HORIZON_PERIODS,
     LowPass3,
     held_uncertainty_at,
     pairing_problem_at,
@@ -181,7 +182,7 @@ def free_moves(n_moves: int, rate_hz: float, seed: int, theta_max_deg: float,
         ("aligned_no_accelerometer",) if tip_mass_kg > 0.0 else ())
     channels = {name: Channel(rig.params, cfg) for name in names}
     horizon = 2.0 * rig.period
-    horizon_service = 2.5 * rig.period  # ForceEstimation's pairing horizon
+    horizon_service = PAIRING_HORIZON_PERIODS * rig.period  # ForceEstimation's
     unpaired = [0]
     stall_rng = random.Random(seed + 1)
     tip_acc: list[float] = []
@@ -284,7 +285,7 @@ def contact_latency(n_trials: int, rate_hz: float, seed: int, force_n: float = 0
                    onset: float = onset) -> None:
             psi = rig.plant.configuration()
             R = _noisy(tip_rotation(psi, rig.params), rig.np_rng)
-            horizon = 2.5 * rig.period  # the service's path
+            horizon = PAIRING_HORIZON_PERIODS * rig.period  # the service's path
             q = held_displacements_at(rig.snap, t, horizon)
             assert q is not None
             q_sigma = held_uncertainty_at(rig.snap, t, horizon, rig.mapping)

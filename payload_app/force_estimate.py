@@ -61,6 +61,9 @@ READING_TIMING_SIGMA_S = 0.002
 #: (p50; p84 0.8, p95 0.9-1.0) in free moves at top speed, with both instants true: the
 #: servos' own acceleration within a control period, which the controller does not model.
 EXTRAPOLATION_REL_SIGMA = 0.5
+#: How far a servo reading is brought to an IMU sample's time, at most (control periods); a
+#: sample further from every reading is skipped (``samples_unpaired``).
+PAIRING_HORIZON_PERIODS = 2.5
 
 
 def held_uncertainty_at(snap: ControllerSnapshot, t_s: float, horizon_s: float,
@@ -254,9 +257,7 @@ class ForceEstimation:
         self.tare_pending: ActionReporter | None = None
         self._held_memo: tuple[tuple[float, ...], NDArray[np.float64],
                                NDArray[np.float64]] | None = None
-        # how far a servo reading is brought to an IMU sample's time, at most; a sample
-        # further from every reading is skipped (samples_unpaired)
-        self._pairing_horizon_s = 2.5 / control_rate_hz
+        self._pairing_horizon_s = PAIRING_HORIZON_PERIODS / control_rate_hz
         self._control_period_s = 1.0 / control_rate_hz
 
     def latest(self) -> tuple[EstimateState, float | None]:

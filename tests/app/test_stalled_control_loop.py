@@ -21,7 +21,12 @@ from arm.tendon_mapping import TendonMapping
 from estimation.estimators import ForceEstimator, ForceSample
 from estimation.force import unloaded_configuration_uv
 from payload_app.config import parse_config
-from payload_app.force_estimate import LowPass3, held_uncertainty_at, pairing_problem_at
+from payload_app.force_estimate import (
+    PAIRING_HORIZON_PERIODS,
+    LowPass3,
+    held_uncertainty_at,
+    pairing_problem_at,
+)
 from payload_app.startup import estimator_options
 from testsupport.virtual_rig import Rig
 
@@ -39,7 +44,7 @@ def _fly_with_stalls(kind: str, stall_s: float) -> dict[str, Any]:
     rig = Rig(RATE_HZ, CFG, seed=12)
     est = ForceEstimator.create("observer", rig.params, **estimator_options(CFG))
     lowpass = LowPass3(CFG.estimator.filter_cutoff_hz)
-    horizon = 2.5 * rig.period  # the service's pairing horizon
+    horizon = PAIRING_HORIZON_PERIODS * rig.period  # the service's pairing horizon
     out = {"fmag": [], "angle_deg": [], "age_s": [], "over_sigma": 0, "ahead": 0}
 
     def on_imu(t: float) -> None:
