@@ -8,9 +8,9 @@
   ``R_imuworld_imu = R_ned_imuworldᵀ · R_ned_body · R_body_base · R_base_tip · R_imu_tipᵀ``.
 - A vertical bar ahead of the arm (a plane ``x = const`` in the base frame, a linear spring on
   penetration) pushes the tip back; the vehicle's forward approach/back-off moves the bar in
-  the base frame. The force is
-  relaxed towards its spring value every step (a stable explicit coupling with the quasi-static
-  plant) and applied with :meth:`ArmPlant.set_tip_force`.
+  the base frame. The bar's force is relaxed towards its spring value every step (a stable
+  explicit coupling with the quasi-static plant); a scripted push (:meth:`SimWorld.push`) is
+  added as scripted, and the sum applied with :meth:`ArmPlant.set_tip_force`.
 
 - The arm's own mass (``arm.tip_mass_kg``, ``arm.backbone_mass_kg``) carries gravity and the
   base's acceleration: every step sets the plant's specific load
@@ -86,7 +86,8 @@ class SimWorld:
         self._lock = threading.Lock()
         self._leg: tuple[float, float, float, float] | None = None  # t0, t1, x0, x1
         self._offset_x_m = 0.0  # vehicle displacement forward since hover (m)
-        self._force_base_n = np.zeros(3)
+        self._force_base_n = np.zeros(3)  # the tip's true contact force: the bar's + the push
+        self._bar_force_base_n = np.zeros(3)  # the bar's spring force, relaxed every step
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self.steps = 0
@@ -183,7 +184,10 @@ class SimWorld:
              ) -> None:
         """A scripted contact on the tip (N, base frame), reached linearly over ``ramp_s``
         from now and held, on top of the bar's (zeros: let go): a touch for the contact
-        benchmark. The world's step relaxes the true force towards it as towards the bar."""
+        benchmark. It is a force source, applied as scripted: unlike the bar's spring, which
+        depends on where the tip is and so is relaxed every step for a stable coupling, a push
+        does not depend on the tip, and relaxing it would only delay the true force (by ≈ 17 ms
+        at 200 Hz, what the contact latency's onset figure then counted as the app's)."""
         f = np.asarray(force_base_n, dtype=float)
         now = self._clock()
         with self._lock:
@@ -263,17 +267,19 @@ class SimWorld:
         with self._lock:
             offset = self._offset_at(now)
             current = self._force_base_n.copy()
+            bar = self._bar_force_base_n
             pushed = self._push_at(now)
         p_tip = np.asarray(tip_position(self.plant.configuration(), self.arm), dtype=float)
         if self._world_bar is None:
             target = self.contact_force(p_tip, offset)
         else:
             target = self.world_bar_force(p_tip)
-        target = target + pushed
-        new = current + RELAX_PER_STEP * (target - current)
-        if np.linalg.norm(new) < 1e-4 and not target.any():
-            new = np.zeros(3)
+        bar = bar + RELAX_PER_STEP * (target - bar)
+        if np.linalg.norm(bar) < 1e-4 and not target.any():
+            bar = np.zeros(3)
+        new = bar + pushed
         with self._lock:
+            self._bar_force_base_n = bar
             self._force_base_n = new
         if not np.allclose(new, current, atol=1e-5):
             self.plant.set_tip_force(new)

@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from arm import ArmParams
+from arm.kinematics import tip_position
 from arm.plant import ArmPlant
 from arm.tendon_mapping import TendonMapping
 from estimation.frames import quat_wxyz_to_matrix
@@ -189,3 +190,28 @@ def test_the_tip_follows_the_trajectory_through_the_first_mode() -> None:
     for k in range(2, 120):
         a_qs = at(0.01 * k, acc)
     assert plant.tip_accel_base_mps2() == pytest.approx(a_qs, rel=0.05, abs=0.2)
+
+
+def test_a_scripted_push_is_the_true_force_as_scripted_while_the_bar_relaxes() -> None:
+    """A push does not depend on the tip, so the world applies it as scripted (a relaxed
+    push lagged the script by ≈ 17 ms, which the contact latency counted as the app's);
+    the bar's spring, which does, still relaxes towards its value."""
+    c = Clock()
+    w = world(c, bar=False)
+    w.push([0.0, -0.5, 0.0], ramp_s=0.02)
+    for t, expected in ((0.005, 0.125), (0.01, 0.25), (0.02, 0.5), (0.05, 0.5)):
+        c.t = t
+        w.step()
+        assert w.true_force_base_n == pytest.approx([0.0, -expected, 0.0], abs=1e-12)
+    w.push([0.0, 0.0, 0.0])
+    w.step()
+    assert not w.true_force_base_n.any()
+    bar = world(c, bar_x_m=-0.01, bar_stiffness_n_per_m=50.0)  # the straight tip is past it
+    spring = bar.contact_force(
+        np.asarray(tip_position(bar.plant.configuration(), bar.arm), dtype=float), 0.0)
+    assert spring[0] < 0.0
+    bar.step()
+    first = bar.true_force_base_n.copy()
+    assert spring[0] < first[0] < 0.0  # relaxing towards the spring's value
+    bar.step()
+    assert bar.true_force_base_n[0] < first[0]
