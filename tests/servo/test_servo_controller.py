@@ -383,7 +383,10 @@ def test_thread_mode_runs_the_motion_to_completion(controller: ArmController) ->
     finally:
         controller.stop()
     assert final.state is MotionState.DONE
-    assert snap.ticks >= 25
+    # the thread ran the move's 0.3 s: every period ticked or, on a busy machine that woke
+    # it late, counted as missed (`ticks >= 25` alone failed under load)
+    assert snap.ticks >= 2
+    assert snap.ticks + snap.deadline_misses >= round(0.3 / controller.period_s) - 2
 
 
 def test_a_slow_tick_is_counted_as_a_deadline_miss(controller: ArmController) -> None:
