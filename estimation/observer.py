@@ -33,7 +33,22 @@ measurements:
 Process model: w follows the commanded configuration (feed-forward of ψ_ref changes) plus a
 random walk (``config_rate_sigma_rad_s``, loose: the load moves it); F is a first-order
 Gauss–Markov process with stationary standard deviation ``unseen_sigma_n`` and short-term
-random walk ``force_rate_sigma_n_s`` (≈0.1 s response at 100 Hz). Hence the
+random walk ``force_rate_sigma_n_s`` (≈0.1 s response at 100 Hz). That walk is slow on
+purpose (it averages the IMU's noise), so a force that *jumps*, a contact, would take it
+several samples to follow. Each sample therefore also tests the hypothesis that the force
+jumped since the last one (a one-sample generalised likelihood ratio, Willsky & Jones 1976):
+the jump that best explains the innovation, ``ΔF = (H_Fᵀ S⁻¹ H_F)⁺ H_Fᵀ S⁻¹ ν``, and its
+statistic ``l = νᵀ S⁻¹ H_F ΔF``, χ² with 2 (3 with a prior) degrees of freedom under no jump.
+Over ``jump_chi2`` (20: a false alarm ≈ once per 4 min at 100 Hz without a prior), the
+covariance makes room for it, ``P_FF += ΔF ΔFᵀ``, before the update: the estimate follows the
+jump in that sample, with the covariance of one sample's evidence, and the walk's averaging
+resumes from there. The test is taken only where the sample's held displacements are exact
+(no ``q_actuator_sigma_m``: the reference at rest). In a move the innovation also carries what
+the quasi-static model and the pairing leave out, which its covariance bounds but does not
+describe: through the running app (200 moves with tilt and a 40 g tip), the test in moves made
+2 false contacts and ARM_FMAG p99 0.24 N; at rest only, 0 and p99 0.15-0.19 N, as without the
+test (0-1, p99 0.14-0.17 N). A contact in a move waits for the debounced path anyway (the
+confident one is taken at rest only). Hence the
 covariance is honest: along a force direction no measurement sees (the in-plane direction
 perpendicular to J_v, the axial one at θ = 0) it stays at ``unseen_sigma_n``², never NaN.
 Without a direction prior that component is a Schmidt "consider" state: the update does not
@@ -78,7 +93,7 @@ class ObserverEstimator(ForceEstimator):
     ``config_rate_sigma_rad_s`` 1.0, ``imu_bias_sigma_deg`` 0.1,
     ``prior`` (None, "gravity", ("base"|"world", [x,y,z])),
     ``prior_sigma_n`` 1e-3, ``use_tensions`` True, ``pretension_n`` 0,
-    ``torsion_rel_per_rad2`` 0.25."""
+    ``torsion_rel_per_rad2`` 0.25, ``jump_chi2`` 20 (0: no jump test)."""
 
     name = "observer"
     # its covariance carries the model, reference and self-load uncertainties; the validation
@@ -89,7 +104,8 @@ class ObserverEstimator(ForceEstimator):
                  model_rel_sigma: float = 0.03, model_abs_sigma_nm: float = 2e-4,
                  force_rate_sigma_n_s: float = 0.02, config_rate_sigma_rad_s: float = 1.0,
                  prior: Any = None, prior_sigma_n: float = 1e-3, use_tensions: bool = True,
-                 torsion_rel_per_rad2: float = 0.25, **common: Any) -> None:
+                 torsion_rel_per_rad2: float = 0.25, jump_chi2: float = 20.0,
+                 **common: Any) -> None:
         super().__init__(params, **common)
         for key, value in (("tension_sigma_n", tension_sigma_n),
                            ("model_rel_sigma", model_rel_sigma),
@@ -98,6 +114,7 @@ class ObserverEstimator(ForceEstimator):
             if not (math.isfinite(value) and value > 0.0):
                 raise InvalidSampleError(f"observer option {key} must be positive, got {value}")
         for key, value in (("force_rate_sigma_n_s", force_rate_sigma_n_s),
+                           ("jump_chi2", jump_chi2),
                            ("prior_sigma_n", prior_sigma_n), ("unseen_sigma_n",
                                                               self.unseen_sigma_n)):
             if not (math.isfinite(value) and value >= 0.0):
@@ -114,6 +131,9 @@ class ObserverEstimator(ForceEstimator):
             raise InvalidSampleError(f"observer option torsion_rel_per_rad2 must be ≥ 0, got "
                                      f"{torsion_rel_per_rad2}")
         self.torsion_rel_per_rad2 = float(torsion_rel_per_rad2)
+        self.jump_chi2 = float(jump_chi2)
+        #: samples whose force jump test passed (the covariance made room for the jump)
+        self.jumps = 0
         self._prior = parse_direction_prior(prior)
         cst = cc_constants(params)
         self._ca = np.asarray(cst.cos_alpha)
@@ -322,6 +342,13 @@ class ObserverEstimator(ForceEstimator):
             Rm[3, 3] += rq11
         PHt = P @ H.T
         S = H @ PHt + Rm
+        if self.jump_chi2 > 0.0 and (qs_l is None or not any(qs_l)):
+            jump = self._force_jump(H, S, innov, unseen_free=d is None)
+            if jump is not None:
+                P[2:, 2:] += np.outer(jump, jump)
+                PHt = P @ H.T
+                S = H @ PHt + Rm
+                self.jumps += 1
         # LAPACK's LU solve (dgesv) through numpy. scipy's dgesv wrapper skips numpy's checks
         # (~20 us less per sample), but importing scipy.linalg costs the service 22 MB resident
         # and 0.7 s of start-up for this one call.
@@ -410,6 +437,31 @@ class ObserverEstimator(ForceEstimator):
         if extra > 0.0:
             cov[_DIAG3] += extra
         return ForceEstimate(sample.t_s, force, cov, True, psi_bar, load_mass_kg=mass)
+
+    def _force_jump(self, H: NDArray[np.float64], S: NDArray[np.float64], innov: list[float],
+                    unseen_free: bool) -> NDArray[np.float64] | None:
+        """The force jump (N, base frame) that best explains this sample's innovation, if its
+        likelihood ratio passes ``jump_chi2`` (module docstring), else None. Without a
+        direction prior the jump is the minimum-norm one: along the direction the statics
+        cannot see, ``H_F`` has no column, and the pseudo-inverse leaves it out."""
+        nu = np.array(innov)
+        HF = H[:, 2:]
+        try:
+            sol = np.linalg.solve(S, np.column_stack((nu, HF)))
+        except np.linalg.LinAlgError:
+            return None
+        # the whole innovation's χ² bounds the jump's (a projection of it): most samples
+        # stop here
+        if float(nu @ sol[:, 0]) <= self.jump_chi2:
+            return None
+        b = HF.T @ sol[:, 0]
+        A = HF.T @ sol[:, 1:]
+        A = 0.5 * (A + A.T)
+        # rank 2 without a prior: its null direction is the unseen one (≈ 0 to rounding)
+        jump = np.linalg.pinv(A, rcond=1e-9 if unseen_free else 1e-15, hermitian=True) @ b
+        if not float(b @ jump) > self.jump_chi2:
+            return None
+        return jump
 
     def _invalid(self, sample: ForceSample, why: str) -> ForceEstimate:
         return ForceEstimate(sample.t_s, np.zeros(3), self.unseen_sigma_n**2 * np.eye(3), False,
