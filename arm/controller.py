@@ -197,6 +197,11 @@ class ControllerSnapshot:
     ticks: int
     last_tick_s: float
     faults: tuple[ServoFault, ...]  # recent faults, newest last
+    # the complete reading before this one, within 3 control periods (its time, s, and
+    # displacements, m): where the pulleys came from, for a sample older than this reading
+    # (held_displacements_at)
+    previous_reading_time_s: float | None = None
+    previous_tendon_displacements_m: tuple[float, ...] | None = None
 
     @property
     def motion_active(self) -> bool:
@@ -213,8 +218,9 @@ def held_displacements_at(snapshot: ControllerSnapshot, t_s: float, horizon_s: f
     reading at ``snapshot.reading_time_s``: extrapolated with the pulleys' expected velocity
     (``tendon_velocities_m_s``) by at most ``horizon_s`` either way, and, ahead of the
     reading, never past the goals written after it (a position servo moves towards its goal,
-    so a move that ends within the horizon does not overshoot). None without a complete
-    reading.
+    so a move that ends within the horizon does not overshoot). Before the reading, with the
+    previous reading in the snapshot, interpolated between the two instead
+    (:func:`previous_reading_at`). None without a complete reading.
 
     Why: the servos are read at the control rate, a sensor sampled between two readings sees
     the arm where the pulleys are *then*; at top speed (θ' ≈ 4 rad/s) a reading 10–20 ms old
@@ -222,15 +228,38 @@ def held_displacements_at(snapshot: ControllerSnapshot, t_s: float, horizon_s: f
     q = snapshot.tendon_displacements_m
     if q is None or not all(math.isfinite(x) for x in q):
         return None
+    dt = min(max(t_s - snapshot.reading_time_s, -horizon_s), horizon_s)
+    between = previous_reading_at(snapshot, snapshot.reading_time_s + dt)
+    if between is not None:
+        return tuple(x0 + between[0] * (x - x0) for x0, x in zip(between[1], q, strict=True))
     vel = snapshot.tendon_velocities_m_s
     if vel is None or not any(vel):
         return q
-    dt = min(max(t_s - snapshot.reading_time_s, -horizon_s), horizon_s)
     goal = snapshot.goal_tendon_displacements_m
     if dt <= 0.0 or goal is None:  # a sample older than the reading: where they came from
         return tuple(x + v * dt for x, v in zip(q, vel, strict=True))
     return tuple(min(max(x + v * dt, min(x, g)), max(x, g)) for x, v, g in zip(
         q, vel, goal, strict=True))
+
+
+def previous_reading_at(snapshot: ControllerSnapshot, t_s: float
+                        ) -> tuple[float, tuple[float, ...]] | None:
+    """For a sample older than the snapshot's reading, ``(s, q0)``: the snapshot's previous
+    reading ``q0`` and how far, ``s`` in [0, 1], the pulleys had come from it towards this
+    reading by ``t_s`` (linearly in time; 0 before it); None for a sample at or after the
+    reading, or without a previous reading.
+
+    Why: a sample the app takes late (a backlog of IMU frames after a stall, each stamped
+    on the IMU's own frame clock) can be older than the newest reading. Extrapolated back
+    from that reading with the pulleys' *next* velocity, a sample from before the end of a
+    move was paired with pulleys already at rest on the goal: 2.4° from the tip the IMU saw,
+    a 0.41 N phantom and a false contact in 200 tilted moves through the app (issue 12)."""
+    q0 = snapshot.previous_tendon_displacements_m
+    t0 = snapshot.previous_reading_time_s
+    t1 = snapshot.reading_time_s
+    if q0 is None or t0 is None or not t_s < t1 or not t0 < t1:
+        return None
+    return max(0.0, (t_s - t0) / (t1 - t0)), q0
 
 
 @dataclass(slots=True)
@@ -864,6 +893,9 @@ class ArmController:
         psi_m, residual, q_act, tensions = self._measure(reading)
         present = None if q_act is None else self.mapping.velocities_m_s(
             {i: s.velocity_rad_s for i, s in reading.servos.items()})
+        prev = self._last_q  # (time, displacements, goals) of the last complete reading
+        if prev is None or q_act is None or not 0.0 < read_at - prev[0] <= 3.0 * self.period_s:
+            prev = None
         velocities = self._tendon_velocities(read_at, q_act, present)
         commanded_q = tuple(float(x) for x in self._actuator(self._commanded_psi))
         motion = self._motion.status if self._motion is not None else self._last_motion
@@ -879,4 +911,7 @@ class ArmController:
             tensions_n=None if tensions is None else tuple(float(x) for x in tensions),
             servo_health=self.bus.health(), motion=motion,
             deadline_misses=self._deadline_misses, ticks=self._ticks, last_tick_s=elapsed,
-            faults=tuple(self._faults))
+            faults=tuple(self._faults),
+            previous_reading_time_s=None if prev is None else prev[0],
+            previous_tendon_displacements_m=None if prev is None else tuple(
+                float(x) for x in prev[1]))

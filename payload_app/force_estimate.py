@@ -36,6 +36,7 @@ from arm.controller import (
     DriveFaultError,
     Mode,
     held_displacements_at,
+    previous_reading_at,
 )
 from arm.tendon_mapping import TendonMapping
 from estimation.base_accel import BaseAccelInput
@@ -87,8 +88,12 @@ def held_uncertainty_at(snap: ControllerSnapshot, t_s: float, horizon_s: float,
       peaks; half that distance as 1σ still read 0.29 N). In a move that tracks its goals
       it is ≈ |q̇|·dt, twice the timing's.
 
-    None at rest (no velocity, or none that moves, and every goal on its reading): the
-    reading holds for any time.
+    For a sample older than the reading, with the reading before it in the snapshot: how
+    far the pulley can be from where it is brought between the two (between them, and
+    within top-speed reach back from the newer one; see :func:`_between_readings_spread`).
+
+    None at rest (no velocity, or none that moves, and every goal on its reading, and for an
+    older sample no step since the previous reading): the reading holds for any time.
 
     Why: in a fast move a timing error of 5 ms is 1° of configuration, which the estimators
     read as 0.1-0.2 N unless the sample says how well its reference is known (issue 12); at
@@ -102,6 +107,12 @@ def held_uncertainty_at(snap: ControllerSnapshot, t_s: float, horizon_s: float,
     if vel is not None and any(vel):
         sigma_t = math.sqrt(READING_TIMING_SIGMA_S**2 + (EXTRAPOLATION_REL_SIGMA * dt) ** 2)
         timing = sigma_t * np.abs(np.asarray(vel, dtype=float))
+    between = previous_reading_at(snap, snap.reading_time_s + dt)
+    if between is not None:
+        spread = _between_readings_spread(snap, between, -dt, mapping)
+        if spread is not None:
+            return spread if timing is None else np.maximum(timing, spread)
+        return timing
     if dt <= 0.0 or goal is None or goal == q:
         return timing
     q_a, g_a = np.asarray(q, dtype=float), np.asarray(goal, dtype=float)
@@ -115,6 +126,30 @@ def held_uncertainty_at(snap: ControllerSnapshot, t_s: float, horizon_s: float,
     if not spread.any():
         return timing
     return spread if timing is None else np.maximum(timing, spread)
+
+
+def _between_readings_spread(snap: ControllerSnapshot, between: tuple[float, tuple[float, ...]],
+                             before_s: float, mapping: TendonMapping
+                             ) -> NDArray[np.float64] | None:
+    """For a sample ``before_s`` older than the reading, brought between the previous
+    reading and this one (:func:`arm.controller.previous_reading_at`: ``s`` of the way): how
+    far the pulley can be from that interpolation (m, per tendon, taken as 1σ), or None if
+    nowhere (a step under 2 ticks: at rest). The pulley went from the one reading to the
+    other (a position servo heads for its goal), and no faster than the motors' top speed
+    reaches back from this reading."""
+    s, q0 = between
+    q1 = np.asarray(snap.tendon_displacements_m, dtype=float)
+    a = np.asarray(q0, dtype=float)
+    step = q1 - a
+    moved = np.abs(step) >= 2.0 * mapping.metres_per_tick
+    if not moved.any():
+        return None
+    x = a + s * step
+    reach = mapping.max_tendon_speed_m_s * max(before_s, 0.0)
+    lo = np.maximum(np.minimum(a, q1), q1 - reach)
+    hi = np.minimum(np.maximum(a, q1), q1 + reach)
+    spread = np.maximum(np.maximum(x - lo, hi - x), 0.0)
+    return np.where(moved, spread, 0.0)
 
 
 def pairing_problem_at(snap: ControllerSnapshot, t_s: float, horizon_s: float,

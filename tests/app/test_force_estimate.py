@@ -118,7 +118,8 @@ def test_a_restart_asked_from_another_thread_is_done_by_the_imu_loop_before_its_
 
 def test_a_sample_far_from_every_servo_reading_is_skipped(tmp_path) -> None:
     snap = SimpleNamespace(mode=Mode.HOLD, tendon_displacements_m=(0.0,) * 4,
-                           reading_time_s=9.0, motion_active=False)
+                           reading_time_s=9.0, motion_active=False,
+                           previous_reading_time_s=None, previous_tendon_displacements_m=None)
     w = World(tmp_path, snap)
     w.fe.process(sample(10.0))  # 1 s after the reading; the horizon is 2.5 control periods
     assert w.fe.samples_unpaired == 1 and w.fe.estimates == 0 and w.published == 0
@@ -129,7 +130,8 @@ def _snap(*, q: Any = (0.0,) * 4, vel: Any = (0.01,) * 4, read_at: float = 10.0,
           moving: bool = True, goal: Any = None) -> SimpleNamespace:
     return SimpleNamespace(mode=Mode.HOLD, tendon_displacements_m=q, tendon_velocities_m_s=vel,
                            reading_time_s=read_at, motion_active=moving,
-                           goal_tendon_displacements_m=goal)
+                           goal_tendon_displacements_m=goal, previous_reading_time_s=None,
+                           previous_tendon_displacements_m=None)
 
 
 def test_a_sample_in_a_move_is_paired_only_with_a_reading_it_can_be_brought_to(

@@ -117,6 +117,18 @@ def test_a_move_reaches_the_configuration_measured_from_encoders(
     assert math.degrees(actual[0]) == pytest.approx(30.0, abs=0.5)
 
 
+def test_the_snapshot_carries_the_reading_before_its_own(controller: ArmController) -> None:
+    """Where the pulleys came from, for a sample older than the newest reading (a backlog
+    of IMU frames): the previous complete reading, if within 3 control periods."""
+    first = controller.tick()
+    second = controller.tick()
+    assert second.previous_reading_time_s == first.reading_time_s
+    assert second.previous_tendon_displacements_m == first.tendon_displacements_m
+    assert second.reading_time_s > first.reading_time_s
+    time.sleep(4.0 * controller.period_s)
+    assert controller.tick().previous_tendon_displacements_m is None  # too old to stand
+
+
 def test_tension_estimates_follow_present_load(controller: ArmController,
                                                plant_rig: Rig) -> None:
     run_until_done(controller, controller.set_configuration(math.radians(45), 0.0, 0.3))
