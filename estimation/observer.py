@@ -43,7 +43,8 @@ Over ``jump_chi2`` (20: a false alarm ≈ once per 4 min at 100 Hz without a pri
 covariance makes room for it, ``P_FF += ΔF ΔFᵀ``, before the update: the estimate follows the
 jump in that sample, with the covariance of one sample's evidence, and the walk's averaging
 resumes from there. The test is taken only where the sample's held displacements are exact
-(no ``q_actuator_sigma_m``: the reference at rest). In a move the innovation also carries what
+(no ``q_actuator_sigma_m``: the reference at rest) and the arm's mass's loads are measured
+(see :meth:`ObserverEstimator._jump_testable`). In a move the innovation also carries what
 the quasi-static model and the pairing leave out, which its covariance bounds but does not
 describe: through the running app (200 moves with tilt and a 40 g tip), the test in moves made
 2 false contacts and ARM_FMAG p99 0.24 N; at rest only, 0 and p99 0.15-0.19 N, as without the
@@ -342,7 +343,7 @@ class ObserverEstimator(ForceEstimator):
             Rm[3, 3] += rq11
         PHt = P @ H.T
         S = H @ PHt + Rm
-        if self.jump_chi2 > 0.0 and (qs_l is None or not any(qs_l)):
+        if self.jump_chi2 > 0.0 and self._jump_testable(sample, qs_l):
             jump = self._force_jump(H, S, innov, unseen_free=d is None)
             if jump is not None:
                 P[2:, 2:] += np.outer(jump, jump)
@@ -437,6 +438,16 @@ class ObserverEstimator(ForceEstimator):
         if extra > 0.0:
             cov[_DIAG3] += extra
         return ForceEstimate(sample.t_s, force, cov, True, psi_bar, load_mass_kg=mass)
+
+    def _jump_testable(self, sample: ForceSample, qs_l: list[float] | None) -> bool:
+        """Whether this sample's innovation is described by its covariance well enough to
+        test it for a force jump: the held displacements exact (the reference at rest), and
+        every load of the arm's mass measured (a tip mass with its accelerometer, the base's
+        acceleration where there is mass). What is not measured is in the reported
+        covariance only, not in the filter's: a tip ringing without its accelerometer read
+        as jumps (the flight validation's p99 0.94 → 1.08 N there)."""
+        return (qs_l is None or not any(qs_l)) and self.covariance_trusted(sample) and (
+            not self.self_load or sample.accel_world_mps2 is not None)
 
     def _force_jump(self, H: NDArray[np.float64], S: NDArray[np.float64], innov: list[float],
                     unseen_free: bool) -> NDArray[np.float64] | None:
