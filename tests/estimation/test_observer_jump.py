@@ -74,3 +74,26 @@ def test_a_reference_the_sample_says_is_uncertain_is_no_jump() -> None:
                                     tensions_n=last.tensions_n, q_actuator_m=misread,
                                     q_actuator_sigma_m=sigma))
         assert est.jumps == jumps
+
+
+def test_no_jump_is_tested_where_the_arms_mass_is_not_measured() -> None:
+    """A tip mass read without its accelerometer, or a massive arm without the base's
+    acceleration: that load is in the reported covariance only, not the filter's, so a
+    ringing tip or a gust would read as jumps."""
+    massive = ArmParams(tip_mass_kg=0.04)
+
+    def jumps(accel: bool, tip_accelerometer: bool) -> int:
+        rng = np.random.default_rng(5)
+        est = ForceEstimator.create("observer", massive, pretension_n=PRE)
+        for s in _samples([0, 0, 0], 0.0, 100, rng, 0.05) + _samples(PUSH, 1.0, 3, rng, 0.05):
+            R = s.R_world_tip
+            est.update(ForceSample.make(
+                s.t_s, R, PSI, tensions_n=s.tensions_n, q_actuator_m=s.q_actuator_m,
+                accel_world_mps2=np.zeros(3) if accel else None,
+                specific_force_tip_mps2=(R.T @ np.array([0.0, 0.0, -9.80665])
+                                         if tip_accelerometer else None)))
+        return est.jumps
+
+    assert jumps(accel=True, tip_accelerometer=True) >= 1
+    assert jumps(accel=True, tip_accelerometer=False) == 0
+    assert jumps(accel=False, tip_accelerometer=True) == 0
