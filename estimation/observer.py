@@ -85,6 +85,12 @@ _EYE5 = np.eye(5)
 _DIAG5 = np.diag_indices(5)
 _DIAG3 = np.diag_indices(3)
 _ZERO5 = (0.0, 0.0, 0.0, 0.0, 0.0)
+#: how far (rad) the predicted configuration may be from the IMU's before the update is
+#: linearised at the IMU's instead (5 σ of its default noise)
+RELINEARISE_RAD = math.radians(0.5)
+#: a time since the last sample (s) over which the prediction counts as stale (at 100 Hz: a
+#: sample or more missing)
+RELINEARISE_AFTER_S = 0.015
 
 
 class ObserverEstimator(ForceEstimator):
@@ -170,6 +176,7 @@ class ObserverEstimator(ForceEstimator):
         sF2 = self.unseen_sigma_n**2
         x = self._x
         P = self._P
+        gap = False
         if self._t_prev is None:
             x[:] = (wr_u, wr_v, 0.0, 0.0, 0.0)
             P[:] = 0.0
@@ -177,6 +184,7 @@ class ObserverEstimator(ForceEstimator):
             P[2, 2] = P[3, 3] = P[4, 4] = sF2
         else:
             dt = min(max(sample.t_s - self._t_prev, 0.0), 1.0)
+            gap = dt > RELINEARISE_AFTER_S
             a = math.exp(-0.5 * dt * self.force_rate_sigma**2 / sF2)
             x[0] += wr_u - self._w_ref_prev[0]
             x[1] += wr_v - self._w_ref_prev[1]
@@ -192,6 +200,18 @@ class ObserverEstimator(ForceEstimator):
         R = self.corrected_R_base_tip(sample)
         ub, vb = uv_from_orientation_scalar(R)
         u, v, F0, F1, F2 = x.tolist()
+        # After a gap in the samples (the app stalled) the update is linearised where the IMU
+        # says the arm is, if the prediction is far from it: the statics are piecewise linear
+        # in w (tendons go slack) and curved, and linearised degrees away their one-step
+        # update read the difference as force (0.24 N after 50 ms without a sample, virtual
+        # free moves with the 40 g tip; 0.067 N so). The innovations below are then taken
+        # against the prediction (x_pred − x_lin = (du, dv, 0, 0, 0)). Between consecutive
+        # samples the prediction is kept (linearised at the IMU's there too, the 40 g free
+        # moves read 0.073 N against 0.065 N, the massless 0.057 against 0.060 N).
+        du = dv = 0.0
+        if gap and (ub - u) ** 2 + (vb - v) ** 2 > RELINEARISE_RAD**2:
+            du, dv = u - ub, v - vb
+            u, v = ub, vb
         q_a = self.actuator_commands(sample).tolist()
         ca = cst.cos_alpha
         sa = cst.sin_alpha
@@ -316,7 +336,8 @@ class ObserverEstimator(ForceEstimator):
             (Kuu, Kuv, -j00, -j01, -j20),
             (Kvu, Kvv, -j01, -j11, -j21),
         ]
-        innov: list[float] = [c00 * b0 + c01 * b1_, c01 * b0 + c11 * b1_, -g0, -g1]
+        innov: list[float] = [c00 * b0 + c01 * b1_ - du, c01 * b0 + c11 * b1_ - dv,
+                              -g0 - Kuu * du - Kuv * dv, -g1 - Kvu * du - Kvv * dv]
         rdiag: list[float] = [0.0, 0.0, s_mod2, s_mod2]
         if d is not None:
             d0, d1, d2 = d.tolist()
