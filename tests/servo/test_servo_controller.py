@@ -120,8 +120,11 @@ def test_a_move_reaches_the_configuration_measured_from_encoders(
 def test_the_snapshot_carries_the_reading_before_its_own(controller: ArmController) -> None:
     """Where the pulleys came from, for a sample older than the newest reading (a backlog
     of IMU frames): the previous complete reading, if within 3 control periods."""
-    first = controller.tick()
-    second = controller.tick()
+    for _ in range(50):  # two ticks within 3 periods (a busy machine may part them)
+        first = controller.tick()
+        second = controller.tick()
+        if second.reading_time_s - first.reading_time_s <= 3.0 * controller.period_s:
+            break
     assert second.previous_reading_time_s == first.reading_time_s
     assert second.previous_tendon_displacements_m == first.tendon_displacements_m
     assert second.reading_time_s > first.reading_time_s
