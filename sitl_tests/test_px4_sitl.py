@@ -48,7 +48,6 @@ from pymavlink.dialects.v20 import ardupilotmega as mav  # noqa: E402
 
 from mavlink_bridge.commands import CMD_ARM_SET_CONFIGURATION  # noqa: E402
 from payload_app.perch import PerchState  # noqa: E402
-from payload_app.sitl import instance_range  # noqa: E402
 from sitl_tests.ardupilot import port_free  # noqa: E402
 from testsupport.harness import (  # noqa: E402
     request_param_list,
@@ -91,15 +90,10 @@ MODULE_T0 = time.monotonic()
 
 
 def _instance() -> int:
-    """The first PX4 instance of this process's SITL range (``CONTINUUM_SITL_INSTANCES``,
-    each test worker its own, as for ArduPilot: two workers starting PX4 at once took the
-    same free instance) whose ports are free."""
-    instances = instance_range()
-    for i in instances:
+    for i in range(10):
         if all(port_free(p + i, socket.SOCK_DGRAM, "0.0.0.0") for p in PX4_PORTS):
             return i
-    pytest.skip(f"no free PX4 instance ports (18570+I, 14580+I, 14540+I, ... for I = "
-                f"{instances.start}..{instances.stop - 1})")
+    pytest.skip("no free PX4 instance ports (18570+I, 14580+I, 14540+I, ... for I = 0..9)")
 
 
 @dataclass
