@@ -364,18 +364,26 @@ class ObserverEstimator(ForceEstimator):
             Rm[3, 3] += rq11
         PHt = P @ H.T
         S = H @ PHt + Rm
-        if self.jump_chi2 > 0.0 and self._jump_testable(sample, qs_l):
-            jump = self._force_jump(H, S, innov, unseen_free=d is None)
-            if jump is not None:
-                P[2:, 2:] += np.outer(jump, jump)
-                PHt = P @ H.T
-                S = H @ PHt + Rm
-                self.jumps += 1
         # LAPACK's LU solve (dgesv) through numpy. scipy's dgesv wrapper skips numpy's checks
         # (~20 us less per sample), but importing scipy.linalg costs the service 22 MB resident
-        # and 0.7 s of start-up for this one call.
+        # and 0.7 s of start-up for this one call. A sample tested for a force jump solves its
+        # innovation and H_F in the same call (one factorisation of S, not two).
+        testing = self.jump_chi2 > 0.0 and self._jump_testable(sample, qs_l)
+        nu = np.array(innov) if testing else None
         try:
-            Kt = np.linalg.solve(S, PHt.T)
+            if nu is None:
+                Kt = np.linalg.solve(S, PHt.T)
+            else:
+                sol = np.linalg.solve(S, np.column_stack((PHt.T, nu, H[:, 2:])))
+                Kt = sol[:, :5]
+                jump = self._force_jump(H[:, 2:], nu, sol[:, 5], sol[:, 6:],
+                                        unseen_free=d is None)
+                if jump is not None:
+                    P[2:, 2:] += np.outer(jump, jump)
+                    PHt = P @ H.T
+                    S = H @ PHt + Rm
+                    self.jumps += 1
+                    Kt = np.linalg.solve(S, PHt.T)
         except np.linalg.LinAlgError:  # S is singular
             return self._invalid(sample, "singular innovation covariance")
         Kg = Kt.T
@@ -470,24 +478,20 @@ class ObserverEstimator(ForceEstimator):
         return (qs_l is None or not any(qs_l)) and self.covariance_trusted(sample) and (
             not self.self_load or sample.accel_world_mps2 is not None)
 
-    def _force_jump(self, H: NDArray[np.float64], S: NDArray[np.float64], innov: list[float],
+    def _force_jump(self, HF: NDArray[np.float64], nu: NDArray[np.float64],
+                    Si_nu: NDArray[np.float64], Si_HF: NDArray[np.float64],
                     unseen_free: bool) -> NDArray[np.float64] | None:
-        """The force jump (N, base frame) that best explains this sample's innovation, if its
-        likelihood ratio passes ``jump_chi2`` (module docstring), else None. Without a
-        direction prior the jump is the minimum-norm one: along the direction the statics
-        cannot see, ``H_F`` has no column, and the pseudo-inverse leaves it out."""
-        nu = np.array(innov)
-        HF = H[:, 2:]
-        try:
-            sol = np.linalg.solve(S, np.column_stack((nu, HF)))
-        except np.linalg.LinAlgError:
-            return None
+        """The force jump (N, base frame) that best explains this sample's innovation ``nu``,
+        if its likelihood ratio passes ``jump_chi2`` (module docstring), else None; ``Si_nu``,
+        ``Si_HF``: S⁻¹ν and S⁻¹H_F. Without a direction prior the jump is the minimum-norm
+        one: along the direction the statics cannot see, ``H_F`` has no column, and the
+        pseudo-inverse leaves it out."""
         # the whole innovation's χ² bounds the jump's (a projection of it): most samples
         # stop here
-        if float(nu @ sol[:, 0]) <= self.jump_chi2:
+        if float(nu @ Si_nu) <= self.jump_chi2:
             return None
-        b = HF.T @ sol[:, 0]
-        A = HF.T @ sol[:, 1:]
+        b = HF.T @ Si_nu
+        A = HF.T @ Si_HF
         A = 0.5 * (A + A.T)
         # rank 2 without a prior: its null direction is the unseen one (≈ 0 to rounding)
         jump = np.linalg.pinv(A, rcond=1e-9 if unseen_free else 1e-15, hermitian=True) @ b
