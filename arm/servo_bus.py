@@ -24,7 +24,7 @@ import time
 from abc import ABC, abstractmethod
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, Protocol
 
 import dynamixel_sdk as sdk
 import serial
@@ -46,6 +46,9 @@ COMM_RESULT_NAMES = {
     sdk.COMM_NOT_AVAILABLE: "not available in this protocol",
 }
 EMULATED_LATENCY_TIMER_MS = 40.0  # packet timeout ≈ 82 ms for the in-process emulator
+#: longest a reply is waited for beyond the packet timeout while an in-process emulator has not
+#: yet taken the request in (:class:`LinePeer`); past it, the read fails as any other
+PEER_WAIT_CAP_MS = 1000.0
 SDK_BAUD_RATES = (9600, 19200, 38400, 57600, 115200, 230400, 460800, 500000, 576000, 921600,
                   1000000, 1152000, 2000000, 2500000, 3000000, 3500000, 4000000)
 
@@ -264,6 +267,24 @@ class ServoBus(ABC):
 
 
 # --- our boundary on the SDK's port ---------------------------------------------------------
+class LinePeer(Protocol):
+    """The far end of an emulated line that runs in this process
+    (:class:`arm.servo_emulator.ServoEmulator`).
+
+    Real servos answer in their own time, whatever the host does. An emulator in the app's
+    process shares its CPU and its GIL: a host too busy to run it for a packet timeout would
+    read as a servo that does not answer (three in a row limp the arm). With a peer, a reply
+    is late only once the peer has taken the request in and still not answered; a peer that
+    drops it on purpose (a servo deaf after a reboot, an injected fault) times out as usual."""
+
+    def answered(self) -> tuple[float, float]:
+        """``(through_s, at_s)``, monotonic: every byte written to the line before
+        ``through_s`` has been read and answered (or deliberately not), and the last of those
+        answers was written at ``at_s``; ``(math.inf, -math.inf)`` when the peer is not
+        running (nothing to wait for)."""
+        ...
+
+
 class SelectPortHandler(sdk.PortHandler):  # type: ignore[misc]
     """``dynamixel_sdk.PortHandler`` that waits for bytes with ``select`` instead of spinning.
 
@@ -276,10 +297,16 @@ class SelectPortHandler(sdk.PortHandler):  # type: ignore[misc]
     """
 
     def __init__(self, port_name: str, latency_timer_ms: float = 16.0,
-                 busy_poll: bool = False) -> None:
+                 busy_poll: bool = False, peer: LinePeer | None = None) -> None:
         super().__init__(port_name)
         self.latency_timer_ms = float(latency_timer_ms)
         self.busy_poll = busy_poll
+        self.peer = peer
+        self._packet_start_mono = time.monotonic()
+        self.peer_waits = 0  # requests whose reply was waited for past the packet timeout
+        self._waited_for = -math.inf  # the packet last counted in peer_waits
+        self._peer_wait = False  # _peer_behind() before the last read of the port
+        self._timeout_ms = 0.0
 
     def setBaudRate(self, baudrate: int) -> bool:
         if baudrate not in SDK_BAUD_RATES:
@@ -292,8 +319,41 @@ class SelectPortHandler(sdk.PortHandler):  # type: ignore[misc]
 
     def setPacketTimeout(self, packet_length: int) -> None:
         self.packet_start_time = self.getCurrentTime()
+        self._packet_start_mono = time.monotonic()
         self.packet_timeout = (self.tx_time_per_byte * packet_length
                                + self.latency_timer_ms * 2.0 + 2.0)
+        self._timeout_ms = self.packet_timeout
+        self._peer_wait = False
+
+    def setPacketTimeoutMillis(self, msec: float) -> None:
+        self.packet_start_time = self.getCurrentTime()
+        self._packet_start_mono = time.monotonic()
+        self.packet_timeout = self._timeout_ms = msec
+        self._peer_wait = False
+
+    def isPacketTimeout(self) -> bool:
+        # the SDK asks after a read came up short: judged by the peer's state before that read
+        if self.getTimeSinceStart() > self.packet_timeout and not self._peer_wait:
+            self.packet_timeout = 0
+            return True
+        return False
+
+    def _peer_behind(self) -> bool:
+        """Whether to wait on past the packet timeout (:class:`LinePeer`): while the request
+        (written before the packet timer started) is not yet answered by the peer, and for one
+        packet timeout after the peer's last answer went out (it still has the line's latency
+        to come: a pty passes bytes on from a kernel worker, late on a busy machine); never
+        past :data:`PEER_WAIT_CAP_MS`."""
+        peer = self.peer
+        if peer is None or self.getTimeSinceStart() >= PEER_WAIT_CAP_MS:
+            return False
+        through_s, at_s = peer.answered()
+        if through_s < self._packet_start_mono:
+            if self._waited_for != self._packet_start_mono:
+                self._waited_for = self._packet_start_mono
+                self.peer_waits += 1
+            return True
+        return (time.monotonic() - at_s) * 1e3 < self._timeout_ms
 
     def readPort(self, length: int) -> bytes:
         """Up to ``length`` bytes: all of them, or what arrived by the packet deadline.
@@ -306,6 +366,7 @@ class SelectPortHandler(sdk.PortHandler):  # type: ignore[misc]
         about a quarter of the bus's CPU time at 4 status packets per tick.
         """
         if self.busy_poll:
+            self._peer_wait = self._peer_behind()
             return bytes(self.ser.read(length))
         if length <= 0:  # the SDK computes it from a packet's length field: hostile ones too
             return b""
@@ -314,6 +375,9 @@ class SelectPortHandler(sdk.PortHandler):  # type: ignore[misc]
         got = 0
         readable = False
         while True:
+            # the peer's state before the read: what the read finds is at least as new (this
+            # thread may lose the CPU between the two, while the peer answers)
+            self._peer_wait = self._peer_behind()
             try:
                 data = os.read(fd, length - got)
             except BlockingIOError:
@@ -333,7 +397,9 @@ class SelectPortHandler(sdk.PortHandler):  # type: ignore[misc]
                     "disconnected or multiple access on port?)")
             remaining_ms = self.packet_timeout - self.getTimeSinceStart()
             if remaining_ms <= 0:
-                break
+                if not self._peer_wait:
+                    break
+                remaining_ms = 5.0  # the peer is behind: look again shortly
             try:
                 ready, _, _ = select.select([fd], [], [], min(remaining_ms, 100.0) / 1000.0)
             except (OSError, ValueError):
@@ -373,8 +439,11 @@ class DynamixelBus(ServoBus):
     firmware, and the fast variant's single concatenated packet is not confirmed for it.
     """
 
-    def __init__(self, config: BusConfig) -> None:
+    def __init__(self, config: BusConfig, peer: LinePeer | None = None) -> None:
+        """``peer``: the emulator at the far end of the line when it runs in this process
+        (:class:`LinePeer`; :func:`open_servo_bus` passes it), None for real servos."""
         self.config = config
+        self.peer = peer
         self.ids = tuple(config.ids)
         self._lock = threading.Lock()  # never taken twice by one thread: *_locked helpers
         self._port: SelectPortHandler | None = None
@@ -470,7 +539,7 @@ class DynamixelBus(ServoBus):
         if self._port is not None:
             return
         port = SelectPortHandler(self.config.port, self.config.latency_timer_ms,
-                                 self.config.busy_poll)
+                                 self.config.busy_poll, self.peer)
         port.baudrate = self.config.baud
         try:
             opened = port.openPort()
@@ -937,5 +1006,5 @@ def open_servo_bus(driver: str, config: BusConfig | None = None, *,
             from dataclasses import replace
 
             config = replace(config, port=path)
-        return OpenedBus(DynamixelBus(config), emulator)
+        return OpenedBus(DynamixelBus(config, peer=emulator), emulator)
     raise ServoConfigError(f"servos.driver must be \"dynamixel\" or \"emulated\", got {driver!r}")

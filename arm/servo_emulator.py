@@ -382,6 +382,7 @@ class ServoEmulator:
         self._stop = threading.Event()
         self._last_plant_s = 0.0
         self._physics_t = time.monotonic()  # the motors' state is at this time
+        self._answered = (-math.inf, -math.inf)  # see answered()
         self.error: BaseException | None = None
 
     # -- lifecycle --------------------------------------------------------------------------
@@ -410,6 +411,18 @@ class ServoEmulator:
                 with contextlib.suppress(OSError):
                     os.close(fd)
         self._master_fd = self._slave_fd = None
+
+    def answered(self) -> tuple[float, float]:
+        """``(through_s, at_s)`` (monotonic, :class:`arm.servo_bus.LinePeer`): every request
+        written to the bus before ``through_s`` has been read and answered, or dropped as a
+        servo would, the last answer written at ``at_s``. The bus waits past its packet
+        timeout while ``through_s`` is older than its request, so that a host too busy to run
+        this thread does not read as servos not answering; ``(inf, -inf)`` when the thread is
+        not running (nothing to wait for)."""
+        thread = self._thread
+        if thread is None or not thread.is_alive():
+            return math.inf, -math.inf
+        return self._answered  # one tuple, replaced whole
 
     def __enter__(self) -> ServoEmulator:
         self.start()
@@ -493,9 +506,13 @@ class ServoEmulator:
         self._physics_t = time.monotonic()
         try:
             while not self._stop.is_set():
+                t_look = time.monotonic()
                 ready, _, _ = select.select([master], [], [], self._idle_wake_s)
-                if ready:
+                if not ready:  # nothing was written before t_look
+                    self._answered = (t_look, self._answered[1])
+                else:
                     # answer first: the physics step (and plant) can wait a millisecond
+                    t_look = time.monotonic()
                     try:
                         chunk = os.read(master, 4096)
                     except OSError:
@@ -508,6 +525,11 @@ class ServoEmulator:
                             self._physics(t_rx, with_plant=False)
                         for packet in self._stream.feed(chunk):
                             self._handle(packet, t_rx, line_baud)
+                    if len(chunk) < 4096:
+                        # all that was written before the read is answered (or dropped as a
+                        # servo would); a full read may have left more behind it
+                        self._answered = (t_look, time.monotonic())
+                    if chunk:
                         # the replies are out: a plant refresh that fell due while requests
                         # kept arriving runs now (Present Load is never more than a request
                         # behind Present Position, however busy the bus)

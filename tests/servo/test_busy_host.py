@@ -1,0 +1,126 @@
+"""An emulator in the app's process shares its CPU and GIL: a host too busy to run it must not
+read as servos that do not answer (real servos answer whatever the host does), while a servo
+that really does not answer still times out (arm.servo_bus.LinePeer)."""
+
+from __future__ import annotations
+
+import math
+import random
+import threading
+import time
+
+import pytest
+from servo_rig import IDS, make_config
+
+from arm import servo_bus
+from arm.servo_bus import (
+    PEER_WAIT_CAP_MS,
+    BusReading,
+    DynamixelBus,
+    FaultKind,
+    LinePeer,
+    ServoFault,
+)
+from arm.servo_emulator import ServoEmulator
+
+#: a C call that holds the GIL throughout: list.sort of floats never yields to other threads
+_RNG = random.Random(5)
+_UNSORTED = [_RNG.random() for _ in range(150_000)]
+
+
+def _gil_hog(stop: threading.Event, hold_ms: list[float]) -> None:
+    while not stop.is_set():
+        t0 = time.monotonic()
+        sorted(_UNSORTED)  # ≈ 40 ms with the GIL held: no other thread of ours runs
+        hold_ms.append((time.monotonic() - t0) * 1e3)
+        time.sleep(0.01)
+
+
+def _reads_under_hog(bus: DynamixelBus, reads: int) -> tuple[list[ServoFault], int, float]:
+    """``reads`` cyclic reads while another thread holds the GIL for longer than the packet
+    timeout, again and again; the faults, the reads that had every servo, the longest hold."""
+    faults: list[ServoFault] = []
+    bus.add_fault_listener(faults.append)
+    stop = threading.Event()
+    hold_ms: list[float] = []
+    hog = threading.Thread(target=_gil_hog, args=(stop, hold_ms), daemon=True)
+    hog.start()
+    complete = 0
+    try:
+        for _ in range(reads):
+            reading = bus.read()
+            complete += set(reading.servos) == set(IDS)
+            time.sleep(0.002)
+    finally:
+        stop.set()
+        hog.join(timeout=10.0)
+    return faults, complete, max(hold_ms, default=0.0)
+
+
+def test_a_starved_emulator_is_waited_for_not_reported_as_a_servo_not_answering(
+        emulator: ServoEmulator) -> None:
+    config = make_config(emulator.port_path, latency_timer_ms=5.0)  # packet timeout ≈ 12 ms
+    with DynamixelBus(config, peer=emulator) as bus:
+        faults, complete, hold_ms = _reads_under_hog(bus, 50)
+        waits = bus._require_port().peer_waits
+    assert hold_ms > 20.0, f"the hog held the GIL only {hold_ms:.0f} ms: it tests nothing"
+    assert [f for f in faults if f.kind in (FaultKind.NO_REPLY, FaultKind.LOST)] == []
+    assert complete == 50
+    assert waits > 0  # the reads did outlast their packet timeout: the peer was waited for
+
+
+def test_without_the_peer_the_same_starvation_reads_as_no_reply(emulator: ServoEmulator) -> None:
+    """What the peer prevents (and what a real bus reports when the servos are silent): a few
+    reads in 25 fail so (7 of 8 runs of 25 had some); 100 reads."""
+    config = make_config(emulator.port_path, latency_timer_ms=5.0, drop_after_failures=1000)
+    with DynamixelBus(config) as bus:
+        faults, complete, _hold = _reads_under_hog(bus, 100)
+    assert any(f.kind is FaultKind.NO_REPLY for f in faults)
+    assert complete < 100
+
+
+def _read_with_servo_silent(emulator: ServoEmulator, peer: LinePeer,
+                            ids: tuple[int, ...] = IDS
+                            ) -> tuple[BusReading, list[ServoFault], float]:
+    """One cyclic read with the first servo not answering: the reading, faults, duration."""
+    config = make_config(emulator.port_path, latency_timer_ms=5.0, drop_after_failures=1000,
+                         ids=ids)
+    with DynamixelBus(config, peer=peer) as bus:
+        emulator.inject_no_reply(IDS[0])
+        faults: list[ServoFault] = []
+        bus.add_fault_listener(faults.append)
+        t0 = time.monotonic()
+        reading = bus.read()
+        return reading, faults, time.monotonic() - t0
+
+
+def test_a_servo_that_does_not_answer_still_times_out_with_the_peer(
+        emulator: ServoEmulator, monkeypatch: pytest.MonkeyPatch) -> None:
+    # were the silent servo waited for as a peer behind, this read would take 60 s
+    monkeypatch.setattr(servo_bus, "PEER_WAIT_CAP_MS", 60_000.0)
+    reading, faults, took_s = _read_with_servo_silent(emulator, emulator)
+    assert set(reading.servos) == set(IDS[1:])
+    assert [f.servo_id for f in faults if f.kind is FaultKind.NO_REPLY] == [IDS[0]]
+    assert took_s < 30.0
+
+
+def test_a_stopped_emulator_is_not_waited_for(emulator: ServoEmulator) -> None:
+    through_s, _at_s = emulator.answered()
+    assert through_s < time.monotonic()
+    emulator.stop()
+    assert emulator.answered() == (math.inf, -math.inf)
+
+
+class _HungPeer:
+    """An emulator thread that never gets to read the line again."""
+
+    def answered(self) -> tuple[float, float]:
+        return -math.inf, -math.inf
+
+
+def test_a_peer_that_never_catches_up_delays_a_read_by_the_cap_at_most(
+        emulator: ServoEmulator) -> None:
+    reading, faults, took_s = _read_with_servo_silent(emulator, _HungPeer(), IDS[:1])
+    assert reading.servos == {}
+    assert [f.servo_id for f in faults if f.kind is FaultKind.NO_REPLY] == [IDS[0]]
+    assert PEER_WAIT_CAP_MS / 1e3 <= took_s < 10.0
