@@ -217,17 +217,20 @@ def test_a_command_to_191_is_answered_by_the_app_and_not_by_px4(setup: Setup) ->
 
 def test_the_parameter_protocol_works_for_191_through_px4(setup: Setup) -> None:
     g = setup.gcs
-    g.conn.mav.param_request_read_send(*IDS.app, b"ARM_THETA_MAX", -1)
-    pv = g.wait(lambda m: m.get_type() == "PARAM_VALUE" and _from(m, IDS.app)
-                and m.param_id == "ARM_THETA_MAX", 10.0, "PARAM_VALUE ARM_THETA_MAX")
+    # PX4's forwarding drops messages (a fresh-clone run lost a lone PARAM_REQUEST_READ or
+    # its answer; 13 of a burst of 16 PARAM_VALUEs came through here): a GCS (QGC, MAVSDK)
+    # asks again, and so does this test
+    pv = g.ask(lambda: g.conn.mav.param_request_read_send(*IDS.app, b"ARM_THETA_MAX", -1),
+               lambda m: m.get_type() == "PARAM_VALUE" and _from(m, IDS.app)
+               and m.param_id == "ARM_THETA_MAX", 15.0, "PARAM_VALUE ARM_THETA_MAX")
     count = int(pv.param_count)
     assert count >= 10
-    g.conn.mav.param_set_send(*IDS.app, b"PERCH_TIMEOUT", 45.0, mav.MAV_PARAM_TYPE_REAL32)
-    g.wait(lambda m: m.get_type() == "PARAM_VALUE" and _from(m, IDS.app)
-           and m.param_id == "PERCH_TIMEOUT" and abs(m.param_value - 45.0) < 1e-3, 10.0,
-           "PARAM_VALUE PERCH_TIMEOUT = 45 after PARAM_SET")
-    # PX4's forwarding drops some of a burst of PARAM_VALUEs (13 of 16 seen here): a GCS
-    # (QGC, MAVSDK) asks again for the missing indices, and so does this test
+    g.ask(lambda: g.conn.mav.param_set_send(*IDS.app, b"PERCH_TIMEOUT", 45.0,
+                                            mav.MAV_PARAM_TYPE_REAL32),
+          lambda m: m.get_type() == "PARAM_VALUE" and _from(m, IDS.app)
+          and m.param_id == "PERCH_TIMEOUT" and abs(m.param_value - 45.0) < 1e-3, 15.0,
+          "PARAM_VALUE PERCH_TIMEOUT = 45 after PARAM_SET")
+    # the missing indices of the list, likewise
     got = request_param_list(g, IDS.app, count)
     setup.notes["params_first_pass"] = (got.first_pass, count)
     assert len(got.values) == count, f"PARAM_REQUEST_LIST + reads: {len(got.values)} of {count}"

@@ -210,11 +210,23 @@ class Peer(SitlGcs):
     def wait(self, pred: Callable[[Any], bool], timeout_s: float = 3.0, what: str = "") -> Any:
         """The next message matching ``pred``; earlier ones are consumed, later ones kept.
         AssertionError (with the last STATUSTEXTs) if none comes within ``timeout_s``."""
-        def last_texts() -> str:
-            texts = [m.text for m in self.seen if m.get_type() == "STATUSTEXT"][-15:]
-            return f"{what or 'a matching message'}; last texts: {texts}"
+        return wait_until(lambda: self._take(pred, 0.05), timeout_s, lambda: self._said(what),
+                          poll_s=0.0)
 
-        return wait_until(lambda: self._take(pred, 0.05), timeout_s, last_texts, poll_s=0.0)
+    def ask(self, send: Callable[[], object], pred: Callable[[Any], bool],
+            timeout_s: float = 10.0, what: str = "", every_s: float = 2.5) -> Any:
+        """``send()``, then the next message matching ``pred``, sending again every
+        ``every_s`` until ``timeout_s``: as a GCS retries a parameter read or set, whose
+        request or answer a router (PX4's forwarding) may drop."""
+        def answered() -> Any:
+            send()
+            return self._take(pred, every_s)
+
+        return wait_until(answered, timeout_s, lambda: self._said(what), poll_s=0.0)
+
+    def _said(self, what: str) -> str:
+        texts = [m.text for m in self.seen if m.get_type() == "STATUSTEXT"][-15:]
+        return f"{what or 'a matching message'}; last texts: {texts}"
 
     def _take(self, pred: Callable[[Any], bool], duration_s: float) -> Any:
         """The first match among the kept messages and those received within
