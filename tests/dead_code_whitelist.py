@@ -7,7 +7,8 @@ from payload_app.mavproxy_payload import PayloadModule
 
 # DynamixelSDK's packet handler calls these on the port handler we give it (our overrides
 # replace its busy-polling receive with select()).
-CALLED_BY_THE_SDK = (SelectPortHandler.setPacketTimeout, SelectPortHandler.readPort)
+CALLED_BY_THE_SDK = (SelectPortHandler.setPacketTimeout, SelectPortHandler.setPacketTimeoutMillis,
+                     SelectPortHandler.isPacketTimeout, SelectPortHandler.readPort)
 
 # MAVProxy calls these on a loaded module (mp_module.MPModule's hooks).
 CALLED_BY_MAVPROXY = (PayloadModule.idle_task, PayloadModule.mavlink_packet)
