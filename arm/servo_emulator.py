@@ -224,8 +224,34 @@ class EmulatedServo:
     def _wrapped_position(self) -> int:
         return round(self.position_ticks)
 
-    def step(self, dt_s: float) -> None:
-        """Advance the motor by ``dt_s`` towards Goal Position with the velocity/accel profile."""
+    def advance(self, dt_s: float, step_s: float) -> None:
+        """Advance the motor by ``dt_s`` in steps of at most ``step_s`` (:meth:`step`), the
+        Present registers refreshed once at the end. A motor that is settled (torque off, or
+        at rest on its goal) stays so whatever the step: one step then, not ``dt_s/step_s``
+        (the emulator's thread was spending a tenth of the demo's CPU stepping motors at
+        rest)."""
+        if self.settled():
+            self.step(dt_s, update_present=False)
+        else:
+            left = dt_s
+            while left > 1e-9:
+                h = min(step_s, left)
+                self.step(h, update_present=False)
+                left -= h
+        self._update_present()
+
+    def settled(self) -> bool:
+        """No motion to integrate: torque off (or not a position mode), or at rest on the
+        goal. Nothing a step computes then depends on its length."""
+        if not self.table[ct.TORQUE_ENABLE.address] or self.table[ct.OPERATING_MODE.address] \
+                not in (ct.OPERATING_MODE_POSITION, ct.OPERATING_MODE_EXTENDED_POSITION):
+            return True
+        return self.velocity_ticks_s == 0.0 and self.accel_ticks_s2 == 0.0 \
+            and self.position_ticks == float(self.get(ct.GOAL_POSITION))
+
+    def step(self, dt_s: float, update_present: bool = True) -> None:
+        """Advance the motor by ``dt_s`` towards Goal Position with the velocity/accel profile
+        (``update_present``: refresh the Present registers after it)."""
         torque = bool(self.table[ct.TORQUE_ENABLE.address])
         mode = self.table[ct.OPERATING_MODE.address]
         self._update_hardware_error()
@@ -265,7 +291,8 @@ class EmulatedServo:
         else:
             self.velocity_ticks_s = 0.0
             self.accel_ticks_s2 = 0.0
-        self._update_present()
+        if update_present:
+            self._update_present()
 
     def motor_speed_limit_ticks_s(self, direction: float) -> float:
         """The fastest the output turns (ticks/s) in ``direction``'s sign: the no-load speed,
@@ -557,12 +584,9 @@ class ServoEmulator:
         suspended for longer resumes from where it was)."""
         dt = min(max(now_s - self._physics_t, 0.0), 0.5)
         self._physics_t = max(self._physics_t, now_s)
-        h = self.physics_period_s
-        while dt > 1e-9:
-            step = min(h, dt)
+        if dt > 1e-9:
             for servo in self.servos.values():
-                servo.step(step)
-            dt -= step
+                servo.advance(dt, self.physics_period_s)
 
     def _physics(self, now_s: float, with_plant: bool = True) -> None:
         """Advance the motors; the plant runs only between requests, so that its solve never

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import random
 import time
 
 import dynamixel_sdk as sdk
@@ -11,7 +12,7 @@ from servo_rig import IDS, TEST_LATENCY_MS
 from arm.dynamixel import control_table as ct
 from arm.dynamixel import protocol as proto
 from arm.servo_bus import SelectPortHandler
-from arm.servo_emulator import LoadFeedback, ServoEmulator, start_emulated_bus
+from arm.servo_emulator import EmulatedServo, LoadFeedback, ServoEmulator, start_emulated_bus
 from testsupport.wait import wait_until
 
 
@@ -282,3 +283,40 @@ def test_stop_closes_the_pty_and_is_idempotent() -> None:
     emu.stop()
     emu.stop()
     assert emu._thread is None
+
+
+def test_advancing_a_motor_in_one_call_is_stepping_it_millisecond_by_millisecond() -> None:
+    """EmulatedServo.advance (one step for a settled motor, Present registers once) against
+    the plain 1 ms steps it replaces: the same motion, bit for bit, through moves, rests,
+    profile limits, torque off and a load."""
+    rng = random.Random(11)
+    fast, slow = (EmulatedServo(1, 1_000_000, initial_position_ticks=2048.0) for _ in range(2))
+    for servo in (fast, slow):
+        servo.table[ct.OPERATING_MODE.address] = ct.OPERATING_MODE_EXTENDED_POSITION
+        servo.table[ct.TORQUE_ENABLE.address] = 1
+    h = 0.001
+    for _k in range(300):
+        event = rng.random()
+        goal = ct.GOAL_POSITION.encode(2048 + rng.randrange(-600, 600))
+        load = rng.uniform(-0.6, 0.6)
+        for servo in (fast, slow):
+            if event < 0.2:
+                servo.table[ct.GOAL_POSITION.address:ct.GOAL_POSITION.address + 4] = goal
+            elif event < 0.25:
+                servo.table[ct.TORQUE_ENABLE.address] ^= 1
+            elif event < 0.3:
+                servo.load_fraction = load
+        dt = rng.choice((0.0004, 0.001, 0.0037, 0.005, 0.02, 0.08))
+        fast.advance(dt, h)
+        left = dt
+        while left > 1e-9:
+            step = min(h, left)
+            slow.step(step)
+            left -= step
+        assert (fast.position_ticks, fast.velocity_ticks_s, fast.accel_ticks_s2) == \
+            (slow.position_ticks, slow.velocity_ticks_s, slow.accel_ticks_s2)
+        for item in (ct.PRESENT_POSITION, ct.PRESENT_VELOCITY, ct.MOVING, ct.PRESENT_LOAD,
+                     ct.HARDWARE_ERROR_STATUS):
+            assert fast.get(item) == slow.get(item), item.name
+    fast.advance(3.0, h)  # long enough for any move to end
+    assert fast.settled() or not fast.table[ct.TORQUE_ENABLE.address]
