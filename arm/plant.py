@@ -286,7 +286,7 @@ class ArmPlant:
         the estimators' exact active-set solve (``unloaded_configuration_uv``). With a load (a
         tip force, the arm's own mass), the estimators' statics
         (:func:`estimation.selfload.loaded_configuration_uv`: pull-only CC, the tip force
-        through the rod's shape and twist), from the same warm start;
+        through the rod's shape and twist), from the last equilibrium;
         ``f_tip``: the tip mass's own specific load when it accelerates relative to the base."""
         if not any(f_self) and not force.any() and f_tip is None:
             # no load at all: the exact active-set solve of the same statics (18 µs; the
@@ -296,21 +296,26 @@ class ArmPlant:
             u, v = unloaded_configuration_uv(q_eff, self.params)
             theta = float(np.hypot(u, v))
             return np.array([theta, float(np.arctan2(v, u)) if theta > 0 else 0.0])
-        guess = self._active_set_guess(q_eff, force, psi0)
-        if any(f_self) or f_tip is not None or force.any():
-            # one statics with the estimators' (issue 12): the tip force, a contact's and the
-            # tip mass's, acts through the rod's shape and twist (estimation.rodshape)
-            from estimation.selfload import loaded_configuration_uv
+        # one statics with the estimators' (issue 12): the tip force, a contact's and the tip
+        # mass's, acts through the rod's shape and twist (estimation.rodshape). Newton starts
+        # from the last equilibrium (a call's inputs are a step from the last's); should it
+        # fail from there, from the active-set solve of these tendons and force
+        from estimation.selfload import loaded_configuration_uv
 
-            w0 = (float(guess[0] * np.cos(guess[1])), float(guess[0] * np.sin(guess[1])))
+        guess: NDArray[np.float64] | None = None
+        for start in (psi0, None):
+            if start is None:
+                start = guess = self._active_set_guess(q_eff, force, psi0)
+            w0 = (float(start[0] * np.cos(start[1])), float(start[0] * np.sin(start[1])))
             u, v = loaded_configuration_uv(q_eff, self.params, f_self, w0=w0,
                                            tip_force_base_n=force, f_tip=f_tip)
             theta = float(np.hypot(u, v))
             if np.isfinite(theta):
                 return np.array([theta, float(np.arctan2(v, u)) if theta > 0 else 0.0])
-            if any(f_self) or f_tip is not None:
-                self.solver_failures += 1
-                return guess
+        assert guess is not None
+        if any(f_self) or f_tip is not None:
+            self.solver_failures += 1
+            return guess
         try:  # a tip force alone that Newton could not solve: the CC arc's damped Newton
             return np.asarray(equilibrium_configuration(
                 q_eff, self.params, tip_force_base=force, psi0=guess, tol=1e-10), dtype=float)

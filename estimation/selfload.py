@@ -48,6 +48,10 @@ __all__ = [
 ]
 
 GRAVITY_M_S2 = 9.80665
+#: below this Newton step (rad) the rod's shape is no longer refreshed: the step that confirms
+#: convergence reuses it (one rod correction of 4–5 saved); it moves the root by a fraction
+#: (1/200–1/20) of the distance it was taken at
+_RESHAPE_BELOW_RAD = 1e-8
 _R35 = math.sqrt(0.6)
 #: 3-point Gauss–Legendre on [0, 1]: (σ_k, weight_k·σ_k²)
 _GL3 = tuple((0.5 * (1.0 + x), 0.5 * wk * (0.5 * (1.0 + x)) ** 2)
@@ -179,10 +183,13 @@ def loaded_configuration_uv(q_actuator_m: ArrayLike, params: ArmParams,
     u, v = unloaded_configuration_uv(q, params) if w0 is None else w0
     h = 1e-7
     bend = None
+    step = math.inf
     for _ in range(50):
         # the rod's shape under G at this iterate, frozen for the step (exact at the root);
-        # its fixed point starts from the last iterate's shape, a few steps from this one's
-        dj, bend = rod_jacobian_delta_uv_from(u, v, G, q, params, bend)
+        # its fixed point starts from the last iterate's shape, a few steps from this one's;
+        # kept once the steps are below _RESHAPE_BELOW_RAD (it is most of a step's cost)
+        if step >= _RESHAPE_BELOW_RAD:
+            dj, bend = rod_jacobian_delta_uv_from(u, v, G, q, params, bend)
         g0, g1 = resid(u, v)
         a0, a1 = resid(u + h, v)
         b0, b1 = resid(u - h, v)
@@ -197,6 +204,7 @@ def loaded_configuration_uv(q_actuator_m: ArrayLike, params: ArmParams,
         dv = (m00 * g1 - m10 * g0) / det
         u -= du
         v -= dv
-        if abs(du) + abs(dv) < 1e-10:
+        step = abs(du) + abs(dv)
+        if step < 1e-10:
             break
     return u, v
