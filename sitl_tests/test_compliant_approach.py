@@ -38,11 +38,22 @@ def pump_all(apps: list[App], duration_s: float) -> None:
 
 
 def settled(app: App, name: str, since: int) -> float:
-    values = [m.value for m in app.gcs.seen[since:] if m.get_type() == "NAMED_VALUE_FLOAT"
-              and app.gcs.from_app(m) and m.name == name]
+    values = _values(app, name, since)
     assert values, f"no {name} received"
     tail = values[-5:]
     return sum(tail) / len(tail)
+
+
+def _values(app: App, name: str, since: int) -> list[float]:
+    return [m.value for m in app.gcs.seen[since:] if m.get_type() == "NAMED_VALUE_FLOAT"
+            and app.gcs.from_app(m) and m.name == name]
+
+
+def _steady(app: App, since: int) -> bool:
+    """The last 8 ARM_THETA (°) within 0.3 and the last 8 SIM_FTRU (N) within 0.03."""
+    theta, true = _values(app, "ARM_THETA", since)[-8:], _values(app, "SIM_FTRU", since)[-8:]
+    return len(theta) == len(true) == 8 and max(theta) - min(theta) < 0.3 \
+        and max(true) - min(true) < 0.03
 
 
 def _changes(app: App, name: str) -> list[float]:
@@ -83,6 +94,16 @@ def test_the_compliant_approach_gives_way_and_pushes_less(tmp_path: Path) -> Non
         assert reached == {0, 1}, what()
         marks = [a.gcs.mark() for a in apps]
         pump_all(apps, 5.0)  # the 2 s approach leg, then settling against the bar
+        # a busy machine runs the two apps slower than real time: until both have settled
+        def both_steady() -> bool:
+            if all(_steady(a, m) for a, m in zip(apps, marks, strict=True)):
+                return True
+            pump_all(apps, 0.5)
+            return False
+
+        wait_until(both_steady, 40.0, lambda: "both arms settled against the bar; " + "; ".join(
+            f"{name}: θ {_changes(a, 'ARM_THETA')[-8:]}, true {_changes(a, 'SIM_FTRU')[-8:]}"
+            for name, a in zip(("stiff", "soft"), apps, strict=True)), poll_s=0.0)
         assert all(a.gcs.latest_value("ARM_STATE") == PerchState.APPROACH for a in apps)
         theta = [settled(a, "ARM_THETA", m) for a, m in zip(apps, marks, strict=True)]
         true = [settled(a, "SIM_FTRU", m) for a, m in zip(apps, marks, strict=True)]
