@@ -44,10 +44,12 @@ def test_the_demo_flies_a_perching_mission_on_sitl_and_ends_by_itself(tmp_path: 
     assert done.returncode == 0, (done.returncode, done.stderr[-3000:], events)
     summary = out[out.index("--- demo summary"):]
     events += _payload_texts(tmp_path / "logs")
+    # a readable message (a tuple's repr is cut short in pytest's report)
+    said = "\n".join([summary, "--- events and payload texts:", *events])
     # (not "no contact detected", which holds the same words)
-    assert re.search(r"^contact detected at", summary, re.M), (summary, events)
+    assert re.search(r"^contact detected at", summary, re.M), said
     states = next(line for line in summary.splitlines() if line.startswith("perch states:"))
-    assert "PERCHED -> RELEASE -> STOW -> IDLE" in states, (summary, events)
+    assert "PERCHED -> RELEASE -> STOW -> IDLE" in states, said
     # the contact was with the bar fixed at the perch point, the vehicle there (SITL's
     # LOCAL_POSITION_NED at the CONTACT state), flown onto it by SITL on the final leg (or
     # just arrived: the perch item), and the bar's true force on the tip
@@ -55,7 +57,7 @@ def test_the_demo_flies_a_perching_mission_on_sitl_and_ends_by_itself(tmp_path: 
     touch = re.search(r"^bar contact at the waypoint: vehicle at N (\S+) E (\S+) D (\S+) m, "
                       r"(\S+) m from the waypoint, during mission item (\d+), true force "
                       r"(\S+) N", summary, re.M)
-    assert touch, (summary, events)
+    assert touch, said
     north, _east, down, off_m, seq, true_n = (float(v) for v in touch.groups())
     assert 9.5 < north < 10.5 and -5.5 < down < -4.5, summary
     assert off_m < 0.25 and true_n > 0.0, summary
