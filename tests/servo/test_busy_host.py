@@ -1,6 +1,8 @@
 """An emulator in the app's process shares its CPU and GIL: a host too busy to run it must not
 read as servos that do not answer (real servos answer whatever the host does), while a servo
-that really does not answer still times out (arm.servo_bus.LinePeer)."""
+that really does not answer still times out (arm.servo_bus.LinePeer). Without the peer, the
+hog below makes some reads fail (7 of 8 runs of 25 reads had a fault, not every run: the GIL
+goes to one thread or the other); the paused emulator makes the first read fail for certain."""
 
 from __future__ import annotations
 
@@ -70,14 +72,36 @@ def test_a_starved_emulator_is_waited_for_not_reported_as_a_servo_not_answering(
     assert waits > 0  # the reads did outlast their packet timeout: the peer was waited for
 
 
-def test_without_the_peer_the_same_starvation_reads_as_no_reply(emulator: ServoEmulator) -> None:
-    """What the peer prevents (and what a real bus reports when the servos are silent): a few
-    reads in 25 fail so (7 of 8 runs of 25 had some); 100 reads."""
+def _paused(emulator: ServoEmulator, monkeypatch: pytest.MonkeyPatch, pause_s: float) -> None:
+    """The emulator's thread stops for ``pause_s`` before it handles each request (as a host
+    that does not run it would), its GIL released meanwhile: deterministic, unlike the hog."""
+    handle = emulator._handle
+
+    def late(*args: object) -> None:
+        time.sleep(pause_s)
+        handle(*args)  # type: ignore[arg-type]
+
+    monkeypatch.setattr(emulator, "_handle", late)
+
+
+@pytest.mark.parametrize("with_peer", [True, False])
+def test_an_emulator_that_has_not_run_yet_is_waited_for_only_as_a_peer(
+        emulator: ServoEmulator, monkeypatch: pytest.MonkeyPatch, with_peer: bool) -> None:
+    """Without the peer, what the peer prevents (and what a real bus reports when the servos
+    are silent): a read of an emulator paused past the packet timeout fails."""
     config = make_config(emulator.port_path, latency_timer_ms=5.0, drop_after_failures=1000)
-    with DynamixelBus(config) as bus:
-        faults, complete, _hold = _reads_under_hog(bus, 100)
-    assert any(f.kind is FaultKind.NO_REPLY for f in faults)
-    assert complete < 100
+    with DynamixelBus(config, peer=emulator if with_peer else None) as bus:
+        _paused(emulator, monkeypatch, 0.04)  # ≈ 3 packet timeouts
+        faults: list[ServoFault] = []
+        bus.add_fault_listener(faults.append)
+        complete = sum(set(bus.read().servos) == set(IDS) for _ in range(5))
+        waits = bus._require_port().peer_waits
+    no_reply = [f for f in faults if f.kind is FaultKind.NO_REPLY]
+    if with_peer:
+        assert (complete, no_reply, waits >= 5) == (5, [], True)
+    else:
+        # the first read times out for certain; later ones may catch a late stale reply
+        assert complete < 5 and no_reply and waits == 0
 
 
 def _read_with_servo_silent(emulator: ServoEmulator, peer: LinePeer,
