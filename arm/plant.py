@@ -300,19 +300,22 @@ class ArmPlant:
         # mass's, acts through the rod's shape and twist (estimation.rodshape). Newton starts
         # from the last equilibrium (a call's inputs are a step from the last's); should it
         # fail from there, from the active-set solve of these tendons and force
+        from estimation.projection import psi_from_uv, uv_from_psi
         from estimation.selfload import loaded_configuration_uv
 
-        guess: NDArray[np.float64] | None = None
-        for start in (psi0, None):
-            if start is None:
-                start = guess = self._active_set_guess(q_eff, force, psi0)
-            w0 = (float(start[0] * np.cos(start[1])), float(start[0] * np.sin(start[1])))
-            u, v = loaded_configuration_uv(q_eff, self.params, f_self, w0=w0,
-                                           tip_force_base_n=force, f_tip=f_tip)
-            theta = float(np.hypot(u, v))
-            if np.isfinite(theta):
-                return np.array([theta, float(np.arctan2(v, u)) if theta > 0 else 0.0])
-        assert guess is not None
+        def loaded_from(start: NDArray[np.float64]) -> NDArray[np.float64] | None:
+            u0, v0 = uv_from_psi(start).tolist()
+            w = loaded_configuration_uv(q_eff, self.params, f_self, w0=(u0, v0),
+                                        tip_force_base_n=force, f_tip=f_tip)
+            return psi_from_uv(w) if all(map(math.isfinite, w)) else None
+
+        psi = loaded_from(psi0)
+        if psi is not None:
+            return psi
+        guess = self._active_set_guess(q_eff, force, psi0)
+        psi = loaded_from(guess)
+        if psi is not None:
+            return psi
         if any(f_self) or f_tip is not None:
             self.solver_failures += 1
             return guess

@@ -318,12 +318,8 @@ class SelectPortHandler(sdk.PortHandler):  # type: ignore[misc]
                                  f"bit/s: {exc}") from exc
 
     def setPacketTimeout(self, packet_length: int) -> None:
-        self.packet_start_time = self.getCurrentTime()
-        self._packet_start_mono = time.monotonic()
-        self.packet_timeout = (self.tx_time_per_byte * packet_length
-                               + self.latency_timer_ms * 2.0 + 2.0)
-        self._timeout_ms = self.packet_timeout
-        self._peer_wait = False
+        self.setPacketTimeoutMillis(self.tx_time_per_byte * packet_length
+                                    + self.latency_timer_ms * 2.0 + 2.0)
 
     def setPacketTimeoutMillis(self, msec: float) -> None:
         self.packet_start_time = self.getCurrentTime()

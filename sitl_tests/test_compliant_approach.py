@@ -57,8 +57,7 @@ def _steady(app: App, since: int) -> bool:
 
 
 def _changes(app: App, name: str) -> list[float]:
-    values = [round(m.value, 2) for m in app.gcs.seen if m.get_type() == "NAMED_VALUE_FLOAT"
-              and app.gcs.from_app(m) and m.name == name]
+    values = [round(v, 2) for v in _values(app, name, 0)]
     return [v for i, v in enumerate(values) if i == 0 or values[i - 1] != v]
 
 
